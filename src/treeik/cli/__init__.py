@@ -1,0 +1,54 @@
+"""The ``treeik`` command line: one subcommand per job.
+
+Every subcommand module defines ``add_parser(subparsers)``, registering a parser whose
+``func(args) -> int`` runs it. Errors of treeik's own types become one line on stderr and exit
+code 2; argparse's usage errors do the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from treeik.cli import _common, kinematics
+from treeik.errors import TreeikError
+
+# Subcommand modules in the order ``--help`` lists them.
+COMMAND_MODULES = [kinematics]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _common.Parser(
+        prog="treeik",
+        description=(
+            "Multi-end-effector inverse kinematics for branched robots: MuJoCo models, mink's QP "
+            "and a POE Newton-Raphson baseline. Units: metres and radians; quaternions wxyz."
+        ),
+    )
+    from treeik import __version__
+
+    parser.add_argument("--version", action="version", version=f"treeik {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_common.Parser)
+    sub.required = True
+    for module in COMMAND_MODULES:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``treeik`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except TreeikError as exc:
+        _common.fail(args.command, str(exc))
+    except KeyboardInterrupt:
+        print("treeik: interrupted", file=sys.stderr)
+        return 130
+    return 2  # pragma: no cover - fail() exits
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

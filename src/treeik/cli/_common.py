@@ -1,0 +1,81 @@
+"""Helpers shared by the subcommands: one-line errors, number parsing, JSON output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any, NoReturn
+
+import numpy as np
+
+from treeik.errors import ConfigurationError, TreeikError
+
+
+def fail(command: str | None, message: str) -> NoReturn:
+    """Print ``treeik CMD: error: MESSAGE`` on one line and exit with code 2."""
+    prefix = f"treeik {command}" if command else "treeik"
+    print(f"{prefix}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr, exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog.removeprefix("treeik").strip() or None, f"{message} (see --help)")
+
+
+def parse_floats(text: str, what: str) -> np.ndarray:
+    """Parse ``"v1,v2,..."`` into finite floats, naming ``what`` in errors."""
+    parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip()]
+    if not parts:
+        raise ConfigurationError(f"{what} is empty; expected comma-separated numbers")
+    values = []
+    for p in parts:
+        try:
+            x = float(p)
+        except ValueError:
+            raise ConfigurationError(
+                f"{what}: {p!r} is not a number; expected comma-separated numbers"
+            ) from None
+        if not math.isfinite(x):
+            raise ConfigurationError(f"{what}: {p!r} is not finite")
+        values.append(x)
+    return np.array(values)
+
+
+def parse_frames(text: str | None) -> list[str] | None:
+    """Parse ``"A,B"`` into frame specs; ``None`` means the command's default frames."""
+    if text is None:
+        return None
+    frames = [f.strip() for f in text.split(",") if f.strip()]
+    if not frames:
+        raise TreeikError("--frames is empty; give comma-separated frame names")
+    return frames
+
+
+def to_jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return to_jsonable(x.tolist())
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [to_jsonable(v) for v in x]
+    if isinstance(x, np.floating | float):
+        return float(x) + 0.0
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def print_json(obj: Any) -> None:
+    """One JSON object on stdout."""
+    print(json.dumps(to_jsonable(obj)))
+
+
+def fmt(x: float, width: int = 10) -> str:
+    return f"{x + 0.0:{width}.6g}"

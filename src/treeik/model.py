@@ -1,0 +1,302 @@
+"""Load an MJCF model and name its frames; forward kinematics through MuJoCo.
+
+A *model spec* is a path to an MJCF file or the name of a bundled model (``seed_tree``,
+``planar_2r``, ...). A *frame spec* is a site, body or geom name, looked up in that order, or an
+explicit ``site:NAME``, ``body:NAME`` or ``geom:NAME``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from treeik.errors import ConfigurationError, FrameNotFoundError, ModelError, closest_first
+
+FRAME_KINDS = ("site", "body", "geom")
+
+_OBJ = {
+    "site": mujoco.mjtObj.mjOBJ_SITE,
+    "body": mujoco.mjtObj.mjOBJ_BODY,
+    "geom": mujoco.mjtObj.mjOBJ_GEOM,
+}
+JOINT_TYPE_NAMES = {
+    mujoco.mjtJoint.mjJNT_FREE: "free",
+    mujoco.mjtJoint.mjJNT_BALL: "ball",
+    mujoco.mjtJoint.mjJNT_SLIDE: "slide",
+    mujoco.mjtJoint.mjJNT_HINGE: "hinge",
+}
+
+
+def models_dir() -> Path:
+    """Folder of the bundled MJCF models (``$TREEIK_MODELS`` overrides it)."""
+    env = os.environ.get("TREEIK_MODELS")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2] / "models"
+
+
+def bundled_models() -> list[str]:
+    """Names of the bundled models, e.g. ``['planar_2r', 'seed_tree']``."""
+    folder = models_dir()
+    return sorted(p.stem for p in folder.glob("*.xml")) if folder.is_dir() else []
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A named frame of the model: a site, body or geom."""
+
+    kind: str
+    id: int
+    name: str
+
+    @property
+    def spec(self) -> str:
+        """The unambiguous ``kind:name`` form."""
+        return f"{self.kind}:{self.name}"
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """One MuJoCo joint: where its coordinates live and its range (``None`` if unlimited)."""
+
+    id: int
+    name: str
+    type: str  # "free" | "ball" | "slide" | "hinge"
+    qpos_adr: int
+    dof_adr: int
+    range: tuple[float, float] | None  # [rad] for hinges, [m] for slides
+
+
+class RobotModel:
+    """A compiled MuJoCo model with frame lookup, limits and forward kinematics.
+
+    Args:
+        mj_model: the compiled model.
+        name: a display name.
+        path: the MJCF file it came from, if any.
+    """
+
+    def __init__(self, mj_model: mujoco.MjModel, name: str = "model", path: Path | None = None):
+        self.mj = mj_model
+        self.name = name
+        self.path = path
+        self._data = mujoco.MjData(mj_model)
+        self.joints: list[JointInfo] = []
+        for j in range(mj_model.njnt):
+            limited = bool(mj_model.jnt_limited[j])
+            rng = tuple(float(x) for x in mj_model.jnt_range[j]) if limited else None
+            self.joints.append(
+                JointInfo(
+                    id=j,
+                    name=mj_model.joint(j).name or f"joint{j}",
+                    type=JOINT_TYPE_NAMES[int(mj_model.jnt_type[j])],
+                    qpos_adr=int(mj_model.jnt_qposadr[j]),
+                    dof_adr=int(mj_model.jnt_dofadr[j]),
+                    range=rng,  # type: ignore[arg-type]
+                )
+            )
+
+    # ------------------------------------------------------------------ sizes and names
+    @property
+    def nq(self) -> int:
+        return int(self.mj.nq)
+
+    @property
+    def nv(self) -> int:
+        return int(self.mj.nv)
+
+    @property
+    def qpos0(self) -> np.ndarray:
+        """The reference configuration (copy)."""
+        return self.mj.qpos0.copy()
+
+    def names(self, kind: str) -> list[str]:
+        """All non-empty names of one object kind (``site``, ``body``, ``geom``)."""
+        count = {"site": self.mj.nsite, "body": self.mj.nbody, "geom": self.mj.ngeom}[kind]
+        getter = {"site": self.mj.site, "body": self.mj.body, "geom": self.mj.geom}[kind]
+        out = [getter(i).name for i in range(count)]
+        return [n for n in out if n]
+
+    def site_names(self) -> list[str]:
+        return self.names("site")
+
+    def joint_names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    def default_frames(self) -> list[str]:
+        """The frames commands use when none are given: every site."""
+        return self.site_names()
+
+    # ------------------------------------------------------------------ lookups
+    def frame(self, spec: str) -> Frame:
+        """Resolve a frame spec (``NAME`` or ``kind:NAME``) to a :class:`Frame`.
+
+        Raises:
+            FrameNotFoundError: no such frame; the message lists the valid names, closest first.
+        """
+        if not isinstance(spec, str) or not spec:
+            raise FrameNotFoundError(f"frame name must be a non-empty string, got {spec!r}")
+        kind, _, name = spec.partition(":")
+        if name and kind in FRAME_KINDS:
+            kinds: tuple[str, ...] = (kind,)
+        else:
+            kinds, name = FRAME_KINDS, spec
+        for k in kinds:
+            idx = mujoco.mj_name2id(self.mj, _OBJ[k], name)
+            if idx >= 0:
+                return Frame(k, int(idx), name)
+        valid = [n for k in kinds for n in self.names(k)]
+        where = f"{kinds[0]}s" if len(kinds) == 1 else "sites, bodies or geoms"
+        raise FrameNotFoundError(
+            f"unknown frame {spec!r} in model {self.name!r}; valid {where}: "
+            f"{closest_first(name, valid)}"
+        )
+
+    def joint(self, name: str) -> JointInfo:
+        for j in self.joints:
+            if j.name == name:
+                return j
+        raise ConfigurationError(
+            f"unknown joint {name!r}; valid joints: {closest_first(name, self.joint_names())}"
+        )
+
+    def keyframe(self, name: str) -> np.ndarray:
+        """qpos of a named keyframe."""
+        for k in range(self.mj.nkey):
+            if self.mj.key(k).name == name:
+                return self.mj.key_qpos[k].copy()
+        names = [self.mj.key(k).name for k in range(self.mj.nkey)]
+        raise ConfigurationError(
+            f"unknown keyframe {name!r}; valid keyframes: {', '.join(names) or '(none)'}"
+        )
+
+    def home_q(self) -> np.ndarray:
+        """The ``home`` keyframe if the model has one, else qpos0."""
+        for k in range(self.mj.nkey):
+            if self.mj.key(k).name == "home":
+                return self.mj.key_qpos[k].copy()
+        return self.qpos0
+
+    # ------------------------------------------------------------------ configurations
+    def check_q(self, q: object, what: str = "q") -> np.ndarray:
+        """Validate a qpos vector: length nq, finite. Returns a float copy."""
+        try:
+            arr = np.array(q, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"{what} must be a list of numbers: {exc}") from None
+        if arr.shape[0] != self.nq:
+            raise ConfigurationError(
+                f"{what} has {arr.shape[0]} values but model {self.name!r} has nq = {self.nq} "
+                f"(joints: {', '.join(self.joint_names())})"
+            )
+        if not np.all(np.isfinite(arr)):
+            bad = [i for i, x in enumerate(arr) if not math.isfinite(x)]
+            raise ConfigurationError(f"{what} has non-finite values at indices {bad}")
+        return arr
+
+    def lower_upper(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-qpos lower and upper bounds (±inf where unlimited or not a scalar joint)."""
+        lo = np.full(self.nq, -np.inf)
+        hi = np.full(self.nq, np.inf)
+        for j in self.joints:
+            if j.range is not None and j.type in ("hinge", "slide"):
+                lo[j.qpos_adr], hi[j.qpos_adr] = j.range
+        return lo, hi
+
+    def limit_margin(self, q: np.ndarray) -> float:
+        """Smallest distance to a joint limit over limited joints [rad or m]; negative if outside."""
+        lo, hi = self.lower_upper()
+        finite = np.isfinite(lo)
+        if not np.any(finite):
+            return math.inf
+        return float(np.min(np.minimum(q[finite] - lo[finite], hi[finite] - q[finite])))
+
+    # ------------------------------------------------------------------ kinematics
+    def fk(self, q: np.ndarray, frames: list[str] | None = None) -> dict[str, np.ndarray]:
+        """World poses ``T_world_frame`` (4×4) of frames at ``q``, by ``mj_kinematics``."""
+        q = self.check_q(q)
+        frames = self.default_frames() if frames is None else frames
+        resolved = [self.frame(f) for f in frames]
+        data = mujoco.MjData(self.mj)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(self.mj, data)
+        return {spec: frame_pose(data, fr) for spec, fr in zip(frames, resolved, strict=True)}
+
+
+def frame_pose(data: mujoco.MjData, frame: Frame) -> np.ndarray:
+    """``T_world_frame`` (4×4) read from MuJoCo data after kinematics."""
+    T = np.eye(4)
+    if frame.kind == "site":
+        T[:3, :3] = data.site_xmat[frame.id].reshape(3, 3)
+        T[:3, 3] = data.site_xpos[frame.id]
+    elif frame.kind == "body":
+        T[:3, :3] = data.xmat[frame.id].reshape(3, 3)
+        T[:3, 3] = data.xpos[frame.id]
+    else:
+        T[:3, :3] = data.geom_xmat[frame.id].reshape(3, 3)
+        T[:3, 3] = data.geom_xpos[frame.id]
+    return T
+
+
+def frame_jacobian(model: mujoco.MjModel, data: mujoco.MjData, frame: Frame) -> np.ndarray:
+    """MuJoCo's world-aligned Jacobian of a frame's origin, 6×nv, rows [v; ω] (linear first)."""
+    jac = np.zeros((6, model.nv))
+    if frame.kind == "site":
+        mujoco.mj_jacSite(model, data, jac[:3], jac[3:], frame.id)
+    elif frame.kind == "body":
+        mujoco.mj_jacBody(model, data, jac[:3], jac[3:], frame.id)
+    else:
+        mujoco.mj_jacGeom(model, data, jac[:3], jac[3:], frame.id)
+    return jac
+
+
+def rotation_to_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=float).reshape(9))
+    return quat if quat[0] >= 0 else -quat
+
+
+def wxyz_to_rotation(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(wxyz, dtype=float))
+    return R.reshape(3, 3)
+
+
+def load_model(spec: str | os.PathLike[str]) -> RobotModel:
+    """Load a bundled model by name or an MJCF file by path.
+
+    Raises:
+        ModelError: the file does not exist, cannot be read, or MuJoCo rejects it.
+    """
+    text = os.fspath(spec)
+    path = Path(text)
+    if not path.suffix and not path.exists():
+        candidate = models_dir() / f"{text}.xml"
+        if candidate.is_file():
+            path = candidate
+        else:
+            raise ModelError(
+                f"unknown model {text!r}: not a file and not a bundled model; bundled models: "
+                f"{', '.join(bundled_models()) or '(none found)'}"
+            )
+    if not path.exists():
+        raise ModelError(f"model file not found: {path}")
+    if not path.is_file():
+        raise ModelError(f"model path is not a file: {path}")
+    try:
+        path.open("rb").close()
+    except OSError as exc:
+        raise ModelError(f"cannot read model file {path}: {exc.strerror or exc}") from None
+    try:
+        mj_model = mujoco.MjModel.from_xml_path(str(path))
+    except Exception as exc:  # MuJoCo raises ValueError with its parser's message
+        msg = " ".join(str(exc).split())
+        raise ModelError(f"MuJoCo rejected {path}: {msg}") from None
+    return RobotModel(mj_model, name=path.stem, path=path.resolve())

@@ -1,0 +1,206 @@
+"""The POE model of any MJCF: space-frame screw axes, home poses and chains of a tree.
+
+At a reference configuration ``q_ref`` (default: the model's qpos0), every hinge and slide joint
+gets its space-frame screw axis S_i = [ω; v] (Modern Robotics order), and every frame (site, body
+or geom) gets its home pose M = T_world_frame(q_ref) and its *chain*: the joints on the path from
+the root to the frame, root first — the report's "effective manipulator". Then, with
+θ_i = q_i − q_ref,i,
+
+    T_world_frame(q) = (∏_{i ∈ chain} e^[S_i]θ_i) M.
+
+Free and ball joints are **locked** at their ``q_ref`` pose: the POE model has no coordinates
+for them, and converting a q whose free/ball part differs from ``q_ref`` raises
+:class:`~treeik.errors.UnsupportedJointError` naming the joint. Build the model at another
+reference (for example a humanoid's standing keyframe) to hold a floating base elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from treeik.errors import ConfigurationError, UnsupportedJointError
+from treeik.model import Frame, RobotModel, frame_pose
+from treeik.poe.core import adjoint, exp6
+
+# Locked (free/ball) coordinates may differ from q_ref by this much [rad or m, quaternion units].
+_LOCK_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class FrameChain:
+    """A frame of the POE model: its home pose and the POE joints that move it."""
+
+    spec: str
+    frame: Frame
+    M: np.ndarray  # T_world_frame at q_ref, 4×4
+    chain: tuple[int, ...]  # indices into PoeTree.joint_names, root first
+
+
+class PoeTree:
+    """POE kinematics of a MuJoCo model's hinge and slide joints.
+
+    Args:
+        model: the robot.
+        q_ref: reference configuration (length nq) at which screws and home poses are taken;
+            defaults to the model's qpos0.
+    """
+
+    def __init__(self, model: RobotModel, q_ref: np.ndarray | None = None):
+        self.model = model
+        mj = model.mj
+        self.q_ref = model.qpos0 if q_ref is None else model.check_q(q_ref, "q_ref")
+        self._data = mujoco.MjData(mj)
+        self._data.qpos[:] = self.q_ref
+        mujoco.mj_kinematics(mj, self._data)
+
+        poe = [j for j in model.joints if j.type in ("hinge", "slide")]
+        self.locked = [j for j in model.joints if j.type in ("free", "ball")]
+        self.joint_names: list[str] = [j.name for j in poe]
+        self.joint_types: list[str] = [j.type for j in poe]
+        self.qpos_adr = np.array([j.qpos_adr for j in poe], dtype=int)
+        self.dof_adr = np.array([j.dof_adr for j in poe], dtype=int)
+        self.n = len(poe)
+        index = {j.id: i for i, j in enumerate(poe)}
+        self._index_of_jnt = index
+
+        S = np.zeros((6, self.n))
+        for i, j in enumerate(poe):
+            axis = self._data.xaxis[j.id].copy()
+            if j.type == "hinge":
+                S[:3, i] = axis
+                S[3:, i] = -np.cross(axis, self._data.xanchor[j.id])
+            else:
+                S[3:, i] = axis
+        self.S = S + 0.0  # no -0.0 in printed screws
+
+        # The POE joint just before each joint on its path to the root (-1: none).
+        self.prev = np.full(self.n, -1, dtype=int)
+        for i, j in enumerate(poe):
+            chain = self._body_chain(int(mj.jnt_bodyid[j.id]), upto_jnt=j.id)
+            self.prev[i] = chain[-1] if chain else -1
+
+        lo = np.full(self.n, -np.inf)
+        hi = np.full(self.n, np.inf)
+        for i, j in enumerate(poe):
+            if j.range is not None:
+                lo[i] = j.range[0] - self.q_ref[j.qpos_adr]
+                hi[i] = j.range[1] - self.q_ref[j.qpos_adr]
+        self.theta_lower, self.theta_upper = lo, hi
+        self._frames: dict[str, FrameChain] = {}
+
+    # ------------------------------------------------------------------ structure
+    def _body_chain(self, body: int, upto_jnt: int | None = None) -> list[int]:
+        """POE joint indices from the root to ``body`` (before ``upto_jnt`` if given)."""
+        mj = self.model.mj
+        bodies = []
+        b = body
+        while b > 0:
+            bodies.append(b)
+            b = int(mj.body_parentid[b])
+        out: list[int] = []
+        for b in reversed(bodies):
+            start, num = int(mj.body_jntadr[b]), int(mj.body_jntnum[b])
+            for jid in range(start, start + num) if start >= 0 else ():
+                if upto_jnt is not None and jid == upto_jnt:
+                    return out
+                if jid in self._index_of_jnt:
+                    out.append(self._index_of_jnt[jid])
+        return out
+
+    def frame(self, spec: str) -> FrameChain:
+        """Home pose and chain of a frame (site, body or geom spec)."""
+        cached = self._frames.get(spec)
+        if cached is not None:
+            return cached
+        fr = self.model.frame(spec)
+        mj = self.model.mj
+        body = {
+            "site": lambda i: int(mj.site_bodyid[i]),
+            "body": lambda i: i,
+            "geom": lambda i: int(mj.geom_bodyid[i]),
+        }[fr.kind](fr.id)
+        fc = FrameChain(spec, fr, frame_pose(self._data, fr), tuple(self._body_chain(body)))
+        self._frames[spec] = fc
+        return fc
+
+    def chain_names(self, spec: str) -> list[str]:
+        """Joint names of a frame's chain, root first."""
+        return [self.joint_names[i] for i in self.frame(spec).chain]
+
+    # ------------------------------------------------------------------ coordinates
+    def theta(self, q: np.ndarray) -> np.ndarray:
+        """POE coordinates θ = q − q_ref of the hinge and slide joints of a qpos vector."""
+        q = self.model.check_q(q)
+        for j in self.locked:
+            size = 7 if j.type == "free" else 4
+            a = j.qpos_adr
+            if np.max(np.abs(q[a : a + size] - self.q_ref[a : a + size])) > _LOCK_TOL:
+                raise UnsupportedJointError(
+                    f"the POE model locks {j.type} joint {j.name!r} at its reference pose, but q "
+                    f"moves it; rebuild the POE model at this q or use the QP solver"
+                )
+        return q[self.qpos_adr] - self.q_ref[self.qpos_adr]
+
+    def qpos(self, theta: np.ndarray) -> np.ndarray:
+        """The qpos vector of POE coordinates θ (locked joints at their reference pose)."""
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.shape[0] != self.n:
+            raise ConfigurationError(f"theta has {th.shape[0]} values, the POE model has {self.n}")
+        q = self.q_ref.copy()
+        q[self.qpos_adr] += th
+        return q
+
+    # ------------------------------------------------------------------ kinematics
+    def joint_transforms(self, theta: np.ndarray) -> np.ndarray:
+        """Prefix products P_i = (∏ over the path to joint i, inclusive) e^[S]θ, shape (n, 4, 4)."""
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        P = np.empty((self.n, 4, 4))
+        for i in range(self.n):
+            E = exp6(self.S[:, i] * th[i])
+            p = self.prev[i]
+            P[i] = E if p < 0 else P[p] @ E
+        return P
+
+    def space_columns(self, P: np.ndarray) -> np.ndarray:
+        """Space-Jacobian columns [Ad_{P_prev(i)}] S_i of every joint (6×n).
+
+        In a tree the column of joint i is the same for every frame whose chain holds i.
+        """
+        J = self.S.copy()
+        for i in range(self.n):
+            p = self.prev[i]
+            if p >= 0:
+                J[:, i] = adjoint(P[p]) @ self.S[:, i]
+        return J
+
+    def fk(self, theta: np.ndarray, spec: str) -> np.ndarray:
+        """T_world_frame(θ) = (∏_{chain} e^[S_i]θ_i) M."""
+        fc = self.frame(spec)
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        T = np.eye(4)
+        for i in fc.chain:
+            T = T @ exp6(self.S[:, i] * th[i])
+        return T @ fc.M
+
+    def jacobian_space(self, theta: np.ndarray, spec: str) -> np.ndarray:
+        """Space Jacobian (6×n, rows [ω; v]) of one frame; columns off its chain are zero."""
+        return self.fk_jacobians(theta, [spec])[1][spec]
+
+    def fk_jacobians(
+        self, theta: np.ndarray, specs: list[str]
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Poses and space Jacobians of several frames from one pass over the tree."""
+        P = self.joint_transforms(theta)
+        cols = self.space_columns(P)
+        poses, jacs = {}, {}
+        for spec in specs:
+            fc = self.frame(spec)
+            poses[spec] = (P[fc.chain[-1]] @ fc.M) if fc.chain else fc.M.copy()
+            J = np.zeros((6, self.n))
+            idx = list(fc.chain)
+            J[:, idx] = cols[:, idx]
+            jacs[spec] = J
+        return poses, jacs

@@ -1,0 +1,264 @@
+"""The one interface every IK solver implements: targets in, :class:`IKResult` out.
+
+* :meth:`Solver.solve` — a static solve: iterate from ``q0`` until every target holds to the
+  tolerances (position [m], rotation [rad]) or the iteration limit. Not converging is a result
+  (``converged=False`` with a ``message``), never an exception.
+* :meth:`Solver.step` — one control tick of length ``dt`` [s] toward (possibly moving) targets,
+  for trajectory runners and live dragging. Returns the next configuration, inside joint limits.
+
+Targets are world poses ``T_world_target`` (4×4) per frame; a target may be position-only.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from treeik.errors import TargetError
+from treeik.model import RobotModel, frame_pose, wxyz_to_rotation
+from treeik.poe.core import log3
+
+DEFAULT_TOL_POS = 1e-6  # [m]
+DEFAULT_TOL_ROT = 1e-6  # [rad]
+# A target rotation R must satisfy ‖RᵀR − I‖_max ≤ this and det R > 0.
+_ORTHONORMAL_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Target:
+    """Desired world pose of one frame.
+
+    Attributes:
+        frame: frame spec (site, body or geom name, or ``kind:NAME``).
+        T_world_target: desired pose, 4×4 homogeneous transform.
+        position_only: ignore the orientation of ``T_world_target``.
+        position_cost: weight of the position error [cost]/[m].
+        orientation_cost: weight of the orientation error [cost]/[rad] (unused if position_only).
+        linear_velocity: optional feed-forward velocity of the target's origin, world frame [m/s].
+        angular_velocity: optional feed-forward angular velocity, world frame [rad/s].
+    """
+
+    frame: str
+    T_world_target: np.ndarray
+    position_only: bool = False
+    position_cost: float = 1.0
+    orientation_cost: float = 1.0
+    linear_velocity: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.T_world_target[:3, 3]
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return self.T_world_target[:3, :3]
+
+    @property
+    def effective_orientation_cost(self) -> float:
+        return 0.0 if self.position_only else self.orientation_cost
+
+
+def make_target(
+    frame: str,
+    position: Iterable[float],
+    wxyz: Iterable[float] | None = None,
+    *,
+    position_cost: float = 1.0,
+    orientation_cost: float = 1.0,
+) -> Target:
+    """A target from a position [m] and an optional quaternion (w, x, y, z).
+
+    Without ``wxyz`` the target is position-only. The quaternion is normalised; a zero-norm or
+    non-finite one raises :class:`TargetError`.
+    """
+    p = np.asarray(list(position), dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise TargetError(f"target {frame!r}: position must be 3 finite numbers, got {p.tolist()}")
+    T = np.eye(4)
+    T[:3, 3] = p
+    if wxyz is None:
+        return validate_target(Target(frame, T, True, position_cost, orientation_cost=0.0))
+    qv = np.asarray(list(wxyz), dtype=float)
+    if qv.shape != (4,) or not np.all(np.isfinite(qv)):
+        raise TargetError(f"target {frame!r}: quaternion must be 4 finite numbers (w,x,y,z)")
+    norm = float(np.linalg.norm(qv))
+    if norm < 1e-9:
+        raise TargetError(f"target {frame!r}: quaternion has zero norm")
+    T[:3, :3] = wxyz_to_rotation(qv / norm)
+    return validate_target(Target(frame, T, False, position_cost, orientation_cost))
+
+
+def validate_target(t: Target) -> Target:
+    """Check a target's numbers; returns it with ``T_world_target`` as a float copy."""
+    T = np.array(t.T_world_target, dtype=float)
+    if T.shape != (4, 4):
+        raise TargetError(f"target {t.frame!r}: T_world_target must be 4x4, got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise TargetError(f"target {t.frame!r}: T_world_target has non-finite values")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise TargetError(f"target {t.frame!r}: last row of T_world_target must be 0 0 0 1")
+    R = T[:3, :3]
+    if not t.position_only:
+        dev = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        if dev > _ORTHONORMAL_TOL or np.linalg.det(R) <= 0:
+            raise TargetError(
+                f"target {t.frame!r}: rotation is not a rotation matrix "
+                f"(|R^T R - I| = {dev:.3g}, det = {np.linalg.det(R):.3g})"
+            )
+    for name in ("position_cost", "orientation_cost"):
+        c = getattr(t, name)
+        if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
+            raise TargetError(f"target {t.frame!r}: {name} must be a finite number >= 0, got {c!r}")
+    for name in ("linear_velocity", "angular_velocity"):
+        v = getattr(t, name)
+        if v is not None:
+            v = np.asarray(v, dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise TargetError(f"target {t.frame!r}: {name} must be 3 finite numbers")
+    return Target(
+        t.frame,
+        T,
+        t.position_only,
+        float(t.position_cost),
+        float(t.orientation_cost),
+        None if t.linear_velocity is None else np.asarray(t.linear_velocity, dtype=float),
+        None if t.angular_velocity is None else np.asarray(t.angular_velocity, dtype=float),
+    )
+
+
+def check_targets(
+    model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
+) -> list[Target]:
+    """Validate a target set: non-empty, known frames, finite numbers, no frame twice."""
+    items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+    if not items:
+        raise TargetError("empty target set: give at least one frame target")
+    seen: set[str] = set()
+    out = []
+    for t in items:
+        if not isinstance(t, Target):
+            raise TargetError(f"expected a Target, got {type(t).__name__}")
+        model.frame(t.frame)  # raises FrameNotFoundError with the valid names
+        if t.frame in seen:
+            raise TargetError(f"frame {t.frame!r} has two targets")
+        seen.add(t.frame)
+        out.append(validate_target(t))
+    return out
+
+
+@dataclass(frozen=True)
+class FrameError:
+    """Distance of a frame from its target: position [m] and rotation angle [rad]."""
+
+    position: float
+    rotation: float
+
+
+def pose_errors(
+    model: RobotModel, q: np.ndarray, targets: Sequence[Target], data: mujoco.MjData | None = None
+) -> dict[str, FrameError]:
+    """Per-frame errors at ``q`` by MuJoCo FK (rotation error 0 for position-only targets)."""
+    data = mujoco.MjData(model.mj) if data is None else data
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model.mj, data)
+    out = {}
+    for t in targets:
+        T = frame_pose(data, model.frame(t.frame))
+        pos = float(np.linalg.norm(T[:3, 3] - t.position))
+        rot = 0.0 if t.position_only else float(np.linalg.norm(log3(T[:3, :3].T @ t.rotation)))
+        out[t.frame] = FrameError(pos, rot)
+    return out
+
+
+def within_tolerance(errors: Mapping[str, FrameError], tol_pos: float, tol_rot: float) -> bool:
+    return all(e.position <= tol_pos and e.rotation <= tol_rot for e in errors.values())
+
+
+@dataclass
+class IKResult:
+    """The outcome of a static solve.
+
+    Attributes:
+        solver: solver name (``qp``, ``poe``, ...).
+        q: final configuration (qpos, length nq), always finite and inside joint limits.
+        converged: every target within tolerance.
+        iterations: iterations (QP steps or Newton updates) taken.
+        time_s: wall time of the solve [s].
+        errors: per-frame position [m] and rotation [rad] error at ``q``.
+        message: why the solve stopped.
+        history: optional (iterations + 1)×nq array of iterates.
+    """
+
+    solver: str
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    time_s: float
+    errors: dict[str, FrameError]
+    message: str = ""
+    history: np.ndarray | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The CLI's JSON form."""
+        return {
+            "solver": self.solver,
+            "converged": bool(self.converged),
+            "q": self.q.tolist(),
+            "iterations": int(self.iterations),
+            "time_s": float(self.time_s),
+            "errors": {
+                k: {"position": e.position, "rotation": e.rotation} for k, e in self.errors.items()
+            },
+            "message": self.message,
+        }
+
+
+class Solver(abc.ABC):
+    """Base class of IK solvers on one :class:`~treeik.model.RobotModel`."""
+
+    name: ClassVar[str] = "solver"
+
+    def __init__(self, model: RobotModel):
+        self.model = model
+
+    @abc.abstractmethod
+    def solve(
+        self,
+        targets: Sequence[Target] | Mapping[str, Target],
+        q0: np.ndarray | None = None,
+        *,
+        tol_pos: float = DEFAULT_TOL_POS,
+        tol_rot: float = DEFAULT_TOL_ROT,
+        max_iter: int | None = None,
+        record_history: bool = False,
+    ) -> IKResult:
+        """Static IK from ``q0`` (default: the home keyframe)."""
+
+    @abc.abstractmethod
+    def step(
+        self, q: np.ndarray, targets: Sequence[Target] | Mapping[str, Target], dt: float
+    ) -> np.ndarray:
+        """One control tick of ``dt`` [s] from ``q``; returns the next q inside joint limits."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(model={self.model.name!r})"
+
+
+class Stopwatch:
+    """Wall-clock timer: ``with Stopwatch() as sw: ...; sw.elapsed`` [s]."""
+
+    def __enter__(self) -> Stopwatch:
+        self._t0 = time.perf_counter()
+        self.elapsed = 0.0
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.elapsed = time.perf_counter() - self._t0
