@@ -209,7 +209,7 @@ class RobotModel:
         return lo, hi
 
     def limit_margin(self, q: np.ndarray) -> float:
-        """Smallest distance to a joint limit over limited joints [rad or m]; negative if outside."""
+        """Smallest distance to a joint limit [rad or m] over limited joints; < 0 if outside."""
         lo, hi = self.lower_upper()
         finite = np.isfinite(lo)
         if not np.any(finite):

@@ -23,3 +23,12 @@ __all__ = [
     "make_target",
     "pose_errors",
 ]
+
+from treeik.solvers.registry import (
+    check_backend,
+    installed_backends,
+    make_solver,
+    solver_names,
+)
+
+__all__ += ["check_backend", "installed_backends", "make_solver", "solver_names"]
