@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
+from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import numpy as np
@@ -25,6 +27,40 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         fail(self.prog.removeprefix("treeik").strip() or None, f"{message} (see --help)")
+
+    def parse_args(self, args: Sequence[str] | None = None, namespace=None):  # type: ignore[override]
+        return super().parse_args(
+            join_negative_values(sys.argv[1:] if args is None else args), namespace
+        )
+
+
+_NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """Let ``--q -0.5,1`` mean ``--q=-0.5,1``: argparse would read ``-0.5,1`` as an option.
+
+    >>> join_negative_values(["fk", "m", "--q", "-0.5,1", "--json"])
+    ['fk', 'm', '--q=-0.5,1', '--json']
+    """
+    out: list[str] = []
+    i = 0
+    argv = list(argv)
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if (
+            tok.startswith("--")
+            and "=" not in tok
+            and nxt is not None
+            and _NEGATIVE_VALUE.match(nxt)
+        ):
+            out.append(f"{tok}={nxt}")
+            i += 2
+        else:
+            out.append(tok)
+            i += 1
+    return out
 
 
 def parse_floats(text: str, what: str) -> np.ndarray:

@@ -22,6 +22,9 @@ import numpy as np
 
 # Below this angle [rad] the series expansions replace the closed forms.
 _SMALL_ANGLE = 1e-6
+# Below this angle [rad] the coefficients that cancel catastrophically ((θ − sin θ)/θ³ and
+# (1 − (θ/2)cot(θ/2))/θ²) use their series, accurate to ~1e-24 there.
+_SERIES_ANGLE = 1e-2
 # Within this distance of π [rad], log3 recovers the axis from the symmetric part of R.
 _NEAR_PI = 1e-3
 
@@ -66,12 +69,16 @@ def exp3(omega_theta: np.ndarray) -> np.ndarray:
     w = _as_vec3(omega_theta)
     theta = math.sqrt(float(w @ w))
     W = skew(w)
-    if theta < _SMALL_ANGLE:
-        # sin θ/θ ≈ 1 − θ²/6, (1 − cos θ)/θ² ≈ 1/2 − θ²/24
-        a, b = 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
-    else:
-        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
+    a, b = _sinc_coefficients(theta)
     return np.eye(3) + a * W + b * (W @ W)
+
+
+def _sinc_coefficients(theta: float) -> tuple[float, float]:
+    """sin θ/θ and (1 − cos θ)/θ², the latter as 2 sin²(θ/2)/θ² to avoid cancellation."""
+    if theta < _SMALL_ANGLE:
+        return 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
+    half = math.sin(0.5 * theta) / theta
+    return math.sin(theta) / theta, 2.0 * half * half
 
 
 def log3(R: np.ndarray) -> np.ndarray:
@@ -168,13 +175,12 @@ def exp6(twist_theta: np.ndarray) -> np.ndarray:
     theta = math.sqrt(float(w @ w))
     W = skew(w)
     W2 = W @ W
-    if theta < _SMALL_ANGLE:
-        a, b = 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
-        c = 1.0 / 6.0 - theta * theta / 120.0  # (θ − sin θ)/θ³
+    a, b = _sinc_coefficients(theta)
+    if theta < _SERIES_ANGLE:
+        t2 = theta * theta  # (θ − sin θ)/θ³ = 1/6 − θ²/120 + θ⁴/5040 − θ⁶/362880 + ...
+        c = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2 * t2 * t2 / 362880.0
     else:
-        st, ct = math.sin(theta), math.cos(theta)
-        a, b = st / theta, (1.0 - ct) / (theta * theta)
-        c = (theta - st) / (theta**3)
+        c = (theta - math.sin(theta)) / (theta**3)
     T = np.eye(4)
     T[:3, :3] = np.eye(3) + a * W + b * W2
     T[:3, 3] = (np.eye(3) + b * W + c * W2) @ v
@@ -194,9 +200,9 @@ def log6(T: np.ndarray) -> np.ndarray:
     w = log3(T[:3, :3])
     theta = math.sqrt(float(w @ w))
     W = skew(w)
-    if theta < _SMALL_ANGLE:
-        # (1 − (θ/2) cot(θ/2)) / θ² ≈ 1/12 + θ²/720
-        k = 1.0 / 12.0 + theta * theta / 720.0
+    if theta < _SERIES_ANGLE:
+        t2 = theta * theta  # (1 − (θ/2) cot(θ/2))/θ² = 1/12 + θ²/720 + θ⁴/30240 + θ⁶/1209600
+        k = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2 * t2 * t2 / 1209600.0
     else:
         half = 0.5 * theta
         k = (1.0 - half * math.cos(half) / math.sin(half)) / (theta * theta)

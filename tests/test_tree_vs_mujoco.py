@@ -1,0 +1,146 @@
+"""The POE model derived from an MJCF agrees with MuJoCo and with finite differences."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import random_q
+from treeik.errors import UnsupportedJointError
+from treeik.model import RobotModel, frame_jacobian, frame_pose
+from treeik.poe import PoeTree, core
+
+N_CONFIGS = 1000
+
+
+def all_frames(model: RobotModel) -> list[str]:
+    """Every site, plus every named body and geom as ``kind:name``."""
+    return (
+        model.site_names()
+        + [f"body:{b}" for b in model.names("body") if b != "world"]
+        + [f"geom:{g}" for g in model.names("geom")]
+    )
+
+
+@pytest.mark.parametrize("fixture", ["seed_tree", "planar_2r", "offsets_model"])
+def test_poe_fk_and_space_jacobian_equal_mujoco(fixture, request):
+    model: RobotModel = request.getfixturevalue(fixture)
+    tree = PoeTree(model)
+    frames = all_frames(model)
+    resolved = [model.frame(f) for f in frames]
+    data = mujoco.MjData(model.mj)
+    rng = np.random.default_rng(7)
+    worst_T = worst_J = 0.0
+    for _ in range(N_CONFIGS):
+        q = random_q(model, rng)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model.mj, data)
+        mujoco.mj_comPos(model.mj, data)
+        poses, jacs = tree.fk_jacobians(tree.theta(q), frames)
+        for spec, fr in zip(frames, resolved, strict=True):
+            T = frame_pose(data, fr)
+            worst_T = max(worst_T, float(np.max(np.abs(poses[spec] - T))))
+            J_mj = core.point_to_space_jacobian(frame_jacobian(model.mj, data, fr), T[:3, 3])
+            worst_J = max(worst_J, float(np.max(np.abs(jacs[spec] - J_mj[:, tree.dof_adr]))))
+    assert worst_T < 1e-10
+    assert worst_J < 1e-10
+
+
+@pytest.mark.parametrize("fixture", ["seed_tree", "offsets_model"])
+def test_space_jacobian_equals_finite_differences(fixture, request):
+    model: RobotModel = request.getfixturevalue(fixture)
+    tree = PoeTree(model)
+    rng = np.random.default_rng(11)
+    h = 1e-6
+    for _ in range(20):
+        theta = tree.theta(random_q(model, rng))
+        for spec in model.site_names():
+            T = tree.fk(theta, spec)
+            J = tree.jacobian_space(theta, spec)
+            for i in range(tree.n):
+                d = np.zeros(tree.n)
+                d[i] = h
+                # Central difference of T(θ) in the space frame: [V_s] ≈ Ṫ T⁻¹.
+                dT = (tree.fk(theta + d, spec) - tree.fk(theta - d, spec)) / (2 * h)
+                V = dT @ core.trans_inv(T)
+                twist = np.concatenate([core.unskew(V[:3, :3]), V[:3, 3]])
+                np.testing.assert_allclose(J[:, i], twist, atol=2e-7)
+
+
+def test_geometric_jacobian_equals_space_jacobian_at_the_end_point(seed_tree):
+    """The report's geometric Jacobian is the space Jacobian referred to p_n, rows [v; ω]."""
+    tree = PoeTree(seed_tree)
+    data = mujoco.MjData(seed_tree.mj)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = random_q(seed_tree, rng)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(seed_tree.mj, data)
+        for site in ("E1", "E2", "E3"):
+            chain = list(tree.frame(site).chain)
+            jids = [seed_tree.joint(tree.joint_names[i]).id for i in chain]
+            kinds = ["revolute" if tree.joint_types[i] == "hinge" else "prismatic" for i in chain]
+            p_end = data.site_xpos[seed_tree.frame(site).id]
+            J_geo = core.jacobian_geometric(data.xaxis[jids].T, data.xanchor[jids].T, kinds, p_end)
+            J_s = tree.jacobian_space(tree.theta(q), site)[:, chain]
+            np.testing.assert_allclose(core.space_to_point_jacobian(J_s, p_end), J_geo, atol=1e-12)
+
+
+def test_chains_follow_bodies_and_joint_order(offsets_model):
+    tree = PoeTree(offsets_model)
+    assert tree.chain_names("left_tip") == ["a1", "a2", "b_slide", "b_hinge", "l1", "l2", "l3"]
+    assert tree.chain_names("right_tip") == ["a1", "a2", "b_slide", "b_hinge", "r1", "r2"]
+    assert tree.chain_names("body:upper") == ["a1", "a2", "b_slide", "b_hinge"]
+    assert tree.chain_names("geom:base_geom") == ["a1", "a2"]
+    # The joint with ref = 0.3: qpos0 is 0.3 and θ = q − qpos0.
+    adr = offsets_model.joint("b_hinge").qpos_adr
+    assert offsets_model.qpos0[adr] == pytest.approx(0.3)
+    assert tree.theta(offsets_model.qpos0)[tree.joint_names.index("b_hinge")] == 0.0
+
+
+FLOATING = """
+<mujoco model="floating">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="pelvis" pos="0 0 1">
+      <freejoint name="root"/>
+      <geom type="box" size="0.1 0.1 0.1"/>
+      <body name="arm" pos="0.2 0 0">
+        <joint name="shoulder" type="ball"/>
+        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+        <body name="forearm" pos="0.3 0 0">
+          <joint name="elbow" type="hinge" axis="0 1 0" range="-2 2"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+          <site name="hand" pos="0.3 0 0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_free_and_ball_joints_are_locked_at_the_reference():
+    model = RobotModel(mujoco.MjModel.from_xml_string(FLOATING), name="floating")
+    tree = PoeTree(model)
+    assert tree.joint_names == ["elbow"]
+    assert [j.name for j in tree.locked] == ["root", "shoulder"]
+    assert tree.chain_names("hand") == ["elbow"]
+    q = model.qpos0
+    q[model.joint("elbow").qpos_adr] = 0.7
+    np.testing.assert_allclose(
+        tree.fk(tree.theta(q), "hand"), model.fk(q, ["hand"])["hand"], atol=1e-12
+    )
+
+    moved = q.copy()
+    moved[0] += 0.5  # the floating base moves
+    with pytest.raises(UnsupportedJointError, match="'root'"):
+        tree.theta(moved)
+    # A POE model built at that reference holds the base there and agrees with MuJoCo again.
+    tree2 = PoeTree(model, q_ref=moved)
+    q2 = moved.copy()
+    q2[model.joint("elbow").qpos_adr] = -0.4
+    np.testing.assert_allclose(
+        tree2.fk(tree2.theta(q2), "hand"), model.fk(q2, ["hand"])["hand"], atol=1e-12
+    )
