@@ -1,0 +1,164 @@
+"""PNG plots of a run (matplotlib, Agg backend, no display needed).
+
+* ``path.png`` — desired vs actual path of every frame: planar (x–y) when the whole run stays
+  in one horizontal plane, as for the 2R arm; 3D otherwise.
+* ``joints.png`` — joint time histories, one panel per joint, like the report's figures.
+* ``errors.png`` — position [m] and rotation [rad] tracking error vs time, log scale.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+if TYPE_CHECKING:
+    from treeik.runner import RunResult
+
+_DPI = 110
+# Below this, errors are drawn at this floor so a log axis can show exact tracking.
+_ERROR_FLOOR = 1e-16
+
+
+def is_planar(result: RunResult, tol: float = 1e-9) -> bool:
+    """True when every desired and actual point shares one z value (within ``tol`` [m])."""
+    z = np.concatenate(
+        [result.p_target[f][:, 2] for f in result.frames]
+        + [result.p_actual[f][:, 2] for f in result.frames]
+    )
+    return bool(np.ptp(z) < tol)
+
+
+def _title(result: RunResult) -> str:
+    return f"{result.scenario.name}: {result.solver} ({result.mode}, {result.scenario.rate:g} Hz)"
+
+
+def plot_paths(result: RunResult, path: Path) -> Path:
+    """Desired vs actual path per frame."""
+    frames = result.frames
+    planar = is_planar(result)
+    cols = min(3, len(frames))
+    rows = math.ceil(len(frames) / cols)
+    fig = plt.figure(figsize=(5.2 * cols, 4.8 * rows))
+    for i, f in enumerate(frames):
+        des, act = result.p_target[f], result.p_actual[f]
+        if planar:
+            ax = fig.add_subplot(rows, cols, i + 1)
+            ax.plot(des[:, 0], des[:, 1], "-", color="tab:blue", lw=2.5, label="desired")
+            ax.plot(act[:, 0], act[:, 1], "--", color="tab:orange", lw=1.5, label="actual")
+            ax.plot(*des[0, :2], "o", color="tab:green", label="start")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(True, alpha=0.3)
+        else:
+            ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
+            ax.plot(*des.T, "-", color="tab:blue", lw=2.5, label="desired")
+            ax.plot(*act.T, "--", color="tab:orange", lw=1.5, label="actual")
+            ax.scatter(*des[0], color="tab:green", label="start")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+            ax.set_zlabel("z [m]")
+            both = np.vstack([des, act])
+            mid = 0.5 * (both.max(axis=0) + both.min(axis=0))
+            half = max(0.5 * float(np.max(np.ptp(both, axis=0))), 0.05)
+            ax.set_xlim(mid[0] - half, mid[0] + half)
+            ax.set_ylim(mid[1] - half, mid[1] + half)
+            ax.set_zlim(mid[2] - half, mid[2] + half)
+        err = result.frame_metrics[f]
+        ax.set_title(f"{f}: max error {err.max_position:.2e} m")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(_title(result) + " — desired vs actual path")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_joints(result: RunResult, path: Path) -> Path:
+    """Joint displacement vs time, one panel per joint, limits dashed."""
+    joints = [j for j in result.scenario.model.joints if j.type in ("hinge", "slide")]
+    cols = 1 if len(joints) <= 3 else 3
+    rows = math.ceil(len(joints) / cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5.0 * cols, 2.4 * rows + 0.6), squeeze=False, sharex=True
+    )
+    for ax, j in zip(axes.flat, joints, strict=False):
+        unit = "rad" if j.type == "hinge" else "m"
+        x = result.q[:, j.qpos_adr]
+        ax.plot(result.t, x, color="tab:blue")
+        # Scale to the motion; show a limit only when the motion comes near it, so a ±π range
+        # does not flatten a small motion.
+        pad = max(0.15 * float(np.ptp(x)), 0.05)
+        lo, hi = float(np.min(x)) - pad, float(np.max(x)) + pad
+        if j.range is not None:
+            for bound in j.range:
+                if lo - pad <= bound <= hi + pad:
+                    ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label="limit")
+                    lo, hi = min(lo, bound - 0.5 * pad), max(hi, bound + 0.5 * pad)
+        ax.set_ylim(lo, hi)
+        ax.set_title(f"{j.name} displacement", fontsize=9)
+        ax.set_ylabel(f"{j.name} [{unit}]")
+        ax.grid(True, alpha=0.3)
+    for ax in axes.flat[len(joints) :]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    fig.suptitle(_title(result) + " — joint time histories")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(result: RunResult, path: Path) -> Path:
+    """Position and rotation tracking error vs time per frame (log scale)."""
+    any_rot = any(not _position_only(result, f) for f in result.frames)
+    fig, axes = plt.subplots(
+        2 if any_rot else 1, 1, figsize=(8, 6 if any_rot else 3.6), squeeze=False, sharex=True
+    )
+    for f in result.frames:
+        axes[0, 0].semilogy(
+            result.t, np.maximum(result.position_error[f], _ERROR_FLOOR), label=f"{f}"
+        )
+        if any_rot and not _position_only(result, f):
+            axes[1, 0].semilogy(
+                result.t, np.maximum(result.rotation_error[f], _ERROR_FLOOR), label=f"{f}"
+            )
+    tol = result.tolerance
+    if tol.max_position is not None and tol.max_position > 0:
+        axes[0, 0].axhline(tol.max_position, color="k", ls=":", lw=1, label="max tolerance")
+    axes[0, 0].set_ylabel("position error [m]")
+    if any_rot:
+        if tol.max_rotation is not None and tol.max_rotation > 0:
+            axes[1, 0].axhline(tol.max_rotation, color="k", ls=":", lw=1, label="max tolerance")
+        axes[1, 0].set_ylabel("rotation error [rad]")
+    for ax in axes[:, 0]:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time t [s]")
+    fig.suptitle(_title(result) + " — tracking error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def _position_only(result: RunResult, frame: str) -> bool:
+    return next(f.position_only for f in result.scenario.frames if f.frame == frame)
+
+
+def save_all(result: RunResult, out_dir: Path) -> list[Path]:
+    """Write ``path.png``, ``joints.png`` and ``errors.png`` into ``out_dir``."""
+    return [
+        plot_paths(result, out_dir / "path.png"),
+        plot_joints(result, out_dir / "joints.png"),
+        plot_errors(result, out_dir / "errors.png"),
+    ]

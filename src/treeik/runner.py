@@ -1,0 +1,451 @@
+"""Run a scenario headless: sample its trajectories, step a solver, record and measure.
+
+Two modes (``Scenario.solver.resolved_mode``):
+
+* **newton** — at each sample t_k the solver runs a static solve toward the targets at t_k,
+  warm-started from q_{k-1}, with at most ``iterations`` iterations (the report's ``ct = 10``)
+  and no feed-forward. This is how the report traced its 2R paths.
+* **differential** — one :meth:`~treeik.solvers.base.Solver.step` of length dt = 1/rate per
+  control tick, q_k = step(q_{k-1}, targets, dt). The targets are the trajectory at t_k with its
+  twist at t_k as feed-forward (``Target.linear_velocity`` / ``angular_velocity``, world frame).
+
+Before the first sample, ``initial = "solve"`` runs a static solve from ``q_start`` to the
+targets at t = 0 (up to :data:`INITIAL_MAX_ITER` iterations, by ``solver.initial_solver``,
+default the damped ``poe-lm``), so tracking starts on the path; ``initial = "none"`` starts
+tracking from ``q_start`` as it is. (The report seeded its 2R paths from the closed form, which
+picks the elbow solution nearest the (15°, 15°) guess; from the ``home`` keyframe at
+(15°, 15°) the damped solve lands on the same elbow-up solution.)
+
+Errors at sample k compare MuJoCo FK of q_k with the targets at t_k: position distance [m] and
+rotation angle ‖log(R_actualᵀ R_target)‖ [rad] (0 for position-only frames).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from treeik import trajectories as tr
+from treeik.errors import ScenarioError
+from treeik.model import frame_pose, rotation_to_wxyz
+from treeik.poe.core import log3
+from treeik.scenario import Scenario, Tolerance
+from treeik.solvers.base import Solver, Target
+from treeik.solvers.registry import make_solver
+
+#: Iteration limit of the static solve to the first sample.
+INITIAL_MAX_ITER = 500
+#: Tolerances of that static solve [m], [rad]: far below any tracking tolerance.
+INITIAL_TOL = 1e-10
+#: Early-stop tolerances of each newton-mode sample [m], [rad].
+NEWTON_TOL = 1e-12
+#: The progress bar appears once a run has taken this long [s].
+PROGRESS_AFTER_S = 2.0
+
+#: Called after every sample with (t [s], q, targets at t); the viewer hooks in here.
+TickCallback = Callable[[float, np.ndarray, Sequence[Target]], None]
+
+
+@dataclass(frozen=True)
+class FrameMetrics:
+    """Tracking error of one frame over a run: position [m], rotation [rad]."""
+
+    max_position: float
+    rms_position: float
+    max_rotation: float
+    rms_rotation: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "max_position_error_m": self.max_position,
+            "rms_position_error_m": self.rms_position,
+            "max_rotation_error_rad": self.max_rotation,
+            "rms_rotation_error_rad": self.rms_rotation,
+        }
+
+
+@dataclass
+class RunResult:
+    """Everything one run recorded. Arrays have one row per sample.
+
+    Attributes:
+        scenario: the scenario as run (overrides applied).
+        solver: solver name; mode: ``newton`` or ``differential``.
+        t: sample times [s], shape (n,).
+        q: configurations, (n, nq).
+        p_target, p_actual: per frame, (n, 3) [m].
+        wxyz_target, wxyz_actual: per frame, (n, 4).
+        position_error: per frame, (n,) [m]; rotation_error: per frame, (n,) [rad].
+        limit_margin: (n,) smallest distance to a joint limit [rad | m].
+        step_time: wall time of each solver call after the first sample, (n-1,) [s].
+        wall_time: wall time of the whole sampling loop [s].
+        initial: the static solve to the first sample (``None`` if ``initial = "none"``).
+    """
+
+    scenario: Scenario
+    solver: str
+    mode: str
+    t: np.ndarray
+    q: np.ndarray
+    p_target: dict[str, np.ndarray]
+    p_actual: dict[str, np.ndarray]
+    wxyz_target: dict[str, np.ndarray]
+    wxyz_actual: dict[str, np.ndarray]
+    position_error: dict[str, np.ndarray]
+    rotation_error: dict[str, np.ndarray]
+    limit_margin: np.ndarray
+    step_time: np.ndarray
+    wall_time: float
+    initial: dict[str, Any] | None = None
+    frame_metrics: dict[str, FrameMetrics] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.frame_metrics = {
+            f: FrameMetrics(
+                float(np.max(e)),
+                _rms(e),
+                float(np.max(self.rotation_error[f])),
+                _rms(self.rotation_error[f]),
+            )
+            for f, e in self.position_error.items()
+        }
+
+    @property
+    def frames(self) -> list[str]:
+        return list(self.position_error)
+
+    @property
+    def tolerance(self) -> Tolerance:
+        return self.scenario.tolerance_for(self.solver)
+
+    def failures(self) -> list[str]:
+        """Tolerance violations, one readable line each; empty when the run passes."""
+        out = []
+        for f, m in self.frame_metrics.items():
+            tol = self.scenario.tolerance_for(self.solver, f)
+            for key, value in (
+                ("max_position", m.max_position),
+                ("rms_position", m.rms_position),
+                ("max_rotation", m.max_rotation),
+                ("rms_rotation", m.rms_rotation),
+            ):
+                bound = getattr(tol, key)
+                if bound is not None and not value <= bound:
+                    out.append(f"{f}: {key} {value:.3g} > {bound:.3g}")
+        bound = self.tolerance.min_limit_margin
+        margin = self.min_limit_margin
+        if bound is not None and not margin >= bound:
+            out.append(f"min_limit_margin {margin:.3g} < {bound:.3g}")
+        return out
+
+    @property
+    def passed(self) -> bool:
+        return not self.failures()
+
+    @property
+    def min_limit_margin(self) -> float:
+        return float(np.min(self.limit_margin))
+
+    def closest_joint(self) -> str | None:
+        """The joint that came closest to a limit during the run."""
+        lo, hi = self.scenario.model.lower_upper()
+        finite = np.isfinite(lo)
+        if not np.any(finite):
+            return None
+        gap = np.minimum(self.q - lo, hi - self.q)[:, finite]
+        idx = np.flatnonzero(finite)[int(np.argmin(np.min(gap, axis=0)))]
+        for j in self.scenario.model.joints:
+            if j.qpos_adr == idx:
+                return j.name
+        return None  # pragma: no cover
+
+    def metrics(self) -> dict[str, Any]:
+        """The ``metrics.json`` content."""
+        st = self.step_time
+        sim = float(self.t[-1] - self.t[0])
+        return {
+            "scenario": self.scenario.name,
+            "model": self.scenario.model.name,
+            "solver": self.solver,
+            "mode": self.mode,
+            "settings": dict(self.scenario.solver.settings),
+            "rate_hz": self.scenario.rate,
+            "duration_s": sim,
+            "samples": len(self.t),
+            "frames": {
+                f: {**m.to_dict(), "position_only": _position_only(self.scenario, f)}
+                for f, m in self.frame_metrics.items()
+            },
+            "min_limit_margin": self.min_limit_margin,
+            "min_limit_margin_joint": self.closest_joint(),
+            "step_time_median_s": float(np.median(st)) if len(st) else 0.0,
+            "step_time_p95_s": float(np.percentile(st, 95)) if len(st) else 0.0,
+            "step_time_max_s": float(np.max(st)) if len(st) else 0.0,
+            "solve_time_total_s": float(np.sum(st)),
+            "wall_time_s": self.wall_time,
+            # Simulated seconds per wall-clock second of the sampling loop (> 1: faster than
+            # real time).
+            "real_time_factor": sim / self.wall_time if self.wall_time > 0 else math.inf,
+            "initial_solve": self.initial,
+            "tolerance": self.tolerance.to_dict(),
+            "passed": self.passed,
+            "failures": self.failures(),
+        }
+
+    def save(self, out_dir: str | Path, plots: bool = True) -> list[Path]:
+        """Write ``metrics.json``, ``log.npz`` and (optionally) PNG plots; returns the paths."""
+        out = Path(out_dir)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ScenarioError(f"cannot create output folder {out}: {exc}") from None
+        written = [out / "metrics.json", out / "log.npz"]
+        written[0].write_text(json.dumps(jsonable(self.metrics()), indent=2) + "\n")
+        arrays: dict[str, Any] = {
+            "t": self.t,
+            "q": self.q,
+            "joint_names": np.array(self.scenario.model.joint_names()),
+            "frames": np.array(self.frames),
+            "limit_margin": self.limit_margin,
+            "step_time": self.step_time,
+        }
+        for f in self.frames:
+            arrays[f"{f}/p_target"] = self.p_target[f]
+            arrays[f"{f}/p_actual"] = self.p_actual[f]
+            arrays[f"{f}/wxyz_target"] = self.wxyz_target[f]
+            arrays[f"{f}/wxyz_actual"] = self.wxyz_actual[f]
+            arrays[f"{f}/position_error"] = self.position_error[f]
+            arrays[f"{f}/rotation_error"] = self.rotation_error[f]
+        np.savez_compressed(written[1], **arrays)
+        if plots:
+            from treeik import plots as plotting
+
+            written += plotting.save_all(self, out)
+        return written
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def _position_only(scenario: Scenario, frame: str) -> bool:
+    return next(f.position_only for f in scenario.frames if f.frame == frame)
+
+
+def jsonable(x: Any) -> Any:
+    """Plain JSON types of metrics (NumPy scalars and arrays unpacked, ±inf as ±1e308)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None if math.isnan(x) else (1e308 if x > 0 else -1e308)
+    return x
+
+
+class _Progress:
+    """A one-line text progress bar on stderr, shown once a run exceeds a couple of seconds."""
+
+    def __init__(self, total: int, enabled: bool, label: str):
+        self.total, self.enabled, self.label = total, enabled, label
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.shown = False
+
+    def update(self, k: int, t: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.t0 < PROGRESS_AFTER_S or now - self.last < 0.2:
+            return
+        self.last, self.shown = now, True
+        frac = (k + 1) / self.total
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  t = {t:7.2f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def targets_at(
+    scenario: Scenario,
+    trajectories: dict[str, tr.Trajectory],
+    t: float,
+    feed_forward: bool,
+) -> list[Target]:
+    """The scenario's targets at time ``t`` [s], with the trajectory twist if ``feed_forward``."""
+    out = []
+    for f in scenario.frames:
+        s = trajectories[f.frame].sample(t)
+        out.append(
+            Target(
+                frame=f.frame,
+                T_world_target=s.T_world_target,
+                position_only=f.position_only,
+                position_cost=f.position_cost,
+                orientation_cost=0.0 if f.position_only else f.orientation_cost,
+                linear_velocity=s.linear_velocity if feed_forward else None,
+                angular_velocity=s.angular_velocity if feed_forward else None,
+            )
+        )
+    return out
+
+
+def run(
+    scenario: Scenario,
+    solver: str | Solver | None = None,
+    backend: str | None = None,
+    duration: float | None = None,
+    rate: float | None = None,
+    *,
+    on_tick: TickCallback | None = None,
+    progress: bool = False,
+) -> RunResult:
+    """Run ``scenario`` headless and return what it recorded.
+
+    Args:
+        scenario: a loaded scenario.
+        solver: a solver name (overrides the file's, with default settings) or a ready
+            :class:`~treeik.solvers.base.Solver` on the scenario's model; default: the file's.
+        backend: QP backend override (``daqp``, ``osqp``, ...), passed as the ``backend`` setting.
+        duration: override [s]; rate: override [Hz].
+        on_tick: called after every sample with (t, q, targets).
+        progress: show a progress bar on stderr for runs longer than a couple of seconds.
+    """
+    instance = solver if isinstance(solver, Solver) else None
+    name = instance.name if instance is not None else solver
+    scenario = scenario.with_overrides(solver=name, backend=backend, duration=duration, rate=rate)
+    spec = scenario.solver
+    if instance is None:
+        instance = make_solver(spec.name, scenario.model, **dict(spec.settings))
+    mode = spec.resolved_mode
+    model = scenario.model
+    trajectories = scenario.trajectories()
+    times = tr.sample_times(scenario.duration, scenario.rate)
+    dt = 1.0 / scenario.rate
+    feed_forward = mode == "differential"
+    frames = [f.frame for f in scenario.frames]
+    resolved = [model.frame(f) for f in frames]
+    n = len(times)
+    nf = len(frames)
+
+    q = np.zeros((n, model.nq))
+    p_target = np.zeros((nf, n, 3))
+    p_actual = np.zeros((nf, n, 3))
+    w_target = np.zeros((nf, n, 4))
+    w_actual = np.zeros((nf, n, 4))
+    e_pos = np.zeros((nf, n))
+    e_rot = np.zeros((nf, n))
+    margin = np.zeros(n)
+    step_time = np.zeros(max(n - 1, 0))
+    data = mujoco.MjData(model.mj)
+
+    q_k = scenario.q_start.copy()
+    initial = None
+    targets = targets_at(scenario, trajectories, float(times[0]), feed_forward)
+    if scenario.initial == "solve":
+        first = instance
+        if spec.initial_solver not in ("same", spec.name):
+            first = make_solver(spec.initial_solver, model)
+        res = first.solve(
+            targets, q_k, tol_pos=INITIAL_TOL, tol_rot=INITIAL_TOL, max_iter=INITIAL_MAX_ITER
+        )
+        q_k = np.asarray(res.q, dtype=float).copy()
+        initial = {
+            "solver": first.name,
+            "converged": bool(res.converged),
+            "iterations": int(res.iterations),
+            "time_s": float(res.time_s),
+            "message": res.message,
+        }
+
+    bar = _Progress(n, progress, f"{scenario.name} [{spec.name}]")
+    loop_start = time.perf_counter()
+    try:
+        for k, t in enumerate(times):
+            t = float(t)
+            if k > 0:
+                targets = targets_at(scenario, trajectories, t, feed_forward)
+                t0 = time.perf_counter()
+                if mode == "newton":
+                    res = instance.solve(
+                        targets,
+                        q_k,
+                        tol_pos=NEWTON_TOL,
+                        tol_rot=NEWTON_TOL,
+                        max_iter=spec.iterations,
+                    )
+                    q_k = np.asarray(res.q, dtype=float)
+                else:
+                    q_k = np.asarray(instance.step(q_k, targets, dt), dtype=float)
+                step_time[k - 1] = time.perf_counter() - t0
+            q[k] = q_k
+            data.qpos[:] = q_k
+            mujoco.mj_kinematics(model.mj, data)
+            for i, (fr, tg) in enumerate(zip(resolved, targets, strict=True)):
+                T = frame_pose(data, fr)
+                p_target[i, k] = tg.position
+                p_actual[i, k] = T[:3, 3]
+                w_target[i, k] = rotation_to_wxyz(tg.rotation)
+                w_actual[i, k] = rotation_to_wxyz(T[:3, :3])
+                e_pos[i, k] = np.linalg.norm(T[:3, 3] - tg.position)
+                if not tg.position_only:
+                    e_rot[i, k] = np.linalg.norm(log3(T[:3, :3].T @ tg.rotation))
+            margin[k] = model.limit_margin(q_k)
+            if on_tick is not None:
+                on_tick(t, q_k.copy(), targets)
+            bar.update(k, t)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - loop_start
+
+    return RunResult(
+        scenario=scenario,
+        solver=spec.name,
+        mode=mode,
+        t=times,
+        q=q,
+        p_target={f: p_target[i] for i, f in enumerate(frames)},
+        p_actual={f: p_actual[i] for i, f in enumerate(frames)},
+        wxyz_target={f: w_target[i] for i, f in enumerate(frames)},
+        wxyz_actual={f: w_actual[i] for i, f in enumerate(frames)},
+        position_error={f: e_pos[i] for i, f in enumerate(frames)},
+        rotation_error={f: e_rot[i] for i, f in enumerate(frames)},
+        limit_margin=margin,
+        step_time=step_time,
+        wall_time=wall,
+        initial=initial,
+    )
+
+
+def compare(
+    scenario: Scenario,
+    solvers: Sequence[str] = ("qp", "poe"),
+    *,
+    duration: float | None = None,
+    rate: float | None = None,
+    progress: bool = False,
+) -> list[RunResult]:
+    """Run the same scenario with each solver in its own mode (qp: differential, poe: newton).
+
+    The file's solver keeps its settings; the others run with default settings.
+    """
+    return [
+        run(scenario, solver=s, duration=duration, rate=rate, progress=progress) for s in solvers
+    ]

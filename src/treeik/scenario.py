@@ -1,0 +1,681 @@
+"""Scenario files: a TOML description of frames moving along trajectories, loaded into
+frozen dataclasses.
+
+The schema is documented in ``docs/scenarios.md``. In short::
+
+    model = "planar_2r"          # bundled model name, or MJCF path relative to this file
+    start = "home"               # keyframe name, or a list of nq joint values [rad | m]
+    duration = 20.0              # [s]
+    rate = 10.0                  # samples / control ticks per second [Hz]
+
+    [solver]
+    name = "poe"                 # qp | poe | poe-damped | poe-lm | poe-broyden
+    mode = "auto"                # auto | newton | differential
+
+    [tolerance]
+    max_position = 1e-6          # [m]
+
+    [frames.tool]
+    position_only = true
+    trajectory = { type = "circle", center = [2.5, 2.5, 0], radius = 0.7071, period = 20 }
+
+Every error is a :class:`~treeik.errors.ScenarioError` whose message is one line,
+``FILE: key.path: reason``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from treeik import trajectories as tr
+from treeik.errors import ScenarioError, TreeikError, closest_first
+from treeik.model import RobotModel, load_model, wxyz_to_rotation
+from treeik.solvers.registry import solver_names
+
+MODES = ("auto", "newton", "differential")
+INITIAL = ("solve", "none")
+TRAJECTORY_TYPES = ("hold", "circle", "figure8", "line", "polyline", "via")
+TOLERANCE_KEYS = (
+    "max_position",  # [m]
+    "rms_position",  # [m]
+    "max_rotation",  # [rad]
+    "rms_rotation",  # [rad]
+    "min_limit_margin",  # [rad | m]; may be negative to allow a known violation
+)
+NEWTON_SOLVERS = ("poe", "poe-damped", "poe-lm", "poe-broyden")
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Bounds a run must meet; ``None`` means unchecked. Units: [m], [rad], [rad | m]."""
+
+    max_position: float | None = None
+    rms_position: float | None = None
+    max_rotation: float | None = None
+    rms_rotation: float | None = None
+    min_limit_margin: float | None = None
+
+    def merged(self, other: Mapping[str, float]) -> Tolerance:
+        return dataclasses.replace(self, **dict(other))
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """One moving frame: its trajectory (as validated TOML data), costs and flags.
+
+    Attributes:
+        frame: frame spec as in the model (site, body or geom name, or ``kind:NAME``).
+        trajectory: the ``trajectory`` table, validated.
+        position_only: track position only.
+        position_cost: [cost]/[m].
+        orientation_cost: [cost]/[rad].
+        tolerance: per-frame tolerance overrides (keys of :data:`TOLERANCE_KEYS`).
+    """
+
+    frame: str
+    trajectory: Mapping[str, Any]
+    position_only: bool = False
+    position_cost: float = 1.0
+    orientation_cost: float = 1.0
+    tolerance: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """Solver name, run mode and settings passed to ``make_solver``.
+
+    Attributes:
+        name: registry name (``qp``, ``poe``, ...).
+        mode: ``auto`` (newton for POE solvers, differential for qp), ``newton`` or
+            ``differential``.
+        iterations: Newton iterations per sample in newton mode (the report's ``ct``).
+        settings: keyword settings for the solver (e.g. ``backend``).
+        initial_solver: solver of the static solve to the first sample; ``same`` for the
+            tracking solver. Default ``poe-lm``: damped, so it does not overshoot into the joint
+            limits from a far start as the undamped Newton step can.
+    """
+
+    name: str = "qp"
+    mode: str = "auto"
+    iterations: int = 10
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    initial_solver: str = "poe-lm"
+
+    @property
+    def resolved_mode(self) -> str:
+        if self.mode != "auto":
+            return self.mode
+        return "newton" if self.name in NEWTON_SOLVERS else "differential"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario. Build its trajectories with :meth:`trajectories`.
+
+    Attributes:
+        path: the TOML file (``None`` if built from a dict).
+        name: scenario name (default: file stem).
+        description: free text.
+        model: the loaded model.
+        model_spec: the ``model`` value as written.
+        q_start: start configuration (length nq).
+        duration: [s].
+        rate: samples or control ticks per second [Hz].
+        initial: ``solve`` (static solve to the first sample first) or ``none``.
+        solver: solver spec.
+        tolerance: scenario-wide tolerance; ``tolerance_by_solver`` overrides it per solver.
+        frames: moving frames in file order.
+    """
+
+    path: Path | None
+    name: str
+    description: str
+    model: RobotModel = field(repr=False)
+    model_spec: str
+    q_start: np.ndarray = field(repr=False)
+    duration: float
+    rate: float
+    initial: str
+    solver: SolverSpec
+    tolerance: Tolerance
+    tolerance_by_solver: Mapping[str, Mapping[str, float]]
+    frames: tuple[FrameSpec, ...]
+
+    def tolerance_for(self, solver: str, frame: str | None = None) -> Tolerance:
+        """Tolerance that applies to ``solver`` (and ``frame``, if given)."""
+        tol = self.tolerance.merged(self.tolerance_by_solver.get(solver, {}))
+        if frame is not None:
+            spec = next(f for f in self.frames if f.frame == frame)
+            tol = tol.merged(spec.tolerance)
+        return tol
+
+    def trajectories(self) -> dict[str, tr.Trajectory]:
+        """Each frame's trajectory, anchored where needed at its pose at ``q_start``."""
+        poses = self.model.fk(self.q_start, [f.frame for f in self.frames])
+        return {f.frame: build_trajectory(f.trajectory, poses[f.frame], self) for f in self.frames}
+
+    def with_overrides(
+        self,
+        *,
+        solver: str | None = None,
+        backend: str | None = None,
+        duration: float | None = None,
+        rate: float | None = None,
+    ) -> Scenario:
+        """A copy with the solver, QP backend, duration [s] or rate [Hz] replaced."""
+        spec = self.solver
+        if solver is not None and solver != spec.name:
+            _check_solver_name(solver, "--solver")
+            # Settings belong to the file's solver; a different solver starts from its defaults.
+            spec = SolverSpec(
+                name=solver,
+                mode="auto",
+                iterations=spec.iterations,
+                initial_solver=spec.initial_solver,
+            )
+        if backend is not None:
+            spec = dataclasses.replace(spec, settings={**spec.settings, "backend": backend})
+        out = dataclasses.replace(self, solver=spec)
+        if duration is not None:
+            if not (duration > 0 and math.isfinite(duration)):
+                raise ScenarioError(f"--duration must be > 0 [s], got {duration}")
+            out = dataclasses.replace(out, duration=float(duration))
+        if rate is not None:
+            if not (rate > 0 and math.isfinite(rate)):
+                raise ScenarioError(f"--rate must be > 0 [Hz], got {rate}")
+            out = dataclasses.replace(out, rate=float(rate))
+        return out
+
+
+def _check_solver_name(name: str, where: str) -> None:
+    if name not in solver_names():
+        raise ScenarioError(
+            f"{where}: unknown solver {name!r}; valid solvers: "
+            f"{closest_first(name, solver_names())}"
+        )
+
+
+# ---------------------------------------------------------------------- typed TOML reading
+class _Reader:
+    """Reads one TOML table, tracking the key path for messages ``FILE: key.path: reason``."""
+
+    def __init__(self, file: str, data: Mapping[str, Any], path: str = ""):
+        self.file = file
+        self.data = data
+        self.path = path
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def error(self, key: str | None, reason: str) -> ScenarioError:
+        where = key if key else (self.path or "(top level)")
+        return ScenarioError(" ".join(f"{self.file}: {where}: {reason}".split()))
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = ..., *, required: bool = False) -> Any:
+        self.used.add(name)
+        if name in self.data:
+            return self.data[name]
+        if required or default is ...:
+            raise self.error(self.key(name), "missing required key")
+        return default
+
+    def number(
+        self,
+        name: str,
+        default: Any = ...,
+        *,
+        positive: bool = False,
+        nonneg: bool = False,
+        nonzero: bool = False,
+        unit: str = "",
+    ) -> Any:
+        x = self.raw(name, default)
+        if x is None or (x is default and default is not ...):
+            return x
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {x!r}")
+        x = float(x)
+        if not math.isfinite(x):
+            raise self.error(self.key(name), f"must be finite, got {x}")
+        if positive and x <= 0:
+            raise self.error(self.key(name), f"must be > 0{unit}, got {x:g}")
+        if nonneg and x < 0:
+            raise self.error(self.key(name), f"must be >= 0{unit}, got {x:g}")
+        if nonzero and x == 0:
+            raise self.error(self.key(name), f"must be non-zero{unit}")
+        return x
+
+    def integer(self, name: str, default: Any = ..., *, minimum: int = 1) -> int:
+        x = self.raw(name, default)
+        if x is default and default is not ...:
+            return x
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {x!r}")
+        if x < minimum:
+            raise self.error(self.key(name), f"must be >= {minimum}, got {x}")
+        return x
+
+    def boolean(self, name: str, default: bool) -> bool:
+        x = self.raw(name, default)
+        if not isinstance(x, bool):
+            raise self.error(self.key(name), f"expected true or false, got {_tname(x)} {x!r}")
+        return x
+
+    def string(self, name: str, default: Any = ..., *, choices: tuple[str, ...] = ()) -> Any:
+        x = self.raw(name, default)
+        if x is default and default is not ...:
+            return x
+        if not isinstance(x, str):
+            raise self.error(self.key(name), f"expected a string, got {_tname(x)} {x!r}")
+        if choices and x not in choices:
+            raise self.error(
+                self.key(name), f"unknown value {x!r}; valid: {closest_first(x, choices)}"
+            )
+        return x
+
+    def vector(self, name: str, n: int, default: Any = ..., *, unit: str = "") -> Any:
+        x = self.raw(name, default)
+        if x is default and default is not ...:
+            return x
+        return _vector(self, self.key(name), x, n, unit)
+
+    def table(self, name: str, default: Any = ...) -> _Reader | None:
+        x = self.raw(name, default)
+        if x is None:
+            return None
+        if not isinstance(x, Mapping):
+            raise self.error(self.key(name), f"expected a table, got {_tname(x)} {x!r}")
+        return _Reader(self.file, x, self.key(name))
+
+    def finish(self) -> None:
+        """Reject keys nobody read (typos), naming the valid ones."""
+        unknown = [k for k in self.data if k not in self.used]
+        if unknown:
+            k = unknown[0]
+            raise self.error(
+                self.key(k),
+                f"unknown key; valid keys here: {closest_first(k, sorted(self.used)) or '(none)'}",
+            )
+
+
+def _tname(x: object) -> str:
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+    }.get(type(x), type(x).__name__)
+
+
+def _vector(r: _Reader, key: str, x: Any, n: int, unit: str = "") -> np.ndarray:
+    if not isinstance(x, list) or len(x) != n:
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {_tname(x)} {x!r}")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in x):
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {x!r}")
+    a = np.array(x, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise r.error(key, f"values must be finite, got {x!r}")
+    return a
+
+
+def _quaternion(r: _Reader, key: str, x: Any) -> np.ndarray:
+    q = _vector(r, key, x, 4, " (w, x, y, z)")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-9:
+        raise r.error(key, "quaternion has zero norm")
+    return wxyz_to_rotation(q / norm)
+
+
+# ---------------------------------------------------------------------- trajectories
+def validate_trajectory(r: _Reader, duration: float) -> None:
+    """Check a ``trajectory`` table's keys and values (raises :class:`ScenarioError`)."""
+    kind = r.string("type", choices=TRAJECTORY_TYPES)
+    r.boolean("relative", False)
+    if r.has("orientation"):
+        _quaternion(r, r.key("orientation"), r.raw("orientation"))
+    relative = bool(r.data.get("relative", False))
+    if kind == "hold":
+        r.vector("position", 3, None, unit=" [m]")
+    elif kind in ("circle", "figure8"):
+        r.vector("center", 3, None if relative else ..., unit=" [m]")
+        r.number("radius" if kind == "circle" else "size", positive=True, unit=" [m]")
+        r.number("period", nonzero=True, unit=" [s]")
+        n = r.vector("normal", 3, None)
+        if n is not None and np.linalg.norm(n) < 1e-12:
+            raise r.error(r.key("normal"), "must be a non-zero vector")
+        r.number("phase", 0.0, unit=" [rad]")
+    elif kind == "line":
+        r.vector("start", 3, None, unit=" [m]")
+        r.vector("end", 3, unit=" [m]")
+        r.number("duration", None, positive=True, unit=" [s]")
+        r.string("scaling", "quintic", choices=tr.TIME_SCALINGS)
+    elif kind == "polyline":
+        pts = r.raw("points", required=True)
+        if not isinstance(pts, list) or len(pts) < 2:
+            raise r.error(r.key("points"), "expected an array of at least 2 points [x, y, z]")
+        for i, p in enumerate(pts):
+            _vector(r, f"{r.key('points')}[{i}]", p, 3, " [m]")
+        _times(r, "times", len(pts), duration)
+        r.string("scaling", "linear", choices=tr.TIME_SCALINGS)
+    elif kind == "via":
+        wps = r.raw("waypoints", required=True)
+        if not isinstance(wps, list) or len(wps) < 2:
+            raise r.error(r.key("waypoints"), "expected an array of at least 2 waypoint tables")
+        last = -math.inf
+        for i, w in enumerate(wps):
+            key = f"{r.key('waypoints')}[{i}]"
+            if not isinstance(w, Mapping):
+                raise r.error(key, f"expected a table {{t, position, orientation}}, got {w!r}")
+            wr = _Reader(r.file, w, key)
+            t = wr.number("t", nonneg=True, unit=" [s]")
+            if t <= last:
+                raise wr.error(
+                    wr.key("t"), f"waypoint times must increase, got {t:g} after {last:g}"
+                )
+            last = t
+            wr.vector("position", 3, unit=" [m]")
+            if wr.has("orientation"):
+                _quaternion(wr, wr.key("orientation"), wr.raw("orientation"))
+            wr.finish()
+        r.boolean("stop_at_vias", False)
+    r.finish()
+
+
+def _times(r: _Reader, name: str, k: int, duration: float) -> None:
+    x = r.raw(name, None)
+    if x is None:
+        return
+    t = _vector(r, r.key(name), x, k, " [s]")
+    if t[0] < 0 or np.any(np.diff(t) <= 0):
+        raise r.error(r.key(name), f"times must be >= 0 and strictly increasing, got {x!r}")
+
+
+def build_trajectory(
+    spec: Mapping[str, Any], T_world_start: np.ndarray, scenario: Scenario | None = None
+) -> tr.Trajectory:
+    """The trajectory of a validated ``trajectory`` table.
+
+    Absolute trajectories (``relative = false``) give world positions; a missing orientation
+    holds the frame's orientation at the start configuration. Relative ones give offsets in world
+    axes from the frame's start position and rotations applied on top of its start orientation
+    (see :class:`~treeik.trajectories.Anchored`). Omitted start points (``hold.position``,
+    ``line.start``, a relative ``circle.center``) default to the frame's start pose.
+    """
+    data = spec
+    kind = data["type"]
+    relative = bool(data.get("relative", False))
+    duration = scenario.duration if scenario is not None else 1.0
+    R0 = T_world_start[:3, :3]
+    p0 = np.zeros(3) if relative else T_world_start[:3, 3].copy()
+    if "orientation" in data:
+        R = _wxyz_rotation(data["orientation"])
+    else:
+        R = np.eye(3) if relative else R0
+    vec = lambda k, d=None: np.asarray(data[k], dtype=float) if k in data else d  # noqa: E731
+    normal = vec("normal", np.array([0.0, 0.0, 1.0]))
+    traj: tr.Trajectory
+    if kind == "hold":
+        traj = tr.Hold(vec("position", p0), R)
+    elif kind == "circle":
+        radius, phase = float(data["radius"]), float(data.get("phase", 0.0))
+        center = vec("center")
+        if center is None:  # relative circle through the start point
+            u, v = tr.plane_axes(normal)
+            center = -radius * (math.cos(phase) * u + math.sin(phase) * v)
+        traj = tr.Circle(center, radius, float(data["period"]), normal, phase, R)
+    elif kind == "figure8":
+        center = vec("center", np.zeros(3))
+        traj = tr.FigureEight(
+            center, float(data["size"]), float(data["period"]), normal, data.get("phase", 0.0), R
+        )
+    elif kind == "line":
+        traj = tr.Line(
+            vec("start", p0),
+            vec("end"),
+            float(data.get("duration", duration)),
+            data.get("scaling", "quintic"),
+            R,
+        )
+    elif kind == "polyline":
+        pts = [np.asarray(p, dtype=float) for p in data["points"]]
+        times = data.get("times")
+        if times is None:
+            times = np.linspace(0.0, duration, len(pts))
+        traj = tr.Polyline(pts, times, data.get("scaling", "linear"), R)
+    else:  # via
+        wps = data["waypoints"]
+        rots = [_wxyz_rotation(w["orientation"]) if "orientation" in w else None for w in wps]
+        traj = tr.ViaPoints(
+            [w["position"] for w in wps],
+            [float(w["t"]) for w in wps],
+            rots,
+            bool(data.get("stop_at_vias", False)),
+            R,
+        )
+    return tr.Anchored(traj, T_world_start) if relative else traj
+
+
+def _wxyz_rotation(wxyz: Any) -> np.ndarray:
+    q = np.asarray(wxyz, dtype=float)
+    return wxyz_to_rotation(q / np.linalg.norm(q))
+
+
+# ---------------------------------------------------------------------- loading
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Load and validate a scenario TOML file.
+
+    Raises:
+        ScenarioError: one line, ``FILE: key.path: reason``.
+    """
+    p = Path(path)
+    file = str(p)
+    if not p.is_file():
+        raise ScenarioError(f"{file}: scenario file not found")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{file}: invalid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{file}: cannot read: {exc}") from None
+    return scenario_from_dict(data, file=file, base_dir=p.parent, default_name=p.stem, path=p)
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any],
+    *,
+    file: str = "<scenario>",
+    base_dir: Path | None = None,
+    default_name: str = "scenario",
+    path: Path | None = None,
+) -> Scenario:
+    """Validate parsed TOML data into a :class:`Scenario` (see :func:`load_scenario`)."""
+    r = _Reader(file, data)
+    name = r.string("name", default_name)
+    description = r.string("description", "")
+    model_spec = r.string("model")
+    model = _load_model(r, model_spec, base_dir)
+    q_start = _start(r, model)
+    duration = r.number("duration", positive=True, unit=" [s]")
+    rate = r.number("rate", positive=True, unit=" [Hz]")
+    initial = r.string("initial", "solve", choices=INITIAL)
+    solver = _solver(r)
+    tolerance, by_solver = _tolerance(r)
+    frames = _frames(r, model, duration)
+    r.finish()
+    scenario = Scenario(
+        path=path,
+        name=name,
+        description=description,
+        model=model,
+        model_spec=model_spec,
+        q_start=q_start,
+        duration=duration,
+        rate=rate,
+        initial=initial,
+        solver=solver,
+        tolerance=tolerance,
+        tolerance_by_solver=by_solver,
+        frames=frames,
+    )
+    _check_buildable(r, scenario)
+    return scenario
+
+
+def _load_model(r: _Reader, spec: str, base_dir: Path | None) -> RobotModel:
+    candidate = (base_dir / spec) if base_dir is not None else Path(spec)
+    try:
+        return load_model(candidate if candidate.is_file() else spec)
+    except TreeikError as exc:
+        raise r.error("model", str(exc)) from None
+
+
+def _start(r: _Reader, model: RobotModel) -> np.ndarray:
+    x = r.raw("start", "home")
+    if isinstance(x, str):
+        if x == "home":
+            return model.home_q()
+        try:
+            return model.keyframe(x)
+        except TreeikError as exc:
+            raise r.error("start", str(exc)) from None
+    if isinstance(x, list):
+        q = _vector(r, "start", x, len(x))
+        try:
+            return model.check_q(q, "start")
+        except TreeikError as exc:
+            raise r.error("start", str(exc)) from None
+    raise r.error("start", f"expected a keyframe name or an array of {model.nq} numbers, got {x!r}")
+
+
+def _solver(r: _Reader) -> SolverSpec:
+    s = r.table("solver", None)
+    if s is None:
+        return SolverSpec()
+    name = s.string("name", "qp")
+    if name not in solver_names():
+        raise s.error(
+            s.key("name"),
+            f"unknown solver {name!r}; valid solvers: {closest_first(name, solver_names())}",
+        )
+    mode = s.string("mode", "auto", choices=MODES)
+    iterations = s.integer("iterations", 10)
+    initial_solver = s.string("initial_solver", "poe-lm")
+    if initial_solver != "same" and initial_solver not in solver_names():
+        raise s.error(
+            s.key("initial_solver"),
+            f"unknown solver {initial_solver!r}; valid: same, "
+            f"{closest_first(initial_solver, solver_names())}",
+        )
+    settings = s.table("settings", None)
+    settings_dict: dict[str, Any] = {}
+    if settings is not None:
+        settings_dict = dict(settings.data)
+        settings.used.update(settings_dict)
+        if "backend" in settings_dict:
+            settings.string("backend")
+    s.finish()
+    return SolverSpec(name, mode, iterations, settings_dict, initial_solver)
+
+
+def _tolerance_values(t: _Reader) -> dict[str, float]:
+    out = {}
+    t.used.update(TOLERANCE_KEYS)
+    for key in TOLERANCE_KEYS:
+        if t.has(key):
+            nonneg = key != "min_limit_margin"
+            out[key] = t.number(key, nonneg=nonneg)
+    return out
+
+
+def _tolerance(r: _Reader) -> tuple[Tolerance, dict[str, dict[str, float]]]:
+    t = r.table("tolerance", None)
+    if t is None:
+        return Tolerance(), {}
+    values = _tolerance_values(t)
+    by_solver: dict[str, dict[str, float]] = {}
+    for key in list(t.data):
+        if key in TOLERANCE_KEYS:
+            continue
+        if key in solver_names() and isinstance(t.data[key], Mapping):
+            sub = t.table(key)
+            assert sub is not None
+            by_solver[key] = _tolerance_values(sub)
+            sub.finish()
+    t.finish()
+    return Tolerance(**values), by_solver
+
+
+def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, ...]:
+    frames = r.table("frames")
+    assert frames is not None
+    if not frames.data:
+        raise frames.error("frames", "no frames: add at least one [frames.NAME] table")
+    out = []
+    for name in frames.data:
+        key = frames.key(_quote(name))
+        try:
+            model.frame(name)
+        except TreeikError as exc:
+            raise frames.error(key, str(exc)) from None
+        fr = frames.table(name)
+        assert fr is not None
+        fr.path = key
+        position_only = fr.boolean("position_only", False)
+        position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]")
+        orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]")
+        tol = fr.table("tolerance", None)
+        tol_values = {}
+        if tol is not None:
+            tol_values = _tolerance_values(tol)
+            tol.finish()
+        traj = fr.table("trajectory")
+        assert traj is not None
+        validate_trajectory(traj, duration)
+        fr.finish()
+        out.append(
+            FrameSpec(
+                frame=name,
+                trajectory=dict(traj.data),
+                position_only=position_only,
+                position_cost=position_cost,
+                orientation_cost=orientation_cost,
+                tolerance=tol_values,
+            )
+        )
+    return tuple(out)
+
+
+def _quote(name: str) -> str:
+    return name if name.replace("_", "").replace("-", "").isalnum() else f'"{name}"'
+
+
+def _check_buildable(r: _Reader, scenario: Scenario) -> None:
+    """Build every trajectory once so that inconsistent values fail at load time."""
+    poses = scenario.model.fk(scenario.q_start, [f.frame for f in scenario.frames])
+    for f in scenario.frames:
+        try:
+            build_trajectory(f.trajectory, poses[f.frame], scenario)
+        except ValueError as exc:
+            raise r.error(f"frames.{_quote(f.frame)}.trajectory", str(exc)) from None
