@@ -11,11 +11,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from treeik.cli import _common, kinematics
+from treeik.cli import _common, kinematics, run
 from treeik.errors import TreeikError
 
 # Subcommand modules in the order ``--help`` lists them.
-COMMAND_MODULES = [kinematics]
+COMMAND_MODULES = [kinematics, run]
 
 
 def build_parser() -> argparse.ArgumentParser:
