@@ -1,0 +1,55 @@
+"""``treeik bench``: speed and success of the solvers, side by side with peers, in one run."""
+
+from __future__ import annotations
+
+import argparse
+
+from treeik.errors import ConfigurationError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="benchmark step latency, static IK, peers and scaling",
+        description=(
+            "Measure treeik's QP step against stock mink.solve_ik, static multi-frame IK success "
+            "and time for every solver, treeik poe against modern_robotics.IKinSpace, and cost "
+            "vs joints and frames on generated trees. Contestants run interleaved; ratios are "
+            "taken pair by pair in the same run. Progress goes to stderr, a summary of the "
+            "targets to stdout."
+        ),
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="small sizes: runs in under a minute (figures noisy)"
+    )
+    p.add_argument("--out", metavar="FILE", help="write the Markdown report here (and its plot)")
+    p.add_argument("--json", metavar="FILE", dest="json_path", help="write the raw figures here")
+    p.add_argument("--seed", type=int, default=0, help="random seed of problems and trees")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--note", help="a sentence to print under the report's header")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from treeik.bench import run_bench
+
+    if args.seed < 0:
+        raise ConfigurationError(f"--seed must be >= 0, got {args.seed}")
+    res = run_bench(
+        quick=args.quick,
+        out=args.out,
+        json_path=args.json_path,
+        progress=not args.no_progress,
+        seed=args.seed,
+        note=args.note,
+    )
+    for key, t in res["targets"].items():
+        state = "not measured" if t["hit"] is None else ("hit" if t["hit"] else "MISS")
+        value = t["value"]
+        shown = "—" if value is None else f"{value:.4g}"
+        print(f"{key:15s} {state:12s} {shown:>10s}  {t['goal']}")
+    if args.out:
+        print(f"report: {args.out}")
+    if args.json_path:
+        print(f"json: {args.json_path}")
+    return 0
