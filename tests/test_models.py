@@ -139,7 +139,10 @@ def test_planar_2r_geometry_and_body_screws(planar_2r):
 
 
 def test_bundled_models_load():
-    for name in ("seed_tree", "planar_2r"):
+    from treeik.model import bundled_models
+
+    assert {"seed_tree", "planar_2r"} <= set(bundled_models())
+    for name in bundled_models():
         model = load_model(name)
-        assert model.nq == model.nv
+        assert model.nq >= model.nv >= 1
         assert model.mj.nkey >= 1

@@ -114,4 +114,6 @@ def print_json(obj: Any) -> None:
 
 
 def fmt(x: float, width: int = 10) -> str:
-    return f"{x + 0.0:{width}.6g}"
+    """A table cell: right-aligned, 6 significant digits, round-off below 1e-12 shown as 0."""
+    x = 0.0 if abs(x) < 1e-12 else float(x)
+    return " " + f"{x:.6g}".rjust(width - 1)

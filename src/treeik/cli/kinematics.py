@@ -7,10 +7,10 @@ import argparse
 import numpy as np
 
 from treeik.cli._common import fmt, parse_floats, parse_frames, print_json
-from treeik.model import load_model, rotation_to_wxyz
+from treeik.model import bundled_models, load_model, rotation_to_wxyz
 from treeik.poe import PoeTree
 
-MODEL_HELP = "MJCF file path or bundled model name (seed_tree, planar_2r)"
+MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
