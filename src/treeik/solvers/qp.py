@@ -1,0 +1,685 @@
+"""QP differential IK with mink: a frame task per end-effector, joint position and speed limits.
+
+Every tick solves mink's quadratic program in the joint displacement Δq (tangent space):
+
+    min_Δq  Σ_frames ‖C_f (J_f Δq + α e_f)‖² + ‖C_p (Δq + α (q ⊖ q_home))‖² + λ ‖Δq‖²
+    s.t.    ConfigurationLimit, VelocityLimit (|Δq_j| ≤ v_j dt), FreeJointVelocityLimit
+
+with ``e_f`` the body-frame pose error [v; ω] of frame ``f`` (mink's ``FrameTask``), ``C_f`` its
+position [cost]/[m] and orientation [cost]/[rad] weights, ``C_p`` the posture weight and ``λ`` the
+Levenberg–Marquardt damping. The next configuration is ``q ⊕ Δq``.
+
+Two ways of building that QP, selectable with ``fast``:
+
+* ``fast=False`` — stock mink: ``FrameTask`` / ``PostureTask`` / limits and ``mink.solve_ik``
+  (``limits=`` passed by keyword).
+* ``fast=True`` (default) — the same QP assembled directly into preallocated buffers: frame ids,
+  limit bounds, constraint matrices and the posture Hessian are cached; the configuration and
+  velocity limits are passed as box bounds (the same feasible set as mink's ``±I`` rows); daqp
+  is called directly. A test checks that Δq equals ``mink.solve_ik``'s to 1e-9.
+
+Static solves (:meth:`QPSolver.solve`) iterate ticks of ``static_dt`` (default 1 s), so the
+velocity limits act as a trust region of ``v_max · static_dt`` per iteration (π rad, 1 m by
+default) instead of making a static solve crawl at control-tick speed. The posture task, which
+biases the answer toward home by about its cost squared, is switched to pure damping (gain 0)
+once every error is below ``polish_below``, so the tolerances 1e-6 m / 1e-6 rad can be met; a
+stalled descent (a local minimum or a joint limit in the way) restarts from a random in-limit
+configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from ctypes import c_int
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import mink
+import mujoco
+import numpy as np
+import qpsolvers
+import scipy.sparse
+from qpsolvers.warnings import SparseConversionWarning
+
+from treeik.errors import SolverError
+from treeik.model import RobotModel
+from treeik.poe.core import exp3
+from treeik.solvers.base import (
+    DEFAULT_TOL_POS,
+    DEFAULT_TOL_ROT,
+    FrameError,
+    IKResult,
+    Solver,
+    Stopwatch,
+    Target,
+    check_targets,
+    pose_errors,
+    within_tolerance,
+)
+from treeik.solvers.registry import check_backend
+
+try:  # mink's own compiled SE(3) kernels: the fast path must reproduce mink's numbers exactly.
+    from mink.lie import _lie_ops_c as _lie_native
+except ImportError:  # pragma: no cover - mink built without its C extension
+    _lie_native = None
+
+DEFAULT_HINGE_VELOCITY = math.pi  # [rad]/[s], hinge and ball joints without a setting
+DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
+
+# osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
+# 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
+BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
+    # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
+}
+
+_INF = 1e30  # daqp's "no bound"
+_JAC_FUNCS = {"site": mujoco.mj_jacSite, "body": mujoco.mj_jacBody, "geom": mujoco.mj_jacGeom}
+_POS_ATTR = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
+_MAT_ATTR = {"site": "site_xmat", "body": "xmat", "geom": "geom_xmat"}
+
+
+@dataclass
+class _FrameSet:
+    """Everything cached for one ordered set of target frames."""
+
+    specs: tuple[str, ...]
+    kinds: list[str]
+    ids: list[int]
+    tasks: list[mink.FrameTask]  # stock path
+    cost: np.ndarray  # (n, 6) [position; orientation] weights, fast path
+    target_wxyz_xyz: np.ndarray  # (n, 7)
+    position_only: list[bool]
+    W: np.ndarray  # (6n, nv) weighted task Jacobians
+    we: np.ndarray  # (6n,) weighted task errors
+    jac: np.ndarray  # (6, nv) scratch: world-aligned Jacobian [v; ω]
+
+
+def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        want = ">= 0" if allow_zero else "> 0"
+        raise SolverError(f"QP setting {name} must be a finite number {want}, got {value!r}")
+    return float(value)
+
+
+class QPSolver(Solver):
+    """Multi-frame differential IK as a QP (mink), with joint position and velocity limits.
+
+    Args:
+        model: the robot.
+        backend: qpsolvers backend (``daqp``, ``quadprog``, ``osqp``, ``clarabel``, ...).
+        fast: assemble mink's QP with cached buffers (True) or call ``mink.solve_ik`` (False).
+        dt: default control tick of :meth:`step` [s].
+        static_dt: tick used by :meth:`solve` [s]; the velocity limits bound each static
+            iteration to ``v_max · static_dt``.
+        posture_cost: weight of the posture task toward the home keyframe [cost]/[rad]
+            ([cost]/[m] on slide joints). 0 disables it.
+        damping: Levenberg–Marquardt damping λ added to the QP Hessian's diagonal [cost]².
+        lm_damping: mink's per-frame-task error-scaled damping (unitless); larger values calm
+            steps toward unreachable targets at the price of slower convergence.
+        gain: task gain α in (0, 1]; 1 is dead-beat.
+        velocity_limits: None (defaults below), one number for every hinge/slide/ball joint
+            ([rad]/[s] or [m]/[s]), or a map joint name → limit overriding the defaults.
+        hinge_velocity: default limit of hinge and ball joints [rad]/[s].
+        slide_velocity: default limit of slide joints [m]/[s].
+        free_linear_velocity: floating-base linear velocity limit [m]/[s] (base frame).
+        free_angular_velocity: floating-base angular velocity limit [rad]/[s].
+        min_distance_from_limits: margin kept from every joint limit [rad] or [m] (> 0: with
+            0, integration can end marginally past a limit, mink#109).
+        limit_gain: ConfigurationLimit gain in (0, 1]: the share of the remaining distance to
+            a limit a single tick may cover.
+        max_iter: default step limit of :meth:`solve`.
+        restarts: random restarts :meth:`solve` may make when the descent stalls.
+        polish_below: error [m] and [rad] under which :meth:`solve` turns the posture task
+            into pure damping, removing its bias.
+        stall_window: iterations without a 1% drop of the weighted error that count as a stall.
+        seed: seed of the restart configurations (solves are deterministic).
+        backend_options: keyword options for the backend, overriding ``BACKEND_OPTIONS``.
+    """
+
+    name: ClassVar[str] = "qp"
+
+    def __init__(
+        self,
+        model: RobotModel,
+        *,
+        backend: str = "daqp",
+        fast: bool = True,
+        dt: float = 0.01,
+        static_dt: float = 1.0,
+        posture_cost: float = 1e-3,
+        damping: float = 1e-12,
+        lm_damping: float = 0.0,
+        gain: float = 1.0,
+        velocity_limits: float | Mapping[str, float] | None = None,
+        hinge_velocity: float = DEFAULT_HINGE_VELOCITY,
+        slide_velocity: float = DEFAULT_SLIDE_VELOCITY,
+        free_linear_velocity: float = 1.0,
+        free_angular_velocity: float = math.pi,
+        min_distance_from_limits: float = 1e-6,
+        limit_gain: float = 0.95,
+        max_iter: int = 2000,
+        restarts: int = 100,
+        polish_below: float = 1e-3,
+        stall_window: int = 8,
+        seed: int = 0,
+        backend_options: Mapping[str, Any] | None = None,
+    ):
+        super().__init__(model)
+        self.backend = check_backend(backend)
+        if not isinstance(fast, bool):
+            raise SolverError(f"QP setting fast must be True or False, got {fast!r}")
+        self.dt = _positive("dt", dt)
+        self.static_dt = _positive("static_dt", static_dt)
+        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True)
+        self.damping = _positive("damping", damping, allow_zero=True)
+        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True)
+        self.gain = _positive("gain", gain)
+        if self.gain > 1.0:
+            raise SolverError(f"QP setting gain must be in (0, 1], got {gain!r}")
+        self.limit_gain = _positive("limit_gain", limit_gain)
+        if self.limit_gain > 1.0:
+            raise SolverError(f"QP setting limit_gain must be in (0, 1], got {limit_gain!r}")
+        self.min_distance_from_limits = _positive(
+            "min_distance_from_limits", min_distance_from_limits
+        )
+        self.polish_below = _positive("polish_below", polish_below, allow_zero=True)
+        for key, val, low in (
+            ("max_iter", max_iter, 1),
+            ("restarts", restarts, 0),
+            ("stall_window", stall_window, 2),
+            ("seed", seed, 0),
+        ):
+            if not isinstance(val, int) or isinstance(val, bool) or val < low:
+                raise SolverError(f"QP setting {key} must be an integer >= {low}, got {val!r}")
+        self.max_iter, self.restarts, self.stall_window, self.seed = (
+            max_iter,
+            restarts,
+            stall_window,
+            seed,
+        )
+        self._sparse_backend = self.backend not in qpsolvers.dense_solvers
+        self.backend_options = dict(BACKEND_OPTIONS.get(self.backend, {}))
+        if backend_options is not None:
+            self.backend_options.update(backend_options)
+
+        mj = model.mj
+        self._q_home = model.home_q()
+        self.velocity = self._joint_velocities(
+            velocity_limits,
+            _positive("hinge_velocity", hinge_velocity),
+            _positive("slide_velocity", slide_velocity),
+        )
+        free = [j for j in model.joints if j.type == "free"]
+        self.free_linear_velocity = _positive("free_linear_velocity", free_linear_velocity)
+        self.free_angular_velocity = _positive("free_angular_velocity", free_angular_velocity)
+
+        # Stock mink objects (also the reference the fast path is tested against).
+        self.configuration = mink.Configuration(mj, self._q_home)
+        self.posture_task = mink.PostureTask(mj, cost=self.posture_cost, gain=self.gain)
+        self.posture_task.set_target(self._q_home)
+        self.limits: list[mink.Limit] = [
+            mink.ConfigurationLimit(
+                mj, gain=self.limit_gain, min_distance_from_limits=self.min_distance_from_limits
+            )
+        ]
+        if self.velocity:
+            self.limits.append(mink.VelocityLimit(mj, self.velocity))
+        for j in free:
+            self.limits.append(
+                mink.FreeJointVelocityLimit(
+                    mj,
+                    max_linear_velocity=self.free_linear_velocity,
+                    max_angular_velocity=self.free_angular_velocity,
+                    joint_name=j.name if len(free) > 1 else None,
+                )
+            )
+
+        self._frame_sets: dict[tuple[str, ...], _FrameSet] = {}
+        self._lower, self._upper = model.lower_upper()
+        self._data = mujoco.MjData(mj)  # fast path's kinematics
+        self._err_data = mujoco.MjData(mj)  # convergence checks
+        self._setup_fast(free)
+        self.fast = fast and self._fast_supported
+        self.last_status = "not run"
+        self.last_dq: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ settings helpers
+    def _joint_velocities(
+        self, setting: float | Mapping[str, float] | None, hinge: float, slide: float
+    ) -> dict[str, np.ndarray]:
+        """Velocity limit per hinge/slide/ball joint name, [rad]/[s] or [m]/[s]."""
+        overrides: dict[str, float] = {}
+        uniform: float | None = None
+        if isinstance(setting, Mapping):
+            for name, val in setting.items():
+                joint = self.model.joint(name)  # ConfigurationError lists valid joints
+                if joint.type == "free":
+                    raise SolverError(
+                        f"joint {name!r} is a free joint: set free_linear_velocity and "
+                        "free_angular_velocity instead"
+                    )
+                overrides[name] = _positive(f"velocity_limits[{name!r}]", val)
+        elif setting is not None:
+            uniform = _positive("velocity_limits", setting)
+        out: dict[str, np.ndarray] = {}
+        for j in self.model.joints:
+            if j.type == "free":
+                continue
+            default = uniform if uniform is not None else (slide if j.type == "slide" else hinge)
+            width = 3 if j.type == "ball" else 1
+            out[j.name] = np.full(width, overrides.get(j.name, default))
+        return out
+
+    def _setup_fast(self, free: list) -> None:
+        """Cache the parts of mink's QP that do not change between ticks."""
+        mj = self.model.mj
+        nv = self.model.nv
+        limited_ball = any(j.type == "ball" and j.range is not None for j in self.model.joints)
+        self._fast_supported = _lie_native is not None and not limited_ball
+        # Box bounds on Δq: configuration limits (hinge/slide) and velocity limits.
+        self._cfg_dofs = np.array(
+            [j.dof_adr for j in self.model.joints if j.type in ("hinge", "slide") and j.range],
+            dtype=int,
+        )
+        self._cfg_qadr = np.array(
+            [j.qpos_adr for j in self.model.joints if j.type in ("hinge", "slide") and j.range],
+            dtype=int,
+        )
+        m = self.min_distance_from_limits
+        self._cfg_lo = self._lower[self._cfg_qadr] + m
+        self._cfg_hi = self._upper[self._cfg_qadr] - m
+        vel = np.zeros(nv)
+        vel_mask = np.zeros(nv, dtype=bool)
+        for name, lim in self.velocity.items():
+            j = self.model.joint(name)
+            vel[j.dof_adr : j.dof_adr + lim.size] = lim
+            vel_mask[j.dof_adr : j.dof_adr + lim.size] = True
+        self._vel = vel
+        self._vel_mask = vel_mask
+        # Free joints: angular DoFs are boxes, linear DoFs rows R^T (base frame).
+        self._free = [(int(mj.jnt_bodyid[j.id]), j.dof_adr) for j in free]
+        for _, adr in self._free:
+            self._vel[adr + 3 : adr + 6] = self.free_angular_velocity
+            self._vel_mask[adr + 3 : adr + 6] = True
+        self._G_free = np.zeros((3 * len(self._free), nv))
+        # Posture: J = I with free-joint columns zeroed, so W_pᵀW_p is diagonal.
+        post_mask = np.ones(nv)
+        for _, adr in self._free:
+            post_mask[adr : adr + 6] = 0.0
+        self._post_mask = post_mask
+        self._post_err = np.zeros(nv)
+        self._lb = np.empty(nv)
+        self._ub = np.empty(nv)
+        # Constant matrices for backends other than daqp (bounds as ±I rows on bounded DoFs).
+        self._sense_cache: dict[int, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ frame tasks
+    def _frame_set(self, targets: Sequence[Target]) -> _FrameSet:
+        specs = tuple(t.frame for t in targets)
+        fs = self._frame_sets.get(specs)
+        if fs is None:
+            frames = [self.model.frame(s) for s in specs]
+            tasks = [
+                mink.FrameTask(
+                    fr.name,
+                    fr.kind,
+                    position_cost=1.0,
+                    orientation_cost=1.0,
+                    gain=self.gain,
+                    lm_damping=self.lm_damping,
+                )
+                for fr in frames
+            ]
+            n, nv = len(frames), self.model.nv
+            fs = _FrameSet(
+                specs=specs,
+                kinds=[fr.kind for fr in frames],
+                ids=[fr.id for fr in frames],
+                tasks=tasks,
+                cost=np.ones((n, 6)),
+                target_wxyz_xyz=np.zeros((n, 7)),
+                position_only=[False] * n,
+                W=np.zeros((6 * n + 0, nv)),
+                we=np.zeros(6 * n),
+                jac=np.zeros((6, nv)),
+            )
+            self._frame_sets[specs] = fs
+        return fs
+
+    def _set_targets(self, fs: _FrameSet, targets: Sequence[Target], lead: float) -> None:
+        """Aim each frame task at its target, extrapolated ``lead`` [s] along its velocity."""
+        for i, (t, task) in enumerate(zip(targets, fs.tasks, strict=True)):
+            T = t.T_world_target
+            if lead > 0 and (t.linear_velocity is not None or t.angular_velocity is not None):
+                T = T.copy()
+                if t.linear_velocity is not None:
+                    T[:3, 3] += lead * t.linear_velocity
+                if t.angular_velocity is not None:
+                    T[:3, :3] = exp3(lead * t.angular_velocity) @ T[:3, :3]
+            ori = t.effective_orientation_cost
+            fs.cost[i, :3] = t.position_cost
+            fs.cost[i, 3:] = ori
+            fs.position_only[i] = t.position_only
+            se3 = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(T[:3, :3]), T[:3, 3])
+            fs.target_wxyz_xyz[i] = se3.wxyz_xyz
+            if not self.fast:
+                task.set_target(se3)
+                task.set_position_cost(t.position_cost)
+                task.set_orientation_cost(ori)
+
+    # ------------------------------------------------------------------ one QP
+    def _dq_stock(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        cfg = self.configuration
+        cfg.update(q)
+        for i, task in enumerate(fs.tasks):
+            if fs.position_only[i]:
+                frame = cfg.get_transform_frame_to_world(task.frame_name, task.frame_type)
+                fs.target_wxyz_xyz[i, :4] = frame.wxyz_xyz[:4]
+                task.set_target(mink.SE3(wxyz_xyz=fs.target_wxyz_xyz[i]))
+        self.posture_task.gain = post_gain
+        tasks: list[mink.Task] = list(fs.tasks)
+        if self.posture_cost > 0:
+            tasks.append(self.posture_task)
+        with warnings.catch_warnings():
+            # mink builds dense matrices; qpsolvers warns each time it converts them.
+            warnings.simplefilter("ignore", SparseConversionWarning)
+            v = mink.solve_ik(
+                cfg,
+                tasks,
+                dt,
+                self.backend,
+                damping=self.damping,
+                limits=self.limits,
+                **self.backend_options,
+            )
+        return v * dt
+
+    def _qp_fast(
+        self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """mink's QP at ``q``: H, c, box bounds lb ≤ Δq ≤ ub, and rows lo ≤ G Δq ≤ hi."""
+        mj, data, nat = self.model.mj, self._data, _lie_native
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        mujoco.mj_comPos(mj, data)
+        W, we, jac = fs.W, fs.we, fs.jac
+        mu = 0.0
+        for i, (kind, fid) in enumerate(zip(fs.kinds, fs.ids, strict=True)):
+            xmat = getattr(data, _MAT_ATTR[kind])[fid]
+            frame = nat.xmat_xpos_to_wxyz_xyz(xmat, getattr(data, _POS_ATTR[kind])[fid])
+            _JAC_FUNCS[kind](mj, data, jac[:3], jac[3:], fid)
+            target = fs.target_wxyz_xyz[i]
+            if fs.position_only[i]:
+                target[:4] = frame[:4]
+            error = nat.se3_rminus(target, frame)
+            J = -nat.se3_jlog(nat.se3_inverse_multiply(target, frame)) @ (
+                nat.se3_rotation_adjoint_from_xmat(xmat) @ jac
+            )
+            cost = fs.cost[i]
+            rows = slice(6 * i, 6 * i + 6)
+            np.multiply(cost[:, None], J, out=W[rows])
+            np.multiply(cost, -self.gain * error, out=we[rows])
+            if self.lm_damping:
+                mu += self.lm_damping * float(we[rows] @ we[rows])
+        H = W.T @ W
+        c = -(we @ W)
+        nv = self.model.nv
+        diag = self.damping + mu
+        if self.posture_cost > 0:
+            w2 = self.posture_cost**2
+            H.flat[:: nv + 1] += diag + w2 * self._post_mask
+            if post_gain:
+                mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_home, q)
+                c += (post_gain * w2) * (self._post_err * self._post_mask)
+        else:
+            H.flat[:: nv + 1] += diag
+        # Box: intersection of the configuration limit and the velocity limits.
+        lb, ub = self._lb, self._ub
+        lb.fill(-_INF)
+        ub.fill(_INF)
+        step = dt * self._vel
+        lb[self._vel_mask] = -step[self._vel_mask]
+        ub[self._vel_mask] = step[self._vel_mask]
+        qc = q[self._cfg_qadr]
+        d = self._cfg_dofs
+        ub[d] = np.minimum(ub[d], self.limit_gain * (self._cfg_hi - qc))
+        lb[d] = np.maximum(lb[d], -self.limit_gain * (qc - self._cfg_lo))
+        G = self._G_free
+        lim = np.empty(G.shape[0])
+        for k, (body, adr) in enumerate(self._free):
+            G[3 * k : 3 * k + 3, adr : adr + 3] = data.xmat[body].reshape(3, 3).T
+            lim[3 * k : 3 * k + 3] = dt * self.free_linear_velocity
+        return H, c, lb, ub, G, lim
+
+    def _dq_fast(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        H, c, lb, ub, G, lim = self._qp_fast(q, fs, dt, post_gain)
+        if self.backend == "daqp":
+            import daqp
+
+            m = G.shape[0]
+            sense = self._sense_cache.get(m)
+            if sense is None:
+                sense = self._sense_cache[m] = np.zeros(lb.size + m, dtype=c_int)
+            bu = np.concatenate((ub, lim))
+            bl = np.concatenate((lb, -lim))
+            x, _, exitflag, _ = daqp.solve(H, c, G, bu, bl, sense, **self.backend_options)
+            if exitflag <= 0:
+                raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
+            return np.asarray(x)
+        # Other backends: bounded DoFs as ±I rows, free-joint rows both ways.
+        bounded_hi = ub < _INF
+        bounded_lo = lb > -_INF
+        eye = np.eye(self.model.nv)
+        G_all = np.vstack((eye[bounded_hi], -eye[bounded_lo], G, -G))
+        h_all = np.concatenate((ub[bounded_hi], -lb[bounded_lo], lim, lim))
+        if self._sparse_backend:
+            H = scipy.sparse.csc_matrix(H)
+            G_all = scipy.sparse.csc_matrix(G_all)
+        problem = qpsolvers.Problem(H, c, G_all, h_all) if h_all.size else qpsolvers.Problem(H, c)
+        result = qpsolvers.solve_problem(problem, solver=self.backend, **self.backend_options)
+        if not result.found or result.x is None:
+            raise mink.NoSolutionFound(self.backend)
+        return np.asarray(result.x)
+
+    def _tick(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        """``q ⊕ Δq`` clipped into the joint range; ``q`` itself if the QP has no solution."""
+        try:
+            if self.fast:
+                dq = self._dq_fast(q, fs, dt, post_gain)
+            else:
+                dq = self._dq_stock(q, fs, dt, post_gain)
+        except mink.NoSolutionFound as exc:
+            self.last_status = f"no solution: {exc}"
+            self.last_dq = None
+            return q.copy()
+        except Exception as exc:  # a backend crash must not corrupt the configuration
+            self.last_status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+            self.last_dq = None
+            return q.copy()
+        if not np.all(np.isfinite(dq)):
+            self.last_status = f"backend {self.backend} returned a non-finite step"
+            self.last_dq = None
+            return q.copy()
+        q_next = q.copy()
+        mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
+        self.last_status = "ok"
+        self.last_dq = dq
+        # Last guard: a backend's feasibility tolerance can leave ~1e-9 overshoot.
+        return self._clip(q_next)
+
+    def _clip(self, q: np.ndarray) -> np.ndarray:
+        return np.clip(q, self._lower, self._upper)
+
+    # ------------------------------------------------------------------ public API
+    def step(
+        self,
+        q: np.ndarray,
+        targets: Sequence[Target] | Mapping[str, Target],
+        dt: float | None = None,
+    ) -> np.ndarray:
+        """One control tick of ``dt`` [s] (default ``self.dt``) from ``q``.
+
+        Targets are the desired poses at the start of the tick. A target with
+        ``linear_velocity`` [m/s] / ``angular_velocity`` [rad/s] (world frame) is aimed at its
+        pose extrapolated to the end of the tick, which removes the one-tick lag of pure
+        feedback. The returned q is finite and inside the joint range (``q`` is clipped into
+        it first). If the QP has no solution or the backend fails, the (clipped) input is
+        returned unchanged and :attr:`last_status` says why.
+        """
+        dt = self.dt if dt is None else _positive("dt", dt)
+        q = self._clip(self.model.check_q(q))
+        checked = check_targets(self.model, targets)
+        fs = self._frame_set(checked)
+        self._set_targets(fs, checked, lead=dt)
+        return self._tick(q, fs, dt, self.gain)
+
+    def delta_q(
+        self,
+        q: np.ndarray,
+        targets: Sequence[Target] | Mapping[str, Target],
+        dt: float | None = None,
+    ) -> np.ndarray:
+        """The QP's Δq at ``q`` (tangent space, [rad] and [m]) without integrating it.
+
+        Raises:
+            mink.NoSolutionFound: the backend found no solution.
+        """
+        dt = self.dt if dt is None else _positive("dt", dt)
+        q = self.model.check_q(q)
+        checked = check_targets(self.model, targets)
+        fs = self._frame_set(checked)
+        self._set_targets(fs, checked, lead=dt)
+        if self.fast:
+            return self._dq_fast(q, fs, dt, self.gain)
+        return self._dq_stock(q, fs, dt, self.gain)
+
+    def solve(
+        self,
+        targets: Sequence[Target] | Mapping[str, Target],
+        q0: np.ndarray | None = None,
+        *,
+        tol_pos: float = DEFAULT_TOL_POS,
+        tol_rot: float = DEFAULT_TOL_ROT,
+        max_iter: int | None = None,
+        record_history: bool = False,
+    ) -> IKResult:
+        """Static IK: QP ticks of ``static_dt`` from ``q0`` (default home) until tolerance.
+
+        Stops at ``max_iter`` QP steps in total (default ``self.max_iter``), restarts included.
+        Returns the best iterate (lowest weighted error) with ``converged=False`` and a message
+        when the tolerances are not met.
+        """
+        tol_pos = _positive("tol_pos", tol_pos)
+        tol_rot = _positive("tol_rot", tol_rot)
+        max_iter = self.max_iter if max_iter is None else max_iter
+        if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 0:
+            raise SolverError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+        checked = check_targets(self.model, targets)
+        q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
+        q = self._clip(q)
+        rng = np.random.default_rng(self.seed)
+        with Stopwatch() as sw:
+            fs = self._frame_set(checked)
+            self._set_targets(fs, checked, lead=0.0)
+            history = [q.copy()] if record_history else None
+            best_q, best_cost = q, math.inf
+            posture_on = self.posture_cost > 0
+            window: list[float] = []
+            restarts = 0
+            converged = False
+            reason = ""
+            it = 0
+            while True:
+                errors = pose_errors(self.model, q, checked, self._err_data)
+                cost = _weighted(errors, checked)
+                if cost < best_cost:
+                    best_q, best_cost = q, cost
+                if within_tolerance(errors, tol_pos, tol_rot):
+                    best_q, converged = q, True
+                    break
+                if it >= max_iter:
+                    reason = f"iteration limit {max_iter} reached"
+                    break
+                worst = max(max(e.position, e.rotation) for e in errors.values())
+                if posture_on and worst < self.polish_below:
+                    posture_on = False
+                    window.clear()
+                window.append(cost)
+                if len(window) > self.stall_window + 1:
+                    del window[0]
+                stalled = len(window) > self.stall_window and window[-1] > 0.99 * window[0]
+                q_next = self._tick(q, fs, self.static_dt, self.gain if posture_on else 0.0)
+                it += 1
+                failed = self.last_status != "ok"
+                if stalled or failed or np.array_equal(q_next, q):
+                    window.clear()
+                    if posture_on and not failed:
+                        posture_on = False  # its bias may be what holds the descent back
+                    elif restarts < self.restarts:
+                        restarts += 1
+                        q_next = self._random_q(rng, q)
+                        posture_on = self.posture_cost > 0
+                    else:
+                        reason = (
+                            f"stalled ({self.last_status})"
+                            if failed
+                            else "stalled: no progress (targets unreachable, conflicting or "
+                            "blocked by joint limits)"
+                        )
+                        break
+                q = q_next
+                if history is not None:
+                    history.append(q.copy())
+        errors = pose_errors(self.model, best_q, checked, self._err_data)
+        extra = f" after {restarts} restart(s)" if restarts else ""
+        if converged:
+            message = f"converged in {it} iterations{extra}"
+        else:
+            worst_p = max(e.position for e in errors.values())
+            worst_r = max(e.rotation for e in errors.values())
+            message = (
+                f"not converged: {reason}{extra}; best errors {worst_p:.3g} m, {worst_r:.3g} rad"
+            )
+        return IKResult(
+            solver=self.name,
+            q=best_q.copy(),
+            converged=converged,
+            iterations=it,
+            time_s=sw.elapsed,
+            errors=errors,
+            message=message,
+            history=np.array(history) if history is not None else None,
+        )
+
+    def _random_q(self, rng: np.random.Generator, q: np.ndarray) -> np.ndarray:
+        """A restart: limited hinge/slide joints uniform in range (with margin), others kept."""
+        out = q.copy()
+        lo = self._cfg_lo
+        hi = self._cfg_hi
+        out[self._cfg_qadr] = rng.uniform(lo, hi)
+        for j in self.model.joints:
+            if j.type == "hinge" and j.range is None:
+                out[j.qpos_adr] = rng.uniform(-math.pi, math.pi)
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"QPSolver(model={self.model.name!r}, backend={self.backend!r}, fast={self.fast}, "
+            f"posture_cost={self.posture_cost}, static_dt={self.static_dt})"
+        )
+
+
+def _weighted(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> float:
+    """Σ (c_p · position error)² + (c_o · rotation error)², [cost]²."""
+    total = 0.0
+    for t in targets:
+        e = errors[t.frame]
+        total += (t.position_cost * e.position) ** 2 + (
+            t.effective_orientation_cost * e.rotation
+        ) ** 2
+    return total
