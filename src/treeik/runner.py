@@ -6,8 +6,11 @@ Two modes (``Scenario.solver.resolved_mode``):
   warm-started from q_{k-1}, with at most ``iterations`` iterations (the report's ``ct = 10``)
   and no feed-forward. This is how the report traced its 2R paths.
 * **differential** — one :meth:`~treeik.solvers.base.Solver.step` of length dt = 1/rate per
-  control tick, q_k = step(q_{k-1}, targets, dt). The targets are the trajectory at t_k with its
-  twist at t_k as feed-forward (``Target.linear_velocity`` / ``angular_velocity``, world frame).
+  control tick, q_k = step(q_{k-1}, targets(t_{k-1}), dt): the targets are the trajectory at the
+  start of the tick with its twist there as feed-forward (``Target.linear_velocity`` /
+  ``angular_velocity``, world frame); the QP aims at the pose extrapolated to the tick's end.
+  (The POE step ignores feed-forward, so in this mode it lags one tick; ``auto`` runs POE
+  solvers in newton mode.)
 
 Before the first sample, ``initial = "solve"`` runs a static solve from ``q_start`` to the
 targets at t = 0 (up to :data:`INITIAL_MAX_ITER` iterations, by ``solver.initial_solver``,
@@ -381,6 +384,8 @@ def run(
         for k, t in enumerate(times):
             t = float(t)
             if k > 0:
+                if mode == "differential":
+                    ticks = targets_at(scenario, trajectories, float(times[k - 1]), True)
                 targets = targets_at(scenario, trajectories, t, feed_forward)
                 t0 = time.perf_counter()
                 if mode == "newton":
@@ -393,7 +398,7 @@ def run(
                     )
                     q_k = np.asarray(res.q, dtype=float)
                 else:
-                    q_k = np.asarray(instance.step(q_k, targets, dt), dtype=float)
+                    q_k = np.asarray(instance.step(q_k, ticks, dt), dtype=float)
                 step_time[k - 1] = time.perf_counter() - t0
             q[k] = q_k
             data.qpos[:] = q_k
