@@ -93,7 +93,19 @@ def test_newton_mode_is_warm_started_with_report_iterations() -> None:
     assert sc.solver.iterations == 10 and sc.solver.resolved_mode == "newton"
     calls: list[tuple[float, np.ndarray]] = []
     r = run(sc, duration=2.0, rate=5.0, on_tick=lambda t, q, targets: calls.append((t, q)))
-    assert [round(t, 9) for t, _ in calls] == [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0]
+    assert [round(t, 9) for t, _ in calls] == [
+        0.0,
+        0.2,
+        0.4,
+        0.6,
+        0.8,
+        1.0,
+        1.2,
+        1.4,
+        1.6,
+        1.8,
+        2.0,
+    ]
     assert r.initial is not None and r.initial["converged"]
     # Warm start: consecutive samples 0.2 s apart stay on the same elbow branch, close in q.
     assert np.max(np.abs(np.diff(r.q, axis=0))) < 0.2

@@ -66,20 +66,28 @@ def test_good_minimal_file_loads(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("edit", "key", "reason"),
     [
-        (('[frames.E1]', '[frames.E4]'), "frames.E4", "unknown frame 'E4'"),
-        (('duration = 1.0\n', ''), "duration", "missing required key"),
-        (('rate = 10.0', 'rate = "fast"'), "rate", "expected a number [Hz], got a string"),
-        (('rate = 10.0', 'rate = -5.0'), "rate", "must be > 0 [Hz]"),
+        (("[frames.E1]", "[frames.E4]"), "frames.E4", "unknown frame 'E4'"),
+        (("duration = 1.0\n", ""), "duration", "missing required key"),
+        (("rate = 10.0", 'rate = "fast"'), "rate", "expected a number [Hz], got a string"),
+        (("rate = 10.0", "rate = -5.0"), "rate", "must be > 0 [Hz]"),
         (('name = "qp"', 'name = "ipopt"'), "solver.name", "unknown solver 'ipopt'"),
-        (('radius = 0.1', 'radius = 0.0'), "frames.E1.trajectory.radius", "must be > 0 [m]"),
-        (('radius = 0.1', 'radius = 0.1, colour = 1'), "frames.E1.trajectory.colour", "unknown key"),
+        (("radius = 0.1", "radius = 0.0"), "frames.E1.trajectory.radius", "must be > 0 [m]"),
+        (
+            ("radius = 0.1", "radius = 0.1, colour = 1"),
+            "frames.E1.trajectory.colour",
+            "unknown key",
+        ),
         (('type = "circle"', 'type = "spiral"'), "frames.E1.trajectory.type", "unknown value"),
-        (('position_only = true', 'position_only = 1'), "frames.E1.position_only", "expected true or false"),
-        (('max_position = 1e-3', 'max_position = -1e-3'), "tolerance.max_position", "must be >= 0"),
+        (
+            ("position_only = true", "position_only = 1"),
+            "frames.E1.position_only",
+            "expected true or false",
+        ),
+        (("max_position = 1e-3", "max_position = -1e-3"), "tolerance.max_position", "must be >= 0"),
         (('model = "seed_tree"', 'model = "no_such_robot"'), "model", "unknown model"),
-        (('rate = 10.0', 'rate = 10.0\nstart = [0, 0]'), "start", "has 2 values but model"),
-        (('rate = 10.0', 'rate = 10.0\nstart = "crouch"'), "start", "unknown keyframe 'crouch'"),
-        (('duration = 1.0', 'duration = 1.0\nspeed = 3'), "speed", "unknown key"),
+        (("rate = 10.0", "rate = 10.0\nstart = [0, 0]"), "start", "has 2 values but model"),
+        (("rate = 10.0", 'rate = 10.0\nstart = "crouch"'), "start", "unknown keyframe 'crouch'"),
+        (("duration = 1.0", "duration = 1.0\nspeed = 3"), "speed", "unknown key"),
     ],
 )
 def test_bad_file_rejected_with_file_key_and_reason(
@@ -113,7 +121,7 @@ def test_via_waypoint_errors_name_the_waypoint(tmp_path: Path) -> None:
     text = GOOD.replace(
         'trajectory = { type = "circle", relative = true, radius = 0.1, period = 2.0 }',
         'trajectory = { type = "via", waypoints = [{ t = 0.0, position = [0, 4, 6] },'
-        ' { t = 0.0, position = [0, 4, 7] }] }',
+        " { t = 0.0, position = [0, 4, 7] }] }",
     )
     with pytest.raises(ScenarioError) as info:
         load_scenario(_write(tmp_path, text))

@@ -182,3 +182,11 @@ def test_hold_and_sampling() -> None:
 def test_bad_parameters_raise(make) -> None:
     with pytest.raises(ValueError):
         make()
+
+
+def test_linear_segments_move_from_their_first_instant() -> None:
+    line = tr.report_line()
+    np.testing.assert_allclose(line.sample(0.0).linear_velocity, [0.05, 0.05, 0], atol=1e-15)
+    np.testing.assert_allclose(line.sample(20.0).linear_velocity, 0, atol=1e-15)
+    # At a corner the outgoing segment's velocity is returned.
+    np.testing.assert_allclose(tr.report_square().sample(5.0).linear_velocity, [0, 0.2, 0])

@@ -116,7 +116,7 @@ def sample_times(duration: float, rate: float) -> np.ndarray:
 
 
 def time_scaling(tau: float, kind: str = "quintic") -> tuple[float, float]:
-    """A rest-to-rest time scaling s(τ) and ds/dτ for τ in [0, 1] (clamped outside).
+    """A time scaling s(τ) and ds/dτ for τ in [0, 1] (clamped outside).
 
     ``linear``: s = τ (constant speed, velocity jumps at the ends); ``cubic``: 3τ² − 2τ³ (zero end
     velocity); ``quintic``: 10τ³ − 15τ⁴ + 6τ⁵, the minimum-jerk profile (zero end velocity and
@@ -127,7 +127,9 @@ def time_scaling(tau: float, kind: str = "quintic") -> tuple[float, float]:
     """
     if kind not in TIME_SCALINGS:
         raise ValueError(f"unknown time scaling {kind!r}; valid: {', '.join(TIME_SCALINGS)}")
-    if tau <= 0.0:
+    # At τ = 0 the derivative is the one from the right (the motion is starting); at τ = 1 it
+    # is 0, because the motion holds afterwards.
+    if tau < 0.0:
         return 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0
