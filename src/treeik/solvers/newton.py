@@ -1,0 +1,911 @@
+"""The POE Newton–Raphson baseline: the seed report's algorithm, corrected, for several frames.
+
+One Newton update on the space Jacobian of each frame's chain (radians and metres throughout):
+
+    θ ← θ + λ · J_s(θ)⁺ · V_s,    V_s = [Ad_{T_sb}] log6(T_sb⁻¹ T_sd) = log6(T_sd T_sb⁻¹)
+
+Several frames are solved **at once** by stacking their rows: a full-pose target contributes its
+space Jacobian (columns off its chain zero) and the space twist V_s = [ω_s; v_s], the ω rows
+weighted by √orientation_cost and the v rows by √position_cost; a position-only target
+contributes the linear Jacobian of the frame *point* p_b (v + ω × p_b per column) and the error
+p_target − p_b, weighted by √position_cost. The stacked system is solved in the least-squares,
+minimum-norm sense (``lstsq`` with the ``rcond`` cut-off, so a singular Jacobian gives a finite
+step, never NaN).
+
+Methods (``method=``):
+
+* ``newton`` — λ = 1, Modern Robotics' ``IKinSpace`` update;
+* ``damped`` — a fixed step factor λ = ``step_size`` (the report used 1, 0.1 and 0.01);
+* ``lm`` — Levenberg–Marquardt: Δθ = (JᵀJ + μI)⁻¹ Jᵀe, a trial step is accepted only if the
+  weighted cost ½‖e‖² falls; μ adapts by the gain ratio ρ (actual / predicted decrease):
+  accepted → μ·max(1/3, 1 − (2ρ − 1)³), rejected → μ·ν with ν doubling (Nielsen's rule);
+* ``broyden`` — Broyden's "good" quasi-Newton method: the true Jacobian at the start, rank-one
+  secant updates B ← B + (y − Bs)sᵀ/(sᵀs) after each step; whenever a step fails to lower the
+  weighted error norm, B is recomputed from the true Jacobian at the current θ.
+
+Joint limits: after every step θ is clamped into the joint range; hinge joints without a range
+wrap into (−π, π]. Free and ball joints are held at the pose they have in ``q0``.
+
+The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
+Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
+twist) and no joint limits, so they reproduce ``IKinSpace`` / ``IKinBody``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+import mujoco
+import numpy as np
+
+from treeik.errors import SolverError, UnsupportedJointError
+from treeik.model import RobotModel
+from treeik.poe.core import adjoint, log6, trans_inv
+from treeik.poe.tree import PoeTree
+from treeik.solvers.base import (
+    DEFAULT_TOL_POS,
+    DEFAULT_TOL_ROT,
+    FrameError,
+    IKResult,
+    Solver,
+    Stopwatch,
+    Target,
+    check_targets,
+)
+
+METHODS = ("newton", "damped", "lm", "broyden")
+CONVERGENCE = ("pose", "twist")
+
+DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
+DEFAULT_RCOND = 1e-10  # singular values below rcond·σ_max are dropped [-]
+DEFAULT_MU0 = 1e-3  # initial LM damping, relative to max diag(JᵀJ) [-]
+DEFAULT_ITERATIONS_PER_STEP = 10  # the report's ct = 10 Newton updates per trajectory sample
+_DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
+_MU_MAX_RATIO = 1e12  # LM gives up once μ exceeds this times its scale
+_ACTIVE_SET_ROUNDS = 3  # re-solves per step without joints pushed past their limits
+_SMALL_ANGLE = 1e-6  # [rad] series expansions below this angle
+_NEAR_PI = 1e-3  # [rad] within this of π the robust core.log6 takes over
+
+
+def _default_max_iter(method: str, step_size: float) -> int:
+    if method == "damped":
+        # e shrinks by (1 − λ) per update: 1e6 reduction needs ≈ 14/λ; margin for larger starts.
+        return max(50, math.ceil(25.0 / step_size))
+    return _DEFAULT_MAX_ITER[method]
+
+
+# ---------------------------------------------------------------------------------- kinematics
+class _Kernel:
+    """Vectorised POE forward kinematics and space-Jacobian columns of a joint tree.
+
+    All joint exponentials are built at once; prefix products along the tree come from pointer
+    jumping (⌈log₂ depth⌉ batched 4×4 products instead of one product per joint).
+    """
+
+    def __init__(self, S: np.ndarray, prev: np.ndarray):
+        S = np.asarray(S, dtype=float).reshape(6, -1)
+        n = S.shape[1]
+        self.n = n
+        w, v = S[:3].T, S[3:].T
+        k = np.linalg.norm(w, axis=1)
+        # exp([S]θ) = exp([S/k] kθ): unit-ω screws make Rodrigues' formula exact for any pitch.
+        self.k = np.where(k > 0, k, 1.0)
+        wu, vu = w / self.k[:, None], v / self.k[:, None]
+        W = np.zeros((n, 3, 3))
+        W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -wu[:, 2], wu[:, 1], -wu[:, 0]
+        W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = wu[:, 2], -wu[:, 1], wu[:, 0]
+        W2 = W @ W
+        # E_i = C0 + sin t·C1 + (1 − cos t)·C2 + t·C3 + (t − sin t)·C4 with t = kθ, regrouped
+        # as [1, sin t, cos t, t] @ D_i: one batched (1×4)(4×16) product for all joints. Row n
+        # is the identity, the parent of root joints.
+        C = np.zeros((n + 1, 5, 4, 4))
+        C[:, 0] = np.eye(4)
+        C[:n, 1, :3, :3] = W
+        C[:n, 2, :3, :3] = W2
+        C[:n, 2, :3, 3] = np.einsum("nij,nj->ni", W, vu)
+        C[:n, 3, :3, 3] = vu
+        C[:n, 4, :3, 3] = np.einsum("nij,nj->ni", W2, vu)
+        C = C.reshape(n + 1, 5, 16)
+        self._D = np.stack([C[:, 0] + C[:, 2], C[:, 1] - C[:, 4], -C[:, 2], C[:, 3] + C[:, 4]], 1)
+        self._u = np.zeros((n + 1, 1, 4))
+        self._u[:, 0, 0] = 1.0
+        self._phase = np.array([0.0, 0.5 * math.pi])  # sin(t + π/2) = cos t
+        self.Swv = np.stack([w, v], axis=2)  # (n, 3, 2): [ω v] per joint
+        prev = np.asarray(prev, dtype=int).reshape(n)
+        anc = np.where(prev < 0, n, prev)
+        self._anc0 = np.concatenate([anc, [n]])
+        depth = np.zeros(n, dtype=int)
+        for i in range(n):  # parents precede children in MuJoCo's joint order
+            if prev[i] >= i:
+                raise UnsupportedJointError("joint tree is not in parent-first order")
+            depth[i] = 1 if prev[i] < 0 else depth[prev[i]] + 1
+        self.rounds = max(0, math.ceil(math.log2(int(depth.max())))) if n else 0
+
+    def transforms(self, theta: np.ndarray) -> np.ndarray:
+        """Prefix products P_i = ∏_{root → i} e^[S]θ as an (n, 4, 4) array."""
+        t = theta * self.k
+        u = self._u.copy()
+        u[:-1, 0, 1:3] = np.sin(t[:, None] + self._phase)
+        u[:-1, 0, 3] = t
+        E = (u @ self._D).reshape(-1, 4, 4)
+        anc = self._anc0
+        for _ in range(self.rounds):
+            E = E[anc] @ E
+            anc = anc[anc]
+        return E[:-1]
+
+    def columns(self, P: np.ndarray) -> np.ndarray:
+        """Space-Jacobian columns [Ad_{P_i}] S_i (6×n); P_i may end in e^[S_i]θ_i (fixes S_i)."""
+        RS = P[:, :3, :3] @ self.Swv
+        w, Rv = RS[:, :, 0], RS[:, :, 1]
+        p = P[:, :3, 3]
+        out = np.empty((6, self.n))
+        out[:3] = w.T
+        out[3] = Rv[:, 0] + p[:, 1] * w[:, 2] - p[:, 2] * w[:, 1]
+        out[4] = Rv[:, 1] + p[:, 2] * w[:, 0] - p[:, 0] * w[:, 2]
+        out[5] = Rv[:, 2] + p[:, 0] * w[:, 1] - p[:, 1] * w[:, 0]
+        return out
+
+
+def _log6_parts(R: np.ndarray, p: np.ndarray) -> tuple[list[float], list[float], float]:
+    """ω, v and angle θ of log6([[R, p], [0, 1]]) in plain floats (fast path of core.log6)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    sx, sy, sz = r21 - r12, r02 - r20, r10 - r01
+    sin2 = math.sqrt(sx * sx + sy * sy + sz * sz)  # 2 sin θ
+    cos_t = max(-1.0, min(1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
+    theta = math.atan2(0.5 * sin2, cos_t)
+    if math.pi - theta <= _NEAR_PI:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, p
+        xi = log6(T).tolist()
+        return xi[:3], xi[3:], theta
+    if theta < _SMALL_ANGLE:
+        a = 0.5 + theta * theta / 12.0
+        k = 1.0 / 12.0 + theta * theta / 720.0
+    else:
+        a = theta / sin2
+        half = 0.5 * theta
+        k = (1.0 - half * math.cos(half) / math.sin(half)) / (theta * theta)
+    wx, wy, wz = a * sx, a * sy, a * sz
+    px, py, pz = p.tolist()
+    # v = (I − ½[ω] + k[ω]²) p with [ω]p = ω × p and [ω]²p = ω(ω·p) − θ²p
+    cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+    d = wx * px + wy * py + wz * pz
+    t2 = theta * theta
+    v = [
+        px - 0.5 * cx + k * (wx * d - t2 * px),
+        py - 0.5 * cy + k * (wy * d - t2 * py),
+        pz - 0.5 * cz + k * (wz * d - t2 * pz),
+    ]
+    return [wx, wy, wz], v, theta
+
+
+# ---------------------------------------------------------------------------------- problem
+@dataclass
+class _Goal:
+    last: int  # last joint of the chain, -1 for a frame no joint moves
+    M_R: np.ndarray
+    M_p: np.ndarray
+    mask: np.ndarray  # (n,) 1 on the chain, 0 elsewhere
+    R_d: np.ndarray
+    p_d: np.ndarray
+    position_only: bool
+    row: int  # first row in the stacked system
+
+    def set_target(self, R_d: np.ndarray, p_d: np.ndarray) -> None:
+        self.R_d = np.array(R_d, dtype=float)
+        self.p_d = np.array(p_d, dtype=float)
+        self.p_d_list = self.p_d.tolist()
+
+    def __post_init__(self) -> None:
+        self.M = np.eye(4)
+        self.M[:3, :3], self.M[:3, 3] = self.M_R, self.M_p
+        self.set_target(self.R_d, self.p_d)
+        self.full_chain = bool(np.all(self.mask == 1.0))
+
+
+@dataclass
+class _Eval:
+    r: np.ndarray  # weighted stacked residual
+    J: np.ndarray | None  # weighted stacked Jacobian, r(θ + s) ≈ r − J s; lazy
+    pos: list[float]  # per-goal position error [m]
+    rot: list[float]  # per-goal rotation error [rad]
+    tw_w: list[float]  # per-goal ‖ω‖ of the error twist [rad]
+    tw_v: list[float]  # per-goal ‖v‖ of the error twist (‖e‖ for position-only) [m]
+    P: np.ndarray  # joint prefix transforms at θ
+    poses: list[np.ndarray]  # T_world_frame per goal at θ
+
+
+class _Problem:
+    """Stacked residuals and Jacobians of a target set on one kernel, plus the joint box."""
+
+    def __init__(
+        self,
+        kernel: _Kernel,
+        goals: list[_Goal],
+        row_weights: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        wrap_mask: np.ndarray,
+        q_ref: np.ndarray,
+        body: bool = False,
+    ):
+        self.kernel = kernel
+        self.goals = goals
+        self.wrow = row_weights
+        self.m = row_weights.shape[0]
+        self.weighted = bool(np.any(row_weights != 1.0))
+        self.lower, self.upper = lower, upper
+        self.clamp = bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper)))
+        self.wrap_idx = np.flatnonzero(wrap_mask)
+        self.wrap_ref = q_ref[self.wrap_idx] if self.wrap_idx.size else q_ref[:0]
+        self.body = body
+
+    def evaluate(self, theta: np.ndarray) -> _Eval:
+        """Residuals and per-goal errors at θ; the Jacobian waits for :meth:`jacobian`."""
+        P = self.kernel.transforms(theta)
+        r: list[float] = []
+        poses, pos, rot, tw_w, tw_v = [], [], [], [], []
+        for g in self.goals:
+            Tb = P[g.last] @ g.M if g.last >= 0 else g.M
+            poses.append(Tb)
+            pb = Tb[:3, 3]
+            if g.position_only:
+                e = (g.p_d - pb).tolist()
+                pe = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+                r += e
+                pos.append(pe)
+                rot.append(0.0)
+                tw_w.append(0.0)
+                tw_v.append(pe)
+                continue
+            Rerr = g.R_d @ Tb[:3, :3].T
+            w, v, th = _log6_parts(Rerr, g.p_d - Rerr @ pb)
+            if self.body:
+                # the body twist [Ad_{T_sb⁻¹}] V_s (MR's IKinBody)
+                wv = (adjoint(trans_inv(Tb)) @ np.array(w + v)).tolist()
+                w, v = wv[:3], wv[3:]
+            r += w
+            r += v
+            pos.append(math.dist(g.p_d_list, pb.tolist()))
+            rot.append(th)
+            tw_w.append(math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+            tw_v.append(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+        res = np.array(r)
+        if self.weighted:
+            res *= self.wrow
+        return _Eval(res, None, pos, rot, tw_w, tw_v, P, poses)
+
+    def jacobian(self, ev: _Eval) -> np.ndarray:
+        """The weighted stacked Jacobian at ``ev`` (computed once, then kept in ``ev.J``)."""
+        if ev.J is not None:
+            return ev.J
+        cols = self.kernel.columns(ev.P)
+        blocks = []
+        for g, Tb in zip(self.goals, ev.poses, strict=True):
+            if g.position_only:
+                # linear velocity of the frame point: v + ω × p_b, per column
+                w = cols[:3]
+                px, py, pz = Tb[:3, 3].tolist()
+                Jp = np.empty((3, cols.shape[1]))
+                Jp[0] = cols[3] + w[1] * pz - w[2] * py
+                Jp[1] = cols[4] + w[2] * px - w[0] * pz
+                Jp[2] = cols[5] + w[0] * py - w[1] * px
+                blocks.append(Jp * g.mask)
+                continue
+            Jg = cols if g.full_chain else cols * g.mask
+            if self.body:
+                Jg = adjoint(trans_inv(Tb)) @ Jg
+            blocks.append(Jg)
+        J = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+        if self.weighted:
+            J = J * self.wrow[:, None]
+        ev.J = J
+        return J
+
+    def project(self, theta: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """θ + step clamped into the joint box, unlimited hinges wrapped; also the step taken."""
+        cand = theta + step
+        if self.clamp:
+            np.clip(cand, self.lower, self.upper, out=cand)
+        taken = cand - theta
+        if self.wrap_idx.size:
+            q = cand[self.wrap_idx] + self.wrap_ref
+            cand[self.wrap_idx] = math.pi - np.mod(math.pi - q, 2.0 * math.pi) - self.wrap_ref
+        return cand, taken
+
+
+def _converged(ev: _Eval, tol_pos: float, tol_rot: float, convergence: str) -> bool:
+    if convergence == "pose":
+        return all(p <= tol_pos for p in ev.pos) and all(a <= tol_rot for a in ev.rot)
+    return all(v <= tol_pos for v in ev.tw_v) and all(w <= tol_rot for w in ev.tw_w)
+
+
+class _Outcome(NamedTuple):
+    theta: np.ndarray
+    iterations: int
+    converged: bool
+    message: str
+    history: list[np.ndarray] | None
+    final: _Eval  # residuals and per-goal errors at theta
+
+
+try:  # LAPACK's gelsd directly: np.linalg.lstsq's Python overhead is most of a small solve
+    from scipy.linalg.lapack import dgelsd as _dgelsd
+    from scipy.linalg.lapack import dgelsd_lwork as _dgelsd_lwork
+except ImportError:  # pragma: no cover - scipy comes with qpsolvers
+    _dgelsd = None
+
+_LWORK: dict[tuple[int, int], tuple[int, int]] = {}
+
+
+def _lstsq(J: np.ndarray, r: np.ndarray, rcond: float) -> np.ndarray:
+    """Minimum-norm least-squares solution of J x ≈ r, singular values < rcond·σ_max dropped."""
+    m, n = J.shape
+    if _dgelsd is None or m == 0 or n == 0:
+        return np.linalg.lstsq(J, r, rcond=rcond)[0]
+    lw = _LWORK.get((m, n))
+    if lw is None:
+        work, iwork, info = _dgelsd_lwork(m, n, 1)
+        lw = _LWORK[(m, n)] = (int(work), int(iwork))
+    b = np.zeros(max(m, n))
+    b[:m] = r
+    x, _, _, info = _dgelsd(J, b, lw[0], lw[1], rcond)
+    if info != 0:
+        return np.linalg.lstsq(J, r, rcond=rcond)[0]
+    return x[:n]
+
+
+def _active_step(
+    problem: _Problem,
+    theta: np.ndarray,
+    J: np.ndarray,
+    solve: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """A step from ``solve(J)``, re-solved without the joints it pushes past a limit they are on.
+
+    Clamping alone lets Newton zig-zag: a joint pinned at its limit keeps taking its share of
+    the step, which is then cut off. Dropping such joints (an active set, a few rounds) lets
+    the free joints make up for them.
+    """
+    d = solve(J)
+    if not problem.clamp or min((theta - problem.lower).min(), (problem.upper - theta).min()) > 0:
+        return d
+    blocked = np.zeros(theta.shape[0], dtype=bool)
+    for _ in range(_ACTIVE_SET_ROUNDS):
+        push = ((theta <= problem.lower) & (d < 0)) | ((theta >= problem.upper) & (d > 0))
+        if not np.any(push & ~blocked):
+            break
+        blocked |= push
+        Jm = J.copy()
+        Jm[:, blocked] = 0.0
+        d = solve(Jm)
+        d[blocked] = 0.0
+    return d
+
+
+def _iterate(
+    problem: _Problem,
+    theta0: np.ndarray,
+    *,
+    method: str,
+    step_size: float,
+    max_iter: int,
+    tol_pos: float,
+    tol_rot: float,
+    convergence: str,
+    rcond: float,
+    mu0: float,
+    record_history: bool,
+) -> _Outcome:
+    """The iteration loop shared by every method; θ0 must already be inside the box."""
+    theta = theta0.copy()
+    hist = [theta.copy()] if record_history else None
+    ev = problem.evaluate(theta)
+    it = 0
+    message = f"iteration limit ({max_iter}) reached"
+    if method == "lm":
+        J0 = problem.jacobian(ev)
+        scale = max(float((J0 * J0).sum(axis=0).max()) if J0.size else 0.0, 1e-12)
+        mu, nu = mu0 * scale, 2.0
+        eye = np.eye(problem.kernel.n)
+    B: np.ndarray | None = None  # Broyden's Jacobian estimate
+    fresh = True  # B equals the true Jacobian at θ
+    while True:
+        if _converged(ev, tol_pos, tol_rot, convergence):
+            message = "converged"
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        if method == "lm":
+            J = problem.jacobian(ev)
+
+            def lm_step(A: np.ndarray, r: np.ndarray = ev.r, mu: float = mu) -> np.ndarray:
+                H = A.T @ A + mu * eye
+                try:
+                    return np.linalg.solve(H, A.T @ r)
+                except np.linalg.LinAlgError:
+                    return _lstsq(H, A.T @ r, rcond)
+
+            d = _active_step(problem, theta, J, lm_step)
+            cand, s = problem.project(theta, d)
+            if not s.any():
+                message = "no progress: the step is zero (joints at limits or a stationary point)"
+                break
+            ev_new = problem.evaluate(cand)
+            f_old = float(ev.r @ ev.r)
+            lin = ev.r - J @ s
+            predicted = f_old - float(lin @ lin)
+            actual = f_old - float(ev_new.r @ ev_new.r)
+            rho = actual / predicted if predicted > 0 else -1.0
+            if rho > 0:
+                theta, ev = cand, ev_new
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+            else:
+                mu *= nu
+                nu *= 2.0
+                if mu > _MU_MAX_RATIO * scale:
+                    message = "LM damping saturated: no step lowers the error (local minimum)"
+                    break
+        elif method == "broyden":
+            if B is None:
+                B, fresh = problem.jacobian(ev), True
+            d = _active_step(problem, theta, B, lambda A, r=ev.r: _lstsq(A, r, rcond))
+            cand, s = problem.project(theta, d)
+            if not s.any():
+                if fresh:
+                    message = "no progress: the step is zero (joints at limits or singular)"
+                    break
+                B, fresh = problem.jacobian(ev), True
+                continue
+            ev_new = problem.evaluate(cand)
+            if float(ev_new.r @ ev_new.r) >= float(ev.r @ ev.r):
+                # stalled: restart from the true Jacobian at the new point
+                B, fresh = problem.jacobian(ev_new), True
+            else:
+                y = ev.r - ev_new.r  # ≈ B s
+                B = B + np.outer(y - B @ s, s) / float(s @ s)
+                fresh = False
+            theta, ev = cand, ev_new
+        else:
+            J = problem.jacobian(ev)
+            d = _active_step(problem, theta, J, lambda A, r=ev.r: _lstsq(A, r, rcond))
+            if step_size != 1.0:
+                d *= step_size
+            cand, s = problem.project(theta, d)
+            if not s.any():
+                message = "no progress: the step is zero (joints at limits or singular)"
+                break
+            theta = cand
+            ev = problem.evaluate(theta)
+        if hist is not None:
+            hist.append(theta.copy())
+    return _Outcome(theta, it, message == "converged", message, hist, ev)
+
+
+def _check_settings(
+    method: str,
+    step_size: float | None,
+    max_iter: int | None,
+    rcond: float,
+    mu0: float,
+    iterations_per_step: int,
+    convergence: str,
+) -> tuple[float, int]:
+    if method not in METHODS:
+        raise SolverError(f"unknown POE method {method!r}; valid methods: {', '.join(METHODS)}")
+    if convergence not in CONVERGENCE:
+        raise SolverError(
+            f"convergence must be one of {', '.join(CONVERGENCE)}, got {convergence!r}"
+        )
+    if step_size is not None and method != "damped":
+        raise SolverError(f"step_size applies to method 'damped' only (method {method!r})")
+    lam = DEFAULT_STEP_SIZE if step_size is None else step_size
+    if method == "damped" and not (_is_real(lam) and 0.0 < lam <= 2.0):
+        raise SolverError(f"step_size must be a number in (0, 2], got {step_size!r}")
+    lam = float(lam) if method == "damped" else 1.0
+    for name, val in (("rcond", rcond), ("mu0", mu0)):
+        if not (_is_real(val) and val > 0):
+            raise SolverError(f"{name} must be a finite number > 0, got {val!r}")
+    if not (isinstance(iterations_per_step, int) and iterations_per_step >= 1):
+        raise SolverError(f"iterations_per_step must be an int >= 1, got {iterations_per_step!r}")
+    return lam, _check_max_iter(max_iter, _default_max_iter(method, lam))
+
+
+def _is_real(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_max_iter(max_iter: int | None, default: int) -> int:
+    if max_iter is None:
+        return default
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
+        raise SolverError(f"max_iter must be an int >= 0, got {max_iter!r}")
+    return int(max_iter)
+
+
+def _check_tols(tol_pos: float, tol_rot: float) -> None:
+    for name, val in (("tol_pos", tol_pos), ("tol_rot", tol_rot)):
+        if not (_is_real(val) and val > 0):
+            raise SolverError(f"{name} must be a finite number > 0, got {val!r}")
+
+
+# ---------------------------------------------------------------------------------- solver
+class PoeSolver(Solver):
+    """Multi-frame POE Newton–Raphson IK on the hinge and slide joints of a MuJoCo model.
+
+    Args:
+        model: the robot.
+        method: ``newton`` (λ = 1), ``damped`` (λ = ``step_size``), ``lm`` or ``broyden``.
+        step_size: λ of ``damped`` [-], in (0, 2]; default 0.01, the report's final setting.
+        max_iter: default iteration limit of :meth:`solve`; default 100 (newton), 200 (lm,
+            broyden), max(50, ⌈25/λ⌉) (damped: 2,500 at λ = 0.01).
+        rcond: relative singular-value cut-off of the least-squares step [-]; default 1e-10.
+        mu0: initial Levenberg–Marquardt damping relative to max diag(JᵀJ) [-]; default 1e-3.
+        iterations_per_step: Newton updates per :meth:`step` call; default 10 (the report's
+            ``ct = 10`` per trajectory sample).
+        convergence: ``pose`` (default): each frame's position error [m] and rotation angle [rad]
+            within tolerance; ``twist``: Modern Robotics' test, ‖ω_s‖ ≤ tol_rot and ‖v_s‖ ≤ tol_pos
+            of the space error twist.
+    """
+
+    name: ClassVar[str] = "poe"
+
+    def __init__(
+        self,
+        model: RobotModel,
+        method: str = "newton",
+        *,
+        step_size: float | None = None,
+        max_iter: int | None = None,
+        rcond: float = DEFAULT_RCOND,
+        mu0: float = DEFAULT_MU0,
+        iterations_per_step: int = DEFAULT_ITERATIONS_PER_STEP,
+        convergence: str = "pose",
+    ):
+        super().__init__(model)
+        self.step_size, self.max_iter = _check_settings(
+            method, step_size, max_iter, rcond, mu0, iterations_per_step, convergence
+        )
+        self.method = method
+        self.rcond = float(rcond)
+        self.mu0 = float(mu0)
+        self.iterations_per_step = iterations_per_step
+        self.convergence = convergence
+        self.name = "poe" if method == "newton" else f"poe-{method}"  # type: ignore[misc]
+        self._data = mujoco.MjData(model.mj)
+        self._tree_cache: tuple[bytes, PoeTree, _Kernel, np.ndarray] | None = None
+        self._problem_cache: tuple[Any, _Problem] | None = None
+        self._locked_idx = np.array(
+            [
+                a
+                for j in model.joints
+                if j.type in ("free", "ball")
+                for a in range(j.qpos_adr, j.qpos_adr + (7 if j.type == "free" else 4))
+            ],
+            dtype=int,
+        )
+        self._tree(model.home_q())
+
+    def __repr__(self) -> str:
+        extra = f", step_size={self.step_size}" if self.method == "damped" else ""
+        return f"PoeSolver(model={self.model.name!r}, method={self.method!r}{extra})"
+
+    @property
+    def tree(self) -> PoeTree:
+        """The POE model in use (built at the free/ball pose of the last ``q0``)."""
+        assert self._tree_cache is not None
+        return self._tree_cache[1]
+
+    def _tree(self, q: np.ndarray) -> tuple[PoeTree, _Kernel, np.ndarray]:
+        # Free/ball joints are locked by the POE model, so hold them where q puts them.
+        key = q[self._locked_idx].tobytes()
+        if self._tree_cache is None or self._tree_cache[0] != key:
+            q_ref = self.model.qpos0
+            q_ref[self._locked_idx] = q[self._locked_idx]
+            tree = PoeTree(self.model, q_ref)
+            if tree.n == 0:
+                raise UnsupportedJointError(
+                    f"model {self.model.name!r} has no hinge or slide joints for the POE solver"
+                )
+            by_adr = {j.qpos_adr: j for j in self.model.joints}
+            wrap = np.array(
+                [
+                    t == "hinge" and by_adr[int(a)].range is None
+                    for t, a in zip(tree.joint_types, tree.qpos_adr, strict=True)
+                ],
+                dtype=bool,
+            )
+            self._tree_cache = (key, tree, _Kernel(tree.S, tree.prev), wrap)
+        _, tree, kernel, wrap = self._tree_cache
+        return tree, kernel, wrap
+
+    def _problem(self, q: np.ndarray, targets: list[Target]) -> tuple[PoeTree, _Problem]:
+        tree, kernel, wrap = self._tree(q)
+        # Trajectories and benchmarks reuse one frame set: then only the target poses change.
+        key = (
+            id(tree),
+            tuple((t.frame, t.position_only, t.position_cost, t.orientation_cost) for t in targets),
+        )
+        cached = self._problem_cache
+        if cached is not None and cached[0] == key:
+            problem = cached[1]
+            for g, t in zip(problem.goals, targets, strict=True):
+                g.set_target(t.rotation, t.position)
+            return tree, problem
+        goals, weights = [], []
+        row = 0
+        for t in targets:
+            fc = tree.frame(t.frame)
+            mask = np.zeros(tree.n)
+            mask[list(fc.chain)] = 1.0
+            goals.append(
+                _Goal(
+                    last=fc.chain[-1] if fc.chain else -1,
+                    M_R=fc.M[:3, :3].copy(),
+                    M_p=fc.M[:3, 3].copy(),
+                    mask=mask,
+                    R_d=t.rotation.copy(),
+                    p_d=t.position.copy(),
+                    position_only=t.position_only,
+                    row=row,
+                )
+            )
+            sp = math.sqrt(t.position_cost)
+            if t.position_only:
+                weights += [sp] * 3
+                row += 3
+            else:
+                so = math.sqrt(t.orientation_cost)
+                weights += [so] * 3 + [sp] * 3
+                row += 6
+        problem = _Problem(
+            kernel,
+            goals,
+            np.array(weights),
+            tree.theta_lower,
+            tree.theta_upper,
+            wrap,
+            tree.q_ref[tree.qpos_adr],
+        )
+        self._problem_cache = (key, problem)
+        return tree, problem
+
+    def _run(
+        self,
+        q0: np.ndarray,
+        targets: list[Target],
+        max_iter: int,
+        tol_pos: float,
+        tol_rot: float,
+        record_history: bool,
+    ) -> tuple[PoeTree, _Outcome]:
+        tree, problem = self._problem(q0, targets)
+        theta0 = np.clip(tree.theta(q0), tree.theta_lower, tree.theta_upper)
+        out = _iterate(
+            problem,
+            theta0,
+            method=self.method,
+            step_size=self.step_size,
+            max_iter=max_iter,
+            tol_pos=tol_pos,
+            tol_rot=tol_rot,
+            convergence=self.convergence,
+            rcond=self.rcond,
+            mu0=self.mu0,
+            record_history=record_history,
+        )
+        return tree, out
+
+    def solve(
+        self,
+        targets: Sequence[Target] | Mapping[str, Target],
+        q0: np.ndarray | None = None,
+        *,
+        tol_pos: float = DEFAULT_TOL_POS,
+        tol_rot: float = DEFAULT_TOL_ROT,
+        max_iter: int | None = None,
+        record_history: bool = False,
+    ) -> IKResult:
+        """Static IK from ``q0`` (default: the home keyframe), clamped into the joint limits.
+
+        Args:
+            targets: frame targets (all solved together).
+            q0: start configuration (qpos); free/ball joints are held at its pose.
+            tol_pos: position tolerance [m] per frame.
+            tol_rot: rotation tolerance [rad] per frame.
+            max_iter: iteration limit (updates, including rejected LM trials); default per method.
+            record_history: keep every iterate (qpos) in ``IKResult.history``.
+
+        Returns:
+            The result; ``errors`` by POE FK at the returned q (equal to MuJoCo's FK).
+        """
+        with Stopwatch() as sw:
+            items = check_targets(self.model, targets)
+            _check_tols(tol_pos, tol_rot)
+            n_iter = _check_max_iter(max_iter, self.max_iter)
+            q0 = self.model.home_q() if q0 is None else self.model.check_q(q0, "q0")
+            tree, out = self._run(q0, items, n_iter, tol_pos, tol_rot, record_history)
+            q = tree.qpos(out.theta)
+            # POE FK equals MuJoCo's to ~1e-15 (tested), so the last iterate's errors are final.
+            errors = {
+                t.frame: FrameError(p, a)
+                for t, p, a in zip(items, out.final.pos, out.final.rot, strict=True)
+            }
+            converged = out.converged
+        history = None
+        if out.history is not None:
+            history = np.array([tree.qpos(th) for th in out.history])
+        return IKResult(
+            solver=self.name,
+            q=q,
+            converged=converged,
+            iterations=out.iterations,
+            time_s=sw.elapsed,
+            errors=errors,
+            message=out.message,
+            history=history,
+        )
+
+    def step(
+        self, q: np.ndarray, targets: Sequence[Target] | Mapping[str, Target], dt: float
+    ) -> np.ndarray:
+        """Up to ``iterations_per_step`` updates toward the targets, warm-started from ``q``.
+
+        The POE baseline works on positions: the targets are the poses to reach by the end of
+        the tick, and ``dt`` [s] (checked to be finite and > 0) does not change the step.
+        Stops early once the default tolerances (1e-6 m, 1e-6 rad) hold.
+        """
+        if not (_is_real(dt) and dt > 0):
+            raise SolverError(f"dt must be a finite number > 0 [s], got {dt!r}")
+        items = check_targets(self.model, targets)
+        q = self.model.check_q(q)
+        tree, out = self._run(
+            q, items, self.iterations_per_step, DEFAULT_TOL_POS, DEFAULT_TOL_ROT, False
+        )
+        return tree.qpos(out.theta)
+
+
+# ---------------------------------------------------------------------------------- flat chains
+class ChainIKResult(NamedTuple):
+    """Result of :func:`ik_space` / :func:`ik_body`: joint values, success, updates taken."""
+
+    thetalist: np.ndarray
+    success: bool
+    iterations: int
+
+
+_CHAIN_KERNELS: dict[bytes, _Kernel] = {}  # a few recent Slists: the setup costs ~3 iterations
+
+
+def _chain_problem(Slist: np.ndarray, M: np.ndarray, T: np.ndarray, body: bool) -> _Problem:
+    S = np.asarray(Slist, dtype=float).reshape(6, -1)
+    n = S.shape[1]
+    M = np.asarray(M, dtype=float)
+    T = np.asarray(T, dtype=float)
+    goal = _Goal(
+        last=n - 1 if n else -1,
+        M_R=M[:3, :3].copy(),
+        M_p=M[:3, 3].copy(),
+        mask=np.ones(n),
+        R_d=T[:3, :3].copy(),
+        p_d=T[:3, 3].copy(),
+        position_only=False,
+        row=0,
+    )
+    inf = np.full(n, np.inf)
+    key = S.tobytes()
+    kernel = _CHAIN_KERNELS.get(key)
+    if kernel is None:
+        if len(_CHAIN_KERNELS) >= 16:
+            _CHAIN_KERNELS.clear()
+        kernel = _CHAIN_KERNELS[key] = _Kernel(S, np.arange(n) - 1)
+    return _Problem(
+        kernel,
+        [goal],
+        np.ones(6),
+        -inf,
+        inf,
+        np.zeros(n, dtype=bool),
+        np.zeros(n),
+        body=body,
+    )
+
+
+def _chain_ik(
+    Slist: np.ndarray,
+    M: np.ndarray,
+    T: np.ndarray,
+    thetalist0: np.ndarray,
+    eomg: float,
+    ev: float,
+    body: bool,
+    method: str,
+    max_iter: int,
+    step_size: float | None,
+    rcond: float,
+) -> ChainIKResult:
+    lam, n_iter = _check_settings(method, step_size, max_iter, rcond, DEFAULT_MU0, 1, "twist")
+    problem = _chain_problem(Slist, M, T, body)
+    theta0 = np.asarray(thetalist0, dtype=float).reshape(problem.kernel.n).copy()
+    out = _iterate(
+        problem,
+        theta0,
+        method=method,
+        step_size=lam,
+        max_iter=n_iter,
+        tol_pos=ev,
+        tol_rot=eomg,
+        convergence="twist",
+        rcond=rcond,
+        mu0=DEFAULT_MU0,
+        record_history=False,
+    )
+    return ChainIKResult(out.theta, out.converged, out.iterations)
+
+
+def ik_space(
+    Slist: np.ndarray,
+    M: np.ndarray,
+    T: np.ndarray,
+    thetalist0: np.ndarray,
+    eomg: float,
+    ev: float,
+    *,
+    method: str = "newton",
+    max_iter: int = 20,
+    step_size: float | None = None,
+    rcond: float = DEFAULT_RCOND,
+) -> ChainIKResult:
+    """IK of one chain with space-frame screws, Modern Robotics' ``IKinSpace`` generalised.
+
+    Stops when ‖ω_s‖ ≤ eomg [rad] and ‖v_s‖ ≤ ev [m] for V_s = [Ad_{T_sb}] log6(T_sb⁻¹ T);
+    no joint limits. With ``method="newton"`` and ``max_iter=20`` it is MR's algorithm.
+
+    Modern Robotics' ``IKinSpace`` example:
+
+    >>> Slist = np.array([[0, 0, 1, 4, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, -1, -6, 0, -0.1]]).T
+    >>> M = np.array([[-1, 0, 0, 0], [0, 1, 0, 6], [0, 0, -1, 2], [0, 0, 0, 1]])
+    >>> T = np.array([[0, 1, 0, -5], [1, 0, 0, 4], [0, 0, -1, 1.6858], [0, 0, 0, 1]])
+    >>> th, ok, it = ik_space(Slist, M, T, [1.5, 2.5, 3], 0.01, 0.001)
+    >>> th.round(8), ok
+    (array([1.57073783, 2.99966384, 3.1415342 ]), True)
+    """
+    return _chain_ik(Slist, M, T, thetalist0, eomg, ev, False, method, max_iter, step_size, rcond)
+
+
+def ik_body(
+    Blist: np.ndarray,
+    M: np.ndarray,
+    T: np.ndarray,
+    thetalist0: np.ndarray,
+    eomg: float,
+    ev: float,
+    *,
+    method: str = "newton",
+    max_iter: int = 20,
+    step_size: float | None = None,
+    rcond: float = DEFAULT_RCOND,
+) -> ChainIKResult:
+    """IK of one chain with body-frame screws, Modern Robotics' ``IKinBody`` generalised.
+
+    The update is θ ← θ + λ J_b⁺ V_b with V_b = log6(T_sb⁻¹ T); stops when ‖ω_b‖ ≤ eomg [rad]
+    and ‖v_b‖ ≤ ev [m].
+
+    Modern Robotics' ``IKinBody`` example:
+
+    >>> Blist = np.array([[0, 0, -1, 2, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0.1]]).T
+    >>> M = np.array([[-1, 0, 0, 0], [0, 1, 0, 6], [0, 0, -1, 2], [0, 0, 0, 1]])
+    >>> T = np.array([[0, 1, 0, -5], [1, 0, 0, 4], [0, 0, -1, 1.6858], [0, 0, 0, 1]])
+    >>> th, ok, it = ik_body(Blist, M, T, [1.5, 2.5, 3], 0.01, 0.001)
+    >>> th.round(8), ok
+    (array([1.57073819, 2.999667  , 3.14153913]), True)
+    """
+    B = np.asarray(Blist, dtype=float).reshape(6, -1)
+    Slist = adjoint(np.asarray(M, dtype=float)) @ B
+    return _chain_ik(Slist, M, T, thetalist0, eomg, ev, True, method, max_iter, step_size, rcond)
