@@ -694,6 +694,8 @@ def summarize_static(raw: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
             "time_s": summary(t.tolist()),
             "time_s_successful": summary(t[succ > 0].tolist()),
             "iterations_median": float(np.nanmedian(it)) if np.any(np.isfinite(it)) else math.nan,
+            # Cost of one update [s]: separates the kernel's cost from how many updates it takes.
+            "per_iteration_s": summary((t[it > 0] / it[it > 0]).tolist())["median"],
             "flag_agreement": float(np.nanmean(rec["flag_agrees"]))
             if np.any(np.isfinite(rec["flag_agrees"]))
             else math.nan,
@@ -809,39 +811,55 @@ def bench_peers(cfg: BenchConfig, progress: Progress | None = None) -> dict[str,
     def in_limits(q: np.ndarray) -> bool:
         return bool(np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9))
 
-    def mr_solve(T: np.ndarray, q0: np.ndarray) -> tuple[np.ndarray, bool]:
-        theta0 = tree.theta(q0)[chain]
-        theta, ok = mr.IKinSpace(Slist, M, T, theta0, TOL_ROT, TOL_POS)
+    try:
+        from treeik.solvers.newton import ik_space as treeik_ik_space
+    except ImportError:
+        treeik_ik_space = None
+
+    def chain_q(q0: np.ndarray, theta: np.ndarray) -> np.ndarray:
         th_full = tree.theta(q0)
         th_full[chain] = theta
-        return tree.qpos(th_full), bool(ok)
+        return tree.qpos(th_full)
 
+    def run_one(
+        who: str, targets: list[Target], q0: np.ndarray
+    ) -> tuple[float, np.ndarray, float, bool]:
+        """(elapsed [s], q, iterations, own flag); only the solver call itself is timed."""
+        T = targets[0].T_world_target
+        if who == "poe":
+            t0 = time.perf_counter()
+            res = poe.solve(targets, q0, tol_pos=TOL_POS, tol_rot=TOL_ROT)
+            elapsed = time.perf_counter() - t0
+            return elapsed, res.q, float(res.iterations), bool(res.converged)
+        theta0 = tree.theta(q0)[chain]
+        if who == "IKinSpace":
+            t0 = time.perf_counter()
+            theta, flag = mr.IKinSpace(Slist, M, T, theta0, TOL_ROT, TOL_POS)
+            elapsed = time.perf_counter() - t0
+            return elapsed, chain_q(q0, theta), math.nan, bool(flag)
+        t0 = time.perf_counter()
+        theta, flag, iters = treeik_ik_space(Slist, M, T, theta0, TOL_ROT, TOL_POS)
+        elapsed = time.perf_counter() - t0
+        return elapsed, chain_q(q0, theta), float(iters), bool(flag)
+
+    names = ["poe", "IKinSpace"] + (["ik_space"] if treeik_ik_space is not None else [])
+    out["contestants"] = names
     for starts in ("home", "random"):
         rec: dict[str, dict[str, list[float]]] = {
-            s: {"time_s": [], "success": [], "success_in_limits": [], "iterations": []}
-            for s in ("poe", "IKinSpace")
+            s: {"time_s": [], "success": [], "success_in_limits": [], "iterations": [], "flag": []}
+            for s in names
         }
-        mr_flag: list[float] = []
         for i, (targets, q_rand) in enumerate(problems):
             q0 = home if starts == "home" else q_rand
-            T = targets[0].T_world_target
-            order = ("poe", "IKinSpace") if i % 2 == 0 else ("IKinSpace", "poe")
-            for who in order:
-                t0 = time.perf_counter()
-                if who == "poe":
-                    res = poe.solve(targets, q0.copy(), tol_pos=TOL_POS, tol_rot=TOL_ROT)
-                    elapsed = time.perf_counter() - t0
-                    q_out, iters = res.q, float(res.iterations)
-                else:
-                    q_out, flag = mr_solve(T, q0)
-                    elapsed = time.perf_counter() - t0
-                    iters = math.nan
-                    mr_flag.append(1.0 if flag else 0.0)
+            k = i % len(names)
+            for who in names[k:] + names[:k]:
+                elapsed, q_out, iters, flag = run_one(who, targets, q0.copy())
                 ok = within_tolerance(pose_errors(model, q_out, targets, data), TOL_POS, TOL_ROT)
                 rec[who]["time_s"].append(elapsed)
                 rec[who]["success"].append(1.0 if ok else 0.0)
                 rec[who]["success_in_limits"].append(1.0 if ok and in_limits(q_out) else 0.0)
                 rec[who]["iterations"].append(iters)
+                rec[who]["flag"].append(1.0 if flag else 0.0)
             if progress is not None:
                 progress.advance(f"peers: {starts}")
         t_poe = np.asarray(rec["poe"]["time_s"])
@@ -851,34 +869,45 @@ def bench_peers(cfg: BenchConfig, progress: Progress | None = None) -> dict[str,
         )
         entry: dict[str, Any] = {}
         for who in rec:
+            it = np.asarray(rec[who]["iterations"])
             entry[who] = {
                 "success_rate": float(np.mean(rec[who]["success"])),
                 "success_in_limits_rate": float(np.mean(rec[who]["success_in_limits"])),
+                "own_flag_success_rate": float(np.mean(rec[who]["flag"])),
                 "time_s": summary(rec[who]["time_s"]),
+                "iterations_median": float(np.nanmedian(it))
+                if np.any(np.isfinite(it))
+                else math.nan,
             }
-        entry["poe"]["iterations_median"] = float(np.median(rec["poe"]["iterations"]))
-        entry["IKinSpace"]["own_flag_success_rate"] = float(np.mean(mr_flag))
         entry["speedup_all"] = paired_ratio(t_mr, t_poe)
         entry["speedup_both_solved"] = paired_ratio(t_mr[both], t_poe[both])
         entry["n_both_solved"] = int(both.sum())
+        if "ik_space" in rec:
+            entry["speedup_ik_space"] = paired_ratio(t_mr, np.asarray(rec["ik_space"]["time_s"]))
         out["starts"][starts] = entry
     return out
 
 
 # ---------------------------------------------------------------------- section: scaling
-def bench_scaling(cfg: BenchConfig, progress: Progress | None = None) -> dict[str, Any]:
-    """Step and static-solve cost vs joints (3 frames) and vs frames (48 joints)."""
-    import mink
-
-    from treeik.solvers.registry import installed_backends
-
-    backend = installed_backends()[0]
+def scaling_sizes(cfg: BenchConfig) -> list[tuple[int, int]]:
+    """(joints, frames) of the generated trees: the joint sweep, then the frame sweep."""
     sizes = [(n, cfg.scaling_joints_frames) for n in cfg.scaling_joints]
     sizes += [
         (cfg.scaling_frames_joints, k)
         for k in cfg.scaling_frames
         if (cfg.scaling_frames_joints, k) not in sizes
     ]
+    return sizes
+
+
+def bench_scaling(cfg: BenchConfig, progress: Progress | None = None) -> dict[str, Any]:
+    """Step and static-solve cost vs joints (3 frames) and vs frames (60 joints)."""
+    import mink
+
+    from treeik.solvers.registry import installed_backends
+
+    backend = installed_backends()[0]
+    sizes = scaling_sizes(cfg)
     qp_ok = solver_available("qp") is None
     static_names = [n for n in ("poe", "poe-lm", "qp") if solver_available(n) is None]
     rows = []
@@ -925,44 +954,59 @@ def bench_scaling(cfg: BenchConfig, progress: Progress | None = None) -> dict[st
 
 
 def plot_scaling(scaling: dict[str, Any], path: Path, cfg: BenchConfig) -> None:
-    """Two panels: cost vs joints (3 frames) and vs frames (48 joints); log time axis."""
+    """2×2 panels: step time (top) and static solve time (bottom) vs joints and vs frames."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
     sweeps = [
-        ("joints", lambda r: r["frames"] == cfg.scaling_joints_frames, "joints", axes[0]),
-        ("frames", lambda r: r["joints"] == cfg.scaling_frames_joints, "frame tasks", axes[1]),
+        ("joints", lambda r: r["frames"] == cfg.scaling_joints_frames, "joints", 0),
+        ("frames", lambda r: r["joints"] == cfg.scaling_frames_joints, "frame tasks", 1),
     ]
-    for key, keep, xlabel, ax in sweeps:
+    for key, keep, xlabel, col in sweeps:
         rows = sorted((r for r in scaling["rows"] if keep(r)), key=lambda r: r[key])
         x = [r[key] for r in rows]
-        for name, style in (("stock", "o--"), ("treeik", "o-")):
-            y = [r["step_s"].get(name, {}).get("median", math.nan) * 1e3 for r in rows]
-            if any(math.isfinite(v) for v in y):
-                label = "step: stock mink.solve_ik" if name == "stock" else "step: treeik qp"
-                ax.plot(x, y, style, label=label)
-        for name in scaling["static_solvers"]:
-            y = [
-                r.get("static", {}).get(name, {}).get("time_s", {}).get("median", math.nan) * 1e3
-                for r in rows
-            ]
-            ax.plot(x, y, "s:", label=f"static solve: {name}")
-        ax.set_yscale("log")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("median time [ms]")
-        ax.grid(True, which="both", alpha=0.3)
         fixed = (
             f"{cfg.scaling_joints_frames} frames"
             if key == "joints"
             else f"{cfg.scaling_frames_joints} joints"
         )
-        ax.set_title(f"cost vs {xlabel} ({fixed}, generated trees)")
-    axes[0].legend(fontsize=8)
+        ax = axes[0, col]
+        for name, style, label in (
+            ("stock", "o--", "stock mink.solve_ik"),
+            ("treeik", "o-", "treeik qp step"),
+        ):
+            y = [r["step_s"].get(name, {}).get("median", math.nan) * 1e6 for r in rows]
+            if any(math.isfinite(v) for v in y):
+                ax.plot(x, y, style, label=label)
+        ax.set_ylabel("one control tick, median [µs]")
+        ax.set_title(f"step vs {xlabel} ({fixed})")
+        ax = axes[1, col]
+        for name in scaling["static_solvers"]:
+            st = [r.get("static", {}).get(name, {}) for r in rows]
+            y = [s.get("time_s", {}).get("median", math.nan) * 1e3 for s in st]
+            ax.plot(x, y, "s-", label=f"{name} (labels: success)")
+            for xi, yi, s in zip(x, y, st, strict=True):
+                if s and math.isfinite(yi):
+                    ax.annotate(
+                        f"{100 * s['success_rate']:.0f}%",
+                        (xi, yi),
+                        fontsize=7,
+                        textcoords="offset points",
+                        xytext=(3, 3),
+                    )
+        ax.set_ylabel("static solve from home, median [ms]")
+        ax.set_title(f"static solve vs {xlabel} ({fixed})")
+        for ax in axes[:, col]:
+            ax.set_yscale("log")
+            ax.set_xlabel(xlabel)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
+    fig.suptitle("treeik bench: generated trees (one run)", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -1260,24 +1304,39 @@ def _render_peers(peers: dict[str, Any]) -> list[str]:
         "",
         "Success columns: *pose* = the FK check alone; *in limits* = the FK check and every "
         "joint inside its MJCF range (a pose reached outside the limits is no solution for the "
-        "robot). Speed-up = IKinSpace time / poe time per problem, median over problems.",
+        "robot); *own flag* = the solver's own converged flag. Speed-up = IKinSpace time / "
+        "this solver's time on the same problem, median over problems. treeik `ik_space` is "
+        "treeik's flat chain function running MR's algorithm (undamped Newton, 20 iterations, "
+        "no limits), shown to separate algorithm from implementation.",
         "",
-        "| starts | poe success (in limits) | IKinSpace pose success (own flag) | IKinSpace in "
-        "limits | poe median [ms] | poe p95 [ms] | IKinSpace median [ms] | IKinSpace p95 [ms] | "
-        "poe median iterations | speed-up, all | speed-up, both solved (n) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| starts | solver | pose success | in limits | own flag | median [ms] | p95 [ms] | "
+        "median iterations | IKinSpace time / this, median (both solved) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    labels = {
+        "poe": "treeik `poe`",
+        "IKinSpace": "`modern_robotics.IKinSpace`",
+        "ik_space": "treeik `ik_space` (MR's algorithm)",
+    }
     for starts, e in peers["starts"].items():
-        p, k = e["poe"], e["IKinSpace"]
-        lines.append(
-            f"| {starts} | {_pct(p['success_rate'])} ({_pct(p['success_in_limits_rate'])}) | "
-            f"{_pct(k['success_rate'])} ({_pct(k['own_flag_success_rate'])}) | "
-            f"{_pct(k['success_in_limits_rate'])} | {_ms(p['time_s']['median'])} | "
-            f"{_ms(p['time_s']['p95'])} | {_ms(k['time_s']['median'])} | "
-            f"{_ms(k['time_s']['p95'])} | {p['iterations_median']:.0f} | "
-            f"{e['speedup_all']['median']:.1f}x | {e['speedup_both_solved']['median']:.1f}x "
-            f"({e['n_both_solved']}) |"
-        )
+        for who in peers.get("contestants", ["poe", "IKinSpace"]):
+            r = e[who]
+            if who == "poe":
+                speed = (
+                    f"{e['speedup_all']['median']:.1f}x "
+                    f"({e['speedup_both_solved']['median']:.1f}x, n = {e['n_both_solved']})"
+                )
+            elif who == "ik_space" and "speedup_ik_space" in e:
+                speed = f"{e['speedup_ik_space']['median']:.1f}x"
+            else:
+                speed = "1"
+            it = r["iterations_median"]
+            lines.append(
+                f"| {starts} | {labels.get(who, who)} | {_pct(r['success_rate'])} | "
+                f"{_pct(r['success_in_limits_rate'])} | {_pct(r['own_flag_success_rate'])} | "
+                f"{_ms(r['time_s']['median'])} | {_ms(r['time_s']['p95'])} | "
+                f"{'—' if not math.isfinite(it) else f'{it:.0f}'} | {speed} |"
+            )
     return lines
 
 
@@ -1289,12 +1348,15 @@ def _render_scaling(scaling: dict[str, Any], image: str | None) -> list[str]:
         "Trees from `treeik.bench.scaling_tree(joints, frames)`: a trunk, then one branch per "
         "frame, one random-axis hinge per 0.3 m link, a full-pose frame task at each tip. Step: "
         f"same task set as above, backend {scaling['backend']}, medians in µs. Static: "
-        "consistent targets from the home configuration, median time in ms and success.",
+        "consistent targets (FK of random in-limit configurations) from the home configuration: "
+        "median solve time in ms, success at 1e-6 m / 1e-6 rad, and the median time per "
+        "update (solve time / iterations), which separates an update's cost from the number "
+        "of updates. Failed solves run to their iteration cap, so total times mix both.",
         "",
     ]
     names = scaling["static_solvers"]
     head = "| joints | frames | stock step | treeik step | ratio | " + " | ".join(
-        f"`{n}` static [ms] (success)" for n in names
+        f"`{n}` static [ms] (success; per iteration)" for n in names
     )
     lines += [head + " |", "| " + " | ".join(["---"] * (5 + len(names))) + " |"]
     for r in scaling["rows"]:
@@ -1310,7 +1372,10 @@ def _render_scaling(scaling: dict[str, Any], image: str | None) -> list[str]:
         for n in names:
             s = r.get("static", {}).get(n)
             cells.append(
-                "—" if s is None else f"{_ms(s['time_s']['median'])} ({_pct(s['success_rate'])})"
+                "—"
+                if s is None
+                else f"{_ms(s['time_s']['median'])} ({_pct(s['success_rate'])}; "
+                f"{_us(s['per_iteration_s'])} µs/it)"
             )
         lines.append("| " + " | ".join(cells) + " |")
     if image:
@@ -1360,9 +1425,7 @@ def run_bench(
     from treeik.cli._common import to_jsonable
 
     cfg = BenchConfig.make(quick, seed)
-    n_sizes = len(cfg.scaling_joints) + sum(
-        1 for k in cfg.scaling_frames if k != cfg.scaling_joints_frames
-    )
+    n_sizes = len(scaling_sizes(cfg))
     total = step_total_units(cfg) + 2 * cfg.n_static + 2 * cfg.n_peer + n_sizes
     bar = Progress(total, enabled=progress)
     t0 = time.perf_counter()
