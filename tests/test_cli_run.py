@@ -1,0 +1,99 @@
+"""``treeik run`` / ``treeik compare``: outputs, exit codes 0 / 1 / 2, one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from treeik.cli import main
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def _exit_code(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # one-line errors exit through _common.fail
+        return int(exc.code or 0)
+
+
+def test_run_writes_outputs_and_passes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "circle"
+    code = _exit_code(["run", str(SCENARIOS / "2r_circle.toml"), "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert code == 0
+    payload = json.loads(captured.out)
+    assert payload["passed"] is True and payload["solver"] == "poe"
+    assert payload["frames"]["tool"]["max_position_error_m"] < 1e-6
+    assert captured.err == ""  # quiet with --json
+    for name in ("metrics.json", "log.npz", "path.png", "joints.png", "errors.png"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_run_overrides_and_human_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", str(SCENARIOS / "tree_three_effectors.toml"), "--solver", "qp"]
+    argv += ["--backend", "daqp", "--duration", "0.5", "--rate", "50", "--out", str(tmp_path)]
+    argv += ["--no-plots"]
+    assert _exit_code(argv) == 0
+    text = capsys.readouterr().out
+    assert "26 samples at 50 Hz" in text and "PASS" in text
+    assert not (tmp_path / "path.png").exists()
+
+
+def test_run_exit_1_when_tolerance_missed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = (SCENARIOS / "2r_circle.toml").read_text()
+    text = text.replace("max_position = 1e-3", "max_position = 1e-9")  # the qp tolerance
+    p = tmp_path / "strict.toml"
+    p.write_text(text)
+    code = _exit_code(["run", str(p), "--solver", "qp", "--duration", "2", "--out", str(tmp_path)])
+    assert code == 1
+    assert "FAIL: tool: max_position" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        ("[frames.tool]", "[frames.gripper]", "frames.gripper"),
+        ("duration = 20.0         # [s]\n", "", "duration"),
+        ("rate = 10.0", 'rate = "ten"', "rate"),
+        ("rate = 10.0", "rate = 0", "rate"),
+    ],
+)
+def test_bad_scenario_exit_2_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], old: str, new: str, key: str
+) -> None:
+    text = (SCENARIOS / "2r_circle.toml").read_text()
+    assert old in text
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new, 1))
+    assert _exit_code(["run", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{p}: {key}: " in err, err
+
+
+def test_bad_backend_and_solver_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = str(SCENARIOS / "2r_circle.toml")
+    assert _exit_code(["run", sc, "--backend", "nosuch", "--out", str(tmp_path)]) == 2
+    assert "nosuch" in capsys.readouterr().err
+    assert _exit_code(["run", sc, "--solver", "magic"]) == 2
+    assert _exit_code(["compare", sc, "--solvers", "qp,magic"]) == 2
+
+
+def test_compare_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = str(SCENARIOS / "tree_three_effectors.toml")
+    code = _exit_code(["compare", sc, "--duration", "1", "--out", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert code == 0
+    header = text.splitlines()[0].split()
+    assert header[-2:] == ["qp", "poe"]
+    assert "E3 rms pos [m]" in text and "tolerance met" in text
+    assert (tmp_path / "compare.txt").read_text().splitlines()[0].split()[-2:] == ["qp", "poe"]
+    runs = json.loads((tmp_path / "compare.json").read_text())["runs"]
+    assert runs["qp"]["mode"] == "differential" and runs["poe"]["mode"] == "newton"
+    assert (tmp_path / "qp" / "metrics.json").exists() and (tmp_path / "poe" / "log.npz").exists()
