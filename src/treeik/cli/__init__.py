@@ -11,11 +11,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from treeik.cli import _common, bench, kinematics, run, solve
+from treeik.cli import _common, bench, drag, kinematics, run, solve
 from treeik.errors import TreeikError
 
 # Subcommand modules in the order ``--help`` lists them.
-COMMAND_MODULES = [kinematics, solve, run, bench]
+COMMAND_MODULES = [kinematics, solve, run, bench, drag]
 
 
 def build_parser() -> argparse.ArgumentParser:

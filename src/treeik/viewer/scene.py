@@ -16,8 +16,9 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -469,6 +470,54 @@ class Trace:
             self._handle = None
 
 
+# ---------------------------------------------------------------------------- playback
+class PlaybackStoppedError(Exception):
+    """Raised from a tick callback to end a run early (the user pressed stop)."""
+
+
+class Pacer:
+    """Holds a scenario's samples back to wall-clock time, with pause and stop.
+
+    Args:
+        speed: playback speed, 1 = real time.
+        paused: while set, :meth:`wait_until` blocks and the pause does not count as run time.
+        stopped: once set, :meth:`wait_until` raises :class:`PlaybackStoppedError`.
+    """
+
+    def __init__(
+        self,
+        speed: float = 1.0,
+        paused: threading.Event | None = None,
+        stopped: threading.Event | None = None,
+    ):
+        if not (math.isfinite(speed) and speed > 0):
+            raise ViewerError(f"speed must be a finite number > 0, got {speed}")
+        self.speed = float(speed)
+        self.paused = paused or threading.Event()
+        self.stopped = stopped or threading.Event()
+        self._t0: float | None = None  # wall time of sample time 0
+
+    def wait_until(self, t: float) -> None:
+        """Return when sample time ``t`` [s] is due."""
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = now - t / self.speed
+        while True:
+            if self.stopped.is_set():
+                raise PlaybackStoppedError
+            if self.paused.is_set():
+                start = time.perf_counter()
+                while self.paused.is_set() and not self.stopped.is_set():
+                    self.stopped.wait(0.05)
+                self._t0 += time.perf_counter() - start
+                continue
+            delay = self._t0 + t / self.speed - time.perf_counter()
+            if delay <= 0:
+                return
+            # Short sleeps so pause and stop take effect within 50 ms.
+            self.stopped.wait(min(delay, 0.05))
+
+
 # ---------------------------------------------------------------------------- viewer
 class Viewer:
     """A viser server showing one robot, its end-effector frames, targets, paths and traces.
@@ -481,7 +530,7 @@ class Viewer:
         frames: end-effector frame specs (default: every site).
         host: address to listen on; ``127.0.0.1`` keeps the page local.
         port: TCP port, ``0`` for any free one.
-        traces: draw each end-effector's actual path.
+        traces: draw each end-effector's actual path (toggle later with ``tracing``).
         server: reuse a running server instead of opening one (it is then not stopped by
             :meth:`close`).
     """
@@ -516,11 +565,8 @@ class Viewer:
             }
             self.target_axes: dict[str, viser.FrameHandle] = {}
             self.paths: dict[str, viser.LineSegmentsHandle] = {}
-            self.traces = (
-                {f: Trace(self.server, f"/traces/{_safe(f)}") for f in self.frames}
-                if traces
-                else {}
-            )
+            self.tracing = traces
+            self.traces: dict[str, Trace] = {}
         except Exception:
             if self._own_server:
                 self.server.stop()
@@ -539,11 +585,13 @@ class Viewer:
         targets: Mapping[str, np.ndarray] | None = None,
         *,
         force: bool = False,
+        trace: bool | None = None,
     ) -> bool:
         """Show configuration ``q`` and target poses ``{frame: T_world_target}``.
 
         Sends at most ``publish_rate`` updates per second (clients cannot draw more); returns
-        whether this call sent one. ``force`` sends regardless.
+        whether this call sent one. ``force`` sends regardless. ``trace`` overrides
+        :attr:`tracing` for this call.
         """
         now = time.perf_counter()
         with self._lock:
@@ -564,8 +612,10 @@ class Viewer:
                             self.server, f"/targets_axes/{_safe(f)}", T, 0.6 * self.marker
                         )
                     set_pose(self.target_axes[f], T)
-            for f, T in poses.items():
-                if f in self.traces:
+            if self.tracing if trace is None else trace:
+                for f, T in poses.items():
+                    if f not in self.traces:
+                        self.traces[f] = Trace(self.server, f"/traces/{_safe(f)}")
                     self.traces[f].add(T[:3, 3])
                     if force:
                         self.traces[f].draw(force=True)
@@ -579,6 +629,33 @@ class Viewer:
             if frame in self.paths:
                 self.paths[frame].remove()
             self.paths[frame] = add_path(self.server, f"/paths/{_safe(frame)}", points, color)
+
+    def draw_scenario(self, scenario: Any, samples: int = 400) -> None:
+        """Draw each moving frame's desired path of a :class:`~treeik.scenario.Scenario`."""
+        times = np.linspace(0.0, float(scenario.duration), samples)
+        for f, traj in scenario.trajectories().items():
+            pts = np.array([traj.sample(float(t)).T_world_target[:3, 3] for t in times])
+            if float(np.max(np.ptp(pts, axis=0))) > 1e-9:  # a held frame has no path to draw
+                self.set_path(f, pts)
+
+    def tick_callback(
+        self,
+        speed: float = 1.0,
+        duration: float | None = None,
+        pacer: Pacer | None = None,
+    ) -> Callable[[float, np.ndarray, Sequence[Any]], None]:
+        """A runner ``on_tick`` that shows each sample at its time (``speed`` × real time).
+
+        ``duration`` [s]: the sample at that time is always sent, so the last pose is shown.
+        """
+        pacer = pacer or Pacer(speed)
+
+        def on_tick(t: float, q: np.ndarray, targets: Sequence[Any]) -> None:
+            pacer.wait_until(t)
+            last = duration is not None and t >= duration - 1e-9
+            self.show(q, {tg.frame: tg.T_world_target for tg in targets}, force=last)
+
+        return on_tick
 
     def clear_traces(self) -> None:
         with self._lock:

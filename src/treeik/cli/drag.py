@@ -1,0 +1,99 @@
+"""``treeik drag``: drag one gizmo per end-effector in the browser; live IK follows."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from types import FrameType
+
+from treeik.cli._common import parse_frames
+from treeik.model import load_model
+from treeik.solvers.registry import check_backend, solver_names
+
+MODEL_HELP = "MJCF file path or bundled model name (default: seed_tree)"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "drag",
+        help="interactive viewer: drag end-effector gizmos in a browser, live IK follows",
+        description=(
+            "Open a viser viewer of MODEL with one transform gizmo per end-effector. Dragging a "
+            "gizmo moves that frame's target; the IK loop runs at a fixed rate in its own thread "
+            "and the robot follows while the other targets hold. A translucent ghost shows the "
+            "POE Newton baseline's solution for the same targets. The GUI picks solver and QP "
+            "backend, sets per-frame costs, shows errors and the loop rate. Listens on "
+            "127.0.0.1 unless --host says otherwise."
+        ),
+    )
+    p.add_argument("model", metavar="MODEL", nargs="?", default="seed_tree", help=MODEL_HELP)
+    p.add_argument("--frames", help="comma-separated end-effector frames; default: all sites")
+    p.add_argument(
+        "--solver", choices=solver_names(), default="qp", help="solver driving the robot"
+    )
+    p.add_argument("--backend", help="QP backend for --solver qp (default: the solver's choice)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1, this machine only; any other address "
+        "makes the viewer reachable from the network, without authentication)",
+    )
+    p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080; 0: any free)")
+    p.add_argument("--rate", type=float, default=200.0, help="IK loop rate [Hz] (default 200)")
+    p.add_argument(
+        "--orientation-cost",
+        type=float,
+        help="initial orientation cost of every frame [cost]/[rad] (default: 1 if the robot has "
+        "6 joints per end-effector, else 0: position-only)",
+    )
+    p.add_argument("--no-ghost", action="store_true", help="do not run the POE ghost")
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="scenario TOML to offer in the GUI's play / pause control (same model)",
+    )
+    p.set_defaults(func=run_drag)
+
+
+def run_drag(args: argparse.Namespace) -> int:
+    from treeik.viewer.drag import DragApp, summary_lines
+
+    model = load_model(args.model)
+    backend = check_backend(args.backend) if args.backend else None
+    frames = parse_frames(args.frames)
+    if frames is not None:
+        for f in frames:
+            model.frame(f)  # unknown names fail here with the valid ones listed
+    app = DragApp(
+        model,
+        frames,
+        solver=args.solver,
+        backend=backend,
+        host=args.host,
+        port=args.port,
+        rate=args.rate,
+        ghost=not args.no_ghost,
+        orientation_cost=args.orientation_cost,
+        scenario=args.scenario,
+    )
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        app.start()
+        for line in summary_lines(app):
+            print(line, flush=True)
+        if app.warning:
+            print(f"treeik drag: {app.warning}", file=sys.stderr, flush=True)
+        # Short waits keep the main thread responsive to Ctrl-C.
+        while not app.wait(0.25):
+            pass
+    except KeyboardInterrupt:
+        print("treeik drag: stopping", file=sys.stderr, flush=True)
+    finally:
+        app.stop()
+        signal.signal(signal.SIGTERM, previous)
+    return 0
