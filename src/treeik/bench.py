@@ -212,11 +212,22 @@ def profile_top(fn: Callable[[], object], calls: int, top: int = 8) -> dict[str,
                 "share": tt / total if total > 0 else math.nan,
             }
         )
-    return {"per_call_s": total / calls, "top": rows}
+    by_file: dict[str, float] = {}
+    for (path, _line, _name), (_cc, _nc, tt, _ct, _callers) in raw.items():
+        key = _short_path(path)
+        by_file[key] = by_file.get(key, 0.0) + tt
+    files = sorted(by_file.items(), key=lambda kv: kv[1], reverse=True)[:6]
+    return {
+        "per_call_s": total / calls,
+        "top": rows,
+        "by_file": [{"file": f, "share": tt / total if total > 0 else math.nan} for f, tt in files],
+    }
 
 
 def _short_path(path: str) -> str:
     """``.../site-packages/mink/tasks/task.py`` → ``mink/tasks/task.py``."""
+    if path == "~":
+        return "(built-ins)"
     p = path.replace("\\", "/")
     for marker in ("site-packages/", "/src/"):
         if marker in p:
@@ -727,6 +738,7 @@ def bench_static(cfg: BenchConfig, progress: Progress | None = None) -> dict[str
         "tol_rot_rad": TOL_ROT,
         "poe_damped_lambda": REPORT_DAMPING,
         "missing": missing,
+        "solvers": {name: _describe(sv) for name, sv in solvers.items()},
         "starts": {},
     }
     for starts in ("home", "random"):
@@ -746,6 +758,16 @@ def bench_static(cfg: BenchConfig, progress: Progress | None = None) -> dict[str
         out["starts"][starts] = summarize_static(raw)
     out["best"] = best_static(out)
     return out
+
+
+def _describe(solver: Any) -> str:
+    """``repr`` of a solver plus its iteration budget (and restarts, if it makes any)."""
+    extra = [
+        f"{attr}={getattr(solver, attr)}"
+        for attr in ("max_iter", "restarts")
+        if isinstance(getattr(solver, attr, None), int)
+    ]
+    return f"{solver!r}" + (f" [{', '.join(extra)}]" if extra else "")
 
 
 def best_static(static: dict[str, Any]) -> dict[str, Any] | None:
@@ -1129,6 +1151,14 @@ def _pct(x: float | None) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{100 * x:.1f}%"
 
 
+def _gap(value: float | None, goal: float, lower_is_better: bool) -> str:
+    """How far a figure is from its goal, as a factor (``—`` when met or not measured)."""
+    if value is None or not math.isfinite(value) or value <= 0:
+        return "—"
+    factor = value / goal if lower_is_better else goal / value
+    return "—" if factor <= 1 else f"{factor:.1f}x off"
+
+
 def _hit(h: bool | None) -> str:
     return "not measured" if h is None else ("**hit**" if h else "**miss**")
 
@@ -1159,23 +1189,35 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if results.get("note"):
         lines += ["", results["note"]]
     t = results["targets"]
-    lines += ["", "## Targets", "", "| target | measured | result |", "| --- | --- | --- |"]
+    lines += [
+        "",
+        "## Targets",
+        "",
+        "| target | measured | result | gap |",
+        "| --- | --- | --- | --- |",
+    ]
     sr = t["step_ratio"]
     diff = sr.get("max_abs_dq_diff")
     lines.append(
         f"| {sr['goal']} | {'—' if sr['value'] is None else format(sr['value'], '.2f') + 'x'} "
         f"({sr.get('backend') or '—'}; max abs Δq difference "
         f"{'—' if diff is None else f'{diff:.1e}'}) "
-        f"| {_hit(sr['hit'])} |"
+        f"| {_hit(sr['hit'])} | {_gap(sr['value'], TARGET_STEP_RATIO, lower_is_better=True)} |"
     )
     ss = t["static_success"]
     lines.append(
-        f"| {ss['goal']} | {_pct(ss['value'])} ({ss['solver'] or '—'}) | {_hit(ss['hit'])} |"
+        f"| {ss['goal']} | {_pct(ss['value'])} ({ss['solver'] or '—'}) | {_hit(ss['hit'])} | "
+        + (
+            "—"
+            if ss["value"] is None or ss["hit"]
+            else f"{100 * (TARGET_SUCCESS - ss['value']):.1f} points short"
+        )
+        + " |"
     )
     sm = t["static_median"]
     lines.append(
         f"| {sm['goal']} | {_ms(sm['value'])} ms ({sm['solver'] or '—'}, slower start kind) "
-        f"| {_hit(sm['hit'])} |"
+        f"| {_hit(sm['hit'])} | {_gap(sm['value'], TARGET_MEDIAN_S, lower_is_better=True)} |"
     )
     ps = t["peer_speedup"]
     val = "—" if ps["value"] is None else f"{ps['value']:.1f}x"
@@ -1191,7 +1233,8 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
             if ps["raw_success_equal_or_better"]
             else ", pose-only success lower (IKinSpace ignores limits)"
         )
-    lines.append(f"| {ps['goal']} | {val}{extra} | {_hit(ps['hit'])} |")
+    gap = _gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
+    lines.append(f"| {ps['goal']} | {val}{extra} | {_hit(ps['hit'])} | {gap} |")
     lines += [
         "",
         "The step ratio is the median over rounds of (treeik step time / stock tick time) on "
@@ -1260,6 +1303,11 @@ def _render_static(static: dict[str, Any]) -> list[str]:
         f"{static['poe_damped_lambda']:g}. Problems interleave the solvers (rotating order).",
         "",
     ]
+    if static.get("solvers"):
+        lines += [
+            "Solvers as configured: " + "; ".join(f"`{d}`" for d in static["solvers"].values()),
+            "",
+        ]
     if static["missing"]:
         lines += [
             "Not measured: " + "; ".join(f"`{k}` ({why})" for k, why in static["missing"].items()),
@@ -1396,7 +1444,9 @@ def _render_profiles(profiles: dict[str, Any]) -> list[str]:
     for key, p in profiles.items():
         lines += [
             "",
-            f"**{key}: {p['what']}** — {_ms(p['per_call_s'])} ms per call under the profiler",
+            f"**{key}: {p['what']}** — {_ms(p['per_call_s'])} ms per call under the profiler. "
+            "Own time by file: "
+            + ", ".join(f"`{f['file']}` {_pct(f['share'])}" for f in p.get("by_file", [])),
             "",
             "| function | calls per run | own [µs] | cumulative [µs] | share of own time |",
             "| --- | --- | --- | --- | --- |",
