@@ -560,6 +560,7 @@ def bench_step(
         damping = settings.get("damping", 1e-12)
 
         opts = dict(settings.get("backend_options") or {})
+        entry["backend_options"] = opts
 
         def stock_tick(c=c, prob=prob, backend=backend, damping=damping, opts=opts) -> np.ndarray:
             c.update(q)
@@ -1260,7 +1261,19 @@ def _render_step(step: dict[str, Any]) -> list[str]:
         f"{step['rounds']} interleaved rounds of {step['calls_per_round']} calls each. A stock "
         "tick is `configuration.update(q)` + `mink.solve_ik(...)` + `configuration.integrate`; "
         "the split times FK update, `mink.build_ik` and `qpsolvers.solve_problem` alone on the "
-        "same problem. Times in µs.",
+        "same problem. The backend options treeik sets are passed to both sides"
+        + (
+            " ("
+            + "; ".join(
+                f"{b}: " + ", ".join(f"{k}={v}" for k, v in e.get("backend_options", {}).items())
+                for b, e in step["backends"].items()
+                if e.get("backend_options")
+            )
+            + ")"
+            if any(e.get("backend_options") for e in step["backends"].values())
+            else ""
+        )
+        + ". Times in µs.",
         "",
     ]
     if not step["treeik_available"]:

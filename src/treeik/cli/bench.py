@@ -15,8 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Measure treeik's QP step against stock mink.solve_ik, static multi-frame IK success "
             "and time for every solver, treeik poe against modern_robotics.IKinSpace, and cost "
             "vs joints and frames on generated trees. Contestants run interleaved; ratios are "
-            "taken pair by pair in the same run. Progress goes to stderr, a summary of the "
-            "targets to stdout."
+            "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
+            "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),
     )
     p.add_argument(
@@ -31,7 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from treeik.bench import run_bench
+    from treeik.bench import render_markdown, run_bench
 
     if args.seed < 0:
         raise ConfigurationError(f"--seed must be >= 0, got {args.seed}")
@@ -43,13 +43,16 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         note=args.note,
     )
+    if not args.out:
+        # No report file: the report itself is the output (without the plot, which needs a file).
+        print(render_markdown(res, None))
+        return 0
     for key, t in res["targets"].items():
         state = "not measured" if t["hit"] is None else ("hit" if t["hit"] else "MISS")
         value = t["value"]
         shown = "—" if value is None else f"{value:.4g}"
         print(f"{key:15s} {state:12s} {shown:>10s}  {t['goal']}")
-    if args.out:
-        print(f"report: {args.out}")
+    print(f"report: {args.out}")
     if args.json_path:
         print(f"json: {args.json_path}")
     return 0
