@@ -25,6 +25,10 @@ biases the answer toward home by about its cost squared, is switched to pure dam
 once every error is below ``polish_below``, so the tolerances 1e-6 m / 1e-6 rad can be met; a
 stalled descent (a local minimum or a joint limit in the way) restarts from a random in-limit
 configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
+
+A position-only target's task aims, each tick, at the frame's current orientation, so its error
+is a pure translation: an arbitrary target rotation would leak into the position error through
+SE(3)'s log (and make it ill-defined at 180°), even with orientation cost 0.
 """
 
 from __future__ import annotations
@@ -358,17 +362,18 @@ class QPSolver(Solver):
             if lead > 0 and (t.linear_velocity is not None or t.angular_velocity is not None):
                 T = T.copy()
                 if t.linear_velocity is not None:
-                    T[:3, 3] += lead * t.linear_velocity
+                    T[:3, 3] += lead * np.asarray(t.linear_velocity, dtype=float)
                 if t.angular_velocity is not None:
-                    T[:3, :3] = exp3(lead * t.angular_velocity) @ T[:3, :3]
+                    T[:3, :3] = exp3(lead * np.asarray(t.angular_velocity, dtype=float)) @ T[:3, :3]
             ori = t.effective_orientation_cost
             fs.cost[i, :3] = t.position_cost
             fs.cost[i, 3:] = ori
             fs.position_only[i] = t.position_only
-            se3 = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(T[:3, :3]), T[:3, 3])
-            fs.target_wxyz_xyz[i] = se3.wxyz_xyz
+            row = fs.target_wxyz_xyz[i]
+            mujoco.mju_mat2Quat(row[:4], np.ascontiguousarray(T[:3, :3]).reshape(9))
+            row[4:] = T[:3, 3]
             if not self.fast:
-                task.set_target(se3)
+                task.set_target(mink.SE3(wxyz_xyz=row))
                 task.set_position_cost(t.position_cost)
                 task.set_orientation_cost(ori)
 
@@ -513,7 +518,32 @@ class QPSolver(Solver):
         return self._clip(q_next)
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
-        return np.clip(q, self._lower, self._upper)
+        """``q`` clipped into the joint range, in place."""
+        np.maximum(q, self._lower, out=q)
+        return np.minimum(q, self._upper, out=q)
+
+    def _check_targets(self, targets: Sequence[Target] | Mapping[str, Target]) -> list[Target]:
+        """:func:`check_targets`, with a vectorised pass for the per-tick case of valid targets."""
+        items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+        specs = tuple(t.frame for t in items if isinstance(t, Target))
+        if len(specs) != len(items) or specs not in self._frame_sets:
+            return check_targets(self.model, items)  # new frame set: full checks once
+        try:
+            Ts = np.array([t.T_world_target for t in items], dtype=float)
+        except (TypeError, ValueError):
+            return check_targets(self.model, items)
+        ok = Ts.shape == (len(items), 4, 4) and bool(np.isfinite(Ts).all())
+        if ok:
+            R = Ts[:, :3, :3]
+            dev = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+            rigid = (dev <= 1e-6) & (np.linalg.det(R) > 0)
+            ok = bool(np.all(Ts[:, 3] == (0.0, 0.0, 0.0, 1.0)))
+            for t, good in zip(items, rigid, strict=True):
+                ok = ok and (good or t.position_only)
+                ok = ok and min(t.position_cost, t.orientation_cost) >= 0
+                for v in (t.linear_velocity, t.angular_velocity):
+                    ok = ok and (v is None or (np.shape(v) == (3,) and bool(np.isfinite(v).all())))
+        return items if ok else check_targets(self.model, items)
 
     # ------------------------------------------------------------------ public API
     def step(
@@ -533,7 +563,7 @@ class QPSolver(Solver):
         """
         dt = self.dt if dt is None else _positive("dt", dt)
         q = self._clip(self.model.check_q(q))
-        checked = check_targets(self.model, targets)
+        checked = self._check_targets(targets)
         fs = self._frame_set(checked)
         self._set_targets(fs, checked, lead=dt)
         return self._tick(q, fs, dt, self.gain)
