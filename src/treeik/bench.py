@@ -1461,6 +1461,13 @@ def _render_profiles(profiles: dict[str, Any]) -> list[str]:
             "Own time by file: "
             + ", ".join(f"`{f['file']}` {_pct(f['share'])}" for f in p.get("by_file", [])),
             "",
+            "Top own time: "
+            + "; ".join(
+                f"`{r['function']}` {_pct(r['share'])} ({r['calls_per_run']:.0f} calls per run)"
+                for r in p["top"][:3]
+            )
+            + ".",
+            "",
             "| function | calls per run | own [µs] | cumulative [µs] | share of own time |",
             "| --- | --- | --- | --- | --- |",
         ]
