@@ -24,7 +24,15 @@ Methods (``method=``):
   weighted error norm, B is recomputed from the true Jacobian at the current θ.
 
 Joint limits: after every step θ is clamped into the joint range; hinge joints without a range
-wrap into (−π, π]. Free and ball joints are held at the pose they have in ``q0``.
+wrap into (−π, π]. Joints that a step would push further past the limit they sit on are dropped
+from that step's least-squares solve (a small active set), so the free joints make up for them.
+Free and ball joints are held at the pose they have in ``q0``.
+
+Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
+near starts every method converges; from home ``poe`` converges on 149 of 200, the rest stall
+with a slide (J6) at its limit, a local minimum of the boxed problem. Next to a singularity
+the pseudo-inverse step is huge (``newton``/``damped`` may end pinned at limits); ``lm`` is the
+robust choice there.
 
 The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
 Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error

@@ -1,0 +1,285 @@
+"""The POE Newton–Raphson solver: against Modern Robotics, on the seed tree, at limits."""
+
+from __future__ import annotations
+
+import math
+
+import modern_robotics as mr
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import random_q
+from treeik.errors import SolverError, UnsupportedJointError
+from treeik.model import RobotModel, load_model
+from treeik.poe import PoeTree
+from treeik.solvers import Target, make_solver, make_target, pose_errors
+from treeik.solvers.newton import METHODS, PoeSolver, ik_body, ik_space
+
+FRAMES = ["E1", "E2", "E3"]
+# MR's book example (Modern Robotics, IKinSpace / IKinBody docstrings)
+SLIST = np.array([[0, 0, 1, 4, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, -1, -6, 0, -0.1]]).T
+BLIST = np.array([[0, 0, -1, 2, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0.1]]).T
+M_BOOK = np.array([[-1, 0, 0, 0], [0, 1, 0, 6], [0, 0, -1, 2], [0, 0, 0, 1]])
+T_BOOK = np.array([[0, 1, 0, -5], [1, 0, 0, 4], [0, 0, -1, 1.6858], [0, 0, 0, 1]])
+
+
+def targets_at(model: RobotModel, q: np.ndarray, frames: list[str] = FRAMES) -> list[Target]:
+    return [Target(f, T) for f, T in model.fk(q, frames).items()]
+
+
+# ------------------------------------------------------------------ Modern Robotics
+def test_book_example_ik_body_matches_documented_output():
+    th, ok, _ = ik_body(BLIST, M_BOOK, T_BOOK, [1.5, 2.5, 3], 0.01, 0.001)
+    assert ok
+    np.testing.assert_allclose(th, [1.57073819, 2.999667, 3.14153913], atol=1e-8)
+    th_mr, ok_mr = mr.IKinBody(BLIST, M_BOOK, T_BOOK, np.array([1.5, 2.5, 3]), 0.01, 0.001)
+    assert ok_mr
+    np.testing.assert_allclose(th, th_mr, atol=1e-12)
+
+
+def test_book_example_ik_space_matches_mr():
+    th, ok, _ = ik_space(SLIST, M_BOOK, T_BOOK, [1.5, 2.5, 3], 0.01, 0.001)
+    th_mr, ok_mr = mr.IKinSpace(SLIST, M_BOOK, T_BOOK, np.array([1.5, 2.5, 3]), 0.01, 0.001)
+    assert ok and ok_mr
+    np.testing.assert_allclose(th, th_mr, atol=1e-12)
+    np.testing.assert_allclose(th, [1.57073783, 2.99966384, 3.1415342], atol=1e-8)
+
+
+def test_ik_space_matches_mr_on_e3_chain(seed_tree):
+    tree = PoeTree(seed_tree)
+    fc = tree.frame("E3")
+    chain = list(fc.chain)
+    S = tree.S[:, chain]
+    rng = np.random.default_rng(1)
+    compared = 0
+    for _ in range(60):
+        th = rng.uniform(-1.0, 1.0, len(chain))
+        T = mr.FKinSpace(fc.M, S, th)
+        th0 = th + rng.normal(0, 0.2, len(chain))
+        th_mr, ok_mr = mr.IKinSpace(S, fc.M, T, th0, 1e-7, 1e-7)
+        ours = ik_space(S, fc.M, T, th0, 1e-7, 1e-7)
+        assert ours.success == ok_mr
+        if ok_mr:
+            compared += 1
+            # the 8-joint chain is redundant: round-off moves the answer along the null space
+            # by up to ~1e-8 (measured 1.5e-8), far inside the 1e-7 tolerances
+            np.testing.assert_allclose(ours.thetalist, th_mr, atol=1e-7)
+    assert compared >= 50
+
+
+def test_poe_solver_matches_mr_where_mr_stays_in_limits(seed_tree):
+    """On the tree, `poe` with MR's stopping test gives MR's θ when MR's answer is in range."""
+    solver = PoeSolver(seed_tree, convergence="twist", max_iter=20)
+    tree = solver.tree
+    fc = tree.frame("E3")
+    chain = list(fc.chain)
+    S = tree.S[:, chain]
+    rng = np.random.default_rng(2)
+    compared = 0
+    for _ in range(40):
+        th = rng.uniform(0.5 * tree.theta_lower, 0.5 * tree.theta_upper)
+        th[8] = rng.uniform(2.0, 8.0)  # J9 [m], mid-range
+        T = tree.fk(th, "E3")
+        th0 = th + rng.normal(0, 0.05, tree.n)
+        th0[4] = 0.0  # J5 is not on the E3 chain
+        th_mr, ok_mr = mr.IKinSpace(S, fc.M, T, th0[chain], 1e-6, 1e-6)
+        inside = np.all(th_mr >= tree.theta_lower[chain]) and np.all(
+            th_mr <= tree.theta_upper[chain]
+        )
+        if not (ok_mr and inside):
+            continue
+        res = solver.solve([Target("E3", T)], tree.qpos(th0), tol_pos=1e-6, tol_rot=1e-6)
+        assert res.converged
+        np.testing.assert_allclose(res.q[chain], th_mr, atol=1e-7)
+        compared += 1
+    assert compared >= 30
+
+
+# ------------------------------------------------------------------ the seed tree
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_converges_on_three_frames_from_near_starts(seed_tree, method):
+    rng = np.random.default_rng(3)
+    solver = PoeSolver(seed_tree, method, **({"step_size": 0.5} if method == "damped" else {}))
+    for _ in range(15):
+        q_goal = random_q(seed_tree, rng)
+        lo, hi = seed_tree.lower_upper()
+        q0 = np.clip(q_goal + rng.normal(0, 0.05, seed_tree.nq), lo, hi)
+        targets = targets_at(seed_tree, q_goal)
+        res = solver.solve(targets, q0)
+        assert res.converged, (method, res.message)
+        # the returned q reproduces the targets through MuJoCo FK
+        for e in pose_errors(seed_tree, res.q, targets).values():
+            assert e.position <= 1e-6 and e.rotation <= 1e-6
+        assert seed_tree.limit_margin(res.q) >= 0.0
+
+
+def test_result_errors_equal_mujoco_fk(seed_tree):
+    rng = np.random.default_rng(4)
+    solver = PoeSolver(seed_tree, max_iter=1)  # stop early so the errors are not tiny
+    targets = targets_at(seed_tree, random_q(seed_tree, rng))
+    res = solver.solve(targets, random_q(seed_tree, rng))
+    ref = pose_errors(seed_tree, res.q, targets)
+    for f in FRAMES:
+        assert res.errors[f].position == pytest.approx(ref[f].position, abs=1e-12)
+        assert res.errors[f].rotation == pytest.approx(ref[f].rotation, abs=1e-12)
+
+
+def test_newton_from_home_converges_on_most_consistent_targets(seed_tree):
+    rng = np.random.default_rng(5)
+    solver = make_solver("poe", seed_tree)
+    ok = sum(
+        solver.solve(targets_at(seed_tree, random_q(seed_tree, rng))).converged for _ in range(40)
+    )
+    # measured 31 of 40 (149 of 200 with another seed): from home, clamped Newton can stall
+    # at a joint limit (J6) in a local minimum of the boxed problem
+    assert ok >= 30
+
+
+def test_position_only_and_weights(seed_tree):
+    q_goal = np.deg2rad([10, 20, 30, 5, 45, 0, 0, 0, 0])
+    T = seed_tree.fk(q_goal, ["E1"])["E1"]
+    res = PoeSolver(seed_tree).solve([make_target("E1", T[:3, 3])])
+    assert res.converged
+    assert res.errors["E1"].position <= 1e-6 and res.errors["E1"].rotation == 0.0
+
+
+def test_lm_cost_never_increases(seed_tree):
+    rng = np.random.default_rng(6)
+    targets = targets_at(seed_tree, random_q(seed_tree, rng))
+    res = PoeSolver(seed_tree, "lm").solve(targets, record_history=True)
+    assert res.history is not None and res.history.shape[1] == seed_tree.nq
+    costs = []
+    for q in res.history:
+        err = pose_errors(seed_tree, q, targets)
+        costs.append(sum(e.position**2 + e.rotation**2 for e in err.values()))
+    # accepted steps lower the weighted twist cost; the pose cost follows it closely
+    assert costs[-1] < 1e-10 and costs[-1] < costs[0]
+
+
+def test_clamping_keeps_q_inside_limits_for_unreachable_targets(seed_tree):
+    far = [make_target("E1", [50, 50, 50]), make_target("E3", [-40, 60, -30], [0, 1, 0, 0])]
+    lo, hi = seed_tree.lower_upper()
+    for method in METHODS:
+        res = PoeSolver(seed_tree, method).solve(far, max_iter=300)
+        assert not res.converged
+        assert np.all(np.isfinite(res.q))
+        assert np.all(res.q >= lo) and np.all(res.q <= hi), method
+
+
+def test_singular_starts_give_finite_answers(seed_tree, planar_2r):
+    # 2R stretched out (q = 0): rank-1 position Jacobian
+    for method in METHODS:
+        res = PoeSolver(planar_2r, method).solve([make_target("tool", [3, 2, 0])], np.zeros(2))
+        assert np.all(np.isfinite(res.q)), method
+        assert planar_2r.limit_margin(res.q) >= 0.0
+        # Measured: the pseudo-inverse step next to the singularity is huge, so newton and
+        # damped end pinned at the ±π limits; lm (10 iterations) and broyden (59) converge.
+        if method in ("lm", "broyden"):
+            assert res.converged, (method, res.message)
+    # seed tree at home: J1, J2, J3 parallel; three full-pose targets
+    targets = targets_at(seed_tree, np.deg2rad([10, 20, 30, 5, 45, 20, 12, 26, 30]))
+    for method in METHODS:
+        res = PoeSolver(seed_tree, method).solve(targets, np.zeros(9), max_iter=300)
+        assert np.all(np.isfinite(res.q)), method
+        assert seed_tree.limit_margin(res.q) >= 0.0
+
+
+def test_exact_singular_saddle_stops_without_nan(planar_2r):
+    # target on the stretched arm's own line: the Jacobian has no x component at q = 0
+    for method in METHODS:
+        res = PoeSolver(planar_2r, method).solve([make_target("tool", [4, 0, 0])], np.zeros(2))
+        assert np.all(np.isfinite(res.q)), method
+
+
+UNLIMITED_2R = """
+<mujoco><worldbody><body>
+  <joint name="a" type="hinge" axis="0 0 1"/><geom size="0.1" mass="1"/>
+  <body pos="1 0 0">
+    <joint name="b" type="hinge" axis="0 0 1"/><geom size="0.1" mass="1"/>
+    <site name="tip" pos="1 0 0"/>
+  </body>
+</body></worldbody></mujoco>
+"""
+
+
+def test_unlimited_hinges_wrap_into_minus_pi_pi():
+    model = RobotModel(mujoco.MjModel.from_xml_string(UNLIMITED_2R), "unlimited_2r")
+    q_goal = np.array([3.0, -2.9])
+    targets = targets_at(model, q_goal, ["tip"])
+    res = PoeSolver(model).solve(targets, np.array([-3.0, 3.0]), record_history=True)
+    assert res.converged
+    assert np.all(res.history > -math.pi) and np.all(res.history <= math.pi)
+
+
+def test_step_warm_starts_and_tracks(seed_tree):
+    solver = PoeSolver(seed_tree, iterations_per_step=10)
+    q_goal = np.deg2rad([10, 20, 30, 5, 45, 0, 12, 26, 0])
+    targets = targets_at(seed_tree, q_goal)
+    q = np.deg2rad([9, 18, 27, 4, 46, 0, 10, 23, 0])
+    q1 = solver.step(q, targets, 0.01)
+    err = pose_errors(seed_tree, q1, targets)
+    assert max(e.position for e in err.values()) <= 1e-6
+    one = PoeSolver(seed_tree, "damped", step_size=0.1, iterations_per_step=1)
+    e0 = max(e.position for e in pose_errors(seed_tree, q, targets).values())
+    e1 = max(
+        e.position for e in pose_errors(seed_tree, one.step(q, targets, 0.01), targets).values()
+    )
+    assert e1 == pytest.approx(0.9 * e0, rel=0.05)  # one update of λ = 0.1 removes ≈ 10%
+
+
+def test_free_joint_held_where_q0_puts_it():
+    model = load_model("humanoid")
+    q0 = model.home_q()
+    q0[0] += 0.3  # pelvis moved 0.3 m along x: not where the home keyframe has it
+    solver = PoeSolver(model)
+    hand = model.fk(q0, ["left_hand"])["left_hand"]
+    target = make_target("left_hand", hand[:3, 3] + [0.05, 0.05, 0.05])
+    res = solver.solve([target], q0)
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.q[:7], q0[:7], atol=0)
+
+
+def test_settings_are_validated(seed_tree, planar_2r):
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, "gauss")
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, "newton", step_size=0.5)
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, "damped", step_size=0.0)
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, rcond=-1.0)
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, iterations_per_step=0)
+    with pytest.raises(SolverError):
+        PoeSolver(seed_tree, convergence="fast")
+    solver = PoeSolver(seed_tree)
+    t = [make_target("E1", [0, 4, 6])]
+    with pytest.raises(SolverError):
+        solver.solve(t, tol_pos=0.0)
+    with pytest.raises(SolverError):
+        solver.solve(t, max_iter=-1)
+    with pytest.raises(SolverError):
+        solver.step(seed_tree.home_q(), t, 0.0)
+    assert PoeSolver(seed_tree, "damped").max_iter == 2500
+    assert repr(PoeSolver(seed_tree, "damped")) == (
+        "PoeSolver(model='seed_tree', method='damped', step_size=0.01)"
+    )
+
+
+def test_registry_names(seed_tree):
+    for name, method in [("poe", "newton"), ("poe-damped", "damped"), ("poe-lm", "lm"),
+                         ("poe-broyden", "broyden")]:  # fmt: skip
+        s = make_solver(name, seed_tree)
+        assert isinstance(s, PoeSolver) and s.method == method and s.name == name
+
+
+def test_model_without_poe_joints_is_rejected():
+    model = RobotModel(
+        mujoco.MjModel.from_xml_string(
+            "<mujoco><worldbody><body><freejoint/><geom size='0.1' mass='1'/><site name='s'/>"
+            "</body></worldbody></mujoco>"
+        )
+    )
+    with pytest.raises(UnsupportedJointError):
+        PoeSolver(model)
