@@ -85,7 +85,7 @@ class RobotModel:
         self.mj = mj_model
         self.name = name
         self.path = path
-        self._data = mujoco.MjData(mj_model)
+        self._frames: dict[str, Frame] = {}
         self.joints: list[JointInfo] = []
         for j in range(mj_model.njnt):
             limited = bool(mj_model.jnt_limited[j])
@@ -139,6 +139,9 @@ class RobotModel:
         Raises:
             FrameNotFoundError: no such frame; the message lists the valid names, closest first.
         """
+        cached = self._frames.get(spec) if isinstance(spec, str) else None
+        if cached is not None:
+            return cached
         if not isinstance(spec, str) or not spec:
             raise FrameNotFoundError(f"frame name must be a non-empty string, got {spec!r}")
         kind, _, name = spec.partition(":")
@@ -149,7 +152,8 @@ class RobotModel:
         for k in kinds:
             idx = mujoco.mj_name2id(self.mj, _OBJ[k], name)
             if idx >= 0:
-                return Frame(k, int(idx), name)
+                frame = self._frames[spec] = Frame(k, int(idx), name)
+                return frame
         valid = [n for k in kinds for n in self.names(k)]
         where = f"{kinds[0]}s" if len(kinds) == 1 else "sites, bodies or geoms"
         raise FrameNotFoundError(

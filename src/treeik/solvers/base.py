@@ -97,41 +97,51 @@ def make_target(
 
 
 def validate_target(t: Target) -> Target:
-    """Check a target's numbers; returns it with ``T_world_target`` as a float copy."""
+    """Check a target's numbers; returns it with ``T_world_target`` as a float copy.
+
+    Runs on every control tick, so the checks work on plain floats rather than NumPy calls.
+    """
     T = np.array(t.T_world_target, dtype=float)
     if T.shape != (4, 4):
         raise TargetError(f"target {t.frame!r}: T_world_target must be 4x4, got {T.shape}")
-    if not np.all(np.isfinite(T)):
+    m = T.ravel().tolist()
+    if not all(map(math.isfinite, m)):
         raise TargetError(f"target {t.frame!r}: T_world_target has non-finite values")
-    if not np.allclose(T[3], [0, 0, 0, 1]):
+    if abs(m[12]) + abs(m[13]) + abs(m[14]) + abs(m[15] - 1.0) > 1e-9:
         raise TargetError(f"target {t.frame!r}: last row of T_world_target must be 0 0 0 1")
-    R = T[:3, :3]
     if not t.position_only:
-        dev = float(np.max(np.abs(R.T @ R - np.eye(3))))
-        if dev > _ORTHONORMAL_TOL or np.linalg.det(R) <= 0:
+        c0, c1, c2 = (m[0], m[4], m[8]), (m[1], m[5], m[9]), (m[2], m[6], m[10])
+        dot = lambda a, b: a[0] * b[0] + a[1] * b[1] + a[2] * b[2]  # noqa: E731
+        dev = max(
+            abs(dot(c0, c0) - 1.0), abs(dot(c1, c1) - 1.0), abs(dot(c2, c2) - 1.0),
+            abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)),
+        )  # fmt: skip
+        cross = (
+            c0[1] * c1[2] - c0[2] * c1[1],
+            c0[2] * c1[0] - c0[0] * c1[2],
+            c0[0] * c1[1] - c0[1] * c1[0],
+        )
+        det = dot(cross, c2)
+        if dev > _ORTHONORMAL_TOL or det <= 0:
             raise TargetError(
                 f"target {t.frame!r}: rotation is not a rotation matrix "
-                f"(|R^T R - I| = {dev:.3g}, det = {np.linalg.det(R):.3g})"
+                f"(|R^T R - I| = {dev:.3g}, det = {det:.3g})"
             )
+    costs = []
     for name in ("position_cost", "orientation_cost"):
         c = getattr(t, name)
         if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
             raise TargetError(f"target {t.frame!r}: {name} must be a finite number >= 0, got {c!r}")
+        costs.append(float(c))
+    vel = []
     for name in ("linear_velocity", "angular_velocity"):
         v = getattr(t, name)
         if v is not None:
-            v = np.asarray(v, dtype=float)
-            if v.shape != (3,) or not np.all(np.isfinite(v)):
+            v = np.array(v, dtype=float)
+            if v.shape != (3,) or not all(map(math.isfinite, v.tolist())):
                 raise TargetError(f"target {t.frame!r}: {name} must be 3 finite numbers")
-    return Target(
-        t.frame,
-        T,
-        t.position_only,
-        float(t.position_cost),
-        float(t.orientation_cost),
-        None if t.linear_velocity is None else np.asarray(t.linear_velocity, dtype=float),
-        None if t.angular_velocity is None else np.asarray(t.angular_velocity, dtype=float),
-    )
+        vel.append(v)
+    return Target(t.frame, T, bool(t.position_only), costs[0], costs[1], vel[0], vel[1])
 
 
 def check_targets(
