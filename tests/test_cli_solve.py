@@ -34,7 +34,7 @@ def run(capsys, argv: list[str]) -> tuple[int, str, str]:
     return code, cap.out, cap.err
 
 
-# a start near the goal: from home, the POE variants converge on ~75% of random 3-frame targets
+# a start near the goal, so that every variant (poe-damped at λ = 0.01 too) converges quickly
 Q0_NEAR = ",".join(repr(float(x)) for x in Q_GOAL + 0.05)
 
 

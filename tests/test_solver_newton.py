@@ -125,15 +125,19 @@ def test_result_errors_equal_mujoco_fk(seed_tree):
         assert res.errors[f].rotation == pytest.approx(ref[f].rotation, abs=1e-12)
 
 
-def test_newton_from_home_converges_on_most_consistent_targets(seed_tree):
+@pytest.mark.parametrize("name", ["poe", "poe-lm", "poe-broyden"])
+def test_from_home_every_consistent_target_converges_with_restarts(seed_tree, name):
     rng = np.random.default_rng(5)
-    solver = make_solver("poe", seed_tree)
-    ok = sum(
-        solver.solve(targets_at(seed_tree, random_q(seed_tree, rng))).converged for _ in range(40)
-    )
-    # measured 31 of 40 (149 of 200 with another seed): from home, clamped Newton can stall
-    # at a joint limit (J6) in a local minimum of the boxed problem
-    assert ok >= 30
+    sets = [targets_at(seed_tree, random_q(seed_tree, rng)) for _ in range(40)]
+    results = [make_solver(name, seed_tree).solve(t) for t in sets]
+    # Measured 200 of 200 (seed 0) for each variant with the default 20 restarts.
+    assert all(r.converged for r in results), [r.message for r in results if not r.converged]
+    # Without restarts clamped Newton stalls in a local minimum of the boxed problem (a slide,
+    # J6, at its limit) on about a quarter of them (measured 9 of 40 with this seed).
+    bare = make_solver("poe", seed_tree, restarts=0)
+    stalled = [r for r in (bare.solve(t) for t in sets) if not r.converged]
+    assert 1 <= len(stalled) <= 20
+    assert all(seed_tree.limit_margin(r.q) >= 0 for r in stalled)
 
 
 def test_position_only_and_weights(seed_tree):

@@ -15,7 +15,7 @@ import abc
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import mujoco
@@ -23,7 +23,7 @@ import numpy as np
 
 from treeik.errors import TargetError
 from treeik.model import RobotModel, frame_pose, wxyz_to_rotation
-from treeik.poe.core import log3
+from treeik.poe.core import exp3, log3
 
 DEFAULT_TOL_POS = 1e-6  # [m]
 DEFAULT_TOL_ROT = 1e-6  # [rad]
@@ -64,6 +64,20 @@ class Target:
     @property
     def effective_orientation_cost(self) -> float:
         return 0.0 if self.position_only else self.orientation_cost
+
+    def extrapolated(self, dt: float) -> Target:
+        """The target ``dt`` [s] ahead along its feed-forward velocity (itself if it has none).
+
+        Position moves by v·dt; orientation turns by exp([ω dt]) in the world frame.
+        """
+        if self.linear_velocity is None and self.angular_velocity is None:
+            return self
+        T = self.T_world_target.copy()
+        if self.linear_velocity is not None:
+            T[:3, 3] += dt * np.asarray(self.linear_velocity, dtype=float)
+        if self.angular_velocity is not None:
+            T[:3, :3] = exp3(dt * np.asarray(self.angular_velocity, dtype=float)) @ T[:3, :3]
+        return replace(self, T_world_target=T)
 
 
 def make_target(
@@ -256,7 +270,12 @@ class Solver(abc.ABC):
     def step(
         self, q: np.ndarray, targets: Sequence[Target] | Mapping[str, Target], dt: float
     ) -> np.ndarray:
-        """One control tick of ``dt`` [s] from ``q``; returns the next q inside joint limits."""
+        """One control tick of ``dt`` [s] from ``q``; returns the next q inside joint limits.
+
+        Convention shared by every solver: ``targets`` are the desired poses at the *start* of
+        the tick, with their feed-forward velocity if they move; the solver aims at the pose at
+        the end of the tick, :meth:`Target.extrapolated` by ``dt``.
+        """
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(model={self.model.name!r})"

@@ -29,8 +29,10 @@ from that step's least-squares solve (a small active set), so the free joints ma
 Free and ball joints are held at the pose they have in ``q0``.
 
 Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
-near starts every method converges; from home ``poe`` converges on 149 of 200, the rest stall
-with a slide (J6) at its limit, a local minimum of the boxed problem. Next to a singularity
+near starts every method converges. From home, without restarts, ``poe`` converges on 149 of
+200; the rest stall with a slide (J6) at its limit, a local minimum of the boxed problem. With
+the default 20 random restarts on a stall, ``poe``, ``poe-lm`` and ``poe-broyden`` converge on
+200 of 200 (median 9, 11 and 18 iterations). Next to a singularity
 the pseudo-inverse step is huge (``newton``/``damped`` may end pinned at limits); ``lm`` is the
 robust choice there.
 
@@ -71,6 +73,8 @@ DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
 DEFAULT_RCOND = 1e-10  # singular values below rcond·σ_max are dropped [-]
 DEFAULT_MU0 = 1e-3  # initial LM damping, relative to max diag(JᵀJ) [-]
 DEFAULT_ITERATIONS_PER_STEP = 10  # the report's ct = 10 Newton updates per trajectory sample
+DEFAULT_RESTARTS = 20  # random restarts of a static solve that stalls [-]
+DEFAULT_STALL_WINDOW = 20  # iterations over which the cost must fall by 1% [-]
 _DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
 _MU_MAX_RATIO = 1e12  # LM gives up once μ exceeds this times its scale
 _ACTIVE_SET_ROUNDS = 3  # re-solves per step without joints pushed past their limits
@@ -408,12 +412,18 @@ def _iterate(
     rcond: float,
     mu0: float,
     record_history: bool,
+    stall_window: int = 0,
 ) -> _Outcome:
-    """The iteration loop shared by every method; θ0 must already be inside the box."""
+    """The iteration loop shared by every method; θ0 must already be inside the box.
+
+    With ``stall_window`` > 0 the loop stops (message starting ``stalled``) once the weighted
+    cost ‖e‖² has fallen by less than 1% over that many iterations.
+    """
     theta = theta0.copy()
     hist = [theta.copy()] if record_history else None
     ev = problem.evaluate(theta)
     it = 0
+    costs = [float(ev.r @ ev.r)]
     message = f"iteration limit ({max_iter}) reached"
     if method == "lm":
         J0 = problem.jacobian(ev)
@@ -493,7 +503,27 @@ def _iterate(
             ev = problem.evaluate(theta)
         if hist is not None:
             hist.append(theta.copy())
+        costs.append(float(ev.r @ ev.r))
+        if (
+            stall_window
+            and len(costs) > stall_window
+            and costs[-1] > 0.99 * costs[-1 - stall_window]
+        ):
+            message = f"stalled: error fell by < 1% over {stall_window} iterations"
+            break
     return _Outcome(theta, it, message == "converged", message, hist, ev)
+
+
+def _cost(out: _Outcome) -> float:
+    return float(out.final.r @ out.final.r)
+
+
+def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -> np.ndarray:
+    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides)."""
+    span = np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0)
+    lo = np.where(np.isfinite(tree.theta_lower), tree.theta_lower, around - span)
+    hi = np.where(np.isfinite(tree.theta_upper), tree.theta_upper, around + span)
+    return rng.uniform(lo, hi)
 
 
 def _check_settings(
@@ -560,6 +590,13 @@ class PoeSolver(Solver):
         convergence: ``pose`` (default): each frame's position error [m] and rotation angle [rad]
             within tolerance; ``twist``: Modern Robotics' test, ‖ω_s‖ ≤ tol_rot and ‖v_s‖ ≤ tol_pos
             of the space error twist.
+        restarts: how many times a static solve that *stalls* (see ``stall_window``) or stops
+            without progress restarts from a random in-limit configuration; default 20; 0 gives
+            the textbook method. Reaching ``max_iter`` does not restart. :meth:`step` never
+            restarts (a trajectory must stay continuous).
+        stall_window: a solve has stalled when its weighted cost ‖e‖² fell by less than 1% over
+            this many iterations [-]; default 20; 0 turns the test off.
+        seed: seed of the restart configurations, reset on every solve (results repeat).
     """
 
     name: ClassVar[str] = "poe"
@@ -575,8 +612,15 @@ class PoeSolver(Solver):
         mu0: float = DEFAULT_MU0,
         iterations_per_step: int = DEFAULT_ITERATIONS_PER_STEP,
         convergence: str = "pose",
+        restarts: int = DEFAULT_RESTARTS,
+        stall_window: int = DEFAULT_STALL_WINDOW,
+        seed: int = 0,
     ):
         super().__init__(model)
+        for name, val in (("restarts", restarts), ("stall_window", stall_window), ("seed", seed)):
+            if not (isinstance(val, int | np.integer) and not isinstance(val, bool) and val >= 0):
+                raise SolverError(f"{name} must be an integer >= 0, got {val!r}")
+        self.restarts, self.stall_window, self.seed = int(restarts), int(stall_window), int(seed)
         self.step_size, self.max_iter = _check_settings(
             method, step_size, max_iter, rcond, mu0, iterations_per_step, convergence
         )
@@ -692,23 +736,45 @@ class PoeSolver(Solver):
         tol_pos: float,
         tol_rot: float,
         record_history: bool,
+        restarts: int = 0,
     ) -> tuple[PoeTree, _Outcome]:
         tree, problem = self._problem(q0, targets)
         theta0 = np.clip(tree.theta(q0), tree.theta_lower, tree.theta_upper)
-        out = _iterate(
-            problem,
-            theta0,
-            method=self.method,
-            step_size=self.step_size,
-            max_iter=max_iter,
-            tol_pos=tol_pos,
-            tol_rot=tol_rot,
-            convergence=self.convergence,
-            rcond=self.rcond,
-            mu0=self.mu0,
-            record_history=record_history,
-        )
-        return tree, out
+        rng: np.random.Generator | None = None
+        best: _Outcome | None = None
+        total, history = 0, [] if record_history else None
+        attempt = 0
+        for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
+            out = _iterate(
+                problem,
+                theta0,
+                method=self.method,
+                step_size=self.step_size,
+                max_iter=max_iter,
+                tol_pos=tol_pos,
+                tol_rot=tol_rot,
+                convergence=self.convergence,
+                rcond=self.rcond,
+                mu0=self.mu0,
+                record_history=record_history,
+                stall_window=self.stall_window if restarts else 0,
+            )
+            total += out.iterations
+            if history is not None and out.history is not None:
+                history += out.history
+            if best is None or float(out.final.r @ out.final.r) < float(
+                best.final.r @ best.final.r
+            ):
+                best = out
+            if out.converged or out.message.startswith("iteration limit"):
+                break
+            # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
+            # Newton from elsewhere usually finds the global one.
+            rng = rng or np.random.default_rng(self.seed)
+            theta0 = _random_theta(rng, tree, theta0)
+        assert best is not None
+        message = best.message if attempt == 0 else f"{best.message} ({attempt} restarts)"
+        return tree, best._replace(iterations=total, message=message, history=history)
 
     def solve(
         self,
@@ -738,7 +804,9 @@ class PoeSolver(Solver):
             _check_tols(tol_pos, tol_rot)
             n_iter = _check_max_iter(max_iter, self.max_iter)
             q0 = self.model.home_q() if q0 is None else self.model.check_q(q0, "q0")
-            tree, out = self._run(q0, items, n_iter, tol_pos, tol_rot, record_history)
+            tree, out = self._run(
+                q0, items, n_iter, tol_pos, tol_rot, record_history, self.restarts
+            )
             q = tree.qpos(out.theta)
             # POE FK equals MuJoCo's to ~1e-15 (tested), so the last iterate's errors are final.
             errors = {
@@ -765,13 +833,14 @@ class PoeSolver(Solver):
     ) -> np.ndarray:
         """Up to ``iterations_per_step`` updates toward the targets, warm-started from ``q``.
 
-        The POE baseline works on positions: the targets are the poses to reach by the end of
-        the tick, and ``dt`` [s] (checked to be finite and > 0) does not change the step.
-        Stops early once the default tolerances (1e-6 m, 1e-6 rad) hold.
+        The POE baseline works on positions: it iterates toward each target's pose at the end
+        of the tick (:meth:`Target.extrapolated` by ``dt`` [s] along its feed-forward velocity;
+        a target without one is reached as it is). Stops early once the default tolerances
+        (1e-6 m, 1e-6 rad) hold; never restarts.
         """
         if not (_is_real(dt) and dt > 0):
             raise SolverError(f"dt must be a finite number > 0 [s], got {dt!r}")
-        items = check_targets(self.model, targets)
+        items = [t.extrapolated(dt) for t in check_targets(self.model, targets)]
         q = self.model.check_q(q)
         tree, out = self._run(
             q, items, self.iterations_per_step, DEFAULT_TOL_POS, DEFAULT_TOL_ROT, False
