@@ -102,6 +102,16 @@ class BenchConfig:
 
 
 # ---------------------------------------------------------------------- progress and stats
+# Progress-bar units per piece of work, roughly proportional to its time (peer problem = 1).
+W_STEP = 3  # one interleaved round of one backend
+W_STATIC = 2  # one seed-tree problem through every static solver
+
+
+def w_scaling(cfg: BenchConfig) -> int:
+    """Units of one generated tree (its step rounds and static problems)."""
+    return 5 * cfg.n_scaling_static
+
+
 class Progress:
     """A one-line progress bar on stderr: ``[#####.....]  50%  section: detail``."""
 
@@ -152,6 +162,7 @@ def interleaved_times(
     inner: int,
     progress: Progress | None = None,
     label: str = "",
+    weight: int = 1,
 ) -> dict[str, np.ndarray]:
     """Per-call wall time [s] of each function, one sample per round.
 
@@ -172,7 +183,7 @@ def interleaved_times(
                 fn()
             out[name][r] = (time.perf_counter() - t0) / inner
         if progress is not None:
-            progress.advance(label)
+            progress.advance(label, weight)
     return out
 
 
@@ -600,7 +611,7 @@ def bench_step(
             except Exception as exc:
                 entry["treeik_error"] = f"{type(exc).__name__}: {exc}"
         times = interleaved_times(
-            fns, cfg.step_rounds, cfg.step_inner, progress, f"step: {backend}"
+            fns, cfg.step_rounds, cfg.step_inner, progress, f"step: {backend}", W_STEP
         )
         entry["times"] = {k: summary(v) for k, v in times.items()}
         entry["split_share_of_stock"] = {
@@ -625,7 +636,7 @@ def bench_step(
 def step_total_units(cfg: BenchConfig) -> int:
     from treeik.solvers.registry import installed_backends
 
-    return cfg.step_rounds * len(installed_backends())
+    return W_STEP * cfg.step_rounds * len(installed_backends())
 
 
 # ---------------------------------------------------------------------- section: static
@@ -689,7 +700,7 @@ def run_static(
             rec["flag_agrees"].append(1.0 if bool(res.converged) == ok else 0.0)
             rec["crashed"].append(0.0)
         if progress is not None:
-            progress.advance(label)
+            progress.advance(label, W_STATIC)
     return raw
 
 
@@ -745,7 +756,7 @@ def bench_static(cfg: BenchConfig, progress: Progress | None = None) -> dict[str
     for starts in ("home", "random"):
         if not solvers:
             if progress is not None:
-                progress.advance("static: no solvers", cfg.n_static)
+                progress.advance("static: no solvers", W_STATIC * cfg.n_static)
             continue
         raw = run_static(
             model,
@@ -972,7 +983,7 @@ def bench_scaling(cfg: BenchConfig, progress: Progress | None = None) -> dict[st
             row["static"] = summarize_static(raw)
         rows.append(row)
         if progress is not None:
-            progress.advance(f"scaling: {n_joints} joints, {n_frames} frames")
+            progress.advance(f"scaling: {n_joints} joints, {n_frames} frames", w_scaling(cfg))
     return {"backend": backend, "rows": rows, "static_solvers": static_names}
 
 
@@ -1496,7 +1507,12 @@ def run_bench(
 
     cfg = BenchConfig.make(quick, seed)
     n_sizes = len(scaling_sizes(cfg))
-    total = step_total_units(cfg) + 2 * cfg.n_static + 2 * cfg.n_peer + n_sizes
+    total = (
+        step_total_units(cfg)
+        + 2 * W_STATIC * cfg.n_static
+        + 2 * cfg.n_peer
+        + n_sizes * w_scaling(cfg)
+    )
     bar = Progress(total, enabled=progress)
     t0 = time.perf_counter()
     results: dict[str, Any] = {"machine": machine_info(), "config": asdict(cfg), "note": note}
