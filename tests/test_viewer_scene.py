@@ -175,8 +175,9 @@ def test_camera_frames_the_seed_tree() -> None:
     assert hi[2] - lo[2] > 6.0  # the trunk stands 6 m tall
     with Viewer(model, port=0) as v:
         cam = v.server.initial_camera
-        assert cam.look_at == pytest.approx((lo + hi) / 2)
-        assert np.linalg.norm(cam.position - cam.look_at) > np.linalg.norm(hi - lo) / 2
+        # Aimed near the robot's centre (nudged sideways for the GUI panel), from outside it.
+        assert np.linalg.norm(cam.look_at - (lo + hi) / 2) < 0.25 * np.linalg.norm(hi - lo)
+        assert np.linalg.norm(cam.position - (lo + hi) / 2) > np.linalg.norm(hi - lo) / 2
 
 
 def test_busy_port_is_an_error_not_a_silent_move() -> None:

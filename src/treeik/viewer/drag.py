@@ -530,7 +530,7 @@ class DragApp:
     def _build_scene(self) -> None:
         assert self.viewer is not None
         server = self.viewer.server
-        scale = self.gizmo_scale or max(0.12 * self.viewer.radius, 0.05)
+        scale = self.gizmo_scale or max(0.16 * self.viewer.radius, 0.05)
         if self._ghost_solver is not None:
             self.ghost_scene = RobotScene(
                 server,
@@ -609,7 +609,7 @@ class DragApp:
             g["reset"] = gui.add_button("Reset to home")
             g["snap"] = gui.add_button("Snap targets to end-effectors")
 
-        with gui.add_folder("scenario"):
+        with gui.add_folder("scenario", expand_by_default=bool(self.scenario_path)):
             g["scenario"] = gui.add_text("scenario file", self.scenario_path)
             g["speed"] = gui.add_slider(
                 "speed", min=0.1, max=5.0, step=0.1, initial_value=1.0, hint="× real time"

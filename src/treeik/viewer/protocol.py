@@ -277,3 +277,41 @@ class ViserClient:
     def click(self, label: str) -> None:
         """Click the button with this label."""
         self.set_value(label, True, "GuiButtonMessage")
+
+
+# ---------------------------------------------------------------------------- browser helpers
+CHROMIUM = "/usr/bin/chromium"
+# Headless Chromium on a machine without a GPU: SwiftShader's software WebGL, nothing phoning home.
+CHROMIUM_ARGS = (
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+
+
+def project(
+    camera_position: Iterable[float],
+    camera_wxyz: Iterable[float],
+    fov: float,
+    image_size: tuple[int, int],
+    point: Iterable[float],
+) -> tuple[float, float]:
+    """Pixel (x right, y down) of a world point in a viser client's view.
+
+    viser reports the camera as ``T_world_camera`` in OpenCV's convention (+z forward, +y down)
+    with a vertical field of view ``fov`` [rad] and ``image_size`` (height, width) [px].
+    """
+    from treeik.model import wxyz_to_rotation
+
+    R = wxyz_to_rotation(np.asarray(list(camera_wxyz), dtype=float))
+    p_cam = R.T @ (np.asarray(list(point), dtype=float) - np.asarray(list(camera_position)))
+    if p_cam[2] <= 0:
+        raise ValueError(f"point {list(point)} is behind the camera")
+    height, width = image_size
+    f = (height / 2) / np.tan(fov / 2)
+    return float(width / 2 + f * p_cam[0] / p_cam[2]), float(height / 2 + f * p_cam[1] / p_cam[2])

@@ -184,20 +184,28 @@ def _geom_half_extent(mj: mujoco.MjModel, g: int) -> np.ndarray | None:
 
 
 def set_initial_camera(server: viser.ViserServer, model: RobotModel) -> float:
-    """Point new clients' cameras at the robot from its +x, +y-left side, slightly above.
+    """Point new clients' cameras at the robot from its +x side and a little above.
 
-    Returns the robot's bounding radius [m], a length scale for markers.
+    The view fits the robot's bounding sphere and is nudged so the robot sits left of the GUI
+    panel. Returns the bounding radius [m], a length scale for markers and gizmos.
     """
     lo, hi = robot_bounds(model)
     center = (lo + hi) / 2
     radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
     fov = 75.0 * math.pi / 180.0  # viser's default vertical field of view
-    distance = 1.15 * radius / math.sin(fov / 2)
-    direction = np.array([1.0, -0.35, 0.45])
-    direction /= np.linalg.norm(direction)
-    server.initial_camera.look_at = tuple(center)
-    server.initial_camera.position = tuple(center + distance * direction)
-    server.initial_camera.up = (0.0, 0.0, 1.0)
+    distance = 0.9 * radius / math.sin(fov / 2)
+    back = np.array([1.0, 0.1, 0.45])
+    back /= np.linalg.norm(back)
+    up = np.array([0.0, 0.0, 1.0])
+    right = np.cross(-back, up)
+    right /= np.linalg.norm(right)
+    # The GUI panel covers the right quarter of the page: aim a bit right of the robot.
+    look_at = center + 0.25 * distance * math.tan(fov / 2) * right
+    # Looking down from above puts the floor in the lower half: aim a little higher.
+    look_at[2] += 0.15 * (hi[2] - lo[2])
+    server.initial_camera.look_at = tuple(look_at)
+    server.initial_camera.position = tuple(look_at + distance * back)
+    server.initial_camera.up = tuple(up)
     server.initial_camera.near = max(radius * 1e-3, 1e-4)
     server.initial_camera.far = max(radius * 50, 100.0)
     return radius
