@@ -20,7 +20,9 @@ picks the elbow solution nearest the (15°, 15°) guess; from the ``home`` keyfr
 (15°, 15°) the damped solve lands on the same elbow-up solution.)
 
 Errors at sample k compare MuJoCo FK of q_k with the targets at t_k: position distance [m] and
-rotation angle ‖log(R_actualᵀ R_target)‖ [rad] (0 for position-only frames).
+rotation angle ‖log(R_actualᵀ R_target)‖ [rad] (0 for position-only frames; the position error
+is 0 for orientation-only frames, ``position_cost = 0``). The ``com`` frame is the robot's
+centre of mass (``subtree_com[1]``), tracked by solvers with ``supports_com`` (the QP).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from treeik.model import frame_pose, rotation_to_wxyz
 from treeik.poe.core import log3
 from treeik.scenario import Scenario, Tolerance
 from treeik.solvers.base import Solver, Target
+from treeik.solvers.qp import COM_FRAME, com_position, is_com
 from treeik.solvers.registry import make_solver
 
 #: Iteration limit of the static solve to the first sample.
@@ -337,6 +340,11 @@ def run(
     spec = scenario.solver
     if instance is None:
         instance = make_solver(spec.name, scenario.model, **dict(spec.settings))
+    if scenario.has_com and not getattr(instance, "supports_com", False):
+        raise ScenarioError(
+            f"solver {instance.name!r} cannot track the centre of mass ({COM_FRAME!r} in "
+            f"scenario {scenario.name!r}); use qp"
+        )
     mode = spec.resolved_mode
     model = scenario.model
     trajectories = scenario.trajectories()
@@ -344,7 +352,8 @@ def run(
     dt = 1.0 / scenario.rate
     feed_forward = mode == "differential"
     frames = [f.frame for f in scenario.frames]
-    resolved = [model.frame(f) for f in frames]
+    resolved = [None if is_com(f) else model.frame(f) for f in frames]
+    zero_position = [f.position_cost == 0 for f in scenario.frames]
     n = len(times)
     nf = len(frames)
 
@@ -404,12 +413,17 @@ def run(
             data.qpos[:] = q_k
             mujoco.mj_kinematics(model.mj, data)
             for i, (fr, tg) in enumerate(zip(resolved, targets, strict=True)):
-                T = frame_pose(data, fr)
+                if fr is None:  # centre of mass
+                    T = np.eye(4)
+                    T[:3, 3] = com_position(model, data)
+                else:
+                    T = frame_pose(data, fr)
                 p_target[i, k] = tg.position
                 p_actual[i, k] = T[:3, 3]
                 w_target[i, k] = rotation_to_wxyz(tg.rotation)
                 w_actual[i, k] = rotation_to_wxyz(T[:3, :3])
-                e_pos[i, k] = np.linalg.norm(T[:3, 3] - tg.position)
+                if not zero_position[i]:
+                    e_pos[i, k] = np.linalg.norm(T[:3, 3] - tg.position)
                 if not tg.position_only:
                     e_rot[i, k] = np.linalg.norm(log3(T[:3, :3].T @ tg.rotation))
             margin[k] = model.limit_margin(q_k)

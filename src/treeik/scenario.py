@@ -19,6 +19,10 @@ The schema is documented in ``docs/scenarios.md``. In short::
     position_only = true
     trajectory = { type = "circle", center = [2.5, 2.5, 0], radius = 0.7071, period = 20 }
 
+``[frames.com]`` is the robot's centre of mass (the reserved frame name ``com``, see
+:mod:`treeik.solvers.qp`): a position-only frame that only the ``qp`` solver tracks. A scenario
+with it defaults to ``initial_solver = "same"``.
+
 Every error is a :class:`~treeik.errors.ScenarioError` whose message is one line,
 ``FILE: key.path: reason``.
 """
@@ -26,6 +30,7 @@ Every error is a :class:`~treeik.errors.ScenarioError` whose message is one line
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import os
 from collections.abc import Mapping
@@ -33,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 try:
@@ -43,7 +49,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError, TreeikError, closest_first
 from treeik.model import RobotModel, load_model, wxyz_to_rotation
-from treeik.solvers.registry import solver_names
+from treeik.solvers.qp import COM_FRAME, com_body, com_position, is_com
+from treeik.solvers.registry import SOLVERS, solver_names
 
 MODES = ("auto", "newton", "differential")
 INITIAL = ("solve", "none")
@@ -157,6 +164,11 @@ class Scenario:
     tolerance_by_solver: Mapping[str, Mapping[str, float]]
     frames: tuple[FrameSpec, ...]
 
+    @property
+    def has_com(self) -> bool:
+        """The scenario has a centre-of-mass frame (``com``)."""
+        return any(is_com(f.frame) for f in self.frames)
+
     def tolerance_for(self, solver: str, frame: str | None = None) -> Tolerance:
         """Tolerance that applies to ``solver`` (and ``frame``, if given)."""
         tol = self.tolerance.merged(self.tolerance_by_solver.get(solver, {}))
@@ -167,7 +179,7 @@ class Scenario:
 
     def trajectories(self) -> dict[str, tr.Trajectory]:
         """Each frame's trajectory, anchored where needed at its pose at ``q_start``."""
-        poses = self.model.fk(self.q_start, [f.frame for f in self.frames])
+        poses = frame_poses(self.model, self.q_start, [f.frame for f in self.frames])
         return {f.frame: build_trajectory(f.trajectory, poses[f.frame], self) for f in self.frames}
 
     def with_overrides(
@@ -182,6 +194,11 @@ class Scenario:
         spec = self.solver
         if solver is not None and solver != spec.name:
             _check_solver_name(solver, "--solver")
+            if self.has_com and not solver_supports_com(solver):
+                raise ScenarioError(
+                    f"solver {solver!r} cannot track the centre of mass: scenario {self.name!r} "
+                    f"has [frames.{COM_FRAME}], which only the qp solver tracks"
+                )
             # Settings belong to the file's solver; a different solver starts from its defaults.
             spec = SolverSpec(
                 name=solver,
@@ -201,6 +218,29 @@ class Scenario:
                 raise ScenarioError(f"--rate must be > 0 [Hz], got {rate}")
             out = dataclasses.replace(out, rate=float(rate))
         return out
+
+
+def solver_supports_com(name: str) -> bool:
+    """Whether the registered solver ``name`` accepts a ``com`` target (class attribute
+    ``supports_com``)."""
+    if name not in SOLVERS:
+        return False
+    module, cls, _ = SOLVERS[name]
+    return bool(getattr(getattr(importlib.import_module(module), cls), "supports_com", False))
+
+
+def frame_poses(model: RobotModel, q: np.ndarray, frames: list[str]) -> dict[str, np.ndarray]:
+    """World poses (4×4) of frames at ``q``; ``com`` gives the centre of mass [m] with the
+    identity rotation."""
+    poses = model.fk(q, [f for f in frames if not is_com(f)])
+    if any(is_com(f) for f in frames):
+        data = mujoco.MjData(model.mj)
+        data.qpos[:] = model.check_q(q)
+        mujoco.mj_kinematics(model.mj, data)
+        T = np.eye(4)
+        T[:3, 3] = com_position(model, data)
+        poses[COM_FRAME] = T
+    return poses
 
 
 def _check_solver_name(name: str, where: str) -> None:
@@ -520,7 +560,8 @@ def scenario_from_dict(
     duration = r.number("duration", positive=True, unit=" [s]")
     rate = r.number("rate", positive=True, unit=" [Hz]")
     initial = r.string("initial", "solve", choices=INITIAL)
-    solver = _solver(r)
+    frames_data = data.get("frames")
+    solver = _solver(r, isinstance(frames_data, Mapping) and COM_FRAME in frames_data)
     tolerance, by_solver = _tolerance(r)
     frames = _frames(r, model, duration)
     r.finish()
@@ -569,24 +610,37 @@ def _start(r: _Reader, model: RobotModel) -> np.ndarray:
     raise r.error("start", f"expected a keyframe name or an array of {model.nq} numbers, got {x!r}")
 
 
-def _solver(r: _Reader) -> SolverSpec:
+def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
+    """The ``[solver]`` table; with a ``com`` frame both solvers must support it."""
+    default_initial = "same" if has_com else "poe-lm"
     s = r.table("solver", None)
     if s is None:
-        return SolverSpec()
+        return SolverSpec(initial_solver=default_initial)
     name = s.string("name", "qp")
     if name not in solver_names():
         raise s.error(
             s.key("name"),
             f"unknown solver {name!r}; valid solvers: {closest_first(name, solver_names())}",
         )
+    if has_com and not solver_supports_com(name):
+        raise s.error(
+            s.key("name"),
+            f"solver {name!r} cannot track the centre of mass ([frames.{COM_FRAME}]); use qp",
+        )
     mode = s.string("mode", "auto", choices=MODES)
     iterations = s.integer("iterations", 10)
-    initial_solver = s.string("initial_solver", "poe-lm")
+    initial_solver = s.string("initial_solver", default_initial)
     if initial_solver != "same" and initial_solver not in solver_names():
         raise s.error(
             s.key("initial_solver"),
             f"unknown solver {initial_solver!r}; valid: same, "
             f"{closest_first(initial_solver, solver_names())}",
+        )
+    if has_com and initial_solver != "same" and not solver_supports_com(initial_solver):
+        raise s.error(
+            s.key("initial_solver"),
+            f"solver {initial_solver!r} cannot solve for the centre of mass "
+            f"([frames.{COM_FRAME}]); use same or qp",
         )
     settings = s.table("settings", None)
     settings_dict: dict[str, Any] = {}
@@ -636,13 +690,15 @@ def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, 
     for name in frames.data:
         key = frames.key(_quote(name))
         try:
-            model.frame(name)
+            com_body(model) if is_com(name) else model.frame(name)
         except TreeikError as exc:
             raise frames.error(key, str(exc)) from None
         fr = frames.table(name)
         assert fr is not None
         fr.path = key
-        position_only = fr.boolean("position_only", False)
+        position_only = fr.boolean("position_only", is_com(name))
+        if is_com(name) and not position_only:
+            raise fr.error(fr.key("position_only"), "the centre of mass is a point: position only")
         position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]")
         orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]")
         tol = fr.table("tolerance", None)
@@ -653,6 +709,8 @@ def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, 
         traj = fr.table("trajectory")
         assert traj is not None
         validate_trajectory(traj, duration)
+        if is_com(name):
+            _no_orientation(traj)
         fr.finish()
         out.append(
             FrameSpec(
@@ -667,13 +725,23 @@ def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, 
     return tuple(out)
 
 
+def _no_orientation(traj: _Reader) -> None:
+    """The centre of mass has no orientation: reject orientations in its trajectory."""
+    if "orientation" in traj.data:
+        raise traj.error(traj.key("orientation"), "the centre of mass has no orientation")
+    for i, w in enumerate(traj.data.get("waypoints", [])):
+        if "orientation" in w:
+            key = f"{traj.key('waypoints')}[{i}].orientation"
+            raise traj.error(key, "the centre of mass has no orientation")
+
+
 def _quote(name: str) -> str:
     return name if name.replace("_", "").replace("-", "").isalnum() else f'"{name}"'
 
 
 def _check_buildable(r: _Reader, scenario: Scenario) -> None:
     """Build every trajectory once so that inconsistent values fail at load time."""
-    poses = scenario.model.fk(scenario.q_start, [f.frame for f in scenario.frames])
+    poses = frame_poses(scenario.model, scenario.q_start, [f.frame for f in scenario.frames])
     for f in scenario.frames:
         try:
             build_trajectory(f.trajectory, poses[f.frame], scenario)

@@ -29,6 +29,22 @@ configuration, up to ``restarts`` times within ``max_iter`` steps, and the best 
 A position-only target's task aims, each tick, at the frame's current orientation, so its error
 is a pure translation: an arbitrary target rotation would leak into the position error through
 SE(3)'s log (and make it ill-defined at 180°), even with orientation cost 0.
+
+An orientation-only target is a :class:`Target` with ``position_cost=0``: the rotation rows of
+SE(3)'s log do not depend on the position, so the frame's position is left free. Its position
+error is reported as 0 and does not count toward convergence (as the rotation error of a
+position-only target).
+
+**Centre of mass.** The reserved frame name ``com`` (:data:`COM_FRAME`) means the robot's centre
+of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's ``ComTask``,
+
+    ‖c_p (J_com Δq + α (c(q) − c*))‖²,   c(q) = ``subtree_com[1]``,
+
+to the QP. ``com`` always means the centre of mass; a model frame literally named ``com`` stays
+reachable as ``site:com``, ``body:com`` or ``geom:com``. mink reads the subtree of body 1, so
+the robot's root body must be the first body in worldbody: :func:`com_body` checks that and
+raises :class:`~treeik.errors.SolverError` when another articulated body lies outside that
+subtree (the CoM would then not be the whole robot's).
 """
 
 from __future__ import annotations
@@ -47,7 +63,7 @@ import qpsolvers
 import scipy.sparse
 from qpsolvers.warnings import SparseConversionWarning
 
-from treeik.errors import SolverError
+from treeik.errors import SolverError, TargetError, TreeikError
 from treeik.model import RobotModel
 from treeik.poe.core import exp3
 from treeik.solvers.base import (
@@ -60,6 +76,7 @@ from treeik.solvers.base import (
     Target,
     check_targets,
     pose_errors,
+    validate_target,
     within_tolerance,
 )
 from treeik.solvers.registry import check_backend
@@ -81,14 +98,124 @@ BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 _INF = 1e30  # daqp's "no bound"
+#: [m], [rad]: a static solve that stalls with every error below this stops instead of
+#: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
+#: ~1e-8 rad (a 1.4e-10 rad foot rotation reads as an exact match), so tolerances under this
+#: floor may stall; a random restart would only trade the answer for a distant posture.
+PRECISION_FLOOR = 1e-8
 _JAC_FUNCS = {"site": mujoco.mj_jacSite, "body": mujoco.mj_jacBody, "geom": mujoco.mj_jacGeom}
 _POS_ATTR = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
 _MAT_ATTR = {"site": "site_xmat", "body": "xmat", "geom": "geom_xmat"}
 
 
+#: Reserved frame name of the robot's centre of mass (a position-only target).
+COM_FRAME = "com"
+
+
+def is_com(frame: str) -> bool:
+    """True for the reserved centre-of-mass frame name ``com``."""
+    return frame == COM_FRAME
+
+
+def com_body(model: RobotModel) -> int:
+    """The body whose subtree CoM is the robot's (always 1, as mink's ``ComTask`` assumes).
+
+    Raises:
+        SolverError: body 1 (worldbody's first child) is not the root of every articulated
+            body, or its subtree has no mass: a CoM target would not be the robot's CoM.
+    """
+    mj = model.mj
+    if mj.nbody < 2:
+        raise SolverError(f"model {model.name!r} has no bodies: no centre of mass to target")
+    articulated = np.zeros(mj.nbody, dtype=bool)
+    for b in range(1, mj.nbody):  # MuJoCo orders bodies parent-first
+        articulated[b] = mj.body_dofnum[b] > 0 or articulated[mj.body_parentid[b]]
+    outside = [b for b in range(1, mj.nbody) if articulated[b] and mj.body_rootid[b] != 1]
+    first = mj.body(1).name or "body 1"
+    if outside:
+        roots = list(dict.fromkeys(mj.body(int(mj.body_rootid[b])).name for b in outside))
+        raise SolverError(
+            f"model {model.name!r}: a centre-of-mass target needs the robot's root body first "
+            f"in worldbody (mink's ComTask reads subtree_com[1], the subtree of {first!r}), but "
+            f"the articulated bodies under {', '.join(map(repr, roots))} lie outside it; move "
+            "the robot's root body to be worldbody's first child"
+        )
+    if not mj.body_subtreemass[1] > 0:
+        raise SolverError(
+            f"model {model.name!r}: the subtree of {first!r} has no mass: no centre of mass"
+        )
+    return 1
+
+
+def com_position(model: RobotModel, data: mujoco.MjData) -> np.ndarray:
+    """The robot's centre of mass [m], world frame, after ``mj_kinematics`` (copy).
+
+    Runs ``mj_comPos`` on ``data``.
+    """
+    mujoco.mj_comPos(model.mj, data)
+    return data.subtree_com[1].copy()
+
+
+def check_com_target(model: RobotModel, t: object) -> Target:
+    """Validate a centre-of-mass target: a position-only :class:`Target` on a model whose root
+    body comes first (:func:`com_body`)."""
+    if not isinstance(t, Target):
+        raise TargetError(f"expected a Target, got {type(t).__name__}")
+    if not t.position_only:
+        raise TargetError(
+            "target 'com': the centre of mass is a point; give a position-only target "
+            "(make_target('com', [x, y, z]) or 3 numbers)"
+        )
+    try:
+        com_body(model)
+    except SolverError as exc:
+        raise TargetError(str(exc)) from None
+    return validate_target(t)
+
+
+def check_targets_com(
+    model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
+) -> list[Target]:
+    """:func:`~treeik.solvers.base.check_targets` that also accepts the ``com`` target."""
+    items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+    frames = [t for t in items if not (isinstance(t, Target) and is_com(t.frame))]
+    coms = [t for t in items if isinstance(t, Target) and is_com(t.frame)]
+    if len(coms) > 1:
+        raise TargetError("frame 'com' has two targets")
+    checked = iter(check_targets(model, frames) if frames or not coms else [])
+    com = check_com_target(model, coms[0]) if coms else None
+    return [com if (isinstance(t, Target) and is_com(t.frame)) else next(checked) for t in items]
+
+
+def target_errors(
+    model: RobotModel, q: np.ndarray, targets: Sequence[Target], data: mujoco.MjData | None = None
+) -> dict[str, FrameError]:
+    """Per-target errors at ``q``: position [m] and rotation [rad], by MuJoCo FK.
+
+    Like :func:`~treeik.solvers.base.pose_errors`, plus: the ``com`` target's error is the
+    distance of the centre of mass [m]; a target with ``position_cost == 0`` reports position
+    error 0 (its position is not a goal).
+    """
+    data = mujoco.MjData(model.mj) if data is None else data
+    frames = [t for t in targets if not is_com(t.frame)]
+    out = pose_errors(model, q, frames, data) if frames else {}
+    result = {}
+    for t in targets:
+        if is_com(t.frame):
+            if not frames:
+                data.qpos[:] = q
+                mujoco.mj_kinematics(model.mj, data)
+            com = com_position(model, data)
+            result[t.frame] = FrameError(float(np.linalg.norm(com - t.position)), 0.0)
+        else:
+            e = out[t.frame]
+            result[t.frame] = FrameError(0.0, e.rotation) if t.position_cost == 0 else e
+    return result
+
+
 @dataclass
 class _FrameSet:
-    """Everything cached for one ordered set of target frames."""
+    """Everything cached for one ordered set of targets (frames and at most one ``com``)."""
 
     specs: tuple[str, ...]
     kinds: list[str]
@@ -97,9 +224,14 @@ class _FrameSet:
     cost: np.ndarray  # (n, 6) [position; orientation] weights, fast path
     target_wxyz_xyz: np.ndarray  # (n, 7)
     position_only: list[bool]
-    W: np.ndarray  # (6n, nv) weighted task Jacobians
-    we: np.ndarray  # (6n,) weighted task errors
+    W: np.ndarray  # (6n + 3c, nv) weighted task Jacobians (c = 1 with a com target)
+    we: np.ndarray  # (6n + 3c,) weighted task errors
     jac: np.ndarray  # (6, nv) scratch: world-aligned Jacobian [v; ω]
+    frame_index: list[int]  # position of each frame task in the target list
+    com_index: int | None = None  # position of the com target in the target list
+    com_task: mink.ComTask | None = None  # stock path
+    com_target: np.ndarray | None = None  # (3,) [m]
+    com_cost: float = 0.0
 
 
 def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
@@ -120,8 +252,13 @@ class QPSolver(Solver):
         dt: default control tick of :meth:`step` [s].
         static_dt: tick used by :meth:`solve` [s]; the velocity limits bound each static
             iteration to ``v_max · static_dt``.
-        posture_cost: weight of the posture task toward the home keyframe [cost]/[rad]
-            ([cost]/[m] on slide joints). 0 disables it.
+        posture_cost: weight of the posture task [cost]/[rad] ([cost]/[m] on slide joints).
+            0 disables it. It pulls every hinge, slide and ball joint toward ``posture``; the
+            free joints (floating base) are not pulled (mink's ``PostureTask``).
+        posture: the posture task's target: a keyframe name, a qpos vector (length nq), or
+            None for the home keyframe (qpos0 if the model has none).
+        posture_joint_costs: per-joint posture weights overriding ``posture_cost``, joint name
+            → [cost]/[rad] (e.g. a stiff waist on a humanoid whose hands move).
         damping: Levenberg–Marquardt damping λ added to the QP Hessian's diagonal [cost]².
         lm_damping: mink's per-frame-task error-scaled damping (unitless); larger values calm
             steps toward unreachable targets at the price of slower convergence.
@@ -146,6 +283,8 @@ class QPSolver(Solver):
     """
 
     name: ClassVar[str] = "qp"
+    #: Accepts the ``com`` (centre-of-mass) target.
+    supports_com: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -156,6 +295,8 @@ class QPSolver(Solver):
         dt: float = 0.01,
         static_dt: float = 1.0,
         posture_cost: float = 1e-3,
+        posture: str | Sequence[float] | np.ndarray | None = None,
+        posture_joint_costs: Mapping[str, float] | None = None,
         damping: float = 1e-12,
         lm_damping: float = 0.0,
         gain: float = 1.0,
@@ -213,6 +354,7 @@ class QPSolver(Solver):
 
         mj = model.mj
         self._q_home = model.home_q()
+        self._q_posture = self._posture_target(posture)
         self.velocity = self._joint_velocities(
             velocity_limits,
             _positive("hinge_velocity", hinge_velocity),
@@ -224,8 +366,14 @@ class QPSolver(Solver):
 
         # Stock mink objects (also the reference the fast path is tested against).
         self.configuration = mink.Configuration(mj, self._q_home)
-        self.posture_task = mink.PostureTask(mj, cost=self.posture_cost, gain=self.gain)
-        self.posture_task.set_target(self._q_home)
+        self.posture_joint_costs = self._posture_joint_costs(posture_joint_costs)
+        self._post_cost = np.full(model.nv, self.posture_cost)
+        for name, cost in self.posture_joint_costs.items():
+            j = model.joint(name)
+            self._post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
+        self._posture_active = bool(np.any(self._post_cost > 0))
+        self.posture_task = mink.PostureTask(mj, cost=self._post_cost, gain=self.gain)
+        self.posture_task.set_target(self._q_posture)
         self.limits: list[mink.Limit] = [
             mink.ConfigurationLimit(
                 mj, gain=self.limit_gain, min_distance_from_limits=self.min_distance_from_limits
@@ -253,6 +401,42 @@ class QPSolver(Solver):
         self.last_dq: np.ndarray | None = None
 
     # ------------------------------------------------------------------ settings helpers
+    def _posture_joint_costs(self, costs: Mapping[str, float] | None) -> dict[str, float]:
+        """Validated per-joint posture weights (not on free joints)."""
+        if costs is None:
+            return {}
+        if not isinstance(costs, Mapping):
+            raise SolverError(
+                f"QP setting posture_joint_costs must map joint names to costs, got {costs!r}"
+            )
+        out = {}
+        for name, val in costs.items():
+            try:
+                joint = self.model.joint(name)
+            except TreeikError as exc:
+                raise SolverError(f"QP setting posture_joint_costs: {exc}") from None
+            if joint.type == "free":
+                raise SolverError(
+                    f"QP setting posture_joint_costs: {name!r} is a free joint, which the "
+                    "posture task does not pull (use a frame task on the base)"
+                )
+            out[name] = _positive(f"posture_joint_costs[{name!r}]", val, allow_zero=True)
+        return out
+
+    def _posture_target(self, posture: object) -> np.ndarray:
+        """The posture setting as a qpos vector (keyframe name, qpos, or None for home)."""
+        if posture is None:
+            return self._q_home.copy()
+        if isinstance(posture, str):
+            try:
+                return self.model.keyframe(posture)
+            except TreeikError as exc:
+                raise SolverError(f"QP setting posture: {exc}") from None
+        try:
+            return self.model.check_q(posture, "QP setting posture")
+        except TreeikError as exc:
+            raise SolverError(str(exc)) from None
+
     def _joint_velocities(
         self, setting: float | Mapping[str, float] | None, hinge: float, slide: float
     ) -> dict[str, np.ndarray]:
@@ -316,6 +500,7 @@ class QPSolver(Solver):
         for _, adr in self._free:
             post_mask[adr : adr + 6] = 0.0
         self._post_mask = post_mask
+        self._post_w2 = self._post_cost**2 * post_mask  # posture weights², free DoFs 0
         self._post_err = np.zeros(nv)
         self._lb = np.empty(nv)
         self._ub = np.empty(nv)
@@ -327,7 +512,9 @@ class QPSolver(Solver):
         specs = tuple(t.frame for t in targets)
         fs = self._frame_sets.get(specs)
         if fs is None:
-            frames = [self.model.frame(s) for s in specs]
+            frame_index = [i for i, s in enumerate(specs) if not is_com(s)]
+            com_index = next((i for i, s in enumerate(specs) if is_com(s)), None)
+            frames = [self.model.frame(specs[i]) for i in frame_index]
             tasks = [
                 mink.FrameTask(
                     fr.name,
@@ -340,6 +527,7 @@ class QPSolver(Solver):
                 for fr in frames
             ]
             n, nv = len(frames), self.model.nv
+            rows = 6 * n + (3 if com_index is not None else 0)
             fs = _FrameSet(
                 specs=specs,
                 kinds=[fr.kind for fr in frames],
@@ -348,16 +536,33 @@ class QPSolver(Solver):
                 cost=np.ones((n, 6)),
                 target_wxyz_xyz=np.zeros((n, 7)),
                 position_only=[False] * n,
-                W=np.zeros((6 * n + 0, nv)),
-                we=np.zeros(6 * n),
+                W=np.zeros((rows, nv)),
+                we=np.zeros(rows),
                 jac=np.zeros((6, nv)),
+                frame_index=frame_index,
+                com_index=com_index,
             )
+            if com_index is not None:
+                com_body(self.model)
+                fs.com_task = mink.ComTask(cost=1.0, gain=self.gain, lm_damping=self.lm_damping)
+                fs.com_target = np.zeros(3)
             self._frame_sets[specs] = fs
         return fs
 
     def _set_targets(self, fs: _FrameSet, targets: Sequence[Target], lead: float) -> None:
-        """Aim each frame task at its target, extrapolated ``lead`` [s] along its velocity."""
-        for i, (t, task) in enumerate(zip(targets, fs.tasks, strict=True)):
+        """Aim each task at its target, extrapolated ``lead`` [s] along its velocity."""
+        if fs.com_index is not None:
+            t = targets[fs.com_index]
+            assert fs.com_target is not None and fs.com_task is not None
+            fs.com_target[:] = t.position
+            if lead > 0 and t.linear_velocity is not None:
+                fs.com_target += lead * np.asarray(t.linear_velocity, dtype=float)
+            fs.com_cost = t.position_cost
+            if not self.fast:
+                fs.com_task.set_target(fs.com_target)
+                fs.com_task.set_cost(fs.com_cost)
+        for i, task in enumerate(fs.tasks):
+            t = targets[fs.frame_index[i]]
             T = t.T_world_target
             if lead > 0 and (t.linear_velocity is not None or t.angular_velocity is not None):
                 T = T.copy()
@@ -388,7 +593,9 @@ class QPSolver(Solver):
                 task.set_target(mink.SE3(wxyz_xyz=fs.target_wxyz_xyz[i]))
         self.posture_task.gain = post_gain
         tasks: list[mink.Task] = list(fs.tasks)
-        if self.posture_cost > 0:
+        if fs.com_task is not None:
+            tasks.append(fs.com_task)
+        if self._posture_active:
             tasks.append(self.posture_task)
         with warnings.catch_warnings():
             # mink builds dense matrices; qpsolvers warns each time it converts them.
@@ -431,16 +638,26 @@ class QPSolver(Solver):
             np.multiply(cost, -self.gain * error, out=we[rows])
             if self.lm_damping:
                 mu += self.lm_damping * float(we[rows] @ we[rows])
+        if fs.com_index is not None:
+            # mink's ComTask: e = subtree_com[1] − c*, J = mj_jacSubtreeCom(body 1).
+            rows = slice(W.shape[0] - 3, W.shape[0])
+            mujoco.mj_jacSubtreeCom(mj, data, W[rows], 1)
+            W[rows] *= fs.com_cost
+            np.multiply(
+                fs.com_cost, -self.gain * (data.subtree_com[1] - fs.com_target), out=we[rows]
+            )
+            if self.lm_damping:
+                mu += self.lm_damping * float(we[rows] @ we[rows])
         H = W.T @ W
         c = -(we @ W)
         nv = self.model.nv
         diag = self.damping + mu
-        if self.posture_cost > 0:
-            w2 = self.posture_cost**2
-            H.flat[:: nv + 1] += diag + w2 * self._post_mask
+        if self._posture_active:
+            w2 = self._post_w2
+            H.flat[:: nv + 1] += diag + w2
             if post_gain:
-                mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_home, q)
-                c += (post_gain * w2) * (self._post_err * self._post_mask)
+                mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_posture, q)
+                c += post_gain * (w2 * self._post_err)
         else:
             H.flat[:: nv + 1] += diag
         # Box: intersection of the configuration limit and the velocity limits.
@@ -523,15 +740,16 @@ class QPSolver(Solver):
         return np.minimum(q, self._upper, out=q)
 
     def _check_targets(self, targets: Sequence[Target] | Mapping[str, Target]) -> list[Target]:
-        """:func:`check_targets`, with a vectorised pass for the per-tick case of valid targets."""
+        """:func:`check_targets_com`, with a vectorised pass for the per-tick case of valid
+        targets."""
         items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
         specs = tuple(t.frame for t in items if isinstance(t, Target))
         if len(specs) != len(items) or specs not in self._frame_sets:
-            return check_targets(self.model, items)  # new frame set: full checks once
+            return check_targets_com(self.model, items)  # new frame set: full checks once
         try:
             Ts = np.array([t.T_world_target for t in items], dtype=float)
         except (TypeError, ValueError):
-            return check_targets(self.model, items)
+            return check_targets_com(self.model, items)
         ok = Ts.shape == (len(items), 4, 4) and bool(np.isfinite(Ts).all())
         if ok:
             R = Ts[:, :3, :3]
@@ -540,10 +758,11 @@ class QPSolver(Solver):
             ok = bool(np.all(Ts[:, 3] == (0.0, 0.0, 0.0, 1.0)))
             for t, good in zip(items, rigid, strict=True):
                 ok = ok and (good or t.position_only)
+                ok = ok and (t.position_only or not is_com(t.frame))
                 ok = ok and min(t.position_cost, t.orientation_cost) >= 0
                 for v in (t.linear_velocity, t.angular_velocity):
                     ok = ok and (v is None or (np.shape(v) == (3,) and bool(np.isfinite(v).all())))
-        return items if ok else check_targets(self.model, items)
+        return items if ok else check_targets_com(self.model, items)
 
     # ------------------------------------------------------------------ public API
     def step(
@@ -581,7 +800,7 @@ class QPSolver(Solver):
         """
         dt = self.dt if dt is None else _positive("dt", dt)
         q = self.model.check_q(q)
-        checked = check_targets(self.model, targets)
+        checked = check_targets_com(self.model, targets)
         fs = self._frame_set(checked)
         self._set_targets(fs, checked, lead=dt)
         if self.fast:
@@ -609,7 +828,7 @@ class QPSolver(Solver):
         max_iter = self.max_iter if max_iter is None else max_iter
         if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 0:
             raise SolverError(f"max_iter must be an integer >= 0, got {max_iter!r}")
-        checked = check_targets(self.model, targets)
+        checked = check_targets_com(self.model, targets)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
         q = self._clip(q)
         rng = np.random.default_rng(self.seed)
@@ -618,14 +837,14 @@ class QPSolver(Solver):
             self._set_targets(fs, checked, lead=0.0)
             history = [q.copy()] if record_history else None
             best_q, best_cost = q, math.inf
-            posture_on = self.posture_cost > 0
+            posture_on = self._posture_active
             window: list[float] = []
             restarts = 0
             converged = False
             reason = ""
             it = 0
             while True:
-                errors = pose_errors(self.model, q, checked, self._err_data)
+                errors = target_errors(self.model, q, checked, self._err_data)
                 cost = _weighted(errors, checked)
                 if cost < best_cost:
                     best_q, best_cost = q, cost
@@ -650,10 +869,17 @@ class QPSolver(Solver):
                     window.clear()
                     if posture_on and not failed:
                         posture_on = False  # its bias may be what holds the descent back
+                    elif not failed and worst <= PRECISION_FLOOR:
+                        # Below mink's resolution a restart cannot do better, only elsewhere.
+                        reason = (
+                            f"stalled at the QP's numerical resolution (worst error "
+                            f"{worst:.3g} <= {PRECISION_FLOOR:g})"
+                        )
+                        break
                     elif restarts < self.restarts:
                         restarts += 1
                         q_next = self._random_q(rng, q)
-                        posture_on = self.posture_cost > 0
+                        posture_on = self._posture_active
                     else:
                         reason = (
                             f"stalled ({self.last_status})"
@@ -665,7 +891,7 @@ class QPSolver(Solver):
                 q = q_next
                 if history is not None:
                     history.append(q.copy())
-        errors = pose_errors(self.model, best_q, checked, self._err_data)
+        errors = target_errors(self.model, best_q, checked, self._err_data)
         extra = f" after {restarts} restart(s)" if restarts else ""
         if converged:
             message = f"converged in {it} iterations{extra}"
