@@ -211,3 +211,45 @@ def test_kinematics_of_update_match_mujoco(all_geoms: RobotModel) -> None:
             assert client.wait_for(lambda: "/robot/b" in client.positions)
             assert client.positions["/robot/b"] == pytest.approx(data.xpos[2], abs=1e-6)
             assert client.wxyzs["/robot/b"] == pytest.approx(data.xquat[2], abs=1e-6)
+
+
+def test_runner_streams_through_tick_callback() -> None:
+    from treeik.runner import run
+    from treeik.scenario import load_scenario
+
+    sc = load_scenario("scenarios/2r_circle.toml").with_overrides(duration=2.0)
+    with Viewer(sc.model, [f.frame for f in sc.frames], port=0) as v:
+        v.draw_scenario(sc)
+        with ViserClient(v.url) as client:
+            assert client.wait_for(lambda: "/paths/tool" in client.nodes)
+            result = run(sc, on_tick=v.tick_callback(speed=10.0, duration=sc.duration))
+            final = result.p_actual["tool"][-1]
+            assert client.wait_for(lambda: "/ee/tool" in client.positions)
+            assert client.wait_for(
+                lambda: np.allclose(client.positions["/ee/tool"], final, atol=1e-4)
+            )
+            assert client.position("/targets_axes/tool") == pytest.approx(
+                result.p_target["tool"][-1], abs=1e-4
+            )
+            assert "/traces/tool" in client.nodes
+        trace = v.traces["tool"].points
+        # The actual path, sampled at most 60 times a second, lies on the report's circle.
+        radius = np.linalg.norm(trace[:, :2] - [2.5, 2.5], axis=1)
+        assert len(trace) >= 10 and np.max(np.abs(radius - np.sqrt(0.5))) < 1e-3
+        assert trace[-1] == pytest.approx(final, abs=1e-12)
+
+
+def test_pacer_holds_samples_to_speed_and_stops() -> None:
+    import threading
+
+    from treeik.viewer.scene import Pacer, PlaybackStoppedError
+
+    stop = threading.Event()
+    pacer = Pacer(speed=4.0, stopped=stop)
+    pacer.wait_until(0.0)
+    pacer.wait_until(0.4)  # 0.1 s of wall time at 4x: returns, does not raise
+    stop.set()
+    with pytest.raises(PlaybackStoppedError):
+        pacer.wait_until(100.0)
+    with pytest.raises(ViewerError, match="speed"):
+        Pacer(speed=0.0)

@@ -570,6 +570,8 @@ class DragApp:
                 c = self.controls[frame]
                 c.T_world_target = T
                 c.dragging = event.phase != "end"
+            if event.phase != "update":
+                self.status = f"dragging {frame}" if event.phase == "start" else "ok"
 
         return callback
 
