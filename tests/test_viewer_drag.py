@@ -11,6 +11,7 @@ from __future__ import annotations
 import socket
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -300,3 +301,25 @@ def test_scenario_model_check_uses_kinematics_not_names() -> None:
 
     assert _same_model(load_model("planar_2r"), load_model("planar_2r"))
     assert not _same_model(load_model("planar_2r"), load_model("seed_tree"))
+
+
+def test_an_mjcf_nobody_here_wrote() -> None:
+    """MuJoCo's own test model: free and ball joints, hfield, mesh, cube texture, 11 sites."""
+    import mujoco
+
+    path = Path(mujoco.__file__).parent / "testdata" / "model.xml"
+    if not path.exists():
+        pytest.skip(f"{path} is not in this mujoco wheel")
+    model = load_model(path)
+    with DragApp(model, port=0, solver="poe-lm") as a:
+        assert a.frames == model.site_names() and len(a.frames) == 11
+        assert a.viewer.robot.skipped == []
+        # Reachable by construction: knee's pose with hipz_0 turned by 0.1 rad.
+        q = model.home_q()
+        q[model.joint("hipz_0").qpos_adr] += 0.1
+        goal = model.fk(q, ["knee"])["knee"][:3, 3]
+        for f in a.frames:
+            a.set_costs(f, enabled=f == "knee")
+        a.set_target("knee", goal)
+        assert a.wait_converged(1e-4, TIMEOUT)
+        assert a.step_errors == 0

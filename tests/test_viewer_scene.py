@@ -28,6 +28,8 @@ ALL_GEOMS = """
 <mujoco model="all_geoms">
   <asset>
     <mesh name="tet" vertex="0 0 0  0.2 0 0  0 0.2 0  0 0 0.2"/>
+    <hfield name="bumps" nrow="3" ncol="4" size="1 0.5 0.2 0.1"
+            elevation="0 0 0 0  0 1 1 0  0 0 0 0"/>
     <material name="red" rgba="0.9 0.1 0.1 1"/>
     <texture name="checker" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0 0 0"
              width="64" height="64"/>
@@ -36,6 +38,7 @@ ALL_GEOMS = """
   <worldbody>
     <geom name="floor" type="plane" size="2 3 0.1" material="tiles"/>
     <geom name="sky" type="plane" size="0 0 1" pos="0 0 5" rgba="0.2 0.3 0.9 1"/>
+    <geom name="terrain" type="hfield" hfield="bumps" pos="3 0 0" rgba="0.4 0.3 0.2 1"/>
     <body name="a" pos="0 0 0.5">
       <joint name="ja" type="hinge" axis="0 0 1"/>
       <geom name="box" type="box" size="0.1 0.2 0.3" rgba="0 1 0 1"/>
@@ -81,6 +84,7 @@ def test_every_geom_type_reaches_the_client_with_its_colour(viewer: Viewer) -> N
         assert kinds["capsule"] == "MeshMessage"  # viser has no capsule primitive
         assert kinds["mesh"] == "MeshMessage"
         assert kinds["floor"] == "GridMessage" and kinds["sky"] == "GridMessage"
+        assert kinds["terrain"] == "MeshMessage"
         assert "hidden" not in kinds  # group 3, like MuJoCo's viewer
         props = {n.split("/")[-1]: nodes[n].props for n in nodes if n.startswith("/robot/")}
         assert props["box"]["dimensions"] == pytest.approx([0.2, 0.4, 0.6])
@@ -104,6 +108,19 @@ def test_geom_rgba_follows_mujoco_precedence(all_geoms: RobotModel) -> None:
     assert geom_rgba(mj, gid["sphere"]) == pytest.approx([0.9, 0.1, 0.1, 1])  # material
     assert geom_rgba(mj, gid["box"]) == pytest.approx([0, 1, 0, 1])  # own rgba
     assert geom_rgba(mj, gid["capsule"]) == pytest.approx([0.5, 0.5, 0.5, 1])  # default
+
+
+def test_hfield_mesh_follows_the_elevation(all_geoms: RobotModel) -> None:
+    from treeik.viewer.scene import hfield_mesh
+
+    verts, faces = hfield_mesh(all_geoms.mj, 0)
+    assert verts.shape == (12, 3) and faces.shape == (2 * 2 * 3, 3)
+    assert verts[:, 0].min() == pytest.approx(-1.0) and verts[:, 1].max() == pytest.approx(0.5)
+    # The two raised samples sit in the middle row at x = ±1/3, 0.2 m up.
+    top = verts[verts[:, 2] > 0.1]
+    assert top[:, 2] == pytest.approx([0.2, 0.2], abs=1e-6)
+    assert sorted(top[:, 0]) == pytest.approx([-1 / 3, 1 / 3], abs=1e-6)
+    assert top[:, 1] == pytest.approx([0.0, 0.0], abs=1e-6)
 
 
 def test_capsule_mesh_spans_radius_plus_half_length() -> None:

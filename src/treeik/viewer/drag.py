@@ -217,9 +217,16 @@ class DragApp:
 
     # ------------------------------------------------------------------ solvers
     def _make(self, name: str, backend: str | None) -> Solver:
-        if name == "qp" and backend is not None:
-            return make_solver(name, self.model, backend=backend)
-        return make_solver(name, self.model)
+        settings = {"backend": backend} if name == "qp" and backend is not None else {}
+        try:
+            return make_solver(name, self.model, **settings)
+        except TreeikError:
+            raise
+        except Exception as exc:  # a solver that cannot handle this model: say so in one line
+            raise ViewerError(
+                f"solver {name!r} cannot be built for model {self.model.name!r}: "
+                f"{type(exc).__name__}: {exc} (try --solver poe-lm)"
+            ) from exc
 
     def set_solver(self, name: str, backend: str | None = None) -> None:
         """Switch the solver driving the robot (the ghost stays POE)."""

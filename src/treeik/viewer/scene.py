@@ -126,6 +126,23 @@ def mesh_arrays(mj: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, np.ndarra
     return verts, faces
 
 
+def hfield_mesh(mj: mujoco.MjModel, hfield_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """The top surface of a height field as a triangle mesh in its geom frame [m]."""
+    nrow, ncol = int(mj.hfield_nrow[hfield_id]), int(mj.hfield_ncol[hfield_id])
+    sx, sy, sz, _ = (float(v) for v in mj.hfield_size[hfield_id])
+    start = int(mj.hfield_adr[hfield_id])
+    # MuJoCo stores elevations in [0, 1], row-major, rows along y and columns along x.
+    z = np.asarray(mj.hfield_data[start : start + nrow * ncol]).reshape(nrow, ncol) * sz
+    x, y = np.meshgrid(np.linspace(-sx, sx, ncol), np.linspace(-sy, sy, nrow))
+    verts = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1).astype(np.float32)
+    idx = np.arange(nrow * ncol).reshape(nrow, ncol)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    faces = np.concatenate(
+        [np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)]
+    )
+    return verts, faces.astype(np.uint32)
+
+
 def _capsule_mesh(radius: float, half_length: float) -> tuple[np.ndarray, np.ndarray]:
     import trimesh  # only needed for capsules; viser has no capsule primitive
 
@@ -245,7 +262,7 @@ class RobotScene:
         self.model = model
         self.root = root.rstrip("/")
         self.data = mujoco.MjData(model.mj)
-        self.skipped: list[str] = []  # geoms of types viser cannot show (hfield, sdf)
+        self.skipped: list[str] = []  # geoms of types not drawn (sdf)
         self.geom_nodes: dict[int, str] = {}
         self._bodies: list[_BodyVisual] = []
         mj = model.mj
@@ -305,6 +322,9 @@ class RobotScene:
             scene.add_mesh_simple(name, verts, faces, **look, **pose)
         elif t == GT.mjGEOM_PLANE:
             self._add_plane(name, size, color, alpha, pose)
+        elif t == GT.mjGEOM_HFIELD and int(mj.geom_dataid[g]) >= 0:
+            verts, faces = hfield_mesh(mj, int(mj.geom_dataid[g]))
+            scene.add_mesh_simple(name, verts, faces, side="double", **look, **pose)
         else:
             self.skipped.append(mj.geom(g).name or f"geom{g}")
             return None
