@@ -15,11 +15,12 @@ from treeik.cli import main
 from treeik.errors import ScenarioError, SolverError, TargetError
 from treeik.model import RobotModel, load_model, rotation_to_wxyz
 from treeik.poe.core import log3
-from treeik.runner import RunResult, run
+from treeik.runner import RunResult, run, targets_at
 from treeik.scenario import load_scenario
 from treeik.solvers.base import Target, make_target
 from treeik.solvers.newton import PoeSolver
 from treeik.solvers.qp import QPSolver, com_body, com_position, target_errors
+from treeik.solvers.registry import make_solver
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "scenarios"
@@ -307,6 +308,20 @@ def test_fast_path_equals_mink_with_com_and_zero_position_cost(humanoid) -> None
             for s in (fast, stock):
                 worst = max(worst, float(np.abs(s.delta_q(q, targets, dt) - ref).max()))
     assert worst <= 1e-9, worst
+
+
+def test_stall_below_the_qp_resolution_does_not_restart() -> None:
+    """The squat's first sample at 1e-10: a 1.4e-10 rad foot rotation that mink reads as 0.
+
+    The solve stops there instead of restarting from a random posture (which once "converged"
+    with waist_roll on its limit)."""
+    sc = load_scenario(SCENARIOS / "humanoid_squat_circles.toml")
+    targets = targets_at(sc, sc.trajectories(), 0.0, False)
+    solver = make_solver("qp", sc.model, **dict(sc.solver.settings))
+    res = solver.solve(targets, sc.q_start, tol_pos=1e-10, tol_rot=1e-10, max_iter=500)
+    assert "numerical resolution" in res.message and "restart" not in res.message
+    assert max(max(e.position, e.rotation) for e in res.errors.values()) <= 1e-8
+    assert sc.model.limit_margin(res.q) > 0.03  # the waist stays near its posture
 
 
 def test_posture_settings(humanoid) -> None:
