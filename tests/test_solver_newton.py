@@ -12,7 +12,7 @@ import pytest
 from conftest import random_q
 from treeik.errors import SolverError, UnsupportedJointError
 from treeik.model import RobotModel, load_model
-from treeik.poe import PoeTree
+from treeik.poe import PoeTree, core
 from treeik.solvers import Target, make_solver, make_target, pose_errors
 from treeik.solvers.newton import METHODS, PoeSolver, ik_body, ik_space
 
@@ -287,3 +287,33 @@ def test_model_without_poe_joints_is_rejected():
     )
     with pytest.raises(UnsupportedJointError):
         PoeSolver(model)
+
+
+def test_com_target_is_a_clear_solver_error(seed_tree):
+    with pytest.raises(SolverError, match="centre of mass"):
+        PoeSolver(seed_tree).solve([make_target("com", [0, 0, 3])])
+
+
+def test_orientation_only_target_converges_and_reports_no_position_error(seed_tree):
+    q_goal = np.deg2rad([10, 20, 30, 5, 45, 0, 0, 0, 0])
+    T = seed_tree.fk(q_goal, ["E1"])["E1"]
+    far = T.copy()
+    far[:3, 3] += [5.0, 5.0, 5.0]  # the position must not matter
+    res = PoeSolver(seed_tree).solve([Target("E1", far, position_cost=0.0)])
+    assert res.converged, res.message
+    assert res.errors["E1"].position == 0.0 and res.errors["E1"].rotation <= 1e-6
+    R = seed_tree.fk(res.q, ["E1"])["E1"][:3, :3]
+    assert np.linalg.norm(core.log3(R.T @ T[:3, :3])) <= 1e-6
+
+
+def test_restarts_keyword_turns_restarts_off_for_one_solve(seed_tree):
+    rng = np.random.default_rng(5)
+    sets = [targets_at(seed_tree, random_q(seed_tree, rng)) for _ in range(40)]
+    solver = make_solver("poe", seed_tree)
+    for t in sets:
+        res = solver.solve(t, restarts=0)
+        assert "restarts" not in res.message
+        if not res.converged:
+            assert res.iterations <= solver.max_iter
+            return
+    pytest.fail("expected at least one stall without restarts")

@@ -404,6 +404,7 @@ def run(
                         tol_pos=NEWTON_TOL,
                         tol_rot=NEWTON_TOL,
                         max_iter=spec.iterations,
+                        restarts=0,  # warm-started tracking: a restart would jump elsewhere
                     )
                     q_k = np.asarray(res.q, dtype=float)
                 else:

@@ -263,8 +263,14 @@ class Solver(abc.ABC):
         tol_rot: float = DEFAULT_TOL_ROT,
         max_iter: int | None = None,
         record_history: bool = False,
+        restarts: int | None = None,
     ) -> IKResult:
-        """Static IK from ``q0`` (default: the home keyframe)."""
+        """Static IK from ``q0`` (default: the home keyframe).
+
+        ``restarts`` caps the random restarts a stalled solve may make (``None``: the solver's
+        setting). Tracking loops warm-started from the last sample pass 0: a restart would make
+        the trajectory jump.
+        """
 
     @abc.abstractmethod
     def step(

@@ -67,6 +67,7 @@ from treeik.solvers.base import (
 )
 
 METHODS = ("newton", "damped", "lm", "broyden")
+COM_FRAME = "com"  # the QP solver's reserved centre-of-mass frame (treeik.solvers.qp)
 CONVERGENCE = ("pose", "twist")
 
 DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
@@ -206,6 +207,9 @@ class _Goal:
     p_d: np.ndarray
     position_only: bool
     row: int  # first row in the stacked system
+    # position_cost = 0 on a full-pose target: its position error is neither weighted nor
+    # judged (reported as 0), as in the QP solver.
+    orientation_only: bool = False
 
     def set_target(self, R_d: np.ndarray, p_d: np.ndarray) -> None:
         self.R_d = np.array(R_d, dtype=float)
@@ -282,10 +286,10 @@ class _Problem:
                 w, v = wv[:3], wv[3:]
             r += w
             r += v
-            pos.append(math.dist(g.p_d_list, pb.tolist()))
+            pos.append(0.0 if g.orientation_only else math.dist(g.p_d_list, pb.tolist()))
             rot.append(th)
             tw_w.append(math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
-            tw_v.append(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+            tw_v.append(0.0 if g.orientation_only else math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2))
         res = np.array(r)
         if self.weighted:
             res *= self.wrow
@@ -654,6 +658,15 @@ class PoeSolver(Solver):
         assert self._tree_cache is not None
         return self._tree_cache[1]
 
+    def _check_targets(self, targets: Sequence[Target] | Mapping[str, Target]) -> list[Target]:
+        items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+        if any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
+            raise SolverError(
+                f"the POE baseline holds the floating base and cannot track the centre of mass "
+                f"({COM_FRAME!r}); use the qp solver"
+            )
+        return check_targets(self.model, items)
+
     def _tree(self, q: np.ndarray) -> tuple[PoeTree, _Kernel, np.ndarray]:
         # Free/ball joints are locked by the POE model, so hold them where q puts them.
         key = q[self._locked_idx].tobytes()
@@ -706,6 +719,7 @@ class PoeSolver(Solver):
                     p_d=t.position.copy(),
                     position_only=t.position_only,
                     row=row,
+                    orientation_only=not t.position_only and t.position_cost == 0.0,
                 )
             )
             sp = math.sqrt(t.position_cost)
@@ -785,6 +799,7 @@ class PoeSolver(Solver):
         tol_rot: float = DEFAULT_TOL_ROT,
         max_iter: int | None = None,
         record_history: bool = False,
+        restarts: int | None = None,
     ) -> IKResult:
         """Static IK from ``q0`` (default: the home keyframe), clamped into the joint limits.
 
@@ -795,18 +810,24 @@ class PoeSolver(Solver):
             tol_rot: rotation tolerance [rad] per frame.
             max_iter: iteration limit (updates, including rejected LM trials); default per method.
             record_history: keep every iterate (qpos) in ``IKResult.history``.
+            restarts: random restarts allowed if the solve stalls; default the ``restarts``
+                setting; 0 for tracking loops that must not jump.
 
         Returns:
             The result; ``errors`` by POE FK at the returned q (equal to MuJoCo's FK).
         """
         with Stopwatch() as sw:
-            items = check_targets(self.model, targets)
+            items = self._check_targets(targets)
             _check_tols(tol_pos, tol_rot)
             n_iter = _check_max_iter(max_iter, self.max_iter)
             q0 = self.model.home_q() if q0 is None else self.model.check_q(q0, "q0")
-            tree, out = self._run(
-                q0, items, n_iter, tol_pos, tol_rot, record_history, self.restarts
-            )
+            if restarts is None:
+                restarts = self.restarts
+            elif not (
+                isinstance(restarts, int) and not isinstance(restarts, bool) and restarts >= 0
+            ):
+                raise SolverError(f"restarts must be an integer >= 0, got {restarts!r}")
+            tree, out = self._run(q0, items, n_iter, tol_pos, tol_rot, record_history, restarts)
             q = tree.qpos(out.theta)
             # POE FK equals MuJoCo's to ~1e-15 (tested), so the last iterate's errors are final.
             errors = {
@@ -840,7 +861,7 @@ class PoeSolver(Solver):
         """
         if not (_is_real(dt) and dt > 0):
             raise SolverError(f"dt must be a finite number > 0 [s], got {dt!r}")
-        items = [t.extrapolated(dt) for t in check_targets(self.model, targets)]
+        items = [t.extrapolated(dt) for t in self._check_targets(targets)]
         q = self.model.check_q(q)
         tree, out = self._run(
             q, items, self.iterations_per_step, DEFAULT_TOL_POS, DEFAULT_TOL_ROT, False

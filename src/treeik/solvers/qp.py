@@ -173,6 +173,12 @@ def check_com_target(model: RobotModel, t: object) -> Target:
     return validate_target(t)
 
 
+def _check_restarts(restarts: object) -> int:
+    if not isinstance(restarts, int) or isinstance(restarts, bool) or restarts < 0:
+        raise SolverError(f"restarts must be an integer >= 0, got {restarts!r}")
+    return restarts
+
+
 def check_targets_com(
     model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
 ) -> list[Target]:
@@ -816,8 +822,11 @@ class QPSolver(Solver):
         tol_rot: float = DEFAULT_TOL_ROT,
         max_iter: int | None = None,
         record_history: bool = False,
+        restarts: int | None = None,
     ) -> IKResult:
         """Static IK: QP ticks of ``static_dt`` from ``q0`` (default home) until tolerance.
+
+        ``restarts`` overrides the setting for this solve (0: never leave the start's basin).
 
         Stops at ``max_iter`` QP steps in total (default ``self.max_iter``), restarts included.
         Returns the best iterate (lowest weighted error) with ``converged=False`` and a message
@@ -828,6 +837,7 @@ class QPSolver(Solver):
         max_iter = self.max_iter if max_iter is None else max_iter
         if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 0:
             raise SolverError(f"max_iter must be an integer >= 0, got {max_iter!r}")
+        max_restarts = self.restarts if restarts is None else _check_restarts(restarts)
         checked = check_targets_com(self.model, targets)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
         q = self._clip(q)
@@ -876,7 +886,7 @@ class QPSolver(Solver):
                             f"{worst:.3g} <= {PRECISION_FLOOR:g})"
                         )
                         break
-                    elif restarts < self.restarts:
+                    elif restarts < max_restarts:
                         restarts += 1
                         q_next = self._random_q(rng, q)
                         posture_on = self._posture_active
