@@ -803,7 +803,9 @@ class DragApp:
             try:
                 if now >= next_publish:
                     self._publish()
-                    next_publish = now + publish_period
+                    # Keep the phase: "now + period" would round every interval up to whole
+                    # ticks (60 Hz on a 200 Hz loop would become 50 Hz).
+                    next_publish = max(next_publish + publish_period, now - publish_period)
                 if now - window_start >= 0.5:
                     self.loop_rate = window_ticks / (now - window_start)
                     window_start, window_ticks = now, 0
