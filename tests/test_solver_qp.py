@@ -400,3 +400,32 @@ def test_floating_base_speed_is_limited(floating):
         assert np.all(np.abs(v_base) <= 0.2 * dt + 1e-9)
         q = q_next
     assert q[0] > 20 * 0.2 * dt * 0.5  # it moved toward the targets
+
+
+UNNAMED_JOINTS = """
+<mujoco>
+  <compiler angle="radian"/>
+  <worldbody>
+    <body>
+      <joint type="hinge" axis="0 0 1" range="-2 2"/>
+      <geom type="capsule" fromto="0 0 0 1 0 0" size="0.05"/>
+      <body pos="1 0 0">
+        <joint type="hinge" axis="0 1 0" range="-2 2"/>
+        <geom type="capsule" fromto="0 0 0 1 0 0" size="0.05"/>
+        <site name="tip" pos="1 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_unnamed_joints_get_velocity_limits(fast):
+    model = RobotModel(mujoco.MjModel.from_xml_string(UNNAMED_JOINTS), "unnamed")
+    solver = QPSolver(model, fast=fast, hinge_velocity=0.5)
+    q = model.qpos0
+    far = make_target("tip", [-1.0, 1.0, 0.5])
+    q1 = solver.step(q, [far], 0.01)
+    assert np.all(np.abs(q1 - q) <= 0.5 * 0.01 + 1e-12)  # the velocity limit holds
+    assert np.any(np.abs(q1 - q) > 0.004)

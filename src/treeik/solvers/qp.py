@@ -386,7 +386,10 @@ class QPSolver(Solver):
             )
         ]
         if self.velocity:
-            self.limits.append(mink.VelocityLimit(mj, self.velocity))
+            # Keyed by joint id: MuJoCo's model.joint() takes ids too, and unnamed joints
+            # (treeik calls them joint<id>) have no name mink could look up.
+            by_id = {model.joint(name).id: v for name, v in self.velocity.items()}
+            self.limits.append(mink.VelocityLimit(mj, by_id))  # type: ignore[arg-type]
         for j in free:
             self.limits.append(
                 mink.FreeJointVelocityLimit(
