@@ -97,3 +97,39 @@ def test_compare_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     runs = json.loads((tmp_path / "compare.json").read_text())["runs"]
     assert runs["qp"]["mode"] == "differential" and runs["poe"]["mode"] == "newton"
     assert (tmp_path / "qp" / "metrics.json").exists() and (tmp_path / "poe" / "log.npz").exists()
+
+
+def test_run_viz_streams_to_a_loopback_viewer(tmp_path: Path) -> None:
+    """``--viz`` runs the scenario while a browser client receives the robot's poses."""
+    import re
+    import subprocess
+    import sys
+    import threading
+
+    from treeik.viewer.protocol import ViserClient
+
+    cmd = [sys.executable, "-m", "treeik", "run", str(SCENARIOS / "2r_line.toml"), "--viz",
+           "--port", "0", "--speed", "4", "--duration", "4", "--out", str(tmp_path),
+           "--no-plots", "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            m = re.search(r"open (http://[\d.]+:\d+)", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        threading.Thread(target=proc.stderr.read, daemon=True).start()  # keep the pipe drained
+        with ViserClient(url) as client:
+            # the robot's link2 body swings as the tool runs along the line
+            client.wait_for(lambda: len(client.pose_events("/robot/link2")) >= 5, timeout=20)
+            moves = client.pose_events("/robot/link2")
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0
+    assert len(moves) >= 5  # poses streamed while the run went (1 s of playback at speed 4)
+    metrics = json.loads(out)
+    assert metrics["frames"]["tool"]["max_position_error_m"] < 1e-6

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
 from treeik.errors import TreeikError
 from treeik.runner import RunResult, TickCallback, compare, jsonable, run
 from treeik.scenario import load_scenario
+from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
 SCENARIO_HELP = "scenario TOML file (see docs/scenarios.md)"
@@ -35,6 +38,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario name>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print metrics as one JSON object; quiet")
+    viz = p.add_argument_group("live viewer")
+    viz.add_argument(
+        "--viz", action="store_true", help="stream the run to a browser viewer (viser) as it goes"
+    )
+    viz.add_argument(
+        "--speed", type=float, default=1.0, help="playback speed with --viz, 1 = real time"
+    )
+    viz.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="viewer address (default 127.0.0.1: this machine only; 0.0.0.0 exposes it)",
+    )
+    viz.add_argument("--port", type=int, default=8080, help="viewer port (default 8080; 0: any)")
+    viz.add_argument(
+        "--keep-open", action="store_true", help="with --viz, keep the viewer up after the run"
+    )
     p.set_defaults(func=run_run)
 
     p = sub.add_parser(
@@ -63,15 +82,32 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     scenario = load_scenario(args.scenario)
     if args.backend is not None:
         check_backend(args.backend)
-    result = run(
-        scenario,
-        solver=args.solver,
-        backend=args.backend,
-        duration=args.duration,
-        rate=args.rate,
-        on_tick=on_tick,
-        progress=not args.json,
-    )
+    viewer = None
+    if getattr(args, "viz", False):
+        from treeik.viewer.scene import Pacer, Viewer, print_start
+
+        pacer = Pacer(args.speed)  # checks the speed before a server starts
+        frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
+        viewer = Viewer(scenario.model, frames, host=args.host, port=args.port)
+        viewer.draw_scenario(scenario)
+        print_start(viewer.url, args.host, stream=sys.stderr if args.json else None)
+        on_tick = viewer.tick_callback(duration=args.duration or scenario.duration, pacer=pacer)
+    try:
+        result = run(
+            scenario,
+            solver=args.solver,
+            backend=args.backend,
+            duration=args.duration,
+            rate=args.rate,
+            on_tick=on_tick,
+            progress=not args.json and viewer is None,
+        )
+        if viewer is not None and args.keep_open:
+            print("treeik run: run finished; viewer still open (Ctrl-C to stop)", file=sys.stderr)
+            _wait_for_interrupt()
+    finally:
+        if viewer is not None:
+            viewer.close()
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     result.save(out, plots=not args.no_plots)
     metrics = result.metrics()
@@ -81,6 +117,14 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
         print(summary(result))
         print(f"wrote {out}/: metrics.json, log.npz" + ("" if args.no_plots else ", PNG plots"))
     return 0 if result.passed else 1
+
+
+def _wait_for_interrupt() -> None:
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
 
 
 def summary(result: RunResult) -> str:

@@ -25,10 +25,19 @@ from treeik.errors import TargetError
 from treeik.model import RobotModel, frame_pose, wxyz_to_rotation
 from treeik.poe.core import exp3, log3
 
+#: Reserved frame name of the robot's centre of mass: a position-only target the QP solver
+#: tracks with mink's ComTask (a model frame named "com" stays reachable as site:com etc.).
+COM_FRAME = "com"
+
 DEFAULT_TOL_POS = 1e-6  # [m]
 DEFAULT_TOL_ROT = 1e-6  # [rad]
 # A target rotation R must satisfy ‖RᵀR − I‖_max ≤ this and det R > 0.
 _ORTHONORMAL_TOL = 1e-6
+
+
+def is_com(frame: str) -> bool:
+    """True for the reserved centre-of-mass frame name ``com``."""
+    return frame == COM_FRAME
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,7 @@ from treeik.model import RobotModel
 from treeik.poe.core import adjoint, log6, trans_inv
 from treeik.poe.tree import PoeTree
 from treeik.solvers.base import (
+    COM_FRAME,
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
     FrameError,
@@ -67,7 +68,6 @@ from treeik.solvers.base import (
 )
 
 METHODS = ("newton", "damped", "lm", "broyden")
-COM_FRAME = "com"  # the QP solver's reserved centre-of-mass frame (treeik.solvers.qp)
 CONVERGENCE = ("pose", "twist")
 
 DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]

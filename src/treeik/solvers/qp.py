@@ -67,6 +67,7 @@ from treeik.errors import SolverError, TargetError, TreeikError
 from treeik.model import RobotModel
 from treeik.poe.core import exp3
 from treeik.solvers.base import (
+    COM_FRAME,
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
     FrameError,
@@ -75,10 +76,13 @@ from treeik.solvers.base import (
     Stopwatch,
     Target,
     check_targets,
+    is_com,
     pose_errors,
     validate_target,
     within_tolerance,
 )
+
+__all__ = ["COM_FRAME", "QPSolver", "com_body", "com_position", "is_com"]
 from treeik.solvers.registry import check_backend
 
 try:  # mink's own compiled SE(3) kernels: the fast path must reproduce mink's numbers exactly.
@@ -106,15 +110,6 @@ PRECISION_FLOOR = 1e-8
 _JAC_FUNCS = {"site": mujoco.mj_jacSite, "body": mujoco.mj_jacBody, "geom": mujoco.mj_jacGeom}
 _POS_ATTR = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
 _MAT_ATTR = {"site": "site_xmat", "body": "xmat", "geom": "geom_xmat"}
-
-
-#: Reserved frame name of the robot's centre of mass (a position-only target).
-COM_FRAME = "com"
-
-
-def is_com(frame: str) -> bool:
-    """True for the reserved centre-of-mass frame name ``com``."""
-    return frame == COM_FRAME
 
 
 def com_body(model: RobotModel) -> int:
@@ -768,7 +763,11 @@ class QPSolver(Solver):
             for t, good in zip(items, rigid, strict=True):
                 ok = ok and (good or t.position_only)
                 ok = ok and (t.position_only or not is_com(t.frame))
-                ok = ok and min(t.position_cost, t.orientation_cost) >= 0
+                # Both costs finite and >= 0 (min() would let a NaN in second place through).
+                ok = ok and all(
+                    isinstance(c, int | float) and 0 <= c < math.inf
+                    for c in (t.position_cost, t.orientation_cost)
+                )
                 for v in (t.linear_velocity, t.angular_velocity):
                     ok = ok and (v is None or (np.shape(v) == (3,) and bool(np.isfinite(v).all())))
         return items if ok else check_targets_com(self.model, items)

@@ -11,6 +11,7 @@ Units: metres, radians; quaternions (w, x, y, z).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import sys
@@ -69,12 +70,21 @@ def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
                     "(or --port 0 for any free port)"
                 ) from None
             raise ViewerError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-    server = viser.ViserServer(host=host, port=port, verbose=False)
+    # viser prints its address banner on stdout even with verbose=False; stdout is for
+    # results (--json), so the banner goes to stderr.
+    with contextlib.redirect_stdout(sys.stderr):
+        server = viser.ViserServer(host=host, port=port, verbose=False)
     if port != 0 and server.get_port() != port:
         # Lost a race with another process between the probe and viser's bind.
-        server.stop()
+        stop_server(server)
         raise ViewerError(f"port {port} on {host} is already in use; pass another --port")
     return server
+
+
+def stop_server(server: viser.ViserServer) -> None:
+    """Stop a viser server; its "Server stopped" line goes to stderr, not stdout."""
+    with contextlib.redirect_stdout(sys.stderr):
+        server.stop()
 
 
 def server_url(server: viser.ViserServer) -> str:
@@ -597,7 +607,7 @@ class Viewer:
             self.traces: dict[str, Trace] = {}
         except Exception:
             if self._own_server:
-                self.server.stop()
+                stop_server(self.server)
             raise
 
     @property
@@ -693,7 +703,7 @@ class Viewer:
     def close(self) -> None:
         """Stop the server if this viewer opened it."""
         if self._own_server:
-            self.server.stop()
+            stop_server(self.server)
 
     def __enter__(self) -> Viewer:
         return self
