@@ -34,7 +34,7 @@ class Parser(argparse.ArgumentParser):
         )
 
 
-_NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+_NEGATIVE_VALUE = re.compile(r"^-(\.?\d|inf|nan)", re.IGNORECASE)
 
 
 def join_negative_values(argv: Sequence[str]) -> list[str]:
@@ -42,6 +42,8 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
 
     >>> join_negative_values(["fk", "m", "--q", "-0.5,1", "--json"])
     ['fk', 'm', '--q=-0.5,1', '--json']
+    >>> join_negative_values(["--q0", "-inf,0"])  # reaches the finiteness check
+    ['--q0=-inf,0']
     """
     out: list[str] = []
     i = 0
