@@ -100,6 +100,12 @@ class RobotModel:
                     range=rng,  # type: ignore[arg-type]
                 )
             )
+        # qpos address of each ball / free joint's quaternion (w, x, y, z).
+        self._quats = [
+            (j.name, j.qpos_adr + (3 if j.type == "free" else 0))
+            for j in self.joints
+            if j.type in ("ball", "free")
+        ]
 
     # ------------------------------------------------------------------ sizes and names
     @property
@@ -188,7 +194,10 @@ class RobotModel:
 
     # ------------------------------------------------------------------ configurations
     def check_q(self, q: object, what: str = "q") -> np.ndarray:
-        """Validate a qpos vector: length nq, finite. Returns a float copy."""
+        """Validate a qpos vector: length nq, finite, no zero-norm joint quaternion.
+
+        Returns a float copy. (MuJoCo would silently read a zero quaternion as the identity.)
+        """
         try:
             arr = np.array(q, dtype=float).reshape(-1)
         except (TypeError, ValueError) as exc:
@@ -201,6 +210,13 @@ class RobotModel:
         if not np.all(np.isfinite(arr)):
             bad = [i for i, x in enumerate(arr) if not math.isfinite(x)]
             raise ConfigurationError(f"{what} has non-finite values at indices {bad}")
+        for name, adr in self._quats:
+            w, x, y, z = arr[adr : adr + 4].tolist()
+            if w * w + x * x + y * y + z * z < 1e-18:
+                raise ConfigurationError(
+                    f"{what}: the quaternion of joint {name!r} (indices {adr}..{adr + 3}) has "
+                    "zero norm, which is not a rotation"
+                )
         return arr
 
     def lower_upper(self) -> tuple[np.ndarray, np.ndarray]:
