@@ -1,0 +1,444 @@
+"""A battery of bad inputs through every CLI command: exit code 2, one stderr line, no traceback.
+
+Each case runs ``treeik.cli.main`` in-process (an unexpected exception fails the test, as a
+traceback would), and asserts: exit code 2, exactly one line on stderr of the form
+``treeik CMD: error: ...``, and the line contains the words that name the problem (and the
+valid choices where there are choices). A few cases run the real console script as a
+subprocess: the busy port, an unreadable file (root without its file-access capabilities), and a
+sample of the others, to see the real stderr.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from treeik.cli import main
+from treeik.errors import (
+    ConfigurationError,
+    FrameNotFoundError,
+    ModelError,
+    ScenarioError,
+    SolverError,
+    TargetError,
+    TreeikError,
+    UnsupportedJointError,
+)
+from treeik.model import load_model
+from treeik.solvers import make_solver, make_target
+from treeik.solvers.base import Target, check_targets
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / "scenarios"
+CIRCLE = SCENARIOS / "2r_circle.toml"
+THREE = SCENARIOS / "tree_three_effectors.toml"
+BACKENDS = "daqp"  # always installed: the default backend
+NQ9 = ",".join(["0"] * 9)
+
+BALL_ONLY = """<mujoco><worldbody><body name="b"><joint name="ball" type="ball"/>
+<geom size="0.1"/><site name="tip" pos="0 0 1"/></body></worldbody></mujoco>"""
+ZERO_AXIS = """<mujoco><worldbody><body><joint type="hinge" axis="0 0 0"/>
+<geom size="0.1"/></body></worldbody></mujoco>"""
+
+
+@pytest.fixture(scope="module")
+def files() -> Iterator[dict[str, Path]]:
+    """Bad models and scenarios written once for the module."""
+    root = Path(tempfile.mkdtemp(prefix="treeik-bad-"))
+    f: dict[str, Path] = {"dir": root}
+    (root / "ball.xml").write_text(BALL_ONLY)
+    f["ball"] = root / "ball.xml"
+    (root / "zero_axis.xml").write_text(ZERO_AXIS)
+    f["zero_axis"] = root / "zero_axis.xml"
+    (root / "junk.xml").write_text("this is not xml\n")
+    f["junk"] = root / "junk.xml"
+    circle = CIRCLE.read_text()
+
+    def scenario(name: str, old: str, new: str, base: str = circle) -> None:
+        assert old in base, old
+        p = root / f"{name}.toml"
+        p.write_text(base.replace(old, new, 1))
+        f[name] = p
+
+    scenario("bad_toml", "rate = 10.0", "rate = = 10")
+    scenario("missing_key", "duration = 20.0         # [s]\n", "")
+    scenario("wrong_type", "rate = 10.0", 'rate = "ten"')
+    scenario("out_of_range", "rate = 10.0", "rate = -5")
+    scenario("nan_value", "radius = 0.7071067811865476", "radius = nan")
+    scenario("inf_tolerance", "max_position = 1e-6", "max_position = inf")
+    scenario("nan_cost", "position_only = true ", "position_only = true\nposition_cost = nan ")
+    scenario("neg_cost", "position_only = true ", "position_only = true\nposition_cost = -1 ")
+    scenario("bad_trajectory", 'type = "circle"', 'type = "spiral"')
+    scenario("unknown_frame", "[frames.tool]", "[frames.gripper]")
+    scenario("unknown_solver", 'name = "poe"', 'name = "magic"')
+    scenario("unknown_model", 'model = "planar_2r"', 'model = "no_such_robot"')
+    scenario("no_frames", "[frames.tool]", "[unused]")
+    scenario("zero_quat", 'center = [2.5, 2.5, 0.0],', "center = [2.5, 2.5, 0.0], "
+             "orientation = [0.0, 0.0, 0.0, 0.0],")  # fmt: skip
+    scenario("start_len", 'start = "home"', "start = [0.1]")
+    scenario("start_nan", 'start = "home"', "start = [nan, 0.0]")
+    ball_sc = circle.replace("[frames.tool]", "[frames.tip]")
+    ball_sc = ball_sc.replace('model = "planar_2r"', f'model = "{f["ball"]}"')
+    ball_sc = ball_sc.replace('start = "home"', "start = [1.0, 0.0, 0.0, 0.0]")
+    (root / "ball_poe.toml").write_text(ball_sc)
+    f["ball_poe"] = root / "ball_poe.toml"
+    f["a_file"] = root / "ball.xml"
+    yield f
+    shutil.rmtree(root, ignore_errors=True)
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 2
+    cap = capsys.readouterr()
+    return int(code), cap.out, cap.err
+
+
+def assert_one_line(code: int, err: str, command: str | None, *words: str) -> str:
+    """Exit 2, one stderr line ``treeik CMD: error: ...`` containing every word."""
+    assert code == 2, err
+    assert "Traceback" not in err
+    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
+    # Usage errors the top-level parser catches (an unknown option) say ``treeik: error:``.
+    prefixes = ("treeik: error: ",) + ((f"treeik {command}: error: ",) if command else ())
+    assert err.startswith(prefixes), err
+    for w in words:
+        assert w in err, f"{w!r} not in {err!r}"
+    return err
+
+
+# (case id, argv with {placeholders} from ``files``, words the line must contain)
+CASES: list[tuple[str, list[str], list[str]]] = [
+    # --- model path: missing, directory, unknown bundled name, MuJoCo rejects
+    ("fk-missing", ["fk", "{dir}/nope.xml"], ["not found", "nope.xml"]),
+    ("fk-directory", ["fk", "{dir}"], ["not a file"]),
+    ("fk-unknown-bundled", ["fk", "no_such_robot"], ["no_such_robot", "planar_2r, seed_tree"]),
+    ("fk-xml-parse", ["fk", "{junk}"], ["MuJoCo rejected", "XML parse error"]),
+    ("fk-mujoco-rejects", ["fk", "{zero_axis}"], ["MuJoCo rejected", "axis too small"]),
+    ("screws-missing", ["screws", "{dir}/nope.xml"], ["not found"]),
+    ("screws-directory", ["screws", "{dir}"], ["not a file"]),
+    ("solve-mujoco-rejects", ["solve", "{zero_axis}", "--target", "x=0,0,0"], ["axis too small"]),
+    ("drag-missing", ["drag", "{dir}/nope.xml", "--port", "0"], ["not found"]),
+    ("drag-mujoco-rejects", ["drag", "{junk}", "--port", "0"], ["XML parse error"]),
+    # --- unknown frame: valid names, closest first
+    ("fk-frame", ["fk", "seed_tree", "--frames", "E4"], ["'E4'", "valid", ": E1, E2, E3"]),
+    ("screws-frame", ["screws", "seed_tree", "--frames", "E1,E7"], ["'E7'", ": E1, E2, E3"]),
+    ("fk-frame-kind", ["fk", "seed_tree", "--frames", "site:L1"], ["valid sites: E1, E2, E3"]),
+    ("solve-frame", ["solve", "seed_tree", "--target", "E9=0,0,0"], ["'E9'", "E1, E2, E3"]),
+    ("drag-frame", ["drag", "seed_tree", "--frames", "E1,hand", "--port", "0"], ["'hand'"]),
+    ("fk-frames-empty", ["fk", "seed_tree", "--frames", ","], ["--frames is empty"]),
+    # --- wrong q length, NaN / inf in q
+    ("fk-q-length", ["fk", "seed_tree", "--q", "1,2"], ["2 values", "nq = 9", "J1, J2"]),
+    ("fk-q-nan", ["fk", "seed_tree", "--q", "nan," + NQ9[2:]], ["--q", "'nan' is not finite"]),
+    ("fk-q-inf", ["fk", "seed_tree", "--q", NQ9[:-1] + "inf"], ["'inf' is not finite"]),
+    ("fk-q-text", ["fk", "seed_tree", "--q", "a,b"], ["'a' is not a number"]),
+    ("solve-q0-length", ["solve", "seed_tree", "--target", "E1=0,4,6", "--q0", "0"], ["nq = 9"]),
+    (
+        "solve-q0-inf",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--q0", "-inf," + NQ9[2:]],
+        ["--q0", "not finite"],
+    ),
+    ("fk-ball-zero-quat", ["fk", "{ball}", "--q", "0,0,0,0"], ["ball", "quaternion", "zero"]),
+    # --- NaN / inf in targets, costs, tolerances
+    ("solve-target-nan", ["solve", "seed_tree", "--target", "E1=nan,0,0"], ["E1", "not finite"]),
+    (
+        "solve-target-inf-quat",
+        ["solve", "seed_tree", "--target", "E1=0,4,6,inf,0,0,0"],
+        ["not finite"],
+    ),
+    ("solve-target-count", ["solve", "seed_tree", "--target", "E1=1,2"], ["3 numbers", "or 7"]),
+    ("solve-target-syntax", ["solve", "seed_tree", "--target", "E1"], ["NAME=x,y,z"]),
+    (
+        "solve-target-twice",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--target", "E1=0,4,6"],
+        ["'E1' has two targets"],
+    ),
+    (
+        "solve-tol-nan",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tol-pos", "nan"],
+        ["--tol-pos", "finite"],
+    ),
+    (
+        "solve-tol-inf",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tol-rot", "inf"],
+        ["--tol-rot", "finite"],
+    ),
+    (
+        "solve-tol-neg",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tol-pos", "-1"],
+        ["--tol-pos", "> 0"],
+    ),
+    (
+        "solve-tol-text",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tol-pos", "x"],
+        ["--tol-pos", "invalid float"],
+    ),
+    (
+        "solve-max-iter",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--max-iter", "-3"],
+        ["--max-iter", ">= 0"],
+    ),
+    (
+        "drag-cost-nan",
+        ["drag", "seed_tree", "--orientation-cost", "nan", "--port", "0"],
+        ["orientation_cost", "finite"],
+    ),
+    (
+        "drag-cost-neg",
+        ["drag", "seed_tree", "--orientation-cost", "-1", "--port", "0"],
+        ["orientation_cost", ">= 0"],
+    ),
+    ("drag-rate-nan", ["drag", "seed_tree", "--rate", "nan", "--port", "0"], ["rate", "nan"]),
+    ("drag-rate-zero", ["drag", "seed_tree", "--rate", "0", "--port", "0"], ["rate", "Hz"]),
+    ("run-duration-nan", ["run", str(CIRCLE), "--duration", "nan"], ["--duration", "nan"]),
+    ("run-rate-inf", ["run", str(CIRCLE), "--rate", "inf"], ["--rate", "inf"]),
+    ("compare-rate-neg", ["compare", str(CIRCLE), "--rate", "-1"], ["--rate", "> 0"]),
+    # --- not a rotation
+    (
+        "solve-zero-quat",
+        ["solve", "seed_tree", "--target", "E1=0,4,6,0,0,0,0"],
+        ["'E1'", "quaternion has zero norm"],
+    ),
+    # --- joint types the POE baseline does not support
+    (
+        "solve-poe-ball",
+        ["solve", "{ball}", "--target", "tip=0,0,1", "--solver", "poe"],
+        ["ball", "no hinge or slide joints"],
+    ),
+    (
+        "fk-poe-ball-moved",
+        ["fk", "{ball}", "--method", "poe", "--q", "0.6,0.8,0,0"],
+        ["ball joint 'ball'", "locks"],
+    ),
+    ("run-poe-ball", ["run", "{ball_poe}", "--out", "{dir}/o"], ["ball"]),
+    # --- unknown solver / backend: valid ones listed
+    (
+        "solve-solver",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--solver", "magic"],
+        ["'magic'", "qp, poe, poe-damped, poe-lm, poe-broyden"],
+    ),
+    (
+        "solve-backend",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--backend", "nosuch"],
+        ["'nosuch'", "installed backends:", BACKENDS],
+    ),
+    (
+        "solve-backend-poe",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--solver", "poe", "--backend", "daqp"],
+        ["--backend applies to --solver qp"],
+    ),
+    ("run-solver", ["run", str(CIRCLE), "--solver", "magic"], ["'magic'", "'qp', 'poe'"]),
+    ("run-backend", ["run", str(CIRCLE), "--backend", "nosuch"], ["'nosuch'", BACKENDS]),
+    (
+        "compare-solvers",
+        ["compare", str(CIRCLE), "--solvers", "qp,magic"],
+        ["'magic'", "qp, poe"],
+    ),
+    ("compare-solvers-empty", ["compare", str(CIRCLE), "--solvers", ","], ["--solvers is empty"]),
+    ("drag-solver", ["drag", "seed_tree", "--solver", "magic"], ["'magic'", "'qp'"]),
+    (
+        "drag-backend",
+        ["drag", "seed_tree", "--backend", "nosuch", "--port", "0"],
+        ["'nosuch'", BACKENDS],
+    ),
+    ("fk-method", ["fk", "seed_tree", "--method", "kdl"], ["'kdl'", "'mujoco', 'poe'"]),
+    ("drag-port-range", ["drag", "seed_tree", "--port", "70000"], ["port", "70000"]),
+    ("drag-port-text", ["drag", "seed_tree", "--port", "http"], ["--port", "'http'"]),
+    # --- scenario files: file, key, reason
+    ("run-missing", ["run", "{dir}/nope.toml"], ["nope.toml", "not found"]),
+    ("run-directory", ["run", "{dir}"], ["not found"]),
+    ("run-bad-toml", ["run", "{bad_toml}"], ["bad_toml.toml", "invalid TOML", "line"]),
+    ("run-not-toml", ["run", "{junk}"], ["junk.xml", "invalid TOML"]),
+    ("run-missing-key", ["run", "{missing_key}"], ["missing_key.toml: duration:"]),
+    ("run-wrong-type", ["run", "{wrong_type}"], ["wrong_type.toml: rate:", "'ten'"]),
+    ("run-out-of-range", ["run", "{out_of_range}"], ["out_of_range.toml: rate:", "-5"]),
+    ("run-nan", ["run", "{nan_value}"], ["nan_value.toml: frames.tool.trajectory.radius:"]),
+    ("run-inf-tol", ["run", "{inf_tolerance}"], ["inf_tolerance.toml: tolerance.max_position:"]),
+    ("run-nan-cost", ["run", "{nan_cost}"], ["nan_cost.toml: frames.tool.position_cost:"]),
+    ("run-neg-cost", ["run", "{neg_cost}"], ["neg_cost.toml: frames.tool.position_cost:"]),
+    (
+        "run-trajectory-type",
+        ["run", "{bad_trajectory}"],
+        ["frames.tool.trajectory.type:", "'spiral'", "circle"],
+    ),
+    ("run-unknown-frame", ["run", "{unknown_frame}"], ["frames.gripper", "tool"]),
+    ("run-unknown-solver", ["run", "{unknown_solver}"], ["solver.name:", "'magic'", "qp"]),
+    ("run-unknown-model", ["run", "{unknown_model}"], ["model:", "no_such_robot"]),
+    ("run-no-frames", ["run", "{no_frames}"], ["frames"]),
+    ("run-zero-quat", ["run", "{zero_quat}"], ["frames.tool.trajectory.orientation:"]),
+    ("run-start-length", ["run", "{start_len}"], ["start:", "nq"]),
+    ("run-start-nan", ["run", "{start_nan}"], ["start:"]),
+    ("compare-bad-toml", ["compare", "{bad_toml}"], ["bad_toml.toml", "invalid TOML"]),
+    ("compare-missing-key", ["compare", "{missing_key}"], ["missing_key.toml: duration:"]),
+    ("compare-out-of-range", ["compare", "{out_of_range}"], ["out_of_range.toml: rate:"]),
+    (
+        "run-out-unwritable",
+        ["run", str(CIRCLE), "--duration", "0.2", "--out", "{a_file}/o"],
+        ["cannot create output folder"],
+    ),
+    # --- bench: bad options
+    ("bench-option", ["bench", "--bogus"], ["unrecognized arguments: --bogus"]),
+    ("bench-seed", ["bench", "--seed", "-1"], ["--seed", ">= 0"]),
+    ("bench-seed-text", ["bench", "--seed", "abc"], ["--seed", "'abc'"]),
+    ("bench-json-no-value", ["bench", "--json"], ["--json", "expected one argument"]),
+    # --- top level
+    ("no-command", [], ["required"]),
+    ("unknown-command", ["fly"], ["'fly'", "'fk', 'screws', 'solve'"]),
+]
+
+
+@pytest.mark.parametrize(("argv", "words"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], files: dict[str, Path], argv: list[str], words: list[str]
+) -> None:
+    argv = [a.format(**files) for a in argv]
+    code, _, err = run_cli(capsys, argv)
+    argparse_level = not argv or argv[0] not in {
+        "fk", "screws", "solve", "run", "compare", "drag", "bench"
+    }  # fmt: skip
+    assert_one_line(code, err, None if argparse_level else argv[0], *words)
+
+
+def test_every_command_is_covered() -> None:
+    covered = {c[1][0] for c in CASES if c[1]}
+    assert covered >= {"fk", "screws", "solve", "run", "compare", "drag", "bench"}
+
+
+# ---------------------------------------------------------------------- subprocess cases
+def _script(*argv: str, timeout: float = 60.0, no_dac: bool = False) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "treeik", *argv]
+    if no_dac:
+        # Root without the capabilities that let it read any file (uid stays 0: the venv may
+        # live where other users cannot reach it).
+        drop = "-dac_override,-dac_read_search"
+        cmd = ["setpriv", f"--bounding-set={drop}", f"--inh-caps={drop}", *cmd]
+    return subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, cwd=tempfile.gettempdir()
+    )
+
+
+def test_port_in_use_subprocess() -> None:
+    """``treeik drag --port P`` with P already bound: one line naming the port, exit 2."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        res = _script("drag", "seed_tree", "--port", str(port), "--no-ghost", timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if not ln.startswith("[:")]
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert lines[0].startswith("treeik drag: error: ") and str(port) in lines[0]
+    assert "in use" in lines[0]
+
+
+def test_unreadable_model_subprocess() -> None:
+    """A model file without read permission: 'cannot read' and the OS's reason."""
+    folder = Path(tempfile.mkdtemp(prefix="treeik-unreadable-"))
+    try:
+        folder.chmod(0o755)
+        p = folder / "secret.xml"
+        p.write_text(BALL_ONLY)
+        p.chmod(0)
+        as_user = os.geteuid() == 0  # root reads anything: drop the capabilities that allow it
+        if as_user and shutil.which("setpriv") is None:
+            pytest.skip("running as root without setpriv")
+        res = _script("fk", str(p), no_dac=as_user)
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+        assert "cannot read model file" in res.stderr and "Permission denied" in res.stderr
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["fk", "seed_tree", "--frames", "E4"],
+        ["solve", "seed_tree", "--target", "E1=nan,0,0"],
+        ["run", str(CIRCLE), "--solver", "magic"],
+        ["bench", "--seed", "-1"],
+    ],
+    ids=["fk", "solve", "run", "bench"],
+)
+def test_console_script_real_stderr(argv: list[str]) -> None:
+    res = _script(*argv)
+    assert res.returncode == 2 and res.stdout == ""
+    assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr, res.stderr
+
+
+# ---------------------------------------------------------------------- the API's errors
+def test_every_api_error_is_a_treeik_error() -> None:
+    for cls in (ModelError, FrameNotFoundError, ConfigurationError, TargetError,
+                UnsupportedJointError, SolverError, ScenarioError):  # fmt: skip
+        assert issubclass(cls, TreeikError)
+
+
+def _raises(cls: type[Exception], fn: Callable[[], object], *words: str) -> None:
+    with pytest.raises(cls) as info:
+        fn()
+    msg = str(info.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, f"{w!r} not in {msg!r}"
+
+
+def test_api_errors(seed_tree, files) -> None:
+    qp = make_solver("qp", seed_tree)
+    poe = make_solver("poe", seed_tree)
+    good = make_target("E1", [0, 4, 6])
+    R_bad = np.eye(4)
+    R_bad[:3, :3] = [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]  # not orthonormal
+    R_flip = np.diag([1.0, 1.0, -1.0, 1.0])  # orthonormal, det -1
+    _raises(ModelError, lambda: load_model(files["dir"] / "nope.xml"), "not found")
+    _raises(ModelError, lambda: load_model(files["zero_axis"]), "axis too small")
+    _raises(FrameNotFoundError, lambda: seed_tree.frame("E4"), "E1, E2, E3")
+    _raises(ConfigurationError, lambda: seed_tree.fk(np.zeros(3)), "nq = 9")
+    for s in (qp, poe):
+        _raises(TargetError, lambda s=s: s.solve([]), "empty target set")
+        _raises(TargetError, lambda s=s: s.step(seed_tree.qpos0, [], 0.01), "empty target set")
+        _raises(TargetError, lambda s=s: s.solve([Target("E1", R_bad)]), "not a rotation")
+        _raises(TargetError, lambda s=s: s.solve([Target("E1", R_flip)]), "det = -1")
+        _raises(ConfigurationError, lambda s=s: s.solve([good], np.full(9, np.nan)), "non-finite")
+        _raises(ConfigurationError, lambda s=s: s.step(np.zeros(8), [good], 0.01), "nq = 9")
+        _raises(SolverError, lambda s=s: s.solve([good], tol_pos=float("nan")), "tol_pos")
+        _raises(SolverError, lambda s=s: s.solve([good], tol_rot=float("inf")), "tol_rot")
+    _raises(TargetError, lambda: make_target("E1", [0, 0, 0], [0, 0, 0, 0]), "zero norm")
+    _raises(TargetError, lambda: make_target("E1", [0, np.inf, 0]), "finite")
+    _raises(SolverError, lambda: make_solver("magic", seed_tree), "qp, poe")
+    _raises(SolverError, lambda: make_solver("qp", seed_tree, backend="nosuch"), "daqp")
+    _raises(SolverError, lambda: make_solver("qp", seed_tree, damping=float("nan")), "damping")
+    _raises(UnsupportedJointError, lambda: make_solver("poe", load_model(files["ball"])), "ball")
+
+
+@pytest.mark.parametrize("solver", ["qp", "poe"])
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("position_cost", float("nan")), ("orientation_cost", float("nan")),
+     ("orientation_cost", float("inf")), ("position_cost", -1.0),
+     ("linear_velocity", np.array([0.0, np.nan, 0.0]))],
+)  # fmt: skip
+def test_bad_costs_rejected_on_every_tick(seed_tree, solver, field, value) -> None:
+    """A bad cost or velocity is rejected also once the frame set is cached (the fast path)."""
+    s = make_solver(solver, seed_tree)
+    T = seed_tree.fk(seed_tree.home_q(), ["E1"])["E1"]
+    q = s.step(seed_tree.home_q(), [Target("E1", T)], 0.01)  # caches the frame set
+    bad = Target("E1", T, **{field: value})
+    with pytest.raises(TargetError, match=field):
+        s.step(q, [bad], 0.01)
+    with pytest.raises(TargetError, match=field):
+        s.solve([bad], q)
+
+
+def test_check_targets_rejects_non_targets(seed_tree) -> None:
+    _raises(TargetError, lambda: check_targets(seed_tree, [("E1", np.eye(4))]), "expected a Target")
