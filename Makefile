@@ -5,6 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+PORT ?= 8080
 
 .PHONY: demo test lint clean
 
@@ -14,9 +15,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The main job: the report's robot in the browser viewer, one draggable gizmo per end-effector.
+# Open the printed URL (http://127.0.0.1:8080); Ctrl-C stops it.
 demo: $(STAMP)
-	$(VENV)/bin/treeik screws seed_tree
-	$(VENV)/bin/treeik fk seed_tree
+	$(VENV)/bin/treeik drag seed_tree --port $(PORT)
 
 # pytest's exit code 5 ("no tests collected") is not a failure of the suite.
 test: $(STAMP)
