@@ -925,11 +925,15 @@ class QPSolver(Solver):
         )
 
     def _random_q(self, rng: np.random.Generator, q: np.ndarray) -> np.ndarray:
-        """A restart: limited hinge/slide joints uniform in range (with margin), others kept."""
+        """A restart: limited hinge/slide joints uniform in range (with margin), others kept.
+
+        A range narrower than twice the margin gives its midpoint.
+        """
         out = q.copy()
-        lo = self._cfg_lo
-        hi = self._cfg_hi
-        out[self._cfg_qadr] = rng.uniform(lo, hi)
+        lo, hi = self._cfg_lo, self._cfg_hi
+        mid = 0.5 * (self._lower[self._cfg_qadr] + self._upper[self._cfg_qadr])
+        crossed = lo > hi
+        out[self._cfg_qadr] = rng.uniform(np.where(crossed, mid, lo), np.where(crossed, mid, hi))
         for j in self.model.joints:
             if j.type == "hinge" and j.range is None:
                 out[j.qpos_adr] = rng.uniform(-math.pi, math.pi)
