@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 import viser
 
-from treeik.errors import TreeikError, ViewerError
+from treeik.errors import TargetError, TreeikError, ViewerError
 from treeik.model import Frame, RobotModel, frame_pose, load_model, wxyz_to_rotation
 from treeik.poe.core import log3
 from treeik.solvers.base import Solver, Target, validate_target
@@ -104,6 +104,21 @@ def pose_matrix(position: Iterable[float], wxyz: Iterable[float]) -> np.ndarray:
     T[:3, :3] = wxyz_to_rotation(q / np.linalg.norm(q))
     T[:3, 3] = np.asarray(list(position), dtype=float)
     return T
+
+
+def client_pose(position: object, wxyz: object) -> np.ndarray:
+    """A pose a client sent: 3 finite numbers and a finite, nonzero quaternion, else
+    :class:`~treeik.errors.TargetError`."""
+    try:
+        p = np.asarray(list(position), dtype=float)  # type: ignore[call-overload]
+        q = np.asarray(list(wxyz), dtype=float)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise TargetError(f"pose is not numbers: {position!r}, {wxyz!r}") from None
+    if p.shape != (3,) or q.shape != (4,) or not (np.isfinite(p).all() and np.isfinite(q).all()):
+        raise TargetError(f"pose is not 3 + 4 finite numbers: {p.tolist()}, {q.tolist()}")
+    if not np.linalg.norm(q) > 1e-9:
+        raise TargetError("quaternion has zero norm")
+    return pose_matrix(p, q)
 
 
 class DragApp:
@@ -194,6 +209,7 @@ class DragApp:
         self.status = "ok"
         self.ticks = 0
         self.step_errors = 0
+        self.ignored_updates = 0  # gizmo updates from clients that were not finite poses
         self.loop_rate = 0.0  # measured [Hz]
         self.publishes = 0
         self._stop = threading.Event()
@@ -572,7 +588,15 @@ class DragApp:
 
     def _gizmo_callback(self, frame: str) -> Callable[[viser.TransformControlsEvent], None]:
         def callback(event: viser.TransformControlsEvent) -> None:
-            T = pose_matrix(event.target.position, event.target.wxyz)
+            try:
+                T = client_pose(event.target.position, event.target.wxyz)
+            except TargetError as exc:  # garbage from a client must not reach the IK loop
+                self.ignored_updates += 1
+                self.status = f"ignored a gizmo update for {frame}: {exc}"
+                with self.lock:
+                    current = self.controls[frame].T_world_target.copy()
+                self._move_gizmo(frame, current)  # the client's gizmo back to the target
+                return
             with self.lock:
                 c = self.controls[frame]
                 c.T_world_target = T
@@ -747,7 +771,12 @@ class DragApp:
         with self.lock:
             generation = self._generation
             q, qg = self._q.copy(), self._q_ghost.copy()
-            targets = self._targets()
+            try:
+                targets = self._targets()
+            except TreeikError as exc:  # an uncaught error here would end the loop thread
+                self.step_errors += 1
+                self.status = f"bad target: {exc}"
+                return
             solver = self._solver
             ghost = self._ghost_solver if self.ghost_enabled else None
             playing = self._playing  # the scenario drives the robot; only the ghost steps
