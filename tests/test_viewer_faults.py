@@ -1,0 +1,246 @@
+"""The drag app under faults: garbage on the websocket, vanishing and churning clients, two
+clients dragging at once.
+
+After each fault the app must still serve (a new client receives the scene), keep its IK loop
+at >= 80% of its nominal rate (the median of five readings of the app's own measured
+``loop_rate``, each over 0.5 s — not a timing of the test),
+and hold a finite robot inside its joint limits. The server listens on loopback.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import msgspec
+import numpy as np
+import pytest
+import websockets.exceptions
+import websockets.sync.client
+
+from treeik.viewer.drag import DragApp
+from treeik.viewer.protocol import ViserClient, encode_message, subprotocol
+
+RATE = 100.0  # [Hz] nominal IK loop rate of the app under test
+TIMEOUT = 15.0  # [s]
+
+
+@pytest.fixture
+def app() -> Iterator[DragApp]:
+    a = DragApp("seed_tree", port=0, rate=RATE)
+    a.start()
+    yield a
+    a.stop()
+
+
+def ws_url(app: DragApp) -> str:
+    return app.url.replace("http://", "ws://")
+
+
+def raw(app: DragApp) -> websockets.sync.client.ClientConnection:
+    """A bare websocket with viser's subprotocol, nothing sent yet."""
+    return websockets.sync.client.connect(
+        ws_url(app),
+        subprotocols=[subprotocol()],
+        open_timeout=TIMEOUT,
+        max_size=None,  # type: ignore[list-item]
+    )
+
+
+def registered_client(app: DragApp) -> ViserClient:
+    c = ViserClient(app.url, timeout=TIMEOUT).connect()
+    assert c.wait_for(lambda: "/targets/E3" in c.wxyzs and "E3 POE error" in c.labels())
+    return c
+
+
+def poll(predicate: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
+    deadline = time.perf_counter() + timeout
+    while not predicate():
+        if time.perf_counter() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def assert_healthy(app: DragApp) -> None:
+    """Serves a new client the scene; loop rate >= 80% nominal; q finite and in limits."""
+    assert app.running and app.server.get_host() == "127.0.0.1"
+    with registered_client(app) as c:
+        for f in app.frames:
+            assert c.nodes[f"/targets/{f}"].type == "TransformControlsMessage"
+        assert "/robot/L9" in c.nodes
+    # The app measures its rate over 0.5 s windows: skip the window the fault was in, then
+    # take the median of five (one window can dip on a shared 2-core machine).
+    time.sleep(0.6)
+    rates = []
+    for _ in range(5):
+        rates.append(app.loop_rate)
+        time.sleep(0.5)
+    assert float(np.median(rates)) >= 0.8 * RATE, rates
+    q = app.q
+    lo, hi = app.model.lower_upper()
+    assert np.all(np.isfinite(q)) and np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9), q
+    assert all(np.all(np.isfinite(T)) for T in app.targets.values())
+
+
+def test_loopback_by_default(app: DragApp) -> None:
+    assert app.host == "127.0.0.1" and app.server.get_host() == "127.0.0.1"
+    assert app.url.startswith("http://127.0.0.1:")
+
+
+GARBAGE: list[bytes | str] = [
+    b"",
+    b"\x00\xff\xfe garbage",
+    b"\xc1",  # msgpack's never-used byte
+    msgspec.msgpack.encode([1, 2, 3]),
+    msgspec.msgpack.encode({"no_type": 1}),
+    msgspec.msgpack.encode({"type": "NoSuchMessage", "x": 1}),
+    msgspec.msgpack.encode({"type": 42}),
+    "a text frame, not binary",
+    encode_message("TransformControlsUpdateMessage", name="/targets/E1", wxyz="x", position=[1]),
+    encode_message(
+        "TransformControlsUpdateMessage",
+        name="/targets/nope",
+        wxyz=[1.0, 0.0, 0.0, 0.0],
+        position=[0.0, 0.0, 0.0],
+        owner="",
+    ),
+    encode_message("GuiUpdateMessage", uuid="not-a-uuid", updates={"value": 3}),
+    encode_message("ViewerCameraMessage", wxyz=None, position="here"),
+    bytes(range(256)) * 64,
+]
+
+
+def test_malformed_and_unknown_messages(app: DragApp) -> None:
+    """Each garbage frame on its own connection (the server may drop it); then a registered
+    client sends the same after its camera message. No target moves."""
+    before = app.targets
+    for frame in GARBAGE:
+        with raw(app) as ws:
+            try:
+                ws.send(frame)
+                ws.recv(timeout=0.2)
+            except (TimeoutError, websockets.exceptions.ConnectionClosed):
+                pass
+    with registered_client(app) as c:
+        assert c._ws is not None
+        for frame in GARBAGE:
+            try:
+                c._ws.send(frame)
+            except websockets.exceptions.ConnectionClosed:
+                break
+    assert app.step_errors == 0, app.status
+    for f, T in app.targets.items():
+        np.testing.assert_array_equal(T, before[f])
+    assert_healthy(app)
+
+
+BAD_POSES = [
+    ([math.nan, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+    ([math.inf, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+    ([0.0, 4.0, 6.0], [0.0, 0.0, 0.0, 0.0]),  # zero quaternion
+    ([0.0, 4.0, 6.0], [math.nan, 0.0, 0.0, 1.0]),
+    ([1e308, -1e308, 1e308], [1.0, 0.0, 0.0, 0.0]),  # finite, absurd
+]
+
+
+@pytest.mark.parametrize(("position", "wxyz"), BAD_POSES, ids=["nan", "inf", "zero-quat",
+                                                                "nan-quat", "1e308"])  # fmt: skip
+def test_non_finite_gizmo_pose_is_ignored(app: DragApp, position, wxyz) -> None:
+    """A drag update with NaN / inf / a zero quaternion: the target is not corrupted, the IK
+    loop keeps running."""
+    before = app.targets
+    with registered_client(app) as c:
+        c.drag_start("/targets/E1")
+        c.drag_update("/targets/E1", position, wxyz)
+        c.drag_end("/targets/E1")
+        ticks = app.ticks
+        assert c.wait_for(lambda: app.ticks > ticks + 20)
+    T = app.targets["E1"]
+    assert np.all(np.isfinite(T))
+    if all(map(math.isfinite, position)) and np.linalg.norm(wxyz) > 0:
+        np.testing.assert_allclose(T[:3, 3], position)  # finite: taken as given
+    else:
+        np.testing.assert_array_equal(T, before["E1"])
+        assert app.ignored_updates == 1  # (the status line says so until the drag ends)
+    assert app.step_errors == 0
+    assert_healthy(app)
+
+
+def test_client_vanishes_mid_drag(app: DragApp) -> None:
+    """Drag start and an update, then the socket is cut without a close frame: the robot
+    follows the last update, and a new client can drag the same gizmo."""
+    goal = app.targets["E1"][:3, 3] + np.array([0.0, 0.3, -0.3])
+    c = registered_client(app)
+    c.drag_start("/targets/E1")
+    c.drag_update("/targets/E1", goal, [1.0, 0.0, 0.0, 0.0])
+    assert c.wait_for(lambda: np.allclose(app.targets["E1"][:3, 3], goal))
+    assert c._ws is not None
+    c._ws.socket.close()  # vanish: no close handshake, no drag end
+    assert poll(lambda: len(app.server.get_clients()) == 0)
+    assert app.wait_converged(1e-3, timeout=TIMEOUT, frames=["E1"])
+    goal2 = goal + np.array([0.0, -0.2, 0.1])
+    with registered_client(app) as c2:
+        c2.drag("/targets/E1", goal2, [1.0, 0.0, 0.0, 0.0])
+        assert c2.wait_for(lambda: np.allclose(app.targets["E1"][:3, 3], goal2))
+    assert app.wait_converged(1e-3, timeout=TIMEOUT, frames=["E1"])
+    assert_healthy(app)
+
+
+def test_100_connect_disconnect_cycles(app: DragApp) -> None:
+    """100 clients come and go: registered and not, closing cleanly or cutting the socket."""
+    for i in range(100):
+        ws = raw(app)
+        if i % 2 == 0:  # registers: the camera message
+            ws.send(
+                encode_message("ViewerCameraMessage", wxyz=[1.0, 0.0, 0.0, 0.0],
+                               position=[10.0, -4.0, 8.0], fov=1.3, near=0.01, far=1000.0,
+                               image_height=720, image_width=1280, look_at=[0.0, 0.0, 3.0],
+                               up_direction=[0.0, 0.0, 1.0])
+            )  # fmt: skip
+        if i % 3 == 0:
+            ws.socket.close()
+        else:
+            ws.close()
+    assert poll(lambda: app.server.get_clients() == {})
+    assert_healthy(app)
+
+
+def test_two_clients_drag_different_gizmos_at_once(app: DragApp) -> None:
+    """Two clients drag E1 and E3 along lines at the same time; each target ends where its
+    client left it, the robot reaches both, the untouched E2 holds."""
+    start = {f: T[:3, 3].copy() for f, T in app.targets.items()}
+    offsets = {"E1": np.array([0.0, 0.3, -0.2]), "E3": np.array([0.0, -0.3, 0.2])}
+    clients = {f: registered_client(app) for f in offsets}
+    errors: list[BaseException] = []
+    barrier = threading.Barrier(len(clients))
+
+    def drag(frame: str) -> None:
+        try:
+            c = clients[frame]
+            name = f"/targets/{frame}"
+            barrier.wait(timeout=TIMEOUT)
+            c.drag_start(name)
+            for s in np.linspace(0.0, 1.0, 40):
+                c.drag_update(name, start[frame] + s * offsets[frame], [1.0, 0.0, 0.0, 0.0])
+                time.sleep(0.005)
+            c.drag_end(name)
+        except BaseException as exc:  # reported in the main thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=drag, args=(f,)) for f in offsets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=TIMEOUT)
+    assert not errors, errors
+    for f, off in offsets.items():
+        goal = start[f] + off
+        assert clients[f].wait_for(lambda g=goal, f=f: np.allclose(app.targets[f][:3, 3], g))
+    np.testing.assert_array_equal(app.targets["E2"][:3, 3], start["E2"])
+    assert app.wait_converged(2e-3, timeout=TIMEOUT)
+    for c in clients.values():
+        c.close()
+    assert_healthy(app)
