@@ -10,6 +10,11 @@ and hold a finite robot inside its joint limits. The server listens on loopback.
 from __future__ import annotations
 
 import math
+import queue
+import re
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -244,3 +249,50 @@ def test_two_clients_drag_different_gizmos_at_once(app: DragApp) -> None:
     for c in clients.values():
         c.close()
     assert_healthy(app)
+
+
+def test_cli_drag_survives_garbage() -> None:
+    """``treeik drag`` as a user starts it: garbage frames and a NaN drag from one client, then
+    a second client drags E3 and the robot follows; Ctrl-C exits 0."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "treeik", "drag", "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: queue.Queue[str] = queue.Queue()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    try:
+        url = None
+        deadline = time.perf_counter() + 60
+        while url is None and time.perf_counter() < deadline:
+            m = re.search(r"open (http://127\.0\.0\.1:\d+)", lines.get(timeout=60))
+            url = m.group(1) if m else None
+        assert url is not None
+        with ViserClient(url, timeout=TIMEOUT) as c:
+            assert c.wait_for(lambda: "/targets/E3" in c.wxyzs)
+            assert c._ws is not None
+            for frame in GARBAGE:
+                try:
+                    c._ws.send(frame)
+                except websockets.exceptions.ConnectionClosed:
+                    break
+        with ViserClient(url, timeout=TIMEOUT) as c:
+            assert c.wait_for(lambda: "/ee/E3" in c.positions and "/targets/E3" in c.wxyzs)
+            c.drag("/targets/E1", [math.nan, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+            goal = c.positions["/ee/E3"] + [0.0, 0.5, 0.0]
+            c.drag("/targets/E3", goal, c.wxyzs["/targets/E3"])
+            reached = lambda: np.linalg.norm(c.positions["/ee/E3"] - goal) < 2e-3  # noqa: E731
+            assert c.wait_for(reached, TIMEOUT), c.positions["/ee/E3"]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
