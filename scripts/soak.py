@@ -78,9 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     reach = float(max(np.linalg.norm(c) for c in centres.values()))
 
     sample_every = max(1, args.steps // 200)
-    rss: list[tuple[int, int]] = []
-    heap: list[tuple[int, int]] = []
-    objects: list[tuple[int, int]] = []  # live objects tracked by the garbage collector
+    # Samples in preallocated arrays, so that recording them does not grow the heap measured.
+    n_samples = args.steps // sample_every + 2
+    at = np.zeros(n_samples, dtype=np.int64)  # step of each sample
+    rss = np.zeros(n_samples, dtype=np.int64)  # [B]
+    heap = np.zeros(n_samples, dtype=np.int64)  # [B], traced Python heap (--tracemalloc)
+    objects = np.zeros(n_samples, dtype=np.int64)  # live objects tracked by the GC
+    n = 0
     if args.tracemalloc:
         tracemalloc.start()
     nonfinite = violations = failed = failed_moved = 0
@@ -136,16 +140,17 @@ def main(argv: list[str] | None = None) -> int:
                 failed_moved += 1
         q = q_next
         if k % sample_every == 0 or k == args.steps - 1:
-            rss.append((k, rss_bytes()))
-            objects.append((k, len(gc.get_objects())))
+            at[n], rss[n], objects[n] = k, rss_bytes(), len(gc.get_objects())
             if args.tracemalloc:
-                heap.append((k, tracemalloc.get_traced_memory()[0]))
+                heap[n] = tracemalloc.get_traced_memory()[0]
+            n += 1
         if k and k % (args.steps // 10 or 1) == 0:
             print(f"  {k:>9d} steps, {time.perf_counter() - t0:7.1f} s", file=sys.stderr)
     wall = time.perf_counter() - t0
 
     # Growth after warm-up (the first 5% of the run): allocator pools and caches fill early.
-    warm = next(i for i, (k, _) in enumerate(rss) if k >= args.steps // 20)
+    at, rss, heap, objects = at[:n], rss[:n], heap[:n], objects[:n]
+    warm = int(np.argmax(at >= args.steps // 20))
     summary = {
         "model": model.name,
         "steps": args.steps,
@@ -158,19 +163,18 @@ def main(argv: list[str] | None = None) -> int:
         "min_limit_margin": min_margin,
         "qp_failures": failed,
         "qp_failures_that_moved_q": failed_moved,
-        "rss_start_mb": rss[0][1] / 2**20,
-        "rss_after_warmup_mb": rss[warm][1] / 2**20,
-        "rss_end_mb": rss[-1][1] / 2**20,
-        "rss_growth_after_warmup_mb": (rss[-1][1] - rss[warm][1]) / 2**20,
-        "rss_max_mb": max(r for _, r in rss) / 2**20,
-        "gc_objects_after_warmup": objects[warm][1],
-        "gc_objects_end": objects[-1][1],
+        "rss_start_mb": rss[0] / 2**20,
+        "rss_after_warmup_mb": rss[warm] / 2**20,
+        "rss_end_mb": rss[-1] / 2**20,
+        "rss_growth_after_warmup_mb": (rss[-1] - rss[warm]) / 2**20,
+        "rss_max_mb": rss.max() / 2**20,
+        "gc_objects_after_warmup": int(objects[warm]),
+        "gc_objects_end": int(objects[-1]),
     }
-    if heap:
-        hwarm = next(i for i, (k, _) in enumerate(heap) if k >= args.steps // 20)
-        summary["heap_after_warmup_kb"] = heap[hwarm][1] / 1024
-        summary["heap_end_kb"] = heap[-1][1] / 1024
-        summary["heap_growth_after_warmup_kb"] = (heap[-1][1] - heap[hwarm][1]) / 1024
+    if args.tracemalloc:
+        summary["heap_after_warmup_kb"] = heap[warm] / 1024
+        summary["heap_end_kb"] = heap[-1] / 1024
+        summary["heap_growth_after_warmup_kb"] = (heap[-1] - heap[warm]) / 1024
     ok = nonfinite == 0 and violations == 0 and failed_moved == 0
     summary["passed"] = ok
     for key, val in summary.items():
