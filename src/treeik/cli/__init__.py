@@ -2,7 +2,8 @@
 
 Every subcommand module defines ``add_parser(subparsers)``, registering a parser whose
 ``func(args) -> int`` runs it. Errors of treeik's own types become one line on stderr and exit
-code 2; argparse's usage errors do the same.
+code 2; argparse's usage errors and OS errors (a file that cannot be read or written) do the
+same.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except TreeikError as exc:
         _common.fail(args.command, str(exc))
+    except OSError as exc:  # e.g. an output path that is a directory: one line, not a traceback
+        where = f": {exc.filename}" if exc.filename is not None else ""
+        _common.fail(args.command, f"{exc.strerror or exc}{where}")
     except KeyboardInterrupt:
         print("treeik: interrupted", file=sys.stderr)
         return 130
