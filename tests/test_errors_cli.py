@@ -92,6 +92,8 @@ def files() -> Iterator[dict[str, Path]]:
     (root / "ball_poe.toml").write_text(ball_sc)
     f["ball_poe"] = root / "ball_poe.toml"
     f["a_file"] = root / "ball.xml"
+    (root / "busy" / "metrics.json").mkdir(parents=True)  # an output file that is a directory
+    (root / "busy2" / "compare.txt").mkdir(parents=True)
     yield f
     shutil.rmtree(root, ignore_errors=True)
 
@@ -286,6 +288,16 @@ CASES: list[tuple[str, list[str], list[str]]] = [
         "run-out-unwritable",
         ["run", str(CIRCLE), "--duration", "0.2", "--out", "{a_file}/o"],
         ["cannot create output folder"],
+    ),
+    (
+        "run-out-file-is-dir",
+        ["run", str(CIRCLE), "--duration", "0.2", "--no-plots", "--out", "{dir}/busy"],
+        ["Is a directory", "metrics.json"],
+    ),
+    (
+        "compare-out-file-is-dir",
+        ["compare", str(CIRCLE), "--duration", "0.2", "--out", "{dir}/busy2"],
+        ["Is a directory", "compare.txt"],
     ),
     # --- bench: bad options
     ("bench-option", ["bench", "--bogus"], ["unrecognized arguments: --bogus"]),
