@@ -27,7 +27,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from treeik.model import RobotModel
+from treeik.model import RobotModel, load_model
 from treeik.solvers import make_solver, make_target
 from treeik.solvers.base import Target
 from treeik.solvers.qp import QPSolver
@@ -336,3 +336,22 @@ def test_qp_step_at_exact_target_and_far_outside(seed_tree) -> None:
     for _ in range(20):
         q = solver.step(q, [Target("E1", T_far)], 0.01)
         assert_finite_in_limits(seed_tree, q)
+
+
+def test_floating_base_steps_finite_in_limits() -> None:
+    """The humanoid (free joint, 30 hinges) with its centre of mass and five frames pulled
+    toward random targets up to ~100 m away: q finite, in limits, base quaternion unit."""
+    model = load_model("humanoid")
+    solver = QPSolver(model)
+    rng = np.random.default_rng(7)
+    frames = model.site_names()[:5]
+    q = model.home_q()
+    free = next(j for j in model.joints if j.type == "free").qpos_adr
+    for k in range(400):
+        if k % 50 == 0:
+            targets = random_targets(model, rng, 1.0, far=k % 100 == 50)
+            targets = [t for t in targets if t.frame in frames] or targets[:1]
+            targets.append(Target("com", np.eye(4), position_only=True))
+        q = solver.step(q, targets)
+        assert_finite_in_limits(model, q)
+        assert abs(np.linalg.norm(q[free + 3 : free + 7]) - 1.0) < 1e-9
