@@ -73,6 +73,15 @@ def test_mouse_drag_on_a_gizmo_moves_the_robot(app: DragApp, tmp_path: Path) -> 
             assert _wait(lambda: len(app.server.get_clients()) == 1, 60), "browser never connected"
             client = next(iter(app.server.get_clients().values()))
             assert _wait(lambda: client.camera.image_height > 0, 30)
+            # The first camera report can predate the page applying the server's initial camera;
+            # projecting with it would aim the mouse off the gizmo (seen under load).
+            wanted = np.asarray(app.server.initial_camera.position)
+            assert _wait(
+                lambda: np.allclose(
+                    client.camera.position, wanted, atol=1e-3 * (1 + np.abs(wanted).max())
+                ),
+                30,
+            ), f"camera at {client.camera.position}, expected {wanted}"
             time.sleep(2.0)  # let SwiftShader draw the gizmos once before grabbing one
 
             cam = client.camera
