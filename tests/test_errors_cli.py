@@ -40,8 +40,7 @@ from treeik.solvers.base import Target, check_targets
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "scenarios"
 CIRCLE = SCENARIOS / "2r_circle.toml"
-THREE = SCENARIOS / "tree_three_effectors.toml"
-BACKENDS = "daqp"  # always installed: the default backend
+DEFAULT_BACKEND = "daqp"  # always installed
 NQ9 = ",".join(["0"] * 9)
 
 BALL_ONLY = """<mujoco><worldbody><body name="b"><joint name="ball" type="ball"/>
@@ -86,6 +85,10 @@ def files() -> Iterator[dict[str, Path]]:
              "orientation = [0.0, 0.0, 0.0, 0.0],")  # fmt: skip
     scenario("start_len", 'start = "home"', "start = [0.1]")
     scenario("start_nan", 'start = "home"', "start = [nan, 0.0]")
+    # An empty target set: frames = {} (before the first table, so it is a top-level key).
+    head, tail = circle.index("[solver]"), circle.index("[frames.tool]")
+    (root / "empty_frames.toml").write_text(circle[:head] + "frames = {}\n" + circle[head:tail])
+    f["empty_frames"] = root / "empty_frames.toml"
     ball_sc = circle.replace("[frames.tool]", "[frames.tip]")
     ball_sc = ball_sc.replace('model = "planar_2r"', f'model = "{f["ball"]}"')
     ball_sc = ball_sc.replace('start = "home"', "start = [1.0, 0.0, 0.0, 0.0]")
@@ -233,7 +236,7 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     (
         "solve-backend",
         ["solve", "seed_tree", "--target", "E1=0,4,6", "--backend", "nosuch"],
-        ["'nosuch'", "installed backends:", BACKENDS],
+        ["'nosuch'", "installed backends:", DEFAULT_BACKEND],
     ),
     (
         "solve-backend-poe",
@@ -241,7 +244,7 @@ CASES: list[tuple[str, list[str], list[str]]] = [
         ["--backend applies to --solver qp"],
     ),
     ("run-solver", ["run", str(CIRCLE), "--solver", "magic"], ["'magic'", "'qp', 'poe'"]),
-    ("run-backend", ["run", str(CIRCLE), "--backend", "nosuch"], ["'nosuch'", BACKENDS]),
+    ("run-backend", ["run", str(CIRCLE), "--backend", "nosuch"], ["'nosuch'", DEFAULT_BACKEND]),
     (
         "compare-solvers",
         ["compare", str(CIRCLE), "--solvers", "qp,magic"],
@@ -252,7 +255,7 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     (
         "drag-backend",
         ["drag", "seed_tree", "--backend", "nosuch", "--port", "0"],
-        ["'nosuch'", BACKENDS],
+        ["'nosuch'", DEFAULT_BACKEND],
     ),
     ("fk-method", ["fk", "seed_tree", "--method", "kdl"], ["'kdl'", "'mujoco', 'poe'"]),
     ("drag-port-range", ["drag", "seed_tree", "--port", "70000"], ["port", "70000"]),
@@ -277,7 +280,9 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ("run-unknown-frame", ["run", "{unknown_frame}"], ["frames.gripper", "tool"]),
     ("run-unknown-solver", ["run", "{unknown_solver}"], ["solver.name:", "'magic'", "qp"]),
     ("run-unknown-model", ["run", "{unknown_model}"], ["model:", "no_such_robot"]),
-    ("run-no-frames", ["run", "{no_frames}"], ["frames"]),
+    ("run-no-frames", ["run", "{no_frames}"], ["no_frames.toml: frames: missing"]),
+    ("run-empty-frames", ["run", "{empty_frames}"], ["frames: no frames", "[frames.NAME]"]),
+    ("compare-empty-frames", ["compare", "{empty_frames}"], ["frames: no frames"]),
     ("run-zero-quat", ["run", "{zero_quat}"], ["frames.tool.trajectory.orientation:"]),
     ("run-start-length", ["run", "{start_len}"], ["start:", "nq"]),
     ("run-start-nan", ["run", "{start_nan}"], ["start:"]),
