@@ -221,6 +221,10 @@ class DragApp:
         self.gizmo_callbacks: dict[str, Callable[[viser.TransformControlsEvent], None]] = {}
         self.gui: dict[str, Any] = {}
         self.scenario_path = "" if scenario is None else str(scenario)
+        if scenario is not None:  # a bad file fails now (file, key, reason), not at play time
+            from treeik.scenario import load_scenario
+
+            self._check_scenario_model(load_scenario(scenario))
         self.scenario_state = "idle"
         self.play_time = 0.0  # sample time of the scenario being played [s]
         self._playing = False
@@ -398,11 +402,7 @@ class DragApp:
         if self._playing:
             raise ViewerError("a scenario is already playing; stop it first")
         sc = load_scenario(scenario) if isinstance(scenario, str | Path) else scenario
-        if not _same_model(sc.model, self.model):
-            raise ViewerError(
-                f"scenario {sc.name!r} is for model {sc.model.name!r}; this viewer shows "
-                f"{self.model.name!r} (start treeik drag with that model)"
-            )
+        self._check_scenario_model(sc)
         pacer = Pacer(speed, self._play_paused, self._play_stop)
         self._play_paused.clear()
         self._play_stop.clear()
@@ -417,6 +417,13 @@ class DragApp:
             target=self._play, args=(sc, pacer), name="treeik-scenario", daemon=True
         )
         self._play_thread.start()
+
+    def _check_scenario_model(self, sc: Any) -> None:
+        if not _same_model(sc.model, self.model):
+            raise ViewerError(
+                f"scenario {sc.name!r} is for model {sc.model.name!r}; this viewer shows "
+                f"{self.model.name!r} (start treeik drag with that model)"
+            )
 
     def pause_scenario(self, paused: bool | None = None) -> None:
         """Pause (``True``), resume (``False``) or toggle (``None``) the playing scenario."""
