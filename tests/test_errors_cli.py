@@ -286,6 +286,21 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ("run-zero-quat", ["run", "{zero_quat}"], ["frames.tool.trajectory.orientation:"]),
     ("run-start-length", ["run", "{start_len}"], ["start:", "nq"]),
     ("run-start-nan", ["run", "{start_nan}"], ["start:"]),
+    (
+        "drag-scenario-missing",
+        ["drag", "seed_tree", "--port", "0", "--scenario", "{dir}/nope.toml"],
+        ["nope.toml", "not found"],
+    ),
+    (
+        "drag-scenario-bad-toml",
+        ["drag", "planar_2r", "--port", "0", "--scenario", "{bad_toml}"],
+        ["bad_toml.toml", "invalid TOML"],
+    ),
+    (
+        "drag-scenario-model",
+        ["drag", "seed_tree", "--port", "0", "--scenario", str(CIRCLE)],
+        ["'2r_circle' is for model 'planar_2r'", "'seed_tree'"],
+    ),
     ("compare-bad-toml", ["compare", "{bad_toml}"], ["bad_toml.toml", "invalid TOML"]),
     ("compare-missing-key", ["compare", "{missing_key}"], ["missing_key.toml: duration:"]),
     ("compare-out-of-range", ["compare", "{out_of_range}"], ["out_of_range.toml: rate:"]),
