@@ -6,7 +6,7 @@ minus drawing) and, for the loop rate with a browser connected, headless Chromiu
 Markdown report (the figures in docs/viewer.md); ``--screenshot PATH`` also saves the browser's
 view after a mouse drag on E3's gizmo.
 
-    /tmp/venv/bin/python scripts/measure_viewer.py --screenshot docs/img/viewer.png
+    .venv/bin/python scripts/measure_viewer.py --screenshot docs/img/viewer.png
 """
 
 from __future__ import annotations
