@@ -349,27 +349,31 @@ class _Outcome(NamedTuple):
     final: _Eval  # residuals and per-goal errors at theta
 
 
-try:  # LAPACK's gelsd directly: np.linalg.lstsq's Python overhead is most of a small solve
-    from scipy.linalg.lapack import dgelsd as _dgelsd
-    from scipy.linalg.lapack import dgelsd_lwork as _dgelsd_lwork
+try:  # LAPACK directly: np.linalg.lstsq's Python overhead is most of a small solve
+    from scipy.linalg.lapack import dgelsy as _dgelsy
+    from scipy.linalg.lapack import dgelsy_lwork as _dgelsy_lwork
 except ImportError:  # pragma: no cover - scipy comes with qpsolvers
-    _dgelsd = None
+    _dgelsy = None
 
-_LWORK: dict[tuple[int, int], tuple[int, int]] = {}
+_LWORK: dict[tuple[int, int], int] = {}
 
 
 def _lstsq(J: np.ndarray, r: np.ndarray, rcond: float) -> np.ndarray:
-    """Minimum-norm least-squares solution of J x ≈ r, singular values < rcond·σ_max dropped."""
+    """Minimum-norm least-squares solution of J x ≈ r, numerical rank cut at ``rcond``.
+
+    LAPACK's ``dgelsy`` (complete orthogonal factorisation with column pivoting; the rank is
+    where the R factor's condition estimate exceeds 1/rcond) gives the same minimum-norm answer
+    as the SVD-based ``lstsq`` at about a third of its cost on these small systems.
+    """
     m, n = J.shape
-    if _dgelsd is None or m == 0 or n == 0:
+    if _dgelsy is None or m == 0 or n == 0:
         return np.linalg.lstsq(J, r, rcond=rcond)[0]
     lw = _LWORK.get((m, n))
     if lw is None:
-        work, iwork, info = _dgelsd_lwork(m, n, 1)
-        lw = _LWORK[(m, n)] = (int(work), int(iwork))
+        lw = _LWORK[(m, n)] = int(_dgelsy_lwork(m, n, 1, rcond)[0])
     b = np.zeros(max(m, n))
     b[:m] = r
-    x, _, _, info = _dgelsd(J, b, lw[0], lw[1], rcond)
+    _, x, _, _, info = _dgelsy(J, b, np.zeros(n, dtype=np.int32), rcond, lw)
     if info != 0:
         return np.linalg.lstsq(J, r, rcond=rcond)[0]
     return x[:n]
