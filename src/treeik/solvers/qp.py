@@ -743,35 +743,6 @@ class QPSolver(Solver):
         np.maximum(q, self._lower, out=q)
         return np.minimum(q, self._upper, out=q)
 
-    def _check_targets(self, targets: Sequence[Target] | Mapping[str, Target]) -> list[Target]:
-        """:func:`check_targets_com`, with a vectorised pass for the per-tick case of valid
-        targets."""
-        items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
-        specs = tuple(t.frame for t in items if isinstance(t, Target))
-        if len(specs) != len(items) or specs not in self._frame_sets:
-            return check_targets_com(self.model, items)  # new frame set: full checks once
-        try:
-            Ts = np.array([t.T_world_target for t in items], dtype=float)
-        except (TypeError, ValueError):
-            return check_targets_com(self.model, items)
-        ok = Ts.shape == (len(items), 4, 4) and bool(np.isfinite(Ts).all())
-        if ok:
-            R = Ts[:, :3, :3]
-            dev = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-            rigid = (dev <= 1e-6) & (np.linalg.det(R) > 0)
-            ok = bool(np.all(Ts[:, 3] == (0.0, 0.0, 0.0, 1.0)))
-            for t, good in zip(items, rigid, strict=True):
-                ok = ok and (good or t.position_only)
-                ok = ok and (t.position_only or not is_com(t.frame))
-                # Both costs finite and >= 0 (min() would let a NaN in second place through).
-                ok = ok and all(
-                    isinstance(c, int | float) and 0 <= c < math.inf
-                    for c in (t.position_cost, t.orientation_cost)
-                )
-                for v in (t.linear_velocity, t.angular_velocity):
-                    ok = ok and (v is None or (np.shape(v) == (3,) and bool(np.isfinite(v).all())))
-        return items if ok else check_targets_com(self.model, items)
-
     # ------------------------------------------------------------------ public API
     def step(
         self,
@@ -790,7 +761,7 @@ class QPSolver(Solver):
         """
         dt = self.dt if dt is None else _positive("dt", dt)
         q = self._clip(self.model.check_q(q))
-        checked = self._check_targets(targets)
+        checked = check_targets_com(self.model, targets)
         fs = self._frame_set(checked)
         self._set_targets(fs, checked, lead=dt)
         return self._tick(q, fs, dt, self.gain)
