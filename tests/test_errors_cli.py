@@ -324,6 +324,9 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ("bench-seed", ["bench", "--seed", "-1"], ["--seed", ">= 0"]),
     ("bench-seed-text", ["bench", "--seed", "abc"], ["--seed", "'abc'"]),
     ("bench-json-no-value", ["bench", "--json"], ["--json", "expected one argument"]),
+    # checked before any measuring, so these fail at once
+    ("bench-out-no-folder", ["bench", "--out", "/nonexistent/b.md"], ["--out", "does not exist"]),
+    ("bench-json-folder", ["bench", "--json", "/tmp"], ["--json", "is a folder"]),
     # --- top level
     ("no-command", [], ["required"]),
     ("unknown-command", ["fly"], ["'fly'", "'fk', 'screws', 'solve'"]),

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 from treeik.errors import ConfigurationError
 
@@ -30,11 +32,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _check_writable(flag: str, path: Path) -> None:
+    if path.is_dir():
+        raise ConfigurationError(f"{flag} {path} is a folder; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigurationError(f"{flag} {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ConfigurationError(f"{flag} {path} is not writable")
+
+
 def run(args: argparse.Namespace) -> int:
     from treeik.bench import render_markdown, run_bench
 
     if args.seed < 0:
         raise ConfigurationError(f"--seed must be >= 0, got {args.seed}")
+    for flag, path in (("--out", args.out), ("--json", args.json_path)):
+        if path:
+            _check_writable(flag, Path(path))  # before minutes of measuring, not after
     res = run_bench(
         quick=args.quick,
         out=args.out,
