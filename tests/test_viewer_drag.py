@@ -324,3 +324,21 @@ def test_an_mjcf_nobody_here_wrote() -> None:
         a.set_target("knee", goal)
         assert a.wait_converged(1e-4, TIMEOUT)
         assert a.step_errors == 0
+
+
+def test_foreign_humanoid_hand_drag_with_feet_planted() -> None:
+    """A humanoid written in another style (degrees, bodies only, free root): drag a hand."""
+    model = load_model(Path(__file__).parent / "models" / "foreign_humanoid.xml")
+    frames = ["body:l_hand", "body:r_hand", "body:l_foot", "body:r_foot"]
+    with DragApp(model, frames, port=0, ghost=False, orientation_cost=0.0) as a:
+        for foot in ("body:l_foot", "body:r_foot"):
+            a.set_costs(foot, position=10.0, orientation=10.0)
+        feet0 = {f: a.ee_poses()[f].copy() for f in frames[2:]}
+        goal = drag_by_callback(a, "body:r_hand", np.array([0.1, 0.0, 0.1]))
+        assert a.wait_converged(TOL, TIMEOUT)
+        after = a.ee_poses()
+        assert np.linalg.norm(after["body:r_hand"][:3, 3] - goal) < TOL
+        for f, T0 in feet0.items():
+            assert np.linalg.norm(after[f][:3, 3] - T0[:3, 3]) < 1e-3, f  # planted within 1 mm
+        lo, hi = model.lower_upper()
+        assert np.all(a.q >= lo - 1e-9) and np.all(a.q <= hi + 1e-9)

@@ -7,7 +7,10 @@ import signal
 import sys
 from types import FrameType
 
-from treeik.cli._common import parse_frames
+import numpy as np
+
+from treeik.cli._common import parse_floats, parse_frames
+from treeik.errors import ViewerError
 from treeik.model import load_model
 from treeik.solvers.registry import check_backend, solver_names
 
@@ -47,6 +50,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="initial orientation cost of every frame [cost]/[rad] (default: 1 if the robot has "
         "6 joints per end-effector, else 0: position-only)",
     )
+    p.add_argument(
+        "--cost",
+        action="append",
+        default=[],
+        metavar="FRAME=POS[,ORI]",
+        help="initial costs of one frame, position [cost]/[m] and optionally orientation "
+        "[cost]/[rad]; repeatable (e.g. --cost left_foot=10,10 to keep a foot planted)",
+    )
     p.add_argument("--no-ghost", action="store_true", help="do not run the POE ghost")
     p.add_argument(
         "--scenario",
@@ -54,6 +65,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="scenario TOML to offer in the GUI's play / pause control (same model)",
     )
     p.set_defaults(func=run_drag)
+
+
+def _parse_cost(text: str) -> tuple[str, float, float | None]:
+    """``FRAME=POS[,ORI]`` → (frame, position cost, orientation cost or None)."""
+    name, sep, values = text.partition("=")
+    if not sep or not name:
+        raise ViewerError(f"--cost {text!r}: expected FRAME=POS[,ORI], e.g. left_foot=10,10")
+    nums = parse_floats(values, f"--cost {name}")
+    if nums.size not in (1, 2) or np.any(nums < 0):
+        raise ViewerError(f"--cost {text!r}: give 1 or 2 costs >= 0 (position[, orientation])")
+    return name, float(nums[0]), float(nums[1]) if nums.size == 2 else None
 
 
 def run_drag(args: argparse.Namespace) -> int:
@@ -65,6 +87,7 @@ def run_drag(args: argparse.Namespace) -> int:
     if frames is not None:
         for f in frames:
             model.frame(f)  # unknown names fail here with the valid ones listed
+    costs = [_parse_cost(text) for text in args.cost]
     app = DragApp(
         model,
         frames,
@@ -77,6 +100,9 @@ def run_drag(args: argparse.Namespace) -> int:
         orientation_cost=args.orientation_cost,
         scenario=args.scenario,
     )
+
+    for name, position, orientation in costs:
+        app.set_costs(name, position=position, orientation=orientation)
 
     def on_term(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
