@@ -239,7 +239,8 @@ def test_runner_streams_through_tick_callback() -> None:
         v.draw_scenario(sc)
         with ViserClient(v.url) as client:
             assert client.wait_for(lambda: "/paths/tool" in client.nodes)
-            result = run(sc, on_tick=v.tick_callback(speed=10.0, duration=sc.duration))
+            # Speed 2: 20 samples/s, below the viewer's 60 publishes/s, so every sample is drawn.
+            result = run(sc, on_tick=v.tick_callback(speed=2.0, duration=sc.duration))
             final = result.p_actual["tool"][-1]
             assert client.wait_for(lambda: "/ee/tool" in client.positions)
             assert client.wait_for(

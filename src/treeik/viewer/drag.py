@@ -798,7 +798,10 @@ class DragApp:
             return
         with self.lock:
             if generation == self._generation:
-                self._q_ghost = qg_next
+                # A tick in flight while the ghost was switched off must not overwrite the
+                # configuration the switch set.
+                if ghost is not None and self.ghost_enabled:
+                    self._q_ghost = qg_next
                 if not playing and not self._playing:
                     self._q = q_next
 
