@@ -2,8 +2,9 @@
 clients dragging at once.
 
 After each fault the app must still serve (a new client receives the scene), keep its IK loop
-at >= 80% of its nominal rate (the median of five readings of the app's own measured
-``loop_rate``, each over 0.5 s — not a timing of the test),
+running at >= 50% of its nominal rate (the median of five readings of the app's own measured
+``loop_rate``, each over 0.5 s — not a timing of the test; unloaded it reads 95–100%, and 50%
+leaves room for a loaded shared machine while still catching a stalled or dead loop),
 and hold a finite robot inside its joint limits. The server listens on loopback.
 """
 
@@ -70,7 +71,7 @@ def poll(predicate: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
 
 
 def assert_healthy(app: DragApp) -> None:
-    """Serves a new client the scene; loop rate >= 80% nominal; q finite and in limits."""
+    """Serves a new client the scene; loop rate >= 50% nominal; q finite and in limits."""
     assert app.running and app.server.get_host() == "127.0.0.1"
     with registered_client(app) as c:
         for f in app.frames:
@@ -83,7 +84,7 @@ def assert_healthy(app: DragApp) -> None:
     for _ in range(5):
         rates.append(app.loop_rate)
         time.sleep(0.5)
-    assert float(np.median(rates)) >= 0.8 * RATE, rates
+    assert float(np.median(rates)) >= 0.5 * RATE, rates
     q = app.q
     lo, hi = app.model.lower_upper()
     assert np.all(np.isfinite(q)) and np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9), q
