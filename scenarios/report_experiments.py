@@ -289,6 +289,11 @@ def write_markdown(
         f"iterations (more than the report's {N_REPORT}: after {N_REPORT} updates the error is "
         f"still {', '.join(f'{e:.1e}' for e in e01)}), hundreds of times the cost of λ = 1.",
         "",
+        "The joint plots show q − q_goal, which does not go to zero: each frame's chain has 5 "
+        "(E1), 7 (E2) or 8 (E3) joints for a 6-D pose, so many configurations reach the same "
+        "pose, and the minimum-norm Newton step settles on one near the initial guess. The "
+        "target is the pose, and the error plot shows it reached.",
+        "",
     ]
     lines += [f"![tree]({'img/' + n})" for n in imgt]
     lines.append("")
