@@ -289,10 +289,12 @@ def write_markdown(
         f"iterations (more than the report's {N_REPORT}: after {N_REPORT} updates the error is "
         f"still {', '.join(f'{e:.1e}' for e in e01)}), hundreds of times the cost of λ = 1.",
         "",
-        "The joint plots show q − q_goal, which does not go to zero: each frame's chain has 5 "
-        "(E1), 7 (E2) or 8 (E3) joints for a 6-D pose, so many configurations reach the same "
-        "pose, and the minimum-norm Newton step settles on one near the initial guess. The "
-        "target is the pose, and the error plot shows it reached.",
+        "The joint plots show q − q_goal. For E1 (a 5-joint chain) it goes to zero: the "
+        "solver returns the goal's joint values. E2's chain has 7 joints and E3's 8 for a 6-D "
+        "pose, so a whole family of configurations reaches the same pose; Newton's "
+        "minimum-norm steps settle on one near the initial guess (0.05 and 0.51 from the goal's "
+        "values at most), not on the goal's. The target is the pose, and the error plot shows "
+        "it reached.",
         "",
     ]
     lines += [f"![tree]({'img/' + n})" for n in imgt]
