@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import queue
+import re
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -39,3 +44,37 @@ def random_q(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
         if j.type in ("hinge", "slide"):
             q[j.qpos_adr] = rng.uniform(lo[j.qpos_adr], hi[j.qpos_adr])
     return q
+
+
+def start_cli(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
+    """Start ``treeik ARGS...`` as a user would; its output lines arrive in the queue."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "treeik", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=REPO,
+    )
+    lines: queue.Queue[str] = queue.Queue()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return proc, lines
+
+
+def wait_line(lines: queue.Queue[str], pattern: str, timeout: float = 60.0) -> re.Match[str]:
+    """The first output line matching ``pattern`` (AssertionError after ``timeout`` [s])."""
+    seen = []
+    while True:
+        try:
+            line = lines.get(timeout=timeout)
+        except queue.Empty:
+            raise AssertionError(f"no line matching {pattern!r}; got {seen}") from None
+        seen.append(line)
+        m = re.search(pattern, line)
+        if m:
+            return m

@@ -11,11 +11,7 @@ and hold a finite robot inside its joint limits. The server listens on loopback.
 from __future__ import annotations
 
 import math
-import queue
-import re
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +22,7 @@ import pytest
 import websockets.exceptions
 import websockets.sync.client
 
+from conftest import start_cli, wait_line
 from treeik.viewer.drag import DragApp
 from treeik.viewer.protocol import ViserClient, encode_message, subprotocol
 
@@ -255,27 +252,9 @@ def test_two_clients_drag_different_gizmos_at_once(app: DragApp) -> None:
 def test_cli_drag_survives_garbage() -> None:
     """``treeik drag`` as a user starts it: garbage frames and a NaN drag from one client, then
     a second client drags E3 and the robot follows; Ctrl-C exits 0."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "treeik", "drag", "--port", "0"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: queue.Queue[str] = queue.Queue()
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
+    proc, lines = start_cli("drag", "--port", "0")
     try:
-        url = None
-        deadline = time.perf_counter() + 60
-        while url is None and time.perf_counter() < deadline:
-            m = re.search(r"open (http://127\.0\.0\.1:\d+)", lines.get(timeout=60))
-            url = m.group(1) if m else None
-        assert url is not None
+        url = wait_line(lines, r"open (http://127\.0\.0\.1:\d+)").group(1)
         with ViserClient(url, timeout=TIMEOUT) as c:
             assert c.wait_for(lambda: "/targets/E3" in c.wxyzs)
             assert c._ws is not None

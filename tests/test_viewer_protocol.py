@@ -9,12 +9,10 @@ from __future__ import annotations
 
 import os
 import queue
-import re
 import signal
 import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,6 +21,7 @@ import pytest
 import websockets.exceptions
 import websockets.sync.client
 
+from conftest import start_cli, wait_line
 from treeik.viewer.drag import DragApp
 from treeik.viewer.protocol import ViserClient, subprotocol
 
@@ -148,38 +147,6 @@ def _listeners(port: int) -> list[str]:
     return out
 
 
-def _start_cli(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
-    proc = subprocess.Popen(
-        [*TREEIK, "drag", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        cwd=REPO,
-    )
-    lines: queue.Queue[str] = queue.Queue()
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return proc, lines
-
-
-def _wait_line(lines: queue.Queue[str], pattern: str, timeout: float = 60.0) -> re.Match[str]:
-    seen = []
-    while True:
-        try:
-            line = lines.get(timeout=timeout)
-        except queue.Empty:
-            raise AssertionError(f"no line matching {pattern!r}; got {seen}") from None
-        seen.append(line)
-        m = re.search(pattern, line)
-        if m:
-            return m
-
-
 def _drain(lines: queue.Queue[str]) -> list[str]:
     out = []
     while not lines.empty():
@@ -188,9 +155,9 @@ def _drain(lines: queue.Queue[str]) -> list[str]:
 
 
 def test_cli_starts_on_loopback_follows_a_drag_and_stops_on_ctrl_c() -> None:
-    proc, lines = _start_cli("--port", "0")
+    proc, lines = start_cli("drag", "--port", "0")
     try:
-        url = _wait_line(lines, r"open (http://127\.0\.0\.1:(\d+))").group(1)
+        url = wait_line(lines, r"open (http://127\.0\.0\.1:(\d+))").group(1)
         port = int(url.rsplit(":", 1)[1])
         # Loopback only: 0100007F is 127.0.0.1 in /proc's byte order.
         assert _listeners(port) == ["0100007F"]
@@ -229,10 +196,10 @@ def test_cli_busy_port_is_one_line_and_exit_2() -> None:
 
 
 def test_cli_other_host_prints_a_network_warning() -> None:
-    proc, lines = _start_cli("--port", "0", "--host", "0.0.0.0", "planar_2r")
+    proc, lines = start_cli("drag", "--port", "0", "--host", "0.0.0.0", "planar_2r")
     try:
-        _wait_line(lines, r"open http://")
-        _wait_line(lines, r"warning: listening on 0\.0\.0\.0: .*reachable from the network")
+        wait_line(lines, r"open http://")
+        wait_line(lines, r"warning: listening on 0\.0\.0\.0: .*reachable from the network")
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
     finally:
