@@ -65,7 +65,6 @@ from qpsolvers.warnings import SparseConversionWarning
 
 from treeik.errors import SolverError, TargetError, TreeikError
 from treeik.model import RobotModel
-from treeik.poe.core import exp3
 from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
@@ -558,22 +557,14 @@ class QPSolver(Solver):
         if fs.com_index is not None:
             t = targets[fs.com_index]
             assert fs.com_target is not None and fs.com_task is not None
-            fs.com_target[:] = t.position
-            if lead > 0 and t.linear_velocity is not None:
-                fs.com_target += lead * np.asarray(t.linear_velocity, dtype=float)
+            fs.com_target[:] = (t.extrapolated(lead) if lead > 0 else t).position
             fs.com_cost = t.position_cost
             if not self.fast:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
         for i, task in enumerate(fs.tasks):
             t = targets[fs.frame_index[i]]
-            T = t.T_world_target
-            if lead > 0 and (t.linear_velocity is not None or t.angular_velocity is not None):
-                T = T.copy()
-                if t.linear_velocity is not None:
-                    T[:3, 3] += lead * np.asarray(t.linear_velocity, dtype=float)
-                if t.angular_velocity is not None:
-                    T[:3, :3] = exp3(lead * np.asarray(t.angular_velocity, dtype=float)) @ T[:3, :3]
+            T = (t.extrapolated(lead) if lead > 0 else t).T_world_target
             ori = t.effective_orientation_cost
             fs.cost[i, :3] = t.position_cost
             fs.cost[i, 3:] = ori
