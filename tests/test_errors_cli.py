@@ -481,3 +481,22 @@ def test_bad_costs_rejected_on_every_tick(seed_tree, solver, field, value) -> No
 
 def test_check_targets_rejects_non_targets(seed_tree) -> None:
     _raises(TargetError, lambda: check_targets(seed_tree, [("E1", np.eye(4))]), "expected a Target")
+
+
+def test_validated_targets_are_read_only_and_accepted_as_they_are(seed_tree) -> None:
+    T = seed_tree.fk(seed_tree.home_q(), ["E1"])["E1"]
+    raw = Target("E1", T, linear_velocity=[0.1, 0.0, 0.0])
+    (checked,) = check_targets(seed_tree, [raw])
+    assert checked is not raw and checked.T_world_target is not T
+    assert check_targets(seed_tree, [checked])[0] is checked  # no second copy per tick
+    for arr in (checked.T_world_target, checked.linear_velocity):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = np.nan
+    T[0, 3] = np.nan  # the caller's array stays theirs; the checked copy is unaffected
+    assert np.isfinite(checked.T_world_target).all()
+    assert check_targets(seed_tree, [checked])[0] is checked
+    # An unvalidated target built from a mutated array is checked again.
+    _raises(TargetError, lambda: check_targets(seed_tree, [Target("E1", T)]), "non-finite")
+    moved = make_target("E1", [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="read-only"):
+        moved.T_world_target[:3, 3] += 1.0

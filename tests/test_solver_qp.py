@@ -429,3 +429,64 @@ def test_unnamed_joints_get_velocity_limits(fast):
     q1 = solver.step(q, [far], 0.01)
     assert np.all(np.abs(q1 - q) <= 0.5 * 0.01 + 1e-12)  # the velocity limit holds
     assert np.any(np.abs(q1 - q) > 0.004)
+
+
+def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
+    # One solver over a sequence of ticks: the same target objects for a few ticks (the fast
+    # path reuses what it converted), then new poses, costs and feed-forward velocities, with
+    # lm_damping and gain < 1. Every tick is compared with mink built from scratch.
+    gain, lm = 0.5, 0.1
+    fast = QPSolver(tree, gain=gain, lm_damping=lm)
+    rng = np.random.default_rng(11)
+    lo, hi = tree.lower_upper()
+    q = np.clip(tree.home_q() + rng.uniform(-0.5, 0.5, tree.nq), lo, hi)
+    dt = 0.02
+    worst, ticks = 0.0, 0
+    for block in range(6):
+        _, poses = consistent_targets(tree, rng)
+        targets = [
+            Target(
+                p.frame,
+                p.T_world_target,
+                position_only=(block % 3 == 1 and i == 0),
+                position_cost=float(rng.uniform(0.2, 3.0)),
+                orientation_cost=float(rng.uniform(0.2, 3.0)),
+                linear_velocity=rng.normal(0, 0.2, 3) if block % 2 else None,
+                angular_velocity=rng.normal(0, 0.2, 3) if block % 2 else None,
+            )
+            for i, p in enumerate(poses)
+        ]
+        for _ in range(4):
+            cfg = mink.Configuration(tree.mj, q)
+            tasks: list = []
+            for t in targets:
+                fr = tree.frame(t.frame)
+                aim = t.extrapolated(dt)
+                T = aim.T_world_target.copy()
+                task = mink.FrameTask(
+                    fr.name,
+                    fr.kind,
+                    position_cost=t.position_cost,
+                    orientation_cost=t.effective_orientation_cost,
+                    gain=gain,
+                    lm_damping=lm,
+                )
+                if t.position_only:
+                    T[:3, :3] = tree.fk(q, [t.frame])[t.frame][:3, :3]
+                task.set_target(mink.SE3.from_matrix(T))
+                tasks.append(task)
+            posture = mink.PostureTask(tree.mj, cost=fast.posture_cost, gain=gain)
+            posture.set_target(tree.home_q())
+            tasks.append(posture)
+            vel = {j.name: (1.0 if j.type == "slide" else math.pi) for j in tree.joints}
+            limits = [
+                mink.ConfigurationLimit(tree.mj, min_distance_from_limits=1e-6),
+                mink.VelocityLimit(tree.mj, vel),
+            ]
+            ref = mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits) * dt
+            dq = fast.delta_q(q, targets, dt)
+            worst = max(worst, float(np.abs(dq - ref).max()))
+            q = fast.step(q, targets, dt)
+            ticks += 1
+    assert ticks == 24
+    assert worst <= 1e-9, worst

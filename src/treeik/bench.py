@@ -42,7 +42,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, load_model
-from treeik.solvers.base import Target, pose_errors, within_tolerance
+from treeik.solvers.base import Target, pose_errors, validate_target, within_tolerance
 
 TOL_POS = 1e-6  # [m] success tolerance of every static solve
 TOL_ROT = 1e-6  # [rad]
@@ -329,7 +329,7 @@ def random_q(model: RobotModel, rng: np.random.Generator, margin: float = 0.0) -
 def targets_at(model: RobotModel, q: np.ndarray, frames: Sequence[str]) -> list[Target]:
     """Full-pose targets equal to the frames' poses at ``q`` (consistent by construction)."""
     poses = model.fk(q, list(frames))
-    return [Target(f, poses[f]) for f in frames]
+    return [validate_target(Target(f, poses[f])) for f in frames]
 
 
 def velocity_limits(model: RobotModel) -> dict[str, float]:

@@ -207,7 +207,9 @@ class RobotModel:
                 f"{what} has {arr.shape[0]} values but model {self.name!r} has nq = {self.nq} "
                 f"(joints: {', '.join(self.joint_names())})"
             )
-        if not np.all(np.isfinite(arr)):
+        # A finite sum proves every value finite (NaN and ±inf propagate); one reduction is
+        # cheaper than isfinite + all on every control tick.
+        if not math.isfinite(float(arr.sum())) and not np.all(np.isfinite(arr)):
             bad = [i for i, x in enumerate(arr) if not math.isfinite(x)]
             raise ConfigurationError(f"{what} has non-finite values at indices {bad}")
         for name, adr in self._quats:

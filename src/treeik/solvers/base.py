@@ -52,6 +52,10 @@ class Target:
         orientation_cost: weight of the orientation error [cost]/[rad] (unused if position_only).
         linear_velocity: optional feed-forward velocity of the target's origin, world frame [m/s].
         angular_velocity: optional feed-forward angular velocity, world frame [rad/s].
+
+    Solvers check a target's numbers once: :func:`make_target` and :func:`validate_target`
+    return a checked copy whose arrays are read-only, which every later tick accepts without
+    a second check. A target built directly is checked (and copied) on each call.
     """
 
     frame: str
@@ -119,11 +123,22 @@ def make_target(
     return validate_target(Target(frame, T, False, position_cost, orientation_cost))
 
 
-def validate_target(t: Target) -> Target:
-    """Check a target's numbers; returns it with ``T_world_target`` as a float copy.
+def is_validated(t: object) -> bool:
+    """True for a :class:`Target` returned by :func:`validate_target` (or :func:`make_target`)."""
+    return type(t) is Target and t.__dict__.get("_validated", False)
 
-    Runs on every control tick, so the checks work on plain floats rather than NumPy calls.
+
+def validate_target(t: Target) -> Target:
+    """Check a target's numbers; returns a validated copy with read-only arrays.
+
+    The copy owns its arrays and they are read-only, so it cannot change after the check and
+    solvers accept it again without re-checking (:func:`check_targets` on every control tick).
+    A target already validated is returned as it is. Change a pose with
+    ``dataclasses.replace`` or a new target. The checks work on plain floats: NumPy calls on
+    arrays this small cost more than the arithmetic.
     """
+    if is_validated(t):
+        return t
     T = np.array(t.T_world_target, dtype=float)
     if T.shape != (4, 4):
         raise TargetError(f"target {t.frame!r}: T_world_target must be 4x4, got {T.shape}")
@@ -163,8 +178,12 @@ def validate_target(t: Target) -> Target:
             v = np.array(v, dtype=float)
             if v.shape != (3,) or not all(map(math.isfinite, v.tolist())):
                 raise TargetError(f"target {t.frame!r}: {name} must be 3 finite numbers")
+            v.flags.writeable = False
         vel.append(v)
-    return Target(t.frame, T, bool(t.position_only), costs[0], costs[1], vel[0], vel[1])
+    T.flags.writeable = False
+    out = Target(t.frame, T, bool(t.position_only), costs[0], costs[1], vel[0], vel[1])
+    object.__setattr__(out, "_validated", True)  # frozen dataclass: not a field, a mark
+    return out
 
 
 def check_targets(
@@ -183,7 +202,7 @@ def check_targets(
         if t.frame in seen:
             raise TargetError(f"frame {t.frame!r} has two targets")
         seen.add(t.frame)
-        out.append(validate_target(t))
+        out.append(t if t.__dict__.get("_validated", False) else validate_target(t))
     return out
 
 

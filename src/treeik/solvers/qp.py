@@ -76,6 +76,7 @@ from treeik.solvers.base import (
     Target,
     check_targets,
     is_com,
+    is_validated,
     pose_errors,
     validate_target,
     within_tolerance,
@@ -101,6 +102,19 @@ BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 _INF = 1e30  # daqp's "no bound"
+
+
+def _daqp() -> Any:
+    """The daqp module, imported on first use (the other backends do not need it)."""
+    global _DAQP
+    if _DAQP is None:
+        import daqp
+
+        _DAQP = daqp
+    return _DAQP
+
+
+_DAQP: Any = None
 #: [m], [rad]: a static solve that stalls with every error below this stops instead of
 #: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
 #: ~1e-8 rad (a 1.4e-10 rad foot rotation reads as an exact match), so tolerances under this
@@ -178,6 +192,8 @@ def check_targets_com(
 ) -> list[Target]:
     """:func:`~treeik.solvers.base.check_targets` that also accepts the ``com`` target."""
     items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+    if not any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
+        return check_targets(model, items)
     frames = [t for t in items if not (isinstance(t, Target) and is_com(t.frame))]
     coms = [t for t in items if isinstance(t, Target) and is_com(t.frame)]
     if len(coms) > 1:
@@ -225,9 +241,19 @@ class _FrameSet:
     target_wxyz_xyz: np.ndarray  # (n, 7)
     position_only: list[bool]
     W: np.ndarray  # (6n + 3c, nv) weighted task Jacobians (c = 1 with a com target)
-    we: np.ndarray  # (6n + 3c,) weighted task errors
-    jac: np.ndarray  # (6, nv) scratch: world-aligned Jacobian [v; ω]
+    neg_we: np.ndarray  # (6n + 3c,) minus the weighted task errors
     frame_index: list[int]  # position of each frame task in the target list
+    # Fast path, all frames at once: Jacobians (n, 6, nv) [v; ω] world-aligned, the right
+    # Jacobian inverse of the log (n, 6, 6), the rotation adjoint R_frameᵀ (n, 6, 6), errors.
+    jacs: np.ndarray
+    jlog: np.ndarray
+    radj: np.ndarray
+    err: np.ndarray
+    neg_cost: np.ndarray  # (n, 6, 1): −weights, W = −C (jlog · radj · jac)
+    gain_cost: np.ndarray  # (n, 6): α·weights, −(weighted error) = α C e
+    views: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # jac fn, xmat,
+    # xpos (views of the solver's MjData), jacobian row views
+    source: list[Target | None]  # the target each task was last aimed at (same object: skip)
     com_index: int | None = None  # position of the com target in the target list
     com_task: mink.ComTask | None = None  # stock path
     com_target: np.ndarray | None = None  # (3,) [m]
@@ -505,8 +531,24 @@ class QPSolver(Solver):
         self._post_mask = post_mask
         self._post_w2 = self._post_cost**2 * post_mask  # posture weights², free DoFs 0
         self._post_err = np.zeros(nv)
+        self._post_scaled = np.zeros(nv)
+        # Constant part of the Hessian's diagonal: damping, plus the posture weights².
+        self._H_diag = np.diag(
+            self.damping + (self._post_w2 if self._posture_active else np.zeros(nv))
+        )
+        # Configuration limits per DoF (±inf off the limited hinges and slides), and whether a
+        # DoF index equals its qpos index for all of them (no free or ball joint before them).
+        self._cfg_lo_dof = np.full(nv, -np.inf)
+        self._cfg_hi_dof = np.full(nv, np.inf)
+        self._cfg_lo_dof[self._cfg_dofs] = self._cfg_lo
+        self._cfg_hi_dof[self._cfg_dofs] = self._cfg_hi
+        self._q_is_dof = nv == self.model.nq and bool(np.all(self._cfg_qadr == self._cfg_dofs))
+        self._q_dof = np.zeros(nv)
         self._lb = np.empty(nv)
         self._ub = np.empty(nv)
+        self._vstep_dt = math.nan  # dt of the cached velocity box
+        self._vstep = np.full(nv, _INF)
+        self._neg_vstep = -self._vstep
         # Constant matrices for backends other than daqp (bounds as ±I rows on bounded DoFs).
         self._sense_cache: dict[int, np.ndarray] = {}
 
@@ -531,6 +573,18 @@ class QPSolver(Solver):
             ]
             n, nv = len(frames), self.model.nv
             rows = 6 * n + (3 if com_index is not None else 0)
+            jacs = np.zeros((n, 6, nv))
+            data = self._data
+            views = [
+                (
+                    _JAC_FUNCS[fr.kind],
+                    getattr(data, _MAT_ATTR[fr.kind])[fr.id],
+                    getattr(data, _POS_ATTR[fr.kind])[fr.id],
+                    jacs[i, :3],
+                    jacs[i, 3:],
+                )
+                for i, fr in enumerate(frames)
+            ]
             fs = _FrameSet(
                 specs=specs,
                 kinds=[fr.kind for fr in frames],
@@ -540,9 +594,16 @@ class QPSolver(Solver):
                 target_wxyz_xyz=np.zeros((n, 7)),
                 position_only=[False] * n,
                 W=np.zeros((rows, nv)),
-                we=np.zeros(rows),
-                jac=np.zeros((6, nv)),
+                neg_we=np.zeros(rows),
                 frame_index=frame_index,
+                jacs=jacs,
+                jlog=np.zeros((n, 6, 6)),
+                radj=np.zeros((n, 6, 6)),
+                err=np.zeros((n, 6)),
+                neg_cost=-np.ones((n, 6, 1)),
+                gain_cost=np.full((n, 6), self.gain),
+                views=views,
+                source=[None] * n,
                 com_index=com_index,
             )
             if com_index is not None:
@@ -564,10 +625,16 @@ class QPSolver(Solver):
                 fs.com_task.set_cost(fs.com_cost)
         for i, task in enumerate(fs.tasks):
             t = targets[fs.frame_index[i]]
-            T = (t.extrapolated(lead) if lead > 0 else t).T_world_target
+            aim = t.extrapolated(lead) if lead > 0 else t
+            if aim is fs.source[i]:
+                continue  # validated targets are read-only: the same object, the same numbers
+            fs.source[i] = aim if is_validated(aim) else None
+            T = aim.T_world_target
             ori = t.effective_orientation_cost
             fs.cost[i, :3] = t.position_cost
             fs.cost[i, 3:] = ori
+            fs.neg_cost[i, :, 0] = -fs.cost[i]
+            fs.gain_cost[i] = self.gain * fs.cost[i]
             fs.position_only[i] = t.position_only
             row = fs.target_wxyz_xyz[i]
             mujoco.mju_mat2Quat(row[:4], np.ascontiguousarray(T[:3, :3]).reshape(9))
@@ -609,82 +676,83 @@ class QPSolver(Solver):
     def _qp_fast(
         self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """mink's QP at ``q``: H, c, box bounds lb ≤ Δq ≤ ub, and rows lo ≤ G Δq ≤ hi."""
+        """mink's QP at ``q``: H, c, box bounds lb ≤ Δq ≤ ub, and rows lo ≤ G Δq ≤ hi.
+
+        Per frame, mink's own SE(3) kernels give the error e = target⁻¹·frame (log), the
+        right Jacobian inverse of the log and the rotation adjoint; the products with the
+        Jacobians and the weights then run once for all frames.
+        """
         mj, data, nat = self.model.mj, self._data, _lie_native
         data.qpos[:] = q
         mujoco.mj_kinematics(mj, data)
         mujoco.mj_comPos(mj, data)
-        W, we, jac = fs.W, fs.we, fs.jac
-        mu = 0.0
-        for i, (kind, fid) in enumerate(zip(fs.kinds, fs.ids, strict=True)):
-            xmat = getattr(data, _MAT_ATTR[kind])[fid]
-            frame = nat.xmat_xpos_to_wxyz_xyz(xmat, getattr(data, _POS_ATTR[kind])[fid])
-            _JAC_FUNCS[kind](mj, data, jac[:3], jac[3:], fid)
-            target = fs.target_wxyz_xyz[i]
+        W, neg_we = fs.W, fs.neg_we
+        n = len(fs.ids)
+        targets, err, jlog, radj = fs.target_wxyz_xyz, fs.err, fs.jlog, fs.radj
+        for i, (jac_fn, xmat, xpos, jac_v, jac_w) in enumerate(fs.views):
+            frame = nat.xmat_xpos_to_wxyz_xyz(xmat, xpos)
+            jac_fn(mj, data, jac_v, jac_w, fs.ids[i])
+            target = targets[i]
             if fs.position_only[i]:
                 target[:4] = frame[:4]
-            error = nat.se3_rminus(target, frame)
-            J = -nat.se3_jlog(nat.se3_inverse_multiply(target, frame)) @ (
-                nat.se3_rotation_adjoint_from_xmat(xmat) @ jac
-            )
-            cost = fs.cost[i]
-            rows = slice(6 * i, 6 * i + 6)
-            np.multiply(cost[:, None], J, out=W[rows])
-            np.multiply(cost, -self.gain * error, out=we[rows])
-            if self.lm_damping:
-                mu += self.lm_damping * float(we[rows] @ we[rows])
+            err[i] = nat.se3_rminus(target, frame)
+            jlog[i] = nat.se3_jlog(nat.se3_inverse_multiply(target, frame))
+            radj[i] = nat.se3_rotation_adjoint_from_xmat(xmat)
+        rows = 6 * n
+        # mink's FrameTask: J = −jlog · Ad(R_frameᵀ) · jac, weighted rows C J and C (−α e).
+        np.multiply(fs.neg_cost, jlog @ (radj @ fs.jacs), out=W[:rows].reshape(n, 6, -1))
+        np.multiply(fs.gain_cost, err, out=neg_we[:rows].reshape(n, 6))
+        mu = self.lm_damping * float(neg_we[:rows] @ neg_we[:rows]) if self.lm_damping else 0.0
         if fs.com_index is not None:
             # mink's ComTask: e = subtree_com[1] − c*, J = mj_jacSubtreeCom(body 1).
-            rows = slice(W.shape[0] - 3, W.shape[0])
-            mujoco.mj_jacSubtreeCom(mj, data, W[rows], 1)
-            W[rows] *= fs.com_cost
+            com_rows = slice(rows, rows + 3)
+            mujoco.mj_jacSubtreeCom(mj, data, W[com_rows], 1)
+            W[com_rows] *= fs.com_cost
             np.multiply(
-                fs.com_cost, -self.gain * (data.subtree_com[1] - fs.com_target), out=we[rows]
+                fs.com_cost * self.gain, data.subtree_com[1] - fs.com_target, out=neg_we[com_rows]
             )
             if self.lm_damping:
-                mu += self.lm_damping * float(we[rows] @ we[rows])
+                mu += self.lm_damping * float(neg_we[com_rows] @ neg_we[com_rows])
         H = W.T @ W
-        c = -(we @ W)
-        nv = self.model.nv
-        diag = self.damping + mu
-        if self._posture_active:
-            w2 = self._post_w2
-            H.flat[:: nv + 1] += diag + w2
-            if post_gain:
-                mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_posture, q)
-                c += post_gain * (w2 * self._post_err)
-        else:
-            H.flat[:: nv + 1] += diag
+        H += self._H_diag
+        if mu:
+            H.flat[:: H.shape[0] + 1] += mu
+        c = neg_we @ W
+        if self._posture_active and post_gain:
+            mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_posture, q)
+            np.multiply(self._post_w2, self._post_err, out=self._post_scaled)
+            self._post_scaled *= post_gain
+            c += self._post_scaled
         # Box: intersection of the configuration limit and the velocity limits.
+        if dt != self._vstep_dt:
+            self._vstep = np.where(self._vel_mask, dt * self._vel, _INF)
+            self._neg_vstep = -self._vstep
+            self._vstep_dt = dt
+        if self._q_is_dof:
+            qd = q
+        else:
+            qd = self._q_dof
+            qd[self._cfg_dofs] = q[self._cfg_qadr]
         lb, ub = self._lb, self._ub
-        lb.fill(-_INF)
-        ub.fill(_INF)
-        step = dt * self._vel
-        lb[self._vel_mask] = -step[self._vel_mask]
-        ub[self._vel_mask] = step[self._vel_mask]
-        qc = q[self._cfg_qadr]
-        d = self._cfg_dofs
-        ub[d] = np.minimum(ub[d], self.limit_gain * (self._cfg_hi - qc))
-        lb[d] = np.maximum(lb[d], -self.limit_gain * (qc - self._cfg_lo))
+        k = self.limit_gain
+        np.minimum(self._vstep, k * (self._cfg_hi_dof - qd), out=ub)
+        np.maximum(self._neg_vstep, k * (self._cfg_lo_dof - qd), out=lb)
         G = self._G_free
         lim = np.empty(G.shape[0])
-        for k, (body, adr) in enumerate(self._free):
-            G[3 * k : 3 * k + 3, adr : adr + 3] = data.xmat[body].reshape(3, 3).T
-            lim[3 * k : 3 * k + 3] = dt * self.free_linear_velocity
+        for j, (body, adr) in enumerate(self._free):
+            G[3 * j : 3 * j + 3, adr : adr + 3] = data.xmat[body].reshape(3, 3).T
+            lim[3 * j : 3 * j + 3] = dt * self.free_linear_velocity
         return H, c, lb, ub, G, lim
 
     def _dq_fast(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
         H, c, lb, ub, G, lim = self._qp_fast(q, fs, dt, post_gain)
         if self.backend == "daqp":
-            import daqp
-
             m = G.shape[0]
             sense = self._sense_cache.get(m)
             if sense is None:
                 sense = self._sense_cache[m] = np.zeros(lb.size + m, dtype=c_int)
-            bu = np.concatenate((ub, lim))
-            bl = np.concatenate((lb, -lim))
-            x, _, exitflag, _ = daqp.solve(H, c, G, bu, bl, sense, **self.backend_options)
+            bu, bl = (np.concatenate((ub, lim)), np.concatenate((lb, -lim))) if m else (ub, lb)
+            x, _, exitflag, _ = _daqp().solve(H, c, G, bu, bl, sense, **self.backend_options)
             if exitflag <= 0:
                 raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
             return np.asarray(x)
@@ -718,7 +786,7 @@ class QPSolver(Solver):
             self.last_status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
             self.last_dq = None
             return q.copy()
-        if not np.all(np.isfinite(dq)):
+        if not math.isfinite(float(dq.sum())):  # NaN and ±inf propagate into the sum
             self.last_status = f"backend {self.backend} returned a non-finite step"
             self.last_dq = None
             return q.copy()
