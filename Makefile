@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	@echo "compiling the POE Newton kernel (once; Numba caches it on disk)"
+	$(PY) -c "from treeik.solvers import newton_jit; newton_jit.warm_up()"
 	touch $(STAMP)
 
 # The main job: the report's robot in the browser viewer, one draggable gizmo per end-effector.

@@ -13,7 +13,7 @@ from conftest import random_q
 from treeik.errors import SolverError, UnsupportedJointError
 from treeik.model import RobotModel, load_model
 from treeik.poe import PoeTree, core
-from treeik.solvers import Target, make_solver, make_target, pose_errors
+from treeik.solvers import Target, make_solver, make_target, newton_jit, pose_errors
 from treeik.solvers.newton import METHODS, PoeSolver, ik_body, ik_space
 
 FRAMES = ["E1", "E2", "E3"]
@@ -266,9 +266,10 @@ def test_settings_are_validated(seed_tree, planar_2r):
     with pytest.raises(SolverError):
         solver.step(seed_tree.home_q(), t, 0.0)
     assert PoeSolver(seed_tree, "damped").max_iter == 2500
-    assert repr(PoeSolver(seed_tree, "damped")) == (
-        "PoeSolver(model='seed_tree', method='damped', step_size=0.01)"
+    assert repr(PoeSolver(seed_tree, "damped", jit=False)) == (
+        "PoeSolver(model='seed_tree', method='damped', step_size=0.01, loop='numpy')"
     )
+    assert "loop='numpy'" in repr(PoeSolver(seed_tree, "lm"))  # lm has no compiled loop
 
 
 def test_registry_names(seed_tree):
@@ -317,3 +318,68 @@ def test_restarts_keyword_turns_restarts_off_for_one_solve(seed_tree):
             assert res.iterations <= solver.max_iter
             return
     pytest.fail("expected at least one stall without restarts")
+
+
+# ------------------------------------------------------------------ compiled loop
+needs_jit = pytest.mark.skipif(
+    not newton_jit.available(), reason=f"compiled loop: {newton_jit.unavailable_reason()}"
+)
+
+
+def _jit_cases(seed_tree: RobotModel, offsets_model: RobotModel):
+    """(model, solver settings, target sets, starts) covering every branch of the loop."""
+    rng = np.random.default_rng(21)
+    unlimited = RobotModel(mujoco.MjModel.from_xml_string(UNLIMITED_2R), "unlimited_2r")
+    for k in range(40):
+        q_goal, q0 = random_q(seed_tree, rng), random_q(seed_tree, rng)
+        poses = seed_tree.fk(q_goal, FRAMES)
+        targets = [
+            Target(
+                f,
+                poses[f],
+                position_only=(k % 4 == 1 and f == "E2"),
+                position_cost=0.0 if (k % 4 == 3 and f == "E1") else float(rng.uniform(0.5, 2)),
+                orientation_cost=float(rng.uniform(0.5, 2)),
+            )
+            for f in FRAMES
+        ]
+        if k % 5 == 4:  # unreachable: stalls, restarts, ends at the iteration limit
+            targets[2] = make_target("E3", [40.0, 0.0, 0.0])
+        yield seed_tree, {}, targets, q0
+        if k % 3 == 0:
+            yield seed_tree, {"method": "damped", "step_size": 0.5}, targets, q0
+            yield seed_tree, {"convergence": "twist"}, targets, q0
+    for _ in range(10):  # rotated bodies, joint offsets, two sites
+        q_goal, q0 = random_q(offsets_model, rng), random_q(offsets_model, rng)
+        frames = offsets_model.names("site")
+        yield offsets_model, {}, targets_at(offsets_model, q_goal, frames), q0
+        q_goal = rng.uniform(-math.pi, math.pi, 2)
+        yield unlimited, {}, targets_at(unlimited, q_goal, ["tip"]), rng.uniform(-3, 3, 2)
+
+
+@needs_jit
+def test_compiled_loop_gives_the_numpy_iterates(seed_tree, offsets_model):
+    worst_q, worst_err, n, converged = 0.0, 0.0, 0, 0
+    for model, settings, targets, q0 in _jit_cases(seed_tree, offsets_model):
+        fast = PoeSolver(model, jit=True, **settings)
+        ref = PoeSolver(model, jit=False, **settings)
+        a, b = fast.solve(targets, q0), ref.solve(targets, q0)
+        assert (a.converged, a.iterations, a.message) == (b.converged, b.iterations, b.message)
+        worst_q = max(worst_q, float(np.abs(a.q - b.q).max()))
+        for f in a.errors:
+            worst_err = max(worst_err, abs(a.errors[f].position - b.errors[f].position))
+            worst_err = max(worst_err, abs(a.errors[f].rotation - b.errors[f].rotation))
+        qa = fast.step(q0, targets, 0.01)
+        worst_q = max(worst_q, float(np.abs(qa - ref.step(q0, targets, 0.01)).max()))
+        n += 1
+        converged += a.converged
+    assert n == 88 and 40 <= converged < n  # both outcomes are exercised
+    assert worst_q <= 1e-9, worst_q
+    assert worst_err <= 1e-9, worst_err
+
+
+def test_jit_setting_is_validated(seed_tree):
+    with pytest.raises(SolverError, match="jit"):
+        PoeSolver(seed_tree, jit="yes")  # type: ignore[arg-type]
+    assert PoeSolver(seed_tree, jit=False).jit is False
+    assert PoeSolver(seed_tree).jit is newton_jit.available()

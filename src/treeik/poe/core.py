@@ -21,12 +21,12 @@ import math
 import numpy as np
 
 # Below this angle [rad] the series expansions replace the closed forms.
-_SMALL_ANGLE = 1e-6
+SMALL_ANGLE = 1e-6
 # Below this angle [rad] the coefficients that cancel catastrophically ((θ − sin θ)/θ³ and
 # (1 − (θ/2)cot(θ/2))/θ²) use their series, accurate to ~1e-24 there.
 _SERIES_ANGLE = 1e-2
 # Within this distance of π [rad], log3 recovers the axis from the symmetric part of R.
-_NEAR_PI = 1e-3
+NEAR_PI = 1e-3
 
 
 def skew(omega: np.ndarray) -> np.ndarray:
@@ -75,7 +75,7 @@ def exp3(omega_theta: np.ndarray) -> np.ndarray:
 
 def _sinc_coefficients(theta: float) -> tuple[float, float]:
     """sin θ/θ and (1 − cos θ)/θ², the latter as 2 sin²(θ/2)/θ² to avoid cancellation."""
-    if theta < _SMALL_ANGLE:
+    if theta < SMALL_ANGLE:
         return 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
     half = math.sin(0.5 * theta) / theta
     return math.sin(theta) / theta, 2.0 * half * half
@@ -97,10 +97,10 @@ def log3(R: np.ndarray) -> np.ndarray:
     sin2 = math.sqrt(float(s @ s))  # 2 sin θ
     cos_theta = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
     theta = math.atan2(0.5 * sin2, cos_theta)
-    if theta < _SMALL_ANGLE:
+    if theta < SMALL_ANGLE:
         # θ / (2 sin θ) ≈ 1/2 + θ²/12
         return (0.5 + theta * theta / 12.0) * s
-    if math.pi - theta > _NEAR_PI:
+    if math.pi - theta > NEAR_PI:
         return (theta / sin2) * s
     # Near π the skew part vanishes: ω̂ω̂ᵀ = (sym(R) − cos θ I) / (1 − cos θ).
     B = (0.5 * (R + R.T) - cos_theta * np.eye(3)) / (1.0 - cos_theta)

@@ -36,6 +36,11 @@ the default 20 random restarts on a stall, ``poe``, ``poe-lm`` and ``poe-broyden
 the pseudo-inverse step is huge (``newton``/``damped`` may end pinned at limits); ``lm`` is the
 robust choice there.
 
+``newton`` and ``damped`` run in a Numba-compiled copy of the loop
+(:mod:`treeik.solvers.newton_jit`) when Numba is installed: the same iterates (tested to
+1e-9), without NumPy's per-call overhead, which dominates on 6×9 systems. ``PoeSolver(...,
+jit=False)`` keeps the NumPy loop below, the readable reference.
+
 The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
 Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
 twist) and no joint limits, so they reproduce ``IKinSpace`` / ``IKinBody``.
@@ -53,8 +58,9 @@ import numpy as np
 
 from treeik.errors import SolverError, UnsupportedJointError
 from treeik.model import RobotModel
-from treeik.poe.core import adjoint, log6, trans_inv
+from treeik.poe.core import NEAR_PI, SMALL_ANGLE, adjoint, log6, trans_inv
 from treeik.poe.tree import PoeTree
+from treeik.solvers import newton_jit
 from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
@@ -66,6 +72,7 @@ from treeik.solvers.base import (
     Target,
     check_targets,
 )
+from treeik.solvers.newton_jit import ACTIVE_SET_ROUNDS
 
 METHODS = ("newton", "damped", "lm", "broyden")
 CONVERGENCE = ("pose", "twist")
@@ -78,9 +85,6 @@ DEFAULT_RESTARTS = 20  # random restarts of a static solve that stalls [-]
 DEFAULT_STALL_WINDOW = 20  # iterations over which the cost must fall by 1% [-]
 _DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
 _MU_MAX_RATIO = 1e12  # LM gives up once μ exceeds this times its scale
-_ACTIVE_SET_ROUNDS = 3  # re-solves per step without joints pushed past their limits
-_SMALL_ANGLE = 1e-6  # [rad] series expansions below this angle
-_NEAR_PI = 1e-3  # [rad] within this of π the robust core.log6 takes over
 
 
 def _default_max_iter(method: str, step_size: float) -> int:
@@ -102,10 +106,12 @@ class _Kernel:
         S = np.asarray(S, dtype=float).reshape(6, -1)
         n = S.shape[1]
         self.n = n
+        self.S = np.ascontiguousarray(S)
         w, v = S[:3].T, S[3:].T
         k = np.linalg.norm(w, axis=1)
         # exp([S]θ) = exp([S/k] kθ): unit-ω screws make Rodrigues' formula exact for any pitch.
         self.k = np.where(k > 0, k, 1.0)
+        self.omega_norm = k  # 0 for a pure translation
         wu, vu = w / self.k[:, None], v / self.k[:, None]
         W = np.zeros((n, 3, 3))
         W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -wu[:, 2], wu[:, 1], -wu[:, 0]
@@ -127,7 +133,8 @@ class _Kernel:
         self._u[:, 0, 0] = 1.0
         self._phase = np.array([0.0, 0.5 * math.pi])  # sin(t + π/2) = cos t
         self.Swv = np.stack([w, v], axis=2)  # (n, 3, 2): [ω v] per joint
-        prev = np.asarray(prev, dtype=int).reshape(n)
+        prev = np.asarray(prev, dtype=np.int64).reshape(n)
+        self.prev = prev
         anc = np.where(prev < 0, n, prev)
         self._anc0 = np.concatenate([anc, [n]])
         depth = np.zeros(n, dtype=int)
@@ -170,12 +177,12 @@ def _log6_parts(R: np.ndarray, p: np.ndarray) -> tuple[list[float], list[float],
     sin2 = math.sqrt(sx * sx + sy * sy + sz * sz)  # 2 sin θ
     cos_t = max(-1.0, min(1.0, 0.5 * (r00 + r11 + r22 - 1.0)))
     theta = math.atan2(0.5 * sin2, cos_t)
-    if math.pi - theta <= _NEAR_PI:
+    if math.pi - theta <= NEAR_PI:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, p
         xi = log6(T).tolist()
         return xi[:3], xi[3:], theta
-    if theta < _SMALL_ANGLE:
+    if theta < SMALL_ANGLE:
         a = 0.5 + theta * theta / 12.0
         k = 1.0 / 12.0 + theta * theta / 720.0
     else:
@@ -259,6 +266,7 @@ class _Problem:
         self.wrap_idx = np.flatnonzero(wrap_mask)
         self.wrap_ref = q_ref[self.wrap_idx] if self.wrap_idx.size else q_ref[:0]
         self.body = body
+        self._packed: tuple[np.ndarray | bool, ...] | None = None
 
     def evaluate(self, theta: np.ndarray) -> _Eval:
         """Residuals and per-goal errors at θ; the Jacobian waits for :meth:`jacobian`."""
@@ -321,6 +329,29 @@ class _Problem:
             J = J * self.wrow[:, None]
         ev.J = J
         return J
+
+    def packed(self) -> tuple[np.ndarray | bool, ...]:
+        """The fixed arrays of the compiled loop: kernel, goals (less targets), box, wrap."""
+        if self._packed is None:
+            k, goals = self.kernel, self.goals
+            self._packed = (
+                k.S,
+                k.omega_norm,
+                k.prev,
+                np.array([g.last for g in goals], dtype=np.int64),
+                np.array([g.M for g in goals]),
+                # R_d and p_d go here, per call
+                np.array([g.mask for g in goals]),
+                np.array([g.position_only for g in goals], dtype=np.bool_),
+                np.array([g.orientation_only for g in goals], dtype=np.bool_),
+                np.ascontiguousarray(self.wrow, dtype=float),
+                np.ascontiguousarray(self.lower, dtype=float),
+                np.ascontiguousarray(self.upper, dtype=float),
+                self.clamp,
+                self.wrap_idx.astype(np.int64),
+                np.ascontiguousarray(self.wrap_ref, dtype=float),
+            )
+        return self._packed
 
     def project(self, theta: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """θ + step clamped into the joint box, unlimited hinges wrapped; also the step taken."""
@@ -395,7 +426,7 @@ def _active_step(
     if not problem.clamp or min((theta - problem.lower).min(), (problem.upper - theta).min()) > 0:
         return d
     blocked = np.zeros(theta.shape[0], dtype=bool)
-    for _ in range(_ACTIVE_SET_ROUNDS):
+    for _ in range(ACTIVE_SET_ROUNDS):
         push = ((theta <= problem.lower) & (d < 0)) | ((theta >= problem.upper) & (d > 0))
         if not np.any(push & ~blocked):
             break
@@ -522,6 +553,45 @@ def _iterate(
     return _Outcome(theta, it, message == "converged", message, hist, ev)
 
 
+_JIT_MESSAGES = {
+    newton_jit.CONVERGED: "converged",
+    newton_jit.NO_PROGRESS: "no progress: the step is zero (joints at limits or singular)",
+}
+
+
+def _iterate_jit(
+    problem: _Problem,
+    theta0: np.ndarray,
+    *,
+    step_size: float,
+    max_iter: int,
+    tol_pos: float,
+    tol_rot: float,
+    convergence: str,
+    rcond: float,
+    stall_window: int = 0,
+) -> _Outcome:
+    """:func:`_iterate` for ``newton`` / ``damped`` in the compiled loop (same iterates)."""
+    packed = problem.packed()
+    goals = problem.goals
+    Rd = np.array([g.R_d for g in goals])
+    pd = np.array([g.p_d for g in goals])
+    theta, it, status, r, errs = newton_jit.newton_loop(
+        *packed[:5], Rd, pd, *packed[5:],
+        np.ascontiguousarray(theta0, dtype=float), float(step_size), int(max_iter),
+        float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), int(stall_window),
+    )  # fmt: skip
+    if status == newton_jit.ITERATION_LIMIT:
+        message = f"iteration limit ({max_iter}) reached"
+    elif status == newton_jit.STALLED:
+        message = f"stalled: error fell by < 1% over {stall_window} iterations"
+    else:
+        message = _JIT_MESSAGES[status]
+    e = errs.T.tolist()
+    final = _Eval(r, None, e[0], e[1], e[2], e[3], None, [])  # type: ignore[arg-type]
+    return _Outcome(theta, int(it), status == newton_jit.CONVERGED, message, None, final)
+
+
 def _cost(out: _Outcome) -> float:
     return float(out.final.r @ out.final.r)
 
@@ -605,6 +675,10 @@ class PoeSolver(Solver):
         stall_window: a solve has stalled when its weighted cost ‖e‖² fell by less than 1% over
             this many iterations [-]; default 20; 0 turns the test off.
         seed: seed of the restart configurations, reset on every solve (results repeat).
+        jit: run ``newton`` and ``damped`` in the Numba-compiled loop
+            (:mod:`treeik.solvers.newton_jit`, the same iterates); None (default) uses it when
+            Numba is installed; False keeps the NumPy loop. ``lm``, ``broyden`` and
+            ``record_history`` always use the NumPy loop.
     """
 
     name: ClassVar[str] = "poe"
@@ -623,8 +697,15 @@ class PoeSolver(Solver):
         restarts: int = DEFAULT_RESTARTS,
         stall_window: int = DEFAULT_STALL_WINDOW,
         seed: int = 0,
+        jit: bool | None = None,
     ):
         super().__init__(model)
+        if jit is not None and not isinstance(jit, bool):
+            raise SolverError(f"jit must be True, False or None, got {jit!r}")
+        if jit and not newton_jit.available():
+            raise SolverError(f"jit=True, but {newton_jit.unavailable_reason()}")
+        #: Run newton/damped in the compiled loop (default: whenever Numba is available).
+        self.jit = newton_jit.available() if jit is None else jit
         for name, val in (("restarts", restarts), ("stall_window", stall_window), ("seed", seed)):
             if not (isinstance(val, int | np.integer) and not isinstance(val, bool) and val >= 0):
                 raise SolverError(f"{name} must be an integer >= 0, got {val!r}")
@@ -654,7 +735,11 @@ class PoeSolver(Solver):
 
     def __repr__(self) -> str:
         extra = f", step_size={self.step_size}" if self.method == "damped" else ""
-        return f"PoeSolver(model={self.model.name!r}, method={self.method!r}{extra})"
+        compiled = self.jit and self.method in ("newton", "damped")
+        return (
+            f"PoeSolver(model={self.model.name!r}, method={self.method!r}{extra}, "
+            f"loop={'compiled' if compiled else 'numpy'!r})"
+        )
 
     @property
     def tree(self) -> PoeTree:
@@ -762,21 +847,35 @@ class PoeSolver(Solver):
         best: _Outcome | None = None
         total, history = 0, [] if record_history else None
         attempt = 0
+        compiled = self.jit and not record_history and self.method in ("newton", "damped")
         for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
-            out = _iterate(
-                problem,
-                theta0,
-                method=self.method,
-                step_size=self.step_size,
-                max_iter=max_iter,
-                tol_pos=tol_pos,
-                tol_rot=tol_rot,
-                convergence=self.convergence,
-                rcond=self.rcond,
-                mu0=self.mu0,
-                record_history=record_history,
-                stall_window=self.stall_window if restarts else 0,
-            )
+            if compiled:
+                out = _iterate_jit(
+                    problem,
+                    theta0,
+                    step_size=self.step_size,
+                    max_iter=max_iter,
+                    tol_pos=tol_pos,
+                    tol_rot=tol_rot,
+                    convergence=self.convergence,
+                    rcond=self.rcond,
+                    stall_window=self.stall_window if restarts else 0,
+                )
+            else:
+                out = _iterate(
+                    problem,
+                    theta0,
+                    method=self.method,
+                    step_size=self.step_size,
+                    max_iter=max_iter,
+                    tol_pos=tol_pos,
+                    tol_rot=tol_rot,
+                    convergence=self.convergence,
+                    rcond=self.rcond,
+                    mu0=self.mu0,
+                    record_history=record_history,
+                    stall_window=self.stall_window if restarts else 0,
+                )
             total += out.iterations
             if history is not None and out.history is not None:
                 history += out.history
