@@ -19,6 +19,10 @@ from treeik.solvers.newton_jit import (
 
 njit = numba.njit(cache=True, nogil=True)
 
+# Unpivoted QR is trusted while every |R_jj| exceeds this share of the largest column norm
+# (condition ≲ 1e5, forward error ≲ 1e-11); below, the SVD route decides the rank.
+_QR_RANK_RATIO = 1e-5
+
 
 @njit
 def exp_prefix(S, k, prev, theta, P):
@@ -205,9 +209,109 @@ def jacobian(S, P, last, mask, pos_only, wrow, Tg, cols, J):
 
 
 @njit
+def _householder(A, betas, diag):
+    """QR of A (rows ≥ columns) in place: reflectors below and on the diagonal, R above it.
+
+    Returns False when a column is (numerically) dependent on the previous ones: the
+    unpivoted R then does not reveal the rank, and the caller takes the SVD route.
+    """
+    m, k = A.shape
+    rmax = 0.0
+    for j in range(k):
+        s = 0.0
+        for i in range(j, m):
+            s += A[i, j] * A[i, j]
+        norm = math.sqrt(s)
+        if norm == 0.0:
+            return False
+        alpha = -norm if A[j, j] > 0.0 else norm  # the sign that avoids cancellation in v0
+        v0 = A[j, j] - alpha
+        vv = s - A[j, j] * A[j, j] + v0 * v0
+        A[j, j] = v0
+        betas[j] = 2.0 / vv
+        diag[j] = alpha
+        rmax = max(rmax, norm)
+        for c in range(j + 1, k):
+            dot = 0.0
+            for i in range(j, m):
+                dot += A[i, j] * A[i, c]
+            f = betas[j] * dot
+            for i in range(j, m):
+                A[i, c] -= f * A[i, j]
+    for j in range(k):  # noqa: SIM110 - Numba compiles loops, not generator expressions
+        if abs(diag[j]) <= _QR_RANK_RATIO * rmax:
+            return False
+    return True
+
+
+@njit
+def _reflect(A, betas, j, z):
+    """z[j:] ← H_j z[j:], the j-th reflector stored in A[j:, j]."""
+    dot = 0.0
+    for i in range(j, A.shape[0]):
+        dot += A[i, j] * z[i]
+    f = betas[j] * dot
+    for i in range(j, A.shape[0]):
+        z[i] -= f * A[i, j]
+
+
+@njit
 def lstsq(J, r, rcond):
-    x = np.linalg.lstsq(J, r, rcond)[0]
-    return x
+    """Minimum-norm least-squares x of J x ≈ r; all-zero columns of J get x = 0.
+
+    Householder QR on the non-zero columns (of J, or of Jᵀ when there are fewer rows than
+    columns): a few µs at these sizes, where ``np.linalg.lstsq`` spends ~10 µs on workspace
+    queries and an SVD. Near rank deficiency (|R_jj| below _QR_RANK_RATIO of the largest
+    column norm) the SVD route with the ``rcond`` cut-off takes over, as in the NumPy loop.
+    """
+    m, n = J.shape
+    cols = np.empty(n, dtype=np.int64)
+    k = 0
+    for c in range(n):
+        for i in range(m):
+            if J[i, c] != 0.0:
+                cols[k] = c
+                k += 1
+                break
+    x = np.zeros(n)
+    if k == 0:
+        return x
+    if m >= k:
+        A = np.empty((m, k))
+        for i in range(m):
+            for c in range(k):
+                A[i, c] = J[i, cols[c]]
+        betas, diag = np.empty(k), np.empty(k)
+        if _householder(A, betas, diag):
+            b = r.copy()
+            for j in range(k):
+                _reflect(A, betas, j, b)
+            for j in range(k - 1, -1, -1):  # R y = (Qᵀ b)[:k]
+                acc = b[j]
+                for c in range(j + 1, k):
+                    acc -= A[j, c] * x[cols[c]]
+                x[cols[j]] = acc / diag[j]
+            return x
+    else:
+        # J_k = (Q R)ᵀ = Rᵀ Qᵀ: the minimum-norm solution is Q [R⁻ᵀ r; 0].
+        A = np.empty((k, m))
+        for c in range(k):
+            for i in range(m):
+                A[c, i] = J[i, cols[c]]
+        betas, diag = np.empty(m), np.empty(m)
+        if _householder(A, betas, diag):
+            z = np.zeros(k)
+            for j in range(m):
+                acc = r[j]
+                for i in range(j):
+                    acc -= A[i, j] * z[i]
+                z[j] = acc / diag[j]
+            for j in range(m - 1, -1, -1):
+                _reflect(A, betas, j, z)
+            for c in range(k):
+                x[cols[c]] = z[c]
+            return x
+    return np.linalg.lstsq(J, r, rcond)[0]
 
 
 @njit
