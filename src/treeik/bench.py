@@ -25,6 +25,7 @@ import cProfile
 import importlib
 import importlib.metadata
 import io
+import itertools
 import math
 import os
 import platform
@@ -34,7 +35,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -608,6 +609,16 @@ def bench_step(
                 q_tree = solver.step(q, targets, DT)
                 entry["max_abs_dq_diff"] = float(np.max(np.abs((q_tree - q) - (q_stock - q))))
                 fns["treeik"] = lambda solver=solver: solver.step(q, targets, DT)
+                # A control loop makes new targets every tick: then nothing converted for the
+                # last tick can be reused. Checked copies of the same poses, a new set per call.
+                pool = [
+                    [validate_target(replace(t)) for t in targets]
+                    for _ in range(max(2, cfg.step_inner))
+                ]
+                turn = itertools.cycle(pool)
+                fns["treeik_new_targets"] = lambda solver=solver, turn=turn: solver.step(
+                    q, next(turn), DT
+                )
             except Exception as exc:
                 entry["treeik_error"] = f"{type(exc).__name__}: {exc}"
         times = interleaved_times(
@@ -619,6 +630,9 @@ def bench_step(
         }
         if "treeik" in times:
             entry["ratio_treeik_over_stock"] = paired_ratio(times["treeik"], times["stock"])
+            entry["ratio_new_targets_over_stock"] = paired_ratio(
+                times["treeik_new_targets"], times["stock"]
+            )
         out["backends"][backend] = entry
     ratios = {
         b: e["ratio_treeik_over_stock"]["median"]
@@ -1286,27 +1300,40 @@ def _render_step(step: dict[str, Any]) -> list[str]:
         )
         + ". Times in µs.",
         "",
+        "treeik's step does the same work as the stock tick, assembled differently: a target "
+        "from `make_target` is checked once and read-only, so each tick only looks up its "
+        "frame; the frame tasks' Jacobians and errors are weighted in one batched product; the "
+        "box bounds and the posture Hessian are cached; daqp is called directly. As stock "
+        "mink's tasks keep their targets between ticks, the *treeik* columns reuse one target "
+        "set; *new targets* gives every call a new set (checked copies of the same poses), "
+        "as a control loop that makes new targets each tick does.",
+        "",
     ]
     if not step["treeik_available"]:
         lines += [f"treeik QP solver not available: {step['treeik_missing_reason']}", ""]
     lines += [
         "| backend | stock median | stock p95 | FK | assembly | QP solve | treeik median | "
-        "treeik p95 | treeik / stock | max abs Δq diff |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "treeik p95 | treeik / stock | new targets median | new targets / stock | "
+        "max abs Δq diff |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for b, e in step["backends"].items():
         if "times" not in e:
-            lines.append(f"| {b} | {e.get('stock_error', 'error')} | | | | | | | | |")
+            lines.append(f"| {b} | {e.get('stock_error', 'error')} | | | | | | | | | | |")
             continue
         tm = e["times"]
         tr = tm.get("treeik", {})
+        tn = tm.get("treeik_new_targets", {})
         ratio = e.get("ratio_treeik_over_stock", {}).get("median")
+        ratio_new = e.get("ratio_new_targets_over_stock", {}).get("median")
         d = e.get("max_abs_dq_diff")
         lines.append(
             f"| {b} | {_us(tm['stock']['median'])} | {_us(tm['stock']['p95'])} | "
             f"{_us(tm['fk']['median'])} | {_us(tm['assembly']['median'])} | "
             f"{_us(tm['solve']['median'])} | {_us(tr.get('median'))} | {_us(tr.get('p95'))} | "
-            f"{'—' if ratio is None else f'{ratio:.2f}'} | {'—' if d is None else f'{d:.1e}'} |"
+            f"{'—' if ratio is None else f'{ratio:.2f}'} | {_us(tn.get('median'))} | "
+            f"{'—' if ratio_new is None else f'{ratio_new:.2f}'} | "
+            f"{'—' if d is None else f'{d:.1e}'} |"
         )
     errs = [f"{b}: {e['treeik_error']}" for b, e in step["backends"].items() if "treeik_error" in e]
     if errs:
