@@ -102,6 +102,9 @@ BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 _INF = 1e30  # daqp's "no bound"
+# Entries of a flattened 4×4 pose: its rotation (row-major 3×3) and its translation.
+_ROT_IDX = np.array([0, 1, 2, 4, 5, 6, 8, 9, 10])
+_POS_IDX = np.array([3, 7, 11])
 
 
 def _daqp() -> Any:
@@ -254,6 +257,7 @@ class _FrameSet:
     views: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # jac fn, xmat,
     # xpos (views of the solver's MjData), jacobian row views
     source: list[Target | None]  # the target each task was last aimed at (same object: skip)
+    weights: list[tuple[float, float] | None]  # (position, orientation) cost behind cost[i]
     com_index: int | None = None  # position of the com target in the target list
     com_task: mink.ComTask | None = None  # stock path
     com_target: np.ndarray | None = None  # (3,) [m]
@@ -604,6 +608,7 @@ class QPSolver(Solver):
                 gain_cost=np.full((n, 6), self.gain),
                 views=views,
                 source=[None] * n,
+                weights=[None] * n,
                 com_index=com_index,
             )
             if com_index is not None:
@@ -629,16 +634,22 @@ class QPSolver(Solver):
             if aim is fs.source[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
             fs.source[i] = aim if is_validated(aim) else None
-            T = aim.T_world_target
             ori = t.effective_orientation_cost
-            fs.cost[i, :3] = t.position_cost
-            fs.cost[i, 3:] = ori
-            fs.neg_cost[i, :, 0] = -fs.cost[i]
-            fs.gain_cost[i] = self.gain * fs.cost[i]
+            weights = (t.position_cost, ori)
+            if weights != fs.weights[i]:  # a new target usually keeps its frame's weights
+                fs.weights[i] = weights
+                fs.cost[i, :3] = t.position_cost
+                fs.cost[i, 3:] = ori
+                fs.neg_cost[i, :, 0] = -fs.cost[i]
+                fs.gain_cost[i] = self.gain * fs.cost[i]
             fs.position_only[i] = t.position_only
             row = fs.target_wxyz_xyz[i]
-            mujoco.mju_mat2Quat(row[:4], np.ascontiguousarray(T[:3, :3]).reshape(9))
-            row[4:] = T[:3, 3]
+            flat = aim.T_world_target.reshape(16)
+            if _lie_native is not None:
+                row[:] = _lie_native.xmat_xpos_to_wxyz_xyz(flat[_ROT_IDX], flat[_POS_IDX])
+            else:
+                mujoco.mju_mat2Quat(row[:4], flat[_ROT_IDX])
+                row[4:] = flat[_POS_IDX]
             if not self.fast:
                 task.set_target(mink.SE3(wxyz_xyz=row))
                 task.set_position_cost(t.position_cost)
