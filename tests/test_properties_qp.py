@@ -355,3 +355,29 @@ def test_floating_base_steps_finite_in_limits() -> None:
         q = solver.step(q, targets)
         assert_finite_in_limits(model, q)
         assert abs(np.linalg.norm(q[free + 3 : free + 7]) - 1.0) < 1e-9
+
+
+@pytest.mark.parametrize("solver_name", ["qp", "poe", "poe-lm", "poe-broyden"])
+@pytest.mark.parametrize("far", [1e150, 1e200, 1e308])
+@pytest.mark.parametrize("full_pose", [True, False])
+def test_targets_near_float_range_give_finite_answers_without_warnings(
+    seed_tree: RobotModel, solver_name: str, far: float, full_pose: bool
+) -> None:
+    """A finite target so far away that squared errors overflow: finite q in limits over a
+    few ticks, a reason, and no RuntimeWarning (the viewer forwards such a gizmo pose)."""
+    home = seed_tree.home_q()
+    poses = seed_tree.fk(home, ["E2", "E3"])
+    wxyz = [1.0, 0.0, 0.0, 0.0] if full_pose else None
+    targets = [make_target("E1", [far, -far, far], wxyz)]
+    targets += [make_target(f, poses[f][:3, 3]) for f in ("E2", "E3")]
+    solver = make_solver(solver_name, seed_tree)
+    lo, hi = seed_tree.lower_upper()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        q = home
+        for _ in range(3):
+            q = solver.step(q, targets, 0.01)
+            assert np.all(np.isfinite(q)) and np.all(q >= lo) and np.all(q <= hi)
+        res = solver.solve(targets, max_iter=50)
+    assert np.all(np.isfinite(res.q)) and np.all(res.q >= lo) and np.all(res.q <= hi)
+    assert not res.converged and res.message

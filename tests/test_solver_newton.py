@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import modern_robotics as mr
 import mujoco
@@ -389,3 +392,19 @@ def test_jit_setting_is_validated(seed_tree):
         PoeSolver(seed_tree, jit="yes")  # type: ignore[arg-type]
     assert PoeSolver(seed_tree, jit=False).jit is False
     assert PoeSolver(seed_tree).jit is newton_jit.available()
+
+
+def test_treeik_no_jit_keeps_the_numpy_loop():
+    code = (
+        "from treeik.model import load_model; from treeik.solvers.newton import PoeSolver;"
+        "from treeik.solvers import make_target, newton_jit;"
+        "s = PoeSolver(load_model('planar_2r'));"
+        "r = s.solve([make_target('tool', [1.0, 1.0, 0.0])]);"
+        "print(s.jit, newton_jit.unavailable_reason(), r.converged)"
+    )
+    env = {**os.environ, "TREEIK_NO_JIT": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "disabled", "by", "TREEIK_NO_JIT", "True"]

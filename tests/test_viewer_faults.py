@@ -168,7 +168,7 @@ def test_non_finite_gizmo_pose_is_ignored(app: DragApp, position, wxyz) -> None:
     else:
         np.testing.assert_array_equal(T, before["E1"])
         assert app.ignored_updates == 1  # (the status line says so until the drag ends)
-    assert app.step_errors == 0
+    assert app.step_errors == 0, app.status
     assert_healthy(app)
 
 

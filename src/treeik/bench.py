@@ -271,6 +271,7 @@ def machine_info() -> dict[str, Any]:
         "osqp",
         "quadprog",
         "clarabel",
+        "numba",
         "modern_robotics",
     ):
         try:

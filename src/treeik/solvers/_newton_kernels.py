@@ -14,6 +14,7 @@ from treeik.solvers.newton_jit import (
     CONVERGED,
     ITERATION_LIMIT,
     NO_PROGRESS,
+    NOT_FINITE,
     STALLED,
 )
 
@@ -209,6 +210,14 @@ def jacobian(S, P, last, mask, pos_only, wrow, Tg, cols, J):
 
 
 @njit
+def _all_finite(x):
+    for v in x:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit
 def _householder(A, betas, diag):
     """QR of A (rows ≥ columns) in place: reflectors below and on the diagonal, R above it.
 
@@ -238,7 +247,7 @@ def _householder(A, betas, diag):
             f = betas[j] * dot
             for i in range(j, m):
                 A[i, c] -= f * A[i, j]
-    for j in range(k):  # noqa: SIM110 - Numba compiles loops, not generator expressions
+    for j in range(k):
         if abs(diag[j]) <= _QR_RANK_RATIO * rmax:
             return False
     return True
@@ -265,6 +274,8 @@ def lstsq(J, r, rcond):
     column norm) the SVD route with the ``rcond`` cut-off takes over, as in the NumPy loop.
     """
     m, n = J.shape
+    if not (_all_finite(r) and _all_finite(J.ravel())):
+        return np.zeros(n)  # no step from overflowed numbers (LAPACK would reject them)
     cols = np.empty(n, dtype=np.int64)
     k = 0
     for c in range(n):
@@ -315,8 +326,16 @@ def lstsq(J, r, rcond):
 
 
 @njit
+def _finite_or_zero(d):
+    """``d``, or no step if it overflowed (errors near float range): θ must stay finite."""
+    if _all_finite(d):
+        return d
+    return np.zeros_like(d)
+
+
+@njit
 def active_step(theta, J, r, lower, upper, clamp, rcond):
-    d = lstsq(J, r, rcond)
+    d = _finite_or_zero(lstsq(J, r, rcond))
     n = theta.shape[0]
     if not clamp:
         return d
@@ -341,7 +360,7 @@ def active_step(theta, J, r, lower, upper, clamp, rcond):
         for i in range(n):
             if blocked[i]:
                 Jm[:, i] = 0.0
-        d = lstsq(Jm, r, rcond)
+        d = _finite_or_zero(lstsq(Jm, r, rcond))
         for i in range(n):
             if blocked[i]:
                 d[i] = 0.0
@@ -383,6 +402,9 @@ def loop(
             status = CONVERGED
             break
         if it >= max_iter:
+            break
+        if not math.isfinite(costs[it]) and not _all_finite(r):
+            status = NOT_FINITE
             break
         it += 1
         jacobian(S, P, last, mask, pos_only, wrow, Tg, cols, J)

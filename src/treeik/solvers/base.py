@@ -224,7 +224,7 @@ def pose_errors(
     out = {}
     for t in targets:
         T = frame_pose(data, model.frame(t.frame))
-        pos = float(np.linalg.norm(T[:3, 3] - t.position))
+        pos = math.dist(T[:3, 3].tolist(), t.position.tolist())  # no overflow warning at 1e308
         rot = 0.0 if t.position_only else float(np.linalg.norm(log3(T[:3, :3].T @ t.rotation)))
         out[t.frame] = FrameError(pos, rot)
     return out

@@ -238,7 +238,7 @@ class _Eval:
     rot: list[float]  # per-goal rotation error [rad]
     tw_w: list[float]  # per-goal ‖ω‖ of the error twist [rad]
     tw_v: list[float]  # per-goal ‖v‖ of the error twist (‖e‖ for position-only) [m]
-    P: np.ndarray  # joint prefix transforms at θ
+    P: np.ndarray | None  # joint prefix transforms at θ (None from the compiled loop)
     poses: list[np.ndarray]  # T_world_frame per goal at θ
 
 
@@ -297,7 +297,9 @@ class _Problem:
             pos.append(0.0 if g.orientation_only else math.dist(g.p_d_list, pb.tolist()))
             rot.append(th)
             tw_w.append(math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
-            tw_v.append(0.0 if g.orientation_only else math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2))
+            tw_v.append(
+                0.0 if g.orientation_only else math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            )
         res = np.array(r)
         if self.weighted:
             res *= self.wrow
@@ -307,6 +309,7 @@ class _Problem:
         """The weighted stacked Jacobian at ``ev`` (computed once, then kept in ``ev.J``)."""
         if ev.J is not None:
             return ev.J
+        assert ev.P is not None, "an evaluation of the compiled loop carries no transforms"
         cols = self.kernel.columns(ev.P)
         blocks = []
         for g, Tb in zip(self.goals, ev.poses, strict=True):
@@ -397,6 +400,10 @@ def _lstsq(J: np.ndarray, r: np.ndarray, rcond: float) -> np.ndarray:
     as the SVD-based ``lstsq`` at about a third of its cost on these small systems.
     """
     m, n = J.shape
+    # A finite sum proves finite entries; only an overflowed sum needs the entry-wise test.
+    cheap = math.isfinite(float(r.sum())) and math.isfinite(float(J.sum()))
+    if not cheap and not (np.isfinite(r).all() and np.isfinite(J).all()):
+        return np.zeros(n)  # no step from overflowed numbers (LAPACK would reject them)
     if _dgelsy is None or m == 0 or n == 0:
         return np.linalg.lstsq(J, r, rcond=rcond)[0]
     lw = _LWORK.get((m, n))
@@ -422,7 +429,7 @@ def _active_step(
     the step, which is then cut off. Dropping such joints (an active set, a few rounds) lets
     the free joints make up for them.
     """
-    d = solve(J)
+    d = _finite_or_zero(solve(J))
     if not problem.clamp or min((theta - problem.lower).min(), (problem.upper - theta).min()) > 0:
         return d
     blocked = np.zeros(theta.shape[0], dtype=bool)
@@ -433,12 +440,27 @@ def _active_step(
         blocked |= push
         Jm = J.copy()
         Jm[:, blocked] = 0.0
-        d = solve(Jm)
+        d = _finite_or_zero(solve(Jm))
         d[blocked] = 0.0
     return d
 
 
-def _iterate(
+def _finite_or_zero(d: np.ndarray) -> np.ndarray:
+    """``d``, or no step if it overflowed (errors near float range): θ must stay finite."""
+    if math.isfinite(float(d.sum())):
+        return d
+    return np.zeros_like(d)
+
+
+def _iterate(problem: _Problem, theta0: np.ndarray, **settings: Any) -> _Outcome:
+    """:func:`_iterate_numpy` with overflow warnings off: a target at 1e308 m overflows the
+    error norm; the loop then stops with :data:`~treeik.solvers.newton_jit.NOT_FINITE_MESSAGE`.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _iterate_numpy(problem, theta0, **settings)
+
+
+def _iterate_numpy(
     problem: _Problem,
     theta0: np.ndarray,
     *,
@@ -476,6 +498,9 @@ def _iterate(
             message = "converged"
             break
         if it >= max_iter:
+            break
+        if not math.isfinite(costs[-1]) and not np.isfinite(ev.r).all():
+            message = newton_jit.NOT_FINITE_MESSAGE
             break
         it += 1
         if method == "lm":
@@ -556,6 +581,7 @@ def _iterate(
 _JIT_MESSAGES = {
     newton_jit.CONVERGED: "converged",
     newton_jit.NO_PROGRESS: "no progress: the step is zero (joints at limits or singular)",
+    newton_jit.NOT_FINITE: newton_jit.NOT_FINITE_MESSAGE,
 }
 
 
@@ -588,12 +614,13 @@ def _iterate_jit(
     else:
         message = _JIT_MESSAGES[status]
     e = errs.T.tolist()
-    final = _Eval(r, None, e[0], e[1], e[2], e[3], None, [])  # type: ignore[arg-type]
+    final = _Eval(r, None, e[0], e[1], e[2], e[3], None, [])
     return _Outcome(theta, int(it), status == newton_jit.CONVERGED, message, None, final)
 
 
 def _cost(out: _Outcome) -> float:
-    return float(out.final.r @ out.final.r)
+    """‖r‖² of the final iterate; inf (without an overflow warning) past float range."""
+    return sum(x * x for x in out.final.r.tolist())
 
 
 def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -> np.ndarray:
@@ -879,11 +906,11 @@ class PoeSolver(Solver):
             total += out.iterations
             if history is not None and out.history is not None:
                 history += out.history
-            if best is None or float(out.final.r @ out.final.r) < float(
-                best.final.r @ best.final.r
-            ):
+            if best is None or _cost(out) < _cost(best):
                 best = out
-            if out.converged or out.message.startswith("iteration limit"):
+            if out.converged or out.message.startswith(
+                ("iteration limit", newton_jit.NOT_FINITE_MESSAGE)
+            ):
                 break
             # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
             # Newton from elsewhere usually finds the global one.

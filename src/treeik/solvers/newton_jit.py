@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 
 # Status codes of :func:`newton_loop`.
-CONVERGED, ITERATION_LIMIT, NO_PROGRESS, STALLED = 0, 1, 2, 3
+CONVERGED, ITERATION_LIMIT, NO_PROGRESS, STALLED, NOT_FINITE = 0, 1, 2, 3, 4
+#: Message of a loop that stopped on an overflowed error (both loops say the same).
+NOT_FINITE_MESSAGE = "overflow: a target lies too far away for floating point"
 
 #: Re-solves per step without the joints it pushes past a limit they sit on (both loops).
 ACTIVE_SET_ROUNDS = 3

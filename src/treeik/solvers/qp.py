@@ -225,7 +225,7 @@ def target_errors(
                 data.qpos[:] = q
                 mujoco.mj_kinematics(model.mj, data)
             com = com_position(model, data)
-            result[t.frame] = FrameError(float(np.linalg.norm(com - t.position)), 0.0)
+            result[t.frame] = FrameError(math.dist(com.tolist(), t.position.tolist()), 0.0)
         else:
             e = out[t.frame]
             result[t.frame] = FrameError(0.0, e.rotation) if t.position_cost == 0 else e
@@ -992,7 +992,7 @@ def _weighted(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> fl
     total = 0.0
     for t in targets:
         e = errors[t.frame]
-        total += (t.position_cost * e.position) ** 2 + (
-            t.effective_orientation_cost * e.rotation
-        ) ** 2
+        p = t.position_cost * e.position
+        o = t.effective_orientation_cost * e.rotation
+        total += p * p + o * o  # x * x gives inf past float range where x ** 2 raises
     return total

@@ -93,7 +93,7 @@ def default_orientation_cost(model: RobotModel, n_frames: int) -> float:
 
 def pose_error(T_world_frame: np.ndarray, T_world_target: np.ndarray) -> PoseError:
     """Position and rotation distance between two poses."""
-    dp = float(np.linalg.norm(T_world_frame[:3, 3] - T_world_target[:3, 3]))
+    dp = math.dist(T_world_frame[:3, 3].tolist(), T_world_target[:3, 3].tolist())  # no overflow
     dR = T_world_frame[:3, :3].T @ T_world_target[:3, :3]
     return PoseError(dp, float(np.linalg.norm(log3(dR))))
 
