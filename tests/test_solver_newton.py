@@ -408,3 +408,32 @@ def test_treeik_no_jit_keeps_the_numpy_loop():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "disabled", "by", "TREEIK_NO_JIT", "True"]
+
+
+@needs_jit
+@pytest.mark.parametrize("shape", [(6, 8), (6, 9), (18, 9), (3, 2), (6, 6), (9, 3), (2, 5)])
+def test_compiled_least_squares_equals_numpy_lstsq(shape):
+    """QR and the Jacobi-SVD fallback give numpy's minimum-norm answer, rank deficient too."""
+    from treeik.solvers import _newton_kernels as kernels
+
+    m, n = shape
+    rng = np.random.default_rng(m * 100 + n)
+    worst = 0.0
+    for k in range(60):
+        J = rng.normal(size=shape)
+        if k % 3 == 0:
+            J[:, rng.integers(n)] = 0.0  # a joint off every chain
+        if k % 2 == 0 and m > 2:
+            J[2] = 0.7 * J[1]  # an uncontrolled rotation: dependent rows
+        if k % 5 == 0 and n > 1:
+            J[:, 1] = 2.0 * J[:, 0]  # dependent joints
+        if k % 7 == 0:
+            J *= 1e-3
+        r = rng.normal(size=m)
+        ref = np.linalg.lstsq(J, r, rcond=1e-10)[0]
+        got = kernels.lstsq(J, r, 1e-10)
+        worst = max(worst, float(np.abs(got - ref).max() / max(1.0, np.abs(ref).max())))
+    assert worst <= 1e-12, worst
+    bad = np.ones(shape)
+    bad[0, 0] = np.inf
+    assert np.all(kernels.lstsq(bad, np.ones(m), 1e-10) == 0.0)  # no step from overflow

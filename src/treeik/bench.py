@@ -1352,7 +1352,10 @@ def _render_static(static: dict[str, Any]) -> list[str]:
         f"in-limit start. Success: every frame within {static['tol_pos_m']:g} m and "
         f"{static['tol_rot_rad']:g} rad by MuJoCo FK of the returned q (checked by the harness, "
         f"not the solver's flag). `poe-damped` runs at the report's λ = "
-        f"{static['poe_damped_lambda']:g}. Problems interleave the solvers (rotating order).",
+        f"{static['poe_damped_lambda']:g}. Problems interleave the solvers (rotating order). "
+        "`poe` and `poe-damped` run the Numba-compiled Newton loop (`loop='compiled'`: a few "
+        "µs per update); `poe-lm` and `poe-broyden` run the NumPy loop, where an update of "
+        "this size costs about 100 µs of NumPy call overhead.",
         "",
     ]
     if static.get("solvers"):
@@ -1407,7 +1410,8 @@ def _render_peers(peers: dict[str, Any]) -> list[str]:
         "robot); *own flag* = the solver's own converged flag. Speed-up = IKinSpace time / "
         "this solver's time on the same problem, median over problems. treeik `ik_space` is "
         "treeik's flat chain function running MR's algorithm (undamped Newton, 20 iterations, "
-        "no limits), shown to separate algorithm from implementation.",
+        "no limits) in treeik's NumPy loop, shown to separate algorithm from implementation; "
+        "treeik `poe` runs the compiled loop.",
         "",
         "| starts | solver | pose success | in limits | own flag | median [ms] | p95 [ms] | "
         "median iterations | IKinSpace time / this, median (both solved) |",

@@ -23,6 +23,10 @@ njit = numba.njit(cache=True, nogil=True)
 # Unpivoted QR is trusted while every |R_jj| exceeds this share of the largest column norm
 # (condition ≲ 1e5, forward error ≲ 1e-11); below, the SVD route decides the rank.
 _QR_RANK_RATIO = 1e-5
+# One-sided Jacobi: columns count as orthogonal once |cos| between them is below this; a
+# sweep limit that is never reached on these sizes (convergence is quadratic).
+_JACOBI_TOL = 1e-15
+_JACOBI_SWEEPS = 60
 
 
 @njit
@@ -271,7 +275,8 @@ def lstsq(J, r, rcond):
     Householder QR on the non-zero columns (of J, or of Jᵀ when there are fewer rows than
     columns): a few µs at these sizes, where ``np.linalg.lstsq`` spends ~10 µs on workspace
     queries and an SVD. Near rank deficiency (|R_jj| below _QR_RANK_RATIO of the largest
-    column norm) the SVD route with the ``rcond`` cut-off takes over, as in the NumPy loop.
+    column norm) a Jacobi SVD with the ``rcond`` cut-off takes over, as dgelsy's rank cut does
+    in the NumPy loop.
     """
     m, n = J.shape
     if not (_all_finite(r) and _all_finite(J.ravel())):
@@ -322,7 +327,93 @@ def lstsq(J, r, rcond):
             for c in range(k):
                 x[cols[c]] = z[c]
             return x
-    return np.linalg.lstsq(J, r, rcond)[0]
+    return _jacobi_lstsq(J, r, rcond)
+
+
+@njit
+def _jacobi_lstsq(J, r, rcond):
+    """Minimum-norm least squares by a one-sided Jacobi SVD, singular values below
+    ``rcond`` × the largest cut (the rank-deficient case: a robot whose axes leave a rotation
+    uncontrolled has dependent rows in every Jacobian).
+
+    Hestenes' method on the taller orientation A (rows ≥ columns) of J: plane rotations V
+    make A V = W with orthogonal columns, σ_i = ‖W_i‖. Jacobi's SVD is as accurate as
+    LAPACK's on these sizes and needs no workspace queries.
+    """
+    m, n = J.shape
+    wide = m < n
+    A = J.T.copy() if wide else J.copy()  # (p, q), p ≥ q
+    p, q = A.shape
+    V = np.eye(q)
+    norms = np.zeros(q)  # squared column norms, updated with each rotation
+    for i in range(q):
+        for k in range(p):
+            norms[i] += A[k, i] * A[k, i]
+    # A column this small is numerically zero (a null direction): rotating it against the
+    # others only stirs rounding noise, and the orthogonality test would never pass.
+    tiny = _JACOBI_TOL * _JACOBI_TOL * norms.sum()
+    for sweep in range(_JACOBI_SWEEPS):
+        rotated = False
+        for i in range(q - 1):
+            for j in range(i + 1, q):
+                a, b = norms[i], norms[j]
+                if a <= tiny or b <= tiny:
+                    continue
+                c = 0.0
+                for k in range(p):
+                    c += A[k, i] * A[k, j]
+                if c == 0.0 or abs(c) <= _JACOBI_TOL * math.sqrt(a * b):
+                    continue
+                rotated = True
+                zeta = (b - a) / (2.0 * c)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for k in range(p):
+                    x, y = A[k, i], A[k, j]
+                    A[k, i], A[k, j] = cs * x - sn * y, sn * x + cs * y
+                for k in range(q):
+                    x, y = V[k, i], V[k, j]
+                    V[k, i], V[k, j] = cs * x - sn * y, sn * x + cs * y
+                norms[i], norms[j] = a - t * c, b + t * c
+        if not rotated:
+            break
+        if sweep % 4 == 3:  # the running norms drift by rounding: refresh them now and then
+            for i in range(q):
+                acc = 0.0
+                for k in range(p):
+                    acc += A[k, i] * A[k, i]
+                norms[i] = acc
+    sigma = np.empty(q)
+    for i in range(q):
+        acc = 0.0
+        for k in range(p):
+            acc += A[k, i] * A[k, i]
+        sigma[i] = math.sqrt(acc)
+    cut = rcond * sigma.max() if q else 0.0
+    if wide:
+        # Jᵀ = W Vᵀ: J = V Wᵀ, x = J⁺ r = Σ_i W_i (V_iᵀ r) / σ_i²
+        x = np.zeros(n)
+        for i in range(q):
+            if sigma[i] > cut and sigma[i] > 0.0:
+                f = 0.0
+                for k in range(q):
+                    f += V[k, i] * r[k]
+                f /= sigma[i] * sigma[i]
+                for k in range(p):
+                    x[k] += f * A[k, i]
+        return x
+    # J = W Vᵀ: x = J⁺ r = Σ_i V_i (W_iᵀ r) / σ_i²
+    x = np.zeros(n)
+    for i in range(q):
+        if sigma[i] > cut and sigma[i] > 0.0:
+            f = 0.0
+            for k in range(p):
+                f += A[k, i] * r[k]
+            f /= sigma[i] * sigma[i]
+            for k in range(q):
+                x[k] += f * V[k, i]
+    return x
 
 
 @njit
