@@ -9,7 +9,7 @@ The NumPy loop stays the reference: ``tests/test_solver_newton.py`` checks that 
 same iterates.
 
 The kernel is compiled on first use and cached on disk (``cache=True``), so only the first
-process after an install pays the compile time (a few seconds). Without Numba, or with
+process after an install pays the compile time (10–15 s on 2 cores). Without Numba, or with
 ``TREEIK_NO_JIT=1`` in the environment, :func:`available` is False and the NumPy loop runs.
 """
 
