@@ -391,28 +391,18 @@ def _jacobi_lstsq(J, r, rcond):
             acc += A[k, i] * A[k, i]
         sigma[i] = math.sqrt(acc)
     cut = rcond * sigma.max() if q else 0.0
-    if wide:
-        # Jᵀ = W Vᵀ: J = V Wᵀ, x = J⁺ r = Σ_i W_i (V_iᵀ r) / σ_i²
-        x = np.zeros(n)
-        for i in range(q):
-            if sigma[i] > cut and sigma[i] > 0.0:
-                f = 0.0
-                for k in range(q):
-                    f += V[k, i] * r[k]
-                f /= sigma[i] * sigma[i]
-                for k in range(p):
-                    x[k] += f * A[k, i]
-        return x
-    # J = W Vᵀ: x = J⁺ r = Σ_i V_i (W_iᵀ r) / σ_i²
+    # Wide: Jᵀ = W Vᵀ, so J = V Wᵀ; tall: J = W Vᵀ. Either way J⁺ r = Σ_i R_i (L_iᵀ r) / σ_i²
+    # with (L, R) = (V, W) or (W, V); L has J's rows, R its columns.
+    left, right = (V, A) if wide else (A, V)
     x = np.zeros(n)
     for i in range(q):
         if sigma[i] > cut and sigma[i] > 0.0:
             f = 0.0
-            for k in range(p):
-                f += A[k, i] * r[k]
+            for k in range(m):
+                f += left[k, i] * r[k]
             f /= sigma[i] * sigma[i]
-            for k in range(q):
-                x[k] += f * V[k, i]
+            for k in range(n):
+                x[k] += f * right[k, i]
     return x
 
 

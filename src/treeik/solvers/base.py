@@ -202,7 +202,7 @@ def check_targets(
         if t.frame in seen:
             raise TargetError(f"frame {t.frame!r} has two targets")
         seen.add(t.frame)
-        out.append(t if t.__dict__.get("_validated", False) else validate_target(t))
+        out.append(validate_target(t))  # a target validated before is returned as it is
     return out
 
 

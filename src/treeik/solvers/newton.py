@@ -85,6 +85,16 @@ DEFAULT_RESTARTS = 20  # random restarts of a static solve that stalls [-]
 DEFAULT_STALL_WINDOW = 20  # iterations over which the cost must fall by 1% [-]
 _DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
 _MU_MAX_RATIO = 1e12  # LM gives up once μ exceeds this times its scale
+# Why a loop stopped, the same words from the NumPy and the compiled loop.
+_NO_STEP = "no progress: the step is zero (joints at limits or singular)"
+
+
+def _limit_message(max_iter: int) -> str:
+    return f"iteration limit ({max_iter}) reached"
+
+
+def _stall_message(stall_window: int) -> str:
+    return f"stalled: error fell by < 1% over {stall_window} iterations"
 
 
 def _default_max_iter(method: str, step_size: float) -> int:
@@ -485,7 +495,7 @@ def _iterate_numpy(
     ev = problem.evaluate(theta)
     it = 0
     costs = [float(ev.r @ ev.r)]
-    message = f"iteration limit ({max_iter}) reached"
+    message = _limit_message(max_iter)
     if method == "lm":
         J0 = problem.jacobian(ev)
         scale = max(float((J0 * J0).sum(axis=0).max()) if J0.size else 0.0, 1e-12)
@@ -541,7 +551,7 @@ def _iterate_numpy(
             cand, s = problem.project(theta, d)
             if not s.any():
                 if fresh:
-                    message = "no progress: the step is zero (joints at limits or singular)"
+                    message = _NO_STEP
                     break
                 B, fresh = problem.jacobian(ev), True
                 continue
@@ -561,7 +571,7 @@ def _iterate_numpy(
                 d *= step_size
             cand, s = problem.project(theta, d)
             if not s.any():
-                message = "no progress: the step is zero (joints at limits or singular)"
+                message = _NO_STEP
                 break
             theta = cand
             ev = problem.evaluate(theta)
@@ -573,16 +583,9 @@ def _iterate_numpy(
             and len(costs) > stall_window
             and costs[-1] > 0.99 * costs[-1 - stall_window]
         ):
-            message = f"stalled: error fell by < 1% over {stall_window} iterations"
+            message = _stall_message(stall_window)
             break
     return _Outcome(theta, it, message == "converged", message, hist, ev)
-
-
-_JIT_MESSAGES = {
-    newton_jit.CONVERGED: "converged",
-    newton_jit.NO_PROGRESS: "no progress: the step is zero (joints at limits or singular)",
-    newton_jit.NOT_FINITE: newton_jit.NOT_FINITE_MESSAGE,
-}
 
 
 def _iterate_jit(
@@ -607,12 +610,13 @@ def _iterate_jit(
         np.ascontiguousarray(theta0, dtype=float), float(step_size), int(max_iter),
         float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), int(stall_window),
     )  # fmt: skip
-    if status == newton_jit.ITERATION_LIMIT:
-        message = f"iteration limit ({max_iter}) reached"
-    elif status == newton_jit.STALLED:
-        message = f"stalled: error fell by < 1% over {stall_window} iterations"
-    else:
-        message = _JIT_MESSAGES[status]
+    message = {
+        newton_jit.CONVERGED: "converged",
+        newton_jit.ITERATION_LIMIT: _limit_message(max_iter),
+        newton_jit.NO_PROGRESS: _NO_STEP,
+        newton_jit.STALLED: _stall_message(stall_window),
+        newton_jit.NOT_FINITE: newton_jit.NOT_FINITE_MESSAGE,
+    }[status]
     e = errs.T.tolist()
     final = _Eval(r, None, e[0], e[1], e[2], e[3], None, [])
     return _Outcome(theta, int(it), status == newton_jit.CONVERGED, message, None, final)
@@ -874,35 +878,22 @@ class PoeSolver(Solver):
         best: _Outcome | None = None
         total, history = 0, [] if record_history else None
         attempt = 0
-        compiled = self.jit and not record_history and self.method in ("newton", "damped")
+        settings: dict[str, Any] = {
+            "step_size": self.step_size,
+            "max_iter": max_iter,
+            "tol_pos": tol_pos,
+            "tol_rot": tol_rot,
+            "convergence": self.convergence,
+            "rcond": self.rcond,
+            "stall_window": self.stall_window if restarts else 0,
+        }
+        if self.jit and not record_history and self.method in ("newton", "damped"):
+            iterate: Callable[..., _Outcome] = _iterate_jit
+        else:
+            iterate = _iterate
+            settings.update(method=self.method, mu0=self.mu0, record_history=record_history)
         for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
-            if compiled:
-                out = _iterate_jit(
-                    problem,
-                    theta0,
-                    step_size=self.step_size,
-                    max_iter=max_iter,
-                    tol_pos=tol_pos,
-                    tol_rot=tol_rot,
-                    convergence=self.convergence,
-                    rcond=self.rcond,
-                    stall_window=self.stall_window if restarts else 0,
-                )
-            else:
-                out = _iterate(
-                    problem,
-                    theta0,
-                    method=self.method,
-                    step_size=self.step_size,
-                    max_iter=max_iter,
-                    tol_pos=tol_pos,
-                    tol_rot=tol_rot,
-                    convergence=self.convergence,
-                    rcond=self.rcond,
-                    mu0=self.mu0,
-                    record_history=record_history,
-                    stall_window=self.stall_window if restarts else 0,
-                )
+            out = iterate(problem, theta0, **settings)
             total += out.iterations
             if history is not None and out.history is not None:
                 history += out.history

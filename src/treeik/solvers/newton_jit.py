@@ -60,7 +60,7 @@ def _load() -> Any:
 
 
 def newton_loop(*args: Any) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray]:
-    """Run the compiled loop (see :func:`_compile` for the arguments)."""
+    """Run the compiled loop (arguments: ``treeik.solvers._newton_kernels.loop``)."""
     kernel = _load()
     if kernel is None:
         raise RuntimeError(f"the compiled POE loop is unavailable: {_reason}")

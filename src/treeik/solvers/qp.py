@@ -56,6 +56,7 @@ from ctypes import c_int
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -106,18 +107,6 @@ _INF = 1e30  # daqp's "no bound"
 _ROT_IDX = np.array([0, 1, 2, 4, 5, 6, 8, 9, 10])
 _POS_IDX = np.array([3, 7, 11])
 
-
-def _daqp() -> Any:
-    """The daqp module, imported on first use (the other backends do not need it)."""
-    global _DAQP
-    if _DAQP is None:
-        import daqp
-
-        _DAQP = daqp
-    return _DAQP
-
-
-_DAQP: Any = None
 #: [m], [rad]: a static solve that stalls with every error below this stops instead of
 #: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
 #: ~1e-8 rad (a 1.4e-10 rad foot rotation reads as an exact match), so tolerances under this
@@ -237,8 +226,6 @@ class _FrameSet:
     """Everything cached for one ordered set of targets (frames and at most one ``com``)."""
 
     specs: tuple[str, ...]
-    kinds: list[str]
-    ids: list[int]
     tasks: list[mink.FrameTask]  # stock path
     cost: np.ndarray  # (n, 6) [position; orientation] weights, fast path
     target_wxyz_xyz: np.ndarray  # (n, 7)
@@ -254,8 +241,9 @@ class _FrameSet:
     err: np.ndarray
     neg_cost: np.ndarray  # (n, 6, 1): −weights, W = −C (jlog · radj · jac)
     gain_cost: np.ndarray  # (n, 6): α·weights, −(weighted error) = α C e
-    views: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]  # jac fn, xmat,
-    # xpos (views of the solver's MjData), jacobian row views
+    # Per frame: its Jacobian function and id, xmat and xpos (views of the solver's MjData),
+    # and the rows of ``jacs`` the Jacobian function writes.
+    views: list[tuple[Any, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
     source: list[Target | None]  # the target each task was last aimed at (same object: skip)
     weights: list[tuple[float, float] | None]  # (position, orientation) cost behind cost[i]
     com_index: int | None = None  # position of the com target in the target list
@@ -582,6 +570,7 @@ class QPSolver(Solver):
             views = [
                 (
                     _JAC_FUNCS[fr.kind],
+                    fr.id,
                     getattr(data, _MAT_ATTR[fr.kind])[fr.id],
                     getattr(data, _POS_ATTR[fr.kind])[fr.id],
                     jacs[i, :3],
@@ -591,8 +580,6 @@ class QPSolver(Solver):
             ]
             fs = _FrameSet(
                 specs=specs,
-                kinds=[fr.kind for fr in frames],
-                ids=[fr.id for fr in frames],
                 tasks=tasks,
                 cost=np.ones((n, 6)),
                 target_wxyz_xyz=np.zeros((n, 7)),
@@ -698,11 +685,11 @@ class QPSolver(Solver):
         mujoco.mj_kinematics(mj, data)
         mujoco.mj_comPos(mj, data)
         W, neg_we = fs.W, fs.neg_we
-        n = len(fs.ids)
+        n = len(fs.views)
         targets, err, jlog, radj = fs.target_wxyz_xyz, fs.err, fs.jlog, fs.radj
-        for i, (jac_fn, xmat, xpos, jac_v, jac_w) in enumerate(fs.views):
+        for i, (jac_fn, fid, xmat, xpos, jac_v, jac_w) in enumerate(fs.views):
             frame = nat.xmat_xpos_to_wxyz_xyz(xmat, xpos)
-            jac_fn(mj, data, jac_v, jac_w, fs.ids[i])
+            jac_fn(mj, data, jac_v, jac_w, fid)
             target = targets[i]
             if fs.position_only[i]:
                 target[:4] = frame[:4]
@@ -763,7 +750,7 @@ class QPSolver(Solver):
             if sense is None:
                 sense = self._sense_cache[m] = np.zeros(lb.size + m, dtype=c_int)
             bu, bl = (np.concatenate((ub, lim)), np.concatenate((lb, -lim))) if m else (ub, lb)
-            x, _, exitflag, _ = _daqp().solve(H, c, G, bu, bl, sense, **self.backend_options)
+            x, _, exitflag, _ = daqp.solve(H, c, G, bu, bl, sense, **self.backend_options)
             if exitflag <= 0:
                 raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
             return np.asarray(x)
