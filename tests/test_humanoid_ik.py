@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 from treeik.cli import main
-from treeik.errors import ScenarioError, SolverError, TargetError
-from treeik.model import RobotModel, load_model, rotation_to_wxyz
+from treeik.errors import ModelError, ScenarioError, SolverError, TargetError
+from treeik.model import RobotModel, com_body, com_position, load_model, rotation_to_wxyz
 from treeik.poe.core import log3
 from treeik.runner import RunResult, run, targets_at
 from treeik.scenario import load_scenario
 from treeik.solvers.base import Target, make_target
+from treeik.solvers.base import pose_errors as target_errors
 from treeik.solvers.newton import PoeSolver
-from treeik.solvers.qp import QPSolver, com_body, com_position, target_errors
+from treeik.solvers.qp import QPSolver
 from treeik.solvers.registry import make_solver
 
 REPO = Path(__file__).resolve().parents[1]
@@ -251,7 +252,7 @@ def test_com_needs_the_root_body_first_in_worldbody(humanoid) -> None:
     )
     spec = mujoco.MjSpec.from_string(xml)
     bad = RobotModel(spec.compile(), name="robot_second")
-    with pytest.raises(SolverError, match=r"root body first in worldbody.*'chest'"):
+    with pytest.raises(ModelError, match=r"root body first in worldbody.*'chest'"):
         com_body(bad)
     q = bad.keyframe("stand")
     with pytest.raises(TargetError, match="subtree_com"):

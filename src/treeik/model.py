@@ -250,6 +250,109 @@ class RobotModel:
         return {spec: frame_pose(data, fr) for spec, fr in zip(frames, resolved, strict=True)}
 
 
+# ---------------------------------------------------------------------- centre of mass
+#: Reserved frame name of the robot's centre of mass: a position-only target (mink's
+#: ComTask); a model frame literally named "com" stays reachable as site:com, body:com, ...
+COM_FRAME = "com"
+
+
+def is_com(frame: str) -> bool:
+    """True for the reserved centre-of-mass frame name ``com``."""
+    return frame == COM_FRAME
+
+
+def com_body(model: RobotModel) -> int:
+    """The body whose subtree CoM is the robot's (always 1, as mink's ``ComTask`` assumes).
+
+    Raises:
+        ModelError: body 1 (worldbody's first child) is not the root of every articulated
+            body, or its subtree has no mass: a CoM target would not be the robot's CoM.
+    """
+    mj = model.mj
+    if mj.nbody < 2:
+        raise ModelError(f"model {model.name!r} has no bodies: no centre of mass to target")
+    articulated = np.zeros(mj.nbody, dtype=bool)
+    for b in range(1, mj.nbody):  # MuJoCo orders bodies parent-first
+        articulated[b] = mj.body_dofnum[b] > 0 or articulated[mj.body_parentid[b]]
+    outside = [b for b in range(1, mj.nbody) if articulated[b] and mj.body_rootid[b] != 1]
+    first = mj.body(1).name or "body 1"
+    if outside:
+        roots = list(dict.fromkeys(mj.body(int(mj.body_rootid[b])).name for b in outside))
+        raise ModelError(
+            f"model {model.name!r}: a centre-of-mass target needs the robot's root body first "
+            f"in worldbody (mink's ComTask reads subtree_com[1], the subtree of {first!r}), but "
+            f"the articulated bodies under {', '.join(map(repr, roots))} lie outside it; move "
+            "the robot's root body to be worldbody's first child"
+        )
+    if not mj.body_subtreemass[1] > 0:
+        raise ModelError(
+            f"model {model.name!r}: the subtree of {first!r} has no mass: no centre of mass"
+        )
+    return 1
+
+
+def com_position(model: RobotModel, data: mujoco.MjData) -> np.ndarray:
+    """The robot's centre of mass [m], world frame, after ``mj_kinematics`` (copy).
+
+    Runs ``mj_comPos`` on ``data``.
+    """
+    mujoco.mj_comPos(model.mj, data)
+    return data.subtree_com[1].copy()
+
+
+# ---------------------------------------------------------------------- equality constraints
+_EQ_TYPE_NAMES = {
+    mujoco.mjtEq.mjEQ_CONNECT: "connect",
+    mujoco.mjtEq.mjEQ_WELD: "weld",
+    mujoco.mjtEq.mjEQ_JOINT: "joint",
+    mujoco.mjtEq.mjEQ_TENDON: "tendon",
+    mujoco.mjtEq.mjEQ_FLEX: "flex",
+}
+
+
+@dataclass(frozen=True)
+class Equality:
+    """One MJCF ``<equality>`` constraint: its id, display name and type."""
+
+    id: int
+    name: str
+    type: str  # connect, weld, joint, tendon, flex, ...
+    active: bool  # active in the model's default state (``eq_active0``)
+
+
+def equalities(model: RobotModel) -> list[Equality]:
+    """The model's equality constraints, in id order (unnamed ones are ``equality<id>``)."""
+    mj = model.mj
+    return [
+        Equality(
+            id=i,
+            name=mj.equality(i).name or f"equality{i}",
+            type=_EQ_TYPE_NAMES.get(int(mj.eq_type[i]), f"type{int(mj.eq_type[i])}"),
+            active=bool(mj.eq_active0[i]),
+        )
+        for i in range(mj.neq)
+    ]
+
+
+def equality_residual(model: RobotModel, data: mujoco.MjData, ids: list[int]) -> float:
+    """Largest |residual| of the given equality constraints at ``data.qpos`` [m] or [rad].
+
+    Runs ``mj_kinematics``, ``mj_comPos`` and ``mj_makeConstraint`` on ``data``; 0 if ``ids``
+    is empty. Connect and weld rows are in [m] (weld rotation rows in [rad] scaled by the
+    constraint's torquescale), joint couplings in the joint's unit.
+    """
+    if not ids:
+        return 0.0
+    mujoco.mj_kinematics(model.mj, data)
+    mujoco.mj_comPos(model.mj, data)
+    mujoco.mj_makeConstraint(model.mj, data)
+    n = data.nefc
+    rows = (data.efc_type[:n] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & np.isin(
+        data.efc_id[:n], ids
+    )
+    return float(np.max(np.abs(data.efc_pos[:n][rows]), initial=0.0))
+
+
 def frame_pose(data: mujoco.MjData, frame: Frame) -> np.ndarray:
     """``T_world_frame`` (4×4) read from MuJoCo data after kinematics."""
     T = np.eye(4)

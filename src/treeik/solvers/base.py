@@ -22,22 +22,14 @@ import mujoco
 import numpy as np
 
 from treeik.errors import TargetError
-from treeik.model import RobotModel, frame_pose, wxyz_to_rotation
+from treeik.model import COM_FRAME as COM_FRAME
+from treeik.model import RobotModel, com_position, frame_pose, is_com, wxyz_to_rotation
 from treeik.poe.core import exp3, log3
-
-#: Reserved frame name of the robot's centre of mass: a position-only target the QP solver
-#: tracks with mink's ComTask (a model frame named "com" stays reachable as site:com etc.).
-COM_FRAME = "com"
 
 DEFAULT_TOL_POS = 1e-6  # [m]
 DEFAULT_TOL_ROT = 1e-6  # [rad]
 # A target rotation R must satisfy ‖RᵀR − I‖_max ≤ this and det R > 0.
 _ORTHONORMAL_TOL = 1e-6
-
-
-def is_com(frame: str) -> bool:
-    """True for the reserved centre-of-mass frame name ``com``."""
-    return frame == COM_FRAME
 
 
 @dataclass(frozen=True)
@@ -217,14 +209,28 @@ class FrameError:
 def pose_errors(
     model: RobotModel, q: np.ndarray, targets: Sequence[Target], data: mujoco.MjData | None = None
 ) -> dict[str, FrameError]:
-    """Per-frame errors at ``q`` by MuJoCo FK (rotation error 0 for position-only targets)."""
+    """Per-target errors at ``q`` by MuJoCo FK: position [m] and rotation angle [rad].
+
+    The one rule every solver, the runner, the viewer and the bench use: a component that is
+    not a goal reports 0 and does not count toward convergence — the rotation of a
+    position-only target, the position of an orientation-only one (``position_cost == 0``).
+    The ``com`` target's error is the distance of the centre of mass [m].
+    """
     data = mujoco.MjData(model.mj) if data is None else data
     data.qpos[:] = q
     mujoco.mj_kinematics(model.mj, data)
     out = {}
     for t in targets:
+        if is_com(t.frame):
+            out[t.frame] = FrameError(
+                math.dist(com_position(model, data).tolist(), t.position.tolist()), 0.0
+            )
+            continue
         T = frame_pose(data, model.frame(t.frame))
-        pos = math.dist(T[:3, 3].tolist(), t.position.tolist())  # no overflow warning at 1e308
+        if t.position_cost == 0 and not t.position_only:
+            pos = 0.0  # orientation-only: its position is not a goal
+        else:
+            pos = math.dist(T[:3, 3].tolist(), t.position.tolist())  # no overflow at 1e308
         rot = 0.0 if t.position_only else float(np.linalg.norm(log3(T[:3, :3].T @ t.rotation)))
         out[t.frame] = FrameError(pos, rot)
     return out
@@ -247,6 +253,8 @@ class IKResult:
         errors: per-frame position [m] and rotation [rad] error at ``q``.
         message: why the solve stopped.
         history: optional (iterations + 1)×nq array of iterates.
+        constraint_residual: largest |residual| of the model's equality constraints that the
+            solver holds, at ``q`` ([m] or [rad]); None when the model declares none.
     """
 
     solver: str
@@ -257,6 +265,7 @@ class IKResult:
     errors: dict[str, FrameError]
     message: str = ""
     history: np.ndarray | None = field(default=None, repr=False)
+    constraint_residual: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The CLI's JSON form."""
@@ -270,6 +279,7 @@ class IKResult:
                 k: {"position": e.position, "rotation": e.rotation} for k, e in self.errors.items()
             },
             "message": self.message,
+            "constraint_residual": self.constraint_residual,
         }
 
 
@@ -277,6 +287,18 @@ class Solver(abc.ABC):
     """Base class of IK solvers on one :class:`~treeik.model.RobotModel`."""
 
     name: ClassVar[str] = "solver"
+    # What a solver can do, declared so that no caller tests a solver's name.
+    #: Tracks the reserved ``com`` (centre-of-mass) target.
+    supports_com: ClassVar[bool] = False
+    #: Takes mink ``Task`` / ``Limit`` objects (``tasks=``, ``limits=``, ``constraints=``).
+    supports_tasks: ClassVar[bool] = False
+    #: Has a choice of QP backends (``backend=``).
+    has_backends: ClassVar[bool] = False
+    #: Holds the model's MJCF equality constraints (couplings, connects, welds).
+    honours_equality: ClassVar[bool] = False
+    #: How a scenario runs it by default: ``differential`` (one step per sample) or
+    #: ``newton`` (a few Newton iterations per sample, warm-started).
+    default_mode: ClassVar[str] = "newton"
 
     def __init__(self, model: RobotModel):
         self.model = model

@@ -1,22 +1,37 @@
-"""QP differential IK with mink: a frame task per end-effector, joint position and speed limits.
+"""QP differential IK with mink: a frame task per end-effector, any mink task and limit.
 
 Every tick solves mink's quadratic program in the joint displacement Δq (tangent space):
 
     min_Δq  Σ_frames ‖C_f (J_f Δq + α e_f)‖² + ‖C_p (Δq + α (q ⊖ q_home))‖² + λ ‖Δq‖²
-    s.t.    ConfigurationLimit, VelocityLimit (|Δq_j| ≤ v_j dt), FreeJointVelocityLimit
+            + the user's mink tasks
+    s.t.    ConfigurationLimit, VelocityLimit (|Δq_j| ≤ v_j dt), FreeJointVelocityLimit,
+            the user's mink limits, and equality rows (the user's ``constraints`` and the
+            model's MJCF equality constraints)
 
 with ``e_f`` the body-frame pose error [v; ω] of frame ``f`` (mink's ``FrameTask``), ``C_f`` its
 position [cost]/[m] and orientation [cost]/[rad] weights, ``C_p`` the posture weight and ``λ`` the
 Levenberg–Marquardt damping. The next configuration is ``q ⊕ Δq``.
 
-Two ways of building that QP, selectable with ``fast``:
+**Tasks and limits are mink's objects.** Frame targets (:func:`~treeik.solvers.make_target`)
+are the short form of frame tasks; any other ``mink.Task`` (``RelativeFrameTask``,
+``DampingTask``, ``LookAtTask``, a user's subclass, ...) goes in ``tasks=``, any ``mink.Limit``
+(``CollisionAvoidanceLimit``, ...) in ``limits=``, and tasks to hold exactly (as
+``mink.solve_ik``'s ``constraints``, e.g. ``DofFreezingTask``) in ``constraints=``. They enter
+the same QP on every tick of :meth:`QPSolver.step` and every iteration of
+:meth:`QPSolver.solve`; a task's target (``set_target``) is the user's to set.
 
-* ``fast=False`` — stock mink: ``FrameTask`` / ``PostureTask`` / limits and ``mink.solve_ik``
-  (``limits=`` passed by keyword).
-* ``fast=True`` (default) — the same QP assembled directly into preallocated buffers: frame ids,
-  limit bounds, constraint matrices and the posture Hessian are cached; the configuration and
-  velocity limits are passed as box bounds (the same feasible set as mink's ``±I`` rows); daqp
-  is called directly. A test checks that Δq equals ``mink.solve_ik``'s to 1e-9.
+**Equality constraints** that the MJCF declares active (joint couplings, connects, welds) are
+held by default as equality rows (mink's ``EqualityConstraintTask`` in ``constraints``);
+``equality_constraints=False`` ignores them. Results report the largest residual
+(:attr:`IKResult.constraint_residual`) and a static solve counts as converged only with the
+residual within ``tol_pos``.
+
+Two ways of building the QP, selectable with ``fast``, give the same Δq (tested to 1e-9):
+
+* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` batches the hot terms (frames,
+  posture, CoM, configuration and velocity limits) into cached buffers and calls daqp directly;
+  the user's objects enter through mink's own methods.
+* ``fast=False`` — ``mink.solve_ik`` with the same task and limit objects.
 
 Static solves (:meth:`QPSolver.solve`) iterate ticks of ``static_dt`` (default 1 s), so the
 velocity limits act as a trust region of ``v_max · static_dt`` per iteration (π rad, 1 m by
@@ -27,47 +42,38 @@ stalled descent (a local minimum or a joint limit in the way) restarts from a ra
 configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
 
 A position-only target's task aims, each tick, at the frame's current orientation, so its error
-is a pure translation: an arbitrary target rotation would leak into the position error through
-SE(3)'s log (and make it ill-defined at 180°), even with orientation cost 0.
+is a pure translation. An orientation-only target is a :class:`Target` with
+``position_cost=0``: its position is left free and not reported.
 
-An orientation-only target is a :class:`Target` with ``position_cost=0``: the rotation rows of
-SE(3)'s log do not depend on the position, so the frame's position is left free. Its position
-error is reported as 0 and does not count toward convergence (as the rotation error of a
-position-only target).
+**A tick whose QP fails** (no solution, a backend error, a non-finite step) returns its input
+unchanged, so a control loop always holds a valid configuration; :attr:`QPSolver.last_status`
+says why (``"ok"`` otherwise), :attr:`QPSolver.failed_ticks` counts them, and :meth:`step` logs
+one warning on the ``treeik`` logger each time the status changes from ok to a failure.
 
 **Centre of mass.** The reserved frame name ``com`` (:data:`COM_FRAME`) means the robot's centre
-of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's ``ComTask``,
-
-    ‖c_p (J_com Δq + α (c(q) − c*))‖²,   c(q) = ``subtree_com[1]``,
-
-to the QP. ``com`` always means the centre of mass; a model frame literally named ``com`` stays
-reachable as ``site:com``, ``body:com`` or ``geom:com``. mink reads the subtree of body 1, so
-the robot's root body must be the first body in worldbody: :func:`com_body` checks that and
-raises :class:`~treeik.errors.SolverError` when another articulated body lies outside that
-subtree (the CoM would then not be the whole robot's).
+of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's ``ComTask``.
+mink reads the subtree of body 1, so the robot's root body must be the first body in worldbody
+(:func:`treeik.model.com_body` checks it).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import warnings
 from collections.abc import Mapping, Sequence
-from ctypes import c_int
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import daqp
 import mink
 import mujoco
 import numpy as np
-import qpsolvers
-import scipy.sparse
+from mink.tasks import BaseTask
 from qpsolvers.warnings import SparseConversionWarning
 
-from treeik.errors import SolverError, TargetError, TreeikError
-from treeik.model import RobotModel
+from treeik.errors import ModelError, SolverError, TargetError, TreeikError
+from treeik.model import COM_FRAME, RobotModel, com_body, com_position, equalities, is_com
+from treeik.model import equality_residual as _equality_residual
 from treeik.solvers.base import (
-    COM_FRAME,
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
     FrameError,
@@ -76,89 +82,35 @@ from treeik.solvers.base import (
     Stopwatch,
     Target,
     check_targets,
-    is_com,
-    is_validated,
     pose_errors,
     validate_target,
     within_tolerance,
 )
-
-__all__ = ["COM_FRAME", "QPSolver", "com_body", "com_position", "is_com"]
+from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
+from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
 from treeik.solvers.registry import check_backend
 
-try:  # mink's own compiled SE(3) kernels: the fast path must reproduce mink's numbers exactly.
-    from mink.lie import _lie_ops_c as _lie_native
-except ImportError:  # pragma: no cover - mink built without its C extension
-    _lie_native = None
+# com_body and com_position live in treeik.model; re-exported for older importers.
+__all__ = ["BACKEND_OPTIONS", "COM_FRAME", "QPSolver", "com_body", "com_position", "is_com"]
+
+log = logging.getLogger("treeik")
 
 DEFAULT_HINGE_VELOCITY = math.pi  # [rad]/[s], hinge and ball joints without a setting
 DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
-
-# osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
-# 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
-BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
-    # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
-    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
-}
-
-_INF = 1e30  # daqp's "no bound"
-# Entries of a flattened 4×4 pose: its rotation (row-major 3×3) and its translation.
-_ROT_IDX = np.array([0, 1, 2, 4, 5, 6, 8, 9, 10])
-_POS_IDX = np.array([3, 7, 11])
 
 #: [m], [rad]: a static solve that stalls with every error below this stops instead of
 #: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
 #: ~1e-8 rad (a 1.4e-10 rad foot rotation reads as an exact match), so tolerances under this
 #: floor may stall; a random restart would only trade the answer for a distant posture.
 PRECISION_FLOOR = 1e-8
-_JAC_FUNCS = {"site": mujoco.mj_jacSite, "body": mujoco.mj_jacBody, "geom": mujoco.mj_jacGeom}
-_POS_ATTR = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
-_MAT_ATTR = {"site": "site_xmat", "body": "xmat", "geom": "geom_xmat"}
-
-
-def com_body(model: RobotModel) -> int:
-    """The body whose subtree CoM is the robot's (always 1, as mink's ``ComTask`` assumes).
-
-    Raises:
-        SolverError: body 1 (worldbody's first child) is not the root of every articulated
-            body, or its subtree has no mass: a CoM target would not be the robot's CoM.
-    """
-    mj = model.mj
-    if mj.nbody < 2:
-        raise SolverError(f"model {model.name!r} has no bodies: no centre of mass to target")
-    articulated = np.zeros(mj.nbody, dtype=bool)
-    for b in range(1, mj.nbody):  # MuJoCo orders bodies parent-first
-        articulated[b] = mj.body_dofnum[b] > 0 or articulated[mj.body_parentid[b]]
-    outside = [b for b in range(1, mj.nbody) if articulated[b] and mj.body_rootid[b] != 1]
-    first = mj.body(1).name or "body 1"
-    if outside:
-        roots = list(dict.fromkeys(mj.body(int(mj.body_rootid[b])).name for b in outside))
-        raise SolverError(
-            f"model {model.name!r}: a centre-of-mass target needs the robot's root body first "
-            f"in worldbody (mink's ComTask reads subtree_com[1], the subtree of {first!r}), but "
-            f"the articulated bodies under {', '.join(map(repr, roots))} lie outside it; move "
-            "the robot's root body to be worldbody's first child"
-        )
-    if not mj.body_subtreemass[1] > 0:
-        raise SolverError(
-            f"model {model.name!r}: the subtree of {first!r} has no mass: no centre of mass"
-        )
-    return 1
-
-
-def com_position(model: RobotModel, data: mujoco.MjData) -> np.ndarray:
-    """The robot's centre of mass [m], world frame, after ``mj_kinematics`` (copy).
-
-    Runs ``mj_comPos`` on ``data``.
-    """
-    mujoco.mj_comPos(model.mj, data)
-    return data.subtree_com[1].copy()
+#: [rad] or [m]: a final clip that moves a coordinate by more than this counts in
+#: :attr:`QPSolver.clipped_ticks` (below it is rounding: the QP keeps q + Δq in range).
+CLIP_ROUNDING = 1e-9
 
 
 def check_com_target(model: RobotModel, t: object) -> Target:
     """Validate a centre-of-mass target: a position-only :class:`Target` on a model whose root
-    body comes first (:func:`com_body`)."""
+    body comes first (:func:`~treeik.model.com_body`)."""
     if not isinstance(t, Target):
         raise TargetError(f"expected a Target, got {type(t).__name__}")
     if not t.position_only:
@@ -168,15 +120,9 @@ def check_com_target(model: RobotModel, t: object) -> Target:
         )
     try:
         com_body(model)
-    except SolverError as exc:
+    except ModelError as exc:
         raise TargetError(str(exc)) from None
     return validate_target(t)
-
-
-def _check_restarts(restarts: object) -> int:
-    if not isinstance(restarts, int) or isinstance(restarts, bool) or restarts < 0:
-        raise SolverError(f"restarts must be an integer >= 0, got {restarts!r}")
-    return restarts
 
 
 def check_targets_com(
@@ -195,69 +141,36 @@ def check_targets_com(
     return [com if (isinstance(t, Target) and is_com(t.frame)) else next(checked) for t in items]
 
 
-def target_errors(
-    model: RobotModel, q: np.ndarray, targets: Sequence[Target], data: mujoco.MjData | None = None
-) -> dict[str, FrameError]:
-    """Per-target errors at ``q``: position [m] and rotation [rad], by MuJoCo FK.
-
-    Like :func:`~treeik.solvers.base.pose_errors`, plus: the ``com`` target's error is the
-    distance of the centre of mass [m]; a target with ``position_cost == 0`` reports position
-    error 0 (its position is not a goal).
-    """
-    data = mujoco.MjData(model.mj) if data is None else data
-    frames = [t for t in targets if not is_com(t.frame)]
-    out = pose_errors(model, q, frames, data) if frames else {}
-    result = {}
-    for t in targets:
-        if is_com(t.frame):
-            if not frames:
-                data.qpos[:] = q
-                mujoco.mj_kinematics(model.mj, data)
-            com = com_position(model, data)
-            result[t.frame] = FrameError(math.dist(com.tolist(), t.position.tolist()), 0.0)
-        else:
-            e = out[t.frame]
-            result[t.frame] = FrameError(0.0, e.rotation) if t.position_cost == 0 else e
-    return result
-
-
-@dataclass
-class _FrameSet:
-    """Everything cached for one ordered set of targets (frames and at most one ``com``)."""
-
-    specs: tuple[str, ...]
-    tasks: list[mink.FrameTask]  # stock path
-    cost: np.ndarray  # (n, 6) [position; orientation] weights, fast path
-    target_wxyz_xyz: np.ndarray  # (n, 7)
-    position_only: list[bool]
-    W: np.ndarray  # (6n + 3c, nv) weighted task Jacobians (c = 1 with a com target)
-    neg_we: np.ndarray  # (6n + 3c,) minus the weighted task errors
-    frame_index: list[int]  # position of each frame task in the target list
-    # Fast path, all frames at once: Jacobians (n, 6, nv) [v; ω] world-aligned, the right
-    # Jacobian inverse of the log (n, 6, 6), the rotation adjoint R_frameᵀ (n, 6, 6), errors.
-    jacs: np.ndarray
-    jlog: np.ndarray
-    radj: np.ndarray
-    err: np.ndarray
-    neg_cost: np.ndarray  # (n, 6, 1): −weights, W = −C (jlog · radj · jac)
-    gain_cost: np.ndarray  # (n, 6): α·weights, −(weighted error) = α C e
-    # Per frame: its Jacobian function and id, xmat and xpos (views of the solver's MjData),
-    # and the rows of ``jacs`` the Jacobian function writes.
-    views: list[tuple[Any, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
-    source: list[Target | None]  # the target each task was last aimed at (same object: skip)
-    weights: list[tuple[float, float] | None]  # (position, orientation) cost behind cost[i]
-    com_index: int | None = None  # position of the com target in the target list
-    com_task: mink.ComTask | None = None  # stock path
-    com_target: np.ndarray | None = None  # (3,) [m]
-    com_cost: float = 0.0
-
-
 def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
     ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
     if not ok or value < 0 or (value == 0 and not allow_zero):
         want = ">= 0" if allow_zero else "> 0"
         raise SolverError(f"QP setting {name} must be a finite number {want}, got {value!r}")
     return float(value)
+
+
+def _integer(name: str, value: object, low: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise SolverError(f"QP setting {name} must be an integer >= {low}, got {value!r}")
+    return value
+
+
+def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
+    """A list of mink objects of ``kind`` (``tasks``, ``limits``, ``constraints``)."""
+    if items is None:
+        return []
+    if isinstance(items, kind):
+        items = [items]
+    if not isinstance(items, Sequence) or isinstance(items, str):
+        raise SolverError(f"QP setting {name} must be a list of {what}, got {items!r}")
+    out = list(items)
+    for i, item in enumerate(out):
+        if not isinstance(item, kind):
+            raise SolverError(
+                f"QP setting {name}[{i}] must be a {what} (an instance of {kind.__module__}."
+                f"{kind.__qualname__}), got {type(item).__name__}"
+            )
+    return out
 
 
 class QPSolver(Solver):
@@ -298,11 +211,21 @@ class QPSolver(Solver):
         stall_window: iterations without a 1% drop of the weighted error that count as a stall.
         seed: seed of the restart configurations (solves are deterministic).
         backend_options: keyword options for the backend, overriding ``BACKEND_OPTIONS``.
+        tasks: more mink tasks (``BaseTask``) in the objective, beside the frame
+            targets; their targets and costs are the caller's to set between ticks.
+        limits: more mink limits (``mink.Limit``), e.g. ``CollisionAvoidanceLimit``.
+        constraints: mink tasks held exactly as equality rows (``mink.solve_ik``'s
+            ``constraints``), e.g. ``DofFreezingTask``.
+        equality_constraints: hold the model's active MJCF equality constraints (joint
+            couplings, connects, welds) as equality rows (True, default) or ignore them.
     """
 
     name: ClassVar[str] = "qp"
-    #: Accepts the ``com`` (centre-of-mass) target.
     supports_com: ClassVar[bool] = True
+    supports_tasks: ClassVar[bool] = True
+    has_backends: ClassVar[bool] = True
+    honours_equality: ClassVar[bool] = True
+    default_mode: ClassVar[str] = "differential"
 
     def __init__(
         self,
@@ -331,11 +254,16 @@ class QPSolver(Solver):
         stall_window: int = 8,
         seed: int = 0,
         backend_options: Mapping[str, Any] | None = None,
+        tasks: Sequence[BaseTask] | None = None,
+        limits: Sequence[mink.Limit] | None = None,
+        constraints: Sequence[mink.Task] | None = None,
+        equality_constraints: bool = True,
     ):
         super().__init__(model)
         self.backend = check_backend(backend)
-        if not isinstance(fast, bool):
-            raise SolverError(f"QP setting fast must be True or False, got {fast!r}")
+        for key, flag in (("fast", fast), ("equality_constraints", equality_constraints)):
+            if not isinstance(flag, bool):
+                raise SolverError(f"QP setting {key} must be True or False, got {flag!r}")
         self.dt = _positive("dt", dt)
         self.static_dt = _positive("static_dt", static_dt)
         self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True)
@@ -351,24 +279,19 @@ class QPSolver(Solver):
             "min_distance_from_limits", min_distance_from_limits
         )
         self.polish_below = _positive("polish_below", polish_below, allow_zero=True)
-        for key, val, low in (
-            ("max_iter", max_iter, 1),
-            ("restarts", restarts, 0),
-            ("stall_window", stall_window, 2),
-            ("seed", seed, 0),
-        ):
-            if not isinstance(val, int) or isinstance(val, bool) or val < low:
-                raise SolverError(f"QP setting {key} must be an integer >= {low}, got {val!r}")
-        self.max_iter, self.restarts, self.stall_window, self.seed = (
-            max_iter,
-            restarts,
-            stall_window,
-            seed,
-        )
-        self._sparse_backend = self.backend not in qpsolvers.dense_solvers
-        self.backend_options = dict(BACKEND_OPTIONS.get(self.backend, {}))
-        if backend_options is not None:
-            self.backend_options.update(backend_options)
+        self.max_iter = _integer("max_iter", max_iter, 1)
+        self.restarts = _integer("restarts", restarts, 0)
+        self.stall_window = _integer("stall_window", stall_window, 2)
+        self.seed = _integer("seed", seed, 0)
+        if backend_options is not None and not isinstance(backend_options, Mapping):
+            raise SolverError(
+                f"QP setting backend_options must be a mapping, got {backend_options!r}"
+            )
+        self._backend = QPBackend(self.backend, dict(backend_options or {}))
+        self.backend_options = self._backend.options
+        self.user_tasks = _mink_objects("tasks", tasks, BaseTask, "mink task")
+        self.user_limits = _mink_objects("limits", limits, mink.Limit, "mink limit")
+        self.user_constraints = _mink_objects("constraints", constraints, mink.Task, "mink task")
 
         mj = model.mj
         self._q_home = model.home_q()
@@ -382,44 +305,34 @@ class QPSolver(Solver):
         self.free_linear_velocity = _positive("free_linear_velocity", free_linear_velocity)
         self.free_angular_velocity = _positive("free_angular_velocity", free_angular_velocity)
 
-        # Stock mink objects (also the reference the fast path is tested against).
         self.configuration = mink.Configuration(mj, self._q_home)
         self.posture_joint_costs = self._posture_joint_costs(posture_joint_costs)
-        self._post_cost = np.full(model.nv, self.posture_cost)
+        post_cost = np.full(model.nv, self.posture_cost)
         for name, cost in self.posture_joint_costs.items():
             j = model.joint(name)
-            self._post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
-        self._posture_active = bool(np.any(self._post_cost > 0))
-        self.posture_task = mink.PostureTask(mj, cost=self._post_cost, gain=self.gain)
+            post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
+        self.posture_task = mink.PostureTask(mj, cost=post_cost, gain=self.gain)
         self.posture_task.set_target(self._q_posture)
-        self.limits: list[mink.Limit] = [
-            mink.ConfigurationLimit(
-                mj, gain=self.limit_gain, min_distance_from_limits=self.min_distance_from_limits
-            )
-        ]
-        if self.velocity:
-            # Keyed by joint id: MuJoCo's model.joint() takes ids too, and unnamed joints
-            # (treeik calls them joint<id>) have no name mink could look up.
-            by_id = {model.joint(name).id: v for name, v in self.velocity.items()}
-            self.limits.append(mink.VelocityLimit(mj, by_id))  # type: ignore[arg-type]
-        for j in free:
-            self.limits.append(
-                mink.FreeJointVelocityLimit(
-                    mj,
-                    max_linear_velocity=self.free_linear_velocity,
-                    max_angular_velocity=self.free_angular_velocity,
-                    joint_name=j.name if len(free) > 1 else None,
-                )
-            )
-
-        self._frame_sets: dict[tuple[str, ...], _FrameSet] = {}
+        self.equalities = [e for e in equalities(model) if e.active] if equality_constraints else []
+        self._eq_ids = [e.id for e in self.equalities]
+        held = list(self.user_constraints)
+        if self._eq_ids:
+            held.append(mink.EqualityConstraintTask(mj, cost=1.0, equalities=self._eq_ids))
+        self.constraints = held
+        self.limits = self._mink_limits(free) + self.user_limits
         self._lower, self._upper = model.lower_upper()
-        self._data = mujoco.MjData(mj)  # fast path's kinematics
         self._err_data = mujoco.MjData(mj)  # convergence checks
-        self._setup_fast(free)
-        self.fast = fast and self._fast_supported
+        self._assembly = self._new_assembly(free)
+        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
+        self.fast = fast and batching_available() and not limited_ball
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None
+        #: Ticks whose QP failed (their input was returned unchanged).
+        self.failed_ticks = 0
+        #: Ticks whose result the final clip into the joint range moved by more than
+        #: :data:`CLIP_ROUNDING` (the QP's own bounds should make it 0).
+        self.clipped_ticks = 0
+        self._quiet = False  # static solves report failures in their result, not the log
 
     # ------------------------------------------------------------------ settings helpers
     def _posture_joint_costs(self, costs: Mapping[str, float] | None) -> dict[str, float]:
@@ -484,179 +397,75 @@ class QPSolver(Solver):
             out[j.name] = np.full(width, overrides.get(j.name, default))
         return out
 
-    def _setup_fast(self, free: list) -> None:
-        """Cache the parts of mink's QP that do not change between ticks."""
+    def _mink_limits(self, free: list) -> list[mink.Limit]:
+        """The configuration, velocity and floating-base limits as mink objects."""
         mj = self.model.mj
-        nv = self.model.nv
-        limited_ball = any(j.type == "ball" and j.range is not None for j in self.model.joints)
-        self._fast_supported = _lie_native is not None and not limited_ball
-        # Box bounds on Δq: configuration limits (hinge/slide) and velocity limits.
-        self._cfg_dofs = np.array(
-            [j.dof_adr for j in self.model.joints if j.type in ("hinge", "slide") and j.range],
-            dtype=int,
-        )
-        self._cfg_qadr = np.array(
-            [j.qpos_adr for j in self.model.joints if j.type in ("hinge", "slide") and j.range],
-            dtype=int,
-        )
+        limits: list[mink.Limit] = [
+            mink.ConfigurationLimit(
+                mj, gain=self.limit_gain, min_distance_from_limits=self.min_distance_from_limits
+            )
+        ]
+        if self.velocity:
+            # Keyed by joint id: MuJoCo's model.joint() takes ids too, and unnamed joints
+            # (treeik calls them joint<id>) have no name mink could look up.
+            by_id = {self.model.joint(name).id: v for name, v in self.velocity.items()}
+            limits.append(mink.VelocityLimit(mj, by_id))  # type: ignore[arg-type]
+        for j in free:
+            limits.append(
+                mink.FreeJointVelocityLimit(
+                    mj,
+                    max_linear_velocity=self.free_linear_velocity,
+                    max_angular_velocity=self.free_angular_velocity,
+                    joint_name=j.name if len(free) > 1 else None,
+                )
+            )
+        return limits
+
+    def _new_assembly(self, free: list) -> Assembly:
+        """The batched QP terms of these settings (see :mod:`treeik.solvers.qp_problem`)."""
+        model, mj = self.model, self.model.mj
+        limited = [j for j in model.joints if j.type in ("hinge", "slide") and j.range]
+        self._cfg_qadr = np.array([j.qpos_adr for j in limited], dtype=int)
         m = self.min_distance_from_limits
         self._cfg_lo = self._lower[self._cfg_qadr] + m
         self._cfg_hi = self._upper[self._cfg_qadr] - m
-        vel = np.zeros(nv)
-        vel_mask = np.zeros(nv, dtype=bool)
+        dof_velocity = np.zeros(model.nv)
         for name, lim in self.velocity.items():
-            j = self.model.joint(name)
-            vel[j.dof_adr : j.dof_adr + lim.size] = lim
-            vel_mask[j.dof_adr : j.dof_adr + lim.size] = True
-        self._vel = vel
-        self._vel_mask = vel_mask
-        # Free joints: angular DoFs are boxes, linear DoFs rows R^T (base frame).
-        self._free = [(int(mj.jnt_bodyid[j.id]), j.dof_adr) for j in free]
-        for _, adr in self._free:
-            self._vel[adr + 3 : adr + 6] = self.free_angular_velocity
-            self._vel_mask[adr + 3 : adr + 6] = True
-        self._G_free = np.zeros((3 * len(self._free), nv))
-        # Posture: J = I with free-joint columns zeroed, so W_pᵀW_p is diagonal.
-        post_mask = np.ones(nv)
-        for _, adr in self._free:
-            post_mask[adr : adr + 6] = 0.0
-        self._post_mask = post_mask
-        self._post_w2 = self._post_cost**2 * post_mask  # posture weights², free DoFs 0
-        self._post_err = np.zeros(nv)
-        self._post_scaled = np.zeros(nv)
-        # Constant part of the Hessian's diagonal: damping, plus the posture weights².
-        self._H_diag = np.diag(
-            self.damping + (self._post_w2 if self._posture_active else np.zeros(nv))
+            j = model.joint(name)
+            dof_velocity[j.dof_adr : j.dof_adr + lim.size] = lim
+        free_joints = [(int(mj.jnt_bodyid[j.id]), j.dof_adr) for j in free]
+        for _, adr in free_joints:  # angular DoFs of a free joint are boxes
+            dof_velocity[adr + 3 : adr + 6] = self.free_angular_velocity
+        return Assembly(
+            model,
+            self.configuration,
+            gain=self.gain,
+            lm_damping=self.lm_damping,
+            damping=self.damping,
+            posture_task=self.posture_task,
+            q_posture=self._q_posture,
+            dof_velocity=dof_velocity,
+            free_joints=free_joints,
+            free_linear_velocity=self.free_linear_velocity,
+            cfg_dofs=np.array([j.dof_adr for j in limited], dtype=int),
+            cfg_qadr=self._cfg_qadr,
+            cfg_lo=self._cfg_lo,
+            cfg_hi=self._cfg_hi,
+            limit_gain=self.limit_gain,
+            tasks=self.user_tasks,
+            limits=self.user_limits,
+            constraints=self.constraints,
         )
-        # Configuration limits per DoF (±inf off the limited hinges and slides), and whether a
-        # DoF index equals its qpos index for all of them (no free or ball joint before them).
-        self._cfg_lo_dof = np.full(nv, -np.inf)
-        self._cfg_hi_dof = np.full(nv, np.inf)
-        self._cfg_lo_dof[self._cfg_dofs] = self._cfg_lo
-        self._cfg_hi_dof[self._cfg_dofs] = self._cfg_hi
-        self._q_is_dof = nv == self.model.nq and bool(np.all(self._cfg_qadr == self._cfg_dofs))
-        self._q_dof = np.zeros(nv)
-        self._lb = np.empty(nv)
-        self._ub = np.empty(nv)
-        self._vstep_dt = math.nan  # dt of the cached velocity box
-        self._vstep = np.full(nv, _INF)
-        self._neg_vstep = -self._vstep
-        # Constant matrices for backends other than daqp (bounds as ±I rows on bounded DoFs).
-        self._sense_cache: dict[int, np.ndarray] = {}
-
-    # ------------------------------------------------------------------ frame tasks
-    def _frame_set(self, targets: Sequence[Target]) -> _FrameSet:
-        specs = tuple(t.frame for t in targets)
-        fs = self._frame_sets.get(specs)
-        if fs is None:
-            frame_index = [i for i, s in enumerate(specs) if not is_com(s)]
-            com_index = next((i for i, s in enumerate(specs) if is_com(s)), None)
-            frames = [self.model.frame(specs[i]) for i in frame_index]
-            tasks = [
-                mink.FrameTask(
-                    fr.name,
-                    fr.kind,
-                    position_cost=1.0,
-                    orientation_cost=1.0,
-                    gain=self.gain,
-                    lm_damping=self.lm_damping,
-                )
-                for fr in frames
-            ]
-            n, nv = len(frames), self.model.nv
-            rows = 6 * n + (3 if com_index is not None else 0)
-            jacs = np.zeros((n, 6, nv))
-            data = self._data
-            views = [
-                (
-                    _JAC_FUNCS[fr.kind],
-                    fr.id,
-                    getattr(data, _MAT_ATTR[fr.kind])[fr.id],
-                    getattr(data, _POS_ATTR[fr.kind])[fr.id],
-                    jacs[i, :3],
-                    jacs[i, 3:],
-                )
-                for i, fr in enumerate(frames)
-            ]
-            fs = _FrameSet(
-                specs=specs,
-                tasks=tasks,
-                cost=np.ones((n, 6)),
-                target_wxyz_xyz=np.zeros((n, 7)),
-                position_only=[False] * n,
-                W=np.zeros((rows, nv)),
-                neg_we=np.zeros(rows),
-                frame_index=frame_index,
-                jacs=jacs,
-                jlog=np.zeros((n, 6, 6)),
-                radj=np.zeros((n, 6, 6)),
-                err=np.zeros((n, 6)),
-                neg_cost=-np.ones((n, 6, 1)),
-                gain_cost=np.full((n, 6), self.gain),
-                views=views,
-                source=[None] * n,
-                weights=[None] * n,
-                com_index=com_index,
-            )
-            if com_index is not None:
-                com_body(self.model)
-                fs.com_task = mink.ComTask(cost=1.0, gain=self.gain, lm_damping=self.lm_damping)
-                fs.com_target = np.zeros(3)
-            self._frame_sets[specs] = fs
-        return fs
-
-    def _set_targets(self, fs: _FrameSet, targets: Sequence[Target], lead: float) -> None:
-        """Aim each task at its target, extrapolated ``lead`` [s] along its velocity."""
-        if fs.com_index is not None:
-            t = targets[fs.com_index]
-            assert fs.com_target is not None and fs.com_task is not None
-            fs.com_target[:] = (t.extrapolated(lead) if lead > 0 else t).position
-            fs.com_cost = t.position_cost
-            if not self.fast:
-                fs.com_task.set_target(fs.com_target)
-                fs.com_task.set_cost(fs.com_cost)
-        for i, task in enumerate(fs.tasks):
-            t = targets[fs.frame_index[i]]
-            aim = t.extrapolated(lead) if lead > 0 else t
-            if aim is fs.source[i]:
-                continue  # validated targets are read-only: the same object, the same numbers
-            fs.source[i] = aim if is_validated(aim) else None
-            ori = t.effective_orientation_cost
-            weights = (t.position_cost, ori)
-            if weights != fs.weights[i]:  # a new target usually keeps its frame's weights
-                fs.weights[i] = weights
-                fs.cost[i, :3] = t.position_cost
-                fs.cost[i, 3:] = ori
-                fs.neg_cost[i, :, 0] = -fs.cost[i]
-                fs.gain_cost[i] = self.gain * fs.cost[i]
-            fs.position_only[i] = t.position_only
-            row = fs.target_wxyz_xyz[i]
-            flat = aim.T_world_target.reshape(16)
-            if _lie_native is not None:
-                row[:] = _lie_native.xmat_xpos_to_wxyz_xyz(flat[_ROT_IDX], flat[_POS_IDX])
-            else:
-                mujoco.mju_mat2Quat(row[:4], flat[_ROT_IDX])
-                row[4:] = flat[_POS_IDX]
-            if not self.fast:
-                task.set_target(mink.SE3(wxyz_xyz=row))
-                task.set_position_cost(t.position_cost)
-                task.set_orientation_cost(ori)
 
     # ------------------------------------------------------------------ one QP
-    def _dq_stock(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
+    def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
+        if self.fast:
+            return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
         cfg = self.configuration
         cfg.update(q)
-        for i, task in enumerate(fs.tasks):
-            if fs.position_only[i]:
-                frame = cfg.get_transform_frame_to_world(task.frame_name, task.frame_type)
-                fs.target_wxyz_xyz[i, :4] = frame.wxyz_xyz[:4]
-                task.set_target(mink.SE3(wxyz_xyz=fs.target_wxyz_xyz[i]))
         self.posture_task.gain = post_gain
-        tasks: list[mink.Task] = list(fs.tasks)
-        if fs.com_task is not None:
-            tasks.append(fs.com_task)
-        if self._posture_active:
-            tasks.append(self.posture_task)
+        tasks = self._assembly.stock_tasks(fs, self.posture_task)
         with warnings.catch_warnings():
             # mink builds dense matrices; qpsolvers warns each time it converts them.
             warnings.simplefilter("ignore", SparseConversionWarning)
@@ -667,138 +476,57 @@ class QPSolver(Solver):
                 self.backend,
                 damping=self.damping,
                 limits=self.limits,
+                constraints=self.constraints or None,
                 **self.backend_options,
             )
         return v * dt
 
-    def _qp_fast(
-        self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """mink's QP at ``q``: H, c, box bounds lb ≤ Δq ≤ ub, and rows lo ≤ G Δq ≤ hi.
-
-        Per frame, mink's own SE(3) kernels give the error e = target⁻¹·frame (log), the
-        right Jacobian inverse of the log and the rotation adjoint; the products with the
-        Jacobians and the weights then run once for all frames.
-        """
-        mj, data, nat = self.model.mj, self._data, _lie_native
-        data.qpos[:] = q
-        mujoco.mj_kinematics(mj, data)
-        mujoco.mj_comPos(mj, data)
-        W, neg_we = fs.W, fs.neg_we
-        n = len(fs.views)
-        targets, err, jlog, radj = fs.target_wxyz_xyz, fs.err, fs.jlog, fs.radj
-        for i, (jac_fn, fid, xmat, xpos, jac_v, jac_w) in enumerate(fs.views):
-            frame = nat.xmat_xpos_to_wxyz_xyz(xmat, xpos)
-            jac_fn(mj, data, jac_v, jac_w, fid)
-            target = targets[i]
-            if fs.position_only[i]:
-                target[:4] = frame[:4]
-            err[i] = nat.se3_rminus(target, frame)
-            jlog[i] = nat.se3_jlog(nat.se3_inverse_multiply(target, frame))
-            radj[i] = nat.se3_rotation_adjoint_from_xmat(xmat)
-        rows = 6 * n
-        # mink's FrameTask: J = −jlog · Ad(R_frameᵀ) · jac, weighted rows C J and C (−α e).
-        np.multiply(fs.neg_cost, jlog @ (radj @ fs.jacs), out=W[:rows].reshape(n, 6, -1))
-        np.multiply(fs.gain_cost, err, out=neg_we[:rows].reshape(n, 6))
-        mu = self.lm_damping * float(neg_we[:rows] @ neg_we[:rows]) if self.lm_damping else 0.0
-        if fs.com_index is not None:
-            # mink's ComTask: e = subtree_com[1] − c*, J = mj_jacSubtreeCom(body 1).
-            com_rows = slice(rows, rows + 3)
-            mujoco.mj_jacSubtreeCom(mj, data, W[com_rows], 1)
-            W[com_rows] *= fs.com_cost
-            np.multiply(
-                fs.com_cost * self.gain, data.subtree_com[1] - fs.com_target, out=neg_we[com_rows]
-            )
-            if self.lm_damping:
-                mu += self.lm_damping * float(neg_we[com_rows] @ neg_we[com_rows])
-        H = W.T @ W
-        H += self._H_diag
-        if mu:
-            H.flat[:: H.shape[0] + 1] += mu
-        c = neg_we @ W
-        if self._posture_active and post_gain:
-            mujoco.mj_differentiatePos(mj, self._post_err, 1.0, self._q_posture, q)
-            np.multiply(self._post_w2, self._post_err, out=self._post_scaled)
-            self._post_scaled *= post_gain
-            c += self._post_scaled
-        # Box: intersection of the configuration limit and the velocity limits.
-        if dt != self._vstep_dt:
-            self._vstep = np.where(self._vel_mask, dt * self._vel, _INF)
-            self._neg_vstep = -self._vstep
-            self._vstep_dt = dt
-        if self._q_is_dof:
-            qd = q
-        else:
-            qd = self._q_dof
-            qd[self._cfg_dofs] = q[self._cfg_qadr]
-        lb, ub = self._lb, self._ub
-        k = self.limit_gain
-        np.minimum(self._vstep, k * (self._cfg_hi_dof - qd), out=ub)
-        np.maximum(self._neg_vstep, k * (self._cfg_lo_dof - qd), out=lb)
-        G = self._G_free
-        lim = np.empty(G.shape[0])
-        for j, (body, adr) in enumerate(self._free):
-            G[3 * j : 3 * j + 3, adr : adr + 3] = data.xmat[body].reshape(3, 3).T
-            lim[3 * j : 3 * j + 3] = dt * self.free_linear_velocity
-        return H, c, lb, ub, G, lim
-
-    def _dq_fast(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
-        H, c, lb, ub, G, lim = self._qp_fast(q, fs, dt, post_gain)
-        if self.backend == "daqp":
-            m = G.shape[0]
-            sense = self._sense_cache.get(m)
-            if sense is None:
-                sense = self._sense_cache[m] = np.zeros(lb.size + m, dtype=c_int)
-            bu, bl = (np.concatenate((ub, lim)), np.concatenate((lb, -lim))) if m else (ub, lb)
-            x, _, exitflag, _ = daqp.solve(H, c, G, bu, bl, sense, **self.backend_options)
-            if exitflag <= 0:
-                raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
-            return np.asarray(x)
-        # Other backends: bounded DoFs as ±I rows, free-joint rows both ways.
-        bounded_hi = ub < _INF
-        bounded_lo = lb > -_INF
-        eye = np.eye(self.model.nv)
-        G_all = np.vstack((eye[bounded_hi], -eye[bounded_lo], G, -G))
-        h_all = np.concatenate((ub[bounded_hi], -lb[bounded_lo], lim, lim))
-        if self._sparse_backend:
-            H = scipy.sparse.csc_matrix(H)
-            G_all = scipy.sparse.csc_matrix(G_all)
-        problem = qpsolvers.Problem(H, c, G_all, h_all) if h_all.size else qpsolvers.Problem(H, c)
-        result = qpsolvers.solve_problem(problem, solver=self.backend, **self.backend_options)
-        if not result.found or result.x is None:
-            raise mink.NoSolutionFound(self.backend)
-        return np.asarray(result.x)
-
-    def _tick(self, q: np.ndarray, fs: _FrameSet, dt: float, post_gain: float) -> np.ndarray:
-        """``q ⊕ Δq`` clipped into the joint range; ``q`` itself if the QP has no solution."""
+    def _tick(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        """``q ⊕ Δq`` (inside the joint range); ``q`` itself if the QP fails."""
         try:
-            if self.fast:
-                dq = self._dq_fast(q, fs, dt, post_gain)
-            else:
-                dq = self._dq_stock(q, fs, dt, post_gain)
+            with np.errstate(all="ignore"):  # an overflow shows as a non-finite step below
+                dq = self._dq(q, fs, dt, post_gain)
+            status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
         except mink.NoSolutionFound as exc:
-            self.last_status = f"no solution: {exc}"
-            self.last_dq = None
-            return q.copy()
+            status = f"no solution: {exc}"
         except Exception as exc:  # a backend crash must not corrupt the configuration
-            self.last_status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+            status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+        if status != "ok":
+            if status == "non-finite step":
+                status = f"backend {self.backend} returned a non-finite step"
+            if not self._quiet and self.last_status in ("ok", "not run"):
+                log.warning("QP tick failed (input returned unchanged): %s", status)
+            self.last_status = status
             self.last_dq = None
-            return q.copy()
-        if not math.isfinite(float(dq.sum())):  # NaN and ±inf propagate into the sum
-            self.last_status = f"backend {self.backend} returned a non-finite step"
-            self.last_dq = None
+            self.failed_ticks += 1
             return q.copy()
         q_next = q.copy()
         mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
         self.last_status = "ok"
         self.last_dq = dq
-        # Last guard: a backend's feasibility tolerance can leave ~1e-9 overshoot.
-        return self._clip(q_next)
+        # Last guard against a backend's feasibility tolerance (~1e-9); counted, since the
+        # QP's bounds alone should keep q ⊕ Δq in range.
+        clipped = self._clip(q_next.copy())
+        if np.max(np.abs(clipped - q_next), initial=0.0) > CLIP_ROUNDING:
+            self.clipped_ticks += 1
+        return clipped
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the joint range, in place."""
         np.maximum(q, self._lower, out=q)
         return np.minimum(q, self._upper, out=q)
+
+    def _prepare(
+        self, targets: Sequence[Target] | Mapping[str, Target], lead: float
+    ) -> tuple[list[Target], FrameSet]:
+        items = list(targets.values()) if isinstance(targets, Mapping) else targets
+        if self.user_tasks and isinstance(items, Sequence) and len(items) == 0:
+            checked: list[Target] = []  # the user's tasks alone drive the tick
+        else:
+            checked = check_targets_com(self.model, targets)
+        fs = self._assembly.frame_set(checked)
+        self._assembly.aim(fs, checked, lead=lead, stock=not self.fast)
+        return checked, fs
 
     # ------------------------------------------------------------------ public API
     def step(
@@ -812,15 +540,14 @@ class QPSolver(Solver):
         Targets are the desired poses at the start of the tick. A target with
         ``linear_velocity`` [m/s] / ``angular_velocity`` [rad/s] (world frame) is aimed at its
         pose extrapolated to the end of the tick, which removes the one-tick lag of pure
-        feedback. The returned q is finite and inside the joint range (``q`` is clipped into
-        it first). If the QP has no solution or the backend fails, the (clipped) input is
-        returned unchanged and :attr:`last_status` says why.
+        feedback. With ``tasks=`` set, ``targets`` may be empty. The returned q is finite and
+        inside the joint range (``q`` is clipped into it first). If the QP fails, the
+        (clipped) input is returned unchanged, :attr:`last_status` says why,
+        :attr:`failed_ticks` counts it and a warning is logged when the status turns bad.
         """
         dt = self.dt if dt is None else _positive("dt", dt)
         q = self._clip(self.model.check_q(q))
-        checked = check_targets_com(self.model, targets)
-        fs = self._frame_set(checked)
-        self._set_targets(fs, checked, lead=dt)
+        _, fs = self._prepare(targets, lead=dt)
         return self._tick(q, fs, dt, self.gain)
 
     def delta_q(
@@ -836,12 +563,15 @@ class QPSolver(Solver):
         """
         dt = self.dt if dt is None else _positive("dt", dt)
         q = self.model.check_q(q)
-        checked = check_targets_com(self.model, targets)
-        fs = self._frame_set(checked)
-        self._set_targets(fs, checked, lead=dt)
-        if self.fast:
-            return self._dq_fast(q, fs, dt, self.gain)
-        return self._dq_stock(q, fs, dt, self.gain)
+        _, fs = self._prepare(targets, lead=dt)
+        return self._dq(q, fs, dt, self.gain)
+
+    def constraint_residual(self, q: np.ndarray) -> float | None:
+        """Largest |residual| of the held MJCF equality constraints at ``q`` (None if none)."""
+        if not self._eq_ids:
+            return None
+        self._err_data.qpos[:] = q
+        return _equality_residual(self.model, self._err_data, self._eq_ids)
 
     def solve(
         self,
@@ -860,97 +590,25 @@ class QPSolver(Solver):
 
         Stops at ``max_iter`` QP steps in total (default ``self.max_iter``), restarts included.
         Returns the best iterate (lowest weighted error) with ``converged=False`` and a message
-        when the tolerances are not met.
+        when the tolerances are not met. The user's tasks shape the path and the answer; the
+        frame targets (and the equality residual, within ``tol_pos``) decide convergence.
         """
         tol_pos = _positive("tol_pos", tol_pos)
         tol_rot = _positive("tol_rot", tol_rot)
-        max_iter = self.max_iter if max_iter is None else max_iter
-        if not isinstance(max_iter, int) or isinstance(max_iter, bool) or max_iter < 0:
-            raise SolverError(f"max_iter must be an integer >= 0, got {max_iter!r}")
-        max_restarts = self.restarts if restarts is None else _check_restarts(restarts)
+        max_iter = self.max_iter if max_iter is None else _integer("max_iter", max_iter, 0)
+        max_restarts = self.restarts if restarts is None else _integer("restarts", restarts, 0)
         checked = check_targets_com(self.model, targets)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
-        q = self._clip(q)
-        rng = np.random.default_rng(self.seed)
-        with Stopwatch() as sw:
-            fs = self._frame_set(checked)
-            self._set_targets(fs, checked, lead=0.0)
-            history = [q.copy()] if record_history else None
-            best_q, best_cost = q, math.inf
-            posture_on = self._posture_active
-            window: list[float] = []
-            restarts = 0
-            converged = False
-            reason = ""
-            it = 0
-            while True:
-                errors = target_errors(self.model, q, checked, self._err_data)
-                cost = _weighted(errors, checked)
-                if cost < best_cost:
-                    best_q, best_cost = q, cost
-                if within_tolerance(errors, tol_pos, tol_rot):
-                    best_q, converged = q, True
-                    break
-                if it >= max_iter:
-                    reason = f"iteration limit {max_iter} reached"
-                    break
-                worst = max(max(e.position, e.rotation) for e in errors.values())
-                if posture_on and worst < self.polish_below:
-                    posture_on = False
-                    window.clear()
-                window.append(cost)
-                if len(window) > self.stall_window + 1:
-                    del window[0]
-                stalled = len(window) > self.stall_window and window[-1] > 0.99 * window[0]
-                q_next = self._tick(q, fs, self.static_dt, self.gain if posture_on else 0.0)
-                it += 1
-                failed = self.last_status != "ok"
-                if stalled or failed or np.array_equal(q_next, q):
-                    window.clear()
-                    if posture_on and not failed:
-                        posture_on = False  # its bias may be what holds the descent back
-                    elif not failed and worst <= PRECISION_FLOOR:
-                        # Below mink's resolution a restart cannot do better, only elsewhere.
-                        reason = (
-                            f"stalled at the QP's numerical resolution (worst error "
-                            f"{worst:.3g} <= {PRECISION_FLOOR:g})"
-                        )
-                        break
-                    elif restarts < max_restarts:
-                        restarts += 1
-                        q_next = self._random_q(rng, q)
-                        posture_on = self._posture_active
-                    else:
-                        reason = (
-                            f"stalled ({self.last_status})"
-                            if failed
-                            else "stalled: no progress (targets unreachable, conflicting or "
-                            "blocked by joint limits)"
-                        )
-                        break
-                q = q_next
-                if history is not None:
-                    history.append(q.copy())
-        errors = target_errors(self.model, best_q, checked, self._err_data)
-        extra = f" after {restarts} restart(s)" if restarts else ""
-        if converged:
-            message = f"converged in {it} iterations{extra}"
-        else:
-            worst_p = max(e.position for e in errors.values())
-            worst_r = max(e.rotation for e in errors.values())
-            message = (
-                f"not converged: {reason}{extra}; best errors {worst_p:.3g} m, {worst_r:.3g} rad"
-            )
-        return IKResult(
-            solver=self.name,
-            q=best_q.copy(),
-            converged=converged,
-            iterations=it,
-            time_s=sw.elapsed,
-            errors=errors,
-            message=message,
-            history=np.array(history) if history is not None else None,
-        )
+        search = _StaticSearch(self, checked, tol_pos, tol_rot, max_iter, max_restarts)
+        self._quiet = True
+        try:
+            with Stopwatch() as sw:
+                fs = self._assembly.frame_set(checked)
+                self._assembly.aim(fs, checked, lead=0.0, stock=not self.fast)
+                search.run(self._clip(q), fs, record_history)
+        finally:
+            self._quiet = False
+        return search.result(sw.elapsed)
 
     def _random_q(self, rng: np.random.Generator, q: np.ndarray) -> np.ndarray:
         """A restart: limited hinge/slide joints uniform in range (with margin), others kept.
@@ -971,6 +629,137 @@ class QPSolver(Solver):
         return (
             f"QPSolver(model={self.model.name!r}, backend={self.backend!r}, fast={self.fast}, "
             f"posture_cost={self.posture_cost}, static_dt={self.static_dt})"
+        )
+
+
+class _StaticSearch:
+    """A static solve's loop: QP ticks, polishing, stall detection and random restarts."""
+
+    def __init__(
+        self,
+        solver: QPSolver,
+        targets: list[Target],
+        tol_pos: float,
+        tol_rot: float,
+        max_iter: int,
+        max_restarts: int,
+    ):
+        self.solver, self.targets = solver, targets
+        self.tol_pos, self.tol_rot = tol_pos, tol_rot
+        self.max_iter, self.max_restarts = max_iter, max_restarts
+        self.rng = np.random.default_rng(solver.seed)
+        self.best_q: np.ndarray = solver.model.home_q()
+        self.best_cost = math.inf
+        self.converged = False
+        self.reason = ""
+        self.iterations = 0
+        self.restarts = 0
+        self.posture_on = False
+        self.window: list[float] = []
+        self.history: list[np.ndarray] | None = None
+
+    def _errors(self, q: np.ndarray) -> dict[str, FrameError]:
+        return pose_errors(self.solver.model, q, self.targets, self.solver._err_data)
+
+    def _holds(self, errors: Mapping[str, FrameError], q: np.ndarray) -> bool:
+        if not within_tolerance(errors, self.tol_pos, self.tol_rot):
+            return False
+        residual = self.solver.constraint_residual(q)
+        return residual is None or residual <= self.tol_pos
+
+    def _stalled(self, cost: float) -> bool:
+        """No 1% drop of the weighted error over the last ``stall_window`` iterations."""
+        n = self.solver.stall_window
+        self.window.append(cost)
+        if len(self.window) > n + 1:
+            del self.window[0]
+        return len(self.window) > n and self.window[-1] > 0.99 * self.window[0]
+
+    def run(self, q: np.ndarray, fs: FrameSet, record_history: bool) -> None:
+        s = self.solver
+        self.history = [q.copy()] if record_history else None
+        self.posture_on = s._assembly.posture_active
+        self.best_q = q
+        while True:
+            errors = self._errors(q)
+            cost = _weighted(errors, self.targets)
+            if cost < self.best_cost:
+                self.best_q, self.best_cost = q, cost
+            if self._holds(errors, q):
+                self.best_q, self.converged = q, True
+                return
+            if self.iterations >= self.max_iter:
+                self.reason = f"iteration limit {self.max_iter} reached"
+                return
+            worst = max((max(e.position, e.rotation) for e in errors.values()), default=0.0)
+            if self.posture_on and worst < s.polish_below:
+                self.posture_on = False
+                self.window.clear()
+            stalled = self._stalled(cost)
+            q_next = s._tick(q, fs, s.static_dt, s.gain if self.posture_on else 0.0)
+            self.iterations += 1
+            failed = s.last_status != "ok"
+            if stalled or failed or np.array_equal(q_next, q):
+                unstuck = self._unstick(q_next, failed, worst)
+                if unstuck is None:
+                    return
+                q_next = unstuck
+            q = q_next
+            if self.history is not None:
+                self.history.append(q.copy())
+
+    def _unstick(self, q_next: np.ndarray, failed: bool, worst: float) -> np.ndarray | None:
+        """After a stall: drop the posture bias, else restart, else None (give up)."""
+        s = self.solver
+        self.window.clear()
+        if self.posture_on and not failed:
+            self.posture_on = False  # its bias may be what holds the descent back
+            return q_next
+        if not failed and worst <= PRECISION_FLOOR:
+            # Below mink's resolution a restart cannot do better, only elsewhere.
+            self.reason = (
+                f"stalled at the QP's numerical resolution (worst error {worst:.3g} <= "
+                f"{PRECISION_FLOOR:g})"
+            )
+            return None
+        if self.restarts < self.max_restarts:
+            self.restarts += 1
+            self.posture_on = s._assembly.posture_active
+            return s._random_q(self.rng, q_next)
+        self.reason = (
+            f"stalled ({s.last_status})"
+            if failed
+            else "stalled: no progress (targets unreachable, conflicting or blocked by joint "
+            "limits)"
+        )
+        return None
+
+    def result(self, elapsed: float) -> IKResult:
+        s = self.solver
+        errors = self._errors(self.best_q)
+        residual = s.constraint_residual(self.best_q)
+        extra = f" after {self.restarts} restart(s)" if self.restarts else ""
+        if self.converged:
+            message = f"converged in {self.iterations} iterations{extra}"
+        else:
+            worst_p = max((e.position for e in errors.values()), default=0.0)
+            worst_r = max((e.rotation for e in errors.values()), default=0.0)
+            message = (
+                f"not converged: {self.reason}{extra}; best errors {worst_p:.3g} m, "
+                f"{worst_r:.3g} rad"
+            )
+            if residual is not None:
+                message += f", constraint residual {residual:.3g}"
+        return IKResult(
+            solver=s.name,
+            q=self.best_q.copy(),
+            converged=self.converged,
+            iterations=self.iterations,
+            time_s=elapsed,
+            errors=errors,
+            message=message,
+            history=np.array(self.history) if self.history is not None else None,
+            constraint_residual=residual,
         )
 
 

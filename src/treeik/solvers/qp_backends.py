@@ -1,0 +1,85 @@
+"""Solve an assembled :class:`~treeik.solvers.qp_problem.QP` with a qpsolvers backend.
+
+daqp is called directly (box bounds and two-sided rows are native to it, equality rows are its
+``sense`` 5); every other backend gets the same feasible set through ``qpsolvers.Problem``:
+bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b``.
+"""
+
+from __future__ import annotations
+
+from ctypes import c_int
+from typing import Any
+
+import daqp
+import mink
+import numpy as np
+import qpsolvers
+import scipy.sparse
+
+from treeik.solvers.qp_problem import INF, QP
+
+# osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
+# 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
+BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
+    # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
+}
+_DAQP_EQUALITY = 5  # daqp's sense flag of an equality row
+
+
+class QPBackend:
+    """One backend with its options; :meth:`solve` returns Δq or raises NoSolutionFound."""
+
+    def __init__(self, name: str, options: dict[str, Any] | None = None):
+        self.name = name
+        self.options = dict(BACKEND_OPTIONS.get(name, {}))
+        if options:
+            self.options.update(options)
+        self._sparse = name not in qpsolvers.dense_solvers
+        self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
+
+    def solve(self, qp: QP) -> np.ndarray:
+        if self.name == "daqp":
+            return self._daqp(qp)
+        return self._qpsolvers(qp)
+
+    def _daqp(self, qp: QP) -> np.ndarray:
+        nv, m = qp.lb.size, qp.G.shape[0]
+        key = (nv, m, qp.equality.tobytes())
+        sense = self._sense.get(key)
+        if sense is None:
+            sense = np.zeros(nv + m, dtype=c_int)
+            sense[nv:][qp.equality] = _DAQP_EQUALITY
+            self._sense[key] = sense
+        if m:
+            bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
+        else:
+            bu, bl = qp.ub, qp.lb
+        # daqp marks active constraints in `sense` as it works: hand it a copy each time.
+        x, _, exitflag, _ = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense.copy(), **self.options)
+        if exitflag <= 0:
+            raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
+        return np.asarray(x)
+
+    def _qpsolvers(self, qp: QP) -> np.ndarray:
+        nv = qp.lb.size
+        bounded_hi, bounded_lo = qp.ub < INF, qp.lb > -INF
+        ineq = ~qp.equality
+        G_in, lo_in, hi_in = qp.G[ineq], qp.lo[ineq], qp.hi[ineq]
+        has_hi, has_lo = hi_in < INF, lo_in > -INF
+        eye = np.eye(nv)
+        G = np.vstack((eye[bounded_hi], -eye[bounded_lo], G_in[has_hi], -G_in[has_lo]))
+        h = np.concatenate((qp.ub[bounded_hi], -qp.lb[bounded_lo], hi_in[has_hi], -lo_in[has_lo]))
+        A = qp.G[qp.equality] if qp.equality.any() else None
+        b = qp.hi[qp.equality] if A is not None else None
+        H = qp.H
+        if self._sparse:
+            H = scipy.sparse.csc_matrix(H)
+            G = scipy.sparse.csc_matrix(G)
+            A = scipy.sparse.csc_matrix(A) if A is not None else None
+        problem = qpsolvers.Problem(H, qp.c, G if h.size else None, h if h.size else None, A, b)
+        result = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
+        if not result.found or result.x is None:
+            raise mink.NoSolutionFound(self.name)
+        return np.asarray(result.x)
