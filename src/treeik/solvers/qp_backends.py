@@ -56,8 +56,7 @@ class QPBackend:
             bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
         else:
             bu, bl = qp.ub, qp.lb
-        # daqp marks active constraints in `sense` as it works: hand it a copy each time.
-        x, _, exitflag, _ = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense.copy(), **self.options)
+        x, _, exitflag, _ = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
         if exitflag <= 0:
             raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
         return np.asarray(x)

@@ -172,10 +172,12 @@ class Assembly:
         self._vstep_dt = math.nan  # dt of the cached velocity box
         self._vstep = np.full(nv, INF)
         self._neg_vstep = -self._vstep
+        self._lb, self._ub = np.empty(nv), np.empty(nv)
         # Free joints: linear DoFs bounded in the base frame, rows Rᵀ.
         self._free = free_joints
         self._free_lin = free_linear_velocity
         self._G_free = np.zeros((3 * len(free_joints), nv))
+        self._no_eq = np.zeros(3 * len(free_joints), dtype=bool)
 
     # ------------------------------------------------------------------ targets
     def frame_set(self, targets: Sequence[Target]) -> FrameSet:
@@ -284,7 +286,7 @@ class Assembly:
         cfg.update(q)
         H, c = self._objective(q, fs, post_gain)
         lb, ub = self._box(q, dt)
-        G, lo, hi, eq = self._rows(dt)
+        G, lo, hi, eq = self._rows(dt)  # after _box: it caches the per-dt bounds
         return QP(H, c, lb, ub, G, lo, hi, eq)
 
     def _frame_terms(self, fs: FrameSet) -> float:
@@ -362,6 +364,8 @@ class Assembly:
         if dt != self._vstep_dt:
             self._vstep = np.where(self._vel_mask, dt * self._vel, INF)
             self._neg_vstep = -self._vstep
+            self._free_lim = np.full(self._G_free.shape[0], dt * self._free_lin)
+            self._free_neg_lim = -self._free_lim
             self._vstep_dt = dt
         if self._q_is_dof:
             qd = q
@@ -369,8 +373,9 @@ class Assembly:
             qd = self._q_dof
             qd[self._cfg_dofs] = q[self._cfg_qadr]
         k = self.limit_gain
-        ub = np.minimum(self._vstep, k * (self._cfg_hi_dof - qd))
-        lb = np.maximum(self._neg_vstep, k * (self._cfg_lo_dof - qd))
+        lb, ub = self._lb, self._ub
+        np.minimum(self._vstep, k * (self._cfg_hi_dof - qd), out=ub)
+        np.maximum(self._neg_vstep, k * (self._cfg_lo_dof - qd), out=lb)
         return lb, ub
 
     def _rows(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -379,9 +384,9 @@ class Assembly:
         G_free = self._G_free
         for j, (body, adr) in enumerate(self._free):
             G_free[3 * j : 3 * j + 3, adr : adr + 3] = data.xmat[body].reshape(3, 3).T
-        lim = np.full(G_free.shape[0], dt * self._free_lin)
+        lim = self._free_lim  # cached per dt by _box
         if not self.limits and not self.constraints:
-            return G_free, -lim, lim, np.zeros(G_free.shape[0], dtype=bool)
+            return G_free, self._free_neg_lim, lim, self._no_eq
         Gs, los, his = [G_free], [-lim], [lim]
         for limit in self.limits:
             ineq = limit.compute_qp_inequalities(self.configuration, dt)
