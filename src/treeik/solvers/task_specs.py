@@ -1,0 +1,190 @@
+"""mink tasks and limits from data: a class name and its arguments (TOML tables, dicts).
+
+One table makes one mink object. ``kind`` names a class of ``mink`` (``RelativeFrameTask``,
+``DampingTask``, ``CollisionAvoidanceLimit``, ...); the other keys are its constructor's
+arguments, with four conveniences:
+
+* ``model`` is filled in (the robot's ``MjModel``);
+* ``frame = "E1"`` stands for ``frame_name`` and ``frame_type`` (a treeik frame spec: a site,
+  body or geom name, or ``kind:NAME``), ``root = "E3"`` for ``root_name`` and ``root_type``;
+* ``target = [...]`` is passed to ``set_target`` after construction (7 numbers
+  ``x, y, z, qw, qx, qy, qz`` or 3 numbers ``x, y, z`` for frame tasks' SE(3) targets; a
+  keyframe name or qpos for ``PostureTask``; numbers otherwise), ``dt`` to ``set_dt``;
+* ``hold = true`` on a task makes it a constraint (held exactly, as ``mink.solve_ik``'s
+  ``constraints``) instead of an objective.
+
+Example (a tasks file for ``treeik solve --tasks FILE`` or a scenario's ``[[tasks]]``)::
+
+    [[tasks]]
+    kind = "RelativeFrameTask"
+    frame = "E2"
+    root = "E3"
+    position_cost = 1.0          # [cost]/[m]
+    orientation_cost = 0.0       # [cost]/[rad]
+    target = [0.0, 6.0, 0.0]     # E2 6 m from E3 along E3's y axis
+
+    [[limits]]
+    kind = "VelocityLimit"
+    velocities = { J1 = 0.5 }    # [rad]/[s]
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mink
+import numpy as np
+from mink.tasks import BaseTask
+
+from treeik.errors import SolverError, TreeikError, closest_first
+from treeik.model import RobotModel, wxyz_to_rotation
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+_FRAME_KEYS = {"frame": ("frame_name", "frame_type"), "root": ("root_name", "root_type")}
+_EXTRA_KEYS = ("kind", "frame", "root", "target", "dt", "hold")
+
+
+def _classes(base: type) -> dict[str, type]:
+    return {
+        name: obj
+        for name in dir(mink)
+        if isinstance(obj := getattr(mink, name), type)
+        and issubclass(obj, base)
+        and not inspect.isabstract(obj)
+    }
+
+
+#: mink's task and limit classes by name.
+TASK_KINDS: dict[str, type] = _classes(BaseTask)
+LIMIT_KINDS: dict[str, type] = _classes(mink.Limit)
+
+
+@dataclass
+class TaskSet:
+    """mink objects for :class:`~treeik.solvers.qp.QPSolver`'s ``tasks``, ``limits`` and
+    ``constraints`` keywords."""
+
+    tasks: list[BaseTask] = field(default_factory=list)
+    limits: list[mink.Limit] = field(default_factory=list)
+    constraints: list[mink.Task] = field(default_factory=list)
+
+    def settings(self) -> dict[str, list[Any]]:
+        """The solver keywords (only the non-empty ones)."""
+        out = {"tasks": self.tasks, "limits": self.limits, "constraints": self.constraints}
+        return {k: v for k, v in out.items() if v}
+
+
+def _se3(where: str, value: Sequence[float]) -> mink.SE3:
+    v = np.asarray(value, dtype=float)
+    if v.shape not in ((3,), (7,)) or not np.all(np.isfinite(v)):
+        raise SolverError(
+            f"{where}.target: give 3 (x, y, z) or 7 (x, y, z, qw, qx, qy, qz) numbers"
+        )
+    T = np.eye(4)
+    T[:3, 3] = v[:3]
+    if v.size == 7:
+        norm = float(np.linalg.norm(v[3:]))
+        if norm < 1e-9:
+            raise SolverError(f"{where}.target: the quaternion has zero norm")
+        T[:3, :3] = wxyz_to_rotation(v[3:] / norm)
+    return mink.SE3.from_matrix(T)
+
+
+def _target(model: RobotModel, obj: Any, where: str, value: Any) -> Any:
+    if isinstance(obj, mink.FrameTask | mink.RelativeFrameTask):
+        return _se3(where, value)
+    if isinstance(obj, mink.PostureTask):
+        return model.keyframe(value) if isinstance(value, str) else model.check_q(value, where)
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise SolverError(f"{where}.target must be finite numbers, got {value!r}")
+    return arr
+
+
+def build(model: RobotModel, spec: Mapping[str, Any], where: str, limit: bool) -> Any:
+    """One mink task (``limit=False``) or limit from a table; errors name ``where``."""
+    kinds = LIMIT_KINDS if limit else TASK_KINDS
+    if not isinstance(spec, Mapping):
+        raise SolverError(f"{where}: expected a table, got {spec!r}")
+    kind = spec.get("kind")
+    if kind not in kinds:
+        raise SolverError(
+            f"{where}.kind: unknown mink {'limit' if limit else 'task'} {kind!r}; valid: "
+            f"{closest_first(str(kind), sorted(kinds), limit=20)}"
+        )
+    cls = kinds[kind]
+    params = inspect.signature(cls.__init__).parameters
+    kwargs: dict[str, Any] = {}
+    for key, value in spec.items():
+        if key in _FRAME_KEYS and _FRAME_KEYS[key][0] in params:
+            try:
+                fr = model.frame(value)
+            except TreeikError as exc:
+                raise SolverError(f"{where}.{key}: {exc}") from None
+            kwargs[_FRAME_KEYS[key][0]], kwargs[_FRAME_KEYS[key][1]] = fr.name, fr.kind
+        elif key in params and key not in ("self", "model"):
+            kwargs[key] = value
+        elif key not in _EXTRA_KEYS or key in _FRAME_KEYS:
+            valid = [p for p in params if p not in ("self", "model")] + list(_EXTRA_KEYS[1:])
+            raise SolverError(f"{where}: {kind} has no argument {key!r}; valid: {', '.join(valid)}")
+    if "model" in params:
+        kwargs["model"] = model.mj
+    try:
+        obj = cls(**kwargs)
+        if "target" in spec:
+            obj.set_target(_target(model, obj, where, spec["target"]))
+        if "dt" in spec:
+            obj.set_dt(spec["dt"])
+    except TreeikError as exc:
+        raise SolverError(f"{where}: {exc}") from None
+    except (TypeError, ValueError, AttributeError, AssertionError, mink.MinkError) as exc:
+        raise SolverError(f"{where}: {kind}: {type(exc).__name__}: {exc}") from None
+    return obj
+
+
+def build_task_set(
+    model: RobotModel,
+    tasks: Sequence[Mapping[str, Any]] = (),
+    limits: Sequence[Mapping[str, Any]] = (),
+    where: str = "",
+) -> TaskSet:
+    """mink objects from ``[[tasks]]`` and ``[[limits]]`` tables (``hold = true``: constraint)."""
+    out = TaskSet()
+    prefix = f"{where}: " if where else ""
+    for name, specs in (("tasks", tasks), ("limits", limits)):
+        if not isinstance(specs, Sequence) or isinstance(specs, str):
+            raise SolverError(f"{prefix}{name} must be an array of tables ([[{name}]])")
+        for i, spec in enumerate(specs):
+            obj = build(model, spec, f"{prefix}{name}[{i}]", limit=name == "limits")
+            if name == "limits":
+                out.limits.append(obj)
+            elif isinstance(spec, Mapping) and spec.get("hold", False) is True:
+                out.constraints.append(obj)
+            else:
+                out.tasks.append(obj)
+    return out
+
+
+def load_task_file(model: RobotModel, path: str | os.PathLike[str]) -> TaskSet:
+    """A TOML file of ``[[tasks]]`` and ``[[limits]]`` tables (see the module docstring)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SolverError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SolverError(f"{p}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - {"tasks", "limits"})
+    if unknown:
+        raise SolverError(f"{p}: unknown key {unknown[0]!r}; valid: tasks, limits")
+    return build_task_set(model, data.get("tasks", []), data.get("limits", []), where=str(p))
