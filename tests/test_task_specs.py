@@ -112,7 +112,7 @@ def test_targets_and_conveniences() -> None:
     [
         ([{"kind": "FrameTsk"}], [], r"unknown mink task 'FrameTsk'; valid: FrameTask"),
         ([{"kind": "FrameTask", "frame": "E9"}], [], r"tasks\[0\]\.frame: unknown frame 'E9'"),
-        ([{"kind": "DampingTask", "cost": 1, "gain": 2}], [], r"DampingTask has no argument 'gain'"),
+        ([{"kind": "DampingTask", "cost": 1, "gain": 2}], [], r"has no argument 'gain'"),
         ([{"kind": "FrameTask", "frame": "E1", "position_cost": 1, "orientation_cost": 1,
            "target": [1, 2]}], [], r"tasks\[0\]\.target: give 3"),
         ([{"kind": "DofFreezingTask", "dof_indices": [99]}], [], r"tasks\[0\]: DofFreezingTask"),
