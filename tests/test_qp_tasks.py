@@ -409,3 +409,20 @@ def test_qp_keeps_q_plus_dq_in_limits_before_any_clip(seed_tree) -> None:
         q = solver.step(q, targets, 0.05)
     assert worst <= 1e-9
     assert solver.clipped_ticks == 0
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["fast", "stock"])
+def test_targets_near_float_range_warn_nothing(seed_tree, fast, recwarn) -> None:
+    """A 1e308 target overflows inside the QP: no RuntimeWarning escapes, the tick fails
+    cleanly, the static solve reports it, and q stays finite and in range."""
+    import warnings
+
+    far = [make_target("E1", [1e308, -1e308, 1e308], [1, 0, 0, 0])]
+    solver = QPSolver(seed_tree, fast=fast)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        q = solver.step(seed_tree.home_q(), far, DT)
+        res = solver.solve(far, restarts=1)
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(res.q))
+    assert "non-finite" in solver.last_status and not res.converged
+    assert len(recwarn) == 0

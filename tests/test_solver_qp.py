@@ -8,6 +8,7 @@ import mink
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from treeik.errors import ConfigurationError, SolverError
 from treeik.model import RobotModel, load_model
@@ -388,18 +389,31 @@ def test_floating_base_uses_free_joint_limit_and_converges(floating):
 
 
 def test_floating_base_speed_is_limited(floating):
-    solver = QPSolver(floating, free_linear_velocity=0.2)
-    far = [make_target("left_hand", [50.0, 0.0, 1.0]), make_target("right_hand", [50.0, 0, 1])]
+    """Both halves of the floating base's speed limit hold, each at its own bound."""
+    solver = QPSolver(floating, free_linear_velocity=0.2, free_angular_velocity=0.3)
+    # Far and twisted: the base wants to travel and to turn.
+    R_far = Rotation.from_euler("zyx", [2.5, 0.4, -0.3]).as_quat(scalar_first=True)
+    far = [make_target("left_hand", [50.0, 0.0, 1.0], R_far), make_target("right_hand", [50, 0, 1])]
     q = floating.qpos0
     dt = 0.01
+    top_lin = top_ang = 0.0
     for _ in range(20):
         q_next = solver.step(q, far, dt)
         R = np.zeros(9)
         mujoco.mju_quat2Mat(R, q[3:7])
         v_base = R.reshape(3, 3).T @ (q_next[:3] - q[:3])  # base frame
+        w = Rotation.from_quat(q[3:7], scalar_first=True).inv() * Rotation.from_quat(
+            q_next[3:7], scalar_first=True
+        )
+        w_base = w.as_rotvec()  # base-frame rotation over the tick
         assert np.all(np.abs(v_base) <= 0.2 * dt + 1e-9)
+        assert np.all(np.abs(w_base) <= 0.3 * dt + 1e-9)
+        top_lin = max(top_lin, float(np.abs(v_base).max()))
+        top_ang = max(top_ang, float(np.abs(w_base).max()))
         q = q_next
-    assert q[0] > 20 * 0.2 * dt * 0.5  # it moved toward the targets
+    # Both limits are active (the base moves at them), so the checks above could fail.
+    assert top_lin == pytest.approx(0.2 * dt, rel=1e-6)
+    assert top_ang == pytest.approx(0.3 * dt, rel=1e-6)
 
 
 UNNAMED_JOINTS = """
@@ -461,13 +475,19 @@ def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
             tasks: list = []
             for t in targets:
                 fr = tree.frame(t.frame)
-                aim = t.extrapolated(dt)
-                T = aim.T_world_target.copy()
+                # The aim dt ahead, written out here (not Target.extrapolated, the code under
+                # test): p + v dt, and the world-frame rotation exp([ω dt]) applied on the left.
+                T = np.array(t.T_world_target)
+                if t.linear_velocity is not None:
+                    T[:3, 3] += dt * np.asarray(t.linear_velocity)
+                if t.angular_velocity is not None:
+                    turn = Rotation.from_rotvec(dt * np.asarray(t.angular_velocity)).as_matrix()
+                    T[:3, :3] = turn @ T[:3, :3]
                 task = mink.FrameTask(
                     fr.name,
                     fr.kind,
                     position_cost=t.position_cost,
-                    orientation_cost=t.effective_orientation_cost,
+                    orientation_cost=0.0 if t.position_only else t.orientation_cost,
                     gain=gain,
                     lm_damping=lm,
                 )
