@@ -190,3 +190,20 @@ def test_linear_segments_move_from_their_first_instant() -> None:
     np.testing.assert_allclose(line.sample(20.0).linear_velocity, 0, atol=1e-15)
     # At a corner the outgoing segment's velocity is returned.
     np.testing.assert_allclose(tr.report_square().sample(5.0).linear_velocity, [0, 0.2, 0])
+
+
+def test_via_orientation_is_scipys_slerp_at_the_scaled_time() -> None:
+    """The SO(3) segments are the geodesic: scipy's Slerp between the keys, evaluated at the
+    minimum-jerk scaled time, gives the same rotations (to 1e-12)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    keys = Rotation.random(4, random_state=5)
+    times = [0.0, 1.0, 2.5, 4.0]
+    via = tr.ViaPoints([[0, 0, 0], [1, 2, 0], [2, 0, 1], [3, 1, 1]], times, list(keys.as_matrix()))
+    slerp = Slerp(times, keys)
+    for t in np.linspace(0.0, 3.999, 97):
+        j = int(np.searchsorted(times, t, side="right")) - 1
+        tau = (t - times[j]) / (times[j + 1] - times[j])
+        s, _ = tr.time_scaling(tau, "quintic")
+        expected = slerp(times[j] + s * (times[j + 1] - times[j])).as_matrix()
+        np.testing.assert_allclose(via.sample(t).rotation, expected, atol=1e-12)

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import BPoly
 
 from treeik.poe.core import exp3, log3
 
@@ -345,19 +346,21 @@ def Line(
 class ViaPoints(Trajectory):
     """Smooth motion through SE(3) waypoints at given times.
 
-    **Position**: piecewise quintic Hermite per axis. At each waypoint the position is met
-    exactly, the acceleration is zero and the velocity is Craig's heuristic: the mean of the
-    adjacent segments' average velocities, or zero on an axis where they change sign (so the path
-    does not overshoot a turning point); the first and last velocities are zero. Velocity and
-    acceleration are therefore continuous everywhere, and a single segment is exactly the
-    minimum-jerk motion. ``stop_at_vias=True`` makes every via velocity zero instead
-    (rest-to-rest minimum-jerk segments).
+    **Position**: piecewise quintic per axis (scipy's ``BPoly.from_derivatives``: the quintic
+    through each segment's end positions, velocities and accelerations). At each waypoint the
+    position is met exactly, the acceleration is zero and the velocity is Craig's heuristic: the
+    mean of the adjacent segments' average velocities, or zero on an axis where they change sign
+    (so the path does not overshoot a turning point); the first and last velocities are zero.
+    Velocity and acceleration are therefore continuous everywhere, and a single segment is
+    exactly the minimum-jerk motion. ``stop_at_vias=True`` makes every via velocity zero
+    instead (rest-to-rest minimum-jerk segments).
 
     **Orientation**, on SO(3), between consecutive waypoints that give one: R(t) = R_k exp(s(τ)
-    log(R_kᵀ R_{k+1})) with the minimum-jerk s(τ). The rotation comes to rest at each
-    orientation key, so the angular velocity is continuous (zero there). Waypoints without an
-    orientation constrain position only; before the first and after the last orientation key
-    the orientation is held (``R_world_target`` if no waypoint gives one).
+    log(R_kᵀ R_{k+1})) with the minimum-jerk time scaling s(τ): the geodesic, as scipy's
+    ``Slerp`` evaluated at the scaled time. The rotation comes to rest at each orientation key,
+    so the angular velocity is continuous (zero there). Waypoints without an orientation
+    constrain position only; before the first and after the last orientation key the
+    orientation is held (``R_world_target`` if no waypoint gives one).
 
     Args:
         positions: k ≥ 2 waypoint positions [m].
@@ -385,12 +388,16 @@ class ViaPoints(Trajectory):
         self.key_index = [i for i, R in enumerate(rotations) if R is not None]
         self.key_R = [_rotation(rotations[i]) for i in self.key_index]
         self.key_times = self.times[self.key_index] if self.key_index else np.zeros(0)
+        self.R = _rotation(R_world_target) if not self.key_R else self.key_R[0]
         # log(R_kᵀ R_{k+1}) per orientation segment, the rotation vector it sweeps [rad]
         self.key_phi = [
             log3(self.key_R[j].T @ self.key_R[j + 1]) for j in range(len(self.key_R) - 1)
         ]
-        self.R = _rotation(R_world_target) if not self.key_R else self.key_R[0]
         self.velocities = self._via_velocities(stop_at_vias)
+        self._spline = BPoly.from_derivatives(
+            self.times, np.stack([self.points, self.velocities, np.zeros_like(self.points)], 1)
+        )
+        self._dspline = self._spline.derivative()
         self.duration = float(self.times[-1])
 
     def _via_velocities(self, stop: bool) -> np.ndarray:
@@ -410,25 +417,10 @@ class ViaPoints(Trajectory):
         return _sample(R, p, v, w)
 
     def _position(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        i, tau, h = _segment(self.times, t)
-        if i < 0:
+        if t < self.times[0] or t >= self.times[-1]:  # held before and after
             p = self.points[0] if t < self.times[0] else self.points[-1]
             return p.copy(), np.zeros(3)
-        # Quintic Hermite with zero end accelerations: basis in τ, velocities scaled by h.
-        p0, p1 = self.points[i], self.points[i + 1]
-        m0, m1 = self.velocities[i] * h, self.velocities[i + 1] * h
-        t2, t3, t4, t5 = tau**2, tau**3, tau**4, tau**5
-        h00 = 1 - 10 * t3 + 15 * t4 - 6 * t5
-        h10 = tau - 6 * t3 + 8 * t4 - 3 * t5
-        h01 = 10 * t3 - 15 * t4 + 6 * t5
-        h11 = -4 * t3 + 7 * t4 - 3 * t5
-        d00 = -30 * t2 + 60 * t3 - 30 * t4
-        d10 = 1 - 18 * t2 + 32 * t3 - 15 * t4
-        d01 = -d00
-        d11 = -12 * t2 + 28 * t3 - 15 * t4
-        p = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
-        v = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
-        return p, v
+        return self._spline(t), self._dspline(t)
 
     def _orientation(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         if len(self.key_R) < 2:
@@ -439,6 +431,8 @@ class ViaPoints(Trajectory):
             return R, np.zeros(3)
         s, ds = time_scaling(tau, "quintic")
         phi = self.key_phi[j]
+        # The geodesic (scipy's Slerp at the scaled time gives the same rotation, tested, at
+        # about 10× the cost per sample through its array-API layer).
         R = self.key_R[j] @ exp3(s * phi)
         # d/dt R_k exp(s φ̂) = R [φ ṡ]^ (body frame); φ is fixed by exp(sφ̂), so ω_world = R_k φ ṡ.
         return R, self.key_R[j] @ phi * (ds / h)
