@@ -333,6 +333,8 @@ class QPSolver(Solver):
         #: :data:`CLIP_ROUNDING` (the QP's own bounds should make it 0).
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
+        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
+        self._over = np.zeros(model.nq)
 
     # ------------------------------------------------------------------ settings helpers
     def _posture_joint_costs(self, costs: Mapping[str, float] | None) -> dict[str, float]:
@@ -484,7 +486,10 @@ class QPSolver(Solver):
     def _tick(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """``q ⊕ Δq`` (inside the joint range); ``q`` itself if the QP fails."""
         try:
-            with np.errstate(all="ignore"):  # an overflow shows as a non-finite step below
+            if fs.far or self._extras:
+                with np.errstate(all="ignore"):  # an overflow shows as a non-finite step
+                    dq = self._dq(q, fs, dt, post_gain)
+            else:
                 dq = self._dq(q, fs, dt, post_gain)
             status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
         except mink.NoSolutionFound as exc:
@@ -506,10 +511,12 @@ class QPSolver(Solver):
         self.last_dq = dq
         # Last guard against a backend's feasibility tolerance (~1e-9); counted, since the
         # QP's bounds alone should keep q ⊕ Δq in range.
-        clipped = self._clip(q_next.copy())
-        if np.max(np.abs(clipped - q_next), initial=0.0) > CLIP_ROUNDING:
-            self.clipped_ticks += 1
-        return clipped
+        over = np.maximum(q_next - self._upper, self._lower - q_next, out=self._over)
+        if over.max() > 0.0:
+            if over.max() > CLIP_ROUNDING:
+                self.clipped_ticks += 1
+            self._clip(q_next)
+        return q_next
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the joint range, in place."""
@@ -519,8 +526,7 @@ class QPSolver(Solver):
     def _prepare(
         self, targets: Sequence[Target] | Mapping[str, Target], lead: float
     ) -> tuple[list[Target], FrameSet]:
-        items = list(targets.values()) if isinstance(targets, Mapping) else targets
-        if self.user_tasks and isinstance(items, Sequence) and len(items) == 0:
+        if self.user_tasks and not targets:
             checked: list[Target] = []  # the user's tasks alone drive the tick
         else:
             checked = check_targets_com(self.model, targets)

@@ -46,7 +46,7 @@ class QPBackend:
 
     def _daqp(self, qp: QP) -> np.ndarray:
         nv, m = qp.lb.size, qp.G.shape[0]
-        key = (nv, m, qp.equality.tobytes())
+        key = (nv, m, qp.equality.tobytes()) if qp.equality.size else (nv, m, b"")
         sense = self._sense.get(key)
         if sense is None:
             sense = np.zeros(nv + m, dtype=c_int)

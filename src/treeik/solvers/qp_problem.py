@@ -41,6 +41,8 @@ except ImportError:  # pragma: no cover - mink built without its C extension
 
 #: daqp's "no bound".
 INF = 1e30
+#: [m]: beyond this a target's error products may overflow float range (checked per target).
+FAR = 1e100
 # Entries of a flattened 4×4 pose: its rotation (row-major 3×3) and its translation.
 _ROT_IDX = np.array([0, 1, 2, 4, 5, 6, 8, 9, 10])
 _POS_IDX = np.array([3, 7, 11])
@@ -99,6 +101,10 @@ class FrameSet:
     com_task: mink.ComTask | None = None
     com_target: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m]
     com_cost: float = 0.0
+    #: Largest |coordinate| of each aimed target's position [m] (frames, then the CoM).
+    reach: list[float] = field(default_factory=list)
+    #: Some target lies so far out (> :data:`FAR` m) that the QP's products may overflow.
+    far: bool = False
 
 
 class Assembly:
@@ -236,6 +242,7 @@ class Assembly:
             source=[None] * n,
             weights=[None] * n,
             com_index=com_index,
+            reach=[0.0] * (n + (com_index is not None)),
         )
         if com_index is not None:
             fs.com_task = mink.ComTask(cost=1.0, gain=self.gain, lm_damping=self.lm_damping)
@@ -250,6 +257,7 @@ class Assembly:
             t = targets[fs.com_index]
             fs.com_target[:] = (t.extrapolated(lead) if lead > 0 else t).position
             fs.com_cost = t.position_cost
+            fs.reach[-1] = float(np.abs(fs.com_target).max())
             if stock and fs.com_task is not None:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
@@ -259,6 +267,8 @@ class Assembly:
             if aim is fs.source[i] and not stock:
                 continue  # validated targets are read-only: the same object, the same numbers
             fs.source[i] = aim if is_validated(aim) else None
+            flat = aim.T_world_target.reshape(16)
+            fs.reach[i] = max(abs(flat[3]), abs(flat[7]), abs(flat[11]))
             ori = t.effective_orientation_cost
             weights = (t.position_cost, ori)
             if weights != fs.weights[i]:  # a new target usually keeps its frame's weights
@@ -268,7 +278,6 @@ class Assembly:
                 fs.gain_cost[i] = self.gain * cost
             fs.position_only[i] = t.position_only
             row = fs.target_wxyz_xyz[i]
-            flat = aim.T_world_target.reshape(16)
             if _lie_native is not None:
                 row[:] = _lie_native.xmat_xpos_to_wxyz_xyz(flat[_ROT_IDX], flat[_POS_IDX])
             else:
@@ -278,6 +287,7 @@ class Assembly:
                 task.set_target(mink.SE3(wxyz_xyz=row))
                 task.set_position_cost(t.position_cost)
                 task.set_orientation_cost(ori)
+        fs.far = max(fs.reach, default=0.0) > FAR
 
     # ------------------------------------------------------------------ the QP
     def build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> QP:
