@@ -86,6 +86,7 @@ from treeik.solvers.base import (
     validate_target,
     within_tolerance,
 )
+from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
 from treeik.solvers.registry import check_backend
@@ -218,6 +219,10 @@ class QPSolver(Solver):
             ``constraints``), e.g. ``DofFreezingTask``.
         equality_constraints: hold the model's active MJCF equality constraints (joint
             couplings, connects, welds) as equality rows (True, default) or ignore them.
+        collision: keep geoms apart with mink's ``CollisionAvoidanceLimit`` on the pairs
+            :mod:`treeik.solvers.collision` chooses: ``"self"``, or a
+            :class:`~treeik.solvers.collision.CollisionSettings` or a mapping of its fields
+            (pairs, exclude, environment, minimum_distance [m], detection_distance [m], gain).
     """
 
     name: ClassVar[str] = "qp"
@@ -258,6 +263,7 @@ class QPSolver(Solver):
         limits: Sequence[mink.Limit] | None = None,
         constraints: Sequence[mink.Task] | None = None,
         equality_constraints: bool = True,
+        collision: CollisionSettings | Mapping[str, Any] | str | None = None,
     ):
         super().__init__(model)
         self.backend = check_backend(backend)
@@ -319,6 +325,12 @@ class QPSolver(Solver):
         if self._eq_ids:
             held.append(mink.EqualityConstraintTask(mj, cost=1.0, equalities=self._eq_ids))
         self.constraints = held
+        #: The geom pairs the collision limit watches (None without ``collision``).
+        self.collision_pairs: CollisionPairs | None = None
+        if collision is not None:
+            settings = CollisionSettings.from_value(collision)
+            limit, self.collision_pairs = collision_limit(model, settings, self._q_home)
+            self.user_limits.append(limit)
         self.limits = self._mink_limits(free) + self.user_limits
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks

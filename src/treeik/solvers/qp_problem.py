@@ -401,8 +401,10 @@ class Assembly:
         for limit in self.limits:
             ineq = limit.compute_qp_inequalities(self.configuration, dt)
             if not ineq.inactive:
-                Gs.append(np.atleast_2d(ineq.G))
-                his.append(np.atleast_1d(ineq.h))
+                h = np.atleast_1d(ineq.h)
+                bounded = h < INF  # rows without a bound (a far collision pair) add nothing
+                Gs.append(np.atleast_2d(ineq.G)[bounded])
+                his.append(h[bounded])
                 los.append(np.full(his[-1].shape, -INF))
         n_ineq = sum(g.shape[0] for g in Gs)
         for task in self.constraints:
