@@ -1,22 +1,26 @@
-"""The worked examples of docs/architecture.md run: each ```python block, in order, in one
-namespace (a later block may use what an earlier one defined)."""
+"""The Python in README.md and docs/architecture.md runs: each ```python block of a document,
+in order, in one namespace (a later block may use what an earlier one defined)."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", ROOT / "docs" / "architecture.md"]
 
 
-def blocks() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", DOC.read_text(encoding="utf-8"), flags=re.S)
+def blocks(doc: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", doc.read_text(encoding="utf-8"), flags=re.S)
 
 
-def test_architecture_examples_run(tmp_path, monkeypatch) -> None:
-    found = blocks()
-    assert len(found) >= 2  # the task example and its test, at least
+@pytest.mark.parametrize("doc", DOCS, ids=[d.name for d in DOCS])
+def test_python_blocks_run(doc, tmp_path, monkeypatch) -> None:
+    found = blocks(doc)
+    assert len(found) >= 2, f"{doc.name}: expected its Python examples"
     monkeypatch.chdir(tmp_path)
-    namespace: dict[str, object] = {"__name__": "architecture_example"}
+    namespace: dict[str, object] = {"__name__": f"docs_{doc.stem}"}
     for code in found:
-        exec(compile(code, str(DOC), "exec"), namespace)
+        exec(compile(code, str(doc), "exec"), namespace)
