@@ -329,7 +329,8 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ("bench-seed-text", ["bench", "--seed", "abc"], ["--seed", "'abc'"]),
     ("bench-json-no-value", ["bench", "--json"], ["--json", "expected one argument"]),
     # checked before any measuring, so these fail at once
-    ("bench-out-no-folder", ["bench", "--out", "/nonexistent/b.md"], ["--out", "does not exist"]),
+    # (a missing folder is created, so the bad case is a file where a folder should be)
+    ("bench-out-under-a-file", ["bench", "--out", "{junk}/sub/b.md"], ["--out", "not a folder"]),
     ("bench-json-folder", ["bench", "--json", "/tmp"], ["--json", "is a folder"]),
     # --- top level
     ("no-command", [], ["required"]),

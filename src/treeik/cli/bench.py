@@ -12,11 +12,12 @@ from treeik.errors import ConfigurationError
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "bench",
-        help="benchmark step latency, static IK, peers and scaling",
+        help="benchmark step latency, static IK, peers, scaling and cold start",
         description=(
             "Measure treeik's QP step against stock mink.solve_ik, static multi-frame IK success "
             "and time for every solver, treeik poe against modern_robotics.IKinSpace, and cost "
-            "vs joints and frames on generated trees. Contestants run interleaved; ratios are "
+            "vs joints and frames on generated trees, and the wall time of `treeik solve` in a "
+            "new process per solver (cold start). Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),
@@ -24,21 +25,40 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick", action="store_true", help="small sizes: runs in under a minute (figures noisy)"
     )
-    p.add_argument("--out", metavar="FILE", help="write the Markdown report here (and its plot)")
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the Markdown report here and its plot under img/ beside it (folders are "
+        "created)",
+    )
     p.add_argument("--json", metavar="FILE", dest="json_path", help="write the raw figures here")
     p.add_argument("--seed", type=int, default=0, help="random seed of problems and trees")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar on stderr (there is none either when stderr is not a terminal)",
+    )
     p.add_argument("--note", help="a sentence to print under the report's header")
     p.set_defaults(func=run)
 
 
 def _check_writable(flag: str, path: Path) -> None:
+    """Refuse at once, before minutes of measuring, a path that cannot be written.
+
+    Missing folders are fine (the report's writer creates them) as long as the nearest
+    existing one is a writable folder; nothing is created here.
+    """
     if path.is_dir():
         raise ConfigurationError(f"{flag} {path} is a folder; give a file name")
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ConfigurationError(f"{flag} {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    existing = parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigurationError(f"{flag} {path}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK) or (
+        path.exists() and not os.access(path, os.W_OK)
+    ):
         raise ConfigurationError(f"{flag} {path} is not writable")
 
 

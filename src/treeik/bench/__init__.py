@@ -1,0 +1,143 @@
+"""``treeik bench``: speed and success of treeik's solvers, side by side with peers, in one run.
+
+Sections, one module each, every one a flat function returning a plain dict that
+:func:`run_bench` collects:
+
+* :mod:`~treeik.bench.step` — one QP control tick on the seed tree (3 frame tasks, posture
+  task, configuration and velocity limits): treeik's QP step per backend next to stock
+  ``mink.solve_ik`` on the identical problem, and the stock tick split into FK update, QP
+  assembly (``mink.build_ik``) and QP solve.
+* :mod:`~treeik.bench.static` — static 3-frame IK to consistent random targets (FK of random
+  in-limit configurations), from home and from random starts, for every treeik solver.
+* :mod:`~treeik.bench.peers` — the E3 chain of the seed tree: treeik ``poe`` vs
+  ``modern_robotics.IKinSpace`` on the same targets and starts.
+* :mod:`~treeik.bench.scaling` — step and static-solve cost vs joints and frame tasks on
+  generated trees.
+* :mod:`~treeik.bench.coldstart` — ``treeik solve`` in a new process, wall time per solver.
+
+Around them: :mod:`~treeik.bench.config` (goals and work sizes), :mod:`~treeik.bench.problems`
+(random configurations, consistent targets, generated trees, stock mink's problem),
+:mod:`~treeik.bench.timing` (progress bar, interleaving, paired ratios, cProfile),
+:mod:`~treeik.bench.machine`, :mod:`~treeik.bench.targets` (hit or miss, profiles of misses)
+and :mod:`~treeik.bench.report` (Markdown and JSON).
+
+Timing rules: every comparison runs its contestants interleaved (A B C, B C A, ... round by
+round, or problem by problem), so machine load drifts hit all of them alike; ratios are taken
+pair by pair (same round or same problem) and then summarised by their median. Times are wall
+clock (``time.perf_counter``) in seconds in the JSON and in µs/ms in the report.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import time
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from treeik.bench.coldstart import bench_cold_start
+from treeik.bench.config import W_COLD, W_STATIC, BenchConfig, w_scaling
+from treeik.bench.machine import machine_info
+from treeik.bench.peers import bench_peers
+from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
+from treeik.bench.report import render_markdown, write_json
+from treeik.bench.scaling import bench_scaling, plot_scaling, scaling_sizes
+from treeik.bench.static import bench_static
+from treeik.bench.step import bench_step, step_total_units
+from treeik.bench.targets import judge_targets, profile_misses
+from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, summary
+
+__all__ = [
+    "BenchConfig",
+    "bench_cold_start",
+    "bench_command",
+    "bench_peers",
+    "bench_scaling",
+    "bench_static",
+    "bench_step",
+    "interleaved_times",
+    "paired_ratio",
+    "random_q",
+    "render_markdown",
+    "run_bench",
+    "scaling_tree",
+    "scaling_tree_xml",
+    "summary",
+]
+
+
+def bench_command(
+    quick: bool = False,
+    out: str | os.PathLike[str] | None = None,
+    json_path: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    seed: int = 0,
+    note: str | None = None,
+) -> str:
+    """The ``treeik bench`` command line that runs :func:`run_bench` with these arguments."""
+    argv = ["treeik", "bench"] + (["--quick"] if quick else []) + ["--seed", str(seed)]
+    if out is not None:
+        argv += ["--out", os.fspath(out)]
+    if json_path is not None:
+        argv += ["--json", os.fspath(json_path)]
+    if not progress:
+        argv.append("--no-progress")
+    if note:
+        argv += ["--note", note]
+    return shlex.join(argv)
+
+
+def run_bench(
+    quick: bool = False,
+    out: str | os.PathLike[str] | None = None,
+    json_path: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    seed: int = 0,
+    note: str | None = None,
+) -> dict[str, Any]:
+    """Run every section; write the Markdown report to ``out`` and the raw figures to
+    ``json_path`` (either may be ``None``; missing folders are created). Returns the results
+    dict, whose ``command`` is the ``treeik bench`` command line of these arguments."""
+    from treeik.solvers.registry import solver_names
+
+    cfg = BenchConfig.make(quick, seed)
+    cold_solvers = solver_names()
+    total = (
+        step_total_units(cfg)
+        + 2 * W_STATIC * cfg.n_static
+        + 2 * cfg.n_peer
+        + len(scaling_sizes(cfg)) * w_scaling(cfg)
+        + W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1)
+    )
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {
+        "command": bench_command(quick, out, json_path, progress, seed, note),
+        "machine": machine_info(),
+        "config": asdict(cfg),
+        "note": note,
+    }
+    with warnings.catch_warnings():
+        # qpsolvers warns on every dense→sparse conversion (osqp, clarabel): that conversion is
+        # part of what stock mink costs with those backends; thousands of warnings bury the bar.
+        warnings.filterwarnings("ignore", message="Converted matrix")
+        with progress_bar(total, enabled=progress) as bar:
+            results["step"] = bench_step(cfg, bar)
+            results["static"] = bench_static(cfg, bar)
+            results["peers"] = bench_peers(cfg, bar)
+            results["scaling"] = bench_scaling(cfg, bar)
+            results["cold_start"] = bench_cold_start(cfg, cold_solvers, bar)
+        results["targets"] = judge_targets(results)
+        results["profiles"] = profile_misses(results, cfg)
+    results["elapsed_s"] = time.perf_counter() - t0
+    if out is not None:
+        out_path = Path(out)
+        img_path = out_path.parent / "img" / "bench_scaling.png"
+        plot_scaling(results["scaling"], img_path, cfg)
+        image = os.path.relpath(img_path, out_path.parent)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(render_markdown(results, image), encoding="utf-8")
+    if json_path is not None:
+        write_json(results, json_path)
+    return results

@@ -1,0 +1,77 @@
+"""Constants, goals and the work sizes of every bench section (full and ``--quick``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+TOL_POS = 1e-6  # [m] success tolerance of every static solve
+TOL_ROT = 1e-6  # [rad]
+DT = 0.01  # [s] control tick of the step benchmarks
+SEED_FRAMES = ("E1", "E2", "E3")
+STATIC_SOLVERS = ("qp", "poe", "poe-lm", "poe-broyden", "poe-damped")
+REPORT_DAMPING = 0.01  # the seed report's damping λ, used for poe-damped
+JUDGED_BACKEND = "daqp"  # treeik QPSolver's default backend
+
+# Targets of issue 6.
+TARGET_STEP_RATIO = 0.5  # treeik QP step time / stock mink.solve_ik time, at most
+TARGET_SUCCESS = 0.999  # best solver's success rate on the seed tree, at least
+TARGET_MEDIAN_S = 1e-3  # best solver's median static solve time [s], at most
+TARGET_PEER_SPEEDUP = 20.0  # IKinSpace time / poe time, at least
+# Target of issue 17 item 4.
+TARGET_COLD_START_S = 0.5  # wall time of `treeik solve` in a new process, every solver [s], at most
+
+
+# ---------------------------------------------------------------------- configuration
+@dataclass
+class BenchConfig:
+    """How much work each section does (``quick`` shrinks everything to run in < 1 min)."""
+
+    quick: bool = False
+    seed: int = 0
+    step_rounds: int = 41  # interleaved rounds of the step benchmark
+    step_inner: int = 40  # calls per contestant per round (one sample = their mean)
+    n_static: int = 1000  # problems per start kind
+    n_static_damped: int = 100  # poe-damped (λ = 0.01) takes ~2,500 updates: first problems only
+    n_peer: int = 1000  # E3-chain problems per start kind
+    scaling_joints: tuple[int, ...] = (6, 12, 24, 36, 48, 60)
+    scaling_frames: tuple[int, ...] = (1, 2, 4, 8)
+    scaling_frames_joints: int = 60  # joints of the trees of the frame-count sweep
+    scaling_joints_frames: int = 3  # frames of the trees of the joint-count sweep
+    scaling_rounds: int = 15
+    scaling_inner: int = 20
+    n_scaling_static: int = 20  # static problems per generated tree
+    profile_calls: int = 300
+    cold_start_runs: int = 5  # new processes per solver (after one unmeasured warm-up run each)
+
+    @classmethod
+    def make(cls, quick: bool, seed: int = 0) -> BenchConfig:
+        if not quick:
+            return cls(seed=seed)
+        return cls(
+            quick=True,
+            seed=seed,
+            step_rounds=9,
+            step_inner=15,
+            n_static=100,
+            n_static_damped=10,
+            n_peer=40,
+            scaling_joints=(6, 24, 60),
+            scaling_frames=(1, 8),
+            scaling_rounds=5,
+            scaling_inner=8,
+            n_scaling_static=4,
+            profile_calls=60,
+            cold_start_runs=3,
+        )
+
+
+# ---------------------------------------------------------------------- progress units
+# Progress-bar units per piece of work, roughly proportional to its time (peer problem = 1).
+W_STEP = 3  # one interleaved round of one backend
+W_STATIC = 2  # one seed-tree problem through every static solver
+W_COLD = 40  # one new `treeik solve` process (about 1 s)
+
+
+def w_scaling(cfg: BenchConfig) -> int:
+    """Units of one generated tree (its step rounds and static problems)."""
+    return 5 * cfg.n_scaling_static

@@ -1,0 +1,141 @@
+"""The targets: hit or miss of each goal with the figure it was judged on, and a cProfile of
+the hot path of every missed one."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from treeik.bench.config import (
+    DT,
+    SEED_FRAMES,
+    TARGET_COLD_START_S,
+    TARGET_MEDIAN_S,
+    TARGET_PEER_SPEEDUP,
+    TARGET_STEP_RATIO,
+    TARGET_SUCCESS,
+    TOL_POS,
+    TOL_ROT,
+    BenchConfig,
+)
+from treeik.bench.problems import make_bench_solver, solver_available, static_problems, step_problem
+from treeik.bench.timing import profile_top
+from treeik.model import load_model
+
+
+def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
+    """Hit / miss of issue 6's targets and issue 17's cold start, with the figures they were
+    judged on."""
+    step = results["step"]
+    ratio = step.get("judged_ratio")
+    diffs = [e["max_abs_dq_diff"] for e in step["backends"].values() if "max_abs_dq_diff" in e]
+    t: dict[str, Any] = {
+        "step_ratio": {
+            "goal": f"treeik QP step <= {TARGET_STEP_RATIO}x stock mink.solve_ik",
+            "value": ratio,
+            "backend": step.get("judged_backend"),
+            "hit": None if ratio is None else bool(ratio <= TARGET_STEP_RATIO),
+            "max_abs_dq_diff": max(diffs) if diffs else None,
+        }
+    }
+    best = results["static"].get("best")
+    t["static_success"] = {
+        "goal": f"best solver >= {100 * TARGET_SUCCESS:.1f}% success (home and random starts)",
+        "value": None if best is None else best["min_success_rate"],
+        "solver": None if best is None else best["solver"],
+        "hit": None if best is None else bool(best["min_success_rate"] >= TARGET_SUCCESS),
+    }
+    t["static_median"] = {
+        "goal": f"best solver median <= {TARGET_MEDIAN_S * 1e3:g} ms",
+        "value": None if best is None else best["max_median_time_s"],
+        "solver": None if best is None else best["solver"],
+        "hit": None if best is None else bool(best["max_median_time_s"] <= TARGET_MEDIAN_S),
+    }
+    peers = results["peers"]
+    if peers.get("starts"):
+        speed = min(
+            min(e["speedup_all"]["median"], e["speedup_both_solved"]["median"])
+            for e in peers["starts"].values()
+        )
+        # A pose reached outside the joint limits is no solution for the robot, so success is
+        # compared on in-limit solutions; the raw pose-only comparison is reported beside it.
+        succ_ok = all(
+            e["poe"]["success_in_limits_rate"] >= e["IKinSpace"]["success_in_limits_rate"]
+            for e in peers["starts"].values()
+        )
+        raw_ok = all(
+            e["poe"]["success_rate"] >= e["IKinSpace"]["success_rate"]
+            for e in peers["starts"].values()
+        )
+        t["peer_speedup"] = {
+            "goal": f"poe >= {TARGET_PEER_SPEEDUP:g}x faster than IKinSpace, success >= its",
+            "value": speed,
+            "success_equal_or_better": succ_ok,
+            "raw_success_equal_or_better": raw_ok,
+            "hit": bool(speed >= TARGET_PEER_SPEEDUP and succ_ok),
+        }
+    else:
+        t["peer_speedup"] = {
+            "goal": f"poe >= {TARGET_PEER_SPEEDUP:g}x faster than IKinSpace",
+            "value": None,
+            "hit": None,
+        }
+    cold = results.get("cold_start") or {}
+    worst = cold.get("worst_median_s")
+    failed = bool(cold.get("errors"))
+    t["cold_start"] = {
+        "goal": f"`treeik solve` in a new process <= {TARGET_COLD_START_S:g} s wall, every solver",
+        "value": worst,
+        "solver": cold.get("worst_solver"),
+        "errors": cold.get("errors", {}),
+        "hit": None
+        if worst is None and not failed
+        else bool(worst is not None and worst <= TARGET_COLD_START_S and not failed),
+    }
+    return t
+
+
+def profile_misses(results: dict[str, Any], cfg: BenchConfig) -> dict[str, Any]:
+    """cProfile the hot path of every missed target; returns the top entries per miss."""
+    out: dict[str, Any] = {}
+    targets = results["targets"]
+    model = load_model("seed_tree")
+    rng = np.random.default_rng([cfg.seed, 5])
+    if targets["step_ratio"]["hit"] is False:
+        backend = results["step"]["judged_backend"]
+        solver = make_bench_solver("qp", model, backend=backend)
+        q, tg = step_problem(model, rng, SEED_FRAMES)
+        out["step"] = {
+            "what": f"treeik QPSolver.step ({backend}), seed tree",
+            **profile_top(lambda: solver.step(q, tg, DT), cfg.profile_calls),
+        }
+    best = results["static"].get("best")
+    for key in ("static_success", "static_median"):
+        if targets[key]["hit"] is False and best is not None and "static" not in out:
+            solver = make_bench_solver(best["solver"], model)
+            probs = static_problems(model, max(10, cfg.profile_calls // 10), rng, SEED_FRAMES)
+            it = iter(range(10**9))
+
+            def solve_next(solver=solver, probs=probs, it=it) -> None:
+                tg, q0 = probs[next(it) % len(probs)]
+                solver.solve(tg, q0, tol_pos=TOL_POS, tol_rot=TOL_ROT)
+
+            out["static"] = {
+                "what": f"treeik {best['solver']}.solve, seed tree, random starts",
+                **profile_top(solve_next, len(probs)),
+            }
+    if targets["peer_speedup"]["hit"] is False and solver_available("poe") is None:
+        solver = make_bench_solver("poe", model)
+        probs = static_problems(model, max(10, cfg.profile_calls // 10), rng, ["E3"])
+        it2 = iter(range(10**9))
+
+        def poe_next(solver=solver, probs=probs, it=it2) -> None:
+            tg, q0 = probs[next(it) % len(probs)]
+            solver.solve(tg, q0, tol_pos=TOL_POS, tol_rot=TOL_ROT)
+
+        out["peers"] = {
+            "what": "treeik poe.solve, E3 chain, random starts",
+            **profile_top(poe_next, len(probs)),
+        }
+    return out
