@@ -44,7 +44,6 @@ def quick_run(tmp_path_factory):
         text=True,
         timeout=1800,
         cwd=root,
-        env={**os.environ, "PYTHONWARNINGS": "default"},
     )
     return proc, out, js
 
@@ -121,7 +120,7 @@ def test_quick_bench_cold_start_measures_every_solver(quick_run):
         assert e["all_converged"], name
         # the process does more than the solve it reports, and more than a bare interpreter
         assert e["wall_s"]["min"] > e["reported_time_s"]["median"] > 0, name
-        assert e["wall_s"]["min"] > cold["baselines"]["python"]["wall_s"]["min"], name
+        assert e["wall_s"]["min"] > cold["baselines"]["python -c pass"]["wall_s"]["min"], name
     assert cold["worst_median_s"] == max(e["wall_s"]["median"] for e in cold["solvers"].values())
     target = _strict_json(js.read_text())["targets"]["cold_start"]
     assert target["value"] == cold["worst_median_s"]
@@ -133,7 +132,7 @@ def test_cold_start_reports_a_failing_command():
     err = cold["solvers"]["no-such-solver"]["error"]
     assert err.startswith("exit code 2: ") and "unknown solver" in err
     assert cold["worst_solver"] is None and set(cold["errors"]) == {"no-such-solver"}
-    assert cold["baselines"]["python"]["wall_s"]["n"] == 1
+    assert cold["baselines"]["python -c pass"]["wall_s"]["n"] == 1
 
 
 def test_progress_bar_draws_on_a_terminal_only(capsys, monkeypatch):

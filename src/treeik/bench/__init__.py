@@ -69,15 +69,14 @@ __all__ = [
 
 
 def bench_command(
-    quick: bool = False,
-    out: str | os.PathLike[str] | None = None,
-    json_path: str | os.PathLike[str] | None = None,
-    progress: bool = True,
-    seed: int = 0,
-    note: str | None = None,
+    cfg: BenchConfig,
+    out: str | os.PathLike[str] | None,
+    json_path: str | os.PathLike[str] | None,
+    progress: bool,
+    note: str | None,
 ) -> str:
     """The ``treeik bench`` command line that runs :func:`run_bench` with these arguments."""
-    argv = ["treeik", "bench"] + (["--quick"] if quick else []) + ["--seed", str(seed)]
+    argv = ["treeik", "bench"] + (["--quick"] if cfg.quick else []) + ["--seed", str(cfg.seed)]
     if out is not None:
         argv += ["--out", os.fspath(out)]
     if json_path is not None:
@@ -113,7 +112,7 @@ def run_bench(
     )
     t0 = time.perf_counter()
     results: dict[str, Any] = {
-        "command": bench_command(quick, out, json_path, progress, seed, note),
+        "command": bench_command(cfg, out, json_path, progress, note),
         "machine": machine_info(),
         "config": asdict(cfg),
         "note": note,

@@ -75,7 +75,7 @@ def bench_cold_start(
     runs = cfg.cold_start_runs
     commands = {s: [*base, *SOLVE_ARGS, "--solver", s, "--json"] for s in solvers}
     baselines = {
-        "python": [sys.executable, "-c", "pass"],
+        "python -c pass": [sys.executable, "-c", "pass"],
         "treeik --version": [*base, "--version"],
     }
     out: dict[str, Any] = {

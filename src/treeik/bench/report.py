@@ -398,7 +398,7 @@ def _render_cold_start(cold: dict[str, Any]) -> list[str]:
         "each (it fills the Numba and OS file caches; its time is the *first run* column). "
         "*Solve* is the `time_s` the command reports for the solve itself; the rest is the "
         "process: interpreter, imports, model, the solver's one-off setup. The bare interpreter "
-        "(`python -c pass`) and `treeik --version` (imports and argument parser, no model, no "
+        "and `treeik --version` (imports and argument parser, no model, no "
         "solver) are measured in the same rounds. Times in s.",
         "",
         "| command | median [s] | p95 [s] | min [s] | solve [s] | first run [s] | converged |",
