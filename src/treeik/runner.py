@@ -20,14 +20,14 @@ picks the elbow solution nearest the (15°, 15°) guess; from the ``home`` keyfr
 (15°, 15°) the damped solve lands on the same elbow-up solution.)
 
 Errors at sample k compare MuJoCo FK of q_k with the targets at t_k: position distance [m] and
-rotation angle ‖log(R_actualᵀ R_target)‖ [rad] (0 for position-only frames; the position error
-is 0 for orientation-only frames, ``position_cost = 0``). The ``com`` frame is the robot's
-centre of mass (``subtree_com[1]``), tracked by solvers with ``supports_com`` (the QP).
+rotation angle ‖log(R_actualᵀ R_target)‖ [rad]. The log holds 0 for what a frame does not track
+(rotation of a position-only frame, position of an orientation-only one, ``position_cost = 0``);
+its metrics say ``None`` (``null`` in metrics.json, ``-`` in tables). The ``com`` frame is the
+robot's centre of mass (``subtree_com[1]``), tracked by solvers with ``supports_com`` (the QP).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -38,12 +38,14 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError
+from treeik.jsonio import dumps
 from treeik.model import frame_pose, rotation_to_wxyz
 from treeik.poe.core import log3
-from treeik.scenario import Scenario, Tolerance
+from treeik.scenario import Scenario, Tolerance, check_sample_count
 from treeik.solvers.base import Solver, Target
 from treeik.solvers.qp import COM_FRAME, com_position, is_com
 from treeik.solvers.registry import make_solver
@@ -56,6 +58,9 @@ INITIAL_TOL = 1e-10
 NEWTON_TOL = 1e-12
 #: The progress bar appears once a run has taken this long [s].
 PROGRESS_AFTER_S = 2.0
+#: A run with more samples than this gets a warning before it starts (at ~1 ms per QP tick,
+#: over a minute and a half; the hard limit is :data:`treeik.scenario.MAX_SAMPLES`).
+LONG_RUN_SAMPLES = 100_000
 
 #: Called after every sample with (t [s], q, targets at t); the viewer hooks in here.
 TickCallback = Callable[[float, np.ndarray, Sequence[Target]], None]
@@ -63,14 +68,18 @@ TickCallback = Callable[[float, np.ndarray, Sequence[Target]], None]
 
 @dataclass(frozen=True)
 class FrameMetrics:
-    """Tracking error of one frame over a run: position [m], rotation [rad]."""
+    """Tracking error of one frame over a run: position [m], rotation [rad].
 
-    max_position: float
-    rms_position: float
-    max_rotation: float
-    rms_rotation: float
+    ``None`` where the frame does not track that part: the rotation of a position-only frame,
+    the position of an orientation-only one (``position_cost = 0``).
+    """
 
-    def to_dict(self) -> dict[str, float]:
+    max_position: float | None
+    rms_position: float | None
+    max_rotation: float | None
+    rms_rotation: float | None
+
+    def to_dict(self) -> dict[str, float | None]:
         return {
             "max_position_error_m": self.max_position,
             "rms_position_error_m": self.rms_position,
@@ -115,15 +124,14 @@ class RunResult:
     frame_metrics: dict[str, FrameMetrics] = field(init=False)
 
     def __post_init__(self) -> None:
-        self.frame_metrics = {
-            f: FrameMetrics(
-                float(np.max(e)),
-                _rms(e),
-                float(np.max(self.rotation_error[f])),
-                _rms(self.rotation_error[f]),
+        self.frame_metrics = {}
+        for spec in self.scenario.frames:
+            e_pos, e_rot = self.position_error[spec.frame], self.rotation_error[spec.frame]
+            pos = None if spec.position_cost == 0 else (float(np.max(e_pos)), _rms(e_pos))
+            rot = None if spec.position_only else (float(np.max(e_rot)), _rms(e_rot))
+            self.frame_metrics[spec.frame] = FrameMetrics(
+                *(pos or (None, None)), *(rot or (None, None))
             )
-            for f, e in self.position_error.items()
-        }
 
     @property
     def frames(self) -> list[str]:
@@ -145,13 +153,24 @@ class RunResult:
                 ("rms_rotation", m.rms_rotation),
             ):
                 bound = getattr(tol, key)
-                if bound is not None and not value <= bound:
-                    out.append(f"{f}: {key} {value:.3g} > {bound:.3g}")
+                if bound is not None and value is not None and not value <= bound:
+                    unit = "m" if key.endswith("position") else "rad"
+                    where = self._tolerance_key(f, key)
+                    out.append(f"{f}: {key} {value:.3g} {unit} > {bound:.3g} {unit} ({where})")
         bound = self.tolerance.min_limit_margin
         margin = self.min_limit_margin
         if bound is not None and not margin >= bound:
             out.append(f"min_limit_margin {margin:.3g} < {bound:.3g}")
         return out
+
+    def _tolerance_key(self, frame: str, key: str) -> str:
+        """The scenario key that set the bound ``key`` of ``frame``'s tolerance."""
+        spec = next(f for f in self.scenario.frames if f.frame == frame)
+        if key in spec.tolerance:
+            return f"frames.{frame}.tolerance.{key}"
+        if key in self.scenario.tolerance_by_solver.get(self.solver, {}):
+            return f"tolerance.{self.solver}.{key}"
+        return f"tolerance.{key}"
 
     @property
     def passed(self) -> bool:
@@ -215,7 +234,7 @@ class RunResult:
         except OSError as exc:
             raise ScenarioError(f"cannot create output folder {out}: {exc}") from None
         written = [out / "metrics.json", out / "log.npz"]
-        written[0].write_text(json.dumps(jsonable(self.metrics()), indent=2) + "\n")
+        written[0].write_text(dumps(self.metrics(), indent=2) + "\n")
         arrays: dict[str, Any] = {
             "t": self.t,
             "q": self.q,
@@ -245,48 +264,6 @@ def _rms(x: np.ndarray) -> float:
 
 def _position_only(scenario: Scenario, frame: str) -> bool:
     return next(f.position_only for f in scenario.frames if f.frame == frame)
-
-
-def jsonable(x: Any) -> Any:
-    """Plain JSON types of metrics (NumPy scalars and arrays unpacked, ±inf as ±1e308)."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else (1e308 if x > 0 else -1e308)
-    return x
-
-
-class _Progress:
-    """A one-line text progress bar on stderr, shown once a run exceeds a couple of seconds."""
-
-    def __init__(self, total: int, enabled: bool, label: str):
-        self.total, self.enabled, self.label = total, enabled, label
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-        self.shown = False
-
-    def update(self, k: int, t: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self.t0 < PROGRESS_AFTER_S or now - self.last < 0.2:
-            return
-        self.last, self.shown = now, True
-        frac = (k + 1) / self.total
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  t = {t:7.2f} s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
 
 
 def targets_at(
@@ -322,6 +299,7 @@ def run(
     *,
     on_tick: TickCallback | None = None,
     progress: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run ``scenario`` headless and return what it recorded.
 
@@ -333,6 +311,7 @@ def run(
         duration: override [s]; rate: override [Hz].
         on_tick: called after every sample with (t, q, targets).
         progress: show a progress bar on stderr for runs longer than a couple of seconds.
+        warn: called with one line before a run of more than :data:`LONG_RUN_SAMPLES` samples.
     """
     instance = solver if isinstance(solver, Solver) else None
     name = instance.name if instance is not None else solver
@@ -348,6 +327,12 @@ def run(
     mode = spec.resolved_mode
     model = scenario.model
     trajectories = scenario.trajectories()
+    n_samples = check_sample_count(scenario.duration, scenario.rate)  # before allocating
+    if warn is not None and n_samples > LONG_RUN_SAMPLES:
+        warn(
+            f"{n_samples:,} samples ({scenario.duration:g} s at {scenario.rate:g} Hz): a long run, "
+            f"minutes at ~1 ms per step (more than {LONG_RUN_SAMPLES:,}; Ctrl-C stops it)"
+        )
     times = tr.sample_times(scenario.duration, scenario.rate)
     dt = 1.0 / scenario.rate
     feed_forward = mode == "differential"
@@ -387,7 +372,16 @@ def run(
             "message": res.message,
         }
 
-    bar = _Progress(n, progress, f"{scenario.name} [{spec.name}]")
+    bar = tqdm(
+        total=n,
+        desc=f"{scenario.name} [{spec.name}]",
+        unit="sample",
+        file=sys.stderr,
+        disable=not progress,
+        delay=PROGRESS_AFTER_S,  # short runs show no bar at all
+        mininterval=0.2,
+        leave=False,
+    )
     loop_start = time.perf_counter()
     try:
         for k, t in enumerate(times):
@@ -430,7 +424,7 @@ def run(
             margin[k] = model.limit_margin(q_k)
             if on_tick is not None:
                 on_tick(t, q_k.copy(), targets)
-            bar.update(k, t)
+            bar.update(1)
     finally:
         bar.close()
     wall = time.perf_counter() - loop_start
@@ -461,11 +455,22 @@ def compare(
     duration: float | None = None,
     rate: float | None = None,
     progress: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> list[RunResult]:
     """Run the same scenario with each solver in its own mode (qp: differential, poe: newton).
 
     The file's solver keeps its settings; the others run with default settings.
     """
+    for s in solvers:  # every solver's overrides and frames are checked before the first run
+        scenario.with_overrides(solver=s, duration=duration, rate=rate)
     return [
-        run(scenario, solver=s, duration=duration, rate=rate, progress=progress) for s in solvers
+        run(
+            scenario,
+            solver=s,
+            duration=duration,
+            rate=rate,
+            progress=progress,
+            warn=warn if i == 0 else None,  # one warning for the whole comparison
+        )
+        for i, s in enumerate(solvers)
     ]

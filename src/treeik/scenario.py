@@ -63,6 +63,27 @@ TOLERANCE_KEYS = (
     "min_limit_margin",  # [rad | m]; may be negative to allow a known violation
 )
 NEWTON_SOLVERS = ("poe", "poe-damped", "poe-lm", "poe-broyden")
+#: Most samples (duration × rate + 1) a run may make: its log holds about 1 kB per sample for a
+#: humanoid, so this is about 1 GB, and at ~1 ms per QP tick some 20 minutes.
+MAX_SAMPLES = 1_000_000
+#: Largest magnitude of a length [m] or of any entry of an array in a scenario file: far beyond
+#: any robot's reach, far below what overflows when trajectories square or difference it.
+MAX_MAGNITUDE = 1e6
+#: Most iterations per solve (``solver.iterations``, ``treeik solve --max-iter``): the Newton
+#: kernel keeps one cost per iteration, and a million undamped steps take seconds to minutes.
+MAX_ITERATIONS = 1_000_000
+
+
+def check_sample_count(duration: float, rate: float) -> int:
+    """The number of samples of a run, or a :class:`ScenarioError` reason past
+    :data:`MAX_SAMPLES` (the caller adds where the numbers came from)."""
+    n = tr.sample_count(duration, rate)
+    if n > MAX_SAMPLES:
+        raise ScenarioError(
+            f"duration {duration:g} s at rate {rate:g} Hz makes {n:.3g} samples, over the limit "
+            f"of {MAX_SAMPLES:,}; lower the duration or the rate"
+        )
+    return int(n)
 
 
 @dataclass(frozen=True)
@@ -217,6 +238,14 @@ class Scenario:
             if not (rate > 0 and math.isfinite(rate)):
                 raise ScenarioError(f"--rate must be > 0 [Hz], got {rate}")
             out = dataclasses.replace(out, rate=float(rate))
+        if duration is not None or rate is not None:
+            try:
+                check_sample_count(out.duration, out.rate)
+            except ScenarioError as exc:
+                flags = " and ".join(
+                    f for f, v in (("--duration", duration), ("--rate", rate)) if v is not None
+                )
+                raise ScenarioError(f"{flags}: {exc}") from None
         return out
 
 
@@ -297,6 +326,8 @@ class _Reader:
         x = float(x)
         if not math.isfinite(x):
             raise self.error(self.key(name), f"must be finite, got {x}")
+        if unit == " [m]" and abs(x) > MAX_MAGNITUDE:
+            raise self.error(self.key(name), f"must be at most {MAX_MAGNITUDE:g}{unit}, got {x:g}")
         if positive and x <= 0:
             raise self.error(self.key(name), f"must be > 0{unit}, got {x:g}")
         if nonneg and x < 0:
@@ -305,7 +336,9 @@ class _Reader:
             raise self.error(self.key(name), f"must be non-zero{unit}")
         return x
 
-    def integer(self, name: str, default: Any = ..., *, minimum: int = 1) -> int:
+    def integer(
+        self, name: str, default: Any = ..., *, minimum: int = 1, maximum: int | None = None
+    ) -> int:
         x = self.raw(name, default)
         if x is default and default is not ...:
             return x
@@ -313,6 +346,8 @@ class _Reader:
             raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {x!r}")
         if x < minimum:
             raise self.error(self.key(name), f"must be >= {minimum}, got {x}")
+        if maximum is not None and x > maximum:
+            raise self.error(self.key(name), f"{x:,} is over the limit of {maximum:,}")
         return x
 
     def boolean(self, name: str, default: bool) -> bool:
@@ -377,6 +412,8 @@ def _vector(r: _Reader, key: str, x: Any, n: int, unit: str = "") -> np.ndarray:
     a = np.array(x, dtype=float)
     if not np.all(np.isfinite(a)):
         raise r.error(key, f"values must be finite, got {x!r}")
+    if np.max(np.abs(a), initial=0.0) > MAX_MAGNITUDE:
+        raise r.error(key, f"values must be at most {MAX_MAGNITUDE:g}{unit} in size, got {x!r}")
     return a
 
 
@@ -559,6 +596,10 @@ def scenario_from_dict(
     q_start = _start(r, model)
     duration = r.number("duration", positive=True, unit=" [s]")
     rate = r.number("rate", positive=True, unit=" [Hz]")
+    try:
+        check_sample_count(duration, rate)
+    except ScenarioError as exc:
+        raise r.error("duration, rate", str(exc)) from None
     initial = r.string("initial", "solve", choices=INITIAL)
     frames_data = data.get("frames")
     solver = _solver(r, isinstance(frames_data, Mapping) and COM_FRAME in frames_data)
@@ -628,7 +669,7 @@ def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
             f"solver {name!r} cannot track the centre of mass ([frames.{COM_FRAME}]); use qp",
         )
     mode = s.string("mode", "auto", choices=MODES)
-    iterations = s.integer("iterations", 10)
+    iterations = s.integer("iterations", 10, maximum=MAX_ITERATIONS)
     initial_solver = s.string("initial_solver", default_initial)
     if initial_solver != "same" and initial_solver not in solver_names():
         raise s.error(
@@ -739,11 +780,26 @@ def _quote(name: str) -> str:
     return name if name.replace("_", "").replace("-", "").isalnum() else f'"{name}"'
 
 
+#: Instants per trajectory sampled at load time to catch values that overflow in between.
+_PROBE_SAMPLES = 101
+
+
 def _check_buildable(r: _Reader, scenario: Scenario) -> None:
-    """Build every trajectory once so that inconsistent values fail at load time."""
+    """Build every trajectory and sample it along the run, so that inconsistent values or
+    values that overflow fail at load time (one error, no RuntimeWarning)."""
     poses = frame_poses(scenario.model, scenario.q_start, [f.frame for f in scenario.frames])
+    times = np.linspace(0.0, scenario.duration, _PROBE_SAMPLES).tolist()
     for f in scenario.frames:
+        key = f"frames.{_quote(f.frame)}.trajectory"
         try:
-            build_trajectory(f.trajectory, poses[f.frame], scenario)
+            with np.errstate(all="raise"):
+                traj = build_trajectory(f.trajectory, poses[f.frame], scenario)
+                for t in times:
+                    s = traj.sample(t)
+                    parts = (s.T_world_target, s.linear_velocity, s.angular_velocity)
+                    if not all(np.all(np.isfinite(x)) for x in parts):
+                        raise FloatingPointError(f"not finite at t = {t:g} s")
+        except FloatingPointError as exc:
+            raise r.error(key, f"its numbers overflow ({exc}); use smaller values") from None
         except ValueError as exc:
-            raise r.error(f"frames.{_quote(f.frame)}.trajectory", str(exc)) from None
+            raise r.error(key, str(exc)) from None

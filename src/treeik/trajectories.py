@@ -42,6 +42,7 @@ __all__ = [
     "report_circle",
     "report_line",
     "report_square",
+    "sample_count",
     "sample_times",
     "time_scaling",
 ]
@@ -111,8 +112,18 @@ def sample_times(duration: float, rate: float) -> np.ndarray:
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     if not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"rate must be a positive number of hertz, got {rate!r}")
-    n = math.floor(duration * rate + 1e-9)
-    return np.arange(n + 1) / rate
+    return np.arange(sample_count(duration, rate)) / rate
+
+
+def sample_count(duration: float, rate: float) -> int | float:
+    """How many instants :func:`sample_times` gives, without allocating them (``math.inf`` when
+    ``duration · rate`` overflows).
+
+    >>> sample_count(20.0, 10.0), sample_count(1e15, 10.0), sample_count(1e308, 1e308)
+    (201, 10000000000000001, inf)
+    """
+    x = duration * rate
+    return math.floor(x + 1e-9) + 1 if math.isfinite(x) else math.inf
 
 
 def time_scaling(tau: float, kind: str = "quintic") -> tuple[float, float]:

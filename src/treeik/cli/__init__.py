@@ -3,12 +3,13 @@
 Every subcommand module defines ``add_parser(subparsers)``, registering a parser whose
 ``func(args) -> int`` runs it. Errors of treeik's own types become one line on stderr and exit
 code 2; argparse's usage errors and OS errors (a file that cannot be read or written) do the
-same.
+same. A closed output pipe (``| head``) ends the command quietly with exit code 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -42,7 +43,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below, not at exit
+        return code
+    except BrokenPipeError:
+        # The reader went away (``treeik screws humanoid | head``): stop quietly, as cat does.
+        # Point stdout at /dev/null so that the interpreter's last flush does not fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except TreeikError as exc:
         _common.fail(args.command, str(exc))
     except OSError as exc:  # e.g. an output path that is a directory: one line, not a traceback

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 import sys
@@ -13,6 +12,9 @@ from typing import Any, NoReturn
 import numpy as np
 
 from treeik.errors import ConfigurationError, TreeikError
+
+# to_jsonable: bench.py imports it from here; the one helper is treeik.jsonio.
+from treeik.jsonio import dumps, to_jsonable  # noqa: F401
 
 
 def fail(command: str | None, message: str) -> NoReturn:
@@ -94,28 +96,39 @@ def parse_frames(text: str | None) -> list[str] | None:
     return frames
 
 
-def to_jsonable(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return to_jsonable(x.tolist())
-    if isinstance(x, dict):
-        return {str(k): to_jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [to_jsonable(v) for v in x]
-    if isinstance(x, np.floating | float):
-        return float(x) + 0.0
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
 def print_json(obj: Any) -> None:
-    """One JSON object on stdout."""
-    print(json.dumps(to_jsonable(obj)))
+    """One strict JSON object on stdout (non-finite numbers as ``null``, see treeik.jsonio)."""
+    print(dumps(obj))
 
 
-def fmt(x: float, width: int = 10) -> str:
-    """A table cell: right-aligned, 6 significant digits, round-off below 1e-12 shown as 0."""
+def cell(x: float | None, spec: str = ".6g") -> str:
+    """A number as a table cell: ``-`` for ``None`` (not measured), round-off below 1e-12 as 0."""
+    if x is None:
+        return "-"
     x = 0.0 if abs(x) < 1e-12 else float(x)
-    return " " + f"{x:.6g}".rjust(width - 1)
+    return format(x, spec)
+
+
+def table(
+    header: Sequence[str], rows: Sequence[Sequence[str]], *, left: int = 1, gap: int = 2
+) -> list[str]:
+    """Lines of a plain-text table: the first ``left`` columns left-aligned, the others
+    right-aligned, each as wide as its widest cell, ``gap`` spaces between (long names never
+    run together).
+
+    >>> print("\\n".join(table(["frame", "x"], [["left_hip_pitchhinge", "1"], ["E1", "-0.5"]])))
+    frame                   x
+    left_hip_pitchhinge     1
+    E1                   -0.5
+    """
+    cols = max(len(header), *(len(r) for r in rows)) if rows else len(header)
+    grid = [[*header, *[""] * (cols - len(header))]] + [[*r, *[""] * (cols - len(r))] for r in rows]
+    widths = [max(len(row[i]) for row in grid) for i in range(cols)]
+    sep = " " * gap
+    return [
+        sep.join(
+            c.ljust(w) if i < left else c.rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        ).rstrip()
+        for row in grid
+    ]

@@ -6,7 +6,8 @@ import argparse
 
 import numpy as np
 
-from treeik.cli._common import fmt, parse_floats, parse_frames, print_json
+from treeik.cli._common import cell, parse_floats, parse_frames, print_json, table
+from treeik.errors import UnsupportedJointError
 from treeik.model import bundled_models, load_model, rotation_to_wxyz
 from treeik.poe import PoeTree
 
@@ -53,7 +54,11 @@ def run_fk(args: argparse.Namespace) -> int:
         poses = model.fk(q, frames)
     else:
         tree = PoeTree(model)
-        theta = tree.theta(q)
+        try:
+            theta = tree.theta(q)
+        except UnsupportedJointError as exc:  # a moved free or ball joint: MuJoCo's FK has it
+            reason = str(exc).split("; ")[0]
+            raise UnsupportedJointError(f"--method poe: {reason}; use --method mujoco") from None
         poses = {f: tree.fk(theta, f) for f in frames}
     out = {
         f: {"matrix": T, "position": T[:3, 3], "wxyz": rotation_to_wxyz(T[:3, :3])}
@@ -63,10 +68,8 @@ def run_fk(args: argparse.Namespace) -> int:
         print_json({"model": model.name, "method": args.method, "q": q, "frames": out})
         return 0
     print(f"model {model.name}, method {args.method}, q = {np.array2string(q, precision=6)}")
-    print(f"{'frame':<16}{'x':>10}{'y':>10}{'z':>10}{'qw':>10}{'qx':>10}{'qy':>10}{'qz':>10}")
-    for f, v in out.items():
-        nums = "".join(fmt(x) for x in [*v["position"], *v["wxyz"]])
-        print(f"{f:<16}{nums}")
+    rows = [[f, *(cell(x) for x in [*v["position"], *v["wxyz"]])] for f, v in out.items()]
+    print("\n".join(table(["frame", "x", "y", "z", "qw", "qx", "qy", "qz"], rows)))
     return 0
 
 
@@ -84,14 +87,8 @@ def run_screws(args: argparse.Namespace) -> int:
         print_json({"model": model.name, "joints": joints, "frames": fr, "locked_joints": locked})
         return 0
     print(f"model {model.name}: {tree.n} POE joints, screw axes [w; v] in the space frame")
-    print(f"{'joint':<14}{'type':<7}{'wx':>8}{'wy':>8}{'wz':>8}{'vx':>9}{'vy':>9}{'vz':>9}")
-    for j in joints:
-        s = j["screw"]
-        print(
-            f"{j['name']:<14}{j['type']:<7}"
-            + "".join(f"{x + 0.0:8.4g}" for x in s[:3])
-            + "".join(f"{x + 0.0:9.4g}" for x in s[3:])
-        )
+    rows = [[j["name"], j["type"], *(cell(x, ".4g") for x in j["screw"])] for j in joints]
+    print("\n".join(table(["joint", "type", "wx", "wy", "wz", "vx", "vy", "vz"], rows, left=2)))
     if locked:
         print(f"locked at qpos0 (free/ball): {', '.join(locked)}")
     for f, v in fr.items():

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from treeik.cli._common import cell, table
 from treeik.errors import TreeikError
-from treeik.runner import RunResult, TickCallback, compare, jsonable, run
-from treeik.scenario import load_scenario
+from treeik.jsonio import dumps
+from treeik.runner import RunResult, TickCallback, compare, run
+from treeik.scenario import load_scenario, solver_supports_com
 from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
@@ -82,6 +84,8 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     scenario = load_scenario(args.scenario)
     if args.backend is not None:
         check_backend(args.backend)
+    # Bad overrides (a rate that makes too many samples) fail before a viewer starts.
+    scenario.with_overrides(solver=args.solver, duration=args.duration, rate=args.rate)
     viewer = None
     if getattr(args, "viz", False):
         from treeik.viewer.scene import Pacer, Viewer, print_start
@@ -101,6 +105,7 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
             rate=args.rate,
             on_tick=on_tick,
             progress=not args.json and viewer is None,
+            warn=_warn("run"),
         )
         if viewer is not None and args.keep_open:
             print("treeik run: run finished; viewer still open (Ctrl-C to stop)", file=sys.stderr)
@@ -112,11 +117,16 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     result.save(out, plots=not args.no_plots)
     metrics = result.metrics()
     if args.json:
-        print(json.dumps(jsonable({**metrics, "out": str(out)})))
+        print(dumps({**metrics, "out": str(out)}))
     else:
         print(summary(result))
         print(f"wrote {out}/: metrics.json, log.npz" + ("" if args.no_plots else ", PNG plots"))
     return 0 if result.passed else 1
+
+
+def _warn(command: str) -> Callable[[str], None]:
+    """One ``treeik CMD: warning: ...`` line on stderr."""
+    return lambda message: print(f"treeik {command}: warning: {message}", file=sys.stderr)
 
 
 def _wait_for_interrupt() -> None:
@@ -128,43 +138,35 @@ def _wait_for_interrupt() -> None:
 
 
 def summary(result: RunResult) -> str:
-    """A few human-readable lines about one run."""
+    """A few human-readable lines about one run (``-``: a part of the pose the frame does not
+    track)."""
     m = result.metrics()
     lines = [
         f"scenario {m['scenario']} on {m['model']}: solver {m['solver']} ({m['mode']}), "
         f"{m['samples']} samples at {m['rate_hz']:g} Hz over {m['duration_s']:g} s",
-        f"{'frame':<12}{'max pos [m]':>14}{'rms pos [m]':>14}{'max rot [rad]':>15}"
-        f"{'rms rot [rad]':>15}",
     ]
-    for f, e in m["frames"].items():
-        rot = (
-            ("-", "-")
-            if e["position_only"]
-            else (
-                f"{e['max_rotation_error_rad']:.3e}",
-                f"{e['rms_rotation_error_rad']:.3e}",
-            )
-        )
-        lines.append(
-            f"{f:<12}{e['max_position_error_m']:>14.3e}{e['rms_position_error_m']:>14.3e}"
-            f"{rot[0]:>15}{rot[1]:>15}"
-        )
+    keys = ("max_position_error_m", "rms_position_error_m")
+    keys += ("max_rotation_error_rad", "rms_rotation_error_rad")
+    rows = [[f, *(cell(e[k], ".3e") for k in keys)] for f, e in m["frames"].items()]
+    header = ["frame", "max pos [m]", "rms pos [m]", "max rot [rad]", "rms rot [rad]"]
+    lines += table(header, rows)
     lines.append(
         f"min joint-limit margin {m['min_limit_margin']:.4g} ({m['min_limit_margin_joint']}); "
         f"step time median {1e3 * m['step_time_median_s']:.3f} ms, "
-        f"p95 {1e3 * m['step_time_p95_s']:.3f} ms; real-time factor {m['real_time_factor']:.3g}"
+        f"p95 {1e3 * m['step_time_p95_s']:.3f} ms; real-time factor "
+        + cell(m["real_time_factor"], ".3g")
     )
     verdict = "PASS" if m["passed"] else "FAIL: " + "; ".join(m["failures"])
-    lines.append(f"tolerance {json.dumps(m['tolerance'])}: {verdict}")
+    lines.append(f"tolerance {dumps(m['tolerance'])}: {verdict}")
     return "\n".join(lines)
 
 
 def compare_table(results: list[RunResult]) -> str:
     """Metrics of several runs of one scenario, one column per solver."""
     metrics = [r.metrics() for r in results]
-    rows: list[tuple[str, list[str]]] = [
-        ("mode", [m["mode"] for m in metrics]),
-        ("rate [Hz]", [f"{m['rate_hz']:g}" for m in metrics]),
+    rows: list[list[str]] = [
+        ["mode", *(m["mode"] for m in metrics)],
+        ["rate [Hz]", *(f"{m['rate_hz']:g}" for m in metrics)],
     ]
     for f in results[0].frames:
         for key, label in (
@@ -173,22 +175,20 @@ def compare_table(results: list[RunResult]) -> str:
             ("max_rotation_error_rad", "max rot [rad]"),
             ("rms_rotation_error_rad", "rms rot [rad]"),
         ):
-            if "rotation" in key and metrics[0]["frames"][f]["position_only"]:
-                continue
-            rows.append((f"{f} {label}", [f"{m['frames'][f][key]:.3e}" for m in metrics]))
+            values = [m["frames"][f][key] for m in metrics]
+            if all(v is None for v in values):
+                continue  # a part of the pose this frame does not track
+            rows.append([f"{f} {label}", *(cell(v, ".3e") for v in values)])
     rows += [
-        ("min limit margin", [f"{m['min_limit_margin']:.4g}" for m in metrics]),
-        ("step median [ms]", [f"{1e3 * m['step_time_median_s']:.3f}" for m in metrics]),
-        ("step p95 [ms]", [f"{1e3 * m['step_time_p95_s']:.3f}" for m in metrics]),
-        ("real-time factor", [f"{m['real_time_factor']:.3g}" for m in metrics]),
-        ("tolerance met", ["yes" if m["passed"] else "NO" for m in metrics]),
+        ["min limit margin", *(f"{m['min_limit_margin']:.4g}" for m in metrics)],
+        ["step median [ms]", *(f"{1e3 * m['step_time_median_s']:.3f}" for m in metrics)],
+        ["step p95 [ms]", *(f"{1e3 * m['step_time_p95_s']:.3f}" for m in metrics)],
+        ["real-time factor", *(cell(m["real_time_factor"], ".3g") for m in metrics)],
+        ["tolerance met", *("yes" if m["passed"] else "NO" for m in metrics)],
     ]
-    width = max(len(r[0]) for r in rows) + 2
-    col = max(14, *(len(m["solver"]) + 2 for m in metrics))
-    head = f"{'scenario ' + results[0].scenario.name:<{width}}" + "".join(
-        f"{m['solver']:>{col}}" for m in metrics
+    head, *body = table(
+        [f"scenario {results[0].scenario.name}", *(m["solver"] for m in metrics)], rows, gap=4
     )
-    body = [f"{label:<{width}}" + "".join(f"{v:>{col}}" for v in vals) for label, vals in rows]
     return "\n".join([head, "-" * len(head), *body])
 
 
@@ -202,8 +202,19 @@ def run_compare(args: argparse.Namespace) -> int:
             raise TreeikError(
                 f"--solvers: unknown solver {s!r}; valid solvers: {', '.join(solver_names())}"
             )
+        if scenario.has_com and not solver_supports_com(s):
+            capable = [n for n in solver_names() if solver_supports_com(n)]
+            raise TreeikError(
+                f"--solvers: {s!r} cannot track the centre of mass ([frames.com] in scenario "
+                f"{scenario.name!r}); compare solvers that can: --solvers {','.join(capable)}"
+            )
     results = compare(
-        scenario, solvers, duration=args.duration, rate=args.rate, progress=not args.json
+        scenario,
+        solvers,
+        duration=args.duration,
+        rate=args.rate,
+        progress=not args.json,
+        warn=_warn("compare"),
     )
     table = compare_table(results)
     payload: dict[str, Any] = {
@@ -215,9 +226,9 @@ def run_compare(args: argparse.Namespace) -> int:
         for r in results:
             r.save(out / r.solver)
         (out / "compare.txt").write_text(table + "\n")
-        (out / "compare.json").write_text(json.dumps(jsonable(payload), indent=2) + "\n")
+        (out / "compare.json").write_text(dumps(payload, indent=2) + "\n")
     if args.json:
-        print(json.dumps(jsonable(payload)))
+        print(dumps(payload))
     else:
         print(table)
         if args.out:

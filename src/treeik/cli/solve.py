@@ -7,14 +7,15 @@ import math
 
 import numpy as np
 
-from treeik.cli._common import fmt, parse_floats, print_json
+from treeik.cli._common import cell, parse_floats, print_json, table
 from treeik.errors import SolverError, TargetError
-from treeik.model import load_model
+from treeik.model import bundled_models, load_model
+from treeik.scenario import MAX_ITERATIONS
 from treeik.solvers import make_solver, solver_names
-from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, Target, make_target
+from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, Stopwatch, Target, make_target
 from treeik.solvers.registry import check_backend
 
-MODEL_HELP = "MJCF file path or bundled model name (seed_tree, planar_2r)"
+MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -42,8 +43,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--q0", help="start qpos v1,v2,... (length nq; radians, metres)")
     p.add_argument("--tol-pos", type=float, default=DEFAULT_TOL_POS, metavar="M", help="[m]")
     p.add_argument("--tol-rot", type=float, default=DEFAULT_TOL_ROT, metavar="RAD", help="[rad]")
-    p.add_argument("--max-iter", type=int, metavar="N", help="iteration limit (solver default)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument(
+        "--max-iter",
+        type=int,
+        metavar="N",
+        help=f"iteration limit (solver default; at most {MAX_ITERATIONS:,})",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object on stdout (time_s: the solve; setup_s: solver construction "
+        "and first call; null: a number that overflowed, or a rotation not tracked)",
+    )
     p.set_defaults(func=run_solve)
 
 
@@ -77,28 +88,43 @@ def run_solve(args: argparse.Namespace) -> int:
             raise SolverError(f"{name} must be a finite number > 0, got {val}")
     if args.max_iter is not None and args.max_iter < 0:
         raise SolverError(f"--max-iter must be >= 0, got {args.max_iter}")
+    if args.max_iter is not None and args.max_iter > MAX_ITERATIONS:
+        raise SolverError(
+            f"--max-iter {args.max_iter:,} is over the limit of {MAX_ITERATIONS:,} iterations"
+        )
     q0 = None if args.q0 is None else model.check_q(parse_floats(args.q0, "--q0"), "--q0")
-    solver = make_solver(args.solver, model, **settings)
+    with Stopwatch() as setup:
+        solver = make_solver(args.solver, model, **settings)
+        # One iteration first: one-off costs (the POE kernel loaded from Numba's disk cache,
+        # mink's first QP) land in setup_s, not in the solve's time_s.
+        solver.solve(targets, q0, max_iter=1, restarts=0)
     result = solver.solve(
         targets, q0, tol_pos=args.tol_pos, tol_rot=args.tol_rot, max_iter=args.max_iter
     )
+    position_only = {t.frame: t.position_only for t in targets}
     if args.json:
         out = result.to_dict()
         out["solver"] = args.solver
+        out["setup_s"] = setup.elapsed
+        for name, e in out["errors"].items():
+            if position_only[name]:
+                e["rotation"] = None  # not measured, as in treeik run's metrics
         print_json(out)
-    else:
-        status = "converged" if result.converged else "NOT converged"
-        print(
-            f"model {model.name}, solver {args.solver}: {status} after {result.iterations} "
-            f"iterations, {result.time_s * 1e3:.3f} ms ({result.message})"
-        )
-        print(f"{'frame':<16}{'position [m]':>14}{'rotation [rad]':>16}")
-        for name, e in result.errors.items():
-            print(f"{name:<16}{fmt(e.position, 14)}{fmt(e.rotation, 16)}")
-        print(f"{'joint':<16}{'q':>14}")
-        names = model.joint_names()
-        for j, name in zip(model.joints, names, strict=True):
-            width = {"free": 7, "ball": 4}.get(j.type, 1)
-            vals = np.atleast_1d(result.q[j.qpos_adr : j.qpos_adr + width])
-            print(f"{name:<16}" + "".join(fmt(v, 14) for v in vals))
+        return 0 if result.converged else 1
+    status = "converged" if result.converged else f"NOT converged ({result.message})"
+    print(
+        f"model {model.name}, solver {args.solver}: {status} after {result.iterations} "
+        f"iterations in {result.time_s * 1e3:.3f} ms (setup {setup.elapsed * 1e3:.1f} ms)"
+    )
+    rows = [
+        [name, cell(e.position), "-" if position_only[name] else cell(e.rotation)]
+        for name, e in result.errors.items()
+    ]
+    print("\n".join(table(["frame", "position [m]", "rotation [rad]"], rows)))
+    rows = []
+    for j, name in zip(model.joints, model.joint_names(), strict=True):
+        width = {"free": 7, "ball": 4}.get(j.type, 1)
+        vals = np.atleast_1d(result.q[j.qpos_adr : j.qpos_adr + width])
+        rows.append([name, *(cell(v) for v in vals)])
+    print("\n".join(table(["joint", "q"], rows)))
     return 0 if result.converged else 1
