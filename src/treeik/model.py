@@ -295,10 +295,25 @@ def load_model(spec: str | os.PathLike[str]) -> RobotModel:
     """Load a bundled model by name or an MJCF file by path.
 
     Raises:
-        ModelError: the file does not exist, cannot be read, or MuJoCo rejects it.
+        ModelError: ``spec`` is not a name or path, the file does not exist, cannot be read,
+            or MuJoCo rejects it.
     """
+    if not isinstance(spec, str | os.PathLike):
+        raise ModelError(
+            f"load_model: expected a bundled model name or an MJCF path, got "
+            f"{type(spec).__name__} {spec!r:.60}"
+        )
     text = os.fspath(spec)
-    path = Path(text)
+    if isinstance(text, bytes):  # a PathLike may give bytes
+        text = os.fsdecode(text)
+    if not text.strip() or "\0" in text:
+        raise ModelError(f"load_model: {text!r:.60} is not a model name or path")
+    try:
+        path = Path(text)
+        path.exists()  # a name too long or not encodable for the OS fails here, not below
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "strerror", None) or exc
+        raise ModelError(f"load_model: {text!r:.60} is not a usable path: {reason}") from None
     if not path.suffix and not path.exists():
         candidate = models_dir() / f"{text}.xml"
         if candidate.is_file():

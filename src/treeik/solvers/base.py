@@ -104,23 +104,42 @@ def make_target(
     """A target from a position [m] and an optional quaternion (w, x, y, z).
 
     Without ``wxyz`` the target is position-only. The quaternion is normalised; a zero-norm or
-    non-finite one raises :class:`TargetError`.
+    non-finite one raises :class:`TargetError`, as does any argument of the wrong type.
     """
-    p = np.asarray(list(position), dtype=float)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise TargetError(f"target {frame!r}: position must be 3 finite numbers, got {p.tolist()}")
+    _check_frame_name(frame)
+    p = _finite_vector(frame, "position", position, 3)
     T = np.eye(4)
     T[:3, 3] = p
     if wxyz is None:
         return validate_target(Target(frame, T, True, position_cost, orientation_cost=0.0))
-    qv = np.asarray(list(wxyz), dtype=float)
-    if qv.shape != (4,) or not np.all(np.isfinite(qv)):
-        raise TargetError(f"target {frame!r}: quaternion must be 4 finite numbers (w,x,y,z)")
+    qv = _finite_vector(frame, "quaternion", wxyz, 4, " (w,x,y,z)")
     norm = float(np.linalg.norm(qv))
     if norm < 1e-9:
         raise TargetError(f"target {frame!r}: quaternion has zero norm")
     T[:3, :3] = wxyz_to_rotation(qv / norm)
     return validate_target(Target(frame, T, False, position_cost, orientation_cost))
+
+
+def _check_frame_name(frame: object) -> None:
+    if not isinstance(frame, str) or not frame:
+        raise TargetError(f"target frame must be a non-empty string, got {frame!r:.60}")
+
+
+def _finite_vector(frame: str, what: str, value: object, n: int, unit: str = "") -> np.ndarray:
+    """``value`` as ``n`` finite floats, or :class:`TargetError` naming ``what``."""
+    bad = TargetError(
+        f"target {frame!r}: {what} must be {n} finite numbers{unit}, got {value!r:.80}"
+    )
+    if isinstance(value, str | bytes) or value is None:
+        raise bad
+    try:
+        # list(): any iterable of numbers (a generator too); arrays as they are.
+        v = np.asarray(value if isinstance(value, np.ndarray) else list(value), dtype=float)  # type: ignore[call-overload]
+    except (TypeError, ValueError, OverflowError):
+        raise bad from None
+    if v.shape != (n,) or not all(map(math.isfinite, v.tolist())):
+        raise bad
+    return v
 
 
 def is_validated(t: object) -> bool:
@@ -139,7 +158,16 @@ def validate_target(t: Target) -> Target:
     """
     if is_validated(t):
         return t
-    T = np.array(t.T_world_target, dtype=float)
+    if not isinstance(t, Target):
+        raise TargetError(f"expected a Target, got {type(t).__name__}")
+    _check_frame_name(t.frame)
+    try:
+        T = np.array(t.T_world_target, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise TargetError(
+            f"target {t.frame!r}: T_world_target must be a 4x4 array of numbers, got "
+            f"{type(t.T_world_target).__name__}"
+        ) from None
     if T.shape != (4, 4):
         raise TargetError(f"target {t.frame!r}: T_world_target must be 4x4, got {T.shape}")
     m = T.ravel().tolist()
@@ -168,16 +196,16 @@ def validate_target(t: Target) -> Target:
     costs = []
     for name in ("position_cost", "orientation_cost"):
         c = getattr(t, name)
-        if not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
+        ok = isinstance(c, int | float | np.integer | np.floating) and not isinstance(c, bool)
+        if not (ok and math.isfinite(c) and c >= 0):
             raise TargetError(f"target {t.frame!r}: {name} must be a finite number >= 0, got {c!r}")
         costs.append(float(c))
     vel = []
     for name in ("linear_velocity", "angular_velocity"):
         v = getattr(t, name)
         if v is not None:
-            v = np.array(v, dtype=float)
-            if v.shape != (3,) or not all(map(math.isfinite, v.tolist())):
-                raise TargetError(f"target {t.frame!r}: {name} must be 3 finite numbers")
+            v = _finite_vector(t.frame, name, v, 3, " [m/s]" if name[0] == "l" else " [rad/s]")
+            v = v.copy() if v is getattr(t, name) else v  # own the array before freezing it
             v.flags.writeable = False
         vel.append(v)
     T.flags.writeable = False
@@ -186,11 +214,26 @@ def validate_target(t: Target) -> Target:
     return out
 
 
+def target_items(targets: object) -> list[Any]:
+    """The items of a target set (a sequence, or a mapping's values), unchecked; anything else
+    (``None``, one bare :class:`Target`, a string) raises :class:`TargetError`."""
+    if isinstance(targets, Mapping):
+        return list(targets.values())
+    if isinstance(targets, Target):
+        raise TargetError("expected a sequence of Targets, got one Target: pass [target]")
+    if isinstance(targets, str | bytes) or not isinstance(targets, Iterable):
+        raise TargetError(
+            f"expected a sequence of Targets (or a mapping frame -> Target), got "
+            f"{type(targets).__name__}"
+        )
+    return list(targets)
+
+
 def check_targets(
     model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
 ) -> list[Target]:
     """Validate a target set: non-empty, known frames, finite numbers, no frame twice."""
-    items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+    items = target_items(targets)
     if not items:
         raise TargetError("empty target set: give at least one frame target")
     seen: set[str] = set()

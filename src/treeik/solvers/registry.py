@@ -6,9 +6,10 @@ Names are resolved lazily so that importing treeik does not import every solver.
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any
 
-from treeik.errors import SolverError
+from treeik.errors import ModelError, SolverError, TreeikError, closest_first
 from treeik.model import RobotModel
 from treeik.solvers.base import Solver
 
@@ -50,10 +51,42 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
-    """Create a solver by name (``qp``, ``poe``, ``poe-damped``, ``poe-lm``, ``poe-broyden``)."""
-    if name not in SOLVERS:
-        raise SolverError(f"unknown solver {name!r}; valid solvers: {', '.join(SOLVERS)}")
+def solver_settings(name: str) -> list[str]:
+    """The keyword settings that :func:`make_solver` accepts for solver ``name``."""
     module, cls, fixed = SOLVERS[name]
     klass = getattr(importlib.import_module(module), cls)
-    return klass(model, **fixed, **settings)
+    params = list(inspect.signature(klass).parameters.values())[1:]  # after the model
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        raise NotImplementedError  # pragma: no cover - no solver takes **kwargs today
+    return [p.name for p in params if p.name not in fixed]
+
+
+def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
+    """Create a solver by name (``qp``, ``poe``, ``poe-damped``, ``poe-lm``, ``poe-broyden``).
+
+    Raises:
+        SolverError: an unknown solver or setting (the valid ones listed), or a setting of the
+            wrong type or value.
+        ModelError: ``model`` is not a :class:`~treeik.model.RobotModel`.
+    """
+    if not isinstance(name, str) or name not in SOLVERS:
+        raise SolverError(f"unknown solver {name!r:.60}; valid solvers: {', '.join(SOLVERS)}")
+    if not isinstance(model, RobotModel):
+        raise ModelError(
+            f"make_solver: model must be a RobotModel (from load_model), got {type(model).__name__}"
+        )
+    valid = solver_settings(name)
+    unknown = [k for k in settings if k not in valid]
+    if unknown:
+        raise SolverError(
+            f"solver {name!r}: unknown setting {unknown[0]!r}; valid settings: "
+            f"{closest_first(unknown[0], valid, limit=len(valid))}"
+        )
+    module, cls, fixed = SOLVERS[name]
+    klass = getattr(importlib.import_module(module), cls)
+    try:
+        return klass(model, **fixed, **settings)
+    except TreeikError:
+        raise
+    except (TypeError, ValueError) as exc:  # a setting of a type the solver's checks missed
+        raise SolverError(f"solver {name!r}: invalid settings: {exc}") from None
