@@ -2,8 +2,10 @@
 
 * ``path.png`` — desired vs actual path of every frame: planar (x–y) when the whole run stays
   in one horizontal plane, as for the 2R arm; 3D otherwise.
-* ``joints.png`` — joint time histories, one panel per joint, like the report's figures.
-* ``errors.png`` — position [m] and rotation [rad] tracking error vs time, log scale.
+* ``joints.png`` — joint time histories, one panel per joint, like the report's figures, with
+  the joint limits dashed and the region past them shaded.
+* ``errors.png`` — position [m] and rotation [rad] tracking error vs time, log scale (only the
+  parts each frame tracks).
 """
 
 from __future__ import annotations
@@ -73,7 +75,10 @@ def plot_paths(result: RunResult, path: Path) -> Path:
             ax.set_ylim(mid[1] - half, mid[1] + half)
             ax.set_zlim(mid[2] - half, mid[2] + half)
         err = result.frame_metrics[f]
-        ax.set_title(f"{f}: max error {err.max_position:.2e} m")
+        if err.max_position is None:  # orientation-only: its position is free, not an error
+            ax.set_title(f"{f}: orientation only (position free)")
+        else:
+            ax.set_title(f"{f}: max error {err.max_position:.2e} m")
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(_title(result) + " — desired vs actual path")
     fig.tight_layout()
@@ -94,15 +99,19 @@ def plot_joints(result: RunResult, path: Path) -> Path:
         unit = "rad" if j.type == "hinge" else "m"
         x = result.q[:, j.qpos_adr]
         ax.plot(result.t, x, color="tab:blue")
-        # Scale to the motion; show a limit only when the motion comes near it, so a ±π range
-        # does not flatten a small motion.
         pad = max(0.15 * float(np.ptp(x)), 0.05)
         lo, hi = float(np.min(x)) - pad, float(np.max(x)) + pad
         if j.range is not None:
-            for bound in j.range:
-                if lo - pad <= bound <= hi + pad:
-                    ax.axhline(bound, color="tab:red", ls="--", lw=0.8, label="limit")
-                    lo, hi = min(lo, bound - 0.5 * pad), max(hi, bound + 0.5 * pad)
+            # Both limits always in view (how close the motion comes to them is the point), the
+            # region past them shaded.
+            lo, hi = min(lo, j.range[0] - pad), max(hi, j.range[1] + pad)
+            for bound, beyond in zip(j.range, (lo, hi), strict=True):
+                ax.axhline(bound, color="tab:red", ls="--", lw=0.8)
+                ax.axhspan(min(bound, beyond), max(bound, beyond), color="tab:red", alpha=0.08)
+            ax.text(
+                0.99, 0.02, f"limits [{j.range[0]:.3g}, {j.range[1]:.3g}] {unit}",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=7, color="tab:red",
+            )  # fmt: skip
         ax.set_ylim(lo, hi)
         ax.set_title(f"{j.name} displacement", fontsize=9)
         ax.set_ylabel(f"{j.name} [{unit}]")
@@ -112,7 +121,7 @@ def plot_joints(result: RunResult, path: Path) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("time t [s]")
     fig.suptitle(_title(result) + " — joint time histories")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.45 / fig.get_figheight()))  # room for the title
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return path
@@ -125,9 +134,10 @@ def plot_errors(result: RunResult, path: Path) -> Path:
         2 if any_rot else 1, 1, figsize=(8, 6 if any_rot else 3.6), squeeze=False, sharex=True
     )
     for f in result.frames:
-        axes[0, 0].semilogy(
-            result.t, np.maximum(result.position_error[f], _ERROR_FLOOR), label=f"{f}"
-        )
+        if result.frame_metrics[f].max_position is not None:  # not orientation-only
+            axes[0, 0].semilogy(
+                result.t, np.maximum(result.position_error[f], _ERROR_FLOOR), label=f"{f}"
+            )
         if any_rot and not _position_only(result, f):
             axes[1, 0].semilogy(
                 result.t, np.maximum(result.rotation_error[f], _ERROR_FLOOR), label=f"{f}"
@@ -142,7 +152,8 @@ def plot_errors(result: RunResult, path: Path) -> Path:
         axes[1, 0].set_ylabel("rotation error [rad]")
     for ax in axes[:, 0]:
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # an empty legend would warn
+            ax.legend(loc="best", fontsize=8)
     axes[-1, 0].set_xlabel("time t [s]")
     fig.suptitle(_title(result) + " — tracking error")
     fig.tight_layout()
