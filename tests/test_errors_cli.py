@@ -16,6 +16,8 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -79,6 +81,19 @@ def files() -> Iterator[dict[str, Path]]:
     scenario("bad_trajectory", 'type = "circle"', 'type = "spiral"')
     scenario("unknown_frame", "[frames.tool]", "[frames.gripper]")
     scenario("unknown_solver", 'name = "poe"', 'name = "magic"')
+    # Huge numbers: what would allocate or run absurdly, or overflow.
+    scenario("huge_rate", "rate = 10.0", "rate = 1e12")
+    scenario("huge_duration", "duration = 20.0", "duration = 1e15")
+    scenario("huge_iterations", "iterations = 10 ", "iterations = 1000000000000 ")
+    scenario("huge_radius", "radius = 0.7071067811865476", "radius = 1e308")
+    # In range, but r·2π/period overflows: caught by sampling the trajectory at load time.
+    scenario("overflow_speed", "radius = 0.7071067811865476, period = 20.0",
+             "radius = 1e6, period = 1e-303")  # fmt: skip
+    line = (SCENARIOS / "2r_line.toml").read_text()
+    scenario("huge_end", "end = [3.0, 3.0, 0.0]", "end = [1e308, 1e308, 0]", base=line)
+    scenario("negative_waypoint_time", 'type = "circle", center = [2.5, 2.5, 0.0], radius = '
+             '0.7071067811865476, period = 20.0', 'type = "via", waypoints = [{ t = -1, position'
+             ' = [2, 2, 0] }, { t = 20, position = [3, 3, 0] }]')  # fmt: skip
     scenario("unknown_model", 'model = "planar_2r"', 'model = "no_such_robot"')
     scenario("no_frames", "[frames.tool]", "[unused]")
     scenario("zero_quat", 'center = [2.5, 2.5, 0.0],', "center = [2.5, 2.5, 0.0], "
@@ -323,6 +338,68 @@ CASES: list[tuple[str, list[str], list[str]]] = [
         ["compare", str(CIRCLE), "--duration", "0.2", "--out", "{dir}/busy2"],
         ["Is a directory", "compare.txt"],
     ),
+    # --- huge numbers: one line naming the key, the limit and the count it would make
+    (
+        "run-huge-rate",
+        ["run", "{huge_rate}"],
+        ["huge_rate.toml: duration, rate:", "2e+13 samples", "limit of 1,000,000"],
+    ),
+    (
+        "run-huge-duration",
+        ["run", "{huge_duration}"],
+        ["huge_duration.toml: duration, rate:", "1e+16 samples", "1,000,000"],
+    ),
+    ("compare-huge-rate", ["compare", "{huge_rate}"], ["duration, rate:", "2e+13 samples"]),
+    (
+        "run-huge-rate-flag",
+        ["run", str(CIRCLE), "--rate", "1e12"],
+        ["--rate:", "2e+13 samples", "1,000,000"],
+    ),
+    (
+        "compare-huge-duration-flag",
+        ["compare", str(CIRCLE), "--duration", "1e15"],
+        ["--duration:", "1e+16 samples", "1,000,000"],
+    ),
+    (
+        "run-huge-iterations",
+        ["run", "{huge_iterations}"],
+        ["solver.iterations:", "1,000,000,000,000", "limit of 1,000,000"],
+    ),
+    (
+        "solve-huge-max-iter",
+        [
+            "solve",
+            "planar_2r",
+            "--target",
+            "tool=2,2,0",
+            "--solver",
+            "poe",
+            "--max-iter",
+            "1000000000000",
+        ],
+        ["--max-iter", "1,000,000,000,000", "limit of 1,000,000 iterations"],
+    ),
+    (
+        "run-huge-radius",
+        ["run", "{huge_radius}"],
+        ["huge_radius.toml: frames.tool.trajectory.radius:", "at most 1e+06"],
+    ),
+    (
+        "run-huge-end",
+        ["run", "{huge_end}"],
+        ["huge_end.toml: frames.tool.trajectory.end:", "at most 1e+06"],
+    ),
+    ("compare-huge-end", ["compare", "{huge_end}"], ["huge_end.toml: frames.tool.trajectory.end:"]),
+    (
+        "run-overflow-speed",
+        ["run", "{overflow_speed}"],
+        ["overflow_speed.toml: frames.tool.trajectory:", "overflow", "not finite at t = 0 s"],
+    ),
+    (
+        "run-negative-waypoint-time",
+        ["run", "{negative_waypoint_time}"],
+        ["frames.tool.trajectory.waypoints[0].t:", ">= 0", "got -1"],
+    ),
     # --- bench: bad options
     ("bench-option", ["bench", "--bogus"], ["unrecognized arguments: --bogus"]),
     ("bench-seed", ["bench", "--seed", "-1"], ["--seed", ">= 0"]),
@@ -347,6 +424,32 @@ def test_bad_input_one_line_exit_2(
         "fk", "screws", "solve", "run", "compare", "drag", "bench"
     }  # fmt: skip
     assert_one_line(code, err, None if argparse_level else argv[0], *words)
+
+
+HUGE = [c for c in CASES if "huge" in c[0] or "overflow" in c[0] or "waypoint" in c[0]]
+
+
+@pytest.mark.parametrize(("argv", "words"), [c[1:] for c in HUGE], ids=[c[0] for c in HUGE])
+def test_huge_numbers_fail_at_once_without_warnings(
+    capsys: pytest.CaptureFixture[str], files: dict[str, Path], argv: list[str], words: list[str]
+) -> None:
+    """Huge numbers fail before anything runs or allocates, and no RuntimeWarning comes first."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow warning becomes an exception: no exit 2
+        t0 = time.perf_counter()
+        code, _, err = run_cli(capsys, [a.format(**files) for a in argv])
+        elapsed = time.perf_counter() - t0
+    assert_one_line(code, err, argv[0], *words)
+    assert elapsed < 30.0  # at load time, not after a run (measured: < 2 s)
+
+
+def test_huge_end_subprocess_prints_one_line_and_no_warning(files: dict[str, Path]) -> None:
+    """The real stderr: before the fix, two RuntimeWarnings and an error naming no file."""
+    res = _script("run", str(files["huge_end"]), "--out", str(files["dir"] / "huge_end_out"))
+    assert res.returncode == 2 and res.stdout == ""
+    assert res.stderr.count("\n") == 1 and "Warning" not in res.stderr, res.stderr
+    assert "huge_end.toml: frames.tool.trajectory.end:" in res.stderr
+    assert not (files["dir"] / "huge_end_out").exists()  # nothing half-written
 
 
 def test_every_command_is_covered() -> None:

@@ -791,15 +791,21 @@ def _check_buildable(r: _Reader, scenario: Scenario) -> None:
     times = np.linspace(0.0, scenario.duration, _PROBE_SAMPLES).tolist()
     for f in scenario.frames:
         key = f"frames.{_quote(f.frame)}.trajectory"
-        try:
-            with np.errstate(all="raise"):
+        with np.errstate(all="raise"):  # an overflow raises here instead of warning
+            try:
                 traj = build_trajectory(f.trajectory, poses[f.frame], scenario)
-                for t in times:
+            except FloatingPointError as exc:
+                raise r.error(key, f"its numbers overflow ({exc}); use smaller values") from None
+            except ValueError as exc:
+                raise r.error(key, str(exc)) from None
+            for t in times:
+                try:
                     s = traj.sample(t)
                     parts = (s.T_world_target, s.linear_velocity, s.angular_velocity)
-                    if not all(np.all(np.isfinite(x)) for x in parts):
-                        raise FloatingPointError(f"not finite at t = {t:g} s")
-        except FloatingPointError as exc:
-            raise r.error(key, f"its numbers overflow ({exc}); use smaller values") from None
-        except ValueError as exc:
-            raise r.error(key, str(exc)) from None
+                    finite = all(np.all(np.isfinite(x)) for x in parts)
+                except FloatingPointError:
+                    finite = False
+                if not finite:
+                    raise r.error(
+                        key, f"its numbers overflow: not finite at t = {t:g} s; use smaller values"
+                    )
