@@ -127,3 +127,134 @@ def test_outputs_written(tmp_path: Path) -> None:
     np.testing.assert_allclose(log["E2/position_error"], r.position_error["E2"])
     for png in ("path.png", "joints.png", "errors.png"):
         assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---------------------------------------------------------------------- what a frame tracks
+# E1 orientation-only (position free), E3 position-only along a line; seed tree, 1 s at 20 Hz.
+PARTS = {
+    "model": "seed_tree",
+    "start": [0.1, 0.8, 0.4, -0.4, 0.4, 0.7, 0.9, 0.2, 1.6],
+    "duration": 1.0,
+    "rate": 20.0,
+    "solver": {"name": "qp"},
+    "tolerance": {"max_position": 1e-3, "max_rotation": 1e-3},
+    "frames": {
+        "E1": {"position_cost": 0.0, "trajectory": {"type": "hold"}},
+        "E3": {
+            "position_only": True,
+            "tolerance": {"max_position": 1e-12},  # too tight on purpose: a FAIL line
+            "trajectory": {"type": "line", "relative": True, "end": [0.05, 0.0, 0.0]},
+        },
+    },
+}
+
+
+def _parts_run(**kw):  # type: ignore[no-untyped-def]
+    from treeik.scenario import scenario_from_dict
+
+    return run(scenario_from_dict(PARTS, file="parts.toml"), **kw)
+
+
+def test_untracked_parts_are_none_not_zero(tmp_path: Path) -> None:
+    """The position of an orientation-only frame and the rotation of a position-only one are
+    not measured: None in the metrics, null in metrics.json (they were exactly 0 before)."""
+    r = _parts_run()
+    e1, e3 = r.frame_metrics["E1"], r.frame_metrics["E3"]
+    assert e1.max_position is None and e1.rms_position is None
+    assert e1.max_rotation is not None and e1.max_rotation < 1e-3
+    assert e3.max_rotation is None and e3.rms_rotation is None
+    assert e3.max_position is not None and 0 < e3.max_position < 0.1
+    r.save(tmp_path, plots=False)
+    frames = json.loads((tmp_path / "metrics.json").read_text())["frames"]
+    assert frames["E1"]["max_position_error_m"] is None
+    assert frames["E3"]["max_rotation_error_rad"] is None
+
+
+def test_fail_line_names_the_bound_and_its_key() -> None:
+    r = _parts_run()
+    (line,) = r.failures()
+    assert line.startswith("E3: max_position ") and "> 1e-12 m" in line, line
+    assert line.endswith("(frames.E3.tolerance.max_position)"), line
+
+
+def test_summary_table_dashes_what_a_frame_does_not_track() -> None:
+    from treeik.cli.run import summary
+
+    lines = summary(_parts_run()).splitlines()
+    e1 = next(ln for ln in lines if ln.startswith("E1 ")).split()
+    e3 = next(ln for ln in lines if ln.startswith("E3 ")).split()
+    assert e1[1:3] == ["-", "-"] and e1[3] != "-"
+    assert e3[3:5] == ["-", "-"] and e3[1] != "-"
+    assert "(frames.E3.tolerance.max_position)" in lines[-1]
+
+
+def test_plots_of_untracked_parts_and_joint_limits(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """path.png does not title an orientation-only frame with an error of 0; joints.png
+    draws both limits of every limited joint, however far the motion stays from them."""
+    from treeik import plots
+
+    figures = []
+    monkeypatch.setattr(plots.plt, "close", figures.append)
+    r = _parts_run()
+    plots.save_all(r, tmp_path)
+    path_fig, joints_fig, errors_fig = figures
+    titles = [ax.get_title() for ax in path_fig.axes]
+    assert "E1: orientation only (position free)" in titles
+    assert not any("0.00e+00" in t for t in titles)
+    lines_by_joint = {
+        ax.get_title().removesuffix(" displacement"): ax for ax in joints_fig.axes if ax.lines
+    }
+    limited = [j for j in r.scenario.model.joints if j.range is not None]
+    assert limited
+    for j in limited:
+        ax = lines_by_joint[j.name]
+        flat = {float(ln.get_ydata()[0]) for ln in ax.lines[1:]}  # axhline: constant y
+        for bound in j.range:
+            assert min(abs(y - bound) for y in flat) < 1e-12, (j.name, flat, j.range)
+        lo, hi = ax.get_ylim()
+        assert lo < j.range[0] and j.range[1] < hi
+    (position_ax, _) = errors_fig.axes[:2]
+    assert [ln.get_label() for ln in position_ax.lines if ln.get_label() in ("E1", "E3")] == ["E3"]
+
+
+def test_long_run_warns_once_before_the_first_sample(monkeypatch: pytest.MonkeyPatch) -> None:
+    import treeik.runner as runner
+
+    events: list[str] = []
+    monkeypatch.setattr(runner, "LONG_RUN_SAMPLES", 10)  # 21 samples count as long here
+    _parts_run(
+        warn=lambda msg: events.append("warn: " + msg), on_tick=lambda *a: events.append("tick")
+    )
+    assert events[0].startswith("warn: 21 samples (1 s at 20 Hz): a long run")
+    assert events.count("tick") == 21 and sum(e.startswith("warn") for e in events) == 1
+    events.clear()
+    monkeypatch.setattr(runner, "LONG_RUN_SAMPLES", 21)
+    _parts_run(warn=events.append)
+    assert events == []
+
+
+def test_sample_count_past_the_limit_is_refused_before_allocating() -> None:
+    from treeik.errors import ScenarioError
+    from treeik.scenario import MAX_SAMPLES, scenario_from_dict
+
+    sc = scenario_from_dict(PARTS, file="parts.toml")
+    with pytest.raises(ScenarioError, match=r"^--rate: .* makes 2e\+06 samples, over the limit"):
+        run(sc, rate=2e6)
+    with pytest.raises(ScenarioError, match=r"^--duration and --rate: .*limit of 1,000,000"):
+        run(sc, duration=1e3, rate=1e4)
+    assert len(run(sc, duration=MAX_SAMPLES / 1e6 - 1e-6, rate=1e6 / 1000).t) > 0
+
+
+def test_progress_bar_from_tqdm_on_stderr(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import treeik.runner as runner
+
+    monkeypatch.setattr(runner, "PROGRESS_AFTER_S", 0.0)
+    _parts_run(progress=True)
+    err = capsys.readouterr().err
+    assert "sample" in err and "%|" in err, err  # tqdm's bar: "parts [qp]: 50%|█████  | ..."
+    _parts_run(progress=False)
+    assert capsys.readouterr().err == ""
