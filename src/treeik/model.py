@@ -301,7 +301,7 @@ def load_model(spec: str | os.PathLike[str]) -> RobotModel:
     if not isinstance(spec, str | os.PathLike):
         raise ModelError(
             f"load_model: expected a bundled model name or an MJCF path, got "
-            f"{type(spec).__name__} {spec!r:.60}"
+            f"{type(spec).__name__} {' '.join(repr(spec).split())[:60]}"
         )
     text = os.fspath(spec)
     if isinstance(text, bytes):  # a PathLike may give bytes

@@ -319,7 +319,7 @@ class _Reader:
         unit: str = "",
     ) -> Any:
         x = self.raw(name, default)
-        if x is None or (x is default and default is not ...):
+        if x is default and default is not ...:
             return x
         if isinstance(x, bool) or not isinstance(x, int | float):
             raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {x!r}")
@@ -376,7 +376,7 @@ class _Reader:
 
     def table(self, name: str, default: Any = ...) -> _Reader | None:
         x = self.raw(name, default)
-        if x is None:
+        if x is None and default is None:  # optional table, absent
             return None
         if not isinstance(x, Mapping):
             raise self.error(self.key(name), f"expected a table, got {_tname(x)} {x!r}")
@@ -588,6 +588,8 @@ def scenario_from_dict(
     path: Path | None = None,
 ) -> Scenario:
     """Validate parsed TOML data into a :class:`Scenario` (see :func:`load_scenario`)."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"{file}: expected a table of scenario keys, got {_tname(data)}")
     r = _Reader(file, data)
     name = r.string("name", default_name)
     description = r.string("description", "")

@@ -120,15 +120,21 @@ def make_target(
     return validate_target(Target(frame, T, False, position_cost, orientation_cost))
 
 
+def shown(x: object, limit: int = 60) -> str:
+    """``repr(x)`` on one line, cut to ``limit`` characters: for error messages."""
+    text = " ".join(repr(x).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _check_frame_name(frame: object) -> None:
     if not isinstance(frame, str) or not frame:
-        raise TargetError(f"target frame must be a non-empty string, got {frame!r:.60}")
+        raise TargetError(f"target frame must be a non-empty string, got {shown(frame)}")
 
 
 def _finite_vector(frame: str, what: str, value: object, n: int, unit: str = "") -> np.ndarray:
     """``value`` as ``n`` finite floats, or :class:`TargetError` naming ``what``."""
     bad = TargetError(
-        f"target {frame!r}: {what} must be {n} finite numbers{unit}, got {value!r:.80}"
+        f"target {frame!r}: {what} must be {n} finite numbers{unit}, got {shown(value)}"
     )
     if isinstance(value, str | bytes) or value is None:
         raise bad
@@ -161,6 +167,8 @@ def validate_target(t: Target) -> Target:
     if not isinstance(t, Target):
         raise TargetError(f"expected a Target, got {type(t).__name__}")
     _check_frame_name(t.frame)
+    if not isinstance(t.position_only, bool | np.bool_):
+        raise TargetError(f"target {t.frame!r}: position_only must be True or False")
     try:
         T = np.array(t.T_world_target, dtype=float)
     except (TypeError, ValueError, OverflowError):
@@ -198,7 +206,9 @@ def validate_target(t: Target) -> Target:
         c = getattr(t, name)
         ok = isinstance(c, int | float | np.integer | np.floating) and not isinstance(c, bool)
         if not (ok and math.isfinite(c) and c >= 0):
-            raise TargetError(f"target {t.frame!r}: {name} must be a finite number >= 0, got {c!r}")
+            raise TargetError(
+                f"target {t.frame!r}: {name} must be a finite number >= 0, got {shown(c)}"
+            )
         costs.append(float(c))
     vel = []
     for name in ("linear_velocity", "angular_velocity"):
@@ -221,12 +231,16 @@ def target_items(targets: object) -> list[Any]:
         return list(targets.values())
     if isinstance(targets, Target):
         raise TargetError("expected a sequence of Targets, got one Target: pass [target]")
+    bad = TargetError(
+        f"expected a sequence of Targets (or a mapping frame -> Target), got "
+        f"{type(targets).__name__}"
+    )
     if isinstance(targets, str | bytes) or not isinstance(targets, Iterable):
-        raise TargetError(
-            f"expected a sequence of Targets (or a mapping frame -> Target), got "
-            f"{type(targets).__name__}"
-        )
-    return list(targets)
+        raise bad
+    try:
+        return list(targets)
+    except TypeError:  # iterable in type only, e.g. a 0-d array
+        raise bad from None
 
 
 def check_targets(
@@ -241,6 +255,7 @@ def check_targets(
     for t in items:
         if not isinstance(t, Target):
             raise TargetError(f"expected a Target, got {type(t).__name__}")
+        _check_frame_name(t.frame)
         model.frame(t.frame)  # raises FrameNotFoundError with the valid names
         if t.frame in seen:
             raise TargetError(f"frame {t.frame!r} has two targets")

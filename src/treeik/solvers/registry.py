@@ -11,7 +11,7 @@ from typing import Any
 
 from treeik.errors import ModelError, SolverError, TreeikError, closest_first
 from treeik.model import RobotModel
-from treeik.solvers.base import Solver
+from treeik.solvers.base import Solver, shown
 
 # name: (module, class, fixed settings)
 SOLVERS: dict[str, tuple[str, str, dict[str, Any]]] = {
@@ -70,7 +70,7 @@ def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
         ModelError: ``model`` is not a :class:`~treeik.model.RobotModel`.
     """
     if not isinstance(name, str) or name not in SOLVERS:
-        raise SolverError(f"unknown solver {name!r:.60}; valid solvers: {', '.join(SOLVERS)}")
+        raise SolverError(f"unknown solver {shown(name)}; valid solvers: {', '.join(SOLVERS)}")
     if not isinstance(model, RobotModel):
         raise ModelError(
             f"make_solver: model must be a RobotModel (from load_model), got {type(model).__name__}"
