@@ -24,7 +24,7 @@ from treeik.errors import ScenarioError, SolverError, TargetError, TreeikError
 from treeik.model import RobotModel, load_model
 from treeik.solvers import make_solver, make_target
 from treeik.solvers.base import Target, check_targets, validate_target
-from treeik.solvers.registry import solver_names, solver_settings
+from treeik.solvers.registry import solver_names
 
 SEED = load_model("seed_tree")
 GOOD = make_target("E1", [0.0, 4.0, 6.0])
@@ -92,7 +92,9 @@ def treeik_error_or_ok(fn: Callable[[], Any]) -> Any:
         (lambda: validate_target(Target("E1", np.eye(4), position_only=np.ones(3))), TargetError,
          ["position_only"]),
     ],
-    ids=lambda x: "" if callable(x) or isinstance(x, type | list) else str(x),
+    ids=["target-text", "quat-text", "target-None", "frame-None", "set-None", "bare-Target",
+         "qp-setting", "poe-setting", "model-None", "load-None", "load-empty", "load-long",
+         "T-text", "position_only-array"],
 )  # fmt: skip
 def test_wrong_types_raise_treeik_errors(
     fn: Callable[[], Any], cls: type, words: list[str]
@@ -172,6 +174,8 @@ def test_make_solver_any_name_and_model(name: Any, model: Any) -> None:
 @FAST
 @given(name=st.sampled_from(solver_names()), key=st.text(min_size=1, max_size=8))
 def test_make_solver_unknown_setting_names_the_valid_ones(name: str, key: str) -> None:
+    from treeik.solvers.registry import solver_settings
+
     if key in solver_settings(name):
         return
     with pytest.raises(SolverError, match="unknown setting") as info:
