@@ -478,7 +478,8 @@ def test_foreign_humanoid_treeik_run_with_a_scenario_file(
     assert code == 0, payload["failures"]
     frames = payload["frames"]
     assert set(frames) == {"l_foot", "body:r_foot", "com", "chest", "geom:r_palm"}
-    assert max(f["max_position_error_m"] for f in frames.values()) <= 1e-4
+    assert frames["chest"]["max_position_error_m"] is None  # orientation only: not measured
+    assert max(f["max_position_error_m"] or 0.0 for f in frames.values()) <= 1e-4
     assert payload["initial_solve"]["converged"]  # the palm brought to the circle first
     model = load_model(FOREIGN)
     log = np.load(out / "log.npz")
