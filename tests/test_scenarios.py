@@ -4,6 +4,7 @@ rejected with ``FILE: key.path: reason`` on one line."""
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -88,8 +89,20 @@ def test_good_minimal_file_loads(tmp_path: Path) -> None:
         (("rate = 10.0", "rate = 10.0\nstart = [0, 0]"), "start", "has 2 values but model"),
         (("rate = 10.0", 'rate = 10.0\nstart = "crouch"'), "start", "unknown keyframe 'crouch'"),
         (("duration = 1.0", "duration = 1.0\nspeed = 3"), "speed", "unknown key"),
+        # huge numbers: named with the limit, before anything is built
+        (("rate = 10.0", "rate = 1e12"), "duration, rate", "makes 1e+12 samples, over the limit"),
+        (("duration = 1.0", "duration = 1e15"), "duration, rate", "1e+16 samples"),
+        (('name = "qp"', 'name = "poe"\niterations = 2000000'), "solver.iterations",
+         "2,000,000 is over the limit of 1,000,000"),
+        (("radius = 0.1", "radius = 1e308"), "frames.E1.trajectory.radius", "at most 1e+06 [m]"),
+        (("relative = true,", "relative = true, normal = [1e308, 0, 0],"),
+         "frames.E1.trajectory.normal", "at most 1e+06"),
+        (("radius = 0.1, period = 2.0", "radius = 1e6, period = 1e-303"),
+         "frames.E1.trajectory", "overflow: not finite at t = 0 s"),
+        (("rate = 10.0", "rate = 10.0\nstart = [1e9, 0, 0, 0, 0, 0, 0, 0, 0]"), "start",
+         "at most 1e+06"),
     ],
-)
+)  # fmt: skip
 def test_bad_file_rejected_with_file_key_and_reason(
     tmp_path: Path, edit: tuple[str, str], key: str, reason: str
 ) -> None:
@@ -126,6 +139,35 @@ def test_via_waypoint_errors_name_the_waypoint(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(_write(tmp_path, text))
     assert ": frames.E1.trajectory.waypoints[1].t: waypoint times must increase" in str(info.value)
+
+
+def test_negative_waypoint_time_names_the_waypoint(tmp_path: Path) -> None:
+    """``t = -1`` is rejected at the waypoint's own key, not later at the whole trajectory."""
+    text = GOOD.replace(
+        'trajectory = { type = "circle", relative = true, radius = 0.1, period = 2.0 }',
+        'trajectory = { type = "via", waypoints = [{ t = -1, position = [0, 4, 6] },'
+        " { t = 1.0, position = [0, 4, 7] }] }",
+    )
+    p = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    assert str(info.value) == (
+        f"{p}: frames.E1.trajectory.waypoints[0].t: must be >= 0 [s], got -1"
+    )
+
+
+def test_overflowing_values_fail_at_load_without_warnings(tmp_path: Path) -> None:
+    """A line to 1e308 printed two RuntimeWarnings, loaded, then failed mid-run without file or
+    key; now it fails at load, naming both, and warns nothing."""
+    text = GOOD.replace(
+        'trajectory = { type = "circle", relative = true, radius = 0.1, period = 2.0 }',
+        'trajectory = { type = "line", end = [1e308, 1e308, 0] }',
+    )
+    p = _write(tmp_path, text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ScenarioError, match=rf"^{p}: frames.E1.trajectory.end: values must"):
+            load_scenario(p)
 
 
 def test_model_path_is_relative_to_the_scenario_file(tmp_path: Path) -> None:
