@@ -165,7 +165,7 @@ def test_solve_table_keeps_long_joint_names_apart(capsys: pytest.CaptureFixture[
     rows = [ln for ln in lines[start + 1 :] if not ln.startswith("root")]  # root: 7 numbers
     assert code == 0 and max(len(ln.split()[0]) for ln in rows) >= 20  # right_shoulder_pitch
     for ln in rows:
-        name, value = ln.split()  # two cells, never run together
+        _name, value = ln.split()  # two cells, never run together
         float(value)
     assert len({len(ln) for ln in rows}) == 1, rows  # values right-aligned in one column
 
