@@ -101,6 +101,10 @@ def test_good_minimal_file_loads(tmp_path: Path) -> None:
          "frames.E1.trajectory", "overflow: not finite at t = 0 s"),
         (("rate = 10.0", "rate = 10.0\nstart = [1e9, 0, 0, 0, 0, 0, 0, 0, 0]"), "start",
          "at most 1e+06"),
+        (('name = "qp"', 'name = "qp"\nsettings = { max_iter = 1000000000000 }'),
+         "solver.settings.max_iter", "over the limit of 1,000,000"),
+        (('name = "qp"', 'name = "qp"\nsettings = { frobnicate = 1 }'),
+         "solver.settings.frobnicate", "unknown setting of solver 'qp'; valid: "),
     ],
 )  # fmt: skip
 def test_bad_file_rejected_with_file_key_and_reason(

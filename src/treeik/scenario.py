@@ -50,7 +50,7 @@ from treeik import trajectories as tr
 from treeik.errors import ScenarioError, TreeikError, closest_first
 from treeik.model import RobotModel, load_model, wxyz_to_rotation
 from treeik.solvers.qp import COM_FRAME, com_body, com_position, is_com
-from treeik.solvers.registry import SOLVERS, solver_names
+from treeik.solvers.registry import SOLVERS, solver_names, solver_settings
 
 MODES = ("auto", "newton", "differential")
 INITIAL = ("solve", "none")
@@ -689,7 +689,16 @@ def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
     settings_dict: dict[str, Any] = {}
     if settings is not None:
         settings_dict = dict(settings.data)
+        valid = solver_settings(name)
+        for k in settings_dict:
+            if k not in valid:
+                raise settings.error(
+                    settings.key(k),
+                    f"unknown setting of solver {name!r}; valid: {closest_first(k, valid, 30)}",
+                )
         settings.used.update(settings_dict)
+        if "max_iter" in settings_dict:  # bounded as solver.iterations is
+            settings.integer("max_iter", minimum=0, maximum=MAX_ITERATIONS)
         if "backend" in settings_dict:
             settings.string("backend")
     s.finish()
