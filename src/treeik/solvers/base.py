@@ -21,9 +21,9 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
-from treeik.errors import TargetError
+from treeik.errors import ModelError, TargetError
 from treeik.model import COM_FRAME as COM_FRAME
-from treeik.model import RobotModel, com_position, frame_pose, is_com, wxyz_to_rotation
+from treeik.model import RobotModel, com_body, com_position, frame_pose, is_com, wxyz_to_rotation
 from treeik.poe.core import exp3, log3
 
 DEFAULT_TOL_POS = 1e-6  # [m]
@@ -236,11 +236,21 @@ def target_items(targets: object) -> list[Any]:
 
 
 def check_targets(
-    model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
+    model: RobotModel,
+    targets: Sequence[Target] | Mapping[str, Target],
+    *,
+    com: bool = False,
+    allow_empty: bool = False,
 ) -> list[Target]:
-    """Validate a target set: non-empty, known frames, finite numbers, no frame twice."""
+    """Validate a target set: non-empty, known frames, finite numbers, no frame twice.
+
+    With ``com``, the reserved frame ``com`` (the centre of mass) is accepted as a
+    position-only target on a model whose root body comes first
+    (:func:`~treeik.model.com_body`); without it, ``com`` must be a model frame.
+    ``allow_empty`` accepts an empty set (a solver driven by other tasks alone).
+    """
     items = target_items(targets)
-    if not items:
+    if not items and not allow_empty:
         raise TargetError("empty target set: give at least one frame target")
     seen: set[str] = set()
     out = []
@@ -248,12 +258,28 @@ def check_targets(
         if not isinstance(t, Target):
             raise TargetError(f"expected a Target, got {type(t).__name__}")
         _check_frame_name(t.frame)
-        model.frame(t.frame)  # raises FrameNotFoundError with the valid names
+        if com and is_com(t.frame):
+            _check_com(model, t)
+        else:
+            model.frame(t.frame)  # raises FrameNotFoundError with the valid names
         if t.frame in seen:
             raise TargetError(f"frame {t.frame!r} has two targets")
         seen.add(t.frame)
         out.append(validate_target(t))  # a target validated before is returned as it is
     return out
+
+
+def _check_com(model: RobotModel, t: Target) -> None:
+    """A centre-of-mass target is a point, on a model whose CoM mink's ComTask can read."""
+    if not t.position_only:
+        raise TargetError(
+            "target 'com': the centre of mass is a point; give a position-only target "
+            "(make_target('com', [x, y, z]) or 3 numbers)"
+        )
+    try:
+        com_body(model)
+    except ModelError as exc:
+        raise TargetError(str(exc)) from None
 
 
 @dataclass(frozen=True)

@@ -70,7 +70,7 @@ import numpy as np
 from mink.tasks import BaseTask
 from qpsolvers.warnings import SparseConversionWarning
 
-from treeik.errors import ModelError, SolverError, TargetError, TreeikError
+from treeik.errors import SolverError, TreeikError
 from treeik.model import COM_FRAME, RobotModel, com_body, com_position, equalities, is_com
 from treeik.model import equality_residual as _equality_residual
 from treeik.solvers.base import (
@@ -83,7 +83,6 @@ from treeik.solvers.base import (
     Target,
     check_targets,
     pose_errors,
-    validate_target,
     within_tolerance,
 )
 from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
@@ -107,39 +106,6 @@ PRECISION_FLOOR = 1e-8
 #: [rad] or [m]: a final clip that moves a coordinate by more than this counts in
 #: :attr:`QPSolver.clipped_ticks` (below it is rounding: the QP keeps q + Δq in range).
 CLIP_ROUNDING = 1e-9
-
-
-def check_com_target(model: RobotModel, t: object) -> Target:
-    """Validate a centre-of-mass target: a position-only :class:`Target` on a model whose root
-    body comes first (:func:`~treeik.model.com_body`)."""
-    if not isinstance(t, Target):
-        raise TargetError(f"expected a Target, got {type(t).__name__}")
-    if not t.position_only:
-        raise TargetError(
-            "target 'com': the centre of mass is a point; give a position-only target "
-            "(make_target('com', [x, y, z]) or 3 numbers)"
-        )
-    try:
-        com_body(model)
-    except ModelError as exc:
-        raise TargetError(str(exc)) from None
-    return validate_target(t)
-
-
-def check_targets_com(
-    model: RobotModel, targets: Sequence[Target] | Mapping[str, Target]
-) -> list[Target]:
-    """:func:`~treeik.solvers.base.check_targets` that also accepts the ``com`` target."""
-    items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
-    if not any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
-        return check_targets(model, items)
-    frames = [t for t in items if not (isinstance(t, Target) and is_com(t.frame))]
-    coms = [t for t in items if isinstance(t, Target) and is_com(t.frame)]
-    if len(coms) > 1:
-        raise TargetError("frame 'com' has two targets")
-    checked = iter(check_targets(model, frames) if frames or not coms else [])
-    com = check_com_target(model, coms[0]) if coms else None
-    return [com if (isinstance(t, Target) and is_com(t.frame)) else next(checked) for t in items]
 
 
 def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
@@ -538,10 +504,8 @@ class QPSolver(Solver):
     def _prepare(
         self, targets: Sequence[Target] | Mapping[str, Target], lead: float
     ) -> tuple[list[Target], FrameSet]:
-        if self.user_tasks and not targets:
-            checked: list[Target] = []  # the user's tasks alone drive the tick
-        else:
-            checked = check_targets_com(self.model, targets)
+        # With the user's tasks, an empty target set is allowed: they alone drive the tick.
+        checked = check_targets(self.model, targets, com=True, allow_empty=bool(self.user_tasks))
         fs = self._assembly.frame_set(checked)
         self._assembly.aim(fs, checked, lead=lead, stock=not self.fast)
         return checked, fs
@@ -615,7 +579,7 @@ class QPSolver(Solver):
         tol_rot = _positive("tol_rot", tol_rot)
         max_iter = self.max_iter if max_iter is None else _integer("max_iter", max_iter, 0)
         max_restarts = self.restarts if restarts is None else _integer("restarts", restarts, 0)
-        checked = check_targets_com(self.model, targets)
+        checked = check_targets(self.model, targets, com=True)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
         search = _StaticSearch(self, checked, tol_pos, tol_rot, max_iter, max_restarts)
         self._quiet = True
