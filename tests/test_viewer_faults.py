@@ -34,6 +34,9 @@ TIMEOUT = 15.0  # [s]
 def app() -> Iterator[DragApp]:
     a = DragApp("seed_tree", port=0, rate=RATE)
     a.start()
+    # The first POE step of a process loads its compiled kernel (a second or more): wait for
+    # the loop to run before any fault, so the rate readings after it measure the fault.
+    assert poll(lambda: a.ticks > 20)
     yield a
     a.stop()
 
@@ -276,3 +279,130 @@ def test_cli_drag_survives_garbage() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+DEEP = b"\x91" * 200_000 + b"\x00"  # msgpack arrays nested 200,000 deep: RecursionError
+ONE_LINE_GARBAGE = [  # (frame, what viser's handler dies of)
+    (DEEP, "RecursionError: maximum recursion depth exceeded"),
+    (b"\xc1", "DecodeError: MessagePack data is malformed"),
+    (msgspec.msgpack.encode({"type": 123}), "KeyError: 123"),
+]
+
+
+def _send_on_own_connection(url: str, frame: bytes | str) -> None:
+    with websockets.sync.client.connect(
+        url.replace("http://", "ws://"), subprotocols=[subprotocol()], open_timeout=TIMEOUT
+    ) as ws:
+        try:
+            ws.send(frame)
+            ws.recv(timeout=0.5)  # the server drops the connection
+        except (TimeoutError, websockets.exceptions.ConnectionClosed):
+            pass
+
+
+def test_cli_garbage_connections_get_one_line_each_rate_limited() -> None:
+    """``treeik drag``: a connection viser drops on garbage is one line naming the exception
+    and the peer, never a traceback; 20 more within the rate window add no more than the
+    limit; the server keeps serving."""
+    from treeik.viewer.server_log import MAX_LINES, PERIOD
+
+    proc, lines = start_cli("drag", "--port", "0", "--no-ghost")
+    try:
+        url = wait_line(lines, r"open (http://127\.0\.0\.1:\d+)").group(1)
+        t0 = time.perf_counter()
+        for frame, what in ONE_LINE_GARBAGE:
+            _send_on_own_connection(url, frame)
+            line = wait_line(lines, r"dropped a websocket connection").string
+            assert what in line and "from 127.0.0.1:" in line, line
+        for _ in range(20):
+            _send_on_own_connection(url, b"\xc1")
+        elapsed = time.perf_counter() - t0
+        with ViserClient(url, timeout=TIMEOUT) as c:  # still serving
+            assert c.wait_for(lambda: "/targets/E3" in c.wxyzs and "/robot/L9" in c.nodes)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    rest = []
+    while not lines.empty():
+        rest.append(lines.get_nowait())
+    text = "".join(rest)
+    assert "Traceback" not in text and "connection handler failed" not in text, text
+    assert "Warning" not in text, text
+    dropped = [ln for ln in rest if "dropped a websocket connection" in ln]
+    # 3 lines shown above; the 20 more fall in the same window unless the machine was slow.
+    windows = 1 + int(elapsed // PERIOD)
+    assert len(dropped) <= MAX_LINES * windows - len(ONE_LINE_GARBAGE), (elapsed, dropped)
+
+
+def test_connection_error_filter_limits_and_counts() -> None:
+    """The filter on real log records of real exceptions: one line each, ``max_lines`` per
+    period, and the next line shown says how many were left out."""
+    import logging
+
+    from treeik.viewer.server_log import HANDLER_FAILED, ConnectionErrorFilter
+
+    shown: list[logging.LogRecord] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            shown.append(record)
+
+    logger = logging.getLogger("treeik.test.connection_errors")
+    logger.propagate = False
+    filt = ConnectionErrorFilter(max_lines=3, period=0.5)
+    logger.addFilter(filt)
+    logger.addHandler(Keep())
+    try:
+
+        def fail() -> None:
+            try:
+                {}[123]
+            except KeyError:
+                logger.error(HANDLER_FAILED, exc_info=True)
+
+        for _ in range(10):
+            fail()
+        logger.error("something else")  # other records pass untouched
+        assert [r.getMessage() for r in shown[:3]] == [
+            "treeik viewer: dropped a websocket connection that sent garbage: KeyError: 123"
+        ] * 3
+        assert all(r.exc_info is None and r.exc_text is None for r in shown[:3])
+        assert shown[3].getMessage() == "something else" and len(shown) == 4
+        time.sleep(0.6)
+        fail()
+        assert (
+            shown[-1]
+            .getMessage()
+            .endswith("KeyError: 123 (7 more since the last such line not shown)")
+        )
+        assert filt.seen == 11 and filt.suppressed == 0
+    finally:
+        logger.removeFilter(filt)
+        logger.handlers.clear()
+
+
+def test_garbage_gizmo_update_does_not_break_the_gizmo(app: DragApp) -> None:
+    """viser stores a bad update's pose arrays on the handle before the callback rejects it;
+    the server must still be able to move that gizmo (reset, snap) and drags must still work."""
+    home = app.targets["E1"]
+    with registered_client(app) as c:
+        assert c._ws is not None
+        c._ws.send(
+            encode_message("TransformControlsUpdateMessage", name="/targets/E1", wxyz="x",
+                           position=[1], owner="")
+        )  # fmt: skip
+        assert c.wait_for(lambda: app.ignored_updates == 1)
+        app.set_target("E1", home[:3, 3] + [0.0, 0.0, 0.2])
+        assert np.asarray(app.gizmos["E1"].position) == pytest.approx(home[:3, 3] + [0, 0, 0.2])
+        app.reset_home()
+        assert np.asarray(app.gizmos["E1"].position) == pytest.approx(home[:3, 3])
+        # The client sees the gizmo back at its target, and its next drag counts.
+        assert c.wait_for(lambda: np.allclose(c.position("/targets/E1"), home[:3, 3]))
+        goal = home[:3, 3] + [0.0, 0.0, 0.3]
+        c.drag("/targets/E1", goal, [1.0, 0.0, 0.0, 0.0])
+        assert c.wait_for(lambda: np.allclose(app.targets["E1"][:3, 3], goal))
+    assert app.status == "ok" and app.step_errors == 0
+    assert_healthy(app)

@@ -54,6 +54,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     viz.add_argument(
         "--keep-open", action="store_true", help="with --viz, keep the viewer up after the run"
     )
+    viz.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="with --viz, start the run at once instead of waiting for the first browser",
+    )
     p.set_defaults(func=run_run)
 
     p = sub.add_parser(
@@ -90,9 +95,12 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
         frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
         viewer = Viewer(scenario.model, frames, host=args.host, port=args.port)
         viewer.draw_scenario(scenario)
-        print_start(viewer.url, args.host, stream=sys.stderr if args.json else None)
+        wait = not args.no_wait
+        print_start(viewer.url, args.host, stream=sys.stderr if args.json else None, wait=wait)
         on_tick = viewer.tick_callback(duration=args.duration or scenario.duration, pacer=pacer)
     try:
+        if viewer is not None and wait:
+            viewer.wait_for_client()  # a run nobody sees would end before a browser connects
         result = run(
             scenario,
             solver=args.solver,

@@ -71,6 +71,7 @@ class Gizmos:
         """Put one gizmo at ``T`` (server side; sends no callback)."""
         h = self.handles.get(frame)
         if h is not None:
+            _repair_pose_arrays(h)
             with self.server.atomic():
                 h.position = T[:3, 3]
                 h.wxyz = rotation_to_wxyz(T[:3, :3])
@@ -78,6 +79,21 @@ class Gizmos:
     def move_all(self, poses: dict[str, np.ndarray]) -> None:
         for f, T in poses.items():
             self.move(f, T)
+
+
+def _repair_pose_arrays(h: viser.TransformControlsHandle) -> None:
+    """Give a gizmo handle well-formed pose arrays again after a client sent garbage.
+
+    viser stores a client's gizmo pose as sent (``np.array(message.position)``: any shape, any
+    dtype) before the callback can reject it, and its setters then write *into* that array, so
+    ``h.position = p`` fails forever after one bad update. viser has no public way to replace
+    the arrays; NaN makes the next assignment differ from them, so it is always sent.
+    """
+    impl = h._impl
+    for name, n in (("position", 3), ("wxyz", 4)):
+        a = getattr(impl, name)
+        if not (isinstance(a, np.ndarray) and a.shape == (n,) and a.dtype == np.float64):
+            setattr(impl, name, np.full(n, np.nan))
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ import viser
 
 from treeik.errors import ViewerError
 from treeik.model import RobotModel, frame_pose, rotation_to_wxyz
+from treeik.viewer.server_log import quiet_connection_errors
 
 GT = mujoco.mjtGeom
 # MuJoCo's internal default geom colour; a geom with this rgba and a material shows the material.
@@ -70,6 +71,7 @@ def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
                     "(or --port 0 for any free port)"
                 ) from None
             raise ViewerError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    quiet_connection_errors()  # garbage from a client: one line, not a traceback
     # viser prints its address banner on stdout even with verbose=False; stdout is for
     # results (--json), so the banner goes to stderr.
     with contextlib.redirect_stdout(sys.stderr):
@@ -695,6 +697,19 @@ class Viewer:
 
         return on_tick
 
+    def wait_for_client(self, timeout: float | None = None, poll: float = 0.05) -> bool:
+        """Block until a client is connected (registered), or ``timeout`` [s]; True if one is.
+
+        viser registers a client once it has sent its first camera message, which a browser
+        does as soon as it has loaded the page.
+        """
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while not self.server.get_clients():
+            if deadline is not None and time.perf_counter() >= deadline:
+                return False
+            time.sleep(poll)
+        return True
+
     def clear_traces(self) -> None:
         with self._lock:
             for t in self.traces.values():
@@ -712,10 +727,18 @@ class Viewer:
         self.close()
 
 
-def print_start(url: str, host: str, stream=None) -> None:
-    """The lines a command prints when its viewer is up."""
+def print_start(url: str, host: str, stream=None, wait: bool = False) -> None:
+    """The lines a command prints when its viewer is up; ``wait``: it waits for a browser."""
     out = stream or sys.stdout
-    print(f"treeik viewer: open {url}  (Ctrl-C to stop)", file=out, flush=True)
+    if wait:
+        print(
+            f"treeik viewer: open {url}  (the run starts when a browser connects; "
+            "--no-wait starts at once; Ctrl-C to stop)",
+            file=out,
+            flush=True,
+        )
+    else:
+        print(f"treeik viewer: open {url}  (Ctrl-C to stop)", file=out, flush=True)
     warning = network_warning(host)
     if warning:
         print(warning, file=sys.stderr, flush=True)
