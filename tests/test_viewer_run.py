@@ -105,7 +105,7 @@ def test_viz_no_wait_runs_without_a_client(tmp_path: Path) -> None:
 def test_ctrl_c_while_waiting_closes_the_server_and_writes_nothing(tmp_path: Path) -> None:
     import socket
 
-    proc, lines = _start("--out", str(tmp_path))
+    proc, lines = _start("--out", str(tmp_path), "--json")
     try:
         url = _url(_url_line(lines))
         proc.send_signal(signal.SIGINT)
