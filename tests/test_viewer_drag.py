@@ -38,8 +38,17 @@ def wait(pred: Callable[[], bool], timeout: float = TIMEOUT) -> bool:
 def app() -> Iterator[DragApp]:
     a = DragApp("seed_tree", port=0)
     a.start()
+    # The first POE step of a process loads its compiled kernel: start once the loop runs.
+    assert wait(lambda: a.ticks > 20)
     yield a
     a.stop()
+
+
+def let_ticks(app: DragApp, n: int = 40) -> None:
+    """Wait until the loop has ticked ``n`` more times (a "did not move" check must not pass
+    because the loop stalled)."""
+    t0 = app.ticks
+    assert wait(lambda: app.ticks >= t0 + n), f"the IK loop stalled at {app.ticks} ticks"
 
 
 def drag_by_callback(app: DragApp, frame: str, delta: np.ndarray) -> np.ndarray:
@@ -134,7 +143,7 @@ def _rot4(R: np.ndarray) -> np.ndarray:
 def test_disabled_frame_is_ignored(app: DragApp) -> None:
     app.set_costs("E3", enabled=False)
     app.set_target("E3", app.targets["E3"][:3, 3] + [0.0, 2.0, 0.0])
-    time.sleep(0.3)
+    let_ticks(app)  # E1 and E2 are stepped each tick; E3 pulls nothing
     assert np.max(np.abs(app.q - app.model.home_q())) < 1e-6
     assert app.errors()["E3"].position == pytest.approx(2.0, abs=1e-6)
     app.set_costs("E3", enabled=True)
@@ -161,18 +170,21 @@ def test_reset_to_home_restores_robot_targets_and_gizmos(app: DragApp) -> None:
     for f in app.frames:
         assert app.targets[f] == pytest.approx(home[f])
         assert np.asarray(app.gizmos[f].position) == pytest.approx(home[f][:3, 3])
-    time.sleep(0.2)  # the loop keeps it there
+    let_ticks(app)  # the loop keeps it there
     assert np.max(np.abs(app.q - app.model.home_q())) < 1e-6
 
 
 def test_snap_targets_to_end_effectors(app: DragApp) -> None:
     # Unreachable while E2 and E3 hold: the robot stops short, then snap ends the pull.
     app.set_target("E1", app.targets["E1"][:3, 3] + [1.5, 0.0, 0.0])
-    time.sleep(0.5)
+    let_ticks(app, 100)
     assert max(e.position for e in app.errors().values()) > 0.05
     app.snap_targets()
     errs = app.errors()
     assert max(e.position for e in errs.values()) < 1e-3
+    q = app.q
+    let_ticks(app)  # the pull has ended: the robot stays where it stopped
+    assert np.max(np.abs(app.q - q)) < 1e-3
     for f in app.frames:
         assert np.asarray(app.gizmos[f].position) == pytest.approx(app.targets[f][:3, 3])
 
@@ -210,12 +222,21 @@ def test_switching_solver_and_backend(app: DragApp) -> None:
 
 
 def test_readouts_show_errors_and_loop_rate(app: DragApp) -> None:
-    app.set_target("E1", app.targets["E1"][:3, 3] + [1.5, 0.0, 0.0])
-    assert wait(lambda: app.loop_rate > 0 and app.gui["rate"].value > 0)
-    time.sleep(0.5)  # read-outs refresh at 5 Hz
-    text = app.gui["E1.error"].value
-    pos = float(text.split(" m")[0])
-    assert pos == pytest.approx(app.errors()["E1"].position, rel=0.5, abs=0.05)
+    # Every task off: the robot holds still, so each error is exactly the target's offset.
+    for f in app.frames:
+        app.set_costs(f, enabled=False)
+    E1 = app.targets["E1"][:3, 3]
+    app.set_target("E1", E1 + np.array([1.5, 0.0, 0.0]))
+    # Read-outs refresh at 5 Hz: each shows the state's value within a second.
+    assert wait(lambda: app.gui["E1.error"].value == "1.50e+00 m, 0.00e+00 rad", 2.0), app.gui[
+        "E1.error"
+    ].value
+    assert app.gui["E2.error"].value == "0.00e+00 m, 0.00e+00 rad"
+    assert app.gui["E1.ghost_error"].value == "1.50e+00 m, 0.00e+00 rad"
+    app.set_target("E1", E1 + np.array([0.0, 0.3, 0.4]))
+    assert wait(lambda: app.gui["E1.error"].value == "5.00e-01 m, 0.00e+00 rad", 2.0)
+    # The rate read-out is the loop's own measurement, rounded to 0.1 Hz.
+    assert wait(lambda: app.loop_rate > 0 and app.gui["rate"].value == round(app.loop_rate, 1))
     assert app.ticks > 0 and app.step_errors == 0
 
 
@@ -342,3 +363,63 @@ def test_foreign_humanoid_hand_drag_with_feet_planted() -> None:
             assert np.linalg.norm(after[f][:3, 3] - T0[:3, 3]) < 1e-3, f  # planted within 1 mm
         lo, hi = model.lower_upper()
         assert np.all(a.q >= lo - 1e-9) and np.all(a.q <= hi + 1e-9)
+
+
+def test_failed_qp_ticks_are_counted_and_shown(app: DragApp) -> None:
+    """A tick whose QP has no solution returns q unchanged; the status says so, with a count.
+
+    A target 1e30 m away is a finite pose (accepted), and daqp finds no solution for it.
+    """
+    assert app.failed_ticks == 0 and app.status_text == "ok"
+    far = app.targets["E1"][:3, 3] + [1e30, 0.0, 0.0]
+    app.set_target("E1", far)
+    assert wait(lambda: app.failed_ticks >= 20)
+    text = app.status_text
+    assert text.startswith("ok; solver failed on ") and "last: no solution" in text, text
+    assert wait(lambda: app.gui["status"].value.startswith("ok; solver failed on "))
+    assert np.max(np.abs(app.q - app.model.home_q())) == 0.0  # each failed tick kept q
+    app.reset_home()
+    n = app.failed_ticks
+    let_ticks(app)
+    assert app.failed_ticks == n  # reachable targets again: no more failures ...
+    assert f"solver failed on {n} of " in app.status_text  # ... and the count stays shown
+    assert app.step_errors == 0
+
+
+def test_com_gizmo_on_a_floating_base_humanoid() -> None:
+    """``com`` is a frame of the viewer: a translation-only gizmo at the centre of mass; the
+    QP moves the CoM to it with the feet planted; the POE ghost, which has no CoM task,
+    follows the feet and says so."""
+    import mujoco
+
+    from treeik.solvers.qp import com_position
+
+    frames = ["left_foot", "right_foot", "com"]
+    with DragApp("humanoid", frames, port=0) as a:
+        assert a.model.joint("root").type == "free"
+        assert a.controls["com"].orientation_cost == 0.0  # a point
+        assert a.gui["com.orientation_cost"].disabled
+        for foot in frames[:2]:
+            a.set_costs(foot, position=10.0, orientation=10.0)
+        data = mujoco.MjData(a.model.mj)
+        data.qpos[:] = a.model.home_q()
+        mujoco.mj_kinematics(a.model.mj, data)
+        com0 = com_position(a.model, data)
+        assert a.targets["com"][:3, 3] == pytest.approx(com0, abs=1e-12)
+        assert np.asarray(a.gizmos["com"].position) == pytest.approx(com0, abs=1e-12)
+        feet0 = {f: a.ee_poses()[f][:3, 3].copy() for f in frames[:2]}
+        goal = drag_by_callback(a, "com", np.array([0.0, 0.05, -0.03]))
+        assert a.wait_converged(1e-4, TIMEOUT)
+        assert a.ee_poses()["com"][:3, 3] == pytest.approx(goal, abs=1e-4)
+        for f, p in feet0.items():
+            assert np.linalg.norm(a.ee_poses()[f][:3, 3] - p) < 1e-3, f  # planted within 1 mm
+        assert wait(lambda: a.gui["com.ghost_error"].value == "(the POE ghost has no CoM task)")
+        assert a.gui["com.error"].value.endswith(" m") and "rad" not in a.gui["com.error"].value
+        assert a.step_errors == 0 and a.failed_ticks == 0
+        lo, hi = a.model.lower_upper()
+        assert np.all(a.q >= lo - 1e-9) and np.all(a.q <= hi + 1e-9)
+        with pytest.raises(ViewerError, match="cannot track the centre of mass"):
+            a.set_solver("poe")
+        assert a.solver_name == "qp"
+    with pytest.raises(ViewerError, match="cannot track the centre of mass"):
+        DragApp("humanoid", frames, solver="poe-lm", port=0)

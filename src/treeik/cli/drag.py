@@ -12,6 +12,7 @@ import numpy as np
 from treeik.cli._common import parse_floats, parse_frames
 from treeik.errors import ViewerError
 from treeik.model import load_model
+from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
 MODEL_HELP = "MJCF file path or bundled model name (default: seed_tree)"
@@ -31,7 +32,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("model", metavar="MODEL", nargs="?", default="seed_tree", help=MODEL_HELP)
-    p.add_argument("--frames", help="comma-separated end-effector frames; default: all sites")
+    p.add_argument(
+        "--frames",
+        help="comma-separated end-effector frames (site, body or geom names; com: the centre of "
+        "mass, with --solver qp); default: all sites",
+    )
     p.add_argument(
         "--solver", choices=solver_names(), default="qp", help="solver driving the robot"
     )
@@ -86,7 +91,8 @@ def run_drag(args: argparse.Namespace) -> int:
     frames = parse_frames(args.frames)
     if frames is not None:
         for f in frames:
-            model.frame(f)  # unknown names fail here with the valid ones listed
+            if not is_com(f):  # com: the centre of mass, checked by the app
+                model.frame(f)  # unknown names fail here with the valid ones listed
     costs = [_parse_cost(text) for text in args.cost]
     app = DragApp(
         model,

@@ -176,7 +176,9 @@ class DragApp:
                 f"{type(exc).__name__}: {exc} (try --solver poe-lm)"
             ) from exc
         if any(map(is_com, self.frames)) and not getattr(solver, "supports_com", False):
-            raise ViewerError(f"solver {name!r} cannot track the centre of mass (com); use qp")
+            raise ViewerError(
+                f"solver {name!r} cannot track the centre of mass (com); use --solver qp"
+            )
         return solver
 
     def set_solver(self, name: str, backend: str | None = None) -> None:

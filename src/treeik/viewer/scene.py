@@ -25,8 +25,10 @@ import mujoco
 import numpy as np
 import viser
 
-from treeik.errors import ViewerError
-from treeik.model import RobotModel, frame_pose, rotation_to_wxyz
+from treeik.errors import TreeikError, ViewerError
+from treeik.model import Frame, RobotModel, frame_pose, rotation_to_wxyz
+from treeik.solvers.base import is_com
+from treeik.solvers.qp import com_body, com_position
 from treeik.viewer.server_log import quiet_connection_errors
 
 GT = mujoco.mjtGeom
@@ -402,6 +404,26 @@ class RobotScene:
         self._bodies = []
 
 
+def resolve_frame(model: RobotModel, spec: str) -> Frame | None:
+    """A shown frame's model frame; None for ``com``, the centre of mass (checked to exist)."""
+    if is_com(spec):
+        try:
+            com_body(model)
+        except TreeikError as exc:
+            raise ViewerError(f"frame com: {exc}") from None
+        return None
+    return model.frame(spec)
+
+
+def pose_of(model: RobotModel, data: mujoco.MjData, frame: Frame | None) -> np.ndarray:
+    """``T_world_frame`` after ``mj_kinematics``; for ``None`` the centre of mass, world axes."""
+    if frame is not None:
+        return frame_pose(data, frame)
+    T = np.eye(4)
+    T[:3, 3] = com_position(model, data)
+    return T
+
+
 def _safe(name: str) -> str:
     return name.replace("/", "_") or "_"
 
@@ -588,7 +610,7 @@ class Viewer:
     ):
         self.model = model
         self.frames = list(frames) if frames is not None else model.default_frames()
-        self._resolved = [model.frame(f) for f in self.frames]
+        self._resolved = [resolve_frame(model, f) for f in self.frames]
         self._own_server = server is None
         self.server = open_server(host, port) if server is None else server
         self._lock = threading.Lock()
@@ -600,8 +622,8 @@ class Viewer:
             self.robot = RobotScene(self.server, model)
             data = self.robot.update_q(model.home_q())
             self.ee_axes = {
-                f: add_axes(self.server, f"/ee/{_safe(f)}", frame_pose(data, fr), self.marker)
-                for f, fr in zip(self.frames, self._resolved, strict=True)
+                f: add_axes(self.server, f"/ee/{_safe(f)}", T, self.marker)
+                for f, T in self.ee_poses(data).items()
             }
             self.target_axes: dict[str, viser.FrameHandle] = {}
             self.paths: dict[str, viser.LineSegmentsHandle] = {}
@@ -617,7 +639,10 @@ class Viewer:
         return server_url(self.server)
 
     def ee_poses(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        return {f: frame_pose(data, fr) for f, fr in zip(self.frames, self._resolved, strict=True)}
+        return {
+            f: pose_of(self.model, data, fr)
+            for f, fr in zip(self.frames, self._resolved, strict=True)
+        }
 
     def show(
         self,

@@ -24,10 +24,10 @@ import mujoco
 import numpy as np
 
 from treeik.errors import TargetError, TreeikError, ViewerError
-from treeik.model import Frame, RobotModel, frame_pose, wxyz_to_rotation
+from treeik.model import Frame, RobotModel, wxyz_to_rotation
 from treeik.poe.core import log3
 from treeik.solvers.base import Solver, Target, is_com, validate_target
-from treeik.solvers.qp import com_body, com_position
+from treeik.viewer.scene import pose_of, resolve_frame
 
 OK = "ok"  # a solver's ``last_status`` after a tick that worked
 
@@ -108,17 +108,6 @@ def client_pose(position: object, wxyz: object) -> np.ndarray:
     if not np.linalg.norm(q) > 1e-9:
         raise TargetError("quaternion has zero norm")
     return pose_matrix(p, q)
-
-
-def resolve_frame(model: RobotModel, spec: str) -> Frame | None:
-    """A dragged frame's model frame; None for ``com`` (checked: the model has a CoM)."""
-    if is_com(spec):
-        try:
-            com_body(model)
-        except TreeikError as exc:
-            raise ViewerError(f"--frames com: {exc}") from None
-        return None
-    return model.frame(spec)
 
 
 @dataclass(frozen=True)
@@ -205,15 +194,7 @@ class DragState:
             data = self._data
             data.qpos[:] = q
             mujoco.mj_kinematics(self.model.mj, data)
-            out = {}
-            for f, c in self.controls.items():
-                if c.frame is None:
-                    T = np.eye(4)
-                    T[:3, 3] = com_position(self.model, data)
-                    out[f] = T
-                else:
-                    out[f] = frame_pose(data, c.frame)
-            return out
+            return {f: pose_of(self.model, data, c.frame) for f, c in self.controls.items()}
 
     def targets(self) -> dict[str, np.ndarray]:
         """``{frame: T_world_target}`` (copies)."""
