@@ -259,15 +259,30 @@ def test_runner_streams_through_tick_callback() -> None:
 
 def test_pacer_holds_samples_to_speed_and_stops() -> None:
     import threading
+    import time
 
     from treeik.viewer.scene import Pacer, PlaybackStoppedError
 
-    stop = threading.Event()
-    pacer = Pacer(speed=4.0, stopped=stop)
-    pacer.wait_until(0.0)
-    pacer.wait_until(0.4)  # 0.1 s of wall time at 4x: returns, does not raise
+    stop, pause = threading.Event(), threading.Event()
+    pacer = Pacer(speed=4.0, paused=pause, stopped=stop)
+    t0 = time.perf_counter()
+    pacer.wait_until(0.0)  # the first sample sets the clock and is due at once
+    assert time.perf_counter() - t0 < 0.05
+    pacer.wait_until(0.4)  # 0.4 s of sample time at 4x: 0.1 s of wall time
+    held = time.perf_counter() - t0
+    assert 0.1 - 1e-3 <= held < 0.1 + 0.1, held
+    pacer.wait_until(0.2)  # already past: no wait
+    assert time.perf_counter() - t0 - held < 0.05
+    # A 0.3 s pause does not count as run time: 0.8 s is due 0.1 s later plus the pause.
+    pause.set()
+    threading.Timer(0.3, pause.clear).start()
+    pacer.wait_until(0.8)
+    total = time.perf_counter() - t0
+    assert 0.2 + 0.3 - 1e-3 <= total < 0.5 + 0.15, total
     stop.set()
+    t1 = time.perf_counter()
     with pytest.raises(PlaybackStoppedError):
         pacer.wait_until(100.0)
+    assert time.perf_counter() - t1 < 0.05  # stop takes effect at once, not at t = 100 s
     with pytest.raises(ViewerError, match="speed"):
         Pacer(speed=0.0)
