@@ -3,7 +3,12 @@
 * :mod:`treeik.viewer.scene` — geoms and body poses of any MJCF, frame axes, paths, traces;
   :class:`Viewer` for streaming a motion (the scenario runner's ``--viz``).
 * :mod:`treeik.viewer.drag` — :class:`DragApp`: one gizmo per end-effector, a fixed-rate IK loop,
-  a GUI, and a translucent POE ghost (``treeik drag``).
+  a GUI, and a translucent POE ghost (``treeik drag``), wired around one state object:
+  :mod:`~treeik.viewer.state` (what the threads share), :mod:`~treeik.viewer.gui` (gizmos and
+  panel), :mod:`~treeik.viewer.ik_loop` (the loop thread), :mod:`~treeik.viewer.playback`
+  (scenario files played live).
+* :mod:`treeik.viewer.server_log` — one rate-limited line per websocket connection viser drops
+  on garbage, instead of a traceback.
 * :mod:`treeik.viewer.protocol` — a small websocket client speaking viser's wire format, for
   tests and measurements without a browser.
 
