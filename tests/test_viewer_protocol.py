@@ -206,3 +206,34 @@ def test_cli_other_host_prints_a_network_warning() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_cli_com_frame_gets_a_translation_only_gizmo() -> None:
+    """``--frames ...,com`` on the floating-base humanoid: a gizmo at the centre of mass with
+    its rotation rings off; with a POE solver, one line and exit 2."""
+    proc, lines = start_cli("drag", "humanoid", "--frames", "left_foot,com", "--port", "0")
+    try:
+        url = wait_line(lines, r"open (http://127\.0\.0\.1:\d+)").group(1)
+        with ViserClient(url, timeout=TIMEOUT) as c:
+            assert c.wait_for(lambda: "/targets/com" in c.nodes and "/ee/com" in c.positions)
+            props = c.nodes["/targets/com"].props
+            assert props["disable_rotations"] is True
+            assert c.nodes["/targets/left_foot"].props["disable_rotations"] is False
+            assert c.position("/ee/com") == pytest.approx(c.position("/targets/com"), abs=1e-6)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    res = subprocess.run(
+        [*TREEIK, "drag", "humanoid", "--frames", "left_foot,com", "--solver", "poe"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "treeik drag: error: solver 'poe' cannot track the centre of mass (com); use --solver qp"
+    ]
