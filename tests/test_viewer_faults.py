@@ -405,4 +405,5 @@ def test_garbage_gizmo_update_does_not_break_the_gizmo(app: DragApp) -> None:
         c.drag("/targets/E1", goal, [1.0, 0.0, 0.0, 0.0])
         assert c.wait_for(lambda: np.allclose(app.targets["E1"][:3, 3], goal))
     assert app.status == "ok" and app.step_errors == 0
+    app.reset_home()  # at rest again: the health check measures the loop, not the streaming
     assert_healthy(app)
