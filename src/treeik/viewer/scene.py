@@ -25,8 +25,11 @@ import mujoco
 import numpy as np
 import viser
 
-from treeik.errors import ViewerError
-from treeik.model import RobotModel, frame_pose, rotation_to_wxyz
+from treeik.errors import TreeikError, ViewerError
+from treeik.model import Frame, RobotModel, frame_pose, rotation_to_wxyz
+from treeik.solvers.base import is_com
+from treeik.solvers.qp import com_body, com_position
+from treeik.viewer.server_log import quiet_connection_errors
 
 GT = mujoco.mjtGeom
 # MuJoCo's internal default geom colour; a geom with this rgba and a material shows the material.
@@ -70,6 +73,7 @@ def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
                     "(or --port 0 for any free port)"
                 ) from None
             raise ViewerError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    quiet_connection_errors()  # garbage from a client: one line, not a traceback
     # viser prints its address banner on stdout even with verbose=False; stdout is for
     # results (--json), so the banner goes to stderr.
     with contextlib.redirect_stdout(sys.stderr):
@@ -400,6 +404,26 @@ class RobotScene:
         self._bodies = []
 
 
+def resolve_frame(model: RobotModel, spec: str) -> Frame | None:
+    """A shown frame's model frame; None for ``com``, the centre of mass (checked to exist)."""
+    if is_com(spec):
+        try:
+            com_body(model)
+        except TreeikError as exc:
+            raise ViewerError(f"frame com: {exc}") from None
+        return None
+    return model.frame(spec)
+
+
+def pose_of(model: RobotModel, data: mujoco.MjData, frame: Frame | None) -> np.ndarray:
+    """``T_world_frame`` after ``mj_kinematics``; for ``None`` the centre of mass, world axes."""
+    if frame is not None:
+        return frame_pose(data, frame)
+    T = np.eye(4)
+    T[:3, 3] = com_position(model, data)
+    return T
+
+
 def _safe(name: str) -> str:
     return name.replace("/", "_") or "_"
 
@@ -586,7 +610,7 @@ class Viewer:
     ):
         self.model = model
         self.frames = list(frames) if frames is not None else model.default_frames()
-        self._resolved = [model.frame(f) for f in self.frames]
+        self._resolved = [resolve_frame(model, f) for f in self.frames]
         self._own_server = server is None
         self.server = open_server(host, port) if server is None else server
         self._lock = threading.Lock()
@@ -598,8 +622,8 @@ class Viewer:
             self.robot = RobotScene(self.server, model)
             data = self.robot.update_q(model.home_q())
             self.ee_axes = {
-                f: add_axes(self.server, f"/ee/{_safe(f)}", frame_pose(data, fr), self.marker)
-                for f, fr in zip(self.frames, self._resolved, strict=True)
+                f: add_axes(self.server, f"/ee/{_safe(f)}", T, self.marker)
+                for f, T in self.ee_poses(data).items()
             }
             self.target_axes: dict[str, viser.FrameHandle] = {}
             self.paths: dict[str, viser.LineSegmentsHandle] = {}
@@ -615,7 +639,10 @@ class Viewer:
         return server_url(self.server)
 
     def ee_poses(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        return {f: frame_pose(data, fr) for f, fr in zip(self.frames, self._resolved, strict=True)}
+        return {
+            f: pose_of(self.model, data, fr)
+            for f, fr in zip(self.frames, self._resolved, strict=True)
+        }
 
     def show(
         self,
@@ -695,6 +722,19 @@ class Viewer:
 
         return on_tick
 
+    def wait_for_client(self, timeout: float | None = None, poll: float = 0.05) -> bool:
+        """Block until a client is connected (registered), or ``timeout`` [s]; True if one is.
+
+        viser registers a client once it has sent its first camera message, which a browser
+        does as soon as it has loaded the page.
+        """
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while not self.server.get_clients():
+            if deadline is not None and time.perf_counter() >= deadline:
+                return False
+            time.sleep(poll)
+        return True
+
     def clear_traces(self) -> None:
         with self._lock:
             for t in self.traces.values():
@@ -712,10 +752,18 @@ class Viewer:
         self.close()
 
 
-def print_start(url: str, host: str, stream=None) -> None:
-    """The lines a command prints when its viewer is up."""
+def print_start(url: str, host: str, stream=None, wait: bool = False) -> None:
+    """The lines a command prints when its viewer is up; ``wait``: it waits for a browser."""
     out = stream or sys.stdout
-    print(f"treeik viewer: open {url}  (Ctrl-C to stop)", file=out, flush=True)
+    if wait:
+        print(
+            f"treeik viewer: open {url}  (the run starts when a browser connects; "
+            "--no-wait starts at once; Ctrl-C to stop)",
+            file=out,
+            flush=True,
+        )
+    else:
+        print(f"treeik viewer: open {url}  (Ctrl-C to stop)", file=out, flush=True)
     warning = network_warning(host)
     if warning:
         print(warning, file=sys.stderr, flush=True)
