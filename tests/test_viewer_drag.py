@@ -392,7 +392,7 @@ def test_com_gizmo_on_a_floating_base_humanoid() -> None:
     follows the feet and says so."""
     import mujoco
 
-    from treeik.solvers.qp import com_position
+    from treeik.model import com_position
 
     frames = ["left_foot", "right_foot", "com"]
     with DragApp("humanoid", frames, port=0) as a:

@@ -43,11 +43,10 @@ from tqdm import tqdm
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError
 from treeik.jsonio import dumps
-from treeik.model import frame_pose, rotation_to_wxyz
+from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
 from treeik.poe.core import log3
 from treeik.scenario import Scenario, Tolerance, check_sample_count
 from treeik.solvers.base import Solver, Target
-from treeik.solvers.qp import COM_FRAME, com_position, is_com
 from treeik.solvers.registry import make_solver
 
 #: Iteration limit of the static solve to the first sample.

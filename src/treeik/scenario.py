@@ -48,8 +48,15 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError, TreeikError, closest_first
-from treeik.model import RobotModel, load_model, wxyz_to_rotation
-from treeik.solvers.qp import COM_FRAME, com_body, com_position, is_com
+from treeik.model import (
+    COM_FRAME,
+    RobotModel,
+    com_body,
+    com_position,
+    is_com,
+    load_model,
+    wxyz_to_rotation,
+)
 from treeik.solvers.registry import SOLVERS, solver_names, solver_settings
 
 MODES = ("auto", "newton", "differential")

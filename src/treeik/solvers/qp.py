@@ -50,7 +50,7 @@ unchanged, so a control loop always holds a valid configuration; :attr:`QPSolver
 says why (``"ok"`` otherwise), :attr:`QPSolver.failed_ticks` counts them, and :meth:`step` logs
 one warning on the ``treeik`` logger each time the status changes from ok to a failure.
 
-**Centre of mass.** The reserved frame name ``com`` (:data:`COM_FRAME`) means the robot's centre
+**Centre of mass.** The reserved frame name ``com`` (:data:`treeik.model.COM_FRAME`) means the robot's centre
 of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's ``ComTask``.
 mink reads the subtree of body 1, so the robot's root body must be the first body in worldbody
 (:func:`treeik.model.com_body` checks it).
@@ -71,7 +71,7 @@ from mink.tasks import BaseTask
 from qpsolvers.warnings import SparseConversionWarning
 
 from treeik.errors import SolverError, TreeikError
-from treeik.model import COM_FRAME, RobotModel, com_body, com_position, equalities, is_com
+from treeik.model import RobotModel, equalities
 from treeik.model import equality_residual as _equality_residual
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
@@ -90,8 +90,7 @@ from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
 from treeik.solvers.registry import check_backend
 
-# com_body and com_position live in treeik.model; re-exported for older importers.
-__all__ = ["BACKEND_OPTIONS", "COM_FRAME", "QPSolver", "com_body", "com_position", "is_com"]
+__all__ = ["BACKEND_OPTIONS", "QPSolver"]
 
 log = logging.getLogger("treeik")
 

@@ -26,9 +26,15 @@ import numpy as np
 import viser
 
 from treeik.errors import TreeikError, ViewerError
-from treeik.model import Frame, RobotModel, frame_pose, rotation_to_wxyz
-from treeik.solvers.base import is_com
-from treeik.solvers.qp import com_body, com_position
+from treeik.model import (
+    Frame,
+    RobotModel,
+    com_body,
+    com_position,
+    frame_pose,
+    is_com,
+    rotation_to_wxyz,
+)
 from treeik.viewer.server_log import quiet_connection_errors
 
 GT = mujoco.mjtGeom
