@@ -258,3 +258,22 @@ def test_progress_bar_from_tqdm_on_stderr(
     assert "sample" in err and "%|" in err, err  # tqdm's bar: "parts [qp]: 50%|█████  | ..."
     _parts_run(progress=False)
     assert capsys.readouterr().err == ""
+
+
+def test_failed_ticks_show_in_metrics_and_summary(tmp_path) -> None:
+    """A tick whose QP fails is not silent: J9 starts at its upper limit with a 0.1 m margin
+    that a 10 ms tick at 1 m/s cannot restore, so every tick's QP is infeasible."""
+    from treeik.cli.run import summary
+
+    path = tmp_path / "stuck.toml"
+    path.write_text(
+        'name = "stuck"\nmodel = "seed_tree"\n'
+        "start = [0.0, 0.0, 0.0, 0.0, 1.3, 0.0, 0.0, 0.0, 11.0]\n"
+        "duration = 0.1\nrate = 100.0\n"
+        '[solver]\nname = "qp"\nsettings = { min_distance_from_limits = 0.1 }\n'
+        '[frames.E1]\nposition_only = true\ntrajectory = { type = "hold" }\n'
+    )
+    result = run(load_scenario(path))
+    m = result.metrics()
+    assert m["failed_ticks"] == 10 and m["last_failure"].startswith("no solution")
+    assert "10 of 10 ticks failed and held their input (last: no solution" in summary(result)

@@ -103,6 +103,8 @@ class RunResult:
         step_time: wall time of each solver call after the first sample, (n-1,) [s].
         wall_time: wall time of the whole sampling loop [s].
         initial: the static solve to the first sample (``None`` if ``initial = "none"``).
+        failed_ticks: control ticks whose QP failed (the solver returned its input unchanged).
+        last_failure: the solver's status on the last failed tick (``None`` if none failed).
     """
 
     scenario: Scenario
@@ -120,6 +122,8 @@ class RunResult:
     step_time: np.ndarray
     wall_time: float
     initial: dict[str, Any] | None = None
+    failed_ticks: int = 0
+    last_failure: str | None = None
     frame_metrics: dict[str, FrameMetrics] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -220,6 +224,8 @@ class RunResult:
             # real time).
             "real_time_factor": sim / self.wall_time if self.wall_time > 0 else math.inf,
             "initial_solve": self.initial,
+            "failed_ticks": self.failed_ticks,
+            "last_failure": self.last_failure,
             "tolerance": self.tolerance.to_dict(),
             "passed": self.passed,
             "failures": self.failures(),
@@ -382,6 +388,7 @@ def run(
         leave=False,
     )
     loop_start = time.perf_counter()
+    failed_ticks, last_failure = 0, None
     try:
         for k, t in enumerate(times):
             t = float(t)
@@ -402,6 +409,9 @@ def run(
                     q_k = np.asarray(res.q, dtype=float)
                 else:
                     q_k = np.asarray(instance.step(q_k, ticks, dt), dtype=float)
+                    status = getattr(instance, "last_status", "ok")
+                    if status != "ok":  # the tick returned its input: count it, keep why
+                        failed_ticks, last_failure = failed_ticks + 1, status
                 step_time[k - 1] = time.perf_counter() - t0
             q[k] = q_k
             data.qpos[:] = q_k
@@ -444,6 +454,8 @@ def run(
         step_time=step_time,
         wall_time=wall,
         initial=initial,
+        failed_ticks=failed_ticks,
+        last_failure=last_failure,
     )
 
 

@@ -164,6 +164,11 @@ def summary(result: RunResult) -> str:
         f"p95 {1e3 * m['step_time_p95_s']:.3f} ms; real-time factor "
         + cell(m["real_time_factor"], ".3g")
     )
+    if m["failed_ticks"]:
+        lines.append(
+            f"{m['failed_ticks']} of {m['samples'] - 1} ticks failed and held their input "
+            f"(last: {m['last_failure']})"
+        )
     verdict = "PASS" if m["passed"] else "FAIL: " + "; ".join(m["failures"])
     lines.append(f"tolerance {dumps(m['tolerance'])}: {verdict}")
     return "\n".join(lines)
