@@ -50,10 +50,10 @@ unchanged, so a control loop always holds a valid configuration; :attr:`QPSolver
 says why (``"ok"`` otherwise), :attr:`QPSolver.failed_ticks` counts them, and :meth:`step` logs
 one warning on the ``treeik`` logger each time the status changes from ok to a failure.
 
-**Centre of mass.** The reserved frame name ``com`` (:data:`treeik.model.COM_FRAME`) means the robot's centre
-of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's ``ComTask``.
-mink reads the subtree of body 1, so the robot's root body must be the first body in worldbody
-(:func:`treeik.model.com_body` checks it).
+**Centre of mass.** The reserved frame name ``com`` (:data:`treeik.model.COM_FRAME`) means the
+robot's centre of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's
+``ComTask``. mink reads the subtree of body 1, so the robot's root body must be the first body
+in worldbody (:func:`treeik.model.com_body` checks it).
 """
 
 from __future__ import annotations
