@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,3 +109,30 @@ def test_subprocess_entry_point():
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["converged"] is True
+
+
+def test_tasks_file_enters_the_solve(capsys, tmp_path) -> None:
+    """--tasks FILE: mink objects from TOML; J1 frozen by a held DofFreezingTask."""
+    path = tmp_path / "tasks.toml"
+    path.write_text('[[tasks]]\nkind = "DofFreezingTask"\ndof_indices = [0]\nhold = true\n')
+    goal = "--target", "E1=-0.395,3.376,6.883"
+    code, out, _ = run(capsys, ["solve", "seed_tree", *goal, "--tasks", str(path), "--json"])
+    res = json.loads(out)
+    assert code == 0 and res["converged"] and res["q"][0] == pytest.approx(0.0, abs=1e-12)
+    code, out, _ = run(capsys, ["solve", "seed_tree", *goal, "--json"])
+    assert abs(json.loads(out)["q"][0]) > 1e-3  # without the task J1 moves
+    code, _, err = run(
+        capsys, ["solve", "seed_tree", *goal, "--tasks", str(path), "--solver", "poe"]
+    )
+    assert code == 2 and err.strip().endswith("--tasks: solver 'poe' takes no mink tasks; use qp")
+    path.write_text('[[tasks]]\nkind = "DofFreezingTask"\ndof_indices = [99]\n')
+    code, _, err = run(capsys, ["solve", "seed_tree", *goal, "--tasks", str(path)])
+    assert code == 2 and "tasks[0]: DofFreezingTask" in err and len(err.strip().splitlines()) == 1
+
+
+def test_equality_constraint_residual_is_reported(capsys) -> None:
+    chain = str(Path(__file__).parent / "models" / "closed_chain.xml")
+    code, out, _ = run(capsys, ["solve", chain, "--target", "tip=1.6,0.6,0"])
+    assert code == 0 and "equality constraints held to" in out
+    code, out, _ = run(capsys, ["solve", chain, "--target", "tip=1.6,0.6,0", "--json"])
+    assert json.loads(out)["constraint_residual"] <= 1e-6

@@ -323,7 +323,9 @@ def run(
     scenario = scenario.with_overrides(solver=name, backend=backend, duration=duration, rate=rate)
     spec = scenario.solver
     if instance is None:
-        instance = make_solver(spec.name, scenario.model, **dict(spec.settings))
+        instance = make_solver(
+            spec.name, scenario.model, **dict(spec.settings), **scenario.task_settings()
+        )
     if scenario.has_com and not getattr(instance, "supports_com", False):
         raise ScenarioError(
             f"solver {instance.name!r} cannot track the centre of mass ({COM_FRAME!r} in "

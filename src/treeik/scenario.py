@@ -30,7 +30,6 @@ Every error is a :class:`~treeik.errors.ScenarioError` whose message is one line
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 import os
 from collections.abc import Mapping
@@ -57,7 +56,8 @@ from treeik.model import (
     load_model,
     wxyz_to_rotation,
 )
-from treeik.solvers.registry import SOLVERS, solver_names, solver_settings
+from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
+from treeik.solvers.task_specs import build_task_set
 
 MODES = ("auto", "newton", "differential")
 INITIAL = ("solve", "none")
@@ -69,7 +69,6 @@ TOLERANCE_KEYS = (
     "rms_rotation",  # [rad]
     "min_limit_margin",  # [rad | m]; may be negative to allow a known violation
 )
-NEWTON_SOLVERS = ("poe", "poe-damped", "poe-lm", "poe-broyden")
 #: Most samples (duration × rate + 1) a run may make: its log holds about 1 kB per sample for a
 #: humanoid, so this is about 1 GB, and at ~1 ms per QP tick some 20 minutes.
 MAX_SAMPLES = 1_000_000
@@ -156,7 +155,7 @@ class SolverSpec:
     def resolved_mode(self) -> str:
         if self.mode != "auto":
             return self.mode
-        return "newton" if self.name in NEWTON_SOLVERS else "differential"
+        return solver_class(self.name).default_mode
 
 
 @dataclass(frozen=True)
@@ -176,6 +175,9 @@ class Scenario:
         solver: solver spec.
         tolerance: scenario-wide tolerance; ``tolerance_by_solver`` overrides it per solver.
         frames: moving frames in file order.
+        tasks, limits: the ``[[tasks]]`` and ``[[limits]]`` tables (mink classes by name, see
+            :mod:`treeik.solvers.task_specs`), checked at load; :meth:`task_settings` builds
+            fresh mink objects from them for each solver.
     """
 
     path: Path | None
@@ -191,6 +193,14 @@ class Scenario:
     tolerance: Tolerance
     tolerance_by_solver: Mapping[str, Mapping[str, float]]
     frames: tuple[FrameSpec, ...]
+    tasks: tuple[Mapping[str, Any], ...] = ()
+    limits: tuple[Mapping[str, Any], ...] = ()
+
+    def task_settings(self) -> dict[str, list[Any]]:
+        """New mink objects for ``make_solver``'s ``tasks``, ``limits`` and ``constraints``."""
+        if not self.tasks and not self.limits:
+            return {}
+        return build_task_set(self.model, self.tasks, self.limits, q_start=self.q_start).settings()
 
     @property
     def has_com(self) -> bool:
@@ -227,6 +237,11 @@ class Scenario:
                     f"solver {solver!r} cannot track the centre of mass: scenario {self.name!r} "
                     f"has [frames.{COM_FRAME}], which only the qp solver tracks"
                 )
+            if (self.tasks or self.limits) and not solver_supports_tasks(solver):
+                raise ScenarioError(
+                    f"solver {solver!r} takes no mink tasks or limits: scenario {self.name!r} "
+                    "has [[tasks]] or [[limits]], which only the qp solver honours"
+                )
             # Settings belong to the file's solver; a different solver starts from its defaults.
             spec = SolverSpec(
                 name=solver,
@@ -257,12 +272,14 @@ class Scenario:
 
 
 def solver_supports_com(name: str) -> bool:
-    """Whether the registered solver ``name`` accepts a ``com`` target (class attribute
+    """Whether the registered solver ``name`` accepts a ``com`` target (it declares
     ``supports_com``)."""
-    if name not in SOLVERS:
-        return False
-    module, cls, _ = SOLVERS[name]
-    return bool(getattr(getattr(importlib.import_module(module), cls), "supports_com", False))
+    return name in SOLVERS and solver_class(name).supports_com
+
+
+def solver_supports_tasks(name: str) -> bool:
+    """Whether the registered solver ``name`` takes mink tasks and limits (``supports_tasks``)."""
+    return name in SOLVERS and solver_class(name).supports_tasks
 
 
 def frame_poses(model: RobotModel, q: np.ndarray, frames: list[str]) -> dict[str, np.ndarray]:
@@ -614,6 +631,7 @@ def scenario_from_dict(
     solver = _solver(r, isinstance(frames_data, Mapping) and COM_FRAME in frames_data)
     tolerance, by_solver = _tolerance(r)
     frames = _frames(r, model, duration)
+    tasks, limits = _task_tables(r, model, solver.name, q_start)
     r.finish()
     scenario = Scenario(
         path=path,
@@ -629,6 +647,8 @@ def scenario_from_dict(
         tolerance=tolerance,
         tolerance_by_solver=by_solver,
         frames=frames,
+        tasks=tasks,
+        limits=limits,
     )
     _check_buildable(r, scenario)
     return scenario
@@ -698,6 +718,12 @@ def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
         settings_dict = dict(settings.data)
         valid = solver_settings(name)
         for k in settings_dict:
+            if k in ("tasks", "limits", "constraints"):
+                raise settings.error(
+                    settings.key(k),
+                    "mink objects come from the top-level [[tasks]] and [[limits]] arrays "
+                    "(hold = true makes a task a constraint)",
+                )
             if k not in valid:
                 raise settings.error(
                     settings.key(k),
@@ -710,6 +736,25 @@ def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
             settings.string("backend")
     s.finish()
     return SolverSpec(name, mode, iterations, settings_dict, initial_solver)
+
+
+def _task_tables(
+    r: _Reader, model: RobotModel, solver: str, q_start: np.ndarray
+) -> tuple[tuple[Mapping[str, Any], ...], tuple[Mapping[str, Any], ...]]:
+    """The ``[[tasks]]`` and ``[[limits]]`` arrays, built once here to check them."""
+    tasks, limits = r.raw("tasks", []), r.raw("limits", [])
+    if not tasks and not limits:
+        return (), ()
+    if not solver_supports_tasks(solver):
+        raise r.error(
+            "tasks" if tasks else "limits",
+            f"solver {solver!r} takes no mink tasks or limits; use qp",
+        )
+    try:
+        build_task_set(model, tasks, limits, q_start=q_start)
+    except TreeikError as exc:
+        raise ScenarioError(f"{r.file}: {exc}") from None
+    return tuple(tasks), tuple(limits)
 
 
 def _tolerance_values(t: _Reader) -> dict[str, float]:

@@ -13,7 +13,8 @@ from treeik.model import bundled_models, load_model
 from treeik.scenario import MAX_ITERATIONS
 from treeik.solvers import make_solver, solver_names
 from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, Stopwatch, Target, make_target
-from treeik.solvers.registry import check_backend
+from treeik.solvers.registry import check_backend, solver_class
+from treeik.solvers.task_specs import load_task_file
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
@@ -40,6 +41,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--solver", default="qp", help=f"one of {', '.join(solver_names())}")
     p.add_argument("--backend", help="QP backend for --solver qp (daqp, osqp, quadprog, clarabel)")
+    p.add_argument(
+        "--tasks",
+        metavar="FILE",
+        help="TOML file of [[tasks]] and [[limits]] tables: mink task and limit classes by "
+        "name and their arguments, added to the QP beside the targets (see docs/scenarios.md)",
+    )
     p.add_argument("--q0", help="start qpos v1,v2,... (length nq; radians, metres)")
     p.add_argument("--tol-pos", type=float, default=DEFAULT_TOL_POS, metavar="M", help="[m]")
     p.add_argument("--tol-rot", type=float, default=DEFAULT_TOL_ROT, metavar="RAD", help="[rad]")
@@ -78,11 +85,16 @@ def parse_target(text: str) -> Target:
 def run_solve(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     targets = [parse_target(t) for t in args.target]
-    settings = {}
+    settings: dict[str, object] = {}
+    klass = solver_class(args.solver)
     if args.backend is not None:
-        if args.solver != "qp":
-            raise SolverError(f"--backend applies to --solver qp only, not {args.solver!r}")
+        if not klass.has_backends:
+            raise SolverError(f"--backend: solver {args.solver!r} has no QP backends")
         settings["backend"] = check_backend(args.backend)
+    if args.tasks is not None:
+        if not klass.supports_tasks:
+            raise SolverError(f"--tasks: solver {args.solver!r} takes no mink tasks; use qp")
+        settings.update(load_task_file(model, args.tasks).settings())
     for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
         if not (math.isfinite(val) and val > 0):
             raise SolverError(f"{name} must be a finite number > 0, got {val}")
@@ -116,6 +128,8 @@ def run_solve(args: argparse.Namespace) -> int:
         f"model {model.name}, solver {args.solver}: {status} after {result.iterations} "
         f"iterations in {result.time_s * 1e3:.3f} ms (setup {setup.elapsed * 1e3:.1f} ms)"
     )
+    if result.constraint_residual is not None:
+        print(f"equality constraints held to {result.constraint_residual:.3g} (largest residual)")
     rows = [
         [name, cell(e.position), "-" if position_only[name] else cell(e.rotation)]
         for name, e in result.errors.items()

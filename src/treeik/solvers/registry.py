@@ -30,6 +30,30 @@ def solver_names() -> list[str]:
     return list(SOLVERS)
 
 
+def register_solver(name: str, module: str, cls: str, fixed: dict[str, Any] | None = None) -> None:
+    """Add a solver: ``make_solver(name, ...)`` then builds ``module.cls(model, **fixed, ...)``.
+
+    The class is imported on first use; it must subclass :class:`~treeik.solvers.base.Solver`.
+    """
+    if not isinstance(name, str) or not name or name in SOLVERS:
+        raise SolverError(f"register_solver: {name!r} is not a new solver name")
+    SOLVERS[name] = (module, cls, dict(fixed or {}))
+
+
+def solver_class(name: str) -> type[Solver]:
+    """The class behind solver ``name``, for what it declares (``supports_com``, ...)."""
+    if name not in SOLVERS:
+        raise SolverError(f"unknown solver {shown(name)}; valid solvers: {', '.join(SOLVERS)}")
+    module, cls, _ = SOLVERS[name]
+    try:
+        klass = getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as exc:
+        raise SolverError(f"solver {name!r}: cannot load {module}.{cls}: {exc}") from None
+    if not (isinstance(klass, type) and issubclass(klass, Solver)):
+        raise SolverError(f"solver {name!r}: {module}.{cls} is not a treeik Solver")
+    return klass
+
+
 def installed_backends() -> list[str]:
     """qpsolvers backends installed here, known ones first."""
     import qpsolvers
@@ -53,8 +77,8 @@ def check_backend(backend: str) -> str:
 
 def solver_settings(name: str) -> list[str]:
     """The keyword settings that :func:`make_solver` accepts for solver ``name``."""
-    module, cls, fixed = SOLVERS[name]
-    klass = getattr(importlib.import_module(module), cls)
+    fixed = SOLVERS[name][2]
+    klass = solver_class(name)
     params = list(inspect.signature(klass).parameters.values())[1:]  # after the model
     if any(p.kind is p.VAR_KEYWORD for p in params):
         raise NotImplementedError  # pragma: no cover - no solver takes **kwargs today
@@ -82,8 +106,8 @@ def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
             f"solver {name!r}: unknown setting {unknown[0]!r}; valid settings: "
             f"{closest_first(unknown[0], valid, limit=len(valid))}"
         )
-    module, cls, fixed = SOLVERS[name]
-    klass = getattr(importlib.import_module(module), cls)
+    fixed = SOLVERS[name][2]
+    klass = solver_class(name)
     try:
         return klass(model, **fixed, **settings)
     except TreeikError:

@@ -9,7 +9,9 @@ arguments, with four conveniences:
   body or geom name, or ``kind:NAME``), ``root = "E3"`` for ``root_name`` and ``root_type``;
 * ``target = [...]`` is passed to ``set_target`` after construction (7 numbers
   ``x, y, z, qw, qx, qy, qz`` or 3 numbers ``x, y, z`` for frame tasks' SE(3) targets; a
-  keyframe name or qpos for ``PostureTask``; numbers otherwise), ``dt`` to ``set_dt``;
+  keyframe name or qpos for ``PostureTask``; numbers otherwise); ``target = "start"`` aims the
+  task at the start configuration (``set_target_from_configuration``); ``dt`` goes to
+  ``set_dt``;
 * ``hold = true`` on a task makes it a constraint (held exactly, as ``mink.solve_ik``'s
   ``constraints``) instead of an objective.
 
@@ -111,8 +113,17 @@ def _target(model: RobotModel, obj: Any, where: str, value: Any) -> Any:
     return arr
 
 
-def build(model: RobotModel, spec: Mapping[str, Any], where: str, limit: bool) -> Any:
-    """One mink task (``limit=False``) or limit from a table; errors name ``where``."""
+def build(
+    model: RobotModel,
+    spec: Mapping[str, Any],
+    where: str,
+    limit: bool,
+    q_start: np.ndarray | None = None,
+) -> Any:
+    """One mink task (``limit=False``) or limit from a table; errors name ``where``.
+
+    ``q_start`` is the configuration ``target = "start"`` refers to (default: home).
+    """
     kinds = LIMIT_KINDS if limit else TASK_KINDS
     if not isinstance(spec, Mapping):
         raise SolverError(f"{where}: expected a table, got {spec!r}")
@@ -141,13 +152,26 @@ def build(model: RobotModel, spec: Mapping[str, Any], where: str, limit: bool) -
         kwargs["model"] = model.mj
     try:
         obj = cls(**kwargs)
-        if "target" in spec:
+        if spec.get("target") == "start" and not isinstance(obj, mink.PostureTask):
+            if not hasattr(obj, "set_target_from_configuration"):
+                raise SolverError(f"{where}.target: {kind} has no target to take from the start")
+            q = model.home_q() if q_start is None else q_start
+            obj.set_target_from_configuration(mink.Configuration(model.mj, q))
+        elif "target" in spec:
             obj.set_target(_target(model, obj, where, spec["target"]))
         if "dt" in spec:
             obj.set_dt(spec["dt"])
     except TreeikError as exc:
         raise SolverError(f"{where}: {exc}") from None
-    except (TypeError, ValueError, AttributeError, AssertionError, mink.MinkError) as exc:
+    except (
+        TypeError,
+        ValueError,
+        KeyError,
+        IndexError,
+        AttributeError,
+        AssertionError,
+        mink.MinkError,
+    ) as exc:
         raise SolverError(f"{where}: {kind}: {type(exc).__name__}: {exc}") from None
     return obj
 
@@ -157,15 +181,19 @@ def build_task_set(
     tasks: Sequence[Mapping[str, Any]] = (),
     limits: Sequence[Mapping[str, Any]] = (),
     where: str = "",
+    q_start: np.ndarray | None = None,
 ) -> TaskSet:
-    """mink objects from ``[[tasks]]`` and ``[[limits]]`` tables (``hold = true``: constraint)."""
+    """mink objects from ``[[tasks]]`` and ``[[limits]]`` tables (``hold = true``: constraint).
+
+    ``q_start``: the configuration that ``target = "start"`` refers to (default: home).
+    """
     out = TaskSet()
     prefix = f"{where}: " if where else ""
     for name, specs in (("tasks", tasks), ("limits", limits)):
         if not isinstance(specs, Sequence) or isinstance(specs, str):
             raise SolverError(f"{prefix}{name} must be an array of tables ([[{name}]])")
         for i, spec in enumerate(specs):
-            obj = build(model, spec, f"{prefix}{name}[{i}]", limit=name == "limits")
+            obj = build(model, spec, f"{prefix}{name}[{i}]", name == "limits", q_start)
             if name == "limits":
                 out.limits.append(obj)
             elif isinstance(spec, Mapping) and spec.get("hold", False) is True:
