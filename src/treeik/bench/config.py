@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from treeik.solvers.registry import solver_names
+
 TOL_POS = 1e-6  # [m] success tolerance of every static solve
 TOL_ROT = 1e-6  # [rad]
 DT = 0.01  # [s] control tick of the step benchmarks
 SEED_FRAMES = ("E1", "E2", "E3")
-STATIC_SOLVERS = ("qp", "poe", "poe-lm", "poe-broyden", "poe-damped")
+# Every registered solver, in the registry's order.
+STATIC_SOLVERS = tuple(solver_names())
 REPORT_DAMPING = 0.01  # the seed report's damping λ, used for poe-damped
 JUDGED_BACKEND = "daqp"  # treeik QPSolver's default backend
 

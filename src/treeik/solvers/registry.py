@@ -85,6 +85,11 @@ def solver_settings(name: str) -> list[str]:
     return [p.name for p in params if p.name not in fixed]
 
 
+def has_backends(name: str) -> bool:
+    """Whether solver ``name`` has a choice of QP backends (it declares ``has_backends``)."""
+    return name in SOLVERS and solver_class(name).has_backends
+
+
 def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
     """Create a solver by name (``qp``, ``poe``, ``poe-damped``, ``poe-lm``, ``poe-broyden``).
 

@@ -32,7 +32,7 @@ import viser
 from treeik.errors import TreeikError, ViewerError
 from treeik.model import RobotModel, load_model
 from treeik.solvers.base import Solver, is_com
-from treeik.solvers.registry import make_solver
+from treeik.solvers.registry import has_backends, make_solver
 from treeik.viewer.gui import DragGui, Gizmos, GuiActions
 from treeik.viewer.ik_loop import READOUT_RATE, IKLoop, Publisher
 from treeik.viewer.playback import ScenarioPlayer, check_scenario_model, same_model
@@ -165,7 +165,7 @@ class DragApp:
 
     # ------------------------------------------------------------------ solvers
     def _make(self, name: str, backend: str | None) -> Solver:
-        settings = {"backend": backend} if name == "qp" and backend is not None else {}
+        settings = {"backend": backend} if has_backends(name) and backend is not None else {}
         try:
             solver = make_solver(name, self.model, **settings)
         except TreeikError:
@@ -175,7 +175,7 @@ class DragApp:
                 f"solver {name!r} cannot be built for model {self.model.name!r}: "
                 f"{type(exc).__name__}: {exc} (try --solver poe-lm)"
             ) from exc
-        if any(map(is_com, self.frames)) and not getattr(solver, "supports_com", False):
+        if any(map(is_com, self.frames)) and not solver.supports_com:
             raise ViewerError(
                 f"solver {name!r} cannot track the centre of mass (com); use --solver qp"
             )
@@ -184,8 +184,9 @@ class DragApp:
     def set_solver(self, name: str, backend: str | None = None) -> None:
         """Switch the solver driving the robot (the ghost stays POE)."""
         backend = backend if backend is not None else self.backend
-        solver = self._make(name, backend if name == "qp" else None)
-        self.state.set_solver(solver, name, backend if name == "qp" else None)
+        backend = backend if has_backends(name) else None
+        solver = self._make(name, backend)
+        self.state.set_solver(solver, name, backend)
 
     # ------------------------------------------------------------------ state, read
     @property

@@ -18,7 +18,7 @@ import viser
 
 from treeik.errors import TargetError, TreeikError
 from treeik.model import rotation_to_wxyz
-from treeik.solvers.registry import installed_backends, solver_names
+from treeik.solvers.registry import has_backends, installed_backends, solver_names
 from treeik.viewer.state import DragState, client_pose
 
 
@@ -145,7 +145,7 @@ class DragGui:
                 "QP backend",
                 backends or ["(none)"],
                 initial_value=backend or "(none)",
-                disabled=solver_name != "qp" or not backends,
+                disabled=not has_backends(solver_name) or not backends,
             )
             g["rate"] = gui.add_number("IK loop [Hz]", 0.0, disabled=True, step=0.1)
             g["status"] = gui.add_text("status", s.status_text(), disabled=True)
@@ -175,8 +175,8 @@ class DragGui:
 
         def on_solver(_: Any) -> None:
             name = g["solver"].value
-            a.set_solver(name, g["backend"].value if name == "qp" else None)
-            g["backend"].disabled = name != "qp"
+            a.set_solver(name, g["backend"].value if has_backends(name) else None)
+            g["backend"].disabled = not has_backends(name)
             self.show_status()
 
         g["play"].on_click(on_play)

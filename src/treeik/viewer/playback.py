@@ -21,6 +21,7 @@ import numpy as np
 from treeik.errors import ViewerError
 from treeik.model import RobotModel
 from treeik.solvers.base import Target
+from treeik.solvers.registry import has_backends
 from treeik.viewer.scene import Pacer, PlaybackStoppedError, Viewer
 from treeik.viewer.state import DragState
 
@@ -139,7 +140,7 @@ class ScenarioPlayer:
         final = "failed"
         try:
             result = runner.run(
-                sc, solver=name, backend=backend if name == "qp" else None, on_tick=on_tick
+                sc, solver=name, backend=backend if has_backends(name) else None, on_tick=on_tick
             )
             verdict = "tolerance met" if result.passed else "tolerance NOT met"
             final = f"done {sc.name} ({name}): {verdict}"
