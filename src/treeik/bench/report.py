@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -15,24 +14,12 @@ from treeik.bench.config import (
     TARGET_STEP_RATIO,
     TARGET_SUCCESS,
 )
-
-
-def _strict(x: Any) -> Any:
-    """``x`` with every NaN or infinity replaced by ``None``: strict JSON has neither."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _strict(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_strict(v) for v in x]
-    return x
+from treeik.jsonio import dumps
 
 
 def write_json(results: dict[str, Any], path: str | os.PathLike[str]) -> None:
     """The raw figures, in seconds, as indented strict JSON (a figure not measured is ``null``)."""
-    from treeik.cli._common import to_jsonable
-
-    text = json.dumps(_strict(to_jsonable(results)), indent=1, allow_nan=False)
+    text = dumps(results, indent=1)
     jp = Path(path)
     jp.parent.mkdir(parents=True, exist_ok=True)
     jp.write_text(text, encoding="utf-8")

@@ -12,9 +12,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from treeik.errors import ConfigurationError, TreeikError
-
-# to_jsonable: bench.py imports it from here; the one helper is treeik.jsonio.
-from treeik.jsonio import dumps, to_jsonable  # noqa: F401
+from treeik.jsonio import dumps
 
 
 def fail(command: str | None, message: str) -> NoReturn:
