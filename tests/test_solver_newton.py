@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import modern_robotics as mr
 import mujoco
@@ -18,6 +20,12 @@ from treeik.model import RobotModel, load_model
 from treeik.poe import PoeTree, core
 from treeik.solvers import Target, make_solver, make_target, newton_jit, pose_errors
 from treeik.solvers.newton import METHODS, PoeSolver, ik_body, ik_space
+from treeik.solvers.policy import (
+    DEFAULT_RESTARTS,
+    DEFAULT_STALL_WINDOW,
+    RestartPolicy,
+    StallDetector,
+)
 
 FRAMES = ["E1", "E2", "E3"]
 # MR's book example (Modern Robotics, IKinSpace / IKinBody docstrings)
@@ -151,17 +159,36 @@ def test_position_only_and_weights(seed_tree):
     assert res.errors["E1"].position <= 1e-6 and res.errors["E1"].rotation == 0.0
 
 
+def _twist_cost(model: RobotModel, q: np.ndarray, targets: list[Target]) -> float:
+    """Σ ‖log6(T_target T_frame⁻¹)‖² over the targets (unit weights): LM's weighted cost."""
+    poses = model.fk(q, [t.frame for t in targets])
+    total = 0.0
+    for t in targets:
+        xi = core.log6(t.T_world_target @ core.trans_inv(poses[t.frame]))
+        total += float(xi @ xi)
+    return total
+
+
 def test_lm_cost_never_increases(seed_tree):
+    """Every LM iterate, accepted or a rejected trial (θ unchanged), has a cost no larger than
+    the one before it; checked step by step over several solves, by MuJoCo FK."""
     rng = np.random.default_rng(6)
-    targets = targets_at(seed_tree, random_q(seed_tree, rng))
-    res = PoeSolver(seed_tree, "lm").solve(targets, record_history=True)
-    assert res.history is not None and res.history.shape[1] == seed_tree.nq
-    costs = []
-    for q in res.history:
-        err = pose_errors(seed_tree, q, targets)
-        costs.append(sum(e.position**2 + e.rotation**2 for e in err.values()))
-    # accepted steps lower the weighted twist cost; the pose cost follows it closely
-    assert costs[-1] < 1e-10 and costs[-1] < costs[0]
+    steps = rejected = 0
+    for _ in range(8):
+        targets = targets_at(seed_tree, random_q(seed_tree, rng))
+        res = PoeSolver(seed_tree, "lm", restarts=0).solve(
+            targets, random_q(seed_tree, rng), record_history=True
+        )
+        assert res.history is not None and res.history.shape[1] == seed_tree.nq
+        costs = [_twist_cost(seed_tree, q, targets) for q in res.history]
+        for before, after in itertools.pairwise(costs):
+            # FK by MuJoCo and by POE agree to ~1e-15: a relative slack of 1e-9 covers it
+            assert after <= before * (1 + 1e-9) + 1e-24, (before, after)
+            steps += 1
+            rejected += after == before
+        if res.converged:
+            assert costs[-1] < 1e-10
+    assert steps >= 40 and rejected >= 1  # both kinds of iteration are checked
 
 
 def test_clamping_keeps_q_inside_limits_for_unreachable_targets(seed_tree):
@@ -270,9 +297,10 @@ def test_settings_are_validated(seed_tree, planar_2r):
         solver.step(seed_tree.home_q(), t, 0.0)
     assert PoeSolver(seed_tree, "damped").max_iter == 2500
     assert repr(PoeSolver(seed_tree, "damped", jit=False)) == (
-        "PoeSolver(model='seed_tree', method='damped', step_size=0.01, loop='numpy')"
+        "PoeSolver(model='seed_tree', method='damped', step_size=0.01, loop='python')"
     )
-    assert "loop='numpy'" in repr(PoeSolver(seed_tree, "lm"))  # lm has no compiled loop
+    if newton_jit.available():  # every method runs in the one compiled loop
+        assert "loop='compiled'" in repr(PoeSolver(seed_tree, "lm"))
 
 
 def test_registry_names(seed_tree):
@@ -333,7 +361,14 @@ def _jit_cases(seed_tree: RobotModel, offsets_model: RobotModel):
     """(model, solver settings, target sets, starts) covering every branch of the loop."""
     rng = np.random.default_rng(21)
     unlimited = RobotModel(mujoco.MjModel.from_xml_string(UNLIMITED_2R), "unlimited_2r")
-    for k in range(40):
+    methods = [
+        {},
+        {"method": "damped", "step_size": 0.5},
+        {"convergence": "twist"},
+        {"method": "lm"},
+        {"method": "broyden"},
+    ]
+    for k in range(20):
         q_goal, q0 = random_q(seed_tree, rng), random_q(seed_tree, rng)
         poses = seed_tree.fk(q_goal, FRAMES)
         targets = [
@@ -348,43 +383,47 @@ def _jit_cases(seed_tree: RobotModel, offsets_model: RobotModel):
         ]
         if k % 5 == 4:  # unreachable: stalls, restarts, ends at the iteration limit
             targets[2] = make_target("E3", [40.0, 0.0, 0.0])
-        yield seed_tree, {}, targets, q0
-        if k % 3 == 0:
-            yield seed_tree, {"method": "damped", "step_size": 0.5}, targets, q0
-            yield seed_tree, {"convergence": "twist"}, targets, q0
-    for _ in range(10):  # rotated bodies, joint offsets, two sites
+        yield seed_tree, {**methods[k % 5], "restarts": 3}, targets, q0
+    for k in range(5):  # rotated bodies, joint offsets, two sites
         q_goal, q0 = random_q(offsets_model, rng), random_q(offsets_model, rng)
         frames = offsets_model.names("site")
-        yield offsets_model, {}, targets_at(offsets_model, q_goal, frames), q0
+        yield offsets_model, methods[k], targets_at(offsets_model, q_goal, frames), q0
         q_goal = rng.uniform(-math.pi, math.pi, 2)
-        yield unlimited, {}, targets_at(unlimited, q_goal, ["tip"]), rng.uniform(-3, 3, 2)
+        yield unlimited, methods[k], targets_at(unlimited, q_goal, ["tip"]), rng.uniform(-3, 3, 2)
+
+
+def test_the_python_loop_is_the_compiled_loops_own_function():
+    """One source: the uncompiled path runs the dispatcher's py_func, not a copy."""
+    from treeik.solvers import _newton_kernels
+
+    assert newton_jit.loop(False) is _newton_kernels.loop
+    if newton_jit.available():
+        assert newton_jit.loop(True).py_func is _newton_kernels.loop
 
 
 @needs_jit
-def test_compiled_loop_gives_the_numpy_iterates(seed_tree, offsets_model):
-    # The loops solve the least-squares step differently (Householder QR vs LAPACK's dgelsy),
-    # so iterates agree to round-off. At a stationary point the step itself is round-off:
-    # one loop may then see a zero step ("no progress") where the other stalls a few
-    # iterations later, from the same θ. That may shift the iteration count of a few cases.
-    worst_q, worst_err, n, converged, counts_differ = 0.0, 0.0, 0, 0, 0
+def test_compiled_loop_gives_the_python_iterates(seed_tree, offsets_model):
+    """The compiled loop and its py_func take the same steps: every iterate (history), the
+    iteration counts and messages are equal; the numbers agree to round-off (LLVM may order a
+    few operations differently; measured ≤ 2e-15)."""
+    worst, n, converged = 0.0, 0, 0
     for model, settings, targets, q0 in _jit_cases(seed_tree, offsets_model):
         fast = PoeSolver(model, jit=True, **settings)
         ref = PoeSolver(model, jit=False, **settings)
-        a, b = fast.solve(targets, q0), ref.solve(targets, q0)
-        assert a.converged == b.converged
-        counts_differ += a.iterations != b.iterations
-        worst_q = max(worst_q, float(np.abs(a.q - b.q).max()))
+        a = fast.solve(targets, q0, record_history=True)
+        b = ref.solve(targets, q0, record_history=True)
+        assert (a.converged, a.iterations, a.message) == (b.converged, b.iterations, b.message)
+        assert a.history.shape == b.history.shape
+        worst = max(worst, float(np.abs(a.history - b.history).max()))
         for f in a.errors:
-            worst_err = max(worst_err, abs(a.errors[f].position - b.errors[f].position))
-            worst_err = max(worst_err, abs(a.errors[f].rotation - b.errors[f].rotation))
+            worst = max(worst, abs(a.errors[f].position - b.errors[f].position))
+            worst = max(worst, abs(a.errors[f].rotation - b.errors[f].rotation))
         qa = fast.step(q0, targets, 0.01)
-        worst_q = max(worst_q, float(np.abs(qa - ref.step(q0, targets, 0.01)).max()))
+        worst = max(worst, float(np.abs(qa - ref.step(q0, targets, 0.01)).max()))
         n += 1
         converged += a.converged
-    assert n == 88 and 40 <= converged < n  # both outcomes are exercised
-    assert counts_differ <= 2, counts_differ
-    assert worst_q <= 1e-9, worst_q
-    assert worst_err <= 1e-9, worst_err
+    assert n == 30 and 10 <= converged < n  # both outcomes are exercised
+    assert worst <= 1e-12, worst
 
 
 def test_jit_setting_is_validated(seed_tree):
@@ -410,10 +449,10 @@ def test_treeik_no_jit_keeps_the_numpy_loop():
     assert out.stdout.split() == ["False", "disabled", "by", "TREEIK_NO_JIT", "True"]
 
 
-@needs_jit
 @pytest.mark.parametrize("shape", [(6, 8), (6, 9), (18, 9), (3, 2), (6, 6), (9, 3), (2, 5)])
 def test_compiled_least_squares_equals_numpy_lstsq(shape):
-    """QR and the Jacobi-SVD fallback give numpy's minimum-norm answer, rank deficient too."""
+    """QR and the Jacobi-SVD fallback give numpy's minimum-norm answer, rank deficient too
+    (the loop's least squares, run as plain Python: the compiled loop runs the same code)."""
     from treeik.solvers import _newton_kernels as kernels
 
     m, n = shape
@@ -437,3 +476,71 @@ def test_compiled_least_squares_equals_numpy_lstsq(shape):
     bad = np.ones(shape)
     bad[0, 0] = np.inf
     assert np.all(kernels.lstsq(bad, np.ones(m), 1e-10) == 0.0)  # no step from overflow
+
+
+# ------------------------------------------------------------------ equality constraints
+EQUALITY_XML = Path(__file__).parent / "models" / "equality.xml"
+
+
+def test_active_equality_constraints_are_refused_by_name():
+    """A joint coupling and a closed loop (connect) are named; the inactive one is not."""
+    model = load_model(str(EQUALITY_XML))
+    assert model.mj.neq == 3
+    for method in METHODS:
+        with pytest.raises(SolverError) as err:
+            PoeSolver(model, method)
+        msg = str(err.value)
+        assert "2 active equality constraint(s)" in msg
+        assert "joint fingers (finger_joint1, finger_joint2)" in msg
+        assert "connect #1 (rocker, world)" in msg
+        assert "crank_joint" not in msg and "use the qp solver" in msg
+    with pytest.raises(SolverError, match="fingers"):
+        make_solver("poe", model)
+
+
+def test_inactive_equality_constraints_are_no_obstacle():
+    text = EQUALITY_XML.read_text()
+    text = text.replace('joint2="finger_joint2"/>', 'joint2="finger_joint2" active="false"/>')
+    text = text.replace('anchor="0 0 -0.3"/>', 'anchor="0 0 -0.3" active="false"/>')
+    model = RobotModel(mujoco.MjModel.from_xml_string(text), "equality_off")
+    res = PoeSolver(model).solve([make_target("left_tip", [-0.035, 0.061, 0.65])])
+    assert res.converged, res.message
+
+
+# ------------------------------------------------------------------ restart policy
+def test_stall_detector_is_the_one_stall_rule():
+    """StallDetector (plain-Python loops) and the compiled loop share stall_update: a cost that
+    fell by less than stall_drop over the window stalls, a larger fall does not."""
+    rng = np.random.default_rng(8)
+    for window in (1, 3, 12):
+        det = RestartPolicy(stall_window=window, stall_drop=0.01).detector()
+        costs = np.cumprod(rng.uniform(0.985, 1.0, 200))
+        flags = [det.update(float(c)) for c in costs]
+        expected = [i >= window and costs[i] > 0.99 * costs[i - window] for i in range(200)]
+        assert flags == expected
+    det = StallDetector(0)
+    assert not any(det.update(1.0) for _ in range(5))  # window 0: the test is off
+
+
+def test_one_restart_policy_with_one_set_of_defaults(seed_tree):
+    policy = RestartPolicy()
+    assert (policy.restarts, policy.stall_window, policy.stall_drop, policy.seed) == (
+        DEFAULT_RESTARTS,
+        DEFAULT_STALL_WINDOW,
+        0.01,
+        0,
+    )
+    solver = PoeSolver(seed_tree)
+    assert solver.policy == policy
+    assert (solver.restarts, solver.stall_window, solver.seed) == (
+        DEFAULT_RESTARTS,
+        DEFAULT_STALL_WINDOW,
+        0,
+    )
+    mixed = PoeSolver(seed_tree, policy=RestartPolicy(restarts=3, seed=4), stall_window=5)
+    assert mixed.policy == RestartPolicy(restarts=3, stall_window=5, seed=4)
+    for bad in ({"restarts": -1}, {"stall_window": 1.5}, {"stall_drop": 1.0}, {"seed": True}):
+        with pytest.raises(SolverError):
+            RestartPolicy(**bad)
+    with pytest.raises(SolverError, match="policy"):
+        PoeSolver(seed_tree, policy=(3, 8))  # type: ignore[arg-type]

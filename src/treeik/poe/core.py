@@ -10,8 +10,14 @@ Flat functions on plain NumPy arrays, with the book's conventions:
 Unlike the report's ``matLog`` (which divides by sin θ) and Modern Robotics' ``MatrixLog3``
 (``acos`` of the trace), ``log3`` and ``log6`` stay accurate as θ → 0 and θ → π.
 
-This module is the only place that converts between [ω; v] and MuJoCo/mink's [v; ω]:
-:func:`omega_v_to_v_omega` and :func:`v_omega_to_omega_v`.
+Conversions to MuJoCo/mink's world, one place each: this module reorders twists between [ω; v]
+and MuJoCo/mink's [v; ω] (:func:`omega_v_to_v_omega`, :func:`v_omega_to_omega_v`; nothing
+else in treeik reorders them), and :func:`treeik.poe.kernels.point_rows` moves a Jacobian's
+reference point from the world origin to a frame point (:func:`space_to_point_jacobian`,
+:func:`point_to_space_jacobian` and the Newton loop's position-only rows all call it).
+
+log3, log6, the serial-chain FK and space Jacobian run the kernels of :mod:`treeik.poe.kernels`,
+the same code as the tree model and the Newton loop.
 """
 
 from __future__ import annotations
@@ -20,13 +26,21 @@ import math
 
 import numpy as np
 
-# Below this angle [rad] the series expansions replace the closed forms.
-SMALL_ANGLE = 1e-6
-# Below this angle [rad] the coefficients that cancel catastrophically ((θ − sin θ)/θ³ and
-# (1 − (θ/2)cot(θ/2))/θ²) use their series, accurate to ~1e-24 there.
-_SERIES_ANGLE = 1e-2
-# Within this distance of π [rad], log3 recovers the axis from the symmetric part of R.
-NEAR_PI = 1e-3
+from treeik.poe.kernels import (
+    SERIES_ANGLE,
+    SMALL_ANGLE,
+    exp_prefix,
+    log3_into,
+    log6_into,
+    point_rows,
+    screw_scales,
+    space_columns,
+)
+
+# Below SMALL_ANGLE [rad] series expansions replace the closed forms; below SERIES_ANGLE the
+# coefficients that cancel catastrophically ((θ − sin θ)/θ³, (1 − (θ/2)cot(θ/2))/θ²) use
+# their series; within NEAR_PI of π log3 takes the axis from the symmetric part of R.
+_SERIES_ANGLE = SERIES_ANGLE
 
 
 def skew(omega: np.ndarray) -> np.ndarray:
@@ -91,24 +105,9 @@ def log3(R: np.ndarray) -> np.ndarray:
     >>> log3(np.eye(3))
     array([0., 0., 0.])
     """
-    R = np.asarray(R, dtype=float)
-    # 2 sin θ ω̂ from the skew part, cos θ from the trace; atan2 is accurate over all of [0, π].
-    s = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    sin2 = math.sqrt(float(s @ s))  # 2 sin θ
-    cos_theta = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    theta = math.atan2(0.5 * sin2, cos_theta)
-    if theta < SMALL_ANGLE:
-        # θ / (2 sin θ) ≈ 1/2 + θ²/12
-        return (0.5 + theta * theta / 12.0) * s
-    if math.pi - theta > NEAR_PI:
-        return (theta / sin2) * s
-    # Near π the skew part vanishes: ω̂ω̂ᵀ = (sym(R) − cos θ I) / (1 − cos θ).
-    B = (0.5 * (R + R.T) - cos_theta * np.eye(3)) / (1.0 - cos_theta)
-    k = int(np.argmax(np.diag(B)))
-    axis = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
-    if float(axis @ s) < 0.0:  # the skew part still fixes the sign when θ < π
-        axis = -axis
-    return theta * axis / np.linalg.norm(axis)
+    out = np.empty(3)
+    log3_into(np.asarray(R, dtype=float), out)
+    return out
 
 
 def rp_to_trans(R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -197,17 +196,9 @@ def log6(T: np.ndarray) -> np.ndarray:
            2.35619449])
     """
     T = np.asarray(T, dtype=float)
-    w = log3(T[:3, :3])
-    theta = math.sqrt(float(w @ w))
-    W = skew(w)
-    if theta < _SERIES_ANGLE:
-        t2 = theta * theta  # (1 − (θ/2) cot(θ/2))/θ² = 1/12 + θ²/720 + θ⁴/30240 + θ⁶/1209600
-        k = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2 * t2 * t2 / 1209600.0
-    else:
-        half = 0.5 * theta
-        k = (1.0 - half * math.cos(half) / math.sin(half)) / (theta * theta)
-    v = (np.eye(3) - 0.5 * W + k * (W @ W)) @ T[:3, 3]
-    return np.concatenate([w, v])
+    out = np.empty(6)
+    log6_into(T[:3, :3], T[:3, 3], out)
+    return out
 
 
 def fk_space(M: np.ndarray, Slist: np.ndarray, thetalist: np.ndarray) -> np.ndarray:
@@ -223,12 +214,9 @@ def fk_space(M: np.ndarray, Slist: np.ndarray, thetalist: np.ndarray) -> np.ndar
            [ 0.        ,  0.        , -1.        ,  1.68584073],
            [ 0.        ,  0.        ,  0.        ,  1.        ]])
     """
-    S = np.asarray(Slist, dtype=float).reshape(6, -1)
-    th = np.asarray(thetalist, dtype=float).reshape(-1)
-    T = np.eye(4)
-    for i in range(S.shape[1]):
-        T = T @ exp6(S[:, i] * th[i])
-    return T @ np.asarray(M, dtype=float)
+    P = _chain_prefixes(Slist, thetalist)
+    M = np.asarray(M, dtype=float)
+    return P[-1] @ M if P.shape[0] else M.copy()
 
 
 def fk_body(M: np.ndarray, Blist: np.ndarray, thetalist: np.ndarray) -> np.ndarray:
@@ -267,14 +255,20 @@ def jacobian_space(Slist: np.ndarray, thetalist: np.ndarray) -> np.ndarray:
            [ 0.2       ,  0.43654132, -2.43712573,  2.77535713],
            [ 0.2       ,  2.96026613,  3.23573065,  2.22512443]])
     """
-    S = np.asarray(Slist, dtype=float).reshape(6, -1)
-    th = np.asarray(thetalist, dtype=float).reshape(-1)
-    J = S.copy()
-    T = np.eye(4)
-    for i in range(1, S.shape[1]):
-        T = T @ exp6(S[:, i - 1] * th[i - 1])
-        J[:, i] = adjoint(T) @ S[:, i]
+    S = np.ascontiguousarray(Slist, dtype=float).reshape(6, -1)
+    J = np.empty_like(S)
+    space_columns(S, _chain_prefixes(S, thetalist), J)
     return J
+
+
+def _chain_prefixes(Slist: np.ndarray, thetalist: np.ndarray) -> np.ndarray:
+    """P_i = e^[S1]θ1 ⋯ e^[Si]θi of a serial chain: the tree FK with prev(i) = i − 1."""
+    S = np.ascontiguousarray(Slist, dtype=float).reshape(6, -1)
+    n = S.shape[1]
+    th = np.asarray(thetalist, dtype=float).reshape(n)
+    P = np.empty((n, 4, 4))
+    exp_prefix(S, screw_scales(S), np.arange(n) - 1, th, P)
+    return P
 
 
 def jacobian_body(Blist: np.ndarray, thetalist: np.ndarray) -> np.ndarray:
@@ -335,18 +329,18 @@ def space_to_point_jacobian(J_s: np.ndarray, p: np.ndarray) -> np.ndarray:
     The linear velocity of point p is v_origin + ω × p; the rows are then swapped into
     MuJoCo's linear-first order. Inverse of :func:`point_to_space_jacobian`.
     """
-    J = np.asarray(J_s, dtype=float).reshape(6, -1)
-    w, v = J[:3], J[3:]
-    v_p = v + np.cross(w.T, np.asarray(p, dtype=float).reshape(3)).T
-    return omega_v_to_v_omega(np.vstack([w, v_p]))
+    J = np.ascontiguousarray(J_s, dtype=float).reshape(6, -1)
+    out = J.copy()
+    point_rows(J, np.asarray(p, dtype=float).reshape(3), np.ones(J.shape[1]), out, 3)
+    return omega_v_to_v_omega(out)
 
 
 def point_to_space_jacobian(J_p: np.ndarray, p: np.ndarray) -> np.ndarray:
     """A Jacobian [v_p; ω] at world point p (MuJoCo's ``mj_jacSite``) as a space Jacobian [ω; v]."""
     J = v_omega_to_omega_v(np.asarray(J_p, dtype=float).reshape(6, -1))
-    w, v_p = J[:3], J[3:]
-    v = v_p - np.cross(w.T, np.asarray(p, dtype=float).reshape(3)).T
-    return np.vstack([w, v])
+    out = J.copy()
+    point_rows(J, -np.asarray(p, dtype=float).reshape(3), np.ones(J.shape[1]), out, 3)
+    return out
 
 
 def omega_v_to_v_omega(x: np.ndarray) -> np.ndarray:

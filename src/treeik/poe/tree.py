@@ -23,7 +23,7 @@ import numpy as np
 
 from treeik.errors import ConfigurationError, UnsupportedJointError
 from treeik.model import Frame, RobotModel, frame_pose
-from treeik.poe.core import adjoint, exp6
+from treeik.poe.kernels import exp_prefix, frame_poses, screw_scales, space_columns
 
 # Locked (free/ball) coordinates may differ from q_ref by this much [rad or m, quaternion units].
 _LOCK_TOL = 1e-9
@@ -75,12 +75,15 @@ class PoeTree:
             else:
                 S[3:, i] = axis
         self.S = S + 0.0  # no -0.0 in printed screws
+        self.k = screw_scales(self.S)  # ‖ω_i‖, 0 for a slide
 
         # The POE joint just before each joint on its path to the root (-1: none).
-        self.prev = np.full(self.n, -1, dtype=int)
+        self.prev = np.full(self.n, -1, dtype=np.int64)
         for i, j in enumerate(poe):
             chain = self._body_chain(int(mj.jnt_bodyid[j.id]), upto_jnt=j.id)
             self.prev[i] = chain[-1] if chain else -1
+            if self.prev[i] >= i:  # exp_prefix needs parents first (MuJoCo's joint order)
+                raise UnsupportedJointError(f"joint {j.name!r} precedes its parent joint")
 
         lo = np.full(self.n, -np.inf)
         hi = np.full(self.n, np.inf)
@@ -154,14 +157,14 @@ class PoeTree:
         return q
 
     # ------------------------------------------------------------------ kinematics
+    # The tree FK and Jacobian are treeik.poe.kernels, the functions the Newton loop runs.
     def joint_transforms(self, theta: np.ndarray) -> np.ndarray:
         """Prefix products P_i = (∏ over the path to joint i, inclusive) e^[S]θ, shape (n, 4, 4)."""
         th = np.asarray(theta, dtype=float).reshape(-1)
+        if th.shape[0] != self.n:
+            raise ConfigurationError(f"theta has {th.shape[0]} values, the POE model has {self.n}")
         P = np.empty((self.n, 4, 4))
-        for i in range(self.n):
-            E = exp6(self.S[:, i] * th[i])
-            p = self.prev[i]
-            P[i] = E if p < 0 else P[p] @ E
+        exp_prefix(self.S, self.k, self.prev, th, P)
         return P
 
     def space_columns(self, P: np.ndarray) -> np.ndarray:
@@ -169,38 +172,34 @@ class PoeTree:
 
         In a tree the column of joint i is the same for every frame whose chain holds i.
         """
-        J = self.S.copy()
-        for i in range(self.n):
-            p = self.prev[i]
-            if p >= 0:
-                J[:, i] = adjoint(P[p]) @ self.S[:, i]
-        return J
+        cols = np.empty((6, self.n))
+        space_columns(self.S, P, cols)
+        return cols
 
     def fk(self, theta: np.ndarray, spec: str) -> np.ndarray:
         """T_world_frame(θ) = (∏_{chain} e^[S_i]θ_i) M."""
-        fc = self.frame(spec)
-        th = np.asarray(theta, dtype=float).reshape(-1)
-        T = np.eye(4)
-        for i in fc.chain:
-            T = T @ exp6(self.S[:, i] * th[i])
-        return T @ fc.M
+        return self.fk_jacobians(theta, [spec], jacobians=False)[0][spec]
 
     def jacobian_space(self, theta: np.ndarray, spec: str) -> np.ndarray:
         """Space Jacobian (6×n, rows [ω; v]) of one frame; columns off its chain are zero."""
         return self.fk_jacobians(theta, [spec])[1][spec]
 
     def fk_jacobians(
-        self, theta: np.ndarray, specs: list[str]
+        self, theta: np.ndarray, specs: list[str], jacobians: bool = True
     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Poses and space Jacobians of several frames from one pass over the tree."""
         P = self.joint_transforms(theta)
-        cols = self.space_columns(P)
-        poses, jacs = {}, {}
-        for spec in specs:
-            fc = self.frame(spec)
-            poses[spec] = (P[fc.chain[-1]] @ fc.M) if fc.chain else fc.M.copy()
-            J = np.zeros((6, self.n))
-            idx = list(fc.chain)
-            J[:, idx] = cols[:, idx]
-            jacs[spec] = J
+        fcs = [self.frame(spec) for spec in specs]
+        T = np.empty((len(fcs), 4, 4))
+        last = np.array([fc.chain[-1] if fc.chain else -1 for fc in fcs], dtype=np.int64)
+        frame_poses(P, last, np.array([fc.M for fc in fcs]).reshape(-1, 4, 4), T)
+        poses = {spec: T[g] for g, spec in enumerate(specs)}
+        jacs: dict[str, np.ndarray] = {}
+        if jacobians:
+            cols = self.space_columns(P)
+            for spec, fc in zip(specs, fcs, strict=True):
+                J = np.zeros((6, self.n))
+                idx = list(fc.chain)
+                J[:, idx] = cols[:, idx]
+                jacs[spec] = J
         return poses, jacs

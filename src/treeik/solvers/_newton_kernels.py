@@ -1,24 +1,36 @@
-"""Numba kernels of :mod:`treeik.solvers.newton_jit` (imported only when Numba is used).
+"""The one POE Newton loop and its variants, as plain functions that Numba can compile.
 
-Module-level functions, so that Numba's on-disk cache finds them again in the next process.
+:func:`loop` runs every POE method — ``newton`` and ``damped`` (λ·J⁺·V_s steps), ``lm``
+(Levenberg–Marquardt) and ``broyden`` (Broyden's "good" method) — on the stacked residual
+and Jacobian of several frames of a joint tree, with the small active set at joint limits,
+clamping, wrapping of unlimited hinges and the stall test of :mod:`treeik.solvers.policy`. The
+tree FK, Jacobian columns and log6 are :mod:`treeik.poe.kernels`, the code
+:class:`~treeik.poe.tree.PoeTree` runs.
+
+This module imports no Numba: :mod:`treeik.solvers.newton_jit` compiles :func:`loop` (and
+registers every function it calls), and the uncompiled path (``PoeSolver(..., jit=False)``,
+``TREEIK_NO_JIT=1``, no Numba installed) calls these same functions as plain Python — the
+compiled dispatcher's ``py_func`` is :func:`loop` itself. Written as loops over joints, goals
+and matrix entries: on arrays this small NumPy spends its time in call overhead, compiled loops
+take a few µs per update.
 """
 
 import math
 
-import numba
 import numpy as np
 
-from treeik.poe.core import NEAR_PI, SMALL_ANGLE
-from treeik.solvers.newton_jit import (
-    ACTIVE_SET_ROUNDS,
-    CONVERGED,
-    ITERATION_LIMIT,
-    NO_PROGRESS,
-    NOT_FINITE,
-    STALLED,
-)
+from treeik.poe.kernels import exp_prefix, frame_poses, log6_error, point_rows, space_columns
+from treeik.solvers.policy import stall_update
 
-njit = numba.njit(cache=True, nogil=True)
+# Methods of :func:`loop`.
+NEWTON, LM, BROYDEN = 0, 1, 2
+# Status codes of :func:`loop`.
+CONVERGED, ITERATION_LIMIT, NO_PROGRESS, STALLED, NOT_FINITE, SATURATED = 0, 1, 2, 3, 4, 5
+
+#: Re-solves per step without the joints it pushes past a limit they sit on.
+ACTIVE_SET_ROUNDS = 3
+#: LM gives up once μ exceeds this times its scale (max diag JᵀJ at the start).
+MU_MAX_RATIO = 1e12
 
 # Unpivoted QR is trusted while every |R_jj| exceeds this share of the largest column norm
 # (condition ≲ 1e5, forward error ≲ 1e-11); below, the SVD route decides the rank.
@@ -29,191 +41,90 @@ _JACOBI_TOL = 1e-15
 _JACOBI_SWEEPS = 60
 
 
-@njit
-def exp_prefix(S, k, prev, theta, P):
-    """P_i = P_prev(i) · exp([S_i] θ_i) for every joint (parents come first)."""
-    n = theta.shape[0]
-    E = np.empty((4, 4))
-    for i in range(n):
-        E[:, :] = 0.0
-        E[3, 3] = 1.0
-        if k[i] > 0.0:
-            t = k[i] * theta[i]
-            wx, wy, wz = S[0, i] / k[i], S[1, i] / k[i], S[2, i] / k[i]
-            vx, vy, vz = S[3, i] / k[i], S[4, i] / k[i], S[5, i] / k[i]
-            s, c = math.sin(t), 1.0 - math.cos(t)
-            # R = I + sin t [ω] + (1 − cos t)[ω]², [ω]² = ωωᵀ − I for a unit ω
-            E[0, 0] = 1.0 + c * (wx * wx - 1.0)
-            E[1, 1] = 1.0 + c * (wy * wy - 1.0)
-            E[2, 2] = 1.0 + c * (wz * wz - 1.0)
-            E[0, 1] = -s * wz + c * wx * wy
-            E[1, 0] = s * wz + c * wx * wy
-            E[0, 2] = s * wy + c * wx * wz
-            E[2, 0] = -s * wy + c * wx * wz
-            E[1, 2] = -s * wx + c * wy * wz
-            E[2, 1] = s * wx + c * wy * wz
-            # p = (t I + (1 − cos t)[ω] + (t − sin t)[ω]²) v
-            g = t - s
-            cx, cy, cz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-            d = wx * vx + wy * vy + wz * vz
-            E[0, 3] = t * vx + c * cx + g * (wx * d - vx)
-            E[1, 3] = t * vy + c * cy + g * (wy * d - vy)
-            E[2, 3] = t * vz + c * cz + g * (wz * d - vz)
-        else:
-            E[0, 0] = E[1, 1] = E[2, 2] = 1.0
-            E[0, 3] = S[3, i] * theta[i]
-            E[1, 3] = S[4, i] * theta[i]
-            E[2, 3] = S[5, i] * theta[i]
-        p = prev[i]
-        if p < 0:
-            P[i, :, :] = E
-        else:
-            for r in range(3):
-                for col in range(4):
-                    acc = 0.0
-                    for m in range(3):
-                        acc += P[p, r, m] * E[m, col]
-                    P[i, r, col] = acc
-                P[i, r, 3] += P[p, r, 3]
-            P[i, 3, :] = E[3, :]
+def evaluate(
+    S: np.ndarray, k: np.ndarray, prev: np.ndarray, theta: np.ndarray, last: np.ndarray,
+    M: np.ndarray, Rd: np.ndarray, pd: np.ndarray, pos_only: np.ndarray, ori_only: np.ndarray,
+    wrow: np.ndarray, body: bool, P: np.ndarray, Tg: np.ndarray, r: np.ndarray, errs: np.ndarray,
+) -> None:  # fmt: skip
+    """Residual r (weighted) and per-goal errors errs[g] = pos [m], rot [rad], ‖ω‖, ‖v‖.
 
-
-@njit
-def log6_error(Rd, pd, T, out):
-    """[ω; v] of log6(T_d T⁻¹) into out (6,); returns the angle θ [rad]."""
-    # Rerr = R_d Rᵀ, p_err = p_d − Rerr p
-    R = np.empty((3, 3))
-    for a in range(3):
-        for b in range(3):
-            R[a, b] = Rd[a, 0] * T[b, 0] + Rd[a, 1] * T[b, 1] + Rd[a, 2] * T[b, 2]
-    px = pd[0] - (R[0, 0] * T[0, 3] + R[0, 1] * T[1, 3] + R[0, 2] * T[2, 3])
-    py = pd[1] - (R[1, 0] * T[0, 3] + R[1, 1] * T[1, 3] + R[1, 2] * T[2, 3])
-    pz = pd[2] - (R[2, 0] * T[0, 3] + R[2, 1] * T[1, 3] + R[2, 2] * T[2, 3])
-    sx, sy, sz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
-    sin2 = math.sqrt(sx * sx + sy * sy + sz * sz)  # 2 sin θ
-    cos_t = max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
-    theta = math.atan2(0.5 * sin2, cos_t)
-    if theta < SMALL_ANGLE:
-        a = 0.5 + theta * theta / 12.0
-        wx, wy, wz = a * sx, a * sy, a * sz
-        kk = 1.0 / 12.0 + theta * theta / 720.0
-    elif math.pi - theta > NEAR_PI:
-        a = theta / sin2
-        wx, wy, wz = a * sx, a * sy, a * sz
-        half = 0.5 * theta
-        kk = (1.0 - half * math.cos(half) / math.sin(half)) / (theta * theta)
-    else:
-        # Near π the skew part vanishes: ω̂ω̂ᵀ = (sym(R) − cos θ I) / (1 − cos θ).
-        den = 1.0 - cos_t
-        best, kcol = -1.0, 0
-        for j in range(3):
-            bjj = (R[j, j] - cos_t) / den
-            if bjj > best:
-                best, kcol = bjj, j
-        ax = np.empty(3)
-        for j in range(3):
-            ax[j] = (0.5 * (R[j, kcol] + R[kcol, j]) - (cos_t if j == kcol else 0.0)) / den
-        norm = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
-        if ax[0] * sx + ax[1] * sy + ax[2] * sz < 0.0:
-            norm = -norm
-        wx, wy, wz = theta * ax[0] / norm, theta * ax[1] / norm, theta * ax[2] / norm
-        half = 0.5 * theta
-        kk = (1.0 - half * math.cos(half) / math.sin(half)) / (theta * theta)
-    # v = (I − ½[ω] + k[ω]²) p with [ω]p = ω × p and [ω]²p = ω(ω·p) − θ²p
-    cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-    d = wx * px + wy * py + wz * pz
-    t2 = theta * theta
-    out[0], out[1], out[2] = wx, wy, wz
-    out[3] = px - 0.5 * cx + kk * (wx * d - t2 * px)
-    out[4] = py - 0.5 * cy + kk * (wy * d - t2 * py)
-    out[5] = pz - 0.5 * cz + kk * (wz * d - t2 * pz)
-    return theta
-
-
-@njit
-def evaluate(S, k, prev, theta, last, M, Rd, pd, pos_only, ori_only, wrow, P, Tg, r, errs):
-    """Residual r (weighted) and per-goal errors errs[g] = pos, rot, ‖ω‖, ‖v‖."""
+    A full-pose goal's residual is its space error twist [ω; v] = log6(T_d T⁻¹) (with ``body``:
+    the body twist [Ad_{T⁻¹}] of it, Modern Robotics' IKinBody); a position-only goal's is
+    p_d − p. An orientation-only goal (``ori_only``) reports no position error.
+    """
     exp_prefix(S, k, prev, theta, P)
+    frame_poses(P, last, M, Tg)
     tw = np.empty(6)
     row = 0
     for g in range(last.shape[0]):
-        j = last[g]
-        if j < 0:
-            Tg[g, :, :] = M[g]
-        else:
-            for a in range(3):
-                for b in range(4):
-                    acc = 0.0
-                    for m in range(3):
-                        acc += P[j, a, m] * M[g, m, b]
-                    Tg[g, a, b] = acc
-                Tg[g, a, 3] += P[j, a, 3]
-            Tg[g, 3, :] = M[g, 3, :]
+        ex = pd[g, 0] - Tg[g, 0, 3]
+        ey = pd[g, 1] - Tg[g, 1, 3]
+        ez = pd[g, 2] - Tg[g, 2, 3]
+        pe = math.sqrt(ex * ex + ey * ey + ez * ez)
         if pos_only[g]:
-            ex = pd[g, 0] - Tg[g, 0, 3]
-            ey = pd[g, 1] - Tg[g, 1, 3]
-            ez = pd[g, 2] - Tg[g, 2, 3]
-            pe = math.sqrt(ex * ex + ey * ey + ez * ez)
             r[row], r[row + 1], r[row + 2] = ex, ey, ez
             errs[g, 0], errs[g, 1], errs[g, 2], errs[g, 3] = pe, 0.0, 0.0, pe
             row += 3
             continue
         th = log6_error(Rd[g], pd[g], Tg[g], tw)
+        if body:
+            _to_body(Tg[g], tw)
         for m in range(6):
             r[row + m] = tw[m]
-        ex = pd[g, 0] - Tg[g, 0, 3]
-        ey = pd[g, 1] - Tg[g, 1, 3]
-        ez = pd[g, 2] - Tg[g, 2, 3]
         nw = math.sqrt(tw[0] * tw[0] + tw[1] * tw[1] + tw[2] * tw[2])
         nv = math.sqrt(tw[3] * tw[3] + tw[4] * tw[4] + tw[5] * tw[5])
         if ori_only[g]:
             errs[g, 0], errs[g, 3] = 0.0, 0.0
         else:
-            errs[g, 0], errs[g, 3] = math.sqrt(ex * ex + ey * ey + ez * ez), nv
+            errs[g, 0], errs[g, 3] = pe, nv
         errs[g, 1], errs[g, 2] = th, nw
         row += 6
     for m in range(r.shape[0]):
         r[m] *= wrow[m]
 
 
-@njit
-def jacobian(S, P, last, mask, pos_only, wrow, Tg, cols, J):
-    """The weighted stacked space Jacobian, r(θ + s) ≈ r − J s."""
+def _to_body(T: np.ndarray, x: np.ndarray) -> None:
+    """x ← [Ad_{T⁻¹}] x for a twist [ω; v]: ω' = Rᵀω, v' = Rᵀ(v − p × ω)."""
+    wx, wy, wz = x[0], x[1], x[2]
+    px, py, pz = T[0, 3], T[1, 3], T[2, 3]
+    ux = x[3] - (py * wz - pz * wy)
+    uy = x[4] - (pz * wx - px * wz)
+    uz = x[5] - (px * wy - py * wx)
+    for a in range(3):
+        x[a] = T[0, a] * wx + T[1, a] * wy + T[2, a] * wz
+        x[3 + a] = T[0, a] * ux + T[1, a] * uy + T[2, a] * uz
+
+
+def jacobian(
+    S: np.ndarray, P: np.ndarray, mask: np.ndarray, pos_only: np.ndarray, wrow: np.ndarray,
+    body: bool, Tg: np.ndarray, cols: np.ndarray, J: np.ndarray,
+) -> None:  # fmt: skip
+    """The weighted stacked Jacobian J at the prefixes P, r(θ + s) ≈ r − J s."""
     n = S.shape[1]
-    for i in range(n):
-        wx = P[i, 0, 0] * S[0, i] + P[i, 0, 1] * S[1, i] + P[i, 0, 2] * S[2, i]
-        wy = P[i, 1, 0] * S[0, i] + P[i, 1, 1] * S[1, i] + P[i, 1, 2] * S[2, i]
-        wz = P[i, 2, 0] * S[0, i] + P[i, 2, 1] * S[1, i] + P[i, 2, 2] * S[2, i]
-        px, py, pz = P[i, 0, 3], P[i, 1, 3], P[i, 2, 3]
-        cols[0, i], cols[1, i], cols[2, i] = wx, wy, wz
-        for a in range(3):
-            cols[3 + a, i] = P[i, a, 0] * S[3, i] + P[i, a, 1] * S[4, i] + P[i, a, 2] * S[5, i]
-        # Ad_P S: v' = R v + p × (R ω)
-        cols[3, i] += py * wz - pz * wy
-        cols[4, i] += pz * wx - px * wz
-        cols[5, i] += px * wy - py * wx
+    space_columns(S, P, cols)
+    tw = np.empty(6)
     row = 0
-    for g in range(last.shape[0]):
+    for g in range(Tg.shape[0]):
         if pos_only[g]:
-            bx, by, bz = Tg[g, 0, 3], Tg[g, 1, 3], Tg[g, 2, 3]
-            for i in range(n):
-                f = mask[g, i]
-                wx, wy, wz = cols[0, i], cols[1, i], cols[2, i]
-                J[row, i] = f * (cols[3, i] + wy * bz - wz * by)
-                J[row + 1, i] = f * (cols[4, i] + wz * bx - wx * bz)
-                J[row + 2, i] = f * (cols[5, i] + wx * by - wy * bx)
+            point_rows(cols, Tg[g, :3, 3], mask[g], J, row)
             row += 3
-        else:
-            for m in range(6):
-                for i in range(n):
+            continue
+        for i in range(n):
+            if body:
+                for m in range(6):
+                    tw[m] = cols[m, i]
+                _to_body(Tg[g], tw)
+                for m in range(6):
+                    J[row + m, i] = mask[g, i] * tw[m]
+            else:
+                for m in range(6):
                     J[row + m, i] = mask[g, i] * cols[m, i]
-            row += 6
+        row += 6
     for m in range(J.shape[0]):
         for i in range(n):
             J[m, i] *= wrow[m]
 
 
-@njit
 def _all_finite(x):
     for v in x:
         if not math.isfinite(v):
@@ -221,7 +132,6 @@ def _all_finite(x):
     return True
 
 
-@njit
 def _householder(A, betas, diag):
     """QR of A (rows ≥ columns) in place: reflectors below and on the diagonal, R above it.
 
@@ -257,7 +167,6 @@ def _householder(A, betas, diag):
     return True
 
 
-@njit
 def _reflect(A, betas, j, z):
     """z[j:] ← H_j z[j:], the j-th reflector stored in A[j:, j]."""
     dot = 0.0
@@ -268,7 +177,6 @@ def _reflect(A, betas, j, z):
         z[i] -= f * A[i, j]
 
 
-@njit
 def lstsq(J, r, rcond):
     """Minimum-norm least-squares x of J x ≈ r; all-zero columns of J get x = 0.
 
@@ -330,7 +238,6 @@ def lstsq(J, r, rcond):
     return _jacobi_lstsq(J, r, rcond)
 
 
-@njit
 def _jacobi_lstsq(J, r, rcond):
     """Minimum-norm least squares by a one-sided Jacobi SVD, singular values below
     ``rcond`` × the largest cut (the rank-deficient case: a robot whose axes leave a rotation
@@ -406,7 +313,6 @@ def _jacobi_lstsq(J, r, rcond):
     return x
 
 
-@njit
 def _finite_or_zero(d):
     """``d``, or no step if it overflowed (errors near float range): θ must stay finite."""
     if _all_finite(d):
@@ -414,9 +320,17 @@ def _finite_or_zero(d):
     return np.zeros_like(d)
 
 
-@njit
-def active_step(theta, J, r, lower, upper, clamp, rcond):
-    d = _finite_or_zero(lstsq(J, r, rcond))
+def active_step(
+    theta: np.ndarray, A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    clamp: bool, rcond: float,
+) -> np.ndarray:  # fmt: skip
+    """The least-squares step of A d ≈ b, re-solved without the joints it pushes past a limit
+    they sit on (a small active set, a few rounds).
+
+    Clamping alone lets Newton zig-zag: a joint pinned at its limit keeps taking its share of
+    the step, which is then cut off. Dropping such joints lets the free joints make up for them.
+    """
+    d = _finite_or_zero(lstsq(A, b, rcond))
     n = theta.shape[0]
     if not clamp:
         return d
@@ -428,7 +342,7 @@ def active_step(theta, J, r, lower, upper, clamp, rcond):
     if not on_limit:
         return d
     blocked = np.zeros(n, dtype=np.bool_)
-    Jm = J.copy()
+    Am = A.copy()
     for _ in range(ACTIVE_SET_ROUNDS):
         new = False
         for i in range(n):
@@ -440,77 +354,195 @@ def active_step(theta, J, r, lower, upper, clamp, rcond):
             break
         for i in range(n):
             if blocked[i]:
-                Jm[:, i] = 0.0
-        d = _finite_or_zero(lstsq(Jm, r, rcond))
+                Am[:, i] = 0.0
+        d = _finite_or_zero(lstsq(Am, b, rcond))
         for i in range(n):
             if blocked[i]:
                 d[i] = 0.0
     return d
 
 
-@njit
+def _project(
+    theta: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, clamp: bool,
+    wrap_idx: np.ndarray, wrap_ref: np.ndarray, cand: np.ndarray, taken: np.ndarray,
+) -> bool:  # fmt: skip
+    """cand = θ + d clamped into the box, unlimited hinges wrapped into (−π, π]; ``taken`` the
+    step before wrapping. Returns whether any joint moved."""
+    moved = False
+    for i in range(theta.shape[0]):
+        c = theta[i] + d[i]
+        if clamp:
+            c = min(max(c, lower[i]), upper[i])
+        taken[i] = c - theta[i]
+        if taken[i] != 0.0:
+            moved = True
+        cand[i] = c
+    for w in range(wrap_idx.shape[0]):
+        i = wrap_idx[w]
+        qv = cand[i] + wrap_ref[w]
+        cand[i] = math.pi - np.mod(math.pi - qv, 2.0 * math.pi) - wrap_ref[w]
+    return moved
+
+
+def _converged(errs: np.ndarray, tol_pos: float, tol_rot: float, twist: bool) -> bool:
+    for g in range(errs.shape[0]):
+        if twist:
+            ok = errs[g, 3] <= tol_pos and errs[g, 2] <= tol_rot
+        else:
+            ok = errs[g, 0] <= tol_pos and errs[g, 1] <= tol_rot
+        if not ok:
+            return False
+    return True
+
+
+def _lm_system(J: np.ndarray, r: np.ndarray, mu: float, A: np.ndarray, b: np.ndarray) -> None:
+    """[J; √μ I] d ≈ [r; 0]: its least-squares solution solves (JᵀJ + μI) d = Jᵀr."""
+    m, n = J.shape
+    s = math.sqrt(mu)
+    A[:, :] = 0.0
+    b[:] = 0.0
+    for i in range(m):
+        b[i] = r[i]
+        for c in range(n):
+            A[i, c] = J[i, c]
+    for c in range(n):
+        A[m + c, c] = s
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
 def loop(
-    S, k, prev, last, M, Rd, pd, mask, pos_only, ori_only, wrow,
-    lower, upper, clamp, wrap_idx, wrap_ref,
-    theta0, step_size, max_iter, tol_pos, tol_rot, twist, rcond, stall_window,
-):  # fmt: skip
-    n = theta0.shape[0]
-    g = last.shape[0]
-    m = wrow.shape[0]
-    P = np.empty((n, 4, 4))
-    Tg = np.empty((g, 4, 4))
+    method: int, S: np.ndarray, k: np.ndarray, prev: np.ndarray, last: np.ndarray,
+    M: np.ndarray, Rd: np.ndarray, pd: np.ndarray, mask: np.ndarray, pos_only: np.ndarray,
+    ori_only: np.ndarray, wrow: np.ndarray, body: bool, lower: np.ndarray, upper: np.ndarray,
+    clamp: bool, wrap_idx: np.ndarray, wrap_ref: np.ndarray, theta0: np.ndarray,
+    step_size: float, max_iter: int, tol_pos: float, tol_rot: float, twist: bool, rcond: float,
+    mu0: float, stall_ring: np.ndarray, stall_drop: float, hist: np.ndarray,
+) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray, int]:  # fmt: skip
+    """Iterate one POE method from θ0 (inside the box) until a stop; see the module docstring.
+
+    Returns θ, iterations, status, the weighted residual and per-goal errors at θ, and how many
+    rows of ``hist`` (iterates, θ0 first; zero rows: none kept) were filled. ``stall_ring`` of
+    length w + 1 stops the loop once the cost fell by less than ``stall_drop`` over w
+    iterations (length 1: never). Every iteration counts, rejected LM trials included.
+    """
+    n, g, m = theta0.shape[0], last.shape[0], wrow.shape[0]
+    P, P2 = np.empty((n, 4, 4)), np.empty((n, 4, 4))
+    Tg, Tg2 = np.empty((g, 4, 4)), np.empty((g, 4, 4))
+    r, r2 = np.empty(m), np.empty(m)
+    errs, errs2 = np.empty((g, 4)), np.empty((g, 4))
     cols = np.empty((6, n))
     J = np.empty((m, n))
-    r = np.empty(m)
-    errs = np.empty((g, 4))
+    B = np.empty((m, n))  # Broyden's Jacobian estimate
+    A, b = np.empty((m + n, n)), np.empty(m + n)  # LM's augmented system
+    cand, taken, lin = np.empty(n), np.empty(n), np.empty(m)
     theta = theta0.copy()
-    evaluate(S, k, prev, theta, last, M, Rd, pd, pos_only, ori_only, wrow, P, Tg, r, errs)
-    costs = np.empty(max_iter + 1)
-    costs[0] = r @ r
+    evaluate(S, k, prev, theta, last, M, Rd, pd, pos_only, ori_only, wrow, body, P, Tg, r, errs)
+    cost = _dot(r, r)
+    stall_update(stall_ring, 0, cost, stall_drop)
+    nc = 1  # costs recorded (a Broyden retry with the true Jacobian records none)
+    nh = 0
+    if hist.shape[0] > 0:
+        hist[0, :] = theta
+        nh = 1
+    mu, nu, scale = 0.0, 2.0, 1e-12
+    fresh = True  # J (LM) or B (Broyden) is the true Jacobian at θ
+    if method != NEWTON:
+        jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
+        B[:, :] = J
+        for c in range(n):
+            scale = max(scale, _dot(J[:, c], J[:, c]))
+        mu = mu0 * scale
     it = 0
     status = ITERATION_LIMIT
     while True:
-        done = True
-        for q in range(g):
-            if twist:
-                ok = errs[q, 3] <= tol_pos and errs[q, 2] <= tol_rot
-            else:
-                ok = errs[q, 0] <= tol_pos and errs[q, 1] <= tol_rot
-            if not ok:
-                done = False
-                break
-        if done:
+        if _converged(errs, tol_pos, tol_rot, twist):
             status = CONVERGED
             break
         if it >= max_iter:
             break
-        if not math.isfinite(costs[it]) and not _all_finite(r):
+        if not math.isfinite(cost) and not _all_finite(r):
             status = NOT_FINITE
             break
         it += 1
-        jacobian(S, P, last, mask, pos_only, wrow, Tg, cols, J)
-        d = active_step(theta, J, r, lower, upper, clamp, rcond)
-        if step_size != 1.0:
-            d *= step_size
-        moved = False
-        for i in range(n):
-            c = theta[i] + d[i]
-            if clamp:
-                c = min(max(c, lower[i]), upper[i])
-            if c - theta[i] != 0.0:
-                moved = True
-            d[i] = c
-        if not moved:
+        if method == NEWTON:
+            jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
+            d = active_step(theta, J, r, lower, upper, clamp, rcond)
+            if step_size != 1.0:
+                d *= step_size
+        elif method == LM:
+            if not fresh:
+                jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
+                fresh = True
+            _lm_system(J, r, mu, A, b)
+            d = active_step(theta, A, b, lower, upper, clamp, rcond)
+        else:
+            d = active_step(theta, B, r, lower, upper, clamp, rcond)
+        if not _project(theta, d, lower, upper, clamp, wrap_idx, wrap_ref, cand, taken):
+            if method == BROYDEN and not fresh:  # the estimate may be what is stuck
+                jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, B)
+                fresh = True
+                continue
             status = NO_PROGRESS
             break
-        for w in range(wrap_idx.shape[0]):
-            i = wrap_idx[w]
-            qv = d[i] + wrap_ref[w]
-            d[i] = math.pi - np.mod(math.pi - qv, 2.0 * math.pi) - wrap_ref[w]
-        theta = d
-        evaluate(S, k, prev, theta, last, M, Rd, pd, pos_only, ori_only, wrow, P, Tg, r, errs)
-        costs[it] = r @ r
-        if stall_window > 0 and it >= stall_window and costs[it] > 0.99 * costs[it - stall_window]:
+        evaluate(
+            S, k, prev, cand, last, M, Rd, pd, pos_only, ori_only, wrow, body, P2, Tg2, r2, errs2
+        )
+        new_cost = _dot(r2, r2)
+        accept = True
+        if method == LM:
+            # gain ratio ρ = actual / predicted decrease of the cost (Nielsen's μ update)
+            for i in range(m):
+                lin[i] = r[i] - _dot(J[i], taken)
+            predicted = cost - _dot(lin, lin)
+            rho = (cost - new_cost) / predicted if predicted > 0 else -1.0
+            if rho > 0:
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                fresh = False
+            else:
+                accept = False
+                mu *= nu
+                nu *= 2.0
+                if mu > MU_MAX_RATIO * scale:
+                    status = SATURATED
+                    break
+        elif method == BROYDEN:
+            if new_cost >= cost:  # restart from the true Jacobian at the new point
+                jacobian(S, P2, mask, pos_only, wrow, body, Tg2, cols, B)
+                fresh = True
+            else:  # B ← B + (y − B s) sᵀ / (sᵀ s), y = r − r_new ≈ B s
+                ss = _dot(taken, taken)
+                for i in range(m):
+                    f = (r[i] - r2[i] - _dot(B[i], taken)) / ss
+                    for c in range(n):
+                        B[i, c] += f * taken[c]
+                fresh = False
+        if accept:
+            theta, cand = cand, theta
+            P, P2 = P2, P
+            Tg, Tg2 = Tg2, Tg
+            r, r2 = r2, r
+            errs, errs2 = errs2, errs
+            cost = new_cost
+        if nh < hist.shape[0]:
+            hist[nh, :] = theta
+            nh += 1
+        stalled = stall_update(stall_ring, nc, cost, stall_drop)
+        nc += 1
+        if stalled:
             status = STALLED
             break
-    return theta, it, status, r, errs
+    return theta, it, status, r, errs, nh
+
+
+#: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
+JITABLE = (
+    evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
+    _finite_or_zero, active_step, _project, _converged, _lm_system, _dot, stall_update,
+)  # fmt: skip

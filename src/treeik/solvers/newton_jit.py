@@ -1,77 +1,106 @@
-"""The POE Newton loop of :mod:`treeik.solvers.newton`, compiled with Numba.
+"""The POE loop compiled with Numba: one entry point, loaded on first use.
 
-The same iteration as :func:`treeik.solvers.newton._iterate` for ``newton`` and ``damped``
-(λ·J⁺·V_s steps on the stacked space Jacobian, the small active set at joint limits, clamping,
-wrapping of unlimited hinges, the stall window), written as plain loops over joints, goals and
-the 3×3 / 4×4 entries. On arrays this small NumPy spends its time in call overhead, not in
-arithmetic (about 1 µs per call, ~80 calls per update); compiled loops take a few µs per update.
-The NumPy loop stays the reference: ``tests/test_solver_newton.py`` checks that both give the
-same iterates.
+:func:`treeik.solvers._newton_kernels.loop` is the only source of every POE method. This
+module compiles it with ``numba.njit(cache=True)``, after registering each function it calls
+(:data:`treeik.poe.kernels.JITABLE`, :data:`treeik.solvers._newton_kernels.JITABLE`) with
+``numba.extending.register_jitable``, so the compiled loop and the plain-Python loop run the
+same functions: the dispatcher's ``py_func`` *is* ``_newton_kernels.loop``.
 
-The kernel is compiled on first use and cached on disk (``cache=True``), so only the first
-process after an install pays the compile time (10–15 s on 2 cores). Without Numba, or with
-``TREEIK_NO_JIT=1`` in the environment, :func:`available` is False and the NumPy loop runs.
+Numba is imported only when a compiled loop is first needed (building a solver does not import
+it), and the loop is called with one fixed signature, so a new process loads one cache entry.
+That load is mostly Numba initialising its typing and lowering registries, which no cache can
+skip (measured in docs/benchmarks.md's neighbour, the README). The kernel is compiled once per
+install and cached on disk (``cache=True``): only the first process after an install pays the
+compile (tens of seconds on 2 cores); ``make`` does it while setting up. Numba keys its cache on
+the entry point's own file only, so the cache stamp here covers every kernel source file.
+Without Numba, or with ``TREEIK_NO_JIT=1`` in the environment, :func:`available` is False and
+the plain-Python loop runs (the same iterates, about a thousand times slower).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
+from treeik.solvers import _newton_kernels
+from treeik.solvers._newton_kernels import (  # noqa: F401 - re-exported for the solvers
+    ACTIVE_SET_ROUNDS,
+    BROYDEN,
+    CONVERGED,
+    ITERATION_LIMIT,
+    LM,
+    NEWTON,
+    NO_PROGRESS,
+    NOT_FINITE,
+    SATURATED,
+    STALLED,
+)
 
-# Status codes of :func:`newton_loop`.
-CONVERGED, ITERATION_LIMIT, NO_PROGRESS, STALLED, NOT_FINITE = 0, 1, 2, 3, 4
-#: Message of a loop that stopped on an overflowed error (both loops say the same).
+#: Message of a loop that stopped on an overflowed error.
 NOT_FINITE_MESSAGE = "overflow: a target lies too far away for floating point"
 
-#: Re-solves per step without the joints it pushes past a limit they sit on (both loops).
-ACTIVE_SET_ROUNDS = 3
-
-_kernel: Any = None
-_reason = ""
+_dispatcher: Any = None
+_reason: str | None = None
 
 
 def available() -> bool:
-    """True when the compiled loop can run (Numba importable, not disabled)."""
-    return _load() is not None
+    """True when the compiled loop can run (Numba installed, not disabled); imports no Numba."""
+    return unavailable_reason() == ""
 
 
 def unavailable_reason() -> str:
     """Why :func:`available` is False ('' when it is True)."""
-    _load()
+    global _reason
+    if _reason is None:
+        if os.environ.get("TREEIK_NO_JIT", "") not in ("", "0"):
+            _reason = "disabled by TREEIK_NO_JIT"
+        elif importlib.util.find_spec("numba") is None:
+            _reason = "numba is not installed"
+        else:
+            _reason = ""
     return _reason
 
 
-def _load() -> Any:
-    global _kernel, _reason
-    if _kernel is not None or _reason:
-        return _kernel
-    if os.environ.get("TREEIK_NO_JIT", "") not in ("", "0"):
-        _reason = "disabled by TREEIK_NO_JIT"
-        return None
-    try:
-        from treeik.solvers import _newton_kernels
-    except ImportError as exc:
-        _reason = f"numba is not installed ({exc})"
-        return None
-    _kernel = _newton_kernels.loop
-    return _kernel
+def loop(jit: bool) -> Callable[..., Any]:
+    """The POE loop: compiled (``jit`` and :func:`available`) or the plain-Python function.
+
+    Both take the arguments of :func:`treeik.solvers._newton_kernels.loop`.
+    """
+    if not jit or not available():
+        return _newton_kernels.loop
+    return _dispatcher if _dispatcher is not None else _compile()
 
 
-def newton_loop(*args: Any) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray]:
-    """Run the compiled loop (arguments: ``treeik.solvers._newton_kernels.loop``)."""
-    kernel = _load()
-    if kernel is None:
-        raise RuntimeError(f"the compiled POE loop is unavailable: {_reason}")
-    return kernel(*args)
+def _compile() -> Any:
+    """Register the kernels with Numba and wrap the loop (compiled or loaded at its first call)."""
+    global _dispatcher
+    import numba
+    from numba.extending import register_jitable
+
+    from treeik.poe import kernels as poe_kernels
+    from treeik.solvers import policy
+
+    for fn in poe_kernels.JITABLE + _newton_kernels.JITABLE:
+        register_jitable(fn)
+    dispatcher = numba.njit(cache=True, nogil=True)(_newton_kernels.loop)
+    # Numba's cache is stale when the entry point's file changes, not when a function it calls
+    # changes elsewhere: stamp it with every kernel source file.
+    files = (_newton_kernels.__file__, poe_kernels.__file__, policy.__file__)
+    stamp = tuple((os.stat(f).st_mtime, os.stat(f).st_size) for f in files)
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = stamp
+    _dispatcher = dispatcher
+    return dispatcher
 
 
 def warm_up() -> bool:
     """Compile (or load from the disk cache) the loop now; False if it is unavailable.
 
     ``make`` runs this once after installing, so that the first POE solve does not wait for
-    the compiler.
+    the compiler. Every method runs in the one loop, so one solve compiles all of them.
     """
     if not available():
         return False
