@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import subprocess
@@ -141,7 +142,8 @@ def test_from_home_every_consistent_target_converges_with_restarts(seed_tree, na
     rng = np.random.default_rng(5)
     sets = [targets_at(seed_tree, random_q(seed_tree, rng)) for _ in range(40)]
     results = [make_solver(name, seed_tree).solve(t) for t in sets]
-    # Measured 200 of 200 (seed 0) for each variant with the default 20 restarts.
+    # Measured 200 of 200 (seed 0) for each variant with the default policy (100 restarts,
+    # window 8).
     assert all(r.converged for r in results), [r.message for r in results if not r.converged]
     # Without restarts clamped Newton stalls in a local minimum of the boxed problem (a slide,
     # J6, at its limit) on about a quarter of them (measured 9 of 40 with this seed).
@@ -299,8 +301,9 @@ def test_settings_are_validated(seed_tree, planar_2r):
     assert repr(PoeSolver(seed_tree, "damped", jit=False)) == (
         "PoeSolver(model='seed_tree', method='damped', step_size=0.01, loop='python')"
     )
-    if newton_jit.available():  # every method runs in the one compiled loop
-        assert "loop='compiled'" in repr(PoeSolver(seed_tree, "lm"))
+    if newton_jit.available():  # every method runs in the one loop, compiled when warm
+        assert "loop='auto'" in repr(PoeSolver(seed_tree, "lm"))
+        assert "loop='compiled'" in repr(PoeSolver(seed_tree, "lm", jit=True))
 
 
 def test_registry_names(seed_tree):
@@ -447,6 +450,43 @@ def test_treeik_no_jit_keeps_the_numpy_loop():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "disabled", "by", "TREEIK_NO_JIT", "True"]
+
+
+ONE_OFF = (
+    "import sys; from treeik.cli import main;"
+    "rc = main(['solve', 'seed_tree', '--target', 'E1=-0.395,3.376,6.883', '--solver', 'poe',"
+    " '--json']);"
+    "print('numba' in sys.modules, rc)"
+)
+
+
+@needs_jit
+def test_a_one_off_solve_does_not_load_numba():
+    """`treeik solve --solver poe` in a new process: the Python loop answers in milliseconds
+    instead of waiting 0.2-0.3 s (idle machine) for Numba to import and build its registries."""
+    out = subprocess.run(
+        [sys.executable, "-c", ONE_OFF], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[-1] == "False 0"
+    result = json.loads(lines[0])
+    assert result["converged"] and result["time_s"] < 0.1  # measured ~4 ms; 0.2-1.2 s before
+
+
+@needs_jit
+def test_auto_mode_loads_the_compiled_loop_once_its_python_budget_is_spent():
+    code = (
+        "from treeik import load_model;"
+        "from treeik.solvers import make_solver, make_target, newton_jit;"
+        "s = make_solver('poe', load_model('seed_tree'));"
+        "r = s.solve([make_target('E3', [40.0, 0.0, 0.0])]);"  # unreachable: every restart
+        "print(newton_jit.loaded(), newton_jit._python_seconds >= newton_jit.PYTHON_BUDGET_S,"
+        " r.converged)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True", "False"]
 
 
 @pytest.mark.parametrize("shape", [(6, 8), (6, 9), (18, 9), (3, 2), (6, 6), (9, 3), (2, 5)])

@@ -184,7 +184,7 @@ def lstsq(J, r, rcond):
     columns): a few µs at these sizes, where ``np.linalg.lstsq`` spends ~10 µs on workspace
     queries and an SVD. Near rank deficiency (|R_jj| below _QR_RANK_RATIO of the largest
     column norm) a Jacobi SVD with the ``rcond`` cut-off takes over, as dgelsy's rank cut does
-    in the NumPy loop.
+    in LAPACK.
     """
     m, n = J.shape
     if not (_all_finite(r) and _all_finite(J.ravel())):

@@ -31,15 +31,18 @@ Free and ball joints are held at the pose they have in ``q0``.
 Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
 near starts every method converges. From home, without restarts, ``poe`` converges on 149 of
 200; the rest stall with a slide (J6) at its limit, a local minimum of the boxed problem. With
-the default 20 random restarts on a stall, ``poe``, ``poe-lm`` and ``poe-broyden`` converge on
-200 of 200 (median 9, 11 and 18 iterations). Next to a singularity
-the pseudo-inverse step is huge (``newton``/``damped`` may end pinned at limits); ``lm`` is the
-robust choice there.
+the default restart policy (:class:`~treeik.solvers.policy.RestartPolicy`: up to 100 random
+restarts, a stall = the cost fell by < 1% over 8 iterations), ``poe``, ``poe-lm`` and
+``poe-broyden`` converge on 200 of 200, from home and from random starts (median 9, 11 and 19
+iterations from home). Next to a singularity the pseudo-inverse step is huge
+(``newton``/``damped`` may end pinned at limits); ``lm`` is the robust choice there.
 
-``newton`` and ``damped`` run in a Numba-compiled copy of the loop
-(:mod:`treeik.solvers.newton_jit`) when Numba is installed: the same iterates (tested to
-1e-9), without NumPy's per-call overhead, which dominates on 6×9 systems. ``PoeSolver(...,
-jit=False)`` keeps the NumPy loop below, the readable reference.
+Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on the tree FK,
+Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`
+runs): compiled by Numba (:mod:`treeik.solvers.newton_jit`), or the same function as plain
+Python (``PoeSolver(..., jit=False)``, ``TREEIK_NO_JIT=1``, and the first quarter second of a
+process, see ``jit``). LM's step (JᵀJ + μI)⁻¹Jᵀe is the least-squares solution of the stacked
+system [J; √μ I] Δθ ≈ [e; 0], solved by the loop's one least-squares routine.
 
 The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
 Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
@@ -82,6 +85,8 @@ _METHOD_CODE = {
     "lm": newton_jit.LM,
     "broyden": newton_jit.BROYDEN,
 }
+
+_LOOP_NAMES = {True: "compiled", False: "python", None: "auto"}
 
 DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
 DEFAULT_RCOND = 1e-10  # singular values below rcond·σ_max are dropped [-]
@@ -172,14 +177,17 @@ class _Problem:
     ) -> _Outcome:
         """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python)."""
         hist = np.empty((max_iter + 1 if record_history else 0, self.n))
-        theta, it, status, r, errs, nh = loop(
-            method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
-            self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
-            self.clamp, self.wrap_idx, self.wrap_ref,
-            np.ascontiguousarray(theta0, dtype=float), float(step_size), int(max_iter),
-            float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-            np.zeros(stall_window + 1), float(stall_drop), hist,
-        )  # fmt: skip
+        # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE). As
+        # plain Python the loop computes on NumPy scalars, which would warn on the way.
+        with np.errstate(over="ignore", invalid="ignore"):
+            theta, it, status, r, errs, nh = loop(
+                method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
+                self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
+                self.clamp, self.wrap_idx, self.wrap_ref,
+                np.ascontiguousarray(theta0, dtype=float), float(step_size), int(max_iter),
+                float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
+                np.zeros(stall_window + 1), float(stall_drop), hist,
+            )  # fmt: skip
         return _Outcome(
             theta, int(it), int(status), r, errs, list(hist[:nh]) if record_history else None
         )
@@ -303,9 +311,11 @@ class PoeSolver(Solver):
         seed: seed of the restart configurations, reset on every solve (results repeat).
         policy: all three (and the share the cost must fall by) as one
             :class:`~treeik.solvers.policy.RestartPolicy`; the three keywords override it.
-        jit: run the Numba-compiled loop (:mod:`treeik.solvers.newton_jit`); None (default)
-            uses it when Numba is installed; False runs the same loop as plain Python (the
-            same iterates, about a thousand times slower).
+        jit: True runs the Numba-compiled loop (:mod:`treeik.solvers.newton_jit`); False runs
+            the same loop as plain Python (the same iterates, 100–1000 times slower); None
+            (default) runs the compiled loop when Numba is installed, once the process has
+            spent a quarter second in the Python loop (:func:`newton_jit.loop`): a one-off
+            solve never waits for Numba to load.
     """
 
     name: ClassVar[str] = "poe"
@@ -332,8 +342,9 @@ class PoeSolver(Solver):
             raise SolverError(f"jit must be True, False or None, got {jit!r}")
         if jit and not newton_jit.available():
             raise SolverError(f"jit=True, but {newton_jit.unavailable_reason()}")
-        #: Run the compiled loop (default: whenever Numba is available).
+        #: May run the compiled loop (default: whenever Numba is available).
         self.jit = newton_jit.available() if jit is None else jit
+        self._loop_mode = jit if self.jit else False  # None: auto (see newton_jit.loop)
         if policy is not None and not isinstance(policy, RestartPolicy):
             raise SolverError(f"policy must be a RestartPolicy, got {policy!r}")
         base = policy or RestartPolicy()
@@ -386,7 +397,7 @@ class PoeSolver(Solver):
         extra = f", step_size={self.step_size}" if self.method == "damped" else ""
         return (
             f"PoeSolver(model={self.model.name!r}, method={self.method!r}{extra}, "
-            f"loop={'compiled' if self.jit else 'python'!r})"
+            f"loop={_LOOP_NAMES[self._loop_mode]!r})"
         )
 
     @property
@@ -470,7 +481,6 @@ class PoeSolver(Solver):
         best: _Outcome | None = None
         total, history = 0, [] if record_history else None
         attempt = 0
-        loop = newton_jit.loop(self.jit)
         settings: dict[str, Any] = {
             "step_size": self.step_size,
             "max_iter": max_iter,
@@ -485,7 +495,7 @@ class PoeSolver(Solver):
         }
         method = _METHOD_CODE[self.method]
         for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
-            out = problem.run(loop, method, theta0, **settings)
+            out = problem.run(newton_jit.loop(self._loop_mode), method, theta0, **settings)
             total += out.iterations
             if history is not None and out.history is not None:
                 history += out.history
@@ -660,7 +670,7 @@ def _chain_ik(
     )
     theta0 = np.asarray(thetalist0, dtype=float).reshape(n).copy()
     out = problem.run(
-        newton_jit.loop(True),
+        newton_jit.loop(None),
         _METHOD_CODE[method],
         theta0,
         step_size=lam,

@@ -20,10 +20,16 @@ import numpy as np
 
 from treeik.errors import SolverError
 
+# The defaults, measured on the seed tree (3 full poses = FK of random in-limit
+# configurations, 200 problems, from home and from random starts): with 100 restarts and a
+# window of 8, poe, poe-lm and poe-broyden solve 200 of 200 from both starts, and a stalled
+# poe / poe-lm descent is left sooner than with the window of 20 (worst case 361 / 268
+# iterations instead of 581 / 356); with 20 restarts and a window of 20 (the POE solvers'
+# former defaults) poe solved 199 of 200. They are also the QP solver's own settings.
 #: Default restarts of a static solve that stalls [-].
-DEFAULT_RESTARTS = 50
+DEFAULT_RESTARTS = 100
 #: Default number of iterations over which the cost must fall by ``stall_drop`` [-].
-DEFAULT_STALL_WINDOW = 12
+DEFAULT_STALL_WINDOW = 8
 #: Default share by which the cost must fall over the window [-].
 DEFAULT_STALL_DROP = 0.01
 
