@@ -1,4 +1,5 @@
-"""POE kinematics: flat Modern-Robotics-style math (:mod:`.core`) and tree models (:mod:`.tree`)."""
+"""POE kinematics: flat Modern-Robotics-style math (:mod:`.core`), tree models (:mod:`.tree`),
+and the one FK / Jacobian / log6 code both run (:mod:`.kernels`)."""
 
 from treeik.poe.core import (
     adjoint,

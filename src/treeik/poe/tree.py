@@ -8,6 +8,9 @@ the root to the frame, root first — the report's "effective manipulator". Then
 
     T_world_frame(q) = (∏_{i ∈ chain} e^[S_i]θ_i) M.
 
+The tree FK and space Jacobian are :mod:`treeik.poe.kernels` (``exp_prefix``,
+``frame_poses``, ``space_columns``), the functions the POE Newton loop runs.
+
 Free and ball joints are **locked** at their ``q_ref`` pose: the POE model has no coordinates
 for them, and converting a q whose free/ball part differs from ``q_ref`` raises
 :class:`~treeik.errors.UnsupportedJointError` naming the joint. Build the model at another

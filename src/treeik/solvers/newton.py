@@ -148,6 +148,8 @@ class _Problem:
         self.clamp = bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper)))
         self.wrap_idx = np.flatnonzero(wrap_mask).astype(np.int64)
         self.wrap_ref = np.ascontiguousarray(q_ref[self.wrap_idx], dtype=float)
+        self._no_history = np.empty((0, n))
+        self._rings: dict[int, np.ndarray] = {}  # the loop's stall rings, by window
         self.Rd = np.empty((len(targets), 3, 3))
         self.pd = np.empty((len(targets), 3))
         self.set_targets(targets)
@@ -176,18 +178,24 @@ class _Problem:
         record_history: bool,
     ) -> _Outcome:
         """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python)."""
-        hist = np.empty((max_iter + 1 if record_history else 0, self.n))
-        # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE). As
-        # plain Python the loop computes on NumPy scalars, which would warn on the way.
-        with np.errstate(over="ignore", invalid="ignore"):
-            theta, it, status, r, errs, nh = loop(
-                method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
-                self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
-                self.clamp, self.wrap_idx, self.wrap_ref,
-                np.ascontiguousarray(theta0, dtype=float), float(step_size), int(max_iter),
-                float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-                np.zeros(stall_window + 1), float(stall_drop), hist,
-            )  # fmt: skip
+        hist = np.empty((max_iter + 1, self.n)) if record_history else self._no_history
+        ring = self._rings.get(stall_window)
+        if ring is None:
+            ring = self._rings[stall_window] = np.zeros(stall_window + 1)
+        args = (
+            method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
+            self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
+            self.clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
+            float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
+            ring, float(stall_drop), hist,
+        )  # fmt: skip
+        if not newton_jit.is_compiled(loop):
+            # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE).
+            # As plain Python it computes on NumPy scalars, which would warn on the way.
+            with np.errstate(over="ignore", invalid="ignore"):
+                theta, it, status, r, errs, nh = loop(*args)
+        else:
+            theta, it, status, r, errs, nh = loop(*args)
         return _Outcome(
             theta, int(it), int(status), r, errs, list(hist[:nh]) if record_history else None
         )

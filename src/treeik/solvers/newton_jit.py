@@ -92,6 +92,11 @@ def loop(jit: bool | None) -> Callable[..., Any]:
     return _compile()
 
 
+def is_compiled(fn: Callable[..., Any]) -> bool:
+    """True if ``fn`` (from :func:`loop`) is the compiled loop, False for the Python one."""
+    return fn is _dispatcher and fn is not None
+
+
 def loaded() -> bool:
     """True once this process has loaded (or compiled) the compiled loop."""
     return _dispatcher is not None
