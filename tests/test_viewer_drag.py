@@ -312,6 +312,9 @@ def test_an_mjcf_nobody_here_wrote() -> None:
     if not path.exists():
         pytest.skip(f"{path} is not in this mujoco wheel")
     model = load_model(path)
+    # Its weld (world, cylinder) is active: the POE solvers refuse active equality constraints.
+    assert model.mj.neq == 1 and model.mj.eq_active0[0]
+    model.mj.eq_active0[:] = 0
     with DragApp(model, port=0, solver="poe-lm") as a:
         assert a.frames == model.site_names() and len(a.frames) == 11
         assert a.viewer.robot.skipped == []

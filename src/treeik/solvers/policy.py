@@ -113,7 +113,7 @@ class StallDetector:
 
     def update(self, cost: float) -> bool:
         """Record this iteration's weighted cost [cost²]; True when the descent has stalled."""
-        out = stall_update(self._ring, self.count, cost, self.drop)
+        out = bool(stall_update(self._ring, self.count, cost, self.drop))
         self.count += 1
         return out
 
