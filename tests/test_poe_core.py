@@ -157,3 +157,30 @@ def test_exp6_and_log6_accurate_across_angle_decades():
         se3[:3, 3] = v
         np.testing.assert_allclose(core.exp6(xi), expm(se3), atol=2e-15, rtol=0)
         np.testing.assert_allclose(core.log6(expm(se3)), xi, atol=5e-15, rtol=0)
+
+
+def test_one_log6_and_one_tree_fk_serve_core_tree_and_the_newton_loop():
+    """core.log6 / log3, PoeTree's FK and Jacobian and the Newton loop run the same kernels
+    (treeik.poe.kernels): the results are bit-for-bit theirs, and the solvers keep no copy."""
+    import treeik.solvers._newton_kernels as loop_module
+    import treeik.solvers.newton as newton
+    from treeik.model import load_model
+    from treeik.poe import kernels
+    from treeik.poe.tree import PoeTree
+
+    for _ in range(50):
+        T = core.exp6(RNG.normal(size=6) * [3, 3, 3, 1, 1, 1])
+        out = np.empty(6)
+        kernels.log6_into(T[:3, :3], T[:3, 3], out)
+        np.testing.assert_array_equal(core.log6(T), out)
+    tree = PoeTree(load_model("seed_tree"))
+    theta = RNG.uniform(-1, 1, tree.n)
+    P = np.empty((tree.n, 4, 4))
+    kernels.exp_prefix(tree.S, kernels.screw_scales(tree.S), tree.prev, theta, P)
+    np.testing.assert_array_equal(tree.joint_transforms(theta), P)
+    assert loop_module.log6_error is kernels.log6_error
+    assert loop_module.exp_prefix is kernels.exp_prefix
+    assert loop_module.space_columns is kernels.space_columns
+    # the NumPy copies of the tree FK, log6 and the Newton loop are gone from the solvers
+    for name in ("_Kernel", "_log6_parts", "_iterate_numpy", "_lstsq", "_active_step"):
+        assert not hasattr(newton, name), name
