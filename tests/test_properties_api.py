@@ -107,14 +107,7 @@ def test_wrong_types_raise_treeik_errors(
         assert w in msg, f"{w!r} not in {msg!r}"
 
 
-_POE_XFAIL = pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="PoeSolver._check_targets calls list(targets) before base.check_targets",
-)
-
-
-@pytest.mark.parametrize("name", ["qp", pytest.param("poe", marks=_POE_XFAIL)])
+@pytest.mark.parametrize("name", ["qp", "poe"])
 @pytest.mark.parametrize("targets", [None, 3, GOOD], ids=["None", "int", "bare-Target"])
 def test_solve_and_step_reject_what_is_not_a_target_set(name: str, targets: object) -> None:
     s = make_solver(name, SEED)

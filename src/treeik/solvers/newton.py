@@ -74,6 +74,7 @@ from treeik.solvers.base import (
     Stopwatch,
     Target,
     check_targets,
+    target_items,
 )
 from treeik.solvers.policy import RestartPolicy
 
@@ -415,7 +416,7 @@ class PoeSolver(Solver):
         return self._tree_cache[1]
 
     def _check_targets(self, targets: Sequence[Target] | Mapping[str, Target]) -> list[Target]:
-        items = list(targets.values()) if isinstance(targets, Mapping) else list(targets)
+        items = target_items(targets)  # None, one bare Target, ...: a TargetError
         if any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
             raise SolverError(
                 f"the POE baseline holds the floating base and cannot track the centre of mass "

@@ -86,6 +86,7 @@ from treeik.solvers.base import (
     within_tolerance,
 )
 from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
+from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW, RestartPolicy
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
 from treeik.solvers.registry import check_backend
@@ -174,7 +175,8 @@ class QPSolver(Solver):
         restarts: random restarts :meth:`solve` may make when the descent stalls.
         polish_below: error [m] and [rad] under which :meth:`solve` turns the posture task
             into pure damping, removing its bias.
-        stall_window: iterations without a 1% drop of the weighted error that count as a stall.
+        stall_window: iterations without a 1% drop of the weighted error that count as a stall
+            (see :mod:`treeik.solvers.policy`, shared with the POE solvers).
         seed: seed of the restart configurations (solves are deterministic).
         backend_options: keyword options for the backend, overriding ``BACKEND_OPTIONS``.
         tasks: more mink tasks (``BaseTask``) in the objective, beside the frame
@@ -219,9 +221,9 @@ class QPSolver(Solver):
         min_distance_from_limits: float = 1e-6,
         limit_gain: float = 0.95,
         max_iter: int = 2000,
-        restarts: int = 100,
+        restarts: int = DEFAULT_RESTARTS,
         polish_below: float = 1e-3,
-        stall_window: int = 8,
+        stall_window: int = DEFAULT_STALL_WINDOW,
         seed: int = 0,
         backend_options: Mapping[str, Any] | None = None,
         tasks: Sequence[BaseTask] | None = None,
@@ -251,9 +253,13 @@ class QPSolver(Solver):
         )
         self.polish_below = _positive("polish_below", polish_below, allow_zero=True)
         self.max_iter = _integer("max_iter", max_iter, 1)
-        self.restarts = _integer("restarts", restarts, 0)
-        self.stall_window = _integer("stall_window", stall_window, 2)
-        self.seed = _integer("seed", seed, 0)
+        #: When a static solve gives up on its basin (the one policy every solver uses).
+        self.policy = RestartPolicy(
+            restarts=_integer("restarts", restarts, 0),
+            stall_window=_integer("stall_window", stall_window, 2),
+            seed=_integer("seed", seed, 0),
+        )
+        self.restarts, self.stall_window, self.seed = restarts, stall_window, seed
         if backend_options is not None and not isinstance(backend_options, Mapping):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
@@ -628,7 +634,7 @@ class _StaticSearch:
         self.solver, self.targets = solver, targets
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self.max_iter, self.max_restarts = max_iter, max_restarts
-        self.rng = np.random.default_rng(solver.seed)
+        self.rng = solver.policy.rng()
         self.best_q: np.ndarray = solver.model.home_q()
         self.best_cost = math.inf
         self.converged = False
@@ -636,7 +642,7 @@ class _StaticSearch:
         self.iterations = 0
         self.restarts = 0
         self.posture_on = False
-        self.window: list[float] = []
+        self.stall = solver.policy.detector()
         self.history: list[np.ndarray] | None = None
 
     def _errors(self, q: np.ndarray) -> dict[str, FrameError]:
@@ -647,14 +653,6 @@ class _StaticSearch:
             return False
         residual = self.solver.constraint_residual(q)
         return residual is None or residual <= self.tol_pos
-
-    def _stalled(self, cost: float) -> bool:
-        """No 1% drop of the weighted error over the last ``stall_window`` iterations."""
-        n = self.solver.stall_window
-        self.window.append(cost)
-        if len(self.window) > n + 1:
-            del self.window[0]
-        return len(self.window) > n and self.window[-1] > 0.99 * self.window[0]
 
     def run(self, q: np.ndarray, fs: FrameSet, record_history: bool) -> None:
         s = self.solver
@@ -675,8 +673,8 @@ class _StaticSearch:
             worst = max((max(e.position, e.rotation) for e in errors.values()), default=0.0)
             if self.posture_on and worst < s.polish_below:
                 self.posture_on = False
-                self.window.clear()
-            stalled = self._stalled(cost)
+                self.stall.reset()
+            stalled = self.stall.update(cost)
             q_next = s._tick(q, fs, s.static_dt, s.gain if self.posture_on else 0.0)
             self.iterations += 1
             failed = s.last_status != "ok"
@@ -692,7 +690,7 @@ class _StaticSearch:
     def _unstick(self, q_next: np.ndarray, failed: bool, worst: float) -> np.ndarray | None:
         """After a stall: drop the posture bias, else restart, else None (give up)."""
         s = self.solver
-        self.window.clear()
+        self.stall.reset()
         if self.posture_on and not failed:
             self.posture_on = False  # its bias may be what holds the descent back
             return q_next
@@ -710,8 +708,8 @@ class _StaticSearch:
         self.reason = (
             f"stalled ({s.last_status})"
             if failed
-            else "stalled: no progress (targets unreachable, conflicting or blocked by joint "
-            "limits)"
+            else f"{s.policy.stall_message()} (targets unreachable, conflicting or blocked by "
+            "joint limits)"
         )
         return None
 

@@ -147,7 +147,7 @@ class DragApp:
             solver=driver,
             solver_name=solver,
             backend=backend,
-            ghost_solver=make_solver(GHOST_SOLVER, self.model) if ghost else None,
+            ghost_solver=self._ghost_solver_for(self.model) if ghost else None,
             position_cost=float(position_cost),
             orientation_cost=oc,
         )
@@ -164,6 +164,15 @@ class DragApp:
         self._player: ScenarioPlayer | None = None
 
     # ------------------------------------------------------------------ solvers
+    @staticmethod
+    def _ghost_solver_for(model: RobotModel) -> Solver | None:
+        """The POE ghost's solver, or None where the POE model cannot run (it refuses models
+        with equality constraints or without hinge/slide joints): the ghost is then off."""
+        try:
+            return make_solver(GHOST_SOLVER, model)
+        except TreeikError:
+            return None
+
     def _make(self, name: str, backend: str | None) -> Solver:
         settings = {"backend": backend} if has_backends(name) and backend is not None else {}
         try:
