@@ -260,7 +260,7 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     (
         "solve-backend-poe",
         ["solve", "seed_tree", "--target", "E1=0,4,6", "--solver", "poe", "--backend", "daqp"],
-        ["--backend applies to --solver qp"],
+        ["--backend: solver 'poe' has no QP backends"],
     ),
     ("run-solver", ["run", str(CIRCLE), "--solver", "magic"], ["'magic'", "'qp', 'poe'"]),
     ("run-backend", ["run", str(CIRCLE), "--backend", "nosuch"], ["'nosuch'", DEFAULT_BACKEND]),

@@ -4,7 +4,6 @@ generated scaling trees, stock mink's version of a step problem and the treeik s
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -179,10 +178,10 @@ def default_qp_settings(model: RobotModel) -> dict[str, Any]:
 # ---------------------------------------------------------------------- treeik solvers under test
 def solver_available(name: str) -> str | None:
     """``None`` if the solver's module imports, else the reason it does not."""
-    from treeik.solvers.registry import SOLVERS
+    from treeik.solvers.registry import solver_class
 
     try:
-        importlib.import_module(SOLVERS[name][0])
+        solver_class(name)
     except Exception as exc:  # a half-written solver module must not stop the benchmark
         return f"{type(exc).__name__}: {exc}"
     return None

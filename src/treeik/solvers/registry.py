@@ -30,20 +30,41 @@ def solver_names() -> list[str]:
     return list(SOLVERS)
 
 
-def register_solver(name: str, module: str, cls: str, fixed: dict[str, Any] | None = None) -> None:
-    """Add a solver: ``make_solver(name, ...)`` then builds ``module.cls(model, **fixed, ...)``.
+# Solvers registered as classes (register_solver with a class), by name.
+_CLASSES: dict[str, type[Solver]] = {}
 
-    The class is imported on first use; it must subclass :class:`~treeik.solvers.base.Solver`.
+
+def register_solver(
+    name: str,
+    solver: str | type[Solver],
+    cls: str | None = None,
+    fixed: dict[str, Any] | None = None,
+) -> None:
+    """Add a solver: ``make_solver(name, model, **settings)`` then builds it with ``fixed``
+    settings first.
+
+    ``solver`` is a :class:`~treeik.solvers.base.Solver` subclass, or a module path with the
+    class name in ``cls`` (imported on first use, as the built-in solvers are).
     """
     if not isinstance(name, str) or not name or name in SOLVERS:
         raise SolverError(f"register_solver: {name!r} is not a new solver name")
-    SOLVERS[name] = (module, cls, dict(fixed or {}))
+    if isinstance(solver, type):
+        if not issubclass(solver, Solver):
+            raise SolverError(f"register_solver: {solver.__name__} is not a treeik Solver")
+        _CLASSES[name] = solver
+        SOLVERS[name] = (solver.__module__, solver.__qualname__, dict(fixed or {}))
+    elif isinstance(solver, str) and isinstance(cls, str):
+        SOLVERS[name] = (solver, cls, dict(fixed or {}))
+    else:
+        raise SolverError("register_solver: give a Solver subclass, or a module and a class name")
 
 
 def solver_class(name: str) -> type[Solver]:
     """The class behind solver ``name``, for what it declares (``supports_com``, ...)."""
     if name not in SOLVERS:
         raise SolverError(f"unknown solver {shown(name)}; valid solvers: {', '.join(SOLVERS)}")
+    if name in _CLASSES:
+        return _CLASSES[name]
     module, cls, _ = SOLVERS[name]
     try:
         klass = getattr(importlib.import_module(module), cls)
