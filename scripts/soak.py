@@ -161,6 +161,10 @@ def main(argv: list[str] | None = None) -> int:
         "limit_violations_over_1e-9": violations,
         "worst_limit_excess": worst_violation,
         "min_limit_margin": min_margin,
+        # Ticks the solver's final clip into the joint range changed by more than 1e-9: the
+        # QP's own bounds keep q + dq in range, so this should be 0 (the limit checks above
+        # would pass anyway, since the clip runs last).
+        "ticks_clipped_over_1e-9": solver.clipped_ticks,
         "qp_failures": failed,
         "qp_failures_that_moved_q": failed_moved,
         "rss_start_mb": rss[0] / 2**20,
@@ -175,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["heap_after_warmup_kb"] = heap[warm] / 1024
         summary["heap_end_kb"] = heap[-1] / 1024
         summary["heap_growth_after_warmup_kb"] = (heap[-1] - heap[warm]) / 1024
-    ok = nonfinite == 0 and violations == 0 and failed_moved == 0
+    ok = nonfinite == 0 and violations == 0 and failed_moved == 0 and solver.clipped_ticks == 0
     summary["passed"] = ok
     for key, val in summary.items():
         shown = f"{val:.4g}" if isinstance(val, float) else val
