@@ -1,34 +1,46 @@
 # Two commands on a fresh machine (Python >= 3.10, make):
-#   make demo   - set up .venv and run the main job
-#   make test   - set up .venv and run the test suite
+#   make demo   - set up .venv with the runtime only and run the main job
+#   make test   - set up .venv with the dev extras too and run the test suite
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed
+RUNTIME := $(VENV)/.installed-runtime
+DEV := $(VENV)/.installed-dev
 PORT ?= 8080
 
 .PHONY: demo test lint clean
 
-$(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+# $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the POE kernel compiled once.
+define setup
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.$(1)'
 	@echo "compiling the POE Newton kernel (once; Numba caches it on disk)"
 	$(PY) -c "from treeik.solvers import newton_jit; newton_jit.warm_up()"
-	touch $(STAMP)
+endef
+
+# The package and its runtime dependencies only (no pytest, playwright, ruff, hypothesis, ...).
+$(RUNTIME): pyproject.toml
+	$(call setup,)
+	touch $(RUNTIME)
+
+# The dev extras too (tests, linters, the benchmark's peers); they include the runtime.
+$(DEV): pyproject.toml
+	$(call setup,[dev])
+	touch $(RUNTIME) $(DEV)
 
 # The main job: the report's robot in the browser viewer, one draggable gizmo per end-effector.
 # Open the printed URL (http://127.0.0.1:8080); Ctrl-C stops it.
-demo: $(STAMP)
+demo: $(RUNTIME)
 	$(VENV)/bin/treeik drag seed_tree --port $(PORT)
 
 # pytest's exit code 5 ("no tests collected") is not a failure of the suite.
-test: $(STAMP)
+test: $(DEV)
 	$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
 
-lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests
-	$(VENV)/bin/ruff format --check src tests
+lint: $(DEV)
+	$(VENV)/bin/ruff check src tests scripts scenarios
+	$(VENV)/bin/ruff format --check src tests scripts scenarios
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

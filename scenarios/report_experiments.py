@@ -13,6 +13,7 @@ Writes ``docs/img/report_*.png`` and ``docs/report_experiments.md``. Run:
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -340,6 +341,13 @@ def main(out_dir: Path = Path("docs")) -> dict[str, object]:
 
 
 if __name__ == "__main__":
-    import tyro
-
-    tables = tyro.cli(main)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument(
+        "--out-dir",
+        type=Path,
+        default=Path("docs"),
+        help="folder for report_experiments.md; plots go to OUT_DIR/img (default: docs)",
+    )
+    args = parser.parse_args()
+    main(out_dir=args.out_dir)
+    print(f"wrote {args.out_dir / 'report_experiments.md'} and its plots in {args.out_dir / 'img'}")

@@ -1,7 +1,7 @@
 """Measure the drag viewer: pose updates a client receives, drag-to-pose latency, IK loop rate.
 
 Everything runs on loopback against a real :class:`~treeik.viewer.drag.DragApp` on the seed
-tree. Clients are the websocket client of :mod:`treeik.viewer.protocol` (what the browser does,
+tree. Clients are the websocket client of ``tests/viser_client.py`` (what the browser does,
 minus drawing) and, for the loop rate with a browser connected, headless Chromium. Prints a
 Markdown report (the figures in docs/viewer.md); ``--screenshot PATH`` also saves the browser's
 view after a mouse drag on E3's gizmo.
@@ -26,7 +26,9 @@ import viser
 
 from treeik.model import wxyz_to_rotation
 from treeik.viewer.drag import DragApp
-from treeik.viewer.protocol import CHROMIUM, CHROMIUM_ARGS, ViserClient, decode_frame, project
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the test-only client
+from viser_client import CHROMIUM, CHROMIUM_ARGS, ViserClient, decode_frame, project
 
 BODY = "/robot/L9"  # the body E3 hangs from: moves whenever E3's branch does
 EE = "/ee/E3"

@@ -9,9 +9,9 @@ import sys
 import threading
 from pathlib import Path
 
-import numpy as np
 import pytest
 
+from poe_vs_mujoco import random_q  # noqa: F401  (scripts/; the tests' random configurations)
 from treeik.model import RobotModel, load_model
 
 TESTS = Path(__file__).resolve().parent
@@ -32,18 +32,6 @@ def planar_2r() -> RobotModel:
 @pytest.fixture(scope="session")
 def offsets_model() -> RobotModel:
     return load_model(TEST_MODELS / "offsets.xml")
-
-
-def random_q(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    """A random configuration inside the joint limits (±π for unlimited hinges)."""
-    lo, hi = model.lower_upper()
-    lo = np.where(np.isfinite(lo), lo, -np.pi)
-    hi = np.where(np.isfinite(hi), hi, np.pi)
-    q = model.qpos0
-    for j in model.joints:
-        if j.type in ("hinge", "slide"):
-            q[j.qpos_adr] = rng.uniform(lo[j.qpos_adr], hi[j.qpos_adr])
-    return q
 
 
 def start_cli(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:

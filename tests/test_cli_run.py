@@ -106,7 +106,7 @@ def test_run_viz_streams_to_a_loopback_viewer(tmp_path: Path) -> None:
     import sys
     import threading
 
-    from treeik.viewer.protocol import ViserClient
+    from viser_client import ViserClient
 
     cmd = [sys.executable, "-m", "treeik", "run", str(SCENARIOS / "2r_line.toml"), "--viz",
            "--port", "0", "--speed", "4", "--duration", "4", "--out", str(tmp_path),

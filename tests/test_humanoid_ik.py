@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from com_margins import support_margins  # scripts/com_margins.py prints the same margins
 from treeik.cli import main
 from treeik.errors import ScenarioError, SolverError, TargetError
 from treeik.model import RobotModel, load_model, rotation_to_wxyz
@@ -26,8 +27,6 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "scenarios"
 FOREIGN = REPO / "tests" / "models" / "foreign_humanoid.xml"
 FEET = ("left_foot", "right_foot")
-#: A sole counts as on the floor when its lowest corner is within this height [m].
-ON_FLOOR = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -40,64 +39,6 @@ def results() -> dict[str, RunResult]:
     """Each humanoid scenario, run once in full."""
     names = ("squat_circles", "reach", "walk")
     return {n: run(load_scenario(SCENARIOS / f"humanoid_{n}.toml")) for n in names}
-
-
-# ---------------------------------------------------------------------- support polygon
-def _sole_corners(model: RobotModel, data: mujoco.MjData, geom: str) -> np.ndarray:
-    """World corners (4×3) of the bottom face of a box geom [m]."""
-    gid = model.frame(f"geom:{geom}").id
-    half = model.mj.geom_size[gid]
-    R = data.geom_xmat[gid].reshape(3, 3)
-    local = np.array([[sx * half[0], sy * half[1], -half[2]] for sx in (-1, 1) for sy in (-1, 1)])
-    return data.geom_xpos[gid] + local @ R.T
-
-
-def _hull(points: np.ndarray) -> np.ndarray:
-    """Convex hull of 2-D points, counter-clockwise (Andrew's monotone chain)."""
-    pts = sorted(map(tuple, points))
-
-    def cross(o: tuple, a: tuple, b: tuple) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list[tuple] = []
-    upper: list[tuple] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _margin(hull: np.ndarray, p: np.ndarray) -> float:
-    """Signed distance [m] of a 2-D point inside a CCW convex polygon (< 0: outside)."""
-    out = math.inf
-    for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
-        edge = b - a
-        normal = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)  # inward for CCW
-        out = min(out, float(normal @ (p - a)))
-    return out
-
-
-def support_margins(
-    model: RobotModel, qs: np.ndarray, soles: tuple[str, ...]
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per sample: CoM distance inside the support polygon [m] (the hull of the sole corners
-    on the floor) and the number of soles on the floor."""
-    data = mujoco.MjData(model.mj)
-    margins, contacts = np.zeros(len(qs)), np.zeros(len(qs), dtype=int)
-    for k, q in enumerate(qs):
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model.mj, data)
-        com = com_position(model, data)
-        corners = [_sole_corners(model, data, g) for g in soles]
-        down = [c for c in corners if c[:, 2].max() <= ON_FLOOR]
-        contacts[k] = len(down)
-        margins[k] = _margin(_hull(np.vstack(down)[:, :2]), com[:2]) if down else -math.inf
-    return margins, contacts
 
 
 # ---------------------------------------------------------------------- scenarios

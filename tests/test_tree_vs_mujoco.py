@@ -7,42 +7,19 @@ import numpy as np
 import pytest
 
 from conftest import random_q
+from poe_vs_mujoco import worst_differences
 from treeik.errors import UnsupportedJointError
-from treeik.model import RobotModel, frame_jacobian, frame_pose
+from treeik.model import RobotModel
 from treeik.poe import PoeTree, core
 
 N_CONFIGS = 1000
 
 
-def all_frames(model: RobotModel) -> list[str]:
-    """Every site, plus every named body and geom as ``kind:name``."""
-    return (
-        model.site_names()
-        + [f"body:{b}" for b in model.names("body") if b != "world"]
-        + [f"geom:{g}" for g in model.names("geom")]
-    )
-
-
 @pytest.mark.parametrize("fixture", ["seed_tree", "planar_2r", "offsets_model"])
 def test_poe_fk_and_space_jacobian_equal_mujoco(fixture, request):
+    """Every site, body and geom; ``scripts/poe_vs_mujoco.py`` prints these figures."""
     model: RobotModel = request.getfixturevalue(fixture)
-    tree = PoeTree(model)
-    frames = all_frames(model)
-    resolved = [model.frame(f) for f in frames]
-    data = mujoco.MjData(model.mj)
-    rng = np.random.default_rng(7)
-    worst_T = worst_J = 0.0
-    for _ in range(N_CONFIGS):
-        q = random_q(model, rng)
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model.mj, data)
-        mujoco.mj_comPos(model.mj, data)
-        poses, jacs = tree.fk_jacobians(tree.theta(q), frames)
-        for spec, fr in zip(frames, resolved, strict=True):
-            T = frame_pose(data, fr)
-            worst_T = max(worst_T, float(np.max(np.abs(poses[spec] - T))))
-            J_mj = core.point_to_space_jacobian(frame_jacobian(model.mj, data, fr), T[:3, 3])
-            worst_J = max(worst_J, float(np.max(np.abs(jacs[spec] - J_mj[:, tree.dof_adr]))))
+    worst_T, worst_J = worst_differences(model, N_CONFIGS, seed=7)
     assert worst_T < 1e-10
     assert worst_J < 1e-10
 

@@ -18,7 +18,7 @@ import pytest
 
 from treeik.model import wxyz_to_rotation
 from treeik.viewer.drag import DragApp
-from treeik.viewer.protocol import CHROMIUM, CHROMIUM_ARGS, project
+from viser_client import CHROMIUM, CHROMIUM_ARGS, project
 
 pytestmark = pytest.mark.browser
 

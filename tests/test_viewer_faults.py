@@ -24,7 +24,7 @@ import websockets.sync.client
 
 from conftest import start_cli, wait_line
 from treeik.viewer.drag import DragApp
-from treeik.viewer.protocol import ViserClient, encode_message, subprotocol
+from viser_client import ViserClient, encode_message, subprotocol
 
 RATE = 100.0  # [Hz] nominal IK loop rate of the app under test
 TIMEOUT = 15.0  # [s]

@@ -1,8 +1,8 @@
 """The drag app over the wire: a websocket client speaking viser's format drags and clicks.
 
-No browser: :class:`~treeik.viewer.protocol.ViserClient` sends what the web client sends
-(``ViewerCameraMessage`` first, then gizmo drags and GUI updates) and decodes the pose updates
-the server streams back. The CLI test starts ``treeik drag`` as a user would.
+No browser: :class:`viser_client.ViserClient` (tests/viser_client.py) sends what the web client
+sends (``ViewerCameraMessage`` first, then gizmo drags and GUI updates) and decodes the pose
+updates the server streams back. The CLI test starts ``treeik drag`` as a user would.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import websockets.sync.client
 
 from conftest import start_cli, wait_line
 from treeik.viewer.drag import DragApp
-from treeik.viewer.protocol import ViserClient, subprotocol
+from viser_client import ViserClient, subprotocol
 
 TOL = 2e-3  # [m]
 TIMEOUT = 15.0  # [s]

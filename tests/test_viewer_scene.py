@@ -11,7 +11,6 @@ import pytest
 
 from treeik.errors import ViewerError
 from treeik.model import RobotModel, load_model
-from treeik.viewer.protocol import ViserClient
 from treeik.viewer.scene import (
     RobotScene,
     Viewer,
@@ -21,6 +20,7 @@ from treeik.viewer.scene import (
     open_server,
     robot_bounds,
 )
+from viser_client import ViserClient
 
 # One geom of every type viser can draw, a material colour, a textured material, a translucent
 # geom and a collision geom in group 3 (hidden, as in MuJoCo's viewer).

@@ -16,6 +16,8 @@ import mujoco
 import numpy as np
 
 from treeik.errors import ConfigurationError, FrameNotFoundError, ModelError, closest_first
+from treeik.resources import bundled_model, bundled_models
+from treeik.resources import models_dir as models_dir  # re-exported: its old home
 
 FRAME_KINDS = ("site", "body", "geom")
 
@@ -30,20 +32,6 @@ JOINT_TYPE_NAMES = {
     mujoco.mjtJoint.mjJNT_SLIDE: "slide",
     mujoco.mjtJoint.mjJNT_HINGE: "hinge",
 }
-
-
-def models_dir() -> Path:
-    """Folder of the bundled MJCF models (``$TREEIK_MODELS`` overrides it)."""
-    env = os.environ.get("TREEIK_MODELS")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2] / "models"
-
-
-def bundled_models() -> list[str]:
-    """Names of the bundled models, e.g. ``['planar_2r', 'seed_tree']``."""
-    folder = models_dir()
-    return sorted(p.stem for p in folder.glob("*.xml")) if folder.is_dir() else []
 
 
 @dataclass(frozen=True)
@@ -300,8 +288,8 @@ def load_model(spec: str | os.PathLike[str]) -> RobotModel:
     text = os.fspath(spec)
     path = Path(text)
     if not path.suffix and not path.exists():
-        candidate = models_dir() / f"{text}.xml"
-        if candidate.is_file():
+        candidate = bundled_model(text)
+        if candidate is not None:
             path = candidate
         else:
             raise ModelError(

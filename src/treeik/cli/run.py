@@ -10,12 +10,13 @@ from pathlib import Path
 from typing import Any
 
 from treeik.errors import TreeikError
+from treeik.resources import scenario_path
 from treeik.runner import RunResult, TickCallback, compare, jsonable, run
 from treeik.scenario import load_scenario
 from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
-SCENARIO_HELP = "scenario TOML file (see docs/scenarios.md)"
+SCENARIO_HELP = "scenario TOML file or bundled scenario name, e.g. 2r_circle (docs/scenarios.md)"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -79,7 +80,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> int:
     """The ``run`` subcommand; ``on_tick`` lets a viewer follow the run."""
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(scenario_path(args.scenario))
     if args.backend is not None:
         check_backend(args.backend)
     viewer = None
@@ -193,7 +194,7 @@ def compare_table(results: list[RunResult]) -> str:
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(scenario_path(args.scenario))
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     if not solvers:
         raise TreeikError("--solvers is empty; give comma-separated solver names")

@@ -4,8 +4,9 @@
   :class:`Viewer` for streaming a motion (the scenario runner's ``--viz``).
 * :mod:`treeik.viewer.drag` — :class:`DragApp`: one gizmo per end-effector, a fixed-rate IK loop,
   a GUI, and a translucent POE ghost (``treeik drag``).
-* :mod:`treeik.viewer.protocol` — a small websocket client speaking viser's wire format, for
-  tests and measurements without a browser.
+
+A websocket client speaking viser's wire format, for tests and measurements without a browser,
+lives with the tests (``tests/viser_client.py``): its imports are not the package's dependencies.
 
 Imported lazily: ``import treeik`` does not import viser.
 """

@@ -1,0 +1,1 @@
+"""The bundled MJCF models, shipped as package data (see treeik.resources and README.md)."""
