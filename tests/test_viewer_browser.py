@@ -38,6 +38,8 @@ def _chromium_missing() -> str | None:
 @pytest.fixture
 def app() -> Iterator[DragApp]:
     reason = _chromium_missing()
+    if reason and os.environ.get("CI") == "true":  # CI must not pass without its browser test
+        pytest.fail(f"CI=true and {reason}")
     if reason:
         pytest.skip(reason)
     a = DragApp("seed_tree", port=0)
