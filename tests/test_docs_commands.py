@@ -33,17 +33,23 @@ from conftest import REPO
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 SHELL = {"sh", "bash", "console"}
 BIN = Path(sys.executable).parent
-#: Folders copied into the temporary tree the commands run in.
-COPY = ("README.md", "docs", "models", "scenarios", "scripts", "tests/models")
+#: What is copied into the temporary tree the commands run in.
+COPY = ("README.md", "docs", "models", "scenarios", "scripts")
+COPY += ("tests/models", "tests/viser_client.py")
 
 #: Commands shown but not run here, and why.
 NOT_RUN = {
     "make test": "it is this test suite (CI runs it: .ci/run)",
+    # 75 s and 200 s on 2 cores (5 s windows, a browser drawing with SwiftShader): too long for
+    # every run of the suite. test_measure_viewer_runs_briefly runs the script in short windows;
+    # tests/test_viewer_browser.py drives the same browser path.
+    ".venv/bin/python scripts/measure_viewer.py": "a 75 s measurement run",
+    ".venv/bin/python scripts/measure_viewer.py --screenshot docs/img/viewer.png": (
+        "a 200 s measurement run with a browser"
+    ),
 }
 #: Placeholders in the documents and the real files the test puts in their place.
 PLACEHOLDERS = {"path/to/robot.xml": "models/humanoid.xml"}
-#: Commands that need Debian's chromium (CI installs it; elsewhere they skip without it).
-NEEDS_BROWSER = ("scripts/measure_viewer.py",)
 #: Commands slower than the default timeout allows on a loaded 2-core machine [s].
 TIMEOUT = 300.0
 URL = re.compile(r"http://127\.0\.0\.1:(\d+)")
@@ -252,10 +258,6 @@ def test_documented_command_runs(cmd: Command, tree: Path) -> None:
     argv = cmd.argv
     if " ".join(argv) in NOT_RUN:
         pytest.skip(f"{cmd.text!r}: {NOT_RUN[' '.join(argv)]}")
-    if any(s in cmd.text for s in NEEDS_BROWSER) and shutil.which("chromium") is None:
-        if os.environ.get("CI") == "true":
-            pytest.fail("chromium is missing under CI=true (.ci/run installs it)")
-        pytest.skip("needs Debian's chromium (apt-get install chromium)")
     argv = _resolve(argv)
     cwd = REPO if argv[0] == "make" else tree
     if _long_running(argv) and cmd.output is None:
@@ -272,6 +274,16 @@ def test_documented_command_runs(cmd: Command, tree: Path) -> None:
     got = [line.strip() for line in output.splitlines()]
     for line in cmd.output or ():  # a console transcript: the lines it shows are printed
         assert line in got, f"{cmd.where}: {line!r} not in\n{output}"
+
+
+def test_measure_viewer_runs_briefly(tree: Path) -> None:
+    """The documented measurement script, in 1 s windows and without the browser."""
+    argv = [sys.executable, "scripts/measure_viewer.py", "--no-browser", "--seconds", "1"]
+    proc = subprocess.run(
+        [*argv, "--samples", "5"], cwd=tree, capture_output=True, text=True, timeout=TIMEOUT
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "drag message → first robot pose update" in proc.stdout
 
 
 def test_report_experiments_markdown_is_what_the_script_writes(tree: Path) -> None:
