@@ -299,3 +299,32 @@ def test_report_experiments_markdown_is_what_the_script_writes(tree: Path) -> No
             timeout=TIMEOUT,
         )
     assert regenerated.read_text() == (REPO / "docs" / "report_experiments.md").read_text()
+
+
+def _recipe(target: str, venv: Path) -> str:
+    """What ``make TARGET`` would run with a venv that does not exist yet (``make -n``)."""
+    proc = subprocess.run(
+        ["make", "-n", target, f"VENV={venv}"], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_make_demo_installs_the_runtime_only_and_make_test_the_dev_extras(tmp_path: Path) -> None:
+    demo, test, lint = (_recipe(t, tmp_path / "venv") for t in ("demo", "test", "lint"))
+    assert "pip install --quiet -e '.'" in demo and "[dev]" not in demo
+    assert "pip install --quiet -e '.[dev]'" in test
+    assert ".installed-runtime" in demo and ".installed-dev" in test
+    for folder in ("src", "tests", "scripts", "scenarios"):  # ruff check and ruff format
+        assert re.search(rf"ruff check .*\b{folder}\b", lint), folder
+        assert re.search(rf"ruff format --check .*\b{folder}\b", lint), folder
+
+
+def test_readme_layout_lists_every_module() -> None:
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    layout = readme[readme.index("## Layout") :]
+    layout = layout[: layout.index("\n## ", 4)]
+    modules = {p.name for p in (REPO / "src" / "treeik").rglob("*.py")} - {"__init__.py"}
+    assert {m for m in modules if m not in layout} == set()
+    for folder in ("models/", "scenarios/", "scripts/", "tests/", "tests/models/", "docs/"):
+        assert f"\n{folder}" in layout, folder
