@@ -50,7 +50,8 @@ NOT_RUN = {
 }
 #: Placeholders in the documents and the real files the test puts in their place.
 PLACEHOLDERS = {"path/to/robot.xml": "models/humanoid.xml"}
-#: Commands slower than the default timeout allows on a loaded 2-core machine [s].
+#: Per command [s]; the slowest (poe_vs_mujoco.py, report_experiments.py) take 30-90 s on a
+#: loaded 2-core machine.
 TIMEOUT = 300.0
 URL = re.compile(r"http://127\.0\.0\.1:(\d+)")
 
@@ -144,7 +145,7 @@ def test_the_documents_show_the_main_commands() -> None:
     for cmd in ("make demo", "make test", "python scenarios/report_experiments.py"):
         assert any(s == cmd or s.endswith("/" + cmd) for s in shown), cmd
     assert sum("treeik drag" in s for s in shown) >= 5
-    assert set(NOT_RUN) <= {c.argv and " ".join(c.argv) for c in COMMANDS}
+    assert set(NOT_RUN) <= {" ".join(c.argv) for c in COMMANDS}  # no stale entries
 
 
 @pytest.fixture(scope="module")
