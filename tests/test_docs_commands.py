@@ -214,6 +214,13 @@ def _env() -> dict[str, str]:
     return env
 
 
+def _as_in_a_terminal() -> None:
+    """A foreground job's signals: its own group (Ctrl-C reaches all of it), SIGINT not ignored
+    (a test run started in the background, ``make test &``, would pass SIG_IGN on)."""
+    os.setsid()
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run_until_url(argv: list[str], cwd: Path, where: str) -> None:
     proc = subprocess.Popen(
         argv,
@@ -222,7 +229,7 @@ def _run_until_url(argv: list[str], cwd: Path, where: str) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        start_new_session=True,  # Ctrl-C goes to the whole group, as in a terminal
+        preexec_fn=_as_in_a_terminal,
     )
     assert proc.stdout is not None
     seen: list[str] = []
@@ -260,7 +267,8 @@ def test_documented_command_runs(cmd: Command, tree: Path) -> None:
     if " ".join(argv) in NOT_RUN:
         pytest.skip(f"{cmd.text!r}: {NOT_RUN[' '.join(argv)]}")
     argv = _resolve(argv)
-    cwd = REPO if argv[0] == "make" else tree
+    # make and pytest act on the repository itself (its Makefile, its tests); the rest on a copy
+    cwd = REPO if argv[0] == "make" or "pytest" in argv else tree
     if _long_running(argv) and cmd.output is None:
         _run_until_url(_on_port_0(argv), cwd, cmd.where)
         return
