@@ -18,7 +18,7 @@ import pytest
 
 from treeik.model import wxyz_to_rotation
 from treeik.viewer.drag import DragApp
-from treeik.viewer.protocol import CHROMIUM, CHROMIUM_ARGS, project
+from viser_client import CHROMIUM, CHROMIUM_ARGS, project
 
 pytestmark = pytest.mark.browser
 
@@ -38,6 +38,8 @@ def _chromium_missing() -> str | None:
 @pytest.fixture
 def app() -> Iterator[DragApp]:
     reason = _chromium_missing()
+    if reason and os.environ.get("CI") == "true":  # CI must not pass without its browser test
+        pytest.fail(f"CI=true and {reason}")
     if reason:
         pytest.skip(reason)
     a = DragApp("seed_tree", port=0)

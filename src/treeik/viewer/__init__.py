@@ -9,8 +9,9 @@
   (scenario files played live).
 * :mod:`treeik.viewer.server_log` — one rate-limited line per websocket connection viser drops
   on garbage, instead of a traceback.
-* :mod:`treeik.viewer.protocol` — a small websocket client speaking viser's wire format, for
-  tests and measurements without a browser.
+
+A websocket client speaking viser's wire format, for tests and measurements without a browser,
+lives with the tests (``tests/viser_client.py``): its imports are not the package's dependencies.
 
 Imported lazily: ``import treeik`` does not import viser.
 """
