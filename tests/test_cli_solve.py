@@ -85,7 +85,7 @@ def test_unreachable_target_exits_1_with_json(capsys):
         (["--target", "E1=1,nan,3"], "not finite"),
         (["--target", "E1"], "expected NAME=x,y,z"),
         (["--target", "E1=1,2,3", "--solver", "newton"], "unknown solver"),
-        (["--target", "E1=1,2,3", "--solver", "poe", "--backend", "daqp"], "--backend applies"),
+        (["--target", "E1=1,2,3", "--solver", "poe", "--backend", "daqp"], "has no QP backends"),
         (["--target", "E1=1,2,3", "--backend", "nope"], "unknown or uninstalled QP backend"),
         (["--target", "E1=1,2,3", "--q0", "1,2"], "q0 has 2 values"),
         (["--target", "E1=1,2,3", "--tol-pos", "0"], "--tol-pos must be"),
