@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from treeik.viewer.protocol import ViserClient
+from viser_client import ViserClient
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = str(REPO / "scenarios" / "2r_line.toml")
