@@ -240,9 +240,9 @@ def _render_static(static: dict[str, Any]) -> list[str]:
         f"{static['tol_rot_rad']:g} rad by MuJoCo FK of the returned q (checked by the harness, "
         f"not the solver's flag). `poe-damped` runs at the report's λ = "
         f"{static['poe_damped_lambda']:g}. Problems interleave the solvers (rotating order). "
-        "`poe` and `poe-damped` run the Numba-compiled Newton loop (`loop='compiled'`: a few "
-        "µs per update); `poe-lm` and `poe-broyden` run the NumPy loop, where an update of "
-        "this size costs about 100 µs of NumPy call overhead.",
+        "Every POE method runs the one Newton loop compiled by Numba (a few µs per update; "
+        "a process runs it uncompiled for its first 0.25 s of POE work, before the bench "
+        "measures).",
         "",
     ]
     if static.get("solvers"):
@@ -297,8 +297,8 @@ def _render_peers(peers: dict[str, Any]) -> list[str]:
         "robot); *own flag* = the solver's own converged flag. Speed-up = IKinSpace time / "
         "this solver's time on the same problem, median over problems. treeik `ik_space` is "
         "treeik's flat chain function running MR's algorithm (undamped Newton, 20 iterations, "
-        "no limits) in treeik's NumPy loop, shown to separate algorithm from implementation; "
-        "treeik `poe` runs the compiled loop.",
+        "no limits) in treeik's compiled loop, shown to separate algorithm from "
+        "implementation (limits, restarts, step control); treeik `poe` is the full solver.",
         "",
         "| starts | solver | pose success | in limits | own flag | median [ms] | p95 [ms] | "
         "median iterations | IKinSpace time / this, median (both solved) |",
