@@ -21,11 +21,10 @@ import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
-from treeik.model import RobotModel
+from treeik.model import RobotModel, com_position
 from treeik.resources import scenario_path
 from treeik.runner import run
 from treeik.scenario import load_scenario
-from treeik.solvers.qp import com_position
 
 SCENARIOS = ("humanoid_squat_circles", "humanoid_reach", "humanoid_walk")
 SOLES = ("left_foot", "right_foot")  # the bundled humanoid's sole boxes (geoms)
