@@ -239,3 +239,15 @@ def test_scenario_from_dict_any_document(value: Any) -> None:
 
     out = treeik_error_or_ok(lambda: scenario_from_dict(value, file="doc.toml"))
     assert isinstance(out, ScenarioError)
+
+
+@pytest.mark.parametrize("name", ["qp", "poe", "poe-lm", "poe-broyden", "poe-damped"])
+def test_absurd_iteration_limits_are_refused_not_allocated(name: str) -> None:
+    """A huge max_iter (with a recorded history) is one SolverError naming the limit, not a
+    MemoryError from allocating 10^12 rows."""
+    s = make_solver(name, SEED)
+    for value in (10**12, 10**30):
+        with pytest.raises(SolverError, match="over the limit of 1,000,000"):
+            s.solve([GOOD], max_iter=value, record_history=True)
+    with pytest.raises(SolverError, match="over the limit of 1,000,000"):
+        make_solver(name, SEED, max_iter=10**12).solve([GOOD])

@@ -56,6 +56,7 @@ from treeik.model import (
     load_model,
     wxyz_to_rotation,
 )
+from treeik.solvers.base import MAX_ITERATIONS
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
 from treeik.solvers.task_specs import build_task_set
 
@@ -74,9 +75,7 @@ MAX_SAMPLES = 1_000_000
 #: Largest magnitude of a length [m] or of any entry of an array in a scenario file: far beyond
 #: any robot's reach, far below what overflows when trajectories square or difference it.
 MAX_MAGNITUDE = 1e6
-#: Most iterations per solve (``solver.iterations``, ``treeik solve --max-iter``): the Newton
-#: kernel keeps one cost per iteration, and a million undamped steps take seconds to minutes.
-MAX_ITERATIONS = 1_000_000
+# MAX_ITERATIONS (treeik.solvers.base) bounds ``solver.iterations`` and ``settings.max_iter``.
 
 
 def check_sample_count(duration: float, rate: float) -> int:

@@ -10,9 +10,15 @@ import numpy as np
 from treeik.cli._common import cell, parse_floats, print_json, table
 from treeik.errors import SolverError, TargetError
 from treeik.model import bundled_models, load_model
-from treeik.scenario import MAX_ITERATIONS
 from treeik.solvers import make_solver, solver_names
-from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, Stopwatch, Target, make_target
+from treeik.solvers.base import (
+    DEFAULT_TOL_POS,
+    DEFAULT_TOL_ROT,
+    MAX_ITERATIONS,
+    Stopwatch,
+    Target,
+    make_target,
+)
 from treeik.solvers.registry import check_backend, solver_class
 from treeik.solvers.task_specs import load_task_file
 

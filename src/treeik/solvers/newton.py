@@ -68,6 +68,7 @@ from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
+    MAX_ITERATIONS,
     FrameError,
     IKResult,
     Solver,
@@ -281,6 +282,8 @@ def _check_max_iter(max_iter: int | None, default: int) -> int:
         return default
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
         raise SolverError(f"max_iter must be an int >= 0, got {max_iter!r}")
+    if max_iter > MAX_ITERATIONS:
+        raise SolverError(f"max_iter {max_iter:,} is over the limit of {MAX_ITERATIONS:,}")
     return int(max_iter)
 
 

@@ -76,6 +76,7 @@ from treeik.model import equality_residual as _equality_residual
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
+    MAX_ITERATIONS,
     FrameError,
     IKResult,
     Solver,
@@ -116,9 +117,11 @@ def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
     return float(value)
 
 
-def _integer(name: str, value: object, low: int) -> int:
+def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < low:
         raise SolverError(f"QP setting {name} must be an integer >= {low}, got {value!r}")
+    if high is not None and value > high:
+        raise SolverError(f"QP setting {name} {value:,} is over the limit of {high:,}")
     return value
 
 
@@ -252,7 +255,7 @@ class QPSolver(Solver):
             "min_distance_from_limits", min_distance_from_limits
         )
         self.polish_below = _positive("polish_below", polish_below, allow_zero=True)
-        self.max_iter = _integer("max_iter", max_iter, 1)
+        self.max_iter = _integer("max_iter", max_iter, 1, MAX_ITERATIONS)
         #: When a static solve gives up on its basin (the one policy every solver uses).
         self.policy = RestartPolicy(
             restarts=_integer("restarts", restarts, 0),
@@ -582,7 +585,9 @@ class QPSolver(Solver):
         """
         tol_pos = _positive("tol_pos", tol_pos)
         tol_rot = _positive("tol_rot", tol_rot)
-        max_iter = self.max_iter if max_iter is None else _integer("max_iter", max_iter, 0)
+        if max_iter is not None:
+            max_iter = _integer("max_iter", max_iter, 0, MAX_ITERATIONS)
+        max_iter = self.max_iter if max_iter is None else max_iter
         max_restarts = self.restarts if restarts is None else _integer("restarts", restarts, 0)
         checked = check_targets(self.model, targets, com=True)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
