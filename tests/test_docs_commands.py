@@ -175,7 +175,11 @@ def _resolve(argv: list[str]) -> list[str]:
 
 
 def _long_running(argv: list[str]) -> bool:
-    return argv[:2] == ["make", "demo"] or (Path(argv[0]).name == "treeik" and "drag" in argv[1:2])
+    """Serves until stopped: make demo, treeik drag, and treeik run --viz (it waits for a
+    browser unless --no-wait)."""
+    treeik = Path(argv[0]).name == "treeik"
+    viz = treeik and argv[1:2] == ["run"] and "--viz" in argv and "--no-wait" not in argv
+    return argv[:2] == ["make", "demo"] or (treeik and "drag" in argv[1:2]) or viz
 
 
 def _on_port_0(argv: list[str]) -> list[str]:
@@ -258,7 +262,9 @@ def _run_until_url(argv: list[str], cwd: Path, where: str) -> None:
     output = "".join(seen) + rest
     assert "Traceback" not in output, f"{where}:\n{output}"
     if argv[0] != "make":  # make reports the interrupt itself; treeik drag exits 0 on Ctrl-C
-        assert proc.returncode == 0, f"{where}: exit {proc.returncode}\n{output}"
+        # treeik run --viz, stopped while it waits for a browser, exits 130 and writes nothing.
+        expected = 130 if argv[1:2] == ["run"] else 0
+        assert proc.returncode == expected, f"{where}: exit {proc.returncode}\n{output}"
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=[c.where for c in COMMANDS])

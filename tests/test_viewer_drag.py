@@ -382,6 +382,7 @@ def test_failed_qp_ticks_are_counted_and_shown(app: DragApp) -> None:
     assert wait(lambda: app.gui["status"].value.startswith("ok; solver failed on "))
     assert np.max(np.abs(app.q - app.model.home_q())) == 0.0  # each failed tick kept q
     app.reset_home()
+    let_ticks(app)  # a tick already in flight toward the far target may still fail once
     n = app.failed_ticks
     let_ticks(app)
     assert app.failed_ticks == n  # reachable targets again: no more failures ...
