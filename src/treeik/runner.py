@@ -44,9 +44,8 @@ from treeik import trajectories as tr
 from treeik.errors import ScenarioError
 from treeik.jsonio import dumps
 from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
-from treeik.poe.core import log3
 from treeik.scenario import Scenario, Tolerance, check_sample_count
-from treeik.solvers.base import Solver, Target
+from treeik.solvers.base import Solver, Target, pose_errors
 from treeik.solvers.registry import make_solver
 
 #: Iteration limit of the static solve to the first sample.
@@ -345,7 +344,6 @@ def run(
     feed_forward = mode == "differential"
     frames = [f.frame for f in scenario.frames]
     resolved = [None if is_com(f) else model.frame(f) for f in frames]
-    zero_position = [f.position_cost == 0 for f in scenario.frames]
     n = len(times)
     nf = len(frames)
 
@@ -416,8 +414,7 @@ def run(
                         failed_ticks, last_failure = failed_ticks + 1, status
                 step_time[k - 1] = time.perf_counter() - t0
             q[k] = q_k
-            data.qpos[:] = q_k
-            mujoco.mj_kinematics(model.mj, data)
+            errors = pose_errors(model, q_k, targets, data)  # the one rule; kinematics at q_k
             for i, (fr, tg) in enumerate(zip(resolved, targets, strict=True)):
                 if fr is None:  # centre of mass
                     T = np.eye(4)
@@ -428,10 +425,7 @@ def run(
                 p_actual[i, k] = T[:3, 3]
                 w_target[i, k] = rotation_to_wxyz(tg.rotation)
                 w_actual[i, k] = rotation_to_wxyz(T[:3, :3])
-                if not zero_position[i]:
-                    e_pos[i, k] = np.linalg.norm(T[:3, 3] - tg.position)
-                if not tg.position_only:
-                    e_rot[i, k] = np.linalg.norm(log3(T[:3, :3].T @ tg.rotation))
+                e_pos[i, k], e_rot[i, k] = errors[tg.frame].position, errors[tg.frame].rotation
             margin[k] = model.limit_margin(q_k)
             if on_tick is not None:
                 on_tick(t, q_k.copy(), targets)

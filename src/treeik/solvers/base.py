@@ -222,6 +222,8 @@ def validate_target(t: Target) -> Target:
 def target_items(targets: object) -> list[Any]:
     """The items of a target set (a sequence, or a mapping's values), unchecked; anything else
     (``None``, one bare :class:`Target`, a string) raises :class:`TargetError`."""
+    if type(targets) is list or type(targets) is tuple:  # the common case, without ABC checks
+        return list(targets)
     if isinstance(targets, Mapping):
         return list(targets.values())
     if isinstance(targets, Target):
@@ -260,15 +262,17 @@ def check_targets(
     for t in items:
         if not isinstance(t, Target):
             raise TargetError(f"expected a Target, got {type(t).__name__}")
-        _check_frame_name(t.frame)
-        if com and is_com(t.frame):
+        frame = t.frame
+        if type(frame) is not str or not frame:
+            _check_frame_name(frame)
+        if com and frame == COM_FRAME:
             _check_com(model, t)
         else:
-            model.frame(t.frame)  # raises FrameNotFoundError with the valid names
-        if t.frame in seen:
-            raise TargetError(f"frame {t.frame!r} has two targets")
-        seen.add(t.frame)
-        out.append(validate_target(t))  # a target validated before is returned as it is
+            model.frame(frame)  # cached; raises FrameNotFoundError with the valid names
+        if frame in seen:
+            raise TargetError(f"frame {frame!r} has two targets")
+        seen.add(frame)
+        out.append(t if is_validated(t) else validate_target(t))
     return out
 
 
@@ -293,6 +297,18 @@ class FrameError:
     rotation: float
 
 
+def pose_distance(T_world_frame: np.ndarray, T_world_target: np.ndarray) -> FrameError:
+    """The distance between two poses: position [m] and rotation angle [rad], both parts.
+
+    >>> T = np.eye(4); T[:3, 3] = [0.3, 0.4, 0.0]
+    >>> pose_distance(np.eye(4), T)
+    FrameError(position=0.5, rotation=0.0)
+    """
+    pos = math.dist(T_world_frame[:3, 3].tolist(), T_world_target[:3, 3].tolist())  # no overflow
+    R = np.asarray(T_world_frame[:3, :3]).T @ np.asarray(T_world_target[:3, :3])
+    return FrameError(pos, float(np.linalg.norm(log3(R))))
+
+
 def pose_errors(
     model: RobotModel, q: np.ndarray, targets: Sequence[Target], data: mujoco.MjData | None = None
 ) -> dict[str, FrameError]:
@@ -313,13 +329,11 @@ def pose_errors(
                 math.dist(com_position(model, data).tolist(), t.position.tolist()), 0.0
             )
             continue
-        T = frame_pose(data, model.frame(t.frame))
-        if t.position_cost == 0 and not t.position_only:
-            pos = 0.0  # orientation-only: its position is not a goal
-        else:
-            pos = math.dist(T[:3, 3].tolist(), t.position.tolist())  # no overflow at 1e308
-        rot = 0.0 if t.position_only else float(np.linalg.norm(log3(T[:3, :3].T @ t.rotation)))
-        out[t.frame] = FrameError(pos, rot)
+        d = pose_distance(frame_pose(data, model.frame(t.frame)), t.T_world_target)
+        orientation_only = t.position_cost == 0 and not t.position_only
+        out[t.frame] = FrameError(
+            0.0 if orientation_only else d.position, 0.0 if t.position_only else d.rotation
+        )
     return out
 
 

@@ -15,7 +15,6 @@ The reserved frame name ``com`` is the robot's centre of mass: a position-only t
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -25,8 +24,14 @@ import numpy as np
 
 from treeik.errors import TargetError, TreeikError, ViewerError
 from treeik.model import Frame, RobotModel, wxyz_to_rotation
-from treeik.poe.core import log3
-from treeik.solvers.base import Solver, Target, is_com, validate_target
+from treeik.solvers.base import (
+    FrameError,
+    Solver,
+    Target,
+    is_com,
+    pose_distance,
+    validate_target,
+)
 from treeik.viewer.scene import pose_of, resolve_frame
 
 OK = "ok"  # a solver's ``last_status`` after a tick that worked
@@ -63,12 +68,8 @@ class FrameControl:
         )
 
 
-@dataclass(frozen=True)
-class PoseError:
-    """A frame's distance from its target: position [m], rotation angle [rad]."""
-
-    position: float
-    rotation: float
+#: A frame's distance from its target: position [m], rotation angle [rad] (the solvers' type).
+PoseError = FrameError
 
 
 def default_orientation_cost(model: RobotModel, n_frames: int) -> float:
@@ -80,11 +81,8 @@ def default_orientation_cost(model: RobotModel, n_frames: int) -> float:
     return 1.0 if model.nv >= 6 * n_frames else 0.0
 
 
-def pose_error(T_world_frame: np.ndarray, T_world_target: np.ndarray) -> PoseError:
-    """Position and rotation distance between two poses."""
-    dp = math.dist(T_world_frame[:3, 3].tolist(), T_world_target[:3, 3].tolist())  # no overflow
-    dR = T_world_frame[:3, :3].T @ T_world_target[:3, :3]
-    return PoseError(dp, float(np.linalg.norm(log3(dR))))
+#: Both parts of the distance between two poses (the read-outs show both, tracked or not).
+pose_error = pose_distance
 
 
 def pose_matrix(position: Iterable[float], wxyz: Iterable[float]) -> np.ndarray:
