@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -32,6 +33,22 @@ def planar_2r() -> RobotModel:
 @pytest.fixture(scope="session")
 def offsets_model() -> RobotModel:
     return load_model(TEST_MODELS / "offsets.xml")
+
+
+@pytest.fixture(scope="session")
+def chain() -> RobotModel:
+    """A five-bar closed loop and a finger coupling, as MJCF equality constraints."""
+    return load_model(TEST_MODELS / "closed_chain.xml")
+
+
+def assert_one_line_error(cls: type[Exception], fn: Any, *words: str) -> None:
+    """``fn()`` raises ``cls`` with a one-line message containing every word."""
+    with pytest.raises(cls) as info:
+        fn()
+    msg = str(info.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, f"{w!r} not in {msg!r}"
 
 
 def start_cli(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:

@@ -9,17 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from treeik import load_model
 from treeik.errors import SolverError
 from treeik.solvers import make_solver, make_target
 from treeik.solvers.collision import CollisionSettings, pair_distances, select_pairs
 
 CHAIN = Path(__file__).parent / "models" / "closed_chain.xml"
-
-
-@pytest.fixture(scope="module")
-def chain():
-    return load_model(CHAIN)
 
 
 def test_self_pairs_and_why_the_others_are_dropped(chain) -> None:

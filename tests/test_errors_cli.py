@@ -18,12 +18,13 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import assert_one_line_error
 from treeik.cli import main
 from treeik.errors import (
     ConfigurationError,
@@ -527,13 +528,7 @@ def test_every_api_error_is_a_treeik_error() -> None:
         assert issubclass(cls, TreeikError)
 
 
-def _raises(cls: type[Exception], fn: Callable[[], object], *words: str) -> None:
-    with pytest.raises(cls) as info:
-        fn()
-    msg = str(info.value)
-    assert "\n" not in msg
-    for w in words:
-        assert w in msg, f"{w!r} not in {msg!r}"
+_raises = assert_one_line_error
 
 
 def test_api_errors(seed_tree, files) -> None:

@@ -20,6 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import assert_one_line_error
 from treeik.errors import ScenarioError, SolverError, TargetError, TreeikError
 from treeik.model import RobotModel, load_model
 from treeik.solvers import make_solver, make_target
@@ -99,12 +100,7 @@ def treeik_error_or_ok(fn: Callable[[], Any]) -> Any:
 def test_wrong_types_raise_treeik_errors(
     fn: Callable[[], Any], cls: type, words: list[str]
 ) -> None:
-    with pytest.raises(cls) as info:
-        fn()
-    msg = str(info.value)
-    assert "\n" not in msg
-    for w in words:
-        assert w in msg, f"{w!r} not in {msg!r}"
+    assert_one_line_error(cls, fn, *words)
 
 
 @pytest.mark.parametrize("name", ["qp", "poe"])

@@ -32,11 +32,6 @@ def humanoid() -> RobotModel:
     return load_model("humanoid")
 
 
-@pytest.fixture(scope="module")
-def chain() -> RobotModel:
-    return load_model(MODELS / "closed_chain.xml")
-
-
 def oracle_dq(
     model: RobotModel,
     q: np.ndarray,
