@@ -309,8 +309,13 @@ class DragState:
         return home
 
     def snap_targets(self) -> dict[str, np.ndarray]:
-        """Targets to the robot's current poses; returns them."""
+        """Targets to the robot's current poses; returns them.
+
+        A tick in flight was aimed at the old targets: it is discarded (its commit would move
+        the robot one more tick toward them, away from the poses just snapped to).
+        """
         with self.lock:
+            self.generation += 1
             poses = self.ee_poses()
             for f, c in self.controls.items():
                 c.T_world_target = poses[f].copy()
