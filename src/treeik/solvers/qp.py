@@ -262,7 +262,6 @@ class QPSolver(Solver):
             stall_window=_integer("stall_window", stall_window, 2),
             seed=_integer("seed", seed, 0),
         )
-        self.restarts, self.stall_window, self.seed = restarts, stall_window, seed
         if backend_options is not None and not isinstance(backend_options, Mapping):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
@@ -384,6 +383,19 @@ class QPSolver(Solver):
             width = 3 if j.type == "ball" else 1
             out[j.name] = np.full(width, overrides.get(j.name, default))
         return out
+
+    # The restart settings are the policy's (one copy of them).
+    @property
+    def restarts(self) -> int:
+        return self.policy.restarts
+
+    @property
+    def stall_window(self) -> int:
+        return self.policy.stall_window
+
+    @property
+    def seed(self) -> int:
+        return self.policy.seed
 
     def _mink_limits(self, free: list) -> list[mink.Limit]:
         """The configuration, velocity and floating-base limits as mink objects."""

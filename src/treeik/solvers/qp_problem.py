@@ -264,7 +264,7 @@ class Assembly:
         for i, task in enumerate(fs.tasks):
             t = targets[fs.frame_index[i]]
             aim = t.extrapolated(lead) if lead > 0 else t
-            if aim is fs.source[i] and not stock:
+            if aim is fs.source[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
             fs.source[i] = aim if is_validated(aim) else None
             flat = aim.T_world_target.reshape(16)

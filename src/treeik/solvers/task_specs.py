@@ -45,7 +45,8 @@ import numpy as np
 from mink.tasks import BaseTask
 
 from treeik.errors import SolverError, TreeikError, closest_first
-from treeik.model import RobotModel, wxyz_to_rotation
+from treeik.model import RobotModel
+from treeik.solvers.base import make_target
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -87,19 +88,18 @@ class TaskSet:
 
 
 def _se3(where: str, value: Sequence[float]) -> mink.SE3:
-    v = np.asarray(value, dtype=float)
-    if v.shape not in ((3,), (7,)) or not np.all(np.isfinite(v)):
+    """3 numbers (x, y, z) or 7 (x, y, z, qw, qx, qy, qz) as an SE(3) pose, checked by
+    :func:`~treeik.solvers.base.make_target` (the one check of target numbers)."""
+    v = list(value) if isinstance(value, list | tuple) else None
+    if v is None or len(v) not in (3, 7):
         raise SolverError(
             f"{where}.target: give 3 (x, y, z) or 7 (x, y, z, qw, qx, qy, qz) numbers"
         )
-    T = np.eye(4)
-    T[:3, 3] = v[:3]
-    if v.size == 7:
-        norm = float(np.linalg.norm(v[3:]))
-        if norm < 1e-9:
-            raise SolverError(f"{where}.target: the quaternion has zero norm")
-        T[:3, :3] = wxyz_to_rotation(v[3:] / norm)
-    return mink.SE3.from_matrix(T)
+    try:
+        t = make_target("target", v[:3], v[3:] if len(v) == 7 else None)
+    except TreeikError as exc:
+        raise SolverError(f"{where}.target: {exc}") from None
+    return mink.SE3.from_matrix(np.array(t.T_world_target))
 
 
 def _target(model: RobotModel, obj: Any, where: str, value: Any) -> Any:
