@@ -8,6 +8,7 @@ import fcntl
 import json
 import math
 import os
+import select
 import struct
 import subprocess
 import sys
@@ -135,6 +136,21 @@ def test_cold_start_reports_a_failing_command():
     assert cold["baselines"]["python -c pass"]["wall_s"]["n"] == 1
 
 
+def _read_all(fd: int) -> str:
+    """Everything written to a pty so far (one os.read may return only the first chunk)."""
+    chunks = []
+    while select.select([fd], [], [], 0.5)[0]:
+        try:
+            chunk = os.read(fd, 65536)
+        except OSError:  # the slave end is closed and drained
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(fd)
+    return b"".join(chunks).decode()
+
+
 def test_progress_bar_draws_on_a_terminal_only(capsys, monkeypatch):
     bar = progress_bar(10)  # stderr is pytest's capture here: not a terminal
     advance(bar, "step: daqp", 5)
@@ -150,8 +166,7 @@ def test_progress_bar_draws_on_a_terminal_only(capsys, monkeypatch):
         off = progress_bar(10, enabled=False)
         advance(off, "static", 5)
         off.close()
-    drawn = os.read(master, 65536).decode()
-    os.close(master)
+    drawn = _read_all(master)
     assert "50%" in drawn and "step: daqp" in drawn and "100%" not in drawn
     assert "static" not in drawn
 

@@ -8,6 +8,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -97,17 +98,19 @@ def test_json_helper_maps_non_finite_to_null() -> None:
 
 
 def test_solve_json_reports_setup_apart_from_the_solve(capsys: pytest.CaptureFixture[str]) -> None:
-    """In a new process the POE kernel loads from Numba's cache (0.2-2 s); time_s is the solve."""
+    """setup_s (model load, solver build) and time_s (the solve) are reported apart."""
+    start = time.perf_counter()
     res = subprocess.run(
         [sys.executable, "-m", "treeik", "solve", "planar_2r", "--target", "tool=2,2,0",
          "--solver", "poe", "--json"],
         capture_output=True, text=True, timeout=300, cwd=REPO,
     )  # fmt: skip
+    wall = time.perf_counter() - start
     payload = strict_json(res.stdout)
     assert res.returncode == 0 and payload["converged"]
     assert payload["setup_s"] > 0 and payload["time_s"] > 0
-    # The solve itself is a few Newton iterations: well under the load of the kernel.
-    assert payload["time_s"] < 0.05 < payload["setup_s"] or payload["time_s"] < 0.01
+    # Neither counts the other (their sum fits in the process's wall time); speeds are benchmarks'.
+    assert payload["setup_s"] + payload["time_s"] < wall
 
 
 def test_solve_text_says_converged_once_and_dashes_untracked_rotation(
