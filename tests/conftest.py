@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import re
+import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -51,24 +54,50 @@ def assert_one_line_error(cls: type[Exception], fn: Any, *words: str) -> None:
         assert w in msg, f"{w!r} not in {msg!r}"
 
 
-def start_cli(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
-    """Start ``treeik ARGS...`` as a user would; its output lines arrive in the queue."""
+def start_cli(
+    *args: str, stderr_only: bool = False
+) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
+    """Start ``treeik ARGS...`` as a user would; its output lines arrive in the queue.
+
+    ``stderr_only``: the queue gets stderr and stdout stays a pipe of its own (for ``--json``).
+    """
     proc = subprocess.Popen(
         [sys.executable, "-m", "treeik", *args],
         stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
+        stderr=subprocess.PIPE if stderr_only else subprocess.STDOUT,
         text=True,
         cwd=REPO,
     )
     lines: queue.Queue[str] = queue.Queue()
+    stream = proc.stderr if stderr_only else proc.stdout
 
     def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
+        assert stream is not None
+        for line in stream:
             lines.put(line)
 
     threading.Thread(target=pump, daemon=True).start()
     return proc, lines
+
+
+@contextlib.contextmanager
+def running_cli(
+    *args: str, stderr_only: bool = False
+) -> Iterator[tuple[subprocess.Popen[str], queue.Queue[str]]]:
+    """``start_cli`` whose process is killed on the way out if the test left it running."""
+    proc, lines = start_cli(*args, stderr_only=stderr_only)
+    try:
+        yield proc, lines
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def interrupt(proc: subprocess.Popen[str], code: int = 0, timeout: float = 20.0) -> None:
+    """Ctrl-C as a user would; the process exits with ``code`` within ``timeout`` [s]."""
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=timeout) == code
 
 
 def wait_line(lines: queue.Queue[str], pattern: str, timeout: float = 60.0) -> re.Match[str]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import queue
-import signal
 import socket
 import subprocess
 import sys
@@ -21,7 +20,7 @@ import pytest
 import websockets.exceptions
 import websockets.sync.client
 
-from conftest import start_cli, wait_line
+from conftest import interrupt, running_cli, wait_line
 from treeik.viewer.drag import DragApp
 from viser_client import ViserClient, subprotocol
 
@@ -155,8 +154,7 @@ def _drain(lines: queue.Queue[str]) -> list[str]:
 
 
 def test_cli_starts_on_loopback_follows_a_drag_and_stops_on_ctrl_c() -> None:
-    proc, lines = start_cli("drag", "--port", "0")
-    try:
+    with running_cli("drag", "--port", "0") as (proc, lines):
         url = wait_line(lines, r"open (http://127\.0\.0\.1:(\d+))").group(1)
         port = int(url.rsplit(":", 1)[1])
         # Loopback only: 0100007F is 127.0.0.1 in /proc's byte order.
@@ -167,12 +165,7 @@ def test_cli_starts_on_loopback_follows_a_drag_and_stops_on_ctrl_c() -> None:
             c.drag("/targets/E3", goal, c.wxyzs["/targets/E3"])
             reached = c.wait_for(near(c, "/ee/E3", goal), TIMEOUT)
             assert reached, f"E3 at {c.positions['/ee/E3']}; output: {_drain(lines)}"
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        interrupt(proc)
     assert _listeners(port) == []
 
 
@@ -196,23 +189,19 @@ def test_cli_busy_port_is_one_line_and_exit_2() -> None:
 
 
 def test_cli_other_host_prints_a_network_warning() -> None:
-    proc, lines = start_cli("drag", "--port", "0", "--host", "0.0.0.0", "planar_2r")
-    try:
+    with running_cli("drag", "--port", "0", "--host", "0.0.0.0", "planar_2r") as (proc, lines):
         wait_line(lines, r"open http://")
         wait_line(lines, r"warning: listening on 0\.0\.0\.0: .*reachable from the network")
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        interrupt(proc)
 
 
 def test_cli_com_frame_gets_a_translation_only_gizmo() -> None:
     """``--frames ...,com`` on the floating-base humanoid: a gizmo at the centre of mass with
     its rotation rings off; with a POE solver, one line and exit 2."""
-    proc, lines = start_cli("drag", "humanoid", "--frames", "left_foot,com", "--port", "0")
-    try:
+    with running_cli("drag", "humanoid", "--frames", "left_foot,com", "--port", "0") as (
+        proc,
+        lines,
+    ):
         url = wait_line(lines, r"open (http://127\.0\.0\.1:\d+)").group(1)
         with ViserClient(url, timeout=TIMEOUT) as c:
             assert c.wait_for(lambda: "/targets/com" in c.nodes and "/ee/com" in c.positions)
@@ -220,12 +209,7 @@ def test_cli_com_frame_gets_a_translation_only_gizmo() -> None:
             assert props["disable_rotations"] is True
             assert c.nodes["/targets/left_foot"].props["disable_rotations"] is False
             assert c.position("/ee/com") == pytest.approx(c.position("/targets/com"), abs=1e-6)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        interrupt(proc)
     res = subprocess.run(
         [*TREEIK, "drag", "humanoid", "--frames", "left_foot,com", "--solver", "poe"],
         capture_output=True,

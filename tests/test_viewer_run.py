@@ -10,15 +10,14 @@ from __future__ import annotations
 import json
 import queue
 import re
-import signal
 import subprocess
-import sys
-import threading
 import time
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import pytest
 
+from conftest import interrupt, running_cli
 from viser_client import ViserClient
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,21 +25,9 @@ SCENARIO = str(REPO / "scenarios" / "2r_line.toml")
 TIMEOUT = 60.0  # [s] generous: 2 shared cores
 
 
-def _start(*args: str) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
+def _run_viz(*args: str) -> AbstractContextManager[tuple[subprocess.Popen[str], queue.Queue[str]]]:
     """``treeik run SCENARIO --viz --port 0 ARGS`` with its stderr lines in a queue."""
-    cmd = [sys.executable, "-m", "treeik", "run", SCENARIO, "--viz", "--port", "0", *args]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
-    )
-    lines: queue.Queue[str] = queue.Queue()
-
-    def pump() -> None:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            lines.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return proc, lines
+    return running_cli("run", SCENARIO, "--viz", "--port", "0", *args, stderr_only=True)
 
 
 def _url_line(lines: queue.Queue[str]) -> str:
@@ -64,9 +51,8 @@ def _url(line: str) -> str:
 
 
 def test_viz_waits_for_the_first_client_then_runs(tmp_path: Path) -> None:
-    proc, lines = _start("--duration", "1", "--speed", "4", "--out", str(tmp_path), "--json",
-                         "--no-plots")  # fmt: skip
-    try:
+    args = ("--duration", "1", "--speed", "4", "--out", str(tmp_path), "--json", "--no-plots")
+    with _run_viz(*args) as (proc, lines):
         line = _url_line(lines)
         assert "the run starts when a browser connects" in line and "--no-wait" in line, line
         # A 1 s run at 4x takes 0.25 s; 3 s later it must still be waiting, nothing written.
@@ -77,10 +63,6 @@ def test_viz_waits_for_the_first_client_then_runs(tmp_path: Path) -> None:
             # The client sees the run: the arm's second link moves along with the tool.
             assert client.wait_for(lambda: len(client.pose_events("/robot/link2")) >= 3, TIMEOUT)
             out, _ = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 0
     metrics = json.loads(out)
     assert metrics["frames"]["tool"]["max_position_error_m"] < 1e-6
@@ -88,16 +70,11 @@ def test_viz_waits_for_the_first_client_then_runs(tmp_path: Path) -> None:
 
 
 def test_viz_no_wait_runs_without_a_client(tmp_path: Path) -> None:
-    proc, lines = _start("--duration", "1", "--speed", "4", "--out", str(tmp_path), "--json",
-                         "--no-plots", "--no-wait")  # fmt: skip
-    try:
+    args = ("--duration", "1", "--speed", "4", "--out", str(tmp_path), "--json", "--no-plots")
+    with _run_viz(*args, "--no-wait") as (proc, lines):
         line = _url_line(lines)
         assert "browser connects" not in line, line
         out, _ = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 0
     assert json.loads(out)["samples"] > 0 and (tmp_path / "metrics.json").exists()
 
@@ -105,15 +82,9 @@ def test_viz_no_wait_runs_without_a_client(tmp_path: Path) -> None:
 def test_ctrl_c_while_waiting_closes_the_server_and_writes_nothing(tmp_path: Path) -> None:
     import socket
 
-    proc, lines = _start("--out", str(tmp_path), "--json")
-    try:
+    with _run_viz("--out", str(tmp_path), "--json") as (proc, lines):
         url = _url(_url_line(lines))
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=TIMEOUT) == 130
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        interrupt(proc, 130, timeout=TIMEOUT)
     rest = "".join(lines.get_nowait() for _ in range(lines.qsize()))
     assert "Traceback" not in rest, rest
     assert not (tmp_path / "metrics.json").exists()
