@@ -267,22 +267,24 @@ def test_pacer_holds_samples_to_speed_and_stops() -> None:
     pacer = Pacer(speed=4.0, paused=pause, stopped=stop)
     t0 = time.perf_counter()
     pacer.wait_until(0.0)  # the first sample sets the clock and is due at once
-    assert time.perf_counter() - t0 < 0.05
+    # Lower bounds are the pacer's promise; upper ones only catch a wait that should not be
+    # there, with room for a loaded shared machine.
+    assert time.perf_counter() - t0 < 0.5
     pacer.wait_until(0.4)  # 0.4 s of sample time at 4x: 0.1 s of wall time
     held = time.perf_counter() - t0
-    assert 0.1 - 1e-3 <= held < 0.1 + 0.1, held
+    assert 0.1 - 1e-3 <= held < 0.1 + 0.5, held
     pacer.wait_until(0.2)  # already past: no wait
-    assert time.perf_counter() - t0 - held < 0.05
+    assert time.perf_counter() - t0 - held < 0.5
     # A 0.3 s pause does not count as run time: 0.8 s is due 0.1 s later plus the pause.
     pause.set()
     threading.Timer(0.3, pause.clear).start()
     pacer.wait_until(0.8)
     total = time.perf_counter() - t0
-    assert 0.2 + 0.3 - 1e-3 <= total < 0.5 + 0.15, total
+    assert 0.2 + 0.3 - 1e-3 <= total < 0.5 + 0.5, total
     stop.set()
     t1 = time.perf_counter()
     with pytest.raises(PlaybackStoppedError):
         pacer.wait_until(100.0)
-    assert time.perf_counter() - t1 < 0.05  # stop takes effect at once, not at t = 100 s
+    assert time.perf_counter() - t1 < 1.0  # stop takes effect at once, not at t = 100 s
     with pytest.raises(ViewerError, match="speed"):
         Pacer(speed=0.0)

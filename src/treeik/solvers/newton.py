@@ -77,7 +77,7 @@ from treeik.solvers.base import (
     check_targets,
     target_items,
 )
-from treeik.solvers.policy import RestartPolicy
+from treeik.solvers.policy import PolicyOwner, RestartPolicy
 
 METHODS = ("newton", "damped", "lm", "broyden")
 CONVERGENCE = ("pose", "twist")
@@ -294,7 +294,7 @@ def _check_tols(tol_pos: float, tol_rot: float) -> None:
 
 
 # ---------------------------------------------------------------------------------- solver
-class PoeSolver(Solver):
+class PoeSolver(PolicyOwner, Solver):
     """Multi-frame POE Newton–Raphson IK on the hinge and slide joints of a MuJoCo model.
 
     Args:
@@ -389,21 +389,6 @@ class PoeSolver(Solver):
             dtype=int,
         )
         self._tree(model.home_q())
-
-    @property
-    def restarts(self) -> int:
-        """Random restarts of a stalled static solve (``policy.restarts``)."""
-        return self.policy.restarts
-
-    @property
-    def stall_window(self) -> int:
-        """Iterations of the stall test (``policy.stall_window``)."""
-        return self.policy.stall_window
-
-    @property
-    def seed(self) -> int:
-        """Seed of the restart configurations (``policy.seed``)."""
-        return self.policy.seed
 
     def __repr__(self) -> str:
         extra = f", step_size={self.step_size}" if self.method == "damped" else ""

@@ -94,6 +94,27 @@ class RestartPolicy:
         )
 
 
+class PolicyOwner:
+    """A solver whose restart settings are its ``policy``'s (one copy of them, read-only)."""
+
+    policy: RestartPolicy
+
+    @property
+    def restarts(self) -> int:
+        """Random restarts of a stalled static solve (``policy.restarts``)."""
+        return self.policy.restarts
+
+    @property
+    def stall_window(self) -> int:
+        """Iterations of the stall test (``policy.stall_window``)."""
+        return self.policy.stall_window
+
+    @property
+    def seed(self) -> int:
+        """Seed of the restart configurations (``policy.seed``)."""
+        return self.policy.seed
+
+
 @dataclass
 class StallDetector:
     """The stall test of one descent, for a loop in plain Python.

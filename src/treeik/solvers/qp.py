@@ -87,7 +87,12 @@ from treeik.solvers.base import (
     within_tolerance,
 )
 from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
-from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW, RestartPolicy
+from treeik.solvers.policy import (
+    DEFAULT_RESTARTS,
+    DEFAULT_STALL_WINDOW,
+    PolicyOwner,
+    RestartPolicy,
+)
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
 from treeik.solvers.registry import check_backend
@@ -143,7 +148,7 @@ def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
     return out
 
 
-class QPSolver(Solver):
+class QPSolver(PolicyOwner, Solver):
     """Multi-frame differential IK as a QP (mink), with joint position and velocity limits.
 
     Args:
@@ -383,19 +388,6 @@ class QPSolver(Solver):
             width = 3 if j.type == "ball" else 1
             out[j.name] = np.full(width, overrides.get(j.name, default))
         return out
-
-    # The restart settings are the policy's (one copy of them).
-    @property
-    def restarts(self) -> int:
-        return self.policy.restarts
-
-    @property
-    def stall_window(self) -> int:
-        return self.policy.stall_window
-
-    @property
-    def seed(self) -> int:
-        return self.policy.seed
 
     def _mink_limits(self, free: list) -> list[mink.Limit]:
         """The configuration, velocity and floating-base limits as mink objects."""
