@@ -65,9 +65,11 @@ def worst_differences(model: RobotModel, configs: int, seed: int = 7) -> tuple[f
         poses, jacs = tree.fk_jacobians(tree.theta(q), frames)
         for spec, fr in zip(frames, resolved, strict=True):
             T = frame_pose(data, fr)
-            worst_T = max(worst_T, float(np.max(np.abs(poses[spec] - T))))
+            worst_T = max(worst_T, float(np.max(np.abs(poses[spec] - T), initial=0.0)))
             J_mj = core.point_to_space_jacobian(frame_jacobian(model.mj, data, fr), T[:3, 3])
-            worst_J = max(worst_J, float(np.max(np.abs(jacs[spec] - J_mj[:, tree.dof_adr]))))
+            worst_J = max(
+                worst_J, float(np.max(np.abs(jacs[spec] - J_mj[:, tree.dof_adr]), initial=0.0))
+            )
     return worst_T, worst_J
 
 

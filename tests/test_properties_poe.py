@@ -12,8 +12,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from treeik.model import RobotModel, frame_jacobian, frame_pose
-from treeik.poe import PoeTree, core
+from poe_vs_mujoco import worst_differences
+from treeik.model import RobotModel
 
 
 def _fmt(v) -> str:
@@ -66,21 +66,6 @@ def random_mjcf(rng: np.random.Generator, n_bodies: int) -> str:
 def test_random_trees_poe_equals_mujoco(seed, n_bodies):
     rng = np.random.default_rng(seed)
     model = RobotModel(mujoco.MjModel.from_xml_string(random_mjcf(rng, n_bodies)), "random")
-    tree = PoeTree(model)
-    data = mujoco.MjData(model.mj)
-    sites = model.site_names()
-    frames = [model.frame(s) for s in sites]
-    lo, hi = model.lower_upper()
-    for _ in range(5):
-        q = model.qpos0
-        finite = np.isfinite(lo)
-        q[finite] = rng.uniform(lo[finite], hi[finite])
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model.mj, data)
-        mujoco.mj_comPos(model.mj, data)
-        poses, jacs = tree.fk_jacobians(tree.theta(q), sites)
-        for s, fr in zip(sites, frames, strict=True):
-            T = frame_pose(data, fr)
-            np.testing.assert_allclose(poses[s], T, atol=1e-10)
-            J_mj = core.point_to_space_jacobian(frame_jacobian(model.mj, data, fr), T[:3, 3])
-            np.testing.assert_allclose(jacs[s], J_mj[:, tree.dof_adr], atol=1e-10)
+    # Every site, body and geom, at 5 random in-limit configurations (the script's comparison).
+    worst_T, worst_J = worst_differences(model, configs=5, seed=seed)
+    assert worst_T < 1e-10 and worst_J < 1e-10, (worst_T, worst_J)
