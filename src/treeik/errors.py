@@ -46,6 +46,10 @@ class ScenarioError(TreeikError, ValueError):
     """A scenario file is malformed: bad TOML, missing key, wrong type or out-of-range value."""
 
 
+class MotionError(TreeikError, ValueError):
+    """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key, reason."""
+
+
 class ViewerError(TreeikError):
     """The viewer could not start (for example, the port is already in use)."""
 

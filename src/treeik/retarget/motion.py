@@ -1,0 +1,233 @@
+"""A skeleton's motion in the world, and the one entry point that reads motion files.
+
+:class:`Motion` is what every motion source becomes: joint names in hierarchy order, parent
+indices, rest offsets, world positions and (when the source has them) world orientations per
+frame, in MuJoCo's convention: Z up, metres, seconds, quaternions wxyz. Orientations are those of
+the joints' own frames, which coincide with the world axes in the rest pose (all offsets laid out
+with identity rotations), so ``positions[t, j] = positions[t, parent] + R(rotations[t, parent]) @
+offsets[j]`` holds for every frame of a skeleton read from BVH.
+
+:func:`load_motion` dispatches on the file's suffix: ``.bvh`` (:mod:`treeik.retarget.bvh`) and
+``.npz`` keypoint files (:mod:`treeik.retarget.keypoints`); :func:`save_motion` writes either.
+Bad input raises :class:`~treeik.errors.MotionError` with one line naming file, line or key and
+the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from treeik.errors import MotionError, closest_first
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """A skeleton's motion in the world, MuJoCo convention: Z up, metres, wxyz.
+
+    Attributes:
+        joint_names: Hierarchy order (a parent before its children); BVH End Sites are named
+            ``"<parent>_end"``.
+        parents: Index of each joint's parent, -1 for a root.
+        offsets: ``(J, 3)`` rest offset of each joint in its parent's frame [m] (a root's is its
+            rest position in the world). For keypoint files without a hierarchy: the first
+            frame's positions.
+        positions: ``(T, J, 3)`` world positions [m].
+        rotations: ``(T, J, 4)`` world orientations wxyz of the joints' frames (identity in the
+            rest pose), or None for keypoint files without orientations.
+        fps: Frames per second [1/s].
+        source: Path or description, for error messages and metadata.
+    """
+
+    joint_names: tuple[str, ...]
+    parents: tuple[int, ...]
+    offsets: np.ndarray
+    positions: np.ndarray
+    rotations: np.ndarray | None
+    fps: float
+    source: str
+
+    def __post_init__(self) -> None:
+        names, parents = tuple(self.joint_names), tuple(int(p) for p in self.parents)
+        object.__setattr__(self, "joint_names", names)
+        object.__setattr__(self, "parents", parents)
+        J = len(names)
+        where = self.source or "motion"
+        if J == 0:
+            raise MotionError(f"{where}: no joints")
+        if len(set(names)) != J:
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise MotionError(f"{where}: joint names repeat: {', '.join(dup)}")
+        if len(parents) != J:
+            raise MotionError(f"{where}: {len(parents)} parents for {J} joints")
+        for j, p in enumerate(parents):
+            if not -1 <= p < j:
+                raise MotionError(
+                    f"{where}: joint {names[j]!r} has parent index {p} (must be -1 or an "
+                    "earlier joint)"
+                )
+        offsets = _array(self.offsets, (J, 3), "offsets", where)
+        positions = _array(self.positions, (None, J, 3), "positions", where)
+        T = positions.shape[0]
+        if T == 0:
+            raise MotionError(f"{where}: empty clip (0 frames)")
+        rotations = self.rotations
+        if rotations is not None:
+            rotations = _array(rotations, (T, J, 4), "rotations", where)
+            norms = np.linalg.norm(rotations, axis=-1)
+            if np.any(np.abs(norms - 1.0) > 1e-6):
+                raise MotionError(f"{where}: rotations are not unit quaternions")
+        if not (isinstance(self.fps, (int, float, np.floating, np.integer))):
+            raise MotionError(f"{where}: fps must be a number, got {self.fps!r}")
+        fps = float(self.fps)
+        if not (math.isfinite(fps) and fps > 0.0):
+            raise MotionError(f"{where}: fps must be positive and finite, got {fps!r}")
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "rotations", rotations)
+        object.__setattr__(self, "fps", fps)
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames T."""
+        return int(self.positions.shape[0])
+
+    @property
+    def dt(self) -> float:
+        """Time between frames [s]."""
+        return 1.0 / self.fps
+
+    @property
+    def duration(self) -> float:
+        """Time from the first to the last frame [s]."""
+        return (self.n_frames - 1) / self.fps
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(T,)`` time of each frame [s], the first at 0."""
+        return np.arange(self.n_frames) / self.fps
+
+    def index(self, name: str) -> int:
+        """Index of a joint by name; MotionError listing the closest names if there is none."""
+        try:
+            return self.joint_names.index(name)
+        except ValueError:
+            raise MotionError(
+                f"{self.source}: no joint {name!r}; joints: "
+                f"{closest_first(name, self.joint_names)}"
+            ) from None
+
+    def children(self, j: int) -> list[int]:
+        """Indices of joint ``j``'s children."""
+        return [k for k, p in enumerate(self.parents) if p == j]
+
+    def rest_positions(self) -> np.ndarray:
+        """``(J, 3)`` world positions of the rest pose (offsets chained, identity rotations) [m]."""
+        rest = np.zeros((len(self.joint_names), 3))
+        for j, p in enumerate(self.parents):
+            rest[j] = self.offsets[j] + (rest[p] if p >= 0 else 0.0)
+        return rest
+
+    def slice(self, start_s: float | None = None, end_s: float | None = None) -> Motion:
+        """The frames whose time lies in ``[start_s, end_s]`` [s] (None: the clip's start/end).
+
+        Raises MotionError if ``start_s > end_s`` or if no frame remains.
+        """
+        for what, v in (("start", start_s), ("end", end_s)):
+            if v is not None and not math.isfinite(v):
+                raise MotionError(f"{self.source}: {what} time must be finite, got {v!r}")
+        if start_s is not None and end_s is not None and start_s > end_s:
+            raise MotionError(f"{self.source}: start {start_s:g} s is after end {end_s:g} s")
+        t = self.times
+        eps = 1e-9 * max(1.0, self.duration)  # a frame time printed as 1/fps still counts
+        keep = np.ones(t.shape, bool)
+        if start_s is not None:
+            keep &= t >= start_s - eps
+        if end_s is not None:
+            keep &= t <= end_s + eps
+        if not keep.any():
+            raise MotionError(
+                f"{self.source}: no frame between {start_s} s and {end_s} s "
+                f"(the clip lasts {self.duration:g} s)"
+            )
+        idx = np.flatnonzero(keep)
+        return Motion(
+            self.joint_names,
+            self.parents,
+            self.offsets,
+            self.positions[idx[0] : idx[-1] + 1],
+            None if self.rotations is None else self.rotations[idx[0] : idx[-1] + 1],
+            self.fps,
+            self.source,
+        )
+
+    def __repr__(self) -> str:
+        rot = "with rotations" if self.rotations is not None else "positions only"
+        return (
+            f"Motion({self.source!r}, {len(self.joint_names)} joints, {self.n_frames} frames "
+            f"at {self.fps:g} Hz, {rot})"
+        )
+
+
+def _array(value: object, shape: tuple[int | None, ...], what: str, where: str) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MotionError(f"{where}: {what} is not a numeric array") from None
+    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+        want = "(" + ", ".join("T" if s is None else str(s) for s in shape) + ")"
+        raise MotionError(f"{where}: {what} has shape {a.shape}, expected {want}")
+    if not np.all(np.isfinite(a)):
+        raise MotionError(f"{where}: {what} has non-finite values (NaN or inf)")
+    a.setflags(write=False)
+    return a
+
+
+def load_motion(
+    path: str | Path,
+    *,
+    scale: float | None = None,
+    unit: str | None = None,
+    up: str = "y",
+) -> Motion:
+    """Read a motion file, by suffix: ``.bvh`` or ``.npz`` (keypoints).
+
+    Args:
+        path: The file.
+        scale: BVH only: metres per file unit (overrides ``unit`` and the detection).
+        unit: BVH only: ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or ``"cmu"`` (0.0564 m); None
+            detects it from the rest skeleton's size (see :func:`treeik.retarget.bvh.detect_unit`).
+        up: BVH only: the file's up axis, ``"y"`` (the usual) or ``"z"``.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        from treeik.retarget.bvh import read_bvh
+
+        return read_bvh(path, scale=scale, unit=unit, up=up)
+    if suffix == ".npz":
+        if scale is not None or unit is not None:
+            raise MotionError(f"{path}: keypoint files are in metres; scale/unit apply to BVH")
+        from treeik.retarget.keypoints import read_keypoints
+
+        return read_keypoints(path)
+    raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
+
+
+def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
+    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`, options
+    ``order``, ``unit``/``scale``, ``decimals``) or ``.npz`` keypoints. Atomic (temp then rename)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        from treeik.retarget.bvh import write_bvh
+
+        return write_bvh(motion, path, **options)  # type: ignore[arg-type]
+    if suffix == ".npz":
+        from treeik.retarget.keypoints import write_keypoints
+
+        return write_keypoints(motion, path, **options)  # type: ignore[arg-type]
+    raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
