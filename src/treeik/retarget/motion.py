@@ -16,6 +16,8 @@ the reason.
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -116,8 +118,7 @@ class Motion:
             return self.joint_names.index(name)
         except ValueError:
             raise MotionError(
-                f"{self.source}: no joint {name!r}; joints: "
-                f"{closest_first(name, self.joint_names)}"
+                f"{self.source}: no joint {name!r}; joints: {closest_first(name, self.joint_names)}"
             ) from None
 
     def children(self, j: int) -> list[int]:
@@ -177,7 +178,9 @@ def _array(value: object, shape: tuple[int | None, ...], what: str, where: str) 
         a = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise MotionError(f"{where}: {what} is not a numeric array") from None
-    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(
+        s is not None and s != n for s, n in zip(shape, a.shape, strict=True)
+    ):
         want = "(" + ", ".join("T" if s is None else str(s) for s in shape) + ")"
         raise MotionError(f"{where}: {what} has shape {a.shape}, expected {want}")
     if not np.all(np.isfinite(a)):
@@ -218,8 +221,8 @@ def load_motion(
 
 
 def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
-    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`, options
-    ``order``, ``unit``/``scale``, ``decimals``) or ``.npz`` keypoints. Atomic (temp then rename)."""
+    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`: options
+    ``order``, ``unit``/``scale``, ``up``, ``digits``) or ``.npz`` keypoints. Atomic."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".bvh":
@@ -231,3 +234,19 @@ def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
 
         return write_keypoints(motion, path, **options)  # type: ignore[arg-type]
     raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
+
+
+def write_atomic(path: str | Path, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` through a temp file in the same folder and a rename, so a
+    failure never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

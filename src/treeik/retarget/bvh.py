@@ -1,0 +1,507 @@
+"""BVH files: read them into a :class:`~treeik.retarget.motion.Motion`, and write one back.
+
+A small reader of our own rather than ``bvhio``, ``pybvh`` or ``bvh`` (all evaluated on real CMU
+and LAFAN1 files; docs/retargeting-io.md has the figures): the libraries read the files, but none
+reports a malformed file as file, line and reason (a short frame line, NaN or a missing
+``Frame Time`` is silently accepted or fails deep inside), ``bvh`` has no forward kinematics,
+``bvhio`` pulls in PyGLM and builds one Python object per joint and frame (seconds for a CMU
+clip), and ``pybvh`` pulls in its own stack for what here is forty lines of scipy. The format is
+small; the forward kinematics is vectorised over frames with scipy's rotations.
+
+Conventions (the usual ones, as MotionBuilder and Blender read BVH):
+
+* ``CHANNELS`` lists rotations in the order they compose: ``Zrotation Yrotation Xrotation``
+  is ``R = Rz(a) @ Ry(b) @ Rx(c)`` (intrinsic ``"ZYX"``), angles in degrees.
+* A joint's position channels replace its ``OFFSET`` (the root's ``OFFSET`` is its rest
+  position, the frames carry its absolute position); components without a channel keep the
+  offset's value.
+* ``p_child = p_joint + R_world_joint @ offset_child``; an ``End Site`` becomes a joint named
+  ``"<parent>_end"`` with its parent's orientation.
+* The file is Y up (unless ``up="z"``): the proper rotation ``(x, y, z) -> (z, x, y)`` turns it
+  Z up, so BVH's forward +Z becomes +X and its +X (a character's left) becomes +Y; rotations
+  are conjugated by it, so the rest pose stays the identity.
+* Units: ``scale`` [m per unit], else ``unit``, else :func:`detect_unit`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from treeik.errors import MotionError
+from treeik.retarget.motion import Motion, write_atomic
+
+#: Metres per file unit of the length units BVH files come in.
+UNITS: dict[str, float] = {
+    "m": 1.0,
+    "cm": 0.01,
+    "mm": 0.001,
+    "inch": 0.0254,
+    # The CMU database's ASF/AMC length unit (0.45 inch... inverted: 1/0.45 inch); its BVH
+    # conversions keep it (hips about 17.9 units above the floor).
+    "cmu": 0.0254 / 0.45,
+}
+#: A human's "span" (two longest root-to-leaf chains in different subtrees: foot to hand or head
+#: through the hips) [m]; detect_unit picks the unit that brings a skeleton closest to it.
+HUMAN_SPAN_M = 1.9
+
+#: BVH's Y-up frame → MuJoCo's Z-up frame: (x, y, z) → (z, x, y), a proper rotation.
+C_ZUP_YUP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+_ROT = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
+_POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
+_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+@dataclass
+class _Joint:
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: list[str] = field(default_factory=list)
+    end_site: bool = False
+
+
+class _Lines:
+    """The file's non-blank lines with their numbers, consumed front to back."""
+
+    def __init__(self, path: Path, text: str):
+        self.path = path
+        self.items = [(i + 1, s.strip()) for i, s in enumerate(text.splitlines()) if s.strip()]
+        self.pos = 0
+        self.last = 0
+
+    def error(self, reason: str, line: int | None = None) -> MotionError:
+        n = self.last if line is None else line
+        return MotionError(f"{self.path}:{n}: {reason}" if n else f"{self.path}: {reason}")
+
+    def next(self, what: str) -> tuple[int, str]:
+        if self.pos >= len(self.items):
+            raise self.error(f"file ends where {what} was expected")
+        n, s = self.items[self.pos]
+        self.pos += 1
+        self.last = n
+        return n, s
+
+
+def _floats(lines: _Lines, tokens: Sequence[str], what: str) -> np.ndarray:
+    try:
+        values = np.array([float(t) for t in tokens])
+    except ValueError:
+        raise lines.error(f"{what} is not a number: {' '.join(tokens)!r}") from None
+    if not np.all(np.isfinite(values)):
+        raise lines.error(f"{what} is not finite: {' '.join(tokens)!r}")
+    return values
+
+
+def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
+    joints: list[_Joint] = []
+    _, s = lines.next("HIERARCHY")
+    if s.split()[0].upper() != "HIERARCHY":
+        raise lines.error(f"expected HIERARCHY, got {s[:40]!r}")
+    stack: list[int] = []  # open blocks: joint index
+    pending: _Joint | None = None  # named, waiting for its '{'
+    while True:
+        if lines.pos >= len(lines.items):
+            raise lines.error("no MOTION section (the file ends in the HIERARCHY)")
+        n, s = lines.next("a joint")
+        tok = s.split()
+        key = tok[0].upper()
+        if key == "MOTION":
+            if stack or pending:
+                raise lines.error("MOTION inside an open joint block (a '}' is missing)")
+            if not joints:
+                raise lines.error("no ROOT before MOTION")
+            return joints
+        if key in ("ROOT", "JOINT"):
+            if (key == "ROOT") != (not stack):
+                raise lines.error(f"{tok[0]} {'inside' if stack else 'outside'} a joint block")
+            if len(tok) < 2:
+                raise lines.error(f"{tok[0]} without a name")
+            name = " ".join(tok[1:])
+            pending = _Joint(name, stack[-1] if stack else -1, np.zeros(3))
+        elif key == "END":
+            if not stack:
+                raise lines.error("End Site outside a joint block")
+            parent = joints[stack[-1]]
+            pending = _Joint(f"{parent.name}_end", stack[-1], np.zeros(3), end_site=True)
+        elif s.startswith("{"):
+            if pending is None:
+                raise lines.error("'{' without ROOT, JOINT or End Site before it")
+            joints.append(pending)
+            stack.append(len(joints) - 1)
+            pending = None
+        elif s.startswith("}"):
+            if not stack:
+                raise lines.error("'}' without an open block")
+            stack.pop()
+        elif key == "OFFSET":
+            if not stack or pending is not None:
+                raise lines.error("OFFSET outside a joint block")
+            if len(tok) != 4:
+                raise lines.error(f"OFFSET needs 3 numbers, got {len(tok) - 1}")
+            joints[stack[-1]].offset = _floats(lines, tok[1:], "OFFSET")
+        elif key == "CHANNELS":
+            if not stack or pending is not None:
+                raise lines.error("CHANNELS outside a joint block")
+            j = joints[stack[-1]]
+            if j.end_site:
+                raise lines.error("an End Site has no CHANNELS")
+            try:
+                count = int(tok[1])
+            except (IndexError, ValueError):
+                raise lines.error("CHANNELS needs a count") from None
+            names = tok[2:]
+            if len(names) != count:
+                raise lines.error(f"CHANNELS {count} lists {len(names)} channels")
+            for c in names:
+                if c not in _ROT and c not in _POS:
+                    raise lines.error(
+                        f"unknown channel {c!r} (expected Xposition, Yposition, Zposition, "
+                        "Xrotation, Yrotation, Zrotation)"
+                    )
+            if len(set(names)) != len(names):
+                raise lines.error(f"CHANNELS repeats a channel: {' '.join(names)}")
+            j.channels = names
+        else:
+            raise lines.error(f"unexpected {tok[0]!r} in the HIERARCHY")
+        del n
+
+
+_FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
+_FRAME_TIME = re.compile(r"^frame\s+time\s*:?\s*(\S+)$", re.IGNORECASE)
+
+
+def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
+    _, s = lines.next("Frames: N")
+    m = _FRAMES.match(s)
+    if not m:
+        raise lines.error(f"expected 'Frames: N', got {s[:40]!r}")
+    try:
+        n_frames = int(m.group(1))
+    except ValueError:
+        raise lines.error(f"Frames is not a whole number: {m.group(1)!r}") from None
+    if n_frames <= 0:
+        raise lines.error(f"empty clip (Frames: {n_frames})")
+    if lines.pos >= len(lines.items):
+        raise lines.error("missing 'Frame Time: dt'")
+    _, s = lines.next("Frame Time: dt")
+    m = _FRAME_TIME.match(s)
+    if not m:
+        raise lines.error(f"missing 'Frame Time: dt' (got {s[:40]!r})")
+    try:
+        dt = float(m.group(1))
+    except ValueError:
+        raise lines.error(f"Frame Time is not a number: {m.group(1)!r}") from None
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise lines.error(f"Frame Time must be positive, got {m.group(1)}")
+    rows = lines.items[lines.pos :]
+    if len(rows) < n_frames:
+        raise lines.error(f"{len(rows)} frames, fewer than the {n_frames} declared")
+    if len(rows) > n_frames:
+        raise lines.error(
+            f"{len(rows) - n_frames} lines after the {n_frames} declared frames", rows[n_frames][0]
+        )
+    split = [r.split() for _, r in rows]
+    for (n, _), tok in zip(rows, split, strict=True):
+        if len(tok) != n_channels:
+            raise lines.error(f"{len(tok)} values, expected {n_channels} channels", n)
+    try:
+        data = np.array(split, dtype=float).reshape(n_frames, n_channels)
+    except ValueError:
+        for (n, _), tok in zip(rows, split, strict=True):
+            _floats_line(lines, tok, n)
+        raise  # pragma: no cover - the loop names the bad line
+    bad = ~np.all(np.isfinite(data), axis=1)
+    if bad.any():
+        raise lines.error("a value is not finite (NaN or inf)", rows[int(np.argmax(bad))][0])
+    return data, dt
+
+
+def _floats_line(lines: _Lines, tok: Sequence[str], n: int) -> None:
+    for t in tok:
+        try:
+            float(t)
+        except ValueError:
+            raise lines.error(f"not a number: {t!r}", n) from None
+
+
+def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, Rotation]:
+    """World positions (T, J, 3) [file units] and world rotations (T*J) of the BVH skeleton."""
+    T, J = data.shape[0], len(joints)
+    pos = np.zeros((T, J, 3))
+    quat = np.zeros((T, J, 4))  # xyzw, scipy's order
+    col = 0
+    world: list[Rotation] = []
+    for j, joint in enumerate(joints):
+        t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
+        order = ""
+        rot_cols: list[int] = []
+        for c in joint.channels:
+            if c in _POS:
+                t_local[:, _POS[c]] = data[:, col]
+            else:
+                order += _ROT[c]
+                rot_cols.append(col)
+            col += 1
+        if order:
+            R_local = Rotation.from_euler(order, data[:, rot_cols], degrees=True)
+        else:
+            R_local = Rotation.identity(T)
+        if joint.parent < 0:
+            R = R_local
+            pos[:, j] = t_local
+        else:
+            R_parent = world[joint.parent]
+            pos[:, j] = pos[:, joint.parent] + R_parent.apply(t_local)
+            R = R_parent * R_local
+        world.append(R)
+        quat[:, j] = R.as_quat()
+    return pos, Rotation.from_quat(quat.reshape(-1, 4))
+
+
+def _span(joints: Sequence[_Joint] | Motion) -> float:
+    """Sum of the two longest root-to-leaf chain lengths in different subtrees of the root."""
+    if isinstance(joints, Motion):
+        parents, offsets = joints.parents, joints.offsets
+    else:
+        parents = tuple(j.parent for j in joints)
+        offsets = np.array([j.offset for j in joints])
+    J = len(parents)
+    depth = np.zeros(J)
+    branch = [-1] * J
+    for j, p in enumerate(parents):
+        if p >= 0:
+            depth[j] = depth[p] + float(np.linalg.norm(offsets[j]))
+            branch[j] = j if parents[p] < 0 else branch[p]
+    best: dict[int, float] = {}
+    for j in range(J):
+        if branch[j] >= 0:
+            best[branch[j]] = max(best.get(branch[j], 0.0), depth[j])
+    top = sorted(best.values(), reverse=True)
+    return float(sum(top[:2]))
+
+
+def detect_unit(span_units: float) -> str:
+    """The unit (a key of :data:`UNITS`) that makes a skeleton's span closest to a human's.
+
+    The span is the sum of the two longest root-to-leaf chains in different subtrees of the
+    root (foot to hand through the hips: about 1.9 m for an adult), in file units; it does not
+    depend on the rest pose. Units 2.2× or more apart are told apart for any adult.
+
+    >>> detect_unit(34.0), detect_unit(190.0), detect_unit(1.8), detect_unit(75.0)
+    ('cmu', 'cm', 'm', 'inch')
+    """
+    if not (math.isfinite(span_units) and span_units > 0.0):
+        return "m"
+    return min(UNITS, key=lambda u: abs(math.log(span_units * UNITS[u] / HUMAN_SPAN_M)))
+
+
+def _frame(up: str) -> np.ndarray:
+    if up == "y":
+        return C_ZUP_YUP
+    if up == "z":
+        return np.eye(3)
+    raise MotionError(f"up axis must be 'y' or 'z', got {up!r}")
+
+
+def _scale(unit: str | None, scale: float | None, span: float, where: str) -> float:
+    if scale is not None:
+        if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+            raise MotionError(f"{where}: scale must be a positive number [m/unit], got {scale!r}")
+        return float(scale)
+    if unit is None:
+        unit = detect_unit(span)
+    if unit not in UNITS:
+        raise MotionError(f"{where}: unknown unit {unit!r} (one of {', '.join(UNITS)})")
+    return UNITS[unit]
+
+
+def read_bvh(
+    path: str | Path,
+    *,
+    scale: float | None = None,
+    unit: str | None = None,
+    up: str = "y",
+) -> Motion:
+    """Read a BVH file into a Z-up, metric :class:`Motion` (see the module docstring).
+
+    Raises:
+        MotionError: one line naming the file, the line and the reason.
+    """
+    path = Path(path)
+    C = _frame(up)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise MotionError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    lines = _Lines(path, text)
+    if not lines.items:
+        raise MotionError(f"{path}: empty file")
+    joints = _parse_hierarchy(lines)
+    n_channels = sum(len(j.channels) for j in joints)
+    data, dt = _parse_motion(lines, n_channels)
+    s = _scale(unit, scale, _span(joints), str(path))
+    pos, R_world = _fk(joints, data)
+    T, J = pos.shape[:2]
+    R_c = Rotation.from_matrix(C)
+    positions = s * pos @ C.T
+    rotations = (R_c * R_world * R_c.inv()).as_quat(canonical=True, scalar_first=True)
+    offsets = s * np.array([j.offset for j in joints]) @ C.T
+    return Motion(
+        joint_names=tuple(j.name for j in joints),
+        parents=tuple(j.parent for j in joints),
+        offsets=offsets,
+        positions=positions,
+        rotations=rotations.reshape(T, J, 4),
+        fps=1.0 / dt,
+        source=str(path),
+    )
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _rotations_from_positions(motion: Motion) -> np.ndarray:
+    """World orientations (T, J, 4) wxyz that turn each joint's rest child offsets toward its
+    children's positions (Kabsch over the children; one child: the shortest rotation)."""
+    T, J = motion.n_frames, len(motion.joint_names)
+    R = np.tile(np.eye(3), (T, J, 1, 1))
+    P = motion.positions
+    for j in range(J):
+        kids = [k for k in motion.children(j) if np.linalg.norm(motion.offsets[k]) > 1e-9]
+        if not kids:
+            p = motion.parents[j]
+            R[:, j] = R[:, p] if p >= 0 else np.eye(3)
+            continue
+        A = motion.offsets[kids]  # (K, 3) rest
+        B = P[:, kids] - P[:, j : j + 1]  # (T, K, 3) now
+        if len(kids) == 1:
+            R[:, j] = _shortest_rotation(A[0], B[:, 0])
+        else:
+            H = np.einsum("ka,tkb->tab", A, B)
+            U, _, Vt = np.linalg.svd(H)
+            d = np.sign(np.linalg.det(np.einsum("tab,tbc->tac", U, Vt)))
+            D = np.tile(np.eye(3), (T, 1, 1))
+            D[:, 2, 2] = d
+            R[:, j] = np.einsum("tba,tbc,tdc->tad", Vt, D, U)
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(T, J, 4)
+
+
+def _shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotations taking the direction of ``a`` (3,) to each direction of ``b``."""
+    a = a / np.linalg.norm(a)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    v = np.cross(a, b)
+    c = b @ a
+    K = np.zeros((len(b), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    # Rodrigues with 1/(1+c); opposite directions (c = -1) turn half a turn about a normal.
+    out = np.eye(3) + K + K @ K / np.maximum(1.0 + c, 1e-12)[:, None, None]
+    flip = c < -1.0 + 1e-9
+    if flip.any():
+        n = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(n) < 1e-6:
+            n = np.cross(a, [0.0, 1.0, 0.0])
+        n /= np.linalg.norm(n)
+        out[flip] = 2.0 * np.outer(n, n) - np.eye(3)
+    return out
+
+
+def write_bvh(
+    motion: Motion,
+    path: str | Path,
+    *,
+    order: str = "ZYX",
+    unit: str = "m",
+    scale: float | None = None,
+    up: str = "y",
+    digits: int = 10,
+) -> Path:
+    """Write ``motion`` as BVH (atomic: a temp file renamed into place).
+
+    Joints named ``"<parent>_end"`` without children become End Sites; every other joint gets
+    3 rotation channels in ``order`` (roots also 3 position channels). A motion without
+    rotations (keypoints) is given the orientations that point each joint's rest offsets at its
+    children (:func:`_rotations_from_positions`); its non-root positions are then those of a
+    rigid skeleton with the motion's offsets.
+
+    Args:
+        order: rotation order of every joint: one of XYZ, XZY, YXZ, YZX, ZXY, ZYX.
+        unit, scale: the file's length unit (``scale`` [m per unit] wins).
+        up: the file's up axis (``"y"``, BVH's usual, or ``"z"``).
+        digits: significant digits of every number.
+    """
+    path = Path(path)
+    order = order.upper()
+    if order not in _ORDERS:
+        raise MotionError(f"{path}: rotation order must be one of {', '.join(_ORDERS)}")
+    s = _scale(unit, scale, 1.0, str(path))
+    C = _frame(up)
+    T, J = motion.n_frames, len(motion.joint_names)
+    names, parents = motion.joint_names, motion.parents
+    children = [motion.children(j) for j in range(J)]
+    end = [
+        not children[j] and parents[j] >= 0 and names[j] == f"{names[parents[j]]}_end"
+        for j in range(J)
+    ]
+    for name in names:
+        if not name or any(ch.isspace() for ch in name) or "{" in name or "}" in name:
+            raise MotionError(f"{path}: joint name {name!r} cannot be written to BVH")
+    quat = motion.rotations if motion.rotations is not None else _rotations_from_positions(motion)
+    R_c = Rotation.from_matrix(C)
+    # World rotations in the file's frame, then local ones.
+    R_world = R_c.inv() * Rotation.from_quat(quat.reshape(-1, 4), scalar_first=True) * R_c
+    Rw = R_world.as_matrix().reshape(T, J, 3, 3)
+    offsets = motion.offsets @ C / s  # rows: C^T @ offset
+    root_pos = motion.positions @ C / s
+    columns: list[np.ndarray] = []
+    fmt = f"{{:.{digits}g}}"
+    rot_ch = " ".join(f"{a}rotation" for a in order)
+    head: list[str] = ["HIERARCHY"]
+
+    def block(j: int, depth: int) -> None:
+        ind = "\t" * depth
+        if end[j]:
+            head.append(f"{ind}End Site")
+        else:
+            head.append(f"{ind}{'ROOT' if parents[j] < 0 else 'JOINT'} {names[j]}")
+        head.append(f"{ind}{{")
+        head.append(f"{ind}\tOFFSET " + " ".join(fmt.format(v) for v in offsets[j]))
+        if not end[j]:
+            if parents[j] < 0:
+                head.append(f"{ind}\tCHANNELS 6 Xposition Yposition Zposition {rot_ch}")
+                columns.append(root_pos[:, j])
+            else:
+                head.append(f"{ind}\tCHANNELS 3 {rot_ch}")
+            R_parent = Rw[:, parents[j]] if parents[j] >= 0 else np.eye(3)
+            R_local = np.swapaxes(R_parent, -1, -2) @ Rw[:, j]
+            with warnings.catch_warnings():  # gimbal lock: the angles still give the rotation
+                warnings.simplefilter("ignore", UserWarning)
+                columns.append(Rotation.from_matrix(R_local).as_euler(order, degrees=True))
+            kids = children[j]
+            for k in kids:
+                block(k, depth + 1)
+            if not kids:  # BVH wants a leaf joint to end in an End Site
+                head.append(f"{ind}\tEnd Site")
+                head.append(f"{ind}\t{{")
+                head.append(f"{ind}\t\tOFFSET 0 0 0")
+                head.append(f"{ind}\t}}")
+        head.append(f"{ind}}}")
+
+    for r in (j for j in range(J) if parents[j] < 0):
+        block(r, 0)
+    data = np.concatenate(columns, axis=1)
+    body = "\n".join(" ".join(fmt.format(v) for v in row) for row in data)
+    text = "\n".join(
+        [*head, "MOTION", f"Frames: {T}", f"Frame Time: {fmt.format(1.0 / motion.fps)}", body]
+    )
+    return write_atomic(path, text + "\n")

@@ -1,0 +1,169 @@
+"""Keypoint files (``.npz``): motion from sources without a BVH skeleton.
+
+SMPL-family fits, video pose estimators and marker sets give positions (and sometimes
+orientations) of named points. The file holds, in metres, Z up, wxyz:
+
+* ``NAME``: a ``(T, 3)`` world position array per keypoint, in the file's order;
+* ``NAME_quat`` (optional): a ``(T, 4)`` world orientation, wxyz (all keypoints or none);
+* ``fps``: a positive scalar [1/s] (required);
+* ``parents`` (optional): ``(J,)`` integers, the index of each keypoint's parent in the file's
+  order (-1 for a root; parents before children). Without it every keypoint is a root.
+
+A :class:`~treeik.retarget.motion.Motion` read from it has offsets measured on the first frame
+(a keypoint's offset from its parent, in the parent's frame when orientations are given).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from treeik.errors import MotionError
+from treeik.retarget.motion import Motion, write_atomic
+
+#: Keys of a keypoint file that are not keypoints.
+RESERVED = ("fps", "parents")
+QUAT = "_quat"
+
+
+def read_keypoints(path: str | Path) -> Motion:
+    """Read a keypoint ``.npz`` (see the module docstring); MotionError names file, key, reason."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise MotionError(f"{path}: no such file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise MotionError(f"{path}: not a readable .npz file ({exc})") from None
+    if "fps" not in arrays:
+        raise MotionError(f"{path}: missing key 'fps' (frames per second)")
+    fps_a = arrays["fps"]
+    if fps_a.size != 1 or not np.issubdtype(fps_a.dtype, np.number):
+        raise MotionError(f"{path}: key 'fps' must be one number, got shape {fps_a.shape}")
+    fps = float(fps_a.reshape(()))
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise MotionError(f"{path}: key 'fps' must be positive and finite, got {fps!r}")
+    names = [k for k in arrays if k not in RESERVED and not k.endswith(QUAT)]
+    if not names:
+        raise MotionError(f"{path}: no keypoints (only {', '.join(arrays) or 'nothing'})")
+    T: int | None = None
+    positions = []
+    for k in names:
+        a = _numeric(path, k, arrays[k])
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise MotionError(f"{path}: key {k!r} has shape {a.shape}, expected (T, 3)")
+        if T is None:
+            T = a.shape[0]
+        elif a.shape[0] != T:
+            raise MotionError(f"{path}: key {k!r} has {a.shape[0]} frames, {names[0]!r} has {T}")
+        _finite(path, k, a)
+        positions.append(a)
+    assert T is not None
+    if T == 0:
+        raise MotionError(f"{path}: empty clip (0 frames)")
+    quats = {k[: -len(QUAT)]: k for k in arrays if k.endswith(QUAT)}
+    for base, k in quats.items():
+        if base not in names:
+            raise MotionError(f"{path}: key {k!r} has no keypoint {base!r}")
+    rotations = None
+    if quats:
+        missing = [n for n in names if n not in quats]
+        if missing:
+            raise MotionError(
+                f"{path}: orientations for some keypoints but not for: {', '.join(missing)}"
+            )
+        rot = []
+        for n in names:
+            k = quats[n]
+            q = _numeric(path, k, arrays[k])
+            if q.shape != (T, 4):
+                raise MotionError(f"{path}: key {k!r} has shape {q.shape}, expected ({T}, 4)")
+            _finite(path, k, q)
+            norm = np.linalg.norm(q, axis=1)
+            if np.any(np.abs(norm - 1.0) > 1e-3):
+                t = int(np.argmax(np.abs(norm - 1.0)))
+                raise MotionError(
+                    f"{path}: key {k!r} frame {t} is not a unit quaternion (norm {norm[t]:.4g})"
+                )
+            rot.append(q / norm[:, None])
+        rotations = np.stack(rot, axis=1)
+    J = len(names)
+    if "parents" in arrays:
+        p = arrays["parents"]
+        if p.shape != (J,) or not np.issubdtype(p.dtype, np.integer):
+            raise MotionError(
+                f"{path}: key 'parents' must be {J} integers (one per keypoint), got "
+                f"{p.dtype} {p.shape}"
+            )
+        parents = tuple(int(v) for v in p)
+        for j, v in enumerate(parents):
+            if not -1 <= v < j:
+                raise MotionError(
+                    f"{path}: key 'parents': keypoint {names[j]!r} has parent {v} (must be -1 "
+                    "or an earlier keypoint)"
+                )
+    else:
+        parents = (-1,) * J
+    P = np.stack(positions, axis=1)
+    return Motion(
+        joint_names=tuple(names),
+        parents=parents,
+        offsets=first_frame_offsets(parents, P[0], None if rotations is None else rotations[0]),
+        positions=P,
+        rotations=rotations,
+        fps=fps,
+        source=str(path),
+    )
+
+
+def first_frame_offsets(
+    parents: tuple[int, ...], p0: np.ndarray, q0: np.ndarray | None
+) -> np.ndarray:
+    """``(J, 3)`` offsets from one frame: ``R_parent^T (p_j - p_parent)``, roots their position."""
+    from scipy.spatial.transform import Rotation
+
+    off = np.array(p0, float)
+    for j, p in enumerate(parents):
+        if p >= 0:
+            d = p0[j] - p0[p]
+            off[j] = (
+                d if q0 is None else Rotation.from_quat(q0[p], scalar_first=True).inv().apply(d)
+            )
+    return off
+
+
+def _numeric(path: Path, key: str, a: np.ndarray) -> np.ndarray:
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise MotionError(f"{path}: key {key!r} is not numeric ({a.dtype})")
+    return a.astype(float)
+
+
+def _finite(path: Path, key: str, a: np.ndarray) -> None:
+    bad = ~np.all(np.isfinite(a), axis=1)
+    if bad.any():
+        raise MotionError(f"{path}: key {key!r} frame {int(np.argmax(bad))} is not finite (NaN)")
+
+
+def write_keypoints(motion: Motion, path: str | Path) -> Path:
+    """Write ``motion`` as a keypoint ``.npz`` (positions, orientations if any, fps, parents).
+
+    Atomic: written to a temp file in the same folder, then renamed.
+    """
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    for j, n in enumerate(motion.joint_names):
+        if n in RESERVED or n.endswith(QUAT) or not n:
+            raise MotionError(f"{path}: joint name {n!r} cannot be a keypoint key")
+        arrays[n] = np.asarray(motion.positions[:, j])
+        if motion.rotations is not None:
+            arrays[n + QUAT] = np.asarray(motion.rotations[:, j])
+    arrays["fps"] = np.array(motion.fps)
+    arrays["parents"] = np.array(motion.parents, dtype=np.int64)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return write_atomic(path, buf.getvalue())
