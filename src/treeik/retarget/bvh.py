@@ -204,7 +204,8 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
         raise lines.error(f"Frame Time must be positive, got {m.group(1)}")
     rows = lines.items[lines.pos :]
     if len(rows) < n_frames:
-        raise lines.error(f"{len(rows)} frames, fewer than the {n_frames} declared")
+        end = rows[-1][0] if rows else lines.last  # the file's last line
+        raise lines.error(f"{len(rows)} frames, fewer than the {n_frames} declared", end)
     if len(rows) > n_frames:
         raise lines.error(
             f"{len(rows) - n_frames} lines after the {n_frames} declared frames", rows[n_frames][0]

@@ -8,9 +8,9 @@ orientations) of named points. The file holds, in metres, Z up, wxyz:
 * ``fps``: a positive scalar [1/s] (required);
 * ``parents`` (optional): ``(J,)`` integers, the index of each keypoint's parent in the file's
   order (-1 for a root; parents before children). Without it every keypoint is a root.
-
-A :class:`~treeik.retarget.motion.Motion` read from it has offsets measured on the first frame
-(a keypoint's offset from its parent, in the parent's frame when orientations are given).
+* ``offsets`` (optional): ``(J, 3)`` rest offsets [m] in the parent's frame (a root's: its rest
+  position). Without it they are measured on the first frame (a keypoint's offset from its
+  parent, in the parent's frame when orientations are given).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from treeik.errors import MotionError
 from treeik.retarget.motion import Motion, write_atomic
 
 #: Keys of a keypoint file that are not keypoints.
-RESERVED = ("fps", "parents")
+RESERVED = ("fps", "parents", "offsets")
 QUAT = "_quat"
 
 
@@ -110,10 +110,17 @@ def read_keypoints(path: str | Path) -> Motion:
     else:
         parents = (-1,) * J
     P = np.stack(positions, axis=1)
+    if "offsets" in arrays:
+        offsets = _numeric(path, "offsets", arrays["offsets"])
+        if offsets.shape != (J, 3):
+            raise MotionError(f"{path}: key 'offsets' has shape {offsets.shape}, expected ({J}, 3)")
+        _finite(path, "offsets", offsets)
+    else:
+        offsets = first_frame_offsets(parents, P[0], None if rotations is None else rotations[0])
     return Motion(
         joint_names=tuple(names),
         parents=parents,
-        offsets=first_frame_offsets(parents, P[0], None if rotations is None else rotations[0]),
+        offsets=offsets,
         positions=P,
         rotations=rotations,
         fps=fps,
@@ -150,7 +157,8 @@ def _finite(path: Path, key: str, a: np.ndarray) -> None:
 
 
 def write_keypoints(motion: Motion, path: str | Path) -> Path:
-    """Write ``motion`` as a keypoint ``.npz`` (positions, orientations if any, fps, parents).
+    """Write ``motion`` as a keypoint ``.npz`` (positions, orientations if any, fps, parents,
+    offsets).
 
     Atomic: written to a temp file in the same folder, then renamed.
     """
@@ -164,6 +172,7 @@ def write_keypoints(motion: Motion, path: str | Path) -> Path:
             arrays[n + QUAT] = np.asarray(motion.rotations[:, j])
     arrays["fps"] = np.array(motion.fps)
     arrays["parents"] = np.array(motion.parents, dtype=np.int64)
+    arrays["offsets"] = np.asarray(motion.offsets)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return write_atomic(path, buf.getvalue())
