@@ -234,38 +234,40 @@ def _floats_line(lines: _Lines, tok: Sequence[str], n: int) -> None:
             raise lines.error(f"not a number: {t!r}", n) from None
 
 
-def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, Rotation]:
-    """World positions (T, J, 3) [file units] and world rotations (T*J) of the BVH skeleton."""
+def _axis_rotations(axis: str, deg: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) rotations by ``deg`` [°] about the ``axis`` ("X", "Y" or "Z")."""
+    r = np.radians(deg)
+    c, s = np.cos(r), np.sin(r)
+    R = np.zeros((len(deg), 3, 3))
+    i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
+    k = 3 - i - j
+    R[:, k, k] = 1.0
+    R[:, i, i], R[:, i, j], R[:, j, i], R[:, j, j] = c, -s, s, c
+    return R
+
+
+def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (T, J, 3) [file units] and rotation matrices (T, J, 3, 3), file frame."""
     T, J = data.shape[0], len(joints)
     pos = np.zeros((T, J, 3))
-    quat = np.zeros((T, J, 4))  # xyzw, scipy's order
+    rot = np.zeros((T, J, 3, 3))
     col = 0
-    world: list[Rotation] = []
     for j, joint in enumerate(joints):
         t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
-        order = ""
-        rot_cols: list[int] = []
-        for c in joint.channels:
+        R = np.broadcast_to(np.eye(3), (T, 3, 3))
+        for c in joint.channels:  # rotations compose in the listed order
             if c in _POS:
                 t_local[:, _POS[c]] = data[:, col]
             else:
-                order += _ROT[c]
-                rot_cols.append(col)
+                R = R @ _axis_rotations(_ROT[c], data[:, col])
             col += 1
-        if order:
-            R_local = Rotation.from_euler(order, data[:, rot_cols], degrees=True)
+        p = joint.parent
+        if p < 0:
+            pos[:, j], rot[:, j] = t_local, R
         else:
-            R_local = Rotation.identity(T)
-        if joint.parent < 0:
-            R = R_local
-            pos[:, j] = t_local
-        else:
-            R_parent = world[joint.parent]
-            pos[:, j] = pos[:, joint.parent] + R_parent.apply(t_local)
-            R = R_parent * R_local
-        world.append(R)
-        quat[:, j] = R.as_quat()
-    return pos, Rotation.from_quat(quat.reshape(-1, 4))
+            pos[:, j] = pos[:, p] + np.einsum("tab,tb->ta", rot[:, p], t_local)
+            rot[:, j] = rot[:, p] @ R
+    return pos, rot
 
 
 def _span(joints: Sequence[_Joint] | Motion) -> float:
@@ -352,9 +354,11 @@ def read_bvh(
     s = _scale(unit, scale, _span(joints), str(path))
     pos, R_world = _fk(joints, data)
     T, J = pos.shape[:2]
-    R_c = Rotation.from_matrix(C)
     positions = s * pos @ C.T
-    rotations = (R_c * R_world * R_c.inv()).as_quat(canonical=True, scalar_first=True)
+    R_zup = C @ R_world @ C.T  # the same rotations seen from the Z-up frame
+    rotations = Rotation.from_matrix(R_zup.reshape(-1, 3, 3)).as_quat(
+        canonical=True, scalar_first=True
+    )
     offsets = s * np.array([j.offset for j in joints]) @ C.T
     return Motion(
         joint_names=tuple(j.name for j in joints),
