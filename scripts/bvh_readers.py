@@ -84,15 +84,18 @@ def _compare(path: Path) -> None:
     names0, off0, P0 = _mine(path)
     print(f"\n{path.name}: {len(names0)} joints+end sites, {P0.shape[0]} frames")
     for label, reader in READERS.items():
-        t0 = time.perf_counter()
+        times = []
         try:
-            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-                warnings.simplefilter("ignore")
-                names, off, P = reader(path)
+            for _ in range(2):  # the better of two reads: the first one also imports
+                t0 = time.perf_counter()
+                with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+                    warnings.simplefilter("ignore")
+                    names, off, P = reader(path)
+                times.append(time.perf_counter() - t0)
         except Exception as exc:
             print(f"  {label:7s} FAILED: {type(exc).__name__}: {str(exc)[:100]}")
             continue
-        dt = time.perf_counter() - t0
+        dt = min(times)
         idx = {n: i for i, n in enumerate(names0)}
         common = [(k, idx[n]) for k, n in enumerate(names) if n in idx]
         a = [k for k, _ in common]

@@ -1,12 +1,11 @@
 """BVH files: read them into a :class:`~treeik.retarget.motion.Motion`, and write one back.
 
-A small reader of our own rather than ``bvhio``, ``pybvh`` or ``bvh`` (all evaluated on real CMU
-and LAFAN1 files; docs/retargeting-io.md has the figures): the libraries read the files, but none
-reports a malformed file as file, line and reason (a short frame line, NaN or a missing
-``Frame Time`` is silently accepted or fails deep inside), ``bvh`` has no forward kinematics,
-``bvhio`` pulls in PyGLM and builds one Python object per joint and frame (seconds for a CMU
-clip), and ``pybvh`` pulls in its own stack for what here is forty lines of scipy. The format is
-small; the forward kinematics is vectorised over frames with scipy's rotations.
+A small reader of our own rather than ``pybvh``, ``bvhio`` or ``bvh``, all evaluated on real CMU
+and LAFAN1 files (``scripts/bvh_readers.py``; figures in docs/retargeting-io.md). pybvh reads
+them correctly (positions within 1e-13 of this reader) but accepts NaN and names no line for
+most faults, so a validating parse would be needed anyway, and that parse is most of a reader;
+bvhio computes in float32 (positions 1e-5 units off) and never returns on a truncated file;
+bvh has no forward kinematics. Here the forward kinematics runs over all frames at once in numpy.
 
 Conventions (the usual ones, as MotionBuilder and Blender read BVH):
 
@@ -48,9 +47,10 @@ UNITS: dict[str, float] = {
     # conversions keep it (hips about 17.9 units above the floor).
     "cmu": 0.0254 / 0.45,
 }
-#: A human's "span" (two longest root-to-leaf chains in different subtrees: foot to hand or head
+#: A human's "span" (two longest root-to-leaf chains in different subtrees: foot to hand
 #: through the hips) [m]; detect_unit picks the unit that brings a skeleton closest to it.
-HUMAN_SPAN_M = 1.9
+#: Measured: CMU 12_01 2.22 m, LAFAN1 2.36 m, pybvh's fixtures 2.5-2.7 m.
+HUMAN_SPAN_M = 2.3
 
 #: BVH's Y-up frame → MuJoCo's Z-up frame: (x, y, z) → (z, x, y), a proper rotation.
 C_ZUP_YUP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -296,10 +296,11 @@ def detect_unit(span_units: float) -> str:
     """The unit (a key of :data:`UNITS`) that makes a skeleton's span closest to a human's.
 
     The span is the sum of the two longest root-to-leaf chains in different subtrees of the
-    root (foot to hand through the hips: about 1.9 m for an adult), in file units; it does not
-    depend on the rest pose. Units 2.2× or more apart are told apart for any adult.
+    root (foot to hand through the hips: 2.2-2.7 m for an adult), in file units; it does not
+    depend on the rest pose. The units are 2.2× or more apart, so any span between 1.55 m
+    and 3.4 m is read in the right unit.
 
-    >>> detect_unit(34.0), detect_unit(190.0), detect_unit(1.8), detect_unit(75.0)
+    >>> detect_unit(39.4), detect_unit(236.0), detect_unit(2.2), detect_unit(98.0)
     ('cmu', 'cm', 'm', 'inch')
     """
     if not (math.isfinite(span_units) and span_units > 0.0):
