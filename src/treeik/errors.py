@@ -47,7 +47,7 @@ class ScenarioError(TreeikError, ValueError):
 
 
 class MotionError(TreeikError, ValueError):
-    """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key, reason."""
+    """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key."""
 
 
 class ViewerError(TreeikError):
