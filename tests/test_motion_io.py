@@ -117,6 +117,17 @@ def test_cmu_clip_offsets_positions_and_frame_match_a_plain_reading() -> None:
     assert hips[-1, 0] - hips[0, 0] > 0.8 and abs(hips[-1, 1] - hips[0, 1]) < 0.1
 
 
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YXZ"])
+def test_written_files_match_a_plain_reading_in_other_orders(order: str, tmp_path: Path) -> None:
+    m = make_clip("reach", "lafan1", fps=30, duration=1.0, rest="bones-x").motion
+    path = write_bvh(m, tmp_path / "r.bvh", order=order, unit="cm")
+    names, offsets, pos = _reference_fk(path)
+    assert list(m.joint_names) == names
+    np.testing.assert_allclose(m.offsets, 0.01 * offsets @ C.T, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(read_bvh(path).positions, 0.01 * pos @ C.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m.positions, 0.01 * pos @ C.T, rtol=0, atol=1e-6)
+
+
 def test_rotations_and_offsets_reproduce_the_positions() -> None:
     """p_child = p_parent + R_parent @ offset_child for every joint and frame (incl. End Sites)."""
     for m in (read_bvh(CMU_CLIP), make_clip("squat", "lafan1", fps=30, duration=1.0).motion):
@@ -274,6 +285,18 @@ def test_synth_feet_are_planted_and_on_the_ground(
             assert a[swing, 2].max() > 0.12 and a[-1, 0] - a[0, 0] > 1.0
     else:
         assert all(f == 1.0 for f in frac.values())
+
+
+def test_synth_rest_pose_with_bones_along_x_keeps_the_world_motion(tmp_path: Path) -> None:
+    tpose = make_clip("squat", "lafan1", fps=30, duration=1.0).motion
+    clip = make_clip("squat", "lafan1", fps=30, duration=1.0, rest="bones-x").motion
+    np.testing.assert_allclose(clip.positions, tpose.positions, atol=1e-12)
+    for name in ("LeftLeg", "LeftFoot", "Spine1", "Spine2", "LeftForeArm", "RightHand"):
+        offset = clip.offsets[clip.index(name)]  # along the parent's local +X, as in LAFAN1
+        assert offset[0] > 0.1 and np.abs(offset[1:]).max() < 1e-12, (name, offset)
+    rest = clip.rest_positions()  # the file's rest pose lies along +X, not a T-pose
+    assert np.ptp(rest[:, 0]) > 1.0 and np.ptp(rest[:, 2]) < 0.2
+    _assert_same_motion(clip, read_bvh(write_bvh(clip, tmp_path / "x.bvh", unit="cm")))
 
 
 def test_synth_names_follow_the_dialects() -> None:

@@ -390,7 +390,7 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
         A = motion.offsets[kids]  # (K, 3) rest
         B = P[:, kids] - P[:, j : j + 1]  # (T, K, 3) now
         if len(kids) == 1:
-            R[:, j] = _shortest_rotation(A[0], B[:, 0])
+            R[:, j] = shortest_rotation(A[0], B[:, 0])
         else:
             H = np.einsum("ka,tkb->tab", A, B)
             U, _, Vt = np.linalg.svd(H)
@@ -401,7 +401,7 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(T, J, 4)
 
 
-def _shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(T, 3, 3) rotations taking the direction of ``a`` (3,) to each direction of ``b``."""
     a = a / np.linalg.norm(a)
     b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)

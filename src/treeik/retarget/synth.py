@@ -30,10 +30,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
+from treeik.retarget.bvh import shortest_rotation
 from treeik.retarget.motion import Motion, save_motion
 
 DIALECTS = ("cmu", "lafan1")
 MOTIONS = ("walk", "reach", "squat")
+#: Rest poses: a T-pose, or every joint's frame turned so the bone to its first child lies along
+#: its local +X (as in LAFAN1's files, whose rest pose then lies along +X, not a T-pose).
+RESTS = ("tpose", "bones-x")
 #: The dialect's usual BVH length unit and rate (CMU: 0.0564 m units at 120 Hz; LAFAN1: cm, 30 Hz).
 DEFAULT_UNIT = {"cmu": "cmu", "lafan1": "cm"}
 DEFAULT_FPS = {"cmu": 120.0, "lafan1": 30.0}
@@ -339,10 +343,12 @@ def make_clip(
     dialect: str = "cmu",
     fps: float | None = None,
     duration: float = 4.0,
+    rest: str = "tpose",
 ) -> SynthClip:
     """A procedural clip: ``motion`` in {walk, reach, squat}, ``dialect`` in {cmu, lafan1}.
 
-    ``fps`` defaults to the dialect's usual rate (CMU 120 Hz, LAFAN1 30 Hz).
+    ``fps`` defaults to the dialect's usual rate (CMU 120 Hz, LAFAN1 30 Hz). ``rest`` picks the
+    skeleton's rest pose (:data:`RESTS`); the world motion is the same for both.
 
     >>> clip = make_clip("walk", "lafan1", fps=30, duration=2.0)
     >>> clip.motion.n_frames, clip.motion.joint_names[:5]
@@ -358,8 +364,41 @@ def make_clip(
         raise MotionError(f"duration must be positive [s], got {duration!r}")
     t = np.arange(round(duration * fps) + 1) / fps
     pose = _MOTIONS[motion](t)
+    if rest not in RESTS:
+        raise MotionError(f"unknown rest pose {rest!r} (one of {', '.join(RESTS)})")
     m = _solve(bones, pose, fps, f"synth:{motion}:{dialect}@{fps:g}Hz")
+    if rest == "bones-x":
+        m = _bones_along_x(m)
     return SynthClip(m, {f"{side}Foot": on.copy() for side, on in pose.contacts.items()})
+
+
+def _bones_along_x(m: Motion) -> Motion:
+    """The same world motion with each joint's frame turned by a constant B_j that takes its
+    local +X onto its first bone at rest: offsets B_parent^T o_j, orientations R_j B_j."""
+    rest = m.rest_positions()
+    J = len(m.joint_names)
+    B = np.zeros((J, 3, 3))
+    for j, p in enumerate(m.parents):
+        kids = [k for k in m.children(j) if np.linalg.norm(m.offsets[k]) > 1e-9]
+        if kids:
+            B[j] = shortest_rotation(np.array([1.0, 0.0, 0.0]), (rest[kids[0]] - rest[j])[None])[0]
+        else:
+            B[j] = B[p] if p >= 0 else np.eye(3)
+    offsets = np.array(
+        [o if p < 0 else B[p].T @ o for o, p in zip(m.offsets, m.parents, strict=True)]
+    )
+    R = Rotation.from_quat(m.rotations.reshape(-1, 4), scalar_first=True).as_matrix()
+    R = R.reshape(m.n_frames, J, 3, 3) @ B
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
+    return Motion(
+        m.joint_names,
+        m.parents,
+        offsets,
+        m.positions,
+        q.reshape(m.n_frames, J, 4),
+        m.fps,
+        m.source + ":bones-x",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -374,13 +413,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--fps", type=float, help="frames per second (cmu: 120, lafan1: 30)")
     parser.add_argument("--duration", type=float, default=4.0, help="seconds (default 4)")
     parser.add_argument(
+        "--rest",
+        choices=RESTS,
+        default="tpose",
+        help="rest pose: a T-pose, or bones along each joint's local +X (as LAFAN1's files)",
+    )
+    parser.add_argument(
         "--order", default="ZYX", help="BVH rotation order: XYZ, XZY, YXZ, YZX, ZXY, ZYX"
     )
     parser.add_argument("--unit", help="BVH length unit: m, cm, mm, inch, cmu (the dialect's)")
     parser.add_argument("--out", required=True, help="FILE.bvh or FILE.npz (keypoints)")
     args = parser.parse_args(argv)
     try:
-        clip = make_clip(args.motion, args.dialect, args.fps, args.duration)
+        clip = make_clip(args.motion, args.dialect, args.fps, args.duration, args.rest)
         options = {}
         if args.out.lower().endswith(".bvh"):
             options = {"order": args.order, "unit": args.unit or DEFAULT_UNIT[args.dialect]}
