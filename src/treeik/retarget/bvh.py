@@ -343,7 +343,7 @@ def read_bvh(
     path = Path(path)
     C = _frame(up)
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_text(encoding="utf-8-sig", errors="replace")  # a BOM is dropped
     except OSError as exc:
         raise MotionError(f"{path}: cannot read: {exc.strerror or exc}") from None
     lines = _Lines(path, text)
