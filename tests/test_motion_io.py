@@ -449,6 +449,9 @@ def test_the_good_file_reads(tmp_path: Path) -> None:
     np.testing.assert_allclose(m.positions[1, 0], [0.01, 0.0, 0.9], atol=1e-12)
     R = Rotation.from_euler("y", 10, degrees=True).as_matrix()
     np.testing.assert_allclose(m.positions[1, 1], m.positions[1, 0] + R @ [0, 0, 0.1], atol=1e-12)
+    # Windows line ends and a byte-order mark read the same
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.replace("\n", "\r\n").encode())
+    np.testing.assert_array_equal(load_motion(path, unit="cm").positions, m.positions)
 
 
 def _npz(tmp_path: Path, **arrays) -> Path:
