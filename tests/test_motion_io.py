@@ -425,6 +425,9 @@ BAD_BVH = {
     ),
     "extra lines": (GOOD + "0 0 0 0 0 0 0 0 0\n", r":21: 1 lines after the 2 declared frames"),
     "empty file": ("", r": empty file"),
+    "not a number": (GOOD.replace("0 90 1 0 0 10", "0 90 one 0 0 10"), r":20: not a number: 'one'"),
+    "no ROOT": (GOOD.replace("ROOT Hips", "JOINT Hips"), r":2: JOINT outside a joint block"),
+    "Frames not whole": (GOOD.replace("Frames: 2", "Frames: 2.5"), r":17: Frames is not a whole"),
 }
 
 

@@ -111,7 +111,7 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
     while True:
         if lines.pos >= len(lines.items):
             raise lines.error("no MOTION section (the file ends in the HIERARCHY)")
-        n, s = lines.next("a joint")
+        _, s = lines.next("a joint")
         tok = s.split()
         key = tok[0].upper()
         if key == "MOTION":
@@ -172,7 +172,6 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
             j.channels = names
         else:
             raise lines.error(f"unexpected {tok[0]!r} in the HIERARCHY")
-        del n
 
 
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
