@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, write_atomic
+from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, write_atomic
 
 #: Metres per file unit of the length units BVH files come in.
 UNITS: dict[str, float] = {
@@ -253,13 +253,16 @@ def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     col = 0
     for j, joint in enumerate(joints):
         t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
-        R = np.broadcast_to(np.eye(3), (T, 3, 3))
+        R = None
         for c in joint.channels:  # rotations compose in the listed order
             if c in _POS:
                 t_local[:, _POS[c]] = data[:, col]
             else:
-                R = R @ _axis_rotations(_ROT[c], data[:, col])
+                A = _axis_rotations(_ROT[c], data[:, col])
+                R = A if R is None else R @ A
             col += 1
+        if R is None:
+            R = np.broadcast_to(np.eye(3), (T, 3, 3))
         p = joint.parent
         if p < 0:
             pos[:, j], rot[:, j] = t_local, R
@@ -327,6 +330,11 @@ def _scale(unit: str | None, scale: float | None, span: float, where: str) -> fl
     return UNITS[unit]
 
 
+def _permutation(C: np.ndarray) -> np.ndarray:
+    """The axis order ``perm`` with ``C @ v == v[perm]`` for a permutation matrix ``C``."""
+    return np.argmax(C, axis=1)
+
+
 def read_bvh(
     path: str | Path,
     *,
@@ -353,19 +361,16 @@ def read_bvh(
     data, dt = _parse_motion(lines, n_channels)
     s = _scale(unit, scale, _span(joints), str(path))
     pos, R_world = _fk(joints, data)
-    T, J = pos.shape[:2]
-    positions = s * pos @ C.T
-    R_zup = C @ R_world @ C.T  # the same rotations seen from the Z-up frame
-    rotations = Rotation.from_matrix(R_zup.reshape(-1, 3, 3)).as_quat(
-        canonical=True, scalar_first=True
-    )
-    offsets = s * np.array([j.offset for j in joints]) @ C.T
+    perm = _permutation(C)  # C @ v == v[perm]: a permutation of the axes, applied by indexing
+    positions = s * pos[..., perm]
+    rotations = matrices_to_quat(R_world[..., perm, :][..., perm])  # C R C^T: seen Z up
+    offsets = s * np.array([j.offset for j in joints])[:, perm]
     return Motion(
         joint_names=tuple(j.name for j in joints),
         parents=tuple(j.parent for j in joints),
         offsets=offsets,
         positions=positions,
-        rotations=rotations.reshape(T, J, 4),
+        rotations=rotations,
         fps=1.0 / dt,
         source=str(path),
     )
@@ -397,7 +402,7 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
             D = np.tile(np.eye(3), (T, 1, 1))
             D[:, 2, 2] = d
             R[:, j] = np.einsum("tba,tbc,tdc->tad", Vt, D, U)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(T, J, 4)
+    return matrices_to_quat(R)
 
 
 def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -462,10 +467,7 @@ def write_bvh(
         if not name or any(ch.isspace() for ch in name) or "{" in name or "}" in name:
             raise MotionError(f"{path}: joint name {name!r} cannot be written to BVH")
     quat = motion.rotations if motion.rotations is not None else _rotations_from_positions(motion)
-    R_c = Rotation.from_matrix(C)
-    # World rotations in the file's frame, then local ones.
-    R_world = R_c.inv() * Rotation.from_quat(quat.reshape(-1, 4), scalar_first=True) * R_c
-    Rw = R_world.as_matrix().reshape(T, J, 3, 3)
+    Rw = C.T @ quat_to_matrices(quat) @ C  # world rotations in the file's frame
     offsets = motion.offsets @ C / s  # rows: C^T @ offset
     root_pos = motion.positions @ C / s
     columns: list[np.ndarray] = []
@@ -505,7 +507,8 @@ def write_bvh(
     for r in (j for j in range(J) if parents[j] < 0):
         block(r, 0)
     data = np.concatenate(columns, axis=1)
-    body = "\n".join(" ".join(fmt.format(v) for v in row) for row in data)
+    row = " ".join([f"%.{digits}g"] * data.shape[1])
+    body = "\n".join(row % tuple(r) for r in data)
     text = "\n".join(
         [*head, "MOTION", f"Frames: {T}", f"Frame Time: {fmt.format(1.0 / motion.fps)}", body]
     )

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, write_atomic
+from treeik.retarget.motion import Motion, quat_to_matrices, write_atomic
 
 #: Keys of a keypoint file that are not keypoints.
 RESERVED = ("fps", "parents", "offsets")
@@ -132,15 +132,12 @@ def first_frame_offsets(
     parents: tuple[int, ...], p0: np.ndarray, q0: np.ndarray | None
 ) -> np.ndarray:
     """``(J, 3)`` offsets from one frame: ``R_parent^T (p_j - p_parent)``, roots their position."""
-    from scipy.spatial.transform import Rotation
-
     off = np.array(p0, float)
+    R0 = None if q0 is None else quat_to_matrices(q0)
     for j, p in enumerate(parents):
         if p >= 0:
             d = p0[j] - p0[p]
-            off[j] = (
-                d if q0 is None else Rotation.from_quat(q0[p], scalar_first=True).inv().apply(d)
-            )
+            off[j] = d if R0 is None else R0[p].T @ d
     return off
 
 

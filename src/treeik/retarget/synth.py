@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
 from treeik.retarget.bvh import shortest_rotation
-from treeik.retarget.motion import Motion, save_motion
+from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, save_motion
 
 DIALECTS = ("cmu", "lafan1")
 MOTIONS = ("walk", "reach", "squat")
@@ -193,8 +193,7 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
             rot[:, j] = R_feet
         else:
             rot[:, j] = rot[:, p] @ pose.local.get(name, eye)
-    quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
-    return Motion(tuple(names), tuple(parents), offsets, pos, quat.reshape(T, J, 4), fps, source)
+    return Motion(tuple(names), tuple(parents), offsets, pos, matrices_to_quat(rot), fps, source)
 
 
 def _leg(hip: np.ndarray, ankle: np.ndarray, R_feet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -387,15 +386,13 @@ def _bones_along_x(m: Motion) -> Motion:
     offsets = np.array(
         [o if p < 0 else B[p].T @ o for o, p in zip(m.offsets, m.parents, strict=True)]
     )
-    R = Rotation.from_quat(m.rotations.reshape(-1, 4), scalar_first=True).as_matrix()
-    R = R.reshape(m.n_frames, J, 3, 3) @ B
-    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
+    q = matrices_to_quat(quat_to_matrices(m.rotations) @ B)
     return Motion(
         m.joint_names,
         m.parents,
         offsets,
         m.positions,
-        q.reshape(m.n_frames, J, 4),
+        q,
         m.fps,
         m.source + ":bones-x",
     )
