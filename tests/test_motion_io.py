@@ -8,14 +8,17 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import TESTS, assert_one_line_error
 from treeik.errors import MotionError, TreeikError
+from treeik.model import load_model
 from treeik.retarget import Motion, load_motion, save_motion
 from treeik.retarget.bvh import UNITS, read_bvh, write_bvh
+from treeik.retarget.robot_motion import robot_motion
 from treeik.retarget.synth import main as synth_main
 from treeik.retarget.synth import make_clip
 
@@ -203,6 +206,33 @@ def test_positions_only_motion_is_written_as_a_rigid_skeleton(tmp_path: Path) ->
     keypoints = Motion(m.joint_names, m.parents, m.offsets, m.positions, None, m.fps, "kp")
     back = read_bvh(write_bvh(keypoints, tmp_path / "kp.bvh"), unit="m")
     np.testing.assert_allclose(back.positions, m.positions, atol=1e-6)
+
+
+def test_a_robot_motion_exports_to_bvh_and_back(tmp_path: Path) -> None:
+    model = load_model("humanoid")
+    T = 40
+    t = np.linspace(0.0, 1.0, T)
+    q = np.tile(model.home_q(), (T, 1))
+    q[:, 0] += 0.6 * t  # the free base walks off along x
+    for k, j in enumerate(jt for jt in model.joints if jt.type == "hinge" and jt.range):
+        lo, hi = j.range
+        q[:, j.qpos_adr] = 0.5 * (lo + hi) + 0.3 * (hi - lo) * np.sin(2 * np.pi * t + k)
+    m = robot_motion(model, q, fps=40.0)
+    assert m.joint_names[0] == model.mj.body(1).name and len(m.joint_names) == model.mj.nbody - 1
+    data = mujoco.MjData(model.mj)
+    for i in (0, T // 2, T - 1):  # each body at its first joint's anchor, as MuJoCo puts it
+        data.qpos[:] = q[i]
+        mujoco.mj_kinematics(model.mj, data)
+        for j, name in enumerate(m.joint_names):
+            body = model.mj.body(name)
+            want = data.xanchor[body.jntadr[0]] if body.jntnum[0] else data.xpos[body.id]
+            np.testing.assert_allclose(m.positions[i, j], want, atol=1e-12)
+    back = read_bvh(write_bvh(m, tmp_path / "robot.bvh", unit="cm"))
+    leaves = [n for n in back.joint_names if n.endswith("_end")]  # End Sites for leaf bodies
+    assert len(leaves) == sum(not m.children(j) for j in range(len(m.joint_names)))
+    kept = [back.index(n) for n in m.joint_names]
+    np.testing.assert_allclose(back.positions[:, kept], m.positions, atol=1e-6)
+    assert_one_line_error(MotionError, lambda: robot_motion(model, q[:, :3], 40.0), "shape")
 
 
 # ------------------------------------------------------------------------ keypoint files
