@@ -18,6 +18,7 @@ from treeik.errors import MotionError, TreeikError
 from treeik.model import load_model
 from treeik.retarget import Motion, load_motion, save_motion
 from treeik.retarget.bvh import UNITS, read_bvh, write_bvh
+from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.robot_motion import robot_motion
 from treeik.retarget.synth import main as synth_main
 from treeik.retarget.synth import make_clip
@@ -285,7 +286,7 @@ def test_synth_command_writes_bvh_and_npz(tmp_path: Path, capsys) -> None:
 # ------------------------------------------------------------------------ procedural clips
 
 
-@pytest.mark.parametrize("motion", ["walk", "reach", "squat"])
+@pytest.mark.parametrize("motion", ["walk", "turn", "reach", "squat"])
 @pytest.mark.parametrize("dialect", ["cmu", "lafan1"])
 def test_synth_feet_are_planted_and_on_the_ground(
     dialect: str, motion: str, tmp_path: Path
@@ -304,10 +305,13 @@ def test_synth_feet_are_planted_and_on_the_ground(
             ankle = P[:, m.index(f"{side}Foot")]
             steps = np.linalg.norm(np.diff(ankle, axis=0), axis=1)[on[1:] & on[:-1]]
             assert steps.max() < tol  # no slide while planted
+            R = quat_to_matrices(m.rotations[:, m.index(f"{side}Foot")])
+            turns = np.abs(np.diff(R, axis=0)).max(axis=(1, 2))[on[1:] & on[:-1]]
+            assert turns.max() < tol  # nor turn
             assert np.abs(P[on, m.index(toe), 2]).max() < tol  # toe tip on the ground
             assert P[:, :, 2].min() > -tol  # nothing below it
     frac = {side: on.mean() for side, on in clip.contacts.items()}
-    if motion == "walk":
+    if motion in ("walk", "turn"):
         assert all(0.55 < f < 0.65 for f in frac.values())  # 60 % stance
         for side in ("Left", "Right"):  # and the swing foot lifts and moves forward
             swing = ~clip.contacts[f"{side}Foot"]

@@ -1,5 +1,5 @@
-"""Procedural human motion: a skeleton that walks, reaches and squats, to try retargeting
-without data and to test it with known answers.
+"""Procedural human motion: a skeleton that walks (straight, or turning left), reaches and
+squats, to try retargeting without data and to test it with known answers.
 
 The skeleton comes in the two common BVH naming dialects: ``"cmu"`` (the CMU database's BVH
 conversion: ``Hips, LHipJoint, LeftUpLeg, LeftLeg, LeftFoot, LeftToeBase, …, LowerBack, Spine,
@@ -9,8 +9,8 @@ Spine, Spine1, Spine2, Neck, Head, LeftShoulder, LeftArm, LeftForeArm, LeftHand`
 zero length, as in LAFAN1). Its rest pose is a T-pose facing +X, Z up, left +Y.
 
 The legs are solved exactly (a two-bone solve per frame), so the ground truth is exact: during
-stance a foot does not move at all (zero slide) and its toe tip is on the ground (z = 0); the
-clip's :attr:`SynthClip.contacts` say when each foot is planted.
+stance a foot does not move or turn at all (zero slide) and its toe tip is on the ground
+(z = 0); the clip's :attr:`SynthClip.contacts` say when each foot is planted.
 
 Write a clip from the shell (BVH in the dialect's usual unit and order, or keypoints)::
 
@@ -34,7 +34,7 @@ from treeik.retarget.bvh import shortest_rotation
 from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, save_motion
 
 DIALECTS = ("cmu", "lafan1")
-MOTIONS = ("walk", "reach", "squat")
+MOTIONS = ("walk", "turn", "reach", "squat")
 #: Rest poses: a T-pose, or every joint's frame turned so the bone to its first child lies along
 #: its local +X (as in LAFAN1's files, whose rest pose then lies along +X, not a T-pose).
 RESTS = ("tpose", "bones-x")
@@ -161,7 +161,7 @@ class _Pose:
     root_pos: np.ndarray  # (T, 3)
     root_rot: np.ndarray  # (T, 3, 3)
     ankles: dict[str, np.ndarray]  # "Left"/"Right" → (T, 3) ankle targets
-    foot_yaw: np.ndarray  # (T,) heading of both feet [rad]
+    foot_yaw: dict[str, np.ndarray]  # "Left"/"Right" → (T,) heading of each foot [rad]
     local: dict[str, np.ndarray]  # joint → (T, 3, 3) local rotation (others: identity)
     contacts: dict[str, np.ndarray]  # "Left"/"Right" → (T,) planted
 
@@ -176,7 +176,7 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
     rot = np.zeros((T, J, 3, 3))
     eye = np.broadcast_to(np.eye(3), (T, 3, 3))
     world: dict[int, np.ndarray] = {}
-    R_feet = _rz(pose.foot_yaw)
+    R_feet = {side: _rz(yaw) for side, yaw in pose.foot_yaw.items()}
     for j, (name, _, off) in enumerate(bones):
         p = parents[j]
         if p < 0:
@@ -186,11 +186,11 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
         pos[:, j] = pos[:, p] + np.einsum("tab,b->ta", rot[:, p], off)
         side = "Left" if name.startswith("Left") else "Right"
         if name.endswith("UpLeg"):
-            rot[:, j], world[index[f"{side}Leg"]] = _leg(pos[:, j], pose.ankles[side], R_feet)
+            rot[:, j], world[index[f"{side}Leg"]] = _leg(pos[:, j], pose.ankles[side], R_feet[side])
         elif j in world:
             rot[:, j] = world[j]
         elif name in (f"{side}Foot",):
-            rot[:, j] = R_feet
+            rot[:, j] = R_feet[side]
         else:
             rot[:, j] = rot[:, p] @ pose.local.get(name, eye)
     return Motion(tuple(names), tuple(parents), offsets, pos, matrices_to_quat(rot), fps, source)
@@ -237,25 +237,40 @@ def _arm_local(
     }
 
 
-def _walk(t: np.ndarray) -> _Pose:
-    v, period, stance = 1.0, 1.0, 0.6
+def _gait(
+    t: np.ndarray, path: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], v: float
+) -> _Pose:
+    """Walking along ``path(t) -> (xy (T, 2), heading (T,))`` at ``v`` [m/s]: each foot planted
+    for 60 % of a 1 s gait cycle beside the path at its mid-stance point, then swung (minimum
+    jerk, 8 cm lift) to the next footprint."""
+    period, stance = 1.0, 0.6
     stride = v * period
     lift, sway, bob = 0.08, 0.02, 0.01
-    z0 = _standing_z(stride * stance / 2, sway) - bob
-    ankles, contacts = {}, {}
+    z0 = _standing_z(stride * stance / 2 + 0.02, sway + 0.02) - bob  # 2 cm for the curve
+    ankles, contacts, yaws = {}, {}, {}
     for side, s, shift in (("Left", 1.0, 0.0), ("Right", -1.0, 0.5)):
         phase = t / period + shift
         k = np.floor(phase)
         f = phase - k
-        x_stance = v * period * (k + stance / 2 - shift)  # pelvis x at mid-stance
+        t_mid = period * (k + stance / 2 - shift)  # mid-stance of this cycle's stance
+
+        def footprint(tm: np.ndarray, s: float = s) -> tuple[np.ndarray, np.ndarray]:
+            xy, psi = path(tm)
+            return xy + s * HIP_Y * np.stack([-np.sin(psi), np.cos(psi)], axis=-1), psi
+
+        (xy0, psi0), (xy1, psi1) = footprint(t_mid), footprint(t_mid + period)
         tau = (f - stance) / (1.0 - stance)
         on = f < stance
-        x = np.where(on, x_stance, x_stance + stride * _smooth(tau))
+        a = np.where(on, 0.0, _smooth(tau))
+        xy = xy0 + a[:, None] * (xy1 - xy0)
         z = ANKLE_HEIGHT + np.where(on, 0.0, lift * np.sin(math.pi * np.clip(tau, 0.0, 1.0)))
-        ankles[side] = np.stack([x, np.full_like(x, s * HIP_Y), z], axis=-1)
+        ankles[side] = np.column_stack([xy, z])
+        yaws[side] = psi0 + a * (psi1 - psi0)
         contacts[side] = on
     w = 2.0 * math.pi * t / period
-    root = np.stack([v * t, -sway * np.sin(w), z0 + bob * np.cos(2 * w)], axis=-1)
+    xy, psi = path(t)
+    left = np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    root = np.column_stack([xy - sway * np.sin(w)[:, None] * left, z0 + bob * np.cos(2 * w)])
     yaw = 0.08 * np.sin(w)
     swing = 0.35 * np.sin(w)  # arms opposite to the legs
     local = {
@@ -265,7 +280,23 @@ def _walk(t: np.ndarray) -> _Pose:
         "Neck1": _rz(-0.5 * yaw),
         "Neck": _rz(-0.5 * yaw),
     }
-    return _Pose(root, _rz(yaw), ankles, np.zeros_like(t), local, contacts)
+    return _Pose(root, _rz(psi + yaw), ankles, yaws, local, contacts)
+
+
+def _walk(t: np.ndarray) -> _Pose:
+    v = 1.0
+    return _gait(t, lambda tm: (np.column_stack([v * tm, np.zeros_like(tm)]), 0.0 * tm), v)
+
+
+def _turn(t: np.ndarray) -> _Pose:
+    """Walking a left turn on a circle of 2 m radius at 0.8 m/s (a quarter turn in 3.9 s)."""
+    v, radius = 0.8, 2.0
+
+    def path(tm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        psi = v * tm / radius
+        return np.column_stack([radius * np.sin(psi), radius * (1.0 - np.cos(psi))]), psi
+
+    return _gait(t, path, v)
 
 
 def _reach(t: np.ndarray) -> _Pose:
@@ -289,7 +320,8 @@ def _reach(t: np.ndarray) -> _Pose:
         "Head": _ry(-0.3 * low),
     }
     contacts = {side: np.ones(len(t), bool) for side in ("Left", "Right")}
-    return _Pose(root, _rz(-0.5 * yaw), ankles, np.zeros_like(t), local, contacts)
+    flat = {side: np.zeros_like(t) for side in ("Left", "Right")}
+    return _Pose(root, _rz(-0.5 * yaw), ankles, flat, local, contacts)
 
 
 def _squat(t: np.ndarray) -> _Pose:
@@ -311,11 +343,13 @@ def _squat(t: np.ndarray) -> _Pose:
         "Head": _ry(-0.4 * x),
     }
     contacts = {side: np.ones(len(t), bool) for side in ("Left", "Right")}
-    return _Pose(root, _ry(0.25 * x), ankles, np.zeros_like(t), local, contacts)
+    flat = {side: np.zeros_like(t) for side in ("Left", "Right")}
+    return _Pose(root, _ry(0.25 * x), ankles, flat, local, contacts)
 
 
 _MOTIONS: dict[str, Callable[[np.ndarray], _Pose]] = {
     "walk": _walk,
+    "turn": _turn,
     "reach": _reach,
     "squat": _squat,
 }
@@ -344,7 +378,7 @@ def make_clip(
     duration: float = 4.0,
     rest: str = "tpose",
 ) -> SynthClip:
-    """A procedural clip: ``motion`` in {walk, reach, squat}, ``dialect`` in {cmu, lafan1}.
+    """A procedural clip: ``motion`` in :data:`MOTIONS`, ``dialect`` in {cmu, lafan1}.
 
     ``fps`` defaults to the dialect's usual rate (CMU 120 Hz, LAFAN1 30 Hz). ``rest`` picks the
     skeleton's rest pose (:data:`RESTS`); the world motion is the same for both.
@@ -402,7 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m treeik.retarget.synth``: write a procedural clip as BVH or keypoints."""
     parser = argparse.ArgumentParser(
         prog="python -m treeik.retarget.synth",
-        description="Write a procedural human clip (walk, reach, squat) as BVH or keypoint npz: "
+        description="Write a procedural human clip (walk, turn, reach, squat) as BVH or keypoints: "
         "feet planted during stance (zero slide), toe tips on the ground (z = 0).",
     )
     parser.add_argument("--dialect", choices=DIALECTS, default="cmu", help="joint naming")
