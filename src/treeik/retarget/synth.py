@@ -42,7 +42,7 @@ RESTS = ("tpose", "bones-x")
 DEFAULT_UNIT = {"cmu": "cmu", "lafan1": "cm"}
 DEFAULT_FPS = {"cmu": 120.0, "lafan1": 30.0}
 
-# Body dimensions [m] (an adult of about 1.7 m).
+# Body dimensions [m] (an adult of about 1.6 m).
 THIGH, SHIN = 0.42, 0.41
 ANKLE_HEIGHT = 0.08  # ankle above the sole; the toe tip is on the sole
 HIP_Y, HIP_Z = 0.09, -0.07  # hip joints from the pelvis centre
@@ -189,7 +189,7 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
             rot[:, j], world[index[f"{side}Leg"]] = _leg(pos[:, j], pose.ankles[side], R_feet[side])
         elif j in world:
             rot[:, j] = world[j]
-        elif name in (f"{side}Foot",):
+        elif name == f"{side}Foot":
             rot[:, j] = R_feet[side]
         else:
             rot[:, j] = rot[:, p] @ pose.local.get(name, eye)
