@@ -555,6 +555,12 @@ def test_bad_files_and_arguments(tmp_path: Path) -> None:
         MotionError, lambda: write_bvh(m, tmp_path / "o.bvh", order="XXY"), "order"
     )
     assert not (tmp_path / "o.bvh").exists()
+    spaced = Motion(("a b",), (-1,), np.zeros((1, 3)), np.zeros((2, 1, 3)), None, 30.0, "s")
+    assert_one_line_error(MotionError, lambda: write_bvh(spaced, tmp_path / "o.bvh"), "'a b'")
+    reserved = Motion(("fps",), (-1,), np.zeros((1, 3)), np.zeros((2, 1, 3)), None, 30.0, "s")
+    assert_one_line_error(MotionError, lambda: save_motion(reserved, tmp_path / "o.npz"), "'fps'")
+    assert not (tmp_path / "o.bvh").exists() and not (tmp_path / "o.npz").exists()
+    assert list(tmp_path.glob(".*.tmp")) == []  # no temp file left behind
     bad = dict(joint_names=("a",), parents=(-1,), offsets=np.zeros((1, 3)), fps=30.0, source="s")
     assert_one_line_error(
         MotionError,
