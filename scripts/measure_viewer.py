@@ -95,11 +95,14 @@ def measure_stream(seconds: float) -> dict[str, float]:
             e for e in client.pose_events(BODY, since=t0) if e.t <= t1 and e.kind == "position"
         ]
         gaps = np.diff([e.t for e in events]) * 1e3
+        # Two updates make one gap; a short window on a loaded host may hold fewer (seen at
+        # --seconds 1 with both cores busy): the gap figures are then NaN, not a crash.
+        has_gaps = gaps.size > 0
         return {
             "pose_updates_per_s": len(events) / (t1 - t0),
             "frames_per_s": (frames1 - frames0) / (t1 - t0),
-            "gap_median_ms": float(np.median(gaps)),
-            "gap_p95_ms": float(np.percentile(gaps, 95)),
+            "gap_median_ms": float(np.median(gaps)) if has_gaps else float("nan"),
+            "gap_p95_ms": float(np.percentile(gaps, 95)) if has_gaps else float("nan"),
             "loop_rate_hz": rate,
         }
 
