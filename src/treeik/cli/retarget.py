@@ -1,0 +1,104 @@
+"""``treeik retarget``: a motion file (BVH or keypoints) onto a robot, with metrics and plots."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from treeik.jsonio import dumps
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "retarget",
+        help="retarget a motion (BVH or keypoint .npz) onto a robot: motion.npz, csv, metrics",
+        description=(
+            "Retarget a human motion onto an MJCF robot: scale the skeleton to the robot, align "
+            "the rest poses, detect foot contacts and keep planted feet in place on the ground, "
+            "then solve the first frame statically and every later frame with warm-started QP "
+            "ticks at the clip's rate (joint position and speed limits held). Without --map, "
+            "the bundled map for the clip's naming dialect (CMU or LAFAN1, from its joint names) "
+            "and the robot is used (docs/retargeting.md tells how to write one). Writes "
+            "motion.npz, motion.csv, metrics.json and plots into --out, all at once. Exit 0 "
+            "when done, 2 on bad input."
+        ),
+    )
+    p.add_argument("motion", metavar="MOTION", help="a .bvh file or a keypoint .npz file")
+    p.add_argument(
+        "--robot",
+        required=True,
+        metavar="MODEL",
+        help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's",
+    )
+    p.add_argument(
+        "--map", metavar="MAP.toml", help="retargeting map (default: bundled, by dialect)"
+    )
+    p.add_argument(
+        "--out", metavar="DIR", help="output folder (default: runs/retarget_<motion name>)"
+    )
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--start", type=float, metavar="S", help="first time to keep [s]")
+    p.add_argument("--end", type=float, metavar="S", help="last time to keep [s]")
+    p.add_argument(
+        "--ticks", type=int, default=1, metavar="N", help="QP ticks per frame (default 1)"
+    )
+    p.add_argument(
+        "--joint-speed",
+        type=float,
+        metavar="RAD_S",
+        help="speed limit of every hinge joint [rad/s] (default 15)",
+    )
+    p.add_argument(
+        "--collision",
+        action="store_true",
+        help="keep the robot's geoms apart (self-collision limit; needs colliding geoms)",
+    )
+    p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=run_retarget)
+
+
+def run_retarget(args: argparse.Namespace) -> int:
+    from treeik.retarget.motion import load_motion
+    from treeik.retarget.output import write_outputs
+    from treeik.retarget.retarget import DEFAULT_JOINT_SPEED, load_robot, retarget
+
+    motion = load_motion(args.motion, unit=args.unit) if args.unit else load_motion(args.motion)
+    if args.start is not None or args.end is not None:
+        motion = motion.slice(args.start, args.end)
+    robot = load_robot(args.robot)
+    result = retarget(
+        motion,
+        robot,
+        args.map,
+        ticks_per_frame=args.ticks,
+        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
+        collision="self" if args.collision else None,
+        progress=not args.json,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+    write_outputs(result, out, plots=not args.no_plots)
+    m = result.metrics
+    if args.json:
+        print(dumps({**m, "out": str(out)}))
+        return 0
+    print(
+        f"{m['frames']} frames at {m['fps']:g} Hz, {m['keypoints']} keypoints "
+        f"({Path(m['map']).name}): {m['frames_per_s']:.0f} frames/s"
+    )
+    print(
+        f"keypoint RMS {m['keypoint_rms_m'] * 1000:.1f} mm (max {m['keypoint_max_m'] * 1000:.1f}); "
+        f"stance slide p95 {m['stance_slide_p95_m'] * 1000:.2f} mm/frame, drift max "
+        f"{m['stance_drift_max_m'] * 1000:.1f} mm over {m['contact_phases']} contacts"
+    )
+    print(
+        f"joint-limit violations {m['limit_violations']}; speed at most "
+        f"{m['speed_ratio_max']:.2f} of its limit ({m['speed_violations']} above); jerk RMS "
+        f"{m['jerk_rms']:.3g} rad/s^3"
+    )
+    print(
+        f"wrote {out}/: motion.npz, motion.csv, metrics.json" + ("" if args.no_plots else ", plots")
+    )
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,196 @@
+"""Foot contacts: the ground from the clip, stance detection with hysteresis, planted feet.
+
+* **Ground.** The robot stands on z = 0. Each contact keypoint's robot point has a planted
+  height ``h_k`` (its height above the lowest point of its foot's geoms in the robot's rest
+  pose, e.g. 0.062 m for an ankle). The scaled clip is shifted vertically, once per clip, so
+  that the lowest stance level of its contact keypoints (each one's 5th-percentile height)
+  lands on its planted height: the ground height comes from the clip, not from a constant.
+* **Detection** on the shifted keypoints, per keypoint, with hysteresis: a keypoint enters
+  contact when it is less than ``height_on`` above its planted height and slower than
+  ``speed_on``; it leaves when it rises above ``height_off`` or moves faster than
+  ``speed_off``. Contacts shorter than ``min_frames`` are dropped.
+* **Planting.** During a contact the keypoint's target stays where it touched down
+  (horizontally) at its planted height; around it, the target blends from and back to the clip
+  over ``blend_s`` (a smoothstep), so nothing jumps. A frame whose contact keypoints are all
+  down (heel and toe) is *planted*: its orientation target is levelled to the robot's rest
+  orientation, turned by the heading it had when it was planted. Contact keypoints never aim
+  below their planted height.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from treeik.errors import TreeikError
+from treeik.model import RobotModel
+
+__all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights"]
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """Thresholds of the contact detection (robot scale) and the planting blend.
+
+    Attributes:
+        height_on: a keypoint closer than this to its planted height may enter contact [m].
+        height_off: it leaves contact above this [m] (> height_on).
+        speed_on: it may enter contact below this speed [m/s].
+        speed_off: it leaves contact above this speed [m/s] (> speed_on).
+        min_frames: shorter contacts are ignored.
+        blend_s: blend from and back to the clip around a contact [s].
+        percentile: the stance level of a keypoint is this percentile of its height [%].
+    """
+
+    height_on: float = 0.03
+    height_off: float = 0.05
+    speed_on: float = 0.3
+    speed_off: float = 0.6
+    min_frames: int = 3
+    blend_s: float = 0.1
+    percentile: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("height_on", "height_off", "speed_on", "speed_off", "blend_s", "percentile"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise TreeikError(f"contact setting {name} must be a finite number, got {v!r}")
+            if v < 0:
+                raise TreeikError(f"contact setting {name} must be >= 0, got {v!r}")
+        if self.height_off <= self.height_on or self.speed_off <= self.speed_on:
+            raise TreeikError(
+                "contact settings: height_off must exceed height_on and speed_off speed_on "
+                "(the hysteresis band)"
+            )
+        if not isinstance(self.min_frames, int) or self.min_frames < 1:
+            raise TreeikError("contact setting min_frames must be an integer >= 1")
+
+
+def _lowest_geom_z(model: RobotModel, data: mujoco.MjData, body: int) -> float | None:
+    """Lowest world z of the bounding boxes of a body's geoms (None if it has none)."""
+    mj = model.mj
+    lows = []
+    for g in range(mj.ngeom):
+        if mj.geom_bodyid[g] != body:
+            continue
+        center, half = mj.geom_aabb[g, :3], mj.geom_aabb[g, 3:]
+        R = data.geom_xmat[g].reshape(3, 3)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        world = data.geom_xpos[g] + (center + corners * half) @ R.T
+        lows.append(float(world[:, 2].min()))
+    return min(lows) if lows else None
+
+
+def planted_heights(
+    model: RobotModel, frames: list[str], points_z: np.ndarray, q_rest: np.ndarray
+) -> np.ndarray:
+    """Height of each robot point above its foot's sole in the rest pose [m].
+
+    The sole is the lowest point of the geoms on the frame's body; a body without geoms
+    counts the lowest of the given points as the sole.
+    """
+    data = mujoco.MjData(model.mj)
+    data.qpos[:] = q_rest
+    mujoco.mj_kinematics(model.mj, data)
+    out = np.empty(len(frames))
+    for i, f in enumerate(frames):
+        fr = model.frame(f)
+        mj = model.mj
+        if fr.kind == "site":
+            body = int(mj.site_bodyid[fr.id])
+        elif fr.kind == "geom":
+            body = int(mj.geom_bodyid[fr.id])
+        else:
+            body = fr.id
+        sole = _lowest_geom_z(model, data, body)
+        out[i] = points_z[i] - (sole if sole is not None else float(points_z.min()))
+    return out
+
+
+def ground_shift(z: np.ndarray, heights: np.ndarray, percentile: float) -> float:
+    """Vertical shift [m] putting the lowest stance level of ``z`` ``(T, C)`` on ``heights``."""
+    levels = np.percentile(z, percentile, axis=0)
+    return float(np.max(heights - levels))
+
+
+def detect(
+    positions: np.ndarray, heights: np.ndarray, fps: float, s: ContactSettings
+) -> np.ndarray:
+    """``(T, C)`` contact flags of keypoint trajectories ``(T, C, 3)`` (module docstring)."""
+    T, C, _ = positions.shape
+    if T > 1:
+        vel = np.gradient(positions, 1.0 / fps, axis=0)
+        speed = np.linalg.norm(vel, axis=-1)
+    else:
+        speed = np.zeros((T, C))
+    above = positions[..., 2] - heights[None]
+    on = np.zeros((T, C), dtype=bool)
+    state = np.zeros(C, dtype=bool)
+    for t in range(T):
+        enter = (above[t] < s.height_on) & (speed[t] < s.speed_on)
+        leave = (above[t] > s.height_off) | (speed[t] > s.speed_off)
+        state = np.where(state, ~leave, enter)
+        on[t] = state
+    for c in range(C):  # drop contacts shorter than min_frames
+        for a, b in _runs(on[:, c]):
+            if b - a < s.min_frames:
+                on[a:b, c] = False
+    return on
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, end)`` of each run of True."""
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
+
+
+def _smoothstep(n: int) -> np.ndarray:
+    x = (np.arange(1, n + 1)) / (n + 1)
+    return x * x * (3 - 2 * x)
+
+
+def plant(
+    positions: np.ndarray,
+    contacts: np.ndarray,
+    heights: np.ndarray,
+    fps: float,
+    blend_s: float,
+) -> np.ndarray:
+    """Contact keypoints' targets ``(T, C, 3)``: held during contact, blended around it."""
+    T = positions.shape[0]
+    out = positions.copy()
+    n = max(1, round(blend_s * fps))
+    w = _smoothstep(n)  # 0 → 1
+    for c in range(positions.shape[1]):
+        offset = np.zeros((T, 3))
+        weight = np.zeros(T)
+        for a, b in _runs(contacts[:, c]):
+            held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
+            offset[a:b] = held - positions[a:b, c]
+            weight[a:b] = 1.0
+            # Into the contact: blend toward the touchdown offset; out of it, away from the
+            # lift-off offset. Overlapping blends keep the stronger weight.
+            lo = max(0, a - n)
+            ramp_in = w[n - (a - lo) :]
+            for t, wt in zip(range(lo, a), ramp_in, strict=False):
+                if wt > weight[t]:
+                    offset[t], weight[t] = held - positions[a, c], wt
+            hi = min(T, b + n)
+            for t, wt in zip(range(b, hi), w[::-1][: hi - b], strict=False):
+                if wt > weight[t]:
+                    offset[t], weight[t] = held - positions[b - 1, c], wt
+        out[:, c] += weight[:, None] * offset * (weight[:, None] > 0)
+        # During contact the offset is exact (held - position): no weight blur there.
+        out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])
+    return out
+
+
+def level(R_frame: np.ndarray, R_rest: np.ndarray) -> np.ndarray:
+    """``R_rest`` turned about the world z by the heading of ``R_frame R_restᵀ``."""
+    D = R_frame @ R_rest.T
+    yaw = math.atan2(D[1, 0], D[0, 0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_rest

@@ -1,0 +1,178 @@
+"""A retargeted clip on disk: ``motion.npz``, ``motion.csv``, ``metrics.json`` and plots.
+
+* ``motion.npz``: ``qpos`` ``(T, nq)``, ``fps``, ``joint_names`` (the robot's joints in qpos
+  order), ``qpos_names`` (one name per qpos column), ``frame_names`` and ``source_names`` (the
+  keypoints), ``keypoints`` ``(T, K, 3)`` (the scaled source keypoints the robot aimed at [m]),
+  ``robot_points`` ``(T, K, 3)``, ``contacts`` ``(T, K)``.
+* ``motion.csv``: ``time`` [s] then one column per qpos coordinate.
+* ``metrics.json``: :func:`treeik.retarget.metrics.compute_metrics` and the timings.
+* ``keypoint_errors.png`` (error of each keypoint over time), ``feet.png`` (contact keypoint
+  heights with the detected contact phases shaded), ``joint_speeds.png`` (each joint's speed
+  as a share of its limit).
+
+Everything is written into a temporary folder beside ``out_dir`` and renamed into place, so
+``out_dir`` holds either the complete set or (on any error) nothing new.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from treeik.errors import TreeikError
+from treeik.jsonio import dumps
+from treeik.retarget.metrics import joint_speeds
+from treeik.retarget.retarget import RetargetResult
+
+__all__ = ["OUTPUT_FILES", "qpos_names", "write_outputs"]
+
+OUTPUT_FILES = ("motion.npz", "motion.csv", "metrics.json")
+PLOT_FILES = ("keypoint_errors.png", "feet.png", "joint_speeds.png")
+_DPI = 100
+
+
+def qpos_names(result: RetargetResult) -> list[str]:
+    """One name per qpos coordinate: ``root_x .. root_qz`` for a free joint, ``name`` for a
+    hinge or slide, ``name_qw ..`` for a ball."""
+    names: list[str] = []
+    for j in result.model.joints:
+        if j.type == "free":
+            names += [f"{j.name}_{a}" for a in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+        elif j.type == "ball":
+            names += [f"{j.name}_{a}" for a in ("qw", "qx", "qy", "qz")]
+        else:
+            names.append(j.name)
+    return names
+
+
+def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = True) -> Path:
+    """Write the outputs into ``out_dir`` (created; existing files of the same names replaced).
+
+    Raises:
+        TreeikError: ``out_dir`` exists and is not a folder.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise TreeikError(f"{out}: output path exists and is not a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the outputs are ordinary files
+    try:
+        _write_all(result, tmp, plots)
+        if out.exists():
+            # Replace our own files in an existing folder one by one (each a rename).
+            for f in tmp.iterdir():
+                f.replace(out / f.name)
+            tmp.rmdir()
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _write_all(result: RetargetResult, folder: Path, plots: bool) -> None:
+    names = qpos_names(result)
+    with open(folder / "motion.npz", "wb") as fh:
+        np.savez_compressed(
+            fh,
+            qpos=result.qpos,
+            fps=np.float64(result.fps),
+            joint_names=np.array(result.joint_names),
+            qpos_names=np.array(names),
+            frame_names=np.array(result.frame_names),
+            source_names=np.array(result.source_names),
+            keypoints=result.keypoints,
+            robot_points=result.robot_points,
+            contacts=result.contacts,
+        )
+    times = np.arange(result.qpos.shape[0]) / result.fps
+    table = np.column_stack([times, result.qpos])
+    header = ",".join(["time", *names])
+    np.savetxt(folder / "motion.csv", table, delimiter=",", header=header, comments="", fmt="%.9g")
+    (folder / "metrics.json").write_text(dumps(result.metrics, indent=2) + "\n", encoding="utf-8")
+    if plots:
+        plot_keypoint_errors(result, folder / "keypoint_errors.png")
+        plot_feet(result, folder / "feet.png")
+        plot_joint_speeds(result, folder / "joint_speeds.png")
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
+
+
+def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
+    """Distance of each robot point from its target over time [m]."""
+    t = np.arange(result.qpos.shape[0]) / result.fps
+    err = np.linalg.norm(result.robot_points - result.keypoints, axis=-1)
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for i, name in enumerate(result.source_names):
+        if result.map.keypoints[i].position_cost > 0:
+            ax.plot(t, err[:, i] * 1000, lw=1, label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("keypoint error [mm]")
+    rms = result.metrics["keypoint_rms_m"] * 1000
+    ax.set_title(f"keypoint errors (RMS {rms:.1f} mm)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=4, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_feet(result: RetargetResult, path: Path) -> Path:
+    """Height of each contact keypoint's robot point, with its detected contacts shaded."""
+    idx = np.flatnonzero(result.contact_keypoints)
+    t = np.arange(result.qpos.shape[0]) / result.fps
+    fig, axes = plt.subplots(max(1, idx.size), 1, figsize=(10, 1.8 * max(1, idx.size) + 0.6),
+                             sharex=True, squeeze=False)  # fmt: skip
+    for ax, i in zip(axes[:, 0], idx, strict=False):
+        ax.plot(t, result.robot_points[:, i, 2] * 1000, color="tab:blue", lw=1.2, label="robot")
+        ax.plot(t, result.keypoints[:, i, 2] * 1000, "--", color="tab:orange", lw=1, label="target")
+        for a, b in _runs(result.contacts[:, i]):
+            ax.axvspan(t[a], t[b - 1], color="tab:green", alpha=0.15, lw=0)
+        ax.set_ylabel(f"{result.source_names[i]}\nz [mm]", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[0, 0].set_title("contact keypoints: height (green: detected contact)")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_joint_speeds(result: RetargetResult, path: Path) -> Path:
+    """Each DoF's |speed| as a share of its limit (1 = at the limit)."""
+    v = joint_speeds(result.model, result.qpos, result.fps)
+    ratio = np.abs(v) / result.speed_limits[None] if v.size else np.zeros((0, 0))
+    t = np.arange(1, result.qpos.shape[0]) / result.fps
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    if ratio.size:
+        ax.plot(t, ratio, lw=0.8, alpha=0.7)
+        ax.plot(t, ratio.max(axis=1), color="black", lw=1.5, label="largest")
+    ax.axhline(1.0, color="tab:red", ls="--", lw=1.2, label="limit")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|speed| / limit")
+    ax.set_ylim(0, 1.1)
+    ax.set_title("joint speeds against their limits (every DoF)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path

@@ -1,0 +1,458 @@
+"""Retarget a motion onto a robot: :func:`retarget` (in memory) and :func:`retarget_file`.
+
+The pipeline, one clip at a time:
+
+1. **Map** — the given :class:`~treeik.retarget.mapping.RetargetMap`, or the bundled one for the
+   clip's naming dialect and this robot; its keypoints are checked against both.
+2. **Scale and align** (:mod:`treeik.retarget.align`) — limb lengths to the robot's, rest
+   poses matched by bone directions, so orientation targets need no per-dialect offsets.
+3. **Ground and contacts** (:mod:`treeik.retarget.contacts`) — the clip is put on the robot's
+   floor (z = 0); foot contacts are detected with hysteresis; planted feet are held in place
+   and on the ground.
+4. **Solve** with the QP solver: the first frame statically to convergence (from the rest pose,
+   carried to the first frame's root), then ``ticks_per_frame`` warm-started differential ticks
+   per frame at the clip's rate, with joint position and velocity limits (the velocity limits
+   use the clip's frame time, so no joint moves faster than its limit) and, optionally, the
+   collision limit.
+5. **Metrics** (:mod:`treeik.retarget.metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from treeik.errors import TreeikError
+from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
+from treeik.retarget.align import Alignment, align, point_frames
+from treeik.retarget.contacts import (
+    ContactSettings,
+    detect,
+    ground_shift,
+    level,
+    plant,
+    planted_heights,
+)
+from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_with_points
+from treeik.retarget.metrics import compute_metrics
+from treeik.retarget.motion import Motion, load_motion
+from treeik.runner import PROGRESS_AFTER_S
+from treeik.solvers.base import Target, validate_target
+from treeik.solvers.qp import QPSolver
+
+__all__ = [
+    "GYMNASIUM_HUMANOID",
+    "RetargetError",
+    "RetargetResult",
+    "load_robot",
+    "retarget",
+    "retarget_file",
+]
+
+#: [rad]/[s]: default speed limit of hinge joints (MJCF files rarely declare one; human joints
+#: peak around 10-15 rad/s in fast motions, robot actuators at 20-30).
+DEFAULT_JOINT_SPEED = 15.0
+#: Iteration limit and tolerance [m], [rad] of the first frame's static solve.
+FIRST_FRAME_MAX_ITER = 300
+FIRST_FRAME_TOL = 1e-6
+#: The first frame's settling ticks: at most this many, each this many frame times long,
+#: until no coordinate moves more than SETTLE_TOL [rad] or [m].
+SETTLE_MAX_TICKS = 60
+SETTLE_DT_FRAMES = 10
+SETTLE_TOL = 1e-5
+
+
+#: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
+GYMNASIUM_HUMANOID = "gymnasium_humanoid"
+
+
+class RetargetError(TreeikError, ValueError):
+    """A retargeting setting is invalid."""
+
+
+def gymnasium_humanoid_path() -> Path:
+    """gymnasium's humanoid MJCF inside the installed package (not vendored here)."""
+    try:
+        import gymnasium
+    except ImportError:
+        raise RetargetError(
+            "robot gymnasium_humanoid needs the gymnasium package (pip install gymnasium)"
+        ) from None
+    path = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets" / "humanoid.xml"
+    if not path.is_file():
+        raise RetargetError(f"gymnasium {gymnasium.__version__} has no {path}")
+    return path
+
+
+def load_robot(spec: str | Path | RobotModel) -> RobotModel:
+    """A robot from a model spec (:func:`~treeik.model.load_model`) or ``gymnasium_humanoid``."""
+    if isinstance(spec, RobotModel):
+        return spec
+    if str(spec) == GYMNASIUM_HUMANOID:
+        model = load_model(gymnasium_humanoid_path())
+        model.name = GYMNASIUM_HUMANOID
+        return model
+    return load_model(spec)
+
+
+@dataclass
+class RetargetResult:
+    """A retargeted clip.
+
+    Attributes:
+        qpos: ``(T, nq)`` robot configuration per frame.
+        fps: frames per second.
+        joint_names: the robot's joints in qpos order.
+        frame_names: robot frame of each keypoint.
+        source_names: source joint of each keypoint.
+        keypoints: ``(T, K, 3)`` the scaled source keypoints the robot points aimed at [m].
+        robot_points: ``(T, K, 3)`` where the robot points went [m].
+        contacts: ``(T, K)`` detected contact of each contact keypoint (False for others).
+        contact_keypoints: which keypoints are contact (foot) points.
+        metrics: see :func:`treeik.retarget.metrics.compute_metrics`.
+        model: the robot, with a site at each keypoint's offset point.
+        map: the map used.
+    """
+
+    qpos: np.ndarray
+    fps: float
+    joint_names: list[str]
+    frame_names: list[str]
+    source_names: list[str]
+    keypoints: np.ndarray
+    robot_points: np.ndarray
+    contacts: np.ndarray
+    contact_keypoints: np.ndarray
+    metrics: dict[str, Any]
+    model: RobotModel = field(repr=False)
+    map: RetargetMap = field(repr=False)
+    speed_limits: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+
+def _positive(name: str, value: object) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or value <= 0:  # type: ignore[arg-type]
+        raise RetargetError(f"retarget setting {name} must be a finite number > 0, got {value!r}")
+    return float(value)  # type: ignore[arg-type]
+
+
+def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
+    q = robot.qpos0 if m.rest == "qpos0" else robot.keyframe(m.rest)
+    lo, hi = robot.lower_upper()
+    return np.clip(q, lo, hi)
+
+
+def _start_q(
+    robot: RobotModel, al: Alignment, position: np.ndarray, rotation: np.ndarray | None
+) -> np.ndarray:
+    """The rest pose with its floating base carried so the root point meets its first target.
+
+    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` (None: keep the rest orientation)
+    are the first frame's keypoint targets.
+    """
+    q = al.q_rest.copy()
+    free = [j for j in robot.joints if j.type == "free"]
+    roots = np.flatnonzero(al.parents < 0)
+    if not free or roots.size == 0:
+        return q
+    a, r = free[0].qpos_adr, int(roots[0])
+    R_base = wxyz_to_rotation(q[a + 3 : a + 7])
+    R_pt = al.rest_rotations[r]
+    R_goal = R_pt if rotation is None else rotation[r]
+    turn = R_goal @ R_pt.T  # the base turns with the root point
+    q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
+    quat = rotation_to_wxyz(turn @ R_base)
+    q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
+    return q
+
+
+def retarget(
+    motion: Motion,
+    model: RobotModel | str | Path,
+    mapping: RetargetMap | str | Path | None = None,
+    *,
+    ticks_per_frame: int = 1,
+    joint_speed: float | Mapping[str, float] = DEFAULT_JOINT_SPEED,
+    base_speed: float = 5.0,
+    base_angular_speed: float = 15.0,
+    posture_cost: float = 1e-2,
+    collision: Any = None,
+    contacts: ContactSettings | None = None,
+    backend: str = "daqp",
+    progress: bool = False,
+) -> RetargetResult:
+    """Retarget ``motion`` onto ``model`` (module docstring).
+
+    Args:
+        motion: the source clip (:func:`~treeik.retarget.motion.load_motion`).
+        model: the robot, or a model spec for :func:`~treeik.model.load_model`.
+        mapping: a map, a map file, or None for the bundled map of the clip's dialect.
+        ticks_per_frame: differential QP ticks per frame (1 or 2 are typical).
+        joint_speed: speed limit of hinge joints [rad]/[s] (slide joints: [m]/[s]), one
+            number or joint name → limit.
+        base_speed: floating-base linear speed limit [m]/[s].
+        base_angular_speed: floating-base angular speed limit [rad]/[s].
+        posture_cost: pull toward the rest pose [cost]/[rad] (keeps redundant joints calm).
+        collision: None (off), ``"self"`` or a collision table for the QP solver
+            (:class:`~treeik.solvers.collision.CollisionSettings`).
+        contacts: contact detection settings.
+        backend: QP backend.
+        progress: a progress bar on stderr for clips that take more than a couple of seconds.
+    """
+    robot_in = load_robot(model)
+    if not isinstance(ticks_per_frame, int) or isinstance(ticks_per_frame, bool):
+        raise RetargetError(
+            f"retarget setting ticks_per_frame must be an integer, got {ticks_per_frame!r}"
+        )
+    if not 1 <= ticks_per_frame <= 10:
+        raise RetargetError(
+            f"retarget setting ticks_per_frame must be 1 to 10, got {ticks_per_frame}"
+        )
+    base_speed = _positive("base_speed", base_speed)
+    base_angular_speed = _positive("base_angular_speed", base_angular_speed)
+    settings = contacts if contacts is not None else ContactSettings()
+    if isinstance(mapping, RetargetMap):
+        m = mapping
+    elif mapping is None:
+        m = bundled_map(robot_in, motion.joint_names, motion.source)
+    else:
+        m = load_map(mapping)
+    m.check(robot_in, motion.joint_names, motion.source)
+    robot = robot_with_points(robot_in, m)
+
+    q_rest = _rest_q(robot, m)
+    al = align(motion, m, robot, q_rest)
+    frames = point_frames(m)
+    K = len(frames)
+    T = motion.n_frames
+    fps = motion.fps
+    is_contact = np.array([k.contact for k in m.keypoints])
+    heights = np.zeros(K)
+    positions = al.positions.copy()
+    flags = np.zeros((T, K), dtype=bool)
+    if is_contact.any():
+        ci = np.flatnonzero(is_contact)
+        heights[ci] = planted_heights(robot, [frames[i] for i in ci], al.rest_points[ci, 2], q_rest)
+        positions[..., 2] += ground_shift(positions[:, ci, 2], heights[ci], settings.percentile)
+        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, settings)
+    else:
+        # No feet mapped: put the lowest keypoint's lowest frame on the floor.
+        positions[..., 2] -= float(positions[..., 2].min())
+    scaled = positions.copy()
+    if is_contact.any():
+        positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, settings.blend_s)
+
+    rotations = al.rotations.copy() if al.rotations is not None else None
+    if rotations is not None:
+        _level_planted(m, rotations, flags, al.rest_rotations)
+
+    targets = _targets(m, frames, positions, rotations)
+    solver = QPSolver(
+        robot,
+        backend=backend,
+        dt=1.0 / fps,
+        posture_cost=posture_cost,
+        posture=q_rest,
+        velocity_limits=joint_speed,
+        free_linear_velocity=base_speed,
+        free_angular_velocity=base_angular_speed,
+        restarts=0,
+        max_iter=FIRST_FRAME_MAX_ITER,
+        collision=collision,
+    )
+    qpos = np.empty((T, robot.nq))
+    dt_tick = 1.0 / (fps * ticks_per_frame)
+    bar = tqdm(
+        total=T,
+        desc=f"retarget {Path(motion.source).name}",
+        unit="frame",
+        file=sys.stderr,
+        disable=not progress,
+        delay=PROGRESS_AFTER_S,
+        mininterval=0.2,
+        leave=False,
+    )
+    t0 = time.perf_counter()
+    try:
+        first = solver.solve(
+            targets[0],
+            _start_q(robot, al, positions[0], None if rotations is None else rotations[0]),
+            tol_pos=FIRST_FRAME_TOL,
+            tol_rot=FIRST_FRAME_TOL,
+        )
+        q = _settle(solver, first.q, targets[0], 1.0 / fps)
+        qpos[0] = q
+        t_first = time.perf_counter() - t0
+        for t in range(1, T):
+            tg = targets[t]
+            for _ in range(ticks_per_frame):
+                q = solver.step(q, tg, dt_tick)
+            qpos[t] = q
+            if t % 64 == 0:
+                bar.update(64)
+        solve_s = time.perf_counter() - t0
+    finally:
+        bar.close()
+    speed_limits = _speed_limits(solver, robot)
+    metrics = compute_metrics(
+        robot=robot,
+        frames=frames,
+        names=[k.source for k in m.keypoints],
+        targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
+        qpos=qpos,
+        fps=fps,
+        targets=positions,
+        scaled=scaled,
+        contacts=flags,
+        is_contact=is_contact,
+        heights=heights,
+        speed_limits=speed_limits,
+        collision_pairs=solver.collision_pairs,
+    )
+    points = metrics.pop("_points")
+    metrics.update(
+        frames=T,
+        fps=fps,
+        keypoints=int(sum(len(row) for row in targets[:1])),
+        ticks_per_frame=ticks_per_frame,
+        solve_s=solve_s,
+        frames_per_s=T / solve_s if solve_s > 0 else math.inf,
+        first_frame={
+            "converged": bool(first.converged),
+            "iterations": int(first.iterations),
+            "time_s": t_first,
+            "message": first.message,
+        },
+        failed_ticks=int(solver.failed_ticks),
+        clipped_ticks=int(solver.clipped_ticks),
+        root_scale=al.root_scale,
+        map=m.source,
+        source=motion.source,
+        orientation_targets=rotations is not None,
+    )
+    return RetargetResult(
+        qpos=qpos,
+        fps=fps,
+        joint_names=[j.name for j in robot.joints],
+        frame_names=[k.frame for k in m.keypoints],
+        source_names=[k.source for k in m.keypoints],
+        keypoints=positions,
+        robot_points=points,
+        contacts=flags,
+        contact_keypoints=is_contact,
+        metrics=metrics,
+        model=robot,
+        map=m,
+        speed_limits=speed_limits,
+    )
+
+
+def _settle(solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float) -> np.ndarray:
+    """Ticks on the first frame's targets until they stop moving the robot.
+
+    The static solve ends at its best iterate without the posture task's pull; the frame
+    ticks keep it, so without this the first ticks would still be converging (a jump).
+    """
+    for _ in range(SETTLE_MAX_TICKS):
+        q_next = solver.step(q, targets, SETTLE_DT_FRAMES * dt)
+        moved = float(np.abs(q_next - q).max())
+        q = q_next
+        if moved < SETTLE_TOL:
+            break
+    return q
+
+
+def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
+    """Speed limit per DoF [rad]/[s] or [m]/[s] (free joints: linear, then angular)."""
+    lim = np.zeros(robot.nv)
+    for j in robot.joints:
+        if j.type == "free":
+            lim[j.dof_adr : j.dof_adr + 3] = solver.free_linear_velocity
+            lim[j.dof_adr + 3 : j.dof_adr + 6] = solver.free_angular_velocity
+        else:
+            v = solver.velocity[j.name]
+            lim[j.dof_adr : j.dof_adr + v.size] = v
+    return lim
+
+
+def _level_planted(
+    m: RetargetMap, rotations: np.ndarray, flags: np.ndarray, rest: np.ndarray
+) -> None:
+    """Planted frames (all their contact keypoints down) aim flat, at their planted heading."""
+    by_frame: dict[str, list[int]] = {}
+    for i, k in enumerate(m.keypoints):
+        if k.contact:
+            by_frame.setdefault(k.frame, []).append(i)
+    for idx in by_frame.values():
+        planted = flags[:, idx].all(axis=1)
+        d = np.diff(np.concatenate([[0], planted.astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False):
+            for i in idx:
+                flat = level(rotations[a, i], rest[i])
+                rotations[a:b, i] = flat
+
+
+def _targets(
+    m: RetargetMap, frames: list[str], positions: np.ndarray, rotations: np.ndarray | None
+) -> list[list[Target]]:
+    """Checked targets per frame (checked once here, accepted as they are on every tick)."""
+    T = positions.shape[0]
+    out: list[list[Target]] = []
+    H = np.tile(np.eye(4), (T, len(frames), 1, 1))
+    H[..., :3, 3] = positions
+    if rotations is not None:
+        H[..., :3, :3] = rotations
+    for t in range(T):
+        row = []
+        for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=False)):
+            pos_only = rotations is None or k.orientation_cost == 0.0
+            if pos_only and k.position_cost == 0.0:
+                continue  # scaling only, or orientation-only without source rotations
+            row.append(
+                validate_target(
+                    Target(
+                        f,
+                        H[t, i],
+                        position_only=pos_only,
+                        position_cost=k.position_cost,
+                        orientation_cost=0.0 if pos_only else k.orientation_cost,
+                    )
+                )
+            )
+        out.append(row)
+    return out
+
+
+def retarget_file(
+    path: str | Path,
+    robot: RobotModel | str,
+    map: RetargetMap | str | Path | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    start: float | None = None,
+    end: float | None = None,
+    plots: bool = True,
+    **options: Any,
+) -> dict[str, Any]:
+    """Read a motion file, retarget it, write the outputs (when ``out_dir``); the metrics.
+
+    ``options`` go to :func:`retarget`. The outputs (see :func:`write_outputs`) appear in
+    ``out_dir`` all at once or not at all.
+    """
+    from treeik.retarget.output import write_outputs
+
+    motion = load_motion(path)
+    if start is not None or end is not None:
+        motion = motion.slice(start, end)
+    result = retarget(motion, robot, map, **options)
+    if out_dir is not None:
+        write_outputs(result, out_dir, plots=plots)
+    return result.metrics
