@@ -8,7 +8,9 @@ source's direction at every frame:
     p'_child(t) = p'_parent(t) + (L_robot / L_source) (p_child(t) − p_parent(t))
 
 and a root keypoint moves by ``s_root`` = robot leg length / source leg length (the chains from
-the root to the contact keypoints), so strides match the robot's legs.
+the root to the contact keypoints), so strides match the robot's legs. A source without a
+hierarchy (a keypoint file without ``parents``) is scaled as a whole by the ratio of heights
+(the vertical extent of the mapped points: the robot's rest pose against the first frame).
 
 **Rest alignment (no per-dialect offsets).** A source joint's frame is the identity in the
 source's rest pose, whatever that pose is (a T-pose, or LAFAN1's). For each keypoint we find
@@ -164,7 +166,12 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
                 "cannot be scaled (map one of them only)"
             )
         scale[i] = float(np.linalg.norm(rest_pts[i] - rest_pts[p])) / ls
-    root_scale = _root_scale(m, parents, rest_src, rest_pts, scale)
+    if K > 1 and (parents < 0).all():
+        # No hierarchy (a keypoint file without parents): one scale, the ratio of heights.
+        extent = float(np.ptp(motion.positions[0, joints, 2]))
+        root_scale = float(np.ptp(rest_pts[:, 2])) / extent if extent > _EPS else 1.0
+    else:
+        root_scale = _root_scale(m, parents, rest_src, rest_pts, scale)
     scale[parents < 0] = root_scale
 
     src = motion.positions[:, joints]  # (T, K, 3)

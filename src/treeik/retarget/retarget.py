@@ -184,6 +184,8 @@ def retarget(
     base_speed: float = 5.0,
     base_angular_speed: float = 15.0,
     posture_cost: float = 1e-2,
+    stance_cost: float = 10.0,
+    damping: float = 1e-3,
     collision: Any = None,
     contacts: ContactSettings | None = None,
     backend: str = "daqp",
@@ -201,6 +203,9 @@ def retarget(
         base_speed: floating-base linear speed limit [m]/[s].
         base_angular_speed: floating-base angular speed limit [rad]/[s].
         posture_cost: pull toward the rest pose [cost]/[rad] (keeps redundant joints calm).
+        damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
+            keypoints barely determine (a hip's yaw about a straight leg) and the jerk.
+        stance_cost: factor on a contact keypoint's position cost while it is in contact.
         collision: None (off), ``"self"`` or a collision table for the QP solver
             (:class:`~treeik.solvers.collision.CollisionSettings`).
         contacts: contact detection settings.
@@ -218,6 +223,7 @@ def retarget(
         )
     base_speed = _positive("base_speed", base_speed)
     base_angular_speed = _positive("base_angular_speed", base_angular_speed)
+    stance_cost = _positive("stance_cost", stance_cost)
     settings = contacts if contacts is not None else ContactSettings()
     if isinstance(mapping, RetargetMap):
         m = mapping
@@ -254,13 +260,14 @@ def retarget(
     if rotations is not None:
         _level_planted(m, rotations, flags, al.rest_rotations)
 
-    targets = _targets(m, frames, positions, rotations)
+    targets = _TargetStream(m, frames, positions, rotations, flags, stance_cost)
     solver = QPSolver(
         robot,
         backend=backend,
         dt=1.0 / fps,
         posture_cost=posture_cost,
         posture=q_rest,
+        damping=damping,
         velocity_limits=joint_speed,
         free_linear_velocity=base_speed,
         free_angular_velocity=base_angular_speed,
@@ -282,13 +289,14 @@ def retarget(
     )
     t0 = time.perf_counter()
     try:
+        first_targets = targets[0]
         first = solver.solve(
-            targets[0],
+            first_targets,
             _start_q(robot, al, positions[0], None if rotations is None else rotations[0]),
             tol_pos=FIRST_FRAME_TOL,
             tol_rot=FIRST_FRAME_TOL,
         )
-        q = _settle(solver, first.q, targets[0], 1.0 / fps)
+        q = _settle(solver, first.q, first_targets, 1.0 / fps)
         qpos[0] = q
         t_first = time.perf_counter() - t0
         for t in range(1, T):
@@ -321,7 +329,7 @@ def retarget(
     metrics.update(
         frames=T,
         fps=fps,
-        keypoints=int(sum(len(row) for row in targets[:1])),
+        keypoints=targets.count,
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
@@ -400,35 +408,43 @@ def _level_planted(
                 rotations[a:b, i] = flat
 
 
-def _targets(
-    m: RetargetMap, frames: list[str], positions: np.ndarray, rotations: np.ndarray | None
-) -> list[list[Target]]:
-    """Checked targets per frame (checked once here, accepted as they are on every tick)."""
-    T = positions.shape[0]
-    out: list[list[Target]] = []
-    H = np.tile(np.eye(4), (T, len(frames), 1, 1))
-    H[..., :3, 3] = positions
-    if rotations is not None:
-        H[..., :3, :3] = rotations
-    for t in range(T):
-        row = []
-        for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=False)):
+class _TargetStream:
+    """Each frame's targets, built (and checked once) when the loop reaches the frame."""
+
+    def __init__(
+        self,
+        m: RetargetMap,
+        frames: list[str],
+        positions: np.ndarray,
+        rotations: np.ndarray | None,
+        stance: np.ndarray,
+        stance_cost: float,
+    ):
+        self.rows = []  # (keypoint index, frame, position_only, position cost, orientation cost)
+        for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
             pos_only = rotations is None or k.orientation_cost == 0.0
             if pos_only and k.position_cost == 0.0:
                 continue  # scaling only, or orientation-only without source rotations
-            row.append(
-                validate_target(
-                    Target(
-                        f,
-                        H[t, i],
-                        position_only=pos_only,
-                        position_cost=k.position_cost,
-                        orientation_cost=0.0 if pos_only else k.orientation_cost,
-                    )
-                )
+            self.rows.append(
+                (i, f, pos_only, k.position_cost, 0.0 if pos_only else k.orientation_cost)
             )
-        out.append(row)
-    return out
+        self.count = len(self.rows)
+        T = positions.shape[0]
+        self.H = np.tile(np.eye(4), (T, len(frames), 1, 1))
+        self.H[..., :3, 3] = positions
+        if rotations is not None:
+            self.H[..., :3, :3] = rotations
+        # A keypoint in contact weighs stance_cost times its cost: planted feet win.
+        self.boost = np.where(stance, stance_cost, 1.0)
+
+    def __getitem__(self, t: int) -> list[Target]:
+        H, boost = self.H[t], self.boost[t]
+        return [
+            validate_target(
+                Target(f, H[i], position_only=po, position_cost=pc * boost[i], orientation_cost=oc)
+            )
+            for i, f, po, pc, oc in self.rows
+        ]
 
 
 def retarget_file(
