@@ -20,7 +20,7 @@ from treeik.retarget.mapping import (
     parse_map,
     robot_with_points,
 )
-from treeik.retarget.retarget import load_robot
+from treeik.retarget.pipeline import load_robot
 
 CMU = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "Spine1", "Head"]
 LAFAN1 = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToe", "Spine2", "Head"]

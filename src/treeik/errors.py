@@ -50,6 +50,10 @@ class MotionError(TreeikError, ValueError):
     """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key, reason."""
 
 
+class MapError(TreeikError, ValueError):
+    """A retargeting map is malformed or names robot frames or source joints that do not exist."""
+
+
 class ViewerError(TreeikError):
     """The viewer could not start (for example, the port is already in use)."""
 

@@ -14,6 +14,8 @@ Sections, one module each, every one a flat function returning a plain dict that
 * :mod:`~treeik.bench.scaling` — step and static-solve cost vs joints and frame tasks on
   generated trees.
 * :mod:`~treeik.bench.coldstart` — ``treeik solve`` in a new process, wall time per solver.
+* :mod:`~treeik.bench.retarget` — a procedural walking clip retargeted onto each humanoid:
+  frames/s, keypoint RMS, foot slide, limits and speeds (issue 15's targets).
 
 Around them: :mod:`~treeik.bench.config` (goals and work sizes), :mod:`~treeik.bench.problems`
 (random configurations, consistent targets, generated trees, stock mink's problem),
@@ -43,6 +45,7 @@ from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
 from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
 from treeik.bench.report import render_markdown, write_json
+from treeik.bench.retarget import bench_retarget, retarget_units
 from treeik.bench.scaling import bench_scaling, plot_scaling, scaling_sizes
 from treeik.bench.static import bench_static
 from treeik.bench.step import bench_step, step_total_units
@@ -54,6 +57,7 @@ __all__ = [
     "bench_cold_start",
     "bench_command",
     "bench_peers",
+    "bench_retarget",
     "bench_scaling",
     "bench_static",
     "bench_step",
@@ -109,6 +113,7 @@ def run_bench(
         + 2 * cfg.n_peer
         + len(scaling_sizes(cfg)) * w_scaling(cfg)
         + W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1)
+        + retarget_units(cfg)
     )
     t0 = time.perf_counter()
     results: dict[str, Any] = {
@@ -127,6 +132,7 @@ def run_bench(
             results["peers"] = bench_peers(cfg, bar)
             results["scaling"] = bench_scaling(cfg, bar)
             results["cold_start"] = bench_cold_start(cfg, cold_solvers, bar)
+            results["retarget"] = bench_retarget(cfg, bar)
         results["targets"] = judge_targets(results)
         results["profiles"] = profile_misses(results, cfg)
     results["elapsed_s"] = time.perf_counter() - t0

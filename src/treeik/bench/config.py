@@ -45,6 +45,9 @@ class BenchConfig:
     n_scaling_static: int = 20  # static problems per generated tree
     profile_calls: int = 300
     cold_start_runs: int = 5  # new processes per solver (after one unmeasured warm-up run each)
+    retarget: bool = True  # the retarget section (issue 15) on or off
+    retarget_clip_s: float = 10.0  # length of its walking clip [s] (120 Hz)
+    retarget_runs: int = 3  # runs of each of its rows (interleaved)
 
     @classmethod
     def make(cls, quick: bool, seed: int = 0) -> BenchConfig:
@@ -65,6 +68,8 @@ class BenchConfig:
             n_scaling_static=4,
             profile_calls=60,
             cold_start_runs=3,
+            retarget_clip_s=2.0,
+            retarget_runs=1,
         )
 
 

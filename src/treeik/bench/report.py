@@ -92,6 +92,7 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     lines += _render_scaling(results["scaling"], image)
     if "cold_start" in results:
         lines += _render_cold_start(results["cold_start"])
+    lines += _render_retarget(results.get("retarget"))
     lines += _render_profiles(results.get("profiles", {}))
     return "\n".join(lines) + "\n"
 
@@ -443,4 +444,39 @@ def _render_profiles(profiles: dict[str, Any]) -> list[str]:
                 f"| `{row['function']}` | {row['calls_per_run']:.1f} | {_us(row['tottime_s'])} | "
                 f"{_us(row['cumtime_s'])} | {_pct(row['share'])} |"
             )
+    return lines
+
+
+def _render_retarget(section: dict[str, Any] | None) -> list[str]:
+    """The retarget section: a row per robot and dialect, then its targets."""
+    if not section or "rows" not in section:
+        return [] if not section else ["", "## Retargeting", "", section.get("skipped", "")]
+    lines = [
+        "",
+        "## Retargeting (procedural walk, 120 Hz, one QP tick per frame)",
+        "",
+        f"A {section['clip_s']:g} s walking clip (`treeik.retarget.synth`) onto each robot with "
+        f"its bundled map, single process, median of {section['runs']} interleaved run(s). "
+        "Loop: the solve loop, first frame's static solve included; end to end: the whole "
+        "`retarget()` call (scaling, contacts, targets, metrics).",
+        "",
+        "| robot | dialect | collision | keypoints | loop frames/s | end to end frames/s | "
+        "keypoint RMS | stance slide p95 / drift max | limit / speed violations | first "
+        "frames max speed | jerk RMS |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in section["rows"]:
+        lines.append(
+            f"| {r['robot']} | {r['dialect']} | {'on' if r['collision'] else 'off'} | "
+            f"{r['keypoints']} | {r['loop_fps']:,.0f} | {r['end_to_end_fps']:,.0f} | "
+            f"{r['keypoint_rms_m'] * 1000:.1f} mm | {r['stance_slide_p95_m'] * 1000:.2f} / "
+            f"{r['stance_drift_max_m'] * 1000:.2f} mm | {r['limit_violations']} / "
+            f"{r['speed_violations']} | {r['first_frames_speed_max']:.2f} rad/s | "
+            f"{r['jerk_rms']:.3g} rad/s³ |"
+        )
+    lines += ["", "| target | measured | result |", "| --- | --- | --- |"]
+    for t in section["targets"].values():
+        v = t["value"]
+        shown = "—" if v is None else f"{v:.4g}"
+        lines.append(f"| {t['goal']} | {shown} | {_hit(t['hit'])} |")
     return lines

@@ -62,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run_retarget(args: argparse.Namespace) -> int:
     from treeik.retarget.motion import load_motion
     from treeik.retarget.output import write_outputs
-    from treeik.retarget.retarget import DEFAULT_JOINT_SPEED, load_robot, retarget
+    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, load_robot, retarget
 
     motion = load_motion(args.motion, unit=args.unit) if args.unit else load_motion(args.motion)
     if args.start is not None or args.end is not None:

@@ -39,7 +39,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from treeik.errors import FrameNotFoundError, TreeikError, closest_first
+from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
 
 if sys.version_info >= (3, 11):
@@ -58,10 +58,6 @@ __all__ = [
     "load_map",
     "robot_with_points",
 ]
-
-
-class MapError(TreeikError, ValueError):
-    """A retargeting map is malformed or names frames or joints that do not exist."""
 
 
 #: Joint names that tell the naming dialects apart (any one of them decides).

@@ -31,7 +31,7 @@ import numpy as np
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.retarget.metrics import joint_speeds
-from treeik.retarget.retarget import RetargetResult
+from treeik.retarget.pipeline import RetargetResult
 
 __all__ = ["OUTPUT_FILES", "qpos_names", "write_outputs"]
 

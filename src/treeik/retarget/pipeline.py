@@ -75,7 +75,7 @@ GYMNASIUM_HUMANOID = "gymnasium_humanoid"
 
 
 class RetargetError(TreeikError, ValueError):
-    """A retargeting setting is invalid."""
+    """A retargeting setting is invalid (a robot that cannot be loaded, a bad option)."""
 
 
 def gymnasium_humanoid_path() -> Path:
