@@ -9,8 +9,8 @@ import pytest
 
 from conftest import assert_one_line_error
 from treeik import load_model
-from treeik.retarget.align import _best_rotation, _swing
-from treeik.retarget.contacts import ContactSettings, detect, ground_shift, level, plant
+from treeik.retarget.align import _best_rotation, _bone_rotation, _swing
+from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import (
     MapError,
     bundled_map,
@@ -125,6 +125,16 @@ def test_rotation_helpers() -> None:
     Q = _swing(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
     pts = rng.normal(size=(4, 3))
     assert np.abs(_best_rotation(pts, pts @ Q.T) - Q).max() < 1e-12
+    # A leg laid along the spine (LAFAN1's rest pose) turned down: a flexion about the
+    # lateral axis y, which keeps y and flips the forward axis.
+    up, down = np.array([0, 0, 1.0]), np.array([0, 0, -1.0])
+    H = _bone_rotation(up, down)
+    assert np.abs(H @ up - down).max() < 1e-12
+    assert np.abs(H @ [0, 1.0, 0] - [0, 1.0, 0]).max() < 1e-12
+    assert np.abs(H @ [1.0, 0, 0] - [-1.0, 0, 0]).max() < 1e-12
+    # A bone along y turned round keeps the forward axis instead.
+    assert np.abs(_bone_rotation(np.array([0, 1.0, 0]), np.array([0, -1.0, 0])) @ [1.0, 0, 0]
+                  - [1.0, 0, 0]).max() < 1e-12  # fmt: skip
 
 
 def test_contact_detection_uses_hysteresis() -> None:
@@ -158,11 +168,3 @@ def test_planting_holds_the_touchdown_point_on_the_ground_and_blends_around_it()
     assert ground_shift(np.array([[0.1], [0.02], [0.02]]), np.array([0.062]), 5.0) == pytest.approx(
         0.042
     )
-
-
-def test_levelling_keeps_the_heading_only() -> None:
-    c, s = np.cos(0.3), np.sin(0.3)
-    yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    tilt = _swing(np.array([0, 0, 1.0]), np.array([0.1, 0.0, 1.0]) / np.linalg.norm([0.1, 0, 1]))
-    flat = level(yaw @ tilt, np.eye(3))
-    assert np.abs(flat - yaw).max() < 0.01 and abs(flat[2, 2] - 1.0) < 1e-12

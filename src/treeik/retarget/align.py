@@ -2,8 +2,9 @@
 
 **Scaling (limb lengths).** The mapped keypoints form a tree: each keypoint's parent is the
 nearest mapped ancestor of its source joint. Every bone of that tree (parent → child) is scaled
-to the robot's length between the two robot points in the robot's rest pose, keeping the
-source's direction at every frame:
+by the robot's length between the two robot points in the robot's rest pose over the source's
+length (its bones summed along the joint path, so no rest pose enters), keeping the source's
+direction at every frame:
 
     p'_child(t) = p'_parent(t) + (L_robot / L_source) (p_child(t) − p_parent(t))
 
@@ -17,7 +18,8 @@ source's rest pose, whatever that pose is (a T-pose, or LAFAN1's). For each keyp
 ``Q_k``: the world orientation that joint's frame would have if the source stood in the robot's
 rest pose, by turning its rest bone directions onto the robot's (a best-fit rotation over the
 mapped children; with one child, the smallest swing on top of the parent's ``Q``, so the twist
-follows the parent; a leaf keeps its parent's). An orientation target is then
+follows the parent, or for a bone turned right round, the half turn about the lateral axis; a
+leaf keeps its parent's). An orientation target is then
 
     R*_frame(t) = R_source(t) · Q_kᵀ · R_frame,rest
 
@@ -56,6 +58,11 @@ class Alignment:
         rest_points: ``(K, 3)`` robot points in the rest pose [m].
         rest_rotations: ``(K, 3, 3)`` robot frame orientations in the rest pose.
         q_rest: the robot's rest configuration.
+        determined: ``(K,)`` whether the rest alignment fixes a keypoint's orientation whatever
+            the source's rest conventions: a best fit over two or more bone directions (pelvis,
+            chest), or a leaf under one (head). Along a chain of single bones (arm, leg), the
+            twist about each bone is a convention of the source's rest pose; those keypoints
+            get no orientation target from the source.
     """
 
     positions: np.ndarray
@@ -66,6 +73,7 @@ class Alignment:
     rest_points: np.ndarray
     rest_rotations: np.ndarray
     q_rest: np.ndarray
+    determined: np.ndarray
 
 
 def point_frames(m: RetargetMap) -> list[str]:
@@ -129,6 +137,26 @@ def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + K + K @ K * ((1 - c) / (s * s))
 
 
+def _bone_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A rotation taking unit ``a`` onto unit ``b``: the smallest one, unless they are nearly
+    opposite (a rest pose with the legs along the spine, as LAFAN1's), where the smallest is
+    ill-defined: then the half turn keeps the robot's lateral axis (y) lateral (a flexion, as
+    a leg or an arm turns at the hip or shoulder), or the forward axis (x) for a bone along y.
+    """
+    if float(np.dot(a, b)) > -0.5:
+        return _swing(a, b)
+    ref = np.array([0.0, 1.0, 0.0])
+    if max(abs(float(a @ ref)), abs(float(b @ ref))) > 0.7:
+        ref = np.array([1.0, 0.0, 0.0])
+
+    def triad(u: np.ndarray) -> np.ndarray:
+        v = ref - (ref @ u) * u
+        v /= np.linalg.norm(v)
+        return np.column_stack([u, v, np.cross(u, v)])
+
+    return triad(b) @ triad(a).T
+
+
 def _best_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation R minimising Σ‖R aᵢ − bᵢ‖² over rows of ``a`` and ``b`` (Kabsch)."""
     U, _, Vt = np.linalg.svd(a.T @ b)
@@ -150,7 +178,9 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
     joints = [motion.index(k.source) for k in m.keypoints]
     parents = keypoint_tree(motion, joints)
     K = len(joints)
-    rest_src = motion.rest_positions()[joints]  # (K, 3), joint frames = world axes at rest
+    # Source bone lengths: summed along the joint path (the same whatever the rest pose).
+    src_len = np.array([_path_length(motion, joints[p], joints[i]) if p >= 0 else 0.0
+                        for i, p in enumerate(parents)])  # fmt: skip
     rest_pts, rest_rot = robot_points(robot, point_frames(m), q_rest)
 
     scale = np.ones(K)
@@ -158,7 +188,7 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         p = parents[i]
         if p < 0:
             continue
-        ls = float(np.linalg.norm(rest_src[i] - rest_src[p]))
+        ls = src_len[i]
         if ls < _EPS:
             raise MotionError(
                 f"{motion.source}: joints {m.keypoints[p].source!r} and "
@@ -171,7 +201,7 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         extent = float(np.ptp(motion.positions[0, joints, 2]))
         root_scale = float(np.ptp(rest_pts[:, 2])) / extent if extent > _EPS else 1.0
     else:
-        root_scale = _root_scale(m, parents, rest_src, rest_pts, scale)
+        root_scale = _root_scale(m, parents, src_len, rest_pts, scale)
     scale[parents < 0] = root_scale
 
     src = motion.positions[:, joints]  # (T, K, 3)
@@ -184,18 +214,23 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
             out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
 
     rotations = None
+    determined = np.zeros(K, dtype=bool)
     if motion.rotations is not None:
-        Q = _rest_alignment(parents, rest_src, rest_pts)
+        leaving = np.array([_leaving_bone(motion, joints[p], joints[i]) if p >= 0 else np.zeros(3)
+                            for i, p in enumerate(parents)])  # fmt: skip
+        Q, determined = _rest_alignment(parents, leaving, rest_pts)
         R_src = quat_to_matrices(motion.rotations[:, joints])  # (T, K, 3, 3)
         offset = np.einsum("kji,kjl->kil", Q, rest_rot)  # Q_kᵀ R_frame,rest
         rotations = R_src @ offset[None]
-    return Alignment(out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest)
+    return Alignment(
+        out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined
+    )
 
 
 def _root_scale(
     m: RetargetMap,
     parents: np.ndarray,
-    rest_src: np.ndarray,
+    src_len: np.ndarray,
     rest_pts: np.ndarray,
     scale: np.ndarray,
 ) -> float:
@@ -208,7 +243,7 @@ def _root_scale(
         while parents[j] >= 0:
             p = parents[j]
             robot_len += float(np.linalg.norm(rest_pts[j] - rest_pts[p]))
-            source_len += float(np.linalg.norm(rest_src[j] - rest_src[p]))
+            source_len += float(src_len[j])
             j = p
     if source_len > _EPS:
         return robot_len / source_len
@@ -216,15 +251,48 @@ def _root_scale(
     return float(np.median(bones)) if bones.size else 1.0
 
 
-def _rest_alignment(parents: np.ndarray, rest_src: np.ndarray, rest_pts: np.ndarray) -> np.ndarray:
-    """``Q_k`` per keypoint: its joint frame's orientation with the source in the robot's rest."""
+def _path_length(motion: Motion, j: int, c: int) -> float:
+    """Sum of the bone lengths from joint ``j`` down to its descendant ``c`` [m]."""
+    total = 0.0
+    while c != j:
+        total += float(np.linalg.norm(motion.offsets[c]))
+        c = motion.parents[c]
+    return total
+
+
+def _leaving_bone(motion: Motion, j: int, c: int) -> np.ndarray:
+    """The first bone of the path from joint ``j`` down to its descendant ``c``, in ``j``'s frame.
+
+    Only this bone's direction is fixed in ``j``'s frame whatever the rest conventions of the
+    joints in between (a zero-length joint such as CMU's ``LHipJoint`` is skipped).
+    """
+    path = []
+    while c != j:
+        path.append(c)
+        c = motion.parents[c]
+    for a in reversed(path):
+        if np.linalg.norm(motion.offsets[a]) > _EPS:
+            return np.asarray(motion.offsets[a], dtype=float)
+    return np.zeros(3)
+
+
+def _rest_alignment(
+    parents: np.ndarray, leaving: np.ndarray, rest_pts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``Q_k`` per keypoint: its joint frame's orientation with the source in the robot's rest.
+
+    ``leaving[c]`` is the source bone leaving keypoint ``c``'s parent toward ``c`` (in the
+    parent's frame); the robot's is the direction between the two robot points. Returns ``Q``
+    ``(K, 3, 3)`` and which of them are determined (see :class:`Alignment`).
+    """
     K = len(parents)
     Q = np.tile(np.eye(3), (K, 1, 1))
+    determined = np.zeros(K, dtype=bool)
     for i in range(K):  # parents before children
         kids = [c for c in range(K) if parents[c] == i]
         pairs = []
         for c in kids:
-            a, b = _unit(rest_src[c] - rest_src[i]), _unit(rest_pts[c] - rest_pts[i])
+            a, b = _unit(leaving[c]), _unit(rest_pts[c] - rest_pts[i])
             if a is not None and b is not None:
                 pairs.append((a, b))
         base = Q[parents[i]] if parents[i] >= 0 else np.eye(3)
@@ -233,10 +301,12 @@ def _rest_alignment(parents: np.ndarray, rest_src: np.ndarray, rest_pts: np.ndar
             b = np.array([p[1] for p in pairs])
             if np.linalg.matrix_rank(a, tol=1e-3) >= 2:
                 Q[i] = _best_rotation(a, b)
+                determined[i] = True
                 continue
         if pairs:
             a, b = pairs[0]
-            Q[i] = _swing(base @ a, b) @ base
+            Q[i] = _bone_rotation(base @ a, b) @ base
         else:
             Q[i] = base
-    return Q
+            determined[i] = parents[i] >= 0 and bool(determined[parents[i]])
+    return Q, determined

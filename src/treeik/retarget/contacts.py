@@ -12,9 +12,8 @@
 * **Planting.** During a contact the keypoint's target stays where it touched down
   (horizontally) at its planted height; around it, the target blends from and back to the clip
   over ``blend_s`` (a smoothstep), so nothing jumps. A frame whose contact keypoints are all
-  down (heel and toe) is *planted*: its orientation target is levelled to the robot's rest
-  orientation, turned by the heading it had when it was planted. Contact keypoints never aim
-  below their planted height.
+  down (heel and toe) is *planted*: it aims level (see ``treeik.retarget.pipeline``).
+  Contact keypoints never aim below their planted height.
 """
 
 from __future__ import annotations
@@ -186,11 +185,3 @@ def plant(
         # During contact the offset is exact (held - position): no weight blur there.
         out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])
     return out
-
-
-def level(R_frame: np.ndarray, R_rest: np.ndarray) -> np.ndarray:
-    """``R_rest`` turned about the world z by the heading of ``R_frame R_restᵀ``."""
-    D = R_frame @ R_rest.T
-    yaw = math.atan2(D[1, 0], D[0, 0])
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_rest

@@ -37,7 +37,6 @@ from treeik.retarget.contacts import (
     ContactSettings,
     detect,
     ground_shift,
-    level,
     plant,
     planted_heights,
 )
@@ -151,12 +150,16 @@ def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
 
 
 def _start_q(
-    robot: RobotModel, al: Alignment, position: np.ndarray, rotation: np.ndarray | None
+    robot: RobotModel,
+    al: Alignment,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    oriented: np.ndarray,
 ) -> np.ndarray:
     """The rest pose with its floating base carried so the root point meets its first target.
 
-    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` (None: keep the rest orientation)
-    are the first frame's keypoint targets.
+    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` are the first frame's keypoint
+    targets; the rest orientation is kept unless the root keypoint is ``oriented``.
     """
     q = al.q_rest.copy()
     free = [j for j in robot.joints if j.type == "free"]
@@ -166,7 +169,7 @@ def _start_q(
     a, r = free[0].qpos_adr, int(roots[0])
     R_base = wxyz_to_rotation(q[a + 3 : a + 7])
     R_pt = al.rest_rotations[r]
-    R_goal = R_pt if rotation is None else rotation[r]
+    R_goal = rotation[r] if oriented[r] else R_pt
     turn = R_goal @ R_pt.T  # the base turns with the root point
     q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
     quat = rotation_to_wxyz(turn @ R_base)
@@ -256,11 +259,20 @@ def retarget(
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, settings.blend_s)
 
-    rotations = al.rotations.copy() if al.rotations is not None else None
-    if rotations is not None:
-        _level_planted(m, rotations, flags, al.rest_rotations)
+    # Orientation targets: where the source's rotations are meaningful (determined by the
+    # rest alignment) and on planted feet (level, turned to the heading of their points).
+    rotations = np.tile(al.rest_rotations, (T, 1, 1, 1))
+    oriented = np.zeros((T, K), dtype=bool)
+    wants = np.array([k.orientation_cost > 0 for k in m.keypoints])
+    if al.rotations is not None:
+        use = wants & al.determined
+        rotations[:, use] = al.rotations[:, use]
+        oriented[:, use] = True
+    _level_planted(
+        m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants
+    )
 
-    targets = _TargetStream(m, frames, positions, rotations, flags, stance_cost)
+    targets = _TargetStream(m, frames, positions, rotations, oriented, flags, stance_cost)
     solver = QPSolver(
         robot,
         backend=backend,
@@ -292,7 +304,7 @@ def retarget(
         first_targets = targets[0]
         first = solver.solve(
             first_targets,
-            _start_q(robot, al, positions[0], None if rotations is None else rotations[0]),
+            _start_q(robot, al, positions[0], rotations[0], oriented[0]),
             tol_pos=FIRST_FRAME_TOL,
             tol_rot=FIRST_FRAME_TOL,
         )
@@ -344,7 +356,7 @@ def retarget(
         root_scale=al.root_scale,
         map=m.source,
         source=motion.source,
-        orientation_targets=rotations is not None,
+        orientation_targets=[m.keypoints[i].source for i in np.flatnonzero(oriented.any(axis=0))],
     )
     return RetargetResult(
         qpos=qpos,
@@ -392,59 +404,91 @@ def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
 
 
 def _level_planted(
-    m: RetargetMap, rotations: np.ndarray, flags: np.ndarray, rest: np.ndarray
+    m: RetargetMap,
+    positions: np.ndarray,
+    rest_points: np.ndarray,
+    rest_rotations: np.ndarray,
+    rotations: np.ndarray,
+    oriented: np.ndarray,
+    flags: np.ndarray,
+    wants: np.ndarray,
 ) -> None:
-    """Planted frames (all their contact keypoints down) aim flat, at their planted heading."""
+    """Planted feet aim level, turned to the heading of their own points.
+
+    A foot frame with two or more contact keypoints (heel and toe) is planted while all of them
+    are in contact; its keypoints that carry an orientation cost then aim at the robot's rest
+    orientation turned about z by the heading of the line through its points (targets against
+    rest): from positions only, so no source rotation convention enters.
+    """
     by_frame: dict[str, list[int]] = {}
     for i, k in enumerate(m.keypoints):
         if k.contact:
             by_frame.setdefault(k.frame, []).append(i)
     for idx in by_frame.values():
+        if len(idx) < 2 or not wants[idx].any():
+            continue
+        a, b = idx[0], idx[-1]
+        rest = rest_points[b, :2] - rest_points[a, :2]
+        rest_heading = math.atan2(rest[1], rest[0])
         planted = flags[:, idx].all(axis=1)
-        d = np.diff(np.concatenate([[0], planted.astype(np.int8), [0]]))
-        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False):
+        for t in np.flatnonzero(planted):
+            d = positions[t, b, :2] - positions[t, a, :2]
+            turn = math.atan2(d[1], d[0]) - rest_heading
+            c, s = math.cos(turn), math.sin(turn)
+            Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             for i in idx:
-                flat = level(rotations[a, i], rest[i])
-                rotations[a:b, i] = flat
+                if wants[i]:
+                    rotations[t, i] = Rz @ rest_rotations[i]
+                    oriented[t, i] = True
 
 
 class _TargetStream:
-    """Each frame's targets, built (and checked once) when the loop reaches the frame."""
+    """Each frame's targets, built (and checked once) when the loop reaches the frame.
+
+    A keypoint aims at its orientation on the frames where ``oriented`` says so, else at its
+    position only; in contact, its position cost is ``stance_cost`` times its own.
+    """
 
     def __init__(
         self,
         m: RetargetMap,
         frames: list[str],
         positions: np.ndarray,
-        rotations: np.ndarray | None,
+        rotations: np.ndarray,
+        oriented: np.ndarray,
         stance: np.ndarray,
         stance_cost: float,
     ):
-        self.rows = []  # (keypoint index, frame, position_only, position cost, orientation cost)
+        self.rows = []  # (keypoint index, frame, position cost, orientation cost)
         for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
-            pos_only = rotations is None or k.orientation_cost == 0.0
-            if pos_only and k.position_cost == 0.0:
-                continue  # scaling only, or orientation-only without source rotations
-            self.rows.append(
-                (i, f, pos_only, k.position_cost, 0.0 if pos_only else k.orientation_cost)
-            )
+            if k.position_cost > 0 or (k.orientation_cost > 0 and oriented[:, i].any()):
+                self.rows.append((i, f, k.position_cost, k.orientation_cost))
         self.count = len(self.rows)
         T = positions.shape[0]
         self.H = np.tile(np.eye(4), (T, len(frames), 1, 1))
         self.H[..., :3, 3] = positions
-        if rotations is not None:
-            self.H[..., :3, :3] = rotations
-        # A keypoint in contact weighs stance_cost times its cost: planted feet win.
+        self.H[..., :3, :3] = rotations
+        self.oriented = oriented
         self.boost = np.where(stance, stance_cost, 1.0)
 
     def __getitem__(self, t: int) -> list[Target]:
-        H, boost = self.H[t], self.boost[t]
-        return [
-            validate_target(
-                Target(f, H[i], position_only=po, position_cost=pc * boost[i], orientation_cost=oc)
+        H, boost, oriented = self.H[t], self.boost[t], self.oriented[t]
+        out = []
+        for i, f, pc, oc in self.rows:
+            if not oriented[i] and pc == 0.0:
+                continue  # an orientation-only keypoint on a frame without its orientation
+            out.append(
+                validate_target(
+                    Target(
+                        f,
+                        H[i],
+                        position_only=not oriented[i],
+                        position_cost=pc * boost[i],
+                        orientation_cost=oc if oriented[i] else 0.0,
+                    )
+                )
             )
-            for i, f, po, pc, oc in self.rows
-        ]
+        return out
 
 
 def retarget_file(
