@@ -9,9 +9,13 @@ direction at every frame:
     p'_child(t) = p'_parent(t) + (L_robot / L_source) (p_child(t) − p_parent(t))
 
 and a root keypoint moves by ``s_root`` = robot leg length / source leg length (the chains from
-the root to the contact keypoints), so strides match the robot's legs. A source without a
-hierarchy (a keypoint file without ``parents``) is scaled as a whole by the ratio of heights
-(the vertical extent of the mapped points: the robot's rest pose against the first frame).
+the root to the contact keypoints), so strides match the robot's legs. Where the robot has no
+joint between the two points (pelvis → hip, chest → shoulder) the child follows the robot's own
+bone instead, turned by the source's rotation of the parent joint (relative to the rest
+alignment below): a robot cannot bend where it has no joint, so the target does not either.
+A source without a hierarchy (a keypoint file without ``parents``) is scaled as a whole by the
+ratio of heights (the vertical extent of the mapped points: the robot's rest pose against the
+first frame).
 
 **Rest alignment (no per-dialect offsets).** A source joint's frame is the identity in the
 source's rest pose, whatever that pose is (a T-pose, or LAFAN1's). For each keypoint we find
@@ -204,17 +208,9 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         root_scale = _root_scale(m, parents, src_len, rest_pts, scale)
     scale[parents < 0] = root_scale
 
-    src = motion.positions[:, joints]  # (T, K, 3)
-    out = np.empty_like(src)
-    for i in range(K):  # parents first: keypoints follow the joints' hierarchy order
-        p = parents[i]
-        if p < 0:
-            out[:, i] = root_scale * src[:, i]
-        else:
-            out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
-
     rotations = None
     determined = np.zeros(K, dtype=bool)
+    R_src = None
     if motion.rotations is not None:
         leaving = np.array([_leaving_bone(motion, joints[p], joints[i]) if p >= 0 else np.zeros(3)
                             for i, p in enumerate(parents)])  # fmt: skip
@@ -222,9 +218,50 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         R_src = quat_to_matrices(motion.rotations[:, joints])  # (T, K, 3, 3)
         offset = np.einsum("kji,kjl->kil", Q, rest_rot)  # Q_kᵀ R_frame,rest
         rotations = R_src @ offset[None]
+
+    frames = point_frames(m)
+    rigid = _rigid_pairs(robot, frames, parents, q_rest)
+    src = motion.positions[:, joints]  # (T, K, 3)
+    out = np.empty_like(src)
+    for i in range(K):  # parents first: keypoints follow the joints' hierarchy order
+        p = parents[i]
+        if p < 0:
+            out[:, i] = root_scale * src[:, i]
+        elif R_src is not None and rigid[i]:
+            # Both robot points on one rigid body (pelvis → hip, chest → shoulder): the robot's
+            # own bone, carried by the source's rotation of the parent.
+            v = Q[p].T @ (rest_pts[i] - rest_pts[p])
+            out[:, i] = out[:, p] + R_src[:, p] @ v
+        else:
+            out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
+
     return Alignment(
         out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined
     )
+
+
+def _rigid_pairs(
+    robot: RobotModel, frames: list[str], parents: np.ndarray, q_rest: np.ndarray
+) -> np.ndarray:
+    """Whether each keypoint's robot point is fixed in its parent's frame (no joint moves it
+    relative to the parent point): tried at a few random in-limit configurations."""
+    rng = np.random.default_rng(0)
+    lo, hi = robot.lower_upper()
+    lo = np.where(np.isfinite(lo), lo, -np.pi)
+    hi = np.where(np.isfinite(hi), hi, np.pi)
+    data = mujoco.MjData(robot.mj)
+    rel = []
+    for trial in range(4):
+        q = q_rest.copy() if trial == 0 else rng.uniform(lo, hi)
+        for j in robot.joints:  # quaternions of free and ball joints stay valid
+            if j.type in ("free", "ball"):
+                a = j.qpos_adr + (3 if j.type == "free" else 0)
+                q[a : a + 4] = q_rest[a : a + 4]
+        pts, rots = robot_points(robot, frames, q, data)
+        rel.append([rots[p].T @ (pts[i] - pts[p]) if p >= 0 else np.zeros(3)
+                    for i, p in enumerate(parents)])  # fmt: skip
+    rel = np.array(rel)  # (trials, K, 3)
+    return (np.ptp(rel, axis=0).max(axis=-1) < 1e-9) & (parents >= 0)
 
 
 def _root_scale(

@@ -3,8 +3,9 @@
 * **Ground.** The robot stands on z = 0. Each contact keypoint's robot point has a planted
   height ``h_k`` (its height above the lowest point of its foot's geoms in the robot's rest
   pose, e.g. 0.062 m for an ankle). The scaled clip is shifted vertically, once per clip, so
-  that the lowest stance level of its contact keypoints (each one's 5th-percentile height)
-  lands on its planted height: the ground height comes from the clip, not from a constant.
+  that the lowest stance level of the first contact keypoint of each leg (an ankle: its
+  5th-percentile height) lands on its planted height: the ground height comes from the clip,
+  not from a constant.
 * **Detection** on the shifted keypoints, per keypoint, with hysteresis: a keypoint enters
   contact when it is less than ``height_on`` above its planted height and slower than
   ``speed_on``; it leaves when it rises above ``height_off`` or moves faster than

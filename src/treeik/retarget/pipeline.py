@@ -250,7 +250,10 @@ def retarget(
     if is_contact.any():
         ci = np.flatnonzero(is_contact)
         heights[ci] = planted_heights(robot, [frames[i] for i in ci], al.rest_points[ci, 2], q_rest)
-        positions[..., 2] += ground_shift(positions[:, ci, 2], heights[ci], settings.percentile)
+        # The ground from the first contact point of each leg (the ankle, not the toe after it:
+        # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
+        lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
+        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], settings.percentile)
         flags[:, ci] = detect(positions[:, ci], heights[ci], fps, settings)
     else:
         # No feet mapped: put the lowest keypoint's lowest frame on the floor.
