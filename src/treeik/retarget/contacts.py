@@ -8,8 +8,9 @@
   not from a constant.
 * **Detection** on the shifted keypoints, per keypoint, with hysteresis: a keypoint enters
   contact when it is less than ``height_on`` above its planted height and slower than
-  ``speed_on``; it leaves when it rises above ``height_off`` or moves faster than
-  ``speed_off``. Contacts shorter than ``min_frames`` are dropped.
+  ``speed_on``; it leaves when it rises above ``height_off``, moves faster than ``speed_off``
+  or strays ``drift_off`` from where it touched down. Contacts shorter than ``min_frames`` are
+  dropped.
 * **Planting.** During a contact the keypoint's target stays where it touched down
   (horizontally) at its planted height; around it, the target blends from and back to the clip
   over ``blend_s`` (a smoothstep), so nothing jumps. A frame whose contact keypoints are all
@@ -28,7 +29,7 @@ import numpy as np
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
 
-__all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights"]
+__all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights", "ramp"]
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,8 @@ class ContactSettings:
         height_off: it leaves contact above this [m] (> height_on).
         speed_on: it may enter contact below this speed [m/s].
         speed_off: it leaves contact above this speed [m/s] (> speed_on).
+        drift_off: it leaves contact once it is farther than this from where it touched down,
+            horizontally [m] (a source foot rolling off its toe, slowly and low).
         min_frames: shorter contacts are ignored.
         blend_s: blend from and back to the clip around a contact [s].
         percentile: the stance level of a keypoint is this percentile of its height [%].
@@ -49,12 +52,15 @@ class ContactSettings:
     height_off: float = 0.05
     speed_on: float = 0.3
     speed_off: float = 0.6
+    drift_off: float = 0.02
     min_frames: int = 3
     blend_s: float = 0.1
     percentile: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("height_on", "height_off", "speed_on", "speed_off", "blend_s", "percentile"):
+        names = ("height_on", "height_off", "speed_on", "speed_off", "drift_off", "blend_s",
+                 "percentile")  # fmt: skip
+        for name in names:
             v = getattr(self, name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
                 raise TreeikError(f"contact setting {name} must be a finite number, got {v!r}")
@@ -129,9 +135,14 @@ def detect(
     above = positions[..., 2] - heights[None]
     on = np.zeros((T, C), dtype=bool)
     state = np.zeros(C, dtype=bool)
+    down = positions[0, :, :2].copy()  # where each keypoint touched down
     for t in range(T):
+        xy = positions[t, :, :2]
         enter = (above[t] < s.height_on) & (speed[t] < s.speed_on)
-        leave = (above[t] > s.height_off) | (speed[t] > s.speed_off)
+        drift = np.linalg.norm(xy - down, axis=-1)
+        leave = (above[t] > s.height_off) | (speed[t] > s.speed_off) | (drift > s.drift_off)
+        new = ~state & enter
+        down[new] = xy[new]
         state = np.where(state, ~leave, enter)
         on[t] = state
     for c in range(C):  # drop contacts shorter than min_frames
@@ -186,3 +197,23 @@ def plant(
         # During contact the offset is exact (held - position): no weight blur there.
         out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])
     return out
+
+
+def ramp(flags: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weights ``(T,)``: 1 on the True runs of ``flags``, a smoothstep over ``n`` frames into and
+    out of each run, 0 elsewhere; and ``(T,)`` the index of the run frame each weight comes from
+    (the run's first frame before it, its last after it; -1 where the weight is 0)."""
+    T = flags.shape[0]
+    weight = np.zeros(T)
+    source = np.full(T, -1, dtype=int)
+    w = _smoothstep(max(1, n))
+    for a, b in _runs(flags):
+        weight[a:b] = 1.0
+        source[a:b] = np.arange(a, b)
+        for k, t in enumerate(range(a - 1, max(-1, a - 1 - len(w)), -1)):
+            if w[::-1][k] > weight[t]:
+                weight[t], source[t] = w[::-1][k], a
+        for k, t in enumerate(range(b, min(T, b + len(w)))):
+            if w[::-1][k] > weight[t]:
+                weight[t], source[t] = w[::-1][k], b - 1
+    return weight, source

@@ -39,6 +39,7 @@ from treeik.retarget.contacts import (
     ground_shift,
     plant,
     planted_heights,
+    ramp,
 )
 from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
@@ -169,7 +170,7 @@ def _start_q(
     a, r = free[0].qpos_adr, int(roots[0])
     R_base = wxyz_to_rotation(q[a + 3 : a + 7])
     R_pt = al.rest_rotations[r]
-    R_goal = rotation[r] if oriented[r] else R_pt
+    R_goal = rotation[r] if oriented[r] > 0 else R_pt
     turn = R_goal @ R_pt.T  # the base turns with the root point
     q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
     quat = rotation_to_wxyz(turn @ R_base)
@@ -261,21 +262,28 @@ def retarget(
     scaled = positions.copy()
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, settings.blend_s)
+        for c in lead:  # the knee above a moved ankle, back onto the robot's leg
+            _bend_knee(positions, scaled, al.parents, c)
 
     # Orientation targets: where the source's rotations are meaningful (determined by the
     # rest alignment) and on planted feet (level, turned to the heading of their points).
     rotations = np.tile(al.rest_rotations, (T, 1, 1, 1))
-    oriented = np.zeros((T, K), dtype=bool)
+    oriented = np.zeros((T, K))  # weight of each keypoint's orientation cost, 0 to 1
     wants = np.array([k.orientation_cost > 0 for k in m.keypoints])
     if al.rotations is not None:
         use = wants & al.determined
         rotations[:, use] = al.rotations[:, use]
-        oriented[:, use] = True
+        oriented[:, use] = 1.0
+    blend = max(1, round(settings.blend_s * fps))
     _level_planted(
-        m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants
+        m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants, blend
     )
+    # The stance cost fades in and out with the contact, so the QP's balance does not jump.
+    boost = np.ones((T, K))
+    for i in np.flatnonzero(is_contact):
+        boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
-    targets = _TargetStream(m, frames, positions, rotations, oriented, flags, stance_cost)
+    targets = _TargetStream(m, frames, positions, rotations, oriented, boost)
     solver = QPSolver(
         robot,
         backend=backend,
@@ -359,7 +367,9 @@ def retarget(
         root_scale=al.root_scale,
         map=m.source,
         source=motion.source,
-        orientation_targets=[m.keypoints[i].source for i in np.flatnonzero(oriented.any(axis=0))],
+        orientation_targets=[
+            m.keypoints[i].source for i in np.flatnonzero(oriented.max(axis=0) > 0)
+        ],
     )
     return RetargetResult(
         qpos=qpos,
@@ -393,6 +403,36 @@ def _settle(solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float) -
     return q
 
 
+def _bend_knee(positions: np.ndarray, scaled: np.ndarray, parents: np.ndarray, c: int) -> None:
+    """Re-place the middle keypoint of the chain hip → knee → ``c`` after ``c`` was planted.
+
+    Planting moves the end of the leg away from where the scaled chain put it; the knee target
+    then lies off every configuration the robot's leg can take, and the QP pays for it in the
+    knee and again when the foot is released. The knee is put back on the circle of points at
+    the robot's thigh and shin lengths from the hip and the planted end, on the side where the
+    scaled knee bends (a two-bone solve), so the leg's targets stay consistent.
+    """
+    k = parents[c]
+    if k < 0 or parents[k] < 0:
+        return
+    h = parents[k]
+    A, B0, C = positions[:, h], scaled[:, k], positions[:, c]
+    L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
+    L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
+    AC = C - A
+    d = np.clip(np.linalg.norm(AC, axis=-1), abs(L1 - L2) + 1e-9, L1 + L2 - 1e-9)
+    u = AC / np.maximum(np.linalg.norm(AC, axis=-1), 1e-12)[:, None]
+    a = (L1 * L1 - L2 * L2 + d * d) / (2 * d)
+    r = np.sqrt(np.maximum(L1 * L1 - a * a, 0.0))
+    w = B0 - A
+    w -= np.sum(w * u, axis=-1)[:, None] * u
+    n = np.linalg.norm(w, axis=-1)
+    ok = n > 1e-9  # a straight scaled leg keeps its knee where it is
+    w[ok] /= n[ok, None]
+    knee = A + a[:, None] * u + r[:, None] * w
+    positions[ok, k] = knee[ok]
+
+
 def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
     """Speed limit per DoF [rad]/[s] or [m]/[s] (free joints: linear, then angular)."""
     lim = np.zeros(robot.nv)
@@ -415,13 +455,15 @@ def _level_planted(
     oriented: np.ndarray,
     flags: np.ndarray,
     wants: np.ndarray,
+    blend: int,
 ) -> None:
     """Planted feet aim level, turned to the heading of their own points.
 
     A foot frame with two or more contact keypoints (heel and toe) is planted while all of them
     are in contact; its keypoints that carry an orientation cost then aim at the robot's rest
     orientation turned about z by the heading of the line through its points (targets against
-    rest): from positions only, so no source rotation convention enters.
+    rest): from positions only, so no source rotation convention enters. The orientation cost
+    fades in and out over ``blend`` frames around each planted phase.
     """
     by_frame: dict[str, list[int]] = {}
     for i, k in enumerate(m.keypoints):
@@ -433,23 +475,23 @@ def _level_planted(
         a, b = idx[0], idx[-1]
         rest = rest_points[b, :2] - rest_points[a, :2]
         rest_heading = math.atan2(rest[1], rest[0])
-        planted = flags[:, idx].all(axis=1)
-        for t in np.flatnonzero(planted):
-            d = positions[t, b, :2] - positions[t, a, :2]
+        weight, source = ramp(flags[:, idx].all(axis=1), blend)
+        for t in np.flatnonzero(weight > 0):
+            d = positions[source[t], b, :2] - positions[source[t], a, :2]
             turn = math.atan2(d[1], d[0]) - rest_heading
             c, s = math.cos(turn), math.sin(turn)
             Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             for i in idx:
-                if wants[i]:
+                if wants[i] and weight[t] > oriented[t, i]:
                     rotations[t, i] = Rz @ rest_rotations[i]
-                    oriented[t, i] = True
+                    oriented[t, i] = weight[t]
 
 
 class _TargetStream:
     """Each frame's targets, built (and checked once) when the loop reaches the frame.
 
-    A keypoint aims at its orientation on the frames where ``oriented`` says so, else at its
-    position only; in contact, its position cost is ``stance_cost`` times its own.
+    ``oriented[t, k]`` weighs keypoint ``k``'s orientation cost at frame ``t`` (0: position
+    only) and ``boost[t, k]`` its position cost (the stance factor, faded in and out).
     """
 
     def __init__(
@@ -459,8 +501,7 @@ class _TargetStream:
         positions: np.ndarray,
         rotations: np.ndarray,
         oriented: np.ndarray,
-        stance: np.ndarray,
-        stance_cost: float,
+        boost: np.ndarray,
     ):
         self.rows = []  # (keypoint index, frame, position cost, orientation cost)
         for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
@@ -472,22 +513,23 @@ class _TargetStream:
         self.H[..., :3, 3] = positions
         self.H[..., :3, :3] = rotations
         self.oriented = oriented
-        self.boost = np.where(stance, stance_cost, 1.0)
+        self.boost = boost
 
     def __getitem__(self, t: int) -> list[Target]:
         H, boost, oriented = self.H[t], self.boost[t], self.oriented[t]
         out = []
         for i, f, pc, oc in self.rows:
-            if not oriented[i] and pc == 0.0:
+            w = float(oriented[i]) if oc > 0 else 0.0
+            if w == 0.0 and pc == 0.0:
                 continue  # an orientation-only keypoint on a frame without its orientation
             out.append(
                 validate_target(
                     Target(
                         f,
                         H[i],
-                        position_only=not oriented[i],
-                        position_cost=pc * boost[i],
-                        orientation_cost=oc if oriented[i] else 0.0,
+                        position_only=w == 0.0,
+                        position_cost=pc * float(boost[i]),
+                        orientation_cost=oc * w,
                     )
                 )
             )
