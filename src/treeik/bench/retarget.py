@@ -74,11 +74,12 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
     if not cfg.retarget:
         return {"skipped": "retarget section switched off (BenchConfig.retarget)"}
     from treeik.retarget.pipeline import load_robot, retarget
-    from treeik.retarget.synth import synth_motion
+    from treeik.retarget.synth import make_clip
 
     rows = retarget_rows()
     clips = {
-        d: synth_motion(d, "walk", fps=120, seconds=cfg.retarget_clip_s) for d in ("cmu", "lafan1")
+        d: make_clip("walk", d, fps=120, duration=cfg.retarget_clip_s).motion
+        for d in ("cmu", "lafan1")
     }
     robots = {r: load_robot(r) for r, _, _ in rows}
     loop: dict[int, list[float]] = {i: [] for i in range(len(rows))}

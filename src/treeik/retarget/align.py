@@ -64,9 +64,9 @@ class Alignment:
         q_rest: the robot's rest configuration.
         determined: ``(K,)`` whether the rest alignment fixes a keypoint's orientation whatever
             the source's rest conventions: a best fit over two or more bone directions (pelvis,
-            chest), or a leaf under one (head). Along a chain of single bones (arm, leg), the
-            twist about each bone is a convention of the source's rest pose; those keypoints
-            get no orientation target from the source.
+            chest). Along a chain of single bones (arm, leg) the twist about each bone, and at
+            a leaf (head, hand) the whole frame, are conventions of the source's rest pose;
+            those keypoints get no orientation target from the source.
     """
 
     positions: np.ndarray
@@ -345,5 +345,4 @@ def _rest_alignment(
             Q[i] = _bone_rotation(base @ a, b) @ base
         else:
             Q[i] = base
-            determined[i] = parents[i] >= 0 and bool(determined[parents[i]])
     return Q, determined

@@ -46,6 +46,7 @@ from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import Target, validate_target
+from treeik.solvers.collision import CollisionSettings
 from treeik.solvers.qp import QPSolver
 
 __all__ = [
@@ -68,6 +69,10 @@ FIRST_FRAME_TOL = 1e-6
 SETTLE_MAX_TICKS = 60
 SETTLE_DT_FRAMES = 10
 SETTLE_TOL = 1e-5
+#: [m]: detection distance of ``collision="self"`` (see :func:`_collision_settings`).
+COLLISION_DETECTION_M = 0.15
+#: With the collision limit, the first frame is reached by at most this many frame ticks.
+COLLISION_SETTLE_TICKS = 600
 
 
 #: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
@@ -296,7 +301,7 @@ def retarget(
         free_angular_velocity=base_angular_speed,
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
-        collision=collision,
+        collision=_collision_settings(collision),
     )
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
@@ -313,13 +318,17 @@ def retarget(
     t0 = time.perf_counter()
     try:
         first_targets = targets[0]
-        first = solver.solve(
-            first_targets,
-            _start_q(robot, al, positions[0], rotations[0], oriented[0]),
-            tol_pos=FIRST_FRAME_TOL,
-            tol_rot=FIRST_FRAME_TOL,
-        )
-        q = _settle(solver, first.q, first_targets, 1.0 / fps)
+        q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
+        if collision is None:
+            first = solver.solve(
+                first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
+            )
+            q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+        else:
+            # The collision limit is a linearisation: it holds for small steps only, so the
+            # first frame is reached by frame-length ticks instead of 1 s static steps.
+            first = None
+            q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
         qpos[0] = q
         t_first = time.perf_counter() - t0
         for t in range(1, T):
@@ -357,10 +366,13 @@ def retarget(
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
         first_frame={
-            "converged": bool(first.converged),
-            "iterations": int(first.iterations),
+            "static_solve": first is not None,
+            "converged": None if first is None else bool(first.converged),
+            "iterations": None if first is None else int(first.iterations),
             "time_s": t_first,
-            "message": first.message,
+            "message": "reached by frame ticks (collision limit on)"
+            if first is None
+            else first.message,
         },
         failed_ticks=int(solver.failed_ticks),
         clipped_ticks=int(solver.clipped_ticks),
@@ -388,14 +400,20 @@ def retarget(
     )
 
 
-def _settle(solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float) -> np.ndarray:
-    """Ticks on the first frame's targets until they stop moving the robot.
+def _settle(
+    solver: QPSolver,
+    q: np.ndarray,
+    targets: list[Target],
+    dt: float,
+    max_ticks: int = 0,
+) -> np.ndarray:
+    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
     """
-    for _ in range(SETTLE_MAX_TICKS):
-        q_next = solver.step(q, targets, SETTLE_DT_FRAMES * dt)
+    for _ in range(max_ticks or SETTLE_MAX_TICKS):
+        q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
         if moved < SETTLE_TOL:
@@ -431,6 +449,18 @@ def _bend_knee(positions: np.ndarray, scaled: np.ndarray, parents: np.ndarray, c
     w[ok] /= n[ok, None]
     knee = A + a[:, None] * u + r[:, None] * w
     positions[ok, k] = knee[ok]
+
+
+def _collision_settings(collision: Any) -> Any:
+    """``"self"`` with a detection distance that a frame's motion cannot jump over.
+
+    At 15 rad/s a 0.3 m forearm moves ~4 cm in a 120 Hz frame: a pair farther apart than the
+    limit's detection distance at the start of a tick is not watched during it, so the
+    distance must exceed a frame's motion (0.15 m here; mink's default is 0.05 m).
+    """
+    if collision == "self":
+        return CollisionSettings(detection_distance=COLLISION_DETECTION_M)
+    return collision
 
 
 def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:

@@ -1,0 +1,218 @@
+"""Retargeting end to end: procedural clips onto both humanoids, figures with tolerances; the
+rest-pose conventions of the source do not matter; the command; bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from treeik.cli import main
+from treeik.model import rotation_to_wxyz
+from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
+from treeik.retarget.align import quat_to_matrices
+from treeik.retarget.synth import make_clip
+
+REAL_CMU = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
+
+
+@pytest.fixture(scope="module")
+def walks() -> dict[str, Motion]:
+    """2 s walks at 120 Hz in both dialects."""
+    return {d: make_clip("walk", d, fps=120, duration=2.0).motion for d in ("cmu", "lafan1")}
+
+
+@pytest.fixture(scope="module")
+def robots() -> dict[str, object]:
+    return {name: load_robot(name) for name in ("humanoid", "gymnasium_humanoid")}
+
+
+@pytest.mark.parametrize("robot", ["humanoid", "gymnasium_humanoid"])
+@pytest.mark.parametrize("dialect", ["cmu", "lafan1"])
+def test_a_walk_retargets_with_feet_planted_inside_the_limits(walks, robots, robot, dialect):
+    res = retarget(walks[dialect], robots[robot])
+    m = res.metrics
+    T = walks[dialect].n_frames
+    assert res.qpos.shape == (T, robots[robot].nq) and np.isfinite(res.qpos).all()
+    assert m["keypoints"] >= 6 and m["failed_ticks"] == 0
+    # Measured on 2026-12-15: RMS 8.6 mm (humanoid) and 10 mm (gymnasium), drift <= 0.6 mm.
+    assert m["keypoint_rms_m"] < 0.02, m["keypoint_rms_each_m"]
+    assert m["keypoint_max_m"] < 0.06
+    assert m["contact_phases"] >= 4 and m["stance_frames"] > T / 2
+    assert m["stance_drift_max_m"] < 0.003 and m["stance_slide_p95_m"] < 0.001
+    assert m["stance_height_max_m"] < 0.006 and m["penetration_max_m"] < 0.006
+    assert m["limit_violations"] == 0 and m["speed_violations"] == 0
+    assert m["speed_ratio_max"] <= 1.0 + 1e-6
+    assert m["first_frames_speed_max"] < 6.0  # rad/s: no first-frame jump
+    lo, hi = robots[robot].lower_upper()
+    assert (res.qpos >= lo - 1e-9).all() and (res.qpos <= hi + 1e-9).all()
+
+
+def _bones_along_x(m: Motion) -> Motion:
+    """The same motion in another rest convention: every joint's frame turned so that its first
+    child bone lies along +x (as LAFAN1's rest pose has it); world positions unchanged."""
+    J = len(m.joint_names)
+    C = np.tile(np.eye(3), (J, 1, 1))
+    x = np.array([1.0, 0.0, 0.0])
+    for j in range(J):
+        kids = [c for c in m.children(j) if np.linalg.norm(m.offsets[c]) > 1e-9]
+        if m.parents[j] < 0 or not kids:
+            continue
+        d = m.offsets[kids[0]] / np.linalg.norm(m.offsets[kids[0]])
+        v, c = np.cross(x, d), float(x @ d)
+        s = float(np.linalg.norm(v))
+        if s < 1e-12:
+            C[j] = np.eye(3) if c > 0 else np.diag([-1.0, 1.0, -1.0])
+            continue
+        K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        C[j] = np.eye(3) + K + K @ K * ((1 - c) / (s * s))  # Rodrigues: x onto d
+    offsets = np.array([m.offsets[j] if p < 0 else C[p].T @ m.offsets[j]
+                        for j, p in enumerate(m.parents)])  # fmt: skip
+    R = quat_to_matrices(m.rotations) @ C[None]
+    quats = np.array([[rotation_to_wxyz(r) for r in row] for row in R])
+    return Motion(m.joint_names, m.parents, offsets, m.positions, quats, m.fps, "bones along x")
+
+
+def test_the_sources_rest_convention_does_not_change_the_result(walks, robots):
+    m = walks["lafan1"]
+    other = _bones_along_x(m)
+    assert np.abs(other.rest_positions() - m.rest_positions()).max() > 0.3  # another rest pose
+    a = retarget(m, robots["humanoid"])
+    b = retarget(other, robots["humanoid"])
+    assert np.abs(a.qpos - b.qpos).max() < 1e-6
+    assert a.metrics["orientation_targets"] == ["Hips", "Spine2", "LeftFoot", "RightFoot"]
+
+
+def test_both_dialects_of_one_walk_give_one_robot_motion(walks, robots):
+    a = retarget(walks["cmu"], robots["humanoid"])
+    b = retarget(walks["lafan1"], robots["humanoid"])
+    assert np.abs(a.qpos - b.qpos).max() < 1e-3  # same body, other names and spine joints
+
+
+def test_a_real_cmu_clip_retargets(robots):
+    """1 s of CMU 12_01 (after its T-pose frame): figures measured, with margin."""
+    motion = load_motion(REAL_CMU).slice(1 / 120, None)
+    m = retarget(motion, robots["humanoid"]).metrics
+    assert m["keypoint_rms_m"] < 0.03  # 21.6 mm measured
+    assert m["limit_violations"] == 0 and m["speed_violations"] == 0
+    assert m["contact_phases"] >= 2
+
+
+def test_keypoint_files_retarget_without_rotations(tmp_path, walks, robots):
+    w = walks["cmu"].slice(0, 1.0)
+    w = Motion(w.joint_names, w.parents, w.offsets, w.positions, None, w.fps, "positions only")
+    path = save_motion(w, tmp_path / "walk.npz")
+    res = retarget(load_motion(path), robots["humanoid"])
+    assert res.metrics["orientation_targets"] == ["LeftFoot", "RightFoot"]  # planted feet only
+    assert res.metrics["keypoint_rms_m"] < 0.05
+    assert res.metrics["limit_violations"] == 0 and res.metrics["speed_violations"] == 0
+
+
+def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
+    res = retarget(walks["cmu"].slice(0, 0.5), robots["gymnasium_humanoid"], collision="self")
+    m = res.metrics
+    assert m["collision_pairs"] > 50 and m["first_frame"]["static_solve"] is False
+    assert m["limit_violations"] == 0 and m["speed_violations"] == 0
+    # Known and reported, not hidden: mink's linearised limit lets a hand sink into a thigh
+    # (-41 mm measured); the distance is measured and kept finite.
+    assert -0.1 < m["collision_min_distance_m"] < 0.1
+
+
+# ---------------------------------------------------------------------- the command
+def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 2
+    cap = capsys.readouterr()
+    return int(code), cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def walk_bvh(tmp_path_factory, walks) -> Path:
+    path = tmp_path_factory.mktemp("clips") / "walk.bvh"
+    save_motion(walks["lafan1"].slice(0, 1.0), path, order="ZXY", unit="cm")
+    return path
+
+
+def test_the_command_writes_every_output(capsys, tmp_path, walk_bvh):
+    out = tmp_path / "out"
+    code, stdout, err = run_cli(
+        capsys, ["retarget", str(walk_bvh), "--robot", "humanoid", "--out", str(out), "--json"]
+    )
+    assert code == 0, err
+    metrics = json.loads(stdout)
+    assert metrics["out"] == str(out) and metrics["frames"] == 121
+    names = {"motion.npz", "motion.csv", "metrics.json", "keypoint_errors.png", "feet.png",
+             "joint_speeds.png"}  # fmt: skip
+    assert {p.name for p in out.iterdir()} == names
+    data = np.load(out / "motion.npz")
+    assert data["qpos"].shape == (121, 36) and float(data["fps"]) == pytest.approx(120.0)
+    assert data["keypoints"].shape == (121, 17, 3) and list(data["qpos_names"][:3]) == [
+        "root_x", "root_y", "root_z"]  # fmt: skip
+    csv = np.loadtxt(out / "motion.csv", delimiter=",", skiprows=1)
+    assert np.abs(csv[:, 1:] - data["qpos"]).max() < 1e-8
+    assert json.loads((out / "metrics.json").read_text())["keypoint_rms_m"] == pytest.approx(
+        metrics["keypoint_rms_m"]
+    )
+    # --start/--end keep a part of the clip.
+    code, stdout, _ = run_cli(capsys, ["retarget", str(walk_bvh), "--robot", "humanoid", "--out",
+                                       str(tmp_path / "part"), "--start", "0.25", "--end", "0.5",
+                                       "--json", "--no-plots"])  # fmt: skip
+    assert code == 0 and json.loads(stdout)["frames"] == 31
+
+
+def test_retarget_file_returns_the_metrics_and_writes(tmp_path, walk_bvh):
+    m = retarget_file(walk_bvh, "humanoid", out_dir=tmp_path / "o", end=0.2, plots=False)
+    assert m["frames"] == 25 and (tmp_path / "o" / "motion.npz").is_file()
+
+
+def _bad_map(tmp_path: Path) -> Path:
+    p = tmp_path / "bad.toml"
+    p.write_text('[[keypoints]]\nframe = "left_ankle"\nsource = "LeftFoot"\n')
+    return p
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--start", "0.8", "--end", "0.2"], ["start 0.8 s is after end 0.2 s"]),
+        (["--start", "5"], ["no frame between 5"]),
+        (["--map", "BAD"], ["keypoints[0].frame", "left_ankle"]),
+        (["--map", "MISSING.toml"], ["MISSING.toml", "cannot read map"]),
+        (["--collision"], ["collision", "no geom pair"]),
+        (["--ticks", "0"], ["ticks_per_frame", "1 to 10"]),
+        (["--robot", "nonexistent"], ["unknown model", "nonexistent"]),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(capsys, tmp_path, walk_bvh, extra, words):
+    out = tmp_path / "out"
+    extra = [str(_bad_map(tmp_path)) if a == "BAD" else a for a in extra]
+    extra = [str(tmp_path / a) if a == "MISSING.toml" else a for a in extra]
+    argv = ["retarget", str(walk_bvh), "--robot", "humanoid", "--out", str(out), *extra]
+    if "--robot" in extra:
+        argv = ["retarget", str(walk_bvh), "--out", str(out), *extra]
+    code, _, err = run_cli(capsys, argv)
+    assert code == 2 and "Traceback" not in err
+    assert err.count("\n") == 1 and err.startswith("treeik retarget: error: "), err
+    for w in words:
+        assert w in err, err
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+
+
+def test_a_truncated_bvh_or_an_empty_clip_is_refused_by_file_and_line(capsys, tmp_path, walk_bvh):
+    text = walk_bvh.read_text().splitlines()
+    cut = tmp_path / "cut.bvh"
+    cut.write_text("\n".join(text[: text.index("MOTION")]) + "\n")  # no MOTION section
+    code, _, err = run_cli(capsys, ["retarget", str(cut), "--robot", "humanoid", "--out",
+                                    str(tmp_path / "o")])  # fmt: skip
+    assert code == 2 and "cut.bvh" in err and err.count("\n") == 1
+    empty = tmp_path / "empty.npz"
+    np.savez(empty, fps=30.0, Hips=np.zeros((0, 3)))
+    code, _, err = run_cli(capsys, ["retarget", str(empty), "--robot", "humanoid", "--out",
+                                    str(tmp_path / "o")])  # fmt: skip
+    assert code == 2 and "empty.npz" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
