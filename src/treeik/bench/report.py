@@ -457,18 +457,20 @@ def _render_retarget(section: dict[str, Any] | None) -> list[str]:
         "",
         f"A {section['clip_s']:g} s walking clip (`treeik.retarget.synth`) onto each robot with "
         f"its bundled map, single process, median of {section['runs']} interleaved run(s). "
-        "Loop: the solve loop, first frame's static solve included; end to end: the whole "
-        "`retarget()` call (scaling, contacts, targets, metrics).",
+        "Loop: the solve loop, first frame's static solve included (wall clock; in brackets "
+        "over the process's CPU time); end to end: the whole `retarget()` call (scaling, "
+        "contacts, targets, metrics).",
         "",
-        "| robot | dialect | collision | keypoints | loop frames/s | end to end frames/s | "
-        "keypoint RMS | stance slide p95 / drift max | limit / speed violations | first "
+        "| robot | dialect | collision | keypoints | loop frames/s (CPU time) | end to end "
+        "frames/s | keypoint RMS | stance slide p95 / drift max | limit / speed violations | first "
         "frames max speed | jerk RMS |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in section["rows"]:
         lines.append(
             f"| {r['robot']} | {r['dialect']} | {'on' if r['collision'] else 'off'} | "
-            f"{r['keypoints']} | {r['loop_fps']:,.0f} | {r['end_to_end_fps']:,.0f} | "
+            f"{r['keypoints']} | {r['loop_fps']:,.0f} ({r['loop_cpu_fps']:,.0f}) | "
+            f"{r['end_to_end_fps']:,.0f} | "
             f"{r['keypoint_rms_m'] * 1000:.1f} mm | {r['stance_slide_p95_m'] * 1000:.2f} / "
             f"{r['stance_drift_max_m'] * 1000:.2f} mm | {r['limit_violations']} / "
             f"{r['speed_violations']} | {r['first_frames_speed_max']:.2f} rad/s | "

@@ -84,6 +84,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
     robots = {r: load_robot(r) for r, _, _ in rows}
     loop: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     whole: dict[int, list[float]] = {i: [] for i in range(len(rows))}
+    cpu: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     last: dict[int, dict[str, Any]] = {}
     for run in range(cfg.retarget_runs):
         order = list(range(len(rows)))
@@ -94,6 +95,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
             res = retarget(clips[dialect], robots[robot], collision="self" if collision else None)
             whole[i].append(clips[dialect].n_frames / (time.perf_counter() - t0))
             loop[i].append(res.metrics["frames_per_s"])
+            cpu[i].append(res.metrics["frames_per_cpu_s"])
             last[i] = res.metrics
             advance(bar, f"retarget {robot} {dialect}", W_RETARGET)
     out_rows = []
@@ -106,6 +108,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
                 "collision": collision,
                 "loop_fps": statistics.median(loop[i]),
                 "end_to_end_fps": statistics.median(whole[i]),
+                "loop_cpu_fps": statistics.median(cpu[i]),
                 **{k: m.get(k) for k in _KEEP},
             }
         )

@@ -315,7 +315,7 @@ def retarget(
         mininterval=0.2,
         leave=False,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         first_targets = targets[0]
         q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
@@ -339,6 +339,7 @@ def retarget(
             if t % 64 == 0:
                 bar.update(64)
         solve_s = time.perf_counter() - t0
+        solve_cpu_s = time.process_time() - c0
     finally:
         bar.close()
     speed_limits = _speed_limits(solver, robot)
@@ -365,6 +366,9 @@ def retarget(
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
+        # CPU time of this process: on a shared machine, closer to what an idle core gives.
+        solve_cpu_s=solve_cpu_s,
+        frames_per_cpu_s=T / solve_cpu_s if solve_cpu_s > 0 else math.inf,
         first_frame={
             "static_solve": first is not None,
             "converged": None if first is None else bool(first.converged),
@@ -544,6 +548,7 @@ class _TargetStream:
         self.H[..., :3, :3] = rotations
         self.oriented = oriented
         self.boost = boost
+        self._last: dict[int, tuple[tuple[float, float], Target]] = {}
 
     def __getitem__(self, t: int) -> list[Target]:
         H, boost, oriented = self.H[t], self.boost[t], self.oriented[t]
@@ -552,17 +557,18 @@ class _TargetStream:
             w = float(oriented[i]) if oc > 0 else 0.0
             if w == 0.0 and pc == 0.0:
                 continue  # an orientation-only keypoint on a frame without its orientation
-            out.append(
-                validate_target(
-                    Target(
-                        f,
-                        H[i],
-                        position_only=w == 0.0,
-                        position_cost=pc * float(boost[i]),
-                        orientation_cost=oc * w,
-                    )
+            key = (pc * float(boost[i]), oc * w)
+            last = self._last.get(i)
+            if last is not None and last[0] == key and np.array_equal(last[1].T_world_target, H[i]):
+                out.append(last[1])  # a planted point: the same checked target, aimed once
+                continue
+            target = validate_target(
+                Target(
+                    f, H[i], position_only=w == 0.0, position_cost=key[0], orientation_cost=key[1]
                 )
             )
+            self._last[i] = (key, target)
+            out.append(target)
         return out
 
 
