@@ -66,8 +66,21 @@ def test_quick_bench_writes_every_section(quick_run):
     proc, out, js = quick_run
     assert proc.returncode == 0, proc.stderr
     results = _strict_json(js.read_text())
-    for key in ("machine", "step", "static", "peers", "scaling", "cold_start", "targets"):
+    for key in (
+        "machine",
+        "step",
+        "static",
+        "peers",
+        "scaling",
+        "cold_start",
+        "targets",
+        "retarget",
+    ):
         assert key in results
+    rows = results["retarget"]["rows"]
+    assert {r["robot"] for r in rows} >= {"humanoid"} and all(r["loop_fps"] > 0 for r in rows)
+    assert all(r["limit_violations"] == 0 and r["keypoint_rms_m"] < 0.05 for r in rows)
+    assert set(results["retarget"]["targets"]) >= {"fps", "stance_drift", "keypoint_rms"}
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -88,6 +101,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "## Peers",
         "## Scaling",
         "## Cold start",
+        "## Retargeting",
     ):
         assert heading in text
     assert (out.parent / "img" / "bench_scaling.png").stat().st_size > 0
