@@ -8,14 +8,18 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import TESTS, assert_one_line_error
 from treeik.errors import MotionError, TreeikError
+from treeik.model import load_model
 from treeik.retarget import Motion, load_motion, save_motion
 from treeik.retarget.bvh import UNITS, read_bvh, write_bvh
+from treeik.retarget.motion import quat_to_matrices
+from treeik.retarget.robot_motion import robot_motion
 from treeik.retarget.synth import main as synth_main
 from treeik.retarget.synth import make_clip
 
@@ -117,6 +121,17 @@ def test_cmu_clip_offsets_positions_and_frame_match_a_plain_reading() -> None:
     assert hips[-1, 0] - hips[0, 0] > 0.8 and abs(hips[-1, 1] - hips[0, 1]) < 0.1
 
 
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YXZ"])
+def test_written_files_match_a_plain_reading_in_other_orders(order: str, tmp_path: Path) -> None:
+    m = make_clip("reach", "lafan1", fps=30, duration=1.0, rest="bones-x").motion
+    path = write_bvh(m, tmp_path / "r.bvh", order=order, unit="cm")
+    names, offsets, pos = _reference_fk(path)
+    assert list(m.joint_names) == names
+    np.testing.assert_allclose(m.offsets, 0.01 * offsets @ C.T, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(read_bvh(path).positions, 0.01 * pos @ C.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m.positions, 0.01 * pos @ C.T, rtol=0, atol=1e-6)
+
+
 def test_rotations_and_offsets_reproduce_the_positions() -> None:
     """p_child = p_parent + R_parent @ offset_child for every joint and frame (incl. End Sites)."""
     for m in (read_bvh(CMU_CLIP), make_clip("squat", "lafan1", fps=30, duration=1.0).motion):
@@ -194,6 +209,33 @@ def test_positions_only_motion_is_written_as_a_rigid_skeleton(tmp_path: Path) ->
     np.testing.assert_allclose(back.positions, m.positions, atol=1e-6)
 
 
+def test_a_robot_motion_exports_to_bvh_and_back(tmp_path: Path) -> None:
+    model = load_model("humanoid")
+    T = 40
+    t = np.linspace(0.0, 1.0, T)
+    q = np.tile(model.home_q(), (T, 1))
+    q[:, 0] += 0.6 * t  # the free base walks off along x
+    for k, j in enumerate(jt for jt in model.joints if jt.type == "hinge" and jt.range):
+        lo, hi = j.range
+        q[:, j.qpos_adr] = 0.5 * (lo + hi) + 0.3 * (hi - lo) * np.sin(2 * np.pi * t + k)
+    m = robot_motion(model, q, fps=40.0)
+    assert m.joint_names[0] == model.mj.body(1).name and len(m.joint_names) == model.mj.nbody - 1
+    data = mujoco.MjData(model.mj)
+    for i in (0, T // 2, T - 1):  # each body at its first joint's anchor, as MuJoCo puts it
+        data.qpos[:] = q[i]
+        mujoco.mj_kinematics(model.mj, data)
+        for j, name in enumerate(m.joint_names):
+            body = model.mj.body(name)
+            want = data.xanchor[body.jntadr[0]] if body.jntnum[0] else data.xpos[body.id]
+            np.testing.assert_allclose(m.positions[i, j], want, atol=1e-12)
+    back = read_bvh(write_bvh(m, tmp_path / "robot.bvh", unit="cm"))
+    leaves = [n for n in back.joint_names if n.endswith("_end")]  # End Sites for leaf bodies
+    assert len(leaves) == sum(not m.children(j) for j in range(len(m.joint_names)))
+    kept = [back.index(n) for n in m.joint_names]
+    np.testing.assert_allclose(back.positions[:, kept], m.positions, atol=1e-6)
+    assert_one_line_error(MotionError, lambda: robot_motion(model, q[:, :3], 40.0), "shape")
+
+
 # ------------------------------------------------------------------------ keypoint files
 
 
@@ -244,7 +286,7 @@ def test_synth_command_writes_bvh_and_npz(tmp_path: Path, capsys) -> None:
 # ------------------------------------------------------------------------ procedural clips
 
 
-@pytest.mark.parametrize("motion", ["walk", "reach", "squat"])
+@pytest.mark.parametrize("motion", ["walk", "turn", "reach", "squat"])
 @pytest.mark.parametrize("dialect", ["cmu", "lafan1"])
 def test_synth_feet_are_planted_and_on_the_ground(
     dialect: str, motion: str, tmp_path: Path
@@ -263,10 +305,13 @@ def test_synth_feet_are_planted_and_on_the_ground(
             ankle = P[:, m.index(f"{side}Foot")]
             steps = np.linalg.norm(np.diff(ankle, axis=0), axis=1)[on[1:] & on[:-1]]
             assert steps.max() < tol  # no slide while planted
+            R = quat_to_matrices(m.rotations[:, m.index(f"{side}Foot")])
+            turns = np.abs(np.diff(R, axis=0)).max(axis=(1, 2))[on[1:] & on[:-1]]
+            assert turns.max() < tol  # nor turn
             assert np.abs(P[on, m.index(toe), 2]).max() < tol  # toe tip on the ground
             assert P[:, :, 2].min() > -tol  # nothing below it
     frac = {side: on.mean() for side, on in clip.contacts.items()}
-    if motion == "walk":
+    if motion in ("walk", "turn"):
         assert all(0.55 < f < 0.65 for f in frac.values())  # 60 % stance
         for side in ("Left", "Right"):  # and the swing foot lifts and moves forward
             swing = ~clip.contacts[f"{side}Foot"]
@@ -274,6 +319,18 @@ def test_synth_feet_are_planted_and_on_the_ground(
             assert a[swing, 2].max() > 0.12 and a[-1, 0] - a[0, 0] > 1.0
     else:
         assert all(f == 1.0 for f in frac.values())
+
+
+def test_synth_rest_pose_with_bones_along_x_keeps_the_world_motion(tmp_path: Path) -> None:
+    tpose = make_clip("squat", "lafan1", fps=30, duration=1.0).motion
+    clip = make_clip("squat", "lafan1", fps=30, duration=1.0, rest="bones-x").motion
+    np.testing.assert_allclose(clip.positions, tpose.positions, atol=1e-12)
+    for name in ("LeftLeg", "LeftFoot", "Spine1", "Spine2", "LeftForeArm", "RightHand"):
+        offset = clip.offsets[clip.index(name)]  # along the parent's local +X, as in LAFAN1
+        assert offset[0] > 0.1 and np.abs(offset[1:]).max() < 1e-12, (name, offset)
+    rest = clip.rest_positions()  # the file's rest pose lies along +X, not a T-pose
+    assert np.ptp(rest[:, 0]) > 1.0 and np.ptp(rest[:, 2]) < 0.2
+    _assert_same_motion(clip, read_bvh(write_bvh(clip, tmp_path / "x.bvh", unit="cm")))
 
 
 def test_synth_names_follow_the_dialects() -> None:
@@ -402,6 +459,9 @@ BAD_BVH = {
     ),
     "extra lines": (GOOD + "0 0 0 0 0 0 0 0 0\n", r":21: 1 lines after the 2 declared frames"),
     "empty file": ("", r": empty file"),
+    "not a number": (GOOD.replace("0 90 1 0 0 10", "0 90 one 0 0 10"), r":20: not a number: 'one'"),
+    "no ROOT": (GOOD.replace("ROOT Hips", "JOINT Hips"), r":2: JOINT outside a joint block"),
+    "Frames not whole": (GOOD.replace("Frames: 2", "Frames: 2.5"), r":17: Frames is not a whole"),
 }
 
 
@@ -426,6 +486,9 @@ def test_the_good_file_reads(tmp_path: Path) -> None:
     np.testing.assert_allclose(m.positions[1, 0], [0.01, 0.0, 0.9], atol=1e-12)
     R = Rotation.from_euler("y", 10, degrees=True).as_matrix()
     np.testing.assert_allclose(m.positions[1, 1], m.positions[1, 0] + R @ [0, 0, 0.1], atol=1e-12)
+    # Windows line ends and a byte-order mark read the same
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.replace("\n", "\r\n").encode())
+    np.testing.assert_array_equal(load_motion(path, unit="cm").positions, m.positions)
 
 
 def _npz(tmp_path: Path, **arrays) -> Path:
@@ -492,6 +555,12 @@ def test_bad_files_and_arguments(tmp_path: Path) -> None:
         MotionError, lambda: write_bvh(m, tmp_path / "o.bvh", order="XXY"), "order"
     )
     assert not (tmp_path / "o.bvh").exists()
+    spaced = Motion(("a b",), (-1,), np.zeros((1, 3)), np.zeros((2, 1, 3)), None, 30.0, "s")
+    assert_one_line_error(MotionError, lambda: write_bvh(spaced, tmp_path / "o.bvh"), "'a b'")
+    reserved = Motion(("fps",), (-1,), np.zeros((1, 3)), np.zeros((2, 1, 3)), None, 30.0, "s")
+    assert_one_line_error(MotionError, lambda: save_motion(reserved, tmp_path / "o.npz"), "'fps'")
+    assert not (tmp_path / "o.bvh").exists() and not (tmp_path / "o.npz").exists()
+    assert list(tmp_path.glob(".*.tmp")) == []  # no temp file left behind
     bad = dict(joint_names=("a",), parents=(-1,), offsets=np.zeros((1, 3)), fps=30.0, source="s")
     assert_one_line_error(
         MotionError,

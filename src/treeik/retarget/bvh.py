@@ -1,12 +1,11 @@
 """BVH files: read them into a :class:`~treeik.retarget.motion.Motion`, and write one back.
 
-A small reader of our own rather than ``bvhio``, ``pybvh`` or ``bvh`` (all evaluated on real CMU
-and LAFAN1 files; docs/retargeting-io.md has the figures): the libraries read the files, but none
-reports a malformed file as file, line and reason (a short frame line, NaN or a missing
-``Frame Time`` is silently accepted or fails deep inside), ``bvh`` has no forward kinematics,
-``bvhio`` pulls in PyGLM and builds one Python object per joint and frame (seconds for a CMU
-clip), and ``pybvh`` pulls in its own stack for what here is forty lines of scipy. The format is
-small; the forward kinematics is vectorised over frames with scipy's rotations.
+A small reader of our own rather than ``pybvh``, ``bvhio`` or ``bvh``, all evaluated on real CMU
+and LAFAN1 files (``scripts/bvh_readers.py``; figures in docs/retargeting-io.md). pybvh reads
+them correctly (positions within 1e-13 of this reader) but accepts NaN and names no line for
+most faults, so a validating parse would be needed anyway, and that parse is most of a reader;
+bvhio computes in float32 (positions 1e-5 units off) and never returns on a truncated file;
+bvh has no forward kinematics. Here the forward kinematics runs over all frames at once in numpy.
 
 Conventions (the usual ones, as MotionBuilder and Blender read BVH):
 
@@ -36,7 +35,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, write_atomic
+from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, write_atomic
 
 #: Metres per file unit of the length units BVH files come in.
 UNITS: dict[str, float] = {
@@ -48,9 +47,10 @@ UNITS: dict[str, float] = {
     # conversions keep it (hips about 17.9 units above the floor).
     "cmu": 0.0254 / 0.45,
 }
-#: A human's "span" (two longest root-to-leaf chains in different subtrees: foot to hand or head
+#: A human's "span" (two longest root-to-leaf chains in different subtrees: foot to hand
 #: through the hips) [m]; detect_unit picks the unit that brings a skeleton closest to it.
-HUMAN_SPAN_M = 1.9
+#: Measured: CMU 12_01 2.22 m, LAFAN1 2.36 m, pybvh's fixtures 2.5-2.7 m.
+HUMAN_SPAN_M = 2.3
 
 #: BVH's Y-up frame → MuJoCo's Z-up frame: (x, y, z) → (z, x, y), a proper rotation.
 C_ZUP_YUP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -111,7 +111,7 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
     while True:
         if lines.pos >= len(lines.items):
             raise lines.error("no MOTION section (the file ends in the HIERARCHY)")
-        n, s = lines.next("a joint")
+        _, s = lines.next("a joint")
         tok = s.split()
         key = tok[0].upper()
         if key == "MOTION":
@@ -172,7 +172,6 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
             j.channels = names
         else:
             raise lines.error(f"unexpected {tok[0]!r} in the HIERARCHY")
-        del n
 
 
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
@@ -254,13 +253,16 @@ def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     col = 0
     for j, joint in enumerate(joints):
         t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
-        R = np.broadcast_to(np.eye(3), (T, 3, 3))
+        R = None
         for c in joint.channels:  # rotations compose in the listed order
             if c in _POS:
                 t_local[:, _POS[c]] = data[:, col]
             else:
-                R = R @ _axis_rotations(_ROT[c], data[:, col])
+                A = _axis_rotations(_ROT[c], data[:, col])
+                R = A if R is None else R @ A
             col += 1
+        if R is None:
+            R = np.broadcast_to(np.eye(3), (T, 3, 3))
         p = joint.parent
         if p < 0:
             pos[:, j], rot[:, j] = t_local, R
@@ -296,10 +298,11 @@ def detect_unit(span_units: float) -> str:
     """The unit (a key of :data:`UNITS`) that makes a skeleton's span closest to a human's.
 
     The span is the sum of the two longest root-to-leaf chains in different subtrees of the
-    root (foot to hand through the hips: about 1.9 m for an adult), in file units; it does not
-    depend on the rest pose. Units 2.2× or more apart are told apart for any adult.
+    root (foot to hand through the hips: 2.2-2.7 m for an adult), in file units; it does not
+    depend on the rest pose. The units are 2.2× or more apart, so any span between 1.55 m
+    and 3.4 m is read in the right unit.
 
-    >>> detect_unit(34.0), detect_unit(190.0), detect_unit(1.8), detect_unit(75.0)
+    >>> detect_unit(39.4), detect_unit(236.0), detect_unit(2.2), detect_unit(98.0)
     ('cmu', 'cm', 'm', 'inch')
     """
     if not (math.isfinite(span_units) and span_units > 0.0):
@@ -327,6 +330,11 @@ def _scale(unit: str | None, scale: float | None, span: float, where: str) -> fl
     return UNITS[unit]
 
 
+def _permutation(C: np.ndarray) -> np.ndarray:
+    """The axis order ``perm`` with ``C @ v == v[perm]`` for a permutation matrix ``C``."""
+    return np.argmax(C, axis=1)
+
+
 def read_bvh(
     path: str | Path,
     *,
@@ -342,7 +350,7 @@ def read_bvh(
     path = Path(path)
     C = _frame(up)
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_text(encoding="utf-8-sig", errors="replace")  # a BOM is dropped
     except OSError as exc:
         raise MotionError(f"{path}: cannot read: {exc.strerror or exc}") from None
     lines = _Lines(path, text)
@@ -353,19 +361,16 @@ def read_bvh(
     data, dt = _parse_motion(lines, n_channels)
     s = _scale(unit, scale, _span(joints), str(path))
     pos, R_world = _fk(joints, data)
-    T, J = pos.shape[:2]
-    positions = s * pos @ C.T
-    R_zup = C @ R_world @ C.T  # the same rotations seen from the Z-up frame
-    rotations = Rotation.from_matrix(R_zup.reshape(-1, 3, 3)).as_quat(
-        canonical=True, scalar_first=True
-    )
-    offsets = s * np.array([j.offset for j in joints]) @ C.T
+    perm = _permutation(C)  # C @ v == v[perm]: a permutation of the axes, applied by indexing
+    positions = s * pos[..., perm]
+    rotations = matrices_to_quat(R_world[..., perm, :][..., perm])  # C R C^T: seen Z up
+    offsets = s * np.array([j.offset for j in joints])[:, perm]
     return Motion(
         joint_names=tuple(j.name for j in joints),
         parents=tuple(j.parent for j in joints),
         offsets=offsets,
         positions=positions,
-        rotations=rotations.reshape(T, J, 4),
+        rotations=rotations,
         fps=1.0 / dt,
         source=str(path),
     )
@@ -389,7 +394,7 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
         A = motion.offsets[kids]  # (K, 3) rest
         B = P[:, kids] - P[:, j : j + 1]  # (T, K, 3) now
         if len(kids) == 1:
-            R[:, j] = _shortest_rotation(A[0], B[:, 0])
+            R[:, j] = shortest_rotation(A[0], B[:, 0])
         else:
             H = np.einsum("ka,tkb->tab", A, B)
             U, _, Vt = np.linalg.svd(H)
@@ -397,10 +402,10 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
             D = np.tile(np.eye(3), (T, 1, 1))
             D[:, 2, 2] = d
             R[:, j] = np.einsum("tba,tbc,tdc->tad", Vt, D, U)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(T, J, 4)
+    return matrices_to_quat(R)
 
 
-def _shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(T, 3, 3) rotations taking the direction of ``a`` (3,) to each direction of ``b``."""
     a = a / np.linalg.norm(a)
     b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
@@ -462,10 +467,7 @@ def write_bvh(
         if not name or any(ch.isspace() for ch in name) or "{" in name or "}" in name:
             raise MotionError(f"{path}: joint name {name!r} cannot be written to BVH")
     quat = motion.rotations if motion.rotations is not None else _rotations_from_positions(motion)
-    R_c = Rotation.from_matrix(C)
-    # World rotations in the file's frame, then local ones.
-    R_world = R_c.inv() * Rotation.from_quat(quat.reshape(-1, 4), scalar_first=True) * R_c
-    Rw = R_world.as_matrix().reshape(T, J, 3, 3)
+    Rw = C.T @ quat_to_matrices(quat) @ C  # world rotations in the file's frame
     offsets = motion.offsets @ C / s  # rows: C^T @ offset
     root_pos = motion.positions @ C / s
     columns: list[np.ndarray] = []
@@ -505,7 +507,8 @@ def write_bvh(
     for r in (j for j in range(J) if parents[j] < 0):
         block(r, 0)
     data = np.concatenate(columns, axis=1)
-    body = "\n".join(" ".join(fmt.format(v) for v in row) for row in data)
+    row = " ".join([f"%.{digits}g"] * data.shape[1])
+    body = "\n".join(row % tuple(r) for r in data)
     text = "\n".join(
         [*head, "MOTION", f"Frames: {T}", f"Frame Time: {fmt.format(1.0 / motion.fps)}", body]
     )

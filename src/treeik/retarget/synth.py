@@ -1,5 +1,5 @@
-"""Procedural human motion: a skeleton that walks, reaches and squats, to try retargeting
-without data and to test it with known answers.
+"""Procedural human motion: a skeleton that walks (straight, or turning left), reaches and
+squats, to try retargeting without data and to test it with known answers.
 
 The skeleton comes in the two common BVH naming dialects: ``"cmu"`` (the CMU database's BVH
 conversion: ``Hips, LHipJoint, LeftUpLeg, LeftLeg, LeftFoot, LeftToeBase, …, LowerBack, Spine,
@@ -9,8 +9,8 @@ Spine, Spine1, Spine2, Neck, Head, LeftShoulder, LeftArm, LeftForeArm, LeftHand`
 zero length, as in LAFAN1). Its rest pose is a T-pose facing +X, Z up, left +Y.
 
 The legs are solved exactly (a two-bone solve per frame), so the ground truth is exact: during
-stance a foot does not move at all (zero slide) and its toe tip is on the ground (z = 0); the
-clip's :attr:`SynthClip.contacts` say when each foot is planted.
+stance a foot does not move or turn at all (zero slide) and its toe tip is on the ground
+(z = 0); the clip's :attr:`SynthClip.contacts` say when each foot is planted.
 
 Write a clip from the shell (BVH in the dialect's usual unit and order, or keypoints)::
 
@@ -30,15 +30,19 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, save_motion
+from treeik.retarget.bvh import shortest_rotation
+from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, save_motion
 
 DIALECTS = ("cmu", "lafan1")
-MOTIONS = ("walk", "reach", "squat")
+MOTIONS = ("walk", "turn", "reach", "squat")
+#: Rest poses: a T-pose, or every joint's frame turned so the bone to its first child lies along
+#: its local +X (as in LAFAN1's files, whose rest pose then lies along +X, not a T-pose).
+RESTS = ("tpose", "bones-x")
 #: The dialect's usual BVH length unit and rate (CMU: 0.0564 m units at 120 Hz; LAFAN1: cm, 30 Hz).
 DEFAULT_UNIT = {"cmu": "cmu", "lafan1": "cm"}
 DEFAULT_FPS = {"cmu": 120.0, "lafan1": 30.0}
 
-# Body dimensions [m] (an adult of about 1.7 m).
+# Body dimensions [m] (an adult of about 1.6 m).
 THIGH, SHIN = 0.42, 0.41
 ANKLE_HEIGHT = 0.08  # ankle above the sole; the toe tip is on the sole
 HIP_Y, HIP_Z = 0.09, -0.07  # hip joints from the pelvis centre
@@ -157,7 +161,7 @@ class _Pose:
     root_pos: np.ndarray  # (T, 3)
     root_rot: np.ndarray  # (T, 3, 3)
     ankles: dict[str, np.ndarray]  # "Left"/"Right" → (T, 3) ankle targets
-    foot_yaw: np.ndarray  # (T,) heading of both feet [rad]
+    foot_yaw: dict[str, np.ndarray]  # "Left"/"Right" → (T,) heading of each foot [rad]
     local: dict[str, np.ndarray]  # joint → (T, 3, 3) local rotation (others: identity)
     contacts: dict[str, np.ndarray]  # "Left"/"Right" → (T,) planted
 
@@ -172,7 +176,7 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
     rot = np.zeros((T, J, 3, 3))
     eye = np.broadcast_to(np.eye(3), (T, 3, 3))
     world: dict[int, np.ndarray] = {}
-    R_feet = _rz(pose.foot_yaw)
+    R_feet = {side: _rz(yaw) for side, yaw in pose.foot_yaw.items()}
     for j, (name, _, off) in enumerate(bones):
         p = parents[j]
         if p < 0:
@@ -182,15 +186,14 @@ def _solve(bones: list[_Bone], pose: _Pose, fps: float, source: str) -> Motion:
         pos[:, j] = pos[:, p] + np.einsum("tab,b->ta", rot[:, p], off)
         side = "Left" if name.startswith("Left") else "Right"
         if name.endswith("UpLeg"):
-            rot[:, j], world[index[f"{side}Leg"]] = _leg(pos[:, j], pose.ankles[side], R_feet)
+            rot[:, j], world[index[f"{side}Leg"]] = _leg(pos[:, j], pose.ankles[side], R_feet[side])
         elif j in world:
             rot[:, j] = world[j]
-        elif name in (f"{side}Foot",):
-            rot[:, j] = R_feet
+        elif name == f"{side}Foot":
+            rot[:, j] = R_feet[side]
         else:
             rot[:, j] = rot[:, p] @ pose.local.get(name, eye)
-    quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat(canonical=True, scalar_first=True)
-    return Motion(tuple(names), tuple(parents), offsets, pos, quat.reshape(T, J, 4), fps, source)
+    return Motion(tuple(names), tuple(parents), offsets, pos, matrices_to_quat(rot), fps, source)
 
 
 def _leg(hip: np.ndarray, ankle: np.ndarray, R_feet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -234,25 +237,40 @@ def _arm_local(
     }
 
 
-def _walk(t: np.ndarray) -> _Pose:
-    v, period, stance = 1.0, 1.0, 0.6
+def _gait(
+    t: np.ndarray, path: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], v: float
+) -> _Pose:
+    """Walking along ``path(t) -> (xy (T, 2), heading (T,))`` at ``v`` [m/s]: each foot planted
+    for 60 % of a 1 s gait cycle beside the path at its mid-stance point, then swung (minimum
+    jerk, 8 cm lift) to the next footprint."""
+    period, stance = 1.0, 0.6
     stride = v * period
     lift, sway, bob = 0.08, 0.02, 0.01
-    z0 = _standing_z(stride * stance / 2, sway) - bob
-    ankles, contacts = {}, {}
+    z0 = _standing_z(stride * stance / 2 + 0.02, sway + 0.02) - bob  # 2 cm for the curve
+    ankles, contacts, yaws = {}, {}, {}
     for side, s, shift in (("Left", 1.0, 0.0), ("Right", -1.0, 0.5)):
         phase = t / period + shift
         k = np.floor(phase)
         f = phase - k
-        x_stance = v * period * (k + stance / 2 - shift)  # pelvis x at mid-stance
+        t_mid = period * (k + stance / 2 - shift)  # mid-stance of this cycle's stance
+
+        def footprint(tm: np.ndarray, s: float = s) -> tuple[np.ndarray, np.ndarray]:
+            xy, psi = path(tm)
+            return xy + s * HIP_Y * np.stack([-np.sin(psi), np.cos(psi)], axis=-1), psi
+
+        (xy0, psi0), (xy1, psi1) = footprint(t_mid), footprint(t_mid + period)
         tau = (f - stance) / (1.0 - stance)
         on = f < stance
-        x = np.where(on, x_stance, x_stance + stride * _smooth(tau))
+        a = np.where(on, 0.0, _smooth(tau))
+        xy = xy0 + a[:, None] * (xy1 - xy0)
         z = ANKLE_HEIGHT + np.where(on, 0.0, lift * np.sin(math.pi * np.clip(tau, 0.0, 1.0)))
-        ankles[side] = np.stack([x, np.full_like(x, s * HIP_Y), z], axis=-1)
+        ankles[side] = np.column_stack([xy, z])
+        yaws[side] = psi0 + a * (psi1 - psi0)
         contacts[side] = on
     w = 2.0 * math.pi * t / period
-    root = np.stack([v * t, -sway * np.sin(w), z0 + bob * np.cos(2 * w)], axis=-1)
+    xy, psi = path(t)
+    left = np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    root = np.column_stack([xy - sway * np.sin(w)[:, None] * left, z0 + bob * np.cos(2 * w)])
     yaw = 0.08 * np.sin(w)
     swing = 0.35 * np.sin(w)  # arms opposite to the legs
     local = {
@@ -262,7 +280,23 @@ def _walk(t: np.ndarray) -> _Pose:
         "Neck1": _rz(-0.5 * yaw),
         "Neck": _rz(-0.5 * yaw),
     }
-    return _Pose(root, _rz(yaw), ankles, np.zeros_like(t), local, contacts)
+    return _Pose(root, _rz(psi + yaw), ankles, yaws, local, contacts)
+
+
+def _walk(t: np.ndarray) -> _Pose:
+    v = 1.0
+    return _gait(t, lambda tm: (np.column_stack([v * tm, np.zeros_like(tm)]), 0.0 * tm), v)
+
+
+def _turn(t: np.ndarray) -> _Pose:
+    """Walking a left turn on a circle of 2 m radius at 0.8 m/s (a quarter turn in 3.9 s)."""
+    v, radius = 0.8, 2.0
+
+    def path(tm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        psi = v * tm / radius
+        return np.column_stack([radius * np.sin(psi), radius * (1.0 - np.cos(psi))]), psi
+
+    return _gait(t, path, v)
 
 
 def _reach(t: np.ndarray) -> _Pose:
@@ -286,7 +320,8 @@ def _reach(t: np.ndarray) -> _Pose:
         "Head": _ry(-0.3 * low),
     }
     contacts = {side: np.ones(len(t), bool) for side in ("Left", "Right")}
-    return _Pose(root, _rz(-0.5 * yaw), ankles, np.zeros_like(t), local, contacts)
+    flat = {side: np.zeros_like(t) for side in ("Left", "Right")}
+    return _Pose(root, _rz(-0.5 * yaw), ankles, flat, local, contacts)
 
 
 def _squat(t: np.ndarray) -> _Pose:
@@ -308,11 +343,13 @@ def _squat(t: np.ndarray) -> _Pose:
         "Head": _ry(-0.4 * x),
     }
     contacts = {side: np.ones(len(t), bool) for side in ("Left", "Right")}
-    return _Pose(root, _ry(0.25 * x), ankles, np.zeros_like(t), local, contacts)
+    flat = {side: np.zeros_like(t) for side in ("Left", "Right")}
+    return _Pose(root, _ry(0.25 * x), ankles, flat, local, contacts)
 
 
 _MOTIONS: dict[str, Callable[[np.ndarray], _Pose]] = {
     "walk": _walk,
+    "turn": _turn,
     "reach": _reach,
     "squat": _squat,
 }
@@ -339,10 +376,12 @@ def make_clip(
     dialect: str = "cmu",
     fps: float | None = None,
     duration: float = 4.0,
+    rest: str = "tpose",
 ) -> SynthClip:
-    """A procedural clip: ``motion`` in {walk, reach, squat}, ``dialect`` in {cmu, lafan1}.
+    """A procedural clip: ``motion`` in :data:`MOTIONS`, ``dialect`` in {cmu, lafan1}.
 
-    ``fps`` defaults to the dialect's usual rate (CMU 120 Hz, LAFAN1 30 Hz).
+    ``fps`` defaults to the dialect's usual rate (CMU 120 Hz, LAFAN1 30 Hz). ``rest`` picks the
+    skeleton's rest pose (:data:`RESTS`); the world motion is the same for both.
 
     >>> clip = make_clip("walk", "lafan1", fps=30, duration=2.0)
     >>> clip.motion.n_frames, clip.motion.joint_names[:5]
@@ -358,15 +397,46 @@ def make_clip(
         raise MotionError(f"duration must be positive [s], got {duration!r}")
     t = np.arange(round(duration * fps) + 1) / fps
     pose = _MOTIONS[motion](t)
+    if rest not in RESTS:
+        raise MotionError(f"unknown rest pose {rest!r} (one of {', '.join(RESTS)})")
     m = _solve(bones, pose, fps, f"synth:{motion}:{dialect}@{fps:g}Hz")
+    if rest == "bones-x":
+        m = _bones_along_x(m)
     return SynthClip(m, {f"{side}Foot": on.copy() for side, on in pose.contacts.items()})
+
+
+def _bones_along_x(m: Motion) -> Motion:
+    """The same world motion with each joint's frame turned by a constant B_j that takes its
+    local +X onto its first bone at rest: offsets B_parent^T o_j, orientations R_j B_j."""
+    rest = m.rest_positions()
+    J = len(m.joint_names)
+    B = np.zeros((J, 3, 3))
+    for j, p in enumerate(m.parents):
+        kids = [k for k in m.children(j) if np.linalg.norm(m.offsets[k]) > 1e-9]
+        if kids:
+            B[j] = shortest_rotation(np.array([1.0, 0.0, 0.0]), (rest[kids[0]] - rest[j])[None])[0]
+        else:
+            B[j] = B[p] if p >= 0 else np.eye(3)
+    offsets = np.array(
+        [o if p < 0 else B[p].T @ o for o, p in zip(m.offsets, m.parents, strict=True)]
+    )
+    q = matrices_to_quat(quat_to_matrices(m.rotations) @ B)
+    return Motion(
+        m.joint_names,
+        m.parents,
+        offsets,
+        m.positions,
+        q,
+        m.fps,
+        m.source + ":bones-x",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m treeik.retarget.synth``: write a procedural clip as BVH or keypoints."""
     parser = argparse.ArgumentParser(
         prog="python -m treeik.retarget.synth",
-        description="Write a procedural human clip (walk, reach, squat) as BVH or keypoint npz: "
+        description="Write a procedural human clip (walk, turn, reach, squat) as BVH or keypoints: "
         "feet planted during stance (zero slide), toe tips on the ground (z = 0).",
     )
     parser.add_argument("--dialect", choices=DIALECTS, default="cmu", help="joint naming")
@@ -374,13 +444,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--fps", type=float, help="frames per second (cmu: 120, lafan1: 30)")
     parser.add_argument("--duration", type=float, default=4.0, help="seconds (default 4)")
     parser.add_argument(
+        "--rest",
+        choices=RESTS,
+        default="tpose",
+        help="rest pose: a T-pose, or bones along each joint's local +X (as LAFAN1's files)",
+    )
+    parser.add_argument(
         "--order", default="ZYX", help="BVH rotation order: XYZ, XZY, YXZ, YZX, ZXY, ZYX"
     )
     parser.add_argument("--unit", help="BVH length unit: m, cm, mm, inch, cmu (the dialect's)")
     parser.add_argument("--out", required=True, help="FILE.bvh or FILE.npz (keypoints)")
     args = parser.parse_args(argv)
     try:
-        clip = make_clip(args.motion, args.dialect, args.fps, args.duration)
+        clip = make_clip(args.motion, args.dialect, args.fps, args.duration, args.rest)
         options = {}
         if args.out.lower().endswith(".bvh"):
             options = {"order": args.order, "unit": args.unit or DEFAULT_UNIT[args.dialect]}
