@@ -38,7 +38,7 @@ def test_a_walk_retargets_with_feet_planted_inside_the_limits(walks, robots, rob
     T = walks[dialect].n_frames
     assert res.qpos.shape == (T, robots[robot].nq) and np.isfinite(res.qpos).all()
     assert m["keypoints"] >= 6 and m["failed_ticks"] == 0
-    # Measured on 2026-12-15: RMS 8.6 mm (humanoid) and 10 mm (gymnasium), drift <= 0.6 mm.
+    # Measured on 2026-12-15 (2 s clips): RMS 12 mm (humanoid) and 10 mm (gymnasium), drift < 1 mm.
     assert m["keypoint_rms_m"] < 0.02, m["keypoint_rms_each_m"]
     assert m["keypoint_max_m"] < 0.06
     assert m["contact_phases"] >= 4 and m["stance_frames"] > T / 2
