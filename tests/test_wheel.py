@@ -108,7 +108,9 @@ def test_wheel_holds_every_module_model_and_scenario(installed: Installed) -> No
     assert modules - names == set(), "modules missing from the wheel (pyproject's packages list)"
     data = {f"treeik/models/{p.name}" for p in (REPO / "models").glob("*.xml")}
     data |= {f"treeik/scenarios/{p.name}" for p in (REPO / "scenarios").glob("*.toml")}
-    assert len(data) >= 3 + 9
+    maps = REPO / "src" / "treeik" / "retarget" / "maps"
+    data |= {f"treeik/retarget/maps/{p.name}" for p in maps.glob("*.toml")}  # bundled maps
+    assert len(data) >= 3 + 9 + 4
     assert data - names == set()
     assert not any(n.startswith(("tests/", "viser_client")) for n in names)
 
