@@ -1,0 +1,348 @@
+"""Automatic scaling and rest-pose alignment of a source skeleton to a robot.
+
+**Scaling (limb lengths).** The mapped keypoints form a tree: each keypoint's parent is the
+nearest mapped ancestor of its source joint. Every bone of that tree (parent → child) is scaled
+by the robot's length between the two robot points in the robot's rest pose over the source's
+length (its bones summed along the joint path, so no rest pose enters), keeping the source's
+direction at every frame:
+
+    p'_child(t) = p'_parent(t) + (L_robot / L_source) (p_child(t) − p_parent(t))
+
+and a root keypoint moves by ``s_root`` = robot leg length / source leg length (the chains from
+the root to the contact keypoints), so strides match the robot's legs. Where the robot has no
+joint between the two points (pelvis → hip, chest → shoulder) the child follows the robot's own
+bone instead, turned by the source's rotation of the parent joint (relative to the rest
+alignment below): a robot cannot bend where it has no joint, so the target does not either.
+A source without a hierarchy (a keypoint file without ``parents``) is scaled as a whole by the
+ratio of heights (the vertical extent of the mapped points: the robot's rest pose against the
+first frame).
+
+**Rest alignment (no per-dialect offsets).** A source joint's frame is the identity in the
+source's rest pose, whatever that pose is (a T-pose, or LAFAN1's). For each keypoint we find
+``Q_k``: the world orientation that joint's frame would have if the source stood in the robot's
+rest pose, by turning its rest bone directions onto the robot's (a best-fit rotation over the
+mapped children; with one child, the smallest swing on top of the parent's ``Q``, so the twist
+follows the parent, or for a bone turned right round, the half turn about the lateral axis; a
+leaf keeps its parent's). An orientation target is then
+
+    R*_frame(t) = R_source(t) · Q_kᵀ · R_frame,rest
+
+which is the robot's rest orientation when the source is in the robot's rest pose, turned by
+whatever the source turns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from treeik.errors import MotionError
+from treeik.model import RobotModel, frame_pose
+from treeik.retarget.mapping import RetargetMap, point_site
+from treeik.retarget.motion import Motion
+
+__all__ = ["Alignment", "align", "keypoint_tree", "quat_to_matrices", "robot_points"]
+
+_EPS = 1e-9  # [m]: bones shorter than this have no direction
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """Scaled keypoint trajectories and the rest alignment of one clip onto one robot.
+
+    Attributes:
+        positions: ``(T, K, 3)`` scaled keypoint positions [m] (before the ground shift).
+        rotations: ``(T, K, 3, 3)`` target orientations of the robot frames, or None when
+            the source has no rotations.
+        parents: ``(K,)`` keypoint tree (-1: a root keypoint).
+        bone_scale: ``(K,)`` robot/source length of each keypoint's bone (``s_root`` at roots).
+        root_scale: ``s_root``.
+        rest_points: ``(K, 3)`` robot points in the rest pose [m].
+        rest_rotations: ``(K, 3, 3)`` robot frame orientations in the rest pose.
+        q_rest: the robot's rest configuration.
+        determined: ``(K,)`` whether the rest alignment fixes a keypoint's orientation whatever
+            the source's rest conventions: a best fit over two or more bone directions (pelvis,
+            chest). Along a chain of single bones (arm, leg) the twist about each bone, and at
+            a leaf (head, hand) the whole frame, are conventions of the source's rest pose;
+            those keypoints get no orientation target from the source.
+    """
+
+    positions: np.ndarray
+    rotations: np.ndarray | None
+    parents: np.ndarray
+    bone_scale: np.ndarray
+    root_scale: float
+    rest_points: np.ndarray
+    rest_rotations: np.ndarray
+    q_rest: np.ndarray
+    determined: np.ndarray
+
+
+def point_frames(m: RetargetMap) -> list[str]:
+    """The robot frame of each keypoint's point (its offset site, or its frame)."""
+    return [point_site(k) or k.frame for k in m.keypoints]
+
+
+def robot_points(
+    model: RobotModel, frames: list[str], q: np.ndarray, data: mujoco.MjData | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """World positions ``(K, 3)`` [m] and orientations ``(K, 3, 3)`` of frames at ``q``."""
+    data = data if data is not None else mujoco.MjData(model.mj)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model.mj, data)
+    T = np.array([frame_pose(data, model.frame(f)) for f in frames])
+    return T[:, :3, 3].copy(), T[:, :3, :3].copy()
+
+
+def quat_to_matrices(wxyz: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` unit quaternions wxyz → ``(..., 3, 3)`` rotation matrices."""
+    w, x, y, z = np.moveaxis(np.asarray(wxyz, dtype=float), -1, 0)
+    R = np.empty((*w.shape, 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def keypoint_tree(motion: Motion, joints: list[int]) -> np.ndarray:
+    """Parent keypoint of each keypoint: the nearest mapped ancestor of its joint (-1: none)."""
+    where = {j: i for i, j in enumerate(joints)}
+    parents = np.full(len(joints), -1, dtype=int)
+    for i, j in enumerate(joints):
+        p = motion.parents[j]
+        while p >= 0 and p not in where:
+            p = motion.parents[p]
+        parents[i] = where.get(p, -1)
+    return parents
+
+
+def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0.0, 0.0])  # a half turn about any axis normal to a
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K * ((1 - c) / (s * s))
+
+
+def _bone_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A rotation taking unit ``a`` onto unit ``b``: the smallest one, unless they are nearly
+    opposite (a rest pose with the legs along the spine, as LAFAN1's), where the smallest is
+    ill-defined: then the half turn keeps the robot's lateral axis (y) lateral (a flexion, as
+    a leg or an arm turns at the hip or shoulder), or the forward axis (x) for a bone along y.
+    """
+    if float(np.dot(a, b)) > -0.5:
+        return _swing(a, b)
+    ref = np.array([0.0, 1.0, 0.0])
+    if max(abs(float(a @ ref)), abs(float(b @ ref))) > 0.7:
+        ref = np.array([1.0, 0.0, 0.0])
+
+    def triad(u: np.ndarray) -> np.ndarray:
+        v = ref - (ref @ u) * u
+        v /= np.linalg.norm(v)
+        return np.column_stack([u, v, np.cross(u, v)])
+
+    return triad(b) @ triad(a).T
+
+
+def _best_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation R minimising Σ‖R aᵢ − bᵢ‖² over rows of ``a`` and ``b`` (Kabsch)."""
+    U, _, Vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+
+
+def _unit(v: np.ndarray) -> np.ndarray | None:
+    n = float(np.linalg.norm(v))
+    return v / n if n > _EPS else None
+
+
+def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray) -> Alignment:
+    """Scale ``motion``'s mapped joints to ``robot`` and align the rest poses (module docstring).
+
+    Raises:
+        MotionError: a mapped bone has zero length in the source's rest pose.
+    """
+    joints = [motion.index(k.source) for k in m.keypoints]
+    parents = keypoint_tree(motion, joints)
+    K = len(joints)
+    # Source bone lengths: summed along the joint path (the same whatever the rest pose).
+    src_len = np.array([_path_length(motion, joints[p], joints[i]) if p >= 0 else 0.0
+                        for i, p in enumerate(parents)])  # fmt: skip
+    rest_pts, rest_rot = robot_points(robot, point_frames(m), q_rest)
+
+    scale = np.ones(K)
+    for i in range(K):
+        p = parents[i]
+        if p < 0:
+            continue
+        ls = src_len[i]
+        if ls < _EPS:
+            raise MotionError(
+                f"{motion.source}: joints {m.keypoints[p].source!r} and "
+                f"{m.keypoints[i].source!r} coincide in the rest pose: the bone between them "
+                "cannot be scaled (map one of them only)"
+            )
+        scale[i] = float(np.linalg.norm(rest_pts[i] - rest_pts[p])) / ls
+    if K > 1 and (parents < 0).all():
+        # No hierarchy (a keypoint file without parents): one scale, the ratio of heights.
+        extent = float(np.ptp(motion.positions[0, joints, 2]))
+        root_scale = float(np.ptp(rest_pts[:, 2])) / extent if extent > _EPS else 1.0
+    else:
+        root_scale = _root_scale(m, parents, src_len, rest_pts, scale)
+    scale[parents < 0] = root_scale
+
+    rotations = None
+    determined = np.zeros(K, dtype=bool)
+    R_src = None
+    if motion.rotations is not None:
+        leaving = np.array([_leaving_bone(motion, joints[p], joints[i]) if p >= 0 else np.zeros(3)
+                            for i, p in enumerate(parents)])  # fmt: skip
+        Q, determined = _rest_alignment(parents, leaving, rest_pts)
+        R_src = quat_to_matrices(motion.rotations[:, joints])  # (T, K, 3, 3)
+        offset = np.einsum("kji,kjl->kil", Q, rest_rot)  # Q_kᵀ R_frame,rest
+        rotations = R_src @ offset[None]
+
+    frames = point_frames(m)
+    rigid = _rigid_pairs(robot, frames, parents, q_rest)
+    src = motion.positions[:, joints]  # (T, K, 3)
+    out = np.empty_like(src)
+    for i in range(K):  # parents first: keypoints follow the joints' hierarchy order
+        p = parents[i]
+        if p < 0:
+            out[:, i] = root_scale * src[:, i]
+        elif R_src is not None and rigid[i]:
+            # Both robot points on one rigid body (pelvis → hip, chest → shoulder): the robot's
+            # own bone, carried by the source's rotation of the parent.
+            v = Q[p].T @ (rest_pts[i] - rest_pts[p])
+            out[:, i] = out[:, p] + R_src[:, p] @ v
+        else:
+            out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
+
+    return Alignment(
+        out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined
+    )
+
+
+def _rigid_pairs(
+    robot: RobotModel, frames: list[str], parents: np.ndarray, q_rest: np.ndarray
+) -> np.ndarray:
+    """Whether each keypoint's robot point is fixed in its parent's frame (no joint moves it
+    relative to the parent point): tried at a few random in-limit configurations."""
+    rng = np.random.default_rng(0)
+    lo, hi = robot.lower_upper()
+    lo = np.where(np.isfinite(lo), lo, -np.pi)
+    hi = np.where(np.isfinite(hi), hi, np.pi)
+    data = mujoco.MjData(robot.mj)
+    rel = []
+    for trial in range(4):
+        q = q_rest.copy() if trial == 0 else rng.uniform(lo, hi)
+        for j in robot.joints:  # quaternions of free and ball joints stay valid
+            if j.type in ("free", "ball"):
+                a = j.qpos_adr + (3 if j.type == "free" else 0)
+                q[a : a + 4] = q_rest[a : a + 4]
+        pts, rots = robot_points(robot, frames, q, data)
+        rel.append([rots[p].T @ (pts[i] - pts[p]) if p >= 0 else np.zeros(3)
+                    for i, p in enumerate(parents)])  # fmt: skip
+    rel = np.array(rel)  # (trials, K, 3)
+    return (np.ptp(rel, axis=0).max(axis=-1) < 1e-9) & (parents >= 0)
+
+
+def _root_scale(
+    m: RetargetMap,
+    parents: np.ndarray,
+    src_len: np.ndarray,
+    rest_pts: np.ndarray,
+    scale: np.ndarray,
+) -> float:
+    """Robot/source length of the chains from a root to each contact keypoint (legs)."""
+    robot_len = source_len = 0.0
+    for i, k in enumerate(m.keypoints):
+        if not k.contact:
+            continue
+        j = i
+        while parents[j] >= 0:
+            p = parents[j]
+            robot_len += float(np.linalg.norm(rest_pts[j] - rest_pts[p]))
+            source_len += float(src_len[j])
+            j = p
+    if source_len > _EPS:
+        return robot_len / source_len
+    bones = scale[parents >= 0]
+    return float(np.median(bones)) if bones.size else 1.0
+
+
+def _path_length(motion: Motion, j: int, c: int) -> float:
+    """Sum of the bone lengths from joint ``j`` down to its descendant ``c`` [m]."""
+    total = 0.0
+    while c != j:
+        total += float(np.linalg.norm(motion.offsets[c]))
+        c = motion.parents[c]
+    return total
+
+
+def _leaving_bone(motion: Motion, j: int, c: int) -> np.ndarray:
+    """The first bone of the path from joint ``j`` down to its descendant ``c``, in ``j``'s frame.
+
+    Only this bone's direction is fixed in ``j``'s frame whatever the rest conventions of the
+    joints in between (a zero-length joint such as CMU's ``LHipJoint`` is skipped).
+    """
+    path = []
+    while c != j:
+        path.append(c)
+        c = motion.parents[c]
+    for a in reversed(path):
+        if np.linalg.norm(motion.offsets[a]) > _EPS:
+            return np.asarray(motion.offsets[a], dtype=float)
+    return np.zeros(3)
+
+
+def _rest_alignment(
+    parents: np.ndarray, leaving: np.ndarray, rest_pts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``Q_k`` per keypoint: its joint frame's orientation with the source in the robot's rest.
+
+    ``leaving[c]`` is the source bone leaving keypoint ``c``'s parent toward ``c`` (in the
+    parent's frame); the robot's is the direction between the two robot points. Returns ``Q``
+    ``(K, 3, 3)`` and which of them are determined (see :class:`Alignment`).
+    """
+    K = len(parents)
+    Q = np.tile(np.eye(3), (K, 1, 1))
+    determined = np.zeros(K, dtype=bool)
+    for i in range(K):  # parents before children
+        kids = [c for c in range(K) if parents[c] == i]
+        pairs = []
+        for c in kids:
+            a, b = _unit(leaving[c]), _unit(rest_pts[c] - rest_pts[i])
+            if a is not None and b is not None:
+                pairs.append((a, b))
+        base = Q[parents[i]] if parents[i] >= 0 else np.eye(3)
+        if len(pairs) >= 2:
+            a = np.array([p[0] for p in pairs])
+            b = np.array([p[1] for p in pairs])
+            if np.linalg.matrix_rank(a, tol=1e-3) >= 2:
+                Q[i] = _best_rotation(a, b)
+                determined[i] = True
+                continue
+        if pairs:
+            a, b = pairs[0]
+            Q[i] = _bone_rotation(base @ a, b) @ base
+        else:
+            Q[i] = base
+    return Q, determined
