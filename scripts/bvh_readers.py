@@ -1,4 +1,4 @@
-"""Compare treeik's BVH reader with bvhio, pybvh and bvh on real files (docs/retargeting-io.md).
+"""Compare treeik's BVH reader with bvhio, pybvh and bvh on real files (docs/motion-io.md).
 
 For each file: the rest offsets and every joint's world position in every frame, in the file's
 own frame and units, against treeik's forward kinematics; the time each takes to read a clip

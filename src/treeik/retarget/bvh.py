@@ -1,7 +1,7 @@
 """BVH files: read them into a :class:`~treeik.retarget.motion.Motion`, and write one back.
 
 A small reader of our own rather than ``pybvh``, ``bvhio`` or ``bvh``, all evaluated on real CMU
-and LAFAN1 files (``scripts/bvh_readers.py``; figures in docs/retargeting-io.md). pybvh reads
+and LAFAN1 files (``scripts/bvh_readers.py``; figures in docs/motion-io.md). pybvh reads
 them correctly (positions within 1e-13 of this reader) but accepts NaN and names no line for
 most faults, so a validating parse would be needed anyway, and that parse is most of a reader;
 bvhio computes in float32 (positions 1e-5 units off) and never returns on a truncated file;
