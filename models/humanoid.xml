@@ -3,6 +3,10 @@
 
   Kinematic model: geoms are visual only (contype=0 conaffinity=0) and gravity is off, as in the
   other bundled models; masses exist so that the centre of mass (mink's ComTask) is human-like.
+  Collision geoms (class "collision", names ending in "_collision") are simpler capsules and
+  spheres for collision avoidance (treeik's QP setting `collision`): contype/conaffinity bit 2,
+  geom group 3 (not drawn by default) and mass 0, so they change neither the masses, the centre
+  of mass nor the look. The floor collides on bit 2 as well.
   Units: metres, radians, kg. World: x forward, y to the robot's left, z up; floor at z = 0.
 
   Proportions (why the numbers below are what they are): segment lengths and heights are rough
@@ -64,6 +68,10 @@
     <default class="right">
       <geom rgba="0.85 0.35 0.25 1"/>
     </default>
+    <default class="collision">
+      <!-- mass 0: the body's inertia stays the visual geoms' (density ignored when mass is set). -->
+      <geom contype="2" conaffinity="2" group="3" mass="0" rgba="0.2 0.8 0.3 0.4"/>
+    </default>
   </default>
 
   <asset>
@@ -79,6 +87,7 @@
       <site name="pelvis"/>
       <!-- Pelvis block, bi-iliac width ~0.29 m: 0.18 x 0.29 x 0.16 m = 8.4 kg. -->
       <geom name="pelvis" type="box" size="0.09 0.145 0.08" pos="0 0 -0.01"/>
+      <geom name="pelvis_collision" class="collision" type="capsule" size="0.085" fromto="0 -0.07 -0.01 0 0.07 -0.01"/>
 
       <!-- ============================== left leg ============================== -->
       <body name="left_thigh" pos="0 0.085 -0.07" childclass="left">
@@ -87,14 +96,17 @@
         <joint name="left_hip_roll" axis="1 0 0" range="-0.5 0.8"/>
         <joint name="left_hip_yaw" axis="0 0 1" range="-0.7 0.8"/>
         <geom name="left_thigh" type="capsule" size="0.065" fromto="0 0 -0.02 0 0 -0.372"/>
+        <geom name="left_thigh_collision" class="collision" type="capsule" size="0.065" fromto="0 0 -0.02 0 0 -0.372"/>
         <body name="left_shin" pos="0 0 -0.392">
           <joint name="left_knee" axis="0 1 0" range="0 2.35"/>
           <geom name="left_shin" type="capsule" size="0.046" fromto="0 0 -0.02 0 0 -0.36"/>
+          <geom name="left_shin_collision" class="collision" type="capsule" size="0.046" fromto="0 0 -0.02 0 0 -0.36"/>
           <!-- Origin at the sole centre; the ankle is 0.06 behind and 0.062 above it. -->
           <body name="left_foot" pos="0.06 0 -0.456">
             <joint name="left_ankle_pitch" pos="-0.06 0 0.062" axis="0 -1 0" range="-0.87 0.52"/>
             <joint name="left_ankle_roll" pos="-0.06 0 0.062" axis="-1 0 0" range="-0.35 0.6"/>
             <geom name="left_foot" type="box" size="0.1215 0.044 0.02" pos="0 0 0.02"/>
+            <geom name="left_foot_collision" class="collision" type="capsule" size="0.03" fromto="-0.09 0 0.03 0.09 0 0.03"/>
             <site name="left_foot"/>
           </body>
         </body>
@@ -106,13 +118,16 @@
         <joint name="right_hip_roll" axis="-1 0 0" range="-0.5 0.8"/>
         <joint name="right_hip_yaw" axis="0 0 -1" range="-0.7 0.8"/>
         <geom name="right_thigh" type="capsule" size="0.065" fromto="0 0 -0.02 0 0 -0.372"/>
+        <geom name="right_thigh_collision" class="collision" type="capsule" size="0.065" fromto="0 0 -0.02 0 0 -0.372"/>
         <body name="right_shin" pos="0 0 -0.392">
           <joint name="right_knee" axis="0 1 0" range="0 2.35"/>
           <geom name="right_shin" type="capsule" size="0.046" fromto="0 0 -0.02 0 0 -0.36"/>
+          <geom name="right_shin_collision" class="collision" type="capsule" size="0.046" fromto="0 0 -0.02 0 0 -0.36"/>
           <body name="right_foot" pos="0.06 0 -0.456">
             <joint name="right_ankle_pitch" pos="-0.06 0 0.062" axis="0 -1 0" range="-0.87 0.52"/>
             <joint name="right_ankle_roll" pos="-0.06 0 0.062" axis="1 0 0" range="-0.35 0.6"/>
             <geom name="right_foot" type="box" size="0.1215 0.044 0.02" pos="0 0 0.02"/>
+            <geom name="right_foot_collision" class="collision" type="capsule" size="0.03" fromto="-0.09 0 0.03 0.09 0 0.03"/>
             <site name="right_foot"/>
           </body>
         </body>
@@ -128,6 +143,8 @@
         <geom name="chest" type="box" size="0.09 0.13 0.12"/>
         <geom name="shoulders" type="capsule" size="0.05" fromto="0 -0.16 0.1 0 0.16 0.1"/>
         <geom name="abdomen" type="capsule" size="0.085" fromto="0 -0.07 -0.15 0 0.07 -0.15"/>
+        <geom name="chest_collision" class="collision" type="capsule" size="0.11" fromto="0 -0.04 0 0 0.04 0"/>
+        <geom name="abdomen_collision" class="collision" type="capsule" size="0.085" fromto="0 -0.07 -0.15 0 0.07 -0.15"/>
 
         <!-- Head origin at the skull centre (z = 1.515 standing, top of head at 1.60). -->
         <body name="head" pos="0 0 0.317" childclass="skin">
@@ -136,6 +153,7 @@
           <joint name="neck_pitch" pos="0 0 -0.105" axis="0 1 0" range="-1.05 0.87"/>
           <geom name="neck" type="capsule" size="0.05" fromto="0 0 -0.175 0 0 -0.07"/>
           <geom name="head" type="ellipsoid" size="0.1 0.08 0.085"/>
+          <geom name="head_collision" class="collision" type="sphere" size="0.1"/>
           <!-- Nose, so the face direction (+x) is visible. -->
           <geom name="nose" type="sphere" size="0.018" pos="0.095 0 -0.01"/>
           <site name="head"/>
@@ -147,14 +165,17 @@
           <joint name="left_shoulder_roll" axis="1 0 0" range="-0.4 2.8"/>
           <joint name="left_shoulder_yaw" axis="0 0 1" range="-1.2 1.5"/>
           <geom name="left_upper_arm" type="capsule" size="0.042" fromto="0 0 -0.03 0 0 -0.27"/>
+          <geom name="left_upper_arm_collision" class="collision" type="capsule" size="0.042" fromto="0 0 -0.03 0 0 -0.27"/>
           <body name="left_forearm" pos="0 0 -0.298">
             <joint name="left_elbow" axis="0 -1 0" range="0 2.5"/>
             <geom name="left_forearm" type="capsule" size="0.035" fromto="0 0 -0.02 0 0 -0.215"/>
+            <geom name="left_forearm_collision" class="collision" type="capsule" size="0.035" fromto="0 0 -0.02 0 0 -0.215"/>
             <!-- Origin at the palm centre, 0.08 below the wrist; palm faces the body (-y). -->
             <body name="left_hand" pos="0 0 -0.314">
               <joint name="left_wrist_roll" pos="0 0 0.08" axis="0 0 -1" range="-1.4 1.4"/>
               <joint name="left_wrist_pitch" pos="0 0 0.08" axis="-1 0 0" range="-1.2 1.4"/>
               <geom name="left_hand" type="box" size="0.04 0.015 0.0865" pos="0 0 -0.0065"/>
+              <geom name="left_hand_collision" class="collision" type="capsule" size="0.035" fromto="0 0 0.04 0 0 -0.06"/>
               <site name="left_hand"/>
             </body>
           </body>
@@ -166,13 +187,16 @@
           <joint name="right_shoulder_roll" axis="-1 0 0" range="-0.4 2.8"/>
           <joint name="right_shoulder_yaw" axis="0 0 -1" range="-1.2 1.5"/>
           <geom name="right_upper_arm" type="capsule" size="0.042" fromto="0 0 -0.03 0 0 -0.27"/>
+          <geom name="right_upper_arm_collision" class="collision" type="capsule" size="0.042" fromto="0 0 -0.03 0 0 -0.27"/>
           <body name="right_forearm" pos="0 0 -0.298">
             <joint name="right_elbow" axis="0 -1 0" range="0 2.5"/>
             <geom name="right_forearm" type="capsule" size="0.035" fromto="0 0 -0.02 0 0 -0.215"/>
+            <geom name="right_forearm_collision" class="collision" type="capsule" size="0.035" fromto="0 0 -0.02 0 0 -0.215"/>
             <body name="right_hand" pos="0 0 -0.314">
               <joint name="right_wrist_roll" pos="0 0 0.08" axis="0 0 1" range="-1.4 1.4"/>
               <joint name="right_wrist_pitch" pos="0 0 0.08" axis="1 0 0" range="-1.2 1.4"/>
               <geom name="right_hand" type="box" size="0.04 0.015 0.0865" pos="0 0 -0.0065"/>
+              <geom name="right_hand_collision" class="collision" type="capsule" size="0.035" fromto="0 0 0.04 0 0 -0.06"/>
               <site name="right_hand"/>
             </body>
           </body>
@@ -182,7 +206,7 @@
 
     <!-- Light and floor after the robot: worldbody's children stay robot-first. -->
     <light pos="0 -3 4" dir="0 0.6 -1" directional="true"/>
-    <geom name="floor" type="plane" size="4 4 0.05" material="grid"/>
+    <geom name="floor" type="plane" size="4 4 0.05" material="grid" contype="2" conaffinity="2"/>
   </worldbody>
 
   <keyframe>

@@ -48,10 +48,11 @@ def test_collision_keeps_the_link_out_of_the_obstacle(chain) -> None:
     pairs = on.collision_pairs.pairs
     off = make_solver("qp", chain)
     assert _sweep(chain, off, pairs) < -0.2  # without it the link goes through the sphere
-    # With it the link stays out. Known gap (issue 14): the linearised limit lets the gap fall
-    # about 10 mm under minimum_distance on this sweep (measured 9.9 mm at dt = 10 ms).
-    assert _sweep(chain, on, pairs) > 0.0
+    # With it the link stays out, within 1 mm of the margin: the linearised limit alone lets
+    # the gap fall ~10 mm under it on this sweep; the step guard cuts that back.
+    assert _sweep(chain, on, pairs) >= 0.02 - 1e-3
     assert on.failed_ticks == 0
+    assert on.guarded_ticks > 0  # the guard was needed here, not idle
 
 
 @pytest.mark.parametrize(
@@ -85,3 +86,135 @@ def test_named_pair_in_penetration_is_named(chain) -> None:
     moved = RobotModel(spec.compile(), "moved")
     with pytest.raises(SolverError, match=r"collision pair \(obstacle, l2_geom\) is -\d+\.\d mm"):
         make_solver("qp", moved, collision={"pairs": [("obstacle", "l2")]})
+
+
+@pytest.mark.parametrize("name", ["humanoid", "seed_tree"])
+def test_collision_geoms_change_no_mass_and_are_not_drawn(name: str) -> None:
+    """The bundled collision capsules (class "collision") add no mass: the same model with
+    them deleted has the same masses, inertias and centre of mass to 1e-12."""
+    from treeik.resources import bundled_model
+
+    path = str(bundled_model(name))
+    full = mujoco.MjModel.from_xml_path(path)
+    spec = mujoco.MjSpec.from_file(path)
+    for g in [g for g in spec.geoms if g.name.endswith("_collision")]:
+        spec.delete(g)
+    bare = spec.compile()
+    ids = [g for g in range(full.ngeom) if full.geom(g).name.endswith("_collision")]
+    assert len(ids) >= 9 and full.ngeom - bare.ngeom == len(ids)
+    assert all(full.geom_group[g] == 3 and full.geom_contype[g] == 2 for g in ids)
+    for attr in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
+        np.testing.assert_allclose(getattr(full, attr), getattr(bare, attr), atol=1e-12)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = full.qpos0 + rng.uniform(-0.3, 0.3, full.nq) * (
+            np.arange(full.nq) >= (7 if name == "humanoid" else 0)
+        )
+        d_full, d_bare = mujoco.MjData(full), mujoco.MjData(bare)
+        d_full.qpos[:] = d_bare.qpos[:] = q
+        mujoco.mj_forward(full, d_full)
+        mujoco.mj_forward(bare, d_bare)
+        np.testing.assert_allclose(d_full.subtree_com, d_bare.subtree_com, atol=1e-12)
+        np.testing.assert_allclose(d_full.site_xpos, d_bare.site_xpos, atol=1e-12)
+
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+@pytest.mark.parametrize(
+    "name,pair",
+    [
+        ("humanoid_hand_sweep", "right_forearm_collision"),
+        ("tree_obstacle", "post–L5_collision"),
+    ],
+)
+def test_bundled_collision_scenarios_keep_the_margin_and_penetrate_without(
+    name: str, pair: str
+) -> None:
+    from treeik.runner import run
+    from treeik.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO_DIR / f"{name}.toml")
+    minimum = sc.collision_settings().minimum_distance
+    on = run(sc)
+    m = on.collision_metrics()
+    assert m["avoidance"] and m["ticks_in_penetration"] == 0
+    assert on.min_collision_distance >= minimum - 1e-3, m
+    assert pair in on.closest_pair()  # the pair the scenario is about did come close
+    assert on.failed_ticks == 0 and on.passed, on.failures()
+    off = run(sc, collision=False)
+    m_off = off.collision_metrics()
+    assert not m_off["avoidance"] and m_off["pairs"] == m["pairs"]  # the same pairs measured
+    assert off.min_collision_distance < -0.05 and m_off["ticks_in_penetration"] > 20, m_off
+    assert pair in off.closest_pair()
+    assert not off.passed  # its min_collision_distance tolerance catches it
+
+
+def test_scenario_obstacles_metrics_and_plot(tmp_path: Path) -> None:
+    from treeik.runner import run
+    from treeik.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO_DIR / "tree_obstacle.toml")
+    post = sc.model.mj.geom("post")
+    assert post.type[0] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    np.testing.assert_allclose(post.size[:2], [0.2, 0.6])
+    assert sc.obstacles == ("post",) and "post" in sc.collision["environment"]
+    res = run(sc, duration=0.5, collision=False)
+    written = res.save(tmp_path)
+    assert tmp_path / "collision.png" in written and (tmp_path / "collision.png").stat().st_size
+    log = np.load(tmp_path / "log.npz")
+    assert log["collision/distance"].shape == (len(res.t), len(res.collision_pairs.pairs))
+    assert ("post", "L5_collision") in [tuple(p) for p in log["collision/pairs"]]
+
+
+OBSTACLE_BASE = """
+model = "seed_tree"
+duration = 1.0
+rate = 10.0
+[tolerance]
+max_position = 1.0
+[[obstacles]]
+name = "ball"
+type = "sphere"
+size = [0.2]
+position = [0.0, 3.0, 4.0]
+[solver.settings]
+collision = "self"
+[frames.E1]
+position_only = true
+trajectory = { type = "hold" }
+"""
+
+
+@pytest.mark.parametrize(
+    "edit,words",
+    [
+        (('type = "sphere"', 'type = "cone"'), ["obstacles[0].type", "unknown value 'cone'"]),
+        (("size = [0.2]", "size = [0.2, 1.0]"), ["obstacles[0].size", "array of 1 numbers"]),
+        (("size = [0.2]", "size = [-0.2]"), ["obstacles[0].size", "must be > 0"]),
+        (('name = "ball"', 'name = "L5_vis"'), ["obstacles[0].name", "already taken"]),
+        (("position = [0.0, 3.0, 4.0]", "pos = [0, 3, 4]"), ["obstacles[0].position", "missing"]),
+        (
+            ('collision = "self"', 'collision = { pairs = [["ball", "L99"]] }'),
+            ["solver.settings.collision", "no geom or body named 'L99'"],
+        ),
+        (
+            (
+                'collision = "self"',
+                'collision = { pairs = [["ball", "L2"]], minimum_distance = 3.0, '
+                "detection_distance = 4.0 }",
+            ),
+            ["solver.settings.collision", "(ball, L2_collision) is", "at the start"],
+        ),
+    ],
+)
+def test_bad_obstacles_and_collision_tables_give_one_line(tmp_path: Path, edit, words) -> None:
+    from conftest import assert_one_line_error
+    from treeik.errors import ScenarioError
+    from treeik.scenario import load_scenario
+
+    text = OBSTACLE_BASE.replace(*edit)
+    assert text != OBSTACLE_BASE
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    assert_one_line_error(ScenarioError, lambda: load_scenario(p), *words)

@@ -6,6 +6,8 @@
   the joint limits dashed and the region past them shaded.
 * ``errors.png`` — position [m] and rotation [rad] tracking error vs time, log scale (only the
   parts each frame tracks).
+* ``collision.png`` — with measured collision pairs: the signed distance [m] of the closest
+  pairs vs time, with ``minimum_distance`` and contact (0) marked.
 """
 
 from __future__ import annotations
@@ -166,10 +168,43 @@ def _position_only(result: RunResult, frame: str) -> bool:
     return next(f.position_only for f in result.scenario.frames if f.frame == frame)
 
 
+#: Pairs drawn in ``collision.png``: the ones that came closest.
+CLOSEST_PAIRS = 6
+
+
+def plot_collision(result: RunResult, path: Path) -> Path:
+    """Signed distance of the closest measured pairs vs time [m]."""
+    d, pairs = result.collision_distance, result.collision_pairs
+    settings = result.scenario.collision_settings()
+    assert d is not None and pairs is not None and settings is not None
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    order = np.argsort(np.min(d, axis=0))[:CLOSEST_PAIRS]
+    for i in order:
+        a, b = pairs.names[i]
+        ax.plot(result.t, d[:, i], lw=1.5, label=f"{a}–{b}")
+    ax.axhline(settings.minimum_distance, color="tab:green", ls="--", lw=1, label="minimum")
+    ax.axhline(0.0, color="tab:red", ls="-", lw=1, label="contact")
+    top = max(float(settings.detection_distance) * 3, float(np.min(d)) + 0.01)
+    ax.set_ylim(min(float(np.min(d)) * 1.1, -0.005), top)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("signed distance [m]")
+    on = "on" if result.collision_on else "off"
+    ax.set_title(f"{_title(result)}: closest pairs, avoidance {on}")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
 def save_all(result: RunResult, out_dir: Path) -> list[Path]:
-    """Write ``path.png``, ``joints.png`` and ``errors.png`` into ``out_dir``."""
-    return [
+    """Write ``path.png``, ``joints.png``, ``errors.png`` (and ``collision.png``)."""
+    out = [
         plot_paths(result, out_dir / "path.png"),
         plot_joints(result, out_dir / "joints.png"),
         plot_errors(result, out_dir / "errors.png"),
     ]
+    if result.collision_distance is not None and result.collision_distance.size:
+        out.append(plot_collision(result, out_dir / "collision.png"))
+    return out

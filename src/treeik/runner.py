@@ -24,6 +24,12 @@ rotation angle ‖log(R_actualᵀ R_target)‖ [rad]. The log holds 0 for what a
 (rotation of a position-only frame, position of an orientation-only one, ``position_cost = 0``);
 its metrics say ``None`` (``null`` in metrics.json, ``-`` in tables). The ``com`` frame is the
 robot's centre of mass (``subtree_com[1]``), tracked by solvers with ``supports_com`` (the QP).
+
+A scenario with obstacles or a ``collision`` setting has its pairs
+(:meth:`~treeik.scenario.Scenario.collision_settings`, chosen at the home configuration)
+measured at every sample with ``mj_geomDistance`` — also when avoidance is turned off, so
+that runs with and without it compare: metrics ``collision`` (smallest signed distance per
+pair, samples in penetration) and ``collision.png``.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from treeik.jsonio import dumps
 from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
 from treeik.scenario import Scenario, Tolerance, check_sample_count
 from treeik.solvers.base import Solver, Target, pose_errors
+from treeik.solvers.collision import CollisionPairs, pair_distances, select_pairs
 from treeik.solvers.registry import make_solver
 
 #: Iteration limit of the static solve to the first sample.
@@ -104,6 +111,9 @@ class RunResult:
         initial: the static solve to the first sample (``None`` if ``initial = "none"``).
         failed_ticks: control ticks whose QP failed (the solver returned its input unchanged).
         last_failure: the solver's status on the last failed tick (``None`` if none failed).
+        collision_pairs: the measured geom pairs (``None`` without obstacles or a setting).
+        collision_distance: their signed distances [m], (n, pairs); negative: penetration.
+        collision_on: the solver avoided them (its ``collision`` setting was on).
     """
 
     scenario: Scenario
@@ -123,6 +133,9 @@ class RunResult:
     initial: dict[str, Any] | None = None
     failed_ticks: int = 0
     last_failure: str | None = None
+    collision_pairs: CollisionPairs | None = None
+    collision_distance: np.ndarray | None = None
+    collision_on: bool = False
     frame_metrics: dict[str, FrameMetrics] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -163,7 +176,52 @@ class RunResult:
         margin = self.min_limit_margin
         if bound is not None and not margin >= bound:
             out.append(f"min_limit_margin {margin:.3g} < {bound:.3g}")
+        bound = self.tolerance.min_collision_distance
+        if bound is not None and self.collision_distance is not None:
+            d = self.min_collision_distance
+            if not d >= bound:
+                out.append(
+                    f"min_collision_distance {d:.3g} m < {bound:.3g} m ({self.closest_pair()})"
+                )
         return out
+
+    @property
+    def min_collision_distance(self) -> float:
+        """Smallest signed distance of the measured pairs over the run [m] (inf if none)."""
+        d = self.collision_distance
+        return float(np.min(d)) if d is not None and d.size else math.inf
+
+    def closest_pair(self) -> str | None:
+        """``geom_a–geom_b``: the measured pair that came closest."""
+        d = self.collision_distance
+        if d is None or not d.size or self.collision_pairs is None:
+            return None
+        a, b = self.collision_pairs.names[int(np.argmin(np.min(d, axis=0)))]
+        return f"{a}–{b}"
+
+    def collision_metrics(self) -> dict[str, Any] | None:
+        """Distances of the measured pairs: overall, per pair that came within the detection
+        distance, and the samples in penetration (< 0) and under ``minimum_distance``."""
+        d, pairs = self.collision_distance, self.collision_pairs
+        settings = self.scenario.collision_settings()
+        if d is None or pairs is None or settings is None:
+            return None
+        worst = np.min(d, axis=0)
+        per_sample = np.min(d, axis=1)
+        near = np.flatnonzero(worst < settings.detection_distance)
+        return {
+            "avoidance": self.collision_on,
+            "pairs": len(pairs.pairs),
+            "minimum_distance_m": settings.minimum_distance,
+            "detection_distance_m": settings.detection_distance,
+            "min_distance_m": float(np.min(worst)),
+            "closest_pair": self.closest_pair(),
+            "ticks_in_penetration": int(np.sum(per_sample < 0.0)),
+            "ticks_under_minimum": int(np.sum(per_sample < settings.minimum_distance)),
+            "min_distance_by_pair_m": {
+                f"{pairs.names[i][0]}–{pairs.names[i][1]}": float(worst[i]) for i in near
+            },
+        }
 
     def _tolerance_key(self, frame: str, key: str) -> str:
         """The scenario key that set the bound ``key`` of ``frame``'s tolerance."""
@@ -225,6 +283,7 @@ class RunResult:
             "initial_solve": self.initial,
             "failed_ticks": self.failed_ticks,
             "last_failure": self.last_failure,
+            "collision": self.collision_metrics(),
             "tolerance": self.tolerance.to_dict(),
             "passed": self.passed,
             "failures": self.failures(),
@@ -254,6 +313,9 @@ class RunResult:
             arrays[f"{f}/wxyz_actual"] = self.wxyz_actual[f]
             arrays[f"{f}/position_error"] = self.position_error[f]
             arrays[f"{f}/rotation_error"] = self.rotation_error[f]
+        if self.collision_pairs is not None and self.collision_distance is not None:
+            arrays["collision/pairs"] = np.array(self.collision_pairs.names)
+            arrays["collision/distance"] = self.collision_distance
         np.savez_compressed(written[1], **arrays)
         if plots:
             from treeik import plots as plotting
@@ -304,6 +366,7 @@ def run(
     on_tick: TickCallback | None = None,
     progress: bool = False,
     warn: Callable[[str], None] | None = None,
+    collision: bool | None = None,
 ) -> RunResult:
     """Run ``scenario`` headless and return what it recorded.
 
@@ -316,10 +379,13 @@ def run(
         on_tick: called after every sample with (t, q, targets).
         progress: show a progress bar on stderr for runs longer than a couple of seconds.
         warn: called with one line before a run of more than :data:`LONG_RUN_SAMPLES` samples.
+        collision: turn collision avoidance on (True) or off (False); None: as the file says.
     """
     instance = solver if isinstance(solver, Solver) else None
     name = instance.name if instance is not None else solver
-    scenario = scenario.with_overrides(solver=name, backend=backend, duration=duration, rate=rate)
+    scenario = scenario.with_overrides(
+        solver=name, backend=backend, duration=duration, rate=rate, collision=collision
+    )
     spec = scenario.solver
     if instance is None:
         instance = make_solver(
@@ -357,6 +423,8 @@ def run(
     margin = np.zeros(n)
     step_time = np.zeros(max(n - 1, 0))
     data = mujoco.MjData(model.mj)
+    watched = _watched_pairs(scenario)
+    distance = np.zeros((n, len(watched.pairs))) if watched is not None else None
 
     q_k = scenario.q_start.copy()
     initial = None
@@ -427,6 +495,8 @@ def run(
                 w_actual[i, k] = rotation_to_wxyz(T[:3, :3])
                 e_pos[i, k], e_rot[i, k] = errors[tg.frame].position, errors[tg.frame].rotation
             margin[k] = model.limit_margin(q_k)
+            if watched is not None and distance is not None:
+                distance[k] = pair_distances(model, data, watched.pairs)
             if on_tick is not None:
                 on_tick(t, q_k.copy(), targets)
             bar.update(1)
@@ -452,7 +522,18 @@ def run(
         initial=initial,
         failed_ticks=failed_ticks,
         last_failure=last_failure,
+        collision_pairs=watched,
+        collision_distance=distance,
+        collision_on=getattr(instance, "collision_pairs", None) is not None,
     )
+
+
+def _watched_pairs(scenario: Scenario) -> CollisionPairs | None:
+    """The pairs a run measures (see the module docstring), or None."""
+    settings = scenario.collision_settings()
+    if settings is None:
+        return None
+    return select_pairs(scenario.model, settings, scenario.model.home_q())
 
 
 def compare(

@@ -23,6 +23,10 @@ The schema is documented in ``docs/scenarios.md``. In short::
 :mod:`treeik.solvers.qp`): a position-only frame that only the ``qp`` solver tracks. A scenario
 with it defaults to ``initial_solver = "same"``.
 
+``[[obstacles]]`` (box, sphere or capsule with a pose) are added to the model at load through
+``mujoco.MjSpec``; a ``collision`` solver setting avoids them (they join its ``environment``),
+and the runner measures the distance of its pairs whether the setting is on or off.
+
 Every error is a :class:`~treeik.errors.ScenarioError` whose message is one line,
 ``FILE: key.path: reason``.
 """
@@ -57,6 +61,7 @@ from treeik.model import (
     wxyz_to_rotation,
 )
 from treeik.solvers.base import MAX_ITERATIONS
+from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
 from treeik.solvers.task_specs import build_task_set
 
@@ -68,6 +73,7 @@ TOLERANCE_KEYS = (
     "max_rotation",  # [rad]
     "rms_rotation",  # [rad]
     "min_limit_margin",  # [rad | m]; may be negative to allow a known violation
+    "min_collision_distance",  # [m]; smallest distance of the measured collision pairs
 )
 #: Most samples (duration × rate + 1) a run may make: its log holds about 1 kB per sample for a
 #: humanoid, so this is about 1 GB, and at ~1 ms per QP tick some 20 minutes.
@@ -99,6 +105,7 @@ class Tolerance:
     max_rotation: float | None = None
     rms_rotation: float | None = None
     min_limit_margin: float | None = None
+    min_collision_distance: float | None = None
 
     def merged(self, other: Mapping[str, float]) -> Tolerance:
         return dataclasses.replace(self, **dict(other))
@@ -176,6 +183,10 @@ class Scenario:
         tasks, limits: the ``[[tasks]]`` and ``[[limits]]`` tables (mink classes by name, see
             :mod:`treeik.solvers.task_specs`), checked at load; :meth:`task_settings` builds
             fresh mink objects from them for each solver.
+        obstacles: names of the geoms ``[[obstacles]]`` added to the model.
+        collision: the file's ``collision`` solver setting (obstacles in its ``environment``),
+            kept when :meth:`with_overrides` turns avoidance off, so that a run measures the
+            same pairs either way; None without one.
     """
 
     path: Path | None
@@ -193,6 +204,8 @@ class Scenario:
     frames: tuple[FrameSpec, ...]
     tasks: tuple[Mapping[str, Any], ...] = ()
     limits: tuple[Mapping[str, Any], ...] = ()
+    obstacles: tuple[str, ...] = ()
+    collision: Mapping[str, Any] | None = None
 
     def task_settings(self) -> dict[str, list[Any]]:
         """New mink objects for ``make_solver``'s ``tasks``, ``limits`` and ``constraints``."""
@@ -225,9 +238,14 @@ class Scenario:
         backend: str | None = None,
         duration: float | None = None,
         rate: float | None = None,
+        collision: bool | None = None,
     ) -> Scenario:
-        """A copy with the solver, QP backend, duration [s] or rate [Hz] replaced."""
+        """A copy with the solver, QP backend, duration [s] or rate [Hz] replaced, or
+        collision avoidance turned on (the file's setting, else ``"self"`` with the obstacles)
+        or off."""
         spec = self.solver
+        if collision is not None:
+            spec = self._collision_override(spec, collision)
         if solver is not None and solver != spec.name:
             _check_solver_name(solver, "--solver")
             if self.has_com and not solver_supports_com(solver):
@@ -267,6 +285,23 @@ class Scenario:
                 )
                 raise ScenarioError(f"{flags}: {exc}") from None
         return out
+
+    def _collision_override(self, spec: SolverSpec, on: bool) -> SolverSpec:
+        settings = {k: v for k, v in spec.settings.items() if k != "collision"}
+        if on:
+            if not solver_class(spec.name).supports_tasks:
+                raise ScenarioError(f"solver {spec.name!r} has no collision avoidance; use qp")
+            settings["collision"] = self.collision or {"environment": list(self.obstacles)}
+        return dataclasses.replace(spec, settings=settings)
+
+    def collision_settings(self) -> CollisionSettings | None:
+        """The pairs a run measures: the file's ``collision`` setting, else ``"self"`` with
+        the obstacles (None with neither)."""
+        if self.collision is not None:
+            return CollisionSettings.from_value(self.collision)
+        if self.obstacles:
+            return CollisionSettings(environment=tuple(self.obstacles))
+        return None
 
 
 def solver_supports_com(name: str) -> bool:
@@ -693,6 +728,7 @@ def scenario_from_dict(
     description = r.string("description", "")
     model_spec = r.string("model")
     model = _load_model(r, model_spec, base_dir)
+    model, obstacles = _obstacles(r, model)
     q_start = _start(r, model)
     duration = r.number("duration", positive=True, unit=" [s]")
     rate = r.number("rate", positive=True, unit=" [Hz]")
@@ -706,6 +742,7 @@ def scenario_from_dict(
     tolerance, by_solver = _tolerance(r)
     frames = _frames(r, model, duration)
     tasks, limits = _task_tables(r, model, solver.name, q_start)
+    solver, collision = _collision(r, model, solver, obstacles)
     r.finish()
     scenario = Scenario(
         path=path,
@@ -723,6 +760,8 @@ def scenario_from_dict(
         frames=frames,
         tasks=tasks,
         limits=limits,
+        obstacles=obstacles,
+        collision=collision,
     )
     _check_buildable(r, scenario)
     return scenario
@@ -734,6 +773,81 @@ def _load_model(r: _Reader, spec: str, base_dir: Path | None) -> RobotModel:
         return load_model(candidate if candidate.is_file() else spec)
     except TreeikError as exc:
         raise r.error("model", str(exc)) from None
+
+
+#: Obstacle shapes and the length of their ``size`` [m]: sphere (radius), capsule (radius,
+#: half length along its z axis), box (half sizes along x, y, z).
+OBSTACLE_SIZES = {"sphere": 1, "capsule": 2, "box": 3}
+#: contype/conaffinity of obstacles: every bit, so they meet any geom that collides at all.
+OBSTACLE_BITS = 0x7FFFFFFF
+
+
+def _obstacles(r: _Reader, model: RobotModel) -> tuple[RobotModel, tuple[str, ...]]:
+    """The model with the ``[[obstacles]]`` geoms added to its worldbody (``mujoco.MjSpec``)."""
+    items = r.raw("obstacles", [])
+    if not isinstance(items, list) or not all(isinstance(x, Mapping) for x in items):
+        raise r.error("obstacles", f"expected an array of tables ([[obstacles]]), got {items!r}")
+    if not items:
+        return model, ()
+    if model.path is None:
+        raise r.error("obstacles", "obstacles need a model loaded from an MJCF file")
+    spec = mujoco.MjSpec.from_file(str(model.path))
+    names: list[str] = []
+    for i, item in enumerate(items):
+        o = _Reader(r.file, item, f"obstacles[{i}]")
+        name = o.string("name")
+        taken = name in names or mujoco.mj_name2id(model.mj, mujoco.mjtObj.mjOBJ_GEOM, name) >= 0
+        if not name or taken:
+            raise o.error(o.key("name"), f"geom name {name!r} is empty or already taken")
+        kind = o.string("type", choices=tuple(OBSTACLE_SIZES))
+        size = o.vector("size", OBSTACLE_SIZES[kind], unit=" [m]")
+        if np.any(size <= 0):
+            raise o.error(o.key("size"), f"sizes must be > 0 [m], got {size.tolist()}")
+        pos = o.vector("position", 3, unit=" [m]")
+        wxyz = o.raw("orientation", [1.0, 0.0, 0.0, 0.0])
+        rot = _quaternion(o, o.key("orientation"), wxyz)
+        rgba = o.vector("rgba", 4, [0.8, 0.3, 0.3, 0.6])
+        o.finish()
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rot.ravel())
+        full = np.zeros(3)
+        full[: size.size] = size
+        spec.worldbody.add_geom(
+            name=name,
+            type=getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}"),
+            size=full,
+            pos=pos,
+            quat=quat,
+            rgba=np.asarray(rgba, dtype=float),
+            contype=OBSTACLE_BITS,
+            conaffinity=OBSTACLE_BITS,
+        )
+        names.append(name)
+    try:
+        mj = spec.compile()
+    except Exception as exc:  # MuJoCo's compiler message, on one line
+        raise r.error("obstacles", " ".join(str(exc).split())) from None
+    return RobotModel(mj, name=model.name, path=model.path), tuple(names)
+
+
+def _collision(
+    r: _Reader, model: RobotModel, solver: SolverSpec, obstacles: tuple[str, ...]
+) -> tuple[SolverSpec, Mapping[str, Any] | None]:
+    """The ``collision`` setting with the obstacles in its environment, checked at load."""
+    if "collision" not in solver.settings:
+        return solver, None
+    key = "solver.settings.collision"
+    value = solver.settings["collision"]
+    try:
+        settings = CollisionSettings.from_value(value)
+        env = list(settings.environment) + [o for o in obstacles if o not in settings.environment]
+        settings = dataclasses.replace(settings, environment=tuple(env))
+        select_pairs(model, settings, model.home_q())
+    except TreeikError as exc:
+        raise r.error(key, str(exc)) from None
+    table = {k: getattr(settings, k) for k in CollisionSettings.__dataclass_fields__}
+    merged = dataclasses.replace(solver, settings={**solver.settings, "collision": table})
+    return merged, table
 
 
 def _start(r: _Reader, model: RobotModel) -> np.ndarray:
@@ -836,7 +950,7 @@ def _tolerance_values(t: _Reader) -> dict[str, float]:
     t.used.update(TOLERANCE_KEYS)
     for key in TOLERANCE_KEYS:
         if t.has(key):
-            nonneg = key != "min_limit_margin"
+            nonneg = key not in ("min_limit_margin", "min_collision_distance")
             out[key] = t.number(key, nonneg=nonneg)
     return out
 

@@ -130,3 +130,71 @@ def table(
         ).rstrip()
         for row in grid
     ]
+
+
+def add_collision_arguments(p: argparse.ArgumentParser) -> None:
+    """``--collision`` and its distances (``treeik solve``, ``treeik drag``)."""
+    g = p.add_argument_group("collision avoidance (qp solver; docs/collision.md)")
+    g.add_argument(
+        "--collision",
+        metavar="self|A:B,...",
+        help="keep geoms apart: 'self' (every pair that can collide, minus adjacent bodies) or "
+        "pairs A:B, each side a geom or body name (a body: its subtree's geoms) or names "
+        "joined by +, e.g. right_hand:torso+pelvis",
+    )
+    g.add_argument(
+        "--collision-env",
+        metavar="NAMES",
+        help="geoms or bodies outside the robot to avoid (floor, obstacles), comma-separated",
+    )
+    g.add_argument("--collision-exclude", metavar="A:B,...", help="pairs to leave out")
+    g.add_argument(
+        "--min-distance", type=float, metavar="M", help="distance to keep [m] (default 0.01)"
+    )
+    g.add_argument(
+        "--detection-distance",
+        type=float,
+        metavar="M",
+        help="distance from which a pair is watched [m] (default 0.05)",
+    )
+
+
+def _pairs(text: str, flag: str) -> list[tuple[list[str], list[str]]]:
+    out = []
+    for item in (x.strip() for x in text.split(",")):
+        a, sep, b = item.partition(":")
+        sides = [[n for n in side.split("+") if n] for side in (a, b)]
+        if not sep or not item or not all(sides):
+            raise ConfigurationError(f"{flag}: {item!r} is not a pair A:B (names joined by +)")
+        out.append((sides[0], sides[1]))
+    return out
+
+
+def collision_setting(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The ``collision`` QP setting from the command line (None without ``--collision``)."""
+    given = [
+        f
+        for f, v in (
+            ("--collision-env", args.collision_env),
+            ("--collision-exclude", args.collision_exclude),
+            ("--min-distance", args.min_distance),
+            ("--detection-distance", args.detection_distance),
+        )
+        if v is not None
+    ]
+    if args.collision is None:
+        if given:
+            raise ConfigurationError(f"{given[0]} needs --collision self or --collision A:B")
+        return None
+    setting: dict[str, Any] = {
+        "pairs": "self" if args.collision == "self" else _pairs(args.collision, "--collision")
+    }
+    if args.collision_env is not None:
+        setting["environment"] = [n.strip() for n in args.collision_env.split(",") if n.strip()]
+    if args.collision_exclude is not None:
+        setting["exclude"] = _pairs(args.collision_exclude, "--collision-exclude")
+    if args.min_distance is not None:
+        setting["minimum_distance"] = args.min_distance
+    if args.detection_distance is not None:
+        setting["detection_distance"] = args.detection_distance
+    return setting

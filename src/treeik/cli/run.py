@@ -40,6 +40,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="override the rate [Hz]")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario name>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--collision",
+        action=argparse.BooleanOptionalAction,
+        help="turn the qp solver's collision avoidance on (the scenario's setting, else 'self' "
+        "with its obstacles) or off; the pairs are measured either way (default: as the file)",
+    )
     p.add_argument("--json", action="store_true", help="print metrics as one JSON object; quiet")
     viz = p.add_argument_group("live viewer")
     viz.add_argument(
@@ -91,7 +97,9 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     if args.backend is not None:
         check_backend(args.backend)
     # Bad overrides (a rate that makes too many samples) fail before a viewer starts.
-    scenario.with_overrides(solver=args.solver, duration=args.duration, rate=args.rate)
+    scenario.with_overrides(
+        solver=args.solver, duration=args.duration, rate=args.rate, collision=args.collision
+    )
     viewer = None
     if getattr(args, "viz", False):
         from treeik.viewer.scene import Pacer, Viewer, print_start
@@ -112,6 +120,7 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
             backend=args.backend,
             duration=args.duration,
             rate=args.rate,
+            collision=args.collision,
             on_tick=on_tick,
             progress=not args.json and viewer is None,
             warn=_warn("run"),
@@ -165,6 +174,13 @@ def summary(result: RunResult) -> str:
         f"p95 {1e3 * m['step_time_p95_s']:.3f} ms; real-time factor "
         + cell(m["real_time_factor"], ".3g")
     )
+    c = m["collision"]
+    if c is not None:
+        lines.append(
+            f"collision ({'on' if c['avoidance'] else 'off'}, {c['pairs']} pairs): closest "
+            f"{c['closest_pair']} at {c['min_distance_m']:.4g} m (minimum_distance "
+            f"{c['minimum_distance_m']:g} m); {c['ticks_in_penetration']} samples in penetration"
+        )
     if m["failed_ticks"]:
         lines.append(
             f"{m['failed_ticks']} of {m['samples'] - 1} ticks failed and held their input "

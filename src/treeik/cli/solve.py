@@ -5,11 +5,19 @@ from __future__ import annotations
 import argparse
 import math
 
+import mujoco
 import numpy as np
 
-from treeik.cli._common import cell, parse_floats, print_json, table
+from treeik.cli._common import (
+    add_collision_arguments,
+    cell,
+    collision_setting,
+    parse_floats,
+    print_json,
+    table,
+)
 from treeik.errors import SolverError, TargetError
-from treeik.model import bundled_models, load_model
+from treeik.model import RobotModel, bundled_models, load_model
 from treeik.solvers import make_solver, solver_names
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
@@ -19,6 +27,7 @@ from treeik.solvers.base import (
     Target,
     make_target,
 )
+from treeik.solvers.collision import pair_distances
 from treeik.solvers.registry import check_backend, solver_class
 from treeik.solvers.task_specs import load_task_file
 
@@ -53,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="TOML file of [[tasks]] and [[limits]] tables: mink task and limit classes by "
         "name and their arguments, added to the QP beside the targets (see docs/scenarios.md)",
     )
+    add_collision_arguments(p)
     p.add_argument("--q0", help="start qpos v1,v2,... (length nq; radians, metres)")
     p.add_argument("--tol-pos", type=float, default=DEFAULT_TOL_POS, metavar="M", help="[m]")
     p.add_argument("--tol-rot", type=float, default=DEFAULT_TOL_ROT, metavar="RAD", help="[rad]")
@@ -101,6 +111,11 @@ def run_solve(args: argparse.Namespace) -> int:
         if not klass.supports_tasks:
             raise SolverError(f"--tasks: solver {args.solver!r} takes no mink tasks; use qp")
         settings.update(load_task_file(model, args.tasks).settings())
+    collision = collision_setting(args)
+    if collision is not None:
+        if not klass.supports_tasks:
+            raise SolverError(f"--collision: solver {args.solver!r} has no collision avoidance")
+        settings["collision"] = collision
     for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
         if not (math.isfinite(val) and val > 0):
             raise SolverError(f"{name} must be a finite number > 0, got {val}")
@@ -120,10 +135,13 @@ def run_solve(args: argparse.Namespace) -> int:
         targets, q0, tol_pos=args.tol_pos, tol_rot=args.tol_rot, max_iter=args.max_iter
     )
     position_only = {t.frame: t.position_only for t in targets}
+    closest = _closest_pair(model, solver, result.q)
     if args.json:
         out = result.to_dict()
         out["solver"] = args.solver
         out["setup_s"] = setup.elapsed
+        if closest is not None:
+            out["collision"] = closest
         for name, e in out["errors"].items():
             if position_only[name]:
                 e["rotation"] = None  # not measured, as in treeik run's metrics
@@ -136,6 +154,12 @@ def run_solve(args: argparse.Namespace) -> int:
     )
     if result.constraint_residual is not None:
         print(f"equality constraints held to {result.constraint_residual:.3g} (largest residual)")
+    if closest is not None:
+        print(
+            f"collision: {closest['pairs']} pairs watched; closest {closest['closest_pair']} "
+            f"at {closest['min_distance_m']:.4g} m "
+            f"(minimum_distance {closest['minimum_distance_m']:g} m)"
+        )
     rows = [
         [name, cell(e.position), "-" if position_only[name] else cell(e.rotation)]
         for name, e in result.errors.items()
@@ -148,3 +172,22 @@ def run_solve(args: argparse.Namespace) -> int:
         rows.append([name, *(cell(v) for v in vals)])
     print("\n".join(table(["joint", "q"], rows)))
     return 0 if result.converged else 1
+
+
+def _closest_pair(model: RobotModel, solver: object, q: np.ndarray) -> dict[str, object] | None:
+    """The watched pair closest at ``q`` (None without collision avoidance)."""
+    pairs = getattr(solver, "collision_pairs", None)
+    settings = getattr(solver, "collision", None)
+    if pairs is None or settings is None:
+        return None
+    data = mujoco.MjData(model.mj)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model.mj, data)
+    d = pair_distances(model, data, pairs.pairs)
+    i = int(np.argmin(d))
+    return {
+        "pairs": len(pairs.pairs),
+        "closest_pair": "–".join(pairs.names[i]),
+        "min_distance_m": float(d[i]),
+        "minimum_distance_m": settings.minimum_distance,
+    }

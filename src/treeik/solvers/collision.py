@@ -268,3 +268,116 @@ def pair_distances(
     return np.array(
         [mujoco.mj_geomDistance(model.mj, data, a, b, _DISTMAX, fromto) for a, b in pairs]
     )
+
+
+#: [m]: a tick may end a watched pair at most this far under ``minimum_distance`` (and never
+#: closer than it started, once under) before :class:`StepGuard` corrects it.
+GUARD_TOLERANCE = 5e-4
+#: Times a violating tick is split in two (up to 2**GUARD_SPLITS sub-steps).
+GUARD_SPLITS = 3
+#: Halvings of a tick's step :class:`StepGuard` tries before it keeps the tick's start.
+GUARD_HALVINGS = 10
+
+
+class StepGuard:
+    """Measures the end of a tick's step: does a watched pair end it too close?
+
+    mink's limit is linear in Δq: a fast move, a pair first seen inside the detection distance
+    or a link sliding along a curved surface can end a tick centimetres under
+    ``minimum_distance`` (measured: 10 mm on a fast sweep, 36 mm on the tree passing its post).
+    A pair *violates* when its distance ends under ``minimum_distance − GUARD_TOLERANCE`` and
+    under its distance at the start. The QP
+    solver then splits the tick into two half ticks, each a QP linearised where it starts (up
+    to ``GUARD_SPLITS`` times: 2, 4, 8 sub-steps), which keeps the motion and shrinks the
+    linearisation's error; a sub-step that still violates is scaled by ½, ¼, ...
+    (:meth:`shorten`, ``GUARD_HALVINGS`` times, then 0). A scaled step stays inside the joint
+    and velocity limits.
+
+    The measurement is cheap when nothing is close: each geom's displacement over the step is
+    bounded by its centre's motion plus its bounding sphere's rotation chord
+    (``|Δc| + 2 sin(θ/2) r``), and only pairs whose bounding-sphere (or plane) gap minus both
+    displacements could fall under the threshold get an exact ``mj_geomDistance``.
+    """
+
+    def __init__(self, model: RobotModel, pairs: Sequence[tuple[int, int]], minimum: float):
+        mj = model.mj
+        self.mj = mj
+        self.threshold = minimum - GUARD_TOLERANCE
+        pair_arr = np.array(pairs, dtype=int).reshape(-1, 2)
+        is_plane = mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        # A plane first in each pair (its normal gives the gap); unbounded geoms always measured.
+        swap = is_plane[pair_arr[:, 1]]
+        pair_arr[swap] = pair_arr[swap][:, ::-1]
+        self.g1, self.g2 = pair_arr[:, 0].copy(), pair_arr[:, 1].copy()
+        self.plane = is_plane[self.g1]
+        rb = mj.geom_rbound
+        self.r1, self.r2 = rb[self.g1], rb[self.g2]
+        self.unbounded = ((self.r1 <= 0) & ~self.plane) | (self.r2 <= 0)
+        self.geoms = np.unique(pair_arr)
+        self.rbound = rb[self.geoms]
+        self._slot = np.zeros(mj.ngeom, dtype=int)
+        self._slot[self.geoms] = np.arange(self.geoms.size)
+        self.data = mujoco.MjData(mj)
+        self._fromto = np.zeros(6)
+
+    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
+        """A lower bound on each pair's distance from bounding spheres and planes [m]."""
+        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
+        centre = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
+        if self.plane.any():
+            n = data.geom_xmat[self.g1][:, [2, 5, 8]]
+            plane_gap = np.einsum("ij,ij->i", n, x2 - x1) - self.r2
+            centre = np.where(self.plane, plane_gap, centre)
+        return np.where(self.unbounded, -np.inf, centre)
+
+    def _displacement(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
+        """Bound on how far any point of each watched geom moved, summed per pair [m]."""
+        g = self.geoms
+        dc = np.linalg.norm(end.geom_xpos[g] - start.geom_xpos[g], axis=1)
+        R0 = start.geom_xmat[g].reshape(-1, 3, 3)
+        R1 = end.geom_xmat[g].reshape(-1, 3, 3)
+        trace = np.einsum("nij,nij->n", R0, R1)  # tr(R0ᵀ R1) = 1 + 2 cos θ
+        chord = np.sqrt(np.clip(3.0 - trace, 0.0, 4.0))  # 2 sin(θ/2)
+        moved = dc + chord * self.rbound
+        return moved[self._slot[self.g1]] + moved[self._slot[self.g2]]
+
+    def _distance(self, data: mujoco.MjData, k: int) -> float:
+        return mujoco.mj_geomDistance(
+            self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
+        )
+
+    def overshoot(
+        self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
+    ) -> tuple[np.ndarray, float]:
+        """``(q ⊕ step, worst violation [m])``; the violation is 0 when every pair keeps.
+
+        ``start`` holds the kinematics at ``q`` (the QP's configuration data).
+        """
+        q_next = q.copy()
+        mujoco.mj_integratePos(self.mj, q_next, step, 1.0)
+        end = self.data
+        end.qpos[:] = q_next
+        mujoco.mj_kinematics(self.mj, end)
+        lower0 = self._lower_bounds(start)
+        near = np.flatnonzero(lower0 - self._displacement(start, end) < self.threshold)
+        worst = 0.0
+        for k in near:
+            d1 = self._distance(end, k)
+            if d1 < self.threshold:
+                d0 = self._distance(start, k)
+                if d1 < d0:
+                    worst = max(worst, min(self.threshold, d0) - d1)
+        return q_next, worst
+
+    def shorten(
+        self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(q ⊕ α Δq, α Δq)`` with the largest α in ½, ¼, ..., 0 that violates nothing."""
+        alpha = 0.5
+        for _ in range(GUARD_HALVINGS):
+            step = dq * alpha
+            q_next, worst = self.overshoot(q, step, start)
+            if worst == 0.0:
+                return q_next, step
+            alpha *= 0.5
+        return q.copy(), dq * 0.0

@@ -86,7 +86,13 @@ from treeik.solvers.base import (
     pose_errors,
     within_tolerance,
 )
-from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
+from treeik.solvers.collision import (
+    GUARD_SPLITS,
+    CollisionPairs,
+    CollisionSettings,
+    StepGuard,
+    collision_limit,
+)
 from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW, RestartPolicy
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
@@ -300,10 +306,18 @@ class QPSolver(Solver):
         self.constraints = held
         #: The geom pairs the collision limit watches (None without ``collision``).
         self.collision_pairs: CollisionPairs | None = None
+        #: The collision setting in force (None without ``collision``).
+        self.collision: CollisionSettings | None = None
+        self._guard: StepGuard | None = None
+        #: Ticks whose step :class:`~treeik.solvers.collision.StepGuard` shortened.
+        self.guarded_ticks = 0
         if collision is not None:
-            settings = CollisionSettings.from_value(collision)
-            limit, self.collision_pairs = collision_limit(model, settings, self._q_home)
+            self.collision = CollisionSettings.from_value(collision)
+            limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
+            self._guard = StepGuard(
+                model, self.collision_pairs.pairs, self.collision.minimum_distance
+            )
         self.limits = self._mink_limits(free) + self.user_limits
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks
@@ -503,8 +517,11 @@ class QPSolver(Solver):
             self.last_dq = None
             self.failed_ticks += 1
             return q.copy()
-        q_next = q.copy()
-        mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
+        if self._guard is not None:
+            q_next, dq = self._guarded(q, dq, fs, dt, post_gain)
+        else:
+            q_next = q.copy()
+            mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
         self.last_status = "ok"
         self.last_dq = dq
         # Last guard against a backend's feasibility tolerance (~1e-9); counted, since the
@@ -515,6 +532,42 @@ class QPSolver(Solver):
                 self.clipped_ticks += 1
             self._clip(q_next)
         return q_next
+
+    def _guarded(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        fs: FrameSet,
+        dt: float,
+        post_gain: float,
+        splits: int = GUARD_SPLITS,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(q ⊕ Δq, Δq)`` where no collision pair ends too close: a violating tick is split
+        into two half ticks, each its own QP (``splits`` more times), then shortened (see
+        :class:`~treeik.solvers.collision.StepGuard`). The Δq returned is the whole motion."""
+        guard = self._guard
+        assert guard is not None
+        start = self.configuration.data  # the kinematics at q, from the QP's assembly
+        q_next, worst = guard.overshoot(q, dq, start)
+        if worst == 0.0:
+            return q_next, dq
+        if splits == GUARD_SPLITS:
+            self.guarded_ticks += 1
+        if splits == 0:
+            return guard.shorten(q, dq, start)
+        q_mid = q
+        for _ in range(2):
+            try:
+                with np.errstate(all="ignore"):
+                    dq_half = self._dq(q_mid, fs, 0.5 * dt, post_gain)
+            except Exception:  # a sub-step's QP failed: keep what the halves reached
+                break
+            if not math.isfinite(float(dq_half.sum())):
+                break
+            q_mid, _ = self._guarded(q_mid, dq_half, fs, 0.5 * dt, post_gain, splits - 1)
+        total = np.zeros(self.model.nv)
+        mujoco.mj_differentiatePos(self.model.mj, total, 1.0, q, q_mid)
+        return q_mid, total
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the joint range, in place."""
