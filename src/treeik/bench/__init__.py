@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from treeik.bench.coldstart import bench_cold_start
+from treeik.bench.collision import bench_collision, collision_total_units
 from treeik.bench.config import W_COLD, W_STATIC, BenchConfig, w_scaling
 from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
@@ -52,6 +53,7 @@ from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, s
 __all__ = [
     "BenchConfig",
     "bench_cold_start",
+    "bench_collision",
     "bench_command",
     "bench_peers",
     "bench_scaling",
@@ -105,6 +107,7 @@ def run_bench(
     cold_solvers = solver_names()
     total = (
         step_total_units(cfg)
+        + collision_total_units(cfg)
         + 2 * W_STATIC * cfg.n_static
         + 2 * cfg.n_peer
         + len(scaling_sizes(cfg)) * w_scaling(cfg)
@@ -123,6 +126,7 @@ def run_bench(
         warnings.filterwarnings("ignore", message="Converted matrix")
         with progress_bar(total, enabled=progress) as bar:
             results["step"] = bench_step(cfg, bar)
+            results["collision"] = bench_collision(cfg, bar)
             results["static"] = bench_static(cfg, bar)
             results["peers"] = bench_peers(cfg, bar)
             results["scaling"] = bench_scaling(cfg, bar)

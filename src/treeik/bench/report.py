@@ -87,6 +87,8 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
         lines += ["", results["note"]]
     lines += _render_targets(results["targets"])
     lines += _render_step(results["step"])
+    if "collision" in results:
+        lines += _render_collision(results["collision"])
     lines += _render_static(results["static"])
     lines += _render_peers(results["peers"])
     lines += _render_scaling(results["scaling"], image)
@@ -227,6 +229,43 @@ def _render_step(step: dict[str, Any]) -> list[str]:
     if errs:
         lines += ["", "treeik step errors: " + "; ".join(errs)]
     return lines
+
+
+def _render_collision(col: dict[str, Any]) -> list[str]:
+    t = col["times"]
+    ratio = col["ratio_treeik_over_stock"]["median"]
+    ratio_off = col["ratio_off_treeik_over_stock"]["median"]
+    per = col["per_pair_s"]
+    s = col["setting"]
+    return [
+        "",
+        "## Collision avoidance (one QP tick with self-collision)",
+        "",
+        f"Humanoid (nv = {col['nv']}), frame tasks on {', '.join(col['frames'])}, a "
+        f"PostureTask, configuration, velocity and free-joint limits, and "
+        f"`CollisionAvoidanceLimit` on the {col['pairs']} geom pairs treeik chooses for "
+        f'`pairs = "self"` ({col["dropped"]} left out: adjacent bodies, contype/conaffinity, '
+        f"touching at home); minimum {s['minimum_distance']} m, detection "
+        f"{s['detection_distance']} m, gain {s['gain']}. At the start "
+        f"{col['pairs_within_detection']} pairs are within the detection distance (closest "
+        f"{col['closest_m'] * 1e3:.0f} mm). Stock: `mink.solve_ik` with the same limit objects "
+        f"and pairs ({col['backend']}); treeik: `QPSolver.step`, which also measures the end "
+        "of the step (the step guard, docs/collision.md). "
+        f"{col['rounds']} interleaved rounds of {col['calls_per_round']} calls. Times in µs.",
+        "",
+        "| | stock median | stock p95 | treeik median | treeik p95 | treeik / stock | "
+        "max abs Δq diff |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"| with collision | {_us(t['stock']['median'])} | {_us(t['stock']['p95'])} | "
+        f"{_us(t['treeik']['median'])} | {_us(t['treeik']['p95'])} | {ratio:.2f} | "
+        f"{col['max_abs_dq_diff']:.1e} |",
+        f"| without | {_us(t['stock_off']['median'])} | {_us(t['stock_off']['p95'])} | "
+        f"{_us(t['treeik_off']['median'])} | {_us(t['treeik_off']['p95'])} | {ratio_off:.2f} | "
+        f"{col['max_abs_dq_diff_off']:.1e} |",
+        "",
+        f"Cost per pair (with minus without, over {col['pairs']} pairs): stock "
+        f"{_us(per['stock'])} µs, treeik {_us(per['treeik'])} µs.",
+    ]
 
 
 def _render_static(static: dict[str, Any]) -> list[str]:

@@ -319,6 +319,20 @@ class StepGuard:
         self._slot[self.geoms] = np.arange(self.geoms.size)
         self.data = mujoco.MjData(mj)
         self._fromto = np.zeros(6)
+        # Capsule and sphere pairs (most of a robot's) are measured exactly and all at once:
+        # segment-to-segment distance minus both radii. The rest go through the bounds above.
+        round_ = np.isin(
+            mj.geom_type, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE]
+        )
+        both = round_[self.g1] & round_[self.g2]
+        self._seg = np.flatnonzero(both)
+        self._other = np.flatnonzero(~both)
+        capsule = mj.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+        self._half = np.where(capsule, mj.geom_size[:, 1], 0.0)
+        self._seg_a, self._seg_b = self.g1[self._seg], self.g2[self._seg]
+        self._half_a = self._half[self._seg_a, None]
+        self._half_b = self._half[self._seg_b, None]
+        self._radii = mj.geom_size[self._seg_a, 0] + mj.geom_size[self._seg_b, 0]
 
     def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
         """A lower bound on each pair's distance from bounding spheres and planes [m]."""
@@ -341,6 +355,14 @@ class StepGuard:
         moved = dc + chord * self.rbound
         return moved[self._slot[self.g1]] + moved[self._slot[self.g2]]
 
+    def _round_distances(self, data: mujoco.MjData) -> np.ndarray:
+        """Signed distances of the capsule and sphere pairs [m], by their core segments."""
+        ga, gb = self._seg_a, self._seg_b
+        za = data.geom_xmat[ga, 2::3] * self._half_a  # the capsules' axes (xmat's 3rd column)
+        zb = data.geom_xmat[gb, 2::3] * self._half_b
+        pa, pb = data.geom_xpos[ga], data.geom_xpos[gb]
+        return _segment_distances(pa - za, 2 * za, pb - zb, 2 * zb) - self._radii
+
     def _distance(self, data: mujoco.MjData, k: int) -> float:
         return mujoco.mj_geomDistance(
             self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
@@ -358,9 +380,19 @@ class StepGuard:
         end = self.data
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
+        worst = 0.0
+        if self._seg.size:
+            d1 = self._round_distances(end)
+            low = d1 < self.threshold
+            if low.any():
+                d0 = self._round_distances(start)[low]
+                lost = np.minimum(self.threshold, d0) - d1[low]
+                worst = max(0.0, float(np.max(np.where(d1[low] < d0, lost, 0.0))))
+        if not self._other.size:
+            return q_next, worst
         lower0 = self._lower_bounds(start)
         near = np.flatnonzero(lower0 - self._displacement(start, end) < self.threshold)
-        worst = 0.0
+        near = np.intersect1d(near, self._other, assume_unique=True)
         for k in near:
             d1 = self._distance(end, k)
             if d1 < self.threshold:
@@ -381,3 +413,28 @@ class StepGuard:
                 return q_next, step
             alpha *= 0.5
         return q.copy(), dq * 0.0
+
+
+def _segment_distances(p: np.ndarray, u: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Distance between segments p + s u and r + t v (s, t in [0, 1]), row by row [m].
+
+    The clamped closest-point solution (Ericson, *Real-Time Collision Detection*, 5.1.9), with
+    s recomputed from the clamped t; a zero-length segment is a point, parallel segments take
+    an end (the divisions by ``tiny`` then clamp).
+    """
+    w = p - r
+    m = np.stack((u, v, w), axis=1)
+    gram = m @ m.transpose(0, 2, 1)  # every dot product of u, v, w in one call
+    a, b, d = gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2]
+    c, e = gram[:, 1, 1], gram[:, 1, 2]
+    tiny = 1e-18
+    s = _unit((b * e - c * d) / np.maximum(a * c - b * b, tiny))
+    t = _unit((b * s + e) / np.maximum(c, tiny))
+    s = _unit((b * t - d) / np.maximum(a, tiny))
+    gap = w + s[:, None] * u - t[:, None] * v
+    return np.sqrt((gap * gap).sum(axis=1))
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    """``x`` clamped to [0, 1] (np.clip costs several times more on short arrays)."""
+    return np.minimum(np.maximum(x, 0.0, out=x), 1.0, out=x)
