@@ -9,7 +9,12 @@ from types import FrameType
 
 import numpy as np
 
-from treeik.cli._common import parse_floats, parse_frames
+from treeik.cli._common import (
+    add_collision_arguments,
+    collision_setting,
+    parse_floats,
+    parse_frames,
+)
 from treeik.errors import ViewerError
 from treeik.model import load_model
 from treeik.solvers.base import is_com
@@ -64,6 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "[cost]/[rad]; repeatable (e.g. --cost left_foot=10,10 to keep a foot planted)",
     )
     p.add_argument("--no-ghost", action="store_true", help="do not run the POE ghost")
+    add_collision_arguments(p)
     p.add_argument(
         "--scenario",
         metavar="FILE",
@@ -105,6 +111,7 @@ def run_drag(args: argparse.Namespace) -> int:
         ghost=not args.no_ghost,
         orientation_cost=args.orientation_cost,
         scenario=args.scenario,
+        collision=collision_setting(args),
     )
 
     for name, position, orientation in costs:

@@ -32,11 +32,11 @@ import viser
 from treeik.errors import TreeikError, ViewerError
 from treeik.model import RobotModel, load_model
 from treeik.solvers.base import Solver, is_com
-from treeik.solvers.registry import has_backends, make_solver
+from treeik.solvers.registry import has_backends, make_solver, solver_class
 from treeik.viewer.gui import DragGui, Gizmos, GuiActions
 from treeik.viewer.ik_loop import READOUT_RATE, IKLoop, Publisher
 from treeik.viewer.playback import ScenarioPlayer, check_scenario_model, same_model
-from treeik.viewer.scene import RobotScene, Viewer, network_warning
+from treeik.viewer.scene import ClosestPairs, RobotScene, Viewer, network_warning
 from treeik.viewer.state import (
     DragState,
     FrameControl,
@@ -96,6 +96,10 @@ class DragApp:
         publish_rate: pose updates sent to clients per second at most.
         gizmo_scale: gizmo size [m]; default from the robot's extent.
         scenario: a scenario file to offer in the GUI's play / pause control.
+        collision: the QP's ``collision`` setting (``"self"``, a mapping, or
+            :class:`~treeik.solvers.collision.CollisionSettings`) to start with avoidance on;
+            None starts it off. The GUI's toggle turns it on and off (on with ``"self"`` when
+            none was given); the closest pairs are drawn with their distances while it is on.
 
     Use ``start()`` / ``stop()`` or ``with DragApp(...) as app:``; nothing blocks except
     :meth:`wait`, which :meth:`stop` ends. The shared state is :attr:`state`.
@@ -117,8 +121,12 @@ class DragApp:
         publish_rate: float = DEFAULT_PUBLISH_RATE,
         gizmo_scale: float | None = None,
         scenario: str | Path | None = None,
+        collision: Any = None,
     ):
         self.model = model if isinstance(model, RobotModel) else load_model(model)
+        #: The collision setting the toggle uses, and whether avoidance is on.
+        self.collision_setting = "self" if collision is None else collision
+        self.collision_on = collision is not None
         self.frames = list(frames) if frames else self.model.default_frames()
         if not self.frames:
             raise ViewerError(
@@ -162,6 +170,7 @@ class DragApp:
         self._gui: DragGui | None = None
         self._loop: IKLoop | None = None
         self._player: ScenarioPlayer | None = None
+        self._closest: ClosestPairs | None = None
 
     # ------------------------------------------------------------------ solvers
     @staticmethod
@@ -174,7 +183,11 @@ class DragApp:
             return None
 
     def _make(self, name: str, backend: str | None) -> Solver:
-        settings = {"backend": backend} if has_backends(name) and backend is not None else {}
+        settings: dict[str, Any] = {}
+        if has_backends(name) and backend is not None:
+            settings["backend"] = backend
+        if self.collision_on and solver_class(name).supports_tasks:
+            settings["collision"] = self.collision_setting
         try:
             solver = make_solver(name, self.model, **settings)
         except TreeikError:
@@ -196,6 +209,21 @@ class DragApp:
         backend = backend if has_backends(name) else None
         solver = self._make(name, backend)
         self.state.set_solver(solver, name, backend)
+
+    def set_collision(self, on: bool) -> None:
+        """Collision avoidance on or off: the driving solver is rebuilt with or without it.
+
+        Raises:
+            SolverError: the setting does not fit the model (e.g. no pair can collide); the
+                avoidance then stays as it was.
+        """
+        before = self.collision_on
+        self.collision_on = bool(on)
+        try:
+            self.set_solver(self.solver_name)
+        except TreeikError:
+            self.collision_on = before
+            raise
 
     # ------------------------------------------------------------------ state, read
     @property
@@ -375,6 +403,20 @@ class DragApp:
     def _gui_set_costs(self, frame: str, position: float, orientation: float, on: bool) -> None:
         self.state.set_costs(frame, position, orientation, on)
 
+    def _gui_set_collision(self, on: bool) -> None:
+        try:
+            self.set_collision(on)
+            self.state.set_status(f"collision avoidance {'on' if self.collision_on else 'off'}")
+        except TreeikError as exc:
+            self.state.set_status(str(exc))
+        if self._gui is not None:
+            self._gui.elements["collision"].value = self.collision_on
+
+    @property
+    def closest_pairs(self) -> list[tuple[str, str, float]]:
+        """The pairs drawn as closest: (geom a, geom b, distance [m]), closest first."""
+        return list(self._closest.shown) if self._closest is not None else []
+
     def _gui_set_ghost(self, enabled: bool) -> None:
         self.state.set_ghost(enabled)
         if self.ghost_scene is not None:
@@ -437,10 +479,12 @@ class DragApp:
             snap_targets=self.snap_targets,
             play_or_pause=self._play_or_pause,
             stop_scenario=lambda: self.stop_scenario(wait=False),
+            set_collision=self._gui_set_collision,
         )
         self._gui = DragGui(server, state, actions, self.scenario_path)
         self._player = ScenarioPlayer(state, self.viewer, self._gizmos.move_all, self.snap_targets)
-        publisher = Publisher(state, self.viewer, self.ghost_scene)
+        self._closest = ClosestPairs(server, self.model)
+        publisher = Publisher(state, self.viewer, self.ghost_scene, self._closest)
         self._loop = IKLoop(
             state, self.rate, self.publish_rate, publisher.publish, self._gui.refresh
         )

@@ -107,6 +107,7 @@ class GuiActions:
     snap_targets: Callable[[], None]
     play_or_pause: Callable[[str, float], None]
     stop_scenario: Callable[[], None]
+    set_collision: Callable[[bool], None]
 
 
 class DragGui:
@@ -134,6 +135,7 @@ class DragGui:
         with s.lock:
             solver_name, backend = s.solver_name, s.backend or getattr(s.solver, "backend", None)
             ghost_on, has_ghost = s.ghost_enabled, s.ghost_solver is not None
+            collision_on = getattr(s.solver, "collision_pairs", None) is not None
         with gui.add_folder("IK"):
             g["solver"] = gui.add_dropdown(
                 "solver", solver_names(), initial_value=solver_name, hint="drives the robot"
@@ -154,6 +156,11 @@ class DragGui:
                 ghost_on,
                 disabled=not has_ghost,
                 hint="translucent robot: the POE Newton baseline on the same targets",
+            )
+            g["collision"] = gui.add_checkbox(
+                "collision avoidance",
+                collision_on,
+                hint="qp: keep geom pairs apart (closest pairs drawn in red, with distances)",
             )
             g["reset"] = gui.add_button("Reset to home")
             g["snap"] = gui.add_button("Snap targets to end-effectors")
@@ -184,6 +191,7 @@ class DragGui:
         g["solver"].on_update(on_solver)
         g["backend"].on_update(on_solver)
         g["ghost"].on_update(lambda _: a.set_ghost(bool(g["ghost"].value)))
+        g["collision"].on_update(lambda _: a.set_collision(bool(g["collision"].value)))
         g["reset"].on_click(lambda _: a.reset_home())
         g["snap"].on_click(lambda _: a.snap_targets())
 

@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from treeik.viewer.scene import RobotScene, Viewer
+from treeik.viewer.scene import ClosestPairs, RobotScene, Viewer
 from treeik.viewer.state import OK, DragState
 
 READOUT_RATE = 5.0  # GUI read-outs refreshed [Hz]
@@ -48,8 +48,15 @@ def step_once(state: DragState, dt: float) -> None:
 class Publisher:
     """Sends the robot's and the ghost's configurations to the scene when they moved."""
 
-    def __init__(self, state: DragState, viewer: Viewer, ghost_scene: RobotScene | None):
+    def __init__(
+        self,
+        state: DragState,
+        viewer: Viewer,
+        ghost_scene: RobotScene | None,
+        closest: ClosestPairs | None = None,
+    ):
         self.state, self.viewer, self.ghost_scene = state, viewer, ghost_scene
+        self.closest = closest
         self._q: np.ndarray | None = None
         self._q_ghost: np.ndarray | None = None
 
@@ -58,16 +65,21 @@ class Publisher:
         with s.lock:
             q, qg = s.q.copy(), s.q_ghost.copy()
             ghost_on, tracing = s.ghost_enabled, s.tracing
+            pairs = getattr(s.solver, "collision_pairs", None)
         moved = self._q is None or np.max(np.abs(q - self._q)) > _STILL
         ghost_moved = ghost_on and (
             self._q_ghost is None or np.max(np.abs(qg - self._q_ghost)) > _STILL
         )
+        if self.closest is not None and pairs is None and self.closest.shown:
+            self.closest.clear()  # avoidance turned off: its lines go
         if not (moved or ghost_moved):
             return
         with self.viewer.server.atomic():
             if moved:
                 self.viewer.show(q, force=True, trace=tracing)
                 self._q = q
+                if self.closest is not None and pairs is not None:
+                    self.closest.update(q, pairs.pairs, pairs.names)
             if ghost_moved and self.ghost_scene is not None:
                 self.ghost_scene.update_q(qg)
                 self._q_ghost = qg

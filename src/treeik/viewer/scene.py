@@ -538,6 +538,67 @@ class Trace:
             self._handle = None
 
 
+class ClosestPairs:
+    """The collision pairs closest to touching, drawn as lines between their nearest points
+    with the distance as a label (``/collision/...``), like MuJoCo's contact display.
+
+    Args:
+        server: the viser server.
+        model: the robot.
+        count: pairs drawn (the closest ones).
+        within: pairs farther apart than this are not drawn [m].
+    """
+
+    def __init__(
+        self, server: viser.ViserServer, model: RobotModel, count: int = 3, within: float = 0.25
+    ):
+        self.server, self.model, self.count, self.within = server, model, count, within
+        self.data = mujoco.MjData(model.mj)
+        self._fromto = np.zeros(6)
+        self._lines: viser.LineSegmentsHandle | None = None
+        self._labels: list[viser.LabelHandle] = []
+        #: What is drawn: (geom a, geom b, distance [m]), closest first.
+        self.shown: list[tuple[str, str, float]] = []
+
+    def update(self, q: np.ndarray, pairs: Sequence[tuple[int, int]], names) -> None:  # type: ignore[no-untyped-def]
+        """Draw the closest of ``pairs`` (geom ids, with their ``names``) at ``q``."""
+        mj, data = self.model.mj, self.data
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        found = []
+        for (a, b), (na, nb) in zip(pairs, names, strict=True):
+            d = mujoco.mj_geomDistance(mj, data, a, b, self.within, self._fromto)
+            if d < self.within:
+                found.append((d, na, nb, self._fromto.copy()))
+        found.sort(key=lambda x: x[0])
+        found = found[: self.count]
+        self.clear()
+        self.shown = [(na, nb, d) for d, na, nb, _ in found]
+        if not found:
+            return
+        seg = np.array([ft.reshape(2, 3) for *_, ft in found], dtype=np.float32)
+        self._lines = self.server.scene.add_line_segments(
+            "/collision/closest", seg, colors=(230, 40, 40), thickness=3.0, thickness_units="screen"
+        )
+        for i, (d, na, nb, ft) in enumerate(found):
+            self._labels.append(
+                self.server.scene.add_label(
+                    f"/collision/label{i}",
+                    f"{na}–{nb}: {d * 1e3:.1f} mm",
+                    position=tuple(0.5 * (ft[:3] + ft[3:])),
+                )
+            )
+
+    def clear(self) -> None:
+        self.shown = []
+        if self._lines is not None:
+            self._lines.remove()
+            self._lines = None
+        for h in self._labels:
+            h.remove()
+        self._labels = []
+
+
 # ---------------------------------------------------------------------------- playback
 class PlaybackStoppedError(Exception):
     """Raised from a tick callback to end a run early (the user pressed stop)."""

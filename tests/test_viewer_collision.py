@@ -1,0 +1,91 @@
+"""Collision avoidance in the drag viewer: the GUI toggle, the closest pairs drawn, and a hand
+dragged into the torso that stops at the margin (and goes in once the toggle is off)."""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from treeik.solvers.collision import pair_distances
+from treeik.viewer.drag import DragApp
+
+SETTING = {"minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}
+FRONT = [0.40, -0.20, 1.15]  # [m]: in front of the right shoulder
+CHEST = [0.0, -0.05, 1.15]  # [m]: inside the chest
+
+
+def _settle(app: DragApp, seconds: float = 3.0) -> None:
+    """Let the loop run until the robot stops moving (or ``seconds`` pass)."""
+    deadline = time.perf_counter() + seconds
+    q = app.q
+    while time.perf_counter() < deadline:
+        time.sleep(0.3)
+        q_now = app.q
+        if np.max(np.abs(q_now - q)) < 1e-5:
+            return
+        q = q_now
+
+
+def _closest(app: DragApp) -> float:
+    pairs = app.state.solver.collision_pairs
+    data = mujoco.MjData(app.model.mj)
+    data.qpos[:] = app.q
+    mujoco.mj_kinematics(app.model.mj, data)
+    return float(pair_distances(app.model, data, pairs.pairs).min())
+
+
+def test_hand_dragged_into_the_torso_stops_at_the_margin() -> None:
+    with DragApp(
+        "humanoid",
+        ["right_hand", "pelvis", "head"],
+        port=0,
+        ghost=False,
+        collision=SETTING,
+        rate=100,
+    ) as app:
+        # Pelvis and head held: the torso cannot lean out of the hand's way.
+        app.set_costs("pelvis", 10.0, 10.0)
+        app.set_costs("head", 10.0, 10.0)
+        app.set_costs("right_hand", 1.0, 0.0)  # position only
+        app.start()
+        assert app.gui["collision"].value is True and app.collision_on
+        watched = app.state.solver.collision_pairs
+        app.set_target("right_hand", FRONT)  # in front of the chest, then into it
+        _settle(app)
+        assert app.errors()["right_hand"].position < 1e-3
+        app.set_target("right_hand", CHEST)
+        _settle(app)
+        assert _closest(app) >= SETTING["minimum_distance"] - 1e-3
+        assert app.errors()["right_hand"].position > 0.1  # held out of the chest
+        assert app.failed_ticks == 0 and app.step_errors == 0
+        # The closest pairs are drawn with their distances; the hand's pair is among them.
+        shown = app.closest_pairs
+        assert shown and shown[0][2] >= SETTING["minimum_distance"] - 1e-3
+        assert any(
+            "right" in a + b and ("chest" in a + b or "abdomen" in a + b) for a, b, _ in shown
+        )
+        # Toggle off (the GUI's callback): the hand goes into the chest.
+        app._gui_set_collision(False)
+        assert not app.collision_on and app.gui["collision"].value is False
+        assert app.state.solver.collision_pairs is None
+        deadline = time.perf_counter() + 5.0
+        while app.closest_pairs and time.perf_counter() < deadline:  # the loop clears them
+            time.sleep(0.02)
+        assert app.closest_pairs == []
+        _settle(app)
+        data = mujoco.MjData(app.model.mj)
+        data.qpos[:] = app.q
+        mujoco.mj_kinematics(app.model.mj, data)
+        assert float(pair_distances(app.model, data, watched.pairs).min()) < 0.0
+        assert app.errors()["right_hand"].position < 0.01
+
+
+def test_collision_toggle_on_a_model_without_collision_geoms_says_why() -> None:
+    with DragApp("planar_2r", port=0, ghost=False) as app:
+        app.start()
+        assert app.gui["collision"].value is False
+        app._gui_set_collision(True)
+        assert not app.collision_on and app.gui["collision"].value is False
+        assert "no geom pair left to watch" in app.status
