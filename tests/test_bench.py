@@ -66,8 +66,12 @@ def test_quick_bench_writes_every_section(quick_run):
     proc, out, js = quick_run
     assert proc.returncode == 0, proc.stderr
     results = _strict_json(js.read_text())
-    for key in ("machine", "step", "static", "peers", "scaling", "cold_start", "targets"):
+    for key in ("machine", "step", "collision", "static", "peers", "scaling", "cold_start"):
         assert key in results
+    assert "targets" in results
+    col = results["collision"]  # same limit, same pairs: the same Δq as stock mink
+    assert col["pairs"] == 93 and col["pairs_within_detection"] > 0
+    assert col["max_abs_dq_diff"] < 1e-9 and col["max_abs_dq_diff_off"] < 1e-9
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -84,6 +88,7 @@ def test_quick_bench_writes_every_section(quick_run):
     for heading in (
         "## Targets",
         "## Step latency",
+        "## Collision avoidance",
         "## Static IK",
         "## Peers",
         "## Scaling",

@@ -218,3 +218,37 @@ def test_bad_obstacles_and_collision_tables_give_one_line(tmp_path: Path, edit, 
     p = tmp_path / "bad.toml"
     p.write_text(text)
     assert_one_line_error(ScenarioError, lambda: load_scenario(p), *words)
+
+
+def test_step_guard_finds_what_measuring_every_pair_finds() -> None:
+    """The guard measures only the pairs that could have come close; on random steps, small
+    and large, its worst violation equals the one found by measuring every pair."""
+    from treeik.model import load_model
+    from treeik.solvers.collision import StepGuard
+
+    model = load_model("humanoid")
+    setting = {"environment": ["floor"], "minimum_distance": 0.02, "detection_distance": 0.08}
+    solver = make_solver("qp", model, collision=setting)
+    guard = solver._guard
+    assert isinstance(guard, StepGuard)
+    pairs = list(zip(guard.g1, guard.g2, strict=True))
+    lo, hi = model.lower_upper()
+    rng = np.random.default_rng(3)
+    start, end = mujoco.MjData(model.mj), mujoco.MjData(model.mj)
+    violations = 0
+    for i in range(60):
+        q = model.home_q().copy()
+        q[7:] = np.clip(q[7:] + rng.normal(0.0, 0.3, model.nq - 7), lo[7:], hi[7:])
+        dq = rng.normal(0.0, [0.003, 0.03, 0.2][i % 3], model.nv)
+        solver.configuration.update(q)
+        guard.limit.compute_qp_inequalities(solver.configuration, 0.01)  # as the QP does
+        q_next, worst = guard.overshoot(q, dq, solver.configuration.data)
+        start.qpos[:], end.qpos[:] = q, q_next
+        mujoco.mj_kinematics(model.mj, start)
+        mujoco.mj_kinematics(model.mj, end)
+        d0, d1 = pair_distances(model, start, pairs), pair_distances(model, end, pairs)
+        bad = (d1 < guard.threshold) & (d1 < d0)
+        expect = float(np.max(np.minimum(guard.threshold, d0) - d1, where=bad, initial=0.0))
+        assert worst == pytest.approx(expect, abs=1e-12), i
+        violations += worst > 0
+    assert violations >= 10  # the large steps do violate: the comparison is not vacuous

@@ -20,6 +20,8 @@ TARGET_STEP_RATIO = 0.5  # treeik QP step time / stock mink.solve_ik time, at mo
 TARGET_SUCCESS = 0.999  # best solver's success rate on the seed tree, at least
 TARGET_MEDIAN_S = 1e-3  # best solver's median static solve time [s], at most
 TARGET_PEER_SPEEDUP = 20.0  # IKinSpace time / poe time, at least
+# Target of issue 14 item 4.
+TARGET_COLLISION_RATIO = 0.5  # treeik QP step / stock mink, self-collision on the humanoid
 # Target of issue 17 item 4.
 TARGET_COLD_START_S = 0.5  # wall time of `treeik solve` in a new process, every solver [s], at most
 

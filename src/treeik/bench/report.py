@@ -9,6 +9,7 @@ from typing import Any
 
 from treeik.bench.config import (
     TARGET_COLD_START_S,
+    TARGET_COLLISION_RATIO,
     TARGET_MEDIAN_S,
     TARGET_PEER_SPEEDUP,
     TARGET_STEP_RATIO,
@@ -264,7 +265,14 @@ def _render_collision(col: dict[str, Any]) -> list[str]:
         f"{col['max_abs_dq_diff_off']:.1e} |",
         "",
         f"Cost per pair (with minus without, over {col['pairs']} pairs): stock "
-        f"{_us(per['stock'])} µs, treeik {_us(per['treeik'])} µs.",
+        f"{_us(per['stock'])} µs, treeik {_us(per['treeik'])} µs. Target (issue 14): treeik / "
+        f"stock ≤ {TARGET_COLLISION_RATIO:g} with collision, the same Δq to 1e-9: "
+        + (
+            "hit."
+            if ratio <= TARGET_COLLISION_RATIO
+            else f"missed ({_gap(ratio, TARGET_COLLISION_RATIO, True)})."
+        )
+        + (" Δq equal." if col["max_abs_dq_diff"] <= 1e-9 else " Δq differs."),
     ]
 
 

@@ -245,12 +245,24 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
     return out
 
 
+class WatchedLimit(mink.CollisionAvoidanceLimit):
+    """mink's ``CollisionAvoidanceLimit``, unchanged, keeping its last rows' bounds: the pairs
+    within the detection distance at the QP's configuration (:class:`StepGuard` reads them)."""
+
+    last_h: np.ndarray | None = None
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
+        out = super().compute_qp_inequalities(configuration, dt)
+        self.last_h = out.h
+        return out
+
+
 def collision_limit(
     model: RobotModel, settings: CollisionSettings, q: np.ndarray
-) -> tuple[mink.CollisionAvoidanceLimit, CollisionPairs]:
-    """mink's limit on the chosen pairs (one geom per side, so mink keeps exactly these)."""
+) -> tuple[WatchedLimit, CollisionPairs]:
+    """The limit on the chosen pairs (one geom per side, so mink keeps exactly these)."""
     chosen = select_pairs(model, settings, q)
-    limit = mink.CollisionAvoidanceLimit(
+    limit = WatchedLimit(
         model.mj,
         [([a], [b]) for a, b in chosen.pairs],
         gain=settings.gain,
@@ -284,116 +296,92 @@ class StepGuard:
 
     mink's limit is linear in Δq: a fast move, a pair first seen inside the detection distance
     or a link sliding along a curved surface can end a tick centimetres under
-    ``minimum_distance`` (measured: 10 mm on a fast sweep, 36 mm on the tree passing its post).
-    A pair *violates* when its distance ends under ``minimum_distance − GUARD_TOLERANCE`` and
-    under its distance at the start. The QP
-    solver then splits the tick into two half ticks, each a QP linearised where it starts (up
-    to ``GUARD_SPLITS`` times: 2, 4, 8 sub-steps), which keeps the motion and shrinks the
-    linearisation's error; a sub-step that still violates is scaled by ½, ¼, ...
-    (:meth:`shorten`, ``GUARD_HALVINGS`` times, then 0). A scaled step stays inside the joint
-    and velocity limits.
+    ``minimum_distance`` (measured: 11.6 mm on the humanoid's fast sweep, 36 mm on the tree
+    passing its post). A pair *violates* when its distance ends under ``minimum_distance −
+    GUARD_TOLERANCE`` and under its distance at the start. The QP solver then splits the tick
+    into two half ticks, each a QP linearised where it starts (up to ``GUARD_SPLITS`` times: 2,
+    4, 8 sub-steps), which keeps the motion and shrinks the linearisation's error; a sub-step
+    that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
+    then 0). A scaled step stays inside the joint and velocity limits.
 
-    The measurement is cheap when nothing is close: each geom's displacement over the step is
-    bounded by its centre's motion plus its bounding sphere's rotation chord
-    (``|Δc| + 2 sin(θ/2) r``), and only pairs whose bounding-sphere (or plane) gap minus both
-    displacements could fall under the threshold get an exact ``mj_geomDistance``.
+    Cheap when nothing comes close: only pairs that were within the detection distance at the
+    start (the limit's rows with a bound) get an exact ``mj_geomDistance``, and pairs beyond it
+    only if the step moved them by more than the gap between the detection distance and the
+    threshold (bound: each geom's centre motion plus its bounding sphere's rotation chord,
+    ``|Δc| + 2 sin(θ/2) r``).
     """
 
-    def __init__(self, model: RobotModel, pairs: Sequence[tuple[int, int]], minimum: float):
+    def __init__(self, model: RobotModel, limit: WatchedLimit):
         mj = model.mj
-        self.mj = mj
-        self.threshold = minimum - GUARD_TOLERANCE
-        pair_arr = np.array(pairs, dtype=int).reshape(-1, 2)
+        self.mj, self.limit = mj, limit
+        self.threshold = limit.minimum_distance_from_collisions - GUARD_TOLERANCE
+        self.reach = limit.collision_detection_distance - self.threshold
+        pairs = np.array(limit.geom_id_pairs, dtype=int).reshape(-1, 2)
+        self.g1, self.g2 = pairs[:, 0], pairs[:, 1]
+        self.geoms = np.unique(pairs)
+        self.rbound = mj.geom_rbound[self.geoms]
+        slot = np.zeros(mj.ngeom, dtype=int)
+        slot[self.geoms] = np.arange(self.geoms.size)
+        self.slot1, self.slot2 = slot[self.g1], slot[self.g2]
+        # A geom without a bounding sphere (a plane, a height field) is only static (world).
+        self.static = mj.body_weldid[mj.geom_bodyid[self.geoms]] == 0
         is_plane = mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
-        # A plane first in each pair (its normal gives the gap); unbounded geoms always measured.
-        swap = is_plane[pair_arr[:, 1]]
-        pair_arr[swap] = pair_arr[swap][:, ::-1]
-        self.g1, self.g2 = pair_arr[:, 0].copy(), pair_arr[:, 1].copy()
-        self.plane = is_plane[self.g1]
+        self.plane1, self.plane2 = is_plane[self.g1], is_plane[self.g2]
         rb = mj.geom_rbound
         self.r1, self.r2 = rb[self.g1], rb[self.g2]
-        self.unbounded = ((self.r1 <= 0) & ~self.plane) | (self.r2 <= 0)
-        self.geoms = np.unique(pair_arr)
-        self.rbound = rb[self.geoms]
-        self._slot = np.zeros(mj.ngeom, dtype=int)
-        self._slot[self.geoms] = np.arange(self.geoms.size)
+        # Pairs whose gap bounding spheres cannot bound (an unbounded geom that is no plane).
+        self.unbounded = ((self.r1 <= 0) & ~self.plane1) | ((self.r2 <= 0) & ~self.plane2)
         self.data = mujoco.MjData(mj)
         self._fromto = np.zeros(6)
-        # Capsule and sphere pairs (most of a robot's) are measured exactly and all at once:
-        # segment-to-segment distance minus both radii. The rest go through the bounds above.
-        round_ = np.isin(
-            mj.geom_type, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE]
-        )
-        both = round_[self.g1] & round_[self.g2]
-        self._seg = np.flatnonzero(both)
-        self._other = np.flatnonzero(~both)
-        capsule = mj.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
-        self._half = np.where(capsule, mj.geom_size[:, 1], 0.0)
-        self._seg_a, self._seg_b = self.g1[self._seg], self.g2[self._seg]
-        self._half_a = self._half[self._seg_a, None]
-        self._half_b = self._half[self._seg_b, None]
-        self._radii = mj.geom_size[self._seg_a, 0] + mj.geom_size[self._seg_b, 0]
 
-    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
-        """A lower bound on each pair's distance from bounding spheres and planes [m]."""
-        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
-        centre = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
-        if self.plane.any():
-            n = data.geom_xmat[self.g1][:, [2, 5, 8]]
-            plane_gap = np.einsum("ij,ij->i", n, x2 - x1) - self.r2
-            centre = np.where(self.plane, plane_gap, centre)
-        return np.where(self.unbounded, -np.inf, centre)
-
-    def _displacement(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
-        """Bound on how far any point of each watched geom moved, summed per pair [m]."""
+    def _moved(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
+        """Bound on how far any point of each watched geom moved [m]."""
         g = self.geoms
         dc = np.linalg.norm(end.geom_xpos[g] - start.geom_xpos[g], axis=1)
-        R0 = start.geom_xmat[g].reshape(-1, 3, 3)
-        R1 = end.geom_xmat[g].reshape(-1, 3, 3)
-        trace = np.einsum("nij,nij->n", R0, R1)  # tr(R0ᵀ R1) = 1 + 2 cos θ
+        trace = np.einsum("ij,ij->i", start.geom_xmat[g], end.geom_xmat[g])  # 1 + 2 cos θ
         chord = np.sqrt(np.clip(3.0 - trace, 0.0, 4.0))  # 2 sin(θ/2)
         moved = dc + chord * self.rbound
-        return moved[self._slot[self.g1]] + moved[self._slot[self.g2]]
-
-    def _round_distances(self, data: mujoco.MjData) -> np.ndarray:
-        """Signed distances of the capsule and sphere pairs [m], by their core segments."""
-        ga, gb = self._seg_a, self._seg_b
-        za = data.geom_xmat[ga, 2::3] * self._half_a  # the capsules' axes (xmat's 3rd column)
-        zb = data.geom_xmat[gb, 2::3] * self._half_b
-        pa, pb = data.geom_xpos[ga], data.geom_xpos[gb]
-        return _segment_distances(pa - za, 2 * za, pb - zb, 2 * zb) - self._radii
+        moved[self.static] = 0.0
+        return moved
 
     def _distance(self, data: mujoco.MjData, k: int) -> float:
         return mujoco.mj_geomDistance(
             self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
         )
 
+    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
+        """A lower bound on each pair's distance [m]: bounding spheres, or a plane's gap."""
+        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
+        gap = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
+        if self.plane1.any():  # a plane's gap: the other geom's centre height minus its bound
+            n = data.geom_xmat[self.g1, 2::3]
+            gap = np.where(self.plane1, np.einsum("ij,ij->i", n, x2 - x1) - self.r2, gap)
+        if self.plane2.any():
+            n = data.geom_xmat[self.g2, 2::3]
+            gap = np.where(self.plane2, np.einsum("ij,ij->i", n, x1 - x2) - self.r1, gap)
+        return np.where(self.unbounded, -np.inf, gap)
+
     def overshoot(
         self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
     ) -> tuple[np.ndarray, float]:
         """``(q ⊕ step, worst violation [m])``; the violation is 0 when every pair keeps.
 
-        ``start`` holds the kinematics at ``q`` (the QP's configuration data).
+        ``start`` holds the kinematics at ``q`` and the limit's last rows were computed there
+        (the QP's configuration data, right after the QP).
         """
         q_next = q.copy()
         mujoco.mj_integratePos(self.mj, q_next, step, 1.0)
         end = self.data
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
+        h = self.limit.last_h
+        watched = np.isfinite(h) if h is not None else np.ones(self.g1.size, dtype=bool)
+        moved = self._moved(start, end)
+        if moved.max(initial=0.0) * 2 >= self.reach:  # only then can a far pair come close
+            approach = moved[self.slot1] + moved[self.slot2]
+            watched |= self._lower_bounds(start) - approach < self.threshold
         worst = 0.0
-        if self._seg.size:
-            d1 = self._round_distances(end)
-            low = d1 < self.threshold
-            if low.any():
-                d0 = self._round_distances(start)[low]
-                lost = np.minimum(self.threshold, d0) - d1[low]
-                worst = max(0.0, float(np.max(np.where(d1[low] < d0, lost, 0.0))))
-        if not self._other.size:
-            return q_next, worst
-        lower0 = self._lower_bounds(start)
-        near = np.flatnonzero(lower0 - self._displacement(start, end) < self.threshold)
-        near = np.intersect1d(near, self._other, assume_unique=True)
-        for k in near:
+        for k in np.flatnonzero(watched):
             d1 = self._distance(end, k)
             if d1 < self.threshold:
                 d0 = self._distance(start, k)
@@ -413,28 +401,3 @@ class StepGuard:
                 return q_next, step
             alpha *= 0.5
         return q.copy(), dq * 0.0
-
-
-def _segment_distances(p: np.ndarray, u: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Distance between segments p + s u and r + t v (s, t in [0, 1]), row by row [m].
-
-    The clamped closest-point solution (Ericson, *Real-Time Collision Detection*, 5.1.9), with
-    s recomputed from the clamped t; a zero-length segment is a point, parallel segments take
-    an end (the divisions by ``tiny`` then clamp).
-    """
-    w = p - r
-    m = np.stack((u, v, w), axis=1)
-    gram = m @ m.transpose(0, 2, 1)  # every dot product of u, v, w in one call
-    a, b, d = gram[:, 0, 0], gram[:, 0, 1], gram[:, 0, 2]
-    c, e = gram[:, 1, 1], gram[:, 1, 2]
-    tiny = 1e-18
-    s = _unit((b * e - c * d) / np.maximum(a * c - b * b, tiny))
-    t = _unit((b * s + e) / np.maximum(c, tiny))
-    s = _unit((b * t - d) / np.maximum(a, tiny))
-    gap = w + s[:, None] * u - t[:, None] * v
-    return np.sqrt((gap * gap).sum(axis=1))
-
-
-def _unit(x: np.ndarray) -> np.ndarray:
-    """``x`` clamped to [0, 1] (np.clip costs several times more on short arrays)."""
-    return np.minimum(np.maximum(x, 0.0, out=x), 1.0, out=x)

@@ -315,9 +315,7 @@ class QPSolver(Solver):
             self.collision = CollisionSettings.from_value(collision)
             limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
-            self._guard = StepGuard(
-                model, self.collision_pairs.pairs, self.collision.minimum_distance
-            )
+            self._guard = StepGuard(model, limit)
         self.limits = self._mink_limits(free) + self.user_limits
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks
