@@ -89,3 +89,18 @@ def test_collision_toggle_on_a_model_without_collision_geoms_says_why() -> None:
         app._gui_set_collision(True)
         assert not app.collision_on and app.gui["collision"].value is False
         assert "no geom pair left to watch" in app.status
+
+
+def test_scenario_obstacles_are_drawn() -> None:
+    """A scenario's obstacles are world geoms of its model: the viewer draws them."""
+    from pathlib import Path
+
+    from treeik.scenario import load_scenario
+    from treeik.viewer.scene import Viewer
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "tree_obstacle.toml")
+    viewer = Viewer(sc.model, ["E1"], port=0)
+    try:
+        assert viewer.robot.geom_nodes[sc.model.mj.geom("post").id] == "/robot/world/post"
+    finally:
+        viewer.close()
