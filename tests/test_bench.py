@@ -69,6 +69,7 @@ def test_quick_bench_writes_every_section(quick_run):
     for key in (
         "machine",
         "step",
+        "collision",
         "static",
         "peers",
         "scaling",
@@ -81,6 +82,9 @@ def test_quick_bench_writes_every_section(quick_run):
     assert {r["robot"] for r in rows} >= {"humanoid"} and all(r["loop_fps"] > 0 for r in rows)
     assert all(r["limit_violations"] == 0 and r["keypoint_rms_m"] < 0.05 for r in rows)
     assert set(results["retarget"]["targets"]) >= {"fps", "stance_drift", "keypoint_rms"}
+    col = results["collision"]  # same limit, same pairs: the same Δq as stock mink
+    assert col["pairs"] == 93 and col["pairs_within_detection"] > 0
+    assert col["max_abs_dq_diff"] < 1e-9 and col["max_abs_dq_diff_off"] < 1e-9
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -97,6 +101,7 @@ def test_quick_bench_writes_every_section(quick_run):
     for heading in (
         "## Targets",
         "## Step latency",
+        "## Collision avoidance",
         "## Static IK",
         "## Peers",
         "## Scaling",

@@ -245,12 +245,24 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
     return out
 
 
+class WatchedLimit(mink.CollisionAvoidanceLimit):
+    """mink's ``CollisionAvoidanceLimit``, unchanged, keeping its last rows' bounds: the pairs
+    within the detection distance at the QP's configuration (:class:`StepGuard` reads them)."""
+
+    last_h: np.ndarray | None = None
+
+    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
+        out = super().compute_qp_inequalities(configuration, dt)
+        self.last_h = out.h
+        return out
+
+
 def collision_limit(
     model: RobotModel, settings: CollisionSettings, q: np.ndarray
-) -> tuple[mink.CollisionAvoidanceLimit, CollisionPairs]:
-    """mink's limit on the chosen pairs (one geom per side, so mink keeps exactly these)."""
+) -> tuple[WatchedLimit, CollisionPairs]:
+    """The limit on the chosen pairs (one geom per side, so mink keeps exactly these)."""
     chosen = select_pairs(model, settings, q)
-    limit = mink.CollisionAvoidanceLimit(
+    limit = WatchedLimit(
         model.mj,
         [([a], [b]) for a, b in chosen.pairs],
         gain=settings.gain,
@@ -268,3 +280,124 @@ def pair_distances(
     return np.array(
         [mujoco.mj_geomDistance(model.mj, data, a, b, _DISTMAX, fromto) for a, b in pairs]
     )
+
+
+#: [m]: a tick may end a watched pair at most this far under ``minimum_distance`` (and never
+#: closer than it started, once under) before :class:`StepGuard` corrects it.
+GUARD_TOLERANCE = 5e-4
+#: Times a violating tick is split in two (up to 2**GUARD_SPLITS sub-steps).
+GUARD_SPLITS = 3
+#: Halvings of a tick's step :class:`StepGuard` tries before it keeps the tick's start.
+GUARD_HALVINGS = 10
+
+
+class StepGuard:
+    """Measures the end of a tick's step: does a watched pair end it too close?
+
+    mink's limit is linear in Δq: a fast move, a pair first seen inside the detection distance
+    or a link sliding along a curved surface can end a tick centimetres under
+    ``minimum_distance`` (measured: 11.6 mm on the humanoid's fast sweep, 36 mm on the tree
+    passing its post). A pair *violates* when its distance ends under ``minimum_distance −
+    GUARD_TOLERANCE`` and under its distance at the start. The QP solver then splits the tick
+    into two half ticks, each a QP linearised where it starts (up to ``GUARD_SPLITS`` times: 2,
+    4, 8 sub-steps), which keeps the motion and shrinks the linearisation's error; a sub-step
+    that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
+    then 0). A scaled step stays inside the joint and velocity limits.
+
+    Cheap when nothing comes close: only pairs that were within the detection distance at the
+    start (the limit's rows with a bound) get an exact ``mj_geomDistance``, and pairs beyond it
+    only if the step moved them by more than the gap between the detection distance and the
+    threshold (bound: each geom's centre motion plus its bounding sphere's rotation chord,
+    ``|Δc| + 2 sin(θ/2) r``).
+    """
+
+    def __init__(self, model: RobotModel, limit: WatchedLimit):
+        mj = model.mj
+        self.mj, self.limit = mj, limit
+        self.threshold = limit.minimum_distance_from_collisions - GUARD_TOLERANCE
+        self.reach = limit.collision_detection_distance - self.threshold
+        pairs = np.array(limit.geom_id_pairs, dtype=int).reshape(-1, 2)
+        self.g1, self.g2 = pairs[:, 0], pairs[:, 1]
+        self.geoms = np.unique(pairs)
+        self.rbound = mj.geom_rbound[self.geoms]
+        slot = np.zeros(mj.ngeom, dtype=int)
+        slot[self.geoms] = np.arange(self.geoms.size)
+        self.slot1, self.slot2 = slot[self.g1], slot[self.g2]
+        # A geom without a bounding sphere (a plane, a height field) is only static (world).
+        self.static = mj.body_weldid[mj.geom_bodyid[self.geoms]] == 0
+        is_plane = mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        self.plane1, self.plane2 = is_plane[self.g1], is_plane[self.g2]
+        rb = mj.geom_rbound
+        self.r1, self.r2 = rb[self.g1], rb[self.g2]
+        # Pairs whose gap bounding spheres cannot bound (an unbounded geom that is no plane).
+        self.unbounded = ((self.r1 <= 0) & ~self.plane1) | ((self.r2 <= 0) & ~self.plane2)
+        self.data = mujoco.MjData(mj)
+        self._fromto = np.zeros(6)
+
+    def _moved(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
+        """Bound on how far any point of each watched geom moved [m]."""
+        g = self.geoms
+        dc = np.linalg.norm(end.geom_xpos[g] - start.geom_xpos[g], axis=1)
+        trace = np.einsum("ij,ij->i", start.geom_xmat[g], end.geom_xmat[g])  # 1 + 2 cos θ
+        chord = np.sqrt(np.clip(3.0 - trace, 0.0, 4.0))  # 2 sin(θ/2)
+        moved = dc + chord * self.rbound
+        moved[self.static] = 0.0
+        return moved
+
+    def _distance(self, data: mujoco.MjData, k: int) -> float:
+        return mujoco.mj_geomDistance(
+            self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
+        )
+
+    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
+        """A lower bound on each pair's distance [m]: bounding spheres, or a plane's gap."""
+        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
+        gap = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
+        if self.plane1.any():  # a plane's gap: the other geom's centre height minus its bound
+            n = data.geom_xmat[self.g1, 2::3]
+            gap = np.where(self.plane1, np.einsum("ij,ij->i", n, x2 - x1) - self.r2, gap)
+        if self.plane2.any():
+            n = data.geom_xmat[self.g2, 2::3]
+            gap = np.where(self.plane2, np.einsum("ij,ij->i", n, x1 - x2) - self.r1, gap)
+        return np.where(self.unbounded, -np.inf, gap)
+
+    def overshoot(
+        self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
+    ) -> tuple[np.ndarray, float]:
+        """``(q ⊕ step, worst violation [m])``; the violation is 0 when every pair keeps.
+
+        ``start`` holds the kinematics at ``q`` and the limit's last rows were computed there
+        (the QP's configuration data, right after the QP).
+        """
+        q_next = q.copy()
+        mujoco.mj_integratePos(self.mj, q_next, step, 1.0)
+        end = self.data
+        end.qpos[:] = q_next
+        mujoco.mj_kinematics(self.mj, end)
+        h = self.limit.last_h
+        watched = np.isfinite(h) if h is not None else np.ones(self.g1.size, dtype=bool)
+        moved = self._moved(start, end)
+        if moved.max(initial=0.0) * 2 >= self.reach:  # only then can a far pair come close
+            approach = moved[self.slot1] + moved[self.slot2]
+            watched |= self._lower_bounds(start) - approach < self.threshold
+        worst = 0.0
+        for k in np.flatnonzero(watched):
+            d1 = self._distance(end, k)
+            if d1 < self.threshold:
+                d0 = self._distance(start, k)
+                if d1 < d0:
+                    worst = max(worst, min(self.threshold, d0) - d1)
+        return q_next, worst
+
+    def shorten(
+        self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(q ⊕ α Δq, α Δq)`` with the largest α in ½, ¼, ..., 0 that violates nothing."""
+        alpha = 0.5
+        for _ in range(GUARD_HALVINGS):
+            step = dq * alpha
+            q_next, worst = self.overshoot(q, step, start)
+            if worst == 0.0:
+                return q_next, step
+            alpha *= 0.5
+        return q.copy(), dq * 0.0
