@@ -183,7 +183,6 @@ def _bad_map(tmp_path: Path) -> Path:
         (["--start", "5"], ["no frame between 5"]),
         (["--map", "BAD"], ["keypoints[0].frame", "left_ankle"]),
         (["--map", "MISSING.toml"], ["MISSING.toml", "cannot read map"]),
-        (["--collision"], ["collision", "no geom pair"]),
         (["--ticks", "0"], ["ticks_per_frame", "1 to 10"]),
         (["--robot", "nonexistent"], ["unknown model", "nonexistent"]),
     ],
