@@ -15,8 +15,9 @@ define setup
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.$(1)'
-	@echo "compiling the POE Newton kernel (once; Numba caches it on disk)"
+	@echo "compiling the POE Newton kernel and the QP assembly (once; Numba caches them on disk)"
 	$(PY) -c "from treeik.solvers import newton_jit; newton_jit.warm_up()"
+	$(PY) -c "from treeik.solvers import qp_jit; qp_jit.warm_up()"
 endef
 
 # The package and its runtime dependencies only (no pytest, playwright, ruff, hypothesis, ...).

@@ -5,6 +5,8 @@ product-of-exponentials Newton-Raphson solver derived from the same MJCF is the 
 baseline. Units are metres and radians; quaternions are (w, x, y, z).
 """
 
+from typing import TYPE_CHECKING
+
 from treeik.errors import (
     ConfigurationError,
     FrameNotFoundError,
@@ -16,10 +18,38 @@ from treeik.errors import (
     UnsupportedJointError,
     ViewerError,
 )
-from treeik.model import Frame, RobotModel, bundled_models, load_model
-from treeik.poe import PoeTree
+
+if TYPE_CHECKING:
+    from treeik.model import Frame, RobotModel, bundled_models, load_model
+    from treeik.poe import PoeTree
 
 __version__ = "0.1.0"
+
+# Names re-exported lazily (PEP 562): ``import treeik`` (and ``treeik --version``) imports no
+# MuJoCo; the first use of one of these imports its module.
+_LAZY = {
+    "Frame": "treeik.model",
+    "RobotModel": "treeik.model",
+    "bundled_models": "treeik.model",
+    "load_model": "treeik.model",
+    "PoeTree": "treeik.poe",
+}
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'treeik' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
 
 __all__ = [
     "ConfigurationError",

@@ -63,3 +63,9 @@ def closest_first(name: str, choices: Iterable[str], limit: int = 12) -> str:
     shown = ordered[:limit]
     more = len(ordered) - len(shown)
     return ", ".join(shown) + (f", ... ({more} more)" if more > 0 else "")
+
+
+def shown(x: object, limit: int = 60) -> str:
+    """``repr(x)`` on one line, cut to ``limit`` characters: for error messages."""
+    text = " ".join(repr(x).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

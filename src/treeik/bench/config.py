@@ -10,6 +10,10 @@ TOL_POS = 1e-6  # [m] success tolerance of every static solve
 TOL_ROT = 1e-6  # [rad]
 DT = 0.01  # [s] control tick of the step benchmarks
 SEED_FRAMES = ("E1", "E2", "E3")
+# The humanoid rows' frame tasks: pelvis, feet and hands (sites of the bundled humanoid, bodies
+# of gymnasium's, which has no hand bodies: its forearms end in the hand geoms).
+HUMANOID_FRAMES = ("pelvis", "left_foot", "right_foot", "left_hand", "right_hand")
+GYM_FRAMES = ("pelvis", "left_foot", "right_foot", "left_lower_arm", "right_lower_arm")
 # Every registered solver, in the registry's order.
 STATIC_SOLVERS = tuple(solver_names())
 REPORT_DAMPING = 0.01  # the seed report's damping λ, used for poe-damped
@@ -22,6 +26,8 @@ TARGET_MEDIAN_S = 1e-3  # best solver's median static solve time [s], at most
 TARGET_PEER_SPEEDUP = 20.0  # IKinSpace time / poe time, at least
 # Target of issue 17 item 4.
 TARGET_COLD_START_S = 0.5  # wall time of `treeik solve` in a new process, every solver [s], at most
+# Target of issue 17 item 2: a humanoid row's tick, treeik / stock mink and treeik / pink.
+TARGET_HUMANOID_RATIO = 0.25
 
 
 # ---------------------------------------------------------------------- configuration

@@ -1,10 +1,13 @@
 """Section *peers*: the seed tree's E3 chain, treeik ``poe`` next to pip
-``modern_robotics.IKinSpace`` on the same targets and starts."""
+``modern_robotics.IKinSpace`` on the same targets and starts; and pink (pinocchio building the
+same MJCF), the tick peer of the step section's robot rows (:func:`pink_tick`)."""
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -14,7 +17,7 @@ from tqdm import tqdm
 from treeik.bench.config import TOL_POS, TOL_ROT, BenchConfig
 from treeik.bench.problems import make_bench_solver, solver_available, static_problems
 from treeik.bench.timing import advance, paired_ratio, summary
-from treeik.model import load_model
+from treeik.model import RobotModel, load_model
 from treeik.solvers.base import Target, pose_errors, within_tolerance
 
 
@@ -136,3 +139,127 @@ def bench_peers(cfg: BenchConfig, progress: tqdm | None = None) -> dict[str, Any
             entry["speedup_ik_space"] = paired_ratio(t_mr, np.asarray(rec["ik_space"]["time_s"]))
         out["starts"][starts] = entry
     return out
+
+
+# ---------------------------------------------------------------------- pink, a tick peer
+@dataclass
+class PinkTick:
+    """One pink control tick on the same robot and targets, or why there is none."""
+
+    tick: Callable[[], np.ndarray] | None
+    missing: str | None = None
+    version: str | None = None
+
+
+def pink_tick(
+    model: RobotModel,
+    q: np.ndarray,
+    targets: Sequence[Target],
+    settings: dict[str, Any],
+    dt: float,
+    backend: str = "daqp",
+) -> PinkTick:
+    """pink's tick on the model pinocchio builds from the same MJCF (``buildModelFromMJCF``).
+
+    The same problem in pink's terms: a ``FrameTask`` per target with the same costs, a
+    ``PostureTask`` toward the same posture, pink's ``ConfigurationLimit`` (treeik's limit gain)
+    and ``VelocityLimit`` (treeik's per-DoF speeds; on a floating base 1 m/s and π rad/s per
+    axis, a box where treeik bounds the base-frame speed), the same damping and backend. A tick
+    is ``configuration.update(q)`` → ``pink.solve_ik`` → ``integrate``. Its Δq is not treeik's
+    (pink's posture task and limits differ in detail): only its time is compared. Refused with a
+    reason when pink is not installed, the model has no file, or pinocchio's model does not
+    reproduce MuJoCo's frame poses at ``q`` (1e-6 m / 1e-6 rad).
+    """
+    try:
+        import pink
+        import pinocchio as pin
+    except ImportError as exc:
+        return PinkTick(None, f"pink not installed ({exc}); pip install pin-pink")
+    if model.path is None:
+        return PinkTick(None, "the model has no MJCF file for pinocchio to read")
+    try:
+        pmodel = pin.buildModelFromMJCF(str(model.path))
+    except Exception as exc:  # pinocchio's MJCF reader refuses some files
+        return PinkTick(None, f"pinocchio cannot build this MJCF: {type(exc).__name__}: {exc}")
+    if (pmodel.nq, pmodel.nv) != (model.nq, model.nv):
+        return PinkTick(None, f"pinocchio's model has nq, nv = {pmodel.nq}, {pmodel.nv}")
+    free = [j for j in model.joints if j.type == "free"]
+
+    def to_pin(qm: np.ndarray) -> np.ndarray:
+        """MuJoCo qpos → pinocchio q: a free joint's quaternion wxyz → xyzw."""
+        qp = qm.copy()
+        for j in free:
+            a = j.qpos_adr
+            qp[a + 3 : a + 7] = qm[[a + 4, a + 5, a + 6, a + 3]]
+        return qp
+
+    kinds = {"site": pin.FrameType.OP_FRAME, "body": pin.FrameType.BODY}
+    names = []
+    for t in targets:
+        fr = model.frame(t.frame)
+        if fr.kind not in kinds or not pmodel.existFrame(fr.name, kinds[fr.kind]):
+            return PinkTick(None, f"pinocchio has no {fr.kind} frame {fr.name!r}")
+        fid = pmodel.getFrameId(fr.name, kinds[fr.kind])
+        # A site and its body often share a name; pink looks frames up by name alone.
+        unique = f"{fr.kind}:{fr.name}"
+        frame = pmodel.frames[fid]
+        frame.name = unique
+        pmodel.frames[fid] = frame
+        names.append((unique, fid))
+    pdata = pmodel.createData()
+    q_pin = to_pin(q)
+    pin.framesForwardKinematics(pmodel, pdata, q_pin)
+    poses = model.fk(q, [t.frame for t in targets])
+    for t, (name, fid) in zip(targets, names, strict=True):
+        T = poses[t.frame]
+        oMf = pdata.oMf[fid]
+        off = max(
+            float(np.abs(oMf.translation - T[:3, 3]).max()),
+            float(np.abs(oMf.rotation - T[:3, :3]).max()),
+        )
+        if off > 1e-6:
+            return PinkTick(None, f"pinocchio's frame {name!r} is {off:.3g} away from MuJoCo's")
+    vel = np.full(pmodel.nv, math.pi)
+    for j in model.joints:
+        if j.type == "slide":
+            vel[j.dof_adr] = 1.0
+        elif j.type == "free":
+            vel[j.dof_adr : j.dof_adr + 3] = 1.0
+    pmodel.velocityLimit = vel
+    lower, upper = pmodel.lowerPositionLimit.copy(), pmodel.upperPositionLimit.copy()
+    for j in free:  # pinocchio bounds a free flyer's position; MuJoCo does not
+        lower[j.qpos_adr : j.qpos_adr + 7] = -np.inf
+        upper[j.qpos_adr : j.qpos_adr + 7] = np.inf
+    pmodel.lowerPositionLimit, pmodel.upperPositionLimit = lower, upper
+    configuration = pink.Configuration(pmodel, pdata, q_pin)
+    tasks: list[Any] = []
+    for t, (name, _) in zip(targets, names, strict=True):
+        task = pink.tasks.FrameTask(
+            name,
+            position_cost=t.position_cost,
+            orientation_cost=t.effective_orientation_cost,
+            gain=settings["gain"],
+            lm_damping=settings["lm_damping"],
+        )
+        task.set_target(pin.SE3(t.T_world_target[:3, :3].copy(), t.T_world_target[:3, 3].copy()))
+        tasks.append(task)
+    if settings["posture_cost"] > 0:
+        posture = pink.tasks.PostureTask(cost=settings["posture_cost"], gain=settings["gain"])
+        posture.set_target(to_pin(np.asarray(settings["q_posture"], dtype=float)))
+        tasks.append(posture)
+    limits = [
+        pink.limits.ConfigurationLimit(pmodel, config_limit_gain=settings["limit_gain"]),
+        pink.limits.VelocityLimit(pmodel),
+    ]
+    damping = settings.get("damping", 1e-12)
+
+    def tick() -> np.ndarray:
+        configuration.update(q_pin)
+        v = pink.solve_ik(configuration, tasks, dt, solver=backend, damping=damping, limits=limits)
+        return configuration.integrate(v, dt)
+
+    try:
+        tick()
+    except Exception as exc:  # e.g. q outside pinocchio's limits, or no QP solution
+        return PinkTick(None, f"pink's tick failed: {type(exc).__name__}: {exc}")
+    return PinkTick(tick, version=getattr(pink, "__version__", None))

@@ -13,6 +13,10 @@ import os
 import sys
 from collections.abc import Sequence
 
+# No command renders with MuJoCo's OpenGL (the viewer is viser): without this, importing
+# mujoco loads GLFW and its shared library, a tenth of a second of every command's start.
+os.environ.setdefault("MUJOCO_GL", "disable")
+
 from treeik.cli import _common, bench, drag, kinematics, run, solve
 from treeik.errors import TreeikError
 

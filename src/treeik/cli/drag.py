@@ -11,8 +11,6 @@ import numpy as np
 
 from treeik.cli._common import parse_floats, parse_frames
 from treeik.errors import ViewerError
-from treeik.model import load_model
-from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
 MODEL_HELP = "MJCF file path or bundled model name (default: seed_tree)"
@@ -84,6 +82,8 @@ def _parse_cost(text: str) -> tuple[str, float, float | None]:
 
 
 def run_drag(args: argparse.Namespace) -> int:
+    from treeik.model import load_model
+    from treeik.solvers.base import is_com
     from treeik.viewer.drag import DragApp, summary_lines
 
     model = load_model(args.model)

@@ -8,8 +8,7 @@ import numpy as np
 
 from treeik.cli._common import cell, parse_floats, parse_frames, print_json, table
 from treeik.errors import UnsupportedJointError
-from treeik.model import bundled_models, load_model, rotation_to_wxyz
-from treeik.poe import PoeTree
+from treeik.resources import bundled_models
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
@@ -47,6 +46,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_fk(args: argparse.Namespace) -> int:
+    from treeik.model import load_model, rotation_to_wxyz
+    from treeik.poe import PoeTree
+
     model = load_model(args.model)
     q = model.qpos0 if args.q is None else model.check_q(parse_floats(args.q, "--q"), "--q")
     frames = parse_frames(args.frames) or model.default_frames()
@@ -74,6 +76,9 @@ def run_fk(args: argparse.Namespace) -> int:
 
 
 def run_screws(args: argparse.Namespace) -> int:
+    from treeik.model import load_model
+    from treeik.poe import PoeTree
+
     model = load_model(args.model)
     tree = PoeTree(model)
     frames = parse_frames(args.frames) or model.default_frames()

@@ -7,16 +7,16 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from treeik.cli._common import cell, table
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.resources import scenario_path
-from treeik.runner import RunResult, TickCallback, compare, run
-from treeik.scenario import load_scenario, solver_supports_com
-from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
+
+if TYPE_CHECKING:  # the runner (SciPy, the solvers) is imported when a command runs
+    from treeik.runner import RunResult, TickCallback
 
 SCENARIO_HELP = "scenario TOML file or bundled scenario name, e.g. 2r_circle (docs/scenarios.md)"
 
@@ -87,6 +87,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> int:
     """The ``run`` subcommand; ``on_tick`` lets a viewer follow the run."""
+    from treeik.runner import run
+    from treeik.scenario import load_scenario
+    from treeik.solvers.base import is_com
+
     scenario = load_scenario(scenario_path(args.scenario))
     if args.backend is not None:
         check_backend(args.backend)
@@ -207,6 +211,9 @@ def compare_table(results: list[RunResult]) -> str:
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    from treeik.runner import compare
+    from treeik.scenario import load_scenario, solver_supports_com
+
     scenario = load_scenario(scenario_path(args.scenario))
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     if not solvers:

@@ -9,8 +9,8 @@ import numpy as np
 
 from treeik.cli._common import cell, parse_floats, print_json, table
 from treeik.errors import SolverError, TargetError
-from treeik.model import bundled_models, load_model
-from treeik.solvers import make_solver, solver_names
+from treeik.model import load_model
+from treeik.resources import bundled_models
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
@@ -19,8 +19,7 @@ from treeik.solvers.base import (
     Target,
     make_target,
 )
-from treeik.solvers.registry import check_backend, solver_class
-from treeik.solvers.task_specs import load_task_file
+from treeik.solvers.registry import check_backend, make_solver, solver_class, solver_names
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
@@ -100,6 +99,8 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.tasks is not None:
         if not klass.supports_tasks:
             raise SolverError(f"--tasks: solver {args.solver!r} takes no mink tasks; use qp")
+        from treeik.solvers.task_specs import load_task_file  # mink: only for a tasks file
+
         settings.update(load_task_file(model, args.tasks).settings())
     for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
         if not (math.isfinite(val) and val > 0):

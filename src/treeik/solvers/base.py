@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from treeik.errors import ModelError, TargetError
+from treeik.errors import shown as shown  # re-exported: its old home
 from treeik.model import COM_FRAME as COM_FRAME
 from treeik.model import RobotModel, com_body, com_position, frame_pose, is_com, wxyz_to_rotation
 from treeik.poe.core import exp3, log3
@@ -113,12 +114,6 @@ def make_target(
         raise TargetError(f"target {frame!r}: quaternion has zero norm")
     T[:3, :3] = wxyz_to_rotation(qv / norm)
     return validate_target(Target(frame, T, False, position_cost, orientation_cost))
-
-
-def shown(x: object, limit: int = 60) -> str:
-    """``repr(x)`` on one line, cut to ``limit`` characters: for error messages."""
-    text = " ".join(repr(x).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _check_frame_name(frame: object) -> None:

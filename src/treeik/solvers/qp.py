@@ -28,9 +28,10 @@ residual within ``tol_pos``.
 
 Two ways of building the QP, selectable with ``fast``, give the same Δq (tested to 1e-9):
 
-* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` batches the hot terms (frames,
-  posture, CoM, configuration and velocity limits) into cached buffers and calls daqp directly;
-  the user's objects enter through mink's own methods.
+* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` assembles the hot terms (frames,
+  posture, CoM, configuration and velocity limits) in one pass over cached buffers (compiled by
+  Numba, see ``jit``) and calls daqp directly, warm-started from the previous tick's active
+  set; the user's objects enter through mink's own methods.
 * ``fast=False`` — ``mink.solve_ik`` with the same task and limit objects.
 
 Static solves (:meth:`QPSolver.solve`) iterate ticks of ``static_dt`` (default 1 s), so the
@@ -87,9 +88,11 @@ from treeik.solvers.base import (
     within_tolerance,
 )
 from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
+from treeik.solvers.newton_jit import available as jit_available
+from treeik.solvers.newton_jit import unavailable_reason as jit_unavailable_reason
 from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW, RestartPolicy
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
-from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
+from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
 
 __all__ = ["BACKEND_OPTIONS", "QPSolver"]
@@ -193,6 +196,10 @@ class QPSolver(Solver):
             :mod:`treeik.solvers.collision` chooses: ``"self"``, or a
             :class:`~treeik.solvers.collision.CollisionSettings` or a mapping of its fields
             (pairs, exclude, environment, minimum_distance [m], detection_distance [m], gain).
+        jit: True runs the Numba-compiled assembly (:mod:`treeik.solvers.qp_jit`); False the
+            same functions as plain Python (the same Δq, 10–100 times slower); None (default)
+            compiled once the process has spent a quarter second in the Python assembly, so a
+            one-off solve never waits for Numba to load.
     """
 
     name: ClassVar[str] = "qp"
@@ -234,8 +241,14 @@ class QPSolver(Solver):
         constraints: Sequence[mink.Task] | None = None,
         equality_constraints: bool = True,
         collision: CollisionSettings | Mapping[str, Any] | str | None = None,
+        jit: bool | None = None,
     ):
         super().__init__(model)
+        if jit is not None and not isinstance(jit, bool):
+            raise SolverError(f"QP setting jit must be True, False or None, got {jit!r}")
+        if jit and not jit_available():
+            raise SolverError(f"QP setting jit=True, but {jit_unavailable_reason()}")
+        self.jit = jit
         self.backend = check_backend(backend)
         for key, flag in (("fast", fast), ("equality_constraints", equality_constraints)):
             if not isinstance(flag, bool):
@@ -309,7 +322,7 @@ class QPSolver(Solver):
         self._err_data = mujoco.MjData(mj)  # convergence checks
         self._assembly = self._new_assembly(free)
         limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
-        self.fast = fast and batching_available() and not limited_ball
+        self.fast = fast and not limited_ball
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None
         #: Ticks whose QP failed (their input was returned unchanged).
@@ -455,6 +468,7 @@ class QPSolver(Solver):
             tasks=self.user_tasks,
             limits=self.user_limits,
             constraints=self.constraints,
+            jit=self.jit,
         )
 
     # ------------------------------------------------------------------ one QP

@@ -1,7 +1,12 @@
 """Solve an assembled :class:`~treeik.solvers.qp_problem.QP` with a qpsolvers backend.
 
 daqp is called directly (box bounds and two-sided rows are native to it, equality rows are its
-``sense`` 5); every other backend gets the same feasible set through ``qpsolvers.Problem``:
+``sense`` 5) and warm-started: each solve starts from the active set of the previous solve of
+the same shape (read from the signs of its multipliers), which is the right one or nearly so
+from one control tick or static iteration to the next, so daqp's active-set iterations, most
+of a humanoid tick's solve, drop to one or a few. The QP is strictly convex (the damping keeps
+H positive definite), so the start changes the work, not the answer; a warm solve that fails is
+retried cold. Every other backend gets the same feasible set through ``qpsolvers.Problem``:
 bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b``.
 """
 
@@ -25,7 +30,11 @@ BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
     # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
 }
-_DAQP_EQUALITY = 5  # daqp's sense flag of an equality row
+# daqp's sense flags: an equality row, and a constraint in the starting active set at its
+# upper or at its lower bound.
+_DAQP_EQUALITY = 5
+_DAQP_ACTIVE_UPPER = 1
+_DAQP_ACTIVE_LOWER = 3
 
 
 class QPBackend:
@@ -38,6 +47,8 @@ class QPBackend:
             self.options.update(options)
         self._sparse = name not in qpsolvers.dense_solvers
         self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
+        # Per shape: the sense flags of the last solve's active set (daqp's warm start).
+        self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
 
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
@@ -56,9 +67,22 @@ class QPBackend:
             bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
         else:
             bu, bl = qp.ub, qp.lb
-        x, _, exitflag, _ = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
+        warm = self._warm.get(key)
+        if warm is not None:
+            x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, warm, **self.options)
+            if exitflag <= 0:  # a start that misleads it: solve from scratch
+                warm = None
+        if warm is None:
+            x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
         if exitflag <= 0:
+            self._warm.pop(key, None)
             raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
+        lam = info["lam"]
+        start = sense.copy()  # equality rows keep their flag
+        free = start == 0
+        start[free & (lam > 0)] = _DAQP_ACTIVE_UPPER
+        start[free & (lam < 0)] = _DAQP_ACTIVE_LOWER
+        self._warm[key] = start
         return np.asarray(x)
 
     def _qpsolvers(self, qp: QP) -> np.ndarray:

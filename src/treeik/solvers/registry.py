@@ -1,17 +1,20 @@
 """Solver names → solver classes, and the installed QP backends.
 
-Names are resolved lazily so that importing treeik does not import every solver.
+Names are resolved lazily so that importing treeik does not import every solver, and this
+module imports neither MuJoCo nor a solver: the command line lists the names in its help.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from treeik.errors import ModelError, SolverError, TreeikError, closest_first
-from treeik.model import RobotModel
-from treeik.solvers.base import Solver, shown
+from treeik.errors import ModelError, SolverError, TreeikError, closest_first, shown
+
+if TYPE_CHECKING:
+    from treeik.model import RobotModel
+    from treeik.solvers.base import Solver
 
 # name: (module, class, fixed settings)
 SOLVERS: dict[str, tuple[str, str, dict[str, Any]]] = {
@@ -48,6 +51,8 @@ def register_solver(
     """
     if not isinstance(name, str) or not name or name in SOLVERS:
         raise SolverError(f"register_solver: {name!r} is not a new solver name")
+    from treeik.solvers.base import Solver
+
     if isinstance(solver, type):
         if not issubclass(solver, Solver):
             raise SolverError(f"register_solver: {solver.__name__} is not a treeik Solver")
@@ -70,6 +75,8 @@ def solver_class(name: str) -> type[Solver]:
         klass = getattr(importlib.import_module(module), cls)
     except (ImportError, AttributeError) as exc:
         raise SolverError(f"solver {name!r}: cannot load {module}.{cls}: {exc}") from None
+    from treeik.solvers.base import Solver
+
     if not (isinstance(klass, type) and issubclass(klass, Solver)):
         raise SolverError(f"solver {name!r}: {module}.{cls} is not a treeik Solver")
     return klass
@@ -121,6 +128,8 @@ def make_solver(name: str, model: RobotModel, **settings: Any) -> Solver:
     """
     if not isinstance(name, str) or name not in SOLVERS:
         raise SolverError(f"unknown solver {shown(name)}; valid solvers: {', '.join(SOLVERS)}")
+    from treeik.model import RobotModel
+
     if not isinstance(model, RobotModel):
         raise ModelError(
             f"make_solver: model must be a RobotModel (from load_model), got {type(model).__name__}"

@@ -1,0 +1,113 @@
+"""The QP's one-pass assembly (plain loops, compiled or not), daqp's warm start, and the
+imports a command line start pays for."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from treeik.bench.problems import random_q, step_problem, targets_at
+from treeik.model import com_position, load_model
+from treeik.solvers import _qp_kernels
+from treeik.solvers.base import make_target
+from treeik.solvers.newton_jit import available as jit_available
+from treeik.solvers.qp import QPSolver
+from treeik.solvers.qp_backends import QPBackend
+
+HUMANOID_FRAMES = ["pelvis", "left_foot", "right_foot", "left_hand", "right_hand"]
+
+
+@pytest.mark.parametrize("name", ["humanoid", "seed_tree"])
+def test_frame_jacobian_equals_mujocos(name: str) -> None:
+    """Every site's, body's and geom's Jacobian from ``cdof`` equals mj_jacSite/Body/Geom."""
+    model = load_model(name)
+    mj = model.mj
+    data = mujoco.MjData(mj)
+    rng = np.random.default_rng(3)
+    data.qpos[:] = random_q(model, rng)
+    mujoco.mj_kinematics(mj, data)
+    mujoco.mj_comPos(mj, data)
+    chain = np.zeros(mj.nv, dtype=np.int64)
+    cases = [(mujoco.mj_jacSite, data.site_xpos, mj.site_bodyid, i) for i in range(mj.nsite)]
+    cases += [(mujoco.mj_jacBody, data.xpos, np.arange(mj.nbody), i) for i in range(mj.nbody)]
+    cases += [(mujoco.mj_jacGeom, data.geom_xpos, mj.geom_bodyid, i) for i in range(mj.ngeom)]
+    for fn, pos, body_of, i in cases:
+        jp, jr = np.zeros((3, mj.nv)), np.zeros((3, mj.nv))
+        fn(mj, data, jp, jr, i)
+        jac = np.zeros((6, mj.nv))
+        count = _qp_kernels.frame_jacobian(
+            pos[i],
+            int(body_of[i]),
+            mj.nv,
+            data.cdof,
+            data.subtree_com,
+            mj.body_rootid,
+            mj.body_dofnum,
+            mj.body_dofadr,
+            mj.body_parentid,
+            mj.dof_parentid,
+            jac,
+            chain,
+        )
+        assert np.abs(jac - np.vstack((jp, jr))).max() < 1e-12
+        nonzero = np.flatnonzero(np.abs(np.vstack((jp, jr))).max(axis=0) > 0)
+        assert set(nonzero) <= set(chain[:count])
+
+
+@pytest.mark.parametrize("jit", [False, pytest.param(True, id="compiled")])
+def test_humanoid_dq_equals_stock_mink(jit: bool) -> None:
+    """Free base, 29 hinges, five frames, posture, CoM, limits: the Python and the compiled
+    assembly both give stock mink.solve_ik's Δq to 1e-9, tick after tick."""
+    if jit and not jit_available():
+        pytest.skip("Numba unavailable")
+    model = load_model("humanoid")
+    rng = np.random.default_rng(5)
+    q, targets = step_problem(model, rng, HUMANOID_FRAMES)
+    data = mujoco.MjData(model.mj)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model.mj, data)
+    com = com_position(model, data)
+    targets = [*targets, make_target("com", com + np.array([0.02, 0.0, -0.01]), position_cost=0.5)]
+    fast = QPSolver(model, jit=jit, lm_damping=1e-3)
+    stock = QPSolver(model, fast=False, lm_damping=1e-3)
+    for _ in range(5):
+        dq_fast = fast.delta_q(q, targets)
+        dq_stock = stock.delta_q(q, targets)
+        assert np.abs(dq_fast - dq_stock).max() < 1e-9
+        q = fast.step(q, targets)
+
+
+def test_daqp_warm_start_keeps_the_answer() -> None:
+    """A solve warm-started from another problem's active set (many bounds active, then none)
+    gives the cold solve's Δq, and so does the next warm solve of the same problem."""
+    model = load_model("humanoid")
+    rng = np.random.default_rng(7)
+    q, far = step_problem(model, rng, HUMANOID_FRAMES)  # targets 0.3 rad away: bounds active
+    near = targets_at(model, q, HUMANOID_FRAMES)
+    solver = QPSolver(model)
+    for targets in (far, near, far, far):
+        fs = solver._assembly.frame_set(solver._prepare(targets, 0.01)[0])
+        qp = solver._assembly.build(q, fs, 0.01, solver.gain)
+        warm = solver._backend.solve(qp)
+        cold = QPBackend("daqp").solve(qp)
+        assert np.abs(warm - cold).max() < 1e-12
+
+
+def test_cli_start_imports_no_solver_library() -> None:
+    """``treeik --version`` and ``--help`` import neither mink, qpsolvers, SciPy nor Numba
+    (the command line's cold start), and ``import treeik`` imports no MuJoCo."""
+    code = (
+        "import sys, treeik\n"
+        "assert 'mujoco' not in sys.modules, 'import treeik imported mujoco'\n"
+        "import treeik.cli\n"
+        "heavy = {'mink', 'qpsolvers', 'scipy', 'numba', 'viser', 'matplotlib'}\n"
+        "print(sorted(heavy & set(sys.modules)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "[]"
