@@ -78,6 +78,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "static_success",
         "static_median",
         "peer_speedup",
+        "humanoid_tick",
         "cold_start",
     }
     text = out.read_text()
@@ -91,6 +92,44 @@ def test_quick_bench_writes_every_section(quick_run):
     ):
         assert heading in text
     assert (out.parent / "img" / "bench_scaling.png").stat().st_size > 0
+
+
+def test_quick_bench_robot_rows_tick_like_stock_mink(quick_run):
+    """The humanoid rows ran treeik, stock mink and pink; treeik's Δq is stock mink's."""
+    _, out, js = quick_run
+    results = _strict_json(js.read_text())
+    rows = {r["label"]: r for r in results["step_rows"]}
+    assert {"treeik humanoid", "gymnasium humanoid"} <= set(rows)
+    for label, row in rows.items():
+        assert set(row["times"]) == {"stock", "treeik", "pink"}, (label, row.get("pink_missing"))
+        assert row["max_abs_dq_diff"] < 1e-9, label
+        assert math.isfinite(row["ratio_treeik_over_pink"]["median"]), label
+    assert rows["treeik humanoid"]["nv"] == 35 and rows["treeik humanoid"]["free_base"]
+    target = results["targets"]["humanoid_tick"]
+    assert target["rows"] == ["treeik humanoid"]  # gymnasium's has 17 joints: not judged
+    assert "## Step latency on robots" in out.read_text()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--model", "humanoid"], "--model and --frames go together"),
+        (["--frames", "pelvis"], "--model and --frames go together"),
+        (["--model", "humanoid", "--frames", "pelvis,nope"], "nope"),
+        (["--model", "no_such_robot.xml", "--frames", "a"], "no_such_robot.xml"),
+    ],
+)
+def test_bench_model_row_refuses_bad_input_at_once(argv, message):
+    """A bad --model/--frames row fails with one line and exit code 2 before any measuring."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "treeik", "bench", "--quick", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert proc.stdout == ""
 
 
 def test_quick_bench_out_creates_its_folders_and_records_its_command(quick_run):

@@ -81,20 +81,32 @@ def test_humanoid_dq_equals_stock_mink(jit: bool) -> None:
         q = fast.step(q, targets)
 
 
-def test_daqp_warm_start_keeps_the_answer() -> None:
-    """A solve warm-started from another problem's active set (many bounds active, then none)
-    gives the cold solve's Δq, and so does the next warm solve of the same problem."""
+@pytest.mark.parametrize("jit", [False, pytest.param(True, id="compiled")])
+def test_daqp_warm_start_keeps_the_answer(jit: bool) -> None:
+    """Solves started from another problem's active set (many bounds active, then none), and
+    the held-bounds shortcut (compiled only), give the cold solve's Δq."""
+    if jit and not jit_available():
+        pytest.skip("Numba unavailable")
     model = load_model("humanoid")
     rng = np.random.default_rng(7)
     q, far = step_problem(model, rng, HUMANOID_FRAMES)  # targets 0.3 rad away: bounds active
     near = targets_at(model, q, HUMANOID_FRAMES)
-    solver = QPSolver(model)
-    for targets in (far, near, far, far):
+    solver = QPSolver(model, jit=jit)
+    backend = solver._backend
+    held = 0
+    for targets in (far, near, far, far, far):
         fs = solver._assembly.frame_set(solver._prepare(targets, 0.01)[0])
         qp = solver._assembly.build(q, fs, 0.01, solver.gain)
-        warm = solver._backend.solve(qp)
         cold = QPBackend("daqp").solve(qp)
+        key = next(iter(backend._warm), None)
+        if key is not None:
+            shortcut = backend._reduced(qp, backend._warm[key], backend._sense[key], key)
+            if shortcut is not None:
+                held += 1
+                assert np.abs(shortcut - cold).max() < 1e-12
+        warm = backend.solve(qp)
         assert np.abs(warm - cold).max() < 1e-12
+    assert held >= (2 if jit else 0)  # the repeated far problem takes the shortcut
 
 
 def test_cli_start_imports_no_solver_library() -> None:

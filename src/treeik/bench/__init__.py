@@ -6,7 +6,8 @@ Sections, one module each, every one a flat function returning a plain dict that
 * :mod:`~treeik.bench.step` — one QP control tick on the seed tree (3 frame tasks, posture
   task, configuration and velocity limits): treeik's QP step per backend next to stock
   ``mink.solve_ik`` on the identical problem, and the stock tick split into FK update, QP
-  assembly (``mink.build_ik``) and QP solve.
+  assembly (``mink.build_ik``) and QP solve; then the robot rows (the bundled humanoid,
+  gymnasium's, and any MJCF given as ``models``): treeik next to stock mink and pink.
 * :mod:`~treeik.bench.static` — static 3-frame IK to consistent random targets (FK of random
   in-limit configurations), from home and from random starts, for every treeik solver.
 * :mod:`~treeik.bench.peers` — the E3 chain of the seed tree: treeik ``poe`` vs
@@ -33,19 +34,20 @@ import os
 import shlex
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from treeik.bench.coldstart import bench_cold_start
-from treeik.bench.config import W_COLD, W_STATIC, BenchConfig, w_scaling
+from treeik.bench.config import W_COLD, W_STATIC, W_STEP, BenchConfig, w_scaling
 from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
 from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
 from treeik.bench.report import render_markdown, write_json
 from treeik.bench.scaling import bench_scaling, plot_scaling, scaling_sizes
 from treeik.bench.static import bench_static
-from treeik.bench.step import bench_step, step_total_units
+from treeik.bench.step import bench_step, bench_step_rows, humanoid_rows, step_total_units
 from treeik.bench.targets import judge_targets, profile_misses
 from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, summary
 
@@ -57,6 +59,8 @@ __all__ = [
     "bench_scaling",
     "bench_static",
     "bench_step",
+    "bench_step_rows",
+    "humanoid_rows",
     "interleaved_times",
     "paired_ratio",
     "random_q",
@@ -74,6 +78,7 @@ def bench_command(
     json_path: str | os.PathLike[str] | None,
     progress: bool,
     note: str | None,
+    models: Sequence[tuple[str, Sequence[str]]] = (),
 ) -> str:
     """The ``treeik bench`` command line that runs :func:`run_bench` with these arguments."""
     argv = ["treeik", "bench"] + (["--quick"] if cfg.quick else []) + ["--seed", str(cfg.seed)]
@@ -85,6 +90,8 @@ def bench_command(
         argv.append("--no-progress")
     if note:
         argv += ["--note", note]
+    for spec, frames in models:
+        argv += ["--model", os.fspath(spec), "--frames", ",".join(frames)]
     return shlex.join(argv)
 
 
@@ -95,16 +102,21 @@ def run_bench(
     progress: bool = True,
     seed: int = 0,
     note: str | None = None,
+    models: Sequence[tuple[str, Sequence[str]]] = (),
 ) -> dict[str, Any]:
     """Run every section; write the Markdown report to ``out`` and the raw figures to
     ``json_path`` (either may be ``None``; missing folders are created). Returns the results
-    dict, whose ``command`` is the ``treeik bench`` command line of these arguments."""
+    dict, whose ``command`` is the ``treeik bench`` command line of these arguments.
+
+    ``models`` adds robot rows to the step section: (MJCF path or bundled name, frames)."""
     from treeik.solvers.registry import solver_names
 
     cfg = BenchConfig.make(quick, seed)
     cold_solvers = solver_names()
+    rows = humanoid_rows(models)
     total = (
         step_total_units(cfg)
+        + W_STEP * cfg.step_rounds * len(rows)
         + 2 * W_STATIC * cfg.n_static
         + 2 * cfg.n_peer
         + len(scaling_sizes(cfg)) * w_scaling(cfg)
@@ -112,7 +124,7 @@ def run_bench(
     )
     t0 = time.perf_counter()
     results: dict[str, Any] = {
-        "command": bench_command(cfg, out, json_path, progress, note),
+        "command": bench_command(cfg, out, json_path, progress, note, models),
         "machine": machine_info(),
         "config": asdict(cfg),
         "note": note,
@@ -123,6 +135,7 @@ def run_bench(
         warnings.filterwarnings("ignore", message="Converted matrix")
         with progress_bar(total, enabled=progress) as bar:
             results["step"] = bench_step(cfg, bar)
+            results["step_rows"] = bench_step_rows(cfg, rows, bar)
             results["static"] = bench_static(cfg, bar)
             results["peers"] = bench_peers(cfg, bar)
             results["scaling"] = bench_scaling(cfg, bar)

@@ -8,7 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from treeik.bench.config import (
+    DT,
     TARGET_COLD_START_S,
+    TARGET_HUMANOID_RATIO,
     TARGET_MEDIAN_S,
     TARGET_PEER_SPEEDUP,
     TARGET_STEP_RATIO,
@@ -87,6 +89,8 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
         lines += ["", results["note"]]
     lines += _render_targets(results["targets"])
     lines += _render_step(results["step"])
+    if "step_rows" in results:
+        lines += _render_step_rows(results["step_rows"])
     lines += _render_static(results["static"])
     lines += _render_peers(results["peers"])
     lines += _render_scaling(results["scaling"], image)
@@ -144,6 +148,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
         )
     gap = _gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
     lines.append(f"| {ps['goal']} | {val}{extra} | {_hit(ps['hit'])} | {gap} |")
+    lines += _render_humanoid_target(t.get("humanoid_tick"))
     cs = t.get("cold_start")
     if cs is not None:
         errs = cs.get("errors") or {}
@@ -190,8 +195,9 @@ def _render_step(step: dict[str, Any]) -> list[str]:
         "",
         "treeik's step does the same work as the stock tick, assembled differently: a target "
         "from `make_target` is checked once and read-only, so each tick only looks up its "
-        "frame; the frame tasks' Jacobians and errors are weighted in one batched product; the "
-        "box bounds and the posture Hessian are cached; daqp is called directly. As stock "
+        "frame; the frame tasks' errors and Jacobians, the posture and the box bounds are "
+        "filled in one compiled pass (Numba); daqp is called directly, warm-started from the "
+        "previous tick's active set (exact here, where every tick repeats one problem). As stock "
         "mink's tasks keep their targets between ticks, the *treeik* columns reuse one target "
         "set; *new targets* gives every call a new set (checked copies of the same poses), "
         "as a control loop that makes new targets each tick does.",
@@ -226,6 +232,61 @@ def _render_step(step: dict[str, Any]) -> list[str]:
     errs = [f"{b}: {e['treeik_error']}" for b, e in step["backends"].items() if "treeik_error" in e]
     if errs:
         lines += ["", "treeik step errors: " + "; ".join(errs)]
+    return lines
+
+
+def _render_humanoid_target(ht: dict[str, Any] | None) -> list[str]:
+    if ht is None:
+        return []
+    val = "—" if ht["value"] is None else f"{ht['value']:.2f}x ({ht['where']}, worst)"
+    if ht.get("without_pink"):
+        val += "; no pink on " + ", ".join(ht["without_pink"])
+    gap = _gap(ht["value"], TARGET_HUMANOID_RATIO, lower_is_better=True)
+    return [f"| {ht['goal']} | {val} | {_hit(ht['hit'])} | {gap} |"]
+
+
+def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "",
+        "## Step latency on robots (treeik, stock mink, pink)",
+        "",
+        f"One control tick (dt = {DT * 1e3:g} ms) per robot: a full-pose frame task per listed "
+        "frame, a posture task, configuration and velocity limits (and, on a floating base, "
+        "mink's FreeJointVelocityLimit), from a random in-limit q toward targets 0.3 rad away, "
+        "so limits are active. treeik's `QPSolver.step` (daqp) and stock `mink.solve_ik` "
+        "(daqp) solve the identical QP (max abs Δq difference shown); pink solves the same "
+        "targets on the model pinocchio builds from the same MJCF, with its own posture task "
+        "and limits (time only). Interleaved rounds; ratios are medians of paired ratios. "
+        "treeik's daqp is warm-started from the previous tick's active set, which here, the "
+        "same tick repeated, is the right one; a control loop's next tick is close to it. Add "
+        "any MJCF as a row with `treeik bench --model PATH --frames A,B,C`. Times in µs.",
+        "",
+        "| robot | nv | frames | stock mink | pink | treeik | treeik / stock | "
+        "treeik / pink | pink / stock | max abs Δq diff |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    notes = []
+    for r in rows:
+        if "missing" in r:
+            lines.append(f"| {r['label']} | — | — | {r['missing']} | | | | | | |")
+            continue
+        tm = r["times"]
+
+        def ratio(key: str, r: dict[str, Any] = r) -> str:
+            v = r.get(key, {}).get("median")
+            return "—" if v is None else f"{v:.2f}"
+
+        lines.append(
+            f"| {r['label']} | {r['nv']} | {', '.join(r['frames'])} | "
+            f"{_us(tm['stock']['median'])} | {_us(tm.get('pink', {}).get('median'))} | "
+            f"{_us(tm['treeik']['median'])} | {ratio('ratio_treeik_over_stock')} | "
+            f"{ratio('ratio_treeik_over_pink')} | {ratio('ratio_pink_over_stock')} | "
+            f"{r['max_abs_dq_diff']:.1e} |"
+        )
+        if r.get("pink_missing"):
+            notes.append(f"{r['label']}: no pink ({r['pink_missing']})")
+    if notes:
+        lines += ["", "; ".join(notes) + "."]
     return lines
 
 

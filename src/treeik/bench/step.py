@@ -220,7 +220,13 @@ def bench_step_rows(
             continue
         model = load_model(row["spec"])
         frames = row["frames"]
-        entry.update(model=model.name, spec=row["spec"], nv=model.nv, frames=list(frames))
+        entry.update(
+            model=model.name,
+            spec=row["spec"],
+            nv=model.nv,
+            free_base=any(j.type == "free" for j in model.joints),
+            frames=list(frames),
+        )
         rng = np.random.default_rng([cfg.seed, 6])
         q, targets = step_problem(model, rng, frames)
         solver = make_bench_solver("qp", model, backend=JUDGED_BACKEND)

@@ -11,6 +11,7 @@ from treeik.bench.config import (
     DT,
     SEED_FRAMES,
     TARGET_COLD_START_S,
+    TARGET_HUMANOID_RATIO,
     TARGET_MEDIAN_S,
     TARGET_PEER_SPEEDUP,
     TARGET_STEP_RATIO,
@@ -81,6 +82,7 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
             "value": None,
             "hit": None,
         }
+    t["humanoid_tick"] = judge_humanoid_tick(results.get("step_rows") or [])
     cold = results.get("cold_start") or {}
     worst = cold.get("worst_median_s")
     failed = bool(cold.get("errors"))
@@ -94,6 +96,32 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
         else bool(worst is not None and worst <= TARGET_COLD_START_S and not failed),
     }
     return t
+
+
+def is_humanoid_row(row: dict[str, Any]) -> bool:
+    """A row the humanoid tick target applies to: a free base and at least 29 more DoFs."""
+    return bool(row.get("free_base")) and row.get("nv", 0) >= 35
+
+
+def judge_humanoid_tick(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Issue 17's tick target: on every humanoid row (free base + >= 29 joints), treeik's tick
+    <= 0.25x stock mink's and <= 0.25x pink's (the worst of the medians of paired ratios)."""
+    judged = [r for r in rows if "times" in r and is_humanoid_row(r)]
+    ratios: list[tuple[float, str]] = []
+    for r in judged:
+        ratios.append((r["ratio_treeik_over_stock"]["median"], f"{r['label']} vs stock mink"))
+        if "ratio_treeik_over_pink" in r:
+            ratios.append((r["ratio_treeik_over_pink"]["median"], f"{r['label']} vs pink"))
+    worst = max(ratios, default=None)
+    no_pink = [r["label"] for r in judged if "ratio_treeik_over_pink" not in r]
+    return {
+        "goal": f"humanoid tick <= {TARGET_HUMANOID_RATIO:g}x stock mink and pink",
+        "value": None if worst is None else worst[0],
+        "where": None if worst is None else worst[1],
+        "rows": [r["label"] for r in judged],
+        "without_pink": no_pink,
+        "hit": None if worst is None else bool(worst[0] <= TARGET_HUMANOID_RATIO),
+    }
 
 
 def profile_misses(results: dict[str, Any], cfg: BenchConfig) -> dict[str, Any]:

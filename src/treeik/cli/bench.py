@@ -39,6 +39,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="no progress bar on stderr (there is none either when stderr is not a terminal)",
     )
     p.add_argument("--note", help="a sentence to print under the report's header")
+    p.add_argument(
+        "--model",
+        metavar="MJCF",
+        help="add a robot row to the step section: treeik's tick next to stock mink and pink "
+        "on this MJCF file (or bundled model name); needs --frames",
+    )
+    p.add_argument(
+        "--frames",
+        metavar="A,B,C",
+        help="the --model row's frame tasks: comma-separated site, body or geom names",
+    )
     p.set_defaults(func=run)
 
 
@@ -62,6 +73,22 @@ def _check_writable(flag: str, path: Path) -> None:
         raise ConfigurationError(f"{flag} {path} is not writable")
 
 
+def _model_rows(spec: str | None, frames: str | None) -> list[tuple[str, list[str]]]:
+    """The ``--model``/``--frames`` row, checked now: the model loads and has the frames."""
+    if spec is None and frames is None:
+        return []
+    if spec is None or not frames:
+        raise ConfigurationError("--model and --frames go together: --model MJCF --frames A,B,C")
+    from treeik.cli._common import parse_frames
+    from treeik.model import load_model
+
+    names = parse_frames(frames) or []
+    model = load_model(spec)
+    for name in names:
+        model.frame(name)  # an unknown name fails here, the valid ones listed
+    return [(spec, names)]
+
+
 def run(args: argparse.Namespace) -> int:
     from treeik.bench import render_markdown, run_bench
 
@@ -70,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, path in (("--out", args.out), ("--json", args.json_path)):
         if path:
             _check_writable(flag, Path(path))  # before minutes of measuring, not after
+    models = _model_rows(args.model, args.frames)
     res = run_bench(
         quick=args.quick,
         out=args.out,
@@ -77,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         seed=args.seed,
         note=args.note,
+        models=models,
     )
     if not args.out:
         # No report file: the report itself is the output (without the plot, which needs a file).

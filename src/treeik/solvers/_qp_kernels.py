@@ -447,3 +447,107 @@ JITABLE = (
     se3_jlog,
     frame_jacobian,
 )
+
+
+def hold_bounds(
+    H: np.ndarray,
+    c: np.ndarray,
+    G: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    box_flags: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The QP with the DoFs flagged ``upper`` (1) or ``lower`` (3) held at those bounds.
+
+    Returns (H_FF, c_F + H_FB x_B, G_F, upper bounds, lower bounds, x, F): the free DoFs'
+    problem (their box, then the rows shifted by G_B x_B), x with the held values in place and
+    the free DoFs' indices F. An empty box (some lb > ub) holds nothing: F is every DoF.
+    """
+    nv, m = c.shape[0], G.shape[0]
+    x = np.zeros(nv)
+    free = np.empty(nv, dtype=np.int64)
+    n = 0
+    for j in range(nv):
+        if lb[j] > ub[j]:  # an empty box: infeasible, no DoF held (the full solve says so)
+            box_flags = np.zeros(nv, dtype=box_flags.dtype)
+            break
+    for j in range(nv):
+        if box_flags[j] == 1:
+            x[j] = ub[j]
+        elif box_flags[j] == 3:
+            x[j] = lb[j]
+        else:
+            free[n] = j
+            n += 1
+    free = free[:n].copy()
+    H_f = np.empty((n, n))
+    c_f = np.empty(n)
+    G_f = np.empty((m, n))
+    bu = np.empty(n + m)
+    bl = np.empty(n + m)
+    for a in range(n):
+        fa = free[a]
+        acc = c[fa]
+        for j in range(nv):
+            if box_flags[j] == 1 or box_flags[j] == 3:
+                acc += H[fa, j] * x[j]
+        c_f[a] = acc
+        for b in range(n):
+            H_f[a, b] = H[fa, free[b]]
+        bu[a], bl[a] = ub[fa], lb[fa]
+    for r in range(m):
+        shift = 0.0
+        for j in range(nv):
+            if box_flags[j] == 1 or box_flags[j] == 3:
+                shift += G[r, j] * x[j]
+        for a in range(n):
+            G_f[r, a] = G[r, free[a]]
+        bu[n + r], bl[n + r] = hi[r] - shift, lo[r] - shift
+    return H_f, c_f, G_f, bu, bl, x, free
+
+
+def held_bounds_optimal(
+    H: np.ndarray,
+    c: np.ndarray,
+    G: np.ndarray,
+    x: np.ndarray,
+    lam: np.ndarray,
+    free: np.ndarray,
+    sense: np.ndarray,
+    box_flags: np.ndarray,
+    flags: np.ndarray,
+) -> bool:
+    """KKT test of the held bounds at x, and the next start's active set.
+
+    ``lam`` holds the free problem's multipliers (its box, then the rows: μ). The held bounds
+    are optimal when r = (H x + c + Gᵀ μ)_j ≤ 0 at an upper bound and ≥ 0 at a lower one
+    (their multipliers −r, r are then ≥ 0). ``flags`` receives daqp's sense flags of the
+    active set at x: the held bounds, the free problem's active bounds and rows (1 upper,
+    3 lower; equality rows keep ``sense``).
+    """
+    nv, m, n = c.shape[0], G.shape[0], free.shape[0]
+    for j in range(nv):
+        flag = box_flags[j]
+        flags[j] = flag if flag == 1 or flag == 3 else 0
+        if flag != 1 and flag != 3:
+            continue
+        r = c[j]
+        for k in range(nv):
+            r += H[j, k] * x[k]
+        for i in range(m):
+            r += G[i, j] * lam[n + i]
+        if (flag == 1 and r > 0.0) or (flag == 3 and r < 0.0):
+            return False
+    for a in range(n + m):
+        j = free[a] if a < n else nv + a - n
+        if a >= n and sense[j] != 0:
+            flags[j] = sense[j]
+        elif lam[a] > 0.0:
+            flags[j] = 1
+        elif lam[a] < 0.0:
+            flags[j] = 3
+        else:
+            flags[j] = 0
+    return True

@@ -279,7 +279,7 @@ class QPSolver(Solver):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
             )
-        self._backend = QPBackend(self.backend, dict(backend_options or {}))
+        self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
         self.backend_options = self._backend.options
         self.user_tasks = _mink_objects("tasks", tasks, BaseTask, "mink task")
         self.user_limits = _mink_objects("limits", limits, mink.Limit, "mink limit")

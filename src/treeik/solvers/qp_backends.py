@@ -12,7 +12,6 @@ bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b
 
 from __future__ import annotations
 
-from ctypes import c_int
 from typing import Any
 
 import daqp
@@ -21,6 +20,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse
 
+from treeik.solvers import qp_jit
 from treeik.solvers.qp_problem import INF, QP
 
 # osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
@@ -40,8 +40,9 @@ _DAQP_ACTIVE_LOWER = 3
 class QPBackend:
     """One backend with its options; :meth:`solve` returns Δq or raises NoSolutionFound."""
 
-    def __init__(self, name: str, options: dict[str, Any] | None = None):
+    def __init__(self, name: str, options: dict[str, Any] | None = None, jit: bool | None = None):
         self.name = name
+        self.jit = jit
         self.options = dict(BACKEND_OPTIONS.get(name, {}))
         if options:
             self.options.update(options)
@@ -60,14 +61,18 @@ class QPBackend:
         key = (nv, m, qp.equality.tobytes()) if qp.equality.size else (nv, m, b"")
         sense = self._sense.get(key)
         if sense is None:
-            sense = np.zeros(nv + m, dtype=c_int)
+            sense = np.zeros(nv + m, dtype=np.intc)
             sense[nv:][qp.equality] = _DAQP_EQUALITY
             self._sense[key] = sense
+        warm = self._warm.get(key)
+        if warm is not None:
+            x = self._reduced(qp, warm, sense, key)
+            if x is not None:
+                return x
         if m:
             bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
         else:
             bu, bl = qp.ub, qp.lb
-        warm = self._warm.get(key)
         if warm is not None:
             x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, warm, **self.options)
             if exitflag <= 0:  # a start that misleads it: solve from scratch
@@ -77,13 +82,47 @@ class QPBackend:
         if exitflag <= 0:
             self._warm.pop(key, None)
             raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
-        lam = info["lam"]
-        start = sense.copy()  # equality rows keep their flag
-        free = start == 0
-        start[free & (lam > 0)] = _DAQP_ACTIVE_UPPER
-        start[free & (lam < 0)] = _DAQP_ACTIVE_LOWER
-        self._warm[key] = start
+        self._warm[key] = _active_flags(sense, info["lam"])
         return np.asarray(x)
+
+    def _reduced(
+        self, qp: QP, warm: np.ndarray, sense: np.ndarray, key: tuple[int, int, bytes]
+    ) -> np.ndarray | None:
+        """Δq with the last solve's active bounds held: the QP over the other DoFs, then the
+        KKT test of the held ones; None when a held bound's multiplier has the wrong sign.
+
+        With the DoFs B at their bounds x_B, the rest solve min ½ x_Fᵀ H_FF x_F + (c_F +
+        H_FB x_B)ᵀ x_F within their own bounds and the rows shifted by G_B x_B. The result is
+        the full QP's optimum exactly when every held bound pushes the right way: r = (H x + c
+        + Gᵀ μ)_B ≤ 0 at an upper bound, ≥ 0 at a lower one (μ: the rows' multipliers). On a
+        humanoid moving fast most DoFs sit at their velocity bounds, and daqp would otherwise
+        rebuild its factorisation with every one of them (most of a tick's solve).
+        """
+        nv = qp.lb.size
+        holders = qp_jit.box_holders(self.jit)
+        if holders is None:
+            return None
+        hold, optimal = holders
+        box = warm[:nv]
+        H_free, c_free, G_free, bu, bl, x, free = hold(
+            qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box
+        )
+        n_free = free.shape[0]
+        if n_free == nv:  # nothing held
+            return None
+        sub_sense = np.zeros(n_free + qp.G.shape[0], dtype=np.intc)
+        sub_sense[n_free:] = sense[nv:]
+        x_free, _, exitflag, info = daqp.solve(
+            H_free, c_free, G_free, bu, bl, sub_sense, **self.options
+        )
+        if exitflag <= 0:
+            return None
+        x[free] = x_free
+        flags = np.empty_like(sense)
+        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free, sense, box, flags):
+            return None
+        self._warm[key] = flags
+        return x
 
     def _qpsolvers(self, qp: QP) -> np.ndarray:
         nv = qp.lb.size
@@ -106,3 +145,12 @@ class QPBackend:
         if not result.found or result.x is None:
             raise mink.NoSolutionFound(self.name)
         return np.asarray(result.x)
+
+
+def _active_flags(sense: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """daqp's sense flags with the constraints active at ``lam`` marked (equalities kept)."""
+    flags = sense.copy()
+    open_ = flags == 0
+    flags[open_ & (lam > 0)] = _DAQP_ACTIVE_UPPER
+    flags[open_ & (lam < 0)] = _DAQP_ACTIVE_LOWER
+    return flags

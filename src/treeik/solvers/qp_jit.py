@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from treeik.solvers import _qp_kernels
 from treeik.solvers.newton_jit import available
 
@@ -25,6 +27,7 @@ from treeik.solvers.newton_jit import available
 PYTHON_BUDGET_S = 0.25
 
 _dispatcher: Any = None
+_holders: Any = None
 _python_seconds = 0.0
 
 
@@ -44,6 +47,16 @@ def assembler(jit: bool | None) -> Callable[..., Any]:
     return _compile()
 
 
+def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]] | None:
+    """Compiled :func:`~treeik.solvers._qp_kernels.hold_bounds` and
+    :func:`~treeik.solvers._qp_kernels.held_bounds_optimal`, once the compiled assembly is
+    loaded (None before, and with ``jit=False``: their loops in Python would cost more than
+    the daqp work they save)."""
+    if jit is False or _dispatcher is None:
+        return None
+    return _holders
+
+
 def is_compiled(fn: Callable[..., Any]) -> bool:
     """True if ``fn`` (from :func:`assembler`) is the compiled assembly."""
     return fn is _dispatcher and fn is not None
@@ -59,20 +72,24 @@ def _timed_python(*args: Any) -> Any:
 
 
 def _compile() -> Any:
-    global _dispatcher
+    global _dispatcher, _holders
     import numba
     from numba.extending import register_jitable
 
     for fn in _qp_kernels.JITABLE:
         register_jitable(fn)
-    dispatcher = numba.njit(cache=True, nogil=True)(_qp_kernels.assemble)
     with open(_qp_kernels.__file__, "rb") as f:
         stamp = hashlib.sha256(f.read()).hexdigest()
-    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
-    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-        cache_file._source_stamp = stamp
-    _dispatcher = dispatcher
-    return dispatcher
+    compiled = []
+    for fn in (_qp_kernels.assemble, _qp_kernels.hold_bounds, _qp_kernels.held_bounds_optimal):
+        dispatcher = numba.njit(cache=True, nogil=True)(fn)
+        cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+        if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+            cache_file._source_stamp = stamp
+        compiled.append(dispatcher)
+    _dispatcher = compiled[0]
+    _holders = (compiled[1], compiled[2])
+    return _dispatcher
 
 
 def warm_up() -> bool:
@@ -88,5 +105,15 @@ def warm_up() -> bool:
     from treeik.solvers.qp import QPSolver
 
     model = load_model("planar_2r")
-    QPSolver(model, jit=True).step(model.home_q(), [make_target("tool", [1.0, 1.0, 0.0])])
+    solver = QPSolver(model, jit=True)
+    q = model.home_q()
+    for _ in range(3):  # the second tick onward also compiles the held-bounds path
+        q = solver.step(q, [make_target("tool", [1.5, 1.0, 0.0])])
+    holders = box_holders(True)
+    if holders is not None:  # compile them even if no bound was active in those ticks
+        H, c, G = np.eye(1), np.zeros(1), np.zeros((0, 1))
+        flags = np.ones(1, dtype=np.intc)
+        out = holders[0](H, c, G, -np.ones(1), np.ones(1), np.zeros(0), np.zeros(0), flags)
+        lam = np.zeros(0)
+        holders[1](H, c, G, out[5], lam, out[6], flags, flags, flags.copy())
     return True
