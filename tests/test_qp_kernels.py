@@ -110,16 +110,19 @@ def test_daqp_warm_start_keeps_the_answer(jit: bool) -> None:
 
 
 def test_cli_start_imports_no_solver_library() -> None:
-    """``treeik --version`` and ``--help`` import neither mink, qpsolvers, SciPy nor Numba
-    (the command line's cold start), and ``import treeik`` imports no MuJoCo."""
+    """``treeik --version`` and ``--help`` import neither MuJoCo, mink, qpsolvers, SciPy nor
+    Numba, and a QP solve with no mink object in it imports no mink (the cold start)."""
     code = (
-        "import sys, treeik\n"
-        "assert 'mujoco' not in sys.modules, 'import treeik imported mujoco'\n"
-        "import treeik.cli\n"
-        "heavy = {'mink', 'qpsolvers', 'scipy', 'numba', 'viser', 'matplotlib'}\n"
+        "import sys, treeik, treeik.cli\n"
+        "heavy = {'mujoco', 'mink', 'qpsolvers', 'scipy', 'numba', 'viser', 'matplotlib'}\n"
         "print(sorted(heavy & set(sys.modules)))\n"
+        "from treeik.model import load_model\n"
+        "from treeik.solvers import make_solver, make_target\n"
+        "qp = make_solver('qp', load_model('seed_tree'))\n"
+        "res = qp.solve([make_target('E1', [-0.395, 3.376, 6.883])])\n"
+        "print(res.converged, sorted(heavy & set(sys.modules)))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
-    assert out.stdout.strip() == "[]"
+    assert out.stdout.split("\n")[:2] == ["[]", "True ['mujoco']"]

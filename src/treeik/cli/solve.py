@@ -4,22 +4,18 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from treeik.cli._common import cell, parse_floats, print_json, table
 from treeik.errors import SolverError, TargetError
-from treeik.model import load_model
 from treeik.resources import bundled_models
-from treeik.solvers.base import (
-    DEFAULT_TOL_POS,
-    DEFAULT_TOL_ROT,
-    MAX_ITERATIONS,
-    Stopwatch,
-    Target,
-    make_target,
-)
+from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
 from treeik.solvers.registry import check_backend, make_solver, solver_class, solver_names
+
+if TYPE_CHECKING:  # MuJoCo and the solvers are imported when the command runs
+    from treeik.solvers.base import Target
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
@@ -72,6 +68,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def parse_target(text: str) -> Target:
     """``NAME=x,y,z`` (position-only) or ``NAME=x,y,z,qw,qx,qy,qz`` into a :class:`Target`."""
+    from treeik.solvers.base import make_target
+
     name, sep, nums = text.partition("=")
     name = name.strip()
     if not sep or not name:
@@ -88,6 +86,9 @@ def parse_target(text: str) -> Target:
 
 
 def run_solve(args: argparse.Namespace) -> int:
+    from treeik.model import load_model
+    from treeik.solvers.base import Stopwatch
+
     model = load_model(args.model)
     targets = [parse_target(t) for t in args.target]
     settings: dict[str, object] = {}

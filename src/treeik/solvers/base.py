@@ -26,12 +26,10 @@ from treeik.errors import shown as shown  # re-exported: its old home
 from treeik.model import COM_FRAME as COM_FRAME
 from treeik.model import RobotModel, com_body, com_position, frame_pose, is_com, wxyz_to_rotation
 from treeik.poe.core import exp3, log3
+from treeik.solvers.policy import DEFAULT_TOL_POS as DEFAULT_TOL_POS  # re-exported
+from treeik.solvers.policy import DEFAULT_TOL_ROT as DEFAULT_TOL_ROT
+from treeik.solvers.policy import MAX_ITERATIONS as MAX_ITERATIONS
 
-#: Largest iteration limit a static solve accepts: past it a solve would run for hours, and a
-#: recorded history would not fit in memory (the CLI and scenario files bound it too).
-MAX_ITERATIONS = 1_000_000
-DEFAULT_TOL_POS = 1e-6  # [m]
-DEFAULT_TOL_ROT = 1e-6  # [rad]
 # A target rotation R must satisfy ‖RᵀR − I‖_max ≤ this and det R > 0.
 _ORTHONORMAL_TOL = 1e-6
 

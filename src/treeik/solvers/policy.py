@@ -20,6 +20,12 @@ import numpy as np
 
 from treeik.errors import SolverError
 
+#: Largest iteration limit a static solve accepts: past it a solve would run for hours, and a
+#: recorded history would not fit in memory (the CLI and scenario files bound it too).
+MAX_ITERATIONS = 1_000_000
+DEFAULT_TOL_POS = 1e-6  # [m], a static solve's default tolerances (every solver)
+DEFAULT_TOL_ROT = 1e-6  # [rad]
+
 # The defaults, measured on the seed tree (3 full poses = FK of random in-limit
 # configurations, 200 problems, from home and from random starts): with 100 restarts and a
 # window of 8, poe, poe-lm and poe-broyden solve 200 of 200 from both starts, and a stalled

@@ -61,15 +61,13 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-import mink
 import mujoco
 import numpy as np
-from mink.tasks import BaseTask
-from qpsolvers.warnings import SparseConversionWarning
 
 from treeik.errors import SolverError, TreeikError
 from treeik.model import RobotModel, equalities
@@ -87,13 +85,18 @@ from treeik.solvers.base import (
     pose_errors,
     within_tolerance,
 )
-from treeik.solvers.collision import CollisionPairs, CollisionSettings, collision_limit
 from treeik.solvers.newton_jit import available as jit_available
 from treeik.solvers.newton_jit import unavailable_reason as jit_unavailable_reason
 from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW, RestartPolicy
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
+
+if TYPE_CHECKING:
+    import mink
+    from mink.tasks import BaseTask
+
+    from treeik.solvers.collision import CollisionPairs, CollisionSettings
 
 __all__ = ["BACKEND_OPTIONS", "QPSolver"]
 
@@ -128,10 +131,15 @@ def _integer(name: str, value: object, low: int, high: int | None = None) -> int
     return value
 
 
-def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
-    """A list of mink objects of ``kind`` (``tasks``, ``limits``, ``constraints``)."""
-    if items is None:
+def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
+    """A list of mink objects of class ``kind_name`` (``BaseTask``, ``Limit``, ``Task``) for
+    ``tasks``, ``limits``, ``constraints``; mink is imported only when there are some."""
+    if items is None or (isinstance(items, Sequence) and not isinstance(items, str) and not items):
         return []
+    import mink
+    from mink.tasks import BaseTask
+
+    kind = BaseTask if kind_name == "BaseTask" else getattr(mink, kind_name)
     if isinstance(items, kind):
         items = [items]
     if not isinstance(items, Sequence) or isinstance(items, str):
@@ -144,6 +152,25 @@ def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
                 f"{kind.__qualname__}), got {type(item).__name__}"
             )
     return out
+
+
+class _Kinematics:
+    """What the fast path reads of a ``mink.Configuration``: an MjData that :meth:`update`
+    brings to q as mink does (``mj_kinematics``, ``mj_comPos``), without importing mink."""
+
+    def __init__(self, model: RobotModel, q: np.ndarray):
+        self.model = model.mj
+        self.data = mujoco.MjData(model.mj)
+        self.update(q)
+
+    def update(self, q: np.ndarray) -> None:
+        self.data.qpos[:] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.copy()
 
 
 class QPSolver(Solver):
@@ -281,9 +308,9 @@ class QPSolver(Solver):
             )
         self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
         self.backend_options = self._backend.options
-        self.user_tasks = _mink_objects("tasks", tasks, BaseTask, "mink task")
-        self.user_limits = _mink_objects("limits", limits, mink.Limit, "mink limit")
-        self.user_constraints = _mink_objects("constraints", constraints, mink.Task, "mink task")
+        self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
+        self.user_limits = _mink_objects("limits", limits, "Limit", "mink limit")
+        self.user_constraints = _mink_objects("constraints", constraints, "Task", "mink task")
 
         mj = model.mj
         self._q_home = model.home_q()
@@ -297,32 +324,45 @@ class QPSolver(Solver):
         self.free_linear_velocity = _positive("free_linear_velocity", free_linear_velocity)
         self.free_angular_velocity = _positive("free_angular_velocity", free_angular_velocity)
 
-        self.configuration = mink.Configuration(mj, self._q_home)
         self.posture_joint_costs = self._posture_joint_costs(posture_joint_costs)
         post_cost = np.full(model.nv, self.posture_cost)
         for name, cost in self.posture_joint_costs.items():
             j = model.joint(name)
             post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
-        self.posture_task = mink.PostureTask(mj, cost=post_cost, gain=self.gain)
-        self.posture_task.set_target(self._q_posture)
+        self._post_cost = post_cost
+        self._posture_task: mink.PostureTask | None = None
         self.equalities = [e for e in equalities(model) if e.active] if equality_constraints else []
         self._eq_ids = [e.id for e in self.equalities]
         held = list(self.user_constraints)
         if self._eq_ids:
+            import mink
+
             held.append(mink.EqualityConstraintTask(mj, cost=1.0, equalities=self._eq_ids))
         self.constraints = held
         #: The geom pairs the collision limit watches (None without ``collision``).
         self.collision_pairs: CollisionPairs | None = None
         if collision is not None:
+            from treeik.solvers.collision import CollisionSettings, collision_limit
+
             settings = CollisionSettings.from_value(collision)
             limit, self.collision_pairs = collision_limit(model, settings, self._q_home)
             self.user_limits.append(limit)
-        self.limits = self._mink_limits(free) + self.user_limits
+        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
+        self.fast = fast and not limited_ball
+        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
+        # mink itself (and qpsolvers, SciPy with it) is imported only when something needs
+        # it: the stock path, or mink objects in the QP. The fast path reads a bare MjData.
+        if self._extras or not self.fast:
+            import mink
+
+            self.configuration: Any = mink.Configuration(mj, self._q_home)
+        else:
+            self.configuration = _Kinematics(model, self._q_home)
+        self._free = free
+        self._limits: list[Any] | None = None
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks
         self._assembly = self._new_assembly(free)
-        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
-        self.fast = fast and not limited_ball
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None
         #: Ticks whose QP failed (their input was returned unchanged).
@@ -331,7 +371,6 @@ class QPSolver(Solver):
         #: :data:`CLIP_ROUNDING` (the QP's own bounds should make it 0).
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
-        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
         self._over = np.zeros(model.nq)
 
     # ------------------------------------------------------------------ settings helpers
@@ -410,8 +449,29 @@ class QPSolver(Solver):
     def seed(self) -> int:
         return self.policy.seed
 
+    @property
+    def posture_task(self) -> mink.PostureTask:
+        """The posture task as mink's object (built on first use: the fast path needs none)."""
+        if self._posture_task is None:
+            import mink
+
+            task = mink.PostureTask(self.model.mj, cost=self._post_cost, gain=self.gain)
+            task.set_target(self._q_posture)
+            self._posture_task = task
+        return self._posture_task
+
+    @property
+    def limits(self) -> list[mink.Limit]:
+        """Every limit as mink objects: configuration, velocity, floating base, the user's
+        (built on first use, for the stock path)."""
+        if self._limits is None:
+            self._limits = self._mink_limits(self._free) + self.user_limits
+        return self._limits
+
     def _mink_limits(self, free: list) -> list[mink.Limit]:
         """The configuration, velocity and floating-base limits as mink objects."""
+        import mink
+
         mj = self.model.mj
         limits: list[mink.Limit] = [
             mink.ConfigurationLimit(
@@ -455,7 +515,7 @@ class QPSolver(Solver):
             gain=self.gain,
             lm_damping=self.lm_damping,
             damping=self.damping,
-            posture_task=self.posture_task,
+            posture_cost=self._post_cost,
             q_posture=self._q_posture,
             dof_velocity=dof_velocity,
             free_joints=free_joints,
@@ -469,6 +529,7 @@ class QPSolver(Solver):
             limits=self.user_limits,
             constraints=self.constraints,
             jit=self.jit,
+            stock=not self.fast,
         )
 
     # ------------------------------------------------------------------ one QP
@@ -476,6 +537,9 @@ class QPSolver(Solver):
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
         if self.fast:
             return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
+        import mink
+        from qpsolvers.warnings import SparseConversionWarning
+
         cfg = self.configuration
         cfg.update(q)
         self.posture_task.gain = post_gain
@@ -504,10 +568,12 @@ class QPSolver(Solver):
             else:
                 dq = self._dq(q, fs, dt, post_gain)
             status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
-        except mink.NoSolutionFound as exc:
-            status = f"no solution: {exc}"
         except Exception as exc:  # a backend crash must not corrupt the configuration
-            status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+            mink = sys.modules.get("mink")  # a mink exception means mink is imported
+            if mink is not None and isinstance(exc, mink.NoSolutionFound):
+                status = f"no solution: {exc}"
+            else:
+                status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
         if status != "ok":
             if status == "non-finite step":
                 status = f"backend {self.backend} returned a non-finite step"

@@ -15,10 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 import daqp
-import mink
 import numpy as np
-import qpsolvers
-import scipy.sparse
 
 from treeik.solvers import qp_jit
 from treeik.solvers.qp_problem import INF, QP
@@ -46,7 +43,6 @@ class QPBackend:
         self.options = dict(BACKEND_OPTIONS.get(name, {}))
         if options:
             self.options.update(options)
-        self._sparse = name not in qpsolvers.dense_solvers
         self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
         # Per shape: the sense flags of the last solve's active set (daqp's warm start).
         self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
@@ -81,7 +77,7 @@ class QPBackend:
             x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
         if exitflag <= 0:
             self._warm.pop(key, None)
-            raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
+            raise _no_solution(f"daqp (exit flag {exitflag})")
         self._warm[key] = _active_flags(sense, info["lam"])
         return np.asarray(x)
 
@@ -125,6 +121,9 @@ class QPBackend:
         return x
 
     def _qpsolvers(self, qp: QP) -> np.ndarray:
+        import qpsolvers  # imported here: daqp alone needs neither it nor SciPy
+        import scipy.sparse
+
         nv = qp.lb.size
         bounded_hi, bounded_lo = qp.ub < INF, qp.lb > -INF
         ineq = ~qp.equality
@@ -136,14 +135,14 @@ class QPBackend:
         A = qp.G[qp.equality] if qp.equality.any() else None
         b = qp.hi[qp.equality] if A is not None else None
         H = qp.H
-        if self._sparse:
+        if self.name not in qpsolvers.dense_solvers:
             H = scipy.sparse.csc_matrix(H)
             G = scipy.sparse.csc_matrix(G)
             A = scipy.sparse.csc_matrix(A) if A is not None else None
         problem = qpsolvers.Problem(H, qp.c, G if h.size else None, h if h.size else None, A, b)
         result = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
         if not result.found or result.x is None:
-            raise mink.NoSolutionFound(self.name)
+            raise _no_solution(self.name)
         return np.asarray(result.x)
 
 
@@ -154,3 +153,10 @@ def _active_flags(sense: np.ndarray, lam: np.ndarray) -> np.ndarray:
     flags[open_ & (lam > 0)] = _DAQP_ACTIVE_UPPER
     flags[open_ & (lam < 0)] = _DAQP_ACTIVE_LOWER
     return flags
+
+
+def _no_solution(message: str) -> Exception:
+    """mink's ``NoSolutionFound`` (what ``mink.solve_ik`` raises), imported on a failure only."""
+    import mink
+
+    return mink.NoSolutionFound(message)

@@ -26,16 +26,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
-import mink
 import mujoco
 import numpy as np
-from mink.tasks import BaseTask
 
 from treeik.model import RobotModel, is_com
 from treeik.solvers import qp_jit
 from treeik.solvers._qp_kernels import BODY, GEOM, INF, SITE
 from treeik.solvers.base import Target, is_validated
+
+if TYPE_CHECKING:
+    import mink
+    from mink.tasks import BaseTask
 
 #: [m]: beyond this a target's error products may overflow float range (checked per target).
 FAR = 1e100
@@ -97,11 +100,13 @@ class Assembly:
 
     Args:
         model: the robot.
-        configuration: the mink configuration every term reads (updated by :meth:`build`).
+        configuration: the configuration every term reads (updated by :meth:`build`): a
+            ``mink.Configuration``, or the solver's bare MjData holder when no mink object
+            needs one.
         gain: task gain α of the frame and CoM tasks.
         lm_damping: mink's per-task error-scaled damping of the frame and CoM tasks.
         damping: Levenberg–Marquardt damping on the Hessian's diagonal [cost]².
-        posture_task: mink's posture task (its cost per DoF, free DoFs not pulled).
+        posture_cost: the posture task's cost per DoF (free DoFs not pulled).
         q_posture: the posture target (qpos).
         dof_velocity: velocity limit per DoF [rad]/[s] or [m]/[s] (0 where unlimited).
         free_joints: (body id, DoF address) of every free joint.
@@ -112,17 +117,18 @@ class Assembly:
         tasks, limits, constraints: the user's mink objects (and the model's equalities).
         jit: run the compiled assembly (True), the Python one (False) or let
             :func:`treeik.solvers.qp_jit.assembler` choose (None).
+        stock: the stock path (``mink.solve_ik``) is in use: build mink's task objects too.
     """
 
     def __init__(
         self,
         model: RobotModel,
-        configuration: mink.Configuration,
+        configuration: Any,
         *,
         gain: float,
         lm_damping: float,
         damping: float,
-        posture_task: mink.PostureTask,
+        posture_cost: np.ndarray,
         q_posture: np.ndarray,
         dof_velocity: np.ndarray,
         free_joints: list[tuple[int, int]],
@@ -136,9 +142,10 @@ class Assembly:
         limits: Sequence[mink.Limit],
         constraints: Sequence[mink.Task],
         jit: bool | None = None,
+        stock: bool = False,
     ):
         nv = model.nv
-        self.jit = jit
+        self.jit, self.stock = jit, stock
         self.damping = damping
         self.model, self.configuration = model, configuration
         self.gain, self.lm_damping, self.limit_gain = gain, lm_damping, limit_gain
@@ -148,7 +155,7 @@ class Assembly:
         post_mask = np.ones(nv)
         for _, adr in free_joints:
             post_mask[adr : adr + 6] = 0.0
-        self._post_w2 = np.asarray(posture_task.cost, dtype=float) ** 2 * post_mask
+        self._post_w2 = np.asarray(posture_cost, dtype=float) ** 2 * post_mask
         self.posture_active = bool(np.any(self._post_w2 > 0))
         self._q_posture = q_posture
         self._post_err = np.zeros(nv)
@@ -189,17 +196,21 @@ class Assembly:
         rows = 6 * n + (3 if com_index is not None else 0)
         mj = self.model.mj
         body_of = {"site": mj.site_bodyid, "geom": mj.geom_bodyid}
-        tasks = [
-            mink.FrameTask(
-                fr.name,
-                fr.kind,
-                position_cost=1.0,
-                orientation_cost=1.0,
-                gain=self.gain,
-                lm_damping=self.lm_damping,
-            )
-            for fr in frames
-        ]
+        tasks = []
+        if self.stock:  # mink's objects, for the stock path only
+            import mink
+
+            tasks = [
+                mink.FrameTask(
+                    fr.name,
+                    fr.kind,
+                    position_cost=1.0,
+                    orientation_cost=1.0,
+                    gain=self.gain,
+                    lm_damping=self.lm_damping,
+                )
+                for fr in frames
+            ]
         fs = FrameSet(
             specs=specs,
             tasks=tasks,
@@ -222,7 +233,9 @@ class Assembly:
             com_index=com_index,
             reach=[0.0] * (n + (com_index is not None)),
         )
-        if com_index is not None:
+        if com_index is not None and self.stock:
+            import mink
+
             fs.com_task = mink.ComTask(cost=1.0, gain=self.gain, lm_damping=self.lm_damping)
         return fs
 
@@ -239,8 +252,8 @@ class Assembly:
             if stock and fs.com_task is not None:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
-        for i, task in enumerate(fs.tasks):
-            t = targets[fs.frame_index[i]]
+        for i, index in enumerate(fs.frame_index):
+            t = targets[index]
             aim = t.extrapolated(lead) if lead > 0 else t
             if aim is fs.source[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
@@ -258,6 +271,9 @@ class Assembly:
             mujoco.mju_mat2Quat(row[:4], flat[_ROT_IDX])
             row[4:] = flat[_POS_IDX]
             if stock:
+                import mink
+
+                task = fs.tasks[i]
                 task.set_target(mink.SE3(wxyz_xyz=row))
                 task.set_position_cost(t.position_cost)
                 task.set_orientation_cost(ori)
@@ -377,6 +393,8 @@ class Assembly:
         Position-only frame tasks are re-aimed at the frame's current orientation (as in
         :meth:`_frame_terms`); call after ``configuration.update(q)``.
         """
+        import mink
+
         cfg = self.configuration
         for i, task in enumerate(fs.tasks):
             if fs.position_only[i]:

@@ -7,6 +7,7 @@ module imports neither MuJoCo nor a solver: the command line lists the names in 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 from typing import TYPE_CHECKING, Any
 
@@ -93,7 +94,13 @@ def installed_backends() -> list[str]:
 
 
 def check_backend(backend: str) -> str:
-    """Return ``backend`` if qpsolvers has it installed, else raise :class:`SolverError`."""
+    """Return ``backend`` if qpsolvers has it installed, else raise :class:`SolverError`.
+
+    daqp, which the QP solver calls directly, is checked without importing qpsolvers (and
+    SciPy with it): a command's start does not pay for them.
+    """
+    if backend == "daqp" and importlib.util.find_spec("daqp") is not None:
+        return backend
     backends = installed_backends()
     if backend not in backends:
         raise SolverError(
