@@ -14,10 +14,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="benchmark step latency, static IK, peers, scaling and cold start",
         description=(
-            "Measure treeik's QP step against stock mink.solve_ik, static multi-frame IK success "
-            "and time for every solver, treeik poe against modern_robotics.IKinSpace, and cost "
-            "vs joints and frames on generated trees, and the wall time of `treeik solve` in a "
-            "new process per solver (cold start). Contestants run interleaved; ratios are "
+            "Measure treeik's QP step against stock mink.solve_ik, then on robot rows (the "
+            "bundled humanoid, gymnasium's, and --model) against stock mink and pink; static "
+            "multi-frame IK success and time for every solver, treeik poe against "
+            "modern_robotics.IKinSpace, and cost vs joints and frames on generated trees, and "
+            "the wall time of `treeik solve` in a new process per solver (cold start). "
+            "Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),
@@ -39,6 +41,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="no progress bar on stderr (there is none either when stderr is not a terminal)",
     )
     p.add_argument("--note", help="a sentence to print under the report's header")
+    p.add_argument(
+        "--model",
+        metavar="MJCF",
+        help="add a robot row to the step section: treeik's tick next to stock mink and pink "
+        "on this MJCF file (or bundled model name); needs --frames",
+    )
+    p.add_argument(
+        "--frames",
+        metavar="A,B,C",
+        help="the --model row's frame tasks: comma-separated site, body or geom names",
+    )
     p.set_defaults(func=run)
 
 
@@ -62,6 +75,22 @@ def _check_writable(flag: str, path: Path) -> None:
         raise ConfigurationError(f"{flag} {path} is not writable")
 
 
+def _model_rows(spec: str | None, frames: str | None) -> list[tuple[str, list[str]]]:
+    """The ``--model``/``--frames`` row, checked now: the model loads and has the frames."""
+    if spec is None and frames is None:
+        return []
+    if spec is None or not frames:
+        raise ConfigurationError("--model and --frames go together: --model MJCF --frames A,B,C")
+    from treeik.cli._common import parse_frames
+    from treeik.model import load_model
+
+    names = parse_frames(frames) or []
+    model = load_model(spec)
+    for name in names:
+        model.frame(name)  # an unknown name fails here, the valid ones listed
+    return [(spec, names)]
+
+
 def run(args: argparse.Namespace) -> int:
     from treeik.bench import render_markdown, run_bench
 
@@ -70,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, path in (("--out", args.out), ("--json", args.json_path)):
         if path:
             _check_writable(flag, Path(path))  # before minutes of measuring, not after
+    models = _model_rows(args.model, args.frames)
     res = run_bench(
         quick=args.quick,
         out=args.out,
@@ -77,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         seed=args.seed,
         note=args.note,
+        models=models,
     )
     if not args.out:
         # No report file: the report itself is the output (without the plot, which needs a file).

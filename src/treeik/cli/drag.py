@@ -16,8 +16,6 @@ from treeik.cli._common import (
     parse_frames,
 )
 from treeik.errors import ViewerError
-from treeik.model import load_model
-from treeik.solvers.base import is_com
 from treeik.solvers.registry import check_backend, solver_names
 
 MODEL_HELP = "MJCF file path or bundled model name (default: seed_tree)"
@@ -90,6 +88,8 @@ def _parse_cost(text: str) -> tuple[str, float, float | None]:
 
 
 def run_drag(args: argparse.Namespace) -> int:
+    from treeik.model import load_model
+    from treeik.solvers.base import is_com
     from treeik.viewer.drag import DragApp, summary_lines
 
     model = load_model(args.model)

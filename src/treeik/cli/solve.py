@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 
 from treeik.cli._common import (
@@ -17,19 +17,13 @@ from treeik.cli._common import (
     table,
 )
 from treeik.errors import SolverError, TargetError
-from treeik.model import RobotModel, bundled_models, load_model
-from treeik.solvers import make_solver, solver_names
-from treeik.solvers.base import (
-    DEFAULT_TOL_POS,
-    DEFAULT_TOL_ROT,
-    MAX_ITERATIONS,
-    Stopwatch,
-    Target,
-    make_target,
-)
-from treeik.solvers.collision import pair_distances
-from treeik.solvers.registry import check_backend, solver_class
-from treeik.solvers.task_specs import load_task_file
+from treeik.resources import bundled_models
+from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
+from treeik.solvers.registry import check_backend, make_solver, solver_class, solver_names
+
+if TYPE_CHECKING:  # MuJoCo and the solvers are imported when the command runs
+    from treeik.model import RobotModel
+    from treeik.solvers.base import Target
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
 
@@ -83,6 +77,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def parse_target(text: str) -> Target:
     """``NAME=x,y,z`` (position-only) or ``NAME=x,y,z,qw,qx,qy,qz`` into a :class:`Target`."""
+    from treeik.solvers.base import make_target
+
     name, sep, nums = text.partition("=")
     name = name.strip()
     if not sep or not name:
@@ -99,6 +95,9 @@ def parse_target(text: str) -> Target:
 
 
 def run_solve(args: argparse.Namespace) -> int:
+    from treeik.model import load_model
+    from treeik.solvers.base import Stopwatch
+
     model = load_model(args.model)
     targets = [parse_target(t) for t in args.target]
     settings: dict[str, object] = {}
@@ -110,6 +109,8 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.tasks is not None:
         if not klass.supports_tasks:
             raise SolverError(f"--tasks: solver {args.solver!r} takes no mink tasks; use qp")
+        from treeik.solvers.task_specs import load_task_file  # mink: only for a tasks file
+
         settings.update(load_task_file(model, args.tasks).settings())
     collision = collision_setting(args)
     if collision is not None:
@@ -180,6 +181,10 @@ def _closest_pair(model: RobotModel, solver: object, q: np.ndarray) -> dict[str,
     settings = getattr(solver, "collision", None)
     if pairs is None or settings is None:
         return None
+    import mujoco
+
+    from treeik.solvers.collision import pair_distances
+
     data = mujoco.MjData(model.mj)
     data.qpos[:] = q
     mujoco.mj_kinematics(model.mj, data)

@@ -28,9 +28,10 @@ residual within ``tol_pos``.
 
 Two ways of building the QP, selectable with ``fast``, give the same Δq (tested to 1e-9):
 
-* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` batches the hot terms (frames,
-  posture, CoM, configuration and velocity limits) into cached buffers and calls daqp directly;
-  the user's objects enter through mink's own methods.
+* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` assembles the hot terms (frames,
+  posture, CoM, configuration and velocity limits) in one pass over cached buffers (compiled by
+  Numba, see ``jit``) and calls daqp directly, warm-started from the previous tick's active
+  set; the user's objects enter through mink's own methods.
 * ``fast=False`` — ``mink.solve_ik`` with the same task and limit objects.
 
 Static solves (:meth:`QPSolver.solve`) iterate ticks of ``static_dt`` (default 1 s), so the
@@ -60,15 +61,13 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-import mink
 import mujoco
 import numpy as np
-from mink.tasks import BaseTask
-from qpsolvers.warnings import SparseConversionWarning
 
 from treeik.errors import SolverError, TreeikError
 from treeik.model import RobotModel, equalities
@@ -86,13 +85,8 @@ from treeik.solvers.base import (
     pose_errors,
     within_tolerance,
 )
-from treeik.solvers.collision import (
-    GUARD_SPLITS,
-    CollisionPairs,
-    CollisionSettings,
-    StepGuard,
-    collision_limit,
-)
+from treeik.solvers.newton_jit import available as jit_available
+from treeik.solvers.newton_jit import unavailable_reason as jit_unavailable_reason
 from treeik.solvers.policy import (
     DEFAULT_RESTARTS,
     DEFAULT_STALL_WINDOW,
@@ -100,8 +94,14 @@ from treeik.solvers.policy import (
     RestartPolicy,
 )
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
-from treeik.solvers.qp_problem import Assembly, FrameSet, batching_available
+from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
+
+if TYPE_CHECKING:
+    import mink
+    from mink.tasks import BaseTask
+
+    from treeik.solvers.collision import CollisionPairs, CollisionSettings
 
 __all__ = ["BACKEND_OPTIONS", "QPSolver"]
 
@@ -136,10 +136,15 @@ def _integer(name: str, value: object, low: int, high: int | None = None) -> int
     return value
 
 
-def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
-    """A list of mink objects of ``kind`` (``tasks``, ``limits``, ``constraints``)."""
-    if items is None:
+def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
+    """A list of mink objects of class ``kind_name`` (``BaseTask``, ``Limit``, ``Task``) for
+    ``tasks``, ``limits``, ``constraints``; mink is imported only when there are some."""
+    if items is None or (isinstance(items, Sequence) and not isinstance(items, str) and not items):
         return []
+    import mink
+    from mink.tasks import BaseTask
+
+    kind = BaseTask if kind_name == "BaseTask" else getattr(mink, kind_name)
     if isinstance(items, kind):
         items = [items]
     if not isinstance(items, Sequence) or isinstance(items, str):
@@ -152,6 +157,25 @@ def _mink_objects(name: str, items: object, kind: type, what: str) -> list[Any]:
                 f"{kind.__qualname__}), got {type(item).__name__}"
             )
     return out
+
+
+class _Kinematics:
+    """What the fast path reads of a ``mink.Configuration``: an MjData that :meth:`update`
+    brings to q as mink does (``mj_kinematics``, ``mj_comPos``), without importing mink."""
+
+    def __init__(self, model: RobotModel, q: np.ndarray):
+        self.model = model.mj
+        self.data = mujoco.MjData(model.mj)
+        self.update(q)
+
+    def update(self, q: np.ndarray) -> None:
+        self.data.qpos[:] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.copy()
 
 
 class QPSolver(PolicyOwner, Solver):
@@ -204,6 +228,10 @@ class QPSolver(PolicyOwner, Solver):
             :mod:`treeik.solvers.collision` chooses: ``"self"``, or a
             :class:`~treeik.solvers.collision.CollisionSettings` or a mapping of its fields
             (pairs, exclude, environment, minimum_distance [m], detection_distance [m], gain).
+        jit: True runs the Numba-compiled assembly (:mod:`treeik.solvers.qp_jit`); False the
+            same functions as plain Python (the same Δq, 10–100 times slower); None (default)
+            compiled once the process has spent a quarter second in the Python assembly, so a
+            one-off solve never waits for Numba to load.
     """
 
     name: ClassVar[str] = "qp"
@@ -245,8 +273,14 @@ class QPSolver(PolicyOwner, Solver):
         constraints: Sequence[mink.Task] | None = None,
         equality_constraints: bool = True,
         collision: CollisionSettings | Mapping[str, Any] | str | None = None,
+        jit: bool | None = None,
     ):
         super().__init__(model)
+        if jit is not None and not isinstance(jit, bool):
+            raise SolverError(f"QP setting jit must be True, False or None, got {jit!r}")
+        if jit and not jit_available():
+            raise SolverError(f"QP setting jit=True, but {jit_unavailable_reason()}")
+        self.jit = jit
         self.backend = check_backend(backend)
         for key, flag in (("fast", fast), ("equality_constraints", equality_constraints)):
             if not isinstance(flag, bool):
@@ -277,11 +311,11 @@ class QPSolver(PolicyOwner, Solver):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
             )
-        self._backend = QPBackend(self.backend, dict(backend_options or {}))
+        self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
         self.backend_options = self._backend.options
-        self.user_tasks = _mink_objects("tasks", tasks, BaseTask, "mink task")
-        self.user_limits = _mink_objects("limits", limits, mink.Limit, "mink limit")
-        self.user_constraints = _mink_objects("constraints", constraints, mink.Task, "mink task")
+        self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
+        self.user_limits = _mink_objects("limits", limits, "Limit", "mink limit")
+        self.user_constraints = _mink_objects("constraints", constraints, "Task", "mink task")
 
         mj = model.mj
         self._q_home = model.home_q()
@@ -295,18 +329,19 @@ class QPSolver(PolicyOwner, Solver):
         self.free_linear_velocity = _positive("free_linear_velocity", free_linear_velocity)
         self.free_angular_velocity = _positive("free_angular_velocity", free_angular_velocity)
 
-        self.configuration = mink.Configuration(mj, self._q_home)
         self.posture_joint_costs = self._posture_joint_costs(posture_joint_costs)
         post_cost = np.full(model.nv, self.posture_cost)
         for name, cost in self.posture_joint_costs.items():
             j = model.joint(name)
             post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
-        self.posture_task = mink.PostureTask(mj, cost=post_cost, gain=self.gain)
-        self.posture_task.set_target(self._q_posture)
+        self._post_cost = post_cost
+        self._posture_task: mink.PostureTask | None = None
         self.equalities = [e for e in equalities(model) if e.active] if equality_constraints else []
         self._eq_ids = [e.id for e in self.equalities]
         held = list(self.user_constraints)
         if self._eq_ids:
+            import mink
+
             held.append(mink.EqualityConstraintTask(mj, cost=1.0, equalities=self._eq_ids))
         self.constraints = held
         #: The geom pairs the collision limit watches (None without ``collision``).
@@ -317,16 +352,28 @@ class QPSolver(PolicyOwner, Solver):
         #: Ticks whose step :class:`~treeik.solvers.collision.StepGuard` shortened.
         self.guarded_ticks = 0
         if collision is not None:
+            from treeik.solvers.collision import CollisionSettings, StepGuard, collision_limit
+
             self.collision = CollisionSettings.from_value(collision)
             limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
             self._guard = StepGuard(model, limit)
-        self.limits = self._mink_limits(free) + self.user_limits
+        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
+        self.fast = fast and not limited_ball
+        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
+        # mink itself (and qpsolvers, SciPy with it) is imported only when something needs
+        # it: the stock path, or mink objects in the QP. The fast path reads a bare MjData.
+        if self._extras or not self.fast:
+            import mink
+
+            self.configuration: Any = mink.Configuration(mj, self._q_home)
+        else:
+            self.configuration = _Kinematics(model, self._q_home)
+        self._free = free
+        self._limits: list[Any] | None = None
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks
         self._assembly = self._new_assembly(free)
-        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
-        self.fast = fast and batching_available() and not limited_ball
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None
         #: Ticks whose QP failed (their input was returned unchanged).
@@ -335,7 +382,6 @@ class QPSolver(PolicyOwner, Solver):
         #: :data:`CLIP_ROUNDING` (the QP's own bounds should make it 0).
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
-        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
         self._over = np.zeros(model.nq)
 
     # ------------------------------------------------------------------ settings helpers
@@ -401,8 +447,29 @@ class QPSolver(PolicyOwner, Solver):
             out[j.name] = np.full(width, overrides.get(j.name, default))
         return out
 
+    @property
+    def posture_task(self) -> mink.PostureTask:
+        """The posture task as mink's object (built on first use: the fast path needs none)."""
+        if self._posture_task is None:
+            import mink
+
+            task = mink.PostureTask(self.model.mj, cost=self._post_cost, gain=self.gain)
+            task.set_target(self._q_posture)
+            self._posture_task = task
+        return self._posture_task
+
+    @property
+    def limits(self) -> list[mink.Limit]:
+        """Every limit as mink objects: configuration, velocity, floating base, the user's
+        (built on first use, for the stock path)."""
+        if self._limits is None:
+            self._limits = self._mink_limits(self._free) + self.user_limits
+        return self._limits
+
     def _mink_limits(self, free: list) -> list[mink.Limit]:
         """The configuration, velocity and floating-base limits as mink objects."""
+        import mink
+
         mj = self.model.mj
         limits: list[mink.Limit] = [
             mink.ConfigurationLimit(
@@ -446,7 +513,7 @@ class QPSolver(PolicyOwner, Solver):
             gain=self.gain,
             lm_damping=self.lm_damping,
             damping=self.damping,
-            posture_task=self.posture_task,
+            posture_cost=self._post_cost,
             q_posture=self._q_posture,
             dof_velocity=dof_velocity,
             free_joints=free_joints,
@@ -459,6 +526,8 @@ class QPSolver(PolicyOwner, Solver):
             tasks=self.user_tasks,
             limits=self.user_limits,
             constraints=self.constraints,
+            jit=self.jit,
+            stock=not self.fast,
         )
 
     # ------------------------------------------------------------------ one QP
@@ -466,6 +535,9 @@ class QPSolver(PolicyOwner, Solver):
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
         if self.fast:
             return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
+        import mink
+        from qpsolvers.warnings import SparseConversionWarning
+
         cfg = self.configuration
         cfg.update(q)
         self.posture_task.gain = post_gain
@@ -494,10 +566,12 @@ class QPSolver(PolicyOwner, Solver):
             else:
                 dq = self._dq(q, fs, dt, post_gain)
             status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
-        except mink.NoSolutionFound as exc:
-            status = f"no solution: {exc}"
         except Exception as exc:  # a backend crash must not corrupt the configuration
-            status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+            mink = sys.modules.get("mink")  # a mink exception means mink is imported
+            if mink is not None and isinstance(exc, mink.NoSolutionFound):
+                status = f"no solution: {exc}"
+            else:
+                status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
         if status != "ok":
             if status == "non-finite step":
                 status = f"backend {self.backend} returned a non-finite step"
@@ -530,7 +604,7 @@ class QPSolver(PolicyOwner, Solver):
         fs: FrameSet,
         dt: float,
         post_gain: float,
-        splits: int = GUARD_SPLITS,
+        splits: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(q ⊕ Δq, Δq)`` where no collision pair ends too close: a violating tick is split
         into two half ticks, each its own QP (``splits`` more times), then shortened (see
@@ -541,7 +615,10 @@ class QPSolver(PolicyOwner, Solver):
         q_next, worst = guard.overshoot(q, dq, start)
         if worst == 0.0:
             return q_next, dq
-        if splits == GUARD_SPLITS:
+        if splits is None:  # the whole tick (not one of its halves)
+            from treeik.solvers.collision import GUARD_SPLITS
+
+            splits = GUARD_SPLITS
             self.guarded_ticks += 1
         if splits == 0:
             return guard.shorten(q, dq, start)

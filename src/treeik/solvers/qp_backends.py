@@ -1,21 +1,23 @@
 """Solve an assembled :class:`~treeik.solvers.qp_problem.QP` with a qpsolvers backend.
 
 daqp is called directly (box bounds and two-sided rows are native to it, equality rows are its
-``sense`` 5); every other backend gets the same feasible set through ``qpsolvers.Problem``:
+``sense`` 5) and warm-started: each solve starts from the active set of the previous solve of
+the same shape (read from the signs of its multipliers), which is the right one or nearly so
+from one control tick or static iteration to the next, so daqp's active-set iterations, most
+of a humanoid tick's solve, drop to one or a few. The QP is strictly convex (the damping keeps
+H positive definite), so the start changes the work, not the answer; a warm solve that fails is
+retried cold. Every other backend gets the same feasible set through ``qpsolvers.Problem``:
 bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b``.
 """
 
 from __future__ import annotations
 
-from ctypes import c_int
 from typing import Any
 
 import daqp
-import mink
 import numpy as np
-import qpsolvers
-import scipy.sparse
 
+from treeik.solvers import qp_jit
 from treeik.solvers.qp_problem import INF, QP
 
 # osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
@@ -25,19 +27,25 @@ BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
     # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
 }
-_DAQP_EQUALITY = 5  # daqp's sense flag of an equality row
+# daqp's sense flags: an equality row, and a constraint in the starting active set at its
+# upper or at its lower bound.
+_DAQP_EQUALITY = 5
+_DAQP_ACTIVE_UPPER = 1
+_DAQP_ACTIVE_LOWER = 3
 
 
 class QPBackend:
     """One backend with its options; :meth:`solve` returns Δq or raises NoSolutionFound."""
 
-    def __init__(self, name: str, options: dict[str, Any] | None = None):
+    def __init__(self, name: str, options: dict[str, Any] | None = None, jit: bool | None = None):
         self.name = name
+        self.jit = jit
         self.options = dict(BACKEND_OPTIONS.get(name, {}))
         if options:
             self.options.update(options)
-        self._sparse = name not in qpsolvers.dense_solvers
         self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
+        # Per shape: the sense flags of the last solve's active set (daqp's warm start).
+        self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
 
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
@@ -49,19 +57,73 @@ class QPBackend:
         key = (nv, m, qp.equality.tobytes()) if qp.equality.size else (nv, m, b"")
         sense = self._sense.get(key)
         if sense is None:
-            sense = np.zeros(nv + m, dtype=c_int)
+            sense = np.zeros(nv + m, dtype=np.intc)
             sense[nv:][qp.equality] = _DAQP_EQUALITY
             self._sense[key] = sense
+        warm = self._warm.get(key)
+        if warm is not None:
+            x = self._reduced(qp, warm, sense, key)
+            if x is not None:
+                return x
         if m:
             bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
         else:
             bu, bl = qp.ub, qp.lb
-        x, _, exitflag, _ = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
+        if warm is not None:
+            x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, warm, **self.options)
+            if exitflag <= 0:  # a start that misleads it: solve from scratch
+                warm = None
+        if warm is None:
+            x, _, exitflag, info = daqp.solve(qp.H, qp.c, qp.G, bu, bl, sense, **self.options)
         if exitflag <= 0:
-            raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
+            self._warm.pop(key, None)
+            raise _no_solution(f"daqp (exit flag {exitflag})")
+        self._warm[key] = _active_flags(sense, info["lam"])
         return np.asarray(x)
 
+    def _reduced(
+        self, qp: QP, warm: np.ndarray, sense: np.ndarray, key: tuple[int, int, bytes]
+    ) -> np.ndarray | None:
+        """Δq with the last solve's active bounds held: the QP over the other DoFs, then the
+        KKT test of the held ones; None when a held bound's multiplier has the wrong sign.
+
+        With the DoFs B at their bounds x_B, the rest solve min ½ x_Fᵀ H_FF x_F + (c_F +
+        H_FB x_B)ᵀ x_F within their own bounds and the rows shifted by G_B x_B. The result is
+        the full QP's optimum exactly when every held bound pushes the right way: r = (H x + c
+        + Gᵀ μ)_B ≤ 0 at an upper bound, ≥ 0 at a lower one (μ: the rows' multipliers). On a
+        humanoid moving fast most DoFs sit at their velocity bounds, and daqp would otherwise
+        rebuild its factorisation with every one of them (most of a tick's solve).
+        """
+        nv = qp.lb.size
+        holders = qp_jit.box_holders(self.jit)
+        if holders is None:
+            return None
+        hold, optimal = holders
+        box = warm[:nv]
+        H_free, c_free, G_free, bu, bl, x, free = hold(
+            qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box
+        )
+        n_free = free.shape[0]
+        if n_free == nv:  # nothing held
+            return None
+        sub_sense = np.zeros(n_free + qp.G.shape[0], dtype=np.intc)
+        sub_sense[n_free:] = sense[nv:]
+        x_free, _, exitflag, info = daqp.solve(
+            H_free, c_free, G_free, bu, bl, sub_sense, **self.options
+        )
+        if exitflag <= 0:
+            return None
+        x[free] = x_free
+        flags = np.empty_like(sense)
+        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free, sense, box, flags):
+            return None
+        self._warm[key] = flags
+        return x
+
     def _qpsolvers(self, qp: QP) -> np.ndarray:
+        import qpsolvers  # imported here: daqp alone needs neither it nor SciPy
+        import scipy.sparse
+
         nv = qp.lb.size
         bounded_hi, bounded_lo = qp.ub < INF, qp.lb > -INF
         ineq = ~qp.equality
@@ -73,12 +135,28 @@ class QPBackend:
         A = qp.G[qp.equality] if qp.equality.any() else None
         b = qp.hi[qp.equality] if A is not None else None
         H = qp.H
-        if self._sparse:
+        if self.name not in qpsolvers.dense_solvers:
             H = scipy.sparse.csc_matrix(H)
             G = scipy.sparse.csc_matrix(G)
             A = scipy.sparse.csc_matrix(A) if A is not None else None
         problem = qpsolvers.Problem(H, qp.c, G if h.size else None, h if h.size else None, A, b)
         result = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
         if not result.found or result.x is None:
-            raise mink.NoSolutionFound(self.name)
+            raise _no_solution(self.name)
         return np.asarray(result.x)
+
+
+def _active_flags(sense: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """daqp's sense flags with the constraints active at ``lam`` marked (equalities kept)."""
+    flags = sense.copy()
+    open_ = flags == 0
+    flags[open_ & (lam > 0)] = _DAQP_ACTIVE_UPPER
+    flags[open_ & (lam < 0)] = _DAQP_ACTIVE_LOWER
+    return flags
+
+
+def _no_solution(message: str) -> Exception:
+    """mink's ``NoSolutionFound`` (what ``mink.solve_ik`` raises), imported on a failure only."""
+    import mink
+
+    return mink.NoSolutionFound(message)
