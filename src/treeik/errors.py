@@ -46,6 +46,12 @@ class ScenarioError(TreeikError, ValueError):
     """A scenario file is malformed: bad TOML, missing key, wrong type or out-of-range value."""
 
 
+class BatchError(TreeikError, ValueError):
+    """A batch cannot run: unreadable inputs, an output in the way, Ray missing or unreachable;
+    or a task's exception that could not cross a process boundary as itself (its type is named).
+    """
+
+
 class ViewerError(TreeikError):
     """The viewer could not start (for example, the port is already in use)."""
 

@@ -1,0 +1,195 @@
+"""Run a job's tasks on an executor: resume, one retry, outputs committed, progress and summary.
+
+The loop keeps every worker busy with one task, reading the task stream only as fast as workers
+free up (bounded memory). A task recorded done with the same inputs and settings, whose outputs
+are on disk, is skipped. A task that fails, or whose worker dies, is retried once; failing
+again, it is recorded failed with its reason and the batch goes on.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from tqdm import tqdm
+
+from treeik.batch.jobs import Job, Reply, Task
+from treeik.batch.manifest import Manifest
+from treeik.errors import BatchError
+
+#: Attempts per task: the first and one retry.
+MAX_ATTEMPTS = 2
+
+#: ``on_event(event, task, detail)``: ``dispatch`` (detail: the worker), ``done``, ``retry``,
+#: ``failed`` (detail: the reason). Tests use it to kill a worker mid-task or interrupt a run.
+EventHook = Callable[[str, Task, str], None]
+
+
+class Executor(Protocol):
+    name: str
+    workers: int
+
+    def start(self, job: Job) -> None: ...
+    def free(self) -> int: ...
+    def busy(self) -> int: ...
+    def submit(self, task: Task) -> str: ...
+    def wait(self) -> list[Reply]: ...
+    def close(self) -> None: ...
+
+
+@dataclass
+class Summary:
+    """What a batch run did. Throughput counts the units (problems, clips) run now, not skipped."""
+
+    executor: str
+    workers: int
+    tasks: int = 0
+    done: int = 0
+    failed: int = 0
+    skipped: int = 0
+    retried: int = 0
+    units_done: int = 0
+    units_skipped: int = 0
+    wall_s: float = 0.0  # [s] from the first dispatch to the last reply
+    task_seconds: float = 0.0  # [s] summed over the workers' task times (successful attempts)
+    failures: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def throughput(self) -> float:
+        """Units per second of wall time [1/s]."""
+        return self.units_done / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "executor": self.executor,
+            "workers": self.workers,
+            "tasks": self.tasks,
+            "done": self.done,
+            "failed": self.failed,
+            "skipped": self.skipped,
+            "retried": self.retried,
+            "units_done": self.units_done,
+            "units_skipped": self.units_skipped,
+            "wall_s": self.wall_s,
+            "task_seconds": self.task_seconds,
+            "throughput_per_s": self.throughput,
+            "failures": dict(self.failures),
+        }
+
+    def line(self, unit: str) -> str:
+        """One line for humans."""
+        text = (
+            f"{self.done} done, {self.failed} failed, {self.skipped} skipped "
+            f"({self.retried} retried) on {self.executor} x{self.workers}: "
+            f"{self.units_done} {unit}s in {self.wall_s:.2f} s, {self.throughput:.1f} {unit}s/s"
+        )
+        return text
+
+
+def run_batch(
+    job: Job,
+    tasks: Iterable[Task],
+    manifest: Manifest,
+    executor: Executor,
+    *,
+    total: int | None = None,
+    total_units: int | None = None,
+    progress: bool = True,
+    on_event: EventHook | None = None,
+) -> Summary:
+    """Run ``tasks`` of ``job`` on ``executor``, recording each in ``manifest`` (opened here).
+
+    Returns the :class:`Summary`; a failed task is in ``summary.failures``, not raised. Ctrl-C
+    stops the workers; what was committed stays done for the next run.
+    """
+    summary = Summary(executor.name, executor.workers)
+    emit = on_event or (lambda *_: None)
+    bar = tqdm(
+        total=total_units,
+        unit=job.unit,
+        desc=f"{job.kind} [{executor.name} x{executor.workers}]",
+        file=sys.stderr,
+        disable=None if progress else True,  # None: off unless stderr is a terminal
+        mininterval=0.2,
+        dynamic_ncols=True,
+        leave=False,
+    )
+    retries: deque[Task] = deque()
+    running: dict[str, Task] = {}
+    attempts: dict[str, int] = {}
+    stream = iter(tasks)
+    exhausted = False
+    t_first: float | None = None
+    t_last = 0.0
+    with manifest.open(job), bar:
+        executor.start(job)
+        try:
+            while True:
+                while executor.free() and (retries or not exhausted):
+                    if retries:
+                        task = retries.popleft()
+                    else:
+                        task = next(stream, None)
+                        if task is None:
+                            exhausted = True
+                            break
+                        summary.tasks += 1
+                        if manifest.is_done(task) and job.output_exists(task):
+                            summary.skipped += 1
+                            summary.units_skipped += task.units
+                            bar.update(task.units)
+                            continue
+                    attempts[task.key] = attempts.get(task.key, 0) + 1
+                    if t_first is None:
+                        t_first = time.perf_counter()
+                    running[task.key] = task
+                    emit("dispatch", task, executor.submit(task))
+                if not executor.busy():
+                    break
+                for reply in executor.wait():
+                    t_last = time.perf_counter()
+                    task = running.pop(reply.key)
+                    n = attempts[task.key]
+                    if reply.ok:
+                        job.commit(task, reply.result)  # outputs in place before the record
+                        manifest.record(task, "done", n, reply.seconds, worker=reply.worker)
+                        summary.done += 1
+                        summary.units_done += task.units
+                        summary.task_seconds += reply.seconds
+                        bar.update(task.units)
+                        emit("done", task, reply.worker)
+                    elif n < MAX_ATTEMPTS:
+                        manifest.record(task, "retry", n, reply.seconds, reply.reason, reply.worker)
+                        summary.retried += 1
+                        retries.append(task)
+                        emit("retry", task, reply.reason)
+                    else:
+                        manifest.record(
+                            task, "failed", n, reply.seconds, reply.reason, reply.worker
+                        )
+                        summary.failed += 1
+                        summary.failures[task.key] = reply.reason
+                        job.discard(task)  # no stale output from an earlier run stands in for it
+                        bar.update(task.units)
+                        emit("failed", task, reply.reason)
+        finally:
+            executor.close()
+    summary.wall_s = (t_last - t_first) if t_first is not None else 0.0
+    return summary
+
+
+def make_executor(workers: int | None = None, ray: str | None = None, use_ray: bool = False):
+    """The pool (default) or, with ``use_ray``, Ray at ``ray`` (None: a local cluster)."""
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise BatchError(f"--workers must be an integer >= 1, got {workers!r}")
+    if use_ray:
+        from treeik.batch.ray_cluster import RayExecutor
+
+        return RayExecutor(workers, ray)
+    from treeik.batch.pool import PoolExecutor
+
+    return PoolExecutor(workers)

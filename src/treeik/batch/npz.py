@@ -1,0 +1,121 @@
+"""Row-streaming access to ``.npz`` files: read rows ``[a, b)`` of one array, write an array chunk
+by chunk. A targets file of 10^6 problems is never loaded whole, and neither is the result.
+
+``np.load`` reads a whole member at once; here each member's ``.npy`` header is parsed and rows
+are read by seeking inside the zip member (cheap for ``np.savez``'s stored members, a forward
+decompression for ``np.savez_compressed``). A member that cannot be sliced this way (Fortran
+order, object dtype, a newer header version) is loaded whole the first time it is read.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from treeik.batch.files import atomic_path
+from treeik.errors import BatchError
+
+_fmt = np.lib.format
+
+
+class NpzRows:
+    """Lazy, row-sliceable view of the arrays of one ``.npz`` file (use as a context manager)."""
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.path = Path(path)
+        try:
+            self._zip = zipfile.ZipFile(self.path)
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise BatchError(f"{self.path}: not a readable .npz file ({exc})") from None
+        self._members = {n[: -len(".npy")]: n for n in self._zip.namelist() if n.endswith(".npy")}
+        self._headers: dict[str, tuple[tuple[int, ...], np.dtype, int | None]] = {}
+        self._whole: dict[str, np.ndarray] = {}
+
+    def __enter__(self) -> NpzRows:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._zip.close()
+
+    def names(self) -> list[str]:
+        return list(self._members)
+
+    def _header(self, key: str) -> tuple[tuple[int, ...], np.dtype, int | None]:
+        """(shape, dtype, data offset or None when the member must be loaded whole)."""
+        if key not in self._headers:
+            with self._zip.open(self._members[key]) as f:
+                try:
+                    version = _fmt.read_magic(f)
+                    if version == (1, 0):
+                        shape, fortran, dtype = _fmt.read_array_header_1_0(f)
+                    elif version == (2, 0):
+                        shape, fortran, dtype = _fmt.read_array_header_2_0(f)
+                    else:  # a newer header: read it whole
+                        whole = self._load(key)
+                        shape, fortran, dtype = whole.shape, True, whole.dtype
+                except ValueError as exc:
+                    raise BatchError(
+                        f"{self.path}: array {key!r} is not a .npy array ({exc})"
+                    ) from None
+                offset = None if fortran or dtype.hasobject else f.tell()
+            self._headers[key] = (tuple(shape), dtype, offset)
+        return self._headers[key]
+
+    def _load(self, key: str) -> np.ndarray:
+        if key not in self._whole:
+            with self._zip.open(self._members[key]) as f:
+                try:
+                    self._whole[key] = _fmt.read_array(f, allow_pickle=False)
+                except ValueError as exc:
+                    raise BatchError(f"{self.path}: array {key!r}: {exc}") from None
+        return self._whole[key]
+
+    def shape(self, key: str) -> tuple[int, ...]:
+        return self._header(key)[0]
+
+    def dtype(self, key: str) -> np.dtype:
+        return self._header(key)[1]
+
+    def rows(self, key: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``[start, stop)`` of array ``key`` (a fresh, writable array)."""
+        shape, dtype, offset = self._header(key)
+        stop = min(stop, shape[0])
+        if offset is None:
+            return np.array(self._load(key)[start:stop])
+        row_items = int(np.prod(shape[1:], dtype=np.int64))
+        n = max(0, stop - start)
+        with self._zip.open(self._members[key]) as f:
+            f.seek(offset + start * row_items * dtype.itemsize)
+            data = f.read(n * row_items * dtype.itemsize)
+        return np.frombuffer(data, dtype=dtype).reshape((n, *shape[1:])).copy()
+
+
+def write_npz_streamed(
+    path: str | os.PathLike[str],
+    arrays: Iterable[tuple[str, tuple[int, ...], np.dtype, Callable[[], Iterator[np.ndarray]]]],
+) -> None:
+    """Write an ``.npz`` atomically, each array from a generator of row chunks.
+
+    ``arrays`` yields ``(name, shape, dtype, chunks)``; ``chunks()`` yields arrays whose rows
+    concatenate to ``shape``. Only one chunk is in memory at a time.
+    """
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+        for name, shape, dtype, chunks in arrays:
+            dtype = np.dtype(dtype)
+            header = {"descr": _fmt.dtype_to_descr(dtype), "fortran_order": False, "shape": shape}
+            written = 0
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
+                _fmt.write_array_header_2_0(f, header)
+                for chunk in chunks():
+                    chunk = np.ascontiguousarray(chunk, dtype=dtype)
+                    f.write(chunk.tobytes())
+                    written += chunk.shape[0] if chunk.ndim else 1
+            if shape and written != shape[0]:
+                raise BatchError(f"{path}: array {name!r}: wrote {written} rows of {shape[0]}")

@@ -1,0 +1,175 @@
+"""The default executor: a pool of local worker processes, one task in flight per worker.
+
+Not ``concurrent.futures``: when one of its workers dies, the whole pool breaks and every
+pending future fails, so the task that killed it cannot be told from the innocent ones. Here
+each worker has its own pipe; the parent waits on the pipes and on the processes' sentinels
+together, so a death is charged to the one task that worker held, and the worker is replaced.
+Workers are started with ``spawn`` (no fork of a parent that may hold threads or MuJoCo state)
+and ignore Ctrl-C: the parent stops them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import signal
+from multiprocessing.connection import Connection, wait
+
+from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError, portable
+from treeik.errors import BatchError
+
+
+def _worker_main(conn: Connection, job: Job, name: str) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    worker = Worker(job, name)
+    try:
+        conn.send(("ready", worker.ready()))
+    except Exception as exc:
+        conn.send(("error", portable(exc)))
+        return
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        conn.send(worker.run(task))
+
+
+class _Slot:
+    def __init__(self, ctx: mp.context.BaseContext, job: Job, index: int):
+        self.conn, child = ctx.Pipe()
+        self.name = f"pool-{index}"
+        self.process = ctx.Process(
+            target=_worker_main,
+            args=(child, job, self.name),
+            name=f"treeik-{self.name}",
+            daemon=True,
+        )
+        self.process.start()
+        child.close()
+        self.task: Task | None = None
+
+    def ready(self) -> None:
+        """Wait for the worker's state to be built; raise what stopped it."""
+        wait([self.conn, self.process.sentinel])
+        message = None
+        if self.conn.poll():
+            try:
+                message = self.conn.recv()
+            except (EOFError, OSError):
+                message = None
+        if message is None:
+            self.process.join(timeout=5)
+            raise BatchError(
+                f"worker {self.name} exited (exit code {self.process.exitcode}) before it was "
+                "ready; a script that starts a batch on the process pool needs the "
+                "`if __name__ == '__main__':` guard (its workers are spawned and import it)"
+            )
+        if message[0] == "error":
+            raise message[1]
+
+
+class PoolExecutor:
+    """``workers`` local processes (default: the CPU count)."""
+
+    name = "pool"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self._ctx = mp.get_context("spawn")
+        self._slots: list[_Slot] = []
+        self._job: Job | None = None
+        self.restarts = 0
+
+    def start(self, job: Job) -> None:
+        self._job = job
+        self._slots = [_Slot(self._ctx, job, i) for i in range(self.workers)]
+        try:
+            for slot in self._slots:  # started together, waited for in turn
+                slot.ready()
+        except BaseException:
+            self.close()
+            raise
+
+    def free(self) -> int:
+        return sum(s.task is None for s in self._slots)
+
+    def busy(self) -> int:
+        return len(self._slots) - self.free()
+
+    def submit(self, task: Task) -> str:
+        """Hand ``task`` to an idle worker; returns the worker's name (``pool-I:PID``)."""
+        slot = next(s for s in self._slots if s.task is None)
+        if not slot.process.is_alive():  # died idle (after its last reply): nothing to charge
+            slot = self._respawn(slot)
+        slot.task = task
+        with contextlib.suppress(BrokenPipeError, OSError):  # dead: wait() sees its sentinel
+            slot.conn.send(task)
+        return f"{slot.name}:{slot.process.pid}"
+
+    def worker_pids(self) -> dict[str, int]:
+        return {s.name: s.process.pid for s in self._slots if s.process.pid is not None}
+
+    def wait(self) -> list[Reply]:
+        """Block until at least one busy worker replies or dies; their replies."""
+        busy = [s for s in self._slots if s.task is not None]
+        ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy]))
+        replies: list[Reply] = []
+        for s in busy:
+            reply = None
+            if s.conn in ready:
+                try:
+                    reply = s.conn.recv()
+                except (EOFError, OSError):
+                    reply = None  # died before replying
+            elif s.process.sentinel not in ready:
+                continue
+            if reply is None:
+                replies.append(self._replace(s))
+            else:
+                s.task = None
+                replies.append(reply)
+                if s.process.sentinel in ready:
+                    self._respawn(s)
+        return replies
+
+    def _replace(self, slot: _Slot) -> Reply:
+        assert slot.task is not None and self._job is not None
+        slot.process.join(timeout=5)
+        code = slot.process.exitcode
+        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        reply = Reply(
+            slot.task.key,
+            error=WorkerDiedError(
+                f"worker {slot.name} (pid {slot.process.pid}) died ({how}) while running it"
+            ),
+            died=True,
+            worker=slot.name,
+        )
+        self._respawn(slot)
+        return reply
+
+    def _respawn(self, slot: _Slot) -> _Slot:
+        assert self._job is not None
+        slot.process.join(timeout=5)
+        slot.conn.close()
+        index = self._slots.index(slot)
+        self._slots[index] = new = _Slot(self._ctx, self._job, index)
+        new.ready()
+        self.restarts += 1
+        return new
+
+    def close(self) -> None:
+        for s in self._slots:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                s.conn.send(None)
+        for s in self._slots:
+            s.process.join(timeout=2)
+            if s.process.is_alive():  # busy: stopping mid-task loses nothing but that task
+                s.process.kill()
+                s.process.join()
+            s.conn.close()
+        self._slots = []

@@ -1,0 +1,137 @@
+"""The Ray executor: the same workers as the pool, as Ray actors on a cluster.
+
+One actor per worker (``num_cpus=1`` each) holds its model and solver between tasks, exactly as
+a pool process does. ``address``: ``None`` starts a local cluster on 127.0.0.1 for the run and
+stops it after; ``"auto"`` or ``"HOST:PORT"`` / ``"ray://HOST:PORT"`` joins an existing one
+(whose nodes must have treeik installed and reach the model path or use a bundled model name).
+An actor that dies charges its one task (retried by the engine) and is replaced.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any
+
+from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError
+from treeik.errors import BatchError
+
+
+def import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise BatchError(
+            "--ray needs the optional dependency ray: pip install 'treeik[ray]'"
+        ) from None
+    return ray
+
+
+class RayExecutor:
+    """``workers`` Ray actors (default: the cluster's CPUs, or 2 for a local cluster)."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None):
+        self.address = address or None
+        self._requested = workers
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self._ray: Any = None
+        self._owns_cluster = False
+        self._actors: list[Any] = []
+        self._busy: dict[Any, tuple[int, Task]] = {}  # ObjectRef -> (actor index, task)
+        self._pids: list[int] = []
+        self._job: Job | None = None
+        self.restarts = 0
+
+    def start(self, job: Job) -> None:
+        ray = self._ray = import_ray()
+        self._job = job
+        if not ray.is_initialized():
+            options: dict[str, Any] = {
+                "include_dashboard": False,
+                "logging_level": logging.WARNING,
+                "log_to_driver": True,  # a worker's own output still reaches the terminal
+            }
+            try:
+                if self.address is None:
+                    ray.init(num_cpus=self.workers, _node_ip_address="127.0.0.1", **options)
+                else:
+                    ray.init(address=self.address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise BatchError(f"--ray {self.address or ''}: {exc}".strip()) from None
+            self._owns_cluster = True
+        if self._requested is None and self.address is not None:
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._remote = ray.remote(num_cpus=1, max_restarts=0)(Worker)
+        self._actors = [self._new_actor(i) for i in range(self.workers)]
+        self._pids = [self._ready(a) for a in self._actors]
+
+    def _ready(self, actor: Any) -> int:
+        """Wait for an actor's state; its pid. The job's own error (a bad model) is raised."""
+        ray = self._ray
+        try:
+            return ray.get(actor.ready.remote())
+        except ray.exceptions.RayTaskError as exc:
+            cause = getattr(exc, "cause", None)
+            raise (cause if isinstance(cause, Exception) else BatchError(str(exc))) from None
+        except ray.exceptions.RayActorError as exc:
+            raise BatchError(
+                f"a Ray worker could not start: {' '.join(str(exc).split())}"
+            ) from None
+
+    def _new_actor(self, index: int) -> Any:
+        assert self._job is not None
+        return self._remote.remote(self._job, f"ray-{index}")
+
+    def free(self) -> int:
+        return self.workers - len(self._busy)
+
+    def busy(self) -> int:
+        return len(self._busy)
+
+    def worker_pids(self) -> dict[str, int]:
+        return {f"ray-{i}": pid for i, pid in enumerate(self._pids)}
+
+    def submit(self, task: Task) -> str:
+        held = {i for i, _ in self._busy.values()}
+        index = next(i for i in range(self.workers) if i not in held)
+        ref = self._actors[index].run.remote(task)
+        self._busy[ref] = (index, task)
+        return f"ray-{index}:{self._pids[index]}"
+
+    def wait(self) -> list[Reply]:
+        ray = self._ray
+        ready, _ = ray.wait(list(self._busy), num_returns=1)
+        replies = []
+        for ref in ready:
+            index, task = self._busy.pop(ref)
+            try:
+                replies.append(ray.get(ref))
+            except ray.exceptions.RayActorError as exc:
+                reason = " ".join(str(exc).split())[:200]
+                replies.append(
+                    Reply(
+                        task.key,
+                        error=WorkerDiedError(
+                            f"Ray actor ray-{index} died while running it: {reason}"
+                        ),
+                        died=True,
+                        worker=f"ray-{index}",
+                    )
+                )
+                self._actors[index] = self._new_actor(index)
+                self._pids[index] = self._ready(self._actors[index])
+                self.restarts += 1
+        return replies
+
+    def close(self) -> None:
+        ray = self._ray
+        if ray is None:
+            return
+        for a in self._actors:
+            ray.kill(a)
+        self._actors, self._busy = [], {}
+        if self._owns_cluster:
+            ray.shutdown()
+            self._owns_cluster = False
