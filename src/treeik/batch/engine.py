@@ -125,11 +125,11 @@ def run_batch(
     exhausted = False
     t_first: float | None = None
     t_last = 0.0
+    started = False
     with manifest.open(job), bar:
-        executor.start(job)
         try:
             while True:
-                while executor.free() and (retries or not exhausted):
+                while (not started or executor.free()) and (retries or not exhausted):
                     if retries:
                         task = retries.popleft()
                     else:
@@ -143,12 +143,14 @@ def run_batch(
                             summary.units_skipped += task.units
                             bar.update(task.units)
                             continue
-                    attempts[task.key] = attempts.get(task.key, 0) + 1
-                    if t_first is None:
+                    if not started:  # workers start only when a task needs one
+                        executor.start(job)
+                        started = True
                         t_first = time.perf_counter()
+                    attempts[task.key] = attempts.get(task.key, 0) + 1
                     running[task.key] = task
                     emit("dispatch", task, executor.submit(task))
-                if not executor.busy():
+                if not started or not executor.busy():
                     break
                 for reply in executor.wait():
                     t_last = time.perf_counter()
@@ -177,7 +179,8 @@ def run_batch(
                         bar.update(task.units)
                         emit("failed", task, reply.reason)
         finally:
-            executor.close()
+            if started:
+                executor.close()
     summary.wall_s = (t_last - t_first) if t_first is not None else 0.0
     return summary
 

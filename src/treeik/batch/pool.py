@@ -4,8 +4,10 @@ Not ``concurrent.futures``: when one of its workers dies, the whole pool breaks 
 pending future fails, so the task that killed it cannot be told from the innocent ones. Here
 each worker has its own pipe; the parent waits on the pipes and on the processes' sentinels
 together, so a death is charged to the one task that worker held, and the worker is replaced.
-Workers are started with ``spawn`` (no fork of a parent that may hold threads or MuJoCo state)
-and ignore Ctrl-C: the parent stops them.
+Workers are forked from a ``forkserver`` (``spawn`` where there is none): never from the parent,
+which may hold threads and MuJoCo state; the server imports MuJoCo, mink and treeik once, so
+starting (and replacing) a worker costs a fork, not an import. Workers ignore Ctrl-C: the
+parent stops them.
 """
 
 from __future__ import annotations
@@ -18,6 +20,17 @@ from multiprocessing.connection import Connection, wait
 
 from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError, portable
 from treeik.errors import BatchError
+
+#: Imported once by the fork server, before any worker is forked from it.
+_PRELOAD = ["numpy", "mujoco", "mink", "treeik.batch.jobs", "treeik.solvers.qp"]
+
+
+def _context() -> mp.context.BaseContext:
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)  # used when the server starts (once per process)
+    return ctx
 
 
 def _worker_main(conn: Connection, job: Job, name: str) -> None:
@@ -79,7 +92,7 @@ class PoolExecutor:
 
     def __init__(self, workers: int | None = None):
         self.workers = max(1, int(workers or os.cpu_count() or 1))
-        self._ctx = mp.get_context("spawn")
+        self._ctx = _context()
         self._slots: list[_Slot] = []
         self._job: Job | None = None
         self.restarts = 0
@@ -163,12 +176,17 @@ class PoolExecutor:
         return new
 
     def close(self) -> None:
+        """Stop the workers: idle ones when they read the stop message; busy ones (after
+        Ctrl-C or an error) at once. Their task was not committed and is redone next run."""
         for s in self._slots:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                s.conn.send(None)
+            if s.task is None:
+                with contextlib.suppress(BrokenPipeError, OSError):
+                    s.conn.send(None)
+            else:
+                s.process.kill()
         for s in self._slots:
-            s.process.join(timeout=2)
-            if s.process.is_alive():  # busy: stopping mid-task loses nothing but that task
+            s.process.join(timeout=5)
+            if s.process.is_alive():
                 s.process.kill()
                 s.process.join()
             s.conn.close()

@@ -29,10 +29,11 @@ from treeik.batch.files import savez_atomic, sha256_bytes, sha256_file
 from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.batch.npz import NpzRows, write_npz_streamed
-from treeik.errors import BatchError, TargetError
-from treeik.model import load_model
+from treeik.errors import BatchError, SolverError, TargetError
+from treeik.model import is_com, load_model
 from treeik.solvers import make_solver
 from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, make_target
+from treeik.solvers.registry import solver_class
 
 Q0_KEY = "q0"
 DEFAULT_CHUNK = 128  # problems per task: ~0.5 s of QP work on the seed tree, ~1 ms overhead
@@ -229,7 +230,11 @@ def solve_batch(
     make_solver(solver, model, **settings)  # unknown solver or bad setting: refused here
     info = check_targets_file(targets, model.nq, chunk)
     for f in info.frames:
-        model.frame(f)  # FrameNotFoundError naming the valid frames
+        if is_com(f):
+            if not solver_class(solver).supports_com:
+                raise SolverError(f"solver {solver!r} cannot track the com target; use qp")
+        else:
+            model.frame(f)  # FrameNotFoundError naming the valid frames
     parts = parts_dir(out)
     job = SolveJob(
         robot=str(robot),

@@ -13,11 +13,11 @@ import os
 import sys
 from collections.abc import Sequence
 
-from treeik.cli import _common, bench, drag, kinematics, run, solve
+from treeik.cli import _common, bench, drag, kinematics, run, solve, solve_batch
 from treeik.errors import TreeikError
 
 # Subcommand modules in the order ``--help`` lists them.
-COMMAND_MODULES = [kinematics, solve, run, bench, drag]
+COMMAND_MODULES = [kinematics, solve, solve_batch, run, bench, drag]
 
 
 def build_parser() -> argparse.ArgumentParser:

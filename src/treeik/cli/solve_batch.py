@@ -1,0 +1,119 @@
+"""``treeik solve-batch``: many static IK problems from a targets file, across cores or on Ray."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from treeik.batch import make_executor, solve_batch
+from treeik.batch.solve import DEFAULT_CHUNK
+from treeik.cli._common import print_json
+from treeik.cli.solve import MODEL_HELP
+from treeik.errors import SolverError
+from treeik.solvers import solver_names
+from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
+from treeik.solvers.registry import check_backend, solver_class
+
+
+def add_executor_options(p: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--ray [ADDRESS]``, shared by the batch commands."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes (default: the CPU count; on an existing Ray cluster: its CPUs)",
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray (pip install 'treeik[ray]'): an existing cluster's ADDRESS, 'auto', or "
+        "nothing for a local cluster on 127.0.0.1 started for the run and stopped after",
+    )
+
+
+def executor_from_args(args: argparse.Namespace):
+    return make_executor(args.workers, args.ray or None, use_ray=args.ray is not None)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "solve-batch",
+        help="static IK of many problems from a targets file, on all cores or on Ray",
+        description=(
+            "Solve every problem of TARGETS.npz: one array per frame name, (K, 3) positions [m] "
+            "or (K, 7) poses (x, y, z, qw, qx, qy, qz), and optionally q0, (K, nq) start "
+            "configurations (default: the home keyframe). Problem k asks every frame for row "
+            "k at once. RESULT.npz holds q (K, nq), converged, iterations, time_s [s], "
+            "errors_position [m] and errors_rotation [rad] (K, frames; NaN: position-only), "
+            "frames, and solved (False for a chunk that failed twice). Chunks of --chunk "
+            "problems are the tasks; they and the manifest go to RESULT.parts/, so a rerun "
+            "resumes. Exit code 0 when every chunk ran (converged or not), 1 when one failed."
+        ),
+    )
+    p.add_argument("targets", metavar="TARGETS.npz", help="the targets file")
+    p.add_argument("--robot", required=True, metavar="MODEL", help=MODEL_HELP)
+    p.add_argument("--out", required=True, metavar="RESULT.npz", help="the result file")
+    p.add_argument("--solver", default="qp", help=f"one of {', '.join(solver_names())}")
+    p.add_argument("--backend", help="QP backend for --solver qp (daqp, osqp, quadprog, clarabel)")
+    add_executor_options(p)
+    p.add_argument(
+        "--chunk",
+        type=int,
+        default=DEFAULT_CHUNK,
+        metavar="K",
+        help=f"problems per task (default {DEFAULT_CHUNK})",
+    )
+    p.add_argument("--tol-pos", type=float, default=DEFAULT_TOL_POS, metavar="M", help="[m]")
+    p.add_argument("--tol-rot", type=float, default=DEFAULT_TOL_ROT, metavar="RAD", help="[rad]")
+    p.add_argument("--max-iter", type=int, metavar="N", help="iteration limit per problem")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=run_solve_batch)
+
+
+def run_solve_batch(args: argparse.Namespace) -> int:
+    settings: dict[str, object] = {}
+    if args.backend is not None:
+        if not solver_class(args.solver).has_backends:
+            raise SolverError(f"--backend: solver {args.solver!r} has no QP backends")
+        settings["backend"] = check_backend(args.backend)
+    for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
+        if not (math.isfinite(val) and val > 0):
+            raise SolverError(f"{name} must be a finite number > 0, got {val}")
+    if args.max_iter is not None and not 0 <= args.max_iter <= MAX_ITERATIONS:
+        raise SolverError(f"--max-iter must be in [0, {MAX_ITERATIONS:,}], got {args.max_iter}")
+    summary = solve_batch(
+        args.targets,
+        args.robot,
+        args.out,
+        executor=executor_from_args(args),
+        solver=args.solver,
+        solver_settings=settings,
+        chunk=args.chunk,
+        tol_pos=args.tol_pos,
+        tol_rot=args.tol_rot,
+        max_iter=args.max_iter,
+    )
+    with np.load(args.out) as z:
+        converged, solved = int(z["converged"].sum()), int(z["solved"].sum())
+        problems = int(z["solved"].shape[0])
+    if args.json:
+        print_json(
+            {
+                **summary.to_dict(),
+                "problems": problems,
+                "converged": converged,
+                "solved": solved,
+                "out": str(args.out),
+            }
+        )
+    else:
+        print(summary.line("problem"))
+        print(f"{converged} of {problems} problems converged; result in {args.out}")
+        for key, reason in summary.failures.items():
+            print(f"failed {key}: {reason}")
+    return 1 if summary.failed else 0

@@ -1,0 +1,323 @@
+"""treeik.batch and ``treeik solve-batch``: the process pool and Ray give the serial results,
+a worker killed mid-task costs one retry, an interrupted run resumes, failures are recorded."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+from pathlib import Path
+
+import mink
+import numpy as np
+import pytest
+
+from treeik import errors
+from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
+from treeik.batch.files import write_bytes_atomic
+from treeik.batch.manifest import read_records
+from treeik.batch.npz import NpzRows
+from treeik.cli import main
+from treeik.model import load_model, rotation_to_wxyz
+from treeik.solvers import make_solver, make_target
+
+FRAMES = ("E1", "E2", "E3")
+K, CHUNK = 24, 5  # 5 tasks, the last one short
+
+
+def _subclasses(cls: type) -> list[type]:
+    return [cls, *(s for c in cls.__subclasses__() for s in _subclasses(c))]
+
+
+@pytest.mark.parametrize("cls", _subclasses(errors.TreeikError), ids=lambda c: c.__name__)
+def test_project_errors_pickle_as_themselves(cls: type[errors.TreeikError]) -> None:
+    exc = cls("frame 'E9' is not in model 'seed_tree'")
+    back = pickle.loads(pickle.dumps(exc))
+    assert type(back) is cls and str(back) == str(exc)
+
+
+@pytest.fixture(scope="module")
+def targets_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """K full-pose problems (FK of random in-limit configurations) with random starts."""
+    model = load_model("seed_tree")
+    rng = np.random.default_rng(7)
+    lo, hi = model.lower_upper()
+    lo, hi = np.maximum(lo, -2.0), np.minimum(hi, 2.0)
+    goals, starts = rng.uniform(lo, hi, (K, model.nq)), rng.uniform(lo, hi, (K, model.nq))
+    rows: dict[str, list[np.ndarray]] = {f: [] for f in FRAMES}
+    for q in goals:
+        T = model.fk(q, list(FRAMES))
+        for f in FRAMES:
+            rows[f].append(np.r_[T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])])
+    rows["E3"] = [r[:3] for r in rows["E3"]]  # one position-only frame
+    path = tmp_path_factory.mktemp("targets") / "targets.npz"
+    np.savez(path, q0=starts, **{f: np.array(v) for f, v in rows.items()})
+    return path
+
+
+@pytest.fixture(scope="module")
+def serial(targets_file: Path) -> dict[str, np.ndarray]:
+    """The same problems solved one by one in this process, without treeik.batch."""
+    model = load_model("seed_tree")
+    solver = make_solver("qp", model)
+    z = np.load(targets_file)
+    out: dict[str, list] = {"q": [], "converged": [], "iterations": [], "errors_position": []}
+    for k in range(K):
+        targets = [
+            make_target(f, z[f][k, :3], z[f][k, 3:] if z[f].shape[1] == 7 else None) for f in FRAMES
+        ]
+        res = solver.solve(targets, z["q0"][k])
+        out["q"].append(res.q)
+        out["converged"].append(res.converged)
+        out["iterations"].append(res.iterations)
+        out["errors_position"].append([res.errors[f].position for f in FRAMES])
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def assert_same_as_serial(result: Path, serial: dict[str, np.ndarray]) -> None:
+    with np.load(result) as z:
+        assert z["solved"].all()
+        assert list(z["frames"]) == list(FRAMES)
+        for key, want in serial.items():
+            np.testing.assert_array_equal(z[key], want, err_msg=key)  # bit for bit
+        assert np.isnan(z["errors_rotation"][:, 2]).all()  # E3 is position-only
+        assert (z["time_s"] > 0).all()
+    assert serial["converged"].mean() > 0.8  # the problems are real ones, mostly solved
+
+
+def test_pool_equals_serial(targets_file: Path, serial: dict, tmp_path: Path) -> None:
+    out = tmp_path / "result.npz"
+    s = solve_batch(targets_file, "seed_tree", out, executor=make_executor(2), chunk=CHUNK)
+    assert (s.done, s.failed, s.skipped, s.retried, s.units_done) == (5, 0, 0, 0, K)
+    assert_same_as_serial(out, serial)
+    records = read_records(tmp_path / "result.parts" / "manifest.jsonl")
+    assert sorted(records) == [f"chunk-{i:06d}" for i in range(5)]
+    assert {r["status"] for r in records.values()} == {"done"}
+    assert {r["worker"] for r in records.values()} == {"pool-0", "pool-1"}
+    # A second run finds everything done and only reassembles the result.
+    s2 = solve_batch(targets_file, "seed_tree", out, executor=make_executor(2), chunk=CHUNK)
+    assert (s2.done, s2.skipped, s2.units_skipped) == (0, 5, K)
+    assert_same_as_serial(out, serial)
+
+
+def test_killed_worker_is_retried(targets_file: Path, serial: dict, tmp_path: Path) -> None:
+    """SIGKILL of the worker that was just handed chunk 2: that chunk alone runs again."""
+    killed: list[str] = []
+
+    def kill_on_dispatch(event: str, task: Task, detail: str) -> None:
+        if event == "dispatch" and task.key == "chunk-000002" and not killed:
+            killed.append(detail)
+            os.kill(int(detail.rsplit(":", 1)[1]), signal.SIGKILL)
+
+    out = tmp_path / "result.npz"
+    s = solve_batch(
+        targets_file,
+        "seed_tree",
+        out,
+        executor=make_executor(2),
+        chunk=CHUNK,
+        on_event=kill_on_dispatch,
+    )
+    assert killed and (s.done, s.failed, s.retried) == (5, 0, 1)
+    records = read_records(tmp_path / "result.parts" / "manifest.jsonl")
+    assert records["chunk-000002"]["attempts"] == 2
+    assert all(r["attempts"] == 1 for k, r in records.items() if k != "chunk-000002")
+    journal = (tmp_path / "result.parts" / "manifest.jsonl").read_text()
+    assert "signal 9" in journal  # the retry line says how the worker died
+    assert_same_as_serial(out, serial)
+
+
+def test_interrupted_run_resumes(targets_file: Path, serial: dict, tmp_path: Path) -> None:
+    def stop_after_two(event: str, task: Task, detail: str) -> None:
+        if event == "done" and len(done) == 1:
+            raise KeyboardInterrupt
+        if event == "done":
+            done.append(task.key)
+
+    done: list[str] = []
+    out = tmp_path / "result.npz"
+    with pytest.raises(KeyboardInterrupt):
+        solve_batch(
+            targets_file,
+            "seed_tree",
+            out,
+            executor=make_executor(2),
+            chunk=CHUNK,
+            on_event=stop_after_two,
+        )
+    assert not out.exists()  # no half result
+    parts = tmp_path / "result.parts"
+    records = read_records(parts / "manifest.jsonl")
+    assert sum(r["status"] == "done" for r in records.values()) == 2
+    assert not [p for p in parts.iterdir() if p.name.startswith(".")]  # no temporary left
+    s = solve_batch(targets_file, "seed_tree", out, executor=make_executor(2), chunk=CHUNK)
+    assert (s.skipped, s.done, s.failed) == (2, 3, 0)
+    assert_same_as_serial(out, serial)
+
+
+class FlakyJob(Job):
+    """Doubles a number; fails on two keys: with treeik's own error and with mink's."""
+
+    kind = "flaky"
+
+    def __init__(self, out: str):
+        self.out = out
+
+    def settings(self) -> dict:
+        return {}
+
+    def setup(self) -> object:
+        return load_model("seed_tree").mj
+
+    def run(self, state: object, task: Task) -> int:
+        if task.key == "bad":
+            raise errors.TargetError("target 'E1': position must be 3 finite numbers")
+        if task.key == "mink":
+            raise mink.NotWithinConfigurationLimits(0, 1.5, -1.0, 1.0, state)
+        return 2 * task.payload
+
+    def commit(self, task: Task, result: int) -> None:
+        write_bytes_atomic(Path(self.out) / f"{task.key}.json", json.dumps(result).encode())
+
+    def output_exists(self, task: Task) -> bool:
+        return (Path(self.out) / f"{task.key}.json").is_file()
+
+
+def test_failures_are_retried_once_then_recorded(tmp_path: Path) -> None:
+    tasks = [Task(k, k, 1, i) for i, k in enumerate(["a", "bad", "b", "mink", "c"])]
+    s = run_batch(
+        FlakyJob(str(tmp_path)),
+        tasks,
+        Manifest(tmp_path / "m.jsonl"),
+        make_executor(2),
+        progress=False,
+    )
+    assert (s.done, s.failed, s.retried) == (3, 2, 2)
+    assert s.failures["bad"] == "TargetError: target 'E1': position must be 3 finite numbers"
+    # mink's exception does not survive pickling: it arrives as a BatchError naming it.
+    assert s.failures["mink"].startswith("BatchError: NotWithinConfigurationLimits:")
+    assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 4, 8]
+    records = read_records(tmp_path / "m.jsonl")
+    assert records["bad"]["status"] == "failed" and records["bad"]["attempts"] == 2
+
+
+def test_npz_rows_read_slices_without_loading(tmp_path: Path) -> None:
+    a = np.arange(7000.0).reshape(1000, 7)
+    np.savez(tmp_path / "s.npz", a=a, f=np.asfortranarray(a))
+    np.savez_compressed(tmp_path / "c.npz", a=a)
+    for name in ("s.npz", "c.npz"):
+        with NpzRows(tmp_path / name) as z:
+            np.testing.assert_array_equal(z.rows("a", 990, 1005), a[990:])
+            np.testing.assert_array_equal(z.rows("a", 3, 5), a[3:5])
+    with NpzRows(tmp_path / "s.npz") as z:
+        np.testing.assert_array_equal(z.rows("f", 10, 12), a[10:12])
+
+
+@pytest.mark.parametrize(
+    ("arrays", "words"),
+    [
+        ({"E1": np.zeros((4, 4))}, ["'E1'", "shape (4, 4)", "(K, 3) or (K, 7)"]),
+        ({"E1": np.zeros((4, 3)), "E2": np.zeros((5, 3))}, ["different row counts"]),
+        ({"E1": np.array([[0, 0, 0], [0, np.nan, 0]])}, ["E1[1] is not finite"]),
+        ({"E1": np.zeros((2, 7))}, ["E1[0] has a zero quaternion"]),
+        ({"E1": np.zeros((2, 3)), "q0": np.zeros((2, 4))}, ["'q0'", "(K, 9) start"]),
+        ({"E9": np.zeros((2, 3))}, ["unknown frame 'E9'"]),
+        ({"com": np.zeros((2, 3))}, ["cannot track the com"]),  # with --solver poe below
+    ],
+)
+def test_bad_targets_one_line_nothing_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], arrays: dict, words: list[str]
+) -> None:
+    np.savez(tmp_path / "t.npz", **arrays)
+    out = tmp_path / "out" / "r.npz"
+    solver = "poe" if "com" in arrays else "qp"
+    argv = [
+        "solve-batch",
+        str(tmp_path / "t.npz"),
+        "--robot",
+        "seed_tree",
+        "--out",
+        str(out),
+        "--solver",
+        solver,
+    ]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1, err
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "out").exists()
+
+
+# Ray: a local cluster on 127.0.0.1. The first test lets the command start and stop its own;
+# the fixture then starts one for the rest of the module, as a user's script would.
+
+
+def test_ray_local_cluster_from_the_command(
+    targets_file: Path, serial: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import ray
+
+    out = tmp_path / "result.npz"
+    argv = [
+        "solve-batch",
+        str(targets_file),
+        "--robot",
+        "seed_tree",
+        "--out",
+        str(out),
+        "--chunk",
+        str(CHUNK),
+        "--workers",
+        "2",
+        "--ray",
+        "--json",
+    ]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert (summary["executor"], summary["done"], summary["converged"]) == (
+        "ray",
+        5,
+        int(serial["converged"].sum()),
+    )
+    assert captured.err == ""
+    assert not ray.is_initialized()  # the run's own cluster is stopped after it
+    assert_same_as_serial(out, serial)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1")
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_killed_actor_is_retried(
+    ray_cluster, targets_file: Path, serial: dict, tmp_path: Path
+) -> None:
+    killed: list[str] = []
+
+    def kill_on_dispatch(event: str, task: Task, detail: str) -> None:
+        if event == "dispatch" and task.key == "chunk-000001" and not killed:
+            killed.append(detail)
+            os.kill(int(detail.rsplit(":", 1)[1]), signal.SIGKILL)
+
+    out = tmp_path / "result.npz"
+    s = solve_batch(
+        targets_file,
+        "seed_tree",
+        out,
+        executor=make_executor(2, use_ray=True),
+        chunk=CHUNK,
+        on_event=kill_on_dispatch,
+    )
+    assert killed and (s.executor, s.done, s.failed, s.retried) == ("ray", 5, 0, 1)
+    records = read_records(tmp_path / "result.parts" / "manifest.jsonl")
+    assert records["chunk-000001"]["attempts"] == 2
+    assert ray_cluster.is_initialized()  # a cluster the run did not start is left running
+    assert_same_as_serial(out, serial)
