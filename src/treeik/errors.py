@@ -46,6 +46,10 @@ class ScenarioError(TreeikError, ValueError):
     """A scenario file is malformed: bad TOML, missing key, wrong type or out-of-range value."""
 
 
+class MotionError(TreeikError, ValueError):
+    """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key, reason."""
+
+
 class BatchError(TreeikError, ValueError):
     """A batch cannot run: unreadable inputs, an output in the way, Ray missing or unreachable;
     or a task's exception that could not cross a process boundary as itself (its type is named).
