@@ -158,7 +158,14 @@ def run_batch(
                     n = attempts[task.key]
                     if reply.ok:
                         job.commit(task, reply.result)  # outputs in place before the record
-                        manifest.record(task, "done", n, reply.seconds, worker=reply.worker)
+                        manifest.record(
+                            task,
+                            "done",
+                            n,
+                            reply.seconds,
+                            worker=reply.worker,
+                            extra=job.record(reply.result),
+                        )
                         summary.done += 1
                         summary.units_done += task.units
                         summary.task_seconds += reply.seconds

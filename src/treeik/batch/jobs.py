@@ -89,6 +89,10 @@ class Job(abc.ABC):
     def output_exists(self, task: Task) -> bool:
         """Whether the task's outputs are on disk (a done task whose outputs vanished is redone)."""
 
+    def record(self, result: Any) -> dict[str, Any]:
+        """Extra fields of a done task's manifest record (headline metrics; none by default)."""
+        return {}
+
     def discard(self, task: Task) -> None:  # noqa: B027 - an optional hook
         """Remove outputs an earlier run left for a task that failed now (none by default)."""
 

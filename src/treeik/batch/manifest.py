@@ -79,6 +79,7 @@ class Manifest:
         seconds: float,
         error: str = "",
         worker: str = "",
+        extra: dict[str, Any] | None = None,
     ) -> None:
         rec = {
             "key": task.key,
@@ -89,6 +90,7 @@ class Manifest:
             "seconds": seconds,
             "error": error,
             "worker": worker,
+            **(extra or {}),
         }
         self.records[task.key] = rec
         self._append(rec)
