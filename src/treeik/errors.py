@@ -50,6 +50,10 @@ class MotionError(TreeikError, ValueError):
     """A motion file (BVH, keypoint npz) is malformed: the message names file, line or key, reason."""
 
 
+class MapError(TreeikError, ValueError):
+    """A retargeting map is malformed or names robot frames or source joints that do not exist."""
+
+
 class BatchError(TreeikError, ValueError):
     """A batch cannot run: unreadable inputs, an output in the way, Ray missing or unreachable;
     or a task's exception that could not cross a process boundary as itself (its type is named).
