@@ -13,6 +13,7 @@ import mink
 import numpy as np
 import pytest
 
+from conftest import assert_one_line_error
 from treeik import errors
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
 from treeik.batch.files import write_bytes_atomic
@@ -249,6 +250,108 @@ def test_bad_targets_one_line_nothing_written(
     for w in words:
         assert w in err, err
     assert not (tmp_path / "out").exists()
+
+
+# Many clips: keypoint files (issue 15's format) of a CMU-named skeleton walking forward.
+REST = {  # [m], Z up: a CMU clip's first frame
+    "Hips": [0.0, 0.0, 0.915],
+    "Spine1": [-0.009, -0.005, 1.125],
+    "Head": [-0.04, -0.003, 1.329],
+    "LeftUpLeg": [0.063, 0.119, 0.825],
+    "LeftLeg": [0.063, 0.113, 0.489],
+    "LeftFoot": [0.063, 0.105, 0.037],
+    "LeftToeBase": [0.175, 0.105, 0.021],
+    "RightUpLeg": [0.063, -0.105, 0.825],
+    "RightLeg": [0.063, -0.099, 0.48],
+    "RightFoot": [0.063, -0.092, 0.042],
+    "RightToeBase": [0.173, -0.091, 0.027],
+    "LeftArm": [-0.033, 0.201, 1.17],
+    "LeftForeArm": [-0.033, 0.476, 1.131],
+    "LeftHand": [-0.033, 0.625, 1.11],
+    "RightArm": [-0.035, -0.222, 1.153],
+    "RightForeArm": [-0.035, -0.481, 1.117],
+    "RightHand": [-0.035, -0.641, 1.094],
+}
+
+
+def write_clip(path: Path, phase: float, frames: int = 45, fps: float = 30.0) -> None:
+    t = np.arange(frames)[:, None] / fps
+    arrays: dict[str, np.ndarray] = {"fps": np.float64(fps)}
+    for name, p in REST.items():
+        xyz = np.array(p) + t * [0.3, 0.0, 0.0]  # forward at 0.3 m/s
+        if name.endswith(("Hand", "ForeArm")):  # arms swing, each clip at its own phase
+            xyz[:, 0] += 0.05 * np.sin(2 * np.pi * t[:, 0] + phase)
+        arrays[name] = xyz
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("treeik.retarget.keypoints", reason="needs retarget-io's reader")
+    root = tmp_path_factory.mktemp("clips")
+    for name, phase in (("a.npz", 0.0), ("b.npz", 1.0), ("sub/c.npz", 2.0)):
+        write_clip(root / name, phase)
+    write_clip(root / "broken.npz", 0.0)
+    z = dict(np.load(root / "broken.npz"))
+    z["LeftHand"][5, 1] = np.nan
+    np.savez(root / "broken.npz", **z)
+    return root
+
+
+def test_retarget_many_clips_equal_serial(clips: Path, tmp_path: Path, capsys) -> None:
+    from treeik.retarget import retarget_file
+
+    out = tmp_path / "out"
+    argv = [
+        "retarget",
+        str(clips),
+        "--robot",
+        "humanoid",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--no-plots",
+        "--json",
+    ]
+    assert main(argv) == 1  # one clip fails, the others are done
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["done"], summary["failed"], summary["retried"]) == (3, 1, 1)
+    reason = summary["failures"]["broken"]
+    assert reason.startswith("MotionError: ") and str(clips / "broken.npz") in reason, reason
+    records = read_records(out / "manifest.jsonl")
+    assert records["sub/c"]["frames"] == 45 and records["sub/c"]["limit_violations"] == 0
+    for key in ("a", "b", "sub/c"):
+        serial = tmp_path / "serial" / key
+        retarget_file(clips / f"{key}.npz", "humanoid", None, serial, plots=False)
+        with np.load(out / key / "motion.npz") as got, np.load(serial / "motion.npz") as want:
+            np.testing.assert_array_equal(got["qpos"], want["qpos"])
+        assert sorted(p.name for p in (out / key).iterdir()) == [
+            "metrics.json",
+            "motion.csv",
+            "motion.npz",
+        ]
+    assert not (out / "broken").exists()
+    # The rerun skips the three done clips and tries the failed one again.
+    assert main(argv) == 1
+    again = json.loads(capsys.readouterr().out)
+    assert (again["skipped"], again["done"], again["failed"]) == (3, 0, 1)
+
+
+def test_retarget_inputs_glob_and_list(clips: Path, tmp_path: Path) -> None:
+    from treeik.batch.retarget import expand_inputs
+
+    root, files = expand_inputs(str(clips / "*.npz"))
+    assert root == clips and [f.name for f in files] == ["a.npz", "b.npz", "broken.npz"]
+    listing = tmp_path / "clips.txt"
+    listing.write_text(f"# two clips\n{clips / 'a.npz'}\n\n{clips / 'sub' / 'c.npz'}  # c\n")
+    assert expand_inputs(str(listing))[1] == [clips / "a.npz", clips / "sub" / "c.npz"]
+    listing.write_text("missing.bvh\n")
+    assert_one_line_error(errors.BatchError, lambda: expand_inputs(str(listing)), "clips.txt:1")
+    assert_one_line_error(
+        errors.BatchError, lambda: expand_inputs(str(tmp_path / "*.bvh")), "matches no motion files"
+    )
 
 
 # Ray: a local cluster on 127.0.0.1. The first test lets the command start and stop its own;

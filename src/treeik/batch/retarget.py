@@ -135,12 +135,12 @@ class RetargetJob(Job):
         }
 
     def setup(self) -> Any:
-        from treeik.retarget.retarget import load_robot
+        from treeik.retarget import load_robot
 
         return load_robot(self.robot)  # one model per worker, for every clip
 
     def run(self, state: Any, task: Task) -> dict[str, Any]:
-        from treeik.retarget.retarget import retarget_file
+        from treeik.retarget import retarget_file
 
         source, data = task.payload
         work = Path(tempfile.mkdtemp(prefix="treeik-clip-"))
@@ -201,8 +201,7 @@ def retarget_batch(
     ``options`` go to :func:`treeik.retarget.retarget` (``ticks_per_frame``, ``joint_speed``,
     ``collision``...). The robot and the map are checked here, before any worker starts.
     """
-    from treeik.retarget.mapping import load_map
-    from treeik.retarget.retarget import load_robot
+    from treeik.retarget import load_map, load_robot
 
     root, files = expand_inputs(inputs)
     out = Path(out_dir)

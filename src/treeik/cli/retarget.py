@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
 from treeik.jsonio import dumps
 
 
@@ -56,10 +57,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    # Several clips (MOTION a glob, a folder or a list file) or --workers/--ray: a batch.
+    add_executor_options(p)
     p.set_defaults(func=run_retarget)
 
 
 def run_retarget(args: argparse.Namespace) -> int:
+    if wants_batch(args):
+        return run_retarget_many(args)
     from treeik.retarget.motion import load_motion
     from treeik.retarget.output import write_outputs
     from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, load_robot, retarget

@@ -7,37 +7,15 @@ import math
 
 import numpy as np
 
-from treeik.batch import make_executor, solve_batch
+from treeik.batch import solve_batch
 from treeik.batch.solve import DEFAULT_CHUNK
+from treeik.cli._batch import add_executor_options, executor_from_args
 from treeik.cli._common import print_json
 from treeik.cli.solve import MODEL_HELP
 from treeik.errors import SolverError
 from treeik.solvers import solver_names
 from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
 from treeik.solvers.registry import check_backend, solver_class
-
-
-def add_executor_options(p: argparse.ArgumentParser) -> None:
-    """``--workers`` and ``--ray [ADDRESS]``, shared by the batch commands."""
-    p.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="worker processes (default: the CPU count; on an existing Ray cluster: its CPUs)",
-    )
-    p.add_argument(
-        "--ray",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="ADDRESS",
-        help="run on Ray (pip install 'treeik[ray]'): an existing cluster's ADDRESS, 'auto', or "
-        "nothing for a local cluster on 127.0.0.1 started for the run and stopped after",
-    )
-
-
-def executor_from_args(args: argparse.Namespace):
-    return make_executor(args.workers, args.ray or None, use_ray=args.ray is not None)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

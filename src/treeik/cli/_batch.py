@@ -1,0 +1,72 @@
+"""What the batch commands share: --workers / --ray, and the multi-clip ``treeik retarget``."""
+
+from __future__ import annotations
+
+import argparse
+
+from treeik.batch import make_executor
+from treeik.batch.engine import Executor
+from treeik.cli._common import print_json
+from treeik.errors import BatchError
+
+
+def add_executor_options(p: argparse.ArgumentParser) -> None:
+    """``--workers N`` and ``--ray [ADDRESS]``."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes (default: the CPU count; on an existing Ray cluster: its CPUs)",
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray (pip install 'treeik[ray]'): an existing cluster's ADDRESS, 'auto', or "
+        "nothing for a local cluster on 127.0.0.1 started for the run and stopped after",
+    )
+
+
+def executor_from_args(args: argparse.Namespace) -> Executor:
+    return make_executor(args.workers, args.ray or None, use_ray=args.ray is not None)
+
+
+def wants_batch(args: argparse.Namespace) -> bool:
+    """``treeik retarget`` runs as a batch: several clips named, or ``--workers`` / ``--ray``."""
+    from treeik.batch.retarget import is_many
+
+    return is_many(args.motion) or args.workers is not None or args.ray is not None
+
+
+def run_retarget_many(args: argparse.Namespace) -> int:
+    """``treeik retarget 'DIR/*.bvh' --robot MODEL --out OUTDIR [--workers N] [--ray [ADDR]]``:
+    one clip per task; exit 0 when every clip is done, 1 when one failed (see the manifest)."""
+    from treeik.batch.retarget import retarget_batch
+    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED
+
+    if args.out is None:
+        raise BatchError("several clips need --out OUTDIR (one folder per clip goes in it)")
+    for name in ("start", "end", "unit"):
+        if getattr(args, name, None) is not None:
+            raise BatchError(f"--{name} applies to one clip; not with a batch of clips")
+    summary = retarget_batch(
+        args.motion,
+        args.robot,
+        args.out,
+        executor=executor_from_args(args),
+        map=args.map,
+        plots=not args.no_plots,
+        ticks_per_frame=args.ticks,
+        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
+        collision="self" if args.collision else None,
+    )
+    if args.json:
+        print_json({**summary.to_dict(), "out": str(args.out)})
+    else:
+        print(summary.line("clip"))
+        for key, reason in summary.failures.items():
+            print(f"failed {key}: {reason}")
+        print(f"outputs in {args.out}/ (one folder per clip), manifest {args.out}/manifest.jsonl")
+    return 1 if summary.failed else 0
