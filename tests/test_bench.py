@@ -66,8 +66,15 @@ def test_quick_bench_writes_every_section(quick_run):
     proc, out, js = quick_run
     assert proc.returncode == 0, proc.stderr
     results = _strict_json(js.read_text())
-    for key in ("machine", "step", "static", "peers", "scaling", "cold_start", "targets"):
+    for key in ("machine", "step", "static", "peers", "scaling", "cold_start", "targets", "batch"):
         assert key in results
+    pool = [r for r in results["batch"]["rows"] if r["executor"] == "pool"]
+    assert {(r["kind"], r["workers"]) for r in pool} >= {("solve", 1), ("solve", 2)}
+    assert all(
+        r["throughput"] > 0 and r["units"] == results["batch"]["problems"]
+        for r in pool
+        if r["kind"] == "solve"
+    )
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -88,6 +95,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "## Peers",
         "## Scaling",
         "## Cold start",
+        "## Batches",
     ):
         assert heading in text
     assert (out.parent / "img" / "bench_scaling.png").stat().st_size > 0

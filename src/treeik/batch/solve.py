@@ -70,7 +70,14 @@ class SolveJob(Job):
 
     def setup(self) -> Any:
         model = load_model(self.robot)
-        return model, make_solver(self.solver, model, **dict(self.solver_settings))
+        solver = make_solver(self.solver, model, **dict(self.solver_settings))
+        # One iteration toward the home pose: one-off costs (mink's first QP, the POE kernel
+        # loaded) land in the worker's start-up, not in its first task.
+        home = model.fk(model.home_q(), [f for f in self.frames if not is_com(f)])
+        if home:
+            warm = [make_target(f, T[:3, 3]) for f, T in home.items()]
+            solver.solve(warm, max_iter=1, restarts=0)
+        return model, solver
 
     def run(self, state: Any, task: Task) -> dict[str, np.ndarray]:
         model, solver = state

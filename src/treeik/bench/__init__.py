@@ -14,6 +14,8 @@ Sections, one module each, every one a flat function returning a plain dict that
 * :mod:`~treeik.bench.scaling` — step and static-solve cost vs joints and frame tasks on
   generated trees.
 * :mod:`~treeik.bench.coldstart` — ``treeik solve`` in a new process, wall time per solver.
+* :mod:`~treeik.bench.batch` — ``treeik.batch`` throughput against workers (1, 2) for IK
+  problems and clips, on the process pool and on Ray; speed-up and per-task overhead.
 * :mod:`~treeik.bench.retarget` — a procedural walking clip retargeted onto each humanoid:
   frames/s, keypoint RMS, foot slide, limits and speeds (issue 15's targets).
 
@@ -39,6 +41,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from treeik.bench.batch import batch_units, bench_batch
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.config import W_COLD, W_STATIC, BenchConfig, w_scaling
 from treeik.bench.machine import machine_info
@@ -54,6 +57,7 @@ from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, s
 
 __all__ = [
     "BenchConfig",
+    "bench_batch",
     "bench_cold_start",
     "bench_command",
     "bench_peers",
@@ -114,6 +118,7 @@ def run_bench(
         + len(scaling_sizes(cfg)) * w_scaling(cfg)
         + W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1)
         + retarget_units(cfg)
+        + batch_units(cfg)
     )
     t0 = time.perf_counter()
     results: dict[str, Any] = {
@@ -133,6 +138,7 @@ def run_bench(
             results["scaling"] = bench_scaling(cfg, bar)
             results["cold_start"] = bench_cold_start(cfg, cold_solvers, bar)
             results["retarget"] = bench_retarget(cfg, bar)
+            results["batch"] = bench_batch(cfg, bar)
         results["targets"] = judge_targets(results)
         results["profiles"] = profile_misses(results, cfg)
     results["elapsed_s"] = time.perf_counter() - t0

@@ -48,6 +48,14 @@ class BenchConfig:
     retarget: bool = True  # the retarget section (issue 15) on or off
     retarget_clip_s: float = 10.0  # length of its walking clip [s] (120 Hz)
     retarget_runs: int = 3  # runs of each of its rows (interleaved)
+    batch: bool = True  # the batch section (issue 16) on or off
+    batch_problems: int = 512  # solve-batch problems per run (seed tree, random starts)
+    batch_chunk: int = 32  # problems per task
+    batch_clips: int = 8  # retarget clips per run
+    batch_clip_s: float = 2.0  # length of each clip [s] (120 Hz)
+    batch_runs: int = 3  # runs of each (kind, executor, workers)
+    batch_trivial: int = 200  # empty tasks of the round-trip measurement
+    batch_executors: tuple[str, ...] = ("pool", "ray")  # quick: the pool only (Ray starts in ~10 s)
 
     @classmethod
     def make(cls, quick: bool, seed: int = 0) -> BenchConfig:
@@ -70,6 +78,13 @@ class BenchConfig:
             cold_start_runs=3,
             retarget_clip_s=2.0,
             retarget_runs=1,
+            batch_problems=64,
+            batch_chunk=16,
+            batch_clips=2,
+            batch_clip_s=1.0,
+            batch_runs=1,
+            batch_trivial=50,
+            batch_executors=("pool",),
         )
 
 

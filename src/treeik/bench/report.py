@@ -93,6 +93,7 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if "cold_start" in results:
         lines += _render_cold_start(results["cold_start"])
     lines += _render_retarget(results.get("retarget"))
+    lines += _render_batch(results.get("batch"))
     lines += _render_profiles(results.get("profiles", {}))
     return "\n".join(lines) + "\n"
 
@@ -479,4 +480,46 @@ def _render_retarget(section: dict[str, Any] | None) -> list[str]:
         v = t["value"]
         shown = "—" if v is None else f"{v:.4g}"
         lines.append(f"| {t['goal']} | {shown} | {_hit(t['hit'])} |")
+    return lines
+
+
+def _render_batch(section: dict[str, Any] | None) -> list[str]:
+    """The batch section: throughput, speed-up and overhead per kind, executor and workers."""
+    if not section or "rows" not in section:
+        return [] if not section else ["", "## Batches", "", section.get("skipped", "")]
+    lines = [
+        "",
+        "## Batches (treeik.batch: process pool and Ray, 1 and 2 workers)",
+        "",
+        f"solve: {section['problems']} static IK problems on the seed tree (3 full poses, random "
+        f"starts, `qp`) in tasks of {section['chunk']}; retarget: {section['clips']} walking "
+        f"clips of about {section['clip_s']:g} s at 120 Hz onto the humanoid, one task each. "
+        f"Median of {section['runs']} run(s). Throughput: units per second of wall time from "
+        "the first dispatch to the last reply; start-up (workers, their model and solver) "
+        "apart. Overhead per task: (wall x workers - the workers' task time) / tasks.",
+        "",
+        "| kind | executor | workers | throughput | speed-up | task [ms] | overhead per task "
+        "[ms] | start-up [s] |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    unit = {"solve": "problems/s", "retarget": "clips/s"}
+    for r in section["rows"]:
+        hit = ""
+        if r["workers"] == 2:
+            hit = " ✅" if r["speedup"] >= section["target_speedup"] else " ❌"
+        lines.append(
+            f"| {r['kind']} | {r['executor']} | {r['workers']} | {r['throughput']:.3g} "
+            f"{unit[r['kind']]} | {r['speedup']:.2f}×{hit} | {_ms(r['task_s'])} | "
+            f"{_ms(r['overhead_s'])} | {_s(r['startup_s'])} |"
+        )
+    rt = section.get("roundtrip_s", {})
+    if rt:
+        lines += [
+            "",
+            "Round trip of an empty task, one worker: "
+            + ", ".join(f"{k} {_ms(v)} ms" for k, v in rt.items())
+            + f". Target: speed-up >= {section['target_speedup']:g}× on 2 workers.",
+        ]
+    for what, why in section.get("skipped", {}).items():
+        lines.append(f"\nNot measured: {what} ({why}).")
     return lines
