@@ -146,6 +146,7 @@ def run_batch(
                     if not started:  # workers start only when a task needs one
                         executor.start(job)
                         started = True
+                        summary.workers = executor.workers  # a Ray cluster's CPUs, once known
                         t_first = time.perf_counter()
                     attempts[task.key] = attempts.get(task.key, 0) + 1
                     running[task.key] = task

@@ -30,9 +30,9 @@ from tqdm import tqdm
 
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
 from treeik.bench.config import SEED_FRAMES, BenchConfig
-from treeik.bench.problems import random_q
+from treeik.bench.problems import write_targets_file
 from treeik.bench.timing import advance
-from treeik.model import load_model, rotation_to_wxyz
+from treeik.model import load_model
 
 TARGET_SPEEDUP = 1.8  # 2 workers over 1, at least (issue 16)
 WORKERS = (1, 2)
@@ -63,19 +63,6 @@ class EmptyJob(Job):
 def batch_units(cfg: BenchConfig) -> int:
     runs = len(cfg.batch_executors) * 2 * len(WORKERS) * cfg.batch_runs
     return runs * W_BATCH_RUN if cfg.batch else 0
-
-
-def _targets_file(cfg: BenchConfig, path: Path) -> None:
-    model = load_model("seed_tree")
-    rng = np.random.default_rng(cfg.seed + 16)
-    goals = [random_q(model, rng) for _ in range(cfg.batch_problems)]
-    starts = np.array([random_q(model, rng) for _ in range(cfg.batch_problems)])
-    rows: dict[str, list[np.ndarray]] = {f: [] for f in SEED_FRAMES}
-    for q in goals:
-        T = model.fk(q, list(SEED_FRAMES))
-        for f in SEED_FRAMES:
-            rows[f].append(np.r_[T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])])
-    np.savez(path, q0=starts, **{f: np.array(v) for f, v in rows.items()})
 
 
 def _clips(cfg: BenchConfig, folder: Path) -> str | None:
@@ -144,7 +131,9 @@ def bench_batch(
     work = Path(tempfile.mkdtemp(prefix="treeik-bench-batch-"))
     try:
         inputs = {"solve": str(work / "targets.npz")}
-        _targets_file(cfg, work / "targets.npz")
+        rng = np.random.default_rng(cfg.seed + 16)
+        seed_tree = load_model("seed_tree")
+        write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         clips = clips or _clips(cfg, work / "clips")
         skipped = {}
         if clips is None:

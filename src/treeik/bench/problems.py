@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from treeik.bench.config import REPORT_DAMPING
-from treeik.model import RobotModel
+from treeik.model import RobotModel, rotation_to_wxyz
 from treeik.solvers.base import Target, validate_target
 
 
@@ -36,6 +36,21 @@ def targets_at(model: RobotModel, q: np.ndarray, frames: Sequence[str]) -> list[
     """Full-pose targets equal to the frames' poses at ``q`` (consistent by construction)."""
     poses = model.fk(q, list(frames))
     return [validate_target(Target(f, poses[f])) for f in frames]
+
+
+def write_targets_file(
+    model: RobotModel, frames: Sequence[str], n: int, rng: np.random.Generator, path: Any
+) -> None:
+    """A ``treeik solve-batch`` targets file: ``n`` consistent problems (each frame's full
+    pose at a random in-limit configuration) with random start configurations ``q0``."""
+    goals = [random_q(model, rng) for _ in range(n)]
+    starts = np.array([random_q(model, rng) for _ in range(n)])
+    rows: dict[str, list[np.ndarray]] = {f: [] for f in frames}
+    for q in goals:
+        T = model.fk(q, list(frames))
+        for f in frames:
+            rows[f].append(np.r_[T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])])
+    np.savez(path, q0=starts, **{f: np.array(v) for f, v in rows.items()})
 
 
 def velocity_limits(model: RobotModel) -> dict[str, float]:
