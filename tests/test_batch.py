@@ -354,7 +354,7 @@ def test_retarget_inputs_glob_and_list(clips: Path, tmp_path: Path) -> None:
     )
 
 
-# Ray: a local cluster on 127.0.0.1. The first test lets the command start and stop its own;
+# Ray: a local cluster on this machine. The first test lets the command start and stop its own;
 # the fixture then starts one for the rest of the module, as a user's script would.
 
 
@@ -395,7 +395,7 @@ def test_ray_local_cluster_from_the_command(
 def ray_cluster():
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1")
+    ray.init(num_cpus=2, include_dashboard=False)
     yield ray
     ray.shutdown()
 

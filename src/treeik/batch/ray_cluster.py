@@ -1,10 +1,15 @@
 """The Ray executor: the same workers as the pool, as Ray actors on a cluster.
 
 One actor per worker (``num_cpus=1`` each) holds its model and solver between tasks, exactly as
-a pool process does. ``address``: ``None`` starts a local cluster on 127.0.0.1 for the run and
-stops it after; ``"auto"`` or ``"HOST:PORT"`` / ``"ray://HOST:PORT"`` joins an existing one
+a pool process does. ``address``: ``None`` starts a local cluster for the run (dashboard off)
+and stops it after; ``"auto"`` or ``"HOST:PORT"`` / ``"ray://HOST:PORT"`` joins an existing one
 (whose nodes must have treeik installed and reach the model path or use a bundled model name).
 An actor that dies charges its one task (retried by the engine) and is replaced.
+
+Ray's own servers (GCS, raylet) listen on every interface even for a local cluster, and
+``ray.init`` turns a node address of 127.0.0.1 into the machine's routable one (Ray's design,
+ray#7418); what guards them is Ray's token authentication, on by default in Ray 2.61
+(the token in ``~/.ray/auth_token``). docs/scale.md says so.
 """
 
 from __future__ import annotations
@@ -55,7 +60,7 @@ class RayExecutor:
             }
             try:
                 if self.address is None:
-                    ray.init(num_cpus=self.workers, _node_ip_address="127.0.0.1", **options)
+                    ray.init(num_cpus=self.workers, **options)
                 else:
                     ray.init(address=self.address, **options)
             except (ConnectionError, RuntimeError, ValueError) as exc:

@@ -150,7 +150,7 @@ def bench_batch(
                 except ImportError:
                     skipped["ray"] = "ray is not installed (pip install 'treeik[ray]')"
                     continue
-                ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+                ray.init(num_cpus=2, include_dashboard=False,
                          logging_level="ERROR")  # fmt: skip
             try:
                 ex1 = make_executor(1, use_ray=name == "ray")

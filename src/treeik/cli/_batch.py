@@ -25,7 +25,7 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="ADDRESS",
         help="run on Ray (pip install 'treeik[ray]'): an existing cluster's ADDRESS, 'auto', or "
-        "nothing for a local cluster on 127.0.0.1 started for the run and stopped after",
+        "nothing for a local cluster on this machine, started for the run and stopped after",
     )
 
 
