@@ -56,6 +56,7 @@ class Summary:
     units_skipped: int = 0
     wall_s: float = 0.0  # [s] from the first dispatch to the last reply
     task_seconds: float = 0.0  # [s] summed over the workers' task times (successful attempts)
+    task_cpu_s: float = 0.0  # [s] the same in CPU time: below task_seconds when cores are shared
     failures: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -76,6 +77,7 @@ class Summary:
             "units_skipped": self.units_skipped,
             "wall_s": self.wall_s,
             "task_seconds": self.task_seconds,
+            "task_cpu_s": self.task_cpu_s,
             "throughput_per_s": self.throughput,
             "failures": dict(self.failures),
         }
@@ -170,6 +172,7 @@ def run_batch(
                         summary.done += 1
                         summary.units_done += task.units
                         summary.task_seconds += reply.seconds
+                        summary.task_cpu_s += reply.cpu_s
                         bar.update(task.units)
                         emit("done", task, reply.worker)
                     elif n < MAX_ATTEMPTS:

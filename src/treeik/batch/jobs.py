@@ -46,7 +46,8 @@ class Reply:
     result: Any = None
     error: BaseException | None = None
     died: bool = False  # the worker died (killed, crashed) while holding the task
-    seconds: float = 0.0  # the worker's time on the task [s]
+    seconds: float = 0.0  # the worker's wall time on the task [s]
+    cpu_s: float = 0.0  # the worker's CPU time on the task [s] (less than seconds on a busy host)
     worker: str = ""
 
     @property

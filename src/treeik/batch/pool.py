@@ -16,6 +16,7 @@ import contextlib
 import multiprocessing as mp
 import os
 import signal
+from collections.abc import Iterator
 from multiprocessing.connection import Connection, wait
 
 from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError, portable
@@ -23,6 +24,24 @@ from treeik.errors import BatchError
 
 #: Imported once by the fork server, before any worker is forked from it.
 _PRELOAD = ["numpy", "mujoco", "mink", "treeik.batch.jobs", "treeik.solvers.qp"]
+
+
+#: One BLAS / OpenMP thread per worker (as Ray gives its workers): N workers each running
+#: OpenBLAS with a thread per core oversubscribe the cores. A value the user set is kept.
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_env() -> Iterator[None]:
+    """Set the thread variables while workers (and the fork server they come from) start."""
+    added = [k for k in _ONE_THREAD if k not in os.environ]
+    for k in added:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 def _context() -> mp.context.BaseContext:
@@ -99,7 +118,8 @@ class PoolExecutor:
 
     def start(self, job: Job) -> None:
         self._job = job
-        self._slots = [_Slot(self._ctx, job, i) for i in range(self.workers)]
+        with _one_thread_env():
+            self._slots = [_Slot(self._ctx, job, i) for i in range(self.workers)]
         try:
             for slot in self._slots:  # started together, waited for in turn
                 slot.ready()
@@ -170,7 +190,8 @@ class PoolExecutor:
         slot.process.join(timeout=5)
         slot.conn.close()
         index = self._slots.index(slot)
-        self._slots[index] = new = _Slot(self._ctx, self._job, index)
+        with _one_thread_env():
+            self._slots[index] = new = _Slot(self._ctx, self._job, index)
         new.ready()
         self.restarts += 1
         return new

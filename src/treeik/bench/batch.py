@@ -10,6 +10,10 @@ units per second of wall time from the first dispatch to the last reply (worker 
 reported apart, as ``startup_s``);
 speed-up is the 2-worker throughput over the 1-worker one (median of runs, target >= 1.8).
 
+On a shared host the workers get less than a core each: ``task_cpu_s`` (CPU time per task)
+and ``cores_used`` (the workers' CPU time over wall time) say how much they got, so the
+speed-up can be told apart from the host's load.
+
 Per-task overhead: ``overhead_s`` = (wall x workers - the workers' own task time) / tasks: what
 a task costs beyond its computation (sending it, its reply, committing its output, idle
 workers at the end). ``roundtrip_s``: wall time per task of ``batch_trivial`` empty tasks on
@@ -170,6 +174,9 @@ def bench_batch(
                                     "startup_s": startup,
                                     "overhead_s": (s.wall_s * w - s.task_seconds) / s.tasks,
                                     "task_s": s.task_seconds / s.tasks,
+                                    "task_cpu_s": s.task_cpu_s / s.tasks,
+                                    # cores the batch got: CPU time over wall time
+                                    "cores_used": s.task_cpu_s / s.wall_s,
                                     "tasks": s.tasks,
                                     "units": s.units_done,
                                 }

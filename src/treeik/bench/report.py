@@ -496,11 +496,13 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
         f"clips of about {section['clip_s']:g} s at 120 Hz onto the humanoid, one task each. "
         f"Median of {section['runs']} run(s). Throughput: units per second of wall time from "
         "the first dispatch to the last reply; start-up (workers, their model and solver) "
-        "apart. Overhead per task: (wall x workers - the workers' task time) / tasks.",
+        "apart. Cores used: the workers' CPU time over wall time (the host is shared: "
+        "below the worker count when other processes take the cores). Overhead per task: "
+        "(wall x workers - the workers' task time) / tasks.",
         "",
-        "| kind | executor | workers | throughput | speed-up | task [ms] | overhead per task "
-        "[ms] | start-up [s] |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| kind | executor | workers | throughput | speed-up | cores used | task wall / CPU "
+        "[ms] | overhead per task [ms] | start-up [s] |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     unit = {"solve": "problems/s", "retarget": "clips/s"}
     for r in section["rows"]:
@@ -509,7 +511,8 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             hit = " ✅" if r["speedup"] >= section["target_speedup"] else " ❌"
         lines.append(
             f"| {r['kind']} | {r['executor']} | {r['workers']} | {r['throughput']:.3g} "
-            f"{unit[r['kind']]} | {r['speedup']:.2f}×{hit} | {_ms(r['task_s'])} | "
+            f"{unit[r['kind']]} | {r['speedup']:.2f}×{hit} | {r['cores_used']:.2f} | "
+            f"{_ms(r['task_s'])} / {_ms(r['task_cpu_s'])} | "
             f"{_ms(r['overhead_s'])} | {_s(r['startup_s'])} |"
         )
     rt = section.get("roundtrip_s", {})
