@@ -57,6 +57,7 @@ class Summary:
     wall_s: float = 0.0  # [s] from the first dispatch to the last reply
     task_seconds: float = 0.0  # [s] summed over the workers' task times (successful attempts)
     task_cpu_s: float = 0.0  # [s] the same in CPU time: below task_seconds when cores are shared
+    commit_s: float = 0.0  # [s] the parent's time writing outputs and manifest lines
     failures: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -78,6 +79,7 @@ class Summary:
             "wall_s": self.wall_s,
             "task_seconds": self.task_seconds,
             "task_cpu_s": self.task_cpu_s,
+            "commit_s": self.commit_s,
             "throughput_per_s": self.throughput,
             "failures": dict(self.failures),
         }
@@ -160,6 +162,7 @@ def run_batch(
                     task = running.pop(reply.key)
                     n = attempts[task.key]
                     if reply.ok:
+                        t_commit = time.perf_counter()
                         job.commit(task, reply.result)  # outputs in place before the record
                         manifest.record(
                             task,
@@ -169,6 +172,7 @@ def run_batch(
                             worker=reply.worker,
                             extra=job.record(reply.result),
                         )
+                        summary.commit_s += time.perf_counter() - t_commit
                         summary.done += 1
                         summary.units_done += task.units
                         summary.task_seconds += reply.seconds

@@ -177,6 +177,7 @@ def bench_batch(
                                     "task_cpu_s": s.task_cpu_s / s.tasks,
                                     # cores the batch got: CPU time over wall time
                                     "cores_used": s.task_cpu_s / s.wall_s,
+                                    "commit_s": s.commit_s / s.tasks,  # the parent's, per task
                                     "tasks": s.tasks,
                                     "units": s.units_done,
                                 }
