@@ -131,11 +131,16 @@ class Worker:
         return os.getpid()
 
     def run(self, task: Task) -> Reply:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
-            result = self.job.run(self._state, task)
-        except Exception as exc:
-            return Reply(
-                task.key, error=portable(exc), seconds=time.perf_counter() - t0, worker=self.name
-            )
-        return Reply(task.key, result=result, seconds=time.perf_counter() - t0, worker=self.name)
+            result, error = self.job.run(self._state, task), None
+        except Exception as exc:  # every failure is recorded; the batch goes on
+            result, error = None, portable(exc)
+        return Reply(
+            task.key,
+            result=result,
+            error=error,
+            seconds=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
+            worker=self.name,
+        )
