@@ -91,7 +91,9 @@ def test_pool_equals_serial(targets_file: Path, serial: dict, tmp_path: Path) ->
     out = tmp_path / "result.npz"
     s = solve_batch(targets_file, "seed_tree", out, executor=make_executor(2), chunk=CHUNK)
     assert (s.done, s.failed, s.skipped, s.retried, s.units_done) == (5, 0, 0, 0, K)
+    assert s.task_cpu_s > 0 and s.commit_s > 0  # measured in the workers, and here
     assert_same_as_serial(out, serial)
+    assert out.stat().st_mode & 0o044 == 0o044  # readable by others, as files normally are
     records = read_records(tmp_path / "result.parts" / "manifest.jsonl")
     assert sorted(records) == [f"chunk-{i:06d}" for i in range(5)]
     assert {r["status"] for r in records.values()} == {"done"}

@@ -35,6 +35,12 @@ def sha256_file(path: str | os.PathLike[str], block: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """A temporary path beside ``path``; renamed to ``path`` if the block ends without error."""
@@ -45,6 +51,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         yield Path(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's file is private; outputs are ordinary
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -69,6 +76,7 @@ def write_dir_atomic(path: str | os.PathLike[str], files: Mapping[str, bytes]) -
     """
     path = Path(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    tmp.chmod(0o777 & ~_umask())  # mkdtemp's folder is private; the outputs are ordinary files
     try:
         for name, data in files.items():
             target = (tmp / name).resolve()
