@@ -66,15 +66,27 @@ def test_quick_bench_writes_every_section(quick_run):
     proc, out, js = quick_run
     assert proc.returncode == 0, proc.stderr
     results = _strict_json(js.read_text())
-    for key in ("machine", "step", "static", "peers", "scaling", "cold_start", "targets", "batch"):
+    for key in (
+        "machine",
+        "step",
+        "static",
+        "peers",
+        "scaling",
+        "cold_start",
+        "targets",
+        "retarget",
+        "batch",
+    ):
         assert key in results
+    rows = results["retarget"]["rows"]
+    assert {r["robot"] for r in rows} >= {"humanoid"} and all(r["loop_fps"] > 0 for r in rows)
+    assert all(r["limit_violations"] == 0 and r["keypoint_rms_m"] < 0.05 for r in rows)
+    assert set(results["retarget"]["targets"]) >= {"fps", "stance_drift", "keypoint_rms"}
     pool = [r for r in results["batch"]["rows"] if r["executor"] == "pool"]
-    assert {(r["kind"], r["workers"]) for r in pool} >= {("solve", 1), ("solve", 2)}
-    assert all(
-        r["throughput"] > 0 and r["units"] == results["batch"]["problems"]
-        for r in pool
-        if r["kind"] == "solve"
-    )
+    assert {(r["kind"], r["workers"]) for r in pool} == {
+        (k, w) for k in ("solve", "retarget") for w in (1, 2)
+    }
+    assert all(r["throughput"] > 0 and r["task_cpu_s"] > 0 for r in pool)
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -95,6 +107,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "## Peers",
         "## Scaling",
         "## Cold start",
+        "## Retargeting",
         "## Batches",
     ):
         assert heading in text

@@ -74,15 +74,17 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
     if not cfg.retarget:
         return {"skipped": "retarget section switched off (BenchConfig.retarget)"}
     from treeik.retarget.pipeline import load_robot, retarget
-    from treeik.retarget.synth import synth_motion
+    from treeik.retarget.synth import make_clip
 
     rows = retarget_rows()
     clips = {
-        d: synth_motion(d, "walk", fps=120, seconds=cfg.retarget_clip_s) for d in ("cmu", "lafan1")
+        d: make_clip("walk", d, fps=120, duration=cfg.retarget_clip_s).motion
+        for d in ("cmu", "lafan1")
     }
     robots = {r: load_robot(r) for r, _, _ in rows}
     loop: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     whole: dict[int, list[float]] = {i: [] for i in range(len(rows))}
+    cpu: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     last: dict[int, dict[str, Any]] = {}
     for run in range(cfg.retarget_runs):
         order = list(range(len(rows)))
@@ -93,6 +95,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
             res = retarget(clips[dialect], robots[robot], collision="self" if collision else None)
             whole[i].append(clips[dialect].n_frames / (time.perf_counter() - t0))
             loop[i].append(res.metrics["frames_per_s"])
+            cpu[i].append(res.metrics["frames_per_cpu_s"])
             last[i] = res.metrics
             advance(bar, f"retarget {robot} {dialect}", W_RETARGET)
     out_rows = []
@@ -105,6 +108,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
                 "collision": collision,
                 "loop_fps": statistics.median(loop[i]),
                 "end_to_end_fps": statistics.median(whole[i]),
+                "loop_cpu_fps": statistics.median(cpu[i]),
                 **{k: m.get(k) for k in _KEEP},
             }
         )

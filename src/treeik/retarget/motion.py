@@ -16,6 +16,8 @@ the reason.
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -116,8 +118,7 @@ class Motion:
             return self.joint_names.index(name)
         except ValueError:
             raise MotionError(
-                f"{self.source}: no joint {name!r}; joints: "
-                f"{closest_first(name, self.joint_names)}"
+                f"{self.source}: no joint {name!r}; joints: {closest_first(name, self.joint_names)}"
             ) from None
 
     def children(self, j: int) -> list[int]:
@@ -177,13 +178,77 @@ def _array(value: object, shape: tuple[int | None, ...], what: str, where: str) 
         a = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise MotionError(f"{where}: {what} is not a numeric array") from None
-    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(
+        s is not None and s != n for s, n in zip(shape, a.shape, strict=True)
+    ):
         want = "(" + ", ".join("T" if s is None else str(s) for s in shape) + ")"
         raise MotionError(f"{where}: {what} has shape {a.shape}, expected {want}")
     if not np.all(np.isfinite(a)):
         raise MotionError(f"{where}: {what} has non-finite values (NaN or inf)")
     a.setflags(write=False)
     return a
+
+
+def quat_to_matrices(wxyz: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` unit quaternions wxyz → ``(..., 3, 3)`` rotation matrices.
+
+    >>> quat_to_matrices(np.array([np.cos(0.25 * np.pi), 0.0, 0.0, np.sin(0.25 * np.pi)])).round(12)
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
+    w, x, y, z = np.moveaxis(np.asarray(wxyz, dtype=float), -1, 0)
+    R = np.empty((*w.shape, 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrices_to_quat(R: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices → ``(..., 4)`` unit quaternions wxyz with w ≥ 0.
+
+    Shepperd's method: each matrix uses the largest of 1 + trace and 1 + 2 R_ii - trace, so no
+    division is by a small number.
+    """
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    d21, d02, d10 = (
+        R[..., 2, 1] - R[..., 1, 2],
+        R[..., 0, 2] - R[..., 2, 0],
+        R[..., 1, 0] - R[..., 0, 1],
+    )
+    s01, s02, s12 = (
+        R[..., 0, 1] + R[..., 1, 0],
+        R[..., 0, 2] + R[..., 2, 0],
+        R[..., 1, 2] + R[..., 2, 1],
+    )
+    cases = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cases, axis=-1)
+    q = np.empty((*tr.shape, 4))
+    # 4 q_i q_j products for each case, then divided by 4 q_k with q_k the largest component
+    cand = [
+        (1 + tr, d21, d02, d10),  # w largest
+        (d21, 1 + m00 - m11 - m22, s01, s02),  # x
+        (d02, s01, 1 - m00 + m11 - m22, s12),  # y
+        (d10, s02, s12, 1 - m00 - m11 + m22),  # z
+    ]
+    for c, terms in enumerate(cand):
+        sel = k == c
+        if np.any(sel):
+            big = np.sqrt(np.maximum(terms[c][sel], 1e-300))
+            for i in range(4):
+                q[sel, i] = terms[i][sel] / big
+    q *= 0.5
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
 
 
 def load_motion(
@@ -218,8 +283,8 @@ def load_motion(
 
 
 def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
-    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`, options
-    ``order``, ``unit``/``scale``, ``decimals``) or ``.npz`` keypoints. Atomic (temp then rename)."""
+    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`: options
+    ``order``, ``unit``/``scale``, ``up``, ``digits``) or ``.npz`` keypoints. Atomic."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".bvh":
@@ -231,3 +296,19 @@ def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
 
         return write_keypoints(motion, path, **options)  # type: ignore[arg-type]
     raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
+
+
+def write_atomic(path: str | Path, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` through a temp file in the same folder and a rename, so a
+    failure never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

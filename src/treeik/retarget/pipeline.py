@@ -37,15 +37,16 @@ from treeik.retarget.contacts import (
     ContactSettings,
     detect,
     ground_shift,
-    level,
     plant,
     planted_heights,
+    ramp,
 )
 from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import Target, validate_target
+from treeik.solvers.collision import CollisionSettings
 from treeik.solvers.qp import QPSolver
 
 __all__ = [
@@ -68,6 +69,10 @@ FIRST_FRAME_TOL = 1e-6
 SETTLE_MAX_TICKS = 60
 SETTLE_DT_FRAMES = 10
 SETTLE_TOL = 1e-5
+#: [m]: detection distance of ``collision="self"`` (see :func:`_collision_settings`).
+COLLISION_DETECTION_M = 0.15
+#: With the collision limit, the first frame is reached by at most this many frame ticks.
+COLLISION_SETTLE_TICKS = 600
 
 
 #: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
@@ -151,12 +156,16 @@ def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
 
 
 def _start_q(
-    robot: RobotModel, al: Alignment, position: np.ndarray, rotation: np.ndarray | None
+    robot: RobotModel,
+    al: Alignment,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    oriented: np.ndarray,
 ) -> np.ndarray:
     """The rest pose with its floating base carried so the root point meets its first target.
 
-    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` (None: keep the rest orientation)
-    are the first frame's keypoint targets.
+    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` are the first frame's keypoint
+    targets; the rest orientation is kept unless the root keypoint is ``oriented``.
     """
     q = al.q_rest.copy()
     free = [j for j in robot.joints if j.type == "free"]
@@ -166,7 +175,7 @@ def _start_q(
     a, r = free[0].qpos_adr, int(roots[0])
     R_base = wxyz_to_rotation(q[a + 3 : a + 7])
     R_pt = al.rest_rotations[r]
-    R_goal = R_pt if rotation is None else rotation[r]
+    R_goal = rotation[r] if oriented[r] > 0 else R_pt
     turn = R_goal @ R_pt.T  # the base turns with the root point
     q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
     quat = rotation_to_wxyz(turn @ R_base)
@@ -247,7 +256,10 @@ def retarget(
     if is_contact.any():
         ci = np.flatnonzero(is_contact)
         heights[ci] = planted_heights(robot, [frames[i] for i in ci], al.rest_points[ci, 2], q_rest)
-        positions[..., 2] += ground_shift(positions[:, ci, 2], heights[ci], settings.percentile)
+        # The ground from the first contact point of each leg (the ankle, not the toe after it:
+        # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
+        lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
+        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], settings.percentile)
         flags[:, ci] = detect(positions[:, ci], heights[ci], fps, settings)
     else:
         # No feet mapped: put the lowest keypoint's lowest frame on the floor.
@@ -255,12 +267,28 @@ def retarget(
     scaled = positions.copy()
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, settings.blend_s)
+        for c in lead:  # the knee above a moved ankle, back onto the robot's leg
+            _bend_knee(positions, scaled, al.parents, c)
 
-    rotations = al.rotations.copy() if al.rotations is not None else None
-    if rotations is not None:
-        _level_planted(m, rotations, flags, al.rest_rotations)
+    # Orientation targets: where the source's rotations are meaningful (determined by the
+    # rest alignment) and on planted feet (level, turned to the heading of their points).
+    rotations = np.tile(al.rest_rotations, (T, 1, 1, 1))
+    oriented = np.zeros((T, K))  # weight of each keypoint's orientation cost, 0 to 1
+    wants = np.array([k.orientation_cost > 0 for k in m.keypoints])
+    if al.rotations is not None:
+        use = wants & al.determined
+        rotations[:, use] = al.rotations[:, use]
+        oriented[:, use] = 1.0
+    blend = max(1, round(settings.blend_s * fps))
+    _level_planted(
+        m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants, blend
+    )
+    # The stance cost fades in and out with the contact, so the QP's balance does not jump.
+    boost = np.ones((T, K))
+    for i in np.flatnonzero(is_contact):
+        boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
-    targets = _TargetStream(m, frames, positions, rotations, flags, stance_cost)
+    targets = _TargetStream(m, frames, positions, rotations, oriented, boost)
     solver = QPSolver(
         robot,
         backend=backend,
@@ -273,7 +301,7 @@ def retarget(
         free_angular_velocity=base_angular_speed,
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
-        collision=collision,
+        collision=_collision_settings(collision),
     )
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
@@ -287,16 +315,20 @@ def retarget(
         mininterval=0.2,
         leave=False,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         first_targets = targets[0]
-        first = solver.solve(
-            first_targets,
-            _start_q(robot, al, positions[0], None if rotations is None else rotations[0]),
-            tol_pos=FIRST_FRAME_TOL,
-            tol_rot=FIRST_FRAME_TOL,
-        )
-        q = _settle(solver, first.q, first_targets, 1.0 / fps)
+        q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
+        if collision is None:
+            first = solver.solve(
+                first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
+            )
+            q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+        else:
+            # The collision limit is a linearisation: it holds for small steps only, so the
+            # first frame is reached by frame-length ticks instead of 1 s static steps.
+            first = None
+            q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
         qpos[0] = q
         t_first = time.perf_counter() - t0
         for t in range(1, T):
@@ -307,6 +339,7 @@ def retarget(
             if t % 64 == 0:
                 bar.update(64)
         solve_s = time.perf_counter() - t0
+        solve_cpu_s = time.process_time() - c0
     finally:
         bar.close()
     speed_limits = _speed_limits(solver, robot)
@@ -333,18 +366,26 @@ def retarget(
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
+        # CPU time of this process: on a shared machine, closer to what an idle core gives.
+        solve_cpu_s=solve_cpu_s,
+        frames_per_cpu_s=T / solve_cpu_s if solve_cpu_s > 0 else math.inf,
         first_frame={
-            "converged": bool(first.converged),
-            "iterations": int(first.iterations),
+            "static_solve": first is not None,
+            "converged": None if first is None else bool(first.converged),
+            "iterations": None if first is None else int(first.iterations),
             "time_s": t_first,
-            "message": first.message,
+            "message": "reached by frame ticks (collision limit on)"
+            if first is None
+            else first.message,
         },
         failed_ticks=int(solver.failed_ticks),
         clipped_ticks=int(solver.clipped_ticks),
         root_scale=al.root_scale,
         map=m.source,
         source=motion.source,
-        orientation_targets=rotations is not None,
+        orientation_targets=[
+            m.keypoints[i].source for i in np.flatnonzero(oriented.max(axis=0) > 0)
+        ],
     )
     return RetargetResult(
         qpos=qpos,
@@ -363,19 +404,67 @@ def retarget(
     )
 
 
-def _settle(solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float) -> np.ndarray:
-    """Ticks on the first frame's targets until they stop moving the robot.
+def _settle(
+    solver: QPSolver,
+    q: np.ndarray,
+    targets: list[Target],
+    dt: float,
+    max_ticks: int = 0,
+) -> np.ndarray:
+    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
     """
-    for _ in range(SETTLE_MAX_TICKS):
-        q_next = solver.step(q, targets, SETTLE_DT_FRAMES * dt)
+    for _ in range(max_ticks or SETTLE_MAX_TICKS):
+        q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
         if moved < SETTLE_TOL:
             break
     return q
+
+
+def _bend_knee(positions: np.ndarray, scaled: np.ndarray, parents: np.ndarray, c: int) -> None:
+    """Re-place the middle keypoint of the chain hip → knee → ``c`` after ``c`` was planted.
+
+    Planting moves the end of the leg away from where the scaled chain put it; the knee target
+    then lies off every configuration the robot's leg can take, and the QP pays for it in the
+    knee and again when the foot is released. The knee is put back on the circle of points at
+    the robot's thigh and shin lengths from the hip and the planted end, on the side where the
+    scaled knee bends (a two-bone solve), so the leg's targets stay consistent.
+    """
+    k = parents[c]
+    if k < 0 or parents[k] < 0:
+        return
+    h = parents[k]
+    A, B0, C = positions[:, h], scaled[:, k], positions[:, c]
+    L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
+    L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
+    AC = C - A
+    d = np.clip(np.linalg.norm(AC, axis=-1), abs(L1 - L2) + 1e-9, L1 + L2 - 1e-9)
+    u = AC / np.maximum(np.linalg.norm(AC, axis=-1), 1e-12)[:, None]
+    a = (L1 * L1 - L2 * L2 + d * d) / (2 * d)
+    r = np.sqrt(np.maximum(L1 * L1 - a * a, 0.0))
+    w = B0 - A
+    w -= np.sum(w * u, axis=-1)[:, None] * u
+    n = np.linalg.norm(w, axis=-1)
+    ok = n > 1e-9  # a straight scaled leg keeps its knee where it is
+    w[ok] /= n[ok, None]
+    knee = A + a[:, None] * u + r[:, None] * w
+    positions[ok, k] = knee[ok]
+
+
+def _collision_settings(collision: Any) -> Any:
+    """``"self"`` with a detection distance that a frame's motion cannot jump over.
+
+    At 15 rad/s a 0.3 m forearm moves ~4 cm in a 120 Hz frame: a pair farther apart than the
+    limit's detection distance at the start of a tick is not watched during it, so the
+    distance must exceed a frame's motion (0.15 m here; mink's default is 0.05 m).
+    """
+    if collision == "self":
+        return CollisionSettings(detection_distance=COLLISION_DETECTION_M)
+    return collision
 
 
 def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
@@ -392,59 +481,95 @@ def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
 
 
 def _level_planted(
-    m: RetargetMap, rotations: np.ndarray, flags: np.ndarray, rest: np.ndarray
+    m: RetargetMap,
+    positions: np.ndarray,
+    rest_points: np.ndarray,
+    rest_rotations: np.ndarray,
+    rotations: np.ndarray,
+    oriented: np.ndarray,
+    flags: np.ndarray,
+    wants: np.ndarray,
+    blend: int,
 ) -> None:
-    """Planted frames (all their contact keypoints down) aim flat, at their planted heading."""
+    """Planted feet aim level, turned to the heading of their own points.
+
+    A foot frame with two or more contact keypoints (heel and toe) is planted while all of them
+    are in contact; its keypoints that carry an orientation cost then aim at the robot's rest
+    orientation turned about z by the heading of the line through its points (targets against
+    rest): from positions only, so no source rotation convention enters. The orientation cost
+    fades in and out over ``blend`` frames around each planted phase.
+    """
     by_frame: dict[str, list[int]] = {}
     for i, k in enumerate(m.keypoints):
         if k.contact:
             by_frame.setdefault(k.frame, []).append(i)
     for idx in by_frame.values():
-        planted = flags[:, idx].all(axis=1)
-        d = np.diff(np.concatenate([[0], planted.astype(np.int8), [0]]))
-        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False):
+        if len(idx) < 2 or not wants[idx].any():
+            continue
+        a, b = idx[0], idx[-1]
+        rest = rest_points[b, :2] - rest_points[a, :2]
+        rest_heading = math.atan2(rest[1], rest[0])
+        weight, source = ramp(flags[:, idx].all(axis=1), blend)
+        for t in np.flatnonzero(weight > 0):
+            d = positions[source[t], b, :2] - positions[source[t], a, :2]
+            turn = math.atan2(d[1], d[0]) - rest_heading
+            c, s = math.cos(turn), math.sin(turn)
+            Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             for i in idx:
-                flat = level(rotations[a, i], rest[i])
-                rotations[a:b, i] = flat
+                if wants[i] and weight[t] > oriented[t, i]:
+                    rotations[t, i] = Rz @ rest_rotations[i]
+                    oriented[t, i] = weight[t]
 
 
 class _TargetStream:
-    """Each frame's targets, built (and checked once) when the loop reaches the frame."""
+    """Each frame's targets, built (and checked once) when the loop reaches the frame.
+
+    ``oriented[t, k]`` weighs keypoint ``k``'s orientation cost at frame ``t`` (0: position
+    only) and ``boost[t, k]`` its position cost (the stance factor, faded in and out).
+    """
 
     def __init__(
         self,
         m: RetargetMap,
         frames: list[str],
         positions: np.ndarray,
-        rotations: np.ndarray | None,
-        stance: np.ndarray,
-        stance_cost: float,
+        rotations: np.ndarray,
+        oriented: np.ndarray,
+        boost: np.ndarray,
     ):
-        self.rows = []  # (keypoint index, frame, position_only, position cost, orientation cost)
+        self.rows = []  # (keypoint index, frame, position cost, orientation cost)
         for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
-            pos_only = rotations is None or k.orientation_cost == 0.0
-            if pos_only and k.position_cost == 0.0:
-                continue  # scaling only, or orientation-only without source rotations
-            self.rows.append(
-                (i, f, pos_only, k.position_cost, 0.0 if pos_only else k.orientation_cost)
-            )
+            if k.position_cost > 0 or (k.orientation_cost > 0 and oriented[:, i].any()):
+                self.rows.append((i, f, k.position_cost, k.orientation_cost))
         self.count = len(self.rows)
         T = positions.shape[0]
         self.H = np.tile(np.eye(4), (T, len(frames), 1, 1))
         self.H[..., :3, 3] = positions
-        if rotations is not None:
-            self.H[..., :3, :3] = rotations
-        # A keypoint in contact weighs stance_cost times its cost: planted feet win.
-        self.boost = np.where(stance, stance_cost, 1.0)
+        self.H[..., :3, :3] = rotations
+        self.oriented = oriented
+        self.boost = boost
+        self._last: dict[int, tuple[tuple[float, float], Target]] = {}
 
     def __getitem__(self, t: int) -> list[Target]:
-        H, boost = self.H[t], self.boost[t]
-        return [
-            validate_target(
-                Target(f, H[i], position_only=po, position_cost=pc * boost[i], orientation_cost=oc)
+        H, boost, oriented = self.H[t], self.boost[t], self.oriented[t]
+        out = []
+        for i, f, pc, oc in self.rows:
+            w = float(oriented[i]) if oc > 0 else 0.0
+            if w == 0.0 and pc == 0.0:
+                continue  # an orientation-only keypoint on a frame without its orientation
+            key = (pc * float(boost[i]), oc * w)
+            last = self._last.get(i)
+            if last is not None and last[0] == key and np.array_equal(last[1].T_world_target, H[i]):
+                out.append(last[1])  # a planted point: the same checked target, aimed once
+                continue
+            target = validate_target(
+                Target(
+                    f, H[i], position_only=w == 0.0, position_cost=key[0], orientation_cost=key[1]
+                )
             )
-            for i, f, po, pc, oc in self.rows
-        ]
+            self._last[i] = (key, target)
+            out.append(target)
+        return out
 
 
 def retarget_file(
