@@ -69,17 +69,15 @@ def batch_units(cfg: BenchConfig) -> int:
     return runs * W_BATCH_RUN if cfg.batch else 0
 
 
-def _clips(cfg: BenchConfig, folder: Path) -> str | None:
-    """Write the clips; None when the procedural clips or the BVH writer are not there."""
-    try:
-        from treeik.retarget import save_motion
-        from treeik.retarget.synth import synth_motion
-    except ImportError:
-        return None
+def _clips(cfg: BenchConfig, folder: Path) -> str:
+    """Write the procedural walking clips (``treeik.retarget.synth``) as BVH files."""
+    from treeik.retarget import save_motion
+    from treeik.retarget.synth import make_clip
+
     folder.mkdir(parents=True)
     for i in range(cfg.batch_clips):
-        motion = synth_motion("cmu", "walk", fps=120, seconds=cfg.batch_clip_s + 0.1 * i)
-        save_motion(motion, folder / f"walk_{i:03d}.bvh")
+        clip = make_clip("walk", "cmu", fps=120, duration=cfg.batch_clip_s + 0.1 * i)
+        save_motion(clip.motion, folder / f"walk_{i:03d}.bvh")
     return str(folder)
 
 
@@ -138,12 +136,8 @@ def bench_batch(
         rng = np.random.default_rng(cfg.seed + 16)
         seed_tree = load_model("seed_tree")
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
-        clips = clips or _clips(cfg, work / "clips")
-        skipped = {}
-        if clips is None:
-            skipped["retarget"] = "needs treeik.retarget.synth and the BVH writer (issue 15)"
-        else:
-            inputs["retarget"] = clips
+        inputs["retarget"] = clips or _clips(cfg, work / "clips")
+        skipped: dict[str, str] = {}
         rows: list[dict[str, Any]] = []
         roundtrip: dict[str, float] = {}
         for name in cfg.batch_executors:
