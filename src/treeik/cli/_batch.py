@@ -25,7 +25,8 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="ADDRESS",
         help="run on Ray (pip install 'treeik[ray]'): an existing cluster's ADDRESS, 'auto', or "
-        "nothing for a local cluster on this machine, started for the run and stopped after",
+        "nothing for a local cluster on this machine, started for the run and stopped after "
+        "(put a bare --ray after the inputs, or it takes the next word as its ADDRESS)",
     )
 
 
