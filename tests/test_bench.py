@@ -76,6 +76,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "cold_start",
         "targets",
         "retarget",
+        "batch",
     ):
         assert key in results
     rows = results["retarget"]["rows"]
@@ -85,6 +86,11 @@ def test_quick_bench_writes_every_section(quick_run):
     col = results["collision"]  # same limit, same pairs: the same Δq as stock mink
     assert col["pairs"] == 93 and col["pairs_within_detection"] > 0
     assert col["max_abs_dq_diff"] < 1e-9 and col["max_abs_dq_diff_off"] < 1e-9
+    pool = [r for r in results["batch"]["rows"] if r["executor"] == "pool"]
+    assert {(r["kind"], r["workers"]) for r in pool} == {
+        (k, w) for k in ("solve", "retarget") for w in (1, 2)
+    }
+    assert all(r["throughput"] > 0 and r["task_cpu_s"] > 0 for r in pool)
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]
     assert results["static"]["n"] == 100
     assert results["static"]["starts"], "no static solver ran"
@@ -108,6 +114,7 @@ def test_quick_bench_writes_every_section(quick_run):
         "## Scaling",
         "## Cold start",
         "## Retargeting",
+        "## Batches",
     ):
         assert heading in text
     assert (out.parent / "img" / "bench_scaling.png").stat().st_size > 0

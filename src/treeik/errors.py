@@ -54,6 +54,12 @@ class MapError(TreeikError, ValueError):
     """A retargeting map is malformed or names robot frames or source joints that do not exist."""
 
 
+class BatchError(TreeikError, ValueError):
+    """A batch cannot run: unreadable inputs, an output in the way, Ray missing or unreachable;
+    or a task's exception that could not cross a process boundary as itself (its type is named).
+    """
+
+
 class ViewerError(TreeikError):
     """The viewer could not start (for example, the port is already in use)."""
 

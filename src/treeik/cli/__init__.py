@@ -17,11 +17,11 @@ from collections.abc import Sequence
 # mujoco loads GLFW and its shared library, a tenth of a second of every command's start.
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-from treeik.cli import _common, bench, drag, kinematics, retarget, run, solve
+from treeik.cli import _common, bench, drag, kinematics, retarget, run, solve, solve_batch
 from treeik.errors import TreeikError
 
 # Subcommand modules in the order ``--help`` lists them.
-COMMAND_MODULES = [kinematics, solve, run, retarget, bench, drag]
+COMMAND_MODULES = [kinematics, solve, solve_batch, run, retarget, bench, drag]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,214 @@
+"""The default executor: a pool of local worker processes, one task in flight per worker.
+
+Not ``concurrent.futures``: when one of its workers dies, the whole pool breaks and every
+pending future fails, so the task that killed it cannot be told from the innocent ones. Here
+each worker has its own pipe; the parent waits on the pipes and on the processes' sentinels
+together, so a death is charged to the one task that worker held, and the worker is replaced.
+Workers are forked from a ``forkserver`` (``spawn`` where there is none): never from the parent,
+which may hold threads and MuJoCo state; the server imports MuJoCo, mink and treeik once, so
+starting (and replacing) a worker costs a fork, not an import. Workers ignore Ctrl-C: the
+parent stops them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import signal
+from collections.abc import Iterator
+from multiprocessing.connection import Connection, wait
+
+from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError, portable
+from treeik.errors import BatchError
+
+#: Imported once by the fork server, before any worker is forked from it.
+_PRELOAD = ["numpy", "mujoco", "mink", "treeik.batch.jobs", "treeik.solvers.qp"]
+
+
+#: One BLAS / OpenMP thread per worker (as Ray gives its workers): N workers each running
+#: OpenBLAS with a thread per core oversubscribe the cores. A value the user set is kept.
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_env() -> Iterator[None]:
+    """Set the thread variables while workers (and the fork server they come from) start."""
+    added = [k for k in _ONE_THREAD if k not in os.environ]
+    for k in added:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+def _context() -> mp.context.BaseContext:
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)  # used when the server starts (once per process)
+    return ctx
+
+
+def _worker_main(conn: Connection, job: Job, name: str) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    worker = Worker(job, name)
+    try:
+        conn.send(("ready", worker.ready()))
+    except Exception as exc:
+        conn.send(("error", portable(exc)))
+        return
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        conn.send(worker.run(task))
+
+
+class _Slot:
+    def __init__(self, ctx: mp.context.BaseContext, job: Job, index: int):
+        self.conn, child = ctx.Pipe()
+        self.name = f"pool-{index}"
+        self.process = ctx.Process(
+            target=_worker_main,
+            args=(child, job, self.name),
+            name=f"treeik-{self.name}",
+            daemon=True,
+        )
+        self.process.start()
+        child.close()
+        self.task: Task | None = None
+
+    def ready(self) -> None:
+        """Wait for the worker's state to be built; raise what stopped it."""
+        wait([self.conn, self.process.sentinel])
+        message = None
+        if self.conn.poll():
+            try:
+                message = self.conn.recv()
+            except (EOFError, OSError):
+                message = None
+        if message is None:
+            self.process.join(timeout=5)
+            raise BatchError(
+                f"worker {self.name} exited (exit code {self.process.exitcode}) before it was "
+                "ready; a script that starts a batch on the process pool needs the "
+                "`if __name__ == '__main__':` guard (its workers are spawned and import it)"
+            )
+        if message[0] == "error":
+            raise message[1]
+
+
+class PoolExecutor:
+    """``workers`` local processes (default: the CPU count)."""
+
+    name = "pool"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self._ctx = _context()
+        self._slots: list[_Slot] = []
+        self._job: Job | None = None
+        self.restarts = 0
+
+    def start(self, job: Job) -> None:
+        self._job = job
+        with _one_thread_env():
+            self._slots = [_Slot(self._ctx, job, i) for i in range(self.workers)]
+        try:
+            for slot in self._slots:  # started together, waited for in turn
+                slot.ready()
+        except BaseException:
+            self.close()
+            raise
+
+    def free(self) -> int:
+        return sum(s.task is None for s in self._slots)
+
+    def busy(self) -> int:
+        return len(self._slots) - self.free()
+
+    def submit(self, task: Task) -> str:
+        """Hand ``task`` to an idle worker; returns the worker's name (``pool-I:PID``)."""
+        slot = next(s for s in self._slots if s.task is None)
+        if not slot.process.is_alive():  # died idle (after its last reply): nothing to charge
+            slot = self._respawn(slot)
+        slot.task = task
+        with contextlib.suppress(BrokenPipeError, OSError):  # dead: wait() sees its sentinel
+            slot.conn.send(task)
+        return f"{slot.name}:{slot.process.pid}"
+
+    def worker_pids(self) -> dict[str, int]:
+        return {s.name: s.process.pid for s in self._slots if s.process.pid is not None}
+
+    def wait(self) -> list[Reply]:
+        """Block until at least one busy worker replies or dies; their replies."""
+        busy = [s for s in self._slots if s.task is not None]
+        ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy]))
+        replies: list[Reply] = []
+        for s in busy:
+            reply = None
+            if s.conn in ready:
+                try:
+                    reply = s.conn.recv()
+                except (EOFError, OSError):
+                    reply = None  # died before replying
+            elif s.process.sentinel not in ready:
+                continue
+            if reply is None:
+                replies.append(self._replace(s))
+            else:
+                s.task = None
+                replies.append(reply)
+                if s.process.sentinel in ready:
+                    self._respawn(s)
+        return replies
+
+    def _replace(self, slot: _Slot) -> Reply:
+        assert slot.task is not None and self._job is not None
+        slot.process.join(timeout=5)
+        code = slot.process.exitcode
+        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        reply = Reply(
+            slot.task.key,
+            error=WorkerDiedError(
+                f"worker {slot.name} (pid {slot.process.pid}) died ({how}) while running it"
+            ),
+            died=True,
+            worker=slot.name,
+        )
+        self._respawn(slot)
+        return reply
+
+    def _respawn(self, slot: _Slot) -> _Slot:
+        assert self._job is not None
+        slot.process.join(timeout=5)
+        slot.conn.close()
+        index = self._slots.index(slot)
+        with _one_thread_env():
+            self._slots[index] = new = _Slot(self._ctx, self._job, index)
+        new.ready()
+        self.restarts += 1
+        return new
+
+    def close(self) -> None:
+        """Stop the workers: idle ones when they read the stop message; busy ones (after
+        Ctrl-C or an error) at once. Their task was not committed and is redone next run."""
+        for s in self._slots:
+            if s.task is None:
+                with contextlib.suppress(BrokenPipeError, OSError):
+                    s.conn.send(None)
+            else:
+                s.process.kill()
+        for s in self._slots:
+            s.process.join(timeout=5)
+            if s.process.is_alive():
+                s.process.kill()
+                s.process.join()
+            s.conn.close()
+        self._slots = []
