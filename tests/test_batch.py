@@ -81,7 +81,14 @@ def assert_same_as_serial(result: Path, serial: dict[str, np.ndarray]) -> None:
         assert z["solved"].all()
         assert list(z["frames"]) == list(FRAMES)
         for key, want in serial.items():
-            np.testing.assert_array_equal(z[key], want, err_msg=key)  # bit for bit
+            # The same solves, up to rounding: the QP's terms run uncompiled for a process's
+            # first 0.25 s of work and compiled after (the same function; a new worker and
+            # this test's process switch at different problems), and daqp warm-starts from
+            # the previous solve. Measured: 1.3e-14 at most.
+            if want.dtype.kind == "f":
+                np.testing.assert_allclose(z[key], want, rtol=0, atol=1e-12, err_msg=key)
+            else:
+                np.testing.assert_array_equal(z[key], want, err_msg=key)
         assert np.isnan(z["errors_rotation"][:, 2]).all()  # E3 is position-only
         assert (z["time_s"] > 0).all()
     assert serial["converged"].mean() > 0.8  # the problems are real ones, mostly solved
@@ -328,7 +335,7 @@ def test_retarget_many_clips_equal_serial(clips: Path, tmp_path: Path, capsys) -
         serial = tmp_path / "serial" / key
         retarget_file(clips / f"{key}.npz", "humanoid", None, serial, plots=False)
         with np.load(out / key / "motion.npz") as got, np.load(serial / "motion.npz") as want:
-            np.testing.assert_array_equal(got["qpos"], want["qpos"])
+            np.testing.assert_allclose(got["qpos"], want["qpos"], rtol=0, atol=1e-12)
         assert sorted(p.name for p in (out / key).iterdir()) == [
             "metrics.json",
             "motion.csv",

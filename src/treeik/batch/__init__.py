@@ -3,11 +3,36 @@
 :func:`solve_batch` solves a targets file; :func:`run_batch` runs any :class:`Job`'s tasks on
 an executor (:func:`make_executor`: a local process pool by default, or Ray), with a manifest,
 resume, one retry per task, atomic outputs, a progress bar and a :class:`Summary`.
+
+The names are re-exported lazily (PEP 562), as in :mod:`treeik.solvers`: the command line
+builds its parsers without importing MuJoCo or the solvers.
 """
 
-from treeik.batch.engine import Summary, make_executor, run_batch
-from treeik.batch.jobs import Job, Task
-from treeik.batch.manifest import Manifest
-from treeik.batch.solve import solve_batch
+from __future__ import annotations
 
-__all__ = ["Job", "Manifest", "Summary", "Task", "make_executor", "run_batch", "solve_batch"]
+import importlib
+
+_LAZY = {
+    "Summary": "treeik.batch.engine",
+    "make_executor": "treeik.batch.engine",
+    "run_batch": "treeik.batch.engine",
+    "Job": "treeik.batch.jobs",
+    "Task": "treeik.batch.jobs",
+    "Manifest": "treeik.batch.manifest",
+    "solve_batch": "treeik.batch.solve",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'treeik.batch' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

@@ -30,10 +30,11 @@ from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.batch.npz import NpzRows, write_npz_streamed
 from treeik.errors import BatchError, SolverError, TargetError
-from treeik.model import is_com, load_model
-from treeik.solvers import make_solver
-from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, make_target
-from treeik.solvers.registry import solver_class
+from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT
+from treeik.solvers.registry import make_solver, solver_class
+
+# The model and the solvers' base (MuJoCo) are imported where a batch runs, so that the
+# command line's parser (which reads DEFAULT_CHUNK) starts without them.
 
 Q0_KEY = "q0"
 DEFAULT_CHUNK = 128  # problems per task: ~0.5 s of QP work on the seed tree, ~1 ms overhead
@@ -69,6 +70,9 @@ class SolveJob(Job):
         }
 
     def setup(self) -> Any:
+        from treeik.model import is_com, load_model
+        from treeik.solvers.base import make_target
+
         model = load_model(self.robot)
         solver = make_solver(self.solver, model, **dict(self.solver_settings))
         # One iteration toward the home pose: one-off costs (mink's first QP, the POE kernel
@@ -80,6 +84,8 @@ class SolveJob(Job):
         return model, solver
 
     def run(self, state: Any, task: Task) -> dict[str, np.ndarray]:
+        from treeik.solvers.base import make_target
+
         model, solver = state
         rows: dict[str, np.ndarray] = task.payload["targets"]
         q0s: np.ndarray | None = task.payload["q0"]
@@ -232,6 +238,8 @@ def solve_batch(
         raise BatchError(f"--out {out} is a folder; give a file name ending in .npz")
     if not (isinstance(chunk, int) and chunk >= 1):
         raise BatchError(f"chunk must be an integer >= 1, got {chunk!r}")
+    from treeik.model import is_com, load_model
+
     model = load_model(robot)
     settings = dict(solver_settings or {})
     make_solver(solver, model, **settings)  # unknown solver or bad setting: refused here

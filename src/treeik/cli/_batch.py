@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from treeik.batch import make_executor
-from treeik.batch.engine import Executor
 from treeik.cli._common import print_json
 from treeik.errors import BatchError
+
+if TYPE_CHECKING:  # the batch engine is imported when a batch runs
+    from treeik.batch.engine import Executor
 
 
 def add_executor_options(p: argparse.ArgumentParser) -> None:
@@ -31,6 +33,8 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
 
 
 def executor_from_args(args: argparse.Namespace) -> Executor:
+    from treeik.batch import make_executor
+
     return make_executor(args.workers, args.ray or None, use_ray=args.ray is not None)
 
 

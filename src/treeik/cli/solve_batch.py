@@ -7,15 +7,13 @@ import math
 
 import numpy as np
 
-from treeik.batch import solve_batch
 from treeik.batch.solve import DEFAULT_CHUNK
 from treeik.cli._batch import add_executor_options, executor_from_args
 from treeik.cli._common import print_json
 from treeik.cli.solve import MODEL_HELP
 from treeik.errors import SolverError
-from treeik.solvers import solver_names
-from treeik.solvers.base import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
-from treeik.solvers.registry import check_backend, solver_class
+from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
+from treeik.solvers.registry import check_backend, solver_class, solver_names
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -54,6 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_solve_batch(args: argparse.Namespace) -> int:
+    from treeik.batch import solve_batch
+
     settings: dict[str, object] = {}
     if args.backend is not None:
         if not solver_class(args.solver).has_backends:
