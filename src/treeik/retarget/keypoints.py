@@ -33,87 +33,20 @@ QUAT = "_quat"
 def read_keypoints(path: str | Path) -> Motion:
     """Read a keypoint ``.npz`` (see the module docstring); MotionError names file, key, reason."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise MotionError(f"{path}: no such file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise MotionError(f"{path}: not a readable .npz file ({exc})") from None
-    if "fps" not in arrays:
-        raise MotionError(f"{path}: missing key 'fps' (frames per second)")
-    fps_a = arrays["fps"]
-    if fps_a.size != 1 or not np.issubdtype(fps_a.dtype, np.number):
-        raise MotionError(f"{path}: key 'fps' must be one number, got shape {fps_a.shape}")
-    fps = float(fps_a.reshape(()))
-    if not (math.isfinite(fps) and fps > 0.0):
-        raise MotionError(f"{path}: key 'fps' must be positive and finite, got {fps!r}")
+    arrays = _load(path)
+    fps = _fps(path, arrays)
     names = [k for k in arrays if k not in RESERVED and not k.endswith(QUAT)]
     if not names:
         raise MotionError(f"{path}: no keypoints (only {', '.join(arrays) or 'nothing'})")
-    T: int | None = None
-    positions = []
-    for k in names:
-        a = _numeric(path, k, arrays[k])
-        if a.ndim != 2 or a.shape[1] != 3:
-            raise MotionError(f"{path}: key {k!r} has shape {a.shape}, expected (T, 3)")
-        if T is None:
-            T = a.shape[0]
-        elif a.shape[0] != T:
-            raise MotionError(f"{path}: key {k!r} has {a.shape[0]} frames, {names[0]!r} has {T}")
-        _finite(path, k, a)
-        positions.append(a)
-    assert T is not None
-    if T == 0:
-        raise MotionError(f"{path}: empty clip (0 frames)")
-    quats = {k[: -len(QUAT)]: k for k in arrays if k.endswith(QUAT)}
-    for base, k in quats.items():
-        if base not in names:
-            raise MotionError(f"{path}: key {k!r} has no keypoint {base!r}")
-    rotations = None
-    if quats:
-        missing = [n for n in names if n not in quats]
-        if missing:
-            raise MotionError(
-                f"{path}: orientations for some keypoints but not for: {', '.join(missing)}"
-            )
-        rot = []
-        for n in names:
-            k = quats[n]
-            q = _numeric(path, k, arrays[k])
-            if q.shape != (T, 4):
-                raise MotionError(f"{path}: key {k!r} has shape {q.shape}, expected ({T}, 4)")
-            _finite(path, k, q)
-            norm = np.linalg.norm(q, axis=1)
-            if np.any(np.abs(norm - 1.0) > 1e-3):
-                t = int(np.argmax(np.abs(norm - 1.0)))
-                raise MotionError(
-                    f"{path}: key {k!r} frame {t} is not a unit quaternion (norm {norm[t]:.4g})"
-                )
-            rot.append(q / norm[:, None])
-        rotations = np.stack(rot, axis=1)
-    J = len(names)
-    if "parents" in arrays:
-        p = arrays["parents"]
-        if p.shape != (J,) or not np.issubdtype(p.dtype, np.integer):
-            raise MotionError(
-                f"{path}: key 'parents' must be {J} integers (one per keypoint), got "
-                f"{p.dtype} {p.shape}"
-            )
-        parents = tuple(int(v) for v in p)
-        for j, v in enumerate(parents):
-            if not -1 <= v < j:
-                raise MotionError(
-                    f"{path}: key 'parents': keypoint {names[j]!r} has parent {v} (must be -1 "
-                    "or an earlier keypoint)"
-                )
-    else:
-        parents = (-1,) * J
-    P = np.stack(positions, axis=1)
+    P = _positions(path, arrays, names)
+    rotations = _rotations(path, arrays, names, P.shape[0])
+    parents = _parents(path, arrays, names)
     if "offsets" in arrays:
         offsets = _numeric(path, "offsets", arrays["offsets"])
-        if offsets.shape != (J, 3):
-            raise MotionError(f"{path}: key 'offsets' has shape {offsets.shape}, expected ({J}, 3)")
+        if offsets.shape != (len(names), 3):
+            raise MotionError(
+                f"{path}: key 'offsets' has shape {offsets.shape}, expected ({len(names)}, 3)"
+            )
         _finite(path, "offsets", offsets)
     else:
         offsets = first_frame_offsets(parents, P[0], None if rotations is None else rotations[0])
@@ -126,6 +59,100 @@ def read_keypoints(path: str | Path) -> Motion:
         fps=fps,
         source=str(path),
     )
+
+
+def _load(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise MotionError(f"{path}: no such file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise MotionError(f"{path}: not a readable .npz file ({exc})") from None
+
+
+def _fps(path: Path, arrays: dict[str, np.ndarray]) -> float:
+    if "fps" not in arrays:
+        raise MotionError(f"{path}: missing key 'fps' (frames per second)")
+    fps_a = arrays["fps"]
+    if fps_a.size != 1 or not np.issubdtype(fps_a.dtype, np.number):
+        raise MotionError(f"{path}: key 'fps' must be one number, got shape {fps_a.shape}")
+    fps = float(fps_a.reshape(()))
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise MotionError(f"{path}: key 'fps' must be positive and finite, got {fps!r}")
+    return fps
+
+
+def _positions(path: Path, arrays: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
+    """``(T, J, 3)``: every keypoint's ``(T, 3)`` array, all with the same T > 0."""
+    T: int | None = None
+    positions = []
+    for k in names:
+        a = _numeric(path, k, arrays[k])
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise MotionError(f"{path}: key {k!r} has shape {a.shape}, expected (T, 3)")
+        if T is None:
+            T = a.shape[0]
+        elif a.shape[0] != T:
+            raise MotionError(f"{path}: key {k!r} has {a.shape[0]} frames, {names[0]!r} has {T}")
+        _finite(path, k, a)
+        positions.append(a)
+    if T == 0:
+        raise MotionError(f"{path}: empty clip (0 frames)")
+    return np.stack(positions, axis=1)
+
+
+def _rotations(
+    path: Path, arrays: dict[str, np.ndarray], names: list[str], T: int
+) -> np.ndarray | None:
+    """``(T, J, 4)`` unit wxyz from the ``<name>_quat`` keys: for every keypoint or none."""
+    quats = {k[: -len(QUAT)]: k for k in arrays if k.endswith(QUAT)}
+    for base, k in quats.items():
+        if base not in names:
+            raise MotionError(f"{path}: key {k!r} has no keypoint {base!r}")
+    if not quats:
+        return None
+    missing = [n for n in names if n not in quats]
+    if missing:
+        raise MotionError(
+            f"{path}: orientations for some keypoints but not for: {', '.join(missing)}"
+        )
+    rot = []
+    for n in names:
+        k = quats[n]
+        q = _numeric(path, k, arrays[k])
+        if q.shape != (T, 4):
+            raise MotionError(f"{path}: key {k!r} has shape {q.shape}, expected ({T}, 4)")
+        _finite(path, k, q)
+        norm = np.linalg.norm(q, axis=1)
+        if np.any(np.abs(norm - 1.0) > 1e-3):
+            t = int(np.argmax(np.abs(norm - 1.0)))
+            raise MotionError(
+                f"{path}: key {k!r} frame {t} is not a unit quaternion (norm {norm[t]:.4g})"
+            )
+        rot.append(q / norm[:, None])
+    return np.stack(rot, axis=1)
+
+
+def _parents(path: Path, arrays: dict[str, np.ndarray], names: list[str]) -> tuple[int, ...]:
+    """The ``parents`` key (each -1 or an earlier keypoint), or every keypoint a root."""
+    J = len(names)
+    if "parents" not in arrays:
+        return (-1,) * J
+    p = arrays["parents"]
+    if p.shape != (J,) or not np.issubdtype(p.dtype, np.integer):
+        raise MotionError(
+            f"{path}: key 'parents' must be {J} integers (one per keypoint), got "
+            f"{p.dtype} {p.shape}"
+        )
+    parents = tuple(int(v) for v in p)
+    for j, v in enumerate(parents):
+        if not -1 <= v < j:
+            raise MotionError(
+                f"{path}: key 'parents': keypoint {names[j]!r} has parent {v} (must be -1 "
+                "or an earlier keypoint)"
+            )
+    return parents
 
 
 def first_frame_offsets(
