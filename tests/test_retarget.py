@@ -13,7 +13,7 @@ from conftest import REPO
 from treeik.cli import main
 from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
-from treeik.retarget.align import quat_to_matrices
+from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.synth import make_clip
 
 REAL_CMU = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"

@@ -41,7 +41,7 @@ import numpy as np
 from treeik.errors import MotionError
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.mapping import RetargetMap, point_site
-from treeik.retarget.motion import Motion
+from treeik.retarget.motion import Motion, quat_to_matrices
 
 __all__ = ["Alignment", "align", "keypoint_tree", "quat_to_matrices", "robot_points"]
 
@@ -94,22 +94,6 @@ def robot_points(
     mujoco.mj_kinematics(model.mj, data)
     T = np.array([frame_pose(data, model.frame(f)) for f in frames])
     return T[:, :3, 3].copy(), T[:, :3, :3].copy()
-
-
-def quat_to_matrices(wxyz: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` unit quaternions wxyz → ``(..., 3, 3)`` rotation matrices."""
-    w, x, y, z = np.moveaxis(np.asarray(wxyz, dtype=float), -1, 0)
-    R = np.empty((*w.shape, 3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
 
 
 def keypoint_tree(motion: Motion, joints: list[int]) -> np.ndarray:
