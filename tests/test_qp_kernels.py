@@ -14,7 +14,7 @@ from treeik.bench.problems import random_q, step_problem, targets_at
 from treeik.model import com_position, load_model
 from treeik.solvers import _qp_kernels
 from treeik.solvers.base import make_target
-from treeik.solvers.newton_jit import available as jit_available
+from treeik.solvers.jit import available as jit_available
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.qp_backends import QPBackend
 

@@ -11,7 +11,7 @@ Jacobian inverse (eq. 146) and the Q block of the SE(3) Jacobian (eq. 180), with
 angle branches (threshold 1e-10), so Δq equals stock mink's to rounding.
 
 Everything here is Numba-compilable (no Python objects, no BLAS) and also plain Python, which
-runs it until a process has spent :data:`treeik.solvers.qp_jit.PYTHON_BUDGET_S` in it (see
+runs it until a process has spent :data:`treeik.solvers.jit.PYTHON_BUDGET_S` in it (see
 :mod:`treeik.solvers.qp_jit`).
 """
 

@@ -85,8 +85,8 @@ from treeik.solvers.base import (
     pose_errors,
     within_tolerance,
 )
-from treeik.solvers.newton_jit import available as jit_available
-from treeik.solvers.newton_jit import unavailable_reason as jit_unavailable_reason
+from treeik.solvers.jit import available as jit_available
+from treeik.solvers.jit import unavailable_reason as jit_unavailable_reason
 from treeik.solvers.policy import (
     DEFAULT_RESTARTS,
     DEFAULT_STALL_WINDOW,

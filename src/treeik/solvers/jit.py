@@ -1,0 +1,120 @@
+"""Numba, loaded on first use: the one policy behind every compiled kernel of treeik.
+
+A kernel (the POE loop, the QP's per-tick assembly) is plain Python that Numba can compile:
+its entry points and the functions they call (registered with ``register_jitable``) are the
+only source, so the compiled and the Python kernel run the same functions. Numba is imported
+only when a compiled kernel is first needed. In auto mode (``jit=None``) a process runs the
+Python kernel for its first :data:`PYTHON_BUDGET_S` of work in it, so a one-off ``treeik solve``
+never pays for loading Numba (0.2–0.3 s on an idle 2-core machine: Numba builds its typing
+and lowering registries, which no cache skips) while a control loop switches within a fraction
+of a second. Compiled code is cached on disk (``cache=True``); Numba keys that cache on the
+entry point's own file only, so the stamp here covers every source file the kernel reads.
+Without Numba, or with ``TREEIK_NO_JIT=1``, :func:`available` is False and Python runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import time
+from collections.abc import Callable, Sequence
+from types import ModuleType
+from typing import Any
+
+#: Seconds of Python work a process runs in a kernel before auto mode loads the compiled one.
+PYTHON_BUDGET_S = 0.25
+
+_reason: str | None = None
+
+
+def available() -> bool:
+    """True when compiled kernels can run (Numba installed, not disabled); imports no Numba."""
+    return unavailable_reason() == ""
+
+
+def unavailable_reason() -> str:
+    """Why :func:`available` is False ('' when it is True)."""
+    global _reason
+    if _reason is None:
+        if os.environ.get("TREEIK_NO_JIT", "") not in ("", "0"):
+            _reason = "disabled by TREEIK_NO_JIT"
+        elif importlib.util.find_spec("numba") is None:
+            _reason = "numba is not installed"
+        else:
+            _reason = ""
+    return _reason
+
+
+class LazyKernel:
+    """Entry points compiled together on first need; the first one is the kernel proper.
+
+    Args:
+        entries: the plain-Python entry points (``entries[0]`` is what :meth:`select` returns).
+        jitable: the functions they call, registered with Numba before compiling.
+        sources: the modules whose file contents stamp the disk cache.
+    """
+
+    def __init__(
+        self,
+        entries: Sequence[Callable[..., Any]],
+        jitable: Sequence[Callable[..., Any]],
+        sources: Sequence[ModuleType],
+    ):
+        self.entries = tuple(entries)
+        self.jitable = tuple(jitable)
+        self.sources = tuple(sources)
+        self.compiled: tuple[Any, ...] | None = None
+        self.python_seconds = 0.0  # Python work in this kernel so far (auto mode's budget)
+
+    def select(self, jit: bool | None) -> Callable[..., Any]:
+        """The kernel to run next. ``jit=False`` (or no Numba): Python. ``jit=True``: compiled
+        (loaded now if need be). ``jit=None``: compiled once loaded in this process; until then
+        Python, while this process has spent less than :data:`PYTHON_BUDGET_S` in it."""
+        if jit is False or not available():
+            return self.entries[0]
+        if self.compiled is not None:
+            return self.compiled[0]
+        if jit is None and self.python_seconds < PYTHON_BUDGET_S:
+            return self._timed_python
+        return self.compile()[0]
+
+    def loaded(self) -> bool:
+        """True once this process has loaded (or compiled) the compiled entry points."""
+        return self.compiled is not None
+
+    def is_compiled(self, fn: Callable[..., Any]) -> bool:
+        """True if ``fn`` (from :meth:`select`) is the compiled kernel."""
+        return self.compiled is not None and fn is self.compiled[0]
+
+    def _timed_python(self, *args: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return self.entries[0](*args)
+        finally:
+            self.python_seconds += time.perf_counter() - start
+
+    def compile(self) -> tuple[Any, ...]:
+        """Register the called functions with Numba and wrap every entry point (each is
+        compiled, or loaded from the disk cache, at its first call)."""
+        if self.compiled is not None:
+            return self.compiled
+        import numba
+        from numba.extending import register_jitable
+
+        for fn in self.jitable:
+            register_jitable(fn)
+        digest = hashlib.sha256()
+        for module in self.sources:
+            with open(module.__file__ or "", "rb") as f:
+                digest.update(f.read())
+        stamp = digest.hexdigest()
+        out = []
+        for fn in self.entries:
+            dispatcher = numba.njit(cache=True, nogil=True)(fn)
+            cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+            if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+                cache_file._source_stamp = stamp
+            out.append(dispatcher)
+        self.compiled = tuple(out)
+        return self.compiled
