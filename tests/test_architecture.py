@@ -17,6 +17,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "treeik"
 LAYERS: dict[str, int] = {
     "errors": 0,
     "jsonio": 0,
+    "lazy": 0,
     "resources": 1,
     "model": 1,
     "poe": 2,

@@ -18,6 +18,7 @@ from treeik.errors import (
     UnsupportedJointError,
     ViewerError,
 )
+from treeik.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from treeik.model import Frame, RobotModel, bundled_models, load_model
@@ -36,20 +37,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> object:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'treeik' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
-
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())
 
 __all__ = [
     "ConfigurationError",

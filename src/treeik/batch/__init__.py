@@ -10,7 +10,7 @@ builds its parsers without importing MuJoCo or the solvers.
 
 from __future__ import annotations
 
-import importlib
+from treeik.lazy import lazy_exports
 
 _LAZY = {
     "Summary": "treeik.batch.engine",
@@ -25,14 +25,4 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> object:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'treeik.batch' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())
