@@ -121,6 +121,24 @@ def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     assert -0.1 < m["collision_min_distance_m"] < 0.1
 
 
+def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robots):
+    """The pairs are chosen at home; the map's rest pose (qpos0) has a forearm touching the
+    pelvis, and starting there froze the robot for 20 frames, then it caught up at its speed
+    limits (4 violations, ratio 1.069, RMS 59 mm on the 2 s walk)."""
+    res = retarget(walks["cmu"].slice(0, 0.5), robots["humanoid"], collision="self")
+    m = res.metrics
+    assert m["collision_pairs"] == 93 and m["failed_ticks"] == 0
+    assert m["speed_violations"] == 0 and m["speed_ratio_max"] <= 1.0 + 1e-6
+    assert m["limit_violations"] == 0
+    # Measured on 2026-12-15: RMS 12 mm (as without the limit), closest pair 9.6 mm apart.
+    assert m["keypoint_rms_m"] < 0.02 and m["keypoint_max_m"] < 0.06
+    assert m["stance_drift_max_m"] < 0.003
+    # rad/s: no first-frame jump. 6.6 measured: the right shoulder's yaw turns the forearm
+    # along the body in frames 4-8 (3.5 without the limit).
+    assert m["first_frames_speed_max"] < 8.0
+    assert m["collision_min_distance_m"] > 0.005
+
+
 # ---------------------------------------------------------------------- the command
 def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
     try:

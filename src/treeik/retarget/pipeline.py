@@ -10,10 +10,11 @@ The pipeline, one clip at a time:
    floor (z = 0); foot contacts are detected with hysteresis; planted feet are held in place
    and on the ground.
 4. **Solve** with the QP solver: the first frame statically to convergence (from the rest pose,
-   carried to the first frame's root), then ``ticks_per_frame`` warm-started differential ticks
-   per frame at the clip's rate, with joint position and velocity limits (the velocity limits
-   use the clip's frame time, so no joint moves faster than its limit) and, optionally, the
-   collision limit.
+   carried to the first frame's root; with the collision limit, by frame ticks from the home
+   pose's joint angles, where its pairs were chosen clear), then ``ticks_per_frame``
+   warm-started differential ticks per frame at the clip's rate, with joint position and
+   velocity limits (the velocity limits use the clip's frame time, so no joint moves faster
+   than its limit) and, optionally, the collision limit.
 5. **Metrics** (:mod:`treeik.retarget.metrics`).
 """
 
@@ -319,6 +320,8 @@ def retarget(
     try:
         first_targets = targets[0]
         q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
+        if collision is not None:
+            q_start = _collision_free_start(robot, q_start)
         if collision is None:
             first = solver.solve(
                 first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
@@ -402,6 +405,23 @@ def retarget(
         map=m,
         speed_limits=speed_limits,
     )
+
+
+def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """``q`` with the joint angles of the robot's home pose (its floating bases kept).
+
+    The QP solver chooses the collision pairs at home, each outside ``minimum_distance``
+    there; the map's rest pose need not be (the bundled humanoid's hanging forearms touch
+    its pelvis at qpos0). A tick may not bring a pair that is already too close closer
+    still, so from the rest pose the robot stood frozen for the clip's first 20 frames and
+    then caught up at its speed limits (measured on the 2 s CMU walk).
+    """
+    lo, hi = robot.lower_upper()
+    out = np.clip(robot.home_q(), lo, hi)
+    for j in robot.joints:
+        if j.type == "free":
+            out[j.qpos_adr : j.qpos_adr + 7] = q[j.qpos_adr : j.qpos_adr + 7]
+    return out
 
 
 def _settle(
