@@ -13,6 +13,7 @@ from conftest import REPO
 from treeik.cli import main
 from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
+from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.synth import make_clip
 
@@ -137,6 +138,19 @@ def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robo
     # along the body in frames 4-8 (3.5 without the limit).
     assert m["first_frames_speed_max"] < 8.0
     assert m["collision_min_distance_m"] > 0.005
+
+
+def test_a_floating_bases_speed_is_measured_in_its_own_frame_as_its_limit_is(robots):
+    """The QP bounds the base's linear speed per axis of the base frame; the metric does too."""
+    robot = robots["humanoid"]
+    q0 = robot.home_q()
+    yaw = np.pi / 4
+    q0[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+    q1 = q0.copy()
+    q1[:3] += np.array([4.0, 4.0, 0.0]) / 120.0  # 4 m/s along world x and y
+    v = joint_speeds(robot, np.stack([q0, q1]), 120.0)
+    assert np.allclose(v[0, :3], [4.0 * np.sqrt(2.0), 0.0, 0.0], atol=1e-9)
+    assert np.allclose(v[0, 3:], 0.0, atol=1e-9)
 
 
 # ---------------------------------------------------------------------- the command

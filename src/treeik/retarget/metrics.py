@@ -13,10 +13,11 @@ not from the solver's bookkeeping:
   (largest |height − planted height|: floating or sinking) and ``penetration_max_m`` (deepest
   below its planted height at any frame).
 * ``limit_violations``: (frame, joint) pairs outside the joint range by more than 1e-9.
-* speeds from consecutive frames (``mj_differentiatePos`` / dt): ``speed_ratio_max`` (largest
-  |speed| / limit over every DoF and frame), ``speed_violations`` (DoF-frames above their limit
-  by more than 0.1%), ``joint_speed_max`` [rad]/[s] (hinges), ``first_frames_speed_max``
-  [rad]/[s] (the first five frame steps: no first-frame jump).
+* speeds from consecutive frames (``mj_differentiatePos`` / dt; a floating base's linear
+  speed in its own frame, as its limit is): ``speed_ratio_max`` (largest |speed| / limit over
+  every DoF and frame), ``speed_violations`` (DoF-frames above their limit by more than 0.1%),
+  ``joint_speed_max`` [rad]/[s] (hinges), ``first_frames_speed_max`` [rad]/[s] (the first
+  five frame steps: no first-frame jump).
 * smoothness: ``jerk_rms`` / ``jerk_max`` [rad]/[s³] of the hinge joints (third differences).
 """
 
@@ -28,7 +29,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel
+from treeik.model import RobotModel, wxyz_to_rotation
 from treeik.solvers.collision import CollisionPairs, pair_distances
 
 __all__ = ["compute_metrics", "joint_speeds"]
@@ -38,10 +39,18 @@ SPEED_TOL = 1e-3  # relative
 
 
 def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
-    """``(T-1, nv)`` tangent velocity between consecutive frames [rad]/[s], [m]/[s]."""
+    """``(T-1, nv)`` tangent velocity between consecutive frames [rad]/[s], [m]/[s].
+
+    A free joint's linear part is given in its base frame at the earlier frame, as the QP's
+    floating-base limit bounds it (MuJoCo's tangent has it in the world frame, where a turned
+    base at its limit reads up to √3 times over).
+    """
     v = np.zeros((max(0, qpos.shape[0] - 1), model.nv))
+    free = [(j.qpos_adr, j.dof_adr) for j in model.joints if j.type == "free"]
     for t in range(v.shape[0]):
         mujoco.mj_differentiatePos(model.mj, v[t], 1.0 / fps, qpos[t], qpos[t + 1])
+        for qa, da in free:
+            v[t, da : da + 3] = wxyz_to_rotation(qpos[t, qa + 3 : qa + 7]).T @ v[t, da : da + 3]
     return v
 
 
