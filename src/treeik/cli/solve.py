@@ -94,6 +94,19 @@ def parse_target(text: str) -> Target:
     )
 
 
+def check_stopping(args: argparse.Namespace) -> None:
+    """``--tol-pos``, ``--tol-rot`` and ``--max-iter`` of ``solve`` and ``solve-batch``."""
+    for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
+        if not (math.isfinite(val) and val > 0):
+            raise SolverError(f"{name} must be a finite number > 0, got {val}")
+    if args.max_iter is not None and args.max_iter < 0:
+        raise SolverError(f"--max-iter must be >= 0, got {args.max_iter}")
+    if args.max_iter is not None and args.max_iter > MAX_ITERATIONS:
+        raise SolverError(
+            f"--max-iter {args.max_iter:,} is over the limit of {MAX_ITERATIONS:,} iterations"
+        )
+
+
 def run_solve(args: argparse.Namespace) -> int:
     from treeik.model import load_model
     from treeik.solvers.base import Stopwatch
@@ -117,15 +130,7 @@ def run_solve(args: argparse.Namespace) -> int:
         if not klass.supports_tasks:
             raise SolverError(f"--collision: solver {args.solver!r} has no collision avoidance")
         settings["collision"] = collision
-    for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
-        if not (math.isfinite(val) and val > 0):
-            raise SolverError(f"{name} must be a finite number > 0, got {val}")
-    if args.max_iter is not None and args.max_iter < 0:
-        raise SolverError(f"--max-iter must be >= 0, got {args.max_iter}")
-    if args.max_iter is not None and args.max_iter > MAX_ITERATIONS:
-        raise SolverError(
-            f"--max-iter {args.max_iter:,} is over the limit of {MAX_ITERATIONS:,} iterations"
-        )
+    check_stopping(args)
     q0 = None if args.q0 is None else model.check_q(parse_floats(args.q0, "--q0"), "--q0")
     with Stopwatch() as setup:
         solver = make_solver(args.solver, model, **settings)

@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import math
 
 import numpy as np
 
 from treeik.batch.solve import DEFAULT_CHUNK
 from treeik.cli._batch import add_executor_options, executor_from_args
 from treeik.cli._common import print_json
-from treeik.cli.solve import MODEL_HELP
+from treeik.cli.solve import MODEL_HELP, check_stopping
 from treeik.errors import SolverError
-from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT, MAX_ITERATIONS
+from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT
 from treeik.solvers.registry import check_backend, solver_class, solver_names
 
 
@@ -59,11 +58,7 @@ def run_solve_batch(args: argparse.Namespace) -> int:
         if not solver_class(args.solver).has_backends:
             raise SolverError(f"--backend: solver {args.solver!r} has no QP backends")
         settings["backend"] = check_backend(args.backend)
-    for name, val in (("--tol-pos", args.tol_pos), ("--tol-rot", args.tol_rot)):
-        if not (math.isfinite(val) and val > 0):
-            raise SolverError(f"{name} must be a finite number > 0, got {val}")
-    if args.max_iter is not None and not 0 <= args.max_iter <= MAX_ITERATIONS:
-        raise SolverError(f"--max-iter must be in [0, {MAX_ITERATIONS:,}], got {args.max_iter}")
+    check_stopping(args)
     summary = solve_batch(
         args.targets,
         args.robot,
