@@ -93,13 +93,22 @@ def test_both_dialects_of_one_walk_give_one_robot_motion(walks, robots):
     assert np.abs(a.qpos - b.qpos).max() < 1e-3  # same body, other names and spine joints
 
 
-def test_a_real_cmu_clip_retargets(robots):
-    """1 s of CMU 12_01 (after its T-pose frame): figures measured, with margin."""
-    motion = load_motion(REAL_CMU).slice(1 / 120, None)
-    m = retarget(motion, robots["humanoid"]).metrics
+def test_a_real_cmu_clip_retargets_without_its_t_pose_frame(robots):
+    """1 s of CMU 12_01: its T-pose frame 0 is detected and left out (as --start 0.01 did);
+    figures measured, with margin."""
+    motion = load_motion(REAL_CMU)
+    res = retarget(motion, robots["humanoid"])
+    m = res.metrics
+    assert m["calibration_frames"] == 1 and res.qpos.shape[0] == motion.n_frames - 1
+    sliced = retarget(motion.slice(float(motion.times[1]), None), robots["humanoid"])
+    assert sliced.metrics["calibration_frames"] == 0
+    assert np.abs(sliced.qpos - res.qpos).max() < 1e-12
     assert m["keypoint_rms_m"] < 0.03  # 21.6 mm measured
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     assert m["contact_phases"] >= 2
+    assert m["first_frames_speed_max"] < 6.0  # rad/s: no jump from a T-pose
+    kept = retarget(motion, robots["humanoid"], keep_calibration=True).metrics
+    assert kept["calibration_frames"] == 0 and kept["frames"] == motion.n_frames
 
 
 def test_keypoint_files_retarget_without_rotations(tmp_path, walks, robots):
@@ -115,11 +124,18 @@ def test_keypoint_files_retarget_without_rotations(tmp_path, walks, robots):
 def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     res = retarget(walks["cmu"].slice(0, 0.5), robots["gymnasium_humanoid"], collision="self")
     m = res.metrics
-    assert m["collision_pairs"] > 50 and m["first_frame"]["static_solve"] is False
+    # The pipeline's pairs: each forearm or hand against trunk and thighs (28 of 105 "self").
+    assert m["collision_pairs"] == 28 and m["first_frame"]["static_solve"] is False
+    arm = ("left_larm", "left_hand", "right_larm", "right_hand")
+    trunk = ("torso1", "head", "uwaist", "lwaist", "butt", "left_thigh1", "right_thigh1")
+    assert all((a in arm) != (b in arm) for a, b in res.collision_pairs)
+    assert {g for pair in res.collision_pairs for g in pair} == set(arm) | set(trunk)
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
-    # Known and reported, not hidden: mink's linearised limit lets a hand sink into a thigh
-    # (-41 mm measured); the distance is measured and kept finite.
-    assert -0.1 < m["collision_min_distance_m"] < 0.1
+    # With mink's gain read per tick (0.85 · dt, see pipeline._collision_settings) no pair
+    # ends a frame inside: 9.7 mm measured at a 10 mm minimum distance (mink's gain 0.85
+    # read per second let a hand sink 41 mm into a thigh, before the step guard).
+    assert 0.009 < m["collision_min_distance_m"] < 0.1
+    assert m["keypoint_rms_m"] < 0.02 and m["stance_drift_max_m"] < 0.003
 
 
 def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robots):
@@ -128,7 +144,7 @@ def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robo
     limits (4 violations, ratio 1.069, RMS 59 mm on the 2 s walk)."""
     res = retarget(walks["cmu"].slice(0, 0.5), robots["humanoid"], collision="self")
     m = res.metrics
-    assert m["collision_pairs"] == 93 and m["failed_ticks"] == 0
+    assert m["collision_pairs"] == 20 and m["failed_ticks"] == 0  # of 93 "self" pairs
     assert m["speed_violations"] == 0 and m["speed_ratio_max"] <= 1.0 + 1e-6
     assert m["limit_violations"] == 0
     # Measured on 2026-12-15: RMS 12 mm (as without the limit), closest pair 9.6 mm apart.

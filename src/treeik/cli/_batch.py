@@ -66,6 +66,7 @@ def run_retarget_many(args: argparse.Namespace) -> int:
         ticks_per_frame=args.ticks,
         joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
         collision="self" if args.collision else None,
+        keep_calibration=args.keep_calibration,
     )
     if args.json:
         print_json({**summary.to_dict(), "out": str(args.out)})

@@ -55,6 +55,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="keep the robot's geoms apart (self-collision limit; needs colliding geoms)",
     )
+    p.add_argument(
+        "--keep-calibration",
+        action="store_true",
+        help="keep a leading calibration pose (by default a T-pose frame that the take jumps "
+        "away from is detected and left out; metrics say how many frames)",
+    )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     # Several clips (MOTION a glob, a folder or a list file) or --workers/--ray: a batch.
@@ -81,6 +87,7 @@ def run_retarget(args: argparse.Namespace) -> int:
         joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
         collision="self" if args.collision else None,
         progress=not args.json,
+        keep_calibration=args.keep_calibration,
     )
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
     write_outputs(result, out, plots=not args.no_plots)

@@ -24,10 +24,11 @@ import math
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 from tqdm import tqdm
 
@@ -46,8 +47,8 @@ from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_wi
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
-from treeik.solvers.base import Target, validate_target
-from treeik.solvers.collision import CollisionSettings
+from treeik.solvers.base import Target, pose_track, validate_target
+from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
 
 __all__ = [
@@ -72,8 +73,20 @@ SETTLE_DT_FRAMES = 10
 SETTLE_TOL = 1e-5
 #: [m]: detection distance of ``collision="self"`` (see :func:`_collision_settings`).
 COLLISION_DETECTION_M = 0.15
+#: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
+#: (mink's default gain, read per tick; see :func:`_collision_settings`).
+COLLISION_GAP_PER_TICK = 0.85
 #: With the collision limit, the first frame is reached by at most this many frame ticks.
 COLLISION_SETTLE_TICKS = 600
+
+
+#: A leading frame is a calibration pose (the T-pose CMU takes start with) when some joint
+#: jumps from it to the next frame by more than CALIBRATION_JUMP_M [m] and more than
+#: CALIBRATION_JUMP_FACTOR times the clip's 95th-percentile jump; looked for in the first
+#: CALIBRATION_WINDOW_S [s] (at most a quarter of the clip).
+CALIBRATION_JUMP_M = 0.1
+CALIBRATION_JUMP_FACTOR = 8.0
+CALIBRATION_WINDOW_S = 1.0
 
 
 #: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
@@ -126,6 +139,8 @@ class RetargetResult:
         metrics: see :func:`treeik.retarget.metrics.compute_metrics`.
         model: the robot, with a site at each keypoint's offset point.
         map: the map used.
+        speed_limits: ``(nv,)`` each DoF's speed limit [rad]/[s] or [m]/[s].
+        collision_pairs: the geom pairs the collision limit watched (names; empty without it).
     """
 
     qpos: np.ndarray
@@ -141,6 +156,25 @@ class RetargetResult:
     model: RobotModel = field(repr=False)
     map: RetargetMap = field(repr=False)
     speed_limits: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    collision_pairs: list[tuple[str, str]] = field(repr=False, default_factory=list)
+
+
+def calibration_frames(motion: Motion) -> int:
+    """How many leading frames of ``motion`` are a calibration pose before the take (0: none).
+
+    Motion-capture takes often begin with a T-pose frame or two, then jump to the first pose
+    of the motion (0.64 m in one frame on CMU 12_01, against 18 mm for a typical frame): the
+    frames up to the last such jump near the start (see :data:`CALIBRATION_JUMP_M`).
+    """
+    P = motion.positions
+    T = P.shape[0]
+    if T < 8:
+        return 0
+    jump = np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=1)  # (T - 1,) [m]
+    limit = max(CALIBRATION_JUMP_M, CALIBRATION_JUMP_FACTOR * float(np.percentile(jump, 95)))
+    window = max(1, min(round(CALIBRATION_WINDOW_S * motion.fps), (T - 1) // 4))
+    big = np.flatnonzero(jump[:window] > limit)
+    return int(big[-1]) + 1 if big.size else 0
 
 
 def _positive(name: str, value: object) -> float:
@@ -200,6 +234,7 @@ def retarget(
     contacts: ContactSettings | None = None,
     backend: str = "daqp",
     progress: bool = False,
+    keep_calibration: bool = False,
 ) -> RetargetResult:
     """Retarget ``motion`` onto ``model`` (module docstring).
 
@@ -221,6 +256,9 @@ def retarget(
         contacts: contact detection settings.
         backend: QP backend.
         progress: a progress bar on stderr for clips that take more than a couple of seconds.
+        keep_calibration: retarget a leading calibration pose too (by default its frames,
+            :func:`calibration_frames`, are left out; ``metrics["calibration_frames"]``
+            counts them and the result starts after them).
     """
     robot_in = load_robot(model)
     if not isinstance(ticks_per_frame, int) or isinstance(ticks_per_frame, bool):
@@ -235,6 +273,9 @@ def retarget(
     base_angular_speed = _positive("base_angular_speed", base_angular_speed)
     stance_cost = _positive("stance_cost", stance_cost)
     settings = contacts if contacts is not None else ContactSettings()
+    skipped = 0 if keep_calibration else calibration_frames(motion)
+    if skipped:
+        motion = motion.slice(float(motion.times[skipped]), None)
     if isinstance(mapping, RetargetMap):
         m = mapping
     elif mapping is None:
@@ -289,7 +330,7 @@ def retarget(
     for i in np.flatnonzero(is_contact):
         boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
-    targets = _TargetStream(m, frames, positions, rotations, oriented, boost)
+    targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
     solver = QPSolver(
         robot,
         backend=backend,
@@ -302,7 +343,7 @@ def retarget(
         free_angular_velocity=base_angular_speed,
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
-        collision=_collision_settings(collision),
+        collision=_collision_settings(collision, robot, m, 1.0 / (fps * ticks_per_frame)),
     )
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
@@ -318,7 +359,7 @@ def retarget(
     )
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        first_targets = targets[0]
+        first_targets = targets.first()
         q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
         if collision is not None:
             q_start = _collision_free_start(robot, q_start)
@@ -334,13 +375,11 @@ def retarget(
             q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
         qpos[0] = q
         t_first = time.perf_counter() - t0
-        for t in range(1, T):
-            tg = targets[t]
-            for _ in range(ticks_per_frame):
-                q = solver.step(q, tg, dt_tick)
-            qpos[t] = q
-            if t % 64 == 0:
-                bar.update(64)
+        # The other frames from the track's arrays: no target objects, checked once.
+        solver.follow(
+            targets.track[1:], q, dt_tick, ticks_per_pose=ticks_per_frame, out=qpos[1:],
+            progress=bar.update,
+        )  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
@@ -364,6 +403,7 @@ def retarget(
     points = metrics.pop("_points")
     metrics.update(
         frames=T,
+        calibration_frames=skipped,
         fps=fps,
         keypoints=targets.count,
         ticks_per_frame=ticks_per_frame,
@@ -404,6 +444,7 @@ def retarget(
         model=robot,
         map=m,
         speed_limits=speed_limits,
+        collision_pairs=list(solver.collision_pairs.names) if solver.collision_pairs else [],
     )
 
 
@@ -475,16 +516,94 @@ def _bend_knee(positions: np.ndarray, scaled: np.ndarray, parents: np.ndarray, c
     positions[ok, k] = knee[ok]
 
 
-def _collision_settings(collision: Any) -> Any:
-    """``"self"`` with a detection distance that a frame's motion cannot jump over.
+def _collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: float) -> Any:
+    """``"self"``: the pairs a retargeted human motion brings close, with a detection distance
+    that a frame's motion cannot jump over and a gain read per tick of ``dt`` [s]; any other
+    setting as given.
+
+    The pairs are those of ``"self"`` (:func:`~treeik.solvers.collision.select_pairs` at the
+    home pose) between an arm below the elbow (the bodies of the keypoints on ``*ForeArm``
+    and ``*Hand`` and their subtrees) and the trunk and thighs (the bodies of ``Hips``,
+    ``Spine*`` and ``*UpLeg``, and the bodies between hips and spine), where hands pass
+    closest to the body. Limbs against limbs of the other side and the feet are left out:
+    on the walks measured they stay farther apart than the detection distance or slide past
+    each other, and each watched pair costs its distance and Jacobian on every QP. A map
+    without these joints gets every ``"self"`` pair.
 
     At 15 rad/s a 0.3 m forearm moves ~4 cm in a 120 Hz frame: a pair farther apart than the
     limit's detection distance at the start of a tick is not watched during it, so the
     distance must exceed a frame's motion (0.15 m here; mink's default is 0.05 m).
+
+    mink's ``CollisionAvoidanceLimit`` (1.3) bounds a pair's approach by ``gain · gap / dt``
+    on a row of the displacement Δq, so a gain g lets a tick close g/dt times the gap (102×
+    at 120 Hz with mink's 0.85): the linearised limit then held only at contact, ticks ended
+    up to 25 mm inside, and the step guard split a third of the frames into up to 8 QPs
+    (3.5 QPs per frame measured on gymnasium's humanoid). A gain of 0.85 · dt makes each tick
+    close at most 85% of the gap, as the gain means: no tick was split on the same walk.
     """
-    if collision == "self":
-        return CollisionSettings(detection_distance=COLLISION_DETECTION_M)
-    return collision
+    if collision != "self":
+        return collision
+    settings = CollisionSettings(
+        detection_distance=COLLISION_DETECTION_M, gain=COLLISION_GAP_PER_TICK * min(dt, 1.0)
+    )
+    mj = robot.mj
+    arms, trunk = set(), set()
+    for k in m.keypoints:
+        body = _body(robot, k.frame)
+        if k.source.endswith(("ForeArm", "Hand")):
+            arms.add(body)
+        elif k.source == "Hips" or k.source.startswith("Spine") or k.source.endswith("UpLeg"):
+            trunk.add(body)
+    hips = [_body(robot, k.frame) for k in m.keypoints if k.source == "Hips"]
+    for k in m.keypoints:  # the bodies between the hips and each spine keypoint
+        if k.source.startswith("Spine") and hips:
+            trunk.update(_between(mj, hips[0], _body(robot, k.frame)))
+    arm_geoms = {g for g in range(mj.ngeom) if _under(mj, int(mj.geom_bodyid[g]), arms)}
+    trunk_geoms = {g for g in range(mj.ngeom) if int(mj.geom_bodyid[g]) in trunk}
+    if not arm_geoms or not trunk_geoms:
+        return settings
+    home = np.clip(robot.home_q(), *robot.lower_upper())
+    chosen = select_pairs(robot, settings, home)
+    named = []
+    for (a, b), names in zip(chosen.pairs, chosen.names, strict=True):
+        crosses = (a in arm_geoms and b in trunk_geoms) or (b in arm_geoms and a in trunk_geoms)
+        if crosses and mj.geom(a).name and mj.geom(b).name:
+            named.append(names)
+    if not named:
+        return settings
+    return replace(settings, pairs=named)
+
+
+def _body(robot: RobotModel, spec: str) -> int:
+    """The body a frame (site, body or geom) moves with."""
+    fr, mj = robot.frame(spec), robot.mj
+    if fr.kind == "body":
+        return fr.id
+    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
+
+
+def _under(mj: Any, body: int, roots: set[int]) -> bool:
+    """``body`` is one of ``roots`` or below one of them."""
+    while body > 0:
+        if body in roots:
+            return True
+        body = int(mj.body_parentid[body])
+    return False
+
+
+def _between(mj: Any, a: int, b: int) -> set[int]:
+    """The bodies on the tree path from body ``a`` to body ``b`` (both included)."""
+    up_a, x = [a], a
+    while x > 0:
+        x = int(mj.body_parentid[x])
+        up_a.append(x)
+    path, x = {b}, b
+    while x not in up_a:
+        x = int(mj.body_parentid[x])
+        path.add(x)
+    path.update(up_a[: up_a.index(x) + 1])
+    path.discard(0)
+    return path
 
 
 def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
@@ -542,14 +661,18 @@ def _level_planted(
 
 
 class _TargetStream:
-    """Each frame's targets, built (and checked once) when the loop reaches the frame.
+    """The clip's targets: a :class:`~treeik.solvers.base.PoseTrack` of every frame, built and
+    checked in one pass, and the first frame's as :class:`Target` objects (its static solve).
 
     ``oriented[t, k]`` weighs keypoint ``k``'s orientation cost at frame ``t`` (0: position
-    only) and ``boost[t, k]`` its position cost (the stance factor, faded in and out).
+    only) and ``boost[t, k]`` its position cost (the stance factor, faded in and out). A
+    keypoint whose costs are both 0 at a frame (an orientation-only keypoint without its
+    orientation) stays in the track with zero weights: it adds nothing to the QP.
     """
 
     def __init__(
         self,
+        robot: RobotModel,
         m: RetargetMap,
         frames: list[str],
         positions: np.ndarray,
@@ -562,33 +685,36 @@ class _TargetStream:
             if k.position_cost > 0 or (k.orientation_cost > 0 and oriented[:, i].any()):
                 self.rows.append((i, f, k.position_cost, k.orientation_cost))
         self.count = len(self.rows)
-        T = positions.shape[0]
-        self.H = np.tile(np.eye(4), (T, len(frames), 1, 1))
-        self.H[..., :3, 3] = positions
-        self.H[..., :3, :3] = rotations
-        self.oriented = oriented
-        self.boost = boost
-        self._last: dict[int, tuple[tuple[float, float], Target]] = {}
+        idx = np.array([r[0] for r in self.rows], dtype=int)
+        pc = np.array([r[2] for r in self.rows])
+        oc = np.array([r[3] for r in self.rows])
+        self.positions, self.rotations = positions[:, idx], rotations[:, idx]
+        self.position_cost = pc * boost[:, idx]
+        self.orientation_cost = np.where(oc > 0, oc * oriented[:, idx], 0.0)
+        poses = np.zeros((*self.position_cost.shape, 7))
+        poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
+        poses[..., 4:] = self.positions
+        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
+        for t, j in np.argwhere(self.orientation_cost > 0):
+            mujoco.mju_mat2Quat(poses[t, j, :4], self.rotations[t, j].reshape(9))
+        self.track = pose_track(
+            robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
+        )
 
-    def __getitem__(self, t: int) -> list[Target]:
-        H, boost, oriented = self.H[t], self.boost[t], self.oriented[t]
+    def first(self) -> list[Target]:
+        """The first frame's targets (those with a cost)."""
         out = []
-        for i, f, pc, oc in self.rows:
-            w = float(oriented[i]) if oc > 0 else 0.0
-            if w == 0.0 and pc == 0.0:
-                continue  # an orientation-only keypoint on a frame without its orientation
-            key = (pc * float(boost[i]), oc * w)
-            last = self._last.get(i)
-            if last is not None and last[0] == key and np.array_equal(last[1].T_world_target, H[i]):
-                out.append(last[1])  # a planted point: the same checked target, aimed once
+        for j, (_, f, _, _) in enumerate(self.rows):
+            pc, oc = float(self.position_cost[0, j]), float(self.orientation_cost[0, j])
+            if pc == 0.0 and oc == 0.0:
                 continue
-            target = validate_target(
-                Target(
-                    f, H[i], position_only=w == 0.0, position_cost=key[0], orientation_cost=key[1]
+            H = np.eye(4)
+            H[:3, :3], H[:3, 3] = self.rotations[0, j], self.positions[0, j]
+            out.append(
+                validate_target(
+                    Target(f, H, position_only=oc == 0.0, position_cost=pc, orientation_cost=oc)
                 )
             )
-            self._last[i] = (key, target)
-            out.append(target)
         return out
 
 

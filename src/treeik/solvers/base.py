@@ -212,6 +212,101 @@ def validate_target(t: Target) -> Target:
     return out
 
 
+#: A quaternion row of a :class:`PoseTrack` must have a norm within this of 1.
+_UNIT_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """Targets of the same frames over ``T`` ticks, as arrays checked once (:func:`pose_track`).
+
+    Attributes:
+        frames: frame specs, one per column (no ``com``, none twice).
+        wxyz_xyz: ``(T, n, 7)`` unit quaternion (w, x, y, z) and position [m] per tick and frame.
+        position_cost: ``(T, n)`` [cost]/[m].
+        orientation_cost: ``(T, n)`` [cost]/[rad]; 0 makes that tick's target position-only
+            (its quaternion is then not read).
+
+    The arrays are read-only; slicing (``track[1:]``) gives a checked track of those ticks.
+    """
+
+    frames: tuple[str, ...]
+    wxyz_xyz: np.ndarray
+    position_cost: np.ndarray
+    orientation_cost: np.ndarray
+
+    def __len__(self) -> int:
+        return self.wxyz_xyz.shape[0]
+
+    def __getitem__(self, ticks: slice) -> PoseTrack:
+        if not isinstance(ticks, slice):
+            raise TypeError("a PoseTrack slices by ticks (track[a:b])")
+        return PoseTrack(
+            self.frames,
+            self.wxyz_xyz[ticks],
+            self.position_cost[ticks],
+            self.orientation_cost[ticks],
+        )
+
+
+def pose_track(
+    model: RobotModel,
+    frames: Sequence[str],
+    wxyz_xyz: object,
+    position_cost: object = 1.0,
+    orientation_cost: object = 1.0,
+) -> PoseTrack:
+    """Check a whole track of targets at once: known frames, finite numbers, unit quaternions.
+
+    ``wxyz_xyz`` is ``(T, n, 7)``; the costs broadcast to ``(T, n)``. Raises
+    :class:`TargetError` naming the frame and tick of the first bad number.
+    """
+    names = tuple(frames)
+    for f in names:
+        _check_frame_name(f)
+        if is_com(f):
+            raise TargetError("a pose track has no 'com' column: give the CoM as a Target")
+        model.frame(f)  # FrameNotFoundError lists the valid names
+    if len(set(names)) != len(names):
+        twice = sorted({f for f in names if names.count(f) > 1})
+        raise TargetError(f"pose track: frame {twice[0]!r} has two columns")
+    try:
+        poses = np.array(wxyz_xyz, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise TargetError("pose track: wxyz_xyz must be an array of numbers") from None
+    n = len(names)
+    if poses.ndim != 3 or poses.shape[1:] != (n, 7) or poses.shape[0] == 0:
+        raise TargetError(
+            f"pose track: wxyz_xyz must be (T >= 1, {n}, 7) for {n} frames, got {poses.shape}"
+        )
+    costs = []
+    for what, value in (("position_cost", position_cost), ("orientation_cost", orientation_cost)):
+        try:
+            c = np.array(np.broadcast_to(np.asarray(value, dtype=float), poses.shape[:2]))
+        except (TypeError, ValueError):
+            raise TargetError(
+                f"pose track: {what} must broadcast to {poses.shape[:2]}, got {shown(value)}"
+            ) from None
+        bad = ~(np.isfinite(c) & (c >= 0))
+        if bad.any():
+            t, i = np.argwhere(bad)[0]
+            raise TargetError(
+                f"pose track: {what} of frame {names[i]!r} at tick {t} must be a finite number "
+                f">= 0, got {c[t, i]!r}"
+            )
+        costs.append(c)
+    bad_pose = ~np.isfinite(poses).all(axis=2)
+    norm = np.linalg.norm(poses[..., :4], axis=2)
+    bad_quat = (costs[1] > 0) & ~(np.abs(norm - 1.0) <= _UNIT_TOL)
+    for mask, why in ((bad_pose, "has non-finite values"), (bad_quat, "quaternion is not unit")):
+        if mask.any():
+            t, i = np.argwhere(mask)[0]
+            raise TargetError(f"pose track: frame {names[i]!r} at tick {t}: {why}")
+    for a in (poses, *costs):
+        a.flags.writeable = False
+    return PoseTrack(names, poses, costs[0], costs[1])
+
+
 def target_items(targets: object) -> list[Any]:
     """The items of a target set (a sequence, or a mapping's values), unchecked; anything else
     (``None``, one bare :class:`Target`, a string) raises :class:`TargetError`."""

@@ -63,7 +63,7 @@ import logging
 import math
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import mujoco
@@ -78,6 +78,7 @@ from treeik.solvers.base import (
     MAX_ITERATIONS,
     FrameError,
     IKResult,
+    PoseTrack,
     Solver,
     Stopwatch,
     Target,
@@ -671,6 +672,48 @@ class QPSolver(PolicyOwner, Solver):
         q = self._clip(self.model.check_q(q))
         _, fs = self._prepare(targets, lead=dt)
         return self._tick(q, fs, dt, self.gain)
+
+    def follow(
+        self,
+        track: PoseTrack,
+        q0: np.ndarray,
+        dt: float | None = None,
+        *,
+        ticks_per_pose: int = 1,
+        out: np.ndarray | None = None,
+        progress: Callable[[int], object] | None = None,
+    ) -> np.ndarray:
+        """Control ticks along a checked track (:func:`~treeik.solvers.base.pose_track`).
+
+        For each of the track's ``T`` rows, ``ticks_per_pose`` ticks of ``dt`` [s] (default
+        ``self.dt``) toward that row's targets from the last tick's q: the same ticks as
+        :meth:`step` with the same targets as :class:`Target` objects, without building or
+        checking them per tick. Returns (or fills ``out``) the ``(T, nq)`` configurations, the
+        last of each row's ticks. ``progress(k)`` is called after every 64 rows with ``k`` = 64.
+        """
+        dt = self.dt if dt is None else _positive("dt", dt)
+        ticks = _integer("ticks_per_pose", ticks_per_pose, 1)
+        if not isinstance(track, PoseTrack):
+            raise SolverError(f"follow needs a PoseTrack (pose_track), got {type(track).__name__}")
+        # The track's frames checked on this model (pose_track may have seen another).
+        columns = check_targets(self.model, [Target(f, np.eye(4), True) for f in track.frames])
+        T = len(track)
+        qpos = np.empty((T, self.model.nq)) if out is None else out
+        if qpos.shape != (T, self.model.nq):
+            raise SolverError(f"follow: out must be ({T}, {self.model.nq}), got {qpos.shape}")
+        q = self._clip(self.model.check_q(q0, "q0"))
+        fs = self._assembly.frame_set(columns)
+        set_poses, tick, gain = self._assembly.set_poses, self._tick, self.gain
+        poses, pc, oc = track.wxyz_xyz, track.position_cost, track.orientation_cost
+        position_only = oc == 0.0
+        for t in range(T):
+            set_poses(fs, poses[t], pc[t], oc[t], position_only[t])
+            for _ in range(ticks):
+                q = tick(q, fs, dt, gain)
+            qpos[t] = q
+            if progress is not None and t % 64 == 63:
+                progress(64)
+        return qpos
 
     def delta_q(
         self,

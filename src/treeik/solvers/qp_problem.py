@@ -84,13 +84,13 @@ class FrameSet:
     err: np.ndarray  # (n, 6): the frames' errors e [v; ω] of the last build
     com_jac: np.ndarray  # (3, nv): mj_jacSubtreeCom of body 1 (with a com target)
     source: list[Target | None]  # the target each task was last aimed at (same object: skip)
-    weights: list[tuple[float, float] | None]  # (position, orientation) cost behind a row
     com_index: int | None = None  # position of the com target in the target list
     com_task: mink.ComTask | None = None
     com_target: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m]
     com_cost: float = 0.0
-    #: Largest |coordinate| of each aimed target's position [m] (frames, then the CoM).
-    reach: list[float] = field(default_factory=list)
+    #: Largest |coordinate| of the aimed frame targets' and the CoM target's positions [m].
+    reach: float = 0.0
+    com_reach: float = 0.0
     #: Some target lies so far out (> :data:`FAR` m) that the QP's products may overflow.
     far: bool = False
 
@@ -229,9 +229,7 @@ class Assembly:
             err=np.zeros((n, 6)),
             com_jac=np.zeros((3, nv)),
             source=[None] * n,
-            weights=[None] * n,
             com_index=com_index,
-            reach=[0.0] * (n + (com_index is not None)),
         )
         if com_index is not None and self.stock:
             import mink
@@ -242,42 +240,69 @@ class Assembly:
     def aim(self, fs: FrameSet, targets: Sequence[Target], lead: float, stock: bool) -> None:
         """Aim each task at its target, extrapolated ``lead`` [s] along its velocity.
 
-        With ``stock``, mink's task objects are aimed too (the stock path solves with them).
+        The frame targets become rows for :meth:`set_poses` (a validated target seen on the
+        last call, the same object, keeps its row unconverted). With ``stock``, mink's task
+        objects are aimed too (the stock path solves with them).
         """
         if fs.com_index is not None:
             t = targets[fs.com_index]
             fs.com_target[:] = (t.extrapolated(lead) if lead > 0 else t).position
             fs.com_cost = t.position_cost
-            fs.reach[-1] = float(np.abs(fs.com_target).max())
+            fs.com_reach = float(np.abs(fs.com_target).max())
             if stock and fs.com_task is not None:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
+        poses = fs.target_wxyz_xyz.copy()
+        position_cost, orientation_cost = fs.cost[:, 0].copy(), fs.cost[:, 3].copy()
+        position_only = fs.position_only.copy()
+        sources = list(fs.source)
         for i, index in enumerate(fs.frame_index):
             t = targets[index]
             aim = t.extrapolated(lead) if lead > 0 else t
-            if aim is fs.source[i]:
+            if aim is sources[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
-            fs.source[i] = aim if is_validated(aim) else None
+            sources[i] = aim if is_validated(aim) else None
             flat = aim.T_world_target.reshape(16)
-            fs.reach[i] = max(abs(flat[3]), abs(flat[7]), abs(flat[11]))
-            ori = t.effective_orientation_cost
-            weights = (t.position_cost, ori)
-            if weights != fs.weights[i]:  # a new target usually keeps its frame's weights
-                fs.weights[i] = weights
-                fs.cost[i, :3] = t.position_cost
-                fs.cost[i, 3:] = ori
-            fs.position_only[i] = t.position_only
-            row = fs.target_wxyz_xyz[i]
-            mujoco.mju_mat2Quat(row[:4], flat[_ROT_IDX])
-            row[4:] = flat[_POS_IDX]
-            if stock:
-                import mink
+            mujoco.mju_mat2Quat(poses[i, :4], flat[_ROT_IDX])
+            poses[i, 4:] = flat[_POS_IDX]
+            position_cost[i] = t.position_cost
+            orientation_cost[i] = t.effective_orientation_cost
+            position_only[i] = t.position_only
+        self.set_poses(fs, poses, position_cost, orientation_cost, position_only, stock=stock)
+        fs.source = sources
 
-                task = fs.tasks[i]
-                task.set_target(mink.SE3(wxyz_xyz=row))
-                task.set_position_cost(t.position_cost)
-                task.set_orientation_cost(ori)
-        fs.far = max(fs.reach, default=0.0) > FAR
+    def set_poses(
+        self,
+        fs: FrameSet,
+        wxyz_xyz: np.ndarray,
+        position_cost: np.ndarray,
+        orientation_cost: np.ndarray,
+        position_only: np.ndarray,
+        *,
+        stock: bool | None = None,
+    ) -> None:
+        """Aim the frame tasks of ``fs`` (in its frame order) at one tick's checked rows.
+
+        ``wxyz_xyz`` ``(n, 7)``: unit quaternion (w, x, y, z) and position [m] per frame;
+        ``position_cost``, ``orientation_cost`` ``(n,)`` [cost]/[m], [cost]/[rad];
+        ``position_only`` ``(n,)`` bool: the task aims at the frame's own orientation. Every
+        frame task is aimed here, from :class:`~treeik.solvers.base.Target` objects
+        (:meth:`aim`) or from arrays (:meth:`~treeik.solvers.qp.QPSolver.follow`).
+        """
+        fs.target_wxyz_xyz[:] = wxyz_xyz
+        fs.cost[:, :3] = position_cost[:, None]
+        fs.cost[:, 3:] = orientation_cost[:, None]
+        fs.position_only[:] = position_only
+        fs.source = [None] * len(fs.source)  # rows from arrays: no target object behind them
+        fs.reach = float(np.abs(wxyz_xyz[:, 4:]).max(initial=0.0))
+        fs.far = max(fs.reach, fs.com_reach) > FAR
+        if self.stock if stock is None else stock:
+            import mink
+
+            for i, task in enumerate(fs.tasks):
+                task.set_target(mink.SE3(wxyz_xyz=fs.target_wxyz_xyz[i]))
+                task.set_position_cost(float(position_cost[i]))
+                task.set_orientation_cost(float(orientation_cost[i]))
 
     # ------------------------------------------------------------------ the QP
     def build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> QP:
