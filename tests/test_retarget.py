@@ -103,9 +103,11 @@ def test_a_real_cmu_clip_retargets_without_its_t_pose_frame(robots):
     sliced = retarget(motion.slice(float(motion.times[1]), None), robots["humanoid"])
     assert sliced.metrics["calibration_frames"] == 0
     assert np.abs(sliced.qpos - res.qpos).max() < 1e-12
-    assert m["keypoint_rms_m"] < 0.03  # 21.6 mm measured
+    assert m["keypoint_rms_m"] < 0.03  # 19.8 mm measured
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     assert m["contact_phases"] >= 2
+    # 3.0 mm measured; 18 mm before one-frame contact breaks were bridged (contacts.py).
+    assert m["stance_drift_max_m"] < 0.005
     assert m["first_frames_speed_max"] < 6.0  # rad/s: no jump from a T-pose
     kept = retarget(motion, robots["humanoid"], keep_calibration=True).metrics
     assert kept["calibration_frames"] == 0 and kept["frames"] == motion.n_frames

@@ -9,6 +9,7 @@ import pytest
 
 from conftest import assert_one_line_error
 from treeik import load_model
+from treeik.errors import TreeikError
 from treeik.retarget.align import _best_rotation, _bone_rotation, _swing
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import (
@@ -150,6 +151,25 @@ def test_contact_detection_uses_hysteresis() -> None:
     # Moving fast is not a contact, however low.
     pos[:, 0, 0] = np.arange(z.size) * 0.5  # 50 m/s
     assert not detect(pos, np.zeros(1), fps, s).any()
+
+
+def test_a_short_break_between_two_contacts_is_bridged() -> None:
+    """A heel that slides past drift_off and lands again at once stays one contact (held where
+    it first touched down); a real lift of more than bridge_frames stays two contacts."""
+    fps = 100.0
+    x = np.r_[np.zeros(10), 0.03 + 0.001 * np.arange(10)]  # slides 3 cm between frames 9 and 10
+    pos = np.zeros((x.size, 1, 3))
+    pos[:, 0, 0] = x
+    s = ContactSettings(speed_on=10.0, speed_off=20.0, drift_off=0.02)
+    assert detect(pos, np.zeros(1), fps, s)[:, 0].all()  # bridged: one contact
+    unbridged = detect(pos, np.zeros(1), fps, ContactSettings(speed_on=10.0, speed_off=20.0,
+                                                             bridge_frames=0))[:, 0]  # fmt: skip
+    assert not unbridged[10] and unbridged[:10].all() and unbridged[11:].all()
+    pos[10:13, 0, 2] = 0.08  # lifted for 3 frames: two contacts
+    lifted = detect(pos, np.zeros(1), fps, s)[:, 0]
+    assert not lifted[10:13].any() and lifted[:10].all() and lifted[13:].all()
+    with pytest.raises(TreeikError, match="bridge_frames must be an integer >= 0"):
+        ContactSettings(bridge_frames=-1)
 
 
 def test_planting_holds_the_touchdown_point_on_the_ground_and_blends_around_it() -> None:

@@ -9,8 +9,9 @@
 * **Detection** on the shifted keypoints, per keypoint, with hysteresis: a keypoint enters
   contact when it is less than ``height_on`` above its planted height and slower than
   ``speed_on``; it leaves when it rises above ``height_off``, moves faster than ``speed_off``
-  or strays ``drift_off`` from where it touched down. Contacts shorter than ``min_frames`` are
-  dropped.
+  or strays ``drift_off`` from where it touched down. A break of at most ``bridge_frames``
+  between two contacts is bridged (one contact, its first touchdown kept), then contacts
+  shorter than ``min_frames`` are dropped.
 * **Planting.** During a contact the keypoint's target stays where it touched down
   (horizontally) at its planted height; around it, the target blends from and back to the clip
   over ``blend_s`` (a smoothstep), so nothing jumps. A frame whose contact keypoints are all
@@ -20,6 +21,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -44,6 +46,11 @@ class ContactSettings:
         drift_off: it leaves contact once it is farther than this from where it touched down,
             horizontally [m] (a source foot rolling off its toe, slowly and low).
         min_frames: shorter contacts are ignored.
+        bridge_frames: a break of at most this many frames between two contacts of a
+            keypoint is bridged. Without it, a source heel that slid past ``drift_off`` and
+            touched down again a frame later was planted anew, while the toe on the same
+            rigid robot foot stayed held where it had landed: the two held points no longer
+            fitted the foot, and the toe drifted 18 mm on CMU 12_01 (3 mm bridged).
         blend_s: blend from and back to the clip around a contact [s].
         percentile: the stance level of a keypoint is this percentile of its height [%].
     """
@@ -54,6 +61,7 @@ class ContactSettings:
     speed_off: float = 0.6
     drift_off: float = 0.02
     min_frames: int = 3
+    bridge_frames: int = 2
     blend_s: float = 0.1
     percentile: float = 5.0
 
@@ -73,6 +81,8 @@ class ContactSettings:
             )
         if not isinstance(self.min_frames, int) or self.min_frames < 1:
             raise TreeikError("contact setting min_frames must be an integer >= 1")
+        if not isinstance(self.bridge_frames, int) or self.bridge_frames < 0:
+            raise TreeikError("contact setting bridge_frames must be an integer >= 0")
 
 
 def _lowest_geom_z(model: RobotModel, data: mujoco.MjData, body: int) -> float | None:
@@ -145,7 +155,11 @@ def detect(
         down[new] = xy[new]
         state = np.where(state, ~leave, enter)
         on[t] = state
-    for c in range(C):  # drop contacts shorter than min_frames
+    for c in range(C):  # bridge short breaks, then drop contacts shorter than min_frames
+        runs = _runs(on[:, c])
+        for (_, end), (start, _) in itertools.pairwise(runs):
+            if start - end <= s.bridge_frames:
+                on[end:start, c] = True
         for a, b in _runs(on[:, c]):
             if b - a < s.min_frames:
                 on[a:b, c] = False
