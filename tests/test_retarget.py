@@ -15,6 +15,7 @@ from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import quat_to_matrices
+from treeik.retarget.pipeline import calibration_frames
 from treeik.retarget.synth import make_clip
 
 REAL_CMU = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
@@ -111,6 +112,32 @@ def test_a_real_cmu_clip_retargets_without_its_t_pose_frame(robots):
     assert m["first_frames_speed_max"] < 6.0  # rad/s: no jump from a T-pose
     kept = retarget(motion, robots["humanoid"], keep_calibration=True).metrics
     assert kept["calibration_frames"] == 0 and kept["frames"] == motion.n_frames
+
+
+def _with_t_pose(m: Motion, frames: int) -> Motion:
+    """``m`` with ``frames`` frames of its rest pose (a T-pose) standing at its start."""
+    rest = m.rest_positions() - m.rest_positions()[0] + m.positions[0, 0]
+    P = np.concatenate([np.repeat(rest[None], frames, axis=0), m.positions])
+    R = None
+    if m.rotations is not None:
+        eye = np.zeros((frames, *m.rotations.shape[1:]))
+        eye[..., 0] = 1.0
+        R = np.concatenate([eye, m.rotations])
+    return Motion(m.joint_names, m.parents, m.offsets, P, R, m.fps, m.source)
+
+
+@pytest.mark.parametrize("frames", [1, 3])
+def test_a_leading_t_pose_is_left_out_and_a_clean_clip_kept_whole(walks, robots, frames):
+    clip = walks["lafan1"].slice(0, 0.5)
+    posed = _with_t_pose(clip, frames)
+    assert calibration_frames(clip) == 0 and calibration_frames(posed) == frames
+    a = retarget(clip, robots["gymnasium_humanoid"])
+    b = retarget(posed, robots["gymnasium_humanoid"])
+    assert b.metrics["calibration_frames"] == frames and b.qpos.shape == a.qpos.shape
+    assert np.abs(a.qpos - b.qpos).max() < 1e-12  # the same clip once the T-pose is gone
+    kept = retarget(posed, robots["gymnasium_humanoid"], keep_calibration=True)
+    assert kept.qpos.shape[0] == posed.n_frames
+    assert kept.metrics["first_frames_speed_max"] > 2 * a.metrics["first_frames_speed_max"]
 
 
 def test_keypoint_files_retarget_without_rotations(tmp_path, walks, robots):
