@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from collections.abc import Callable
 from types import FrameType
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +75,62 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="scenario TOML to offer in the GUI's play / pause control (same model)",
     )
+    p.add_argument(
+        "--motion",
+        metavar="MOTION.npz",
+        help="a retargeted motion.npz (treeik retarget) to play and edit: source skeleton beside "
+        "the robot, a timeline, one gizmo per mapped frame; MODEL is the robot it was "
+        "retargeted onto (gymnasium_humanoid allowed)",
+    )
     p.set_defaults(func=run_drag)
+
+
+def serve(app: Any, command: str, lines: Callable[[], list[str]]) -> None:
+    """Start ``app``, print ``lines()`` once it is up, serve until Ctrl-C or SIGTERM."""
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        app.start()
+        for line in lines():
+            print(line, flush=True)
+        if app.warning:
+            print(f"{command}: {app.warning}", file=sys.stderr, flush=True)
+        # Short waits keep the main thread responsive to Ctrl-C.
+        while not app.wait(0.25):
+            pass
+    except KeyboardInterrupt:
+        print(f"{command}: stopping", file=sys.stderr, flush=True)
+    finally:
+        app.stop()
+        signal.signal(signal.SIGTERM, previous)
+
+
+def serve_motion(app: Any, command: str) -> None:
+    """Serve a :class:`~treeik.viewer.motion_view.MotionApp` (``retarget --viz``, ``drag
+    --motion``)."""
+    from treeik.viewer.motion_view import summary_lines
+
+    serve(app, command, lambda: summary_lines(app, command))
+
+
+def run_motion(args: argparse.Namespace) -> int:
+    """``treeik drag MODEL --motion FILE``: the retargeting viewer."""
+    from treeik.retarget.edits import load_clip
+    from treeik.retarget.pipeline import load_robot
+    from treeik.viewer.motion_view import MotionApp
+
+    for flag, given in (("--frames", args.frames), ("--scenario", args.scenario),
+                        ("--cost", args.cost)):  # fmt: skip
+        if given:
+            raise ViewerError(f"{flag} cannot be combined with --motion (its frames are the map's)")
+    clip = load_clip(args.motion)
+    model = load_robot(args.model)
+    app = MotionApp(model, clip, host=args.host, port=args.port, rate=args.rate)
+    serve_motion(app, "treeik drag")
+    return 0
 
 
 def _parse_cost(text: str) -> tuple[str, float, float | None]:
@@ -88,6 +145,8 @@ def _parse_cost(text: str) -> tuple[str, float, float | None]:
 
 
 def run_drag(args: argparse.Namespace) -> int:
+    if args.motion:
+        return run_motion(args)
     from treeik.model import load_model
     from treeik.solvers.base import is_com
     from treeik.viewer.drag import DragApp, summary_lines
@@ -117,22 +176,5 @@ def run_drag(args: argparse.Namespace) -> int:
     for name, position, orientation in costs:
         app.set_costs(name, position=position, orientation=orientation)
 
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    try:
-        app.start()
-        for line in summary_lines(app):
-            print(line, flush=True)
-        if app.warning:
-            print(f"treeik drag: {app.warning}", file=sys.stderr, flush=True)
-        # Short waits keep the main thread responsive to Ctrl-C.
-        while not app.wait(0.25):
-            pass
-    except KeyboardInterrupt:
-        print("treeik drag: stopping", file=sys.stderr, flush=True)
-    finally:
-        app.stop()
-        signal.signal(signal.SIGTERM, previous)
+    serve(app, "treeik drag", lambda: summary_lines(app))
     return 0

@@ -57,6 +57,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--viz",
+        action="store_true",
+        help="then open the retargeting viewer (source skeleton beside the robot, timeline, "
+        "gizmo edits saved as motion_edited.npz); serves until Ctrl-C",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="--viz: address to listen on (default 127.0.0.1; any other address exposes the "
+        "viewer to the network, without authentication)",
+    )
+    p.add_argument("--port", type=int, default=8080, help="--viz: TCP port (default 8080; 0: any)")
     # Several clips (MOTION a glob, a folder or a list file) or --workers/--ray: a batch.
     add_executor_options(p)
     p.set_defaults(func=run_retarget)
@@ -64,6 +77,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_retarget(args: argparse.Namespace) -> int:
     if wants_batch(args):
+        if args.viz:
+            from treeik.retarget.pipeline import RetargetError
+
+            raise RetargetError("--viz shows one clip; it cannot be combined with a batch")
         return run_retarget_many(args)
     from treeik.retarget.motion import load_motion
     from treeik.retarget.output import write_outputs
@@ -86,8 +103,8 @@ def run_retarget(args: argparse.Namespace) -> int:
     write_outputs(result, out, plots=not args.no_plots)
     m = result.metrics
     if args.json:
-        print(dumps({**m, "out": str(out)}))
-        return 0
+        print(dumps({**m, "out": str(out)}), flush=True)
+        return _viz(args, result, out)
     print(
         f"{m['frames']} frames at {m['fps']:g} Hz, {m['keypoints']} keypoints "
         f"({Path(m['map']).name}): {m['frames_per_s']:.0f} frames/s"
@@ -106,4 +123,18 @@ def run_retarget(args: argparse.Namespace) -> int:
         f"wrote {out}/: motion.npz, motion.csv, metrics.json" + ("" if args.no_plots else ", plots")
     )
     sys.stdout.flush()
+    return _viz(args, result, out)
+
+
+def _viz(args: argparse.Namespace, result: object, out: Path) -> int:
+    """``--viz``: the retargeting viewer on the clip just written."""
+    if not args.viz:
+        return 0
+    from treeik.cli.drag import serve_motion
+    from treeik.retarget.edits import load_clip
+    from treeik.viewer.motion_view import MotionApp
+
+    clip = load_clip(out / "motion.npz")
+    app = MotionApp(result.model, clip, host=args.host, port=args.port)  # type: ignore[attr-defined]
+    serve_motion(app, "treeik retarget")
     return 0
