@@ -197,7 +197,10 @@ def _wait(pred, timeout: float) -> bool:
 def test_the_viewer_scrubs_edits_and_saves(app, clip_and_model, tmp_path) -> None:
     clip, _ = clip_and_model
     g = app.gui
-    assert {"play", "frame", "speed", "loop", "overlay", "save"} <= set(g)
+    assert {"play", "frame", "speed", "loop", "overlay", "gizmo", "save"} <= set(g)
+    assert [f for f, h in app.app.gizmos.items() if h.visible] == [HAND]  # a hand's, first
+    g["gizmo"].value = "right_foot"
+    assert [f for f, h in app.app.gizmos.items() if h.visible] == ["right_foot"]
     g["frame"].value = 20  # as a client's slider message does: the callback seeks
     assert app.frame == 20 and np.array_equal(app.q, clip.qpos[20])
     assert np.allclose(app.source_points(), clip.keypoints[20] + [0, app.side_offset, 0])
@@ -255,16 +258,18 @@ def test_the_page_shows_the_timeline_and_a_scrub_moves_the_robot(app, clip_and_m
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page = browser.new_page(viewport={"width": 960, "height": 600})
             page.goto(app.url)
             assert _wait(lambda: len(app.server.get_clients()) == 1, 60), "browser never connected"
             for label in ("Play / pause", "speed [×]", "loop", "Save edited motion"):
-                page.get_by_text(label, exact=True).first.wait_for(timeout=30_000)
+                page.get_by_text(label, exact=True).first.wait_for(timeout=90_000)
             thumb = page.locator(f'[role="slider"][aria-valuemax="{last}"]')
-            thumb.first.wait_for(timeout=30_000)
+            thumb.first.wait_for(timeout=90_000)
             assert thumb.count() == 1  # the frame slider, and only it
             assert app.frame == 0
-            thumb.focus()
+            # SwiftShader's first drawing of the humanoid blocks the page's main thread for
+            # 20-30 s on 2 loaded cores: a generous timeout, not a timed assertion.
+            thumb.evaluate("e => e.focus()", timeout=180_000)
             page.keyboard.press("End")  # the slider sends its new value to the server
             assert _wait(lambda: app.frame == last, 20), f"frame {app.frame}"
             assert np.array_equal(app.q, clip.qpos[last])

@@ -31,11 +31,12 @@ from treeik.retarget.edits import DEFAULT_WINDOW_S, Clip, Edit, EditSolver, save
 from treeik.solvers.base import Target
 from treeik.viewer.drag import DragApp
 
-__all__ = ["SPEEDS", "MotionApp", "skeleton_parents", "summary_lines"]
+__all__ = ["NO_GIZMO", "SPEEDS", "MotionApp", "skeleton_parents", "summary_lines"]
 
 SPEEDS = (0.25, 4.0)  # playback speed range [× real time]
 SHOW_RATE = 30.0  # timeline frames shown per second at most while playing [Hz]
 SOURCE_COLOR = (255, 140, 40)
+NO_GIZMO = "(none)"
 MOTION_PHASE = "motion"  # the drag state's playback name while the clip holds the robot
 
 
@@ -80,6 +81,9 @@ class MotionApp:
         side_offset: y shift of the source skeleton [m] (default from the clip's extent).
         window_s: initial half-width of an edit's blend window [s].
         rate: the live drag loop's rate [Hz].
+        gizmo_scale: size of the gizmos [m].
+        gizmo: the mapped frame whose gizmo shows first (default: a hand if one is mapped;
+            ``NO_GIZMO``: none); the panel's "gizmo on" picks another.
 
     Use ``start()`` / ``stop()`` or ``with``; :meth:`wait` blocks until :meth:`stop`.
     """
@@ -95,6 +99,8 @@ class MotionApp:
         side_offset: float | None = None,
         window_s: float = DEFAULT_WINDOW_S,
         rate: float = 200.0,
+        gizmo_scale: float = 0.12,
+        gizmo: str | None = None,
     ):
         clip.check_model(model)
         self.model, self.clip = model, clip
@@ -108,6 +114,7 @@ class MotionApp:
             rate=rate,
             ghost=False,
             orientation_cost=0.0,
+            gizmo_scale=gizmo_scale,
         )
         self.editor = EditSolver(model, clip.fps, clip.mapped_frames)
         self.parents = skeleton_parents(model, clip.frame_names)
@@ -115,6 +122,8 @@ class MotionApp:
             spread = np.ptp(clip.keypoints[..., 1], axis=1).max() if clip.keypoints.size else 0.0
             side_offset = max(0.8, 2.0 * float(spread))
         self.side_offset = float(side_offset)
+        hands = [f for f in clip.mapped_frames if "hand" in f.lower()]
+        self.gizmo_frame = gizmo or (hands[0] if hands else clip.mapped_frames[0])
         self.lock = threading.RLock()
         self.qpos = clip.qpos.copy()
         self.edits: list[Edit] = []
@@ -316,11 +325,28 @@ class MotionApp:
             if self._bones is not None and (self.parents >= 0).any():
                 self._bones.points = self._segments(p).astype(np.float32)
 
+    def _frame_camera(self) -> None:
+        """New clients look at the whole clip, robot and skeleton, from the robot's +x side."""
+        k = self.clip.keypoints.reshape(-1, 3)
+        shifted = k + np.array([0.0, self.side_offset, 0.0])
+        pts = np.concatenate([k, shifted]) if k.size else np.zeros((1, 3))
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        center = (lo + hi) / 2
+        radius = max(float(np.linalg.norm(hi - lo)) / 2, 0.5)
+        back = np.array([1.0, 0.15, 0.35])
+        back /= np.linalg.norm(back)
+        distance = 1.1 * radius / math.sin(math.radians(75.0) / 2)  # viser's vertical fov
+        cam = self.server.initial_camera
+        cam.look_at = tuple(center)
+        cam.position = tuple(center + distance * back)
+        cam.up = (0.0, 0.0, 1.0)
+
     def _build(self) -> None:
         server = self.server
+        self._frame_camera()
         p = self.source_points()
         self._points = server.scene.add_point_cloud(
-            "/source/keypoints", p.astype(np.float32), SOURCE_COLOR, point_size=0.05,
+            "/source/keypoints", p.astype(np.float32), SOURCE_COLOR, point_size=0.035,
             point_shape="circle", precision="float32",
         )  # fmt: skip
         self._bones = server.scene.add_line_segments(
@@ -329,6 +355,9 @@ class MotionApp:
         gui, g = server.gui, self.gui
         with gui.add_folder("Motion", order=-1):
             g["play"] = gui.add_button("Play / pause")
+            g["gizmo"] = gui.add_dropdown(
+                "gizmo on", [NO_GIZMO, *self.clip.mapped_frames], initial_value=self.gizmo_frame
+            )
             g["frame"] = gui.add_slider(
                 "frame", min=0, max=max(self.n_frames - 1, 1), step=1, initial_value=0
             )
@@ -351,6 +380,10 @@ class MotionApp:
             i = round(float(g["frame"].value))
             if i != self.frame:
                 self.seek(i)
+
+        @g["gizmo"].on_update
+        def _(_: Any) -> None:
+            self.show_gizmo(str(g["gizmo"].value))
 
         @g["speed"].on_update
         def _(_: Any) -> None:
@@ -386,6 +419,19 @@ class MotionApp:
                 self._on_gizmo(_f, event.phase)
 
             h.on_update(on_update)
+        self.show_gizmo(self.gizmo_frame)
+
+    def show_gizmo(self, frame: str) -> None:
+        """Show the gizmo of one mapped frame (``NO_GIZMO``: none); the others are hidden
+        (fifteen gizmos on a humanoid hide it, and each costs the browser drawing time)."""
+        if frame != NO_GIZMO and frame not in self.clip.mapped_frames:
+            raise ViewerError(
+                f"{frame!r} is not a mapped frame: {', '.join(self.clip.mapped_frames)}"
+            )
+        with self.lock:
+            self.gizmo_frame = frame
+        for f, h in self.app.gizmos.items():
+            h.visible = f == frame
 
     def _gui_save(self) -> None:
         try:
