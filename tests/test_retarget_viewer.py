@@ -64,27 +64,33 @@ def test_a_pulled_hand_reaches_the_pull_and_the_rest_of_the_clip_is_untouched(
     goal = editor.pose(clip.qpos[T0], HAND)
     goal[:3, 3] += [0.05, 0.05, 0.10]
     res = editor.apply(clip.qpos, Edit(HAND, T0, goal, window_s=0.25))
-    assert res.position_error < 1e-3  # [m] (measured 1.5e-14)
+    assert res.position_error < 1e-3  # [m] (measured 0.05 mm)
     assert (res.lo, res.hi) == (T0 - 7, T0 + 8)  # ±0.25 s at 30 Hz: |t - t0| < 7.5 frames
     outside = np.r_[0 : res.lo, res.hi : clip.n_frames]
     assert np.abs(res.qpos[outside] - clip.qpos[outside]).max() <= 1e-12
     lo, hi = model.lower_upper()
     assert np.all(res.qpos >= lo - 1e-9) and np.all(res.qpos <= hi + 1e-9)
     assert np.all(np.isfinite(res.qpos))
-    # The other mapped frames hold (feet, pelvis, head, the other arm); the elbow gives way.
+    # The other mapped frames hold (feet, pelvis, head, the other arm) against the posture
+    # task's pull (measured 0.03 mm on the 120 Hz walk); the elbow gives way.
     held = editor.held(HAND)
     assert "left_forearm" not in held and {"pelvis", "left_foot", "right_hand"} <= set(held)
     for f in held:
         moved = editor.pose(res.qpos[T0], f)[:3, 3] - editor.pose(clip.qpos[T0], f)[:3, 3]
-        assert np.linalg.norm(moved) < 1e-6, f
+        assert np.linalg.norm(moved) < 5e-4, f
     # The blend: the hand's offset follows the cosine weights across the window.
     w = cosine_weights(clip.n_frames, T0, 0.25 * FPS)
     for t in range(res.lo, res.hi):
         offset = editor.pose(res.qpos[t], HAND)[:3, 3] - editor.pose(clip.qpos[t], HAND)[:3, 3]
         assert np.allclose(offset, w[t] * np.array([0.05, 0.05, 0.10]), atol=1e-3), t
-    # The edit fades out: the joints move little at the window's ends.
+    # The edit fades out: the joints move little at the window's ends, and no joint steps
+    # further between two frames than the clip's own fastest step (a joint flipping to another
+    # branch of the arm from one frame to the next would).
     change = np.abs(res.qpos - clip.qpos).max(axis=1)
     assert max(change[res.lo], change[res.hi - 1]) < 0.1 * change[T0]
+    hinge = slice(7, None)  # after the floating base
+    step = np.abs(np.diff(res.qpos[:, hinge], axis=0)).max()
+    assert step <= 1.05 * np.abs(np.diff(clip.qpos[:, hinge], axis=0)).max()
 
 
 def test_a_full_pose_edit_reaches_position_and_orientation(clip_and_model, editor) -> None:

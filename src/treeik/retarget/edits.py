@@ -4,13 +4,14 @@ An :class:`Edit` says "at frame ``t0``, frame ``f`` should be at ``T_world_targe
 from the clip's own pose of ``f`` at ``t0`` (a translation and, for full-pose edits, a world
 rotation) is spread over a window of ``±window_s`` seconds with cosine weights ``w(t) =
 (1 + cos(π (t - t0) / h)) / 2`` (1 at ``t0``, 0 at the window's ends). Every frame inside the
-window is re-solved with the retargeting QP (the pipeline's joint position and speed limits,
-its damping, no posture pull) by warm-started ticks from the clip's own configuration of that
-frame until they stop moving: the pulled frame aims at its own pose plus ``w(t)`` times the
-offset, the other mapped frames hold their poses (full poses), except the pulled frame's
-ancestors below the root (the elbow under a pulled hand), which give way. A frame whose
-targets are its own poses is a fixed point of the tick, so the edit fades out continuously
-and frames outside the window are not touched at all.
+window is re-solved with the retargeting QP (the pipeline's joint position and speed limits
+and damping) by ticks until they stop moving, warm-started from the frame's own configuration
+carrying the previous frame's change: the pulled frame aims at its own pose plus ``w(t)`` times
+the offset, the other mapped frames hold their poses (full poses), except the pulled frame's
+ancestors below the root (the elbow under a pulled hand), which give way; a posture task pulls
+toward the frame's own configuration, so the joints the targets leave free stay as the clip had
+them. A frame whose targets are its own poses is a fixed point of the tick, so the edit fades
+out continuously at the window's ends, and frames outside the window are not touched at all.
 
 :func:`load_clip` reads a ``motion.npz`` (:mod:`treeik.retarget.output`); :func:`save_edited`
 writes the edited clip as ``motion_edited.npz`` (the same fields, ``robot_points`` moved with
@@ -28,6 +29,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import mink
 import mujoco
 import numpy as np
 
@@ -66,9 +68,12 @@ DEFAULT_WINDOW_S = 0.25  # [s] half-width of an edit's blend window
 EDITED_NAME = "motion_edited"
 #: Re-solve: at most this many ticks per frame, until no coordinate moves more than STILL.
 MAX_TICKS = 200
-STILL = 1e-9  # [rad] or [m]
-PULL_COST = 10.0  # [cost]/[m], [cost]/[rad]: the pulled frame outweighs the held ones
-HOLD_COST = 1.0
+STILL = 1e-6  # [rad] or [m]
+#: [cost]/[m], [cost]/[rad] of the pulled frame and of the held ones: both well above the
+#: posture task's, which would otherwise lean the held frames (measured on a hand pull on the
+#: 120 Hz walk: held frames 2.3 mm off with 1, 0.03 mm with 10; the pull reached to 0.05 mm).
+PULL_COST = 10.0
+HOLD_COST = 10.0
 
 
 @dataclass
@@ -159,7 +164,7 @@ def load_clip(path: str | Path) -> Clip:
 class Edit:
     """Frame ``frame`` at clip frame ``index`` pulled to ``T_world_target`` (4×4).
 
-    ``orientation`` False edits the position only (the frame's rotation follows the solve).
+    ``orientation`` False edits the position only (the target's rotation is not used).
     """
 
     frame: str
@@ -222,6 +227,7 @@ class EditSolver:
         fps: the clip's frame rate [1/s] (one tick is one frame time).
         frames: the mapped frames (held, or pulled).
         joint_speed: hinge speed limit [rad]/[s], as :func:`~treeik.retarget.pipeline.retarget`.
+        posture_cost: pull toward each frame's own configuration [cost]/[rad].
         backend: QP backend.
     """
 
@@ -235,21 +241,28 @@ class EditSolver:
         base_speed: float = 5.0,
         base_angular_speed: float = 15.0,
         damping: float = 1e-3,
+        posture_cost: float = 3e-2,
         backend: str = "daqp",
     ):
         self.model, self.fps = model, float(fps)
         self.frames = list(dict.fromkeys(frames))
         self._frame = {f: model.frame(f) for f in self.frames}
+        # Each frame's own configuration as the posture target (set per frame): the joints the
+        # targets leave free stay where the clip had them instead of wandering to another
+        # branch of the arm from one frame to the next (measured: a shoulder's yaw jumping
+        # 2.7 rad between two 120 Hz frames under a position-only hand pull).
+        self._posture = mink.PostureTask(model.mj, cost=posture_cost)
         self.solver = QPSolver(
             model,
             backend=backend,
             dt=1.0 / self.fps,
-            posture_cost=0.0,  # a frame whose targets hold is then a fixed point
+            posture_cost=0.0,  # the posture is the per-frame task above
             damping=damping,
             velocity_limits=joint_speed,
             free_linear_velocity=base_speed,
             free_angular_velocity=base_angular_speed,
             restarts=0,
+            tasks=[self._posture],
         )
         self._data = mujoco.MjData(model.mj)
 
@@ -318,6 +331,9 @@ class EditSolver:
         held = self.held(edit.frame)
         out = q_in.copy()
         ticks = 0
+        mj = self.model.mj
+        v = np.zeros(self.model.nv)
+        q_lo, q_hi = self.model.lower_upper()
         for t in range(lo, hi):
             poses = self.poses(q_in[t])
             pulled = poses[edit.frame].copy()
@@ -336,7 +352,14 @@ class EditSolver:
                 Target(f, poses[f], position_cost=HOLD_COST, orientation_cost=HOLD_COST)
                 for f in held
             ]
+            # Warm start: this frame's own configuration carrying the previous frame's change
+            # (the window's first frame starts from its own: the frame before is unchanged).
             q = q_in[t].copy()
+            if t > lo:
+                mujoco.mj_differentiatePos(mj, v, 1.0, q_in[t - 1], out[t - 1])
+                mujoco.mj_integratePos(mj, q, v, 1.0)
+                q = np.clip(q, q_lo, q_hi)
+            self._posture.set_target(q_in[t])  # a frame whose targets hold is a fixed point
             for _ in range(MAX_TICKS):
                 q_next = self.solver.step(q, targets)
                 ticks += 1
