@@ -202,11 +202,17 @@ def _wait(pred, timeout: float) -> bool:
 
 def test_the_viewer_scrubs_edits_and_saves(app, clip_and_model, tmp_path) -> None:
     clip, _ = clip_and_model
+    parent = app.parents[clip.frame_names.index(HAND)]  # the bones follow the body tree
+    assert clip.frame_names[parent] == "left_forearm"
     g = app.gui
     assert {"play", "frame", "speed", "loop", "overlay", "gizmo", "save"} <= set(g)
     assert [f for f, h in app.app.gizmos.items() if h.visible] == [HAND]  # a hand's, first
     g["gizmo"].value = "right_foot"
     assert [f for f, h in app.app.gizmos.items() if h.visible] == ["right_foot"]
+    assert app.app.gizmos["right_foot"].disable_rotations  # position-only edits: no rings
+    g["orientation"].value = True
+    assert not app.app.gizmos["right_foot"].disable_rotations and app.edit_orientation
+    g["orientation"].value = False
     g["frame"].value = 20  # as a client's slider message does: the callback seeks
     assert app.frame == 20 and np.array_equal(app.q, clip.qpos[20])
     assert np.allclose(app.source_points(), clip.keypoints[20] + [0, app.side_offset, 0])

@@ -48,6 +48,7 @@ __all__ = [
     "EditResult",
     "EditSolver",
     "cosine_weights",
+    "frame_body",
     "load_clip",
     "save_edited",
 ]
@@ -207,6 +208,16 @@ def cosine_weights(n_frames: int, index: int, half: float) -> np.ndarray:
     return w
 
 
+def frame_body(model: RobotModel, frame: str) -> int:
+    """The body a frame (site, body or geom) is fixed to."""
+    fr, mj = model.frame(frame), model.mj
+    if fr.kind == "site":
+        return int(mj.site_bodyid[fr.id])
+    if fr.kind == "geom":
+        return int(mj.geom_bodyid[fr.id])
+    return int(fr.id)
+
+
 def _rotation_power(R: np.ndarray, w: float) -> np.ndarray:
     """``R`` to the power ``w`` (the same axis, ``w`` times the angle)."""
     q = rotation_to_wxyz(R)
@@ -267,15 +278,7 @@ class EditSolver:
         self._data = mujoco.MjData(model.mj)
 
     def body_of(self, frame: str) -> int:
-        fr, mj = (
-            self._frame[frame] if frame in self._frame else self.model.frame(frame),
-            self.model.mj,
-        )
-        if fr.kind == "site":
-            return int(mj.site_bodyid[fr.id])
-        if fr.kind == "geom":
-            return int(mj.geom_bodyid[fr.id])
-        return int(fr.id)
+        return frame_body(self.model, frame)
 
     def held(self, pulled: str) -> list[str]:
         """The frames that hold while ``pulled`` moves: all but it, those on its body, and its

@@ -27,7 +27,14 @@ import viser
 
 from treeik.errors import TreeikError, ViewerError
 from treeik.model import RobotModel
-from treeik.retarget.edits import DEFAULT_WINDOW_S, Clip, Edit, EditSolver, save_edited
+from treeik.retarget.edits import (
+    DEFAULT_WINDOW_S,
+    Clip,
+    Edit,
+    EditSolver,
+    frame_body,
+    save_edited,
+)
 from treeik.solvers.base import Target
 from treeik.viewer.drag import DragApp
 
@@ -45,16 +52,7 @@ def skeleton_parents(model: RobotModel, frames: list[str]) -> np.ndarray:
     tree: the first keypoint on the nearest mapped ancestor body; a second keypoint on one
     body (heel and toe) hangs from the first."""
     mj = model.mj
-
-    def body(f: str) -> int:
-        fr = model.frame(f)
-        if fr.kind == "site":
-            return int(mj.site_bodyid[fr.id])
-        if fr.kind == "geom":
-            return int(mj.geom_bodyid[fr.id])
-        return int(fr.id)
-
-    bodies = [body(f) for f in frames]
+    bodies = [frame_body(model, f) for f in frames]
     first: dict[int, int] = {}
     for k, b in enumerate(bodies):
         first.setdefault(b, k)
@@ -99,7 +97,7 @@ class MotionApp:
         side_offset: float | None = None,
         window_s: float = DEFAULT_WINDOW_S,
         rate: float = 200.0,
-        gizmo_scale: float = 0.12,
+        gizmo_scale: float = 0.2,
         gizmo: str | None = None,
     ):
         clip.check_model(model)
@@ -326,8 +324,9 @@ class MotionApp:
                 self._bones.points = self._segments(p).astype(np.float32)
 
     def _frame_camera(self) -> None:
-        """New clients look at the whole clip, robot and skeleton, from the robot's +x side."""
-        k = self.clip.keypoints.reshape(-1, 3)
+        """New clients look at the first frame's robot and skeleton from the robot's +x side
+        (the whole clip of a long walk would make them tiny; the view can follow by hand)."""
+        k = self.clip.keypoints[0]
         shifted = k + np.array([0.0, self.side_offset, 0.0])
         pts = np.concatenate([k, shifted]) if k.size else np.zeros((1, 3))
         lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -410,8 +409,7 @@ class MotionApp:
 
         @g["orientation"].on_update
         def _(_: Any) -> None:
-            with self.lock:
-                self.edit_orientation = bool(g["orientation"].value)
+            self.set_edit_orientation(bool(g["orientation"].value))
 
         for f, h in self.app.gizmos.items():
             # async, as the drag viewer's own gizmo callback: in message order, after it.
@@ -430,8 +428,21 @@ class MotionApp:
             )
         with self.lock:
             self.gizmo_frame = frame
+        self._sync_gizmos()
+
+    def set_edit_orientation(self, on: bool) -> None:
+        """Edits move the position only (the gizmo's rings off) or the full pose."""
+        with self.lock:
+            self.edit_orientation = bool(on)
+        self._sync_gizmos()
+
+    def _sync_gizmos(self) -> None:
+        with self.lock:
+            frame, rings = self.gizmo_frame, self.edit_orientation
         for f, h in self.app.gizmos.items():
             h.visible = f == frame
+            # A position-only edit ignores a turn: no rings to grab by mistake.
+            h.disable_rotations = not rings
 
     def _gui_save(self) -> None:
         try:
