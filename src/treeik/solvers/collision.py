@@ -245,16 +245,146 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
     return out
 
 
-class WatchedLimit(mink.CollisionAvoidanceLimit):
-    """mink's ``CollisionAvoidanceLimit``, unchanged, keeping its last rows' bounds: the pairs
-    within the detection distance at the QP's configuration (:class:`StepGuard` reads them)."""
+@dataclass
+class PairMeasure:
+    """The pairs within the detection distance at one configuration: their indices into
+    ``geom_id_pairs``, signed distances [m] and nearest points (``fromto``, K×6, world)."""
 
-    last_h: np.ndarray | None = None
+    idx: np.ndarray
+    dist: np.ndarray
+    fromto: np.ndarray
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of two K×3 arrays (``np.cross`` costs several times more on small ones)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+class WatchedLimit(mink.CollisionAvoidanceLimit):
+    """mink's ``CollisionAvoidanceLimit`` (the same object, settings and pairs), its rows
+    assembled by treeik: the same math as mink's ``compute_qp_inequalities``, batched.
+
+    * Broad phase as mink's (bounding spheres, a plane's half space, with the detection
+      distance as margin); ``mj_geomDistance`` only for the survivors.
+    * A pair beyond the detection distance gives mink an inactive row (zero coefficients,
+      bound +inf) that changes no QP solution: it adds no row here. The others' rows,
+      ``∓ n·(J_p2 − J_p1)``, come from ``cdof`` for all pairs at once (``mj_jac``'s formula)
+      instead of two ``mj_jac`` calls and a product per pair.
+    * :class:`StepGuard` measures the end of every tick with :meth:`measure`; the next tick,
+      when it starts there (a control loop), reuses those distances instead of measuring again.
+    * A pair inside ``minimum_distance`` must not get closer (mink's bound 0), but with its
+      nearest points coinciding (distance exactly 0) mink's normal is the arbitrary x axis; that
+      row, which would block motion along x for no reason, is left out here (the guard still
+      refuses any tick that brings the pair closer).
+
+    ``last`` holds the pairs measured at the last QP's configuration (the guard reads them).
+    """
+
+    def __init__(self, model: mujoco.MjModel, geom_pairs: Any, **kwargs: Any):
+        super().__init__(model, geom_pairs, **kwargs)
+        pairs = np.array(self.geom_id_pairs, dtype=int).reshape(-1, 2)
+        self.g1, self.g2 = pairs[:, 0].copy(), pairs[:, 1].copy()
+        b1, b2 = model.geom_bodyid[self.g1], model.geom_bodyid[self.g2]
+        self._b1, self._b2 = b1, b2
+        self._root1, self._root2 = model.body_rootid[b1], model.body_rootid[b2]
+        # moves[b, d]: DoF d moves body b (mj_jac's chain: the first body with DoFs upward).
+        moves = np.zeros((model.nbody, model.nv))
+        for b in range(1, model.nbody):
+            top = b
+            while top > 0 and model.body_dofnum[top] == 0:
+                top = model.body_parentid[top]
+            if top > 0:
+                i = model.body_dofadr[top] + model.body_dofnum[top] - 1
+                while i >= 0:
+                    moves[b, i] = 1.0
+                    i = model.dof_parentid[i]
+        self._moves1, self._moves2 = moves[b1], moves[b2]
+        # The broad phase's sphere pairs with their squared reach (mink's test, precomputed).
+        reach = self._ss_rsum + self.collision_detection_distance
+        self._ss_reach2 = reach * reach
+        self._other = np.sort(np.concatenate([self._pg_idx, self._keep_idx]))
+        self._pair_list = [(int(a), int(b)) for a, b in pairs]
+        self._reuse = model.nmocap == 0  # a mocap body moves without qpos: never reuse
+        self._memo: list[tuple[np.ndarray, PairMeasure]] = []
+        self.last: PairMeasure | None = None
+
+    def survivors(self, data: mujoco.MjData) -> np.ndarray:
+        """Indices of the pairs the broad phase keeps (mink's test, same margin)."""
+        if self.max_num_contacts < self.broadphase_min_pairs or not self.broadphase:
+            return np.arange(self.max_num_contacts)
+        x = data.geom_xpos
+        d = x[self._ss_g1] - x[self._ss_g2]
+        near = self._ss_idx[np.einsum("ij,ij->i", d, d) <= self._ss_reach2]
+        if self._other.size:  # plane pairs (and unbounded ones) through mink's own test
+            every = self._broadphase_survivors(data)
+            return np.sort(every)
+        return near
+
+    def measure(self, data: mujoco.MjData) -> PairMeasure:
+        """The pairs within the detection distance at ``data``'s kinematics."""
+        mj, distmax, pairs = self.model, self.collision_detection_distance, self._pair_list
+        idx = self.survivors(data)
+        fromto = np.empty((idx.size, 6))
+        dist = np.empty(idx.size)
+        for i, k in enumerate(idx.tolist()):
+            a, b = pairs[k]
+            dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
+        near = np.abs(dist - distmax) >= 1e-12  # mink's test for "beyond distmax"
+        if near.all():
+            return PairMeasure(idx, dist, fromto)
+        return PairMeasure(idx[near], dist[near], fromto[near])
+
+    def remember(self, q: np.ndarray, measured: PairMeasure) -> None:
+        """Keep ``measured`` (taken at ``q``) for a QP that starts at ``q``; the last two
+        configurations are kept (a control loop starts at the last end, a repeated call at
+        the last start)."""
+        if self._reuse:
+            older = [e for e in self._memo if not np.array_equal(e[0], q)]
+            self._memo = [(q, measured), *older[:1]]
+
+    def _recall(self, q: np.ndarray) -> PairMeasure | None:
+        for q_seen, m in self._memo:
+            if np.array_equal(q, q_seen):
+                return m
+        return None
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
-        out = super().compute_qp_inequalities(configuration, dt)
-        self.last_h = out.h
-        return out
+        data = configuration.data
+        m = self._recall(data.qpos)
+        if m is None:
+            m = self.measure(data)
+            self.remember(data.qpos.copy(), m)
+        self.last = m
+        if not m.idx.size:
+            return mink.Constraint()
+        ft = m.fromto
+        p1, p2 = ft[:, :3], ft[:, 3:]
+        n = p2 - p1
+        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+        k, dist = m.idx, m.dist
+        use = norm >= 1e-15  # mjMINVAL: touching, the nearest points coincide, no normal
+        if not use.all():
+            k, dist, p1, p2, n, norm = k[use], dist[use], p1[use], p2[use], n[use], norm[use]
+            if not k.size:
+                return mink.Constraint()
+        # The sign of mink's row (+1 in penetration) folded into the normal.
+        n *= (np.where(dist >= 0.0, -1.0, 1.0) / norm)[:, None]
+        cdof, com = data.cdof, data.subtree_com
+        r1 = p1 - com[self._root1[k]]
+        r2 = p2 - com[self._root2[k]]
+        # n·(v + ω × r) = n·v + ω·(r × n) for each DoF's motion cdof = [ω; v].
+        lin = n @ cdof[:, 3:].T
+        c = _cross(np.concatenate([r1, r2]), np.concatenate([n, n]))
+        ang = c @ cdof[:, :3].T
+        G = self._moves2[k] * (lin + ang[k.size :])
+        G -= self._moves1[k] * (lin + ang[: k.size])
+        gap = np.maximum(dist - self.minimum_distance_from_collisions, 0.0)
+        h = gap * (self.gain / dt) + self.bound_relaxation
+        return mink.Constraint(G=G, h=h)
 
 
 def collision_limit(
@@ -304,62 +434,20 @@ class StepGuard:
     that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
     then 0). A scaled step stays inside the joint and velocity limits.
 
-    Cheap when nothing comes close: only pairs that were within the detection distance at the
-    start (the limit's rows with a bound) get an exact ``mj_geomDistance``, and pairs beyond it
-    only if the step moved them by more than the gap between the detection distance and the
-    threshold (bound: each geom's centre motion plus its bounding sphere's rotation chord,
-    ``|Δc| + 2 sin(θ/2) r``).
+    The measurement is the limit's own (:meth:`WatchedLimit.measure`: broad phase, then
+    ``mj_geomDistance`` for the pairs within the detection distance), taken at the end of the
+    step and handed to the limit, which reuses it when the next tick starts there: in a control
+    loop each configuration is measured once. A pair's distance at the start is the limit's
+    measurement there (a pair it did not keep was beyond the detection distance).
     """
 
     def __init__(self, model: RobotModel, limit: WatchedLimit):
         mj = model.mj
         self.mj, self.limit = mj, limit
         self.threshold = limit.minimum_distance_from_collisions - GUARD_TOLERANCE
-        self.reach = limit.collision_detection_distance - self.threshold
-        pairs = np.array(limit.geom_id_pairs, dtype=int).reshape(-1, 2)
-        self.g1, self.g2 = pairs[:, 0], pairs[:, 1]
-        self.geoms = np.unique(pairs)
-        self.rbound = mj.geom_rbound[self.geoms]
-        slot = np.zeros(mj.ngeom, dtype=int)
-        slot[self.geoms] = np.arange(self.geoms.size)
-        self.slot1, self.slot2 = slot[self.g1], slot[self.g2]
-        # A geom without a bounding sphere (a plane, a height field) is only static (world).
-        self.static = mj.body_weldid[mj.geom_bodyid[self.geoms]] == 0
-        is_plane = mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
-        self.plane1, self.plane2 = is_plane[self.g1], is_plane[self.g2]
-        rb = mj.geom_rbound
-        self.r1, self.r2 = rb[self.g1], rb[self.g2]
-        # Pairs whose gap bounding spheres cannot bound (an unbounded geom that is no plane).
-        self.unbounded = ((self.r1 <= 0) & ~self.plane1) | ((self.r2 <= 0) & ~self.plane2)
+        self.g1, self.g2 = limit.g1, limit.g2
         self.data = mujoco.MjData(mj)
-        self._fromto = np.zeros(6)
-
-    def _moved(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
-        """Bound on how far any point of each watched geom moved [m]."""
-        g = self.geoms
-        dc = np.linalg.norm(end.geom_xpos[g] - start.geom_xpos[g], axis=1)
-        trace = np.einsum("ij,ij->i", start.geom_xmat[g], end.geom_xmat[g])  # 1 + 2 cos θ
-        chord = np.sqrt(np.clip(3.0 - trace, 0.0, 4.0))  # 2 sin(θ/2)
-        moved = dc + chord * self.rbound
-        moved[self.static] = 0.0
-        return moved
-
-    def _distance(self, data: mujoco.MjData, k: int) -> float:
-        return mujoco.mj_geomDistance(
-            self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
-        )
-
-    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
-        """A lower bound on each pair's distance [m]: bounding spheres, or a plane's gap."""
-        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
-        gap = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
-        if self.plane1.any():  # a plane's gap: the other geom's centre height minus its bound
-            n = data.geom_xmat[self.g1, 2::3]
-            gap = np.where(self.plane1, np.einsum("ij,ij->i", n, x2 - x1) - self.r2, gap)
-        if self.plane2.any():
-            n = data.geom_xmat[self.g2, 2::3]
-            gap = np.where(self.plane2, np.einsum("ij,ij->i", n, x1 - x2) - self.r1, gap)
-        return np.where(self.unbounded, -np.inf, gap)
+        self._d0 = np.full(limit.max_num_contacts, np.inf)
 
     def overshoot(
         self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
@@ -374,20 +462,23 @@ class StepGuard:
         end = self.data
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
-        h = self.limit.last_h
-        watched = np.isfinite(h) if h is not None else np.ones(self.g1.size, dtype=bool)
-        moved = self._moved(start, end)
-        if moved.max(initial=0.0) * 2 >= self.reach:  # only then can a far pair come close
-            approach = moved[self.slot1] + moved[self.slot2]
-            watched |= self._lower_bounds(start) - approach < self.threshold
-        worst = 0.0
-        for k in np.flatnonzero(watched):
-            d1 = self._distance(end, k)
-            if d1 < self.threshold:
-                d0 = self._distance(start, k)
-                if d1 < d0:
-                    worst = max(worst, min(self.threshold, d0) - d1)
-        return q_next, worst
+        m1 = self.limit.measure(end)
+        self.limit.remember(q_next.copy(), m1)  # the caller may change q_next
+        close = m1.dist < self.threshold
+        if not close.any():
+            return q_next, 0.0
+        m0 = self.limit.last
+        if m0 is None or not np.array_equal(start.qpos, q):  # no measurement at the start
+            m0 = self.limit.measure(start)
+        d0 = self._d0
+        d0.fill(np.inf)
+        d0[m0.idx] = m0.dist
+        k, d1 = m1.idx[close], m1.dist[close]
+        before = d0[k]
+        worse = d1 < before
+        if not worse.any():
+            return q_next, 0.0
+        return q_next, float(np.max(np.minimum(self.threshold, before[worse]) - d1[worse]))
 
     def shorten(
         self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData
