@@ -252,3 +252,195 @@ def test_step_guard_finds_what_measuring_every_pair_finds() -> None:
         assert worst == pytest.approx(expect, abs=1e-12), i
         violations += worst > 0
     assert violations >= 10  # the large steps do violate: the comparison is not vacuous
+
+
+def _random_q(model, rng, spread: float) -> np.ndarray:
+    lo, hi = model.lower_upper()
+    q = model.home_q().copy()
+    q[7:] = np.clip(q[7:] + rng.normal(0.0, spread, model.nq - 7), lo[7:], hi[7:])
+    return q
+
+
+def test_rows_and_dq_equal_stock_minks_collision_limit() -> None:
+    """treeik assembles the limit's rows itself (active pairs only, Jacobians batched); the
+    oracle is mink's own CollisionAvoidanceLimit through mink.solve_ik: same rows for the
+    pairs within the detection distance, no row for the others, Δq equal to 1e-9."""
+    import mink
+
+    from treeik.model import load_model
+
+    model = load_model("humanoid")
+    setting = {
+        "environment": ["floor"],
+        "minimum_distance": 0.02,
+        "detection_distance": 0.08,
+        "gain": 0.5,
+    }
+    on = make_solver("qp", model, collision=setting)
+    limit = on._guard.limit
+    stock_limit = mink.CollisionAvoidanceLimit(
+        model.mj,
+        [([a], [b]) for a, b in on.collision_pairs.pairs],
+        gain=0.5,
+        minimum_distance_from_collisions=0.02,
+        collision_detection_distance=0.08,
+    )
+    stock = make_solver("qp", model, fast=False, collision=setting)
+    stock.user_limits[-1] = stock_limit  # stock mink's limit object, through mink.solve_ik
+    stock._limits = None
+    row_of = {p: i for i, p in enumerate(stock_limit.geom_id_pairs)}
+    cfg = mink.Configuration(model.mj)
+    rng = np.random.default_rng(5)
+    active = 0
+    for i in range(12):
+        q = _random_q(model, rng, 0.5)
+        cfg.update(q)
+        mine, theirs = (
+            limit.compute_qp_inequalities(cfg, 0.01),
+            stock_limit.compute_qp_inequalities(cfg, 0.01),
+        )
+        bounded = np.flatnonzero(np.isfinite(theirs.h))
+        rows = [row_of[limit.geom_id_pairs[k]] for k in limit.last.idx]
+        assert sorted(rows) == sorted(bounded.tolist()), i
+        if rows:
+            np.testing.assert_allclose(mine.G, theirs.G[rows], atol=1e-12)
+            np.testing.assert_allclose(mine.h, theirs.h[rows], rtol=1e-12)
+        active += len(rows)
+        targets = [make_target("right_hand", [0.2, -0.1, 1.1]), make_target("pelvis", [0, 0, 0.9])]
+        np.testing.assert_allclose(
+            on.delta_q(q, targets, 0.01), stock.delta_q(q, targets, 0.01), atol=1e-9
+        )
+    assert active >= 20  # pairs within the detection distance: the rows were compared
+
+
+def test_reused_measurements_change_nothing() -> None:
+    """The guard's measurement at a tick's end is the next tick's: the same run with the
+    reuse switched off gives the same configurations bit for bit."""
+    from treeik.model import load_model
+
+    model = load_model("humanoid")
+    setting = {"minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}
+    runs = []
+    for reuse in (True, False):
+        solver = make_solver("qp", model, collision=setting)
+        solver._guard.limit._reuse = reuse
+        q, out, watched = model.home_q(), [], 0
+        for k in range(40):
+            hand = [0.25 - 0.01 * k, -0.2 + 0.01 * k, 1.1]  # across the chest
+            q = solver.step(q, [make_target("right_hand", hand)], 0.02)
+            out.append(q)
+            watched += solver._guard.limit.last.idx.size
+        runs.append((np.array(out), solver.guarded_ticks, watched))
+    assert runs[0][1:] == runs[1][1:] and runs[0][2] > 40  # pairs were watched all along
+    assert np.array_equal(runs[0][0], runs[1][0])
+
+
+def test_pairs_out_of_reach_are_left_out_and_never_come_close() -> None:
+    """A pair whose bound (reach, or sampled over the joint ranges) exceeds the detection
+    distance is dropped with its bound; random configurations never bring it closer."""
+    from treeik.model import load_model
+    from treeik.solvers.collision import _Reach
+
+    for name, kept in (("humanoid", 91), ("seed_tree", 33)):
+        model = load_model(name)
+        settings = CollisionSettings(minimum_distance=0.02, detection_distance=0.08)
+        chosen = select_pairs(model, settings, model.home_q())
+        assert len(chosen.pairs) == kept
+        out = [(a, b) for a, b, r in chosen.dropped if r.startswith("out of reach")]
+        assert len(out) in (2, 6)
+        mj = model.mj
+        ids = [(mj.geom(a).id, mj.geom(b).id) for a, b in out]
+        reach = _Reach(mj)
+        bounds = np.array([reach.lower_bound(a, b) for a, b in ids])
+        assert (bounds > 0.08).all()
+        lo, hi = model.lower_upper()
+        lo, hi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
+        rng = np.random.default_rng(2)
+        data = mujoco.MjData(mj)
+        closest = np.full(len(ids), np.inf)
+        for _ in range(1500):
+            data.qpos[:] = rng.uniform(lo, hi)
+            mujoco.mj_kinematics(mj, data)
+            closest = np.minimum(closest, pair_distances(model, data, ids))
+        assert (closest >= bounds).all(), (name, closest, bounds)
+
+
+ARM = """<mujoco><compiler angle="radian"/><worldbody>
+<geom name="ball" type="sphere" size="0.2" pos="1 1.2 0"/>
+<body name="l1"><joint name="a1" axis="0 0 1" range="-3 3"/>
+<geom name="g1" type="capsule" fromto="0 0 0 1 0 0" size="0.05"/>
+<body name="l2" pos="1 0 0"><joint name="a2" axis="0 0 1" range="-3 3"/>
+<geom name="g2" type="capsule" fromto="0 0 0 1 0 0" size="0.05"/><site name="tip" pos="1 0 0"/>
+</body></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("start", ["touching", "inside"])
+def test_a_pair_starting_at_or_inside_the_margin_recovers(start: str) -> None:
+    """Touching (distance exactly 0) mink's normal is its x-axis fallback: the tick headed into
+    the ball, the guard refused it, every tick (frozen). With the distance's gradient as the
+    normal, and inside the ball, the arm moves out toward a target away from it."""
+    from treeik.model import RobotModel
+
+    arm = RobotModel(mujoco.MjModel.from_xml_string(ARM), "arm")
+    setting = {"environment": ["ball"], "minimum_distance": 0.02, "detection_distance": 0.1}
+    solver = make_solver("qp", arm, collision=setting)
+    pair = [(0, 2)]
+    data = mujoco.MjData(arm.mj)
+
+    def dist(q):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(arm.mj, data)
+        return float(pair_distances(arm, data, pair)[0])
+
+    q = arm.home_q().copy()
+    if start == "inside":
+        q[1] = np.pi / 2  # the tip 50 mm deep
+    else:
+        lo, hi = 1.2, np.pi / 2
+        for _ in range(60):
+            q[1] = 0.5 * (lo + hi)
+            lo, hi = (q[1], hi) if dist(q) > 0 else (lo, q[1])
+        q[1] = hi
+    d0, q0 = dist(q), q.copy()
+    assert (abs(d0) < 1e-12) if start == "touching" else d0 < -0.04
+    for _ in range(150):
+        q = solver.step(q, [make_target("tip", [0.3, 1.0, 0.0])], 0.01)
+        assert dist(q) >= min(d0, 0.02 - 5e-4) - 1e-9  # never deeper than it started
+    assert np.abs(q - q0).max() > 0.4 and dist(q) > 0.02
+    assert np.linalg.norm(data.site_xpos[0] - [0.3, 1.0, 0.0]) < 1e-3
+
+
+def test_split_ticks_keep_the_floating_base_speed_limits() -> None:
+    """A split tick's sub-steps each keep their share of the base's limits in their own
+    frame; added up they left it (measured here before the fix: 5 % over the angular limit,
+    17 % over the linear one at dt = 0.2 s). The whole tick is now scaled back into them."""
+    from treeik.model import load_model
+
+    model = load_model("humanoid")
+    setting = {"minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}
+    solver = make_solver("qp", model, collision=setting)
+    dt, q = 0.2, model.home_q().copy()
+    data = mujoco.MjData(model.mj)
+    pelvis = model.mj.body("pelvis").id
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(40):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model.mj, data)
+        R = data.xmat[1].reshape(3, 3)  # the free joint's body
+        axis = rng.normal(size=3)
+        turn = np.concatenate([[np.cos(1.0)], np.sin(1.0) * axis / np.linalg.norm(axis)])
+        wxyz = np.zeros(4)
+        mujoco.mju_mulQuat(wxyz, data.xquat[pelvis], turn)
+        hand = data.xpos[1] + R @ np.array([0.08, 0.0, 0.05])  # into the chest
+        where = data.xpos[pelvis] + rng.normal(size=3) * 0.5
+        targets = [make_target("pelvis", where, wxyz), make_target("right_hand", hand)]
+        q_next = solver.step(q, targets, dt)
+        total = np.zeros(model.nv)
+        mujoco.mj_differentiatePos(model.mj, total, 1.0, q, q_next)
+        angular = np.abs(total[3:6]).max() / (solver.free_angular_velocity * dt)
+        linear = np.abs(R.T @ total[:3]).max() / (solver.free_linear_velocity * dt)
+        worst = max(worst, angular, linear)
+        q = q_next
+    assert solver.guarded_ticks > 20 and solver.failed_ticks == 0
+    assert worst <= 1.0 + 1e-9

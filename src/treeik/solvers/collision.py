@@ -237,7 +237,7 @@ class _Reach:
         memo[(a, b)] = (bound, need)
         return bound
 
-    def lower_bound(self, a: int, b: int, need: float = math.inf) -> float:
+    def lower_bound(self, a: int, b: int, need: float | None = None) -> float:
         """Never closer than this [m] (−inf: no bound; the sampling gives up, −inf, once it
         cannot exceed ``need``): the larger of the reach bound and,
         for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
@@ -256,11 +256,11 @@ class _Reach:
         if math.isinf(ra) or math.isinf(rb):
             return -math.inf
         reach = float(np.linalg.norm(pa - pb)) - ra - rb
-        if reach > need:
+        if need is not None and reach > need:
             return reach
         return max(reach, self._sampled(a, b, int(top), need))
 
-    def _sampled(self, a: int, b: int, top: int, need: float) -> float:
+    def _sampled(self, a: int, b: int, top: int, need: float | None) -> float:
         """The pair's smallest distance on a grid over the joint ranges between the geoms, less
         how far a grid cell lets them move: a turn δ of hinge j moves a geom hanging off it by
         at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
@@ -295,7 +295,7 @@ class _Reach:
             data.qpos[adr] = values
             mujoco.mj_kinematics(mj, data)
             best = min(best, mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto))
-            if best - slack <= need:  # the grid's minimum is no higher: no bound above need
+            if need is not None and best - slack <= need:  # no bound above need
                 return -math.inf
         return best - slack
 
@@ -453,6 +453,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._reuse = model.nmocap == 0  # a mocap body moves without qpos: never reuse
         self._memo: list[tuple[np.ndarray, PairMeasure]] = []
         self.last: PairMeasure | None = None
+        self.last_q: np.ndarray | None = None
 
     def survivors(self, data: mujoco.MjData) -> np.ndarray:
         """Indices of the pairs the broad phase keeps (mink's test, same margin)."""
@@ -494,13 +495,37 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 return m
         return None
 
+    def _gradient(self, data: mujoco.MjData, k: int) -> np.ndarray:
+        """Unit gradient of pair ``k``'s distance with respect to moving geom 2 [1] (central
+        differences of ``mj_geomDistance``, which reads the geoms' world poses)."""
+        mj, (a, b) = self.model, self._pair_list[k]
+        eps, ft, grad = 1e-6, np.zeros(6), np.zeros(3)
+        x = data.geom_xpos[b].copy()
+        for axis in range(3):
+            for step in (eps, -eps):
+                data.geom_xpos[b] = x
+                data.geom_xpos[b, axis] += step
+                d = mujoco.mj_geomDistance(mj, data, a, b, self.collision_detection_distance, ft)
+                grad[axis] += d if step > 0 else -d
+        data.geom_xpos[b] = x
+        norm = float(np.linalg.norm(grad))
+        return grad / norm if norm > 0.0 else np.array([1.0, 0.0, 0.0])
+
+    def measured(self, q: np.ndarray, data: mujoco.MjData) -> PairMeasure:
+        """The measurement at ``q`` (``data`` holds its kinematics): the last QP's if it was
+        there, else a kept one, else measured now."""
+        if self.last is not None and np.array_equal(self.last_q, q):
+            return self.last
+        m = self._recall(q)
+        return m if m is not None else self.measure(data)
+
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
         data = configuration.data
         m = self._recall(data.qpos)
         if m is None:
             m = self.measure(data)
             self.remember(data.qpos.copy(), m)
-        self.last = m
+        self.last, self.last_q = m, data.qpos.copy()
         if not m.idx.size:
             return mink.Constraint()
         ft = m.fromto
@@ -508,13 +533,20 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         n = p2 - p1
         norm = np.sqrt(np.einsum("ij,ij->i", n, n))
         k, dist = m.idx, m.dist
-        use = norm >= 1e-15  # mjMINVAL: touching, the nearest points coincide, no normal
-        if not use.all():
-            k, dist, p1, p2, n, norm = k[use], dist[use], p1[use], p2[use], n[use], norm[use]
-            if not k.size:
-                return mink.Constraint()
-        # The sign of mink's row (+1 in penetration) folded into the normal.
-        n *= (np.where(dist >= 0.0, -1.0, 1.0) / norm)[:, None]
+        # The sign of mink's row (+1 in penetration, where p2 − p1 points into geom 1)
+        # folded into the normal.
+        sign = np.where(dist >= 0.0, -1.0, 1.0)
+        touching = norm < 1e-15  # mjMINVAL: the nearest points coincide, no normal
+        if touching.any():
+            # mink would take the x axis (mju_normalize3's fallback), a row that blocks motion
+            # along x for no reason and lets the pair close in: the QP then heads into the
+            # other geom, the guard refuses it, and the next tick does the same (frozen).
+            # The distance's gradient gives the true normal.
+            n = n.copy()
+            for i in np.flatnonzero(touching):
+                n[i] = self._gradient(data, int(k[i]))
+                norm[i], sign[i] = 1.0, -1.0
+        n *= (sign / norm)[:, None]
         cdof, com = data.cdof, data.subtree_com
         r1 = p1 - com[self._root1[k]]
         r2 = p2 - com[self._root2[k]]
@@ -609,9 +641,7 @@ class StepGuard:
         close = m1.dist < self.threshold
         if not close.any():
             return q_next, 0.0
-        m0 = self.limit.last
-        if m0 is None or not np.array_equal(start.qpos, q):  # no measurement at the start
-            m0 = self.limit.measure(start)
+        m0 = self.limit.measured(q, start)
         d0 = self._d0
         d0.fill(np.inf)
         d0[m0.idx] = m0.dist

@@ -507,6 +507,8 @@ class QPSolver(PolicyOwner, Solver):
         free_joints = [(int(mj.jnt_bodyid[j.id]), j.dof_adr) for j in free]
         for _, adr in free_joints:  # angular DoFs of a free joint are boxes
             dof_velocity[adr + 3 : adr + 6] = self.free_angular_velocity
+        self._dof_velocity = dof_velocity  # the boxes a split tick's whole motion must keep
+        self._free_dofs = free_joints
         return Assembly(
             model,
             self.configuration,
@@ -615,7 +617,8 @@ class QPSolver(PolicyOwner, Solver):
         q_next, worst = guard.overshoot(q, dq, start)
         if worst == 0.0:
             return q_next, dq
-        if splits is None:  # the whole tick (not one of its halves)
+        whole = splits is None  # the whole tick (not one of its halves)
+        if whole:
             from treeik.solvers.collision import GUARD_SPLITS
 
             splits = GUARD_SPLITS
@@ -634,7 +637,39 @@ class QPSolver(PolicyOwner, Solver):
             q_mid, _ = self._guarded(q_mid, dq_half, fs, 0.5 * dt, post_gain, splits - 1)
         total = np.zeros(self.model.nv)
         mujoco.mj_differentiatePos(self.model.mj, total, 1.0, q, q_mid)
+        if whole:
+            return self._within_speed(q, q_mid, total, dt)
         return q_mid, total
+
+    def _within_speed(
+        self, q: np.ndarray, q_end: np.ndarray, total: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_end, total)``, or ``q ⊕ α·total`` with the largest α ≤ 1 inside the tick's
+        velocity limits. Each sub-step of a split tick keeps its own share of them, but a
+        floating base's limits are in its own frame, which turns between sub-steps: the
+        sub-steps' rotations and body-frame translations do not add up to the whole tick's
+        (measured: 7 % over the angular limit). Hinge and slide sub-steps add up exactly."""
+        box = self._dof_velocity * dt
+        limited = box > 0.0
+        over = np.abs(total[limited]) / box[limited]
+        ratio = float(over.max(initial=0.0))
+        mj = self.model.mj
+        data = self._err_data
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        for body, adr in self._free_dofs:  # linear: a box in the base frame at the tick's start
+            lin = data.xmat[body].reshape(3, 3).T @ total[adr : adr + 3]
+            ratio = max(ratio, float(np.abs(lin).max()) / (self.free_linear_velocity * dt))
+        if ratio <= 1.0 + 1e-9:
+            return q_end, total
+        step = total / ratio
+        assert self._guard is not None
+        self.configuration.update(q)  # the guard measures from the tick's start
+        self._guard.limit.compute_qp_inequalities(self.configuration, dt)
+        q_next, worst = self._guard.overshoot(q, step, self.configuration.data)
+        if worst > 0.0:
+            return self._guard.shorten(q, step, self.configuration.data)
+        return q_next, step
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         """``q`` clipped into the joint range, in place."""
