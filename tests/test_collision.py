@@ -444,3 +444,37 @@ def test_split_ticks_keep_the_floating_base_speed_limits() -> None:
         q = q_next
     assert solver.guarded_ticks > 20 and solver.failed_ticks == 0
     assert worst <= 1.0 + 1e-9
+
+
+def test_drag_obstacle_flag_adds_the_obstacle_and_joins_the_environment() -> None:
+    import argparse
+
+    from conftest import assert_one_line_error
+    from treeik.cli import drag
+    from treeik.errors import ScenarioError, ViewerError
+
+    parser = argparse.ArgumentParser()
+    drag.add_parser(parser.add_subparsers())
+    args = parser.parse_args(
+        [
+            "drag",
+            "seed_tree",
+            "--collision",
+            "self",
+            "--obstacle",
+            "post=capsule:0.2,0.6@0.75,2.9,5.05",
+        ]
+    )
+    model, collision = drag.drag_model(args)
+    np.testing.assert_allclose(model.mj.geom("post").size[:2], [0.2, 0.6])
+    np.testing.assert_allclose(model.mj.geom("post").pos, [0.75, 2.9, 5.05])
+    assert collision == {"pairs": "self", "environment": ["post"]}
+    solver = make_solver("qp", model, collision=collision)
+    assert ("post", "L5_collision") in solver.collision_pairs.names
+    for bad, cls, words in [
+        ("ball=cone:0.2@0,0,0", ScenarioError, ["--obstacle", "unknown value 'cone'"]),
+        ("ball=sphere:0.2", ViewerError, ["NAME=TYPE:SIZE@X,Y,Z"]),
+        ("ball=sphere:-1@0,0,0", ScenarioError, ["must be > 0"]),
+    ]:
+        args = parser.parse_args(["drag", "seed_tree", "--obstacle", bad])
+        assert_one_line_error(cls, lambda a=args: drag.drag_model(a), *words)

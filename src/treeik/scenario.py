@@ -36,7 +36,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -780,6 +780,15 @@ def _load_model(r: _Reader, spec: str, base_dir: Path | None) -> RobotModel:
 OBSTACLE_SIZES = {"sphere": 1, "capsule": 2, "box": 3}
 #: contype/conaffinity of obstacles: every bit, so they meet any geom that collides at all.
 OBSTACLE_BITS = 0x7FFFFFFF
+
+
+def add_obstacles(
+    model: RobotModel, obstacles: Sequence[Mapping[str, Any]], source: str = "--obstacle"
+) -> tuple[RobotModel, tuple[str, ...]]:
+    """``model`` with obstacles added to its worldbody, each a table as in ``[[obstacles]]``
+    (name, type, size, position, orientation, rgba); bad ones raise :class:`ScenarioError`
+    naming ``source``. Returns the new model and the obstacles' geom names."""
+    return _obstacles(_Reader(source, {"obstacles": list(obstacles)}), model)
 
 
 def _obstacles(r: _Reader, model: RobotModel) -> tuple[RobotModel, tuple[str, ...]]:

@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from treeik.cli._common import (
 )
 from treeik.errors import ViewerError
 from treeik.solvers.registry import check_backend, solver_names
+
+if TYPE_CHECKING:
+    from treeik.model import RobotModel
 
 MODEL_HELP = "MJCF file path or bundled model name (default: seed_tree)"
 
@@ -69,6 +73,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-ghost", action="store_true", help="do not run the POE ghost")
     add_collision_arguments(p)
     p.add_argument(
+        "--obstacle",
+        action="append",
+        default=[],
+        metavar="NAME=TYPE:SIZE@X,Y,Z",
+        help="add an obstacle to the world, as a scenario's [[obstacles]]: TYPE sphere (SIZE "
+        "r), capsule (r,half length, along z) or box (hx,hy,hz) [m] at X,Y,Z [m]; repeatable "
+        "(e.g. post=capsule:0.2,0.6@0.75,2.9,5.05). With --collision its geoms join the "
+        "environment",
+    )
+    p.add_argument(
         "--scenario",
         metavar="FILE",
         help="scenario TOML to offer in the GUI's play / pause control (same model)",
@@ -87,12 +101,45 @@ def _parse_cost(text: str) -> tuple[str, float, float | None]:
     return name, float(nums[0]), float(nums[1]) if nums.size == 2 else None
 
 
-def run_drag(args: argparse.Namespace) -> int:
+def _parse_obstacle(text: str) -> dict[str, object]:
+    """``NAME=TYPE:SIZE@X,Y,Z`` → an ``[[obstacles]]`` table (checked by the scenario's code)."""
+    name, sep, rest = text.partition("=")
+    kind, sep2, rest = rest.partition(":")
+    size, sep3, where = rest.partition("@")
+    if not (sep and sep2 and sep3 and name and kind):
+        raise ViewerError(
+            f"--obstacle {text!r}: expected NAME=TYPE:SIZE@X,Y,Z, e.g. ball=sphere:0.1@0.3,0,1"
+        )
+    return {
+        "name": name,
+        "type": kind,
+        "size": parse_floats(size, f"--obstacle {name} size").tolist(),
+        "position": parse_floats(where, f"--obstacle {name} position").tolist(),
+    }
+
+
+def drag_model(args: argparse.Namespace) -> tuple[RobotModel, dict[str, Any] | None]:
+    """The model to drag (with ``--obstacle``s added) and the ``collision`` setting (with
+    the obstacles in its environment)."""
     from treeik.model import load_model
+    from treeik.scenario import add_obstacles
+
+    model = load_model(args.model)
+    collision = collision_setting(args)
+    if args.obstacle:
+        items = [_parse_obstacle(text) for text in args.obstacle]
+        model, names = add_obstacles(model, items)
+        if collision is not None:
+            env = list(collision.get("environment", []))
+            collision["environment"] = env + [n for n in names if n not in env]
+    return model, collision
+
+
+def run_drag(args: argparse.Namespace) -> int:
     from treeik.solvers.base import is_com
     from treeik.viewer.drag import DragApp, summary_lines
 
-    model = load_model(args.model)
+    model, collision = drag_model(args)
     backend = check_backend(args.backend) if args.backend else None
     frames = parse_frames(args.frames)
     if frames is not None:
@@ -111,7 +158,7 @@ def run_drag(args: argparse.Namespace) -> int:
         ghost=not args.no_ghost,
         orientation_cost=args.orientation_cost,
         scenario=args.scenario,
-        collision=collision_setting(args),
+        collision=collision,
     )
 
     for name, position, orientation in costs:
