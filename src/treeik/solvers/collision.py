@@ -444,16 +444,17 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 while i >= 0:
                     moves[b, i] = 1.0
                     i = model.dof_parentid[i]
-        self._moves1, self._moves2 = moves[b1], moves[b2]
+        self._sides = np.stack([-moves[b1], moves[b2]], axis=1)  # (pair, side, DoF)
+        self._roots = np.stack([self._root1, self._root2], axis=1)
         # The broad phase's sphere pairs with their squared reach (mink's test, precomputed).
         reach = self._ss_rsum + self.collision_detection_distance
         self._ss_reach2 = reach * reach
         self._other = np.sort(np.concatenate([self._pg_idx, self._keep_idx]))
         self._pair_list = [(int(a), int(b)) for a, b in pairs]
         self._reuse = model.nmocap == 0  # a mocap body moves without qpos: never reuse
-        self._memo: list[tuple[np.ndarray, PairMeasure]] = []
+        self._memo: list[tuple[bytes, PairMeasure]] = []  # keyed by qpos's bytes
         self.last: PairMeasure | None = None
-        self.last_q: np.ndarray | None = None
+        self._last_key = b""
 
     def survivors(self, data: mujoco.MjData) -> np.ndarray:
         """Indices of the pairs the broad phase keeps (mink's test, same margin)."""
@@ -486,12 +487,13 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         configurations are kept (a control loop starts at the last end, a repeated call at
         the last start)."""
         if self._reuse:
-            older = [e for e in self._memo if not np.array_equal(e[0], q)]
-            self._memo = [(q, measured), *older[:1]]
+            key = q.tobytes()
+            older = [e for e in self._memo if e[0] != key]
+            self._memo = [(key, measured), *older[:1]]
 
-    def _recall(self, q: np.ndarray) -> PairMeasure | None:
-        for q_seen, m in self._memo:
-            if np.array_equal(q, q_seen):
+    def _recall(self, key: bytes) -> PairMeasure | None:
+        for seen, m in self._memo:
+            if seen == key:
                 return m
         return None
 
@@ -514,23 +516,24 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
     def measured(self, q: np.ndarray, data: mujoco.MjData) -> PairMeasure:
         """The measurement at ``q`` (``data`` holds its kinematics): the last QP's if it was
         there, else a kept one, else measured now."""
-        if self.last is not None and np.array_equal(self.last_q, q):
+        key = q.tobytes()
+        if self.last is not None and self._last_key == key:
             return self.last
-        m = self._recall(q)
+        m = self._recall(key)
         return m if m is not None else self.measure(data)
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
         data = configuration.data
-        m = self._recall(data.qpos)
+        key = data.qpos.tobytes()  # bytes compare faster than np.array_equal
+        m = self._recall(key)
         if m is None:
             m = self.measure(data)
-            self.remember(data.qpos.copy(), m)
-        self.last, self.last_q = m, data.qpos.copy()
+            self.remember(data.qpos, m)
+        self.last, self._last_key = m, key
         if not m.idx.size:
             return mink.Constraint()
         ft = m.fromto
-        p1, p2 = ft[:, :3], ft[:, 3:]
-        n = p2 - p1
+        n = ft[:, 3:] - ft[:, :3]
         norm = np.sqrt(np.einsum("ij,ij->i", n, n))
         k, dist = m.idx, m.dist
         # The sign of mink's row (+1 in penetration, where p2 − p1 points into geom 1)
@@ -547,15 +550,14 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 n[i] = self._gradient(data, int(k[i]))
                 norm[i], sign[i] = 1.0, -1.0
         n *= (sign / norm)[:, None]
-        cdof, com = data.cdof, data.subtree_com
-        r1 = p1 - com[self._root1[k]]
-        r2 = p2 - com[self._root2[k]]
-        # n·(v + ω × r) = n·v + ω·(r × n) for each DoF's motion cdof = [ω; v].
+        cdof = data.cdof
+        # Both nearest points of each pair, from their bodies' subtree CoM (mj_jac's origin).
+        r = ft.reshape(-1, 3) - data.subtree_com[self._roots[k].ravel()]
+        # n·(v + ω × r) = n·v + ω·(r × n) for each DoF's motion cdof = [ω; v]; geom 2's
+        # point counts +, geom 1's − (the sides' DoF masks carry the sign).
         lin = n @ cdof[:, 3:].T
-        c = _cross(np.concatenate([r1, r2]), np.concatenate([n, n]))
-        ang = c @ cdof[:, :3].T
-        G = self._moves2[k] * (lin + ang[k.size :])
-        G -= self._moves1[k] * (lin + ang[: k.size])
+        ang = (_cross(r, np.repeat(n, 2, axis=0)) @ cdof[:, :3].T).reshape(k.size, 2, -1)
+        G = np.einsum("kij,kij->kj", ang + lin[:, None, :], self._sides[k])
         gap = np.maximum(dist - self.minimum_distance_from_collisions, 0.0)
         h = gap * (self.gain / dt) + self.bound_relaxation
         return mink.Constraint(G=G, h=h)
@@ -637,7 +639,7 @@ class StepGuard:
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
         m1 = self.limit.measure(end)
-        self.limit.remember(q_next.copy(), m1)  # the caller may change q_next
+        self.limit.remember(q_next, m1)
         close = m1.dist < self.threshold
         if not close.any():
             return q_next, 0.0
