@@ -1,12 +1,15 @@
 """Collision avoidance for the QP: which geom pairs mink's ``CollisionAvoidanceLimit`` watches.
 
-mink does the math (a velocity bound along each pair's contact normal, active within the
-detection distance). treeik chooses the pairs:
+mink's limit is the vocabulary (a velocity bound along each pair's contact normal, active
+within the detection distance); :class:`WatchedLimit` assembles its rows batched and
+:class:`StepGuard` checks each tick's end. treeik chooses the pairs:
 
 * ``pairs = "self"``: every pair of the robot's geoms that can collide by contype/conaffinity,
   minus geoms of one body or weld, parent–child bodies, sibling bodies (children of one body,
-  such as the two thighs at the pelvis) and pairs that already touch in the home configuration
-  (by design overlapping shapes), each of these reported in :attr:`CollisionPairs.dropped`;
+  such as the two thighs at the pelvis), pairs out of reach (:class:`_Reach`: never within the
+  detection distance in any configuration) and pairs that already touch in the home
+  configuration (by design overlapping shapes), each reported in
+  :attr:`CollisionPairs.dropped`;
 * ``pairs = [(A, B), ...]``: each side a geom name, a body name (the geoms of its subtree, e.g.
   ``left_forearm``) or a list of names. A pair named this way that already penetrates in the
   start configuration is an error naming it: the limit can only stop it getting worse;
