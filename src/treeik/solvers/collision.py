@@ -1,12 +1,15 @@
 """Collision avoidance for the QP: which geom pairs mink's ``CollisionAvoidanceLimit`` watches.
 
-mink does the math (a velocity bound along each pair's contact normal, active within the
-detection distance). treeik chooses the pairs:
+mink's limit is the vocabulary (a velocity bound along each pair's contact normal, active
+within the detection distance); :class:`WatchedLimit` assembles its rows batched and
+:class:`StepGuard` checks each tick's end. treeik chooses the pairs:
 
 * ``pairs = "self"``: every pair of the robot's geoms that can collide by contype/conaffinity,
   minus geoms of one body or weld, parent–child bodies, sibling bodies (children of one body,
-  such as the two thighs at the pelvis) and pairs that already touch in the home configuration
-  (by design overlapping shapes), each of these reported in :attr:`CollisionPairs.dropped`;
+  such as the two thighs at the pelvis), pairs out of reach (:class:`_Reach`: never within the
+  detection distance in any configuration) and pairs that already touch in the home
+  configuration (by design overlapping shapes), each reported in
+  :attr:`CollisionPairs.dropped`;
 * ``pairs = [(A, B), ...]``: each side a geom name, a body name (the geoms of its subtree, e.g.
   ``left_forearm``) or a list of names. A pair named this way that already penetrates in the
   start configuration is an error naming it: the limit can only stop it getting worse;
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +36,14 @@ import numpy as np
 from treeik.errors import SolverError, closest_first
 from treeik.model import RobotModel
 
+#: Pairs with at most this many limited hinges between them get :meth:`_Reach._sampled`.
+_SAMPLED_DOFS = 3
+#: Grid points per joint of :meth:`_Reach._sampled`, by the number of joints.
+_SAMPLES = {1: 91, 2: 41, 3: 21}
+#: Per model: (geom a, geom b) → (lower bound [m], the ``need`` it was computed to).
+_BOUNDS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[int, int], tuple[float, float]]] = (
+    weakref.WeakKeyDictionary()
+)
 #: [m]: mj_geomDistance reports distances up to this bound when asked for the closest pairs.
 _DISTMAX = 10.0
 
@@ -163,6 +175,134 @@ def _structural(mj: mujoco.MjModel, a: int, b: int) -> str | None:
     return None
 
 
+class _Reach:
+    """A lower bound on a geom pair's distance over every configuration, from the kinematic
+    tree alone (joint angles unbounded, slide joints within their range).
+
+    Below the pair's lowest common weld C, each side hangs off the first joint of its path: that
+    joint's anchor P is fixed in C's frame. Every point of the side's geom stays within R of P,
+    R summed down the path: per jointed body, the distance from its last joint's anchor to the
+    next body's first anchor (or to the geom's centre, plus its bounding radius), the distances
+    between its own joints' anchors, and its slide joints' reach (each rotation keeps the
+    distance to its anchor; the triangle inequality adds the rest). So the geoms are never closer
+    than ``|P_A − P_B| − R_A − R_B``. A free joint on a path (or an unlimited slide) gives no
+    bound. Distances are taken at ``qpos0``, between points of one rigid weld, which no
+    configuration changes.
+    """
+
+    def __init__(self, mj: mujoco.MjModel):
+        self.mj = mj
+        self.data = mujoco.MjData(mj)
+        mujoco.mj_kinematics(mj, self.data)
+
+    def _path(self, body: int, top: int) -> list[int]:
+        """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
+        mj, out = self.mj, []
+        while body != top and body > 0:
+            if mj.body_jntnum[body] > 0:
+                out.append(body)
+            body = int(mj.body_parentid[body])
+        return out[::-1]
+
+    def _side(self, g: int, top: int) -> tuple[np.ndarray, float]:
+        """(P, R) of geom ``g`` below weld ``top``."""
+        mj, d = self.mj, self.data
+        path = self._path(int(mj.geom_bodyid[g]), top)
+        if not path:
+            return d.geom_xpos[g].copy(), float(mj.geom_rbound[g])
+        radius = float(mj.geom_rbound[g])
+        for i, body in enumerate(path):
+            joints = range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body])
+            anchors = []
+            for j in joints:
+                kind = mj.jnt_type[j]
+                if kind == mujoco.mjtJoint.mjJNT_FREE:
+                    return d.geom_xpos[g].copy(), math.inf
+                if kind == mujoco.mjtJoint.mjJNT_SLIDE:
+                    if not mj.jnt_limited[j]:
+                        return d.geom_xpos[g].copy(), math.inf
+                    radius += float(np.max(np.abs(mj.jnt_range[j])))
+                anchors.append(d.xanchor[j])
+            for a0, a1 in itertools.pairwise(anchors):
+                radius += float(np.linalg.norm(a1 - a0))
+            last = i + 1 == len(path)
+            nxt = d.geom_xpos[g] if last else d.xanchor[mj.body_jntadr[path[i + 1]]]
+            radius += float(np.linalg.norm(nxt - anchors[-1]))
+        return d.xanchor[mj.body_jntadr[path[0]]].copy(), radius
+
+    def cached_bound(self, a: int, b: int, need: float) -> float:
+        """:meth:`lower_bound`, kept per model (a solver per test or per run asks again)."""
+        memo = _BOUNDS.setdefault(self.mj, {})
+        seen = memo.get((a, b))
+        if seen is not None and (seen[0] > seen[1] or need >= seen[1]):
+            return seen[0]  # a bound above its need is exact; below, it is below any larger need
+        bound = self.lower_bound(a, b, need)
+        memo[(a, b)] = (bound, need)
+        return bound
+
+    def lower_bound(self, a: int, b: int, need: float | None = None) -> float:
+        """Never closer than this [m] (−inf: no bound; the sampling gives up, −inf, once it
+        cannot exceed ``need``): the larger of the reach bound and,
+        for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
+        one (:meth:`_sampled`)."""
+        mj = self.mj
+        wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
+        top = wa
+        while not _in_subtree(mj, int(wb), int(top)):  # lowest common weld
+            top = mj.body_weldid[mj.body_parentid[top]]
+        if mj.geom_type[a] == mujoco.mjtGeom.mjGEOM_PLANE or (
+            mj.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
+        ):
+            return -math.inf  # a plane has no bounding sphere
+        pa, ra = self._side(a, int(top))
+        pb, rb = self._side(b, int(top))
+        if math.isinf(ra) or math.isinf(rb):
+            return -math.inf
+        reach = float(np.linalg.norm(pa - pb)) - ra - rb
+        if need is not None and reach > need:
+            return reach
+        return max(reach, self._sampled(a, b, int(top), need))
+
+    def _sampled(self, a: int, b: int, top: int, need: float | None) -> float:
+        """The pair's smallest distance on a grid over the joint ranges between the geoms, less
+        how far a grid cell lets them move: a turn δ of hinge j moves a geom hanging off it by
+        at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
+        configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing)."""
+        mj, d = self.mj, self.data
+        paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
+        if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
+            return -math.inf
+        levers: list[float] = []
+        joints: list[int] = []
+        for g, path in paths:
+            for i, body in enumerate(path):
+                for j in range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body]):
+                    if mj.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or not mj.jnt_limited[j]:
+                        return -math.inf
+                    joints.append(j)
+                    # Radius from j's anchor: j's body taken as the first of its own path.
+                    _, lever = self._side(g, int(mj.body_parentid[path[i]]))
+                    lever += float(np.linalg.norm(d.xanchor[j] - d.xanchor[mj.body_jntadr[body]]))
+                    levers.append(lever)
+        if not joints:
+            return -math.inf
+        n = _SAMPLES[len(joints)]
+        grids = [np.linspace(*mj.jnt_range[j], n) for j in joints]
+        slack = sum(lv * (g[1] - g[0]) / 2 for lv, g in zip(levers, grids, strict=True))
+        data = mujoco.MjData(mj)
+        adr = [int(mj.jnt_qposadr[j]) for j in joints]
+        fromto = np.zeros(6)
+        best = math.inf
+        for values in itertools.product(*grids):
+            data.qpos[:] = mj.qpos0
+            data.qpos[adr] = values
+            mujoco.mj_kinematics(mj, data)
+            best = min(best, mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto))
+            if need is not None and best - slack <= need:  # no bound above need
+                return -math.inf
+        return best - slack
+
+
 def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) -> CollisionPairs:
     """The geom pairs to watch at start configuration ``q`` (see the module docstring).
 
@@ -201,6 +341,7 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
     data.qpos[:] = q
     mujoco.mj_kinematics(mj, data)
     out = CollisionPairs([], [])
+    reach = _Reach(mj)
     fromto = np.zeros(6)
     for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
         na, nb = _geom_name(mj, a), _geom_name(mj, b)
@@ -211,6 +352,10 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
             reason = "contype/conaffinity: cannot collide"
         else:
             reason = _structural(mj, a, b)
+        if reason is None:
+            bound = reach.cached_bound(a, b, det)
+            if bound > det:
+                reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
         if reason is None:
             dist = mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto)
             if dist < min_d:
@@ -245,16 +390,180 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
     return out
 
 
-class WatchedLimit(mink.CollisionAvoidanceLimit):
-    """mink's ``CollisionAvoidanceLimit``, unchanged, keeping its last rows' bounds: the pairs
-    within the detection distance at the QP's configuration (:class:`StepGuard` reads them)."""
+@dataclass
+class PairMeasure:
+    """The pairs within the detection distance at one configuration: their indices into
+    ``geom_id_pairs``, signed distances [m] and nearest points (``fromto``, K×6, world)."""
 
-    last_h: np.ndarray | None = None
+    idx: np.ndarray
+    dist: np.ndarray
+    fromto: np.ndarray
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of two K×3 arrays (``np.cross`` costs several times more on small ones)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+class WatchedLimit(mink.CollisionAvoidanceLimit):
+    """mink's ``CollisionAvoidanceLimit`` (the same object, settings and pairs), its rows
+    assembled by treeik: the same math as mink's ``compute_qp_inequalities``, batched.
+
+    * Broad phase as mink's (bounding spheres, a plane's half space, with the detection
+      distance as margin); ``mj_geomDistance`` only for the survivors.
+    * A pair beyond the detection distance gives mink an inactive row (zero coefficients,
+      bound +inf) that changes no QP solution: it adds no row here. The others' rows,
+      ``∓ n·(J_p2 − J_p1)``, come from ``cdof`` for all pairs at once (``mj_jac``'s formula)
+      instead of two ``mj_jac`` calls and a product per pair.
+    * :class:`StepGuard` measures the end of every tick with :meth:`measure`; the next tick,
+      when it starts there (a control loop), reuses those distances instead of measuring again.
+    * A pair inside ``minimum_distance`` must not get closer (mink's bound 0), but with its
+      nearest points coinciding (distance exactly 0) mink's normal is the arbitrary x axis; that
+      row, which would block motion along x for no reason, is left out here (the guard still
+      refuses any tick that brings the pair closer).
+
+    ``last`` holds the pairs measured at the last QP's configuration (the guard reads them).
+    """
+
+    def __init__(self, model: mujoco.MjModel, geom_pairs: Any, **kwargs: Any):
+        super().__init__(model, geom_pairs, **kwargs)
+        pairs = np.array(self.geom_id_pairs, dtype=int).reshape(-1, 2)
+        self.g1, self.g2 = pairs[:, 0].copy(), pairs[:, 1].copy()
+        b1, b2 = model.geom_bodyid[self.g1], model.geom_bodyid[self.g2]
+        self._b1, self._b2 = b1, b2
+        self._root1, self._root2 = model.body_rootid[b1], model.body_rootid[b2]
+        # moves[b, d]: DoF d moves body b (mj_jac's chain: the first body with DoFs upward).
+        moves = np.zeros((model.nbody, model.nv))
+        for b in range(1, model.nbody):
+            top = b
+            while top > 0 and model.body_dofnum[top] == 0:
+                top = model.body_parentid[top]
+            if top > 0:
+                i = model.body_dofadr[top] + model.body_dofnum[top] - 1
+                while i >= 0:
+                    moves[b, i] = 1.0
+                    i = model.dof_parentid[i]
+        self._sides = np.stack([-moves[b1], moves[b2]], axis=1)  # (pair, side, DoF)
+        self._roots = np.stack([self._root1, self._root2], axis=1)
+        # The broad phase's sphere pairs with their squared reach (mink's test, precomputed).
+        reach = self._ss_rsum + self.collision_detection_distance
+        self._ss_reach2 = reach * reach
+        self._other = np.sort(np.concatenate([self._pg_idx, self._keep_idx]))
+        self._pair_list = [(int(a), int(b)) for a, b in pairs]
+        self._reuse = model.nmocap == 0  # a mocap body moves without qpos: never reuse
+        self._memo: list[tuple[bytes, PairMeasure]] = []  # keyed by qpos's bytes
+        self.last: PairMeasure | None = None
+        self._last_key = b""
+
+    def survivors(self, data: mujoco.MjData) -> np.ndarray:
+        """Indices of the pairs the broad phase keeps (mink's test, same margin)."""
+        if self.max_num_contacts < self.broadphase_min_pairs or not self.broadphase:
+            return np.arange(self.max_num_contacts)
+        x = data.geom_xpos
+        d = x[self._ss_g1] - x[self._ss_g2]
+        near = self._ss_idx[np.einsum("ij,ij->i", d, d) <= self._ss_reach2]
+        if self._other.size:  # plane pairs (and unbounded ones) through mink's own test
+            every = self._broadphase_survivors(data)
+            return np.sort(every)
+        return near
+
+    def measure(self, data: mujoco.MjData) -> PairMeasure:
+        """The pairs within the detection distance at ``data``'s kinematics."""
+        mj, distmax, pairs = self.model, self.collision_detection_distance, self._pair_list
+        idx = self.survivors(data)
+        fromto = np.empty((idx.size, 6))
+        dist = np.empty(idx.size)
+        for i, k in enumerate(idx.tolist()):
+            a, b = pairs[k]
+            dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
+        near = np.abs(dist - distmax) >= 1e-12  # mink's test for "beyond distmax"
+        if near.all():
+            return PairMeasure(idx, dist, fromto)
+        return PairMeasure(idx[near], dist[near], fromto[near])
+
+    def remember(self, q: np.ndarray, measured: PairMeasure) -> None:
+        """Keep ``measured`` (taken at ``q``) for a QP that starts at ``q``; the last two
+        configurations are kept (a control loop starts at the last end, a repeated call at
+        the last start)."""
+        if self._reuse:
+            key = q.tobytes()
+            older = [e for e in self._memo if e[0] != key]
+            self._memo = [(key, measured), *older[:1]]
+
+    def _recall(self, key: bytes) -> PairMeasure | None:
+        for seen, m in self._memo:
+            if seen == key:
+                return m
+        return None
+
+    def _gradient(self, data: mujoco.MjData, k: int) -> np.ndarray:
+        """Unit gradient of pair ``k``'s distance with respect to moving geom 2 [1] (central
+        differences of ``mj_geomDistance``, which reads the geoms' world poses)."""
+        mj, (a, b) = self.model, self._pair_list[k]
+        eps, ft, grad = 1e-6, np.zeros(6), np.zeros(3)
+        x = data.geom_xpos[b].copy()
+        for axis in range(3):
+            for step in (eps, -eps):
+                data.geom_xpos[b] = x
+                data.geom_xpos[b, axis] += step
+                d = mujoco.mj_geomDistance(mj, data, a, b, self.collision_detection_distance, ft)
+                grad[axis] += d if step > 0 else -d
+        data.geom_xpos[b] = x
+        norm = float(np.linalg.norm(grad))
+        return grad / norm if norm > 0.0 else np.array([1.0, 0.0, 0.0])
+
+    def measured(self, q: np.ndarray, data: mujoco.MjData) -> PairMeasure:
+        """The measurement at ``q`` (``data`` holds its kinematics): the last QP's if it was
+        there, else a kept one, else measured now."""
+        key = q.tobytes()
+        if self.last is not None and self._last_key == key:
+            return self.last
+        m = self._recall(key)
+        return m if m is not None else self.measure(data)
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
-        out = super().compute_qp_inequalities(configuration, dt)
-        self.last_h = out.h
-        return out
+        data = configuration.data
+        key = data.qpos.tobytes()  # bytes compare faster than np.array_equal
+        m = self._recall(key)
+        if m is None:
+            m = self.measure(data)
+            self.remember(data.qpos, m)
+        self.last, self._last_key = m, key
+        if not m.idx.size:
+            return mink.Constraint()
+        ft = m.fromto
+        n = ft[:, 3:] - ft[:, :3]
+        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
+        k, dist = m.idx, m.dist
+        # The sign of mink's row (+1 in penetration, where p2 − p1 points into geom 1)
+        # folded into the normal.
+        sign = np.where(dist >= 0.0, -1.0, 1.0)
+        touching = norm < 1e-15  # mjMINVAL: the nearest points coincide, no normal
+        if touching.any():
+            # mink would take the x axis (mju_normalize3's fallback), a row that blocks motion
+            # along x for no reason and lets the pair close in: the QP then heads into the
+            # other geom, the guard refuses it, and the next tick does the same (frozen).
+            # The distance's gradient gives the true normal.
+            n = n.copy()
+            for i in np.flatnonzero(touching):
+                n[i] = self._gradient(data, int(k[i]))
+                norm[i], sign[i] = 1.0, -1.0
+        n *= (sign / norm)[:, None]
+        cdof = data.cdof
+        # Both nearest points of each pair, from their bodies' subtree CoM (mj_jac's origin).
+        r = ft.reshape(-1, 3) - data.subtree_com[self._roots[k].ravel()]
+        # n·(v + ω × r) = n·v + ω·(r × n) for each DoF's motion cdof = [ω; v]; geom 2's
+        # point counts +, geom 1's − (the sides' DoF masks carry the sign).
+        lin = n @ cdof[:, 3:].T
+        ang = (_cross(r, np.repeat(n, 2, axis=0)) @ cdof[:, :3].T).reshape(k.size, 2, -1)
+        G = np.einsum("kij,kij->kj", ang + lin[:, None, :], self._sides[k])
+        gap = np.maximum(dist - self.minimum_distance_from_collisions, 0.0)
+        h = gap * (self.gain / dt) + self.bound_relaxation
+        return mink.Constraint(G=G, h=h)
 
 
 def collision_limit(
@@ -304,62 +613,20 @@ class StepGuard:
     that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
     then 0). A scaled step stays inside the joint and velocity limits.
 
-    Cheap when nothing comes close: only pairs that were within the detection distance at the
-    start (the limit's rows with a bound) get an exact ``mj_geomDistance``, and pairs beyond it
-    only if the step moved them by more than the gap between the detection distance and the
-    threshold (bound: each geom's centre motion plus its bounding sphere's rotation chord,
-    ``|Δc| + 2 sin(θ/2) r``).
+    The measurement is the limit's own (:meth:`WatchedLimit.measure`: broad phase, then
+    ``mj_geomDistance`` for the pairs within the detection distance), taken at the end of the
+    step and handed to the limit, which reuses it when the next tick starts there: in a control
+    loop each configuration is measured once. A pair's distance at the start is the limit's
+    measurement there (a pair it did not keep was beyond the detection distance).
     """
 
     def __init__(self, model: RobotModel, limit: WatchedLimit):
         mj = model.mj
         self.mj, self.limit = mj, limit
         self.threshold = limit.minimum_distance_from_collisions - GUARD_TOLERANCE
-        self.reach = limit.collision_detection_distance - self.threshold
-        pairs = np.array(limit.geom_id_pairs, dtype=int).reshape(-1, 2)
-        self.g1, self.g2 = pairs[:, 0], pairs[:, 1]
-        self.geoms = np.unique(pairs)
-        self.rbound = mj.geom_rbound[self.geoms]
-        slot = np.zeros(mj.ngeom, dtype=int)
-        slot[self.geoms] = np.arange(self.geoms.size)
-        self.slot1, self.slot2 = slot[self.g1], slot[self.g2]
-        # A geom without a bounding sphere (a plane, a height field) is only static (world).
-        self.static = mj.body_weldid[mj.geom_bodyid[self.geoms]] == 0
-        is_plane = mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
-        self.plane1, self.plane2 = is_plane[self.g1], is_plane[self.g2]
-        rb = mj.geom_rbound
-        self.r1, self.r2 = rb[self.g1], rb[self.g2]
-        # Pairs whose gap bounding spheres cannot bound (an unbounded geom that is no plane).
-        self.unbounded = ((self.r1 <= 0) & ~self.plane1) | ((self.r2 <= 0) & ~self.plane2)
+        self.g1, self.g2 = limit.g1, limit.g2
         self.data = mujoco.MjData(mj)
-        self._fromto = np.zeros(6)
-
-    def _moved(self, start: mujoco.MjData, end: mujoco.MjData) -> np.ndarray:
-        """Bound on how far any point of each watched geom moved [m]."""
-        g = self.geoms
-        dc = np.linalg.norm(end.geom_xpos[g] - start.geom_xpos[g], axis=1)
-        trace = np.einsum("ij,ij->i", start.geom_xmat[g], end.geom_xmat[g])  # 1 + 2 cos θ
-        chord = np.sqrt(np.clip(3.0 - trace, 0.0, 4.0))  # 2 sin(θ/2)
-        moved = dc + chord * self.rbound
-        moved[self.static] = 0.0
-        return moved
-
-    def _distance(self, data: mujoco.MjData, k: int) -> float:
-        return mujoco.mj_geomDistance(
-            self.mj, data, int(self.g1[k]), int(self.g2[k]), _DISTMAX, self._fromto
-        )
-
-    def _lower_bounds(self, data: mujoco.MjData) -> np.ndarray:
-        """A lower bound on each pair's distance [m]: bounding spheres, or a plane's gap."""
-        x1, x2 = data.geom_xpos[self.g1], data.geom_xpos[self.g2]
-        gap = np.linalg.norm(x1 - x2, axis=1) - self.r1 - self.r2
-        if self.plane1.any():  # a plane's gap: the other geom's centre height minus its bound
-            n = data.geom_xmat[self.g1, 2::3]
-            gap = np.where(self.plane1, np.einsum("ij,ij->i", n, x2 - x1) - self.r2, gap)
-        if self.plane2.any():
-            n = data.geom_xmat[self.g2, 2::3]
-            gap = np.where(self.plane2, np.einsum("ij,ij->i", n, x1 - x2) - self.r1, gap)
-        return np.where(self.unbounded, -np.inf, gap)
+        self._d0 = np.full(limit.max_num_contacts, np.inf)
 
     def overshoot(
         self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
@@ -374,20 +641,21 @@ class StepGuard:
         end = self.data
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
-        h = self.limit.last_h
-        watched = np.isfinite(h) if h is not None else np.ones(self.g1.size, dtype=bool)
-        moved = self._moved(start, end)
-        if moved.max(initial=0.0) * 2 >= self.reach:  # only then can a far pair come close
-            approach = moved[self.slot1] + moved[self.slot2]
-            watched |= self._lower_bounds(start) - approach < self.threshold
-        worst = 0.0
-        for k in np.flatnonzero(watched):
-            d1 = self._distance(end, k)
-            if d1 < self.threshold:
-                d0 = self._distance(start, k)
-                if d1 < d0:
-                    worst = max(worst, min(self.threshold, d0) - d1)
-        return q_next, worst
+        m1 = self.limit.measure(end)
+        self.limit.remember(q_next, m1)
+        close = m1.dist < self.threshold
+        if not close.any():
+            return q_next, 0.0
+        m0 = self.limit.measured(q, start)
+        d0 = self._d0
+        d0.fill(np.inf)
+        d0[m0.idx] = m0.dist
+        k, d1 = m1.idx[close], m1.dist[close]
+        before = d0[k]
+        worse = d1 < before
+        if not worse.any():
+            return q_next, 0.0
+        return q_next, float(np.max(np.minimum(self.threshold, before[worse]) - d1[worse]))
 
     def shorten(
         self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData
