@@ -16,16 +16,22 @@ FRONT = [0.40, -0.20, 1.15]  # [m]: in front of the right shoulder
 CHEST = [0.0, -0.05, 1.15]  # [m]: inside the chest
 
 
-def _settle(app: DragApp, seconds: float = 3.0) -> None:
-    """Let the loop run until the robot stops moving (or ``seconds`` pass)."""
-    deadline = time.perf_counter() + seconds
-    q = app.q
+def _settle(app: DragApp, ticks: int = 30, hang_guard_s: float = 120.0) -> None:
+    """Let the loop run until ``ticks`` ticks in a row leave the robot where it was.
+
+    Counted in the loop's own ticks, not in seconds: on a loaded host a tick takes longer and
+    the robot needs as many of them (a 3 s wall-clock wait failed there). The guard only stops
+    a loop that hangs.
+    """
+    deadline = time.perf_counter() + hang_guard_s
+    q, since = app.q, app.ticks
     while time.perf_counter() < deadline:
-        time.sleep(0.3)
+        time.sleep(0.05)
         q_now = app.q
-        if np.max(np.abs(q_now - q)) < 1e-5:
+        if np.max(np.abs(q_now - q)) >= 1e-5:
+            q, since = q_now, app.ticks
+        elif app.ticks - since >= ticks:
             return
-        q = q_now
 
 
 def _closest(app: DragApp) -> float:
