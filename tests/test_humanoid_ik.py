@@ -177,7 +177,7 @@ def test_com_target_errors_are_clear(humanoid) -> None:
         solver.solve([make_target("com", [0, 0, 0.9], [1, 0, 0, 0])], q)
     with pytest.raises(TargetError, match="two targets"):
         solver.solve([make_target("com", [0, 0, 0.9]), make_target("com", [0, 0, 0.8])], q)
-    # POE holds the floating base: it cannot move the CoM and rejects the name.
+    # The POE model has no centre-of-mass frame: it rejects the name.
     with pytest.raises((SolverError, KeyError), match="com"):
         PoeSolver(humanoid).solve([make_target("com", [0, 0, 0.9])], q)
 
@@ -314,8 +314,8 @@ def test_scenario_com_rules(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------- POE baseline
 def test_poe_on_the_arms_with_the_pelvis_held_at_a_moved_base(humanoid) -> None:
-    """PoeSolver rebuilds its POE model at q0's free-joint pose and keeps that pose."""
-    solver = PoeSolver(humanoid, "lm")
+    """With hold_base, PoeSolver rebuilds its POE model at q0's free-joint pose and keeps it."""
+    solver = PoeSolver(humanoid, "lm", hold_base=True)
     rng = np.random.default_rng(3)
     arms = [j for j in humanoid.joints if any(k in j.name for k in ("shoulder", "elbow", "wrist"))]
     for k in range(6):
@@ -335,6 +335,30 @@ def test_poe_on_the_arms_with_the_pelvis_held_at_a_moved_base(humanoid) -> None:
         assert np.allclose(solver.tree.q_ref[:7], q0[:7])
         errors = target_errors(humanoid, res.q, targets)
         assert max(e.position for e in errors.values()) <= 1e-6
+
+
+@pytest.mark.parametrize("method", ["newton", "lm"])
+def test_poe_moves_the_free_base_to_reach_full_poses_from_home(humanoid, method) -> None:
+    """Pelvis, feet and hands at FK of random in-limit joint angles (the base at qpos0, not at
+    home's pose): reachable only by moving the floating base, which the POE model now does."""
+    frames = ["pelvis", "left_foot", "right_foot", "left_hand", "right_hand"]
+    solver = PoeSolver(humanoid, method)
+    rng = np.random.default_rng(17)
+    home = humanoid.home_q()
+    assert np.max(np.abs(home[:3] - humanoid.qpos0[:3])) > 5e-3  # the base must move
+    lo, hi = humanoid.lower_upper()
+    for _ in range(8):
+        goal = humanoid.qpos0
+        for j in humanoid.joints[1:]:
+            goal[j.qpos_adr] = rng.uniform(*j.range)
+        T = humanoid.fk(goal, frames)
+        targets = [make_target(f, T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])) for f in frames]
+        res = solver.solve(targets, home)
+        errors = target_errors(humanoid, res.q, targets)  # MuJoCo FK of the returned q
+        assert max(e.position for e in errors.values()) <= 1e-6, res.message
+        assert max(e.rotation for e in errors.values()) <= 1e-6, res.message
+        assert np.all(res.q[7:] >= lo[7:]) and np.all(res.q[7:] <= hi[7:])
+        assert abs(np.linalg.norm(res.q[3:7]) - 1.0) < 1e-12
 
 
 # ---------------------------------------------------------------------- a foreign humanoid

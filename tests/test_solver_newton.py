@@ -264,11 +264,11 @@ def test_step_warm_starts_and_tracks(seed_tree):
     assert e1 == pytest.approx(0.9 * e0, rel=0.05)  # one update of λ = 0.1 removes ≈ 10%
 
 
-def test_free_joint_held_where_q0_puts_it():
+def test_free_joint_held_where_q0_puts_it_with_hold_base():
     model = load_model("humanoid")
     q0 = model.home_q()
     q0[0] += 0.3  # pelvis moved 0.3 m along x: not where the home keyframe has it
-    solver = PoeSolver(model)
+    solver = PoeSolver(model, hold_base=True)
     hand = model.fk(q0, ["left_hand"])["left_hand"]
     target = make_target("left_hand", hand[:3, 3] + [0.05, 0.05, 0.05])
     res = solver.solve([target], q0)

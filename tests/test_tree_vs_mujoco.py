@@ -9,7 +9,7 @@ import pytest
 from conftest import random_q
 from poe_vs_mujoco import worst_differences
 from treeik.errors import UnsupportedJointError
-from treeik.model import RobotModel
+from treeik.model import RobotModel, frame_pose, load_model
 from treeik.poe import PoeTree, core
 
 N_CONFIGS = 1000
@@ -121,3 +121,47 @@ def test_free_and_ball_joints_are_locked_at_the_reference():
     np.testing.assert_allclose(
         tree2.fk(tree2.theta(q2), "hand"), model.fk(q2, ["hand"])["hand"], atol=1e-12
     )
+
+
+@pytest.mark.parametrize("name", ["floating", "humanoid"])
+def test_free_base_coordinates_agree_with_mujoco(name):
+    """``free_base=True``: a free joint's 6 coordinates (world slides, XYZ Euler angles from the
+    reference) give MuJoCo's FK at ``qpos(θ)``, and the POE space Jacobian equals central
+    differences of MuJoCo's FK through ``qpos``, base columns included."""
+    if name == "floating":
+        model = RobotModel(mujoco.MjModel.from_xml_string(FLOATING), name="floating")
+    else:
+        model = load_model(name)
+    q_ref = model.home_q()
+    q_ref[:3] += [0.3, -0.2, 0.1]
+    q_ref[3:7] = [np.cos(0.4), 0.0, np.sin(0.4), 0.0]  # turned 0.8 rad about y
+    tree = PoeTree(model, q_ref, free_base=True)
+    root = model.joints[0].name
+    assert tree.joint_names[:6] == [f"{root}:{a}" for a in ("x", "y", "z", "rx", "ry", "rz")]
+    assert [j.type for j in tree.locked] == (["ball"] if name == "floating" else [])
+    data = mujoco.MjData(model.mj)
+    rng = np.random.default_rng(5)
+    frames = model.site_names()
+    h = 1e-6
+
+    def mj_fk(theta: np.ndarray, fr) -> np.ndarray:
+        data.qpos[:] = tree.qpos(theta)
+        mujoco.mj_kinematics(model.mj, data)
+        return frame_pose(data, fr)
+
+    for _ in range(5):
+        theta = tree.theta(random_q(model, rng))
+        theta[:6] = rng.uniform(-0.5, 0.5, 6)
+        theta[3:6] *= 2.0  # up to a rad of base turn about each axis
+        np.testing.assert_allclose(tree.theta(tree.qpos(theta)), theta, atol=1e-12)
+        poses, jacs = tree.fk_jacobians(theta, frames)
+        for spec in frames:
+            fr = model.frame(spec)
+            T = mj_fk(theta, fr)
+            np.testing.assert_allclose(poses[spec], T, atol=1e-12)
+            for i in range(tree.n):
+                d = np.zeros(tree.n)
+                d[i] = h
+                V = (mj_fk(theta + d, fr) - mj_fk(theta - d, fr)) / (2 * h) @ core.trans_inv(T)
+                twist = np.concatenate([core.unskew(V[:3, :3]), V[:3, 3]])
+                np.testing.assert_allclose(jacs[spec][:, i], twist, atol=2e-7)

@@ -11,10 +11,18 @@ the root to the frame, root first — the report's "effective manipulator". Then
 The tree FK and space Jacobian are :mod:`treeik.poe.kernels` (``exp_prefix``,
 ``frame_poses``, ``space_columns``), the functions the POE Newton loop runs.
 
-Free and ball joints are **locked** at their ``q_ref`` pose: the POE model has no coordinates
-for them, and converting a q whose free/ball part differs from ``q_ref`` raises
-:class:`~treeik.errors.UnsupportedJointError` naming the joint. Build the model at another
-reference (for example a humanoid's standing keyframe) to hold a floating base elsewhere.
+Ball joints, and free joints unless ``free_base=True``, are **locked** at their ``q_ref`` pose:
+the POE model has no coordinates for them, and converting a q whose locked part differs from
+``q_ref`` raises :class:`~treeik.errors.UnsupportedJointError` naming the joint. Build the model
+at another reference (for example a humanoid's standing keyframe) to hold a floating base
+elsewhere.
+
+With ``free_base=True`` a free joint gets six POE coordinates (root first): three slides along
+the world x, y, z axes, then three hinges about the world x, y, z axes through the body's
+origin at ``q_ref``, so that T_world_body = Trans(t) · Rot_{p_ref}(R_x(a) R_y(b) R_z(c)) · M —
+the position p_ref + t, the orientation R_x(a) R_y(b) R_z(c) R_ref. The angles are XYZ Euler
+angles of the rotation *from the reference*: singular only at |b| = π/2, a 90° turn about the
+world y axis away from ``q_ref`` (rebuild the model nearer then, as the POE solver does).
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ import mujoco
 import numpy as np
 
 from treeik.errors import ConfigurationError, UnsupportedJointError
-from treeik.model import Frame, RobotModel, frame_pose
+from treeik.model import Frame, RobotModel, frame_pose, rotation_to_wxyz, wxyz_to_rotation
 from treeik.poe.kernels import exp_prefix, frame_poses, screw_scales, space_columns
 
 # Locked (free/ball) coordinates may differ from q_ref by this much [rad or m, quaternion units].
@@ -49,9 +57,13 @@ class PoeTree:
         model: the robot.
         q_ref: reference configuration (length nq) at which screws and home poses are taken;
             defaults to the model's qpos0.
+        free_base: give free joints six coordinates (see the module text) instead of locking
+            them.
     """
 
-    def __init__(self, model: RobotModel, q_ref: np.ndarray | None = None):
+    def __init__(
+        self, model: RobotModel, q_ref: np.ndarray | None = None, *, free_base: bool = False
+    ):
         self.model = model
         mj = model.mj
         self.q_ref = model.qpos0 if q_ref is None else model.check_q(q_ref, "q_ref")
@@ -59,18 +71,46 @@ class PoeTree:
         self._data.qpos[:] = self.q_ref
         mujoco.mj_kinematics(mj, self._data)
 
-        poe = [j for j in model.joints if j.type in ("hinge", "slide")]
-        self.locked = [j for j in model.joints if j.type in ("free", "ball")]
-        self.joint_names: list[str] = [j.name for j in poe]
-        self.joint_types: list[str] = [j.type for j in poe]
-        self.qpos_adr = np.array([j.qpos_adr for j in poe], dtype=int)
-        self.dof_adr = np.array([j.dof_adr for j in poe], dtype=int)
-        self.n = len(poe)
-        index = {j.id: i for i, j in enumerate(poe)}
+        movable = ("hinge", "slide", "free") if free_base else ("hinge", "slide")
+        poe = [j for j in model.joints if j.type in movable]
+        self.locked = [j for j in model.joints if j.type not in movable]
+        self.free = [j for j in poe if j.type == "free"]
+        # One entry per POE coordinate: (joint, k); k = -1 for a hinge or slide, 0..5 for a
+        # free joint's x, y, z slides and x, y, z hinges.
+        coords = [(j, k) for j in poe for k in (range(6) if j.type == "free" else (-1,))]
+        self.joint_names: list[str] = [
+            j.name if k < 0 else f"{j.name}:{_FREE_AXES[k]}" for j, k in coords
+        ]
+        self.joint_types: list[str] = [
+            j.type if k < 0 else ("slide" if k < 3 else "hinge") for j, k in coords
+        ]
+        # qpos/dof address of a hinge, a slide or a free joint's translation; -1 for a free
+        # joint's rotation coordinates (Euler angles, not qpos entries).
+        self.qpos_adr = np.array(
+            [j.qpos_adr if k < 0 else (j.qpos_adr + k if k < 3 else -1) for j, k in coords],
+            dtype=int,
+        )
+        self.dof_adr = np.array(
+            [j.dof_adr if k < 0 else (j.dof_adr + k if k < 3 else -1) for j, k in coords],
+            dtype=int,
+        )
+        self.n = len(coords)
+        index: dict[int, list[int]] = {}
+        for i, (j, _) in enumerate(coords):
+            index.setdefault(j.id, []).append(i)
         self._index_of_jnt = index
+        self._free_index = {j.id: index[j.id][0] for j in self.free}
 
         S = np.zeros((6, self.n))
-        for i, j in enumerate(poe):
+        for i, (j, k) in enumerate(coords):
+            if k >= 0:
+                e = np.eye(3)[k % 3]
+                if k < 3:
+                    S[3:, i] = e
+                else:  # about the body's origin at q_ref (a free joint's qpos position)
+                    S[:3, i] = e
+                    S[3:, i] = -np.cross(e, self.q_ref[j.qpos_adr : j.qpos_adr + 3])
+                continue
             axis = self._data.xaxis[j.id].copy()
             if j.type == "hinge":
                 S[:3, i] = axis
@@ -80,9 +120,12 @@ class PoeTree:
         self.S = S + 0.0  # no -0.0 in printed screws
         self.k = screw_scales(self.S)  # ‖ω_i‖, 0 for a slide
 
-        # The POE joint just before each joint on its path to the root (-1: none).
+        # The POE coordinate just before each one on its path to the root (-1: none).
         self.prev = np.full(self.n, -1, dtype=np.int64)
-        for i, j in enumerate(poe):
+        for i, (j, k) in enumerate(coords):
+            if k > 0:
+                self.prev[i] = i - 1
+                continue
             chain = self._body_chain(int(mj.jnt_bodyid[j.id]), upto_jnt=j.id)
             self.prev[i] = chain[-1] if chain else -1
             if self.prev[i] >= i:  # exp_prefix needs parents first (MuJoCo's joint order)
@@ -90,8 +133,8 @@ class PoeTree:
 
         lo = np.full(self.n, -np.inf)
         hi = np.full(self.n, np.inf)
-        for i, j in enumerate(poe):
-            if j.range is not None:
+        for i, (j, k) in enumerate(coords):
+            if k < 0 and j.range is not None:
                 lo[i] = j.range[0] - self.q_ref[j.qpos_adr]
                 hi[i] = j.range[1] - self.q_ref[j.qpos_adr]
         self.theta_lower, self.theta_upper = lo, hi
@@ -112,8 +155,7 @@ class PoeTree:
             for jid in range(start, start + num) if start >= 0 else ():
                 if upto_jnt is not None and jid == upto_jnt:
                     return out
-                if jid in self._index_of_jnt:
-                    out.append(self._index_of_jnt[jid])
+                out += self._index_of_jnt.get(jid, [])
         return out
 
     def frame(self, spec: str) -> FrameChain:
@@ -138,7 +180,8 @@ class PoeTree:
 
     # ------------------------------------------------------------------ coordinates
     def theta(self, q: np.ndarray) -> np.ndarray:
-        """POE coordinates θ = q − q_ref of the hinge and slide joints of a qpos vector."""
+        """POE coordinates of a qpos vector: θ = q − q_ref of the hinge and slide joints (and
+        of a free joint's position); a free joint's XYZ Euler angles from its q_ref rotation."""
         q = self.model.check_q(q)
         for j in self.locked:
             size = 7 if j.type == "free" else 4
@@ -148,7 +191,14 @@ class PoeTree:
                     f"the POE model locks {j.type} joint {j.name!r} at its reference pose, but q "
                     f"moves it; rebuild the POE model at this q or use the QP solver"
                 )
-        return q[self.qpos_adr] - self.q_ref[self.qpos_adr]
+        th = np.zeros(self.n)
+        lin = self.qpos_adr >= 0
+        th[lin] = q[self.qpos_adr[lin]] - self.q_ref[self.qpos_adr[lin]]
+        for j in self.free:
+            i, a = self._free_index[j.id], j.qpos_adr + 3
+            R = wxyz_to_rotation(q[a : a + 4]) @ wxyz_to_rotation(self.q_ref[a : a + 4]).T
+            th[i + 3 : i + 6] = _euler_xyz(R)
+        return th
 
     def qpos(self, theta: np.ndarray) -> np.ndarray:
         """The qpos vector of POE coordinates θ (locked joints at their reference pose)."""
@@ -156,7 +206,12 @@ class PoeTree:
         if th.shape[0] != self.n:
             raise ConfigurationError(f"theta has {th.shape[0]} values, the POE model has {self.n}")
         q = self.q_ref.copy()
-        q[self.qpos_adr] += th
+        lin = self.qpos_adr >= 0
+        q[self.qpos_adr[lin]] += th[lin]
+        for j in self.free:
+            i, a = self._free_index[j.id], j.qpos_adr + 3
+            R = _rot_xyz(th[i + 3 : i + 6]) @ wxyz_to_rotation(self.q_ref[a : a + 4])
+            q[a : a + 4] = rotation_to_wxyz(R)
         return q
 
     # ------------------------------------------------------------------ kinematics
@@ -206,3 +261,27 @@ class PoeTree:
                 J[:, idx] = cols[:, idx]
                 jacs[spec] = J
         return poses, jacs
+
+
+_FREE_AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def _rot_xyz(abc: np.ndarray) -> np.ndarray:
+    """R_x(a) R_y(b) R_z(c)."""
+    a, b, c = (float(x) for x in abc)
+    ca, sa, cb, sb, cc, sc = (
+        np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    )  # fmt: skip
+    Rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
+    Ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
+    Rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
+    return Rx @ Ry @ Rz
+
+
+def _euler_xyz(R: np.ndarray) -> np.ndarray:
+    """(a, b, c) with R = R_x(a) R_y(b) R_z(c), b in [−π/2, π/2] (at |b| = π/2: c = 0)."""
+    sb = float(np.clip(R[0, 2], -1.0, 1.0))
+    b = float(np.arcsin(sb))
+    if abs(sb) < 1.0 - 1e-12:
+        return np.array([np.arctan2(-R[1, 2], R[2, 2]), b, np.arctan2(-R[0, 1], R[0, 0])])
+    return np.array([np.arctan2(R[2, 1], R[1, 1]), b, 0.0])  # gimbal lock: a + c only

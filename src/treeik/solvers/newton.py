@@ -26,7 +26,10 @@ Methods (``method=``):
 Joint limits: after every step θ is clamped into the joint range; hinge joints without a range
 wrap into (−π, π]. Joints that a step would push further past the limit they sit on are dropped
 from that step's least-squares solve (a small active set), so the free joints make up for them.
-Free and ball joints are held at the pose they have in ``q0``.
+A free joint (a floating base) moves by six POE coordinates — slides along the world axes
+and XYZ Euler angles from its pose at ``q0`` (:class:`~treeik.poe.tree.PoeTree` with
+``free_base=True``), as the QP solver moves it; ``hold_base=True`` holds it where ``q0`` puts
+it instead. Ball joints are held at the pose they have in ``q0``.
 
 Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
 near starts every method converges. From home, without restarts, ``poe`` converges on 149 of
@@ -237,11 +240,33 @@ def _cost(out: _Outcome) -> float:
 
 
 def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -> np.ndarray:
-    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides)."""
+    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides); a
+    free joint's coordinates stay at ``around``'s (a base thrown a metre away or upside down
+    only lengthens the descent: the other joints' random pose is the restart)."""
     span = np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0)
     lo = np.where(np.isfinite(tree.theta_lower), tree.theta_lower, around - span)
     hi = np.where(np.isfinite(tree.theta_upper), tree.theta_upper, around + span)
-    return rng.uniform(lo, hi)
+    theta = rng.uniform(lo, hi)
+    for j in tree.free:
+        i = tree.joint_names.index(f"{j.name}:x")
+        theta[i : i + 6] = around[i : i + 6]
+    return theta
+
+
+#: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
+_REBASE_ANGLE = 1.0
+
+
+def _base_turned_far(tree: PoeTree, q: np.ndarray) -> bool:
+    """True if q turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
+    if not tree.free:
+        return False
+    theta = tree.theta(q)
+    for j in tree.free:
+        i = tree.joint_names.index(f"{j.name}:ry")
+        if abs(theta[i]) > _REBASE_ANGLE:
+            return True
+    return False
 
 
 def _check_settings(
@@ -328,6 +353,8 @@ class PoeSolver(PolicyOwner, Solver):
             (default) runs the compiled loop when Numba is installed, once the process has
             spent a quarter second in the Python loop (:func:`newton_jit.loop`): a one-off
             solve never waits for Numba to load.
+        hold_base: hold free joints (a floating base) at their pose in ``q0``; default False:
+            the base moves, as in the QP solver. Ball joints are always held.
     """
 
     name: ClassVar[str] = "poe"
@@ -348,8 +375,12 @@ class PoeSolver(PolicyOwner, Solver):
         seed: int | None = None,
         policy: RestartPolicy | None = None,
         jit: bool | None = None,
+        hold_base: bool = False,
     ):
         super().__init__(model)
+        if not isinstance(hold_base, bool):
+            raise SolverError(f"hold_base must be True or False, got {hold_base!r}")
+        self.hold_base = hold_base
         if jit is not None and not isinstance(jit, bool):
             raise SolverError(f"jit must be True, False or None, got {jit!r}")
         if jit and not newton_jit.available():
@@ -383,7 +414,7 @@ class PoeSolver(PolicyOwner, Solver):
             [
                 a
                 for j in model.joints
-                if j.type in ("free", "ball")
+                if j.type == "ball" or (j.type == "free" and hold_base)
                 for a in range(j.qpos_adr, j.qpos_adr + (7 if j.type == "free" else 4))
             ],
             dtype=int,
@@ -407,30 +438,29 @@ class PoeSolver(PolicyOwner, Solver):
         items = target_items(targets)  # None, one bare Target, ...: a TargetError
         if any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
             raise SolverError(
-                f"the POE baseline holds the floating base and cannot track the centre of mass "
-                f"({COM_FRAME!r}); use the qp solver"
+                f"the POE model has no centre of mass frame ({COM_FRAME!r}); use the qp solver"
             )
         return check_targets(self.model, items)
 
     def _tree(self, q: np.ndarray) -> tuple[PoeTree, np.ndarray]:
-        # Free/ball joints are locked by the POE model, so hold them where q puts them.
+        # Ball joints (and free ones with hold_base) are locked by the POE model, so hold them
+        # where q puts them. A moving free joint's Euler angles are taken from the pose the
+        # tree was built at: rebuild there once q turns the base far from it (away from the
+        # angles' singularity at 90°), not on every tick of a tracking loop.
         key = q[self._locked_idx].tobytes()
-        if self._tree_cache is None or self._tree_cache[0] != key:
+        cached = self._tree_cache
+        if cached is None or cached[0] != key or _base_turned_far(cached[1], q):
             q_ref = self.model.qpos0
             q_ref[self._locked_idx] = q[self._locked_idx]
-            tree = PoeTree(self.model, q_ref)
-            if tree.n == 0:
+            for j in self.model.joints:
+                if j.type == "free" and not self.hold_base:
+                    q_ref[j.qpos_adr : j.qpos_adr + 7] = q[j.qpos_adr : j.qpos_adr + 7]
+            if not any(j.type in ("hinge", "slide") for j in self.model.joints):
                 raise UnsupportedJointError(
                     f"model {self.model.name!r} has no hinge or slide joints for the POE solver"
                 )
-            by_adr = {j.qpos_adr: j for j in self.model.joints}
-            wrap = np.array(
-                [
-                    t == "hinge" and by_adr[int(a)].range is None
-                    for t, a in zip(tree.joint_types, tree.qpos_adr, strict=True)
-                ],
-                dtype=bool,
-            )
+            tree = PoeTree(self.model, q_ref, free_base=not self.hold_base)
+            wrap = (np.array(tree.joint_types) == "hinge") & ~np.isfinite(tree.theta_lower)
             self._tree_cache = (key, tree, wrap)
         _, tree, wrap = self._tree_cache
         return tree, wrap
@@ -456,7 +486,7 @@ class PoeSolver(PolicyOwner, Solver):
             tree.theta_lower,
             tree.theta_upper,
             wrap,
-            tree.q_ref[tree.qpos_adr],
+            np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
         )
         self._problem_cache = (key, problem)
         return tree, problem
