@@ -27,6 +27,7 @@ world y axis away from ``q_ref`` (rebuild the model nearer then, as the POE solv
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -100,6 +101,17 @@ class PoeTree:
             index.setdefault(j.id, []).append(i)
         self._index_of_jnt = index
         self._free_index = {j.id: index[j.id][0] for j in self.free}
+        self._lin = np.flatnonzero(self.qpos_adr >= 0)  # θ = q − q_ref on these
+        self._lin_adr = self.qpos_adr[self._lin]
+        # (index of the x hinge, qpos address of the quaternion, R_refᵀ) of each free joint
+        self._free_rot = [
+            (
+                index[j.id][3],
+                j.qpos_adr + 3,
+                wxyz_to_rotation(self.q_ref[j.qpos_adr + 3 : j.qpos_adr + 7]).T.copy(),
+            )
+            for j in self.free
+        ]
 
         S = np.zeros((6, self.n))
         for i, (j, k) in enumerate(coords):
@@ -191,13 +203,10 @@ class PoeTree:
                     f"the POE model locks {j.type} joint {j.name!r} at its reference pose, but q "
                     f"moves it; rebuild the POE model at this q or use the QP solver"
                 )
-        th = np.zeros(self.n)
-        lin = self.qpos_adr >= 0
-        th[lin] = q[self.qpos_adr[lin]] - self.q_ref[self.qpos_adr[lin]]
-        for j in self.free:
-            i, a = self._free_index[j.id], j.qpos_adr + 3
-            R = wxyz_to_rotation(q[a : a + 4]) @ wxyz_to_rotation(self.q_ref[a : a + 4]).T
-            th[i + 3 : i + 6] = _euler_xyz(R)
+        th = np.empty(self.n)
+        th[self._lin] = q[self._lin_adr] - self.q_ref[self._lin_adr]
+        for i, a, R_ref_T in self._free_rot:
+            th[i : i + 3] = _euler_xyz(_quat_to_rotation(q[a : a + 4]) @ R_ref_T)
         return th
 
     def qpos(self, theta: np.ndarray) -> np.ndarray:
@@ -206,12 +215,9 @@ class PoeTree:
         if th.shape[0] != self.n:
             raise ConfigurationError(f"theta has {th.shape[0]} values, the POE model has {self.n}")
         q = self.q_ref.copy()
-        lin = self.qpos_adr >= 0
-        q[self.qpos_adr[lin]] += th[lin]
-        for j in self.free:
-            i, a = self._free_index[j.id], j.qpos_adr + 3
-            R = _rot_xyz(th[i + 3 : i + 6]) @ wxyz_to_rotation(self.q_ref[a : a + 4])
-            q[a : a + 4] = rotation_to_wxyz(R)
+        q[self._lin_adr] += th[self._lin]
+        for i, a, R_ref_T in self._free_rot:
+            q[a : a + 4] = rotation_to_wxyz(_rot_xyz(th[i], th[i + 1], th[i + 2]) @ R_ref_T.T)
         return q
 
     # ------------------------------------------------------------------ kinematics
@@ -266,22 +272,36 @@ class PoeTree:
 _FREE_AXES = ("x", "y", "z", "rx", "ry", "rz")
 
 
-def _rot_xyz(abc: np.ndarray) -> np.ndarray:
+def _quat_to_rotation(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z), normalised first (as MuJoCo reads qpos)."""
+    w, x, y, z = wxyz.tolist()
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return np.array(
+        [
+            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+        ]
+    )
+
+
+def _rot_xyz(a: float, b: float, c: float) -> np.ndarray:
     """R_x(a) R_y(b) R_z(c)."""
-    a, b, c = (float(x) for x in abc)
-    ca, sa, cb, sb, cc, sc = (
-        np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    )  # fmt: skip
-    Rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    Ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-    Rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-    return Rx @ Ry @ Rz
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    cc, sc = math.cos(c), math.sin(c)
+    return np.array(
+        [
+            [cb * cc, -cb * sc, sb],
+            [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
+            [sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb],
+        ]
+    )
 
 
-def _euler_xyz(R: np.ndarray) -> np.ndarray:
+def _euler_xyz(R: np.ndarray) -> tuple[float, float, float]:
     """(a, b, c) with R = R_x(a) R_y(b) R_z(c), b in [−π/2, π/2] (at |b| = π/2: c = 0)."""
-    sb = float(np.clip(R[0, 2], -1.0, 1.0))
-    b = float(np.arcsin(sb))
+    sb = min(max(float(R[0, 2]), -1.0), 1.0)
+    b = math.asin(sb)
     if abs(sb) < 1.0 - 1e-12:
-        return np.array([np.arctan2(-R[1, 2], R[2, 2]), b, np.arctan2(-R[0, 1], R[0, 0])])
-    return np.array([np.arctan2(R[2, 1], R[1, 1]), b, 0.0])  # gimbal lock: a + c only
+        return math.atan2(-R[1, 2], R[2, 2]), b, math.atan2(-R[0, 1], R[0, 0])
+    return math.atan2(R[2, 1], R[1, 1]), b, 0.0  # gimbal lock: a + c only

@@ -362,6 +362,108 @@ def active_step(
     return d
 
 
+def _damped_solve(J, r, mu, blocked, d):
+    """d = (JᵀJ + μI)⁻¹ Jᵀ r on the unblocked columns of J (d_i = 0 on blocked ones), by
+    Cholesky of the smaller Gram matrix: JᵀJ + μI (n × n) when J is tall, else
+    d = Jᵀ (JJᵀ + μI)⁻¹ r (m × m, the same d). Returns False if the factorisation fails (μ
+    too small for the rounding of the Gram matrix); then d is not set.
+
+    A third of the work of the QR of [J; √μ I] (65 × 35 on a humanoid): the damping μ > 0
+    keeps the Gram matrix positive definite, and LM needs no more accuracy than that.
+    """
+    m, n = J.shape
+    tall = m >= n
+    k = n if tall else m
+    G = np.empty((k, k))
+    y = np.empty(k)
+    if tall:
+        for a in range(n):
+            for c in range(a + 1):
+                acc = 0.0
+                if not (blocked[a] or blocked[c]):
+                    for i in range(m):
+                        acc += J[i, a] * J[i, c]
+                G[a, c] = acc
+            acc = 0.0
+            if not blocked[a]:
+                for i in range(m):
+                    acc += J[i, a] * r[i]
+            y[a] = acc
+    else:
+        for a in range(m):
+            for c in range(a + 1):
+                acc = 0.0
+                for i in range(n):
+                    if not blocked[i]:
+                        acc += J[a, i] * J[c, i]
+                G[a, c] = acc
+            y[a] = r[a]
+    for a in range(k):
+        G[a, a] += mu
+    # In place: G's lower triangle becomes L with L Lᵀ = G; then y ← G⁻¹ y.
+    for a in range(k):
+        for c in range(a + 1):
+            acc = G[a, c]
+            for i in range(c):
+                acc -= G[a, i] * G[c, i]
+            if a == c:
+                if not acc > 0.0:
+                    return False
+                G[a, a] = math.sqrt(acc)
+            else:
+                G[a, c] = acc / G[c, c]
+    for a in range(k):
+        acc = y[a]
+        for i in range(a):
+            acc -= G[a, i] * y[i]
+        y[a] = acc / G[a, a]
+    for a in range(k - 1, -1, -1):
+        acc = y[a]
+        for i in range(a + 1, k):
+            acc -= G[i, a] * y[i]
+        y[a] = acc / G[a, a]
+    if tall:
+        for a in range(n):
+            d[a] = 0.0 if blocked[a] else y[a]
+    else:
+        for c in range(n):
+            acc = 0.0
+            if not blocked[c]:
+                for a in range(m):
+                    acc += J[a, c] * y[a]
+            d[c] = acc
+    return _all_finite(d)
+
+
+def lm_active_step(
+    theta: np.ndarray, J: np.ndarray, r: np.ndarray, mu: float, lower: np.ndarray,
+    upper: np.ndarray, clamp: bool, A: np.ndarray, b: np.ndarray, rcond: float,
+) -> np.ndarray:  # fmt: skip
+    """LM's step (JᵀJ + μI)⁻¹ Jᵀ r with :func:`active_step`'s small active set at the limits,
+    by :func:`_damped_solve`; the QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
+    n = theta.shape[0]
+    blocked = np.zeros(n, dtype=np.bool_)
+    d = np.empty(n)
+    if not _damped_solve(J, r, mu, blocked, d):
+        _lm_system(J, r, mu, A, b)
+        return active_step(theta, A, b, lower, upper, clamp, rcond)
+    if not clamp:
+        return d
+    for _ in range(ACTIVE_SET_ROUNDS):
+        new = False
+        for i in range(n):
+            push = (theta[i] <= lower[i] and d[i] < 0.0) or (theta[i] >= upper[i] and d[i] > 0)
+            if push and not blocked[i]:
+                blocked[i] = True
+                new = True
+        if not new:
+            break
+        if not _damped_solve(J, r, mu, blocked, d):
+            _lm_system(J, r, mu, A, b)
+            return active_step(theta, A, b, lower, upper, clamp, rcond)
+    return d
+
+
 def _project(
     theta: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, clamp: bool,
     wrap_idx: np.ndarray, wrap_ref: np.ndarray, cand: np.ndarray, taken: np.ndarray,
@@ -479,8 +581,7 @@ def loop(
             if not fresh:
                 jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
                 fresh = True
-            _lm_system(J, r, mu, A, b)
-            d = active_step(theta, A, b, lower, upper, clamp, rcond)
+            d = lm_active_step(theta, J, r, mu, lower, upper, clamp, A, b, rcond)
         else:
             d = active_step(theta, B, r, lower, upper, clamp, rcond)
         if not _project(theta, d, lower, upper, clamp, wrap_idx, wrap_ref, cand, taken):
@@ -544,5 +645,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, _project, _converged, _lm_system, _dot, stall_update,
+    _finite_or_zero, active_step, _damped_solve, lm_active_step, _project, _converged,
+    _lm_system, _dot, stall_update,
 )  # fmt: skip

@@ -257,14 +257,10 @@ def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -
 _REBASE_ANGLE = 1.0
 
 
-def _base_turned_far(tree: PoeTree, q: np.ndarray) -> bool:
-    """True if q turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
-    if not tree.free:
-        return False
-    theta = tree.theta(q)
+def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
+    """True if θ turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
     for j in tree.free:
-        i = tree.joint_names.index(f"{j.name}:ry")
-        if abs(theta[i]) > _REBASE_ANGLE:
+        if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
             return True
     return False
 
@@ -442,14 +438,19 @@ class PoeSolver(PolicyOwner, Solver):
             )
         return check_targets(self.model, items)
 
-    def _tree(self, q: np.ndarray) -> tuple[PoeTree, np.ndarray]:
+    def _tree(self, q: np.ndarray) -> tuple[PoeTree, np.ndarray, np.ndarray]:
         # Ball joints (and free ones with hold_base) are locked by the POE model, so hold them
         # where q puts them. A moving free joint's Euler angles are taken from the pose the
         # tree was built at: rebuild there once q turns the base far from it (away from the
         # angles' singularity at 90°), not on every tick of a tracking loop.
         key = q[self._locked_idx].tobytes()
         cached = self._tree_cache
-        if cached is None or cached[0] != key or _base_turned_far(cached[1], q):
+        theta = None
+        if cached is not None and cached[0] == key:
+            theta = cached[1].theta(q)
+            if _base_turned_far(cached[1], theta):
+                theta = None
+        if theta is None:
             q_ref = self.model.qpos0
             q_ref[self._locked_idx] = q[self._locked_idx]
             for j in self.model.joints:
@@ -462,11 +463,15 @@ class PoeSolver(PolicyOwner, Solver):
             tree = PoeTree(self.model, q_ref, free_base=not self.hold_base)
             wrap = (np.array(tree.joint_types) == "hinge") & ~np.isfinite(tree.theta_lower)
             self._tree_cache = (key, tree, wrap)
+            theta = tree.theta(q)
         _, tree, wrap = self._tree_cache
-        return tree, wrap
+        return tree, wrap, theta
 
-    def _problem(self, q: np.ndarray, targets: list[Target]) -> tuple[PoeTree, _Problem]:
-        tree, wrap = self._tree(q)
+    def _problem(
+        self, q: np.ndarray, targets: list[Target]
+    ) -> tuple[PoeTree, _Problem, np.ndarray]:
+        """The tree, the problem and θ of q."""
+        tree, wrap, theta = self._tree(q)
         # Trajectories and benchmarks reuse one frame set: then only the target poses change.
         key = (
             id(tree),
@@ -475,7 +480,7 @@ class PoeSolver(PolicyOwner, Solver):
         cached = self._problem_cache
         if cached is not None and cached[0] == key:
             cached[1].set_targets(targets)
-            return tree, cached[1]
+            return tree, cached[1], theta
         fcs = [tree.frame(t.frame) for t in targets]
         problem = _Problem(
             tree.S,
@@ -489,7 +494,7 @@ class PoeSolver(PolicyOwner, Solver):
             np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
         )
         self._problem_cache = (key, problem)
-        return tree, problem
+        return tree, problem, theta
 
     def _run(
         self,
@@ -501,8 +506,8 @@ class PoeSolver(PolicyOwner, Solver):
         record_history: bool,
         restarts: int = 0,
     ) -> tuple[PoeTree, _Outcome, str]:
-        tree, problem = self._problem(q0, targets)
-        theta0 = np.clip(tree.theta(q0), tree.theta_lower, tree.theta_upper)
+        tree, problem, theta0 = self._problem(q0, targets)
+        theta0 = np.clip(theta0, tree.theta_lower, tree.theta_upper)
         policy = self.policy
         rng: np.random.Generator | None = None
         best: _Outcome | None = None
