@@ -102,14 +102,25 @@ def test_quick_bench_writes_every_section(quick_run):
         "static_median",
         "peer_speedup",
         "humanoid_tick",
+        "static_rows",
         "cold_start",
     }
+    # Issue 17 item 3: static rows on both humanoids, judged with the scaling trees.
+    static_rows = {r["label"]: r for r in results["static_rows"]}
+    assert {"treeik humanoid", "gymnasium humanoid"} <= set(static_rows)
+    for row in static_rows.values():
+        assert row["static"]["poe-lm"]["n"] == 20 and row["static"]["qp"]["n"] == 5
+    judged = results["targets"]["static_rows"]
+    assert judged["solver"] in ("poe", "poe-lm") and 0.0 <= judged["value"] <= 1.0
+    assert len(judged["cases"]) == 2 + len(results["scaling"]["rows"])
     text = out.read_text()
+    assert "**Which solver.**" in text and "static IK >= 99.9% on humanoids" in text
     for heading in (
         "## Targets",
         "## Step latency",
         "## Collision avoidance",
         "## Static IK",
+        "## Static IK on humanoids",
         "## Peers",
         "## Scaling",
         "## Cold start",

@@ -57,6 +57,20 @@ def test_three_consistent_targets_converge(capsys, solver):
         assert e.position <= 1e-6 and e.rotation <= 1e-6
 
 
+def test_default_solver_is_poe_lm_unless_the_request_needs_the_qp(capsys):
+    code, out, err = run(capsys, ["solve", "seed_tree", *target_args(), "--json"])
+    assert code == 0, err
+    assert json.loads(out)["solver"] == "poe-lm"
+    # A centre-of-mass target (and --tasks, --collision, --backend) only the QP tracks.
+    code, out, err = run(capsys, ["solve", "humanoid", "--target", "com=0,0.02,0.88", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["solver"] == "qp"
+    code, out, err = run(capsys, ["solve", "seed_tree", *target_args(), "--backend", "daqp",
+                                  "--json"])  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["solver"] == "qp"
+
+
 def test_position_only_table_output(capsys):
     code, out, _ = run(capsys, ["solve", "seed_tree", "--target", "E1=0,3.9,6.5", "--solver",
                                 "poe-lm", "--q0", "0.1,0,0,0,0.2,0,0,0,0"])  # fmt: skip

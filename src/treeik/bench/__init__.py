@@ -53,7 +53,7 @@ from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
 from treeik.bench.report import render_markdown, write_json
 from treeik.bench.retarget import bench_retarget, retarget_units
 from treeik.bench.scaling import bench_scaling, plot_scaling, scaling_sizes
-from treeik.bench.static import bench_static
+from treeik.bench.static import bench_static, bench_static_rows
 from treeik.bench.step import bench_step, bench_step_rows, humanoid_rows, step_total_units
 from treeik.bench.targets import judge_targets, profile_misses
 from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, summary
@@ -129,6 +129,7 @@ def run_bench(
         + collision_total_units(cfg)
         + W_STEP * cfg.step_rounds * len(rows)
         + 2 * W_STATIC * cfg.n_static
+        + W_STATIC * cfg.n_static_rows * len(rows)
         + 2 * cfg.n_peer
         + len(scaling_sizes(cfg)) * w_scaling(cfg)
         + W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1)
@@ -151,6 +152,7 @@ def run_bench(
             results["step_rows"] = bench_step_rows(cfg, rows, bar)
             results["collision"] = bench_collision(cfg, bar)
             results["static"] = bench_static(cfg, bar)
+            results["static_rows"] = bench_static_rows(cfg, rows, bar)
             results["peers"] = bench_peers(cfg, bar)
             results["scaling"] = bench_scaling(cfg, bar)
             results["cold_start"] = bench_cold_start(cfg, cold_solvers, bar)

@@ -30,6 +30,13 @@ TARGET_COLLISION_RATIO = 0.5  # treeik QP step / stock mink, self-collision on t
 TARGET_COLD_START_S = 0.5  # wall time of `treeik solve` in a new process, every solver [s], at most
 # Target of issue 17 item 2: a humanoid row's tick, treeik / stock mink and treeik / pink.
 TARGET_HUMANOID_RATIO = 0.25
+# Targets of issue 17 item 3: static IK on the humanoid rows and the scaling trees up to
+# 60 joints × 8 frames, the best solver's success (at least) and, up to 36 joints, median.
+TARGET_ROWS_SUCCESS = 0.999
+TARGET_ROWS_MEDIAN_S = 1e-3
+TARGET_ROWS_MAX_JOINTS = 60
+TARGET_ROWS_MAX_FRAMES = 8
+TARGET_ROWS_MEDIAN_MAX_JOINTS = 36
 
 
 # ---------------------------------------------------------------------- configuration
@@ -43,6 +50,8 @@ class BenchConfig:
     step_inner: int = 40  # calls per contestant per round (one sample = their mean)
     n_static: int = 1000  # problems per start kind
     n_static_damped: int = 100  # poe-damped (λ = 0.01) takes ~2,500 updates: first problems only
+    n_static_rows: int = 1000  # problems per humanoid static row (issue 17's 1,000)
+    n_static_rows_qp: int = 50  # qp on the humanoid static rows (tens of ms a solve): first only
     n_peer: int = 1000  # E3-chain problems per start kind
     scaling_joints: tuple[int, ...] = (6, 12, 24, 36, 48, 60)
     scaling_frames: tuple[int, ...] = (1, 2, 4, 8)
@@ -50,7 +59,8 @@ class BenchConfig:
     scaling_joints_frames: int = 3  # frames of the trees of the joint-count sweep
     scaling_rounds: int = 15
     scaling_inner: int = 20
-    n_scaling_static: int = 20  # static problems per generated tree
+    n_scaling_static: int = 1000  # static problems per generated tree (issue 17's 1,000)
+    n_scaling_static_qp: int = 20  # qp's share of them (tens of ms a solve): first only
     profile_calls: int = 300
     cold_start_runs: int = 5  # new processes per solver (after one unmeasured warm-up run each)
     retarget: bool = True  # the retarget section (issue 15) on or off
@@ -76,12 +86,15 @@ class BenchConfig:
             step_inner=15,
             n_static=100,
             n_static_damped=10,
+            n_static_rows=20,
+            n_static_rows_qp=5,
             n_peer=40,
             scaling_joints=(6, 24, 60),
             scaling_frames=(1, 8),
             scaling_rounds=5,
             scaling_inner=8,
-            n_scaling_static=4,
+            n_scaling_static=10,
+            n_scaling_static_qp=4,
             profile_calls=60,
             cold_start_runs=3,
             retarget_clip_s=2.0,
@@ -105,4 +118,4 @@ W_COLD = 40  # one new `treeik solve` process (about 1 s)
 
 def w_scaling(cfg: BenchConfig) -> int:
     """Units of one generated tree (its step rounds and static problems)."""
-    return 5 * cfg.n_scaling_static
+    return 20 + W_STATIC * cfg.n_scaling_static

@@ -88,6 +88,7 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     ]
     if results.get("note"):
         lines += ["", results["note"]]
+    lines += _render_choice(results)
     lines += _render_targets(results["targets"])
     lines += _render_step(results["step"])
     if "collision" in results:
@@ -95,6 +96,7 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if "step_rows" in results:
         lines += _render_step_rows(results["step_rows"])
     lines += _render_static(results["static"])
+    lines += _render_static_rows(results.get("static_rows"))
     lines += _render_peers(results["peers"])
     lines += _render_scaling(results["scaling"], image)
     if "cold_start" in results:
@@ -103,6 +105,38 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     lines += _render_batch(results.get("batch"))
     lines += _render_profiles(results.get("profiles", {}))
     return "\n".join(lines) + "\n"
+
+
+def _render_choice(results: dict[str, Any]) -> list[str]:
+    """Which solver for which case, with this run's figures (static medians from home)."""
+    figures = []
+    seed = (results.get("static") or {}).get("starts", {}).get("home", {})
+    rows = [("seed tree (3 frames)", seed)]
+    rows += [(r["label"], r["static"]) for r in results.get("static_rows") or [] if "static" in r]
+    for label, st in rows:
+        cells = [
+            f"`{n}` {_pct(st[n]['success_rate'])} in {_ms(st[n]['time_s']['median'])} ms"
+            for n in ("poe-lm", "poe", "qp")
+            if n in st
+        ]
+        if cells:
+            figures.append(f"{label}: " + ", ".join(cells))
+    sr = (results.get("targets") or {}).get("static_rows") or {}
+    if sr.get("value") is not None:
+        figures.append(
+            f"worst over the humanoids and the trees up to 60×8: `{sr['solver']}` "
+            f"{_pct(sr['value'])}"
+        )
+    return [
+        "",
+        "**Which solver.** Static IK (`treeik solve`, `solve-batch`): `poe-lm`, the default of "
+        "`treeik solve` — the highest success on every static row and the fastest or near it; "
+        "`poe` (Newton) is as fast on small trees but stalls more on branched ones. The QP "
+        "(`qp`) for control ticks (`step`, `treeik run`, `treeik drag`: it bounds joint speeds), "
+        "and for what only it does: a `com` target, mink tasks, collision avoidance, MJCF "
+        "equality constraints (`treeik solve` picks it then). Static medians from home in "
+        "this run: " + "; ".join(figures) + ".",
+    ]
 
 
 def _render_targets(t: dict[str, Any]) -> list[str]:
@@ -154,6 +188,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
     gap = _gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
     lines.append(f"| {ps['goal']} | {val}{extra} | {_hit(ps['hit'])} | {gap} |")
     lines += _render_humanoid_target(t.get("humanoid_tick"))
+    lines += _render_static_rows_target(t.get("static_rows"))
     cs = t.get("cold_start")
     if cs is not None:
         errs = cs.get("errors") or {}
@@ -336,6 +371,49 @@ def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:
             notes.append(f"{r['label']}: no pink ({r['pink_missing']})")
     if notes:
         lines += ["", "; ".join(notes) + "."]
+    return lines
+
+
+def _render_static_rows_target(sr: dict[str, Any] | None) -> list[str]:
+    """The targets-table row of issue 17 item 3 (static IK on humanoids and trees)."""
+    if sr is None:
+        return []
+    if sr["value"] is None:
+        return [f"| {sr['goal']} | — (not measured) | {_hit(None)} | — |"]
+    val = (
+        f"{_pct(sr['value'])} worst success, {_ms(sr['worst_median_s'])} ms worst median "
+        f"({sr['solver']}, {len(sr['cases'])} rows)"
+    )
+    gap = "—" if sr["hit"] else "missed on " + "; ".join(sr["misses"])
+    return [f"| {sr['goal']} | {val} | {_hit(sr['hit'])} | {gap} |"]
+
+
+def _render_static_rows(rows: list[dict[str, Any]] | None) -> list[str]:
+    """Static full-pose IK on the humanoid rows, from home."""
+    if not rows:
+        return []
+    lines = [
+        "",
+        "## Static IK on humanoids (full poses, from home)",
+        "",
+        "Each robot row's frames (pelvis, feet, hands or forearms) at FK of random in-limit "
+        "joint angles (the base at qpos0), solved from the home keyframe; success judged by "
+        "MuJoCo FK at 1e-6 m / 1e-6 rad. `qp` runs on the first problems only (its count is "
+        "in the n column).",
+        "",
+        "| robot | nv | solver | n | success | median [ms] | p95 [ms] | median iterations |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        if "missing" in r:
+            lines.append(f"| {r['label']} | — | — | — | not measured: {r['missing']} | | | |")
+            continue
+        for name, s in r["static"].items():
+            lines.append(
+                f"| {r['label']} | {r['nv']} | `{name}` | {s['n']} | {_pct(s['success_rate'])} "
+                f"| {_ms(s['time_s']['median'])} | {_ms(s['time_s']['p95'])} "
+                f"| {s['iterations_median']:.0f} |"
+            )
     return lines
 
 

@@ -82,7 +82,9 @@ def bench_scaling(cfg: BenchConfig, progress: tqdm | None = None) -> dict[str, A
         solvers = {n: make_bench_solver(n, model) for n in static_names}
         if solvers:
             problems = static_problems(model, cfg.n_scaling_static, rng, frames)
-            raw = run_static(model, solvers, problems, "home")
+            raw = run_static(
+                model, solvers, problems, "home", limit={"qp": cfg.n_scaling_static_qp}
+            )
             row["static"] = summarize_static(raw)
         rows.append(row)
         advance(progress, f"scaling: {n_joints} joints, {n_frames} frames", w_scaling(cfg))

@@ -171,3 +171,52 @@ def best_static(static: dict[str, Any]) -> dict[str, Any] | None:
     rows.sort()
     _, med, name = rows[0]
     return {"solver": name, "min_success_rate": -rows[0][0], "max_median_time_s": med}
+
+
+#: The solvers of the humanoid and scaling static rows (the ones a user would pick there).
+ROW_SOLVERS = ("poe", "poe-lm", "qp")
+
+
+def bench_static_rows(
+    cfg: BenchConfig, rows: Sequence[dict[str, Any]], progress: tqdm | None = None
+) -> list[dict[str, Any]]:
+    """Static full-pose IK on the humanoid rows (issue 17 item 3): ``cfg.n_static_rows`` targets
+    (every row frame's pose at FK of a random in-limit configuration, the base at qpos0) from
+    home, for :data:`ROW_SOLVERS`; ``qp`` on the first ``cfg.n_static_rows_qp`` only (tens of
+    ms a solve). ``rows`` are :func:`treeik.bench.step.humanoid_rows`'s."""
+    from treeik.solvers import newton_jit
+
+    newton_jit.warm_up()  # the POE loop compiled before the clock runs (no-op when loaded)
+    out = []
+    for row in rows:
+        entry: dict[str, Any] = {"label": row["label"]}
+        if "missing" in row:
+            entry["missing"] = row["missing"]
+            out.append(entry)
+            advance(progress, f"static rows: {row['label']}", W_STATIC * cfg.n_static_rows)
+            continue
+        model = load_model(row["spec"])
+        names = [n for n in ROW_SOLVERS if solver_available(n) is None]
+        solvers = {n: make_bench_solver(n, model) for n in names}
+        rng = np.random.default_rng([cfg.seed, 8])
+        problems = static_problems(model, cfg.n_static_rows, rng, row["frames"])
+        raw = run_static(
+            model,
+            solvers,
+            problems,
+            "home",
+            progress,
+            f"static rows: {row['label']}",
+            limit={"qp": cfg.n_static_rows_qp},
+        )
+        entry.update(
+            model=model.name,
+            nv=model.nv,
+            joints=sum(j.type in ("hinge", "slide") for j in model.joints),
+            free_base=any(j.type == "free" for j in model.joints),
+            frames=list(row["frames"]),
+            n=cfg.n_static_rows,
+            static=summarize_static(raw),
+        )
+        out.append(entry)
+    return out

@@ -14,6 +14,11 @@ from treeik.bench.config import (
     TARGET_HUMANOID_RATIO,
     TARGET_MEDIAN_S,
     TARGET_PEER_SPEEDUP,
+    TARGET_ROWS_MAX_FRAMES,
+    TARGET_ROWS_MAX_JOINTS,
+    TARGET_ROWS_MEDIAN_MAX_JOINTS,
+    TARGET_ROWS_MEDIAN_S,
+    TARGET_ROWS_SUCCESS,
     TARGET_STEP_RATIO,
     TARGET_SUCCESS,
     TOL_POS,
@@ -83,6 +88,9 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
             "hit": None,
         }
     t["humanoid_tick"] = judge_humanoid_tick(results.get("step_rows") or [])
+    t["static_rows"] = judge_static_rows(
+        results.get("static_rows") or [], (results.get("scaling") or {}).get("rows") or []
+    )
     cold = results.get("cold_start") or {}
     worst = cold.get("worst_median_s")
     failed = bool(cold.get("errors"))
@@ -122,6 +130,74 @@ def judge_humanoid_tick(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "without_pink": no_pink,
         "hit": None if worst is None else bool(worst[0] <= TARGET_HUMANOID_RATIO),
     }
+
+
+def static_cases(
+    static_rows: list[dict[str, Any]], scaling_rows: list[dict[str, Any]]
+) -> list[tuple[str, int, dict[str, Any]]]:
+    """(label, joints, per-solver summary) of every static row issue 17 item 3 judges: the
+    humanoid rows and the scaling trees up to 60 joints × 8 frames."""
+    cases = [(r["label"], r["joints"], r["static"]) for r in static_rows if "static" in r]
+    cases += [
+        (f"tree {r['joints']}×{r['frames']}", r["joints"], r["static"])
+        for r in scaling_rows
+        if "static" in r
+        and r["joints"] <= TARGET_ROWS_MAX_JOINTS
+        and r["frames"] <= TARGET_ROWS_MAX_FRAMES
+    ]
+    return cases
+
+
+def judge_static_rows(
+    static_rows: list[dict[str, Any]], scaling_rows: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """Issue 17 item 3: the best solver (highest worst success; ties: lowest worst median)
+    >= 99.9 % success on every humanoid row and scaling tree up to 60×8, and median <= 1 ms
+    on those up to 36 joints. Only solvers that ran every problem of every case compete (qp
+    runs on the first problems only)."""
+    cases = static_cases(static_rows, scaling_rows)
+    goal = (
+        f"static IK >= {100 * TARGET_ROWS_SUCCESS:.1f}% on humanoids and trees <= "
+        f"{TARGET_ROWS_MAX_JOINTS}×{TARGET_ROWS_MAX_FRAMES}, median <= "
+        f"{TARGET_ROWS_MEDIAN_S * 1e3:g} ms up to {TARGET_ROWS_MEDIAN_MAX_JOINTS} joints"
+    )
+    full = {label: max(s["n"] for s in st.values()) for label, _, st in cases if st}
+    names = sorted({n for _, _, st in cases for n in st})
+    rank = []
+    for name in names:
+        per = [(label, j, st.get(name)) for label, j, st in cases]
+        if any(s is None or s["n"] < full[label] for label, _, s in per):
+            continue
+        worst_succ = min(per, key=lambda p: p[2]["success_rate"])
+        timed = [p for p in per if p[1] <= TARGET_ROWS_MEDIAN_MAX_JOINTS]
+        worst_med = max(timed, key=lambda p: p[2]["time_s"]["median"], default=None)
+        rank.append((-worst_succ[2]["success_rate"], _median(worst_med), name, per))
+    if not rank:
+        return {"goal": goal, "value": None, "hit": None, "solver": None, "misses": []}
+    rank.sort(key=lambda r: (r[0], r[1]))
+    neg_succ, med, name, per = rank[0]
+    misses = []
+    for label, joints, s in per:
+        why = []
+        if s["success_rate"] < TARGET_ROWS_SUCCESS:
+            why.append(f"{100 * s['success_rate']:.1f}%")
+        if joints <= TARGET_ROWS_MEDIAN_MAX_JOINTS and s["time_s"]["median"] > TARGET_ROWS_MEDIAN_S:
+            why.append(f"median {s['time_s']['median'] * 1e3:.2f} ms")
+        if why:
+            misses.append(f"{label}: {', '.join(why)}")
+    return {
+        "goal": goal,
+        "solver": name,
+        "value": -neg_succ,
+        "worst_median_s": med,
+        "cases": [label for label, _, _ in per],
+        "misses": misses,
+        "hit": not misses,
+    }
+
+
+def _median(p: tuple[str, int, dict[str, Any]] | None) -> float:
+    return float("nan") if p is None else float(p[2]["time_s"]["median"])
 
 
 def profile_misses(results: dict[str, Any], cfg: BenchConfig) -> dict[str, Any]:

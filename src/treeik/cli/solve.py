@@ -26,6 +26,10 @@ if TYPE_CHECKING:  # MuJoCo and the solvers are imported when the command runs
     from treeik.solvers.base import Target
 
 MODEL_HELP = f"MJCF file path or bundled model name ({', '.join(bundled_models())})"
+#: ``treeik solve``'s solver when --solver is not given and nothing needs the QP: in
+#: ``treeik bench`` it solves every static row at the highest success (100% of 1,000 on the
+#: seed tree and both humanoids) and fastest or near it (docs/benchmarks.md).
+DEFAULT_SOLVER = "poe-lm"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,7 +52,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="NAME=x,y,z[,qw,qx,qy,qz]",
         help="frame target (repeat for several frames)",
     )
-    p.add_argument("--solver", default="qp", help=f"one of {', '.join(solver_names())}")
+    p.add_argument(
+        "--solver",
+        help=f"one of {', '.join(solver_names())}; default {DEFAULT_SOLVER} (the fastest with "
+        "the highest success in `treeik bench`'s static IK), or qp when the request needs the QP "
+        "(a com target, --tasks, --collision, --backend, or a model with MJCF equality "
+        "constraints)",
+    )
     p.add_argument("--backend", help="QP backend for --solver qp (daqp, osqp, quadprog, clarabel)")
     p.add_argument(
         "--tasks",
@@ -107,6 +117,20 @@ def check_stopping(args: argparse.Namespace) -> None:
         )
 
 
+def default_solver(model: RobotModel, targets: list[Target], args: argparse.Namespace) -> str:
+    """:data:`DEFAULT_SOLVER`, or ``qp`` when the request needs what only the QP does."""
+    from treeik.model import is_com
+
+    needs_qp = (
+        args.tasks is not None
+        or args.backend is not None
+        or args.collision is not None
+        or any(is_com(t.frame) for t in targets)
+        or any(model.mj.eq_active0[i] for i in range(model.mj.neq))
+    )
+    return "qp" if needs_qp else DEFAULT_SOLVER
+
+
 def run_solve(args: argparse.Namespace) -> int:
     from treeik.model import load_model
     from treeik.solvers.base import Stopwatch
@@ -114,6 +138,8 @@ def run_solve(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     targets = [parse_target(t) for t in args.target]
     settings: dict[str, object] = {}
+    if args.solver is None:
+        args.solver = default_solver(model, targets, args)
     klass = solver_class(args.solver)
     if args.backend is not None:
         if not klass.has_backends:

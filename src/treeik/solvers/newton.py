@@ -253,6 +253,38 @@ def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -
     return theta
 
 
+#: A frame is "reached" at a stall when within these [m], [rad]: its own joints are kept.
+_REACHED_POS, _REACHED_ROT = 1e-3, 1e-3
+_REACHED_SHARE = 0.1  # ... or when its error is below this share of the worst frame's [-]
+#: Every this-many-th restart draws every joint (the others: see _partial_restart).
+_FULL_RESTART_EVERY = 30
+
+
+def _partial_restart(
+    rng: np.random.Generator, tree: PoeTree, problem: _Problem, out: _Outcome, around: np.ndarray
+) -> np.ndarray:
+    """The stalled θ with only the joints of the frames it did not reach drawn anew (those no
+    reached frame depends on); a full random θ when there are none.
+
+    With many frames a full random restart must land every branch in its basin at once (on a
+    60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
+    the ones left.
+    """
+    errs = out.errs
+    # Reached: within the tolerance-like bound, or far better than the worst frame (a stalled
+    # compromise spreads some error over every frame that shares joints with a missed one).
+    size = errs[:, 0] / _REACHED_POS + errs[:, 1] / _REACHED_ROT
+    missed = (size > 1.0) & (size > _REACHED_SHARE * size.max())
+    if missed.any() and not missed.all():
+        kept = problem.mask[~missed].any(axis=0)
+        redraw = problem.mask[missed].any(axis=0) & ~kept
+        if redraw.any():
+            theta = out.theta.copy()
+            theta[redraw] = _random_theta(rng, tree, around)[redraw]
+            return theta
+    return _random_theta(rng, tree, around)
+
+
 #: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
 _REBASE_ANGLE = 1.0
 
@@ -334,7 +366,9 @@ class PoeSolver(PolicyOwner, Solver):
             within tolerance; ``twist``: Modern Robotics' test, ‖ω_s‖ ≤ tol_rot and ‖v_s‖ ≤ tol_pos
             of the space error twist.
         restarts: how many times a static solve that *stalls* (see ``stall_window``) or stops
-            without progress restarts from a random in-limit configuration; default
+            without progress restarts: from the stalled θ with the joints of the frames it did
+            not reach drawn anew in their limits (every 30th restart, or when no such joints
+            are left, every joint; a floating base keeps its pose); default
             :data:`~treeik.solvers.policy.DEFAULT_RESTARTS`; 0 gives the textbook method.
             Reaching ``max_iter`` does not restart. :meth:`step` never restarts (a trajectory
             must stay continuous).
@@ -526,7 +560,7 @@ class PoeSolver(PolicyOwner, Solver):
             "record_history": record_history,
         }
         method = _METHOD_CODE[self.method]
-        for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
+        for attempt in range(restarts + 1):
             out = problem.run(newton_jit.loop(self._loop_mode), method, theta0, **settings)
             total += out.iterations
             if history is not None and out.history is not None:
@@ -542,7 +576,10 @@ class PoeSolver(PolicyOwner, Solver):
             # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
             # Newton from elsewhere usually finds the global one.
             rng = rng or policy.rng()
-            theta0 = _random_theta(rng, tree, theta0)
+            if attempt % _FULL_RESTART_EVERY == _FULL_RESTART_EVERY - 1:
+                theta0 = _random_theta(rng, tree, theta0)
+            else:
+                theta0 = _partial_restart(rng, tree, problem, out, theta0)
         assert best is not None
         message = _message(best, self.method, max_iter, policy)
         if attempt:

@@ -2,8 +2,10 @@
 
 A static solve *stalls* when its weighted cost ‖e‖² has fallen by less than ``stall_drop``
 (a share, 1% by default) over the last ``stall_window`` iterations; a stalled solve restarts
-from a random in-limit configuration, at most ``restarts`` times, the random starts drawn from
-``numpy.random.default_rng(seed)`` afresh on every solve (results repeat).
+from a random in-limit configuration (the POE solvers redraw only the joints of the frames they
+did not reach: :class:`~treeik.solvers.newton.PoeSolver`), at most ``restarts`` times, the
+random starts drawn from ``numpy.random.default_rng(seed)`` afresh on every solve (results
+repeat).
 
 :class:`RestartPolicy` holds the settings (one set of defaults for every solver);
 :class:`StallDetector` is the stall test for a loop written in plain Python, one
