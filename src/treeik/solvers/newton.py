@@ -257,7 +257,7 @@ def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -
 _REACHED_POS, _REACHED_ROT = 1e-3, 1e-3
 _REACHED_SHARE = 0.1  # ... or when its error is below this share of the worst frame's [-]
 #: Every this-many-th restart draws every joint (the others: see _partial_restart).
-_FULL_RESTART_EVERY = 30
+_FULL_RESTART_EVERY = 10
 
 
 def _partial_restart(
@@ -367,7 +367,7 @@ class PoeSolver(PolicyOwner, Solver):
             of the space error twist.
         restarts: how many times a static solve that *stalls* (see ``stall_window``) or stops
             without progress restarts: from the stalled θ with the joints of the frames it did
-            not reach drawn anew in their limits (every 30th restart, or when no such joints
+            not reach drawn anew in their limits (every 10th restart, or when no such joints
             are left, every joint; a floating base keeps its pose); default
             :data:`~treeik.solvers.policy.DEFAULT_RESTARTS`; 0 gives the textbook method.
             Reaching ``max_iter`` does not restart. :meth:`step` never restarts (a trajectory
