@@ -530,7 +530,10 @@ def _render_scaling(scaling: dict[str, Any], image: str | None) -> list[str]:
         "consistent targets (FK of random in-limit configurations) from the home configuration: "
         "median solve time in ms, success at 1e-6 m / 1e-6 rad, and the median time per "
         "update (solve time / iterations), which separates an update's cost from the number "
-        "of updates. Failed solves run to their iteration cap, so total times mix both.",
+        "of updates. Failed solves run to their iteration cap, so total times mix both. "
+        f"`poe-lm` solves all {scaling.get('n_static', 'the')} problems of a tree; `poe` and "
+        "`qp` (slower there) the first "
+        f"{scaling.get('n_static_poe', '—')} and {scaling.get('n_static_qp', '—')} only.",
         "",
     ]
     names = scaling["static_solvers"]

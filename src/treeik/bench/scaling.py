@@ -83,12 +83,23 @@ def bench_scaling(cfg: BenchConfig, progress: tqdm | None = None) -> dict[str, A
         if solvers:
             problems = static_problems(model, cfg.n_scaling_static, rng, frames)
             raw = run_static(
-                model, solvers, problems, "home", limit={"qp": cfg.n_scaling_static_qp}
+                model,
+                solvers,
+                problems,
+                "home",
+                limit={"qp": cfg.n_scaling_static_qp, "poe": cfg.n_scaling_static_poe},
             )
             row["static"] = summarize_static(raw)
         rows.append(row)
         advance(progress, f"scaling: {n_joints} joints, {n_frames} frames", w_scaling(cfg))
-    return {"backend": backend, "rows": rows, "static_solvers": static_names}
+    return {
+        "backend": backend,
+        "rows": rows,
+        "static_solvers": static_names,
+        "n_static": cfg.n_scaling_static,
+        "n_static_poe": cfg.n_scaling_static_poe,
+        "n_static_qp": cfg.n_scaling_static_qp,
+    }
 
 
 def plot_scaling(scaling: dict[str, Any], path: Path, cfg: BenchConfig) -> None:
