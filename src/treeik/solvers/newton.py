@@ -26,7 +26,10 @@ Methods (``method=``):
 Joint limits: after every step θ is clamped into the joint range; hinge joints without a range
 wrap into (−π, π]. Joints that a step would push further past the limit they sit on are dropped
 from that step's least-squares solve (a small active set), so the free joints make up for them.
-Free and ball joints are held at the pose they have in ``q0``.
+A free joint (a floating base) moves by six POE coordinates — slides along the world axes
+and XYZ Euler angles from its pose at ``q0`` (:class:`~treeik.poe.tree.PoeTree` with
+``free_base=True``), as the QP solver moves it; ``hold_base=True`` holds it where ``q0`` puts
+it instead. Ball joints are held at the pose they have in ``q0``.
 
 Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
 near starts every method converges. From home, without restarts, ``poe`` converges on 149 of
@@ -237,11 +240,61 @@ def _cost(out: _Outcome) -> float:
 
 
 def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -> np.ndarray:
-    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides)."""
+    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides); a
+    free joint's coordinates stay at ``around``'s (a base thrown a metre away or upside down
+    only lengthens the descent: the other joints' random pose is the restart)."""
     span = np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0)
     lo = np.where(np.isfinite(tree.theta_lower), tree.theta_lower, around - span)
     hi = np.where(np.isfinite(tree.theta_upper), tree.theta_upper, around + span)
-    return rng.uniform(lo, hi)
+    theta = rng.uniform(lo, hi)
+    for j in tree.free:
+        i = tree.joint_names.index(f"{j.name}:x")
+        theta[i : i + 6] = around[i : i + 6]
+    return theta
+
+
+#: A frame is "reached" at a stall when within these [m], [rad]: its own joints are kept.
+_REACHED_POS, _REACHED_ROT = 1e-3, 1e-3
+_REACHED_SHARE = 0.1  # ... or when its error is below this share of the worst frame's [-]
+#: Every this-many-th restart draws every joint (the others: see _partial_restart).
+_FULL_RESTART_EVERY = 10
+
+
+def _partial_restart(
+    rng: np.random.Generator, tree: PoeTree, problem: _Problem, out: _Outcome, around: np.ndarray
+) -> np.ndarray:
+    """The stalled θ with only the joints of the frames it did not reach drawn anew (those no
+    reached frame depends on); a full random θ when there are none.
+
+    With many frames a full random restart must land every branch in its basin at once (on a
+    60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
+    the ones left.
+    """
+    errs = out.errs
+    # Reached: within the tolerance-like bound, or far better than the worst frame (a stalled
+    # compromise spreads some error over every frame that shares joints with a missed one).
+    size = errs[:, 0] / _REACHED_POS + errs[:, 1] / _REACHED_ROT
+    missed = (size > 1.0) & (size > _REACHED_SHARE * size.max())
+    if missed.any() and not missed.all():
+        kept = problem.mask[~missed].any(axis=0)
+        redraw = problem.mask[missed].any(axis=0) & ~kept
+        if redraw.any():
+            theta = out.theta.copy()
+            theta[redraw] = _random_theta(rng, tree, around)[redraw]
+            return theta
+    return _random_theta(rng, tree, around)
+
+
+#: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
+_REBASE_ANGLE = 1.0
+
+
+def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
+    """True if θ turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
+    for j in tree.free:
+        if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
+            return True
+    return False
 
 
 def _check_settings(
@@ -313,7 +366,9 @@ class PoeSolver(PolicyOwner, Solver):
             within tolerance; ``twist``: Modern Robotics' test, ‖ω_s‖ ≤ tol_rot and ‖v_s‖ ≤ tol_pos
             of the space error twist.
         restarts: how many times a static solve that *stalls* (see ``stall_window``) or stops
-            without progress restarts from a random in-limit configuration; default
+            without progress restarts: from the stalled θ with the joints of the frames it did
+            not reach drawn anew in their limits (every 10th restart, or when no such joints
+            are left, every joint; a floating base keeps its pose); default
             :data:`~treeik.solvers.policy.DEFAULT_RESTARTS`; 0 gives the textbook method.
             Reaching ``max_iter`` does not restart. :meth:`step` never restarts (a trajectory
             must stay continuous).
@@ -328,6 +383,8 @@ class PoeSolver(PolicyOwner, Solver):
             (default) runs the compiled loop when Numba is installed, once the process has
             spent a quarter second in the Python loop (:func:`newton_jit.loop`): a one-off
             solve never waits for Numba to load.
+        hold_base: hold free joints (a floating base) at their pose in ``q0``; default False:
+            the base moves, as in the QP solver. Ball joints are always held.
     """
 
     name: ClassVar[str] = "poe"
@@ -348,8 +405,12 @@ class PoeSolver(PolicyOwner, Solver):
         seed: int | None = None,
         policy: RestartPolicy | None = None,
         jit: bool | None = None,
+        hold_base: bool = False,
     ):
         super().__init__(model)
+        if not isinstance(hold_base, bool):
+            raise SolverError(f"hold_base must be True or False, got {hold_base!r}")
+        self.hold_base = hold_base
         if jit is not None and not isinstance(jit, bool):
             raise SolverError(f"jit must be True, False or None, got {jit!r}")
         if jit and not newton_jit.available():
@@ -383,7 +444,7 @@ class PoeSolver(PolicyOwner, Solver):
             [
                 a
                 for j in model.joints
-                if j.type in ("free", "ball")
+                if j.type == "ball" or (j.type == "free" and hold_base)
                 for a in range(j.qpos_adr, j.qpos_adr + (7 if j.type == "free" else 4))
             ],
             dtype=int,
@@ -407,36 +468,44 @@ class PoeSolver(PolicyOwner, Solver):
         items = target_items(targets)  # None, one bare Target, ...: a TargetError
         if any(isinstance(t, Target) and t.frame == COM_FRAME for t in items):
             raise SolverError(
-                f"the POE baseline holds the floating base and cannot track the centre of mass "
-                f"({COM_FRAME!r}); use the qp solver"
+                f"the POE model has no centre of mass frame ({COM_FRAME!r}); use the qp solver"
             )
         return check_targets(self.model, items)
 
-    def _tree(self, q: np.ndarray) -> tuple[PoeTree, np.ndarray]:
-        # Free/ball joints are locked by the POE model, so hold them where q puts them.
+    def _tree(self, q: np.ndarray) -> tuple[PoeTree, np.ndarray, np.ndarray]:
+        # Ball joints (and free ones with hold_base) are locked by the POE model, so hold them
+        # where q puts them. A moving free joint's Euler angles are taken from the pose the
+        # tree was built at: rebuild there once q turns the base far from it (away from the
+        # angles' singularity at 90°), not on every tick of a tracking loop.
         key = q[self._locked_idx].tobytes()
-        if self._tree_cache is None or self._tree_cache[0] != key:
+        cached = self._tree_cache
+        theta = None
+        if cached is not None and cached[0] == key:
+            theta = cached[1].theta(q)
+            if _base_turned_far(cached[1], theta):
+                theta = None
+        if theta is None:
             q_ref = self.model.qpos0
             q_ref[self._locked_idx] = q[self._locked_idx]
-            tree = PoeTree(self.model, q_ref)
-            if tree.n == 0:
+            for j in self.model.joints:
+                if j.type == "free" and not self.hold_base:
+                    q_ref[j.qpos_adr : j.qpos_adr + 7] = q[j.qpos_adr : j.qpos_adr + 7]
+            if not any(j.type in ("hinge", "slide") for j in self.model.joints):
                 raise UnsupportedJointError(
                     f"model {self.model.name!r} has no hinge or slide joints for the POE solver"
                 )
-            by_adr = {j.qpos_adr: j for j in self.model.joints}
-            wrap = np.array(
-                [
-                    t == "hinge" and by_adr[int(a)].range is None
-                    for t, a in zip(tree.joint_types, tree.qpos_adr, strict=True)
-                ],
-                dtype=bool,
-            )
+            tree = PoeTree(self.model, q_ref, free_base=not self.hold_base)
+            wrap = (np.array(tree.joint_types) == "hinge") & ~np.isfinite(tree.theta_lower)
             self._tree_cache = (key, tree, wrap)
+            theta = tree.theta(q)
         _, tree, wrap = self._tree_cache
-        return tree, wrap
+        return tree, wrap, theta
 
-    def _problem(self, q: np.ndarray, targets: list[Target]) -> tuple[PoeTree, _Problem]:
-        tree, wrap = self._tree(q)
+    def _problem(
+        self, q: np.ndarray, targets: list[Target]
+    ) -> tuple[PoeTree, _Problem, np.ndarray]:
+        """The tree, the problem and θ of q."""
+        tree, wrap, theta = self._tree(q)
         # Trajectories and benchmarks reuse one frame set: then only the target poses change.
         key = (
             id(tree),
@@ -445,7 +514,7 @@ class PoeSolver(PolicyOwner, Solver):
         cached = self._problem_cache
         if cached is not None and cached[0] == key:
             cached[1].set_targets(targets)
-            return tree, cached[1]
+            return tree, cached[1], theta
         fcs = [tree.frame(t.frame) for t in targets]
         problem = _Problem(
             tree.S,
@@ -456,10 +525,10 @@ class PoeSolver(PolicyOwner, Solver):
             tree.theta_lower,
             tree.theta_upper,
             wrap,
-            tree.q_ref[tree.qpos_adr],
+            np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
         )
         self._problem_cache = (key, problem)
-        return tree, problem
+        return tree, problem, theta
 
     def _run(
         self,
@@ -471,8 +540,8 @@ class PoeSolver(PolicyOwner, Solver):
         record_history: bool,
         restarts: int = 0,
     ) -> tuple[PoeTree, _Outcome, str]:
-        tree, problem = self._problem(q0, targets)
-        theta0 = np.clip(tree.theta(q0), tree.theta_lower, tree.theta_upper)
+        tree, problem, theta0 = self._problem(q0, targets)
+        theta0 = np.clip(theta0, tree.theta_lower, tree.theta_upper)
         policy = self.policy
         rng: np.random.Generator | None = None
         best: _Outcome | None = None
@@ -491,7 +560,7 @@ class PoeSolver(PolicyOwner, Solver):
             "record_history": record_history,
         }
         method = _METHOD_CODE[self.method]
-        for attempt in range(restarts + 1):  # noqa: B007 - reported in the message
+        for attempt in range(restarts + 1):
             out = problem.run(newton_jit.loop(self._loop_mode), method, theta0, **settings)
             total += out.iterations
             if history is not None and out.history is not None:
@@ -507,7 +576,10 @@ class PoeSolver(PolicyOwner, Solver):
             # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
             # Newton from elsewhere usually finds the global one.
             rng = rng or policy.rng()
-            theta0 = _random_theta(rng, tree, theta0)
+            if attempt % _FULL_RESTART_EVERY == _FULL_RESTART_EVERY - 1:
+                theta0 = _random_theta(rng, tree, theta0)
+            else:
+                theta0 = _partial_restart(rng, tree, problem, out, theta0)
         assert best is not None
         message = _message(best, self.method, max_iter, policy)
         if attempt:
