@@ -481,8 +481,9 @@ def test_auto_mode_loads_the_compiled_loop_once_its_python_budget_is_spent():
         "from treeik.solvers import make_solver, make_target, newton_jit;"
         "s = make_solver('poe', load_model('seed_tree'));"
         "r = s.solve([make_target('E3', [40.0, 0.0, 0.0])]);"  # unreachable: every restart
-        "print(newton_jit.loaded(), newton_jit.KERNEL.python_seconds >= newton_jit.PYTHON_BUDGET_S,"
-        " r.converged)"
+        # it switches before a descent would overrun the budget (newton: 30 iterations expected)
+        "spent = newton_jit.KERNEL.python_seconds + newton_jit._python_estimate(0, *[0] * 18, 1.0);"
+        "print(newton_jit.loaded(), spent > newton_jit.PYTHON_BUDGET_S, r.converged)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr

@@ -9,6 +9,7 @@ same. A closed output pipe (``| head``) ends the command quietly with exit code 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -17,14 +18,46 @@ from collections.abc import Sequence
 # mujoco loads GLFW and its shared library, a tenth of a second of every command's start.
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-from treeik.cli import _common, bench, drag, kinematics, retarget, run, solve, solve_batch
+from treeik.cli import _common
 from treeik.errors import TreeikError
 
-# Subcommand modules in the order ``--help`` lists them.
-COMMAND_MODULES = [kinematics, solve, solve_batch, run, retarget, bench, drag]
+# Subcommand modules in the order ``--help`` lists them, with the commands each registers.
+# A command line naming one command imports that module only: ``treeik solve`` does not pay
+# for the batch engine, Ray's or the bench's imports (tests/test_cli_cold.py checks the table).
+COMMANDS = {
+    "kinematics": ("fk", "screws"),
+    "solve": ("solve",),
+    "solve_batch": ("solve-batch",),
+    "run": ("run", "compare"),
+    "retarget": ("retarget",),
+    "bench": ("bench",),
+    "drag": ("drag",),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_modules(argv: Sequence[str] | None) -> list[str]:
+    """The subcommand modules a command line needs: the named command's one; all of them for
+    ``--help`` or an unknown command (whose error lists the choices); none for ``--version``.
+
+    >>> command_modules(["solve", "seed_tree", "--target", "E1=1,2,3"])
+    ['solve']
+    >>> command_modules(["--version"])
+    []
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    word = next((a for a in argv if not a.startswith("-")), None)
+    for module, names in COMMANDS.items():
+        if word in names:
+            return [module]
+    if word is None and not {"-h", "--help"} & set(argv):
+        return []
+    return list(COMMANDS)
+
+
+def build_parser(
+    argv: Sequence[str] | None = None, *, every: bool = True
+) -> argparse.ArgumentParser:
+    """The ``treeik`` parser: every subcommand, or (``every=False``) those ``argv`` needs."""
     parser = _common.Parser(
         prog="treeik",
         description=(
@@ -37,14 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"treeik {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_common.Parser)
     sub.required = True
-    for module in COMMAND_MODULES:
-        module.add_parser(sub)
+    for name in list(COMMANDS) if every else command_modules(argv):
+        importlib.import_module(f"treeik.cli.{name}").add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``treeik`` console script."""
-    parser = build_parser()
+    parser = build_parser(argv, every=False)
     args = parser.parse_args(argv)
     try:
         code = int(args.func(args) or 0)

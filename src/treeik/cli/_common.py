@@ -7,12 +7,12 @@ import math
 import re
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from treeik.errors import ConfigurationError, TreeikError
-from treeik.jsonio import dumps
+
+if TYPE_CHECKING:  # NumPy is imported by the commands that parse numbers, not by --version
+    import numpy as np
 
 
 def fail(command: str | None, message: str) -> NoReturn:
@@ -81,6 +81,8 @@ def parse_floats(text: str, what: str) -> np.ndarray:
         if not math.isfinite(x):
             raise ConfigurationError(f"{what}: {p!r} is not finite")
         values.append(x)
+    import numpy as np
+
     return np.array(values)
 
 
@@ -96,6 +98,8 @@ def parse_frames(text: str | None) -> list[str] | None:
 
 def print_json(obj: Any) -> None:
     """One strict JSON object on stdout (non-finite numbers as ``null``, see treeik.jsonio)."""
+    from treeik.jsonio import dumps
+
     print(dumps(obj))
 
 

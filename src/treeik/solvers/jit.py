@@ -7,8 +7,11 @@ only when a compiled kernel is first needed. In auto mode (``jit=None``) a proce
 Python kernel for its first :data:`PYTHON_BUDGET_S` of work in it, so a one-off ``treeik solve``
 never pays for loading Numba (0.2–0.3 s on an idle 2-core machine: Numba builds its typing
 and lowering registries, which no cache skips) while a control loop switches within a fraction
-of a second. Compiled code is cached on disk (``cache=True``); Numba keys that cache on the
-entry point's own file only, so the stamp here covers every source file the kernel reads.
+of a second. A kernel may also estimate a call's Python time from its arguments
+(``python_estimate``): a call expected to overrun the budget loads the compiled kernel first,
+so one long descent (thousands of damped iterations) does not run seconds in Python.
+Compiled code is cached on disk (``cache=True``); Numba keys that cache on the entry point's
+own file only, so the stamp here covers every source file the kernel reads.
 Without Numba, or with ``TREEIK_NO_JIT=1``, :func:`available` is False and Python runs.
 """
 
@@ -53,6 +56,8 @@ class LazyKernel:
         entries: the plain-Python entry points (``entries[0]`` is what :meth:`select` returns).
         jitable: the functions they call, registered with Numba before compiling.
         sources: the modules whose file contents stamp the disk cache.
+        python_estimate: the seconds a call of the kernel proper with these arguments is
+            expected to run in Python (auto mode only; None: every call fits the budget).
     """
 
     def __init__(
@@ -60,23 +65,26 @@ class LazyKernel:
         entries: Sequence[Callable[..., Any]],
         jitable: Sequence[Callable[..., Any]],
         sources: Sequence[ModuleType],
+        python_estimate: Callable[..., float] | None = None,
     ):
         self.entries = tuple(entries)
         self.jitable = tuple(jitable)
         self.sources = tuple(sources)
+        self.python_estimate = python_estimate
         self.compiled: tuple[Any, ...] | None = None
         self.python_seconds = 0.0  # Python work in this kernel so far (auto mode's budget)
 
     def select(self, jit: bool | None) -> Callable[..., Any]:
         """The kernel to run next. ``jit=False`` (or no Numba): Python. ``jit=True``: compiled
         (loaded now if need be). ``jit=None``: compiled once loaded in this process; until then
-        Python, while this process has spent less than :data:`PYTHON_BUDGET_S` in it."""
+        Python, while this process has spent less than :data:`PYTHON_BUDGET_S` in it and the
+        call is not expected to overrun that budget (``python_estimate``)."""
         if jit is False or not available():
             return self.entries[0]
         if self.compiled is not None:
             return self.compiled[0]
         if jit is None and self.python_seconds < PYTHON_BUDGET_S:
-            return self._timed_python
+            return self._auto
         return self.compile()[0]
 
     def loaded(self) -> bool:
@@ -87,7 +95,10 @@ class LazyKernel:
         """True if ``fn`` (from :meth:`select`) is the compiled kernel."""
         return self.compiled is not None and fn is self.compiled[0]
 
-    def _timed_python(self, *args: Any) -> Any:
+    def _auto(self, *args: Any) -> Any:
+        expected = 0.0 if self.python_estimate is None else self.python_estimate(*args)
+        if self.python_seconds + expected > PYTHON_BUDGET_S:
+            return self.compile()[0](*args)
         start = time.perf_counter()
         try:
             return self.entries[0](*args)

@@ -13,6 +13,8 @@ runs the same iterates, 100–1000 times slower.
 
 from __future__ import annotations
 
+import inspect
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -40,11 +42,41 @@ from treeik.solvers.jit import (  # noqa: F401 - re-exported: the solvers ask he
 #: Message of a loop that stopped on an overflowed error.
 NOT_FINITE_MESSAGE = "overflow: a target lies too far away for floating point"
 
-#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls.
+#: Seconds of one iteration of the Python loop: 1-3 ms on the 9-joint seed tree on this 2-core
+#: machine (more on larger trees, where the budget then switches after the first descent).
+PYTHON_ITERATION_S = 2e-3
+
+#: Error reduction a damped descent is assumed to need (start error over tolerance).
+_DAMPED_REDUCTION = 1e4
+
+_ARG = {name: i for i, name in enumerate(inspect.signature(_newton_kernels.loop).parameters)}
+
+
+def expected_iterations(method: int, step_size: float) -> float:
+    """Iterations a descent of ``method`` typically takes. ``damped`` (NEWTON with a step
+    factor λ < 1) shrinks the error by 1 − λ per iteration: ln(10⁴)/−ln(1 − λ) iterations
+    (921 at the default λ = 0.01; 1,850-3,300 measured on the seed tree); the others converge
+    quadratically or superlinearly in a few tens. The method's length, not this call's
+    ``max_iter``, decides: a process that runs a damped descent once runs it again."""
+    if method == NEWTON and step_size < 1.0:
+        return math.log(_DAMPED_REDUCTION) / -math.log1p(-step_size)
+    return 30.0
+
+
+def _python_estimate(*args: Any) -> float:
+    """Expected Python seconds of one loop call (its arguments as :func:`loop` takes them)."""
+    method, step = int(args[_ARG["method"]]), float(args[_ARG["step_size"]])
+    return expected_iterations(method, step) * PYTHON_ITERATION_S
+
+
+#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls. In
+#: auto mode a descent expected to run past the Python budget (damped at a small step) waits
+#: for the compiled loop instead: 0.3-0.6 s to load it against seconds of Python.
 KERNEL = LazyKernel(
     [_newton_kernels.loop],
     poe_kernels.JITABLE + _newton_kernels.JITABLE,
     [_newton_kernels, poe_kernels, policy],
+    python_estimate=_python_estimate,
 )
 
 

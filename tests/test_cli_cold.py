@@ -1,0 +1,93 @@
+"""A command's start: ``treeik CMD`` imports CMD's module only, ``--version`` no NumPy, and a
+one-off damped POE solve waits for the compiled loop rather than running seconds of Python.
+
+Each case runs in a new interpreter (what is imported is the point); the timings themselves
+live in the bench's cold-start section, not here.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from treeik.cli import COMMANDS, build_parser, command_modules
+from treeik.solvers import newton_jit
+
+TARGET = ["--target", "E1=-0.395,3.376,6.883", "--target", "E2=3.255,-3.31,4.599"]
+
+
+def _run(code: str) -> str:
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == ""  # no warnings either
+    return out.stdout
+
+
+def test_the_command_table_names_every_subcommand_of_its_module():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert sorted(sub.choices) == sorted(n for names in COMMANDS.values() for n in names)
+    for module, names in COMMANDS.items():
+        for name in names:
+            assert command_modules([name, "x"]) == [module]
+            alone = build_parser([name], every=False)
+            (action,) = (a for a in alone._actions if a.dest == "command")
+            assert set(action.choices) == set(names)
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [(["--version"], []), ([], []), (["--help"], list(COMMANDS)), (["nope"], list(COMMANDS))],
+)
+def test_without_a_known_command_the_parser_loads_what_its_answer_needs(argv, expected):
+    assert command_modules(argv) == expected
+
+
+def test_version_imports_no_numpy_and_solve_no_batch_engine():
+    code = (
+        "import sys, contextlib, io\n"
+        "from treeik.cli import main\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "    main(['--version'])\n"
+        "print(sorted(m for m in ('numpy', 'mujoco', 'tqdm') if m in sys.modules))\n"
+        f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--json'])\n"
+        "print(rc, sorted(m for m in ('numpy', 'mujoco', 'tqdm', 'treeik.batch', 'numba')"
+        " if m in sys.modules))\n"
+    )
+    lines = _run(code).splitlines()
+    assert lines[0] == "[]"
+    assert json.loads(lines[1])["converged"]
+    assert lines[2] == "0 ['mujoco', 'numpy']"
+
+
+def test_a_damped_descent_is_expected_long_and_the_others_short():
+    damped = newton_jit.expected_iterations(newton_jit.NEWTON, 0.01)
+    assert 900 < damped < 950  # ln(1e4) / -ln(0.99)
+    assert damped * newton_jit.PYTHON_ITERATION_S > newton_jit.PYTHON_BUDGET_S
+    for method in (newton_jit.NEWTON, newton_jit.LM, newton_jit.BROYDEN):
+        short = newton_jit.expected_iterations(method, 1.0)
+        assert short * newton_jit.PYTHON_ITERATION_S < newton_jit.PYTHON_BUDGET_S
+
+
+@pytest.mark.skipif(not newton_jit.available(), reason=newton_jit.unavailable_reason() or "jit")
+def test_a_one_off_damped_solve_runs_the_compiled_loop():
+    """In a new process, `treeik solve --solver poe-damped` loads the compiled loop before its
+    ~2,000-iteration descent (seconds as plain Python) and converges."""
+    code = (
+        "import sys\n"
+        "from treeik.cli import main\n"
+        "from treeik.solvers import newton_jit\n"
+        f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--solver', 'poe-damped', '--json'])\n"
+        "print(rc, newton_jit.loaded(), newton_jit.KERNEL.python_seconds)\n"
+    )
+    lines = _run(code).splitlines()
+    result = json.loads(lines[0])
+    rc, loaded, python_s = lines[1].split()
+    assert (rc, loaded) == ("0", "True") and result["converged"]
+    assert result["iterations"] > 500  # a long descent indeed
+    assert float(python_s) < 0.05  # only the setup's one iteration ran as Python
