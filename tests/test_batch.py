@@ -3,10 +3,13 @@ a worker killed mid-task costs one retry, an interrupted run resumes, failures a
 
 from __future__ import annotations
 
+import contextlib
+import ipaddress
 import json
 import os
 import pickle
 import signal
+import socket
 from pathlib import Path
 
 import mink
@@ -398,6 +401,77 @@ def test_ray_local_cluster_from_the_command(
     assert captured.err == ""
     assert not ray.is_initialized()  # the run's own cluster is stopped after it
     assert_same_as_serial(out, serial)
+
+
+def _descendants(root: int) -> set[int]:
+    """``root`` and every process below it (Ray's servers and workers are the driver's)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue  # exited meanwhile
+        children.setdefault(ppid, []).append(int(stat.parent.name))
+    out, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        out.add(pid)
+        todo += children.get(pid, [])
+    return out
+
+
+def _listening(pids: set[int]) -> list[tuple[str, int, str]]:
+    """(address, port, process name) of every TCP socket in LISTEN state that ``pids`` hold."""
+    owner: dict[str, int] = {}
+    for pid in pids:
+        for fd in Path(f"/proc/{pid}/fd").glob("*"):
+            with contextlib.suppress(OSError):
+                link = os.readlink(fd)
+                if link.startswith("socket:["):
+                    owner[link[8:-1]] = pid
+    out = []
+    for table, family in (("tcp", socket.AF_INET), ("tcp6", socket.AF_INET6)):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] != "0A" or fields[9] not in owner:  # 0A: LISTEN
+                continue
+            host, port = fields[1].split(":")
+            raw = b"".join(bytes.fromhex(host[i : i + 8])[::-1] for i in range(0, len(host), 8))
+            name = Path(f"/proc/{owner[fields[9]]}/comm").read_text().strip()
+            out.append((socket.inet_ntop(family, raw), int(port, 16), name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").is_file(), reason="reads Linux's /proc")
+def test_ray_local_cluster_listens_on_loopback_only(targets_file: Path, tmp_path: Path) -> None:
+    """Every server of the cluster ``--ray`` starts (GCS, raylet, object manager, agents, the
+    workers' and the driver's gRPC servers) binds 127.0.0.1, not every interface."""
+    seen: list[tuple[str, int, str]] = []
+
+    def look(event: str, task: Task, detail: str) -> None:
+        if event == "done" and not seen:  # the cluster and its actors are up
+            seen.extend(_listening(_descendants(os.getpid())))
+
+    s = solve_batch(
+        targets_file,
+        "seed_tree",
+        tmp_path / "r.npz",
+        executor=make_executor(2, use_ray=True),
+        chunk=CHUNK,
+        on_event=look,
+    )
+    assert s.done == 5
+    names = {n for _, _, n in seen}
+    assert {"gcs_server", "raylet"} <= names, seen  # the servers were seen at all
+    print(sorted(seen))  # pytest -s shows them
+    wide = [x for x in seen if not _loopback(x[0])]
+    assert wide == [], wide
+
+
+def _loopback(address: str) -> bool:
+    ip = ipaddress.ip_address(address)
+    mapped = getattr(ip, "ipv4_mapped", None)  # ::ffff:127.0.0.1, a v6 socket on v4 loopback
+    return (mapped or ip).is_loopback
 
 
 @pytest.fixture(scope="module")

@@ -6,20 +6,58 @@ and stops it after; ``"auto"`` or ``"HOST:PORT"`` / ``"ray://HOST:PORT"`` joins 
 (whose nodes must have treeik installed and reach the model path or use a bundled model name).
 An actor that dies charges its one task (retried by the engine) and is replaced.
 
-Ray's own servers (GCS, raylet) listen on every interface even for a local cluster, and
-``ray.init`` turns a node address of 127.0.0.1 into the machine's routable one (Ray's design,
-ray#7418); what guards them is Ray's token authentication, on by default in Ray 2.61
-(the token in ``~/.ray/auth_token``). docs/scale.md says so.
+A local cluster listens on 127.0.0.1 only. Ray binds its servers (GCS, raylet, object
+manager, the workers' gRPC servers, the agents) to the node's IP, and ``ray.init`` turns a node
+address of 127.0.0.1 into the machine's routable one (``resolve_ip_for_localhost``) unless Ray
+believes clusters are off on this platform, which ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` says
+on Linux too: the node's IP is then the loopback one, for every process Ray starts (they inherit
+the environment); :func:`loopback` sets it while the cluster starts. tests/test_batch.py
+checks every listening socket of the cluster's processes. Joining a cluster
+(``address``) changes nothing: its nodes talk over the network.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+from collections.abc import Iterator
 from typing import Any
 
 from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError
 from treeik.errors import BatchError
+
+#: Ray's switch that makes a node's IP the loopback one (``ray_constants.ENABLE_RAY_CLUSTER``).
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextlib.contextmanager
+def loopback(ray: Any) -> Iterator[None]:
+    """While a local cluster starts: Ray's node IP is 127.0.0.1 (its servers bind there).
+
+    Ray reads the switch from the environment when it is first imported, so the imported
+    constant is set as well (a caller may have imported ray already); both are restored after,
+    when the node's IP is fixed: a later ``ray.init`` of the caller's own is left as Ray makes
+    it. The processes Ray starts inherit the environment variable.
+    """
+    constants = ray._private.ray_constants
+    old_env, old_flag = os.environ.get(LOOPBACK_ENV), constants.ENABLE_RAY_CLUSTER
+    os.environ[LOOPBACK_ENV] = "0"
+    constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        constants.ENABLE_RAY_CLUSTER = old_flag
+        if old_env is None:
+            os.environ.pop(LOOPBACK_ENV, None)
+        else:
+            os.environ[LOOPBACK_ENV] = old_env
+
+
+def init_local(ray: Any, num_cpus: int, **options: Any) -> None:
+    """Start a local Ray cluster of ``num_cpus`` CPUs whose servers listen on 127.0.0.1."""
+    with loopback(ray):
+        ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **options)
 
 
 def import_ray() -> Any:
@@ -60,7 +98,7 @@ class RayExecutor:
             }
             try:
                 if self.address is None:
-                    ray.init(num_cpus=self.workers, **options)
+                    init_local(ray, self.workers, **options)
                 else:
                     ray.init(address=self.address, **options)
             except (ConnectionError, RuntimeError, ValueError) as exc:

@@ -148,8 +148,9 @@ def bench_batch(
                 except ImportError:
                     skipped["ray"] = "ray is not installed (pip install 'treeik[ray]')"
                     continue
-                ray.init(num_cpus=2, include_dashboard=False,
-                         logging_level="ERROR")  # fmt: skip
+                from treeik.batch.ray_cluster import init_local
+
+                init_local(ray, 2, include_dashboard=False, logging_level="ERROR")
             try:
                 ex1 = make_executor(1, use_ray=name == "ray")
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
