@@ -198,7 +198,10 @@ def test_cold_start_reports_a_failing_command():
     err = cold["solvers"]["no-such-solver"]["error"]
     assert err.startswith("exit code 2: ") and "unknown solver" in err
     assert cold["worst_solver"] is None and set(cold["errors"]) == {"no-such-solver"}
-    assert cold["baselines"]["python -c pass"]["wall_s"]["n"] == 1
+    base = cold["baselines"]["python -c pass"]
+    assert base["wall_s"]["n"] == base["cpu_s"]["n"] == 1
+    # one thread: its CPU time (user + system) is some of its wall time, not more
+    assert 0 < base["cpu_s"]["min"] <= base["wall_s"]["min"]
 
 
 def _read_all(fd: int) -> str:

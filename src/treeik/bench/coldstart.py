@@ -1,19 +1,24 @@
 """Section *cold start*: ``treeik solve`` in a new process, wall time per solver.
 
 A user's first contact with treeik is one command, so its cost is everything a new process
-pays: the interpreter, treeik's and its libraries' imports, loading the model, the solver's
-one-off setup (the POE solvers load their Numba-compiled loop from the disk cache) and the
-solve itself. Each solver runs the README's three-target command on the seed tree in a fresh
-process, once unmeasured (it fills the Numba and OS file caches; its time is reported apart as
-the first run) and then ``cold_start_runs`` times, the solvers interleaved in rotating order.
+pays: the interpreter, treeik's and its libraries' imports (the named subcommand's only),
+loading the model, the solver's one-off setup (``poe-damped`` loads its Numba-compiled loop
+from the disk cache: its ~2,000-iteration descent would take seconds as Python; the other POE
+methods run their few tens of iterations as Python) and the solve itself. Each solver runs
+the README's three-target command on the seed tree in a fresh process, once unmeasured (it
+fills the Numba and OS file caches; its time is reported apart as the first run) and then
+``cold_start_runs`` times, the solvers interleaved in rotating order.
 Two baselines split the time: the bare interpreter (``python -c pass``) and ``treeik --version``
-(the command's imports and argument parser, no model, no solver).
+(the command's imports and argument parser, no model, no solver). Beside the wall time, each
+process's CPU time (user + system, from ``getrusage``): on a loaded host the wall time grows
+with the load, the CPU time much less, so it tells what the command costs on a quiet one.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import resource
 import shlex
 import subprocess
 import sys
@@ -47,11 +52,18 @@ def treeik_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "treeik"]
 
 
-def timed_run(argv: list[str]) -> tuple[float, int, str, str]:
-    """Wall time [s] from start to exit of one process, its exit code, stdout and stderr."""
-    t0 = time.perf_counter()
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed_run(argv: list[str]) -> tuple[float, int, str, str, float]:
+    """Wall time [s] from start to exit of one process, its exit code, stdout, stderr and its
+    CPU time [s] (user + system, its threads and children included)."""
+    c0, t0 = _children_cpu_s(), time.perf_counter()
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=TIMEOUT_S, check=False)
-    return time.perf_counter() - t0, proc.returncode, proc.stdout, proc.stderr
+    wall = time.perf_counter() - t0
+    return wall, proc.returncode, proc.stdout, proc.stderr, _children_cpu_s() - c0
 
 
 def _reported(stdout: str) -> dict[str, Any]:
@@ -86,6 +98,7 @@ def bench_cold_start(
         "solvers": {},
     }
     wall: dict[str, list[float]] = {name: [] for name in [*baselines, *commands]}
+    cpu: dict[str, list[float]] = {name: [] for name in wall}
     solve_s: dict[str, list[float]] = {s: [] for s in commands}
     info: dict[str, dict[str, Any]] = {s: {"exit_codes": [], "converged": []} for s in commands}
     errors: dict[str, str] = {}
@@ -96,7 +109,7 @@ def bench_cold_start(
         for name in names[k:] + names[:k]:
             if name in errors:
                 continue
-            elapsed, code, stdout, stderr = timed_run(argvs[name])
+            elapsed, code, stdout, stderr, cpu_s = timed_run(argvs[name])
             if code not in (0, 1) or (name in baselines and code != 0):
                 lines = stderr.strip().splitlines()
                 errors[name] = f"exit code {code}: {lines[-1] if lines else '(no stderr)'}"
@@ -106,6 +119,7 @@ def bench_cold_start(
                     info[name]["first_run_s"] = elapsed
                 continue
             wall[name].append(elapsed)
+            cpu[name].append(cpu_s)
             if name in info:
                 rep = _reported(stdout)
                 info[name]["exit_codes"].append(code)
@@ -115,10 +129,15 @@ def bench_cold_start(
                     solve_s[name].append(float(t))
         advance(progress, f"cold start: round {r + 2} of {runs + 1}", W_COLD * len(commands))
     for name in baselines:
-        out["baselines"][name] = {"wall_s": summary(wall[name]), "error": errors.get(name)}
+        out["baselines"][name] = {
+            "wall_s": summary(wall[name]),
+            "cpu_s": summary(cpu[name]),
+            "error": errors.get(name),
+        }
     for s in commands:
         out["solvers"][s] = {
             "wall_s": summary(wall[s]),
+            "cpu_s": summary(cpu[s]),
             "reported_time_s": summary(solve_s[s]),
             "first_run_s": info[s].get("first_run_s"),
             "exit_codes": info[s]["exit_codes"],

@@ -496,25 +496,31 @@ def _render_cold_start(cold: dict[str, Any]) -> list[str]:
         "*Solve* is the `time_s` the command reports for the solve itself; the rest is the "
         "process: interpreter, imports, model, the solver's one-off setup. The bare interpreter "
         "and `treeik --version` (imports and argument parser, no model, no "
-        "solver) are measured in the same rounds. Times in s.",
+        "solver) are measured in the same rounds. *CPU* is the process's median CPU time "
+        "(user + system): on a loaded host the wall time grows with the load, the CPU time "
+        "much less. Times in s.",
         "",
-        "| command | median [s] | p95 [s] | min [s] | solve [s] | first run [s] | converged |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| command | median [s] | p95 [s] | min [s] | CPU [s] | solve [s] | first run [s] "
+        "| converged |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, e in cold["baselines"].items():
         w = e["wall_s"]
         err = e.get("error")
+        c = _s(e["cpu_s"]["median"]) if "cpu_s" in e else "—"
         lines.append(
-            f"| `{name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | | | {err or ''} |"
+            f"| `{name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | {c} | | "
+            f"| {err or ''} |"
         )
     for name, e in cold["solvers"].items():
         w = e["wall_s"]
         if e.get("error"):
-            lines.append(f"| `--solver {name}` | — | — | — | — | — | {e['error']} |")
+            lines.append(f"| `--solver {name}` | — | — | — | — | — | — | {e['error']} |")
             continue
         first = e.get("first_run_s")
+        c = _s(e["cpu_s"]["median"]) if "cpu_s" in e else "—"
         lines.append(
-            f"| `--solver {name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | "
+            f"| `--solver {name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | {c} | "
             f"{_s(e['reported_time_s']['median'])} | {_s(first)} | "
             f"{'yes' if e['all_converged'] else 'no'} |"
         )
