@@ -26,9 +26,9 @@ from treeik.errors import BatchError
 _PRELOAD = ["numpy", "mujoco", "mink", "treeik.batch.jobs", "treeik.solvers.qp"]
 
 
-#: One BLAS / OpenMP thread per worker (as Ray gives its workers): N workers each running
-#: OpenBLAS with a thread per core oversubscribe the cores. A value the user set is kept.
-_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: One BLAS / OpenMP / Numba thread per worker (as Ray gives its workers): N workers each
+#: running OpenBLAS with a thread per core oversubscribe the cores. A value the user set is kept.
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 @contextlib.contextmanager

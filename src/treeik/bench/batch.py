@@ -14,6 +14,12 @@ On a shared host the workers get less than a core each: ``task_cpu_s`` (CPU time
 and ``cores_used`` (the workers' CPU time over wall time) say how much they got, so the
 speed-up can be told apart from the host's load.
 
+The host's own ceiling is measured beside: ``host_speedup`` is how much more work two
+processes of plain CPU-bound Python (no memory traffic, no I/O) get done side by side than one
+alone, once before and once after the runs (median). It is ~2 on a quiet 2-core host and falls
+with the other processes' load; a batch's speed-up cannot exceed it, and the ratio of the two
+tells what treeik.batch itself loses.
+
 Per-task overhead: ``overhead_s`` = (wall x workers - the workers' own task time) / tasks: what
 a task costs beyond its computation (sending it, its reply, committing its output, idle
 workers at the end). ``roundtrip_s``: wall time per task of ``batch_trivial`` empty tasks on
@@ -115,6 +121,27 @@ class _TimedStart:
         return getattr(self._inner, name)
 
 
+#: Plain CPU-bound Python of ~0.4 s on an idle core of this machine.
+_BUSY = "x = 0\nfor i in range(8_000_000):\n    x += i * i % 7\n"
+
+
+def host_speedup() -> float:
+    """Work per second of 2 busy processes side by side over 1 alone (see the module doc)."""
+    import subprocess
+    import sys
+
+    def wall(k: int) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", _BUSY]) for _ in range(k)]
+        for proc in procs:
+            proc.wait()
+        return time.perf_counter() - t0
+
+    one = wall(1)
+    two = wall(2)
+    return 2.0 * one / two
+
+
 def _roundtrip(executor: Any, n: int, work: Path) -> float:
     tasks = [Task(f"t{i}", str(i), 1, None) for i in range(n)]
     s = run_batch(EmptyJob(), tasks, Manifest(work / f"empty-{time.time_ns()}.jsonl"), executor,
@@ -138,6 +165,7 @@ def bench_batch(
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         inputs["retarget"] = clips or _clips(cfg, work / "clips")
         skipped: dict[str, str] = {}
+        host = [host_speedup()]
         rows: list[dict[str, Any]] = []
         roundtrip: dict[str, float] = {}
         for name in cfg.batch_executors:
@@ -184,6 +212,7 @@ def bench_batch(
             finally:
                 if ray is not None:
                     ray.shutdown()
+        host.append(host_speedup())
         for row in rows:
             one = next(
                 r for r in rows
@@ -200,6 +229,8 @@ def bench_batch(
             "roundtrip_s": roundtrip,
             "skipped": skipped,
             "target_speedup": TARGET_SPEEDUP,
+            "host_speedup": statistics.median(host),
+            "host_speedups": host,
         }
     finally:
         shutil.rmtree(work, ignore_errors=True)

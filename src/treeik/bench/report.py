@@ -639,6 +639,14 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             + ", ".join(f"{k} {_ms(v)} ms" for k, v in rt.items())
             + f". Target: speed-up >= {section['target_speedup']:g}× on 2 workers.",
         ]
+    if "host_speedup" in section:
+        lines.append(
+            "\nThe host's own ceiling, measured before and after: two plain CPU-bound Python "
+            "processes side by side did "
+            + " and ".join(f"{x:.2f}" for x in section["host_speedups"])
+            + "× the work of one (~2 on a quiet 2-core host; less when other processes take "
+            "the cores). No batch can beat it."
+        )
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
     return lines
