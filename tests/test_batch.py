@@ -24,7 +24,7 @@ from treeik.batch.manifest import read_records
 from treeik.batch.npz import NpzRows
 from treeik.cli import main
 from treeik.model import load_model, rotation_to_wxyz
-from treeik.solvers import make_solver, make_target
+from treeik.solvers import make_solver, make_target, newton_jit
 
 FRAMES = ("E1", "E2", "E3")
 K, CHUNK = 24, 5  # 5 tasks, the last one short
@@ -213,6 +213,43 @@ def test_failures_are_retried_once_then_recorded(tmp_path: Path) -> None:
     assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 4, 8]
     records = read_records(tmp_path / "m.jsonl")
     assert records["bad"]["status"] == "failed" and records["bad"]["attempts"] == 2
+
+
+class KernelsJob(Job):
+    """Reports, from the worker, how its POE and QP solvers ran their first solves."""
+
+    kind = "kernels"
+
+    def settings(self) -> dict:
+        return {}
+
+    def setup(self) -> object:
+        return load_model("seed_tree")
+
+    def run(self, state: object, task: Task) -> dict:
+        from treeik.solvers import newton_jit, qp_jit
+
+        for name in ("poe", "qp"):
+            make_solver(name, state).solve([make_target("E1", [-0.395, 3.376, 6.883])])
+        kernels = {"poe": newton_jit.KERNEL, "qp": qp_jit.KERNEL}
+        return {k: (v.loaded(), v.python_seconds) for k, v in kernels.items()}
+
+    def commit(self, task: Task, result: dict) -> None:
+        self.seen = result  # the parent's copy: run_batch commits in this process
+
+    def output_exists(self, task: Task) -> bool:
+        return False
+
+
+@pytest.mark.skipif(not newton_jit.available(), reason="compiled kernels unavailable")
+def test_a_worker_runs_compiled_kernels_from_its_first_task(tmp_path: Path) -> None:
+    """No quarter second of Python per worker before Numba loads mid-task: a long-lived worker
+    loads the compiled kernels at their first call (one-off: in its start-up or first task)."""
+    job = KernelsJob()
+    s = run_batch(job, [Task("t", "t", 1, None)], Manifest(tmp_path / "m.jsonl"),
+                  make_executor(1), progress=False)  # fmt: skip
+    assert s.done == 1
+    assert job.seen == {"poe": (True, 0.0), "qp": (True, 0.0)}
 
 
 def test_npz_rows_read_slices_without_loading(tmp_path: Path) -> None:

@@ -126,7 +126,15 @@ class Worker:
         self._state: Any = None
 
     def ready(self) -> int:
-        """Build the state (model, solver) now; returns the worker's process id."""
+        """Build the state (model, solver) now; returns the worker's process id.
+
+        A worker runs many tasks: its solvers run their compiled kernels from the start, loaded
+        here by the job's warm-up or in its first task (once per worker: with N workers the
+        one-off load would otherwise land N times inside the batch's tasks, mid-task, after a
+        quarter second of slow Python each)."""
+        from treeik.solvers import jit
+
+        jit.prefer_compiled()
         self._state = self.job.setup()
         return os.getpid()
 

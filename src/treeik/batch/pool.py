@@ -22,7 +22,8 @@ from multiprocessing.connection import Connection, wait
 from treeik.batch.jobs import Job, Reply, Task, Worker, WorkerDiedError, portable
 from treeik.errors import BatchError
 
-#: Imported once by the fork server, before any worker is forked from it.
+#: Imported once by the fork server, before any worker is forked from it (Numba too, when the
+#: workers will run compiled kernels: 0.4 s of CPU per worker otherwise).
 _PRELOAD = ["numpy", "mujoco", "mink", "treeik.batch.jobs", "treeik.solvers.qp"]
 
 
@@ -48,7 +49,10 @@ def _context() -> mp.context.BaseContext:
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(_PRELOAD)  # used when the server starts (once per process)
+    from treeik.solvers import jit
+
+    # used when the server starts (once per process)
+    ctx.set_forkserver_preload(_PRELOAD + (["numba"] if jit.available() else []))
     return ctx
 
 

@@ -136,7 +136,9 @@ class RetargetJob(Job):
 
     def setup(self) -> Any:
         from treeik.retarget import load_robot
+        from treeik.solvers import qp_jit
 
+        qp_jit.warm_up()  # the compiled QP assembly: loaded in the worker's start-up, not a clip
         return load_robot(self.robot)  # one model per worker, for every clip
 
     def run(self, state: Any, task: Task) -> dict[str, Any]:

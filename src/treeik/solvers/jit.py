@@ -29,6 +29,15 @@ from typing import Any
 PYTHON_BUDGET_S = 0.25
 
 _reason: str | None = None
+_prefer_compiled = False
+
+
+def prefer_compiled() -> None:
+    """From now on, auto mode (``jit=None``) runs every kernel compiled, loading it at its first
+    call: for a long-lived process (a batch worker), which would otherwise run its first
+    quarter second as Python and then load Numba in the middle of its work."""
+    global _prefer_compiled
+    _prefer_compiled = True
 
 
 def available() -> bool:
@@ -83,7 +92,7 @@ class LazyKernel:
             return self.entries[0]
         if self.compiled is not None:
             return self.compiled[0]
-        if jit is None and self.python_seconds < PYTHON_BUDGET_S:
+        if jit is None and not _prefer_compiled and self.python_seconds < PYTHON_BUDGET_S:
             return self._auto
         return self.compile()[0]
 
