@@ -42,7 +42,14 @@ def test_the_command_table_names_every_subcommand_of_its_module():
 
 @pytest.mark.parametrize(
     ("argv", "expected"),
-    [(["--version"], []), ([], []), (["--help"], list(COMMANDS)), (["nope"], list(COMMANDS))],
+    [
+        (["--version"], []),
+        ([], []),
+        (["--help"], list(COMMANDS)),
+        (["-h", "solve"], list(COMMANDS)),
+        (["solve", "--help"], ["solve"]),
+        (["nope"], list(COMMANDS)),
+    ],
 )
 def test_without_a_known_command_the_parser_loads_what_its_answer_needs(argv, expected):
     assert command_modules(argv) == expected

@@ -45,11 +45,13 @@ def command_modules(argv: Sequence[str] | None) -> list[str]:
     []
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    word = next((a for a in argv if not a.startswith("-")), None)
+    at = next((i for i, a in enumerate(argv) if not a.startswith("-")), len(argv))
+    asks_help = bool({"-h", "--help"} & set(argv[:at]))  # treeik's own --help lists them all
+    word = argv[at] if at < len(argv) else None
     for module, names in COMMANDS.items():
-        if word in names:
+        if word in names and not asks_help:
             return [module]
-    if word is None and not {"-h", "--help"} & set(argv):
+    if word is None and not asks_help:
         return []
     return list(COMMANDS)
 
