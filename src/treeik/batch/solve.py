@@ -71,8 +71,12 @@ class SolveJob(Job):
 
     def setup(self) -> Any:
         from treeik.model import is_com, load_model
+        from treeik.solvers import newton_jit, qp_jit
         from treeik.solvers.base import make_target
 
+        # The compiled kernels loaded now, in the worker's start-up: every entry point (the QP's
+        # held-bounds helpers too) loads at its first call, which would else be in a task.
+        (qp_jit if solver_class(self.solver).has_backends else newton_jit).warm_up()
         model = load_model(self.robot)
         solver = make_solver(self.solver, model, **dict(self.solver_settings))
         # One iteration toward the home pose: one-off costs (mink's first QP, the POE kernel
