@@ -14,6 +14,7 @@ other machines of a Ray cluster need no shared file system; the parent writes ev
 from __future__ import annotations
 
 import glob
+import importlib
 import os
 import shutil
 import tempfile
@@ -138,7 +139,11 @@ class RetargetJob(Job):
         from treeik.retarget import load_robot
         from treeik.solvers import qp_jit
 
-        qp_jit.warm_up()  # the compiled QP assembly: loaded in the worker's start-up, not a clip
+        # One-off costs in the worker's start-up, not in its first clip (1.5-2 s there, against
+        # 0.3-0.4 s for the next): the compiled QP assembly, and the output writer's imports
+        # (treeik.retarget.output imports matplotlib, 0.8 s, even without plots).
+        qp_jit.warm_up()
+        importlib.import_module("treeik.retarget.output")
         return load_robot(self.robot)  # one model per worker, for every clip
 
     def run(self, state: Any, task: Task) -> dict[str, Any]:
