@@ -98,3 +98,15 @@ def test_a_one_off_damped_solve_runs_the_compiled_loop():
     assert (rc, loaded) == ("0", "True") and result["converged"]
     assert result["iterations"] > 500  # a long descent indeed
     assert float(python_s) < 0.05  # only the setup's one iteration ran as Python
+
+
+def test_the_retarget_writer_imports_matplotlib_only_to_plot():
+    """``plots=False`` (and a batch worker's start-up) skips matplotlib's 0.8 s import."""
+    code = (
+        "import sys\n"
+        "from treeik.retarget import output\n"
+        "before = 'matplotlib.pyplot' in sys.modules\n"
+        "output.pyplot()\n"
+        "print(before, 'matplotlib.pyplot' in sys.modules)\n"
+    )
+    assert _run(code).split() == ["False", "True"]

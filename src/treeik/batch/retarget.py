@@ -140,10 +140,12 @@ class RetargetJob(Job):
         from treeik.solvers import qp_jit
 
         # One-off costs in the worker's start-up, not in its first clip (1.5-2 s there, against
-        # 0.3-0.4 s for the next): the compiled QP assembly, and the output writer's imports
-        # (treeik.retarget.output imports matplotlib, 0.8 s, even without plots).
+        # 0.3-0.4 s for the next): the compiled QP assembly, and the output writer with
+        # matplotlib (0.8 s) when the clips get plots.
         qp_jit.warm_up()
-        importlib.import_module("treeik.retarget.output")
+        output = importlib.import_module("treeik.retarget.output")
+        if self.plots:
+            output.pyplot()
         return load_robot(self.robot)  # one model per worker, for every clip
 
     def run(self, state: Any, task: Task) -> dict[str, Any]:

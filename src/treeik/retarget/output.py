@@ -20,12 +20,8 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
 
 from treeik.errors import TreeikError
@@ -109,6 +105,17 @@ def _write_all(result: RetargetResult, folder: Path, plots: bool) -> None:
         plot_joint_speeds(result, folder / "joint_speeds.png")
 
 
+def pyplot() -> Any:
+    """matplotlib's pyplot on the file backend, imported on first use: 0.8 s that a run with
+    ``plots=False`` (and a batch worker's start-up) should not pay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
@@ -116,6 +123,7 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
 
 def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
     """Distance of each robot point from its target over time [m]."""
+    plt = pyplot()
     t = np.arange(result.qpos.shape[0]) / result.fps
     err = np.linalg.norm(result.robot_points - result.keypoints, axis=-1)
     fig, ax = plt.subplots(figsize=(10, 4.5))
@@ -136,6 +144,7 @@ def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
 
 def plot_feet(result: RetargetResult, path: Path) -> Path:
     """Height of each contact keypoint's robot point, with its detected contacts shaded."""
+    plt = pyplot()
     idx = np.flatnonzero(result.contact_keypoints)
     t = np.arange(result.qpos.shape[0]) / result.fps
     fig, axes = plt.subplots(max(1, idx.size), 1, figsize=(10, 1.8 * max(1, idx.size) + 0.6),
@@ -158,6 +167,7 @@ def plot_feet(result: RetargetResult, path: Path) -> Path:
 
 def plot_joint_speeds(result: RetargetResult, path: Path) -> Path:
     """Each DoF's |speed| as a share of its limit (1 = at the limit)."""
+    plt = pyplot()
     v = joint_speeds(result.model, result.qpos, result.fps)
     ratio = np.abs(v) / result.speed_limits[None] if v.size else np.zeros((0, 0))
     t = np.arange(1, result.qpos.shape[0]) / result.fps
