@@ -14,12 +14,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="benchmark step latency, static IK, peers, scaling and cold start",
         description=(
-            "Measure treeik's QP step against stock mink.solve_ik, then on robot rows (the "
-            "bundled humanoid, gymnasium's, and --model) against stock mink and pink; static "
-            "multi-frame IK success and time for every solver, treeik poe against "
-            "modern_robotics.IKinSpace, and cost vs joints and frames on generated trees, and "
-            "the wall time of `treeik solve` in a new process per solver (cold start). "
-            "Contestants run interleaved; ratios are "
+            "Measure treeik's QP step against stock mink.solve_ik, with self-collision (the "
+            "same CollisionAvoidanceLimit on both sides), and on robot rows (the bundled "
+            "humanoid, gymnasium's, and --model) against stock mink and pink; static "
+            "multi-frame IK success and time for every solver, on the seed tree and the "
+            "humanoids, treeik poe against modern_robotics.IKinSpace, and cost vs joints and "
+            "frames on generated trees; the wall time of `treeik solve` in a new process per "
+            "solver (cold start); retargeting frames/s and quality; batch throughput on 1 and 2 "
+            "workers (process pool and a local Ray cluster). A full run takes about 25 minutes "
+            "on 2 cores. Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),

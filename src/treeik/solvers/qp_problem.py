@@ -252,13 +252,21 @@ class Assembly:
             if stock and fs.com_task is not None:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
+        aims = [
+            targets[index].extrapolated(lead) if lead > 0 else targets[index]
+            for index in fs.frame_index
+        ]
+        if all(aim is seen for aim, seen in zip(aims, fs.source, strict=True)):
+            # Every task keeps its target (a control loop re-sending its validated targets):
+            # the rows stand as they are; only the CoM may have moved.
+            fs.far = max(fs.reach, fs.com_reach) > FAR
+            return
         poses = fs.target_wxyz_xyz.copy()
         position_cost, orientation_cost = fs.cost[:, 0].copy(), fs.cost[:, 3].copy()
         position_only = fs.position_only.copy()
         sources = list(fs.source)
-        for i, index in enumerate(fs.frame_index):
+        for i, (index, aim) in enumerate(zip(fs.frame_index, aims, strict=True)):
             t = targets[index]
-            aim = t.extrapolated(lead) if lead > 0 else t
             if aim is sources[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
             sources[i] = aim if is_validated(aim) else None
