@@ -10,7 +10,6 @@ of its frame slider moves the robot, read back from the server's state.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Iterator
 
@@ -31,6 +30,7 @@ from treeik.retarget.edits import (
 )
 from treeik.retarget.output import write_outputs
 from treeik.retarget.synth import make_clip
+from viser_client import require_browser, wait_until
 
 FPS = 30.0
 T0 = 15  # the edited frame
@@ -191,15 +191,6 @@ def app(clip_and_model, tmp_path) -> Iterator[object]:
     a.stop()
 
 
-def _wait(pred, timeout: float) -> bool:
-    deadline = time.perf_counter() + timeout
-    while time.perf_counter() < deadline:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
-
-
 def test_the_viewer_scrubs_edits_and_saves(app, clip_and_model, tmp_path) -> None:
     clip, _ = clip_and_model
     parent = app.parents[clip.frame_names.index(HAND)]  # the bones follow the body tree
@@ -238,29 +229,13 @@ def test_the_viewer_scrubs_edits_and_saves(app, clip_and_model, tmp_path) -> Non
     # Play: the frame advances with wall time (no rate asserted), looping over the clip.
     app.set_speed(4.0)
     app.play(True)
-    assert _wait(lambda: app.frame != 20, 10.0)
+    assert wait_until(lambda: app.frame != 20, 10.0)
     app.play(False)
-
-
-def _chromium_missing() -> str | None:
-    from viser_client import CHROMIUM
-
-    if not (os.path.exists(CHROMIUM) and os.path.exists("/usr/lib/chromium/chromium")):
-        return f"Debian chromium is not installed ({CHROMIUM}); apt-get install -y chromium"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the playwright Python package is not installed (pip install playwright)"
-    return None
 
 
 @pytest.mark.browser
 def test_the_page_shows_the_timeline_and_a_scrub_moves_the_robot(app, clip_and_model) -> None:
-    reason = _chromium_missing()
-    if reason and os.environ.get("CI") == "true":
-        pytest.fail(f"CI=true and {reason}")
-    if reason:
-        pytest.skip(reason)
+    require_browser()
     from playwright.sync_api import sync_playwright
 
     from viser_client import CHROMIUM, CHROMIUM_ARGS
@@ -272,7 +247,9 @@ def test_the_page_shows_the_timeline_and_a_scrub_moves_the_robot(app, clip_and_m
         try:
             page = browser.new_page(viewport={"width": 960, "height": 600})
             page.goto(app.url)
-            assert _wait(lambda: len(app.server.get_clients()) == 1, 60), "browser never connected"
+            assert wait_until(lambda: len(app.server.get_clients()) == 1, 60), (
+                "browser never connected"
+            )
             for label in ("Play / pause", "speed [×]", "loop", "Save edited motion"):
                 page.get_by_text(label, exact=True).first.wait_for(timeout=90_000)
             thumb = page.locator(f'[role="slider"][aria-valuemax="{last}"]')
@@ -283,11 +260,11 @@ def test_the_page_shows_the_timeline_and_a_scrub_moves_the_robot(app, clip_and_m
             # 20-30 s on 2 loaded cores: a generous timeout, not a timed assertion.
             thumb.evaluate("e => e.focus()", timeout=180_000)
             page.keyboard.press("End")  # the slider sends its new value to the server
-            assert _wait(lambda: app.frame == last, 20), f"frame {app.frame}"
+            assert wait_until(lambda: app.frame == last, 20), f"frame {app.frame}"
             assert np.array_equal(app.q, clip.qpos[last])
             assert np.abs(clip.qpos[last] - clip.qpos[0]).max() > 0.1  # the robot moved
             page.keyboard.press("Home")
-            assert _wait(lambda: app.frame == 0, 20)
+            assert wait_until(lambda: app.frame == 0, 20)
             assert np.array_equal(app.q, clip.qpos[0])
         finally:
             browser.close()

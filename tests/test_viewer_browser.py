@@ -8,7 +8,6 @@ the robot reaching it), not on pixels; the screenshot is evidence, saved under t
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,43 +17,20 @@ import pytest
 
 from treeik.model import wxyz_to_rotation
 from treeik.viewer.drag import DragApp
-from viser_client import CHROMIUM, CHROMIUM_ARGS, project
+from viser_client import CHROMIUM, CHROMIUM_ARGS, project, require_browser, wait_until
 
 pytestmark = pytest.mark.browser
 
 TOL = 2e-3  # [m]
 
 
-def _chromium_missing() -> str | None:
-    if not (os.path.exists(CHROMIUM) and os.path.exists("/usr/lib/chromium/chromium")):
-        return f"Debian chromium is not installed ({CHROMIUM}); apt-get install -y chromium"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the playwright Python package is not installed (pip install playwright)"
-    return None
-
-
 @pytest.fixture
 def app() -> Iterator[DragApp]:
-    reason = _chromium_missing()
-    if reason and os.environ.get("CI") == "true":  # CI must not pass without its browser test
-        pytest.fail(f"CI=true and {reason}")
-    if reason:
-        pytest.skip(reason)
+    require_browser()
     a = DragApp("seed_tree", port=0)
     a.start()
     yield a
     a.stop()
-
-
-def _wait(pred, timeout: float) -> bool:
-    deadline = time.perf_counter() + timeout
-    while time.perf_counter() < deadline:
-        if pred():
-            return True
-        time.sleep(0.1)
-    return pred()
 
 
 def test_mouse_drag_on_a_gizmo_moves_the_robot(app: DragApp, tmp_path: Path) -> None:
@@ -72,13 +48,15 @@ def test_mouse_drag_on_a_gizmo_moves_the_robot(app: DragApp, tmp_path: Path) -> 
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(app.url)
-            assert _wait(lambda: len(app.server.get_clients()) == 1, 60), "browser never connected"
+            assert wait_until(lambda: len(app.server.get_clients()) == 1, 60), (
+                "browser never connected"
+            )
             client = next(iter(app.server.get_clients().values()))
-            assert _wait(lambda: client.camera.image_height > 0, 30)
+            assert wait_until(lambda: client.camera.image_height > 0, 30)
             # The first camera report can predate the page applying the server's initial camera;
             # projecting with it would aim the mouse off the gizmo (seen under load).
             wanted = np.asarray(app.server.initial_camera.position)
-            assert _wait(
+            assert wait_until(
                 lambda: np.allclose(
                     client.camera.position, wanted, atol=1e-3 * (1 + np.abs(wanted).max())
                 ),
@@ -101,7 +79,7 @@ def test_mouse_drag_on_a_gizmo_moves_the_robot(app: DragApp, tmp_path: Path) -> 
             page.mouse.down()
             page.mouse.move(x1, y1, steps=25)
             page.mouse.up()
-            assert _wait(lambda: "end" in phases, 20), f"phases seen: {phases}"
+            assert wait_until(lambda: "end" in phases, 20), f"phases seen: {phases}"
             assert phases[0] == "start" and phases.count("update") >= 5
 
             moved = app.targets[frame][:3, 3] - target0

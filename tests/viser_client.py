@@ -294,6 +294,43 @@ CHROMIUM_ARGS = (
 )
 
 
+def chromium_missing() -> str | None:
+    """Why the browser tests cannot run here (None: they can)."""
+    import os
+
+    if not (os.path.exists(CHROMIUM) and os.path.exists("/usr/lib/chromium/chromium")):
+        return f"Debian chromium is not installed ({CHROMIUM}); apt-get install -y chromium"
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "the playwright Python package is not installed (pip install playwright)"
+    return None
+
+
+def require_browser() -> None:
+    """Skip the calling test without a browser; fail it under ``CI=true``, where the browser
+    test must run (``.ci/run`` installs Chromium)."""
+    import os
+
+    import pytest
+
+    reason = chromium_missing()
+    if reason and os.environ.get("CI") == "true":
+        pytest.fail(f"CI=true and {reason}")
+    if reason:
+        pytest.skip(reason)
+
+
+def wait_until(pred: Callable[[], bool], timeout: float, poll: float = 0.05) -> bool:
+    """Poll ``pred`` until it holds or ``timeout`` [s] passes (a hang guard, not a timing)."""
+    deadline = time.perf_counter() + timeout
+    while time.perf_counter() < deadline:
+        if pred():
+            return True
+        time.sleep(poll)
+    return pred()
+
+
 def project(
     camera_position: Iterable[float],
     camera_wxyz: Iterable[float],
