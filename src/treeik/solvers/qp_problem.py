@@ -240,9 +240,9 @@ class Assembly:
     def aim(self, fs: FrameSet, targets: Sequence[Target], lead: float, stock: bool) -> None:
         """Aim each task at its target, extrapolated ``lead`` [s] along its velocity.
 
-        The frame targets become rows for :meth:`set_poses` (a validated target seen on the
-        last call, the same object, keeps its row unconverted). With ``stock``, mink's task
-        objects are aimed too (the stock path solves with them).
+        A validated target seen on the last call (the same object) keeps its row as it is;
+        the others are converted into the frame set's rows in place. With ``stock``, mink's
+        task objects are aimed too (the stock path solves with them).
         """
         if fs.com_index is not None:
             t = targets[fs.com_index]
@@ -252,32 +252,25 @@ class Assembly:
             if stock and fs.com_task is not None:
                 fs.com_task.set_target(fs.com_target)
                 fs.com_task.set_cost(fs.com_cost)
-        aims = [
-            targets[index].extrapolated(lead) if lead > 0 else targets[index]
-            for index in fs.frame_index
-        ]
-        if all(aim is seen for aim, seen in zip(aims, fs.source, strict=True)):
-            # Every task keeps its target (a control loop re-sending its validated targets):
-            # the rows stand as they are; only the CoM may have moved.
-            fs.far = max(fs.reach, fs.com_reach) > FAR
-            return
-        poses = fs.target_wxyz_xyz.copy()
-        position_cost, orientation_cost = fs.cost[:, 0].copy(), fs.cost[:, 3].copy()
-        position_only = fs.position_only.copy()
-        sources = list(fs.source)
-        for i, (index, aim) in enumerate(zip(fs.frame_index, aims, strict=True)):
+        changed = False
+        for i, index in enumerate(fs.frame_index):
             t = targets[index]
-            if aim is sources[i]:
+            aim = t.extrapolated(lead) if lead > 0 else t
+            if aim is fs.source[i]:
                 continue  # validated targets are read-only: the same object, the same numbers
-            sources[i] = aim if is_validated(aim) else None
+            changed = True
+            fs.source[i] = aim if is_validated(aim) else None
             flat = aim.T_world_target.reshape(16)
-            mujoco.mju_mat2Quat(poses[i, :4], flat[_ROT_IDX])
-            poses[i, 4:] = flat[_POS_IDX]
-            position_cost[i] = t.position_cost
-            orientation_cost[i] = t.effective_orientation_cost
-            position_only[i] = t.position_only
-        self.set_poses(fs, poses, position_cost, orientation_cost, position_only, stock=stock)
-        fs.source = sources
+            row = fs.target_wxyz_xyz[i]
+            mujoco.mju_mat2Quat(row[:4], flat[_ROT_IDX])
+            row[4:] = flat[_POS_IDX]
+            fs.cost[i, :3] = t.position_cost
+            fs.cost[i, 3:] = t.effective_orientation_cost
+            fs.position_only[i] = t.position_only
+        if changed:
+            self._aimed(fs, stock)
+        else:  # every task keeps its target: only the CoM may have moved
+            fs.far = max(fs.reach, fs.com_reach) > FAR
 
     def set_poses(
         self,
@@ -293,24 +286,28 @@ class Assembly:
 
         ``wxyz_xyz`` ``(n, 7)``: unit quaternion (w, x, y, z) and position [m] per frame;
         ``position_cost``, ``orientation_cost`` ``(n,)`` [cost]/[m], [cost]/[rad];
-        ``position_only`` ``(n,)`` bool: the task aims at the frame's own orientation. Every
-        frame task is aimed here, from :class:`~treeik.solvers.base.Target` objects
-        (:meth:`aim`) or from arrays (:meth:`~treeik.solvers.qp.QPSolver.follow`).
+        ``position_only`` ``(n,)`` bool: the task aims at the frame's own orientation. The
+        array entry of :meth:`~treeik.solvers.qp.QPSolver.follow`; :meth:`aim` is the one
+        from :class:`~treeik.solvers.base.Target` objects. Both end in :meth:`_aimed`.
         """
         fs.target_wxyz_xyz[:] = wxyz_xyz
         fs.cost[:, :3] = position_cost[:, None]
         fs.cost[:, 3:] = orientation_cost[:, None]
         fs.position_only[:] = position_only
         fs.source = [None] * len(fs.source)  # rows from arrays: no target object behind them
-        fs.reach = float(np.abs(wxyz_xyz[:, 4:]).max(initial=0.0))
+        self._aimed(fs, self.stock if stock is None else stock)
+
+    def _aimed(self, fs: FrameSet, stock: bool) -> None:
+        """After the frame rows changed: their reach, and mink's tasks on the stock path."""
+        fs.reach = float(np.abs(fs.target_wxyz_xyz[:, 4:]).max(initial=0.0))
         fs.far = max(fs.reach, fs.com_reach) > FAR
-        if self.stock if stock is None else stock:
+        if stock:
             import mink
 
             for i, task in enumerate(fs.tasks):
                 task.set_target(mink.SE3(wxyz_xyz=fs.target_wxyz_xyz[i]))
-                task.set_position_cost(float(position_cost[i]))
-                task.set_orientation_cost(float(orientation_cost[i]))
+                task.set_position_cost(float(fs.cost[i, 0]))
+                task.set_orientation_cost(float(fs.cost[i, 3]))
 
     # ------------------------------------------------------------------ the QP
     def build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> QP:
