@@ -10,14 +10,24 @@ PORT ?= 8080
 
 .PHONY: demo test lint clean
 
-# $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the POE kernel compiled once.
+# $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the QP assembly compiled
+# once (Numba caches it on disk; the POE loop is `prepare`'s).
 define setup
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.$(1)'
-	@echo "compiling the POE Newton kernel and the QP assembly (once; Numba caches them on disk)"
-	$(PY) -c "from treeik.solvers import newton_jit; newton_jit.warm_up()"
+	@echo "compiling the QP assembly (once; Numba caches it on disk)"
 	$(PY) -c "from treeik.solvers import qp_jit; qp_jit.warm_up()"
+endef
+
+# Before every run, quick when nothing changed: treeik's bytecode (an editable install writes
+# none, and where PYTHONDONTWRITEBYTECODE is set every process would compile each module again:
+# ~0.1 s of every command), and the POE loop compiled by Numba and built ahead of time for the
+# current sources (1-3 minutes after a change of them; a one-off `treeik solve` then runs it
+# compiled without importing Numba, docs/architecture.md).
+define prepare
+	$(PY) -m compileall -q src
+	@$(PY) -c "from treeik.solvers import newton_jit; print(newton_jit.build_ahead())"
 endef
 
 # The package and its runtime dependencies only (no pytest, playwright, ruff, hypothesis, ...).
@@ -33,10 +43,12 @@ $(DEV): pyproject.toml
 # The main job: the report's robot in the browser viewer, one draggable gizmo per end-effector.
 # Open the printed URL (http://127.0.0.1:8080); Ctrl-C stops it.
 demo: $(RUNTIME)
+	$(call prepare)
 	$(VENV)/bin/treeik drag seed_tree --port $(PORT)
 
 # pytest's exit code 5 ("no tests collected") is not a failure of the suite.
 test: $(DEV)
+	$(call prepare)
 	$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
 
 lint: $(DEV)

@@ -13,12 +13,14 @@ import struct
 import subprocess
 import sys
 import termios
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
 from treeik import bench
+from treeik.bench import report
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.config import BenchConfig
 from treeik.bench.timing import advance, progress_bar
@@ -213,6 +215,15 @@ def test_cold_start_reports_a_failing_command():
     assert base["wall_s"]["n"] == base["cpu_s"]["n"] == 1
     # one thread: its CPU time (user + system) is some of its wall time, not more
     assert 0 < base["cpu_s"]["min"] <= base["wall_s"]["min"]
+    # what the processes found on disk: treeik's bytecode and the POE loop's ahead-of-time build
+    bc = cold["bytecode"]
+    assert bc["modules"] > 50 and 0 <= bc["current_pyc"] <= bc["modules"]
+    ahead = cold["ahead_of_time"]
+    assert ahead["poe_loop"] is None or Path(ahead["poe_loop"]).is_file()
+    prose = "\n".join(report._render_cold_start(cold))
+    assert f"{bc['current_pyc']} of treeik's {bc['modules']} modules had a current .pyc" in prose
+    built = "ran from its ahead-of-time build" in prose
+    assert built == (ahead["poe_loop"] is not None and not ahead["disabled"])
 
 
 def _read_all(fd: int) -> str:

@@ -1,5 +1,6 @@
-"""A command's start: ``treeik CMD`` imports CMD's module only, ``--version`` no NumPy, and a
-one-off damped POE solve waits for the compiled loop rather than running seconds of Python.
+"""A command's start: ``treeik CMD`` imports CMD's module only, ``--version`` no NumPy, ``--solver
+qp`` nothing it does not run, a one-off damped POE solve without an ahead-of-time loop waits for
+Numba's loop rather than running seconds of Python, and the bytecode check of the bench.
 
 Each case runs in a new interpreter (what is imported is the point); the timings themselves
 live in the bench's cold-start section, not here.
@@ -7,21 +8,30 @@ live in the bench's cold-start section, not here.
 
 from __future__ import annotations
 
+import compileall
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+from treeik.bench.coldstart import bytecode_status
 from treeik.cli import COMMANDS, build_parser, command_modules
 from treeik.solvers import newton_jit
 
 TARGET = ["--target", "E1=-0.395,3.376,6.883", "--target", "E2=3.255,-3.31,4.599"]
 
 
-def _run(code: str) -> str:
+def _run(code: str, **env: str) -> str:
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False
+        [sys.executable, "-c", code],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""  # no warnings either
@@ -83,8 +93,9 @@ def test_a_damped_descent_is_expected_long_and_the_others_short():
 
 @pytest.mark.skipif(not newton_jit.available(), reason=newton_jit.unavailable_reason() or "jit")
 def test_a_one_off_damped_solve_runs_the_compiled_loop():
-    """In a new process, `treeik solve --solver poe-damped` loads the compiled loop before its
-    ~2,000-iteration descent (seconds as plain Python) and converges."""
+    """In a new process without the ahead-of-time loop (tests/test_aot.py has it), `treeik
+    solve --solver poe-damped` loads Numba's loop before its ~2,000-iteration descent (seconds
+    as plain Python) and converges."""
     code = (
         "import sys\n"
         "from treeik.cli import main\n"
@@ -92,7 +103,7 @@ def test_a_one_off_damped_solve_runs_the_compiled_loop():
         f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--solver', 'poe-damped', '--json'])\n"
         "print(rc, newton_jit.loaded(), newton_jit.KERNEL.python_seconds)\n"
     )
-    lines = _run(code).splitlines()
+    lines = _run(code, TREEIK_NO_AOT="1").splitlines()
     result = json.loads(lines[0])
     rc, loaded, python_s = lines[1].split()
     assert (rc, loaded) == ("0", "True") and result["converged"]
@@ -110,3 +121,43 @@ def test_the_retarget_writer_imports_matplotlib_only_to_plot():
         "print(before, 'matplotlib.pyplot' in sys.modules)\n"
     )
     assert _run(code).split() == ["False", "True"]
+
+
+def test_a_qp_solve_imports_neither_mink_nor_qpsolvers_scipy_numba_or_logging():
+    """The plain QP solve calls daqp directly: mink, qpsolvers and SciPy load only for tasks,
+    limits or another backend; Numba after the Python budget; numpy.random at a restart;
+    logging at a failed tick."""
+    code = (
+        "import sys\n"
+        "from treeik.cli import main\n"
+        f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--solver', 'qp', '--json'])\n"
+        "heavy = ('mink', 'qpsolvers', 'scipy', 'numba', 'logging', 'numpy.random', 'tqdm')\n"
+        "print(rc, sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    lines = _run(code).splitlines()
+    result = json.loads(lines[0])
+    assert result["converged"]
+    assert lines[1] == "0 []"
+
+
+def test_the_bytecode_check_counts_what_the_import_system_accepts(tmp_path: Path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "mod.py").write_text("x = 1\n")
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 0}
+    assert compileall.compile_dir(str(pkg), quiet=1)
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 2}
+    (pkg / "sub" / "mod.py").write_text("x = 12\n")  # another size: the pyc is stale
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 1}
+    st = (pkg / "__init__.py").stat()
+    os.utime(pkg / "__init__.py", (st.st_atime, st.st_mtime + 5))  # a newer mtime: stale too
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 0}
+    import py_compile
+
+    py_compile.compile(
+        str(pkg / "sub" / "mod.py"), invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH
+    )
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 1}  # a hash pyc counts by hash
+    (pkg / "sub" / "mod.py").write_text("x = 13\n")
+    assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 0}

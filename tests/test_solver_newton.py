@@ -485,7 +485,10 @@ def test_auto_mode_loads_the_compiled_loop_once_its_python_budget_is_spent():
         "spent = newton_jit.KERNEL.python_seconds + newton_jit._python_estimate(0, *[0] * 18, 1.0);"
         "print(newton_jit.loaded(), spent > newton_jit.PYTHON_BUDGET_S, r.converged)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    env = {**os.environ, "TREEIK_NO_AOT": "1"}  # the JIT's budget: without an ahead-of-time loop
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["True", "True", "False"]
 

@@ -12,12 +12,19 @@ Two baselines split the time: the bare interpreter (``python -c pass``) and ``tr
 (the command's imports and argument parser, no model, no solver). Beside the wall time, each
 process's CPU time (user + system, from ``getrusage``): on a loaded host the wall time grows
 with the load, the CPU time much less, so it tells what the command costs on a quiet one.
+The section also records what the processes found on disk, since both change the answer: how
+many of treeik's modules had a current ``.pyc`` (without one, and with
+``PYTHONDONTWRITEBYTECODE`` set, every process compiles that module from source again: an
+editable install gets them from ``make``, a wheel from pip) and whether the POE loop's
+ahead-of-time build exists for the current sources (:mod:`treeik.solvers.aot`).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
+import os
 import resource
 import shlex
 import subprocess
@@ -50,6 +57,42 @@ def treeik_command() -> list[str]:
     interpreter, else ``python -m treeik``."""
     script = Path(sys.executable).with_name("treeik")
     return [str(script)] if script.is_file() else [sys.executable, "-m", "treeik"]
+
+
+def bytecode_status(package_dir: Path) -> dict[str, int]:
+    """How many ``.py`` files under ``package_dir`` have a ``.pyc`` the import system accepts
+    as current (same magic number and, for a timestamp pyc, the source's mtime and size; for a
+    checked hash pyc, the source's hash), out of how many."""
+    sources = sorted(package_dir.rglob("*.py"))
+    current = 0
+    for src in sources:
+        try:
+            with open(importlib.util.cache_from_source(str(src)), "rb") as f:
+                head = f.read(16)
+        except OSError:
+            continue
+        if len(head) < 16 or head[:4] != importlib.util.MAGIC_NUMBER:
+            continue
+        flags = int.from_bytes(head[4:8], "little")
+        if flags & 1:  # hash-based: checked or not, the hash must be the source's to count
+            ok = head[8:16] == importlib.util.source_hash(src.read_bytes())
+        else:
+            st = src.stat()
+            ok = head[8:12] == (int(st.st_mtime) & 0xFFFFFFFF).to_bytes(4, "little") and head[
+                12:16
+            ] == (st.st_size & 0xFFFFFFFF).to_bytes(4, "little")
+        current += ok
+    return {"modules": len(sources), "current_pyc": current}
+
+
+def ahead_status() -> dict[str, Any]:
+    """Whether the POE loop's ahead-of-time build exists for the current sources (and where),
+    and whether this environment disables it (``TREEIK_NO_AOT``)."""
+    from treeik.solvers import aot, newton_jit
+
+    k = newton_jit.KERNEL
+    path = aot.module_path(k.ahead or "", k.sources)
+    return {"poe_loop": str(path) if path.is_file() else None, "disabled": aot.disabled()}
 
 
 def _children_cpu_s() -> float:
@@ -94,6 +137,9 @@ def bench_cold_start(
         "command": shlex.join(["treeik", *SOLVE_ARGS, "--solver", "S", "--json"]),
         "launcher": shlex.join(base),
         "runs": runs,
+        "bytecode": bytecode_status(Path(__file__).resolve().parents[1]),
+        "pythondontwritebytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
+        "ahead_of_time": ahead_status(),
         "baselines": {},
         "solvers": {},
     }

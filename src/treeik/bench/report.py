@@ -579,7 +579,7 @@ def _render_cold_start(cold: dict[str, Any]) -> list[str]:
         "and `treeik --version` (imports and argument parser, no model, no "
         "solver) are measured in the same rounds. *CPU* is the process's median CPU time "
         "(user + system): on a loaded host the wall time grows with the load, the CPU time "
-        "much less. Times in s.",
+        "much less." + _cold_start_disk(cold) + " Times in s.",
         "",
         "| command | median [s] | p95 [s] | min [s] | CPU [s] | solve [s] | first run [s] "
         "| converged |",
@@ -606,6 +606,38 @@ def _render_cold_start(cold: dict[str, Any]) -> list[str]:
             f"{'yes' if e['all_converged'] else 'no'} |"
         )
     return lines
+
+
+def _cold_start_disk(cold: dict[str, Any]) -> str:
+    """What the processes found on disk: treeik's bytecode, the POE loop's ahead-of-time build."""
+    out = ""
+    bc = cold.get("bytecode")
+    if bc is not None:
+        env = (
+            "PYTHONDONTWRITEBYTECODE is set, so a module without one is compiled from source "
+            "in every process"
+            if cold.get("pythondontwritebytecode")
+            else "a module without one is compiled once, then written"
+        )
+        out += (
+            f" {bc['current_pyc']} of treeik's {bc['modules']} modules had a current .pyc "
+            f"({env}; `make` writes them for an editable install, pip for a wheel)."
+        )
+    ahead = cold.get("ahead_of_time")
+    if ahead is not None:
+        if ahead.get("disabled"):
+            out += " The POE loop's ahead-of-time build was disabled (TREEIK_NO_AOT)."
+        elif ahead.get("poe_loop"):
+            out += (
+                " The POE loop ran from its ahead-of-time build (`treeik.solvers.aot`; `make` "
+                "builds it): no process imported Numba."
+            )
+        else:
+            out += (
+                " The POE loop had no ahead-of-time build for these sources: a damped descent "
+                "loaded Numba's cached loop first."
+            )
+    return out
 
 
 def _render_profiles(profiles: dict[str, Any]) -> list[str]:

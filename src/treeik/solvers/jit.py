@@ -11,13 +11,15 @@ of a second. A kernel may also estimate a call's Python time from its arguments
 (``python_estimate``): a call expected to overrun the budget loads the compiled kernel first,
 so one long descent (thousands of damped iterations) does not run seconds in Python.
 Compiled code is cached on disk (``cache=True``); Numba keys that cache on the entry point's
-own file only, so the stamp here covers every source file the kernel reads.
+own file only, so the stamp here covers every source file the kernel reads. A kernel may also
+have an ahead-of-time build (:mod:`treeik.solvers.aot`, made by ``make``): once one exists for
+the current sources, every mode but ``jit=False`` runs it from the first call, and Numba is
+imported only for arguments of another type than the build's.
 Without Numba, or with ``TREEIK_NO_JIT=1``, :func:`available` is False and Python runs.
 """
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import time
@@ -67,6 +69,7 @@ class LazyKernel:
         sources: the modules whose file contents stamp the disk cache.
         python_estimate: the seconds a call of the kernel proper with these arguments is
             expected to run in Python (auto mode only; None: every call fits the budget).
+        ahead: the name of the kernel's ahead-of-time build (None: it has none).
     """
 
     def __init__(
@@ -75,12 +78,16 @@ class LazyKernel:
         jitable: Sequence[Callable[..., Any]],
         sources: Sequence[ModuleType],
         python_estimate: Callable[..., float] | None = None,
+        ahead: str | None = None,
     ):
         self.entries = tuple(entries)
         self.jitable = tuple(jitable)
         self.sources = tuple(sources)
         self.python_estimate = python_estimate
+        self.ahead = ahead
         self.compiled: tuple[Any, ...] | None = None
+        self.built: tuple[Callable[..., Any], ...] | None = None  # the ahead-of-time entries
+        self._looked_ahead = False
         self.python_seconds = 0.0  # Python work in this kernel so far (auto mode's budget)
 
     def select(self, jit: bool | None) -> Callable[..., Any]:
@@ -92,17 +99,66 @@ class LazyKernel:
             return self.entries[0]
         if self.compiled is not None:
             return self.compiled[0]
+        built = self.load_ahead()
+        if built is not None:
+            return built[0]
         if jit is None and not _prefer_compiled and self.python_seconds < PYTHON_BUDGET_S:
             return self._auto
         return self.compile()[0]
 
     def loaded(self) -> bool:
-        """True once this process has loaded (or compiled) the compiled entry points."""
-        return self.compiled is not None
+        """True once this process has loaded compiled entry points (JIT or ahead of time)."""
+        return self.compiled is not None or self.built is not None
 
     def is_compiled(self, fn: Callable[..., Any]) -> bool:
         """True if ``fn`` (from :meth:`select`) is the compiled kernel."""
-        return self.compiled is not None and fn is self.compiled[0]
+        return (self.compiled is not None and fn is self.compiled[0]) or (
+            self.built is not None and fn is self.built[0]
+        )
+
+    def load_ahead(self) -> tuple[Callable[..., Any], ...] | None:
+        """The ahead-of-time entry points, loaded at the first look in this process; None
+        without a build for the current sources. Each runs the build for arguments of its
+        signature and the JIT entry point (compiled or loaded then) for any others."""
+        if self._looked_ahead or self.ahead is None:
+            return self.built
+        self._looked_ahead = True
+        from treeik.solvers import aot
+
+        found = aot.load(self.ahead, self.sources)
+        if found is not None:
+            self.built = tuple(
+                self._dispatch(i, fn, spec) for i, (fn, spec) in enumerate(zip(*found, strict=True))
+            )
+        return self.built
+
+    def _dispatch(self, i: int, fn: Callable[..., Any], spec: Any) -> Callable[..., Any]:
+        from treeik.solvers.aot import matches
+
+        def entry(*args: Any) -> Any:
+            if matches(spec, args):
+                return fn(*args)
+            return self.compile()[i](*args)
+
+        entry.py_func = self.entries[i]  # type: ignore[attr-defined] - as a dispatcher has
+        entry.__name__ = entry.__qualname__ = self.entries[i].__name__
+        return entry
+
+    def build_ahead(self) -> str:
+        """Build the ahead-of-time kernel from the JIT-compiled entry points (each called once
+        already, so each has its signature); one line saying what was done, or why not."""
+        from treeik.solvers import aot
+
+        if self.ahead is None:
+            return "this kernel has no ahead-of-time build"
+        if aot.module_path(self.ahead, self.sources).is_file():
+            return f"ahead-of-time {self.ahead} kernel: up to date"
+        try:
+            path = aot.build(self.ahead, self.entries, self.compile(), self.sources)
+        except Exception as exc:  # any failure (no C compiler...) leaves the JIT: said so
+            why = f"{type(exc).__name__}: {exc}"
+            return f"no ahead-of-time {self.ahead} kernel ({why}); the JIT runs"
+        return f"ahead-of-time {self.ahead} kernel built: {path}"
 
     def _auto(self, *args: Any) -> Any:
         expected = 0.0 if self.python_estimate is None else self.python_estimate(*args)
@@ -122,13 +178,11 @@ class LazyKernel:
         import numba
         from numba.extending import register_jitable
 
+        from treeik.solvers.aot import source_stamp
+
         for fn in self.jitable:
             register_jitable(fn)
-        digest = hashlib.sha256()
-        for module in self.sources:
-            with open(module.__file__ or "", "rb") as f:
-                digest.update(f.read())
-        stamp = digest.hexdigest()
+        stamp = source_stamp(self.sources)
         out = []
         for fn in self.entries:
             dispatcher = numba.njit(cache=True, nogil=True)(fn)

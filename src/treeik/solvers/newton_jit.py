@@ -7,8 +7,11 @@ so the compiled loop and the plain-Python loop run the same functions. The polic
 imported on first need, a Python budget in auto mode, the disk-cache stamp, ``TREEIK_NO_JIT``)
 is :mod:`treeik.solvers.jit`'s. The loop has one entry point called with one fixed signature,
 so a process loads one cache entry; the first process after an install compiles it (one to two
-minutes on 2 busy cores), which ``make`` does while setting up. Without Numba the Python loop
-runs the same iterates, 100–1000 times slower.
+minutes on 2 busy cores), which ``make`` does while setting up. ``make`` then builds the loop
+ahead of time as well (:func:`build_ahead`, :mod:`treeik.solvers.aot`): a new process runs it
+compiled from its first call without importing Numba, which a damped descent (thousands of
+iterations) needs to answer a one-off ``treeik solve`` in well under a second. Without Numba the
+Python loop runs the same iterates, 100–1000 times slower.
 """
 
 from __future__ import annotations
@@ -69,14 +72,16 @@ def _python_estimate(*args: Any) -> float:
     return expected_iterations(method, step) * PYTHON_ITERATION_S
 
 
-#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls. In
-#: auto mode a descent expected to run past the Python budget (damped at a small step) waits
-#: for the compiled loop instead: 0.3-0.6 s to load it against seconds of Python.
+#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls. Its
+#: ahead-of-time build runs from the first call when there is one; otherwise, in auto mode, a
+#: descent expected to run past the Python budget (damped at a small step) waits for Numba to
+#: load the compiled loop instead: 0.6-1.3 s of CPU against seconds of Python.
 KERNEL = LazyKernel(
     [_newton_kernels.loop],
     poe_kernels.JITABLE + _newton_kernels.JITABLE,
     [_newton_kernels, poe_kernels, policy],
     python_estimate=_python_estimate,
+    ahead="poe_loop",
 )
 
 
@@ -115,3 +120,16 @@ def warm_up() -> bool:
     model = load_model("planar_2r")
     PoeSolver(model, jit=True).solve([make_target("tool", [1.0, 1.0, 0.0])])
     return True
+
+
+def build_ahead() -> str:
+    """Compile the loop with Numba (:func:`warm_up`), then build it ahead of time from that
+    signature (1-2 minutes on 2 cores, once per change of the kernel sources; a C compiler is
+    needed). One line saying what was done, or why not (the JIT then serves every mode)."""
+    if not available():
+        return f"no ahead-of-time POE loop: {unavailable_reason()}"
+    from treeik.solvers import aot
+
+    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
+        warm_up()  # the JIT's signature is the build's (and a cached JIT loop the fallback)
+    return KERNEL.build_ahead()

@@ -59,7 +59,6 @@ in worldbody (:func:`treeik.model.com_body` checks it).
 
 from __future__ import annotations
 
-import logging
 import math
 import sys
 import warnings
@@ -105,8 +104,6 @@ if TYPE_CHECKING:
     from treeik.solvers.collision import CollisionPairs, CollisionSettings
 
 __all__ = ["BACKEND_OPTIONS", "QPSolver"]
-
-log = logging.getLogger("treeik")
 
 DEFAULT_HINGE_VELOCITY = math.pi  # [rad]/[s], hinge and ball joints without a setting
 DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
@@ -579,7 +576,11 @@ class QPSolver(PolicyOwner, Solver):
             if status == "non-finite step":
                 status = f"backend {self.backend} returned a non-finite step"
             if not self._quiet and self.last_status in ("ok", "not run"):
-                log.warning("QP tick failed (input returned unchanged): %s", status)
+                import logging  # here: a failed tick is rare, logging's import is not free
+
+                logging.getLogger("treeik").warning(
+                    "QP tick failed (input returned unchanged): %s", status
+                )
             self.last_status = status
             self.last_dq = None
             self.failed_ticks += 1
@@ -849,7 +850,8 @@ class _StaticSearch:
         self.solver, self.targets = solver, targets
         self.tol_pos, self.tol_rot = tol_pos, tol_rot
         self.max_iter, self.max_restarts = max_iter, max_restarts
-        self.rng = solver.policy.rng()
+        # At the first restart: NumPy's random module is a tenth of a one-off solve's imports.
+        self.rng: np.random.Generator | None = None
         self.best_q: np.ndarray = solver.model.home_q()
         self.best_cost = math.inf
         self.converged = False
@@ -919,6 +921,8 @@ class _StaticSearch:
         if self.restarts < self.max_restarts:
             self.restarts += 1
             self.posture_on = s._assembly.posture_active
+            if self.rng is None:
+                self.rng = s.policy.rng()
             return s._random_q(self.rng, q_next)
         self.reason = (
             f"stalled ({s.last_status})"

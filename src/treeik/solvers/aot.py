@@ -1,0 +1,174 @@
+"""Kernels compiled ahead of time: an extension module per kernel that loads without Numba.
+
+Loading a kernel from Numba's disk cache still imports Numba and builds its typing and lowering
+registries: 0.6-1.3 s of CPU in a new process, more than a one-off ``treeik solve`` may take.
+``numba.pycc`` (pending deprecation since Numba 0.57, still shipped in 0.68) compiles the same
+Python entry points, with the one signature each was JIT-compiled for, into a plain CPython
+extension that imports in about a millisecond and needs NumPy only. ``make`` builds it once
+(:func:`build`, 1-2 minutes on 2 cores, a C compiler needed); a process loads the one built
+from the current sources (:func:`load`), or none. A call whose arguments are not of the built
+signature is not the extension's: :func:`matches` says so and the caller runs the JIT.
+With ``TREEIK_NO_AOT=1`` nothing is loaded (the JIT policy alone, as without a build).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import json
+import os
+import shutil
+import sys
+import tempfile
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+#: An argument's type as built: ("array", dtype, ndim, layout, writable) or ("scalar", kind).
+Spec = list[list[Any]]
+
+_SCALARS: dict[str, tuple[type, ...]] = {
+    "int64": (int, np.integer),
+    "float64": (float, np.floating),
+    "bool": (bool, np.bool_),
+}
+
+
+def disabled() -> bool:
+    """True when ``TREEIK_NO_AOT`` is set (to anything but '' or '0')."""
+    return os.environ.get("TREEIK_NO_AOT", "") not in ("", "0")
+
+
+def source_stamp(sources: Sequence[ModuleType]) -> str:
+    """SHA-256 of the source files' contents (what Numba's cache stamp is set to as well)."""
+    digest = hashlib.sha256()
+    for module in sources:
+        with open(module.__file__ or "", "rb") as f:
+            digest.update(f.read())
+    return digest.hexdigest()
+
+
+def module_path(name: str, sources: Sequence[ModuleType]) -> Path:
+    """Where the extension of kernel ``name`` built from ``sources`` lives: the first source's
+    ``__pycache__``, named by the sources, NumPy's version and the interpreter."""
+    key = f"{source_stamp(sources)} numpy {np.__version__} {sys.version}"
+    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    folder = Path(sources[0].__file__ or "").parent / "__pycache__"
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    return folder / f"treeik_aot_{name}_{digest}{suffix}"
+
+
+def _spec_path(path: Path) -> Path:
+    return path.with_name(path.name.split(".", 1)[0] + ".json")
+
+
+def load(
+    name: str, sources: Sequence[ModuleType]
+) -> tuple[list[Callable[..., Any]], list[Spec]] | None:
+    """The entry points of kernel ``name`` built from the current ``sources`` and their argument
+    types, in build order; None if there is no such build (or ``TREEIK_NO_AOT``)."""
+    if disabled():
+        return None
+    path = module_path(name, sources)
+    spec_file = _spec_path(path)
+    if not (path.is_file() and spec_file.is_file()):
+        return None
+    with open(spec_file, encoding="utf-8") as f:
+        built = json.load(f)
+    loader_spec = importlib.util.spec_from_file_location(path.name.split(".", 1)[0], path)
+    if loader_spec is None or loader_spec.loader is None:  # pragma: no cover - a file exists
+        return None
+    module = importlib.util.module_from_spec(loader_spec)
+    loader_spec.loader.exec_module(module)
+    names = list(built["entries"])
+    return [getattr(module, n) for n in names], [built["entries"][n] for n in names]
+
+
+def matches(spec: Spec, args: tuple[Any, ...]) -> bool:
+    """True if ``args`` have the types of ``spec`` exactly as Numba's dispatch would type them
+    (dtype, dimensions, contiguity and writability of arrays; the kind of scalars), so the
+    extension runs the same specialisation the JIT would."""
+    if len(args) != len(spec):
+        return False
+    for a, s in zip(args, spec, strict=True):
+        if s[0] == "array":
+            if type(a) is not np.ndarray or a.dtype.name != s[1] or a.ndim != s[2]:
+                return False
+            if (s[3] == "C" and not a.flags.c_contiguous) or (s[4] and not a.flags.writeable):
+                return False
+        else:
+            kinds = _SCALARS[s[1]]
+            if not isinstance(a, kinds) or (s[1] != "bool" and isinstance(a, (bool, np.bool_))):
+                return False
+    return True
+
+
+def _spec_of(arg_types: Sequence[Any]) -> Spec:
+    """The :data:`Spec` of Numba argument types; only types :func:`matches` can check."""
+    from numba.core import types
+
+    out: Spec = []
+    for t in arg_types:
+        if isinstance(t, types.Array) and t.dtype.name in _SCALARS and t.layout in ("C", "A"):
+            out.append(["array", t.dtype.name, t.ndim, t.layout, bool(t.mutable)])
+        elif t in (types.int64, types.float64, types.boolean):
+            out.append(["scalar", "bool" if t == types.boolean else t.name])
+        else:
+            raise TypeError(f"argument type {t} has no ahead-of-time check")
+    return out
+
+
+def build(
+    name: str, entries: Sequence[Callable[..., Any]], dispatchers: Sequence[Any],
+    sources: Sequence[ModuleType],
+) -> Path:  # fmt: skip
+    """Compile ``entries`` ahead of time, each with the one signature its JIT ``dispatcher``
+    was compiled for (the functions they call registered with Numba already), into the
+    extension :func:`load` finds; builds of older sources are removed. Written in a temporary
+    folder and renamed, so a failed build leaves nothing behind.
+
+    Raises:
+        RuntimeError: a dispatcher has not exactly one signature.
+        TypeError: an argument type has no ahead-of-time check.
+        Exception: from Numba or the C compiler (pycc needs one).
+    """
+    with warnings.catch_warnings():  # pycc's pending deprecation: known, said in the docstring
+        warnings.simplefilter("ignore")
+        from numba.pycc import CC
+
+    path = module_path(name, sources)
+    module_name = path.name.split(".", 1)[0]
+    specs: dict[str, Spec] = {}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".aot-", dir=path.parent))
+    try:
+        cc = CC(module_name)
+        cc.output_dir = str(tmp)
+        cc.target_cpu = "host"  # built on the machine that runs it, as the JIT compiles
+        cc.verbose = False
+        for fn, dispatcher in zip(entries, dispatchers, strict=True):
+            if len(dispatcher.signatures) != 1:
+                raise RuntimeError(
+                    f"{fn.__name__}: {len(dispatcher.signatures)} compiled signatures, expected 1"
+                )
+            (sig,) = dispatcher.signatures
+            ret = dispatcher.overloads[sig].signature.return_type
+            specs[fn.__name__] = _spec_of(sig)
+            cc.export(fn.__name__, ret(*sig))(fn)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cc.compile()
+        with open(tmp / "spec.json", "w", encoding="utf-8") as f:
+            json.dump({"entries": specs}, f)
+        for old in path.parent.glob(f"treeik_aot_{name}_*"):
+            old.unlink(missing_ok=True)
+        os.replace(tmp / "spec.json", _spec_path(path))
+        os.replace(tmp / path.name, path)  # last: load() needs both files
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return path

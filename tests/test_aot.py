@@ -1,0 +1,133 @@
+"""Kernels built ahead of time (treeik.solvers.aot): a toy kernel built, loaded without the JIT,
+its argument check, the fallback to the JIT, staleness and TREEIK_NO_AOT; and the POE loop's
+own build, when ``make`` has made it, answering a damped solve with no Numba imported."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from treeik.solvers import aot, jit, newton_jit
+
+TOY = '''
+def scale_add(a, x, n):
+    """a += x, n times; the sum."""
+    for _ in range(n):
+        for i in range(a.shape[0]):
+            a[i] += x
+    return a.sum()
+'''
+
+TARGET = ["--target", "E1=-0.395,3.376,6.883", "--target", "E2=3.255,-3.31,4.599"]
+
+
+def test_the_argument_check_is_numbas_typing():
+    spec = [["array", "float64", 2, "C", True], ["scalar", "int64"], ["scalar", "float64"],
+            ["scalar", "bool"]]  # fmt: skip
+    a = np.zeros((2, 3))
+    assert aot.matches(spec, (a, 3, 0.5, True))
+    assert aot.matches(spec, (a, np.int64(3), np.float64(0.5), np.bool_(False)))
+    ro = a.copy()
+    ro.flags.writeable = False
+    for bad in [
+        (a.astype(np.float32), 3, 0.5, True),  # dtype
+        (a[0], 3, 0.5, True),  # ndim
+        (np.zeros((3, 2)).T, 3, 0.5, True),  # not C-contiguous
+        (ro, 3, 0.5, True),  # read-only where the build writes
+        (a, True, 0.5, True),  # bool is not an int64 to Numba
+        (a, 3, 1, True),  # an int is not a float64
+        (a, 3, 0.5, 1),  # nor an int a bool
+        (a, 3, 0.5),  # arity
+        (a.tolist(), 3, 0.5, True),
+    ]:
+        assert not aot.matches(spec, bad)
+
+
+@pytest.mark.skipif(not jit.available(), reason=jit.unavailable_reason() or "jit")
+def test_a_toy_kernel_built_ahead_runs_without_the_jit(tmp_path, monkeypatch):
+    (tmp_path / "toy_kernel.py").write_text(TOY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    toy = importlib.import_module("toy_kernel")
+    kernel = jit.LazyKernel([toy.scale_add], [], [toy], ahead="toy")
+    assert kernel.build_ahead().startswith("no ahead-of-time toy kernel (RuntimeError")
+    kernel.select(True)(np.zeros(4), 0.5, 2)  # the JIT's one signature: the build's
+    message = kernel.build_ahead()
+    path = aot.module_path("toy", [toy])
+    assert message == f"ahead-of-time toy kernel built: {path}"
+    assert path.parent == tmp_path / "__pycache__"
+    assert sorted(p.name for p in path.parent.glob("treeik_aot_toy_*")) == sorted(
+        [path.name, path.name.split(".")[0] + ".json"]
+    )
+    assert not list(path.parent.glob(".aot-*"))  # the temporary folder is gone
+    spec = [["array", "float64", 1, "C", True], ["scalar", "float64"], ["scalar", "int64"]]
+    built = json.loads(path.with_name(path.name.split(".")[0] + ".json").read_text())
+    assert built == {"entries": {"scale_add": spec}}
+    assert kernel.build_ahead() == "ahead-of-time toy kernel: up to date"
+
+    fresh = jit.LazyKernel([toy.scale_add], [], [toy], ahead="toy")
+    fn = fresh.select(None)
+    assert fresh.is_compiled(fn) and fresh.loaded() and fresh.compiled is None
+    assert fn.py_func is toy.scale_add
+    a = np.zeros(4)
+    assert fn(a, 0.25, 3) == 3.0 and a.tolist() == [0.75] * 4
+    assert fresh.compiled is None  # the build ran it, not the JIT
+    assert fn(np.zeros(4, dtype=np.int64), 1, 2) == 8  # another signature: the JIT's
+    assert fresh.compiled is not None
+
+    monkeypatch.setenv("TREEIK_NO_AOT", "1")
+    assert aot.load("toy", [toy]) is None
+    monkeypatch.delenv("TREEIK_NO_AOT")
+    (tmp_path / "toy_kernel.py").write_text(TOY + "\n# edited\n")
+    assert aot.load("toy", [toy]) is None  # the sources changed: that build is not theirs
+    assert aot.module_path("toy", [toy]) != path
+
+
+def _poe_build_missing() -> str:
+    k = newton_jit.KERNEL
+    if aot.disabled() or not aot.module_path(k.ahead or "", k.sources).is_file():
+        return "no ahead-of-time POE loop for these sources (make builds it)"
+    return ""
+
+
+@pytest.mark.skipif(
+    bool(_poe_build_missing()) and os.environ.get("CI") != "true", reason=_poe_build_missing()
+)
+def test_a_one_off_damped_solve_runs_the_loop_built_ahead_without_numba():
+    """Under CI=true (`make test` has built it) a missing build fails instead of skipping."""
+    assert not _poe_build_missing(), _poe_build_missing()
+    code = (
+        "import sys\n"
+        "from treeik.cli import main\n"
+        "from treeik.solvers import newton_jit\n"
+        f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--solver', 'poe-damped', '--json'])\n"
+        "k = newton_jit.KERNEL\n"
+        "print(rc, k.built is not None, k.compiled is None, k.python_seconds,"
+        " 'numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    lines = out.stdout.splitlines()
+    result = json.loads(lines[0])
+    assert result["converged"] and result["iterations"] > 500
+    assert lines[1].split() == ["0", "True", "True", "0.0", "False"]
+
+
+def test_aot_module_names_its_build_by_sources_numpy_and_interpreter(tmp_path):
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("y = 2\n")
+    mods = [type(sys)("a"), type(sys)("b")]
+    mods[0].__file__, mods[1].__file__ = str(a), str(b)
+    p = aot.module_path("k", mods)
+    assert p.parent == tmp_path / "__pycache__" and p.name.startswith("treeik_aot_k_")
+    assert p == aot.module_path("k", mods)
+    b.write_text("y = 3\n")
+    assert p != aot.module_path("k", mods)
+    assert Path(p).suffix == ".so" or sys.platform == "win32"
