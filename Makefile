@@ -11,10 +11,12 @@ PORT ?= 8080
 .PHONY: demo test lint clean
 
 # $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the QP assembly compiled
-# once (Numba caches it on disk; the POE loop is `prepare`'s).
+# once (Numba caches it on disk; the POE loop is `prepare`'s). setuptools: numba.pycc builds
+# the ahead-of-time loop with it, and a venv of Python >= 3.12 has none.
 define setup
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet setuptools
 	$(PY) -m pip install --quiet -e '.$(1)'
 	@echo "compiling the QP assembly (once; Numba caches it on disk)"
 	$(PY) -c "from treeik.solvers import qp_jit; qp_jit.warm_up()"
@@ -22,9 +24,9 @@ endef
 
 # Before every run, quick when nothing changed: treeik's bytecode (an editable install writes
 # none, and where PYTHONDONTWRITEBYTECODE is set every process would compile each module again:
-# ~0.1 s of every command), and the POE loop compiled by Numba and built ahead of time for the
+# 0.04-0.08 s of every solve), and the POE loop compiled by Numba and built ahead of time for the
 # current sources (1-3 minutes after a change of them; a one-off `treeik solve` then runs it
-# compiled without importing Numba, docs/architecture.md).
+# compiled without importing Numba: src/treeik/solvers/aot.py).
 define prepare
 	$(PY) -m compileall -q src
 	@$(PY) -c "from treeik.solvers import newton_jit; print(newton_jit.build_ahead())"

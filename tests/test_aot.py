@@ -7,8 +7,10 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import shutil
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +52,20 @@ def test_the_argument_check_is_numbas_typing():
         assert not aot.matches(spec, bad)
 
 
-@pytest.mark.skipif(not jit.available(), reason=jit.unavailable_reason() or "jit")
+def _no_compiler() -> str:
+    if not jit.available():
+        return jit.unavailable_reason()
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    return "" if shutil.which(cc) else f"no C compiler ({cc}) for numba.pycc"
+
+
+@pytest.mark.skipif(
+    bool(_no_compiler()) and os.environ.get("CI") != "true", reason=_no_compiler() or "cc"
+)
 def test_a_toy_kernel_built_ahead_runs_without_the_jit(tmp_path, monkeypatch):
+    """Build, load, the argument check and the JIT fallback, staleness, TREEIK_NO_AOT (about
+    10 s: Numba and the C compiler build a one-function extension)."""
+    assert not _no_compiler(), _no_compiler()
     (tmp_path / "toy_kernel.py").write_text(TOY)
     monkeypatch.syspath_prepend(str(tmp_path))
     toy = importlib.import_module("toy_kernel")

@@ -2,9 +2,10 @@
 
 A user's first contact with treeik is one command, so its cost is everything a new process
 pays: the interpreter, treeik's and its libraries' imports (the named subcommand's only),
-loading the model, the solver's one-off setup (``poe-damped`` loads its Numba-compiled loop
-from the disk cache: its ~2,000-iteration descent would take seconds as Python; the other POE
-methods run their few tens of iterations as Python) and the solve itself. Each solver runs
+loading the model, the solver's one-off setup (the POE loop's ahead-of-time build when ``make``
+made one; without it, ``poe-damped`` loads Numba's loop from the disk cache, 1 s more, as its
+~2,000-iteration descent would take seconds as Python, and the other POE methods run their few
+tens of iterations as Python) and the solve itself. Each solver runs
 the README's three-target command on the seed tree in a fresh process, once unmeasured (it
 fills the Numba and OS file caches; its time is reported apart as the first run) and then
 ``cold_start_runs`` times, the solvers interleaved in rotating order.
