@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +95,16 @@ def test_a_toy_kernel_built_ahead_runs_without_the_jit(tmp_path, monkeypatch):
     assert fresh.compiled is None  # the build ran it, not the JIT
     assert fn(np.zeros(4, dtype=np.int64), 1, 2) == 8  # another signature: the JIT's
     assert fresh.compiled is not None
+
+    # The build releases the GIL as the JIT's nogil kernels do: this thread sees the array
+    # half-way through a long call (a call holding the GIL would let it see 0 or the end only).
+    big, midway = np.zeros(4), False
+    worker = threading.Thread(target=fn, args=(big, 1.0, 20_000_000))
+    worker.start()
+    while worker.is_alive():
+        midway = midway or 0.0 < big[0] < 2e7
+    worker.join()
+    assert midway and big[0] == 2e7
 
     monkeypatch.setenv("TREEIK_NO_AOT", "1")
     assert aot.load("toy", [toy]) is None

@@ -13,6 +13,7 @@ With ``TREEIK_NO_AOT=1`` nothing is loaded (the JIT policy alone, as without a b
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -22,7 +23,7 @@ import shutil
 import sys
 import tempfile
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -55,8 +56,10 @@ def source_stamp(sources: Sequence[ModuleType]) -> str:
 
 def module_path(name: str, sources: Sequence[ModuleType]) -> Path:
     """Where the extension of kernel ``name`` built from ``sources`` lives: the first source's
-    ``__pycache__``, named by the sources, NumPy's version and the interpreter."""
-    key = f"{source_stamp(sources)} numpy {np.__version__} {sys.version}"
+    ``__pycache__``, named by the sources, this module (the build's recipe), NumPy's version
+    and the interpreter."""
+    recipe = source_stamp([sys.modules[__name__]])
+    key = f"{source_stamp(sources)} {recipe} numpy {np.__version__} {sys.version}"
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     folder = Path(sources[0].__file__ or "").parent / "__pycache__"
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
@@ -123,6 +126,28 @@ def _spec_of(arg_types: Sequence[Any]) -> Spec:
     return out
 
 
+@contextlib.contextmanager
+def _releasing_the_gil() -> Iterator[None]:
+    """pycc compiles with Numba's default flags, whose wrapper holds the GIL for the whole
+    call; the JIT kernels are ``nogil``, so that a viewer's or a server's other threads run
+    during a long descent. pycc takes no option for it: its flags class is swapped for one that
+    releases the GIL while it compiles."""
+    from numba.pycc import compiler
+
+    base = compiler.Flags
+
+    class NoGilFlags(base):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: Any, **kwargs: Any):
+            super().__init__(*args, **kwargs)
+            self.release_gil = True
+
+    compiler.Flags = NoGilFlags
+    try:
+        yield
+    finally:
+        compiler.Flags = base
+
+
 def build(
     name: str, entries: Sequence[Callable[..., Any]], dispatchers: Sequence[Any],
     sources: Sequence[ModuleType],
@@ -160,7 +185,7 @@ def build(
             ret = dispatcher.overloads[sig].signature.return_type
             specs[fn.__name__] = _spec_of(sig)
             cc.export(fn.__name__, ret(*sig))(fn)
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _releasing_the_gil():
             warnings.simplefilter("ignore")
             cc.compile()
         with open(tmp / "spec.json", "w", encoding="utf-8") as f:
