@@ -156,3 +156,43 @@ def test_aot_module_names_its_build_by_sources_numpy_and_interpreter(tmp_path):
     b.write_text("y = 3\n")
     assert p != aot.module_path("k", mods)
     assert Path(p).suffix == ".so" or sys.platform == "win32"
+
+
+SAME_ITERATES = """
+import json, sys
+import numpy as np
+from treeik import load_model
+from treeik.solvers import Target, newton_jit
+from treeik.solvers.newton import PoeSolver
+
+m = load_model("seed_tree")
+rng = np.random.default_rng(3)
+lo, hi = m.mj.jnt_range[:, 0], m.mj.jnt_range[:, 1]
+worst, same = 0.0, True
+for k, method in enumerate(["newton", "damped", "lm", "broyden"] * 2):
+    poses = m.fk(rng.uniform(lo, hi), ["E1", "E2", "E3"])
+    full = k % 2 == 0  # full poses, or positions only
+    targets = [Target(f, T, position_only=not full) for f, T in poses.items()]
+    step = {"step_size": 0.5} if method == "damped" else {}
+    auto = PoeSolver(m, method=method, **step).solve(targets)
+    python = PoeSolver(m, method=method, jit=False, **step).solve(targets)
+    same &= (auto.iterations, auto.message) == (python.iterations, python.message)
+    worst = max(worst, float(np.abs(auto.q - python.q).max()))
+k = newton_jit.KERNEL
+print(json.dumps([same, worst, k.built is not None, k.compiled is None, "numba" in sys.modules]))
+"""
+
+
+@pytest.mark.skipif(
+    bool(_poe_build_missing()) and os.environ.get("CI") != "true", reason=_poe_build_missing()
+)
+def test_the_poe_loop_built_ahead_takes_the_python_loops_steps():
+    """Auto mode on the build against jit=False: the same iterations and messages for every
+    method, full poses and positions, the answers equal to round-off."""
+    assert not _poe_build_missing(), _poe_build_missing()
+    out = subprocess.run(
+        [sys.executable, "-c", SAME_ITERATES], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    same, worst, built, no_jit, numba = json.loads(out.stdout)
+    assert same and worst < 1e-9 and built and no_jit and not numba, out.stdout

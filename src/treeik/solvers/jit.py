@@ -13,8 +13,10 @@ so one long descent (thousands of damped iterations) does not run seconds in Pyt
 Compiled code is cached on disk (``cache=True``); Numba keys that cache on the entry point's
 own file only, so the stamp here covers every source file the kernel reads. A kernel may also
 have an ahead-of-time build (:mod:`treeik.solvers.aot`, made by ``make``): once one exists for
-the current sources, every mode but ``jit=False`` runs it from the first call, and Numba is
-imported only for arguments of another type than the build's.
+the current sources, auto mode runs it from the first call instead of Python, and never loads
+Numba for it (but for arguments of another type than the build's): it loads in a millisecond,
+and runs 5-10 % slower than the JIT's code, which a one-off command or a viewer does not
+notice. ``jit=True`` and :func:`prefer_compiled` (benchmarks, batch workers) still take the JIT.
 Without Numba, or with ``TREEIK_NO_JIT=1``, :func:`available` is False and Python runs.
 """
 
@@ -91,19 +93,21 @@ class LazyKernel:
         self.python_seconds = 0.0  # Python work in this kernel so far (auto mode's budget)
 
     def select(self, jit: bool | None) -> Callable[..., Any]:
-        """The kernel to run next. ``jit=False`` (or no Numba): Python. ``jit=True``: compiled
-        (loaded now if need be). ``jit=None``: compiled once loaded in this process; until then
-        Python, while this process has spent less than :data:`PYTHON_BUDGET_S` in it and the
-        call is not expected to overrun that budget (``python_estimate``)."""
+        """The kernel to run next. ``jit=False`` (or no Numba): Python. ``jit=True``: the JIT's
+        (loaded now if need be). ``jit=None``: the JIT's once loaded in this process; else the
+        ahead-of-time build if there is one; else Python, while this process has spent less
+        than :data:`PYTHON_BUDGET_S` in it and the call is not expected to overrun that budget
+        (``python_estimate``), then the JIT's."""
         if jit is False or not available():
             return self.entries[0]
         if self.compiled is not None:
             return self.compiled[0]
-        built = self.load_ahead()
-        if built is not None:
-            return built[0]
-        if jit is None and not _prefer_compiled and self.python_seconds < PYTHON_BUDGET_S:
-            return self._auto
+        if jit is None and not _prefer_compiled:
+            built = self.load_ahead()
+            if built is not None:
+                return built[0]
+            if self.python_seconds < PYTHON_BUDGET_S:
+                return self._auto
         return self.compile()[0]
 
     def loaded(self) -> bool:

@@ -8,10 +8,10 @@ imported on first need, a Python budget in auto mode, the disk-cache stamp, ``TR
 is :mod:`treeik.solvers.jit`'s. The loop has one entry point called with one fixed signature,
 so a process loads one cache entry; the first process after an install compiles it (one to two
 minutes on 2 busy cores), which ``make`` does while setting up. ``make`` then builds the loop
-ahead of time as well (:func:`build_ahead`, :mod:`treeik.solvers.aot`): a new process runs it
-compiled from its first call without importing Numba, which a damped descent (thousands of
-iterations) needs to answer a one-off ``treeik solve`` in well under a second. Without Numba the
-Python loop runs the same iterates, 100–1000 times slower.
+ahead of time as well (:func:`build_ahead`, :mod:`treeik.solvers.aot`): in auto mode a new
+process runs it compiled from its first call without importing Numba, which a damped descent
+(thousands of iterations) needs to answer a one-off ``treeik solve`` in well under a second.
+Without Numba the Python loop runs the same iterates, 100–1000 times slower.
 """
 
 from __future__ import annotations
@@ -72,8 +72,8 @@ def _python_estimate(*args: Any) -> float:
     return expected_iterations(method, step) * PYTHON_ITERATION_S
 
 
-#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls. Its
-#: ahead-of-time build runs from the first call when there is one; otherwise, in auto mode, a
+#: The POE loop: one entry point, the kernels of treeik.poe and of the solvers it calls. In
+#: auto mode its ahead-of-time build runs from the first call when there is one; otherwise a
 #: descent expected to run past the Python budget (damped at a small step) waits for Numba to
 #: load the compiled loop instead: 0.6-1.3 s of CPU against seconds of Python.
 KERNEL = LazyKernel(
