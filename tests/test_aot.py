@@ -93,8 +93,12 @@ def test_a_toy_kernel_built_ahead_runs_without_the_jit(tmp_path, monkeypatch):
     a = np.zeros(4)
     assert fn(a, 0.25, 3) == 3.0 and a.tolist() == [0.75] * 4
     assert fresh.compiled is None  # the build ran it, not the JIT
-    assert fn(np.zeros(4, dtype=np.int64), 1, 2) == 8  # another signature: the JIT's
-    assert fresh.compiled is not None
+    # Another signature is not the build's: auto mode's rule, Python within the budget...
+    assert fn(np.zeros(4, dtype=np.int64), 1, 2) == 8
+    assert fresh.compiled is None and fresh.python_seconds > 0
+    fresh.python_seconds = jit.PYTHON_BUDGET_S  # ... then the JIT's entry point
+    assert fn(np.zeros(4, dtype=np.int64), 1, 2) == 8 and fresh.compiled is not None
+    assert fresh.select(None) is fresh.compiled[0]  # once loaded, auto mode runs the JIT's
 
     # The build releases the GIL as the JIT's nogil kernels do: this thread sees the array
     # half-way through a long call (a call holding the GIL would let it see 0 or the end only).

@@ -123,7 +123,8 @@ class LazyKernel:
     def load_ahead(self) -> tuple[Callable[..., Any], ...] | None:
         """The ahead-of-time entry points, loaded at the first look in this process; None
         without a build for the current sources. Each runs the build for arguments of its
-        signature and the JIT entry point (compiled or loaded then) for any others."""
+        signature; for any others, what auto mode runs without a build (Python within the
+        budget, else the JIT's entry point)."""
         if self._looked_ahead or self.ahead is None:
             return self.built
         self._looked_ahead = True
@@ -142,6 +143,8 @@ class LazyKernel:
         def entry(*args: Any) -> Any:
             if matches(spec, args):
                 return fn(*args)
+            if i == 0 and self.compiled is None and self.python_seconds < PYTHON_BUDGET_S:
+                return self._auto(*args)  # auto mode's rule, as without a build
             return self.compile()[i](*args)
 
         entry.py_func = self.entries[i]  # type: ignore[attr-defined] - as a dispatcher has
