@@ -222,7 +222,7 @@ def test_cold_start_reports_a_failing_command():
     assert ahead["poe_loop"] is None or Path(ahead["poe_loop"]).is_file()
     prose = "\n".join(report._render_cold_start(cold))
     assert f"{bc['current_pyc']} of treeik's {bc['modules']} modules had a current .pyc" in prose
-    built = "ran from its ahead-of-time build" in prose
+    built = "had its ahead-of-time build" in prose
     assert built == (ahead["poe_loop"] is not None and not ahead["disabled"])
 
 

@@ -629,8 +629,9 @@ def _cold_start_disk(cold: dict[str, Any]) -> str:
             out += " The POE loop's ahead-of-time build was disabled (TREEIK_NO_AOT)."
         elif ahead.get("poe_loop"):
             out += (
-                " The POE loop ran from its ahead-of-time build (`treeik.solvers.aot`; `make` "
-                "builds it): no process imported Numba."
+                " The POE loop had its ahead-of-time build for these sources "
+                "(`treeik.solvers.aot`; `make` builds it), which `treeik solve` runs without "
+                "importing Numba."
             )
         else:
             out += (
