@@ -362,66 +362,155 @@ def active_step(
     return d
 
 
-def _damped_solve(J, r, mu, blocked, d):
+def sparsity(
+    mask: np.ndarray, pos_only: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Where the stacked Jacobian can be non-zero: the rows of each column (``cptr``, ``crow``,
+    compressed: column i's rows are crow[cptr[i]:cptr[i + 1]], ascending) and the columns of
+    each row (``rptr``, ``rcol``). A frame's rows are zero off its chain (:func:`jacobian`
+    multiplies by ``mask``): on a humanoid the base columns fill 30 rows, a leg's only 6.
+    """
+    g, n = mask.shape
+    goal = np.empty(m, dtype=np.int64)
+    row = 0
+    for q in range(g):
+        size = 3 if pos_only[q] else 6
+        for i in range(size):
+            goal[row + i] = q
+        row += size
+    cptr = np.zeros(n + 1, dtype=np.int64)
+    rptr = np.zeros(m + 1, dtype=np.int64)
+    for i in range(n):
+        for a in range(m):
+            if mask[goal[a], i] != 0.0:
+                cptr[i + 1] += 1
+                rptr[a + 1] += 1
+    for i in range(n):
+        cptr[i + 1] += cptr[i]
+    for a in range(m):
+        rptr[a + 1] += rptr[a]
+    crow = np.empty(cptr[n], dtype=np.int64)
+    rcol = np.empty(rptr[m], dtype=np.int64)
+    fill = rptr[:m].copy()
+    p = 0
+    for i in range(n):  # columns in order: each row's columns come out ascending
+        for a in range(m):
+            if mask[goal[a], i] != 0.0:
+                crow[p] = a
+                p += 1
+                rcol[fill[a]] = i
+                fill[a] += 1
+    return cptr, crow, rptr, rcol
+
+
+def gram(
+    J: np.ndarray, cptr: np.ndarray, crow: np.ndarray, rptr: np.ndarray, rcol: np.ndarray,
+    blocked: np.ndarray, G: np.ndarray,
+) -> None:  # fmt: skip
+    """The upper triangle of the Gram matrix of J's unblocked columns into G: JᵀJ (n × n) when
+    J is tall, J Jᵀ (m × m) else, over the non-zero pattern of :func:`sparsity` only.
+
+    Each entry sums its products in the order of the dense product, and the skipped terms are
+    exact zeros, so the numbers are those of the dense loops (a fifth of the work on a
+    humanoid, where the Gram matrix cost more than the rest of an iteration).
+    """
+    m, n = J.shape
+    k = G.shape[0]
+    for c in range(k):
+        for a in range(c, k):
+            G[c, a] = 0.0
+    if m >= n:
+        for i in range(m):
+            for p in range(rptr[i], rptr[i + 1]):
+                a = rcol[p]
+                if blocked[a]:
+                    continue
+                v = J[i, a]
+                for q in range(rptr[i], p + 1):
+                    c = rcol[q]
+                    if not blocked[c]:
+                        G[c, a] += v * J[i, c]
+    else:
+        for i in range(n):
+            if blocked[i]:
+                continue
+            for p in range(cptr[i], cptr[i + 1]):
+                a = crow[p]
+                v = J[a, i]
+                for q in range(cptr[i], p + 1):
+                    c = crow[q]
+                    G[c, a] += v * J[c, i]
+
+
+def _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d):
     """d = (JᵀJ + μI)⁻¹ Jᵀ r on the unblocked columns of J (d_i = 0 on blocked ones), by
     Cholesky of the smaller Gram matrix: JᵀJ + μI (n × n) when J is tall, else
     d = Jᵀ (JJᵀ + μI)⁻¹ r (m × m, the same d). Returns False if the factorisation fails (μ
     too small for the rounding of the Gram matrix); then d is not set.
 
-    A third of the work of the QR of [J; √μ I] (65 × 35 on a humanoid): the damping μ > 0
-    keeps the Gram matrix positive definite, and LM needs no more accuracy than that.
+    ``G0`` is :func:`gram` of J with no column blocked, built once per Jacobian (rejected LM
+    trials change only μ); ``G``, ``y`` are work arrays of its size. A third of the work of
+    the QR of [J; √μ I] (65 × 35 on a humanoid): the damping μ > 0 keeps the Gram matrix
+    positive definite, and LM needs no more accuracy than that.
     """
     m, n = J.shape
     tall = m >= n
     k = n if tall else m
-    G = np.empty((k, k))
-    y = np.empty(k)
+    any_blocked = False
+    for i in range(n):
+        if blocked[i]:
+            any_blocked = True
+            break
+    if tall or not any_blocked:
+        for c in range(k):
+            for a in range(c, k):
+                G[c, a] = G0[c, a]
+        if any_blocked:  # JᵀJ of the free columns: G0 without the blocked rows and columns
+            for a in range(k):
+                if blocked[a]:
+                    for c in range(a + 1):
+                        G[c, a] = 0.0
+                    for c in range(a + 1, k):
+                        G[a, c] = 0.0
+    else:
+        gram(J, cptr, crow, rptr, rcol, blocked, G)
     if tall:
         for a in range(n):
-            for c in range(a + 1):
-                acc = 0.0
-                if not (blocked[a] or blocked[c]):
-                    for i in range(m):
-                        acc += J[i, a] * J[i, c]
-                G[a, c] = acc
             acc = 0.0
             if not blocked[a]:
-                for i in range(m):
-                    acc += J[i, a] * r[i]
+                for p in range(cptr[a], cptr[a + 1]):
+                    acc += J[crow[p], a] * r[crow[p]]
             y[a] = acc
     else:
         for a in range(m):
-            for c in range(a + 1):
-                acc = 0.0
-                for i in range(n):
-                    if not blocked[i]:
-                        acc += J[a, i] * J[c, i]
-                G[a, c] = acc
             y[a] = r[a]
     for a in range(k):
         G[a, a] += mu
-    # In place: G's lower triangle becomes L with L Lᵀ = G; then y ← G⁻¹ y.
-    for a in range(k):
-        for c in range(a + 1):
-            acc = G[a, c]
-            for i in range(c):
-                acc -= G[a, i] * G[c, i]
-            if a == c:
-                if not acc > 0.0:
-                    return False
-                G[a, a] = math.sqrt(acc)
-            else:
-                G[a, c] = acc / G[c, c]
-    for a in range(k):
-        acc = y[a]
-        for i in range(a):
-            acc -= G[a, i] * y[i]
-        y[a] = acc / G[a, a]
-    for a in range(k - 1, -1, -1):
+    # In place: G's upper triangle becomes U with UᵀU = G; then y ← G⁻¹ y. Right-looking:
+    # row j of U updates the rows below it entry by entry, independent operations along
+    # contiguous rows (the dot products of the left-looking form wait on each addition), and
+    # every entry meets the same operations in the same order, so the same numbers.
+    for j in range(k):
+        if not G[j, j] > 0.0:
+            return False
+        ujj = math.sqrt(G[j, j])
+        G[j, j] = ujj
+        for a in range(j + 1, k):
+            G[j, a] /= ujj
+        for a in range(j + 1, k):
+            f = G[j, a]
+            for c in range(a, k):
+                G[a, c] -= f * G[j, c]
+        y[j] /= ujj  # Uᵀ z = y, by columns as well
+        for a in range(j + 1, k):
+            y[a] -= G[j, a] * y[j]
+    for a in range(k - 1, -1, -1):  # U x = z
         acc = y[a]
         for i in range(a + 1, k):
-            acc -= G[i, a] * y[i]
+            acc -= G[a, i] * y[i]
         y[a] = acc / G[a, a]
+    if not _all_finite(y):
+        return False
     if tall:
         for a in range(n):
             d[a] = 0.0 if blocked[a] else y[a]
@@ -429,8 +518,8 @@ def _damped_solve(J, r, mu, blocked, d):
         for c in range(n):
             acc = 0.0
             if not blocked[c]:
-                for a in range(m):
-                    acc += J[a, c] * y[a]
+                for p in range(cptr[c], cptr[c + 1]):
+                    acc += J[crow[p], c] * y[crow[p]]
             d[c] = acc
     return _all_finite(d)
 
@@ -438,13 +527,21 @@ def _damped_solve(J, r, mu, blocked, d):
 def lm_active_step(
     theta: np.ndarray, J: np.ndarray, r: np.ndarray, mu: float, lower: np.ndarray,
     upper: np.ndarray, clamp: bool, A: np.ndarray, b: np.ndarray, rcond: float,
+    G0: np.ndarray, cptr: np.ndarray, crow: np.ndarray, rptr: np.ndarray, rcol: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
     """LM's step (JᵀJ + μI)⁻¹ Jᵀ r with :func:`active_step`'s small active set at the limits,
-    by :func:`_damped_solve`; the QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
+    by :func:`_damped_solve` (``G0``: :func:`gram` of J, the pattern: :func:`sparsity`); the
+    QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
     n = theta.shape[0]
+    k = G0.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
     d = np.empty(n)
-    if not _damped_solve(J, r, mu, blocked, d):
+    G, y = np.empty((k, k)), np.empty(k)
+    if not (_all_finite(r) and _all_finite(J.ravel())):
+        ok = False  # the pattern would skip the NaNs of inf × 0: leave overflow to the QR
+    else:
+        ok = _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d)
+    if not ok:
         _lm_system(J, r, mu, A, b)
         return active_step(theta, A, b, lower, upper, clamp, rcond)
     if not clamp:
@@ -458,7 +555,7 @@ def lm_active_step(
                 new = True
         if not new:
             break
-        if not _damped_solve(J, r, mu, blocked, d):
+        if not _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d):
             _lm_system(J, r, mu, A, b)
             return active_step(theta, A, b, lower, upper, clamp, rcond)
     return d
@@ -542,6 +639,9 @@ def loop(
     J = np.empty((m, n))
     B = np.empty((m, n))  # Broyden's Jacobian estimate
     A, b = np.empty((m + n, n)), np.empty(m + n)  # LM's augmented system
+    cptr, crow, rptr, rcol = sparsity(mask, pos_only, m)
+    G0 = np.empty((min(m, n), min(m, n)))  # LM: the Gram matrix of J, once per Jacobian
+    none_blocked = np.zeros(n, dtype=np.bool_)
     cand, taken, lin = np.empty(n), np.empty(n), np.empty(m)
     theta = theta0.copy()
     evaluate(S, k, prev, theta, last, M, Rd, pd, pos_only, ori_only, wrow, body, P, Tg, r, errs)
@@ -556,6 +656,8 @@ def loop(
     fresh = True  # J (LM) or B (Broyden) is the true Jacobian at θ
     if method != NEWTON:
         jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
+        if method == LM:
+            gram(J, cptr, crow, rptr, rcol, none_blocked, G0)
         B[:, :] = J
         for c in range(n):
             scale = max(scale, _dot(J[:, c], J[:, c]))
@@ -580,8 +682,11 @@ def loop(
         elif method == LM:
             if not fresh:
                 jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
+                gram(J, cptr, crow, rptr, rcol, none_blocked, G0)
                 fresh = True
-            d = lm_active_step(theta, J, r, mu, lower, upper, clamp, A, b, rcond)
+            d = lm_active_step(
+                theta, J, r, mu, lower, upper, clamp, A, b, rcond, G0, cptr, crow, rptr, rcol
+            )
         else:
             d = active_step(theta, B, r, lower, upper, clamp, rcond)
         if not _project(theta, d, lower, upper, clamp, wrap_idx, wrap_ref, cand, taken):
@@ -645,6 +750,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, _damped_solve, lm_active_step, _project, _converged,
-    _lm_system, _dot, stall_update,
+    _finite_or_zero, active_step, sparsity, gram, _damped_solve, lm_active_step, _project,
+    _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip
