@@ -362,13 +362,17 @@ def active_step(
     return d
 
 
-def sparsity(
-    mask: np.ndarray, pos_only: np.ndarray, m: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-    """Where the stacked Jacobian can be non-zero: the rows of each column (``cptr``, ``crow``,
-    compressed: column i's rows are crow[cptr[i]:cptr[i + 1]], ascending) and the columns of
-    each row (``rptr``, ``rcol``). A frame's rows are zero off its chain (:func:`jacobian`
-    multiplies by ``mask``): on a humanoid the base columns fill 30 rows, a leg's only 6.
+def sparsity(mask: np.ndarray, pos_only: np.ndarray, m: int) -> tuple:
+    """Where the stacked Jacobian can be non-zero, for :func:`gram` and :func:`_damped_solve`.
+
+    Six compressed index lists (entries ``ptr[i]:ptr[i + 1]`` of ``idx``, ascending): the rows
+    of each column, the columns of each row (a frame's rows are zero off its chain,
+    :func:`jacobian` multiplies by ``mask``: on a humanoid the base columns fill 30 rows, a
+    leg's only 6), and the *ancestors* of each joint: the joints before it that share a chain
+    with it, where JᵀJ can be non-zero. On a tree these are its joints toward the root, and
+    they share every chain through it: eliminating the joints leaves first creates no new
+    non-zeros, so the Cholesky factor of JᵀJ keeps that pattern (a leg's joints never meet an
+    arm's). Where that does not hold every earlier joint counts as an ancestor (dense).
     """
     g, n = mask.shape
     goal = np.empty(m, dtype=np.int64)
@@ -400,26 +404,72 @@ def sparsity(
                 p += 1
                 rcol[fill[a]] = i
                 fill[a] += 1
-    return cptr, crow, rptr, rcol
+    share = np.zeros((n, n), dtype=np.bool_)  # share[c, j], c < j: on a common chain
+    chain = np.empty(n, dtype=np.int64)
+    for q in range(g):
+        size = 0
+        for j in range(n):
+            if mask[q, j] != 0.0:
+                chain[size] = j
+                size += 1
+        for b in range(size):
+            for a in range(b):
+                share[chain[a], chain[b]] = True
+    tree = True  # the ancestors of every joint are ancestors of each other (no fill-in)
+    for j in range(n):
+        size = 0
+        for c in range(j):
+            if share[c, j]:
+                chain[size] = c
+                size += 1
+        for b in range(size):
+            for a in range(b):
+                if not share[chain[a], chain[b]]:
+                    tree = False
+    aptr = np.zeros(n + 1, dtype=np.int64)
+    for j in range(n):
+        aptr[j + 1] = aptr[j]
+        for c in range(j):
+            if share[c, j] or not tree:
+                aptr[j + 1] += 1
+    aidx = np.empty(aptr[n], dtype=np.int64)
+    p = 0
+    for j in range(n):
+        for c in range(j):
+            if share[c, j] or not tree:
+                aidx[p] = c
+                p += 1
+    return cptr, crow, rptr, rcol, aptr, aidx
 
 
-def gram(
-    J: np.ndarray, cptr: np.ndarray, crow: np.ndarray, rptr: np.ndarray, rcol: np.ndarray,
-    blocked: np.ndarray, G: np.ndarray,
-) -> None:  # fmt: skip
-    """The upper triangle of the Gram matrix of J's unblocked columns into G: JᵀJ (n × n) when
-    J is tall, J Jᵀ (m × m) else, over the non-zero pattern of :func:`sparsity` only.
+def gram_is_tall(m: int, n: int, pattern: tuple) -> bool:
+    """Whether LM solves with JᵀJ (n × n, on the ancestor pattern) rather than J Jᵀ (m × m,
+    dense): whichever needs fewer multiply-adds to build and factor (JᵀJ on the humanoid, 35
+    joints and 30 rows: a third of the work; J Jᵀ on one long chain with a single frame)."""
+    cptr, _, rptr, _, aptr, _ = pattern
+    tall, wide = 0, m * m * m // 6
+    for a in range(m):
+        k = rptr[a + 1] - rptr[a]
+        tall += k * (k + 1) // 2
+    for i in range(n):
+        k = cptr[i + 1] - cptr[i]
+        wide += k * (k + 1) // 2
+        k = aptr[i + 1] - aptr[i]
+        tall += k * (k + 1) // 2
+    return tall <= wide
 
-    Each entry sums its products in the order of the dense product, and the skipped terms are
-    exact zeros, so the numbers are those of the dense loops (a fifth of the work on a
-    humanoid, where the Gram matrix cost more than the rest of an iteration).
-    """
+
+def gram(J: np.ndarray, pattern: tuple, tall: bool, blocked: np.ndarray, G: np.ndarray) -> None:
+    """The Gram matrix of J's unblocked columns into G: JᵀJ (n × n; the diagonal and, above
+    it, each joint's column at its ancestors, see :func:`sparsity`) when ``tall``, else the
+    upper triangle of J Jᵀ (m × m); the products over J's non-zero pattern only."""
+    cptr, crow, rptr, rcol, aptr, aidx = pattern
     m, n = J.shape
-    k = G.shape[0]
-    for c in range(k):
-        for a in range(c, k):
-            G[c, a] = 0.0
-    if m >= n:
+    if tall:
+        for j in range(n):
+            G[j, j] = 0.0
+            for p in range(aptr[j], aptr[j + 1]):
+                G[aidx[p], j] = 0.0
         for i in range(m):
             for p in range(rptr[i], rptr[i + 1]):
                 a = rcol[p]
@@ -431,6 +481,9 @@ def gram(
                     if not blocked[c]:
                         G[c, a] += v * J[i, c]
     else:
+        for c in range(m):
+            for a in range(c, m):
+                G[c, a] = 0.0
         for i in range(n):
             if blocked[i]:
                 continue
@@ -442,96 +495,118 @@ def gram(
                     G[c, a] += v * J[c, i]
 
 
-def _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d):
+def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
     """d = (JᵀJ + μI)⁻¹ Jᵀ r on the unblocked columns of J (d_i = 0 on blocked ones), by
-    Cholesky of the smaller Gram matrix: JᵀJ + μI (n × n) when J is tall, else
-    d = Jᵀ (JJᵀ + μI)⁻¹ r (m × m, the same d). Returns False if the factorisation fails (μ
-    too small for the rounding of the Gram matrix); then d is not set.
+    Cholesky of a Gram matrix (see :func:`gram_is_tall`): JᵀJ + μI = U Uᵀ, eliminated leaves
+    first on the ancestor pattern of :func:`sparsity`, or d = Jᵀ (J Jᵀ + μI)⁻¹ r (the same
+    d) with J Jᵀ + μI = UᵀU. Returns False if the factorisation fails (μ too small for the
+    rounding of the Gram matrix); then d is not set.
 
     ``G0`` is :func:`gram` of J with no column blocked, built once per Jacobian (rejected LM
-    trials change only μ); ``G``, ``y`` are work arrays of its size. A third of the work of
+    trials change only μ); ``G``, ``y`` are work arrays of its size. A fraction of the work of
     the QR of [J; √μ I] (65 × 35 on a humanoid): the damping μ > 0 keeps the Gram matrix
     positive definite, and LM needs no more accuracy than that.
     """
+    cptr, crow, _, _, aptr, aidx = pattern
     m, n = J.shape
-    tall = m >= n
-    k = n if tall else m
-    any_blocked = False
-    for i in range(n):
-        if blocked[i]:
-            any_blocked = True
-            break
-    if tall or not any_blocked:
-        for c in range(k):
-            for a in range(c, k):
-                G[c, a] = G0[c, a]
-        if any_blocked:  # JᵀJ of the free columns: G0 without the blocked rows and columns
-            for a in range(k):
-                if blocked[a]:
-                    for c in range(a + 1):
-                        G[c, a] = 0.0
-                    for c in range(a + 1, k):
-                        G[a, c] = 0.0
-    else:
-        gram(J, cptr, crow, rptr, rcol, blocked, G)
     if tall:
+        # JᵀJ of the free columns: G0 without the blocked rows and columns.
+        for j in range(n):
+            G[j, j] = 0.0 if blocked[j] else G0[j, j] + mu
+            for p in range(aptr[j], aptr[j + 1]):
+                c = aidx[p]
+                G[c, j] = 0.0 if blocked[j] or blocked[c] else G0[c, j]
+            if blocked[j]:
+                G[j, j] = mu
         for a in range(n):
             acc = 0.0
             if not blocked[a]:
                 for p in range(cptr[a], cptr[a + 1]):
                     acc += J[crow[p], a] * r[crow[p]]
             y[a] = acc
+        # U Uᵀ, right-looking from the last joint: column j of U updates its ancestors'.
+        for j in range(n - 1, -1, -1):
+            if not G[j, j] > 0.0:
+                return False
+            ujj = math.sqrt(G[j, j])
+            G[j, j] = ujj
+            for p in range(aptr[j], aptr[j + 1]):
+                G[aidx[p], j] /= ujj
+            for p in range(aptr[j], aptr[j + 1]):
+                c = aidx[p]
+                f = G[c, j]
+                for q in range(aptr[j], p + 1):
+                    e = aidx[q]
+                    G[e, c] -= G[e, j] * f
+        for j in range(n - 1, -1, -1):  # U w = y
+            y[j] /= G[j, j]
+            for p in range(aptr[j], aptr[j + 1]):
+                y[aidx[p]] -= G[aidx[p], j] * y[j]
+        for j in range(n):  # Uᵀ x = w
+            acc = y[j]
+            for p in range(aptr[j], aptr[j + 1]):
+                acc -= G[aidx[p], j] * y[aidx[p]]
+            y[j] = acc / G[j, j]
+        if not _all_finite(y):
+            return False
+        for a in range(n):
+            d[a] = 0.0 if blocked[a] else y[a]
+        return True
+    any_blocked = False
+    for i in range(n):
+        if blocked[i]:
+            any_blocked = True
+            break
+    if any_blocked:
+        gram(J, pattern, False, blocked, G)
     else:
-        for a in range(m):
-            y[a] = r[a]
-    for a in range(k):
+        for c in range(m):
+            for a in range(c, m):
+                G[c, a] = G0[c, a]
+    for a in range(m):
+        y[a] = r[a]
         G[a, a] += mu
     # In place: G's upper triangle becomes U with UᵀU = G; then y ← G⁻¹ y. Right-looking:
     # row j of U updates the rows below it entry by entry, independent operations along
-    # contiguous rows (the dot products of the left-looking form wait on each addition), and
-    # every entry meets the same operations in the same order, so the same numbers.
-    for j in range(k):
+    # contiguous rows (the dot products of the left-looking form wait on each addition).
+    for j in range(m):
         if not G[j, j] > 0.0:
             return False
         ujj = math.sqrt(G[j, j])
         G[j, j] = ujj
-        for a in range(j + 1, k):
+        for a in range(j + 1, m):
             G[j, a] /= ujj
-        for a in range(j + 1, k):
+        for a in range(j + 1, m):
             f = G[j, a]
-            for c in range(a, k):
+            for c in range(a, m):
                 G[a, c] -= f * G[j, c]
         y[j] /= ujj  # Uᵀ z = y, by columns as well
-        for a in range(j + 1, k):
+        for a in range(j + 1, m):
             y[a] -= G[j, a] * y[j]
-    for a in range(k - 1, -1, -1):  # U x = z
+    for a in range(m - 1, -1, -1):  # U x = z
         acc = y[a]
-        for i in range(a + 1, k):
+        for i in range(a + 1, m):
             acc -= G[a, i] * y[i]
         y[a] = acc / G[a, a]
     if not _all_finite(y):
         return False
-    if tall:
-        for a in range(n):
-            d[a] = 0.0 if blocked[a] else y[a]
-    else:
-        for c in range(n):
-            acc = 0.0
-            if not blocked[c]:
-                for p in range(cptr[c], cptr[c + 1]):
-                    acc += J[crow[p], c] * y[crow[p]]
-            d[c] = acc
+    for c in range(n):
+        acc = 0.0
+        if not blocked[c]:
+            for p in range(cptr[c], cptr[c + 1]):
+                acc += J[crow[p], c] * y[crow[p]]
+        d[c] = acc
     return _all_finite(d)
 
 
 def lm_active_step(
     theta: np.ndarray, J: np.ndarray, r: np.ndarray, mu: float, lower: np.ndarray,
     upper: np.ndarray, clamp: bool, A: np.ndarray, b: np.ndarray, rcond: float,
-    G0: np.ndarray, cptr: np.ndarray, crow: np.ndarray, rptr: np.ndarray, rcol: np.ndarray,
+    G0: np.ndarray, pattern: tuple, tall: bool,
 ) -> np.ndarray:  # fmt: skip
     """LM's step (JᵀJ + μI)⁻¹ Jᵀ r with :func:`active_step`'s small active set at the limits,
-    by :func:`_damped_solve` (``G0``: :func:`gram` of J, the pattern: :func:`sparsity`); the
-    QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
+    by :func:`_damped_solve` (``G0``: :func:`gram` of J on ``pattern``, :func:`sparsity`);
+    the QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
     n = theta.shape[0]
     k = G0.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
@@ -540,7 +615,7 @@ def lm_active_step(
     if not (_all_finite(r) and _all_finite(J.ravel())):
         ok = False  # the pattern would skip the NaNs of inf × 0: leave overflow to the QR
     else:
-        ok = _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d)
+        ok = _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d)
     if not ok:
         _lm_system(J, r, mu, A, b)
         return active_step(theta, A, b, lower, upper, clamp, rcond)
@@ -555,7 +630,7 @@ def lm_active_step(
                 new = True
         if not new:
             break
-        if not _damped_solve(J, r, mu, blocked, G0, cptr, crow, rptr, rcol, G, y, d):
+        if not _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
             _lm_system(J, r, mu, A, b)
             return active_step(theta, A, b, lower, upper, clamp, rcond)
     return d
@@ -639,8 +714,9 @@ def loop(
     J = np.empty((m, n))
     B = np.empty((m, n))  # Broyden's Jacobian estimate
     A, b = np.empty((m + n, n)), np.empty(m + n)  # LM's augmented system
-    cptr, crow, rptr, rcol = sparsity(mask, pos_only, m)
-    G0 = np.empty((min(m, n), min(m, n)))  # LM: the Gram matrix of J, once per Jacobian
+    pattern = sparsity(mask, pos_only, m)
+    tall = gram_is_tall(m, n, pattern)
+    G0 = np.empty((n, n)) if tall else np.empty((m, m))  # LM: J's Gram matrix, per Jacobian
     none_blocked = np.zeros(n, dtype=np.bool_)
     cand, taken, lin = np.empty(n), np.empty(n), np.empty(m)
     theta = theta0.copy()
@@ -657,7 +733,7 @@ def loop(
     if method != NEWTON:
         jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
         if method == LM:
-            gram(J, cptr, crow, rptr, rcol, none_blocked, G0)
+            gram(J, pattern, tall, none_blocked, G0)
         B[:, :] = J
         for c in range(n):
             scale = max(scale, _dot(J[:, c], J[:, c]))
@@ -682,11 +758,9 @@ def loop(
         elif method == LM:
             if not fresh:
                 jacobian(S, P, mask, pos_only, wrow, body, Tg, cols, J)
-                gram(J, cptr, crow, rptr, rcol, none_blocked, G0)
+                gram(J, pattern, tall, none_blocked, G0)
                 fresh = True
-            d = lm_active_step(
-                theta, J, r, mu, lower, upper, clamp, A, b, rcond, G0, cptr, crow, rptr, rcol
-            )
+            d = lm_active_step(theta, J, r, mu, lower, upper, clamp, A, b, rcond, G0, pattern, tall)
         else:
             d = active_step(theta, B, r, lower, upper, clamp, rcond)
         if not _project(theta, d, lower, upper, clamp, wrap_idx, wrap_ref, cand, taken):
@@ -750,6 +824,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, sparsity, gram, _damped_solve, lm_active_step, _project,
-    _converged, _lm_system, _dot, stall_update,
+    _finite_or_zero, active_step, sparsity, gram_is_tall, gram, _damped_solve, lm_active_step,
+    _project, _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip
