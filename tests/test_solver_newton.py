@@ -519,6 +519,58 @@ def test_compiled_least_squares_equals_numpy_lstsq(shape):
     assert np.all(kernels.lstsq(bad, np.ones(m), 1e-10) == 0.0)  # no step from overflow
 
 
+# Frame chains as joint masks: a humanoid-like tree (a shared base, two short legs, two arms
+# on a shared torso; wide, 30 rows × 20 joints) and a tall one; "non-tree": joint 2's
+# ancestors 0 and 1 share no chain (the ancestor pattern then falls back to dense).
+_TRUNK, _LEG, _TORSO = [0, 1, 2], [[3, 4], [5, 6]], [7, 8]
+_ARMS = [[9, 10, 11, 12, 13], [14, 15, 16, 17, 18, 19]]
+LM_MASKS = {
+    "wide tree": [_TRUNK] + [_TRUNK + leg for leg in _LEG] + [_TRUNK + _TORSO + a for a in _ARMS],
+    "tall tree": [[0, 1, 2, 3], [0, 1, 4, 5], [0, 6, 7]],
+    "non-tree": [[0, 2, 3], [1, 2, 4]],
+}
+
+
+@pytest.mark.parametrize("name", list(LM_MASKS))
+def test_lm_damped_step_equals_the_dense_solve(name):
+    """LM's step on J's non-zero pattern (JᵀJ on the ancestor pattern or J Jᵀ, each way)
+    equals (JᵀJ + μI)⁻¹ Jᵀ r over the free columns by numpy, joints blocked or not."""
+    from treeik.solvers import _newton_kernels as kernels
+
+    chains = LM_MASKS[name]
+    n = 1 + max(max(c) for c in chains)
+    mask = np.zeros((len(chains), n))
+    for g, c in enumerate(chains):
+        mask[g, c] = 1.0
+    pos_only = np.zeros(len(chains), dtype=bool)
+    m = 6 * len(chains)
+    pattern = kernels.sparsity(mask, pos_only, m)
+    if name == "non-tree":
+        assert list(pattern[5]) == [0, 0, 1, 0, 1, 2, 0, 1, 2, 3]  # every earlier joint
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for k in range(12):
+        J = rng.normal(size=(m, n)) * np.repeat(mask, 6, axis=0)
+        r = rng.normal(size=m)
+        mu = 10.0 ** -rng.uniform(0, 6)
+        blocked = rng.random(n) < (0.3 if k % 2 else 0.0)
+        free = ~blocked
+        ref = np.zeros(n)
+        Jf = J[:, free]
+        ref[free] = np.linalg.solve(Jf.T @ Jf + mu * np.eye(free.sum()), Jf.T @ r)
+        for tall in (True, False):
+            size = n if tall else m
+            G0, G = np.empty((size, size)), np.empty((size, size))
+            kernels.gram(J, pattern, tall, np.zeros(n, dtype=bool), G0)
+            d = np.full(n, np.nan)
+            assert kernels._damped_solve(J, r, mu, blocked, G0, pattern, tall, G, np.empty(size), d)
+            worst = max(worst, float(np.abs(d - ref).max() / max(1.0, np.abs(ref).max())))
+    assert worst <= 1e-9, worst
+    assert kernels.gram_is_tall(30, 20, kernels.sparsity(np.ones((5, 20)), np.zeros(5, bool), 30))
+    chain = kernels.sparsity(np.ones((1, 60)), np.zeros(1, bool), 6)  # one 60-joint chain
+    assert not kernels.gram_is_tall(6, 60, chain)  # J Jᵀ is 6 × 6 there
+
+
 # ------------------------------------------------------------------ equality constraints
 EQUALITY_XML = Path(__file__).parent / "models" / "equality.xml"
 

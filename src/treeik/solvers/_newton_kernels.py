@@ -415,17 +415,17 @@ def sparsity(mask: np.ndarray, pos_only: np.ndarray, m: int) -> tuple:
         for b in range(size):
             for a in range(b):
                 share[chain[a], chain[b]] = True
-    tree = True  # the ancestors of every joint are ancestors of each other (no fill-in)
+    # A tree when every joint's ancestors are its nearest ancestor's, plus that one: then,
+    # by induction, the ancestors of every joint are ancestors of each other (no fill-in).
+    tree = True
     for j in range(n):
-        size = 0
+        near = -1
         for c in range(j):
             if share[c, j]:
-                chain[size] = c
-                size += 1
-        for b in range(size):
-            for a in range(b):
-                if not share[chain[a], chain[b]]:
-                    tree = False
+                near = c
+        for c in range(near if near >= 0 else 0):
+            if share[c, j] != share[c, near]:
+                tree = False
     aptr = np.zeros(n + 1, dtype=np.int64)
     for j in range(n):
         aptr[j + 1] = aptr[j]
