@@ -44,8 +44,11 @@ Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on t
 Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`
 runs): compiled by Numba (:mod:`treeik.solvers.newton_jit`), or the same function as plain
 Python (``PoeSolver(..., jit=False)``, ``TREEIK_NO_JIT=1``, and the first quarter second of a
-process, see ``jit``). LM's step (JᵀJ + μI)⁻¹Jᵀe is the least-squares solution of the stacked
-system [J; √μ I] Δθ ≈ [e; 0], solved by the loop's one least-squares routine.
+process, see ``jit``). LM's step (JᵀJ + μI)⁻¹Jᵀe comes from a Cholesky factorisation of the
+Gram matrix built once per Jacobian on J's non-zero pattern (each frame's rows are zero off its
+chain; JᵀJ is eliminated leaves first, which on a tree creates no new non-zeros), or, where
+that fails, from the least-squares solution of [J; √μ I] Δθ ≈ [e; 0] by the loop's one
+least-squares routine.
 
 The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
 Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
