@@ -544,7 +544,7 @@ def test_lm_damped_step_equals_the_dense_solve(name):
         mask[g, c] = 1.0
     pos_only = np.zeros(len(chains), dtype=bool)
     m = 6 * len(chains)
-    pattern = kernels.sparsity(mask, pos_only, m)
+    pattern = kernels.sparsity(mask, pos_only)
     if name == "non-tree":
         assert list(pattern[5]) == [0, 0, 1, 0, 1, 2, 0, 1, 2, 3]  # every earlier joint
     rng = np.random.default_rng(7)
@@ -566,8 +566,8 @@ def test_lm_damped_step_equals_the_dense_solve(name):
             assert kernels._damped_solve(J, r, mu, blocked, G0, pattern, tall, G, np.empty(size), d)
             worst = max(worst, float(np.abs(d - ref).max() / max(1.0, np.abs(ref).max())))
     assert worst <= 1e-9, worst
-    assert kernels.gram_is_tall(30, 20, kernels.sparsity(np.ones((5, 20)), np.zeros(5, bool), 30))
-    chain = kernels.sparsity(np.ones((1, 60)), np.zeros(1, bool), 6)  # one 60-joint chain
+    assert kernels.gram_is_tall(30, 20, kernels.sparsity(np.ones((5, 20)), np.zeros(5, bool)))
+    chain = kernels.sparsity(np.ones((1, 60)), np.zeros(1, bool))  # one 60-joint chain
     assert not kernels.gram_is_tall(6, 60, chain)  # J Jᵀ is 6 × 6 there
 
 

@@ -362,8 +362,9 @@ def active_step(
     return d
 
 
-def sparsity(mask: np.ndarray, pos_only: np.ndarray, m: int) -> tuple:
-    """Where the stacked Jacobian can be non-zero, for :func:`gram` and :func:`_damped_solve`.
+def sparsity(mask: np.ndarray, pos_only: np.ndarray) -> tuple:
+    """Where the stacked Jacobian can be non-zero, for :func:`gram` and :func:`_damped_solve`
+    (NumPy, once per problem: the loop takes the result).
 
     Six compressed index lists (entries ``ptr[i]:ptr[i + 1]`` of ``idx``, ascending): the rows
     of each column, the columns of each row (a frame's rows are zero off its chain,
@@ -374,71 +375,25 @@ def sparsity(mask: np.ndarray, pos_only: np.ndarray, m: int) -> tuple:
     non-zeros, so the Cholesky factor of JᵀJ keeps that pattern (a leg's joints never meet an
     arm's). Where that does not hold every earlier joint counts as an ancestor (dense).
     """
-    g, n = mask.shape
-    goal = np.empty(m, dtype=np.int64)
-    row = 0
-    for q in range(g):
-        size = 3 if pos_only[q] else 6
-        for i in range(size):
-            goal[row + i] = q
-        row += size
-    cptr = np.zeros(n + 1, dtype=np.int64)
-    rptr = np.zeros(m + 1, dtype=np.int64)
-    for i in range(n):
-        for a in range(m):
-            if mask[goal[a], i] != 0.0:
-                cptr[i + 1] += 1
-                rptr[a + 1] += 1
-    for i in range(n):
-        cptr[i + 1] += cptr[i]
-    for a in range(m):
-        rptr[a + 1] += rptr[a]
-    crow = np.empty(cptr[n], dtype=np.int64)
-    rcol = np.empty(rptr[m], dtype=np.int64)
-    fill = rptr[:m].copy()
-    p = 0
-    for i in range(n):  # columns in order: each row's columns come out ascending
-        for a in range(m):
-            if mask[goal[a], i] != 0.0:
-                crow[p] = a
-                p += 1
-                rcol[fill[a]] = i
-                fill[a] += 1
-    share = np.zeros((n, n), dtype=np.bool_)  # share[c, j], c < j: on a common chain
-    chain = np.empty(n, dtype=np.int64)
-    for q in range(g):
-        size = 0
-        for j in range(n):
-            if mask[q, j] != 0.0:
-                chain[size] = j
-                size += 1
-        for b in range(size):
-            for a in range(b):
-                share[chain[a], chain[b]] = True
+    on = np.asarray(mask) != 0.0
+    n = on.shape[1]
+    nz = on[np.repeat(np.arange(on.shape[0]), np.where(pos_only, 3, 6))]  # (m, n)
+
+    def compressed(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ptr = np.concatenate([[0], np.cumsum(b.sum(axis=1))]).astype(np.int64)
+        return ptr, np.ascontiguousarray(np.nonzero(b)[1], dtype=np.int64)
+
+    cptr, crow = compressed(nz.T)
+    rptr, rcol = compressed(nz)
+    share = np.triu(on.T.astype(np.int64) @ on.astype(np.int64) > 0, 1)  # [c, j]: c < j
     # A tree when every joint's ancestors are its nearest ancestor's, plus that one: then,
     # by induction, the ancestors of every joint are ancestors of each other (no fill-in).
     tree = True
     for j in range(n):
-        near = -1
-        for c in range(j):
-            if share[c, j]:
-                near = c
-        for c in range(near if near >= 0 else 0):
-            if share[c, j] != share[c, near]:
-                tree = False
-    aptr = np.zeros(n + 1, dtype=np.int64)
-    for j in range(n):
-        aptr[j + 1] = aptr[j]
-        for c in range(j):
-            if share[c, j] or not tree:
-                aptr[j + 1] += 1
-    aidx = np.empty(aptr[n], dtype=np.int64)
-    p = 0
-    for j in range(n):
-        for c in range(j):
-            if share[c, j] or not tree:
-                aidx[p] = c
-                p += 1
+        anc = np.flatnonzero(share[:, j])
+        if anc.size and not np.array_equal(share[: anc[-1], j], share[: anc[-1], anc[-1]]):
+            tree = False
+    aptr, aidx = compressed((share if tree else np.triu(np.ones((n, n), dtype=bool), 1)).T)
     return cptr, crow, rptr, rcol, aptr, aidx
 
 
@@ -696,7 +651,8 @@ def loop(
     ori_only: np.ndarray, wrow: np.ndarray, body: bool, lower: np.ndarray, upper: np.ndarray,
     clamp: bool, wrap_idx: np.ndarray, wrap_ref: np.ndarray, theta0: np.ndarray,
     step_size: float, max_iter: int, tol_pos: float, tol_rot: float, twist: bool, rcond: float,
-    mu0: float, stall_ring: np.ndarray, stall_drop: float, hist: np.ndarray,
+    mu0: float, stall_ring: np.ndarray, stall_drop: float, hist: np.ndarray, pattern: tuple,
+    tall: bool,
 ) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray, int]:  # fmt: skip
     """Iterate one POE method from θ0 (inside the box) until a stop; see the module docstring.
 
@@ -704,6 +660,8 @@ def loop(
     rows of ``hist`` (iterates, θ0 first; zero rows: none kept) were filled. ``stall_ring`` of
     length w + 1 stops the loop once the cost fell by less than ``stall_drop`` over w
     iterations (length 1: never). Every iteration counts, rejected LM trials included.
+    ``pattern`` is :func:`sparsity` of ``mask``, ``tall`` :func:`gram_is_tall` of it (LM's
+    Gram matrix), computed once per problem.
     """
     n, g, m = theta0.shape[0], last.shape[0], wrow.shape[0]
     P, P2 = np.empty((n, 4, 4)), np.empty((n, 4, 4))
@@ -714,8 +672,6 @@ def loop(
     J = np.empty((m, n))
     B = np.empty((m, n))  # Broyden's Jacobian estimate
     A, b = np.empty((m + n, n)), np.empty(m + n)  # LM's augmented system
-    pattern = sparsity(mask, pos_only, m)
-    tall = gram_is_tall(m, n, pattern)
     G0 = np.empty((n, n)) if tall else np.empty((m, m))  # LM: J's Gram matrix, per Jacobian
     none_blocked = np.zeros(n, dtype=np.bool_)
     cand, taken, lin = np.empty(n), np.empty(n), np.empty(m)
@@ -824,6 +780,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, sparsity, gram_is_tall, gram, _damped_solve, lm_active_step,
+    _finite_or_zero, active_step, gram, _damped_solve, lm_active_step,
     _project, _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip

@@ -69,7 +69,7 @@ from treeik.model import RobotModel
 from treeik.poe.core import adjoint
 from treeik.poe.kernels import screw_scales
 from treeik.poe.tree import PoeTree
-from treeik.solvers import newton_jit
+from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
@@ -150,6 +150,9 @@ class _Problem:
             so = math.sqrt(t.orientation_cost)
             weights += [sp] * 3 if t.position_only else [so] * 3 + [sp] * 3
         self.wrow = np.array(weights)
+        #: Where J can be non-zero, and LM's Gram matrix form (see _newton_kernels.sparsity).
+        self.pattern = _newton_kernels.sparsity(self.mask, self.pos_only)
+        self.tall = bool(_newton_kernels.gram_is_tall(len(weights), n, self.pattern))
         self.body = body
         self.lower = np.ascontiguousarray(lower, dtype=float)
         self.upper = np.ascontiguousarray(upper, dtype=float)
@@ -195,7 +198,7 @@ class _Problem:
             self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
             self.clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
             float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-            ring, float(stall_drop), hist,
+            ring, float(stall_drop), hist, self.pattern, self.tall,
         )  # fmt: skip
         if not newton_jit.is_compiled(loop):
             # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE).
