@@ -651,7 +651,8 @@ def loop(
     ori_only: np.ndarray, wrow: np.ndarray, body: bool, lower: np.ndarray, upper: np.ndarray,
     clamp: bool, wrap_idx: np.ndarray, wrap_ref: np.ndarray, theta0: np.ndarray,
     step_size: float, max_iter: int, tol_pos: float, tol_rot: float, twist: bool, rcond: float,
-    mu0: float, stall_ring: np.ndarray, stall_drop: float, hist: np.ndarray, pattern: tuple,
+    mu0: float, stall_ring: np.ndarray, stall_drop: float, hist: np.ndarray, cptr: np.ndarray,
+    crow: np.ndarray, rptr: np.ndarray, rcol: np.ndarray, aptr: np.ndarray, aidx: np.ndarray,
     tall: bool,
 ) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray, int]:  # fmt: skip
     """Iterate one POE method from θ0 (inside the box) until a stop; see the module docstring.
@@ -660,10 +661,12 @@ def loop(
     rows of ``hist`` (iterates, θ0 first; zero rows: none kept) were filled. ``stall_ring`` of
     length w + 1 stops the loop once the cost fell by less than ``stall_drop`` over w
     iterations (length 1: never). Every iteration counts, rejected LM trials included.
-    ``pattern`` is :func:`sparsity` of ``mask``, ``tall`` :func:`gram_is_tall` of it (LM's
-    Gram matrix), computed once per problem.
+    ``cptr`` … ``aidx`` are :func:`sparsity` of ``mask``, ``tall`` :func:`gram_is_tall` of it
+    (LM's Gram matrix), computed once per problem (arrays, not a tuple: an ahead-of-time build
+    takes arrays and scalars).
     """
     n, g, m = theta0.shape[0], last.shape[0], wrow.shape[0]
+    pattern = (cptr, crow, rptr, rcol, aptr, aidx)
     P, P2 = np.empty((n, 4, 4)), np.empty((n, 4, 4))
     Tg, Tg2 = np.empty((g, 4, 4)), np.empty((g, 4, 4))
     r, r2 = np.empty(m), np.empty(m)

@@ -198,7 +198,7 @@ class _Problem:
             self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
             self.clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
             float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-            ring, float(stall_drop), hist, self.pattern, self.tall,
+            ring, float(stall_drop), hist, *self.pattern, self.tall,
         )  # fmt: skip
         if not newton_jit.is_compiled(loop):
             # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE).
