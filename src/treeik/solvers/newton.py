@@ -44,8 +44,11 @@ Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on t
 Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`
 runs): compiled by Numba (:mod:`treeik.solvers.newton_jit`), or the same function as plain
 Python (``PoeSolver(..., jit=False)``, ``TREEIK_NO_JIT=1``, and the first quarter second of a
-process, see ``jit``). LM's step (JᵀJ + μI)⁻¹Jᵀe is the least-squares solution of the stacked
-system [J; √μ I] Δθ ≈ [e; 0], solved by the loop's one least-squares routine.
+process, see ``jit``). LM's step (JᵀJ + μI)⁻¹Jᵀe comes from a Cholesky factorisation of the
+Gram matrix built once per Jacobian on J's non-zero pattern (each frame's rows are zero off its
+chain; JᵀJ is eliminated leaves first, which on a tree creates no new non-zeros), or, where
+that fails, from the least-squares solution of [J; √μ I] Δθ ≈ [e; 0] by the loop's one
+least-squares routine.
 
 The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
 Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
@@ -66,7 +69,7 @@ from treeik.model import RobotModel
 from treeik.poe.core import adjoint
 from treeik.poe.kernels import screw_scales
 from treeik.poe.tree import PoeTree
-from treeik.solvers import newton_jit
+from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
@@ -147,6 +150,9 @@ class _Problem:
             so = math.sqrt(t.orientation_cost)
             weights += [sp] * 3 if t.position_only else [so] * 3 + [sp] * 3
         self.wrow = np.array(weights)
+        #: Where J can be non-zero, and LM's Gram matrix form (see _newton_kernels.sparsity).
+        self.pattern = _newton_kernels.sparsity(self.mask, self.pos_only)
+        self.tall = bool(_newton_kernels.gram_is_tall(len(weights), n, self.pattern))
         self.body = body
         self.lower = np.ascontiguousarray(lower, dtype=float)
         self.upper = np.ascontiguousarray(upper, dtype=float)
@@ -192,7 +198,7 @@ class _Problem:
             self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
             self.clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
             float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-            ring, float(stall_drop), hist,
+            ring, float(stall_drop), hist, *self.pattern, self.tall,
         )  # fmt: skip
         if not newton_jit.is_compiled(loop):
             # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE).
