@@ -1,7 +1,9 @@
 """Run a job's tasks on an executor: resume, one retry, outputs committed, progress and summary.
 
 The loop keeps every worker busy with one task, reading the task stream only as fast as workers
-free up (bounded memory). A task recorded done with the same inputs and settings, whose outputs
+free up (bounded memory). Workers that replied get their next task before the parent commits
+the replies (writes outputs, appends the manifest): a worker never waits for the parent's
+writes. A task recorded done with the same inputs and settings, whose outputs
 are on disk, is skipped. A task that fails, or whose worker dies, is retried once; failing
 again, it is recorded failed with its reason and the batch goes on.
 """
@@ -123,6 +125,7 @@ def run_batch(
         leave=False,
     )
     retries: deque[Task] = deque()
+    pending: deque[Reply] = deque()  # replies not yet settled
     running: dict[str, Task] = {}
     attempts: dict[str, int] = {}
     stream = iter(tasks)
@@ -155,44 +158,45 @@ def run_batch(
                     attempts[task.key] = attempts.get(task.key, 0) + 1
                     running[task.key] = task
                     emit("dispatch", task, executor.submit(task))
-                if not started or not executor.busy():
+                if not started or not (executor.busy() or pending):
                     break
-                for reply in executor.wait():
+                if not pending:
+                    pending.extend(executor.wait())
                     t_last = time.perf_counter()
-                    task = running.pop(reply.key)
-                    n = attempts[task.key]
-                    if reply.ok:
-                        t_commit = time.perf_counter()
-                        job.commit(task, reply.result)  # outputs in place before the record
-                        manifest.record(
-                            task,
-                            "done",
-                            n,
-                            reply.seconds,
-                            worker=reply.worker,
-                            extra=job.record(reply.result),
-                        )
-                        summary.commit_s += time.perf_counter() - t_commit
-                        summary.done += 1
-                        summary.units_done += task.units
-                        summary.task_seconds += reply.seconds
-                        summary.task_cpu_s += reply.cpu_s
-                        bar.update(task.units)
-                        emit("done", task, reply.worker)
-                    elif n < MAX_ATTEMPTS:
-                        manifest.record(task, "retry", n, reply.seconds, reply.reason, reply.worker)
-                        summary.retried += 1
-                        retries.append(task)
-                        emit("retry", task, reply.reason)
-                    else:
-                        manifest.record(
-                            task, "failed", n, reply.seconds, reply.reason, reply.worker
-                        )
-                        summary.failed += 1
-                        summary.failures[task.key] = reply.reason
-                        job.discard(task)  # no stale output from an earlier run stands in for it
-                        bar.update(task.units)
-                        emit("failed", task, reply.reason)
+                    continue  # the freed workers get their next task before the parent writes
+                reply = pending.popleft()
+                task = running.pop(reply.key)
+                n = attempts[task.key]
+                if reply.ok:
+                    t_commit = time.perf_counter()
+                    job.commit(task, reply.result)  # outputs in place before the record
+                    manifest.record(
+                        task,
+                        "done",
+                        n,
+                        reply.seconds,
+                        worker=reply.worker,
+                        extra=job.record(reply.result),
+                    )
+                    summary.commit_s += time.perf_counter() - t_commit
+                    summary.done += 1
+                    summary.units_done += task.units
+                    summary.task_seconds += reply.seconds
+                    summary.task_cpu_s += reply.cpu_s
+                    bar.update(task.units)
+                    emit("done", task, reply.worker)
+                elif n < MAX_ATTEMPTS:
+                    manifest.record(task, "retry", n, reply.seconds, reply.reason, reply.worker)
+                    summary.retried += 1
+                    retries.append(task)
+                    emit("retry", task, reply.reason)
+                else:
+                    manifest.record(task, "failed", n, reply.seconds, reply.reason, reply.worker)
+                    summary.failed += 1
+                    summary.failures[task.key] = reply.reason
+                    job.discard(task)  # no stale output from an earlier run stands in for it
+                    bar.update(task.units)
+                    emit("failed", task, reply.reason)
         finally:
             if started:
                 executor.close()

@@ -76,7 +76,6 @@ def write_dir_atomic(path: str | os.PathLike[str], files: Mapping[str, bytes]) -
     """
     path = Path(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    tmp.chmod(0o777 & ~_umask())  # mkdtemp's folder is private; the outputs are ordinary files
     try:
         for name, data in files.items():
             target = (tmp / name).resolve()
@@ -84,13 +83,21 @@ def write_dir_atomic(path: str | os.PathLike[str], files: Mapping[str, bytes]) -
                 raise ValueError(f"output name {name!r} leaves its folder")
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(data)
-        old = None
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        replace_dir(tmp, path)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def replace_dir(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+    """Rename the folder ``tmp`` to ``path`` (same file system). An existing folder at ``path``
+    is moved aside first and removed after the rename."""
+    path = Path(path)
+    Path(tmp).chmod(0o777 & ~_umask())  # mkdtemp's folder is private; the outputs are ordinary
+    old = None
+    if path.exists():
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+        os.replace(path, old)
+    os.replace(tmp, path)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -4,7 +4,9 @@
 A job is sent to every worker once; the worker builds its state (model, solver) with
 :meth:`Job.setup` on its first task and reuses it for every later one. Tasks carry their inputs
 (the chunk's arrays, the clip's bytes), so a worker needs no shared file system. The parent
-writes outputs (:meth:`Job.commit`), atomically; workers only compute.
+writes what a reply carries (:meth:`Job.commit`), atomically; a job may instead let workers on
+the parent's machine (``executor.local``) rename their outputs into place themselves, before
+they reply (clips: :mod:`treeik.batch.retarget`).
 """
 
 from __future__ import annotations

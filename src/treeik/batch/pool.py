@@ -112,6 +112,7 @@ class PoolExecutor:
     """``workers`` local processes (default: the CPU count)."""
 
     name = "pool"
+    local = True  # the workers share this machine's file system
 
     def __init__(self, workers: int | None = None):
         self.workers = max(1, int(workers or os.cpu_count() or 1))

@@ -4,7 +4,8 @@ One actor per worker (``num_cpus=1`` each) holds its model and solver between ta
 a pool process does. ``address``: ``None`` starts a local cluster for the run (dashboard off)
 and stops it after; ``"auto"`` or ``"HOST:PORT"`` / ``"ray://HOST:PORT"`` joins an existing one
 (whose nodes must have treeik installed and reach the model path or use a bundled model name).
-An actor that dies charges its one task (retried by the engine) and is replaced.
+An actor that dies charges its one task (retried by the engine) and is replaced. ``local``:
+every node is this machine (a local cluster), so workers may read and write files in place.
 
 A local cluster listens on 127.0.0.1 only. Ray binds its servers (GCS, raylet, object
 manager, the workers' gRPC servers, the agents) to the node's IP, and ``ray.init`` turns a node
@@ -21,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import sys
 from collections.abc import Iterator
 from typing import Any
 
@@ -70,6 +72,16 @@ def import_ray() -> Any:
     return ray
 
 
+def _only_this_node() -> bool:
+    """Whether a cluster this process uses (none yet: a local one will start) has no node but
+    this machine's: its workers then share the parent's file system."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return True
+    here = ray.util.get_node_ip_address()
+    return all(n["NodeManagerAddress"] == here for n in ray.nodes() if n.get("Alive"))
+
+
 class RayExecutor:
     """``workers`` Ray actors (default: the cluster's CPUs, or 2 for a local cluster)."""
 
@@ -77,6 +89,7 @@ class RayExecutor:
 
     def __init__(self, workers: int | None = None, address: str | None = None):
         self.address = address or None
+        self.local = self.address is None and _only_this_node()
         self._requested = workers
         self.workers = max(1, int(workers or os.cpu_count() or 1))
         self._ray: Any = None

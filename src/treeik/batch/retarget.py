@@ -7,8 +7,11 @@ relative to the list's folder; ``#`` starts a comment). Clip ``DIR/a/walk.bvh`` 
 :func:`treeik.retarget.retarget_file`), renamed into place whole; ``OUTDIR/manifest.jsonl`` records
 each clip (input hash, status, error, headline metrics) and lets a rerun skip what is done.
 
-A task carries the clip's bytes, and the worker returns the output files' bytes, so workers on
-other machines of a Ray cluster need no shared file system; the parent writes everything.
+Workers on this machine (the process pool, a local Ray cluster) read their clip and rename its
+output folder into place themselves, and reply with its metrics only. For workers on other
+machines of a Ray cluster a task carries the clip's bytes and the reply the output files',
+which the parent writes: they need no shared file system. Clips run longest first (their
+lengths come from the files' headers), so that the workers finish close together.
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
-from treeik.batch.files import sha256_bytes, sha256_file, write_dir_atomic
+from treeik.batch.files import replace_dir, sha256_bytes, sha256_file, write_dir_atomic
 from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.errors import BatchError, TreeikError
@@ -135,7 +140,7 @@ class RetargetJob(Job):
             "options": dict(self.options),
         }
 
-    def setup(self) -> Any:
+    def setup(self) -> _WorkerState:
         from treeik.retarget import load_robot
         from treeik.solvers import qp_jit
 
@@ -146,23 +151,29 @@ class RetargetJob(Job):
         output = importlib.import_module("treeik.retarget.output")
         if self.plots:
             output.pyplot()
-        return load_robot(self.robot)  # one model per worker, for every clip
+        return _WorkerState(load_robot(self.robot))  # one model per worker, for every clip
 
-    def run(self, state: Any, task: Task) -> dict[str, Any]:
-        from treeik.retarget import retarget_file
-
+    def run(self, state: _WorkerState, task: Task) -> dict[str, Any]:
         source, data = task.payload
+        if data is None:  # a worker on the parent's machine: reads the clip, writes in place
+            target = self.clip_dir(task)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(
+                tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            )
+            try:
+                metrics = self._retarget(state, Path(source), source, tmp)
+                replace_dir(tmp, target)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+            return {"metrics": metrics}
         work = Path(tempfile.mkdtemp(prefix="treeik-clip-"))
         try:
             clip = work / Path(source).name  # same name and suffix: load_motion reads by suffix
             clip.write_bytes(data)
             out = work / "out"
-            try:
-                metrics = retarget_file(
-                    clip, state, self.mapping, out, plots=self.plots, **dict(self.options)
-                )
-            except TreeikError as exc:  # name the user's file, not the worker's copy
-                raise type(exc)(str(exc).replace(str(clip), source)) from None
+            out.mkdir()
+            metrics = self._retarget(state, clip, source, out)
             files = {
                 p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()
             }
@@ -170,13 +181,29 @@ class RetargetJob(Job):
             shutil.rmtree(work, ignore_errors=True)
         return {"files": files, "metrics": metrics}
 
+    def _retarget(self, state: _WorkerState, clip: Path, source: str, folder: Path) -> Any:
+        """Retarget ``clip`` (the user's ``source``) and write its outputs into ``folder``."""
+        from treeik.retarget import load_motion, retarget
+        from treeik.retarget.output import write_into
+
+        try:
+            motion = load_motion(clip)
+            mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
+            result = retarget(motion, state.robot, mapping, **dict(self.options))
+        except TreeikError as exc:  # name the user's file, not the worker's copy
+            raise type(exc)(str(exc).replace(str(clip), source)) from None
+        write_into(result, folder, self.plots)
+        return result.metrics
+
     def clip_dir(self, task: Task) -> Path:
         return Path(self.out_dir) / task.key
 
     def commit(self, task: Task, result: Any) -> None:
-        target = self.clip_dir(task)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        write_dir_atomic(target, result["files"])
+        """Write the clip's folder a remote worker sent (a local one renamed it into place)."""
+        if "files" in result:
+            target = self.clip_dir(task)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            write_dir_atomic(target, result["files"])
 
     def output_exists(self, task: Task) -> bool:
         return (self.clip_dir(task) / "metrics.json").is_file()
@@ -186,11 +213,66 @@ class RetargetJob(Job):
         return {k: m[k] for k in HEADLINE if k in m}
 
 
-def clip_tasks(root: Path, files: list[Path]) -> Iterator[Task]:
-    """One task per clip, its bytes read only when a worker is free for it."""
+class _WorkerState:
+    """A worker's robot, and the bundled map of each skeleton dialect it has met (parsed once)."""
+
+    def __init__(self, robot: Any):
+        self.robot = robot
+        self._maps: dict[str | None, Any] = {}
+
+    def bundled_map(self, motion: Any) -> Any:
+        from treeik.retarget.mapping import bundled_map, detect_dialect
+
+        dialect = detect_dialect(motion.joint_names)
+        if dialect not in self._maps:
+            m = bundled_map(self.robot, motion.joint_names, motion.source)  # raises: no map
+            self._maps[dialect] = m
+        return self._maps[dialect]
+
+
+def clip_seconds(path: Path) -> float:
+    """A clip's length [s] from its header (BVH ``Frames`` x ``Frame Time``, a keypoint file's
+    frames / fps), without reading its frames; 0 when the header cannot be read (the clip's
+    worker reports why)."""
+    try:
+        if path.suffix.lower() == ".npz":
+            from treeik.batch.npz import NpzRows
+
+            with NpzRows(path) as z:  # shapes from the members' headers; only fps is read
+                names = [n for n in z.names() if n not in ("fps", "parents", "offsets")]
+                frames = max(z.shape(n)[0] for n in names if len(z.shape(n)) == 2)
+            with np.load(path) as arrays:
+                return frames / float(arrays["fps"])
+        frames = frame_time = None
+        with open(path, encoding="utf-8", errors="replace") as f:
+            for line in f:  # the hierarchy, then MOTION, Frames: N, Frame Time: dt
+                key, _, value = line.strip().partition(":")
+                if key == "Frames":
+                    frames = int(value)
+                elif key == "Frame Time":
+                    frame_time = float(value)
+                    break
+        return float(frames * frame_time) if frames and frame_time else 0.0
+    except (OSError, ValueError, TypeError, KeyError, TreeikError):
+        return 0.0
+
+
+def longest_first(files: list[Path]) -> list[Path]:
+    """``files`` by clip length, longest first: the last clips to start are short ones, so the
+    workers finish close together (the longest-processing-time-first rule)."""
+    seconds = {f: clip_seconds(f) for f in files}
+    return sorted(files, key=lambda f: -seconds[f])  # stable: equal lengths keep their order
+
+
+def clip_tasks(root: Path, files: list[Path], carry: bool = True) -> Iterator[Task]:
+    """One task per clip, its bytes read (and hashed) only when a worker is free for it.
+
+    ``carry``: the task carries the clip's bytes and its reply the output files' (workers on
+    other machines); without, the worker reads the clip at its path and writes its folder in
+    place (workers on this machine: nothing large crosses a pipe or Ray's object store)."""
     for f in files:
         data = f.read_bytes()
-        yield Task(output_name(f, root), sha256_bytes(data), 1, (str(f), data))
+        yield Task(output_name(f, root), sha256_bytes(data), 1, (str(f), data if carry else None))
 
 
 def retarget_batch(
@@ -231,7 +313,7 @@ def retarget_batch(
     out.mkdir(parents=True, exist_ok=True)
     return run_batch(
         job,
-        clip_tasks(root, files),
+        clip_tasks(root, longest_first(files), carry=not getattr(executor, "local", False)),
         Manifest(out / MANIFEST_NAME),
         executor,
         total=len(files),

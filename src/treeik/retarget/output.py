@@ -29,7 +29,7 @@ from treeik.jsonio import dumps
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.pipeline import RetargetResult
 
-__all__ = ["OUTPUT_FILES", "qpos_names", "write_outputs"]
+__all__ = ["OUTPUT_FILES", "qpos_names", "write_into", "write_outputs"]
 
 OUTPUT_FILES = ("motion.npz", "motion.csv", "metrics.json")
 PLOT_FILES = ("keypoint_errors.png", "feet.png", "joint_speeds.png")
@@ -65,7 +65,7 @@ def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = 
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the outputs are ordinary files
     try:
-        _write_all(result, tmp, plots)
+        write_into(result, tmp, plots)
         if out.exists():
             # Replace our own files in an existing folder one by one (each a rename).
             for f in tmp.iterdir():
@@ -79,7 +79,9 @@ def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = 
     return out
 
 
-def _write_all(result: RetargetResult, folder: Path, plots: bool) -> None:
+def write_into(result: RetargetResult, folder: Path, plots: bool = True) -> None:
+    """Write the output files into the existing ``folder``, as they come (not atomically): for
+    a caller that renames the folder into place itself (a batch worker)."""
     names = qpos_names(result)
     with open(folder / "motion.npz", "wb") as fh:
         np.savez_compressed(
