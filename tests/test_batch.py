@@ -22,6 +22,7 @@ from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_ba
 from treeik.batch.files import write_bytes_atomic
 from treeik.batch.manifest import read_records
 from treeik.batch.npz import NpzRows
+from treeik.batch.pool import PoolExecutor
 from treeik.cli import main
 from treeik.model import load_model, rotation_to_wxyz
 from treeik.solvers import make_solver, make_target, newton_jit
@@ -401,6 +402,60 @@ def test_retarget_inputs_glob_and_list(clips: Path, tmp_path: Path) -> None:
     assert_one_line_error(
         errors.BatchError, lambda: expand_inputs(str(tmp_path / "*.bvh")), "matches no motion files"
     )
+
+
+def test_clips_run_longest_first_lengths_from_headers(clips: Path, tmp_path: Path) -> None:
+    from treeik.batch.retarget import clip_seconds, longest_first
+    from treeik.retarget import save_motion
+    from treeik.retarget.synth import make_clip
+
+    long_npz = tmp_path / "long.npz"
+    write_clip(long_npz, 0.0, frames=90)  # 3 s at 30 Hz
+    bvh = tmp_path / "walk.bvh"
+    save_motion(make_clip("walk", "cmu", fps=120, duration=2.0).motion, bvh)
+    frames = int(bvh.read_text().split("Frames:")[1].split()[0])
+    assert clip_seconds(bvh) == pytest.approx(frames / 120, rel=1e-6)
+    assert clip_seconds(clips / "a.npz") == pytest.approx(45 / 30)
+    junk = tmp_path / "junk.bvh"
+    junk.write_text("HIERARCHY\nROOT Hips\n")  # no MOTION header: its worker says why
+    assert clip_seconds(junk) == 0.0
+    order = longest_first([junk, clips / "a.npz", bvh, long_npz, clips / "b.npz"])
+    assert order == [long_npz, bvh, clips / "a.npz", clips / "b.npz", junk]
+
+
+class _RemotePool(PoolExecutor):
+    """The process pool as if its workers were on other machines (no shared file system)."""
+
+    local = False
+
+
+def test_remote_workers_get_clip_bytes_and_send_outputs(clips: Path, tmp_path: Path) -> None:
+    from treeik.batch.retarget import retarget_batch
+
+    listing = tmp_path / "two.txt"
+    listing.write_text(f"{clips / 'a.npz'}\n{clips / 'sub' / 'c.npz'}\n")
+    sent: list[object] = []
+
+    def look(event: str, task: Task, detail: str) -> None:
+        if event == "dispatch":
+            sent.append(task.payload[1])
+
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    s = retarget_batch(str(listing), "humanoid", remote, executor=_RemotePool(2), plots=False,
+                       progress=False, on_event=look)  # fmt: skip
+    assert (s.done, s.failed) == (2, 0) and all(isinstance(b, bytes) for b in sent)
+    sent.clear()
+    retarget_batch(str(listing), "humanoid", local, executor=make_executor(1), plots=False,
+                   progress=False, on_event=look)  # fmt: skip
+    assert sent == [None, None]  # a local worker reads the clip itself
+    for key in ("a", "c"):
+        got = sorted(p.name for p in (remote / key).iterdir())
+        assert got == sorted(p.name for p in (local / key).iterdir()) == [
+            "metrics.json", "motion.csv", "motion.npz"
+        ]  # fmt: skip
+        with np.load(remote / key / "motion.npz") as a, np.load(local / key / "motion.npz") as b:
+            np.testing.assert_array_equal(a["qpos"], b["qpos"])
+    assert not [p for p in local.iterdir() if p.name.startswith(".")]  # no temporary left
 
 
 # Ray: a local cluster on this machine. The first test lets the command start and stop its own;

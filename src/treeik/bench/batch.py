@@ -2,12 +2,13 @@
 
 Two batch kinds: *solve* (static 3-frame IK on the seed tree, consistent random targets from
 random starts, ``batch_problems`` problems in chunks of ``batch_chunk``) and *retarget*
-(``batch_clips`` procedural walking clips of ``batch_clip_s`` seconds at 120 Hz, written as
-BVH files, onto the bundled humanoid). Each runs on the process pool and on a local Ray cluster
-(``num_cpus=2``, started once for the section; ``--quick``: the pool only), with 1 and 2
-workers, ``batch_runs`` runs each, the worker counts alternating run by run. Throughput is
-units per second of wall time from the first dispatch to the last reply (worker start-up is
-reported apart, as ``startup_s``);
+(``batch_clips`` procedural walking clips at 120 Hz, their lengths log-spaced over
+``batch_clip_s``, 2.5 to 25 s, as a motion dataset's spread (AMASS and LAFAN1 clips run from
+seconds to a minute), written as BVH files, onto the bundled humanoid; they run longest first).
+Each runs on the process pool and on a local Ray cluster (``num_cpus=2``, started once for the
+section; ``--quick``: the pool only), with 1 and 2 workers, ``batch_runs`` runs each, the worker
+counts alternating run by run. Throughput is units per second of wall time from the first
+dispatch to the last reply (worker start-up is reported apart, as ``startup_s``);
 speed-up is the 2-worker throughput over the 1-worker one (median of runs, target >= 1.8).
 
 On a shared host the workers get less than a core each: ``task_cpu_s`` (CPU time per task)
@@ -75,14 +76,21 @@ def batch_units(cfg: BenchConfig) -> int:
     return runs * W_BATCH_RUN if cfg.batch else 0
 
 
+def clip_lengths(cfg: BenchConfig) -> list[float]:
+    """The clips' lengths [s]: ``batch_clips`` log-spaced from the shortest to the longest."""
+    shortest, longest = cfg.batch_clip_s
+    return [float(x) for x in np.geomspace(shortest, longest, cfg.batch_clips)]
+
+
 def _clips(cfg: BenchConfig, folder: Path) -> str:
-    """Write the procedural walking clips (``treeik.retarget.synth``) as BVH files."""
+    """Write the procedural walking clips (``treeik.retarget.synth``) as BVH files, named
+    shortest first (the batch runs them longest first, from their headers)."""
     from treeik.retarget import save_motion
     from treeik.retarget.synth import make_clip
 
     folder.mkdir(parents=True)
-    for i in range(cfg.batch_clips):
-        clip = make_clip("walk", "cmu", fps=120, duration=cfg.batch_clip_s + 0.1 * i)
+    for i, seconds in enumerate(clip_lengths(cfg)):
+        clip = make_clip("walk", "cmu", fps=120, duration=seconds)
         save_motion(clip.motion, folder / f"walk_{i:03d}.bvh")
     return str(folder)
 
@@ -178,7 +186,9 @@ def bench_batch(
                     continue
                 from treeik.batch.ray_cluster import init_local
 
-                init_local(ray, 2, include_dashboard=False, logging_level="ERROR")
+                init_local(
+                    ray, 2, include_dashboard=False, logging_level="ERROR", log_to_driver=False
+                )
             try:
                 ex1 = make_executor(1, use_ray=name == "ray")
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
@@ -223,7 +233,7 @@ def bench_batch(
             "problems": cfg.batch_problems,
             "chunk": cfg.batch_chunk,
             "clips": cfg.batch_clips,
-            "clip_s": cfg.batch_clip_s,
+            "clip_lengths_s": clip_lengths(cfg),
             "runs": cfg.batch_runs,
             "rows": rows,
             "roundtrip_s": roundtrip,

@@ -680,6 +680,14 @@ def _render_retarget(section: dict[str, Any] | None) -> list[str]:
     return lines
 
 
+def _lengths(section: dict[str, Any]) -> str:
+    """The batch clips' lengths, for the prose (older results: one length)."""
+    if "clip_lengths_s" not in section:
+        return f"about {section['clip_s']:g} s each"
+    n = section["clip_lengths_s"]
+    return f"{min(n):.3g} to {max(n):.3g} s long (log-spaced, {sum(n):.0f} s in all)"
+
+
 def _render_batch(section: dict[str, Any] | None) -> list[str]:
     """The batch section: throughput, speed-up and overhead per kind, executor and workers."""
     if not section or "rows" not in section:
@@ -690,7 +698,11 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
         "",
         f"solve: {section['problems']} static IK problems on the seed tree (3 full poses, random "
         f"starts, `qp`) in tasks of {section['chunk']}; retarget: {section['clips']} walking "
-        f"clips of about {section['clip_s']:g} s at 120 Hz onto the humanoid, one task each. "
+        f"clips at 120 Hz onto the humanoid, one task each, {_lengths(section)}. "
+        "Clips run longest first (their lengths come from the BVH headers): with the longest "
+        "last, 2 workers would wait on one; workers on this machine read their clip and write "
+        "its folder in place (only its metrics cross back), and get their next task before "
+        "the parent records the last one. "
         f"Median of {section['runs']} run(s). Throughput: units per second of wall time from "
         "the first dispatch to the last reply; start-up (workers, their model and solver) "
         "apart. Cores used: the workers' CPU time over wall time (the host is shared: "
@@ -721,12 +733,18 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             + f". Target: speed-up >= {section['target_speedup']:g}× on 2 workers.",
         ]
     if "host_speedup" in section:
+        ceiling = section["host_speedup"]
+        got = ", ".join(
+            f"{r['kind']} {r['executor']} {r['speedup'] / ceiling:.2f}"
+            for r in section["rows"]
+            if r["workers"] == 2
+        )
         lines.append(
             "\nThe host's own ceiling, measured before and after: two plain CPU-bound Python "
             "processes side by side did "
             + " and ".join(f"{x:.2f}" for x in section["host_speedups"])
             + "× the work of one (~2 on a quiet 2-core host; less when other processes take "
-            "the cores). No batch can beat it."
+            f"the cores). No batch can beat it; speed-up over that ceiling (median): {got}."
         )
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
