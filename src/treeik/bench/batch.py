@@ -3,7 +3,7 @@
 Two batch kinds: *solve* (static 3-frame IK on the seed tree, consistent random targets from
 random starts, ``batch_problems`` problems in chunks of ``batch_chunk``) and *retarget*
 (``batch_clips`` procedural walking clips at 120 Hz, their lengths log-spaced over
-``batch_clip_s``, 2.5 to 25 s, as a motion dataset's spread (AMASS and LAFAN1 clips run from
+``batch_clip_s``, 2.5 to 20 s, as a motion dataset's spread (AMASS and LAFAN1 clips run from
 seconds to a minute), written as BVH files, onto the bundled humanoid; they run longest first).
 Each runs on the process pool and on a local Ray cluster (``num_cpus=2``, started once for the
 section; ``--quick``: the pool only), with 1 and 2 workers, ``batch_runs`` runs each, the worker
@@ -17,9 +17,10 @@ speed-up can be told apart from the host's load.
 
 The host's own ceiling is measured beside: ``host_speedup`` is how much more work two
 processes of plain CPU-bound Python (no memory traffic, no I/O) get done side by side than one
-alone, once before and once after the runs (median). It is ~2 on a quiet 2-core host and falls
-with the other processes' load; a batch's speed-up cannot exceed it, and the ratio of the two
-tells what treeik.batch itself loses.
+alone, measured before each pair of 1- and 2-worker runs (the load of a shared host changes by
+the minute). It is ~2 on a quiet 2-core host and falls with the other processes' load; a batch's
+speed-up cannot exceed it, and ``over_ceiling`` (the row's speed-up over the median ceiling
+measured beside its runs) tells what treeik.batch itself loses.
 
 Per-task overhead: ``overhead_s`` = (wall x workers - the workers' own task time) / tasks: what
 a task costs beyond its computation (sending it, its reply, committing its output, idle
@@ -173,7 +174,7 @@ def bench_batch(
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         inputs["retarget"] = clips or _clips(cfg, work / "clips")
         skipped: dict[str, str] = {}
-        host = [host_speedup()]
+        host: list[float] = []
         rows: list[dict[str, Any]] = []
         roundtrip: dict[str, float] = {}
         for name in cfg.batch_executors:
@@ -194,7 +195,9 @@ def bench_batch(
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
                 for kind, source in inputs.items():
                     runs: dict[int, list[dict[str, float]]] = {w: [] for w in WORKERS}
+                    ceilings = []
                     for r in range(cfg.batch_runs):
+                        ceilings.append(host_speedup())
                         for w in WORKERS if r % 2 == 0 else WORKERS[::-1]:
                             s, startup = _run(kind, make_executor(w, use_ray=name == "ray"),
                                               work, source, cfg.batch_chunk)  # fmt: skip
@@ -218,17 +221,19 @@ def bench_batch(
                             advance(bar, f"batch {kind} {name} x{w}", W_BATCH_RUN)
                     for w in WORKERS:
                         med = {k: statistics.median(x[k] for x in runs[w]) for k in runs[w][0]}
-                        rows.append({"kind": kind, "executor": name, "workers": w, **med})
+                        rows.append({"kind": kind, "executor": name, "workers": w, **med,
+                                     "host_speedup": statistics.median(ceilings)})  # fmt: skip
+                    host += ceilings
             finally:
                 if ray is not None:
                     ray.shutdown()
-        host.append(host_speedup())
         for row in rows:
             one = next(
                 r for r in rows
                 if (r["kind"], r["executor"], r["workers"]) == (row["kind"], row["executor"], 1)
             )  # fmt: skip
             row["speedup"] = row["throughput"] / one["throughput"]
+            row["over_ceiling"] = row["speedup"] / row["host_speedup"]
         return {
             "problems": cfg.batch_problems,
             "chunk": cfg.batch_chunk,
@@ -239,7 +244,7 @@ def bench_batch(
             "roundtrip_s": roundtrip,
             "skipped": skipped,
             "target_speedup": TARGET_SPEEDUP,
-            "host_speedup": statistics.median(host),
+            "host_speedup": statistics.median(host) if host else None,
             "host_speedups": host,
         }
     finally:

@@ -69,11 +69,11 @@ class BenchConfig:
     retarget_clip_s: float = 10.0  # length of its walking clip [s] (120 Hz)
     retarget_runs: int = 3  # runs of each of its rows (interleaved)
     batch: bool = True  # the batch section (issue 16) on or off
-    batch_problems: int = 512  # solve-batch problems per run (seed tree, random starts)
+    batch_problems: int = 384  # solve-batch problems per run (seed tree, random starts)
     batch_chunk: int = 32  # problems per task
-    batch_clips: int = 10  # retarget clips per run
+    batch_clips: int = 8  # retarget clips per run
     # shortest and longest clip [s] (120 Hz), the others log-spaced between: a dataset's spread
-    batch_clip_s: tuple[float, float] = (2.5, 25.0)
+    batch_clip_s: tuple[float, float] = (2.5, 20.0)
     batch_runs: int = 3  # runs of each (kind, executor, workers)
     batch_trivial: int = 200  # empty tasks of the round-trip measurement
     batch_executors: tuple[str, ...] = ("pool", "ray")  # quick: the pool only (Ray starts in ~10 s)

@@ -732,19 +732,22 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             + ", ".join(f"{k} {_ms(v)} ms" for k, v in rt.items())
             + f". Target: speed-up >= {section['target_speedup']:g}× on 2 workers.",
         ]
-    if "host_speedup" in section:
-        ceiling = section["host_speedup"]
-        got = ", ".join(
-            f"{r['kind']} {r['executor']} {r['speedup'] / ceiling:.2f}"
-            for r in section["rows"]
-            if r["workers"] == 2
-        )
+    if section.get("host_speedup"):
+        two = [r for r in section["rows"] if r["workers"] == 2]
+        if all("over_ceiling" in r for r in two):
+            beside = "before each pair of runs: " + ", ".join(
+                f"{r['kind']} {r['executor']} {r['host_speedup']:.2f}× (speed-up over it "
+                f"{r['over_ceiling']:.2f})"
+                for r in two
+            )
+        else:  # older results: before and after the section
+            beside = "before and after: " + " and ".join(
+                f"{x:.2f}×" for x in section["host_speedups"]
+            )
         lines.append(
-            "\nThe host's own ceiling, measured before and after: two plain CPU-bound Python "
-            "processes side by side did "
-            + " and ".join(f"{x:.2f}" for x in section["host_speedups"])
-            + "× the work of one (~2 on a quiet 2-core host; less when other processes take "
-            f"the cores). No batch can beat it; speed-up over that ceiling (median): {got}."
+            "\nThe host's own ceiling: how much more work two plain CPU-bound Python processes "
+            "side by side do than one (~2 on a quiet 2-core host; less when other processes "
+            f"take the cores), median of the measurements {beside}. No batch can beat it."
         )
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
