@@ -216,6 +216,19 @@ def test_failures_are_retried_once_then_recorded(tmp_path: Path) -> None:
     assert records["bad"]["status"] == "failed" and records["bad"]["attempts"] == 2
 
 
+def test_a_worker_gets_its_next_task_before_the_parent_commits(tmp_path: Path) -> None:
+    events: list[tuple[str, str]] = []
+    tasks = [Task(k, k, 1, i) for i, k in enumerate("abc")]
+    s = run_batch(FlakyJob(str(tmp_path)), tasks, Manifest(tmp_path / "m.jsonl"),
+                  make_executor(1), progress=False,
+                  on_event=lambda e, t, d: events.append((e, t.key)))  # fmt: skip
+    assert s.done == 3
+    # One worker: each reply's commit ("done") comes after the next task went out.
+    assert events == [("dispatch", "a"), ("dispatch", "b"), ("done", "a"), ("dispatch", "c"),
+                      ("done", "b"), ("done", "c")]  # fmt: skip
+    assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 2, 4]
+
+
 class KernelsJob(Job):
     """Reports, from the worker, how its POE and QP solvers ran their first solves."""
 
