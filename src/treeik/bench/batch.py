@@ -2,12 +2,13 @@
 
 Two batch kinds: *solve* (static 3-frame IK on the seed tree, consistent random targets from
 random starts, ``batch_problems`` problems in chunks of ``batch_chunk``) and *retarget*
-(``batch_clips`` procedural walking clips of ``batch_clip_s`` seconds at 120 Hz, written as
-BVH files, onto the bundled humanoid). Each runs on the process pool and on a local Ray cluster
-(``num_cpus=2``, started once for the section; ``--quick``: the pool only), with 1 and 2
-workers, ``batch_runs`` runs each, the worker counts alternating run by run. Throughput is
-units per second of wall time from the first dispatch to the last reply (worker start-up is
-reported apart, as ``startup_s``);
+(``batch_clips`` procedural walking clips at 120 Hz, their lengths log-spaced over
+``batch_clip_s``, 2.5 to 20 s, as a motion dataset's spread (AMASS and LAFAN1 clips run from
+seconds to a minute), written as BVH files, onto the bundled humanoid; they run longest first).
+Each runs on the process pool and on a local Ray cluster (``num_cpus=2``, started once for the
+section; ``--quick``: the pool only), with 1 and 2 workers, ``batch_runs`` runs each, the worker
+counts alternating run by run. Throughput is units per second of wall time from the first
+dispatch to the last reply (worker start-up is reported apart, as ``startup_s``);
 speed-up is the 2-worker throughput over the 1-worker one (median of runs, target >= 1.8).
 
 On a shared host the workers get less than a core each: ``task_cpu_s`` (CPU time per task)
@@ -16,9 +17,10 @@ speed-up can be told apart from the host's load.
 
 The host's own ceiling is measured beside: ``host_speedup`` is how much more work two
 processes of plain CPU-bound Python (no memory traffic, no I/O) get done side by side than one
-alone, once before and once after the runs (median). It is ~2 on a quiet 2-core host and falls
-with the other processes' load; a batch's speed-up cannot exceed it, and the ratio of the two
-tells what treeik.batch itself loses.
+alone, measured before each pair of 1- and 2-worker runs (the load of a shared host changes by
+the minute). It is ~2 on a quiet 2-core host and falls with the other processes' load; a batch's
+speed-up cannot exceed it, and ``over_ceiling`` (the row's speed-up over the median ceiling
+measured beside its runs) tells what treeik.batch itself loses.
 
 Per-task overhead: ``overhead_s`` = (wall x workers - the workers' own task time) / tasks: what
 a task costs beyond its computation (sending it, its reply, committing its output, idle
@@ -75,14 +77,21 @@ def batch_units(cfg: BenchConfig) -> int:
     return runs * W_BATCH_RUN if cfg.batch else 0
 
 
+def clip_lengths(cfg: BenchConfig) -> list[float]:
+    """The clips' lengths [s]: ``batch_clips`` log-spaced from the shortest to the longest."""
+    shortest, longest = cfg.batch_clip_s
+    return [float(x) for x in np.geomspace(shortest, longest, cfg.batch_clips)]
+
+
 def _clips(cfg: BenchConfig, folder: Path) -> str:
-    """Write the procedural walking clips (``treeik.retarget.synth``) as BVH files."""
+    """Write the procedural walking clips (``treeik.retarget.synth``) as BVH files, named
+    shortest first (the batch runs them longest first, from their headers)."""
     from treeik.retarget import save_motion
     from treeik.retarget.synth import make_clip
 
     folder.mkdir(parents=True)
-    for i in range(cfg.batch_clips):
-        clip = make_clip("walk", "cmu", fps=120, duration=cfg.batch_clip_s + 0.1 * i)
+    for i, seconds in enumerate(clip_lengths(cfg)):
+        clip = make_clip("walk", "cmu", fps=120, duration=seconds)
         save_motion(clip.motion, folder / f"walk_{i:03d}.bvh")
     return str(folder)
 
@@ -165,7 +174,7 @@ def bench_batch(
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         inputs["retarget"] = clips or _clips(cfg, work / "clips")
         skipped: dict[str, str] = {}
-        host = [host_speedup()]
+        host: list[float] = []
         rows: list[dict[str, Any]] = []
         roundtrip: dict[str, float] = {}
         for name in cfg.batch_executors:
@@ -178,13 +187,17 @@ def bench_batch(
                     continue
                 from treeik.batch.ray_cluster import init_local
 
-                init_local(ray, 2, include_dashboard=False, logging_level="ERROR")
+                init_local(
+                    ray, 2, include_dashboard=False, logging_level="ERROR", log_to_driver=False
+                )
             try:
                 ex1 = make_executor(1, use_ray=name == "ray")
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
                 for kind, source in inputs.items():
                     runs: dict[int, list[dict[str, float]]] = {w: [] for w in WORKERS}
+                    ceilings = []
                     for r in range(cfg.batch_runs):
+                        ceilings.append(host_speedup())
                         for w in WORKERS if r % 2 == 0 else WORKERS[::-1]:
                             s, startup = _run(kind, make_executor(w, use_ray=name == "ray"),
                                               work, source, cfg.batch_chunk)  # fmt: skip
@@ -208,28 +221,30 @@ def bench_batch(
                             advance(bar, f"batch {kind} {name} x{w}", W_BATCH_RUN)
                     for w in WORKERS:
                         med = {k: statistics.median(x[k] for x in runs[w]) for k in runs[w][0]}
-                        rows.append({"kind": kind, "executor": name, "workers": w, **med})
+                        rows.append({"kind": kind, "executor": name, "workers": w, **med,
+                                     "host_speedup": statistics.median(ceilings)})  # fmt: skip
+                    host += ceilings
             finally:
                 if ray is not None:
                     ray.shutdown()
-        host.append(host_speedup())
         for row in rows:
             one = next(
                 r for r in rows
                 if (r["kind"], r["executor"], r["workers"]) == (row["kind"], row["executor"], 1)
             )  # fmt: skip
             row["speedup"] = row["throughput"] / one["throughput"]
+            row["over_ceiling"] = row["speedup"] / row["host_speedup"]
         return {
             "problems": cfg.batch_problems,
             "chunk": cfg.batch_chunk,
             "clips": cfg.batch_clips,
-            "clip_s": cfg.batch_clip_s,
+            "clip_lengths_s": clip_lengths(cfg),
             "runs": cfg.batch_runs,
             "rows": rows,
             "roundtrip_s": roundtrip,
             "skipped": skipped,
             "target_speedup": TARGET_SPEEDUP,
-            "host_speedup": statistics.median(host),
+            "host_speedup": statistics.median(host) if host else None,
             "host_speedups": host,
         }
     finally:
