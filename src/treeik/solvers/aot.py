@@ -95,20 +95,48 @@ def load(
 def matches(spec: Spec, args: tuple[Any, ...]) -> bool:
     """True if ``args`` have the types of ``spec`` exactly as Numba's dispatch would type them
     (dtype, dimensions, contiguity and writability of arrays; the kind of scalars), so the
-    extension runs the same specialisation the JIT would."""
-    if len(args) != len(spec):
-        return False
-    for a, s in zip(args, spec, strict=True):
+    extension runs the same specialisation the JIT would. A kernel called often takes
+    :func:`checker`'s function instead, which prepares the spec once."""
+    return checker(spec)(args)
+
+
+def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
+    """:func:`matches` for one ``spec``, prepared once: per call it compares dtype objects
+    and flags only (``dtype.name`` is computed in Python by NumPy: 4 µs an argument, 0.2 ms
+    a call of the POE loop)."""
+    arrays: list[tuple[np.dtype[Any], int, bool, bool] | None] = []
+    scalars: list[tuple[tuple[type, ...], bool] | None] = []
+    for s in spec:
         if s[0] == "array":
-            if type(a) is not np.ndarray or a.dtype.name != s[1] or a.ndim != s[2]:
-                return False
-            if (s[3] == "C" and not a.flags.c_contiguous) or (s[4] and not a.flags.writeable):
-                return False
+            arrays.append((np.dtype(s[1]), int(s[2]), s[3] == "C", bool(s[4])))
+            scalars.append(None)
         else:
-            kinds = _SCALARS[s[1]]
-            if not isinstance(a, kinds) or (s[1] != "bool" and isinstance(a, (bool, np.bool_))):
-                return False
-    return True
+            arrays.append(None)
+            scalars.append((_SCALARS[s[1]], s[1] == "bool"))
+    size = len(spec)
+
+    def check(args: tuple[Any, ...]) -> bool:
+        if len(args) != size:
+            return False
+        for a, arr, sc in zip(args, arrays, scalars, strict=True):
+            if arr is not None:
+                dtype, ndim, contiguous, writable = arr
+                if type(a) is not np.ndarray or a.dtype != dtype or a.ndim != ndim:
+                    return False
+                if contiguous or writable:
+                    flags = a.flags
+                    if (contiguous and not flags.c_contiguous) or (
+                        writable and not flags.writeable
+                    ):
+                        return False
+            else:
+                assert sc is not None
+                kinds, is_bool = sc
+                if not isinstance(a, kinds) or (not is_bool and isinstance(a, bool | np.bool_)):
+                    return False
+        return True
+
+    return check
 
 
 def _spec_of(arg_types: Sequence[Any]) -> Spec:

@@ -138,10 +138,12 @@ class LazyKernel:
         return self.built
 
     def _dispatch(self, i: int, fn: Callable[..., Any], spec: Any) -> Callable[..., Any]:
-        from treeik.solvers.aot import matches
+        from treeik.solvers.aot import checker
+
+        matches = checker(spec)
 
         def entry(*args: Any) -> Any:
-            if matches(spec, args):
+            if matches(args):
                 return fn(*args)
             if i == 0 and self.compiled is None and self.python_seconds < PYTHON_BUDGET_S:
                 return self._auto(*args)  # auto mode's rule, as without a build
