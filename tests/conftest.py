@@ -54,6 +54,10 @@ def assert_one_line_error(cls: type[Exception], fn: Any, *words: str) -> None:
         assert w in msg, f"{w!r} not in {msg!r}"
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_cli(
     *args: str, stderr_only: bool = False
 ) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
@@ -67,6 +71,10 @@ def start_cli(
         stderr=subprocess.PIPE if stderr_only else subprocess.STDOUT,
         text=True,
         cwd=REPO,
+        # Ctrl-C as a user's terminal delivers it: a shell starts background jobs (`pytest &`,
+        # nohup) with SIGINT ignored, which children inherit, and Python then installs no
+        # KeyboardInterrupt handler; the Ctrl-C tests would see a process that cannot be stopped.
+        preexec_fn=_default_sigint,
     )
     lines: queue.Queue[str] = queue.Queue()
     stream = proc.stderr if stderr_only else proc.stdout
