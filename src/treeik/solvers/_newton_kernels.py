@@ -450,6 +450,17 @@ def gram(J: np.ndarray, pattern: tuple, tall: bool, blocked: np.ndarray, G: np.n
                     G[c, a] += v * J[c, i]
 
 
+def _jt_dot(J, v, cptr, crow, blocked, out):
+    """out = Jᵀ v over J's column pattern (column c's rows crow[cptr[c]:cptr[c + 1]]); 0 on
+    blocked columns."""
+    for c in range(J.shape[1]):
+        acc = 0.0
+        if not blocked[c]:
+            for p in range(cptr[c], cptr[c + 1]):
+                acc += J[crow[p], c] * v[crow[p]]
+        out[c] = acc
+
+
 def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
     """d = (JᵀJ + μI)⁻¹ Jᵀ r on the unblocked columns of J (d_i = 0 on blocked ones), by
     Cholesky of a Gram matrix (see :func:`gram_is_tall`): JᵀJ + μI = U Uᵀ, eliminated leaves
@@ -473,12 +484,7 @@ def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
                 G[c, j] = 0.0 if blocked[j] or blocked[c] else G0[c, j]
             if blocked[j]:
                 G[j, j] = mu
-        for a in range(n):
-            acc = 0.0
-            if not blocked[a]:
-                for p in range(cptr[a], cptr[a + 1]):
-                    acc += J[crow[p], a] * r[crow[p]]
-            y[a] = acc
+        _jt_dot(J, r, cptr, crow, blocked, y)
         # U Uᵀ, right-looking from the last joint: column j of U updates its ancestors'.
         for j in range(n - 1, -1, -1):
             if not G[j, j] > 0.0:
@@ -545,12 +551,7 @@ def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
         y[a] = acc / G[a, a]
     if not _all_finite(y):
         return False
-    for c in range(n):
-        acc = 0.0
-        if not blocked[c]:
-            for p in range(cptr[c], cptr[c + 1]):
-                acc += J[crow[p], c] * y[crow[p]]
-        d[c] = acc
+    _jt_dot(J, y, cptr, crow, blocked, d)
     return _all_finite(d)
 
 
@@ -783,6 +784,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, gram, _damped_solve, lm_active_step,
+    _finite_or_zero, active_step, gram, _jt_dot, _damped_solve, lm_active_step,
     _project, _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip
