@@ -361,6 +361,56 @@ def test_poe_moves_the_free_base_to_reach_full_poses_from_home(humanoid, method)
         assert abs(np.linalg.norm(res.q[3:7]) - 1.0) < 1e-12
 
 
+def _random_full_poses(humanoid, rng, frames, turn: float = 0.0) -> list:
+    """Full-pose targets at FK of random in-limit joint angles, the base at qpos0 moved by
+    up to 0.3 m and turned by ``turn`` rad about z."""
+    goal = humanoid.qpos0
+    for j in humanoid.joints[1:]:
+        goal[j.qpos_adr] = rng.uniform(*j.range)
+    goal[:3] += rng.uniform(-0.3, 0.3, 3)
+    goal[3:7] = [math.cos(turn / 2), 0.0, 0.0, math.sin(turn / 2)]
+    T = humanoid.fk(goal, frames)
+    return [make_target(f, T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])) for f in frames]
+
+
+@pytest.mark.parametrize("method", ["newton", "lm", "broyden"])
+def test_poe_puts_the_base_at_its_pelvis_target_and_holds_it_there(humanoid, method) -> None:
+    """A full-pose pelvis target fixes the floating base: the solve starts with the base at
+    that pose and holds it while the limbs descend. Solved there, the pelvis error is the
+    rounding of the placement (<= 1e-12), not a descent's residual (up to the 1e-6 tolerance),
+    also for a base turned by 2 rad (the POE model is rebuilt near it)."""
+    frames = ["pelvis", "left_foot", "right_foot", "left_hand", "right_hand"]
+    solver = PoeSolver(humanoid, method)
+    rng = np.random.default_rng(23)
+    for k in range(6):
+        targets = _random_full_poses(humanoid, rng, frames, turn=2.0 if k % 2 else 0.3)
+        res = solver.solve(targets, humanoid.home_q())
+        assert res.converged, (k, res.message)
+        errors = target_errors(humanoid, res.q, targets)  # MuJoCo FK of the returned q
+        assert errors["pelvis"].position <= 1e-12 and errors["pelvis"].rotation <= 1e-12, k
+        assert max(e.position for e in errors.values()) <= 1e-6
+        assert max(e.rotation for e in errors.values()) <= 1e-6
+
+
+def test_poe_restarts_leave_the_joints_no_target_depends_on_alone(humanoid) -> None:
+    """The pelvis held at home and an out-of-reach left-hand target: every restart redraws
+    joints, but only those on the hand's chain; the legs and the right arm stay exactly at q0."""
+    solver = PoeSolver(humanoid, "lm", restarts=12)
+    q0 = humanoid.home_q()
+    T = humanoid.fk(q0, ["pelvis", "left_hand"])
+    pelvis = make_target("pelvis", T["pelvis"][:3, 3], rotation_to_wxyz(T["pelvis"][:3, :3]))
+    hand = T["left_hand"]
+    target = make_target("left_hand", hand[:3, 3] + [3.0, 0.0, 0.0], rotation_to_wxyz(hand[:3, :3]))
+    res = solver.solve([pelvis, target], q0)
+    assert not res.converged and "12 restarts" in res.message
+    chain = set(solver.tree.chain_names("left_hand"))
+    off = [j for j in humanoid.joints if j.type == "hinge" and j.name not in chain]
+    assert len(off) >= 12  # legs, right arm
+    assert all(res.q[j.qpos_adr] == q0[j.qpos_adr] for j in off)
+    moved = [j for j in humanoid.joints if j.type == "hinge" and j.name in chain]
+    assert any(res.q[j.qpos_adr] != q0[j.qpos_adr] for j in moved)
+
+
 # ---------------------------------------------------------------------- a foreign humanoid
 FOREIGN_SCENARIO = """
 name = "foreign_shift_and_wave"

@@ -142,7 +142,7 @@ def test_from_home_every_consistent_target_converges_with_restarts(seed_tree, na
     rng = np.random.default_rng(5)
     sets = [targets_at(seed_tree, random_q(seed_tree, rng)) for _ in range(40)]
     results = [make_solver(name, seed_tree).solve(t) for t in sets]
-    # Measured 200 of 200 (seed 0) for each variant with the default policy (100 restarts,
+    # Measured 200 of 200 (seed 0) for each variant with 100 restarts (the default is 200,
     # window 8).
     assert all(r.converged for r in results), [r.message for r in results if not r.converged]
     # Without restarts clamped Newton stalls in a local minimum of the boxed problem (a slide,

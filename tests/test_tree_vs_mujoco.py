@@ -165,3 +165,29 @@ def test_free_base_coordinates_agree_with_mujoco(name):
                 V = (mj_fk(theta + d, fr) - mj_fk(theta - d, fr)) / (2 * h) @ core.trans_inv(T)
                 twist = np.concatenate([core.unskew(V[:3, :3]), V[:3, 3]])
                 np.testing.assert_allclose(jacs[spec][:, i], twist, atol=2e-7)
+
+
+def test_base_coordinates_put_a_frame_fixed_to_the_base_at_a_pose():
+    """``base_coordinates``: for a frame that only the free joint moves (a site on the pelvis, the
+    pelvis body itself), the six coordinates that put it at a pose, in closed form: MuJoCo's FK
+    of ``qpos`` of those coordinates gives that pose to 1e-12, for the base turned up to 1.5 rad
+    from the reference. A frame further down the tree (a foot) has none."""
+    model = load_model("humanoid")
+    tree = PoeTree(model, model.home_q(), free_base=True)
+    data = mujoco.MjData(model.mj)
+    rng = np.random.default_rng(8)
+    for spec in ("pelvis", "body:pelvis"):
+        for _ in range(5):
+            theta = tree.theta(random_q(model, rng))
+            theta[:6] = rng.uniform(-1.5, 1.5, 6)
+            T = tree.fk(theta, spec)
+            found = tree.base_coordinates(spec, T)
+            assert found is not None and found[0] == 0
+            start = theta.copy()
+            start[:6] = 0.0
+            start[:6] = found[1]
+            data.qpos[:] = tree.qpos(start)
+            mujoco.mj_kinematics(model.mj, data)
+            np.testing.assert_allclose(frame_pose(data, model.frame(spec)), T, atol=1e-12)
+    assert tree.base_coordinates("left_foot", np.eye(4)) is None
+    assert PoeTree(model, model.home_q()).base_coordinates("pelvis", np.eye(4)) is None

@@ -61,7 +61,7 @@ class BenchConfig:
     scaling_inner: int = 20
     n_scaling_static: int = 1000  # static problems per generated tree (issue 17's 1,000)
     n_scaling_static_qp: int = 20  # qp's share of them (tens of ms a solve): first only
-    # poe's share: on the 60×8 tree it stalls through its 100 restarts (seconds a problem)
+    # poe's share: on the 60×8 tree it stalls through its 200 restarts (seconds a problem)
     n_scaling_static_poe: int = 100
     profile_calls: int = 300
     cold_start_runs: int = 5  # new processes per solver (after one unmeasured warm-up run each)

@@ -151,6 +151,9 @@ class PoeTree:
                 hi[i] = j.range[1] - self.q_ref[j.qpos_adr]
         self.theta_lower, self.theta_upper = lo, hi
         self._frames: dict[str, FrameChain] = {}
+        # Per frame spec: (first coordinate, qpos address, M) of the free joint that alone
+        # moves it, or False (see base_coordinates).
+        self._carriers: dict[str, tuple[int, int, np.ndarray] | bool] = {}
 
     # ------------------------------------------------------------------ structure
     def _body_chain(self, body: int, upto_jnt: int | None = None) -> list[int]:
@@ -219,6 +222,36 @@ class PoeTree:
         for i, a, R_ref_T in self._free_rot:
             q[a : a + 4] = rotation_to_wxyz(_rot_xyz(th[i], th[i + 1], th[i + 2]) @ R_ref_T.T)
         return q
+
+    def base_coordinates(
+        self, spec: str, T_world_frame: np.ndarray
+    ) -> tuple[int, np.ndarray] | None:
+        """The six coordinates of the free joint that alone moves frame ``spec`` (the frame is
+        fixed to a floating base), putting the frame at ``T_world_frame``: (index of the first
+        coordinate, θ of the six); None when the frame's chain is not one free joint's.
+
+        With T_world_frame = Trans(t) · Rot_{p_ref}(R) · M (module text), R = R_d M_Rᵀ and
+        t = p_d − p_ref − R (M_p − p_ref).
+        """
+        carrier = self._carriers.get(spec)
+        if carrier is None:
+            fc = self.frame(spec)
+            carrier = next(
+                (
+                    (self._free_index[j.id], j.qpos_adr, fc.M)
+                    for j in self.free
+                    if fc.chain == tuple(range(self._free_index[j.id], self._free_index[j.id] + 6))
+                ),
+                False,
+            )
+            self._carriers[spec] = carrier
+        if carrier is False:
+            return None
+        i, adr, M = carrier
+        R = T_world_frame[:3, :3] @ M[:3, :3].T
+        p_ref = self.q_ref[adr : adr + 3]
+        t = T_world_frame[:3, 3] - p_ref - R @ (M[:3, 3] - p_ref)
+        return i, np.array([*t, *_euler_xyz(R)])
 
     # ------------------------------------------------------------------ kinematics
     # The tree FK and Jacobian are treeik.poe.kernels, the functions the Newton loop runs.

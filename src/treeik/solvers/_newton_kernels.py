@@ -320,6 +320,16 @@ def _finite_or_zero(d):
     return np.zeros_like(d)
 
 
+def _hold(lower: np.ndarray, upper: np.ndarray, blocked: np.ndarray) -> bool:
+    """Block the joints held in place (a box of zero width: lower = upper); True if any."""
+    held = False
+    for i in range(lower.shape[0]):
+        if lower[i] == upper[i]:
+            blocked[i] = True
+            held = True
+    return held
+
+
 def active_step(
     theta: np.ndarray, A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     clamp: bool, rcond: float,
@@ -330,18 +340,28 @@ def active_step(
     Clamping alone lets Newton zig-zag: a joint pinned at its limit keeps taking its share of
     the step, which is then cut off. Dropping such joints lets the free joints make up for them.
     """
-    d = _finite_or_zero(lstsq(A, b, rcond))
     n = theta.shape[0]
+    blocked = np.zeros(n, dtype=np.bool_)
+    if clamp and _hold(lower, upper, blocked):
+        Am = A.copy()
+        for i in range(n):
+            if blocked[i]:
+                Am[:, i] = 0.0
+        d = _finite_or_zero(lstsq(Am, b, rcond))
+        for i in range(n):
+            if blocked[i]:
+                d[i] = 0.0
+    else:
+        d = _finite_or_zero(lstsq(A, b, rcond))
     if not clamp:
         return d
     on_limit = False
     for i in range(n):
-        if theta[i] <= lower[i] or theta[i] >= upper[i]:
+        if not blocked[i] and (theta[i] <= lower[i] or theta[i] >= upper[i]):
             on_limit = True
             break
     if not on_limit:
         return d
-    blocked = np.zeros(n, dtype=np.bool_)
     Am = A.copy()
     for _ in range(ACTIVE_SET_ROUNDS):
         new = False
@@ -566,6 +586,8 @@ def lm_active_step(
     n = theta.shape[0]
     k = G0.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
+    if clamp:
+        _hold(lower, upper, blocked)
     d = np.empty(n)
     G, y = np.empty((k, k)), np.empty(k)
     if not (_all_finite(r) and _all_finite(J.ravel())):
@@ -784,6 +806,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, active_step, gram, _jt_dot, _damped_solve, lm_active_step,
+    _finite_or_zero, _hold, active_step, gram, _jt_dot, _damped_solve, lm_active_step,
     _project, _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip

@@ -34,11 +34,22 @@ it instead. Ball joints are held at the pose they have in ``q0``.
 Measured on the seed tree (3 full-pose targets, FK of random in-limit configurations): from
 near starts every method converges. From home, without restarts, ``poe`` converges on 149 of
 200; the rest stall with a slide (J6) at its limit, a local minimum of the boxed problem. With
-the default restart policy (:class:`~treeik.solvers.policy.RestartPolicy`: up to 100 random
+the default restart policy (:class:`~treeik.solvers.policy.RestartPolicy`: up to 200 random
 restarts, a stall = the cost fell by < 1% over 8 iterations), ``poe``, ``poe-lm`` and
 ``poe-broyden`` converge on 200 of 200, from home and from random starts (median 9, 11 and 19
 iterations from home). Next to a singularity the pseudo-inverse step is huge
 (``newton``/``damped`` may end pinned at limits); ``lm`` is the robust choice there.
+
+A floating base with a full-pose target on a frame fixed to it (a pelvis target) is put at the
+pose that target gives it (:meth:`~treeik.poe.tree.PoeTree.base_coordinates`, closed form) and
+held there for the first descents of a static solve: the groups of targets that share no joint
+but the base's (two legs, the arms with the torso) then descend and restart one group at a
+time, on their own frames, and a limb in a local minimum can no longer drag the base and every
+other frame with it. Only if a group fails is the base freed for a last descent from there.
+Restarts redraw only joints some target depends on. Measured on Menagerie's Unitree G1 (29
+hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
+problems from home, ``lm``): 300 of 300 either way, median 2.6 -> 1.1 ms, mean 5.5 -> 1.4 ms; on
+the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
 
 Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on the tree FK,
 Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`
@@ -138,6 +149,8 @@ class _Problem:
         self.mask = np.zeros((len(chains), n))
         for g, c in enumerate(chains):
             self.mask[g, list(c)] = 1.0
+        self.chained = self.mask > 0.0  # goal g depends on joint i
+        self.moves = self.chained.any(axis=0)  # the joints some target depends on
         self.pos_only = np.array([t.position_only for t in targets], dtype=np.bool_)
         # position_cost = 0 on a full-pose target: its position error is neither weighted nor
         # judged (reported as 0), as in the QP solver.
@@ -187,16 +200,21 @@ class _Problem:
         stall_window: int,
         stall_drop: float,
         record_history: bool,
+        bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> _Outcome:
-        """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python)."""
+        """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python), inside
+        ``bounds`` (lower, upper) instead of the joint box if given."""
         hist = np.empty((max_iter + 1, self.n)) if record_history else self._no_history
         ring = self._rings.get(stall_window)
         if ring is None:
             ring = self._rings[stall_window] = np.zeros(stall_window + 1)
+        lower, upper, clamp = (
+            (self.lower, self.upper, self.clamp) if bounds is None else (*bounds, True)
+        )
         args = (
             method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
-            self.pos_only, self.ori_only, self.wrow, self.body, self.lower, self.upper,
-            self.clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
+            self.pos_only, self.ori_only, self.wrow, self.body, lower, upper,
+            clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
             float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
             ring, float(stall_drop), hist, *self.pattern, self.tall,
         )  # fmt: skip
@@ -245,17 +263,44 @@ def _cost(out: _Outcome) -> float:
     return sum(x * x for x in out.r.tolist())
 
 
-def _random_theta(rng: np.random.Generator, tree: PoeTree, around: np.ndarray) -> np.ndarray:
+class _Box(NamedTuple):
+    """Where restarts draw θ: the joint box, ±π for unlimited hinges and ±1 m for unlimited
+    slides around the current θ; a free joint's coordinates (``free``) are not drawn."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    limited_lower: np.ndarray
+    limited_upper: np.ndarray
+    span: np.ndarray
+    free: np.ndarray
+
+    @classmethod
+    def of(cls, tree: PoeTree) -> _Box:
+        free = [
+            i
+            for j in tree.free
+            for i in range(
+                tree.joint_names.index(f"{j.name}:x"), tree.joint_names.index(f"{j.name}:x") + 6
+            )
+        ]
+        return cls(
+            tree.theta_lower,
+            tree.theta_upper,
+            np.isfinite(tree.theta_lower),
+            np.isfinite(tree.theta_upper),
+            np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0),
+            np.array(free, dtype=np.int64),
+        )
+
+
+def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np.ndarray:
     """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides); a
     free joint's coordinates stay at ``around``'s (a base thrown a metre away or upside down
     only lengthens the descent: the other joints' random pose is the restart)."""
-    span = np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0)
-    lo = np.where(np.isfinite(tree.theta_lower), tree.theta_lower, around - span)
-    hi = np.where(np.isfinite(tree.theta_upper), tree.theta_upper, around + span)
-    theta = rng.uniform(lo, hi)
-    for j in tree.free:
-        i = tree.joint_names.index(f"{j.name}:x")
-        theta[i : i + 6] = around[i : i + 6]
+    lo = np.where(box.limited_lower, box.lower, around - box.span)
+    hi = np.where(box.limited_upper, box.upper, around + box.span)
+    theta = lo + (hi - lo) * rng.random(lo.shape[0])
+    theta[box.free] = around[box.free]
     return theta
 
 
@@ -267,7 +312,7 @@ _FULL_RESTART_EVERY = 10
 
 
 def _partial_restart(
-    rng: np.random.Generator, tree: PoeTree, problem: _Problem, out: _Outcome, around: np.ndarray
+    rng: np.random.Generator, box: _Box, problem: _Problem, out: _Outcome, around: np.ndarray
 ) -> np.ndarray:
     """The stalled θ with only the joints of the frames it did not reach drawn anew (those no
     reached frame depends on); a full random θ when there are none.
@@ -276,19 +321,21 @@ def _partial_restart(
     60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
     the ones left.
     """
-    errs = out.errs
     # Reached: within the tolerance-like bound, or far better than the worst frame (a stalled
     # compromise spreads some error over every frame that shares joints with a missed one).
-    size = errs[:, 0] / _REACHED_POS + errs[:, 1] / _REACHED_ROT
-    missed = (size > 1.0) & (size > _REACHED_SHARE * size.max())
-    if missed.any() and not missed.all():
-        kept = problem.mask[~missed].any(axis=0)
-        redraw = problem.mask[missed].any(axis=0) & ~kept
+    # (Lists: a handful of frames, where NumPy's per-call cost would dominate.)
+    size = [e[0] / _REACHED_POS + e[1] / _REACHED_ROT for e in out.errs.tolist()]
+    top = max(size)
+    missed = [x > 1.0 and x > _REACHED_SHARE * top for x in size]
+    if any(missed) and not all(missed):
+        rows = np.array(missed)
+        kept = problem.chained[~rows].any(axis=0)
+        redraw = problem.chained[rows].any(axis=0) & ~kept
         if redraw.any():
             theta = out.theta.copy()
-            theta[redraw] = _random_theta(rng, tree, around)[redraw]
+            theta[redraw] = _random_theta(rng, box, around)[redraw]
             return theta
-    return _random_theta(rng, tree, around)
+    return _random_theta(rng, box, around)
 
 
 #: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
@@ -301,6 +348,26 @@ def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
         if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
             return True
     return False
+
+
+def _place_bases(
+    tree: PoeTree, targets: list[Target], theta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """θ with every floating base that carries a full-pose target put where the target puts
+    it, and the indices of those bases' coordinates; None when no target fixes a base."""
+    if not tree.free:
+        return None
+    theta = theta.copy()
+    idx: list[int] = []
+    for t in targets:
+        if t.position_only or t.position_cost == 0.0 or t.orientation_cost == 0.0:
+            continue
+        placed = tree.base_coordinates(t.frame, t.T_world_target)
+        if placed is not None and placed[0] not in idx:
+            i, coords = placed
+            theta[i : i + 6] = coords
+            idx += range(i, i + 6)
+    return (theta, np.array(idx, dtype=np.int64)) if idx else None
 
 
 def _check_settings(
@@ -446,6 +513,7 @@ class PoeSolver(PolicyOwner, Solver):
         self._data = mujoco.MjData(model.mj)
         self._tree_cache: tuple[bytes, PoeTree, np.ndarray] | None = None
         self._problem_cache: tuple[Any, _Problem] | None = None
+        self._parts_cache: tuple[Any, list[tuple[list[int], _Problem]]] | None = None
         self._locked_idx = np.array(
             [
                 a
@@ -503,6 +571,7 @@ class PoeSolver(PolicyOwner, Solver):
             tree = PoeTree(self.model, q_ref, free_base=not self.hold_base)
             wrap = (np.array(tree.joint_types) == "hinge") & ~np.isfinite(tree.theta_lower)
             self._tree_cache = (key, tree, wrap)
+            self._box = _Box.of(tree)
             theta = tree.theta(q)
         _, tree, wrap = self._tree_cache
         return tree, wrap, theta
@@ -536,6 +605,48 @@ class PoeSolver(PolicyOwner, Solver):
         self._problem_cache = (key, problem)
         return tree, problem, theta
 
+    def _parts(
+        self, problem: _Problem, targets: list[Target], held: np.ndarray
+    ) -> list[tuple[list[int], _Problem]]:
+        """The targets in groups that share no joint outside ``held`` (goal indices, and each
+        group's problem); targets whose chain is all held are left out (nothing moves them)."""
+        key = (id(problem), held.tobytes())
+        cached = self._parts_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        free = problem.mask.copy()
+        free[:, held] = 0.0
+        groups: list[list[int]] = []
+        joints: list[np.ndarray] = []
+        for g in range(len(targets)):
+            mine = free[g] > 0
+            if not mine.any():
+                continue
+            touching = [k for k, js in enumerate(joints) if (js & mine).any()]
+            merged = [g] + [x for k in touching for x in groups[k]]
+            for k in touching:
+                mine = mine | joints[k]
+            groups = [gr for k, gr in enumerate(groups) if k not in touching] + [sorted(merged)]
+            joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
+        tree = self.tree
+        parts = []
+        for goals in groups:
+            fcs = [tree.frame(targets[g].frame) for g in goals]
+            part = _Problem(
+                tree.S,
+                tree.prev,
+                [fc.chain for fc in fcs],
+                np.array([fc.M for fc in fcs]),
+                [targets[g] for g in goals],
+                tree.theta_lower,
+                tree.theta_upper,
+                self._tree_cache[2] if self._tree_cache else np.zeros(tree.n, dtype=bool),
+                np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
+            )
+            parts.append((goals, part))
+        self._parts_cache = (key, parts)
+        return parts
+
     def _run(
         self,
         q0: np.ndarray,
@@ -548,11 +659,6 @@ class PoeSolver(PolicyOwner, Solver):
     ) -> tuple[PoeTree, _Outcome, str]:
         tree, problem, theta0 = self._problem(q0, targets)
         theta0 = np.clip(theta0, tree.theta_lower, tree.theta_upper)
-        policy = self.policy
-        rng: np.random.Generator | None = None
-        best: _Outcome | None = None
-        total, history = 0, [] if record_history else None
-        attempt = 0
         settings: dict[str, Any] = {
             "step_size": self.step_size,
             "max_iter": max_iter,
@@ -561,18 +667,84 @@ class PoeSolver(PolicyOwner, Solver):
             "convergence": self.convergence,
             "rcond": self.rcond,
             "mu0": self.mu0,
-            "stall_window": policy.stall_window if restarts else 0,
-            "stall_drop": policy.stall_drop,
+            "stall_window": self.policy.stall_window if restarts else 0,
+            "stall_drop": self.policy.stall_drop,
             "record_history": record_history,
         }
+        total, history, used = 0, [] if record_history else None, 0
+        held = _place_bases(tree, targets, theta0) if restarts else None
+        if held is not None and _base_turned_far(tree, held[0]):
+            # The placed base is far from the pose the tree was built at: rebuild it there.
+            tree, problem, theta0 = self._problem(tree.qpos(held[0]), targets)
+            held = _place_bases(tree, targets, theta0)
+        if held is not None:
+            # A full-pose target on a floating base fixes the base's pose: hold it there first.
+            # A branch stuck in a local minimum then cannot drag the base (and with it every
+            # other frame) away, and the branches that share no joint but the base's descend
+            # (and restart) one group at a time, each on its own frames. Then the base is freed.
+            theta0, idx = held
+            lower, upper = problem.lower.copy(), problem.upper.copy()
+            lower[idx] = upper[idx] = theta0[idx]
+            solved = True
+            for goals, part in self._parts(problem, targets, idx):
+                part.set_targets([targets[g] for g in goals])
+                best, total, history, more = self._descend(
+                    tree, part, theta0, restarts - used, settings, (lower, upper), total, history
+                )
+                used += more
+                theta0 = best.theta
+                solved = solved and best.converged
+            if solved:
+                loop = newton_jit.loop(self._loop_mode)
+                best = problem.run(
+                    loop,
+                    _METHOD_CODE[self.method],
+                    theta0,
+                    **{**settings, "max_iter": 0, "record_history": False},
+                )
+                if best.converged:
+                    return (
+                        tree,
+                        best._replace(iterations=total, history=history),
+                        self._say(best, max_iter, used),
+                    )
+        best, total, history, more = self._descend(
+            tree, problem, theta0, restarts - used, settings, None, total, history
+        )
+        return (
+            tree,
+            best._replace(iterations=total, history=history),
+            self._say(best, max_iter, used + more),
+        )
+
+    def _descend(
+        self,
+        tree: PoeTree,
+        problem: _Problem,
+        theta0: np.ndarray,
+        restarts: int,
+        settings: dict[str, Any],
+        bounds: tuple[np.ndarray, np.ndarray] | None,
+        total: int,
+        history: list[np.ndarray] | None,
+    ) -> tuple[_Outcome, int, list[np.ndarray] | None, int]:
+        """Descents from θ0 and up to ``restarts`` restarts (the best outcome, the iterations
+        and history so far, the restarts made), inside ``bounds`` (default the joint box)."""
+        rng: np.random.Generator | None = None
+        best: _Outcome | None = None
+        best_cost = math.inf
+        box = self._box
+        loop = newton_jit.loop(self._loop_mode)
         method = _METHOD_CODE[self.method]
+        attempt = 0
         for attempt in range(restarts + 1):
-            out = problem.run(newton_jit.loop(self._loop_mode), method, theta0, **settings)
+            out = problem.run(loop, method, theta0, bounds=bounds, **settings)
             total += out.iterations
             if history is not None and out.history is not None:
                 history += out.history
-            if best is None or _cost(out) < _cost(best):
-                best = out
+            cost = _cost(out)
+            if best is None or cost < best_cost:
+                best, best_cost = out, cost
             if out.status in (
                 newton_jit.CONVERGED,
                 newton_jit.ITERATION_LIMIT,
@@ -581,16 +753,19 @@ class PoeSolver(PolicyOwner, Solver):
                 break
             # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
             # Newton from elsewhere usually finds the global one.
-            rng = rng or policy.rng()
+            rng = rng or self.policy.rng()
             if attempt % _FULL_RESTART_EVERY == _FULL_RESTART_EVERY - 1:
-                theta0 = _random_theta(rng, tree, theta0)
+                theta0 = _random_theta(rng, box, theta0)
             else:
-                theta0 = _partial_restart(rng, tree, problem, out, theta0)
+                theta0 = _partial_restart(rng, box, problem, out, theta0)
+            # Joints no target of this problem depends on stay where they are.
+            theta0 = np.where(problem.moves, theta0, out.theta)
         assert best is not None
-        message = _message(best, self.method, max_iter, policy)
-        if attempt:
-            message = f"{message} ({attempt} restarts)"
-        return tree, best._replace(iterations=total, history=history), message
+        return best, total, history, attempt
+
+    def _say(self, best: _Outcome, max_iter: int, restarts: int) -> str:
+        message = _message(best, self.method, max_iter, self.policy)
+        return f"{message} ({restarts} restarts)" if restarts else message
 
     def solve(
         self,

@@ -34,8 +34,13 @@ DEFAULT_TOL_ROT = 1e-6  # [rad]
 # poe / poe-lm descent is left sooner than with the window of 20 (worst case 361 / 268
 # iterations instead of 581 / 356); with 20 restarts and a window of 20 (the POE solvers'
 # former defaults) poe solved 199 of 200. They are also the QP solver's own settings.
+# 200 restarts rather than 100: on the bench's 24-joint, 3-frame tree (each branch has just the
+# 6 joints of its 6-D pose) poe-lm solved 995 of 1,000 targets from home with 100 and 999 with
+# 200 (the four it gained converged after 106-121 restarts); the median is unchanged (1.1 ms),
+# a solve that cannot succeed (a target out of reach) takes twice as long: 24 instead of 13 ms
+# on the seed tree, 41 instead of 23 ms on the bundled humanoid.
 #: Default restarts of a static solve that stalls [-].
-DEFAULT_RESTARTS = 100
+DEFAULT_RESTARTS = 200
 #: Default number of iterations over which the cost must fall by ``stall_drop`` [-].
 DEFAULT_STALL_WINDOW = 8
 #: Default share by which the cost must fall over the window [-].
