@@ -301,3 +301,86 @@ def test_scaling_tree_has_the_requested_size(joints, frames):
     lo, hi = model.lower_upper()
     q = bench.random_q(model, np.random.default_rng(0))
     assert np.all(q >= lo) and np.all(q <= hi)
+
+
+def _static_summary(n: int, rate: float, median_s: float, its: float, per_it_s: float) -> dict:
+    return {
+        "n": n,
+        "success_rate": rate,
+        "time_s": {"median": median_s},
+        "iterations_median": its,
+        "per_iteration_s": per_it_s,
+    }
+
+
+def test_missed_targets_say_by_how_much_and_why():
+    """A missed static-rows target names each missed row with its gap and why (unsolved count
+    and restart budget, joints per branch of a tree, iterations × cost per iteration); a missed
+    cold start splits the slowest solver's time into interpreter, imports, solve and the rest."""
+    from treeik.bench.targets import _cold_split, judge_static_rows
+    from treeik.solvers.policy import DEFAULT_RESTARTS
+
+    rows = [
+        {
+            "label": "g1",
+            "joints": 29,
+            "static": {"poe-lm": _static_summary(1000, 1.0, 1.2e-3, 80, 15e-6)},
+        }
+    ]
+    trees = [
+        {
+            "joints": 24,
+            "frames": 3,
+            "static": {"poe-lm": _static_summary(1000, 0.995, 0.9e-3, 60, 15e-6)},
+        },
+        {
+            "joints": 60,
+            "frames": 8,
+            "static": {"poe-lm": _static_summary(1000, 0.9, 30e-3, 700, 40e-6)},
+        },
+    ]
+    sr = judge_static_rows(rows, trees)
+    assert sr["hit"] is False and sr["solver"] == "poe-lm"
+    assert sr["misses"] == ["g1: median 1.20 ms", "tree 24×3: 99.5%", "tree 60×8: 90.0%"]
+    why = sr["reasons"]
+    assert why[0] == (
+        "g1: median 1.20 ms = 80 iterations (restarts included) at 15.0 µs each, Python's "
+        "share of a restart included"
+    )
+    assert why[1].startswith(
+        f"tree 24×3: 5 of 1000 unsolved after up to {DEFAULT_RESTARTS} restarts "
+        "(6 joints per branch"
+    )
+    assert (
+        why[2].startswith("tree 60×8: 100 of 1000 unsolved") and "6.75 joints per branch" in why[2]
+    )
+    cold = {
+        "worst_solver": "poe",
+        "baselines": {
+            "python -c pass": {"wall_s": {"median": 0.05}},
+            "treeik --version": {"wall_s": {"median": 0.07}},
+        },
+        "solvers": {"poe": {"wall_s": {"median": 0.56}, "reported_time_s": {"median": 0.001}}},
+    }
+    split = _cold_split(cold)
+    assert split == pytest.approx(
+        {
+            "wall_s": 0.56,
+            "interpreter_s": 0.05,
+            "imports_s": 0.02,
+            "solve_s": 0.001,
+            "rest_s": 0.489,
+        }
+    )
+    lines = report._render_reasons(
+        {"static_rows": sr, "cold_start": {"hit": False, "solver": "poe", "split": split}}
+    )
+    assert lines[1] == "Why the misses missed (figures of this run):"
+    assert lines[-1] == (
+        "- cold start, poe: 0.56 s = 0.05 s the bare interpreter + 0.02 s treeik's imports and "
+        "argument parser (`treeik --version` minus the interpreter) + 0.001 s the solve + 0.49 s "
+        "the model, the solver's imports and set-up"
+    )
+    assert (
+        report._render_reasons({"static_rows": {"reasons": []}, "cold_start": {"hit": True}}) == []
+    )

@@ -197,6 +197,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
             val += "; failed: " + ", ".join(sorted(errs))
         gap = _gap(cs["value"], TARGET_COLD_START_S, lower_is_better=True)
         lines.append(f"| {cs['goal']} | {val} | {_hit(cs['hit'])} | {gap} |")
+    lines += _render_reasons(t)
     lines += [
         "",
         "The step ratio is the median over rounds of (treeik step time / stock tick time) on "
@@ -317,6 +318,23 @@ def _render_collision(col: dict[str, Any]) -> list[str]:
         )
         + (" Δq equal." if col["max_abs_dq_diff"] <= 1e-9 else " Δq differs."),
     ]
+
+
+def _render_reasons(t: dict[str, Any]) -> list[str]:
+    """Why each missed target of issue 17 missed, in this run's figures."""
+    reasons = list((t.get("static_rows") or {}).get("reasons") or [])
+    cs = t.get("cold_start") or {}
+    if cs.get("hit") is False and cs.get("split"):
+        sp = cs["split"]
+        reasons.append(
+            f"cold start, {cs['solver']}: {sp['wall_s']:.2f} s = {sp['interpreter_s']:.2f} s the "
+            f"bare interpreter + {sp['imports_s']:.2f} s treeik's imports and argument parser "
+            f"(`treeik --version` minus the interpreter) + {sp['solve_s']:.3f} s the solve + "
+            f"{sp['rest_s']:.2f} s the model, the solver's imports and set-up"
+        )
+    if not reasons:
+        return []
+    return ["", "Why the misses missed (figures of this run):", ""] + [f"- {r}" for r in reasons]
 
 
 def _render_humanoid_target(ht: dict[str, Any] | None) -> list[str]:

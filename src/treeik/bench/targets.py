@@ -28,6 +28,7 @@ from treeik.bench.config import (
 from treeik.bench.problems import make_bench_solver, solver_available, static_problems, step_problem
 from treeik.bench.timing import profile_top
 from treeik.model import load_model
+from treeik.solvers.policy import DEFAULT_RESTARTS
 
 
 def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
@@ -98,12 +99,36 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
         "goal": f"`treeik solve` in a new process <= {TARGET_COLD_START_S:g} s wall, every solver",
         "value": worst,
         "solver": cold.get("worst_solver"),
+        "split": _cold_split(cold),
         "errors": cold.get("errors", {}),
         "hit": None
         if worst is None and not failed
         else bool(worst is not None and worst <= TARGET_COLD_START_S and not failed),
     }
     return t
+
+
+def _cold_split(cold: dict[str, Any]) -> dict[str, float] | None:
+    """Where the slowest solver's median cold start goes: the bare interpreter, treeik's imports
+    (``--version`` minus it), the reported solve, and the rest (model, solver set-up)."""
+    worst = cold.get("worst_solver")
+    base = cold.get("baselines") or {}
+    try:
+        wall = cold["solvers"][worst]["wall_s"]["median"]
+        solve = cold["solvers"][worst]["reported_time_s"]["median"]
+        interp = base["python -c pass"]["wall_s"]["median"]
+        version = base["treeik --version"]["wall_s"]["median"]
+    except (KeyError, TypeError):
+        return None
+    if not all(isinstance(x, float) and np.isfinite(x) for x in (wall, solve, interp, version)):
+        return None
+    return {
+        "wall_s": wall,
+        "interpreter_s": interp,
+        "imports_s": version - interp,
+        "solve_s": solve,
+        "rest_s": wall - version - solve,
+    }
 
 
 def is_humanoid_row(row: dict[str, Any]) -> bool:
@@ -176,13 +201,29 @@ def judge_static_rows(
         return {"goal": goal, "value": None, "hit": None, "solver": None, "misses": []}
     rank.sort(key=lambda r: (r[0], r[1]))
     neg_succ, med, name, per = rank[0]
-    misses = []
+    misses, reasons = [], []
+    branches = _branch_joints(scaling_rows)
     for label, joints, s in per:
         why = []
         if s["success_rate"] < TARGET_ROWS_SUCCESS:
             why.append(f"{100 * s['success_rate']:.1f}%")
+            unsolved = round(s["n"] * (1.0 - s["success_rate"]))
+            reason = (
+                f"{label}: {unsolved} of {s['n']} unsolved after up to {DEFAULT_RESTARTS} restarts"
+            )
+            if label in branches:
+                reason += (
+                    f" ({branches[label]:.3g} joints per branch for its 6-D pose: a branch has "
+                    "few solutions, and its restarts must land in one of their basins)"
+                )
+            reasons.append(reason)
         if joints <= TARGET_ROWS_MEDIAN_MAX_JOINTS and s["time_s"]["median"] > TARGET_ROWS_MEDIAN_S:
             why.append(f"median {s['time_s']['median'] * 1e3:.2f} ms")
+            reasons.append(
+                f"{label}: median {s['time_s']['median'] * 1e3:.2f} ms = "
+                f"{s['iterations_median']:g} iterations (restarts included) at "
+                f"{s['per_iteration_s'] * 1e6:.1f} µs each, Python's share of a restart included"
+            )
         if why:
             misses.append(f"{label}: {', '.join(why)}")
     return {
@@ -192,7 +233,18 @@ def judge_static_rows(
         "worst_median_s": med,
         "cases": [label for label, _, _ in per],
         "misses": misses,
+        "reasons": reasons,
         "hit": not misses,
+    }
+
+
+def _branch_joints(scaling_rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Joints per branch of each scaling tree (``scaling_tree``: the trunk takes
+    joints // (frames + 1), the branches share the rest), by its static-case label."""
+    return {
+        f"tree {r['joints']}×{r['frames']}": (r["joints"] - r["joints"] // (r["frames"] + 1))
+        / r["frames"]
+        for r in scaling_rows
     }
 
 

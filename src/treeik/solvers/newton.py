@@ -48,8 +48,8 @@ time, on their own frames, and a limb in a local minimum can no longer drag the 
 other frame with it. Only if a group fails is the base freed for a last descent from there.
 Restarts redraw only joints some target depends on. Measured on Menagerie's Unitree G1 (29
 hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
-problems from home, ``lm``): 300 of 300 either way, median 2.6 -> 1.1 ms, mean 5.5 -> 1.4 ms; on
-the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
+problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
+5.5 -> 1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
 
 Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on the tree FK,
 Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`
@@ -109,7 +109,11 @@ _LOOP_NAMES = {True: "compiled", False: "python", None: "auto"}
 
 DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
 DEFAULT_RCOND = 1e-10  # singular values below rcond·σ_max are dropped [-]
-DEFAULT_MU0 = 1e-3  # initial LM damping, relative to max diag(JᵀJ) [-]
+# Initial LM damping, relative to max diag(JᵀJ) [-]. 0.1 rather than 1e-3: poe-lm from home,
+# 24-joint 3-frame tree (6 joints per branch for its pose), 1,000 targets: 999 -> 1,000 solved,
+# median 61.5 -> 29.5 iterations (1.1 -> 0.5 ms); the cost is 10-35% more iterations where the
+# first steps were already good (bundled humanoid 34 -> 45.5, seed tree 11 -> 12, G1 80.5 -> 100).
+DEFAULT_MU0 = 0.1
 DEFAULT_ITERATIONS_PER_STEP = 10  # the report's ct = 10 Newton updates per trajectory sample
 _DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
 
@@ -432,7 +436,7 @@ class PoeSolver(PolicyOwner, Solver):
         max_iter: default iteration limit of :meth:`solve`; default 100 (newton), 200 (lm,
             broyden), max(50, ⌈25/λ⌉) (damped: 2,500 at λ = 0.01).
         rcond: relative singular-value cut-off of the least-squares step [-]; default 1e-10.
-        mu0: initial Levenberg–Marquardt damping relative to max diag(JᵀJ) [-]; default 1e-3.
+        mu0: initial Levenberg–Marquardt damping relative to max diag(JᵀJ) [-]; default 0.1.
         iterations_per_step: Newton updates per :meth:`step` call; default 10 (the report's
             ``ct = 10`` per trajectory sample).
         convergence: ``pose`` (default): each frame's position error [m] and rotation angle [rad]
