@@ -320,13 +320,9 @@ def test_missed_targets_say_by_how_much_and_why():
     from treeik.bench.targets import _cold_split, judge_static_rows
     from treeik.solvers.policy import DEFAULT_RESTARTS
 
-    rows = [
-        {
-            "label": "g1",
-            "joints": 29,
-            "static": {"poe-lm": _static_summary(1000, 1.0, 1.2e-3, 80, 15e-6)},
-        }
-    ]
+    g1 = _static_summary(1000, 1.0, 1.2e-3, 80, 15e-6)
+    g1.update(first_descent_rate=0.125, restarts_mean=4.25)
+    rows = [{"label": "g1", "joints": 29, "static": {"poe-lm": g1}}]
     trees = [
         {
             "joints": 24,
@@ -345,7 +341,8 @@ def test_missed_targets_say_by_how_much_and_why():
     why = sr["reasons"]
     assert why[0] == (
         "g1: median 1.20 ms = 80 iterations (restarts included) at 15.0 µs each, Python's "
-        "share of a restart included"
+        "share of a restart included; the first descent from home solved 12.5% of the "
+        "problems, the rest restarted (4.25 restarts a solve on average)"
     )
     assert why[1].startswith(
         f"tree 24×3: 5 of 1000 unsolved after up to {DEFAULT_RESTARTS} restarts "
@@ -384,3 +381,14 @@ def test_missed_targets_say_by_how_much_and_why():
     assert (
         report._render_reasons({"static_rows": {"reasons": []}, "cold_start": {"hit": True}}) == []
     )
+
+
+def test_batch_section_says_how_much_a_task_slows_beside_a_second_worker():
+    rows = [
+        {"kind": "retarget", "executor": "pool", "workers": 1, "task_cpu_s": 0.400},
+        {"kind": "retarget", "executor": "pool", "workers": 2, "task_cpu_s": 0.452},
+        {"kind": "solve", "executor": "ray", "workers": 1, "task_cpu_s": 0.250},
+        {"kind": "solve", "executor": "ray", "workers": 2, "task_cpu_s": 0.240},
+    ]
+    growth = report._task_cpu_growth(rows)
+    assert growth == pytest.approx({"retarget pool": 13.0, "solve ray": -4.0})

@@ -392,6 +392,22 @@ def test_poe_puts_the_base_at_its_pelvis_target_and_holds_it_there(humanoid, met
         assert max(e.rotation for e in errors.values()) <= 1e-6
 
 
+def test_results_count_their_restarts(humanoid) -> None:
+    """``IKResult.restarts``: 0 when the first descent solves, the number made otherwise (the
+    QP's and POE's alike), as the message says."""
+    q0 = humanoid.home_q()
+    poses = humanoid.fk(q0, ["pelvis", "left_hand"])
+    P, T = poses["pelvis"], poses["left_hand"]
+    pelvis = make_target("pelvis", P[:3, 3], rotation_to_wxyz(P[:3, :3]))  # the base held
+    near = make_target("left_hand", T[:3, 3] + [0.02, 0.0, 0.0], rotation_to_wxyz(T[:3, :3]))
+    far = make_target("left_hand", T[:3, 3] + [3.0, 0.0, 0.0], rotation_to_wxyz(T[:3, :3]))
+    for solver in (QPSolver(humanoid, restarts=2), PoeSolver(humanoid, "lm", restarts=2)):
+        assert solver.solve([pelvis, near], q0).restarts == 0
+        res = solver.solve([pelvis, far], q0, max_iter=300)
+        assert not res.converged and res.restarts == 2, res.message
+        assert "2 restart" in res.message
+
+
 def test_poe_restarts_leave_the_joints_no_target_depends_on_alone(humanoid) -> None:
     """The pelvis held at home and an out-of-reach left-hand target: every restart redraws
     joints, but only those on the hand's chain; the legs and the right arm stay exactly at q0."""
@@ -402,7 +418,8 @@ def test_poe_restarts_leave_the_joints_no_target_depends_on_alone(humanoid) -> N
     hand = T["left_hand"]
     target = make_target("left_hand", hand[:3, 3] + [3.0, 0.0, 0.0], rotation_to_wxyz(hand[:3, :3]))
     res = solver.solve([pelvis, target], q0)
-    assert not res.converged and "12 restarts" in res.message
+    assert not res.converged and "12 restarts" in res.message and res.restarts == 12
+    assert res.to_dict()["restarts"] == 12
     chain = set(solver.tree.chain_names("left_hand"))
     off = [j for j in humanoid.joints if j.type == "hinge" and j.name not in chain]
     assert len(off) >= 12  # legs, right arm

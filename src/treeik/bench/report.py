@@ -800,6 +800,26 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             "side by side do than one (~2 on a quiet 2-core host; less when other processes "
             f"take the cores), median of the measurements {beside}. No batch can beat it."
         )
+    growth = _task_cpu_growth(section["rows"])
+    if growth:
+        lines.append(
+            "\nA task's CPU time with two workers side by side, against one: "
+            + ", ".join(f"{k} {v:+.0f}%" for k, v in growth.items())
+            + ". The same task costs more CPU beside a second busy worker on this host; with "
+            "its own time that much longer, 2 workers cannot reach 2× whatever the batch layer "
+            "does (speed-up <= 2 / (1 + growth), before overhead)."
+        )
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
     return lines
+
+
+def _task_cpu_growth(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Per kind and executor: the 2-worker task CPU time over the 1-worker one, minus 1 [%]."""
+    by = {(r["kind"], r["executor"], r["workers"]): r.get("task_cpu_s") for r in rows}
+    out = {}
+    for (kind, ex, w), cpu in by.items():
+        one = by.get((kind, ex, 1))
+        if w == 2 and cpu and one:
+            out[f"{kind} {ex}"] = 100.0 * (cpu / one - 1.0)
+    return out

@@ -48,7 +48,14 @@ def run_static(
     data = mujoco.MjData(model.mj)
     home = model.home_q()
     raw: dict[str, dict[str, list[float]]] = {
-        name: {"time_s": [], "success": [], "iterations": [], "flag_agrees": [], "crashed": []}
+        name: {
+            "time_s": [],
+            "success": [],
+            "iterations": [],
+            "restarts": [],
+            "flag_agrees": [],
+            "crashed": [],
+        }
         for name in solvers
     }
     names = list(solvers)
@@ -66,6 +73,7 @@ def run_static(
                 rec["time_s"].append(time.perf_counter() - t0)
                 rec["success"].append(0.0)
                 rec["iterations"].append(math.nan)
+                rec["restarts"].append(math.nan)
                 rec["flag_agrees"].append(math.nan)
                 rec["crashed"].append(1.0)
                 continue
@@ -74,10 +82,17 @@ def run_static(
             rec["time_s"].append(elapsed)
             rec["success"].append(1.0 if ok else 0.0)
             rec["iterations"].append(float(res.iterations))
+            rec["restarts"].append(float(getattr(res, "restarts", math.nan)))
             rec["flag_agrees"].append(1.0 if bool(res.converged) == ok else 0.0)
             rec["crashed"].append(0.0)
         advance(progress, label, W_STATIC)
     return raw
+
+
+def _finite_mean(x: np.ndarray, rec: dict[str, list[float]]) -> float:
+    """Mean of ``x`` over the solves that reported their restarts (nan if none did)."""
+    known = np.isfinite(np.asarray(rec["restarts"], dtype=float))
+    return float(np.mean(x[known])) if known.any() else math.nan
 
 
 def summarize_static(raw: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
@@ -95,6 +110,9 @@ def summarize_static(raw: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
             "iterations_median": float(np.nanmedian(it)) if np.any(np.isfinite(it)) else math.nan,
             # Cost of one update [s]: separates the kernel's cost from how many updates it takes.
             "per_iteration_s": summary((t[it > 0] / it[it > 0]).tolist())["median"],
+            # Share of solves that their first descent ended (no restart), and restarts' mean.
+            "first_descent_rate": _finite_mean(np.asarray(rec["restarts"]) == 0.0, rec),
+            "restarts_mean": _finite_mean(np.asarray(rec["restarts"]), rec),
             "flag_agreement": float(np.nanmean(rec["flag_agrees"]))
             if np.any(np.isfinite(rec["flag_agrees"]))
             else math.nan,

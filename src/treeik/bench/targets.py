@@ -219,11 +219,18 @@ def judge_static_rows(
             reasons.append(reason)
         if joints <= TARGET_ROWS_MEDIAN_MAX_JOINTS and s["time_s"]["median"] > TARGET_ROWS_MEDIAN_S:
             why.append(f"median {s['time_s']['median'] * 1e3:.2f} ms")
-            reasons.append(
+            reason = (
                 f"{label}: median {s['time_s']['median'] * 1e3:.2f} ms = "
                 f"{s['iterations_median']:g} iterations (restarts included) at "
                 f"{s['per_iteration_s'] * 1e6:.1f} µs each, Python's share of a restart included"
             )
+            first = s.get("first_descent_rate", float("nan"))
+            if np.isfinite(first):
+                reason += (
+                    f"; the first descent from home solved {100 * first:.1f}% of the problems, "
+                    f"the rest restarted ({s['restarts_mean']:.2f} restarts a solve on average)"
+                )
+            reasons.append(reason)
         if why:
             misses.append(f"{label}: {', '.join(why)}")
     return {

@@ -444,6 +444,7 @@ class IKResult:
         history: optional (iterations + 1)×nq array of iterates.
         constraint_residual: largest |residual| of the model's equality constraints that the
             solver holds, at ``q`` ([m] or [rad]); None when the model declares none.
+        restarts: random restarts the solve made after stalls (0: its first descent ended it).
     """
 
     solver: str
@@ -455,6 +456,7 @@ class IKResult:
     message: str = ""
     history: np.ndarray | None = field(default=None, repr=False)
     constraint_residual: float | None = None
+    restarts: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """The CLI's JSON form."""
@@ -469,6 +471,7 @@ class IKResult:
             },
             "message": self.message,
             "constraint_residual": self.constraint_residual,
+            "restarts": int(self.restarts),
         }
 
 

@@ -155,6 +155,7 @@ class _Problem:
             self.mask[g, list(c)] = 1.0
         self.chained = self.mask > 0.0  # goal g depends on joint i
         self.moves = self.chained.any(axis=0)  # the joints some target depends on
+        self.parts: dict[bytes, list[_Part]] = {}  # PoeSolver._parts, by the held coordinates
         self.pos_only = np.array([t.position_only for t in targets], dtype=np.bool_)
         # position_cost = 0 on a full-pose target: its position error is neither weighted nor
         # judged (reported as 0), as in the QP solver.
@@ -295,6 +296,28 @@ class _Box(NamedTuple):
             np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0),
             np.array(free, dtype=np.int64),
         )
+
+    def subset(self, idx: np.ndarray) -> _Box:
+        """The box of the coordinates ``idx`` (in that order)."""
+        return _Box(
+            self.lower[idx],
+            self.upper[idx],
+            self.limited_lower[idx],
+            self.limited_upper[idx],
+            self.span[idx],
+            np.flatnonzero(np.isin(idx, self.free)).astype(np.int64),
+        )
+
+
+class _Part(NamedTuple):
+    """A group of targets that shares no joint with the others but held ones: its goals (indices
+    into the solve's targets), the tree's coordinates it depends on, its problem on those
+    coordinates alone and their restart box."""
+
+    goals: list[int]
+    idx: np.ndarray
+    problem: _Problem
+    box: _Box
 
 
 def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np.ndarray:
@@ -517,7 +540,6 @@ class PoeSolver(PolicyOwner, Solver):
         self._data = mujoco.MjData(model.mj)
         self._tree_cache: tuple[bytes, PoeTree, np.ndarray] | None = None
         self._problem_cache: tuple[Any, _Problem] | None = None
-        self._parts_cache: tuple[Any, list[tuple[list[int], _Problem]]] | None = None
         self._locked_idx = np.array(
             [
                 a
@@ -609,21 +631,20 @@ class PoeSolver(PolicyOwner, Solver):
         self._problem_cache = (key, problem)
         return tree, problem, theta
 
-    def _parts(
-        self, problem: _Problem, targets: list[Target], held: np.ndarray
-    ) -> list[tuple[list[int], _Problem]]:
-        """The targets in groups that share no joint outside ``held`` (goal indices, and each
-        group's problem); targets whose chain is all held are left out (nothing moves them)."""
-        key = (id(problem), held.tobytes())
-        cached = self._parts_cache
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        free = problem.mask.copy()
-        free[:, held] = 0.0
+    def _parts(self, problem: _Problem, targets: list[Target], held: np.ndarray) -> list[_Part]:
+        """The targets in groups that share no joint outside ``held``, each with a problem on
+        the coordinates its frames depend on alone; targets whose chain is all held are left
+        out (nothing moves them). Kept with ``problem`` (its frames do not change)."""
+        key = held.tobytes()
+        cached = problem.parts.get(key)
+        if cached is not None:
+            return cached
+        free = problem.chained.copy()
+        free[:, held] = False
         groups: list[list[int]] = []
         joints: list[np.ndarray] = []
         for g in range(len(targets)):
-            mine = free[g] > 0
+            mine = free[g]
             if not mine.any():
                 continue
             touching = [k for k, js in enumerate(joints) if (js & mine).any()]
@@ -632,23 +653,28 @@ class PoeSolver(PolicyOwner, Solver):
                 mine = mine | joints[k]
             groups = [gr for k, gr in enumerate(groups) if k not in touching] + [sorted(merged)]
             joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
-        tree = self.tree
+        tree, wrap = self.tree, self._tree_cache[2] if self._tree_cache else None
+        q_ref = np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0)
         parts = []
         for goals in groups:
             fcs = [tree.frame(targets[g].frame) for g in goals]
+            # A frame depends on its chain only, and a chain holds every ancestor's coordinate:
+            # the group's problem needs no other joint (FK and Jacobian over fewer joints).
+            idx = np.array(sorted({i for fc in fcs for i in fc.chain}), dtype=np.int64)
+            pos = {int(i): k for k, i in enumerate(idx)}
             part = _Problem(
-                tree.S,
-                tree.prev,
-                [fc.chain for fc in fcs],
+                tree.S[:, idx],
+                np.array([pos[int(p)] if p >= 0 else -1 for p in tree.prev[idx]], dtype=np.int64),
+                [tuple(pos[i] for i in fc.chain) for fc in fcs],
                 np.array([fc.M for fc in fcs]),
                 [targets[g] for g in goals],
-                tree.theta_lower,
-                tree.theta_upper,
-                self._tree_cache[2] if self._tree_cache else np.zeros(tree.n, dtype=bool),
-                np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
+                tree.theta_lower[idx],
+                tree.theta_upper[idx],
+                np.zeros(idx.size, dtype=bool) if wrap is None else wrap[idx],
+                q_ref[idx],
             )
-            parts.append((goals, part))
-        self._parts_cache = (key, parts)
+            parts.append(_Part(goals, idx, part, self._box.subset(idx)))
+        problem.parts[key] = parts
         return parts
 
     def _run(
@@ -660,7 +686,9 @@ class PoeSolver(PolicyOwner, Solver):
         tol_rot: float,
         record_history: bool,
         restarts: int = 0,
-    ) -> tuple[PoeTree, _Outcome, str]:
+    ) -> tuple[PoeTree, _Outcome, str, int]:
+        """Descents from q0 (restarts after stalls): the tree, the best outcome, why it
+        stopped and how many restarts were made."""
         tree, problem, theta0 = self._problem(q0, targets)
         theta0 = np.clip(theta0, tree.theta_lower, tree.theta_upper)
         settings: dict[str, Any] = {
@@ -690,13 +718,26 @@ class PoeSolver(PolicyOwner, Solver):
             lower, upper = problem.lower.copy(), problem.upper.copy()
             lower[idx] = upper[idx] = theta0[idx]
             solved = True
-            for goals, part in self._parts(problem, targets, idx):
-                part.set_targets([targets[g] for g in goals])
-                best, total, history, more = self._descend(
-                    tree, part, theta0, restarts - used, settings, (lower, upper), total, history
+            for part in self._parts(problem, targets, idx):
+                part.problem.set_targets([targets[g] for g in part.goals])
+                own: list[np.ndarray] | None = [] if history is not None else None
+                best, total, own, more = self._descend(
+                    part.box,
+                    part.problem,
+                    theta0[part.idx],
+                    restarts - used,
+                    settings,
+                    (lower[part.idx], upper[part.idx]),
+                    total,
+                    own,
                 )
                 used += more
-                theta0 = best.theta
+                for th in own or ():  # the group's iterates as the tree's θ
+                    full = theta0.copy()
+                    full[part.idx] = th
+                    history.append(full)  # type: ignore[union-attr]
+                theta0 = theta0.copy()
+                theta0[part.idx] = best.theta
                 solved = solved and best.converged
             if solved:
                 loop = newton_jit.loop(self._loop_mode)
@@ -711,19 +752,21 @@ class PoeSolver(PolicyOwner, Solver):
                         tree,
                         best._replace(iterations=total, history=history),
                         self._say(best, max_iter, used),
+                        used,
                     )
         best, total, history, more = self._descend(
-            tree, problem, theta0, restarts - used, settings, None, total, history
+            self._box, problem, theta0, restarts - used, settings, None, total, history
         )
         return (
             tree,
             best._replace(iterations=total, history=history),
             self._say(best, max_iter, used + more),
+            used + more,
         )
 
     def _descend(
         self,
-        tree: PoeTree,
+        box: _Box,
         problem: _Problem,
         theta0: np.ndarray,
         restarts: int,
@@ -732,12 +775,12 @@ class PoeSolver(PolicyOwner, Solver):
         total: int,
         history: list[np.ndarray] | None,
     ) -> tuple[_Outcome, int, list[np.ndarray] | None, int]:
-        """Descents from θ0 and up to ``restarts`` restarts (the best outcome, the iterations
-        and history so far, the restarts made), inside ``bounds`` (default the joint box)."""
+        """Descents from θ0 and up to ``restarts`` restarts drawn in ``box`` (the best
+        outcome, the iterations and history so far, the restarts made), inside ``bounds``
+        (default the joint box)."""
         rng: np.random.Generator | None = None
         best: _Outcome | None = None
         best_cost = math.inf
-        box = self._box
         loop = newton_jit.loop(self._loop_mode)
         method = _METHOD_CODE[self.method]
         attempt = 0
@@ -808,7 +851,7 @@ class PoeSolver(PolicyOwner, Solver):
                 isinstance(restarts, int) and not isinstance(restarts, bool) and restarts >= 0
             ):
                 raise SolverError(f"restarts must be an integer >= 0, got {restarts!r}")
-            tree, out, message = self._run(
+            tree, out, message, made = self._run(
                 q0, items, n_iter, tol_pos, tol_rot, record_history, restarts
             )
             q = tree.qpos(out.theta)
@@ -830,6 +873,7 @@ class PoeSolver(PolicyOwner, Solver):
             errors=errors,
             message=message,
             history=history,
+            restarts=made,
         )
 
     def step(
@@ -846,7 +890,7 @@ class PoeSolver(PolicyOwner, Solver):
             raise SolverError(f"dt must be a finite number > 0 [s], got {dt!r}")
         items = [t.extrapolated(dt) for t in self._check_targets(targets)]
         q = self.model.check_q(q)
-        tree, out, _ = self._run(
+        tree, out, _, _ = self._run(
             q, items, self.iterations_per_step, DEFAULT_TOL_POS, DEFAULT_TOL_ROT, False
         )
         return tree.qpos(out.theta)

@@ -958,6 +958,7 @@ class _StaticSearch:
             message=message,
             history=np.array(self.history) if self.history is not None else None,
             constraint_residual=residual,
+            restarts=self.restarts,
         )
 
 
