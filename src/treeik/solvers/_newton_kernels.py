@@ -330,6 +330,19 @@ def _hold(lower: np.ndarray, upper: np.ndarray, blocked: np.ndarray) -> bool:
     return held
 
 
+def _blocked_lstsq(A: np.ndarray, b: np.ndarray, blocked: np.ndarray, rcond: float) -> np.ndarray:
+    """The least-squares d of A d ≈ b without the blocked columns (d = 0 on them)."""
+    Am = A.copy()
+    for i in range(A.shape[1]):
+        if blocked[i]:
+            Am[:, i] = 0.0
+    d = _finite_or_zero(lstsq(Am, b, rcond))
+    for i in range(A.shape[1]):
+        if blocked[i]:
+            d[i] = 0.0
+    return d
+
+
 def active_step(
     theta: np.ndarray, A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     clamp: bool, rcond: float,
@@ -343,14 +356,7 @@ def active_step(
     n = theta.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
     if clamp and _hold(lower, upper, blocked):
-        Am = A.copy()
-        for i in range(n):
-            if blocked[i]:
-                Am[:, i] = 0.0
-        d = _finite_or_zero(lstsq(Am, b, rcond))
-        for i in range(n):
-            if blocked[i]:
-                d[i] = 0.0
+        d = _blocked_lstsq(A, b, blocked, rcond)
     else:
         d = _finite_or_zero(lstsq(A, b, rcond))
     if not clamp:
@@ -362,7 +368,6 @@ def active_step(
             break
     if not on_limit:
         return d
-    Am = A.copy()
     for _ in range(ACTIVE_SET_ROUNDS):
         new = False
         for i in range(n):
@@ -372,13 +377,7 @@ def active_step(
                 new = True
         if not new:
             break
-        for i in range(n):
-            if blocked[i]:
-                Am[:, i] = 0.0
-        d = _finite_or_zero(lstsq(Am, b, rcond))
-        for i in range(n):
-            if blocked[i]:
-                d[i] = 0.0
+        d = _blocked_lstsq(A, b, blocked, rcond)
     return d
 
 
@@ -806,6 +805,6 @@ def loop(
 #: Every function :func:`loop` calls, for Numba to compile with it (see newton_jit).
 JITABLE = (
     evaluate, _to_body, jacobian, _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq,
-    _finite_or_zero, _hold, active_step, gram, _jt_dot, _damped_solve, lm_active_step,
-    _project, _converged, _lm_system, _dot, stall_update,
+    _finite_or_zero, _hold, _blocked_lstsq, active_step, gram, _jt_dot, _damped_solve,
+    lm_active_step, _project, _converged, _lm_system, _dot, stall_update,
 )  # fmt: skip
