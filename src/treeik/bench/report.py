@@ -804,10 +804,10 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
     if growth:
         lines.append(
             "\nA task's CPU time with two workers side by side, against one: "
-            + ", ".join(f"{k} {v:+.0f}%" for k, v in growth.items())
-            + ". The same task costs more CPU beside a second busy worker on this host; with "
-            "its own time that much longer, 2 workers cannot reach 2× whatever the batch layer "
-            "does (speed-up <= 2 / (1 + growth), before overhead)."
+            + ", ".join(f"{k} {round(v):+d}%" for k, v in growth.items())
+            + ". Where a task costs more CPU beside a second busy worker, 2 workers cannot "
+            "reach 2× whatever the batch layer does: speed-up <= 2 / (1 + growth), before "
+            "overhead."
         )
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
