@@ -24,6 +24,7 @@ from treeik.bench import report
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.config import BenchConfig
 from treeik.bench.timing import advance, progress_bar
+from treeik.errors import ConfigurationError
 from treeik.model import RobotModel
 from treeik.solvers.registry import solver_names
 
@@ -392,3 +393,45 @@ def test_batch_section_says_how_much_a_task_slows_beside_a_second_worker():
     ]
     growth = report._task_cpu_growth(rows)
     assert growth == pytest.approx({"retarget pool": 13.0, "solve ray": -4.0})
+
+
+def test_bench_only_runs_the_sections_it_names(tmp_path):
+    """``--only static,cold_start``: those two sections in the JSON and the report, the other
+    sections absent and their targets "not measured" (null in the JSON), the command line
+    recorded with ``--only``; a misspelt section is refused at once, nothing written."""
+    out, js = tmp_path / "b.md", tmp_path / "b.json"
+    argv = [sys.executable, "-m", "treeik", "bench", "--quick", "--no-progress"]
+    proc = subprocess.run(
+        [*argv, "--only", "static,cold_start", "--out", str(out), "--json", str(js)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    results = _strict_json(js.read_text())
+    assert results["sections"] == ["static", "cold_start"]
+    assert {"static", "cold_start"} <= set(results) and not {"step", "peers", "batch"} & set(
+        results
+    )
+    targets = results["targets"]
+    assert targets["static_success"]["hit"] is not None and targets["cold_start"]["hit"] is not None
+    for key in ("step_ratio", "peer_speedup", "humanoid_tick", "static_rows"):
+        assert targets[key]["hit"] is None, key
+    assert "--only static,cold_start" in results["command"]
+    md = out.read_text()
+    assert "## Static IK (seed tree" in md and "## Cold start" in md
+    assert "## Step latency" not in md and "## Batches" not in md
+    assert "Sections run (`--only`): static, cold_start." in md
+    bad = subprocess.run(
+        [*argv, "--only", "static,stpe", "--out", str(tmp_path / "x.md")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and not (tmp_path / "x.md").exists()
+    assert bad.stderr.strip().splitlines() == [
+        "treeik bench: error: --only: unknown section(s) stpe; sections: step, step_rows, "
+        "collision, static, static_rows, peers, scaling, cold_start, retarget, batch"
+    ]
+    with pytest.raises(ConfigurationError, match="unknown bench section"):
+        bench.run_bench(quick=True, only=["nope"], progress=False)

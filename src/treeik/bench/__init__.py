@@ -46,7 +46,7 @@ from typing import Any
 from treeik.bench.batch import batch_units, bench_batch
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.collision import bench_collision, collision_total_units
-from treeik.bench.config import W_COLD, W_STATIC, W_STEP, BenchConfig, w_scaling
+from treeik.bench.config import SECTIONS, W_COLD, W_STATIC, W_STEP, BenchConfig, w_scaling
 from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
 from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
@@ -57,6 +57,7 @@ from treeik.bench.static import bench_static, bench_static_rows
 from treeik.bench.step import bench_step, bench_step_rows, humanoid_rows, step_total_units
 from treeik.bench.targets import judge_targets, profile_misses
 from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, summary
+from treeik.errors import ConfigurationError
 
 __all__ = [
     "BenchConfig",
@@ -89,9 +90,12 @@ def bench_command(
     progress: bool,
     note: str | None,
     models: Sequence[tuple[str, Sequence[str]]] = (),
+    only: Sequence[str] | None = None,
 ) -> str:
     """The ``treeik bench`` command line that runs :func:`run_bench` with these arguments."""
     argv = ["treeik", "bench"] + (["--quick"] if cfg.quick else []) + ["--seed", str(cfg.seed)]
+    if only is not None:
+        argv += ["--only", ",".join(only)]
     if out is not None:
         argv += ["--out", os.fspath(out)]
     if json_path is not None:
@@ -113,59 +117,78 @@ def run_bench(
     seed: int = 0,
     note: str | None = None,
     models: Sequence[tuple[str, Sequence[str]]] = (),
+    only: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Run every section; write the Markdown report to ``out`` and the raw figures to
-    ``json_path`` (either may be ``None``; missing folders are created). Returns the results
-    dict, whose ``command`` is the ``treeik bench`` command line of these arguments.
+    """Run every section (or those in ``only``, names from :data:`SECTIONS`); write the
+    Markdown report to ``out`` and the raw figures to ``json_path`` (either may be ``None``;
+    missing folders are created). Returns the results dict, whose ``command`` is the ``treeik
+    bench`` command line of these arguments. A target whose sections did not run is "not
+    measured".
 
     ``models`` adds robot rows to the step section: (MJCF path or bundled name, frames)."""
     from treeik.solvers.registry import solver_names
 
+    unknown = sorted(set(only or ()) - set(SECTIONS))
+    if unknown:
+        raise ConfigurationError(
+            f"unknown bench section(s) {', '.join(unknown)}; sections: {', '.join(SECTIONS)}"
+        )
+    picked = [name for name in SECTIONS if only is None or name in only]
     cfg = BenchConfig.make(quick, seed)
     cold_solvers = solver_names()
     rows = humanoid_rows(models)
-    total = (
-        step_total_units(cfg)
-        + collision_total_units(cfg)
-        + W_STEP * cfg.step_rounds * len(rows)
-        + 2 * W_STATIC * cfg.n_static
-        + W_STATIC * cfg.n_static_rows * len(rows)
-        + 2 * cfg.n_peer
-        + len(scaling_sizes(cfg)) * w_scaling(cfg)
-        + W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1)
-        + retarget_units(cfg)
-        + batch_units(cfg)
-    )
+    units = {
+        "step": step_total_units(cfg),
+        "step_rows": W_STEP * cfg.step_rounds * len(rows),
+        "collision": collision_total_units(cfg),
+        "static": 2 * W_STATIC * cfg.n_static,
+        "static_rows": W_STATIC * cfg.n_static_rows * len(rows),
+        "peers": 2 * cfg.n_peer,
+        "scaling": len(scaling_sizes(cfg)) * w_scaling(cfg),
+        "cold_start": W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1),
+        "retarget": retarget_units(cfg),
+        "batch": batch_units(cfg),
+    }
+    total = sum(units[name] for name in picked)
+    run = {
+        "step": lambda bar: bench_step(cfg, bar),
+        "step_rows": lambda bar: bench_step_rows(cfg, rows, bar),
+        "collision": lambda bar: bench_collision(cfg, bar),
+        "static": lambda bar: bench_static(cfg, bar),
+        "static_rows": lambda bar: bench_static_rows(cfg, rows, bar),
+        "peers": lambda bar: bench_peers(cfg, bar),
+        "scaling": lambda bar: bench_scaling(cfg, bar),
+        "cold_start": lambda bar: bench_cold_start(cfg, cold_solvers, bar),
+        "retarget": lambda bar: bench_retarget(cfg, bar),
+        "batch": lambda bar: bench_batch(cfg, bar),
+    }
     t0 = time.perf_counter()
     results: dict[str, Any] = {
-        "command": bench_command(cfg, out, json_path, progress, note, models),
+        "command": bench_command(
+            cfg, out, json_path, progress, note, models, None if only is None else picked
+        ),
         "machine": machine_info(),
         "config": asdict(cfg),
         "note": note,
+        "sections": picked,
     }
     with warnings.catch_warnings():
         # qpsolvers warns on every dense→sparse conversion (osqp, clarabel): that conversion is
         # part of what stock mink costs with those backends; thousands of warnings bury the bar.
         warnings.filterwarnings("ignore", message="Converted matrix")
         with progress_bar(total, enabled=progress) as bar:
-            results["step"] = bench_step(cfg, bar)
-            results["step_rows"] = bench_step_rows(cfg, rows, bar)
-            results["collision"] = bench_collision(cfg, bar)
-            results["static"] = bench_static(cfg, bar)
-            results["static_rows"] = bench_static_rows(cfg, rows, bar)
-            results["peers"] = bench_peers(cfg, bar)
-            results["scaling"] = bench_scaling(cfg, bar)
-            results["cold_start"] = bench_cold_start(cfg, cold_solvers, bar)
-            results["retarget"] = bench_retarget(cfg, bar)
-            results["batch"] = bench_batch(cfg, bar)
+            for name in picked:
+                results[name] = run[name](bar)
         results["targets"] = judge_targets(results)
         results["profiles"] = profile_misses(results, cfg)
     results["elapsed_s"] = time.perf_counter() - t0
     if out is not None:
         out_path = Path(out)
         img_path = out_path.parent / "img" / "bench_scaling.png"
-        plot_scaling(results["scaling"], img_path, cfg)
-        image = os.path.relpath(img_path, out_path.parent)
+        image = None
+        if "scaling" in results:
+            plot_scaling(results["scaling"], img_path, cfg)
+            image = os.path.relpath(img_path, out_path.parent)
         out_path.parent.mkdir(parents=True, exist_ok=True)
         out_path.write_text(render_markdown(results, image), encoding="utf-8")
     if json_path is not None:

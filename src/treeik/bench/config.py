@@ -39,6 +39,21 @@ TARGET_ROWS_MAX_FRAMES = 8
 TARGET_ROWS_MEDIAN_MAX_JOINTS = 36
 
 
+#: The sections of a run, in the order they run (``treeik bench --only`` picks some).
+SECTIONS = (
+    "step",
+    "step_rows",
+    "collision",
+    "static",
+    "static_rows",
+    "peers",
+    "scaling",
+    "cold_start",
+    "retarget",
+    "batch",
+)
+
+
 # ---------------------------------------------------------------------- configuration
 @dataclass
 class BenchConfig:

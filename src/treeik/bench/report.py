@@ -9,6 +9,7 @@ from typing import Any
 
 from treeik.bench.config import (
     DT,
+    SECTIONS,
     TARGET_COLD_START_S,
     TARGET_COLLISION_RATIO,
     TARGET_HUMANOID_RATIO,
@@ -89,16 +90,22 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if results.get("note"):
         lines += ["", results["note"]]
     lines += _render_choice(results)
+    if results.get("sections") and len(results["sections"]) < len(SECTIONS):
+        lines += ["", "Sections run (`--only`): " + ", ".join(results["sections"]) + "."]
     lines += _render_targets(results["targets"])
-    lines += _render_step(results["step"])
+    if "step" in results:
+        lines += _render_step(results["step"])
     if "collision" in results:
         lines += _render_collision(results["collision"])
     if "step_rows" in results:
         lines += _render_step_rows(results["step_rows"])
-    lines += _render_static(results["static"])
+    if "static" in results:
+        lines += _render_static(results["static"])
     lines += _render_static_rows(results.get("static_rows"))
-    lines += _render_peers(results["peers"])
-    lines += _render_scaling(results["scaling"], image)
+    if "peers" in results:
+        lines += _render_peers(results["peers"])
+    if "scaling" in results:
+        lines += _render_scaling(results["scaling"], image)
     if "cold_start" in results:
         lines += _render_cold_start(results["cold_start"])
     lines += _render_retarget(results.get("retarget"))

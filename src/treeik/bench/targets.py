@@ -34,7 +34,8 @@ from treeik.solvers.policy import DEFAULT_RESTARTS
 def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
     """Hit / miss of issue 6's targets and issue 17's cold start, with the figures they were
     judged on."""
-    step = results["step"]
+    # A section that did not run (``treeik bench --only``) leaves its targets not measured.
+    step = results.get("step") or {"backends": {}}
     ratio = step.get("judged_ratio")
     diffs = [e["max_abs_dq_diff"] for e in step["backends"].values() if "max_abs_dq_diff" in e]
     t: dict[str, Any] = {
@@ -46,7 +47,7 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
             "max_abs_dq_diff": max(diffs) if diffs else None,
         }
     }
-    best = results["static"].get("best")
+    best = (results.get("static") or {}).get("best")
     t["static_success"] = {
         "goal": f"best solver >= {100 * TARGET_SUCCESS:.1f}% success (home and random starts)",
         "value": None if best is None else best["min_success_rate"],
@@ -59,7 +60,7 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
         "solver": None if best is None else best["solver"],
         "hit": None if best is None else bool(best["max_median_time_s"] <= TARGET_MEDIAN_S),
     }
-    peers = results["peers"]
+    peers = results.get("peers") or {}
     if peers.get("starts"):
         speed = min(
             min(e["speedup_all"]["median"], e["speedup_both_solved"]["median"])
@@ -92,6 +93,8 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
     t["static_rows"] = judge_static_rows(
         results.get("static_rows") or [], (results.get("scaling") or {}).get("rows") or []
     )
+    if "static_rows" not in results or "scaling" not in results:  # judged on part of its rows
+        t["static_rows"].update(value=None, hit=None, misses=[], reasons=[])
     cold = results.get("cold_start") or {}
     worst = cold.get("worst_median_s")
     failed = bool(cold.get("errors"))
@@ -266,14 +269,14 @@ def profile_misses(results: dict[str, Any], cfg: BenchConfig) -> dict[str, Any]:
     model = load_model("seed_tree")
     rng = np.random.default_rng([cfg.seed, 5])
     if targets["step_ratio"]["hit"] is False:
-        backend = results["step"]["judged_backend"]
+        backend = results["step"]["judged_backend"]  # measured: the step section ran
         solver = make_bench_solver("qp", model, backend=backend)
         q, tg = step_problem(model, rng, SEED_FRAMES)
         out["step"] = {
             "what": f"treeik QPSolver.step ({backend}), seed tree",
             **profile_top(lambda: solver.step(q, tg, DT), cfg.profile_calls),
         }
-    best = results["static"].get("best")
+    best = (results.get("static") or {}).get("best")
     for key in ("static_success", "static_median"):
         if targets[key]["hit"] is False and best is not None and "static" not in out:
             solver = make_bench_solver(best["solver"], model)

@@ -6,6 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
+from treeik.bench.config import SECTIONS
 from treeik.errors import ConfigurationError
 
 
@@ -21,8 +22,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "humanoids, treeik poe against modern_robotics.IKinSpace, and cost vs joints and "
             "frames on generated trees; the wall time of `treeik solve` in a new process per "
             "solver (cold start); retargeting frames/s and quality; batch throughput on 1 and 2 "
-            "workers (process pool and a local Ray cluster). A full run takes about 25 minutes "
-            "on 2 cores. Contestants run interleaved; ratios are "
+            "workers (process pool and a local Ray cluster). A full run takes 10-25 minutes "
+            "on 2 cores; --only runs some sections. Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),
@@ -54,6 +55,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--frames",
         metavar="A,B,C",
         help="the --model row's frame tasks: comma-separated site, body or geom names",
+    )
+    p.add_argument(
+        "--only",
+        metavar="SECTION[,SECTION]",
+        help="run these sections only (targets of the others: not measured): "
+        + ", ".join(SECTIONS),
     )
     p.set_defaults(func=run)
 
@@ -94,6 +101,20 @@ def _model_rows(spec: str | None, frames: str | None) -> list[tuple[str, list[st
     return [(spec, names)]
 
 
+def _sections(spec: str | None) -> list[str] | None:
+    """``--only``'s sections, checked now (not after minutes of the ones before)."""
+    if spec is None:
+        return None
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    unknown = [n for n in names if n not in SECTIONS]
+    if not names or unknown:
+        raise ConfigurationError(
+            f"--only: unknown section(s) {', '.join(unknown) or repr(spec)}; sections: "
+            + ", ".join(SECTIONS)
+        )
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
     from treeik.bench import render_markdown, run_bench
 
@@ -103,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
         if path:
             _check_writable(flag, Path(path))  # before minutes of measuring, not after
     models = _model_rows(args.model, args.frames)
+    only = _sections(args.only)
     res = run_bench(
         quick=args.quick,
         out=args.out,
@@ -111,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         note=args.note,
         models=models,
+        only=only,
     )
     if not args.out:
         # No report file: the report itself is the output (without the plot, which needs a file).
