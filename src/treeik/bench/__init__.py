@@ -46,7 +46,15 @@ from typing import Any
 from treeik.bench.batch import batch_units, bench_batch
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.collision import bench_collision, collision_total_units
-from treeik.bench.config import SECTIONS, W_COLD, W_STATIC, W_STEP, BenchConfig, w_scaling
+from treeik.bench.config import (
+    SECTIONS,
+    W_COLD,
+    W_STATIC,
+    W_STEP,
+    BenchConfig,
+    check_sections,
+    w_scaling,
+)
 from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
 from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
@@ -57,7 +65,6 @@ from treeik.bench.static import bench_static, bench_static_rows
 from treeik.bench.step import bench_step, bench_step_rows, humanoid_rows, step_total_units
 from treeik.bench.targets import judge_targets, profile_misses
 from treeik.bench.timing import interleaved_times, paired_ratio, progress_bar, summary
-from treeik.errors import ConfigurationError
 
 __all__ = [
     "BenchConfig",
@@ -128,12 +135,7 @@ def run_bench(
     ``models`` adds robot rows to the step section: (MJCF path or bundled name, frames)."""
     from treeik.solvers.registry import solver_names
 
-    unknown = sorted(set(only or ()) - set(SECTIONS))
-    if unknown:
-        raise ConfigurationError(
-            f"unknown bench section(s) {', '.join(unknown)}; sections: {', '.join(SECTIONS)}"
-        )
-    picked = [name for name in SECTIONS if only is None or name in only]
+    picked = list(SECTIONS) if only is None else check_sections(only)
     cfg = BenchConfig.make(quick, seed)
     cold_solvers = solver_names()
     rows = humanoid_rows(models)

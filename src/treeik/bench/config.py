@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+from treeik.errors import ConfigurationError
 from treeik.solvers.registry import solver_names
 
 TOL_POS = 1e-6  # [m] success tolerance of every static solve
@@ -52,6 +54,17 @@ SECTIONS = (
     "retarget",
     "batch",
 )
+
+
+def check_sections(names: Sequence[str]) -> list[str]:
+    """``names`` (``--only``) in run order; ConfigurationError naming any unknown one."""
+    unknown = [n for n in names if n not in SECTIONS]
+    if not names or unknown:
+        raise ConfigurationError(
+            f"--only: unknown bench section(s) {', '.join(unknown) or '(none given)'}; "
+            f"sections: {', '.join(SECTIONS)}"
+        )
+    return [n for n in SECTIONS if n in names]
 
 
 # ---------------------------------------------------------------------- configuration

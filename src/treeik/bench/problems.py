@@ -62,6 +62,15 @@ def velocity_limits(model: RobotModel) -> dict[str, float]:
     }
 
 
+def scaling_tree_split(n_joints: int, n_frames: int) -> tuple[int, list[int]]:
+    """Joints of a generated tree's trunk and of each of its branches: the trunk takes
+    ``n_joints // (n_frames + 1)``, the branches share the rest evenly (the first ones one more).
+    """
+    n_trunk = n_joints // (n_frames + 1)
+    rest = n_joints - n_trunk
+    return n_trunk, [rest // n_frames + (1 if b < rest % n_frames else 0) for b in range(n_frames)]
+
+
 def scaling_tree_xml(n_joints: int, n_frames: int, seed: int = 0) -> str:
     """MJCF of a generated tree: a trunk, then ``n_frames`` branches, one site at each tip.
 
@@ -73,9 +82,7 @@ def scaling_tree_xml(n_joints: int, n_frames: int, seed: int = 0) -> str:
     if n_frames < 1 or n_joints < n_frames:
         raise ValueError(f"need n_joints >= n_frames >= 1, got {n_joints}, {n_frames}")
     rng = np.random.default_rng([seed, n_joints, n_frames])
-    n_trunk = n_joints // (n_frames + 1)
-    rest = n_joints - n_trunk
-    per_branch = [rest // n_frames + (1 if b < rest % n_frames else 0) for b in range(n_frames)]
+    n_trunk, per_branch = scaling_tree_split(n_joints, n_frames)
 
     def vec(v: np.ndarray) -> str:
         return " ".join(f"{x:.6f}" for x in v)

@@ -82,7 +82,7 @@ def run_static(
             rec["time_s"].append(elapsed)
             rec["success"].append(1.0 if ok else 0.0)
             rec["iterations"].append(float(res.iterations))
-            rec["restarts"].append(float(getattr(res, "restarts", math.nan)))
+            rec["restarts"].append(float(res.restarts))
             rec["flag_agrees"].append(1.0 if bool(res.converged) == ok else 0.0)
             rec["crashed"].append(0.0)
         advance(progress, label, W_STATIC)
@@ -90,7 +90,7 @@ def run_static(
 
 
 def _finite_mean(x: np.ndarray, rec: dict[str, list[float]]) -> float:
-    """Mean of ``x`` over the solves that reported their restarts (nan if none did)."""
+    """Mean of ``x`` over the solves that did not crash (nan if all did)."""
     known = np.isfinite(np.asarray(rec["restarts"], dtype=float))
     return float(np.mean(x[known])) if known.any() else math.nan
 

@@ -25,7 +25,13 @@ from treeik.bench.config import (
     TOL_ROT,
     BenchConfig,
 )
-from treeik.bench.problems import make_bench_solver, solver_available, static_problems, step_problem
+from treeik.bench.problems import (
+    make_bench_solver,
+    scaling_tree_split,
+    solver_available,
+    static_problems,
+    step_problem,
+)
 from treeik.bench.timing import profile_top
 from treeik.model import load_model
 from treeik.solvers.policy import DEFAULT_RESTARTS
@@ -249,11 +255,11 @@ def judge_static_rows(
 
 
 def _branch_joints(scaling_rows: list[dict[str, Any]]) -> dict[str, float]:
-    """Joints per branch of each scaling tree (``scaling_tree``: the trunk takes
-    joints // (frames + 1), the branches share the rest), by its static-case label."""
+    """Mean joints per branch of each scaling tree, by its static-case label."""
     return {
-        f"tree {r['joints']}×{r['frames']}": (r["joints"] - r["joints"] // (r["frames"] + 1))
-        / r["frames"]
+        f"tree {r['joints']}×{r['frames']}": float(
+            np.mean(scaling_tree_split(r["joints"], r["frames"])[1])
+        )
         for r in scaling_rows
     }
 

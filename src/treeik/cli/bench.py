@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from treeik.bench.config import SECTIONS
+from treeik.bench.config import SECTIONS, check_sections
 from treeik.errors import ConfigurationError
 
 
@@ -105,14 +105,7 @@ def _sections(spec: str | None) -> list[str] | None:
     """``--only``'s sections, checked now (not after minutes of the ones before)."""
     if spec is None:
         return None
-    names = [n.strip() for n in spec.split(",") if n.strip()]
-    unknown = [n for n in names if n not in SECTIONS]
-    if not names or unknown:
-        raise ConfigurationError(
-            f"--only: unknown section(s) {', '.join(unknown) or repr(spec)}; sections: "
-            + ", ".join(SECTIONS)
-        )
-    return names
+    return check_sections([n.strip() for n in spec.split(",") if n.strip()])
 
 
 def run(args: argparse.Namespace) -> int:

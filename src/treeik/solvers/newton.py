@@ -281,13 +281,8 @@ class _Box(NamedTuple):
 
     @classmethod
     def of(cls, tree: PoeTree) -> _Box:
-        free = [
-            i
-            for j in tree.free
-            for i in range(
-                tree.joint_names.index(f"{j.name}:x"), tree.joint_names.index(f"{j.name}:x") + 6
-            )
-        ]
+        firsts = [tree.joint_names.index(f"{j.name}:x") for j in tree.free]
+        free = [i for first in firsts for i in range(first, first + 6)]
         return cls(
             tree.theta_lower,
             tree.theta_upper,
@@ -375,6 +370,28 @@ def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
         if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
             return True
     return False
+
+
+def _problem_on(
+    tree: PoeTree, wrap: np.ndarray, targets: list[Target], idx: np.ndarray | None = None
+) -> _Problem:
+    """The problem of ``targets`` on the tree's coordinates ``idx`` (ascending, every chain
+    coordinate of the targets' frames among them; default all), renumbered 0.. in that order."""
+    if idx is None:
+        idx = np.arange(tree.n)
+    pos = {int(i): k for k, i in enumerate(idx)}
+    fcs = [tree.frame(t.frame) for t in targets]
+    return _Problem(
+        tree.S[:, idx],
+        np.array([pos[int(p)] if p >= 0 else -1 for p in tree.prev[idx]], dtype=np.int64),
+        [tuple(pos[i] for i in fc.chain) for fc in fcs],
+        np.array([fc.M for fc in fcs]),
+        targets,
+        tree.theta_lower[idx],
+        tree.theta_upper[idx],
+        wrap[idx],
+        np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0)[idx],
+    )
 
 
 def _place_bases(
@@ -616,18 +633,7 @@ class PoeSolver(PolicyOwner, Solver):
         if cached is not None and cached[0] == key:
             cached[1].set_targets(targets)
             return tree, cached[1], theta
-        fcs = [tree.frame(t.frame) for t in targets]
-        problem = _Problem(
-            tree.S,
-            tree.prev,
-            [fc.chain for fc in fcs],
-            np.array([fc.M for fc in fcs]),
-            targets,
-            tree.theta_lower,
-            tree.theta_upper,
-            wrap,
-            np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0),
-        )
+        problem = _problem_on(tree, wrap, targets)
         self._problem_cache = (key, problem)
         return tree, problem, theta
 
@@ -653,26 +659,15 @@ class PoeSolver(PolicyOwner, Solver):
                 mine = mine | joints[k]
             groups = [gr for k, gr in enumerate(groups) if k not in touching] + [sorted(merged)]
             joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
-        tree, wrap = self.tree, self._tree_cache[2] if self._tree_cache else None
-        q_ref = np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0)
+        assert self._tree_cache is not None
+        _, tree, wrap = self._tree_cache
         parts = []
         for goals in groups:
-            fcs = [tree.frame(targets[g].frame) for g in goals]
+            mine = [targets[g] for g in goals]
             # A frame depends on its chain only, and a chain holds every ancestor's coordinate:
             # the group's problem needs no other joint (FK and Jacobian over fewer joints).
-            idx = np.array(sorted({i for fc in fcs for i in fc.chain}), dtype=np.int64)
-            pos = {int(i): k for k, i in enumerate(idx)}
-            part = _Problem(
-                tree.S[:, idx],
-                np.array([pos[int(p)] if p >= 0 else -1 for p in tree.prev[idx]], dtype=np.int64),
-                [tuple(pos[i] for i in fc.chain) for fc in fcs],
-                np.array([fc.M for fc in fcs]),
-                [targets[g] for g in goals],
-                tree.theta_lower[idx],
-                tree.theta_upper[idx],
-                np.zeros(idx.size, dtype=bool) if wrap is None else wrap[idx],
-                q_ref[idx],
-            )
+            idx = np.array(sorted({i for t in mine for i in tree.frame(t.frame).chain}))
+            part = _problem_on(tree, wrap, mine, idx)
             parts.append(_Part(goals, idx, part, self._box.subset(idx)))
         problem.parts[key] = parts
         return parts
