@@ -19,7 +19,7 @@ import pytest
 from conftest import assert_one_line_error
 from treeik import errors
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
-from treeik.batch.files import write_bytes_atomic
+from treeik.batch.files import atomic_path, write_bytes_atomic
 from treeik.batch.manifest import read_records
 from treeik.batch.npz import NpzRows
 from treeik.batch.pool import PoolExecutor
@@ -165,8 +165,13 @@ def test_interrupted_run_resumes(targets_file: Path, serial: dict, tmp_path: Pat
     records = read_records(parts / "manifest.jsonl")
     assert sum(r["status"] == "done" for r in records.values()) == 2
     assert not [p for p in parts.iterdir() if p.name.startswith(".")]  # no temporary left
+    # What a parent killed mid-write would leave (SIGKILL skips the clean-up): gone at the rerun.
+    killed = [parts / ".chunk-000003.npz.abcdefgh.tmp", tmp_path / ".result.npz.k2j3h4l5.tmp"]
+    for f in killed:
+        f.write_bytes(b"half")
     s = solve_batch(targets_file, "seed_tree", out, executor=make_executor(2), chunk=CHUNK)
     assert (s.skipped, s.done, s.failed) == (2, 3, 0)
+    assert [f for f in killed if f.exists()] == []
     assert_same_as_serial(out, serial)
 
 
@@ -226,6 +231,50 @@ def test_a_worker_gets_its_next_task_before_the_parent_commits(tmp_path: Path) -
     # One worker: each reply's commit ("done") comes after the next task went out.
     assert events == [("dispatch", "a"), ("dispatch", "b"), ("done", "a"), ("dispatch", "c"),
                       ("done", "b"), ("done", "c")]  # fmt: skip
+    assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 2, 4]
+
+
+class DyingJob(Job):
+    """Writes its output atomically; the first attempt at key "b" is SIGKILLed mid-write."""
+
+    kind = "dying"
+
+    def __init__(self, out: str):
+        self.out = out
+
+    def settings(self) -> dict:
+        return {}
+
+    def setup(self) -> None:
+        return None
+
+    def output_path(self, task: Task) -> Path:
+        return Path(self.out) / f"{task.key}.json"
+
+    def run(self, state: None, task: Task) -> int:
+        with atomic_path(self.output_path(task)) as tmp:
+            tmp.write_text(json.dumps(2 * task.payload))
+            marker = Path(self.out) / "killed-once"
+            if task.key == "b" and not marker.exists():
+                marker.touch()
+                os.kill(os.getpid(), signal.SIGKILL)
+        return 2 * task.payload
+
+    def commit(self, task: Task, result: int) -> None:
+        pass  # the worker renamed its output into place
+
+    def output_exists(self, task: Task) -> bool:
+        return self.output_path(task).is_file()
+
+
+def test_a_dead_workers_half_written_output_is_removed(tmp_path: Path) -> None:
+    tasks = [Task(k, k, 1, i) for i, k in enumerate("abc")]
+    s = run_batch(DyingJob(str(tmp_path)), tasks, Manifest(tmp_path / "m.jsonl"),
+                  make_executor(2), progress=False)  # fmt: skip
+    assert (s.done, s.failed, s.retried) == (3, 0, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.json", "b.json", "c.json", "killed-once", "m.jsonl"
+    ]  # fmt: skip
     assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 2, 4]
 
 
@@ -396,10 +445,21 @@ def test_retarget_many_clips_equal_serial(clips: Path, tmp_path: Path, capsys) -
             "motion.npz",
         ]
     assert not (out / "broken").exists()
+    # What a run killed mid-write leaves (a worker's temporary folder, a folder moved aside)
+    # goes at the next run; entries that are not a clip's are left alone.
+    leftovers = [out / ".a.k2j3h4l5.tmp", out / "sub" / ".c.old-4242", out / ".broken.abcdefgh.tmp"]
+    for d in leftovers:
+        d.mkdir()
+        (d / "motion.npz").write_bytes(b"half")
+    strangers = [out / ".notes.abcdefgh.tmp", out / "notes.txt", out / ".a.tmp"]
+    for f in strangers:
+        f.write_text("mine")
     # The rerun skips the three done clips and tries the failed one again.
     assert main(argv) == 1
     again = json.loads(capsys.readouterr().out)
     assert (again["skipped"], again["done"], again["failed"]) == (3, 0, 1)
+    assert [d for d in leftovers if d.exists()] == []
+    assert [f.read_text() for f in strangers] == ["mine"] * 3
 
 
 def test_retarget_inputs_glob_and_list(clips: Path, tmp_path: Path) -> None:

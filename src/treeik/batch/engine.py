@@ -19,6 +19,7 @@ from typing import Any, Protocol
 
 from tqdm import tqdm
 
+from treeik.batch.files import remove_leftovers
 from treeik.batch.jobs import Job, Reply, Task
 from treeik.batch.manifest import Manifest
 from treeik.errors import BatchError
@@ -167,6 +168,8 @@ def run_batch(
                 reply = pending.popleft()
                 task = running.pop(reply.key)
                 n = attempts[task.key]
+                if reply.died and (where := job.output_path(task)) is not None:
+                    remove_leftovers([where])  # what the dead worker was writing
                 if reply.ok:
                     t_commit = time.perf_counter()
                     job.commit(task, reply.result)  # outputs in place before the record

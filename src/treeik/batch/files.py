@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -101,3 +102,35 @@ def replace_dir(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> No
     os.replace(tmp, path)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+#: What the writers above leave beside ``NAME`` when their process is killed mid-write: the
+#: temporary file or folder (``tempfile``'s 8 random characters) and a folder moved aside.
+_LEFTOVER = re.compile(r"\.(.+)\.(?:[a-z0-9_]{8}\.tmp|old-[0-9]+)")
+
+
+def remove_leftovers(paths: Iterable[str | os.PathLike[str]]) -> int:
+    """Remove what killed writers of ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``,
+    ``.NAME.old-PID``); nothing else in their folders is touched. Returns how many entries.
+
+    Only while no other process writes these paths: a batch calls it before its workers
+    start, and for one task after the worker that held it died. One listing per folder.
+    """
+    names: dict[Path, set[str]] = {}
+    for p in paths:
+        p = Path(p)
+        names.setdefault(p.parent, set()).add(p.name)
+    removed = 0
+    for folder, mine in names.items():
+        if not folder.is_dir():
+            continue
+        for entry in folder.iterdir():
+            m = _LEFTOVER.fullmatch(entry.name)
+            if m is None or m.group(1) not in mine:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+            removed += 1
+    return removed

@@ -16,6 +16,7 @@ import os
 import pickle
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 from treeik.batch.files import sha256_bytes
@@ -95,6 +96,11 @@ class Job(abc.ABC):
     def record(self, result: Any) -> dict[str, Any]:
         """Extra fields of a done task's manifest record (headline metrics; none by default)."""
         return {}
+
+    def output_path(self, task: Task) -> Path | None:
+        """Where the task's output lands (a file or folder; None: the job does not say). What a
+        worker killed while writing it left beside it is removed before the retry."""
+        return None
 
     def discard(self, task: Task) -> None:  # noqa: B027 - an optional hook
         """Remove outputs an earlier run left for a task that failed now (none by default)."""

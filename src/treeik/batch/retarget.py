@@ -29,7 +29,13 @@ from typing import Any
 import numpy as np
 
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
-from treeik.batch.files import replace_dir, sha256_bytes, sha256_file, write_dir_atomic
+from treeik.batch.files import (
+    remove_leftovers,
+    replace_dir,
+    sha256_bytes,
+    sha256_file,
+    write_dir_atomic,
+)
 from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.errors import BatchError, TreeikError
@@ -198,6 +204,9 @@ class RetargetJob(Job):
     def clip_dir(self, task: Task) -> Path:
         return Path(self.out_dir) / task.key
 
+    def output_path(self, task: Task) -> Path:
+        return self.clip_dir(task)
+
     def commit(self, task: Task, result: Any) -> None:
         """Write the clip's folder a remote worker sent (a local one renamed it into place)."""
         if "files" in result:
@@ -311,6 +320,7 @@ def retarget_batch(
         map_sha256=sha256_file(map) if map is not None else "",
     )
     out.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(out / output_name(f, root) for f in files)  # of a run that was killed
     return run_batch(
         job,
         clip_tasks(root, longest_first(files), carry=not getattr(executor, "local", False)),

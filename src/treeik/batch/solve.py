@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
-from treeik.batch.files import savez_atomic, sha256_bytes, sha256_file
+from treeik.batch.files import remove_leftovers, savez_atomic, sha256_bytes, sha256_file
 from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.batch.npz import NpzRows, write_npz_streamed
@@ -127,6 +127,9 @@ class SolveJob(Job):
     def part_path(self, task: Task) -> Path:
         return Path(self.parts) / f"{task.key}.npz"
 
+    def output_path(self, task: Task) -> Path:
+        return self.part_path(task)
+
     def commit(self, task: Task, result: Any) -> None:
         savez_atomic(self.part_path(task), result)
 
@@ -198,6 +201,11 @@ def check_targets_file(path: str | os.PathLike[str], nq: int, chunk: int) -> Tar
     return info
 
 
+def chunk_key(i: int) -> str:
+    """The task key of chunk ``i`` (its part file is ``RESULT.parts/KEY.npz``)."""
+    return f"chunk-{i:06d}"
+
+
 def read_tasks(info: TargetsFile, chunk: int) -> Iterator[Task]:
     """The chunks of a checked targets file as tasks, read one at a time."""
     with NpzRows(info.path) as z:
@@ -206,7 +214,7 @@ def read_tasks(info: TargetsFile, chunk: int) -> Iterator[Task]:
             q0 = z.rows(Q0_KEY, a, b).astype(float) if info.has_q0 else None
             parts = [np.ascontiguousarray(targets[f]).tobytes() for f in info.frames]
             digest = sha256_bytes(f"{a}:{b}".encode(), *parts, b"" if q0 is None else q0.tobytes())
-            yield Task(f"chunk-{i:06d}", digest, b - a, {"targets": targets, "q0": q0})
+            yield Task(chunk_key(i), digest, b - a, {"targets": targets, "q0": q0})
 
 
 def parts_dir(out: Path) -> Path:
@@ -268,6 +276,8 @@ def solve_batch(
     )
     n_tasks = math.ceil(info.problems / chunk)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # What a killed run left: half-written chunks and result (the workers write neither).
+    remove_leftovers([out, *(parts / f"{chunk_key(i)}.npz" for i in range(n_tasks))])
     summary = run_batch(
         job,
         read_tasks(info, chunk),
@@ -288,7 +298,7 @@ def _assemble(job: SolveJob, info: TargetsFile, chunk: int, home: np.ndarray, ou
     spans = list(info.chunks(chunk))
 
     def part(i: int) -> Path:
-        return Path(job.parts) / f"chunk-{i:06d}.npz"
+        return Path(job.parts) / f"{chunk_key(i)}.npz"
 
     def column(name: str, fill: Callable[[int, int], np.ndarray]) -> Callable[[], Iterator]:
         def chunks() -> Iterator[np.ndarray]:
