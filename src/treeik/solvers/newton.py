@@ -483,9 +483,10 @@ class PoeSolver(PolicyOwner, Solver):
             within tolerance; ``twist``: Modern Robotics' test, ‖ω_s‖ ≤ tol_rot and ‖v_s‖ ≤ tol_pos
             of the space error twist.
         restarts: how many times a static solve that *stalls* (see ``stall_window``) or stops
-            without progress restarts: from the stalled θ with the joints of the frames it did
-            not reach drawn anew in their limits (every 10th restart, or when no such joints
-            are left, every joint; a floating base keeps its pose); default
+            without progress restarts: from a stalled θ (the best so far and the last in
+            turn) with the joints of the frames it did not reach drawn anew in their limits
+            (every 10th restart, or when no such joints are left, every joint; a floating base
+            keeps its pose); default
             :data:`~treeik.solvers.policy.DEFAULT_RESTARTS`; 0 gives the textbook method.
             Reaching ``max_iter`` does not restart. :meth:`step` never restarts (a trajectory
             must stay continuous).
@@ -778,7 +779,7 @@ class PoeSolver(PolicyOwner, Solver):
         best_cost = math.inf
         loop = newton_jit.loop(self._loop_mode)
         method = _METHOD_CODE[self.method]
-        attempt = 0
+        attempt = partial = 0
         for attempt in range(restarts + 1):
             out = problem.run(loop, method, theta0, bounds=bounds, **settings)
             total += out.iterations
@@ -799,7 +800,15 @@ class PoeSolver(PolicyOwner, Solver):
             if attempt % _FULL_RESTART_EVERY == _FULL_RESTART_EVERY - 1:
                 theta0 = _random_theta(rng, box, theta0)
             else:
-                theta0 = _partial_restart(rng, box, problem, out, theta0)
+                # Every other one from the best stall so far, not the last: a descent from a
+                # worse stall rarely finds the branches the best one missed. Generated tree of
+                # 60 joints x 8 frames, 1,000 problems: 92.4% -> 94.4% in 200 restarts (36
+                # restarts on average, 48 before); 10 misses of the old rule given 1,000
+                # restarts: 10 solved, 115 restarts on average (from the last alone: 9, 427).
+                # The others, from the last stall, keep the search moving.
+                partial += 1
+                base = best if partial % 2 else out
+                theta0 = _partial_restart(rng, box, problem, base, theta0)
             # Joints no target of this problem depends on stay where they are.
             theta0 = np.where(problem.moves, theta0, out.theta)
         assert best is not None
