@@ -184,7 +184,6 @@ def test_base_coordinates_put_a_frame_fixed_to_the_base_at_a_pose():
             found = tree.base_coordinates(spec, T)
             assert found is not None and found[0] == 0
             start = theta.copy()
-            start[:6] = 0.0
             start[:6] = found[1]
             data.qpos[:] = tree.qpos(start)
             mujoco.mj_kinematics(model.mj, data)

@@ -139,31 +139,30 @@ def run_bench(
     cfg = BenchConfig.make(quick, seed)
     cold_solvers = solver_names()
     rows = humanoid_rows(models)
-    units = {
-        "step": step_total_units(cfg),
-        "step_rows": W_STEP * cfg.step_rounds * len(rows),
-        "collision": collision_total_units(cfg),
-        "static": 2 * W_STATIC * cfg.n_static,
-        "static_rows": W_STATIC * cfg.n_static_rows * len(rows),
-        "peers": 2 * cfg.n_peer,
-        "scaling": len(scaling_sizes(cfg)) * w_scaling(cfg),
-        "cold_start": W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1),
-        "retarget": retarget_units(cfg),
-        "batch": batch_units(cfg),
+    # Each section: its progress units and how it runs (the keys are SECTIONS).
+    sections = {
+        "step": (step_total_units(cfg), lambda bar: bench_step(cfg, bar)),
+        "step_rows": (
+            W_STEP * cfg.step_rounds * len(rows),
+            lambda bar: bench_step_rows(cfg, rows, bar),
+        ),
+        "collision": (collision_total_units(cfg), lambda bar: bench_collision(cfg, bar)),
+        "static": (2 * W_STATIC * cfg.n_static, lambda bar: bench_static(cfg, bar)),
+        "static_rows": (
+            W_STATIC * cfg.n_static_rows * len(rows),
+            lambda bar: bench_static_rows(cfg, rows, bar),
+        ),
+        "peers": (2 * cfg.n_peer, lambda bar: bench_peers(cfg, bar)),
+        "scaling": (len(scaling_sizes(cfg)) * w_scaling(cfg), lambda bar: bench_scaling(cfg, bar)),
+        "cold_start": (
+            W_COLD * len(cold_solvers) * (cfg.cold_start_runs + 1),
+            lambda bar: bench_cold_start(cfg, cold_solvers, bar),
+        ),
+        "retarget": (retarget_units(cfg), lambda bar: bench_retarget(cfg, bar)),
+        "batch": (batch_units(cfg), lambda bar: bench_batch(cfg, bar)),
     }
-    total = sum(units[name] for name in picked)
-    run = {
-        "step": lambda bar: bench_step(cfg, bar),
-        "step_rows": lambda bar: bench_step_rows(cfg, rows, bar),
-        "collision": lambda bar: bench_collision(cfg, bar),
-        "static": lambda bar: bench_static(cfg, bar),
-        "static_rows": lambda bar: bench_static_rows(cfg, rows, bar),
-        "peers": lambda bar: bench_peers(cfg, bar),
-        "scaling": lambda bar: bench_scaling(cfg, bar),
-        "cold_start": lambda bar: bench_cold_start(cfg, cold_solvers, bar),
-        "retarget": lambda bar: bench_retarget(cfg, bar),
-        "batch": lambda bar: bench_batch(cfg, bar),
-    }
+    assert tuple(sections) == SECTIONS  # one list of the sections, in run order
+    total = sum(sections[name][0] for name in picked)
     t0 = time.perf_counter()
     results: dict[str, Any] = {
         "command": bench_command(
@@ -180,7 +179,7 @@ def run_bench(
         warnings.filterwarnings("ignore", message="Converted matrix")
         with progress_bar(total, enabled=progress) as bar:
             for name in picked:
-                results[name] = run[name](bar)
+                results[name] = sections[name][1](bar)
         results["targets"] = judge_targets(results)
         results["profiles"] = profile_misses(results, cfg)
     results["elapsed_s"] = time.perf_counter() - t0

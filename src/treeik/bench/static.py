@@ -89,10 +89,10 @@ def run_static(
     return raw
 
 
-def _finite_mean(x: np.ndarray, rec: dict[str, list[float]]) -> float:
-    """Mean of ``x`` over the solves that did not crash (nan if all did)."""
-    known = np.isfinite(np.asarray(rec["restarts"], dtype=float))
-    return float(np.mean(x[known])) if known.any() else math.nan
+def _mean_uncrashed(x: np.ndarray, rec: dict[str, list[float]]) -> float:
+    """Mean of ``x`` (one value per solve) over the solves that did not crash (nan if all did)."""
+    ran = np.asarray(rec["crashed"]) == 0.0
+    return float(np.mean(x[ran])) if ran.any() else math.nan
 
 
 def summarize_static(raw: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
@@ -111,8 +111,8 @@ def summarize_static(raw: dict[str, dict[str, list[float]]]) -> dict[str, Any]:
             # Cost of one update [s]: separates the kernel's cost from how many updates it takes.
             "per_iteration_s": summary((t[it > 0] / it[it > 0]).tolist())["median"],
             # Share of solves that their first descent ended (no restart), and restarts' mean.
-            "first_descent_rate": _finite_mean(np.asarray(rec["restarts"]) == 0.0, rec),
-            "restarts_mean": _finite_mean(np.asarray(rec["restarts"]), rec),
+            "first_descent_rate": _mean_uncrashed(np.asarray(rec["restarts"]) == 0.0, rec),
+            "restarts_mean": _mean_uncrashed(np.asarray(rec["restarts"]), rec),
             "flag_agreement": float(np.nanmean(rec["flag_agrees"]))
             if np.any(np.isfinite(rec["flag_agrees"]))
             else math.nan,

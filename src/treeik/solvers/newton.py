@@ -788,11 +788,12 @@ class PoeSolver(PolicyOwner, Solver):
             cost = _cost(out)
             if best is None or cost < best_cost:
                 best, best_cost = out, cost
-            if out.status in (
+            ended = out.status in (
                 newton_jit.CONVERGED,
                 newton_jit.ITERATION_LIMIT,
                 newton_jit.NOT_FINITE,
-            ):
+            )
+            if ended or attempt == restarts:  # the last attempt draws no restart θ
                 break
             # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
             # Newton from elsewhere usually finds the global one.
