@@ -224,7 +224,7 @@ def test_the_command_writes_every_output(capsys, tmp_path, walk_bvh):
     metrics = json.loads(stdout)
     assert metrics["out"] == str(out) and metrics["frames"] == 121
     names = {"motion.npz", "motion.csv", "metrics.json", "keypoint_errors.png", "feet.png",
-             "joint_speeds.png"}  # fmt: skip
+             "joint_speeds.png", "geometry.png"}  # fmt: skip
     assert {p.name for p in out.iterdir()} == names
     data = np.load(out / "motion.npz")
     assert data["qpos"].shape == (121, 36) and float(data["fps"]) == pytest.approx(120.0)

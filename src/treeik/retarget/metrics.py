@@ -19,6 +19,10 @@ not from the solver's bookkeeping:
   ``joint_speed_max`` [rad]/[s] (hinges), ``first_frames_speed_max`` [rad]/[s] (the first
   five frame steps: no first-frame jump).
 * smoothness: ``jerk_rms`` / ``jerk_max`` [rad]/[s³] of the hinge joints (third differences).
+* on the robot's geometry (:mod:`treeik.retarget.quality`): ``nonpenetration_share``,
+  ``nonfloating_share``, ``nonskating_share``, ``feasibility_share``,
+  ``self_penetration_frames``, ``chatter_share``, ``limb_angle_mean_deg`` and the rest of
+  :func:`~treeik.retarget.quality.compute_quality`'s figures.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, wxyz_to_rotation
+from treeik.retarget.quality import compute_quality
 from treeik.solvers.collision import CollisionPairs, pair_distances
 
 __all__ = ["compute_metrics", "joint_speeds"]
@@ -82,8 +87,14 @@ def compute_metrics(
     heights: np.ndarray,
     speed_limits: np.ndarray,
     collision_pairs: CollisionPairs | None = None,
+    source: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The metrics of the module docstring; ``_points`` holds the robot points ``(T, K, 3)``."""
+    """The metrics of the module docstring; ``_points`` holds the robot points ``(T, K, 3)``.
+
+    ``source`` ``(T, K, 3)``: the source joints' world positions, whose limb directions the
+    robot's are compared with (default: ``scaled``, which keeps them except on bones the robot
+    cannot bend).
+    """
     mj = robot.mj
     data = mujoco.MjData(mj)
     T, K = targets.shape[:2]
@@ -163,5 +174,11 @@ def compute_metrics(
     if collision_pairs is not None:
         out["collision_pairs"] = len(collision_pairs.pairs)
         out["collision_min_distance_m"] = _f(min_dist)
+    out.update(
+        compute_quality(
+            robot, qpos, fps, frames=frames, names=names, is_contact=is_contact,
+            contacts=contacts, points=points, source=scaled if source is None else source,
+        )
+    )  # fmt: skip
     out["_points"] = points
     return out

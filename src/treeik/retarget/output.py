@@ -8,7 +8,8 @@
 * ``metrics.json``: :func:`treeik.retarget.metrics.compute_metrics` and the timings.
 * ``keypoint_errors.png`` (error of each keypoint over time), ``feet.png`` (contact keypoint
   heights with the detected contact phases shaded), ``joint_speeds.png`` (each joint's speed
-  as a share of its limit).
+  as a share of its limit), ``geometry.png`` (the lowest point of the robot's geoms and of each
+  foot against the −1 cm / +1 cm bands of :mod:`treeik.retarget.quality`).
 
 Everything is written into a temporary folder beside ``out_dir`` and renamed into place, so
 ``out_dir`` holds either the complete set or (on any error) nothing new.
@@ -28,11 +29,12 @@ from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.pipeline import RetargetResult
+from treeik.retarget.quality import FLOATING_M, PENETRATION_M, floor_heights
 
 __all__ = ["OUTPUT_FILES", "qpos_names", "write_into", "write_outputs"]
 
 OUTPUT_FILES = ("motion.npz", "motion.csv", "metrics.json")
-PLOT_FILES = ("keypoint_errors.png", "feet.png", "joint_speeds.png")
+PLOT_FILES = ("keypoint_errors.png", "feet.png", "joint_speeds.png", "geometry.png")
 _DPI = 100
 
 
@@ -105,6 +107,7 @@ def write_into(result: RetargetResult, folder: Path, plots: bool = True) -> None
         plot_keypoint_errors(result, folder / "keypoint_errors.png")
         plot_feet(result, folder / "feet.png")
         plot_joint_speeds(result, folder / "joint_speeds.png")
+        plot_geometry(result, folder / "geometry.png")
 
 
 def pyplot() -> Any:
@@ -184,6 +187,40 @@ def plot_joint_speeds(result: RetargetResult, path: Path) -> Path:
     ax.set_title("joint speeds against their limits (every DoF)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_geometry(result: RetargetResult, path: Path) -> Path:
+    """Height of the robot's lowest geom point and of each foot's [mm], with the
+    non-penetration (−1 cm) and non-floating (+1 cm) bands; the source's feet down shaded."""
+    plt = pyplot()
+    fh = floor_heights(
+        result.model, result.qpos, result.fps, result.frame_names, result.contact_keypoints
+    )
+    t = np.arange(result.qpos.shape[0]) / result.fps
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    ax.plot(t, fh.lowest * 1000, color="black", lw=1.4, label="lowest geom")
+    colours = ("tab:blue", "tab:orange", "tab:purple", "tab:brown")
+    for f, (name, kp) in enumerate(zip(fh.feet, fh.foot_keypoints, strict=True)):
+        c = colours[f % len(colours)]
+        ax.plot(t, fh.foot_lowest[:, f, 2] * 1000, color=c, lw=1, label=name)
+        for a, b in _runs(result.contacts[:, kp].any(axis=1)):
+            ax.axvspan(t[a], t[b - 1], color=c, alpha=0.08, lw=0)
+    ax.axhline(PENETRATION_M * 1000, color="tab:red", ls="--", lw=1, label="−1 cm")
+    ax.axhline(FLOATING_M * 1000, color="tab:green", ls="--", lw=1, label="+1 cm")
+    m = result.metrics
+    ax.set_title(
+        f"robot geometry over the floor: non-penetration {m['nonpenetration_share']:.1%}, "
+        f"non-floating {m['nonfloating_share']:.1%} (shaded: source foot down)"
+    )
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("height [mm]")
+    ax.set_ylim(min(-30.0, float(np.nanmin(fh.lowest)) * 1000 - 5), 60.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=3, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)

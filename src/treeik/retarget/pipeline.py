@@ -399,6 +399,7 @@ def retarget(
         heights=heights,
         speed_limits=speed_limits,
         collision_pairs=solver.collision_pairs,
+        source=motion.positions[:, [motion.index(k.source) for k in m.keypoints]],
     )
     points = metrics.pop("_points")
     metrics.update(

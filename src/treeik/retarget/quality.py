@@ -1,0 +1,628 @@
+"""A retargeted clip judged on the robot's own geometry, per frame, as shares of frames.
+
+The field's yardsticks (PHUMA's per-frame shares, OmniRetarget's penetration and skating), from
+MuJoCo's kinematics of the returned ``qpos`` and the shapes of the robot's geoms, not from the
+keypoints: a foot point can sit on the floor while a corner of the foot's box is 3 cm below it.
+
+**Which geoms.** The robot's collision geoms (``contype`` or ``conaffinity`` nonzero): what a
+simulator tracking the motion touches the floor and itself with. A robot without any is judged
+on all its geoms. Geoms on the world body and planes (the floor) are never the robot's. The
+floor is z = 0 (retargeting puts the clip on it).
+
+**Lowest point of a geom**, exact for every shape: spheres, capsules, cylinders and ellipsoids
+analytically, a box's lowest corner, a mesh's lowest vertex (of its convex hull, which holds
+the lowest vertex) transformed to the world; other shapes (height fields) their bounding box.
+
+The figures (thresholds in the constants below):
+
+* ``nonpenetration_share``: frames whose lowest point over the judged geoms is ≥ −1 cm;
+  ``lowest_geom_min_m`` the lowest such point over the clip. The same over every geom of the
+  robot, visual ones too (what a viewer shows): ``nonpenetration_all_geoms_share`` and
+  ``lowest_all_geoms_min_m``.
+* ``nonfloating_share``: of the ``foot_down_frames`` (frames where the source has some foot
+  down: the clip's detected contacts, any contact keypoint of that foot), those where every
+  foot that is down has its lowest point ≤ 1 cm above the floor. A foot is the contact
+  keypoints on one body or on a body and its descendants (an ankle point and a toe point),
+  judged on the geoms of that body's subtree.
+* ``nonskating_share``: of the ``foot_near_floor_frames`` (foot-frames whose lowest point is
+  ≤ 2 cm above the floor), those where that point moves < 10 cm/s horizontally. The point is a
+  material point: the foot's lowest point at this frame, carried rigidly by its geom from the
+  previous frame (the next one at the first), so a foot rolling over its sole's edge is not
+  skating while the lowest corner jumps from heel to toe.
+* ``feasibility_share``: frames where every limited hinge is within 98 % of its range (not in
+  the outer 1 % at either end); ``limit_near_share_each`` per hinge, the share of frames in
+  those outer bands.
+* self-penetration: ``self_penetration_frames`` / ``_share``: frames where some pair of
+  non-adjacent judged geoms is deeper than 5 mm in each other (MuJoCo's collision,
+  ``mj_collision``, on a copy of the model where every judged geom may touch every other, so
+  contype/conaffinity choices of the file do not hide a pair; the file's ``<exclude>`` pairs
+  stay excluded: its author declared them). Non-adjacent: not on one body or weld, not parent
+  and child bodies, and not within 1 mm of each other at the rest pose (overlapping by design);
+  ``self_penetration_excluded`` lists the pairs left out with their reason,
+  ``self_penetration_pairs`` the frames each penetrating pair counts, ``self_penetration_max_m``
+  the deepest.
+* ``chatter_share``: frames inside a reversal: some hinge moving faster than 5 rad/s one way
+  and faster than 5 rad/s the other way within 3 frames (frame steps s and s + k, k ≤ 3: frames
+  s + 1 .. s + k); ``chatter_each`` counts the frames per hinge.
+* limb directions (thigh, shin, upper arm, forearm of both sides): the angle between the
+  robot's segment (robot points of the two keypoints, :data:`LIMBS`) and the source's (the same
+  joints' world positions), ``limb_angle_mean_deg`` / ``limb_angle_p95_deg`` over every limb and
+  frame, and ``limb_angle_mean_each_deg`` / ``limb_angle_p95_each_deg`` per limb.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from treeik.model import RobotModel
+
+__all__ = [
+    "LIMBS",
+    "FloorHeights",
+    "compute_quality",
+    "floor_heights",
+    "judged_geoms",
+    "lowest_points",
+]
+
+#: [m]: non-penetration holds while the lowest point is at least this high.
+PENETRATION_M = -0.01
+#: [m]: non-floating holds while a down foot's lowest point is at most this high.
+FLOATING_M = 0.01
+#: [m], [m]/[s]: a foot this close to the floor must move slower than SKATING_SPEED.
+SKATING_HEIGHT_M = 0.02
+SKATING_SPEED = 0.10
+#: Share of a hinge's range at each end counted as at its limit (PHUMA: within 98 %).
+LIMIT_BAND = 0.01
+#: [m]: a pair of geoms deeper than this in each other is a self-penetration.
+SELF_DEPTH_M = 0.005
+#: [m]: pairs closer than this at the rest pose touch by design and are left out.
+TOUCH_M = 0.001
+#: [rad]/[s] and frames: a reversal faster than CHATTER_SPEED both ways within CHATTER_FRAMES.
+CHATTER_SPEED = 5.0
+CHATTER_FRAMES = 3
+#: Limb name → (source joint at its start, source joint at its end), both dialects' names.
+LIMBS: dict[str, tuple[str, str]] = {
+    f"{side}_{limb}": (f"{Side}{a}", f"{Side}{b}")
+    for side, Side in (("left", "Left"), ("right", "Right"))
+    for limb, a, b in (
+        ("thigh", "UpLeg", "Leg"),
+        ("shin", "Leg", "Foot"),
+        ("upper_arm", "Arm", "ForeArm"),
+        ("forearm", "ForeArm", "Hand"),
+    )
+}
+
+#: Per model: mesh id → its hull's vertices (:func:`_hull_vertices`).
+_HULLS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, np.ndarray]] = (
+    weakref.WeakKeyDictionary()
+)
+# Geom types as plain ints: a NumPy integer compares equal to MuJoCo's enum, but ``in`` a
+# tuple of them is False.
+_G = mujoco.mjtGeom
+_PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
+_CYLINDER, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_ELLIPSOID)
+_BOX, _MESH = int(_G.mjGEOM_BOX), int(_G.mjGEOM_MESH)
+
+
+def robot_geoms(mj: mujoco.MjModel) -> np.ndarray:
+    """Every geom of the robot: not on the world body, not a plane."""
+    return np.array(
+        [g for g in range(mj.ngeom) if mj.geom_bodyid[g] != 0 and mj.geom_type[g] != _PLANE],
+        dtype=int,
+    )
+
+
+def judged_geoms(mj: mujoco.MjModel) -> tuple[np.ndarray, str]:
+    """The geoms the figures judge (module docstring) and which set: ``"collision"`` or
+    ``"all"``."""
+    robot = robot_geoms(mj)
+    collide = robot[(mj.geom_contype[robot] != 0) | (mj.geom_conaffinity[robot] != 0)]
+    if collide.size:
+        return collide, "collision"
+    return robot, "all"
+
+
+def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
+    """A mesh's vertices in its geom's frame, those of its convex hull only (the lowest vertex
+    is always on it): MuJoCo's hull when it built one (collision meshes), else Qhull's (a
+    visual mesh of 18,000 vertices has a few hundred on its hull); kept per model."""
+    memo = _HULLS.setdefault(mj, {})
+    if mesh in memo:
+        return memo[mesh]
+    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+    verts = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+    out = verts
+    g = int(mj.mesh_graphadr[mesh])
+    if g >= 0 and int(mj.mesh_graph[g]) > 0:
+        nv = int(mj.mesh_graph[g])
+        out = verts[mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv]]
+    elif num > 4:
+        try:
+            out = verts[ConvexHull(verts).vertices]
+        except QhullError:  # flat or degenerate: every vertex
+            out = verts
+    memo[mesh] = out
+    return out
+
+
+def _aabb_low(mj: mujoco.MjModel, g: int, x: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``(T, 3)``: the lowest corner of geom ``g``'s bounding box in its own frame (a box's
+    exact lowest point; a lower bound on any other shape's)."""
+    w = R[:, 2, :]
+    if int(mj.geom_type[g]) == _BOX:
+        centre, half = np.zeros(3), mj.geom_size[g]
+    else:
+        centre, half = mj.geom_aabb[g, :3], mj.geom_aabb[g, 3:]
+    corner = centre[None] - np.where(w > 0, 1.0, -1.0) * half[None]
+    return x + np.einsum("tij,tj->ti", R, corner)
+
+
+def _mesh_samples(V: np.ndarray) -> np.ndarray:
+    """The vertices of ``V`` farthest along the 26 directions of a cube's faces, edges and
+    corners: the lowest of them bounds the mesh's lowest point from above."""
+    d = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
+    return V[np.unique(np.argmax(V @ d[np.any(d != 0, axis=1)].T, axis=0))]
+
+
+def lowest_points(
+    mj: mujoco.MjModel,
+    geoms: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    groups: Sequence[np.ndarray] | None = None,
+) -> np.ndarray:
+    """The lowest world point ``(T, G, 3)`` [m] of each geom at each frame.
+
+    Args:
+        mj: the model (shapes from ``geom_type``, ``geom_size``, meshes).
+        geoms: ``(G,)`` geom ids.
+        xpos: ``(T, G, 3)`` their world positions (``geom_xpos``) [m].
+        xmat: ``(T, G, 3, 3)`` their world orientations (``geom_xmat``).
+        groups: column index sets of which only the lowest point over the set is wanted (the
+            whole robot, a foot). A mesh's vertices are then searched only at frames where it
+            may be its group's lowest (its bounding box reaches below the highest group
+            minimum it is part of); elsewhere its bounding box's lowest corner stands in, which
+            is below the mesh and above that minimum, so each group's minimum stays exact.
+            A visual mesh of thousands of hull vertices is searched at the few frames where a
+            foot's mesh touches down, not at every frame.
+    """
+    T = xpos.shape[0]
+    out = np.empty_like(xpos)
+    ez = np.array([0.0, 0.0, 1.0])
+    meshes: list[tuple[int, int, np.ndarray]] = []  # (column, geom, hull vertices)
+    for i, g in enumerate(geoms.tolist()):
+        x, R = xpos[:, i], xmat[:, i]  # (T, 3), (T, 3, 3)
+        w = R[:, 2, :]  # world z in the geom's axes: the height of a local point is x_z + w·p
+        s = mj.geom_size[g]
+        kind = int(mj.geom_type[g])
+        if kind == _SPHERE:
+            out[:, i] = x - s[0] * ez
+        elif kind in (_CAPSULE, _CYLINDER):
+            sign = np.where(w[:, 2] > 0, -1.0, 1.0)  # the lower end of the axis
+            end = x + (sign * s[1])[:, None] * R[:, :, 2]
+            if kind == _CAPSULE:
+                out[:, i] = end - s[0] * ez
+            else:  # the disc's lowest rim point: down, in the disc's plane
+                down = -(ez[None] - w[:, 2:3] * R[:, :, 2])
+                n = np.linalg.norm(down, axis=-1, keepdims=True)
+                out[:, i] = end + s[0] * np.divide(
+                    down, n, out=np.zeros_like(down), where=n > 1e-12
+                )
+        elif kind == _ELLIPSOID:  # support point of the ellipsoid along −z
+            d2w = (s * s)[None] * w
+            norm = np.sqrt(np.maximum(np.einsum("ti,ti->t", w, d2w), 1e-300))
+            out[:, i] = x - np.einsum("tij,tj->ti", R, d2w) / norm[:, None]
+        elif kind == _MESH and mj.geom_dataid[g] >= 0:
+            meshes.append((i, g, _hull_vertices(mj, int(mj.geom_dataid[g]))))
+        else:  # a box, or any other shape by its bounding box in the geom's frame
+            out[:, i] = _aabb_low(mj, g, x, R)
+    if not meshes:
+        return out
+    search = np.ones((T, len(meshes)), dtype=bool)
+    if groups is not None:
+        # Upper bounds of each column's lowest point: exact for shapes, sample vertices for
+        # meshes; then the highest group minimum each mesh must reach below to matter.
+        upper = out[..., 2].copy()
+        for i, _, V in meshes:
+            S = _mesh_samples(V)
+            upper[:, i] = xpos[:, i, 2] + (xmat[:, i, 2, :] @ S.T).min(axis=1)
+        need = np.full((T, geoms.size), -np.inf)
+        for cols in groups:
+            cols = np.asarray(cols, dtype=int)
+            if cols.size:
+                need[:, cols] = np.maximum(need[:, cols], upper[:, cols].min(axis=1)[:, None])
+        for m, (i, g, _) in enumerate(meshes):
+            box = _aabb_low(mj, g, xpos[:, i], xmat[:, i])
+            out[:, i] = box
+            search[:, m] = (box[:, 2] <= need[:, i]) | ~np.isfinite(need[:, i])
+    for m, (i, _, V) in enumerate(meshes):
+        rows = np.flatnonzero(search[:, m])
+        if rows.size:
+            R = xmat[rows, i]
+            low = V[np.argmin(R[:, 2, :] @ V.T, axis=1)]  # (n, 3) local
+            out[rows, i] = xpos[rows, i] + np.einsum("tij,tj->ti", R, low)
+    return out
+
+
+def _geom_poses(
+    mj: mujoco.MjModel, qpos: np.ndarray, geoms: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    data = mujoco.MjData(mj)
+    T = qpos.shape[0]
+    xpos = np.empty((T, geoms.size, 3))
+    xmat = np.empty((T, geoms.size, 3, 3))
+    for t in range(T):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(mj, data)
+        xpos[t] = data.geom_xpos[geoms]
+        xmat[t] = data.geom_xmat[geoms].reshape(-1, 3, 3)
+    return xpos, xmat
+
+
+def _frame_body(robot: RobotModel, spec: str) -> int:
+    fr, mj = robot.frame(spec), robot.mj
+    if fr.kind == "body":
+        return int(fr.id)
+    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
+
+
+def _ancestors(mj: mujoco.MjModel, body: int) -> list[int]:
+    out = [body]
+    while body > 0:
+        body = int(mj.body_parentid[body])
+        out.append(body)
+    return out
+
+
+@dataclass(frozen=True)
+class FloorHeights:
+    """Per-frame heights above the floor [m] of the lowest judged point, and of each foot.
+
+    Attributes:
+        lowest: ``(T,)`` lowest point of any judged geom.
+        feet: foot names (the body at the top of each foot).
+        foot_keypoints: the contact keypoint indices of each foot.
+        foot_lowest: ``(T, F, 3)`` each foot's lowest point (world).
+        foot_speed: ``(T, F)`` horizontal speed of that point, carried by its geom [m]/[s].
+        geoms: the judged geoms; ``geom_set``: ``"collision"`` or ``"all"``.
+    """
+
+    lowest: np.ndarray
+    feet: list[str]
+    foot_keypoints: list[list[int]]
+    foot_lowest: np.ndarray
+    foot_speed: np.ndarray
+    geoms: np.ndarray
+    geom_set: str
+
+
+def _feet(
+    robot: RobotModel, frames: Sequence[str], is_contact: np.ndarray
+) -> list[tuple[int, list[int]]]:
+    """(top body, contact keypoints) of each foot: contact keypoints on one body or on a body
+    and its descendants."""
+    mj = robot.mj
+    bodies = {int(i): _frame_body(robot, frames[i]) for i in np.flatnonzero(is_contact)}
+    tops: dict[int, list[int]] = {}
+    for i, b in bodies.items():
+        # The highest body of this keypoint's foot: an ancestor that another keypoint is on.
+        top = max(
+            (a for a in _ancestors(mj, b) if a in bodies.values() and a > 0),
+            key=lambda a: -len(_ancestors(mj, a)),
+        )
+        tops.setdefault(top, []).append(i)
+    return sorted(tops.items(), key=lambda kv: kv[1][0])
+
+
+def _foot_columns(
+    mj: mujoco.MjModel, geoms: np.ndarray, feet: list[tuple[int, list[int]]]
+) -> list[np.ndarray]:
+    """Indices into ``geoms`` of each foot's geoms (those in its top body's subtree)."""
+    up = [_ancestors(mj, int(b)) for b in mj.geom_bodyid[geoms]]
+    return [np.array([i for i, a in enumerate(up) if top in a], dtype=int) for top, _ in feet]
+
+
+def floor_heights(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    poses: tuple[np.ndarray, np.ndarray] | None = None,
+    low: np.ndarray | None = None,
+) -> FloorHeights:
+    """The heights the floor figures read (:class:`FloorHeights`), from ``qpos`` ``(T, nq)``.
+
+    ``frames`` are the keypoints' robot frames and ``is_contact`` ``(K,)`` which of them are
+    contact (foot) keypoints; ``poses`` the judged geoms' world poses and ``low`` their
+    :func:`lowest_points`, if already computed.
+    """
+    mj = robot.mj
+    geoms, geom_set = judged_geoms(mj)
+    xpos, xmat = poses if poses is not None else _geom_poses(mj, qpos, geoms)
+    T = qpos.shape[0]
+    feet = _feet(robot, frames, is_contact)
+    columns = _foot_columns(mj, geoms, feet)
+    if low is None:
+        low = lowest_points(mj, geoms, xpos, xmat, [np.arange(geoms.size), *columns])
+    lowest = low[..., 2].min(axis=1) if geoms.size else np.full(T, math.inf)
+    F = len(feet)
+    foot_lowest = np.zeros((T, F, 3))
+    foot_speed = np.zeros((T, F))
+    for f, idx in enumerate(columns):
+        if not idx.size:
+            foot_lowest[:, f] = np.nan
+            foot_speed[:, f] = np.nan
+            continue
+        k = idx[np.argmin(low[:, idx, 2], axis=1)]  # (T,) the lowest geom of the foot
+        rows = np.arange(T)
+        p = low[rows, k]
+        foot_lowest[:, f] = p
+        if T < 2:
+            continue
+        # The same material point one frame earlier (the first frame: one frame later).
+        other = np.concatenate([[1], np.arange(T - 1)])
+        local = np.einsum("tji,tj->ti", xmat[rows, k], p - xpos[rows, k])
+        there = xpos[other, k] + np.einsum("tij,tj->ti", xmat[other, k], local)
+        foot_speed[:, f] = np.linalg.norm((p - there)[:, :2], axis=-1) * fps
+    names = [mj.body(top).name or f"body{top}" for top, _ in feet]
+    return FloorHeights(
+        lowest, names, [kp for _, kp in feet], foot_lowest, foot_speed, geoms, geom_set
+    )
+
+
+def _pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
+    return f"{mj.geom(a).name or f'geom{a}'}|{mj.geom(b).name or f'geom{b}'}"
+
+
+def _self_pairs(
+    mj: mujoco.MjModel, geoms: np.ndarray, q_rest: np.ndarray
+) -> tuple[np.ndarray, list[tuple[str, str, str]]]:
+    """``(ngeom, ngeom)`` mask of the pairs self-penetration counts, and the judged pairs left
+    out with their reason."""
+    allowed = np.zeros((mj.ngeom, mj.ngeom), dtype=bool)
+    excluded: list[tuple[str, str, str]] = []
+    data = mujoco.MjData(mj)
+    data.qpos[:] = q_rest
+    mujoco.mj_kinematics(mj, data)
+    weld = mj.body_weldid
+    fromto = np.zeros(6)
+    for i, a in enumerate(geoms.tolist()):
+        for b in geoms[i + 1 :].tolist():
+            wa, wb = weld[mj.geom_bodyid[a]], weld[mj.geom_bodyid[b]]
+            reason = None
+            if wa == wb:
+                reason = "same body or weld"
+            elif weld[mj.body_parentid[wa]] == wb or weld[mj.body_parentid[wb]] == wa:
+                reason = "parent and child bodies"
+            else:
+                dist = mujoco.mj_geomDistance(mj, data, a, b, TOUCH_M, fromto)
+                if dist < TOUCH_M:
+                    reason = f"touching at the rest pose ({round(dist * 1000, 1) + 0.0:.1f} mm)"
+            if reason is None:
+                allowed[a, b] = allowed[b, a] = True
+            else:
+                na, nb = _pair_name(mj, a, b).split("|")
+                excluded.append((na, nb, reason))
+    return allowed, excluded
+
+
+def _colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
+    """A copy of ``mj`` where every judged geom may touch every other (and nothing else), with
+    no margins: ``mj_collision`` then reports exactly the touching and penetrating pairs."""
+    out = copy.deepcopy(mj)
+    out.geom_contype[:] = 0
+    out.geom_conaffinity[:] = 0
+    out.geom_contype[geoms] = 1
+    out.geom_conaffinity[geoms] = 1
+    # MuJoCo's broad phase filters bodies first, by the union of their geoms' bits.
+    out.body_contype[:] = 0
+    out.body_conaffinity[:] = 0
+    out.body_contype[mj.geom_bodyid[geoms]] = 1
+    out.body_conaffinity[mj.geom_bodyid[geoms]] = 1
+    out.geom_margin[:] = 0.0
+    out.geom_gap[:] = 0.0
+    out.pair_margin[:] = 0.0
+    out.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return out
+
+
+def compute_quality(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    *,
+    frames: Sequence[str],
+    names: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+    points: np.ndarray,
+    source: np.ndarray,
+    q_rest: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The figures of the module docstring.
+
+    Args:
+        robot: the robot (its MuJoCo model).
+        qpos: ``(T, nq)`` the retargeted configurations.
+        fps: frames per second.
+        frames: ``(K,)`` robot frame of each keypoint; ``names``: its source joint.
+        is_contact: ``(K,)`` contact (foot) keypoints.
+        contacts: ``(T, K)`` the clip's detected contacts (the source's feet down).
+        points: ``(T, K, 3)`` the robot points of the keypoints [m].
+        source: ``(T, K, 3)`` the source joints' world positions [m] (any offset and scale:
+            only directions are read).
+        q_rest: the rest pose where touching pairs are found (default: the robot's home pose,
+            where the collision limit chooses its pairs).
+    """
+    t0 = time.perf_counter()
+    mj = robot.mj
+    T = qpos.shape[0]
+    geoms, geom_set = judged_geoms(mj)
+    colliding = _colliding_copy(mj, geoms)
+    lo, hi = robot.lower_upper()
+    rest = np.clip(robot.home_q() if q_rest is None else q_rest, lo, hi)
+    allowed, excluded = _self_pairs(mj, geoms, rest)
+
+    every = robot_geoms(mj)  # the judged geoms and the visual ones
+    col = np.searchsorted(every, geoms)
+    data = mujoco.MjData(colliding)
+    xpos = np.empty((T, every.size, 3))
+    xmat = np.empty((T, every.size, 3, 3))
+    self_frames = np.zeros(T, dtype=bool)
+    pair_frames: dict[str, int] = {}
+    deepest = 0.0
+    for t in range(T):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(colliding, data)
+        xpos[t] = data.geom_xpos[every]
+        xmat[t] = data.geom_xmat[every].reshape(-1, 3, 3)
+        mujoco.mj_collision(colliding, data)
+        n = data.ncon
+        if n == 0:
+            continue
+        g = data.contact.geom[:n]
+        deep = (data.contact.dist[:n] < -SELF_DEPTH_M) & allowed[g[:, 0], g[:, 1]]
+        if deep.any():
+            self_frames[t] = True
+            deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
+            for a, b in {(min(p), max(p)) for p in g[deep].tolist()}:
+                key = _pair_name(mj, a, b)
+                pair_frames[key] = pair_frames.get(key, 0) + 1
+
+    feet = _foot_columns(mj, geoms, _feet(robot, frames, is_contact))
+    groups = [np.arange(every.size), col, *[col[f] for f in feet]]
+    low = lowest_points(mj, every, xpos, xmat, groups)
+    lowest_all = low[..., 2].min(axis=1)
+    fh = floor_heights(robot, qpos, fps, frames, is_contact, poses=(xpos[:, col], xmat[:, col]),
+                       low=low[:, col])  # fmt: skip
+    out: dict[str, Any] = {
+        "geometry_geoms": int(geoms.size),
+        "geometry_geom_set": geom_set,
+        "nonpenetration_share": _share(fh.lowest >= PENETRATION_M),
+        "lowest_geom_min_m": float(fh.lowest.min()) if T else math.nan,
+        "nonpenetration_all_geoms_share": _share(lowest_all >= PENETRATION_M),
+        "lowest_all_geoms_min_m": float(lowest_all.min()) if T else math.nan,
+    }
+    down = np.zeros((T, len(fh.feet)), dtype=bool)
+    for f, kp in enumerate(fh.foot_keypoints):
+        down[:, f] = contacts[:, kp].any(axis=1)
+    height = fh.foot_lowest[..., 2]
+    any_down = down.any(axis=1)
+    floating = (down & ~(height <= FLOATING_M)).any(axis=1)
+    out["foot_down_frames"] = int(any_down.sum())
+    out["nonfloating_share"] = _share(~floating[any_down])
+    near = height <= SKATING_HEIGHT_M
+    out["foot_near_floor_frames"] = int(near.sum())
+    out["nonskating_share"] = _share(fh.foot_speed[near] < SKATING_SPEED)
+    out.update(_feasibility(robot, qpos))
+    out.update(
+        self_penetration_frames=int(self_frames.sum()),
+        self_penetration_share=_share(self_frames),
+        self_penetration_max_m=deepest,
+        self_penetration_pairs=dict(sorted(pair_frames.items(), key=lambda kv: -kv[1])),
+        self_penetration_excluded=[list(e) for e in excluded],
+    )
+    out.update(_chatter(robot, qpos, fps))
+    out.update(_limb_angles(names, points, source))
+    out["quality_s"] = time.perf_counter() - t0
+    return out
+
+
+def _share(flags: np.ndarray) -> float:
+    """Share of True in ``flags`` (NaN when there is nothing to count: ``null`` in JSON)."""
+    return float(np.mean(flags)) if flags.size else math.nan
+
+
+def _hinges(robot: RobotModel) -> list[tuple[str, int, int]]:
+    """(name, qpos address, joint id) of each hinge."""
+    mj = robot.mj
+    return [
+        (mj.joint(j).name or f"joint{j}", int(mj.jnt_qposadr[j]), j)
+        for j in range(mj.njnt)
+        if mj.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+    ]
+
+
+def _feasibility(robot: RobotModel, qpos: np.ndarray) -> dict[str, Any]:
+    mj = robot.mj
+    T = qpos.shape[0]
+    bad = np.zeros(T, dtype=bool)
+    each: dict[str, float] = {}
+    for name, adr, j in _hinges(robot):
+        if not mj.jnt_limited[j]:
+            continue
+        lo, hi = mj.jnt_range[j]
+        band = LIMIT_BAND * (hi - lo)
+        near = (qpos[:, adr] < lo + band) | (qpos[:, adr] > hi - band)
+        bad |= near
+        each[name] = _share(near)
+    return {"feasibility_share": _share(~bad), "limit_near_share_each": each}
+
+
+def _chatter(robot: RobotModel, qpos: np.ndarray, fps: float) -> dict[str, Any]:
+    hinges = _hinges(robot)
+    T = qpos.shape[0]
+    flagged = np.zeros(T, dtype=bool)
+    each: dict[str, int] = {}
+    if T < 3 or not hinges:
+        return {"chatter_share": 0.0 if T else math.nan, "chatter_frames": 0, "chatter_each": each}
+    v = np.diff(qpos[:, [h[1] for h in hinges]], axis=0) * fps  # (T-1, H) [rad]/[s]
+    fast = np.abs(v) > CHATTER_SPEED
+    per_joint = np.zeros((T, len(hinges)), dtype=bool)
+    for k in range(1, CHATTER_FRAMES + 1):
+        if k >= v.shape[0]:
+            break
+        rev = fast[:-k] & fast[k:] & (np.sign(v[:-k]) != np.sign(v[k:]))  # (T-1-k, H)
+        for d in range(1, k + 1):  # steps s and s + k: frames s + 1 .. s + k
+            per_joint[d : d + rev.shape[0]] |= rev
+    flagged = per_joint.any(axis=1)
+    for h, (name, _, _) in enumerate(hinges):
+        if per_joint[:, h].any():
+            each[name] = int(per_joint[:, h].sum())
+    return {
+        "chatter_share": _share(flagged),
+        "chatter_frames": int(flagged.sum()),
+        "chatter_each": each,
+    }
+
+
+def _limb_angles(names: Sequence[str], points: np.ndarray, source: np.ndarray) -> dict[str, Any]:
+    where = {}
+    for i, n in enumerate(names):
+        where.setdefault(n, i)
+    mean_each: dict[str, float] = {}
+    p95_each: dict[str, float] = {}
+    every = []
+    for limb, (a, b) in LIMBS.items():
+        if a not in where or b not in where:
+            continue
+        i, j = where[a], where[b]
+        u = points[:, j] - points[:, i]
+        s = source[:, j] - source[:, i]
+        nu, ns = np.linalg.norm(u, axis=-1), np.linalg.norm(s, axis=-1)
+        ok = (nu > 1e-9) & (ns > 1e-9)
+        cos = np.einsum("ti,ti->t", u[ok], s[ok]) / (nu[ok] * ns[ok])
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        if ang.size:
+            mean_each[limb] = float(ang.mean())
+            p95_each[limb] = float(np.percentile(ang, 95))
+            every.append(ang)
+    pooled = np.concatenate(every) if every else np.zeros(0)
+    return {
+        "limb_angle_mean_deg": float(pooled.mean()) if pooled.size else math.nan,
+        "limb_angle_p95_deg": float(np.percentile(pooled, 95)) if pooled.size else math.nan,
+        "limb_angle_mean_each_deg": mean_each,
+        "limb_angle_p95_each_deg": p95_each,
+    }
