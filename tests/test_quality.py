@@ -14,7 +14,13 @@ from scipy.spatial.transform import Rotation
 from treeik.model import RobotModel, load_model
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import retarget
-from treeik.retarget.quality import LIMBS, compute_quality, judged_geoms, lowest_points
+from treeik.retarget.quality import (
+    LIMBS,
+    compute_quality,
+    floor_heights,
+    judged_geoms,
+    lowest_points,
+)
 
 DATA = Path(__file__).resolve().parent / "data"
 FPS = 100.0
@@ -187,6 +193,26 @@ def test_a_foot_sliding_on_the_floor_skates_one_rolling_over_its_edge_does_not()
     assert m["nonskating_share"] == 1.0
 
 
+def test_a_foot_is_its_contact_bodies_and_their_subtree():
+    """Heel keypoint on the foot, toe keypoint on a toe body below it: one foot, judged on both
+    bodies' geoms (the toe hangs 2 cm lower); the shin's geom above is not the foot's."""
+    xml = """<mujoco><worldbody><geom name="floor" type="plane" size="5 5 0.1"/>
+      <body name="shin" pos="0 0 0.5"><freejoint/>
+        <geom name="shin" type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+        <body name="foot" pos="0 0 -0.1"><joint name="ankle" axis="0 1 0" range="-1 1"/>
+          <geom name="sole" type="box" size="0.08 0.04 0.02"/>
+          <body name="toe" pos="0.1 0 0"><joint name="toe" axis="0 1 0" range="-1 1"/>
+            <geom name="toe" type="sphere" size="0.04"/></body></body></body>
+    </worldbody></mujoco>"""
+    robot = RobotModel(mujoco.MjModel.from_xml_string(xml), name="toe_foot")
+    T = 10
+    q = np.tile(robot.qpos0, (T, 1))
+    fh = floor_heights(robot, q, FPS, ["foot", "toe", "shin"], np.array([True, True, False]))
+    assert fh.feet == ["foot"] and fh.foot_keypoints == [[0, 1]]
+    assert fh.foot_lowest[:, 0, 2] == pytest.approx(np.full(T, 0.5 - 0.1 - 0.04))
+    assert fh.lowest == pytest.approx(np.full(T, 0.36))
+
+
 def test_a_joint_held_at_995_permille_of_its_range_is_infeasible_at_985_not(humanoid):
     T, k = 80, 13
     mj = humanoid.mj
@@ -334,6 +360,7 @@ def test_the_pipeline_reports_the_figures_checked_against_mujoco_and_the_bvh(rob
     r = retarget(motion, robot)
     m = r.metrics
     mj = r.model.mj
+    contact = {k.source for k in r.map.keypoints if k.contact}
     geoms, _ = judged_geoms(mj)
     floor = mj.geom("floor").id
     d = mujoco.MjData(mj)
@@ -361,3 +388,10 @@ def test_the_pipeline_reports_the_figures_checked_against_mujoco_and_the_bvh(rob
                 "feasibility_share", "self_penetration_share", "chatter_share"):  # fmt: skip
         assert 0.0 <= m[key] <= 1.0, key
     assert m["foot_down_frames"] > 0 and m["quality_s"] < 1.0
+    # Heel and toe keypoints on one foot body make one foot.
+    fh = floor_heights(r.model, r.qpos, r.fps, r.frame_names, r.contact_keypoints)
+    assert fh.feet == ["left_foot", "right_foot"]
+    assert [[r.source_names[i] for i in kp] for kp in fh.foot_keypoints] == [
+        [s for s in r.source_names if s.startswith(side) and s in contact]
+        for side in ("Left", "Right")
+    ]

@@ -314,13 +314,13 @@ def _feet(
     and its descendants."""
     mj = robot.mj
     bodies = {int(i): _frame_body(robot, frames[i]) for i in np.flatnonzero(is_contact)}
+    on = set(bodies.values())
     tops: dict[int, list[int]] = {}
     for i, b in bodies.items():
-        # The highest body of this keypoint's foot: an ancestor that another keypoint is on.
-        top = max(
-            (a for a in _ancestors(mj, b) if a in bodies.values() and a > 0),
-            key=lambda a: -len(_ancestors(mj, a)),
-        )
+        top = b  # the highest body above this keypoint's that another keypoint is on
+        for a in _ancestors(mj, b)[1:-1]:  # upward, the world left out
+            if a in on:
+                top = a
         tops.setdefault(top, []).append(i)
     return sorted(tops.items(), key=lambda kv: kv[1][0])
 
@@ -520,7 +520,7 @@ def compute_quality(
         down[:, f] = contacts[:, kp].any(axis=1)
     height = fh.foot_lowest[..., 2]
     any_down = down.any(axis=1)
-    floating = (down & ~(height <= FLOATING_M)).any(axis=1)
+    floating = (down & (height > FLOATING_M)).any(axis=1)  # a foot without geoms: NaN, never
     out["foot_down_frames"] = int(any_down.sum())
     out["nonfloating_share"] = _share(~floating[any_down])
     near = height <= SKATING_HEIGHT_M
