@@ -62,7 +62,6 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from treeik.model import RobotModel
 
@@ -148,6 +147,8 @@ def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
         nv = int(mj.mesh_graph[g])
         out = verts[mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv]]
     elif num > 4:
+        from scipy.spatial import ConvexHull, QhullError  # only for meshes MuJoCo built no hull of
+
         try:
             out = verts[ConvexHull(verts).vertices]
         except QhullError:  # flat or degenerate: every vertex
