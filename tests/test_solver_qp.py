@@ -510,3 +510,37 @@ def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
             ticks += 1
     assert ticks == 24
     assert worst <= 1e-9, worst
+
+
+# ------------------------------------------------------------- restarts respect the constraints
+def test_restarts_keep_a_frozen_dof_where_it_is(tree):
+    """A DofFreezingTask held as a constraint holds through solve's random restarts too: a
+    restart draws only the coordinates the constraints leave free (issue 25, item 7: DoF 3
+    moved 0.59 rad and the solve said "converged")."""
+    dof = 3
+    joint = next(j for j in tree.joints if j.dof_adr == dof)
+    freeze = mink.DofFreezingTask(tree.mj, dof_indices=[dof])
+    solver = QPSolver(tree, constraints=[freeze])
+    home = tree.home_q()
+    rng = np.random.default_rng(3)
+    restarted = 0
+    for _ in range(40):
+        _, targets = consistent_targets(tree, rng)  # hard: the frozen joint may be needed
+        res = solver.solve(targets, home, max_iter=300)
+        restarted += res.restarts > 0
+        assert abs(res.q[joint.qpos_adr] - home[joint.qpos_adr]) <= 1e-9, res.message
+    assert restarted >= 10  # the case under test: solves that restarted, many times
+
+
+def test_restarts_keep_a_joint_coupling(chain):
+    """An MJCF joint coupling (finger2 = finger1) holds at every iterate of a solve that
+    restarts, the restart draws included: a draw moves only along the constraints."""
+    names = [j.name for j in chain.joints]
+    i1, i2 = names.index("finger1"), names.index("finger2")
+    solver = QPSolver(chain)
+    out_of_reach = [make_target("finger_l_site", [2.5, 0.5, 0.0])]
+    res = solver.solve(out_of_reach, max_iter=300, record_history=True)
+    assert res.restarts >= 5 and res.history is not None
+    spread = res.history[:, i1].max() - res.history[:, i1].min()
+    assert spread > 0.01  # the restarts moved the fingers
+    assert np.abs(res.history[:, i1] - res.history[:, i2]).max() <= 1e-9

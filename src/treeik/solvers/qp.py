@@ -41,6 +41,8 @@ biases the answer toward home by about its cost squared, is switched to pure dam
 once every error is below ``polish_below``, so the tolerances 1e-6 m / 1e-6 rad can be met; a
 stalled descent (a local minimum or a joint limit in the way) restarts from a random in-limit
 configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
+A restart moves only along the held constraints (``constraints=`` and the MJCF equalities): a
+frozen DoF keeps its value, a joint coupling holds.
 
 A position-only target's task aims, each tick, at the frame's current orientation, so its error
 is a pure translation. An orientation-only target is a :class:`Target` with
@@ -826,7 +828,29 @@ class QPSolver(PolicyOwner, Solver):
         for j in self.model.joints:
             if j.type == "hinge" and j.range is None:
                 out[j.qpos_adr] = rng.uniform(-math.pi, math.pi)
+        if self.constraints:
+            out = self._along_constraints(q, out)
         return out
+
+    def _along_constraints(self, q: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+        """``q`` moved toward ``drawn`` only along the held constraints (the user's and the
+        MJCF equalities): the step projected onto the null space of their Jacobians at ``q``.
+
+        A frozen DoF (``DofFreezingTask``, whose error is always 0) thus keeps its value
+        exactly and a linear coupling stays satisfied; a nonlinear constraint is left with
+        a second-order residual, which the next tick's equality rows correct.
+        """
+        mj, cfg = self.model.mj, self.configuration
+        step = np.zeros(self.model.nv)
+        mujoco.mj_differentiatePos(mj, step, 1.0, q, drawn)
+        cfg.update(q)
+        A = np.vstack([np.atleast_2d(task.compute_jacobian(cfg)) for task in self.constraints])
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        rows = vt[sv > sv.max(initial=0.0) * max(A.shape) * np.finfo(float).eps]
+        step -= rows.T @ (rows @ step)
+        out = q.copy()
+        mujoco.mj_integratePos(mj, out, step, 1.0)
+        return self._clip(out)
 
     def __repr__(self) -> str:
         return (
