@@ -18,12 +18,21 @@ Numba for it (but for arguments of another type than the build's): it loads in a
 and runs 5-10 % slower than the JIT's code, which a one-off command or a viewer does not
 notice. ``jit=True`` and :func:`prefer_compiled` (benchmarks, batch workers) still take the JIT.
 Without Numba, or with ``TREEIK_NO_JIT=1``, :func:`available` is False and Python runs.
+
+The first compile after an install (an empty disk cache) takes long: 15-30 s for the QP's
+assembly, minutes for the POE loop. A kernel with a ``label`` says so in one line on stderr
+before it starts; one with a ``background`` compile (the QP's) does it, in auto mode, in a
+background thread while its calls keep running in Python (a viewer keeps ticking, a drag is
+followed), and switches once that is done. A warm cache loads in the calling thread as before:
+a second or less, not worth the Python ticks it would cost.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from types import ModuleType
@@ -72,6 +81,12 @@ class LazyKernel:
         python_estimate: the seconds a call of the kernel proper with these arguments is
             expected to run in Python (auto mode only; None: every call fits the budget).
         ahead: the name of the kernel's ahead-of-time build (None: it has none).
+        label: what the kernel is, for the one stderr line before a compile that the disk
+            cache cannot serve (None: compiled silently).
+        compile_time: how long that compile takes, in that line ("~15-30 s").
+        background: compiles every entry point given the kernel's dispatchers and the
+            arguments of a call of ``entries[0]``; with it, auto mode runs such a compile in a
+            background thread while Python serves the calls (None: in the calling thread).
     """
 
     def __init__(
@@ -81,12 +96,22 @@ class LazyKernel:
         sources: Sequence[ModuleType],
         python_estimate: Callable[..., float] | None = None,
         ahead: str | None = None,
+        label: str | None = None,
+        compile_time: str = "",
+        background: Callable[[tuple[Any, ...], tuple[Any, ...]], None] | None = None,
     ):
         self.entries = tuple(entries)
         self.jitable = tuple(jitable)
         self.sources = tuple(sources)
         self.python_estimate = python_estimate
         self.ahead = ahead
+        self.label = label
+        self.compile_time = compile_time
+        self.background = background
+        #: The background compile under way or done (None: none started).
+        self.job: threading.Thread | None = None
+        self._lock = threading.Lock()  # one set of dispatchers, whichever thread asks first
+        self._announced = False
         self.compiled: tuple[Any, ...] | None = None
         self.built: tuple[Callable[..., Any], ...] | None = None  # the ahead-of-time entries
         self._looked_ahead = False
@@ -106,8 +131,8 @@ class LazyKernel:
             built = self.load_ahead()
             if built is not None:
                 return built[0]
-            if self.python_seconds < PYTHON_BUDGET_S:
-                return self._auto
+            if self.python_seconds < PYTHON_BUDGET_S or self.background is not None:
+                return self._auto  # within the budget, or it decides how to compile
         return self.compile()[0]
 
     def loaded(self) -> bool:
@@ -170,20 +195,76 @@ class LazyKernel:
         return f"ahead-of-time {self.ahead} kernel built: {path}"
 
     def _auto(self, *args: Any) -> Any:
-        expected = 0.0 if self.python_estimate is None else self.python_estimate(*args)
-        if self.python_seconds + expected > PYTHON_BUDGET_S:
-            return self.compile()[0](*args)
+        if self.compiled is not None:  # the background compile has finished
+            return self.compiled[0](*args)
+        if self.job is None:
+            expected = 0.0 if self.python_estimate is None else self.python_estimate(*args)
+            if self.python_seconds + expected > PYTHON_BUDGET_S and not self._compile_behind(args):
+                return self.compile()[0](*args)
         start = time.perf_counter()
         try:
             return self.entries[0](*args)
         finally:
             self.python_seconds += time.perf_counter() - start
 
+    def _compile_behind(self, args: tuple[Any, ...]) -> bool:
+        """Start the background compile (True), unless the kernel has none or the disk cache
+        serves it (False: the caller loads it now)."""
+        if self.background is None:
+            return False
+        with self._lock:
+            if self.compiled is not None:
+                return False
+            dispatchers = self._dispatchers()
+            if _cached(dispatchers[0]):
+                self.compiled = dispatchers
+                return False
+            self._announce()
+            background = self.background
+
+            def run() -> None:
+                try:
+                    background(args, dispatchers)
+                except Exception as exc:  # Python keeps serving; said once
+                    print(
+                        f"treeik: compiling {self.label} failed ({type(exc).__name__}: {exc}); "
+                        "it runs uncompiled",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    return
+                self.compiled = dispatchers
+
+            # Not a daemon: a process that ends first waits for it, so the cache is written.
+            self.job = threading.Thread(target=run, name=f"treeik compiling {self.label}")
+            self.job.start()
+        return True
+
+    def _announce(self) -> None:
+        if self.label is not None and not self._announced:
+            self._announced = True
+            print(
+                f"treeik: compiling {self.label} once ({self.compile_time}; cached afterwards)",
+                file=sys.stderr,
+                flush=True,
+            )
+
     def compile(self) -> tuple[Any, ...]:
         """Register the called functions with Numba and wrap every entry point (each is
-        compiled, or loaded from the disk cache, at its first call)."""
-        if self.compiled is not None:
+        compiled, or loaded from the disk cache, at its first call). A background compile
+        under way is waited for."""
+        job = self.job
+        if job is not None and job is not threading.current_thread():
+            job.join()
+        with self._lock:
+            if self.compiled is None:
+                dispatchers = self._dispatchers()
+                if not _cached(dispatchers[0]):
+                    self._announce()
+                self.compiled = dispatchers
             return self.compiled
+
+    def _dispatchers(self) -> tuple[Any, ...]:
         import numba
         from numba.extending import register_jitable
 
@@ -199,5 +280,13 @@ class LazyKernel:
             if cache_file is not None and hasattr(cache_file, "_source_stamp"):
                 cache_file._source_stamp = stamp
             out.append(dispatcher)
-        self.compiled = tuple(out)
-        return self.compiled
+        return tuple(out)
+
+
+def _cached(dispatcher: Any) -> bool:
+    """True if the disk cache holds compiled code of ``dispatcher``'s current sources (its
+    index for this stamp and Numba version is not empty); False when it cannot tell."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # Numba's private layout changed: assume a compile, and say so
+        return False

@@ -82,6 +82,8 @@ KERNEL = LazyKernel(
     [_newton_kernels, poe_kernels, policy],
     python_estimate=_python_estimate,
     ahead="poe_loop",
+    label="the POE loop",
+    compile_time="one to two minutes",
 )
 
 

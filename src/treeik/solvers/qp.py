@@ -231,7 +231,9 @@ class QPSolver(PolicyOwner, Solver):
         jit: True runs the Numba-compiled assembly (:mod:`treeik.solvers.qp_jit`); False the
             same functions as plain Python (the same Δq, 10–100 times slower); None (default)
             compiled once the process has spent a quarter second in the Python assembly, so a
-            one-off solve never waits for Numba to load.
+            one-off solve never waits for Numba to load; the first compile after an install
+            (an empty Numba cache: 15-30 s) runs in a background thread while the Python
+            assembly serves the ticks, after one line on stderr.
     """
 
     name: ClassVar[str] = "qp"

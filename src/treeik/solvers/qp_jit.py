@@ -4,7 +4,10 @@
 module names it, the functions it calls (:data:`treeik.solvers._qp_kernels.JITABLE`) and the
 daqp backend's two held-bounds helpers as one :class:`~treeik.solvers.jit.LazyKernel`. The
 policy (Numba imported on first need, a Python budget in auto mode, the cache stamp,
-``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's.
+``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's. The first
+compile after an install (15-30 s on 2 cores) runs, in auto mode, in a background thread while
+the assembly keeps running in Python, after one line on stderr; ``make`` (or :func:`warm_up`,
+once) does it ahead.
 """
 
 from __future__ import annotations
@@ -17,11 +20,33 @@ import numpy as np
 from treeik.solvers import _qp_kernels
 from treeik.solvers.jit import LazyKernel, available
 
-#: The assembly and the two held-bounds helpers of the daqp backend, compiled together.
+
+def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
+    """Compile the assembly for the types of ``args`` (a call of it) and the two helpers for
+    the daqp backend's, without running the assembly on the caller's buffers."""
+    import numba
+
+    dispatchers[0].compile(tuple(numba.typeof(a) for a in args))
+    _call_holders(dispatchers[1], dispatchers[2])
+
+
+def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None:
+    """One call of each held-bounds helper on a one-variable QP (of the backend's types)."""
+    H, c, G = np.eye(1), np.zeros(1), np.zeros((0, 1))
+    flags = np.ones(1, dtype=np.intc)
+    out = hold(H, c, G, -np.ones(1), np.ones(1), np.zeros(0), np.zeros(0), flags)
+    optimal(H, c, G, out[5], np.zeros(0), out[6], flags, flags, flags.copy())
+
+
+#: The assembly and the two held-bounds helpers of the daqp backend, compiled together (in
+#: auto mode, the first time, in a background thread).
 KERNEL = LazyKernel(
     [_qp_kernels.assemble, _qp_kernels.hold_bounds, _qp_kernels.held_bounds_optimal],
     _qp_kernels.JITABLE,
     [_qp_kernels],
+    label="the QP assembly",
+    compile_time="~15-30 s",
+    background=_compile_all,
 )
 
 
@@ -65,9 +90,5 @@ def warm_up() -> bool:
         q = solver.step(q, [make_target("tool", [1.5, 1.0, 0.0])])
     holders = box_holders(True)
     if holders is not None:  # compile them even if no bound was active in those ticks
-        H, c, G = np.eye(1), np.zeros(1), np.zeros((0, 1))
-        flags = np.ones(1, dtype=np.intc)
-        out = holders[0](H, c, G, -np.ones(1), np.ones(1), np.zeros(0), np.zeros(0), flags)
-        lam = np.zeros(0)
-        holders[1](H, c, G, out[5], lam, out[6], flags, flags, flags.copy())
+        _call_holders(*holders)
     return True

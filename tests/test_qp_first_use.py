@@ -1,0 +1,78 @@
+"""The first QP use after an install: Numba compiles the assembly in the background while the
+ticks run in Python, after one line on stderr (issue 25, item 8: a 13-16 s freeze before)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from treeik.solvers import jit
+
+pytestmark = pytest.mark.skipif(not jit.available(), reason=jit.unavailable_reason() or "")
+
+MESSAGE = "treeik: compiling the QP assembly once (~15-30 s; cached afterwards)"
+
+TICKS = """
+import json, sys, time
+from treeik.model import load_model
+from treeik.solvers import make_target, qp_jit
+from treeik.solvers.qp import QPSolver
+
+seconds = float(sys.argv[1])
+model = load_model("seed_tree")
+solver = QPSolver(model)  # auto mode, as the CLI and the viewer run it
+q = model.home_q()
+start = time.perf_counter()
+worst, ticks, python_ticks = 0.0, 0, 0
+while time.perf_counter() - start < seconds and qp_jit.KERNEL.compiled is None or ticks < 2000:
+    t0 = time.perf_counter()
+    q = solver.step(q, [make_target("E1", [0.3, 0.2, 0.9 + 0.001 * (ticks % 100)])])
+    worst = max(worst, time.perf_counter() - t0)
+    ticks += 1
+    python_ticks += qp_jit.KERNEL.compiled is None
+print(json.dumps({"worst_s": worst, "ticks": ticks, "python_ticks": python_ticks,
+                  "compiled": qp_jit.KERNEL.compiled is not None,
+                  "background": getattr(qp_jit.KERNEL, "job", None) is not None}))
+"""
+
+
+def _run(cache, seconds: float) -> tuple[dict, list[str]]:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    env.pop("TREEIK_NO_JIT", None)
+    out = subprocess.run(
+        [sys.executable, "-c", TICKS, str(seconds)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout), out.stderr.splitlines()
+
+
+def test_first_qp_use_compiles_in_the_background_and_says_so_once(tmp_path):
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    first, err = _run(cache, 300.0)
+    assert err == [MESSAGE]
+    # Every tick returned quickly while Numba compiled (13-21 s in one tick before), then
+    # the compiled assembly took over.
+    assert first["worst_s"] < 1.0, first
+    assert first["background"] and first["compiled"], first
+    assert first["python_ticks"] > 2000, first  # it kept ticking in Python meanwhile
+    # The next process finds the cache: no message, no background compile.
+    second, err = _run(cache, 2.0)
+    assert err == [] and second["compiled"] and not second["background"], second
+
+
+def test_a_process_that_ends_first_waits_for_the_compile_and_caches_it(tmp_path):
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    first, err = _run(cache, 0.0)  # 2,000 ticks: past the Python budget, then it ends
+    assert err == [MESSAGE] and first["background"] and not first["compiled"], first
+    second, err = _run(cache, 2.0)
+    assert err == [] and second["compiled"] and not second["background"], second
