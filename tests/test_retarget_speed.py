@@ -4,6 +4,12 @@ exactly as :meth:`QPSolver.step` does with the same targets as objects; bad trac
 
 from __future__ import annotations
 
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -126,3 +132,36 @@ def test_follow_refuses_what_is_not_a_checked_track(robot):
     with pytest.raises(SolverError, match=r"out must be \(3, "):
         solver.follow(track, robot.home_q(), out=np.zeros((2, robot.nq)))
     assert not track.wxyz_xyz.flags.writeable and not track.position_cost.flags.writeable
+
+
+def test_retarget_reports_the_loop_rate_apart_from_its_start_up(tmp_path):
+    """`treeik retarget` in a new process: the printed rate is the loop's after its first
+    frame, the first frame (static solve, compiled kernels' load) reported apart as start-up;
+    metrics.json has both (issue 25, item 12: 505 frames/s printed, the load counted in)."""
+    clip = Path(__file__).parent / "data" / "cmu_12_01_walk_1s.bvh"
+    out = tmp_path / "walk"
+    argv = ["retarget", str(clip), "--robot", "humanoid", "--out", str(out), "--no-plots"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "treeik", *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    head = proc.stdout.splitlines()[0]
+    found = re.search(
+        r": solved (\d+) frames in ([\d.e-]+) s \(([\d,]+) frames/s\) after ([\d.e-]+) s "
+        r"start-up \(first-frame solve \+ compile load\)$",
+        head,
+    )
+    assert found, head
+    m = json.loads((out / "metrics.json").read_text())
+    assert int(found[1]) == m["frames"] - 1 == 119
+    assert m["startup_s"] + m["track_s"] == pytest.approx(m["solve_s"], abs=1e-12)
+    assert m["startup_s"] == m["first_frame"]["time_s"]
+    assert m["track_frames_per_s"] == pytest.approx((m["frames"] - 1) / m["track_s"])
+    assert int(found[3].replace(",", "")) == round(m["track_frames_per_s"])
+    assert float(found[2]) == pytest.approx(m["track_s"], rel=1e-2)
+    assert float(found[4]) == pytest.approx(m["startup_s"], rel=1e-2)
+    # The start-up is not in the printed rate: a frame after the first is far cheaper.
+    assert m["track_s"] < m["startup_s"] and m["track_frames_per_s"] > 5 * m["frames_per_s"]

@@ -112,10 +112,8 @@ def run_retarget(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)
         return _viz(args, result, out)
-    print(
-        f"{m['frames']} frames at {m['fps']:g} Hz, {m['keypoints']} keypoints "
-        f"({Path(m['map']).name}): {m['frames_per_s']:.0f} frames/s"
-    )
+    frames = f"{m['frames']} frame{'s' if m['frames'] != 1 else ''}"
+    print(f"{frames} at {m['fps']:g} Hz, {m['keypoints']} keypoints " + _rate_line(m))
     print(
         f"keypoint RMS {m['keypoint_rms_m'] * 1000:.1f} mm (max {m['keypoint_max_m'] * 1000:.1f}); "
         f"stance slide p95 {m['stance_slide_p95_m'] * 1000:.2f} mm/frame, drift max "
@@ -131,6 +129,20 @@ def run_retarget(args: argparse.Namespace) -> int:
     )
     sys.stdout.flush()
     return _viz(args, result, out)
+
+
+def _rate_line(m: dict) -> str:
+    """The loop's rate apart from its start-up (the first frame's static solve, and in a new
+    process the compiled kernels' load), which a short clip would otherwise be judged on."""
+    head = f"({Path(m['map']).name}): "
+    startup = "start-up (first-frame solve + compile load)"
+    if m["track_frames_per_s"] is None:
+        return head + f"solved in {m['solve_s']:.3g} s, all of it {startup}"
+    n = m["frames"] - 1
+    return head + (
+        f"solved {n} frame{'s' if n != 1 else ''} in {m['track_s']:.3g} s "
+        f"({m['track_frames_per_s']:,.0f} frames/s) after {m['startup_s']:.3g} s {startup}"
+    )
 
 
 def _viz(args: argparse.Namespace, result: object, out: Path) -> int:

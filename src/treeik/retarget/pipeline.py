@@ -409,6 +409,11 @@ def retarget(
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
+        # The loop apart from its start (the first frame's static solve, and in a new process
+        # the compiled kernels' load, 0.2-1.5 s): what a longer clip runs at.
+        startup_s=t_first,
+        track_s=solve_s - t_first,
+        track_frames_per_s=(T - 1) / (solve_s - t_first) if T > 1 and solve_s > t_first else None,
         # CPU time of this process: on a shared machine, closer to what an idle core gives.
         solve_cpu_s=solve_cpu_s,
         frames_per_cpu_s=T / solve_cpu_s if solve_cpu_s > 0 else math.inf,
