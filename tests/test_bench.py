@@ -435,3 +435,43 @@ def test_bench_only_runs_the_sections_it_names(tmp_path):
     ]
     with pytest.raises(ConfigurationError, match=r"unknown bench section\(s\) nope"):
         bench.run_bench(quick=True, only=["nope"], progress=False)
+
+
+def test_a_missed_timing_target_says_how_busy_the_host_was():
+    """Beside a missed timing target (issue 25, item 12: "QP step 5.64x stock: miss" with
+    nothing to say the host was busy): the load average at the run's start and end against
+    the usable cores, and the spread of the repeats, in the JSON, the report and the lines
+    the command prints; a hit gets none."""
+    from treeik.bench.targets import judge_targets, note_load, target_lines
+
+    ratios = {"median": 5.64, "p95": 7.2, "mean": 5.7, "min": 3.9, "n": 30}
+    results = {
+        "machine": {"load_average_1_5_15": [5.64, 4.0, 3.0], "cores_usable": 2},
+        "step": {
+            "backends": {"daqp": {"ratio_treeik_over_stock": ratios, "max_abs_dq_diff": 1e-13}},
+            "judged_backend": "daqp",
+            "judged_ratio": 5.64,
+        },
+    }
+    t = judge_targets(results)
+    sr = t["step_ratio"]
+    assert sr["hit"] is False and sr["load"]["load_average_1m_start"] == 5.64
+    assert sr["load"]["repeats"] == {"min": 3.9, "median": 5.64, "p95": 7.2, "n": 30, "unit": "x"}
+    assert "load" not in t["static_success"]  # not measured: nothing to explain
+    note_load(t, results, now=6.1)  # the end's load fixed, to check the words
+    note = t["step_ratio"]["load_note"]
+    assert note == (
+        "host busy: load average 5.64 at the start and 6.10 at the end on 2 cores; "
+        "repeats 3.9x min, 5.64x median, 7.2x p95 over 30"
+    )
+    assert t["step_ratio"]["load"]["busy"] is True
+    assert any(line.startswith("step_ratio      MISS") and note in line for line in target_lines(t))
+    assert any(note in line and "**miss**" in line for line in report._render_targets(t))
+    json.dumps(t, allow_nan=False)  # the JSON takes it as it is
+    quiet = {**results, "machine": {"load_average_1_5_15": [0.3, 0.2, 0.1], "cores_usable": 2}}
+    note_load(t, quiet, now=0.4)
+    assert t["step_ratio"]["load_note"].startswith("host not busy: load average 0.30 at the start")
+    results["step"]["judged_ratio"] = 0.1  # a hit: no note
+    hit = judge_targets(results)["step_ratio"]
+    assert hit["hit"] is True and "load_note" not in hit
+    assert all("host" not in line for line in target_lines({"step_ratio": hit}))

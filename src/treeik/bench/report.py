@@ -57,6 +57,12 @@ def _hit(h: bool | None) -> str:
     return "not measured" if h is None else ("**hit**" if h else "**miss**")
 
 
+def _result(t: dict[str, Any]) -> str:
+    """Hit or miss, and beside a missed timing target how busy the host was."""
+    note = t.get("load_note")
+    return _hit(t["hit"]) + (f" ({note})" if note else "")
+
+
 def render_markdown(results: dict[str, Any], image: str | None) -> str:
     """The report as Markdown (``docs/benchmarks.md``)."""
     m = results["machine"]
@@ -161,7 +167,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
         f"| {sr['goal']} | {'—' if sr['value'] is None else format(sr['value'], '.2f') + 'x'} "
         f"({sr.get('backend') or '—'}; max abs Δq difference "
         f"{'—' if diff is None else f'{diff:.1e}'}) "
-        f"| {_hit(sr['hit'])} | {_gap(sr['value'], TARGET_STEP_RATIO, lower_is_better=True)} |"
+        f"| {_result(sr)} | {_gap(sr['value'], TARGET_STEP_RATIO, lower_is_better=True)} |"
     )
     ss = t["static_success"]
     lines.append(
@@ -176,7 +182,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
     sm = t["static_median"]
     lines.append(
         f"| {sm['goal']} | {_ms(sm['value'])} ms ({sm['solver'] or '—'}, slower start kind) "
-        f"| {_hit(sm['hit'])} | {_gap(sm['value'], TARGET_MEDIAN_S, lower_is_better=True)} |"
+        f"| {_result(sm)} | {_gap(sm['value'], TARGET_MEDIAN_S, lower_is_better=True)} |"
     )
     ps = t["peer_speedup"]
     val = "—" if ps["value"] is None else f"{ps['value']:.1f}x"
@@ -193,7 +199,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
             else ", pose-only success lower (IKinSpace ignores limits)"
         )
     gap = _gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
-    lines.append(f"| {ps['goal']} | {val}{extra} | {_hit(ps['hit'])} | {gap} |")
+    lines.append(f"| {ps['goal']} | {val}{extra} | {_result(ps)} | {gap} |")
     lines += _render_humanoid_target(t.get("humanoid_tick"))
     lines += _render_static_rows_target(t.get("static_rows"))
     cs = t.get("cold_start")
@@ -203,7 +209,7 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
         if errs:
             val += "; failed: " + ", ".join(sorted(errs))
         gap = _gap(cs["value"], TARGET_COLD_START_S, lower_is_better=True)
-        lines.append(f"| {cs['goal']} | {val} | {_hit(cs['hit'])} | {gap} |")
+        lines.append(f"| {cs['goal']} | {val} | {_result(cs)} | {gap} |")
     lines += _render_reasons(t)
     lines += [
         "",
@@ -351,7 +357,7 @@ def _render_humanoid_target(ht: dict[str, Any] | None) -> list[str]:
     if ht.get("without_pink"):
         val += "; no pink on " + ", ".join(ht["without_pink"])
     gap = _gap(ht["value"], TARGET_HUMANOID_RATIO, lower_is_better=True)
-    return [f"| {ht['goal']} | {val} | {_hit(ht['hit'])} | {gap} |"]
+    return [f"| {ht['goal']} | {val} | {_result(ht)} | {gap} |"]
 
 
 def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:

@@ -3,6 +3,8 @@ the hot path of every missed one."""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -35,6 +37,97 @@ from treeik.bench.problems import (
 from treeik.bench.timing import profile_top
 from treeik.model import load_model
 from treeik.solvers.policy import DEFAULT_RESTARTS
+
+#: The targets judged on timings: a miss among them may be the host's load, said beside it.
+TIMED_TARGETS = ("step_ratio", "static_median", "peer_speedup", "humanoid_tick", "cold_start")
+
+
+def note_load(t: dict[str, Any], results: Mapping[str, Any], now: float | None = None) -> None:
+    """Beside every missed timing target: the host's 1-minute load average at the run's start
+    and end (``now``, default read here) against its usable cores, and the spread of the
+    repeats the figure is the median of, where the section kept them (``load`` and
+    ``load_note``). A load at or above the cores means the timings shared the CPU."""
+    machine = results.get("machine") or {}
+    start = (machine.get("load_average_1_5_15") or [None])[0]
+    if now is None:
+        try:
+            now = round(os.getloadavg()[0], 2)
+        except OSError:  # no load average on this OS
+            now = None
+    cores = machine.get("cores_usable") or os.cpu_count() or 1
+    seen = [x for x in (start, now) if x is not None]
+    for key in TIMED_TARGETS:
+        target = t.get(key)
+        if not target or target.get("hit") is not False:
+            continue
+        busy = bool(seen) and max(seen) >= cores
+        load: dict[str, Any] = {
+            "load_average_1m_start": start,
+            "load_average_1m_end": now,
+            "cores_usable": cores,
+            "busy": busy,
+        }
+        spread = _repeats(key, results)
+        if spread is not None:
+            load["repeats"] = spread
+        target["load"] = load
+        target["load_note"] = _load_note(load)
+
+
+def _repeats(key: str, results: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The summary (min, median, p95, n) of the repeats behind a timing target's figure."""
+    if key == "step_ratio":
+        step = results.get("step") or {}
+        entry = (step.get("backends") or {}).get(step.get("judged_backend"), {})
+        summary = entry.get("ratio_treeik_over_stock")
+        unit = "x"
+    elif key == "cold_start":
+        cold = results.get("cold_start") or {}
+        summary = ((cold.get("solvers") or {}).get(cold.get("worst_solver")) or {}).get("wall_s")
+        unit = " s"
+    else:
+        return None
+    if not summary or not summary.get("n"):
+        return None
+    return {k: summary[k] for k in ("min", "median", "p95", "n")} | {"unit": unit}
+
+
+def _load_note(load: Mapping[str, Any]) -> str:
+    """One phrase: how busy the host was, and the repeats' spread."""
+    figures = [
+        f"{load[k]:.2f} at the {when}"
+        for k, when in (("load_average_1m_start", "start"), ("load_average_1m_end", "end"))
+        if load[k] is not None
+    ]
+    if figures:
+        head = "host busy" if load["busy"] else "host not busy"
+        text = f"{head}: load average {' and '.join(figures)} on {load['cores_usable']} cores"
+    else:
+        text = "host load unknown"
+    r = load.get("repeats")
+    if r is not None:
+        u = r["unit"]
+        text += (
+            f"; repeats {r['min']:.3g}{u} min, {r['median']:.3g}{u} median, "
+            f"{r['p95']:.3g}{u} p95 over {r['n']}"
+        )
+    return text
+
+
+def target_lines(t: Mapping[str, Any]) -> list[str]:
+    """The targets as the command prints them: key, hit / MISS, figure, goal (and the load
+    note beside a miss)."""
+    lines = []
+    for key, target in t.items():
+        hit = target["hit"]
+        state = "not measured" if hit is None else ("hit" if hit else "MISS")
+        value = target["value"]
+        shown = "—" if value is None else f"{value:.4g}"
+        line = f"{key:15s} {state:12s} {shown:>10s}  {target['goal']}"
+        if target.get("load_note"):
+            line += f"  ({target['load_note']})"
+        lines.append(line)
+    return lines
 
 
 def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
@@ -114,6 +207,7 @@ def judge_targets(results: dict[str, Any]) -> dict[str, Any]:
         if worst is None and not failed
         else bool(worst is not None and worst <= TARGET_COLD_START_S and not failed),
     }
+    note_load(t, results)
     return t
 
 

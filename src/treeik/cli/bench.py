@@ -132,11 +132,9 @@ def run(args: argparse.Namespace) -> int:
         # No report file: the report itself is the output (without the plot, which needs a file).
         print(render_markdown(res, None))
         return 0
-    for key, t in res["targets"].items():
-        state = "not measured" if t["hit"] is None else ("hit" if t["hit"] else "MISS")
-        value = t["value"]
-        shown = "—" if value is None else f"{value:.4g}"
-        print(f"{key:15s} {state:12s} {shown:>10s}  {t['goal']}")
+    from treeik.bench.targets import target_lines
+
+    print("\n".join(target_lines(res["targets"])))
     print(f"report: {args.out}")
     if args.json_path:
         print(f"json: {args.json_path}")
