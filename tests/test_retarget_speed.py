@@ -163,5 +163,10 @@ def test_retarget_reports_the_loop_rate_apart_from_its_start_up(tmp_path):
     assert int(found[3].replace(",", "")) == round(m["track_frames_per_s"])
     assert float(found[2]) == pytest.approx(m["track_s"], rel=1e-2)
     assert float(found[4]) == pytest.approx(m["startup_s"], rel=1e-2)
+    # The first frame's stall is its usual end, said as such (issue 25, item 14: it read as
+    # "converged false, stalled").
+    first = m["first_frame"]
+    assert first["result"] == "best fit" and first["converged"] is False
+    assert first["message"].startswith("best fit (the usual start:"), first["message"]
     # The start-up is not in the printed rate: a frame after the first is far cheaper.
     assert m["track_s"] < m["startup_s"] and m["track_frames_per_s"] > 5 * m["frames_per_s"]

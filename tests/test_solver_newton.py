@@ -661,3 +661,18 @@ def test_restarts_from_the_best_stall_solve_the_branchy_tree():
         errors = pose_errors(model, res.q, targets)  # MuJoCo FK of the returned q
         solved += all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values())
     assert solved >= 95, solved
+
+
+def test_a_solve_with_one_restart_says_restart_in_the_singular():
+    """ "(1 restart)", "(2 restarts)" (issue 25, item 14: "(1 restarts)")."""
+    m = load_model("seed_tree")
+    lo, hi = m.mj.jnt_range[:, 0], m.mj.jnt_range[:, 1]
+    rng = np.random.default_rng(0)
+    solver = PoeSolver(m)
+    seen = {}
+    for _ in range(40):
+        poses = m.fk(rng.uniform(lo, hi), ["E1", "E2", "E3"])
+        res = solver.solve([Target(f, T) for f, T in poses.items()])
+        seen.setdefault(min(res.restarts, 2), res.message)
+    assert seen[1].endswith("(1 restart)"), seen[1]
+    assert seen[2].endswith(" restarts)") and "(1 restarts)" not in seen[2], seen[2]

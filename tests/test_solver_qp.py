@@ -544,3 +544,18 @@ def test_restarts_keep_a_joint_coupling(chain):
     spread = res.history[:, i1].max() - res.history[:, i1].min()
     assert spread > 0.01  # the restarts moved the fingers
     assert np.abs(res.history[:, i1] - res.history[:, i2]).max() <= 1e-9
+
+
+def test_a_solve_with_one_restart_says_restart_in_the_singular(tree):
+    """ "after 1 restart", "after 2 restarts" (issue 25, item 14: "restart(s)")."""
+    rng = np.random.default_rng(0)
+    solver = QPSolver(tree)
+    seen = {}
+    for _ in range(120):
+        res = solver.solve(consistent_targets(tree, rng)[1])
+        seen.setdefault(min(res.restarts, 2), res.message)
+        if len(seen) == 3:
+            break
+    assert seen[1].endswith("after 1 restart"), seen[1]
+    assert " restarts" in seen[2], seen[2]
+    assert not any("restart(s)" in msg for msg in seen.values())

@@ -47,7 +47,7 @@ from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_wi
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
-from treeik.solvers.base import Target, pose_track, validate_target
+from treeik.solvers.base import IKResult, Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
 
@@ -420,11 +420,14 @@ def retarget(
         first_frame={
             "static_solve": first is not None,
             "converged": None if first is None else bool(first.converged),
+            # "best fit" (the usual end, a stall where the error stopped falling: a human's
+            # keypoints are rarely all reachable), "matched" (converged) or "frame ticks".
+            "result": "frame ticks"
+            if first is None
+            else ("matched" if first.converged else "best fit"),
             "iterations": None if first is None else int(first.iterations),
             "time_s": t_first,
-            "message": "reached by frame ticks (collision limit on)"
-            if first is None
-            else first.message,
+            "message": _first_frame_message(first),
         },
         failed_ticks=int(solver.failed_ticks),
         clipped_ticks=int(solver.clipped_ticks),
@@ -451,6 +454,22 @@ def retarget(
         speed_limits=speed_limits,
         collision_pairs=list(solver.collision_pairs.names) if solver.collision_pairs else [],
     )
+
+
+def _first_frame_message(first: IKResult | None) -> str:
+    """What the first frame's static solve did, in words that fit a retarget: a human's
+    keypoints are rarely all reachable at once, so its usual end is a stall at the best fit
+    (the error stopped falling), not a failure; the solver's own words follow."""
+    if first is None:
+        return "reached by frame ticks (collision limit on)"
+    if first.converged:
+        return f"matched every keypoint target: {first.message}"
+    if "stalled" in first.message:
+        return (
+            "best fit (the usual start: the keypoints are not all reachable at once, and the "
+            f"solve stopped where its error stopped falling); the solver: {first.message}"
+        )
+    return f"best fit so far (the solve stopped early); the solver: {first.message}"
 
 
 def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:

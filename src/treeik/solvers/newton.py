@@ -817,7 +817,9 @@ class PoeSolver(PolicyOwner, Solver):
 
     def _say(self, best: _Outcome, max_iter: int, restarts: int) -> str:
         message = _message(best, self.method, max_iter, self.policy)
-        return f"{message} ({restarts} restarts)" if restarts else message
+        return (
+            f"{message} ({restarts} restart{'s' if restarts != 1 else ''})" if restarts else message
+        )
 
     def solve(
         self,

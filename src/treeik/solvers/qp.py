@@ -962,7 +962,8 @@ class _StaticSearch:
         s = self.solver
         errors = self._errors(self.best_q)
         residual = s.constraint_residual(self.best_q)
-        extra = f" after {self.restarts} restart(s)" if self.restarts else ""
+        n = self.restarts
+        extra = f" after {n} restart{'s' if n != 1 else ''}" if n else ""
         if self.converged:
             message = f"converged in {self.iterations} iterations{extra}"
         else:
