@@ -22,8 +22,6 @@ renamed into place.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -33,6 +31,7 @@ import mink
 import mujoco
 import numpy as np
 
+from treeik.atomic import stage_file
 from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel, frame_pose, rotation_to_wxyz, wxyz_to_rotation
@@ -389,17 +388,7 @@ class EditSolver:
 
 def _write_atomic(path: Path, write: Any) -> Path:
     """``write(fh)`` into a temporary file beside ``path``; returns the temporary path."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; outputs are ordinary files
-    except BaseException:
-        os.unlink(tmp)
-        raise
-    return Path(tmp)
+    return stage_file(path, write)
 
 
 def save_edited(

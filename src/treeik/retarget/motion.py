@@ -16,13 +16,12 @@ the reason.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from treeik import atomic
 from treeik.errors import MotionError, closest_first
 
 
@@ -300,15 +299,5 @@ def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
 
 def write_atomic(path: str | Path, data: str | bytes) -> Path:
     """Write ``data`` to ``path`` through a temp file in the same folder and a rename, so a
-    failure never leaves a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode("utf-8") if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    failure never leaves a half-written file (:func:`treeik.atomic.write_atomic`)."""
+    return atomic.write_atomic(path, data)

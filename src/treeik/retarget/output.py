@@ -16,14 +16,13 @@ Everything is written into a temporary folder beside ``out_dir`` and renamed int
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from treeik.atomic import make_temp_dir
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.retarget.metrics import joint_speeds
@@ -60,10 +59,7 @@ def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = 
     if out.exists() and not out.is_dir():
         raise TreeikError(f"{out}: output path exists and is not a folder")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the outputs are ordinary files
+    tmp = make_temp_dir(out)  # .OUT.XXXXXXXX.tmp: remove_leftovers finds it after a kill
     try:
         write_into(result, tmp, plots)
         if out.exists():
