@@ -204,6 +204,7 @@ class FlakyJob(Job):
 
 
 def test_failures_are_retried_once_then_recorded(tmp_path: Path) -> None:
+    """An unexpected error (mink's) is retried once; a bad input (TargetError) fails at once."""
     tasks = [Task(k, k, 1, i) for i, k in enumerate(["a", "bad", "b", "mink", "c"])]
     s = run_batch(
         FlakyJob(str(tmp_path)),
@@ -212,13 +213,14 @@ def test_failures_are_retried_once_then_recorded(tmp_path: Path) -> None:
         make_executor(2),
         progress=False,
     )
-    assert (s.done, s.failed, s.retried) == (3, 2, 2)
+    assert (s.done, s.failed, s.retried) == (3, 2, 1)
     assert s.failures["bad"] == "TargetError: target 'E1': position must be 3 finite numbers"
     # mink's exception does not survive pickling: it arrives as a BatchError naming it.
     assert s.failures["mink"].startswith("BatchError: NotWithinConfigurationLimits:")
     assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 4, 8]
     records = read_records(tmp_path / "m.jsonl")
-    assert records["bad"]["status"] == "failed" and records["bad"]["attempts"] == 2
+    assert records["bad"]["status"] == "failed" and records["bad"]["attempts"] == 1
+    assert records["mink"]["status"] == "failed" and records["mink"]["attempts"] == 2
 
 
 def test_a_worker_gets_its_next_task_before_the_parent_commits(tmp_path: Path) -> None:
@@ -429,7 +431,8 @@ def test_retarget_many_clips_equal_serial(clips: Path, tmp_path: Path, capsys) -
     ]
     assert main(argv) == 1  # one clip fails, the others are done
     summary = json.loads(capsys.readouterr().out)
-    assert (summary["done"], summary["failed"], summary["retried"]) == (3, 1, 1)
+    # The broken clip is a bad input (MotionError): it fails once, without a retry.
+    assert (summary["done"], summary["failed"], summary["retried"]) == (3, 1, 0)
     reason = summary["failures"]["broken"]
     assert reason.startswith("MotionError: ") and str(clips / "broken.npz") in reason, reason
     records = read_records(out / "manifest.jsonl")

@@ -4,12 +4,15 @@ The loop keeps every worker busy with one task, reading the task stream only as 
 free up (bounded memory). Workers that replied get their next task before the parent commits
 the replies (writes outputs, appends the manifest): a worker never waits for the parent's
 writes. A task recorded done with the same inputs and settings, whose outputs
-are on disk, is skipped. A task that fails, or whose worker dies, is retried once; failing
-again, it is recorded failed with its reason and the batch goes on.
+are on disk, is skipped. A task whose worker dies, or that fails with an unexpected error, is
+retried once; failing again, it is recorded failed with its reason and the batch goes on. A
+bad input (a :class:`~treeik.errors.TreeikError` raised by the task) fails at once: it would
+fail the same way again.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections import deque
@@ -24,8 +27,20 @@ from treeik.batch.jobs import Job, Reply, Task
 from treeik.batch.manifest import Manifest
 from treeik.errors import BatchError
 
-#: Attempts per task: the first and one retry.
+#: Attempts per task: the first and one retry (after a worker death or an unexpected error;
+#: a bad input fails the same way twice, so a TreeikError is not retried).
 MAX_ATTEMPTS = 2
+
+#: ``--workers`` above this is refused as a typo (each worker is a process of ~40 MB).
+MAX_WORKERS = 1024
+#: Local workers per CPU at most: the tasks are CPU-bound, more only share the cores.
+WORKERS_PER_CPU = 4
+
+
+def local_worker_cap() -> int:
+    """The most workers a batch starts on this machine: :data:`WORKERS_PER_CPU` per CPU."""
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
+
 
 #: ``on_event(event, task, detail)``: ``dispatch`` (detail: the worker), ``done``, ``retry``,
 #: ``failed`` (detail: the reason). Tests use it to kill a worker mid-task or interrupt a run.
@@ -36,6 +51,7 @@ class Executor(Protocol):
     name: str
     workers: int
 
+    def limit(self, tasks: int) -> None: ...
     def start(self, job: Job) -> None: ...
     def free(self) -> int: ...
     def busy(self) -> int: ...
@@ -152,6 +168,8 @@ def run_batch(
                             bar.update(task.units)
                             continue
                     if not started:  # workers start only when a task needs one
+                        if total is not None:  # no more workers than tasks left to run
+                            executor.limit(max(1, total - summary.skipped))
                         executor.start(job)
                         started = True
                         summary.workers = executor.workers  # a Ray cluster's CPUs, once known
@@ -188,7 +206,7 @@ def run_batch(
                     summary.task_cpu_s += reply.cpu_s
                     bar.update(task.units)
                     emit("done", task, reply.worker)
-                elif n < MAX_ATTEMPTS:
+                elif n < MAX_ATTEMPTS and (reply.died or not reply.bad_input):
                     manifest.record(task, "retry", n, reply.seconds, reply.reason, reply.worker)
                     summary.retried += 1
                     retries.append(task)
@@ -208,9 +226,15 @@ def run_batch(
 
 
 def make_executor(workers: int | None = None, ray: str | None = None, use_ray: bool = False):
-    """The pool (default) or, with ``use_ray``, Ray at ``ray`` (None: a local cluster)."""
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
-        raise BatchError(f"--workers must be an integer >= 1, got {workers!r}")
+    """The pool (default) or, with ``use_ray``, Ray at ``ray`` (None: a local cluster).
+
+    ``workers`` from 1 to :data:`MAX_WORKERS`; a batch starts at most one per task and, on this
+    machine, :func:`local_worker_cap` (the summary says how many ran)."""
+    if workers is not None and (
+        not isinstance(workers, int) or isinstance(workers, bool) or not 1 <= workers <= MAX_WORKERS
+    ):
+        shown = repr(workers) if len(repr(workers)) <= 24 else repr(workers)[:21] + "..."
+        raise BatchError(f"--workers must be an integer from 1 to {MAX_WORKERS}, got {shown}")
     if use_ray:
         from treeik.batch.ray_cluster import RayExecutor
 

@@ -12,6 +12,8 @@ they reply (clips: :mod:`treeik.batch.retarget`).
 from __future__ import annotations
 
 import abc
+import multiprocessing
+import multiprocessing.connection
 import os
 import pickle
 import time
@@ -20,7 +22,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from treeik.batch.files import sha256_bytes
-from treeik.errors import BatchError
+from treeik.errors import BatchError, TreeikError
 from treeik.jsonio import dumps
 
 
@@ -49,6 +51,7 @@ class Reply:
     result: Any = None
     error: BaseException | None = None
     died: bool = False  # the worker died (killed, crashed) while holding the task
+    bad_input: bool = False  # the error is a TreeikError: the input's fault, not retried
     seconds: float = 0.0  # the worker's wall time on the task [s]
     cpu_s: float = 0.0  # the worker's CPU time on the task [s] (less than seconds on a busy host)
     worker: str = ""
@@ -106,6 +109,15 @@ class Job(abc.ABC):
         """Remove outputs an earlier run left for a task that failed now (none by default)."""
 
 
+def parent_gone() -> bool:
+    """Whether the batch process that started this worker (a pool process) has died: a worker
+    checks before it renames outputs into place, so a killed batch gets no late outputs."""
+    parent = multiprocessing.parent_process()
+    if parent is None or parent.sentinel is None:
+        return False
+    return bool(multiprocessing.connection.wait([parent.sentinel], timeout=0))
+
+
 class WorkerDiedError(BatchError):
     """A worker process or Ray actor died while it held the task."""
 
@@ -148,14 +160,17 @@ class Worker:
 
     def run(self, task: Task) -> Reply:
         t0, c0 = time.perf_counter(), time.process_time()
+        bad_input = False
         try:
             result, error = self.job.run(self._state, task), None
         except Exception as exc:  # every failure is recorded; the batch goes on
             result, error = None, portable(exc)
+            bad_input = isinstance(exc, TreeikError)  # before portable() makes it a BatchError
         return Reply(
             task.key,
             result=result,
             error=error,
+            bad_input=bad_input,
             seconds=time.perf_counter() - t0,
             cpu_s=time.process_time() - c0,
             worker=self.name,

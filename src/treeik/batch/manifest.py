@@ -101,17 +101,21 @@ class Manifest:
 
 
 def read_records(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
-    """The last record of each task key in a manifest (empty if there is none)."""
+    """The last record of each task key in a manifest (empty if there is none).
+
+    A line that is not a JSON object, torn by a kill or damaged (not UTF-8, say), is skipped:
+    its task counts as not done and is run again, which is always safe.
+    """
     records: dict[str, dict[str, Any]] = {}
     try:
-        f = open(path, encoding="utf-8")  # noqa: SIM115
+        f = open(path, "rb")  # noqa: SIM115 - bytes: one damaged line spoils only itself
     except FileNotFoundError:
         return records
     with f:
         for line in f:
             try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:  # a line torn by a kill
+                rec = json.loads(line.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError):
                 continue
             if isinstance(rec, dict) and "key" in rec:
                 records[str(rec["key"])] = rec

@@ -2,17 +2,21 @@
 by chunk. A targets file of 10^6 problems is never loaded whole, and neither is the result.
 
 ``np.load`` reads a whole member at once; here each member's ``.npy`` header is parsed and rows
-are read by seeking inside the zip member (cheap for ``np.savez``'s stored members, a forward
-decompression for ``np.savez_compressed``). A member that cannot be sliced this way (Fortran
-order, object dtype, a newer header version) is loaded whole the first time it is read.
+are read from one open reader per member, which moves forward only: reading the chunks in
+order reads each member once (linear in its size). A zip member cannot seek (``ZipExtFile``
+"seeks" by reading from its start, stored or compressed), so a read before the reader's
+position reopens the member. A member that cannot be sliced this way (Fortran order, object
+dtype, a newer header version) is loaded whole the first time it is read.
 """
 
 from __future__ import annotations
 
 import os
 import zipfile
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +38,8 @@ class NpzRows:
         self._members = {n[: -len(".npy")]: n for n in self._zip.namelist() if n.endswith(".npy")}
         self._headers: dict[str, tuple[tuple[int, ...], np.dtype, int | None]] = {}
         self._whole: dict[str, np.ndarray] = {}
+        self._readers: dict[str, Any] = {}  # key -> the member's open reader, past its header
+        self.bytes_read = 0  # member bytes read for rows (uncompressed): linear when in order
 
     def __enter__(self) -> NpzRows:
         return self
@@ -42,6 +48,9 @@ class NpzRows:
         self.close()
 
     def close(self) -> None:
+        for f in self._readers.values():
+            f.close()
+        self._readers = {}
         self._zip.close()
 
     def names(self) -> list[str]:
@@ -89,12 +98,38 @@ class NpzRows:
         stop = min(stop, shape[0])
         if offset is None:
             return np.array(self._load(key)[start:stop])
-        row_items = int(np.prod(shape[1:], dtype=np.int64))
+        row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
         n = max(0, stop - start)
-        with self._zip.open(self._members[key]) as f:
-            f.seek(offset + start * row_items * dtype.itemsize)
-            data = f.read(n * row_items * dtype.itemsize)
+        f = self._reader(key, offset + start * row_bytes)
+        data = self._read(f, n * row_bytes)
+        if len(data) != n * row_bytes:
+            raise BatchError(
+                f"{self.path}: array {key!r} is shorter than its header's shape {shape}"
+            )
         return np.frombuffer(data, dtype=dtype).reshape((n, *shape[1:])).copy()
+
+    def _reader(self, key: str, position: int) -> Any:
+        """The member's reader at byte ``position``: moved forward, or reopened to go back."""
+        f = self._readers.get(key)
+        if f is None or f.tell() > position:
+            if f is not None:
+                f.close()
+            f = self._readers[key] = self._zip.open(self._members[key])
+        gap = position - f.tell()
+        while gap > 0:  # skipped bytes are read (a zip member has no other way forward)
+            skipped = len(self._read(f, min(gap, 1 << 20)))
+            if not skipped:  # past the member's end: the caller's read comes back short
+                break
+            gap -= skipped
+        return f
+
+    def _read(self, f: Any, size: int) -> bytes:
+        try:
+            data = f.read(size)
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+            raise BatchError(f"{self.path}: a damaged member ({exc})") from None
+        self.bytes_read += len(data)
+        return data
 
 
 def write_npz_streamed(

@@ -13,9 +13,12 @@ parent stops them.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing as mp
 import os
 import signal
+import sys
+import threading
 from collections.abc import Iterator
 from multiprocessing.connection import Connection, wait
 
@@ -56,22 +59,53 @@ def _context() -> mp.context.BaseContext:
     return ctx
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent() -> None:
+    """End this worker the moment the batch's process dies: a killed batch leaves no worker
+    that goes on running, renames its clip into place or prints tracebacks on a closed pipe.
+
+    A thread waits on the parent's sentinel (the batch's process, also when the worker was
+    forked by the fork server) and exits the worker at once, without cleanup. On Linux the
+    kernel also sends SIGKILL when the worker's own parent (the fork server, which exits with
+    the batch's process) ends.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+
+    def watch() -> None:
+        wait([parent.sentinel])
+        os._exit(1)  # the batch died: no reply to give, nothing to rename
+
+    threading.Thread(target=watch, name="treeik-parent-watch", daemon=True).start()
+
+
 def _worker_main(conn: Connection, job: Job, name: str) -> None:
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     worker = Worker(job, name)
     try:
-        conn.send(("ready", worker.ready()))
+        message = ("ready", worker.ready())
     except Exception as exc:
-        conn.send(("error", portable(exc)))
-        return
-    while True:
-        try:
-            task = conn.recv()
-        except (EOFError, OSError):
-            return
-        if task is None:
-            return
-        conn.send(worker.run(task))
+        message = ("error", portable(exc))
+    try:
+        conn.send(message)
+        while message[0] == "ready":
+            try:
+                task = conn.recv()
+            except (EOFError, OSError):
+                return
+            if task is None:
+                return
+            conn.send(worker.run(task))
+    except (BrokenPipeError, ConnectionError):  # the parent is gone: nobody to tell
+        os._exit(1)
 
 
 class _Slot:
@@ -109,17 +143,24 @@ class _Slot:
 
 
 class PoolExecutor:
-    """``workers`` local processes (default: the CPU count)."""
+    """``workers`` local processes (default: the CPU count; at most
+    :func:`~treeik.batch.engine.local_worker_cap`, and one per task: :meth:`limit`)."""
 
     name = "pool"
     local = True  # the workers share this machine's file system
 
     def __init__(self, workers: int | None = None):
-        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        from treeik.batch.engine import local_worker_cap
+
+        self.workers = min(max(1, int(workers or os.cpu_count() or 1)), local_worker_cap())
         self._ctx = _context()
         self._slots: list[_Slot] = []
         self._job: Job | None = None
         self.restarts = 0
+
+    def limit(self, tasks: int) -> None:
+        """Start no more workers than the ``tasks`` the batch has left (before :meth:`start`)."""
+        self.workers = max(1, min(self.workers, tasks))
 
     def start(self, job: Job) -> None:
         self._job = job

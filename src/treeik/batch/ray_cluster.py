@@ -72,6 +72,31 @@ def import_ray() -> Any:
     return ray
 
 
+#: [s] to reach a cluster's address before Ray is asked to join it (Ray itself retries for ever).
+CONNECT_TIMEOUT_S = 5.0
+
+
+def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Raise a one-line :class:`BatchError` unless ``HOST:PORT`` (or ``ray://HOST:PORT``)
+    accepts a TCP connection within ``timeout`` seconds. ``auto`` is left to Ray."""
+    import socket
+
+    hostport = address.removeprefix("ray://").rstrip("/")
+    if address == "auto" or not hostport:
+        return
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise BatchError(f"--ray {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise BatchError(
+            f"--ray {address}: no Ray cluster reachable there within {timeout:g} s ({reason})"
+        ) from None
+
+
 def _only_this_node() -> bool:
     """Whether a cluster this process uses (none yet: a local one will start) has no node but
     this machine's: its workers then share the parent's file system."""
@@ -88,10 +113,17 @@ class RayExecutor:
     name = "ray"
 
     def __init__(self, workers: int | None = None, address: str | None = None):
+        from treeik.batch.engine import local_worker_cap
+
         self.address = address or None
+        if self.address is not None:
+            check_reachable(self.address)  # before anything is written: Ray would hang
         self.local = self.address is None and _only_this_node()
         self._requested = workers
         self.workers = max(1, int(workers or os.cpu_count() or 1))
+        if self.address is None:  # a local cluster: this machine's cores
+            self.workers = min(self.workers, local_worker_cap())
+        self._tasks: int | None = None
         self._ray: Any = None
         self._owns_cluster = False
         self._actors: list[Any] = []
@@ -99,6 +131,11 @@ class RayExecutor:
         self._pids: list[int] = []
         self._job: Job | None = None
         self.restarts = 0
+
+    def limit(self, tasks: int) -> None:
+        """Start no more actors than the ``tasks`` the batch has left (before :meth:`start`)."""
+        self._tasks = max(1, tasks)
+        self.workers = min(self.workers, self._tasks)
 
     def start(self, job: Job) -> None:
         ray = self._ray = import_ray()
@@ -117,8 +154,10 @@ class RayExecutor:
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise BatchError(f"--ray {self.address or ''}: {exc}".strip()) from None
             self._owns_cluster = True
-        if self._requested is None and self.address is not None:
-            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        if self.address is not None:  # a cluster's CPUs: an actor beyond them would never start
+            cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            self.workers = cpus if self._requested is None else min(self._requested, cpus)
+            self.workers = min(self.workers, self._tasks or self.workers)
         self._remote = ray.remote(num_cpus=1, max_restarts=0)(Worker)
         self._actors = [self._new_actor(i) for i in range(self.workers)]
         self._pids = [self._ready(a) for a in self._actors]

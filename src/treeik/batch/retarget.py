@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import glob
 import importlib
+import math
 import os
 import shutil
 import tempfile
@@ -36,7 +37,7 @@ from treeik.batch.files import (
     sha256_file,
     write_dir_atomic,
 )
-from treeik.batch.jobs import Job, Task
+from treeik.batch.jobs import Job, Task, parent_gone
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.errors import BatchError, TreeikError
 
@@ -63,8 +64,8 @@ def expand_inputs(spec: str) -> tuple[Path, list[Path]]:
     """The clips a spec names, sorted, and the folder their output names are relative to.
 
     Raises:
-        BatchError: nothing matches, a listed file is missing, or two clips would write the
-            same output folder (``walk.bvh`` and ``walk.npz`` side by side).
+        BatchError: nothing matches, a listed file is missing or a list file is not UTF-8
+            text, or a clip's output name is unusable (:func:`check_output_names`).
     """
     path = Path(spec)
     if glob.has_magic(spec):
@@ -77,7 +78,12 @@ def expand_inputs(spec: str) -> tuple[Path, list[Path]]:
         if not path.is_file():
             raise BatchError(f"list file not found: {path}")
         root, files = path.parent, []
-        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            line_no = path.read_bytes()[: exc.start].count(b"\n") + 1
+            raise BatchError(f"{path}:{line_no}: not UTF-8 text ({exc.reason})") from None
+        for n, line in enumerate(text.splitlines(), 1):
             entry = line.split("#", 1)[0].strip()
             if not entry:
                 continue
@@ -92,12 +98,7 @@ def expand_inputs(spec: str) -> tuple[Path, list[Path]]:
     files = sorted(dict.fromkeys(files))
     if not files:
         raise BatchError(f"{spec!r} matches no motion files ({', '.join(MOTION_SUFFIXES)})")
-    seen: dict[str, Path] = {}
-    for f in files:
-        key = output_name(f, root)
-        if key in seen:
-            raise BatchError(f"{seen[key]} and {f} would both write {key}/; rename one")
-        seen[key] = f
+    check_output_names(root, files)
     return root, files
 
 
@@ -109,6 +110,43 @@ def _glob_root(pattern: str) -> str:
             break
         parts.append(part)
     return os.path.join(*parts) if parts else "."
+
+
+def check_output_names(root: Path, files: list[Path]) -> None:
+    """Refuse (one line naming the clip) output names that would not be a clip's own folder.
+
+    Clip ``DIR/a/walk.bvh`` writes ``OUTDIR/a/walk/``, so each part of the name must be an
+    ordinary folder name: not ``.`` or ``..`` (clip ``..bvh`` would write OUTDIR itself,
+    ``...bvh`` its parent) nor hidden (``.NAME.XXXXXXXX.tmp`` is how a writer's temporary
+    folder is named, removed as a leftover). No clip may write the journal
+    (``manifest.jsonl.bvh``), two clips the same folder (``walk.bvh`` and ``walk.npz``; names
+    compared without case, for case-insensitive file systems), nor one clip a folder that holds
+    another's (``a.bvh`` beside ``a/b.bvh``: replacing ``a/`` would delete ``a/b/``).
+    """
+    seen: dict[str, tuple[str, Path]] = {}
+    for f in files:
+        key = output_name(f, root)
+        bad = next((p for p in key.split("/") if p in ("", ".", "..") or p.startswith(".")), None)
+        if bad is not None:
+            raise BatchError(
+                f"{f}: its output folder name {bad!r} is empty, '.', '..' or hidden (starts "
+                "with '.'); rename the clip"
+            )
+        if key.casefold() == MANIFEST_NAME.casefold():
+            raise BatchError(f"{f} would write over the batch's journal {MANIFEST_NAME}; rename it")
+        folded = key.casefold()
+        if folded in seen:
+            raise BatchError(f"{seen[folded][1]} and {f} would both write {key}/; rename one")
+        seen[folded] = (key, f)
+    for folded, (key, f) in seen.items():
+        parts = folded.split("/")
+        for i in range(1, len(parts)):
+            holder = seen.get("/".join(parts[:i]))
+            if holder is not None:
+                raise BatchError(
+                    f"{holder[1]} would write {holder[0]}/, which holds {f}'s output {key}/; "
+                    "rename one"
+                )
 
 
 def output_name(clip: Path, root: Path) -> str:
@@ -169,7 +207,7 @@ class RetargetJob(Job):
             )
             try:
                 metrics = self._retarget(state, Path(source), source, tmp)
-                replace_dir(tmp, target)
+                replace_dir(tmp, target, guard=_batch_alive)
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
             return {"metrics": metrics}
@@ -215,11 +253,21 @@ class RetargetJob(Job):
             write_dir_atomic(target, result["files"])
 
     def output_exists(self, task: Task) -> bool:
-        return (self.clip_dir(task) / "metrics.json").is_file()
+        """Every output file is there (a clip missing ``motion.npz`` is redone)."""
+        from treeik.retarget.output import OUTPUT_FILES, PLOT_FILES
+
+        names = OUTPUT_FILES + (PLOT_FILES if self.plots else ())
+        return all((self.clip_dir(task) / n).is_file() for n in names)
 
     def record(self, result: Any) -> dict[str, Any]:
         m = result["metrics"]
         return {k: m[k] for k in HEADLINE if k in m}
+
+
+def _batch_alive() -> None:
+    """Raise when the batch process died: its journal would never record this clip."""
+    if parent_gone():
+        raise BatchError("the batch process died; the clip's output is not renamed into place")
 
 
 class _WorkerState:
@@ -241,29 +289,34 @@ class _WorkerState:
 
 def clip_seconds(path: Path) -> float:
     """A clip's length [s] from its header (BVH ``Frames`` x ``Frame Time``, a keypoint file's
-    frames / fps), without reading its frames; 0 when the header cannot be read (the clip's
-    worker reports why)."""
+    frames / fps), without reading its frames; 0 when the header cannot be read or makes no
+    sense (the clip's worker reports why: a bad clip fails alone, the batch goes on)."""
     try:
-        if path.suffix.lower() == ".npz":
-            from treeik.batch.npz import NpzRows
-
-            with NpzRows(path) as z:  # shapes from the members' headers; only fps is read
-                names = [n for n in z.names() if n not in ("fps", "parents", "offsets")]
-                frames = max(z.shape(n)[0] for n in names if len(z.shape(n)) == 2)
-            with np.load(path) as arrays:
-                return frames / float(arrays["fps"])
-        frames = frame_time = None
-        with open(path, encoding="utf-8", errors="replace") as f:
-            for line in f:  # the hierarchy, then MOTION, Frames: N, Frame Time: dt
-                key, _, value = line.strip().partition(":")
-                if key == "Frames":
-                    frames = int(value)
-                elif key == "Frame Time":
-                    frame_time = float(value)
-                    break
-        return float(frames * frame_time) if frames and frame_time else 0.0
-    except (OSError, ValueError, TypeError, KeyError, TreeikError):
+        seconds = _header_seconds(path)
+    except Exception:  # any malformed header (fps = 0, a corrupt member): ordering only
         return 0.0
+    return seconds if math.isfinite(seconds) and seconds > 0 else 0.0
+
+
+def _header_seconds(path: Path) -> float:
+    if path.suffix.lower() == ".npz":
+        from treeik.batch.npz import NpzRows
+
+        with NpzRows(path) as z:  # shapes from the members' headers; only fps is read
+            names = [n for n in z.names() if n not in ("fps", "parents", "offsets")]
+            frames = max(z.shape(n)[0] for n in names if len(z.shape(n)) == 2)
+        with np.load(path) as arrays:
+            return frames / float(arrays["fps"])
+    frames = frame_time = None
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line in f:  # the hierarchy, then MOTION, Frames: N, Frame Time: dt
+            key, _, value = line.strip().partition(":")
+            if key == "Frames":
+                frames = int(value)
+            elif key == "Frame Time":
+                frame_time = float(value)
+                break
+    return float(frames * frame_time) if frames and frame_time else 0.0
 
 
 def longest_first(files: list[Path]) -> list[Path]:

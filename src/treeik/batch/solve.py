@@ -15,9 +15,10 @@ start configuration). Chunks of ``chunk`` problems are the tasks; their results 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -154,9 +155,17 @@ class TargetsFile:
             yield a, min(a + chunk, self.problems)
 
 
-def check_targets_file(path: str | os.PathLike[str], nq: int, chunk: int) -> TargetsFile:
+def check_targets_file(
+    path: str | os.PathLike[str],
+    nq: int,
+    chunk: int,
+    quats: Sequence[tuple[str, int]] = (),
+) -> TargetsFile:
     """Check a targets file streaming (shapes, finite numbers, quaternion norms); raise
-    :class:`~treeik.errors.TargetError` or :class:`~treeik.errors.BatchError` naming the key."""
+    :class:`~treeik.errors.TargetError` or :class:`~treeik.errors.BatchError` naming the key.
+
+    ``quats``: (joint name, qpos address) of each ball or free joint's quaternion, checked in
+    every row of ``q0`` (a zero quaternion is no rotation: every solve from it would fail)."""
     path = Path(path)
     if not path.is_file():
         raise BatchError(f"targets file not found: {path}")
@@ -197,6 +206,13 @@ def check_targets_file(path: str | os.PathLike[str], nq: int, chunk: int) -> Tar
                     if small.any():
                         raise TargetError(
                             f"{path}: {key}[{a + int(np.argmax(small))}] has a zero quaternion"
+                        )
+                for joint, adr in quats if key == Q0_KEY else ():
+                    small = np.linalg.norm(rows[:, adr : adr + 4], axis=1) < 1e-9
+                    if small.any():
+                        raise TargetError(
+                            f"{path}: q0[{a + int(np.argmax(small))}] has a zero quaternion for "
+                            f"joint {joint!r} (q0 columns {adr}..{adr + 3})"
                         )
     return info
 
@@ -255,7 +271,14 @@ def solve_batch(
     model = load_model(robot)
     settings = dict(solver_settings or {})
     make_solver(solver, model, **settings)  # unknown solver or bad setting: refused here
-    info = check_targets_file(targets, model.nq, chunk)
+    if Path(targets).resolve() == out.resolve():
+        raise BatchError(f"--out {out} is the targets file; give the result another name")
+    quats = [
+        (j.name, j.qpos_adr + (3 if j.type == "free" else 0))
+        for j in model.joints
+        if j.type in ("ball", "free")
+    ]
+    info = check_targets_file(targets, model.nq, chunk, quats)
     for f in info.frames:
         if is_com(f):
             if not solver_class(solver).supports_com:
@@ -312,10 +335,11 @@ def _assemble(job: SolveJob, info: TargetsFile, chunk: int, home: np.ndarray, ou
 
         return chunks
 
+    starts = NpzRows(info.path) if info.has_q0 else None  # one reader: failed chunks in order
+
     def start_q(a: int, b: int) -> np.ndarray:
-        if info.has_q0:
-            with NpzRows(info.path) as z:
-                return z.rows(Q0_KEY, a, b).astype(float)
+        if starts is not None:
+            return starts.rows(Q0_KEY, a, b).astype(float)
         return np.tile(home, (b - a, 1))
 
     def solved(a: int, b: int) -> np.ndarray:
@@ -326,16 +350,29 @@ def _assemble(job: SolveJob, info: TargetsFile, chunk: int, home: np.ndarray, ou
             yield np.full(b - a, part(i).is_file())
 
     nan2 = lambda a, b: np.full((b - a, F), math.nan)  # noqa: E731
-    write_npz_streamed(
-        out,
-        [
-            ("q", (K, nq), np.float64, column("q", start_q)),
-            ("converged", (K,), np.bool_, column("converged", solved)),
-            ("iterations", (K,), np.int64, column("iterations", lambda a, b: np.zeros(b - a))),
-            ("time_s", (K,), np.float64, column("time_s", lambda a, b: np.full(b - a, math.nan))),
-            ("errors_position", (K, F), np.float64, column("errors_position", nan2)),
-            ("errors_rotation", (K, F), np.float64, column("errors_rotation", nan2)),
-            ("solved", (K,), np.bool_, solved_chunks),
-            ("frames", (F,), np.array(info.frames).dtype, lambda: iter([np.array(info.frames)])),
-        ],
-    )
+    with contextlib.ExitStack() as stack:
+        if starts is not None:
+            stack.enter_context(starts)
+        write_npz_streamed(
+            out,
+            [
+                ("q", (K, nq), np.float64, column("q", start_q)),
+                ("converged", (K,), np.bool_, column("converged", solved)),
+                ("iterations", (K,), np.int64, column("iterations", lambda a, b: np.zeros(b - a))),
+                (
+                    "time_s",
+                    (K,),
+                    np.float64,
+                    column("time_s", lambda a, b: np.full(b - a, math.nan)),
+                ),
+                ("errors_position", (K, F), np.float64, column("errors_position", nan2)),
+                ("errors_rotation", (K, F), np.float64, column("errors_rotation", nan2)),
+                ("solved", (K,), np.bool_, solved_chunks),
+                (
+                    "frames",
+                    (F,),
+                    np.array(info.frames).dtype,
+                    lambda: iter([np.array(info.frames)]),
+                ),
+            ],
+        )

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from treeik.atomic import remove_leftovers
 from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
 from treeik.jsonio import dumps
 
@@ -107,6 +108,7 @@ def run_retarget(args: argparse.Namespace) -> int:
         keep_calibration=args.keep_calibration,
     )
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+    remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
     write_outputs(result, out, plots=not args.no_plots)
     m = result.metrics
     if args.json:
