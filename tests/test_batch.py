@@ -675,3 +675,11 @@ def test_ray_killed_actor_is_retried(
     assert records["chunk-000001"]["attempts"] == 2
     assert ray_cluster.is_initialized()  # a cluster the run did not start is left running
     assert_same_as_serial(out, serial)
+
+
+def test_a_real_clusters_address_passes_the_reachability_check(ray_cluster) -> None:
+    """The probe that refuses a port that is not Ray (tests/test_batch_safety.py) lets a real
+    cluster's GCS through: it answers HTTP/2's preface with a SETTINGS frame."""
+    from treeik.batch.ray_cluster import check_reachable
+
+    check_reachable(ray_cluster.get_runtime_context().gcs_address, timeout=10)

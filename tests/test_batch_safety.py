@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -159,6 +160,23 @@ def test_unreachable_ray_address_fails_fast(tmp_path: Path) -> None:
     _one_line_exit_2(proc, "--ray 127.0.0.1:1", "no Ray cluster reachable")
     assert wall < 30, wall  # Ray alone retries for ever
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.npz"]  # no r.parts/
+
+
+def test_a_ray_address_that_is_not_ray_fails_fast(tmp_path: Path) -> None:
+    """A port that accepts connections but is no Ray cluster (a silent listener here): Ray
+    would wait for its GCS for ever; treeik says so in seconds."""
+    pytest.importorskip("ray")
+    t = tmp_path / "t.npz"
+    np.savez(t, E1=np.zeros((3, 3)))
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        port = server.getsockname()[1]
+        t0 = time.perf_counter()
+        proc = _cli("solve-batch", str(t), "--robot", "seed_tree", "--out",
+                    str(tmp_path / "r.npz"), "--ray", f"127.0.0.1:{port}", timeout=90)  # fmt: skip
+        wall = time.perf_counter() - t0
+    _one_line_exit_2(proc, f"--ray 127.0.0.1:{port}", "does not answer as Ray")
+    assert wall < 30, wall
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.npz"]
 
 
 # ---------------------------------------------------------------- item 3d: linear streaming

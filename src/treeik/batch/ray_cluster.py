@@ -76,9 +76,17 @@ def import_ray() -> Any:
 CONNECT_TIMEOUT_S = 5.0
 
 
+#: HTTP/2's client connection preface and an empty SETTINGS frame: a gRPC server (Ray's GCS,
+#: its client server) answers with a SETTINGS frame (RFC 9113, 3.4).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+_H2_SETTINGS = 0x04
+
+
 def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     """Raise a one-line :class:`BatchError` unless ``HOST:PORT`` (or ``ray://HOST:PORT``)
-    accepts a TCP connection within ``timeout`` seconds. ``auto`` is left to Ray."""
+    accepts a TCP connection and answers as a gRPC server does, within ``timeout`` seconds
+    (Ray's own connection retries for ever: a wrong port would hang the batch). ``auto`` is
+    left to Ray."""
     import socket
 
     hostport = address.removeprefix("ray://").rstrip("/")
@@ -88,13 +96,22 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     if not sep or not port.isdigit() or not 0 < int(port) < 65536:
         raise BatchError(f"--ray {address}: expected HOST:PORT, ray://HOST:PORT or auto")
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
+        sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeout)
     except OSError as exc:
         reason = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
         raise BatchError(
             f"--ray {address}: no Ray cluster reachable there within {timeout:g} s ({reason})"
         ) from None
+    answer = b""
+    with sock, contextlib.suppress(OSError):  # no answer (timed out, reset): not Ray
+        sock.sendall(_H2_PREFACE)
+        while len(answer) < 9 and (chunk := sock.recv(9 - len(answer))):
+            answer += chunk
+    if len(answer) < 9 or answer[3] != _H2_SETTINGS:
+        raise BatchError(
+            f"--ray {address}: something listens there but does not answer as Ray (gRPC) does; "
+            "give the head's GCS port (6379 by default) or ray://HOST:10001"
+        )
 
 
 def _only_this_node() -> bool:
