@@ -210,6 +210,40 @@ def test_checking_a_targets_file_reads_it_once(tmp_path: Path, compressed: bool)
     assert read[40_000] / read[10_000] < 6, read
 
 
+def _lying_npz(path: Path, rows: int, fortran: bool = False) -> None:
+    """An .npz whose one array's header claims ``rows`` x 3 float64 over 240 bytes of data."""
+    import io
+
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": "<f8", "fortran_order": fortran, "shape": (rows, 3)}
+    )
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("E1.npy", head.getvalue() + b"\0" * 240)
+
+
+@pytest.mark.parametrize("kind", ["bad_crc", "rows_1e6", "rows_1e12", "fortran_1e12"])
+def test_corrupt_or_lying_targets_headers_are_one_line(tmp_path: Path, capsys, kind: str) -> None:
+    t = tmp_path / "t.npz"
+    if kind == "bad_crc":
+        np.savez(t, E1=np.zeros((10, 3)))
+        data = bytearray(t.read_bytes())
+        data[data.find(b"\x93NUMPY") + 200] ^= 0xFF  # a stored member's data byte
+        t.write_bytes(bytes(data))
+        words = ["is damaged", "CRC"]
+    else:
+        _lying_npz(t, 10**6 if kind == "rows_1e6" else 10**12, fortran=kind.startswith("f"))
+        words = ["shorter than its header's shape"]
+    out = tmp_path / "out" / "r.npz"
+    with pytest.raises(SystemExit) as info:
+        main(["solve-batch", str(t), "--robot", "seed_tree", "--out", str(out), "--workers", "1"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1, err
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "out").exists()
+
+
 # ---------------------------------------------------------------- item 4: a killed parent
 
 

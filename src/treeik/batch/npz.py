@@ -24,6 +24,8 @@ from treeik.batch.files import atomic_path
 from treeik.errors import BatchError
 
 _fmt = np.lib.format
+#: What reading a damaged zip member raises (bad CRC, a corrupt deflate stream, a cut file).
+_DAMAGED = (zipfile.BadZipFile, zlib.error, EOFError, OSError)
 
 
 class NpzRows:
@@ -59,8 +61,9 @@ class NpzRows:
     def _header(self, key: str) -> tuple[tuple[int, ...], np.dtype, int | None]:
         """(shape, dtype, data offset or None when the member must be loaded whole)."""
         if key not in self._headers:
-            with self._zip.open(self._members[key]) as f:
-                try:
+            member = self._members[key]
+            try:
+                with self._zip.open(member) as f:
                     version = _fmt.read_magic(f)
                     if version == (1, 0):
                         shape, fortran, dtype = _fmt.read_array_header_1_0(f)
@@ -69,21 +72,31 @@ class NpzRows:
                     else:  # a newer header: read it whole
                         whole = self._load(key)
                         shape, fortran, dtype = whole.shape, True, whole.dtype
-                except ValueError as exc:
-                    raise BatchError(
-                        f"{self.path}: array {key!r} is not a .npy array ({exc})"
-                    ) from None
-                offset = None if fortran or dtype.hasobject else f.tell()
+                    data_start = f.tell()
+            except ValueError as exc:
+                raise BatchError(
+                    f"{self.path}: array {key!r} is not a .npy array ({exc})"
+                ) from None
+            except _DAMAGED as exc:
+                raise BatchError(f"{self.path}: array {key!r} is damaged ({exc})") from None
+            claimed = int(np.prod(shape, dtype=object)) * dtype.itemsize  # exact, no overflow
+            if not dtype.hasobject and claimed > self._zip.getinfo(member).file_size - data_start:
+                raise BatchError(  # a lying header: refused before anything is allocated
+                    f"{self.path}: array {key!r} is shorter than its header's shape {shape}"
+                )
+            offset = None if fortran or dtype.hasobject else data_start
             self._headers[key] = (tuple(shape), dtype, offset)
         return self._headers[key]
 
     def _load(self, key: str) -> np.ndarray:
         if key not in self._whole:
-            with self._zip.open(self._members[key]) as f:
-                try:
+            try:
+                with self._zip.open(self._members[key]) as f:
                     self._whole[key] = _fmt.read_array(f, allow_pickle=False)
-                except ValueError as exc:
-                    raise BatchError(f"{self.path}: array {key!r}: {exc}") from None
+            except (ValueError, MemoryError) as exc:
+                raise BatchError(f"{self.path}: array {key!r}: {exc}") from None
+            except _DAMAGED as exc:
+                raise BatchError(f"{self.path}: array {key!r} is damaged ({exc})") from None
         return self._whole[key]
 
     def shape(self, key: str) -> tuple[int, ...]:
@@ -126,7 +139,7 @@ class NpzRows:
     def _read(self, f: Any, size: int) -> bytes:
         try:
             data = f.read(size)
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+        except _DAMAGED as exc:
             raise BatchError(f"{self.path}: a damaged member ({exc})") from None
         self.bytes_read += len(data)
         return data

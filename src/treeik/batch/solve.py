@@ -271,7 +271,9 @@ def solve_batch(
     model = load_model(robot)
     settings = dict(solver_settings or {})
     make_solver(solver, model, **settings)  # unknown solver or bad setting: refused here
-    if Path(targets).resolve() == out.resolve():
+    if Path(targets).resolve() == out.resolve() or (
+        out.exists() and Path(targets).exists() and os.path.samefile(targets, out)  # hard link
+    ):
         raise BatchError(f"--out {out} is the targets file; give the result another name")
     quats = [
         (j.name, j.qpos_adr + (3 if j.type == "free" else 0))
