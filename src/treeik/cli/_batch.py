@@ -18,7 +18,8 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
         "--workers",
         type=int,
         metavar="N",
-        help="worker processes (default: the CPU count; on an existing Ray cluster: its CPUs)",
+        help="worker processes, 1 to 1024 (default: the CPU count; on an existing Ray cluster: "
+        "its CPUs); a batch starts at most one per task and 4 per core of this machine",
     )
     p.add_argument(
         "--ray",
