@@ -89,6 +89,27 @@ def test_clip_dotdot_does_not_replace_outdir(tmp_path: Path) -> None:
     assert (out / "MINE").read_text() == "keep\n"
 
 
+def test_outputs_inside_the_inputs_are_not_read_as_clips(tmp_path: Path) -> None:
+    """``treeik retarget data --out data/out`` twice: the second run does not take the first
+    run's motion.npz files for clips; a list naming one is refused."""
+    data = tmp_path / "data"
+    _keypoints(data / "a.npz", 30.0)
+    out = data / "out"
+    argv = ["retarget", str(data), "--robot", "humanoid", "--out", str(out), "--workers", "1",
+            "--no-plots", "--json"]  # fmt: skip
+    assert _cli(*argv).returncode == 0
+    assert (out / "a" / "motion.npz").is_file()
+    again = _cli(*argv)
+    assert again.returncode == 0, again.stderr
+    summary = json.loads(again.stdout)
+    assert (summary["tasks"], summary["skipped"], summary["failed"]) == (1, 1, 0), summary
+    listing = tmp_path / "clips.txt"
+    listing.write_text("data/out/a/motion.npz\n")
+    assert_one_line_error(
+        BatchError, lambda: expand_inputs(str(listing), out), "is inside --out", "no input"
+    )
+
+
 def test_solve_batch_refuses_to_write_over_its_targets(tmp_path: Path, capsys) -> None:
     t = tmp_path / "t.npz"
     np.savez(t, E1=np.zeros((3, 3)))

@@ -60,14 +60,20 @@ def is_many(spec: str) -> bool:
     return glob.has_magic(spec) or path.is_dir() or path.suffix.lower() == ".txt"
 
 
-def expand_inputs(spec: str) -> tuple[Path, list[Path]]:
+def expand_inputs(spec: str, out: Path | None = None) -> tuple[Path, list[Path]]:
     """The clips a spec names, sorted, and the folder their output names are relative to.
+
+    ``out``: the batch's output folder. A folder or glob that reaches into it does not take its
+    files as clips (a rerun would retarget the last run's ``motion.npz`` files); a list file
+    or a single clip naming a file in it is refused.
 
     Raises:
         BatchError: nothing matches, a listed file is missing or a list file is not UTF-8
-            text, or a clip's output name is unusable (:func:`check_output_names`).
+            text, a named clip is inside ``out``, or a clip's output name is unusable
+            (:func:`check_output_names`).
     """
     path = Path(spec)
+    searched = glob.has_magic(spec) or path.is_dir()
     if glob.has_magic(spec):
         files = [Path(p) for p in glob.glob(spec, recursive=True) if Path(p).is_file()]
         root = Path(_glob_root(spec))
@@ -96,6 +102,11 @@ def expand_inputs(spec: str) -> tuple[Path, list[Path]]:
     else:
         raise BatchError(f"no motion file, folder, glob or list file at {spec!r}")
     files = sorted(dict.fromkeys(files))
+    if out is not None:
+        inside = [f for f in files if out.resolve() in f.resolve().parents]
+        if inside and not searched:
+            raise BatchError(f"{inside[0]} is inside --out {out}; a batch's outputs are no input")
+        files = [f for f in files if f not in inside]
     if not files:
         raise BatchError(f"{spec!r} matches no motion files ({', '.join(MOTION_SUFFIXES)})")
     check_output_names(root, files)
@@ -356,8 +367,8 @@ def retarget_batch(
     """
     from treeik.retarget import load_map, load_robot
 
-    root, files = expand_inputs(inputs)
     out = Path(out_dir)
+    root, files = expand_inputs(inputs, out)
     if out.exists() and not out.is_dir():
         raise BatchError(f"--out {out} exists and is not a folder")
     model = load_robot(robot)
