@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from treeik.atomic import make_temp_dir
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
 from treeik.batch.files import (
     remove_leftovers,
@@ -213,9 +214,7 @@ class RetargetJob(Job):
         if data is None:  # a worker on the parent's machine: reads the clip, writes in place
             target = self.clip_dir(task)
             target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(
-                tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-            )
+            tmp = make_temp_dir(target)
             try:
                 metrics = self._retarget(state, Path(source), source, tmp)
                 replace_dir(tmp, target, guard=_batch_alive)
