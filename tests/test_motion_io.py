@@ -3,9 +3,12 @@ the procedural clips' ground truth, and bad input (one line naming file, line or
 
 from __future__ import annotations
 
+import io
 import re
 import tempfile
+import tracemalloc
 import warnings
+import zipfile
 from pathlib import Path
 
 import mujoco
@@ -462,6 +465,38 @@ BAD_BVH = {
     "not a number": (GOOD.replace("0 90 1 0 0 10", "0 90 one 0 0 10"), r":20: not a number: 'one'"),
     "no ROOT": (GOOD.replace("ROOT Hips", "JOINT Hips"), r":2: JOINT outside a joint block"),
     "Frames not whole": (GOOD.replace("Frames: 2", "Frames: 2.5"), r":17: Frames is not a whole"),
+    # Python's float() and int() read "1_0" as 10; no BVH writer writes it (issue 25, 14).
+    "underscore value": (
+        GOOD.replace("0 90 1 0 0 10", "0 90 1_0 0 0 10"),
+        r":20: not a number: '1_0'",
+    ),
+    "underscore offset": (
+        GOOD.replace("OFFSET 0 10 0", "OFFSET 0 1_0 0"),
+        r":8: OFFSET is not a number",
+    ),
+    "underscore frames": (GOOD.replace("Frames: 2", "Frames: 0_2"), r":17: Frames is not a whole"),
+    "underscore frame time": (
+        GOOD.replace("0.0333333", "0.033_3"),
+        r":18: Frame Time is not a number",
+    ),
+    # A frame rate sizes arrays (the contact blend window): 1e12 Hz allocated 745 GiB.
+    "tiny frame time": (
+        GOOD.replace("Frame Time: 0.0333333", "Frame Time: 1e-12"),
+        r":18: Frame Time 1e-12 s is 1e\+12 frames per second, outside 1 to 10,000 Hz",
+    ),
+    "long frame time": (
+        GOOD.replace("Frame Time: 0.0333333", "Frame Time: 2"),
+        r":18: Frame Time 2 s is 0.5 frames per second, outside 1 to 10,000 Hz",
+    ),
+    # Finite but absurd: before, every QP tick failed and the run exited 0.
+    "huge position": (
+        GOOD.replace("0 90 1 0 0 10", "1e308 90 1 0 0 10"),
+        r":20: a joint is beyond 10000 m of the origin \(at 0.01 m per unit\)",
+    ),
+    "huge offset": (
+        GOOD.replace("OFFSET 0 10 0", "OFFSET 0 1e307 0"),
+        r":8: OFFSET beyond 10000 m \(at 0.01 m per unit\)",
+    ),
 }
 
 
@@ -470,8 +505,9 @@ def test_bad_bvh_is_one_line_naming_file_line_and_reason(case: str, tmp_path: Pa
     text, pattern = BAD_BVH[case]
     path = tmp_path / "bad.bvh"
     path.write_text(text)
-    with pytest.raises(MotionError) as info:
-        load_motion(path)
+    with pytest.raises(MotionError) as info, warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning before the error
+        load_motion(path, unit="cm")
     msg = str(info.value)
     assert "\n" not in msg and isinstance(info.value, TreeikError)
     assert re.search(re.escape(str(path)) + pattern, msg), msg
@@ -510,6 +546,21 @@ BAD_NPZ = {
     ),
     "NaN": ({"fps": 30.0, "Hips": np.full((5, 3), np.nan)}, "key 'Hips' frame 0 is not finite"),
     "bad fps": ({"fps": -1.0, "Hips": T3}, "key 'fps' must be positive"),
+    "zero fps": ({"fps": 0, "Hips": T3}, "key 'fps' must be positive"),
+    "huge fps": (
+        {"fps": 1e12, "Hips": T3},
+        "key 'fps': 1e+12 frames per second is outside 1 to 10,000 Hz",
+    ),
+    "slow fps": ({"fps": 0.5, "Hips": T3}, "0.5 frames per second is outside 1 to 10,000 Hz"),
+    "huge position": (
+        {"fps": 30.0, "Hips": T3, "Head": np.full((5, 3), 1e300)},
+        "key 'Head' frame 0 is beyond 10000 m",
+    ),
+    "huge offset": (
+        {"fps": 30.0, "Hips": T3, "offsets": np.array([[0.0, 0.0, 1e5]])},
+        "key 'offsets' has an offset beyond 10000 m",
+    ),
+    "object array": ({"fps": 30.0, "Hips": np.array([None] * 3, dtype=object)}, "pickles"),
     "bad quat shape": (
         {"fps": 30.0, "Hips": T3, "Hips_quat": np.zeros((5, 3))},
         "key 'Hips_quat' has shape (5, 3)",
@@ -536,6 +587,118 @@ def test_bad_keypoints_are_one_line_naming_file_key_and_reason(case: str, tmp_pa
     arrays, words = BAD_NPZ[case]
     path = _npz(tmp_path, **arrays)
     assert_one_line_error(MotionError, lambda: load_motion(path), str(path), words)
+
+
+def _npy(shape: tuple[int, ...], data: bytes) -> bytes:
+    """A ``.npy`` member of float64 with the header ``shape`` and the bytes ``data``."""
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": "<f8", "fortran_order": False, "shape": shape}
+    )
+    return buf.getvalue() + data
+
+
+def _zip(path: Path, members: dict[str, bytes], method: int = zipfile.ZIP_STORED) -> Path:
+    fps = io.BytesIO()
+    np.save(fps, np.array(30.0))
+    with zipfile.ZipFile(path, "w", method) as z:
+        z.writestr("fps.npy", fps.getvalue())
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def _corrupt(path: Path, member: bytes, at: int, data: bytes) -> Path:
+    """``path`` with ``data`` written ``at`` bytes past the local header naming ``member``."""
+    raw = bytearray(path.read_bytes())
+    i = raw.index(member) + at
+    raw[i : i + len(data)] = data
+    path.write_bytes(bytes(raw))
+    return path
+
+
+def _lying_central_size(path: Path, member: bytes, claimed: int) -> Path:
+    """The central directory (and local header) of ``member`` claiming ``claimed`` bytes."""
+    raw = bytearray(path.read_bytes())
+    for sig, at in ((b"PK\x01\x02", 24), (b"PK\x03\x04", 22)):  # uncompressed-size field
+        i = raw.index(member)
+        j = (
+            raw.rindex(sig, 0, i)
+            if sig == b"PK\x03\x04"
+            else raw.rindex(sig, 0, raw.rindex(member))
+        )
+        raw[j + at : j + at + 4] = claimed.to_bytes(4, "little")
+    path.write_bytes(bytes(raw))
+    return path
+
+
+def _bad_archives(tmp: Path) -> dict[str, tuple[Path, str]]:
+    """Damaged or lying keypoint archives (issue 25, 5) and the words their error must say."""
+    good = {"Hips.npy": _npy((40, 3), np.zeros(120).tobytes())}
+    out = {
+        # 10^6 rows claimed over 240 bytes: np.load allocated 24 MB, then failed
+        "lying header": (_zip(tmp / "lie6.npz", {"Hips.npy": _npy((10**6, 3), bytes(240))}),
+                         "key 'Hips': its header claims shape (1000000, 3) (24,000,000 bytes) "
+                         "but it holds 240 bytes"),
+        # 10^12 rows: MemoryError (21.8 TiB)
+        "lying header 1e12": (_zip(tmp / "lie12.npz", {"Hips.npy": _npy((10**12, 3), bytes(240))}),
+                              "(24,000,000,000,000 bytes) but it holds 240 bytes"),
+        "bad crc": (_corrupt(_zip(tmp / "crc.npz", good), b"Hips.npy", 300, b"\xff\xff"),
+                    "Bad CRC-32 for file 'Hips.npy'"),
+        # zlib.error from the deflate stream
+        "corrupt deflate": (
+            _corrupt(_zip(tmp / "zlib.npz", {"Hips.npy": _npy((400, 3), np.ones(1200).tobytes())},
+                          zipfile.ZIP_DEFLATED), b"Hips.npy", 40, b"\xff" * 40),
+            "key 'Hips' is not readable (Error -3 while decompressing data",
+        ),
+        "zip size lies": (
+            _lying_central_size(_zip(tmp / "size.npz", good), b"Hips.npy", 2**32 - 1),
+            "key 'Hips': the zip claims 4,294,967,295 bytes",
+        ),
+        "not npy member": (_zip(tmp / "txt.npz", {"notes.txt": b"hello"}),
+                           "member 'notes.txt' is not a .npy array"),
+        "truncated zip": (tmp / "trunc.npz", "not a readable .npz file"),
+    }  # fmt: skip
+    raw = _zip(tmp / "full.npz", good).read_bytes()
+    (tmp / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    return out
+
+
+BAD_ARCHIVES = ["lying header", "lying header 1e12", "bad crc", "corrupt deflate",
+                "zip size lies", "not npy member", "truncated zip"]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", BAD_ARCHIVES, ids=lambda c: c.replace(" ", "-"))
+def test_damaged_keypoint_archives_are_one_line_and_allocate_nothing(
+    case: str, tmp_path: Path
+) -> None:
+    """A header is checked against the bytes its member holds before anything is allocated:
+    at most the file's size is read (peak under 1 MB for archives of a few kB)."""
+    path, words = _bad_archives(tmp_path)[case]
+    assert path.stat().st_size < 20_000
+    tracemalloc.start()
+    try:
+        assert_one_line_error(MotionError, lambda: load_motion(path), str(path), words)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1_000_000, peak
+
+
+def test_a_batch_orders_damaged_keypoint_files_without_crashing(tmp_path: Path) -> None:
+    """The batch reads clip lengths before any worker starts: a damaged file counts 0 s (its
+    worker then reports it) instead of crashing the whole batch (ZeroDivisionError, zlib)."""
+    from treeik.batch.retarget import clip_seconds
+
+    archives = {k: p for k, (p, _) in _bad_archives(tmp_path).items()}
+    seconds = {k: clip_seconds(p) for k, p in archives.items()}  # none raises
+    seconds["zero fps"] = clip_seconds(_npz(tmp_path, fps=0.0, Hips=T3))
+    unreadable = ("corrupt deflate", "not npy member", "truncated zip", "zero fps")
+    assert [seconds[k] for k in unreadable] == [0.0] * 4
+    assert seconds["lying header"] == pytest.approx(1e6 / 30)  # the header's claim, unread
+    good = tmp_path / "good.npz"
+    np.savez(good, fps=30.0, Hips=np.zeros((61, 3)))
+    assert clip_seconds(good) == pytest.approx(61 / 30)
 
 
 def test_bad_files_and_arguments(tmp_path: Path) -> None:

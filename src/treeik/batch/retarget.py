@@ -21,12 +21,12 @@ import importlib
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
 from treeik.batch.files import (
@@ -250,8 +250,9 @@ def clip_seconds(path: Path) -> float:
             with NpzRows(path) as z:  # shapes from the members' headers; only fps is read
                 names = [n for n in z.names() if n not in ("fps", "parents", "offsets")]
                 frames = max(z.shape(n)[0] for n in names if len(z.shape(n)) == 2)
-            with np.load(path) as arrays:
-                return frames / float(arrays["fps"])
+            from treeik.retarget.keypoints import read_fps
+
+            return frames / read_fps(path)  # checked: a bad fps is a MotionError
         frames = frame_time = None
         with open(path, encoding="utf-8", errors="replace") as f:
             for line in f:  # the hierarchy, then MOTION, Frames: N, Frame Time: dt
@@ -262,7 +263,8 @@ def clip_seconds(path: Path) -> float:
                     frame_time = float(value)
                     break
         return float(frames * frame_time) if frames and frame_time else 0.0
-    except (OSError, ValueError, TypeError, KeyError, TreeikError):
+    except (OSError, ValueError, TypeError, KeyError, EOFError, zipfile.BadZipFile, zlib.error,
+            TreeikError):  # fmt: skip
         return 0.0
 
 

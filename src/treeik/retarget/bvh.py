@@ -35,7 +35,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, write_atomic
+from treeik.retarget.motion import (
+    MAX_FPS,
+    MAX_POSITION_M,
+    MIN_FPS,
+    Motion,
+    far_frame,
+    matrices_to_quat,
+    quat_to_matrices,
+    write_atomic,
+)
 
 #: Metres per file unit of the length units BVH files come in.
 UNITS: dict[str, float] = {
@@ -67,6 +76,7 @@ class _Joint:
     offset: np.ndarray
     channels: list[str] = field(default_factory=list)
     end_site: bool = False
+    line: int = 0  # of its OFFSET
 
 
 class _Lines:
@@ -93,12 +103,20 @@ class _Lines:
 
 def _floats(lines: _Lines, tokens: Sequence[str], what: str) -> np.ndarray:
     try:
-        values = np.array([float(t) for t in tokens])
+        values = np.array([_number(t) for t in tokens])
     except ValueError:
         raise lines.error(f"{what} is not a number: {' '.join(tokens)!r}") from None
     if not np.all(np.isfinite(values)):
         raise lines.error(f"{what} is not finite: {' '.join(tokens)!r}")
     return values
+
+
+def _number(token: str) -> float:
+    """``float(token)`` without the underscores Python allows (``1_0``), which no BVH writer
+    emits: a file with them is damaged, not a number format."""
+    if "_" in token:
+        raise ValueError(token)
+    return float(token)
 
 
 def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
@@ -148,6 +166,7 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
             if len(tok) != 4:
                 raise lines.error(f"OFFSET needs 3 numbers, got {len(tok) - 1}")
             joints[stack[-1]].offset = _floats(lines, tok[1:], "OFFSET")
+            joints[stack[-1]].line = lines.last
         elif key == "CHANNELS":
             if not stack or pending is not None:
                 raise lines.error("CHANNELS outside a joint block")
@@ -178,13 +197,14 @@ _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
 _FRAME_TIME = re.compile(r"^frame\s+time\s*:?\s*(\S+)$", re.IGNORECASE)
 
 
-def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
+def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, list[int]]:
+    """The frames ``(T, channels)``, the frame time [s] and each frame's line number."""
     _, s = lines.next("Frames: N")
     m = _FRAMES.match(s)
     if not m:
         raise lines.error(f"expected 'Frames: N', got {s[:40]!r}")
     try:
-        n_frames = int(m.group(1))
+        n_frames = int(m.group(1).replace("_", "x"))  # int() would read 1_0 as 10
     except ValueError:
         raise lines.error(f"Frames is not a whole number: {m.group(1)!r}") from None
     if n_frames <= 0:
@@ -196,11 +216,16 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
     if not m:
         raise lines.error(f"missing 'Frame Time: dt' (got {s[:40]!r})")
     try:
-        dt = float(m.group(1))
+        dt = _number(m.group(1))
     except ValueError:
         raise lines.error(f"Frame Time is not a number: {m.group(1)!r}") from None
     if not (math.isfinite(dt) and dt > 0.0):
         raise lines.error(f"Frame Time must be positive, got {m.group(1)}")
+    if not MIN_FPS <= 1.0 / dt <= MAX_FPS:
+        raise lines.error(
+            f"Frame Time {m.group(1)} s is {1.0 / dt:.4g} frames per second, outside "
+            f"{MIN_FPS:g} to {MAX_FPS:,g} Hz"
+        )
     rows = lines.items[lines.pos :]
     if len(rows) < n_frames:
         end = rows[-1][0] if rows else lines.last  # the file's last line
@@ -210,9 +235,11 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
             f"{len(rows) - n_frames} lines after the {n_frames} declared frames", rows[n_frames][0]
         )
     split = [r.split() for _, r in rows]
-    for (n, _), tok in zip(rows, split, strict=True):
+    for (n, r), tok in zip(rows, split, strict=True):
         if len(tok) != n_channels:
             raise lines.error(f"{len(tok)} values, expected {n_channels} channels", n)
+        if "_" in r:  # NumPy, like float(), would read 1_0 as 10
+            _floats_line(lines, tok, n)
     try:
         data = np.array(split, dtype=float).reshape(n_frames, n_channels)
     except ValueError:
@@ -222,13 +249,13 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float]:
     bad = ~np.all(np.isfinite(data), axis=1)
     if bad.any():
         raise lines.error("a value is not finite (NaN or inf)", rows[int(np.argmax(bad))][0])
-    return data, dt
+    return data, dt, [n for n, _ in rows]
 
 
 def _floats_line(lines: _Lines, tok: Sequence[str], n: int) -> None:
     for t in tok:
         try:
-            float(t)
+            _number(t)
         except ValueError:
             raise lines.error(f"not a number: {t!r}", n) from None
 
@@ -358,11 +385,22 @@ def read_bvh(
         raise MotionError(f"{path}: empty file")
     joints = _parse_hierarchy(lines)
     n_channels = sum(len(j.channels) for j in joints)
-    data, dt = _parse_motion(lines, n_channels)
-    s = _scale(unit, scale, _span(joints), str(path))
-    pos, R_world = _fk(joints, data)
-    perm = _permutation(C)  # C @ v == v[perm]: a permutation of the axes, applied by indexing
-    positions = s * pos[..., perm]
+    data, dt, row_lines = _parse_motion(lines, n_channels)
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd offsets: refused just below
+        s = _scale(unit, scale, _span(joints), str(path))
+    for j in joints:
+        if not np.all(np.abs(j.offset) * s <= MAX_POSITION_M):
+            raise lines.error(f"OFFSET beyond {MAX_POSITION_M:g} m (at {s:g} m per unit)", j.line)
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd values: refused just below
+        pos, R_world = _fk(joints, data)
+        perm = _permutation(C)  # C @ v == v[perm]: a permutation of the axes, by indexing
+        positions = s * pos[..., perm]
+    t = far_frame(positions)
+    if t is not None:
+        raise lines.error(
+            f"a joint is beyond {MAX_POSITION_M:g} m of the origin (at {s:g} m per unit)",
+            row_lines[t],
+        )
     rotations = matrices_to_quat(R_world[..., perm, :][..., perm])  # C R C^T: seen Z up
     offsets = s * np.array([j.offset for j in joints])[:, perm]
     return Motion(

@@ -18,12 +18,20 @@ from __future__ import annotations
 import io
 import math
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from treeik.errors import MotionError
-from treeik.retarget.motion import Motion, quat_to_matrices, write_atomic
+from treeik.retarget.motion import (
+    MAX_POSITION_M,
+    Motion,
+    check_fps,
+    far_frame,
+    quat_to_matrices,
+    write_atomic,
+)
 
 #: Keys of a keypoint file that are not keypoints.
 RESERVED = ("fps", "parents", "offsets")
@@ -48,6 +56,8 @@ def read_keypoints(path: str | Path) -> Motion:
                 f"{path}: key 'offsets' has shape {offsets.shape}, expected ({len(names)}, 3)"
             )
         _finite(path, "offsets", offsets)
+        if far_frame(offsets[None]) is not None:
+            raise MotionError(f"{path}: key 'offsets' has an offset beyond {MAX_POSITION_M:g} m")
     else:
         offsets = first_frame_offsets(parents, P[0], None if rotations is None else rotations[0])
     return Motion(
@@ -61,14 +71,85 @@ def read_keypoints(path: str | Path) -> Motion:
     )
 
 
-def _load(path: Path) -> dict[str, np.ndarray]:
+#: Most bytes deflate can expand one compressed byte into (its format's limit is ~1032:1):
+#: a member claiming more than this is lying, and is refused before anything is allocated.
+_DEFLATE_RATIO = 1032
+_MEMBER_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error,
+                  NotImplementedError, RuntimeError)  # fmt: skip
+
+
+def read_fps(path: str | Path) -> float:
+    """A keypoint file's frame rate [Hz], reading only its ``fps`` key (checked as by
+    :func:`read_keypoints`)."""
+    path = Path(path)
+    return _fps(path, _load(path, keys=("fps",)))
+
+
+def _load(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """The members of the ``.npz`` (all, or those of ``keys``), each checked before it is read:
+    a ``.npy`` array whose header's shape fits in the bytes the member holds (a lying header
+    would otherwise allocate what it claims), its CRC verified; MotionError naming file, key."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        zf = zipfile.ZipFile(path)
     except FileNotFoundError:
         raise MotionError(f"{path}: no such file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise MotionError(f"{path}: not a readable .npz file ({exc})") from None
+    except _MEMBER_ERRORS as exc:
+        raise MotionError(f"{path}: not a readable .npz file ({_reason(exc)})") from None
+    with zf:
+        size = path.stat().st_size
+        arrays = {}
+        for info in zf.infolist():
+            if info.is_dir():
+                continue
+            key = info.filename[: -len(".npy")] if info.filename.endswith(".npy") else None
+            if not key:
+                raise MotionError(f"{path}: member {info.filename!r} is not a .npy array")
+            if keys is not None and key not in keys:
+                continue
+            try:
+                arrays[key] = _member(zf, info, size)
+            except MotionError as exc:
+                raise MotionError(f"{path}: key {key!r}: {exc}") from None
+            except _MEMBER_ERRORS as exc:
+                raise MotionError(f"{path}: key {key!r} is not readable ({_reason(exc)})") from None
+    return arrays
+
+
+def _member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, file_size: int) -> np.ndarray:
+    """One ``.npy`` member, its claimed sizes checked against the file's before reading."""
+    ratio = {zipfile.ZIP_STORED: 1, zipfile.ZIP_DEFLATED: _DEFLATE_RATIO}.get(info.compress_type)
+    if ratio is None:
+        raise MotionError(f"compression method {info.compress_type} (use np.savez)")
+    if info.compress_size > file_size or info.file_size > ratio * info.compress_size + 1024:
+        raise MotionError(
+            f"the zip claims {info.file_size:,} bytes in {info.compress_size:,} stored, more "
+            f"than the {file_size:,}-byte file can hold"
+        )
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise MotionError(f".npy format version {version[0]}.{version[1]} (use np.savez)")
+        if dtype.hasobject:
+            raise MotionError("holds Python objects (pickles are not read)")
+        need = math.prod(shape) * dtype.itemsize
+        held = info.file_size - f.tell()
+        if need > held:
+            raise MotionError(
+                f"its header claims shape {shape} ({need:,} bytes) but it holds {held:,} bytes"
+            )
+        data = f.read()  # to the end, so the CRC is checked (at most file_size bytes)
+    if len(data) < need:
+        raise MotionError(f"truncated: {len(data):,} of {need:,} bytes")
+    order = "F" if fortran else "C"
+    return np.frombuffer(data, dtype=dtype, count=math.prod(shape)).reshape(shape, order=order)
+
+
+def _reason(exc: BaseException) -> str:
+    return " ".join(str(exc).split())[:120] or type(exc).__name__
 
 
 def _fps(path: Path, arrays: dict[str, np.ndarray]) -> float:
@@ -80,7 +161,7 @@ def _fps(path: Path, arrays: dict[str, np.ndarray]) -> float:
     fps = float(fps_a.reshape(()))
     if not (math.isfinite(fps) and fps > 0.0):
         raise MotionError(f"{path}: key 'fps' must be positive and finite, got {fps!r}")
-    return fps
+    return check_fps(fps, f"{path}: key 'fps'")
 
 
 def _positions(path: Path, arrays: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
@@ -96,6 +177,9 @@ def _positions(path: Path, arrays: dict[str, np.ndarray], names: list[str]) -> n
         elif a.shape[0] != T:
             raise MotionError(f"{path}: key {k!r} has {a.shape[0]} frames, {names[0]!r} has {T}")
         _finite(path, k, a)
+        t = far_frame(a)
+        if t is not None:
+            raise MotionError(f"{path}: key {k!r} frame {t} is beyond {MAX_POSITION_M:g} m")
         positions.append(a)
     if T == 0:
         raise MotionError(f"{path}: empty clip (0 frames)")

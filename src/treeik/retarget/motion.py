@@ -25,6 +25,31 @@ import numpy as np
 
 from treeik.errors import MotionError, closest_first
 
+#: Frame rates a clip may have [Hz]: motion capture runs at 30-1,000 Hz. Sizes follow from the
+#: rate (the contact blend window is ``blend_s * fps`` frames), so ``Frame Time: 1e-12`` would
+#: otherwise allocate hundreds of GiB.
+MIN_FPS, MAX_FPS = 1.0, 10_000.0
+#: Largest distance of a joint from the origin [m] (after the unit scale): a clip beyond it is
+#: not a body's motion, and its squares overflow in the solver.
+MAX_POSITION_M = 1e4
+
+
+def check_fps(fps: float, where: str) -> float:
+    """``fps`` if it is within :data:`MIN_FPS` to :data:`MAX_FPS`, else a MotionError."""
+    if not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise MotionError(
+            f"{where}: {fps:.4g} frames per second is outside {MIN_FPS:g} to {MAX_FPS:,g} Hz"
+        )
+    return fps
+
+
+def far_frame(positions: np.ndarray) -> int | None:
+    """The first frame of ``(T, ..., 3)`` positions with a point beyond :data:`MAX_POSITION_M`
+    (or not finite), None if there is none."""
+    P = np.asarray(positions, dtype=float)
+    far = ~(np.abs(P) <= MAX_POSITION_M).reshape(P.shape[0], -1).all(axis=1) if P.size else P[:0]
+    return int(np.argmax(far)) if far.any() else None
+
 
 @dataclass(frozen=True, eq=False)
 class Motion:
@@ -87,6 +112,14 @@ class Motion:
         fps = float(self.fps)
         if not (math.isfinite(fps) and fps > 0.0):
             raise MotionError(f"{where}: fps must be positive and finite, got {fps!r}")
+        check_fps(fps, where)
+        if far_frame(offsets[None]) is not None:
+            raise MotionError(f"{where}: an offset is beyond {MAX_POSITION_M:g} m")
+        t = far_frame(positions)
+        if t is not None:
+            raise MotionError(
+                f"{where}: frame {t} has a position beyond {MAX_POSITION_M:g} m of the origin"
+            )
         object.__setattr__(self, "offsets", offsets)
         object.__setattr__(self, "positions", positions)
         object.__setattr__(self, "rotations", rotations)
