@@ -10,6 +10,7 @@ sample of the others, to see the real stderr.
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import socket
@@ -18,6 +19,7 @@ import sys
 import tempfile
 import time
 import warnings
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -111,10 +113,77 @@ def files() -> Iterator[dict[str, Path]]:
     (root / "ball_poe.toml").write_text(ball_sc)
     f["ball_poe"] = root / "ball_poe.toml"
     f["a_file"] = root / "ball.xml"
+    _bad_inputs(root, f, scenario)
     (root / "busy" / "metrics.json").mkdir(parents=True)  # an output file that is a directory
     (root / "busy2" / "compare.txt").mkdir(parents=True)
     yield f
     shutil.rmtree(root, ignore_errors=True)
+
+
+DEEP = "x = " + "[" * 3000 + "]" * 3000 + "\n"  # tomllib: RecursionError
+DEEP40 = "x = " + "[" * 40 + "]" * 40 + "\n"  # parses, but past MAX_DEPTH
+KEYPOINTS = "[[keypoints]]\nframe = 'pelvis'\nsource = 'Hips'\n"
+CLIP = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
+
+
+def _bad_inputs(root: Path, f: dict[str, Path], scenario) -> None:
+    """Issue 25's inputs: deep or undecodable TOML, absurd numbers, damaged clips."""
+
+    def write(name: str, data: str | bytes) -> None:
+        key = name.replace(".", "_")  # a placeholder may not hold a dot
+        f[key] = root / name
+        if isinstance(data, bytes):
+            f[key].write_bytes(data)
+        else:
+            f[key].write_text(data)
+
+    # TOML nested 3,000 deep, 40 deep, invalid UTF-8, a 5,000-digit integer
+    scenario("deep", "rate = 10.0", "rate = 10.0\n" + DEEP)
+    scenario("deep40", "rate = 10.0", "rate = 10.0\n" + DEEP40)
+    scenario("bigint", "rate = 10.0", "rate = 1" + "0" * 5000)
+    write("latin1.toml", CIRCLE.read_bytes().replace(b"# [s]", b"# \xe9t\xe9"))
+    scenario("huge_cost", "position_only = true ", "position_only = true\nposition_cost = 1e308 ")
+    scenario("task_dt0", "[solver]", '[[tasks]]\nkind = "KineticEnergyRegularizationTask"\n'
+             'cost = 1.0\ndt = 0\n\n[solver]')  # fmt: skip
+    scenario("hold_yes", "[solver]", '[[tasks]]\nkind = "DampingTask"\ncost = 1.0\n'
+             'hold = "yes"\n\n[solver]')  # fmt: skip
+    sc = f["hold_yes"].read_text().replace('name = "poe"', 'name = "qp"')
+    f["hold_yes"].write_text(sc)
+    f["task_dt0"].write_text(f["task_dt0"].read_text().replace('name = "poe"', 'name = "qp"'))
+    write("deep_map.toml", KEYPOINTS + DEEP.replace("x =", "[t]\nx ="))
+    write("cost_map.toml", KEYPOINTS + "position_cost = 1e308\n")
+    write("utf8_map.toml", KEYPOINTS.encode() + b"# \xff\n")
+    write("deep_tasks.toml", DEEP)
+    write("nan_tasks.toml", '[[tasks]]\nkind = "FrameTask"\nframe = "E1"\nposition_cost = 1.0\n'
+          'orientation_cost = 0.0\nlm_damping = nan\n')  # fmt: skip
+    write("vel_tasks.toml", '[[limits]]\nkind = "VelocityLimit"\nvelocities = { J1 = nan }\n')
+    # Clips: a frame rate that sized arrays of 745 GiB, positions of 1e308, 1_0 read as 10
+    clip = CLIP.read_text()
+    write("ft.bvh", clip.replace("Frame Time: .0083333", "Frame Time: 1e-12"))
+    motion = clip.split("Frame Time: .0083333\n")
+    rows = ["1e308 " + r.split(" ", 1)[1] for r in motion[1].splitlines()]
+    write("far.bvh", motion[0] + "Frame Time: .0083333\n" + "\n".join(rows) + "\n")
+    write("under.bvh", clip.replace("\n0.0265 16.2134", "\n0.0265 1_6.2134", 1))
+    npz = root / "kp.npz"
+    np.savez(npz, fps=1e12, Hips=np.zeros((5, 3)))
+    f["fps_npz"] = npz
+    np.savez(root / "fps0.npz", fps=0.0, Hips=np.zeros((5, 3)))
+    f["fps0_npz"] = root / "fps0.npz"
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10**12, 3)}
+    )
+    fps = io.BytesIO()
+    np.save(fps, np.array(30.0))
+    with zipfile.ZipFile(root / "lie.npz", "w") as z:
+        z.writestr("fps.npy", fps.getvalue())
+        z.writestr("Hips.npy", header.getvalue() + bytes(240))
+    f["lie_npz"] = root / "lie.npz"
+    np.savez_compressed(root / "zlib.npz", fps=30.0, Hips=np.ones((400, 3)))
+    raw = bytearray((root / "zlib.npz").read_bytes())
+    at = raw.index(b"Hips.npy") + 40
+    raw[at : at + 40] = b"\xff" * 40
+    write("zlib.npz", bytes(raw))
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
@@ -473,6 +542,115 @@ CASES: list[tuple[str, list[str], list[str]]] = [
         ["run", "{negative_waypoint_time}"],
         ["frames.tool.trajectory.waypoints[0].t:", ">= 0", "got -1"],
     ),
+    # --- issue 25: TOML nested deep (RecursionError), undecodable, absurd numbers
+    ("run-deep-toml", ["run", "{deep}"], ["deep.toml: invalid TOML: nested deeper than 32"]),
+    ("run-deep40-toml", ["run", "{deep40}"], ["deep40.toml: invalid TOML: nested deeper than 32"]),
+    ("run-bigint-toml", ["run", "{bigint}"], ["bigint.toml: invalid TOML", "4300 digits"]),
+    ("run-latin1", ["run", "{latin1_toml}"], ["latin1.toml: cannot read: not UTF-8 text"]),
+    ("run-device", ["run", "/dev/zero"], ["/dev/zero"]),
+    (
+        "run-huge-cost",
+        ["run", "{huge_cost}"],
+        ["huge_cost.toml: frames.tool.position_cost: must be at most 1e+06", "1e+308"],
+    ),
+    (
+        "run-task-dt-zero",
+        ["run", "{task_dt0}"],
+        ["task_dt0.toml: tasks[0].dt: must be a number >= 1e-06", "got 0"],
+    ),
+    ("run-hold-yes", ["run", "{hold_yes}"], ["tasks[0].hold must be true or false, got 'yes'"]),
+    (
+        "solve-tasks-deep",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tasks", "{deep_tasks_toml}"],
+        ["deep_tasks.toml: invalid TOML: nested deeper than 32 levels"],
+    ),
+    (
+        "solve-tasks-nan-damping",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tasks", "{nan_tasks_toml}"],
+        ["nan_tasks.toml: tasks[0].lm_damping: must be a number >= 0", "got nan"],
+    ),
+    (
+        "solve-tasks-nan-velocity",
+        ["solve", "seed_tree", "--target", "E1=0,4,6", "--tasks", "{vel_tasks_toml}"],
+        ["vel_tasks.toml: limits[0].velocities['J1']: must be a number > 0", "got nan"],
+    ),
+    (
+        "retarget-map-deep",
+        [
+            "retarget",
+            str(CLIP),
+            "--robot",
+            "humanoid",
+            "--map",
+            "{deep_map_toml}",
+            "--out",
+            "{dir}/r",
+        ],
+        ["deep_map.toml: invalid TOML: nested deeper than 32 levels"],
+    ),
+    (
+        "retarget-map-cost",
+        [
+            "retarget",
+            str(CLIP),
+            "--robot",
+            "humanoid",
+            "--map",
+            "{cost_map_toml}",
+            "--out",
+            "{dir}/r",
+        ],
+        ["cost_map.toml: keypoints[0].position_cost must be a number >= 0 and <= 1e+06"],
+    ),
+    (
+        "retarget-map-utf8",
+        [
+            "retarget",
+            str(CLIP),
+            "--robot",
+            "humanoid",
+            "--map",
+            "{utf8_map_toml}",
+            "--out",
+            "{dir}/r",
+        ],
+        ["utf8_map.toml: cannot read map: not UTF-8 text (byte"],
+    ),
+    (
+        "retarget-frame-time",
+        ["retarget", "{ft_bvh}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["ft.bvh:187: Frame Time 1e-12 s is 1e+12 frames per second, outside 1 to 10,000 Hz"],
+    ),
+    (
+        "retarget-far-bvh",
+        ["retarget", "{far_bvh}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["far.bvh:188: a joint is beyond 10000 m of the origin"],
+    ),
+    (
+        "retarget-underscore",
+        ["retarget", "{under_bvh}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["under.bvh:188: not a number: '1_6.2134'"],
+    ),
+    (
+        "retarget-npz-fps",
+        ["retarget", "{fps_npz}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["kp.npz: key 'fps': 1e+12 frames per second is outside 1 to 10,000 Hz"],
+    ),
+    (
+        "retarget-npz-fps0",
+        ["retarget", "{fps0_npz}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["fps0.npz: key 'fps' must be positive"],
+    ),
+    (
+        "retarget-npz-lying-header",
+        ["retarget", "{lie_npz}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["lie.npz: key 'Hips': its header claims shape (1000000000000, 3)", "holds 240 bytes"],
+    ),
+    (
+        "retarget-npz-zlib",
+        ["retarget", "{zlib_npz}", "--robot", "humanoid", "--out", "{dir}/r"],
+        ["zlib.npz: key 'Hips' is not readable (Error -3 while decompressing"],
+    ),
     # --- bench: bad options
     ("bench-option", ["bench", "--bogus"], ["unrecognized arguments: --bogus"]),
     ("bench-seed", ["bench", "--seed", "-1"], ["--seed", ">= 0"]),
@@ -495,7 +673,7 @@ def test_bad_input_one_line_exit_2(
     argv = [a.format(**files) for a in argv]
     code, _, err = run_cli(capsys, argv)
     argparse_level = not argv or argv[0] not in {
-        "fk", "screws", "solve", "run", "compare", "drag", "bench"
+        "fk", "screws", "solve", "run", "compare", "drag", "bench", "retarget"
     }  # fmt: skip
     assert_one_line(code, err, None if argparse_level else argv[0], *words)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +77,14 @@ GOOD = '[[keypoints]]\nframe = "pelvis"\nsource = "Hips"\n'
         (GOOD + "contact = 'yes'\n", ["keypoints[0].contact"]),
         (GOOD + "weight = 2\n", ["keypoints[0]", "unknown key", "weight"]),
         (GOOD + GOOD.replace("pelvis", "torso"), ["'Hips'", "mapped twice"]),
-        ("[[keypoints]\n", ["not valid TOML"]),
+        ("[[keypoints]\n", ["invalid TOML"]),
+        # issue 25: what the QP squares (every tick failed at 1e308), and tomllib's escapes
+        (GOOD + "position_cost = 1e308\n", ["keypoints[0].position_cost", "<= 1e+06", "1e+308"]),
+        (GOOD + "orientation_cost = inf\n", ["keypoints[0].orientation_cost", "got inf"]),
+        (GOOD + "position_cost = true\n", ["keypoints[0].position_cost", "got True"]),
+        (GOOD + "offset = [0, 0, 1e300]\n", ["keypoints[0].offset", "<= 1e+06 [m]"]),
+        (GOOD + "x = " + "[" * 3000 + "]" * 3000, ["invalid TOML: nested deeper than 32"]),
+        ("robot = " + "9" * 5000 + "\n" + GOOD, ["invalid TOML", "4300 digits"]),
     ],
 )
 def test_malformed_maps_name_file_key_and_reason(
@@ -84,6 +92,26 @@ def test_malformed_maps_name_file_key_and_reason(
 ) -> None:
     path = _write(tmp_path, text)
     assert_one_line_error(MapError, lambda: load_map(path), str(path), *words)
+
+
+def test_a_map_that_is_not_utf8_or_not_a_file_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "m.toml"
+    path.write_bytes(GOOD.encode() + b"# \xe9\n")  # Latin-1: UnicodeDecodeError escaped
+    assert_one_line_error(MapError, lambda: load_map(path), str(path), "not UTF-8 text")
+    assert_one_line_error(MapError, lambda: load_map(tmp_path), "cannot read map")
+    assert_one_line_error(MapError, lambda: load_map("/dev/zero"), "not a regular file")
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "words"),
+    [("blend_s", 1e6, "<= 10"), ("blend_s", math.nan, "got nan"), ("percentile", 101.0, "<= 100"),
+     ("height_on", math.inf, "got inf"), ("speed_on", "0.3", "got '0.3'")],
+)  # fmt: skip
+def test_contact_settings_are_bounded(field: str, value: object, words: str) -> None:
+    """blend_s sizes the blend window (blend_s x fps frames: 1e6 s at 120 Hz is 10^8 frames)."""
+    assert_one_line_error(
+        TreeikError, lambda: ContactSettings(**{field: value}), f"contact setting {field}", words
+    )
 
 
 def test_a_map_naming_missing_frames_or_joints_is_refused_by_key(tmp_path: Path) -> None:

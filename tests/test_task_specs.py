@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mink
@@ -18,6 +19,7 @@ from treeik.solvers.task_specs import (
     load_task_file,
 )
 
+NAN = math.nan
 CHAIN = Path(__file__).parent / "models" / "closed_chain.xml"
 
 EXAMPLE = """
@@ -116,7 +118,34 @@ def test_targets_and_conveniences() -> None:
         ([{"kind": "FrameTask", "frame": "E1", "position_cost": 1, "orientation_cost": 1,
            "target": [1, 2]}], [], r"tasks\[0\]\.target: give 3"),
         ([{"kind": "DofFreezingTask", "dof_indices": [99]}], [], r"tasks\[0\]: DofFreezingTask"),
-        ([], [{"kind": "ConfigurationLimit", "gain": -1}], r"limits\[0\]: ConfigurationLimit"),
+        ([], [{"kind": "ConfigurationLimit", "gain": -1}],
+         r"limits\[0\]\.gain: must be a number >= 0 and <= 1, got -1"),
+        # issue 25: mink takes NaN, 0 and 1e308 as they are (a ZeroDivisionError for dt = 0,
+        # every QP tick failed for 1e308), and hold = "yes" was silently not a constraint.
+        ([{"kind": "KineticEnergyRegularizationTask", "cost": 1.0, "dt": 0}], [],
+         r"tasks\[0\]\.dt: must be a number >= 1e-06 and <= 1000, got 0"),
+        ([{"kind": "KineticEnergyRegularizationTask", "cost": 1.0, "dt": NAN}], [],
+         r"tasks\[0\]\.dt: .* got nan"),
+        ([{"kind": "FrameTask", "frame": "E1", "position_cost": 1, "orientation_cost": 0,
+           "lm_damping": NAN}], [], r"tasks\[0\]\.lm_damping: must be a number >= 0 and <= 1e\+06"),
+        ([{"kind": "FrameTask", "frame": "E1", "position_cost": 1e308, "orientation_cost": 0}], [],
+         r"tasks\[0\]\.position_cost: must be a number >= 0 and <= 1e\+06, got 1e\+308"),
+        ([{"kind": "FrameTask", "frame": "E1", "position_cost": [1, 1, math.inf],
+           "orientation_cost": 0}], [], r"tasks\[0\]\.position_cost\[2\]: .* got inf"),
+        ([{"kind": "FrameTask", "frame": "E1", "position_cost": True, "orientation_cost": 0}], [],
+         r"tasks\[0\]\.position_cost: .* got True"),
+        ([{"kind": "FrameTask", "frame": "E1", "position_cost": 1, "orientation_cost": 0,
+           "target": [1e300, 0, 0]}], [], r"tasks\[0\]\.target\[0\]: .* <= 1e\+06, got 1e\+300"),
+        ([{"kind": "DampingTask", "cost": 1, "hold": "yes"}], [],
+         r"tasks\[0\]\.hold must be true or false, got 'yes'"),
+        ([], [{"kind": "VelocityLimit", "velocities": {"J1": NAN}}],
+         r"limits\[0\]\.velocities\['J1'\]: must be a number > 0 and <= 1e\+06, got nan"),
+        ([], [{"kind": "CollisionAvoidanceLimit",
+               "geom_pairs": [[["L1_collision"], ["L5_collision"]]],
+               "minimum_distance_from_collisions": NAN}],
+         r"limits\[0\]\.minimum_distance_from_collisions: .* got nan"),
+        ([], [{"kind": "ConfigurationLimit", "hold": True}],
+         r"limits\[0\]\.hold: a limit is always held"),
         ([], [{"kind": "RelativeFrameTask"}], r"limits\[0\]\.kind: unknown mink limit"),
         ("nope", [], r"tasks must be an array of tables"),
         ([3], [], r"tasks\[0\]: expected a table"),
@@ -132,7 +161,7 @@ def test_bad_files(tmp_path, seed_tree) -> None:
         load_task_file(seed_tree, tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[[tasks]\n")
-    with pytest.raises(TreeikError, match=r"bad\.toml: not valid TOML"):
+    with pytest.raises(TreeikError, match=r"bad\.toml: invalid TOML"):
         load_task_file(seed_tree, bad)
     bad.write_text("[[task]]\nkind = 'DampingTask'\n")
     with pytest.raises(TreeikError, match="unknown key 'task'; valid: tasks, limits"):

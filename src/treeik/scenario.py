@@ -44,11 +44,6 @@ from typing import Any
 import mujoco
 import numpy as np
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError, TreeikError, closest_first
 from treeik.model import (
@@ -64,6 +59,7 @@ from treeik.solvers.base import MAX_ITERATIONS
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
 from treeik.solvers.task_specs import build_task_set
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, read_toml
 
 MODES = ("auto", "newton", "differential")
 INITIAL = ("solve", "none")
@@ -78,9 +74,7 @@ TOLERANCE_KEYS = (
 #: Most samples (duration × rate + 1) a run may make: its log holds about 1 kB per sample for a
 #: humanoid, so this is about 1 GB, and at ~1 ms per QP tick some 20 minutes.
 MAX_SAMPLES = 1_000_000
-#: Largest magnitude of a length [m] or of any entry of an array in a scenario file: far beyond
-#: any robot's reach, far below what overflows when trajectories square or difference it.
-MAX_MAGNITUDE = 1e6
+# MAX_MAGNITUDE (treeik.tomlio) bounds every length [m] and array entry of a scenario file.
 # MAX_ITERATIONS (treeik.solvers.base) bounds ``solver.iterations`` and ``settings.max_iter``.
 
 
@@ -374,6 +368,7 @@ class _Reader:
         nonneg: bool = False,
         nonzero: bool = False,
         unit: str = "",
+        maximum: float | None = None,
     ) -> Any:
         x = self.raw(name, default)
         if x is default and default is not ...:
@@ -383,8 +378,10 @@ class _Reader:
         x = float(x)
         if not math.isfinite(x):
             raise self.error(self.key(name), f"must be finite, got {x}")
-        if unit == " [m]" and abs(x) > MAX_MAGNITUDE:
-            raise self.error(self.key(name), f"must be at most {MAX_MAGNITUDE:g}{unit}, got {x:g}")
+        if maximum is None and unit == " [m]":
+            maximum = MAX_MAGNITUDE
+        if maximum is not None and abs(x) > maximum:
+            raise self.error(self.key(name), f"must be at most {maximum:g}{unit}, got {x:g}")
         if positive and x <= 0:
             raise self.error(self.key(name), f"must be > 0{unit}, got {x:g}")
         if nonneg and x < 0:
@@ -703,12 +700,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     file = str(p)
     if not p.is_file():
         raise ScenarioError(f"{file}: scenario file not found")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{file}: invalid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{file}: cannot read: {exc}") from None
+    data = read_toml(p, ScenarioError)
     return scenario_from_dict(data, file=file, base_dir=p.parent, default_name=p.stem, path=p)
 
 
@@ -1000,8 +992,11 @@ def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, 
         position_only = fr.boolean("position_only", is_com(name))
         if is_com(name) and not position_only:
             raise fr.error(fr.key("position_only"), "the centre of mass is a point: position only")
-        position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]")
-        orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]")
+        # The QP squares costs: 1e308 failed every tick (treeik.tomlio.MAX_COST).
+        position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]",
+                                  maximum=MAX_COST)  # fmt: skip
+        orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]",
+                                     maximum=MAX_COST)  # fmt: skip
         tol = fr.table("tolerance", None)
         tol_values = {}
         if tol is not None:

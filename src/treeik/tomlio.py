@@ -26,13 +26,27 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["MAX_DEPTH", "MAX_TOML_BYTES", "check_number", "parse_toml", "read_toml"]
+__all__ = [
+    "MAX_COST",
+    "MAX_DEPTH",
+    "MAX_MAGNITUDE",
+    "MAX_TOML_BYTES",
+    "check_number",
+    "parse_toml",
+    "read_toml",
+]
 
 #: Largest TOML input [bytes]: the bundled maps and scenarios are a few kB.
 MAX_TOML_BYTES = 16 * 1024 * 1024
 #: Deepest nesting of tables and arrays accepted: treeik's files nest 4 levels; past this
 #: Python's recursion (tomllib's parser, ``repr`` in messages) is not safe.
 MAX_DEPTH = 32
+#: Largest magnitude of a length [m] or of any entry of an array in an input file: far beyond
+#: any robot's reach, far below what overflows when trajectories square or difference it.
+MAX_MAGNITUDE = 1e6
+#: Largest cost (or damping) a task may have: the QP squares costs, and 1e308 overflowed
+#: every tick to a failed QP; six orders above the usual 1 leave ample room for emphasis.
+MAX_COST = 1e6
 
 
 def parse_toml(text: str, where: str, error: type[TreeikError]) -> dict[str, Any]:
@@ -51,26 +65,30 @@ def parse_toml(text: str, where: str, error: type[TreeikError]) -> dict[str, Any
     return data
 
 
-def read_toml(path: str | os.PathLike[str], error: type[TreeikError]) -> dict[str, Any]:
-    """The TOML file at ``path``, parsed; ``error`` naming the file on any fault.
+def read_toml(
+    path: str | os.PathLike[str], error: type[TreeikError], what: str = ""
+) -> dict[str, Any]:
+    """The TOML file at ``path``, parsed; ``error`` naming the file on any fault (``what``
+    names the kind of file in "cannot read" messages: ``"map"``).
 
     At most :data:`MAX_TOML_BYTES` are read, so a device (``/dev/zero``) or a huge file fails
     in one line instead of filling the memory.
     """
     p = Path(path)
+    cannot = f"{p}: cannot read{' ' + what if what else ''}:"
     try:
         with open(p, "rb") as f:
             if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                raise error(f"{p}: cannot read: not a regular file")
+                raise error(f"{cannot} not a regular file")
             raw = f.read(MAX_TOML_BYTES + 1)
     except OSError as exc:
-        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+        raise error(f"{cannot} {exc.strerror or exc}") from None
     if len(raw) > MAX_TOML_BYTES:
-        raise error(f"{p}: cannot read: larger than {MAX_TOML_BYTES // 2**20} MiB")
+        raise error(f"{cannot} larger than {MAX_TOML_BYTES // 2**20} MiB")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{p}: cannot read: not UTF-8 text (byte {exc.start})") from None
+        raise error(f"{cannot} not UTF-8 text (byte {exc.start})") from None
     return parse_toml(text, str(p), error)
 
 
@@ -109,7 +127,6 @@ def check_number(
         return x
     rng = [f"{'>' if strict else '>='} {low:g}" if low > -math.inf else "",
            f"<= {high:g}" if high < math.inf else ""]  # fmt: skip
-    want = " and ".join(r for r in rng if r)
-    raise error(
-        f"{name} must be a finite number{unit}{' ' + want if want else ''}, got {shown(value)}"
-    )
+    want = " and ".join(r for r in rng if r)  # a range excludes NaN and inf already
+    kind = f"a number {want}{unit}" if want else f"a finite number{unit}"
+    raise error(f"{name} must be {kind}, got {shown(value)}")

@@ -22,7 +22,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import dataclass
 
 import mujoco
@@ -30,6 +29,7 @@ import numpy as np
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
+from treeik.tomlio import MAX_MAGNITUDE, check_number
 
 __all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights", "ramp"]
 
@@ -66,14 +66,13 @@ class ContactSettings:
     percentile: float = 5.0
 
     def __post_init__(self) -> None:
-        names = ("height_on", "height_off", "speed_on", "speed_off", "drift_off", "blend_s",
-                 "percentile")  # fmt: skip
-        for name in names:
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
-                raise TreeikError(f"contact setting {name} must be a finite number, got {v!r}")
-            if v < 0:
-                raise TreeikError(f"contact setting {name} must be >= 0, got {v!r}")
+        # blend_s sizes the blend window (blend_s * fps frames): at most 10 s.
+        highs = {"height_on": MAX_MAGNITUDE, "height_off": MAX_MAGNITUDE,
+                 "speed_on": MAX_MAGNITUDE, "speed_off": MAX_MAGNITUDE,
+                 "drift_off": MAX_MAGNITUDE, "blend_s": 10.0, "percentile": 100.0}  # fmt: skip
+        for name, high in highs.items():
+            check_number(getattr(self, name), f"contact setting {name}", TreeikError, low=0.0,
+                         high=high)  # fmt: skip
         if self.height_off <= self.height_on or self.speed_off <= self.speed_on:
             raise TreeikError(
                 "contact settings: height_off must exceed height_on and speed_off speed_on "

@@ -28,8 +28,6 @@ of the clip and the frames of the model.
 
 from __future__ import annotations
 
-import math
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -41,11 +39,7 @@ import numpy as np
 
 from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number, read_toml
 
 __all__ = [
     "DIALECTS",
@@ -126,11 +120,9 @@ class RetargetMap:
                 raise MapError(f"{self.source}: rest: {exc}") from None
 
 
-def _number(value: object, key: str, *, low: float = 0.0) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value < low:  # type: ignore[arg-type]
-        raise MapError(f"{key} must be a finite number >= {low:g}, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+def _cost(value: object, key: str) -> float:
+    """A keypoint's cost: the QP squares it, so 1e308 failed every tick (the robot unmoved)."""
+    return check_number(value, key, MapError, low=0.0, high=MAX_COST)
 
 
 def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
@@ -159,7 +151,12 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
         offset = row.get("offset", [0.0, 0.0, 0.0])
         if not isinstance(offset, list) or len(offset) != 3:
             raise MapError(f"{key}.offset must be 3 numbers [m], got {offset!r}")
-        off = tuple(_number(v, f"{key}.offset", low=-math.inf) for v in offset)
+        off = tuple(
+            check_number(
+                v, f"{key}.offset", MapError, low=-MAX_MAGNITUDE, high=MAX_MAGNITUDE, unit=" [m]"
+            )
+            for v in offset
+        )
         contact = row.get("contact", False)
         if not isinstance(contact, bool):
             raise MapError(f"{key}.contact must be true or false, got {contact!r}")
@@ -167,8 +164,8 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
             frame=row["frame"],
             source=row["source"],
             offset=off,  # type: ignore[arg-type]
-            position_cost=_number(row.get("position_cost", 1.0), f"{key}.position_cost"),
-            orientation_cost=_number(row.get("orientation_cost", 0.0), f"{key}.orientation_cost"),
+            position_cost=_cost(row.get("position_cost", 1.0), f"{key}.position_cost"),
+            orientation_cost=_cost(row.get("orientation_cost", 0.0), f"{key}.orientation_cost"),
             contact=contact,
         )
         if (k.frame, k.source) in seen:
@@ -190,17 +187,7 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
 
 def load_map(path: str | Path) -> RetargetMap:
     """Read a TOML map file; MapError (one line: file, key, reason) on any problem."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = getattr(exc, "strerror", None) or exc
-        raise MapError(f"{path}: cannot read map: {reason}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MapError(f"{path}: not valid TOML: {exc}") from None
-    return parse_map(data, str(path))
+    return parse_map(read_toml(path, MapError, "map"), str(path))
 
 
 # ---------------------------------------------------------------------- bundled maps

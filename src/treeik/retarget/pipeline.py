@@ -50,6 +50,7 @@ from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
+from treeik.tomlio import MAX_COST, check_number
 
 __all__ = [
     "GYMNASIUM_HUMANOID",
@@ -178,10 +179,9 @@ def calibration_frames(motion: Motion) -> int:
 
 
 def _positive(name: str, value: object) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value <= 0:  # type: ignore[arg-type]
-        raise RetargetError(f"retarget setting {name} must be a finite number > 0, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    return check_number(
+        value, f"retarget setting {name}", RetargetError, low=0.0, high=MAX_COST, strict=True
+    )
 
 
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:

@@ -35,6 +35,7 @@ import numpy as np
 
 from treeik.errors import SolverError, closest_first
 from treeik.model import RobotModel
+from treeik.tomlio import MAX_MAGNITUDE, check_number
 
 #: Pairs with at most this many limited hinges between them get :meth:`_Reach._sampled`.
 _SAMPLED_DOFS = 3
@@ -101,11 +102,10 @@ class CollisionPairs:
 
 
 def _number(name: str, value: object, low: float, strict: bool) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < low or (strict and value == low):
-        op = ">" if strict else ">="
-        raise SolverError(f"QP setting collision.{name} must be a number {op} {low}, got {value!r}")
-    return float(value)
+    return check_number(
+        value, f"QP setting collision.{name}", SolverError, low=low, high=MAX_MAGNITUDE,
+        strict=strict, unit=" [m]" if name.endswith("distance") else "",
+    )  # fmt: skip
 
 
 def _geom_name(mj: mujoco.MjModel, g: int) -> str:

@@ -96,6 +96,7 @@ from treeik.solvers.policy import (
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
 
 if TYPE_CHECKING:
     import mink
@@ -118,12 +119,14 @@ PRECISION_FLOOR = 1e-8
 CLIP_ROUNDING = 1e-9
 
 
-def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        want = ">= 0" if allow_zero else "> 0"
-        raise SolverError(f"QP setting {name} must be a finite number {want}, got {value!r}")
-    return float(value)
+def _positive(
+    name: str, value: object, *, allow_zero: bool = False, high: float = MAX_MAGNITUDE
+) -> float:
+    """A setting > 0 (>= 0 with ``allow_zero``) and <= ``high``: costs, damping and rates
+    beyond ~1e6 overflow when the QP squares them (every tick failed, the robot unmoved)."""
+    return check_number(
+        value, f"QP setting {name}", SolverError, low=0.0, high=high, strict=not allow_zero
+    )
 
 
 def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
@@ -285,9 +288,9 @@ class QPSolver(PolicyOwner, Solver):
                 raise SolverError(f"QP setting {key} must be True or False, got {flag!r}")
         self.dt = _positive("dt", dt)
         self.static_dt = _positive("static_dt", static_dt)
-        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True)
-        self.damping = _positive("damping", damping, allow_zero=True)
-        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True)
+        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True, high=MAX_COST)
+        self.damping = _positive("damping", damping, allow_zero=True, high=MAX_COST)
+        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True, high=MAX_COST)
         self.gain = _positive("gain", gain)
         if self.gain > 1.0:
             raise SolverError(f"QP setting gain must be in (0, 1], got {gain!r}")
@@ -402,7 +405,9 @@ class QPSolver(PolicyOwner, Solver):
                     f"QP setting posture_joint_costs: {name!r} is a free joint, which the "
                     "posture task does not pull (use a frame task on the base)"
                 )
-            out[name] = _positive(f"posture_joint_costs[{name!r}]", val, allow_zero=True)
+            out[name] = _positive(
+                f"posture_joint_costs[{name!r}]", val, allow_zero=True, high=MAX_COST
+            )
         return out
 
     def _posture_target(self, posture: object) -> np.ndarray:

@@ -15,6 +15,11 @@ arguments, with four conveniences:
 * ``hold = true`` on a task makes it a constraint (held exactly, as ``mink.solve_ik``'s
   ``constraints``) instead of an objective.
 
+Every number is checked before mink sees it (mink takes NaN costs, damping, velocities and
+distances as they are): finite, within :data:`~treeik.tomlio.MAX_MAGNITUDE`, and for the
+arguments in :data:`BOUNDS` within their range (costs and damping at most
+:data:`~treeik.tomlio.MAX_COST`, ``dt`` at least 1 µs so that ``1/dt²`` stays finite).
+
 Example (a tasks file for ``treeik solve --tasks FILE`` or a scenario's ``[[tasks]]``)::
 
     [[tasks]]
@@ -34,7 +39,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,14 +51,27 @@ from mink.tasks import BaseTask
 from treeik.errors import SolverError, TreeikError, closest_first
 from treeik.model import RobotModel
 from treeik.solvers.base import make_target
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number, read_toml
 
 _FRAME_KEYS = {"frame": ("frame_name", "frame_type"), "root": ("root_name", "root_type")}
 _EXTRA_KEYS = ("kind", "frame", "root", "target", "dt", "hold")
+
+#: (low, high, low excluded) of the numeric arguments of mink's tasks and limits, by name; a
+#: list or table (per-axis costs, ``velocities``) is checked entry by entry.
+BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "cost": (0.0, MAX_COST, False),  # [cost] per unit of the task's error
+    "position_cost": (0.0, MAX_COST, False),  # [cost]/[m]
+    "orientation_cost": (0.0, MAX_COST, False),  # [cost]/[rad]
+    "lm_damping": (0.0, MAX_COST, False),
+    "gain": (0.0, 1.0, False),  # mink refuses 0 where it must
+    "dt": (1e-6, 1e3, False),  # [s]
+    "velocities": (0.0, MAX_MAGNITUDE, True),  # [rad]/[s] or [m]/[s]
+    "max_linear_velocity": (0.0, MAX_MAGNITUDE, True),  # [m]/[s]
+    "max_angular_velocity": (0.0, MAX_MAGNITUDE, True),  # [rad]/[s]
+    "minimum_distance_from_collisions": (0.0, MAX_MAGNITUDE, False),  # [m]
+    "collision_detection_distance": (0.0, MAX_MAGNITUDE, True),  # [m]
+    "min_distance_from_limits": (0.0, MAX_MAGNITUDE, False),  # [rad] or [m]
+}
 
 
 def _classes(base: type) -> dict[str, type]:
@@ -113,6 +130,25 @@ def _target(model: RobotModel, obj: Any, where: str, value: Any) -> Any:
     return arr
 
 
+def _check_numbers(spec: Mapping[str, Any], where: str) -> None:
+    """Every number of a table finite and in range (:data:`BOUNDS`), ``hold`` a boolean."""
+    for key, value in spec.items():
+        if key == "hold":
+            if not isinstance(value, bool):
+                raise SolverError(f"{where}.hold must be true or false, got {value!r}")
+            continue
+        low, high, strict = BOUNDS.get(key, (-MAX_MAGNITUDE, MAX_MAGNITUDE, False))
+        stack: list[tuple[str, Any]] = [(f"{where}.{key}", value)]
+        while stack:
+            name, x = stack.pop()
+            if isinstance(x, Mapping):
+                stack.extend((f"{name}[{k!r}]", v) for k, v in x.items())
+            elif isinstance(x, list | tuple | np.ndarray):
+                stack.extend((f"{name}[{i}]", v) for i, v in enumerate(x))
+            elif key in BOUNDS or (not isinstance(x, str | bool) and x is not None):
+                check_number(x, name + ":", SolverError, low=low, high=high, strict=strict)
+
+
 def build(
     model: RobotModel,
     spec: Mapping[str, Any],
@@ -148,6 +184,7 @@ def build(
         elif key not in _EXTRA_KEYS or key in _FRAME_KEYS:
             valid = [p for p in params if p not in ("self", "model")] + list(_EXTRA_KEYS[1:])
             raise SolverError(f"{where}: {kind} has no argument {key!r}; valid: {', '.join(valid)}")
+    _check_numbers(spec, where)
     if "model" in params:
         kwargs["model"] = model.mj
     try:
@@ -193,6 +230,9 @@ def build_task_set(
         if not isinstance(specs, Sequence) or isinstance(specs, str):
             raise SolverError(f"{prefix}{name} must be an array of tables ([[{name}]])")
         for i, spec in enumerate(specs):
+            if name == "limits" and isinstance(spec, Mapping) and "hold" in spec:
+                raise SolverError(f"{prefix}limits[{i}].hold: a limit is always held (hold is "
+                                  "for tasks)")  # fmt: skip
             obj = build(model, spec, f"{prefix}{name}[{i}]", name == "limits", q_start)
             if name == "limits":
                 out.limits.append(obj)
@@ -206,12 +246,7 @@ def build_task_set(
 def load_task_file(model: RobotModel, path: str | os.PathLike[str]) -> TaskSet:
     """A TOML file of ``[[tasks]]`` and ``[[limits]]`` tables (see the module docstring)."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SolverError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SolverError(f"{p}: not valid TOML: {exc}") from None
+    data = read_toml(p, SolverError)
     unknown = sorted(set(data) - {"tasks", "limits"})
     if unknown:
         raise SolverError(f"{p}: unknown key {unknown[0]!r}; valid: tasks, limits")
