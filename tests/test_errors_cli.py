@@ -809,6 +809,27 @@ def test_api_errors(seed_tree, files) -> None:
     _raises(UnsupportedJointError, lambda: make_solver("poe", load_model(files["ball"])), "ball")
 
 
+@pytest.mark.parametrize(
+    ("solver", "settings", "words"),
+    [
+        # issue 25, 6: finite but absurd, or of the wrong type; each was accepted before
+        ("qp", {"posture_cost": 1e308},
+         "QP setting posture_cost must be a number >= 0 and <= 1e+06"),
+        ("qp", {"lm_damping": 1e300}, "QP setting lm_damping must be a number >= 0 and <= 1e+06"),
+        ("qp", {"velocity_limits": {"J1": 1e300}}, "velocity_limits['J1'] must be a number > 0"),
+        ("qp", {"backend_options": {"primal_tol": float("nan")}},
+         "QP setting backend_options['primal_tol'] must be a finite number, got nan"),
+        ("qp", {"collision": {"environment": 5}}, "collision.environment must be a list"),
+        ("qp", {"collision": {"minimum_distance": 1e300}}, "minimum_distance must be a number"),
+        ("poe-lm", {"rcond": 1e308}, "rcond must be a number > 0 and <= 0.5, got 1e+308"),
+        ("poe-lm", {"mu0": 1e308}, "mu0 must be a number > 0 and <= 1e+06, got 1e+308"),
+        ("poe", {"iterations_per_step": True}, "iterations_per_step must be an int from 1"),
+    ],
+)  # fmt: skip
+def test_absurd_solver_settings_are_refused_by_name(seed_tree, solver, settings, words) -> None:
+    _raises(SolverError, lambda: make_solver(solver, seed_tree, **settings), words)
+
+
 @pytest.mark.parametrize("solver", ["qp", "poe"])
 @pytest.mark.parametrize(
     ("field", "value"),

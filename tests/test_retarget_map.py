@@ -22,7 +22,8 @@ from treeik.retarget.mapping import (
     parse_map,
     robot_with_points,
 )
-from treeik.retarget.pipeline import load_robot
+from treeik.retarget.pipeline import load_robot, retarget
+from treeik.retarget.synth import make_clip
 
 CMU = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "Spine1", "Head"]
 LAFAN1 = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToe", "Spine2", "Head"]
@@ -112,6 +113,16 @@ def test_contact_settings_are_bounded(field: str, value: object, words: str) -> 
     assert_one_line_error(
         TreeikError, lambda: ContactSettings(**{field: value}), f"contact setting {field}", words
     )
+
+
+@pytest.mark.parametrize(
+    ("setting", "value"), [("stance_cost", 1e308), ("base_speed", math.nan), ("joint_speed", 1e300)]
+)
+def test_absurd_retarget_settings_are_refused_before_any_solve(setting: str, value: float) -> None:
+    """Before, 1e308 was taken (every QP tick failed, exit 0 with a robot that never moved)."""
+    clip = make_clip("walk", "cmu", duration=0.1).motion
+    with pytest.raises(TreeikError, match=rf"{setting.split('_')[0]}.* must be a number"):
+        retarget(clip, "humanoid", **{setting: value})
 
 
 def test_a_map_naming_missing_frames_or_joints_is_refused_by_key(tmp_path: Path) -> None:

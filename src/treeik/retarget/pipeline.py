@@ -272,6 +272,8 @@ def retarget(
     base_speed = _positive("base_speed", base_speed)
     base_angular_speed = _positive("base_angular_speed", base_angular_speed)
     stance_cost = _positive("stance_cost", stance_cost)
+    if not isinstance(joint_speed, Mapping):  # a table is checked by the QP, per joint
+        joint_speed = _positive("joint_speed", joint_speed)
     settings = contacts if contacts is not None else ContactSettings()
     skipped = 0 if keep_calibration else calibration_frames(motion)
     if skipped:

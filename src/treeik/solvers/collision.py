@@ -321,6 +321,11 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
             f"QP setting collision.detection_distance ({det} m) must exceed minimum_distance "
             f"({min_d} m): a pair is watched from the first to keep the second"
         )
+    if isinstance(settings.environment, str) or not isinstance(settings.environment, Sequence):
+        raise SolverError(
+            f"collision.environment must be a list of geom or body names, got "
+            f"{settings.environment!r}"
+        )
     env = (
         _side(model, list(settings.environment), "collision.environment")
         if settings.environment

@@ -95,6 +95,7 @@ from treeik.solvers.base import (
     target_items,
 )
 from treeik.solvers.policy import PolicyOwner, RestartPolicy
+from treeik.tomlio import MAX_COST, check_number
 
 METHODS = ("newton", "damped", "lm", "broyden")
 CONVERGENCE = ("pose", "twist")
@@ -435,11 +436,19 @@ def _check_settings(
     if method == "damped" and not (_is_real(lam) and 0.0 < lam <= 2.0):
         raise SolverError(f"step_size must be a number in (0, 2], got {step_size!r}")
     lam = float(lam) if method == "damped" else 1.0
-    for name, val in (("rcond", rcond), ("mu0", mu0)):
-        if not (_is_real(val) and val > 0):
-            raise SolverError(f"{name} must be a finite number > 0, got {val!r}")
-    if not (isinstance(iterations_per_step, int) and iterations_per_step >= 1):
-        raise SolverError(f"iterations_per_step must be an int >= 1, got {iterations_per_step!r}")
+    # rcond is relative to the largest singular value: 1 or more discards every direction;
+    # mu0 is a damping [cost]² the LM update grows from, bounded as the QP's damping is.
+    check_number(rcond, "rcond", SolverError, low=0.0, high=0.5, strict=True)
+    check_number(mu0, "mu0", SolverError, low=0.0, high=MAX_COST, strict=True)
+    if (
+        isinstance(iterations_per_step, bool)
+        or not isinstance(iterations_per_step, int)
+        or not 1 <= iterations_per_step <= MAX_ITERATIONS
+    ):
+        raise SolverError(
+            f"iterations_per_step must be an int from 1 to {MAX_ITERATIONS:,}, got "
+            f"{iterations_per_step!r}"
+        )
     return lam, _check_max_iter(max_iter, _default_max_iter(method, lam))
 
 

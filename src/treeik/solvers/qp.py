@@ -60,6 +60,7 @@ in worldbody (:func:`treeik.model.com_body` checks it).
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -312,6 +313,9 @@ class QPSolver(PolicyOwner, Solver):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
             )
+        for key, value in (backend_options or {}).items():  # tolerances, iteration limits
+            if isinstance(value, numbers.Number) and not isinstance(value, bool):
+                check_number(value, f"QP setting backend_options[{key!r}]", SolverError)
         self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
         self.backend_options = self._backend.options
         self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
