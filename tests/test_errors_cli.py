@@ -704,6 +704,15 @@ def test_huge_end_subprocess_prints_one_line_and_no_warning(files: dict[str, Pat
     assert not (files["dir"] / "huge_end_out").exists()  # nothing half-written
 
 
+def test_a_long_bad_array_is_quoted_short(capsys: pytest.CaptureFixture[str], files) -> None:
+    """A 10^5-entry start vector of NaN: the line quotes its start (before, all 500 kB)."""
+    p = files["dir"] / "long_start.toml"
+    p.write_text(CIRCLE.read_text().replace('start = "home"', "start = [" + "nan, " * 10**5 + "]"))
+    code, _, err = run_cli(capsys, ["run", str(p)])
+    assert_one_line(code, err, "run", "long_start.toml: start:", "[nan, nan")
+    assert len(err) < 300, len(err)
+
+
 def test_every_command_is_covered() -> None:
     covered = {c[1][0] for c in CASES if c[1]}
     assert covered >= {"fk", "screws", "solve", "run", "compare", "drag", "bench"}

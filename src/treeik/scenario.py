@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 
 from treeik import trajectories as tr
-from treeik.errors import ScenarioError, TreeikError, closest_first
+from treeik.errors import ScenarioError, TreeikError, closest_first, shown
 from treeik.model import (
     COM_FRAME,
     RobotModel,
@@ -374,7 +374,7 @@ class _Reader:
         if x is default and default is not ...:
             return x
         if isinstance(x, bool) or not isinstance(x, int | float):
-            raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {shown(x)}")
         x = float(x)
         if not math.isfinite(x):
             raise self.error(self.key(name), f"must be finite, got {x}")
@@ -397,7 +397,7 @@ class _Reader:
         if x is default and default is not ...:
             return x
         if isinstance(x, bool) or not isinstance(x, int):
-            raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {shown(x)}")
         if x < minimum:
             raise self.error(self.key(name), f"must be >= {minimum}, got {x}")
         if maximum is not None and x > maximum:
@@ -407,7 +407,7 @@ class _Reader:
     def boolean(self, name: str, default: bool) -> bool:
         x = self.raw(name, default)
         if not isinstance(x, bool):
-            raise self.error(self.key(name), f"expected true or false, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected true or false, got {_tname(x)} {shown(x)}")
         return x
 
     def string(self, name: str, default: Any = ..., *, choices: tuple[str, ...] = ()) -> Any:
@@ -415,10 +415,10 @@ class _Reader:
         if x is default and default is not ...:
             return x
         if not isinstance(x, str):
-            raise self.error(self.key(name), f"expected a string, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a string, got {_tname(x)} {shown(x)}")
         if choices and x not in choices:
             raise self.error(
-                self.key(name), f"unknown value {x!r}; valid: {closest_first(x, choices)}"
+                self.key(name), f"unknown value {shown(x)}; valid: {closest_first(x, choices)}"
             )
         return x
 
@@ -433,7 +433,7 @@ class _Reader:
         if x is None and default is None:  # optional table, absent
             return None
         if not isinstance(x, Mapping):
-            raise self.error(self.key(name), f"expected a table, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a table, got {_tname(x)} {shown(x)}")
         return _Reader(self.file, x, self.key(name))
 
     def finish(self) -> None:
@@ -464,14 +464,16 @@ def _tname(x: object) -> str:
 
 def _vector(r: _Reader, key: str, x: Any, n: int, unit: str = "") -> np.ndarray:
     if not isinstance(x, list) or len(x) != n:
-        raise r.error(key, f"expected an array of {n} numbers{unit}, got {_tname(x)} {x!r}")
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {_tname(x)} {shown(x)}")
     if any(isinstance(v, bool) or not isinstance(v, int | float) for v in x):
-        raise r.error(key, f"expected an array of {n} numbers{unit}, got {x!r}")
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {shown(x)}")
     a = np.array(x, dtype=float)
     if not np.all(np.isfinite(a)):
-        raise r.error(key, f"values must be finite, got {x!r}")
+        raise r.error(key, f"values must be finite, got {shown(x)}")
     if np.max(np.abs(a), initial=0.0) > MAX_MAGNITUDE:
-        raise r.error(key, f"values must be at most {MAX_MAGNITUDE:g}{unit} in size, got {x!r}")
+        raise r.error(
+            key, f"values must be at most {MAX_MAGNITUDE:g}{unit} in size, got {shown(x)}"
+        )
     return a
 
 
@@ -681,7 +683,7 @@ def _times(r: _Reader, name: str, k: int, duration: float) -> None:
         return
     t = _vector(r, r.key(name), x, k, " [s]")
     if t[0] < 0 or np.any(np.diff(t) <= 0):
-        raise r.error(r.key(name), f"times must be >= 0 and strictly increasing, got {x!r}")
+        raise r.error(r.key(name), f"times must be >= 0 and strictly increasing, got {shown(x)}")
 
 
 def _wxyz_rotation(wxyz: Any) -> np.ndarray:
@@ -866,7 +868,9 @@ def _start(r: _Reader, model: RobotModel) -> np.ndarray:
             return model.check_q(q, "start")
         except TreeikError as exc:
             raise r.error("start", str(exc)) from None
-    raise r.error("start", f"expected a keyframe name or an array of {model.nq} numbers, got {x!r}")
+    raise r.error(
+        "start", f"expected a keyframe name or an array of {model.nq} numbers, got {shown(x)}"
+    )
 
 
 def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
