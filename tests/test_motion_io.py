@@ -465,6 +465,10 @@ BAD_BVH = {
     "not a number": (GOOD.replace("0 90 1 0 0 10", "0 90 one 0 0 10"), r":20: not a number: 'one'"),
     "no ROOT": (GOOD.replace("ROOT Hips", "JOINT Hips"), r":2: JOINT outside a joint block"),
     "Frames not whole": (GOOD.replace("Frames: 2", "Frames: 2.5"), r":17: Frames is not a whole"),
+    "huge Frames": (  # the count is checked against the lines present before any allocation
+        GOOD.replace("Frames: 2", "Frames: 1000000000000"),
+        r":20: 2 frames, fewer than the 1000000000000 declared",
+    ),
     # Python's float() and int() read "1_0" as 10; no BVH writer writes it (issue 25, 14).
     "underscore value": (
         GOOD.replace("0 90 1 0 0 10", "0 90 1_0 0 0 10"),
@@ -699,6 +703,14 @@ def test_a_batch_orders_damaged_keypoint_files_without_crashing(tmp_path: Path) 
     good = tmp_path / "good.npz"
     np.savez(good, fps=30.0, Hips=np.zeros((61, 3)))
     assert clip_seconds(good) == pytest.approx(61 / 30)
+
+
+@pytest.mark.parametrize("suffix", [".bvh", ".npz"])
+def test_a_device_named_like_a_clip_is_refused(suffix: str, tmp_path: Path) -> None:
+    """Before, ``z.bvh -> /dev/zero`` was read until the memory ran out."""
+    link = tmp_path / f"z{suffix}"
+    link.symlink_to("/dev/zero")
+    assert_one_line_error(MotionError, lambda: load_motion(link), str(link), "not a regular file")
 
 
 def test_bad_files_and_arguments(tmp_path: Path) -> None:

@@ -40,6 +40,7 @@ from treeik.retarget.motion import (
     MAX_POSITION_M,
     MIN_FPS,
     Motion,
+    check_regular,
     far_frame,
     matrices_to_quat,
     quat_to_matrices,
@@ -376,6 +377,7 @@ def read_bvh(
     """
     path = Path(path)
     C = _frame(up)
+    check_regular(path)
     try:
         text = path.read_text(encoding="utf-8-sig", errors="replace")  # a BOM is dropped
     except OSError as exc:

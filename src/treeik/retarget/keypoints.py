@@ -28,6 +28,7 @@ from treeik.retarget.motion import (
     MAX_POSITION_M,
     Motion,
     check_fps,
+    check_regular,
     far_frame,
     quat_to_matrices,
     write_atomic,
@@ -89,6 +90,7 @@ def _load(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarr
     """The members of the ``.npz`` (all, or those of ``keys``), each checked before it is read:
     a ``.npy`` array whose header's shape fits in the bytes the member holds (a lying header
     would otherwise allocate what it claims), its CRC verified; MotionError naming file, key."""
+    check_regular(path)
     try:
         zf = zipfile.ZipFile(path)
     except FileNotFoundError:

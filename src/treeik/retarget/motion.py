@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +42,17 @@ def check_fps(fps: float, where: str) -> float:
             f"{where}: {fps:.4g} frames per second is outside {MIN_FPS:g} to {MAX_FPS:,g} Hz"
         )
     return fps
+
+
+def check_regular(path: Path) -> None:
+    """MotionError unless ``path`` is missing (the reader says so) or a regular file: a device
+    or a pipe named ``x.bvh`` (``/dev/zero``) would be read for ever."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return
+    if not stat.S_ISREG(mode):
+        raise MotionError(f"{path}: cannot read: not a regular file")
 
 
 def far_frame(positions: np.ndarray) -> int | None:
