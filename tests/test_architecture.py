@@ -19,6 +19,7 @@ LAYERS: dict[str, int] = {
     "jsonio": 0,
     "lazy": 0,
     "atomic": 0,
+    "tomlio": 0,
     "resources": 1,
     "model": 1,
     "poe": 2,

@@ -44,13 +44,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 from treeik import trajectories as tr
-from treeik.errors import ScenarioError, TreeikError, closest_first
+from treeik.errors import ScenarioError, TreeikError, closest_first, shown
 from treeik.model import (
     COM_FRAME,
     RobotModel,
@@ -64,6 +59,7 @@ from treeik.solvers.base import MAX_ITERATIONS
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
 from treeik.solvers.task_specs import build_task_set
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, read_toml
 
 MODES = ("auto", "newton", "differential")
 INITIAL = ("solve", "none")
@@ -78,9 +74,7 @@ TOLERANCE_KEYS = (
 #: Most samples (duration × rate + 1) a run may make: its log holds about 1 kB per sample for a
 #: humanoid, so this is about 1 GB, and at ~1 ms per QP tick some 20 minutes.
 MAX_SAMPLES = 1_000_000
-#: Largest magnitude of a length [m] or of any entry of an array in a scenario file: far beyond
-#: any robot's reach, far below what overflows when trajectories square or difference it.
-MAX_MAGNITUDE = 1e6
+# MAX_MAGNITUDE (treeik.tomlio) bounds every length [m] and array entry of a scenario file.
 # MAX_ITERATIONS (treeik.solvers.base) bounds ``solver.iterations`` and ``settings.max_iter``.
 
 
@@ -374,17 +368,20 @@ class _Reader:
         nonneg: bool = False,
         nonzero: bool = False,
         unit: str = "",
+        maximum: float | None = None,
     ) -> Any:
         x = self.raw(name, default)
         if x is default and default is not ...:
             return x
         if isinstance(x, bool) or not isinstance(x, int | float):
-            raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a number{unit}, got {_tname(x)} {shown(x)}")
         x = float(x)
         if not math.isfinite(x):
             raise self.error(self.key(name), f"must be finite, got {x}")
-        if unit == " [m]" and abs(x) > MAX_MAGNITUDE:
-            raise self.error(self.key(name), f"must be at most {MAX_MAGNITUDE:g}{unit}, got {x:g}")
+        if maximum is None and unit == " [m]":
+            maximum = MAX_MAGNITUDE
+        if maximum is not None and abs(x) > maximum:
+            raise self.error(self.key(name), f"must be at most {maximum:g}{unit}, got {x:g}")
         if positive and x <= 0:
             raise self.error(self.key(name), f"must be > 0{unit}, got {x:g}")
         if nonneg and x < 0:
@@ -400,7 +397,7 @@ class _Reader:
         if x is default and default is not ...:
             return x
         if isinstance(x, bool) or not isinstance(x, int):
-            raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected an integer, got {_tname(x)} {shown(x)}")
         if x < minimum:
             raise self.error(self.key(name), f"must be >= {minimum}, got {x}")
         if maximum is not None and x > maximum:
@@ -410,7 +407,7 @@ class _Reader:
     def boolean(self, name: str, default: bool) -> bool:
         x = self.raw(name, default)
         if not isinstance(x, bool):
-            raise self.error(self.key(name), f"expected true or false, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected true or false, got {_tname(x)} {shown(x)}")
         return x
 
     def string(self, name: str, default: Any = ..., *, choices: tuple[str, ...] = ()) -> Any:
@@ -418,10 +415,10 @@ class _Reader:
         if x is default and default is not ...:
             return x
         if not isinstance(x, str):
-            raise self.error(self.key(name), f"expected a string, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a string, got {_tname(x)} {shown(x)}")
         if choices and x not in choices:
             raise self.error(
-                self.key(name), f"unknown value {x!r}; valid: {closest_first(x, choices)}"
+                self.key(name), f"unknown value {shown(x)}; valid: {closest_first(x, choices)}"
             )
         return x
 
@@ -436,7 +433,7 @@ class _Reader:
         if x is None and default is None:  # optional table, absent
             return None
         if not isinstance(x, Mapping):
-            raise self.error(self.key(name), f"expected a table, got {_tname(x)} {x!r}")
+            raise self.error(self.key(name), f"expected a table, got {_tname(x)} {shown(x)}")
         return _Reader(self.file, x, self.key(name))
 
     def finish(self) -> None:
@@ -467,14 +464,16 @@ def _tname(x: object) -> str:
 
 def _vector(r: _Reader, key: str, x: Any, n: int, unit: str = "") -> np.ndarray:
     if not isinstance(x, list) or len(x) != n:
-        raise r.error(key, f"expected an array of {n} numbers{unit}, got {_tname(x)} {x!r}")
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {_tname(x)} {shown(x)}")
     if any(isinstance(v, bool) or not isinstance(v, int | float) for v in x):
-        raise r.error(key, f"expected an array of {n} numbers{unit}, got {x!r}")
+        raise r.error(key, f"expected an array of {n} numbers{unit}, got {shown(x)}")
     a = np.array(x, dtype=float)
     if not np.all(np.isfinite(a)):
-        raise r.error(key, f"values must be finite, got {x!r}")
+        raise r.error(key, f"values must be finite, got {shown(x)}")
     if np.max(np.abs(a), initial=0.0) > MAX_MAGNITUDE:
-        raise r.error(key, f"values must be at most {MAX_MAGNITUDE:g}{unit} in size, got {x!r}")
+        raise r.error(
+            key, f"values must be at most {MAX_MAGNITUDE:g}{unit} in size, got {shown(x)}"
+        )
     return a
 
 
@@ -684,7 +683,7 @@ def _times(r: _Reader, name: str, k: int, duration: float) -> None:
         return
     t = _vector(r, r.key(name), x, k, " [s]")
     if t[0] < 0 or np.any(np.diff(t) <= 0):
-        raise r.error(r.key(name), f"times must be >= 0 and strictly increasing, got {x!r}")
+        raise r.error(r.key(name), f"times must be >= 0 and strictly increasing, got {shown(x)}")
 
 
 def _wxyz_rotation(wxyz: Any) -> np.ndarray:
@@ -703,12 +702,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     file = str(p)
     if not p.is_file():
         raise ScenarioError(f"{file}: scenario file not found")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{file}: invalid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{file}: cannot read: {exc}") from None
+    data = read_toml(p, ScenarioError)
     return scenario_from_dict(data, file=file, base_dir=p.parent, default_name=p.stem, path=p)
 
 
@@ -874,7 +868,9 @@ def _start(r: _Reader, model: RobotModel) -> np.ndarray:
             return model.check_q(q, "start")
         except TreeikError as exc:
             raise r.error("start", str(exc)) from None
-    raise r.error("start", f"expected a keyframe name or an array of {model.nq} numbers, got {x!r}")
+    raise r.error(
+        "start", f"expected a keyframe name or an array of {model.nq} numbers, got {shown(x)}"
+    )
 
 
 def _solver(r: _Reader, has_com: bool = False) -> SolverSpec:
@@ -1000,8 +996,11 @@ def _frames(r: _Reader, model: RobotModel, duration: float) -> tuple[FrameSpec, 
         position_only = fr.boolean("position_only", is_com(name))
         if is_com(name) and not position_only:
             raise fr.error(fr.key("position_only"), "the centre of mass is a point: position only")
-        position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]")
-        orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]")
+        # The QP squares costs: 1e308 failed every tick (treeik.tomlio.MAX_COST).
+        position_cost = fr.number("position_cost", 1.0, nonneg=True, unit=" [cost]/[m]",
+                                  maximum=MAX_COST)  # fmt: skip
+        orientation_cost = fr.number("orientation_cost", 1.0, nonneg=True, unit=" [cost]/[rad]",
+                                     maximum=MAX_COST)  # fmt: skip
         tol = fr.table("tolerance", None)
         tol_values = {}
         if tol is not None:

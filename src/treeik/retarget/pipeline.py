@@ -50,6 +50,7 @@ from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
+from treeik.tomlio import MAX_COST, check_number
 
 __all__ = [
     "GYMNASIUM_HUMANOID",
@@ -178,10 +179,9 @@ def calibration_frames(motion: Motion) -> int:
 
 
 def _positive(name: str, value: object) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value <= 0:  # type: ignore[arg-type]
-        raise RetargetError(f"retarget setting {name} must be a finite number > 0, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    return check_number(
+        value, f"retarget setting {name}", RetargetError, low=0.0, high=MAX_COST, strict=True
+    )
 
 
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
@@ -272,6 +272,8 @@ def retarget(
     base_speed = _positive("base_speed", base_speed)
     base_angular_speed = _positive("base_angular_speed", base_angular_speed)
     stance_cost = _positive("stance_cost", stance_cost)
+    if not isinstance(joint_speed, Mapping):  # a table is checked by the QP, per joint
+        joint_speed = _positive("joint_speed", joint_speed)
     settings = contacts if contacts is not None else ContactSettings()
     skipped = 0 if keep_calibration else calibration_frames(motion)
     if skipped:
