@@ -697,9 +697,9 @@ def test_a_batch_orders_damaged_keypoint_files_without_crashing(tmp_path: Path) 
     archives = {k: p for k, (p, _) in _bad_archives(tmp_path).items()}
     seconds = {k: clip_seconds(p) for k, p in archives.items()}  # none raises
     seconds["zero fps"] = clip_seconds(_npz(tmp_path, fps=0.0, Hips=T3))
-    unreadable = ("corrupt deflate", "not npy member", "truncated zip", "zero fps")
-    assert [seconds[k] for k in unreadable] == [0.0] * 4
-    assert seconds["lying header"] == pytest.approx(1e6 / 30)  # the header's claim, unread
+    # a header claiming more rows than its member holds is refused by the header reader too
+    unreadable = ("corrupt deflate", "not npy member", "truncated zip", "zero fps", "lying header")
+    assert [seconds[k] for k in unreadable] == [0.0] * 5
     good = tmp_path / "good.npz"
     np.savez(good, fps=30.0, Hips=np.zeros((61, 3)))
     assert clip_seconds(good) == pytest.approx(61 / 30)
