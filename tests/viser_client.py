@@ -85,10 +85,18 @@ class ViserClient:
         url: ``ws://host:port`` or ``http://host:port``.
         timeout: seconds to wait for the connection and in :meth:`wait_for`.
         image_size: the (height, width) [px] announced in the camera message.
+        origin: the ``Origin`` header sent, as a browser sends its page's (None: none).
     """
 
-    def __init__(self, url: str, timeout: float = 10.0, image_size: tuple[int, int] = (720, 1280)):
+    def __init__(
+        self,
+        url: str,
+        timeout: float = 10.0,
+        image_size: tuple[int, int] = (720, 1280),
+        origin: str | None = None,
+    ):
         self.url = url.replace("http://", "ws://").replace("https://", "wss://")
+        self.origin = origin
         self.timeout = timeout
         self.image_size = image_size
         self.positions: dict[str, np.ndarray] = {}
@@ -109,6 +117,7 @@ class ViserClient:
         self._ws = websockets.sync.client.connect(
             self.url,
             subprotocols=[subprotocol()],  # type: ignore[list-item]
+            origin=self.origin,  # type: ignore[arg-type]
             open_timeout=self.timeout,
             max_size=None,
             compression=None,

@@ -56,6 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "makes the viewer reachable from the network, without authentication)",
     )
     p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080; 0: any free)")
+    add_origin_arguments(p)
     p.add_argument("--rate", type=float, default=200.0, help="IK loop rate [Hz] (default 200)")
     p.add_argument(
         "--orientation-cost",
@@ -96,6 +97,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "retargeted onto (gymnasium_humanoid allowed)",
     )
     p.set_defaults(func=run_drag)
+
+
+def add_origin_arguments(p: argparse.ArgumentParser) -> None:
+    """``--allow-origin`` / ``--any-origin``: which web pages besides the viewer's own may
+    connect to its websocket."""
+    p.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="also accept websocket connections from pages of ORIGIN (scheme://host[:port], "
+        "e.g. https://proxy.example:8443); repeatable. By default only the viewer's own page "
+        "(http://HOST:PORT, and localhost / 127.0.0.1 / [::1] on loopback) may connect",
+    )
+    p.add_argument(
+        "--any-origin",
+        action="store_true",
+        help="accept websocket connections from any web page (off: a page of another site "
+        "open in your browser could drive the robot)",
+    )
+
+
+def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The viewer keywords of :func:`add_origin_arguments`' flags."""
+    return {"allow_origins": tuple(args.allow_origin), "any_origin": bool(args.any_origin)}
 
 
 def serve(app: Any, command: str, lines: Callable[[], list[str]]) -> None:
@@ -153,7 +179,9 @@ def run_motion(args: argparse.Namespace) -> int:
             raise ViewerError(f"{flag} cannot be combined with --motion")
     clip = load_clip(args.motion)
     model = load_robot(args.model)
-    app = MotionApp(model, clip, host=args.host, port=args.port, rate=args.rate)
+    app = MotionApp(
+        model, clip, host=args.host, port=args.port, rate=args.rate, **origin_settings(args)
+    )
     serve_motion(app, "treeik drag")
     return 0
 
@@ -229,6 +257,7 @@ def run_drag(args: argparse.Namespace) -> int:
         orientation_cost=args.orientation_cost,
         scenario=args.scenario,
         collision=collision,
+        **origin_settings(args),
     )
 
     for name, position, orientation in costs:

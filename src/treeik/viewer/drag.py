@@ -33,6 +33,7 @@ from treeik.errors import TreeikError, ViewerError
 from treeik.model import RobotModel, load_model
 from treeik.solvers.base import Solver, is_com
 from treeik.solvers.registry import has_backends, make_solver, solver_class
+from treeik.viewer.guard import check_origins
 from treeik.viewer.gui import DragGui, Gizmos, GuiActions
 from treeik.viewer.ik_loop import READOUT_RATE, IKLoop, Publisher
 from treeik.viewer.playback import ScenarioPlayer, check_scenario_model, same_model
@@ -100,6 +101,11 @@ class DragApp:
             :class:`~treeik.solvers.collision.CollisionSettings`) to start with avoidance on;
             None starts it off. The GUI's toggle turns it on and off (on with ``"self"`` when
             none was given); the closest pairs are drawn with their distances while it is on.
+        allow_origins: web origins (``scheme://host[:port]``) whose pages may connect besides
+            the viewer's own; ``any_origin`` lets every page connect. By default a websocket
+            handshake from another site's page is refused (:mod:`treeik.viewer.guard`).
+        scenario_panel: show the scenario play / pause panel.
+        expand_frames: open each frame's folder in the GUI (default: with up to 4 frames).
 
     Use ``start()`` / ``stop()`` or ``with DragApp(...) as app:``; nothing blocks except
     :meth:`wait`, which :meth:`stop` ends. The shared state is :attr:`state`.
@@ -122,6 +128,10 @@ class DragApp:
         gizmo_scale: float | None = None,
         scenario: str | Path | None = None,
         collision: Any = None,
+        allow_origins: Sequence[str] = (),
+        any_origin: bool = False,
+        scenario_panel: bool = True,
+        expand_frames: bool | None = None,
     ):
         self.model = model if isinstance(model, RobotModel) else load_model(model)
         #: The collision setting the toggle uses, and whether avoidance is on.
@@ -137,6 +147,10 @@ class DragApp:
         if not (math.isfinite(rate) and 1.0 <= rate <= 5000.0):
             raise ViewerError(f"rate must be between 1 and 5000 Hz, got {rate}")
         self.host, self.port = host, port
+        self.allow_origins = check_origins(allow_origins)  # a bad one fails before the server
+        self.any_origin = bool(any_origin)
+        self.scenario_panel = scenario_panel
+        self.expand_frames = len(self.frames) <= 4 if expand_frames is None else expand_frames
         self.rate = float(rate)
         self.dt = 1.0 / self.rate
         self.publish_rate = float(publish_rate)
@@ -446,6 +460,8 @@ class DragApp:
             port=self.port,
             traces=False,
             publish_rate=self.publish_rate,
+            allow_origins=self.allow_origins,
+            any_origin=self.any_origin,
         )
         try:
             self._build()
@@ -481,7 +497,14 @@ class DragApp:
             stop_scenario=lambda: self.stop_scenario(wait=False),
             set_collision=self._gui_set_collision,
         )
-        self._gui = DragGui(server, state, actions, self.scenario_path)
+        self._gui = DragGui(
+            server,
+            state,
+            actions,
+            self.scenario_path,
+            scenario_panel=self.scenario_panel,
+            expand_frames=self.expand_frames,
+        )
         self._player = ScenarioPlayer(state, self.viewer, self._gizmos.move_all, self.snap_targets)
         self._closest = ClosestPairs(server, self.model)
         publisher = Publisher(state, self.viewer, self.ghost_scene, self._closest)

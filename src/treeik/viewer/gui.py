@@ -123,14 +123,17 @@ class DragGui:
         state: DragState,
         actions: GuiActions,
         scenario_path: str = "",
+        *,
+        scenario_panel: bool = True,
+        expand_frames: bool = True,
     ):
         self.server, self.state, self.actions = server, state, actions
         self.elements: dict[str, Any] = {}
-        self._build_ik(scenario_path)
+        self._build_ik(scenario_path, scenario_panel)
         for f in state.frames:
-            self._build_frame(f)
+            self._build_frame(f, expand_frames)
 
-    def _build_ik(self, scenario_path: str) -> None:
+    def _build_ik(self, scenario_path: str, scenario_panel: bool) -> None:
         gui, g, s = self.server.gui, self.elements, self.state
         with s.lock:
             solver_name, backend = s.solver_name, s.backend or getattr(s.solver, "backend", None)
@@ -165,7 +168,9 @@ class DragGui:
             g["reset"] = gui.add_button("Reset to home")
             g["snap"] = gui.add_button("Snap targets to end-effectors")
 
-        with gui.add_folder("scenario", expand_by_default=bool(scenario_path)):
+        with gui.add_folder(
+            "scenario", expand_by_default=bool(scenario_path), visible=scenario_panel
+        ):
             g["scenario"] = gui.add_text("scenario file", scenario_path)
             g["speed"] = gui.add_slider(
                 "speed", min=0.1, max=5.0, step=0.1, initial_value=1.0, hint="× real time"
@@ -195,12 +200,12 @@ class DragGui:
         g["reset"].on_click(lambda _: a.reset_home())
         g["snap"].on_click(lambda _: a.snap_targets())
 
-    def _build_frame(self, f: str) -> None:
+    def _build_frame(self, f: str, expand: bool = True) -> None:
         gui, g = self.server.gui, self.elements
         with self.state.lock:
             c = self.state.controls[f]
             enabled, pc, oc, com = c.enabled, c.position_cost, c.orientation_cost, c.is_com
-        with gui.add_folder(f"frame {f}"):
+        with gui.add_folder(f"frame {f}", expand_by_default=expand):
             g[f"{f}.enabled"] = gui.add_checkbox(f"{f} enabled", enabled)
             g[f"{f}.position_cost"] = gui.add_slider(
                 f"{f} position cost",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +83,8 @@ class MotionApp:
         gizmo_scale: size of the gizmos [m].
         gizmo: the mapped frame whose gizmo shows first (default: a hand if one is mapped;
             ``NO_GIZMO``: none); the panel's "gizmo on" picks another.
+        allow_origins, any_origin: web pages besides the viewer's own that may connect (see
+            :class:`~treeik.viewer.drag.DragApp`).
 
     Use ``start()`` / ``stop()`` or ``with``; :meth:`wait` blocks until :meth:`stop`.
     """
@@ -99,6 +102,8 @@ class MotionApp:
         rate: float = 200.0,
         gizmo_scale: float = 0.2,
         gizmo: str | None = None,
+        allow_origins: Sequence[str] = (),
+        any_origin: bool = False,
     ):
         clip.check_model(model)
         self.model, self.clip = model, clip
@@ -113,6 +118,11 @@ class MotionApp:
             ghost=False,
             orientation_cost=0.0,
             gizmo_scale=gizmo_scale,
+            allow_origins=allow_origins,
+            any_origin=any_origin,
+            # The first screen: the Motion and IK folders; a scenario has no place here.
+            scenario_panel=False,
+            expand_frames=False,
         )
         self.editor = EditSolver(model, clip.fps, clip.mapped_frames)
         self.parents = skeleton_parents(model, clip.frame_names)

@@ -35,6 +35,7 @@ from treeik.model import (
     is_com,
     rotation_to_wxyz,
 )
+from treeik.viewer.guard import OriginPolicy, open_policed_server
 from treeik.viewer.server_log import quiet_connection_errors
 
 GT = mujoco.mjtGeom
@@ -51,15 +52,25 @@ PATH_COLOR = (40, 90, 230)
 
 
 # ---------------------------------------------------------------------------- server
-def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
+def open_server(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    *,
+    allow_origins: Sequence[str] = (),
+    any_origin: bool = False,
+) -> viser.ViserServer:
     """Start a viser server on exactly ``host:port`` (``port=0``: any free port).
 
     viser silently moves to the next port when the requested one is busy, and retries an address
-    it cannot bind a thousand times; both become a :class:`ViewerError` here instead.
+    it cannot bind a thousand times; both become a :class:`ViewerError` here instead. Websocket
+    handshakes from another web page's origin are refused unless ``allow_origins`` lists it or
+    ``any_origin`` is set (:mod:`treeik.viewer.guard`); so are client GUI updates viser would
+    choke on.
 
     Raises:
-        ViewerError: the address cannot be bound or the port is in use.
+        ViewerError: the address cannot be bound, the port is in use, or an origin is malformed.
     """
+    policy = OriginPolicy(host, tuple(allow_origins), any_origin)
     if not 0 <= port <= 65535:
         raise ViewerError(f"port must be in 0..65535, got {port}")
     try:
@@ -80,10 +91,7 @@ def open_server(host: str = "127.0.0.1", port: int = 8080) -> viser.ViserServer:
                 ) from None
             raise ViewerError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
     quiet_connection_errors()  # garbage from a client: one line, not a traceback
-    # viser prints its address banner on stdout even with verbose=False; stdout is for
-    # results (--json), so the banner goes to stderr.
-    with contextlib.redirect_stdout(sys.stderr):
-        server = viser.ViserServer(host=host, port=port, verbose=False)
+    server = open_policed_server(host, port, policy)
     if port != 0 and server.get_port() != port:
         # Lost a race with another process between the probe and viser's bind.
         stop_server(server)
@@ -662,6 +670,8 @@ class Viewer:
         traces: draw each end-effector's actual path (toggle later with ``tracing``).
         server: reuse a running server instead of opening one (it is then not stopped by
             :meth:`close`).
+        allow_origins: web origins (``scheme://host[:port]``) accepted besides the viewer's own
+            page; ``any_origin`` accepts every one (see :mod:`treeik.viewer.guard`).
     """
 
     def __init__(
@@ -674,12 +684,18 @@ class Viewer:
         traces: bool = True,
         server: viser.ViserServer | None = None,
         publish_rate: float = 60.0,
+        allow_origins: Sequence[str] = (),
+        any_origin: bool = False,
     ):
         self.model = model
         self.frames = list(frames) if frames is not None else model.default_frames()
         self._resolved = [resolve_frame(model, f) for f in self.frames]
         self._own_server = server is None
-        self.server = open_server(host, port) if server is None else server
+        self.server = (
+            open_server(host, port, allow_origins=allow_origins, any_origin=any_origin)
+            if server is None
+            else server
+        )
         self._lock = threading.Lock()
         self.publish_rate = publish_rate
         self._last_publish = -math.inf

@@ -23,6 +23,33 @@ PERIOD = 10.0  # [s]
 _MAX_TEXT = 160  # characters of the exception's text kept
 
 
+class RateLimit:
+    """At most ``max_lines`` admitted per sliding ``period`` seconds; counts the rest.
+
+    Args:
+        max_lines: admissions per ``period``.
+        period: length of the window [s].
+    """
+
+    def __init__(self, max_lines: int = MAX_LINES, period: float = PERIOD):
+        self.max_lines, self.period = max_lines, period
+        self.suppressed = 0  # refused since the last admission
+        self._shown: list[float] = []  # times admitted in the current window
+        self._lock = threading.Lock()
+
+    def admit(self) -> int | None:
+        """None: over the rate (counted); else how many were refused since the last one."""
+        with self._lock:
+            now = time.monotonic()
+            self._shown = [t for t in self._shown if now - t < self.period]
+            if len(self._shown) >= self.max_lines:
+                self.suppressed += 1
+                return None
+            self._shown.append(now)
+            left_out, self.suppressed = self.suppressed, 0
+            return left_out
+
+
 class ConnectionErrorFilter(logging.Filter):
     """Rewrites ``connection handler failed`` records to one line; drops those over the rate.
 
@@ -33,24 +60,23 @@ class ConnectionErrorFilter(logging.Filter):
 
     def __init__(self, max_lines: int = MAX_LINES, period: float = PERIOD):
         super().__init__()
-        self.max_lines, self.period = max_lines, period
-        self.suppressed = 0  # dropped since the last line shown
+        self.limit = RateLimit(max_lines, period)
         self.seen = 0  # every such record
-        self._shown: list[float] = []  # times of the lines shown in the current window
         self._lock = threading.Lock()
+
+    @property
+    def suppressed(self) -> int:
+        """Records dropped since the last line shown."""
+        return self.limit.suppressed
 
     def filter(self, record: logging.LogRecord) -> bool:
         if record.getMessage() != HANDLER_FAILED:
             return True
         with self._lock:
             self.seen += 1
-            now = time.monotonic()
-            self._shown = [t for t in self._shown if now - t < self.period]
-            if len(self._shown) >= self.max_lines:
-                self.suppressed += 1
-                return False
-            self._shown.append(now)
-            left_out, self.suppressed = self.suppressed, 0
+        left_out = self.limit.admit()
+        if left_out is None:
+            return False
         record.msg = _one_line(record, left_out)
         record.args = None
         record.exc_info = record.exc_text = record.stack_info = None
@@ -70,6 +96,38 @@ def _one_line(record: logging.LogRecord, left_out: int) -> str:
     return f"treeik viewer: dropped a websocket connection{source} that sent garbage: {what}{more}"
 
 
+class MessageErrorFilter(logging.Filter):
+    """Rewrites asyncio's "Task exception was never retrieved" records of viser's incoming
+    message handler (a client message that made it raise) to one rate-limited line.
+
+    :mod:`treeik.viewer.guard` refuses the bad GUI updates it knows of before viser sees them;
+    this catches whatever else a client's message makes viser's handler raise.
+    """
+
+    def __init__(self, max_lines: int = MAX_LINES, period: float = PERIOD):
+        super().__init__()
+        self.limit = RateLimit(max_lines, period)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        if not (text.startswith(TASK_FAILED) and VISER_HANDLER in text):
+            return True
+        left_out = self.limit.admit()
+        if left_out is None:
+            return False
+        exc = record.exc_info[1] if record.exc_info else None
+        what = "unknown error" if exc is None else f"{type(exc).__name__}: {exc}"
+        what = " ".join(what.split())[:_MAX_TEXT]
+        more = f" ({left_out} more not shown)" if left_out else ""
+        record.msg = f"treeik viewer: ignored a client message viser could not handle: {what}{more}"
+        record.args = None
+        record.exc_info = record.exc_text = record.stack_info = None
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+TASK_FAILED = "Task exception was never retrieved"
+VISER_HANDLER = "_handle_incoming_message"
 _installed: ConnectionErrorFilter | None = None
 _install_lock = threading.Lock()
 
@@ -86,6 +144,7 @@ def quiet_connection_errors() -> ConnectionErrorFilter:
         if _installed is None:
             _installed = ConnectionErrorFilter()
             logging.getLogger(LOGGER).addFilter(_installed)
+            logging.getLogger("asyncio").addFilter(MessageErrorFilter())
         warnings.filterwarnings(
             "ignore", message=r"\[viser\] .* does not match annotation", category=UserWarning
         )
