@@ -354,7 +354,7 @@ CASES: list[tuple[str, list[str], list[str]]] = [
     ("drag-port-text", ["drag", "seed_tree", "--port", "http"], ["--port", "'http'"]),
     # --- scenario files: file, key, reason
     ("run-missing", ["run", "{dir}/nope.toml"], ["nope.toml", "not found"]),
-    ("run-directory", ["run", "{dir}"], ["not found"]),
+    ("run-directory", ["run", "{dir}"], ["a directory, not a scenario file"]),
     ("run-bad-toml", ["run", "{bad_toml}"], ["bad_toml.toml", "invalid TOML", "line"]),
     ("run-not-toml", ["run", "{junk}"], ["junk.xml", "invalid TOML"]),
     ("run-missing-key", ["run", "{missing_key}"], ["missing_key.toml: duration:"]),

@@ -8,10 +8,11 @@ maps those folders onto the packages ``treeik.models`` and ``treeik.scenarios`` 
 from __future__ import annotations
 
 import os
+import stat
 from importlib import resources
 from pathlib import Path
 
-from treeik.errors import ScenarioError
+from treeik.errors import ScenarioError, closest_first
 
 
 def _package_dir(package: str) -> Path | None:
@@ -59,23 +60,56 @@ def bundled_scenarios() -> list[str]:
     return _stems(scenarios_dir(), ".toml")
 
 
+def _file_kind(mode: int) -> str:
+    for test, kind in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISFIFO, "a named pipe"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
 def scenario_path(spec: str | os.PathLike[str]) -> Path:
     """A scenario argument as a file: an existing path, else the bundled scenario of that name.
 
     ``2r_circle`` and ``2r_circle.toml`` name the bundled file when no such file exists here.
+    Every command and :func:`treeik.scenario.load_scenario` resolve scenarios through this.
 
     Raises:
-        ScenarioError: neither a file nor a bundled scenario; the message lists the bundled names.
+        ScenarioError: one line: neither a file nor a bundled name (with the closest bundled
+            names), a missing ``scenarios/NAME.toml`` whose NAME is bundled (pass the name), or
+            a path that is not a regular file (a directory, ``/dev/zero``, a pipe).
     """
     text = os.fspath(spec)
     path = Path(text)
-    if path.exists() or len(path.parts) != 1:
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as exc:  # permission, a loop of links, a name too long
+        raise ScenarioError(f"{text}: cannot read: {exc.strerror or exc}") from None
+    if mode is not None:
+        if not stat.S_ISREG(mode):
+            raise ScenarioError(f"{text}: {_file_kind(mode)}, not a scenario file")
         return path
-    stem = path.stem if path.suffix == ".toml" else text
-    folder = scenarios_dir()
-    if folder is not None and (folder / f"{stem}.toml").is_file():
-        return folder / f"{stem}.toml"
+    names = bundled_scenarios()
+    stem = path.stem if path.suffix == ".toml" else path.name
+    hint = "; `treeik list scenarios` lists the bundled ones"
+    if len(path.parts) == 1 and stem in names:
+        return scenarios_dir() / f"{stem}.toml"  # type: ignore[operator]
+    if len(path.parts) > 1:
+        if path.suffix == ".toml" and stem in names:
+            raise ScenarioError(
+                f"{text}: scenario file not found; {stem} is a bundled scenario: pass its name "
+                f"({stem}) instead of a path"
+            )
+        raise ScenarioError(f"{text}: scenario file not found{hint}")
+    near = closest_first(stem, names, limit=3) if names else "(none found)"
     raise ScenarioError(
-        f"{text}: scenario file not found, nor a bundled scenario; bundled scenarios: "
-        f"{', '.join(bundled_scenarios()) or '(none found)'}"
+        f"{text}: scenario file not found, nor a bundled scenario; bundled scenarios, closest "
+        f"first: {near}{hint}"
     )

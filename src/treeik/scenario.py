@@ -60,6 +60,7 @@ from treeik.model import (
     load_model,
     wxyz_to_rotation,
 )
+from treeik.resources import scenario_path
 from treeik.solvers.base import MAX_ITERATIONS
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
@@ -694,15 +695,13 @@ def _wxyz_rotation(wxyz: Any) -> np.ndarray:
 
 # ---------------------------------------------------------------------- loading
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
-    """Load and validate a scenario TOML file.
+    """Load and validate a scenario TOML file: a path, else a bundled scenario's name.
 
     Raises:
         ScenarioError: one line, ``FILE: key.path: reason``.
     """
-    p = Path(path)
+    p = scenario_path(path)  # a path, else a bundled name; a regular file
     file = str(p)
-    if not p.is_file():
-        raise ScenarioError(f"{file}: scenario file not found")
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:

@@ -32,6 +32,7 @@ COMMANDS = {
     "retarget": ("retarget",),
     "bench": ("bench",),
     "drag": ("drag",),
+    "listing": ("list",),
 }
 
 

@@ -86,8 +86,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--scenario",
-        metavar="FILE",
-        help="scenario TOML to offer in the GUI's play / pause control (same model)",
+        metavar="SCENARIO",
+        help="scenario TOML file or bundled name (treeik list scenarios) to offer in the GUI's "
+        "play / pause control (same model)",
     )
     p.add_argument(
         "--motion",

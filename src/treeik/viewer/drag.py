@@ -96,7 +96,7 @@ class DragApp:
             :func:`default_orientation_cost`.
         publish_rate: pose updates sent to clients per second at most.
         gizmo_scale: gizmo size [m]; default from the robot's extent.
-        scenario: a scenario file to offer in the GUI's play / pause control.
+        scenario: a scenario file or bundled name to offer in the GUI's play / pause control.
         collision: the QP's ``collision`` setting (``"self"``, a mapping, or
             :class:`~treeik.solvers.collision.CollisionSettings`) to start with avoidance on;
             None starts it off. The GUI's toggle turns it on and off (on with ``"self"`` when
@@ -371,7 +371,8 @@ class DragApp:
 
     # ------------------------------------------------------------------ scenario playback
     def play_scenario(self, scenario: Any, speed: float = 1.0) -> None:
-        """Play a scenario (file path or loaded :class:`~treeik.scenario.Scenario`) live.
+        """Play a scenario live: a file path, a bundled name or a loaded
+        :class:`~treeik.scenario.Scenario`.
 
         The runner tracks it with the GUI's solver in a thread, paced to ``speed`` × real time;
         the robot shows the runner's configurations, the gizmos its targets, and the POE ghost
@@ -405,6 +406,9 @@ class DragApp:
             self.state.set_scenario_state(str(exc))
         except OSError as exc:
             self.state.set_scenario_state(f"cannot read scenario: {exc}")
+        except Exception as exc:  # anything a typed path can do (a RecursionError): one line
+            text = " ".join(f"{type(exc).__name__}: {exc}".split())
+            self.state.set_scenario_state(f"cannot load scenario {path!r:.80}: {text:.160}")
 
     # ------------------------------------------------------------------ GUI actions
     def _gui_set_solver(self, name: str, backend: str | None) -> None:
