@@ -105,7 +105,8 @@ class DragApp:
             the viewer's own; ``any_origin`` lets every page connect. By default a websocket
             handshake from another site's page is refused (:mod:`treeik.viewer.guard`).
         scenario_panel: show the scenario play / pause panel.
-        expand_frames: open each frame's folder in the GUI (default: with up to 4 frames).
+        expand_frames: open each frame's folder in the GUI; False puts them, closed, in one
+            closed folder (default: open with up to 5 frames).
 
     Use ``start()`` / ``stop()`` or ``with DragApp(...) as app:``; nothing blocks except
     :meth:`wait`, which :meth:`stop` ends. The shared state is :attr:`state`.
@@ -150,7 +151,7 @@ class DragApp:
         self.allow_origins = check_origins(allow_origins)  # a bad one fails before the server
         self.any_origin = bool(any_origin)
         self.scenario_panel = scenario_panel
-        self.expand_frames = len(self.frames) <= 4 if expand_frames is None else expand_frames
+        self.expand_frames = len(self.frames) <= 5 if expand_frames is None else expand_frames
         self.rate = float(rate)
         self.dt = 1.0 / self.rate
         self.publish_rate = float(publish_rate)

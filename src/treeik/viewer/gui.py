@@ -130,8 +130,15 @@ class DragGui:
         self.server, self.state, self.actions = server, state, actions
         self.elements: dict[str, Any] = {}
         self._build_ik(scenario_path, scenario_panel)
-        for f in state.frames:
-            self._build_frame(f, expand_frames)
+        if expand_frames:
+            for f in state.frames:
+                self._build_frame(f)
+        else:  # many frames: one closed folder of closed folders, not a screen of them
+            with server.gui.add_folder(
+                f"frame tasks ({len(state.frames)})", expand_by_default=False
+            ):
+                for f in state.frames:
+                    self._build_frame(f, expand=False)
 
     def _build_ik(self, scenario_path: str, scenario_panel: bool) -> None:
         gui, g, s = self.server.gui, self.elements, self.state

@@ -519,12 +519,34 @@ class MotionApp:
         return self.app.warning
 
 
+def keypoint_count_text(clip: Clip) -> str:
+    """The clip's counts, each named: its keypoints (motion.npz's ``source_names``, every
+    source joint the map lists, the scaling-only ones too) and the robot frames they sit on
+    (one gizmo each; a frame may carry two keypoints, e.g. a foot's ankle and ball).
+
+    ``treeik retarget`` prints a third number, the keypoints with a position cost (the map's
+    tracked ones); motion.npz does not store the costs, so it is not repeated here.
+    """
+    frames = clip.mapped_frames
+    shared = [f for f in frames if clip.frame_names.count(f) > 1]
+    both = (
+        f" ({' and '.join(shared) if len(shared) <= 3 else f'{len(shared)} of them'} "
+        f"carry 2 or more)"
+        if shared
+        else ""
+    )
+    return (
+        f"{len(clip.frame_names)} keypoints from the source on {len(frames)} robot frames, "
+        f"one gizmo each{both}"
+    )
+
+
 def summary_lines(app: MotionApp, command: str) -> list[str]:
     """What the command prints once the viewer is up."""
     c = app.clip
     return [
-        f"{command}: {app.model.name}, {c.n_frames} frames at {c.fps:g} Hz, "
-        f"{len(c.mapped_frames)} mapped frames (drag a gizmo to edit; Save writes "
-        f"{app.out_dir / 'motion_edited.npz'})",
+        f"{command}: {app.model.name}, {c.n_frames} frames at {c.fps:g} Hz "
+        f"({(c.n_frames - 1) / c.fps:.2f} s); {keypoint_count_text(c)}",
+        f"{command}: drag a gizmo to edit; Save writes {app.out_dir / 'motion_edited.npz'}",
         f"{command}: open {app.url} in a browser (Ctrl-C to stop)",
     ]
