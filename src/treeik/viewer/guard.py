@@ -195,8 +195,10 @@ _pending_lock = threading.Lock()
 
 def _install_serve_hook() -> None:
     """Make ``websockets.asyncio.server.serve`` (what viser calls) take the pending policy."""
-    import websockets.asyncio.server as ws_server
+    from viser.infra import _infra
 
+    # The websockets module viser itself calls (a dependency of viser's, not declared by treeik).
+    ws_server = _infra.websockets.asyncio.server
     if getattr(ws_server.serve, "_treeik_policed", False):
         return
     base = ws_server.serve
