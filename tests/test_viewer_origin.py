@@ -217,3 +217,37 @@ def test_cli_bad_gui_updates_are_one_line_each_rate_limited() -> None:
     assert "Traceback" not in text and "Task exception" not in text, text
     windows = 1 + int(elapsed // PERIOD)
     assert text.count("refused a GUI update") <= MAX_LINES * windows - 1, (elapsed, text)
+
+
+def test_a_client_message_viser_raises_on_is_one_line_on_a_server_without_the_guard(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A viser server treeik did not open (``Viewer(server=...)``) has no GUI guard: what its
+    handler raises on reaches asyncio's "Task exception was never retrieved", which the
+    installed filter turns into one line."""
+    import viser
+
+    from treeik.viewer.scene import stop_server
+    from treeik.viewer.server_log import quiet_connection_errors
+
+    quiet_connection_errors()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        slider = server.gui.add_slider("gain", min=0.0, max=1.0, step=0.1, initial_value=0.5)
+        url = f"http://127.0.0.1:{server.get_port()}"
+        with ViserClient(url, timeout=TIMEOUT) as c:
+            assert c.wait_for(lambda: "gain" in c.labels())
+            c.set_value("gain", "abc")
+            c.set_value("gain", 0.7)  # still served
+            assert c.wait_for(lambda: slider.value == 0.7)
+    finally:
+        stop_server(server)
+    records = [r for r in caplog.records if r.name == "asyncio"]
+    assert [(r.levelname, r.getMessage(), r.exc_info) for r in records] == [
+        (
+            "WARNING",
+            "treeik viewer: ignored a client message viser could not handle: ValueError: could "
+            "not convert string to float: 'abc'",
+            None,
+        )
+    ]
