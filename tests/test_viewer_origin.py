@@ -251,3 +251,22 @@ def test_a_client_message_viser_raises_on_is_one_line_on_a_server_without_the_gu
             None,
         )
     ]
+
+
+@pytest.mark.parametrize(
+    ("host", "local", "origin", "accepted"),
+    [
+        # Listening on every interface: the address the browser reached is the page's host.
+        ("0.0.0.0", ("192.168.1.7", 8080), "http://192.168.1.7:8080", True),
+        ("0.0.0.0", ("192.168.1.7", 8080), "http://192.168.1.8:8080", False),
+        ("0.0.0.0", ("192.168.1.7", 8080), "http://localhost:8080", False),  # not loopback
+        ("::", ("::ffff:127.0.0.1", 8080, 0, 0), "http://localhost:8080", True),  # dual stack
+        ("::1", ("::1", 8080, 0, 0), "http://[::1]:8080", True),
+        ("mybox.lan", ("10.0.0.5", 80), "http://mybox.lan", True),  # port 80 implied
+        ("mybox.lan", ("10.0.0.5", 8080), "http://mybox.lan.evil.example:8080", False),
+    ],
+)
+def test_own_origin_rule_off_loopback(host: str, local: tuple, origin: str, accepted: bool) -> None:
+    policy = guard.OriginPolicy(host)
+    assert (policy.refusal([origin], local) is None) == accepted
+    assert policy.refusal([origin, origin], local) == "more than one Origin header"
