@@ -9,6 +9,8 @@
   (scenario files played live).
 * :mod:`treeik.viewer.server_log` — one rate-limited line per websocket connection viser drops
   on garbage, instead of a traceback.
+* :mod:`treeik.viewer.guard` — websocket handshakes only from the viewer's own page (the
+  ``Origin`` rule), client GUI updates checked before viser applies them.
 
 A websocket client speaking viser's wire format, for tests and measurements without a browser,
 lives with the tests (``tests/viser_client.py``): its imports are not the package's dependencies.

@@ -135,9 +135,10 @@ _install_lock = threading.Lock()
 def quiet_connection_errors() -> ConnectionErrorFilter:
     """Install the filter on websockets' server logger once per process; returns it.
 
-    Also silences viser's per-field "does not match annotation" warnings for client messages:
-    the message is then rejected where it is used (a gizmo update counts as ignored and the
-    status says so), so the warning adds only noise on stderr.
+    Also rewrites asyncio's record of a client message viser's handler raised on
+    (:class:`MessageErrorFilter`), and silences viser's per-field "does not match annotation"
+    warnings for client messages: the message is then rejected where it is used (a gizmo
+    update counts as ignored and the status says so), so the warning adds only noise on stderr.
     """
     global _installed
     with _install_lock:
