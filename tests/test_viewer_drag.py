@@ -228,16 +228,33 @@ def test_readouts_show_errors_and_loop_rate(app: DragApp) -> None:
     E1 = app.targets["E1"][:3, 3]
     app.set_target("E1", E1 + np.array([1.5, 0.0, 0.0]))
     # Read-outs refresh at 5 Hz: each shows the state's value within a second.
-    assert wait(lambda: app.gui["E1.error"].value == "1.50e+00 m, 0.00e+00 rad", 2.0), app.gui[
-        "E1.error"
-    ].value
-    assert app.gui["E2.error"].value == "0.00e+00 m, 0.00e+00 rad"
-    assert app.gui["E1.ghost_error"].value == "1.50e+00 m, 0.00e+00 rad"
+    assert wait(lambda: app.gui["E1.error"].value == "1.50e+00 m, rotation free (cost 0)", 2.0), (
+        app.gui["E1.error"].value
+    )
+    assert app.gui["E2.error"].value == "0.00e+00 m, rotation free (cost 0)"
+    assert app.gui["E1.ghost_error"].value == "1.50e+00 m, rotation free (cost 0)"
     app.set_target("E1", E1 + np.array([0.0, 0.3, 0.4]))
-    assert wait(lambda: app.gui["E1.error"].value == "5.00e-01 m, 0.00e+00 rad", 2.0)
+    assert wait(lambda: app.gui["E1.error"].value == "5.00e-01 m, rotation free (cost 0)", 2.0)
     # The rate read-out is the loop's own measurement, rounded to 0.1 Hz.
     assert wait(lambda: app.loop_rate > 0 and app.gui["rate"].value == round(app.loop_rate, 1))
     assert app.ticks > 0 and app.step_errors == 0
+
+
+def test_readout_shows_no_error_for_a_zero_cost_component(app: DragApp) -> None:
+    """A component with cost 0 is no goal: its read-out says so instead of a distance the
+    solver never tried to close (a pelvis read "error 9.03e-02 m" at position cost 0)."""
+    for f in app.frames:
+        app.set_costs(f, enabled=False)
+    E1 = app.targets["E1"][:3, 3]
+    app.set_target("E1", E1 + np.array([0.5, 0.0, 0.0]))
+    app.set_costs("E1", position=0.0)
+    assert wait(lambda: app.gui["E1.error"].value.startswith("position free (cost 0)"), 2.0), (
+        app.gui["E1.error"].value
+    )
+    app.set_costs("E1", position=1.0, orientation=0.0)
+    assert wait(lambda: app.gui["E1.error"].value == "5.00e-01 m, rotation free (cost 0)", 2.0), (
+        app.gui["E1.error"].value
+    )
 
 
 def test_other_model_and_frames(tmp_path) -> None:

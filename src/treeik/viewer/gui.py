@@ -269,22 +269,27 @@ class DragGui:
         with s.lock:
             ghost_on, rate, scenario_state = s.ghost_enabled, s.loop_rate, s.scenario_state
             coms = {f for f, c in s.controls.items() if c.is_com}
+            costs = {f: (c.position_cost, c.orientation_cost) for f, c in s.controls.items()}
         gerrs = s.errors(ghost=True) if ghost_on else {}
         with self.server.atomic():
             g["rate"].value = round(rate, 1)
             g["scenario_state"].value = scenario_state
             g["status"].value = s.status_text()
             for f in s.frames:
-                g[f"{f}.error"].value = _error_text(errs[f], f in coms)
+                g[f"{f}.error"].value = _error_text(errs[f], f in coms, costs[f])
                 if f in coms and ghost_on:
                     g[f"{f}.ghost_error"].value = "(the POE ghost has no CoM task)"
                 elif f in gerrs:
-                    g[f"{f}.ghost_error"].value = _error_text(gerrs[f], f in coms)
+                    g[f"{f}.ghost_error"].value = _error_text(gerrs[f], f in coms, costs[f])
                 else:
                     g[f"{f}.ghost_error"].value = "(ghost off)"
 
 
-def _error_text(e: Any, point: bool) -> str:
+def _error_text(e: Any, point: bool, costs: tuple[float, float] = (1.0, 1.0)) -> str:
+    """A frame's error read-out; a component whose cost is 0 is no goal, so no error is shown
+    for it (a distance there would read as a miss the solver never tried to close)."""
+    position = f"{e.position:.2e} m" if costs[0] > 0 else "position free (cost 0)"
     if point:
-        return f"{e.position:.2e} m"
-    return f"{e.position:.2e} m, {e.rotation:.2e} rad"
+        return position
+    rotation = f"{e.rotation:.2e} rad" if costs[1] > 0 else "rotation free (cost 0)"
+    return f"{position}, {rotation}"
