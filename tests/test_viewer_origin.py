@@ -10,6 +10,7 @@ rate-limited line, the app's state and the element untouched.
 
 from __future__ import annotations
 
+import signal
 import time
 from collections.abc import Iterator
 
@@ -270,3 +271,32 @@ def test_own_origin_rule_off_loopback(host: str, local: tuple, origin: str, acce
     policy = guard.OriginPolicy(host)
     assert (policy.refusal([origin], local) is None) == accepted
     assert policy.refusal([origin, origin], local) == "more than one Origin header"
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("run", "2r_circle", "--viz", "--port", "0", "--duration", "0.5", "--keep-open"),
+        ("retarget", "CLIP", "--robot", "humanoid", "--no-plots", "--viz", "--port", "0"),
+    ],
+    ids=["run", "retarget"],
+)
+def test_every_viewer_command_has_the_origin_rule_and_its_flags(
+    command: tuple[str, ...], tmp_path
+) -> None:
+    """``treeik run --viz`` and ``treeik retarget --viz`` serve viewers too: a foreign page is
+    refused there as in ``drag``, and ``--allow-origin`` opens it."""
+    from conftest import REPO
+
+    clip = str(REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh")
+    args = [clip if a == "CLIP" else a for a in command]
+    if args[0] == "retarget":
+        args += ["--out", str(tmp_path / "out")]
+    for flags, accepted in (([], False), (["--allow-origin", "http://evil.example"], True)):
+        with running_cli(*args, *flags) as (proc, lines):
+            url = wait_line(lines, r"(http://127\.0\.0\.1:\d+)").group(1)
+            status, _ = handshake(url, "http://evil.example")
+            assert status == (101 if accepted else 403), (args, flags)
+            assert handshake(url, url)[0] == 101
+            proc.send_signal(signal.SIGINT)  # run: 130 while it waits or plays, 0 kept open
+            assert proc.wait(timeout=20) in (0, 130)

@@ -202,3 +202,28 @@ def collision_setting(args: argparse.Namespace) -> dict[str, Any] | None:
     if args.detection_distance is not None:
         setting["detection_distance"] = args.detection_distance
     return setting
+
+
+def add_origin_arguments(p: argparse.ArgumentParser) -> None:
+    """``--allow-origin`` / ``--any-origin``: which web pages besides the viewer's own may
+    connect to its websocket."""
+    p.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="also accept websocket connections from pages of ORIGIN (scheme://host[:port], "
+        "e.g. https://proxy.example:8443); repeatable. By default only the viewer's own page "
+        "(http://HOST:PORT, and localhost / 127.0.0.1 / [::1] on loopback) may connect",
+    )
+    p.add_argument(
+        "--any-origin",
+        action="store_true",
+        help="accept websocket connections from any web page (off: a page of another site "
+        "open in your browser could drive the robot)",
+    )
+
+
+def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The viewer keywords of :func:`add_origin_arguments`' flags."""
+    return {"allow_origins": tuple(args.allow_origin), "any_origin": bool(args.any_origin)}

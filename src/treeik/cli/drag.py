@@ -13,7 +13,9 @@ import numpy as np
 
 from treeik.cli._common import (
     add_collision_arguments,
+    add_origin_arguments,
     collision_setting,
+    origin_settings,
     parse_floats,
     parse_frames,
 )
@@ -98,31 +100,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "retargeted onto (gymnasium_humanoid allowed)",
     )
     p.set_defaults(func=run_drag)
-
-
-def add_origin_arguments(p: argparse.ArgumentParser) -> None:
-    """``--allow-origin`` / ``--any-origin``: which web pages besides the viewer's own may
-    connect to its websocket."""
-    p.add_argument(
-        "--allow-origin",
-        action="append",
-        default=[],
-        metavar="ORIGIN",
-        help="also accept websocket connections from pages of ORIGIN (scheme://host[:port], "
-        "e.g. https://proxy.example:8443); repeatable. By default only the viewer's own page "
-        "(http://HOST:PORT, and localhost / 127.0.0.1 / [::1] on loopback) may connect",
-    )
-    p.add_argument(
-        "--any-origin",
-        action="store_true",
-        help="accept websocket connections from any web page (off: a page of another site "
-        "open in your browser could drive the robot)",
-    )
-
-
-def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
-    """The viewer keywords of :func:`add_origin_arguments`' flags."""
-    return {"allow_origins": tuple(args.allow_origin), "any_origin": bool(args.any_origin)}
 
 
 def serve(app: Any, command: str, lines: Callable[[], list[str]]) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from treeik.atomic import remove_leftovers
 from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
+from treeik.cli._common import add_origin_arguments, origin_settings
 from treeik.jsonio import dumps
 
 
@@ -77,6 +78,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "viewer to the network, without authentication)",
     )
     p.add_argument("--port", type=int, default=8080, help="--viz: TCP port (default 8080; 0: any)")
+    add_origin_arguments(p)
     # Several clips (MOTION a glob, a folder or a list file) or --workers/--ray: a batch.
     add_executor_options(p)
     p.set_defaults(func=run_retarget)
@@ -156,6 +158,12 @@ def _viz(args: argparse.Namespace, result: object, out: Path) -> int:
     from treeik.viewer.motion_view import MotionApp
 
     clip = load_clip(out / "motion.npz")
-    app = MotionApp(result.model, clip, host=args.host, port=args.port)  # type: ignore[attr-defined]
+    app = MotionApp(
+        result.model,  # type: ignore[attr-defined]
+        clip,
+        host=args.host,
+        port=args.port,
+        **origin_settings(args),
+    )
     serve_motion(app, "treeik retarget")
     return 0

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from treeik.cli._common import cell, table
+from treeik.cli._common import add_origin_arguments, cell, origin_settings, table
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.resources import scenario_path
@@ -68,6 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="with --viz, start the run at once instead of waiting for the first browser",
     )
+    add_origin_arguments(viz)  # type: ignore[arg-type]  # a group takes the same arguments
     p.set_defaults(func=run_run)
 
     p = sub.add_parser(
@@ -110,7 +111,9 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
 
         pacer = Pacer(args.speed)  # checks the speed before a server starts
         frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
-        viewer = Viewer(scenario.model, frames, host=args.host, port=args.port)
+        viewer = Viewer(
+            scenario.model, frames, host=args.host, port=args.port, **origin_settings(args)
+        )
         viewer.draw_scenario(scenario)
         wait = not args.no_wait
         print_start(viewer.url, args.host, stream=sys.stderr if args.json else None, wait=wait)
