@@ -289,6 +289,22 @@ def test_synth_command_writes_bvh_and_npz(tmp_path: Path, capsys) -> None:
 # ------------------------------------------------------------------------ procedural clips
 
 
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--fps", "1e12"], "outside 1 to 10,000 Hz"),  # was an allocation of ~10 TB
+        (["--fps", "120", "--duration", "1e9"], "over the 1,000,000"),
+    ],
+)
+def test_synth_bounds_its_size_before_allocating(
+    args: list[str], words: str, tmp_path: Path, capsys
+) -> None:
+    assert synth_main([*args, "--out", str(tmp_path / "x.bvh")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not (tmp_path / "x.bvh").exists()
+
+
 @pytest.mark.parametrize("motion", ["walk", "turn", "reach", "squat"])
 @pytest.mark.parametrize("dialect", ["cmu", "lafan1"])
 def test_synth_feet_are_planted_and_on_the_ground(

@@ -31,7 +31,13 @@ from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
 from treeik.retarget.bvh import shortest_rotation
-from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, save_motion
+from treeik.retarget.motion import (
+    Motion,
+    check_fps,
+    matrices_to_quat,
+    quat_to_matrices,
+    save_motion,
+)
 
 DIALECTS = ("cmu", "lafan1")
 MOTIONS = ("walk", "turn", "reach", "squat")
@@ -41,6 +47,8 @@ RESTS = ("tpose", "bones-x")
 #: The dialect's usual BVH length unit and rate (CMU: 0.0564 m units at 120 Hz; LAFAN1: cm, 30 Hz).
 DEFAULT_UNIT = {"cmu": "cmu", "lafan1": "cm"}
 DEFAULT_FPS = {"cmu": 120.0, "lafan1": 30.0}
+#: Most frames a synthetic clip may have (over two hours at 120 Hz).
+MAX_FRAMES = 1_000_000
 
 # Body dimensions [m] (an adult of about 1.6 m).
 THIGH, SHIN = 0.42, 0.41
@@ -390,11 +398,14 @@ def make_clip(
     if motion not in _MOTIONS:
         raise MotionError(f"unknown motion {motion!r} (one of {', '.join(MOTIONS)})")
     bones = skeleton(dialect)
-    fps = DEFAULT_FPS[dialect] if fps is None else float(fps)
-    if not (math.isfinite(fps) and fps > 0):
-        raise MotionError(f"fps must be positive, got {fps!r}")
+    fps = check_fps(DEFAULT_FPS[dialect] if fps is None else float(fps), "synth")
     if not (math.isfinite(duration) and duration > 0):
         raise MotionError(f"duration must be positive [s], got {duration!r}")
+    if duration * fps > MAX_FRAMES:  # the poses are made whole in memory (~2 kB a frame)
+        raise MotionError(
+            f"synth: {duration:g} s at {fps:g} Hz is {duration * fps:.3g} frames, over the "
+            f"{MAX_FRAMES:,} a clip may have"
+        )
     t = np.arange(round(duration * fps) + 1) / fps
     pose = _MOTIONS[motion](t)
     if rest not in RESTS:
