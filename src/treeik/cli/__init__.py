@@ -30,6 +30,7 @@ COMMANDS = {
     "solve_batch": ("solve-batch",),
     "run": ("run", "compare"),
     "retarget": ("retarget",),
+    "map": ("map",),
     "bench": ("bench",),
     "drag": ("drag",),
 }

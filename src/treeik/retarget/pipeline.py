@@ -43,7 +43,8 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
-from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_with_points
+from treeik.retarget.automap import default_map
+from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
@@ -278,8 +279,8 @@ def retarget(
         motion = motion.slice(float(motion.times[skipped]), None)
     if isinstance(mapping, RetargetMap):
         m = mapping
-    elif mapping is None:
-        m = bundled_map(robot_in, motion.joint_names, motion.source)
+    elif mapping is None:  # the bundled map, else the automatic one (treeik.retarget.automap)
+        m = default_map(robot_in, motion.joint_names, motion.source)
     else:
         m = load_map(mapping)
     m.check(robot_in, motion.joint_names, motion.source)
