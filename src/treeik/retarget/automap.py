@@ -65,8 +65,8 @@ SWING_MIN_ANGLE = np.pi / 3
 #: A joint joins a cluster (hip, ankle, ...) while every axis of the run stays within
 #: max(CLUSTER_TOL_M, CLUSTER_TOL_FRACTION x the cluster's distance to the knee/elbow) of
 #: the run's common point [m].
-CLUSTER_TOL_M = 0.02
-CLUSTER_TOL_FRACTION = 0.2
+CLUSTER_TOL_M = 0.03
+CLUSTER_TOL_FRACTION = 0.1
 #: The two feet's lowest points differ by at most this share of the robot's height.
 FEET_LEVEL_FRACTION = 0.15
 #: The hip moves onto the shank's line when that is at most this share of the thigh away.
@@ -76,6 +76,8 @@ STRAIGHT_LEG_FRACTION = 0.35
 HANDS_ABOVE_FRACTION = 0.2
 #: Rigid feet longer than this many times their width get a toe (ball of the foot) point.
 TOE_ASPECT = 1.5
+#: [m]: a toe body and its foot both reach this close to the sole's height.
+TOE_FLOOR_M = 0.01
 #: Ball of the foot: share of the foot's length from the heel, share of the ankle's height.
 BALL_LENGTH_FRACTION = 0.78
 BALL_HEIGHT_FRACTION = 1.0 / 3.0
@@ -258,19 +260,37 @@ def _cluster(rest: _Rest, joints: Sequence[int], pivot: np.ndarray) -> list[int]
             continue
         p, spread = _nearest_point(rest, [*run, j])
         tol = max(CLUSTER_TOL_M, CLUSTER_TOL_FRACTION * float(np.linalg.norm(p - pivot)))
-        if run and spread > tol:
+        if run and (spread > tol or _parallel_apart(rest, run, j)):
             break
         run.append(j)
     return run
 
 
-def _swing_joint(rest: _Rest, joints: Sequence[int], start: np.ndarray, end: np.ndarray) -> int:
-    """The hinge across the limb farthest from both of its ends (knee, elbow), or -1."""
+def _parallel_apart(rest: _Rest, run: Sequence[int], j: int) -> bool:
+    """Whether hinge ``j`` is parallel to one of ``run`` but not on its line: two such axes
+    never meet, so they are two joints (an ankle and a toe), not one joint centre."""
+    if int(rest.mj.jnt_type[j]) != _HINGE:
+        return False
+    u = rest.axis(j)
+    for i in run:
+        parallel = int(rest.mj.jnt_type[i]) == _HINGE and abs(rest.axis(i) @ u) > 0.95
+        if parallel and _line_distance(rest, i, rest.anchor(j)) > CLUSTER_TOL_M / 2:
+            return True
+    return False
+
+
+def _swing_joint(rest: _Rest, joints: Sequence[int], end: np.ndarray) -> int:
+    """The hinge across the limb farthest from both of its ends (knee, elbow), or -1.
+
+    The limb's near end, seen from a candidate, is the point nearest all joint axes before
+    it (the hip or shoulder even when those joints' bodies are spread out, as on a G1); the
+    far end is ``end``."""
     best, best_d = -1, 0.0
     cos_max = np.cos(SWING_MIN_ANGLE)
-    for j in joints:
-        if int(rest.mj.jnt_type[j]) != _HINGE:
+    for i, j in enumerate(joints):
+        if int(rest.mj.jnt_type[j]) != _HINGE or i == 0:
             continue
+        start, _ = _nearest_point(rest, joints[:i])
         p, u = rest.anchor(j), rest.axis(j)
         d_in, d_out = p - start, end - p
         n_in, n_out = np.linalg.norm(d_in), np.linalg.norm(d_out)
@@ -395,9 +415,17 @@ def _limb(
 ) -> list[int]:
     """Hip/knee/ankle (``kind="leg"``) or shoulder/elbow/wrist (``"arm"``) of one limb, put
     into ``landmarks``; returns the limb's joints after the last cluster (toe candidates)."""
+    toes: list[int] = []
+    if kind == "leg":
+        # A toe: a jointed body on the floor whose parent (the foot) is on the floor too.
+        path = rest.path(top, end)
+        on_floor = [rest.low[b] - rest.low[end] < TOE_FLOOR_M for b in path]
+        if len(path) >= 3 and on_floor[-1] and on_floor[-2] and rest.joints(path[-1]):
+            toes = rest.joints(path.pop())
+        end = path[-1]
     joints = rest.path_joints(top, end)
     names = ("hip", "knee", "ankle") if kind == "leg" else ("shoulder", "elbow", "wrist")
-    start = rest.anchor(joints[0])
+    start = rest.anchor(joints[0])  # only to pick the far end among the last geoms
     if kind == "leg":
         geoms = _segment_geoms(rest, end)
         pts = rest.corners[geoms].reshape(-1, 3)
@@ -406,7 +434,7 @@ def _limb(
         geoms = _segment_geoms(rest, end)
         cands = [rest.xpos[end]] + [rest.corners[g].mean(axis=0) for g in geoms]
         far = max(cands, key=lambda p: float(np.linalg.norm(p - start)))
-    mid = _swing_joint(rest, joints, start, far)
+    mid = _swing_joint(rest, joints, far)
     if mid < 0:
         raise NotHumanoidError(
             f"model {rest.name!r} is not a humanoid: the {side} {kind} ending at body "
@@ -440,7 +468,8 @@ def _limb(
         )
     else:
         # No joint after the knee/elbow: the foot or hand is rigid; follow its geometry.
-        geoms = _segment_geoms(rest, int(rest.mj.jnt_bodyid[mid]))
+        stop = {int(rest.mj.jnt_bodyid[j]) for j in toes}
+        geoms = _segment_geoms(rest, int(rest.mj.jnt_bodyid[mid]), stop=stop)
         if kind == "leg":
             g = min(geoms, key=lambda g: rest.corners[g, :, 2].min())
             why = f"no {names[2]} joint: the centre of the foot's lowest geom"
@@ -458,11 +487,10 @@ def _limb(
         f"the {names[1]}: the hinge across the limb farthest from both of its ends, at the "
         f"point of its axis nearest the {names[2]}",
     )
-    if kind == "leg":
+    if kind == "leg" and after:
         # A standing leg is straight: the hip is on the shank's line, where that line passes
         # nearest the hip axes (a Unitree H1's hip-yaw and -roll axes are 11 cm medial of it).
-        d = p_mid - p_end
-        d /= np.linalg.norm(d)
+        d = (p_mid - p_end) / max(float(np.linalg.norm(p_mid - p_end)), 1e-9)
         on_line = _nearest_on_line(rest, before, p_mid, d)
         if np.linalg.norm(on_line - p_top) < STRAIGHT_LEG_FRACTION * np.linalg.norm(p_top - p_mid):
             landmarks[f"{side}_hip"] = Landmark(
@@ -473,48 +501,48 @@ def _limb(
                 "common point)",
             )
     landmarks[f"{side}_{names[2]}"] = Landmark(end_body, p_end, why)
-    return joints[k + 1 + len(after) :]
+    return joints[k + 1 + len(after) :] + toes
 
 
 def _toe(
     rest: _Rest, rest_joints: list[int], foot: int, landmarks: dict[str, Landmark], side: str
 ) -> None:
-    ankle = landmarks[f"{side}_ankle"].point
+    ankle = landmarks[f"{side}_ankle"]
     fwd = rest.forward
     lat = np.cross([0.0, 0.0, 1.0], fwd)
+    pts = rest.corners[_segment_geoms(rest, foot)].reshape(-1, 3)
+    along, across = pts @ fwd, pts @ lat
+    mid_lat = 0.5 * (across.min() + across.max())  # the foot's mid-line
     # A toe joint: after the ankle on the path, or any hinge below the foot body.
     cands = [j for j in rest_joints if int(rest.mj.jnt_type[j]) == _HINGE]
     if not cands:
         for b in rest.subtree(foot)[1:]:
             cands += [j for j in rest.joints(b) if int(rest.mj.jnt_type[j]) == _HINGE]
     cands = [j for j in cands if abs(rest.axis(j) @ lat) > 0.7]
-    cands = [j for j in cands if (rest.anchor(j) - ankle) @ fwd > 0.02]
+    cands = [j for j in cands if (rest.anchor(j) - ankle.point) @ fwd > 0.02]
     if cands:
         j = cands[0]
-        p = rest.anchor(j)
-        u = rest.axis(j)
-        p = p - u * (((p - ankle) @ lat) / (u @ lat))  # on the foot's mid-line
+        p, u = rest.anchor(j), rest.axis(j)
+        p = p - u * ((p @ lat - mid_lat) / (u @ lat))
         landmarks[f"{side}_toe"] = Landmark(
             int(rest.mj.jnt_bodyid[j]), p, "the toe joint's axis at the foot's mid-line"
         )
         return
-    pts = rest.corners[_segment_geoms(rest, foot)].reshape(-1, 3)
-    along, across = pts @ fwd, pts @ lat
     length, width = np.ptp(along), np.ptp(across)
     if length < TOE_ASPECT * width:
         return  # a round foot: no toe to follow
     sole = pts[:, 2].min()
-    heel = along.min()
-    p = (
-        fwd * (heel + BALL_LENGTH_FRACTION * length)
-        + lat * (0.5 * (across.min() + across.max()))
-        + np.array([0.0, 0.0, sole + BALL_HEIGHT_FRACTION * max(ankle[2] - sole, 0.0)])
-    )
+    up = 0.5 * (pts[:, 2].max() - sole)  # half the foot's thickness
+    if ankle.why.startswith("the ankle"):  # a real ankle joint: at most a third of its height
+        up = min(up, BALL_HEIGHT_FRACTION * (ankle.point[2] - sole))
+    p = fwd * (along.min() + BALL_LENGTH_FRACTION * length) + lat * mid_lat
+    p[2] = sole + max(up, 0.0)
     landmarks[f"{side}_toe"] = Landmark(
         foot,
         p,
         f"the ball of the foot: {BALL_LENGTH_FRACTION:.2f} of its {length * 1000:.0f} mm from "
-        f"the heel, a third of the ankle height above the sole",
+        f"the heel, {p[2] - sole:.3f} m above the sole (half the foot's thickness, at most a "
+        "third of the ankle's height)",
     )
 
 
@@ -654,7 +682,7 @@ def _head(rest: _Rest, bodies: list[int], chest: int, shoulders: np.ndarray) -> 
         return None  # nothing above the shoulders
     b = int(rest.mj.geom_bodyid[g])
     neck = rest.path_joints(chest, b) if chest in rest.ancestors(b) and b != chest else []
-    neck = [j for j in neck if int(rest.mj.jnt_type[j]) in (_HINGE, _BALL)]
+    neck = _cluster(rest, neck[::-1], shoulders)  # the joints at the skull base, not lower
     if neck:
         p, spread = _nearest_point(rest, neck)
         return Landmark(

@@ -35,6 +35,7 @@ from tqdm import tqdm
 from treeik.errors import TreeikError
 from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import Alignment, align, point_frames
+from treeik.retarget.automap import default_map
 from treeik.retarget.contacts import (
     ContactSettings,
     detect,
@@ -43,7 +44,6 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
-from treeik.retarget.automap import default_map
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
