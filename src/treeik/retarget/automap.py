@@ -1,31 +1,38 @@
 """An automatic retargeting map for any humanoid MJCF, from its kinematic tree and rest pose.
 
 Names are never read (robots name links by part numbers, abbreviations and their makers'
-languages). In the rest pose (qpos0 within the joint ranges; MuJoCo's z up, the pelvis body's x
-axis forward, its y axis to the robot's left):
+languages). In the rest pose (qpos0 within the joint ranges), with MuJoCo's z up (a model
+that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read that way):
 
 * **Legs** are the two jointed chains (two joints or more each) that end lowest, in the bodies
   whose geoms reach lowest, branching from one body: that body is the **pelvis** (the free-joint
   body on most robots, the root of a fixed-base one; on gymnasium's humanoid, whose free body is
-  the chest, the body below the waist). Left is the leg whose hip lies on the +y side.
+  the chest, the body below the waist). The lateral axis runs hip to hip; **forward** is where
+  the knees flex away from (their larger range), else where the feet reach farther past the
+  ankles, else the pelvis body's x axis; left = up x forward.
 * **Knee / elbow**: the hinge across the limb (its axis at least 60° from the limb's segments
-  on both sides) farthest from both ends of the chain.
+  on both sides) farthest from both ends: from the point nearest the joint axes before it and
+  from the far end of the chain.
 * **Hip / shoulder / ankle / wrist / neck**: the point nearest, in least squares, to the axes of
-  the run of joints just before the knee (elbow), or just after it, that stay within a
-  tolerance of one common point. Axes locate a joint whatever body carries it: a Unitree G1's
-  hip-pitch, -roll and -yaw bodies are 16 cm apart while their axes cross within 2 cm, and a
-  yaw axis running along the thigh fixes the hip's lateral place. (The body origin "with the
-  largest spread" would put the hip at one motor's housing.) A clavicle joint or a toe joint
-  further along is not in the run.
+  the run of joints next to the knee (elbow, skull) that share one point within tolerance; two
+  parallel axes apart (an ankle pitch and a toe) never share one. Axes locate a joint whatever
+  body carries it: a Unitree G1's hip-pitch, -roll and -yaw bodies are 16 cm apart while their
+  axes pass within 2 cm of one point; the body "with the largest spread" would put the hip at
+  one motor's housing. A clavicle joint is not in the shoulder's run. The hip of a straight
+  standing leg is taken on the shank's line (a Unitree H1's hip-yaw and -roll axes are 11 cm
+  medial of its leg).
 * **Feet**: the sole is the lowest point of the foot's geoms (boxes, spheres, capsules, meshes:
-  their bounding boxes); the toe point is a toe joint, or on a rigid foot longer than 1.5 times
-  its width the ball of the foot (0.78 of its length from the heel, a third of the ankle height
-  above the sole). A foot without an ankle joint follows the centre of its lowest geom.
+  their bounding boxes); a toe is a jointed body on the floor below a foot on the floor. The toe
+  point is the toe joint, or on a rigid foot longer than 1.5 times its width the ball of the
+  foot (0.78 of its length from the heel, half its thickness and at most a third of the ankle's
+  height above the sole). A foot without an ankle joint follows the centre of its lowest geom.
 * **Arms** are the two other jointed chains branching from one body, the **chest**, ending
   left and right of the pelvis, each cut at its hand (the first body where fingers branch). The
-  chest point is the middle of the shoulder line.
+  chest point is the middle of the shoulder line. A hand without a wrist joint follows the
+  forearm's farthest geom.
 * **Head**: the highest geom outside legs and arms; its point is the neck joints' common point,
-  or without neck joints the bottom of that geom.
+  or without neck joints the bottom of that geom (a third of the way from the shoulders to its
+  top when it is the trunk's own shell).
 
 A model without two legs, two arms above them (a quadruped's "arms" reach the floor), a knee or
 an elbow is refused with :class:`NotHumanoidError` naming what is missing.
@@ -451,11 +458,10 @@ def _limb(
         )
     p_top, spread = _nearest_point(rest, before)
     top_body = int(rest.mj.jnt_bodyid[before[0]])  # the last joint before the knee/elbow
-    what = "hip" if kind == "leg" else "shoulder"
     landmarks[f"{side}_{names[0]}"] = Landmark(
         top_body,
         p_top,
-        f"the {what}: nearest point to the axes of its {len(before)} joint(s) "
+        f"the {names[0]}: nearest point to the axes of its {len(before)} joint(s) "
         f"(within {spread * 1000:.0f} mm of each)",
     )
     after = _cluster(rest, joints[k + 1 :], mid_p)
@@ -470,6 +476,11 @@ def _limb(
         # No joint after the knee/elbow: the foot or hand is rigid; follow its geometry.
         stop = {int(rest.mj.jnt_bodyid[j]) for j in toes}
         geoms = _segment_geoms(rest, int(rest.mj.jnt_bodyid[mid]), stop=stop)
+        if not geoms:
+            raise NotHumanoidError(
+                f"model {rest.name!r} is not a humanoid: the {side} {kind} has no geometry "
+                f"past its {names[1]} (no {'foot' if kind == 'leg' else 'hand'})"
+            )
         if kind == "leg":
             g = min(geoms, key=lambda g: rest.corners[g, :, 2].min())
             why = f"no {names[2]} joint: the centre of the foot's lowest geom"
