@@ -179,6 +179,8 @@ class Generated:
     xml: str
     #: landmark → (body name, point in the robot's own frame before its yaw and height [m])
     expected: dict[str, tuple[str, np.ndarray]]
+    #: the random choices made (so the tests can check each case was drawn)
+    features: set[str]
 
 
 class _Names:
@@ -215,9 +217,10 @@ def _ball_joint_chain(
     rng: np.random.Generator,
     s: float,
 ) -> Node:
-    """Hinges about ``axes`` (in this order) all through ``centre``: on one body at the centre,
-    or (``spread``) one body per joint, each origin moved along its own axis (pitch, roll) or
-    below the centre (yaw), as on a Unitree G1. Returns the last body."""
+    """Hinges about ``axes`` (in this order) through ``centre``: on one body at the centre, or
+    (``spread``) one body per joint, each origin moved along its own axis (pitch, roll) or
+    below the centre (yaw) and its axis up to 8 mm off the centre, as on a Unitree G1 (axes
+    that do not quite meet). Returns the last body."""
     if not spread:
         body = parent.add(Node(names(), centre.copy()))
         body.joints += [_hinge(_AXES[a], centre) for a in axes]
@@ -225,9 +228,11 @@ def _ball_joint_chain(
     for a in axes:
         d = np.array({"pitch": (0, 1, 0), "roll": (1, 0, 0), "yaw": (0, 0, -1)}[a], float)
         sign = 1.0 if a == "yaw" else float(rng.choice([-1, 1]))
-        origin = centre + d * sign * float(rng.uniform(0.03, 0.1)) * s
+        miss = rng.uniform(-1, 1, 3) * 0.008 / np.sqrt(3)
+        miss -= np.asarray(_AXES[a]) * (miss @ np.asarray(_AXES[a]))  # across the axis
+        origin = centre + d * sign * float(rng.uniform(0.03, 0.1)) * s + miss
         parent = parent.add(Node(names(), origin))
-        parent.joints.append(_hinge(_AXES[a], origin))  # the axis through centre
+        parent.joints.append(_hinge(_AXES[a], origin))  # the axis within 8 mm of centre
     return parent
 
 
@@ -245,6 +250,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
     pelvis_up, chest_up, shoulder_w = u(0.0, 0.1), u(0.3, 0.45), u(0.14, 0.22)
     upper, fore = u(0.22, 0.3), u(0.2, 0.27)
     free = bool(rng.integers(2)) if free is None else free
+    feat = {"free root" if free else "fixed root"}
     yaw = float(rng.uniform(-np.pi, np.pi)) if yaw is None else yaw
     expected: dict[str, tuple[str, np.ndarray]] = {}
     assets: list[str] = []
@@ -255,6 +261,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
     )
     expected["pelvis"] = (pelvis.name, pelvis.pos)
     if rng.integers(2):  # an IMU board welded to the pelvis (a body without a joint)
+        feat.add("IMU body")
         imu = pelvis.add(Node(names(), pelvis.pos + _d(-0.05 * s, 0, 0.02 * s)))
         imu.geoms.append(_at("box", imu.pos, 'size="0.01 0.01 0.005"'))
 
@@ -265,7 +272,9 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         hip = np.array([0.0, sign * hip_w, hip_z])
         knee, ankle = hip - [0, 0, thigh], hip - [0, 0, thigh + shank]
         order = [str(a) for a in rng.permutation(["pitch", "roll", "yaw"])]
-        top = _ball_joint_chain(pelvis, hip, order, bool(rng.integers(2)), names, rng, s)
+        spread = bool(rng.integers(2))
+        feat |= {f"hip order {''.join(a[0] for a in order)}", "spread hip" * spread}
+        top = _ball_joint_chain(pelvis, hip, order, spread, names, rng, s)
         top.geoms.append(capsule(hip - [0, 0, 0.03 * s], knee + _d(0, 0, 0.03 * s), 0.05 * s))
         expected[f"{side}_hip"] = (top.name, hip)
         shin = top.add(Node(names(), knee.copy()))
@@ -276,6 +285,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         n_ankle = int(rng.integers(0, 3))
         ankle_axes = [str(a) for a in rng.permutation(["pitch", "roll"])][:n_ankle]
         shape = ["box", "mesh", "sphere"][int(rng.integers(3))]
+        feat |= {f"{shape} foot", f"{n_ankle} ankle joints"}
         heel = -foot_l * float(rng.uniform(0.2, 0.3))  # heel behind the ankle [m]
         sole_c = np.array([heel + foot_l / 2, sign * hip_w, 0.0])
         # The foot body's origin: the ankle, or the sole's centre (joints moved to the ankle).
@@ -301,6 +311,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         # hand-written map), at half its thickness.
         ball = np.array([heel + 0.78 * foot_l, sign * hip_w, centre[2]])
         if shape != "sphere" and rng.integers(2):  # a toe joint at the ball of the foot
+            feat.add("toe joint")
             toe = foot.add(Node(names(), ball.copy()))
             toe.joints.append(_hinge((0, 1, 0), ball, -0.5, 0.8))
             toe.geoms.append(
@@ -314,6 +325,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         elif shape != "sphere":
             expected[f"{side}_toe"] = (foot.name, ball)
         if rng.integers(2):  # a welded sole sensor body
+            feat.add("sole sensor body")
             sensor = foot.add(Node(names(), sole_c + _d(0, 0, 0.005)))
             sensor.geoms.append('<site size="0.005"/>')
 
@@ -338,7 +350,9 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         sh = np.array([0.0, sign * shoulder_w, shoulder_z])
         el, wr = sh - [0, 0, upper], sh - [0, 0, upper + fore]
         order = [str(a) for a in rng.permutation(["pitch", "roll", "yaw"])]
-        top = _ball_joint_chain(torso, sh, order, bool(rng.integers(2)), names, rng, s)
+        spread = bool(rng.integers(2))
+        feat |= {f"shoulder order {''.join(a[0] for a in order)}", "spread shoulder" * spread}
+        top = _ball_joint_chain(torso, sh, order, spread, names, rng, s)
         top.geoms.append(capsule(sh - [0, 0, 0.03 * s], el + _d(0, 0, 0.03 * s), 0.035 * s))
         expected[f"{side}_shoulder"] = (top.name, sh)
         fa = top.add(Node(names(), el.copy()))
@@ -346,6 +360,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         fa.geoms.append(capsule(el - [0, 0, 0.03 * s], wr + _d(0, 0, 0.02 * s), 0.03 * s))
         expected[f"{side}_elbow"] = (fa.name, el)
         n_wrist = int(rng.integers(0, 3))
+        feat.add(f"{n_wrist} wrist joints")
         if n_wrist:
             hand = fa.add(Node(names(), wr - [0, 0, 0.05 * s]))  # origin at the palm
             hand.joints += [
@@ -356,6 +371,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
             )
             expected[f"{side}_wrist"] = (hand.name, wr)
             if rng.integers(2):  # fingers: two jointed chains branching at the hand
+                feat.add("fingers")
                 for dx in (-0.02, 0.02):
                     f0 = hand.add(Node(names(), hand.pos + _d(dx * s, 0, -0.05 * s)))
                     f0.joints.append(_hinge((0, -1, 0), f0.pos, 0, 1.5))
@@ -371,6 +387,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
     head_r = 0.1 * s
     neck = np.array([0.0, 0.0, shoulder_z + 0.06 * s])
     n_neck = int(rng.integers(0, 3))
+    feat.add(f"{n_neck} neck joints")
     if n_neck:
         head = torso.add(Node(names(), neck + _d(0, 0, head_r + 0.03 * s)))
         head.joints += [
@@ -383,6 +400,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         torso.geoms.append(_at("sphere", c, f'size="{head_r:.4f}"'))
         expected["head"] = (torso.name, neck)
     if rng.integers(2):  # a welded camera mount on the chest
+        feat.add("camera body")
         cam = torso.add(Node(names(), chest_c + _d(0.1 * s, 0, 0)))
         cam.geoms.append(_at("box", cam.pos, 'size="0.01 0.02 0.01"'))
 
@@ -396,7 +414,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         f"<asset>{''.join(assets)}</asset><worldbody>{body}"
         '<geom name="floor" type="plane" size="3 3 0.1"/></worldbody></mujoco>'
     )
-    return Generated(xml, expected)
+    return Generated(xml, expected, feat - {""})
 
 
 def _write(tmp_path: Path, gen: Generated, stem: str = "robot") -> Path:
@@ -426,12 +444,18 @@ def test_generated_humanoids_match_the_generators_landmarks(seed: int, tmp_path:
 
 
 def test_generated_humanoids_cover_the_hard_cases() -> None:
-    """The 24 seeds above include spread hip bodies, every foot shape, toes, fingers, both
-    root kinds and heads with and without a neck (so each case is tested, not just drawn)."""
-    texts = [generate(seed).xml for seed in range(24)]
-    assert any("<freejoint" in t for t in texts) and any("<freejoint" not in t for t in texts)
-    for shape in ("box", "sphere", "mesh"):
-        assert sum(f'type="{shape}"' in t for t in texts) >= 3
+    """The seeds of the test above draw every case the generator has, so each is tested."""
+    drawn = set().union(*(generate(seed).features for seed in range(24)))
+    orders = {"".join(p) for p in ("pry", "pyr", "rpy", "ryp", "ypr", "yrp")}
+    wanted = {
+        *(f"hip order {o}" for o in orders),
+        *(f"shoulder order {o}" for o in orders),
+        *(f"{shape} foot" for shape in ("box", "mesh", "sphere")),
+        *(f"{n} {part} joints" for n in (0, 1, 2) for part in ("ankle", "wrist", "neck")),
+        "spread hip", "spread shoulder", "toe joint", "fingers", "free root", "fixed root",
+        "IMU body", "sole sensor body", "camera body",
+    }  # fmt: skip
+    assert wanted <= drawn, wanted - drawn
 
 
 def _quadruped() -> str:
@@ -538,7 +562,7 @@ def test_retarget_without_a_map_onto_a_random_named_humanoid(tmp_path: Path) -> 
     m = json.loads(done.stdout)
     assert m["map"] == "automatic map of zj_robot" and m["frames"] == bundled["frames"]
     assert m["limit_violations"] == 0
-    # Measured: 25.8 mm here, 19.8 mm on the bundled humanoid (its proportions are human).
+    # Measured: 34.6 mm here, 19.8 mm on the bundled humanoid (its proportions are human).
     assert m["keypoint_rms_m"] <= 2.0 * bundled["keypoint_rms_m"]
     assert m["keypoint_max_m"] < 0.15
     assert (tmp_path / "out" / "motion.npz").is_file()
