@@ -567,3 +567,22 @@ def test_retarget_without_a_map_onto_a_random_named_humanoid(tmp_path: Path) -> 
     assert m["keypoint_max_m"] < 0.15
     assert (tmp_path / "out" / "motion.npz").is_file()
     assert robot.is_file()
+
+
+def test_a_batch_of_clips_uses_the_automatic_map_too(tmp_path: Path) -> None:
+    """`treeik retarget 'clips/*.bvh' --workers 1` onto a robot no bundled map fits: each
+    worker takes the automatic map (said once per worker), every clip done."""
+    _write(tmp_path, generate(4, free=True, yaw=0.0), "zj_batch")
+    (tmp_path / "clips").mkdir()
+    for name in ("a", "b"):
+        (tmp_path / "clips" / f"{name}.bvh").write_bytes(CLIP.read_bytes())
+    done = _cli(
+        "retarget", "clips/*.bvh", "--robot", "zj_batch.xml", "--out", "out", "--workers", "1",
+        "--no-plots", cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("2 done, 0 failed")
+    assert done.stderr.count("no bundled map for zj_batch.xml: using the automatic map") == 1
+    for name in ("a", "b"):
+        metrics = json.loads((tmp_path / "out" / name / "metrics.json").read_text())
+        assert metrics["map"] == "automatic map of zj_batch"

@@ -230,11 +230,12 @@ class _WorkerState:
         self._maps: dict[str | None, Any] = {}
 
     def bundled_map(self, motion: Any) -> Any:
-        from treeik.retarget.mapping import bundled_map, detect_dialect
+        from treeik.retarget.automap import default_map  # bundled, else the automatic map
+        from treeik.retarget.mapping import detect_dialect
 
         dialect = detect_dialect(motion.joint_names)
         if dialect not in self._maps:
-            m = bundled_map(self.robot, motion.joint_names, motion.source)  # raises: no map
+            m = default_map(self.robot, motion.joint_names, motion.source)  # raises: no map
             self._maps[dialect] = m
         return self._maps[dialect]
 
