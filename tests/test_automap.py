@@ -97,6 +97,21 @@ def test_bundled_robots_match_their_hand_written_maps(robot: str) -> None:
         assert "left_toe" not in find_landmarks(model)
 
 
+@pytest.mark.parametrize("robot", ["humanoid", "gymnasium_humanoid"])
+def test_the_automatic_map_retargets_as_well_as_the_hand_written_one(robot: str) -> None:
+    """The CMU walk with each map: the same keypoint RMS within 5 % (measured: 19.8 and
+    31.7 mm with either map)."""
+    from treeik.retarget.motion import load_motion
+    from treeik.retarget.pipeline import retarget
+
+    model, motion = load_robot(robot), load_motion(CLIP)
+    hand = retarget(motion, model).metrics
+    auto = retarget(motion, model, automatic_map(model, "cmu")).metrics
+    assert auto["map"].startswith("automatic map") and not hand["map"].startswith("automatic")
+    assert auto["keypoint_rms_m"] <= 1.05 * hand["keypoint_rms_m"]
+    assert auto["limit_violations"] == 0
+
+
 def _cmu_humanoid_path() -> Path:
     dm_control = pytest.importorskip("dm_control", reason="dm-control is not installed")
     return Path(dm_control.__file__).parent / "locomotion/walkers/assets/humanoid_CMU_V2020.xml"
