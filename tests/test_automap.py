@@ -26,6 +26,7 @@ from treeik.retarget.pipeline import load_robot
 ROOT = Path(__file__).resolve().parents[1]
 CLIP = ROOT / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
 TOL = 0.02  # [m]: a found landmark's point against the hand-written one
+SEEDS = range(40)  # generated humanoids
 CMU_JOINTS = ["Hips", "LHipJoint", "LeftUpLeg", "LeftToeBase", "Spine1", "Head"]
 
 #: Landmark → source joint of the CMU dialect (how the bundled maps name them).
@@ -372,10 +373,18 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         expected[f"{side}_shoulder"] = (top.name, sh)
         fa = top.add(Node(names(), el.copy()))
         fa.joints.append(_hinge((0, -1, 0), el, 0, 2.5))
-        fa.geoms.append(capsule(el - [0, 0, 0.03 * s], wr + _d(0, 0, 0.02 * s), 0.03 * s))
         expected[f"{side}_elbow"] = (fa.name, el)
         n_wrist = int(rng.integers(0, 3))
         feat.add(f"{n_wrist} wrist joints")
+        shell = not n_wrist and bool(rng.integers(2))  # a forearm shell ending at the wrist
+        if shell:
+            feat.add("forearm shell")
+            fa.geoms.append(
+                f'<geom type="cylinder" size="{0.03 * s:.4f}" fromto="@{_v(el)}@ @{_v(wr)}@"/>'
+            )
+            expected[f"{side}_wrist"] = (fa.name, wr)
+        else:
+            fa.geoms.append(capsule(el - [0, 0, 0.03 * s], wr + _d(0, 0, 0.02 * s), 0.03 * s))
         if n_wrist:
             hand = fa.add(Node(names(), wr - [0, 0, 0.05 * s]))  # origin at the palm
             hand.joints += [
@@ -394,7 +403,7 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
                     f1 = f0.add(Node(names(), f0.pos - [0, 0, 0.04 * s]))
                     f1.joints.append(_hinge((0, -1, 0), f1.pos, 0, 1.5))
                     f1.geoms.append(capsule(f1.pos, f1.pos - [0, 0, 0.03 * s], 0.007))
-        else:  # a rigid hand: a sphere at the forearm's end
+        elif not shell:  # a rigid hand: a sphere at the forearm's end
             hand_c = wr - [0, 0, 0.04 * s]
             fa.geoms.append(_at("sphere", hand_c, f'size="{0.04 * s:.4f}"'))
             expected[f"{side}_wrist"] = (fa.name, hand_c)
@@ -451,7 +460,7 @@ def _expected_world(model: RobotModel, gen: Generated) -> dict[str, tuple[int, n
     }
 
 
-@pytest.mark.parametrize("seed", range(24))
+@pytest.mark.parametrize("seed", SEEDS)
 def test_generated_humanoids_match_the_generators_landmarks(seed: int, tmp_path: Path) -> None:
     gen = generate(seed)
     model = load_model(_write(tmp_path, gen))
@@ -460,7 +469,7 @@ def test_generated_humanoids_match_the_generators_landmarks(seed: int, tmp_path:
 
 def test_generated_humanoids_cover_the_hard_cases() -> None:
     """The seeds of the test above draw every case the generator has, so each is tested."""
-    drawn = set().union(*(generate(seed).features for seed in range(24)))
+    drawn = set().union(*(generate(seed).features for seed in SEEDS))
     orders = {"".join(p) for p in ("pry", "pyr", "rpy", "ryp", "ypr", "yrp")}
     wanted = {
         *(f"hip order {o}" for o in orders),
@@ -468,7 +477,7 @@ def test_generated_humanoids_cover_the_hard_cases() -> None:
         *(f"{shape} foot" for shape in ("box", "mesh", "sphere")),
         *(f"{n} {part} joints" for n in (0, 1, 2) for part in ("ankle", "wrist", "neck")),
         "spread hip", "spread shoulder", "toe joint", "fingers", "free root", "fixed root",
-        "IMU body", "sole sensor body", "camera body",
+        "IMU body", "sole sensor body", "camera body", "forearm shell",
     }  # fmt: skip
     assert wanted <= drawn, wanted - drawn
 

@@ -29,7 +29,7 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
 * **Arms** are the two other jointed chains branching from one body, the **chest**, ending
   left and right of the pelvis, each cut at its hand (the first body where fingers branch). The
   chest point is the middle of the shoulder line. A hand without a wrist joint follows the
-  forearm's farthest geom.
+  forearm's farthest geom: a round hand's centre, a forearm shell's far end.
 * **Head**: the highest geom outside legs and arms; its point is the neck joints' common point,
   or without neck joints the bottom of that geom (a third of the way from the shoulders to its
   top when it is the trunk's own shell).
@@ -432,15 +432,15 @@ def _limb(
         end = path[-1]
     joints = rest.path_joints(top, end)
     names = ("hip", "knee", "ankle") if kind == "leg" else ("shoulder", "elbow", "wrist")
-    start = rest.anchor(joints[0])  # only to pick the far end among the last geoms
+    start = rest.anchor(joints[0])  # only to pick the far end of the last geoms
     if kind == "leg":
         geoms = _segment_geoms(rest, end)
         pts = rest.corners[geoms].reshape(-1, 3)
         far = pts[np.argmin(pts[:, 2])]
     else:
         geoms = _segment_geoms(rest, end)
-        cands = [rest.xpos[end]] + [rest.corners[g].mean(axis=0) for g in geoms]
-        far = max(cands, key=lambda p: float(np.linalg.norm(p - start)))
+        pts = np.vstack([rest.xpos[end][None], rest.corners[geoms].reshape(-1, 3)])
+        far = pts[np.argmax(np.linalg.norm(pts - start, axis=1))]
     mid = _swing_joint(rest, joints, far)
     if mid < 0:
         raise NotHumanoidError(
@@ -490,6 +490,17 @@ def _limb(
             )
             why = f"no {names[2]} joint: the centre of the forearm's farthest geom"
         p_end = rest.corners[g].mean(axis=0)
+        if kind == "arm":
+            # A forearm shell (longer along the forearm than twice its width) ends at the
+            # wrist: its far end; a round hand (a sphere) is followed at its centre.
+            u = (p_end - mid_p) / max(float(np.linalg.norm(p_end - mid_p)), 1e-9)
+            v = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+            v /= np.linalg.norm(v)
+            c = rest.corners[g]
+            width = max(np.ptp(c @ v), np.ptp(c @ np.cross(u, v)))
+            if np.ptp(c @ u) > 2 * width:
+                p_end = p_end + u * (float((c @ u).max()) - p_end @ u)
+                why = f"no {names[2]} joint: the far end of the forearm's farthest geom"
         end_body = int(rest.mj.geom_bodyid[g])
     p_mid = _on_axis_nearest(rest, mid, p_end)
     landmarks[f"{side}_{names[1]}"] = Landmark(
