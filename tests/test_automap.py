@@ -232,11 +232,13 @@ def _ball_joint_chain(
     names: _Names,
     rng: np.random.Generator,
     s: float,
+    medial: np.ndarray | None = None,
 ) -> Node:
     """Hinges about ``axes`` (in this order) through ``centre``: on one body at the centre, or
     (``spread``) one body per joint, each origin moved along its own axis (pitch, roll) or
     below the centre (yaw) and its axis up to 8 mm off the centre, as on a Unitree G1 (axes
-    that do not quite meet). Returns the last body."""
+    that do not quite meet). ``medial``: the yaw and roll axes moved by this much, off the
+    limb, as on a Unitree H1. Returns the last body."""
     if not spread:
         body = parent.add(Node(names(), centre.copy()))
         body.joints += [_hinge(_AXES[a], centre) for a in axes]
@@ -247,6 +249,8 @@ def _ball_joint_chain(
         miss = rng.uniform(-1, 1, 3) * 0.008 / np.sqrt(3)
         miss -= np.asarray(_AXES[a]) * (miss @ np.asarray(_AXES[a]))  # across the axis
         origin = centre + d * sign * float(rng.uniform(0.03, 0.1)) * s + miss
+        if medial is not None and a != "pitch":
+            origin = origin + medial
         parent = parent.add(Node(names(), origin))
         parent.joints.append(_hinge(_AXES[a], origin))  # the axis within 8 mm of centre
     return parent
@@ -290,7 +294,11 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
         order = [str(a) for a in rng.permutation(["pitch", "roll", "yaw"])]
         spread = bool(rng.integers(2))
         feat |= {f"hip order {''.join(a[0] for a in order)}", "spread hip" * spread}
-        top = _ball_joint_chain(pelvis, hip, order, spread, names, rng, s)
+        medial = None
+        if spread and rng.integers(2):  # yaw and roll axes inside the leg's line, as on an H1
+            medial = _d(0, -sign * float(rng.uniform(0.04, 0.1)) * s, 0)
+            feat.add("medial hip axes")
+        top = _ball_joint_chain(pelvis, hip, order, spread, names, rng, s, medial)
         top.geoms.append(capsule(hip - [0, 0, 0.03 * s], knee + _d(0, 0, 0.03 * s), 0.05 * s))
         expected[f"{side}_hip"] = (top.name, hip)
         shin = top.add(Node(names(), knee.copy()))
@@ -385,7 +393,15 @@ def generate(seed: int, *, free: bool | None = None, yaw: float | None = None) -
             expected[f"{side}_wrist"] = (fa.name, wr)
         else:
             fa.geoms.append(capsule(el - [0, 0, 0.03 * s], wr + _d(0, 0, 0.02 * s), 0.03 * s))
-        if n_wrist:
+        twist = n_wrist == 1 and bool(rng.integers(3) == 0)
+        if twist:  # a forearm twist halfway down (as on a Fourier N1), a ball hand at its end
+            feat.add("twist wrist")
+            hand = fa.add(Node(names(), el - _d(0, 0, fore / 2)))
+            hand.joints.append(_hinge(_AXES["yaw"], hand.pos))
+            ball_c = wr - _d(0, 0, 0.03 * s)
+            hand.geoms.append(_at("sphere", ball_c, f'size="{0.035 * s:.4f}"'))
+            expected[f"{side}_wrist"] = (hand.name, ball_c)
+        elif n_wrist:
             hand = fa.add(Node(names(), wr - [0, 0, 0.05 * s]))  # origin at the palm
             hand.joints += [
                 _hinge(_AXES[str(a)], wr) for a in rng.permutation(["roll", "pitch"])[:n_wrist]
@@ -477,7 +493,8 @@ def test_generated_humanoids_cover_the_hard_cases() -> None:
         *(f"{shape} foot" for shape in ("box", "mesh", "sphere")),
         *(f"{n} {part} joints" for n in (0, 1, 2) for part in ("ankle", "wrist", "neck")),
         "spread hip", "spread shoulder", "toe joint", "fingers", "free root", "fixed root",
-        "IMU body", "sole sensor body", "camera body", "forearm shell",
+        "IMU body", "sole sensor body", "camera body", "forearm shell", "twist wrist",
+        "medial hip axes",
     }  # fmt: skip
     assert wanted <= drawn, wanted - drawn
 
@@ -586,8 +603,8 @@ def test_retarget_without_a_map_onto_a_random_named_humanoid(tmp_path: Path) -> 
     m = json.loads(done.stdout)
     assert m["map"] == "automatic map of zj_robot" and m["frames"] == bundled["frames"]
     assert m["limit_violations"] == 0
-    # Measured: 34.6 mm here, 19.8 mm on the bundled humanoid (its proportions are human).
-    assert m["keypoint_rms_m"] <= 2.0 * bundled["keypoint_rms_m"]
+    # Measured: 22.4 mm here, 19.8 mm on the bundled humanoid (its proportions are human).
+    assert m["keypoint_rms_m"] <= 1.5 * bundled["keypoint_rms_m"]
     assert m["keypoint_max_m"] < 0.15
     assert (tmp_path / "out" / "motion.npz").is_file()
     assert robot.is_file()

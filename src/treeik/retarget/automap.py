@@ -18,9 +18,10 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   parallel axes apart (an ankle pitch and a toe) never share one. Axes locate a joint whatever
   body carries it: a Unitree G1's hip-pitch, -roll and -yaw bodies are 16 cm apart while their
   axes pass within 2 cm of one point; the body "with the largest spread" would put the hip at
-  one motor's housing. A clavicle joint is not in the shoulder's run. The hip of a straight
-  standing leg is taken on the shank's line (a Unitree H1's hip-yaw and -roll axes are 11 cm
-  medial of its leg).
+  one motor's housing. A clavicle joint is not in the shoulder's run, and a forearm twist
+  alone (a Fourier N1's wrist yaw) is no wrist. A hip more than 2 cm beside the shank's line
+  is moved sideways (along the knee axis) onto it (a Unitree H1's hip-yaw and -roll axes are
+  11 cm medial of its leg).
 * **Feet**: the sole is the lowest point of the foot's geoms (boxes, spheres, capsules, meshes:
   their bounding boxes); a toe is a jointed body on the floor below a foot on the floor. The toe
   point is the toe joint, or on a rigid foot longer than 1.5 times its width the ball of the
@@ -76,7 +77,10 @@ CLUSTER_TOL_M = 0.03
 CLUSTER_TOL_FRACTION = 0.1
 #: The two feet's lowest points differ by at most this share of the robot's height.
 FEET_LEVEL_FRACTION = 0.15
-#: The hip moves onto the shank's line when that is at most this share of the thigh away.
+#: [m]: a hip farther than this beside the shank's line is moved onto it.
+HIP_SIDEWAYS_M = 0.02
+#: The hip moves sideways onto the shank's line when that is at most this share of the thigh
+#: away.
 STRAIGHT_LEG_FRACTION = 0.35
 #: A humanoid's hands stay above this share of its height over the soles (a quadruped's
 #: front legs do not).
@@ -273,6 +277,14 @@ def _cluster(rest: _Rest, joints: Sequence[int], pivot: np.ndarray) -> list[int]
     return run
 
 
+def _is_twist(rest: _Rest, j: int, near: np.ndarray) -> bool:
+    """Whether hinge ``j``'s axis runs along the segment from ``near`` to its anchor (within
+    30°): it turns the limb about itself."""
+    d = rest.anchor(j) - near
+    n = float(np.linalg.norm(d))
+    return int(rest.mj.jnt_type[j]) == _HINGE and n > 1e-6 and abs(rest.axis(j) @ d) / n > 0.87
+
+
 def _parallel_apart(rest: _Rest, run: Sequence[int], j: int) -> bool:
     """Whether hinge ``j`` is parallel to one of ``run`` but not on its line: two such axes
     never meet, so they are two joints (an ankle and a toe), not one joint centre."""
@@ -315,19 +327,6 @@ def _on_axis_nearest(rest: _Rest, j: int, q: np.ndarray) -> np.ndarray:
     """The point of hinge ``j``'s axis nearest to ``q`` (a knee above its ankle)."""
     p, u = rest.anchor(j), rest.axis(j)
     return p + u * (u @ (q - p))
-
-
-def _nearest_on_line(
-    rest: _Rest, joints: Sequence[int], c: np.ndarray, d: np.ndarray
-) -> np.ndarray:
-    """The point ``c + t d`` nearest (least squares) to the joints' axes."""
-    num = den = 0.0
-    for j in joints:
-        u = rest.axis(j) if int(rest.mj.jnt_type[j]) == _HINGE else np.zeros(3)
-        P = np.eye(3) - np.outer(u, u)
-        num += d @ P @ (rest.anchor(j) - c)
-        den += d @ P @ d
-    return c + d * (num / den if den > 1e-12 else 0.0)
 
 
 # ---------------------------------------------------------------------- the search
@@ -456,15 +455,17 @@ def _limb(
             f"model {rest.name!r} is not a humanoid: the {side} {kind} has no joint above its "
             f"{names[1]} (no {names[0]})"
         )
-    p_top, spread = _nearest_point(rest, before)
+    p_top, top_spread = _nearest_point(rest, before)
     top_body = int(rest.mj.jnt_bodyid[before[0]])  # the last joint before the knee/elbow
     landmarks[f"{side}_{names[0]}"] = Landmark(
         top_body,
         p_top,
         f"the {names[0]}: nearest point to the axes of its {len(before)} joint(s) "
-        f"(within {spread * 1000:.0f} mm of each)",
+        f"(within {top_spread * 1000:.0f} mm of each)",
     )
     after = _cluster(rest, joints[k + 1 :], mid_p)
+    if kind == "arm" and after and all(_is_twist(rest, j, mid_p) for j in after):
+        after = []  # a forearm twist (an N1's wrist yaw) fixes no wrist point: as if rigid
     if after:
         p_end, spread = _nearest_point(rest, after)
         end_body = int(rest.mj.jnt_bodyid[after[-1]])
@@ -509,18 +510,23 @@ def _limb(
         f"the {names[1]}: the hinge across the limb farthest from both of its ends, at the "
         f"point of its axis nearest the {names[2]}",
     )
-    if kind == "leg" and after:
-        # A standing leg is straight: the hip is on the shank's line, where that line passes
-        # nearest the hip axes (a Unitree H1's hip-yaw and -roll axes are 11 cm medial of it).
+    if kind == "leg":
+        # A hip more than HIP_SIDEWAYS_M beside the shank's line is moved sideways (along the
+        # knee axis) onto it: a Unitree H1's hip-yaw and -roll axes are 11 cm medial of its
+        # leg. Not fore and aft: a knee bent in the rest pose (an Apptronik Apollo's) tilts
+        # the shank so. Closer, the axes are the hip (gymnasium's thigh slants 1 cm inward).
         d = (p_mid - p_end) / max(float(np.linalg.norm(p_mid - p_end)), 1e-9)
-        on_line = _nearest_on_line(rest, before, p_mid, d)
-        if np.linalg.norm(on_line - p_top) < STRAIGHT_LEG_FRACTION * np.linalg.norm(p_top - p_mid):
+        on_line = p_mid + d * float((p_top - p_mid) @ d)
+        a = rest.axis(mid)
+        shift = a * float((on_line - p_top) @ a)
+        off = float(np.linalg.norm(shift))
+        if HIP_SIDEWAYS_M < off < STRAIGHT_LEG_FRACTION * np.linalg.norm(p_top - p_mid):
             landmarks[f"{side}_hip"] = Landmark(
                 top_body,
-                on_line,
-                f"the hip: on the straight leg's line, nearest to the axes of its {len(before)} "
-                f"joint(s) ({np.linalg.norm(on_line - p_top) * 1000:.0f} mm from their "
-                "common point)",
+                p_top + shift,
+                f"the hip: nearest point to the axes of its {len(before)} joint(s) (within "
+                f"{top_spread * 1000:.0f} mm of each), moved {np.linalg.norm(shift) * 1000:.0f} mm "
+                "sideways onto the shank's line",
             )
     landmarks[f"{side}_{names[2]}"] = Landmark(end_body, p_end, why)
     return joints[k + 1 + len(after) :] + toes
