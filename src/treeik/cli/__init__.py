@@ -33,6 +33,7 @@ COMMANDS = {
     "map": ("map",),
     "bench": ("bench",),
     "drag": ("drag",),
+    "listing": ("list",),
 }
 
 

@@ -48,9 +48,10 @@ from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
-from treeik.solvers.base import Target, pose_track, validate_target
+from treeik.solvers.base import IKResult, Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
+from treeik.tomlio import MAX_COST, check_number
 
 __all__ = [
     "GYMNASIUM_HUMANOID",
@@ -179,10 +180,9 @@ def calibration_frames(motion: Motion) -> int:
 
 
 def _positive(name: str, value: object) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or value <= 0:  # type: ignore[arg-type]
-        raise RetargetError(f"retarget setting {name} must be a finite number > 0, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    return check_number(
+        value, f"retarget setting {name}", RetargetError, low=0.0, high=MAX_COST, strict=True
+    )
 
 
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
@@ -273,6 +273,8 @@ def retarget(
     base_speed = _positive("base_speed", base_speed)
     base_angular_speed = _positive("base_angular_speed", base_angular_speed)
     stance_cost = _positive("stance_cost", stance_cost)
+    if not isinstance(joint_speed, Mapping):  # a table is checked by the QP, per joint
+        joint_speed = _positive("joint_speed", joint_speed)
     settings = contacts if contacts is not None else ContactSettings()
     skipped = 0 if keep_calibration else calibration_frames(motion)
     if skipped:
@@ -400,6 +402,7 @@ def retarget(
         heights=heights,
         speed_limits=speed_limits,
         collision_pairs=solver.collision_pairs,
+        source=motion.positions[:, [motion.index(k.source) for k in m.keypoints]],
     )
     points = metrics.pop("_points")
     metrics.update(
@@ -410,17 +413,25 @@ def retarget(
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
+        # The loop apart from its start (the first frame's static solve, and in a new process
+        # the compiled kernels' load, 0.2-1.5 s): what a longer clip runs at.
+        startup_s=t_first,
+        track_s=solve_s - t_first,
+        track_frames_per_s=(T - 1) / (solve_s - t_first) if T > 1 and solve_s > t_first else None,
         # CPU time of this process: on a shared machine, closer to what an idle core gives.
         solve_cpu_s=solve_cpu_s,
         frames_per_cpu_s=T / solve_cpu_s if solve_cpu_s > 0 else math.inf,
         first_frame={
             "static_solve": first is not None,
             "converged": None if first is None else bool(first.converged),
+            # "best fit" (the usual end, a stall where the error stopped falling: a human's
+            # keypoints are rarely all reachable), "matched" (converged) or "frame ticks".
+            "result": "frame ticks"
+            if first is None
+            else ("matched" if first.converged else "best fit"),
             "iterations": None if first is None else int(first.iterations),
             "time_s": t_first,
-            "message": "reached by frame ticks (collision limit on)"
-            if first is None
-            else first.message,
+            "message": _first_frame_message(first),
         },
         failed_ticks=int(solver.failed_ticks),
         clipped_ticks=int(solver.clipped_ticks),
@@ -447,6 +458,22 @@ def retarget(
         speed_limits=speed_limits,
         collision_pairs=list(solver.collision_pairs.names) if solver.collision_pairs else [],
     )
+
+
+def _first_frame_message(first: IKResult | None) -> str:
+    """What the first frame's static solve did, in words that fit a retarget: a human's
+    keypoints are rarely all reachable at once, so its usual end is a stall at the best fit
+    (the error stopped falling), not a failure; the solver's own words follow."""
+    if first is None:
+        return "reached by frame ticks (collision limit on)"
+    if first.converged:
+        return f"matched every keypoint target: {first.message}"
+    if "stalled" in first.message:
+        return (
+            "best fit (the usual start: the keypoints are not all reachable at once, and the "
+            f"solve stopped where its error stopped falling); the solver: {first.message}"
+        )
+    return f"best fit so far (the solve stopped early); the solver: {first.message}"
 
 
 def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:

@@ -41,6 +41,8 @@ biases the answer toward home by about its cost squared, is switched to pure dam
 once every error is below ``polish_below``, so the tolerances 1e-6 m / 1e-6 rad can be met; a
 stalled descent (a local minimum or a joint limit in the way) restarts from a random in-limit
 configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
+A restart moves only along the held constraints (``constraints=`` and the MJCF equalities): a
+frozen DoF keeps its value, a joint coupling holds.
 
 A position-only target's task aims, each tick, at the frame's current orientation, so its error
 is a pure translation. An orientation-only target is a :class:`Target` with
@@ -60,6 +62,7 @@ in worldbody (:func:`treeik.model.com_body` checks it).
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -96,6 +99,7 @@ from treeik.solvers.policy import (
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
 
 if TYPE_CHECKING:
     import mink
@@ -118,12 +122,14 @@ PRECISION_FLOOR = 1e-8
 CLIP_ROUNDING = 1e-9
 
 
-def _positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        want = ">= 0" if allow_zero else "> 0"
-        raise SolverError(f"QP setting {name} must be a finite number {want}, got {value!r}")
-    return float(value)
+def _positive(
+    name: str, value: object, *, allow_zero: bool = False, high: float = MAX_MAGNITUDE
+) -> float:
+    """A setting > 0 (>= 0 with ``allow_zero``) and <= ``high``: costs, damping and rates
+    beyond ~1e6 overflow when the QP squares them (every tick failed, the robot unmoved)."""
+    return check_number(
+        value, f"QP setting {name}", SolverError, low=0.0, high=high, strict=not allow_zero
+    )
 
 
 def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
@@ -229,7 +235,9 @@ class QPSolver(PolicyOwner, Solver):
         jit: True runs the Numba-compiled assembly (:mod:`treeik.solvers.qp_jit`); False the
             same functions as plain Python (the same Δq, 10–100 times slower); None (default)
             compiled once the process has spent a quarter second in the Python assembly, so a
-            one-off solve never waits for Numba to load.
+            one-off solve never waits for Numba to load; the first compile after an install
+            (an empty Numba cache: 15-30 s) runs in a background thread while the Python
+            assembly serves the ticks, after one line on stderr.
     """
 
     name: ClassVar[str] = "qp"
@@ -285,9 +293,9 @@ class QPSolver(PolicyOwner, Solver):
                 raise SolverError(f"QP setting {key} must be True or False, got {flag!r}")
         self.dt = _positive("dt", dt)
         self.static_dt = _positive("static_dt", static_dt)
-        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True)
-        self.damping = _positive("damping", damping, allow_zero=True)
-        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True)
+        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True, high=MAX_COST)
+        self.damping = _positive("damping", damping, allow_zero=True, high=MAX_COST)
+        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True, high=MAX_COST)
         self.gain = _positive("gain", gain)
         if self.gain > 1.0:
             raise SolverError(f"QP setting gain must be in (0, 1], got {gain!r}")
@@ -309,6 +317,9 @@ class QPSolver(PolicyOwner, Solver):
             raise SolverError(
                 f"QP setting backend_options must be a mapping, got {backend_options!r}"
             )
+        for key, value in (backend_options or {}).items():  # tolerances, iteration limits
+            if isinstance(value, numbers.Number) and not isinstance(value, bool):
+                check_number(value, f"QP setting backend_options[{key!r}]", SolverError)
         self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
         self.backend_options = self._backend.options
         self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
@@ -402,7 +413,9 @@ class QPSolver(PolicyOwner, Solver):
                     f"QP setting posture_joint_costs: {name!r} is a free joint, which the "
                     "posture task does not pull (use a frame task on the base)"
                 )
-            out[name] = _positive(f"posture_joint_costs[{name!r}]", val, allow_zero=True)
+            out[name] = _positive(
+                f"posture_joint_costs[{name!r}]", val, allow_zero=True, high=MAX_COST
+            )
         return out
 
     def _posture_target(self, posture: object) -> np.ndarray:
@@ -826,7 +839,29 @@ class QPSolver(PolicyOwner, Solver):
         for j in self.model.joints:
             if j.type == "hinge" and j.range is None:
                 out[j.qpos_adr] = rng.uniform(-math.pi, math.pi)
+        if self.constraints:
+            out = self._along_constraints(q, out)
         return out
+
+    def _along_constraints(self, q: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+        """``q`` moved toward ``drawn`` only along the held constraints (the user's and the
+        MJCF equalities): the step projected onto the null space of their Jacobians at ``q``.
+
+        A frozen DoF (``DofFreezingTask``, whose error is always 0) thus keeps its value
+        exactly and a linear coupling stays satisfied; a nonlinear constraint is left with
+        a second-order residual, which the next tick's equality rows correct.
+        """
+        mj, cfg = self.model.mj, self.configuration
+        step = np.zeros(self.model.nv)
+        mujoco.mj_differentiatePos(mj, step, 1.0, q, drawn)
+        cfg.update(q)
+        A = np.vstack([np.atleast_2d(task.compute_jacobian(cfg)) for task in self.constraints])
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        rows = vt[sv > sv.max(initial=0.0) * max(A.shape) * np.finfo(float).eps]
+        step -= rows.T @ (rows @ step)
+        out = q.copy()
+        mujoco.mj_integratePos(mj, out, step, 1.0)
+        return self._clip(out)
 
     def __repr__(self) -> str:
         return (
@@ -936,7 +971,8 @@ class _StaticSearch:
         s = self.solver
         errors = self._errors(self.best_q)
         residual = s.constraint_residual(self.best_q)
-        extra = f" after {self.restarts} restart(s)" if self.restarts else ""
+        n = self.restarts
+        extra = f" after {n} restart{'s' if n != 1 else ''}" if n else ""
         if self.converged:
             message = f"converged in {self.iterations} iterations{extra}"
         else:

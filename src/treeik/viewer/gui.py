@@ -123,14 +123,24 @@ class DragGui:
         state: DragState,
         actions: GuiActions,
         scenario_path: str = "",
+        *,
+        scenario_panel: bool = True,
+        expand_frames: bool = True,
     ):
         self.server, self.state, self.actions = server, state, actions
         self.elements: dict[str, Any] = {}
-        self._build_ik(scenario_path)
-        for f in state.frames:
-            self._build_frame(f)
+        self._build_ik(scenario_path, scenario_panel)
+        if expand_frames:
+            for f in state.frames:
+                self._build_frame(f)
+        else:  # many frames: one closed folder of closed folders, not a screen of them
+            with server.gui.add_folder(
+                f"frame tasks ({len(state.frames)})", expand_by_default=False
+            ):
+                for f in state.frames:
+                    self._build_frame(f, expand=False)
 
-    def _build_ik(self, scenario_path: str) -> None:
+    def _build_ik(self, scenario_path: str, scenario_panel: bool) -> None:
         gui, g, s = self.server.gui, self.elements, self.state
         with s.lock:
             solver_name, backend = s.solver_name, s.backend or getattr(s.solver, "backend", None)
@@ -165,7 +175,9 @@ class DragGui:
             g["reset"] = gui.add_button("Reset to home")
             g["snap"] = gui.add_button("Snap targets to end-effectors")
 
-        with gui.add_folder("scenario", expand_by_default=bool(scenario_path)):
+        with gui.add_folder(
+            "scenario", expand_by_default=bool(scenario_path), visible=scenario_panel
+        ):
             g["scenario"] = gui.add_text("scenario file", scenario_path)
             g["speed"] = gui.add_slider(
                 "speed", min=0.1, max=5.0, step=0.1, initial_value=1.0, hint="× real time"
@@ -195,12 +207,12 @@ class DragGui:
         g["reset"].on_click(lambda _: a.reset_home())
         g["snap"].on_click(lambda _: a.snap_targets())
 
-    def _build_frame(self, f: str) -> None:
+    def _build_frame(self, f: str, expand: bool = True) -> None:
         gui, g = self.server.gui, self.elements
         with self.state.lock:
             c = self.state.controls[f]
             enabled, pc, oc, com = c.enabled, c.position_cost, c.orientation_cost, c.is_com
-        with gui.add_folder(f"frame {f}"):
+        with gui.add_folder(f"frame {f}", expand_by_default=expand):
             g[f"{f}.enabled"] = gui.add_checkbox(f"{f} enabled", enabled)
             g[f"{f}.position_cost"] = gui.add_slider(
                 f"{f} position cost",
@@ -257,22 +269,27 @@ class DragGui:
         with s.lock:
             ghost_on, rate, scenario_state = s.ghost_enabled, s.loop_rate, s.scenario_state
             coms = {f for f, c in s.controls.items() if c.is_com}
+            costs = {f: (c.position_cost, c.orientation_cost) for f, c in s.controls.items()}
         gerrs = s.errors(ghost=True) if ghost_on else {}
         with self.server.atomic():
             g["rate"].value = round(rate, 1)
             g["scenario_state"].value = scenario_state
             g["status"].value = s.status_text()
             for f in s.frames:
-                g[f"{f}.error"].value = _error_text(errs[f], f in coms)
+                g[f"{f}.error"].value = _error_text(errs[f], f in coms, costs[f])
                 if f in coms and ghost_on:
                     g[f"{f}.ghost_error"].value = "(the POE ghost has no CoM task)"
                 elif f in gerrs:
-                    g[f"{f}.ghost_error"].value = _error_text(gerrs[f], f in coms)
+                    g[f"{f}.ghost_error"].value = _error_text(gerrs[f], f in coms, costs[f])
                 else:
                     g[f"{f}.ghost_error"].value = "(ghost off)"
 
 
-def _error_text(e: Any, point: bool) -> str:
+def _error_text(e: Any, point: bool, costs: tuple[float, float] = (1.0, 1.0)) -> str:
+    """A frame's error read-out; a component whose cost is 0 is no goal, so no error is shown
+    for it (a distance there would read as a miss the solver never tried to close)."""
+    position = f"{e.position:.2e} m" if costs[0] > 0 else "position free (cost 0)"
     if point:
-        return f"{e.position:.2e} m"
-    return f"{e.position:.2e} m, {e.rotation:.2e} rad"
+        return position
+    rotation = f"{e.rotation:.2e} rad" if costs[1] > 0 else "rotation free (cost 0)"
+    return f"{position}, {rotation}"
