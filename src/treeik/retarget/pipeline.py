@@ -35,6 +35,7 @@ from tqdm import tqdm
 from treeik.errors import TreeikError
 from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import Alignment, align, point_frames
+from treeik.retarget.automap import default_map
 from treeik.retarget.contacts import (
     ContactSettings,
     detect,
@@ -43,7 +44,7 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
-from treeik.retarget.mapping import RetargetMap, bundled_map, load_map, robot_with_points
+from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.runner import PROGRESS_AFTER_S
@@ -280,8 +281,8 @@ def retarget(
         motion = motion.slice(float(motion.times[skipped]), None)
     if isinstance(mapping, RetargetMap):
         m = mapping
-    elif mapping is None:
-        m = bundled_map(robot_in, motion.joint_names, motion.source)
+    elif mapping is None:  # the bundled map, else the automatic one (treeik.retarget.automap)
+        m = default_map(robot_in, motion.joint_names, motion.source)
     else:
         m = load_map(mapping)
     m.check(robot_in, motion.joint_names, motion.source)
