@@ -132,7 +132,24 @@ def run_retarget(args: argparse.Namespace) -> int:
         f"wrote {out}/: motion.npz, motion.csv, metrics.json" + ("" if args.no_plots else ", plots")
     )
     sys.stdout.flush()
+    if _never_moved(result):
+        print(
+            f"treeik retarget: error: {m['failed_ticks']} QP ticks failed and the robot never "
+            f"moved from its first frame: {out}/ holds no retargeted motion (see metrics.json)",
+            file=sys.stderr,
+        )
+        return 1
     return _viz(args, result, out)
+
+
+def _never_moved(result: object) -> bool:
+    """Whether QP ticks failed and the robot stayed where its first frame put it: outputs were
+    written, but exiting 0 would pass a robot that never moved for a retargeted motion."""
+    import numpy as np
+
+    qpos = result.qpos  # type: ignore[attr-defined]
+    failed = result.metrics["failed_ticks"]  # type: ignore[attr-defined]
+    return bool(failed) and len(qpos) > 1 and bool(np.all(qpos[1:] == qpos[0]))
 
 
 def _rate_line(m: dict) -> str:
