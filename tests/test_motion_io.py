@@ -13,17 +13,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from conftest import TESTS, assert_one_line_error
+from conftest import assert_one_line_error
 from treeik.errors import MotionError, TreeikError
 from treeik.model import load_model
 from treeik.retarget import Motion, load_motion, save_motion
 from treeik.retarget.bvh import UNITS, read_bvh, write_bvh
 from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.robot_motion import robot_motion
+from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import main as synth_main
 from treeik.retarget.synth import make_clip
 
-CMU_CLIP = TESTS / "data" / "cmu_12_01_walk_1s.bvh"
+CMU_CLIP = sample_clip()  # the shipped sample (treeik/retarget/clips)
 C = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # Y-up → Z-up
 
 

@@ -9,16 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO
 from treeik.cli import main
 from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.pipeline import calibration_frames
+from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import make_clip
 
-REAL_CMU = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
+REAL_CMU = sample_clip()  # the shipped sample (treeik/retarget/clips)
 
 
 @pytest.fixture(scope="module")

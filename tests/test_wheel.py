@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import REPO
@@ -110,7 +111,10 @@ def test_wheel_holds_every_module_model_and_scenario(installed: Installed) -> No
     data |= {f"treeik/scenarios/{p.name}" for p in (REPO / "scenarios").glob("*.toml")}
     maps = REPO / "src" / "treeik" / "retarget" / "maps"
     data |= {f"treeik/retarget/maps/{p.name}" for p in maps.glob("*.toml")}  # bundled maps
-    assert len(data) >= 3 + 9 + 4
+    # the sample clip with its licence, and report_experiments (python -m treeik.scenarios...)
+    data |= {"treeik/retarget/clips/cmu_12_01_walk_1s.bvh", "treeik/retarget/clips/README.md"}
+    data |= {"treeik/scenarios/report_experiments.py"}
+    assert len(data) >= 3 + 9 + 4 + 3
     assert data - names == set()
     assert not any(n.startswith(("tests/", "viser_client")) for n in names)
 
@@ -169,3 +173,49 @@ def test_installed_solve_run_and_load_from_another_folder(installed: Installed) 
 
     installed.seconds["use"] = time.perf_counter() - t0
     print("wheel test [s]:", {k: round(v, 1) for k, v in installed.seconds.items()})
+
+
+def test_installed_first_steps_of_the_docs(installed: Installed) -> None:
+    """A pip user's first steps, from an empty folder, as docs/scale.md, docs/motion-io.md and
+    docs/report_experiments.md show them: a solve-batch targets file, the sample clip
+    retargeted, the report's experiments."""
+    cwd = installed.cwd / "first_steps"
+    cwd.mkdir()
+    here = Installed(installed.wheel, installed.venv, cwd, installed.seconds)
+    t0 = time.perf_counter()
+
+    proc = here.run(
+        "python", "-m", "treeik.bench.make_targets", "seed_tree", "--n", "20", "--out", "t.npz"
+    )
+    _check(proc, "make_targets")
+    assert proc.stdout.strip() == "20 problems for E1, E2, E3 of seed_tree in t.npz"
+    proc = here.run(
+        "treeik", "solve-batch", "t.npz", "--robot", "seed_tree", "--out", "r.npz",
+        "--workers", "1", "--json",
+    )  # fmt: skip
+    _check(proc, "treeik solve-batch")
+    summary = json.loads(proc.stdout)
+    assert summary["problems"] == 20 and summary["solved"] == 20
+    assert summary["converged"] >= 18  # random reachable poses; restarts solve nearly all
+    with np.load(cwd / "r.npz") as result:
+        assert result["q"].shape == (20, 9)
+
+    proc = here.run("python", "-m", "treeik.retarget.samples")
+    _check(proc, "python -m treeik.retarget.samples")
+    shipped = REPO / "src" / "treeik" / "retarget" / "clips" / "cmu_12_01_walk_1s.bvh"
+    assert (cwd / "cmu_12_01_walk_1s.bvh").read_bytes() == shipped.read_bytes()
+    proc = here.run(
+        "treeik", "retarget", "cmu_12_01_walk_1s.bvh", "--robot", "humanoid", "--out", "cmu",
+        "--json",
+    )  # fmt: skip
+    _check(proc, "treeik retarget of the sample clip")
+    metrics = json.loads(proc.stdout)
+    assert metrics["frames"] == 120 and metrics["keypoint_rms_m"] < 0.05  # measured 0.020 m
+    assert (cwd / "cmu" / "motion.npz").is_file()
+
+    proc = here.run("python", "-m", "treeik.scenarios.report_experiments", "--out-dir", "rep")
+    _check(proc, "python -m treeik.scenarios.report_experiments")
+    written = (cwd / "rep" / "report_experiments.md").read_text(encoding="utf-8")
+    assert written == (REPO / "docs" / "report_experiments.md").read_text(encoding="utf-8")
+    assert len(list((cwd / "rep" / "img").glob("report_*.png"))) == 5
+    installed.seconds["first steps"] = time.perf_counter() - t0
