@@ -18,6 +18,7 @@ LAYERS: dict[str, int] = {
     "errors": 0,
     "jsonio": 0,
     "lazy": 0,
+    "progress": 0,  # the one progress-bar policy (tqdm)
     "resources": 1,
     "model": 1,
     "poe": 2,

@@ -4,10 +4,17 @@ the solve's."""
 
 from __future__ import annotations
 
+import fcntl
+import importlib
 import json
 import math
+import os
+import pty
+import re
+import struct
 import subprocess
 import sys
+import termios
 import time
 from pathlib import Path
 from typing import Any
@@ -210,3 +217,80 @@ def test_a_closed_pipe_ends_quietly(argv: list[str], reader: str) -> None:
     assert res.stdout.count("\n") == (1 if reader.startswith("head") else 0)
     assert res.stderr == "", res.stderr
     assert res.returncode == 0
+
+
+def _stderr_of(argv: list[str], *, terminal: bool) -> str:
+    """What ``argv`` writes to stderr: a pipe, or (``terminal``) a 100-column pseudo-terminal."""
+    if not terminal:
+        return subprocess.run(argv, capture_output=True, text=True, timeout=300).stderr
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # EIO: the child closed its end
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(master)
+    assert proc.wait(timeout=300) == 0
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_run_draws_its_progress_bar_on_a_terminal_only(tmp_path: Path) -> None:
+    """One policy for every bar (treeik.progress): drawn on a terminal, nothing in a pipe or a
+    log. 20,000 samples of the 2R circle keep the loop past the bar's 2 s delay (6 s here)."""
+    argv = [str(Path(sys.executable).parent / "treeik"), "run", "2r_circle", "--rate", "500"]
+    argv += ["--duration", "40", "--no-plots", "--out"]
+    piped = _stderr_of([*argv, str(tmp_path / "piped")], terminal=False)
+    assert piped == "", piped  # was: the bar's redraws, \r-separated, into the pipe
+    drawn = _stderr_of([*argv, str(tmp_path / "tty")], terminal=True)
+    assert "2r_circle [poe]" in drawn and "sample/s" in drawn, drawn
+
+
+def test_every_progress_bar_comes_from_treeik_progress() -> None:
+    """No module but treeik/progress.py imports tqdm: the terminal-only rule is in one place."""
+    src = REPO / "src" / "treeik"
+    importers = sorted(
+        p.relative_to(src).as_posix()
+        for p in src.rglob("*.py")
+        if re.search(r"^\s*(from tqdm\b|import tqdm\b)", p.read_text(encoding="utf-8"), re.M)
+    )
+    assert importers == ["progress.py"]
+
+
+def test_help_points_at_what_an_installed_treeik_has(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--help`` names no repository path a pip user lacks (docs/..., scripts/...); the
+    ``python -m pydoc`` modules it names instead exist and document what it says they do."""
+    from treeik.cli import COMMANDS
+
+    texts = []
+    for argv in [[], *([name] for names in COMMANDS.values() for name in names)]:
+        code, out, _ = cli(capsys, [*argv, "--help"])
+        assert code == 0
+        texts.append(out)
+    text = "\n".join(texts)
+    assert re.findall(r"\b(?:docs|scripts|tests)/\S*", text) == []
+    named = set(re.findall(r"\btreeik(?:\.\w+)+", text.replace("\n", " ")))
+    assert {"treeik.scenario", "treeik.solvers.task_specs", "treeik.retarget.mapping"} <= named
+    for module in named:  # each documents its format: a docstring with a TOML example
+        doc = importlib.import_module(module).__doc__ or ""
+        assert len(doc) > 1000, module
+
+
+def test_run_table_shows_tiny_errors_with_their_exponent(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """The POE run of the 2R circle ends ~1e-13 m off: the table prints that figure as
+    metrics.json has it, not ``0.000e+00`` (an exact zero it is not)."""
+    code, out, _ = cli(capsys, ["run", "2r_circle", "--no-plots", "--out", str(tmp_path)])
+    assert code == 0
+    frames = json.loads((tmp_path / "metrics.json").read_text())["frames"]["tool"]
+    tiny = frames["max_position_error_m"], frames["rms_position_error_m"]
+    assert all(0 < e < 1e-12 for e in tiny), tiny  # the case this test is about
+    row = next(line for line in out.splitlines() if line.startswith("tool "))
+    assert row.split()[1:3] == [f"{e:.3e}" for e in tiny]

@@ -343,3 +343,32 @@ def test_readme_layout_lists_every_module() -> None:
     assert {m for m in modules if m not in layout} == set()
     for folder in ("models/", "scenarios/", "scripts/", "tests/", "tests/models/", "docs/"):
         assert f"\n{folder}" in layout, folder
+
+
+def test_readme_poe_vs_mujoco_table_is_what_the_script_prints(tree: Path) -> None:
+    """The README's output of ``scripts/poe_vs_mujoco.py`` (the block after its command) is
+    the script's: the same models, frame and configuration counts, and worst differences
+    within a factor 4 (round-off of order 1e-15 may differ between machines)."""
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    at = readme.index(".venv/bin/python scripts/poe_vs_mujoco.py\n```")
+    shown = readme[readme.index("```text\n", at) + 8 :]
+    shown = shown[: shown.index("```")].splitlines()
+    proc = subprocess.run(
+        [sys.executable, "scripts/poe_vs_mujoco.py"],
+        cwd=tree,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    printed = proc.stdout.splitlines()
+    assert len(printed) == len(shown) and printed[0] == shown[0]
+    for got, doc in zip(printed[1:], shown[1:], strict=True):
+        g, d = got.split(), doc.split()
+        assert len(g) == len(d), (got, doc)
+        for a, b in zip(g, d, strict=True):
+            if re.fullmatch(r"\d\.\de-\d\d", b):  # a measured difference, like 8.9e-15
+                assert 0.25 <= float(a) / float(b) <= 4.0, (got, doc)
+            else:  # names, counts, the bound
+                assert a == b, (got, doc)

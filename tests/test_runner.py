@@ -250,12 +250,23 @@ def test_sample_count_past_the_limit_is_refused_before_allocating() -> None:
 def test_progress_bar_from_tqdm_on_stderr(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    import io
+    import sys
+
     import treeik.runner as runner
 
+    class Terminal(io.StringIO):  # the bar draws on a terminal only (treeik.progress)
+        def isatty(self) -> bool:
+            return True
+
     monkeypatch.setattr(runner, "PROGRESS_AFTER_S", 0.0)
+    captured = sys.stderr
+    monkeypatch.setattr(sys, "stderr", terminal := Terminal())
     _parts_run(progress=True)
-    err = capsys.readouterr().err
+    err = terminal.getvalue()
     assert "sample" in err and "%|" in err, err  # tqdm's bar: "parts [qp]: 50%|█████  | ..."
+    monkeypatch.setattr(sys, "stderr", captured)
+    _parts_run(progress=True)  # stderr captured, not a terminal: no bar
     _parts_run(progress=False)
     assert capsys.readouterr().err == ""
 

@@ -27,8 +27,24 @@ if TYPE_CHECKING:
     from treeik.runner import RunResult
 
 _DPI = 110
+#: matplotlib's ten categorical colours; :func:`distinct_styles` repeats them with other dashes.
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+            "tab:pink", "tab:gray", "tab:olive", "tab:cyan")  # fmt: skip
+_DASHES = ("-", "--", ":", "-.")
 # Below this, errors are drawn at this floor so a log axis can show exact tracking.
 _ERROR_FLOOR = 1e-16
+
+
+def distinct_styles(n: int) -> list[dict[str, str]]:
+    """``n`` line styles (``color``, ``ls``) told apart in a legend: the ten categorical colours
+    solid, then dashed, dotted and dash-dotted (40 distinct; more repeat).
+
+    >>> styles = distinct_styles(13)
+    >>> len({(s["color"], s["ls"]) for s in styles}), styles[10]
+    (13, {'color': 'tab:blue', 'ls': '--'})
+    """
+    k = len(_COLOURS)
+    return [{"color": _COLOURS[i % k], "ls": _DASHES[(i // k) % len(_DASHES)]} for i in range(n)]
 
 
 def is_planar(result: RunResult, tol: float = 1e-9) -> bool:

@@ -35,7 +35,6 @@ pair, samples in penetration) and ``collision.png``.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -44,12 +43,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from tqdm import tqdm
 
 from treeik import trajectories as tr
 from treeik.errors import ScenarioError
 from treeik.jsonio import dumps
 from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
+from treeik.progress import progress_bar
 from treeik.scenario import Scenario, Tolerance, check_sample_count
 from treeik.solvers.base import Solver, Target, pose_errors
 from treeik.solvers.collision import CollisionPairs, pair_distances, select_pairs
@@ -445,15 +444,12 @@ def run(
             "message": res.message,
         }
 
-    bar = tqdm(
-        total=n,
+    bar = progress_bar(
+        n,
         desc=f"{scenario.name} [{spec.name}]",
         unit="sample",
-        file=sys.stderr,
-        disable=not progress,
+        enabled=progress,
         delay=PROGRESS_AFTER_S,  # short runs show no bar at all
-        mininterval=0.2,
-        leave=False,
     )
     loop_start = time.perf_counter()
     failed_ticks, last_failure = 0, None

@@ -10,19 +10,17 @@ again, it is recorded failed with its reason and the batch goes on.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from tqdm import tqdm
-
 from treeik.batch.files import remove_leftovers
 from treeik.batch.jobs import Job, Reply, Task
 from treeik.batch.manifest import Manifest
 from treeik.errors import BatchError
+from treeik.progress import progress_bar
 
 #: Attempts per task: the first and one retry.
 MAX_ATTEMPTS = 2
@@ -115,15 +113,11 @@ def run_batch(
     """
     summary = Summary(executor.name, executor.workers)
     emit = on_event or (lambda *_: None)
-    bar = tqdm(
-        total=total_units,
+    bar = progress_bar(
+        total_units,
         unit=job.unit,
         desc=f"{job.kind} [{executor.name} x{executor.workers}]",
-        file=sys.stderr,
-        disable=None if progress else True,  # None: off unless stderr is a terminal
-        mininterval=0.2,
-        dynamic_ncols=True,
-        leave=False,
+        enabled=progress,
     )
     retries: deque[Task] = deque()
     pending: deque[Reply] = deque()  # replies not yet settled

@@ -38,13 +38,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
 from treeik.bench.config import SEED_FRAMES, BenchConfig
 from treeik.bench.problems import write_targets_file
 from treeik.bench.timing import advance
 from treeik.model import load_model
+from treeik.progress import tqdm
 
 TARGET_SPEEDUP = 1.8  # 2 workers over 1, at least (issue 16)
 WORKERS = (1, 2)

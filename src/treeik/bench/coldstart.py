@@ -34,10 +34,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from treeik.bench.config import W_COLD, BenchConfig
 from treeik.bench.timing import advance, summary
+from treeik.progress import tqdm
 
 # The README's example: E1, E2, E3 of the seed tree at once, position-only.
 SOLVE_ARGS = (

@@ -9,12 +9,12 @@ import warnings
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from treeik.bench.config import DT, JUDGED_BACKEND, W_STEP, BenchConfig
 from treeik.bench.problems import qp_settings, stock_mink_problem, targets_at
 from treeik.bench.timing import interleaved_times, paired_ratio, summary
 from treeik.model import RobotModel, load_model
+from treeik.progress import tqdm
 
 #: The hand-sweep scenario's collision setting (scenarios/humanoid_hand_sweep.toml).
 SETTING = {"pairs": "self", "minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}

@@ -12,12 +12,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from tqdm import tqdm
 
 from treeik.bench.config import TOL_POS, TOL_ROT, BenchConfig
 from treeik.bench.problems import make_bench_solver, solver_available, static_problems
 from treeik.bench.timing import advance, paired_ratio, summary
 from treeik.model import RobotModel, load_model
+from treeik.progress import tqdm
 from treeik.solvers.base import Target, pose_errors, within_tolerance
 
 

@@ -20,10 +20,9 @@ import statistics
 import time
 from typing import Any
 
-from tqdm import tqdm
-
 from treeik.bench.config import BenchConfig
 from treeik.bench.timing import advance
+from treeik.progress import tqdm
 
 TARGET_FPS = 2000.0  # frames/s, single process, at least
 TARGET_FPS_COLLISION = 1000.0

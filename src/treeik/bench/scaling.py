@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from treeik.bench.config import DT, BenchConfig, w_scaling
 from treeik.bench.problems import (
@@ -24,6 +23,7 @@ from treeik.bench.problems import (
 )
 from treeik.bench.static import run_static, summarize_static
 from treeik.bench.timing import advance, interleaved_times, paired_ratio, summary
+from treeik.progress import tqdm
 
 
 def scaling_sizes(cfg: BenchConfig) -> list[tuple[int, int]]:

@@ -11,7 +11,6 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from tqdm import tqdm
 
 from treeik.bench.config import (
     REPORT_DAMPING,
@@ -25,6 +24,7 @@ from treeik.bench.config import (
 from treeik.bench.problems import make_bench_solver, solver_available, static_problems
 from treeik.bench.timing import advance, summary
 from treeik.model import RobotModel, load_model
+from treeik.progress import tqdm
 from treeik.solvers.base import Target, pose_errors, within_tolerance
 
 

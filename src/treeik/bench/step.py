@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from treeik.bench.config import (
     DT,
@@ -33,6 +32,7 @@ from treeik.bench.problems import (
 )
 from treeik.bench.timing import advance, interleaved_times, paired_ratio, summary
 from treeik.model import RobotModel, load_model
+from treeik.progress import tqdm
 from treeik.solvers.base import validate_target
 
 

@@ -11,13 +11,14 @@ import cProfile
 import io
 import math
 import pstats
-import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
+
+from treeik.progress import progress_bar as _bar
+from treeik.progress import tqdm
 
 
 def progress_bar(total: int, enabled: bool = True) -> tqdm:
@@ -27,13 +28,12 @@ def progress_bar(total: int, enabled: bool = True) -> tqdm:
     logs, pipes and captured output stay clean. tqdm redraws at most 10 times a second: drawing
     costs no measurable time.
     """
-    return tqdm(
-        total=max(1, total),
-        disable=None if enabled else True,
-        file=sys.stderr,
+    return _bar(
+        max(1, total),
         unit="u",
+        enabled=enabled,
         mininterval=0.1,
-        dynamic_ncols=True,
+        leave=True,
         bar_format="{l_bar}{bar}| {elapsed}<{remaining} {postfix}",
     )
 

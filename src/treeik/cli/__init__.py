@@ -66,6 +66,13 @@ def build_parser(
             "Multi-end-effector inverse kinematics for branched robots: MuJoCo models, mink's QP "
             "and a POE Newton-Raphson baseline. Units: metres and radians; quaternions wxyz."
         ),
+        epilog=(
+            "Each command has --help. The file formats are documented in the installed modules: "
+            "python -m pydoc treeik.scenario (scenario files), treeik.solvers.task_specs "
+            "(--tasks), treeik.retarget.mapping (--map), treeik.solvers.collision (--collision); "
+            "the API: python -m pydoc treeik. The guides (README.md and its docs folder) are in "
+            "treeik's source repository."
+        ),
     )
     from treeik import __version__
 

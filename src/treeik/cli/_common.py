@@ -104,10 +104,18 @@ def print_json(obj: Any) -> None:
 
 
 def cell(x: float | None, spec: str = ".6g") -> str:
-    """A number as a table cell: ``-`` for ``None`` (not measured), round-off below 1e-12 as 0."""
+    """A number as a table cell: ``-`` for ``None`` (not measured). In fixed and general
+    formats (coordinates) round-off below 1e-12 shows as 0; an exponent format (``.3e``, errors)
+    shows the value itself, so that a tiny error never reads as an exact zero.
+
+    >>> cell(1.9e-13, ".3e"), cell(-3e-17), cell(None)
+    ('1.900e-13', '0', '-')
+    """
     if x is None:
         return "-"
-    x = 0.0 if abs(x) < 1e-12 else float(x)
+    x = float(x)
+    if abs(x) < 1e-12 and not spec.lower().endswith("e"):
+        x = 0.0
     return format(x, spec)
 
 
@@ -138,7 +146,9 @@ def table(
 
 def add_collision_arguments(p: argparse.ArgumentParser) -> None:
     """``--collision`` and its distances (``treeik solve``, ``treeik drag``)."""
-    g = p.add_argument_group("collision avoidance (qp solver; docs/collision.md)")
+    g = p.add_argument_group(
+        "collision avoidance (qp solver; python -m pydoc treeik.solvers.collision)"
+    )
     g.add_argument(
         "--collision",
         metavar="self|A:B,...",

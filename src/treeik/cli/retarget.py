@@ -20,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "then solve the first frame statically and every later frame with warm-started QP "
             "ticks at the clip's rate (joint position and speed limits held). Without --map, "
             "the bundled map for the clip's naming dialect (CMU or LAFAN1, from its joint names) "
-            "and the robot is used (docs/retargeting.md tells how to write one). Writes "
+            "and the robot is used (how to write one: python -m pydoc treeik.retarget.mapping). "
+            "Writes "
             "motion.npz, motion.csv, metrics.json and plots into --out, all at once. Exit 0 "
             "when done, 2 on bad input."
         ),

@@ -18,7 +18,10 @@ from treeik.solvers.registry import check_backend, solver_names
 if TYPE_CHECKING:  # the runner (SciPy, the solvers) is imported when a command runs
     from treeik.runner import RunResult, TickCallback
 
-SCENARIO_HELP = "scenario TOML file or bundled scenario name, e.g. 2r_circle (docs/scenarios.md)"
+SCENARIO_HELP = (
+    "scenario TOML file or bundled scenario name, e.g. 2r_circle (the file format: python -m "
+    "pydoc treeik.scenario)"
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -64,7 +64,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--tasks",
         metavar="FILE",
         help="TOML file of [[tasks]] and [[limits]] tables: mink task and limit classes by "
-        "name and their arguments, added to the QP beside the targets (see docs/scenarios.md)",
+        "name and their arguments, added to the QP beside the targets (python -m pydoc "
+        "treeik.solvers.task_specs)",
     )
     add_collision_arguments(p)
     p.add_argument("--q0", help="start qpos v1,v2,... (length nq; radians, metres)")

@@ -8,7 +8,7 @@
 * ``metrics.json``: :func:`treeik.retarget.metrics.compute_metrics` and the timings.
 * ``keypoint_errors.png`` (error of each keypoint over time), ``feet.png`` (contact keypoint
   heights with the detected contact phases shaded), ``joint_speeds.png`` (each joint's speed
-  as a share of its limit).
+  as a share of its limit, the DoFs nearest their limits named).
 
 Everything is written into a temporary folder beside ``out_dir`` and renamed into place, so
 ``out_dir`` holds either the complete set or (on any error) nothing new.
@@ -123,15 +123,33 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
 
 
-def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
-    """Distance of each robot point from its target over time [m]."""
+def dof_names(result: RetargetResult) -> list[str]:
+    """One name per velocity DoF (the columns of :func:`joint_speeds`): ``root_vx .. root_wz``
+    for a free joint, ``name_wx ..`` for a ball, ``name`` for a hinge or slide."""
+    names: list[str] = []
+    for j in result.model.joints:
+        if j.type == "free":
+            names += [f"{j.name}_{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz")]
+        elif j.type == "ball":
+            names += [f"{j.name}_{a}" for a in ("wx", "wy", "wz")]
+        else:
+            names.append(j.name)
+    return names
+
+
+def keypoint_errors_figure(result: RetargetResult) -> Any:
+    """The figure of :func:`plot_keypoint_errors`: one line per keypoint, no two styled alike."""
+    from treeik.plots import distinct_styles  # imports matplotlib: only when plotting
+
     plt = pyplot()
     t = np.arange(result.qpos.shape[0]) / result.fps
     err = np.linalg.norm(result.robot_points - result.keypoints, axis=-1)
     fig, ax = plt.subplots(figsize=(10, 4.5))
-    for i, name in enumerate(result.source_names):
-        if result.map.keypoints[i].position_cost > 0:
-            ax.plot(t, err[:, i] * 1000, lw=1, label=name)
+    shown = [
+        i for i in range(len(result.source_names)) if result.map.keypoints[i].position_cost > 0
+    ]
+    for i, style in zip(shown, distinct_styles(len(shown)), strict=True):
+        ax.plot(t, err[:, i] * 1000, lw=1.1, label=result.source_names[i], **style)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("keypoint error [mm]")
     rms = result.metrics["keypoint_rms_m"] * 1000
@@ -139,8 +157,14 @@ def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=4, loc="upper right")
     fig.tight_layout()
+    return fig
+
+
+def plot_keypoint_errors(result: RetargetResult, path: Path) -> Path:
+    """Distance of each robot point from its target over time [m]."""
+    fig = keypoint_errors_figure(result)
     fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
+    pyplot().close(fig)
     return path
 
 
@@ -167,24 +191,44 @@ def plot_feet(result: RetargetResult, path: Path) -> Path:
     return path
 
 
-def plot_joint_speeds(result: RetargetResult, path: Path) -> Path:
-    """Each DoF's |speed| as a share of its limit (1 = at the limit)."""
+#: DoFs named in the joint-speed plot's legend: those that come closest to their limits.
+NAMED_DOFS = 8
+
+
+def joint_speeds_figure(result: RetargetResult) -> Any:
+    """The figure of :func:`plot_joint_speeds`: the :data:`NAMED_DOFS` DoFs nearest their
+    limits in colour, named in the legend with their peak; the others grey."""
+    from treeik.plots import distinct_styles  # imports matplotlib: only when plotting
+
     plt = pyplot()
     v = joint_speeds(result.model, result.qpos, result.fps)
     ratio = np.abs(v) / result.speed_limits[None] if v.size else np.zeros((0, 0))
     t = np.arange(1, result.qpos.shape[0]) / result.fps
     fig, ax = plt.subplots(figsize=(10, 4.5))
     if ratio.size:
-        ax.plot(t, ratio, lw=0.8, alpha=0.7)
-        ax.plot(t, ratio.max(axis=1), color="black", lw=1.5, label="largest")
-    ax.axhline(1.0, color="tab:red", ls="--", lw=1.2, label="limit")
+        peak = ratio.max(axis=0)
+        top = [int(d) for d in np.argsort(-peak, kind="stable")[:NAMED_DOFS]]
+        others = [d for d in range(ratio.shape[1]) if d not in top]
+        if others:
+            ax.plot(t, ratio[:, others], color="0.7", lw=0.6)
+            ax.plot([], [], color="0.7", lw=0.6, label=f"{len(others)} other DoFs")
+        names = dof_names(result)
+        for d, style in zip(top, distinct_styles(len(top)), strict=True):
+            ax.plot(t, ratio[:, d], lw=1.1, label=f"{names[d]} (peak {peak[d]:.2f})", **style)
+    ax.axhline(1.0, color="black", ls="--", lw=1.2, label="limit")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("|speed| / limit")
-    ax.set_ylim(0, 1.1)
+    ax.set_ylim(0, 1.5)  # room above the limit for the legend
     ax.set_title("joint speeds against their limits (every DoF)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=7, ncol=2, loc="upper center")
     fig.tight_layout()
+    return fig
+
+
+def plot_joint_speeds(result: RetargetResult, path: Path) -> Path:
+    """Each DoF's |speed| as a share of its limit (1 = at the limit)."""
+    fig = joint_speeds_figure(result)
     fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
+    pyplot().close(fig)
     return path

@@ -21,7 +21,6 @@ The pipeline, one clip at a time:
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -30,10 +29,10 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from tqdm import tqdm
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
+from treeik.progress import progress_bar
 from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.contacts import (
     ContactSettings,
@@ -347,15 +346,12 @@ def retarget(
     )
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
-    bar = tqdm(
-        total=T,
+    bar = progress_bar(
+        T,
         desc=f"retarget {Path(motion.source).name}",
         unit="frame",
-        file=sys.stderr,
-        disable=not progress,
+        enabled=progress,
         delay=PROGRESS_AFTER_S,
-        mininterval=0.2,
-        leave=False,
     )
     t0, c0 = time.perf_counter(), time.process_time()
     try:

@@ -1,0 +1,52 @@
+"""The one progress-bar policy of every long run: a tqdm bar on stderr when stderr is a terminal,
+nothing otherwise (pipes, log files, captured output stay clean).
+
+tqdm's ``disable=None`` is that rule (tqdm checks ``isatty()`` on its file); ``enabled=False``
+turns the bar off even on a terminal (``--json`` output, a viewer's run).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from tqdm import tqdm
+
+__all__ = ["progress_bar", "tqdm"]
+
+
+def progress_bar(
+    total: int | None,
+    *,
+    desc: str | None = None,
+    unit: str = "it",
+    enabled: bool = True,
+    delay: float = 0.0,
+    mininterval: float = 0.2,
+    leave: bool = False,
+    **options: Any,
+) -> tqdm:
+    """A bar on stderr for ``total`` units, drawn only on a terminal and when ``enabled``.
+
+    Args:
+        total: units of work (``None``: unknown, a counter).
+        desc: the label before the bar.
+        unit: what one unit is ("frame", "sample", ...).
+        enabled: ``False`` draws nothing even on a terminal.
+        delay: seconds [s] before the bar first shows (short runs show none).
+        mininterval: seconds [s] between redraws at most.
+        leave: keep the finished bar on screen.
+        **options: further tqdm keywords (``bar_format``, ...).
+    """
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        file=sys.stderr,
+        disable=None if enabled else True,  # None: off unless stderr is a terminal
+        delay=delay,
+        mininterval=mininterval,
+        leave=leave,
+        dynamic_ncols=True,
+        **options,
+    )
