@@ -1,11 +1,12 @@
 """Every Python example the documents show runs: the fenced ``python`` blocks of README.md and
 docs/*.md, as a reader would paste them.
 
-A document's blocks run in order in one fresh interpreter (a subprocess per document, in a
-temporary copy of the documents, models and scenarios, with a timeout), as a reader pasting them
-one after the other into one Python session: later blocks use the names earlier ones define
-(README's second example uses the first's ``model``). Each block is its own test; a block fails
-on its own exception, with the traceback pointing at the document's line. A block that needs a
+A document's blocks run in order in one fresh interpreter (a subprocess per document, with a
+timeout, in a temporary folder that holds only the documents, as a ``pip install`` user's
+would), as a reader pasting them one after the other into one Python session: later blocks use
+the names earlier ones define (README's second example uses the first's ``model``). Each block
+is its own test; a block fails on its own exception, with the traceback pointing at the
+document's line. A block that needs a
 file the document's shell commands make gets those commands first (:data:`SETUP`, each checked
 to be one the document shows). Servers in the examples listen on port 0 (:data:`REPLACE`).
 The blocks this file cannot run are listed in :data:`NOT_RUN` with the reason.
@@ -27,8 +28,9 @@ import pytest
 from conftest import REPO
 from test_docs_commands import COMMANDS, DOCS, fenced_blocks
 
-#: What is copied into the temporary folder a document's examples run in.
-COPY = ("README.md", "docs", "models", "scenarios")
+#: What is copied into the otherwise empty folder a document's examples run in: the documents
+#: only (for the tracebacks' lines), no models or scenarios, as for a user of ``pip install``.
+COPY = ("README.md", "docs")
 #: Shell commands of a document run before its Python blocks (files its examples read).
 SETUP = {
     "docs/retargeting.md": [
