@@ -20,6 +20,7 @@ LAYERS: dict[str, int] = {
     "lazy": 0,
     "atomic": 0,
     "tomlio": 0,
+    "progress": 0,  # the one progress-bar policy (tqdm)
     "resources": 1,
     "model": 1,
     "poe": 2,

@@ -22,9 +22,10 @@ from treeik.model import RobotModel
 from treeik.retarget.automap import NotHumanoidError, automatic_map, find_landmarks, map_text
 from treeik.retarget.mapping import bundled_map, load_map
 from treeik.retarget.pipeline import load_robot
+from treeik.retarget.samples import sample_clip
 
 ROOT = Path(__file__).resolve().parents[1]
-CLIP = ROOT / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
+CLIP = sample_clip()
 TOL = 0.02  # [m]: a found landmark's point against the hand-written one
 SEEDS = range(40)  # generated humanoids
 CMU_JOINTS = ["Hips", "LHipJoint", "LeftUpLeg", "LeftToeBase", "Spine1", "Head"]

@@ -28,9 +28,9 @@ from treeik.batch.solve import check_targets_file
 from treeik.cli import main
 from treeik.errors import BatchError
 from treeik.model import load_model
+from treeik.retarget.samples import sample_clip
 
-DATA = Path(__file__).parent / "data"
-WALK = DATA / "cmu_12_01_walk_1s.bvh"
+WALK = sample_clip()
 
 
 def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

@@ -39,6 +39,7 @@ from treeik.errors import (
     UnsupportedJointError,
 )
 from treeik.model import load_model
+from treeik.retarget.samples import sample_clip
 from treeik.solvers import make_solver, make_target
 from treeik.solvers.base import Target, check_targets
 
@@ -123,7 +124,7 @@ def files() -> Iterator[dict[str, Path]]:
 DEEP = "x = " + "[" * 3000 + "]" * 3000 + "\n"  # tomllib: RecursionError
 DEEP40 = "x = " + "[" * 40 + "]" * 40 + "\n"  # parses, but past MAX_DEPTH
 KEYPOINTS = "[[keypoints]]\nframe = 'pelvis'\nsource = 'Hips'\n"
-CLIP = REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh"
+CLIP = sample_clip()
 
 
 def _bad_inputs(root: Path, f: dict[str, Path], scenario) -> None:

@@ -4,7 +4,6 @@ against answers known by construction, and on the real pipeline's output."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -21,8 +20,8 @@ from treeik.retarget.quality import (
     judged_geoms,
     lowest_points,
 )
+from treeik.retarget.samples import sample_clip
 
-DATA = Path(__file__).resolve().parent / "data"
 FPS = 100.0
 
 
@@ -356,7 +355,7 @@ def test_limb_angles_against_a_known_rotation(humanoid):
 def test_the_pipeline_reports_the_figures_checked_against_mujoco_and_the_bvh(robot):
     """The walk retargeted: the floor figures equal MuJoCo's distances from the floor plane of
     every judged geom, the limb angles the BVH's own joint positions against the robot's."""
-    motion = load_motion(DATA / "cmu_12_01_walk_1s.bvh")
+    motion = load_motion(sample_clip())
     r = retarget(motion, robot)
     m = r.metrics
     mj = r.model.mj

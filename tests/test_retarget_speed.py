@@ -8,7 +8,6 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 
 from treeik.errors import FrameNotFoundError, SolverError, TargetError
 from treeik.model import load_model, wxyz_to_rotation
+from treeik.retarget.samples import sample_clip
 from treeik.solvers.base import Target, pose_track
 from treeik.solvers.qp import QPSolver
 
@@ -138,7 +138,7 @@ def test_retarget_reports_the_loop_rate_apart_from_its_start_up(tmp_path):
     """`treeik retarget` in a new process: the printed rate is the loop's after its first
     frame, the first frame (static solve, compiled kernels' load) reported apart as start-up;
     metrics.json has both (issue 25, item 12: 505 frames/s printed, the load counted in)."""
-    clip = Path(__file__).parent / "data" / "cmu_12_01_walk_1s.bvh"
+    clip = sample_clip()
     out = tmp_path / "walk"
     argv = ["retarget", str(clip), "--robot", "humanoid", "--out", str(out), "--no-plots"]
     proc = subprocess.run(

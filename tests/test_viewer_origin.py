@@ -286,9 +286,9 @@ def test_every_viewer_command_has_the_origin_rule_and_its_flags(
 ) -> None:
     """``treeik run --viz`` and ``treeik retarget --viz`` serve viewers too: a foreign page is
     refused there as in ``drag``, and ``--allow-origin`` opens it."""
-    from conftest import REPO
+    from treeik.retarget.samples import sample_clip
 
-    clip = str(REPO / "tests" / "data" / "cmu_12_01_walk_1s.bvh")
+    clip = str(sample_clip())
     args = [clip if a == "CLIP" else a for a in command]
     if args[0] == "retarget":
         args += ["--out", str(tmp_path / "out")]
