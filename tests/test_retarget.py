@@ -292,3 +292,23 @@ def test_a_truncated_bvh_or_an_empty_clip_is_refused_by_file_and_line(capsys, tm
                                     str(tmp_path / "o")])  # fmt: skip
     assert code == 2 and "empty.npz" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_a_robot_that_never_moved_exits_1(capsys, tmp_path: Path) -> None:
+    """Every QP tick failing (an empty joint box: the knee's range narrower than the QP's
+    margins) leaves the robot where its first frame put it: the run says so and exits 1
+    instead of passing it for a retargeted motion (exit 0 before)."""
+    from treeik.resources import bundled_model
+
+    xml = bundled_model("humanoid").read_text(encoding="utf-8")
+    knee = 'name="left_knee" axis="0 1 0" range="0 2.35"'
+    assert knee in xml
+    robot = tmp_path / "humanoid.xml"
+    robot.write_text(xml.replace(knee, knee.replace("0 2.35", "0 1e-7")), encoding="utf-8")
+    out = tmp_path / "out"
+    argv = ["retarget", str(sample_clip()), "--robot", str(robot), "--no-plots", "--out", str(out)]
+    code, _, err = run_cli(capsys, argv)  # no bundled map fits the copy: the automatic one
+    assert code == 1, err
+    assert err.strip().splitlines()[-1].startswith("treeik retarget: error: ")
+    assert "never moved" in err and (out / "metrics.json").is_file()
+    assert json.loads((out / "metrics.json").read_text())["failed_ticks"] > 100
