@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     "atomic": 0,
     "tomlio": 0,
     "progress": 0,  # the one progress-bar policy (tqdm)
+    "rotations": 0,  # the one quaternion ↔ matrix conversion (MuJoCo, scipy)
     "resources": 1,
     "model": 1,
     "poe": 2,

@@ -18,6 +18,7 @@ import numpy as np
 from treeik.errors import ConfigurationError, FrameNotFoundError, ModelError, closest_first
 from treeik.resources import bundled_model, bundled_models
 from treeik.resources import models_dir as models_dir  # re-exported: its old home
+from treeik.rotations import matrix_to_quat, quat_to_matrix
 
 FRAME_KINDS = ("site", "body", "geom")
 
@@ -368,18 +369,10 @@ def frame_jacobian(model: mujoco.MjModel, data: mujoco.MjData, frame: Frame) -> 
     return jac
 
 
-def rotation_to_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix."""
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=float).reshape(9))
-    return quat if quat[0] >= 0 else -quat
-
-
-def wxyz_to_rotation(wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, np.asarray(wxyz, dtype=float))
-    return R.reshape(3, 3)
+#: Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (:mod:`treeik.rotations`).
+rotation_to_wxyz = matrix_to_quat
+#: Rotation matrix of a unit quaternion (w, x, y, z) (:mod:`treeik.rotations`).
+wxyz_to_rotation = quat_to_matrix
 
 
 def load_model(spec: str | os.PathLike[str]) -> RobotModel:

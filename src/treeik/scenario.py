@@ -56,6 +56,7 @@ from treeik.model import (
     wxyz_to_rotation,
 )
 from treeik.resources import scenario_path
+from treeik.rotations import matrix_to_quat
 from treeik.solvers.base import MAX_ITERATIONS
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.registry import SOLVERS, solver_class, solver_names, solver_settings
@@ -810,8 +811,7 @@ def _obstacles(r: _Reader, model: RobotModel) -> tuple[RobotModel, tuple[str, ..
         rot = _quaternion(o, o.key("orientation"), wxyz)
         rgba = o.vector("rgba", 4, [0.8, 0.3, 0.3, 0.6])
         o.finish()
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, rot.ravel())
+        quat = matrix_to_quat(rot, canonical=False)
         full = np.zeros(3)
         full[: size.size] = size
         spec.worldbody.add_geom(

@@ -36,6 +36,7 @@ import numpy as np
 from treeik.errors import ConfigurationError, UnsupportedJointError
 from treeik.model import Frame, RobotModel, frame_pose, rotation_to_wxyz, wxyz_to_rotation
 from treeik.poe.kernels import exp_prefix, frame_poses, screw_scales, space_columns
+from treeik.rotations import normalize, quat_to_matrix
 
 # Locked (free/ball) coordinates may differ from q_ref by this much [rad or m, quaternion units].
 _LOCK_TOL = 1e-9
@@ -209,7 +210,7 @@ class PoeTree:
         th = np.empty(self.n)
         th[self._lin] = q[self._lin_adr] - self.q_ref[self._lin_adr]
         for i, a, R_ref_T in self._free_rot:
-            th[i : i + 3] = _euler_xyz(_quat_to_rotation(q[a : a + 4]) @ R_ref_T)
+            th[i : i + 3] = _euler_xyz(quat_to_matrix(normalize(q[a : a + 4])) @ R_ref_T)
         return th
 
     def qpos(self, theta: np.ndarray) -> np.ndarray:
@@ -303,19 +304,6 @@ class PoeTree:
 
 
 _FREE_AXES = ("x", "y", "z", "rx", "ry", "rz")
-
-
-def _quat_to_rotation(wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion (w, x, y, z), normalised first (as MuJoCo reads qpos)."""
-    w, x, y, z = wxyz.tolist()
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array(
-        [
-            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
-        ]
-    )
 
 
 def _rot_xyz(a: float, b: float, c: float) -> np.ndarray:

@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
 from treeik.retarget.motion import (
@@ -46,6 +45,7 @@ from treeik.retarget.motion import (
     quat_to_matrices,
     write_atomic,
 )
+from treeik.rotations import matrix_to_euler
 
 #: Metres per file unit of the length units BVH files come in.
 UNITS: dict[str, float] = {
@@ -533,7 +533,7 @@ def write_bvh(
             R_local = np.swapaxes(R_parent, -1, -2) @ Rw[:, j]
             with warnings.catch_warnings():  # gimbal lock: the angles still give the rotation
                 warnings.simplefilter("ignore", UserWarning)
-                columns.append(Rotation.from_matrix(R_local).as_euler(order, degrees=True))
+                columns.append(matrix_to_euler(R_local, order, degrees=True))
             kids = children[j]
             for k in kids:
                 block(k, depth + 1)

@@ -39,6 +39,7 @@ import numpy as np
 
 from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
+from treeik.rotations import quat_to_matrix
 from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number, read_toml
 
 __all__ = [
@@ -283,9 +284,7 @@ def robot_with_points(model: RobotModel, m: RetargetMap) -> RobotModel:
             pos, quat = mj.geom_pos[frame.id], mj.geom_quat[frame.id]
         else:
             body, pos, quat = frame.id, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
-        R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, quat)
-        point = pos + R.reshape(3, 3) @ np.asarray(k.offset)
+        point = pos + quat_to_matrix(quat) @ np.asarray(k.offset)
         host = spec.worldbody if body == 0 else spec.body(mj.body(body).name)
         if host is None:
             raise MapError(f"{m.source}: frame {k.frame!r} is on an unnamed body")

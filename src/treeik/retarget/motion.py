@@ -24,6 +24,7 @@ import numpy as np
 
 from treeik import atomic
 from treeik.errors import MotionError, closest_first
+from treeik.rotations import matrix_to_quat, quat_to_matrix
 
 #: Frame rates a clip may have [Hz]: motion capture runs at 30-1,000 Hz. Sizes follow from the
 #: rate (the contact blend window is ``blend_s * fps`` frames), so ``Frame Time: 1e-12`` would
@@ -233,66 +234,10 @@ def _array(value: object, shape: tuple[int | None, ...], what: str, where: str) 
     return a
 
 
-def quat_to_matrices(wxyz: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` unit quaternions wxyz → ``(..., 3, 3)`` rotation matrices.
-
-    >>> quat_to_matrices(np.array([np.cos(0.25 * np.pi), 0.0, 0.0, np.sin(0.25 * np.pi)])).round(12)
-    array([[ 0., -1.,  0.],
-           [ 1.,  0.,  0.],
-           [ 0.,  0.,  1.]])
-    """
-    w, x, y, z = np.moveaxis(np.asarray(wxyz, dtype=float), -1, 0)
-    R = np.empty((*w.shape, 3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def matrices_to_quat(R: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` rotation matrices → ``(..., 4)`` unit quaternions wxyz with w ≥ 0.
-
-    Shepperd's method: each matrix uses the largest of 1 + trace and 1 + 2 R_ii - trace, so no
-    division is by a small number.
-    """
-    R = np.asarray(R, dtype=float)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    tr = m00 + m11 + m22
-    d21, d02, d10 = (
-        R[..., 2, 1] - R[..., 1, 2],
-        R[..., 0, 2] - R[..., 2, 0],
-        R[..., 1, 0] - R[..., 0, 1],
-    )
-    s01, s02, s12 = (
-        R[..., 0, 1] + R[..., 1, 0],
-        R[..., 0, 2] + R[..., 2, 0],
-        R[..., 1, 2] + R[..., 2, 1],
-    )
-    cases = np.stack([tr, m00, m11, m22], axis=-1)
-    k = np.argmax(cases, axis=-1)
-    q = np.empty((*tr.shape, 4))
-    # 4 q_i q_j products for each case, then divided by 4 q_k with q_k the largest component
-    cand = [
-        (1 + tr, d21, d02, d10),  # w largest
-        (d21, 1 + m00 - m11 - m22, s01, s02),  # x
-        (d02, s01, 1 - m00 + m11 - m22, s12),  # y
-        (d10, s02, s12, 1 - m00 - m11 + m22),  # z
-    ]
-    for c, terms in enumerate(cand):
-        sel = k == c
-        if np.any(sel):
-            big = np.sqrt(np.maximum(terms[c][sel], 1e-300))
-            for i in range(4):
-                q[sel, i] = terms[i][sel] / big
-    q *= 0.5
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0.0, -q, q)
+#: ``(..., 4)`` unit quaternions wxyz → ``(..., 3, 3)`` rotation matrices (its old name).
+quat_to_matrices = quat_to_matrix
+#: ``(..., 3, 3)`` rotation matrices → ``(..., 4)`` unit quaternions wxyz with w ≥ 0 (its old name).
+matrices_to_quat = matrix_to_quat
 
 
 def load_motion(

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
@@ -46,6 +45,7 @@ from treeik.retarget.contacts import (
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
+from treeik.rotations import matrix_to_quat
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
@@ -720,7 +720,7 @@ class _TargetStream:
         poses[..., 4:] = self.positions
         # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
         for t, j in np.argwhere(self.orientation_cost > 0):
-            mujoco.mju_mat2Quat(poses[t, j, :4], self.rotations[t, j].reshape(9))
+            poses[t, j, :4] = matrix_to_quat(self.rotations[t, j], canonical=False)
         self.track = pose_track(
             robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
         )

@@ -27,7 +27,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from treeik.errors import MotionError
 from treeik.retarget.bvh import shortest_rotation
@@ -38,6 +37,7 @@ from treeik.retarget.motion import (
     quat_to_matrices,
     save_motion,
 )
+from treeik.rotations import euler_to_matrix
 
 DIALECTS = ("cmu", "lafan1")
 MOTIONS = ("walk", "turn", "reach", "squat")
@@ -136,15 +136,15 @@ def skeleton(dialect: str) -> list[_Bone]:
 
 
 def _rx(a: np.ndarray) -> np.ndarray:
-    return Rotation.from_euler("x", np.asarray(a, float)[..., None]).as_matrix()
+    return euler_to_matrix("x", np.asarray(a, float)[..., None])
 
 
 def _ry(a: np.ndarray) -> np.ndarray:
-    return Rotation.from_euler("y", np.asarray(a, float)[..., None]).as_matrix()
+    return euler_to_matrix("y", np.asarray(a, float)[..., None])
 
 
 def _rz(a: np.ndarray) -> np.ndarray:
-    return Rotation.from_euler("z", np.asarray(a, float)[..., None]).as_matrix()
+    return euler_to_matrix("z", np.asarray(a, float)[..., None])
 
 
 def _smooth(x: np.ndarray) -> np.ndarray:

@@ -1,0 +1,137 @@
+"""Rotations: quaternion (w, x, y, z) ↔ 3×3 matrix, normalisation and Euler angles, in one place.
+
+treeik writes quaternions scalar first (wxyz, as MuJoCo does); scipy's ``Rotation`` takes them
+scalar last (xyzw). Every conversion treeik makes goes through this module, so that order is
+handled here only (tests/test_rotations.py checks that no other module calls ``mju_quat2Mat``,
+``mju_mat2Quat`` or ``scipy.spatial.transform.Rotation``).
+
+One quaternion or one matrix goes through MuJoCo's own conversion (``mju_quat2Mat``,
+``mju_mat2Quat``: about a microsecond, and the very numbers MuJoCo computes for qpos); stacks of
+them (``(..., 4)``, ``(..., 3, 3)``) through vectorised NumPy. The two agree to 1e-15 (tested).
+Euler angles are scipy's.
+
+>>> matrix_to_quat(quat_to_matrix(np.array([0.0, 0.0, 0.0, -1.0])))
+array([0., 0., 0., 1.])
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "matrix_to_quat",
+    "normalize",
+    "quat_to_matrix",
+]
+
+
+def normalize(wxyz: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` quaternions divided by their norms (each must be nonzero and finite).
+
+    Raises:
+        ValueError: a quaternion has a norm below 1e-9 or a non-finite entry.
+    """
+    q = np.asarray(wxyz, dtype=float)
+    # np.linalg.norm of a vector, not the row-wise sum: the bits callers have always had
+    norm = np.linalg.norm(q) if q.ndim == 1 else np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(norm < 1e-9):
+        raise ValueError("a quaternion has zero norm or a non-finite entry")
+    return q / norm
+
+
+def quat_to_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` unit quaternions (w, x, y, z) → ``(..., 3, 3)`` rotation matrices.
+
+    The quaternions must be unit (:func:`normalize` them first): they are read as given, and
+    for a unit quaternion MuJoCo's expressions (one quaternion) and 1 − 2(y² + z²), ... (a
+    stack) agree to 1e-15.
+
+    >>> quat_to_matrix(np.array([np.cos(0.25 * np.pi), 0.0, 0.0, np.sin(0.25 * np.pi)])).round(12)
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
+    q = np.asarray(wxyz, dtype=float)
+    if q.shape == (4,):
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, q)
+        return R.reshape(3, 3)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    R = np.empty((*w.shape, 3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray, *, canonical: bool = True) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices → ``(..., 4)`` unit quaternions (w, x, y, z).
+
+    ``canonical`` picks the sign with w ≥ 0 (q and −q are the same rotation); without it the
+    sign is the conversion's own (MuJoCo's for one matrix), as a solver's target path reads it.
+    Stacks use Shepperd's method: each matrix uses the largest of 1 + trace and
+    1 + 2 R_ii − trace, so no division is by a small number.
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R).reshape(9))
+        return -quat if canonical and quat[0] < 0 else quat
+    q = _shepperd(R)
+    return np.where(q[..., :1] < 0.0, -q, q) if canonical else q
+
+
+def _shepperd(R: np.ndarray) -> np.ndarray:
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    d21, d02, d10 = (
+        R[..., 2, 1] - R[..., 1, 2],
+        R[..., 0, 2] - R[..., 2, 0],
+        R[..., 1, 0] - R[..., 0, 1],
+    )
+    s01, s02, s12 = (
+        R[..., 0, 1] + R[..., 1, 0],
+        R[..., 0, 2] + R[..., 2, 0],
+        R[..., 1, 2] + R[..., 2, 1],
+    )
+    cases = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cases, axis=-1)
+    q = np.empty((*tr.shape, 4))
+    # 4 q_i q_j products for each case, then divided by 4 q_k with q_k the largest component
+    cand = [
+        (1 + tr, d21, d02, d10),  # w largest
+        (d21, 1 + m00 - m11 - m22, s01, s02),  # x
+        (d02, s01, 1 - m00 + m11 - m22, s12),  # y
+        (d10, s02, s12, 1 - m00 - m11 + m22),  # z
+    ]
+    for c, terms in enumerate(cand):
+        sel = k == c
+        if np.any(sel):
+            big = np.sqrt(np.maximum(terms[c][sel], 1e-300))
+            for i in range(4):
+                q[sel, i] = terms[i][sel] / big
+    q *= 0.5
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return q
+
+
+def euler_to_matrix(order: str, angles: np.ndarray, *, degrees: bool = False) -> np.ndarray:
+    """Rotation matrices of Euler angles ``(..., len(order))`` (scipy's convention: lower-case
+    axes extrinsic, upper-case intrinsic)."""
+    return Rotation.from_euler(order, angles, degrees=degrees).as_matrix()
+
+
+def matrix_to_euler(R: np.ndarray, order: str, *, degrees: bool = False) -> np.ndarray:
+    """Euler angles ``(..., len(order))`` of rotation matrices (scipy's convention; at gimbal
+    lock scipy warns and still returns angles that give the rotation)."""
+    return Rotation.from_matrix(R).as_euler(order, degrees=degrees)
