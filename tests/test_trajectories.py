@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -207,3 +209,27 @@ def test_via_orientation_is_scipys_slerp_at_the_scaled_time() -> None:
         s, _ = tr.time_scaling(tau, "quintic")
         expected = slerp(times[j] + s * (times[j + 1] - times[j])).as_matrix()
         np.testing.assert_allclose(via.sample(t).rotation, expected, atol=1e-12)
+
+
+def test_smoothstep_and_minimum_jerk_are_the_time_scalings_and_written_once() -> None:
+    from treeik.trajectories import minimum_jerk, smoothstep
+
+    tau = np.linspace(0.0, 1.0, 201)
+    for f, kind in ((smoothstep, "cubic"), (minimum_jerk, "quintic")):
+        scaled = [tr.time_scaling(float(t), kind)[0] for t in tau]
+        assert np.max(np.abs(f(tau) - scaled)) < 1e-14  # elementwise as for one float
+        assert f(0.0) == 0.0 and f(1.0) == 1.0 and f(0.5) == 0.5
+        h = 1e-5  # zero end velocity (and acceleration for the quintic) by finite differences
+        assert abs(f(h) / h) < 1e-4 and abs((1.0 - f(1.0 - h)) / h) < 1e-4
+    assert abs(minimum_jerk(2e-3) / 2e-3**2) < 0.03  # 10τ: no τ² term
+    # No module but trajectories writes either polynomial (contacts and synth use these).
+    src = Path(__file__).resolve().parents[1] / "src" / "treeik"
+    poly = re.compile(r"3 - 2 \*|3\.0 - 2\.0 \*|10\.0 - 15\.0|10 \* \w+\*\*3|\w+ \* \w+ \* \(3")
+    offenders = [
+        f"{p.relative_to(src)}:{n}"
+        for p in sorted(src.rglob("*.py"))
+        if p.name != "trajectories.py"
+        for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if poly.search(line)
+    ]
+    assert not offenders, offenders

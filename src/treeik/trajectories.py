@@ -23,6 +23,7 @@ import abc
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from scipy.interpolate import BPoly
@@ -39,16 +40,19 @@ __all__ = [
     "Trajectory",
     "TrajectorySample",
     "ViaPoints",
+    "minimum_jerk",
     "plane_axes",
     "report_circle",
     "report_line",
     "report_square",
     "sample_count",
     "sample_times",
+    "smoothstep",
     "time_scaling",
 ]
 
 TIME_SCALINGS = ("linear", "cubic", "quintic")
+_S = TypeVar("_S", float, np.ndarray)  # a scaling works on a float or elementwise
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,25 @@ def sample_count(duration: float, rate: float) -> int | float:
     return math.floor(x + 1e-9) + 1 if math.isfinite(x) else math.inf
 
 
+def smoothstep(tau: _S) -> _S:
+    """The cubic 0 → 1 on [0, 1]: 3τ² − 2τ³ (zero end velocity), of a float or an array.
+
+    >>> smoothstep(0.25)
+    0.15625
+    """
+    return 3 * tau**2 - 2 * tau**3
+
+
+def minimum_jerk(tau: _S) -> _S:
+    """The quintic 0 → 1 on [0, 1]: 10τ³ − 15τ⁴ + 6τ⁵ (zero end velocity and acceleration; the
+    minimum-jerk profile), of a float or an array.
+
+    >>> minimum_jerk(0.5)
+    0.5
+    """
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
 def time_scaling(tau: float, kind: str = "quintic") -> tuple[float, float]:
     """A time scaling s(τ) and ds/dτ for τ in [0, 1] (clamped outside).
 
@@ -148,8 +171,8 @@ def time_scaling(tau: float, kind: str = "quintic") -> tuple[float, float]:
     if kind == "linear":
         return tau, 1.0
     if kind == "cubic":
-        return 3 * tau**2 - 2 * tau**3, 6 * tau - 6 * tau**2
-    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5, 30 * tau**2 - 60 * tau**3 + 30 * tau**4
+        return smoothstep(tau), 6 * tau - 6 * tau**2
+    return minimum_jerk(tau), 30 * tau**2 - 60 * tau**3 + 30 * tau**4
 
 
 def plane_axes(normal: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:

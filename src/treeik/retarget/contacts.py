@@ -30,6 +30,7 @@ import numpy as np
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
 from treeik.tomlio import MAX_MAGNITUDE, check_number
+from treeik.trajectories import smoothstep
 
 __all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights", "ramp"]
 
@@ -172,8 +173,7 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _smoothstep(n: int) -> np.ndarray:
-    x = (np.arange(1, n + 1)) / (n + 1)
-    return x * x * (3 - 2 * x)
+    return smoothstep(np.arange(1, n + 1) / (n + 1))
 
 
 def plant(

@@ -38,6 +38,7 @@ from treeik.retarget.motion import (
     save_motion,
 )
 from treeik.rotations import euler_to_matrix
+from treeik.trajectories import minimum_jerk
 
 DIALECTS = ("cmu", "lafan1")
 MOTIONS = ("walk", "turn", "reach", "squat")
@@ -145,12 +146,6 @@ def _ry(a: np.ndarray) -> np.ndarray:
 
 def _rz(a: np.ndarray) -> np.ndarray:
     return euler_to_matrix("z", np.asarray(a, float)[..., None])
-
-
-def _smooth(x: np.ndarray) -> np.ndarray:
-    """Minimum-jerk 0 → 1 on [0, 1] (clamped)."""
-    x = np.clip(x, 0.0, 1.0)
-    return x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
 
 
 def _frame_from(z_axis: np.ndarray, forward: np.ndarray) -> np.ndarray:
@@ -269,7 +264,7 @@ def _gait(
         (xy0, psi0), (xy1, psi1) = footprint(t_mid), footprint(t_mid + period)
         tau = (f - stance) / (1.0 - stance)
         on = f < stance
-        a = np.where(on, 0.0, _smooth(tau))
+        a = np.where(on, 0.0, minimum_jerk(np.clip(tau, 0.0, 1.0)))
         xy = xy0 + a[:, None] * (xy1 - xy0)
         z = ANKLE_HEIGHT + np.where(on, 0.0, lift * np.sin(math.pi * np.clip(tau, 0.0, 1.0)))
         ankles[side] = np.column_stack([xy, z])
