@@ -11,10 +11,10 @@ import pytest
 
 from treeik.errors import ViewerError
 from treeik.model import RobotModel, load_model
+from treeik.viewer.meshes import capsule_mesh
 from treeik.viewer.scene import (
     RobotScene,
     Viewer,
-    _capsule_mesh,
     geom_rgba,
     network_warning,
     open_server,
@@ -124,7 +124,7 @@ def test_hfield_mesh_follows_the_elevation(all_geoms: RobotModel) -> None:
 
 
 def test_capsule_mesh_spans_radius_plus_half_length() -> None:
-    verts, faces = _capsule_mesh(0.05, 0.25)
+    verts, faces = capsule_mesh(0.05, 0.25)
     assert verts.min(axis=0) == pytest.approx([-0.05, -0.05, -0.30], abs=1e-6)
     assert verts.max(axis=0) == pytest.approx([0.05, 0.05, 0.30], abs=1e-6)
     assert faces.max() < len(verts)
