@@ -8,6 +8,7 @@ import fcntl
 import json
 import math
 import os
+import re
 import select
 import struct
 import subprocess
@@ -20,7 +21,7 @@ import numpy as np
 import pytest
 
 from treeik import bench
-from treeik.bench import report
+from treeik.bench import report, report_batch, report_static
 from treeik.bench.coldstart import bench_cold_start
 from treeik.bench.config import BenchConfig
 from treeik.bench.timing import advance, progress_bar
@@ -221,7 +222,7 @@ def test_cold_start_reports_a_failing_command():
     assert bc["modules"] > 50 and 0 <= bc["current_pyc"] <= bc["modules"]
     ahead = cold["ahead_of_time"]
     assert ahead["poe_loop"] is None or Path(ahead["poe_loop"]).is_file()
-    prose = "\n".join(report._render_cold_start(cold))
+    prose = "\n".join(report_static.render_cold_start(cold))
     assert f"{bc['current_pyc']} of treeik's {bc['modules']} modules had a current .pyc" in prose
     built = "had its ahead-of-time build" in prose
     assert built == (ahead["poe_loop"] is not None and not ahead["disabled"])
@@ -391,7 +392,7 @@ def test_batch_section_says_how_much_a_task_slows_beside_a_second_worker():
         {"kind": "solve", "executor": "ray", "workers": 1, "task_cpu_s": 0.250},
         {"kind": "solve", "executor": "ray", "workers": 2, "task_cpu_s": 0.240},
     ]
-    growth = report._task_cpu_growth(rows)
+    growth = report_batch._task_cpu_growth(rows)
     assert growth == pytest.approx({"retarget pool": 13.0, "solve ray": -4.0})
 
 
@@ -475,3 +476,36 @@ def test_a_missed_timing_target_says_how_busy_the_host_was():
     hit = judge_targets(results)["step_ratio"]
     assert hit["hit"] is True and "load_note" not in hit
     assert all("host" not in line for line in target_lines({"step_ratio": hit}))
+
+
+def test_every_report_table_is_drawn_by_one_helper(quick_run):
+    """Each table of the quick run's report has as many cells in every row as in its header,
+    and no bench module writes a table row by hand (``markdown.table`` draws them all)."""
+    _, out, _ = quick_run
+    tables, current = [], []
+    for line in out.read_text(encoding="utf-8").splitlines():
+        if line.startswith("|"):
+            current.append(line)
+        elif current:
+            tables.append(current)
+            current = []
+    assert len(tables) >= 13
+    for t in tables:
+        assert re.fullmatch(r"\|( --- \|)+", t[1]), t[:2]
+        assert {line.count("|") for line in t} == {t[0].count("|")}, t
+    from treeik.bench.markdown import table
+
+    assert table(["a", "", "c"], [[1, "", 0]]) == [
+        "| a | | c |",
+        "| --- | --- | --- |",
+        "| 1 | | 0 |",
+    ]
+    src = Path(bench.__file__).parent
+    by_hand = [
+        f"{p.name}:{n}"
+        for p in sorted(src.glob("*.py"))
+        if p.name != "markdown.py"
+        for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if re.search(r"""(^|[\s(\[])f?["']\|[ -]""", line)
+    ]
+    assert not by_hand, by_hand

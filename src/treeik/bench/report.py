@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,24 @@ from treeik.bench.config import (
     TARGET_STEP_RATIO,
     TARGET_SUCCESS,
 )
+from treeik.bench.markdown import (
+    fmt_gap,
+    fmt_hit,
+    fmt_ms,
+    fmt_pct,
+    fmt_result,
+    fmt_us,
+    table,
+)
+from treeik.bench.report_batch import render_batch, render_retarget
+from treeik.bench.report_static import (
+    render_cold_start,
+    render_peers,
+    render_scaling,
+    render_static,
+    render_static_rows,
+    static_rows_target_row,
+)
 from treeik.jsonio import dumps
 
 
@@ -27,40 +44,6 @@ def write_json(results: dict[str, Any], path: str | os.PathLike[str]) -> None:
     jp = Path(path)
     jp.parent.mkdir(parents=True, exist_ok=True)
     jp.write_text(text, encoding="utf-8")
-
-
-def _us(x: float | None) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x * 1e6:,.1f}"
-
-
-def _ms(x: float | None) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x * 1e3:,.3f}"
-
-
-def _s(x: float | None) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
-
-
-def _pct(x: float | None) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{100 * x:.1f}%"
-
-
-def _gap(value: float | None, goal: float, lower_is_better: bool) -> str:
-    """How far a figure is from its goal, as a factor (``—`` when met or not measured)."""
-    if value is None or not math.isfinite(value) or value <= 0:
-        return "—"
-    factor = value / goal if lower_is_better else goal / value
-    return "—" if factor <= 1 else f"{factor:.1f}x off"
-
-
-def _hit(h: bool | None) -> str:
-    return "not measured" if h is None else ("**hit**" if h else "**miss**")
-
-
-def _result(t: dict[str, Any]) -> str:
-    """Hit or miss, and beside a missed timing target how busy the host was."""
-    note = t.get("load_note")
-    return _hit(t["hit"]) + (f" ({note})" if note else "")
 
 
 def render_markdown(results: dict[str, Any], image: str | None) -> str:
@@ -106,16 +89,16 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if "step_rows" in results:
         lines += _render_step_rows(results["step_rows"])
     if "static" in results:
-        lines += _render_static(results["static"])
-    lines += _render_static_rows(results.get("static_rows"))
+        lines += render_static(results["static"])
+    lines += render_static_rows(results.get("static_rows"))
     if "peers" in results:
-        lines += _render_peers(results["peers"])
+        lines += render_peers(results["peers"])
     if "scaling" in results:
-        lines += _render_scaling(results["scaling"], image)
+        lines += render_scaling(results["scaling"], image)
     if "cold_start" in results:
-        lines += _render_cold_start(results["cold_start"])
-    lines += _render_retarget(results.get("retarget"))
-    lines += _render_batch(results.get("batch"))
+        lines += render_cold_start(results["cold_start"])
+    lines += render_retarget(results.get("retarget"))
+    lines += render_batch(results.get("batch"))
     lines += _render_profiles(results.get("profiles", {}))
     return "\n".join(lines) + "\n"
 
@@ -128,7 +111,7 @@ def _render_choice(results: dict[str, Any]) -> list[str]:
     rows += [(r["label"], r["static"]) for r in results.get("static_rows") or [] if "static" in r]
     for label, st in rows:
         cells = [
-            f"`{n}` {_pct(st[n]['success_rate'])} in {_ms(st[n]['time_s']['median'])} ms"
+            f"`{n}` {fmt_pct(st[n]['success_rate'])} in {fmt_ms(st[n]['time_s']['median'])} ms"
             for n in ("poe-lm", "poe", "qp")
             if n in st
         ]
@@ -138,7 +121,7 @@ def _render_choice(results: dict[str, Any]) -> list[str]:
     if sr.get("value") is not None:
         figures.append(
             f"worst over the humanoids and the trees up to 60×8: `{sr['solver']}` "
-            f"{_pct(sr['value'])}"
+            f"{fmt_pct(sr['value'])}"
         )
     return [
         "",
@@ -154,35 +137,36 @@ def _render_choice(results: dict[str, Any]) -> list[str]:
 
 def _render_targets(t: dict[str, Any]) -> list[str]:
     """The targets table: goal, figure, hit or miss, and the gap to the goal."""
-    lines = [
-        "",
-        "## Targets",
-        "",
-        "| target | measured | result | gap |",
-        "| --- | --- | --- | --- |",
-    ]
+    rows: list[list[str]] = []
     sr = t["step_ratio"]
     diff = sr.get("max_abs_dq_diff")
-    lines.append(
-        f"| {sr['goal']} | {'—' if sr['value'] is None else format(sr['value'], '.2f') + 'x'} "
-        f"({sr.get('backend') or '—'}; max abs Δq difference "
-        f"{'—' if diff is None else f'{diff:.1e}'}) "
-        f"| {_result(sr)} | {_gap(sr['value'], TARGET_STEP_RATIO, lower_is_better=True)} |"
+    rows.append(
+        [
+            sr["goal"],
+            f"{'—' if sr['value'] is None else format(sr['value'], '.2f') + 'x'} "
+            f"({sr.get('backend') or '—'}; max abs Δq difference "
+            f"{'—' if diff is None else f'{diff:.1e}'})",
+            fmt_result(sr),
+            fmt_gap(sr["value"], TARGET_STEP_RATIO, lower_is_better=True),
+        ]
     )
     ss = t["static_success"]
-    lines.append(
-        f"| {ss['goal']} | {_pct(ss['value'])} ({ss['solver'] or '—'}) | {_hit(ss['hit'])} | "
-        + (
-            "—"
-            if ss["value"] is None or ss["hit"]
-            else f"{100 * (TARGET_SUCCESS - ss['value']):.1f} points short"
-        )
-        + " |"
+    short = (
+        "—"
+        if ss["value"] is None or ss["hit"]
+        else f"{100 * (TARGET_SUCCESS - ss['value']):.1f} points short"
+    )
+    rows.append(
+        [ss["goal"], f"{fmt_pct(ss['value'])} ({ss['solver'] or '—'})", fmt_hit(ss["hit"]), short]
     )
     sm = t["static_median"]
-    lines.append(
-        f"| {sm['goal']} | {_ms(sm['value'])} ms ({sm['solver'] or '—'}, slower start kind) "
-        f"| {_result(sm)} | {_gap(sm['value'], TARGET_MEDIAN_S, lower_is_better=True)} |"
+    rows.append(
+        [
+            sm["goal"],
+            f"{fmt_ms(sm['value'])} ms ({sm['solver'] or '—'}, slower start kind)",
+            fmt_result(sm),
+            fmt_gap(sm["value"], TARGET_MEDIAN_S, lower_is_better=True),
+        ]
     )
     ps = t["peer_speedup"]
     val = "—" if ps["value"] is None else f"{ps['value']:.1f}x"
@@ -198,18 +182,19 @@ def _render_targets(t: dict[str, Any]) -> list[str]:
             if ps["raw_success_equal_or_better"]
             else ", pose-only success lower (IKinSpace ignores limits)"
         )
-    gap = _gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
-    lines.append(f"| {ps['goal']} | {val}{extra} | {_result(ps)} | {gap} |")
-    lines += _render_humanoid_target(t.get("humanoid_tick"))
-    lines += _render_static_rows_target(t.get("static_rows"))
+    gap = fmt_gap(ps["value"], TARGET_PEER_SPEEDUP, lower_is_better=False)
+    rows.append([ps["goal"], f"{val}{extra}", fmt_result(ps), gap])
+    rows += _humanoid_target_row(t.get("humanoid_tick"))
+    rows += static_rows_target_row(t.get("static_rows"))
     cs = t.get("cold_start")
     if cs is not None:
         errs = cs.get("errors") or {}
         val = "—" if cs["value"] is None else f"{cs['value']:.2f} s ({cs['solver']}, slowest)"
         if errs:
             val += "; failed: " + ", ".join(sorted(errs))
-        gap = _gap(cs["value"], TARGET_COLD_START_S, lower_is_better=True)
-        lines.append(f"| {cs['goal']} | {val} | {_result(cs)} | {gap} |")
+        gap = fmt_gap(cs["value"], TARGET_COLD_START_S, lower_is_better=True)
+        rows.append([cs["goal"], val, fmt_result(cs), gap])
+    lines = ["", "## Targets", "", *table(["target", "measured", "result", "gap"], rows)]
     lines += _render_reasons(t)
     lines += [
         "",
@@ -259,15 +244,24 @@ def _render_step(step: dict[str, Any]) -> list[str]:
     ]
     if not step["treeik_available"]:
         lines += [f"treeik QP solver not available: {step['treeik_missing_reason']}", ""]
-    lines += [
-        "| backend | stock median | stock p95 | FK | assembly | QP solve | treeik median | "
-        "treeik p95 | treeik / stock | new targets median | new targets / stock | "
-        "max abs Δq diff |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    header = [
+        "backend",
+        "stock median",
+        "stock p95",
+        "FK",
+        "assembly",
+        "QP solve",
+        "treeik median",
+        "treeik p95",
+        "treeik / stock",
+        "new targets median",
+        "new targets / stock",
+        "max abs Δq diff",
     ]
+    rows: list[list[str]] = []
     for b, e in step["backends"].items():
         if "times" not in e:
-            lines.append(f"| {b} | {e.get('stock_error', 'error')} | | | | | | | | | | |")
+            rows.append([b, e.get("stock_error", "error"), *[""] * 10])
             continue
         tm = e["times"]
         tr = tm.get("treeik", {})
@@ -275,14 +269,23 @@ def _render_step(step: dict[str, Any]) -> list[str]:
         ratio = e.get("ratio_treeik_over_stock", {}).get("median")
         ratio_new = e.get("ratio_new_targets_over_stock", {}).get("median")
         d = e.get("max_abs_dq_diff")
-        lines.append(
-            f"| {b} | {_us(tm['stock']['median'])} | {_us(tm['stock']['p95'])} | "
-            f"{_us(tm['fk']['median'])} | {_us(tm['assembly']['median'])} | "
-            f"{_us(tm['solve']['median'])} | {_us(tr.get('median'))} | {_us(tr.get('p95'))} | "
-            f"{'—' if ratio is None else f'{ratio:.2f}'} | {_us(tn.get('median'))} | "
-            f"{'—' if ratio_new is None else f'{ratio_new:.2f}'} | "
-            f"{'—' if d is None else f'{d:.1e}'} |"
+        rows.append(
+            [
+                b,
+                fmt_us(tm["stock"]["median"]),
+                fmt_us(tm["stock"]["p95"]),
+                fmt_us(tm["fk"]["median"]),
+                fmt_us(tm["assembly"]["median"]),
+                fmt_us(tm["solve"]["median"]),
+                fmt_us(tr.get("median")),
+                fmt_us(tr.get("p95")),
+                "—" if ratio is None else f"{ratio:.2f}",
+                fmt_us(tn.get("median")),
+                "—" if ratio_new is None else f"{ratio_new:.2f}",
+                "—" if d is None else f"{d:.1e}",
+            ]
         )
+    lines += table(header, rows)
     errs = [f"{b}: {e['treeik_error']}" for b, e in step["backends"].items() if "treeik_error" in e]
     if errs:
         lines += ["", "treeik step errors: " + "; ".join(errs)]
@@ -311,23 +314,45 @@ def _render_collision(col: dict[str, Any]) -> list[str]:
         "of the step (the step guard, docs/collision.md). "
         f"{col['rounds']} interleaved rounds of {col['calls_per_round']} calls. Times in µs.",
         "",
-        "| | stock median | stock p95 | treeik median | treeik p95 | treeik / stock | "
-        "max abs Δq diff |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
-        f"| with collision | {_us(t['stock']['median'])} | {_us(t['stock']['p95'])} | "
-        f"{_us(t['treeik']['median'])} | {_us(t['treeik']['p95'])} | {ratio:.2f} | "
-        f"{col['max_abs_dq_diff']:.1e} |",
-        f"| without | {_us(t['stock_off']['median'])} | {_us(t['stock_off']['p95'])} | "
-        f"{_us(t['treeik_off']['median'])} | {_us(t['treeik_off']['p95'])} | {ratio_off:.2f} | "
-        f"{col['max_abs_dq_diff_off']:.1e} |",
+        *table(
+            [
+                "",
+                "stock median",
+                "stock p95",
+                "treeik median",
+                "treeik p95",
+                "treeik / stock",
+                "max abs Δq diff",
+            ],
+            [
+                [
+                    "with collision",
+                    fmt_us(t["stock"]["median"]),
+                    fmt_us(t["stock"]["p95"]),
+                    fmt_us(t["treeik"]["median"]),
+                    fmt_us(t["treeik"]["p95"]),
+                    f"{ratio:.2f}",
+                    f"{col['max_abs_dq_diff']:.1e}",
+                ],
+                [
+                    "without",
+                    fmt_us(t["stock_off"]["median"]),
+                    fmt_us(t["stock_off"]["p95"]),
+                    fmt_us(t["treeik_off"]["median"]),
+                    fmt_us(t["treeik_off"]["p95"]),
+                    f"{ratio_off:.2f}",
+                    f"{col['max_abs_dq_diff_off']:.1e}",
+                ],
+            ],
+        ),
         "",
         f"Cost per pair (with minus without, over {col['pairs']} pairs): stock "
-        f"{_us(per['stock'])} µs, treeik {_us(per['treeik'])} µs. Target (issue 14): treeik / "
-        f"stock ≤ {TARGET_COLLISION_RATIO:g} with collision, the same Δq to 1e-9: "
+        f"{fmt_us(per['stock'])} µs, treeik {fmt_us(per['treeik'])} µs. Target (issue 14): "
+        f"treeik / stock ≤ {TARGET_COLLISION_RATIO:g} with collision, the same Δq to 1e-9: "
         + (
             "hit."
             if ratio <= TARGET_COLLISION_RATIO
-            else f"missed ({_gap(ratio, TARGET_COLLISION_RATIO, True)})."
+            else f"missed ({fmt_gap(ratio, TARGET_COLLISION_RATIO, True)})."
         )
         + (" Δq equal." if col["max_abs_dq_diff"] <= 1e-9 else " Δq differs."),
     ]
@@ -350,14 +375,14 @@ def _render_reasons(t: dict[str, Any]) -> list[str]:
     return ["", "Why the misses missed (figures of this run):", ""] + [f"- {r}" for r in reasons]
 
 
-def _render_humanoid_target(ht: dict[str, Any] | None) -> list[str]:
+def _humanoid_target_row(ht: dict[str, Any] | None) -> list[list[str]]:
     if ht is None:
         return []
     val = "—" if ht["value"] is None else f"{ht['value']:.2f}x ({ht['where']}, worst)"
     if ht.get("without_pink"):
         val += "; no pink on " + ", ".join(ht["without_pink"])
-    gap = _gap(ht["value"], TARGET_HUMANOID_RATIO, lower_is_better=True)
-    return [f"| {ht['goal']} | {val} | {_result(ht)} | {gap} |"]
+    gap = fmt_gap(ht["value"], TARGET_HUMANOID_RATIO, lower_is_better=True)
+    return [[ht["goal"], val, fmt_result(ht), gap]]
 
 
 def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:
@@ -376,14 +401,24 @@ def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:
         "same tick repeated, is the right one; a control loop's next tick is close to it. Add "
         "any MJCF as a row with `treeik bench --model PATH --frames A,B,C`. Times in µs.",
         "",
-        "| robot | nv | frames | stock mink | pink | treeik | treeik / stock | "
-        "treeik / pink | pink / stock | max abs Δq diff |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    header = [
+        "robot",
+        "nv",
+        "frames",
+        "stock mink",
+        "pink",
+        "treeik",
+        "treeik / stock",
+        "treeik / pink",
+        "pink / stock",
+        "max abs Δq diff",
+    ]
+    cells: list[list[str]] = []
     notes = []
     for r in rows:
         if "missing" in r:
-            lines.append(f"| {r['label']} | — | — | {r['missing']} | | | | | | |")
+            cells.append([r["label"], "—", "—", r["missing"], *[""] * 6])
             continue
         tm = r["times"]
 
@@ -391,285 +426,26 @@ def _render_step_rows(rows: list[dict[str, Any]]) -> list[str]:
             v = r.get(key, {}).get("median")
             return "—" if v is None else f"{v:.2f}"
 
-        lines.append(
-            f"| {r['label']} | {r['nv']} | {', '.join(r['frames'])} | "
-            f"{_us(tm['stock']['median'])} | {_us(tm.get('pink', {}).get('median'))} | "
-            f"{_us(tm['treeik']['median'])} | {ratio('ratio_treeik_over_stock')} | "
-            f"{ratio('ratio_treeik_over_pink')} | {ratio('ratio_pink_over_stock')} | "
-            f"{r['max_abs_dq_diff']:.1e} |"
+        cells.append(
+            [
+                r["label"],
+                r["nv"],
+                ", ".join(r["frames"]),
+                fmt_us(tm["stock"]["median"]),
+                fmt_us(tm.get("pink", {}).get("median")),
+                fmt_us(tm["treeik"]["median"]),
+                ratio("ratio_treeik_over_stock"),
+                ratio("ratio_treeik_over_pink"),
+                ratio("ratio_pink_over_stock"),
+                f"{r['max_abs_dq_diff']:.1e}",
+            ]
         )
         if r.get("pink_missing"):
             notes.append(f"{r['label']}: no pink ({r['pink_missing']})")
+    lines += table(header, cells)
     if notes:
         lines += ["", "; ".join(notes) + "."]
     return lines
-
-
-def _render_static_rows_target(sr: dict[str, Any] | None) -> list[str]:
-    """The targets-table row of issue 17 item 3 (static IK on humanoids and trees)."""
-    if sr is None:
-        return []
-    if sr["value"] is None:
-        return [f"| {sr['goal']} | — (not measured) | {_hit(None)} | — |"]
-    val = (
-        f"{_pct(sr['value'])} worst success, {_ms(sr['worst_median_s'])} ms worst median "
-        f"({sr['solver']}, {len(sr['cases'])} rows)"
-    )
-    gap = "—" if sr["hit"] else "missed on " + "; ".join(sr["misses"])
-    return [f"| {sr['goal']} | {val} | {_hit(sr['hit'])} | {gap} |"]
-
-
-def _render_static_rows(rows: list[dict[str, Any]] | None) -> list[str]:
-    """Static full-pose IK on the humanoid rows, from home."""
-    if not rows:
-        return []
-    lines = [
-        "",
-        "## Static IK on humanoids (full poses, from home)",
-        "",
-        "Each robot row's frames (pelvis, feet, hands or forearms) at FK of random in-limit "
-        "joint angles (the base at qpos0), solved from the home keyframe; success judged by "
-        "MuJoCo FK at 1e-6 m / 1e-6 rad. `qp` runs on the first problems only (its count is "
-        "in the n column).",
-        "",
-        "| robot | nv | solver | n | success | median [ms] | p95 [ms] | median iterations |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for r in rows:
-        if "missing" in r:
-            lines.append(f"| {r['label']} | — | — | — | not measured: {r['missing']} | | | |")
-            continue
-        for name, s in r["static"].items():
-            lines.append(
-                f"| {r['label']} | {r['nv']} | `{name}` | {s['n']} | {_pct(s['success_rate'])} "
-                f"| {_ms(s['time_s']['median'])} | {_ms(s['time_s']['p95'])} "
-                f"| {s['iterations_median']:.0f} |"
-            )
-    return lines
-
-
-def _render_static(static: dict[str, Any]) -> list[str]:
-    lines = [
-        "",
-        "## Static IK (seed tree, 3 frames)",
-        "",
-        f"{static['n']} consistent targets (E1, E2, E3 full poses = FK of random in-limit "
-        "configurations), solved from the home configuration and from an independent random "
-        f"in-limit start. Success: every frame within {static['tol_pos_m']:g} m and "
-        f"{static['tol_rot_rad']:g} rad by MuJoCo FK of the returned q (checked by the harness, "
-        f"not the solver's flag). `poe-damped` runs at the report's λ = "
-        f"{static['poe_damped_lambda']:g}. Problems interleave the solvers (rotating order). "
-        "Every POE method runs the one Newton loop compiled by Numba (a few µs per update; "
-        "a process runs it uncompiled for its first 0.25 s of POE work, before the bench "
-        "measures).",
-        "",
-    ]
-    if static.get("solvers"):
-        lines += [
-            "Solvers as configured: " + "; ".join(f"`{d}`" for d in static["solvers"].values()),
-            "",
-        ]
-    if static["missing"]:
-        lines += [
-            "Not measured: " + "; ".join(f"`{k}` ({why})" for k, why in static["missing"].items()),
-            "",
-        ]
-    for starts, rows in static["starts"].items():
-        lines += [
-            f"**From {starts} starts**",
-            "",
-            "| solver | success | median [ms] | p95 [ms] | median of successful [ms] | "
-            "median iterations | crashes |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for name, r in rows.items():
-            lines.append(
-                f"| `{name}` | {_pct(r['success_rate'])} | {_ms(r['time_s']['median'])} | "
-                f"{_ms(r['time_s']['p95'])} | {_ms(r['time_s_successful']['median'])} | "
-                f"{r['iterations_median']:.0f} | {r['crashes']} |"
-            )
-        lines.append("")
-    return lines
-
-
-def _render_peers(peers: dict[str, Any]) -> list[str]:
-    lines = ["", "## Peers on identical problems (E3 chain)", ""]
-    if "missing" in peers:
-        return [*lines, f"Not measured: {peers['missing']}"]
-    lines += [
-        f"The seed tree's E3 chain ({', '.join(peers['chain_joints'])}; 8 joints, full 6-D pose): "
-        f"{peers['n']} targets = FK of random in-limit configurations, the same starts (home, "
-        "random in-limit) for both. treeik `poe` solves the E3 target on the seed tree; pip "
-        "`modern_robotics.IKinSpace` gets the chain's space screws and home pose taken from "
-        "the same MJCF (`PoeTree`), eomg = ev = 1e-6.",
-        "",
-        "How the tolerances compare: IKinSpace stops when ‖ω_s‖ ≤ eomg and ‖v_s‖ ≤ ev with "
-        "V_s = [Ad_Tsb] log(Tsb⁻¹T), the error twist in the space frame. ‖ω_s‖ is exactly the "
-        "rotation error angle, but v_s = (position error) + p × ω_s (to first order) is not a "
-        "distance. So both solvers' final q are judged by the same check as the static section "
-        "(MuJoCo FK: ≤ 1e-6 m, ≤ 1e-6 rad); IKinSpace's own flag is shown beside it. "
-        "IKinSpace has no joint limits and stops after its hard-coded 20 iterations; treeik "
-        "keeps joints in their limits.",
-        "",
-        "Success columns: *pose* = the FK check alone; *in limits* = the FK check and every "
-        "joint inside its MJCF range (a pose reached outside the limits is no solution for the "
-        "robot); *own flag* = the solver's own converged flag. Speed-up = IKinSpace time / "
-        "this solver's time on the same problem, median over problems. treeik `ik_space` is "
-        "treeik's flat chain function running MR's algorithm (undamped Newton, 20 iterations, "
-        "no limits) in treeik's compiled loop, shown to separate algorithm from "
-        "implementation (limits, restarts, step control); treeik `poe` is the full solver.",
-        "",
-        "| starts | solver | pose success | in limits | own flag | median [ms] | p95 [ms] | "
-        "median iterations | IKinSpace time / this, median (both solved) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    labels = {
-        "poe": "treeik `poe`",
-        "IKinSpace": "`modern_robotics.IKinSpace`",
-        "ik_space": "treeik `ik_space` (MR's algorithm)",
-    }
-    for starts, e in peers["starts"].items():
-        for who in peers.get("contestants", ["poe", "IKinSpace"]):
-            r = e[who]
-            if who == "poe":
-                speed = (
-                    f"{e['speedup_all']['median']:.1f}x "
-                    f"({e['speedup_both_solved']['median']:.1f}x, n = {e['n_both_solved']})"
-                )
-            elif who == "ik_space" and "speedup_ik_space" in e:
-                speed = f"{e['speedup_ik_space']['median']:.1f}x"
-            else:
-                speed = "1"
-            it = r["iterations_median"]
-            lines.append(
-                f"| {starts} | {labels.get(who, who)} | {_pct(r['success_rate'])} | "
-                f"{_pct(r['success_in_limits_rate'])} | {_pct(r['own_flag_success_rate'])} | "
-                f"{_ms(r['time_s']['median'])} | {_ms(r['time_s']['p95'])} | "
-                f"{'—' if not math.isfinite(it) else f'{it:.0f}'} | {speed} |"
-            )
-    return lines
-
-
-def _render_scaling(scaling: dict[str, Any], image: str | None) -> list[str]:
-    lines = [
-        "",
-        "## Scaling (generated trees)",
-        "",
-        "Trees from `treeik.bench.scaling_tree(joints, frames)`: a trunk, then one branch per "
-        "frame, one random-axis hinge per 0.3 m link, a full-pose frame task at each tip. Step: "
-        f"same task set as above, backend {scaling['backend']}, medians in µs. Static: "
-        "consistent targets (FK of random in-limit configurations) from the home configuration: "
-        "median solve time in ms, success at 1e-6 m / 1e-6 rad, and the median time per "
-        "update (solve time / iterations), which separates an update's cost from the number "
-        "of updates. Failed solves run to their iteration cap, so total times mix both. "
-        f"`poe-lm` solves all {scaling.get('n_static', 'the')} problems of a tree; `poe` and "
-        "`qp` (slower there) the first "
-        f"{scaling.get('n_static_poe', '—')} and {scaling.get('n_static_qp', '—')} only.",
-        "",
-    ]
-    names = scaling["static_solvers"]
-    head = "| joints | frames | stock step | treeik step | ratio | " + " | ".join(
-        f"`{n}` static [ms] (success; per iteration)" for n in names
-    )
-    lines += [head + " |", "| " + " | ".join(["---"] * (5 + len(names))) + " |"]
-    for r in scaling["rows"]:
-        st = r["step_s"]
-        ratio = r.get("step_ratio")
-        cells = [
-            str(r["joints"]),
-            str(r["frames"]),
-            _us(st["stock"]["median"]),
-            _us(st.get("treeik", {}).get("median")),
-            "—" if ratio is None else f"{ratio:.2f}",
-        ]
-        for n in names:
-            s = r.get("static", {}).get(n)
-            cells.append(
-                "—"
-                if s is None
-                else f"{_ms(s['time_s']['median'])} ({_pct(s['success_rate'])}; "
-                f"{_us(s['per_iteration_s'])} µs/it)"
-            )
-        lines.append("| " + " | ".join(cells) + " |")
-    if image:
-        lines += ["", f"![cost vs joints and frames]({image})"]
-    return lines
-
-
-def _render_cold_start(cold: dict[str, Any]) -> list[str]:
-    lines = [
-        "",
-        "## Cold start (`treeik solve` in a new process)",
-        "",
-        f"`{cold['command']}` for every solver S, each in a new process started as "
-        f"`{cold['launcher']}`: wall time from start to exit, median of {cold['runs']} runs "
-        "per solver, the solvers interleaved in rotating order after one unmeasured warm-up run "
-        "each (it fills the Numba and OS file caches; its time is the *first run* column). "
-        "*Solve* is the `time_s` the command reports for the solve itself; the rest is the "
-        "process: interpreter, imports, model, the solver's one-off setup. The bare interpreter "
-        "and `treeik --version` (imports and argument parser, no model, no "
-        "solver) are measured in the same rounds. *CPU* is the process's median CPU time "
-        "(user + system): on a loaded host the wall time grows with the load, the CPU time "
-        "much less." + _cold_start_disk(cold) + " Times in s.",
-        "",
-        "| command | median [s] | p95 [s] | min [s] | CPU [s] | solve [s] | first run [s] "
-        "| converged |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for name, e in cold["baselines"].items():
-        w = e["wall_s"]
-        err = e.get("error")
-        c = _s(e["cpu_s"]["median"]) if "cpu_s" in e else "—"
-        lines.append(
-            f"| `{name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | {c} | | "
-            f"| {err or ''} |"
-        )
-    for name, e in cold["solvers"].items():
-        w = e["wall_s"]
-        if e.get("error"):
-            lines.append(f"| `--solver {name}` | — | — | — | — | — | — | {e['error']} |")
-            continue
-        first = e.get("first_run_s")
-        c = _s(e["cpu_s"]["median"]) if "cpu_s" in e else "—"
-        lines.append(
-            f"| `--solver {name}` | {_s(w['median'])} | {_s(w['p95'])} | {_s(w['min'])} | {c} | "
-            f"{_s(e['reported_time_s']['median'])} | {_s(first)} | "
-            f"{'yes' if e['all_converged'] else 'no'} |"
-        )
-    return lines
-
-
-def _cold_start_disk(cold: dict[str, Any]) -> str:
-    """What the processes found on disk: treeik's bytecode, the POE loop's ahead-of-time build."""
-    out = ""
-    bc = cold.get("bytecode")
-    if bc is not None:
-        env = (
-            "PYTHONDONTWRITEBYTECODE is set, so a module without one is compiled from source "
-            "in every process"
-            if cold.get("pythondontwritebytecode")
-            else "a module without one is compiled once, then written"
-        )
-        out += (
-            f" {bc['current_pyc']} of treeik's {bc['modules']} modules had a current .pyc "
-            f"({env}; `make` writes them for an editable install, pip for a wheel)."
-        )
-    ahead = cold.get("ahead_of_time")
-    if ahead is not None:
-        if ahead.get("disabled"):
-            out += " The POE loop's ahead-of-time build was disabled (TREEIK_NO_AOT)."
-        elif ahead.get("poe_loop"):
-            out += (
-                " The POE loop had its ahead-of-time build for these sources "
-                "(`treeik.solvers.aot`; `make` builds it), which `treeik solve` runs without "
-                "importing Numba."
-            )
-        else:
-            out += (
-                " The POE loop had no ahead-of-time build for these sources: a damped descent "
-                "loaded Numba's cached loop first."
-            )
-    return out
 
 
 def _render_profiles(profiles: dict[str, Any]) -> list[str]:
@@ -685,154 +461,29 @@ def _render_profiles(profiles: dict[str, Any]) -> list[str]:
     for key, p in profiles.items():
         lines += [
             "",
-            f"**{key}: {p['what']}** — {_ms(p['per_call_s'])} ms per call under the profiler. "
+            f"**{key}: {p['what']}** — {fmt_ms(p['per_call_s'])} ms per call under the profiler. "
             "Own time by file: "
-            + ", ".join(f"`{f['file']}` {_pct(f['share'])}" for f in p.get("by_file", [])),
+            + ", ".join(f"`{f['file']}` {fmt_pct(f['share'])}" for f in p.get("by_file", [])),
             "",
             "Top own time: "
             + "; ".join(
-                f"`{r['function']}` {_pct(r['share'])} ({r['calls_per_run']:.0f} calls per run)"
+                f"`{r['function']}` {fmt_pct(r['share'])} ({r['calls_per_run']:.0f} calls per run)"
                 for r in p["top"][:3]
             )
             + ".",
             "",
-            "| function | calls per run | own [µs] | cumulative [µs] | share of own time |",
-            "| --- | --- | --- | --- | --- |",
+            *table(
+                ["function", "calls per run", "own [µs]", "cumulative [µs]", "share of own time"],
+                (
+                    [
+                        f"`{row['function']}`",
+                        f"{row['calls_per_run']:.1f}",
+                        fmt_us(row["tottime_s"]),
+                        fmt_us(row["cumtime_s"]),
+                        fmt_pct(row["share"]),
+                    ]
+                    for row in p["top"]
+                ),
+            ),
         ]
-        for row in p["top"]:
-            lines.append(
-                f"| `{row['function']}` | {row['calls_per_run']:.1f} | {_us(row['tottime_s'])} | "
-                f"{_us(row['cumtime_s'])} | {_pct(row['share'])} |"
-            )
     return lines
-
-
-def _render_retarget(section: dict[str, Any] | None) -> list[str]:
-    """The retarget section: a row per robot and dialect, then its targets."""
-    if not section or "rows" not in section:
-        return [] if not section else ["", "## Retargeting", "", section.get("skipped", "")]
-    lines = [
-        "",
-        "## Retargeting (procedural walk, 120 Hz, one QP tick per frame)",
-        "",
-        f"A {section['clip_s']:g} s walking clip (`treeik.retarget.synth`) onto each robot with "
-        f"its bundled map, single process, median of {section['runs']} interleaved run(s). "
-        "Loop: the solve loop, first frame's static solve included (wall clock; in brackets "
-        "over the process's CPU time); end to end: the whole `retarget()` call (scaling, "
-        "contacts, targets, metrics).",
-        "",
-        "| robot | dialect | collision | keypoints | loop frames/s (CPU time) | end to end "
-        "frames/s | keypoint RMS | stance slide p95 / drift max | limit / speed violations | first "
-        "frames max speed | jerk RMS |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for r in section["rows"]:
-        lines.append(
-            f"| {r['robot']} | {r['dialect']} | {'on' if r['collision'] else 'off'} | "
-            f"{r['keypoints']} | {r['loop_fps']:,.0f} ({r['loop_cpu_fps']:,.0f}) | "
-            f"{r['end_to_end_fps']:,.0f} | "
-            f"{r['keypoint_rms_m'] * 1000:.1f} mm | {r['stance_slide_p95_m'] * 1000:.2f} / "
-            f"{r['stance_drift_max_m'] * 1000:.2f} mm | {r['limit_violations']} / "
-            f"{r['speed_violations']} | {r['first_frames_speed_max']:.2f} rad/s | "
-            f"{r['jerk_rms']:.3g} rad/s³ |"
-        )
-    lines += ["", "| target | measured | result |", "| --- | --- | --- |"]
-    for t in section["targets"].values():
-        v = t["value"]
-        shown = "—" if v is None else f"{v:.4g}"
-        lines.append(f"| {t['goal']} | {shown} | {_hit(t['hit'])} |")
-    return lines
-
-
-def _lengths(section: dict[str, Any]) -> str:
-    """The batch clips' lengths, for the prose (older results: one length)."""
-    if "clip_lengths_s" not in section:
-        return f"about {section['clip_s']:g} s each"
-    n = section["clip_lengths_s"]
-    return f"{min(n):.3g} to {max(n):.3g} s long (log-spaced, {sum(n):.0f} s in all)"
-
-
-def _render_batch(section: dict[str, Any] | None) -> list[str]:
-    """The batch section: throughput, speed-up and overhead per kind, executor and workers."""
-    if not section or "rows" not in section:
-        return [] if not section else ["", "## Batches", "", section.get("skipped", "")]
-    lines = [
-        "",
-        "## Batches (treeik.batch: process pool and Ray, 1 and 2 workers)",
-        "",
-        f"solve: {section['problems']} static IK problems on the seed tree (3 full poses, random "
-        f"starts, `qp`) in tasks of {section['chunk']}; retarget: {section['clips']} walking "
-        f"clips at 120 Hz onto the humanoid, one task each, {_lengths(section)}. "
-        "Clips run longest first (their lengths come from the BVH headers): with the longest "
-        "last, 2 workers would wait on one; workers on this machine read their clip and write "
-        "its folder in place (only its metrics cross back), and get their next task before "
-        "the parent records the last one. "
-        f"Median of {section['runs']} run(s). Throughput: units per second of wall time from "
-        "the first dispatch to the last reply; start-up (workers, their model and solver) "
-        "apart. Cores used: the workers' CPU time over wall time (the host is shared: "
-        "below the worker count when other processes take the cores). Overhead per task: "
-        "(wall x workers - the workers' task time) / tasks.",
-        "",
-        "| kind | executor | workers | throughput | speed-up | cores used | task wall / CPU "
-        "[ms] | overhead per task [ms] | start-up [s] |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    unit = {"solve": "problems/s", "retarget": "clips/s"}
-    for r in section["rows"]:
-        hit = ""
-        if r["workers"] == 2:
-            hit = " ✅" if r["speedup"] >= section["target_speedup"] else " ❌"
-        lines.append(
-            f"| {r['kind']} | {r['executor']} | {r['workers']} | {r['throughput']:.3g} "
-            f"{unit[r['kind']]} | {r['speedup']:.2f}×{hit} | {r['cores_used']:.2f} | "
-            f"{_ms(r['task_s'])} / {_ms(r['task_cpu_s'])} | "
-            f"{_ms(r['overhead_s'])} | {_s(r['startup_s'])} |"
-        )
-    rt = section.get("roundtrip_s", {})
-    if rt:
-        lines += [
-            "",
-            "Round trip of an empty task, one worker: "
-            + ", ".join(f"{k} {_ms(v)} ms" for k, v in rt.items())
-            + f". Target: speed-up >= {section['target_speedup']:g}× on 2 workers.",
-        ]
-    if section.get("host_speedup"):
-        two = [r for r in section["rows"] if r["workers"] == 2]
-        if all("over_ceiling" in r for r in two):
-            beside = "before each pair of runs: " + ", ".join(
-                f"{r['kind']} {r['executor']} {r['host_speedup']:.2f}× (speed-up over it "
-                f"{r['over_ceiling']:.2f})"
-                for r in two
-            )
-        else:  # older results: before and after the section
-            beside = "before and after: " + " and ".join(
-                f"{x:.2f}×" for x in section["host_speedups"]
-            )
-        lines.append(
-            "\nThe host's own ceiling: how much more work two plain CPU-bound Python processes "
-            "side by side do than one (~2 on a quiet 2-core host; less when other processes "
-            f"take the cores), median of the measurements {beside}. No batch can beat it."
-        )
-    growth = _task_cpu_growth(section["rows"])
-    if growth:
-        lines.append(
-            "\nA task's CPU time with two workers side by side, against one: "
-            + ", ".join(f"{k} {round(v):+d}%" for k, v in growth.items())
-            + ". Where a task costs more CPU beside a second busy worker, 2 workers cannot "
-            "reach 2× whatever the batch layer does: speed-up <= 2 / (1 + growth), before "
-            "overhead."
-        )
-    for what, why in section.get("skipped", {}).items():
-        lines.append(f"\nNot measured: {what} ({why}).")
-    return lines
-
-
-def _task_cpu_growth(rows: list[dict[str, Any]]) -> dict[str, float]:
-    """Per kind and executor: the 2-worker task CPU time over the 1-worker one, minus 1 [%]."""
-    by = {(r["kind"], r["executor"], r["workers"]): r.get("task_cpu_s") for r in rows}
-    out = {}
-    for (kind, ex, w), cpu in by.items():
-        one = by.get((kind, ex, 1))
-        if w == 2 and cpu and one:
-            out[f"{kind} {ex}"] = 100.0 * (cpu / one - 1.0)
-    return out
