@@ -134,10 +134,7 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
         tok = s.split()
         key = tok[0].upper()
         if key == "MOTION":
-            if stack or pending:
-                raise lines.error("MOTION inside an open joint block (a '}' is missing)")
-            if not joints:
-                raise lines.error("no ROOT before MOTION")
+            _check_closed(lines, stack, pending, joints)
             return joints
         if key in ("ROOT", "JOINT"):
             if (key == "ROOT") != (not stack):
@@ -164,9 +161,7 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
         elif key == "OFFSET":
             if not stack or pending is not None:
                 raise lines.error("OFFSET outside a joint block")
-            if len(tok) != 4:
-                raise lines.error(f"OFFSET needs 3 numbers, got {len(tok) - 1}")
-            joints[stack[-1]].offset = _floats(lines, tok[1:], "OFFSET")
+            joints[stack[-1]].offset = _offset(lines, tok)
             joints[stack[-1]].line = lines.last
         elif key == "CHANNELS":
             if not stack or pending is not None:
@@ -174,24 +169,46 @@ def _parse_hierarchy(lines: _Lines) -> list[_Joint]:
             j = joints[stack[-1]]
             if j.end_site:
                 raise lines.error("an End Site has no CHANNELS")
-            try:
-                count = int(tok[1])
-            except (IndexError, ValueError):
-                raise lines.error("CHANNELS needs a count") from None
-            names = tok[2:]
-            if len(names) != count:
-                raise lines.error(f"CHANNELS {count} lists {len(names)} channels")
-            for c in names:
-                if c not in _ROT and c not in _POS:
-                    raise lines.error(
-                        f"unknown channel {c!r} (expected Xposition, Yposition, Zposition, "
-                        "Xrotation, Yrotation, Zrotation)"
-                    )
-            if len(set(names)) != len(names):
-                raise lines.error(f"CHANNELS repeats a channel: {' '.join(names)}")
-            j.channels = names
+            j.channels = _channels(lines, tok)
         else:
             raise lines.error(f"unexpected {tok[0]!r} in the HIERARCHY")
+
+
+def _check_closed(
+    lines: _Lines, stack: list[int], pending: _Joint | None, joints: list[_Joint]
+) -> None:
+    """At MOTION: every joint block closed, and at least one joint."""
+    if stack or pending:
+        raise lines.error("MOTION inside an open joint block (a '}' is missing)")
+    if not joints:
+        raise lines.error("no ROOT before MOTION")
+
+
+def _offset(lines: _Lines, tok: list[str]) -> np.ndarray:
+    """The 3 numbers of an ``OFFSET x y z`` line."""
+    if len(tok) != 4:
+        raise lines.error(f"OFFSET needs 3 numbers, got {len(tok) - 1}")
+    return _floats(lines, tok[1:], "OFFSET")
+
+
+def _channels(lines: _Lines, tok: list[str]) -> list[str]:
+    """The channel names of a ``CHANNELS n a b c`` line, checked."""
+    try:
+        count = int(tok[1])
+    except (IndexError, ValueError):
+        raise lines.error("CHANNELS needs a count") from None
+    names = tok[2:]
+    if len(names) != count:
+        raise lines.error(f"CHANNELS {count} lists {len(names)} channels")
+    for c in names:
+        if c not in _ROT and c not in _POS:
+            raise lines.error(
+                f"unknown channel {c!r} (expected Xposition, Yposition, Zposition, "
+                "Xrotation, Yrotation, Zrotation)"
+            )
+    if len(set(names)) != len(names):
+        raise lines.error(f"CHANNELS repeats a channel: {' '.join(names)}")
+    return names
 
 
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
