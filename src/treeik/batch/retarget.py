@@ -3,8 +3,8 @@
 Inputs (:func:`expand_inputs`): a glob (``'DIR/*.bvh'``, ``**`` recursive), a folder (every
 ``.bvh`` and ``.npz`` in it and its subfolders) or a list file (``.txt``: one path per line,
 relative to the list's folder; ``#`` starts a comment). Clip ``DIR/a/walk.bvh`` writes
-``OUTDIR/a/walk/`` (motion.npz, motion.csv, metrics.json, plots: see
-:func:`treeik.retarget.retarget_file`), renamed into place whole; ``OUTDIR/manifest.jsonl`` records
+``OUTDIR/a/walk/`` (the motion in the chosen formats, metrics.json, plots: see
+:mod:`treeik.retarget.output`), renamed into place whole; ``OUTDIR/manifest.jsonl`` records
 each clip (input hash, status, error, headline metrics) and lets a rerun skip what is done.
 
 Workers on this machine (the process pool, a local Ray cluster) read their clip and rename its
@@ -178,6 +178,7 @@ class RetargetJob(Job):
     mapping: Any = None  # the parsed map (sent to the workers: no shared file system needed)
     plots: bool = True
     options: tuple[tuple[str, Any], ...] = ()
+    output: Any = None  # the OutputSpec (formats, fps, joint order); None: the default
     model_sha256: str = ""
     map_sha256: str = ""
 
@@ -185,7 +186,7 @@ class RetargetJob(Job):
     unit = "clip"
 
     def settings(self) -> dict[str, Any]:
-        return {
+        out = {
             "robot": self.robot,
             "model_sha256": self.model_sha256,
             "map": self.map,
@@ -193,6 +194,9 @@ class RetargetJob(Job):
             "plots": self.plots,
             "options": dict(self.options),
         }
+        if self.output is not None:  # absent for the default: earlier manifests still match
+            out["output"] = self.output.to_dict()
+        return out
 
     def setup(self) -> _WorkerState:
         from treeik.retarget import load_robot
@@ -244,7 +248,7 @@ class RetargetJob(Job):
             result = retarget(motion, state.robot, mapping, **dict(self.options))
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
-        write_into(result, folder, self.plots)
+        write_into(result, folder, self.plots, self.output)
         return result.metrics
 
     def clip_dir(self, task: Task) -> Path:
@@ -262,9 +266,9 @@ class RetargetJob(Job):
 
     def output_exists(self, task: Task) -> bool:
         """Every output file is there (a clip missing ``motion.npz`` is redone)."""
-        from treeik.retarget.output import OUTPUT_FILES, PLOT_FILES
+        from treeik.retarget.output import output_files
 
-        names = OUTPUT_FILES + (PLOT_FILES if self.plots else ())
+        names = output_files(self.output, self.plots)
         return all((self.clip_dir(task) / n).is_file() for n in names)
 
     def record(self, result: Any) -> dict[str, Any]:
@@ -355,22 +359,29 @@ def retarget_batch(
     executor: Executor,
     map: str | None = None,
     plots: bool = True,
+    formats: list[str] | tuple[str, ...] | None = None,
+    fps: float | None = None,
+    joint_order: str | None = None,
     progress: bool = True,
     on_event: EventHook | None = None,
     **options: Any,
 ) -> Summary:
     """Retarget every clip ``inputs`` names (:func:`expand_inputs`) into ``out_dir``.
 
-    ``options`` go to :func:`treeik.retarget.retarget` (``ticks_per_frame``, ``joint_speed``,
-    ``collision``...). The robot and the map are checked here, before any worker starts.
+    ``formats``, ``fps``, ``joint_order``: what each clip's motion is written as
+    (:func:`treeik.retarget.output.output_spec`). ``options`` go to
+    :func:`treeik.retarget.retarget` (``ticks_per_frame``, ``joint_speed``, ``collision``...).
+    The robot, the map and the output options are checked here, before any worker starts.
     """
     from treeik.retarget import load_map, load_robot
+    from treeik.retarget.output import output_spec
 
     out = Path(out_dir)
     root, files = expand_inputs(inputs, out)
     if out.exists() and not out.is_dir():
         raise BatchError(f"--out {out} exists and is not a folder")
     model = load_robot(robot)
+    spec = output_spec(formats, fps, joint_order, model=model)
     mapping = None if map is None else load_map(map)  # a bad map: one error now, not per clip
     job = RetargetJob(
         robot=str(robot),
@@ -379,6 +390,7 @@ def retarget_batch(
         mapping=mapping,
         plots=plots,
         options=tuple(sorted(options.items())),
+        output=None if spec.is_default() else spec,
         model_sha256=sha256_file(model.path) if model.path else "",
         map_sha256=sha256_file(map) if map is not None else "",
     )

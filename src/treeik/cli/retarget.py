@@ -24,7 +24,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "the bundled map for the clip's naming dialect (CMU or LAFAN1, from its joint names) "
             "and the robot is used (how to write one: python -m pydoc treeik.retarget.mapping). "
             "Writes "
-            "motion.npz, motion.csv, metrics.json and plots into --out, all at once. Exit 0 "
+            "the motion in each --format (default treeik: motion.npz, motion.csv), metrics.json "
+            "and plots into --out, all at once; the formats' fields: docs/motion-io.md. Exit 0 "
             "when done, 2 on bad input."
         ),
     )
@@ -67,6 +68,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
+        "--format",
+        action="append",
+        metavar="NAME",
+        help=f"output format, repeatable: {_format_names()} (default treeik: motion.npz and "
+        "motion.csv; csv: motion_unitree.csv, Unitree/BeyondMimic rows, base quat xyzw, 30 Hz; "
+        "mjlab: motion_mjlab.npz, body poses and velocities in the world, 50 Hz; gmr: "
+        "motion_gmr.pkl, GMR's dict at the clip's rate)",
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        metavar="HZ",
+        help="frame rate of the csv, mjlab and gmr outputs, resampled (PCHIP for positions and "
+        "angles, slerp for quaternions); default: each format's own (30, 50, the clip's)",
+    )
+    p.add_argument(
+        "--joint-order",
+        metavar="FILE|actuators",
+        help="order of the joint columns of csv and mjlab: a file of joint names, one a line, "
+        "every joint once; or 'actuators' (the model's actuator order); default: qpos order",
+    )
+    p.add_argument(
         "--viz",
         action="store_true",
         help="then open the retargeting viewer (source skeleton beside the robot, timeline, "
@@ -85,6 +108,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_retarget)
 
 
+def _format_names() -> str:
+    """The output formats' names: the modules of treeik/retarget/formats, listed without
+    importing treeik.retarget (the parser is built before NumPy loads)."""
+    import pkgutil
+
+    import treeik
+
+    folder = Path(treeik.__file__).parent / "retarget" / "formats"
+    names = sorted(m.name for m in pkgutil.iter_modules([str(folder)]) if m.name[0] != "_")
+    return ", ".join(names)
+
+
 def run_retarget(args: argparse.Namespace) -> int:
     if wants_batch(args):
         if args.viz:
@@ -93,13 +128,17 @@ def run_retarget(args: argparse.Namespace) -> int:
             raise RetargetError("--viz shows one clip; it cannot be combined with a batch")
         return run_retarget_many(args)
     from treeik.retarget.motion import load_motion
-    from treeik.retarget.output import write_outputs
-    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, load_robot, retarget
+    from treeik.retarget.output import output_spec, write_outputs
+    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, RetargetError, load_robot, retarget
 
+    robot = load_robot(args.robot)
+    # The output options are checked before the motion is read and solved: one line, now.
+    spec = output_spec(args.format, args.fps, args.joint_order, model=robot)
+    if args.viz and "treeik" not in spec.formats:
+        raise RetargetError("--viz shows motion.npz: add --format treeik")
     motion = load_motion(args.motion, unit=args.unit) if args.unit else load_motion(args.motion)
     if args.start is not None or args.end is not None:
         motion = motion.slice(args.start, args.end)
-    robot = load_robot(args.robot)
     result = retarget(
         motion,
         robot,
@@ -112,7 +151,7 @@ def run_retarget(args: argparse.Namespace) -> int:
     )
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
     remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
-    write_outputs(result, out, plots=not args.no_plots)
+    write_outputs(result, out, plots=not args.no_plots, spec=spec)
     m = result.metrics
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)
@@ -130,7 +169,8 @@ def run_retarget(args: argparse.Namespace) -> int:
         f"{m['jerk_rms']:.3g} rad/s^3"
     )
     print(
-        f"wrote {out}/: motion.npz, motion.csv, metrics.json" + ("" if args.no_plots else ", plots")
+        f"wrote {out}/: {', '.join(spec.files())}, metrics.json"
+        + ("" if args.no_plots else ", plots")
     )
     sys.stdout.flush()
     if _never_moved(result):

@@ -1,10 +1,10 @@
-"""A retargeted clip on disk: ``motion.npz``, ``motion.csv``, ``metrics.json`` and plots.
+"""A retargeted clip on disk: its motion in the chosen formats, ``metrics.json`` and plots.
 
-* ``motion.npz``: ``qpos`` ``(T, nq)``, ``fps``, ``joint_names`` (the robot's joints in qpos
-  order), ``qpos_names`` (one name per qpos column), ``frame_names`` and ``source_names`` (the
-  keypoints), ``keypoints`` ``(T, K, 3)`` (the scaled source keypoints the robot aimed at [m]),
-  ``robot_points`` ``(T, K, 3)``, ``contacts`` ``(T, K)``.
-* ``motion.csv``: ``time`` [s] then one column per qpos coordinate.
+* The motion, in each format asked for (:mod:`treeik.retarget.formats`, one module per format;
+  ``treeik`` when none is): ``motion.npz`` and ``motion.csv`` (treeik's own), ``motion_unitree.csv``
+  (``csv``), ``motion_mjlab.npz`` (``mjlab``), ``motion_gmr.pkl`` (``gmr``); each format's
+  module documents its fields. :class:`OutputSpec` holds the choice: formats, ``fps`` (the
+  resampling rate, for the formats that resample) and the joint order.
 * ``metrics.json``: :func:`treeik.retarget.metrics.compute_metrics` and the timings.
 * ``keypoint_errors.png`` (error of each keypoint over time), ``feet.png`` (contact keypoint
   heights with the detected contact phases shaded), ``joint_speeds.png`` (each joint's speed
@@ -13,50 +13,171 @@
   :mod:`treeik.retarget.quality`).
 
 Everything is written into a temporary folder beside ``out_dir`` and renamed into place, so
-``out_dir`` holds either the complete set or (on any error) nothing new.
+``out_dir`` holds either the complete set or (on any error) nothing new; each file is itself
+written through :func:`treeik.atomic.stage_file` (fsynced, ordinary permissions).
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from treeik.atomic import make_temp_dir
-from treeik.errors import TreeikError
+from treeik.atomic import make_temp_dir, stage_file
+from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
+from treeik.model import RobotModel
+from treeik.retarget import formats
 from treeik.retarget.metrics import joint_speeds
+from treeik.retarget.motion import check_fps
 from treeik.retarget.pipeline import RetargetResult
 from treeik.retarget.quality import FLOATING_M, PENETRATION_M, floor_heights
+from treeik.retarget.robot_clip import (
+    ACTUATORS,
+    RobotClip,
+    joint_order,
+    read_joint_names,
+    resample,
+)
 
-__all__ = ["OUTPUT_FILES", "qpos_names", "write_into", "write_outputs"]
+__all__ = [
+    "OUTPUT_FILES",
+    "OutputSpec",
+    "output_files",
+    "output_spec",
+    "qpos_names",
+    "write_into",
+    "write_outputs",
+]
 
+#: The files of a clip written in the default format.
 OUTPUT_FILES = ("motion.npz", "motion.csv", "metrics.json")
 PLOT_FILES = ("keypoint_errors.png", "feet.png", "joint_speeds.png", "geometry.png")
 _DPI = 100
 
 
+@dataclass(frozen=True)
+class OutputSpec:
+    """What a clip's motion is written as.
+
+    Attributes:
+        formats: Format names (:func:`treeik.retarget.formats.names`), each once.
+        fps: Frame rate [Hz] of the formats that resample; None: each format's default.
+        joint_order: The joint columns' order: None (the model's), ``"actuators"``, or the
+            joint names (read from a ``--joint-order`` file).
+    """
+
+    formats: tuple[str, ...] = formats.DEFAULT_FORMATS
+    fps: float | None = None
+    joint_order: str | tuple[str, ...] | None = None
+
+    def is_default(self) -> bool:
+        return self == OutputSpec()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON values (a batch's manifest records them)."""
+        order = self.joint_order
+        return {
+            "formats": list(self.formats),
+            "fps": self.fps,
+            "joint_order": list(order) if isinstance(order, tuple) else order,
+        }
+
+    def files(self) -> tuple[str, ...]:
+        """The motion files the formats write."""
+        return tuple(f for name in self.formats for f in formats.get(name).files)
+
+    def rate(self, fmt: formats.Format, clip_fps: float) -> float:
+        """The frame rate ``fmt`` is written at for a clip at ``clip_fps`` [Hz]."""
+        if not fmt.resamples:
+            return clip_fps
+        return self.fps or fmt.fps or clip_fps
+
+    def check(self, model: RobotModel) -> None:
+        """Raise now (MotionError, one line) what writing a clip of ``model`` would: a joint
+        order that does not fit its joints."""
+        self.order(model)
+
+    def order(self, model: RobotModel) -> Any:
+        """The :class:`~treeik.retarget.robot_clip.JointOrder` for ``model``."""
+        return joint_order(model, self.joint_order)
+
+
+def output_spec(
+    format_names: list[str] | tuple[str, ...] | None = None,
+    fps: float | None = None,
+    joint_order_spec: str | os.PathLike[str] | None = None,
+    model: RobotModel | None = None,
+) -> OutputSpec:
+    """An :class:`OutputSpec` from the command line's ``--format`` (repeatable), ``--fps`` and
+    ``--joint-order`` (``actuators`` or a file of joint names, read here and, with ``model``,
+    checked against its joints).
+
+    Raises:
+        MotionError: one line: an unknown format, a rate outside what clips may have
+            (:func:`treeik.retarget.motion.check_fps`), ``--fps`` or ``--joint-order`` with
+            no chosen format that it applies to, an unreadable joint-order file.
+    """
+    chosen = formats.check_formats(format_names)
+    if fps is not None:
+        check_fps(float(fps), "--fps")
+        if not any(f.resamples for f in chosen):
+            takers = [n for n in formats.names() if formats.get(n).resamples]
+            raise MotionError(
+                f"--fps resamples the formats {', '.join(takers)}; "
+                f"{', '.join(f.name for f in chosen)} keeps the clip's own frames"
+            )
+    order: str | tuple[str, ...] | None = None
+    if joint_order_spec is not None:
+        if not any(f.joint_order for f in chosen):
+            takers = [n for n in formats.names() if formats.get(n).joint_order]
+            raise MotionError(
+                f"--joint-order orders the joint columns of the formats {', '.join(takers)}; "
+                f"{', '.join(f.name for f in chosen)} keeps the model's qpos order"
+            )
+        if str(joint_order_spec) == ACTUATORS:
+            order = ACTUATORS
+        elif model is not None:  # checked with the file's line numbers
+            order = joint_order(model, joint_order_spec).names
+        else:
+            order = tuple(name for _, name in read_joint_names(joint_order_spec))
+    spec = OutputSpec(tuple(f.name for f in chosen), None if fps is None else float(fps), order)
+    if model is not None:
+        spec.check(model)
+    return spec
+
+
+def output_files(spec: OutputSpec | None = None, plots: bool = True) -> tuple[str, ...]:
+    """Every file a clip's folder gets: the formats' files, metrics.json and the plots."""
+    spec = spec or OutputSpec()
+    return (*spec.files(), "metrics.json", *(PLOT_FILES if plots else ()))
+
+
 def qpos_names(result: RetargetResult) -> list[str]:
     """One name per qpos coordinate: ``root_x .. root_qz`` for a free joint, ``name`` for a
     hinge or slide, ``name_qw ..`` for a ball."""
-    names: list[str] = []
-    for j in result.model.joints:
-        if j.type == "free":
-            names += [f"{j.name}_{a}" for a in ("x", "y", "z", "qw", "qx", "qy", "qz")]
-        elif j.type == "ball":
-            names += [f"{j.name}_{a}" for a in ("qw", "qx", "qy", "qz")]
-        else:
-            names.append(j.name)
-    return names
+    from treeik.retarget.formats.treeik import qpos_names as names
+
+    return names(result.model)
 
 
-def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = True) -> Path:
+def write_outputs(
+    result: RetargetResult,
+    out_dir: str | Path,
+    *,
+    plots: bool = True,
+    spec: OutputSpec | None = None,
+) -> Path:
     """Write the outputs into ``out_dir`` (created; existing files of the same names replaced).
 
     Raises:
-        TreeikError: ``out_dir`` exists and is not a folder.
+        TreeikError: ``out_dir`` exists and is not a folder; MotionError: the motion cannot be
+            written in a chosen format (a robot without a floating base, a joint order that
+            does not fit); nothing is written then.
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -64,7 +185,7 @@ def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = make_temp_dir(out)  # .OUT.XXXXXXXX.tmp: remove_leftovers finds it after a kill
     try:
-        write_into(result, tmp, plots)
+        write_into(result, tmp, plots, spec)
         if out.exists():
             # Replace our own files in an existing folder one by one (each a rename).
             for f in tmp.iterdir():
@@ -78,28 +199,29 @@ def write_outputs(result: RetargetResult, out_dir: str | Path, *, plots: bool = 
     return out
 
 
-def write_into(result: RetargetResult, folder: Path, plots: bool = True) -> None:
-    """Write the output files into the existing ``folder``, as they come (not atomically): for
-    a caller that renames the folder into place itself (a batch worker)."""
-    names = qpos_names(result)
-    with open(folder / "motion.npz", "wb") as fh:
-        np.savez_compressed(
-            fh,
-            qpos=result.qpos,
-            fps=np.float64(result.fps),
-            joint_names=np.array(result.joint_names),
-            qpos_names=np.array(names),
-            frame_names=np.array(result.frame_names),
-            source_names=np.array(result.source_names),
-            keypoints=result.keypoints,
-            robot_points=result.robot_points,
-            contacts=result.contacts,
-        )
-    times = np.arange(result.qpos.shape[0]) / result.fps
-    table = np.column_stack([times, result.qpos])
-    header = ",".join(["time", *names])
-    np.savetxt(folder / "motion.csv", table, delimiter=",", header=header, comments="", fmt="%.9g")
-    (folder / "metrics.json").write_text(dumps(result.metrics, indent=2) + "\n", encoding="utf-8")
+def _write_file(path: Path, write: Any) -> None:
+    os.replace(stage_file(path, write), path)
+
+
+def write_into(
+    result: RetargetResult, folder: Path, plots: bool = True, spec: OutputSpec | None = None
+) -> None:
+    """Write the output files into the existing ``folder``, each file whole (staged and
+    renamed), but not the set atomically: for a caller that renames the folder into place
+    itself (a batch worker, :func:`write_outputs`)."""
+    spec = spec or OutputSpec()
+    order = spec.order(result.model)
+    clips: dict[float, RobotClip] = {}  # one resampling (and its kinematics) per rate
+    for name in spec.formats:
+        fmt = formats.get(name)
+        rate = spec.rate(fmt, result.fps)
+        if rate not in clips:
+            clips[rate] = RobotClip(result, resample(result.model, result.qpos, result.fps, rate),
+                                    rate, order)  # fmt: skip
+        for file in fmt.files:
+            _write_file(folder / file, lambda fh, f=fmt, n=file, c=clips[rate]: f.write(c, n, fh))
+    text = (dumps(result.metrics, indent=2) + "\n").encode("utf-8")
+    _write_file(folder / "metrics.json", lambda fh: fh.write(text))
     if plots:
         plot_keypoint_errors(result, folder / "keypoint_errors.png")
         plot_feet(result, folder / "feet.png")

@@ -1,0 +1,77 @@
+"""The motion formats a retargeted clip is written in, one module of this package per format.
+
+Each module ``treeik/retarget/formats/NAME.py`` (``_NAME.py``: not a format) defines
+``FORMAT = Format(name="NAME", ...)``: the files it writes into the clip's folder, its default
+frame rate, whether ``--fps`` and ``--joint-order`` apply, and ``write(clip, file, fh)`` (``clip`` a
+:class:`~treeik.retarget.robot_clip.RobotClip`: the motion at the format's rate, its velocities
+and body states). The registry finds the modules by
+listing this package (no import), so adding a format is adding one file; ``treeik retarget
+--format NAME`` and :func:`treeik.retarget.output.write_outputs` then know it.
+
+This module imports nothing heavy (the CLI lists the names before NumPy loads).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, BinaryIO
+
+from treeik.errors import MotionError
+
+if TYPE_CHECKING:
+    from treeik.retarget.robot_clip import RobotClip
+
+__all__ = ["DEFAULT_FORMATS", "Format", "check_formats", "get", "names"]
+
+#: What a clip is written as when no format is asked for: treeik's own motion.npz / motion.csv.
+DEFAULT_FORMATS = ("treeik",)
+
+
+@dataclass(frozen=True)
+class Format:
+    """One output format.
+
+    Attributes:
+        name: What ``--format`` calls it (also its module's name).
+        files: The files it writes into the clip's folder.
+        doc: One line for ``--help`` and the docs.
+        write: ``write(clip, file, fh)`` writes ``file`` (one of ``files``) into the binary
+            handle ``fh``.
+        fps: Its default frame rate [Hz]; None: the clip's own.
+        resamples: Whether ``--fps`` applies (False: the clip's solved frames, as they are).
+        joint_order: Whether ``--joint-order`` applies (False: the model's qpos order).
+    """
+
+    name: str
+    files: tuple[str, ...]
+    doc: str
+    write: Callable[[RobotClip, str, BinaryIO], None]
+    fps: float | None = None
+    resamples: bool = True
+    joint_order: bool = False
+
+
+def names() -> list[str]:
+    """Every format's name, sorted: the modules of this package (found without importing
+    them) but those whose names start with ``_``."""
+    return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+
+
+def get(name: str) -> Format:
+    """The format called ``name``; MotionError (one line listing the formats) if none is."""
+    if name not in names():
+        raise MotionError(f"unknown output format {name!r}; formats: {', '.join(names())}")
+    fmt = importlib.import_module(f"{__name__}.{name}").FORMAT
+    if not isinstance(fmt, Format) or fmt.name != name:  # a module's own mistake, said plainly
+        raise MotionError(f"{__name__}.{name}: FORMAT must be a Format named {name!r}")
+    return fmt
+
+
+def check_formats(requested: Iterable[str] | None) -> tuple[Format, ...]:
+    """The formats asked for, each once in the order first named (None or empty: the
+    default); MotionError naming the first unknown one."""
+    wanted = list(dict.fromkeys(requested or ())) or list(DEFAULT_FORMATS)
+    return tuple(get(n) for n in wanted)
