@@ -25,8 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "and the robot is used (how to write one: python -m pydoc treeik.retarget.mapping). "
             "Writes "
             "the motion in each --format (default treeik: motion.npz, motion.csv), metrics.json "
-            "and plots into --out, all at once; the formats' fields: docs/motion-io.md. Exit 0 "
-            "when done, 2 on bad input."
+            "and plots into --out, all at once (the formats' fields: python -m pydoc "
+            "treeik.retarget.formats). Exit 0 when done, 2 on bad input."
         ),
     )
     p.add_argument("motion", metavar="MOTION", help="a .bvh file or a keypoint .npz file")

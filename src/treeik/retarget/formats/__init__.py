@@ -1,12 +1,34 @@
 """The motion formats a retargeted clip is written in, one module of this package per format.
 
+``treeik retarget --format NAME`` (repeatable) writes the clip in each format named, into the
+clip's folder beside ``metrics.json``; the default is ``treeik``. Units are metres, radians and
+seconds, Z up, in every format; what differs is the layout, the quaternion order, the joint
+order and the frame rate:
+
+* ``treeik``: ``motion.npz`` and ``motion.csv``, qpos with keypoints and contacts; wxyz, the
+  model's qpos order, the clip's own rate.
+* ``csv``: ``motion_unitree.csv``, Unitree's and BeyondMimic's rows (base position, base
+  quaternion, joints); **xyzw**, the joint order, 30 Hz.
+* ``mjlab``: ``motion_mjlab.npz``, mjlab's ``joint_pos``/``joint_vel`` and world-frame
+  ``body_pos_w``/``body_quat_w``/``body_lin_vel_w``/``body_ang_vel_w``; wxyz, the joint order,
+  50 Hz.
+* ``gmr``: ``motion_gmr.pkl``, GMR's dict (``fps``, ``root_pos``, ``root_rot``, ``dof_pos``,
+  ``local_body_pos``, ``link_body_list``); **xyzw**, the qpos order, the clip's own rate.
+
+``--fps HZ`` sets the rate of every chosen format but ``treeik`` (which keeps the solved frames
+with their keypoints and contacts); ``--joint-order FILE`` (one joint name a line) or
+``--joint-order actuators`` sets the joint order of ``csv`` and ``mjlab`` (by default the
+model's qpos order). Resampling and velocities: :mod:`treeik.retarget.robot_clip`. Each
+format's module documents its fields one by one (``python -m pydoc
+treeik.retarget.formats.mjlab``).
+
 Each module ``treeik/retarget/formats/NAME.py`` (``_NAME.py``: not a format) defines
 ``FORMAT = Format(name="NAME", ...)``: the files it writes into the clip's folder, its default
-frame rate, whether ``--fps`` and ``--joint-order`` apply, and ``write(clip, file, fh)`` (``clip`` a
-:class:`~treeik.retarget.robot_clip.RobotClip`: the motion at the format's rate, its velocities
-and body states). The registry finds the modules by
-listing this package (no import), so adding a format is adding one file; ``treeik retarget
---format NAME`` and :func:`treeik.retarget.output.write_outputs` then know it.
+frame rate, whether ``--fps`` and ``--joint-order`` apply, and ``write(clip, file, fh)``
+(``clip`` a :class:`~treeik.retarget.robot_clip.RobotClip`: the motion at the format's rate,
+its velocities and body states). The registry finds the modules by listing this package (no
+import), so adding a format is adding one file; ``treeik retarget --format NAME`` and
+:func:`treeik.retarget.output.write_outputs` then know it.
 
 This module imports nothing heavy (the CLI lists the names before NumPy loads).
 """
