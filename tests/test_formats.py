@@ -305,6 +305,19 @@ def test_csv_refuses_a_ball_joint_and_writes_nothing(results, tmp_path):
     assert not tmp_path.joinpath("o").exists() and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("fmt", ["csv", "mjlab", "gmr"])
+def test_a_robot_without_a_floating_base_is_refused_before_any_file(results, tmp_path, fmt):
+    from treeik.model import load_model
+
+    arm = load_model("planar_2r")
+    res = replace(results["humanoid"], qpos=np.zeros((5, arm.nq)), model=arm)
+    with pytest.raises(MotionError, match=rf"^format {fmt} needs a robot with one floating base"):
+        output_spec(["treeik", fmt], model=arm)
+    with pytest.raises(MotionError, match=rf"^format {fmt} needs a robot with one floating base"):
+        write_outputs(res, tmp_path / "o", plots=False, spec=OutputSpec(("treeik", fmt)))
+    assert list(tmp_path.iterdir()) == []
+
+
 # ---- --joint-order --------------------------------------------------------------------------
 
 
@@ -415,6 +428,33 @@ def test_a_batch_folder_writes_each_clip_in_the_chosen_formats(tmp_path):
     third = _run(*args, cwd=tmp_path)
     assert third.returncode == 0 and "2 skipped" in third.stdout, third.stdout
     assert (out / "b" / "motion_mjlab.npz").is_file()
+
+
+def test_workers_on_other_machines_send_every_format_back(tmp_path):
+    """A Ray worker without the shared file system writes the formats in its own folder and
+    sends the files: the same bytes as a local worker's (joint order read once, sent along)."""
+    from treeik.batch import make_executor
+    from treeik.batch.pool import PoolExecutor
+    from treeik.batch.retarget import retarget_batch
+
+    class RemotePool(PoolExecutor):
+        local = False  # as if on other machines: clip bytes out, output files back
+
+    order = tmp_path / "order.txt"
+    model = load_robot("gymnasium_humanoid")
+    order.write_text("\n".join(joint_order(model, "actuators").names), encoding="utf-8")
+    shutil.copy(sample_clip(), tmp_path / "walk.bvh")
+    opts = {"formats": ["csv", "mjlab", "gmr"], "fps": 25.0, "joint_order": str(order)}
+    for name, executor in (("remote", RemotePool(1)), ("local", make_executor(1))):
+        s = retarget_batch(str(tmp_path / "walk.bvh"), "gymnasium_humanoid", tmp_path / name,
+                           executor=executor, plots=False, progress=False, **opts)  # fmt: skip
+        assert (s.done, s.failed) == (1, 0)
+    for f in ("motion_unitree.csv", "motion_mjlab.npz", "motion_gmr.pkl"):
+        remote = (tmp_path / "remote" / "walk" / f).read_bytes()
+        assert remote == (tmp_path / "local" / "walk" / f).read_bytes(), f
+    rows = np.loadtxt(tmp_path / "remote" / "walk" / "motion_unitree.csv", delimiter=",")
+    assert rows.shape == (25, model.nq)  # 1 s at 25 Hz
+    assert not (tmp_path / "remote" / "walk" / "motion.npz").exists()
 
 
 @pytest.mark.parametrize(

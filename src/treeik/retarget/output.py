@@ -99,8 +99,12 @@ class OutputSpec:
 
     def check(self, model: RobotModel) -> None:
         """Raise now (MotionError, one line) what writing a clip of ``model`` would: a joint
-        order that does not fit its joints."""
-        self.order(model)
+        order that does not fit its joints, a format the robot cannot be written in."""
+        order = self.order(model)
+        for name in self.formats:
+            fmt = formats.get(name)
+            if fmt.check is not None:
+                fmt.check(model, order)
 
     def order(self, model: RobotModel) -> Any:
         """The :class:`~treeik.retarget.robot_clip.JointOrder` for ``model``."""
@@ -210,6 +214,7 @@ def write_into(
     renamed), but not the set atomically: for a caller that renames the folder into place
     itself (a batch worker, :func:`write_outputs`)."""
     spec = spec or OutputSpec()
+    spec.check(result.model)  # before any file: a format that cannot be written fails first
     order = spec.order(result.model)
     clips: dict[float, RobotClip] = {}  # one resampling (and its kinematics) per rate
     for name in spec.formats:

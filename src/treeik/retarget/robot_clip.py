@@ -40,6 +40,7 @@ __all__ = [
     "JointOrder",
     "RobotClip",
     "body_states",
+    "check_floating_base",
     "joint_order",
     "read_joint_names",
     "resample",
@@ -161,6 +162,19 @@ def joint_order(model: RobotModel, spec: str | Path | tuple[str, ...] | None = N
             f"{', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''}"
         )
     return _order(mj, listed, where)
+
+
+def check_floating_base(model: RobotModel, fmt: str) -> None:
+    """MotionError naming ``fmt`` unless the robot has one floating base: a free joint, its
+    first joint (qpos 0-6), on its first body."""
+    mj = model.mj
+    frees = [j for j in range(mj.njnt) if int(mj.jnt_type[j]) == _FREE]
+    if len(frees) != 1 or int(mj.jnt_qposadr[frees[0]]) != 0 or mj.jnt_bodyid[frees[0]] != 1:
+        where = " (not first, on the first body)" if len(frees) == 1 else ""
+        raise MotionError(
+            f"format {fmt} needs a robot with one floating base (a free joint, first, on its "
+            f"first body); {model.name} has {len(frees)} free joints{where}"
+        )
 
 
 def _blocks(mj: mujoco.MjModel) -> tuple[np.ndarray, list[int]]:
@@ -299,19 +313,6 @@ class RobotClip:
     def qvel(self) -> np.ndarray:
         """``(T, nv)`` joint velocities consistent with ``qpos`` (:func:`velocities`)."""
         return velocities(self.model, self.qpos, self.fps)
-
-    def floating_base(self, fmt: str) -> int:
-        """The qpos address of the robot's floating base (its first joint, a free joint on
-        the first body); MotionError naming ``fmt`` for a robot without one."""
-        mj = self.model.mj
-        frees = [j for j in range(mj.njnt) if int(mj.jnt_type[j]) == _FREE]
-        if len(frees) != 1 or int(mj.jnt_qposadr[frees[0]]) != 0 or mj.jnt_bodyid[frees[0]] != 1:
-            raise MotionError(
-                f"format {fmt} needs a robot with one floating base (a free joint, first, on its "
-                f"first body); {self.model.name} has {len(frees)} free joints"
-                + ("" if len(frees) != 1 else " elsewhere")
-            )
-        return 0
 
     @cached_property
     def bodies(self) -> np.ndarray:

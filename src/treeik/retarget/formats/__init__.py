@@ -35,6 +35,7 @@ This module imports nothing heavy (the CLI lists the names before NumPy loads).
 
 from __future__ import annotations
 
+import functools
 import importlib
 import pkgutil
 from collections.abc import Callable, Iterable
@@ -44,7 +45,8 @@ from typing import TYPE_CHECKING, BinaryIO
 from treeik.errors import MotionError
 
 if TYPE_CHECKING:
-    from treeik.retarget.robot_clip import RobotClip
+    from treeik.model import RobotModel
+    from treeik.retarget.robot_clip import JointOrder, RobotClip
 
 __all__ = ["DEFAULT_FORMATS", "Format", "check_formats", "get", "names"]
 
@@ -65,6 +67,8 @@ class Format:
         fps: Its default frame rate [Hz]; None: the clip's own.
         resamples: Whether ``--fps`` applies (False: the clip's solved frames, as they are).
         joint_order: Whether ``--joint-order`` applies (False: the model's qpos order).
+        check: ``check(model, order)`` raises (MotionError, one line) what ``write`` would
+            for this robot and joint order, before anything is solved; None: nothing to check.
     """
 
     name: str
@@ -74,17 +78,23 @@ class Format:
     fps: float | None = None
     resamples: bool = True
     joint_order: bool = False
+    check: Callable[[RobotModel, JointOrder], None] | None = None
 
 
 def names() -> list[str]:
     """Every format's name, sorted: the modules of this package (found without importing
     them) but those whose names start with ``_``."""
-    return sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+    return list(_names())
+
+
+@functools.cache
+def _names() -> tuple[str, ...]:  # one listing of the package per process
+    return tuple(sorted(m.name for m in pkgutil.iter_modules(__path__) if m.name[0] != "_"))
 
 
 def get(name: str) -> Format:
     """The format called ``name``; MotionError (one line listing the formats) if none is."""
-    if name not in names():
+    if name not in _names():
         raise MotionError(f"unknown output format {name!r}; formats: {', '.join(names())}")
     fmt = importlib.import_module(f"{__name__}.{name}").FORMAT
     if not isinstance(fmt, Format) or fmt.name != name:  # a module's own mistake, said plainly

@@ -17,25 +17,27 @@ from typing import BinaryIO
 import numpy as np
 
 from treeik.errors import MotionError
+from treeik.model import RobotModel
 from treeik.retarget.formats import Format
-from treeik.retarget.robot_clip import RobotClip
+from treeik.retarget.robot_clip import JointOrder, RobotClip, check_floating_base
 
 FILE = "motion_unitree.csv"
 
 
-def table(clip: RobotClip) -> np.ndarray:
-    """``(T, 7 + joints)`` the rows of the file."""
-    base = clip.floating_base("csv")
-    ball = next((n for n in clip.order.names if clip.model.joint(n).type == "ball"), None)
+def check(model: RobotModel, order: JointOrder) -> None:
+    """A floating base and one column per joint: no ball joints."""
+    check_floating_base(model, "csv")
+    ball = next((n for n in order.names if model.joint(n).type == "ball"), None)
     if ball is not None:
         raise MotionError(
-            f"format csv has one column per joint; {clip.model.name}'s {ball!r} is a ball joint"
+            f"format csv has one column per joint; {model.name}'s {ball!r} is a ball joint"
         )
+
+
+def table(clip: RobotClip) -> np.ndarray:
+    """``(T, 7 + joints)`` the rows of the file: qpos 0-2, qpos 4-6 and 3, the joints."""
     q = clip.qpos
-    wxyz = q[:, base + 3 : base + 7]
-    return np.column_stack(
-        [q[:, base : base + 3], wxyz[:, [1, 2, 3, 0]], q[:, clip.order.qpos_cols]]
-    )
+    return np.column_stack([q[:, :3], q[:, [4, 5, 6, 3]], q[:, clip.order.qpos_cols]])
 
 
 def write(clip: RobotClip, file: str, fh: BinaryIO) -> None:
@@ -49,4 +51,5 @@ FORMAT = Format(
     write=write,
     fps=30.0,
     joint_order=True,
+    check=check,
 )

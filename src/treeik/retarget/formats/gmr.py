@@ -25,23 +25,21 @@ import numpy as np
 
 from treeik.retarget.formats import Format
 from treeik.retarget.motion import quat_to_matrices
-from treeik.retarget.robot_clip import RobotClip
+from treeik.retarget.robot_clip import RobotClip, check_floating_base
 
 FILE = "motion_gmr.pkl"
 
 
 def motion_data(clip: RobotClip) -> dict[str, object]:
     """The pickled dict."""
-    base = clip.floating_base("gmr")
-    q = clip.qpos
-    s = clip.body_states  # body 0 is the base
-    R = quat_to_matrices(q[:, base + 3 : base + 7])  # (T, 3, 3) world from base
-    local = np.einsum("tji,tbj->tbi", R, s.pos - q[:, None, base : base + 3])
+    q = clip.qpos  # the floating base in qpos 0-6 (checked)
+    R = quat_to_matrices(q[:, 3:7])  # (T, 3, 3) world from base
+    local = np.einsum("tji,tbj->tbi", R, clip.body_states.pos - q[:, None, :3])
     return {
         "fps": float(clip.fps),
-        "root_pos": q[:, base : base + 3].copy(),
-        "root_rot": q[:, [base + 4, base + 5, base + 6, base + 3]].copy(),
-        "dof_pos": q[:, base + 7 :].copy(),
+        "root_pos": q[:, :3].copy(),
+        "root_rot": q[:, [4, 5, 6, 3]].copy(),
+        "dof_pos": q[:, 7:].copy(),
         "local_body_pos": local,
         "link_body_list": clip.body_names,
     }
@@ -56,4 +54,5 @@ FORMAT = Format(
     files=(FILE,),
     doc=f"{FILE}: GMR's dict: fps, root_pos, root_rot xyzw, dof_pos, local_body_pos",
     write=write,
+    check=lambda model, order: check_floating_base(model, "gmr"),
 )

@@ -28,14 +28,13 @@ from typing import BinaryIO
 import numpy as np
 
 from treeik.retarget.formats import Format
-from treeik.retarget.robot_clip import RobotClip
+from treeik.retarget.robot_clip import RobotClip, check_floating_base
 
 FILE = "motion_mjlab.npz"
 
 
 def arrays(clip: RobotClip) -> dict[str, np.ndarray]:
     """The file's members."""
-    clip.floating_base("mjlab")
     s = clip.body_states
     f32 = np.float32
     cols = clip.order
@@ -63,4 +62,5 @@ FORMAT = Format(
     write=write,
     fps=50.0,
     joint_order=True,
+    check=lambda model, order: check_floating_base(model, "mjlab"),
 )
