@@ -457,24 +457,25 @@ def test_workers_on_other_machines_send_every_format_back(tmp_path):
     assert not (tmp_path / "remote" / "walk" / "motion.npz").exists()
 
 
+#: Bad output options and what the one line says; each for one clip and for a batch.
+BAD_OPTIONS = [
+    (["--format", "bvh"], "unknown output format 'bvh'; formats: csv, gmr, mjlab, treeik"),
+    (["--format", "csv", "--fps", "0"], "--fps: 0 frames per second is outside 1 to 10,000 Hz"),
+    (["--format", "mjlab", "--fps", "nan"], "--fps: nan frames per second is outside"),
+    (["--format", "csv", "--fps", "20000"], "--fps: 2e+04 frames per second is outside"),
+    (["--fps", "50"], "--fps resamples the formats csv, gmr, mjlab; treeik keeps"),
+    (["--format", "gmr", "--joint-order", "actuators"], "--joint-order orders the joint"),
+    (["--format", "csv", "--joint-order", "actuators"], "humanoid has no actuators"),
+    (["--format", "csv", "--joint-order", "nofile.txt"], "joint order nofile.txt: cannot read"),
+]
+
+
 @pytest.mark.parametrize(
-    ("extra", "message"),
-    [
-        (["--format", "bvh"], "unknown output format 'bvh'; formats: csv, gmr, mjlab, treeik"),
-        (["--format", "csv", "--fps", "0"], "--fps: 0 frames per second is outside 1 to 10,000 Hz"),
-        (["--format", "mjlab", "--fps", "nan"], "--fps: nan frames per second is outside"),
-        (["--format", "csv", "--fps", "20000"], "--fps: 2e+04 frames per second is outside"),
-        (["--fps", "50"], "--fps resamples the formats csv, gmr, mjlab; treeik keeps"),
-        (["--format", "gmr", "--joint-order", "actuators"], "--joint-order orders the joint"),
-        (["--format", "csv", "--joint-order", "actuators"], "humanoid has no actuators"),
-        (["--format", "csv", "--joint-order", "nofile.txt"], "joint order nofile.txt: cannot read"),
-        (["--format", "csv", "--viz"], "--viz shows motion.npz: add --format treeik"),
-    ],
+    ("extra", "message", "batch"),
+    [(e, m, b) for e, m in BAD_OPTIONS for b in (False, True)]
+    + [(["--format", "csv", "--viz"], "--viz shows motion.npz: add --format treeik", False)],
 )
-@pytest.mark.parametrize("batch", [False, True])
 def test_bad_output_options_are_one_line_exit_2_and_write_nothing(tmp_path, extra, message, batch):
-    if batch and "--viz" in extra:
-        pytest.skip("--viz with a batch is its own error")
     clip = str(sample_clip()) if not batch else str(Path(sample_clip()).parent)
     more = ["--workers", "1"] if batch else []
     p = _run("retarget", clip, "--robot", "humanoid", "--out", str(tmp_path / "out"), *extra,

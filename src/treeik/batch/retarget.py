@@ -25,7 +25,7 @@ import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from treeik.atomic import make_temp_dir
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
@@ -39,6 +39,9 @@ from treeik.batch.files import (
 from treeik.batch.jobs import Job, Task, parent_gone
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.errors import BatchError, TreeikError
+
+if TYPE_CHECKING:
+    from treeik.retarget.output import OutputSpec
 
 MOTION_SUFFIXES = (".bvh", ".npz")
 #: Metrics copied into each clip's manifest record (the whole set is in its metrics.json).
@@ -178,7 +181,7 @@ class RetargetJob(Job):
     mapping: Any = None  # the parsed map (sent to the workers: no shared file system needed)
     plots: bool = True
     options: tuple[tuple[str, Any], ...] = ()
-    output: Any = None  # the OutputSpec (formats, fps, joint order); None: the default
+    output: OutputSpec | None = None  # formats, fps, joint order; None: the default
     model_sha256: str = ""
     map_sha256: str = ""
 

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import mujoco
 import numpy as np
@@ -33,6 +33,9 @@ import numpy as np
 from treeik.errors import MotionError, closest_first
 from treeik.model import RobotModel
 from treeik.retarget.motion import check_fps
+
+if TYPE_CHECKING:
+    from treeik.retarget.pipeline import RetargetResult
 
 __all__ = [
     "ACTUATORS",
@@ -300,7 +303,7 @@ class RobotClip:
         order: The joint columns' order.
     """
 
-    result: Any
+    result: RetargetResult
     qpos: np.ndarray
     fps: float
     order: JointOrder
