@@ -87,6 +87,39 @@ def test_the_registry_lists_one_module_per_format_and_names_unknown_ones():
     assert "\n" not in str(e.value)
 
 
+ROOT_TRACK = """
+import numpy as np
+
+from treeik.retarget.formats import Format
+
+
+def write(clip, file, fh):
+    np.savetxt(fh, clip.qpos[:, :3], delimiter=" ")  # the base's path only
+
+
+FORMAT = Format(name="root_track", files=("root.txt",), doc="the base path", write=write, fps=10.0)
+"""
+
+
+def test_a_new_format_is_one_file(results, tmp_path, monkeypatch):
+    """A module dropped into the package's folder is a format: named by ``--format``, written
+    at its own rate (here a folder added to the package's path stands for that folder)."""
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "root_track.py").write_text(ROOT_TRACK, encoding="utf-8")
+    monkeypatch.setattr(formats, "__path__", [*formats.__path__, str(tmp_path / "pkg")])
+    formats._names.cache_clear()
+    try:
+        assert "root_track" in formats.names()
+        res = results["humanoid"]
+        spec = output_spec(["root_track"], model=res.model)
+        out = write_outputs(res, tmp_path / "o", plots=False, spec=spec)
+        track = np.loadtxt(out / "root.txt")
+        np.testing.assert_allclose(track, res.qpos[::12, :3], atol=1e-12)  # 120 Hz -> 10 Hz
+    finally:
+        formats._names.cache_clear()  # recomputed from the restored path on next use
+        sys.modules.pop("treeik.retarget.formats.root_track", None)
+
+
 # ---- csv: Unitree / BeyondMimic rows -------------------------------------------------------
 
 
