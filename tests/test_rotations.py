@@ -9,7 +9,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from treeik.rotations import (
     euler_to_matrix,
@@ -17,6 +17,7 @@ from treeik.rotations import (
     matrix_to_quat,
     normalize,
     quat_to_matrix,
+    slerp,
 )
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "treeik"
@@ -91,6 +92,22 @@ def test_normalize_and_its_errors() -> None:
     for bad in ([0.0, 0.0, 0.0, 0.0], [1.0, math.nan, 0.0, 0.0], [[1, 0, 0, 0], [0, 0, 0, 0]]):
         with pytest.raises(ValueError, match="zero norm or a non-finite"):
             normalize(np.asarray(bad, dtype=float))
+
+
+def test_slerp_is_scipys_along_the_short_arc() -> None:
+    a, b = _unit_quats(300, seed=5), _unit_quats(300, seed=6)
+    b[:20] = a[:20]  # equal ends: the near branch
+    b[20:40] = -a[20:40]  # the same rotation written with the other sign: no turn at all
+    u = np.random.default_rng(7).uniform(0.0, 1.0, 300)
+    q = slerp(a, b, u)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
+    assert np.max(np.abs(slerp(a, b, np.zeros(300)) - a)) < 1e-12
+    ends = slerp(a, b, np.ones(300))
+    assert np.max(np.minimum(np.abs(ends - b).max(1), np.abs(ends + b).max(1))) < 1e-12
+    for i in range(300):  # scipy's Slerp (scalar last) between the same two rotations
+        keys = Rotation.from_quat(np.stack([a[i], b[i]])[:, [1, 2, 3, 0]])
+        want = Slerp([0.0, 1.0], keys)(u[i]).as_matrix()
+        assert np.max(np.abs(quat_to_matrix(q[i]) - want)) < 1e-12, i
 
 
 def test_euler_round_trip() -> None:

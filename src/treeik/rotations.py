@@ -8,7 +8,7 @@ handled here only (tests/test_rotations.py checks that no other module calls ``m
 One quaternion or one matrix goes through MuJoCo's own conversion (``mju_quat2Mat``,
 ``mju_mat2Quat``: about a microsecond, and the very numbers MuJoCo computes for qpos); stacks of
 them (``(..., 4)``, ``(..., 3, 3)``) through vectorised NumPy. The two agree to 1e-15 (tested).
-Euler angles are scipy's.
+:func:`slerp` interpolates stacks of quaternions; Euler angles are scipy's.
 
 >>> matrix_to_quat(quat_to_matrix(np.array([0.0, 0.0, 0.0, -1.0])))
 array([0., 0., 0., 1.])
@@ -26,6 +26,7 @@ __all__ = [
     "matrix_to_quat",
     "normalize",
     "quat_to_matrix",
+    "slerp",
 ]
 
 
@@ -123,6 +124,21 @@ def _shepperd(R: np.ndarray) -> np.ndarray:
     q *= 0.5
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return q
+
+
+def slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(N, 4)`` unit quaternions (any order of components) from ``a`` toward ``b`` by the
+    fractions ``u`` ``(N,)`` along the shorter arc, at constant angular speed."""
+    dot = np.sum(a * b, axis=-1)
+    b = np.where(dot[:, None] < 0.0, -b, b)  # q and -q are one rotation: take the short way
+    theta = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
+    s = np.sin(theta)
+    near = s < 1e-9  # (nearly) equal: the weights' limit, 1 - u and u
+    safe = np.where(near, 1.0, s)
+    wa = np.where(near, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
+    wb = np.where(near, u, np.sin(u * theta) / safe)
+    q = wa[:, None] * a + wb[:, None] * b
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def euler_to_matrix(order: str, angles: np.ndarray, *, degrees: bool = False) -> np.ndarray:

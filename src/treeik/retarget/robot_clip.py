@@ -33,6 +33,7 @@ import numpy as np
 from treeik.errors import MotionError, closest_first
 from treeik.model import RobotModel
 from treeik.retarget.motion import check_fps
+from treeik.rotations import slerp  # re-exported: its first home
 
 if TYPE_CHECKING:
     from treeik.retarget.pipeline import RetargetResult
@@ -194,21 +195,6 @@ def _blocks(mj: mujoco.MjModel) -> tuple[np.ndarray, list[int]]:
         else:
             scalar.append(a)
     return np.array(scalar, dtype=int), quats
-
-
-def slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``(N, 4)`` unit quaternions (any order of components) from ``a`` toward ``b`` by the
-    fractions ``u`` ``(N,)`` along the shorter arc, at constant angular speed."""
-    dot = np.sum(a * b, axis=-1)
-    b = np.where(dot[:, None] < 0.0, -b, b)  # q and -q are one rotation: take the short way
-    theta = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
-    s = np.sin(theta)
-    near = s < 1e-9  # (nearly) equal: the weights' limit, 1 - u and u
-    safe = np.where(near, 1.0, s)
-    wa = np.where(near, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
-    wb = np.where(near, u, np.sin(u * theta) / safe)
-    q = wa[:, None] * a + wb[:, None] * b
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def resample(model: RobotModel, qpos: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
