@@ -91,7 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(argv, every=False)
     args = parser.parse_args(argv)
     try:
-        code = int(args.func(args) or 0)
+        with _common.interrupts_flagged():
+            code = int(args.func(args) or 0)
         sys.stdout.flush()  # here, so that a closed pipe is caught below, not at exit
         return code
     except BrokenPipeError:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import re
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from treeik.errors import ConfigurationError, TreeikError
@@ -237,3 +240,38 @@ def add_origin_arguments(p: argparse.ArgumentParser) -> None:
 def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The viewer keywords of :func:`add_origin_arguments`' flags."""
     return {"allow_origins": tuple(args.allow_origin), "any_origin": bool(args.any_origin)}
+
+
+#: Set by Ctrl-C while a command runs (:func:`interrupts_flagged`).
+_INTERRUPTED = threading.Event()
+
+
+def _on_sigint(signum: int, frame: object) -> None:
+    _INTERRUPTED.set()
+    signal.default_int_handler(signum, frame)  # type: ignore[arg-type]
+
+
+@contextlib.contextmanager
+def interrupts_flagged() -> Iterator[None]:
+    """Ctrl-C raises KeyboardInterrupt as usual and also sets a flag that the commands' waits
+    check (:func:`check_interrupt`): a library that catches BaseException (trimesh does, in
+    about a hundred places, while a viewer builds its meshes) can swallow the exception, and
+    ``treeik run --viz`` then waited for a browser for ever after Ctrl-C. A SIGINT that is
+    ignored (a background job) or handled by someone else is left alone."""
+    _INTERRUPTED.clear()
+    ours = threading.current_thread() is threading.main_thread() and (
+        signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    if ours:
+        signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        yield
+    finally:
+        if ours:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def check_interrupt() -> None:
+    """KeyboardInterrupt if Ctrl-C came since the command started, even if it was swallowed."""
+    if _INTERRUPTED.is_set():
+        raise KeyboardInterrupt

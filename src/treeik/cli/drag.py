@@ -14,6 +14,7 @@ import numpy as np
 from treeik.cli._common import (
     add_collision_arguments,
     add_origin_arguments,
+    check_interrupt,
     collision_setting,
     origin_settings,
     parse_floats,
@@ -117,7 +118,7 @@ def serve(app: Any, command: str, lines: Callable[[], list[str]]) -> None:
             print(f"{command}: {app.warning}", file=sys.stderr, flush=True)
         # Short waits keep the main thread responsive to Ctrl-C.
         while not app.wait(0.25):
-            pass
+            check_interrupt()
     except KeyboardInterrupt:
         print(f"{command}: stopping", file=sys.stderr, flush=True)
     finally:

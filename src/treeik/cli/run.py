@@ -9,7 +9,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from treeik.cli._common import add_origin_arguments, cell, origin_settings, table
+from treeik.cli._common import (
+    add_origin_arguments,
+    cell,
+    check_interrupt,
+    origin_settings,
+    table,
+)
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.resources import scenario_path
@@ -109,21 +115,24 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
         solver=args.solver, duration=args.duration, rate=args.rate, collision=args.collision
     )
     viewer = None
-    if getattr(args, "viz", False):
-        from treeik.viewer.scene import Pacer, Viewer, print_start
+    try:  # from the server's start: a Ctrl-C while the scene is drawn must stop it too
+        if getattr(args, "viz", False):
+            from treeik.viewer.scene import Pacer, Viewer, print_start
 
-        pacer = Pacer(args.speed)  # checks the speed before a server starts
-        frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
-        viewer = Viewer(
-            scenario.model, frames, host=args.host, port=args.port, **origin_settings(args)
-        )
-        viewer.draw_scenario(scenario)
-        wait = not args.no_wait
-        print_start(viewer.url, args.host, stream=sys.stderr if args.json else None, wait=wait)
-        on_tick = viewer.tick_callback(duration=args.duration or scenario.duration, pacer=pacer)
-    try:
+            pacer = Pacer(args.speed)  # checks the speed before a server starts
+            frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
+            viewer = Viewer(
+                scenario.model, frames, host=args.host, port=args.port, **origin_settings(args)
+            )
+            viewer.draw_scenario(scenario)
+            wait = not args.no_wait
+            stream = sys.stderr if args.json else None
+            print_start(viewer.url, args.host, stream=stream, wait=wait)
+            on_tick = viewer.tick_callback(duration=args.duration or scenario.duration, pacer=pacer)
         if viewer is not None and wait:
-            viewer.wait_for_client()  # a run nobody sees would end before a browser connects
+            # a run nobody sees would end before a browser connects
+            while not viewer.wait_for_client(timeout=0.1):
+                check_interrupt()
         result = run(
             scenario,
             solver=args.solver,
@@ -161,6 +170,7 @@ def _wait_for_interrupt() -> None:
     try:
         while True:
             time.sleep(0.5)
+            check_interrupt()
     except KeyboardInterrupt:
         pass
 
