@@ -256,14 +256,19 @@ def test_stall_below_the_qp_resolution_does_not_restart() -> None:
     """The squat's first sample at 1e-10: a 1.4e-10 rad foot rotation that mink reads as 0.
 
     The solve stops there instead of restarting from a random posture (which once "converged"
-    with waist_roll on its limit)."""
+    with waist_roll on its limit). The fast path, which places and holds the floating base at
+    the pelvis target first (treeik.solvers.search), now converges there (1.2e-13)."""
     sc = load_scenario(SCENARIOS / "humanoid_squat_circles.toml")
     targets = targets_at(sc, sc.trajectories(), 0.0, False)
-    solver = make_solver("qp", sc.model, **dict(sc.solver.settings))
-    res = solver.solve(targets, sc.q_start, tol_pos=1e-10, tol_rot=1e-10, max_iter=500)
-    assert "numerical resolution" in res.message and "restart" not in res.message
-    assert max(max(e.position, e.rotation) for e in res.errors.values()) <= 1e-8
-    assert sc.model.limit_margin(res.q) > 0.03  # the waist stays near its posture
+    for fast in (False, True):
+        settings = {**dict(sc.solver.settings), "fast": fast}
+        res = make_solver("qp", sc.model, **settings).solve(
+            targets, sc.q_start, tol_pos=1e-10, tol_rot=1e-10, max_iter=500
+        )
+        assert res.restarts == 0 and "restart" not in res.message, res.message
+        assert "numerical resolution" in res.message if not fast else res.converged
+        assert max(max(e.position, e.rotation) for e in res.errors.values()) <= 1e-8
+        assert sc.model.limit_margin(res.q) > 0.03  # the waist stays near its posture
 
 
 def test_posture_settings(humanoid) -> None:

@@ -46,7 +46,9 @@ held there for the first descents of a static solve: the groups of targets that 
 but the base's (two legs, the arms with the torso) then descend and restart one group at a
 time, on their own frames, and a limb in a local minimum can no longer drag the base and every
 other frame with it. Only if a group fails is the base freed for a last descent from there.
-Restarts redraw only joints some target depends on. Measured on Menagerie's Unitree G1 (29
+Restarts redraw only joints some target depends on. The restarts and the held base are the
+static search every solver shares (:mod:`treeik.solvers.search`); this module supplies its
+descent (``_PoeDescent``). Measured on Menagerie's Unitree G1 (29
 hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
 problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
 5.5 -> 1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
@@ -95,6 +97,7 @@ from treeik.solvers.base import (
     target_items,
 )
 from treeik.solvers.policy import PolicyOwner, RestartPolicy
+from treeik.solvers.search import Attempt, Part, held_then_free
 from treeik.tomlio import MAX_COST, check_number
 
 METHODS = ("newton", "damped", "lm", "broyden")
@@ -327,38 +330,55 @@ def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np
     return theta
 
 
-#: A frame is "reached" at a stall when within these [m], [rad]: its own joints are kept.
-_REACHED_POS, _REACHED_ROT = 1e-3, 1e-3
-_REACHED_SHARE = 0.1  # ... or when its error is below this share of the worst frame's [-]
-#: Every this-many-th restart draws every joint (the others: see _partial_restart).
-_FULL_RESTART_EVERY = 10
+class _PoeDescent:
+    """One POE descent for the shared search (:mod:`treeik.solvers.search`): the loop of
+    ``loop_mode`` on ``problem`` inside ``bounds`` (default the joint box), restarts drawn in
+    ``box``. The loop (compiled or plain Python) is chosen at the first descent and kept for
+    the search: :func:`newton_jit.loop` may switch to the compiled one between searches."""
+
+    def __init__(
+        self,
+        problem: _Problem,
+        box: _Box,
+        loop_mode: bool | None,
+        method: int,
+        settings: dict[str, Any],
+        bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
+        self.problem, self.box, self.loop_mode, self.method = problem, box, loop_mode, method
+        self.settings, self.bounds = settings, bounds
+        self.chained, self.moves = problem.chained, problem.moves
+        self._loop: Callable[..., Any] | None = None
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        if self._loop is None:
+            self._loop = newton_jit.loop(self.loop_mode)
+        out = self.problem.run(self._loop, self.method, x0, bounds=self.bounds, **self.settings)
+        return _attempt(out)
+
+    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
+        return _random_theta(rng, self.box, around)
+
+    def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return x
 
 
-def _partial_restart(
-    rng: np.random.Generator, box: _Box, problem: _Problem, out: _Outcome, around: np.ndarray
-) -> np.ndarray:
-    """The stalled θ with only the joints of the frames it did not reach drawn anew (those no
-    reached frame depends on); a full random θ when there are none.
+#: Loop statuses after which a restart cannot help.
+_ENDED = (newton_jit.CONVERGED, newton_jit.ITERATION_LIMIT, newton_jit.NOT_FINITE)
 
-    With many frames a full random restart must land every branch in its basin at once (on a
-    60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
-    the ones left.
-    """
-    # Reached: within the tolerance-like bound, or far better than the worst frame (a stalled
-    # compromise spreads some error over every frame that shares joints with a missed one).
-    # (Lists: a handful of frames, where NumPy's per-call cost would dominate.)
-    size = [e[0] / _REACHED_POS + e[1] / _REACHED_ROT for e in out.errs.tolist()]
-    top = max(size)
-    missed = [x > 1.0 and x > _REACHED_SHARE * top for x in size]
-    if any(missed) and not all(missed):
-        rows = np.array(missed)
-        kept = problem.chained[~rows].any(axis=0)
-        redraw = problem.chained[rows].any(axis=0) & ~kept
-        if redraw.any():
-            theta = out.theta.copy()
-            theta[redraw] = _random_theta(rng, box, around)[redraw]
-            return theta
-    return _random_theta(rng, box, around)
+
+def _attempt(out: _Outcome) -> Attempt:
+    """A loop's outcome as the search's attempt (the outcome itself in ``detail``)."""
+    return Attempt(
+        out.theta,
+        _cost(out),
+        out.errs,
+        out.iterations,
+        out.converged,
+        out.status in _ENDED,
+        out.history,
+        out,
+    )
 
 
 #: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
@@ -708,121 +728,46 @@ class PoeSolver(PolicyOwner, Solver):
             "stall_drop": self.policy.stall_drop,
             "record_history": record_history,
         }
-        total, history, used = 0, [] if record_history else None, 0
+        history: list[np.ndarray] | None = [] if record_history else None
         held = _place_bases(tree, targets, theta0) if restarts else None
         if held is not None and _base_turned_far(tree, held[0]):
             # The placed base is far from the pose the tree was built at: rebuild it there.
             tree, problem, theta0 = self._problem(tree.qpos(held[0]), targets)
             held = _place_bases(tree, targets, theta0)
+        method = _METHOD_CODE[self.method]
+        parts = None
         if held is not None:
-            # A full-pose target on a floating base fixes the base's pose: hold it there first.
-            # A branch stuck in a local minimum then cannot drag the base (and with it every
-            # other frame) away, and the branches that share no joint but the base's descend
-            # (and restart) one group at a time, each on its own frames. Then the base is freed.
+            # A full-pose target on a floating base fixes the base's pose: hold it there first
+            # (treeik.solvers.search.held_then_free), the groups of targets that share no
+            # joint but the base's descending one at a time, each on its own frames.
             theta0, idx = held
             lower, upper = problem.lower.copy(), problem.upper.copy()
             lower[idx] = upper[idx] = theta0[idx]
-            solved = True
+            parts = []
             for part in self._parts(problem, targets, idx):
                 part.problem.set_targets([targets[g] for g in part.goals])
-                own: list[np.ndarray] | None = [] if history is not None else None
-                best, total, own, more = self._descend(
-                    part.box,
-                    part.problem,
-                    theta0[part.idx],
-                    restarts - used,
-                    settings,
-                    (lower[part.idx], upper[part.idx]),
-                    total,
-                    own,
+                bounds = (lower[part.idx], upper[part.idx])
+                descent = _PoeDescent(
+                    part.problem, part.box, self._loop_mode, method, settings, bounds
                 )
-                used += more
-                for th in own or ():  # the group's iterates as the tree's θ
-                    full = theta0.copy()
-                    full[part.idx] = th
-                    history.append(full)  # type: ignore[union-attr]
-                theta0 = theta0.copy()
-                theta0[part.idx] = best.theta
-                solved = solved and best.converged
-            if solved:
-                loop = newton_jit.loop(self._loop_mode)
-                best = problem.run(
-                    loop,
-                    _METHOD_CODE[self.method],
-                    theta0,
-                    **{**settings, "max_iter": 0, "record_history": False},
-                )
-                if best.converged:
-                    return (
-                        tree,
-                        best._replace(iterations=total, history=history),
-                        self._say(best, max_iter, used),
-                        used,
-                    )
-        best, total, history, more = self._descend(
-            self._box, problem, theta0, restarts - used, settings, None, total, history
+                parts.append(Part(part.idx, descent))
+        check = {**settings, "max_iter": 0, "record_history": False}
+        found = held_then_free(
+            _PoeDescent(problem, self._box, self._loop_mode, method, settings),
+            theta0,
+            parts,
+            lambda th: _attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, **check)),
+            restarts,
+            self.policy,
+            history,
         )
+        best: _Outcome = found.best.detail
         return (
             tree,
-            best._replace(iterations=total, history=history),
-            self._say(best, max_iter, used + more),
-            used + more,
+            best._replace(iterations=found.iterations, history=found.history),
+            self._say(best, max_iter, found.restarts),
+            found.restarts,
         )
-
-    def _descend(
-        self,
-        box: _Box,
-        problem: _Problem,
-        theta0: np.ndarray,
-        restarts: int,
-        settings: dict[str, Any],
-        bounds: tuple[np.ndarray, np.ndarray] | None,
-        total: int,
-        history: list[np.ndarray] | None,
-    ) -> tuple[_Outcome, int, list[np.ndarray] | None, int]:
-        """Descents from θ0 and up to ``restarts`` restarts drawn in ``box`` (the best
-        outcome, the iterations and history so far, the restarts made), inside ``bounds``
-        (default the joint box)."""
-        rng: np.random.Generator | None = None
-        best: _Outcome | None = None
-        best_cost = math.inf
-        loop = newton_jit.loop(self._loop_mode)
-        method = _METHOD_CODE[self.method]
-        attempt = partial = 0
-        for attempt in range(restarts + 1):
-            out = problem.run(loop, method, theta0, bounds=bounds, **settings)
-            total += out.iterations
-            if history is not None and out.history is not None:
-                history += out.history
-            cost = _cost(out)
-            if best is None or cost < best_cost:
-                best, best_cost = out, cost
-            ended = out.status in (
-                newton_jit.CONVERGED,
-                newton_jit.ITERATION_LIMIT,
-                newton_jit.NOT_FINITE,
-            )
-            if ended or attempt == restarts:  # the last attempt draws no restart θ
-                break
-            # A stall is a local minimum of the boxed problem (often a slide pinned at a limit):
-            # Newton from elsewhere usually finds the global one.
-            rng = rng or self.policy.rng()
-            if attempt % _FULL_RESTART_EVERY == _FULL_RESTART_EVERY - 1:
-                theta0 = _random_theta(rng, box, theta0)
-            else:
-                # Every other one from the best stall so far, not the last: a descent from a
-                # worse stall rarely finds the branches the best one missed. Generated tree of
-                # 60 joints x 8 frames, 1,000 problems: 92.4% -> 94.4% in 200 restarts (36
-                # restarts on average, 48 before); 10 misses of the old rule given 1,000
-                # restarts: 10 solved, 115 restarts on average (from the last alone: 9, 427).
-                # The others, from the last stall, keep the search moving.
-                partial += 1
-                base = best if partial % 2 else out
-                theta0 = _partial_restart(rng, box, problem, base, theta0)
-            # Joints no target of this problem depends on stay where they are.
-            theta0 = np.where(problem.moves, theta0, out.theta)
-        assert best is not None
-        return best, total, history, attempt
 
     def _say(self, best: _Outcome, max_iter: int, restarts: int) -> str:
         message = _message(best, self.method, max_iter, self.policy)

@@ -39,8 +39,13 @@ velocity limits act as a trust region of ``v_max · static_dt`` per iteration (�
 default) instead of making a static solve crawl at control-tick speed. The posture task, which
 biases the answer toward home by about its cost squared, is switched to pure damping (gain 0)
 once every error is below ``polish_below``, so the tolerances 1e-6 m / 1e-6 rad can be met; a
-stalled descent (a local minimum or a joint limit in the way) restarts from a random in-limit
-configuration, up to ``restarts`` times within ``max_iter`` steps, and the best iterate is kept.
+stalled descent (a local minimum or a joint limit in the way) restarts, up to ``restarts``
+times within ``max_iter`` steps, and the best iterate is kept: the static search the POE
+solvers use too (:mod:`treeik.solvers.search`: partial restarts that redraw only the joints of
+the frames a stall missed, from the best stall and the last in turn; a floating base that a
+full-pose target places is held there first, on the fast path). Measured against the QP's
+former full random restarts (bench problems from home, 100 each): Unitree G1 96 -> 100 solved,
+median 70.8 -> 11.7 ms; 60-joint 8-frame tree 36 -> 59; 36-joint 6-frame tree (30) 16 -> 24.
 A restart moves only along the held constraints (``constraints=`` and the MJCF equalities): a
 frozen DoF keeps its value, a joint coupling holds.
 
@@ -72,7 +77,14 @@ import mujoco
 import numpy as np
 
 from treeik.errors import SolverError, TreeikError
-from treeik.model import RobotModel, equalities
+from treeik.model import (
+    RobotModel,
+    equalities,
+    frame_pose,
+    is_com,
+    rotation_to_wxyz,
+    wxyz_to_rotation,
+)
 from treeik.model import equality_residual as _equality_residual
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
@@ -99,6 +111,7 @@ from treeik.solvers.policy import (
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
+from treeik.solvers.search import Attempt, Found, Part, held_then_free
 from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
 
 if TYPE_CHECKING:
@@ -392,6 +405,7 @@ class QPSolver(PolicyOwner, Solver):
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
         self._over = np.zeros(model.nq)
+        self._held: np.ndarray | None = None  # DoFs a static descent holds (fast path)
 
     # ------------------------------------------------------------------ settings helpers
     def _posture_joint_costs(self, costs: Mapping[str, float] | None) -> dict[str, float]:
@@ -547,7 +561,11 @@ class QPSolver(PolicyOwner, Solver):
     def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
         if self.fast:
-            return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
+            qp = self._assembly.build(q, fs, dt, post_gain)
+            if self._held is not None:  # a static solve's placed floating base stays put
+                qp.lb[self._held] = 0.0
+                qp.ub[self._held] = 0.0
+            return self._backend.solve(qp)
         import mink
         from qpsolvers.warnings import SparseConversionWarning
 
@@ -815,16 +833,74 @@ class QPSolver(PolicyOwner, Solver):
         max_restarts = self.restarts if restarts is None else _integer("restarts", restarts, 0)
         checked = check_targets(self.model, targets, com=True)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
-        search = _StaticSearch(self, checked, tol_pos, tol_rot, max_iter, max_restarts)
         self._quiet = True
         try:
             with Stopwatch() as sw:
                 fs = self._assembly.frame_set(checked)
                 self._assembly.aim(fs, checked, lead=0.0, stock=not self.fast)
-                search.run(self._clip(q), fs, record_history)
+                budget = _Budget(max_iter, record_history)
+                found = self._search(
+                    self._clip(q), checked, fs, (tol_pos, tol_rot), budget, max_restarts
+                )
         finally:
             self._quiet = False
-        return search.result(sw.elapsed)
+        return self._result(found, checked, budget, sw.elapsed)
+
+    def _search(
+        self,
+        q: np.ndarray,
+        targets: list[Target],
+        fs: FrameSet,
+        tols: tuple[float, float],
+        budget: _Budget,
+        restarts: int,
+    ) -> Found:
+        """The shared static search (:func:`~treeik.solvers.search.held_then_free`) around
+        this solver's descent, with a floating base that a full-pose target places held first
+        (fast path only: the stock one has no held DoFs)."""
+        whole = _QPDescent(self, targets, fs, tols, budget)
+        held = _place_bases(self, targets, q) if restarts and self.fast else None
+        parts = None
+        if held is not None:
+            q, dofs = held
+            parts = [
+                Part(np.arange(self.model.nq), _QPDescent(self, targets, fs, tols, budget, dofs))
+            ]
+        history: list[np.ndarray] | None = [] if budget.record_history else None
+        return held_then_free(whole, q, parts, whole.evaluate, restarts, self.policy, history)
+
+    def _result(
+        self, found: Found, targets: list[Target], budget: _Budget, elapsed: float
+    ) -> IKResult:
+        best = found.best
+        errors = pose_errors(self.model, best.x, targets, self._err_data)
+        residual = self.constraint_residual(best.x)
+        n = found.restarts
+        extra = f" after {n} restart{'s' if n != 1 else ''}" if n else ""
+        if best.converged:
+            message = f"converged in {found.iterations} iterations{extra}"
+        else:
+            worst_p = max((e.position for e in errors.values()), default=0.0)
+            worst_r = max((e.rotation for e in errors.values()), default=0.0)
+            message = (
+                f"not converged: {budget.reason}{extra}; best errors {worst_p:.3g} m, "
+                f"{worst_r:.3g} rad"
+            )
+            if residual is not None:
+                message += f", constraint residual {residual:.3g}"
+        history = found.history
+        return IKResult(
+            solver=self.name,
+            q=best.x.copy(),
+            converged=best.converged,
+            iterations=found.iterations,
+            time_s=elapsed,
+            errors=errors,
+            message=message,
+            history=np.array(history) if history is not None else None,
+            constraint_residual=residual,
+            restarts=n,
+        )
 
     def _random_q(self, rng: np.random.Generator, q: np.ndarray) -> np.ndarray:
         """A restart: limited hinge/slide joints uniform in range (with margin), others kept.
@@ -870,32 +946,36 @@ class QPSolver(PolicyOwner, Solver):
         )
 
 
-class _StaticSearch:
-    """A static solve's loop: QP ticks, polishing, stall detection and random restarts."""
+class _Budget:
+    """What the descents of one static solve share: the QP's tick budget, why the last
+    descent stopped and whether to record iterates."""
+
+    def __init__(self, max_iter: int, record_history: bool):
+        self.max_iter, self.spent = max_iter, 0
+        self.reason = ""
+        self.record_history = record_history
+
+
+class _QPDescent:
+    """One static descent of the QP for the shared search (:mod:`treeik.solvers.search`): ticks
+    of ``static_dt`` from a start until every target holds, the descent stalls (or a tick
+    fails), or the solve's tick budget is spent; ``held`` DoFs (a placed floating base) do not
+    move. Coordinates are qpos."""
 
     def __init__(
         self,
         solver: QPSolver,
         targets: list[Target],
-        tol_pos: float,
-        tol_rot: float,
-        max_iter: int,
-        max_restarts: int,
+        fs: FrameSet,
+        tols: tuple[float, float],
+        budget: _Budget,
+        held: np.ndarray | None = None,
     ):
-        self.solver, self.targets = solver, targets
-        self.tol_pos, self.tol_rot = tol_pos, tol_rot
-        self.max_iter, self.max_restarts = max_iter, max_restarts
-        # At the first restart: NumPy's random module is a tenth of a one-off solve's imports.
-        self.rng: np.random.Generator | None = None
-        self.best_q: np.ndarray = solver.model.home_q()
-        self.best_cost = math.inf
-        self.converged = False
-        self.reason = ""
-        self.iterations = 0
-        self.restarts = 0
-        self.posture_on = False
-        self.stall = solver.policy.detector()
-        self.history: list[np.ndarray] | None = None
+        self.solver, self.targets, self.fs = solver, targets, fs
+        self.tol_pos, self.tol_rot = tols
+        self.budget, self.held = budget, held
+        self.chained = _chained(solver.model, targets)
+        self.moves = self.chained.any(axis=0)
 
     def _errors(self, q: np.ndarray) -> dict[str, FrameError]:
         return pose_errors(self.solver.model, q, self.targets, self.solver._err_data)
@@ -906,96 +986,155 @@ class _StaticSearch:
         residual = self.solver.constraint_residual(q)
         return residual is None or residual <= self.tol_pos
 
-    def run(self, q: np.ndarray, fs: FrameSet, record_history: bool) -> None:
-        s = self.solver
-        self.history = [q.copy()] if record_history else None
-        self.posture_on = s._assembly.posture_active
-        self.best_q = q
+    def evaluate(self, q: np.ndarray) -> Attempt:
+        """A descent of no tick: ``q`` judged as it is."""
+        errors = self._errors(q)
+        cost = _weighted(errors, self.targets)
+        ok = self._holds(errors, q)
+        return Attempt(q, cost, _errs(errors, self.targets), 0, ok, True)
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        s, budget = self.solver, self.budget
+        s._held = self.held
+        try:
+            return self._descend(x0, s, budget)
+        finally:
+            s._held = None
+
+    def _descend(self, q: np.ndarray, s: QPSolver, budget: _Budget) -> Attempt:
+        history = [q.copy()] if budget.record_history else None
+        posture_on = s._assembly.posture_active
+        stall = s.policy.detector()
+        best: tuple[np.ndarray, float, dict[str, FrameError]] | None = None
+        ticks = 0
         while True:
             errors = self._errors(q)
             cost = _weighted(errors, self.targets)
-            if cost < self.best_cost:
-                self.best_q, self.best_cost = q, cost
+            if best is None or cost < best[1]:  # the first even at an infinite cost
+                best = (q, cost, errors)
             if self._holds(errors, q):
-                self.best_q, self.converged = q, True
-                return
-            if self.iterations >= self.max_iter:
-                self.reason = f"iteration limit {self.max_iter} reached"
-                return
+                return Attempt(q, cost, _errs(errors, self.targets), ticks, True, True, history)
+            if budget.spent >= budget.max_iter:
+                budget.reason = f"iteration limit {budget.max_iter} reached"
+                return self._stop(best, ticks, True, history)
             worst = max((max(e.position, e.rotation) for e in errors.values()), default=0.0)
-            if self.posture_on and worst < s.polish_below:
-                self.posture_on = False
-                self.stall.reset()
-            stalled = self.stall.update(cost)
-            q_next = s._tick(q, fs, s.static_dt, s.gain if self.posture_on else 0.0)
-            self.iterations += 1
+            if posture_on and worst < s.polish_below:
+                posture_on = False
+                stall.reset()
+            stalled = stall.update(cost)
+            q_next = s._tick(q, self.fs, s.static_dt, s.gain if posture_on else 0.0)
+            ticks += 1
+            budget.spent += 1
             failed = s.last_status != "ok"
             if stalled or failed or np.array_equal(q_next, q):
-                unstuck = self._unstick(q_next, failed, worst)
-                if unstuck is None:
-                    return
-                q_next = unstuck
+                stall.reset()
+                if posture_on and not failed:
+                    posture_on = False  # its bias may be what holds the descent back
+                elif not failed and worst <= PRECISION_FLOOR:
+                    # Below mink's resolution a restart cannot do better, only elsewhere.
+                    budget.reason = (
+                        f"stalled at the QP's numerical resolution (worst error {worst:.3g} "
+                        f"<= {PRECISION_FLOOR:g})"
+                    )
+                    return self._stop(best, ticks, True, history)
+                else:
+                    budget.reason = (
+                        f"stalled ({s.last_status})"
+                        if failed
+                        else f"{s.policy.stall_message()} (targets unreachable, conflicting "
+                        "or blocked by joint limits)"
+                    )
+                    return self._stop(best, ticks, False, history)
             q = q_next
-            if self.history is not None:
-                self.history.append(q.copy())
+            if history is not None:
+                history.append(q.copy())
 
-    def _unstick(self, q_next: np.ndarray, failed: bool, worst: float) -> np.ndarray | None:
-        """After a stall: drop the posture bias, else restart, else None (give up)."""
-        s = self.solver
-        self.stall.reset()
-        if self.posture_on and not failed:
-            self.posture_on = False  # its bias may be what holds the descent back
-            return q_next
-        if not failed and worst <= PRECISION_FLOOR:
-            # Below mink's resolution a restart cannot do better, only elsewhere.
-            self.reason = (
-                f"stalled at the QP's numerical resolution (worst error {worst:.3g} <= "
-                f"{PRECISION_FLOOR:g})"
-            )
-            return None
-        if self.restarts < self.max_restarts:
-            self.restarts += 1
-            self.posture_on = s._assembly.posture_active
-            if self.rng is None:
-                self.rng = s.policy.rng()
-            return s._random_q(self.rng, q_next)
-        self.reason = (
-            f"stalled ({s.last_status})"
-            if failed
-            else f"{s.policy.stall_message()} (targets unreachable, conflicting or blocked by "
-            "joint limits)"
-        )
-        return None
+    def _stop(
+        self,
+        best: tuple[np.ndarray, float, dict[str, FrameError]] | None,
+        ticks: int,
+        ended: bool,
+        history: list[np.ndarray] | None,
+    ) -> Attempt:
+        """The descent's best iterate as its outcome."""
+        assert best is not None
+        q, cost, errors = best
+        return Attempt(q, cost, _errs(errors, self.targets), ticks, False, ended, history)
 
-    def result(self, elapsed: float) -> IKResult:
-        s = self.solver
-        errors = self._errors(self.best_q)
-        residual = s.constraint_residual(self.best_q)
-        n = self.restarts
-        extra = f" after {n} restart{'s' if n != 1 else ''}" if n else ""
-        if self.converged:
-            message = f"converged in {self.iterations} iterations{extra}"
-        else:
-            worst_p = max((e.position for e in errors.values()), default=0.0)
-            worst_r = max((e.rotation for e in errors.values()), default=0.0)
-            message = (
-                f"not converged: {self.reason}{extra}; best errors {worst_p:.3g} m, "
-                f"{worst_r:.3g} rad"
-            )
-            if residual is not None:
-                message += f", constraint residual {residual:.3g}"
-        return IKResult(
-            solver=s.name,
-            q=self.best_q.copy(),
-            converged=self.converged,
-            iterations=self.iterations,
-            time_s=elapsed,
-            errors=errors,
-            message=message,
-            history=np.array(self.history) if self.history is not None else None,
-            constraint_residual=residual,
-            restarts=self.restarts,
-        )
+    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
+        return self.solver._random_q(rng, around)
+
+    def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
+        # A restart moves only along the held constraints: from the stall toward the draw.
+        return self.solver._along_constraints(stalled, x) if self.solver.constraints else x
+
+
+def _errs(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> np.ndarray:
+    """Per target: position [m], rotation [rad] (the search's ``Attempt.errs``)."""
+    return np.array([[errors[t.frame].position, errors[t.frame].rotation] for t in targets])
+
+
+def _body_of(model: RobotModel, spec: str) -> int:
+    """The body that carries frame ``spec``."""
+    frame, mj = model.frame(spec), model.mj
+    if frame.kind == "site":
+        return int(mj.site_bodyid[frame.id])
+    if frame.kind == "geom":
+        return int(mj.geom_bodyid[frame.id])
+    return frame.id
+
+
+def _chained(model: RobotModel, targets: Sequence[Target]) -> np.ndarray:
+    """(targets, nq) bool: target g's frame moves with qpos coordinate i (every joint on its
+    body's path to the world; every joint for the centre of mass)."""
+    mj = model.mj
+    widths = {"free": 7, "ball": 4}
+    out = np.zeros((len(targets), model.nq), dtype=bool)
+    for g, t in enumerate(targets):
+        if is_com(t.frame):
+            out[g] = True
+            continue
+        b = _body_of(model, t.frame)
+        while b > 0:
+            for j in range(mj.body_jntadr[b], mj.body_jntadr[b] + mj.body_jntnum[b]):
+                info = model.joints[j]
+                out[g, info.qpos_adr : info.qpos_adr + widths.get(info.type, 1)] = True
+            b = int(mj.body_parentid[b])
+    return out
+
+
+def _place_bases(
+    solver: QPSolver, targets: Sequence[Target], q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``q`` with every floating base that carries a full-pose target (no joint between) put
+    where the target puts it, and those bases' DoF indices; None when no target fixes one."""
+    model, mj, data = solver.model, solver.model.mj, solver._err_data
+    q = q.copy()
+    dofs: list[int] = []
+    for j in solver._free:
+        base = int(mj.jnt_bodyid[j.id])
+        for t in targets:
+            if t.position_only or t.position_cost == 0.0 or t.orientation_cost == 0.0:
+                continue
+            if is_com(t.frame):
+                continue
+            b = _body_of(model, t.frame)
+            while b != base and b > 0 and mj.body_jntnum[b] == 0:
+                b = int(mj.body_parentid[b])
+            if b != base:
+                continue
+            data.qpos[:] = q
+            mujoco.mj_kinematics(mj, data)
+            T_world_base = np.eye(4)
+            T_world_base[:3, :3] = wxyz_to_rotation(q[j.qpos_adr + 3 : j.qpos_adr + 7])
+            T_world_base[:3, 3] = q[j.qpos_adr : j.qpos_adr + 3]
+            T_frame_base = np.linalg.solve(frame_pose(data, model.frame(t.frame)), T_world_base)
+            placed = t.T_world_target @ T_frame_base
+            q[j.qpos_adr : j.qpos_adr + 3] = placed[:3, 3]
+            q[j.qpos_adr + 3 : j.qpos_adr + 7] = rotation_to_wxyz(placed[:3, :3])
+            dofs += range(j.dof_adr, j.dof_adr + 6)
+            break
+    return (q, np.array(dofs, dtype=np.int64)) if dofs else None
 
 
 def _weighted(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> float:

@@ -1,0 +1,211 @@
+"""The static search every solver shares: restarts around one solver-supplied descent.
+
+A solver supplies a :class:`Descent` — one descent from a start ``x`` (its own coordinates:
+POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of a static solve:
+
+* **restarts** after a stall, at most ``restarts`` of them, drawn from
+  :meth:`RestartPolicy.rng <treeik.solvers.policy.RestartPolicy.rng>` (results repeat);
+* the **best iterate**: the attempt of lowest weighted cost is the answer;
+* **partial restarts**: only the coordinates of the frames a stall did not reach are drawn anew
+  (every :data:`FULL_RESTART_EVERY`-th restart draws every one), alternately from the best stall
+  so far and from the last (**best-stall restarts**);
+* coordinates no target depends on stay where the descent left them;
+* a **held floating base** (:func:`held_then_free`): the base put where a full-pose target on it
+  puts it and held there while the groups of targets that share no other joint descend and
+  restart, then freed for a last search only if a group failed.
+
+The stall test itself (:func:`~treeik.solvers.policy.stall_update`) runs inside each descent,
+compiled for the POE loop, in Python for the QP's ticks; a descent that stalls returns with
+``ended=False`` and is restarted here.
+
+Measured with the POE solvers (module text of :mod:`treeik.solvers.newton`): on a generated
+60-joint, 8-frame tree, 1,000 problems, partial restarts from the best stall and the last in
+turn solve 94.4 % in 200 restarts (92.4 % from the last stall alone).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from treeik.solvers.policy import RestartPolicy
+
+#: A frame is "reached" at a stall when within these [m], [rad]: its own coordinates are kept.
+REACHED_POS, REACHED_ROT = 1e-3, 1e-3
+#: ... or when its error is below this share of the worst frame's [-].
+REACHED_SHARE = 0.1
+#: Every this-many-th restart draws every coordinate (the others: :func:`partial_restart`).
+FULL_RESTART_EVERY = 10
+
+
+class Attempt(NamedTuple):
+    """One descent's outcome.
+
+    Attributes:
+        x: where the descent ended (its best iterate), in the descent's coordinates.
+        cost: weighted cost ‖e‖² there [cost²]; the search keeps the attempt of lowest cost.
+        errs: per goal, its position [m] and rotation [rad] errors first (more columns allowed).
+        iterations: iterations the descent took.
+        converged: every goal within tolerance.
+        ended: a restart cannot help (converged, out of iterations, not finite, at the
+            solver's numerical resolution); False after a stall.
+        history: the descent's iterates, if recorded.
+        detail: the solver's own record of the descent (a status, a message).
+    """
+
+    x: np.ndarray
+    cost: float
+    errs: np.ndarray
+    iterations: int
+    converged: bool
+    ended: bool
+    history: list[np.ndarray] | None = None
+    detail: Any = None
+
+
+class Descent(Protocol):
+    """What a solver supplies to the search: its descent, and where restarts may draw."""
+
+    #: (goals, coordinates) bool: goal g depends on coordinate i.
+    chained: np.ndarray
+    #: (coordinates,) bool: some goal depends on coordinate i (``chained.any(axis=0)``).
+    moves: np.ndarray
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        """One descent from ``x0``."""
+        ...
+
+    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
+        """A uniform random start in the joint box (unlimited coordinates around ``around``)."""
+        ...
+
+    def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The restart start ``x`` made admissible from the stall ``stalled`` (e.g. moved only
+        along held constraints); ``x`` itself when nothing is held."""
+        ...
+
+
+class Found(NamedTuple):
+    """A search's outcome: the best attempt, iterations and history in all, restarts made."""
+
+    best: Attempt
+    iterations: int
+    history: list[np.ndarray] | None
+    restarts: int
+
+
+def partial_restart(
+    rng: np.random.Generator, descent: Descent, out: Attempt, around: np.ndarray
+) -> np.ndarray:
+    """The stalled ``out.x`` with only the coordinates of the goals it did not reach drawn anew
+    (those no reached goal depends on); a full random start when there are none.
+
+    With many frames a full random restart must land every branch in its basin at once (on a
+    60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
+    the ones left.
+    """
+    # Reached: within the tolerance-like bound, or far better than the worst goal (a stalled
+    # compromise spreads some error over every goal that shares joints with a missed one).
+    # (Lists: a handful of goals, where NumPy's per-call cost would dominate.)
+    size = [e[0] / REACHED_POS + e[1] / REACHED_ROT for e in out.errs.tolist()]
+    top = max(size, default=0.0)
+    missed = [x > 1.0 and x > REACHED_SHARE * top for x in size]
+    if any(missed) and not all(missed):
+        rows = np.array(missed)
+        kept = descent.chained[~rows].any(axis=0)
+        redraw = descent.chained[rows].any(axis=0) & ~kept
+        if redraw.any():
+            x = out.x.copy()
+            x[redraw] = descent.draw(rng, around)[redraw]
+            return x
+    return descent.draw(rng, around)
+
+
+def search(
+    descent: Descent,
+    x0: np.ndarray,
+    restarts: int,
+    policy: RestartPolicy,
+    history: list[np.ndarray] | None = None,
+) -> Found:
+    """Descents from ``x0`` and up to ``restarts`` restarts after stalls; the best attempt.
+
+    Restart k (0-based) draws every coordinate when k % :data:`FULL_RESTART_EVERY` is
+    ``FULL_RESTART_EVERY - 1``; the others are partial, from the best stall so far and from the
+    last in turn: a descent from a worse stall rarely finds the branches the best one missed
+    (60 joints x 8 frames, 1,000 problems: 92.4 % -> 94.4 %), while the last keeps the search
+    moving. ``history`` (if given) gets every attempt's iterates appended.
+    """
+    rng: np.random.Generator | None = None  # drawn at the first restart only
+    best: Attempt | None = None
+    total = attempt = partial = 0
+    for attempt in range(restarts + 1):
+        out = descent.descend(x0)
+        total += out.iterations
+        if history is not None and out.history is not None:
+            history += out.history
+        if best is None or out.converged or out.cost < best.cost:
+            best = out  # a converged attempt wins even where a target's cost weight is 0
+        if out.ended or attempt == restarts:  # the last attempt draws no restart
+            break
+        rng = rng or policy.rng()
+        if attempt % FULL_RESTART_EVERY == FULL_RESTART_EVERY - 1:
+            x0 = descent.draw(rng, x0)
+        else:
+            partial += 1
+            x0 = partial_restart(rng, descent, best if partial % 2 else out, x0)
+        # Coordinates no goal of this descent depends on stay where they are.
+        x0 = descent.settle(out.x, np.where(descent.moves, x0, out.x))
+    assert best is not None
+    return Found(best, total, history, attempt)
+
+
+class Part(NamedTuple):
+    """A group of goals that shares no coordinate with the others but held ones: the whole
+    problem's coordinates it depends on (``idx``) and its descent on those alone."""
+
+    idx: np.ndarray
+    descent: Descent
+
+
+def held_then_free(
+    whole: Descent,
+    x0: np.ndarray,
+    parts: Sequence[Part] | None,
+    check: Callable[[np.ndarray], Attempt],
+    restarts: int,
+    policy: RestartPolicy,
+    history: list[np.ndarray] | None = None,
+) -> Found:
+    """A static search with a held floating base first (``parts`` not None: the held base is
+    already in ``x0``), then, unless every part converged and ``check`` confirms it at the
+    composed start, the free search of ``whole`` from there with the restarts left.
+
+    Holding the base first: a branch stuck in a local minimum then cannot drag the base (and
+    with it every other frame) away, and the branches that share no joint but the base's
+    descend and restart one group at a time, each on its own frames. Measured on Menagerie's
+    Unitree G1 (pelvis, feet and wrist targets, ``poe-lm``): median 2.6 -> 1.1 ms.
+    """
+    total = used = 0
+    if parts is not None:
+        solved = True
+        for part in parts:
+            own: list[np.ndarray] | None = [] if history is not None else None
+            found = search(part.descent, x0[part.idx], restarts - used, policy, own)
+            total += found.iterations
+            used += found.restarts
+            for th in own or ():  # the group's iterates as the whole problem's
+                full = x0.copy()
+                full[part.idx] = th
+                history.append(full)  # type: ignore[union-attr]
+            x0 = x0.copy()
+            x0[part.idx] = found.best.x
+            solved = solved and found.best.converged
+        if solved:
+            best = check(x0)
+            if best.converged:
+                return Found(best, total, history, used)
+    found = search(whole, x0, restarts - used, policy, history)
+    return Found(found.best, total + found.iterations, history, used + found.restarts)

@@ -1,0 +1,139 @@
+"""The one static search (treeik.solvers.search) that the QP and the POE solvers share: partial
+and best-stall restarts, a held floating base, the best attempt; its rules on a toy descent
+and its effect on both solvers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treeik.bench.problems import random_q, scaling_tree, static_problems, step_problem, targets_at
+from treeik.model import RobotModel, load_model
+from treeik.solvers.base import Target, pose_errors
+from treeik.solvers.policy import RestartPolicy
+from treeik.solvers.registry import make_solver
+from treeik.solvers.search import FULL_RESTART_EVERY, Attempt, Part, held_then_free, search
+
+SOLVERS = ("qp", "poe-lm")
+
+
+# ------------------------------------------------------------------ the rules, on a toy descent
+class Toy:
+    """Goal g depends on coordinates ``chains[g]``; a descent reaches a goal when its
+    coordinates start within 0.5 of the goal's values (else it stalls there)."""
+
+    def __init__(self, goal: np.ndarray, chains: list[list[int]]):
+        self.goal = goal
+        self.chained = np.zeros((len(chains), goal.size), dtype=bool)
+        for g, c in enumerate(chains):
+            self.chained[g, c] = True
+        self.moves = self.chained.any(axis=0)
+        self.starts: list[np.ndarray] = []
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        self.starts.append(x0.copy())
+        x = x0.copy()
+        errs = []
+        for row in self.chained:
+            near = bool(np.all(np.abs(x0[row] - self.goal[row]) < 0.5))
+            if near:
+                x[row] = self.goal[row]
+            errs.append([0.0 if near else 1.0, 0.0])
+        e = np.array(errs)
+        done = not e.any()
+        return Attempt(x, float(e.sum()), e, 1, done, done)
+
+    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
+        return rng.uniform(-2.0, 2.0, around.size)
+
+    def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return x
+
+
+def test_partial_restarts_keep_the_reached_goals_coordinates() -> None:
+    """Two goals on coordinates {0, 1} and {2, 3}: once the first is reached, the restarts
+    redraw only 2 and 3 (until the full restart, every 10th)."""
+    toy = Toy(np.array([1.5, -1.5, 1.9, -1.9]), [[0, 1], [2, 3]])
+    x0 = np.array([1.4, -1.4, -1.0, 1.0])  # goal 0 reached by the first descent, goal 1 not
+    found = search(toy, x0, FULL_RESTART_EVERY - 2, RestartPolicy(seed=3))
+    assert not found.best.converged  # goal 1's basin (a 0.5 box) is small: missed here
+    for start in toy.starts[1:]:
+        np.testing.assert_array_equal(start[:2], [1.5, -1.5])
+    redrawn = np.array([s[2:] for s in toy.starts[1:]])
+    assert len(np.unique(redrawn[:, 0])) == len(redrawn)  # each a new draw
+
+
+def test_every_tenth_restart_draws_every_coordinate() -> None:
+    toy = Toy(np.array([1.5, -1.5, 1.9, -1.9]), [[0, 1], [2, 3]])
+    search(toy, np.array([1.4, -1.4, -1.0, 1.0]), FULL_RESTART_EVERY, RestartPolicy(seed=3))
+    kept = [bool(np.all(s[:2] == [1.5, -1.5])) for s in toy.starts[1:]]
+    assert kept[: FULL_RESTART_EVERY - 1] == [True] * (FULL_RESTART_EVERY - 1)
+    assert kept[FULL_RESTART_EVERY - 1] is False
+
+
+def test_a_converged_attempt_is_the_answer_and_stops_the_search() -> None:
+    toy = Toy(np.array([0.0, 0.0]), [[0], [1]])
+    found = search(toy, np.array([0.1, -0.1]), 50, RestartPolicy())
+    assert found.best.converged and found.restarts == 0 and len(toy.starts) == 1
+
+
+def test_held_parts_then_a_free_search_only_if_a_part_failed() -> None:
+    """The held phase searches each part on its coordinates; the whole problem is searched
+    only when a part failed, with the restarts the parts left."""
+    goal = np.array([0.3, 1.0, -1.0])
+    whole = Toy(goal, [[0, 1], [0, 2]])
+    parts = [Part(np.array([0, k]), Toy(goal[[0, k]], [[0, 1]])) for k in (1, 2)]
+    found = held_then_free(
+        whole,
+        np.array([0.3, 0.0, 0.0]),
+        parts,
+        whole.descend,
+        20,
+        RestartPolicy(),
+    )
+    assert found.best.converged
+    np.testing.assert_allclose(found.best.x, goal)
+    assert len(whole.starts) == 1  # the check at the composed start, no free search
+
+
+# ------------------------------------------------------------------ both solvers
+def _humanoid_problem(model: RobotModel, seed: int) -> list[Target]:
+    """Pelvis, feet and hands at FK of random angles with the base moved 0.3 m and turned."""
+    rng = np.random.default_rng(seed)
+    q = random_q(model, rng)
+    q[0:3] += [0.3, -0.2, 0.1]
+    yaw = 0.8
+    q[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+    return targets_at(model, q, ["pelvis", "left_foot", "right_foot", "left_hand", "right_hand"])
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+def test_a_placed_floating_base_is_held_first(name: str) -> None:
+    """A full-pose pelvis target puts the floating base where it says before any descent, and
+    the base stays exactly there while the limbs descend (the QP moved the base from the first
+    tick before)."""
+    model = load_model("humanoid")
+    targets = _humanoid_problem(model, 0)
+    res = make_solver(name, model).solve(targets, record_history=True)
+    assert res.converged, res.message
+    h = res.history
+    assert h is not None and len(h) >= 3
+    pelvis = [pose_errors(model, q, targets[:1])["pelvis"] for q in h[:3]]
+    assert max(max(e.position, e.rotation) for e in pelvis) <= 1e-9
+    np.testing.assert_allclose(h[1:3, :7], h[[0, 0], :7], rtol=0, atol=1e-12)
+
+
+def test_the_qp_restarts_partially_on_a_branched_tree() -> None:
+    """The QP's restarts keep the branches a stall reached (the search's partial and best-stall
+    restarts): 30 problems on a 24-joint, 6-frame tree (bench targets: FK of random in-limit
+    angles, from home) all solved, 2.83 restarts a solve on average (6.53 when the QP redrew
+    every joint at each restart)."""
+    model = scaling_tree(24, 6)
+    frames = [f"tip{b}" for b in range(6)]
+    rng = np.random.default_rng([0, 4, 24, 6])
+    step_problem(model, rng, frames)  # the bench's draws, in its order
+    problems = static_problems(model, 30, rng, frames)
+    solver = make_solver("qp", model)
+    results = [solver.solve(targets) for targets, _ in problems]
+    assert all(r.converged for r in results), [r.message for r in results if not r.converged]
+    assert np.mean([r.restarts for r in results]) <= 4.0
