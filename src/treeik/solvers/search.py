@@ -20,7 +20,11 @@ compiled for the POE loop, in Python for the QP's ticks; a descent that stalls r
 
 Measured with the POE solvers (module text of :mod:`treeik.solvers.newton`): on a generated
 60-joint, 8-frame tree, 1,000 problems, partial restarts from the best stall and the last in
-turn solve 94.4 % in 200 restarts (92.4 % from the last stall alone).
+turn solve 94.4 % in 200 restarts (92.4 % from the last stall alone). Tried and left out: a
+two-level search (after each stall, the coordinates of the reached goals held and each missed
+group searched alone, 10 restarts each; run as a second search once the first failed) solved
+959 of those 1,000 — exactly what a second plain search of 200 restarts from the best attempt
+solves: the misses there are the restart budget, not the shape of the search.
 """
 
 from __future__ import annotations
