@@ -77,15 +77,9 @@ import mujoco
 import numpy as np
 
 from treeik.errors import SolverError, TreeikError
-from treeik.model import (
-    RobotModel,
-    equalities,
-    frame_pose,
-    is_com,
-    rotation_to_wxyz,
-    wxyz_to_rotation,
-)
+from treeik.model import RobotModel, equalities, frame_pose, is_com
 from treeik.model import equality_residual as _equality_residual
+from treeik.rotations import matrix_to_quat, quat_to_matrix
 from treeik.solvers.base import (
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
@@ -1126,12 +1120,12 @@ def _place_bases(
             data.qpos[:] = q
             mujoco.mj_kinematics(mj, data)
             T_world_base = np.eye(4)
-            T_world_base[:3, :3] = wxyz_to_rotation(q[j.qpos_adr + 3 : j.qpos_adr + 7])
+            T_world_base[:3, :3] = quat_to_matrix(q[j.qpos_adr + 3 : j.qpos_adr + 7])
             T_world_base[:3, 3] = q[j.qpos_adr : j.qpos_adr + 3]
             T_frame_base = np.linalg.solve(frame_pose(data, model.frame(t.frame)), T_world_base)
             placed = t.T_world_target @ T_frame_base
             q[j.qpos_adr : j.qpos_adr + 3] = placed[:3, 3]
-            q[j.qpos_adr + 3 : j.qpos_adr + 7] = rotation_to_wxyz(placed[:3, :3])
+            q[j.qpos_adr + 3 : j.qpos_adr + 7] = matrix_to_quat(placed[:3, :3])
             dofs += range(j.dof_adr, j.dof_adr + 6)
             break
     return (q, np.array(dofs, dtype=np.int64)) if dofs else None
