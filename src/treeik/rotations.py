@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "euler_to_matrix",
@@ -144,10 +143,14 @@ def slerp(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
 def euler_to_matrix(order: str, angles: np.ndarray, *, degrees: bool = False) -> np.ndarray:
     """Rotation matrices of Euler angles ``(..., len(order))`` (scipy's convention: lower-case
     axes extrinsic, upper-case intrinsic)."""
+    from scipy.spatial.transform import Rotation  # on use: a plain solve loads no SciPy
+
     return Rotation.from_euler(order, angles, degrees=degrees).as_matrix()
 
 
 def matrix_to_euler(R: np.ndarray, order: str, *, degrees: bool = False) -> np.ndarray:
     """Euler angles ``(..., len(order))`` of rotation matrices (scipy's convention; at gimbal
     lock scipy warns and still returns angles that give the rotation)."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_matrix(R).as_euler(order, degrees=degrees)
