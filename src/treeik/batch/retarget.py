@@ -3,9 +3,10 @@
 Inputs (:func:`expand_inputs`): a glob (``'DIR/*.bvh'``, ``**`` recursive), a folder (every
 ``.bvh`` and ``.npz`` in it and its subfolders) or a list file (``.txt``: one path per line,
 relative to the list's folder; ``#`` starts a comment). Clip ``DIR/a/walk.bvh`` writes
-``OUTDIR/a/walk/`` (motion.npz, motion.csv, metrics.json, plots: see
-:func:`treeik.retarget.retarget_file`), renamed into place whole; ``OUTDIR/manifest.jsonl`` records
-each clip (input hash, status, error, headline metrics) and lets a rerun skip what is done.
+``OUTDIR/a/walk/`` (motion.npz, motion.csv, metrics.json; the PNG plots only with ``plots``:
+see :func:`treeik.retarget.retarget_file`), renamed into place whole; ``OUTDIR/manifest.jsonl``
+records each clip (input hash, status, error, headline metrics, where its time went) and lets a
+rerun skip what is done. At the end the dataset report (:mod:`treeik.batch.report`) is written.
 
 Workers on this machine (the process pool, a local Ray cluster) read their clip and rename its
 output folder into place themselves, and reply with its metrics only. For workers on other
@@ -22,6 +23,7 @@ import math
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +40,7 @@ from treeik.batch.files import (
 )
 from treeik.batch.jobs import Job, Task, parent_gone
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
+from treeik.batch.report import REPORT_NAMES
 from treeik.errors import BatchError, TreeikError
 
 MOTION_SUFFIXES = (".bvh", ".npz")
@@ -50,6 +53,7 @@ HEADLINE = (
     "stance_slide_p95_m",
     "limit_violations",
     "speed_violations",
+    "solve_s",
 )
 
 
@@ -129,9 +133,10 @@ def check_output_names(root: Path, files: list[Path]) -> None:
     ordinary folder name: not ``.`` or ``..`` (clip ``..bvh`` would write OUTDIR itself,
     ``...bvh`` its parent) nor hidden (``.NAME.XXXXXXXX.tmp`` is how a writer's temporary
     folder is named, removed as a leftover). No clip may write the journal
-    (``manifest.jsonl.bvh``), two clips the same folder (``walk.bvh`` and ``walk.npz``; names
-    compared without case, for case-insensitive file systems), nor one clip a folder that holds
-    another's (``a.bvh`` beside ``a/b.bvh``: replacing ``a/`` would delete ``a/b/``).
+    (``manifest.jsonl.bvh``) nor the dataset report (``report.bvh``, ``report/a.bvh``), two
+    clips the same folder (``walk.bvh`` and ``walk.npz``; names compared without case, for
+    case-insensitive file systems), nor one clip a folder that holds another's (``a.bvh``
+    beside ``a/b.bvh``: replacing ``a/`` would delete ``a/b/``).
     """
     seen: dict[str, tuple[str, Path]] = {}
     for f in files:
@@ -144,6 +149,10 @@ def check_output_names(root: Path, files: list[Path]) -> None:
             )
         if key.casefold() == MANIFEST_NAME.casefold():
             raise BatchError(f"{f} would write over the batch's journal {MANIFEST_NAME}; rename it")
+        if key.split("/")[0].casefold() in REPORT_NAMES:
+            raise BatchError(
+                f"{f} would write over the dataset report {key.split('/')[0]}; rename it"
+            )
         folded = key.casefold()
         if folded in seen:
             raise BatchError(f"{seen[folded][1]} and {f} would both write {key}/; rename one")
@@ -176,7 +185,7 @@ class RetargetJob(Job):
     out_dir: str
     map: str | None = None  # the map file, for the manifest
     mapping: Any = None  # the parsed map (sent to the workers: no shared file system needed)
-    plots: bool = True
+    plots: bool = False  # a clip's plots cost 4-8 times its solve: asked for, not by default
     options: tuple[tuple[str, Any], ...] = ()
     model_sha256: str = ""
     map_sha256: str = ""
@@ -214,38 +223,47 @@ class RetargetJob(Job):
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = make_temp_dir(target)
             try:
-                metrics = self._retarget(state, Path(source), source, tmp)
+                metrics, timing = self._retarget(state, Path(source), source, tmp)
+                t0 = time.perf_counter()
                 replace_dir(tmp, target, guard=_batch_alive)
+                timing["write_s"] += time.perf_counter() - t0
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-            return {"metrics": metrics}
+            return {"metrics": metrics, "timing": timing}
         work = Path(tempfile.mkdtemp(prefix="treeik-clip-"))
         try:
             clip = work / Path(source).name  # same name and suffix: load_motion reads by suffix
             clip.write_bytes(data)
             out = work / "out"
             out.mkdir()
-            metrics = self._retarget(state, clip, source, out)
+            metrics, timing = self._retarget(state, clip, source, out)
             files = {
                 p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()
             }
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        return {"files": files, "metrics": metrics}
+        return {"files": files, "metrics": metrics, "timing": timing}
 
-    def _retarget(self, state: _WorkerState, clip: Path, source: str, folder: Path) -> Any:
-        """Retarget ``clip`` (the user's ``source``) and write its outputs into ``folder``."""
+    def _retarget(
+        self, state: _WorkerState, clip: Path, source: str, folder: Path
+    ) -> tuple[Any, dict[str, float]]:
+        """Retarget ``clip`` (the user's ``source``) and write its outputs into ``folder``;
+        its metrics and where the task's time went (``read_s``, ``retarget_s``, ``write_s``)."""
         from treeik.retarget import load_motion, retarget
         from treeik.retarget.output import write_into
 
+        t0 = time.perf_counter()
         try:
             motion = load_motion(clip)
+            t1 = time.perf_counter()
             mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
             result = retarget(motion, state.robot, mapping, **dict(self.options))
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
+        t2 = time.perf_counter()
         write_into(result, folder, self.plots)
-        return result.metrics
+        timing = {"read_s": t1 - t0, "retarget_s": t2 - t1, "write_s": time.perf_counter() - t2}
+        return result.metrics, timing
 
     def clip_dir(self, task: Task) -> Path:
         return Path(self.out_dir) / task.key
@@ -268,8 +286,10 @@ class RetargetJob(Job):
         return all((self.clip_dir(task) / n).is_file() for n in names)
 
     def record(self, result: Any) -> dict[str, Any]:
+        """The headline metrics and the task's time apart (``seconds`` - ``solve_s``: what the
+        clip cost beyond its solve)."""
         m = result["metrics"]
-        return {k: m[k] for k in HEADLINE if k in m}
+        return {**{k: m[k] for k in HEADLINE if k in m}, **result.get("timing", {})}
 
 
 def _batch_alive() -> None:
@@ -354,12 +374,15 @@ def retarget_batch(
     *,
     executor: Executor,
     map: str | None = None,
-    plots: bool = True,
+    plots: bool = False,
+    report: bool = True,
     progress: bool = True,
     on_event: EventHook | None = None,
     **options: Any,
 ) -> Summary:
-    """Retarget every clip ``inputs`` names (:func:`expand_inputs`) into ``out_dir``.
+    """Retarget every clip ``inputs`` names (:func:`expand_inputs`) into ``out_dir``; then, with
+    ``report``, write the dataset report over every clip of ``out_dir``
+    (:func:`treeik.batch.report.write_report`: ``report.md``, ``report.csv``, ``report/``).
 
     ``options`` go to :func:`treeik.retarget.retarget` (``ticks_per_frame``, ``joint_speed``,
     ``collision``...). The robot and the map are checked here, before any worker starts.
@@ -384,7 +407,7 @@ def retarget_batch(
     )
     out.mkdir(parents=True, exist_ok=True)
     remove_leftovers(out / output_name(f, root) for f in files)  # of a run that was killed
-    return run_batch(
+    summary = run_batch(
         job,
         clip_tasks(root, longest_first(files), carry=not getattr(executor, "local", False)),
         Manifest(out / MANIFEST_NAME),
@@ -394,3 +417,8 @@ def retarget_batch(
         progress=progress,
         on_event=on_event,
     )
+    if report:
+        from treeik.batch.report import write_report
+
+        write_report(out)
+    return summary

@@ -31,6 +31,7 @@ COMMANDS = {
     "run": ("run", "compare"),
     "retarget": ("retarget",),
     "map": ("map",),
+    "report": ("report",),
     "bench": ("bench",),
     "drag": ("drag",),
     "listing": ("list",),

@@ -63,7 +63,7 @@ def run_retarget_many(args: argparse.Namespace) -> int:
         args.out,
         executor=executor_from_args(args),
         map=args.map,
-        plots=not args.no_plots,
+        plots=args.plots and not args.no_plots,  # a clip's plots cost 4-8 times its solve
         ticks_per_frame=args.ticks,
         joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
         collision="self" if args.collision else None,
@@ -76,4 +76,5 @@ def run_retarget_many(args: argparse.Namespace) -> int:
         for key, reason in summary.failures.items():
             print(f"failed {key}: {reason}")
         print(f"outputs in {args.out}/ (one folder per clip), manifest {args.out}/manifest.jsonl")
+        print(f"dataset report {args.out}/report.md")
     return 1 if summary.failed else 0

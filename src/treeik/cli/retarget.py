@@ -66,6 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--plots", action="store_true", help="a batch: each clip's PNG plots too (off)")
     p.add_argument(
         "--viz",
         action="store_true",

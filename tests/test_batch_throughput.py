@@ -1,0 +1,96 @@
+"""Clip throughput of a batch (issue 24 item 2): plots off unless asked for, workers that never
+load matplotlib for plot-less clips, and each clip's time accounted for in the manifest (what it
+cost beyond its solve). The rates themselves are measured by the bench's batch section."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from treeik.batch import Manifest, make_executor, run_batch
+from treeik.batch.jobs import Task
+from treeik.batch.retarget import RetargetJob, clip_tasks
+from treeik.retarget import save_motion
+from treeik.retarget.output import PLOT_FILES
+from treeik.retarget.synth import make_clip
+
+
+def _clips(folder: Path, n: int = 2, seconds: float = 1.0) -> Path:
+    folder.mkdir(parents=True)
+    for i in range(n):
+        clip = make_clip("walk", "cmu", fps=120, duration=seconds + 0.25 * i).motion
+        save_motion(clip, folder / f"walk_{i}.bvh")
+    return folder
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "treeik", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.fixture(scope="module")
+def plotless(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``treeik retarget CLIPS/ --workers 1`` with no plot flag."""
+    root = tmp_path_factory.mktemp("throughput")
+    out = root / "out"
+    proc = _cli("retarget", str(_clips(root / "clips")), "--robot", "humanoid", "--out", str(out),
+                "--workers", "1")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_a_batch_writes_no_plots_unless_asked(plotless: Path, tmp_path: Path) -> None:
+    for clip in ("walk_0", "walk_1"):
+        assert (plotless / clip / "motion.npz").is_file()
+        assert not list((plotless / clip).glob("*.png"))
+    out = tmp_path / "out"
+    proc = _cli("retarget", str(_clips(tmp_path / "clips", n=1)), "--robot", "humanoid", "--out",
+                str(out), "--workers", "1", "--plots")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (out / "walk_0").glob("*.png")) == sorted(PLOT_FILES)
+
+
+def test_the_manifest_says_where_each_clip_s_time_went(plotless: Path) -> None:
+    lines = (plotless / "manifest.jsonl").read_text(encoding="utf-8").splitlines()
+    records = [json.loads(x) for x in lines if '"key"' in x]
+    assert sorted(r["key"] for r in records) == ["walk_0", "walk_1"]
+    for r in records:
+        metrics = json.loads((plotless / r["key"] / "metrics.json").read_text(encoding="utf-8"))
+        assert r["solve_s"] == metrics["solve_s"]
+        parts = r["read_s"] + r["retarget_s"] + r["write_s"]
+        assert 0 < r["solve_s"] < r["retarget_s"] and min(r["read_s"], r["write_s"]) > 0
+        assert parts <= r["seconds"] <= parts + 0.05  # the task is these three parts
+
+
+class _Probe(RetargetJob):
+    """A retarget job whose reply says whether the worker had matplotlib loaded."""
+
+    def run(self, state: Any, task: Task) -> dict[str, Any]:
+        result = super().run(state, task)
+        return {**result, "matplotlib": "matplotlib" in sys.modules}
+
+    def record(self, result: Any) -> dict[str, Any]:
+        return {**super().record(result), "matplotlib": result["matplotlib"]}
+
+
+@pytest.mark.parametrize("plots", [None, True])
+def test_plotless_workers_never_load_matplotlib(tmp_path: Path, plots: bool | None) -> None:
+    """A worker of a job built with defaults (plots off) runs its clips without matplotlib (0.8
+    s a worker, and a clip's plots cost 4-8 times its solve); one with plots loads it."""
+    clips = _clips(tmp_path / "clips", n=2, seconds=0.5)
+    out = tmp_path / "out"
+    kw = {} if plots is None else {"plots": plots}
+    job = _Probe(robot="humanoid", out_dir=str(out), **kw)
+    files = sorted(clips.glob("*.bvh"))
+    s = run_batch(job, clip_tasks(clips, files, carry=False), Manifest(out / "m.jsonl"),
+                  make_executor(1), progress=False)  # fmt: skip
+    assert s.done == 2, s.failures
+    lines = (out / "m.jsonl").read_text(encoding="utf-8").splitlines()
+    loaded = [json.loads(x)["matplotlib"] for x in lines if '"key"' in x]
+    assert loaded == [bool(plots)] * 2
