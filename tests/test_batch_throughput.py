@@ -94,3 +94,27 @@ def test_plotless_workers_never_load_matplotlib(tmp_path: Path, plots: bool | No
     lines = (out / "m.jsonl").read_text(encoding="utf-8").splitlines()
     loaded = [json.loads(x)["matplotlib"] for x in lines if '"key"' in x]
     assert loaded == [bool(plots)] * 2
+
+
+def test_bench_clip_throughput_figures_come_from_the_manifest(plotless: Path) -> None:
+    """The bench's ratios (``treeik.bench.batch.clip_times``): beyond the solve = (task time -
+    solve) / solve, end to end over the solve rate = solve / (wall x workers), per clip."""
+    from types import SimpleNamespace
+
+    from treeik.bench.batch import TARGET_BEYOND_SOLVE, clip_times, render_clip_throughput
+
+    lines = (plotless / "manifest.jsonl").read_text(encoding="utf-8").splitlines()
+    records = [json.loads(x) for x in lines if '"key"' in x]
+    task = sum(r["seconds"] for r in records)
+    solve = sum(r["solve_s"] for r in records)
+    summary = SimpleNamespace(task_seconds=task, wall_s=task * 1.25)
+    t = clip_times(plotless, summary, 2)
+    assert t["beyond_solve"] == pytest.approx((task - solve) / solve, rel=1e-12)
+    assert t["e2e_over_solve"] == pytest.approx(solve / (task * 1.25 * 2), rel=1e-12)
+    assert t["clip_solve_s"] == pytest.approx(solve / 2, rel=1e-12)
+    assert t["clips_per_hour_core"] == pytest.approx(3600 * 2 / (task * 1.25 * 2), rel=1e-12)
+    row = {"kind": "clips", "executor": "pool", "workers": 2, **t}
+    good = {**row, "beyond_solve": TARGET_BEYOND_SOLVE, "e2e_over_solve": 0.9}
+    section = {"rows": [row, good], "target_beyond_solve": 0.1, "target_e2e_over_solve": 0.85}
+    table = [x for x in render_clip_throughput(section) if x.startswith("| clips")]
+    assert "❌" in table[0] and table[1].count("✅") == 2

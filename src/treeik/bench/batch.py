@@ -22,6 +22,14 @@ the minute). It is ~2 on a quiet 2-core host and falls with the other processes'
 speed-up cannot exceed it, and ``over_ceiling`` (the row's speed-up over the median ceiling
 measured beside its runs) tells what treeik.batch itself loses.
 
+Clip throughput (issue 24 item 2), for the clip kinds: *retarget* above and, on the pool,
+*clips*, ``THROUGHPUT_CLIPS`` clips of ``THROUGHPUT_CLIP_S`` s each (16 of 5 s; ``--quick``: 4
+of 1 s), where the 2-worker speed-up target is set. From the batch's manifest (each clip's
+``read_s``, ``retarget_s``, ``solve_s``, ``write_s``): ``beyond_solve`` = (the workers' task
+time - the clips' solve time) / the solve time (target <= 0.10), and ``e2e_over_solve`` = the
+clips per hour per core end to end (tasks / (wall x workers), start-up apart) over what the solve
+rate alone allows (tasks / summed ``solve_s``; target >= 0.85).
+
 Per-task overhead: ``overhead_s`` = (wall x workers - the workers' own task time) / tasks: what
 a task costs beyond its computation (sending it, its reply, committing its output, idle
 workers at the end). ``roundtrip_s``: wall time per task of ``batch_trivial`` empty tasks on
@@ -30,6 +38,7 @@ one worker, the executor's own floor.
 
 from __future__ import annotations
 
+import os
 import shutil
 import statistics
 import tempfile
@@ -47,6 +56,9 @@ from treeik.model import load_model
 from treeik.progress import tqdm
 
 TARGET_SPEEDUP = 1.8  # 2 workers over 1, at least (issue 16)
+TARGET_BEYOND_SOLVE = 0.10  # a clip's time beyond its solve over the solve, at most (issue 24)
+TARGET_E2E_OVER_SOLVE = 0.85  # clips/hour per core end to end over the solve rate's, at least
+THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S = 16, 5.0  # the clips kind (quick: 4 of 1 s)
 WORKERS = (1, 2)
 W_BATCH_RUN = 20  # progress units of one batch run
 
@@ -73,7 +85,8 @@ class EmptyJob(Job):
 
 
 def batch_units(cfg: BenchConfig) -> int:
-    runs = len(cfg.batch_executors) * 2 * len(WORKERS) * cfg.batch_runs
+    kinds = 2 * len(cfg.batch_executors) + ("pool" in cfg.batch_executors)
+    runs = kinds * len(WORKERS) * cfg.batch_runs
     return runs * W_BATCH_RUN if cfg.batch else 0
 
 
@@ -96,6 +109,42 @@ def _clips(cfg: BenchConfig, folder: Path) -> str:
     return str(folder)
 
 
+def throughput_clips(cfg: BenchConfig) -> tuple[int, float]:
+    """(count, length [s]) of the *clips* kind's clips."""
+    return (4, 1.0) if cfg.quick else (THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S)
+
+
+def _uniform_clips(n: int, seconds: float, folder: Path) -> str:
+    """``n`` copies of one procedural walk of ``seconds`` at 120 Hz, as BVH files."""
+    from treeik.retarget import save_motion
+    from treeik.retarget.synth import make_clip
+
+    folder.mkdir(parents=True)
+    clip = make_clip("walk", "cmu", fps=120, duration=seconds)
+    for i in range(n):
+        save_motion(clip.motion, folder / f"walk_{i:03d}.bvh")
+    return str(folder)
+
+
+def clip_times(out: Path, s: Any, workers: int) -> dict[str, float]:
+    """A clip batch's time per clip from its manifest, and the module doc's two ratios."""
+    from treeik.batch.manifest import read_records
+
+    recs = [r for r in read_records(out / "manifest.jsonl").values() if r["status"] == "done"]
+    total = {k: sum(r[k] for r in recs) for k in ("read_s", "retarget_s", "solve_s", "write_s")}
+    n = len(recs)
+    return {
+        "clip_read_s": total["read_s"] / n,
+        "clip_prepare_s": (total["retarget_s"] - total["solve_s"]) / n,  # scaling... metrics
+        "clip_solve_s": total["solve_s"] / n,
+        "clip_write_s": total["write_s"] / n,
+        "beyond_solve": (s.task_seconds - total["solve_s"]) / total["solve_s"],
+        "clips_per_hour_core": 3600.0 * n / (s.wall_s * workers),
+        "solve_clips_per_hour": 3600.0 * n / total["solve_s"],
+        "e2e_over_solve": total["solve_s"] / (s.wall_s * workers),
+    }
+
+
 def _run(kind: str, executor: Any, work: Path, inputs: str, chunk: int) -> tuple[Any, float]:
     """One batch run into a fresh folder; (summary, start-up seconds)."""
     out = work / "out"
@@ -108,7 +157,8 @@ def _run(kind: str, executor: Any, work: Path, inputs: str, chunk: int) -> tuple
     else:
         from treeik.batch.retarget import retarget_batch
 
-        s = retarget_batch(inputs, "humanoid", out, executor=timed, plots=False, progress=False)
+        s = retarget_batch(inputs, "humanoid", out, executor=timed, plots=False, report=False,
+                           progress=False)  # fmt: skip
     return s, timed.startup_s
 
 
@@ -166,6 +216,7 @@ def bench_batch(
     ``clips``: a folder of motion files to retarget instead of the procedural ones."""
     if not cfg.batch:
         return {"skipped": "batch section switched off (BenchConfig.batch)"}
+    load_start = list(os.getloadavg())  # the host is shared: how busy it was, 1/5/15 min
     work = Path(tempfile.mkdtemp(prefix="treeik-bench-batch-"))
     try:
         inputs = {"solve": str(work / "targets.npz")}
@@ -173,6 +224,7 @@ def bench_batch(
         seed_tree = load_model("seed_tree")
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         inputs["retarget"] = clips or _clips(cfg, work / "clips")
+        inputs["clips"] = _uniform_clips(*throughput_clips(cfg), work / "uniform")
         skipped: dict[str, str] = {}
         host: list[float] = []
         rows: list[dict[str, Any]] = []
@@ -194,6 +246,8 @@ def bench_batch(
                 ex1 = make_executor(1, use_ray=name == "ray")
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
                 for kind, source in inputs.items():
+                    if kind == "clips" and name != "pool":
+                        continue  # the throughput targets are the pool's, on this machine
                     runs: dict[int, list[dict[str, float]]] = {w: [] for w in WORKERS}
                     ceilings = []
                     for r in range(cfg.batch_runs):
@@ -216,6 +270,7 @@ def bench_batch(
                                     "commit_s": s.commit_s / s.tasks,  # the parent's, per task
                                     "tasks": s.tasks,
                                     "units": s.units_done,
+                                    **(clip_times(work / "out", s, w) if kind != "solve" else {}),
                                 }
                             )
                             advance(bar, f"batch {kind} {name} x{w}", W_BATCH_RUN)
@@ -239,6 +294,11 @@ def bench_batch(
             "chunk": cfg.batch_chunk,
             "clips": cfg.batch_clips,
             "clip_lengths_s": clip_lengths(cfg),
+            "throughput_clips": list(throughput_clips(cfg)),
+            "target_beyond_solve": TARGET_BEYOND_SOLVE,
+            "target_e2e_over_solve": TARGET_E2E_OVER_SOLVE,
+            "loadavg_start": load_start,
+            "loadavg_end": list(os.getloadavg()),
             "runs": cfg.batch_runs,
             "rows": rows,
             "roundtrip_s": roundtrip,
@@ -249,3 +309,47 @@ def bench_batch(
         }
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def render_clip_throughput(section: dict[str, Any]) -> list[str]:
+    """The section's clip-throughput lines for the bench report (module docstring)."""
+    rows = [r for r in section.get("rows", []) if "beyond_solve" in r]
+    if not rows:
+        return []
+    n, length = section.get("throughput_clips", (THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S))
+    beyond, e2e = section["target_beyond_solve"], section["target_e2e_over_solve"]
+    lines = [
+        "",
+        f"Clip throughput (clips: {n} walks of {length:g} s at 120 Hz; retarget: the clip set "
+        "above). Per clip, from the manifest: the BVH read, the retargeting's own work around "
+        "the solve (scaling, contacts, targets, metrics with the geometry figures), the solve "
+        "(the QP loop and the first frame's static solve) and the writes (motion.npz, "
+        "motion.csv, metrics.json; no plots). Beyond the solve: (task time - solve) / solve, "
+        f"target <= {beyond:.0%}; end to end: clips per hour per core (wall from the first "
+        "dispatch to the last reply, start-up apart) over the solve rate alone, target "
+        f">= {e2e:.0%}.",
+        "",
+        "| kind | executor | workers | read / prepare / solve / write [ms] | beyond the solve "
+        "| clips/h per core | solve alone | end to end / solve |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        ok_b = "✅" if r["beyond_solve"] <= beyond else "❌"
+        ok_e = "✅" if r["e2e_over_solve"] >= e2e else "❌"
+        parts = " / ".join(
+            f"{r[k] * 1000:.0f}"
+            for k in ("clip_read_s", "clip_prepare_s", "clip_solve_s", "clip_write_s")
+        )
+        lines.append(
+            f"| {r['kind']} | {r['executor']} | {r['workers']} | {parts} | "
+            f"{r['beyond_solve']:.0%} {ok_b} | {r['clips_per_hour_core']:,.0f} | "
+            f"{r['solve_clips_per_hour']:,.0f} | {r['e2e_over_solve']:.0%} {ok_e} |"
+        )
+    if "loadavg_start" in section:
+        a, b = section["loadavg_start"], section["loadavg_end"]
+        lines.append(
+            f"\nHost load (1/5/15-min load averages, {os.cpu_count()} CPUs): "
+            f"{a[0]:.1f}/{a[1]:.1f}/{a[2]:.1f} at the section's start, "
+            f"{b[0]:.1f}/{b[1]:.1f}/{b[2]:.1f} at its end."
+        )
+    return lines

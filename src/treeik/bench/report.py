@@ -777,7 +777,7 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
         "[ms] | overhead per task [ms] | start-up [s] |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    unit = {"solve": "problems/s", "retarget": "clips/s"}
+    unit = {"solve": "problems/s", "retarget": "clips/s", "clips": "clips/s"}
     for r in section["rows"]:
         hit = ""
         if r["workers"] == 2:
@@ -822,6 +822,9 @@ def _render_batch(section: dict[str, Any] | None) -> list[str]:
             "reach 2× whatever the batch layer does: speed-up <= 2 / (1 + growth), before "
             "overhead."
         )
+    from treeik.bench.batch import render_clip_throughput
+
+    lines += render_clip_throughput(section)
     for what, why in section.get("skipped", {}).items():
         lines.append(f"\nNot measured: {what} ({why}).")
     return lines
