@@ -326,7 +326,7 @@ def _markdown(ds: Dataset, rows: list[ClipRow], thresholds: Thresholds) -> str:
     lines += ["", "## Clips that fall short", ""]
     if short:
         lines += ["| clip | why |", "| --- | --- |"]
-        lines += [f"| {r.key} | {'; '.join(r.shortfalls)} |" for r in short]
+        lines += [f"| {_md(r.key)} | {_md('; '.join(r.shortfalls))} |" for r in short]
     else:
         lines.append("None.")
     head = ["clip", "status"] + [f"{c.label}{_UNIT_HEAD[c.unit]}" for c in CHECKS]
@@ -335,13 +335,18 @@ def _markdown(ds: Dataset, rows: list[ClipRow], thresholds: Thresholds) -> str:
     lines.append("| " + " | ".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + " |")
     for r in rows:
         status = r.status if not r.shortfalls or r.metrics is None else "short"
-        cells = [r.key, status] + [_cell(r.value(c.key), c.unit) for c in CHECKS]
+        cells = [_md(r.key), status] + [_cell(r.value(c.key), c.unit) for c in CHECKS]
         cells += [_cell(r.value(k), "") for k, _ in INFO]
         lines.append("| " + " | ".join(cells) + " |")
     if done:
         lines += ["", "## Distributions", ""]
         lines += [f"![{Path(p).stem}]({PLOTS_DIR}/{p})" for p in PLOT_FILES]
     return "\n".join(lines) + "\n"
+
+
+def _md(text: str) -> str:
+    """``text`` as one Markdown table cell: on one line, its pipes escaped."""
+    return " ".join(str(text).split()).replace("|", "\\|")
 
 
 def _csv(rows: list[ClipRow]) -> str:
