@@ -101,13 +101,18 @@ def compute_metrics(
     fr = [robot.frame(f) for f in frames]
     points = np.empty((T, K, 3))
     min_dist = math.inf
+    # The keypoints by kind (one array copy per kind and frame, not one lookup per keypoint).
+    xpos = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
+    groups = [
+        (np.array([i for i, f in enumerate(fr) if f.kind == kind]),
+         np.array([f.id for f in fr if f.kind == kind]), attr)
+        for kind, attr in xpos.items() if any(f.kind == kind for f in fr)
+    ]  # fmt: skip
     for t in range(T):
         data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(mj, data)
-        for i, f in enumerate(fr):
-            points[t, i] = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}[
-                f.kind
-            ][f.id]
+        for cols, ids, attr in groups:
+            points[t, cols] = getattr(data, attr)[ids]
         if collision_pairs is not None:
             min_dist = min(
                 min_dist, float(pair_distances(robot, data, collision_pairs.pairs).min())
