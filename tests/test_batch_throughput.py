@@ -72,17 +72,22 @@ class _Probe(RetargetJob):
     """A retarget job whose reply says whether the worker had matplotlib loaded."""
 
     def run(self, state: Any, task: Task) -> dict[str, Any]:
+        from treeik.solvers import qp_jit
+
+        warm = qp_jit.KERNEL.compiled is not None  # loaded by the worker's set-up, not the clip
         result = super().run(state, task)
-        return {**result, "matplotlib": "matplotlib" in sys.modules}
+        return {**result, "matplotlib": "matplotlib" in sys.modules, "warm": warm}
 
     def record(self, result: Any) -> dict[str, Any]:
-        return {**super().record(result), "matplotlib": result["matplotlib"]}
+        return {**super().record(result), "matplotlib": result["matplotlib"],
+                "warm": result["warm"]}  # fmt: skip
 
 
 @pytest.mark.parametrize("plots", [None, True])
 def test_plotless_workers_never_load_matplotlib(tmp_path: Path, plots: bool | None) -> None:
     """A worker of a job built with defaults (plots off) runs its clips without matplotlib (0.8
-    s a worker, and a clip's plots cost 4-8 times its solve); one with plots loads it."""
+    s a worker, and a clip's plots cost 4-8 times its solve); one with plots loads it. Either
+    way the compiled QP kernels are loaded before the first clip starts (workers start warm)."""
     clips = _clips(tmp_path / "clips", n=2, seconds=0.5)
     out = tmp_path / "out"
     kw = {} if plots is None else {"plots": plots}
@@ -92,8 +97,11 @@ def test_plotless_workers_never_load_matplotlib(tmp_path: Path, plots: bool | No
                   make_executor(1), progress=False)  # fmt: skip
     assert s.done == 2, s.failures
     lines = (out / "m.jsonl").read_text(encoding="utf-8").splitlines()
-    loaded = [json.loads(x)["matplotlib"] for x in lines if '"key"' in x]
-    assert loaded == [bool(plots)] * 2
+    records = [json.loads(x) for x in lines if '"key"' in x]
+    assert [r["matplotlib"] for r in records] == [bool(plots)] * 2
+    from treeik.solvers.jit import available
+
+    assert [r["warm"] for r in records] == [available()] * 2
 
 
 def test_bench_clip_throughput_figures_come_from_the_manifest(plotless: Path) -> None:

@@ -203,7 +203,8 @@ def load_dataset(folder: str | os.PathLike[str]) -> Dataset:
         if status == "done":
             row.metrics = _read_metrics(out / key / "metrics.json")
         rows.append(row)
-    return Dataset(out, rows, jobs[-1].get("settings", {}) if jobs else {})
+    settings = jobs[-1].get("settings") if jobs else None
+    return Dataset(out, rows, settings if isinstance(settings, dict) else {})
 
 
 def _read_journal(path: Path) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
