@@ -64,6 +64,9 @@ def run_retarget_many(args: argparse.Namespace) -> int:
         executor=executor_from_args(args),
         map=args.map,
         plots=args.plots and not args.no_plots,  # a clip's plots cost 4-8 times its solve
+        formats=args.format,
+        fps=args.fps,
+        joint_order=args.joint_order,
         ticks_per_frame=args.ticks,
         joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
         collision="self" if args.collision else None,
