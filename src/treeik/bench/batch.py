@@ -50,6 +50,7 @@ import numpy as np
 
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch, solve_batch
 from treeik.bench.config import SEED_FRAMES, BenchConfig
+from treeik.bench.markdown import table
 from treeik.bench.problems import write_targets_file
 from treeik.bench.timing import advance
 from treeik.model import load_model
@@ -329,10 +330,11 @@ def render_clip_throughput(section: dict[str, Any]) -> list[str]:
         "dispatch to the last reply, start-up apart) over the solve rate alone, target "
         f">= {e2e:.0%}.",
         "",
-        "| kind | executor | workers | read / prepare / solve / write [ms] | beyond the solve "
-        "| clips/h per core | solve alone | end to end / solve |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    header = ["kind", "executor", "workers", "read / prepare / solve / write [ms]",
+              "beyond the solve", "clips/h per core", "solve alone",
+              "end to end / solve"]  # fmt: skip
+    cells = []
     for r in rows:
         ok_b = "✅" if r["beyond_solve"] <= beyond else "❌"
         ok_e = "✅" if r["e2e_over_solve"] >= e2e else "❌"
@@ -340,11 +342,11 @@ def render_clip_throughput(section: dict[str, Any]) -> list[str]:
             f"{r[k] * 1000:.0f}"
             for k in ("clip_read_s", "clip_prepare_s", "clip_solve_s", "clip_write_s")
         )
-        lines.append(
-            f"| {r['kind']} | {r['executor']} | {r['workers']} | {parts} | "
-            f"{r['beyond_solve']:.0%} {ok_b} | {r['clips_per_hour_core']:,.0f} | "
-            f"{r['solve_clips_per_hour']:,.0f} | {r['e2e_over_solve']:.0%} {ok_e} |"
-        )
+        cells.append([r["kind"], r["executor"], r["workers"], parts,
+                      f"{r['beyond_solve']:.0%} {ok_b}", f"{r['clips_per_hour_core']:,.0f}",
+                      f"{r['solve_clips_per_hour']:,.0f}",
+                      f"{r['e2e_over_solve']:.0%} {ok_e}"])  # fmt: skip
+    lines += table(header, cells)
     if "loadavg_start" in section:
         a, b = section["loadavg_start"], section["loadavg_end"]
         lines.append(
