@@ -67,6 +67,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
+        "--chunk-s",
+        type=float,
+        metavar="SECONDS",
+        help="stream a long BVH clip in chunks of this many seconds: bounded memory, resumable "
+        "(rerun the same command after a kill), no plots (python -m pydoc treeik.retarget.stream)",
+    )
+    p.add_argument(
         "--viz",
         action="store_true",
         help="then open the retargeting viewer (source skeleton beside the robot, timeline, "
@@ -86,6 +93,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_retarget(args: argparse.Namespace) -> int:
+    if args.chunk_s is not None:
+        return _run_streamed(args)
     if wants_batch(args):
         if args.viz:
             from treeik.retarget.pipeline import RetargetError
@@ -184,4 +193,37 @@ def _viz(args: argparse.Namespace, result: object, out: Path) -> int:
         **origin_settings(args),
     )
     serve_motion(app, "treeik retarget")
+    return 0
+
+
+def _run_streamed(args: argparse.Namespace) -> int:
+    """``--chunk-s``: :func:`treeik.retarget.stream.retarget_stream` on one BVH clip."""
+    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, RetargetError
+    from treeik.retarget.stream import retarget_stream
+
+    clash = [o for o, on in (("--viz", args.viz), ("--start", args.start is not None),
+             ("--end", args.end is not None), ("a batch", wants_batch(args))) if on]  # fmt: skip
+    if clash:
+        raise RetargetError(
+            f"--chunk-s streams one whole clip; it cannot be combined with {clash[0]}"
+        )
+    if Path(args.motion).suffix.lower() != ".bvh":
+        raise RetargetError(f"--chunk-s streams BVH files, not {Path(args.motion).name}")
+    out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+    remove_leftovers([out])
+    m = retarget_stream(
+        args.motion, args.robot, out, args.map, chunk_s=args.chunk_s, unit=args.unit,
+        ticks_per_frame=args.ticks, collision="self" if args.collision else None,
+        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
+        progress=not args.json, keep_calibration=args.keep_calibration,
+    )  # fmt: skip
+    if args.json:
+        print(dumps({**m, "out": str(out)}), flush=True)
+        return 0
+    print(f"{m['frames']} frames at {m['fps']:g} Hz in {m['streamed']['chunks']} chunks "
+          + _rate_line(m))  # fmt: skip
+    print(f"keypoint RMS {m['keypoint_rms_m'] * 1000:.1f} mm (max "
+          f"{m['keypoint_max_m'] * 1000:.1f}); joint-limit violations {m['limit_violations']}; "
+          f"speed at most {m['speed_ratio_max']:.2f} of its limit")  # fmt: skip
+    print(f"wrote {out}/: motion.npz, motion.csv, metrics.json (streamed: no plots)", flush=True)
     return 0

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -393,15 +393,30 @@ def read_bvh(
     for j in joints:
         if not np.all(np.abs(j.offset) * s <= MAX_POSITION_M):
             raise lines.error(f"OFFSET beyond {MAX_POSITION_M:g} m (at {s:g} m per unit)", j.line)
+    return _motion(path, joints, data, dt, s, C, row_lines)
+
+
+def _motion(
+    path: Path,
+    joints: list[_Joint],
+    data: np.ndarray,
+    dt: float,
+    s: float,
+    C: np.ndarray,
+    row_lines: Sequence[int],
+) -> Motion:
+    """The :class:`Motion` of channel rows ``data`` (any run of a file's frames: each frame's
+    forward kinematics is its own, so a block of frames reads as the same frames of the whole
+    file, to the bit); ``row_lines`` are their line numbers, for the error."""
     with np.errstate(over="ignore", invalid="ignore"):  # absurd values: refused just below
         pos, R_world = _fk(joints, data)
         perm = _permutation(C)  # C @ v == v[perm]: a permutation of the axes, by indexing
         positions = s * pos[..., perm]
     t = far_frame(positions)
     if t is not None:
-        raise lines.error(
-            f"a joint is beyond {MAX_POSITION_M:g} m of the origin (at {s:g} m per unit)",
-            row_lines[t],
+        raise MotionError(
+            f"{path}:{row_lines[t]}: a joint is beyond {MAX_POSITION_M:g} m of the origin "
+            f"(at {s:g} m per unit)"
         )
     rotations = matrices_to_quat(R_world[..., perm, :][..., perm])  # C R C^T: seen Z up
     offsets = s * np.array([j.offset for j in joints])[:, perm]
@@ -414,6 +429,154 @@ def read_bvh(
         fps=1.0 / dt,
         source=str(path),
     )
+
+
+@dataclass
+class BVHStream:
+    """A BVH file read in blocks of frames (:func:`open_bvh_stream`): its hierarchy and rate
+    from the header, its frames from :meth:`blocks`, never all in memory at once."""
+
+    path: Path
+    joints: list[_Joint]
+    n_frames: int
+    dt: float
+    scale: float
+    C: np.ndarray
+    n_channels: int
+    first_line: int  # the line number of the first frame's row is at least this
+    _offset: int  # byte offset of the first frame row
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.dt
+
+    def blocks(self, block_frames: int) -> Iterator[np.ndarray]:
+        """The channel rows ``(n, channels)`` of consecutive frames, ``block_frames`` at a
+        time, checked as :func:`read_bvh` checks them (one line naming the bad row)."""
+        where = str(self.path)
+        rows: list[list[str]] = []
+        nums: list[int] = []
+        seen = 0
+        with open(self.path, "rb") as fh:
+            fh.seek(self._offset)
+            n = self.first_line - 1
+            for raw in fh:
+                n += 1
+                r = raw.decode("utf-8", errors="replace").strip()
+                if not r:
+                    continue
+                if seen >= self.n_frames:
+                    raise MotionError(
+                        f"{where}:{n}: lines after the {self.n_frames} declared frames"
+                    )
+                tok = r.split()
+                if len(tok) != self.n_channels:
+                    raise MotionError(
+                        f"{where}:{n}: {len(tok)} values, expected {self.n_channels} channels"
+                    )
+                if "_" in r:  # NumPy, like float(), would read 1_0 as 10
+                    raise MotionError(f"{where}:{n}: not a number: {r[:40]!r}")
+                rows.append(tok)
+                nums.append(n)
+                seen += 1
+                if len(rows) == block_frames:
+                    yield self._block(rows, nums)
+                    rows, nums = [], []
+            if seen < self.n_frames:
+                raise MotionError(
+                    f"{where}:{n}: {seen} frames, fewer than the {self.n_frames} declared"
+                )
+        if rows:
+            yield self._block(rows, nums)
+
+    def _block(self, rows: list[list[str]], nums: list[int]) -> np.ndarray:
+        try:
+            data = np.array(rows, dtype=float).reshape(len(rows), self.n_channels)
+        except ValueError:
+            for n, tok in zip(nums, rows, strict=True):
+                for t in tok:
+                    try:
+                        _number(t)
+                    except ValueError:
+                        raise MotionError(f"{self.path}:{n}: not a number: {t!r}") from None
+            raise  # pragma: no cover - the loop names the bad line
+        bad = ~np.all(np.isfinite(data), axis=1)
+        if bad.any():
+            raise MotionError(
+                f"{self.path}:{nums[int(np.argmax(bad))]}: a value is not finite (NaN or inf)"
+            )
+        return data
+
+    def motion(self, data: np.ndarray, first_frame: int = 0) -> Motion:
+        """The :class:`Motion` of channel rows ``data`` (frames from ``first_frame`` on):
+        the same numbers as those frames of :func:`read_bvh`'s motion."""
+        lines = [self.first_line + first_frame + i for i in range(len(data))]  # about
+        return _motion(self.path, self.joints, data, self.dt, self.scale, self.C, lines)
+
+
+def open_bvh_stream(
+    path: str | Path, *, scale: float | None = None, unit: str | None = None, up: str = "y"
+) -> BVHStream:
+    """Read a BVH file's header (hierarchy, frame count, rate); its frames come in blocks
+    from :meth:`BVHStream.blocks`: for clips too long to hold whole (an hour at 120 Hz).
+
+    Raises:
+        MotionError: one line naming the file, the line and the reason.
+    """
+    path = Path(path)
+    C = _frame(up)
+    check_regular(path)
+    head: list[str] = []
+    offset = 0
+    try:
+        with open(path, "rb") as fh:
+            seen = 0  # of "MOTION", "Frames:", "Frame Time:"
+            for raw in fh:
+                offset += len(raw)
+                line = raw.decode("utf-8-sig" if not head else "utf-8", errors="replace")
+                head.append(line.rstrip("\r\n"))
+                s = line.strip()
+                if seen == 0 and s.upper() == "MOTION":
+                    seen = 1
+                elif seen and s:
+                    seen += 1
+                    if seen == 3:
+                        break
+    except OSError as exc:
+        raise MotionError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    lines = _Lines(path, "\n".join(head))
+    if not lines.items:
+        raise MotionError(f"{path}: empty file")
+    joints = _parse_hierarchy(lines)
+    _, s = lines.next("Frames: N")
+    m = _FRAMES.match(s)
+    if not m:
+        raise lines.error(f"expected 'Frames: N', got {s[:40]!r}")
+    try:
+        n_frames = int(m.group(1).replace("_", "x"))
+    except ValueError:
+        raise lines.error(f"Frames is not a whole number: {m.group(1)!r}") from None
+    if n_frames <= 0:
+        raise lines.error(f"empty clip (Frames: {n_frames})")
+    _, s = lines.next("Frame Time: dt")
+    m = _FRAME_TIME.match(s)
+    if not m:
+        raise lines.error(f"missing 'Frame Time: dt' (got {s[:40]!r})")
+    try:
+        dt = _number(m.group(1))
+    except ValueError:
+        raise lines.error(f"Frame Time is not a number: {m.group(1)!r}") from None
+    if not (math.isfinite(dt) and dt > 0.0) or not MIN_FPS <= 1.0 / dt <= MAX_FPS:
+        raise lines.error(f"Frame Time must be positive, within {MIN_FPS:g} to {MAX_FPS:,g} Hz")
+    with np.errstate(over="ignore", invalid="ignore"):
+        sc = _scale(unit, scale, _span(joints), str(path))
+    for j in joints:
+        if not np.all(np.abs(j.offset) * sc <= MAX_POSITION_M):
+            raise lines.error(f"OFFSET beyond {MAX_POSITION_M:g} m (at {sc:g} m per unit)", j.line)
+    return BVHStream(
+        path, joints, n_frames, dt, sc, C, sum(len(j.channels) for j in joints),
+        len(head) + 1, offset,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- writing

@@ -168,12 +168,24 @@ def calibration_frames(motion: Motion) -> int:
     frames up to the last such jump near the start (see :data:`CALIBRATION_JUMP_M`).
     """
     P = motion.positions
-    T = P.shape[0]
+    if P.shape[0] < 8:
+        return 0
+    return calibration_from_jumps(frame_jumps(P), motion.fps)
+
+
+def frame_jumps(P: np.ndarray) -> np.ndarray:
+    """``(T - 1,)`` the farthest any joint moves from each frame of ``P`` ``(T, J, 3)`` to the
+    next [m] (a streamed clip joins its blocks' jumps)."""
+    return np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=1)
+
+
+def calibration_from_jumps(jump: np.ndarray, fps: float) -> int:
+    """:func:`calibration_frames` from the clip's :func:`frame_jumps`."""
+    T = jump.shape[0] + 1
     if T < 8:
         return 0
-    jump = np.linalg.norm(np.diff(P, axis=0), axis=-1).max(axis=1)  # (T - 1,) [m]
     limit = max(CALIBRATION_JUMP_M, CALIBRATION_JUMP_FACTOR * float(np.percentile(jump, 95)))
-    window = max(1, min(round(CALIBRATION_WINDOW_S * motion.fps), (T - 1) // 4))
+    window = max(1, min(round(CALIBRATION_WINDOW_S * fps), (T - 1) // 4))
     big = np.flatnonzero(jump[:window] > limit)
     return int(big[-1]) + 1 if big.size else 0
 
@@ -333,20 +345,11 @@ def retarget(
         boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
     targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
-    solver = QPSolver(
-        robot,
-        backend=backend,
-        dt=1.0 / fps,
-        posture_cost=posture_cost,
-        posture=q_rest,
-        damping=damping,
-        velocity_limits=joint_speed,
-        free_linear_velocity=base_speed,
-        free_angular_velocity=base_angular_speed,
-        restarts=0,
-        max_iter=FIRST_FRAME_MAX_ITER,
-        collision=_collision_settings(collision, robot, m, 1.0 / (fps * ticks_per_frame)),
-    )
+    solver = _new_solver(
+        robot, m, fps, q_rest, ticks_per_frame=ticks_per_frame, joint_speed=joint_speed,
+        base_speed=base_speed, base_angular_speed=base_angular_speed,
+        posture_cost=posture_cost, damping=damping, collision=collision, backend=backend,
+    )  # fmt: skip
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
     bar = progress_bar(
@@ -358,20 +361,9 @@ def retarget(
     )
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        first_targets = targets.first()
-        q_start = _start_q(robot, al, positions[0], rotations[0], oriented[0])
-        if collision is not None:
-            q_start = _collision_free_start(robot, q_start)
-        if collision is None:
-            first = solver.solve(
-                first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
-            )
-            q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
-        else:
-            # The collision limit is a linearisation: it holds for small steps only, so the
-            # first frame is reached by frame-length ticks instead of 1 s static steps.
-            first = None
-            q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
+        q, first = _first_frame(
+            solver, robot, al, targets, positions[0], rotations[0], oriented[0], collision, fps
+        )
         qpos[0] = q
         t_first = time.perf_counter() - t0
         # The other frames from the track's arrays: no target objects, checked once.
@@ -456,6 +448,68 @@ def retarget(
     )
 
 
+def _new_solver(
+    robot: RobotModel,
+    m: RetargetMap,
+    fps: float,
+    q_rest: np.ndarray,
+    *,
+    ticks_per_frame: int,
+    joint_speed: float | Mapping[str, float],
+    base_speed: float,
+    base_angular_speed: float,
+    posture_cost: float,
+    damping: float,
+    collision: Any,
+    backend: str,
+) -> QPSolver:
+    """The QP solver of a clip (the settings of :func:`retarget`)."""
+    return QPSolver(
+        robot,
+        backend=backend,
+        dt=1.0 / fps,
+        posture_cost=posture_cost,
+        posture=q_rest,
+        damping=damping,
+        velocity_limits=joint_speed,
+        free_linear_velocity=base_speed,
+        free_angular_velocity=base_angular_speed,
+        restarts=0,
+        max_iter=FIRST_FRAME_MAX_ITER,
+        collision=_collision_settings(collision, robot, m, 1.0 / (fps * ticks_per_frame)),
+    )
+
+
+def _first_frame(
+    solver: QPSolver,
+    robot: RobotModel,
+    al: Alignment,
+    targets: _TargetStream,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    oriented: np.ndarray,
+    collision: Any,
+    fps: float,
+) -> tuple[np.ndarray, IKResult | None]:
+    """The first frame's q (step 4 of the module docstring) and its static solve (None with
+    the collision limit)."""
+    first_targets = targets.first()
+    q_start = _start_q(robot, al, position, rotation, oriented)
+    if collision is not None:
+        q_start = _collision_free_start(robot, q_start)
+    if collision is None:
+        first = solver.solve(
+            first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
+        )
+        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+    else:
+        # The collision limit is a linearisation: it holds for small steps only, so the
+        # first frame is reached by frame-length ticks instead of 1 s static steps.
+        first = None
+        q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
+    return q, first
+
+
 def _first_frame_message(first: IKResult | None) -> str:
     """What the first frame's static solve did, in words that fit a retarget: a human's
     keypoints are rarely all reachable at once, so its usual end is a stall at the best fit
@@ -510,22 +564,37 @@ def _settle(
     return q
 
 
-def _bend_knee(positions: np.ndarray, scaled: np.ndarray, parents: np.ndarray, c: int) -> None:
+def _leg_lengths(scaled: np.ndarray, parents: np.ndarray, c: int) -> tuple[float, float]:
+    """The thigh and shin lengths :func:`_bend_knee` uses: medians over the clip [m]."""
+    k = parents[c]
+    h = parents[k]
+    L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
+    L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
+    return L1, L2
+
+
+def _bend_knee(
+    positions: np.ndarray,
+    scaled: np.ndarray,
+    parents: np.ndarray,
+    c: int,
+    lengths: tuple[float, float] | None = None,
+) -> None:
     """Re-place the middle keypoint of the chain hip → knee → ``c`` after ``c`` was planted.
 
     Planting moves the end of the leg away from where the scaled chain put it; the knee target
     then lies off every configuration the robot's leg can take, and the QP pays for it in the
     knee and again when the foot is released. The knee is put back on the circle of points at
     the robot's thigh and shin lengths from the hip and the planted end, on the side where the
-    scaled knee bends (a two-bone solve), so the leg's targets stay consistent.
+    scaled knee bends (a two-bone solve), so the leg's targets stay consistent. ``lengths``:
+    :func:`_leg_lengths` of the whole clip, for a part of it (a streamed chunk).
     """
     k = parents[c]
     if k < 0 or parents[k] < 0:
         return
     h = parents[k]
     A, B0, C = positions[:, h], scaled[:, k], positions[:, c]
-    L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
-    L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
+    L1, L2 = lengths if lengths is not None else _leg_lengths(scaled, parents, c)
     AC = C - A
     d = np.clip(np.linalg.norm(AC, axis=-1), abs(L1 - L2) + 1e-9, L1 + L2 - 1e-9)
     u = AC / np.maximum(np.linalg.norm(AC, axis=-1), 1e-12)[:, None]
@@ -703,10 +772,13 @@ class _TargetStream:
         rotations: np.ndarray,
         oriented: np.ndarray,
         boost: np.ndarray,
+        ever_oriented: np.ndarray | None = None,
     ):
+        # ever_oriented (K,): whether the whole clip orients each keypoint (a streamed chunk).
+        ever = oriented.any(axis=0) if ever_oriented is None else ever_oriented
         self.rows = []  # (keypoint index, frame, position cost, orientation cost)
         for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
-            if k.position_cost > 0 or (k.orientation_cost > 0 and oriented[:, i].any()):
+            if k.position_cost > 0 or (k.orientation_cost > 0 and ever[i]):
                 self.rows.append((i, f, k.position_cost, k.orientation_cost))
         self.count = len(self.rows)
         idx = np.array([r[0] for r in self.rows], dtype=int)
