@@ -1,9 +1,11 @@
 """Retarget a long BVH clip in chunks: bounded memory, resumable, the result of one piece.
 
-:func:`retarget_stream` gives the ``qpos``, keypoints, robot points and contacts of
-:func:`~treeik.retarget.pipeline.retarget` on the same clip, to the bit, without holding the
-clip: an hour at 120 Hz (432,000 frames) whole takes several GB (the BVH text and its tokens,
-then ``(T, K, 3, 3)`` target rotations and the pose track), in chunks a few hundred MB.
+:func:`retarget_stream` gives the keypoints and contacts of
+:func:`~treeik.retarget.pipeline.retarget` on the same clip to the bit, and its ``qpos`` and
+robot points to the rounding of the QP's reductions, without holding the
+clip: an hour at 120 Hz (432,000 frames) whole takes ~8 GB (the BVH text and its tokens, then
+``(T, K, 3, 3)`` target rotations and the pose track), in 60 s chunks 0.5 GB (docs/scale.md).
+``qpos`` agrees to ~1e-12, the unchunked retarget's own run-to-run rounding (module tests).
 
 How the clip-wide steps stay exact:
 
@@ -12,8 +14,8 @@ How the clip-wide steps stay exact:
 2. A plan pass keeps, per frame, only what the clip-wide steps need: the joints' largest jump
    (the calibration pose), the scaled positions of the contact keypoints and of the hips and
    knees above them (the ground shift's percentile, contact detection with its hysteresis,
-   planting, the legs' median lengths), each keypoint's lowest height. About
-   ``(C + 2 L) · 24`` bytes a frame (C contact keypoints, L legs: ~200 B, 90 MB an hour).
+   planting, the legs' median lengths), each keypoint's lowest height: a few hundred bytes a
+   frame while it runs, ~125 B kept (45 MB an hour, measured; docs/scale.md).
 3. Each chunk of N frames is aligned on a window reaching ``blend`` frames (the contact blend)
    beyond both its ends, so the fades into and out of planted phases
    (:func:`~treeik.retarget.contacts.ramp`) see every run they would see in the whole clip;
