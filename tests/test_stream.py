@@ -184,6 +184,7 @@ def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path):
         ([str(cut)], ["cut.bvh", "fewer than the 3001 declared"]),
         ([str(walk_bvh), "--start", "1"], ["--chunk-s", "--start"]),
         ([str(walk_bvh), "--viz"], ["--chunk-s", "--viz"]),
+        ([str(walk_bvh), "--format", "csv"], ["--chunk-s", "--format other than treeik"]),
         ([str(tmp_path / "x.npz")], ["--chunk-s streams BVH files"]),
     ):
         res = _cli("retarget", *argv, "--robot", "humanoid", "--out", str(out), "--chunk-s", "1")

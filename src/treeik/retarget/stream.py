@@ -562,12 +562,9 @@ def _assemble(
     plan: _Plan, fps: float, ticks: int, al0: Any, path: Path, resumed: int,
 ) -> dict[str, Any]:  # fmt: skip
     """The outputs from the chunk files, into a temporary folder renamed to ``out``."""
-    from treeik.retarget.output import qpos_names
+    from treeik.retarget.formats.treeik import qpos_names
 
-    class _Names:  # qpos_names reads the model only
-        model = robot
-
-    names = qpos_names(_Names())  # type: ignore[arg-type]
+    names = qpos_names(robot)  # the columns of the treeik format's motion.csv
     chunks = [work / f"chunk_{j:05d}.npz" for j in range(len(bounds))]
     T = plan.T
     tmp = make_temp_dir(out)
