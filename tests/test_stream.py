@@ -6,7 +6,6 @@ chunk and ends with the uninterrupted run's outputs; bad input is one line, noth
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -198,31 +197,42 @@ def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path):
     assert res.returncode == 2 and "chunk_s must be a number > 0" in res.stderr, res.stderr
 
 
+#: Runs the CLI's main and prints its peak resident memory (VmHWM [kB]) last on stderr. Not
+#: ru_maxrss: across fork and exec that keeps the forking parent's size (here the test's).
+_MEASURED = (
+    "import sys; from treeik.cli import main; rc = main(sys.argv[1:]); "
+    "hwm = open('/proc/self/status').read().split('VmHWM:')[1].split()[0]; "
+    "print(hwm, file=sys.stderr); sys.exit(rc)"
+)
+
+
 def _peak_rss_mb(argv: list[str]) -> float:
-    """The peak resident memory of a real ``treeik`` process [MB] (its own, from wait4)."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "treeik", *argv],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
-    return usage.ru_maxrss / 1024  # kB on Linux
+    """The peak resident memory of a real ``treeik`` process [MB]."""
+    res = subprocess.run(
+        [sys.executable, "-c", _MEASURED, *argv], capture_output=True, text=True, timeout=600
+    )
+    assert res.returncode == 0, res.stderr
+    return int(res.stderr.split()[-1]) / 1024
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in kB: Linux")
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads Linux's /proc")
 def test_streamed_memory_does_not_grow_with_the_clip(tmp_path):
     from treeik.retarget.bvh import write_bvh
 
+    # A first run compiles the QP kernels when their cache is cold (after a source change):
+    # hundreds of MB that would be measured in whichever run came first.
+    _peak_rss_mb(["retarget", str(REAL_CMU), "--robot", "humanoid", "--json",
+                  "--out", str(tmp_path / "warm"), "--chunk-s", "1"])  # fmt: skip
     rss = {}
-    for seconds in (20, 80):
+    for seconds in (20, 140):
         clip = tmp_path / f"walk{seconds}.bvh"
         write_bvh(make_clip("walk", "cmu", fps=120, duration=seconds).motion, clip, unit="cmu")
         common = ["retarget", str(clip), "--robot", "humanoid", "--json", "--no-plots"]
         rss["stream", seconds] = _peak_rss_mb([*common, "--out", str(tmp_path / f"s{seconds}"),
                                                "--chunk-s", "5"])  # fmt: skip
         rss["whole", seconds] = _peak_rss_mb([*common, "--out", str(tmp_path / f"w{seconds}")])
-    # Measured 2026-12-23: unchunked 307 -> 431 MB for 60 s more of clip (~17 kB a frame);
-    # streamed in 5 s chunks 277.2 -> 277.6 MB (the plan's few hundred bytes a frame).
-    assert rss["whole", 80] - rss["whole", 20] > 60, rss
-    assert rss["stream", 80] - rss["stream", 20] < 10, rss
+    # Measured 2026-12-23, twice (20 s -> 140 s): unchunked 312-325 -> 550-554 MB (~14 kB a
+    # frame); streamed in 5 s chunks 277-290 -> 290-293 MB (the plan's bytes a frame, and
+    # the allocator's run-to-run ~10 MB).
+    assert rss["whole", 140] - rss["whole", 20] > 150, rss
+    assert rss["stream", 140] - rss["stream", 20] < 40, rss
