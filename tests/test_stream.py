@@ -165,10 +165,10 @@ def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_
     assert np.abs(a["qpos"] - b["qpos"]).max() <= 1e-9
     for key in ("keypoints", "contacts"):
         assert np.array_equal(a[key], b[key]), key
-    assert (out / "motion.csv").read_text() == (ref / "motion.csv").read_text() or np.allclose(
-        np.loadtxt(out / "motion.csv", delimiter=",", skiprows=1),
-        np.loadtxt(ref / "motion.csv", delimiter=",", skiprows=1), rtol=0, atol=1e-8,
-    )  # fmt: skip
+    # 9 significant digits: a 1e-12 difference may turn the last one
+    csv_a = np.loadtxt(out / "motion.csv", delimiter=",", skiprows=1)
+    csv_b = np.loadtxt(ref / "motion.csv", delimiter=",", skiprows=1)
+    assert np.allclose(csv_a, csv_b, rtol=1e-8, atol=1e-12)
     for k in STREAM_METRICS:
         assert m[k] == pytest.approx(r[k], rel=1e-9, abs=1e-9), k
     assert not work_dir(out).exists()
