@@ -215,8 +215,9 @@ _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
 _FRAME_TIME = re.compile(r"^frame\s+time\s*:?\s*(\S+)$", re.IGNORECASE)
 
 
-def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, list[int]]:
-    """The frames ``(T, channels)``, the frame time [s] and each frame's line number."""
+def _motion_header(lines: _Lines) -> tuple[int, float]:
+    """``Frames: N`` and ``Frame Time: dt`` after MOTION: the frame count and the frame time [s],
+    checked (a whole positive count; a frame rate within MIN_FPS to MAX_FPS)."""
     _, s = lines.next("Frames: N")
     m = _FRAMES.match(s)
     if not m:
@@ -244,6 +245,12 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, li
             f"Frame Time {m.group(1)} s is {1.0 / dt:.4g} frames per second, outside "
             f"{MIN_FPS:g} to {MAX_FPS:,g} Hz"
         )
+    return n_frames, dt
+
+
+def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, list[int]]:
+    """The frames ``(T, channels)``, the frame time [s] and each frame's line number."""
+    n_frames, dt = _motion_header(lines)
     rows = lines.items[lines.pos :]
     if len(rows) < n_frames:
         end = rows[-1][0] if rows else lines.last  # the file's last line
@@ -565,26 +572,7 @@ def open_bvh_stream(
     if not lines.items:
         raise MotionError(f"{path}: empty file")
     joints = _parse_hierarchy(lines)
-    _, s = lines.next("Frames: N")
-    m = _FRAMES.match(s)
-    if not m:
-        raise lines.error(f"expected 'Frames: N', got {s[:40]!r}")
-    try:
-        n_frames = int(m.group(1).replace("_", "x"))
-    except ValueError:
-        raise lines.error(f"Frames is not a whole number: {m.group(1)!r}") from None
-    if n_frames <= 0:
-        raise lines.error(f"empty clip (Frames: {n_frames})")
-    _, s = lines.next("Frame Time: dt")
-    m = _FRAME_TIME.match(s)
-    if not m:
-        raise lines.error(f"missing 'Frame Time: dt' (got {s[:40]!r})")
-    try:
-        dt = _number(m.group(1))
-    except ValueError:
-        raise lines.error(f"Frame Time is not a number: {m.group(1)!r}") from None
-    if not (math.isfinite(dt) and dt > 0.0) or not MIN_FPS <= 1.0 / dt <= MAX_FPS:
-        raise lines.error(f"Frame Time must be positive, within {MIN_FPS:g} to {MAX_FPS:,g} Hz")
+    n_frames, dt = _motion_header(lines)
     with np.errstate(over="ignore", invalid="ignore"):
         sc = _scale(unit, scale, _span(joints), str(path))
     for j in joints:
