@@ -141,6 +141,19 @@ def replace_dir(
         shutil.rmtree(old, ignore_errors=True)
 
 
+def merge_dir(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+    """Put the files of the folder ``tmp`` at ``path``: rename ``tmp`` to it, or, if the folder
+    exists, rename each file over its namesake there (a file of ``path`` that ``tmp`` lacks
+    stays: a single-clip run writes into a folder the user may keep other files in)."""
+    tmp, path = Path(tmp), Path(path)
+    if path.exists():
+        for f in tmp.iterdir():
+            f.replace(path / f.name)
+        tmp.rmdir()
+    else:
+        tmp.rename(path)
+
+
 #: What the writers above leave beside ``NAME`` when their process is killed mid-write: the
 #: temporary file or folder (``tempfile``'s 8 random characters) and a folder moved aside.
 _LEFTOVER = re.compile(r"\.(.+)\.(?:[a-z0-9_]{8}\.tmp|old-[0-9]+)")

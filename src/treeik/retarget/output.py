@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from treeik.atomic import make_temp_dir, stage_file
+from treeik.atomic import make_temp_dir, merge_dir, stage_file
 from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
@@ -190,13 +190,7 @@ def write_outputs(
     tmp = make_temp_dir(out)  # .OUT.XXXXXXXX.tmp: remove_leftovers finds it after a kill
     try:
         write_into(result, tmp, plots, spec)
-        if out.exists():
-            # Replace our own files in an existing folder one by one (each a rename).
-            for f in tmp.iterdir():
-                f.replace(out / f.name)
-            tmp.rmdir()
-        else:
-            tmp.rename(out)
+        merge_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

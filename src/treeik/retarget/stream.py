@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from treeik.atomic import make_temp_dir
+from treeik.atomic import make_temp_dir, merge_dir
 from treeik.errors import TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
@@ -609,12 +609,7 @@ def _assemble(
         metrics.update(failed_ticks=failed, clipped_ticks=clipped)
         metrics["streamed"]["resumed_at_chunk"] = resumed  # chunks done by an earlier run
         (tmp / "metrics.json").write_text(dumps(metrics, indent=2) + "\n", encoding="utf-8")
-        if out.exists():
-            for f in tmp.iterdir():
-                f.replace(out / f.name)
-            tmp.rmdir()
-        else:
-            tmp.rename(out)
+        merge_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
