@@ -312,3 +312,26 @@ def test_a_robot_that_never_moved_exits_1(capsys, tmp_path: Path) -> None:
     assert err.strip().splitlines()[-1].startswith("treeik retarget: error: ")
     assert "never moved" in err and (out / "metrics.json").is_file()
     assert json.loads((out / "metrics.json").read_text())["failed_ticks"] > 100
+
+
+def test_the_summary_shows_the_geometry_figures(capsys, tmp_path: Path) -> None:
+    """The console summary carries the figures judged on the robot's geoms, as metrics.json."""
+    import re
+
+    out = tmp_path / "out"
+    argv = ["retarget", str(sample_clip()), "--robot", "humanoid", "--no-plots", "--out", str(out)]
+    code, stdout, _ = run_cli(capsys, argv)
+    assert code == 0
+    line = next(s for s in stdout.splitlines() if s.startswith("geometry: "))
+    m = json.loads((out / "metrics.json").read_text())
+    shown = dict(re.findall(r"([a-z-]+) ([\d.]+)%", line))
+    for name, key in (
+        ("non-penetration", "nonpenetration_share"),
+        ("non-floating", "nonfloating_share"),
+        ("non-skating", "nonskating_share"),
+        ("feasibility", "feasibility_share"),
+        ("chatter", "chatter_share"),
+    ):
+        assert float(shown[name]) == pytest.approx(100 * m[key], abs=0.05), name
+    assert f"self-penetration {m['self_penetration_frames']} frames" in line
+    assert f"limb angle mean {m['limb_angle_mean_deg']:.1f} deg" in line

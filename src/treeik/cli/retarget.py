@@ -178,6 +178,7 @@ def run_retarget(args: argparse.Namespace) -> int:
         f"{m['speed_ratio_max']:.2f} of its limit ({m['speed_violations']} above); jerk RMS "
         f"{m['jerk_rms']:.3g} rad/s^3"
     )
+    print(geometry_line(m))
     print(
         f"wrote {out}/: {', '.join(spec.files())}, metrics.json"
         + ("" if args.no_plots else ", plots")
@@ -191,6 +192,23 @@ def run_retarget(args: argparse.Namespace) -> int:
         )
         return 1
     return _viz(args, result, out)
+
+
+def geometry_line(m: dict) -> str:
+    """The geometry figures (:mod:`treeik.retarget.quality`) as shares of frames, the field's
+    form: on the robot's own geoms, not on the solver's target points."""
+
+    def pct(key: str) -> str:
+        return "-" if m.get(key) is None else f"{100 * m[key]:.1f}%"
+
+    limb = m.get("limb_angle_mean_deg")
+    limbs = "-" if limb is None else f"{limb:.1f} deg (p95 {m['limb_angle_p95_deg']:.1f})"
+    return (
+        f"geometry: non-penetration {pct('nonpenetration_share')}, non-floating "
+        f"{pct('nonfloating_share')}, non-skating {pct('nonskating_share')}, feasibility "
+        f"{pct('feasibility_share')}, self-penetration {m.get('self_penetration_frames', '-')} "
+        f"frames, chatter {pct('chatter_share')}; limb angle mean {limbs}"
+    )
 
 
 def _never_moved(result: object) -> bool:
