@@ -478,3 +478,43 @@ def test_drag_obstacle_flag_adds_the_obstacle_and_joins_the_environment() -> Non
     ]:
         args = parser.parse_args(["drag", "seed_tree", "--obstacle", bad])
         assert_one_line_error(cls, lambda a=args: drag.drag_model(a), *words)
+
+
+def test_the_mink_pin_covers_the_private_members_read() -> None:
+    """WatchedLimit reads mink's private broad-phase members: the installed mink lies inside
+    pyproject's pin and has every one of them on a built limit (a mink release that renames one
+    fails here, not in a user's run)."""
+    import re
+    from importlib.metadata import version
+
+    import mink
+
+    from conftest import REPO
+    from treeik.model import load_model
+    from treeik.solvers.collision import MINK_PRIVATE_MEMBERS
+
+    pin = re.search(r'"mink>=([\d.]+),<([\d.]+)"', (REPO / "pyproject.toml").read_text())
+    assert pin, "pyproject.toml pins mink with an upper bound"
+    installed = tuple(int(x) for x in version("mink").split(".")[:2])
+    low = tuple(int(x) for x in pin[1].split(".")[:2])
+    high = tuple(int(x) for x in pin[2].split(".")[:2])
+    assert low <= installed < high, (installed, pin.group(0))
+    model = load_model("humanoid")
+    solver = make_solver("qp", model, collision={"environment": ["floor"]})
+    limit = solver._guard.limit
+    assert isinstance(limit, mink.CollisionAvoidanceLimit)
+    missing = [n for n in MINK_PRIVATE_MEMBERS if not hasattr(limit, n)]
+    assert missing == [], missing
+    # ... and the list is whole: every mink-private name WatchedLimit's source reads is in it.
+    import inspect
+
+    from treeik.solvers.collision import WatchedLimit
+
+    private = r"self\.(_[a-z][a-z0-9_]*)"
+    ours = set(re.findall(private, inspect.getsource(WatchedLimit)))
+    minks = set(re.findall(private, inspect.getsource(mink.CollisionAvoidanceLimit)))
+    minks |= set(
+        re.findall(r"def (_[a-z][a-z0-9_]*)", inspect.getsource(mink.CollisionAvoidanceLimit))
+    )
+    defined_here = set(re.findall(r"def (_[a-z][a-z0-9_]*)", inspect.getsource(WatchedLimit)))
+    assert (ours & minks) - defined_here == set(MINK_PRIVATE_MEMBERS)

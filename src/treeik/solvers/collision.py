@@ -414,6 +414,21 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+#: What :class:`WatchedLimit` reads of mink 1.3's ``CollisionAvoidanceLimit`` that is not its
+#: public interface (its broad phase's pair index arrays and survivor test). pyproject.toml pins
+#: mink below 1.4 for them, and tests/test_collision.py checks every one exists on the mink
+#: installed; building the rows from public MuJoCo calls alone would lift the pin.
+MINK_PRIVATE_MEMBERS = (
+    "_broadphase_survivors",
+    "_keep_idx",
+    "_pg_idx",
+    "_ss_g1",
+    "_ss_g2",
+    "_ss_idx",
+    "_ss_rsum",
+)
+
+
 class WatchedLimit(mink.CollisionAvoidanceLimit):
     """mink's ``CollisionAvoidanceLimit`` (the same object, settings and pairs), its rows
     assembled by treeik: the same math as mink's ``compute_qp_inequalities``, batched.
