@@ -63,31 +63,31 @@ chain; JᵀJ is eliminated leaves first, which on a tree creates no new non-zero
 that fails, from the least-squares solution of [J; √μ I] Δθ ≈ [e; 0] by the loop's one
 least-squares routine.
 
-The flat functions :func:`ik_space` and :func:`ik_body` run the same iterations on a Modern
-Robotics ``Slist``/``Blist`` chain, with MR's stopping test (‖ω‖ ≤ eomg, ‖v‖ ≤ ev on the error
-twist) and no joint limits, so they reproduce ``IKinSpace`` / ``IKinBody``.
+The flat functions :func:`ik_space` and :func:`ik_body` (:mod:`treeik.solvers.newton_chain`)
+run the same iterations on a Modern Robotics chain, as ``IKinSpace`` / ``IKinBody``. The
+settings are one checked :class:`~treeik.solvers.newton_settings.NewtonSettings`; a target
+set's arrays, the loop's outcome and the descent the search restarts are
+:mod:`treeik.solvers.newton_problem`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping, Sequence
-from typing import Any, ClassVar, NamedTuple
+import dataclasses
+import inspect
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
 
 from treeik.errors import SolverError, UnsupportedJointError
 from treeik.model import RobotModel
-from treeik.poe.core import adjoint
-from treeik.poe.kernels import screw_scales
 from treeik.poe.tree import PoeTree
-from treeik.solvers import _newton_kernels, newton_jit
+from treeik.solvers import newton_jit
 from treeik.solvers.base import (
     COM_FRAME,
     DEFAULT_TOL_POS,
     DEFAULT_TOL_ROT,
-    MAX_ITERATIONS,
     FrameError,
     IKResult,
     Solver,
@@ -96,400 +96,55 @@ from treeik.solvers.base import (
     check_targets,
     target_items,
 )
-from treeik.solvers.policy import PolicyOwner, RestartPolicy
-from treeik.solvers.search import Attempt, Part, held_then_free
-from treeik.tomlio import MAX_COST, check_number
+from treeik.solvers.newton_chain import ChainIKResult, ik_body, ik_space
+from treeik.solvers.newton_problem import (
+    METHOD_CODE,
+    LoopSettings,
+    _attempt,
+    _base_turned_far,
+    _Box,
+    _message,
+    _Outcome,
+    _parts,
+    _place_bases,
+    _PoeDescent,
+    _Problem,
+    _problem_on,
+    _refuse_equality_constraints,
+)
+from treeik.solvers.newton_settings import (
+    CONVERGENCE,
+    DEFAULT_ITERATIONS_PER_STEP,
+    DEFAULT_MU0,
+    DEFAULT_RCOND,
+    DEFAULT_STEP_SIZE,
+    METHODS,
+    POLICY_KEYWORDS,
+    NewtonSettings,
+    NewtonSettingsError,
+    check_max_iter,
+    check_tols,
+    is_real,
+)
+from treeik.solvers.policy import PolicyOwner
+from treeik.solvers.search import Part, held_then_free
 
-METHODS = ("newton", "damped", "lm", "broyden")
-CONVERGENCE = ("pose", "twist")
-_METHOD_CODE = {
-    "newton": newton_jit.NEWTON,
-    "damped": newton_jit.NEWTON,
-    "lm": newton_jit.LM,
-    "broyden": newton_jit.BROYDEN,
-}
+__all__ = [
+    "CONVERGENCE",
+    "DEFAULT_ITERATIONS_PER_STEP",
+    "DEFAULT_MU0",
+    "DEFAULT_RCOND",
+    "DEFAULT_STEP_SIZE",
+    "METHODS",
+    "ChainIKResult",
+    "NewtonSettings",
+    "NewtonSettingsError",
+    "PoeSolver",
+    "ik_body",
+    "ik_space",
+]
 
 _LOOP_NAMES = {True: "compiled", False: "python", None: "auto"}
-
-DEFAULT_STEP_SIZE = 0.01  # λ of ``damped``: the report's final setting [-]
-DEFAULT_RCOND = 1e-10  # singular values below rcond·σ_max are dropped [-]
-# Initial LM damping, relative to max diag(JᵀJ) [-]. 0.1 rather than 1e-3: poe-lm from home,
-# 24-joint 3-frame tree (6 joints per branch for its pose), 1,000 targets: 999 -> 1,000 solved,
-# median 61.5 -> 29.5 iterations (1.1 -> 0.5 ms); the cost is 10-35% more iterations where the
-# first steps were already good (bundled humanoid 34 -> 45.5, seed tree 11 -> 12, G1 80.5 -> 100).
-DEFAULT_MU0 = 0.1
-DEFAULT_ITERATIONS_PER_STEP = 10  # the report's ct = 10 Newton updates per trajectory sample
-_DEFAULT_MAX_ITER = {"newton": 100, "lm": 200, "broyden": 200}
-
-
-def _default_max_iter(method: str, step_size: float) -> int:
-    if method == "damped":
-        # e shrinks by (1 − λ) per update: 1e6 reduction needs ≈ 14/λ; margin for larger starts.
-        return max(50, math.ceil(25.0 / step_size))
-    return _DEFAULT_MAX_ITER[method]
-
-
-# ---------------------------------------------------------------------------------- problem
-class _Problem:
-    """The fixed arrays of one target set on one joint tree (the loop's arguments), plus the
-    targets' poses, which :meth:`set_targets` updates in place."""
-
-    def __init__(
-        self,
-        S: np.ndarray,
-        prev: np.ndarray,
-        chains: list[tuple[int, ...]],
-        M: np.ndarray,
-        targets: list[Target],
-        lower: np.ndarray,
-        upper: np.ndarray,
-        wrap_mask: np.ndarray,
-        q_ref: np.ndarray,
-        body: bool = False,
-    ):
-        n = S.shape[1]
-        self.n = n
-        self.S = np.ascontiguousarray(S, dtype=float)
-        self.k = screw_scales(self.S)
-        self.prev = np.ascontiguousarray(prev, dtype=np.int64)
-        self.last = np.array([c[-1] if c else -1 for c in chains], dtype=np.int64)
-        self.M = np.ascontiguousarray(M, dtype=float).reshape(-1, 4, 4)
-        self.mask = np.zeros((len(chains), n))
-        for g, c in enumerate(chains):
-            self.mask[g, list(c)] = 1.0
-        self.chained = self.mask > 0.0  # goal g depends on joint i
-        self.moves = self.chained.any(axis=0)  # the joints some target depends on
-        self.parts: dict[bytes, list[_Part]] = {}  # PoeSolver._parts, by the held coordinates
-        self.pos_only = np.array([t.position_only for t in targets], dtype=np.bool_)
-        # position_cost = 0 on a full-pose target: its position error is neither weighted nor
-        # judged (reported as 0), as in the QP solver.
-        self.ori_only = np.array(
-            [not t.position_only and t.position_cost == 0.0 for t in targets], dtype=np.bool_
-        )
-        weights: list[float] = []
-        for t in targets:
-            sp = math.sqrt(t.position_cost)
-            so = math.sqrt(t.orientation_cost)
-            weights += [sp] * 3 if t.position_only else [so] * 3 + [sp] * 3
-        self.wrow = np.array(weights)
-        #: Where J can be non-zero, and LM's Gram matrix form (see _newton_kernels.sparsity).
-        self.pattern = _newton_kernels.sparsity(self.mask, self.pos_only)
-        self.tall = bool(_newton_kernels.gram_is_tall(len(weights), n, self.pattern))
-        self.body = body
-        self.lower = np.ascontiguousarray(lower, dtype=float)
-        self.upper = np.ascontiguousarray(upper, dtype=float)
-        self.clamp = bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper)))
-        self.wrap_idx = np.flatnonzero(wrap_mask).astype(np.int64)
-        self.wrap_ref = np.ascontiguousarray(q_ref[self.wrap_idx], dtype=float)
-        self._no_history = np.empty((0, n))
-        self._rings: dict[int, np.ndarray] = {}  # the loop's stall rings, by window
-        self.Rd = np.empty((len(targets), 3, 3))
-        self.pd = np.empty((len(targets), 3))
-        self.set_targets(targets)
-
-    def set_targets(self, targets: list[Target]) -> None:
-        """New target poses for the same frames and settings."""
-        for g, t in enumerate(targets):
-            self.Rd[g] = t.rotation
-            self.pd[g] = t.position
-
-    def run(
-        self,
-        loop: Callable[..., Any],
-        method: int,
-        theta0: np.ndarray,
-        *,
-        step_size: float,
-        max_iter: int,
-        tol_pos: float,
-        tol_rot: float,
-        convergence: str,
-        rcond: float,
-        mu0: float,
-        stall_window: int,
-        stall_drop: float,
-        record_history: bool,
-        bounds: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> _Outcome:
-        """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python), inside
-        ``bounds`` (lower, upper) instead of the joint box if given."""
-        hist = np.empty((max_iter + 1, self.n)) if record_history else self._no_history
-        ring = self._rings.get(stall_window)
-        if ring is None:
-            ring = self._rings[stall_window] = np.zeros(stall_window + 1)
-        lower, upper, clamp = (
-            (self.lower, self.upper, self.clamp) if bounds is None else (*bounds, True)
-        )
-        args = (
-            method, self.S, self.k, self.prev, self.last, self.M, self.Rd, self.pd, self.mask,
-            self.pos_only, self.ori_only, self.wrow, self.body, lower, upper,
-            clamp, self.wrap_idx, self.wrap_ref, theta0, float(step_size), int(max_iter),
-            float(tol_pos), float(tol_rot), convergence == "twist", float(rcond), float(mu0),
-            ring, float(stall_drop), hist, *self.pattern, self.tall,
-        )  # fmt: skip
-        if not newton_jit.is_compiled(loop):
-            # A target at 1e308 m overflows the error norm; the loop then stops (NOT_FINITE).
-            # As plain Python it computes on NumPy scalars, which would warn on the way.
-            with np.errstate(over="ignore", invalid="ignore"):
-                theta, it, status, r, errs, nh = loop(*args)
-        else:
-            theta, it, status, r, errs, nh = loop(*args)
-        return _Outcome(
-            theta, int(it), int(status), r, errs, list(hist[:nh]) if record_history else None
-        )
-
-
-class _Outcome(NamedTuple):
-    theta: np.ndarray
-    iterations: int
-    status: int  # newton_jit.CONVERGED, ...
-    r: np.ndarray  # weighted residual at theta
-    errs: np.ndarray  # per goal: position [m], rotation [rad], ‖ω‖, ‖v‖ of the error twist
-    history: list[np.ndarray] | None
-
-    @property
-    def converged(self) -> bool:
-        return self.status == newton_jit.CONVERGED
-
-
-def _message(out: _Outcome, method: str, max_iter: int, policy: RestartPolicy) -> str:
-    """Why a descent stopped, in words."""
-    status = out.status
-    if status == newton_jit.NO_PROGRESS and method == "lm":
-        return "no progress: the step is zero (joints at limits or a stationary point)"
-    return {
-        newton_jit.CONVERGED: "converged",
-        newton_jit.ITERATION_LIMIT: f"iteration limit ({max_iter}) reached",
-        newton_jit.NO_PROGRESS: "no progress: the step is zero (joints at limits or singular)",
-        newton_jit.STALLED: policy.stall_message(),
-        newton_jit.NOT_FINITE: newton_jit.NOT_FINITE_MESSAGE,
-        newton_jit.SATURATED: "LM damping saturated: no step lowers the error (local minimum)",
-    }[status]
-
-
-def _cost(out: _Outcome) -> float:
-    """‖r‖² of the final iterate; inf (without an overflow warning) past float range."""
-    return sum(x * x for x in out.r.tolist())
-
-
-class _Box(NamedTuple):
-    """Where restarts draw θ: the joint box, ±π for unlimited hinges and ±1 m for unlimited
-    slides around the current θ; a free joint's coordinates (``free``) are not drawn."""
-
-    lower: np.ndarray
-    upper: np.ndarray
-    limited_lower: np.ndarray
-    limited_upper: np.ndarray
-    span: np.ndarray
-    free: np.ndarray
-
-    @classmethod
-    def of(cls, tree: PoeTree) -> _Box:
-        firsts = [tree.joint_names.index(f"{j.name}:x") for j in tree.free]
-        free = [i for first in firsts for i in range(first, first + 6)]
-        return cls(
-            tree.theta_lower,
-            tree.theta_upper,
-            np.isfinite(tree.theta_lower),
-            np.isfinite(tree.theta_upper),
-            np.where(np.array(tree.joint_types) == "hinge", math.pi, 1.0),
-            np.array(free, dtype=np.int64),
-        )
-
-    def subset(self, idx: np.ndarray) -> _Box:
-        """The box of the coordinates ``idx`` (in that order)."""
-        return _Box(
-            self.lower[idx],
-            self.upper[idx],
-            self.limited_lower[idx],
-            self.limited_upper[idx],
-            self.span[idx],
-            np.flatnonzero(np.isin(idx, self.free)).astype(np.int64),
-        )
-
-
-class _Part(NamedTuple):
-    """A group of targets that shares no joint with the others but held ones: its goals (indices
-    into the solve's targets), the tree's coordinates it depends on, its problem on those
-    coordinates alone and their restart box."""
-
-    goals: list[int]
-    idx: np.ndarray
-    problem: _Problem
-    box: _Box
-
-
-def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np.ndarray:
-    """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides); a
-    free joint's coordinates stay at ``around``'s (a base thrown a metre away or upside down
-    only lengthens the descent: the other joints' random pose is the restart)."""
-    lo = np.where(box.limited_lower, box.lower, around - box.span)
-    hi = np.where(box.limited_upper, box.upper, around + box.span)
-    theta = lo + (hi - lo) * rng.random(lo.shape[0])
-    theta[box.free] = around[box.free]
-    return theta
-
-
-class _PoeDescent:
-    """One POE descent for the shared search (:mod:`treeik.solvers.search`): the loop of
-    ``loop_mode`` on ``problem`` inside ``bounds`` (default the joint box), restarts drawn in
-    ``box``. The loop (compiled or plain Python) is chosen at the first descent and kept for
-    the search: :func:`newton_jit.loop` may switch to the compiled one between searches."""
-
-    def __init__(
-        self,
-        problem: _Problem,
-        box: _Box,
-        loop_mode: bool | None,
-        method: int,
-        settings: dict[str, Any],
-        bounds: tuple[np.ndarray, np.ndarray] | None = None,
-    ):
-        self.problem, self.box, self.loop_mode, self.method = problem, box, loop_mode, method
-        self.settings, self.bounds = settings, bounds
-        self.chained, self.moves = problem.chained, problem.moves
-        self._loop: Callable[..., Any] | None = None
-
-    def descend(self, x0: np.ndarray) -> Attempt:
-        if self._loop is None:
-            self._loop = newton_jit.loop(self.loop_mode)
-        out = self.problem.run(self._loop, self.method, x0, bounds=self.bounds, **self.settings)
-        return _attempt(out)
-
-    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
-        return _random_theta(rng, self.box, around)
-
-    def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
-        return x
-
-
-#: Loop statuses after which a restart cannot help.
-_ENDED = (newton_jit.CONVERGED, newton_jit.ITERATION_LIMIT, newton_jit.NOT_FINITE)
-
-
-def _attempt(out: _Outcome) -> Attempt:
-    """A loop's outcome as the search's attempt (the outcome itself in ``detail``)."""
-    return Attempt(
-        out.theta,
-        _cost(out),
-        out.errs,
-        out.iterations,
-        out.converged,
-        out.status in _ENDED,
-        out.history,
-        out,
-    )
-
-
-#: A free joint's Euler angle b [rad] past which the POE model is rebuilt at the new pose.
-_REBASE_ANGLE = 1.0
-
-
-def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
-    """True if θ turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
-    for j in tree.free:
-        if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
-            return True
-    return False
-
-
-def _problem_on(
-    tree: PoeTree, wrap: np.ndarray, targets: list[Target], idx: np.ndarray | None = None
-) -> _Problem:
-    """The problem of ``targets`` on the tree's coordinates ``idx`` (ascending, every chain
-    coordinate of the targets' frames among them; default all), renumbered 0.. in that order."""
-    if idx is None:
-        idx = np.arange(tree.n)
-    pos = {int(i): k for k, i in enumerate(idx)}
-    fcs = [tree.frame(t.frame) for t in targets]
-    return _Problem(
-        tree.S[:, idx],
-        np.array([pos[int(p)] if p >= 0 else -1 for p in tree.prev[idx]], dtype=np.int64),
-        [tuple(pos[i] for i in fc.chain) for fc in fcs],
-        np.array([fc.M for fc in fcs]),
-        targets,
-        tree.theta_lower[idx],
-        tree.theta_upper[idx],
-        wrap[idx],
-        np.where(tree.qpos_adr >= 0, tree.q_ref[tree.qpos_adr], 0.0)[idx],
-    )
-
-
-def _place_bases(
-    tree: PoeTree, targets: list[Target], theta: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """θ with every floating base that carries a full-pose target put where the target puts
-    it, and the indices of those bases' coordinates; None when no target fixes a base."""
-    if not tree.free:
-        return None
-    theta = theta.copy()
-    idx: list[int] = []
-    for t in targets:
-        if t.position_only or t.position_cost == 0.0 or t.orientation_cost == 0.0:
-            continue
-        placed = tree.base_coordinates(t.frame, t.T_world_target)
-        if placed is not None and placed[0] not in idx:
-            i, coords = placed
-            theta[i : i + 6] = coords
-            idx += range(i, i + 6)
-    return (theta, np.array(idx, dtype=np.int64)) if idx else None
-
-
-def _check_settings(
-    method: str,
-    step_size: float | None,
-    max_iter: int | None,
-    rcond: float,
-    mu0: float,
-    iterations_per_step: int,
-    convergence: str,
-) -> tuple[float, int]:
-    if method not in METHODS:
-        raise SolverError(f"unknown POE method {method!r}; valid methods: {', '.join(METHODS)}")
-    if convergence not in CONVERGENCE:
-        raise SolverError(
-            f"convergence must be one of {', '.join(CONVERGENCE)}, got {convergence!r}"
-        )
-    if step_size is not None and method != "damped":
-        raise SolverError(f"step_size applies to method 'damped' only (method {method!r})")
-    lam = DEFAULT_STEP_SIZE if step_size is None else step_size
-    if method == "damped" and not (_is_real(lam) and 0.0 < lam <= 2.0):
-        raise SolverError(f"step_size must be a number in (0, 2], got {step_size!r}")
-    lam = float(lam) if method == "damped" else 1.0
-    # rcond is relative to the largest singular value: 1 or more discards every direction;
-    # mu0 is a damping [cost]² the LM update grows from, bounded as the QP's damping is.
-    check_number(rcond, "rcond", SolverError, low=0.0, high=0.5, strict=True)
-    check_number(mu0, "mu0", SolverError, low=0.0, high=MAX_COST, strict=True)
-    if (
-        isinstance(iterations_per_step, bool)
-        or not isinstance(iterations_per_step, int)
-        or not 1 <= iterations_per_step <= MAX_ITERATIONS
-    ):
-        raise SolverError(
-            f"iterations_per_step must be an int from 1 to {MAX_ITERATIONS:,}, got "
-            f"{iterations_per_step!r}"
-        )
-    return lam, _check_max_iter(max_iter, _default_max_iter(method, lam))
-
-
-def _is_real(x: Any) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _check_max_iter(max_iter: int | None, default: int) -> int:
-    if max_iter is None:
-        return default
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
-        raise SolverError(f"max_iter must be an int >= 0, got {max_iter!r}")
-    if max_iter > MAX_ITERATIONS:
-        raise SolverError(f"max_iter {max_iter:,} is over the limit of {MAX_ITERATIONS:,}")
-    return int(max_iter)
-
-
-def _check_tols(tol_pos: float, tol_rot: float) -> None:
-    for name, val in (("tol_pos", tol_pos), ("tol_rot", tol_rot)):
-        if not (_is_real(val) and val > 0):
-            raise SolverError(f"{name} must be a finite number > 0, got {val!r}")
 
 
 # ---------------------------------------------------------------------------------- solver
@@ -532,6 +187,10 @@ class PoeSolver(PolicyOwner, Solver):
             solve never waits for Numba to load.
         hold_base: hold free joints (a floating base) at their pose in ``q0``; default False:
             the base moves, as in the QP solver. Ball joints are always held.
+        settings: all of the above (but ``model``) as one checked
+            :class:`~treeik.solvers.newton_settings.NewtonSettings`; ``method`` and the
+            keywords given override its fields. A bad one raises
+            :class:`~treeik.solvers.newton_settings.NewtonSettingsError` naming it.
     """
 
     name: ClassVar[str] = "poe"
@@ -539,50 +198,29 @@ class PoeSolver(PolicyOwner, Solver):
     def __init__(
         self,
         model: RobotModel,
-        method: str = "newton",
+        method: str | None = None,
         *,
-        step_size: float | None = None,
-        max_iter: int | None = None,
-        rcond: float = DEFAULT_RCOND,
-        mu0: float = DEFAULT_MU0,
-        iterations_per_step: int = DEFAULT_ITERATIONS_PER_STEP,
-        convergence: str = "pose",
-        restarts: int | None = None,
-        stall_window: int | None = None,
-        seed: int | None = None,
-        policy: RestartPolicy | None = None,
-        jit: bool | None = None,
-        hold_base: bool = False,
+        settings: NewtonSettings | None = None,
+        **keywords: Any,
     ):
         super().__init__(model)
-        if not isinstance(hold_base, bool):
-            raise SolverError(f"hold_base must be True or False, got {hold_base!r}")
-        self.hold_base = hold_base
-        if jit is not None and not isinstance(jit, bool):
-            raise SolverError(f"jit must be True, False or None, got {jit!r}")
-        if jit and not newton_jit.available():
-            raise SolverError(f"jit=True, but {newton_jit.unavailable_reason()}")
+        #: The checked settings (``method`` and the keywords applied).
+        self.settings = s = NewtonSettings.build(settings, method=method, **keywords)
+        if s.jit and not newton_jit.available():
+            raise NewtonSettingsError("jit", f"jit=True, but {newton_jit.unavailable_reason()}")
+        self.hold_base = s.hold_base
         #: May run the compiled loop (default: whenever Numba is available).
-        self.jit = newton_jit.available() if jit is None else jit
-        self._loop_mode = jit if self.jit else False  # None: auto (see newton_jit.loop)
-        if policy is not None and not isinstance(policy, RestartPolicy):
-            raise SolverError(f"policy must be a RestartPolicy, got {policy!r}")
-        base = policy or RestartPolicy()
-        given = {"restarts": restarts, "stall_window": stall_window, "seed": seed}
+        self.jit = newton_jit.available() if s.jit is None else s.jit
+        self._loop_mode = s.jit if self.jit else False  # None: auto (see newton_jit.loop)
         #: Restarts, stall test and seed of :meth:`solve`.
-        self.policy = RestartPolicy(
-            **{k: getattr(base, k) if v is None else v for k, v in given.items()},
-            stall_drop=base.stall_drop,
-        )
-        self.step_size, self.max_iter = _check_settings(
-            method, step_size, max_iter, rcond, mu0, iterations_per_step, convergence
-        )
+        self.policy = s.policy
+        self.step_size, self.max_iter = s.step, s.iterations
         _refuse_equality_constraints(model)
-        self.method = method
-        self.rcond = float(rcond)
-        self.mu0 = float(mu0)
-        self.iterations_per_step = iterations_per_step
-        self.convergence = convergence
+        self.method = method = s.method
+        self.rcond = float(s.rcond)
+        self.mu0 = float(s.mu0)
+        self.iterations_per_step = s.iterations_per_step
+        self.convergence = s.convergence
         self.name = "poe" if method == "newton" else f"poe-{method}"  # type: ignore[misc]
         self._data = mujoco.MjData(model.mj)
         self._tree_cache: tuple[bytes, PoeTree, np.ndarray] | None = None
@@ -591,7 +229,7 @@ class PoeSolver(PolicyOwner, Solver):
             [
                 a
                 for j in model.joints
-                if j.type == "ball" or (j.type == "free" and hold_base)
+                if j.type == "ball" or (j.type == "free" and s.hold_base)
                 for a in range(j.qpos_adr, j.qpos_adr + (7 if j.type == "free" else 4))
             ],
             dtype=int,
@@ -667,41 +305,6 @@ class PoeSolver(PolicyOwner, Solver):
         self._problem_cache = (key, problem)
         return tree, problem, theta
 
-    def _parts(self, problem: _Problem, targets: list[Target], held: np.ndarray) -> list[_Part]:
-        """The targets in groups that share no joint outside ``held``, each with a problem on
-        the coordinates its frames depend on alone; targets whose chain is all held are left
-        out (nothing moves them). Kept with ``problem`` (its frames do not change)."""
-        key = held.tobytes()
-        cached = problem.parts.get(key)
-        if cached is not None:
-            return cached
-        free = problem.chained.copy()
-        free[:, held] = False
-        groups: list[list[int]] = []
-        joints: list[np.ndarray] = []
-        for g in range(len(targets)):
-            mine = free[g]
-            if not mine.any():
-                continue
-            touching = [k for k, js in enumerate(joints) if (js & mine).any()]
-            merged = [g] + [x for k in touching for x in groups[k]]
-            for k in touching:
-                mine = mine | joints[k]
-            groups = [gr for k, gr in enumerate(groups) if k not in touching] + [sorted(merged)]
-            joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
-        assert self._tree_cache is not None
-        _, tree, wrap = self._tree_cache
-        parts = []
-        for goals in groups:
-            mine = [targets[g] for g in goals]
-            # A frame depends on its chain only, and a chain holds every ancestor's coordinate:
-            # the group's problem needs no other joint (FK and Jacobian over fewer joints).
-            idx = np.array(sorted({i for t in mine for i in tree.frame(t.frame).chain}))
-            part = _problem_on(tree, wrap, mine, idx)
-            parts.append(_Part(goals, idx, part, self._box.subset(idx)))
-        problem.parts[key] = parts
-        return parts
-
     def _run(
         self,
         q0: np.ndarray,
@@ -716,25 +319,25 @@ class PoeSolver(PolicyOwner, Solver):
         stopped and how many restarts were made."""
         tree, problem, theta0 = self._problem(q0, targets)
         theta0 = np.clip(theta0, tree.theta_lower, tree.theta_upper)
-        settings: dict[str, Any] = {
-            "step_size": self.step_size,
-            "max_iter": max_iter,
-            "tol_pos": tol_pos,
-            "tol_rot": tol_rot,
-            "convergence": self.convergence,
-            "rcond": self.rcond,
-            "mu0": self.mu0,
-            "stall_window": self.policy.stall_window if restarts else 0,
-            "stall_drop": self.policy.stall_drop,
-            "record_history": record_history,
-        }
+        settings = LoopSettings(
+            step_size=self.step_size,
+            max_iter=max_iter,
+            tol_pos=tol_pos,
+            tol_rot=tol_rot,
+            twist=self.convergence == "twist",
+            rcond=self.rcond,
+            mu0=self.mu0,
+            stall_window=self.policy.stall_window if restarts else 0,
+            stall_drop=self.policy.stall_drop,
+            record_history=record_history,
+        )
         history: list[np.ndarray] | None = [] if record_history else None
         held = _place_bases(tree, targets, theta0) if restarts else None
         if held is not None and _base_turned_far(tree, held[0]):
             # The placed base is far from the pose the tree was built at: rebuild it there.
             tree, problem, theta0 = self._problem(tree.qpos(held[0]), targets)
             held = _place_bases(tree, targets, theta0)
-        method = _METHOD_CODE[self.method]
+        method = METHOD_CODE[self.method]
         parts = None
         if held is not None:
             # A full-pose target on a floating base fixes the base's pose: hold it there first
@@ -744,19 +347,21 @@ class PoeSolver(PolicyOwner, Solver):
             lower, upper = problem.lower.copy(), problem.upper.copy()
             lower[idx] = upper[idx] = theta0[idx]
             parts = []
-            for part in self._parts(problem, targets, idx):
+            assert self._tree_cache is not None
+            _, _, wrap = self._tree_cache
+            for part in _parts(problem, targets, idx, tree, wrap, self._box):
                 part.problem.set_targets([targets[g] for g in part.goals])
                 bounds = (lower[part.idx], upper[part.idx])
                 descent = _PoeDescent(
                     part.problem, part.box, self._loop_mode, method, settings, bounds
                 )
                 parts.append(Part(part.idx, descent))
-        check = {**settings, "max_iter": 0, "record_history": False}
+        check = settings._replace(max_iter=0, record_history=False)
         found = held_then_free(
             _PoeDescent(problem, self._box, self._loop_mode, method, settings),
             theta0,
             parts,
-            lambda th: _attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, **check)),
+            lambda th: _attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, check)),
             restarts,
             self.policy,
             history,
@@ -803,8 +408,8 @@ class PoeSolver(PolicyOwner, Solver):
         """
         with Stopwatch() as sw:
             items = self._check_targets(targets)
-            _check_tols(tol_pos, tol_rot)
-            n_iter = _check_max_iter(max_iter, self.max_iter)
+            check_tols(tol_pos, tol_rot)
+            n_iter = check_max_iter(max_iter, self.max_iter)
             q0 = self.model.home_q() if q0 is None else self.model.check_q(q0, "q0")
             if restarts is None:
                 restarts = self.restarts
@@ -847,7 +452,7 @@ class PoeSolver(PolicyOwner, Solver):
         a target without one is reached as it is). Stops early once the default tolerances
         (1e-6 m, 1e-6 rad) hold; never restarts.
         """
-        if not (_is_real(dt) and dt > 0):
+        if not (is_real(dt) and dt > 0):
             raise SolverError(f"dt must be a finite number > 0 [s], got {dt!r}")
         items = [t.extrapolated(dt) for t in self._check_targets(targets)]
         q = self.model.check_q(q)
@@ -857,152 +462,23 @@ class PoeSolver(PolicyOwner, Solver):
         return tree.qpos(out.theta)
 
 
-def _refuse_equality_constraints(model: RobotModel) -> None:
-    """SolverError naming the MJCF equality constraints that are active at the start."""
-    mj = model.mj
-    active = [i for i in range(mj.neq) if mj.eq_active0[i]]
-    if not active:
-        return
-    kinds = {
-        int(mujoco.mjtEq.mjEQ_CONNECT): ("connect", mujoco.mjtObj.mjOBJ_BODY),
-        int(mujoco.mjtEq.mjEQ_WELD): ("weld", mujoco.mjtObj.mjOBJ_BODY),
-        int(mujoco.mjtEq.mjEQ_JOINT): ("joint", mujoco.mjtObj.mjOBJ_JOINT),
-        int(mujoco.mjtEq.mjEQ_TENDON): ("tendon", mujoco.mjtObj.mjOBJ_TENDON),
-    }
-    names = []
-    for i in active:
-        kind, obj = kinds.get(int(mj.eq_type[i]), ("constraint", None))
-        label = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_EQUALITY, i)
-        if not label:
-            label = f"#{i}"
-        if obj is not None:
-            ends = [
-                mujoco.mj_id2name(mj, obj, int(e)) or f"#{e}"
-                for e in (mj.eq_obj1id[i], mj.eq_obj2id[i])
-                if e >= 0
-            ]
-            label = f"{kind} {label} ({', '.join(ends)})"
-        names.append(label)
-    raise SolverError(
-        f"model {model.name!r} has {len(active)} active equality constraint(s) that the POE "
-        f"solvers cannot honour: {'; '.join(names)}; use the qp solver"
-    )
+def _keyword_signature() -> inspect.Signature:
+    """``PoeSolver(model, method, *, <settings>, settings)`` as the registry and ``help`` read
+    it: the settings' fields and the policy keywords, one list (:class:`NewtonSettings`)."""
+    kw = inspect.Parameter.KEYWORD_ONLY
+    fields = {f.name: f for f in dataclasses.fields(NewtonSettings)}
+    order = [
+        "step_size", "max_iter", "rcond", "mu0", "iterations_per_step", "convergence",
+        *POLICY_KEYWORDS, "policy", "jit", "hold_base",
+    ]  # fmt: skip
+    assert set(order) == (set(fields) - {"method"}) | set(POLICY_KEYWORDS), "a setting unlisted"
+    params = [
+        inspect.Parameter("model", inspect.Parameter.POSITIONAL_OR_KEYWORD),
+        inspect.Parameter("method", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None),
+    ]
+    params += [inspect.Parameter(name, kw, default=None) for name in order]
+    params.append(inspect.Parameter("settings", kw, default=None))
+    return inspect.Signature(params)
 
 
-# ---------------------------------------------------------------------------------- flat chains
-class ChainIKResult(NamedTuple):
-    """Result of :func:`ik_space` / :func:`ik_body`: joint values, success, updates taken."""
-
-    thetalist: np.ndarray
-    success: bool
-    iterations: int
-
-
-def _chain_ik(
-    Slist: np.ndarray,
-    M: np.ndarray,
-    T: np.ndarray,
-    thetalist0: np.ndarray,
-    eomg: float,
-    ev: float,
-    body: bool,
-    method: str,
-    max_iter: int,
-    step_size: float | None,
-    rcond: float,
-) -> ChainIKResult:
-    lam, n_iter = _check_settings(method, step_size, max_iter, rcond, DEFAULT_MU0, 1, "twist")
-    S = np.asarray(Slist, dtype=float).reshape(6, -1)
-    n = S.shape[1]
-    inf = np.full(n, np.inf)
-    problem = _Problem(
-        S,
-        np.arange(n) - 1,
-        [tuple(range(n))],
-        np.asarray(M, dtype=float),
-        [Target("chain", np.asarray(T, dtype=float))],
-        -inf,
-        inf,
-        np.zeros(n, dtype=bool),
-        np.zeros(n),
-        body=body,
-    )
-    theta0 = np.asarray(thetalist0, dtype=float).reshape(n).copy()
-    out = problem.run(
-        newton_jit.loop(None),
-        _METHOD_CODE[method],
-        theta0,
-        step_size=lam,
-        max_iter=n_iter,
-        tol_pos=ev,
-        tol_rot=eomg,
-        convergence="twist",
-        rcond=rcond,
-        mu0=DEFAULT_MU0,
-        stall_window=0,
-        stall_drop=0.0,
-        record_history=False,
-    )
-    return ChainIKResult(out.theta, out.converged, out.iterations)
-
-
-def ik_space(
-    Slist: np.ndarray,
-    M: np.ndarray,
-    T: np.ndarray,
-    thetalist0: np.ndarray,
-    eomg: float,
-    ev: float,
-    *,
-    method: str = "newton",
-    max_iter: int = 20,
-    step_size: float | None = None,
-    rcond: float = DEFAULT_RCOND,
-) -> ChainIKResult:
-    """IK of one chain with space-frame screws, Modern Robotics' ``IKinSpace`` generalised.
-
-    Stops when ‖ω_s‖ ≤ eomg [rad] and ‖v_s‖ ≤ ev [m] for V_s = [Ad_{T_sb}] log6(T_sb⁻¹ T);
-    no joint limits. With ``method="newton"`` and ``max_iter=20`` it is MR's algorithm.
-
-    Modern Robotics' ``IKinSpace`` example:
-
-    >>> Slist = np.array([[0, 0, 1, 4, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, -1, -6, 0, -0.1]]).T
-    >>> M = np.array([[-1, 0, 0, 0], [0, 1, 0, 6], [0, 0, -1, 2], [0, 0, 0, 1]])
-    >>> T = np.array([[0, 1, 0, -5], [1, 0, 0, 4], [0, 0, -1, 1.6858], [0, 0, 0, 1]])
-    >>> th, ok, it = ik_space(Slist, M, T, [1.5, 2.5, 3], 0.01, 0.001)
-    >>> th.round(8), ok
-    (array([1.57073783, 2.99966384, 3.1415342 ]), True)
-    """
-    return _chain_ik(Slist, M, T, thetalist0, eomg, ev, False, method, max_iter, step_size, rcond)
-
-
-def ik_body(
-    Blist: np.ndarray,
-    M: np.ndarray,
-    T: np.ndarray,
-    thetalist0: np.ndarray,
-    eomg: float,
-    ev: float,
-    *,
-    method: str = "newton",
-    max_iter: int = 20,
-    step_size: float | None = None,
-    rcond: float = DEFAULT_RCOND,
-) -> ChainIKResult:
-    """IK of one chain with body-frame screws, Modern Robotics' ``IKinBody`` generalised.
-
-    The update is θ ← θ + λ J_b⁺ V_b with V_b = log6(T_sb⁻¹ T); stops when ‖ω_b‖ ≤ eomg [rad]
-    and ‖v_b‖ ≤ ev [m].
-
-    Modern Robotics' ``IKinBody`` example:
-
-    >>> Blist = np.array([[0, 0, -1, 2, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0.1]]).T
-    >>> M = np.array([[-1, 0, 0, 0], [0, 1, 0, 6], [0, 0, -1, 2], [0, 0, 0, 1]])
-    >>> T = np.array([[0, 1, 0, -5], [1, 0, 0, 4], [0, 0, -1, 1.6858], [0, 0, 0, 1]])
-    >>> th, ok, it = ik_body(Blist, M, T, [1.5, 2.5, 3], 0.01, 0.001)
-    >>> th.round(8), ok
-    (array([1.57073819, 2.999667  , 3.14153913]), True)
-    """
-    B = np.asarray(Blist, dtype=float).reshape(6, -1)
-    Slist = adjoint(np.asarray(M, dtype=float)) @ B
-    return _chain_ik(Slist, M, T, thetalist0, eomg, ev, True, method, max_iter, step_size, rcond)
+PoeSolver.__signature__ = _keyword_signature()  # type: ignore[attr-defined]

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from treeik.poe import kernels as poe_kernels
-from treeik.solvers import _newton_kernels, policy
+from treeik.solvers import _newton_kernels, _newton_kernels_lm, _newton_kernels_lstsq, policy
 from treeik.solvers._newton_kernels import (  # noqa: F401 - re-exported for the solvers
     ACTIVE_SET_ROUNDS,
     BROYDEN,
@@ -79,7 +79,7 @@ def _python_estimate(*args: Any) -> float:
 KERNEL = LazyKernel(
     [_newton_kernels.loop],
     poe_kernels.JITABLE + _newton_kernels.JITABLE,
-    [_newton_kernels, poe_kernels, policy],
+    [_newton_kernels, _newton_kernels_lstsq, _newton_kernels_lm, poe_kernels, policy],
     python_estimate=_python_estimate,
     ahead="poe_loop",
     label="the POE loop",

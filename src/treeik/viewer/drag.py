@@ -20,9 +20,11 @@ loop; the IK loop and a playing scenario have their own threads.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,7 @@ from treeik.viewer.state import (
 __all__ = [
     "READOUT_RATE",
     "DragApp",
+    "DragOptions",
     "FrameControl",
     "PoseError",
     "client_pose",
@@ -76,6 +79,41 @@ def _figure(name: str, doc: str) -> property:
             return getattr(app.state, name)
 
     return property(get, doc=doc)
+
+
+@dataclass(frozen=True)
+class DragOptions:
+    """Every :class:`DragApp` argument but the model and frames (documented there), as one
+    value; ``DragApp(model, frames, **keywords)`` builds it from its keywords."""
+
+    solver: str = "qp"
+    backend: str | None = None
+    host: str = "127.0.0.1"
+    port: int = 8080
+    rate: float = DEFAULT_RATE
+    ghost: bool = True
+    position_cost: float = 1.0
+    orientation_cost: float | None = None
+    publish_rate: float = DEFAULT_PUBLISH_RATE
+    gizmo_scale: float | None = None
+    scenario: str | Path | None = None
+    collision: Any = None
+    allow_origins: Sequence[str] = ()
+    any_origin: bool = False
+    scenario_panel: bool = True
+    expand_frames: bool | None = None
+
+    @classmethod
+    def build(cls, base: DragOptions | None = None, **keywords: Any) -> DragOptions:
+        """``base`` (default: the defaults) with the keywords replaced; an unknown one is a
+        :class:`~treeik.errors.ViewerError` naming it."""
+        if base is not None and not isinstance(base, DragOptions):
+            raise ViewerError(f"options must be a DragOptions, got {base!r}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        for key in keywords:
+            if key not in names:
+                raise ViewerError(f"unknown DragApp option {key!r}; valid: {', '.join(names)}")
+        return dataclasses.replace(base or cls(), **keywords)
 
 
 class DragApp:
@@ -107,6 +145,8 @@ class DragApp:
         scenario_panel: show the scenario play / pause panel.
         expand_frames: open each frame's folder in the GUI; False puts them, closed, in one
             closed folder (default: open with up to 5 frames).
+        options: all of the above but ``model`` and ``frames`` as one :class:`DragOptions`;
+            the keywords given override its fields.
 
     Use ``start()`` / ``stop()`` or ``with DragApp(...) as app:``; nothing blocks except
     :meth:`wait`, which :meth:`stop` ends. The shared state is :attr:`state`.
@@ -117,23 +157,17 @@ class DragApp:
         model: RobotModel | str | Path,
         frames: Sequence[str] | None = None,
         *,
-        solver: str = "qp",
-        backend: str | None = None,
-        host: str = "127.0.0.1",
-        port: int = 8080,
-        rate: float = DEFAULT_RATE,
-        ghost: bool = True,
-        position_cost: float = 1.0,
-        orientation_cost: float | None = None,
-        publish_rate: float = DEFAULT_PUBLISH_RATE,
-        gizmo_scale: float | None = None,
-        scenario: str | Path | None = None,
-        collision: Any = None,
-        allow_origins: Sequence[str] = (),
-        any_origin: bool = False,
-        scenario_panel: bool = True,
-        expand_frames: bool | None = None,
+        options: DragOptions | None = None,
+        **keywords: Any,
     ):
+        o = DragOptions.build(options, **keywords)
+        solver, backend, host, port, rate = o.solver, o.backend, o.host, o.port, o.rate
+        ghost, position_cost, orientation_cost = o.ghost, o.position_cost, o.orientation_cost
+        publish_rate, gizmo_scale, scenario, collision = (
+            o.publish_rate, o.gizmo_scale, o.scenario, o.collision
+        )  # fmt: skip
+        allow_origins, any_origin = o.allow_origins, o.any_origin
+        scenario_panel, expand_frames = o.scenario_panel, o.expand_frames
         self.model = model if isinstance(model, RobotModel) else load_model(model)
         #: The collision setting the toggle uses, and whether avoidance is on.
         self.collision_setting = "self" if collision is None else collision
