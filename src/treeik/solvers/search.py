@@ -24,7 +24,15 @@ turn solve 94.4 % in 200 restarts (92.4 % from the last stall alone). Tried and 
 two-level search (after each stall, the coordinates of the reached goals held and each missed
 group searched alone, 10 restarts each; run as a second search once the first failed) solved
 959 of those 1,000 — exactly what a second plain search of 200 restarts from the best attempt
-solves: the misses there are the restart budget, not the shape of the search.
+solves: the misses there are the restart budget, not the shape of the search. Measured again
+on the first 200 of those problems (poe-lm, 200 restarts: 190 solved): the stalls end with LM's
+damping saturated, 17-18 of the 60 joints at a limit and usually all 8 frames over 1 mm off,
+so a partial restart mostly falls back to a full draw. Tried and left out: every other partial
+restart also moving the shared joints by N(0, 0.3 / 1.0 rad) (190 / 193); when no frame is
+reached, keeping the better half of the frames' joints (189) or redrawing a random 15 / 30 / 50 %
+of the coordinates (191 / 191 / 192; shorter descents, but as many misses). More restarts do
+solve them: 1,000 -> 197 of 200, and 3,000 solve each of the 10 misses (after 206-2,450), at
+the price of a solve that cannot succeed taking that many times longer.
 """
 
 from __future__ import annotations
