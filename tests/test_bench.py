@@ -432,7 +432,7 @@ def test_bench_only_runs_the_sections_it_names(tmp_path):
     assert bad.returncode == 2 and not (tmp_path / "x.md").exists()
     assert bad.stderr.strip().splitlines() == [
         "treeik bench: error: --only: unknown bench section(s) stpe; sections: step, step_rows, "
-        "collision, static, static_rows, peers, scaling, cold_start, retarget, batch"
+        "collision, static, static_rows, peers, scaling, cold_start, retarget, humanoids, batch"
     ]
     with pytest.raises(ConfigurationError, match=r"unknown bench section\(s\) nope"):
         bench.run_bench(quick=True, only=["nope"], progress=False)

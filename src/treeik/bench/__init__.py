@@ -19,6 +19,8 @@ Sections, one module each, every one a flat function returning a plain dict that
   problems and clips, on the process pool and on Ray; speed-up and per-task overhead.
 * :mod:`~treeik.bench.retarget` — a procedural walking clip retargeted onto each humanoid:
   frames/s, keypoint RMS, foot slide, limits and speeds (issue 15's targets).
+* :mod:`~treeik.bench.humanoids` — a real CMU hop clip onto several humanoids (and ``robots``,
+  automatic map): the geometry figures against issue 23's targets, next to a GMR-style loop.
 
 Around them: :mod:`~treeik.bench.config` (goals and work sizes), :mod:`~treeik.bench.problems`
 (random configurations, consistent targets, generated trees, stock mink's problem),
@@ -55,6 +57,7 @@ from treeik.bench.config import (
     check_sections,
     w_scaling,
 )
+from treeik.bench.humanoids import bench_humanoids, humanoids_units
 from treeik.bench.machine import machine_info
 from treeik.bench.peers import bench_peers
 from treeik.bench.problems import random_q, scaling_tree, scaling_tree_xml
@@ -72,6 +75,7 @@ __all__ = [
     "bench_cold_start",
     "bench_collision",
     "bench_command",
+    "bench_humanoids",
     "bench_peers",
     "bench_retarget",
     "bench_scaling",
@@ -98,6 +102,7 @@ def bench_command(
     note: str | None,
     models: Sequence[tuple[str, Sequence[str]]] = (),
     only: Sequence[str] | None = None,
+    robots: Sequence[str] = (),
 ) -> str:
     """The ``treeik bench`` command line that runs :func:`run_bench` with these arguments."""
     argv = ["treeik", "bench"] + (["--quick"] if cfg.quick else []) + ["--seed", str(cfg.seed)]
@@ -113,6 +118,8 @@ def bench_command(
         argv += ["--note", note]
     for spec, frames in models:
         argv += ["--model", os.fspath(spec), "--frames", ",".join(frames)]
+    for robot in robots:
+        argv += ["--robot", os.fspath(robot)]
     return shlex.join(argv)
 
 
@@ -125,6 +132,7 @@ def run_bench(
     note: str | None = None,
     models: Sequence[tuple[str, Sequence[str]]] = (),
     only: Sequence[str] | None = None,
+    robots: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Run every section (or those in ``only``, names from :data:`SECTIONS`); write the
     Markdown report to ``out`` and the raw figures to ``json_path`` (either may be ``None``;
@@ -132,7 +140,8 @@ def run_bench(
     bench`` command line of these arguments. A target whose sections did not run is "not
     measured".
 
-    ``models`` adds robot rows to the step section: (MJCF path or bundled name, frames)."""
+    ``models`` adds robot rows to the step section: (MJCF path or bundled name, frames);
+    ``robots`` adds humanoid MJCFs to the humanoids section (automatic map)."""
     from treeik.solvers.registry import solver_names
 
     picked = list(SECTIONS) if only is None else check_sections(only)
@@ -159,6 +168,10 @@ def run_bench(
             lambda bar: bench_cold_start(cfg, cold_solvers, bar),
         ),
         "retarget": (retarget_units(cfg), lambda bar: bench_retarget(cfg, bar)),
+        "humanoids": (
+            humanoids_units(cfg, robots),
+            lambda bar: bench_humanoids(cfg, robots, bar),
+        ),
         "batch": (batch_units(cfg), lambda bar: bench_batch(cfg, bar)),
     }
     assert tuple(sections) == SECTIONS  # one list of the sections, in run order
@@ -166,7 +179,7 @@ def run_bench(
     t0 = time.perf_counter()
     results: dict[str, Any] = {
         "command": bench_command(
-            cfg, out, json_path, progress, note, models, None if only is None else picked
+            cfg, out, json_path, progress, note, models, None if only is None else picked, robots
         ),
         "machine": machine_info(),
         "config": asdict(cfg),

@@ -52,6 +52,7 @@ SECTIONS = (
     "scaling",
     "cold_start",
     "retarget",
+    "humanoids",
     "batch",
 )
 
@@ -96,6 +97,10 @@ class BenchConfig:
     retarget: bool = True  # the retarget section (issue 15) on or off
     retarget_clip_s: float = 10.0  # length of its walking clip [s] (120 Hz)
     retarget_runs: int = 3  # runs of each of its rows (interleaved)
+    humanoids: bool = True  # the humanoids section (issue 23) on or off
+    humanoids_clip_s: float | None = None  # its hop clip's first seconds; None: all 9.2 s
+    humanoids_runs: int = 1  # runs of each of its rows (interleaved; 9.2 s clips: 1 is steady)
+    humanoids_collision: bool = True  # also each robot with the self-collision limit on
     batch: bool = True  # the batch section (issue 16) on or off
     batch_problems: int = 384  # solve-batch problems per run (seed tree, random starts)
     batch_chunk: int = 32  # problems per task
@@ -131,6 +136,9 @@ class BenchConfig:
             cold_start_runs=3,
             retarget_clip_s=2.0,
             retarget_runs=1,
+            humanoids_clip_s=1.0,
+            humanoids_runs=1,
+            humanoids_collision=False,
             batch_problems=64,
             batch_chunk=16,
             batch_clips=2,

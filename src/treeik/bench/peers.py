@@ -18,7 +18,7 @@ from treeik.bench.problems import make_bench_solver, solver_available, static_pr
 from treeik.bench.timing import advance, paired_ratio, summary
 from treeik.model import RobotModel, load_model
 from treeik.progress import tqdm
-from treeik.solvers.base import Target, pose_errors, within_tolerance
+from treeik.solvers.base import PoseTrack, Target, pose_errors, within_tolerance
 
 
 def bench_peers(cfg: BenchConfig, progress: tqdm | None = None) -> dict[str, Any]:
@@ -263,3 +263,103 @@ def pink_tick(
     except Exception as exc:  # e.g. q outside pinocchio's limits, or no QP solution
         return PinkTick(None, f"pink's tick failed: {type(exc).__name__}: {exc}")
     return PinkTick(tick, version=getattr(pink, "__version__", None))
+
+
+# ---------------------------------------------------------------------- GMR's loop, stock mink
+# GMR's settings (github.com/YanjieZe/GMR, general_motion_retargeting/motion_retarget.py,
+# GeneralMotionRetargeting): read from its code, not copied.
+GMR_SOLVER = "daqp"
+GMR_DAMPING = 0.5  # mink.solve_ik's damping [cost]²
+GMR_LM_DAMPING = 1.0  # every FrameTask's lm_damping
+GMR_MAX_ITER = 10  # solves after a stage's first, at most
+GMR_STOP = 1e-3  # a stage goes on while one solve lowered its error by more than this
+
+
+class GmrStyleLoop:
+    """GMR's per-frame retargeting loop on stock mink, aimed at treeik's frame targets.
+
+    GMR (``GeneralMotionRetargeting.retarget``) solves each frame in two stages, each a run of
+    ``mink.solve_ik`` calls on one ``FrameTask`` per mapped body (``lm_damping`` 1, damping
+    0.5, daqp, ``dt`` the model's timestep, mink's default limits: its ``ConfigurationLimit``)
+    integrated one by one into the configuration: one solve, then more while the last one
+    lowered the stage's error (the norm of its tasks' errors) by more than 1e-3, at most 10
+    more. Its stage 1 weighs the feet's positions and the orientations, stage 2 every
+    position and orientation. Here both stages aim at treeik's targets for the frame
+    (:attr:`~treeik.retarget.pipeline.RetargetResult.track`: the same poses and costs, the
+    stance factor included): stage 1 with the contact keypoints' position costs and every
+    orientation cost, stage 2 with every cost. The stop rule's error leaves out what has no
+    cost at that frame (a position-only target has no orientation to err from).
+    """
+
+    def __init__(self, model: RobotModel, track: PoseTrack, contact: Sequence[bool]) -> None:
+        import mink
+
+        self._mink = mink
+        self.track = track
+        self.contact = np.asarray(contact, dtype=bool)
+        if self.contact.shape != (len(track.frames),):
+            raise ValueError(f"contact: one flag per track column, got {self.contact.shape}")
+        self.configuration = mink.Configuration(model.mj)
+        self.dt = float(model.mj.opt.timestep)
+        frames = [model.frame(f) for f in track.frames]
+        self.stages = [
+            [
+                mink.FrameTask(f.name, f.kind, position_cost=0.0, orientation_cost=0.0,
+                               lm_damping=GMR_LM_DAMPING)
+                for f in frames
+            ]
+            for _ in range(2)
+        ]  # fmt: skip
+        self.solves = 0  # mink.solve_ik calls so far
+
+    def aim(self, t: int) -> list[tuple[list[Any], np.ndarray]]:
+        """Set both stages' targets and costs to frame ``t``; per stage its tasks with a cost
+        and, per task, which of its 6 error components count (position, orientation)."""
+        pose = self.track.wxyz_xyz[t]
+        pc, oc = self.track.position_cost[t], self.track.orientation_cost[t]
+        out = []
+        for s, tasks in enumerate(self.stages):
+            pcs = pc if s == 1 else np.where(self.contact, pc, 0.0)
+            active, masks = [], []
+            for j, task in enumerate(tasks):
+                if pcs[j] == 0.0 and oc[j] == 0.0:
+                    continue
+                task.set_target(self._mink.SE3(np.array(pose[j])))
+                task.set_position_cost(pcs[j])
+                task.set_orientation_cost(oc[j])
+                active.append(task)
+                masks.append(np.repeat([pcs[j] > 0.0, oc[j] > 0.0], 3))
+            out.append((active, np.concatenate(masks) if masks else np.zeros(0, bool)))
+        return out
+
+    def _error(self, tasks: list[Any], mask: np.ndarray) -> float:
+        e = np.concatenate([task.compute_error(self.configuration) for task in tasks])
+        return float(np.linalg.norm(e[mask]))
+
+    def solve_once(self, tasks: list[Any]) -> np.ndarray:
+        """One stock ``mink.solve_ik`` of ``tasks``, integrated in place; its velocity."""
+        v = self._mink.solve_ik(self.configuration, tasks, self.dt, GMR_SOLVER, GMR_DAMPING)
+        self.configuration.integrate_inplace(v, self.dt)
+        self.solves += 1
+        return v
+
+    def frame(self, t: int) -> np.ndarray:
+        """Solve frame ``t`` from the current configuration; its qpos."""
+        for tasks, mask in self.aim(t):
+            if not tasks:
+                continue
+            now = self._error(tasks, mask)
+            self.solve_once(tasks)
+            after = self._error(tasks, mask)
+            n = 0
+            while now - after > GMR_STOP and n < GMR_MAX_ITER:
+                now = after
+                self.solve_once(tasks)
+                after = self._error(tasks, mask)
+                n += 1
+        return self.configuration.data.qpos.copy()
+
+    def run(self, q0: np.ndarray, start: int = 1) -> np.ndarray:
+        """Frames ``start`` .. T-1 from ``q0`` (``(T - start, nq)`` qpos)."""
+        self.configuration.update(np.array(q0, dtype=float))
+        return np.array([self.frame(t) for t in range(start, len(self.track))])

@@ -27,6 +27,7 @@ from treeik.bench.markdown import (
     table,
 )
 from treeik.bench.report_batch import render_batch, render_retarget
+from treeik.bench.report_humanoids import render_humanoids
 from treeik.bench.report_static import (
     render_cold_start,
     render_peers,
@@ -98,6 +99,7 @@ def render_markdown(results: dict[str, Any], image: str | None) -> str:
     if "cold_start" in results:
         lines += render_cold_start(results["cold_start"])
     lines += render_retarget(results.get("retarget"))
+    lines += render_humanoids(results.get("humanoids"))
     lines += render_batch(results.get("batch"))
     lines += _render_profiles(results.get("profiles", {}))
     return "\n".join(lines) + "\n"

@@ -4,7 +4,7 @@ the hot path of every missed one."""
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -42,7 +42,12 @@ from treeik.solvers.policy import DEFAULT_RESTARTS
 TIMED_TARGETS = ("step_ratio", "static_median", "peer_speedup", "humanoid_tick", "cold_start")
 
 
-def note_load(t: dict[str, Any], results: Mapping[str, Any], now: float | None = None) -> None:
+def note_load(
+    t: dict[str, Any],
+    results: Mapping[str, Any],
+    now: float | None = None,
+    keys: Sequence[str] = TIMED_TARGETS,
+) -> None:
     """Beside every missed timing target: the host's 1-minute load average at the run's start
     and end (``now``, default read here) against its usable cores, and the spread of the
     repeats the figure is the median of, where the section kept them (``load`` and
@@ -56,7 +61,7 @@ def note_load(t: dict[str, Any], results: Mapping[str, Any], now: float | None =
             now = None
     cores = machine.get("cores_usable") or os.cpu_count() or 1
     seen = [x for x in (start, now) if x is not None]
-    for key in TIMED_TARGETS:
+    for key in keys:
         target = t.get(key)
         if not target or target.get("hit") is not False:
             continue

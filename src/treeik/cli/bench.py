@@ -57,6 +57,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the --model row's frame tasks: comma-separated site, body or geom names",
     )
     p.add_argument(
+        "--robot",
+        metavar="MJCF",
+        action="append",
+        default=[],
+        help="add a humanoid to the humanoids section (the hop clip, automatic map, next to a "
+        "GMR-style loop); repeatable",
+    )
+    p.add_argument(
         "--only",
         metavar="SECTION[,SECTION]",
         help="run these sections only (targets of the others: not measured): "
@@ -118,6 +126,10 @@ def run(args: argparse.Namespace) -> int:
             _check_writable(flag, Path(path))  # before minutes of measuring, not after
     models = _model_rows(args.model, args.frames)
     only = _sections(args.only)
+    for robot in args.robot:  # a robot that is no humanoid: refused now, in one line
+        from treeik.bench.humanoids import check_robot
+
+        check_robot(robot)
     res = run_bench(
         quick=args.quick,
         out=args.out,
@@ -127,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         note=args.note,
         models=models,
         only=only,
+        robots=args.robot,
     )
     if not args.out:
         # No report file: the report itself is the output (without the plot, which needs a file).

@@ -47,7 +47,7 @@ from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
 from treeik.rotations import matrix_to_quat
 from treeik.runner import PROGRESS_AFTER_S
-from treeik.solvers.base import IKResult, Target, pose_track, validate_target
+from treeik.solvers.base import IKResult, PoseTrack, Target, pose_track, validate_target
 from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
 from treeik.tomlio import MAX_COST, check_number
@@ -142,6 +142,8 @@ class RetargetResult:
         map: the map used.
         speed_limits: ``(nv,)`` each DoF's speed limit [rad]/[s] or [m]/[s].
         collision_pairs: the geom pairs the collision limit watched (names; empty without it).
+        track: the frame targets the solver aimed at, every frame (``None`` where not kept);
+            ``track_keypoints`` the keypoint index of each of its columns.
     """
 
     qpos: np.ndarray
@@ -158,6 +160,8 @@ class RetargetResult:
     map: RetargetMap = field(repr=False)
     speed_limits: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     collision_pairs: list[tuple[str, str]] = field(repr=False, default_factory=list)
+    track: PoseTrack | None = field(repr=False, default=None)
+    track_keypoints: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, int))
 
 
 def calibration_frames(motion: Motion) -> int:
@@ -445,6 +449,8 @@ def retarget(
         map=m,
         speed_limits=speed_limits,
         collision_pairs=list(solver.collision_pairs.names) if solver.collision_pairs else [],
+        track=targets.track,
+        track_keypoints=np.array([r[0] for r in targets.rows], dtype=int),
     )
 
 
