@@ -14,7 +14,9 @@ included), the loop after the first frame (``track_frames_per_s``) and the whole
 
 The GMR-style peer (:class:`~treeik.bench.peers.GmrStyleLoop`) runs on each robot's
 collision-off targets, from treeik's first frame, over the same later frames; the ratio is
-treeik's ``track_frames_per_s`` over its frames/s. Runs are interleaved, ``humanoids_runs``
+treeik's ``track_frames_per_s`` over its frames/s (wall clock), and ``ratio_over_gmr_cpu``
+the same over each one's CPU time (treeik's whole loop, first frame included: a shared host's
+load apart). Runs are interleaved, ``humanoids_runs``
 of each; rates are medians over runs, quality figures those of the last run (deterministic).
 
 Targets (issue 23 item 3) are judged on every row: non-penetration >= 99.5 %, non-floating
@@ -208,7 +210,9 @@ def bench_humanoids(
     loop: dict[Any, list[float]] = {k: [] for k in runs}
     track: dict[Any, list[float]] = {k: [] for k in runs}
     whole: dict[Any, list[float]] = {k: [] for k in runs}
+    cpu: dict[Any, list[float]] = {k: [] for k in runs}
     gmr: dict[int, list[float]] = {i: [] for i in range(len(rows))}
+    gmr_cpu: dict[int, list[float]] = {i: [] for i in range(len(rows))}
     last: dict[Any, Any] = {}
     gmr_last: dict[int, dict[str, Any]] = {}
     for run in range(cfg.humanoids_runs):
@@ -223,14 +227,16 @@ def bench_humanoids(
             whole[key].append(motion.n_frames / (time.perf_counter() - t0))
             loop[key].append(res.metrics["frames_per_s"])
             track[key].append(res.metrics["track_frames_per_s"] or float("nan"))
+            cpu[key].append(res.metrics["frames_per_cpu_s"])
             last[key] = res
             if not collision:  # the peer, on the same targets, from treeik's first frame
                 peer = GmrStyleLoop(
                     res.model, res.track, res.contact_keypoints[res.track_keypoints]
                 )
-                t1 = time.perf_counter()
+                t1, c1 = time.perf_counter(), time.process_time()
                 qpos = peer.run(res.qpos[0])
                 gmr[i].append(qpos.shape[0] / (time.perf_counter() - t1))
+                gmr_cpu[i].append(qpos.shape[0] / max(1e-9, time.process_time() - c1))
                 gmr_last[i] = {
                     "solves_per_frame": peer.solves / max(1, qpos.shape[0]),
                     "target_rms_m": target_rms(res.model, res, qpos),
@@ -244,6 +250,7 @@ def bench_humanoids(
         m = res.metrics
         g = statistics.median(gmr[i])
         t = statistics.median(track[key])
+        g_cpu, t_cpu = statistics.median(gmr_cpu[i]), statistics.median(cpu[key])
         out = {
             "robot": row.label,
             "model": row.spec,
@@ -256,6 +263,11 @@ def bench_humanoids(
             "end_to_end_fps": statistics.median(whole[key]),
             "gmr_fps": g,
             "ratio_over_gmr": t / g if g > 0 else None,
+            # Over the process's CPU time (a shared host's load apart): treeik's whole loop,
+            # first frame included, against the peer's.
+            "loop_cpu_fps": t_cpu,
+            "gmr_cpu_fps": g_cpu,
+            "ratio_over_gmr_cpu": t_cpu / g_cpu if g_cpu > 0 else None,
             **gmr_last[i],
             **{k: m.get(k) for k in _KEEP},
         }

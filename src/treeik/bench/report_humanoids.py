@@ -16,6 +16,10 @@ def _deg(x: float | None) -> str:
     return "—" if x is None else f"{x:.1f}°"
 
 
+def _x(x: float | None) -> str:
+    return "—" if x is None else f"{x:.1f}x"
+
+
 def _mark(row: dict[str, Any], key: str, text: str) -> str:
     """A figure, in bold with "miss" when its row misses that target."""
     return f"**{text} miss**" if row["hits"].get(key) is False else text
@@ -38,7 +42,8 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
         "GMR-style: GMR's per-frame loop (two stages of up to 1 + 10 stock `mink.solve_ik` "
         "solves, its stop rule, damping and task damping) on the same frame targets as treeik's "
         "collision-off run, from treeik's first frame, over the same later frames; the ratio is "
-        "treeik after frame 1 over it. Target RMS: both over the same position targets.",
+        "treeik after frame 1 over it (in brackets: over each one's CPU time, treeik's whole "
+        "loop). Target RMS: both over the same position targets.",
         "",
     ]
     header = [
@@ -56,7 +61,7 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
         "limit violations",
         "loop / after frame 1 / end to end frames/s",
         "GMR-style frames/s (solves a frame)",
-        "treeik / GMR-style",
+        "treeik / GMR-style (CPU time)",
         "target RMS treeik / GMR-style",
     ]
     rows = []
@@ -81,7 +86,7 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
                 _mark(r, "limits", f"{r['limit_violations']}"),
                 f"{r['loop_fps']:,.0f} / {r['track_fps']:,.0f} / {r['end_to_end_fps']:,.0f}",
                 f"{r['gmr_fps']:,.0f} ({r['solves_per_frame']:.1f})",
-                "—" if r["ratio_over_gmr"] is None else f"{r['ratio_over_gmr']:.1f}x",
+                f"{_x(r['ratio_over_gmr'])} ({_x(r.get('ratio_over_gmr_cpu'))})",
                 f"{_mm(r['treeik_target_rms_m'])} / {_mm(r['target_rms_m'])}",
             ]
         )
