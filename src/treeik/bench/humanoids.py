@@ -59,6 +59,19 @@ QUALITY_TARGETS: dict[str, tuple[str, str, float, bool]] = {
 }
 
 
+def fmt_figure(metric: str, value: float | None) -> str:
+    """A target's figure as the report shows it: shares in %, angles in °, counts whole."""
+    if value is None:
+        return "—"
+    if metric.endswith("_share"):
+        return f"{100 * value:.1f} %"
+    if metric.endswith("_deg"):
+        return f"{value:.1f}°"
+    if metric.startswith("ratio"):
+        return f"{value:.3g}x"
+    return f"{value:g}"
+
+
 def meets(value: float, bound: float, at_least: bool) -> bool:
     """Whether ``value`` meets its bound."""
     return value >= bound if at_least else value <= bound
@@ -313,7 +326,8 @@ def judge_humanoids(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "goal": goal,
             "value": worst,
             "hit": None if not vals else not miss,
-            "misses": [f"{_row_name(r)}: {v:.4g}" for v, r in miss],
+            "metric": metric,
+            "misses": [f"{_row_name(r)}: {fmt_figure(metric, v)}" for v, r in miss],
         }
     coll = [r for r in rows if r["collision"] and r.get("ratio_over_gmr") is not None]
     ratio = min((r["ratio_over_gmr"] for r in coll), default=None)
@@ -321,8 +335,9 @@ def judge_humanoids(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "goal": f"treeik with collision on >= {TARGET_GMR_RATIO:g}x the GMR-style loop",
         "value": ratio,
         "hit": None if ratio is None else bool(ratio >= TARGET_GMR_RATIO),
+        "metric": "ratio_over_gmr",
         "misses": [
-            f"{_row_name(r)}: {r['ratio_over_gmr']:.3g}x"
+            f"{_row_name(r)}: {fmt_figure('ratio_over_gmr', r['ratio_over_gmr'])}"
             for r in coll
             if r["ratio_over_gmr"] < TARGET_GMR_RATIO
         ],

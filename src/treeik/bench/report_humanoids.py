@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from treeik.bench.humanoids import fmt_figure
 from treeik.bench.markdown import fmt_pct, fmt_result, table
 
 
@@ -93,7 +94,7 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
     targets = [
         [
             t["goal"],
-            "—" if t["value"] is None else f"{t['value']:.4g}",
+            fmt_figure(t.get("metric", ""), t["value"]),
             fmt_result(t),
             "; ".join(t.get("misses") or []) or "—",
         ]

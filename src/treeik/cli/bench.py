@@ -21,8 +21,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "multi-frame IK success and time for every solver, on the seed tree and the "
             "humanoids, treeik poe against modern_robotics.IKinSpace, and cost vs joints and "
             "frames on generated trees; the wall time of `treeik solve` in a new process per "
-            "solver (cold start); retargeting frames/s and quality; batch throughput on 1 and 2 "
-            "workers (process pool and a local Ray cluster). A full run takes 10-25 minutes "
+            "solver (cold start); retargeting frames/s and quality, and a real CMU hop clip on "
+            "several humanoids (and --robot) judged on their geometry next to a GMR-style loop "
+            "on stock mink; batch throughput on 1 and 2 "
+            "workers (process pool and a local Ray cluster). A full run takes 15-30 minutes "
             "on 2 cores; --only runs some sections. Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
@@ -148,6 +150,9 @@ def run(args: argparse.Namespace) -> int:
     from treeik.bench.targets import target_lines
 
     print("\n".join(target_lines(res["targets"])))
+    humanoids = (res.get("humanoids") or {}).get("targets")
+    if humanoids:  # the section judges its own targets (issue 23), printed after the others
+        print("\n".join(target_lines(humanoids)))
     print(f"report: {args.out}")
     if args.json_path:
         print(f"json: {args.json_path}")
