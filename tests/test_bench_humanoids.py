@@ -71,6 +71,9 @@ def test_the_section_runs_alone_and_every_row_carries_every_figure(quick):
     proc, results, md = quick
     assert results["sections"] == ["humanoids"] and proc.stderr == ""
     assert "--robot" in results["command"]
+    printed = proc.stdout.splitlines()  # the section's targets, after the others
+    assert any(line.startswith("gmr_speed       not measured") for line in printed)
+    assert any(line.startswith("limits          ") for line in printed)
     sec = results["humanoids"]
     assert sec["clip"] == "cmu_131_03_hop.bvh" and sec["clip_s"] == pytest.approx(1.0, abs=0.02)
     rows = sec["rows"]

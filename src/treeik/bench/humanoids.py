@@ -175,7 +175,7 @@ def target_rms(robot: RobotModel, result: Any, qpos: np.ndarray, start: int = 1)
     track = result.track
     cols = [j for j in range(len(track.frames)) if track.position_cost[:, j].max() > 0]
     frames = [robot.frame(track.frames[j]) for j in cols]
-    mj, data = robot.mj, None
+    mj = robot.mj
     data = mujoco.MjData(mj)
     sq = []
     for i, q in enumerate(qpos):
