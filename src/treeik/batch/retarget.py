@@ -47,7 +47,6 @@ from treeik.errors import BatchError, TreeikError
 if TYPE_CHECKING:
     from treeik.retarget.output import OutputSpec
 
-MOTION_SUFFIXES = (".bvh", ".npz")
 #: Metrics copied into each clip's manifest record (the whole set is in its metrics.json).
 HEADLINE = (
     "frames",
@@ -79,13 +78,15 @@ def expand_inputs(spec: str, out: Path | None = None) -> tuple[Path, list[Path]]
             text, a named clip is inside ``out``, or a clip's output name is unusable
             (:func:`check_output_names`).
     """
+    from treeik.retarget.sources import suffixes  # the motion formats' registry
+
     path = Path(spec)
     searched = glob.has_magic(spec) or path.is_dir()
     if glob.has_magic(spec):
         files = [Path(p) for p in glob.glob(spec, recursive=True) if Path(p).is_file()]
         root = Path(_glob_root(spec))
     elif path.is_dir():
-        files = [p for p in path.rglob("*") if p.suffix.lower() in MOTION_SUFFIXES and p.is_file()]
+        files = [p for p in path.rglob("*") if p.suffix.lower() in suffixes() and p.is_file()]
         root = path
     elif path.suffix.lower() == ".txt":
         if not path.is_file():
@@ -115,7 +116,7 @@ def expand_inputs(spec: str, out: Path | None = None) -> tuple[Path, list[Path]]
             raise BatchError(f"{inside[0]} is inside --out {out}; a batch's outputs are no input")
         files = [f for f in files if f not in inside]
     if not files:
-        raise BatchError(f"{spec!r} matches no motion files ({', '.join(MOTION_SUFFIXES)})")
+        raise BatchError(f"{spec!r} matches no motion files ({', '.join(suffixes())})")
     check_output_names(root, files)
     return root, files
 
@@ -328,33 +329,13 @@ def clip_seconds(path: Path) -> float:
     """A clip's length [s] from its header (BVH ``Frames`` x ``Frame Time``, a keypoint file's
     frames / fps), without reading its frames; 0 when the header cannot be read or makes no
     sense (the clip's worker reports why: a bad clip fails alone, the batch goes on)."""
+    from treeik.retarget.sources import for_path
+
     try:
-        seconds = _header_seconds(path)
+        seconds = float(for_path(path).seconds(path))
     except Exception:  # any malformed header (fps = 0, a corrupt member): ordering only
         return 0.0
     return seconds if math.isfinite(seconds) and seconds > 0 else 0.0
-
-
-def _header_seconds(path: Path) -> float:
-    if path.suffix.lower() == ".npz":
-        from treeik.batch.npz import NpzRows
-
-        with NpzRows(path) as z:  # shapes from the members' headers; only fps is read
-            names = [n for n in z.names() if n not in ("fps", "parents", "offsets")]
-            frames = max(z.shape(n)[0] for n in names if len(z.shape(n)) == 2)
-        from treeik.retarget.keypoints import read_fps
-
-        return frames / read_fps(path)  # checked: a bad fps is a MotionError
-    frames = frame_time = None
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for line in f:  # the hierarchy, then MOTION, Frames: N, Frame Time: dt
-            key, _, value = line.strip().partition(":")
-            if key == "Frames":
-                frames = int(value)
-            elif key == "Frame Time":
-                frame_time = float(value)
-                break
-    return float(frames * frame_time) if frames and frame_time else 0.0
 
 
 def longest_first(files: list[Path]) -> list[Path]:

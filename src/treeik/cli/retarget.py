@@ -29,7 +29,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "treeik.retarget.formats). Exit 0 when done, 2 on bad input."
         ),
     )
-    p.add_argument("motion", metavar="MOTION", help="a .bvh file or a keypoint .npz file")
+    p.add_argument(
+        "motion",
+        metavar="MOTION",
+        help=f"a motion file, its format by suffix: {_listed('sources', '.')} (the formats: "
+        "python -m pydoc treeik.retarget.sources); several: a glob, a folder or a .txt list",
+    )
     p.add_argument(
         "--robot",
         required=True,
@@ -72,7 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--format",
         action="append",
         metavar="NAME",
-        help=f"output format, repeatable: {_format_names()} (default treeik: motion.npz and "
+        help=f"output format, repeatable: {_listed('formats')} (default treeik: motion.npz and "
         "motion.csv; csv: motion_unitree.csv, Unitree/BeyondMimic rows, base quat xyzw, 30 Hz; "
         "mjlab: motion_mjlab.npz, body poses and velocities in the world, 50 Hz; gmr: "
         "motion_gmr.pkl, GMR's dict at the clip's rate)",
@@ -116,16 +121,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_retarget)
 
 
-def _format_names() -> str:
-    """The output formats' names: the modules of treeik/retarget/formats, listed without
-    importing treeik.retarget (the parser is built before NumPy loads)."""
+def _listed(package: str, prefix: str = "") -> str:
+    """The modules of treeik/retarget/PACKAGE (the output ``formats``, the motion ``sources``),
+    listed without importing treeik.retarget (the parser is built before NumPy loads)."""
     import pkgutil
 
     import treeik
 
-    folder = Path(treeik.__file__).parent / "retarget" / "formats"
+    folder = Path(treeik.__file__).parent / "retarget" / package
     names = sorted(m.name for m in pkgutil.iter_modules([str(folder)]) if m.name[0] != "_")
-    return ", ".join(names)
+    return ", ".join(prefix + n for n in names)
 
 
 def run_retarget(args: argparse.Namespace) -> int:
@@ -269,8 +274,11 @@ def _run_streamed(args: argparse.Namespace) -> int:
         raise RetargetError(
             f"--chunk-s streams one whole clip; it cannot be combined with {clash[0]}"
         )
-    if Path(args.motion).suffix.lower() != ".bvh":
-        raise RetargetError(f"--chunk-s streams BVH files, not {Path(args.motion).name}")
+    from treeik.retarget import sources
+
+    if sources.for_path(args.motion).stream is None:
+        can = " and ".join(n.upper() for n in sources.names() if sources.get(n).stream)
+        raise RetargetError(f"--chunk-s streams {can} files, not {Path(args.motion).name}")
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
     remove_leftovers([out])
     m = retarget_stream(

@@ -20,6 +20,7 @@ import math
 import zipfile
 import zlib
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -128,26 +129,53 @@ def _member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, file_size: int) -> np.nd
             f"than the {file_size:,}-byte file can hold"
         )
     with zf.open(info) as f:
-        version = np.lib.format.read_magic(f)
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-        elif version == (2, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-        else:
-            raise MotionError(f".npy format version {version[0]}.{version[1]} (use np.savez)")
-        if dtype.hasobject:
-            raise MotionError("holds Python objects (pickles are not read)")
+        shape, fortran, dtype = _header(f, info)
         need = math.prod(shape) * dtype.itemsize
-        held = info.file_size - f.tell()
-        if need > held:
-            raise MotionError(
-                f"its header claims shape {shape} ({need:,} bytes) but it holds {held:,} bytes"
-            )
         data = f.read()  # to the end, so the CRC is checked (at most file_size bytes)
     if len(data) < need:
         raise MotionError(f"truncated: {len(data):,} of {need:,} bytes")
     order = "F" if fortran else "C"
     return np.frombuffer(data, dtype=dtype, count=math.prod(shape)).reshape(shape, order=order)
+
+
+def _header(f: IO[bytes], info: zipfile.ZipInfo) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """A member's ``.npy`` header (shape, Fortran order, dtype), refused when it claims more
+    bytes than the member holds; ``f`` is left at the first data byte."""
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+    else:
+        raise MotionError(f".npy format version {version[0]}.{version[1]} (use np.savez)")
+    if dtype.hasobject:
+        raise MotionError("holds Python objects (pickles are not read)")
+    need = math.prod(shape) * dtype.itemsize
+    held = info.file_size - f.tell()
+    if need > held:
+        raise MotionError(
+            f"its header claims shape {shape} ({need:,} bytes) but it holds {held:,} bytes"
+        )
+    return shape, fortran, dtype
+
+
+def header_seconds(path: str | Path) -> float:
+    """A keypoint file's length [s]: the rows of its ``(T, 3)`` / ``(T, 4)`` members, from
+    their headers (no frame is read), over its ``fps``; MotionError (or the zip's own error)
+    when the file cannot tell."""
+    path = Path(path)
+    check_regular(path)
+    frames = 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            key = info.filename.removesuffix(".npy")
+            if key in RESERVED or key == info.filename:
+                continue
+            with zf.open(info) as f:
+                shape = _header(f, info)[0]
+            if len(shape) == 2:
+                frames = max(frames, shape[0])
+    return frames / read_fps(path)
 
 
 def _reason(exc: BaseException) -> str:

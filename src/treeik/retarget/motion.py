@@ -7,18 +7,21 @@ the joints' own frames, which coincide with the world axes in the rest pose (all
 with identity rotations), so ``positions[t, j] = positions[t, parent] + R(rotations[t, parent]) @
 offsets[j]`` holds for every frame of a skeleton read from BVH.
 
-:func:`load_motion` dispatches on the file's suffix: ``.bvh`` (:mod:`treeik.retarget.bvh`) and
-``.npz`` keypoint files (:mod:`treeik.retarget.keypoints`); :func:`save_motion` writes either.
+:func:`load_motion` and :func:`save_motion` read and write the format the file's suffix names,
+from the registry :mod:`treeik.retarget.sources`: ``.bvh`` (:mod:`treeik.retarget.bvh`) and
+``.npz`` keypoint files (:mod:`treeik.retarget.keypoints`), or one's own.
 Bad input raises :class:`~treeik.errors.MotionError` with one line naming file, line or key and
 the reason.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import stat
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -240,51 +243,54 @@ quat_to_matrices = quat_to_matrix
 matrices_to_quat = matrix_to_quat
 
 
-def load_motion(
-    path: str | Path,
-    *,
-    scale: float | None = None,
-    unit: str | None = None,
-    up: str = "y",
-) -> Motion:
-    """Read a motion file, by suffix: ``.bvh`` or ``.npz`` (keypoints).
+def load_motion(path: str | Path, **options: Any) -> Motion:
+    """Read a motion file in the format its suffix names (:mod:`treeik.retarget.sources`):
+    ``.bvh`` or ``.npz`` (keypoints), or a format registered with
+    :func:`~treeik.retarget.sources.register_source`.
 
     Args:
         path: The file.
-        scale: BVH only: metres per file unit (overrides ``unit`` and the detection).
-        unit: BVH only: ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or ``"cmu"`` (0.0564 m); None
-            detects it from the rest skeleton's size (see :func:`treeik.retarget.bvh.detect_unit`).
-        up: BVH only: the file's up axis, ``"y"`` (the usual) or ``"z"``.
+        options: Those the format takes (None: not given). BVH: ``scale`` (metres per file
+            unit; overrides ``unit`` and the detection), ``unit`` (``"m"``, ``"cm"``, ``"mm"``,
+            ``"inch"`` or ``"cmu"``, 0.0564 m; None detects it from the rest skeleton's size,
+            :func:`treeik.retarget.bvh.detect_unit`), ``up`` (the file's up axis, ``"y"``, the
+            usual, or ``"z"``). Keypoint files take none (they are in metres, Z up).
+
+    Raises:
+        MotionError: an unknown suffix, an option the format does not take, a bad file.
     """
+    from treeik.retarget import sources
+
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".bvh":
-        from treeik.retarget.bvh import read_bvh
-
-        return read_bvh(path, scale=scale, unit=unit, up=up)
-    if suffix == ".npz":
-        if scale is not None or unit is not None:
-            raise MotionError(f"{path}: keypoint files are in metres; scale/unit apply to BVH")
-        from treeik.retarget.keypoints import read_keypoints
-
-        return read_keypoints(path)
-    raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
+    source = sources.for_path(path)
+    given = {k: v for k, v in options.items() if v is not None}
+    extra = [k for k in given if k not in source.options]
+    if extra:
+        takes = f"it takes {', '.join(source.options)}" if source.options else "it takes none"
+        raise MotionError(f"{path}: {source.name} files take no option {extra[0]!r} ({takes})")
+    return source.read(path, **given)
 
 
-def save_motion(motion: Motion, path: str | Path, **options: object) -> Path:
-    """Write a motion, by suffix: ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`: options
-    ``order``, ``unit``/``scale``, ``up``, ``digits``) or ``.npz`` keypoints. Atomic."""
+def save_motion(motion: Motion, path: str | Path, **options: Any) -> Path:
+    """Write a motion in the format its suffix names (:mod:`treeik.retarget.sources`):
+    ``.bvh`` (:func:`~treeik.retarget.bvh.write_bvh`: options ``order``, ``unit``/``scale``,
+    ``up``, ``digits``) or ``.npz`` keypoints (none). Atomic.
+
+    Raises:
+        MotionError: an unknown suffix, a format treeik only reads, an option its writer
+            does not take.
+    """
+    from treeik.retarget import sources
+
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".bvh":
-        from treeik.retarget.bvh import write_bvh
-
-        return write_bvh(motion, path, **options)  # type: ignore[arg-type]
-    if suffix == ".npz":
-        from treeik.retarget.keypoints import write_keypoints
-
-        return write_keypoints(motion, path, **options)  # type: ignore[arg-type]
-    raise MotionError(f"{path}: unknown motion file type {suffix!r} (expected .bvh or .npz)")
+    source = sources.for_path(path)
+    if source.write is None:
+        raise MotionError(f"{path}: {source.name} files are read, not written")
+    try:
+        inspect.signature(source.write).bind(motion, path, **options)
+    except TypeError as exc:
+        raise MotionError(f"{path}: writing {source.name}: {exc}") from None
+    return source.write(motion, path, **options)
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> Path:

@@ -62,7 +62,7 @@ from treeik.model import RobotModel
 from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames, robot_points
 from treeik.retarget.automap import default_map
-from treeik.retarget.bvh import BVHStream, open_bvh_stream
+from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import (
     ContactSettings,
     detect,
@@ -90,6 +90,7 @@ from treeik.retarget.pipeline import (
     frame_jumps,
     load_robot,
 )
+from treeik.retarget.sources import open_stream
 from treeik.runner import PROGRESS_AFTER_S
 
 __all__ = ["CHUNK_S", "LEFT_OUT", "STREAM_METRICS", "retarget_stream", "work_dir"]
@@ -233,7 +234,7 @@ def retarget_stream(
     if not isinstance(joint_speed, Mapping):
         joint_speed = _positive("joint_speed", joint_speed)
     settings = contacts if contacts is not None else ContactSettings()
-    src = open_bvh_stream(path, unit=unit)
+    src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
     fps = src.fps
     N = max(MIN_CHUNK_FRAMES, round(chunk_s * fps))
     robot_in = load_robot(model)
