@@ -1,8 +1,10 @@
 """mink tasks and limits from data: a class name and its arguments (TOML tables, dicts).
 
 One table makes one mink object. ``kind`` names a class of ``mink`` (``RelativeFrameTask``,
-``DampingTask``, ``CollisionAvoidanceLimit``, ...); the other keys are its constructor's
-arguments, with four conveniences:
+``DampingTask``, ``CollisionAvoidanceLimit``, ...), one added by :func:`register_task` /
+:func:`register_limit`, or any importable ``mink.Task`` / ``mink.Limit`` subclass as
+``"package.module:Class"`` (imported when a table names it); the other keys are its
+constructor's arguments, with four conveniences:
 
 * ``model`` is filled in (the robot's ``MjModel``);
 * ``frame = "E1"`` stands for ``frame_name`` and ``frame_type`` (a treeik frame spec: a site,
@@ -37,6 +39,7 @@ Example (a tasks file for ``treeik solve --tasks FILE`` or a scenario's ``[[task
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import os
 from collections.abc import Mapping, Sequence
@@ -84,9 +87,69 @@ def _classes(base: type) -> dict[str, type]:
     }
 
 
-#: mink's task and limit classes by name.
+#: The task and limit classes ``kind`` names: mink's, then those added by :func:`register_task`
+#: and :func:`register_limit`.
 TASK_KINDS: dict[str, type] = _classes(BaseTask)
 LIMIT_KINDS: dict[str, type] = _classes(mink.Limit)
+
+
+def _what(limit: bool) -> tuple[type, str]:
+    return (mink.Limit, "mink.Limit") if limit else (BaseTask, "mink.Task")
+
+
+def _check_class(cls: object, limit: bool, where: str) -> type:
+    """``cls`` if it is a concrete subclass of mink's task (or limit) base, else SolverError."""
+    base, name = _what(limit)
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        got = cls.__name__ if isinstance(cls, type) else type(cls).__name__
+        raise SolverError(f"{where}: {got} is not a {name} subclass")
+    if inspect.isabstract(cls):
+        raise SolverError(f"{where}: {cls.__name__} is abstract (a method is not written)")
+    return cls
+
+
+def _register(kinds: dict[str, type], name: str, cls: type, limit: bool) -> None:
+    fn = "register_limit" if limit else "register_task"
+    if not (isinstance(name, str) and name.isidentifier()):
+        raise SolverError(f"{fn}: the name must be an identifier, got {name!r}")
+    if name in kinds and kinds[name] is not cls:
+        raise SolverError(f"{fn}: {name!r} names {kinds[name].__name__} already")
+    kinds[name] = _check_class(cls, limit, f"{fn}({name!r})")
+
+
+def register_task(name: str, cls: type) -> None:
+    """Let tables name a task class of one's own: ``kind = "NAME"`` (in this process).
+
+    Raises:
+        SolverError: ``cls`` is not a concrete ``mink.Task`` subclass, or ``name`` is taken.
+    """
+    _register(TASK_KINDS, name, cls, limit=False)
+
+
+def register_limit(name: str, cls: type) -> None:
+    """Let tables name a limit class of one's own: ``kind = "NAME"`` (in this process).
+
+    Raises:
+        SolverError: ``cls`` is not a concrete ``mink.Limit`` subclass, or ``name`` is taken.
+    """
+    _register(LIMIT_KINDS, name, cls, limit=True)
+
+
+def _import_kind(kind: str, limit: bool, where: str) -> type:
+    """The class ``"package.module:Class"`` names, imported now (the file asked for it)."""
+    module, _, qualname = kind.partition(":")
+    if not module or not qualname:
+        raise SolverError(f"{where}.kind: {kind!r}: give 'package.module:Class'")
+    try:
+        obj: Any = importlib.import_module(module)
+    except Exception as exc:  # the user's module: any failure to import it is one line
+        reason = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        raise SolverError(f"{where}.kind: cannot import {module!r} ({reason})") from None
+    for part in qualname.split("."):
+        if not hasattr(obj, part):
+            raise SolverError(f"{where}.kind: module {module!r} has no {qualname!r}")
+        obj = getattr(obj, part)
+    return _check_class(obj, limit, f"{where}.kind: {kind!r}")
 
 
 @dataclass
@@ -164,13 +227,18 @@ def build(
     if not isinstance(spec, Mapping):
         raise SolverError(f"{where}: expected a table, got {spec!r}")
     kind = spec.get("kind")
-    if kind not in kinds:
+    if isinstance(kind, str) and ":" in kind:
+        cls = _import_kind(kind, limit, where)
+    elif kind in kinds:
+        cls = kinds[kind]
+    else:
         raise SolverError(
             f"{where}.kind: unknown mink {'limit' if limit else 'task'} {kind!r}; valid: "
-            f"{closest_first(str(kind), sorted(kinds), limit=20)}"
+            f"{closest_first(str(kind), sorted(kinds), limit=20)}, or 'package.module:Class'"
         )
-    cls = kinds[kind]
     params = inspect.signature(cls.__init__).parameters
+    # A class of one's own may take **kwargs: then any key but treeik's own is an argument.
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
     kwargs: dict[str, Any] = {}
     for key, value in spec.items():
         if key in _FRAME_KEYS and _FRAME_KEYS[key][0] in params:
@@ -179,7 +247,10 @@ def build(
             except TreeikError as exc:
                 raise SolverError(f"{where}.{key}: {exc}") from None
             kwargs[_FRAME_KEYS[key][0]], kwargs[_FRAME_KEYS[key][1]] = fr.name, fr.kind
-        elif key in params and key not in ("self", "model"):
+        elif (key in params or (takes_any and key not in _EXTRA_KEYS)) and key not in (
+            "self",
+            "model",
+        ):
             kwargs[key] = value
         elif key not in _EXTRA_KEYS or key in _FRAME_KEYS:
             valid = [p for p in params if p not in ("self", "model")] + list(_EXTRA_KEYS[1:])
