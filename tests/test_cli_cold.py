@@ -57,7 +57,7 @@ def test_the_command_table_names_every_subcommand_of_its_module():
         ([], []),
         (["--help"], list(COMMANDS)),
         (["-h", "solve"], list(COMMANDS)),
-        (["solve", "--help"], ["solve"]),
+        (["solve", "--help"], [".solve"]),
         (["nope"], list(COMMANDS)),
     ],
 )
@@ -161,3 +161,37 @@ def test_the_bytecode_check_counts_what_the_import_system_accepts(tmp_path: Path
     assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 1}  # a hash pyc counts by hash
     (pkg / "sub" / "mod.py").write_text("x = 13\n")
     assert bytecode_status(pkg) == {"modules": 2, "current_pyc": 0}
+
+
+def test_a_command_of_ones_own_is_its_module_and_one_line(tmp_path, monkeypatch, capsys):
+    """A module outside treeik (add_parser and its func) and one COMMANDS line: the command
+    runs, its bad input is one line and exit 2, --help lists it, and naming another command
+    does not import it."""
+    (tmp_path / "treeik_test_hello.py").write_text(
+        "def add_parser(sub):\n"
+        "    p = sub.add_parser('hello', help='say hello to a frame of a model')\n"
+        "    p.add_argument('model')\n"
+        "    p.add_argument('frame')\n"
+        "    p.set_defaults(func=run)\n\n"
+        "def run(args):\n"
+        "    from treeik import load_model\n"
+        "    m = load_model(args.model)\n"
+        "    print('hello', args.frame, *m.fk(m.home_q(), [args.frame])[args.frame][:3, 3])\n"
+        "    return 0\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(COMMANDS, "treeik_test_hello", ("hello",))
+    monkeypatch.delitem(sys.modules, "treeik_test_hello", raising=False)
+    from treeik.cli import main
+
+    assert main(["hello", "seed_tree", "E1"]) == 0
+    assert capsys.readouterr().out.split() == ["hello", "E1", "0.0", "4.0", "6.0"]
+    with pytest.raises(SystemExit) as info:
+        main(["hello", "seed_tree", "E9"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and err.count("\n") == 1, err
+    assert err.startswith("treeik hello: error: ") and "E9" in err
+    assert "hello" in build_parser(["--help"]).format_help()
+    del sys.modules["treeik_test_hello"]
+    build_parser(["solve", "x"], every=False)
+    assert "treeik_test_hello" not in sys.modules

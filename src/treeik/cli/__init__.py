@@ -1,9 +1,10 @@
 """The ``treeik`` command line: one subcommand per job.
 
 Every subcommand module defines ``add_parser(subparsers)``, registering a parser whose
-``func(args) -> int`` runs it. Errors of treeik's own types become one line on stderr and exit
-code 2; argparse's usage errors and OS errors (a file that cannot be read or written) do the
-same. A closed output pipe (``| head``) ends the command quietly with exit code 0.
+``func(args) -> int`` runs it; :data:`COMMANDS` lists the modules. Errors of treeik's own
+types become one line on stderr and exit code 2; argparse's usage errors and OS errors (a file
+that cannot be read or written) do the same. A closed output pipe (``| head``) ends the
+command quietly with exit code 0.
 """
 
 from __future__ import annotations
@@ -21,20 +22,23 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 from treeik.cli import _common
 from treeik.errors import TreeikError
 
-# Subcommand modules in the order ``--help`` lists them, with the commands each registers.
-# A command line naming one command imports that module only: ``treeik solve`` does not pay
-# for the batch engine, Ray's or the bench's imports (tests/test_cli_cold.py checks the table).
-COMMANDS = {
-    "kinematics": ("fk", "screws"),
-    "solve": ("solve",),
-    "solve_batch": ("solve-batch",),
-    "run": ("run", "compare"),
-    "retarget": ("retarget",),
-    "map": ("map",),
-    "report": ("report",),
-    "bench": ("bench",),
-    "drag": ("drag",),
-    "listing": ("list",),
+#: Subcommand modules in the order ``--help`` lists them, with the commands each registers: a
+#: new command is its module (``add_parser``) and one line here. Modules are import names
+#: resolved from this package (``.solve`` is ``treeik/cli/solve.py``; ``mypkg.cmd``, without
+#: the dot, one's own). A command line naming one command imports that module only: ``treeik
+#: solve`` does not pay for the batch engine, Ray's or the bench's imports
+#: (tests/test_cli_cold.py checks the table).
+COMMANDS: dict[str, tuple[str, ...]] = {
+    ".kinematics": ("fk", "screws"),
+    ".solve": ("solve",),
+    ".solve_batch": ("solve-batch",),
+    ".run": ("run", "compare"),
+    ".retarget": ("retarget",),
+    ".map": ("map",),
+    ".report": ("report",),
+    ".bench": ("bench",),
+    ".drag": ("drag",),
+    ".listing": ("list",),
 }
 
 
@@ -43,7 +47,7 @@ def command_modules(argv: Sequence[str] | None) -> list[str]:
     ``--help`` or an unknown command (whose error lists the choices); none for ``--version``.
 
     >>> command_modules(["solve", "seed_tree", "--target", "E1=1,2,3"])
-    ['solve']
+    ['.solve']
     >>> command_modules(["--version"])
     []
     """
@@ -83,7 +87,7 @@ def build_parser(
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_common.Parser)
     sub.required = True
     for name in list(COMMANDS) if every else command_modules(argv):
-        importlib.import_module(f"treeik.cli.{name}").add_parser(sub)
+        importlib.import_module(name, __name__).add_parser(sub)
     return parser
 
 
