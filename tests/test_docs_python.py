@@ -26,6 +26,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
+from test_docs_architecture import named_files
 from test_docs_commands import COMMANDS, DOCS, fenced_blocks
 
 #: What is copied into the otherwise empty folder a document's examples run in: the documents
@@ -123,6 +124,8 @@ def results(
                 shutil.copytree(src, root / name, ignore=shutil.ignore_patterns("__pycache__"))
             else:
                 shutil.copy2(src, root / name)
+        for name, code in named_files(REPO / doc).items():  # "# NAME.py" blocks, saved
+            (root / name).write_text(code, encoding="utf-8")
         for text in SETUP.get(doc, []):
             proc = subprocess.run(
                 _argv(text), cwd=root, env=_env(), capture_output=True, text=True, timeout=TIMEOUT
