@@ -59,6 +59,11 @@ class HeightTask(mink.Task):
         return jac[2:3]
 
 
+class LooseFloor(FloorLimit):  # takes **kwargs: any key but treeik's own is passed on
+    def __init__(self, model, site, **options):
+        super().__init__(model, site, **options)
+
+
 class Unfinished(mink.Limit):  # compute_qp_inequalities not written: abstract
     pass
 
@@ -220,3 +225,13 @@ def test_register_refuses_what_is_not_a_new_name_for_a_class(user_module) -> Non
     ts = build_task_set(load_model("seed_tree"), limits=[{"kind": "Floor", "site": "E1",
                                                           "z_min": Z_MIN}])  # fmt: skip
     assert type(ts.limits[0]) is mod.FloorLimit and ts.limits[0].z_min == Z_MIN
+    loose = {"kind": f"{MODULE}:LooseFloor", "site": "E1", "z_min": Z_MIN, "gain": 0.25}
+    ts = build_task_set(load_model("seed_tree"), limits=[loose])
+    assert (ts.limits[0].z_min, ts.limits[0].gain) == (Z_MIN, 0.25)
+    assert_one_line_error(
+        SolverError,
+        lambda: build_task_set(load_model("seed_tree"), limits=[{**loose, "zz": 1.0}]),
+        "limits[0]: ",
+        "TypeError",
+        "unexpected keyword argument 'zz'",
+    )

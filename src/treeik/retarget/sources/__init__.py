@@ -40,7 +40,7 @@ class Source:
 
     Attributes:
         name: The format's name (a package module's own name).
-        doc: One line for the docs and error messages.
+        doc: One line saying what the format is.
         read: ``read(path, **options) -> Motion``; raises MotionError (one line) on bad input.
         seconds: ``seconds(path) -> float``: the clip's length [s] from its header, without
             reading its frames (the batch orders clips by it; whatever it raises counts 0 s).
