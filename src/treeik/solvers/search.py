@@ -32,7 +32,12 @@ restart also moving the shared joints by N(0, 0.3 / 1.0 rad) (190 / 193); when n
 reached, keeping the better half of the frames' joints (189) or redrawing a random 15 / 30 / 50 %
 of the coordinates (191 / 191 / 192; shorter descents, but as many misses). More restarts do
 solve them: 1,000 -> 197 of 200, and 3,000 solve each of the 10 misses (after 206-2,450), at
-the price of a solve that cannot succeed taking that many times longer.
+the price of a solve that cannot succeed taking that many times longer. Closest so far, also
+left out: restart draws from the middle half of each limited joint's range (away from the
+limits where the stalls sit) solve 967 of the 1,000 (944) with the median 37 -> 10 ms, but
+Menagerie's G1 (pelvis, feet, wrists, 100 problems) drops to 98 of 100 and the seed tree's LM
+takes 2.6x the iterations; every other draw from the middle half: 960, G1 100 of 100 with
+8 % more LM iterations, the seed tree's 20 % more.
 """
 
 from __future__ import annotations
