@@ -46,6 +46,7 @@ from treeik.errors import BatchError, TreeikError
 
 if TYPE_CHECKING:
     from treeik.retarget.output import OutputSpec
+    from treeik.retarget.settings import RetargetSettings
 
 MOTION_SUFFIXES = (".bvh", ".npz")
 #: Metrics copied into each clip's manifest record (the whole set is in its metrics.json).
@@ -183,14 +184,15 @@ def output_name(clip: Path, root: Path) -> str:
 
 @dataclass(frozen=True)
 class RetargetJob(Job):
-    """Retarget clips onto one robot with one map and one set of options."""
+    """Retarget clips onto one robot with one map and one set of settings (pickled to each
+    worker with the job: a :class:`~treeik.retarget.settings.RetargetSettings`)."""
 
     robot: str
     out_dir: str
     map: str | None = None  # the map file, for the manifest
     mapping: Any = None  # the parsed map (sent to the workers: no shared file system needed)
     plots: bool = False  # a clip's plots cost 4-8 times its solve: asked for, not by default
-    options: tuple[tuple[str, Any], ...] = ()
+    retarget_settings: RetargetSettings | None = None  # None: the defaults
     output: OutputSpec | None = None  # formats, fps, joint order; None: the default
     model_sha256: str = ""
     map_sha256: str = ""
@@ -205,11 +207,16 @@ class RetargetJob(Job):
             "map": self.map,
             "map_sha256": self.map_sha256,
             "plots": self.plots,
-            "options": dict(self.options),
+            "options": self._settings().to_dict(),
         }
         if self.output is not None:  # absent for the default: earlier manifests still match
             out["output"] = self.output.to_dict()
         return out
+
+    def _settings(self) -> RetargetSettings:
+        from treeik.retarget.settings import RetargetSettings
+
+        return self.retarget_settings or RetargetSettings()
 
     def setup(self) -> _WorkerState:
         from treeik.retarget import load_robot
@@ -265,7 +272,7 @@ class RetargetJob(Job):
             motion = load_motion(clip)
             t1 = time.perf_counter()
             mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
-            result = retarget(motion, state.robot, mapping, **dict(self.options))
+            result = retarget(motion, state.robot, mapping, self._settings())
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
         t2 = time.perf_counter()
@@ -396,12 +403,17 @@ def retarget_batch(
     (:func:`treeik.batch.report.write_report`: ``report.md``, ``report.csv``, ``report/``).
 
     ``formats``, ``fps``, ``joint_order``: what each clip's motion is written as
-    (:func:`treeik.retarget.output.output_spec`). ``options`` go to
-    :func:`treeik.retarget.retarget` (``ticks_per_frame``, ``joint_speed``, ``collision``...).
-    The robot, the map and the output options are checked here, before any worker starts.
+    (:func:`treeik.retarget.output.output_spec`). ``options``: ``settings``, a
+    :class:`~treeik.retarget.settings.RetargetSettings`, and its fields as overrides
+    (``ticks_per_frame``, ``joint_speed``, ``collision``...), as :func:`treeik.retarget.retarget`
+    takes them. The settings, the robot, the map and the output options are checked here,
+    before any worker starts.
     """
     from treeik.retarget import load_map, load_robot
     from treeik.retarget.output import output_spec
+    from treeik.retarget.settings import settings_from
+
+    settings = settings_from(options.pop("settings", None), options)
 
     out = Path(out_dir)
     root, files = expand_inputs(inputs, out)
@@ -416,7 +428,7 @@ def retarget_batch(
         map=None if map is None else str(Path(map).resolve()),
         mapping=mapping,
         plots=plots,
-        options=tuple(sorted(options.items())),
+        retarget_settings=settings,
         output=None if spec.is_default() else spec,
         model_sha256=sha256_file(model.path) if model.path else "",
         map_sha256=sha256_file(map) if map is not None else "",

@@ -10,6 +10,7 @@ from treeik.errors import BatchError
 
 if TYPE_CHECKING:  # the batch engine is imported when a batch runs
     from treeik.batch.engine import Executor
+    from treeik.retarget.settings import RetargetSettings
 
 
 def add_executor_options(p: argparse.ArgumentParser) -> None:
@@ -46,11 +47,11 @@ def wants_batch(args: argparse.Namespace) -> bool:
     return is_many(args.motion) or args.workers is not None or args.ray is not None
 
 
-def run_retarget_many(args: argparse.Namespace) -> int:
+def run_retarget_many(args: argparse.Namespace, settings: RetargetSettings) -> int:
     """``treeik retarget 'DIR/*.bvh' --robot MODEL --out OUTDIR [--workers N] [--ray [ADDR]]``:
-    one clip per task; exit 0 when every clip is done, 1 when one failed (see the manifest)."""
+    one clip per task with ``settings`` (the command's, checked); exit 0 when every clip is
+    done, 1 when one failed (see the manifest)."""
     from treeik.batch.retarget import retarget_batch
-    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED
 
     if args.out is None:
         raise BatchError("several clips need --out OUTDIR (one folder per clip goes in it)")
@@ -67,10 +68,7 @@ def run_retarget_many(args: argparse.Namespace) -> int:
         formats=args.format,
         fps=args.fps,
         joint_order=args.joint_order,
-        ticks_per_frame=args.ticks,
-        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
-        collision="self" if args.collision else None,
-        keep_calibration=args.keep_calibration,
+        settings=settings,
     )
     if args.json:
         print_json({**summary.to_dict(), "out": str(args.out)})

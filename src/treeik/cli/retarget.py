@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from treeik.atomic import remove_leftovers
 from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
 from treeik.cli._common import add_origin_arguments, origin_settings
 from treeik.jsonio import dumps
+
+if TYPE_CHECKING:  # imported when the command runs (the parser is built before NumPy loads)
+    from treeik.retarget.settings import RetargetSettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -128,18 +132,44 @@ def _format_names() -> str:
     return ", ".join(names)
 
 
+#: The command's flag of each retarget setting it sets (a bad value's error names the flag).
+FLAGS = {"ticks_per_frame": "--ticks", "joint_speed": "--joint-speed",
+         "collision": "--collision", "keep_calibration": "--keep-calibration"}  # fmt: skip
+
+
+def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
+    """The :class:`~treeik.retarget.settings.RetargetSettings` of the command line, checked
+    before any file is read; a bad value is one error naming its flag."""
+    from treeik.retarget.settings import DEFAULT_JOINT_SPEED, RetargetError, RetargetSettings
+
+    try:
+        return RetargetSettings(
+            ticks_per_frame=args.ticks,
+            joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
+            collision="self" if args.collision else None,
+            keep_calibration=args.keep_calibration,
+        )
+    except RetargetError as exc:
+        flag = FLAGS.get(exc.field or "")
+        if flag is None:
+            raise
+        named = f"{flag} (retarget setting {exc.field})"
+        raise RetargetError(str(exc).replace(f"retarget setting {exc.field}", named, 1)) from None
+
+
 def run_retarget(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
     if args.chunk_s is not None:
-        return _run_streamed(args)
+        return _run_streamed(args, settings)
     if wants_batch(args):
         if args.viz:
             from treeik.retarget.pipeline import RetargetError
 
             raise RetargetError("--viz shows one clip; it cannot be combined with a batch")
-        return run_retarget_many(args)
+        return run_retarget_many(args, settings)
     from treeik.retarget.motion import load_motion
     from treeik.retarget.output import output_spec, write_outputs
-    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, RetargetError, load_robot, retarget
+    from treeik.retarget.pipeline import RetargetError, load_robot, retarget
 
     robot = load_robot(args.robot)
     # The output options are checked before the motion is read and solved: one line, now.
@@ -149,16 +179,7 @@ def run_retarget(args: argparse.Namespace) -> int:
     motion = load_motion(args.motion, unit=args.unit) if args.unit else load_motion(args.motion)
     if args.start is not None or args.end is not None:
         motion = motion.slice(args.start, args.end)
-    result = retarget(
-        motion,
-        robot,
-        args.map,
-        ticks_per_frame=args.ticks,
-        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
-        collision="self" if args.collision else None,
-        progress=not args.json,
-        keep_calibration=args.keep_calibration,
-    )
+    result = retarget(motion, robot, args.map, settings, progress=not args.json)
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
     remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
     write_outputs(result, out, plots=not args.no_plots, spec=spec)
@@ -255,9 +276,9 @@ def _viz(args: argparse.Namespace, result: object, out: Path) -> int:
     return 0
 
 
-def _run_streamed(args: argparse.Namespace) -> int:
+def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
     """``--chunk-s``: :func:`treeik.retarget.stream.retarget_stream` on one BVH clip."""
-    from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED, RetargetError
+    from treeik.retarget.pipeline import RetargetError
     from treeik.retarget.stream import retarget_stream
 
     clash = [o for o, on in (("--viz", args.viz), ("--start", args.start is not None),
@@ -274,10 +295,8 @@ def _run_streamed(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
     remove_leftovers([out])
     m = retarget_stream(
-        args.motion, args.robot, out, args.map, chunk_s=args.chunk_s, unit=args.unit,
-        ticks_per_frame=args.ticks, collision="self" if args.collision else None,
-        joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
-        progress=not args.json, keep_calibration=args.keep_calibration,
+        args.motion, args.robot, out, args.map, settings, chunk_s=args.chunk_s, unit=args.unit,
+        progress=not args.json,
     )  # fmt: skip
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)

@@ -28,6 +28,7 @@ not from the solver's bookkeeping:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -37,7 +38,7 @@ from treeik.model import RobotModel, wxyz_to_rotation
 from treeik.retarget.quality import compute_quality
 from treeik.solvers.collision import CollisionPairs, pair_distances
 
-__all__ = ["compute_metrics", "joint_speeds"]
+__all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
 
 LIMIT_TOL = 1e-9  # [rad] or [m]
 SPEED_TOL = 1e-3  # relative
@@ -72,29 +73,49 @@ def _f(x: float) -> float:
     return float(x) if math.isfinite(x) else math.nan
 
 
+@dataclass
+class MetricTargets:
+    """What a clip's robot points are judged against, per keypoint.
+
+    Attributes:
+        frames: robot frame of each keypoint.
+        names: source joint of each keypoint.
+        targeted: ``(K,)`` whether a keypoint has a position target.
+        targets: ``(T, K, 3)`` the targets the robot points aimed at (planted feet held) [m].
+        scaled: ``(T, K, 3)`` the scaled source keypoints before planting [m].
+        contacts: ``(T, K)`` detected contacts.
+        is_contact: ``(K,)`` which keypoints are contact points.
+        heights: ``(K,)`` the contact keypoints' planted heights [m].
+        source: ``(T, K, 3)`` the source joints' world positions, whose limb directions the
+            robot's are compared with (None: ``scaled``, which keeps them except on bones the
+            robot cannot bend).
+    """
+
+    frames: list[str]
+    names: list[str]
+    targeted: np.ndarray
+    targets: np.ndarray
+    scaled: np.ndarray
+    contacts: np.ndarray
+    is_contact: np.ndarray
+    heights: np.ndarray
+    source: np.ndarray | None = None
+
+
 def compute_metrics(
-    *,
     robot: RobotModel,
-    frames: list[str],
-    names: list[str],
-    targeted: np.ndarray,
     qpos: np.ndarray,
     fps: float,
-    targets: np.ndarray,
-    scaled: np.ndarray,
-    contacts: np.ndarray,
-    is_contact: np.ndarray,
-    heights: np.ndarray,
+    aims: MetricTargets,
     speed_limits: np.ndarray,
     collision_pairs: CollisionPairs | None = None,
-    source: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The metrics of the module docstring; ``_points`` holds the robot points ``(T, K, 3)``.
-
-    ``source`` ``(T, K, 3)``: the source joints' world positions, whose limb directions the
-    robot's are compared with (default: ``scaled``, which keeps them except on bones the robot
-    cannot bend).
-    """
+    """The metrics of the module docstring for ``qpos`` ``(T, nq)`` at ``fps`` [Hz] against
+    ``aims``; ``speed_limits`` ``(nv,)`` per DoF; ``_points`` holds the robot points
+    ``(T, K, 3)``."""
+    frames, names, targeted = aims.frames, aims.names, aims.targeted
+    targets, scaled, contacts = aims.targets, aims.scaled, aims.contacts
+    is_contact, heights, source = aims.is_contact, aims.heights, aims.source
     mj = robot.mj
     data = mujoco.MjData(mj)
     T, K = targets.shape[:2]

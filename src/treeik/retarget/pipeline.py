@@ -22,64 +22,49 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from treeik.errors import TreeikError
-from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
+from treeik.model import RobotModel, load_model
 from treeik.progress import progress_bar
 from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
 from treeik.retarget.contacts import (
-    ContactSettings,
     detect,
     ground_shift,
     plant,
     planted_heights,
     ramp,
 )
+from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
-from treeik.retarget.metrics import compute_metrics
+from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
+from treeik.retarget.self_collision import collision_settings
+from treeik.retarget.settings import (
+    DEFAULT_JOINT_SPEED,
+    RetargetError,
+    RetargetSettings,
+    settings_from,
+)
 from treeik.rotations import matrix_to_quat
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, Target, pose_track, validate_target
-from treeik.solvers.collision import CollisionSettings, select_pairs
 from treeik.solvers.qp import QPSolver
-from treeik.tomlio import MAX_COST, check_number
 
 __all__ = [
+    "DEFAULT_JOINT_SPEED",
     "GYMNASIUM_HUMANOID",
     "RetargetError",
     "RetargetResult",
+    "RetargetSettings",
     "load_robot",
     "retarget",
     "retarget_file",
 ]
-
-#: [rad]/[s]: default speed limit of hinge joints (MJCF files rarely declare one; human joints
-#: peak around 10-15 rad/s in fast motions, robot actuators at 20-30).
-DEFAULT_JOINT_SPEED = 15.0
-#: Iteration limit and tolerance [m], [rad] of the first frame's static solve.
-FIRST_FRAME_MAX_ITER = 300
-FIRST_FRAME_TOL = 1e-6
-#: The first frame's settling ticks: at most this many, each this many frame times long,
-#: until no coordinate moves more than SETTLE_TOL [rad] or [m].
-SETTLE_MAX_TICKS = 60
-SETTLE_DT_FRAMES = 10
-SETTLE_TOL = 1e-5
-#: [m]: detection distance of ``collision="self"`` (see :func:`_collision_settings`).
-COLLISION_DETECTION_M = 0.15
-#: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
-#: (mink's default gain, read per tick; see :func:`_collision_settings`).
-COLLISION_GAP_PER_TICK = 0.85
-#: With the collision limit, the first frame is reached by at most this many frame ticks.
-COLLISION_SETTLE_TICKS = 600
-
 
 #: A leading frame is a calibration pose (the T-pose CMU takes start with) when some joint
 #: jumps from it to the next frame by more than CALIBRATION_JUMP_M [m] and more than
@@ -92,10 +77,6 @@ CALIBRATION_WINDOW_S = 1.0
 
 #: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
 GYMNASIUM_HUMANOID = "gymnasium_humanoid"
-
-
-class RetargetError(TreeikError, ValueError):
-    """A retargeting setting is invalid (a robot that cannot be loaded, a bad option)."""
 
 
 def gymnasium_humanoid_path() -> Path:
@@ -190,63 +171,20 @@ def calibration_from_jumps(jump: np.ndarray, fps: float) -> int:
     return int(big[-1]) + 1 if big.size else 0
 
 
-def _positive(name: str, value: object) -> float:
-    return check_number(
-        value, f"retarget setting {name}", RetargetError, low=0.0, high=MAX_COST, strict=True
-    )
-
-
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
     q = robot.qpos0 if m.rest == "qpos0" else robot.keyframe(m.rest)
     lo, hi = robot.lower_upper()
     return np.clip(q, lo, hi)
 
 
-def _start_q(
-    robot: RobotModel,
-    al: Alignment,
-    position: np.ndarray,
-    rotation: np.ndarray,
-    oriented: np.ndarray,
-) -> np.ndarray:
-    """The rest pose with its floating base carried so the root point meets its first target.
-
-    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` are the first frame's keypoint
-    targets; the rest orientation is kept unless the root keypoint is ``oriented``.
-    """
-    q = al.q_rest.copy()
-    free = [j for j in robot.joints if j.type == "free"]
-    roots = np.flatnonzero(al.parents < 0)
-    if not free or roots.size == 0:
-        return q
-    a, r = free[0].qpos_adr, int(roots[0])
-    R_base = wxyz_to_rotation(q[a + 3 : a + 7])
-    R_pt = al.rest_rotations[r]
-    R_goal = rotation[r] if oriented[r] > 0 else R_pt
-    turn = R_goal @ R_pt.T  # the base turns with the root point
-    q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
-    quat = rotation_to_wxyz(turn @ R_base)
-    q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
-    return q
-
-
 def retarget(
     motion: Motion,
     model: RobotModel | str | Path,
     mapping: RetargetMap | str | Path | None = None,
+    settings: RetargetSettings | None = None,
     *,
-    ticks_per_frame: int = 1,
-    joint_speed: float | Mapping[str, float] = DEFAULT_JOINT_SPEED,
-    base_speed: float = 5.0,
-    base_angular_speed: float = 15.0,
-    posture_cost: float = 1e-2,
-    stance_cost: float = 10.0,
-    damping: float = 1e-3,
-    collision: Any = None,
-    contacts: ContactSettings | None = None,
-    backend: str = "daqp",
     progress: bool = False,
-    keep_calibration: bool = False,
+    **overrides: Any,
 ) -> RetargetResult:
     """Retarget ``motion`` onto ``model`` (module docstring).
 
@@ -254,51 +192,67 @@ def retarget(
         motion: the source clip (:func:`~treeik.retarget.motion.load_motion`).
         model: the robot, or a model spec for :func:`~treeik.model.load_model`.
         mapping: a map, a map file, or None for the bundled map of the clip's dialect.
-        ticks_per_frame: differential QP ticks per frame (1 or 2 are typical).
-        joint_speed: speed limit of hinge joints [rad]/[s] (slide joints: [m]/[s]), one
-            number or joint name → limit.
-        base_speed: floating-base linear speed limit [m]/[s].
-        base_angular_speed: floating-base angular speed limit [rad]/[s].
-        posture_cost: pull toward the rest pose [cost]/[rad] (keeps redundant joints calm).
-        damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
-            keypoints barely determine (a hip's yaw about a straight leg) and the jerk.
-        stance_cost: factor on a contact keypoint's position cost while it is in contact.
-        collision: None (off), ``"self"`` or a collision table for the QP solver
-            (:class:`~treeik.solvers.collision.CollisionSettings`).
-        contacts: contact detection settings.
-        backend: QP backend.
+        settings: the retarget's settings (:class:`~treeik.retarget.settings.RetargetSettings`;
+            None: the defaults).
         progress: a progress bar on stderr for clips that take more than a couple of seconds.
-        keep_calibration: retarget a leading calibration pose too (by default its frames,
-            :func:`calibration_frames`, are left out; ``metrics["calibration_frames"]``
-            counts them and the result starts after them).
+        overrides: fields of ``settings`` for this call (``ticks_per_frame=2``,
+            ``collision="self"``, ...), checked like the settings. With ``keep_calibration``
+            off (the default) a leading calibration pose (:func:`calibration_frames`) is left
+            out; ``metrics["calibration_frames"]`` counts its frames and the result starts
+            after them.
+
+    Raises:
+        RetargetError: a bad setting, naming it (before anything is solved).
     """
+    s = settings_from(settings, overrides)
     robot_in = load_robot(model)
-    if not isinstance(ticks_per_frame, int) or isinstance(ticks_per_frame, bool):
-        raise RetargetError(
-            f"retarget setting ticks_per_frame must be an integer, got {ticks_per_frame!r}"
-        )
-    if not 1 <= ticks_per_frame <= 10:
-        raise RetargetError(
-            f"retarget setting ticks_per_frame must be 1 to 10, got {ticks_per_frame}"
-        )
-    base_speed = _positive("base_speed", base_speed)
-    base_angular_speed = _positive("base_angular_speed", base_angular_speed)
-    stance_cost = _positive("stance_cost", stance_cost)
-    if not isinstance(joint_speed, Mapping):  # a table is checked by the QP, per joint
-        joint_speed = _positive("joint_speed", joint_speed)
-    settings = contacts if contacts is not None else ContactSettings()
-    skipped = 0 if keep_calibration else calibration_frames(motion)
+    skipped = 0 if s.keep_calibration else calibration_frames(motion)
     if skipped:
         motion = motion.slice(float(motion.times[skipped]), None)
+    m = resolve_map(mapping, robot_in, motion.joint_names, motion.source)
+    robot = robot_with_points(robot_in, m)
+    clip = _prepare(motion, m, robot, s)
+    solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
+    run = _track(solver, robot, clip, s, motion, progress)
+    return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
+
+
+def resolve_map(
+    mapping: RetargetMap | str | Path | None, robot: RobotModel, joint_names: list[str], source: str
+) -> RetargetMap:
+    """The map given, read from its file, or (None) the bundled one for the clip's dialect and
+    this robot, else the automatic one (:mod:`treeik.retarget.automap`); checked against both."""
     if isinstance(mapping, RetargetMap):
         m = mapping
-    elif mapping is None:  # the bundled map, else the automatic one (treeik.retarget.automap)
-        m = default_map(robot_in, motion.joint_names, motion.source)
+    elif mapping is None:
+        m = default_map(robot, joint_names, source)
     else:
         m = load_map(mapping)
-    m.check(robot_in, motion.joint_names, motion.source)
-    robot = robot_with_points(robot_in, m)
+    m.check(robot, joint_names, source)
+    return m
 
+
+@dataclass
+class _Prepared:
+    """A clip's targets, scaled, grounded and planted (steps 2-3 of the module docstring)."""
+
+    q_rest: np.ndarray
+    al: Alignment
+    frames: list[str]
+    positions: np.ndarray  # (T, K, 3) the targets, planted feet held
+    scaled: np.ndarray  # (T, K, 3) before planting
+    rotations: np.ndarray  # (T, K, 3, 3)
+    oriented: np.ndarray  # (T, K) orientation weights
+    flags: np.ndarray  # (T, K) contacts
+    heights: np.ndarray  # (K,) planted heights
+    is_contact: np.ndarray  # (K,)
+    targets: _TargetStream
+
+
+def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettings) -> _Prepared:
+    """Scale and align, ground, detect and plant contacts, and the orientation targets."""
+    contact = s.contacts
+    assert contact is not None  # the settings' default
     q_rest = _rest_q(robot, m)
     al = align(motion, m, robot, q_rest)
     frames = point_frames(m)
@@ -315,14 +269,14 @@ def retarget(
         # The ground from the first contact point of each leg (the ankle, not the toe after it:
         # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
         lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
-        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], settings.percentile)
-        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, settings)
+        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], contact.percentile)
+        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, contact)
     else:
         # No feet mapped: put the lowest keypoint's lowest frame on the floor.
         positions[..., 2] -= float(positions[..., 2].min())
     scaled = positions.copy()
     if is_contact.any():
-        positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, settings.blend_s)
+        positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
         for c in lead:  # the knee above a moved ankle, back onto the robot's leg
             _bend_knee(positions, scaled, al.parents, c)
 
@@ -335,23 +289,43 @@ def retarget(
         use = wants & al.determined
         rotations[:, use] = al.rotations[:, use]
         oriented[:, use] = 1.0
-    blend = max(1, round(settings.blend_s * fps))
+    blend = max(1, round(contact.blend_s * fps))
     _level_planted(
         m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants, blend
     )
     # The stance cost fades in and out with the contact, so the QP's balance does not jump.
     boost = np.ones((T, K))
     for i in np.flatnonzero(is_contact):
-        boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+        boost[:, i] += (s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
     targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
-    solver = _new_solver(
-        robot, m, fps, q_rest, ticks_per_frame=ticks_per_frame, joint_speed=joint_speed,
-        base_speed=base_speed, base_angular_speed=base_angular_speed,
-        posture_cost=posture_cost, damping=damping, collision=collision, backend=backend,
-    )  # fmt: skip
+    return _Prepared(q_rest, al, frames, positions, scaled, rotations, oriented, flags, heights,
+                     is_contact, targets)  # fmt: skip
+
+
+@dataclass
+class _Run:
+    """The solve loop's output and timings."""
+
+    qpos: np.ndarray
+    first: IKResult | None  # the first frame's static solve (None: by frame ticks)
+    t_first: float  # [s] the first frame
+    solve_s: float  # [s] wall clock of the loop
+    solve_cpu_s: float  # [s] CPU time of this process
+
+
+def _track(
+    solver: QPSolver,
+    robot: RobotModel,
+    clip: _Prepared,
+    s: RetargetSettings,
+    motion: Motion,
+    progress: bool,
+) -> _Run:
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame."""
+    T, fps = motion.n_frames, motion.fps
     qpos = np.empty((T, robot.nq))
-    dt_tick = 1.0 / (fps * ticks_per_frame)
+    dt_tick = 1.0 / (fps * s.ticks_per_frame)
     bar = progress_bar(
         T,
         desc=f"retarget {Path(motion.source).name}",
@@ -361,43 +335,56 @@ def retarget(
     )
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        q, first = _first_frame(
-            solver, robot, al, targets, positions[0], rotations[0], oriented[0], collision, fps
-        )
+        q, first = first_frame(
+            solver, robot, clip.al, clip.targets.first(), clip.positions[0], clip.rotations[0],
+            clip.oriented[0], s.collision, fps,
+        )  # fmt: skip
         qpos[0] = q
         t_first = time.perf_counter() - t0
         # The other frames from the track's arrays: no target objects, checked once.
         solver.follow(
-            targets.track[1:], q, dt_tick, ticks_per_pose=ticks_per_frame, out=qpos[1:],
+            clip.targets.track[1:], q, dt_tick, ticks_per_pose=s.ticks_per_frame, out=qpos[1:],
             progress=bar.update,
         )  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
         bar.close()
+    return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
+
+
+def _result(
+    motion: Motion,
+    robot: RobotModel,
+    m: RetargetMap,
+    clip: _Prepared,
+    solver: QPSolver,
+    run: _Run,
+    skipped: int,
+    ticks_per_frame: int,
+) -> RetargetResult:
+    """Step 5: the metrics, and the result."""
+    T, fps = motion.n_frames, motion.fps
     speed_limits = _speed_limits(solver, robot)
-    metrics = compute_metrics(
-        robot=robot,
-        frames=frames,
+    aims = MetricTargets(
+        frames=clip.frames,
         names=[k.source for k in m.keypoints],
         targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
-        qpos=qpos,
-        fps=fps,
-        targets=positions,
-        scaled=scaled,
-        contacts=flags,
-        is_contact=is_contact,
-        heights=heights,
-        speed_limits=speed_limits,
-        collision_pairs=solver.collision_pairs,
+        targets=clip.positions,
+        scaled=clip.scaled,
+        contacts=clip.flags,
+        is_contact=clip.is_contact,
+        heights=clip.heights,
         source=motion.positions[:, [motion.index(k.source) for k in m.keypoints]],
     )
+    metrics = compute_metrics(robot, run.qpos, fps, aims, speed_limits, solver.collision_pairs)
     points = metrics.pop("_points")
+    solve_s, t_first = run.solve_s, run.t_first
     metrics.update(
         frames=T,
         calibration_frames=skipped,
         fps=fps,
-        keypoints=targets.count,
+        keypoints=clip.targets.count,
         ticks_per_frame=ticks_per_frame,
         solve_s=solve_s,
         frames_per_s=T / solve_s if solve_s > 0 else math.inf,
@@ -407,39 +394,28 @@ def retarget(
         track_s=solve_s - t_first,
         track_frames_per_s=(T - 1) / (solve_s - t_first) if T > 1 and solve_s > t_first else None,
         # CPU time of this process: on a shared machine, closer to what an idle core gives.
-        solve_cpu_s=solve_cpu_s,
-        frames_per_cpu_s=T / solve_cpu_s if solve_cpu_s > 0 else math.inf,
-        first_frame={
-            "static_solve": first is not None,
-            "converged": None if first is None else bool(first.converged),
-            # "best fit" (the usual end, a stall where the error stopped falling: a human's
-            # keypoints are rarely all reachable), "matched" (converged) or "frame ticks".
-            "result": "frame ticks"
-            if first is None
-            else ("matched" if first.converged else "best fit"),
-            "iterations": None if first is None else int(first.iterations),
-            "time_s": t_first,
-            "message": _first_frame_message(first),
-        },
+        solve_cpu_s=run.solve_cpu_s,
+        frames_per_cpu_s=T / run.solve_cpu_s if run.solve_cpu_s > 0 else math.inf,
+        first_frame=first_frame_info(run.first, t_first),
         failed_ticks=int(solver.failed_ticks),
         clipped_ticks=int(solver.clipped_ticks),
-        root_scale=al.root_scale,
+        root_scale=clip.al.root_scale,
         map=m.source,
         source=motion.source,
         orientation_targets=[
-            m.keypoints[i].source for i in np.flatnonzero(oriented.max(axis=0) > 0)
+            m.keypoints[i].source for i in np.flatnonzero(clip.oriented.max(axis=0) > 0)
         ],
     )
     return RetargetResult(
-        qpos=qpos,
+        qpos=run.qpos,
         fps=fps,
         joint_names=[j.name for j in robot.joints],
         frame_names=[k.frame for k in m.keypoints],
         source_names=[k.source for k in m.keypoints],
-        keypoints=positions,
+        keypoints=clip.positions,
         robot_points=points,
-        contacts=flags,
-        contact_keypoints=is_contact,
+        contacts=clip.flags,
+        contact_keypoints=clip.is_contact,
         metrics=metrics,
         model=robot,
         map=m,
@@ -449,119 +425,23 @@ def retarget(
 
 
 def _new_solver(
-    robot: RobotModel,
-    m: RetargetMap,
-    fps: float,
-    q_rest: np.ndarray,
-    *,
-    ticks_per_frame: int,
-    joint_speed: float | Mapping[str, float],
-    base_speed: float,
-    base_angular_speed: float,
-    posture_cost: float,
-    damping: float,
-    collision: Any,
-    backend: str,
+    robot: RobotModel, m: RetargetMap, fps: float, q_rest: np.ndarray, s: RetargetSettings
 ) -> QPSolver:
-    """The QP solver of a clip (the settings of :func:`retarget`)."""
+    """The QP solver of a clip at ``fps`` [Hz] with settings ``s``."""
     return QPSolver(
         robot,
-        backend=backend,
+        backend=s.backend,
         dt=1.0 / fps,
-        posture_cost=posture_cost,
+        posture_cost=s.posture_cost,
         posture=q_rest,
-        damping=damping,
-        velocity_limits=joint_speed,
-        free_linear_velocity=base_speed,
-        free_angular_velocity=base_angular_speed,
+        damping=s.damping,
+        velocity_limits=s.joint_speed,
+        free_linear_velocity=s.base_speed,
+        free_angular_velocity=s.base_angular_speed,
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
-        collision=_collision_settings(collision, robot, m, 1.0 / (fps * ticks_per_frame)),
+        collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
     )
-
-
-def _first_frame(
-    solver: QPSolver,
-    robot: RobotModel,
-    al: Alignment,
-    targets: _TargetStream,
-    position: np.ndarray,
-    rotation: np.ndarray,
-    oriented: np.ndarray,
-    collision: Any,
-    fps: float,
-) -> tuple[np.ndarray, IKResult | None]:
-    """The first frame's q (step 4 of the module docstring) and its static solve (None with
-    the collision limit)."""
-    first_targets = targets.first()
-    q_start = _start_q(robot, al, position, rotation, oriented)
-    if collision is not None:
-        q_start = _collision_free_start(robot, q_start)
-    if collision is None:
-        first = solver.solve(
-            first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
-        )
-        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
-    else:
-        # The collision limit is a linearisation: it holds for small steps only, so the
-        # first frame is reached by frame-length ticks instead of 1 s static steps.
-        first = None
-        q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
-    return q, first
-
-
-def _first_frame_message(first: IKResult | None) -> str:
-    """What the first frame's static solve did, in words that fit a retarget: a human's
-    keypoints are rarely all reachable at once, so its usual end is a stall at the best fit
-    (the error stopped falling), not a failure; the solver's own words follow."""
-    if first is None:
-        return "reached by frame ticks (collision limit on)"
-    if first.converged:
-        return f"matched every keypoint target: {first.message}"
-    if "stalled" in first.message:
-        return (
-            "best fit (the usual start: the keypoints are not all reachable at once, and the "
-            f"solve stopped where its error stopped falling); the solver: {first.message}"
-        )
-    return f"best fit so far (the solve stopped early); the solver: {first.message}"
-
-
-def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
-    """``q`` with the joint angles of the robot's home pose (its floating bases kept).
-
-    The QP solver chooses the collision pairs at home, each outside ``minimum_distance``
-    there; the map's rest pose need not be (the bundled humanoid's hanging forearms touch
-    its pelvis at qpos0). A tick may not bring a pair that is already too close closer
-    still, so from the rest pose the robot stood frozen for the clip's first 20 frames and
-    then caught up at its speed limits (measured on the 2 s CMU walk).
-    """
-    lo, hi = robot.lower_upper()
-    out = np.clip(robot.home_q(), lo, hi)
-    for j in robot.joints:
-        if j.type == "free":
-            out[j.qpos_adr : j.qpos_adr + 7] = q[j.qpos_adr : j.qpos_adr + 7]
-    return out
-
-
-def _settle(
-    solver: QPSolver,
-    q: np.ndarray,
-    targets: list[Target],
-    dt: float,
-    max_ticks: int = 0,
-) -> np.ndarray:
-    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
-
-    The static solve ends at its best iterate without the posture task's pull; the frame
-    ticks keep it, so without this the first ticks would still be converging (a jump).
-    """
-    for _ in range(max_ticks or SETTLE_MAX_TICKS):
-        q_next = solver.step(q, targets, dt)
-        moved = float(np.abs(q_next - q).max())
-        q = q_next
-        if moved < SETTLE_TOL:
-            break
-    return q
 
 
 def _leg_lengths(scaled: np.ndarray, parents: np.ndarray, c: int) -> tuple[float, float]:
@@ -607,96 +487,6 @@ def _bend_knee(
     w[ok] /= n[ok, None]
     knee = A + a[:, None] * u + r[:, None] * w
     positions[ok, k] = knee[ok]
-
-
-def _collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: float) -> Any:
-    """``"self"``: the pairs a retargeted human motion brings close, with a detection distance
-    that a frame's motion cannot jump over and a gain read per tick of ``dt`` [s]; any other
-    setting as given.
-
-    The pairs are those of ``"self"`` (:func:`~treeik.solvers.collision.select_pairs` at the
-    home pose) between an arm below the elbow (the bodies of the keypoints on ``*ForeArm``
-    and ``*Hand`` and their subtrees) and the trunk and thighs (the bodies of ``Hips``,
-    ``Spine*`` and ``*UpLeg``, and the bodies between hips and spine), where hands pass
-    closest to the body. Limbs against limbs of the other side and the feet are left out:
-    on the walks measured they stay farther apart than the detection distance or slide past
-    each other, and each watched pair costs its distance and Jacobian on every QP. A map
-    without these joints gets every ``"self"`` pair.
-
-    At 15 rad/s a 0.3 m forearm moves ~4 cm in a 120 Hz frame: a pair farther apart than the
-    limit's detection distance at the start of a tick is not watched during it, so the
-    distance must exceed a frame's motion (0.15 m here; mink's default is 0.05 m).
-
-    mink's ``CollisionAvoidanceLimit`` (1.3) bounds a pair's approach by ``gain · gap / dt``
-    on a row of the displacement Δq, so a gain g lets a tick close g/dt times the gap (102×
-    at 120 Hz with mink's 0.85): the linearised limit then held only at contact, ticks ended
-    up to 25 mm inside, and the step guard split a third of the frames into up to 8 QPs
-    (3.5 QPs per frame measured on gymnasium's humanoid). A gain of 0.85 · dt makes each tick
-    close at most 85% of the gap, as the gain means: no tick was split on the same walk.
-    """
-    if collision != "self":
-        return collision
-    settings = CollisionSettings(
-        detection_distance=COLLISION_DETECTION_M, gain=COLLISION_GAP_PER_TICK * min(dt, 1.0)
-    )
-    mj = robot.mj
-    arms, trunk = set(), set()
-    for k in m.keypoints:
-        body = _body(robot, k.frame)
-        if k.source.endswith(("ForeArm", "Hand")):
-            arms.add(body)
-        elif k.source == "Hips" or k.source.startswith("Spine") or k.source.endswith("UpLeg"):
-            trunk.add(body)
-    hips = [_body(robot, k.frame) for k in m.keypoints if k.source == "Hips"]
-    for k in m.keypoints:  # the bodies between the hips and each spine keypoint
-        if k.source.startswith("Spine") and hips:
-            trunk.update(_between(mj, hips[0], _body(robot, k.frame)))
-    arm_geoms = {g for g in range(mj.ngeom) if _under(mj, int(mj.geom_bodyid[g]), arms)}
-    trunk_geoms = {g for g in range(mj.ngeom) if int(mj.geom_bodyid[g]) in trunk}
-    if not arm_geoms or not trunk_geoms:
-        return settings
-    home = np.clip(robot.home_q(), *robot.lower_upper())
-    chosen = select_pairs(robot, settings, home)
-    named = []
-    for (a, b), names in zip(chosen.pairs, chosen.names, strict=True):
-        crosses = (a in arm_geoms and b in trunk_geoms) or (b in arm_geoms and a in trunk_geoms)
-        if crosses and mj.geom(a).name and mj.geom(b).name:
-            named.append(names)
-    if not named:
-        return settings
-    return replace(settings, pairs=named)
-
-
-def _body(robot: RobotModel, spec: str) -> int:
-    """The body a frame (site, body or geom) moves with."""
-    fr, mj = robot.frame(spec), robot.mj
-    if fr.kind == "body":
-        return fr.id
-    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
-
-
-def _under(mj: Any, body: int, roots: set[int]) -> bool:
-    """``body`` is one of ``roots`` or below one of them."""
-    while body > 0:
-        if body in roots:
-            return True
-        body = int(mj.body_parentid[body])
-    return False
-
-
-def _between(mj: Any, a: int, b: int) -> set[int]:
-    """The bodies on the tree path from body ``a`` to body ``b`` (both included)."""
-    up_a, x = [a], a
-    while x > 0:
-        x = int(mj.body_parentid[x])
-        up_a.append(x)
-    path, x = {b}, b
-    while x not in up_a:
-        x = int(mj.body_parentid[x])
-        path.add(x)
-    path.update(up_a[: up_a.index(x) + 1])
-    path.discard(0)
-    return path
 
 
 def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:

@@ -48,7 +48,7 @@ import os
 import shutil
 import time
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,7 +61,6 @@ from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames, robot_points
-from treeik.retarget.automap import default_map
 from treeik.retarget.bvh import BVHStream, open_bvh_stream
 from treeik.retarget.contacts import (
     ContactSettings,
@@ -71,24 +70,27 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
-from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
-from treeik.retarget.metrics import LIMIT_TOL, SPEED_TOL, joint_speeds
+from treeik.retarget.first_frame import first_frame, first_frame_info
+from treeik.retarget.mapping import RetargetMap, robot_with_points
+from treeik.retarget.metrics import LIMIT_TOL, SPEED_TOL, MetricTargets, joint_speeds
 from treeik.retarget.pipeline import (
-    DEFAULT_JOINT_SPEED,
-    RetargetError,
     _bend_knee,
-    _first_frame,
-    _first_frame_message,
     _leg_lengths,
     _level_planted,
     _new_solver,
-    _positive,
     _rest_q,
     _speed_limits,
     _TargetStream,
     calibration_from_jumps,
     frame_jumps,
     load_robot,
+    resolve_map,
+)
+from treeik.retarget.settings import (
+    RetargetError,
+    RetargetSettings,
+    positive_setting,
+    settings_from,
 )
 from treeik.runner import PROGRESS_AFTER_S
 
@@ -192,29 +194,20 @@ def retarget_stream(
     model: RobotModel | str | Path,
     out_dir: str | Path,
     mapping: RetargetMap | str | Path | None = None,
+    settings: RetargetSettings | None = None,
     *,
     chunk_s: float = CHUNK_S,
     unit: str | None = None,
-    ticks_per_frame: int = 1,
-    joint_speed: float | Mapping[str, float] = DEFAULT_JOINT_SPEED,
-    base_speed: float = 5.0,
-    base_angular_speed: float = 15.0,
-    posture_cost: float = 1e-2,
-    stance_cost: float = 10.0,
-    damping: float = 1e-3,
-    collision: Any = None,
-    contacts: ContactSettings | None = None,
-    backend: str = "daqp",
     progress: bool = False,
-    keep_calibration: bool = False,
     stop_after: int | None = None,
+    **overrides: Any,
 ) -> dict[str, Any]:
     """Retarget the BVH clip ``path`` chunk by chunk into ``out_dir`` (module docstring).
 
-    The settings are :func:`~treeik.retarget.pipeline.retarget`'s; ``chunk_s`` [s] is the
-    chunk length and ``unit`` the BVH unit (default: detected). ``stop_after``: return after
-    that many chunks of this call without writing the outputs (a test's interrupted run).
-    Returns the metrics, or None when stopped early.
+    ``settings`` and ``overrides`` are :func:`~treeik.retarget.pipeline.retarget`'s;
+    ``chunk_s`` [s] is the chunk length and ``unit`` the BVH unit (default: detected).
+    ``stop_after``: return after that many chunks of this call without writing the outputs (a
+    test's interrupted run). Returns the metrics, or None when stopped early.
 
     Raises:
         RetargetError: a bad setting; MotionError: a bad file (before anything is solved).
@@ -222,39 +215,19 @@ def retarget_stream(
     path, out = Path(path), Path(out_dir)
     if out.exists() and not out.is_dir():
         raise TreeikError(f"{out}: output path exists and is not a folder")
-    chunk_s = _positive("chunk_s", chunk_s)
-    if not isinstance(ticks_per_frame, int) or not 1 <= ticks_per_frame <= 10:
-        raise RetargetError(
-            f"retarget setting ticks_per_frame must be 1 to 10, got {ticks_per_frame!r}"
-        )
-    base_speed = _positive("base_speed", base_speed)
-    base_angular_speed = _positive("base_angular_speed", base_angular_speed)
-    stance_cost = _positive("stance_cost", stance_cost)
-    if not isinstance(joint_speed, Mapping):
-        joint_speed = _positive("joint_speed", joint_speed)
-    settings = contacts if contacts is not None else ContactSettings()
+    chunk_s = positive_setting("chunk_s", chunk_s)
+    s = settings_from(settings, overrides)
+    contact = s.contacts
+    assert contact is not None  # the settings' default
     src = open_bvh_stream(path, unit=unit)
     fps = src.fps
     N = max(MIN_CHUNK_FRAMES, round(chunk_s * fps))
     robot_in = load_robot(model)
     names = [j.name for j in src.joints]
-    if isinstance(mapping, RetargetMap):
-        m = mapping
-    elif mapping is None:
-        m = default_map(robot_in, names, str(path))
-    else:
-        m = load_map(mapping)
-    m.check(robot_in, names, str(path))
+    m = resolve_map(mapping, robot_in, names, str(path))
     robot = robot_with_points(robot_in, m)
 
-    job = _job(path, model, mapping, {
-        "chunk_frames": N, "unit": unit, "ticks_per_frame": ticks_per_frame,
-        "joint_speed": dict(joint_speed) if isinstance(joint_speed, Mapping) else joint_speed,
-        "base_speed": base_speed, "base_angular_speed": base_angular_speed,
-        "posture_cost": posture_cost, "stance_cost": stance_cost, "damping": damping,
-        "collision": repr(collision), "contacts": repr(settings), "backend": backend,
-        "keep_calibration": keep_calibration,
-    })  # fmt: skip
+    job = _job(path, model, mapping, {"chunk_frames": N, "unit": unit, **s.to_dict()})
     work = work_dir(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if (work / "job.json").is_file():
@@ -282,7 +255,7 @@ def retarget_stream(
     K = len(frames)
     is_contact = np.array([k.contact for k in m.keypoints])
     wants = np.array([k.orientation_cost > 0 for k in m.keypoints])
-    blend = max(1, round(settings.blend_s * fps))
+    blend = max(1, round(contact.blend_s * fps))
     al0 = align(clip.motion(0, 1), m, robot, q_rest)  # the clip-wide constants of the alignment
     if K > 1 and (al0.parents < 0).all():
         raise RetargetError(
@@ -294,8 +267,8 @@ def retarget_stream(
         heights[ci] = planted_heights(
             robot, [frames[i] for i in ci], al0.rest_points[ci, 2], q_rest
         )
-    plan = _plan(clip, m, robot, q_rest, al0, is_contact, wants, heights, settings, fps, blend,
-                 keep_calibration)  # fmt: skip
+    plan = _plan(clip, m, robot, q_rest, al0, is_contact, wants, heights, contact, fps, blend,
+                 s.keep_calibration)  # fmt: skip
     T = plan.T
     starts = list(range(0, T, N))
     if T - starts[-1] < MIN_CHUNK_FRAMES and len(starts) > 1:
@@ -304,13 +277,8 @@ def retarget_stream(
 
     journal = work / "journal.txt"
     done_n = len(journal.read_text(encoding="utf-8").split()) if journal.is_file() else 0
-    solver = _new_solver(
-        robot, m, fps, q_rest, ticks_per_frame=ticks_per_frame, joint_speed=joint_speed,
-        base_speed=base_speed, base_angular_speed=base_angular_speed,
-        posture_cost=posture_cost, damping=damping, collision=collision, backend=backend,
-    )  # fmt: skip
+    solver = _new_solver(robot, m, fps, q_rest, s)
     speed_limits = _speed_limits(solver, robot)
-    dt_tick = 1.0 / (fps * ticks_per_frame)
     tail = None
     if done_n:
         with np.load(work / f"chunk_{done_n - 1:05d}.npz") as last:
@@ -320,23 +288,21 @@ def retarget_stream(
     bar = progress_bar(T, desc=f"retarget {path.name}", unit="frame", enabled=progress,
                        delay=PROGRESS_AFTER_S)  # fmt: skip
     bar.update(bounds[done_n][0] if done_n < len(bounds) else T)
+    chunks = _Chunks(clip, plan, m, robot, al0, q_rest, frames, wants, s, blend, fps, solver,
+                     heights, is_contact, speed_limits, work, bar)  # fmt: skip
     try:
         for j in range(done_n, len(bounds)):
             if stop_after is not None and j - done_n >= stop_after:
                 return None  # type: ignore[return-value]
-            a, b = bounds[j]
-            tail = _solve_chunk(
-                j, a, b, clip, plan, m, robot, al0, q_rest, frames, wants, stance_cost, blend,
-                fps, solver, dt_tick, ticks_per_frame, collision, tail, heights, is_contact,
-                speed_limits, work, bar,
-            )  # fmt: skip
+            tail = _solve_chunk(chunks, j, *bounds[j], tail)
             with open(journal, "a", encoding="utf-8") as fh:
                 fh.write(f"{j}\n")
                 fh.flush()
                 os.fsync(fh.fileno())
     finally:
         bar.close()
-    metrics = _assemble(work, out, bounds, m, robot, plan, fps, ticks_per_frame, al0, path, done_n)
+    metrics = _assemble(work, out, bounds, m, robot, plan, fps, s.ticks_per_frame, al0, path,
+                        done_n)  # fmt: skip
     shutil.rmtree(work, ignore_errors=True)
     return metrics
 
@@ -432,17 +398,45 @@ def _orientations(
     return rotations, oriented
 
 
-def _solve_chunk(
-    j: int, a: int, b: int, clip: _Clip, plan: _Plan, m: RetargetMap, robot: RobotModel,
-    al0: Any, q_rest: np.ndarray, frames: list[str], wants: np.ndarray, stance_cost: float,
-    blend: int, fps: float, solver: Any, dt_tick: float, ticks: int, collision: Any,
-    tail: np.ndarray | None, heights: np.ndarray, is_contact: np.ndarray,
-    speed_limits: np.ndarray, work: Path, bar: Any,
-) -> np.ndarray:  # fmt: skip
+@dataclass
+class _Chunks:
+    """What every chunk's solve shares: the clip, its plan, the robot, the solver."""
+
+    clip: _Clip
+    plan: _Plan
+    m: RetargetMap
+    robot: RobotModel
+    al0: Any
+    q_rest: np.ndarray
+    frames: list[str]
+    wants: np.ndarray
+    s: RetargetSettings
+    blend: int
+    fps: float
+    solver: Any
+    heights: np.ndarray
+    is_contact: np.ndarray
+    speed_limits: np.ndarray
+    work: Path
+    bar: Any
+
+
+def _solve_chunk(ch: _Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> np.ndarray:
     """Targets, solve and figures of frames ``[a, b)``; writes ``chunk_j.npz``; its last 3 q."""
+    plan, m, robot, blend, fps, solver, bar = (
+        ch.plan,
+        ch.m,
+        ch.robot,
+        ch.blend,
+        ch.fps,
+        ch.solver,
+        ch.bar,
+    )
+    ticks, is_contact = ch.s.ticks_per_frame, ch.is_contact
+    dt_tick = 1.0 / (fps * ticks)
     T, skip = plan.T, plan.skip
     lo, hi = max(0, a - blend), min(T, b + blend)
-    al = align(clip.motion(skip + lo, skip + hi), m, robot, q_rest)
+    al = align(ch.clip.motion(skip + lo, skip + hi), m, robot, ch.q_rest)
     ci = np.flatnonzero(is_contact)
     positions = al.positions.copy()
     positions[..., 2] += plan.shift
@@ -452,20 +446,20 @@ def _solve_chunk(
         positions[:, ci] = plan.planted[lo:hi]
         for c, L in plan.lengths.items():
             _bend_knee(positions, scaled, al.parents, c, L)
-    rotations, oriented = _orientations(m, al, wants, positions, al.rotations, flags, blend)
+    rotations, oriented = _orientations(m, al, ch.wants, positions, al.rotations, flags, blend)
     boost = np.ones(positions.shape[:2])
     for i in ci:
-        boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+        boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
     i0, i1 = a - lo, b - lo
-    targets = _TargetStream(robot, m, frames, positions[i0:i1], rotations[i0:i1],
+    targets = _TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
                             oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
     qpos = np.empty((b - a, robot.nq))
     t0, c0 = time.perf_counter(), time.process_time()
     first = None
     t_first = 0.0
     if j == 0:
-        q, first = _first_frame(solver, robot, al, targets, positions[i0], rotations[i0],
-                                oriented[i0], collision, fps)  # fmt: skip
+        q, first = first_frame(solver, robot, al, targets.first(), positions[i0], rotations[i0],
+                                oriented[i0], ch.s.collision, fps)  # fmt: skip
         qpos[0] = q
         t_first = time.perf_counter() - t0
         solver.follow(targets.track[1:], q, dt_tick, ticks_per_pose=ticks, out=qpos[1:],
@@ -477,21 +471,18 @@ def _solve_chunk(
     solve_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     rows = (b - a) - (1 if j == 0 else 0)
     bar.update((b - a) - rows // 64 * 64)  # follow reported every 64 rows
-    stats = _chunk_figures(robot, frames, m, qpos, tail, fps, positions[i0:i1], scaled[i0:i1],
-                           plan.flags[a:b], is_contact, heights, speed_limits, j == 0)  # fmt: skip
+    aims = MetricTargets(
+        frames=ch.frames, names=[k.source for k in m.keypoints],
+        targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
+        targets=positions[i0:i1], scaled=scaled[i0:i1], contacts=plan.flags[a:b],
+        is_contact=is_contact, heights=ch.heights,
+    )  # fmt: skip
+    stats = _chunk_figures(robot, qpos, tail, fps, aims, ch.speed_limits, j == 0)
     info = {
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
-        "keypoints": targets.count,
-        "first": None if j else {
-            "static_solve": first is not None,
-            "converged": None if first is None else bool(first.converged),
-            "result": "frame ticks" if first is None
-            else ("matched" if first.converged else "best fit"),
-            "iterations": None if first is None else int(first.iterations),
-            "time_s": t_first, "message": _first_frame_message(first),
-        },
+        "keypoints": targets.count, "first": None if j else first_frame_info(first, t_first),
     }  # fmt: skip
-    tmp = work / f".chunk_{j:05d}.npz"
+    tmp = ch.work / f".chunk_{j:05d}.npz"
     with open(tmp, "wb") as fh:
         np.savez(
             fh, qpos=qpos, keypoints=positions[i0:i1], robot_points=stats.pop("_points"),
@@ -500,23 +491,23 @@ def _solve_chunk(
         )  # fmt: skip
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, work / f"chunk_{j:05d}.npz")
+    os.replace(tmp, ch.work / f"chunk_{j:05d}.npz")
     prev = tail if tail is not None else np.zeros((0, robot.nq))
     return np.concatenate([prev, qpos])[-3:]
 
 
 def _chunk_figures(
-    robot: RobotModel, frames: list[str], m: RetargetMap, qpos: np.ndarray,
-    tail: np.ndarray | None, fps: float, targets: np.ndarray, scaled: np.ndarray,
-    flags: np.ndarray, is_contact: np.ndarray, heights: np.ndarray,
-    speed_limits: np.ndarray, first: bool,
+    robot: RobotModel, qpos: np.ndarray, tail: np.ndarray | None, fps: float,
+    aims: MetricTargets, speed_limits: np.ndarray, first: bool,
 ) -> dict[str, Any]:  # fmt: skip
-    """Sums, counts and maxima of one chunk (see :func:`_combine`), ``_points`` its robot points."""
+    """Sums, counts and maxima of one chunk (see :func:`_combine`), ``_points`` its robot points;
+    ``tail``: the last q before the chunk (speeds and jerk across its start)."""
+    frames, targeted, targets, scaled = aims.frames, aims.targeted, aims.targets, aims.scaled
+    flags, is_contact, heights = aims.contacts, aims.is_contact, aims.heights
     import mujoco
 
     data = mujoco.MjData(robot.mj)
     points = np.array([robot_points(robot, frames, q, data)[0] for q in qpos])
-    targeted = np.array([k.position_cost > 0 for k in m.keypoints])
     err = np.linalg.norm(points - targets, axis=-1)[:, targeted]
     err_s = np.linalg.norm(points - scaled, axis=-1)[:, targeted]
     ci = np.flatnonzero(is_contact)

@@ -1,0 +1,161 @@
+"""The first frame of a retarget: the start pose, the static solve, the settling ticks.
+
+The first frame is solved statically to convergence from the rest pose, carried to the first
+frame's root (:func:`start_q`), then settled by frame ticks (:func:`_settle`); with the
+collision limit, it is reached by frame ticks from the home pose's joint angles, where its
+pairs were chosen clear (:func:`_collision_free_start`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
+from treeik.retarget.align import Alignment
+from treeik.solvers.base import IKResult, Target
+from treeik.solvers.qp import QPSolver
+
+__all__ = ["first_frame", "first_frame_info", "first_frame_message", "start_q"]
+
+#: Iteration limit and tolerance [m], [rad] of the first frame's static solve.
+FIRST_FRAME_MAX_ITER = 300
+FIRST_FRAME_TOL = 1e-6
+#: The first frame's settling ticks: at most this many, each this many frame times long,
+#: until no coordinate moves more than SETTLE_TOL [rad] or [m].
+SETTLE_MAX_TICKS = 60
+SETTLE_DT_FRAMES = 10
+SETTLE_TOL = 1e-5
+#: With the collision limit, the first frame is reached by at most this many frame ticks.
+COLLISION_SETTLE_TICKS = 600
+
+
+def start_q(
+    robot: RobotModel,
+    al: Alignment,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    oriented: np.ndarray,
+) -> np.ndarray:
+    """The rest pose with its floating base carried so the root point meets its first target.
+
+    ``position`` ``(K, 3)`` and ``rotation`` ``(K, 3, 3)`` are the first frame's keypoint
+    targets; the rest orientation is kept unless the root keypoint is ``oriented``.
+    """
+    q = al.q_rest.copy()
+    free = [j for j in robot.joints if j.type == "free"]
+    roots = np.flatnonzero(al.parents < 0)
+    if not free or roots.size == 0:
+        return q
+    a, r = free[0].qpos_adr, int(roots[0])
+    R_base = wxyz_to_rotation(q[a + 3 : a + 7])
+    R_pt = al.rest_rotations[r]
+    R_goal = rotation[r] if oriented[r] > 0 else R_pt
+    turn = R_goal @ R_pt.T  # the base turns with the root point
+    q[a : a + 3] = position[r] + turn @ (q[a : a + 3] - al.rest_points[r])
+    quat = rotation_to_wxyz(turn @ R_base)
+    q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
+    return q
+
+
+def first_frame(
+    solver: QPSolver,
+    robot: RobotModel,
+    al: Alignment,
+    first_targets: list[Target],
+    position: np.ndarray,
+    rotation: np.ndarray,
+    oriented: np.ndarray,
+    collision: Any,
+    fps: float,
+) -> tuple[np.ndarray, IKResult | None]:
+    """The first frame's q and its static solve (None with the collision limit).
+
+    ``first_targets``: the first frame's targets; ``position`` ``(K, 3)``, ``rotation``
+    ``(K, 3, 3)`` and ``oriented`` ``(K,)`` its keypoint targets (:func:`start_q`).
+    """
+    q_start = start_q(robot, al, position, rotation, oriented)
+    if collision is not None:
+        q_start = _collision_free_start(robot, q_start)
+    if collision is None:
+        first = solver.solve(
+            first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
+        )
+        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+    else:
+        # The collision limit is a linearisation: it holds for small steps only, so the
+        # first frame is reached by frame-length ticks instead of 1 s static steps.
+        first = None
+        q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
+    return q, first
+
+
+def first_frame_message(first: IKResult | None) -> str:
+    """What the first frame's static solve did, in words that fit a retarget: a human's
+    keypoints are rarely all reachable at once, so its usual end is a stall at the best fit
+    (the error stopped falling), not a failure; the solver's own words follow."""
+    if first is None:
+        return "reached by frame ticks (collision limit on)"
+    if first.converged:
+        return f"matched every keypoint target: {first.message}"
+    if "stalled" in first.message:
+        return (
+            "best fit (the usual start: the keypoints are not all reachable at once, and the "
+            f"solve stopped where its error stopped falling); the solver: {first.message}"
+        )
+    return f"best fit so far (the solve stopped early); the solver: {first.message}"
+
+
+def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+    """``q`` with the joint angles of the robot's home pose (its floating bases kept).
+
+    The QP solver chooses the collision pairs at home, each outside ``minimum_distance``
+    there; the map's rest pose need not be (the bundled humanoid's hanging forearms touch
+    its pelvis at qpos0). A tick may not bring a pair that is already too close closer
+    still, so from the rest pose the robot stood frozen for the clip's first 20 frames and
+    then caught up at its speed limits (measured on the 2 s CMU walk).
+    """
+    lo, hi = robot.lower_upper()
+    out = np.clip(robot.home_q(), lo, hi)
+    for j in robot.joints:
+        if j.type == "free":
+            out[j.qpos_adr : j.qpos_adr + 7] = q[j.qpos_adr : j.qpos_adr + 7]
+    return out
+
+
+def _settle(
+    solver: QPSolver,
+    q: np.ndarray,
+    targets: list[Target],
+    dt: float,
+    max_ticks: int = 0,
+) -> np.ndarray:
+    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
+
+    The static solve ends at its best iterate without the posture task's pull; the frame
+    ticks keep it, so without this the first ticks would still be converging (a jump).
+    """
+    for _ in range(max_ticks or SETTLE_MAX_TICKS):
+        q_next = solver.step(q, targets, dt)
+        moved = float(np.abs(q_next - q).max())
+        q = q_next
+        if moved < SETTLE_TOL:
+            break
+    return q
+
+
+def first_frame_info(first: IKResult | None, t_first: float) -> dict[str, Any]:
+    """``metrics["first_frame"]``: how the first frame was reached."""
+    return {
+        "static_solve": first is not None,
+        "converged": None if first is None else bool(first.converged),
+        # "best fit" (the usual end, a stall where the error stopped falling: a human's
+        # keypoints are rarely all reachable), "matched" (converged) or "frame ticks".
+        "result": "frame ticks"
+        if first is None
+        else ("matched" if first.converged else "best fit"),
+        "iterations": None if first is None else int(first.iterations),
+        "time_s": t_first,
+        "message": first_frame_message(first),
+    }
