@@ -160,7 +160,7 @@ def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     assert all((a in arm) != (b in arm) for a, b in res.collision_pairs)
     assert {g for pair in res.collision_pairs for g in pair} == set(arm) | set(trunk)
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
-    # With mink's gain read per tick (0.85 · dt, see pipeline._collision_settings) no pair
+    # With mink's gain read per tick (0.85 · dt, see self_collision.collision_settings) no pair
     # ends a frame inside: 9.7 mm measured at a 10 mm minimum distance (mink's gain 0.85
     # read per second let a hand sink 41 mm into a thigh, before the step guard).
     assert 0.009 < m["collision_min_distance_m"] < 0.1
