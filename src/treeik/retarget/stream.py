@@ -61,7 +61,7 @@ from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames, robot_points
-from treeik.retarget.bvh import BVHStream, open_bvh_stream
+from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import (
     ContactSettings,
     detect,
@@ -92,6 +92,7 @@ from treeik.retarget.settings import (
     positive_setting,
     settings_from,
 )
+from treeik.retarget.sources import open_stream
 from treeik.runner import PROGRESS_AFTER_S
 
 __all__ = ["CHUNK_S", "LEFT_OUT", "STREAM_METRICS", "retarget_stream", "work_dir"]
@@ -219,7 +220,7 @@ def retarget_stream(
     s = settings_from(settings, overrides)
     contact = s.contacts
     assert contact is not None  # the settings' default
-    src = open_bvh_stream(path, unit=unit)
+    src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
     fps = src.fps
     N = max(MIN_CHUNK_FRAMES, round(chunk_s * fps))
     robot_in = load_robot(model)
