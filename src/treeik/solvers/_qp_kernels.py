@@ -1,14 +1,16 @@
-"""The QP's per-tick terms as plain loops: one source, run by Python or compiled by Numba.
+"""The QP's hot terms as plain loops: one source, run by Python or compiled by Numba.
 
-:func:`assemble` fills mink's objective (H, c) and the box bounds of one tick from the arrays
-of a ``mujoco.MjData`` after ``mj_kinematics`` + ``mj_comPos``: for every frame task mink's
-``FrameTask`` error e = log(T_frame⁻¹ T_target) ([v; ω], body frame) and Jacobian
-−J_log(T_target⁻¹ T_frame) · Ad(R_frameᵀ) · J_world, the frame's world-aligned Jacobian built
-from ``cdof`` as ``mj_jac`` builds it; the posture and CoM terms; and the intersection of the
-configuration and velocity limits. The SE(3) functions follow Solà, Deray and Atchuthan, "A
-micro Lie theory for state estimation in robotics" (2018): the log (eq. 173), the SO(3) left
-Jacobian inverse (eq. 146) and the Q block of the SE(3) Jacobian (eq. 180), with mink's small-
-angle branches (threshold 1e-10), so Δq equals stock mink's to rounding.
+:func:`frame_objective` (the frames term, :mod:`treeik.solvers.terms.frames`) adds mink's
+objective (H, c) of one tick, and :func:`joint_boxes` (:mod:`treeik.solvers.terms.boxes`)
+its box bounds, from the arrays of a ``mujoco.MjData`` after ``mj_kinematics`` +
+``mj_comPos``: for every frame task mink's ``FrameTask`` error e = log(T_frame⁻¹ T_target)
+([v; ω], body frame) and Jacobian −J_log(T_target⁻¹ T_frame) · Ad(R_frameᵀ) · J_world, the
+frame's world-aligned Jacobian built from ``cdof`` as ``mj_jac`` builds it; the posture and
+CoM terms; and the intersection of the configuration and velocity limits. The SE(3)
+functions follow Solà, Deray and Atchuthan, "A micro Lie theory for state estimation in
+robotics" (2018): the log (eq. 173), the SO(3) left Jacobian inverse (eq. 146) and the Q
+block of the SE(3) Jacobian (eq. 180), with mink's small-angle branches (threshold 1e-10),
+so Δq equals stock mink's to rounding.
 
 Everything here is Numba-compilable (no Python objects, no BLAS) and also plain Python, which
 runs it until a process has spent :data:`treeik.solvers.jit.PYTHON_BUDGET_S` in it (see
@@ -259,8 +261,7 @@ def frame_jacobian(
     return count
 
 
-def assemble(
-    q: np.ndarray,
+def frame_objective(
     # frames: kind (SITE/BODY/GEOM), id, body, target (n, 7) and weights (n, 6)
     kinds: np.ndarray,
     ids: np.ndarray,
@@ -295,29 +296,18 @@ def assemble(
     post_err: np.ndarray,
     post_gain: float,
     damping: float,
-    # box: velocity step per DoF (INF: none), limits per DoF (±inf: none), their qpos address
-    vstep: np.ndarray,
-    cfg_lo: np.ndarray,
-    cfg_hi: np.ndarray,
-    dof_qadr: np.ndarray,
-    limit_gain: float,
-    # free joints: body ids (G rows Rᵀ at their linear DoFs)
-    free_bodies: np.ndarray,
-    free_adr: np.ndarray,
     # outputs
     W: np.ndarray,
     neg_we: np.ndarray,
     H: np.ndarray,
     c: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
-    G_free: np.ndarray,
     err_out: np.ndarray,
 ) -> float:
-    """Fill H, c, lb, ub and G_free of one tick; returns the tasks' Levenberg–Marquardt μ.
+    """Add the frame, CoM and posture tasks and the damping to H and c; returns the frame
+    and CoM tasks' Levenberg–Marquardt μ (the frames term of the QP, one compiled pass).
 
     Rows of W are the weighted task Jacobians and neg_we minus the weighted errors (the
-    frames', then the CoM's): H = WᵀW + diag(damping + posture weight²), c = WᵀΔ + posture.
+    frames', then the CoM's): H += WᵀW + diag(damping + posture weight²), c += WᵀΔ + posture.
     ``err_out`` (n, 6) receives each frame's error e.
     """
     nv = c.shape[0]
@@ -328,8 +318,6 @@ def assemble(
     R = np.empty((3, 3))
     local = np.empty(6)
     mu = 0.0
-    H[:, :] = 0.0
-    c[:] = 0.0
     for f in range(n):
         k, i = kinds[f], ids[f]
         if k == SITE:
@@ -419,21 +407,32 @@ def assemble(
         H[a, a] += damping + post_w2[a]
         if post_on:
             c[a] += post_w2[a] * post_err[a] * post_gain
-    # Box: the configuration limit's share of the distance left, within the velocity step.
-    for d in range(nv):
-        qd = q[dof_qadr[d]] if dof_qadr[d] >= 0 else 0.0
-        ub[d] = min(vstep[d], limit_gain * (cfg_hi[d] - qd))
-        lb[d] = max(-vstep[d], limit_gain * (cfg_lo[d] - qd))
-    # Free joints: linear velocity rows Rᵀ (the base frame's axes).
-    for j in range(free_bodies.shape[0]):
-        m = xmat[free_bodies[j]]
-        for a in range(3):
-            for b in range(3):
-                G_free[3 * j + a, free_adr[j] + b] = m[3 * b + a]
     return mu
 
 
-#: Every function :func:`assemble` calls, registered with Numba before it compiles.
+def joint_boxes(
+    q: np.ndarray,
+    vstep: np.ndarray,
+    cfg_lo: np.ndarray,
+    cfg_hi: np.ndarray,
+    dof_qadr: np.ndarray,
+    limit_gain: float,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> None:
+    """Narrow lb, ub to the configuration limits' share of the distance left (mink's
+    ``ConfigurationLimit``, hinge and slide) within the velocity step (``VelocityLimit``).
+
+    ``vstep`` per DoF (INF: none), ``cfg_lo``/``cfg_hi`` per DoF (±inf: none), ``dof_qadr``
+    the qpos address of a limited DoF (-1: none).
+    """
+    for d in range(lb.shape[0]):
+        qd = q[dof_qadr[d]] if dof_qadr[d] >= 0 else 0.0
+        ub[d] = min(ub[d], vstep[d], limit_gain * (cfg_hi[d] - qd))
+        lb[d] = max(lb[d], -vstep[d], limit_gain * (cfg_lo[d] - qd))
+
+
+#: Every function :func:`frame_objective` calls, registered with Numba before it compiles.
 JITABLE = (
     mat2quat,
     quat_mul,

@@ -28,11 +28,14 @@ residual within ``tol_pos``.
 
 Two ways of building the QP, selectable with ``fast``, give the same Δq (tested to 1e-9):
 
-* ``fast=True`` (default) — :mod:`treeik.solvers.qp_problem` assembles the hot terms (frames,
-  posture, CoM, configuration and velocity limits) in one pass over cached buffers (compiled by
-  Numba, see ``jit``) and calls daqp directly, warm-started from the previous tick's active
-  set; the user's objects enter through mink's own methods.
-* ``fast=False`` — ``mink.solve_ik`` with the same task and limit objects.
+* ``fast=True`` (default) — the QP is a list of terms (:mod:`treeik.solvers.terms`) stacked
+  by one loop: the hot ones (frames, posture, CoM, configuration and velocity limits) fill
+  cached buffers in one pass (compiled by Numba, see ``jit``), the user's mink objects (and a
+  limited ball joint's rows of mink's ``ConfigurationLimit``) enter through mink's own public
+  methods, the user's own ``terms=`` beside them; daqp is called directly, warm-started from
+  the previous tick's active set.
+* ``fast=False`` — ``mink.solve_ik`` with the same task and limit objects: the oracle the
+  tests compare the fast path with.
 
 Static solves (:meth:`QPSolver.solve`) iterate ticks of ``static_dt`` (default 1 s), so the
 velocity limits act as a trust region of ``v_max · static_dt`` per iteration (π rad, 1 m by
@@ -106,6 +109,14 @@ from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
 from treeik.solvers.registry import check_backend
 from treeik.solvers.search import Attempt, Found, Part, held_then_free
+from treeik.solvers.terms import QP, Stack, Term
+from treeik.solvers.terms.base import KINDS as TERM_KINDS
+from treeik.solvers.terms.boxes import FreeJointRows, HeldDofs, JointBoxes
+from treeik.solvers.terms.collision import CollisionRows
+from treeik.solvers.terms.equality import MinkConstraint
+from treeik.solvers.terms.frames import FramesTerm
+from treeik.solvers.terms.mink_limit import MinkLimit
+from treeik.solvers.terms.mink_task import MinkTask
 from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
 
 if TYPE_CHECKING:
@@ -166,6 +177,24 @@ def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[A
             raise SolverError(
                 f"QP setting {name}[{i}] must be a {what} (an instance of {kind.__module__}."
                 f"{kind.__qualname__}), got {type(item).__name__}"
+            )
+    return out
+
+
+def _terms(items: object) -> list[Term]:
+    """The user's own QP terms (``terms=``): instances of one of the four kinds."""
+    if items is None:
+        return []
+    if isinstance(items, Term):
+        items = [items]
+    if not isinstance(items, Sequence) or isinstance(items, str):
+        raise SolverError(f"QP setting terms must be a list of QP terms, got {items!r}")
+    out = list(items)
+    for i, item in enumerate(out):
+        if not isinstance(item, TERM_KINDS):
+            raise SolverError(
+                f"QP setting terms[{i}] must be an ObjectiveTerm, BoxTerm, InequalityTerm or "
+                f"EqualityTerm (treeik.solvers.terms), got {type(item).__name__}"
             )
     return out
 
@@ -245,6 +274,9 @@ class QPSolver(PolicyOwner, Solver):
             one-off solve never waits for Numba to load; the first compile after an install
             (an empty Numba cache: 15-30 s) runs in a background thread while the Python
             assembly serves the ticks, after one line on stderr.
+        terms: the user's own QP terms (:mod:`treeik.solvers.terms`: subclasses of
+            ``ObjectiveTerm``, ``BoxTerm``, ``InequalityTerm`` or ``EqualityTerm``), stacked
+            after the others (fast path only).
     """
 
     name: ClassVar[str] = "qp"
@@ -287,6 +319,7 @@ class QPSolver(PolicyOwner, Solver):
         equality_constraints: bool = True,
         collision: CollisionSettings | Mapping[str, Any] | str | None = None,
         jit: bool | None = None,
+        terms: Sequence[Term] | None = None,
     ):
         super().__init__(model)
         if jit is not None and not isinstance(jit, bool):
@@ -332,6 +365,12 @@ class QPSolver(PolicyOwner, Solver):
         self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
         self.user_limits = _mink_objects("limits", limits, "Limit", "mink limit")
         self.user_constraints = _mink_objects("constraints", constraints, "Task", "mink task")
+        self.user_terms = _terms(terms)
+        if self.user_terms and not fast:
+            raise SolverError(
+                "QP setting terms needs fast=True: stock mink.solve_ik takes mink tasks and "
+                "limits only"
+            )
 
         mj = model.mj
         self._q_home = model.home_q()
@@ -365,6 +404,7 @@ class QPSolver(PolicyOwner, Solver):
         #: The collision setting in force (None without ``collision``).
         self.collision: CollisionSettings | None = None
         self._guard: StepGuard | None = None
+        self._collision_limit: Any = None
         #: Ticks whose step :class:`~treeik.solvers.collision.StepGuard` shortened.
         self.guarded_ticks = 0
         if collision is not None:
@@ -373,10 +413,19 @@ class QPSolver(PolicyOwner, Solver):
             self.collision = CollisionSettings.from_value(collision)
             limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
+            self._collision_limit = limit
             self._guard = StepGuard(model, limit)
-        limited_ball = any(j.type == "ball" and j.range is not None for j in model.joints)
-        self.fast = fast and not limited_ball
-        self._extras = bool(self.user_tasks or self.user_limits or self.constraints)
+        self.fast = fast
+        #: DoFs of the limited ball joints, whose limit is mink's ConfigurationLimit's rows.
+        balls = [j.dof_adr for j in model.joints if j.type == "ball" and j.range is not None]
+        self._ball_dofs = np.array([a + k for a in balls for k in range(3)], dtype=np.int64)
+        self._extras = bool(
+            self.user_tasks
+            or self.user_limits
+            or self.constraints
+            or self.user_terms
+            or self._ball_dofs.size
+        )
         # mink itself (and qpsolvers, SciPy with it) is imported only when something needs
         # it: the stock path, or mink objects in the QP. The fast path reads a bare MjData.
         if self._extras or not self.fast:
@@ -399,7 +448,6 @@ class QPSolver(PolicyOwner, Solver):
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
         self._over = np.zeros(model.nq)
-        self._held: np.ndarray | None = None  # DoFs a static descent holds (fast path)
 
     # ------------------------------------------------------------------ settings helpers
     def _posture_joint_costs(self, costs: Mapping[str, float] | None) -> dict[str, float]:
@@ -528,45 +576,58 @@ class QPSolver(PolicyOwner, Solver):
             dof_velocity[adr + 3 : adr + 6] = self.free_angular_velocity
         self._dof_velocity = dof_velocity  # the boxes a split tick's whole motion must keep
         self._free_dofs = free_joints
-        return Assembly(
+        frames = FramesTerm(
             model,
-            self.configuration,
-            gain=self.gain,
-            lm_damping=self.lm_damping,
-            damping=self.damping,
-            posture_cost=self._post_cost,
-            q_posture=self._q_posture,
-            dof_velocity=dof_velocity,
-            free_joints=free_joints,
-            free_linear_velocity=self.free_linear_velocity,
-            cfg_dofs=np.array([j.dof_adr for j in limited], dtype=int),
-            cfg_qadr=self._cfg_qadr,
-            cfg_lo=self._cfg_lo,
-            cfg_hi=self._cfg_hi,
-            limit_gain=self.limit_gain,
-            tasks=self.user_tasks,
-            limits=self.user_limits,
-            constraints=self.constraints,
+            self.gain,
+            self.lm_damping,
+            self.damping,
+            self._post_cost,
+            self._q_posture,
+            [adr for _, adr in free_joints],
             jit=self.jit,
-            stock=not self.fast,
         )
+        cfg_dofs = np.array([j.dof_adr for j in limited], dtype=int)
+        dof_qadr = np.full(model.nv, -1, dtype=np.int64)  # qpos address of a limited DoF
+        dof_qadr[cfg_dofs] = self._cfg_qadr
+        lower, upper = np.full(model.nv, -np.inf), np.full(model.nv, np.inf)
+        lower[cfg_dofs], upper[cfg_dofs] = self._cfg_lo, self._cfg_hi
+        self._held_dofs = HeldDofs()  # a static descent's placed floating base
+        terms: list[Term] = [
+            frames,
+            JointBoxes(dof_velocity, dof_qadr, lower, upper, self.limit_gain, jit=self.jit),
+            self._held_dofs,
+            FreeJointRows(model.nv, free_joints, self.free_linear_velocity),
+        ]
+        if self._ball_dofs.size:  # the ball rows of mink's ConfigurationLimit (boxes: the rest)
+            import mink
+
+            ball = mink.ConfigurationLimit(
+                mj, gain=self.limit_gain, min_distance_from_limits=self.min_distance_from_limits
+            )
+            terms.append(MinkLimit(ball, within=self._ball_dofs))
+        terms += [MinkTask(task) for task in self.user_tasks]
+        terms += [
+            CollisionRows(limit) if limit is self._collision_limit else MinkLimit(limit)
+            for limit in self.user_limits
+        ]
+        terms += [MinkConstraint(task) for task in self.constraints]
+        terms += self.user_terms
+        #: Every term of the QP, in the stack's order (the fast path's).
+        self.terms = terms
+        return Assembly(model, self.configuration, Stack(model.nv, terms), frames, not self.fast)
 
     # ------------------------------------------------------------------ one QP
     def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
         if self.fast:
-            qp = self._assembly.build(q, fs, dt, post_gain)
-            if self._held is not None:  # a static solve's placed floating base stays put
-                qp.lb[self._held] = 0.0
-                qp.ub[self._held] = 0.0
-            return self._backend.solve(qp)
+            return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
         import mink
         from qpsolvers.warnings import SparseConversionWarning
 
         cfg = self.configuration
         cfg.update(q)
         self.posture_task.gain = post_gain
-        tasks = self._assembly.stock_tasks(fs, self.posture_task)
+        tasks = self._assembly.stock_tasks(fs, self.posture_task, self.user_tasks)
         with warnings.catch_warnings():
             # mink builds dense matrices; qpsolvers warns each time it converts them.
             warnings.simplefilter("ignore", SparseConversionWarning)
@@ -792,6 +853,21 @@ class QPSolver(PolicyOwner, Solver):
         _, fs = self._prepare(targets, lead=dt)
         return self._dq(q, fs, dt, self.gain)
 
+    def build_qp(
+        self,
+        q: np.ndarray,
+        targets: Sequence[Target] | Mapping[str, Target],
+        dt: float | None = None,
+    ) -> QP:
+        """The QP of a tick at ``q`` as the backend gets it: every term of :attr:`terms`
+        stacked (fast path). Its arrays are the solver's buffers: valid until the next tick."""
+        if not self.fast:
+            raise SolverError("build_qp needs fast=True: the stock path is mink.solve_ik's own")
+        dt = self.dt if dt is None else _positive("dt", dt)
+        q = self.model.check_q(q)
+        _, fs = self._prepare(targets, lead=dt)
+        return self._assembly.build(q, fs, dt, self.gain)
+
     def constraint_residual(self, q: np.ndarray) -> float | None:
         """Largest |residual| of the held MJCF equality constraints at ``q`` (None if none)."""
         if not self._eq_ids:
@@ -989,11 +1065,11 @@ class _QPDescent:
 
     def descend(self, x0: np.ndarray) -> Attempt:
         s, budget = self.solver, self.budget
-        s._held = self.held
+        s._held_dofs.dofs = self.held
         try:
             return self._descend(x0, s, budget)
         finally:
-            s._held = None
+            s._held_dofs.dofs = None
 
     def _descend(self, q: np.ndarray, s: QPSolver, budget: _Budget) -> Attempt:
         history = [q.copy()] if budget.record_history else None

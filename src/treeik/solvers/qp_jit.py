@@ -1,8 +1,10 @@
 """The QP's per-tick assembly compiled with Numba, loaded on first use.
 
-:func:`treeik.solvers._qp_kernels.assemble` is the only source of the QP's batched terms; this
-module names it, the functions it calls (:data:`treeik.solvers._qp_kernels.JITABLE`) and the
-daqp backend's two held-bounds helpers as one :class:`~treeik.solvers.jit.LazyKernel`. The
+:mod:`treeik.solvers._qp_kernels` is the only source of the QP's hot terms; this module names
+its frames term (:func:`~treeik.solvers._qp_kernels.frame_objective`), the functions it calls
+(:data:`treeik.solvers._qp_kernels.JITABLE`), the daqp backend's two held-bounds helpers and
+the joint boxes (:func:`~treeik.solvers._qp_kernels.joint_boxes`) as one
+:class:`~treeik.solvers.jit.LazyKernel`. The
 policy (Numba imported on first need, a Python budget in auto mode, the cache stamp,
 ``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's. The first
 compile after an install (15-30 s on 2 cores) runs, in auto mode, in a background thread while
@@ -22,12 +24,13 @@ from treeik.solvers.jit import LazyKernel, available
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
-    """Compile the assembly for the types of ``args`` (a call of it) and the two helpers for
-    the daqp backend's, without running the assembly on the caller's buffers."""
+    """Compile the frames term for the types of ``args`` (a call of it), the two helpers for
+    the daqp backend's and the joint boxes, without running the term on the caller's buffers."""
     import numba
 
     dispatchers[0].compile(tuple(numba.typeof(a) for a in args))
     _call_holders(dispatchers[1], dispatchers[2])
+    _call_boxes(dispatchers[3])
 
 
 def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None:
@@ -38,10 +41,21 @@ def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None
     optimal(H, c, G, out[5], np.zeros(0), out[6], flags, flags, flags.copy())
 
 
-#: The assembly and the two held-bounds helpers of the daqp backend, compiled together (in
-#: auto mode, the first time, in a background thread).
+def _call_boxes(boxes: Callable[..., Any]) -> None:
+    """One call of the joint boxes on one DoF (of the boxes term's types)."""
+    one, adr = np.zeros(1), np.zeros(1, dtype=np.int64)
+    boxes(one, np.ones(1), -np.ones(1), np.ones(1), adr, 0.95, -np.ones(1), np.ones(1))
+
+
+#: The frames term, the two held-bounds helpers of the daqp backend and the joint boxes,
+#: compiled together (in auto mode, the first time, in a background thread).
 KERNEL = LazyKernel(
-    [_qp_kernels.assemble, _qp_kernels.hold_bounds, _qp_kernels.held_bounds_optimal],
+    [
+        _qp_kernels.frame_objective,
+        _qp_kernels.hold_bounds,
+        _qp_kernels.held_bounds_optimal,
+        _qp_kernels.joint_boxes,
+    ],
     _qp_kernels.JITABLE,
     [_qp_kernels],
     label="the QP assembly",
@@ -51,9 +65,18 @@ KERNEL = LazyKernel(
 
 
 def assembler(jit: bool | None) -> Callable[..., Any]:
-    """The assembly to run next (arguments of :func:`~treeik.solvers._qp_kernels.assemble`;
-    compiled or plain Python, see :meth:`~treeik.solvers.jit.LazyKernel.select`)."""
+    """The frames term to run next (arguments of
+    :func:`~treeik.solvers._qp_kernels.frame_objective`; compiled or plain Python, see
+    :meth:`~treeik.solvers.jit.LazyKernel.select`)."""
     return KERNEL.select(jit)
+
+
+def boxer(jit: bool | None) -> Callable[..., Any]:
+    """:func:`~treeik.solvers._qp_kernels.joint_boxes`, compiled once the frames term is
+    loaded compiled, plain Python before (and with ``jit=False``)."""
+    if jit is False or KERNEL.compiled is None:
+        return _qp_kernels.joint_boxes
+    return KERNEL.compiled[3]
 
 
 def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]] | None:
@@ -91,4 +114,5 @@ def warm_up() -> bool:
     holders = box_holders(True)
     if holders is not None:  # compile them even if no bound was active in those ticks
         _call_holders(*holders)
+    _call_boxes(boxer(True))
     return True

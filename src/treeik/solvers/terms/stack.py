@@ -1,0 +1,123 @@
+"""The one loop that stacks a tick's terms into a QP.
+
+:meth:`Stack.build` zeroes the objective, lets every objective term add to it, adds the summed
+Levenberg–Marquardt μ to the diagonal, opens the box and lets every box term narrow it, then
+concatenates the inequality rows and, after them, the equality rows, each in the terms' order.
+It is the only place rows are concatenated (one term's rows are used as they are, without a
+copy). mink's ``build_ik`` does the same with its tasks and limits, which the tests check to
+1e-9.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from treeik.errors import SolverError
+from treeik.solvers._qp_kernels import INF
+from treeik.solvers.terms.base import (
+    KINDS,
+    BoxTerm,
+    Equality,
+    EqualityTerm,
+    InequalityTerm,
+    ObjectiveTerm,
+    Rows,
+    Term,
+    Tick,
+)
+
+
+@dataclass
+class QP:
+    """One assembled QP: objective (H, c), box lb ≤ Δq ≤ ub, rows lo ≤ G Δq ≤ hi.
+
+    ``equality`` marks the rows with lo = hi (held exactly); they come after the others.
+    """
+
+    H: np.ndarray
+    c: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    G: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    equality: np.ndarray
+
+
+class Stack:
+    """A tick's terms in order, and the buffers of the QP they fill.
+
+    Args:
+        nv: the model's DoF count.
+        terms: every term of the QP (:class:`~treeik.solvers.terms.base.Term` subclasses);
+            each kind keeps its own order.
+    """
+
+    def __init__(self, nv: int, terms: Sequence[Term]):
+        self.nv = nv
+        self.terms = list(terms)
+        for i, term in enumerate(self.terms):
+            if not isinstance(term, KINDS):
+                raise SolverError(
+                    f"QP term {i} ({type(term).__name__}) is of no kind: subclass "
+                    "ObjectiveTerm, BoxTerm, InequalityTerm or EqualityTerm"
+                )
+        self._objectives = [t for t in self.terms if isinstance(t, ObjectiveTerm)]
+        self._boxes = [t for t in self.terms if isinstance(t, BoxTerm)]
+        self._inequalities = [t for t in self.terms if isinstance(t, InequalityTerm)]
+        self._equalities = [t for t in self.terms if isinstance(t, EqualityTerm)]
+        # H and c in one buffer, lb and ub in another: one fill each per tick.
+        self._objective = np.zeros(nv * nv + nv)
+        self._H, self._c = self._objective[: nv * nv].reshape(nv, nv), self._objective[nv * nv :]
+        self._box, self._open = np.empty((2, nv)), np.empty((2, nv))
+        self._open[0], self._open[1] = -INF, INF
+        self._lb, self._ub = self._box[0], self._box[1]
+        self._flags: dict[tuple[int, int], np.ndarray] = {}  # equality flags per row counts
+        self._none = Rows(np.zeros((0, nv)), np.zeros(0), np.zeros(0))
+
+    def build(self, tick: Tick) -> QP:
+        """The QP of ``tick``: every term's share, in the terms' order."""
+        H, c, lb, ub = self._H, self._c, self._lb, self._ub
+        self._objective.fill(0.0)
+        mu = 0.0
+        for term in self._objectives:
+            mu += term.add_objective(tick, H, c)
+        if mu:
+            H.flat[:: self.nv + 1] += mu
+        np.copyto(self._box, self._open)
+        for term in self._boxes:
+            term.bound(tick, lb, ub)
+        rows = []
+        for t in self._inequalities:
+            r = t.inequalities(tick)
+            if r is not None:
+                rows.append(r)
+        held = [t.equalities(tick) for t in self._equalities] if self._equalities else []
+        G, lo, hi, eq = self._rows(rows, held)
+        return QP(H, c, lb, ub, G, lo, hi, eq)
+
+    def _rows(
+        self, rows: list[Rows], held: list[Equality]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(G, lo, hi, equality flags): the inequality rows, then the equality rows."""
+        if not held and len(rows) <= 1:  # one block as it is (no copy): most ticks
+            G, lo, hi = rows[0] if rows else self._none
+            return G, lo, hi, self._flag(G.shape[0], 0)
+        Gs = [r.G for r in rows] + [np.atleast_2d(e.A) for e in held]
+        los = [r.lo for r in rows] + [np.atleast_1d(e.b) for e in held]
+        his = [r.hi for r in rows] + [np.atleast_1d(e.b) for e in held]
+        n_ineq = sum(r.G.shape[0] for r in rows)
+        G = np.vstack(Gs) if Gs else self._none.G
+        return G, np.concatenate(los), np.concatenate(his), self._flag(n_ineq, G.shape[0] - n_ineq)
+
+    def _flag(self, n_ineq: int, n_eq: int) -> np.ndarray:
+        """The equality flags of ``n_ineq`` inequality rows then ``n_eq`` equality rows."""
+        key = (n_ineq, n_eq)
+        flags = self._flags.get(key)
+        if flags is None:
+            flags = self._flags[key] = np.zeros(n_ineq + n_eq, dtype=bool)
+            flags[n_ineq:] = True
+        return flags
