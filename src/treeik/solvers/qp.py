@@ -70,7 +70,6 @@ in worldbody (:func:`treeik.model.com_body` checks it).
 from __future__ import annotations
 
 import math
-import numbers
 import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -97,17 +96,19 @@ from treeik.solvers.base import (
     pose_errors,
     within_tolerance,
 )
-from treeik.solvers.jit import available as jit_available
-from treeik.solvers.jit import unavailable_reason as jit_unavailable_reason
 from treeik.solvers.policy import (
-    DEFAULT_RESTARTS,
-    DEFAULT_STALL_WINDOW,
     PolicyOwner,
     RestartPolicy,
 )
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
 from treeik.solvers.qp_problem import Assembly, FrameSet
-from treeik.solvers.registry import check_backend
+from treeik.solvers.qp_settings import (
+    DEFAULT_HINGE_VELOCITY,
+    DEFAULT_SLIDE_VELOCITY,
+    QPSettings,
+    _integer,
+    _positive,
+)
 from treeik.solvers.search import Attempt, Found, Part, held_then_free
 from treeik.solvers.terms import QP, Stack, Term
 from treeik.solvers.terms.base import KINDS as TERM_KINDS
@@ -117,7 +118,6 @@ from treeik.solvers.terms.equality import MinkConstraint
 from treeik.solvers.terms.frames import FramesTerm
 from treeik.solvers.terms.mink_limit import MinkLimit
 from treeik.solvers.terms.mink_task import MinkTask
-from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
 
 if TYPE_CHECKING:
     import mink
@@ -125,10 +125,14 @@ if TYPE_CHECKING:
 
     from treeik.solvers.collision import CollisionPairs, CollisionSettings
 
-__all__ = ["BACKEND_OPTIONS", "QPSolver"]
+__all__ = [
+    "BACKEND_OPTIONS",
+    "DEFAULT_HINGE_VELOCITY",
+    "DEFAULT_SLIDE_VELOCITY",
+    "QPSettings",
+    "QPSolver",
+]
 
-DEFAULT_HINGE_VELOCITY = math.pi  # [rad]/[s], hinge and ball joints without a setting
-DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
 
 #: [m], [rad]: a static solve that stalls with every error below this stops instead of
 #: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
@@ -138,24 +142,6 @@ PRECISION_FLOOR = 1e-8
 #: [rad] or [m]: a final clip that moves a coordinate by more than this counts in
 #: :attr:`QPSolver.clipped_ticks` (below it is rounding: the QP keeps q + Δq in range).
 CLIP_ROUNDING = 1e-9
-
-
-def _positive(
-    name: str, value: object, *, allow_zero: bool = False, high: float = MAX_MAGNITUDE
-) -> float:
-    """A setting > 0 (>= 0 with ``allow_zero``) and <= ``high``: costs, damping and rates
-    beyond ~1e6 overflow when the QP squares them (every tick failed, the robot unmoved)."""
-    return check_number(
-        value, f"QP setting {name}", SolverError, low=0.0, high=high, strict=not allow_zero
-    )
-
-
-def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < low:
-        raise SolverError(f"QP setting {name} must be an integer >= {low}, got {value!r}")
-    if high is not None and value > high:
-        raise SolverError(f"QP setting {name} {value:,} is over the limit of {high:,}")
-    return value
 
 
 def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
@@ -221,8 +207,13 @@ class _Kinematics:
 class QPSolver(PolicyOwner, Solver):
     """Multi-frame differential IK as a QP (mink), with joint position and velocity limits.
 
+    ``QPSolver(model, settings)`` takes a :class:`~treeik.solvers.qp_settings.QPSettings`;
+    its fields may also be given as keyword arguments (``QPSolver(model, dt=0.02)``), which
+    override the settings object's. The mink objects and the user's terms are per solver.
+
     Args:
         model: the robot.
+        settings: every setting below but the mink objects and terms (default: the defaults).
         backend: qpsolvers backend (``daqp``, ``quadprog``, ``osqp``, ``clarabel``, ...).
         fast: assemble mink's QP with cached buffers (True) or call ``mink.solve_ik`` (False).
         dt: default control tick of :meth:`step` [s].
@@ -286,81 +277,39 @@ class QPSolver(PolicyOwner, Solver):
     honours_equality: ClassVar[bool] = True
     default_mode: ClassVar[str] = "differential"
 
+    #: The type of this solver's settings (names for :func:`~treeik.solvers.make_solver`).
+    settings_type: ClassVar[type[QPSettings]] = QPSettings
+
     def __init__(
         self,
         model: RobotModel,
+        settings: QPSettings | None = None,
         *,
-        backend: str = "daqp",
-        fast: bool = True,
-        dt: float = 0.01,
-        static_dt: float = 1.0,
-        posture_cost: float = 1e-3,
-        posture: str | Sequence[float] | np.ndarray | None = None,
-        posture_joint_costs: Mapping[str, float] | None = None,
-        damping: float = 1e-12,
-        lm_damping: float = 0.0,
-        gain: float = 1.0,
-        velocity_limits: float | Mapping[str, float] | None = None,
-        hinge_velocity: float = DEFAULT_HINGE_VELOCITY,
-        slide_velocity: float = DEFAULT_SLIDE_VELOCITY,
-        free_linear_velocity: float = 1.0,
-        free_angular_velocity: float = math.pi,
-        min_distance_from_limits: float = 1e-6,
-        limit_gain: float = 0.95,
-        max_iter: int = 2000,
-        restarts: int = DEFAULT_RESTARTS,
-        polish_below: float = 1e-3,
-        stall_window: int = DEFAULT_STALL_WINDOW,
-        seed: int = 0,
-        backend_options: Mapping[str, Any] | None = None,
         tasks: Sequence[BaseTask] | None = None,
         limits: Sequence[mink.Limit] | None = None,
         constraints: Sequence[mink.Task] | None = None,
-        equality_constraints: bool = True,
-        collision: CollisionSettings | Mapping[str, Any] | str | None = None,
-        jit: bool | None = None,
         terms: Sequence[Term] | None = None,
+        **overrides: Any,
     ):
         super().__init__(model)
-        if jit is not None and not isinstance(jit, bool):
-            raise SolverError(f"QP setting jit must be True, False or None, got {jit!r}")
-        if jit and not jit_available():
-            raise SolverError(f"QP setting jit=True, but {jit_unavailable_reason()}")
-        self.jit = jit
-        self.backend = check_backend(backend)
-        for key, flag in (("fast", fast), ("equality_constraints", equality_constraints)):
-            if not isinstance(flag, bool):
-                raise SolverError(f"QP setting {key} must be True or False, got {flag!r}")
-        self.dt = _positive("dt", dt)
-        self.static_dt = _positive("static_dt", static_dt)
-        self.posture_cost = _positive("posture_cost", posture_cost, allow_zero=True, high=MAX_COST)
-        self.damping = _positive("damping", damping, allow_zero=True, high=MAX_COST)
-        self.lm_damping = _positive("lm_damping", lm_damping, allow_zero=True, high=MAX_COST)
-        self.gain = _positive("gain", gain)
-        if self.gain > 1.0:
-            raise SolverError(f"QP setting gain must be in (0, 1], got {gain!r}")
-        self.limit_gain = _positive("limit_gain", limit_gain)
-        if self.limit_gain > 1.0:
-            raise SolverError(f"QP setting limit_gain must be in (0, 1], got {limit_gain!r}")
-        self.min_distance_from_limits = _positive(
-            "min_distance_from_limits", min_distance_from_limits
-        )
-        self.polish_below = _positive("polish_below", polish_below, allow_zero=True)
-        self.max_iter = _integer("max_iter", max_iter, 1, MAX_ITERATIONS)
-        #: When a static solve gives up on its basin (the one policy every solver uses).
-        self.policy = RestartPolicy(
-            restarts=_integer("restarts", restarts, 0),
-            stall_window=_integer("stall_window", stall_window, 2),
-            seed=_integer("seed", seed, 0),
-        )
-        if backend_options is not None and not isinstance(backend_options, Mapping):
+        if settings is not None and not isinstance(settings, QPSettings):
             raise SolverError(
-                f"QP setting backend_options must be a mapping, got {backend_options!r}"
+                f"QPSolver: settings must be a QPSettings, got {type(settings).__name__} (or "
+                "pass the settings as keyword arguments)"
             )
-        for key, value in (backend_options or {}).items():  # tolerances, iteration limits
-            if isinstance(value, numbers.Number) and not isinstance(value, bool):
-                check_number(value, f"QP setting backend_options[{key!r}]", SolverError)
-        self._backend = QPBackend(self.backend, dict(backend_options or {}), jit=jit)
+        base = QPSettings() if settings is None else settings
+        s = base.replace(**overrides) if overrides else base
+        #: Every setting in force (checked, frozen).
+        self.settings = s
+        self.jit, self.backend, fast = s.jit, s.backend, s.fast
+        self.dt, self.static_dt = s.dt, s.static_dt
+        self.posture_cost, self.damping, self.lm_damping = s.posture_cost, s.damping, s.lm_damping
+        self.gain, self.limit_gain = s.gain, s.limit_gain
+        self.min_distance_from_limits = s.min_distance_from_limits
+        self.polish_below, self.max_iter = s.polish_below, s.max_iter
+        #: When a static solve gives up on its basin (the one policy every solver uses).
+        self.policy = RestartPolicy(restarts=s.restarts, stall_window=s.stall_window, seed=s.seed)
+        self._backend = QPBackend(self.backend, dict(s.backend_options or {}), jit=self.jit)
         self.backend_options = self._backend.options
         self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
         self.user_limits = _mink_objects("limits", limits, "Limit", "mink limit")
@@ -374,24 +323,24 @@ class QPSolver(PolicyOwner, Solver):
 
         mj = model.mj
         self._q_home = model.home_q()
-        self._q_posture = self._posture_target(posture)
+        self._q_posture = self._posture_target(s.posture)
         self.velocity = self._joint_velocities(
-            velocity_limits,
-            _positive("hinge_velocity", hinge_velocity),
-            _positive("slide_velocity", slide_velocity),
+            s.velocity_limits, s.hinge_velocity, s.slide_velocity
         )
         free = [j for j in model.joints if j.type == "free"]
-        self.free_linear_velocity = _positive("free_linear_velocity", free_linear_velocity)
-        self.free_angular_velocity = _positive("free_angular_velocity", free_angular_velocity)
+        self.free_linear_velocity = s.free_linear_velocity
+        self.free_angular_velocity = s.free_angular_velocity
 
-        self.posture_joint_costs = self._posture_joint_costs(posture_joint_costs)
+        self.posture_joint_costs = self._posture_joint_costs(s.posture_joint_costs)
         post_cost = np.full(model.nv, self.posture_cost)
         for name, cost in self.posture_joint_costs.items():
             j = model.joint(name)
             post_cost[j.dof_adr : j.dof_adr + (3 if j.type == "ball" else 1)] = cost
         self._post_cost = post_cost
         self._posture_task: mink.PostureTask | None = None
-        self.equalities = [e for e in equalities(model) if e.active] if equality_constraints else []
+        self.equalities = (
+            [e for e in equalities(model) if e.active] if s.equality_constraints else []
+        )
         self._eq_ids = [e.id for e in self.equalities]
         held = list(self.user_constraints)
         if self._eq_ids:
@@ -407,10 +356,10 @@ class QPSolver(PolicyOwner, Solver):
         self._collision_limit: Any = None
         #: Ticks whose step :class:`~treeik.solvers.collision.StepGuard` shortened.
         self.guarded_ticks = 0
-        if collision is not None:
-            from treeik.solvers.collision import CollisionSettings, StepGuard, collision_limit
+        if s.collision is not None:
+            from treeik.solvers.collision import StepGuard, collision_limit
 
-            self.collision = CollisionSettings.from_value(collision)
+            self.collision = s.collision
             limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
             self._collision_limit = limit
@@ -469,9 +418,7 @@ class QPSolver(PolicyOwner, Solver):
                     f"QP setting posture_joint_costs: {name!r} is a free joint, which the "
                     "posture task does not pull (use a frame task on the base)"
                 )
-            out[name] = _positive(
-                f"posture_joint_costs[{name!r}]", val, allow_zero=True, high=MAX_COST
-            )
+            out[name] = val  # checked by QPSettings
         return out
 
     def _posture_target(self, posture: object) -> np.ndarray:
@@ -502,9 +449,9 @@ class QPSolver(PolicyOwner, Solver):
                         f"joint {name!r} is a free joint: set free_linear_velocity and "
                         "free_angular_velocity instead"
                     )
-                overrides[name] = _positive(f"velocity_limits[{name!r}]", val)
+                overrides[name] = val  # checked by QPSettings
         elif setting is not None:
-            uniform = _positive("velocity_limits", setting)
+            uniform = float(setting)
         out: dict[str, np.ndarray] = {}
         for j in self.model.joints:
             if j.type == "free":

@@ -6,6 +6,7 @@ module imports neither MuJoCo nor a solver: the command line lists the names in 
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.util
 import inspect
@@ -115,8 +116,10 @@ def solver_settings(name: str) -> list[str]:
     fixed = SOLVERS[name][2]
     klass = solver_class(name)
     params = list(inspect.signature(klass).parameters.values())[1:]  # after the model
-    if any(p.kind is p.VAR_KEYWORD for p in params):
-        raise NotImplementedError  # pragma: no cover - no solver takes **kwargs today
+    if any(p.kind is p.VAR_KEYWORD for p in params):  # a settings type's fields as keywords
+        fields = [f.name for f in dataclasses.fields(klass.settings_type)]
+        params = [p for p in params if p.kind is p.KEYWORD_ONLY]
+        return [n for n in fields + [p.name for p in params] if n not in fixed]
     return [p.name for p in params if p.name not in fixed]
 
 

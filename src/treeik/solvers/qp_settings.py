@@ -1,0 +1,200 @@
+"""The QP solver's settings as one checked, frozen type.
+
+:class:`QPSettings` holds every setting of :class:`~treeik.solvers.qp.QPSolver` that does not
+depend on a call: costs, gains, limits, the tick lengths, the static search, the backend. Its
+one validator (run on construction) checks each field and raises one
+:class:`QPSettingsError` naming the first bad field; numbers go through
+:func:`treeik.tomlio.check_number`. What a model decides (a keyframe or joint name in
+``posture``, ``posture_joint_costs``, ``velocity_limits``) is checked by the solver against
+its model. The Python API (``QPSolver(model, settings)`` or keyword arguments), scenario TOML
+and the CLI all build one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from treeik.errors import SolverError
+from treeik.solvers.base import MAX_ITERATIONS
+from treeik.solvers.jit import available as jit_available
+from treeik.solvers.jit import unavailable_reason as jit_unavailable_reason
+from treeik.solvers.policy import DEFAULT_RESTARTS, DEFAULT_STALL_WINDOW
+from treeik.solvers.registry import check_backend
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number
+
+DEFAULT_HINGE_VELOCITY = math.pi  # [rad]/[s], hinge and ball joints without a setting
+DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
+
+
+class QPSettingsError(SolverError):
+    """A QP setting of the wrong type or out of range (the message names it)."""
+
+
+def _positive(
+    name: str, value: object, *, allow_zero: bool = False, high: float = MAX_MAGNITUDE
+) -> float:
+    """A setting > 0 (>= 0 with ``allow_zero``) and <= ``high``: costs, damping and rates
+    beyond ~1e6 overflow when the QP squares them (every tick failed, the robot unmoved)."""
+    return check_number(
+        value, f"QP setting {name}", QPSettingsError, low=0.0, high=high, strict=not allow_zero
+    )
+
+
+def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise QPSettingsError(f"QP setting {name} must be an integer >= {low}, got {value!r}")
+    if high is not None and value > high:
+        raise QPSettingsError(f"QP setting {name} {value:,} is over the limit of {high:,}")
+    return value
+
+
+def _flag(name: str, value: object) -> bool:
+    if not isinstance(value, bool):
+        raise QPSettingsError(f"QP setting {name} must be True or False, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class QPSettings:
+    """Every setting of the QP solver (units and meaning: :class:`~treeik.solvers.qp.QPSolver`).
+
+    Built directly, from keyword arguments (``QPSolver(model, dt=0.02)``) or from a scenario's
+    ``[solver.settings]``; checked once, on construction. :meth:`replace` gives a copy with
+    some fields changed, checked again.
+    """
+
+    backend: str = "daqp"
+    fast: bool = True
+    dt: float = 0.01  # [s]
+    static_dt: float = 1.0  # [s]
+    posture_cost: float = 1e-3  # [cost]/[rad]
+    posture: str | Sequence[float] | None = None  # keyframe name, qpos, or None (home)
+    posture_joint_costs: Mapping[str, float] | None = None  # joint → [cost]/[rad]
+    damping: float = 1e-12  # [cost]²
+    lm_damping: float = 0.0
+    gain: float = 1.0
+    velocity_limits: float | Mapping[str, float] | None = None  # [rad]/[s] or [m]/[s]
+    hinge_velocity: float = DEFAULT_HINGE_VELOCITY  # [rad]/[s]
+    slide_velocity: float = DEFAULT_SLIDE_VELOCITY  # [m]/[s]
+    free_linear_velocity: float = 1.0  # [m]/[s]
+    free_angular_velocity: float = math.pi  # [rad]/[s]
+    min_distance_from_limits: float = 1e-6  # [rad] or [m]
+    limit_gain: float = 0.95
+    max_iter: int = 2000
+    restarts: int = DEFAULT_RESTARTS
+    polish_below: float = 1e-3  # [m] and [rad]
+    stall_window: int = DEFAULT_STALL_WINDOW
+    seed: int = 0
+    backend_options: Mapping[str, Any] | None = None
+    equality_constraints: bool = True
+    collision: Any = None  # CollisionSettings, a mapping of its fields, "self" or None
+    jit: bool | None = None
+
+    def __post_init__(self) -> None:
+        for name, value in self._checked().items():
+            object.__setattr__(self, name, value)
+
+    def _checked(self) -> dict[str, Any]:
+        """Every field checked (the first bad one raises), normalised: numbers as floats."""
+        out: dict[str, Any] = {}
+        if self.jit is not None and not isinstance(self.jit, bool):
+            raise QPSettingsError(f"QP setting jit must be True, False or None, got {self.jit!r}")
+        if self.jit and not jit_available():
+            raise QPSettingsError(f"QP setting jit=True, but {jit_unavailable_reason()}")
+        if not isinstance(self.backend, str):
+            raise QPSettingsError(f"QP setting backend must be a name, got {self.backend!r}")
+        try:
+            out["backend"] = check_backend(self.backend)
+        except SolverError as exc:
+            raise QPSettingsError(f"QP setting backend: {exc}") from None
+        out["fast"] = _flag("fast", self.fast)
+        out["equality_constraints"] = _flag("equality_constraints", self.equality_constraints)
+        for name in ("dt", "static_dt", "hinge_velocity", "slide_velocity"):
+            out[name] = _positive(name, getattr(self, name))
+        for name in ("posture_cost", "damping", "lm_damping"):
+            out[name] = _positive(name, getattr(self, name), allow_zero=True, high=MAX_COST)
+        for name in ("gain", "limit_gain"):
+            out[name] = _positive(name, getattr(self, name))
+            if out[name] > 1.0:
+                raise QPSettingsError(
+                    f"QP setting {name} must be in (0, 1], got {getattr(self, name)!r}"
+                )
+        for name in ("free_linear_velocity", "free_angular_velocity", "min_distance_from_limits"):
+            out[name] = _positive(name, getattr(self, name))
+        out["polish_below"] = _positive("polish_below", self.polish_below, allow_zero=True)
+        out["max_iter"] = _integer("max_iter", self.max_iter, 1, MAX_ITERATIONS)
+        out["restarts"] = _integer("restarts", self.restarts, 0)
+        out["stall_window"] = _integer("stall_window", self.stall_window, 2)
+        out["seed"] = _integer("seed", self.seed, 0)
+        out["posture"] = self._posture()
+        out["posture_joint_costs"] = self._joint_costs()
+        out["velocity_limits"] = self._velocity_limits()
+        out["backend_options"] = self._backend_options()
+        if self.collision is not None:
+            from treeik.solvers.collision import CollisionSettings
+
+            out["collision"] = CollisionSettings.from_value(self.collision)
+        return out
+
+    def _posture(self) -> str | tuple[float, ...] | None:
+        p = self.posture
+        if p is None or isinstance(p, str):
+            return p
+        try:
+            values = [float(v) for v in p]  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise QPSettingsError(
+                f"QP setting posture must be a keyframe name or a qpos vector, got {p!r}"
+            ) from None
+        return tuple(values)  # its length and values are checked against the model
+
+    def _joint_costs(self) -> dict[str, float] | None:
+        costs = self.posture_joint_costs
+        if costs is None:
+            return None
+        if not isinstance(costs, Mapping):
+            raise QPSettingsError(
+                f"QP setting posture_joint_costs must map joint names to costs, got {costs!r}"
+            )
+        return {
+            name: _positive(f"posture_joint_costs[{name!r}]", v, allow_zero=True, high=MAX_COST)
+            for name, v in costs.items()
+        }
+
+    def _velocity_limits(self) -> float | dict[str, float] | None:
+        v = self.velocity_limits
+        if v is None:
+            return None
+        if isinstance(v, Mapping):
+            return {name: _positive(f"velocity_limits[{name!r}]", x) for name, x in v.items()}
+        return _positive("velocity_limits", v)
+
+    def _backend_options(self) -> dict[str, Any] | None:
+        options = self.backend_options
+        if options is None:
+            return None
+        if not isinstance(options, Mapping):
+            raise QPSettingsError(f"QP setting backend_options must be a mapping, got {options!r}")
+        for key, value in options.items():  # tolerances, iteration limits
+            if isinstance(value, numbers.Number) and not isinstance(value, bool):
+                check_number(value, f"QP setting backend_options[{key!r}]", QPSettingsError)
+        return dict(options)
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """The fields' names, in order."""
+        return [f.name for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes: Any) -> QPSettings:
+        """A copy with ``changes`` (field → value), checked; an unknown name is one error."""
+        unknown = [k for k in changes if k not in self.names()]
+        if unknown:
+            raise QPSettingsError(
+                f"QP: unknown setting {unknown[0]!r}; valid settings: {', '.join(self.names())}"
+            )
+        return dataclasses.replace(self, **changes)
