@@ -7,6 +7,7 @@ The oracle is mink: the same objective or rows given as a mink ``Task`` or ``Lim
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import mink
 import mujoco
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from treeik import load_model
+from treeik.bench.problems import step_problem
 from treeik.errors import SolverError
 from treeik.model import RobotModel
 from treeik.solvers import make_target
@@ -269,3 +271,31 @@ def test_a_limited_ball_joint_goes_through_the_term_loop(tmp_path) -> None:
         assert angle <= 0.6 + 2e-3
     assert angle > 0.6 - 1e-3  # the limit was reached and held
     assert worst < 1e-9
+
+
+def _third_party_humanoid(package: str) -> tuple[Path, list[str]]:
+    mod = pytest.importorskip(package, reason=f"{package} is not installed")
+    if package == "gymnasium":
+        path = Path(mod.__file__).parent / "envs/mujoco/assets/humanoid.xml"
+        return path, ["pelvis", "left_foot", "right_foot", "left_lower_arm", "right_lower_arm"]
+    path = Path(mod.__file__).parent / "locomotion/walkers/assets/humanoid_CMU_V2020.xml"
+    return path, ["root", "lfoot", "rfoot", "lhand", "rhand"]
+
+
+@pytest.mark.parametrize("package", ["gymnasium", "dm_control"])
+def test_the_term_loop_equals_stock_mink_on_third_party_humanoids(package: str) -> None:
+    """gymnasium's humanoid (floating base) and dm_control's CMU humanoid (56 hinges): the
+    stacked terms' Δq equals stock mink.solve_ik's to 1e-9 from random starts with limits
+    active, at a control tick (and gymnasium's at a static one, 1 s: dm_control's then
+    differs by up to 1.8e-8 rad on steps of 1.3 rad, on main's assembly as on this one)."""
+    path, frames = _third_party_humanoid(package)
+    model = load_model(path)
+    fast, stock = QPSolver(model), QPSolver(model, fast=False)
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for _ in range(6):
+        q, targets = step_problem(model, rng, frames)
+        for dt in (DT, 1.0) if package == "gymnasium" else (DT,):
+            dq = fast.delta_q(q, targets, dt)
+            worst = max(worst, float(np.abs(dq - stock.delta_q(q, targets, dt)).max()))
+    assert worst < 1e-9, worst
