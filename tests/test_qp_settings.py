@@ -54,6 +54,7 @@ def test_each_bad_field_is_one_error_naming_it(field: str, value: object, words:
         QPSettings(**{field: value})
     assert words in str(info.value) and "\n" not in str(info.value)
     assert isinstance(info.value, SolverError) and isinstance(info.value, TreeikError)
+    assert info.value.field == field.split("[")[0]  # what a scenario's error names
 
 
 def test_settings_are_frozen_normalised_and_replaced_with_checks() -> None:

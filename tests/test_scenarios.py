@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from treeik.errors import ScenarioError
+from treeik.errors import ScenarioError, SolverError
 from treeik.runner import run
 from treeik.scenario import load_scenario
 
@@ -181,3 +181,45 @@ def test_model_path_is_relative_to_the_scenario_file(tmp_path: Path) -> None:
     text = GOOD.replace('model = "seed_tree"', 'model = "robots/arm.xml"').replace("E1", "tool")
     sc = load_scenario(_write(tmp_path, text, "arm.toml"))
     assert sc.model.name == "arm"
+
+
+@pytest.mark.parametrize(
+    ("solver", "field", "toml", "value"),
+    [
+        ("qp", "damping", "-1.0", -1.0),
+        ("qp", "gain", "2.0", 2.0),
+        ("qp", "max_iter", "0", 0),
+        ("qp", "restarts", "-1", -1),
+        ("qp", "fast", "1", 1),
+        ("qp", "backend", '"nope"', "nope"),
+        ("qp", "velocity_limits", "-1.0", -1.0),
+        ("qp", "posture_joint_costs", "{ E1 = -1.0 }", {"E1": -1.0}),
+        ("qp", "polish_below", '"small"', "small"),
+        ("poe-lm", "rcond", "0.9", 0.9),
+        ("poe-lm", "mu0", "-1.0", -1.0),
+        ("poe-lm", "restarts", "-1", -1),
+        ("poe-damped", "step_size", "3.0", 3.0),
+        ("poe", "step_size", "0.5", 0.5),
+        ("poe", "iterations_per_step", "0", 0),
+        ("poe", "convergence", '"loose"', "loose"),
+        ("poe", "max_iter", "-3", -3),
+    ],
+)
+def test_bad_solver_setting_is_the_settings_own_error(
+    tmp_path: Path, solver: str, field: str, toml: str, value: object
+) -> None:
+    """A bad ``[solver.settings]`` value fails at load, one line naming file, key and the
+    reason the settings type's one validator gives: the same text as the Python API's."""
+    from treeik.model import load_model
+    from treeik.solvers import make_solver
+
+    with pytest.raises(SolverError) as py:
+        make_solver(solver, load_model("seed_tree"), **{field: value})
+    assert getattr(py.value, "field", None) == field  # the validator names the field
+    text = GOOD.replace('name = "qp"', f'name = "{solver}"\nsettings = {{ {field} = {toml} }}')
+    p = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg == f"{p}: solver.settings.{field}: {' '.join(str(py.value).split())}"

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from treeik.errors import ScenarioError, TreeikError, closest_first, shown
+from treeik.errors import ScenarioError, SolverError, TreeikError, closest_first, shown
 from treeik.model import (
     COM_FRAME,
     RobotModel,
@@ -36,7 +36,7 @@ from treeik.scenario.spec import (
     solver_supports_tasks,
 )
 from treeik.solvers.base import MAX_ITERATIONS
-from treeik.solvers.registry import solver_names, solver_settings
+from treeik.solvers.registry import build_settings, solver_names, solver_settings
 from treeik.solvers.task_specs import build_task_set
 from treeik.tomlio import MAX_COST, read_toml
 
@@ -186,12 +186,19 @@ def _solver(r: TableReader, has_com: bool = False) -> SolverSpec:
                     f"unknown setting of solver {name!r}; valid: {closest_first(k, valid, 30)}",
                 )
         settings.used.update(settings_dict)
-        if "max_iter" in settings_dict:  # bounded as solver.iterations is
-            settings.integer("max_iter", minimum=0, maximum=MAX_ITERATIONS)
-        if "backend" in settings_dict:
-            settings.string("backend")
+        _check_settings(settings, name, settings_dict)
     s.finish()
     return SolverSpec(name, mode, iterations, settings_dict, initial_solver)
+
+
+def _check_settings(table: TableReader, name: str, settings: Mapping[str, Any]) -> None:
+    """The solver's settings built by their own type (one validator, the Python API's): its
+    error for the first bad setting, at that setting's key."""
+    try:
+        build_settings(name, settings)
+    except SolverError as exc:
+        field = getattr(exc, "field", None)
+        raise table.error(table.key(field) if field in settings else None, str(exc)) from None
 
 
 def _task_tables(

@@ -194,6 +194,8 @@ class PoeSolver(PolicyOwner, Solver):
     """
 
     name: ClassVar[str] = "poe"
+    #: The type of this solver's settings (:func:`~treeik.solvers.registry.build_settings`).
+    settings_type: ClassVar[type[NewtonSettings]] = NewtonSettings
 
     def __init__(
         self,

@@ -15,8 +15,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from treeik.errors import SolverError
@@ -32,7 +33,10 @@ DEFAULT_SLIDE_VELOCITY = 1.0  # [m]/[s], slide joints without a setting
 
 
 class QPSettingsError(SolverError):
-    """A QP setting of the wrong type or out of range (the message names it)."""
+    """A QP setting of the wrong type or out of range; the message and :attr:`field` name it."""
+
+    #: The setting at fault (a :class:`QPSettings` field), set by :meth:`QPSettings._checked`.
+    field: str | None = None
 
 
 def _positive(
@@ -51,6 +55,14 @@ def _integer(name: str, value: object, low: int, high: int | None = None) -> int
     if high is not None and value > high:
         raise QPSettingsError(f"QP setting {name} {value:,} is over the limit of {high:,}")
     return value
+
+
+def _fraction(name: str, value: object) -> float:
+    """A gain in (0, 1]."""
+    out = _positive(name, value)
+    if out > 1.0:
+        raise QPSettingsError(f"QP setting {name} must be in (0, 1], got {value!r}")
+    return out
 
 
 def _flag(name: str, value: object) -> bool:
@@ -99,47 +111,71 @@ class QPSettings:
         for name, value in self._checked().items():
             object.__setattr__(self, name, value)
 
+    def _field(self, name: str, check: Any) -> Any:
+        """``check()``, its error tagged with the field ``name`` it is about."""
+        try:
+            return check()
+        except SolverError as exc:
+            error = exc if isinstance(exc, QPSettingsError) else QPSettingsError(str(exc))
+            error.field = name
+            raise error from None
+
     def _checked(self) -> dict[str, Any]:
-        """Every field checked (the first bad one raises), normalised: numbers as floats."""
-        out: dict[str, Any] = {}
+        """Every field checked in order (the first bad one raises, :attr:`QPSettingsError.field`
+        naming it), normalised: numbers as floats."""
+        checks: dict[str, Callable[[], Any]] = {
+            "jit": self._jit,
+            "backend": self._backend,
+            "fast": lambda: _flag("fast", self.fast),
+            "equality_constraints": lambda: _flag(
+                "equality_constraints", self.equality_constraints
+            ),
+        }
+        for name in ("dt", "static_dt", "hinge_velocity", "slide_velocity"):
+            checks[name] = partial(_positive, name, getattr(self, name))
+        for name in ("posture_cost", "damping", "lm_damping"):
+            checks[name] = partial(
+                _positive, name, getattr(self, name), allow_zero=True, high=MAX_COST
+            )
+        for name in ("gain", "limit_gain"):
+            checks[name] = partial(_fraction, name, getattr(self, name))
+        for name in ("free_linear_velocity", "free_angular_velocity", "min_distance_from_limits"):
+            checks[name] = partial(_positive, name, getattr(self, name))
+        checks["polish_below"] = partial(
+            _positive, "polish_below", self.polish_below, allow_zero=True
+        )
+        checks["max_iter"] = partial(_integer, "max_iter", self.max_iter, 1, MAX_ITERATIONS)
+        checks["restarts"] = partial(_integer, "restarts", self.restarts, 0)
+        checks["stall_window"] = partial(_integer, "stall_window", self.stall_window, 2)
+        checks["seed"] = partial(_integer, "seed", self.seed, 0)
+        checks["posture"] = self._posture
+        checks["posture_joint_costs"] = self._joint_costs
+        checks["velocity_limits"] = self._velocity_limits
+        checks["backend_options"] = self._backend_options
+        checks["collision"] = self._collision
+        return {name: self._field(name, check) for name, check in checks.items()}
+
+    def _jit(self) -> bool | None:
         if self.jit is not None and not isinstance(self.jit, bool):
             raise QPSettingsError(f"QP setting jit must be True, False or None, got {self.jit!r}")
         if self.jit and not jit_available():
             raise QPSettingsError(f"QP setting jit=True, but {jit_unavailable_reason()}")
+        return self.jit
+
+    def _backend(self) -> str:
         if not isinstance(self.backend, str):
             raise QPSettingsError(f"QP setting backend must be a name, got {self.backend!r}")
         try:
-            out["backend"] = check_backend(self.backend)
+            return check_backend(self.backend)
         except SolverError as exc:
             raise QPSettingsError(f"QP setting backend: {exc}") from None
-        out["fast"] = _flag("fast", self.fast)
-        out["equality_constraints"] = _flag("equality_constraints", self.equality_constraints)
-        for name in ("dt", "static_dt", "hinge_velocity", "slide_velocity"):
-            out[name] = _positive(name, getattr(self, name))
-        for name in ("posture_cost", "damping", "lm_damping"):
-            out[name] = _positive(name, getattr(self, name), allow_zero=True, high=MAX_COST)
-        for name in ("gain", "limit_gain"):
-            out[name] = _positive(name, getattr(self, name))
-            if out[name] > 1.0:
-                raise QPSettingsError(
-                    f"QP setting {name} must be in (0, 1], got {getattr(self, name)!r}"
-                )
-        for name in ("free_linear_velocity", "free_angular_velocity", "min_distance_from_limits"):
-            out[name] = _positive(name, getattr(self, name))
-        out["polish_below"] = _positive("polish_below", self.polish_below, allow_zero=True)
-        out["max_iter"] = _integer("max_iter", self.max_iter, 1, MAX_ITERATIONS)
-        out["restarts"] = _integer("restarts", self.restarts, 0)
-        out["stall_window"] = _integer("stall_window", self.stall_window, 2)
-        out["seed"] = _integer("seed", self.seed, 0)
-        out["posture"] = self._posture()
-        out["posture_joint_costs"] = self._joint_costs()
-        out["velocity_limits"] = self._velocity_limits()
-        out["backend_options"] = self._backend_options()
-        if self.collision is not None:
-            from treeik.solvers.collision import CollisionSettings
 
-            out["collision"] = CollisionSettings.from_value(self.collision)
-        return out
+    def _collision(self) -> Any:
+        if self.collision is None:
+            return None
+        from treeik.solvers.collision import CollisionSettings
+
+        return CollisionSettings.from_value(self.collision)
 
     def _posture(self) -> str | tuple[float, ...] | None:
         p = self.posture
@@ -194,7 +230,15 @@ class QPSettings:
         """A copy with ``changes`` (field → value), checked; an unknown name is one error."""
         unknown = [k for k in changes if k not in self.names()]
         if unknown:
-            raise QPSettingsError(
+            error = QPSettingsError(
                 f"QP: unknown setting {unknown[0]!r}; valid settings: {', '.join(self.names())}"
             )
+            error.field = unknown[0]
+            raise error
         return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def build(cls, base: QPSettings | None = None, **changes: Any) -> QPSettings:
+        """``base`` (default: the defaults) with ``changes``, checked (as
+        :meth:`NewtonSettings.build <treeik.solvers.newton_settings.NewtonSettings.build>`)."""
+        return (cls() if base is None else base).replace(**changes)

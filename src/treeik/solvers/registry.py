@@ -10,6 +10,7 @@ import dataclasses
 import importlib
 import importlib.util
 import inspect
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 from treeik.errors import ModelError, SolverError, TreeikError, closest_first, shown
@@ -121,6 +122,24 @@ def solver_settings(name: str) -> list[str]:
         params = [p for p in params if p.kind is p.KEYWORD_ONLY]
         return [n for n in fields + [p.name for p in params] if n not in fixed]
     return [p.name for p in params if p.name not in fixed]
+
+
+#: Keyword settings that are per solver, not fields of its settings type (mink objects, terms,
+#: a settings object itself).
+PER_SOLVER = ("tasks", "limits", "constraints", "terms", "settings")
+
+
+def build_settings(name: str, settings: Mapping[str, Any]) -> Any:
+    """Solver ``name``'s one checked settings object (``QPSettings``, ``NewtonSettings``) from
+    keyword settings, as :func:`make_solver` builds it (the per-solver keywords left out).
+
+    Raises:
+        SolverError: the settings type's own error for the first bad setting; its ``field``
+            names that setting.
+    """
+    klass = solver_class(name)
+    own = {k: v for k, v in settings.items() if k not in PER_SOLVER}
+    return klass.settings_type.build(**SOLVERS[name][2], **own)  # type: ignore[attr-defined]
 
 
 def has_backends(name: str) -> bool:
