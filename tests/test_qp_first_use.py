@@ -27,14 +27,22 @@ model = load_model("seed_tree")
 solver = QPSolver(model)  # auto mode, as the CLI and the viewer run it
 q = model.home_q()
 start = time.perf_counter()
-worst, ticks, python_ticks = 0.0, 0, 0
+worst, ticks, python_ticks, during = 0.0, 0, 0, 0
+starter_returned_first = None  # the tick that started the compile returned before its end
 while time.perf_counter() - start < seconds and qp_jit.KERNEL.compiled is None or ticks < 2000:
+    job = qp_jit.KERNEL.job
     t0 = time.perf_counter()
     q = solver.step(q, [make_target("E1", [0.3, 0.2, 0.9 + 0.001 * (ticks % 100)])])
     worst = max(worst, time.perf_counter() - t0)
     ticks += 1
     python_ticks += qp_jit.KERNEL.compiled is None
+    now = qp_jit.KERNEL.job
+    if now is not None:
+        during += now.is_alive()  # a tick that returned while the compile thread ran
+        if job is None:
+            starter_returned_first = now.is_alive()
 print(json.dumps({"worst_s": worst, "ticks": ticks, "python_ticks": python_ticks,
+                  "during_compile": during, "starter_returned_first": starter_returned_first,
                   "compiled": qp_jit.KERNEL.compiled is not None,
                   "background": getattr(qp_jit.KERNEL, "job", None) is not None}))
 """
@@ -59,11 +67,16 @@ def test_first_qp_use_compiles_in_the_background_and_says_so_once(tmp_path):
     cache.mkdir()
     first, err = _run(cache, 300.0)
     assert err == [MESSAGE]
-    # Every tick returned quickly while Numba compiled (13-21 s in one tick before), then
-    # the compiled assembly took over.
-    assert first["worst_s"] < 1.0, first
+    # Judged by the compile thread's own state, not by the clock: the tick that started the
+    # compile returned while it ran (it blocked for the whole compile before, 13-21 s), and
+    # thousands more returned before it ended; then the compiled assembly took over.
+    assert first["starter_returned_first"] is True, first
+    assert first["during_compile"] > 2000, first
     assert first["background"] and first["compiled"], first
-    assert first["python_ticks"] > 2000, first  # it kept ticking in Python meanwhile
+    assert first["python_ticks"] > 2000, first
+    # A coarse guard that cannot flake: 10x the ~1 s worst tick seen on a loaded host (the
+    # figure itself is the bench's, not a test's).
+    assert first["worst_s"] < 10.0, first
     # The next process finds the cache: no message, no background compile.
     second, err = _run(cache, 2.0)
     assert err == [] and second["compiled"] and not second["background"], second
