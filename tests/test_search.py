@@ -137,3 +137,26 @@ def test_the_qp_restarts_partially_on_a_branched_tree() -> None:
     results = [solver.solve(targets) for targets, _ in problems]
     assert all(r.converged for r in results), [r.message for r in results if not r.converged]
     assert np.mean([r.restarts for r in results]) <= 4.0
+
+
+def test_the_restarts_not_the_tick_limit_bound_a_default_qp_solve() -> None:
+    """With its defaults the QP's search, as the POE solvers', ends on its restarts: a target
+    out of reach is given up after all 200 of them, not cut at the tick limit (2,000 ticks
+    cut it after about 100), and a hard bench problem that poe-lm solves after 81 restarts is
+    solved by the QP too (a 36-joint, 6-frame tree; it ran out of the 2,000 ticks after 67)."""
+    from treeik.solvers import make_target
+
+    model = load_model("humanoid")
+    qp = make_solver("qp", model, jit=True)  # compiled: the same iterates every run
+    far = [make_target("left_hand", [3.0, 2.0, 1.0]), make_target("right_foot", [0, -0.1, 0.05])]
+    res = qp.solve(far)
+    assert not res.converged and res.restarts == qp.restarts == 200, res.message
+    assert res.iterations < qp.max_iter and "iteration limit" not in res.message, res.message
+
+    tree = scaling_tree(36, 6)
+    frames = [f"tip{b}" for b in range(6)]
+    targets, q0 = static_problems(tree, 41, np.random.default_rng(0), frames)[40]
+    lm = make_solver("poe-lm", tree).solve(targets, q0.copy())
+    assert lm.converged and lm.restarts > 50, lm.message
+    res = make_solver("qp", tree, jit=True).solve(targets, q0.copy())
+    assert res.converged, res.message

@@ -162,7 +162,8 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
             0, integration can end marginally past a limit, mink#109).
         limit_gain: ConfigurationLimit gain in (0, 1]: the share of the remaining distance to
             a limit a single tick may cover.
-        max_iter: default step limit of :meth:`solve`.
+        max_iter: default step limit of :meth:`solve`, restarts included (10,000: room for
+            the ``restarts``, which then bound a solve as they bound the POE solvers').
         restarts: random restarts :meth:`solve` may make when the descent stalls.
         polish_below: error [m] and [rad] under which :meth:`solve` turns the posture task
             into pure damping, removing its bias.

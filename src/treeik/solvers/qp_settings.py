@@ -97,7 +97,7 @@ class QPSettings:
     free_angular_velocity: float = math.pi  # [rad]/[s]
     min_distance_from_limits: float = 1e-6  # [rad] or [m]
     limit_gain: float = 0.95
-    max_iter: int = 2000
+    max_iter: int = 10_000  # QP ticks of a static solve, restarts included
     restarts: int = DEFAULT_RESTARTS
     polish_below: float = 1e-3  # [m] and [rad]
     stall_window: int = DEFAULT_STALL_WINDOW
