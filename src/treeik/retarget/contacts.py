@@ -22,13 +22,14 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
+from treeik.retarget.quality import floor_heights
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 from treeik.trajectories import smoothstep
 
@@ -85,44 +86,24 @@ class ContactSettings:
             raise TreeikError("contact setting bridge_frames must be an integer >= 0")
 
 
-def _lowest_geom_z(model: RobotModel, data: mujoco.MjData, body: int) -> float | None:
-    """Lowest world z of the bounding boxes of a body's geoms (None if it has none)."""
-    mj = model.mj
-    lows = []
-    for g in range(mj.ngeom):
-        if mj.geom_bodyid[g] != body:
-            continue
-        center, half = mj.geom_aabb[g, :3], mj.geom_aabb[g, 3:]
-        R = data.geom_xmat[g].reshape(3, 3)
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        world = data.geom_xpos[g] + (center + corners * half) @ R.T
-        lows.append(float(world[:, 2].min()))
-    return min(lows) if lows else None
-
-
 def planted_heights(
     model: RobotModel, frames: list[str], points_z: np.ndarray, q_rest: np.ndarray
 ) -> np.ndarray:
     """Height of each robot point above its foot's sole in the rest pose [m].
 
-    The sole is the lowest point of the geoms on the frame's body; a body without geoms
-    counts the lowest of the given points as the sole.
+    The sole is the exact lowest point of the judged geoms (collision geoms, as
+    :mod:`treeik.retarget.quality` judges the floor) of the foot: the frame's body and its
+    descendants, from the highest body another of ``frames`` is on. Visual geoms and body
+    origins do not count: a visual mesh 17 mm below a Unitree H1's collision spheres left
+    its feet floating in every stance frame. A foot without judged geoms counts the lowest of
+    the given points as the sole.
     """
-    data = mujoco.MjData(model.mj)
-    data.qpos[:] = q_rest
-    mujoco.mj_kinematics(model.mj, data)
-    out = np.empty(len(frames))
-    for i, f in enumerate(frames):
-        fr = model.frame(f)
-        mj = model.mj
-        if fr.kind == "site":
-            body = int(mj.site_bodyid[fr.id])
-        elif fr.kind == "geom":
-            body = int(mj.geom_bodyid[fr.id])
-        else:
-            body = fr.id
-        sole = _lowest_geom_z(model, data, body)
-        out[i] = points_z[i] - (sole if sole is not None else float(points_z.min()))
+    fh = floor_heights(model, q_rest[None], 1.0, frames, np.ones(len(frames), dtype=bool))
+    out = points_z - float(points_z.min())
+    for f, idx in enumerate(fh.foot_keypoints):
+        sole = float(fh.foot_lowest[0, f, 2])
+        if math.isfinite(sole):
+            out[idx] = points_z[idx] - sole
     return out
 
 

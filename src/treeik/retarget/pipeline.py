@@ -42,6 +42,7 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
+from treeik.retarget.feet import SOLE_PASSES, sole_lift
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import compute_metrics
 from treeik.retarget.motion import Motion, load_motion
@@ -344,7 +345,6 @@ def retarget(
     for i in np.flatnonzero(is_contact):
         boost[:, i] += (stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
-    targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
     solver = _new_solver(
         robot, m, fps, q_rest, ticks_per_frame=ticks_per_frame, joint_speed=joint_speed,
         base_speed=base_speed, base_angular_speed=base_angular_speed,
@@ -353,24 +353,37 @@ def retarget(
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * ticks_per_frame)
     bar = progress_bar(
-        T,
+        T * (1 + SOLE_PASSES * bool(is_contact.any())),
         desc=f"retarget {Path(motion.source).name}",
         unit="frame",
         enabled=progress,
         delay=PROGRESS_AFTER_S,
     )
     t0, c0 = time.perf_counter(), time.process_time()
+    lift = np.zeros((T, K))  # the feet's lifts from their soles (treeik.retarget.feet)
     try:
-        q, first = _first_frame(
-            solver, robot, al, targets, positions[0], rotations[0], oriented[0], collision, fps
-        )
-        qpos[0] = q
-        t_first = time.perf_counter() - t0
-        # The other frames from the track's arrays: no target objects, checked once.
-        solver.follow(
-            targets.track[1:], q, dt_tick, ticks_per_pose=ticks_per_frame, out=qpos[1:],
-            progress=bar.update,
-        )  # fmt: skip
+        for sole_pass in range(SOLE_PASSES + 1):
+            aimed = positions.copy()
+            aimed[..., 2] += lift
+            targets = _TargetStream(robot, m, frames, aimed, rotations, oriented, boost)
+            q, first = _first_frame(
+                solver, robot, al, targets, aimed[0], rotations[0], oriented[0], collision, fps
+            )
+            qpos[0] = q
+            if sole_pass == 0:
+                t_first = time.perf_counter() - t0
+            # The other frames from the track's arrays: no target objects, checked once.
+            solver.follow(
+                targets.track[1:], q, dt_tick, ticks_per_pose=ticks_per_frame, out=qpos[1:],
+                progress=bar.update,
+            )  # fmt: skip
+            if sole_pass == SOLE_PASSES or not is_contact.any():
+                break
+            more = sole_lift(robot, qpos, fps, frames, is_contact, flags)
+            if not more.any():
+                break
+            lift += more
+        positions = aimed
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:

@@ -1,0 +1,108 @@
+"""Soles on the floor: foot targets corrected from the robot's real foot geometry.
+
+Foot keypoints are points (an ankle, a ball of the foot); the floor is met by the foot's
+geoms. A foot pitched at toe-off or heel-strike digs the tip or the heel's edge into the floor
+while its points sit at their planted heights, and a source foot shuffling 2-3 cm above the
+floor drags the robot's sole along it. So the clip is solved, each foot's lowest point (over
+its judged geoms, :func:`treeik.retarget.quality.floor_heights`, the figures' own measure) is
+read back per frame, and the foot's keypoint targets are lifted where it went wrong, then the
+clip is solved again (:data:`SOLE_PASSES` times at most):
+
+* **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
+  edge instead of digging in;
+* **moving near the floor** outside its contacts (lowest point below
+  :data:`SWING_CLEARANCE_M` and faster than :data:`SWING_SPEED`): lifted to that clearance, a
+  swing foot clears the floor instead of skating over it.
+
+A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
+of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
+foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, floor_heights
+
+__all__ = ["LIFT_SMOOTH_S", "SOLE_PASSES", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift"]
+
+#: Solves after the first one, each with the lifts of the ones before added up.
+SOLE_PASSES = 2
+#: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
+#: (5 mm above the skating band of the figures, :data:`~treeik.retarget.quality.SKATING_HEIGHT_M`).
+SWING_CLEARANCE_M = SKATING_HEIGHT_M + 0.005
+#: [m]/[s]: horizontal speed of the lowest point above which a foot near the floor is lifted
+#: (half the skating threshold, :data:`~treeik.retarget.quality.SKATING_SPEED`).
+SWING_SPEED = 0.5 * SKATING_SPEED
+#: [m]: depth of the lowest point below the floor that is lifted (the figures allow 1 cm).
+DEPTH_TOL_M = 0.002
+#: [s]: half-width of the spread of a lift over neighbouring frames.
+LIFT_SMOOTH_S = 0.05
+
+
+def _spread(x: np.ndarray, n: int) -> np.ndarray:
+    """Running maximum over ±n frames, then running mean over ±n: ≥ ``x`` everywhere."""
+    if n < 1 or not x.any():
+        return x.copy()
+    T = x.shape[0]
+    pad = np.pad(x, n, mode="edge")
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1)
+    peak = win.max(axis=1)
+    pad = np.pad(peak, n, mode="edge")
+    return np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).mean(axis=1)[:T]
+
+
+def _fade_from(flags: np.ndarray, n: int) -> np.ndarray:
+    """``(T,)`` 0 on the True frames of ``flags``, rising linearly to 1 ``n`` frames away."""
+    T = flags.shape[0]
+    if not flags.any():
+        return np.ones(T)
+    idx = np.flatnonzero(flags)
+    t = np.arange(T)
+    # distance to the nearest flagged frame
+    pos = np.searchsorted(idx, t)
+    before = np.abs(t - idx[np.clip(pos - 1, 0, idx.size - 1)])
+    after = np.abs(idx[np.clip(pos, 0, idx.size - 1)] - t)
+    dist = np.minimum(before, after)
+    return np.clip(dist / max(n, 1), 0.0, 1.0)
+
+
+def sole_lift(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+) -> np.ndarray:
+    """``(T, K)`` how much to lift each keypoint's target [m] (module docstring; 0 for keypoints
+    that are not contact keypoints).
+
+    Args:
+        robot: the robot the clip was solved on.
+        qpos: ``(T, nq)`` the solved clip.
+        fps: frames per second.
+        frames: ``(K,)`` robot frame of each keypoint.
+        is_contact: ``(K,)`` contact (foot) keypoints.
+        contacts: ``(T, K)`` the detected contacts.
+    """
+    T, K = qpos.shape[0], len(frames)
+    out = np.zeros((T, K))
+    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    n = max(1, round(LIFT_SMOOTH_S * fps))
+    for f, kp in enumerate(fh.foot_keypoints):
+        h = fh.foot_lowest[:, f, 2]
+        if not np.isfinite(h).all():
+            continue  # a foot without judged geoms: nothing to read
+        speed = fh.foot_speed[:, f]
+        down = contacts[:, kp].any(axis=1)
+        need = np.where(h < -DEPTH_TOL_M, -h, 0.0)
+        swing = ~down & (h < SWING_CLEARANCE_M) & (speed > SWING_SPEED)
+        clear = np.where(swing, SWING_CLEARANCE_M - h, 0.0)
+        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n)
+        out[:, kp] = lift[:, None]
+    return out
