@@ -20,6 +20,7 @@ The pipeline, one clip at a time:
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Mapping
@@ -27,6 +28,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
@@ -80,6 +82,9 @@ COLLISION_DETECTION_M = 0.15
 COLLISION_GAP_PER_TICK = 0.85
 #: With the collision limit, the first frame is reached by at most this many frame ticks.
 COLLISION_SETTLE_TICKS = 600
+#: Share of each joint range the QP keeps clear at both ends (twice the figures' band,
+#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`).
+LIMIT_MARGIN_SHARE = 0.02
 
 
 #: A leading frame is a calibration pose (the T-pose CMU takes start with) when some joint
@@ -242,7 +247,7 @@ def retarget(
     base_angular_speed: float = 15.0,
     posture_cost: float = 1e-2,
     stance_cost: float = 10.0,
-    damping: float = 1e-3,
+    damping: float = 0.1,
     collision: Any = None,
     contacts: ContactSettings | None = None,
     backend: str = "daqp",
@@ -476,9 +481,11 @@ def _new_solver(
     collision: Any,
     backend: str,
 ) -> QPSolver:
-    """The QP solver of a clip (the settings of :func:`retarget`)."""
+    """The QP solver of a clip (the settings of :func:`retarget`), on a copy of ``robot``
+    whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
+    ends (:func:`_with_limit_margin`)."""
     return QPSolver(
-        robot,
+        _with_limit_margin(robot, LIMIT_MARGIN_SHARE),
         backend=backend,
         dt=1.0 / fps,
         posture_cost=posture_cost,
@@ -491,6 +498,27 @@ def _new_solver(
         max_iter=FIRST_FRAME_MAX_ITER,
         collision=_collision_settings(collision, robot, m, 1.0 / (fps * ticks_per_frame)),
     )
+
+
+def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
+    """``robot`` with each limited hinge's and slide's range narrowed by ``share`` of it at both
+    ends (the same coordinates; ``robot`` itself when ``share`` is 0).
+
+    A joint the targets push past its range sat on its stop (a planted foot's ankle in a deep
+    squat, 20 % of the hop clip's frames on the bundled humanoid): a real robot's stops are
+    not positions to track, and the figures count the outer 1 % of a range as infeasible
+    (:data:`~treeik.retarget.quality.LIMIT_BAND`). Narrower, never wider: no range is loosened.
+    """
+    if share <= 0:
+        return robot
+    mj = copy.deepcopy(robot.mj)
+    linear = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    for j in range(mj.njnt):
+        if mj.jnt_limited[j] and int(mj.jnt_type[j]) in linear:
+            lo, hi = mj.jnt_range[j]
+            band = share * (hi - lo)
+            mj.jnt_range[j] = (lo + band, hi - band)
+    return RobotModel(mj, name=robot.name, path=robot.path)
 
 
 def _first_frame(
