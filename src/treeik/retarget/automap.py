@@ -789,6 +789,9 @@ def map_text(model: RobotModel, dialect: str = "cmu") -> str:
         f'dialect = "{dialect}"',
         'rest = "qpos0"',
     ]
+    up = rest.Rw.T @ np.array([0.0, 0.0, 1.0])  # the model's up in its own file
+    if up[2] < 0.999:
+        lines.append(f"up = {_fmt(up)}  # the model is drawn with this axis up: stood up on z")
     missing = [name for name, *_ in rows if name not in lm]
     if missing:
         lines.append(f"# not found, so not mapped: {', '.join(missing)}")

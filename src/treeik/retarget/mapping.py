@@ -6,6 +6,7 @@ of a skeleton::
     robot = "humanoid"           # the model the map was written for (shown in messages)
     dialect = "cmu"              # the source naming it expects (see :func:`detect_dialect`)
     rest = "qpos0"               # the robot's rest pose for alignment: "qpos0" or a keyframe
+    up = [0.0, 0.0, 1.0]         # the robot's up axis in its file (default z; y for a y-up one)
 
     [[keypoints]]
     frame = "left_foot"          # robot frame
@@ -62,7 +63,7 @@ DIALECTS: dict[str, tuple[str, ...]] = {
 }
 
 _KEYS = {"frame", "source", "offset", "position_cost", "orientation_cost", "contact"}
-_TOP = {"robot", "dialect", "rest", "keypoints", "description"}
+_TOP = {"robot", "dialect", "rest", "up", "keypoints", "description"}
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,9 @@ class RetargetMap:
     dialect: str = ""
     rest: str = "qpos0"
     source: str = "map"
+    #: The robot's up axis in its own file's world (a unit vector): a free-floating robot
+    #: drawn y-up (dm_control's CMU humanoid) is stood up, its base turned so this is +z.
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     def check(self, model: RobotModel, joint_names: Sequence[str], where: str = "") -> None:
         """MapError naming the first keypoint whose frame or source joint does not exist."""
@@ -177,18 +181,50 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
     dup = sorted({s for s in sources if sources.count(s) > 1})
     if dup:
         raise MapError(f"{source}: source joint {dup[0]!r} is mapped twice (one robot point each)")
+    up = data.get("up", [0.0, 0.0, 1.0])
+    if not isinstance(up, list) or len(up) != 3:
+        raise MapError(f"{source}: up must be 3 numbers (the robot's up axis), got {up!r}")
+    u = np.array([check_number(v, f"{source}: up", MapError, low=-1.0, high=1.0) for v in up])
+    if abs(float(np.linalg.norm(u)) - 1.0) > 1e-3:
+        raise MapError(f"{source}: up must be a unit vector, got {up!r}")
     return RetargetMap(
         keypoints=tuple(out),
         robot=data.get("robot", ""),
         dialect=data.get("dialect", ""),
         rest=data.get("rest", "qpos0"),
         source=source,
+        up=tuple(float(x) for x in u / np.linalg.norm(u)),  # type: ignore[arg-type]
     )
 
 
 def load_map(path: str | Path) -> RetargetMap:
     """Read a TOML map file; MapError (one line: file, key, reason) on any problem."""
     return parse_map(read_toml(path, MapError, "map"), str(path))
+
+
+def _jointless_root(mj: mujoco.MjModel) -> int | None:
+    """The one named body on the world that carries the robot, when no joint moves it and the
+    model has no free joint (else None)."""
+    if any(int(t) == int(mujoco.mjtJoint.mjJNT_FREE) for t in mj.jnt_type):
+        return None
+    roots = [b for b in range(1, mj.nbody) if mj.body_parentid[b] == 0 and mj.body_jntnum[b] > 0]
+    tops = [b for b in range(1, mj.nbody) if mj.body_parentid[b] == 0]
+    moving = [b for b in tops if _has_joints_below(mj, b)]
+    if roots or len(moving) != 1 or not mj.body(moving[0]).name:
+        return None
+    return moving[0]
+
+
+def _has_joints_below(mj: mujoco.MjModel, body: int) -> bool:
+    return any(mj.body_jntnum[b] > 0 and _is_under(mj, b, body) for b in range(1, mj.nbody))
+
+
+def _is_under(mj: mujoco.MjModel, b: int, top: int) -> bool:
+    while b > 0:
+        if b == top:
+            return True
+        b = int(mj.body_parentid[b])
+    return False
 
 
 # ---------------------------------------------------------------------- bundled maps
@@ -255,17 +291,22 @@ def point_site(k: Keypoint) -> str | None:
     return None if not any(k.offset) else f"retarget_{k.frame.replace(':', '_')}_{k.source}"
 
 
-def robot_with_points(model: RobotModel, m: RetargetMap) -> RobotModel:
+def robot_with_points(model: RobotModel, m: RetargetMap, floating: bool = False) -> RobotModel:
     """``model`` with a site at each keypoint's offset point (same joints, same qpos layout).
 
     Keypoints without an offset use their frame as it is; without any offset this returns
-    ``model`` itself.
+    ``model`` itself. ``floating``: a model without a free joint whose world holds one root
+    body without joints (dm_control's CMU humanoid: its walker code adds the free joint)
+    gets a free joint on that body first, so a clip's root motion can move it (its qpos then
+    starts with the 7 base coordinates).
 
     Raises:
         MapError: the map needs offset sites but the model has no MJCF file to add them to.
     """
     need = [k for k in m.keypoints if point_site(k) is not None]
-    if not need:
+    mj = model.mj
+    root = _jointless_root(mj) if floating else None
+    if not need and root is None:
         return model
     if model.path is None:
         raise MapError(
@@ -273,7 +314,8 @@ def robot_with_points(model: RobotModel, m: RetargetMap) -> RobotModel:
             "was not loaded from a file)"
         )
     spec = mujoco.MjSpec.from_file(str(model.path))
-    mj = model.mj
+    if root is not None:
+        spec.body(mj.body(root).name).add_freejoint()
     for k in need:
         frame = model.frame(k.frame)
         if frame.kind == "site":
@@ -293,6 +335,7 @@ def robot_with_points(model: RobotModel, m: RetargetMap) -> RobotModel:
         compiled = spec.compile()
     except Exception as exc:  # MuJoCo's ValueError with its compiler's message
         raise MapError(f"{m.source}: adding keypoint sites to {model.path}: {exc}") from None
-    if compiled.nq != mj.nq or compiled.nv != mj.nv:  # pragma: no cover - sites add no DoF
+    added = (7, 6) if root is not None else (0, 0)
+    if compiled.nq != mj.nq + added[0] or compiled.nv != mj.nv + added[1]:  # pragma: no cover
         raise MapError(f"{m.source}: adding keypoint sites changed the model's coordinates")
     return RobotModel(compiled, name=model.name, path=model.path)

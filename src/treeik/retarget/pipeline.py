@@ -203,9 +203,26 @@ def _positive(name: str, value: object) -> float:
 
 
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
+    """The map's rest pose within the joint ranges, its floating base turned so the map's
+    ``up`` is +z (a model drawn y-up stands on the clip's floor like any other)."""
     q = robot.qpos0 if m.rest == "qpos0" else robot.keyframe(m.rest)
     lo, hi = robot.lower_upper()
-    return np.clip(q, lo, hi)
+    q = np.clip(q, lo, hi)
+    up = np.asarray(m.up, float)
+    free = [j for j in robot.joints if j.type == "free"]
+    if free and up[2] < 1.0 - 1e-9:
+        a = free[0].qpos_adr
+        z = np.array([0.0, 0.0, 1.0])
+        axis = np.cross(up, z)
+        s_, c_ = float(np.linalg.norm(axis)), float(up @ z)
+        axis = axis / s_ if s_ > 1e-12 else np.array([1.0, 0.0, 0.0])
+        half = 0.5 * math.atan2(s_, c_)
+        turn = np.array([math.cos(half), *(math.sin(half) * axis)])  # wxyz: up onto z
+        R = wxyz_to_rotation(turn)
+        q[a : a + 3] = R @ q[a : a + 3]
+        quat = rotation_to_wxyz(R @ wxyz_to_rotation(q[a + 3 : a + 7]))
+        q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
+    return q
 
 
 def _start_q(
@@ -303,7 +320,9 @@ def retarget(
     else:
         m = load_map(mapping)
     m.check(robot_in, motion.joint_names, motion.source)
-    robot = robot_with_points(robot_in, m)
+    # A humanoid fixed to the world (no joint on its root body) would stand nailed in place:
+    # it floats for the clip (robot_with_points).
+    robot = robot_with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
 
     q_rest = _rest_q(robot, m)
     al = align(motion, m, robot, q_rest)
