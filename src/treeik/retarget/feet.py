@@ -10,6 +10,8 @@ clip is solved again (:data:`SOLE_PASSES` times at most):
 
 * **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
   edge instead of digging in;
+* **above the floor while down** (a foot the source has down, lowest point above
+  :data:`FLOAT_TOL_M`: a toe joint flexed, a foot not quite level): lowered by the height;
 * **moving near the floor** outside its contacts (lowest point below
   :data:`SWING_CLEARANCE_M` and faster than :data:`SWING_SPEED`): lifted to that clearance, a
   swing foot clears the floor instead of skating over it.
@@ -40,6 +42,9 @@ SWING_CLEARANCE_M = SKATING_HEIGHT_M + 0.005
 SWING_SPEED = 0.5 * SKATING_SPEED
 #: [m]: depth of the lowest point below the floor that is lifted (the figures allow 1 cm).
 DEPTH_TOL_M = 0.002
+#: [m]: height of a foot's lowest point above the floor at which a foot down is lowered (the
+#: figures allow 1 cm).
+FLOAT_TOL_M = 0.004
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
 
@@ -103,6 +108,10 @@ def sole_lift(
         need = np.where(h < -DEPTH_TOL_M, -h, 0.0)
         swing = ~down & (h < SWING_CLEARANCE_M) & (speed > SWING_SPEED)
         clear = np.where(swing, SWING_CLEARANCE_M - h, 0.0)
-        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n)
+        # Down and above the floor (a toe joint flexed, a foot not quite level): lowered, from
+        # the contact's edges inward, so a held foot does not step down at its touchdown.
+        high = np.where(down & (h > FLOAT_TOL_M), h, 0.0)
+        lower = _spread(high, n) * (1.0 - _fade_from(~down, n))
+        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
     return out
