@@ -40,12 +40,18 @@ def test_a_walk_retargets_with_feet_planted_inside_the_limits(walks, robots, rob
     T = walks[dialect].n_frames
     assert res.qpos.shape == (T, robots[robot].nq) and np.isfinite(res.qpos).all()
     assert m["keypoints"] >= 6 and m["failed_ticks"] == 0
-    # Measured on 2026-12-15 (2 s clips): RMS 12 mm (humanoid) and 10 mm (gymnasium), drift < 1 mm.
-    assert m["keypoint_rms_m"] < 0.02, m["keypoint_rms_each_m"]
-    assert m["keypoint_max_m"] < 0.06
+    # Measured on 2026-12-23 (2 s clips): RMS 19 mm (humanoid; 12 mm before its feet were lifted
+    # off the floor's skin, its joints kept off their stops and its damping raised for issue 23's
+    # figures) and 10 mm (gymnasium), drift < 1 mm.
+    assert m["keypoint_rms_m"] < 0.025, m["keypoint_rms_each_m"]
+    # 94 mm measured (66 mm without the sole passes): a swing foot lifted 29 mm clear of the
+    # floor right after toe-off (treeik.retarget.feet) holds the pelvis 45 mm behind its target.
+    assert m["keypoint_max_m"] < 0.11
     assert m["contact_phases"] >= 4 and m["stance_frames"] > T / 2
     assert m["stance_drift_max_m"] < 0.003 and m["stance_slide_p95_m"] < 0.001
-    assert m["stance_height_max_m"] < 0.006 and m["penetration_max_m"] < 0.006
+    # 7.5 mm measured: the sole passes move a held foot point off its planted height where the
+    # foot's geoms are off the floor (treeik.retarget.feet); 6 mm before them.
+    assert m["stance_height_max_m"] < 0.009 and m["penetration_max_m"] < 0.006
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     assert m["speed_ratio_max"] <= 1.0 + 1e-6
     assert m["first_frames_speed_max"] < 6.0  # rad/s: no first-frame jump
@@ -176,8 +182,9 @@ def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robo
     assert m["collision_pairs"] == 20 and m["failed_ticks"] == 0  # of 93 "self" pairs
     assert m["speed_violations"] == 0 and m["speed_ratio_max"] <= 1.0 + 1e-6
     assert m["limit_violations"] == 0
-    # Measured on 2026-12-15: RMS 12 mm (as without the limit), closest pair 9.6 mm apart.
-    assert m["keypoint_rms_m"] < 0.02 and m["keypoint_max_m"] < 0.06
+    # Measured on 2026-12-23: RMS 21 mm (as without the limit; 12 mm before issue 23's feet,
+    # limit margin and damping), closest pair 9.6 mm apart.
+    assert m["keypoint_rms_m"] < 0.025 and m["keypoint_max_m"] < 0.11  # as without the limit
     assert m["stance_drift_max_m"] < 0.003
     # rad/s: no first-frame jump. 6.6 measured: the right shoulder's yaw turns the forearm
     # along the body in frames 4-8 (3.5 without the limit).

@@ -111,7 +111,7 @@ def sole_lift(
         # Down and above the floor (a toe joint flexed, a foot not quite level): lowered, from
         # the contact's edges inward, so a held foot does not step down at its touchdown.
         high = np.where(down & (h > FLOAT_TOL_M), h, 0.0)
-        lower = _spread(high, n) * (1.0 - _fade_from(~down, n))
+        lower = _spread(high, n) * _fade_from(~down, n)
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
     return out

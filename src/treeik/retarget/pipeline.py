@@ -82,9 +82,11 @@ COLLISION_DETECTION_M = 0.15
 COLLISION_GAP_PER_TICK = 0.85
 #: With the collision limit, the first frame is reached by at most this many frame ticks.
 COLLISION_SETTLE_TICKS = 600
-#: Share of each joint range the QP keeps clear at both ends (twice the figures' band,
-#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`).
-LIMIT_MARGIN_SHARE = 0.02
+#: Share of each joint range the QP keeps clear at both ends (just outside the figures' band,
+#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`). Every bit of
+#: it costs a straight knee: 2 % kept the bundled humanoid's knees 2.7 degrees bent and its
+#: keypoint RMS on the 2 s walk rose 17.7 -> 20.6 mm; 1.2 %: 19.4 mm.
+LIMIT_MARGIN_SHARE = 0.012
 
 
 #: A leading frame is a calibration pose (the T-pose CMU takes start with) when some joint
@@ -389,6 +391,9 @@ def retarget(
         for sole_pass in range(SOLE_PASSES + 1):
             aimed = positions.copy()
             aimed[..., 2] += lift
+            if sole_pass:
+                for c in lead:  # the knees above the lifted ankles, back onto the legs
+                    _bend_knee(aimed, scaled, al.parents, c)
             targets = _TargetStream(robot, m, frames, aimed, rotations, oriented, boost)
             q, first = _first_frame(
                 solver, robot, al, targets, aimed[0], rotations[0], oriented[0], collision, fps
