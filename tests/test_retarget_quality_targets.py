@@ -16,8 +16,8 @@ from typing import Any
 import mujoco
 import numpy as np
 import pytest
-from test_automap import generate
 
+from test_automap import generate
 from treeik.errors import MapError
 from treeik.model import RobotModel, load_model
 from treeik.retarget.automap import automatic_map, map_text
