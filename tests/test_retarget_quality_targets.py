@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from test_automap import generate
+from treeik.bench.humanoids import QUALITY_TARGETS
 from treeik.errors import MapError
 from treeik.model import RobotModel, load_model
 from treeik.retarget.automap import automatic_map, map_text
@@ -30,14 +31,13 @@ from treeik.retarget.samples import sample_clip
 
 HOP = sample_clip("cmu_131_03_hop.bvh")
 
-#: figure → (">=" or "<=", target): issue 23 item 3.
+#: figure → (">=" or "<=", target): issue 23 item 3, as the bench judges it
+#: (:data:`treeik.bench.humanoids.QUALITY_TARGETS`); self-penetration is item 4's, and the
+#: joint limits are asserted on their own.
 TARGETS: dict[str, tuple[str, float]] = {
-    "nonpenetration_share": (">=", 0.995),
-    "nonfloating_share": (">=", 0.99),
-    "nonskating_share": (">=", 0.95),
-    "feasibility_share": (">=", 0.99),
-    "chatter_share": ("<=", 0.002),
-    "limb_angle_mean_deg": ("<=", 8.0),
+    metric: (">=" if at_least else "<=", float(target))
+    for key, (metric, _, target, at_least) in QUALITY_TARGETS.items()
+    if key not in ("self_penetration", "limits")
 }
 
 #: (robot, figure) → today's level where it misses its target (measured, then a slack of about
@@ -231,3 +231,27 @@ def test_joints_stay_off_their_stops() -> None:
     x = retarget(load_motion(HOP), "humanoid").metrics
     assert x["feasibility_share"] == 1.0
     assert max(x["limit_near_share_each"].values()) == 0.0
+
+
+def test_blends_of_two_close_contacts_do_not_jump() -> None:
+    """Two contacts 4 frames apart, the source point drifting at 0.2 m/s while down and
+    moving at 1 m/s between: across the gap the target goes from the first hold to the second
+    in even steps (17.7 mm at most here; before: the stronger blend's offset was switched in
+    one frame, a 38 mm step here, 56 mm on a generated humanoid's ankle whose knee then
+    reversed at 12.8 rad/s)."""
+    from treeik.retarget.contacts import plant
+
+    fps, T = 120.0, 60
+    v = np.full(T, 0.2)
+    v[25:29] = 1.0
+    pos = np.zeros((T, 1, 3))
+    pos[:, 0, 0] = np.concatenate([[0.0], np.cumsum(v[:-1])]) / fps
+    flags = np.zeros((T, 1), dtype=bool)
+    flags[5:25, 0] = True
+    flags[29:50, 0] = True
+    out = plant(pos, flags, np.zeros(1), fps, blend_s=0.1)
+    step = np.linalg.norm(np.diff(out[:, 0], axis=0), axis=-1)
+    assert step[5:24].max() < 1e-12 and step[29:49].max() < 1e-12  # held
+    gap = step[24:29]  # hold 1 -> hold 2: 61 mm in 5 steps
+    assert gap.sum() == pytest.approx(out[29, 0, 0] - out[24, 0, 0], abs=1e-12)
+    assert gap.max() < 0.02 and gap.max() < 1.5 * gap.mean(), gap.round(4)

@@ -172,7 +172,8 @@ def plant(
     for c in range(positions.shape[1]):
         offset = np.zeros((T, 3))
         weight = np.zeros(T)
-        for a, b in _runs(contacts[:, c]):
+        runs = _runs(contacts[:, c])
+        for a, b in runs:
             held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
             offset[a:b] = held - positions[a:b, c]
             weight[a:b] = 1.0
@@ -187,6 +188,17 @@ def plant(
             for t, wt in zip(range(b, hi), w[::-1][: hi - b], strict=False):
                 if wt > weight[t]:
                     offset[t], weight[t] = held - positions[b - 1, c], wt
+        # Two contacts closer than both blends: the offset goes from the first's lift-off one
+        # to the second's touchdown one across the gap, fully applied. Switching to the
+        # stronger blend's offset moved the target 56 mm in one frame (a generated humanoid's
+        # ankle, two contacts 4 frames apart), and its knee reversed at 12.8 rad/s.
+        for (_, b), (a, _) in itertools.pairwise(runs):
+            if a - b >= 2 * n:
+                continue
+            x = smoothstep(np.arange(1, a - b + 1) / (a - b + 1))[:, None]
+            off_b, off_a = offset[b - 1], offset[a]
+            offset[b:a] = (1.0 - x) * off_b + x * off_a
+            weight[b:a] = 1.0
         out[:, c] += weight[:, None] * offset * (weight[:, None] > 0)
         # During contact the offset is exact (held - position): no weight blur there.
         out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])
