@@ -81,7 +81,7 @@ def _same_metrics(streamed: dict, unchunked: dict) -> None:
 
 def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, tmp_path):
     robot = load_robot("humanoid")
-    whole = retarget(read_bvh(walk_bvh), robot)
+    whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once
     m = retarget_stream(walk_bvh, robot, tmp_path / "out", chunk_s=500 / 120)
     # 3001 frames: 5 chunks of 500, the last of 501 (a 1-frame tail joins it)
     assert m["streamed"]["chunks"] == 6 and m["streamed"]["chunk_frames"] == 500
@@ -97,7 +97,7 @@ def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, 
 
 def test_a_real_take_with_a_calibration_frame_chunked_at_30_frames(tmp_path):
     robot = load_robot("humanoid")
-    whole = retarget(read_bvh(REAL_CMU), robot)
+    whole = retarget(read_bvh(REAL_CMU), robot, sole_passes=0)  # a stream solves once
     assert whole.metrics["calibration_frames"] == 1
     m = retarget_stream(REAL_CMU, robot, tmp_path / "out", chunk_s=0.25)
     assert m["streamed"]["chunks"] == 4
@@ -113,7 +113,7 @@ def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
     assert (work_dir(out) / "journal.txt").read_text().split() == ["0", "1", "2", "3", "4"]
     m = retarget_stream(walk_bvh, robot, out, chunk_s=2.0)
     assert m["streamed"]["resumed_at_chunk"] == 5
-    whole = retarget(read_bvh(walk_bvh), robot)
+    whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once
     _same_outputs(whole, out)
     _same_metrics(m, whole.metrics)
     # Another chunk length is another job: it starts afresh.

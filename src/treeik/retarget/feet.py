@@ -6,7 +6,7 @@ while its points sit at their planted heights, and a source foot shuffling 2-3 c
 floor drags the robot's sole along it. So the clip is solved, each foot's lowest point (over
 its judged geoms, :func:`treeik.retarget.quality.floor_heights`, the figures' own measure) is
 read back per frame, and the foot's keypoint targets are lifted where it went wrong, then the
-clip is solved again (:data:`SOLE_PASSES` times at most):
+clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
 
 * **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
   edge instead of digging in;
@@ -30,10 +30,8 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, floor_heights
 
-__all__ = ["LIFT_SMOOTH_S", "SOLE_PASSES", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift"]
+__all__ = ["LIFT_SMOOTH_S", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift"]
 
-#: Solves after the first one, each with the lifts of the ones before added up.
-SOLE_PASSES = 2
 #: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
 #: (5 mm above the skating band of the figures, :data:`~treeik.retarget.quality.SKATING_HEIGHT_M`).
 SWING_CLEARANCE_M = SKATING_HEIGHT_M + 0.005
