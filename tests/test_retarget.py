@@ -12,6 +12,7 @@ import pytest
 from treeik.cli import main
 from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
+from treeik.retarget.feet import SLIDE_MAX_M
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import quat_to_matrices
 from treeik.retarget.pipeline import calibration_frames
@@ -48,7 +49,12 @@ def test_a_walk_retargets_with_feet_planted_inside_the_limits(walks, robots, rob
     # floor right after toe-off (treeik.retarget.feet) holds the pelvis 45 mm behind its target.
     assert m["keypoint_max_m"] < 0.11
     assert m["contact_phases"] >= 4 and m["stance_frames"] > T / 2
-    assert m["stance_drift_max_m"] < 0.003 and m["stance_slide_p95_m"] < 0.001
+    # A held foot point may follow its sole (treeik.retarget.feet.sole_slide): gymnasium's ball
+    # feet roll 62 mm while their shins turn, 1.3 mm a frame (the bundled humanoid: 2.9 mm,
+    # 0.2 mm a frame); what skates is judged on the geoms: 98-99 % of the near-floor
+    # foot-frames still (measured).
+    assert m["stance_drift_max_m"] < SLIDE_MAX_M + 0.003 and m["stance_slide_p95_m"] < 0.002
+    assert m["nonskating_share"] > 0.97
     # 7.5 mm measured: the sole passes move a held foot point off its planted height where the
     # foot's geoms are off the floor (treeik.retarget.feet); 6 mm before them.
     assert m["stance_height_max_m"] < 0.009 and m["penetration_max_m"] < 0.006
@@ -113,8 +119,9 @@ def test_a_real_cmu_clip_retargets_without_its_t_pose_frame(robots):
     assert m["keypoint_rms_m"] < 0.03  # 19.8 mm measured
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     assert m["contact_phases"] >= 2
-    # 3.0 mm measured; 18 mm before one-frame contact breaks were bridged (contacts.py).
-    assert m["stance_drift_max_m"] < 0.005
+    # 26 mm measured: a held point follows its sole as the foot rolls (feet.sole_slide; 3.0 mm
+    # before, 18 mm before one-frame contact breaks were bridged, contacts.py).
+    assert m["stance_drift_max_m"] < SLIDE_MAX_M + 0.005
     assert m["first_frames_speed_max"] < 6.0  # rad/s: no jump from a T-pose
     kept = retarget(motion, robots["humanoid"], keep_calibration=True).metrics
     assert kept["calibration_frames"] == 0 and kept["frames"] == motion.n_frames
@@ -170,7 +177,8 @@ def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     # ends a frame inside: 9.7 mm measured at a 10 mm minimum distance (mink's gain 0.85
     # read per second let a hand sink 41 mm into a thigh, before the step guard).
     assert 0.009 < m["collision_min_distance_m"] < 0.1
-    assert m["keypoint_rms_m"] < 0.02 and m["stance_drift_max_m"] < 0.003
+    # The ball feet roll as their shins turn (feet.sole_slide): 58 mm measured.
+    assert m["keypoint_rms_m"] < 0.02 and m["stance_drift_max_m"] < SLIDE_MAX_M + 0.003
 
 
 def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robots):

@@ -23,7 +23,7 @@ from treeik.errors import MapError
 from treeik.model import RobotModel, load_model
 from treeik.retarget.automap import automatic_map, map_text
 from treeik.retarget.contacts import planted_heights
-from treeik.retarget.feet import SWING_CLEARANCE_M, sole_lift
+from treeik.retarget.feet import SLIDE_MAX_M, SWING_CLEARANCE_M, sole_lift, sole_slide
 from treeik.retarget.mapping import parse_map, robot_with_points
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
@@ -43,21 +43,20 @@ TARGETS: dict[str, tuple[str, float]] = {
 #: (robot, figure) → today's level where it misses its target (measured, then a slack of about
 #: a percentage point or half a degree; chatter: one frame more than measured).
 SHORT: dict[tuple[str, str], float] = {
-    # Skating: 69-89 % on every robot (a foot turning on its held toe, a source foot skimming
-    # the floor at lift-off and touchdown).
-    ("humanoid", "nonskating_share"): 0.78,
-    ("humanoid-auto", "nonskating_share"): 0.78,
-    ("gymnasium_humanoid", "nonskating_share"): 0.79,
-    ("gymnasium_humanoid-auto", "nonskating_share"): 0.79,
-    ("cmu_humanoid", "nonskating_share"): 0.73,
-    ("generated-1", "nonskating_share"): 0.67,
-    ("generated-2", "nonskating_share"): 0.76,
-    ("generated-3", "nonskating_share"): 0.88,
+    # Skating: 93-96 % (a source foot skimming the floor at lift-off and touchdown, a sole
+    # slid farther than the slide's cap, feet.SLIDE_MAX_M); 69-89 % before feet.sole_slide.
+    ("humanoid", "nonskating_share"): 0.94,
+    ("gymnasium_humanoid", "nonskating_share"): 0.92,
+    ("gymnasium_humanoid-auto", "nonskating_share"): 0.92,
+    ("cmu_humanoid", "nonskating_share"): 0.93,
+    ("generated-1", "nonskating_share"): 0.93,
     # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); on generated-1 a
-    # knee meeting its stop at speed (13 frames).
+    # knee meeting its stop at speed (16 frames), on generated-2 a hip (9 frames).
     ("humanoid", "chatter_share"): 4 / 1102,
     ("humanoid-auto", "chatter_share"): 4 / 1102,
-    ("generated-1", "chatter_share"): 14 / 1102,
+    ("cmu_humanoid", "chatter_share"): 4 / 1102,
+    ("generated-1", "chatter_share"): 17 / 1102,
+    ("generated-2", "chatter_share"): 10 / 1102,
     ("generated-3", "chatter_share"): 4 / 1102,
     # Limb directions: arms of the CMU humanoid and the generated ones (10-12 degrees).
     ("cmu_humanoid", "limb_angle_mean_deg"): 11.5,
@@ -256,3 +255,26 @@ def test_blends_of_two_close_contacts_do_not_jump() -> None:
     gap = step[24:29]  # hold 1 -> hold 2: 61 mm in 5 steps
     assert gap.sum() == pytest.approx(out[29, 0, 0] - out[24, 0, 0], abs=1e-12)
     assert gap.max() < 0.02 and gap.max() < 1.5 * gap.mean(), gap.round(4)
+
+
+def test_sole_slide_holds_the_soles_point_not_the_keypoint(tmp_path: Path) -> None:
+    """A foot down whose sole slides 0.2 m/s along x on the floor: its targets move back by the
+    distance slid since touchdown (capped at SLIDE_MAX_M), then fade out after the contact; a
+    foot in the air (above the skating band) is not moved."""
+    model = _foot_model(tmp_path, visual_below=0.0)
+    T, fps = 60, 120.0
+    q = np.tile(model.qpos0, (T, 1))
+    q[:, 2] = 0.1 + 0.002  # the toe ball's bottom on the floor
+    q[:, 0] = 0.2 * np.arange(T) / fps
+    contacts = np.zeros((T, 1), dtype=bool)
+    contacts[10:40] = True
+    out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
+    assert np.abs(out[:10]).max() == 0.0  # before the contact
+    slid = 0.2 * np.arange(1, 31) / fps  # from frame 10 on, one frame's step each
+    assert out[10:40, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
+    assert np.abs(out[10:40, 0, 1]).max() < 1e-12
+    tail = out[40:, 0, 0]
+    assert tail[0] > out[39, 0, 0] and tail[-1] == 0.0  # fading back to 0
+    assert np.all(np.diff(out[39:, 0, 0]) >= -1e-12)
+    q[:, 2] = 0.1 + 0.002 + 0.05  # 5 cm up: no sole on the floor to hold
+    assert np.abs(sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)).max() == 0.0

@@ -16,6 +16,11 @@ clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
   :data:`SWING_CLEARANCE_M` and faster than :data:`SWING_SPEED`): lifted to that clearance, a
   swing foot clears the floor instead of skating over it.
 
+And inside each contact of a foot, its targets move back horizontally by the distance its
+lowest point has slid since the contact began (:func:`sole_slide`): the sole's own point is
+held, not the keypoint above it, so a foot rolling onto its toe or turning on it pivots about
+the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
+
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
 foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
@@ -29,8 +34,9 @@ import numpy as np
 
 from treeik.model import RobotModel
 from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, floor_heights
+from treeik.trajectories import smoothstep
 
-__all__ = ["LIFT_SMOOTH_S", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift"]
+__all__ = ["LIFT_SMOOTH_S", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift", "sole_slide"]
 
 #: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
 #: (5 mm above the skating band of the figures, :data:`~treeik.retarget.quality.SKATING_HEIGHT_M`).
@@ -43,6 +49,14 @@ DEPTH_TOL_M = 0.002
 #: [m]: height of a foot's lowest point above the floor at which a foot down is lowered (the
 #: figures allow 1 cm).
 FLOAT_TOL_M = 0.004
+#: A contact's slide shift fades out over this many times :data:`LIFT_SMOOTH_S` after it
+#: (one: chatter 1.0 % on dm_control's CMU humanoid, two: 0.27 %).
+SLIDE_FADE = 2
+#: [m]: the farthest a contact's targets move back under its sole (a foot whose sole slid
+#: further, turning on a long contact, stood up to 6 % of its stance frames off the floor
+#: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
+#: the gain in non-skating).
+SLIDE_MAX_M = 0.08
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
 
@@ -112,4 +126,42 @@ def sole_lift(
         lower = _spread(high, n) * _fade_from(~down, n)
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
+    return out
+
+
+def sole_slide(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+) -> np.ndarray:
+    """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
+    each contact of its foot, back by the distance the foot's lowest point has slid since the
+    contact began (carried by its geom, while within the skating band of the floor), so the
+    sole's own point stays where it is while the foot rolls or turns about it; after the
+    contact the shift fades out over :data:`LIFT_SMOOTH_S`."""
+    T, K = qpos.shape[0], len(frames)
+    out = np.zeros((T, K, 2))
+    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    if fh.foot_step is None:
+        return out
+    n = max(1, round(LIFT_SMOOTH_S * fps))
+    for f, kp in enumerate(fh.foot_keypoints):
+        h = fh.foot_lowest[:, f, 2]
+        if not np.isfinite(h).all():
+            continue
+        down = contacts[:, kp].any(axis=1)
+        step = np.where((h <= SKATING_HEIGHT_M)[:, None], fh.foot_step[:, f], 0.0)
+        shift = np.zeros((T, 2))
+        d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            shift[a:b] = -np.cumsum(step[a:b], axis=0)
+            size = np.linalg.norm(shift[a:b], axis=-1, keepdims=True)
+            shift[a:b] *= np.minimum(1.0, SLIDE_MAX_M / np.maximum(size, 1e-12))
+            hi = min(T, b + SLIDE_FADE * n)
+            fade = 1.0 - smoothstep(np.arange(1, hi - b + 1) / (SLIDE_FADE * n + 1))
+            shift[b:hi] = shift[b - 1] * fade[:, None]
+        out[:, kp] = shift[:, None]
     return out

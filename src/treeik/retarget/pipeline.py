@@ -41,7 +41,7 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
-from treeik.retarget.feet import sole_lift
+from treeik.retarget.feet import sole_lift, sole_slide
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -373,11 +373,13 @@ def _track(
     t0, c0 = time.perf_counter(), time.process_time()
     planted = clip.positions
     lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
+    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
     try:
         for sole_pass in range(passes + 1):
             if sole_pass:
                 clip.positions = planted.copy()
                 clip.positions[..., 2] += lift
+                clip.positions[..., :2] += slide
                 for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
                     _bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
                 clip.targets = _TargetStream(
@@ -399,6 +401,7 @@ def _track(
             if sole_pass == passes:
                 break
             more = sole_lift(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
+            slide += sole_slide(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
             if not more.any():
                 break
             lift += more

@@ -306,6 +306,8 @@ class FloorHeights:
     foot_speed: np.ndarray
     geoms: np.ndarray
     geom_set: str
+    #: ``(T, F, 2)`` that point's horizontal motion from the frame before, carried by its geom [m].
+    foot_step: np.ndarray | None = None
 
 
 def _feet(
@@ -361,6 +363,7 @@ def floor_heights(
     F = len(feet)
     foot_lowest = np.zeros((T, F, 3))
     foot_speed = np.zeros((T, F))
+    foot_step = np.zeros((T, F, 2))
     for f, idx in enumerate(columns):
         if not idx.size:
             foot_lowest[:, f] = np.nan
@@ -377,9 +380,18 @@ def floor_heights(
         local = np.einsum("tji,tj->ti", xmat[rows, k], p - xpos[rows, k])
         there = xpos[other, k] + np.einsum("tij,tj->ti", xmat[other, k], local)
         foot_speed[:, f] = np.linalg.norm((p - there)[:, :2], axis=-1) * fps
+        foot_step[:, f] = (p - there)[:, :2]
+        foot_step[0, f] = 0.0  # the first frame's is measured against the next one
     names = [mj.body(top).name or f"body{top}" for top, _ in feet]
     return FloorHeights(
-        lowest, names, [kp for _, kp in feet], foot_lowest, foot_speed, geoms, geom_set
+        lowest,
+        names,
+        [kp for _, kp in feet],
+        foot_lowest,
+        foot_speed,
+        geoms,
+        geom_set,
+        foot_step,
     )
 
 
