@@ -52,7 +52,9 @@ FLOAT_TOL_M = 0.004
 #: A contact's slide shift fades out over this many times :data:`LIFT_SMOOTH_S` after it
 #: (one: chatter 1.0 % on dm_control's CMU humanoid, two: 0.27 %).
 SLIDE_FADE = 2
-#: [m]: the farthest a contact's targets move back under its sole (a foot whose sole slid
+#: [m]: the farthest a contact's targets move back under its sole in one pass (the passes'
+#: shifts add up; capping their sum at 0.12 m gave up 1-4 points of non-skating and still
+#: floated the generated humanoid below). A foot whose sole slid
 #: further, turning on a long contact, stood up to 6 % of its stance frames off the floor
 #: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
 #: the gain in non-skating).

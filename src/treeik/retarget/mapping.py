@@ -202,6 +202,10 @@ def load_map(path: str | Path) -> RetargetMap:
     return parse_map(read_toml(path, MapError, "map"), str(path))
 
 
+#: Name of the free joint :func:`robot_with_points` gives a humanoid fixed to the world.
+FLOATING_BASE = "floating_base"
+
+
 def _jointless_root(mj: mujoco.MjModel) -> int | None:
     """The one named body on the world that carries the robot, when no joint moves it and the
     model has no free joint (else None)."""
@@ -315,7 +319,7 @@ def robot_with_points(model: RobotModel, m: RetargetMap, floating: bool = False)
         )
     spec = mujoco.MjSpec.from_file(str(model.path))
     if root is not None:
-        spec.body(mj.body(root).name).add_freejoint()
+        spec.body(mj.body(root).name).add_freejoint(name=FLOATING_BASE)
     for k in need:
         frame = model.frame(k.frame)
         if frame.kind == "site":
