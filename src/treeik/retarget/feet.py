@@ -141,9 +141,10 @@ def sole_slide(
 ) -> np.ndarray:
     """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
     each contact of its foot, back by the distance the foot's lowest point has slid since the
-    contact began (carried by its geom, while within the skating band of the floor), so the
-    sole's own point stays where it is while the foot rolls or turns about it; after the
-    contact the shift fades out over :data:`LIFT_SMOOTH_S`."""
+    contact began (carried by its geom, while within the skating band of the floor; at most
+    :data:`SLIDE_MAX_M`), so the sole's own point stays where it is while the foot rolls or
+    turns about it; after the contact the shift fades out over :data:`SLIDE_FADE` times
+    :data:`LIFT_SMOOTH_S` (a smoothstep)."""
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K, 2))
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
