@@ -259,6 +259,36 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, li
         raise lines.error(
             f"{len(rows) - n_frames} lines after the {n_frames} declared frames", rows[n_frames][0]
         )
+    data = _fast_rows([r for _, r in rows], n_channels)
+    if data is None:  # a fault, or a number only float() reads: the checks below name it
+        data = _checked_rows(lines, rows, n_channels)
+    bad = ~np.all(np.isfinite(data), axis=1)
+    if bad.any():
+        raise lines.error("a value is not finite (NaN or inf)", rows[int(np.argmax(bad))][0])
+    return data, dt, [n for n, _ in rows]
+
+
+def _fast_rows(rows: Sequence[str], n_channels: int) -> np.ndarray | None:
+    """The frame rows parsed by NumPy's C reader (``np.loadtxt``: 22 ms of CPU for a 10 s clip
+    at 120 Hz against 28 ms for the split tokens' ``np.array``, the same doubles), or None when
+    it refuses them or finds another shape.
+
+    loadtxt converts each field as ``float()`` does but stricter (no underscores, no non-ASCII
+    digits, whitespace only between fields), so a file it reads gives :func:`_checked_rows`'s
+    numbers bit for bit; anything else goes to that slow path, which names the line.
+    """
+    if not rows:
+        return None
+    try:
+        data = np.loadtxt(rows, dtype=float, comments=None, ndmin=2, encoding=None)
+    except ValueError:
+        return None
+    return data if data.shape == (len(rows), n_channels) else None
+
+
+def _checked_rows(lines: _Lines, rows: Sequence[tuple[int, str]], n_channels: int) -> np.ndarray:
+    """The frame rows token by token, each line checked (one error naming the first bad one)."""
+    n_frames = len(rows)
     split = [r.split() for _, r in rows]
     for (n, r), tok in zip(rows, split, strict=True):
         if len(tok) != n_channels:
@@ -271,10 +301,7 @@ def _parse_motion(lines: _Lines, n_channels: int) -> tuple[np.ndarray, float, li
         for (n, _), tok in zip(rows, split, strict=True):
             _floats_line(lines, tok, n)
         raise  # pragma: no cover - the loop names the bad line
-    bad = ~np.all(np.isfinite(data), axis=1)
-    if bad.any():
-        raise lines.error("a value is not finite (NaN or inf)", rows[int(np.argmax(bad))][0])
-    return data, dt, [n for n, _ in rows]
+    return data
 
 
 def _floats_line(lines: _Lines, tok: Sequence[str], n: int) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 from treeik.errors import MotionError
 from treeik.model import RobotModel
 from treeik.retarget.formats import Format
+from treeik.retarget.formats._text import write_rows
 from treeik.retarget.robot_clip import JointOrder, RobotClip, check_floating_base
 
 FILE = "motion_unitree.csv"
@@ -41,7 +42,7 @@ def table(clip: RobotClip) -> np.ndarray:
 
 
 def write(clip: RobotClip, file: str, fh: BinaryIO) -> None:
-    np.savetxt(fh, table(clip), delimiter=",", fmt="%.9g")
+    write_rows(fh, table(clip))
 
 
 FORMAT = Format(

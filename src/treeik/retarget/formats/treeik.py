@@ -1,13 +1,14 @@
 """``treeik``: treeik's own ``motion.npz`` and ``motion.csv``, the clip's solved frames at its
 own rate (``--fps`` and ``--joint-order`` do not apply).
 
-* ``motion.npz``: ``qpos`` ``(T, nq)`` (qpos order; the floating base as x, y, z [m] and a
-  quaternion wxyz; hinges [rad], slides [m], balls wxyz), ``fps`` (scalar [Hz]),
-  ``joint_names`` (the robot's joints in qpos order), ``qpos_names`` (one name per qpos
-  column), ``frame_names`` and ``source_names`` (the keypoints), ``keypoints`` ``(T, K, 3)``
-  (the scaled source keypoints the robot aimed at [m]), ``robot_points`` ``(T, K, 3)`` [m],
-  ``contacts`` ``(T, K)`` bool.
-* ``motion.csv``: a header line ``time,<qpos_names>``, then ``time`` [s] and the qpos columns.
+* ``motion.npz`` (``np.savez``, not compressed): ``qpos`` ``(T, nq)`` (qpos order; the
+  floating base as x, y, z [m] and a quaternion wxyz; hinges [rad], slides [m], balls wxyz),
+  ``fps`` (scalar [Hz]), ``joint_names`` (the robot's joints in qpos order), ``qpos_names``
+  (one name per qpos column), ``frame_names`` and ``source_names`` (the keypoints),
+  ``keypoints`` ``(T, K, 3)`` (the scaled source keypoints the robot aimed at [m]),
+  ``robot_points`` ``(T, K, 3)`` [m], ``contacts`` ``(T, K)`` bool.
+* ``motion.csv``: a header line ``time,<qpos_names>``, then ``time`` [s] and the qpos columns,
+  each ``%.9g`` (what ``np.savetxt(..., delimiter=",", fmt="%.9g")`` writes).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import BinaryIO
 import numpy as np
 
 from treeik.retarget.formats import Format
+from treeik.retarget.formats._text import write_rows
 from treeik.retarget.robot_clip import RobotClip
 
 
@@ -38,7 +40,7 @@ def write(clip: RobotClip, file: str, fh: BinaryIO) -> None:
     r = clip.result
     names = qpos_names(r.model)
     if file == "motion.npz":
-        np.savez_compressed(
+        np.savez(  # uncompressed: deflating cost ~25 ms a 10 s clip, as much as its solve
             fh,
             qpos=r.qpos,
             fps=np.float64(r.fps),
@@ -52,8 +54,7 @@ def write(clip: RobotClip, file: str, fh: BinaryIO) -> None:
         )
     else:
         table = np.column_stack([np.arange(r.qpos.shape[0]) / r.fps, r.qpos])
-        header = ",".join(["time", *names])
-        np.savetxt(fh, table, delimiter=",", header=header, comments="", fmt="%.9g")
+        write_rows(fh, table, ",".join(["time", *names]))
 
 
 FORMAT = Format(

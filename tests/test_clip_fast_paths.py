@@ -1,0 +1,200 @@
+"""The per-clip path made cheaper (issue 24 item 2) gives what it gave before: the BVH frames
+through NumPy's C reader, the geometry figures from one copy of every geom's pose per frame,
+``motion.npz`` stored without compression and ``motion.csv`` from one ``%`` per block of rows.
+Speed is the bench's business (``treeik.bench.batch``, the *clips* rows); these check values.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import zipfile
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from treeik.errors import MotionError
+from treeik.retarget import bvh, load_motion, load_robot, retarget
+from treeik.retarget.formats import _text
+from treeik.retarget.output import write_outputs
+from treeik.retarget.quality import compute_quality, floor_heights
+from treeik.retarget.samples import sample_clip
+from treeik.retarget.synth import make_clip
+
+HOP = Path(bvh.__file__).parent / "clips" / "cmu_131_03_hop.bvh"
+
+
+def _frame_lines(path: Path) -> list[str]:
+    """The MOTION rows of a BVH file, as written (blank lines dropped)."""
+    lines = [s.strip() for s in path.read_text(encoding="utf-8-sig").splitlines()]
+    start = next(i for i, s in enumerate(lines) if s.upper() == "MOTION") + 3
+    return [s for s in lines[start:] if s]
+
+
+def _walk(tmp_path: Path) -> Path:
+    from treeik.retarget import save_motion
+
+    path = tmp_path / "walk.bvh"
+    save_motion(make_clip("walk", "cmu", fps=120, duration=2.0).motion, path)
+    return path
+
+
+@pytest.fixture
+def clips(tmp_path: Path) -> list[Path]:
+    """The shipped sample, the shipped CMU hop (9.2 s) and a synthetic walk written by
+    treeik's own BVH writer (``%.10g``)."""
+    return [Path(sample_clip()), HOP, _walk(tmp_path)]
+
+
+def test_the_c_reader_reads_the_frames_float_reads(clips):
+    """Each clip's frames come from the fast reader (not the token-by-token fallback) and are
+    the numbers Python's ``float`` makes of each token, to the bit (1e-12 asked)."""
+    for path in clips:
+        rows = _frame_lines(path)
+        reference = np.array([[float(t) for t in r.split()] for r in rows])
+        fast = bvh._fast_rows(rows, reference.shape[1])
+        assert fast is not None, path
+        assert fast.shape == reference.shape
+        assert np.array_equal(fast, reference), path
+        # and the motion read from the file is that of the reference frames
+        motion = load_motion(path)
+        lines = bvh._Lines(path, path.read_text(encoding="utf-8-sig"))
+        joints = bvh._parse_hierarchy(lines)
+        s = bvh._scale(None, None, bvh._span(joints), str(path))
+        ref = bvh._motion(path, joints, reference, 1.0 / motion.fps, s, bvh.C_ZUP_YUP,
+                          list(range(len(rows))))  # fmt: skip
+        assert np.max(np.abs(motion.positions - ref.positions)) <= 1e-12
+        assert np.max(np.abs(motion.rotations - ref.rotations)) <= 1e-12
+
+
+#: Tokens put in place of a frame's second value: faults, and numbers only float() reads.
+HOSTILE = [
+    "1_0", "0x10", "١٢", "nan", "-inf", "Infinity", "1e400", "1,5", "--1", "1e", ".", "+.5",
+    "1.5j", "1d5", "0b1", "1.0.0", "+", "1\u00a02", "1\x0b2", "1\x1c2", "1\x852", "٣.5",
+    "1e-400", "00012.500", "-0", "NaN", "1 2", "",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
+def test_a_hostile_token_reads_as_the_checked_reader_reads_it(token, tmp_path, monkeypatch):
+    """With the fast reader and with the token-by-token reader alone (the fast one switched
+    off), a damaged frame gives the same one-line error, or the same frames."""
+    lines = Path(sample_clip()).read_text().splitlines()
+    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
+    row = lines[start + 7].split()
+    row[1] = token
+    lines[start + 7] = " ".join(row)
+    path = tmp_path / "hostile.bvh"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    def outcome():
+        try:
+            return bvh.read_bvh(path).positions
+        except MotionError as exc:
+            return str(exc)
+
+    fast = outcome()
+    monkeypatch.setattr(bvh, "_fast_rows", lambda rows, n_channels: None)
+    checked = outcome()
+    if isinstance(checked, str):
+        assert fast == checked
+        assert "\n" not in checked and f"{path}:" in checked
+    else:
+        assert not isinstance(fast, str), fast
+        assert np.array_equal(fast, checked)
+
+
+def test_the_streamed_reader_gives_the_whole_file_s_frames():
+    """The block reader (its own parse) still agrees with the whole-file reader on a real clip."""
+    whole = bvh.read_bvh(HOP)
+    stream = bvh.open_bvh_stream(HOP)
+    blocks = np.concatenate(list(stream.blocks(250)))
+    streamed = stream.motion(blocks)
+    assert np.array_equal(streamed.positions, whole.positions)
+
+
+@pytest.fixture(scope="module")
+def hop_result():
+    """The shipped CMU hop (9.2 s at 120 Hz) retargeted onto the bundled humanoid."""
+    return retarget(load_motion(HOP), load_robot("humanoid"))
+
+
+def test_the_geometry_figures_are_mujocos_frame_by_frame(hop_result):
+    """compute_quality's floor and self-penetration figures against a plain loop over the frames
+    here: floor_heights' own kinematics pass, and mj_collision on a model where every judged geom
+    may touch every other, frame by frame, within 1e-9."""
+    r = hop_result
+    q = compute_quality(r.model, r.qpos, r.fps, frames=r.frame_names, names=r.source_names,
+                        is_contact=r.contact_keypoints, contacts=r.contacts,
+                        points=r.robot_points, source=r.keypoints)  # fmt: skip
+    fh = floor_heights(r.model, r.qpos, r.fps, r.frame_names, r.contact_keypoints)
+    assert q["lowest_geom_min_m"] == pytest.approx(float(fh.lowest.min()), abs=1e-9)
+    assert q["nonpenetration_share"] == pytest.approx(float(np.mean(fh.lowest >= -0.01)), abs=1e-9)
+    near = fh.foot_lowest[..., 2] <= 0.02
+    assert q["foot_near_floor_frames"] == int(near.sum())
+    assert q["nonskating_share"] == pytest.approx(
+        float(np.mean(fh.foot_speed[near] < 0.1)), abs=1e-9
+    )
+    # self-penetration: every judged pair but the excluded ones, deeper than 5 mm
+    from treeik.retarget.quality import _colliding_copy, judged_geoms
+
+    mj = r.model.mj
+    geoms, _ = judged_geoms(mj)
+    col = _colliding_copy(mj, geoms)
+    data = mujoco.MjData(col)
+    excluded = {frozenset(e[:2]) for e in q["self_penetration_excluded"]}
+    frames = 0
+    for qt in r.qpos:
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(col, data)
+        mujoco.mj_collision(col, data)
+        hit = False
+        for c in data.contact[: data.ncon]:
+            names = frozenset((mj.geom(int(c.geom[0])).name, mj.geom(int(c.geom[1])).name))
+            hit |= c.dist < -0.005 and names not in excluded
+        frames += hit
+    assert q["self_penetration_frames"] == frames
+    assert math.isfinite(q["lowest_all_geoms_min_m"])
+
+
+def test_motion_npz_is_stored_uncompressed_and_reads_back_identically(hop_result, tmp_path):
+    """The arrays of motion.npz are the result's, bit for bit, in members stored without
+    compression (deflating cost a 10 s clip about as much as its solve)."""
+    r = hop_result
+    out = write_outputs(r, tmp_path / "clip", plots=False)
+    with zipfile.ZipFile(out / "motion.npz") as zf:
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_STORED}
+    with np.load(out / "motion.npz") as z:
+        assert np.array_equal(z["qpos"], r.qpos)
+        assert np.array_equal(z["keypoints"], r.keypoints)
+        assert np.array_equal(z["robot_points"], r.robot_points)
+        assert np.array_equal(z["contacts"], r.contacts)
+        assert float(z["fps"]) == r.fps
+        assert list(z["joint_names"]) == r.joint_names
+    table = np.loadtxt(out / "motion.csv", delimiter=",", skiprows=1)
+    assert np.max(np.abs(table[:, 1:] - r.qpos)) <= 5e-9 * max(1.0, np.abs(r.qpos).max())
+    expected = io.BytesIO()
+    header = (out / "motion.csv").read_text().splitlines()[0]
+    np.savetxt(expected, np.column_stack([np.arange(r.qpos.shape[0]) / r.fps, r.qpos]),
+               delimiter=",", header=header, comments="", fmt="%.9g")  # fmt: skip
+    assert (out / "motion.csv").read_bytes() == expected.getvalue()
+
+
+@pytest.mark.parametrize("shape", [(0, 3), (1, 1), (7,), (2 * _text.BLOCK_ROWS + 5, 4)])
+def test_the_csv_rows_are_savetxt_s_bytes(shape):
+    """write_rows writes what ``np.savetxt(fh, table, delimiter=",", fmt="%.9g")`` does, across
+    block boundaries, for signed zeros, NaN, infinities, tiny and huge numbers."""
+    rng = np.random.default_rng(24)
+    table = rng.normal(size=shape) * 10.0 ** rng.integers(-300, 300, size=shape)
+    special = [-0.0, np.nan, np.inf, -np.inf, 5e-324, 1.7976931348623157e308]
+    table.flat[: min(table.size, len(special))] = special[: table.size]
+    for header in (None, "time,x"):
+        a, b = io.BytesIO(), io.BytesIO()
+        if header is None:
+            np.savetxt(a, table, delimiter=",", fmt="%.9g")
+        else:
+            np.savetxt(a, table, delimiter=",", fmt="%.9g", header=header, comments="")
+        _text.write_rows(b, table, header)
+        assert a.getvalue() == b.getvalue()
