@@ -92,7 +92,7 @@ def test_quick_bench_writes_every_section(quick_run):
     assert col["max_abs_dq_diff"] < 1e-9 and col["max_abs_dq_diff_off"] < 1e-9
     pool = [r for r in results["batch"]["rows"] if r["executor"] == "pool"]
     assert {(r["kind"], r["workers"]) for r in pool} == {
-        (k, w) for k in ("solve", "retarget", "clips") for w in (1, 2)
+        (k, w) for k in ("solve", "retarget", "clips", "clips10") for w in (1, 2)
     }
     assert all(r["throughput"] > 0 and r["task_cpu_s"] > 0 for r in pool)
     assert results["machine"]["cpu"] and results["machine"]["versions"]["mujoco"]

@@ -24,7 +24,9 @@ measured beside its runs) tells what treeik.batch itself loses.
 
 Clip throughput (issue 24 item 2), for the clip kinds: *retarget* above and, on the pool,
 *clips*, ``THROUGHPUT_CLIPS`` clips of ``THROUGHPUT_CLIP_S`` s each (16 of 5 s; ``--quick``: 4
-of 1 s), where the 2-worker speed-up target is set. From the batch's manifest (each clip's
+of 1 s), where the 2-worker speed-up target is set, and *clips10*, ``OVERHEAD_CLIPS`` clips of
+``OVERHEAD_CLIP_S`` s (8 of 10 s; ``--quick``: 2 of 1 s), where the beyond-the-solve target is
+set (a clip's fixed costs weigh less on a longer clip). From the batch's manifest (each clip's
 ``read_s``, ``retarget_s``, ``solve_s``, ``write_s``): ``beyond_solve`` = (the workers' task
 time - the clips' solve time) / the solve time (target <= 0.10), and ``e2e_over_solve`` = the
 clips per hour per core end to end (tasks / (wall x workers), start-up apart) over what the solve
@@ -60,6 +62,7 @@ TARGET_SPEEDUP = 1.8  # 2 workers over 1, at least (issue 16)
 TARGET_BEYOND_SOLVE = 0.10  # a clip's time beyond its solve over the solve, at most (issue 24)
 TARGET_E2E_OVER_SOLVE = 0.85  # clips/hour per core end to end over the solve rate's, at least
 THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S = 16, 5.0  # the clips kind (quick: 4 of 1 s)
+OVERHEAD_CLIPS, OVERHEAD_CLIP_S = 8, 10.0  # the clips10 kind (quick: 2 of 1 s)
 WORKERS = (1, 2)
 W_BATCH_RUN = 20  # progress units of one batch run
 
@@ -86,7 +89,7 @@ class EmptyJob(Job):
 
 
 def batch_units(cfg: BenchConfig) -> int:
-    kinds = 2 * len(cfg.batch_executors) + ("pool" in cfg.batch_executors)
+    kinds = 2 * len(cfg.batch_executors) + 2 * ("pool" in cfg.batch_executors)
     runs = kinds * len(WORKERS) * cfg.batch_runs
     return runs * W_BATCH_RUN if cfg.batch else 0
 
@@ -113,6 +116,11 @@ def _clips(cfg: BenchConfig, folder: Path) -> str:
 def throughput_clips(cfg: BenchConfig) -> tuple[int, float]:
     """(count, length [s]) of the *clips* kind's clips."""
     return (4, 1.0) if cfg.quick else (THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S)
+
+
+def overhead_clips(cfg: BenchConfig) -> tuple[int, float]:
+    """(count, length [s]) of the *clips10* kind's clips."""
+    return (2, 1.0) if cfg.quick else (OVERHEAD_CLIPS, OVERHEAD_CLIP_S)
 
 
 def _uniform_clips(n: int, seconds: float, folder: Path) -> str:
@@ -226,6 +234,7 @@ def bench_batch(
         write_targets_file(seed_tree, SEED_FRAMES, cfg.batch_problems, rng, work / "targets.npz")
         inputs["retarget"] = clips or _clips(cfg, work / "clips")
         inputs["clips"] = _uniform_clips(*throughput_clips(cfg), work / "uniform")
+        inputs["clips10"] = _uniform_clips(*overhead_clips(cfg), work / "uniform10")
         skipped: dict[str, str] = {}
         host: list[float] = []
         rows: list[dict[str, Any]] = []
@@ -247,7 +256,7 @@ def bench_batch(
                 ex1 = make_executor(1, use_ray=name == "ray")
                 roundtrip[name] = _roundtrip(ex1, cfg.batch_trivial, work)
                 for kind, source in inputs.items():
-                    if kind == "clips" and name != "pool":
+                    if kind.startswith("clips") and name != "pool":
                         continue  # the throughput targets are the pool's, on this machine
                     runs: dict[int, list[dict[str, float]]] = {w: [] for w in WORKERS}
                     ceilings = []
@@ -296,6 +305,7 @@ def bench_batch(
             "clips": cfg.batch_clips,
             "clip_lengths_s": clip_lengths(cfg),
             "throughput_clips": list(throughput_clips(cfg)),
+            "overhead_clips": list(overhead_clips(cfg)),
             "target_beyond_solve": TARGET_BEYOND_SOLVE,
             "target_e2e_over_solve": TARGET_E2E_OVER_SOLVE,
             "loadavg_start": load_start,
@@ -318,11 +328,13 @@ def render_clip_throughput(section: dict[str, Any]) -> list[str]:
     if not rows:
         return []
     n, length = section.get("throughput_clips", (THROUGHPUT_CLIPS, THROUGHPUT_CLIP_S))
+    n10, length10 = section.get("overhead_clips", (OVERHEAD_CLIPS, OVERHEAD_CLIP_S))
     beyond, e2e = section["target_beyond_solve"], section["target_e2e_over_solve"]
     lines = [
         "",
-        f"Clip throughput (clips: {n} walks of {length:g} s at 120 Hz; retarget: the clip set "
-        "above). Per clip, from the manifest: the BVH read, the retargeting's own work around "
+        f"Clip throughput (clips: {n} walks of {length:g} s at 120 Hz; clips10: {n10} of "
+        f"{length10:g} s, the beyond-the-solve target's set; retarget: the clip set above). "
+        "Per clip, from the manifest: the BVH read, the retargeting's own work around "
         "the solve (scaling, contacts, targets, metrics with the geometry figures), the solve "
         "(the QP loop and the first frame's static solve) and the writes (motion.npz, "
         "motion.csv, metrics.json; no plots). Beyond the solve: (task time - solve) / solve, "

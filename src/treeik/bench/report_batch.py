@@ -109,7 +109,7 @@ def render_batch(section: dict[str, Any] | None) -> list[str]:
         "overhead per task [ms]",
         "start-up [s]",
     ]
-    unit = {"solve": "problems/s", "retarget": "clips/s", "clips": "clips/s"}
+    unit = {"solve": "problems/s", "retarget": "clips/s", "clips": "clips/s", "clips10": "clips/s"}
     rows: list[list[object]] = []
     for r in section["rows"]:
         hit = ""
