@@ -198,3 +198,26 @@ def test_the_csv_rows_are_savetxt_s_bytes(shape):
             np.savetxt(a, table, delimiter=",", fmt="%.9g", header=header, comments="")
         _text.write_rows(b, table, header)
         assert a.getvalue() == b.getvalue()
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZX", "Y"])
+def test_channel_rotations_compose_as_their_matrix_product(order):
+    """A joint's rotation channels composed entry by entry (constants 0 and 1 skipped) are the
+    product of the axis rotations' matrices, within 1e-15, at angles over every quadrant."""
+    deg = np.random.default_rng(7).uniform(-720.0, 720.0, size=(len(order), 50))
+    E = None
+    M = np.broadcast_to(np.eye(3), (50, 3, 3))
+    for axis, a in zip(order, deg, strict=True):
+        A = bvh._axis_rotation(axis, a)
+        E = A if E is None else bvh._compose(E, A)
+        dense = np.empty((50, 3, 3))
+        for i in range(3):
+            for k in range(3):
+                dense[:, i, k] = A[i][k]
+        M = M @ dense
+    got = np.empty((50, 3, 3))
+    for i in range(3):
+        for k in range(3):
+            got[:, i, k] = E[i][k]
+    assert np.max(np.abs(got - M)) <= 1e-15
+    assert np.max(np.abs(got @ np.swapaxes(got, 1, 2) - np.eye(3))) <= 1e-14

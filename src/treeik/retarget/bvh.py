@@ -30,6 +30,7 @@ import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -312,16 +313,40 @@ def _floats_line(lines: _Lines, tok: Sequence[str], n: int) -> None:
             raise lines.error(f"not a number: {t!r}", n) from None
 
 
-def _axis_rotations(axis: str, deg: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations by ``deg`` [°] about the ``axis`` ("X", "Y" or "Z")."""
+def _axis_rotation(axis: str, deg: np.ndarray) -> list[list[Any]]:
+    """The rotation by ``deg`` [°] about ``axis`` ("X", "Y" or "Z") as 3 x 3 entries: (T,)
+    arrays, or the constants 0.0 and 1.0 (what :func:`_compose` skips)."""
     r = np.radians(deg)
     c, s = np.cos(r), np.sin(r)
-    R = np.zeros((len(deg), 3, 3))
+    R: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
     i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
     k = 3 - i - j
-    R[:, k, k] = 1.0
-    R[:, i, i], R[:, i, j], R[:, j, i], R[:, j, j] = c, -s, s, c
+    R[k][k] = 1.0
+    R[i][i], R[i][j], R[j][i], R[j][j] = c, -s, s, c
     return R
+
+
+def _compose(A: list[list[Any]], B: list[list[Any]]) -> list[list[Any]]:
+    """``A @ B`` entry by entry, the terms with a constant 0 left out and a constant 1 not
+    multiplied: two elementary rotations share an axis' zeros, so a joint's 3 channels compose
+    in ~20 products of (T,) arrays, where two (T, 3, 3) matmuls cost 5x more."""
+    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
+    for i in range(3):
+        for k in range(3):
+            acc: Any = 0.0
+            for j in range(3):
+                a, b = A[i][j], B[j][k]
+                if _is(a, 0.0) or _is(b, 0.0):
+                    continue
+                term = b if _is(a, 1.0) else a if _is(b, 1.0) else a * b
+                acc = term if _is(acc, 0.0) else acc + term
+            out[i][k] = acc
+    return out
+
+
+def _is(x: Any, constant: float) -> bool:
+    """Whether the entry ``x`` is the constant ``constant`` (not an array)."""
+    return isinstance(x, float) and x == constant
 
 
 def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -332,16 +357,21 @@ def _fk(joints: list[_Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     col = 0
     for j, joint in enumerate(joints):
         t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
-        R = None
+        E: list[list[Any]] | None = None
         for c in joint.channels:  # rotations compose in the listed order
             if c in _POS:
                 t_local[:, _POS[c]] = data[:, col]
             else:
-                A = _axis_rotations(_ROT[c], data[:, col])
-                R = A if R is None else R @ A
+                A = _axis_rotation(_ROT[c], data[:, col])
+                E = A if E is None else _compose(E, A)
             col += 1
-        if R is None:
+        if E is None:
             R = np.broadcast_to(np.eye(3), (T, 3, 3))
+        else:
+            R = np.empty((T, 3, 3))
+            for a in range(3):
+                for b in range(3):
+                    R[:, a, b] = E[a][b]
         p = joint.parent
         if p < 0:
             pos[:, j], rot[:, j] = t_local, R
@@ -469,7 +499,7 @@ def _motion(
             f"{path}:{row_lines[t]}: a joint is beyond {MAX_POSITION_M:g} m of the origin "
             f"(at {s:g} m per unit)"
         )
-    rotations = matrices_to_quat(R_world[..., perm, :][..., perm])  # C R C^T: seen Z up
+    rotations = matrices_to_quat(R_world[..., perm[:, None], perm])  # C R C^T: seen Z up
     offsets = s * np.array([j.offset for j in joints])[:, perm]
     return Motion(
         joint_names=tuple(j.name for j in joints),
