@@ -221,3 +221,17 @@ def test_channel_rotations_compose_as_their_matrix_product(order):
             got[:, i, k] = E[i][k]
     assert np.max(np.abs(got - M)) <= 1e-15
     assert np.max(np.abs(got @ np.swapaxes(got, 1, 2) - np.eye(3))) <= 1e-14
+
+
+def test_a_worker_s_clips_share_one_robot_with_its_keypoint_sites():
+    """Clips retargeted onto one robot with one map reuse its robot with the keypoint sites
+    (compiled once, not per clip) and give the fresh robot's result (qpos within 1e-12)."""
+    robot = load_robot("humanoid")
+    motion = load_motion(sample_clip())
+    a, b = retarget(motion, robot), retarget(motion, robot)
+    assert a.model is b.model and a.model is not robot
+    fresh = retarget(motion, load_robot("humanoid"))
+    assert fresh.model is not a.model
+    assert np.max(np.abs(a.qpos - b.qpos)) <= 1e-12
+    assert np.max(np.abs(fresh.qpos - a.qpos)) <= 1e-12
+    assert fresh.metrics["keypoint_rms_m"] == pytest.approx(a.metrics["keypoint_rms_m"], abs=1e-12)

@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, load_model
@@ -50,7 +52,6 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.rotations import matrix_to_quat
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack, Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
@@ -145,6 +146,27 @@ class RetargetResult:
     track_keypoints: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, int))
 
 
+#: Per robot: its keypoint sites (frame, source, offset) → the robot with them
+#: (:func:`_with_points`).
+_POINTED: weakref.WeakKeyDictionary[RobotModel, dict[tuple[Any, ...], RobotModel]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _with_points(robot: RobotModel, m: RetargetMap) -> RobotModel:
+    """:func:`~treeik.retarget.mapping.robot_with_points`, once per robot and set of keypoint
+    points: a batch worker's clips share one map, and each clip recompiled the MJCF (the
+    compiled model is only read afterwards)."""
+    key = tuple((k.frame, k.source, k.offset) for k in m.keypoints)  # what names and places a site
+    memo = _POINTED.setdefault(robot, {})
+    if key not in memo:
+        out = robot_with_points(robot, m)
+        if out is robot:  # no offset sites: nothing to keep (and a value holding its key leaks)
+            return out
+        memo[key] = out
+    return memo[key]
+
+
 def calibration_frames(motion: Motion) -> int:
     """How many leading frames of ``motion`` are a calibration pose before the take (0: none).
 
@@ -214,7 +236,7 @@ def retarget(
     if skipped:
         motion = motion.slice(float(motion.times[skipped]), None)
     m = resolve_map(mapping, robot_in, motion.joint_names, motion.source)
-    robot = robot_with_points(robot_in, m)
+    robot = _with_points(robot_in, m)
     clip = _prepare(motion, m, robot, s)
     solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, clip, s, motion, progress)
@@ -538,15 +560,19 @@ def _level_planted(
         rest = rest_points[b, :2] - rest_points[a, :2]
         rest_heading = math.atan2(rest[1], rest[0])
         weight, source = ramp(flags[:, idx].all(axis=1), blend)
-        for t in np.flatnonzero(weight > 0):
-            d = positions[source[t], b, :2] - positions[source[t], a, :2]
-            turn = math.atan2(d[1], d[0]) - rest_heading
-            c, s = math.cos(turn), math.sin(turn)
-            Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            for i in idx:
-                if wants[i] and weight[t] > oriented[t, i]:
-                    rotations[t, i] = Rz @ rest_rotations[i]
-                    oriented[t, i] = weight[t]
+        ts = np.flatnonzero(weight > 0)  # every weighted frame at once (a loop cost ~10 ms)
+        d = positions[source[ts], b, :2] - positions[source[ts], a, :2]
+        turn = np.arctan2(d[:, 1], d[:, 0]) - rest_heading
+        Rz = np.zeros((ts.size, 3, 3))
+        Rz[:, 0, 0] = Rz[:, 1, 1] = np.cos(turn)
+        Rz[:, 1, 0] = np.sin(turn)
+        Rz[:, 0, 1] = -Rz[:, 1, 0]
+        Rz[:, 2, 2] = 1.0
+        for i in idx:
+            if wants[i]:
+                up = weight[ts] > oriented[ts, i]
+                rotations[ts[up], i] = Rz[up] @ rest_rotations[i]
+                oriented[ts[up], i] = weight[ts[up]]
 
 
 class _TargetStream:
@@ -586,9 +612,11 @@ class _TargetStream:
         poses = np.zeros((*self.position_cost.shape, 7))
         poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
         poses[..., 4:] = self.positions
-        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
+        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit
+        # (called directly: matrix_to_quat's checks cost twice the conversion, 4,300 a clip).
+        flat = self.rotations.reshape(*self.rotations.shape[:2], 9)
         for t, j in np.argwhere(self.orientation_cost > 0):
-            poses[t, j, :4] = matrix_to_quat(self.rotations[t, j], canonical=False)
+            mujoco.mju_mat2Quat(poses[t, j, :4], flat[t, j])
         self.track = pose_track(
             robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
         )
