@@ -20,15 +20,18 @@ The pipeline, one clip at a time:
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
-from treeik.model import RobotModel, load_model
+from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
 from treeik.progress import progress_bar
 from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
@@ -39,6 +42,7 @@ from treeik.retarget.contacts import (
     planted_heights,
     ramp,
 )
+from treeik.retarget.feet import sole_lift, sole_slide
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -50,7 +54,6 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.rotations import matrix_to_quat
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack, Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
@@ -77,6 +80,12 @@ CALIBRATION_WINDOW_S = 1.0
 
 #: Robot name of gymnasium's MuJoCo humanoid, read from the installed ``gymnasium`` package.
 GYMNASIUM_HUMANOID = "gymnasium_humanoid"
+
+#: Share of each joint range the QP keeps clear at both ends (just outside the figures' band,
+#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`). Every bit of
+#: it costs a straight knee: 2 % kept the bundled humanoid's knees 2.7 degrees bent and its
+#: keypoint RMS on the 2 s walk rose 17.7 -> 20.6 mm; 1.2 %: 19.4 mm.
+LIMIT_MARGIN_SHARE = 0.012
 
 
 def gymnasium_humanoid_path() -> Path:
@@ -145,6 +154,28 @@ class RetargetResult:
     track_keypoints: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, int))
 
 
+#: Per robot: its keypoint sites (frame, source, offset) → the robot with them
+#: (:func:`_with_points`).
+_POINTED: weakref.WeakKeyDictionary[RobotModel, dict[tuple[Any, ...], RobotModel]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _with_points(robot: RobotModel, m: RetargetMap, floating: bool = False) -> RobotModel:
+    """:func:`~treeik.retarget.mapping.robot_with_points`, once per robot and set of keypoint
+    points: a batch worker's clips share one map, and each clip recompiled the MJCF (the
+    compiled model is only read afterwards)."""
+    # what names and places a site, and whether a fixed root gets a free joint
+    key = (*((k.frame, k.source, k.offset) for k in m.keypoints), floating)
+    memo = _POINTED.setdefault(robot, {})
+    if key not in memo:
+        out = robot_with_points(robot, m, floating=floating)
+        if out is robot:  # no offset sites: nothing to keep (and a value holding its key leaks)
+            return out
+        memo[key] = out
+    return memo[key]
+
+
 def calibration_frames(motion: Motion) -> int:
     """How many leading frames of ``motion`` are a calibration pose before the take (0: none).
 
@@ -176,9 +207,24 @@ def calibration_from_jumps(jump: np.ndarray, fps: float) -> int:
 
 
 def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
+    """The map's rest pose within the joint ranges, its floating base turned so the map's
+    ``up`` is +z (a model drawn y-up stands on the clip's floor like any other)."""
     q = robot.qpos0 if m.rest == "qpos0" else robot.keyframe(m.rest)
     lo, hi = robot.lower_upper()
-    return np.clip(q, lo, hi)
+    q = np.clip(q, lo, hi)
+    up = np.asarray(m.up, float)
+    free = [j for j in robot.joints if j.type == "free"]
+    if free and up[2] < 1.0 - 1e-9:
+        a = free[0].qpos_adr
+        axis = np.cross(up, [0.0, 0.0, 1.0])
+        sin, cos = float(np.linalg.norm(axis)), float(up[2])
+        axis = axis / sin if sin > 1e-12 else np.array([1.0, 0.0, 0.0])
+        half = 0.5 * math.atan2(sin, cos)
+        R = wxyz_to_rotation(np.array([math.cos(half), *(math.sin(half) * axis)]))  # up -> z
+        q[a : a + 3] = R @ q[a : a + 3]
+        quat = rotation_to_wxyz(R @ wxyz_to_rotation(q[a + 3 : a + 7]))
+        q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
+    return q
 
 
 def retarget(
@@ -214,10 +260,12 @@ def retarget(
     if skipped:
         motion = motion.slice(float(motion.times[skipped]), None)
     m = resolve_map(mapping, robot_in, motion.joint_names, motion.source)
-    robot = robot_with_points(robot_in, m)
+    # A humanoid fixed to the world (no joint on its root body) would stand nailed in place:
+    # it floats for the clip (robot_with_points).
+    robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     clip = _prepare(motion, m, robot, s)
     solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
-    run = _track(solver, robot, clip, s, motion, progress)
+    run = _track(solver, robot, m, clip, s, motion, progress)
     return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
 
 
@@ -251,6 +299,8 @@ class _Prepared:
     heights: np.ndarray  # (K,) planted heights
     is_contact: np.ndarray  # (K,)
     targets: _TargetStream
+    boost: np.ndarray  # (T, K) position cost factors
+    lead: list[int]  # the first contact keypoint of each leg (an ankle)
 
 
 def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettings) -> _Prepared:
@@ -303,8 +353,9 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
         boost[:, i] += (s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
     targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
+    lead = lead if is_contact.any() else []
     return _Prepared(q_rest, al, frames, positions, scaled, rotations, oriented, flags, heights,
-                     is_contact, targets)  # fmt: skip
+                     is_contact, targets, boost, lead)  # fmt: skip
 
 
 @dataclass
@@ -321,35 +372,61 @@ class _Run:
 def _track(
     solver: QPSolver,
     robot: RobotModel,
+    m: RetargetMap,
     clip: _Prepared,
     s: RetargetSettings,
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then, ``sole_passes``
+    times, the foot targets corrected from the feet's geoms (:mod:`treeik.retarget.feet`) and
+    the clip solved again (``clip``'s positions and targets become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
     qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
+    passes = s.sole_passes if clip.is_contact.any() else 0
     bar = progress_bar(
-        T,
+        T * (1 + passes),
         desc=f"retarget {Path(motion.source).name}",
         unit="frame",
         enabled=progress,
         delay=PROGRESS_AFTER_S,
     )
     t0, c0 = time.perf_counter(), time.process_time()
+    planted = clip.positions
+    lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
+    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
     try:
-        q, first = first_frame(
-            solver, robot, clip.al, clip.targets.first(), clip.positions[0], clip.rotations[0],
-            clip.oriented[0], s.collision, fps,
-        )  # fmt: skip
-        qpos[0] = q
-        t_first = time.perf_counter() - t0
-        # The other frames from the track's arrays: no target objects, checked once.
-        solver.follow(
-            clip.targets.track[1:], q, dt_tick, ticks_per_pose=s.ticks_per_frame, out=qpos[1:],
-            progress=bar.update,
-        )  # fmt: skip
+        for sole_pass in range(passes + 1):
+            if sole_pass:
+                clip.positions = planted.copy()
+                clip.positions[..., 2] += lift
+                clip.positions[..., :2] += slide
+                for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
+                    _bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
+                clip.targets = _TargetStream(
+                    robot, m, clip.frames, clip.positions, clip.rotations, clip.oriented,
+                    clip.boost,
+                )  # fmt: skip
+            q, first = first_frame(
+                solver, robot, clip.al, clip.targets.first(), clip.positions[0],
+                clip.rotations[0], clip.oriented[0], s.collision, fps,
+            )  # fmt: skip
+            qpos[0] = q
+            if not sole_pass:
+                t_first = time.perf_counter() - t0
+            # The other frames from the track's arrays: no target objects, checked once.
+            solver.follow(
+                clip.targets.track[1:], q, dt_tick, ticks_per_pose=s.ticks_per_frame,
+                out=qpos[1:], progress=bar.update,
+            )  # fmt: skip
+            if sole_pass == passes:
+                break
+            more = sole_lift(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
+            slide += sole_slide(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
+            if not more.any():
+                break
+            lift += more
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
@@ -433,9 +510,11 @@ def _result(
 def _new_solver(
     robot: RobotModel, m: RetargetMap, fps: float, q_rest: np.ndarray, s: RetargetSettings
 ) -> QPSolver:
-    """The QP solver of a clip at ``fps`` [Hz] with settings ``s``."""
+    """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
+    whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
+    ends (:func:`_with_limit_margin`)."""
     return QPSolver(
-        robot,
+        _with_limit_margin(robot, LIMIT_MARGIN_SHARE),
         backend=s.backend,
         dt=1.0 / fps,
         posture_cost=s.posture_cost,
@@ -448,6 +527,27 @@ def _new_solver(
         max_iter=FIRST_FRAME_MAX_ITER,
         collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
     )
+
+
+def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
+    """``robot`` with each limited hinge's and slide's range narrowed by ``share`` of it at both
+    ends (the same coordinates; ``robot`` itself when ``share`` is 0).
+
+    A joint the targets push past its range sat on its stop (a planted foot's ankle in a deep
+    squat, 20 % of the hop clip's frames on the bundled humanoid): a real robot's stops are
+    not positions to track, and the figures count the outer 1 % of a range as infeasible
+    (:data:`~treeik.retarget.quality.LIMIT_BAND`). Narrower, never wider: no range is loosened.
+    """
+    if share <= 0:
+        return robot
+    mj = copy.deepcopy(robot.mj)
+    linear = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    for j in range(mj.njnt):
+        if mj.jnt_limited[j] and int(mj.jnt_type[j]) in linear:
+            lo, hi = mj.jnt_range[j]
+            band = share * (hi - lo)
+            mj.jnt_range[j] = (lo + band, hi - band)
+    return RobotModel(mj, name=robot.name, path=robot.path)
 
 
 def _leg_lengths(scaled: np.ndarray, parents: np.ndarray, c: int) -> tuple[float, float]:
@@ -538,15 +638,19 @@ def _level_planted(
         rest = rest_points[b, :2] - rest_points[a, :2]
         rest_heading = math.atan2(rest[1], rest[0])
         weight, source = ramp(flags[:, idx].all(axis=1), blend)
-        for t in np.flatnonzero(weight > 0):
-            d = positions[source[t], b, :2] - positions[source[t], a, :2]
-            turn = math.atan2(d[1], d[0]) - rest_heading
-            c, s = math.cos(turn), math.sin(turn)
-            Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            for i in idx:
-                if wants[i] and weight[t] > oriented[t, i]:
-                    rotations[t, i] = Rz @ rest_rotations[i]
-                    oriented[t, i] = weight[t]
+        ts = np.flatnonzero(weight > 0)  # every weighted frame at once (a loop cost ~10 ms)
+        d = positions[source[ts], b, :2] - positions[source[ts], a, :2]
+        turn = np.arctan2(d[:, 1], d[:, 0]) - rest_heading
+        Rz = np.zeros((ts.size, 3, 3))
+        Rz[:, 0, 0] = Rz[:, 1, 1] = np.cos(turn)
+        Rz[:, 1, 0] = np.sin(turn)
+        Rz[:, 0, 1] = -Rz[:, 1, 0]
+        Rz[:, 2, 2] = 1.0
+        for i in idx:
+            if wants[i]:
+                up = weight[ts] > oriented[ts, i]
+                rotations[ts[up], i] = Rz[up] @ rest_rotations[i]
+                oriented[ts[up], i] = weight[ts[up]]
 
 
 class _TargetStream:
@@ -586,9 +690,11 @@ class _TargetStream:
         poses = np.zeros((*self.position_cost.shape, 7))
         poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
         poses[..., 4:] = self.positions
-        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
+        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit
+        # (called directly: matrix_to_quat's checks cost twice the conversion, 4,300 a clip).
+        flat = self.rotations.reshape(*self.rotations.shape[:2], 9)
         for t, j in np.argwhere(self.orientation_cost > 0):
-            poses[t, j, :4] = matrix_to_quat(self.rotations[t, j], canonical=False)
+            mujoco.mju_mat2Quat(poses[t, j, :4], flat[t, j])
         self.track = pose_track(
             robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
         )
