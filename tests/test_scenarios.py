@@ -223,3 +223,21 @@ def test_bad_solver_setting_is_the_settings_own_error(
     msg = str(info.value)
     assert "\n" not in msg
     assert msg == f"{p}: solver.settings.{field}: {' '.join(str(py.value).split())}"
+
+
+def test_bad_solver_setting_on_the_command_line_is_exit_2_and_one_line(tmp_path: Path) -> None:
+    """``treeik run`` on a file with a bad solver setting: exit code 2, one stderr line naming
+    the file, the key and the settings type's reason; nothing on stdout."""
+    import subprocess
+    import sys
+
+    text = GOOD.replace('name = "qp"', 'name = "qp"\nsettings = { gain = 2.0 }')
+    p = _write(tmp_path, text)
+    out = subprocess.run(
+        [sys.executable, "-m", "treeik", "run", str(p)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert out.returncode == 2 and out.stdout == "", out
+    assert out.stderr.splitlines() == [
+        f"treeik run: error: {p}: solver.settings.gain: QP setting gain must be in (0, 1], got 2.0"
+    ]
