@@ -1,0 +1,169 @@
+"""A streamed retarget's chunk: its targets on a window around it, the solve carried on from
+the last chunk's ``q``, its figures, all into ``chunk_NNNNN.npz`` (step 4 of
+:mod:`treeik.retarget.stream`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.retarget.align import align, robot_points
+from treeik.retarget.contacts import ramp
+from treeik.retarget.first_frame import first_frame, first_frame_info
+from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.metrics import LIMIT_TOL, SPEED_TOL, MetricTargets, joint_speeds
+from treeik.retarget.pipeline import _bend_knee, _TargetStream
+from treeik.retarget.settings import RetargetSettings
+from treeik.retarget.stream_plan import Clip, Plan, orientations
+
+
+@dataclass
+class Chunks:
+    """What every chunk's solve shares: the clip, its plan, the robot, the solver."""
+
+    clip: Clip
+    plan: Plan
+    m: RetargetMap
+    robot: RobotModel
+    al0: Any
+    q_rest: np.ndarray
+    frames: list[str]
+    wants: np.ndarray
+    s: RetargetSettings
+    blend: int
+    fps: float
+    solver: Any
+    heights: np.ndarray
+    is_contact: np.ndarray
+    speed_limits: np.ndarray
+    work: Path
+    bar: Any
+
+
+def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> np.ndarray:
+    """Targets, solve and figures of frames ``[a, b)``; writes ``chunk_j.npz``; its last 3 q."""
+    plan, m, robot, blend, fps, solver, bar = (
+        ch.plan,
+        ch.m,
+        ch.robot,
+        ch.blend,
+        ch.fps,
+        ch.solver,
+        ch.bar,
+    )
+    ticks, is_contact = ch.s.ticks_per_frame, ch.is_contact
+    dt_tick = 1.0 / (fps * ticks)
+    T, skip = plan.T, plan.skip
+    lo, hi = max(0, a - blend), min(T, b + blend)
+    al = align(ch.clip.motion(skip + lo, skip + hi), m, robot, ch.q_rest)
+    ci = np.flatnonzero(is_contact)
+    positions = al.positions.copy()
+    positions[..., 2] += plan.shift
+    scaled = positions.copy()
+    flags = plan.flags[lo:hi]
+    if ci.size:
+        positions[:, ci] = plan.planted[lo:hi]
+        for c, L in plan.lengths.items():
+            _bend_knee(positions, scaled, al.parents, c, L)
+    rotations, oriented = orientations(m, al, ch.wants, positions, al.rotations, flags, blend)
+    boost = np.ones(positions.shape[:2])
+    for i in ci:
+        boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+    i0, i1 = a - lo, b - lo
+    targets = _TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
+                            oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
+    qpos = np.empty((b - a, robot.nq))
+    t0, c0 = time.perf_counter(), time.process_time()
+    first = None
+    t_first = 0.0
+    if j == 0:
+        q, first = first_frame(solver, robot, al, targets.first(), positions[i0], rotations[i0],
+                                oriented[i0], ch.s.collision, fps)  # fmt: skip
+        qpos[0] = q
+        t_first = time.perf_counter() - t0
+        solver.follow(targets.track[1:], q, dt_tick, ticks_per_pose=ticks, out=qpos[1:],
+                      progress=bar.update)  # fmt: skip
+    else:
+        assert tail is not None
+        solver.follow(targets.track, tail[-1], dt_tick, ticks_per_pose=ticks, out=qpos,
+                      progress=bar.update)  # fmt: skip
+    solve_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    rows = (b - a) - (1 if j == 0 else 0)
+    bar.update((b - a) - rows // 64 * 64)  # follow reported every 64 rows
+    aims = MetricTargets(
+        frames=ch.frames, names=[k.source for k in m.keypoints],
+        targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
+        targets=positions[i0:i1], scaled=scaled[i0:i1], contacts=plan.flags[a:b],
+        is_contact=is_contact, heights=ch.heights,
+    )  # fmt: skip
+    stats = chunk_figures(robot, qpos, tail, fps, aims, ch.speed_limits, j == 0)
+    info = {
+        "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
+        "keypoints": targets.count, "first": None if j else first_frame_info(first, t_first),
+    }  # fmt: skip
+    tmp = ch.work / f".chunk_{j:05d}.npz"
+    with open(tmp, "wb") as fh:
+        np.savez(
+            fh, qpos=qpos, keypoints=positions[i0:i1], robot_points=stats.pop("_points"),
+            contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
+            clipped_ticks=solver.clipped_ticks, info=json.dumps(info), stats=json.dumps(stats),
+        )  # fmt: skip
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, ch.work / f"chunk_{j:05d}.npz")
+    prev = tail if tail is not None else np.zeros((0, robot.nq))
+    return np.concatenate([prev, qpos])[-3:]
+
+
+def chunk_figures(
+    robot: RobotModel, qpos: np.ndarray, tail: np.ndarray | None, fps: float,
+    aims: MetricTargets, speed_limits: np.ndarray, first: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """Sums, counts and maxima of one chunk (see :func:`combine`), ``_points`` its robot points;
+    ``tail``: the last q before the chunk (speeds and jerk across its start)."""
+    frames, targeted, targets, scaled = aims.frames, aims.targeted, aims.targets, aims.scaled
+    flags, is_contact, heights = aims.contacts, aims.is_contact, aims.heights
+    import mujoco
+
+    data = mujoco.MjData(robot.mj)
+    points = np.array([robot_points(robot, frames, q, data)[0] for q in qpos])
+    err = np.linalg.norm(points - targets, axis=-1)[:, targeted]
+    err_s = np.linalg.norm(points - scaled, axis=-1)[:, targeted]
+    ci = np.flatnonzero(is_contact)
+    dev = np.abs(points[..., 2] - heights[None])[:, ci][flags[:, ci]]
+    lo, hi = robot.lower_upper()
+    over = np.maximum(qpos - hi[None], lo[None] - qpos)
+    ext = qpos if tail is None else np.concatenate([tail, qpos])
+    v = joint_speeds(robot, ext, fps)
+    new_v = v if tail is None else v[tail.shape[0] - 1 :]
+    hinge = np.array(
+        [jt.dof_adr for jt in robot.joints if jt.type in ("hinge", "slide")], dtype=int
+    )
+    ratio = np.abs(new_v) / speed_limits[None]
+    jerk = np.zeros((0, 1))
+    if hinge.size and len(v) >= 3:
+        jerk = np.diff(v[:, hinge], n=2, axis=0) * fps * fps
+    vh = np.abs(new_v[:, hinge]) if hinge.size else np.zeros((0, 1))
+    first_v = np.abs(v[:5, hinge]) if first and hinge.size else np.zeros((0, 1))
+    return {
+        "_points": points,
+        "n_err": int(err.size), "sq_err": float((err**2).sum()),
+        "max_err": float(err.max(initial=0.0)), "sq_err_scaled": float((err_s**2).sum()),
+        "sq_each": (err**2).sum(axis=0).tolist(), "n_each": int(err.shape[0]),
+        "height_max": float(dev.max(initial=0.0)),
+        "pen": float((heights[ci][None] - points[:, ci, 2]).max(initial=0.0)) if ci.size else 0.0,
+        "limit_violations": int((over > LIMIT_TOL).sum()),
+        "limit_excess": float(max(0.0, over.max())),
+        "ratio_max": float(ratio.max(initial=0.0)),
+        "speed_violations": int((ratio > 1.0 + SPEED_TOL).sum()),
+        "speed_max": float(vh.max(initial=0.0)), "first_speed": float(first_v.max(initial=0.0)),
+        "n_jerk": int(jerk.size), "sq_jerk": float((jerk**2).sum()),
+        "max_jerk": float(np.abs(jerk).max(initial=0.0)),
+    }  # fmt: skip

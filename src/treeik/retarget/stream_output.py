@@ -1,0 +1,154 @@
+"""A streamed retarget's outputs: ``motion.npz`` and ``motion.csv`` from the chunk files
+through the unchunked clip's writers, and the metrics that combine exactly from the chunks'
+figures (:mod:`treeik.retarget.stream`)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from treeik.atomic import make_temp_dir, merge_dir, stage_file
+from treeik.jsonio import dumps
+from treeik.model import RobotModel
+from treeik.retarget.formats.treeik import Rows, write_motion_csv, write_motion_npz
+from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.stream_plan import Plan
+
+#: The metrics a streamed clip reports, combined exactly from its chunks.
+STREAM_METRICS = (
+    "keypoint_rms_m", "keypoint_max_m", "keypoint_rms_scaled_m", "keypoint_rms_each_m",
+    "stance_frames", "contact_phases", "stance_height_max_m", "penetration_max_m",
+    "limit_violations", "limit_excess_max", "speed_ratio_max", "speed_violations",
+    "joint_speed_max", "first_frames_speed_max", "jerk_rms", "jerk_max",
+)  # fmt: skip
+#: The metrics of an unchunked retarget a streamed one leaves out (they do not combine).
+LEFT_OUT = (
+    "stance_slide_p95_m", "stance_slide_max_m", "stance_drift_max_m", "quality figures",
+    "collision_min_distance_m",
+)  # fmt: skip
+
+
+def runs_count(flags: np.ndarray) -> int:
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return int((d == 1).sum())
+
+
+def _stage(path: Path, write: Any) -> None:
+    os.replace(stage_file(path, write), path)  # each file whole, as the unchunked outputs
+
+
+def write_motion(
+    folder: Path, chunks: list[Path], robot: RobotModel, m: RetargetMap, fps: float, T: int
+) -> None:
+    """``motion.npz`` and ``motion.csv`` of the ``T`` frames in the chunk files ``chunks``,
+    through the writers of an unchunked clip (:mod:`treeik.retarget.formats.treeik`): the
+    same bytes for the same motion, a chunk's arrays in memory at a time."""
+
+    def rows(key: str) -> Iterator[np.ndarray]:
+        for c in chunks:
+            with np.load(c) as z:
+                yield z[key]
+
+    K = len(m.keypoints)
+    frames = {
+        key: Rows(shape, dtype, lambda key=key: rows(key))
+        for key, shape, dtype in (
+            ("qpos", (T, robot.nq), "<f8"),
+            ("keypoints", (T, K, 3), "<f8"),
+            ("robot_points", (T, K, 3), "<f8"),
+            ("contacts", (T, K), "|b1"),
+        )
+    }
+    names = [k.frame for k in m.keypoints], [k.source for k in m.keypoints]
+    _stage(folder / "motion.npz", lambda fh: write_motion_npz(fh, robot, fps, *names, frames))
+    _stage(folder / "motion.csv", lambda fh: write_motion_csv(fh, robot, fps, rows("qpos")))
+
+
+def assemble(
+    work: Path, out: Path, bounds: list[tuple[int, int]], m: RetargetMap, robot: RobotModel,
+    plan: Plan, fps: float, ticks: int, al0: Any, path: Path, resumed: int,
+) -> dict[str, Any]:  # fmt: skip
+    """The outputs from the chunk files, into a temporary folder renamed to ``out``."""
+    chunks = [work / f"chunk_{j:05d}.npz" for j in range(len(bounds))]
+    T = plan.T
+    tmp = make_temp_dir(out)
+    try:
+        write_motion(tmp, chunks, robot, m, fps, T)
+        stats, infos = [], []
+        for c in chunks:
+            with np.load(c) as z:
+                stats.append(json.loads(str(z["stats"])))
+                infos.append(json.loads(str(z["info"])))
+                failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
+        metrics = combine(stats, infos, m, plan, fps, ticks, al0, path, T, len(bounds),
+                          bounds[0][1] - bounds[0][0])  # fmt: skip
+        metrics.update(failed_ticks=failed, clipped_ticks=clipped)
+        metrics["streamed"]["resumed_at_chunk"] = resumed  # chunks done by an earlier run
+        text = (dumps(metrics, indent=2) + "\n").encode("utf-8")
+        _stage(tmp / "metrics.json", lambda fh: fh.write(text))
+        merge_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return metrics
+
+
+def combine(
+    stats: list[dict[str, Any]], infos: list[dict[str, Any]], m: RetargetMap, plan: Plan,
+    fps: float, ticks: int, al0: Any, path: Path, T: int, n_chunks: int, chunk_frames: int,
+) -> dict[str, Any]:  # fmt: skip
+    """The clip's metrics from its chunks' sums (:mod:`treeik.retarget.stream`)."""
+
+    def total(k: str) -> float:
+        return sum(s[k] for s in stats)
+
+    def peak(k: str) -> float:
+        return max(s[k] for s in stats)
+
+    n_err = total("n_err")
+    n_each = total("n_each")
+    aimed = [k.source for k in m.keypoints if k.position_cost > 0]
+    sq_each = np.sum([s["sq_each"] for s in stats], axis=0)
+    n_jerk = total("n_jerk")
+    ci = np.flatnonzero([k.contact for k in m.keypoints])
+    solve_s = sum(i["solve_s"] for i in infos)
+    cpu_s = sum(i["solve_cpu_s"] for i in infos)
+    t_first = infos[0]["startup_s"]
+    track = (T - 1) / (solve_s - t_first) if T > 1 and solve_s > t_first else None
+    return {
+        "keypoint_rms_m": math.sqrt(total("sq_err") / n_err) if n_err else 0.0,
+        "keypoint_max_m": peak("max_err"),
+        "keypoint_rms_scaled_m": math.sqrt(total("sq_err_scaled") / n_err) if n_err else 0.0,
+        "keypoint_rms_each_m": {
+            n: math.sqrt(float(v) / n_each) for n, v in zip(aimed, sq_each, strict=True)
+        },
+        "stance_frames": int(plan.flags[:, ci].sum()),
+        "contact_phases": sum(runs_count(plan.flags[:, c]) for c in ci),
+        "stance_height_max_m": peak("height_max"),
+        "penetration_max_m": max(0.0, peak("pen")),
+        "limit_violations": int(total("limit_violations")),
+        "limit_excess_max": peak("limit_excess"),
+        "speed_ratio_max": peak("ratio_max"),
+        "speed_violations": int(total("speed_violations")),
+        "joint_speed_max": peak("speed_max"),
+        "first_frames_speed_max": stats[0]["first_speed"],
+        "jerk_rms": math.sqrt(total("sq_jerk") / n_jerk) if n_jerk else 0.0,
+        "jerk_max": peak("max_jerk"),
+        "frames": T, "calibration_frames": plan.skip, "fps": fps,
+        "keypoints": infos[0]["keypoints"], "ticks_per_frame": ticks,
+        "solve_s": solve_s, "frames_per_s": T / solve_s if solve_s > 0 else math.inf,
+        "startup_s": t_first, "track_s": solve_s - t_first,
+        "track_frames_per_s": track,
+        "solve_cpu_s": cpu_s, "frames_per_cpu_s": T / cpu_s if cpu_s > 0 else math.inf,
+        "first_frame": infos[0]["first"],
+        "root_scale": al0.root_scale, "map": m.source, "source": str(path),
+        "orientation_targets": [m.keypoints[i].source for i in np.flatnonzero(plan.ever)],
+        "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT)},
+    }  # fmt: skip
