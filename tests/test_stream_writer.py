@@ -31,7 +31,7 @@ def _npy_header_len(raw: bytes) -> int:
 
 def test_a_streamed_clip_is_written_as_the_unchunked_one(tmp_path: Path) -> None:
     robot = load_robot("humanoid")
-    whole = retarget(read_bvh(REAL_CMU), robot)
+    whole = retarget(read_bvh(REAL_CMU), robot, sole_passes=0)  # a stream solves once
     write_outputs(whole, tmp_path / "whole", plots=False)
     retarget_stream(REAL_CMU, robot, tmp_path / "streamed", chunk_s=0.25)  # 4 chunks
     a, b = (

@@ -22,13 +22,14 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
+from treeik.retarget.quality import floor_heights
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 from treeik.trajectories import smoothstep
 
@@ -85,44 +86,24 @@ class ContactSettings:
             raise TreeikError("contact setting bridge_frames must be an integer >= 0")
 
 
-def _lowest_geom_z(model: RobotModel, data: mujoco.MjData, body: int) -> float | None:
-    """Lowest world z of the bounding boxes of a body's geoms (None if it has none)."""
-    mj = model.mj
-    lows = []
-    for g in range(mj.ngeom):
-        if mj.geom_bodyid[g] != body:
-            continue
-        center, half = mj.geom_aabb[g, :3], mj.geom_aabb[g, 3:]
-        R = data.geom_xmat[g].reshape(3, 3)
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        world = data.geom_xpos[g] + (center + corners * half) @ R.T
-        lows.append(float(world[:, 2].min()))
-    return min(lows) if lows else None
-
-
 def planted_heights(
     model: RobotModel, frames: list[str], points_z: np.ndarray, q_rest: np.ndarray
 ) -> np.ndarray:
     """Height of each robot point above its foot's sole in the rest pose [m].
 
-    The sole is the lowest point of the geoms on the frame's body; a body without geoms
-    counts the lowest of the given points as the sole.
+    The sole is the exact lowest point of the judged geoms (collision geoms, as
+    :mod:`treeik.retarget.quality` judges the floor) of the foot: the frame's body and its
+    descendants, from the highest body another of ``frames`` is on. Visual geoms and body
+    origins do not count: a visual mesh 17 mm below a Unitree H1's collision spheres left
+    its feet floating in every stance frame. A foot without judged geoms counts the lowest of
+    the given points as the sole.
     """
-    data = mujoco.MjData(model.mj)
-    data.qpos[:] = q_rest
-    mujoco.mj_kinematics(model.mj, data)
-    out = np.empty(len(frames))
-    for i, f in enumerate(frames):
-        fr = model.frame(f)
-        mj = model.mj
-        if fr.kind == "site":
-            body = int(mj.site_bodyid[fr.id])
-        elif fr.kind == "geom":
-            body = int(mj.geom_bodyid[fr.id])
-        else:
-            body = fr.id
-        sole = _lowest_geom_z(model, data, body)
-        out[i] = points_z[i] - (sole if sole is not None else float(points_z.min()))
+    fh = floor_heights(model, q_rest[None], 1.0, frames, np.ones(len(frames), dtype=bool))
+    out = points_z - float(points_z.min())
+    for f, idx in enumerate(fh.foot_keypoints):
+        sole = float(fh.foot_lowest[0, f, 2])
+        if math.isfinite(sole):
+            out[idx] = points_z[idx] - sole
     return out
 
 
@@ -191,7 +172,8 @@ def plant(
     for c in range(positions.shape[1]):
         offset = np.zeros((T, 3))
         weight = np.zeros(T)
-        for a, b in _runs(contacts[:, c]):
+        runs = _runs(contacts[:, c])
+        for a, b in runs:
             held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
             offset[a:b] = held - positions[a:b, c]
             weight[a:b] = 1.0
@@ -206,6 +188,17 @@ def plant(
             for t, wt in zip(range(b, hi), w[::-1][: hi - b], strict=False):
                 if wt > weight[t]:
                     offset[t], weight[t] = held - positions[b - 1, c], wt
+        # Two contacts closer than both blends: the offset goes from the first's lift-off one
+        # to the second's touchdown one across the gap, fully applied. Switching to the
+        # stronger blend's offset moved the target 56 mm in one frame (a generated humanoid's
+        # ankle, two contacts 4 frames apart), and its knee reversed at 12.8 rad/s.
+        for (_, b), (a, _) in itertools.pairwise(runs):
+            if a - b >= 2 * n:
+                continue
+            x = smoothstep(np.arange(1, a - b + 1) / (a - b + 1))[:, None]
+            off_b, off_a = offset[b - 1], offset[a]
+            offset[b:a] = (1.0 - x) * off_b + x * off_a
+            weight[b:a] = 1.0
         out[:, c] += weight[:, None] * offset * (weight[:, None] > 0)
         # During contact the offset is exact (held - position): no weight blur there.
         out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])

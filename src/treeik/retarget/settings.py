@@ -65,7 +65,10 @@ class RetargetSettings:
         posture_cost: pull toward the rest pose [cost]/[rad] (keeps redundant joints calm).
         stance_cost: factor on a contact keypoint's position cost while it is in contact.
         damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
-            keypoints barely determine (a hip's yaw about a straight leg) and the jerk.
+            keypoints barely determine (a hip's yaw about a straight leg) and the jerk
+            (0.1: the hop clip's chatter 7.4 -> 0.27 % on the bundled humanoid; 1e-3 before).
+        sole_passes: solves after the first whose foot targets are corrected from the feet's
+            geoms (:mod:`treeik.retarget.feet`), 0 to 5; a streamed clip solves once (0).
         collision: None (off), ``"self"`` or a collision table for the QP solver
             (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its fields).
         contacts: contact detection settings (None: the defaults).
@@ -80,7 +83,8 @@ class RetargetSettings:
     base_angular_speed: float = 15.0
     posture_cost: float = 1e-2
     stance_cost: float = 10.0
-    damping: float = 1e-3
+    damping: float = 0.1
+    sole_passes: int = 2
     collision: Any = None
     contacts: ContactSettings | None = None
     backend: str = "daqp"
@@ -110,6 +114,11 @@ class RetargetSettings:
             set_(self, "joint_speed", dict(self.joint_speed))  # a copy the caller cannot change
         else:
             set_(self, "joint_speed", positive_setting("joint_speed", self.joint_speed))
+        p = self.sole_passes
+        if not isinstance(p, int) or isinstance(p, bool) or not 0 <= p <= 5:
+            raise _fail(
+                "sole_passes", f"retarget setting sole_passes must be an integer 0 to 5, got {p!r}"
+            )
         for name in ("base_speed", "base_angular_speed", "stance_cost"):
             set_(self, name, positive_setting(name, getattr(self, name)))
         for name in ("posture_cost", "damping"):  # 0 turns them off

@@ -38,7 +38,8 @@ Metrics of a streamed clip are those that combine exactly from per-chunk figures
 speeds and jerk take the previous chunk's last frames in. Left out (:data:`LEFT_OUT`): the
 stance slide's 95th percentile (a percentile of the whole clip), the stance slide and drift
 maxima (contacts run across chunks), the geometry figures of :mod:`treeik.retarget.quality`
-and the collision pairs' minimum distance.
+and the collision pairs' minimum distance. A streamed clip is solved once: no sole passes
+(:mod:`treeik.retarget.feet`), which read the whole solved clip.
 
 The parts: :mod:`~treeik.retarget.stream_plan` (steps 1-3: the frames, the job, the plan, the
 chunks' bounds), :mod:`~treeik.retarget.stream_chunk` (step 4: a chunk's targets, solve and
@@ -127,6 +128,8 @@ def retarget_stream(
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
     s = settings_from(settings, overrides)
+    # Solved once: the sole passes read the whole solved clip (metrics: streamed.sole_passes).
+    s = s.with_overrides(sole_passes=0)
     contact = s.contacts
     assert contact is not None  # the settings' default
     src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
@@ -135,7 +138,7 @@ def retarget_stream(
     robot_in = load_robot(model)
     names = [j.name for j in src.joints]
     m = resolve_map(mapping, robot_in, names, str(path))
-    robot = robot_with_points(robot_in, m)
+    robot = robot_with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
 
     job = job_of(path, model, mapping, {"chunk_frames": N, "unit": unit, **s.to_dict()})
     work = work_dir(out)

@@ -150,5 +150,6 @@ def combine(
         "first_frame": infos[0]["first"],
         "root_scale": al0.root_scale, "map": m.source, "source": str(path),
         "orientation_targets": [m.keypoints[i].source for i in np.flatnonzero(plan.ever)],
-        "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT)},
+        "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT),
+                     "sole_passes": 0},
     }  # fmt: skip
