@@ -35,7 +35,6 @@ LONG_MODULES = {
     "retarget/bvh.py": 780,
     "retarget/pipeline.py": 743,
     "solvers/collision.py": 691,
-    "retarget/stream.py": 666,
 }
 
 
