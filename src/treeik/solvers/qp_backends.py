@@ -61,6 +61,20 @@ class QPBackend:
             sense[nv:][qp.equality] = _DAQP_EQUALITY
             self._sense[key] = sense
         warm = self._warm.get(key)
+        try:
+            return self._daqp_from(qp, key, sense, warm)
+        except Exception:
+            # A start that raised must not start the next solve of this shape too: kept, it
+            # made every later tick fail the same way (a static solve: 200 restarts, each
+            # failed at its first tick). The next solve starts cold.
+            self._warm.pop(key, None)
+            raise
+
+    def _daqp_from(
+        self, qp: QP, key: tuple[int, int, bytes], sense: np.ndarray, warm: np.ndarray | None
+    ) -> np.ndarray:
+        """Δq by daqp, warm-started from ``warm`` (None: cold)."""
+        m = qp.G.shape[0]
         if warm is not None:
             x = self._reduced(qp, warm, sense, key)
             if x is not None:

@@ -12,6 +12,7 @@ import math
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -71,7 +72,7 @@ class QPTick:
             if mink is not None and isinstance(exc, mink.NoSolutionFound):
                 status = f"no solution: {exc}"
             else:
-                status = f"backend {self.backend} failed: {type(exc).__name__}: {exc}"
+                status = f"backend {self.backend} failed: {_described(exc)}"
         if status != "ok":
             if status == "non-finite step":
                 status = f"backend {self.backend} returned a non-finite step"
@@ -186,3 +187,15 @@ class QPTick:
         fs = self._assembly.frame_set(checked)
         self._assembly.aim(fs, checked, lead=lead, stock=not self.fast)
         return checked, fs
+
+
+def _described(exc: BaseException) -> str:
+    """``Type: message``, and where it was raised when the message is empty (a bare ``assert``
+    in a library said nothing else: ``AssertionError: `` hid which one fired)."""
+    text = f"{type(exc).__name__}: {exc}"
+    if str(exc) or exc.__traceback__ is None:
+        return text
+    import traceback  # here: only a failed tick pays for it
+
+    frame = traceback.extract_tb(exc.__traceback__)[-1]
+    return f"{text}(raised at {Path(frame.filename).name}:{frame.lineno} in {frame.name})"
