@@ -1,0 +1,241 @@
+"""Which geom pairs the collision limit watches: the setting, the candidates and the rule.
+
+See :mod:`treeik.solvers.collision` for the setting's meaning. :func:`pair_exclusion` is the
+one rule that leaves a pair of robot geoms out, shared by :func:`select_pairs` and the
+self-penetration figure of :mod:`treeik.retarget.quality`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from treeik.errors import SolverError, closest_first
+from treeik.model import RobotModel
+from treeik.solvers.collision_reach import _DISTMAX, _in_subtree, _Reach
+from treeik.tomlio import MAX_MAGNITUDE, check_number
+
+
+@dataclass(frozen=True)
+class CollisionSettings:
+    """The ``collision`` setting of the QP solver.
+
+    Attributes:
+        pairs: ``"self"`` or a list of (side A, side B); a side is a geom name, a body name
+            (its subtree's geoms) or a list of names.
+        exclude: pairs (same form) to leave out.
+        environment: names of geoms (or bodies) outside the robot to avoid: the floor,
+            obstacles. With ``pairs = "self"`` each is paired with every robot geom.
+        minimum_distance: distance to keep between the geoms of a pair [m] (>= 0).
+        detection_distance: distance below which a pair is watched [m] (> minimum_distance).
+        gain: share of the remaining gap a tick may close, in (0, 1] (mink's gain).
+    """
+
+    pairs: str | Sequence[Any] = "self"
+    exclude: Sequence[Any] = ()
+    environment: Sequence[str] = ()
+    minimum_distance: float = 0.01
+    detection_distance: float = 0.05
+    gain: float = 0.85
+
+    @classmethod
+    def from_value(cls, value: object) -> CollisionSettings:
+        """A setting given as ``CollisionSettings``, a mapping of its fields, or ``"self"``."""
+        if isinstance(value, CollisionSettings):
+            return value
+        if value == "self":
+            return cls()
+        if not isinstance(value, Mapping):
+            raise SolverError(
+                "QP setting collision must be 'self' or a table with keys pairs, exclude, "
+                f"environment, minimum_distance, detection_distance, gain; got {value!r}"
+            )
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(value) - names)
+        if unknown:
+            raise SolverError(
+                f"QP setting collision: unknown key {unknown[0]!r}; valid: {', '.join(names)}"
+            )
+        return cls(**value)
+
+
+@dataclass
+class CollisionPairs:
+    """The geom pairs chosen for one model and setting, with the ones left out and why."""
+
+    pairs: list[tuple[int, int]]
+    names: list[tuple[str, str]]
+    dropped: list[tuple[str, str, str]] = field(default_factory=list)  # (a, b, reason)
+
+
+def _number(name: str, value: object, low: float, strict: bool) -> float:
+    return check_number(
+        value, f"QP setting collision.{name}", SolverError, low=low, high=MAX_MAGNITUDE,
+        strict=strict, unit=" [m]" if name.endswith("distance") else "",
+    )  # fmt: skip
+
+
+def _geom_name(mj: mujoco.MjModel, g: int) -> str:
+    return mj.geom(g).name or f"geom{g}"
+
+
+def _robot_geoms(model: RobotModel) -> list[int]:
+    """Geoms on bodies that some joint moves (the robot), in id order."""
+    mj = model.mj
+    moving = np.zeros(mj.nbody, dtype=bool)
+    for b in range(1, mj.nbody):  # parent-first order
+        moving[b] = mj.body_dofnum[b] > 0 or moving[mj.body_parentid[b]]
+    return [g for g in range(mj.ngeom) if moving[mj.geom_bodyid[g]]]
+
+
+def _side(model: RobotModel, side: object, where: str) -> list[int]:
+    """Geom ids of one side of a pair: a geom name, a body name (its subtree) or a list."""
+    mj = model.mj
+    names = [side] if isinstance(side, str) else side
+    if not isinstance(names, Sequence) or isinstance(names, str) or not names:
+        raise SolverError(f"{where} must be a geom or body name or a list of them, got {side!r}")
+    out: list[int] = []
+    for name in names:
+        if not isinstance(name, str):
+            raise SolverError(f"{where}: expected a name, got {name!r}")
+        g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if g >= 0:
+            out.append(g)
+            continue
+        b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+        if b < 0:
+            geoms = [mj.geom(i).name for i in range(mj.ngeom) if mj.geom(i).name]
+            bodies = [mj.body(i).name for i in range(mj.nbody) if mj.body(i).name]
+            raise SolverError(
+                f"{where}: no geom or body named {name!r}; geoms and bodies: "
+                f"{closest_first(name, geoms + bodies)}"
+            )
+        sub = [i for i in range(mj.nbody) if _in_subtree(mj, i, b)]
+        out.extend(g for g in range(mj.ngeom) if mj.geom_bodyid[g] in sub)
+    return sorted(set(out))
+
+
+def _can_collide(mj: mujoco.MjModel, a: int, b: int) -> bool:
+    return bool(mj.geom_contype[a] & mj.geom_conaffinity[b]) or bool(
+        mj.geom_contype[b] & mj.geom_conaffinity[a]
+    )
+
+
+def _structural(mj: mujoco.MjModel, a: int, b: int) -> str | None:
+    """Why mink (or treeik, for siblings) leaves a pair out by structure, or None."""
+    wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
+    if wa == wb:
+        return "same body or weld"
+    pa, pb = mj.body_weldid[mj.body_parentid[wa]], mj.body_weldid[mj.body_parentid[wb]]
+    if wa == pb or wb == pa:
+        return "parent and child bodies"
+    if pa == pb and pa != 0:
+        return "sibling bodies"
+    return None
+
+
+def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) -> CollisionPairs:
+    """The geom pairs to watch at start configuration ``q`` (see the module docstring).
+
+    Raises:
+        SolverError: unknown names, distances out of order, an empty pair set, or a named
+            pair already penetrating at ``q`` (named in the message).
+    """
+    mj = model.mj
+    min_d = _number("minimum_distance", settings.minimum_distance, 0.0, strict=False)
+    det = _number("detection_distance", settings.detection_distance, 0.0, strict=True)
+    _number("gain", settings.gain, 0.0, strict=True)
+    if settings.gain > 1:
+        raise SolverError(f"QP setting collision.gain must be in (0, 1], got {settings.gain!r}")
+    if det <= min_d:
+        raise SolverError(
+            f"QP setting collision.detection_distance ({det} m) must exceed minimum_distance "
+            f"({min_d} m): a pair is watched from the first to keep the second"
+        )
+    if isinstance(settings.environment, str) or not isinstance(settings.environment, Sequence):
+        raise SolverError(
+            f"collision.environment must be a list of geom or body names, got "
+            f"{settings.environment!r}"
+        )
+    env = (
+        _side(model, list(settings.environment), "collision.environment")
+        if settings.environment
+        else []
+    )
+    named = settings.pairs != "self"
+    if named:
+        candidates = _expand(model, settings.pairs, "collision.pairs")
+    else:
+        robot = _robot_geoms(model)
+        candidates = list(itertools.combinations(robot, 2)) + [
+            (r, e) for r in robot for e in env if r != e
+        ]
+    excluded = (
+        set(_expand(model, settings.exclude, "collision.exclude")) if settings.exclude else set()
+    )
+    data = mujoco.MjData(mj)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(mj, data)
+    out = CollisionPairs([], [])
+    reach = _Reach(mj)
+    fromto = np.zeros(6)
+    for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
+        na, nb = _geom_name(mj, a), _geom_name(mj, b)
+        reason = None
+        if (a, b) in excluded:
+            reason = "excluded"
+        elif not _can_collide(mj, a, b):
+            reason = "contype/conaffinity: cannot collide"
+        else:
+            reason = _structural(mj, a, b)
+        if reason is None:
+            bound = reach.cached_bound(a, b, det)
+            if bound > det:
+                reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
+        if reason is None:
+            dist = mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto)
+            if dist < min_d:
+                if named:
+                    raise SolverError(
+                        f"collision pair ({na}, {nb}) is {dist * 1000:.1f} mm apart at the start, "
+                        f"inside minimum_distance {min_d * 1000:.1f} mm: the limit can only stop "
+                        "it getting worse; move the start or exclude the pair"
+                    )
+                reason = f"closer than minimum_distance at home ({dist * 1000:.1f} mm)"
+        if reason is None:
+            out.pairs.append((a, b))
+            out.names.append((na, nb))
+        else:
+            out.dropped.append((na, nb, reason))
+    if not out.pairs:
+        why = "; ".join(sorted({r for _, _, r in out.dropped})) or "no geoms"
+        raise SolverError(f"collision: no geom pair left to watch ({why})")
+    return out
+
+
+def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    if not isinstance(pairs, Sequence) or isinstance(pairs, str):
+        raise SolverError(f"{where} must be a list of pairs, got {pairs!r}")
+    for i, pair in enumerate(pairs):
+        if not isinstance(pair, Sequence) or isinstance(pair, str) or len(pair) != 2:
+            raise SolverError(f"{where}[{i}] must be a pair (A, B), got {pair!r}")
+        side_a = _side(model, pair[0], f"{where}[{i}][0]")
+        side_b = _side(model, pair[1], f"{where}[{i}][1]")
+        out.extend((a, b) for a in side_a for b in side_b if a != b)
+    return out
+
+
+def pair_distances(
+    model: RobotModel, data: mujoco.MjData, pairs: Sequence[tuple[int, int]]
+) -> np.ndarray:
+    """Signed distance of each pair [m] at ``data``'s kinematics (up to 10 m)."""
+    fromto = np.zeros(6)
+    return np.array(
+        [mujoco.mj_geomDistance(model.mj, data, a, b, _DISTMAX, fromto) for a, b in pairs]
+    )

@@ -1,0 +1,162 @@
+"""Pairs out of reach: a lower bound on a geom pair's distance over every configuration.
+
+:class:`_Reach` bounds it from the kinematic tree alone, and by sampling the joint ranges of
+pairs with few hinges between them; :func:`~treeik.solvers.collision_pairs.select_pairs`
+leaves out the pairs it proves never come within the detection distance.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import weakref
+
+import mujoco
+import numpy as np
+
+#: Pairs with at most this many limited hinges between them get :meth:`_Reach._sampled`.
+_SAMPLED_DOFS = 3
+#: Grid points per joint of :meth:`_Reach._sampled`, by the number of joints.
+_SAMPLES = {1: 91, 2: 41, 3: 21}
+#: Per model: (geom a, geom b) → (lower bound [m], the ``need`` it was computed to).
+_BOUNDS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[int, int], tuple[float, float]]] = (
+    weakref.WeakKeyDictionary()
+)
+#: [m]: mj_geomDistance reports distances up to this bound when asked for the closest pairs.
+_DISTMAX = 10.0
+
+
+def _in_subtree(mj: mujoco.MjModel, body: int, root: int) -> bool:
+    while body > 0:
+        if body == root:
+            return True
+        body = int(mj.body_parentid[body])
+    return root == 0
+
+
+class _Reach:
+    """A lower bound on a geom pair's distance over every configuration, from the kinematic
+    tree alone (joint angles unbounded, slide joints within their range).
+
+    Below the pair's lowest common weld C, each side hangs off the first joint of its path: that
+    joint's anchor P is fixed in C's frame. Every point of the side's geom stays within R of P,
+    R summed down the path: per jointed body, the distance from its last joint's anchor to the
+    next body's first anchor (or to the geom's centre, plus its bounding radius), the distances
+    between its own joints' anchors, and its slide joints' reach (each rotation keeps the
+    distance to its anchor; the triangle inequality adds the rest). So the geoms are never closer
+    than ``|P_A − P_B| − R_A − R_B``. A free joint on a path (or an unlimited slide) gives no
+    bound. Distances are taken at ``qpos0``, between points of one rigid weld, which no
+    configuration changes.
+    """
+
+    def __init__(self, mj: mujoco.MjModel):
+        self.mj = mj
+        self.data = mujoco.MjData(mj)
+        mujoco.mj_kinematics(mj, self.data)
+
+    def _path(self, body: int, top: int) -> list[int]:
+        """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
+        mj, out = self.mj, []
+        while body != top and body > 0:
+            if mj.body_jntnum[body] > 0:
+                out.append(body)
+            body = int(mj.body_parentid[body])
+        return out[::-1]
+
+    def _side(self, g: int, top: int) -> tuple[np.ndarray, float]:
+        """(P, R) of geom ``g`` below weld ``top``."""
+        mj, d = self.mj, self.data
+        path = self._path(int(mj.geom_bodyid[g]), top)
+        if not path:
+            return d.geom_xpos[g].copy(), float(mj.geom_rbound[g])
+        radius = float(mj.geom_rbound[g])
+        for i, body in enumerate(path):
+            joints = range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body])
+            anchors = []
+            for j in joints:
+                kind = mj.jnt_type[j]
+                if kind == mujoco.mjtJoint.mjJNT_FREE:
+                    return d.geom_xpos[g].copy(), math.inf
+                if kind == mujoco.mjtJoint.mjJNT_SLIDE:
+                    if not mj.jnt_limited[j]:
+                        return d.geom_xpos[g].copy(), math.inf
+                    radius += float(np.max(np.abs(mj.jnt_range[j])))
+                anchors.append(d.xanchor[j])
+            for a0, a1 in itertools.pairwise(anchors):
+                radius += float(np.linalg.norm(a1 - a0))
+            last = i + 1 == len(path)
+            nxt = d.geom_xpos[g] if last else d.xanchor[mj.body_jntadr[path[i + 1]]]
+            radius += float(np.linalg.norm(nxt - anchors[-1]))
+        return d.xanchor[mj.body_jntadr[path[0]]].copy(), radius
+
+    def cached_bound(self, a: int, b: int, need: float) -> float:
+        """:meth:`lower_bound`, kept per model (a solver per test or per run asks again)."""
+        memo = _BOUNDS.setdefault(self.mj, {})
+        seen = memo.get((a, b))
+        if seen is not None and (seen[0] > seen[1] or need >= seen[1]):
+            return seen[0]  # a bound above its need is exact; below, it is below any larger need
+        bound = self.lower_bound(a, b, need)
+        memo[(a, b)] = (bound, need)
+        return bound
+
+    def lower_bound(self, a: int, b: int, need: float | None = None) -> float:
+        """Never closer than this [m] (−inf: no bound; the sampling gives up, −inf, once it
+        cannot exceed ``need``): the larger of the reach bound and,
+        for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
+        one (:meth:`_sampled`)."""
+        mj = self.mj
+        wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
+        top = wa
+        while not _in_subtree(mj, int(wb), int(top)):  # lowest common weld
+            top = mj.body_weldid[mj.body_parentid[top]]
+        if mj.geom_type[a] == mujoco.mjtGeom.mjGEOM_PLANE or (
+            mj.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
+        ):
+            return -math.inf  # a plane has no bounding sphere
+        pa, ra = self._side(a, int(top))
+        pb, rb = self._side(b, int(top))
+        if math.isinf(ra) or math.isinf(rb):
+            return -math.inf
+        reach = float(np.linalg.norm(pa - pb)) - ra - rb
+        if need is not None and reach > need:
+            return reach
+        return max(reach, self._sampled(a, b, int(top), need))
+
+    def _sampled(self, a: int, b: int, top: int, need: float | None) -> float:
+        """The pair's smallest distance on a grid over the joint ranges between the geoms, less
+        how far a grid cell lets them move: a turn δ of hinge j moves a geom hanging off it by
+        at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
+        configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing)."""
+        mj, d = self.mj, self.data
+        paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
+        if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
+            return -math.inf
+        levers: list[float] = []
+        joints: list[int] = []
+        for g, path in paths:
+            for i, body in enumerate(path):
+                for j in range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body]):
+                    if mj.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or not mj.jnt_limited[j]:
+                        return -math.inf
+                    joints.append(j)
+                    # Radius from j's anchor: j's body taken as the first of its own path.
+                    _, lever = self._side(g, int(mj.body_parentid[path[i]]))
+                    lever += float(np.linalg.norm(d.xanchor[j] - d.xanchor[mj.body_jntadr[body]]))
+                    levers.append(lever)
+        if not joints:
+            return -math.inf
+        n = _SAMPLES[len(joints)]
+        grids = [np.linspace(*mj.jnt_range[j], n) for j in joints]
+        slack = sum(lv * (g[1] - g[0]) / 2 for lv, g in zip(levers, grids, strict=True))
+        data = mujoco.MjData(mj)
+        adr = [int(mj.jnt_qposadr[j]) for j in joints]
+        fromto = np.zeros(6)
+        best = math.inf
+        for values in itertools.product(*grids):
+            data.qpos[:] = mj.qpos0
+            data.qpos[adr] = values
+            mujoco.mj_kinematics(mj, data)
+            best = min(best, mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto))
+            if need is not None and best - slack <= need:  # no bound above need
+                return -math.inf
+        return best - slack
