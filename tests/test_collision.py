@@ -124,7 +124,7 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 @pytest.mark.parametrize(
     "name,pair",
     [
-        ("humanoid_hand_sweep", "right_forearm_collision"),
+        ("humanoid_hand_sweep", "right_"),  # the right forearm or hand
         ("tree_obstacle", "post–L5_collision"),
     ],
 )
@@ -225,6 +225,7 @@ def test_step_guard_finds_what_measuring_every_pair_finds() -> None:
     and large, its worst violation equals the one found by measuring every pair."""
     from treeik.model import load_model
     from treeik.solvers.collision import StepGuard
+    from treeik.solvers.collision_guard import GUARD_BAND, GUARD_CREEP, GUARD_TOLERANCE
 
     model = load_model("humanoid")
     setting = {"environment": ["floor"], "minimum_distance": 0.02, "detection_distance": 0.08}
@@ -247,8 +248,11 @@ def test_step_guard_finds_what_measuring_every_pair_finds() -> None:
         mujoco.mj_kinematics(model.mj, start)
         mujoco.mj_kinematics(model.mj, end)
         d0, d1 = pair_distances(model, start, pairs), pair_distances(model, end, pairs)
-        bad = (d1 < guard.threshold) & (d1 < d0)
-        expect = float(np.max(np.minimum(guard.threshold, d0) - d1, where=bad, initial=0.0))
+        limit = guard.limit.pair_minimum - GUARD_TOLERANCE
+        # A tick may creep GUARD_CREEP under the limit (or its start), down to GUARD_BAND.
+        floor = np.maximum(np.minimum(limit, d0) - GUARD_CREEP, np.minimum(limit - GUARD_BAND, d0))
+        bad = (d1 < limit) & (d1 < floor)
+        expect = float(np.max(floor - d1, where=bad, initial=0.0))
         assert worst == pytest.approx(expect, abs=1e-12), i
         violations += worst > 0
     assert violations >= 10  # the large steps do violate: the comparison is not vacuous
@@ -341,7 +345,9 @@ def test_pairs_out_of_reach_are_left_out_and_never_come_close() -> None:
     from treeik.model import load_model
     from treeik.solvers.collision import _Reach
 
-    for name, kept in (("humanoid", 91), ("seed_tree", 33)):
+    # Sibling bodies (the two thighs) and pairs within minimum_distance at home (not touching)
+    # are watched: humanoid 99 (91 before), seed tree 34 (33).
+    for name, kept in (("humanoid", 99), ("seed_tree", 34)):
         model = load_model(name)
         settings = CollisionSettings(minimum_distance=0.02, detection_distance=0.08)
         chosen = select_pairs(model, settings, model.home_q())
@@ -481,9 +487,9 @@ def test_drag_obstacle_flag_adds_the_obstacle_and_joins_the_environment() -> Non
 
 
 def test_the_mink_pin_covers_the_private_members_read() -> None:
-    """WatchedLimit reads mink's private broad-phase members: the installed mink lies inside
-    pyproject's pin and has every one of them on a built limit (a mink release that renames one
-    fails here, not in a user's run)."""
+    """WatchedLimit reads no private member of mink's (MINK_PRIVATE_MEMBERS is empty: its pairs,
+    broad phase and rows come from public MuJoCo data); the installed mink lies inside
+    pyproject's pin and the source check below finds none read."""
     import re
     from importlib.metadata import version
 

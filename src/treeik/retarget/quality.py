@@ -34,11 +34,11 @@ The figures (thresholds in the constants below):
   those outer bands.
 * self-penetration: ``self_penetration_frames`` / ``_share``: frames where some pair of
   non-adjacent judged geoms is deeper than 5 mm in each other (MuJoCo's collision,
-  ``mj_collision``, on a copy of the model where every judged geom may touch every other, so
-  contype/conaffinity choices of the file do not hide a pair; the file's ``<exclude>`` pairs
-  stay excluded: its author declared them). Non-adjacent: not on one body or weld, not parent
-  and child bodies, and not within 1 mm of each other at the rest pose (overlapping by design);
-  ``self_penetration_excluded`` lists the pairs left out with their reason,
+  ``mj_collision``, without margins). Non-adjacent: the pairs the collision limit keeps apart,
+  by its one rule (:func:`~treeik.solvers.collision_pairs.pair_exclusion`): not declared unable
+  to collide by the file (contype/conaffinity, ``<exclude>``), not on one body or weld, not
+  parent and child bodies, and not within 1 mm of each other at the rest pose (overlapping by
+  design); ``self_penetration_excluded`` lists the pairs left out with their reason,
   ``self_penetration_pairs`` the frames each penetrating pair counts, ``self_penetration_max_m``
   the deepest.
 * ``chatter_share``: frames inside a reversal: some hinge moving faster than 5 rad/s one way
@@ -64,6 +64,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.solvers.collision_pairs import pair_exclusion, rest_data, robot_geoms
 
 __all__ = [
     "LIMBS",
@@ -85,8 +86,6 @@ SKATING_SPEED = 0.10
 LIMIT_BAND = 0.01
 #: [m]: a pair of geoms deeper than this in each other is a self-penetration.
 SELF_DEPTH_M = 0.005
-#: [m]: pairs closer than this at the rest pose touch by design and are left out.
-TOUCH_M = 0.001
 #: [rad]/[s] and frames: a reversal faster than CHATTER_SPEED both ways within CHATTER_FRAMES.
 CHATTER_SPEED = 5.0
 CHATTER_FRAMES = 3
@@ -112,14 +111,6 @@ _G = mujoco.mjtGeom
 _PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
 _CYLINDER, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_ELLIPSOID)
 _BOX, _MESH = int(_G.mjGEOM_BOX), int(_G.mjGEOM_MESH)
-
-
-def robot_geoms(mj: mujoco.MjModel) -> np.ndarray:
-    """Every geom of the robot: not on the world body, not a plane."""
-    return np.array(
-        [g for g in range(mj.ngeom) if mj.geom_bodyid[g] != 0 and mj.geom_type[g] != _PLANE],
-        dtype=int,
-    )
 
 
 def judged_geoms(mj: mujoco.MjModel) -> tuple[np.ndarray, str]:
@@ -391,26 +382,14 @@ def _self_pairs(
     mj: mujoco.MjModel, geoms: np.ndarray, q_rest: np.ndarray
 ) -> tuple[np.ndarray, list[tuple[str, str, str]]]:
     """``(ngeom, ngeom)`` mask of the pairs self-penetration counts, and the judged pairs left
-    out with their reason."""
+    out with their reason: the collision limit's rule
+    (:func:`~treeik.solvers.collision_pairs.pair_exclusion`)."""
     allowed = np.zeros((mj.ngeom, mj.ngeom), dtype=bool)
     excluded: list[tuple[str, str, str]] = []
-    data = mujoco.MjData(mj)
-    data.qpos[:] = q_rest
-    mujoco.mj_kinematics(mj, data)
-    weld = mj.body_weldid
-    fromto = np.zeros(6)
+    rest = rest_data(mj, q_rest)
     for i, a in enumerate(geoms.tolist()):
         for b in geoms[i + 1 :].tolist():
-            wa, wb = weld[mj.geom_bodyid[a]], weld[mj.geom_bodyid[b]]
-            reason = None
-            if wa == wb:
-                reason = "same body or weld"
-            elif weld[mj.body_parentid[wa]] == wb or weld[mj.body_parentid[wb]] == wa:
-                reason = "parent and child bodies"
-            else:
-                dist = mujoco.mj_geomDistance(mj, data, a, b, TOUCH_M, fromto)
-                if dist < TOUCH_M:
-                    reason = f"touching at the rest pose ({round(dist * 1000, 1) + 0.0:.1f} mm)"
+            reason = pair_exclusion(mj, a, b, rest)
             if reason is None:
                 allowed[a, b] = allowed[b, a] = True
             else:

@@ -69,4 +69,5 @@ def collision_limit(
         minimum_distance_from_collisions=settings.minimum_distance,
         collision_detection_distance=settings.detection_distance,
     )
+    limit.pair_minimum = np.array(chosen.minimum, dtype=float)
     return limit, chosen

@@ -11,6 +11,14 @@ from treeik.solvers.collision_limit import WatchedLimit
 #: [m]: a tick may end a watched pair at most this far under ``minimum_distance`` (and never
 #: closer than it started, once under) before :class:`StepGuard` corrects it.
 GUARD_TOLERANCE = 5e-4
+#: [m]: what a tick may lose of a pair's distance under that limit (or under its start, once
+#: under), down to GUARD_BAND under the limit: the linearisation's error while a link slides
+#: along a mesh's facets at the margin, ~1 µm a tick on a Unitree G1's torso, which the guard
+#: would otherwise halve away (measured: 15,058 refused ends on the hop clip, median 0.08 µm,
+#: the loop at 45 frames/s).
+GUARD_CREEP = 2e-5
+#: [m]: how far under the limit creeping (GUARD_CREEP) may take a pair.
+GUARD_BAND = 4e-4
 #: Times a violating tick is split in two (up to 2**GUARD_SPLITS sub-steps).
 GUARD_SPLITS = 3
 #: Halvings of a tick's step :class:`StepGuard` tries before it keeps the tick's start.
@@ -24,8 +32,10 @@ class StepGuard:
     or a link sliding along a curved surface can end a tick centimetres under
     ``minimum_distance`` (measured: 11.6 mm on the humanoid's fast sweep, 36 mm on the tree
     passing its post). A pair *violates* when its distance ends under ``minimum_distance −
-    GUARD_TOLERANCE`` and under its distance at the start. The QP solver then splits the tick
-    into two half ticks, each a QP linearised where it starts (up to ``GUARD_SPLITS`` times: 2,
+    GUARD_TOLERANCE`` (its own minimum, for a pair resting inside it) and under its distance
+    at the start, by more than ``GUARD_CREEP`` while within ``GUARD_BAND`` under. The QP
+    solver then splits the tick into two half ticks, each a QP linearised where it starts (up
+    to ``GUARD_SPLITS`` times: 2,
     4, 8 sub-steps), which keeps the motion and shrinks the linearisation's error; a sub-step
     that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
     then 0). A scaled step stays inside the joint and velocity limits.
@@ -60,7 +70,8 @@ class StepGuard:
         mujoco.mj_kinematics(self.mj, end)
         m1 = self.limit.measure(end)
         self.limit.remember(q_next, m1)
-        close = m1.dist < self.threshold
+        limit = self.limit.pair_minimum[m1.idx] - GUARD_TOLERANCE  # per pair
+        close = m1.dist < limit
         if not close.any():
             return q_next, 0.0
         m0 = self.limit.measured(q, start)
@@ -68,11 +79,14 @@ class StepGuard:
         d0.fill(np.inf)
         d0[m0.idx] = m0.dist
         k, d1 = m1.idx[close], m1.dist[close]
-        before = d0[k]
-        worse = d1 < before
-        if not worse.any():
-            return q_next, 0.0
-        return q_next, float(np.max(np.minimum(self.threshold, before[worse]) - d1[worse]))
+        lim, start = limit[close], d0[k]
+        # GUARD_CREEP a tick under the limit (or the start), down to GUARD_BAND under the
+        # limit; below that no closer than the start.
+        floor = np.maximum(
+            np.minimum(lim, start) - GUARD_CREEP, np.minimum(lim - GUARD_BAND, start)
+        )
+        worst = float(np.max(floor - d1))
+        return q_next, max(worst, 0.0)
 
     def shorten(
         self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData

@@ -14,6 +14,8 @@ import mink
 import mujoco
 import numpy as np
 
+from treeik.solvers.collision_broadphase import BroadPhase
+
 
 @dataclass
 class PairMeasure:
@@ -34,27 +36,21 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-#: What :class:`WatchedLimit` reads of mink 1.3's ``CollisionAvoidanceLimit`` that is not its
-#: public interface (its broad phase's pair index arrays and survivor test). pyproject.toml pins
-#: mink below 1.4 for them, and tests/test_collision.py checks every one exists on the mink
-#: installed; building the rows from public MuJoCo calls alone would lift the pin.
-MINK_PRIVATE_MEMBERS = (
-    "_broadphase_survivors",
-    "_keep_idx",
-    "_pg_idx",
-    "_ss_g1",
-    "_ss_g2",
-    "_ss_idx",
-    "_ss_rsum",
-)
+#: mink's private members :class:`WatchedLimit` reads: none (its pairs, broad phase and rows
+#: are built from public MuJoCo data; tests/test_collision.py checks the source reads none).
+MINK_PRIVATE_MEMBERS: tuple[str, ...] = ()
 
 
 class WatchedLimit(mink.CollisionAvoidanceLimit):
     """mink's ``CollisionAvoidanceLimit`` (the same object, settings and pairs), its rows
     assembled by treeik: the same math as mink's ``compute_qp_inequalities``, batched.
 
-    * Broad phase as mink's (bounding spheres, a plane's half space, with the detection
-      distance as margin); ``mj_geomDistance`` only for the survivors.
+    * Pairs as given, each geom of side A with each of side B (treeik's pair selection has
+      applied its rules: mink's would drop pairs the file's contype/conaffinity bits keep
+      apart, which the self-penetration figure still judges).
+    * Broad phase: :class:`~treeik.solvers.collision_broadphase.BroadPhase` (bounding spheres
+      and oriented boxes, a plane's half space, with the detection distance as margin);
+      ``mj_geomDistance`` only for the survivors.
     * A pair beyond the detection distance gives mink an inactive row (zero coefficients,
       bound +inf) that changes no QP solution: it adds no row here. The others' rows,
       ``∓ n·(J_p2 − J_p1)``, come from ``cdof`` for all pairs at once (``mj_jac``'s formula)
@@ -70,7 +66,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
     """
 
     def __init__(self, model: mujoco.MjModel, geom_pairs: Any, **kwargs: Any):
-        super().__init__(model, geom_pairs, **kwargs)
+        super().__init__(model, [], **kwargs)  # the settings; the pairs are set here
+        self.geom_id_pairs = _id_pairs(model, geom_pairs)
+        self.max_num_contacts = len(self.geom_id_pairs)
         pairs = np.array(self.geom_id_pairs, dtype=int).reshape(-1, 2)
         self.g1, self.g2 = pairs[:, 0].copy(), pairs[:, 1].copy()
         b1, b2 = model.geom_bodyid[self.g1], model.geom_bodyid[self.g2]
@@ -89,10 +87,10 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                     i = model.dof_parentid[i]
         self._sides = np.stack([-moves[b1], moves[b2]], axis=1)  # (pair, side, DoF)
         self._roots = np.stack([self._root1, self._root2], axis=1)
-        # The broad phase's sphere pairs with their squared reach (mink's test, precomputed).
-        reach = self._ss_rsum + self.collision_detection_distance
-        self._ss_reach2 = reach * reach
-        self._other = np.sort(np.concatenate([self._pg_idx, self._keep_idx]))
+        self._broad = BroadPhase(model, self.g1, self.g2)
+        #: The distance each pair keeps [m]: ``minimum_distance_from_collisions``, or less for
+        #: a pair resting inside it (``CollisionPairs.minimum``).
+        self.pair_minimum = np.full(len(pairs), self.minimum_distance_from_collisions)
         self._pair_list = [(int(a), int(b)) for a, b in pairs]
         self._reuse = model.nmocap == 0  # a mocap body moves without qpos: never reuse
         self._memo: list[tuple[bytes, PairMeasure]] = []  # keyed by qpos's bytes
@@ -100,16 +98,12 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._last_key = b""
 
     def survivors(self, data: mujoco.MjData) -> np.ndarray:
-        """Indices of the pairs the broad phase keeps (mink's test, same margin)."""
-        if self.max_num_contacts < self.broadphase_min_pairs or not self.broadphase:
+        """Indices of the pairs the broad phase keeps: those that may be within the detection
+        distance (every pair with ``broadphase=False``)."""
+        if not self.broadphase:
             return np.arange(self.max_num_contacts)
-        x = data.geom_xpos
-        d = x[self._ss_g1] - x[self._ss_g2]
-        near = self._ss_idx[np.einsum("ij,ij->i", d, d) <= self._ss_reach2]
-        if self._other.size:  # plane pairs (and unbounded ones) through mink's own test
-            every = self._broadphase_survivors(data)
-            return np.sort(every)
-        return near
+        det = self.collision_detection_distance
+        return np.flatnonzero(self._broad.lower_bounds(data, within=det) <= det)
 
     def measure(self, data: mujoco.MjData) -> PairMeasure:
         """The pairs within the detection distance at ``data``'s kinematics."""
@@ -201,6 +195,22 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         lin = n @ cdof[:, 3:].T
         ang = (_cross(r, np.repeat(n, 2, axis=0)) @ cdof[:, :3].T).reshape(k.size, 2, -1)
         G = np.einsum("kij,kij->kj", ang + lin[:, None, :], self._sides[k])
-        gap = np.maximum(dist - self.minimum_distance_from_collisions, 0.0)
+        gap = np.maximum(dist - self.pair_minimum[k], 0.0)
         h = gap * (self.gain / dt) + self.bound_relaxation
         return mink.Constraint(G=G, h=h)
+
+
+def _id_pairs(model: mujoco.MjModel, geom_pairs: Any) -> list[tuple[int, int]]:
+    """``[(side A, side B), ...]`` (geom ids or names) as geom id pairs ``(a < b)``, each geom
+    of A with each of B, in order and without repeats."""
+    out: dict[tuple[int, int], None] = {}
+    for side_a, side_b in geom_pairs:
+        ids_a, ids_b = (
+            [g if isinstance(g, int | np.integer) else model.geom(g).id for g in side]
+            for side in (side_a, side_b)
+        )
+        for a in ids_a:
+            for b in ids_b:
+                if a != b:
+                    out[(min(int(a), int(b)), max(int(a), int(b)))] = None
+    return list(out)

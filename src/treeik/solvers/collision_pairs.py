@@ -20,6 +20,9 @@ from treeik.model import RobotModel
 from treeik.solvers.collision_reach import _DISTMAX, _in_subtree, _Reach
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 
+#: [m]: robot geoms closer than this at the rest pose touch by design (:func:`pair_exclusion`).
+TOUCH_M = 1e-3
+
 
 @dataclass(frozen=True)
 class CollisionSettings:
@@ -71,6 +74,9 @@ class CollisionPairs:
     pairs: list[tuple[int, int]]
     names: list[tuple[str, str]]
     dropped: list[tuple[str, str, str]] = field(default_factory=list)  # (a, b, reason)
+    #: Per pair, the distance it keeps [m]: ``minimum_distance``, or for a pair resting inside
+    #: it (but not touching), its distance at the start less :data:`TOUCH_M`.
+    minimum: list[float] = field(default_factory=list)
 
 
 def _number(name: str, value: object, low: float, strict: bool) -> float:
@@ -84,13 +90,67 @@ def _geom_name(mj: mujoco.MjModel, g: int) -> str:
     return mj.geom(g).name or f"geom{g}"
 
 
-def _robot_geoms(model: RobotModel) -> list[int]:
-    """Geoms on bodies that some joint moves (the robot), in id order."""
-    mj = model.mj
-    moving = np.zeros(mj.nbody, dtype=bool)
-    for b in range(1, mj.nbody):  # parent-first order
-        moving[b] = mj.body_dofnum[b] > 0 or moving[mj.body_parentid[b]]
-    return [g for g in range(mj.ngeom) if moving[mj.geom_bodyid[g]]]
+def robot_geoms(mj: mujoco.MjModel) -> np.ndarray:
+    """Every geom of the robot, in id order: not on the world body, not a plane. A body welded
+    to the world (a fixed-base robot's torso) is the robot's; the world body's own geoms (the
+    floor, obstacles) are the environment."""
+    return np.array(
+        [
+            g
+            for g in range(mj.ngeom)
+            if mj.geom_bodyid[g] != 0 and mj.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
+        ],
+        dtype=int,
+    )
+
+
+def rest_data(mj: mujoco.MjModel, q_rest: np.ndarray) -> mujoco.MjData:
+    """The kinematics at the rest pose ``q_rest``, as :func:`pair_exclusion` reads them."""
+    data = mujoco.MjData(mj)
+    data.qpos[:] = q_rest
+    mujoco.mj_kinematics(mj, data)
+    return data
+
+
+def pair_exclusion(
+    mj: mujoco.MjModel, a: int, b: int, rest: mujoco.MjData, touch: float = TOUCH_M
+) -> str | None:
+    """Why a pair of robot geoms is left out, or None: the one rule of the collision limit's
+    ``"self"`` pairs and of the self-penetration figure (:mod:`treeik.retarget.quality`).
+
+    In order: one of them is not a collision geom (contype and conaffinity 0: a visual geom);
+    the file excludes their bodies (``<exclude>``); one body or weld; parent and child bodies
+    (their geoms meet at the joint);
+    closer than ``touch`` [m] (:data:`TOUCH_M`) at the rest pose ``rest`` (overlapping by
+    design, such as a shoulder link sunk into the torso: no motion could undo it). A pair
+    farther apart at rest, even inside ``minimum_distance``, is kept: the limit then lets it
+    separate but not approach.
+    """
+    if not (_collides(mj, a) and _collides(mj, b)):
+        return "contype/conaffinity: cannot collide"
+    if _model_excluded(mj, a, b):
+        return "excluded by the model (<exclude>)"
+    why = _structural(mj, a, b)
+    if why is not None:
+        return why
+    dist = mujoco.mj_geomDistance(mj, rest, a, b, max(touch, TOUCH_M), np.zeros(6))
+    if dist < touch:
+        return f"touching at the rest pose ({round(dist * 1000, 1) + 0.0:.1f} mm)"
+    return None
+
+
+def _collides(mj: mujoco.MjModel, g: int) -> bool:
+    """A collision geom: some contype or conaffinity bit. Which bits match is the simulator's
+    business (a file often sets them so the robot never touches itself in simulation); a hand
+    inside the torso is wrong all the same, so any two collision geoms of the robot count."""
+    return bool(mj.geom_contype[g] or mj.geom_conaffinity[g])
+
+
+def _model_excluded(mj: mujoco.MjModel, a: int, b: int) -> bool:
+    if not mj.nexclude:
+        return False
+    ba, bb = sorted((int(mj.geom_bodyid[a]), int(mj.geom_bodyid[b])))
+    return bool(np.any(mj.exclude_signature == (ba << 16) + bb))
 
 
 def _side(model: RobotModel, side: object, where: str) -> list[int]:
@@ -120,22 +180,14 @@ def _side(model: RobotModel, side: object, where: str) -> list[int]:
     return sorted(set(out))
 
 
-def _can_collide(mj: mujoco.MjModel, a: int, b: int) -> bool:
-    return bool(mj.geom_contype[a] & mj.geom_conaffinity[b]) or bool(
-        mj.geom_contype[b] & mj.geom_conaffinity[a]
-    )
-
-
 def _structural(mj: mujoco.MjModel, a: int, b: int) -> str | None:
-    """Why mink (or treeik, for siblings) leaves a pair out by structure, or None."""
+    """Why mink leaves a pair out by structure, or None."""
     wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
     if wa == wb:
         return "same body or weld"
     pa, pb = mj.body_weldid[mj.body_parentid[wa]], mj.body_weldid[mj.body_parentid[wb]]
     if wa == pb or wb == pa:
         return "parent and child bodies"
-    if pa == pb and pa != 0:
-        return "sibling bodies"
     return None
 
 
@@ -168,54 +220,64 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
         else []
     )
     named = settings.pairs != "self"
+    robot = robot_geoms(mj).tolist()
     if named:
         candidates = _expand(model, settings.pairs, "collision.pairs")
     else:
-        robot = _robot_geoms(model)
         candidates = list(itertools.combinations(robot, 2)) + [
             (r, e) for r in robot for e in env if r != e
         ]
     excluded = (
         set(_expand(model, settings.exclude, "collision.exclude")) if settings.exclude else set()
     )
-    data = mujoco.MjData(mj)
-    data.qpos[:] = q
-    mujoco.mj_kinematics(mj, data)
+    rest = rest_data(mj, q)
+    mine = set(robot)
     out = CollisionPairs([], [])
     reach = _Reach(mj)
-    fromto = np.zeros(6)
     for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
         na, nb = _geom_name(mj, a), _geom_name(mj, b)
-        reason = None
         if (a, b) in excluded:
-            reason = "excluded"
-        elif not _can_collide(mj, a, b):
-            reason = "contype/conaffinity: cannot collide"
-        else:
-            reason = _structural(mj, a, b)
+            reason: str | None = "excluded"
+        elif named:
+            reason = (
+                _structural(mj, a, b)
+                if _collides(mj, a) and _collides(mj, b)
+                else "contype/conaffinity: cannot collide"
+            )
+        elif a in mine and b in mine:
+            reason = pair_exclusion(mj, a, b, rest)
+        else:  # a robot geom and the environment: resting on it (the feet on the floor) too
+            reason = pair_exclusion(mj, a, b, rest, touch=min_d)
         if reason is None:
             bound = reach.cached_bound(a, b, det)
             if bound > det:
                 reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
-        if reason is None:
-            dist = mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto)
-            if dist < min_d:
-                if named:
-                    raise SolverError(
-                        f"collision pair ({na}, {nb}) is {dist * 1000:.1f} mm apart at the start, "
-                        f"inside minimum_distance {min_d * 1000:.1f} mm: the limit can only stop "
-                        "it getting worse; move the start or exclude the pair"
-                    )
-                reason = f"closer than minimum_distance at home ({dist * 1000:.1f} mm)"
+        if reason is None and named:
+            _check_start(mj, rest, a, b, min_d, (na, nb))
         if reason is None:
             out.pairs.append((a, b))
             out.names.append((na, nb))
+            dist = mujoco.mj_geomDistance(mj, rest, a, b, min_d, np.zeros(6))
+            out.minimum.append(min_d if dist >= min_d else max(dist - TOUCH_M, 0.0))
         else:
             out.dropped.append((na, nb, reason))
     if not out.pairs:
         why = "; ".join(sorted({r for _, _, r in out.dropped})) or "no geoms"
         raise SolverError(f"collision: no geom pair left to watch ({why})")
     return out
+
+
+def _check_start(
+    mj: mujoco.MjModel, start: mujoco.MjData, a: int, b: int, min_d: float, names: tuple[str, str]
+) -> None:
+    """A named pair inside ``min_d`` at the start is an error naming it."""
+    dist = mujoco.mj_geomDistance(mj, start, a, b, _DISTMAX, np.zeros(6))
+    if dist < min_d:
+        raise SolverError(
+            f"collision pair ({names[0]}, {names[1]}) is {dist * 1000:.1f} mm apart at the start, "
+            f"inside minimum_distance {min_d * 1000:.1f} mm: the limit can only stop "
+            "it getting worse; move the start or exclude the pair"
+        )
 
 
 def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[int, int]]:
