@@ -153,12 +153,10 @@ def test_keypoint_files_retarget_without_rotations(tmp_path, walks, robots):
 def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     res = retarget(walks["cmu"].slice(0, 0.5), robots["gymnasium_humanoid"], collision="self")
     m = res.metrics
-    # The pipeline's pairs: each forearm or hand against trunk and thighs (28 of 105 "self").
-    assert m["collision_pairs"] == 28 and m["first_frame"]["static_solve"] is False
-    arm = ("left_larm", "left_hand", "right_larm", "right_hand")
-    trunk = ("torso1", "head", "uwaist", "lwaist", "butt", "left_thigh1", "right_thigh1")
-    assert all((a in arm) != (b in arm) for a, b in res.collision_pairs)
-    assert {g for pair in res.collision_pairs for g in pair} == set(arm) | set(trunk)
+    # The pipeline's pairs: every "self" pair the one exclusion rule keeps (107; 28 when only
+    # forearms and hands against trunk and thighs were watched).
+    assert m["collision_pairs"] == 107 and m["first_frame"]["static_solve"] is False
+    assert ("torso1", "right_thigh1") in res.collision_pairs  # a pair not arm and trunk
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     # With mink's gain read per tick (0.85 · dt, see self_collision.collision_settings) no pair
     # ends a frame inside: 9.7 mm measured at a 10 mm minimum distance (mink's gain 0.85
@@ -173,7 +171,7 @@ def test_self_collision_limit_on_the_bundled_humanoid_keeps_the_walk(walks, robo
     limits (4 violations, ratio 1.069, RMS 59 mm on the 2 s walk)."""
     res = retarget(walks["cmu"].slice(0, 0.5), robots["humanoid"], collision="self")
     m = res.metrics
-    assert m["collision_pairs"] == 20 and m["failed_ticks"] == 0  # of 93 "self" pairs
+    assert m["collision_pairs"] == 99 and m["failed_ticks"] == 0  # every "self" pair (was 20)
     assert m["speed_violations"] == 0 and m["speed_ratio_max"] <= 1.0 + 1e-6
     assert m["limit_violations"] == 0
     # Measured on 2026-12-15: RMS 12 mm (as without the limit), closest pair 9.6 mm apart.

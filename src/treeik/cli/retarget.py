@@ -63,10 +63,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="RAD_S",
         help="speed limit of every hinge joint [rad/s] (default 15)",
     )
-    p.add_argument(
+    on_off = p.add_mutually_exclusive_group()
+    on_off.add_argument(
         "--collision",
         action="store_true",
-        help="keep the robot's geoms apart (self-collision limit; needs colliding geoms)",
+        help="keep the robot's geoms apart: the self-collision limit (the default; a robot "
+        "without collision geoms says so and runs without)",
+    )
+    on_off.add_argument(
+        "--no-collision",
+        action="store_true",
+        help="turn the self-collision limit off (faster; hands may go into the body)",
     )
     p.add_argument(
         "--keep-calibration",
@@ -151,7 +158,7 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
         return RetargetSettings(
             ticks_per_frame=args.ticks,
             joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
-            collision="self" if args.collision else None,
+            collision=None if args.no_collision else "self",
             keep_calibration=args.keep_calibration,
         )
     except RetargetError as exc:

@@ -43,7 +43,7 @@ from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
-from treeik.retarget.self_collision import collision_settings
+from treeik.retarget.self_collision import collision_settings, resolve_collision
 from treeik.retarget.settings import (
     DEFAULT_JOINT_SPEED,
     RetargetError,
@@ -215,6 +215,7 @@ def retarget(
         motion = motion.slice(float(motion.times[skipped]), None)
     m = resolve_map(mapping, robot_in, motion.joint_names, motion.source)
     robot = robot_with_points(robot_in, m)
+    s = resolve_collision(s, robot)
     clip = _prepare(motion, m, robot, s)
     solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, clip, s, motion, progress)

@@ -66,8 +66,10 @@ class RetargetSettings:
         stance_cost: factor on a contact keypoint's position cost while it is in contact.
         damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
             keypoints barely determine (a hip's yaw about a straight leg) and the jerk.
-        collision: None (off), ``"self"`` or a collision table for the QP solver
-            (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its fields).
+        collision: ``"self"`` (the default: the robot's geoms kept apart,
+            :mod:`treeik.retarget.self_collision`), None (off) or a collision table for the QP
+            solver (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its
+            fields).
         contacts: contact detection settings (None: the defaults).
         backend: QP backend.
         keep_calibration: retarget a leading calibration pose too (by default its frames,
@@ -81,7 +83,7 @@ class RetargetSettings:
     posture_cost: float = 1e-2
     stance_cost: float = 10.0
     damping: float = 1e-3
-    collision: Any = None
+    collision: Any = "self"
     contacts: ContactSettings | None = None
     backend: str = "daqp"
     keep_calibration: bool = False

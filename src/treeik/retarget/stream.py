@@ -86,6 +86,7 @@ from treeik.retarget.pipeline import (
     load_robot,
     resolve_map,
 )
+from treeik.retarget.self_collision import resolve_collision
 from treeik.retarget.settings import (
     RetargetError,
     RetargetSettings,
@@ -227,6 +228,7 @@ def retarget_stream(
     names = [j.name for j in src.joints]
     m = resolve_map(mapping, robot_in, names, str(path))
     robot = robot_with_points(robot_in, m)
+    s = resolve_collision(s, robot)
 
     job = _job(path, model, mapping, {"chunk_frames": N, "unit": unit, **s.to_dict()})
     work = work_dir(out)
