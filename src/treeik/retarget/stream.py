@@ -36,7 +36,8 @@ Metrics of a streamed clip are those that combine exactly from per-chunk figures
 speeds and jerk take the previous chunk's last frames in. Left out (:data:`LEFT_OUT`): the
 stance slide's 95th percentile (a percentile of the whole clip), the stance slide and drift
 maxima (contacts run across chunks), the geometry figures of :mod:`treeik.retarget.quality`
-and the collision pairs' minimum distance.
+and the collision pairs' minimum distance. A streamed clip is solved once: no sole passes
+(:mod:`treeik.retarget.feet`), which read the whole solved clip.
 """
 
 from __future__ import annotations
@@ -219,6 +220,8 @@ def retarget_stream(
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
     s = settings_from(settings, overrides)
+    # Solved once: the sole passes read the whole solved clip (metrics: streamed.sole_passes).
+    s = s.with_overrides(sole_passes=0)
     contact = s.contacts
     assert contact is not None  # the settings' default
     src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
@@ -227,7 +230,7 @@ def retarget_stream(
     robot_in = load_robot(model)
     names = [j.name for j in src.joints]
     m = resolve_map(mapping, robot_in, names, str(path))
-    robot = robot_with_points(robot_in, m)
+    robot = robot_with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     s = resolve_collision(s, robot)
 
     job = _job(path, model, mapping, {"chunk_frames": N, "unit": unit, **s.to_dict()})
@@ -660,5 +663,6 @@ def _combine(
         "first_frame": infos[0]["first"],
         "root_scale": al0.root_scale, "map": m.source, "source": str(path),
         "orientation_targets": [m.keypoints[i].source for i in np.flatnonzero(plan.ever)],
-        "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT)},
+        "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT),
+                     "sole_passes": 0},
     }  # fmt: skip
