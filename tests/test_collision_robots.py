@@ -5,13 +5,19 @@ retargeting with collision on by default."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
 
 from treeik.model import RobotModel
 from treeik.solvers import make_solver, make_target
-from treeik.solvers.collision import pair_distances
+from treeik.solvers.collision import pair_distances, select_pairs
 
 # A cube's corners as a collision mesh (MuJoCo builds its convex hull).
 _CUBE = " ".join(f"{x} {y} {z}" for x in (-1, 1) for y in (-1, 1) for z in (-1, 1))
@@ -119,3 +125,91 @@ def test_a_pair_resting_inside_the_margin_is_watched_and_recovers() -> None:
     assert _distance(robot, q, g["torso"], g["r_fore"]) > 0.02, i
     lo, hi = robot.lower_upper()
     assert (q >= lo - 1e-9).all() and (q <= hi + 1e-9).all() and solver.failed_ticks == 0
+
+
+# ---------------------------------------------------------------------- retargeting
+def _generated(seed: int, tmp_path: Path, collide: bool = True) -> Path:
+    """A humanoid of tests/test_automap.py's generator (boxes, capsules, spheres, random link
+    names), its geoms made collision geoms (the generator draws them visual only)."""
+    from test_automap import generate
+
+    xml = generate(seed, free=True).xml
+    if collide:
+        xml = xml.replace(
+            '<geom contype="0" conaffinity="0"/>', '<geom contype="1" conaffinity="1"/>'
+        )
+    path = tmp_path / f"gen{seed}.xml"
+    path.write_text(xml, encoding="utf-8")
+    return path
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONWARNINGS": "error::DeprecationWarning:treeik"}
+    return subprocess.run(
+        [sys.executable, "-m", "treeik", *args], cwd=cwd, env=env, capture_output=True,
+        text=True, timeout=600,
+    )  # fmt: skip
+
+
+def test_retarget_keeps_geoms_apart_by_default_and_no_collision_turns_it_off(
+    tmp_path: Path,
+) -> None:
+    """`treeik retarget` runs with the self-collision limit unless --no-collision; a robot
+    without collision geoms says so in one stderr line and runs without."""
+    from treeik.retarget.samples import sample_clip
+
+    clip = str(sample_clip())
+    runs = {}
+    for flag in ((), ("--no-collision",)):
+        out = tmp_path / ("off" if flag else "on")
+        done = _cli("retarget", clip, "--robot", "humanoid", "--out", str(out), "--json",
+                    "--no-plots", *flag, cwd=tmp_path)  # fmt: skip
+        assert done.returncode == 0 and done.stderr == "", done.stderr
+        runs[bool(flag)] = json.loads(done.stdout)
+        assert (
+            json.loads((out / "metrics.json").read_text())["frames"] == runs[bool(flag)]["frames"]
+        )
+    assert runs[False]["collision_pairs"] == 99  # every "self" pair of the bundled humanoid
+    assert "collision_pairs" not in runs[True]
+    plain = _generated(2, tmp_path, collide=False)
+    done = _cli("retarget", clip, "--robot", plain.name, "--out", "plain", "--json",
+                "--no-plots", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    notes = [line for line in done.stderr.splitlines() if "collision" in line]
+    assert notes == [
+        "gen2: no collision geoms (contype/conaffinity 0 on every geom): retargeting without "
+        "the collision limit"
+    ]
+    assert "collision_pairs" not in json.loads(done.stdout)
+
+
+@pytest.mark.parametrize("robot", ["humanoid", "gen0", "gen1"])
+def test_hop_clip_has_no_self_penetration_and_one_exclusion_list(
+    robot: str, tmp_path: Path
+) -> None:
+    """The CMU hop clip (jumps, arms swinging) retargeted with the defaults: no frame with a
+    pair of non-adjacent collision geoms deeper than 5 mm (without the limit: 606 of 1,102
+    frames on the bundled humanoid), and metrics.json's excluded pairs are the limit's own,
+    reason for reason."""
+    from treeik.retarget.motion import load_motion
+    from treeik.retarget.pipeline import retarget
+    from treeik.retarget.quality import judged_geoms
+    from treeik.retarget.samples import sample_clip
+    from treeik.retarget.self_collision import collision_settings
+
+    model = robot if robot == "humanoid" else str(_generated(int(robot[3:]), tmp_path))
+    res = retarget(load_motion(sample_clip("cmu_131_03_hop.bvh")), model)
+    m = res.metrics
+    assert m["self_penetration_frames"] == 0, m["self_penetration_pairs"]
+    assert m["failed_ticks"] == 0 and m["limit_violations"] == 0
+    mj = res.model.mj
+    judged = {mj.geom(g).name or f"geom{g}" for g in judged_geoms(mj)[0]}
+    settings = collision_settings("self", res.model, res.map, 1 / 120)
+    rest = np.clip(res.model.home_q(), *res.model.lower_upper())
+    chosen = select_pairs(res.model, settings, rest)
+    solver_excluded = {
+        (a, b, why)
+        for a, b, why in chosen.dropped
+        if a in judged and b in judged and not why.startswith("out of reach")
+    }
+    assert solver_excluded == {tuple(e) for e in m["self_penetration_excluded"]}
