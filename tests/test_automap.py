@@ -599,7 +599,10 @@ def test_retarget_without_a_map_onto_a_random_named_humanoid(tmp_path: Path) -> 
     assert done.returncode == 0, done.stderr
     assert done.stderr.splitlines() == [
         "no bundled map for zj_robot.xml: using the automatic map (treeik map zj_robot.xml to "
-        "see it)"
+        "see it)",
+        # The generator's geoms are visual only: collision (on by default) says it is off.
+        "zj_robot: no collision geoms (contype/conaffinity 0 on every geom): retargeting "
+        "without the collision limit",
     ]
     m = json.loads(done.stdout)
     assert m["map"] == "automatic map of zj_robot" and m["frames"] == bundled["frames"]
@@ -625,6 +628,7 @@ def test_a_batch_of_clips_uses_the_automatic_map_too(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("2 done, 0 failed")
     assert done.stderr.count("no bundled map for zj_batch.xml: using the automatic map") == 1
+    assert done.stderr.count("zj_batch: no collision geoms") == 1  # the same, for collision
     for name in ("a", "b"):
         metrics = json.loads((tmp_path / "out" / name / "metrics.json").read_text())
         assert metrics["map"] == "automatic map of zj_batch"

@@ -31,6 +31,8 @@ COLLISION_DETECTION_M = 0.05
 #: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
 #: (mink's default gain, read per tick; see :func:`collision_settings`).
 COLLISION_GAP_PER_TICK = 0.85
+#: Robots this process has said have no collision geoms.
+_SAID: set[str] = set()
 
 
 def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: float) -> Any:
@@ -61,12 +63,15 @@ def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: fl
 def resolve_collision(s: Any, robot: RobotModel) -> Any:
     """The retarget settings ``s`` for ``robot``: with ``collision="self"`` and no collision
     geom on the robot (every geom's contype and conaffinity 0), collision off, said in one
-    line on stderr."""
+    line on stderr (once per robot and process)."""
     if s.collision != "self":
         return s
     mj = robot.mj
     if sum(bool(mj.geom_contype[g] or mj.geom_conaffinity[g]) for g in robot_geoms(mj)) >= 2:
         return s
+    if robot.name in _SAID:  # a batch's worker says it once, as it does the automatic map
+        return replace(s, collision=None)
+    _SAID.add(robot.name)
     print(
         f"{robot.name}: no collision geoms (contype/conaffinity 0 on every geom): "
         "retargeting without the collision limit",
