@@ -45,21 +45,26 @@ TARGETS: dict[str, tuple[str, float]] = {
 SHORT: dict[tuple[str, str], float] = {
     # Skating: 93-96 % (a source foot skimming the floor at lift-off and touchdown, a sole
     # slid farther than the slide's cap, feet.SLIDE_MAX_M); 69-89 % before feet.sole_slide.
-    ("humanoid", "nonskating_share"): 0.94,
+    # With the collision limit on (the default since issue 23 item 4; 0 frames of
+    # self-penetration, 629 without): the bundled humanoid skates in 9.5 % of near-floor
+    # foot-frames (5.3 % with it off) and chatters in 18 frames (3 off), at the ankles' roll and
+    # the hips' yaw; the CMU humanoid's limbs are 14.8 degrees off (11.5 before).
+    ("humanoid", "nonskating_share"): 0.895,
     ("gymnasium_humanoid", "nonskating_share"): 0.92,
     ("gymnasium_humanoid-auto", "nonskating_share"): 0.92,
     ("cmu_humanoid", "nonskating_share"): 0.93,
     ("generated-1", "nonskating_share"): 0.93,
     # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); on generated-1 a
     # knee meeting its stop at speed (16 frames), on generated-2 a hip (9 frames).
-    ("humanoid", "chatter_share"): 4 / 1102,
-    ("humanoid-auto", "chatter_share"): 4 / 1102,
+    ("humanoid", "chatter_share"): 19 / 1102,
+    ("humanoid-auto", "chatter_share"): 18 / 1102,
+    ("humanoid-auto", "nonskating_share"): 0.90,
     ("cmu_humanoid", "chatter_share"): 4 / 1102,
     ("generated-1", "chatter_share"): 17 / 1102,
     ("generated-2", "chatter_share"): 10 / 1102,
     ("generated-3", "chatter_share"): 4 / 1102,
     # Limb directions: arms of the CMU humanoid and the generated ones (10-12 degrees).
-    ("cmu_humanoid", "limb_angle_mean_deg"): 11.5,
+    ("cmu_humanoid", "limb_angle_mean_deg"): 15.3,
     ("generated-1", "limb_angle_mean_deg"): 11.5,
     ("generated-2", "limb_angle_mean_deg"): 12.5,
     ("generated-3", "limb_angle_mean_deg"): 11.0,
