@@ -57,6 +57,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
       instead of two ``mj_jac`` calls and a product per pair.
     * :class:`StepGuard` measures the end of every tick with :meth:`measure`; the next tick,
       when it starts there (a control loop), reuses those distances instead of measuring again.
+    * Each pair keeps its own minimum, :attr:`pair_minimum` (``minimum_distance``, or less for
+      a pair resting inside it: mink's bound 0 would hold it there for good).
     * A pair inside ``minimum_distance`` must not get closer (mink's bound 0), but with its
       nearest points coinciding (distance exactly 0) mink's normal is the arbitrary x axis; that
       row, which would block motion along x for no reason, is left out here (the guard still

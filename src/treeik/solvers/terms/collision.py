@@ -13,7 +13,8 @@ if TYPE_CHECKING:
 class CollisionRows(MinkLimit):
     """One row per watched pair within its detection distance (mink's
     ``CollisionAvoidanceLimit`` rows, measured by treeik's ``WatchedLimit``: pair selection,
-    the per-configuration cache); pairs beyond it give no row. The step guard
+    its broad phase, each pair's own minimum, the per-configuration cache); pairs beyond it
+    give no row. The step guard
     (:class:`~treeik.solvers.collision.StepGuard`) reads the same limit."""
 
     def __init__(self, limit: WatchedLimit):
