@@ -13,8 +13,7 @@ The pipeline, one clip at a time:
    carried to the first frame's root; with the collision limit, by frame ticks from the home
    pose's joint angles, where its pairs were chosen clear), then ``ticks_per_frame``
    warm-started differential ticks per frame at the clip's rate, with joint position and
-   velocity limits (the velocity limits use the clip's frame time, so no joint moves faster
-   than its limit) and, optionally, the collision limit.
+   velocity limits (per the clip's frame time) and the collision limit (default on).
 5. **Metrics** (:mod:`treeik.retarget.metrics`).
 """
 
