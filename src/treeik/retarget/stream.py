@@ -69,6 +69,7 @@ from treeik.retarget.pipeline import (
     load_robot,
     resolve_map,
 )
+from treeik.retarget.self_collision import resolve_collision
 from treeik.retarget.settings import (
     RetargetError,
     RetargetSettings,
@@ -139,6 +140,7 @@ def retarget_stream(
     names = [j.name for j in src.joints]
     m = resolve_map(mapping, robot_in, names, str(path))
     robot = robot_with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
+    s = resolve_collision(s, robot)
 
     job = job_of(path, model, mapping, {"chunk_frames": N, "unit": unit, **s.to_dict()})
     work = work_dir(out)
