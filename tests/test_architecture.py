@@ -19,6 +19,7 @@ LAYERS: dict[str, int] = {
     "jsonio": 0,
     "lazy": 0,
     "atomic": 0,
+    "npzio": 0,  # the one .npz writer (through atomic)
     "tomlio": 0,
     "progress": 0,  # the one progress-bar policy (tqdm)
     "rotations": 0,  # the one quaternion ↔ matrix conversion (MuJoCo, scipy)

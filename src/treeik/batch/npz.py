@@ -1,5 +1,6 @@
 """Row-streaming access to ``.npz`` files: read rows ``[a, b)`` of one array, write an array chunk
-by chunk. A targets file of 10^6 problems is never loaded whole, and neither is the result.
+by chunk (the package's one writer, :mod:`treeik.npzio`). A targets file of 10^6 problems is
+never loaded whole, and neither is the result.
 
 ``np.load`` reads a whole member at once; here each member's ``.npy`` header is parsed and rows
 are read from one open reader per member, which moves forward only: reading the chunks in
@@ -20,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from treeik.batch.files import atomic_path
-from treeik.errors import BatchError
+from treeik.errors import BatchError, TreeikError
+from treeik.npzio import Rows, save_npz
 
 _fmt = np.lib.format
 #: What reading a damaged zip member raises (bad CRC, a corrupt deflate stream, a cut file).
@@ -149,21 +150,14 @@ def write_npz_streamed(
     path: str | os.PathLike[str],
     arrays: Iterable[tuple[str, tuple[int, ...], np.dtype, Callable[[], Iterator[np.ndarray]]]],
 ) -> None:
-    """Write an ``.npz`` atomically, each array from a generator of row chunks.
+    """Write an ``.npz`` atomically, each array from a generator of row chunks
+    (:func:`treeik.npzio.save_npz`: ``np.savez``'s file).
 
     ``arrays`` yields ``(name, shape, dtype, chunks)``; ``chunks()`` yields arrays whose rows
     concatenate to ``shape``. Only one chunk is in memory at a time.
     """
-    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-        for name, shape, dtype, chunks in arrays:
-            dtype = np.dtype(dtype)
-            header = {"descr": _fmt.dtype_to_descr(dtype), "fortran_order": False, "shape": shape}
-            written = 0
-            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
-                _fmt.write_array_header_2_0(f, header)
-                for chunk in chunks():
-                    chunk = np.ascontiguousarray(chunk, dtype=dtype)
-                    f.write(chunk.tobytes())
-                    written += chunk.shape[0] if chunk.ndim else 1
-            if shape and written != shape[0]:
-                raise BatchError(f"{path}: array {name!r}: wrote {written} rows of {shape[0]}")
+    members = {name: Rows(shape, dtype, chunks) for name, shape, dtype, chunks in arrays}
+    try:
+        save_npz(path, members)
+    except TreeikError as exc:
+        raise BatchError(f"{path}: {exc}") from None

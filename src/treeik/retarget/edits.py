@@ -15,8 +15,8 @@ out continuously at the window's ends, and frames outside the window are not tou
 
 :func:`load_clip` reads a ``motion.npz`` (:mod:`treeik.retarget.output`); :func:`save_edited`
 writes the edited clip as ``motion_edited.npz`` (the same fields, ``robot_points`` moved with
-their frames) and the edits as ``motion_edited.json``, each written to a temporary file and
-renamed into place.
+their frames; stored uncompressed, like ``motion.npz``) and the edits as
+``motion_edited.json``, each written to a temporary file and renamed into place.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from treeik.atomic import stage_file
 from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel, frame_pose, rotation_to_wxyz, wxyz_to_rotation
+from treeik.npzio import write_npz
 from treeik.retarget.pipeline import DEFAULT_JOINT_SPEED
 from treeik.solvers.base import Target, pose_distance, validate_target
 from treeik.solvers.qp import QPSolver
@@ -415,18 +416,20 @@ def save_edited(
     )
     npz, js = out / f"{name}.npz", out / f"{name}.json"
 
-    def write_npz(fh: Any) -> None:
-        np.savez_compressed(
+    def write_edited(fh: Any) -> None:  # motion.npz's file: stored, members in its order
+        write_npz(
             fh,
-            qpos=edited.qpos,
-            fps=np.float64(edited.fps),
-            joint_names=np.array(edited.joint_names),
-            qpos_names=np.array(edited.qpos_names),
-            frame_names=np.array(edited.frame_names),
-            source_names=np.array(edited.source_names),
-            keypoints=edited.keypoints,
-            robot_points=edited.robot_points,
-            contacts=edited.contacts,
+            {
+                "qpos": edited.qpos,
+                "fps": np.float64(edited.fps),
+                "joint_names": np.array(edited.joint_names),
+                "qpos_names": np.array(edited.qpos_names),
+                "frame_names": np.array(edited.frame_names),
+                "source_names": np.array(edited.source_names),
+                "keypoints": edited.keypoints,
+                "robot_points": edited.robot_points,
+                "contacts": edited.contacts,
+            },
         )
 
     doc = {
@@ -435,7 +438,7 @@ def save_edited(
         "frames": clip.n_frames,
         "edits": [e.to_json(clip.fps) for e in edits],
     }
-    tmp_npz = _write_atomic(npz, write_npz)
+    tmp_npz = _write_atomic(npz, write_edited)
     try:
         tmp_js = _write_atomic(js, lambda fh: fh.write((dumps(doc, indent=2) + "\n").encode()))
     except BaseException:

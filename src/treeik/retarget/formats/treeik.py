@@ -1,7 +1,7 @@
 """``treeik``: treeik's own ``motion.npz`` and ``motion.csv``, the clip's solved frames at its
 own rate (``--fps`` and ``--joint-order`` do not apply).
 
-* ``motion.npz`` (``np.savez``'s file, not compressed: :func:`write_npz`): ``qpos``
+* ``motion.npz`` (``np.savez``'s file, not compressed: :func:`treeik.npzio.write_npz`): ``qpos``
   ``(T, nq)`` (qpos order; the floating base as x, y, z [m] and a quaternion wxyz; hinges
   [rad], slides [m], balls wxyz),
   ``fps`` (scalar [Hz]), ``joint_names`` (the robot's joints in qpos order), ``qpos_names``
@@ -14,14 +14,12 @@ own rate (``--fps`` and ``--joint-order`` do not apply).
 
 from __future__ import annotations
 
-import zipfile
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable
 from typing import Any, BinaryIO
 
 import numpy as np
 
-from treeik.errors import TreeikError
+from treeik.npzio import Rows, write_npz
 from treeik.retarget.formats import Format
 from treeik.retarget.formats._text import write_rows
 from treeik.retarget.robot_clip import RobotClip
@@ -45,43 +43,6 @@ def qpos_names(model: object) -> list[str]:
 MEMBERS = ("qpos", "fps", "joint_names", "qpos_names", "frame_names", "source_names",
            "keypoints", "robot_points", "contacts")  # fmt: skip
 FRAME_MEMBERS = ("qpos", "keypoints", "robot_points", "contacts")
-
-
-@dataclass(frozen=True)
-class Rows:
-    """An array written block by block (a streamed clip's chunks): its whole shape and dtype,
-    and ``blocks()`` yielding its rows in order."""
-
-    shape: tuple[int, ...]
-    dtype: str
-    blocks: Callable[[], Iterable[np.ndarray]]
-
-
-def write_npz(fh: BinaryIO, members: dict[str, np.ndarray | Rows]) -> None:
-    """The bytes of ``np.savez(fh, **members)`` (stored, zip64 members, ``.npy`` header 1.0
-    when it fits), each member an array or :class:`Rows`, so a clip written whole and one
-    written chunk by chunk are the same file (but the zip entries' times)."""
-    with zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
-        for name, value in members.items():
-            if not isinstance(value, Rows):
-                a = np.asarray(value)
-                value = Rows(a.shape, a.dtype.str, lambda a=a: [a])
-            dtype = np.dtype(value.dtype)
-            shape = tuple(int(n) for n in value.shape)  # repr of np.int64 would differ
-            header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
-                      "shape": shape}  # fmt: skip
-            rows = 0
-            with zf.open(f"{name}.npy", "w", force_zip64=True) as out:
-                try:
-                    np.lib.format.write_array_header_1_0(out, header)
-                except ValueError:  # savez's fallback for a header past 64 kB
-                    np.lib.format.write_array_header_2_0(out, header)
-                for block in value.blocks():
-                    b = np.ascontiguousarray(block, dtype=dtype)
-                    out.write(b.reshape(-1).view(np.uint8))  # no copy into bytes
-                    rows += b.shape[0] if b.ndim else 1
-            if rows != (shape[0] if shape else 1):
-                raise TreeikError(f"{name}.npy: {rows} rows written of {shape}")
 
 
 def write_motion_npz(
