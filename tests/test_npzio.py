@@ -1,11 +1,11 @@
 """The package's one ``.npz`` writer (:mod:`treeik.npzio`) and its three callers.
 
 Bytes are compared with ``np.savez``'s own file: a zip entry's time has a 2 s resolution, so both
-files are written within one such window (retried once if the clock crossed one) and must then be
-equal to the byte. A member needing a 2.0 header (a dtype of 5,000 fields: a 79 kB header) and
-one needing 3.0 (a non-Latin-1 field name) are written as ``np.save`` writes them, without its
-warning. solve-batch's result and ``motion_edited.npz`` go through the same writer: stored
-members, read back as written.
+files are written within one such window (retried, 3 tries at most, if the clock crossed one) and
+must then be equal to the byte. A member needing a 2.0 header (a dtype of 5,000 fields: a 120 kB
+header) and one needing 3.0 (a non-Latin-1 field name) are written as ``np.save`` writes them,
+without its warning. solve-batch's result and ``motion_edited.npz`` go through the same writer:
+stored members, read back as written.
 """
 
 from __future__ import annotations
