@@ -3,8 +3,9 @@
 Bytes are compared with ``np.savez``'s own file: a zip entry's time has a 2 s resolution, so both
 files are written within one such window (retried, 3 tries at most, if the clock crossed one) and
 must then be equal to the byte. A member needing a 2.0 header (a dtype of 5,000 fields: a 120 kB
-header) and one needing 3.0 (a non-Latin-1 field name) are written as ``np.save`` writes them,
-without its warning. solve-batch's result and ``motion_edited.npz`` go through the same writer:
+header) is written as ``np.save`` writes it, without its warning; one needing 3.0 (a
+non-Latin-1 field name: numpy has no public 3.0 writer) is refused in one error, nothing
+written. solve-batch's result and ``motion_edited.npz`` go through the same writer:
 stored members, read back as written.
 """
 
@@ -90,11 +91,7 @@ def test_a_member_written_block_by_block_is_the_whole_array() -> None:
     assert ours == whole == theirs
 
 
-@pytest.mark.parametrize(
-    ("dtype", "version"),
-    [(WIDE, (2, 0)), (np.dtype([("α", "<f8"), ("b", "<i4")]), (3, 0))],
-    ids=["header 2.0", "header 3.0"],
-)
+@pytest.mark.parametrize(("dtype", "version"), [(WIDE, (2, 0))], ids=["header 2.0"])
 def test_headers_past_1_0_get_np_saves_version_without_a_warning(dtype, version) -> None:
     a = np.zeros(3, dtype=dtype)
     a[1] = tuple(range(len(dtype.names)))
@@ -106,6 +103,13 @@ def test_headers_past_1_0_get_np_saves_version_without_a_warning(dtype, version)
         assert np.lib.format.read_magic(f) == version
     with np.load(io.BytesIO(ours), max_header_size=10**6) as z:
         assert z["a"].dtype == dtype and np.array_equal(z["a"], a)
+
+
+def test_a_header_needing_3_0_is_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    a = np.zeros(3, dtype=np.dtype([("α", "<f8"), ("b", "<i4")]))
+    with pytest.raises(TreeikError, match="field names must be Latin-1"):
+        save_npz(tmp_path / "x.npz", {"a": a})
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_blocks_that_do_not_fill_the_shape_are_refused(tmp_path: Path) -> None:

@@ -3,8 +3,9 @@ a whole array or :class:`Rows` written block by block, so a file written whole a
 chunk by chunk are the same bytes (but the zip entries' times).
 
 Each member's ``.npy`` header has the version ``np.save`` picks for it: 1.0 when the header fits
-its 64 KiB length field, 2.0 past that (a structured dtype of thousands of fields), 3.0 for
-field names that are not Latin-1; unlike ``np.save``, without a warning. Data sizes have no
+its 64 KiB length field, 2.0 past that (a structured dtype of thousands of fields); unlike
+``np.save``, without a warning. Field names that are not Latin-1 (``np.save``'s 3.0) are refused:
+numpy has no public writer of that version, and no treeik array has such names. Data sizes have no
 limit in any version (zip64 members).
 
 A bottom-layer module: it imports only :mod:`treeik.atomic` and :mod:`treeik.errors`.
@@ -48,10 +49,11 @@ def _write_header(out: BinaryIO, header: dict[str, Any]) -> None:
         pass
     try:
         _fmt.write_array_header_2_0(out, header)
-    except UnicodeEncodeError:  # UTF-8 field names: numpy has no public writer of 3.0
-        from numpy.lib import _format_impl  # numpy 2's home of np.lib.format
-
-        _format_impl._write_array_header(out, header, (3, 0))
+    except UnicodeEncodeError:  # UTF-8 field names need .npy 3.0: numpy has no public writer
+        raise TreeikError(
+            f"dtype {header['descr']!r}: field names must be Latin-1 (a .npy 3.0 header has no "
+            "public numpy writer; treeik writes none of its own arrays so)"
+        ) from None
 
 
 def write_npz(fh: BinaryIO, members: Mapping[str, np.ndarray | Rows]) -> None:
