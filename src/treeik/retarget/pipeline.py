@@ -13,8 +13,7 @@ The pipeline, one clip at a time:
    carried to the first frame's root; with the collision limit, by frame ticks from the home
    pose's joint angles, where its pairs were chosen clear), then ``ticks_per_frame``
    warm-started differential ticks per frame at the clip's rate, with joint position and
-   velocity limits (the velocity limits use the clip's frame time, so no joint moves faster
-   than its limit) and, optionally, the collision limit.
+   velocity limits (per the clip's frame time) and the collision limit (default on).
 5. **Metrics** (:mod:`treeik.retarget.metrics`).
 """
 
@@ -47,7 +46,7 @@ from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
-from treeik.retarget.self_collision import collision_settings
+from treeik.retarget.self_collision import collision_settings, resolve_collision
 from treeik.retarget.settings import (
     DEFAULT_JOINT_SPEED,
     RetargetError,
@@ -263,6 +262,7 @@ def retarget(
     # A humanoid fixed to the world (no joint on its root body) would stand nailed in place:
     # it floats for the clip (robot_with_points).
     robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
+    s = resolve_collision(s, robot)
     clip = _prepare(motion, m, robot, s)
     solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, m, clip, s, motion, progress)

@@ -69,8 +69,10 @@ class RetargetSettings:
             (0.1: the hop clip's chatter 7.4 -> 0.27 % on the bundled humanoid; 1e-3 before).
         sole_passes: solves after the first whose foot targets are corrected from the feet's
             geoms (:mod:`treeik.retarget.feet`), 0 to 5; a streamed clip solves once (0).
-        collision: None (off), ``"self"`` or a collision table for the QP solver
-            (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its fields).
+        collision: ``"self"`` (the default: the robot's geoms kept apart,
+            :mod:`treeik.retarget.self_collision`), None (off) or a collision table for the QP
+            solver (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its
+            fields).
         contacts: contact detection settings (None: the defaults).
         backend: QP backend.
         keep_calibration: retarget a leading calibration pose too (by default its frames,
@@ -85,7 +87,7 @@ class RetargetSettings:
     stance_cost: float = 10.0
     damping: float = 0.1
     sole_passes: int = 2
-    collision: Any = None
+    collision: Any = "self"
     contacts: ContactSettings | None = None
     backend: str = "daqp"
     keep_calibration: bool = False
