@@ -142,7 +142,9 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
      (["--ticks", "11", "--workers", "1"], ["--ticks", "1 to 10", "got 11"]),
      (["--joint-speed", "nan"], ["--joint-speed", "got nan"]),
      (["--joint-speed", "-2", "--chunk-s", "1"], ["--joint-speed", "> 0", "got -2"]),
-     (["--joint-speed", "1e300", "--workers", "1"], ["--joint-speed", "<= 1e+06"])],
+     (["--joint-speed", "1e300", "--workers", "1"], ["--joint-speed", "<= 1e+06"]),
+     (["--sole-passes", "9"], ["--sole-passes", "sole_passes", "0 to 5", "got 9"]),
+     (["--sole-passes", "-1", "--workers", "1"], ["--sole-passes", "0 to 5", "got -1"])],
 )  # fmt: skip
 def test_a_bad_flag_is_exit_2_and_one_line_naming_it(tmp_path: Path, flags, words):
     """One line from the same validator, for one clip, a batch and a streamed clip alike, and
@@ -155,3 +157,19 @@ def test_a_bad_flag_is_exit_2_and_one_line_naming_it(tmp_path: Path, flags, word
     for w in words:
         assert w in proc.stderr, proc.stderr
     assert not out.exists() and not list(tmp_path.glob(".out*"))
+
+
+def test_sole_passes_flag_is_the_setting(tmp_path: Path) -> None:
+    """``--sole-passes 0`` gives the motion of ``retarget(..., sole_passes=0)`` (one solve, no
+    sole corrections), which differs from the default two passes'."""
+    out = tmp_path / "out"
+    proc = _cli("retarget", str(sample_clip()), "--robot", "humanoid", "--out", str(out),
+                "--sole-passes", "0", "--no-plots", "--no-collision")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    with np.load(out / "motion.npz") as z:
+        qpos = z["qpos"]
+    motion = load_motion(sample_clip())
+    none = retarget(motion, "humanoid", None, sole_passes=0, collision=None)
+    default = retarget(motion, "humanoid", None, collision=None)
+    np.testing.assert_allclose(qpos, none.qpos, rtol=0, atol=1e-9)
+    assert np.abs(default.qpos - none.qpos).max() > 1e-4

@@ -63,6 +63,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="RAD_S",
         help="speed limit of every hinge joint [rad/s] (default 15)",
     )
+    p.add_argument(
+        "--sole-passes",
+        type=int,
+        default=2,
+        metavar="N",
+        help="solves after the first whose foot targets are corrected from the feet's own "
+        "geoms (soles on the floor, not in it; 0: one solve, about 3x faster; default 2)",
+    )
     on_off = p.add_mutually_exclusive_group()
     on_off.add_argument(
         "--collision",
@@ -146,7 +154,8 @@ def _listed(package: str, prefix: str = "") -> str:
 
 #: The command's flag of each retarget setting it sets (a bad value's error names the flag).
 FLAGS = {"ticks_per_frame": "--ticks", "joint_speed": "--joint-speed",
-         "collision": "--collision", "keep_calibration": "--keep-calibration"}  # fmt: skip
+         "collision": "--collision", "keep_calibration": "--keep-calibration",
+         "sole_passes": "--sole-passes"}  # fmt: skip
 
 
 def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
@@ -160,6 +169,7 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
             joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
             collision=None if args.no_collision else "self",
             keep_calibration=args.keep_calibration,
+            sole_passes=args.sole_passes,
         )
     except RetargetError as exc:
         flag = FLAGS.get(exc.field or "")
