@@ -88,7 +88,7 @@ def test_quick_bench_writes_every_section(quick_run):
     assert all(r["limit_violations"] == 0 and r["keypoint_rms_m"] < 0.05 for r in rows)
     assert set(results["retarget"]["targets"]) >= {"fps", "stance_drift", "keypoint_rms"}
     col = results["collision"]  # same limit, same pairs: the same Δq as stock mink
-    assert col["pairs"] == 91 and col["pairs_within_detection"] > 0
+    assert col["pairs"] == 99 and col["pairs_within_detection"] > 0  # the exclusion rule's pairs
     assert col["max_abs_dq_diff"] < 1e-9 and col["max_abs_dq_diff_off"] < 1e-9
     pool = [r for r in results["batch"]["rows"] if r["executor"] == "pool"]
     assert {(r["kind"], r["workers"]) for r in pool} == {

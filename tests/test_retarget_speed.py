@@ -140,7 +140,10 @@ def test_retarget_reports_the_loop_rate_apart_from_its_start_up(tmp_path):
     metrics.json has both (issue 25, item 12: 505 frames/s printed, the load counted in)."""
     clip = sample_clip()
     out = tmp_path / "walk"
-    argv = ["retarget", str(clip), "--robot", "humanoid", "--out", str(out), "--no-plots"]
+    # Collision off: with it the first frame is reached by frame ticks, not the static solve
+    # whose message this test reads.
+    argv = ["retarget", str(clip), "--robot", "humanoid", "--out", str(out), "--no-plots",
+            "--no-collision"]  # fmt: skip
     proc = subprocess.run(
         [sys.executable, "-m", "treeik", *argv],
         capture_output=True,

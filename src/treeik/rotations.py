@@ -91,6 +91,18 @@ def matrix_to_quat(R: np.ndarray, *, canonical: bool = True) -> np.ndarray:
     return np.where(q[..., :1] < 0.0, -q, q) if canonical else q
 
 
+def matrix_to_quat_each(R9: np.ndarray) -> np.ndarray:
+    """``(N, 9)`` row-major rotation matrices → ``(N, 4)`` quaternions by MuJoCo's conversion,
+    one matrix at a time, with its own sign and no checks: the same bits as
+    ``matrix_to_quat(R, canonical=False)`` of each matrix, at half its cost (a retargeted
+    clip's orientation targets: thousands a clip)."""
+    R9 = np.ascontiguousarray(R9, dtype=float).reshape(-1, 9)
+    out = np.zeros((R9.shape[0], 4))
+    for i in range(R9.shape[0]):
+        mujoco.mju_mat2Quat(out[i], R9[i])
+    return out
+
+
 def _shepperd(R: np.ndarray) -> np.ndarray:
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = m00 + m11 + m22

@@ -53,6 +53,7 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
+from treeik.rotations import matrix_to_quat_each
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack, Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
@@ -691,10 +692,10 @@ class _TargetStream:
         poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
         poses[..., 4:] = self.positions
         # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit
-        # (called directly: matrix_to_quat's checks cost twice the conversion, 4,300 a clip).
+        # (matrix_to_quat_each: matrix_to_quat's checks cost twice the conversion).
         flat = self.rotations.reshape(*self.rotations.shape[:2], 9)
-        for t, j in np.argwhere(self.orientation_cost > 0):
-            mujoco.mju_mat2Quat(poses[t, j, :4], flat[t, j])
+        t, j = np.nonzero(self.orientation_cost > 0)
+        poses[t, j, :4] = matrix_to_quat_each(flat[t, j])
         self.track = pose_track(
             robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
         )
