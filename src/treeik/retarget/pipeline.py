@@ -691,8 +691,7 @@ class _TargetStream:
         poses = np.zeros((*self.position_cost.shape, 7))
         poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
         poses[..., 4:] = self.positions
-        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit
-        # (matrix_to_quat_each: matrix_to_quat's checks cost twice the conversion).
+        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
         flat = self.rotations.reshape(*self.rotations.shape[:2], 9)
         t, j = np.nonzero(self.orientation_cost > 0)
         poses[t, j, :4] = matrix_to_quat_each(flat[t, j])
