@@ -30,6 +30,20 @@ if TYPE_CHECKING:
     import mink
 
 
+def _instances(name: str, items: object, kinds: Any, what: str, each: str) -> list[Any]:
+    """``items`` (one object or a list of them) as a list of instances of ``kinds``; a bad
+    value is one error naming the setting (``what``: the list's items, ``each``: the kind)."""
+    if isinstance(items, kinds):
+        items = [items]
+    if not isinstance(items, Sequence) or isinstance(items, str):
+        raise SolverError(f"QP setting {name} must be a list of {what}, got {items!r}")
+    out = list(items)
+    for i, item in enumerate(out):
+        if not isinstance(item, kinds):
+            raise SolverError(f"QP setting {name}[{i}] must be {each}, got {type(item).__name__}")
+    return out
+
+
 def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
     """A list of mink objects of class ``kind_name`` (``BaseTask``, ``Limit``, ``Task``) for
     ``tasks``, ``limits``, ``constraints``; mink is imported only when there are some."""
@@ -39,36 +53,16 @@ def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[A
     from mink.tasks import BaseTask
 
     kind = BaseTask if kind_name == "BaseTask" else getattr(mink, kind_name)
-    if isinstance(items, kind):
-        items = [items]
-    if not isinstance(items, Sequence) or isinstance(items, str):
-        raise SolverError(f"QP setting {name} must be a list of {what}, got {items!r}")
-    out = list(items)
-    for i, item in enumerate(out):
-        if not isinstance(item, kind):
-            raise SolverError(
-                f"QP setting {name}[{i}] must be a {what} (an instance of {kind.__module__}."
-                f"{kind.__qualname__}), got {type(item).__name__}"
-            )
-    return out
+    each = f"a {what} (an instance of {kind.__module__}.{kind.__qualname__})"
+    return _instances(name, items, kind, what, each)
 
 
 def _terms(items: object) -> list[Term]:
     """The user's own QP terms (``terms=``): instances of one of the four kinds."""
     if items is None:
         return []
-    if isinstance(items, Term):
-        items = [items]
-    if not isinstance(items, Sequence) or isinstance(items, str):
-        raise SolverError(f"QP setting terms must be a list of QP terms, got {items!r}")
-    out = list(items)
-    for i, item in enumerate(out):
-        if not isinstance(item, TERM_KINDS):
-            raise SolverError(
-                f"QP setting terms[{i}] must be an ObjectiveTerm, BoxTerm, InequalityTerm or "
-                f"EqualityTerm (treeik.solvers.terms), got {type(item).__name__}"
-            )
-    return out
+    each = "an ObjectiveTerm, BoxTerm, InequalityTerm or EqualityTerm (treeik.solvers.terms)"
+    return _instances("terms", items, TERM_KINDS, "QP terms", each)
 
 
 class _Kinematics:
