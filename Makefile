@@ -10,15 +10,15 @@ PORT ?= 8080
 
 .PHONY: demo test lint clean
 
-# $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the QP assembly compiled
-# once (Numba caches it on disk, and says so when it compiles; the POE loop is `prepare`'s). setuptools: numba.pycc builds
+# $(call setup,EXTRAS): the venv, the package (editable) with EXTRAS, the QP assembly and the
+# collision loops compiled once (Numba caches it on disk, and says so when it compiles; the POE loop is `prepare`'s). setuptools: numba.pycc builds
 # the ahead-of-time loop with it, and a venv of Python >= 3.12 has none.
 define setup
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet setuptools
 	$(PY) -m pip install --quiet -e '.$(1)'
-	$(PY) -c "from treeik.solvers import qp_jit; qp_jit.warm_up()"
+	$(PY) -c "from treeik.solvers import collision_jit, qp_jit; qp_jit.warm_up(); collision_jit.warm_up()"
 endef
 
 # Before every run, quick when nothing changed: treeik's bytecode (an editable install writes

@@ -121,7 +121,7 @@ def test_a_missed_target_is_shown_as_a_miss_with_the_rows_and_the_load():
         humanoids.QUALITY_TARGETS.update(old)
         humanoids.TARGET_GMR_RATIO = ratio
     for key, (metric, *_rest) in strict.items():
-        judged = [r for r in rows if r[metric] is not None]
+        judged = [r for r in rows if r[metric] is not None and humanoids.is_judged(key, r)]
         assert t[key]["hit"] is False and len(t[key]["misses"]) == len(judged), key
     worst = min(r["nonpenetration_share"] for r in rows)
     assert t["nonpenetration"]["value"] == worst

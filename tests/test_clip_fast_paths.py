@@ -16,7 +16,16 @@ import numpy as np
 import pytest
 
 from treeik.errors import MotionError
-from treeik.retarget import bvh, load_motion, load_robot, retarget
+from treeik.retarget import (
+    bvh,
+    bvh_fk,
+    bvh_frames,
+    bvh_hierarchy,
+    bvh_units,
+    load_motion,
+    load_robot,
+    retarget,
+)
 from treeik.retarget.formats import _text
 from treeik.retarget.output import write_outputs
 from treeik.retarget.quality import compute_quality, floor_heights
@@ -54,17 +63,17 @@ def test_the_c_reader_reads_the_frames_float_reads(clips):
     for path in clips:
         rows = _frame_lines(path)
         reference = np.array([[float(t) for t in r.split()] for r in rows])
-        fast = bvh._fast_rows(rows, reference.shape[1])
+        fast = bvh_frames.fast_rows(rows, reference.shape[1])
         assert fast is not None, path
         assert fast.shape == reference.shape
         assert np.array_equal(fast, reference), path
         # and the motion read from the file is that of the reference frames
         motion = load_motion(path)
-        lines = bvh._Lines(path, path.read_text(encoding="utf-8-sig"))
-        joints = bvh._parse_hierarchy(lines)
-        s = bvh._scale(None, None, bvh._span(joints), str(path))
-        ref = bvh._motion(path, joints, reference, 1.0 / motion.fps, s, bvh.C_ZUP_YUP,
-                          list(range(len(rows))))  # fmt: skip
+        lines = bvh_hierarchy.Lines(path, path.read_text(encoding="utf-8-sig"))
+        joints = bvh_hierarchy.parse_hierarchy(lines)
+        s = bvh_units.file_scale(None, None, bvh_units.skeleton_span(joints), str(path))
+        ref = bvh_fk.to_motion(path, joints, reference, 1.0 / motion.fps, s, bvh.C_ZUP_YUP,
+                               list(range(len(rows))))  # fmt: skip
         assert np.max(np.abs(motion.positions - ref.positions)) <= 1e-12
         assert np.max(np.abs(motion.rotations - ref.rotations)) <= 1e-12
 
@@ -96,7 +105,7 @@ def test_a_hostile_token_reads_as_the_checked_reader_reads_it(token, tmp_path, m
             return str(exc)
 
     fast = outcome()
-    monkeypatch.setattr(bvh, "_fast_rows", lambda rows, n_channels: None)
+    monkeypatch.setattr(bvh_frames, "fast_rows", lambda rows, n_channels: None)
     checked = outcome()
     if isinstance(checked, str):
         assert fast == checked
@@ -208,8 +217,8 @@ def test_channel_rotations_compose_as_their_matrix_product(order):
     E = None
     M = np.broadcast_to(np.eye(3), (50, 3, 3))
     for axis, a in zip(order, deg, strict=True):
-        A = bvh._axis_rotation(axis, a)
-        E = A if E is None else bvh._compose(E, A)
+        A = bvh_fk.axis_rotation(axis, a)
+        E = A if E is None else bvh_fk.compose(E, A)
         dense = np.empty((50, 3, 3))
         for i in range(3):
             for k in range(3):

@@ -4,6 +4,7 @@ module is longer than :data:`MAX_MODULE_LINES` but the few on a shrinking allow-
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -30,12 +31,7 @@ COMPILED_KERNELS = (
 #: Modules over the limit today, each capped at its size when the cap was set: they may only
 #: shrink (being split by their owners); lower a cap when its module shrinks, drop it under
 #: the limit.
-LONG_MODULES = {
-    "retarget/automap.py": 855,
-    "retarget/bvh.py": 780,
-    "retarget/pipeline.py": 743,
-    "solvers/collision.py": 691,
-}
+LONG_MODULES: dict[str, int] = {}
 
 
 def _ruff_violations(paths: list[Path]) -> list[str]:
@@ -88,3 +84,77 @@ def test_no_module_over_the_line_limit_but_the_capped_few() -> None:
     assert over == {}, f"split these along their concerns (limit {MAX_MODULE_LINES} lines)"
     grown = {m: (n, LONG_MODULES[m]) for m, n in modules.items() if n > LONG_MODULES.get(m, n)}
     assert grown == {}, "allow-listed modules may only shrink: (lines, cap)"
+    stale = sorted(m for m in LONG_MODULES if modules.get(m, 0) <= MAX_MODULE_LINES)
+    assert stale == [], "under the limit (or gone): drop these from LONG_MODULES"
+
+
+def _private_imports(path: Path) -> list[str]:
+    """``module.name`` of each private name (``_x``) that ``path`` imports from treeik."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [
+        f"{node.module}.{a.name}"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("treeik")
+        for a in node.names
+        if a.name.startswith("_") and not a.name.startswith("__")
+    ]
+
+
+def test_retarget_modules_import_no_private_names() -> None:
+    """What one retarget module takes from another is public: the streamed retarget's modules
+    build their targets with :mod:`treeik.retarget.targets`, not pipeline's private helpers,
+    and the BVH reader's parts share public names."""
+    found = {
+        p.relative_to(SRC).as_posix(): names
+        for p in sorted((SRC / "retarget").rglob("*.py"))
+        if (names := _private_imports(p))
+    }
+    assert found == {}
+
+
+def test_the_private_import_check_sees_one(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.py"
+    bad.write_text("from treeik.retarget.pipeline import _bend_knee, load_robot\n")
+    assert _private_imports(bad) == ["treeik.retarget.pipeline._bend_knee"]
+
+
+#: Public classes that share a name with another module's (each may only leave this list):
+#: ``model.Equality`` (an MJCF equality) and ``solvers.terms.base.Equality`` (QP rows A, b).
+SHARED_CLASS_NAMES = {"Equality"}
+
+
+def test_no_two_public_classes_share_a_name_but_the_listed_few() -> None:
+    """One name, one class: ``treeik.npzio.BlockArray`` was a second ``Rows`` beside the QP's
+    ``solvers.terms.base.Rows``, ``retarget.stream_plan.WorkClip`` a second ``Clip`` beside
+    ``retarget.edits.Clip``."""
+    where: dict[str, list[str]] = {}
+    for p in sorted(SRC.rglob("*.py")):
+        for node in ast.parse(p.read_text(encoding="utf-8")).body:
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                where.setdefault(node.name, []).append(p.relative_to(SRC).as_posix())
+    shared = {name: files for name, files in where.items() if len(files) > 1}
+    assert set(shared) <= SHARED_CLASS_NAMES, shared
+    assert set(shared) == SHARED_CLASS_NAMES, "a listed name is unique now: drop it"
+
+
+#: Modules that still call ``np.savez*`` themselves, by their owners' leave: the keypoint
+#: writer (its own atomic write of ``np.savez``'s bytes) and the bench's targets-file fixture
+#: (``np.savez`` adds ``.npz`` to a bare name).
+OWN_SAVEZ = {"retarget/keypoints.py", "bench/problems.py"}
+
+
+def test_every_npz_is_written_by_npzio() -> None:
+    """:mod:`treeik.npzio` is the one ``.npz`` writer (issue 26 item 4): no other module calls
+    ``np.savez`` or ``np.savez_compressed`` (batch parts, the runner's ``log.npz``, mjlab's
+    clip, a stream's chunks go through it)."""
+    calls = {}
+    for p in sorted(SRC.rglob("*.py")):
+        rel = p.relative_to(SRC).as_posix()
+        found = [
+            node.lineno
+            for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+            if isinstance(node, ast.Attribute) and node.attr in ("savez", "savez_compressed")
+        ]
+        if found and rel != "npzio.py":
+            calls[rel] = found
+    assert set(calls) <= OWN_SAVEZ, calls

@@ -23,7 +23,7 @@ import pytest
 from treeik.atomic import umask
 from treeik.batch.npz import NpzRows, write_npz_streamed
 from treeik.errors import BatchError, TreeikError
-from treeik.npzio import Rows, save_npz, write_npz
+from treeik.npzio import BlockArray, save_npz, write_npz
 
 RNG = np.random.default_rng(7)
 MEMBERS = {
@@ -82,13 +82,30 @@ def test_arrays_are_written_as_np_savez_writes_them() -> None:
 def test_a_member_written_block_by_block_is_the_whole_array() -> None:
     q = RNG.normal(size=(1000, 7))
     blocks = [(0, 1), (1, 300), (300, 300), (300, 999), (999, 1000)]  # an empty block too
-    streamed = {"q": Rows(q.shape, "<f8", lambda: (q[a:b] for a, b in blocks)), "n": np.int64(3)}
+    streamed = {
+        "q": BlockArray(q.shape, "<f8", lambda: (q[a:b] for a, b in blocks)),
+        "n": np.int64(3),
+    }
     ours, whole, theirs = _same_window(
         lambda fh: write_npz(fh, streamed),
         lambda fh: write_npz(fh, {"q": q, "n": np.int64(3)}),
         _savez({"q": q, "n": np.int64(3)}),
     )
     assert ours == whole == theirs
+
+
+def test_a_block_array_saved_reads_back_with_np_load(tmp_path: Path) -> None:
+    """A :class:`BlockArray` (int32 rows in uneven blocks) and a whole array saved with
+    :func:`save_npz` read back by ``np.load`` as the same values, dtype and shape."""
+    q = RNG.integers(-(2**31), 2**31 - 1, size=(257, 5), dtype=np.int32)
+    cuts = [(0, 3), (3, 3), (3, 100), (100, 257)]  # an empty block too
+    rows = BlockArray(q.shape, np.int32, lambda: (q[a:b] for a, b in cuts))
+    path = save_npz(tmp_path / "b.npz", {"q": rows, "t": np.linspace(0.0, 1.0, 257)})
+    with np.load(path) as z:
+        assert z.files == ["q", "t"]
+        assert z["q"].dtype == np.int32 and z["q"].shape == (257, 5)
+        assert np.array_equal(z["q"], q)
+        assert np.array_equal(z["t"], np.linspace(0.0, 1.0, 257))
 
 
 @pytest.mark.parametrize(("dtype", "version"), [(WIDE, (2, 0))], ids=["header 2.0"])
@@ -113,8 +130,8 @@ def test_a_header_needing_3_0_is_refused_and_nothing_is_written(tmp_path: Path) 
 
 
 def test_blocks_that_do_not_fill_the_shape_are_refused(tmp_path: Path) -> None:
-    short = {"q": Rows((4, 3), "<f8", lambda: [np.zeros((3, 3))])}
-    wide = {"q": Rows((4, 3), "<f8", lambda: [np.zeros((4, 4))])}  # right rows, wrong width
+    short = {"q": BlockArray((4, 3), "<f8", lambda: [np.zeros((3, 3))])}
+    wide = {"q": BlockArray((4, 3), "<f8", lambda: [np.zeros((4, 4))])}  # right rows, wrong width
     for members in (short, wide):
         with pytest.raises(TreeikError, match=r"q\.npy: \d+ bytes written for shape \(4, 3\)"):
             save_npz(tmp_path / "x.npz", members)

@@ -43,31 +43,35 @@ TARGETS: dict[str, tuple[str, float]] = {
 #: (robot, figure) → today's level where it misses its target (measured, then a slack of about
 #: a percentage point or half a degree; chatter: one frame more than measured).
 SHORT: dict[tuple[str, str], float] = {
-    # Skating: 93-96 % (a source foot skimming the floor at lift-off and touchdown, a sole
-    # slid farther than the slide's cap, feet.SLIDE_MAX_M); 69-89 % before feet.sole_slide.
-    # With the collision limit on (the default since issue 23 item 4; 0 frames of
-    # self-penetration, 629 without): the bundled humanoid skates in 9.5 % of near-floor
-    # foot-frames (5.3 % with it off) and chatters in 18 frames (3 off), at the ankles' roll and
-    # the hips' yaw; the CMU humanoid's limbs are 14.8 degrees off (11.5 before).
-    ("humanoid", "nonskating_share"): 0.895,
-    ("gymnasium_humanoid", "nonskating_share"): 0.92,
-    ("gymnasium_humanoid-auto", "nonskating_share"): 0.92,
+    # Skating: 92-95 % (a sole slid farther than the slide's cap, feet.SLIDE_MAX_M; skims
+    # faster than feet.HOLD_SPEED_MAX at lift-off and touchdown; with the collision limit on
+    # (the default since issue 23 item 4), arms pressed on the pelvis in the hops' landings);
+    # 90-94 % before the hold reached into the frames around each contact and the feet were
+    # kept apart (feet.py), 69-89 % before feet.sole_slide.
+    ("humanoid", "nonskating_share"): 0.905,
+    ("gymnasium_humanoid", "nonskating_share"): 0.925,
+    ("gymnasium_humanoid-auto", "nonskating_share"): 0.925,
     ("cmu_humanoid", "nonskating_share"): 0.93,
-    ("generated-1", "nonskating_share"): 0.93,
-    # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); on generated-1 a
-    # knee meeting its stop at speed (16 frames), on generated-2 a hip (9 frames).
-    ("humanoid", "chatter_share"): 19 / 1102,
-    ("humanoid-auto", "chatter_share"): 18 / 1102,
-    ("humanoid-auto", "nonskating_share"): 0.90,
-    ("cmu_humanoid", "chatter_share"): 4 / 1102,
-    ("generated-1", "chatter_share"): 17 / 1102,
-    ("generated-2", "chatter_share"): 10 / 1102,
-    ("generated-3", "chatter_share"): 4 / 1102,
-    # Limb directions: arms of the CMU humanoid and the generated ones (10-12 degrees).
-    ("cmu_humanoid", "limb_angle_mean_deg"): 15.3,
-    ("generated-1", "limb_angle_mean_deg"): 11.5,
-    ("generated-2", "limb_angle_mean_deg"): 12.5,
-    ("generated-3", "limb_angle_mean_deg"): 11.0,
+    # generated-1 95.0 %: at the target by 0.03 points, held a point below so other changes'
+    # noise does not fail it.
+    ("generated-1", "nonskating_share"): 0.94,
+    # generated-2: both feet on the floor since align's limb roots (before, its right foot
+    # never came within 2 cm of it): 94.6 % of its near-floor foot-frames.
+    ("generated-2", "nonskating_share"): 0.935,
+    # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); the bundled
+    # humanoid 6-7 frames, its hips' yaw (18-19 before align.leg_reach and the collision guard's
+    # re-solve; 3 with collision off); on generated-1 a knee lagging at its speed limit in a
+    # hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
+    ("humanoid", "chatter_share"): 8 / 1102,
+    ("humanoid-auto", "chatter_share"): 7 / 1102,
+    ("humanoid-auto", "nonskating_share"): 0.915,
+    ("generated-1", "chatter_share"): 20 / 1102,
+    ("generated-2", "chatter_share"): 7 / 1102,
+    # Limb directions: the CMU humanoid's arms held off its trunk by the collision limit,
+    # against their shoulders' stops (13.3 degrees; 8.0 with collision off; 14.8 before
+    # align's limb roots), generated-1's legs at its hips' stops (9.3; 11.0 before).
+    ("cmu_humanoid", "limb_angle_mean_deg"): 13.8,
+    ("generated-1", "limb_angle_mean_deg"): 9.8,
 }
 
 
@@ -274,12 +278,13 @@ def test_sole_slide_holds_the_soles_point_not_the_keypoint(tmp_path: Path) -> No
     contacts = np.zeros((T, 1), dtype=bool)
     contacts[10:40] = True
     out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
-    assert np.abs(out[:10]).max() == 0.0  # before the contact
-    slid = 0.2 * np.arange(1, 31) / fps  # from frame 10 on, one frame's step each
-    assert out[10:40, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
-    assert np.abs(out[10:40, 0, 1]).max() < 1e-12
-    tail = out[40:, 0, 0]
-    assert tail[0] > out[39, 0, 0] and tail[-1] == 0.0  # fading back to 0
-    assert np.all(np.diff(out[39:, 0, 0]) >= -1e-12)
+    # Held from 2 frames before the contact to 2 after (feet.BAND_HOLD_S: the sole in the band)
+    assert np.abs(out[:8]).max() == 0.0  # before the contact
+    slid = 0.2 * np.arange(1, 35) / fps  # from frame 8 on, one frame's step each
+    assert out[8:42, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
+    assert np.abs(out[8:42, 0, 1]).max() < 1e-12
+    tail = out[42:, 0, 0]
+    assert tail[0] > out[41, 0, 0] and tail[-1] == 0.0  # fading back to 0
+    assert np.all(np.diff(out[41:, 0, 0]) >= -1e-12)
     q[:, 2] = 0.1 + 0.002 + 0.05  # 5 cm up: no sole on the floor to hold
     assert np.abs(sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)).max() == 0.0

@@ -12,7 +12,15 @@ from treeik.model import RobotModel, load_model
 from treeik.solvers.base import Target, pose_errors
 from treeik.solvers.policy import RestartPolicy
 from treeik.solvers.registry import make_solver
-from treeik.solvers.search import FULL_RESTART_EVERY, Attempt, Part, held_then_free, search
+from treeik.solvers.search import (
+    FULL_RESTART_EVERY,
+    Attempt,
+    Branch,
+    Part,
+    held_then_free,
+    place_branches,
+    search,
+)
 
 SOLVERS = ("qp", "poe-lm")
 
@@ -94,6 +102,69 @@ def test_held_parts_then_a_free_search_only_if_a_part_failed() -> None:
     assert found.best.converged
     np.testing.assert_allclose(found.best.x, goal)
     assert len(whole.starts) == 1  # the check at the composed start, no free search
+
+
+class Reach(Toy):
+    """A branch alone: every descent reaches its goal, but only with the trunk (coordinate 0)
+    where ``trunk`` says; records the trunk it was held at."""
+
+    def __init__(self, goal: np.ndarray, trunk: float, seen: list[float]):
+        super().__init__(goal, [list(range(goal.size))])
+        self.trunk, self.seen = trunk, seen
+
+    def descend(self, x0: np.ndarray, drawn: np.ndarray | None = None) -> Attempt:
+        self.seen.append(float(x0[0]))
+        x = x0.copy()
+        x[1:] = self.goal[1:]
+        ok = x0[0] == self.trunk
+        e = np.array([[0.0 if ok else 1.0, 0.0]])
+        return Attempt(x, float(e.sum()), e, 2, ok, ok)
+
+
+def test_place_branches_searches_only_the_redrawn_branches_at_the_held_trunk() -> None:
+    """Two branches on coordinates {0, 1, 2} and {0, 3, 4} (0 the trunk): with 3 and 4
+    redrawn, only the second is searched alone, at the trunk x puts it, and its coordinates
+    take that search's answer; the trunk and the first branch stay as they were."""
+    seen: list[list[float]] = [[], []]
+    goals = [np.array([0.2, 1.0, -1.0]), np.array([0.2, 0.5, 0.7])]
+
+    def branch(k: int, idx: list[int]) -> Branch:
+        own = np.array([False, True, True])
+        return Branch(np.array(idx), own, lambda x: Reach(goals[k], 0.2, seen[k]))
+
+    branches = [branch(0, [0, 1, 2]), branch(1, [0, 3, 4])]
+    x = np.array([0.2, 9.0, 9.0, -3.0, 3.0])
+    redrawn = np.array([False, False, False, True, True])
+    out, spent = place_branches(branches, x, redrawn, RestartPolicy(), np.random.default_rng(0))
+    np.testing.assert_array_equal(out, [0.2, 9.0, 9.0, 0.5, 0.7])
+    assert seen == [[], [0.2]] and spent == 2
+    assert x[3] == -3.0  # the caller's start is not changed in place
+
+
+def test_the_search_places_branches_only_at_partial_restarts() -> None:
+    """The whole tree's partial restarts place the redrawn branches (the branches are built at
+    the first of them); the first descent and full redraws do not."""
+    goal = np.array([0.2, 1.0, -1.0, 0.5, 0.7])
+    whole = Toy(goal, [[0, 1, 2], [0, 3, 4]])
+    built: list[int] = []
+    seen: list[float] = []
+
+    def branches() -> list[Branch]:
+        built.append(1)
+        own = np.array([False, True, True])
+        return [
+            Branch(np.array([0, 1, 2]), own, lambda x: Reach(goal[[0, 1, 2]], 0.2, seen)),
+            Branch(np.array([0, 3, 4]), own, lambda x: Reach(goal[[0, 3, 4]], 0.2, seen)),
+        ]
+
+    x0 = np.array([0.2, 1.1, -1.1, 3.0, -3.0])  # the first branch reached, the second not
+    found = search(whole, x0, 5, RestartPolicy(seed=1), branches=branches)
+    assert found.best.converged and found.restarts == 1
+    np.testing.assert_array_equal(whole.starts[1], goal)  # placed, then the whole descends
+    assert built == [1] and seen == [0.2]
+    toy = Toy(goal, [[0, 1, 2], [0, 3, 4]])
+    assert search(toy, goal.copy(), 5, RestartPolicy(), branches=branches).restarts == 0
+    assert built == [1]  # a solve without a partial restart builds no branches
 
 
 # ------------------------------------------------------------------ both solvers

@@ -110,3 +110,29 @@ def test_scenario_obstacles_are_drawn() -> None:
         assert viewer.robot.geom_nodes[sc.model.mj.geom("post").id] == "/robot/world/post"
     finally:
         viewer.close()
+
+
+def test_a_hand_pressed_on_the_chest_comes_to_rest() -> None:
+    """Held on the chest, the arm rests: the step guard's re-solve only takes motion away
+    first (before that box, the elbow and wrist swung at their speed limit, one tick each
+    way: ~110 of 120 samples moving, every tick re-solved)."""
+    with DragApp(
+        "humanoid", ["right_hand", "pelvis", "head"], port=0, ghost=False, collision=SETTING,
+        rate=100,
+    ) as app:  # fmt: skip
+        app.set_costs("pelvis", 10.0, 10.0)
+        app.set_costs("head", 10.0, 10.0)
+        app.set_costs("right_hand", 1.0, 0.0)
+        app.start()
+        app.set_target("right_hand", FRONT)
+        _settle(app)
+        app.set_target("right_hand", CHEST)
+        _settle(app, hang_guard_s=2.0)  # the approach takes ~1 s
+        # Then 2 s of samples: the robot at rest moves less than 1e-5 rad between them.
+        moving, q, end = 0, app.q, time.perf_counter() + 2.0
+        while time.perf_counter() < end:
+            time.sleep(0.05)
+            q_now = app.q
+            moving += int(np.max(np.abs(q_now - q)) >= 1e-5)
+            q = q_now
+        assert moving <= 2, f"{moving} of ~40 samples 2 s after contact still moving"

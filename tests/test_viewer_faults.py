@@ -387,6 +387,8 @@ def test_garbage_gizmo_update_does_not_break_the_gizmo(app: DragApp) -> None:
         goal = home[:3, 3] + [0.0, 0.0, 0.3]
         c.drag("/targets/E1", goal, [1.0, 0.0, 0.0, 0.0])
         assert c.wait_for(lambda: np.allclose(app.targets["E1"][:3, 3], goal))
-    assert app.status == "ok" and app.step_errors == 0
+        # The drag's end is its own message, handled after the update that moved the target.
+        assert c.wait_for(lambda: app.status == "ok")
+    assert app.step_errors == 0
     app.reset_home()  # at rest again: the health check measures the loop, not the streaming
     assert_healthy(app)

@@ -1,6 +1,6 @@
 """The package's one ``.npz`` writer: ``np.savez``'s file (stored, not compressed), each member
-a whole array or :class:`Rows` written block by block, so a file written whole and one written
-chunk by chunk are the same bytes (but the zip entries' times).
+a whole array or a :class:`BlockArray` written block by block, so a file written whole and one
+written chunk by chunk are the same bytes (but the zip entries' times).
 
 Each member's ``.npy`` header has the version ``np.save`` picks for it: 1.0 when the header fits
 its 64 KiB length field, 2.0 past that (a structured dtype of thousands of fields); unlike
@@ -25,13 +25,13 @@ import numpy as np
 from treeik.atomic import atomic_path
 from treeik.errors import TreeikError
 
-__all__ = ["Rows", "save_npz", "write_npz"]
+__all__ = ["BlockArray", "save_npz", "write_npz"]
 
 _fmt = np.lib.format
 
 
 @dataclass(frozen=True)
-class Rows:
+class BlockArray:
     """An array written block by block (a streamed clip's chunks, a batch's result columns):
     its whole shape and dtype, and ``blocks()`` yielding its rows in order."""
 
@@ -56,17 +56,17 @@ def _write_header(out: BinaryIO, header: dict[str, Any]) -> None:
         ) from None
 
 
-def write_npz(fh: BinaryIO, members: Mapping[str, np.ndarray | Rows]) -> None:
+def write_npz(fh: BinaryIO, members: Mapping[str, np.ndarray | BlockArray]) -> None:
     """The bytes of ``np.savez(fh, **members)`` (stored, zip64 members), each member an array
-    or :class:`Rows`. Raises :class:`TreeikError` when a member's blocks do not fill its
+    or :class:`BlockArray`. Raises :class:`TreeikError` when a member's blocks do not fill its
     shape exactly."""
     with zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
         for name, value in members.items():
             fortran = False
-            if not isinstance(value, Rows):
+            if not isinstance(value, BlockArray):
                 a = np.asarray(value)
                 fortran = bool(a.flags.fnc)  # as np.save: Fortran order kept, data as stored
-                value = Rows(a.shape, a.dtype, lambda a=a, f=fortran: [a.T if f else a])
+                value = BlockArray(a.shape, a.dtype, lambda a=a, f=fortran: [a.T if f else a])
             dtype = np.dtype(value.dtype)
             if dtype.hasobject:
                 raise TreeikError(f"{name}.npy: object arrays are not written (pickles)")
@@ -86,7 +86,7 @@ def write_npz(fh: BinaryIO, members: Mapping[str, np.ndarray | Rows]) -> None:
                 )
 
 
-def save_npz(path: str | os.PathLike[str], members: Mapping[str, np.ndarray | Rows]) -> Path:
+def save_npz(path: str | os.PathLike[str], members: Mapping[str, np.ndarray | BlockArray]) -> Path:
     """:func:`write_npz` to ``path`` atomically (:mod:`treeik.atomic`): whole or absent."""
     path = Path(path)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:

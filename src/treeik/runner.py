@@ -48,6 +48,7 @@ from treeik import trajectories as tr
 from treeik.errors import ScenarioError
 from treeik.jsonio import dumps
 from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
+from treeik.npzio import save_npz
 from treeik.progress import progress_bar
 from treeik.scenario import Scenario, Tolerance, check_sample_count
 from treeik.solvers.base import Solver, Target, pose_errors
@@ -315,7 +316,7 @@ class RunResult:
         if self.collision_pairs is not None and self.collision_distance is not None:
             arrays["collision/pairs"] = np.array(self.collision_pairs.names)
             arrays["collision/distance"] = self.collision_distance
-        np.savez_compressed(written[1], **arrays)
+        save_npz(written[1], arrays)  # np.savez's file, whole or absent
         if plots:
             from treeik import plots as plotting
 

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
-from scipy.interpolate import BPoly
 
 from treeik.poe.core import exp3, log3
 
@@ -428,6 +427,8 @@ class ViaPoints(Trajectory):
             log3(self.key_R[j].T @ self.key_R[j + 1]) for j in range(len(self.key_R) - 1)
         ]
         self.velocities = self._via_velocities(stop_at_vias)
+        from scipy.interpolate import BPoly  # here: retargeting imports this module's smoothstep
+
         self._spline = BPoly.from_derivatives(
             self.times, np.stack([self.points, self.velocities, np.zeros_like(self.points)], 1)
         )

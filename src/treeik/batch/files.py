@@ -1,7 +1,8 @@
 """Atomic outputs and content hashes: what a batch writes is either whole or absent.
 
 The atomic writers are :mod:`treeik.atomic`'s (the package's one implementation: a temporary
-name in the same folder, fsync, rename), re-exported here with the batch's own helpers.
+name in the same folder, fsync, rename), re-exported here with the batch's own helpers; a
+batch's ``.npz`` files are :mod:`treeik.npzio`'s (:func:`~treeik.npzio.save_npz`).
 """
 
 from __future__ import annotations
@@ -12,15 +13,12 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-
 from treeik.atomic import atomic_path, make_temp_dir, remove_leftovers, replace_dir
 
 __all__ = [
     "atomic_path",
     "remove_leftovers",
     "replace_dir",
-    "savez_atomic",
     "sha256_bytes",
     "sha256_file",
     "write_bytes_atomic",
@@ -48,12 +46,6 @@ def sha256_file(path: str | os.PathLike[str], block: int = 1 << 20) -> str:
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
-
-
-def savez_atomic(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:
-    """``np.savez`` to ``path`` (which should end in ``.npz``), atomically."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
 
 
 def write_dir_atomic(path: str | os.PathLike[str], files: Mapping[str, bytes]) -> None:

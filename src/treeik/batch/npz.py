@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from treeik.errors import BatchError, TreeikError
-from treeik.npzio import Rows, save_npz
+from treeik.npzio import BlockArray, save_npz
 
 _fmt = np.lib.format
 #: What reading a damaged zip member raises (bad CRC, a corrupt deflate stream, a cut file).
@@ -156,7 +156,7 @@ def write_npz_streamed(
     ``arrays`` yields ``(name, shape, dtype, chunks)``; ``chunks()`` yields arrays whose rows
     concatenate to ``shape``. Only one chunk is in memory at a time.
     """
-    members = {name: Rows(shape, dtype, chunks) for name, shape, dtype, chunks in arrays}
+    members = {name: BlockArray(shape, dtype, chunks) for name, shape, dtype, chunks in arrays}
     try:
         save_npz(path, members)
     except TreeikError as exc:

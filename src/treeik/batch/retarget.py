@@ -228,6 +228,13 @@ class RetargetJob(Job):
         # matplotlib (0.8 s) when the clips get plots.
         qp_jit.warm_up()
         output = importlib.import_module("treeik.retarget.output")
+        # The readers and writers a clip imports on first use, so the first clip costs what the
+        # next do (tests/test_batch_retarget_fast.py).
+        from treeik.retarget.sources import suffixes
+
+        suffixes()  # imports every motion format's reader module
+        for name in ("bvh", "keypoints", "formats.treeik"):
+            importlib.import_module(f"treeik.retarget.{name}")
         if self.plots:
             output.pyplot()
         return _WorkerState(load_robot(self.robot))  # one model per worker, for every clip

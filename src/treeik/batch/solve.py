@@ -26,11 +26,12 @@ from typing import Any
 import numpy as np
 
 from treeik.batch.engine import EventHook, Executor, Summary, run_batch
-from treeik.batch.files import remove_leftovers, savez_atomic, sha256_bytes, sha256_file
+from treeik.batch.files import remove_leftovers, sha256_bytes, sha256_file
 from treeik.batch.jobs import Job, Task
 from treeik.batch.manifest import MANIFEST_NAME, Manifest
 from treeik.batch.npz import NpzRows, write_npz_streamed
 from treeik.errors import BatchError, SolverError, TargetError
+from treeik.npzio import save_npz
 from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT
 from treeik.solvers.registry import make_solver, solver_class
 
@@ -132,7 +133,7 @@ class SolveJob(Job):
         return self.part_path(task)
 
     def commit(self, task: Task, result: Any) -> None:
-        savez_atomic(self.part_path(task), result)
+        save_npz(self.part_path(task), result)
 
     def output_exists(self, task: Task) -> bool:
         return self.part_path(task).is_file()

@@ -20,9 +20,11 @@ load apart). Runs are interleaved, ``humanoids_runs``
 of each; rates are medians over runs, quality figures those of the last run (deterministic).
 
 Targets (issue 23 item 3) are judged on every row: non-penetration >= 99.5 %, non-floating
->= 99 %, non-skating >= 95 %, feasibility >= 99 %, self-penetration 0 frames, chatter
-<= 0.2 %, limb angle mean <= 8°, joint limits never left; and item 4's speed: treeik with
-collision on >= 8x the GMR-style loop (a timing: a miss carries the host's load).
+>= 99 %, non-skating >= 95 %, feasibility >= 99 %, self-penetration 0 frames (on the
+collision-on rows only: keeping the geoms apart is the collision limit's job, so a
+collision-off row's figure is shown unjudged), chatter <= 0.2 %, limb angle mean <= 8°, joint
+limits never left; and item 4's speed: treeik with collision on >= 8x the GMR-style loop (a
+timing: a miss carries the host's load).
 """
 
 from __future__ import annotations
@@ -76,6 +78,9 @@ def meets(value: float, bound: float, at_least: bool) -> bool:
     """Whether ``value`` meets its bound."""
     return value >= bound if at_least else value <= bound
 
+
+#: Targets judged on the collision-on rows only (a collision-off row's figure is shown unjudged).
+COLLISION_ON_ONLY = frozenset({"self_penetration"})
 
 #: Issue 23 item 4: treeik with collision on, at least this many times the GMR-style loop.
 TARGET_GMR_RATIO = 8.0
@@ -310,16 +315,22 @@ def judge_row(row: dict[str, Any]) -> dict[str, bool | None]:
     hits: dict[str, bool | None] = {}
     for key, (metric, _, bound, at_least) in QUALITY_TARGETS.items():
         v = row.get(metric)
-        hits[key] = None if v is None else meets(v, bound, at_least)
+        hits[key] = None if v is None or not is_judged(key, row) else meets(v, bound, at_least)
     return hits
 
 
+def is_judged(key: str, row: dict[str, Any]) -> bool:
+    """Whether target ``key`` is judged on ``row`` (:data:`COLLISION_ON_ONLY`)."""
+    return key not in COLLISION_ON_ONLY or bool(row.get("collision"))
+
+
 def judge_humanoids(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Issue 23's targets over the rows: each hit only if every row with a figure hits; the
-    worst figure and the rows that miss (``misses``: "robot (map map, collision): figure")."""
+    """Issue 23's targets over the rows: each hit only if every row judged with a figure hits
+    (self-penetration: the collision-on rows); the worst figure and the rows that miss
+    (``misses``: "robot (map map, collision): figure")."""
     out: dict[str, Any] = {}
     for key, (metric, goal, bound, at_least) in QUALITY_TARGETS.items():
-        vals = [(r[metric], r) for r in rows if r.get(metric) is not None]
+        vals = [(r[metric], r) for r in rows if r.get(metric) is not None and is_judged(key, r)]
         worst = (min if at_least else max)((v for v, _ in vals), default=None)
         miss = [(v, r) for v, r in vals if not meets(v, bound, at_least)]
         out[key] = {

@@ -13,6 +13,11 @@ the root to the contact keypoints), so strides match the robot's legs. Where the
 joint between the two points (pelvis → hip, chest → shoulder) the child follows the robot's own
 bone instead, turned by the source's rotation of the parent joint (relative to the rest
 alignment below): a robot cannot bend where it has no joint, so the target does not either.
+A limb's root off a trunk keypoint whose orientation the rest alignment determines (a hip off
+the pelvis, a shoulder off the chest, with joints between them) keeps the robot's own bone too,
+swung as the source's bone swings in the parent's frame (:func:`_limb_root`). Knee targets
+re-solved on the robot's leg reach at most a knee bent :data:`KNEE_MIN_FLEX`
+(:func:`leg_reach`, :func:`steady_bend`).
 A source without a hierarchy (a keypoint file without ``parents``) is scaled as a whole by the
 ratio of heights (the vertical extent of the mapped points: the robot's rest pose against the
 first frame).
@@ -43,9 +48,23 @@ from treeik.model import RobotModel, frame_pose
 from treeik.retarget.mapping import RetargetMap, point_site
 from treeik.retarget.motion import Motion, quat_to_matrices
 
-__all__ = ["Alignment", "align", "keypoint_tree", "quat_to_matrices", "robot_points"]
+__all__ = [
+    "Alignment",
+    "align",
+    "keypoint_tree",
+    "leg_reach",
+    "quat_to_matrices",
+    "robot_points",
+    "steady_bend",
+]
 
 _EPS = 1e-9  # [m]: bones shorter than this have no direction
+#: [rad]: a knee target is never straighter than this (:func:`leg_reach`); the reach is eased
+#: toward it from KNEE_EASE_FLEX on.
+KNEE_MIN_FLEX = np.radians(8.0)
+KNEE_EASE_FLEX = np.radians(25.0)
+#: Share of the thigh below which a knee's bend direction is held (:func:`steady_bend`).
+BEND_HOLD_SHARE = 0.1
 
 
 @dataclass(frozen=True)
@@ -207,21 +226,80 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
     rigid = _rigid_pairs(robot, frames, parents, q_rest)
     src = motion.positions[:, joints]  # (T, K, 3)
     out = np.empty_like(src)
+    has_child = np.isin(np.arange(K), parents)
     for i in range(K):  # parents first: keypoints follow the joints' hierarchy order
         p = parents[i]
         if p < 0:
             out[:, i] = root_scale * src[:, i]
-        elif R_src is not None and rigid[i]:
-            # Both robot points on one rigid body (pelvis → hip, chest → shoulder): the robot's
-            # own bone, carried by the source's rotation of the parent.
+        elif R_src is not None and (rigid[i] or _limb_root(i, p, determined, has_child)):
+            # The robot's own bone, carried by the source's rotation of the parent: both robot
+            # points on one rigid body (pelvis → hip, chest → shoulder); or a limb's root off
+            # the trunk, swung as the source's bone swings in the parent's frame (a shrug).
             v = Q[p].T @ (rest_pts[i] - rest_pts[p])
-            out[:, i] = out[:, p] + R_src[:, p] @ v
+            if rigid[i]:
+                out[:, i] = out[:, p] + R_src[:, p] @ v
+            else:
+                rest_dir = _path_vector(motion, joints[p], joints[i])
+                now = np.einsum("tji,tj->ti", R_src[:, p], src[:, i] - src[:, p])
+                out[:, i] = out[:, p] + np.einsum(
+                    "tij,tjk,k->ti", R_src[:, p], _swings(rest_dir, now), v
+                )
         else:
             out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
 
     return Alignment(
         out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined
     )
+
+
+def _limb_root(i: int, p: int, determined: np.ndarray, has_child: np.ndarray) -> bool:
+    """Whether keypoint ``i`` starts a limb off the trunk: a hip or shoulder, whose parent's
+    orientation the rest alignment determines (pelvis, chest) and which has a limb below it.
+
+    The source's bone to it runs between other landmarks than the robot's (CMU's ``Spine1`` is
+    mid-chest, the automatic map's chest the shoulder line's centre; a human's hips are
+    narrower than most robots'): the source's direction at the robot's length put a G1's
+    shoulder targets 6 cm above its shoulders and its hips inside its own, and every limb below
+    them hung off a point the robot's trunk cannot reach: its thighs, upper arms and forearms
+    12-16 degrees off the source's, its ankles rolled onto their stops.
+    """
+    return bool(determined[p] and not determined[i] and has_child[i])
+
+
+def _swings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)``: the smallest rotation taking ``a`` ``(3,)`` onto each row of ``b``
+    ``(T, 3)`` (:func:`_swing` for every row at once; the identity where a row has no
+    direction)."""
+    out = np.tile(np.eye(3), (b.shape[0], 1, 1))
+    u = _unit(a)
+    n = np.linalg.norm(b, axis=-1)
+    ok = n > _EPS
+    if u is None or not ok.any():
+        return out
+    w = b[ok] / n[ok, None]
+    v = np.cross(u, w)
+    c = w @ u
+    s2 = np.einsum("ti,ti->t", v, v)
+    K = np.zeros((v.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    turn = np.eye(3) + K + K @ K * ((1 - c) / np.maximum(s2, 1e-300))[:, None, None]
+    turn[(s2 < 1e-24) & (c > 0)] = np.eye(3)  # parallel (a bone without a joint: the hips')
+    opposite = (s2 < 1e-24) & (c <= 0)
+    for t in np.flatnonzero(opposite):
+        turn[t] = _swing(u, w[t])
+    out[ok] = turn
+    return out
+
+
+def _path_vector(motion: Motion, j: int, c: int) -> np.ndarray:
+    """The source's rest vector from joint ``j`` to its descendant ``c``, in ``j``'s frame
+    (every joint frame is the identity in the rest pose: the offsets summed)."""
+    total = np.zeros(3)
+    while c != j:
+        total += motion.offsets[c]
+        c = motion.parents[c]
+    return total
 
 
 def _rigid_pairs(
@@ -330,3 +408,44 @@ def _rest_alignment(
         else:
             Q[i] = base
     return Q, determined
+
+
+def _reach_at(flex: float, L1: float, L2: float) -> float:
+    """Hip-to-ankle distance of a leg of thigh ``L1`` and shin ``L2`` [m] bent by ``flex``."""
+    return float(np.sqrt(L1 * L1 + L2 * L2 + 2 * L1 * L2 * np.cos(flex)))
+
+
+def leg_reach(d: np.ndarray, L1: float, L2: float) -> np.ndarray:
+    """The hip-to-ankle distances ``d`` [m] a knee target is solved for: within the leg's
+    reach, and eased (C¹, tanh) toward the reach at :data:`KNEE_MIN_FLEX` instead of clipped
+    at the straight leg.
+
+    An ankle target past the leg's reach (planted, or lifted by a sole pass, farther from the
+    hip than the leg is long) put the knee on the hip-ankle line, and near it the knee's
+    offset grows as the square root of the reach left: the bundled humanoid's knee targets
+    jumped at 380-510 m/s² on the hop clip (a hip's 24) and the hips' yaw, the knees and the
+    ankles' roll reversed above 5 rad/s there. A straight knee is also on its stop.
+    """
+    near, far = _reach_at(KNEE_EASE_FLEX, L1, L2), _reach_at(KNEE_MIN_FLEX, L1, L2)
+    d = np.maximum(np.asarray(d, float), abs(L1 - L2) + 1e-9)
+    eased = near + (far - near) * np.tanh((d - near) / (far - near))
+    return np.where(d > near, eased, d)
+
+
+def steady_bend(w: np.ndarray, u: np.ndarray, L1: float, forward: np.ndarray | None) -> np.ndarray:
+    """Bend directions ``(T, 3)`` of a knee: ``w``, the scaled knee's offset from the hip, made
+    normal to the unit hip-ankle lines ``u``; where that is shorter than BEND_HOLD_SHARE of the
+    thigh ``L1`` [m] (a straight source leg: its direction is noise), made up to that length
+    along ``forward`` ``(T, 3)`` (the foot's, ankle to toe: a knee bends over the toes), normal
+    to ``u`` too. Frame by frame, so a chunk of a clip gets the clip's directions.
+
+    A knee that :func:`leg_reach` bends where the source's leg is straight otherwise swung
+    sideways with the noise (knee targets at 1,300 m/s², turning the hip's yaw).
+    """
+    w = np.asarray(w, float) - np.sum(w * u, axis=-1)[:, None] * u
+    if forward is None:
+        return w
+    f = forward - np.sum(forward * u, axis=-1)[:, None] * u
+    f /= np.maximum(np.linalg.norm(f, axis=-1), 1e-12)[:, None]
+    short = np.maximum(BEND_HOLD_SHARE * L1 - np.linalg.norm(w, axis=-1), 0.0)
+    return w + short[:, None] * f

@@ -20,6 +20,12 @@ And inside each contact of a foot, its targets move back horizontally by the dis
 lowest point has slid since the contact began (:func:`sole_slide`): the sole's own point is
 held, not the keypoint above it, so a foot rolling onto its toe or turning on it pivots about
 the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
+The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
+lift-off while the sole is within the skating band and slower than :data:`HOLD_SPEED_MAX`: a
+sole skimming the floor there skates as much as one sliding while down. Two feet whose geoms
+come closer than :data:`FEET_GAP_M` are moved apart (:func:`feet_apart`), each held at its
+shift through its contacts: with the collision limit on, the limit would push a planted foot
+along the floor instead.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -30,13 +36,25 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
-from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, floor_heights
+from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
 from treeik.trajectories import smoothstep
 
-__all__ = ["LIFT_SMOOTH_S", "SWING_CLEARANCE_M", "SWING_SPEED", "sole_lift", "sole_slide"]
+__all__ = [
+    "BAND_HOLD_S",
+    "FEET_GAP_M",
+    "HOLD_SPEED_MAX",
+    "LIFT_SMOOTH_S",
+    "SWING_CLEARANCE_M",
+    "SWING_SPEED",
+    "feet_apart",
+    "sole_corrections",
+    "sole_lift",
+    "sole_slide",
+]
 
 #: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
 #: (5 mm above the skating band of the figures, :data:`~treeik.retarget.quality.SKATING_HEIGHT_M`).
@@ -59,6 +77,20 @@ SLIDE_FADE = 2
 #: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
 #: the gain in non-skating).
 SLIDE_MAX_M = 0.08
+#: [m]/[s]: a sole in the band faster than this is not held (a foot pulled back from
+#: that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid 4 frames
+#: of knee chatter, 0.6 m/s three generated humanoids 3-6).
+HOLD_SPEED_MAX = 0.25
+#: [s]: a contact's hold reaches this far into the frames before touchdown and after lift-off
+#: where the sole is within the skating band (2 frames at 120 Hz, the skims of the hop clip;
+#: 6 frames raised the bundled humanoid's hip chatter from 18 to 26 frames).
+BAND_HOLD_S = 0.02
+#: [m]: the gap kept between the two feet's geoms: where the source's feet come closer than
+#: the robot's can, the collision limit pushes a planted foot along the floor instead (the
+#: bundled humanoid's hop landings, feet together: 60 skating foot-frames).
+FEET_GAP_M = 0.02
+#: [m]: feet whose lowest points are farther apart than this horizontally are not measured.
+FEET_NEAR_M = 0.3
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
 
@@ -97,6 +129,7 @@ def sole_lift(
     frames: Sequence[str],
     is_contact: np.ndarray,
     contacts: np.ndarray,
+    fh: FloorHeights | None = None,
 ) -> np.ndarray:
     """``(T, K)`` how much to lift each keypoint's target [m] (module docstring; 0 for keypoints
     that are not contact keypoints).
@@ -108,10 +141,11 @@ def sole_lift(
         frames: ``(K,)`` robot frame of each keypoint.
         is_contact: ``(K,)`` contact (foot) keypoints.
         contacts: ``(T, K)`` the detected contacts.
+        fh: the clip's :func:`~treeik.retarget.quality.floor_heights`, if already read.
     """
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K))
-    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    fh = floor_heights(robot, qpos, fps, frames, is_contact) if fh is None else fh
     n = max(1, round(LIFT_SMOOTH_S * fps))
     for f, kp in enumerate(fh.foot_keypoints):
         h = fh.foot_lowest[:, f, 2]
@@ -138,28 +172,39 @@ def sole_slide(
     frames: Sequence[str],
     is_contact: np.ndarray,
     contacts: np.ndarray,
+    fh: FloorHeights | None = None,
 ) -> np.ndarray:
     """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
     each contact of its foot, back by the distance the foot's lowest point has slid since the
     contact began (carried by its geom, while within the skating band of the floor; at most
     :data:`SLIDE_MAX_M`), so the sole's own point stays where it is while the foot rolls or
     turns about it; after the contact the shift fades out over :data:`SLIDE_FADE` times
-    :data:`LIFT_SMOOTH_S` (a smoothstep)."""
+    :data:`LIFT_SMOOTH_S` (a smoothstep); ``fh`` as for :func:`sole_lift`."""
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K, 2))
-    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    fh = floor_heights(robot, qpos, fps, frames, is_contact) if fh is None else fh
     if fh.foot_step is None:
         return out
     n = max(1, round(LIFT_SMOOTH_S * fps))
+    edge = round(BAND_HOLD_S * fps)
     for f, kp in enumerate(fh.foot_keypoints):
         h = fh.foot_lowest[:, f, 2]
         if not np.isfinite(h).all():
             continue
         down = contacts[:, kp].any(axis=1)
-        step = np.where((h <= SKATING_HEIGHT_M)[:, None], fh.foot_step[:, f], 0.0)
+        band = h <= SKATING_HEIGHT_M
+        held = band & (fh.foot_speed[:, f] < HOLD_SPEED_MAX)
+        step = np.where(band[:, None], fh.foot_step[:, f], 0.0)
         shift = np.zeros((T, 2))
         d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
-        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+        for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+            # Held from the frames in the band before touchdown to those after lift-off (at
+            # most BAND_HOLD_S each side, not into the next contact): a sole skimming the
+            # floor there skates as much as one sliding while down.
+            nxt = starts[i + 1] - 1 if i + 1 < len(starts) else T - 1
+            a = _band_edge(held, a, -1, max(a - edge, ends[i - 1] if i else 0))
+            b = _band_edge(held, b - 1, 1, min(b - 1 + edge, nxt)) + 1
             shift[a:b] = -np.cumsum(step[a:b], axis=0)
             size = np.linalg.norm(shift[a:b], axis=-1, keepdims=True)
             shift[a:b] *= np.minimum(1.0, SLIDE_MAX_M / np.maximum(size, 1e-12))
@@ -168,3 +213,99 @@ def sole_slide(
             shift[b:hi] = shift[b - 1] * fade[:, None]
         out[:, kp] = shift[:, None]
     return out
+
+
+def _band_edge(band: np.ndarray, t: int, direction: int, stop: int) -> int:
+    """From frame ``t`` on in ``direction`` (±1), the last frame up to ``stop`` reached through
+    frames in the band (``t`` itself if the next one is not)."""
+    while t != stop and band[t + direction]:
+        t += direction
+    return t
+
+
+def sole_corrections(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
+    floor heights read once (arguments as theirs)."""
+    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    args = (robot, qpos, fps, frames, is_contact, contacts)
+    shift = sole_slide(*args, fh=fh)
+    down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
+    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1))
+    for f, kp in enumerate(fh.foot_keypoints):
+        shift[:, kp] += spread[:, f, None]
+    return sole_lift(*args, fh=fh), shift
+
+
+def feet_apart(
+    robot: RobotModel, qpos: np.ndarray, fps: float, fh: FloorHeights, down: np.ndarray
+) -> np.ndarray:
+    """``(T, F, 2)`` how far to move each of two feet horizontally [m]: apart, each by half of
+    what their geoms lack of :data:`FEET_GAP_M` (read from ``qpos`` ``(T, nq)``), along the line
+    between the feet's top bodies, spread over :data:`LIFT_SMOOTH_S` like a lift. Inside each
+    contact of a foot (``down`` ``(T, F)``) its shift is held at its largest there, blended to
+    and from it over :data:`SLIDE_FADE` times :data:`LIFT_SMOOTH_S` in the air: a planted foot
+    is moved before its touchdown, not while it stands. Zeros for a robot without exactly two
+    feet with geoms, or judged on all its geoms (none collide: no collision limit pushes its
+    feet; on the generated humanoids moving them added 3 frames of chatter)."""
+    T, F = qpos.shape[0], len(fh.feet)
+    out = np.zeros((T, F, 2))
+    mj = robot.mj
+    tops = [mj.body(name).id for name in fh.feet]
+    geoms = [[int(g) for g in fh.geoms if _in_subtree(mj, int(mj.geom_bodyid[g]), t)] for t in tops]
+    if F != 2 or not all(geoms) or fh.geom_set != "collision":
+        return out  # geoms that cannot collide: no limit pushes them apart
+    d = mujoco.MjData(mj)
+    lack = np.zeros(T)
+    apart = np.linalg.norm(fh.foot_lowest[:, 0, :2] - fh.foot_lowest[:, 1, :2], axis=-1)
+    for t in np.flatnonzero(apart < FEET_NEAR_M):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(mj, d)
+        gap = min(
+            mujoco.mj_geomDistance(mj, d, a, b, FEET_GAP_M, None)
+            for a in geoms[0]
+            for b in geoms[1]
+        )
+        lack[t] = max(0.0, FEET_GAP_M - gap)
+    half = _spread(0.5 * lack, max(1, round(LIFT_SMOOTH_S * fps)))
+    for t in np.flatnonzero(half > 0):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(mj, d)
+        u = d.xpos[tops[1], :2] - d.xpos[tops[0], :2]
+        u /= max(float(np.linalg.norm(u)), 1e-9)
+        out[t, 0], out[t, 1] = -half[t] * u, half[t] * u
+    m = SLIDE_FADE * max(1, round(LIFT_SMOOTH_S * fps))
+    for f in range(F):
+        _held_in_contacts(out[:, f], down[:, f], m)
+    return out
+
+
+def _held_in_contacts(v: np.ndarray, down: np.ndarray, m: int) -> None:
+    """``v`` ``(T, 2)`` held inside each run of ``down`` at its largest there, blended to and
+    from that over ``m`` frames either side (in place)."""
+    T = v.shape[0]
+    d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
+    w = smoothstep(np.arange(1, m + 1) / (m + 1))  # 0 -> 1 toward the contact
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        size = np.linalg.norm(v[a:b], axis=-1)
+        if not size.any():
+            continue
+        c = v[a + int(np.argmax(size))].copy()
+        v[a:b] = c
+        lo, hi = max(0, a - m), min(T, b + m)
+        v[lo:a] += (c - v[lo:a]) * w[m - (a - lo) :, None]
+        v[b:hi] += (c - v[b:hi]) * w[::-1][: hi - b, None]
+
+
+def _in_subtree(mj: mujoco.MjModel, body: int, top: int) -> bool:
+    while body > 0:
+        if body == top:
+            return True
+        body = int(mj.body_parentid[body])
+    return False

@@ -34,14 +34,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel, wxyz_to_rotation
-from treeik.retarget.quality import compute_quality
+from treeik.model import RobotModel
+from treeik.retarget.quality import ClipPoses, clip_poses, compute_quality
+from treeik.rotations import quat_to_matrix
 from treeik.solvers.collision import CollisionPairs, pair_distances
 
 __all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
 
 LIMIT_TOL = 1e-9  # [rad] or [m]
 SPEED_TOL = 1e-3  # relative
+ROUNDING_M = 1e-9  # [m] a distance bound's allowance for rounding (:class:`_NearPairs`)
 
 
 def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
@@ -52,11 +54,13 @@ def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
     base at its limit reads up to √3 times over).
     """
     v = np.zeros((max(0, qpos.shape[0] - 1), model.nv))
-    free = [(j.qpos_adr, j.dof_adr) for j in model.joints if j.type == "free"]
     for t in range(v.shape[0]):
         mujoco.mj_differentiatePos(model.mj, v[t], 1.0 / fps, qpos[t], qpos[t + 1])
-        for qa, da in free:
-            v[t, da : da + 3] = wxyz_to_rotation(qpos[t, qa + 3 : qa + 7]).T @ v[t, da : da + 3]
+    for j in model.joints:
+        if j.type == "free" and v.shape[0]:  # every frame's base turn at once (1e-15 of one)
+            qa, da = j.qpos_adr, j.dof_adr
+            R = quat_to_matrix(qpos[:-1, qa + 3 : qa + 7])
+            v[:, da : da + 3] = np.einsum("tji,tj->ti", R, v[:, da : da + 3])
     return v
 
 
@@ -67,6 +71,118 @@ def _hinge_dofs(model: RobotModel) -> np.ndarray:
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
+
+
+class _NearPairs:
+    """Which pairs may be closer than a distance at a frame, from a bound that never exceeds a
+    pair's signed distance: each geom lies inside a capsule (a segment and a radius about it:
+    a sphere's, capsule's or cylinder's own; a box's or ellipsoid's along its longest axis; a
+    mesh's bounding sphere, ``geom_rbound``), so a pair is at least as far apart as its two
+    capsules (negative once they overlap, as a penetration's signed distance is). The pairs'
+    minimum over the clip then needs the exact distance (``mj_geomDistance``) only of the
+    pair-frames whose bound is below the minimum: the same minimum, bit for bit, from a few
+    pair-frames instead of all (99 pairs x 1,201 frames cost a 10 s clip's metrics
+    66 ms). The bound is lowered by :data:`ROUNDING_M` (two spheres' exact distance came out
+    1e-17 m below it). A plane (no bound) is always measured.
+    """
+
+    def __init__(self, mj: mujoco.MjModel, pairs: list[tuple[int, int]]):
+        self.pairs = pairs
+        ab = np.array(pairs, dtype=int).reshape(-1, 2)
+        self.a, self.b = ab[:, 0], ab[:, 1]
+        kind, size = mj.geom_type, mj.geom_size
+        self.axis = np.zeros(mj.ngeom, dtype=int)  # the segment's local axis
+        self.half = np.zeros(mj.ngeom)  # its half-length [m]
+        self.radius = mj.geom_rbound.copy()  # [m]
+        for g in range(mj.ngeom):
+            k, sz = int(kind[g]), size[g]
+            if k == _SPHERE:
+                self.radius[g] = sz[0]
+            elif k in (_CAPSULE, _CYLINDER):  # a cylinder lies inside its capsule
+                self.axis[g], self.half[g], self.radius[g] = 2, sz[1], sz[0]
+            elif k in (_BOX, _ELLIPSOID):
+                i = int(np.argmax(sz))
+                rest = np.delete(sz, i)
+                self.axis[g], self.half[g] = i, sz[i]
+                self.radius[g] = float(np.hypot(*rest) if k == _BOX else rest.max())
+        self.rbound = mj.geom_rbound[self.a] + mj.geom_rbound[self.b]  # (P,) [m]
+        plane = (kind[self.a] == _PLANE) | (kind[self.b] == _PLANE)
+        self.always = np.where(plane, -np.inf, 0.0)
+
+    def spheres(self, geom_xpos: np.ndarray) -> np.ndarray:
+        """``(T, P)`` the pairs' bounding spheres' gaps [m] (a looser bound, cheap) at geom
+        positions ``(T, ngeom, 3)`` [m]."""
+        gap = np.linalg.norm(geom_xpos[:, self.a] - geom_xpos[:, self.b], axis=-1)
+        return gap - self.rbound - ROUNDING_M + self.always
+
+    def bound(self, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``(n,)`` the bound [m] of pairs ``p`` at frames ``t`` (``(n,)`` each), from geom poses
+        ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher."""
+        # Each geom's segment half-vector at every frame: column ``axis`` of its rotation.
+        G = np.arange(xpos.shape[1])
+        cols = xmat.reshape(*xmat.shape[:2], 3, 3)[:, G, :, self.axis]  # (ngeom, T, 3)
+        half = cols * self.half[:, None, None]
+        ends = []
+        for g in (self.a[p], self.b[p]):
+            ends += [xpos[t, g], half[g, t]]
+        caps = _segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
+        sphere = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1) - self.rbound[p]
+        return np.maximum(caps, sphere) - ROUNDING_M + self.always[p]
+
+    def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
+        """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
+        (``poses``: its :func:`~treeik.retarget.quality.clip_poses`): the pair-frame of the
+        smallest sphere bound measured first, its distance an upper bound of the minimum; the
+        pair-frames whose spheres are closer than that then in the order of their capsules'
+        bound, until the next bound is no lower than the minimum so far."""
+        x, R = poses.geom_xpos, poses.geom_xmat
+        spheres = self.spheres(x)
+        if not spheres.size:
+            return math.inf
+        data, at = mujoco.MjData(robot.mj), [-1]
+
+        def exact(t: int, p: int) -> float:
+            if at[0] != t:  # one kinematics per frame measured
+                data.qpos[:] = qpos[t]
+                mujoco.mj_kinematics(robot.mj, data)
+                at[0] = t
+            return float(pair_distances(robot, data, [self.pairs[p]])[0])
+
+        t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
+        best = exact(int(t0), int(p0))
+        t, p = np.nonzero(spheres < best)
+        bound = self.bound(x, R, t, p)
+        for k in np.argsort(bound, kind="stable"):
+            if bound[k] >= best:
+                break
+            best = min(best, exact(int(t[k]), int(p[k])))
+        return best
+
+
+_G = mujoco.mjtGeom
+_PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
+_CYLINDER, _BOX, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_ELLIPSOID)
+
+
+def _segments_gap(c1: np.ndarray, h1: np.ndarray, c2: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """``(...)`` distance [m] between segments ``c ± h`` (centres and half-vectors ``(..., 3)``):
+    the closest points' parameters clamped to the segments (Ericson, *Real-Time Collision
+    Detection*, 5.1.9), a segment of length 0 a point."""
+    d1, d2, r = 2.0 * h1, 2.0 * h2, (c1 - h1) - (c2 - h2)
+    a, e = (d1 * d1).sum(-1), (d2 * d2).sum(-1)
+    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
+    tiny = 1e-18
+    denom = a * e - b * b
+    s = np.where(denom > tiny, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
+    t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
+    # t outside [0, 1]: clamp it and take s again for that end of the second segment.
+    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
+    s = np.where(e > tiny, s, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0))  # a point second
+    s = np.where(a > tiny, s, 0.0)  # a point first
+    t = np.clip(t, 0.0, 1.0)
+    gap = r + d1 * s[..., None] - d2 * t[..., None]
+    return np.sqrt((gap * gap).sum(-1))
 
 
 def _f(x: float) -> float:
@@ -116,28 +232,15 @@ def compute_metrics(
     frames, names, targeted = aims.frames, aims.names, aims.targeted
     targets, scaled, contacts = aims.targets, aims.scaled, aims.contacts
     is_contact, heights, source = aims.is_contact, aims.heights, aims.source
-    mj = robot.mj
-    data = mujoco.MjData(mj)
     T, K = targets.shape[:2]
-    fr = [robot.frame(f) for f in frames]
+    poses = clip_poses(robot, qpos)  # one kinematics pass, shared with compute_quality
+    where = {"site": poses.site_xpos, "body": poses.body_xpos, "geom": poses.geom_xpos}
     points = np.empty((T, K, 3))
+    for i, f in enumerate(robot.frame(f) for f in frames):
+        points[:, i] = where[f.kind][:, f.id]
     min_dist = math.inf
-    # The keypoints by kind (one array copy per kind and frame, not one lookup per keypoint).
-    xpos = {"site": "site_xpos", "body": "xpos", "geom": "geom_xpos"}
-    groups = [
-        (np.array([i for i, f in enumerate(fr) if f.kind == kind]),
-         np.array([f.id for f in fr if f.kind == kind]), attr)
-        for kind, attr in xpos.items() if any(f.kind == kind for f in fr)
-    ]  # fmt: skip
-    for t in range(T):
-        data.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(mj, data)
-        for cols, ids, attr in groups:
-            points[t, cols] = getattr(data, attr)[ids]
-        if collision_pairs is not None:
-            min_dist = min(
-                min_dist, float(pair_distances(robot, data, collision_pairs.pairs).min())
-            )
+    if collision_pairs is not None:
+        min_dist = _NearPairs(robot.mj, collision_pairs.pairs).minimum(robot, qpos, poses)
     err = np.linalg.norm(points - targets, axis=-1)[:, targeted]
     err_scaled = np.linalg.norm(points - scaled, axis=-1)[:, targeted]
     aimed = [n for n, on in zip(names, targeted, strict=False) if on]
@@ -204,6 +307,7 @@ def compute_metrics(
         compute_quality(
             robot, qpos, fps, frames=frames, names=names, is_contact=is_contact,
             contacts=contacts, points=points, source=scaled if source is None else source,
+            poses=poses,
         )
     )  # fmt: skip
     out["_points"] = points

@@ -30,18 +30,13 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel, load_model, rotation_to_wxyz, wxyz_to_rotation
+from treeik.model import RobotModel, load_model
 from treeik.progress import progress_bar
+from treeik.retarget import sole_windows
 from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
-from treeik.retarget.contacts import (
-    detect,
-    ground_shift,
-    plant,
-    planted_heights,
-    ramp,
-)
-from treeik.retarget.feet import sole_lift, sole_slide
+from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
+from treeik.retarget.feet import sole_corrections
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -53,9 +48,15 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.rotations import matrix_to_quat_each
+from treeik.retarget.targets import (
+    TargetStream,
+    bend_knee,
+    dof_speed_limits,
+    level_planted,
+    rest_q,
+)
 from treeik.runner import PROGRESS_AFTER_S
-from treeik.solvers.base import IKResult, PoseTrack, Target, pose_track, validate_target
+from treeik.solvers.base import IKResult, PoseTrack
 from treeik.solvers.qp import QPSolver
 
 __all__ = [
@@ -206,27 +207,6 @@ def calibration_from_jumps(jump: np.ndarray, fps: float) -> int:
     return int(big[-1]) + 1 if big.size else 0
 
 
-def _rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
-    """The map's rest pose within the joint ranges, its floating base turned so the map's
-    ``up`` is +z (a model drawn y-up stands on the clip's floor like any other)."""
-    q = robot.qpos0 if m.rest == "qpos0" else robot.keyframe(m.rest)
-    lo, hi = robot.lower_upper()
-    q = np.clip(q, lo, hi)
-    up = np.asarray(m.up, float)
-    free = [j for j in robot.joints if j.type == "free"]
-    if free and up[2] < 1.0 - 1e-9:
-        a = free[0].qpos_adr
-        axis = np.cross(up, [0.0, 0.0, 1.0])
-        sin, cos = float(np.linalg.norm(axis)), float(up[2])
-        axis = axis / sin if sin > 1e-12 else np.array([1.0, 0.0, 0.0])
-        half = 0.5 * math.atan2(sin, cos)
-        R = wxyz_to_rotation(np.array([math.cos(half), *(math.sin(half) * axis)]))  # up -> z
-        q[a : a + 3] = R @ q[a : a + 3]
-        quat = rotation_to_wxyz(R @ wxyz_to_rotation(q[a + 3 : a + 7]))
-        q[a + 3 : a + 7] = quat / np.linalg.norm(quat)
-    return q
-
-
 def retarget(
     motion: Motion,
     model: RobotModel | str | Path,
@@ -265,7 +245,7 @@ def retarget(
     robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     s = resolve_collision(s, robot)
     clip = _prepare(motion, m, robot, s)
-    solver = _new_solver(robot, m, motion.fps, clip.q_rest, s)
+    solver = new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, m, clip, s, motion, progress)
     return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
 
@@ -299,7 +279,7 @@ class _Prepared:
     flags: np.ndarray  # (T, K) contacts
     heights: np.ndarray  # (K,) planted heights
     is_contact: np.ndarray  # (K,)
-    targets: _TargetStream
+    targets: TargetStream
     boost: np.ndarray  # (T, K) position cost factors
     lead: list[int]  # the first contact keypoint of each leg (an ankle)
 
@@ -308,7 +288,7 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
     """Scale and align, ground, detect and plant contacts, and the orientation targets."""
     contact = s.contacts
     assert contact is not None  # the settings' default
-    q_rest = _rest_q(robot, m)
+    q_rest = rest_q(robot, m)
     al = align(motion, m, robot, q_rest)
     frames = point_frames(m)
     K = len(frames)
@@ -333,7 +313,7 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
         for c in lead:  # the knee above a moved ankle, back onto the robot's leg
-            _bend_knee(positions, scaled, al.parents, c)
+            bend_knee(positions, scaled, al.parents, c)
 
     # Orientation targets: where the source's rotations are meaningful (determined by the
     # rest alignment) and on planted feet (level, turned to the heading of their points).
@@ -345,7 +325,7 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
         rotations[:, use] = al.rotations[:, use]
         oriented[:, use] = 1.0
     blend = max(1, round(contact.blend_s * fps))
-    _level_planted(
+    level_planted(
         m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants, blend
     )
     # The stance cost fades in and out with the contact, so the QP's balance does not jump.
@@ -353,7 +333,7 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
     for i in np.flatnonzero(is_contact):
         boost[:, i] += (s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
 
-    targets = _TargetStream(robot, m, frames, positions, rotations, oriented, boost)
+    targets = TargetStream(robot, m, frames, positions, rotations, oriented, boost)
     lead = lead if is_contact.any() else []
     return _Prepared(q_rest, al, frames, positions, scaled, rotations, oriented, flags, heights,
                      is_contact, targets, boost, lead)  # fmt: skip
@@ -381,53 +361,58 @@ def _track(
 ) -> _Run:
     """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then, ``sole_passes``
     times, the foot targets corrected from the feet's geoms (:mod:`treeik.retarget.feet`) and
-    the clip solved again (``clip``'s positions and targets become the last pass's)."""
+    the frames they move solved again (:mod:`treeik.retarget.sole_windows`; ``clip``'s
+    positions and targets become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
-    qpos = np.empty((T, robot.nq))
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
-    bar = progress_bar(
-        T * (1 + passes),
-        desc=f"retarget {Path(motion.source).name}",
-        unit="frame",
-        enabled=progress,
-        delay=PROGRESS_AFTER_S,
-    )
+    bar = progress_bar(T * (1 + passes), desc=f"retarget {Path(motion.source).name}",
+                       unit="frame", enabled=progress, delay=PROGRESS_AFTER_S)  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     planted = clip.positions
     lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
     slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
+    first: IKResult | None = None
+
+    def first_q() -> np.ndarray:
+        nonlocal first
+        q, first = first_frame(
+            solver, robot, clip.al, clip.targets.first(), clip.positions[0],
+            clip.rotations[0], clip.oriented[0], s.collision, fps,
+        )  # fmt: skip
+        return q
+
+    def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
+        # The frames from the track's arrays: no target objects, checked once.
+        return solver.follow(clip.targets.track[a:b], q, dt_tick,
+                             ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+
+    feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
+    feet_in, speed = (clip.frames, clip.is_contact, clip.flags), dof_speed_limits(solver, robot)
     try:
-        for sole_pass in range(passes + 1):
-            if sole_pass:
-                clip.positions = planted.copy()
-                clip.positions[..., 2] += lift
-                clip.positions[..., :2] += slide
-                for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
-                    _bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
-                clip.targets = _TargetStream(
-                    robot, m, clip.frames, clip.positions, clip.rotations, clip.oriented,
-                    clip.boost,
-                )  # fmt: skip
-            q, first = first_frame(
-                solver, robot, clip.al, clip.targets.first(), clip.positions[0],
-                clip.rotations[0], clip.oriented[0], s.collision, fps,
-            )  # fmt: skip
-            qpos[0] = q
-            if not sole_pass:
-                t_first = time.perf_counter() - t0
-            # The other frames from the track's arrays: no target objects, checked once.
-            solver.follow(
-                clip.targets.track[1:], q, dt_tick, ticks_per_pose=s.ticks_per_frame,
-                out=qpos[1:], progress=bar.update,
-            )  # fmt: skip
-            if sole_pass == passes:
-                break
-            more = sole_lift(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
-            slide += sole_slide(robot, qpos, fps, clip.frames, clip.is_contact, clip.flags)
+        qpos = np.empty((T, robot.nq))
+        qpos[0] = first_q()
+        t_first = time.perf_counter() - t0
+        qpos[1:] = follow(1, T, qpos[0])
+        solved_at = clip.positions  # the targets each frame was last solved for
+        for _ in range(passes):
+            more, dxy = sole_corrections(robot, qpos, fps, *feet_in)
+            slide += dxy
             if not more.any():
                 break
             lift += more
+            clip.positions = planted.copy()
+            clip.positions[..., 2] += lift
+            clip.positions[..., :2] += slide
+            for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
+                bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
+            clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
+                                         clip.oriented, clip.boost)  # fmt: skip
+            moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
+            windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
+            qpos, solved, _ = sole_windows.resolve(robot, qpos, windows, follow, first_q, speed,
+                                                fps, feet)  # fmt: skip
+            solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
@@ -447,7 +432,7 @@ def _result(
 ) -> RetargetResult:
     """Step 5: the metrics, and the result."""
     T, fps = motion.n_frames, motion.fps
-    speed_limits = _speed_limits(solver, robot)
+    speed_limits = dof_speed_limits(solver, robot)
     aims = MetricTargets(
         frames=clip.frames,
         names=[k.source for k in m.keypoints],
@@ -508,7 +493,7 @@ def _result(
     )
 
 
-def _new_solver(
+def new_solver(
     robot: RobotModel, m: RetargetMap, fps: float, q_rest: np.ndarray, s: RetargetSettings
 ) -> QPSolver:
     """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
@@ -549,171 +534,6 @@ def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
             band = share * (hi - lo)
             mj.jnt_range[j] = (lo + band, hi - band)
     return RobotModel(mj, name=robot.name, path=robot.path)
-
-
-def _leg_lengths(scaled: np.ndarray, parents: np.ndarray, c: int) -> tuple[float, float]:
-    """The thigh and shin lengths :func:`_bend_knee` uses: medians over the clip [m]."""
-    k = parents[c]
-    h = parents[k]
-    L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
-    L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
-    return L1, L2
-
-
-def _bend_knee(
-    positions: np.ndarray,
-    scaled: np.ndarray,
-    parents: np.ndarray,
-    c: int,
-    lengths: tuple[float, float] | None = None,
-) -> None:
-    """Re-place the middle keypoint of the chain hip → knee → ``c`` after ``c`` was planted.
-
-    Planting moves the end of the leg away from where the scaled chain put it; the knee target
-    then lies off every configuration the robot's leg can take, and the QP pays for it in the
-    knee and again when the foot is released. The knee is put back on the circle of points at
-    the robot's thigh and shin lengths from the hip and the planted end, on the side where the
-    scaled knee bends (a two-bone solve), so the leg's targets stay consistent. ``lengths``:
-    :func:`_leg_lengths` of the whole clip, for a part of it (a streamed chunk).
-    """
-    k = parents[c]
-    if k < 0 or parents[k] < 0:
-        return
-    h = parents[k]
-    A, B0, C = positions[:, h], scaled[:, k], positions[:, c]
-    L1, L2 = lengths if lengths is not None else _leg_lengths(scaled, parents, c)
-    AC = C - A
-    d = np.clip(np.linalg.norm(AC, axis=-1), abs(L1 - L2) + 1e-9, L1 + L2 - 1e-9)
-    u = AC / np.maximum(np.linalg.norm(AC, axis=-1), 1e-12)[:, None]
-    a = (L1 * L1 - L2 * L2 + d * d) / (2 * d)
-    r = np.sqrt(np.maximum(L1 * L1 - a * a, 0.0))
-    w = B0 - A
-    w -= np.sum(w * u, axis=-1)[:, None] * u
-    n = np.linalg.norm(w, axis=-1)
-    ok = n > 1e-9  # a straight scaled leg keeps its knee where it is
-    w[ok] /= n[ok, None]
-    knee = A + a[:, None] * u + r[:, None] * w
-    positions[ok, k] = knee[ok]
-
-
-def _speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:
-    """Speed limit per DoF [rad]/[s] or [m]/[s] (free joints: linear, then angular)."""
-    lim = np.zeros(robot.nv)
-    for j in robot.joints:
-        if j.type == "free":
-            lim[j.dof_adr : j.dof_adr + 3] = solver.free_linear_velocity
-            lim[j.dof_adr + 3 : j.dof_adr + 6] = solver.free_angular_velocity
-        else:
-            v = solver.velocity[j.name]
-            lim[j.dof_adr : j.dof_adr + v.size] = v
-    return lim
-
-
-def _level_planted(
-    m: RetargetMap,
-    positions: np.ndarray,
-    rest_points: np.ndarray,
-    rest_rotations: np.ndarray,
-    rotations: np.ndarray,
-    oriented: np.ndarray,
-    flags: np.ndarray,
-    wants: np.ndarray,
-    blend: int,
-) -> None:
-    """Planted feet aim level, turned to the heading of their own points.
-
-    A foot frame with two or more contact keypoints (heel and toe) is planted while all of them
-    are in contact; its keypoints that carry an orientation cost then aim at the robot's rest
-    orientation turned about z by the heading of the line through its points (targets against
-    rest): from positions only, so no source rotation convention enters. The orientation cost
-    fades in and out over ``blend`` frames around each planted phase.
-    """
-    by_frame: dict[str, list[int]] = {}
-    for i, k in enumerate(m.keypoints):
-        if k.contact:
-            by_frame.setdefault(k.frame, []).append(i)
-    for idx in by_frame.values():
-        if len(idx) < 2 or not wants[idx].any():
-            continue
-        a, b = idx[0], idx[-1]
-        rest = rest_points[b, :2] - rest_points[a, :2]
-        rest_heading = math.atan2(rest[1], rest[0])
-        weight, source = ramp(flags[:, idx].all(axis=1), blend)
-        ts = np.flatnonzero(weight > 0)  # every weighted frame at once (a loop cost ~10 ms)
-        d = positions[source[ts], b, :2] - positions[source[ts], a, :2]
-        turn = np.arctan2(d[:, 1], d[:, 0]) - rest_heading
-        Rz = np.zeros((ts.size, 3, 3))
-        Rz[:, 0, 0] = Rz[:, 1, 1] = np.cos(turn)
-        Rz[:, 1, 0] = np.sin(turn)
-        Rz[:, 0, 1] = -Rz[:, 1, 0]
-        Rz[:, 2, 2] = 1.0
-        for i in idx:
-            if wants[i]:
-                up = weight[ts] > oriented[ts, i]
-                rotations[ts[up], i] = Rz[up] @ rest_rotations[i]
-                oriented[ts[up], i] = weight[ts[up]]
-
-
-class _TargetStream:
-    """The clip's targets: a :class:`~treeik.solvers.base.PoseTrack` of every frame, built and
-    checked in one pass, and the first frame's as :class:`Target` objects (its static solve).
-
-    ``oriented[t, k]`` weighs keypoint ``k``'s orientation cost at frame ``t`` (0: position
-    only) and ``boost[t, k]`` its position cost (the stance factor, faded in and out). A
-    keypoint whose costs are both 0 at a frame (an orientation-only keypoint without its
-    orientation) stays in the track with zero weights: it adds nothing to the QP.
-    """
-
-    def __init__(
-        self,
-        robot: RobotModel,
-        m: RetargetMap,
-        frames: list[str],
-        positions: np.ndarray,
-        rotations: np.ndarray,
-        oriented: np.ndarray,
-        boost: np.ndarray,
-        ever_oriented: np.ndarray | None = None,
-    ):
-        # ever_oriented (K,): whether the whole clip orients each keypoint (a streamed chunk).
-        ever = oriented.any(axis=0) if ever_oriented is None else ever_oriented
-        self.rows = []  # (keypoint index, frame, position cost, orientation cost)
-        for i, (k, f) in enumerate(zip(m.keypoints, frames, strict=True)):
-            if k.position_cost > 0 or (k.orientation_cost > 0 and ever[i]):
-                self.rows.append((i, f, k.position_cost, k.orientation_cost))
-        self.count = len(self.rows)
-        idx = np.array([r[0] for r in self.rows], dtype=int)
-        pc = np.array([r[2] for r in self.rows])
-        oc = np.array([r[3] for r in self.rows])
-        self.positions, self.rotations = positions[:, idx], rotations[:, idx]
-        self.position_cost = pc * boost[:, idx]
-        self.orientation_cost = np.where(oc > 0, oc * oriented[:, idx], 0.0)
-        poses = np.zeros((*self.position_cost.shape, 7))
-        poses[..., 0] = 1.0  # position-only targets: their quaternion is not read
-        poses[..., 4:] = self.positions
-        # MuJoCo's conversion, as the solver's Target path uses: the same q to the last bit.
-        flat = self.rotations.reshape(*self.rotations.shape[:2], 9)
-        t, j = np.nonzero(self.orientation_cost > 0)
-        poses[t, j, :4] = matrix_to_quat_each(flat[t, j])
-        self.track = pose_track(
-            robot, [r[1] for r in self.rows], poses, self.position_cost, self.orientation_cost
-        )
-
-    def first(self) -> list[Target]:
-        """The first frame's targets (those with a cost)."""
-        out = []
-        for j, (_, f, _, _) in enumerate(self.rows):
-            pc, oc = float(self.position_cost[0, j]), float(self.orientation_cost[0, j])
-            if pc == 0.0 and oc == 0.0:
-                continue
-            H = np.eye(4)
-            H[:3, :3], H[:3, 3] = self.rotations[0, j], self.positions[0, j]
-            out.append(
-                validate_target(
-                    Target(f, H, position_only=oc == 0.0, position_cost=pc, orientation_cost=oc)
-                )
-            )
-        return out
 
 
 def retarget_file(

@@ -68,7 +68,9 @@ from treeik.solvers.collision_pairs import pair_exclusion, rest_data, robot_geom
 
 __all__ = [
     "LIMBS",
+    "ClipPoses",
     "FloorHeights",
+    "clip_poses",
     "compute_quality",
     "floor_heights",
     "judged_geoms",
@@ -374,16 +376,8 @@ def floor_heights(
         foot_step[:, f] = (p - there)[:, :2]
         foot_step[0, f] = 0.0  # the first frame's is measured against the next one
     names = [mj.body(top).name or f"body{top}" for top, _ in feet]
-    return FloorHeights(
-        lowest,
-        names,
-        [kp for _, kp in feet],
-        foot_lowest,
-        foot_speed,
-        geoms,
-        geom_set,
-        foot_step,
-    )
+    feet_kp = [kp for _, kp in feet]
+    return FloorHeights(lowest, names, feet_kp, foot_lowest, foot_speed, geoms, geom_set, foot_step)
 
 
 def _pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
@@ -430,6 +424,64 @@ def _colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
     return out
 
 
+@dataclass(frozen=True)
+class ClipPoses:
+    """One pass of MuJoCo's kinematics over a clip (:func:`clip_poses`): every geom's, site's
+    and body's world pose ``(T, n, 3)`` [m] (``geom_xmat`` ``(T, ngeom, 9)``), the judged geoms,
+    and the self-penetrations met: frames ``(T,)``, frames per pair, deepest [m], pairs left out.
+    """
+
+    geom_xpos: np.ndarray
+    geom_xmat: np.ndarray
+    site_xpos: np.ndarray
+    body_xpos: np.ndarray
+    geoms: np.ndarray
+    geom_set: str
+    self_frames: np.ndarray
+    pair_frames: dict[str, int]
+    deepest: float
+    excluded: list[tuple[str, str, str]]
+
+
+def clip_poses(robot: RobotModel, qpos: np.ndarray, q_rest: np.ndarray | None = None) -> ClipPoses:
+    """:class:`ClipPoses` of ``qpos`` ``(T, nq)``, ``q_rest`` as in :func:`compute_quality`: one
+    ``mj_kinematics`` a frame for every figure, the metrics' points and pairs too."""
+    mj = robot.mj
+    T = qpos.shape[0]
+    geoms, geom_set = judged_geoms(mj)
+    colliding = _colliding_copy(mj, geoms)
+    lo, hi = robot.lower_upper()
+    rest = np.clip(robot.home_q() if q_rest is None else q_rest, lo, hi)
+    allowed, excluded = _self_pairs(mj, geoms, rest)
+    data = mujoco.MjData(colliding)
+    # Whole arrays copied per frame, the ones wanted picked after the loop: the loop is the
+    # figures' cost (27 ms of CPU for 1,201 frames, 15 ms of it Python per frame).
+    all_xpos, site_xpos = np.empty((T, mj.ngeom, 3)), np.empty((T, mj.nsite, 3))
+    all_xmat, body_xpos = np.empty((T, mj.ngeom, 9)), np.empty((T, mj.nbody, 3))
+    self_frames, pair_frames, deepest = np.zeros(T, dtype=bool), dict[str, int](), 0.0
+    q_data, x_data, m_data = data.qpos, data.geom_xpos, data.geom_xmat  # views, fetched once
+    s_data, b_data = data.site_xpos, data.xpos
+    kinematics, collision = mujoco.mj_kinematics, mujoco.mj_collision
+    for t in range(T):
+        q_data[:] = qpos[t]
+        kinematics(colliding, data)
+        all_xpos[t], all_xmat[t], site_xpos[t], body_xpos[t] = x_data, m_data, s_data, b_data
+        collision(colliding, data)
+        n = data.ncon
+        if n == 0:
+            continue
+        g = data.contact.geom[:n]
+        deep = (data.contact.dist[:n] < -SELF_DEPTH_M) & allowed[g[:, 0], g[:, 1]]
+        if deep.any():
+            self_frames[t] = True
+            deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
+            for a, b in {(min(p), max(p)) for p in g[deep].tolist()}:
+                key = _pair_name(mj, a, b)
+                pair_frames[key] = pair_frames.get(key, 0) + 1
+    return ClipPoses(all_xpos, all_xmat, site_xpos, body_xpos, geoms, geom_set, self_frames,
+                     pair_frames, deepest, excluded)  # fmt: skip
+
+
 def compute_quality(
     robot: RobotModel,
     qpos: np.ndarray,
@@ -442,6 +494,7 @@ def compute_quality(
     points: np.ndarray,
     source: np.ndarray,
     q_rest: np.ndarray | None = None,
+    poses: ClipPoses | None = None,
 ) -> dict[str, Any]:
     """The figures of the module docstring.
 
@@ -457,48 +510,16 @@ def compute_quality(
             only directions are read).
         q_rest: the rest pose where touching pairs are found (default: the robot's home pose,
             where the collision limit chooses its pairs).
+        poses: the clip's :func:`clip_poses` with that ``q_rest``, if already made.
     """
     t0 = time.perf_counter()
     mj = robot.mj
     T = qpos.shape[0]
-    geoms, geom_set = judged_geoms(mj)
-    colliding = _colliding_copy(mj, geoms)
-    lo, hi = robot.lower_upper()
-    rest = np.clip(robot.home_q() if q_rest is None else q_rest, lo, hi)
-    allowed, excluded = _self_pairs(mj, geoms, rest)
-
+    p = poses if poses is not None else clip_poses(robot, qpos, q_rest)
+    geoms, self_frames = p.geoms, p.self_frames
     every = robot_geoms(mj)  # the judged geoms and the visual ones
     col = np.searchsorted(every, geoms)
-    data = mujoco.MjData(colliding)
-    # Every geom's pose copied whole per frame and the robot's picked once after the loop: the
-    # loop is the figures' cost (27 ms of CPU for 1,201 frames, 15 ms of it Python per frame).
-    all_xpos = np.empty((T, mj.ngeom, 3))
-    all_xmat = np.empty((T, mj.ngeom, 9))
-    self_frames = np.zeros(T, dtype=bool)
-    pair_frames: dict[str, int] = {}
-    deepest = 0.0
-    q_data, x_data, m_data = data.qpos, data.geom_xpos, data.geom_xmat  # views, fetched once
-    kinematics, collision = mujoco.mj_kinematics, mujoco.mj_collision
-    for t in range(T):
-        q_data[:] = qpos[t]
-        kinematics(colliding, data)
-        all_xpos[t] = x_data
-        all_xmat[t] = m_data
-        collision(colliding, data)
-        n = data.ncon
-        if n == 0:
-            continue
-        g = data.contact.geom[:n]
-        deep = (data.contact.dist[:n] < -SELF_DEPTH_M) & allowed[g[:, 0], g[:, 1]]
-        if deep.any():
-            self_frames[t] = True
-            deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
-            for a, b in {(min(p), max(p)) for p in g[deep].tolist()}:
-                key = _pair_name(mj, a, b)
-                pair_frames[key] = pair_frames.get(key, 0) + 1
-
-    xpos = all_xpos[:, every]
-    xmat = all_xmat[:, every].reshape(T, every.size, 3, 3)
+    xpos, xmat = p.geom_xpos[:, every], p.geom_xmat[:, every].reshape(T, every.size, 3, 3)
     feet = _foot_columns(mj, geoms, _feet(robot, frames, is_contact))
     groups = [np.arange(every.size), col, *[col[f] for f in feet]]
     low = lowest_points(mj, every, xpos, xmat, groups)
@@ -507,7 +528,7 @@ def compute_quality(
                        low=low[:, col])  # fmt: skip
     out: dict[str, Any] = {
         "geometry_geoms": int(geoms.size),
-        "geometry_geom_set": geom_set,
+        "geometry_geom_set": p.geom_set,
         "nonpenetration_share": _share(fh.lowest >= PENETRATION_M),
         "lowest_geom_min_m": float(fh.lowest.min()) if T else math.nan,
         "nonpenetration_all_geoms_share": _share(lowest_all >= PENETRATION_M),
@@ -528,9 +549,9 @@ def compute_quality(
     out.update(
         self_penetration_frames=int(self_frames.sum()),
         self_penetration_share=_share(self_frames),
-        self_penetration_max_m=deepest,
-        self_penetration_pairs=dict(sorted(pair_frames.items(), key=lambda kv: -kv[1])),
-        self_penetration_excluded=[list(e) for e in excluded],
+        self_penetration_max_m=p.deepest,
+        self_penetration_pairs=dict(sorted(p.pair_frames.items(), key=lambda kv: -kv[1])),
+        self_penetration_excluded=[list(e) for e in p.excluded],
     )
     out.update(_chatter(robot, qpos, fps))
     out.update(_limb_angles(names, points, source))

@@ -62,13 +62,7 @@ from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import planted_heights
 from treeik.retarget.mapping import RetargetMap, robot_with_points
-from treeik.retarget.pipeline import (
-    _new_solver,
-    _rest_q,
-    _speed_limits,
-    load_robot,
-    resolve_map,
-)
+from treeik.retarget.pipeline import load_robot, new_solver, resolve_map
 from treeik.retarget.self_collision import resolve_collision
 from treeik.retarget.settings import (
     RetargetError,
@@ -86,6 +80,7 @@ from treeik.retarget.stream_plan import (
     open_work,
     plan_clip,
 )
+from treeik.retarget.targets import dof_speed_limits, rest_q
 from treeik.runner import PROGRESS_AFTER_S
 
 __all__ = ["CHUNK_S", "LEFT_OUT", "MIN_CHUNK_FRAMES", "STREAM_METRICS", "retarget_stream",
@@ -147,7 +142,7 @@ def retarget_stream(
     out.parent.mkdir(parents=True, exist_ok=True)
     clip = open_work(work, job, src, N)
 
-    q_rest = _rest_q(robot, m)
+    q_rest = rest_q(robot, m)
     frames = point_frames(m)
     K = len(frames)
     is_contact = np.array([k.contact for k in m.keypoints])
@@ -171,8 +166,8 @@ def retarget_stream(
 
     journal = work / "journal.txt"
     done_n = len(journal.read_text(encoding="utf-8").split()) if journal.is_file() else 0
-    solver = _new_solver(robot, m, fps, q_rest, s)
-    speed_limits = _speed_limits(solver, robot)
+    solver = new_solver(robot, m, fps, q_rest, s)
+    speed_limits = dof_speed_limits(solver, robot)
     tail = None
     if done_n:
         with np.load(work / f"chunk_{done_n - 1:05d}.npz") as last:

@@ -5,7 +5,6 @@ the last chunk's ``q``, its figures, all into ``chunk_NNNNN.npz`` (step 4 of
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,21 +13,22 @@ from typing import Any
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.npzio import save_npz
 from treeik.retarget.align import align, robot_points
 from treeik.retarget.contacts import ramp
 from treeik.retarget.first_frame import first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.metrics import LIMIT_TOL, SPEED_TOL, MetricTargets, joint_speeds
-from treeik.retarget.pipeline import _bend_knee, _TargetStream
 from treeik.retarget.settings import RetargetSettings
-from treeik.retarget.stream_plan import Clip, Plan, orientations
+from treeik.retarget.stream_plan import Plan, WorkClip, orientations
+from treeik.retarget.targets import TargetStream, bend_knee
 
 
 @dataclass
 class Chunks:
     """What every chunk's solve shares: the clip, its plan, the robot, the solver."""
 
-    clip: Clip
+    clip: WorkClip
     plan: Plan
     m: RetargetMap
     robot: RobotModel
@@ -71,14 +71,14 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
     if ci.size:
         positions[:, ci] = plan.planted[lo:hi]
         for c, L in plan.lengths.items():
-            _bend_knee(positions, scaled, al.parents, c, L)
+            bend_knee(positions, scaled, al.parents, c, L)
     rotations, oriented = orientations(m, al, ch.wants, positions, al.rotations, flags, blend)
     boost = np.ones(positions.shape[:2])
     for i in ci:
         boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
     i0, i1 = a - lo, b - lo
-    targets = _TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
-                            oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
+    targets = TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
+                           oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
     qpos = np.empty((b - a, robot.nq))
     t0, c0 = time.perf_counter(), time.process_time()
     first = None
@@ -108,16 +108,11 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
         "keypoints": targets.count, "first": None if j else first_frame_info(first, t_first),
     }  # fmt: skip
-    tmp = ch.work / f".chunk_{j:05d}.npz"
-    with open(tmp, "wb") as fh:
-        np.savez(
-            fh, qpos=qpos, keypoints=positions[i0:i1], robot_points=stats.pop("_points"),
-            contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
-            clipped_ticks=solver.clipped_ticks, info=json.dumps(info), stats=json.dumps(stats),
-        )  # fmt: skip
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, ch.work / f"chunk_{j:05d}.npz")
+    save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
+        qpos=qpos, keypoints=positions[i0:i1], robot_points=stats.pop("_points"),
+        contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
+        clipped_ticks=solver.clipped_ticks, info=json.dumps(info), stats=json.dumps(stats),
+    ))  # fmt: skip
     prev = tail if tail is not None else np.zeros((0, robot.nq))
     return np.concatenate([prev, qpos])[-3:]
 

@@ -17,7 +17,8 @@ import numpy as np
 from treeik.atomic import make_temp_dir, merge_dir, stage_file
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
-from treeik.retarget.formats.treeik import Rows, write_motion_csv, write_motion_npz
+from treeik.npzio import BlockArray
+from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.stream_plan import Plan
 
@@ -58,7 +59,7 @@ def write_motion(
 
     K = len(m.keypoints)
     frames = {
-        key: Rows(shape, dtype, lambda key=key: rows(key))
+        key: BlockArray(shape, dtype, lambda key=key: rows(key))
         for key, shape, dtype in (
             ("qpos", (T, robot.nq), "<f8"),
             ("keypoints", (T, K, 3), "<f8"),

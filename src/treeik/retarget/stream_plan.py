@@ -20,12 +20,8 @@ from treeik.retarget.align import align
 from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import RetargetMap
-from treeik.retarget.pipeline import (
-    _leg_lengths,
-    _level_planted,
-    calibration_from_jumps,
-    frame_jumps,
-)
+from treeik.retarget.pipeline import calibration_from_jumps, frame_jumps
+from treeik.retarget.targets import leg_lengths, level_planted
 
 #: Fewest frames a chunk may have (the jerk of a chunk's first frames needs 3 before them).
 MIN_CHUNK_FRAMES = 8
@@ -45,7 +41,7 @@ class Plan:
     ever: np.ndarray  # (K,) oriented somewhere in the clip
 
 
-class Clip:
+class WorkClip:
     """The clip's frames in ``frames.npy``, read by frame ranges (bounded memory)."""
 
     def __init__(self, src: BVHStream, path: Path, block: int):
@@ -101,7 +97,7 @@ def job_of(path: Path, robot: Any, mapping: Any, settings: dict[str, Any]) -> di
 
 
 def plan_clip(
-    clip: Clip,
+    clip: WorkClip,
     m: RetargetMap,
     robot: RobotModel,
     q_rest: np.ndarray,
@@ -151,7 +147,7 @@ def plan_clip(
         planted = plant(pos[:, c_cols], flags[:, ci], heights[ci], fps, s.blend_s)
         for c, (h, k) in legs.items():
             sub = pos[:, [col[h], col[k], col[c]]]
-            lengths[c] = _leg_lengths(sub, np.array([-1, 0, 1]), 2)
+            lengths[c] = leg_lengths(sub, np.array([-1, 0, 1]), 2)
     else:
         shift = -float(lowest[skip:].min())
     del kept, pos
@@ -186,12 +182,12 @@ def orientations(
         if source_rotations is not None:
             rotations[:, use] = source_rotations[:, use]
         oriented[:, use] = 1.0
-    _level_planted(m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags,
-                   wants, blend)  # fmt: skip
+    level_planted(m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags,
+                  wants, blend)  # fmt: skip
     return rotations, oriented
 
 
-def open_work(work: Path, job: dict[str, Any], src: BVHStream, block: int) -> Clip:
+def open_work(work: Path, job: dict[str, Any], src: BVHStream, block: int) -> WorkClip:
     """The work folder of ``job``: kept when a rerun's job is the same (it resumes), else
     started afresh; its ``frames.npy`` copied from ``src`` once (nothing left on a bad file)."""
     if (work / "job.json").is_file():
@@ -212,7 +208,7 @@ def open_work(work: Path, job: dict[str, Any], src: BVHStream, block: int) -> Cl
         except BaseException:  # a bad file: nothing of it left behind
             shutil.rmtree(work, ignore_errors=True)
             raise
-    return Clip(src, frames_path, block)  # every pass holds a chunk's frames at most
+    return WorkClip(src, frames_path, block)  # every pass holds a chunk's frames at most
 
 
 def chunk_bounds(T: int, N: int) -> list[tuple[int, int]]:

@@ -15,6 +15,7 @@ from treeik.solvers._newton_kernels_lstsq import (
     _all_finite,
     _hold,
     active_step,
+    block_pushed,
 )
 
 
@@ -236,13 +237,7 @@ def lm_active_step(
     if not clamp:
         return d
     for _ in range(ACTIVE_SET_ROUNDS):
-        new = False
-        for i in range(n):
-            push = (theta[i] <= lower[i] and d[i] < 0.0) or (theta[i] >= upper[i] and d[i] > 0)
-            if push and not blocked[i]:
-                blocked[i] = True
-                new = True
-        if not new:
+        if not block_pushed(theta, d, lower, upper, blocked):
             break
         if not _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
             _lm_system(J, r, mu, A, b)

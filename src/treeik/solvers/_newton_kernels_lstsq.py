@@ -241,6 +241,20 @@ def _blocked_lstsq(A: np.ndarray, b: np.ndarray, blocked: np.ndarray, rcond: flo
     return d
 
 
+def block_pushed(
+    theta: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray, blocked: np.ndarray
+) -> bool:
+    """Block the joints that step ``d`` pushes further past a limit they sit on; True if it
+    blocked any new one (the active set's one rule, for both steps: this and LM's)."""
+    new = False
+    for i in range(theta.shape[0]):
+        push = (theta[i] <= lower[i] and d[i] < 0.0) or (theta[i] >= upper[i] and d[i] > 0)
+        if push and not blocked[i]:
+            blocked[i] = True
+            new = True
+    return new
+
+
 def active_step(
     theta: np.ndarray, A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     clamp: bool, rcond: float,
@@ -267,13 +281,7 @@ def active_step(
     if not on_limit:
         return d
     for _ in range(ACTIVE_SET_ROUNDS):
-        new = False
-        for i in range(n):
-            push = (theta[i] <= lower[i] and d[i] < 0.0) or (theta[i] >= upper[i] and d[i] > 0)
-            if push and not blocked[i]:
-                blocked[i] = True
-                new = True
-        if not new:
+        if not block_pushed(theta, d, lower, upper, blocked):
             break
         d = _blocked_lstsq(A, b, blocked, rcond)
     return d
@@ -282,5 +290,5 @@ def active_step(
 #: The functions of this module the loop calls, for Numba to compile with it.
 JITABLE = (
     _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq, _finite_or_zero, _hold,
-    _blocked_lstsq, active_step,
+    _blocked_lstsq, block_pushed, active_step,
 )  # fmt: skip

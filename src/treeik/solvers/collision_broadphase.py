@@ -1,8 +1,8 @@
 """The collision limit's broad phase: which watched pairs may be within a distance, at once.
 
 :class:`BroadPhase` gives a lower bound on every pair's distance at one configuration from
-public MuJoCo data only (``geom_xpos``, ``geom_xmat``, ``geom_rbound``, ``geom_aabb``), with
-NumPy over all pairs; ``mj_geomDistance`` then runs only for the pairs whose bound is within
+public MuJoCo data only (``geom_xpos``, ``geom_xmat``, ``geom_rbound``, ``geom_aabb``), by one
+loop over all pairs; ``mj_geomDistance`` then runs only for the pairs whose bound is within
 the detection distance. It only discards pairs that are farther apart than that distance, so
 the rows are those of measuring every pair.
 
@@ -17,12 +17,21 @@ The bound is the larger of two, each a separating test:
 
 A plane (the floor) bounds the other geom by its half space, ``n · (c − x_plane) − s(n)``. A
 geom without a bound (a height field: ``geom_rbound`` 0) is always measured.
+
+The loop is :func:`treeik.solvers._collision_kernels.lower_bounds`, its only implementation:
+compiled by Numba or run as plain Python (:func:`treeik.solvers.collision_jit.loops`), on the
+arrays kept here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import mujoco
 import numpy as np
+
+from treeik.solvers import _collision_kernels as ck
 
 __all__ = ["BroadPhase"]
 
@@ -31,59 +40,44 @@ class BroadPhase:
     """Lower bounds [m] on the distances of the pairs ``(g1[k], g2[k])`` of one model."""
 
     def __init__(self, model: mujoco.MjModel, g1: np.ndarray, g2: np.ndarray):
-        self.g1, self.g2 = np.asarray(g1, dtype=int), np.asarray(g2, dtype=int)
-        geoms = np.union1d(self.g1, self.g2)
-        #: Column of each pair's geoms in the per-geom arrays of :meth:`lower_bounds`.
-        self._c1 = np.searchsorted(geoms, self.g1)
-        self._c2 = np.searchsorted(geoms, self.g2)
-        self._geoms = geoms
-        self._rbound = model.geom_rbound[geoms].copy()
-        self._offset = model.geom_aabb[geoms, :3].copy()  # box centre in the geom's frame
-        self._half = model.geom_aabb[geoms, 3:].copy()
-        plane = model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_PLANE
-        free = (self._rbound <= 0.0) & ~plane  # no bound: a height field, an SDF
-        p1, p2 = plane[self._c1], plane[self._c2]
-        self._always = np.flatnonzero(free[self._c1] | free[self._c2] | (p1 & p2))
-        self._plane = np.flatnonzero((p1 ^ p2) & ~(free[self._c1] | free[self._c2]))
-        self._plane_is_1 = p1[self._plane]
-        self._bounded = np.flatnonzero(~(p1 | p2) & ~(free[self._c1] | free[self._c2]))
-        k = self._bounded
-        self._rsum = self._rbound[self._c1[k]] + self._rbound[self._c2[k]]
+        self.pair_g1 = np.ascontiguousarray(g1, dtype=np.int64)
+        self.pair_g2 = np.ascontiguousarray(g2, dtype=np.int64)
+        plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        free = (model.geom_rbound <= 0.0) & ~plane  # no bound: a height field, an SDF
+        p1, p2 = plane[self.pair_g1], plane[self.pair_g2]
+        #: Each pair's kind (:data:`~treeik.solvers._collision_kernels.BOUNDED`, ...).
+        self.kind = np.full(self.pair_g1.size, ck.BOUNDED, dtype=np.int64)
+        self.kind[p1 & ~p2] = ck.PLANE_FIRST
+        self.kind[p2 & ~p1] = ck.PLANE_SECOND
+        self.kind[free[self.pair_g1] | free[self.pair_g2] | (p1 & p2)] = ck.ALWAYS
+        #: The two bounding radii of each pair [m]; per model geom its box (``geom_aabb``).
+        self.rsum = model.geom_rbound[self.pair_g1] + model.geom_rbound[self.pair_g2]
+        self.box_offset = np.ascontiguousarray(model.geom_aabb[:, :3])  # in the geom's frame
+        self.box_half = np.ascontiguousarray(model.geom_aabb[:, 3:])
 
-    def lower_bounds(self, data: mujoco.MjData, within: float = np.inf) -> np.ndarray:
+    def lower_bounds(
+        self,
+        data: mujoco.MjData,
+        within: float = np.inf,
+        fn: Callable[..., Any] = ck.lower_bounds,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Each pair's distance is at least this [m] at ``data``'s kinematics (−inf: no bound).
         The boxes are tested only on pairs whose spheres come ``within`` [m] (the others keep
-        their spheres' bound, already above it)."""
-        x = data.geom_xpos[self._geoms]
-        out = np.full(self.g1.size, -np.inf)
-        k = self._bounded
-        if k.size:
-            c1, c2 = self._c1[k], self._c2[k]
-            d = x[c2] - x[c1]
-            spheres = np.sqrt((d * d).sum(axis=1)) - self._rsum
-            out[k] = spheres
-            near = np.flatnonzero(spheres <= within)
-            if near.size:
-                R = data.geom_xmat[self._geoms].reshape(-1, 3, 3)
-                centre = x + np.matmul(R, self._offset[:, :, None])[:, :, 0]
-                c1, c2 = c1[near], c2[near]
-                u = centre[c2] - centre[c1]
-                length = np.sqrt((u * u).sum(axis=1))
-                u /= np.maximum(length, 1e-12)[:, None]
-                boxes = length - self._support(R, c1, u) - self._support(R, c2, u)
-                out[k[near]] = np.maximum(spheres[near], boxes)
-        k = self._plane
-        if k.size:
-            R = data.geom_xmat[self._geoms].reshape(-1, 3, 3)
-            centre = x + np.matmul(R, self._offset[:, :, None])[:, :, 0]
-            plane = np.where(self._plane_is_1, self._c1[k], self._c2[k])
-            other = np.where(self._plane_is_1, self._c2[k], self._c1[k])
-            n = R[plane][:, :, 2]  # the plane's normal: its frame's z axis
-            height = ((centre[other] - x[plane]) * n).sum(axis=1)
-            out[k] = height - self._support(R, other, n)
+        their spheres' bound, already above it). ``fn``: the kernel's entry, plain Python or
+        compiled (:func:`~treeik.solvers.collision_jit.loops`); written to ``out`` if given."""
+        if out is None:
+            out = np.empty(self.pair_g1.size)
+        fn(
+            data.geom_xpos,
+            data.geom_xmat,
+            self.pair_g1,
+            self.pair_g2,
+            self.kind,
+            self.rsum,
+            self.box_offset,
+            self.box_half,
+            float(within),
+            out,
+        )
         return out
-
-    def _support(self, R: np.ndarray, cols: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """How far each box reaches from its centre along the unit vectors ``u`` [m]."""
-        along = np.abs(np.matmul(u[:, None, :], R[cols])[:, 0, :])  # |R_iᵀ u|: the box's axes
-        return (along * self._half[cols]).sum(axis=1)

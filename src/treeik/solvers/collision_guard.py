@@ -19,6 +19,14 @@ GUARD_TOLERANCE = 5e-4
 GUARD_CREEP = 2e-5
 #: [m]: how far under the limit creeping (GUARD_CREEP) may take a pair.
 GUARD_BAND = 4e-4
+#: Re-solves of a violating step, each with a row per violating pair (:meth:`StepGuard.rows`),
+#: before the guard splits it (measured on a Booster T1's hop clip: 2 left 368 sub-steps
+#: scaled, 3 left 53).
+GUARD_RESOLVES = 3
+#: [m]: how far above its floor a re-solve's row aims a violating pair: room for the error of a
+#: row linearised at the step's end (measured on a disc hand tilting on a box trunk: 5 µm left
+#: 577 of 1,000 ticks scaled, 20 µm none).
+GUARD_RESOLVE_MARGIN = 2e-5
 #: Times a violating tick is split in two (up to 2**GUARD_SPLITS sub-steps).
 GUARD_SPLITS = 3
 #: Halvings of a tick's step :class:`StepGuard` tries before it keeps the tick's start.
@@ -33,12 +41,20 @@ class StepGuard:
     ``minimum_distance`` (measured: 11.6 mm on the humanoid's fast sweep, 36 mm on the tree
     passing its post). A pair *violates* when its distance ends under ``minimum_distance −
     GUARD_TOLERANCE`` (its own minimum, for a pair resting inside it) and under its distance
-    at the start, by more than ``GUARD_CREEP`` while within ``GUARD_BAND`` under. The QP
-    solver then splits the tick into two half ticks, each a QP linearised where it starts (up
-    to ``GUARD_SPLITS`` times: 2,
-    4, 8 sub-steps), which keeps the motion and shrinks the linearisation's error; a sub-step
-    that still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times,
-    then 0). A scaled step stays inside the joint and velocity limits.
+    at the start, by more than ``GUARD_CREEP`` while within ``GUARD_BAND`` under (its
+    *floor*).
+
+    The QP solver then re-solves the tick's QP with one more row per violating pair
+    (:meth:`rows`: the pair's distance linearised at the step's end, where the violation is,
+    kept above its floor), up to ``GUARD_RESOLVES`` times, so that only the motion into the
+    contact goes and the rest of the body still tracks: a pair's distance is not linear in Δq
+    (a hand's cylinder tilting on a box's face switches the nearest feature: flat, then
+    closing at once), so the start's row alone lets it close. If the step still violates,
+    the tick is split into two half ticks, each a QP linearised where it starts (up to
+    ``GUARD_SPLITS`` times: 2, 4, 8 sub-steps), each re-solved the same way; a sub-step that
+    still violates is scaled by ½, ¼, ... (:meth:`shorten`, ``GUARD_HALVINGS`` times, then 0),
+    the last resort (``QPSolver.scaled_ticks`` counts it). A re-solved or scaled step stays
+    inside the joint and velocity limits.
 
     The measurement is the limit's own (:meth:`WatchedLimit.measure`: broad phase, then
     ``mj_geomDistance`` for the pairs within the detection distance), taken at the end of the
@@ -54,6 +70,8 @@ class StepGuard:
         self.g1, self.g2 = limit.g1, limit.g2
         self.data = mujoco.MjData(mj)
         self._d0 = np.full(limit.max_num_contacts, np.inf)
+        # The last overshoot's violating pairs: their indices, end distances and floors [m].
+        self._violating = (np.zeros(0, dtype=int), np.zeros(0), np.zeros(0))
 
     def overshoot(
         self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
@@ -73,6 +91,7 @@ class StepGuard:
         limit = self.limit.pair_minimum[m1.idx] - GUARD_TOLERANCE  # per pair
         close = m1.dist < limit
         if not close.any():
+            self._violating = (m1.idx[:0], m1.dist[:0], m1.dist[:0])
             return q_next, 0.0
         m0 = self.limit.measured(q, start)
         d0 = self._d0
@@ -85,8 +104,30 @@ class StepGuard:
         floor = np.maximum(
             np.minimum(lim, start) - GUARD_CREEP, np.minimum(lim - GUARD_BAND, start)
         )
-        worst = float(np.max(floor - d1))
-        return q_next, max(worst, 0.0)
+        over = floor - d1
+        bad = over > 0.0
+        self._violating = (k[bad], d1[bad], floor[bad])
+        return q_next, max(float(np.max(over)), 0.0)
+
+    def rows(self, step: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``G Δq ≤ h`` that keep each pair the last :meth:`overshoot` (of ``step``) found
+        violating ``GUARD_RESOLVE_MARGIN`` above its floor, linearised at that step's end.
+
+        The limit's own rows at the end (``G = −∂d/∂Δq``, :meth:`WatchedLimit.
+        compute_qp_inequalities`) with the bound ``d₁ + ∂d/∂Δq · (Δq − step) ≥ floor +
+        margin``: ``h = d₁ − floor − margin + G · step``. Δq is in the tangent space at the
+        tick's start, G at its end: the same for hinges and slides, a floating base's frame
+        turned by one step (the next overshoot measures what that leaves).
+        """
+        k, d1, floor = self._violating
+        end = self.data  # the kinematics at the end of ``step`` (the last overshoot's)
+        mujoco.mj_comPos(self.mj, end)  # the rows read cdof and subtree_com
+        c = self.limit.compute_qp_inequalities(_Holder(end), dt)
+        measured = self.limit.last  # the end's pairs, one row each, in order
+        assert measured is not None and c.G is not None
+        where = {int(p): i for i, p in enumerate(measured.idx.tolist())}
+        G = c.G[[where[int(p)] for p in k]]
+        return G, d1 - floor - GUARD_RESOLVE_MARGIN + G @ step
 
     def shorten(
         self, q: np.ndarray, dq: np.ndarray, start: mujoco.MjData
@@ -100,3 +141,10 @@ class StepGuard:
                 return q_next, step
             alpha *= 0.5
         return q.copy(), dq * 0.0
+
+
+class _Holder:
+    """What :meth:`WatchedLimit.compute_qp_inequalities` reads of a configuration: ``data``."""
+
+    def __init__(self, data: mujoco.MjData):
+        self.data = data

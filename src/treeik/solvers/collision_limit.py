@@ -7,6 +7,7 @@ measurement, which :class:`~treeik.solvers.collision_guard.StepGuard` shares.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +15,15 @@ import mink
 import mujoco
 import numpy as np
 
+from treeik.solvers import collision_jit
 from treeik.solvers.collision_broadphase import BroadPhase
+
+#: [m]: the limit measures distances up to the detection distance plus this, so that a
+#: pair just beyond it keeps a distance that proves it beyond for the next ticks
+#: (:func:`~treeik.solvers._collision_kernels.to_measure`); a pair within the detection
+#: distance gets the same distance and nearest points either way (``mj_geomDistance``'s cap
+#: only ends its search early).
+REUSE_MARGIN = 0.025
 
 
 @dataclass
@@ -25,15 +34,6 @@ class PairMeasure:
     idx: np.ndarray
     dist: np.ndarray
     fromto: np.ndarray
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b of two K×3 arrays (``np.cross`` costs several times more on small ones)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 #: mink's private members :class:`WatchedLimit` reads: none (its pairs, broad phase and rows
@@ -54,7 +54,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
     * A pair beyond the detection distance gives mink an inactive row (zero coefficients,
       bound +inf) that changes no QP solution: it adds no row here. The others' rows,
       ``∓ n·(J_p2 − J_p1)``, come from ``cdof`` for all pairs at once (``mj_jac``'s formula)
-      instead of two ``mj_jac`` calls and a product per pair.
+      instead of two ``mj_jac`` calls and a product per pair. Broad phase, reuse and rows are
+      the loops of :mod:`~treeik.solvers._collision_kernels`, compiled or as plain Python.
     * :class:`StepGuard` measures the end of every tick with :meth:`measure`; the next tick,
       when it starts there (a control loop), reuses those distances instead of measuring again.
     * Each pair keeps its own minimum, :attr:`pair_minimum` (``minimum_distance``, or less for
@@ -87,9 +88,25 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 while i >= 0:
                     moves[b, i] = 1.0
                     i = model.dof_parentid[i]
-        self._sides = np.stack([-moves[b1], moves[b2]], axis=1)  # (pair, side, DoF)
+        # The rows' loop reads each body's DoFs in increasing order: body b's are
+        # chain[chain[b]:chain[b + 1]] (offsets, then the DoF ids body by body).
+        starts = model.nbody + 1 + np.concatenate([[0], np.cumsum(moves.sum(axis=1))])
+        self._chain = np.concatenate([starts, np.nonzero(moves)[1]]).astype(np.int64)
         self._roots = np.stack([self._root1, self._root2], axis=1)
+        ends = np.stack([self._roots, np.stack([b1, b2], axis=1)], axis=2)
+        self._ends = np.ascontiguousarray(ends, dtype=np.int64)  # (pair, side, root / body)
         self._broad = BroadPhase(model, self.g1, self.g2)
+        #: Compiled loops: None (auto, following the QP's assembly), True, or False (Python).
+        self.jit: bool | None = None
+        #: Reuse distances kept from earlier measurements (with the broad phase); turning it
+        #: off changes no row.
+        self.distance_reuse = True
+        n = len(pairs)
+        self._lower, self._todo = np.empty(n), np.empty(n, dtype=np.int64)
+        self._kept = np.full(n, -np.inf)  # a lower bound on each pair's distance [m] ...
+        self._kept_x, self._kept_R = np.zeros((n, 2, 3)), np.zeros((n, 2, 9))  # ... at these
+        self._rbound = model.geom_rbound.copy()
+        self._coef = np.zeros(2)
         #: The distance each pair keeps [m]: ``minimum_distance_from_collisions``, or less for
         #: a pair resting inside it (``CollisionPairs.minimum``).
         self.pair_minimum = np.full(len(pairs), self.minimum_distance_from_collisions)
@@ -100,26 +117,63 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._last_key = b""
 
     def survivors(self, data: mujoco.MjData) -> np.ndarray:
-        """Indices of the pairs the broad phase keeps: those that may be within the detection
-        distance (every pair with ``broadphase=False``)."""
+        """Indices of the pairs to measure: those the broad phase keeps (that may be within the
+        detection distance; every pair with ``broadphase=False``), less those a distance kept
+        from an earlier measurement still proves beyond it."""
         if not self.broadphase:
             return np.arange(self.max_num_contacts)
         det = self.collision_detection_distance
-        return np.flatnonzero(self._broad.lower_bounds(data, within=det) <= det)
+        fns = collision_jit.loops(self.jit)
+        lower = self._broad.lower_bounds(data, det, fns[0], self._lower)
+        if not self.distance_reuse:
+            return np.flatnonzero(lower <= det)
+        b = self._broad
+        n = fns[1](
+            lower,
+            det,
+            data.geom_xpos,
+            data.geom_xmat,
+            b.pair_g1,
+            b.pair_g2,
+            b.kind,
+            self._rbound,
+            self._kept,
+            self._kept_x,
+            self._kept_R,
+            self._todo,
+        )
+        return self._todo[:n].copy()
 
     def measure(self, data: mujoco.MjData) -> PairMeasure:
         """The pairs within the detection distance at ``data``'s kinematics."""
-        mj, distmax, pairs = self.model, self.collision_detection_distance, self._pair_list
+        mj, det, pairs = self.model, self.collision_detection_distance, self._pair_list
         idx = self.survivors(data)
+        fns = collision_jit.loops(self.jit)
+        keeping = self.broadphase and self.distance_reuse
+        distmax = det + REUSE_MARGIN if keeping else det
         fromto = np.empty((idx.size, 6))
         dist = np.empty(idx.size)
-        for i, k in enumerate(idx.tolist()):
-            a, b = pairs[k]
-            dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
-        near = np.abs(dist - distmax) >= 1e-12  # mink's test for "beyond distmax"
+        c_distance = collision_jit.geom_distance_c() if collision_jit.is_compiled(fns) else None
+        bp = self._broad
+        if c_distance is not None:
+            g1, g2 = bp.pair_g1, bp.pair_g2
+            fns[4](c_distance, mj._address, data._address, g1, g2, idx, distmax, dist, fromto)
+        else:  # uncompiled, or no C library: the same function through ``mujoco``
+            for i, k in enumerate(idx.tolist()):
+                a, b = pairs[k]
+                dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
+        if keeping:
+            fns[2](idx, dist, data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2, *self._kept3)
+            near = dist <= det - 1e-12  # mink's test below, for a cap above det
+        else:
+            near = np.abs(dist - distmax) >= 1e-12  # mink's test for "beyond distmax"
         if near.all():
             return PairMeasure(idx, dist, fromto)
         return PairMeasure(idx[near], dist[near], fromto[near])
+
+    @property
+    def _kept3(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._kept, self._kept_x, self._kept_R
 
     def remember(self, q: np.ndarray, measured: PairMeasure) -> None:
         """Keep ``measured`` (taken at ``q``) for a QP that starts at ``q``; the last two
@@ -171,34 +225,26 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self.last, self._last_key = m, key
         if not m.idx.size:
             return mink.Constraint()
-        ft = m.fromto
-        n = ft[:, 3:] - ft[:, :3]
-        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
-        k, dist = m.idx, m.dist
-        # The sign of mink's row (+1 in penetration, where p2 − p1 points into geom 1)
-        # folded into the normal.
-        sign = np.where(dist >= 0.0, -1.0, 1.0)
-        touching = norm < 1e-15  # mjMINVAL: the nearest points coincide, no normal
-        if touching.any():
-            # mink would take the x axis (mju_normalize3's fallback), a row that blocks motion
-            # along x for no reason and lets the pair close in: the QP then heads into the
-            # other geom, the guard refuses it, and the next tick does the same (frozen).
-            # The distance's gradient gives the true normal.
-            n = n.copy()
-            for i in np.flatnonzero(touching):
-                n[i] = self._gradient(data, int(k[i]))
-                norm[i], sign[i] = 1.0, -1.0
-        n *= (sign / norm)[:, None]
-        cdof = data.cdof
-        # Both nearest points of each pair, from their bodies' subtree CoM (mj_jac's origin).
-        r = ft.reshape(-1, 3) - data.subtree_com[self._roots[k].ravel()]
-        # n·(v + ω × r) = n·v + ω·(r × n) for each DoF's motion cdof = [ω; v]; geom 2's
-        # point counts +, geom 1's − (the sides' DoF masks carry the sign).
-        lin = n @ cdof[:, 3:].T
-        ang = (_cross(r, np.repeat(n, 2, axis=0)) @ cdof[:, :3].T).reshape(k.size, 2, -1)
-        G = np.einsum("kij,kij->kj", ang + lin[:, None, :], self._sides[k])
-        gap = np.maximum(dist - self.pair_minimum[k], 0.0)
-        h = gap * (self.gain / dt) + self.bound_relaxation
+        return self._rows(collision_jit.loops(self.jit)[3], m, data, dt)
+
+    def _rows(
+        self, fn: Callable[..., Any], m: PairMeasure, data: mujoco.MjData, dt: float
+    ) -> mink.Constraint:
+        """The rows of :meth:`compute_qp_inequalities` by the loop ``fn``
+        (:func:`~treeik.solvers._collision_kernels.rows`, compiled or plain Python)."""
+        k = m.idx
+        normal = np.full((k.size, 3), np.nan)
+        G, h = np.empty((k.size, self.model.nv)), np.empty(k.size)
+        self._coef[0], self._coef[1] = self.gain / dt, self.bound_relaxation
+        args = (data.cdof, data.subtree_com, self._ends, self._chain, self.pair_minimum)
+        args += (self._coef, G, h)
+        while (i := fn(k, m.dist, m.fromto, normal, *args)) >= 0:
+            # Touching: the nearest points coincide, no normal. mink would take the x axis
+            # (mju_normalize3's fallback), a row that blocks motion along x for no reason and
+            # lets the pair close in: the QP then heads into the other geom, the guard refuses
+            # it, and the next tick does the same (frozen). The distance's gradient gives the
+            # true normal.
+            normal[i] = self._gradient(data, int(k[i]))
         return mink.Constraint(G=G, h=h)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from treeik.errors import SolverError, closest_first
 from treeik.model import RobotModel
+from treeik.solvers import collision_jit
 from treeik.solvers.collision_reach import _DISTMAX, _in_subtree, _Reach
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 
@@ -296,7 +297,19 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
 def pair_distances(
     model: RobotModel, data: mujoco.MjData, pairs: Sequence[tuple[int, int]]
 ) -> np.ndarray:
-    """Signed distance of each pair [m] at ``data``'s kinematics (up to 10 m)."""
+    """Signed distance of each pair [m] at ``data``'s kinematics (up to 10 m): MuJoCo's
+    ``mj_geomDistance``, called from the compiled loop once it is loaded (the same function,
+    without a Python call per pair: a retarget's metrics measure every pair every frame)."""
+    fns = collision_jit.kernels(None)
+    c_distance = None if fns is None else collision_jit.geom_distance_c()
+    if c_distance is not None and fns is not None and len(pairs):
+        ids = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        n = ids.shape[0]
+        dist, fromto = np.empty(n), np.empty((n, 6))
+        g1, g2 = np.ascontiguousarray(ids[:, 0]), np.ascontiguousarray(ids[:, 1])
+        mj = model.mj
+        fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), _DISTMAX, dist, fromto)
+        return dist
     fromto = np.zeros(6)
     return np.array(
         [mujoco.mj_geomDistance(model.mj, data, a, b, _DISTMAX, fromto) for a, b in pairs]

@@ -7,9 +7,9 @@ leaves out the pairs it proves never come within the detection distance.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
-import weakref
 
 import mujoco
 import numpy as np
@@ -18,10 +18,61 @@ import numpy as np
 _SAMPLED_DOFS = 3
 #: Grid points per joint of :meth:`_Reach._sampled`, by the number of joints.
 _SAMPLES = {1: 91, 2: 41, 3: 21}
-#: Per model: (geom a, geom b) → (lower bound [m], the ``need`` it was computed to).
-_BOUNDS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[int, int], tuple[float, float]]] = (
-    weakref.WeakKeyDictionary()
+#: Per model (its :func:`_fingerprint`): (geom a, geom b) → (lower bound [m], the ``need`` it
+#: was computed to). Keyed by content, not by the object: a retarget works on its own copy of
+#: the model, and on a Unitree G1 the bounds cost 1-3 s of every call.
+_BOUNDS: dict[bytes, dict[tuple[int, int], tuple[float, float]]] = {}
+#: Models whose bounds :data:`_BOUNDS` keeps (the oldest dropped first).
+_MODELS_KEPT = 16
+#: What the bounds read of a model: the tree, joints, geoms, meshes and the qpos0 they are
+#: measured from.
+_FIELDS = (
+    "qpos0",
+    "body_parentid",
+    "body_weldid",
+    "body_pos",
+    "body_quat",
+    "body_jntnum",
+    "body_jntadr",
+    "jnt_type",
+    "jnt_bodyid",
+    "jnt_qposadr",
+    "jnt_pos",
+    "jnt_axis",
+    "jnt_range",
+    "jnt_limited",
+    "geom_type",
+    "geom_bodyid",
+    "geom_dataid",
+    "geom_size",
+    "geom_pos",
+    "geom_quat",
+    "geom_rbound",
+    "geom_aabb",
+    "mesh_vertadr",
+    "mesh_vertnum",
+    "mesh_vert",
+    "mesh_graphadr",
+    "mesh_graph",
+    "mesh_face",
+    "mesh_polyadr",
+    "mesh_polynum",
+    "mesh_polyvert",
+    "geom_margin",
 )
+
+
+def _fingerprint(mj: mujoco.MjModel) -> bytes:
+    """A digest of everything :class:`_Reach` reads of ``mj`` (two equal models, one digest)."""
+    digest = hashlib.blake2b(digest_size=20)
+    for name in _FIELDS:
+        if hasattr(mj, name):  # (the polygon fields are MuJoCo 3.2's)
+            digest.update(np.ascontiguousarray(getattr(mj, name)).tobytes())
+    for name in ("ccd_iterations", "ccd_tolerance"):
+        digest.update(repr(getattr(mj.opt, name)).encode())
+    return digest.digest()
+
+
 #: [m]: mj_geomDistance reports distances up to this bound when asked for the closest pairs.
 _DISTMAX = 10.0
 
@@ -53,6 +104,7 @@ class _Reach:
         self.mj = mj
         self.data = mujoco.MjData(mj)
         mujoco.mj_kinematics(mj, self.data)
+        self._key = b""  # the model's fingerprint, once asked
 
     def _path(self, body: int, top: int) -> list[int]:
         """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
@@ -91,7 +143,12 @@ class _Reach:
 
     def cached_bound(self, a: int, b: int, need: float) -> float:
         """:meth:`lower_bound`, kept per model (a solver per test or per run asks again)."""
-        memo = _BOUNDS.setdefault(self.mj, {})
+        key = self._key = self._key or _fingerprint(self.mj)
+        memo = _BOUNDS.get(key)
+        if memo is None:
+            while len(_BOUNDS) >= _MODELS_KEPT:
+                del _BOUNDS[next(iter(_BOUNDS))]
+            memo = _BOUNDS[key] = {}
         seen = memo.get((a, b))
         if seen is not None and (seen[0] > seen[1] or need >= seen[1]):
             return seen[0]  # a bound above its need is exact; below, it is below any larger need

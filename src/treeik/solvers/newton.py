@@ -46,8 +46,10 @@ held there for the first descents of a static solve: the groups of targets that 
 but the base's (two legs, the arms with the torso) then descend and restart one group at a
 time, on their own frames, and a limb in a local minimum can no longer drag the base and every
 other frame with it. Only if a group fails is the base freed for a last descent from there.
-Restarts redraw only joints some target depends on. The restarts and the held base are the
-static search every solver shares (:mod:`treeik.solvers.search`); this module supplies its
+Restarts redraw only joints some target depends on; on a tree whose frames share a trunk,
+a partial restart's redrawn branches with joints to spare are first searched alone at the
+held trunk (:func:`~treeik.solvers.search.place_branches`). The restarts and the held base
+are the static search every solver shares (:mod:`treeik.solvers.search`); this module supplies its
 descent (``_PoeDescent``). Measured on Menagerie's Unitree G1 (29
 hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
 problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
@@ -103,6 +105,7 @@ from treeik.solvers.newton_problem import (
     _attempt,
     _base_turned_far,
     _Box,
+    _branches,
     _message,
     _Outcome,
     _parts,
@@ -127,7 +130,7 @@ from treeik.solvers.newton_settings import (
     is_real,
 )
 from treeik.solvers.policy import PolicyOwner
-from treeik.solvers.search import Part, held_then_free
+from treeik.solvers.search import Branch, Part, held_then_free
 
 __all__ = [
     "CONVERGENCE",
@@ -359,6 +362,17 @@ class PoeSolver(PolicyOwner, Solver):
                 )
                 parts.append(Part(part.idx, descent))
         check = settings._replace(max_iter=0, record_history=False)
+        # A tree whose frames share a trunk: a partial restart's redrawn branches are searched
+        # alone at the trunk first (treeik.solvers.search.place_branches).
+        assert self._tree_cache is not None
+        wrap = self._tree_cache[2]
+
+        def descent(p: _Problem, box: _Box, bounds: tuple[np.ndarray, ...]) -> _PoeDescent:
+            return _PoeDescent(p, box, self._loop_mode, method, settings, bounds)
+
+        def branches() -> list[Branch]:
+            return _branches(problem, targets, tree, wrap, self._box, descent)
+
         found = held_then_free(
             _PoeDescent(problem, self._box, self._loop_mode, method, settings),
             theta0,
@@ -367,6 +381,7 @@ class PoeSolver(PolicyOwner, Solver):
             restarts,
             self.policy,
             history,
+            branches if held is None else None,
         )
         best: _Outcome = found.best.detail
         return (

@@ -28,7 +28,7 @@ from treeik.poe.tree import PoeTree
 from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import Target
 from treeik.solvers.policy import RestartPolicy
-from treeik.solvers.search import Attempt
+from treeik.solvers.search import Attempt, Branch
 
 #: The loop's method code of each POE method.
 METHOD_CODE = {
@@ -390,6 +390,58 @@ def _parts(
         parts.append(_Part(goals, idx, part, box.subset(idx)))
     problem.parts[key] = parts
     return parts
+
+
+def _trunk(problem: _Problem) -> np.ndarray | None:
+    """The coordinates several goals depend on (a tree's trunk), if every goal also depends on
+    coordinates of its own; None otherwise (one goal, no shared coordinate, or a goal on the
+    trunk alone). Held, they leave each goal a group of its own."""
+    shared = problem.chained.sum(axis=0) >= 2
+    if len(problem.chained) < 2 or not shared.any():
+        return None
+    if not (problem.chained & ~shared).any(axis=1).all():
+        return None
+    return np.flatnonzero(shared).astype(np.int64)
+
+
+def _branches(
+    problem: _Problem,
+    targets: list[Target],
+    tree: PoeTree,
+    wrap: np.ndarray,
+    box: _Box,
+    descent: Callable[[_Problem, _Box, tuple[np.ndarray, np.ndarray]], _PoeDescent],
+) -> list[Branch]:
+    """The branches of the shared search's two-level restarts (:class:`Branch`) on a tree with
+    a trunk (:func:`_trunk`) that have more joints of their own than their goals have rows
+    (a redundant branch reaches its pose alone from most starts); none if some branch has
+    fewer.
+    ``descent(problem, box, bounds)`` makes a branch's descent."""
+    trunk = _trunk(problem)
+    if trunk is None:
+        return []
+    out = []
+    for part in _parts(problem, targets, trunk, tree, wrap, box):
+        at = np.isin(part.idx, trunk)
+        spare = int((~at).sum()) - part.problem.wrow.size
+        if spare < 0:
+            # Fewer own joints than its goals' rows: the trunk must place this branch, and
+            # branches placed alone at a held trunk then hold the search back (a 36-joint,
+            # 6-frame tree, 5-joint branches: 99 -> 90 of 100 with the 6-joint one placed).
+            return []
+        if spare == 0:
+            # As many: alone it has a few isolated solutions, which three restarts rarely
+            # find (24 joints, 3 frames of 6 joints: 1,000 -> 999 of 1,000 placed).
+            continue
+        part.problem.set_targets([targets[g] for g in part.goals])
+
+        def held(x: np.ndarray, part: _Part = part, at: np.ndarray = at) -> _PoeDescent:
+            lower, upper = part.problem.lower.copy(), part.problem.upper.copy()
+            lower[at] = upper[at] = x[at]
+            return descent(part.problem, part.box, (lower, upper))
+
+        out.append(Branch(part.idx, ~at, held))
+    return out
 
 
 def _refuse_equality_constraints(model: RobotModel) -> None:

@@ -59,7 +59,9 @@ is a pure translation. An orientation-only target is a :class:`Target` with
 **A tick whose QP fails** (no solution, a backend error, a non-finite step) returns its input
 unchanged, so a control loop always holds a valid configuration; :attr:`QPSolver.last_status`
 says why (``"ok"`` otherwise), :attr:`QPSolver.failed_ticks` counts them, and :meth:`step` logs
-one warning on the ``treeik`` logger each time the status changes from ok to a failure.
+one warning on the ``treeik`` logger each time the status changes from ok to a failure. Only
+what the backend and the numerics raise fail a tick (:mod:`~treeik.solvers.qp_tick`): a bug in
+a term propagates.
 
 **Centre of mass.** The reserved frame name ``com`` (:data:`treeik.model.COM_FRAME`) means the
 robot's centre of mass: a position-only target (``make_target("com", [x, y, z])``) adds mink's
@@ -286,6 +288,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
             limit, self.collision_pairs = collision_limit(model, self.collision, self._q_home)
             self.user_limits.append(limit)
             self._collision_limit = limit
+            limit.jit = self.jit  # its compiled loops follow the assembly's setting
             self._guard = StepGuard(model, limit)
         self.fast = fast
         #: DoFs of the limited ball joints, whose limit is mink's ConfigurationLimit's rows.

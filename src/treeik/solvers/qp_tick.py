@@ -2,92 +2,148 @@
 
 :class:`QPTick` is the part of :class:`~treeik.solvers.qp.QPSolver` that turns a
 configuration and a frame set into the next configuration: the QP's Δq (fast path or stock
-``mink.solve_ik``), a failed tick returning its input, the collision step guard that splits or
-shortens a tick, and the clip into the joint range.
+mink: ``mink.build_ik`` and its qpsolvers backend, as ``mink.solve_ik`` does), a failed tick
+returning its input, the collision step guard that re-solves, splits or shortens a tick, and
+the clip into the joint range.
+
+A tick fails in one of three stages, which its status names: building the QP (``"QP build
+failed: ..."``), solving it (``"no solution: ..."``, ``"backend daqp failed: ..."``, ``"backend
+daqp returned a non-finite step"``) or the collision guard (``"collision guard failed: ..."``).
+Only what each stage's numerics and backend raise fail a tick (:data:`NUMERICS`,
+:func:`solve_errors`, a :class:`~treeik.errors.TreeikError` from a term); anything else is a
+bug and propagates.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
 
+from treeik.errors import TreeikError
+from treeik.solvers._qp_kernels import INF
 from treeik.solvers.base import (
     Target,
     check_targets,
 )
-from treeik.solvers.qp_problem import FrameSet
+from treeik.solvers.qp_problem import QP, FrameSet
 
 #: [rad] or [m]: a final clip that moves a coordinate by more than this counts in
 #: :attr:`QPSolver.clipped_ticks` (below it is rounding: the QP keeps q + Δq in range).
 CLIP_ROUNDING = 1e-9
+
+#: What the numerics of any stage raise: a singular or non-finite matrix, MuJoCo's own errors.
+NUMERICS: tuple[type[Exception], ...] = (np.linalg.LinAlgError, ArithmeticError, mujoco.FatalError)
+#: What building the QP may fail with: the numerics, or a term's own error.
+BUILD_ERRORS: tuple[type[Exception], ...] = (*NUMERICS, TreeikError)
+_NO_ERRSTATE = contextlib.nullcontext()  # numpy's own error state (reusable)
+
+
+def solve_errors() -> tuple[type[Exception], ...]:
+    """What a backend's solve may fail with: mink's ``NoSolutionFound`` (no solution),
+    qpsolvers' errors, the numerics, and the ``ValueError`` or bare ``AssertionError`` of a
+    backend's compiled code (daqp rejects a buffer with a ``ValueError``). mink and qpsolvers
+    count only once imported: nothing of theirs is raised before."""
+    errors: list[type[Exception]] = [*NUMERICS, ValueError, AssertionError]
+    mink = sys.modules.get("mink")
+    if mink is not None:
+        errors.append(mink.NoSolutionFound)
+    qpsolvers = sys.modules.get("qpsolvers")
+    if qpsolvers is not None:
+        errors.append(qpsolvers.QPError)
+    return tuple(errors)
 
 
 class QPTick:
     """One tick: ``q`` → ``q ⊕ Δq`` (a part of :class:`~treeik.solvers.qp.QPSolver`, reading
     the attributes its ``__init__`` sets)."""
 
-    def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
-        """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
+    #: Violating ticks whose re-solve (:meth:`StepGuard.rows`) kept every pair above its floor.
+    resolved_ticks: int = 0
+    #: Ticks (or sub-steps) the step guard had to scale down: its last resort.
+    scaled_ticks: int = 0
+
+    def _build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> Any:
+        """The QP at ``q``: the assembly's :class:`QP` (fast path), or mink's qpsolvers
+        ``Problem`` (``mink.build_ik``, stock path)."""
         if self.fast:
-            return self._backend.solve(self._assembly.build(q, fs, dt, post_gain))
+            return self._assembly.build(q, fs, dt, post_gain)
         import mink
-        from qpsolvers.warnings import SparseConversionWarning
 
         cfg = self.configuration
         cfg.update(q)
         self.posture_task.gain = post_gain
         tasks = self._assembly.stock_tasks(fs, self.posture_task, self.user_tasks)
+        cfg.check_limits(safety_break=False)  # as mink.solve_ik does
+        return mink.build_ik(cfg, tasks, dt, self.damping, self.limits, self.constraints or None)
+
+    def _solve(
+        self, qp: Any, dt: float, rows: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Δq of a built QP, with ``rows`` ``(G, h)``: ``G Δq ≤ h`` added. Raises mink's
+        NoSolutionFound (or a backend's error)."""
+        if self.fast:
+            return self._backend.solve(qp if rows is None else _with_rows(qp, *rows))
+        import qpsolvers
+        from qpsolvers.warnings import SparseConversionWarning
+
+        if rows is not None:
+            G, h = rows
+            qp = qpsolvers.Problem(
+                qp.P,
+                qp.q,
+                G if qp.G is None else np.vstack((qp.G, G)),
+                h if qp.h is None else np.concatenate((qp.h, h)),
+                qp.A,
+                qp.b,
+                qp.lb,
+                qp.ub,
+            )
         with warnings.catch_warnings():
             # mink builds dense matrices; qpsolvers warns each time it converts them.
             warnings.simplefilter("ignore", SparseConversionWarning)
-            v = mink.solve_ik(
-                cfg,
-                tasks,
-                dt,
-                self.backend,
-                damping=self.damping,
-                limits=self.limits,
-                constraints=self.constraints or None,
-                **self.backend_options,
-            )
-        return v * dt
+            result = qpsolvers.solve_problem(qp, solver=self.backend, **self.backend_options)
+        if not result.found or result.x is None:
+            import mink
+
+            raise mink.NoSolutionFound(self.backend)
+        return (result.x / dt) * dt  # mink.solve_ik's velocity, times dt (the same bits)
+
+    def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
+        """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
+        self._qp = self._build(q, fs, dt, post_gain)
+        return self._solve(self._qp, dt)
 
     def _tick(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """``q ⊕ Δq`` (inside the joint range); ``q`` itself if the QP fails."""
+        stage = "build"
         try:
-            if fs.far or self._extras:
-                with np.errstate(all="ignore"):  # an overflow shows as a non-finite step
-                    dq = self._dq(q, fs, dt, post_gain)
-            else:
-                dq = self._dq(q, fs, dt, post_gain)
+            with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
+                # (an overflow shows as a non-finite step)
+                self._qp = self._build(q, fs, dt, post_gain)
+                stage = "solve"
+                dq = self._solve(self._qp, dt)
             status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
-        except Exception as exc:  # a backend crash must not corrupt the configuration
-            mink = sys.modules.get("mink")  # a mink exception means mink is imported
-            if mink is not None and isinstance(exc, mink.NoSolutionFound):
-                status = f"no solution: {exc}"
-            else:
-                status = f"backend {self.backend} failed: {_described(exc)}"
+        except Exception as exc:  # a backend's failure must not corrupt the configuration
+            if not isinstance(exc, BUILD_ERRORS if stage == "build" else solve_errors()):
+                raise  # a bug, not a failed tick
+            status = self._failure(stage, exc)
         if status != "ok":
             if status == "non-finite step":
                 status = f"backend {self.backend} returned a non-finite step"
-            if not self._quiet and self.last_status in ("ok", "not run"):
-                import logging  # here: a failed tick is rare, logging's import is not free
-
-                logging.getLogger("treeik").warning(
-                    "QP tick failed (input returned unchanged): %s", status
-                )
-            self.last_status = status
-            self.last_dq = None
-            self.failed_ticks += 1
-            return q.copy()
+            return self._failed(q, status)
         if self._guard is not None:
-            q_next, dq = self._guarded(q, dq, fs, dt, post_gain)
+            try:
+                q_next, dq = self._guarded(q, dq, fs, dt, post_gain)
+            except BUILD_ERRORS as exc:
+                return self._failed(q, f"collision guard failed: {_described(exc)}")
         else:
             q_next = q.copy()
             mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
@@ -102,6 +158,28 @@ class QPTick:
             self._clip(q_next)
         return q_next
 
+    def _failure(self, stage: str, exc: Exception) -> str:
+        """The status of a tick that failed in ``stage`` (build or solve) with ``exc``."""
+        if stage == "build":
+            return f"QP build failed: {_described(exc)}"
+        mink = sys.modules.get("mink")  # a mink exception means mink is imported
+        if mink is not None and isinstance(exc, mink.NoSolutionFound):
+            return f"no solution: {exc}"
+        return f"backend {self.backend} failed: {_described(exc)}"
+
+    def _failed(self, q: np.ndarray, status: str) -> np.ndarray:
+        """A failed tick: counted, its status kept (logged when it turns bad), ``q`` returned."""
+        if not self._quiet and self.last_status in ("ok", "not run"):
+            import logging  # here: a failed tick is rare, logging's import is not free
+
+            logging.getLogger("treeik").warning(
+                "QP tick failed (input returned unchanged): %s", status
+            )
+        self.last_status = status
+        self.last_dq = None
+        self.failed_ticks += 1
+        return q.copy()
+
     def _guarded(
         self,
         q: np.ndarray,
@@ -111,9 +189,11 @@ class QPTick:
         post_gain: float,
         splits: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``(q ⊕ Δq, Δq)`` where no collision pair ends too close: a violating tick is split
-        into two half ticks, each its own QP (``splits`` more times), then shortened (see
-        :class:`~treeik.solvers.collision.StepGuard`). The Δq returned is the whole motion."""
+        """``(q ⊕ Δq, Δq)`` where no collision pair ends too close: a violating step is
+        re-solved with a row per violating pair, then split into two half ticks, each its own
+        QP (``splits`` more times), then shortened (see
+        :class:`~treeik.solvers.collision.StepGuard`). The Δq returned is the whole motion.
+        ``self._qp`` is the QP of ``dq`` (built at ``q``)."""
         guard = self._guard
         assert guard is not None
         start = self.configuration.data  # the kinematics at q, from the QP's assembly
@@ -126,14 +206,20 @@ class QPTick:
 
             splits = GUARD_SPLITS
             self.guarded_ticks += 1
+        found, dq = self._resolved(q, dq, dt, start)
+        if found is not None:
+            if whole:
+                self.resolved_ticks += 1
+            return found, dq
         if splits == 0:
+            self.scaled_ticks += 1
             return guard.shorten(q, dq, start)
         q_mid = q
         for _ in range(2):
             try:
                 with np.errstate(all="ignore"):
                     dq_half = self._dq(q_mid, fs, 0.5 * dt, post_gain)
-            except Exception:  # a sub-step's QP failed: keep what the halves reached
+            except (*BUILD_ERRORS, *solve_errors()):  # a sub-step's QP failed: keep the halves'
                 break
             if not math.isfinite(float(dq_half.sum())):
                 break
@@ -143,6 +229,60 @@ class QPTick:
         if whole:
             return self._within_speed(q, q_mid, total, dt)
         return q_mid, total
+
+    def _resolved(
+        self, q: np.ndarray, dq: np.ndarray, dt: float, start: mujoco.MjData
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """``(q ⊕ Δq', Δq')``: the QP of ``dq`` re-solved with a row per violating pair
+        (:meth:`StepGuard.rows`, the rows of earlier re-solves kept), up to
+        ``GUARD_RESOLVES`` times, first with every DoF kept between 0 and its share of ``dq``,
+        then without that box; ``(None, Δq')`` with the last Δq' tried when a pair still
+        violates or a re-solve fails (its QP infeasible).
+
+        The box first: a re-solve that only takes motion away. Without it a hand held on the
+        chest swung the elbow at its speed limit, one tick each way, the end rows of one tick
+        and the start rows of the next choosing opposite sides (tests/test_viewer_collision.py;
+        a Booster T1's hop clip: 53 chatter frames, 18 with the box). Where the box leaves no
+        step that keeps the pairs (a trunk that must turn the other way to free a pressed
+        hand), the re-solve may add motion."""
+        eye = np.eye(self.model.nv)
+        box = (np.vstack((eye, -eye)), np.concatenate((np.maximum(dq, 0.0), -np.minimum(dq, 0.0))))
+        found, dq_new = self._resolved_within(q, dq, dt, start, (box[0], box[1] + 1e-12))
+        if found is not None:
+            return found, dq_new
+        assert self._guard is not None
+        self._guard.overshoot(q, dq, start)  # the first step's violating pairs, again
+        return self._resolved_within(q, dq, dt, start, (eye[:0], np.zeros(0)))
+
+    def _resolved_within(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        dt: float,
+        start: mujoco.MjData,
+        rows: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """:meth:`_resolved`'s re-solves, with ``rows`` ``(G, h)`` added to each."""
+        from treeik.solvers.collision_guard import GUARD_RESOLVES
+
+        guard = self._guard
+        assert guard is not None
+        G, h = rows
+        for _ in range(GUARD_RESOLVES):
+            G_new, h_new = guard.rows(dq, dt)
+            G, h = np.vstack((G, G_new)), np.concatenate((h, h_new))
+            try:
+                with np.errstate(all="ignore"):
+                    dq_new = self._solve(self._qp, dt, (G, h))
+            except solve_errors():
+                return None, dq
+            if not math.isfinite(float(dq_new.sum())):
+                return None, dq
+            dq = dq_new
+            q_next, worst = guard.overshoot(q, dq, start)
+            if worst == 0.0:
+                return q_next, dq
+        return None, dq
 
     def _within_speed(
         self, q: np.ndarray, q_end: np.ndarray, total: np.ndarray, dt: float
@@ -171,6 +311,7 @@ class QPTick:
         self._guard.limit.compute_qp_inequalities(self.configuration, dt)
         q_next, worst = self._guard.overshoot(q, step, self.configuration.data)
         if worst > 0.0:
+            self.scaled_ticks += 1
             return self._guard.shorten(q, step, self.configuration.data)
         return q_next, step
 
@@ -199,3 +340,18 @@ def _described(exc: BaseException) -> str:
 
     frame = traceback.extract_tb(exc.__traceback__)[-1]
     return f"{text}(raised at {Path(frame.filename).name}:{frame.lineno} in {frame.name})"
+
+
+def _with_rows(qp: QP, G: np.ndarray, h: np.ndarray) -> QP:
+    """``qp`` with the rows ``G Δq ≤ h`` after its inequality rows (before its equalities)."""
+    n = int(np.count_nonzero(~qp.equality))  # the equality rows come last
+    return QP(
+        qp.H,
+        qp.c,
+        qp.lb,
+        qp.ub,
+        np.vstack((qp.G[:n], G, qp.G[n:])),
+        np.concatenate((qp.lo[:n], np.full(h.shape, -INF), qp.lo[n:])),
+        np.concatenate((qp.hi[:n], h, qp.hi[n:])),
+        np.concatenate((qp.equality[:n], np.zeros(h.shape, dtype=bool), qp.equality[n:])),
+    )

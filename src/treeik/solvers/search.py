@@ -9,6 +9,9 @@ POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of 
 * **partial restarts**: only the coordinates of the frames a stall did not reach are drawn anew
   (every :data:`FULL_RESTART_EVERY`-th restart draws every one), alternately from the best stall
   so far and from the last (**best-stall restarts**);
+* **two-level restarts** on a tree whose goals share only a trunk (:class:`Branch`,
+  :func:`place_branches`): a partial restart's redrawn branches are first searched alone with
+  the trunk held, then the whole tree descends from there;
 * coordinates no target depends on stay where the descent left them;
 * a **held floating base** (:func:`held_then_free`): the base put where a full-pose target on it
   puts it and held there while the groups of targets that share no other joint descend and
@@ -38,6 +41,29 @@ limits where the stalls sit) solve 967 of the 1,000 (944) with the median 37 -> 
 Menagerie's G1 (pelvis, feet, wrists, 100 problems) drops to 98 of 100 and the seed tree's LM
 takes 2.6x the iterations; every other draw from the middle half: 960, G1 100 of 100 with
 8 % more LM iterations, the seed tree's 20 % more.
+
+The two-level restarts (poe-lm, bench problems of the 60 x 8 tree from home, 200 restarts):
+676 of the first 700 solved, 659 without them (problems 0-199: 189 / 190, 200-699: 487 /
+469, 24.5 / 37.1 restarts a solve). Not faster: a restart costs more (its branch searches) and
+fewer are needed; on problems 200-399, both run side by side under the same load (other jobs
+on 2 cores), 194 / 187 solved, median 114 / 108 ms, p95 1.44 / 1.24 s, mean 275 / 264 ms,
+27.2 / 39.9 restarts a solve. Why the branches: with each branch at the solution's
+joints and a random trunk, a descent of the whole converges in 11-32 of 40; with the
+solution's trunk and random branches in 0-3. Only branches with joints to spare are placed
+(a 6-joint branch has a few isolated solutions for its 6-D pose; placing those too: 481 of
+500 with 3 restarts a branch, 474 with 1, 475 with 6; with 10, 189 of the first 200; and on
+the 24 x 3 tree, 6-joint branches only, 999 of 1,000 against 1,000; 5 restarts a branch:
+485; also placing the branches of the full draws: 481), and none when a
+branch has fewer joints than rows (the 36 x 6 tree's 5-joint branches: placing its one 6-joint
+branch took 99 to 90 of 100). Tried on the first 100 or 200 problems and left out: a trunk
+outer loop over random trunks, each branch searched alone at it, then the whole (88 of 100
+against 97: at a random trunk 0-4 of the 8 branches can reach their targets at all); after
+every stall each branch searched alone at the stall's trunk, then every other restart a full
+draw (97 of 100); each restart's drawn coordinates first descending on the targets' positions
+alone (189 of 200, alone or with middle-half draws: 96 of 100); a near miss (every frame
+within 1 mm, not converged) redrawing its worst branch instead of every coordinate (191 of
+200; qp on the 36 x 6 test problem 76 solved, poe-lm's problem 83 lost); redrawing the joints
+a stall left at a limit, alone or with the joints after them in their chains (190 / 188).
 """
 
 from __future__ import annotations
@@ -55,6 +81,8 @@ REACHED_POS, REACHED_ROT = 1e-3, 1e-3
 REACHED_SHARE = 0.1
 #: Every this-many-th restart draws every coordinate (the others: :func:`partial_restart`).
 FULL_RESTART_EVERY = 10
+#: Restarts of a branch's own search when a partial restart places it (:class:`Branch`).
+BRANCH_RESTARTS = 3
 
 
 class Attempt(NamedTuple):
@@ -113,11 +141,23 @@ class Found(NamedTuple):
     restarts: int
 
 
+class Branch(NamedTuple):
+    """A group of goals that shares no coordinate with the others but a trunk's: its
+    coordinates in the whole problem (``idx``, the trunk's among them), which of those are its
+    own (``own``, bool over ``idx``), and ``held(x)``: its descent on those coordinates alone
+    with the trunk held where ``x`` (over ``idx``) puts it."""
+
+    idx: np.ndarray
+    own: np.ndarray
+    held: Callable[[np.ndarray], Descent]
+
+
 def partial_restart(
     rng: np.random.Generator, descent: Descent, out: Attempt, around: np.ndarray
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The stalled ``out.x`` with only the coordinates of the goals it did not reach drawn anew
-    (those no reached goal depends on); a full random start when there are none.
+    (those no reached goal depends on), and which those are; a full random start (and None)
+    when there are none.
 
     With many frames a full random restart must land every branch in its basin at once (on a
     60-joint, 8-frame tree hardly ever); keeping the reached branches lets each restart work on
@@ -136,8 +176,35 @@ def partial_restart(
         if redraw.any():
             x = out.x.copy()
             x[redraw] = descent.draw(rng, around)[redraw]
-            return x
-    return descent.draw(rng, around)
+            return x, redraw
+    return descent.draw(rng, around), None
+
+
+def place_branches(
+    branches: Sequence[Branch],
+    x: np.ndarray,
+    redrawn: np.ndarray,
+    policy: RestartPolicy,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, int]:
+    """``x`` with every branch whose own coordinates were ``redrawn`` searched alone first
+    (the trunk held where ``x`` puts it, :data:`BRANCH_RESTARTS` restarts), and the iterations
+    that took.
+
+    Given the trunk the branches are independent: a branch alone (a few joints, one frame)
+    costs a fraction of a descent of the whole tree, and its own restarts find the solution of
+    its frame at this trunk, which a redraw followed by a descent of the whole rarely lands
+    in: on the 60-joint, 8-frame tree, a random trunk with each branch at its solution's
+    joints converges in 11-32 of 40 descents, the solution's trunk with random branches in 0-3.
+    """
+    x = x.copy()
+    spent = 0
+    for b in branches:
+        if redrawn[b.idx[b.own]].any():
+            found = search(b.held(x[b.idx]), x[b.idx], BRANCH_RESTARTS, policy, rng=rng)
+            spent += found.iterations
+            x[b.idx] = found.best.x
+    return x, spent
 
 
 def search(
@@ -146,6 +213,9 @@ def search(
     restarts: int,
     policy: RestartPolicy,
     history: list[np.ndarray] | None = None,
+    *,
+    rng: np.random.Generator | None = None,
+    branches: Callable[[], Sequence[Branch]] | None = None,
 ) -> Found:
     """Descents from ``x0`` and up to ``restarts`` restarts after stalls; the best attempt.
 
@@ -153,11 +223,16 @@ def search(
     ``FULL_RESTART_EVERY - 1``; the others are partial, from the best stall so far and from the
     last in turn: a descent from a worse stall rarely finds the branches the best one missed
     (60 joints x 8 frames, 1,000 problems: 92.4 % -> 94.4 %), while the last keeps the search
-    moving. ``history`` (if given) gets every attempt's iterates appended.
+    moving. ``history`` (if given) gets every attempt's iterates appended. ``rng`` draws the
+    restarts (default ``policy.rng()``, made at the first restart). With ``branches`` (a tree
+    whose goals share only a trunk; called at the first partial restart, so a solve that needs
+    none builds none), a partial restart's redrawn branches are placed by
+    :func:`place_branches` before the whole descends (a two-level search: the trunk moves
+    with the whole, each branch searched alone at it).
     """
-    rng: np.random.Generator | None = None  # drawn at the first restart only
     best: Attempt | None = None
     total = attempt = partial = 0
+    placed: Sequence[Branch] | None = None
     for attempt in range(restarts + 1):
         out = descent.descend(x0)
         total += out.iterations
@@ -172,7 +247,11 @@ def search(
             x0 = descent.draw(rng, x0)
         else:
             partial += 1
-            x0 = partial_restart(rng, descent, best if partial % 2 else out, x0)
+            x0, redrawn = partial_restart(rng, descent, best if partial % 2 else out, x0)
+            if branches is not None and redrawn is not None:
+                placed = branches() if placed is None else placed
+                x0, spent = place_branches(placed, x0, redrawn, policy, rng)
+                total += spent
         # Coordinates no goal of this descent depends on stay where they are.
         x0 = descent.settle(out.x, np.where(descent.moves, x0, out.x))
     assert best is not None
@@ -195,10 +274,12 @@ def held_then_free(
     restarts: int,
     policy: RestartPolicy,
     history: list[np.ndarray] | None = None,
+    branches: Callable[[], Sequence[Branch]] | None = None,
 ) -> Found:
     """A static search with a held floating base first (``parts`` not None: the held base is
     already in ``x0``), then, unless every part converged and ``check`` confirms it at the
-    composed start, the free search of ``whole`` from there with the restarts left.
+    composed start, the free search of ``whole`` from there with the restarts left (its
+    partial restarts placing ``branches``: :func:`search`).
 
     Holding the base first: a branch stuck in a local minimum then cannot drag the base (and
     with it every other frame) away, and the branches that share no joint but the base's
@@ -224,5 +305,5 @@ def held_then_free(
             best = check(x0)
             if best.converged:
                 return Found(best, total, history, used)
-    found = search(whole, x0, restarts - used, policy, history)
+    found = search(whole, x0, restarts - used, policy, history, branches=branches)
     return Found(found.best, total + found.iterations, history, used + found.restarts)

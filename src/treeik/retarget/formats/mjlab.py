@@ -27,6 +27,7 @@ from typing import BinaryIO
 
 import numpy as np
 
+from treeik.npzio import write_npz
 from treeik.retarget.formats import Format
 from treeik.retarget.robot_clip import RobotClip, check_floating_base
 
@@ -52,7 +53,7 @@ def arrays(clip: RobotClip) -> dict[str, np.ndarray]:
 
 
 def write(clip: RobotClip, file: str, fh: BinaryIO) -> None:
-    np.savez(fh, **arrays(clip))  # uncompressed, as mjlab's own files
+    write_npz(fh, arrays(clip))  # np.savez's bytes: uncompressed, as mjlab's own files
 
 
 FORMAT = Format(

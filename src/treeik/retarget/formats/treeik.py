@@ -19,7 +19,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from treeik.npzio import Rows, write_npz
+from treeik.npzio import BlockArray, write_npz
 from treeik.retarget.formats import Format
 from treeik.retarget.formats._text import write_rows
 from treeik.retarget.robot_clip import RobotClip
@@ -51,10 +51,10 @@ def write_motion_npz(
     fps: float,
     frame_names: list[str],
     source_names: list[str],
-    frames: dict[str, np.ndarray | Rows],
+    frames: dict[str, np.ndarray | BlockArray],
 ) -> None:
     """``motion.npz`` of ``model``'s clip at ``fps`` [Hz]: ``frames`` holds the
-    :data:`FRAME_MEMBERS` (arrays, or :class:`Rows` of a streamed clip)."""
+    :data:`FRAME_MEMBERS` (arrays, or :class:`BlockArray` of a streamed clip)."""
     members = {
         **frames,
         "fps": np.float64(fps),

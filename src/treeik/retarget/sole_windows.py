@@ -1,0 +1,195 @@
+"""Sole passes that re-solve only the frames they change.
+
+A sole pass (:mod:`treeik.retarget.feet`) moves the foot targets around some frames only: the
+clip is re-solved in windows around the frames whose targets moved by more than
+:data:`CHANGE_TOL_M` since they were last solved, each from the last pass's configuration
+:data:`LEAD_FRAMES` before its first changed frame. After a window the new trajectory is
+followed on (:data:`CHUNK_FRAMES` at a time) until it is close to the old one: every DoF within
+:data:`JOIN_TOL` and the feet's keypoints within :data:`FOOT_JOIN_M` (a tracker started
+elsewhere comes back slowly, and the frames outside the windows keep target moves below
+:data:`CHANGE_TOL_M`). From there the offset fades out onto the old trajectory over
+:data:`BLEND_FRAMES` (a smoothstep), each step checked against the DoFs' speed limits: no step
+where the two join. Every frame outside the windows and their blends keeps its configuration
+exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+
+from treeik.model import RobotModel, frame_pose
+from treeik.trajectories import smoothstep
+
+__all__ = [
+    "BLEND_FRAMES",
+    "CHANGE_TOL_M",
+    "CHUNK_FRAMES",
+    "FOOT_JOIN_M",
+    "JOIN_TOL",
+    "LEAD_FRAMES",
+    "changed_windows",
+    "resolve",
+    "velocities",
+]
+
+#: [m]: a frame is re-solved when one of its targets moved more than this since it was solved
+#: (2 mm gave up 1 of the 300 near-floor foot-frames of a synthetic walk on gymnasium's humanoid).
+CHANGE_TOL_M = 0.001
+#: Frames re-solved before a window's first changed frame (from the old configuration there).
+LEAD_FRAMES = 2
+#: [rad] or [m] per DoF: the largest offset from the old trajectory that is blended out.
+JOIN_TOL = 0.02
+#: [m]: the largest offset of a foot keypoint that is blended out (over BLEND_FRAMES at
+#: 120 Hz a planted foot then moves at most 2.2 cm/s: the skating figure counts 10 cm/s).
+FOOT_JOIN_M = 0.003
+#: Frames over which the offset from the old trajectory fades out.
+BLEND_FRAMES = 24
+#: Frames a window is followed on by, per call, while the trajectories are still apart (the
+#: frames past the join found in them are dropped).
+CHUNK_FRAMES = 24
+
+#: ``follow(a, b, q)``: frames ``a`` to ``b - 1`` solved from ``q`` (frame ``a - 1``'s).
+Follow = Callable[[int, int, np.ndarray], np.ndarray]
+
+
+def changed_windows(moved: np.ndarray, lead: int = LEAD_FRAMES) -> list[tuple[int, int]]:
+    """``[(a, b), ...]`` the frames to re-solve: each run of True frames of ``moved`` ``(T,)``,
+    started ``lead`` frames earlier (not before frame 0), runs that then overlap merged."""
+    out: list[tuple[int, int]] = []
+    d = np.diff(np.concatenate([[0], moved.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        a = max(0, int(a) - lead)
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], int(b))
+        else:
+            out.append((a, int(b)))
+    return out
+
+
+def velocities(robot: RobotModel, q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
+    """``(N, nv)`` the tangent velocity from each row of ``q0`` to ``q1`` over ``dt`` [s]."""
+    out = np.empty((q0.shape[0], robot.nv))
+    for i in range(q0.shape[0]):
+        mujoco.mj_differentiatePos(robot.mj, out[i], dt, q0[i], q1[i])
+    return out
+
+
+def resolve(
+    robot: RobotModel,
+    old: np.ndarray,
+    windows: list[tuple[int, int]],
+    follow: Follow,
+    first: Callable[[], np.ndarray],
+    speed: np.ndarray,
+    fps: float,
+    feet: list[str],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The clip ``old`` ``(T, nq)`` re-solved in ``windows`` (module docstring).
+
+    Args:
+        robot: the robot solved.
+        old: the last pass's configurations.
+        windows: from :func:`changed_windows`.
+        follow: the tracker over a range of frames.
+        first: frame 0's configuration (its static solve), for a window at the clip's start.
+        speed: ``(nv,)`` each DoF's speed limit [rad]/[s] or [m]/[s].
+        fps: frames per second.
+        feet: the robot frames of the feet's keypoints.
+
+    Returns:
+        The new ``(T, nq)`` configurations, ``(T,)`` which frames were solved, and ``(T,)``
+        which were changed (solved or blended).
+    """
+    T = old.shape[0]
+    new = old.copy()
+    solved = np.zeros(T, dtype=bool)
+    changed = np.zeros(T, dtype=bool)
+    fk = _Feet(robot, feet)
+    k = 0
+    while k < len(windows):
+        a, end = windows[k]
+        if a == 0:
+            new[0] = first()
+            solved[0] = True
+            a = 1
+        e, scan = a, end - 1  # solved up to e; the join is looked for from frame scan on
+        while True:
+            if e < end:
+                new[e:end] = follow(e, end, new[e - 1])
+                solved[e:end] = True
+                e = end
+            while k + 1 < len(windows) and windows[k + 1][0] <= e + BLEND_FRAMES:
+                k += 1  # the next window starts inside the frames solved or blended: one window
+                end = max(end, windows[k][1])
+                scan = end - 1
+            if e < end:
+                continue
+            t = _join(robot, new, old, scan, e, speed, fps, fk)
+            if t is not None:  # from t on: the blend, then the old frames
+                new[t + 1 : e] = old[t + 1 : e]
+                solved[t + 1 : e] = False
+                _blend(robot, new, old, t)
+                changed[t + 1 : t + 1 + BLEND_FRAMES] = True
+                break
+            if e >= T:
+                break
+            scan, end = e, min(T, e + CHUNK_FRAMES)
+        k += 1
+    changed |= solved
+    return new, solved, changed
+
+
+class _Feet:
+    """World positions of the feet's keypoints at many configurations (one MjData)."""
+
+    def __init__(self, robot: RobotModel, feet: list[str]):
+        self.mj, self.data = robot.mj, mujoco.MjData(robot.mj)
+        self.frames = [robot.frame(f) for f in feet]
+
+    def __call__(self, Q: np.ndarray) -> np.ndarray:
+        out = np.zeros((Q.shape[0], len(self.frames), 3))
+        for i, q in enumerate(Q):
+            self.data.qpos[:] = q
+            mujoco.mj_kinematics(self.mj, self.data)
+            for j, f in enumerate(self.frames):
+                out[i, j] = frame_pose(self.data, f)[:3, 3]
+        return out
+
+
+def _join(
+    robot: RobotModel, new: np.ndarray, old: np.ndarray, scan: int, e: int, speed: np.ndarray,
+    fps: float, fk: _Feet,
+) -> int | None:  # fmt: skip
+    """The first frame ``t`` in ``scan .. e - 1`` close enough to the old trajectory to blend
+    onto it within the speed limits (module docstring), or None."""
+    hi = min(e, new.shape[0] - 1 - BLEND_FRAMES)  # a blend needs its frames and one old after
+    if hi <= scan:
+        return None
+    off = np.abs(velocities(robot, new[scan:hi], old[scan:hi], 1.0)).max(axis=1)
+    ok = np.flatnonzero(off <= JOIN_TOL)
+    if not ok.size:
+        return None
+    rows = scan + ok
+    foot = np.linalg.norm(fk(new[rows]) - fk(old[rows]), axis=-1).max(axis=1)
+    for t in rows[foot <= FOOT_JOIN_M]:
+        trial = old[t : t + BLEND_FRAMES + 2].copy()  # t, its blend, the first old frame
+        trial[0] = new[t]
+        _blend(robot, trial, old[t : t + BLEND_FRAMES + 2], 0)
+        step = velocities(robot, trial[:-1], trial[1:], 1.0 / fps)
+        if np.all(np.abs(step) <= speed * (1.0 + 1e-9)):
+            return int(t)
+    return None
+
+
+def _blend(robot: RobotModel, new: np.ndarray, old: np.ndarray, t: int) -> None:
+    """Frames ``t + 1 .. t + BLEND_FRAMES`` of ``new``: the old ones plus frame ``t``'s offset
+    from the old trajectory, faded out by a smoothstep (in place)."""
+    d = velocities(robot, old[t : t + 1], new[t : t + 1], 1.0)[0]
+    w = 1.0 - smoothstep(np.arange(1, BLEND_FRAMES + 1) / (BLEND_FRAMES + 1))
+    for i, wi in enumerate(w, start=t + 1):
+        q = old[i].copy()
+        mujoco.mj_integratePos(robot.mj, q, d, wi)
+        new[i] = q

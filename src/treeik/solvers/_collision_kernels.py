@@ -1,0 +1,264 @@
+"""The collision limit's per-tick loops: plain Python that Numba compiles
+(:mod:`treeik.solvers.collision_jit`), their only implementation.
+
+Plain loops over all watched pairs at once, on the arrays of a ``mujoco.MjData`` after
+``mj_kinematics`` (+ ``mj_comPos`` for the rows):
+
+* :func:`lower_bounds`: the broad phase of
+  :class:`~treeik.solvers.collision_broadphase.BroadPhase` (bounding spheres, then oriented
+  boxes, a plane's half space);
+* :func:`to_measure`: which pairs need ``mj_geomDistance`` now: those whose bound is within
+  the detection distance, less those a distance kept from an earlier measurement still proves
+  beyond it (:func:`moved`, a bound on how far each geom moved since);
+* :func:`distances`: ``mj_geomDistance`` of those pairs, MuJoCo's C function called from the
+  compiled loop (no Python call per pair; uncompiled, the limit calls ``mujoco``'s instead);
+* :func:`keep`: the measured distances and poses that :func:`to_measure` reads next time;
+* :func:`rows`: the limit's rows ``∓ n·(J_p2 − J_p1)`` of the pairs within the detection
+  distance, from ``cdof`` (``mj_jac``'s formula), for
+  :meth:`~treeik.solvers.collision_limit.WatchedLimit.compute_qp_inequalities`.
+
+Without Numba (or before it is loaded) the same functions run as plain Python
+(:func:`treeik.solvers.collision_jit.loops`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+#: Pair kinds of :func:`lower_bounds`: two bounded geoms; a plane and a bounded geom (the
+#: plane first or second); a pair always measured (a height field: no bound).
+BOUNDED, PLANE_FIRST, PLANE_SECOND, ALWAYS = 0, 1, 2, 3
+
+
+def _support(xmat: np.ndarray, g: int, half: np.ndarray, u0: float, u1: float, u2: float) -> float:
+    """How far geom ``g``'s box (half sizes ``half[g]``) reaches from its centre along u [m]."""
+    s = 0.0
+    for k in range(3):
+        # Column k of the row-major R: the box's axis k in the world.
+        a = xmat[g, k] * u0 + xmat[g, 3 + k] * u1 + xmat[g, 6 + k] * u2
+        s += abs(a) * half[g, k]
+    return s
+
+
+def _centre(
+    xpos: np.ndarray, xmat: np.ndarray, offset: np.ndarray, g: int, out: np.ndarray
+) -> None:
+    """World position of geom ``g``'s box centre (``geom_aabb``'s offset in its frame)."""
+    for i in range(3):
+        out[i] = xpos[g, i] + (
+            xmat[g, 3 * i] * offset[g, 0]
+            + xmat[g, 3 * i + 1] * offset[g, 1]
+            + xmat[g, 3 * i + 2] * offset[g, 2]
+        )
+
+
+def lower_bounds(
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    kind: np.ndarray,
+    rsum: np.ndarray,
+    offset: np.ndarray,
+    half: np.ndarray,
+    within: float,
+    out: np.ndarray,
+) -> None:
+    """Each pair's distance is at least ``out[k]`` [m] (−inf: no bound); boxes are tested only
+    where the spheres come ``within`` [m]. ``xpos``/``xmat``: ``geom_xpos``/``geom_xmat``;
+    ``offset``/``half``: ``geom_aabb``'s halves per geom; ``rsum``: the two bounding radii."""
+    c1 = np.empty(3)
+    c2 = np.empty(3)
+    for k in range(g1.size):
+        a, b, t = g1[k], g2[k], kind[k]
+        if t == ALWAYS:
+            out[k] = -math.inf
+        elif t == BOUNDED:
+            d0 = xpos[b, 0] - xpos[a, 0]
+            d1 = xpos[b, 1] - xpos[a, 1]
+            d2 = xpos[b, 2] - xpos[a, 2]
+            spheres = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - rsum[k]
+            out[k] = spheres
+            if spheres <= within:
+                _centre(xpos, xmat, offset, a, c1)
+                _centre(xpos, xmat, offset, b, c2)
+                u0, u1, u2 = c2[0] - c1[0], c2[1] - c1[1], c2[2] - c1[2]
+                length = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+                scale = 1.0 / max(length, 1e-12)
+                u0, u1, u2 = u0 * scale, u1 * scale, u2 * scale
+                boxes = length - _support(xmat, a, half, u0, u1, u2)
+                boxes -= _support(xmat, b, half, u0, u1, u2)
+                out[k] = max(spheres, boxes)
+        else:
+            plane, other = (a, b) if t == PLANE_FIRST else (b, a)
+            _centre(xpos, xmat, offset, other, c2)
+            n0, n1, n2 = xmat[plane, 2], xmat[plane, 5], xmat[plane, 8]  # its z axis
+            height = (
+                (c2[0] - xpos[plane, 0]) * n0
+                + (c2[1] - xpos[plane, 1]) * n1
+                + (c2[2] - xpos[plane, 2]) * n2
+            )
+            out[k] = height - _support(xmat, other, half, n0, n1, n2)
+
+
+def moved(
+    xpos: np.ndarray, xmat: np.ndarray, g: int, rbound: float, x0: np.ndarray, R0: np.ndarray
+) -> float:
+    """How far any point of geom ``g`` (within ``rbound`` of its frame's origin) may have moved
+    since it was at (``x0``, ``R0``) [m]: ``|Δx| + rbound · |R − R0|₂``, where a rotation by θ
+    moves a point at radius r by 2 r sin(θ/2) and 4 sin²(θ/2) = 3 − tr(R0ᵀ R)."""
+    d0, d1, d2 = xpos[g, 0] - x0[0], xpos[g, 1] - x0[1], xpos[g, 2] - x0[2]
+    trace = 0.0
+    for i in range(9):
+        trace += xmat[g, i] * R0[i]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) + rbound * math.sqrt(max(3.0 - trace, 0.0))
+
+
+def to_measure(
+    lower: np.ndarray,
+    within: float,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    kind: np.ndarray,
+    rbound: np.ndarray,
+    kept: np.ndarray,
+    kept_x: np.ndarray,
+    kept_R: np.ndarray,
+    idx: np.ndarray,
+) -> int:
+    """The pairs to measure now, written to ``idx[:n]``; returns n. A pair is measured when its
+    bound ``lower`` is within ``within`` [m], unless the distance ``kept[k]`` measured at the
+    geoms' poses ``kept_x[k]``/``kept_R[k]`` (two 3-vectors, two row-major 3×3 each), less
+    how far each geom has moved since (:func:`moved`), is still beyond ``within``: then so is
+    the pair (the distance between two rigid shapes changes by at most the sum of their
+    points' displacements). Only two bounded geoms (``kind`` BOUNDED) reuse a distance: a
+    plane's points have no radius."""
+    n = 0
+    for k in range(g1.size):
+        if lower[k] > within:
+            continue
+        if kept[k] > within and kind[k] == BOUNDED:
+            a, b = g1[k], g2[k]
+            slack = kept[k] - within
+            m = moved(xpos, xmat, a, rbound[a], kept_x[k, 0], kept_R[k, 0])
+            if m < slack:
+                m += moved(xpos, xmat, b, rbound[b], kept_x[k, 1], kept_R[k, 1])
+                if m < slack:
+                    continue
+        idx[n] = k
+        n += 1
+    return n
+
+
+def keep(
+    idx: np.ndarray,
+    dist: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    kept: np.ndarray,
+    kept_x: np.ndarray,
+    kept_R: np.ndarray,
+) -> None:
+    """Keep the distances ``dist`` [m] of the pairs ``idx``, measured at the current poses (a
+    distance reported as the measurement's cap is a lower bound: the pair is at least that far
+    apart, which is all :func:`to_measure` needs)."""
+    for i in range(idx.size):
+        k = idx[i]
+        kept[k] = dist[i]
+        for s in range(2):
+            g = g1[k] if s == 0 else g2[k]
+            for j in range(3):
+                kept_x[k, s, j] = xpos[g, j]
+            for j in range(9):
+                kept_R[k, s, j] = xmat[g, j]
+
+
+def rows(
+    idx: np.ndarray,
+    dist: np.ndarray,
+    fromto: np.ndarray,
+    normal: np.ndarray,
+    cdof: np.ndarray,
+    subtree_com: np.ndarray,
+    ends: np.ndarray,
+    chain: np.ndarray,
+    minimum: np.ndarray,
+    coefficients: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+) -> int:
+    """The rows ``G Δq ≤ h`` of the pairs ``idx`` (distances ``dist`` [m], nearest points
+    ``fromto`` K×6), as mink's ``CollisionAvoidanceLimit`` builds them: the normal
+    ``p2 − p1`` signed (toward separation: reversed in penetration), each side's point
+    velocity ``v + ω × r`` through ``cdof`` (r from its root body's subtree CoM), geom 2's
+    minus geom 1's (side s of pair k: root body ``ends[k, s, 0]``, body ``b = ends[k, s, 1]``,
+    moved by the DoFs ``chain[chain[b]:chain[b + 1]]``, in increasing order), and
+    ``h = max(dist − minimum, 0) · rate + relaxation`` (``coefficients``: rate [1/s] and
+    relaxation).
+
+    A pair whose nearest points coincide has no normal: it takes ``normal[i]`` (a unit
+    vector, the caller's; sign −1) if that is set (not NaN), else the row is not written and
+    its index is returned (the first such; −1 when every row is written)."""
+    rate, relaxation = coefficients[0], coefficients[1]
+    for i in range(idx.size):
+        k = idx[i]
+        n0 = fromto[i, 3] - fromto[i, 0]
+        n1 = fromto[i, 4] - fromto[i, 1]
+        n2 = fromto[i, 5] - fromto[i, 2]
+        norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        sign = -1.0 if dist[i] >= 0.0 else 1.0
+        if norm < 1e-15:  # mjMINVAL
+            if math.isnan(normal[i, 0]):
+                return i
+            n0, n1, n2, norm, sign = normal[i, 0], normal[i, 1], normal[i, 2], 1.0, -1.0
+        scale = sign / norm
+        n0, n1, n2 = n0 * scale, n1 * scale, n2 * scale
+        G[i, :] = 0.0
+        for s in range(2):
+            root, body = ends[k, s, 0], ends[k, s, 1]
+            w = -1.0 if s == 0 else 1.0
+            r0 = fromto[i, 3 * s] - subtree_com[root, 0]
+            r1 = fromto[i, 3 * s + 1] - subtree_com[root, 1]
+            r2 = fromto[i, 3 * s + 2] - subtree_com[root, 2]
+            # n·(v + ω × r) = n·v + ω·(r × n)
+            m0 = r1 * n2 - r2 * n1
+            m1 = r2 * n0 - r0 * n2
+            m2 = r0 * n1 - r1 * n0
+            for j in range(chain[body], chain[body + 1]):
+                d = chain[j]
+                G[i, d] += w * (
+                    (cdof[d, 0] * m0 + cdof[d, 1] * m1 + cdof[d, 2] * m2)
+                    + (cdof[d, 3] * n0 + cdof[d, 4] * n1 + cdof[d, 5] * n2)
+                )
+        h[i] = max(dist[i] - minimum[k], 0.0) * rate + relaxation
+    return -1
+
+
+def distances(
+    geom_distance: Any,
+    model: int,
+    data: int,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    idx: np.ndarray,
+    distmax: float,
+    dist: np.ndarray,
+    fromto: np.ndarray,
+) -> None:
+    """``mj_geomDistance`` of the pairs ``idx`` (up to ``distmax`` [m]) into ``dist`` and
+    ``fromto`` (K×6), called from the loop: ``geom_distance`` is MuJoCo's C function (through
+    ctypes, pointers as integers), ``model`` and ``data`` the addresses of the structs."""
+    for i in range(idx.size):
+        k = idx[i]
+        dist[i] = geom_distance(model, data, g1[k], g2[k], distmax, fromto[i:].ctypes.data)
+
+
+#: The functions the entry points call (registered with Numba before compiling).
+JITABLE = (_support, _centre, moved)

@@ -1,0 +1,175 @@
+"""The collision limit's loops compiled with Numba, loaded on first use.
+
+:mod:`treeik.solvers._collision_kernels` is their only source; this module names its entry
+points as one :class:`~treeik.solvers.jit.LazyKernel`, with the policy of
+:mod:`treeik.solvers.jit` (Numba imported on first need, the cache stamp, ``TREEIK_NO_JIT``).
+Uncompiled, the same entry points run as plain Python (:func:`loops`): one implementation of
+the broad phase, the distance reuse and the rows, run two ways. The limit runs inside the QP
+solver, so in auto mode it follows the QP's assembly (:mod:`treeik.solvers.qp_jit`): plain
+Python while the assembly runs as Python (a one-off solve never loads Numba for it), then
+compiled; the first compile after an install (~10-20 s on 2 cores) runs in a background thread
+while plain Python serves the calls. ``make`` (:func:`warm_up`) does it ahead.
+
+Plain Python costs more per tick than the NumPy broad phase and rows it replaced: the limit's
+``compute_qp_inequalities`` (broad phase, reuse, narrow phase, rows; 0.05 m, 120 Hz-sized steps
+from random configurations, CPU time, medians, 2026-12-24 on 2 loaded cores) 0.61 ms against
+0.11 ms on the bundled humanoid (99 pairs, 5.6x), 2.4 ms against 0.25 ms on a Unitree G1 (559
+pairs, 9.6x; the broad phase is ~1.6 ms of it: ~1 ms the spheres of every pair, the rest the
+boxes of the ~60 they leave; compiled, 24 and 122 µs, unchanged). It runs only with
+``jit=False``, without Numba or with ``TREEIK_NO_JIT``, and in auto mode in a short process or
+until the background compile ends.
+
+The narrow phase calls MuJoCo's own ``mj_geomDistance`` from the compiled loop, through
+ctypes on the library the ``mujoco`` package loaded (:func:`geom_distance_c`; pointers passed
+as ``size_t``, the same registers on every 64-bit ABI Numba targets): the same function as
+``mujoco.mj_geomDistance``, without a Python call per pair (~1 µs each). Uncompiled, or where
+that library cannot be found, the pairs are measured by ``mujoco.mj_geomDistance`` from Python.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from treeik.solvers import _collision_kernels as ck
+from treeik.solvers.jit import LazyKernel, available
+
+
+@functools.cache
+def geom_distance_c() -> Any:
+    """MuJoCo's ``mj_geomDistance`` as a ctypes function of the library the ``mujoco`` package
+    loaded (None if it cannot be found: the narrow phase then calls it from Python)."""
+    folder = Path(mujoco.__file__).parent
+    pattern = {"darwin": "libmujoco*.dylib", "win32": "mujoco*.dll"}
+    found = sorted(folder.glob(pattern.get(sys.platform, "libmujoco.so*")))
+    if len(found) != 1 or ctypes.sizeof(ctypes.c_void_p) != ctypes.sizeof(ctypes.c_size_t):
+        return None
+    if not hasattr(_probe_model()[0], "_address"):  # the bindings' struct address (not public)
+        return None
+    try:
+        fn = ctypes.CDLL(str(found[0])).mj_geomDistance
+    except (OSError, AttributeError):
+        return None
+    fn.restype = ctypes.c_double
+    size = ctypes.c_size_t  # mjModel*, mjData*, mjtNum* as integers
+    fn.argtypes = [size, size, ctypes.c_int, ctypes.c_int, ctypes.c_double, size]
+    return fn
+
+
+@functools.cache
+def _probe_model() -> tuple[mujoco.MjModel, mujoco.MjData]:
+    mj = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom size=".1"/><body pos="1 0 0"><freejoint/><geom size=".1"/>'
+        "</body></worldbody></mujoco>"
+    )
+    data = mujoco.MjData(mj)
+    mujoco.mj_kinematics(mj, data)
+    return mj, data
+
+
+def _probe_args() -> tuple[tuple[Any, ...], ...]:
+    """One call of each entry point on two small geoms (of the limit's argument types)."""
+    xpos, xmat = np.zeros((2, 3)), np.tile(np.eye(3).ravel(), (2, 1))
+    xpos[1, 0] = 1.0
+    one = np.zeros(1, dtype=np.int64)
+    g1, g2, kind = one, one + 1, one.copy()
+    boxes = np.full((2, 3), 0.1)
+    lower, kept = np.zeros(1), np.full(1, -np.inf)
+    kept_x, kept_R = np.zeros((1, 2, 3)), np.zeros((1, 2, 9))
+    dist, fromto, normal = np.zeros(1), np.zeros((1, 6)), np.full((1, 3), np.nan)
+    fromto[0, 3] = 1.0
+    cdof, com = np.ones((1, 6)), np.zeros((2, 3))
+    ends, chain = np.zeros((1, 2, 2), dtype=np.int64), np.array([2, 3, 0], dtype=np.int64)
+    rest = (np.zeros(1), np.ones(2), np.zeros((1, 1)), np.zeros(1))  # minimum, coef., G, h
+    return (
+        (xpos, xmat, g1, g2, kind, np.ones(1), boxes, boxes, 0.05, lower),
+        (lower, 0.05, xpos, xmat, g1, g2, kind, np.ones(2), kept, kept_x, kept_R, one.copy()),
+        (one, dist, xpos, xmat, g1, g2, kept, kept_x, kept_R),
+        (one, dist, fromto, normal, cdof, com, ends, chain, *rest),
+    )
+
+
+def _probe_distances() -> tuple[Any, ...] | None:
+    fn = geom_distance_c()
+    if fn is None:
+        return None
+    mj, data = _probe_model()
+    g = np.zeros(1, dtype=np.int64)
+    idx, dist, fromto = g.copy(), np.zeros(1), np.zeros((1, 6))
+    return (fn, mj._address, data._address, g, g + 1, idx, 1.0, dist, fromto)
+
+
+def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
+    """Compile every entry point by one call on the probe's small arrays."""
+    for fn, probe in zip(dispatchers, _probe_args(), strict=False):
+        fn(*probe)
+    probe = _probe_distances()
+    if probe is not None:
+        dispatchers[4](*probe)
+
+
+def _estimate(*args: Any) -> float:
+    # Over any budget: auto mode's first call (:func:`kernels`) loads the compiled loops or
+    # starts their background compile; until then the limit runs ``KERNEL.entries`` itself.
+    return float("inf")
+
+
+#: The broad phase, the choice of pairs to measure, the kept distances and the rows.
+KERNEL = LazyKernel(
+    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances],
+    ck.JITABLE,
+    [ck],
+    python_estimate=_estimate,
+    label="the collision kernels",
+    compile_time="~10-20 s",
+    background=_compile_all,
+)
+
+
+def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
+    """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances``), or
+    None: they run as plain Python (:func:`loops`). ``jit=False`` or no Numba: None.
+    ``jit=True``: compiled now if need be. Auto (``jit=None``): None until the QP's assembly
+    is loaded compiled in this process; then the disk cache is loaded, or a background
+    compile started (None until it is done)."""
+    if jit is False or not available():
+        return None
+    if KERNEL.compiled is not None:
+        return KERNEL.compiled
+    if jit is True:
+        compiled = KERNEL.compile()
+        _compile_all((), compiled)
+        return compiled
+    from treeik.solvers import qp_jit
+
+    if qp_jit.KERNEL.compiled is None or KERNEL.job is not None:
+        return None  # the assembly runs as Python, or the compile is under way behind
+    # The kernel's own rule on one probe call: it loads a warm cache now, or starts the
+    # background compile (its estimate is over any budget) and runs the probe as Python.
+    first = _probe_args()[0]
+    KERNEL.select(None)(*first)
+    return KERNEL.compiled
+
+
+def loops(jit: bool | None) -> tuple[Callable[..., Any], ...]:
+    """The entry points to run now: :func:`kernels`'s compiled ones, else the plain-Python
+    ``KERNEL.entries`` (the same functions, uncompiled)."""
+    compiled = kernels(jit)
+    return KERNEL.entries if compiled is None else compiled
+
+
+def is_compiled(fns: tuple[Callable[..., Any], ...]) -> bool:
+    """True if ``fns`` (from :func:`loops`) are the compiled entry points."""
+    return fns is not KERNEL.entries
+
+
+def warm_up() -> bool:
+    """Compile (or load from the disk cache) the kernels now; False if they are unavailable."""
+    return kernels(True) is not None

@@ -1,0 +1,96 @@
+"""The sole passes' corrections (:mod:`treeik.retarget.feet`) on small real MuJoCo models whose
+answers are known: a foot skimming the floor at lift-off, two feet in each other."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_retarget_quality_targets import _foot_model
+from treeik.model import RobotModel, load_model
+from treeik.retarget.feet import (
+    BAND_HOLD_S,
+    FEET_GAP_M,
+    HOLD_SPEED_MAX,
+    SLIDE_MAX_M,
+    feet_apart,
+    sole_slide,
+)
+from treeik.retarget.quality import floor_heights
+from treeik.trajectories import smoothstep
+
+
+def test_a_sole_skimming_the_floor_at_touchdown_and_lift_off_is_held(tmp_path: Path) -> None:
+    """Down from frame 10 to 39, sliding 0.2 m/s throughout, coming down and rising 4 mm a
+    frame either side: the frames within the skating band (2 cm) up to BAND_HOLD_S before
+    touchdown and after lift-off are held with the contact, the shift growing by the distance
+    slid from the first of them (before: held from touchdown only and faded out from lift-off,
+    the sole skating through the band at 0.2 m/s); a sole faster than HOLD_SPEED_MAX is held
+    inside the contact only."""
+    model = _foot_model(tmp_path, visual_below=0.0)
+    T, fps = 80, 120.0
+    t = np.arange(T)
+    q = np.tile(model.qpos0, (T, 1))
+    q[:, 0] = 0.2 * t / fps
+    h = 0.002 + 0.004 * (np.clip(10 - t, 0, None) + np.clip(t - 39, 0, None))  # the sole's
+    q[:, 2] = 0.1 + 0.002 + h  # the toe ball's bottom at h
+    contacts = np.zeros((T, 1), dtype=bool)
+    contacts[10:40] = True
+    out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
+    band = np.flatnonzero(h <= 0.02)  # frames 6 .. 43
+    edge = round(BAND_HOLD_S * fps)  # 2
+    first, last = max(int(band[0]), 10 - edge), min(int(band[-1]), 39 + edge)
+    assert (first, last) == (8, 41)
+    slid = 0.2 * np.arange(1, last - first + 2) / fps
+    assert out[first : last + 1, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
+    assert np.abs(out[:first]).max() == 0.0  # above the band before: not moved
+    assert abs(out[last + 1, 0, 0]) < abs(out[last, 0, 0])  # fading out above the band
+    assert np.all(np.diff(out[last:, 0, 0]) >= -1e-12) and out[-1, 0, 0] == 0.0
+    q[:, 0] = 1.5 * HOLD_SPEED_MAX * t / fps  # skimming faster: not held outside the contact
+    out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
+    assert np.abs(out[:10]).max() == 0.0
+    assert out[40, 0, 0] == pytest.approx(out[39, 0, 0] * (1 - smoothstep(1 / 13)), abs=1e-12)
+
+
+def _two_feet(tmp_path: Path) -> RobotModel:
+    """A free pelvis with two box feet 8 cm wide on y slides, 4 cm apart at q = 0."""
+    foot = """<body name="{n}_foot" pos="0 {y} -0.49">
+      <joint name="{n}_y" type="slide" axis="0 1 0"/>
+      <geom name="{n}_sole" type="box" size="0.1 0.04 0.01"/>
+      <site name="{n}_ankle" pos="0 0 0.02"/>
+      </body>"""
+    xml = f"""<mujoco><worldbody><body name="pelvis" pos="0 0 0.5"><freejoint/>
+      <geom type="sphere" size="0.05" contype="0" conaffinity="0"/>
+      {foot.format(n="left", y=0.06)}{foot.format(n="right", y=-0.06)}
+      </body></worldbody></mujoco>"""
+    path = tmp_path / "feet.xml"
+    path.write_text(xml)
+    return load_model(path)
+
+
+def test_feet_in_each_other_are_moved_apart_and_held_while_down(tmp_path: Path) -> None:
+    """Two feet whose boxes overlap by 2 cm in frames 20-29 (4 cm short of FEET_GAP_M): each is
+    moved half of that apart along y, the largest shift held through a contact (no planted foot
+    moved while down) and faded to 0 in the air; apart, nothing moves."""
+    model = _two_feet(tmp_path)
+    T, fps = 60, 120.0
+    q = np.tile(model.qpos0, (T, 1))
+    ly, ry = model.joint("left_y").qpos_adr, model.joint("right_y").qpos_adr
+    q[20:30, ly], q[20:30, ry] = -0.03, 0.03  # centres 6 cm apart, boxes 8 cm wide
+    frames, is_contact = ["left_ankle", "right_ankle"], np.array([True, True])
+    fh = floor_heights(model, q, fps, frames, is_contact)
+    down = np.zeros((T, 2), dtype=bool)
+    down[15:35, 0] = True  # the left foot stands through the overlap; the right is in the air
+    out = feet_apart(model, q, fps, fh, down)
+    lack = FEET_GAP_M - (-0.02)
+    assert out[20:30, 0] == pytest.approx(np.tile([0.0, lack / 2], (10, 1)), abs=1e-6)
+    assert out[25, 1] == pytest.approx([0.0, -lack / 2], abs=1e-6)
+    assert np.ptp(out[15:35, 0], axis=0).max() < 1e-12  # held while down
+    assert np.abs(out[:3]).max() == 0.0 and np.abs(out[-3:]).max() == 0.0
+    step = np.linalg.norm(np.diff(out[:, 1], axis=0), axis=-1)
+    assert step.max() < 0.4 * lack / 2  # the foot in the air is moved smoothly
+    q[:, ly], q[:, ry] = 0.01, -0.01  # 4 cm apart: nothing to do
+    fh = floor_heights(model, q, fps, frames, is_contact)
+    assert np.abs(feet_apart(model, q, fps, fh, down)).max() == 0.0

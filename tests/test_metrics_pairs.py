@@ -1,0 +1,130 @@
+"""The collision pairs' minimum distance in the metrics (issue 24 item 2): measured exactly only
+on the pairs whose bounding spheres may be closer than the minimum so far, with the same
+figure as every pair measured at every frame."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from treeik.bench.problems import random_q
+from treeik.model import RobotModel
+from treeik.retarget import load_motion, load_robot, retarget
+from treeik.retarget.metrics import _NearPairs
+from treeik.retarget.quality import clip_poses
+from treeik.retarget.samples import sample_clip
+from treeik.solvers.collision import CollisionSettings, pair_distances, select_pairs
+
+G1 = Path("/work/robots/unitree_g1/g1.xml")  # a Menagerie copy on the dev machine only
+
+#: Every shape the bound must hold for, a mesh among them, on three hinges.
+SHAPES = """
+<mujoco>
+  <asset><mesh name="wedge" vertex="0 0 0  0.12 0 0  0 0.08 0  0 0 0.1  0.1 0.07 0.09"/></asset>
+  <worldbody>
+    <body name="a"><joint name="ja" type="hinge" axis="0 0 1" range="-3 3"/>
+      <geom type="box" size="0.05 0.02 0.03" pos="0.1 0 0"/>
+      <geom type="mesh" mesh="wedge" pos="0.2 0.05 0" euler="0.3 0.2 0.1"/>
+      <body name="b" pos="0.25 0 0"><joint name="jb" type="hinge" axis="0 1 0" range="-3 3"/>
+        <geom type="capsule" size="0.02" fromto="0 0 0 0.15 0 0"/>
+        <geom type="cylinder" size="0.03 0.04" pos="0.2 0 0.05"/>
+        <body name="c" pos="0.2 0 0"><joint name="jc" type="hinge" axis="1 0 0" range="-3 3"/>
+          <geom type="ellipsoid" size="0.04 0.02 0.06" pos="0 0.1 0"/>
+          <geom type="sphere" size="0.03" pos="0 -0.1 0.05"/>
+        </body>
+      </body>
+    </body>
+    <body name="d" pos="0.3 0.12 0"><geom type="box" size="0.04 0.04 0.04"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _all_pairs(mj: mujoco.MjModel) -> list[tuple[int, int]]:
+    return [(a, b) for a in range(mj.ngeom) for b in range(a + 1, mj.ngeom)
+            if mj.geom_bodyid[a] != mj.geom_bodyid[b]]  # fmt: skip
+
+
+def _robots() -> list[RobotModel]:
+    out = [RobotModel(mujoco.MjModel.from_xml_string(SHAPES), name="shapes"),
+           load_robot("humanoid"), load_robot("gymnasium_humanoid")]  # fmt: skip
+    if G1.is_file():
+        out.append(load_robot(str(G1)))
+    return out
+
+
+@pytest.mark.parametrize("robot", _robots(), ids=lambda r: r.name)
+def test_the_bounds_never_exceed_a_pair_s_distance(robot: RobotModel) -> None:
+    """On random configurations in the joint ranges, every pair's bound is at most its exact
+    signed distance (``mj_geomDistance``), penetrating pairs included."""
+    mj = robot.mj
+    pairs = _all_pairs(mj)
+    near = _NearPairs(mj, pairs)
+    data = mujoco.MjData(mj)
+    rng = np.random.default_rng(3)
+    closest = np.inf
+    for _ in range(60):
+        data.qpos[:] = random_q(robot, rng)
+        mujoco.mj_kinematics(mj, data)
+        exact = pair_distances(robot, data, pairs)
+        closest = min(closest, float(exact.min()))
+        every = np.arange(len(pairs))
+        x, R = data.geom_xpos[None], data.geom_xmat[None]
+        assert (near.spheres(x)[0] <= exact).all()
+        assert (near.bound(x, R, np.zeros_like(every), every) <= exact).all()
+    assert closest < 0  # some configurations penetrate: the bound holds there too
+
+
+def test_the_metric_s_minimum_equals_every_pair_at_every_frame() -> None:
+    """The sample walk on the bundled humanoid with the collision limit: the clip's minimum
+    bit for bit."""
+    res = retarget(load_motion(sample_clip()), "humanoid")
+    robot = res.model
+    pairs = select_pairs(robot, CollisionSettings(), robot.home_q()).pairs
+    assert len(pairs) == res.metrics["collision_pairs"]
+    assert res.metrics["collision_min_distance_m"] == _every(robot, res.qpos, pairs)
+
+
+@pytest.mark.parametrize("robot", _robots(), ids=lambda r: r.name)
+def test_the_pruned_minimum_equals_every_pair_at_every_frame(robot: RobotModel) -> None:
+    """Random paths through the joint ranges (penetrating ones among them), every pair."""
+    rng = np.random.default_rng(11)
+    pairs = _all_pairs(robot.mj)
+    for _ in range(3):
+        ends = [random_q(robot, rng) for _ in range(4)]
+        qpos = np.concatenate([np.linspace(a, b, 40) for a, b in itertools.pairwise(ends)])
+        poses = clip_poses(robot, qpos)
+        got = _NearPairs(robot.mj, pairs).minimum(robot, qpos, poses)
+        assert got == _every(robot, qpos, pairs)
+
+
+def _every(robot: RobotModel, qpos: np.ndarray, pairs: list[tuple[int, int]]) -> float:
+    data = mujoco.MjData(robot.mj)
+    best = np.inf
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(robot.mj, data)
+        best = min(best, float(pair_distances(robot, data, pairs).min()))
+    return best
+
+
+def test_the_segment_gap_is_the_closest_sampled_points() -> None:
+    """Random segments (points among them, parallel ones too) against 400 x 400 samples."""
+    from treeik.retarget.metrics import _segments_gap
+
+    rng = np.random.default_rng(5)
+    w = np.linspace(-1.0, 1.0, 400)
+    for k in range(60):
+        c1, c2 = rng.normal(size=3), rng.normal(size=3)
+        h1, h2 = rng.normal(size=3) * (k % 3 != 0), rng.normal(size=3) * (k % 5 != 0)
+        if k % 7 == 0:
+            h2 = 0.5 * h1  # parallel
+        p1, p2 = c1 + w[:, None] * h1, c2 + w[:, None] * h2
+        sampled = np.linalg.norm(p1[:, None] - p2[None], axis=-1).min()
+        got = float(_segments_gap(c1, h1, c2, h2))
+        step = 2.0 * (np.linalg.norm(h1) + np.linalg.norm(h2)) / 399
+        assert sampled - step <= got <= sampled + 1e-12, k

@@ -1,0 +1,91 @@
+"""Sole passes re-solve only the frames they change (:mod:`treeik.retarget.sole_windows`).
+
+Real retargets of the shipped hop clip on the bundled humanoid; each pass's
+:func:`~treeik.retarget.sole_windows.resolve` is watched (the real function runs, its input and
+output are kept) to check what it leaves alone and how it joins.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from treeik.retarget import sole_windows
+from treeik.retarget.motion import load_motion
+from treeik.retarget.pipeline import load_robot, retarget
+from treeik.retarget.samples import sample_clip
+
+RESOLVE = sole_windows.resolve  # the real one, watched below
+FIGURES = ("nonskating_share", "nonpenetration_share", "nonfloating_share", "feasibility_share")
+
+
+@pytest.fixture(scope="module")
+def hop():
+    return load_motion(sample_clip("cmu_131_03_hop.bvh"))
+
+
+def _watched(monkeypatch, hop, **settings: Any) -> tuple[Any, list[dict[str, Any]]]:
+    calls: list[dict[str, Any]] = []
+
+    def watch(robot, old, windows, follow, first, speed, fps, feet):
+        new, solved, changed = RESOLVE(robot, old, windows, follow, first, speed, fps, feet)
+        calls.append(dict(old=old.copy(), new=new, solved=solved, changed=changed, speed=speed,
+                          fps=fps))  # fmt: skip
+        return new, solved, changed
+
+    monkeypatch.setattr(sole_windows, "resolve", watch)
+    return retarget(hop, "humanoid", **settings), calls
+
+
+def test_changed_windows_start_early_and_merge() -> None:
+    moved = np.zeros(40, dtype=bool)
+    moved[[1, 2, 10, 11, 12, 15, 30]] = True
+    assert sole_windows.changed_windows(moved, lead=2) == [(0, 3), (8, 16), (28, 31)]
+    assert sole_windows.changed_windows(np.zeros(5, dtype=bool)) == []
+
+
+def test_frames_outside_the_windows_keep_their_qpos_and_the_edges_do_not_step(
+    monkeypatch, hop
+) -> None:
+    """Each sole pass leaves the frames it does not change (solve or blend) bit-equal to the
+    last pass's, solves fewer than all of them, and every window edge and blended frame is a
+    step within the solver's speed limits (per DoF, |Δq| per frame ≤ limit × dt)."""
+    r, calls = _watched(monkeypatch, hop, collision=None)
+    robot = load_robot("humanoid")
+    assert len(calls) == 2  # the two sole passes
+    T = r.qpos.shape[0]
+    for c in calls:
+        old, new, solved, changed = c["old"], c["new"], c["solved"], c["changed"]
+        assert 0 < solved.sum() < T and np.all(changed >= solved)
+        assert np.array_equal(new[~changed], old[~changed])  # bit-equal
+        edges = np.flatnonzero(np.diff(changed.astype(np.int8)) != 0)  # t: t and t + 1 differ
+        assert edges.size > 0
+        blended = np.flatnonzero(changed & ~solved)  # the blends and the frame after each
+        steps = np.unique(np.concatenate([edges, blended - 1, blended]))
+        steps = steps[(steps >= 0) & (steps < T - 1)]
+        v = sole_windows.velocities(robot, new[steps], new[steps + 1], 1.0 / c["fps"])
+        assert np.all(np.abs(v) <= c["speed"] * (1.0 + 1e-9)), np.abs(v).max()
+    assert np.array_equal(calls[-1]["new"], r.qpos)
+
+
+@pytest.mark.parametrize("collision", [None, "self"])
+def test_windowed_passes_match_the_whole_clip_resolved(monkeypatch, hop, collision) -> None:
+    """The quality figures of windowed passes equal those of passes that solve every frame
+    again (CHANGE_TOL_M below 0: one window, the whole clip) within 0.5 percentage points, the
+    chatter within 3 frames, the limb angle within 0.1 degree and the keypoints within 1 mm; and
+    the windowed passes solve fewer frames."""
+    windowed, calls = _watched(monkeypatch, hop, collision=collision)
+    monkeypatch.setattr(sole_windows, "CHANGE_TOL_M", -1.0)
+    whole, whole_calls = _watched(monkeypatch, hop, collision=collision)
+    a, b = windowed.metrics, whole.metrics
+    for figure in FIGURES:
+        assert a[figure] == pytest.approx(b[figure], abs=0.005), figure
+    assert abs(a["chatter_share"] - b["chatter_share"]) * a["frames"] <= 3
+    assert a["limb_angle_mean_deg"] == pytest.approx(b["limb_angle_mean_deg"], abs=0.1)
+    assert a["keypoint_rms_m"] == pytest.approx(b["keypoint_rms_m"], abs=0.001)
+    assert len(calls) == len(whole_calls) == 2
+    assert all(c["solved"].all() for c in whole_calls)
+    solved = sum(int(c["solved"].sum()) for c in calls)
+    assert solved < 0.95 * sum(int(c["solved"].sum()) for c in whole_calls)
