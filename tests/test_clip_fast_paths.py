@@ -31,6 +31,7 @@ from treeik.retarget.output import write_outputs
 from treeik.retarget.quality import compute_quality, floor_heights
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import make_clip
+from treeik.rotations import quat_to_matrix
 
 HOP = Path(bvh.__file__).parent / "clips" / "cmu_131_03_hop.bvh"
 
@@ -211,25 +212,37 @@ def test_the_csv_rows_are_savetxt_s_bytes(shape):
 
 @pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZX", "Y"])
 def test_channel_rotations_compose_as_their_matrix_product(order):
-    """A joint's rotation channels composed entry by entry (constants 0 and 1 skipped) are the
-    product of the axis rotations' matrices, within 1e-15, at angles over every quadrant."""
-    deg = np.random.default_rng(7).uniform(-720.0, 720.0, size=(len(order), 50))
-    E = None
-    M = np.broadcast_to(np.eye(3), (50, 3, 3))
-    for axis, a in zip(order, deg, strict=True):
-        A = bvh_fk.axis_rotation(axis, a)
-        E = A if E is None else bvh_fk.compose(E, A)
-        dense = np.empty((50, 3, 3))
-        for i in range(3):
-            for k in range(3):
-                dense[:, i, k] = A[i][k]
-        M = M @ dense
-    got = np.empty((50, 3, 3))
-    for i in range(3):
-        for k in range(3):
-            got[:, i, k] = E[i][k]
-    assert np.max(np.abs(got - M)) <= 1e-15
-    assert np.max(np.abs(got @ np.swapaxes(got, 1, 2) - np.eye(3))) <= 1e-14
+    """A joint's rotation channels composed as half-angle quaternions (one order's joints
+    together, then down the tree) are the product of the axis rotations' matrices, the child
+    after its parent, within 1e-15, at angles over every quadrant."""
+    rng = np.random.default_rng(7)
+    channels = [f"{a}rotation" for a in order]
+    joints = [bvh_hierarchy.Joint("a", -1, np.zeros(3), list(channels)),
+              bvh_hierarchy.Joint("b", 0, np.ones(3), list(channels)),
+              bvh_hierarchy.Joint("c", 0, np.ones(3), [])]  # fmt: skip
+    data = rng.uniform(-720.0, 720.0, size=(50, 2 * len(order)))
+
+    def axis_matrix(axis: str, deg: np.ndarray) -> np.ndarray:
+        r = np.radians(deg)
+        i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
+        M = np.tile(np.eye(3), (len(deg), 1, 1))
+        M[:, i, i], M[:, i, j], M[:, j, i], M[:, j, j] = np.cos(r), -np.sin(r), np.sin(r), np.cos(r)
+        return M
+
+    local = []
+    for j in range(2):
+        M = np.broadcast_to(np.eye(3), (50, 3, 3))
+        for k, axis in enumerate(order):
+            M = M @ axis_matrix(axis, data[:, j * len(order) + k])
+        local.append(M)
+    expected = [local[0], local[0] @ local[1], local[0]]
+    q = bvh_fk.world_quaternions(joints, data)  # (4, T, J)
+    got = quat_to_matrix(np.moveaxis(q, 0, -1))
+    for j in range(3):
+        assert np.max(np.abs(got[:, j] - expected[j])) <= 1e-14
+    assert np.max(np.abs(np.linalg.norm(q, axis=0) - 1.0)) <= 1e-14
+    pos, _ = bvh_fk.forward_kinematics(joints, data)
+    assert np.max(np.abs(pos[:, 1] - expected[0] @ np.ones(3))) <= 1e-14
 
 
 def test_a_worker_s_clips_share_one_robot_with_its_keypoint_sites():

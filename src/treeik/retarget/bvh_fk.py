@@ -1,85 +1,116 @@
 """A BVH file's forward kinematics over all frames at once in numpy: channel rows → world
-positions and rotations, then the Z-up, metric :class:`~treeik.retarget.motion.Motion`."""
+positions and orientations, then the Z-up, metric :class:`~treeik.retarget.motion.Motion`.
+
+The work goes a depth of the tree at a time (a few NumPy calls over every joint of one depth
+or one rotation order), with orientations as quaternions composed from the channels' half
+angles: composing 3 x 3 matrices joint by joint and converting them afterwards (Shepperd's
+method, four cases) cost a 10 s CMU clip at 120 Hz 17 ms of its 21 ms read. Each frame's
+numbers are its own (no reduction across frames), so a block of frames gives the whole
+file's frames to the bit (:mod:`~treeik.retarget.bvh_stream`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from treeik.errors import MotionError
 from treeik.retarget.bvh_hierarchy import POSITION_CHANNELS, ROTATION_CHANNELS, Joint
-from treeik.retarget.motion import MAX_POSITION_M, Motion, far_frame, matrices_to_quat
+from treeik.retarget.motion import MAX_POSITION_M, Motion, far_frame
+from treeik.rotations import quat_to_matrix
 
-
-def axis_rotation(axis: str, deg: np.ndarray) -> list[list[Any]]:
-    """The rotation by ``deg`` [°] about ``axis`` ("X", "Y" or "Z") as 3 x 3 entries: (T,)
-    arrays, or the constants 0.0 and 1.0 (what :func:`compose` skips)."""
-    r = np.radians(deg)
-    c, s = np.cos(r), np.sin(r)
-    R: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
-    i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
-    k = 3 - i - j
-    R[k][k] = 1.0
-    R[i][i], R[i][j], R[j][i], R[j][j] = c, -s, s, c
-    return R
-
-
-def compose(A: list[list[Any]], B: list[list[Any]]) -> list[list[Any]]:
-    """``A @ B`` entry by entry, the terms with a constant 0 left out and a constant 1 not
-    multiplied: two elementary rotations share an axis' zeros, so a joint's 3 channels compose
-    in ~20 products of (T,) arrays, where two (T, 3, 3) matmuls cost 5x more."""
-    out: list[list[Any]] = [[0.0] * 3 for _ in range(3)]
-    for i in range(3):
-        for k in range(3):
-            acc: Any = 0.0
-            for j in range(3):
-                a, b = A[i][j], B[j][k]
-                if _is(a, 0.0) or _is(b, 0.0):
-                    continue
-                term = b if _is(a, 1.0) else a if _is(b, 1.0) else a * b
-                acc = term if _is(acc, 0.0) else acc + term
-            out[i][k] = acc
-    return out
-
-
-def _is(x: Any, constant: float) -> bool:
-    """Whether the entry ``x`` is the constant ``constant`` (not an array)."""
-    return isinstance(x, float) and x == constant
+#: Axis name → its index in a quaternion's vector part.
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
 def forward_kinematics(joints: list[Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (T, J, 3) [file units] and rotation matrices (T, J, 3, 3), file frame."""
+    """World positions (T, J, 3) [file units] and orientations ``(4, T, J)`` (w, x, y, z
+    components first), file frame: ``p_child = p_joint + R_world_joint @ t_child``."""
+    T = data.shape[0]
+    quaternions = world_quaternions(joints, data)
+    R = quat_to_matrix(np.moveaxis(quaternions, 0, -1))  # (T, J, 3, 3)
+    t_local = np.tile(np.array([j.offset for j in joints], dtype=float), (T, 1, 1))
+    col = 0
+    for j, joint in enumerate(joints):  # position channels replace their offset components
+        for c in joint.channels:
+            if c in POSITION_CHANNELS:
+                t_local[:, j, POSITION_CHANNELS[c]] = data[:, col]
+            col += 1
+    pos = t_local.copy()  # the roots' positions; the others' filled depth by depth
+    for idx, par in _depths(joints)[1:]:
+        pos[:, idx] = pos[:, par] + np.einsum("tnab,tnb->tna", R[:, par], t_local[:, idx])
+    return pos, quaternions
+
+
+def _depths(joints: list[Joint]) -> list[tuple[list[int], list[int]]]:
+    """The joints at each depth of the tree, the roots first, with their parents."""
+    depth: list[int] = []
+    for joint in joints:  # a parent comes before its children
+        depth.append(0 if joint.parent < 0 else depth[joint.parent] + 1)
+    levels = [[j for j in range(len(joints)) if depth[j] == d] for d in range(max(depth) + 1)]
+    return [(idx, [joints[j].parent for j in idx]) for idx in levels]
+
+
+def world_quaternions(joints: list[Joint], data: np.ndarray) -> np.ndarray:
+    """World orientations ``(4, T, J)`` (w, x, y, z components first), file frame: each
+    joint's rotation channels composed in the listed order (``Zrotation Yrotation Xrotation``
+    is ``Rz(a) Ry(b) Rx(c)``), then the parent's orientation before it."""
     T, J = data.shape[0], len(joints)
-    pos = np.zeros((T, J, 3))
-    rot = np.zeros((T, J, 3, 3))
+    local = np.zeros((4, T, J))
+    local[0] = 1.0
+    orders: dict[tuple[int, ...], tuple[list[int], list[list[int]]]] = {}
     col = 0
     for j, joint in enumerate(joints):
-        t_local = np.broadcast_to(joint.offset, (T, 3)).copy()
-        E: list[list[Any]] | None = None
-        for c in joint.channels:  # rotations compose in the listed order
-            if c in POSITION_CHANNELS:
-                t_local[:, POSITION_CHANNELS[c]] = data[:, col]
-            else:
-                A = axis_rotation(ROTATION_CHANNELS[c], data[:, col])
-                E = A if E is None else compose(E, A)
+        axes, cols = [], []
+        for c in joint.channels:
+            if c in ROTATION_CHANNELS:
+                axes.append(_AXIS[ROTATION_CHANNELS[c]])
+                cols.append(col)
             col += 1
-        if E is None:
-            R = np.broadcast_to(np.eye(3), (T, 3, 3))
-        else:
-            R = np.empty((T, 3, 3))
-            for a in range(3):
-                for b in range(3):
-                    R[:, a, b] = E[a][b]
-        p = joint.parent
-        if p < 0:
-            pos[:, j], rot[:, j] = t_local, R
-        else:
-            pos[:, j] = pos[:, p] + np.einsum("tab,tb->ta", rot[:, p], t_local)
-            rot[:, j] = rot[:, p] @ R
-    return pos, rot
+        if axes:  # joints with one rotation order are composed together
+            members = orders.setdefault(tuple(axes), ([], []))
+            members[0].append(j)
+            members[1].append(cols)
+    for axes, (idx, cols) in orders.items():
+        half = np.radians(data[:, np.array(cols)]) * 0.5  # (T, n, channels)
+        c, s = np.cos(half), np.sin(half)
+        q = [c[..., 0], *np.zeros((3, T, len(idx)))]
+        q[1 + axes[0]] = s[..., 0]
+        for i in range(1, len(axes)):
+            q = _times_axis(q, axes[i], c[..., i], s[..., i])
+        local[:, :, idx] = q
+    world = local.copy()
+    for idx, par in _depths(joints)[1:]:
+        world[:, :, idx] = _times(world[:, :, par], local[:, :, idx])
+    return world
+
+
+def _times_axis(q: list[np.ndarray], k: int, c: np.ndarray, s: np.ndarray) -> list[np.ndarray]:
+    """``q ⊗ (c, s e_k)``: ``q`` turned further about its own axis ``k`` (c, s: the cosine and
+    sine of half the angle)."""
+    w, v = q[0], q[1:]
+    a, b = (k + 1) % 3, (k + 2) % 3
+    out = [w * c - v[k] * s, *v]
+    out[1 + k] = v[k] * c + w * s
+    out[1 + a] = v[a] * c + v[b] * s
+    out[1 + b] = v[b] * c - v[a] * s
+    return out
+
+
+def _times(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The Hamilton product ``p ⊗ q`` of ``(4, ...)`` component stacks."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
 
 
 def permutation(C: np.ndarray) -> np.ndarray:
@@ -100,7 +131,7 @@ def to_motion(
     forward kinematics is its own, so a block of frames reads as the same frames of the whole
     file, to the bit); ``row_lines`` are their line numbers, for the error."""
     with np.errstate(over="ignore", invalid="ignore"):  # absurd values: refused just below
-        pos, R_world = forward_kinematics(joints, data)
+        pos, quaternions = forward_kinematics(joints, data)
         perm = permutation(C)  # C @ v == v[perm]: a permutation of the axes, by indexing
         positions = s * pos[..., perm]
     t = far_frame(positions)
@@ -109,7 +140,9 @@ def to_motion(
             f"{path}:{row_lines[t]}: a joint is beyond {MAX_POSITION_M:g} m of the origin "
             f"(at {s:g} m per unit)"
         )
-    rotations = matrices_to_quat(R_world[..., perm[:, None], perm])  # C R C^T: seen Z up
+    # C R C^T, seen Z up: the vector part's axes permuted (C is a proper rotation); w >= 0
+    q = quaternions[[0, *(1 + perm)]]
+    rotations = np.moveaxis(np.where(q[:1] < 0.0, -q, q), 0, -1)
     offsets = s * np.array([j.offset for j in joints])[:, perm]
     return Motion(
         joint_names=tuple(j.name for j in joints),

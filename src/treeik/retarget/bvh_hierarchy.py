@@ -33,7 +33,7 @@ class Lines:
 
     def __init__(self, path: Path, text: str):
         self.path = path
-        self.items = [(i + 1, s.strip()) for i, s in enumerate(text.splitlines()) if s.strip()]
+        self.items = [(i + 1, t) for i, s in enumerate(text.splitlines()) if (t := s.strip())]
         self.pos = 0
         self.last = 0
 
