@@ -60,9 +60,10 @@ def _temp_file(path: Path) -> Path:
     return Path(tmp)
 
 
-def _ordinary_file(tmp: Path) -> None:
-    """fsync ``tmp`` and give it ordinary permissions (mkstemp's are 0600)."""
-    _fsync_file(tmp)
+def _ordinary_file(tmp: Path, sync: bool = True) -> None:
+    """fsync ``tmp`` (with ``sync``) and give it ordinary permissions (mkstemp's are 0600)."""
+    if sync:
+        _fsync_file(tmp)
     os.chmod(tmp, 0o666 & ~umask())
 
 
@@ -90,16 +91,21 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> Path:
     return path
 
 
-def stage_file(path: str | os.PathLike[str], write: Callable[[BinaryIO], object]) -> Path:
+def stage_file(
+    path: str | os.PathLike[str], write: Callable[[BinaryIO], object], *, sync: bool = True
+) -> Path:
     """``write(fh)`` into a temporary file beside ``path``, fsynced, with ordinary permissions;
     returns the temporary path for the caller to ``os.replace`` (several files committed
-    together after all were written). Nothing is left when ``write`` fails."""
+    together after all were written). Nothing is left when ``write`` fails.
+
+    ``sync=False``: not fsynced, for a file inside a folder that :func:`replace_dir` renames
+    into place (it fsyncs every file first: a second fsync cost a clip's three files ~20 ms)."""
     path = Path(path)
     tmp = _temp_file(path)
     try:
         with open(tmp, "wb") as fh:
             write(fh)
-        _ordinary_file(tmp)
+        _ordinary_file(tmp, sync)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -284,7 +284,8 @@ class RetargetJob(Job):
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
         t2 = time.perf_counter()
-        write_into(result, folder, self.plots, self.output)
+        # fsynced once, by replace_dir (local) or the parent's write_dir_atomic (remote)
+        write_into(result, folder, self.plots, self.output, sync=False)
         timing = {"read_s": t1 - t0, "retarget_s": t2 - t1, "write_s": time.perf_counter() - t2}
         return result.metrics, timing
 

@@ -197,16 +197,22 @@ def write_outputs(
     return out
 
 
-def _write_file(path: Path, write: Any) -> None:
-    os.replace(stage_file(path, write), path)
+def _write_file(path: Path, write: Any, sync: bool = True) -> None:
+    os.replace(stage_file(path, write, sync=sync), path)
 
 
 def write_into(
-    result: RetargetResult, folder: Path, plots: bool = True, spec: OutputSpec | None = None
+    result: RetargetResult,
+    folder: Path,
+    plots: bool = True,
+    spec: OutputSpec | None = None,
+    *,
+    sync: bool = True,
 ) -> None:
     """Write the output files into the existing ``folder``, each file whole (staged and
     renamed), but not the set atomically: for a caller that renames the folder into place
-    itself (a batch worker, :func:`write_outputs`)."""
+    itself (a batch worker, :func:`write_outputs`). ``sync=False``: the files are not fsynced,
+    for a caller that fsyncs them when it renames the folder (:func:`treeik.atomic.replace_dir`)."""
     spec = spec or OutputSpec()
     spec.check(result.model)  # before any file: a format that cannot be written fails first
     order = spec.order(result.model)
@@ -218,9 +224,10 @@ def write_into(
             clips[rate] = RobotClip(result, resample(result.model, result.qpos, result.fps, rate),
                                     rate, order)  # fmt: skip
         for file in fmt.files:
-            _write_file(folder / file, lambda fh, f=fmt, n=file, c=clips[rate]: f.write(c, n, fh))
+            _write_file(folder / file, lambda fh, f=fmt, n=file, c=clips[rate]: f.write(c, n, fh),
+                        sync)  # fmt: skip
     text = (dumps(result.metrics, indent=2) + "\n").encode("utf-8")
-    _write_file(folder / "metrics.json", lambda fh: fh.write(text))
+    _write_file(folder / "metrics.json", lambda fh: fh.write(text), sync)
     if plots:
         plot_keypoint_errors(result, folder / "keypoint_errors.png")
         plot_feet(result, folder / "feet.png")
