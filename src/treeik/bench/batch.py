@@ -17,10 +17,13 @@ speed-up can be told apart from the host's load.
 
 The host's own ceiling is measured beside: ``host_speedup`` is how much more work two
 processes of plain CPU-bound Python (no memory traffic, no I/O) get done side by side than one
-alone, measured before each pair of 1- and 2-worker runs (the load of a shared host changes by
-the minute). It is ~2 on a quiet 2-core host and falls with the other processes' load; a batch's
-speed-up cannot exceed it, and ``over_ceiling`` (the row's speed-up over the median ceiling
-measured beside its runs) tells what treeik.batch itself loses.
+alone, measured before and after each pair of 1- and 2-worker runs (the load of a shared host
+changes by the minute). It is ~2 on a quiet 2-core host and falls with the other processes'
+load; a batch's speed-up cannot exceed it, and ``over_ceiling`` (the row's speed-up over the
+median ceiling measured around its runs) tells what treeik.batch itself loses.
+``host_speedup_range`` (the lowest and highest of those measurements) says how far the ceiling
+moved while the row ran: a wide range, or a highest ceiling under the target, leaves the
+speed-up target unjudged by that run (the report says so beside the ❌).
 
 Clip throughput (issue 24 item 2), for the clip kinds: *retarget* above and, on the pool,
 *clips*, ``THROUGHPUT_CLIPS`` clips of ``THROUGHPUT_CLIP_S`` s each (16 of 5 s; ``--quick``: 4
@@ -261,7 +264,7 @@ def bench_batch(
                     runs: dict[int, list[dict[str, float]]] = {w: [] for w in WORKERS}
                     ceilings = []
                     for r in range(cfg.batch_runs):
-                        ceilings.append(host_speedup())
+                        ceilings.append(host_speedup())  # before the pair, and after it below
                         for w in WORKERS if r % 2 == 0 else WORKERS[::-1]:
                             s, startup = _run(kind, make_executor(w, use_ray=name == "ray"),
                                               work, source, cfg.batch_chunk)  # fmt: skip
@@ -284,10 +287,13 @@ def bench_batch(
                                 }
                             )
                             advance(bar, f"batch {kind} {name} x{w}", W_BATCH_RUN)
+                        ceilings.append(host_speedup())
                     for w in WORKERS:
                         med = {k: statistics.median(x[k] for x in runs[w]) for k in runs[w][0]}
+                        span = [min(ceilings), max(ceilings)]
                         rows.append({"kind": kind, "executor": name, "workers": w, **med,
-                                     "host_speedup": statistics.median(ceilings)})  # fmt: skip
+                                     "host_speedup": statistics.median(ceilings),
+                                     "host_speedup_range": span})  # fmt: skip
                     host += ceilings
             finally:
                 if ray is not None:

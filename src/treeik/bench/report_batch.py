@@ -76,6 +76,14 @@ def _lengths(section: dict[str, Any]) -> str:
     return f"{min(n):.3g} to {max(n):.3g} s long (log-spaced, {sum(n):.0f} s in all)"
 
 
+def _spread(row: dict[str, Any]) -> str:
+    """The lowest to highest ceiling measured around a row's runs (older results: none)."""
+    if "host_speedup_range" not in row:
+        return ""
+    lo, hi = row["host_speedup_range"]
+    return f" ({lo:.2f}–{hi:.2f})"
+
+
 def render_batch(section: dict[str, Any] | None) -> list[str]:
     """The batch section: throughput, speed-up and overhead per kind, executor and workers."""
     if not section or "rows" not in section:
@@ -115,6 +123,9 @@ def render_batch(section: dict[str, Any] | None) -> list[str]:
         hit = ""
         if r["workers"] == 2:
             hit = " ✅" if r["speedup"] >= section["target_speedup"] else " ❌"
+            top = r.get("host_speedup_range", (None, None))[1]
+            if hit == " ❌" and top is not None and top < section["target_speedup"]:
+                hit += f" (host ceiling ≤ {top:.2f}×)"  # unreachable on this host, this run
         rows.append(
             [
                 r["kind"],
@@ -140,9 +151,10 @@ def render_batch(section: dict[str, Any] | None) -> list[str]:
     if section.get("host_speedup"):
         two = [r for r in section["rows"] if r["workers"] == 2]
         if all("over_ceiling" in r for r in two):
-            beside = "before each pair of runs: " + ", ".join(
-                f"{r['kind']} {r['executor']} {r['host_speedup']:.2f}× (speed-up over it "
-                f"{r['over_ceiling']:.2f})"
+            when = "before and after" if "host_speedup_range" in two[0] else "before"
+            beside = f"{when} each pair of runs: " + ", ".join(
+                f"{r['kind']} {r['executor']} {r['host_speedup']:.2f}×{_spread(r)} (speed-up "
+                f"over it {r['over_ceiling']:.2f})"
                 for r in two
             )
         else:  # older results: before and after the section
