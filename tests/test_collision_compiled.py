@@ -4,7 +4,7 @@ hides a pair within the detection distance, the rows are the finite differences 
 distances, the narrow phase called from the compiled loop is MuJoCo's own to the bit, the
 compiled and the plain-Python entries of the same kernels agree, and a solver's Δq with the
 compiled limit equals the uncompiled one's to 1e-9. On the bundled humanoid, generated robots
-with meshes, boxes, capsules and a floor plane, and a Unitree G1 when /work/robots holds one
+with meshes, boxes, capsules and a floor plane, and a Unitree G1 when TREEIK_G1_MJCF names one
 (CI has none)."""
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ needs_numba = pytest.mark.skipif(not available(), reason="Numba unavailable")
 JIT_MODES = [False, pytest.param(True, marks=needs_numba)]
 
 
-G1 = Path("/work/robots/unitree_g1/g1.xml")
+from real_robots import G1  # noqa: E402  (a Unitree G1 when TREEIK_G1_MJCF names one)
+
 DET = 0.05
 
 
@@ -54,7 +55,7 @@ def _robots(tmp_path: Path) -> Iterator[tuple[RobotModel, CollisionSettings]]:
         path = tmp_path / f"gen{seed}.xml"
         path.write_text(xml, encoding="utf-8")
         yield load_model(str(path)), CollisionSettings(detection_distance=DET)
-    if G1.is_file():
+    if G1 is not None:
         yield load_model(str(G1)), CollisionSettings(detection_distance=DET)
 
 

@@ -10,8 +10,6 @@ only the motion into the contact goes.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
 import numpy as np
 import pytest
@@ -26,7 +24,7 @@ TICKS = 1000
 MINIMUM = 0.01  # [m]
 #: [m]: how far under its own minimum a watched pair may sit (the guard's floor).
 FLOOR = GUARD_TOLERANCE + GUARD_BAND
-T1 = Path("/work/robots/booster_t1/t1.xml")  # a Menagerie copy, when this machine has one
+from real_robots import T1  # noqa: E402  (a Booster T1 when TREEIK_T1_MJCF names one)
 
 
 def _pressed_robot(seed: int) -> tuple[RobotModel, dict[str, str]]:
@@ -120,7 +118,7 @@ def test_a_hand_pressed_on_the_trunk_leaves_the_rest_of_the_body_tracking(seed: 
     assert solver.scaled_ticks <= 0.02 * TICKS  # scaling: the last resort, counted
 
 
-@pytest.mark.skipif(not T1.is_file(), reason="no Booster T1 MJCF on this machine")
+@pytest.mark.skipif(T1 is None, reason="TREEIK_T1_MJCF names no Booster T1 MJCF")
 def test_booster_t1_tracks_the_hop_clip_with_collision_on() -> None:
     """A Booster T1 (Menagerie's MJCF, automatic map) on the CMU hop clip: with collision on
     (the default) its keypoint RMS stays within 1.3x the collision-off run's (before: 203 mm

@@ -5,12 +5,12 @@ figure as every pair measured at every frame."""
 from __future__ import annotations
 
 import itertools
-from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
+from real_robots import G1
 from treeik.bench.problems import random_q
 from treeik.model import RobotModel
 from treeik.retarget import load_motion, load_robot, retarget
@@ -18,8 +18,6 @@ from treeik.retarget.metrics import _NearPairs
 from treeik.retarget.quality import clip_poses
 from treeik.retarget.samples import sample_clip
 from treeik.solvers.collision import CollisionSettings, pair_distances, select_pairs
-
-G1 = Path("/work/robots/unitree_g1/g1.xml")  # a Menagerie copy on the dev machine only
 
 #: Every shape the bound must hold for, a mesh among them, on three hinges.
 SHAPES = """
@@ -52,7 +50,7 @@ def _all_pairs(mj: mujoco.MjModel) -> list[tuple[int, int]]:
 def _robots() -> list[RobotModel]:
     out = [RobotModel(mujoco.MjModel.from_xml_string(SHAPES), name="shapes"),
            load_robot("humanoid"), load_robot("gymnasium_humanoid")]  # fmt: skip
-    if G1.is_file():
+    if G1 is not None:
         out.append(load_robot(str(G1)))
     return out
 
