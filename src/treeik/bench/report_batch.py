@@ -164,7 +164,9 @@ def render_batch(section: dict[str, Any] | None) -> list[str]:
         lines.append(
             "\nThe host's own ceiling: how much more work two plain CPU-bound Python processes "
             "side by side do than one (~2 on a quiet 2-core host; less when other processes "
-            f"take the cores), median of the measurements {beside}. No batch can beat it."
+            f"take the cores), median of the measurements {beside}. No batch can beat it while "
+            "the host's load holds still; a speed-up over it above 1 (or a wide range) says the "
+            "load moved during the runs."
         )
     growth = _task_cpu_growth(section["rows"])
     if growth:
