@@ -70,6 +70,7 @@ __all__ = [
     "LIMBS",
     "ClipPoses",
     "FloorHeights",
+    "chatter_flags",
     "clip_poses",
     "compute_quality",
     "floor_heights",
@@ -593,28 +594,29 @@ def _feasibility(robot: RobotModel, qpos: np.ndarray) -> dict[str, Any]:
 def _chatter(robot: RobotModel, qpos: np.ndarray, fps: float) -> dict[str, Any]:
     hinges = _hinges(robot)
     T = qpos.shape[0]
-    flagged = np.zeros(T, dtype=bool)
-    each: dict[str, int] = {}
     if T < 3 or not hinges:
-        return {"chatter_share": 0.0 if T else math.nan, "chatter_frames": 0, "chatter_each": each}
-    v = np.diff(qpos[:, [h[1] for h in hinges]], axis=0) * fps  # (T-1, H) [rad]/[s]
+        return {"chatter_share": 0.0 if T else math.nan, "chatter_frames": 0, "chatter_each": {}}
+    per_joint = chatter_flags(qpos[:, [h[1] for h in hinges]], fps)
+    flagged, counts = per_joint.any(axis=1), per_joint.sum(axis=0)
+    return {
+        "chatter_share": _share(flagged),
+        "chatter_frames": int(flagged.sum()),
+        "chatter_each": {h[0]: int(c) for h, c in zip(hinges, counts, strict=True) if c},
+    }
+
+
+def chatter_flags(angles: np.ndarray, fps: float) -> np.ndarray:
+    """``(T, H)``: each hinge's frames in a reversal (chatter) of ``angles`` [rad] at ``fps``."""
+    v = np.diff(angles, axis=0) * fps  # (T-1, H) [rad]/[s]
     fast = np.abs(v) > CHATTER_SPEED
-    per_joint = np.zeros((T, len(hinges)), dtype=bool)
+    per_joint = np.zeros(angles.shape, dtype=bool)
     for k in range(1, CHATTER_FRAMES + 1):
         if k >= v.shape[0]:
             break
         rev = fast[:-k] & fast[k:] & (np.sign(v[:-k]) != np.sign(v[k:]))  # (T-1-k, H)
         for d in range(1, k + 1):  # steps s and s + k: frames s + 1 .. s + k
             per_joint[d : d + rev.shape[0]] |= rev
-    flagged = per_joint.any(axis=1)
-    for h, (name, _, _) in enumerate(hinges):
-        if per_joint[:, h].any():
-            each[name] = int(per_joint[:, h].sum())
-    return {
-        "chatter_share": _share(flagged),
-        "chatter_frames": int(flagged.sum()),
-        "chatter_each": each,
-    }
+    return per_joint
 
 
 def _limb_angles(names: Sequence[str], points: np.ndarray, source: np.ndarray) -> dict[str, Any]:
