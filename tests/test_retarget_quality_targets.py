@@ -59,9 +59,12 @@ SHORT: dict[tuple[str, str], float] = {
     # never came within 2 cm of it): 94.6 % of its near-floor foot-frames.
     ("generated-2", "nonskating_share"): 0.935,
     # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); the bundled
-    # humanoid 6-7 frames, its hips' yaw (18-19 before align.leg_reach and the collision guard's
-    # re-solve; 3 with collision off); on generated-1 a knee lagging at its speed limit in a
-    # hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
+    # humanoid 6-7 frames (scripts/chatter_causes.py): its right hip's yaw following the
+    # source's thigh turning at 8 rad/s near frame 505 (3, there with the sole passes and
+    # collision off too, and then gone with the right toe's position cost at 0; the hips' yaw
+    # 18-19 frames before align.leg_reach and the collision guard's re-solve) and its left knee
+    # after the sole passes (3); on generated-1 a knee lagging at its speed
+    # limit in a hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
     ("humanoid", "chatter_share"): 8 / 1102,
     ("humanoid-auto", "chatter_share"): 7 / 1102,
     ("humanoid-auto", "nonskating_share"): 0.915,
