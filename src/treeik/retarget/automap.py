@@ -7,9 +7,12 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
 * **Legs** are the two jointed chains (two joints or more each) that end lowest, in the bodies
   whose geoms reach lowest, branching from one body: that body is the **pelvis** (the free-joint
   body on most robots, the root of a fixed-base one; on gymnasium's humanoid, whose free body is
-  the chest, the body below the waist). The lateral axis runs hip to hip; **forward** is where
-  the knees flex away from (their larger range), else where the feet reach farther past the
-  ankles, else the pelvis body's x axis; left = up x forward.
+  the chest, the body below the waist), at its origin, moved fore or aft under the chest point
+  when the line between leans more than 5° (a ToddlerBot's waist origin, 12.5°: the targets
+  keep the source's upright hips-to-chest line). The lateral axis runs hip to hip;
+  **forward** is where the knees flex away from (their larger range; a symmetric one, as a
+  HighTorque Hi's ±π, tells nothing), else where the feet reach farther past the ankles, else
+  the pelvis body's x axis; left = up x forward.
 * **Knee / elbow**: the hinge across the limb (its axis at least 60° from the limb's segments
   on both sides) farthest from both ends: from the point nearest the joint axes before it and
   from the far end of the chain.
@@ -82,6 +85,14 @@ _SOURCES: dict[str, dict[str, str]] = {
     "lafan1": {"chest": "Spine2", "toe": "Toe"},
 }
 
+
+#: A knee's range tells its flexion only when one side is longer than the other by at least
+#: this share of the whole range (a human knee: about 150° one way, 0-10° the other).
+KNEE_SKEW_FRACTION = 0.2
+
+#: [rad]: a pelvis origin whose line to the chest point leans more than this (5°) fore or aft
+#: is moved under the chest point (G1, H1, T1, Kuavo: at most 2.4°, kept; ToddlerBot: 12.5°).
+PELVIS_TILT = np.radians(5.0)
 
 #: Up directions tried in turn: MuJoCo's z first; then models drawn y-up or x-up (dm_control's
 #: CMU humanoid stands along +y in its own file).
@@ -175,6 +186,21 @@ def _find(rest: RestPose) -> dict[str, Landmark]:
     landmarks["chest"] = Landmark(
         chest, centre, "the chest: the body both arms branch from, at the shoulder line's centre"
     )
+    # The pelvis point under the chest's, fore and aft: a human's hips-to-chest line stands
+    # upright, and the targets keep its direction; a pelvis origin 2.3 cm ahead of the chest's
+    # (a ToddlerBot's waist) tilted that line 12.5°, which the robot fought in every frame.
+    # A lean of a few degrees is left (moving a Kuavo's pelvis 1.7 cm back under its chest
+    # cost 1.5 points of non-penetration on the hop clip).
+    p = landmarks["pelvis"].point
+    shift = rest.forward * float((centre - p) @ rest.forward)
+    if np.linalg.norm(shift) > np.tan(PELVIS_TILT) * (centre[2] - p[2]):
+        way = "forward" if shift @ rest.forward > 0 else "back"
+        landmarks["pelvis"] = Landmark(
+            pelvis,
+            p + shift,
+            "the pelvis: the body both legs branch from, at its origin moved "
+            f"{np.linalg.norm(shift) * 1000:.0f} mm {way} under the chest point",
+        )
     arm_bodies = set()
     for h in (h1, h2):
         arm_bodies.update(rest.subtree(rest.path(chest, h)[0]))
@@ -196,6 +222,8 @@ def _facing(
         j = next((j for j in rest.joints(leg["knee"].body) if int(mj.jnt_type[j]) == HINGE), -1)
         if j >= 0 and mj.jnt_limited[j]:
             lo, hi = mj.jnt_range[j]
+            if abs(hi + lo) < KNEE_SKEW_FRACTION * (hi - lo):
+                continue  # a symmetric range (a HighTorque Hi's ±π knees) tells no flexion
             flex = 1.0 if hi > -lo else -1.0
             move = flex * np.cross(rest.axis(j), leg["ankle"].point - leg["knee"].point)
             vote -= float(move @ fwd)

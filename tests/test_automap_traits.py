@@ -1,0 +1,95 @@
+"""The automatic map on traits of real robots that the generated humanoids of test_automap.py
+do not draw: knees whose range tells no flexion (a HighTorque Hi's ±π), a pelvis origin ahead
+of the hips and chest (a ToddlerBot's waist)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from test_automap import _compare, _expected_world, _write, generate
+from treeik import load_model
+from treeik.model import RobotModel
+from treeik.retarget.automap import find_landmarks
+
+SEEDS = range(12)
+
+
+def _symmetric_knees(xml: str) -> str:
+    """The generator's knees (the only hinges with a one-sided range 0..2.3) given ±π."""
+    out, n = re.subn(r'range="(0 2\.3|-2\.3 0)"', 'range="-3.14159 3.14159"', xml)
+    assert n == 2, n
+    return out
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_symmetric_knee_ranges_leave_forward_to_the_feet(seed: int, tmp_path: Path) -> None:
+    """A knee range of ±π tells no flexion: the robot faces where its feet reach (left and
+    right, toes in front). Before, such a knee voted by the sign of its axis: on the Hi both
+    did, the robot was read facing backward, its toe points at the heels (non-penetration
+    77 % on the hop clip, limb angle 12.6 degrees)."""
+    gen = generate(seed)
+    gen.xml = _symmetric_knees(gen.xml)
+    model = load_model(_write(tmp_path, gen))
+    _compare(model, _expected_world(model, gen))
+
+
+def _shift_root_origin(xml: str, d: np.ndarray) -> RobotModel:
+    """The model with its root body's origin moved by ``d`` (in the root's axes) and nothing
+    else moved: its children, geoms, joints and sites moved back by ``d``."""
+    spec = mujoco.MjSpec.from_string(xml)
+    root = spec.worldbody.bodies[0]
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(root.quat, float))
+    root.pos = np.asarray(root.pos) + R.reshape(3, 3) @ d
+    for item in [*root.bodies, *root.geoms, *root.joints, *root.sites]:
+        item.pos = np.asarray(item.pos) - d
+    return RobotModel(spec.compile(), "shifted")
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("ahead", [0.06, -0.06])
+def test_a_pelvis_origin_off_the_trunk_line_is_moved_under_the_chest(
+    seed: int, ahead: float
+) -> None:
+    """A pelvis origin 6 cm ahead of or behind the trunk's line (a lean of 6-11 degrees to
+    the chest point) is moved under the chest point, fore and aft: the targets keep the
+    source's upright hips-to-chest line, which that point would tilt (a ToddlerBot's waist
+    origin: 2.3 cm, 12.5 degrees; its limb angle mean fell 21.8 -> 18.0 degrees on the hop
+    clip with the point moved). The other landmarks do not move."""
+    gen = generate(seed)
+    model = _shift_root_origin(gen.xml, np.array([ahead, 0.0, 0.0]))
+    expected = _expected_world(model, gen)
+    # _expected_world reads the root's (moved) origin as the generator's pelvis position: the
+    # generator's points are where they were, so take the shift back out.
+    d = mujoco.MjData(model.mj)
+    d.qpos[:] = model.qpos0
+    mujoco.mj_kinematics(model.mj, d)
+    root = model.frame(f"body:{gen.expected['pelvis'][0]}").id
+    back = d.xmat[root].reshape(3, 3) @ np.array([ahead, 0.0, 0.0])
+    expected = {k: (b, p - back) for k, (b, p) in expected.items()}
+    _compare(model, expected)
+    lm = find_landmarks(model)
+    chest, pelvis = lm["chest"].point, lm["pelvis"].point
+    assert np.linalg.norm((chest - pelvis)[:2]) < 0.005
+    assert "mm forward" in lm["pelvis"].why or "mm back" in lm["pelvis"].why
+
+
+def test_a_pelvis_origin_leaning_a_little_stays_at_its_origin() -> None:
+    """A lean of 2 degrees to the chest point (a Kuavo's: 2.4) keeps the origin: moving a
+    Kuavo's pelvis 1.7 cm back under its chest lost 1.5 points of non-penetration."""
+    gen = generate(0)
+    rise = gen.expected["chest"][1][2] - gen.expected["pelvis"][1][2]
+    ahead = float(np.tan(np.radians(2.0)) * rise)
+    model = _shift_root_origin(gen.xml, np.array([ahead, 0.0, 0.0]))
+    d = mujoco.MjData(model.mj)
+    d.qpos[:] = model.qpos0
+    mujoco.mj_kinematics(model.mj, d)
+    root = model.frame(f"body:{gen.expected['pelvis'][0]}").id
+    pelvis = find_landmarks(model)["pelvis"]
+    assert pelvis.body == root
+    assert np.linalg.norm(pelvis.point - d.xpos[root]) < 1e-9
