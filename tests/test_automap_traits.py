@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from test_automap import _compare, _expected_world, _write, generate
+from test_automap import Generated, _compare, _expected_world, _write, generate
 from treeik import load_model
 from treeik.model import RobotModel
 from treeik.retarget.automap import find_landmarks
@@ -93,3 +93,54 @@ def test_a_pelvis_origin_leaning_a_little_stays_at_its_origin() -> None:
     pelvis = find_landmarks(model)["pelvis"]
     assert pelvis.body == root
     assert np.linalg.norm(pelvis.point - d.xpos[root]) < 1e-9
+
+
+def _shelled(xml: str, feet: list[str], drop: float) -> str:
+    """Every geom colliding, and on each of ``feet`` (box feet) a visual box (contype 0) like
+    its sole's, ``drop`` lower: a visual mesh reaching below the collision geoms (a Booster
+    T1's: 12 mm, a Kuavo's: 9 mm)."""
+    xml = xml.replace('<geom contype="0" conaffinity="0"/>', '<geom contype="1" conaffinity="1"/>')
+    spec = mujoco.MjSpec.from_string(xml)
+    for name in feet:
+        body = spec.body(name)
+        box = next(g for g in body.geoms if g.type == mujoco.mjtGeom.mjGEOM_BOX)
+        shell = body.add_geom()
+        shell.type = mujoco.mjtGeom.mjGEOM_BOX
+        shell.size = np.asarray(box.size) + np.array([0.0, 0.0, drop / 2])
+        shell.pos = np.asarray(box.pos) - np.array([0.0, 0.0, drop / 2])
+        shell.contype, shell.conaffinity = 0, 0
+    return spec.to_xml()
+
+
+def _box_feet(gen: Generated) -> list[str]:
+    """The generated robot's feet that are boxes without a toe joint (the ball of the foot)."""
+    spec = mujoco.MjSpec.from_string(gen.xml)
+    out = []
+    for side in ("left", "right"):
+        foot = gen.expected[f"{side}_ankle"][0]
+        toe = gen.expected.get(f"{side}_toe", ("",))[0]
+        if toe == foot and any(g.type == mujoco.mjtGeom.mjGEOM_BOX for g in spec.body(foot).geoms):
+            out.append(foot)
+    return out
+
+
+BOX_FEET_SEEDS = [seed for seed in range(40) if _box_feet(generate(seed))][:5]
+
+
+@pytest.mark.parametrize("seed", BOX_FEET_SEEDS)
+def test_the_ball_of_the_foot_is_read_on_the_feet_collision_geoms(seed: int) -> None:
+    """A visual shell 2 cm below a foot's collision box moves neither its toe point nor any
+    other landmark: the floor figures and the planted heights judge the collision geoms, and
+    the ball of the foot is placed above that sole. Before, the toe point was measured from
+    the shell (on a Booster T1: 4 mm above its collision sole instead of 12 mm; hop clip
+    non-penetration 90.8 -> 97.2 % with it read on the collision box)."""
+    gen = generate(seed)
+    feet = _box_feet(gen)
+    plain, shelled = (
+        RobotModel(mujoco.MjModel.from_xml_string(_shelled(gen.xml, feet, drop)), "shell")
+        for drop in (0.0, 0.02)
+    )
+    a, b = find_landmarks(plain), find_landmarks(shelled)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.linalg.norm(a[k].point - b[k].point) < 1e-6, k

@@ -12,6 +12,7 @@ import numpy as np
 
 from treeik.errors import MapError
 from treeik.model import RobotModel
+from treeik.retarget.quality import judged_geoms
 
 __all__ = [
     "BALL",
@@ -70,6 +71,8 @@ class RestPose:
         geom_xpos = data.geom_xpos @ Rw.T
         geom_xmat = Rw @ data.geom_xmat.reshape(-1, 3, 3)
         self.forward = np.array([1.0, 0.0, 0.0])  # set by _find
+        #: The geoms the floor figures judge (collision geoms, else all).
+        self.judged = set(judged_geoms(mj)[0].tolist())
         self.parent = mj.body_parentid.copy()
         self.children: list[list[int]] = [[] for _ in range(mj.nbody)]
         for b in range(1, mj.nbody):
