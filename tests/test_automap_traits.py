@@ -1,6 +1,7 @@
 """The automatic map on traits of real robots that the generated humanoids of test_automap.py
 do not draw: knees whose range tells no flexion (a HighTorque Hi's ±π), a pelvis origin ahead
-of the hips and chest (a ToddlerBot's waist)."""
+of the hips and chest (a ToddlerBot's waist), a visual shell reaching below a foot's collision
+geoms (a Booster T1's mesh: 12 mm)."""
 
 from __future__ import annotations
 
@@ -97,8 +98,7 @@ def test_a_pelvis_origin_leaning_a_little_stays_at_its_origin() -> None:
 
 def _shelled(xml: str, feet: list[str], drop: float) -> str:
     """Every geom colliding, and on each of ``feet`` (box feet) a visual box (contype 0) like
-    its sole's, ``drop`` lower: a visual mesh reaching below the collision geoms (a Booster
-    T1's: 12 mm, a Kuavo's: 9 mm)."""
+    its sole's reaching ``drop`` lower (a Booster T1's mesh: 12 mm, a Kuavo's: 9 mm)."""
     xml = xml.replace('<geom contype="0" conaffinity="0"/>', '<geom contype="1" conaffinity="1"/>')
     spec = mujoco.MjSpec.from_string(xml)
     for name in feet:
@@ -112,30 +112,29 @@ def _shelled(xml: str, feet: list[str], drop: float) -> str:
     return spec.to_xml()
 
 
-def _box_feet(gen: Generated) -> list[str]:
-    """The generated robot's feet that are boxes without a toe joint (the ball of the foot)."""
+def _jointless_box_feet(gen: Generated) -> list[str]:
+    """The generated robot's feet that are boxes without an ankle or a toe joint."""
     spec = mujoco.MjSpec.from_string(gen.xml)
     out = []
     for side in ("left", "right"):
-        foot = gen.expected[f"{side}_ankle"][0]
-        toe = gen.expected.get(f"{side}_toe", ("",))[0]
-        if toe == foot and any(g.type == mujoco.mjtGeom.mjGEOM_BOX for g in spec.body(foot).geoms):
-            out.append(foot)
+        foot = spec.body(gen.expected[f"{side}_ankle"][0])
+        box = any(g.type == mujoco.mjtGeom.mjGEOM_BOX for g in foot.geoms)
+        toe = gen.expected.get(f"{side}_toe", ("",))[0] != foot.name
+        if box and not foot.joints and not toe:
+            out.append(foot.name)
     return out
 
 
-BOX_FEET_SEEDS = [seed for seed in range(40) if _box_feet(generate(seed))][:5]
+JOINTLESS_SEEDS = [seed for seed in range(40) if _jointless_box_feet(generate(seed))][:5]
 
 
-@pytest.mark.parametrize("seed", BOX_FEET_SEEDS)
-def test_the_ball_of_the_foot_is_read_on_the_feet_collision_geoms(seed: int) -> None:
-    """A visual shell 2 cm below a foot's collision box moves neither its toe point nor any
-    other landmark: the floor figures and the planted heights judge the collision geoms, and
-    the ball of the foot is placed above that sole. Before, the toe point was measured from
-    the shell (on a Booster T1: 4 mm above its collision sole instead of 12 mm; hop clip
-    non-penetration 90.8 -> 97.2 % with it read on the collision box)."""
+@pytest.mark.parametrize("seed", JOINTLESS_SEEDS)
+def test_a_foot_without_ankle_joint_follows_its_collision_geom(seed: int) -> None:
+    """A visual shell 2 cm below a jointless box foot's collision box moves neither its ankle
+    point nor the other leg landmarks: the foot follows the lowest geom the floor figures
+    judge (its collision box), not the shell. Before, it followed the shell's centre."""
     gen = generate(seed)
-    feet = _box_feet(gen)
+    feet = _jointless_box_feet(gen)
     plain, shelled = (
         RobotModel(mujoco.MjModel.from_xml_string(_shelled(gen.xml, feet, drop)), "shell")
         for drop in (0.0, 0.02)
@@ -143,4 +142,5 @@ def test_the_ball_of_the_foot_is_read_on_the_feet_collision_geoms(seed: int) -> 
     a, b = find_landmarks(plain), find_landmarks(shelled)
     assert a.keys() == b.keys()
     for k in a:
-        assert np.linalg.norm(a[k].point - b[k].point) < 1e-6, k
+        if k.endswith(("_hip", "_knee", "_ankle")):
+            assert np.linalg.norm(a[k].point - b[k].point) < 1e-6, k

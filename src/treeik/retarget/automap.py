@@ -30,10 +30,8 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   point is the toe joint, or on a rigid foot longer than 1.5 times its width the ball of the
   foot (0.78 of its length from the heel, half its thickness and at most a third of the ankle's
   height above the sole). A foot without an ankle joint follows the centre of its lowest geom.
-  Heights (the sole, the thickness, the lowest geom) are read on the collision geoms the floor
-  figures judge, when the foot has some; the footprint on all its geoms (a Booster T1's visual
-  mesh reaches 12 mm below its collision box, a Unitree G1's collision spheres sit inside its
-  sole's outline).
+  That lowest geom is one the floor figures judge (a collision geom, when the foot has some),
+  not a visual shell below it.
 * **Arms** are the two other jointed chains branching from one body, the **chest**, ending
   left and right of the pelvis, each cut at its hand (the first body where fingers branch). The
   chest point is the middle of the shoulder line. A hand without a wrist joint follows the

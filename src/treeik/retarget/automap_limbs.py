@@ -225,13 +225,12 @@ def toe(
     ankle = landmarks[f"{side}_ankle"]
     fwd = rest.forward
     lat = np.cross([0.0, 0.0, 1.0], fwd)
-    # The footprint from all the foot's geoms; its sole and thickness from those the floor
-    # meets (collision geoms, as the figures and the planted heights read them): a Booster
-    # T1's visual mesh reaches 12 mm below its collision box, while a Unitree G1's collision
-    # spheres sit 16 mm inside its sole's outline.
-    geoms = segment_geoms(rest, foot)
-    pts = rest.corners[geoms].reshape(-1, 3)
-    floor = rest.corners[[g for g in geoms if g in rest.judged] or geoms].reshape(-1, 3)
+    # All the foot's geoms, visual ones too: the ball's height read on the collision geoms
+    # alone (a Booster T1's visual mesh reaches 12 mm below its collision box) raised the toe
+    # point ~1 cm above the real sole on the T1 and a ToddlerBot, and traded non-floating
+    # for non-penetration on the hop clip (T1 95.5 -> 93.4 % / 90.8 -> 97.7 %, ToddlerBot
+    # 99.4 -> 96.6 % / 98.1 -> 100 %), so the rule stays as tuned.
+    pts = rest.corners[segment_geoms(rest, foot)].reshape(-1, 3)
     along, across = pts @ fwd, pts @ lat
     mid_lat = 0.5 * (across.min() + across.max())  # the foot's mid-line
     # A toe joint: after the ankle on the path, or any hinge below the foot body.
@@ -252,8 +251,8 @@ def toe(
     length, width = np.ptp(along), np.ptp(across)
     if length < TOE_ASPECT * width:
         return  # a round foot: no toe to follow
-    sole = floor[:, 2].min()
-    up = 0.5 * (floor[:, 2].max() - sole)  # half the foot's thickness
+    sole = pts[:, 2].min()
+    up = 0.5 * (pts[:, 2].max() - sole)  # half the foot's thickness
     if ankle.why.startswith("the ankle"):  # a real ankle joint: at most a third of its height
         up = min(up, BALL_HEIGHT_FRACTION * (ankle.point[2] - sole))
     p = fwd * (along.min() + BALL_LENGTH_FRACTION * length) + lat * mid_lat
