@@ -15,7 +15,7 @@ import pytest
 from test_automap import Generated, _compare, _expected_world, _write, generate
 from treeik import load_model
 from treeik.model import RobotModel
-from treeik.retarget.automap import find_landmarks
+from treeik.retarget.automap import automatic_map, find_landmarks
 
 SEEDS = range(12)
 
@@ -144,3 +144,23 @@ def test_a_foot_without_ankle_joint_follows_its_collision_geom(seed: int) -> Non
     for k in a:
         if k.endswith(("_hip", "_knee", "_ankle")):
             assert np.linalg.norm(a[k].point - b[k].point) < 1e-6, k
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_a_trunk_that_cannot_pitch_leaves_the_pelvis_without_orientation_target(
+    seed: int,
+) -> None:
+    """A waist without a pitch hinge (a Unitree H1's, a Booster T1's and a HighTorque Hi's turn
+    only about the vertical; a Kuavo's trunk is rigid) gets no pelvis orientation target: the
+    source's hips and upper-spine orientations cannot both be met by one rigid trunk, and the
+    chest's leads (hop clip, HighTorque Hi: non-penetration 98.5 -> 99.3 %, chatter 1.8 ->
+    1.1 %, limb angle 10.9 -> 10.0°; Booster T1: 90.8 -> 94.3 %, 2.7 -> 1.7 %, 8.6 -> 8.4°).
+    A waist that pitches keeps the pelvis's 0.5 [cost]/[rad]."""
+    gen = generate(seed)
+    spec = mujoco.MjSpec.from_string(gen.xml)
+    torso = spec.body(gen.expected["chest"][0])
+    pitch = any(abs(float(np.asarray(j.axis) @ [0.0, 1.0, 0.0])) > 0.99 for j in torso.joints)
+    model = RobotModel(mujoco.MjModel.from_xml_string(gen.xml), "gen")
+    pelvis = next(k for k in automatic_map(model, "cmu").keypoints if k.source == "Hips")
+    assert pelvis.position_cost == 1.0
+    assert pelvis.orientation_cost == (0.5 if pitch else 0.0), (pitch, pelvis)
