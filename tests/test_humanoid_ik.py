@@ -246,7 +246,10 @@ def test_fast_path_equals_mink_with_com_and_zero_position_cost(humanoid) -> None
             mink.FreeJointVelocityLimit(humanoid.mj, 1.0, math.pi),
         ]
         for dt in (0.01, 1.0):
-            ref = mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits) * dt
+            ref = mink.solve_ik(
+                cfg, tasks, dt, "daqp", damping=1e-12, limits=limits, primal_tol=1e-12
+            )
+            ref *= dt  # daqp at 1e-12: the exact minimiser (its default 1e-6 is not)
             for s in (fast, stock):
                 worst = max(worst, float(np.abs(s.delta_q(q, targets, dt) - ref).max()))
     assert worst <= 1e-9, worst

@@ -85,6 +85,7 @@ def oracle_dq(
         damping=1e-12,
         limits=lims + list(limits or []),
         constraints=cons or None,
+        primal_tol=1e-12,  # the exact minimiser (daqp's default 1e-6 leaves bounds violated)
     )
     return v * dt
 

@@ -344,7 +344,10 @@ def mink_reference_dq(model: RobotModel, q, targets, dt, solver: QPSolver) -> np
     limits.append(mink.VelocityLimit(mj, vel))
     if any(j.type == "free" for j in model.joints):
         limits.append(mink.FreeJointVelocityLimit(mj, 1.0, math.pi))
-    return mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits) * dt
+    # daqp at primal tolerance 1e-12: the exact minimiser (its default, 1e-6, leaves bounds
+    # violated by up to 1e-6; tests/test_qp_one_answer.py)
+    v = mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits, primal_tol=1e-12)
+    return v * dt
 
 
 @pytest.mark.parametrize("model_name", ["tree", "floating"])
@@ -503,7 +506,8 @@ def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
                 mink.ConfigurationLimit(tree.mj, min_distance_from_limits=1e-6),
                 mink.VelocityLimit(tree.mj, vel),
             ]
-            ref = mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits) * dt
+            v = mink.solve_ik(cfg, tasks, dt, "daqp", 1e-12, limits=limits, primal_tol=1e-12)
+            ref = v * dt
             dq = fast.delta_q(q, targets, dt)
             worst = max(worst, float(np.abs(dq - ref).max()))
             q = fast.step(q, targets, dt)

@@ -151,6 +151,10 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         posture_joint_costs: per-joint posture weights overriding ``posture_cost``, joint name
             → [cost]/[rad] (e.g. a stiff waist on a humanoid whose hands move).
         damping: Levenberg–Marquardt damping λ added to the QP Hessian's diagonal [cost]².
+            With ``posture_cost=0`` it alone holds the directions no task sees: at 1e-12 the
+            minimiser is numerically not unique (treeik's two paths agree, stock mink's Δq was
+            2.3e-2 rad off on the bundled humanoid); 1e-6 brought all within 2e-10 (both
+            humanoids, bench tick problems).
         lm_damping: mink's per-frame-task error-scaled damping (unitless); larger values calm
             steps toward unreachable targets at the price of slower convergence.
         gain: task gain α in (0, 1]; 1 is dead-beat.

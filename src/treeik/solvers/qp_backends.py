@@ -23,6 +23,12 @@ from treeik.solvers.qp_problem import INF, QP
 # osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
 # 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
+    # daqp's default primal tolerance (1e-6) stops it with a bound violated by up to 1e-6, so
+    # its answer depended on where its active set started: a cold solve (stock mink) and a
+    # warm one (this backend) differed by up to 9.3e-7 rad on gymnasium's humanoid (static
+    # ticks of 1 s; the exact minimiser is the warm one). 1e-10 puts every start within
+    # 1.5e-10 of the minimiser (tests/test_qp_one_answer.py).
+    "daqp": {"primal_tol": 1e-10},
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
     # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
@@ -109,10 +115,7 @@ class QPBackend:
         rebuild its factorisation with every one of them (most of a tick's solve).
         """
         nv = qp.lb.size
-        holders = qp_jit.box_holders(self.jit)
-        if holders is None:
-            return None
-        hold, optimal = holders
+        hold, optimal = qp_jit.box_holders(self.jit)
         box = warm[:nv]
         H_free, c_free, G_free, bu, bl, x, free = hold(
             qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box

@@ -79,13 +79,17 @@ def boxer(jit: bool | None) -> Callable[..., Any]:
     return KERNEL.compiled[3]
 
 
-def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]] | None:
-    """Compiled :func:`~treeik.solvers._qp_kernels.hold_bounds` and
-    :func:`~treeik.solvers._qp_kernels.held_bounds_optimal`, once the compiled assembly is
-    loaded (None before, and with ``jit=False``: their loops in Python would cost more than
-    the daqp work they save)."""
+def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """:func:`~treeik.solvers._qp_kernels.hold_bounds` and
+    :func:`~treeik.solvers._qp_kernels.held_bounds_optimal`: compiled once the compiled
+    assembly is loaded, plain Python before (and with ``jit=False``).
+
+    Both paths run them, so both take the same route through daqp: with only the held bounds'
+    solve compiled, a QP whose Hessian is near-singular (``posture_cost=0``: five eigenvalues
+    of 1e-12 on the bundled humanoid) gave ``jit=True`` and ``jit=False`` Δq 2.3e-2 rad apart
+    from the same bits of H, c, G and bounds; in Python they cost ~0.1 ms a tick."""
     if jit is False or KERNEL.compiled is None:
-        return None
+        return _qp_kernels.hold_bounds, _qp_kernels.held_bounds_optimal
     return KERNEL.compiled[1], KERNEL.compiled[2]
 
 
@@ -111,8 +115,6 @@ def warm_up() -> bool:
     q = model.home_q()
     for _ in range(3):  # the second tick onward also compiles the held-bounds path
         q = solver.step(q, [make_target("tool", [1.5, 1.0, 0.0])])
-    holders = box_holders(True)
-    if holders is not None:  # compile them even if no bound was active in those ticks
-        _call_holders(*holders)
+    _call_holders(*box_holders(True))  # compiled even if no bound was active in those ticks
     _call_boxes(boxer(True))
     return True

@@ -1,0 +1,140 @@
+"""One answer per tick: ``jit=True``, ``jit=False`` and the stock path give the same Δq.
+
+Two causes made them differ (measured on main before the fix, bundled and gymnasium's
+humanoids, 30 ticks per start):
+
+* daqp's default primal tolerance (1e-6) ends a solve with a bound violated by up to 1e-6, so
+  the answer depended on where its active set started: 9.3e-7 rad from the exact minimiser on
+  gymnasium's humanoid, on every path. The oracle here is mink's own ``solve_ik`` at a tight
+  tolerance (1e-12): the exact minimiser, not another daqp start.
+* with ``posture_cost=0`` the Hessian has eigenvalues of 1e-12 (the damping alone) in the
+  directions no frame task sees: the minimiser is numerically not unique, and only the compiled
+  path held the active bounds (a different route through daqp) — Δq 2.3e-2 rad apart per tick
+  from the same bits of H, c, G and bounds. Both paths now take the same route.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mink
+import numpy as np
+import pytest
+
+from treeik import load_model
+from treeik.bench.problems import step_problem
+from treeik.model import RobotModel
+from treeik.solvers.base import Target
+from treeik.solvers.qp import QPSolver
+
+FRAMES = {
+    "humanoid": ("pelvis", "left_foot", "right_foot", "left_hand", "right_hand"),
+    "gymnasium": ("pelvis", "left_foot", "right_foot", "left_lower_arm", "right_lower_arm"),
+}
+
+
+@pytest.fixture(scope="module", params=["humanoid", "gymnasium"])
+def robot(request) -> tuple[RobotModel, tuple[str, ...]]:
+    if request.param == "humanoid":
+        return load_model("humanoid"), FRAMES["humanoid"]
+    gymnasium = pytest.importorskip("gymnasium")
+    path = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets" / "humanoid.xml"
+    return load_model(path), FRAMES["gymnasium"]
+
+
+def problem(model: RobotModel, frames, seed: int, position_only: bool):
+    """The bench's tick problem (a random in-limit start, the frames' poses at a configuration
+    0.3 rad and m away, the floating base's too: limits active), position-only if asked."""
+    q, poses = step_problem(model, np.random.default_rng(seed), frames)
+    targets = [
+        Target(t.frame, t.T_world_target, position_only=position_only and t.frame != frames[0])
+        for t in poses
+    ]
+    return q, targets
+
+
+def exact_dq(model: RobotModel, q, targets, dt: float, solver: QPSolver) -> np.ndarray:
+    """mink.solve_ik's Δq with tasks and limits built here, daqp at primal tolerance 1e-12."""
+    mj = model.mj
+    cfg = mink.Configuration(mj, q)
+    tasks: list = []
+    for t in targets:
+        fr = model.frame(t.frame)
+        task = mink.FrameTask(
+            fr.name, fr.kind, position_cost=1.0, orientation_cost=0.0 if t.position_only else 1.0
+        )
+        T = np.array(t.T_world_target)
+        if t.position_only:  # aimed at the frame's current orientation
+            T[:3, :3] = model.fk(q, [t.frame])[t.frame][:3, :3]
+        task.set_target(mink.SE3.from_matrix(T))
+        tasks.append(task)
+    posture = mink.PostureTask(mj, cost=solver.posture_cost)
+    posture.set_target(model.home_q())
+    tasks.append(posture)
+    vel = {j.name: math.pi for j in model.joints if j.type != "free"}
+    limits: list = [
+        mink.ConfigurationLimit(mj, min_distance_from_limits=1e-6),
+        mink.VelocityLimit(mj, vel),
+        mink.FreeJointVelocityLimit(mj, 1.0, math.pi),
+    ]
+    v = mink.solve_ik(
+        cfg, tasks, dt, "daqp", damping=solver.damping, limits=limits, primal_tol=1e-12
+    )
+    return v * dt
+
+
+def resolution(solver: QPSolver, q, targets, dt: float, dq: np.ndarray) -> float:
+    """How closely floating point determines the minimiser: 1e-9, or 10 ε κ(H) ‖Δq‖∞ where
+    that is more (a static tick of Δq ~ π rad with the posture's eigenvalue 1e-6 next to the
+    frames' ~10: κ 1e7; measured 3.6e-9 between two feasible answers whose objectives agree
+    to 7e-17)."""
+    eig = np.linalg.eigvalsh(solver.build_qp(q, targets, dt).H)
+    cond = eig[-1] / eig[0]
+    return max(1e-9, 10.0 * np.finfo(float).eps * cond * float(np.abs(dq).max()))
+
+
+@pytest.mark.parametrize("position_only", [False, True])
+def test_every_path_gives_the_exact_minimiser_each_tick(robot, position_only):
+    model, frames = robot
+    worst = {"jit": 0.0, "python": 0.0, "stock": 0.0}  # error / resolution
+    for seed, dt in ((1, 1.0), (3, 1.0), (5, 0.2), (7, 0.01)):
+        q, targets = problem(model, frames, seed, position_only)
+        solvers = {
+            "jit": QPSolver(model, jit=True),
+            "python": QPSolver(model, jit=False),
+            "stock": QPSolver(model, fast=False),
+        }
+        for _ in range(20):
+            ref = exact_dq(model, q, targets, dt, solvers["jit"])
+            tol = resolution(solvers["python"], q, targets, dt, ref)
+            for name, s in solvers.items():
+                err = float(np.abs(s.delta_q(q, targets, dt) - ref).max())
+                worst[name] = max(worst[name], err / tol)
+            q_next = solvers["python"].step(q, targets, dt)
+            for name in ("jit", "stock"):  # the same q for all: their warm starts follow it
+                solvers[name].step(q, targets, dt)
+            q = q_next
+    assert max(worst.values()) <= 1.0, worst
+
+
+def test_jit_and_python_agree_on_a_degenerate_qp(robot):
+    model, frames = robot
+    seen_singular = 0.0
+    worst = 0.0
+    for seed, dt in ((0, 0.01), (2, 0.2), (4, 0.05)):
+        q, targets = problem(model, frames, 200 + seed, position_only=seed == 2)
+        jit = QPSolver(model, jit=True, posture_cost=0.0)
+        python = QPSolver(model, jit=False, posture_cost=0.0)
+        for _ in range(30):
+            worst = max(
+                worst,
+                float(np.abs(jit.delta_q(q, targets, dt) - python.delta_q(q, targets, dt)).max()),
+            )
+            H = python.build_qp(q, targets, dt).H
+            seen_singular = max(seen_singular, float(np.linalg.eigvalsh(H)[0] < 1e-9))
+            q_next = python.step(q, targets, dt)
+            jit.step(q, targets, dt)
+            q = q_next
+    assert seen_singular == 1.0  # the QP is degenerate: damping 1e-12 alone in some directions
+    assert worst <= 1e-12, worst
