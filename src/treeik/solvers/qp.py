@@ -99,13 +99,13 @@ from treeik.solvers.policy import (
     RestartPolicy,
 )
 from treeik.solvers.qp_backends import BACKEND_OPTIONS, QPBackend
-from treeik.solvers.qp_build import QPBuild, _Kinematics, _mink_objects, _terms
+from treeik.solvers.qp_build import Kinematics, QPBuild, checked_terms, mink_objects
 from treeik.solvers.qp_settings import (
     DEFAULT_HINGE_VELOCITY,
     DEFAULT_SLIDE_VELOCITY,
     QPSettings,
-    _integer,
-    _positive,
+    check_integer,
+    check_positive,
 )
 from treeik.solvers.qp_static import PRECISION_FLOOR, QPStatic, _Budget
 from treeik.solvers.qp_tick import CLIP_ROUNDING, QPTick
@@ -240,10 +240,10 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         self.policy = RestartPolicy(restarts=s.restarts, stall_window=s.stall_window, seed=s.seed)
         self._backend = QPBackend(self.backend, dict(s.backend_options or {}), jit=self.jit)
         self.backend_options = self._backend.options
-        self.user_tasks = _mink_objects("tasks", tasks, "BaseTask", "mink task")
-        self.user_limits = _mink_objects("limits", limits, "Limit", "mink limit")
-        self.user_constraints = _mink_objects("constraints", constraints, "Task", "mink task")
-        self.user_terms = _terms(terms)
+        self.user_tasks = mink_objects("tasks", tasks, "BaseTask", "mink task")
+        self.user_limits = mink_objects("limits", limits, "Limit", "mink limit")
+        self.user_constraints = mink_objects("constraints", constraints, "Task", "mink task")
+        self.user_terms = checked_terms(terms)
         if self.user_terms and not fast:
             raise SolverError(
                 "QP setting terms needs fast=True: stock mink.solve_ik takes mink tasks and "
@@ -312,7 +312,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
 
             self.configuration: Any = mink.Configuration(mj, self._q_home)
         else:
-            self.configuration = _Kinematics(model, self._q_home)
+            self.configuration = Kinematics(model, self._q_home)
         self._free = free
         self._limits: list[Any] | None = None
         self._lower, self._upper = model.lower_upper()
@@ -345,7 +345,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         (clipped) input is returned unchanged, :attr:`last_status` says why,
         :attr:`failed_ticks` counts it and a warning is logged when the status turns bad.
         """
-        dt = self.dt if dt is None else _positive("dt", dt)
+        dt = self.dt if dt is None else check_positive("dt", dt)
         q = self._clip(self.model.check_q(q))
         _, fs = self._prepare(targets, lead=dt)
         return self._tick(q, fs, dt, self.gain)
@@ -368,8 +368,8 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         checking them per tick. Returns (or fills ``out``) the ``(T, nq)`` configurations, the
         last of each row's ticks. ``progress(k)`` is called after every 64 rows with ``k`` = 64.
         """
-        dt = self.dt if dt is None else _positive("dt", dt)
-        ticks = _integer("ticks_per_pose", ticks_per_pose, 1)
+        dt = self.dt if dt is None else check_positive("dt", dt)
+        ticks = check_integer("ticks_per_pose", ticks_per_pose, 1)
         if not isinstance(track, PoseTrack):
             raise SolverError(f"follow needs a PoseTrack (pose_track), got {type(track).__name__}")
         # The track's frames checked on this model (pose_track may have seen another).
@@ -403,7 +403,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         Raises:
             mink.NoSolutionFound: the backend found no solution.
         """
-        dt = self.dt if dt is None else _positive("dt", dt)
+        dt = self.dt if dt is None else check_positive("dt", dt)
         q = self.model.check_q(q)
         _, fs = self._prepare(targets, lead=dt)
         return self._dq(q, fs, dt, self.gain)
@@ -418,7 +418,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         stacked (fast path). Its arrays are the solver's buffers: valid until the next tick."""
         if not self.fast:
             raise SolverError("build_qp needs fast=True: the stock path is mink.solve_ik's own")
-        dt = self.dt if dt is None else _positive("dt", dt)
+        dt = self.dt if dt is None else check_positive("dt", dt)
         q = self.model.check_q(q)
         _, fs = self._prepare(targets, lead=dt)
         return self._assembly.build(q, fs, dt, self.gain)
@@ -443,12 +443,12 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         when the tolerances are not met. The user's tasks shape the path and the answer; the
         frame targets (and the equality residual, within ``tol_pos``) decide convergence.
         """
-        tol_pos = _positive("tol_pos", tol_pos)
-        tol_rot = _positive("tol_rot", tol_rot)
+        tol_pos = check_positive("tol_pos", tol_pos)
+        tol_rot = check_positive("tol_rot", tol_rot)
         if max_iter is not None:
-            max_iter = _integer("max_iter", max_iter, 0, MAX_ITERATIONS)
+            max_iter = check_integer("max_iter", max_iter, 0, MAX_ITERATIONS)
         max_iter = self.max_iter if max_iter is None else max_iter
-        max_restarts = self.restarts if restarts is None else _integer("restarts", restarts, 0)
+        max_restarts = self.restarts if restarts is None else check_integer("restarts", restarts, 0)
         checked = check_targets(self.model, targets, com=True)
         q = self._q_home.copy() if q0 is None else self.model.check_q(q0, "q0")
         self._quiet = True

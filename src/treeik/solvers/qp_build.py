@@ -44,7 +44,7 @@ def _instances(name: str, items: object, kinds: Any, what: str, each: str) -> li
     return out
 
 
-def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
+def mink_objects(name: str, items: object, kind_name: str, what: str) -> list[Any]:
     """A list of mink objects of class ``kind_name`` (``BaseTask``, ``Limit``, ``Task``) for
     ``tasks``, ``limits``, ``constraints``; mink is imported only when there are some."""
     if items is None or (isinstance(items, Sequence) and not isinstance(items, str) and not items):
@@ -57,7 +57,7 @@ def _mink_objects(name: str, items: object, kind_name: str, what: str) -> list[A
     return _instances(name, items, kind, what, each)
 
 
-def _terms(items: object) -> list[Term]:
+def checked_terms(items: object) -> list[Term]:
     """The user's own QP terms (``terms=``): instances of one of the four kinds."""
     if items is None:
         return []
@@ -65,7 +65,7 @@ def _terms(items: object) -> list[Term]:
     return _instances("terms", items, TERM_KINDS, "QP terms", each)
 
 
-class _Kinematics:
+class Kinematics:
     """What the fast path reads of a ``mink.Configuration``: an MjData that :meth:`update`
     brings to q as mink does (``mj_kinematics``, ``mj_comPos``), without importing mink."""
 

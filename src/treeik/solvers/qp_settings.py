@@ -39,7 +39,7 @@ class QPSettingsError(SolverError):
     field: str | None = None
 
 
-def _positive(
+def check_positive(
     name: str, value: object, *, allow_zero: bool = False, high: float = MAX_MAGNITUDE
 ) -> float:
     """A setting > 0 (>= 0 with ``allow_zero``) and <= ``high``: costs, damping and rates
@@ -49,7 +49,8 @@ def _positive(
     )
 
 
-def _integer(name: str, value: object, low: int, high: int | None = None) -> int:
+def check_integer(name: str, value: object, low: int, high: int | None = None) -> int:
+    """An integer setting (not a bool) >= ``low`` and <= ``high``."""
     if not isinstance(value, int) or isinstance(value, bool) or value < low:
         raise QPSettingsError(f"QP setting {name} must be an integer >= {low}, got {value!r}")
     if high is not None and value > high:
@@ -59,7 +60,7 @@ def _integer(name: str, value: object, low: int, high: int | None = None) -> int
 
 def _fraction(name: str, value: object) -> float:
     """A gain in (0, 1]."""
-    out = _positive(name, value)
+    out = check_positive(name, value)
     if out > 1.0:
         raise QPSettingsError(f"QP setting {name} must be in (0, 1], got {value!r}")
     return out
@@ -132,22 +133,22 @@ class QPSettings:
             ),
         }
         for name in ("dt", "static_dt", "hinge_velocity", "slide_velocity"):
-            checks[name] = partial(_positive, name, getattr(self, name))
+            checks[name] = partial(check_positive, name, getattr(self, name))
         for name in ("posture_cost", "damping", "lm_damping"):
             checks[name] = partial(
-                _positive, name, getattr(self, name), allow_zero=True, high=MAX_COST
+                check_positive, name, getattr(self, name), allow_zero=True, high=MAX_COST
             )
         for name in ("gain", "limit_gain"):
             checks[name] = partial(_fraction, name, getattr(self, name))
         for name in ("free_linear_velocity", "free_angular_velocity", "min_distance_from_limits"):
-            checks[name] = partial(_positive, name, getattr(self, name))
+            checks[name] = partial(check_positive, name, getattr(self, name))
         checks["polish_below"] = partial(
-            _positive, "polish_below", self.polish_below, allow_zero=True
+            check_positive, "polish_below", self.polish_below, allow_zero=True
         )
-        checks["max_iter"] = partial(_integer, "max_iter", self.max_iter, 1, MAX_ITERATIONS)
-        checks["restarts"] = partial(_integer, "restarts", self.restarts, 0)
-        checks["stall_window"] = partial(_integer, "stall_window", self.stall_window, 2)
-        checks["seed"] = partial(_integer, "seed", self.seed, 0)
+        checks["max_iter"] = partial(check_integer, "max_iter", self.max_iter, 1, MAX_ITERATIONS)
+        checks["restarts"] = partial(check_integer, "restarts", self.restarts, 0)
+        checks["stall_window"] = partial(check_integer, "stall_window", self.stall_window, 2)
+        checks["seed"] = partial(check_integer, "seed", self.seed, 0)
         checks["posture"] = self._posture
         checks["posture_joint_costs"] = self._joint_costs
         checks["velocity_limits"] = self._velocity_limits
@@ -198,7 +199,9 @@ class QPSettings:
                 f"QP setting posture_joint_costs must map joint names to costs, got {costs!r}"
             )
         return {
-            name: _positive(f"posture_joint_costs[{name!r}]", v, allow_zero=True, high=MAX_COST)
+            name: check_positive(
+                f"posture_joint_costs[{name!r}]", v, allow_zero=True, high=MAX_COST
+            )
             for name, v in costs.items()
         }
 
@@ -207,8 +210,8 @@ class QPSettings:
         if v is None:
             return None
         if isinstance(v, Mapping):
-            return {name: _positive(f"velocity_limits[{name!r}]", x) for name, x in v.items()}
-        return _positive("velocity_limits", v)
+            return {name: check_positive(f"velocity_limits[{name!r}]", x) for name, x in v.items()}
+        return check_positive("velocity_limits", v)
 
     def _backend_options(self) -> dict[str, Any] | None:
         options = self.backend_options
