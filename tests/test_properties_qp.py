@@ -272,8 +272,8 @@ def test_infeasible_qp_keeps_q(fast: bool) -> None:
 def test_crossed_bounds_at_limit(seed_tree, fast: bool, backend: str) -> None:
     """q on a limit (inside the 1e-6 margin) with velocity limits too small to leave the margin
     in one tick: the configuration limit asks Δq ≥ 0.95e-6 rad, the velocity limit allows
-    ≤ 1e-11. quadprog, osqp and clarabel report no solution (q unchanged); daqp returns Δq at
-    the velocity bound. Either way q stays finite and in limits, moving at most 1e-11."""
+    ≤ 1e-11. Every backend reports no solution and q stays unchanged (daqp too, at its primal
+    tolerance of 1e-10: at its default, 1e-6, it took the 0.95e-6 violation for feasible)."""
     solver = QPSolver(seed_tree, backend=backend, velocity_limits=1e-9, fast=fast)
     lo, _ = seed_tree.lower_upper()
     q = seed_tree.home_q()
@@ -284,12 +284,8 @@ def test_crossed_bounds_at_limit(seed_tree, fast: bool, backend: str) -> None:
         warnings.simplefilter("ignore")  # osqp / clarabel warn about their exit status
         q_next = solver.step(q, [Target("E1", T, position_only=True)])
     assert_finite_in_limits(seed_tree, q_next)
-    if backend == "daqp":
-        assert solver.last_status == "ok"
-        assert np.abs(q_next - q).max() <= 1e-11 * (1 + 1e-6)
-    else:
-        assert solver.last_status.startswith("no solution"), solver.last_status
-        np.testing.assert_array_equal(q_next, q)
+    assert solver.last_status.startswith("no solution"), solver.last_status
+    np.testing.assert_array_equal(q_next, q)
 
 
 @pytest.mark.parametrize("solver_name", ["qp", "poe", "poe-damped", "poe-lm", "poe-broyden"])
