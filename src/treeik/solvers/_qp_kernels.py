@@ -468,54 +468,56 @@ def hold_bounds(
     lo: np.ndarray,
     hi: np.ndarray,
     box_flags: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    out: np.ndarray,
+    x: np.ndarray,
+    free: np.ndarray,
+) -> int:
     """The QP with the DoFs flagged ``upper`` (1) or ``lower`` (3) held at those bounds.
 
-    Returns (H_FF, c_F + H_FB x_B, G_F, upper bounds, lower bounds, x, F): the free DoFs'
-    problem (their box, then the rows shifted by G_B x_B), x with the held values in place and
-    the free DoFs' indices F. An empty box (some lb > ub) holds nothing: F is every DoF.
+    Writes the free DoFs' problem into the flat buffer ``out`` (at least nv² + nv + m·nv +
+    2 (nv + m)): H_FF (n×n, row-major), c_F + H_FB x_B (n), G_F (m×n), upper then lower bounds
+    (n + m each: their box, then the rows shifted by G_B x_B); x (nv) with the held values in
+    place, their indices F into ``free``; returns n. An empty box (some lb > ub) holds
+    nothing: F is every DoF. (Buffers, not new arrays: returning seven arrays cost 1.8 µs.)
     """
     nv, m = c.shape[0], G.shape[0]
-    x = np.zeros(nv)
-    free = np.empty(nv, dtype=np.int64)
-    n = 0
+    held = box_flags
     for j in range(nv):
         if lb[j] > ub[j]:  # an empty box: infeasible, no DoF held (the full solve says so)
-            box_flags = np.zeros(nv, dtype=box_flags.dtype)
+            held = np.zeros(nv, dtype=box_flags.dtype)
             break
+    n = 0
     for j in range(nv):
-        if box_flags[j] == 1:
+        x[j] = 0.0
+        if held[j] == 1:
             x[j] = ub[j]
-        elif box_flags[j] == 3:
+        elif held[j] == 3:
             x[j] = lb[j]
         else:
             free[n] = j
             n += 1
-    free = free[:n].copy()
-    H_f = np.empty((n, n))
-    c_f = np.empty(n)
-    G_f = np.empty((m, n))
-    bu = np.empty(n + m)
-    bl = np.empty(n + m)
+    o_c, o_g = n * n, n * n + n
+    o_bu = o_g + m * n
+    o_bl = o_bu + n + m
     for a in range(n):
         fa = free[a]
         acc = c[fa]
         for j in range(nv):
-            if box_flags[j] == 1 or box_flags[j] == 3:
+            if held[j] == 1 or held[j] == 3:
                 acc += H[fa, j] * x[j]
-        c_f[a] = acc
+        out[o_c + a] = acc
         for b in range(n):
-            H_f[a, b] = H[fa, free[b]]
-        bu[a], bl[a] = ub[fa], lb[fa]
+            out[a * n + b] = H[fa, free[b]]
+        out[o_bu + a], out[o_bl + a] = ub[fa], lb[fa]
     for r in range(m):
         shift = 0.0
         for j in range(nv):
-            if box_flags[j] == 1 or box_flags[j] == 3:
+            if held[j] == 1 or held[j] == 3:
                 shift += G[r, j] * x[j]
         for a in range(n):
-            G_f[r, a] = G[r, free[a]]
-        bu[n + r], bl[n + r] = hi[r] - shift, lo[r] - shift
-    return H_f, c_f, G_f, bu, bl, x, free
+            out[o_g + r * n + a] = G[r, free[a]]
+        out[o_bu + n + r], out[o_bl + n + r] = hi[r] - shift, lo[r] - shift
+    return n
 
 
 def held_bounds_optimal(
@@ -528,8 +530,10 @@ def held_bounds_optimal(
     sense: np.ndarray,
     box_flags: np.ndarray,
     flags: np.ndarray,
+    x_free: np.ndarray,
 ) -> bool:
-    """KKT test of the held bounds at x, and the next start's active set.
+    """KKT test of the held bounds at x (its free DoFs ``free`` set to ``x_free`` first), and
+    the next start's active set.
 
     ``lam`` holds the free problem's multipliers (its box, then the rows: μ). The held bounds
     are optimal when r = (H x + c + Gᵀ μ)_j ≤ 0 at an upper bound and ≥ 0 at a lower one
@@ -538,6 +542,8 @@ def held_bounds_optimal(
     3 lower; equality rows keep ``sense``).
     """
     nv, m, n = c.shape[0], G.shape[0], free.shape[0]
+    for a in range(n):
+        x[free[a]] = x_free[a]
     for j in range(nv):
         flag = box_flags[j]
         flags[j] = flag if flag == 1 or flag == 3 else 0

@@ -52,6 +52,8 @@ class QPBackend:
         self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
         # Per shape: the sense flags of the last solve's active set (daqp's warm start).
         self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
+        # Per shape: the held-bounds problem's buffer and the free DoFs' indices.
+        self._held: dict[tuple[int, int, bytes], tuple[np.ndarray, np.ndarray]] = {}
 
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
@@ -114,25 +116,35 @@ class QPBackend:
         humanoid moving fast most DoFs sit at their velocity bounds, and daqp would otherwise
         rebuild its factorisation with every one of them (most of a tick's solve).
         """
-        nv = qp.lb.size
+        nv, m = qp.lb.size, qp.G.shape[0]
         hold, optimal = qp_jit.box_holders(self.jit)
         box = warm[:nv]
-        H_free, c_free, G_free, bu, bl, x, free = hold(
-            qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box
-        )
-        n_free = free.shape[0]
-        if n_free == nv:  # nothing held
+        buffers = self._held.get(key)
+        if buffers is None:
+            size = nv * nv + nv + m * nv + 2 * (nv + m)
+            buffers = self._held[key] = (np.empty(size), np.empty(nv, dtype=np.int64))
+        out, free_all = buffers
+        x = np.empty(nv)  # Δq itself: a new array, the caller keeps it
+        n = hold(qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box, out, x, free_all)
+        if n == nv:  # nothing held
             return None
-        sub_sense = np.zeros(n_free + qp.G.shape[0], dtype=np.intc)
-        sub_sense[n_free:] = sense[nv:]
+        o_g = n * n + n
+        o_bu = o_g + m * n
+        sub_sense = np.zeros(n + m, dtype=np.intc)
+        sub_sense[n:] = sense[nv:]
         x_free, _, exitflag, info = daqp.solve(
-            H_free, c_free, G_free, bu, bl, sub_sense, **self.options
+            out[: n * n].reshape(n, n),
+            out[n * n : o_g],
+            out[o_g:o_bu].reshape(m, n),
+            out[o_bu : o_bu + n + m],
+            out[o_bu + n + m : o_bu + 2 * (n + m)],
+            sub_sense,
+            **self.options,
         )
         if exitflag <= 0:
             return None
-        x[free] = x_free
         flags = np.empty_like(sense)
-        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free, sense, box, flags):
+        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free_all[:n], sense, box, flags, x_free):
             return None
         self._warm[key] = flags
         return x

@@ -37,8 +37,11 @@ def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None
     """One call of each held-bounds helper on a one-variable QP (of the backend's types)."""
     H, c, G = np.eye(1), np.zeros(1), np.zeros((0, 1))
     flags = np.ones(1, dtype=np.intc)
-    out = hold(H, c, G, -np.ones(1), np.ones(1), np.zeros(0), np.zeros(0), flags)
-    optimal(H, c, G, out[5], np.zeros(0), out[6], flags, flags, flags.copy())
+    x, free = np.zeros(1), np.zeros(1, dtype=np.int64)
+    n = hold(
+        H, c, G, -np.ones(1), np.ones(1), np.zeros(0), np.zeros(0), flags, np.zeros(4), x, free
+    )
+    optimal(H, c, G, x, np.zeros(0), free[:n], flags, flags, flags.copy(), np.zeros(n))
 
 
 def _call_boxes(boxes: Callable[..., Any]) -> None:
