@@ -26,6 +26,7 @@ from treeik import load_model
 from treeik.bench.problems import step_problem
 from treeik.model import RobotModel
 from treeik.solvers.base import Target
+from treeik.solvers.jit import available as jit_available
 from treeik.solvers.qp import QPSolver
 
 FRAMES = {
@@ -119,6 +120,8 @@ def test_every_path_gives_the_exact_minimiser_each_tick(robot, position_only):
 
 
 def test_jit_and_python_agree_on_a_degenerate_qp(robot):
+    if not jit_available():
+        pytest.skip("Numba unavailable: jit=True would run Python too")
     model, frames = robot
     seen_singular = 0.0
     worst = 0.0
