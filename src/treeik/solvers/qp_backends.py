@@ -23,6 +23,12 @@ from treeik.solvers.qp_problem import INF, QP
 # osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
 # 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {
+    # daqp's default primal tolerance (1e-6) stops it with a bound violated by up to 1e-6, so
+    # its answer depended on where its active set started: a cold solve (stock mink) and a
+    # warm one (this backend) differed by up to 9.3e-7 rad on gymnasium's humanoid (static
+    # ticks of 1 s; the exact minimiser is the warm one). 1e-10 puts every start within
+    # 1.5e-10 of the minimiser (tests/test_qp_one_answer.py).
+    "daqp": {"primal_tol": 1e-10},
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 20000},
     # Interior point: its defaults (1e-8) leave Δq ~6e-6 away from daqp's on active bounds.
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
@@ -46,6 +52,8 @@ class QPBackend:
         self._sense: dict[tuple[int, int, bytes], np.ndarray] = {}
         # Per shape: the sense flags of the last solve's active set (daqp's warm start).
         self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
+        # Per shape: the held-bounds problem's buffer and the free DoFs' indices.
+        self._held: dict[tuple[int, int, bytes], tuple[np.ndarray, np.ndarray]] = {}
 
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
@@ -108,28 +116,35 @@ class QPBackend:
         humanoid moving fast most DoFs sit at their velocity bounds, and daqp would otherwise
         rebuild its factorisation with every one of them (most of a tick's solve).
         """
-        nv = qp.lb.size
-        holders = qp_jit.box_holders(self.jit)
-        if holders is None:
-            return None
-        hold, optimal = holders
+        nv, m = qp.lb.size, qp.G.shape[0]
+        hold, optimal = qp_jit.box_holders(self.jit)
         box = warm[:nv]
-        H_free, c_free, G_free, bu, bl, x, free = hold(
-            qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box
-        )
-        n_free = free.shape[0]
-        if n_free == nv:  # nothing held
+        buffers = self._held.get(key)
+        if buffers is None:
+            size = nv * nv + nv + m * nv + 2 * (nv + m)
+            buffers = self._held[key] = (np.empty(size), np.empty(nv, dtype=np.int64))
+        out, free_all = buffers
+        x = np.empty(nv)  # Δq itself: a new array, the caller keeps it
+        n = hold(qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box, out, x, free_all)
+        if n == nv:  # nothing held
             return None
-        sub_sense = np.zeros(n_free + qp.G.shape[0], dtype=np.intc)
-        sub_sense[n_free:] = sense[nv:]
+        o_g = n * n + n
+        o_bu = o_g + m * n
+        sub_sense = np.zeros(n + m, dtype=np.intc)
+        sub_sense[n:] = sense[nv:]
         x_free, _, exitflag, info = daqp.solve(
-            H_free, c_free, G_free, bu, bl, sub_sense, **self.options
+            out[: n * n].reshape(n, n),
+            out[n * n : o_g],
+            out[o_g:o_bu].reshape(m, n),
+            out[o_bu : o_bu + n + m],
+            out[o_bu + n + m : o_bu + 2 * (n + m)],
+            sub_sense,
+            **self.options,
         )
         if exitflag <= 0:
             return None
-        x[free] = x_free
         flags = np.empty_like(sense)
-        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free, sense, box, flags):
+        if not optimal(qp.H, qp.c, qp.G, x, info["lam"], free_all[:n], sense, box, flags, x_free):
             return None
         self._warm[key] = flags
         return x
