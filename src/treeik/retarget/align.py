@@ -50,6 +50,7 @@ from treeik.retarget.motion import Motion, quat_to_matrices
 
 __all__ = [
     "Alignment",
+    "AnkleChain",
     "align",
     "keypoint_tree",
     "leg_reach",
@@ -86,6 +87,8 @@ class Alignment:
             chest). Along a chain of single bones (arm, leg) the twist about each bone, and at
             a leaf (head, hand) the whole frame, are conventions of the source's rest pose;
             those keypoints get no orientation target from the source.
+        ankles: the chain of hinges between each leg's knee and foot keypoints
+            (:func:`ankle_chains`), whose reach the foot's targets are kept within.
     """
 
     positions: np.ndarray
@@ -97,6 +100,7 @@ class Alignment:
     rest_rotations: np.ndarray
     q_rest: np.ndarray
     determined: np.ndarray
+    ankles: tuple[AnkleChain, ...] = ()
 
 
 def point_frames(m: RetargetMap) -> list[str]:
@@ -247,9 +251,82 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         else:
             out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
 
+    ankles = ankle_chains(robot, m, parents, q_rest)
     return Alignment(
-        out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined
+        out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined, ankles
     )
+
+
+@dataclass(frozen=True)
+class AnkleChain:
+    """The hinges between a leg's knee keypoint and its foot, as the foot's targets see them.
+
+    Attributes:
+        ankle: the foot's first contact keypoint (its parent is the knee).
+        knee: the knee keypoint.
+        foot: every contact keypoint on the ankle's robot frame (heel, toe).
+        axes: ``(n, 3)`` the hinges' world axes in the rest pose, knee side first.
+        low, high: ``(n,)`` their ranges relative to the rest pose [rad] (±inf: unlimited).
+        shin: the rest direction ankle → knee (unit), ``rest_rotation`` the foot frame's.
+        toe: the rest vector ankle → the foot's last contact keypoint, in the foot's frame [m]
+            (zero without one).
+    """
+
+    ankle: int
+    knee: int
+    foot: tuple[int, ...]
+    axes: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    shin: np.ndarray
+    rest_rotation: np.ndarray
+    toe: np.ndarray
+
+
+def ankle_chains(
+    robot: RobotModel, m: RetargetMap, parents: np.ndarray, q_rest: np.ndarray
+) -> tuple[AnkleChain, ...]:
+    """Each leg's :class:`AnkleChain`: the hinges on the bodies below the knee keypoint's body
+    down to the ankle keypoint's (a G1's ankle pitch and roll, an H1's single pitch). Legs
+    without one (no knee keypoint, a foot welded to the shin) have none."""
+    mj = robot.mj
+    frames = point_frames(m)
+    contact = np.array([k.contact for k in m.keypoints])
+    data = mujoco.MjData(mj)
+    pts, rots = robot_points(robot, frames, q_rest, data)  # kinematics at rest, kept in data
+    out = []
+    for a in np.flatnonzero(contact):
+        k = int(parents[a])
+        if k < 0 or contact[k]:
+            continue
+        top, body = _body_of(robot, frames[k]), _body_of(robot, frames[a])
+        hinges = []
+        while body not in (top, 0):
+            for j in range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body]):
+                if int(mj.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_HINGE):
+                    hinges.append(j)
+            body = int(mj.body_parentid[body])
+        shin = _unit(pts[k] - pts[a])
+        if body != top or not hinges or shin is None:
+            continue
+        hinges.reverse()  # knee side first: the order the rotations compose in
+        adr = mj.jnt_qposadr[hinges]
+        lim = mj.jnt_limited[hinges].astype(bool)
+        low = np.where(lim, mj.jnt_range[hinges, 0] - q_rest[adr], -np.inf)
+        high = np.where(lim, mj.jnt_range[hinges, 1] - q_rest[adr], np.inf)
+        same = [i for i in np.flatnonzero(contact) if m.keypoints[i].frame == m.keypoints[a].frame]
+        foot = tuple(int(i) for i in same)
+        toe = rots[a].T @ (pts[foot[-1]] - pts[a])
+        out.append(AnkleChain(int(a), k, foot, data.xaxis[hinges].copy(), low, high, shin,
+                              rots[a].copy(), toe))  # fmt: skip
+    return tuple(out)
+
+
+def _body_of(robot: RobotModel, spec: str) -> int:
+    fr, mj = robot.frame(spec), robot.mj
+    if fr.kind == "body":
+        return int(fr.id)
+    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
 
 
 def _limb_root(i: int, p: int, determined: np.ndarray, has_child: np.ndarray) -> bool:

@@ -53,6 +53,7 @@ from treeik.retarget.targets import (
     bend_knee,
     dof_speed_limits,
     level_planted,
+    reachable_feet,
     rest_q,
 )
 from treeik.runner import PROGRESS_AFTER_S
@@ -326,7 +327,16 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
         oriented[:, use] = 1.0
     blend = max(1, round(contact.blend_s * fps))
     level_planted(
-        m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags, wants, blend
+        m,
+        positions,
+        al.rest_points,
+        al.rest_rotations,
+        rotations,
+        oriented,
+        flags,
+        wants,
+        blend,
+        al.ankles,
     )
     # The stance cost fades in and out with the contact, so the QP's balance does not jump.
     boost = np.ones((T, K))
@@ -406,6 +416,8 @@ def _track(
             clip.positions[..., :2] += slide
             for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
                 bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
+            # the feet within their ankles' reach of the moved knees and ankles
+            reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
             clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
                                          clip.oriented, clip.boost)  # fmt: skip
             moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)

@@ -183,7 +183,7 @@ def orientations(
             rotations[:, use] = source_rotations[:, use]
         oriented[:, use] = 1.0
     level_planted(m, positions, al.rest_points, al.rest_rotations, rotations, oriented, flags,
-                  wants, blend)  # fmt: skip
+                  wants, blend, al.ankles)  # fmt: skip
     return rotations, oriented
 
 

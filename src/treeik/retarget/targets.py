@@ -11,10 +11,10 @@ import math
 import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
-from treeik.retarget.align import leg_reach, steady_bend
+from treeik.retarget.align import AnkleChain, leg_reach, steady_bend
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
-from treeik.rotations import matrix_to_quat_each
+from treeik.rotations import matrix_to_quat_each, quat_to_matrix, slerp
 from treeik.solvers.base import Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
 
@@ -24,8 +24,18 @@ __all__ = [
     "dof_speed_limits",
     "leg_lengths",
     "level_planted",
+    "reachable_feet",
     "rest_q",
+    "swinging_feet",
 ]
+
+
+#: Shares of an ankle hinge's range: the foot's targets keep ANKLE_CLEAR_SHARE of it clear at
+#: each end (:func:`reachable_feet`) and ease into that over ANKLE_EASE_SHARE of it.
+ANKLE_CLEAR_SHARE = 0.1
+ANKLE_EASE_SHARE = 0.08
+#: Share of a foot's orientation cost while it swings (:func:`swinging_feet`).
+SWING_ORIENTATION_SHARE = 0.4
 
 
 def rest_q(robot: RobotModel, m: RetargetMap) -> np.ndarray:
@@ -104,8 +114,10 @@ def level_planted(
     flags: np.ndarray,
     wants: np.ndarray,
     blend: int,
+    ankles: tuple[AnkleChain, ...] = (),
 ) -> None:
-    """Planted feet aim level, turned to the heading of their own points.
+    """Planted feet aim level, turned to the heading of their own points, within what the
+    ankles can reach (``ankles``: :func:`reachable_feet`).
 
     A foot frame with two or more contact keypoints (heel and toe) is planted while all of them
     are in contact; its keypoints that carry an orientation cost then aim at the robot's rest
@@ -137,6 +149,149 @@ def level_planted(
                 up = weight[ts] > oriented[ts, i]
                 rotations[ts[up], i] = Rz[up] @ rest_rotations[i]
                 oriented[ts[up], i] = weight[ts[up]]
+    swinging_feet(ankles, positions, rest_rotations, rotations, oriented, wants)
+    reachable_feet(ankles, positions, rotations, oriented)
+
+
+def reachable_feet(
+    ankles: tuple[AnkleChain, ...],
+    positions: np.ndarray,
+    rotations: np.ndarray,
+    oriented: np.ndarray,
+) -> None:
+    """Turn each foot's targets into what its ankle can reach given the leg's targets.
+
+    The shin's direction (ankle → knee target) seen from the foot's target frame fixes the
+    ankle's angles (a least-squares fit of the chain's hinges). Where they pass the hinge's
+    range less :data:`ANKLE_CLEAR_SHARE` (eased, C¹), the foot's orientation target is turned
+    by the difference. A level foot under a shin leaned past a G1's ±15° ankle roll (the CMU
+    actor's lean, hips wider than the source's) held the ankle on its stop; the robot's stops
+    are not positions to track.
+    """
+    for c in ankles:
+        u = positions[:, c.knee] - positions[:, c.ankle]
+        u /= np.maximum(np.linalg.norm(u, axis=-1), 1e-12)[:, None]
+        t = np.flatnonzero(oriented[:, c.ankle] > 0)
+        if not t.size:
+            continue
+        W = _reach_turn(c, rotations[t, c.ankle], u[t])
+        for i in c.foot:
+            on = oriented[t, i] > 0
+            rotations[t[on], i] = W[on] @ rotations[t[on], i]
+
+
+def swinging_feet(
+    ankles: tuple[AnkleChain, ...],
+    positions: np.ndarray,
+    rest_rotations: np.ndarray,
+    rotations: np.ndarray,
+    oriented: np.ndarray,
+    wants: np.ndarray,
+) -> None:
+    """Feet off the floor aim along their toe targets with the ankle's roll at rest: the foot
+    frame turned as the triad (ankle → toe, shin × toe) turns from the rest pose, at
+    :data:`SWING_ORIENTATION_SHARE` of the orientation cost, eased (slerp) into the planted
+    target as that fades in.
+
+    Two points on the foot's long axis (ankle, toe) leave its roll free, and the QP spent it
+    on the other targets' last millimetres: with the planted feet's targets in reach, most of
+    the frames a G1's ankle rolls still spent at a stop on the hop clip were swing frames.
+    """
+    for c in ankles:
+        toes = [i for i in c.foot if i != c.ankle]
+        if not toes or np.linalg.norm(c.toe) < 1e-9:
+            continue
+        a = positions[:, c.ankle]
+        now = _triads(positions[:, toes[-1]] - a, positions[:, c.knee] - a)
+        rest = _triads((c.rest_rotation @ c.toe)[None], c.shin[None])[0]
+        M = now @ rest.T
+        for i in c.foot:
+            if not wants[i]:
+                continue
+            w = oriented[:, i]
+            swing = M @ rest_rotations[i]
+            q = slerp(
+                matrix_to_quat_each(swing.reshape(-1, 9)),
+                matrix_to_quat_each(rotations[:, i].reshape(-1, 9)),
+                w,
+            )
+            rotations[:, i] = quat_to_matrix(q)
+            oriented[:, i] = SWING_ORIENTATION_SHARE + (1.0 - SWING_ORIENTATION_SHARE) * w
+
+
+def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)`` orthonormal frames with columns ``v``, ``u × v`` and their cross product
+    (each normalised; ``v`` the foot's forward, ``u`` the shin)."""
+    e1 = v / np.maximum(np.linalg.norm(v, axis=-1), 1e-12)[:, None]
+    e2 = np.cross(u, e1)
+    e2 /= np.maximum(np.linalg.norm(e2, axis=-1), 1e-12)[:, None]
+    return np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
+
+
+def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
+    directions ``u`` need within reach."""
+    want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
+    theta = _fit_angles(c, want)
+    lo, hi = c.low, c.high
+    span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+    clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
+    near_hi, near_lo = hi - clear - ease, lo + clear + ease
+    e = np.maximum(ease, 1e-12)
+    held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
+    held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
+    held = np.where(span > 0, held, theta)  # unlimited hinges reach anything
+    now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
+    axis = np.cross(then, now)  # the foot turns by then → now in its own frame
+    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", then, now))
+    return _rodrigues(np.einsum("tij,tj->ti", R, axis), angle)
+
+
+def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)`` rotations by ``angle`` ``(T,)`` [rad] about ``axis`` ``(T, 3)`` (any
+    length; the identity where it has none)."""
+    n = np.linalg.norm(axis, axis=-1)
+    k = axis / np.maximum(n, 1e-12)[:, None]
+    angle = np.where(n > 1e-12, angle, 0.0)
+    K = np.zeros((*angle.shape, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+def _turns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)``: the smallest rotations taking rows of ``a`` onto rows of ``b``."""
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", a, b))
+    return _rodrigues(axis, angle)
+
+
+def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
+    """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
+    by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned)."""
+    F = np.broadcast_to(np.eye(3), (theta.shape[0], 3, 3))
+    for j in range(theta.shape[1]):  # knee side first: F = exp(a1 θ1) exp(a2 θ2) …
+        F = F @ _rodrigues(np.broadcast_to(c.axes[j], (theta.shape[0], 3)), theta[:, j])
+    return np.einsum("ji,tkj,k->ti", c.rest_rotation, F, c.shin)
+
+
+def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """``(T, n)``: the ankle angles whose shin direction (:func:`_shin_in_foot`) is nearest
+    ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose)."""
+    n = c.axes.shape[0]
+    theta = np.zeros((want.shape[0], n))
+    h = 1e-6
+    for _ in range(iterations):
+        r = _shin_in_foot(c, theta) - want
+        J = np.stack(
+            [(_shin_in_foot(c, theta + h * np.eye(n)[j]) - want - r) / h for j in range(n)],
+            axis=-1,
+        )
+        A = np.einsum("tki,tkj->tij", J, J) + 1e-6 * np.eye(n)
+        theta -= np.linalg.solve(A, np.einsum("tki,tk->ti", J, r)[..., None])[..., 0]
+        theta = np.clip(theta, -np.pi, np.pi)
+    return theta
 
 
 class TargetStream:

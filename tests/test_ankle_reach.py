@@ -1,0 +1,120 @@
+"""Feet kept within their ankles' reach (issue 23 item 3: ankles off their limits, without the
+QP's limit margin): :func:`~treeik.retarget.targets.reachable_feet` turns a foot's orientation
+target into what its ankle hinges can reach given the leg's targets, and
+:func:`~treeik.retarget.targets.swinging_feet` gives a swinging foot the roll its ankle has at
+rest. On a generated humanoid with hips wider than the source's and ankle rolls of ±0.2 rad,
+whose ankles the targets used to pin to their stops."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+import treeik.retarget.pipeline as pipeline
+from treeik.model import RobotModel
+from treeik.retarget.motion import load_motion
+from treeik.retarget.samples import sample_clip
+
+ROLL = 0.2  # [rad]: the ankle roll's range, each way (a G1's is 0.26)
+
+
+def _humanoid(seed: int) -> str:
+    """A 1.3 m humanoid MJCF with random link names, hips 0.3 m apart (a CMU actor's scaled to
+    it: ~0.2 m), box feet on ankle pitch then roll hinges of ±ROLL."""
+    rng = np.random.default_rng(seed)
+    used: set[str] = set()
+
+    def name() -> str:
+        while True:
+            n = f"L{int(rng.integers(1_000_000)):06d}"
+            if n not in used:
+                used.add(n)
+                return n
+
+    def hinge(axis: str, lo: float, hi: float, pos: str = "0 0 0") -> str:
+        return f'<joint name="{name()}" axis="{axis}" range="{lo} {hi}" pos="{pos}"/>'
+
+    def leg(y: float) -> str:
+        return f"""
+      <body name="{name()}" pos="0 {y} -0.05">
+        {hinge("0 1 0", -1.6, 1.0)}{hinge("1 0 0", -0.9, 0.9)}{hinge("0 0 1", -1.2, 1.2)}
+        <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.05"/>
+        <body name="{name()}" pos="0 0 -0.34">
+          {hinge("0 1 0", 0.0, 2.4)}
+          <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.04"/>
+          <body name="{name()}" pos="0 0 -0.34">
+            {hinge("0 1 0", -0.8, 0.6)}
+            <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
+            <body name="{name()}" pos="0 0 0">
+              {hinge("1 0 0", -ROLL, ROLL)}
+              <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
+            </body>
+          </body>
+        </body>
+      </body>"""
+
+    def arm(y: float) -> str:
+        out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
+        return f"""
+        <body name="{name()}" pos="0 {y} 0.30">
+          {hinge("0 1 0", -2.5, 2.5)}{hinge("1 0 0", -inward, out)}{hinge("0 0 1", -1.5, 1.5)}
+          <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
+          <body name="{name()}" pos="0 0 -0.27">
+            {hinge("0 1 0", -2.4, 0.0)}
+            <geom type="capsule" fromto="0 0 -0.03 0 0 -0.22" size="0.03"/>
+            <body name="{name()}" pos="0 0 -0.25">
+              <geom type="sphere" size="0.035"/>
+            </body>
+          </body>
+        </body>"""
+
+    return f"""<mujoco model="wide_hips_{seed}">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="{name()}" pos="0 0 0.80">
+      <freejoint name="{name()}"/>
+      <geom type="box" size="0.08 0.19 0.06"/>
+      {leg(0.15)}{leg(-0.15)}
+      <body name="{name()}" pos="0 0 0.08">
+        {hinge("0 0 1", -0.8, 0.8)}{hinge("0 1 0", -0.5, 0.7)}
+        <geom type="box" pos="0 0 0.18" size="0.08 0.14 0.16"/>
+        {arm(0.19)}{arm(-0.19)}
+        <body name="{name()}" pos="0 0 0.42">
+          <geom type="sphere" pos="0 0 0.08" size="0.08"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def _roll_at_stop_frames(robot: RobotModel, qpos: np.ndarray) -> int:
+    """Frames where an ankle roll (a hinge of range 2·ROLL) is within 2 % of a stop."""
+    mj = robot.mj
+    bad = np.zeros(qpos.shape[0], dtype=bool)
+    for j in range(mj.njnt):
+        lo, hi = mj.jnt_range[j]
+        if mj.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and np.isclose(hi - lo, 2 * ROLL):
+            x = qpos[:, mj.jnt_qposadr[j]]
+            band = 0.02 * (hi - lo)
+            bad |= (x < lo + band) | (x > hi - band)
+    return int(bad.sum())
+
+
+def test_narrow_ankle_rolls_leave_their_stops_without_the_limit_margin(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The hop clip (1,102 frames at 120 Hz) with the QP's limit margin at 0: the ankle rolls
+    within 2 % of a stop in at most 25 % of the frames (measured 193 frames, 18 %; before: 597,
+    54 %: the level planted foot under the source's leaned shin, the swinging foot's free
+    roll)."""
+    monkeypatch.setattr(pipeline, "LIMIT_MARGIN_SHARE", 0.0)
+    path = tmp_path / "wide.xml"
+    path.write_text(_humanoid(3), encoding="utf-8")
+    motion = load_motion(sample_clip("cmu_131_03_hop.bvh"))
+    res = pipeline.retarget(motion, str(path), collision=None)
+    frames = _roll_at_stop_frames(res.model, res.qpos)
+    assert frames <= 0.25 * res.qpos.shape[0], frames
