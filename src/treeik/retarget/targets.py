@@ -162,11 +162,11 @@ def reachable_feet(
     """Turn each foot's targets into what its ankle can reach given the leg's targets.
 
     The shin's direction (ankle → knee target) seen from the foot's target frame fixes the
-    ankle's angles (a least-squares fit of the chain's hinges). Where they pass the hinge's
-    range less :data:`ANKLE_CLEAR_SHARE` (eased, C¹), the foot's orientation target is turned
-    by the difference. A level foot under a shin leaned past a G1's ±15° ankle roll (the CMU
-    actor's lean, hips wider than the source's) held the ankle on its stop; the robot's stops
-    are not positions to track.
+    ankle's angles (a least-squares fit of the chain's hinges). Where a roll (a hinge about the
+    foot's long axis) passes its range less :data:`ANKLE_CLEAR_SHARE` (eased, C¹), the foot's
+    orientation target is turned by the difference. A level foot under a shin leaned past a
+    G1's ±15° ankle roll (the CMU actor's lean, hips wider than the source's) held the ankle
+    on its stop; the robot's stops are not positions to track.
     """
     for c in ankles:
         u = positions[:, c.knee] - positions[:, c.ankle]
@@ -240,11 +240,22 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray) -> np.ndarray:
     e = np.maximum(ease, 1e-12)
     held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
     held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
-    held = np.where(span > 0, held, theta)  # unlimited hinges reach anything
+    # Unlimited hinges reach anything; a pitch held back would tilt a planted foot off its
+    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): only the
+    # hinges about the foot's long axis (rolls) are held.
+    held = np.where((span > 0) & _rolls(c), held, theta)
     now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
     axis = np.cross(then, now)  # the foot turns by then → now in its own frame
     angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", then, now))
     return _rodrigues(np.einsum("tij,tj->ti", R, axis), angle)
+
+
+def _rolls(c: AnkleChain) -> np.ndarray:
+    """``(n,)``: which of the chain's hinges turn about the foot's long axis (within 45°; a
+    foot without a toe keypoint: about the rest frame's x)."""
+    forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
+    axes = c.axes / np.linalg.norm(c.axes, axis=-1, keepdims=True)
+    return np.abs(axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
 
 
 def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -269,11 +280,15 @@ def _turns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
     """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
-    by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned)."""
-    F = np.broadcast_to(np.eye(3), (theta.shape[0], 3, 3))
-    for j in range(theta.shape[1]):  # knee side first: F = exp(a1 θ1) exp(a2 θ2) …
-        F = F @ _rodrigues(np.broadcast_to(c.axes[j], (theta.shape[0], 3)), theta[:, j])
-    return np.einsum("ji,tkj,k->ti", c.rest_rotation, F, c.shin)
+    by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned): with the foot
+    turned by F = exp(a1 θ1) exp(a2 θ2) …, the shin is Fᵀ u = … exp(−a2 θ2) exp(−a1 θ1) u,
+    a vector turned hinge by hinge (no matrices: this runs 30 times a clip)."""
+    v = np.broadcast_to(c.shin, (theta.shape[0], 3))
+    for j in range(theta.shape[1]):  # Rodrigues, about a fixed axis by −θ
+        k = c.axes[j] / np.linalg.norm(c.axes[j])
+        cos, sin = np.cos(theta[:, j])[:, None], np.sin(theta[:, j])[:, None]
+        v = v * cos - np.cross(k, v) * sin + np.outer(v @ k, k) * (1.0 - cos)
+    return v @ c.rest_rotation
 
 
 def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
