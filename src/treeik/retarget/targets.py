@@ -174,7 +174,8 @@ def reachable_feet(
         t = np.flatnonzero(oriented[:, c.ankle] > 0)
         if not t.size:
             continue
-        W = _reach_turn(c, rotations[t, c.ankle], u[t])
+        planted = (oriented[t, c.ankle] - SWING_ORIENTATION_SHARE) / (1 - SWING_ORIENTATION_SHARE)
+        W = _reach_turn(c, rotations[t, c.ankle], u[t], 1.0 - np.clip(planted, 0.0, 1.0))
         for i in c.foot:
             on = oriented[t, i] > 0
             rotations[t[on], i] = W[on] @ rotations[t[on], i]
@@ -228,9 +229,9 @@ def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
 
 
-def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) -> np.ndarray:
     """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
-    directions ``u`` need within reach."""
+    directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
     want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
     theta = _fit_angles(c, want)
     lo, hi = c.low, c.high
@@ -240,10 +241,12 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray) -> np.ndarray:
     e = np.maximum(ease, 1e-12)
     held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
     held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
-    # Unlimited hinges reach anything; a pitch held back would tilt a planted foot off its
-    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): only the
-    # hinges about the foot's long axis (rolls) are held.
-    held = np.where((span > 0) & _rolls(c), held, theta)
+    # Unlimited hinges reach anything. A pitch held back would tilt a planted foot off its
+    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): the
+    # hinges about the foot's long axis (rolls) are held always, the others as the foot swings
+    # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
+    held = np.where(span > 0, held, theta)
+    held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
     now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
     axis = np.cross(then, now)  # the foot turns by then → now in its own frame
     angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", then, now))
