@@ -37,7 +37,9 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.retarget.quality import ClipPoses, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
+from treeik.solvers import collision_jit
 from treeik.solvers.collision import CollisionPairs, pair_distances
+from treeik.solvers.collision_broadphase import BroadPhase
 
 __all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
 
@@ -108,6 +110,7 @@ class _NearPairs:
         self.rbound = mj.geom_rbound[self.a] + mj.geom_rbound[self.b]  # (P,) [m]
         plane = (kind[self.a] == _PLANE) | (kind[self.b] == _PLANE)
         self.always = np.where(plane, -np.inf, 0.0)
+        self.broad_phase = BroadPhase(mj, self.a, self.b)
 
     def spheres(self, geom_xpos: np.ndarray) -> np.ndarray:
         """``(T, P)`` the pairs' bounding spheres' gaps [m] (a looser bound, cheap) at geom
@@ -129,33 +132,62 @@ class _NearPairs:
         sphere = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1) - self.rbound[p]
         return np.maximum(caps, sphere) - ROUNDING_M + self.always[p]
 
+    def broad(self, mj: mujoco.MjModel, xpos: np.ndarray, xmat: np.ndarray, within: float) -> Any:
+        """``(T, P)`` the collision limit's broad phase at every frame at once, or None while its
+        kernels are not compiled (run as Python it would cost seconds a clip): its spheres,
+        and its oriented boxes where the spheres come ``within`` [m]
+        (:class:`~treeik.solvers.collision_broadphase.BroadPhase`). One call over the clip:
+        frame t's geoms are rows ``t · ngeom ..`` of the stacked poses."""
+        fns = collision_jit.kernels(None)
+        if fns is None:
+            return None
+        T, P, n = xpos.shape[0], self.a.size, mj.ngeom
+        bp = self.broad_phase
+        shift = (np.arange(T, dtype=np.int64) * n)[:, None]
+        out = np.empty(T * P)
+        fns[0](xpos.reshape(T * n, 3), xmat.reshape(T * n, 9), (shift + bp.pair_g1).ravel(),
+               (shift + bp.pair_g2).ravel(), np.tile(bp.kind, T), np.tile(bp.rsum, T),
+               np.tile(bp.box_offset, (T, 1)), np.tile(bp.box_half, (T, 1)), within, out)  # fmt: skip
+        return out.reshape(T, P) - ROUNDING_M
+
     def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
         """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
         (``poses``: its :func:`~treeik.retarget.quality.clip_poses`): the pair-frame of the
         smallest sphere bound measured first, its distance an upper bound of the minimum; the
-        pair-frames whose spheres are closer than that then in the order of their capsules'
-        bound, until the next bound is no lower than the minimum so far."""
+        pair-frames bounded closer than that (the broad phase's boxes, or the capsules, or
+        both) then frame by frame in the order of their frames' lowest bound, each frame's in
+        one call, until the next frame's lowest bound is no lower than the minimum so far."""
         x, R = poses.geom_xpos, poses.geom_xmat
-        spheres = self.spheres(x)
-        if not spheres.size:
+        if not self.a.size or not x.shape[0]:
             return math.inf
-        data, at = mujoco.MjData(robot.mj), [-1]
+        mj = robot.mj
+        spheres = self.broad(mj, x, R, -math.inf)
+        spheres = self.spheres(x) if spheres is None else spheres
+        data = mujoco.MjData(mj)
 
-        def exact(t: int, p: int) -> float:
-            if at[0] != t:  # one kinematics per frame measured
-                data.qpos[:] = qpos[t]
-                mujoco.mj_kinematics(robot.mj, data)
-                at[0] = t
-            return float(pair_distances(robot, data, [self.pairs[p]])[0])
+        def exact(t: int, p: np.ndarray) -> np.ndarray:
+            data.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(mj, data)
+            return pair_distances(robot, data, [self.pairs[k] for k in p.tolist()])
 
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
-        best = exact(int(t0), int(p0))
+        best = float(exact(int(t0), np.array([p0]))[0])
+        boxes = self.broad(mj, x, R, best)
+        spheres = spheres if boxes is None else boxes
         t, p = np.nonzero(spheres < best)
-        bound = self.bound(x, R, t, p)
-        for k in np.argsort(bound, kind="stable"):
-            if bound[k] >= best:
+        bound = np.maximum(self.bound(x, R, t, p), spheres[t, p])
+        keep = bound < best
+        t, p, bound = t[keep], p[keep], bound[keep]
+        # Frames in the order of their lowest bound (np.nonzero gives t sorted).
+        starts = np.flatnonzero(np.r_[True, t[1:] != t[:-1]])
+        lowest = np.minimum.reduceat(bound, starts) if t.size else bound
+        ends = np.r_[starts[1:], t.size]
+        for f in np.argsort(lowest, kind="stable").tolist():
+            if lowest[f] >= best:
                 break
-            best = min(best, exact(int(t[k]), int(p[k])))
+            sl = slice(starts[f], ends[f])
+            near = p[sl][bound[sl] < best]
+            best = min(best, float(exact(int(t[starts[f]]), near).min()))
         return best
 
 
