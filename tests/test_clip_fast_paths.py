@@ -148,7 +148,8 @@ def test_the_geometry_figures_are_mujocos_frame_by_frame(hop_result):
         float(np.mean(fh.foot_speed[near] < 0.1)), abs=1e-9
     )
     # self-penetration: every judged pair but the excluded ones, deeper than 5 mm
-    from treeik.retarget.quality import _colliding_copy, judged_geoms
+    from treeik.retarget.quality import judged_geoms
+    from treeik.retarget.self_penetration import colliding_copy as _colliding_copy
 
     mj = r.model.mj
     geoms, _ = judged_geoms(mj)

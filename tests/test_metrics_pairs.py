@@ -112,7 +112,7 @@ def _every(robot: RobotModel, qpos: np.ndarray, pairs: list[tuple[int, int]]) ->
 
 def test_the_segment_gap_is_the_closest_sampled_points() -> None:
     """Random segments (points among them, parallel ones too) against 400 x 400 samples."""
-    from treeik.retarget.metrics import _segments_gap
+    from treeik.retarget.pair_bounds import segments_gap as _segments_gap
 
     rng = np.random.default_rng(5)
     w = np.linspace(-1.0, 1.0, 400)

@@ -35,17 +35,15 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
-from treeik.retarget.quality import ClipPoses, clip_poses, compute_quality
+from treeik.retarget.pair_bounds import PairBounds
+from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
-from treeik.solvers import collision_jit
 from treeik.solvers.collision import CollisionPairs, pair_distances
-from treeik.solvers.collision_broadphase import BroadPhase
 
 __all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
 
 LIMIT_TOL = 1e-9  # [rad] or [m]
 SPEED_TOL = 1e-3  # relative
-ROUNDING_M = 1e-9  # [m] a distance bound's allowance for rounding (:class:`_NearPairs`)
 
 
 def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
@@ -75,80 +73,12 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
 
 
-class _NearPairs:
-    """Which pairs may be closer than a distance at a frame, from a bound that never exceeds a
-    pair's signed distance: each geom lies inside a capsule (a segment and a radius about it:
-    a sphere's, capsule's or cylinder's own; a box's or ellipsoid's along its longest axis; a
-    mesh's bounding sphere, ``geom_rbound``), so a pair is at least as far apart as its two
-    capsules (negative once they overlap, as a penetration's signed distance is). The pairs'
-    minimum over the clip then needs the exact distance (``mj_geomDistance``) only of the
-    pair-frames whose bound is below the minimum: the same minimum, bit for bit, from a few
-    pair-frames instead of all (99 pairs x 1,201 frames cost a 10 s clip's metrics
-    66 ms). The bound is lowered by :data:`ROUNDING_M` (two spheres' exact distance came out
-    1e-17 m below it). A plane (no bound) is always measured.
-    """
-
-    def __init__(self, mj: mujoco.MjModel, pairs: list[tuple[int, int]]):
-        self.pairs = pairs
-        ab = np.array(pairs, dtype=int).reshape(-1, 2)
-        self.a, self.b = ab[:, 0], ab[:, 1]
-        kind, size = mj.geom_type, mj.geom_size
-        self.axis = np.zeros(mj.ngeom, dtype=int)  # the segment's local axis
-        self.half = np.zeros(mj.ngeom)  # its half-length [m]
-        self.radius = mj.geom_rbound.copy()  # [m]
-        for g in range(mj.ngeom):
-            k, sz = int(kind[g]), size[g]
-            if k == _SPHERE:
-                self.radius[g] = sz[0]
-            elif k in (_CAPSULE, _CYLINDER):  # a cylinder lies inside its capsule
-                self.axis[g], self.half[g], self.radius[g] = 2, sz[1], sz[0]
-            elif k in (_BOX, _ELLIPSOID):
-                i = int(np.argmax(sz))
-                rest = np.delete(sz, i)
-                self.axis[g], self.half[g] = i, sz[i]
-                self.radius[g] = float(np.hypot(*rest) if k == _BOX else rest.max())
-        self.rbound = mj.geom_rbound[self.a] + mj.geom_rbound[self.b]  # (P,) [m]
-        plane = (kind[self.a] == _PLANE) | (kind[self.b] == _PLANE)
-        self.always = np.where(plane, -np.inf, 0.0)
-        self.broad_phase = BroadPhase(mj, self.a, self.b)
-
-    def spheres(self, geom_xpos: np.ndarray) -> np.ndarray:
-        """``(T, P)`` the pairs' bounding spheres' gaps [m] (a looser bound, cheap) at geom
-        positions ``(T, ngeom, 3)`` [m]."""
-        gap = np.linalg.norm(geom_xpos[:, self.a] - geom_xpos[:, self.b], axis=-1)
-        return gap - self.rbound - ROUNDING_M + self.always
-
-    def bound(self, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """``(n,)`` the bound [m] of pairs ``p`` at frames ``t`` (``(n,)`` each), from geom poses
-        ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher."""
-        # Each geom's segment half-vector at every frame: column ``axis`` of its rotation.
-        G = np.arange(xpos.shape[1])
-        cols = xmat.reshape(*xmat.shape[:2], 3, 3)[:, G, :, self.axis]  # (ngeom, T, 3)
-        half = cols * self.half[:, None, None]
-        ends = []
-        for g in (self.a[p], self.b[p]):
-            ends += [xpos[t, g], half[g, t]]
-        caps = _segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
-        sphere = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1) - self.rbound[p]
-        return np.maximum(caps, sphere) - ROUNDING_M + self.always[p]
-
-    def broad(self, mj: mujoco.MjModel, xpos: np.ndarray, xmat: np.ndarray, within: float) -> Any:
-        """``(T, P)`` the collision limit's broad phase at every frame at once, or None while its
-        kernels are not compiled (run as Python it would cost seconds a clip): its spheres,
-        and its oriented boxes where the spheres come ``within`` [m]
-        (:class:`~treeik.solvers.collision_broadphase.BroadPhase`). One call over the clip:
-        frame t's geoms are rows ``t · ngeom ..`` of the stacked poses."""
-        fns = collision_jit.kernels(None)
-        if fns is None:
-            return None
-        T, P, n = xpos.shape[0], self.a.size, mj.ngeom
-        bp = self.broad_phase
-        shift = (np.arange(T, dtype=np.int64) * n)[:, None]
-        out = np.empty(T * P)
-        fns[0](xpos.reshape(T * n, 3), xmat.reshape(T * n, 9), (shift + bp.pair_g1).ravel(),
-               (shift + bp.pair_g2).ravel(), np.tile(bp.kind, T), np.tile(bp.rsum, T),
-               np.tile(bp.box_offset, (T, 1)), np.tile(bp.box_half, (T, 1)), within, out)  # fmt: skip
-        return out.reshape(T, P) - ROUNDING_M
+class _NearPairs(PairBounds):
+    """The pairs' minimum over a clip (:meth:`minimum`): the exact distance
+    (``mj_geomDistance``) only of the pair-frames whose bound
+    (:class:`~treeik.retarget.pair_bounds.PairBounds`) is below the minimum so far: the same
+    minimum, bit for bit, from a few pair-frames instead of all (99 pairs x 1,201 frames cost
+    a 10 s clip's metrics 66 ms)."""
 
     def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
         """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
@@ -161,8 +91,7 @@ class _NearPairs:
         if not self.a.size or not x.shape[0]:
             return math.inf
         mj = robot.mj
-        spheres = self.broad(mj, x, R, -math.inf)
-        spheres = self.spheres(x) if spheres is None else spheres
+        spheres = self.lower(x, R, -math.inf)  # the spheres only
         data = mujoco.MjData(mj)
 
         def exact(t: int, p: np.ndarray) -> np.ndarray:
@@ -172,12 +101,7 @@ class _NearPairs:
 
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
         best = float(exact(int(t0), np.array([p0]))[0])
-        boxes = self.broad(mj, x, R, best)
-        spheres = spheres if boxes is None else boxes
-        t, p = np.nonzero(spheres < best)
-        bound = np.maximum(self.bound(x, R, t, p), spheres[t, p])
-        keep = bound < best
-        t, p, bound = t[keep], p[keep], bound[keep]
+        t, p, bound = self.refined(x, R, self.lower(x, R, best), best)
         # Frames in the order of their lowest bound (np.nonzero gives t sorted).
         starts = np.flatnonzero(np.r_[True, t[1:] != t[:-1]])
         lowest = np.minimum.reduceat(bound, starts) if t.size else bound
@@ -189,32 +113,6 @@ class _NearPairs:
             near = p[sl][bound[sl] < best]
             best = min(best, float(exact(int(t[starts[f]]), near).min()))
         return best
-
-
-_G = mujoco.mjtGeom
-_PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
-_CYLINDER, _BOX, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_ELLIPSOID)
-
-
-def _segments_gap(c1: np.ndarray, h1: np.ndarray, c2: np.ndarray, h2: np.ndarray) -> np.ndarray:
-    """``(...)`` distance [m] between segments ``c ± h`` (centres and half-vectors ``(..., 3)``):
-    the closest points' parameters clamped to the segments (Ericson, *Real-Time Collision
-    Detection*, 5.1.9), a segment of length 0 a point."""
-    d1, d2, r = 2.0 * h1, 2.0 * h2, (c1 - h1) - (c2 - h2)
-    a, e = (d1 * d1).sum(-1), (d2 * d2).sum(-1)
-    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
-    tiny = 1e-18
-    denom = a * e - b * b
-    s = np.where(denom > tiny, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
-    t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
-    # t outside [0, 1]: clamp it and take s again for that end of the second segment.
-    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(e > tiny, s, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0))  # a point second
-    s = np.where(a > tiny, s, 0.0)  # a point first
-    t = np.clip(t, 0.0, 1.0)
-    gap = r + d1 * s[..., None] - d2 * t[..., None]
-    return np.sqrt((gap * gap).sum(-1))
 
 
 def _f(x: float) -> float:
@@ -265,14 +163,18 @@ def compute_metrics(
     targets, scaled, contacts = aims.targets, aims.scaled, aims.contacts
     is_contact, heights, source = aims.is_contact, aims.heights, aims.source
     T, K = targets.shape[:2]
-    poses = clip_poses(robot, qpos)  # one kinematics pass, shared with compute_quality
+    poses = clip_kinematics(robot, qpos)  # one kinematics pass, shared with compute_quality
     where = {"site": poses.site_xpos, "body": poses.body_xpos, "geom": poses.geom_xpos}
     points = np.empty((T, K, 3))
     for i, f in enumerate(robot.frame(f) for f in frames):
         points[:, i] = where[f.kind][:, f.id]
     min_dist = math.inf
+    apart: list[tuple[int, int]] = []
     if collision_pairs is not None:
         min_dist = _NearPairs(robot.mj, collision_pairs.pairs).minimum(robot, qpos, poses)
+        if min_dist >= 0.0:  # measured: none of these pairs touches at any frame
+            apart = [(min(a, b), max(a, b)) for a, b in collision_pairs.pairs]
+    poses = clip_poses(robot, qpos, kinematics=poses, apart=apart)
     err = np.linalg.norm(points - targets, axis=-1)[:, targeted]
     err_scaled = np.linalg.norm(points - scaled, axis=-1)[:, targeted]
     aimed = [n for n, on in zip(names, targeted, strict=False) if on]

@@ -52,25 +52,26 @@ The figures (thresholds in the constants below):
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 import weakref
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
-from treeik.solvers.collision_pairs import pair_exclusion, rest_data, robot_geoms
+from treeik.retarget.self_penetration import self_pairs, self_penetrations
+from treeik.solvers.collision_pairs import robot_geoms
 
 __all__ = [
     "LIMBS",
     "ClipPoses",
     "FloorHeights",
     "chatter_flags",
+    "clip_kinematics",
     "clip_poses",
     "compute_quality",
     "floor_heights",
@@ -381,55 +382,12 @@ def floor_heights(
     return FloorHeights(lowest, names, feet_kp, foot_lowest, foot_speed, geoms, geom_set, foot_step)
 
 
-def _pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
-    return f"{mj.geom(a).name or f'geom{a}'}|{mj.geom(b).name or f'geom{b}'}"
-
-
-def _self_pairs(
-    mj: mujoco.MjModel, geoms: np.ndarray, q_rest: np.ndarray
-) -> tuple[np.ndarray, list[tuple[str, str, str]]]:
-    """``(ngeom, ngeom)`` mask of the pairs self-penetration counts, and the judged pairs left
-    out with their reason: the collision limit's rule
-    (:func:`~treeik.solvers.collision_pairs.pair_exclusion`)."""
-    allowed = np.zeros((mj.ngeom, mj.ngeom), dtype=bool)
-    excluded: list[tuple[str, str, str]] = []
-    rest = rest_data(mj, q_rest)
-    for i, a in enumerate(geoms.tolist()):
-        for b in geoms[i + 1 :].tolist():
-            reason = pair_exclusion(mj, a, b, rest)
-            if reason is None:
-                allowed[a, b] = allowed[b, a] = True
-            else:
-                na, nb = _pair_name(mj, a, b).split("|")
-                excluded.append((na, nb, reason))
-    return allowed, excluded
-
-
-def _colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
-    """A copy of ``mj`` where every judged geom may touch every other (and nothing else), with
-    no margins: ``mj_collision`` then reports exactly the touching and penetrating pairs."""
-    out = copy.deepcopy(mj)
-    out.geom_contype[:] = 0
-    out.geom_conaffinity[:] = 0
-    out.geom_contype[geoms] = 1
-    out.geom_conaffinity[geoms] = 1
-    # MuJoCo's broad phase filters bodies first, by the union of their geoms' bits.
-    out.body_contype[:] = 0
-    out.body_conaffinity[:] = 0
-    out.body_contype[mj.geom_bodyid[geoms]] = 1
-    out.body_conaffinity[mj.geom_bodyid[geoms]] = 1
-    out.geom_margin[:] = 0.0
-    out.geom_gap[:] = 0.0
-    out.pair_margin[:] = 0.0
-    out.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-    return out
-
-
 @dataclass(frozen=True)
 class ClipPoses:
     """One pass of MuJoCo's kinematics over a clip (:func:`clip_poses`): every geom's, site's
     and body's world pose ``(T, n, 3)`` [m] (``geom_xmat`` ``(T, ngeom, 9)``), the judged geoms,
-    and the self-penetrations met: frames ``(T,)``, frames per pair, deepest [m], pairs left out.
+    and the self-penetrations met: frames ``(T,)`` (None: not looked for yet,
+    :func:`clip_kinematics`), frames per pair, deepest [m], pairs left out.
     """
 
     geom_xpos: np.ndarray
@@ -438,49 +396,54 @@ class ClipPoses:
     body_xpos: np.ndarray
     geoms: np.ndarray
     geom_set: str
-    self_frames: np.ndarray
+    self_frames: np.ndarray | None
     pair_frames: dict[str, int]
     deepest: float
     excluded: list[tuple[str, str, str]]
 
 
-def clip_poses(robot: RobotModel, qpos: np.ndarray, q_rest: np.ndarray | None = None) -> ClipPoses:
-    """:class:`ClipPoses` of ``qpos`` ``(T, nq)``, ``q_rest`` as in :func:`compute_quality`: one
-    ``mj_kinematics`` a frame for every figure, the metrics' points and pairs too."""
+def clip_kinematics(robot: RobotModel, qpos: np.ndarray) -> ClipPoses:
+    """:class:`ClipPoses` of ``qpos`` ``(T, nq)`` without the self-penetrations (``self_frames``
+    None): one ``mj_kinematics`` a frame for every figure, the metrics' points and pairs too."""
     mj = robot.mj
     T = qpos.shape[0]
     geoms, geom_set = judged_geoms(mj)
-    colliding = _colliding_copy(mj, geoms)
-    lo, hi = robot.lower_upper()
-    rest = np.clip(robot.home_q() if q_rest is None else q_rest, lo, hi)
-    allowed, excluded = _self_pairs(mj, geoms, rest)
-    data = mujoco.MjData(colliding)
+    data = mujoco.MjData(mj)
     # Whole arrays copied per frame, the ones wanted picked after the loop: the loop is the
     # figures' cost (27 ms of CPU for 1,201 frames, 15 ms of it Python per frame).
     all_xpos, site_xpos = np.empty((T, mj.ngeom, 3)), np.empty((T, mj.nsite, 3))
     all_xmat, body_xpos = np.empty((T, mj.ngeom, 9)), np.empty((T, mj.nbody, 3))
-    self_frames, pair_frames, deepest = np.zeros(T, dtype=bool), dict[str, int](), 0.0
     q_data, x_data, m_data = data.qpos, data.geom_xpos, data.geom_xmat  # views, fetched once
     s_data, b_data = data.site_xpos, data.xpos
-    kinematics, collision = mujoco.mj_kinematics, mujoco.mj_collision
+    kinematics = mujoco.mj_kinematics
     for t in range(T):
         q_data[:] = qpos[t]
-        kinematics(colliding, data)
+        kinematics(mj, data)
         all_xpos[t], all_xmat[t], site_xpos[t], body_xpos[t] = x_data, m_data, s_data, b_data
-        collision(colliding, data)
-        n = data.ncon
-        if n == 0:
-            continue
-        g = data.contact.geom[:n]
-        deep = (data.contact.dist[:n] < -SELF_DEPTH_M) & allowed[g[:, 0], g[:, 1]]
-        if deep.any():
-            self_frames[t] = True
-            deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
-            for a, b in {(min(p), max(p)) for p in g[deep].tolist()}:
-                key = _pair_name(mj, a, b)
-                pair_frames[key] = pair_frames.get(key, 0) + 1
-    return ClipPoses(all_xpos, all_xmat, site_xpos, body_xpos, geoms, geom_set, self_frames,
-                     pair_frames, deepest, excluded)  # fmt: skip
+    return ClipPoses(all_xpos, all_xmat, site_xpos, body_xpos, geoms, geom_set, None, {}, 0.0, [])
+
+
+def clip_poses(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    q_rest: np.ndarray | None = None,
+    *,
+    kinematics: ClipPoses | None = None,
+    apart: Collection[tuple[int, int]] = (),
+) -> ClipPoses:
+    """:class:`ClipPoses` of ``qpos`` ``(T, nq)``, ``q_rest`` as in :func:`compute_quality`, from
+    its :func:`clip_kinematics` (made if not given). ``apart``: geom pairs ``(a, b)``, ``a < b``,
+    known to be at least 0 m apart at every frame (their exact distances measured), which
+    the collision pass then need not look at
+    (:func:`~treeik.retarget.self_penetration.self_penetrations`)."""
+    p = clip_kinematics(robot, qpos) if kinematics is None else kinematics
+    lo, hi = robot.lower_upper()
+    rest = np.clip(robot.home_q() if q_rest is None else q_rest, lo, hi)
+    allowed, excluded = self_pairs(robot.mj, p.geoms, rest)
+    poses = (p.geom_xpos, p.geom_xmat)
+    found = self_penetrations(robot.mj, qpos, p.geoms, allowed, poses, SELF_DEPTH_M, apart)
+    return replace(p, self_frames=found[0], pair_frames=found[1], deepest=found[2],
+                   excluded=excluded)  # fmt: skip
 
 
 def compute_quality(
@@ -517,6 +480,8 @@ def compute_quality(
     mj = robot.mj
     T = qpos.shape[0]
     p = poses if poses is not None else clip_poses(robot, qpos, q_rest)
+    if p.self_frames is None:
+        p = clip_poses(robot, qpos, q_rest, kinematics=p)
     geoms, self_frames = p.geoms, p.self_frames
     every = robot_geoms(mj)  # the judged geoms and the visual ones
     col = np.searchsorted(every, geoms)

@@ -1,0 +1,158 @@
+"""Lower bounds on the signed distances of geom pairs over a whole clip, never above them: the
+collision limit's compiled broad phase run on every frame at once (:class:`ClipBroadPhase`)
+and capsules about the geoms (:class:`PairBounds`). The metrics' pair minimum and the
+self-penetration pass measure exactly only the pair-frames these cannot rule out.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from treeik.solvers import collision_jit
+from treeik.solvers.collision_broadphase import BroadPhase
+
+__all__ = ["ROUNDING_M", "ClipBroadPhase", "PairBounds", "segments_gap"]
+
+ROUNDING_M = 1e-9  # [m] a distance bound's allowance for rounding (:class:`PairBounds`)
+
+
+class ClipBroadPhase:
+    """The collision limit's broad phase (:class:`~treeik.solvers.collision_broadphase.
+    BroadPhase`: bounding spheres, then oriented boxes) of pairs ``(g1[k], g2[k])`` at every
+    frame of a clip in one call of its compiled loop: frame t's geoms are rows
+    ``t · ngeom ..`` of the stacked poses, its pairs shifted by as much."""
+
+    def __init__(self, mj: mujoco.MjModel, g1: np.ndarray, g2: np.ndarray):
+        self.ngeom = mj.ngeom
+        self.one = BroadPhase(mj, g1, g2)
+        self._tiled: tuple[int, tuple[np.ndarray, ...]] | None = None
+
+    def _stacked(self, T: int) -> tuple[np.ndarray, ...]:
+        if self._tiled is None or self._tiled[0] != T:  # kept: a clip asks twice
+            bp = self.one
+            shift = (np.arange(T, dtype=np.int64) * self.ngeom)[:, None]
+            self._tiled = T, (
+                (shift + bp.pair_g1).ravel(), (shift + bp.pair_g2).ravel(),
+                np.tile(bp.kind, T), np.tile(bp.rsum, T),
+                np.tile(bp.box_offset, (T, 1)), np.tile(bp.box_half, (T, 1)),
+            )  # fmt: skip
+        return self._tiled[1]
+
+    def bounds(self, xpos: np.ndarray, xmat: np.ndarray, within: float) -> np.ndarray | None:
+        """``(T, P)`` lower bounds [m] on the pairs' signed distances at geom poses
+        ``(T, ngeom, 3)`` and ``(T, ngeom, 9)`` (boxes where the spheres come ``within`` [m]),
+        or None while the kernels are not compiled (run as Python they would cost seconds)."""
+        fns = collision_jit.kernels(None)
+        if fns is None:
+            return None
+        T, P = xpos.shape[0], self.one.pair_g1.size
+        out = np.empty(T * P)
+        g1, g2, kind, rsum, offset, half = self._stacked(T)
+        x, R = xpos.reshape(T * self.ngeom, 3), xmat.reshape(T * self.ngeom, 9)
+        fns[0](x, R, g1, g2, kind, rsum, offset, half, float(within), out)
+        return out.reshape(T, P)
+
+
+class PairBounds:
+    """Which pairs may be closer than a distance at a frame, from a bound that never exceeds a
+    pair's signed distance: each geom lies inside a capsule (a segment and a radius about it:
+    a sphere's, capsule's or cylinder's own; a box's or ellipsoid's along its longest axis; a
+    mesh's bounding sphere, ``geom_rbound``), so a pair is at least as far apart as its two
+    capsules (negative once they overlap, as a penetration's signed distance is); and at least
+    as far as the broad phase's bound (:meth:`lower`). Bounds are lowered by
+    :data:`ROUNDING_M` (two spheres' exact distance came out 1e-17 m below theirs). A plane
+    (no bound) is always measured.
+    """
+
+    def __init__(self, mj: mujoco.MjModel, pairs: list[tuple[int, int]]):
+        self.pairs = pairs
+        ab = np.array(pairs, dtype=int).reshape(-1, 2)
+        self.a, self.b = ab[:, 0], ab[:, 1]
+        kind, size = mj.geom_type, mj.geom_size
+        self.axis = np.zeros(mj.ngeom, dtype=int)  # the segment's local axis
+        self.half = np.zeros(mj.ngeom)  # its half-length [m]
+        self.radius = mj.geom_rbound.copy()  # [m]
+        for g in range(mj.ngeom):
+            k, sz = int(kind[g]), size[g]
+            if k == _SPHERE:
+                self.radius[g] = sz[0]
+            elif k in (_CAPSULE, _CYLINDER):  # a cylinder lies inside its capsule
+                self.axis[g], self.half[g], self.radius[g] = 2, sz[1], sz[0]
+            elif k in (_BOX, _ELLIPSOID):
+                i = int(np.argmax(sz))
+                rest = np.delete(sz, i)
+                self.axis[g], self.half[g] = i, sz[i]
+                self.radius[g] = float(np.hypot(*rest) if k == _BOX else rest.max())
+        self.rbound = mj.geom_rbound[self.a] + mj.geom_rbound[self.b]  # (P,) [m]
+        plane = (kind[self.a] == _PLANE) | (kind[self.b] == _PLANE)
+        self.always = np.where(plane, -np.inf, 0.0)
+        self.broad = ClipBroadPhase(mj, self.a, self.b)
+        # Pairs of two geoms without a segment (spheres, meshes): their capsules are their
+        # spheres, never above the broad phase's bound.
+        self.segment = (self.half[self.a] + self.half[self.b]) > 0.0
+
+    def spheres(self, geom_xpos: np.ndarray) -> np.ndarray:
+        """``(T, P)`` the pairs' bounding spheres' gaps [m] (a looser bound, cheap) at geom
+        positions ``(T, ngeom, 3)`` [m]."""
+        gap = np.linalg.norm(geom_xpos[:, self.a] - geom_xpos[:, self.b], axis=-1)
+        return gap - self.rbound - ROUNDING_M + self.always
+
+    def bound(self, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``(n,)`` the bound [m] of pairs ``p`` at frames ``t`` (``(n,)`` each), from geom poses
+        ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher."""
+        # Each geom's segment half-vector at every frame: column ``axis`` of its rotation.
+        G = np.arange(xpos.shape[1])
+        cols = xmat.reshape(*xmat.shape[:2], 3, 3)[:, G, :, self.axis]  # (ngeom, T, 3)
+        half = cols * self.half[:, None, None]
+        ends = []
+        for g in (self.a[p], self.b[p]):
+            ends += [xpos[t, g], half[g, t]]
+        caps = segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
+        sphere = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1) - self.rbound[p]
+        return np.maximum(caps, sphere) - ROUNDING_M + self.always[p]
+
+    def lower(self, xpos: np.ndarray, xmat: np.ndarray, within: float) -> np.ndarray:
+        """``(T, P)`` the broad phase's bound (:class:`ClipBroadPhase`; boxes where the spheres
+        come ``within`` [m]), or the spheres' (:meth:`spheres`) while its kernels are not
+        compiled; lowered by :data:`ROUNDING_M`."""
+        out = self.broad.bounds(xpos, xmat, within)
+        return self.spheres(xpos) if out is None else out - ROUNDING_M
+
+    def refined(
+        self, xpos: np.ndarray, xmat: np.ndarray, lower: np.ndarray, below: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pair-frames ``(t, p)`` whose bound ``lower`` ``(T, P)`` [m] is below ``below``
+        even after the capsules (:meth:`bound`, where a pair has a segment), and that bound."""
+        t, p = np.nonzero(lower < below)
+        bound = lower[t, p]
+        s = np.flatnonzero(self.segment[p])
+        bound[s] = np.maximum(self.bound(xpos, xmat, t[s], p[s]), bound[s])
+        keep = bound < below
+        return t[keep], p[keep], bound[keep]
+
+
+_G = mujoco.mjtGeom
+_PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
+_CYLINDER, _BOX, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_ELLIPSOID)
+
+
+def segments_gap(c1: np.ndarray, h1: np.ndarray, c2: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """``(...)`` distance [m] between segments ``c ± h`` (centres and half-vectors ``(..., 3)``):
+    the closest points' parameters clamped to the segments (Ericson, *Real-Time Collision
+    Detection*, 5.1.9), a segment of length 0 a point."""
+    d1, d2, r = 2.0 * h1, 2.0 * h2, (c1 - h1) - (c2 - h2)
+    a, e = (d1 * d1).sum(-1), (d2 * d2).sum(-1)
+    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
+    tiny = 1e-18
+    denom = a * e - b * b
+    s = np.where(denom > tiny, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
+    t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
+    # t outside [0, 1]: clamp it and take s again for that end of the second segment.
+    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
+    s = np.where(e > tiny, s, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0))  # a point second
+    s = np.where(a > tiny, s, 0.0)  # a point first
+    t = np.clip(t, 0.0, 1.0)
+    gap = r + d1 * s[..., None] - d2 * t[..., None]
+    return np.sqrt((gap * gap).sum(-1))
