@@ -98,19 +98,23 @@ class PairBounds:
         gap = np.linalg.norm(geom_xpos[:, self.a] - geom_xpos[:, self.b], axis=-1)
         return gap - self.rbound - ROUNDING_M + self.always
 
-    def bound(self, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def bound(
+        self, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray, spheres: bool = True
+    ) -> np.ndarray:
         """``(n,)`` the bound [m] of pairs ``p`` at frames ``t`` (``(n,)`` each), from geom poses
-        ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher."""
-        # Each geom's segment half-vector at every frame: column ``axis`` of its rotation.
-        G = np.arange(xpos.shape[1])
-        cols = xmat.reshape(*xmat.shape[:2], 3, 3)[:, G, :, self.axis]  # (ngeom, T, 3)
-        half = cols * self.half[:, None, None]
+        ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher
+        (``spheres``; without, the capsules' alone)."""
         ends = []
+        rows = 3 * np.arange(3)  # a row-major rotation's column k: entries k, 3 + k, 6 + k
         for g in (self.a[p], self.b[p]):
-            ends += [xpos[t, g], half[g, t]]
-        caps = segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
-        sphere = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1) - self.rbound[p]
-        return np.maximum(caps, sphere) - ROUNDING_M + self.always[p]
+            # Each geom's segment half-vector: column ``axis`` of its rotation.
+            column = xmat[t[:, None], g[:, None], rows[None] + self.axis[g][:, None]]
+            ends += [xpos[t, g], column * self.half[g][:, None]]
+        out = segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
+        if spheres:
+            gap = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1)
+            out = np.maximum(out, gap - self.rbound[p])
+        return out - ROUNDING_M + self.always[p]
 
     def lower(self, xpos: np.ndarray, xmat: np.ndarray, within: float) -> np.ndarray:
         """``(T, P)`` the broad phase's bound (:class:`ClipBroadPhase`; boxes where the spheres
@@ -127,7 +131,7 @@ class PairBounds:
         t, p = np.nonzero(lower < below)
         bound = lower[t, p]
         s = np.flatnonzero(self.segment[p])
-        bound[s] = np.maximum(self.bound(xpos, xmat, t[s], p[s]), bound[s])
+        bound[s] = np.maximum(self.bound(xpos, xmat, t[s], p[s], spheres=False), bound[s])
         keep = bound < below
         return t[keep], p[keep], bound[keep]
 
@@ -142,16 +146,20 @@ def segments_gap(c1: np.ndarray, h1: np.ndarray, c2: np.ndarray, h2: np.ndarray)
     the closest points' parameters clamped to the segments (Ericson, *Real-Time Collision
     Detection*, 5.1.9), a segment of length 0 a point."""
     d1, d2, r = 2.0 * h1, 2.0 * h2, (c1 - h1) - (c2 - h2)
-    a, e = (d1 * d1).sum(-1), (d2 * d2).sum(-1)
-    b, c, f = (d1 * d2).sum(-1), (d1 * r).sum(-1), (d2 * r).sum(-1)
+
+    def dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.einsum("...i,...i->...", u, v)
+
+    a, e, b, c, f = dot(d1, d1), dot(d2, d2), dot(d1, d2), dot(d1, r), dot(d2, r)
     tiny = 1e-18
     denom = a * e - b * b
+    a_, e_ = np.maximum(a, tiny), np.maximum(e, tiny)
     s = np.where(denom > tiny, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
-    t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
+    t = np.where(e > tiny, (b * s + f) / e_, 0.0)
     # t outside [0, 1]: clamp it and take s again for that end of the second segment.
-    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(e > tiny, s, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0))  # a point second
+    s = np.where(t < 0.0, np.clip(-c / a_, 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / a_, 0.0, 1.0), s)
+    s = np.where(e > tiny, s, np.clip(-c / a_, 0.0, 1.0))  # a point second
     s = np.where(a > tiny, s, 0.0)  # a point first
     t = np.clip(t, 0.0, 1.0)
     gap = r + d1 * s[..., None] - d2 * t[..., None]
