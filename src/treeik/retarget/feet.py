@@ -22,10 +22,13 @@ held, not the keypoint above it, so a foot rolling onto its toe or turning on it
 the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
 The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
 lift-off while the sole is within the skating band and slower than :data:`HOLD_SPEED_MAX`: a
-sole skimming the floor there skates as much as one sliding while down. Two feet whose geoms
-come closer than :data:`FEET_GAP_M` are moved apart (:func:`feet_apart`), each held at its
-shift through its contacts: with the collision limit on, the limit would push a planted foot
-along the floor instead.
+sole skimming the floor there skates as much as one sliding while down. A break of at most
+:data:`BRIDGE_S` between two contacts of a foot (its heel's, then its toe's), the sole within
+the band throughout, is one hold: begun again from 0, the targets jumped back by what the
+sole had slid (the bundled humanoid's sole at 0.7 m/s in such a one-frame break). Two feet
+whose geoms come closer than :data:`FEET_GAP_M` are moved apart (:func:`feet_apart`), each
+held at its shift through its contacts: with the collision limit on, the limit would push a
+planted foot along the floor instead.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -93,6 +96,9 @@ FEET_GAP_M = 0.02
 FEET_NEAR_M = 0.3
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
+#: [s]: a break between two contacts of a foot at most this long, its sole within the skating
+#: band throughout, is one contact for the hold (:func:`sole_slide`).
+BRIDGE_S = 0.025
 
 
 def _spread(x: np.ndarray, n: int) -> np.ndarray:
@@ -120,6 +126,19 @@ def _fade_from(flags: np.ndarray, n: int) -> np.ndarray:
     after = np.abs(idx[np.clip(pos, 0, idx.size - 1)] - t)
     dist = np.minimum(before, after)
     return np.clip(dist / max(n, 1), 0.0, 1.0)
+
+
+def _foot_down(contacts: np.ndarray, kp: list[int], band: np.ndarray, fps: float) -> np.ndarray:
+    """``(T,)`` frames where one of a foot's keypoints ``kp`` is down in ``contacts``, with
+    breaks of at most :data:`BRIDGE_S` whose frames all keep the sole in ``band`` bridged."""
+    down = contacts[:, kp].any(axis=1)
+    m = round(BRIDGE_S * fps)
+    d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    for b, a in zip(ends[:-1], starts[1:], strict=True):
+        if a - b <= m and band[b:a].all():
+            down[b:a] = True
+    return down
 
 
 def sole_lift(
@@ -191,8 +210,8 @@ def sole_slide(
         h = fh.foot_lowest[:, f, 2]
         if not np.isfinite(h).all():
             continue
-        down = contacts[:, kp].any(axis=1)
         band = h <= SKATING_HEIGHT_M
+        down = _foot_down(contacts, kp, band, fps)
         held = band & (fh.foot_speed[:, f] < HOLD_SPEED_MAX)
         step = np.where(band[:, None], fh.foot_step[:, f], 0.0)
         shift = np.zeros((T, 2))
