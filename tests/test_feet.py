@@ -13,8 +13,8 @@ from treeik.model import RobotModel, load_model
 from treeik.retarget.feet import (
     BAND_HOLD_S,
     FEET_GAP_M,
-    HOLD_SPEED_MAX,
     SLIDE_MAX_M,
+    TOUCHDOWN_SPEED_MAX,
     feet_apart,
     sole_slide,
 )
@@ -27,8 +27,8 @@ def test_a_sole_skimming_the_floor_at_touchdown_and_lift_off_is_held(tmp_path: P
     frame either side: the frames within the skating band (2 cm) up to BAND_HOLD_S before
     touchdown and after lift-off are held with the contact, the shift growing by the distance
     slid from the first of them (before: held from touchdown only and faded out from lift-off,
-    the sole skating through the band at 0.2 m/s); a sole faster than HOLD_SPEED_MAX is held
-    inside the contact only."""
+    the sole skating through the band at 0.2 m/s); a sole faster than TOUCHDOWN_SPEED_MAX (and
+    HOLD_SPEED_MAX) is held inside the contact only."""
     model = _foot_model(tmp_path, visual_below=0.0)
     T, fps = 80, 120.0
     t = np.arange(T)
@@ -48,7 +48,7 @@ def test_a_sole_skimming_the_floor_at_touchdown_and_lift_off_is_held(tmp_path: P
     assert np.abs(out[:first]).max() == 0.0  # above the band before: not moved
     assert abs(out[last + 1, 0, 0]) < abs(out[last, 0, 0])  # fading out above the band
     assert np.all(np.diff(out[last:, 0, 0]) >= -1e-12) and out[-1, 0, 0] == 0.0
-    q[:, 0] = 1.5 * HOLD_SPEED_MAX * t / fps  # skimming faster: not held outside the contact
+    q[:, 0] = 1.2 * TOUCHDOWN_SPEED_MAX * t / fps  # skimming faster: held inside the contact only
     out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
     assert np.abs(out[:10]).max() == 0.0
     assert out[40, 0, 0] == pytest.approx(out[39, 0, 0] * (1 - smoothstep(1 / 13)), abs=1e-12)

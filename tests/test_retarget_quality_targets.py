@@ -47,8 +47,9 @@ SHORT: dict[tuple[str, str], float] = {
     # faster than feet.HOLD_SPEED_MAX at lift-off and touchdown; with the collision limit on
     # (the default since issue 23 item 4), arms pressed on the pelvis in the hops' landings);
     # 90-94 % before the hold reached into the frames around each contact and the feet were
-    # kept apart (feet.py), 69-89 % before feet.sole_slide.
-    ("humanoid", "nonskating_share"): 0.905,
+    # kept apart (feet.py), 69-89 % before feet.sole_slide; the bundled humanoid 91.7 % (auto
+    # 92.6 %) before the touchdown hold (feet.TOUCHDOWN_SPEED_MAX), 92.5 % (93.6 %) after.
+    ("humanoid", "nonskating_share"): 0.92,
     ("gymnasium_humanoid", "nonskating_share"): 0.925,
     ("gymnasium_humanoid-auto", "nonskating_share"): 0.925,
     ("cmu_humanoid", "nonskating_share"): 0.93,
@@ -64,7 +65,7 @@ SHORT: dict[tuple[str, str], float] = {
     # hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
     ("humanoid", "chatter_share"): 8 / 1102,
     ("humanoid-auto", "chatter_share"): 7 / 1102,
-    ("humanoid-auto", "nonskating_share"): 0.915,
+    ("humanoid-auto", "nonskating_share"): 0.93,
     ("generated-1", "chatter_share"): 20 / 1102,
     ("generated-2", "chatter_share"): 7 / 1102,
     # Limb directions: the CMU humanoid's arms held off its trunk by the collision limit,

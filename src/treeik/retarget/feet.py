@@ -21,14 +21,16 @@ lowest point has slid since the contact began (:func:`sole_slide`): the sole's o
 held, not the keypoint above it, so a foot rolling onto its toe or turning on it pivots about
 the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
 The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
-lift-off while the sole is within the skating band and slower than :data:`HOLD_SPEED_MAX`: a
-sole skimming the floor there skates as much as one sliding while down. A break of at most
-:data:`BRIDGE_S` between two contacts of a foot (its heel's, then its toe's), the sole within
-the band throughout, is one hold: begun again from 0, the targets jumped back by what the
-sole had slid (the bundled humanoid's sole at 0.7 m/s in such a one-frame break). Two feet
-whose geoms come closer than :data:`FEET_GAP_M` are moved apart (:func:`feet_apart`), each
-held at its shift through its contacts: with the collision limit on, the limit would push a
-planted foot along the floor instead.
+lift-off while the sole is within the skating band and slower than
+:data:`TOUCHDOWN_SPEED_MAX` before (:data:`HOLD_SPEED_MAX` after a shuffle,
+:data:`TOUCHDOWN_GAP`) or :data:`HOLD_SPEED_MAX` after: a sole skimming the floor there
+skates as much as one sliding while down, and a landing foot comes down faster than a
+lifting one leaves. A break of at most :data:`BRIDGE_S` between two contacts of a foot (its
+heel's, then its toe's), the sole within the band throughout, is one hold: begun again from
+0, the targets jumped back by what the sole had slid (the bundled humanoid's sole at 0.7 m/s
+in such a one-frame break). Two feet whose geoms come closer than :data:`FEET_GAP_M` are
+moved apart (:func:`feet_apart`), each held at its shift through its contacts: with the
+collision limit on, the limit would push a planted foot along the floor instead.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -48,11 +50,14 @@ from treeik.trajectories import smoothstep
 
 __all__ = [
     "BAND_HOLD_S",
+    "BRIDGE_S",
     "FEET_GAP_M",
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
     "SWING_CLEARANCE_M",
     "SWING_SPEED",
+    "TOUCHDOWN_GAP",
+    "TOUCHDOWN_SPEED_MAX",
     "feet_apart",
     "sole_corrections",
     "sole_lift",
@@ -80,10 +85,18 @@ SLIDE_FADE = 2
 #: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
 #: the gain in non-skating).
 SLIDE_MAX_M = 0.08
-#: [m]/[s]: a sole in the band faster than this is not held (a foot pulled back from
-#: that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid 4 frames
-#: of knee chatter, 0.6 m/s three generated humanoids 3-6).
+#: [m]/[s]: a sole in the band after lift-off faster than this is not held (a foot pulled
+#: back from that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid
+#: 4 frames of knee chatter, 0.6 m/s three generated humanoids 3-6; 0.5 m/s the bundled
+#: humanoid's right knee reversing from -10 to +5 rad/s in the 3 frames after a lift-off).
 HOLD_SPEED_MAX = 0.25
+#: [m]/[s]: the same before touchdown: a sole coming down into the band slower than this is
+#: held from there (0.8 m/s: the bundled humanoid's chatter 7 -> 11 frames on the hop clip).
+TOUCHDOWN_SPEED_MAX = 0.5
+#: A contact that follows the foot's last one within this many times :data:`LIFT_SMOOTH_S`
+#: (a shuffle) is held from before touchdown below :data:`HOLD_SPEED_MAX` only: holding a
+#: 7-frame shuffle's landing reversed dm_control's CMU humanoid's knee (4 frames of chatter).
+TOUCHDOWN_GAP = 2
 #: [s]: a contact's hold reaches this far into the frames before touchdown and after lift-off
 #: where the sole is within the skating band (2 frames at 120 Hz, the skims of the hop clip;
 #: 6 frames raised the bundled humanoid's hip chatter from 18 to 26 frames).
@@ -212,7 +225,8 @@ def sole_slide(
             continue
         band = h <= SKATING_HEIGHT_M
         down = _foot_down(contacts, kp, band, fps)
-        held = band & (fh.foot_speed[:, f] < HOLD_SPEED_MAX)
+        held = band & (fh.foot_speed[:, f] < HOLD_SPEED_MAX)  # after lift-off
+        landing = band & (fh.foot_speed[:, f] < TOUCHDOWN_SPEED_MAX)  # before touchdown
         step = np.where(band[:, None], fh.foot_step[:, f], 0.0)
         shift = np.zeros((T, 2))
         d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
@@ -222,7 +236,8 @@ def sole_slide(
             # most BAND_HOLD_S each side, not into the next contact): a sole skimming the
             # floor there skates as much as one sliding while down.
             nxt = starts[i + 1] - 1 if i + 1 < len(starts) else T - 1
-            a = _band_edge(held, a, -1, max(a - edge, ends[i - 1] if i else 0))
+            come = landing if not i or a - ends[i - 1] >= TOUCHDOWN_GAP * n else held
+            a = _band_edge(come, a, -1, max(a - edge, ends[i - 1] if i else 0))
             b = _band_edge(held, b - 1, 1, min(b - 1 + edge, nxt)) + 1
             shift[a:b] = -np.cumsum(step[a:b], axis=0)
             size = np.linalg.norm(shift[a:b], axis=-1, keepdims=True)
