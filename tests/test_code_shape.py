@@ -138,9 +138,8 @@ def test_no_two_public_classes_share_a_name_but_the_listed_few() -> None:
 
 
 #: Modules that still call ``np.savez*`` themselves, by their owners' leave: the keypoint
-#: writer (its own atomic write of ``np.savez``'s bytes) and the bench's targets-file fixture
-#: (``np.savez`` adds ``.npz`` to a bare name).
-OWN_SAVEZ = {"retarget/keypoints.py", "bench/problems.py"}
+#: writer (its own atomic write of ``np.savez``'s bytes).
+OWN_SAVEZ = {"retarget/keypoints.py"}
 
 
 def test_every_npz_is_written_by_npzio() -> None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from treeik.bench.config import REPORT_DAMPING
 from treeik.model import RobotModel, rotation_to_wxyz
+from treeik.npzio import save_npz
 from treeik.solvers.base import Target, validate_target
 
 
@@ -50,7 +51,7 @@ def write_targets_file(
         T = model.fk(q, list(frames))
         for f in frames:
             rows[f].append(np.r_[T[f][:3, 3], rotation_to_wxyz(T[f][:3, :3])])
-    np.savez(path, q0=starts, **{f: np.array(v) for f, v in rows.items()})
+    save_npz(path, {"q0": starts, **{f: np.array(v) for f, v in rows.items()}})  # whole or absent
 
 
 def velocity_limits(model: RobotModel) -> dict[str, float]:
