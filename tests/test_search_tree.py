@@ -9,7 +9,7 @@ import pytest
 
 from treeik.bench.problems import scaling_tree, static_problems, step_problem
 from treeik.solvers.base import pose_errors
-from treeik.solvers.newton_problem import _branches, _trunk
+from treeik.solvers.newton_problem import tree_branches, trunk_of
 from treeik.solvers.registry import make_solver
 
 FRAMES = [f"tip{b}" for b in range(8)]
@@ -30,11 +30,11 @@ def test_the_tree_places_its_redundant_branches_only() -> None:
     solver = make_solver("poe-lm", model)
     targets = list(problems[0][0])
     tree, problem, _ = solver._problem(model.home_q(), targets)
-    trunk = _trunk(problem)
+    trunk = trunk_of(problem)
     assert trunk is not None and trunk.tolist() == list(range(6))
     assert solver._tree_cache is not None
     wrap = solver._tree_cache[2]
-    branches = _branches(problem, targets, tree, wrap, solver._box, lambda *bounds: None)
+    branches = tree_branches(problem, targets, tree, wrap, solver._box, lambda *bounds: None)
     assert sorted(int(b.own.sum()) for b in branches) == [7] * 6
 
 

@@ -50,7 +50,7 @@ Restarts redraw only joints some target depends on; on a tree whose frames share
 a partial restart's redrawn branches with joints to spare are first searched alone at the
 held trunk (:func:`~treeik.solvers.search.place_branches`). The restarts and the held base
 are the static search every solver shares (:mod:`treeik.solvers.search`); this module supplies its
-descent (``_PoeDescent``). Measured on Menagerie's Unitree G1 (29
+descent (``PoeDescent``). Measured on Menagerie's Unitree G1 (29
 hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
 problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
 5.5 -> 1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
@@ -101,19 +101,19 @@ from treeik.solvers.base import (
 from treeik.solvers.newton_chain import ChainIKResult, ik_body, ik_space
 from treeik.solvers.newton_problem import (
     METHOD_CODE,
+    Box,
     LoopSettings,
-    _attempt,
-    _base_turned_far,
-    _Box,
-    _branches,
-    _message,
-    _Outcome,
-    _parts,
-    _place_bases,
-    _PoeDescent,
-    _Problem,
-    _problem_on,
-    _refuse_equality_constraints,
+    Outcome,
+    PoeDescent,
+    Problem,
+    as_attempt,
+    base_turned_far,
+    held_parts,
+    outcome_message,
+    place_bases,
+    problem_on,
+    refuse_equality_constraints,
+    tree_branches,
 )
 from treeik.solvers.newton_settings import (
     CONVERGENCE,
@@ -220,7 +220,7 @@ class PoeSolver(PolicyOwner, Solver):
         #: Restarts, stall test and seed of :meth:`solve`.
         self.policy = s.policy
         self.step_size, self.max_iter = s.step, s.iterations
-        _refuse_equality_constraints(model)
+        refuse_equality_constraints(model)
         self.method = method = s.method
         self.rcond = float(s.rcond)
         self.mu0 = float(s.mu0)
@@ -229,7 +229,7 @@ class PoeSolver(PolicyOwner, Solver):
         self.name = "poe" if method == "newton" else f"poe-{method}"  # type: ignore[misc]
         self._data = mujoco.MjData(model.mj)
         self._tree_cache: tuple[bytes, PoeTree, np.ndarray] | None = None
-        self._problem_cache: tuple[Any, _Problem] | None = None
+        self._problem_cache: tuple[Any, Problem] | None = None
         self._locked_idx = np.array(
             [
                 a
@@ -272,7 +272,7 @@ class PoeSolver(PolicyOwner, Solver):
         theta = None
         if cached is not None and cached[0] == key:
             theta = cached[1].theta(q)
-            if _base_turned_far(cached[1], theta):
+            if base_turned_far(cached[1], theta):
                 theta = None
         if theta is None:
             q_ref = self.model.qpos0
@@ -287,14 +287,12 @@ class PoeSolver(PolicyOwner, Solver):
             tree = PoeTree(self.model, q_ref, free_base=not self.hold_base)
             wrap = (np.array(tree.joint_types) == "hinge") & ~np.isfinite(tree.theta_lower)
             self._tree_cache = (key, tree, wrap)
-            self._box = _Box.of(tree)
+            self._box = Box.of(tree)
             theta = tree.theta(q)
         _, tree, wrap = self._tree_cache
         return tree, wrap, theta
 
-    def _problem(
-        self, q: np.ndarray, targets: list[Target]
-    ) -> tuple[PoeTree, _Problem, np.ndarray]:
+    def _problem(self, q: np.ndarray, targets: list[Target]) -> tuple[PoeTree, Problem, np.ndarray]:
         """The tree, the problem and θ of q."""
         tree, wrap, theta = self._tree(q)
         # Trajectories and benchmarks reuse one frame set: then only the target poses change.
@@ -306,7 +304,7 @@ class PoeSolver(PolicyOwner, Solver):
         if cached is not None and cached[0] == key:
             cached[1].set_targets(targets)
             return tree, cached[1], theta
-        problem = _problem_on(tree, wrap, targets)
+        problem = problem_on(tree, wrap, targets)
         self._problem_cache = (key, problem)
         return tree, problem, theta
 
@@ -319,7 +317,7 @@ class PoeSolver(PolicyOwner, Solver):
         tol_rot: float,
         record_history: bool,
         restarts: int = 0,
-    ) -> tuple[PoeTree, _Outcome, str, int]:
+    ) -> tuple[PoeTree, Outcome, str, int]:
         """Descents from q0 (restarts after stalls): the tree, the best outcome, why it
         stopped and how many restarts were made."""
         tree, problem, theta0 = self._problem(q0, targets)
@@ -337,11 +335,11 @@ class PoeSolver(PolicyOwner, Solver):
             record_history=record_history,
         )
         history: list[np.ndarray] | None = [] if record_history else None
-        held = _place_bases(tree, targets, theta0) if restarts else None
-        if held is not None and _base_turned_far(tree, held[0]):
+        held = place_bases(tree, targets, theta0) if restarts else None
+        if held is not None and base_turned_far(tree, held[0]):
             # The placed base is far from the pose the tree was built at: rebuild it there.
             tree, problem, theta0 = self._problem(tree.qpos(held[0]), targets)
-            held = _place_bases(tree, targets, theta0)
+            held = place_bases(tree, targets, theta0)
         method = METHOD_CODE[self.method]
         parts = None
         if held is not None:
@@ -354,10 +352,10 @@ class PoeSolver(PolicyOwner, Solver):
             parts = []
             assert self._tree_cache is not None
             _, _, wrap = self._tree_cache
-            for part in _parts(problem, targets, idx, tree, wrap, self._box):
+            for part in held_parts(problem, targets, idx, tree, wrap, self._box):
                 part.problem.set_targets([targets[g] for g in part.goals])
                 bounds = (lower[part.idx], upper[part.idx])
-                descent = _PoeDescent(
+                descent = PoeDescent(
                     part.problem, part.box, self._loop_mode, method, settings, bounds
                 )
                 parts.append(Part(part.idx, descent))
@@ -367,23 +365,23 @@ class PoeSolver(PolicyOwner, Solver):
         assert self._tree_cache is not None
         wrap = self._tree_cache[2]
 
-        def descent(p: _Problem, box: _Box, bounds: tuple[np.ndarray, ...]) -> _PoeDescent:
-            return _PoeDescent(p, box, self._loop_mode, method, settings, bounds)
+        def descent(p: Problem, box: Box, bounds: tuple[np.ndarray, ...]) -> PoeDescent:
+            return PoeDescent(p, box, self._loop_mode, method, settings, bounds)
 
         def branches() -> list[Branch]:
-            return _branches(problem, targets, tree, wrap, self._box, descent)
+            return tree_branches(problem, targets, tree, wrap, self._box, descent)
 
         found = held_then_free(
-            _PoeDescent(problem, self._box, self._loop_mode, method, settings),
+            PoeDescent(problem, self._box, self._loop_mode, method, settings),
             theta0,
             parts,
-            lambda th: _attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, check)),
+            lambda th: as_attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, check)),
             restarts,
             self.policy,
             history,
             branches if held is None else None,
         )
-        best: _Outcome = found.best.detail
+        best: Outcome = found.best.detail
         return (
             tree,
             best._replace(iterations=found.iterations, history=found.history),
@@ -391,8 +389,8 @@ class PoeSolver(PolicyOwner, Solver):
             found.restarts,
         )
 
-    def _say(self, best: _Outcome, max_iter: int, restarts: int) -> str:
-        message = _message(best, self.method, max_iter, self.policy)
+    def _say(self, best: Outcome, max_iter: int, restarts: int) -> str:
+        message = outcome_message(best, self.method, max_iter, self.policy)
         return (
             f"{message} ({restarts} restart{'s' if restarts != 1 else ''})" if restarts else message
         )

@@ -14,7 +14,7 @@ import numpy as np
 from treeik.poe.core import adjoint
 from treeik.solvers import newton_jit
 from treeik.solvers.base import Target
-from treeik.solvers.newton_problem import METHOD_CODE, LoopSettings, _Problem
+from treeik.solvers.newton_problem import METHOD_CODE, LoopSettings, Problem
 from treeik.solvers.newton_settings import DEFAULT_MU0, DEFAULT_RCOND, NewtonSettings
 
 
@@ -45,7 +45,7 @@ def _chain_ik(
     S = np.asarray(Slist, dtype=float).reshape(6, -1)
     n = S.shape[1]
     inf = np.full(n, np.inf)
-    problem = _Problem(
+    problem = Problem(
         S,
         np.arange(n) - 1,
         [tuple(range(n))],

@@ -2,13 +2,13 @@
 loop's outcome, and the descent that the shared static search (:mod:`treeik.solvers.search`)
 restarts.
 
-:class:`_Problem` holds the fixed arguments of :func:`treeik.solvers._newton_kernels.loop` for
+:class:`Problem` holds the fixed arguments of :func:`treeik.solvers._newton_kernels.loop` for
 one set of frames (target poses updated in place) and runs one descent with a
-:class:`LoopSettings`; :class:`_PoeDescent` is that descent as the search's
-:class:`~treeik.solvers.search.Descent`, restarts drawn in a :class:`_Box`. :func:`_place_bases`
-puts a floating base where a full-pose target on it puts it and :func:`_parts` splits the
+:class:`LoopSettings`; :class:`PoeDescent` is that descent as the search's
+:class:`~treeik.solvers.search.Descent`, restarts drawn in a :class:`Box`. :func:`place_bases`
+puts a floating base where a full-pose target on it puts it and :func:`held_parts` splits the
 targets into the groups that then share no joint (the held-base phase);
-:func:`_refuse_equality_constraints` names the MJCF couplings the POE model cannot honour.
+:func:`refuse_equality_constraints` names the MJCF couplings the POE model cannot honour.
 :class:`~treeik.solvers.newton.PoeSolver` composes these.
 """
 
@@ -55,7 +55,7 @@ class LoopSettings(NamedTuple):
 
 
 # ---------------------------------------------------------------------------------- problem
-class _Problem:
+class Problem:
     """The fixed arrays of one target set on one joint tree (the loop's arguments), plus the
     targets' poses, which :meth:`set_targets` updates in place."""
 
@@ -84,7 +84,7 @@ class _Problem:
             self.mask[g, list(c)] = 1.0
         self.chained = self.mask > 0.0  # goal g depends on joint i
         self.moves = self.chained.any(axis=0)  # the joints some target depends on
-        self.parts: dict[bytes, list[_Part]] = {}  # PoeSolver._parts, by the held coordinates
+        self.parts: dict[bytes, list[HeldPart]] = {}  # held_parts, by the held coordinates
         self.pos_only = np.array([t.position_only for t in targets], dtype=np.bool_)
         # position_cost = 0 on a full-pose target: its position error is neither weighted nor
         # judged (reported as 0), as in the QP solver.
@@ -125,7 +125,7 @@ class _Problem:
         theta0: np.ndarray,
         settings: LoopSettings,
         bounds: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> _Outcome:
+    ) -> Outcome:
         """One descent from θ0 (inside the box) in ``loop`` (compiled or plain Python), inside
         ``bounds`` (lower, upper) instead of the joint box if given."""
         s = settings
@@ -150,12 +150,12 @@ class _Problem:
                 theta, it, status, r, errs, nh = loop(*args)
         else:
             theta, it, status, r, errs, nh = loop(*args)
-        return _Outcome(
+        return Outcome(
             theta, int(it), int(status), r, errs, list(hist[:nh]) if s.record_history else None
         )
 
 
-class _Outcome(NamedTuple):
+class Outcome(NamedTuple):
     theta: np.ndarray
     iterations: int
     status: int  # newton_jit.CONVERGED, ...
@@ -168,7 +168,7 @@ class _Outcome(NamedTuple):
         return self.status == newton_jit.CONVERGED
 
 
-def _message(out: _Outcome, method: str, max_iter: int, policy: RestartPolicy) -> str:
+def outcome_message(out: Outcome, method: str, max_iter: int, policy: RestartPolicy) -> str:
     """Why a descent stopped, in words."""
     status = out.status
     if status == newton_jit.NO_PROGRESS and method == "lm":
@@ -183,12 +183,12 @@ def _message(out: _Outcome, method: str, max_iter: int, policy: RestartPolicy) -
     }[status]
 
 
-def _cost(out: _Outcome) -> float:
+def _cost(out: Outcome) -> float:
     """‖r‖² of the final iterate; inf (without an overflow warning) past float range."""
     return sum(x * x for x in out.r.tolist())
 
 
-class _Box(NamedTuple):
+class Box(NamedTuple):
     """Where restarts draw θ: the joint box, ±π for unlimited hinges and ±1 m for unlimited
     slides around the current θ; a free joint's coordinates (``free``) are not drawn."""
 
@@ -200,7 +200,7 @@ class _Box(NamedTuple):
     free: np.ndarray
 
     @classmethod
-    def of(cls, tree: PoeTree) -> _Box:
+    def of(cls, tree: PoeTree) -> Box:
         firsts = [tree.joint_names.index(f"{j.name}:x") for j in tree.free]
         free = [i for first in firsts for i in range(first, first + 6)]
         return cls(
@@ -212,9 +212,9 @@ class _Box(NamedTuple):
             np.array(free, dtype=np.int64),
         )
 
-    def subset(self, idx: np.ndarray) -> _Box:
+    def subset(self, idx: np.ndarray) -> Box:
         """The box of the coordinates ``idx`` (in that order)."""
-        return _Box(
+        return Box(
             self.lower[idx],
             self.upper[idx],
             self.limited_lower[idx],
@@ -224,18 +224,18 @@ class _Box(NamedTuple):
         )
 
 
-class _Part(NamedTuple):
+class HeldPart(NamedTuple):
     """A group of targets that shares no joint with the others but held ones: its goals (indices
     into the solve's targets), the tree's coordinates it depends on, its problem on those
     coordinates alone and their restart box."""
 
     goals: list[int]
     idx: np.ndarray
-    problem: _Problem
-    box: _Box
+    problem: Problem
+    box: Box
 
 
-def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np.ndarray:
+def _random_theta(rng: np.random.Generator, box: Box, around: np.ndarray) -> np.ndarray:
     """A uniform random θ inside the joint box (±π for unlimited hinges, ±1 m for slides); a
     free joint's coordinates stay at ``around``'s (a base thrown a metre away or upside down
     only lengthens the descent: the other joints' random pose is the restart)."""
@@ -246,7 +246,7 @@ def _random_theta(rng: np.random.Generator, box: _Box, around: np.ndarray) -> np
     return theta
 
 
-class _PoeDescent:
+class PoeDescent:
     """One POE descent for the shared search (:mod:`treeik.solvers.search`): the loop of
     ``loop_mode`` on ``problem`` inside ``bounds`` (default the joint box), restarts drawn in
     ``box``. The loop (compiled or plain Python) is chosen at the first descent and kept for
@@ -254,8 +254,8 @@ class _PoeDescent:
 
     def __init__(
         self,
-        problem: _Problem,
-        box: _Box,
+        problem: Problem,
+        box: Box,
         loop_mode: bool | None,
         method: int,
         settings: LoopSettings,
@@ -270,7 +270,7 @@ class _PoeDescent:
         if self._loop is None:
             self._loop = newton_jit.loop(self.loop_mode)
         out = self.problem.run(self._loop, self.method, x0, self.settings, self.bounds)
-        return _attempt(out)
+        return as_attempt(out)
 
     def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
         return _random_theta(rng, self.box, around)
@@ -283,7 +283,7 @@ class _PoeDescent:
 _ENDED = (newton_jit.CONVERGED, newton_jit.ITERATION_LIMIT, newton_jit.NOT_FINITE)
 
 
-def _attempt(out: _Outcome) -> Attempt:
+def as_attempt(out: Outcome) -> Attempt:
     """A loop's outcome as the search's attempt (the outcome itself in ``detail``)."""
     return Attempt(
         out.theta,
@@ -301,7 +301,7 @@ def _attempt(out: _Outcome) -> Attempt:
 _REBASE_ANGLE = 1.0
 
 
-def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
+def base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
     """True if θ turns a free joint of ``tree`` by |b| > _REBASE_ANGLE from its reference."""
     for j in tree.free:
         if abs(theta[tree.joint_names.index(f"{j.name}:ry")]) > _REBASE_ANGLE:
@@ -309,16 +309,16 @@ def _base_turned_far(tree: PoeTree, theta: np.ndarray) -> bool:
     return False
 
 
-def _problem_on(
+def problem_on(
     tree: PoeTree, wrap: np.ndarray, targets: list[Target], idx: np.ndarray | None = None
-) -> _Problem:
+) -> Problem:
     """The problem of ``targets`` on the tree's coordinates ``idx`` (ascending, every chain
     coordinate of the targets' frames among them; default all), renumbered 0.. in that order."""
     if idx is None:
         idx = np.arange(tree.n)
     pos = {int(i): k for k, i in enumerate(idx)}
     fcs = [tree.frame(t.frame) for t in targets]
-    return _Problem(
+    return Problem(
         tree.S[:, idx],
         np.array([pos[int(p)] if p >= 0 else -1 for p in tree.prev[idx]], dtype=np.int64),
         [tuple(pos[i] for i in fc.chain) for fc in fcs],
@@ -331,7 +331,7 @@ def _problem_on(
     )
 
 
-def _place_bases(
+def place_bases(
     tree: PoeTree, targets: list[Target], theta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """θ with every floating base that carries a full-pose target put where the target puts
@@ -351,14 +351,14 @@ def _place_bases(
     return (theta, np.array(idx, dtype=np.int64)) if idx else None
 
 
-def _parts(
-    problem: _Problem,
+def held_parts(
+    problem: Problem,
     targets: list[Target],
     held: np.ndarray,
     tree: PoeTree,
     wrap: np.ndarray,
-    box: _Box,
-) -> list[_Part]:
+    box: Box,
+) -> list[HeldPart]:
     """The targets in groups that share no joint outside ``held``, each with a problem on
     the coordinates its frames depend on alone; targets whose chain is all held are left
     out (nothing moves them). Kept with ``problem`` (its frames do not change)."""
@@ -386,13 +386,13 @@ def _parts(
         # A frame depends on its chain only, and a chain holds every ancestor's coordinate:
         # the group's problem needs no other joint (FK and Jacobian over fewer joints).
         idx = np.array(sorted({i for t in mine for i in tree.frame(t.frame).chain}))
-        part = _problem_on(tree, wrap, mine, idx)
-        parts.append(_Part(goals, idx, part, box.subset(idx)))
+        part = problem_on(tree, wrap, mine, idx)
+        parts.append(HeldPart(goals, idx, part, box.subset(idx)))
     problem.parts[key] = parts
     return parts
 
 
-def _trunk(problem: _Problem) -> np.ndarray | None:
+def trunk_of(problem: Problem) -> np.ndarray | None:
     """The coordinates several goals depend on (a tree's trunk), if every goal also depends on
     coordinates of its own; None otherwise (one goal, no shared coordinate, or a goal on the
     trunk alone). Held, they leave each goal a group of its own."""
@@ -404,24 +404,24 @@ def _trunk(problem: _Problem) -> np.ndarray | None:
     return np.flatnonzero(shared).astype(np.int64)
 
 
-def _branches(
-    problem: _Problem,
+def tree_branches(
+    problem: Problem,
     targets: list[Target],
     tree: PoeTree,
     wrap: np.ndarray,
-    box: _Box,
-    descent: Callable[[_Problem, _Box, tuple[np.ndarray, np.ndarray]], _PoeDescent],
+    box: Box,
+    descent: Callable[[Problem, Box, tuple[np.ndarray, np.ndarray]], PoeDescent],
 ) -> list[Branch]:
     """The branches of the shared search's two-level restarts (:class:`Branch`) on a tree with
-    a trunk (:func:`_trunk`) that have more joints of their own than their goals have rows
+    a trunk (:func:`trunk_of`) that have more joints of their own than their goals have rows
     (a redundant branch reaches its pose alone from most starts); none if some branch has
     fewer.
     ``descent(problem, box, bounds)`` makes a branch's descent."""
-    trunk = _trunk(problem)
+    trunk = trunk_of(problem)
     if trunk is None:
         return []
     out = []
-    for part in _parts(problem, targets, trunk, tree, wrap, box):
+    for part in held_parts(problem, targets, trunk, tree, wrap, box):
         at = np.isin(part.idx, trunk)
         spare = int((~at).sum()) - part.problem.wrow.size
         if spare < 0:
@@ -435,7 +435,7 @@ def _branches(
             continue
         part.problem.set_targets([targets[g] for g in part.goals])
 
-        def held(x: np.ndarray, part: _Part = part, at: np.ndarray = at) -> _PoeDescent:
+        def held(x: np.ndarray, part: HeldPart = part, at: np.ndarray = at) -> PoeDescent:
             lower, upper = part.problem.lower.copy(), part.problem.upper.copy()
             lower[at] = upper[at] = x[at]
             return descent(part.problem, part.box, (lower, upper))
@@ -444,7 +444,7 @@ def _branches(
     return out
 
 
-def _refuse_equality_constraints(model: RobotModel) -> None:
+def refuse_equality_constraints(model: RobotModel) -> None:
     """SolverError naming the MJCF equality constraints that are active at the start."""
     mj = model.mj
     active = [i for i in range(mj.neq) if mj.eq_active0[i]]

@@ -107,7 +107,7 @@ from treeik.solvers.qp_settings import (
     _integer,
     _positive,
 )
-from treeik.solvers.qp_static import PRECISION_FLOOR, QPStatic, _Budget
+from treeik.solvers.qp_static import PRECISION_FLOOR, Budget, QPStatic
 from treeik.solvers.qp_tick import CLIP_ROUNDING, QPTick
 from treeik.solvers.terms import QP, Term
 
@@ -452,7 +452,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
             with Stopwatch() as sw:
                 fs = self._assembly.frame_set(checked)
                 self._assembly.aim(fs, checked, lead=0.0, stock=not self.fast)
-                budget = _Budget(max_iter, record_history)
+                budget = Budget(max_iter, record_history)
                 found = self._search(
                     self._clip(q), checked, fs, (tol_pos, tol_rot), budget, max_restarts
                 )

@@ -57,7 +57,7 @@ class QPStatic:
         targets: list[Target],
         fs: FrameSet,
         tols: tuple[float, float],
-        budget: _Budget,
+        budget: Budget,
         restarts: int,
     ) -> Found:
         """The shared static search (:func:`~treeik.solvers.search.held_then_free`) around
@@ -75,7 +75,7 @@ class QPStatic:
         return held_then_free(whole, q, parts, whole.evaluate, restarts, self.policy, history)
 
     def _result(
-        self, found: Found, targets: list[Target], budget: _Budget, elapsed: float
+        self, found: Found, targets: list[Target], budget: Budget, elapsed: float
     ) -> IKResult:
         best = found.best
         errors = pose_errors(self.model, best.x, targets, self._err_data)
@@ -145,7 +145,7 @@ class QPStatic:
         return self._clip(out)
 
 
-class _Budget:
+class Budget:
     """What the descents of one static solve share: the QP's tick budget, why the last
     descent stopped and whether to record iterates."""
 
@@ -167,7 +167,7 @@ class _QPDescent:
         targets: list[Target],
         fs: FrameSet,
         tols: tuple[float, float],
-        budget: _Budget,
+        budget: Budget,
         held: np.ndarray | None = None,
     ):
         self.solver, self.targets, self.fs = solver, targets, fs
@@ -200,7 +200,7 @@ class _QPDescent:
         finally:
             s._held_dofs.dofs = None
 
-    def _descend(self, q: np.ndarray, s: QPSolver, budget: _Budget) -> Attempt:
+    def _descend(self, q: np.ndarray, s: QPSolver, budget: Budget) -> Attempt:
         history = [q.copy()] if budget.record_history else None
         posture_on = s._assembly.posture_active
         stall = s.policy.detector()
