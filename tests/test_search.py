@@ -13,13 +13,18 @@ from treeik.solvers.base import Target, pose_errors
 from treeik.solvers.policy import RestartPolicy
 from treeik.solvers.registry import make_solver
 from treeik.solvers.search import (
+    BRANCH_RESTARTS,
     FULL_RESTART_EVERY,
+    TRUNK_EVERY,
+    TRUNK_ROUNDS,
     Attempt,
     Branch,
     Part,
+    TreeSearch,
     held_then_free,
     place_branches,
     search,
+    trunk_outer,
 )
 
 SOLVERS = ("qp", "poe-lm")
@@ -149,22 +154,124 @@ def test_the_search_places_branches_only_at_partial_restarts() -> None:
     built: list[int] = []
     seen: list[float] = []
 
-    def branches() -> list[Branch]:
+    def branches() -> TreeSearch:
         built.append(1)
         own = np.array([False, True, True])
-        return [
+        every = [
             Branch(np.array([0, 1, 2]), own, lambda x: Reach(goal[[0, 1, 2]], 0.2, seen)),
             Branch(np.array([0, 3, 4]), own, lambda x: Reach(goal[[0, 3, 4]], 0.2, seen)),
         ]
+        return TreeSearch(every, every, lambda x: whole)
 
     x0 = np.array([0.2, 1.1, -1.1, 3.0, -3.0])  # the first branch reached, the second not
-    found = search(whole, x0, 5, RestartPolicy(seed=1), branches=branches)
+    found = search(whole, x0, 5, RestartPolicy(seed=1), tree=branches)
     assert found.best.converged and found.restarts == 1
     np.testing.assert_array_equal(whole.starts[1], goal)  # placed, then the whole descends
     assert built == [1] and seen == [0.2]
     toy = Toy(goal, [[0, 1, 2], [0, 3, 4]])
-    assert search(toy, goal.copy(), 5, RestartPolicy(), branches=branches).restarts == 0
+    assert search(toy, goal.copy(), 5, RestartPolicy(), tree=branches).restarts == 0
     assert built == [1]  # a solve without a partial restart builds no branches
+
+
+class Trunk(Toy):
+    """The trunk alone (branches held): each descent moves coordinate 0 halfway to 0.2."""
+
+    def __init__(self, held: list[np.ndarray]):
+        super().__init__(np.zeros(5), [[0]])
+        self.held = held
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        self.held.append(x0[1:].copy())
+        x = x0.copy()
+        x[0] = 0.5 * (x0[0] + 0.2)
+        return Attempt(x, 1.0, np.array([[1.0, 0.0]]), 1, False, False)
+
+
+class Near(Toy):
+    """A branch alone on coordinates {trunk, own...}: reaches its goal once the trunk
+    (coordinate 0, held: its draws keep it) is within 0.01 of 0.2; records the trunk."""
+
+    def __init__(self, goal: np.ndarray, seen: list[float]):
+        super().__init__(goal, [list(range(goal.size))])
+        self.seen = seen
+
+    def descend(self, x0: np.ndarray) -> Attempt:
+        self.seen.append(float(x0[0]))
+        ok = abs(x0[0] - 0.2) < 0.01
+        x = x0.copy()
+        x[1:] = self.goal[1:]
+        e = np.array([[0.0 if ok else 1.0, 0.0]])
+        return Attempt(x, float(e.sum()), e, 1, ok, ok)
+
+    def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
+        x = super().draw(rng, around)
+        x[0] = around[0]
+        return x
+
+
+def _two_branches(seen: list[list[float]], held: list[np.ndarray], placed: slice) -> TreeSearch:
+    """Branches on {0, 1, 2} and {0, 3, 4} of a tree whose trunk is coordinate 0."""
+    goals = [np.array([0.2, 1.0, -1.0]), np.array([0.2, 0.5, 0.7])]
+    own = np.array([False, True, True])
+    every = [
+        Branch(np.array(idx), own, lambda x, k=k: Near(goals[k], seen[k]))
+        for k, idx in enumerate(([0, 1, 2], [0, 3, 4]))
+    ]
+    return TreeSearch(every[placed], every, lambda x: Trunk(held))
+
+
+def test_trunk_outer_moves_the_trunk_until_every_branch_reaches_alone() -> None:
+    """Rounds of every branch searched alone at the held trunk, then the trunk alone with the
+    branches held (at the branches' answers), until every branch reaches its goal: the trunk
+    halves its distance to 0.2 in each round, so the branches reach from the 6th round on."""
+    seen: list[list[float]] = [[], []]
+    held: list[np.ndarray] = []
+    tree = _two_branches(seen, held, slice(None))
+    x = np.array([0.2 + 0.32, 9.0, 9.0, -3.0, 3.0])
+    out, spent = trunk_outer(tree, x, RestartPolicy(), np.random.default_rng(0))
+    trunks = [0.2 + 0.32 / 2**k for k in range(TRUNK_ROUNDS)]
+    # each branch: its search (1 + BRANCH_RESTARTS descents) at each round's trunk
+    assert seen[0] == pytest.approx([t for t in trunks for _ in range(1 + BRANCH_RESTARTS)])
+    assert len(held) == TRUNK_ROUNDS  # no round reached both: the trunk moved after each
+    for h in held:  # the trunk descended with the branches at their answers
+        np.testing.assert_array_equal(h, [1.0, -1.0, 0.5, 0.7])
+    assert out[0] == pytest.approx(0.2 + 0.32 / 2**TRUNK_ROUNDS)
+    assert spent > 0 and x[0] == 0.52  # the caller's start is not changed in place
+
+
+def test_trunk_outer_stops_once_every_branch_reaches() -> None:
+    seen: list[list[float]] = [[], []]
+    held: list[np.ndarray] = []
+    out, _ = trunk_outer(
+        _two_branches(seen, held, slice(None)),
+        np.array([0.205, 9.0, 9.0, -3.0, 3.0]),
+        RestartPolicy(),
+        np.random.default_rng(0),
+    )
+    assert held == [] and seen == [[0.205], [0.205]]
+    np.testing.assert_array_equal(out, [0.205, 1.0, -1.0, 0.5, 0.7])
+
+
+def test_a_full_draw_of_a_tree_is_placed_by_trunk_outer() -> None:
+    """On a tree's two levels, the search's full draws (every TRUNK_EVERY-th restart) are
+    placed by trunk_outer before the whole descends; its partial restarts by place_branches,
+    and only its ``placed`` branches."""
+    seen: list[list[float]] = [[], []]
+    held: list[np.ndarray] = []
+    tree = _two_branches(seen, held, slice(1, None))  # the second branch placed
+    whole = Toy(np.array([0.2, 1.0, -1.0, 0.5, 0.7]), [[0, 1, 2], [0, 3, 4]])
+    stall = np.array([[0.0, 0.0], [1.0, 0.0]])  # the first goal reached, the second not
+
+    def stalls(x0: np.ndarray) -> Attempt:
+        return Attempt(x0, 1.0, stall, 1, False, False)
+
+    whole.descend = stalls  # type: ignore[method-assign]
+    search(whole, np.zeros(5), TRUNK_EVERY - 1, RestartPolicy(), tree=lambda: tree)
+    assert held == [] and seen[0] == []  # partial restarts only: the placed branch alone
+    assert len(seen[1]) == (TRUNK_EVERY - 1) * (1 + BRANCH_RESTARTS)  # its searches
+    seen[1].clear()
+    search(whole, np.zeros(5), TRUNK_EVERY, RestartPolicy(), tree=lambda: tree)
+    assert 1 <= len(held) <= TRUNK_ROUNDS and seen[0]  # the full draw: every branch, the trunk
 
 
 # ------------------------------------------------------------------ both solvers

@@ -48,11 +48,12 @@ time, on their own frames, and a limb in a local minimum can no longer drag the 
 other frame with it. Only if a group fails is the base freed for a last descent from there.
 Restarts redraw only joints some target depends on; on a tree whose frames share a trunk,
 a partial restart's redrawn branches with joints to spare are first searched alone at the
-held trunk (:func:`~treeik.solvers.search.place_branches`). The restarts and the held base
-are the static search every solver shares (:mod:`treeik.solvers.search`); this module supplies its
-descent (``PoeDescent``). Measured on Menagerie's Unitree G1 (29
-hinges and a free base; pelvis, feet and wrist targets at FK of random in-limit angles, 300
-problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
+held trunk (:func:`~treeik.solvers.search.place_branches`), and every third restart is a
+full draw placed trunk outer, branches inner (:func:`~treeik.solvers.search.trunk_outer`).
+The restarts and the held base are the static search every solver shares
+(:mod:`treeik.solvers.search`); this module supplies its descent (``PoeDescent``). Measured
+on Menagerie's Unitree G1 (29 hinges and a free base; pelvis, feet and wrist targets at FK of
+random in-limit angles, 300 problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean
 5.5 -> 1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
 
 Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on the tree FK,
@@ -130,7 +131,7 @@ from treeik.solvers.newton_settings import (
     is_real,
 )
 from treeik.solvers.policy import PolicyOwner
-from treeik.solvers.search import Branch, Part, held_then_free
+from treeik.solvers.search import Part, TreeSearch, held_then_free
 
 __all__ = [
     "CONVERGENCE",
@@ -360,15 +361,15 @@ class PoeSolver(PolicyOwner, Solver):
                 )
                 parts.append(Part(part.idx, descent))
         check = settings._replace(max_iter=0, record_history=False)
-        # A tree whose frames share a trunk: a partial restart's redrawn branches are searched
-        # alone at the trunk first (treeik.solvers.search.place_branches).
+        # A tree whose frames share a trunk: its two levels, branches alone at a held trunk
+        # and the trunk alone (treeik.solvers.search.TreeSearch), for the search's restarts.
         assert self._tree_cache is not None
         wrap = self._tree_cache[2]
 
         def descent(p: Problem, box: Box, bounds: tuple[np.ndarray, ...]) -> PoeDescent:
             return PoeDescent(p, box, self._loop_mode, method, settings, bounds)
 
-        def branches() -> list[Branch]:
+        def levels() -> TreeSearch | None:
             return tree_branches(problem, targets, tree, wrap, self._box, descent)
 
         found = held_then_free(
@@ -379,7 +380,7 @@ class PoeSolver(PolicyOwner, Solver):
             restarts,
             self.policy,
             history,
-            branches if held is None else None,
+            levels if held is None else None,
         )
         best: Outcome = found.best.detail
         return (

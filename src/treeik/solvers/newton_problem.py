@@ -28,7 +28,7 @@ from treeik.poe.tree import PoeTree
 from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import Target
 from treeik.solvers.policy import RestartPolicy
-from treeik.solvers.search import Attempt, Branch
+from treeik.solvers.search import Attempt, Branch, TreeSearch
 
 #: The loop's method code of each POE method.
 METHOD_CODE = {
@@ -273,7 +273,10 @@ class PoeDescent:
         return as_attempt(out)
 
     def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
-        return _random_theta(rng, self.box, around)
+        theta = _random_theta(rng, self.box, around)
+        # Inside the bounds: a held coordinate (a branch's trunk) stays where it is held; the
+        # loop only clamps its steps, so a drawn start off the bounds was evaluated there.
+        return theta if self.bounds is None else np.clip(theta, *self.bounds)
 
     def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
         return x
@@ -411,16 +414,15 @@ def tree_branches(
     wrap: np.ndarray,
     box: Box,
     descent: Callable[[Problem, Box, tuple[np.ndarray, np.ndarray]], PoeDescent],
-) -> list[Branch]:
-    """The branches of the shared search's two-level restarts (:class:`Branch`) on a tree with
-    a trunk (:func:`trunk_of`) that have more joints of their own than their goals have rows
-    (a redundant branch reaches its pose alone from most starts); none if some branch has
-    fewer.
-    ``descent(problem, box, bounds)`` makes a branch's descent."""
+) -> TreeSearch | None:
+    """The two levels of the shared search (:class:`~treeik.solvers.search.TreeSearch`) on a
+    tree with a trunk (:func:`trunk_of`) whose branches have at least as many joints of their
+    own as their goals have rows; None otherwise, or when no branch has a joint to spare.
+    ``descent(problem, box, bounds)`` makes a branch's descent and the trunk's."""
     trunk = trunk_of(problem)
     if trunk is None:
-        return []
-    out = []
+        return None
+    placed, every = [], []
     for part in held_parts(problem, targets, trunk, tree, wrap, box):
         at = np.isin(part.idx, trunk)
         spare = int((~at).sum()) - part.problem.wrow.size
@@ -428,11 +430,7 @@ def tree_branches(
             # Fewer own joints than its goals' rows: the trunk must place this branch, and
             # branches placed alone at a held trunk then hold the search back (a 36-joint,
             # 6-frame tree, 5-joint branches: 99 -> 90 of 100 with the 6-joint one placed).
-            return []
-        if spare == 0:
-            # As many: alone it has a few isolated solutions, which three restarts rarely
-            # find (24 joints, 3 frames of 6 joints: 1,000 -> 999 of 1,000 placed).
-            continue
+            return None
         part.problem.set_targets([targets[g] for g in part.goals])
 
         def held(x: np.ndarray, part: HeldPart = part, at: np.ndarray = at) -> PoeDescent:
@@ -440,8 +438,22 @@ def tree_branches(
             lower[at] = upper[at] = x[at]
             return descent(part.problem, part.box, (lower, upper))
 
-        out.append(Branch(part.idx, ~at, held))
-    return out
+        every.append(Branch(part.idx, ~at, held))
+        if spare > 0:
+            # With none to spare a branch alone has a few isolated solutions, which three
+            # restarts rarely find at a partial restart (24 joints, 3 frames of 6 joints:
+            # 1,000 -> 999 of 1,000 placed); trunk_outer's rounds place it all the same.
+            placed.append(every[-1])
+    if not placed:
+        return None
+    branch = ~np.isin(np.arange(problem.n), trunk)
+
+    def trunk_alone(x: np.ndarray) -> PoeDescent:
+        lower, upper = problem.lower.copy(), problem.upper.copy()
+        lower[branch] = upper[branch] = x[branch]
+        return descent(problem, box, (lower, upper))
+
+    return TreeSearch(placed, every, trunk_alone)
 
 
 def refuse_equality_constraints(model: RobotModel) -> None:

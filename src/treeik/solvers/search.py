@@ -9,9 +9,12 @@ POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of 
 * **partial restarts**: only the coordinates of the frames a stall did not reach are drawn anew
   (every :data:`FULL_RESTART_EVERY`-th restart draws every one), alternately from the best stall
   so far and from the last (**best-stall restarts**);
-* **two-level restarts** on a tree whose goals share only a trunk (:class:`Branch`,
-  :func:`place_branches`): a partial restart's redrawn branches are first searched alone with
-  the trunk held, then the whole tree descends from there;
+* **two-level restarts** on a tree whose goals share only a trunk (:class:`TreeSearch`): a
+  partial restart's redrawn branches are first searched alone with the trunk held
+  (:func:`place_branches`), and every :data:`TRUNK_EVERY`-th restart is a full draw placed by
+  :func:`trunk_outer` (trunk outer, branches inner: every branch searched alone at the held
+  trunk, then the trunk alone with the branches held, for a few rounds); then the whole tree
+  descends from there;
 * coordinates no target depends on stay where the descent left them;
 * a **held floating base** (:func:`held_then_free`): the base put where a full-pose target on it
   puts it and held there while the groups of targets that share no other joint descend and
@@ -64,6 +67,23 @@ alone (189 of 200, alone or with middle-half draws: 96 of 100); a near miss (eve
 within 1 mm, not converged) redrawing its worst branch instead of every coordinate (191 of
 200; qp on the 36 x 6 test problem 76 solved, poe-lm's problem 83 lost); redrawing the joints
 a stall left at a limit, alone or with the joints after them in their chains (190 / 188).
+
+Trunk outer, branches inner (:func:`trunk_outer`; poe-lm, the bench's 1,000 problems of the
+60 x 8 tree from home, judged by MuJoCo FK at 1e-6 m / 1e-6 rad, all runs on the loaded 2-core
+machine, load 5-9): 971 solved before; with a trunk_outer full draw every 10th restart 978,
+every 5th 985, every 3rd 992 (:data:`TRUNK_EVERY`; median 82-104 ms against 72-86 ms every
+10th and 23-107 ms before, times under that load), every 2nd 987 (median 246-282 ms). A
+branch's restarts alone now keep the held trunk (they drew it too, and a restart's answer
+could carry a random trunk); that alone: 954, trunk_outer without it: 972. As a search of its
+own (rounds from random draws, then the whole) it solved 8 of the 11 problems of the first
+200 that 200 restarts miss, within 100 attempts of 5 rounds, but only 92 of the first 100 (98
+with the restarts): it complements them, it does not replace them. 3,000 plain restarts solve
+the same 8; problems 65, 100 and 108 resist both: their best attempts sit 1.2 rad RMS from
+the generating angles, whose basin for one descent is wide (20-28 of 50 descents from
+N(0, 0.8 rad) around them converge). Tried and left out: goals added one at a time, fewest
+spare joints first, each stage a search of the sub-tree (973 of 1,000; median 9-69 ms against
+23-107 ms); restarts drawn from the middle half of each range on this tree alone (190 of the
+first 200, 189 before).
 """
 
 from __future__ import annotations
@@ -83,6 +103,11 @@ REACHED_SHARE = 0.1
 FULL_RESTART_EVERY = 10
 #: Restarts of a branch's own search when a partial restart places it (:class:`Branch`).
 BRANCH_RESTARTS = 3
+#: On a tree's two levels (:class:`TreeSearch`), every this-many-th restart is a full draw
+#: placed by :func:`trunk_outer` (instead of every :data:`FULL_RESTART_EVERY`-th).
+TRUNK_EVERY = 3
+#: Rounds of :func:`trunk_outer` (every branch placed, then the trunk moved) after a full draw.
+TRUNK_ROUNDS = 5
 
 
 class Attempt(NamedTuple):
@@ -152,6 +177,17 @@ class Branch(NamedTuple):
     held: Callable[[np.ndarray], Descent]
 
 
+class TreeSearch(NamedTuple):
+    """The two levels of a tree whose goals share only a trunk: the branches that partial
+    restarts place (``placed``: those with joints to spare), every branch (``every``), and
+    ``trunk(x)``: the whole problem's descent with every coordinate but the trunk's held where
+    ``x`` puts it."""
+
+    placed: Sequence[Branch]
+    every: Sequence[Branch]
+    trunk: Callable[[np.ndarray], Descent]
+
+
 def partial_restart(
     rng: np.random.Generator, descent: Descent, out: Attempt, around: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -180,6 +216,16 @@ def partial_restart(
     return descent.draw(rng, around), None
 
 
+def _place(
+    b: Branch, x: np.ndarray, policy: RestartPolicy, rng: np.random.Generator
+) -> tuple[Found, np.ndarray]:
+    """Branch ``b`` searched alone with the trunk held where ``x`` puts it (in place), and
+    that search's outcome."""
+    found = search(b.held(x[b.idx]), x[b.idx], BRANCH_RESTARTS, policy, rng=rng)
+    x[b.idx] = found.best.x
+    return found, x
+
+
 def place_branches(
     branches: Sequence[Branch],
     x: np.ndarray,
@@ -201,9 +247,37 @@ def place_branches(
     spent = 0
     for b in branches:
         if redrawn[b.idx[b.own]].any():
-            found = search(b.held(x[b.idx]), x[b.idx], BRANCH_RESTARTS, policy, rng=rng)
+            found, x = _place(b, x, policy, rng)
             spent += found.iterations
-            x[b.idx] = found.best.x
+    return x, spent
+
+
+def trunk_outer(
+    tree: TreeSearch, x: np.ndarray, policy: RestartPolicy, rng: np.random.Generator
+) -> tuple[np.ndarray, int]:
+    """``x`` after up to :data:`TRUNK_ROUNDS` rounds of a two-level search, and the iterations
+    they took: every branch searched alone at the held trunk (its own restarts), then the
+    trunk alone descending on every goal with the branches held; until every branch reaches
+    its goal alone.
+
+    The trunk is the outer level, moved by block descent; the branches the inner, each
+    re-solved with restarts at every new trunk, so that a branch stuck in a local minimum is
+    not what the trunk settles against (a descent of the whole moves both at once, and the
+    stuck branch drags the trunk into a compromise).
+    """
+    x = x.copy()
+    spent = 0
+    for _ in range(TRUNK_ROUNDS):
+        reached = True
+        for b in tree.every:
+            found, x = _place(b, x, policy, rng)
+            spent += found.iterations
+            reached = reached and found.best.converged
+        if reached:
+            break
+        out = tree.trunk(x).descend(x)
+        spent += out.iterations
+        x = out.x
     return x, spent
 
 
@@ -215,7 +289,7 @@ def search(
     history: list[np.ndarray] | None = None,
     *,
     rng: np.random.Generator | None = None,
-    branches: Callable[[], Sequence[Branch]] | None = None,
+    tree: Callable[[], TreeSearch | None] | None = None,
 ) -> Found:
     """Descents from ``x0`` and up to ``restarts`` restarts after stalls; the best attempt.
 
@@ -224,15 +298,15 @@ def search(
     last in turn: a descent from a worse stall rarely finds the branches the best one missed
     (60 joints x 8 frames, 1,000 problems: 92.4 % -> 94.4 %), while the last keeps the search
     moving. ``history`` (if given) gets every attempt's iterates appended. ``rng`` draws the
-    restarts (default ``policy.rng()``, made at the first restart). With ``branches`` (a tree
-    whose goals share only a trunk; called at the first partial restart, so a solve that needs
-    none builds none), a partial restart's redrawn branches are placed by
-    :func:`place_branches` before the whole descends (a two-level search: the trunk moves
-    with the whole, each branch searched alone at it).
+    restarts (default ``policy.rng()``, made at the first restart). With ``tree`` (a tree whose
+    goals share only a trunk; called at the first restart, so a solve that needs none builds
+    none; None where it has no two levels), a partial restart's redrawn branches are placed by
+    :func:`place_branches` before the whole descends (the trunk moves with the whole, each
+    branch searched alone at it), and a full draw is first placed by :func:`trunk_outer`.
     """
     best: Attempt | None = None
     total = attempt = partial = 0
-    placed: Sequence[Branch] | None = None
+    levels: TreeSearch | None = None
     for attempt in range(restarts + 1):
         out = descent.descend(x0)
         total += out.iterations
@@ -243,14 +317,19 @@ def search(
         if out.ended or attempt == restarts:  # the last attempt draws no restart
             break
         rng = rng or policy.rng()
-        if attempt % FULL_RESTART_EVERY == FULL_RESTART_EVERY - 1:
+        if tree is not None:
+            levels, tree = tree(), None  # built once, at the first restart
+        every = FULL_RESTART_EVERY if levels is None else TRUNK_EVERY
+        if attempt % every == every - 1:
             x0 = descent.draw(rng, x0)
+            if levels is not None:
+                x0, spent = trunk_outer(levels, x0, policy, rng)
+                total += spent
         else:
             partial += 1
             x0, redrawn = partial_restart(rng, descent, best if partial % 2 else out, x0)
-            if branches is not None and redrawn is not None:
-                placed = branches() if placed is None else placed
-                x0, spent = place_branches(placed, x0, redrawn, policy, rng)
+            if levels is not None and redrawn is not None:
+                x0, spent = place_branches(levels.placed, x0, redrawn, policy, rng)
                 total += spent
         # Coordinates no goal of this descent depends on stay where they are.
         x0 = descent.settle(out.x, np.where(descent.moves, x0, out.x))
@@ -274,12 +353,12 @@ def held_then_free(
     restarts: int,
     policy: RestartPolicy,
     history: list[np.ndarray] | None = None,
-    branches: Callable[[], Sequence[Branch]] | None = None,
+    tree: Callable[[], TreeSearch | None] | None = None,
 ) -> Found:
     """A static search with a held floating base first (``parts`` not None: the held base is
     already in ``x0``), then, unless every part converged and ``check`` confirms it at the
-    composed start, the free search of ``whole`` from there with the restarts left (its
-    partial restarts placing ``branches``: :func:`search`).
+    composed start, the free search of ``whole`` from there with the restarts left (on a
+    ``tree``'s two levels: :func:`search`).
 
     Holding the base first: a branch stuck in a local minimum then cannot drag the base (and
     with it every other frame) away, and the branches that share no joint but the base's
@@ -305,5 +384,5 @@ def held_then_free(
             best = check(x0)
             if best.converged:
                 return Found(best, total, history, used)
-    found = search(whole, x0, restarts - used, policy, history, branches=branches)
+    found = search(whole, x0, restarts - used, policy, history, tree=tree)
     return Found(found.best, total + found.iterations, history, used + found.restarts)
