@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from test_code_shape import SRC, _private_imports
 
-#: Still private, and another change's to make public: the static search's budget.
-KNOWN = {"treeik.solvers.qp_static._Budget"}
+#: Still private (none since qp_static's Budget became public).
+KNOWN: set[str] = set()
 
 
 def test_qp_modules_import_no_private_names_from_each_other() -> None:
