@@ -72,7 +72,9 @@ Trunk outer, branches inner (:func:`trunk_outer`; poe-lm, the bench's 1,000 prob
 60 x 8 tree from home, judged by MuJoCo FK at 1e-6 m / 1e-6 rad, all runs on the loaded 2-core
 machine, load 5-9): 971 solved before; with a trunk_outer full draw every 10th restart 978,
 every 5th 985, every 3rd 992 (:data:`TRUNK_EVERY`; median 82-104 ms against 72-86 ms every
-10th and 23-107 ms before, times under that load), every 2nd 987 (median 246-282 ms). A
+10th and 23-107 ms before, times under that load), every 2nd 987 (median 246-282 ms). The
+price: a solve that cannot succeed there (a tip 10 m out, 200 restarts) takes 7.5 s, not
+0.78 s (median of 5; a round early-out at half the cost: 6.2 s, 987 solved). A
 branch's restarts alone now keep the held trunk (they drew it too, and a restart's answer
 could carry a random trunk); that alone: 954, trunk_outer without it: 972. As a search of its
 own (rounds from random draws, then the whole) it solved 8 of the 11 problems of the first
