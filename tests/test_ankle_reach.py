@@ -108,7 +108,7 @@ def test_narrow_ankle_rolls_leave_their_stops_without_the_limit_margin(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     """The hop clip (1,102 frames at 120 Hz) with the QP's limit margin at 0: the ankle rolls
-    within 2 % of a stop in at most 30 % of the frames (measured 195 frames, 18 %; before: 597,
+    within 2 % of a stop in at most 30 % of the frames (measured 230 frames, 21 %; before: 597,
     54 %: the level planted foot under the source's leaned shin, the swinging foot's free
     roll)."""
     monkeypatch.setattr(pipeline, "LIMIT_MARGIN_SHARE", 0.0)

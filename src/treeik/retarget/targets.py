@@ -32,7 +32,7 @@ __all__ = [
 
 #: Shares of an ankle hinge's range: the foot's targets keep ANKLE_CLEAR_SHARE of it clear at
 #: each end (:func:`reachable_feet`) and ease into that over ANKLE_EASE_SHARE of it.
-ANKLE_CLEAR_SHARE = 0.1
+ANKLE_CLEAR_SHARE = 0.05
 ANKLE_EASE_SHARE = 0.08
 #: Share of a foot's orientation cost while it swings (:func:`swinging_feet`).
 SWING_ORIENTATION_SHARE = 0.4
