@@ -343,7 +343,7 @@ def test_pairs_out_of_reach_are_left_out_and_never_come_close() -> None:
     """A pair whose bound (reach, or sampled over the joint ranges) exceeds the detection
     distance is dropped with its bound; random configurations never bring it closer."""
     from treeik.model import load_model
-    from treeik.solvers.collision import _Reach
+    from treeik.solvers.collision import Reach
 
     # Sibling bodies (the two thighs) and pairs within minimum_distance at home (not touching)
     # are watched: humanoid 99 (91 before), seed tree 34 (33).
@@ -356,7 +356,7 @@ def test_pairs_out_of_reach_are_left_out_and_never_come_close() -> None:
         assert len(out) in (2, 6)
         mj = model.mj
         ids = [(mj.geom(a).id, mj.geom(b).id) for a, b in out]
-        reach = _Reach(mj)
+        reach = Reach(mj)
         bounds = np.array([reach.lower_bound(a, b) for a, b in ids])
         assert (bounds > 0.08).all()
         lo, hi = model.lower_upper()

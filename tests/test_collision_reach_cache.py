@@ -16,13 +16,13 @@ def test_bounds_are_kept_for_a_copy_of_the_model_and_recomputed_for_another(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     calls = []
-    sampled = collision_reach._Reach._sampled
+    sampled = collision_reach.Reach._sampled
 
     def counted(self, *args):  # type: ignore[no-untyped-def]
         calls.append(args[:2])
         return sampled(self, *args)
 
-    monkeypatch.setattr(collision_reach._Reach, "_sampled", counted)
+    monkeypatch.setattr(collision_reach.Reach, "_sampled", counted)
     monkeypatch.setattr(collision_reach, "_BOUNDS", {})  # what earlier tests computed
     model = load_model("humanoid")
     settings = CollisionSettings(detection_distance=0.08)

@@ -6,7 +6,7 @@ within the detection distance); :class:`WatchedLimit` assembles its rows batched
 
 * ``pairs = "self"``: every pair of the robot's geoms that can collide by contype/conaffinity,
   minus geoms of one body or weld, parent–child bodies, sibling bodies (children of one body,
-  such as the two thighs at the pelvis), pairs out of reach (:class:`_Reach`: never within the
+  such as the two thighs at the pelvis), pairs out of reach (:class:`Reach`: never within the
   detection distance in any configuration) and pairs that already touch in the home
   configuration (by design overlapping shapes), each reported in
   :attr:`CollisionPairs.dropped`;
@@ -38,7 +38,7 @@ from treeik.solvers.collision_pairs import (
     pair_distances,
     select_pairs,
 )
-from treeik.solvers.collision_reach import _Reach
+from treeik.solvers.collision_reach import Reach
 
 __all__ = [
     "GUARD_HALVINGS",
@@ -48,9 +48,9 @@ __all__ = [
     "CollisionPairs",
     "CollisionSettings",
     "PairMeasure",
+    "Reach",
     "StepGuard",
     "WatchedLimit",
-    "_Reach",
     "collision_limit",
     "pair_distances",
     "select_pairs",

@@ -18,7 +18,7 @@ import numpy as np
 from treeik.errors import SolverError, closest_first
 from treeik.model import RobotModel
 from treeik.solvers import collision_jit
-from treeik.solvers.collision_reach import _DISTMAX, _in_subtree, _Reach
+from treeik.solvers.collision_reach import DISTMAX, Reach, in_subtree
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 
 #: [m]: robot geoms closer than this at the rest pose touch by design (:func:`pair_exclusion`).
@@ -176,7 +176,7 @@ def _side(model: RobotModel, side: object, where: str) -> list[int]:
                 f"{where}: no geom or body named {name!r}; geoms and bodies: "
                 f"{closest_first(name, geoms + bodies)}"
             )
-        sub = [i for i in range(mj.nbody) if _in_subtree(mj, i, b)]
+        sub = [i for i in range(mj.nbody) if in_subtree(mj, i, b)]
         out.extend(g for g in range(mj.ngeom) if mj.geom_bodyid[g] in sub)
     return sorted(set(out))
 
@@ -234,7 +234,7 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
     rest = rest_data(mj, q)
     mine = set(robot)
     out = CollisionPairs([], [])
-    reach = _Reach(mj)
+    reach = Reach(mj)
     for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
         na, nb = _geom_name(mj, a), _geom_name(mj, b)
         if (a, b) in excluded:
@@ -272,7 +272,7 @@ def _check_start(
     mj: mujoco.MjModel, start: mujoco.MjData, a: int, b: int, min_d: float, names: tuple[str, str]
 ) -> None:
     """A named pair inside ``min_d`` at the start is an error naming it."""
-    dist = mujoco.mj_geomDistance(mj, start, a, b, _DISTMAX, np.zeros(6))
+    dist = mujoco.mj_geomDistance(mj, start, a, b, DISTMAX, np.zeros(6))
     if dist < min_d:
         raise SolverError(
             f"collision pair ({names[0]}, {names[1]}) is {dist * 1000:.1f} mm apart at the start, "
@@ -308,9 +308,9 @@ def pair_distances(
         dist, fromto = np.empty(n), np.empty((n, 6))
         g1, g2 = np.ascontiguousarray(ids[:, 0]), np.ascontiguousarray(ids[:, 1])
         mj = model.mj
-        fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), _DISTMAX, dist, fromto)
+        fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), DISTMAX, dist, fromto)
         return dist
     fromto = np.zeros(6)
     return np.array(
-        [mujoco.mj_geomDistance(model.mj, data, a, b, _DISTMAX, fromto) for a, b in pairs]
+        [mujoco.mj_geomDistance(model.mj, data, a, b, DISTMAX, fromto) for a, b in pairs]
     )

@@ -1,6 +1,6 @@
 """Pairs out of reach: a lower bound on a geom pair's distance over every configuration.
 
-:class:`_Reach` bounds it from the kinematic tree alone, and by sampling the joint ranges of
+:class:`Reach` bounds it from the kinematic tree alone, and by sampling the joint ranges of
 pairs with few hinges between them; :func:`~treeik.solvers.collision_pairs.select_pairs`
 leaves out the pairs it proves never come within the detection distance.
 """
@@ -14,9 +14,9 @@ import math
 import mujoco
 import numpy as np
 
-#: Pairs with at most this many limited hinges between them get :meth:`_Reach._sampled`.
+#: Pairs with at most this many limited hinges between them get :meth:`Reach._sampled`.
 _SAMPLED_DOFS = 3
-#: Grid points per joint of :meth:`_Reach._sampled`, by the number of joints.
+#: Grid points per joint of :meth:`Reach._sampled`, by the number of joints.
 _SAMPLES = {1: 91, 2: 41, 3: 21}
 #: Per model (its :func:`_fingerprint`): (geom a, geom b) → (lower bound [m], the ``need`` it
 #: was computed to). Keyed by content, not by the object: a retarget works on its own copy of
@@ -63,7 +63,7 @@ _FIELDS = (
 
 
 def _fingerprint(mj: mujoco.MjModel) -> bytes:
-    """A digest of everything :class:`_Reach` reads of ``mj`` (two equal models, one digest)."""
+    """A digest of everything :class:`Reach` reads of ``mj`` (two equal models, one digest)."""
     digest = hashlib.blake2b(digest_size=20)
     for name in _FIELDS:
         if hasattr(mj, name):  # (the polygon fields are MuJoCo 3.2's)
@@ -74,10 +74,10 @@ def _fingerprint(mj: mujoco.MjModel) -> bytes:
 
 
 #: [m]: mj_geomDistance reports distances up to this bound when asked for the closest pairs.
-_DISTMAX = 10.0
+DISTMAX = 10.0
 
 
-def _in_subtree(mj: mujoco.MjModel, body: int, root: int) -> bool:
+def in_subtree(mj: mujoco.MjModel, body: int, root: int) -> bool:
     while body > 0:
         if body == root:
             return True
@@ -85,7 +85,7 @@ def _in_subtree(mj: mujoco.MjModel, body: int, root: int) -> bool:
     return root == 0
 
 
-class _Reach:
+class Reach:
     """A lower bound on a geom pair's distance over every configuration, from the kinematic
     tree alone (joint angles unbounded, slide joints within their range).
 
@@ -164,7 +164,7 @@ class _Reach:
         mj = self.mj
         wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
         top = wa
-        while not _in_subtree(mj, int(wb), int(top)):  # lowest common weld
+        while not in_subtree(mj, int(wb), int(top)):  # lowest common weld
             top = mj.body_weldid[mj.body_parentid[top]]
         if mj.geom_type[a] == mujoco.mjtGeom.mjGEOM_PLANE or (
             mj.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
@@ -213,7 +213,7 @@ class _Reach:
             data.qpos[:] = mj.qpos0
             data.qpos[adr] = values
             mujoco.mj_kinematics(mj, data)
-            best = min(best, mujoco.mj_geomDistance(mj, data, a, b, _DISTMAX, fromto))
+            best = min(best, mujoco.mj_geomDistance(mj, data, a, b, DISTMAX, fromto))
             if need is not None and best - slack <= need:  # no bound above need
                 return -math.inf
         return best - slack
