@@ -3,11 +3,14 @@
 The first frame is solved statically to convergence from the rest pose, carried to the first
 frame's root (:func:`start_q`), then settled by frame ticks (:func:`_settle`); with the
 collision limit, it is reached by frame ticks from the home pose's joint angles, where its
-pairs were chosen clear (:func:`_collision_free_start`).
+pairs were chosen clear (:func:`_collision_free_start`), with little damping where that
+comes to rest (:func:`_collision_settle`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -16,6 +19,7 @@ from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import Alignment
 from treeik.solvers.base import IKResult, Target
 from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.frames import FramesTerm
 
 __all__ = ["first_frame", "first_frame_info", "first_frame_message", "start_q"]
 
@@ -27,8 +31,12 @@ FIRST_FRAME_TOL = 1e-6
 SETTLE_MAX_TICKS = 60
 SETTLE_DT_FRAMES = 10
 SETTLE_TOL = 1e-5
-#: With the collision limit, the first frame is reached by at most this many frame ticks.
+#: With the collision limit, the first frame is reached by at most this many frame ticks ...
 COLLISION_SETTLE_TICKS = 600
+#: ... or first by at most this many with this damping [cost]², if they come to rest
+#: (:func:`_collision_settle`).
+COLLISION_FAST_TICKS = 60
+COLLISION_SETTLE_DAMPING = 1e-6
 
 
 def start_q(
@@ -82,12 +90,12 @@ def first_frame(
         first = solver.solve(
             first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
         )
-        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)[0]
     else:
         # The collision limit is a linearisation: it holds for small steps only, so the
         # first frame is reached by frame-length ticks instead of 1 s static steps.
         first = None
-        q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
+        q = _collision_settle(solver, q_start, first_targets, 1.0 / fps)
     return q, first
 
 
@@ -124,14 +132,54 @@ def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def _collision_settle(
+    solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float
+) -> np.ndarray:
+    """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
+    limit: at most :data:`COLLISION_FAST_TICKS` ticks with the damping lowered to
+    :data:`COLLISION_SETTLE_DAMPING`, or where they do not come to rest, up to
+    :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again.
+
+    The damping sets how fast ticks on fixed targets converge, not where: a still pose
+    (Δq = 0) is one where the tasks' weighted errors balance, whatever λ. With the solver's
+    λ = 0.1 against a posture cost of 1e-2, the directions the keypoints hardly fix (an
+    elbow's swivel) close ~0.5 % a tick: 600 ticks still moved a Unitree G1's wrist 0.35 mrad
+    a tick at their end. With 1e-6 the hop clip's first frame came to rest in 10-34 ticks on
+    the bundled humanoid, gymnasium's, a G1, an H1, a Booster T1, a Kuavo S45 and a
+    ToddlerBot; on an H1-2 and a HighTorque Hi the undamped steps overshot (an arm stretched
+    to its reach swung at its speed limit, tick after tick): those keep the damped ticks.
+    """
+    with _damping(solver, COLLISION_SETTLE_DAMPING):
+        fast, still = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS)
+    if still:
+        return fast
+    return _settle(solver, q, targets, dt, COLLISION_SETTLE_TICKS)[0]
+
+
+@contextmanager
+def _damping(solver: QPSolver, damping: float) -> Iterator[None]:
+    """The solver's ticks with ``damping`` [cost]² on the QP's diagonal: its frames terms'
+    Levenberg–Marquardt damping, the solver's own restored at the end."""
+    terms = [t for t in getattr(solver, "terms", ()) if isinstance(t, FramesTerm)]
+    kept = [t.damping for t in terms]
+    for t in terms:
+        t.damping = damping
+    try:
+        yield
+    finally:
+        for t, d in zip(terms, kept, strict=True):
+            t.damping = d
+
+
 def _settle(
     solver: QPSolver,
     q: np.ndarray,
     targets: list[Target],
     dt: float,
     max_ticks: int = 0,
-) -> np.ndarray:
-    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
+) -> tuple[np.ndarray, bool]:
+    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot (no
+    coordinate more than :data:`SETTLE_TOL`); the last q, and whether it came to rest.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
@@ -141,8 +189,8 @@ def _settle(
         moved = float(np.abs(q_next - q).max())
         q = q_next
         if moved < SETTLE_TOL:
-            break
-    return q
+            return q, True
+    return q, False
 
 
 def first_frame_info(first: IKResult | None, t_first: float) -> dict[str, Any]:

@@ -1,0 +1,85 @@
+"""The first frame with the collision limit: reached by few ticks of little damping, at rest.
+
+:func:`~treeik.retarget.first_frame._collision_settle` ticks toward the first frame's targets
+with the damping lowered (the damping sets how fast ticks converge, not where), and falls back
+to the solver's own damping where those ticks do not come to rest. Counted in ticks, not time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import treeik.retarget.first_frame as ff
+import treeik.retarget.pipeline as pipeline
+from treeik.retarget import load_motion, retarget
+from treeik.retarget.samples import sample_clip
+from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.frames import FramesTerm
+
+HOP = sample_clip("cmu_131_03_hop.bvh")
+
+
+@pytest.fixture(scope="module")
+def hop() -> Any:
+    return load_motion(HOP).slice(0.0, 0.1)
+
+
+def _first_frame_ticks(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
+    """Each first-frame call of a retarget: its ticks, the damping of each, its q and solver."""
+    calls: list[dict[str, Any]] = []
+    step = QPSolver.step
+    inner = pipeline.first_frame
+
+    def first_frame(solver: QPSolver, *args: Any) -> Any:
+        call: dict[str, Any] = {"solver": solver, "damping": [], "targets": args[2]}
+        frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+
+        def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
+            call["damping"].append(frames[0].damping)
+            return step(self, *a, **k)
+
+        monkeypatch.setattr(QPSolver, "step", counted)
+        try:
+            call["q"], _ = inner(solver, *args)
+        finally:
+            monkeypatch.setattr(QPSolver, "step", step)
+        calls.append(call)
+        return call["q"], _
+
+    monkeypatch.setattr(pipeline, "first_frame", first_frame)
+    return calls
+
+
+def test_the_collision_first_frame_comes_to_rest_in_few_ticks(monkeypatch, hop) -> None:
+    calls = _first_frame_ticks(monkeypatch)
+    result = retarget(hop, "humanoid", sole_passes=0)
+    assert result.metrics["first_frame"]["result"] == "frame ticks"
+    (call,) = calls
+    # The solver's damping (0.1) took 139 ticks on this frame; little damping: ~10.
+    assert len(call["damping"]) <= 25, len(call["damping"])
+    assert set(call["damping"]) == {ff.COLLISION_SETTLE_DAMPING}
+    solver = call["solver"]
+    # The solver's own damping is back, and a tick with it from the first frame barely moves:
+    # the lowered damping changed how fast the ticks got there, not where.
+    frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+    assert [t.damping for t in frames] == [solver.damping]
+    q = call["q"]
+    q_next = solver.step(q, call["targets"], 1.0 / hop.fps)
+    assert float(np.abs(q_next - q).max()) < ff.SETTLE_TOL
+
+
+def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeypatch, hop) -> None:
+    # Two ticks of little damping cannot reach the frame from home: the solver's damping
+    # then reaches it from the start again, as it did alone.
+    monkeypatch.setattr(ff, "COLLISION_FAST_TICKS", 2)
+    calls = _first_frame_ticks(monkeypatch)
+    retarget(hop, "humanoid", sole_passes=0)
+    (call,) = calls
+    damping = call["damping"]
+    assert damping[:2] == [ff.COLLISION_SETTLE_DAMPING] * 2
+    solver = call["solver"]
+    assert len(damping) > 2 and set(damping[2:]) == {solver.damping}
+    assert len(damping) - 2 < ff.COLLISION_SETTLE_TICKS  # it came to rest
