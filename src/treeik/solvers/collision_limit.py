@@ -22,7 +22,11 @@ from treeik.solvers.collision_broadphase import BroadPhase
 #: pair just beyond it keeps a distance that proves it beyond for the next ticks
 #: (:func:`~treeik.solvers._collision_kernels.to_measure`); a pair within the detection
 #: distance gets the same distance and nearest points either way (``mj_geomDistance``'s cap
-#: only ends its search early).
+#: only ends its search early). Not for a pair with a mesh: measured to the end, its distance
+#: beyond the cap costs more than the measurements it saves (a Unitree G1's hop clip, hulls
+#: of 800-22,000 vertices: the solve's CPU time 0.81 -> 0.74 s, medians of 3 on 2 cores at
+#: load ~7; an H1, a Booster T1, a Kuavo S45, a ToddlerBot and the bundled humanoid within
+#: 2 %; the same configurations bit for bit on each).
 REUSE_MARGIN = 0.025
 
 
@@ -96,6 +100,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         ends = np.stack([self._roots, np.stack([b1, b2], axis=1)], axis=2)
         self._ends = np.ascontiguousarray(ends, dtype=np.int64)  # (pair, side, root / body)
         self._broad = BroadPhase(model, self.g1, self.g2)
+        mesh = model.geom_type == mujoco.mjtGeom.mjGEOM_MESH
+        #: Pairs measured up to the detection distance only (a mesh: :data:`REUSE_MARGIN`).
+        self._capped = mesh[self._broad.pair_g1] | mesh[self._broad.pair_g2]
         #: Compiled loops: None (auto, following the QP's assembly), True, or False (Python).
         self.jit: bool | None = None
         #: Reuse distances kept from earlier measurements (with the broad phase); turning it
@@ -146,30 +153,54 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
 
     def measure(self, data: mujoco.MjData) -> PairMeasure:
         """The pairs within the detection distance at ``data``'s kinematics."""
-        mj, det, pairs = self.model, self.collision_detection_distance, self._pair_list
+        det = self.collision_detection_distance
         idx = self.survivors(data)
         fns = collision_jit.loops(self.jit)
         keeping = self.broadphase and self.distance_reuse
-        distmax = det + REUSE_MARGIN if keeping else det
         fromto = np.empty((idx.size, 6))
         dist = np.empty(idx.size)
-        c_distance = collision_jit.geom_distance_c() if collision_jit.is_compiled(fns) else None
-        bp = self._broad
-        if c_distance is not None:
-            g1, g2 = bp.pair_g1, bp.pair_g2
-            fns[4](c_distance, mj._address, data._address, g1, g2, idx, distmax, dist, fromto)
-        else:  # uncompiled, or no C library: the same function through ``mujoco``
-            for i, k in enumerate(idx.tolist()):
-                a, b = pairs[k]
-                dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
+        capped = self._capped[idx] if keeping else np.ones(idx.size, dtype=bool)
+        if capped.all() or not capped.any():
+            self._distances(
+                fns, data, idx, det if capped.all() else det + REUSE_MARGIN, dist, fromto
+            )
+        else:  # in two calls, each pair's result in its place
+            for part, distmax in ((capped, det), (~capped, det + REUSE_MARGIN)):
+                d, ft = np.empty(int(part.sum())), np.empty((int(part.sum()), 6))
+                self._distances(fns, data, idx[part], distmax, d, ft)
+                dist[part], fromto[part] = d, ft
         if keeping:
+            bp = self._broad
             fns[2](idx, dist, data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2, *self._kept3)
             near = dist <= det - 1e-12  # mink's test below, for a cap above det
         else:
-            near = np.abs(dist - distmax) >= 1e-12  # mink's test for "beyond distmax"
+            near = np.abs(dist - det) >= 1e-12  # mink's test for "beyond distmax"
         if near.all():
             return PairMeasure(idx, dist, fromto)
         return PairMeasure(idx[near], dist[near], fromto[near])
+
+    def _distances(
+        self,
+        fns: tuple[Callable[..., Any], ...],
+        data: mujoco.MjData,
+        idx: np.ndarray,
+        distmax: float,
+        dist: np.ndarray,
+        fromto: np.ndarray,
+    ) -> None:
+        """``mj_geomDistance`` of the pairs ``idx`` up to ``distmax`` [m] into ``dist`` and
+        ``fromto``: from the compiled loop, else through ``mujoco``."""
+        mj = self.model
+        c_distance = collision_jit.geom_distance_c() if collision_jit.is_compiled(fns) else None
+        if c_distance is not None:
+            bp = self._broad
+            g1, g2 = bp.pair_g1, bp.pair_g2
+            fns[4](c_distance, mj._address, data._address, g1, g2, idx, distmax, dist, fromto)
+        else:  # uncompiled, or no C library: the same function through ``mujoco``
+            pairs = self._pair_list
+            for i, k in enumerate(idx.tolist()):
+                a, b = pairs[k]
+                dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
 
     @property
     def _kept3(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
