@@ -83,3 +83,15 @@ def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeyp
     solver = call["solver"]
     assert len(damping) > 2 and set(damping[2:]) == {solver.damping}
     assert len(damping) - 2 < ff.COLLISION_SETTLE_TICKS  # it came to rest
+    # That solver's next first frame (a sole pass's) takes the solver's damping at once.
+    frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+    seen: list[float] = []
+    step = QPSolver.step
+
+    def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
+        seen.append(frames[0].damping)
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(QPSolver, "step", counted)
+    ff._collision_settle(solver, call["q"], call["targets"], 1.0 / hop.fps)
+    assert seen and set(seen) == {solver.damping}

@@ -9,6 +9,7 @@ comes to rest (:func:`_collision_settle`).
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -37,6 +38,9 @@ COLLISION_SETTLE_TICKS = 600
 #: (:func:`_collision_settle`).
 COLLISION_FAST_TICKS = 60
 COLLISION_SETTLE_DAMPING = 1e-6
+#: Solvers whose ticks with little damping did not come to rest: their next first frames
+#: (a sole pass's, its targets a few millimetres off) go to the solver's damping at once.
+_NOT_FAST: weakref.WeakSet[QPSolver] = weakref.WeakSet()
 
 
 def start_q(
@@ -138,21 +142,26 @@ def _collision_settle(
     """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
     limit: at most :data:`COLLISION_FAST_TICKS` ticks with the damping lowered to
     :data:`COLLISION_SETTLE_DAMPING`, or where they do not come to rest, up to
-    :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again.
+    :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again (and at once for
+    this solver's later first frames).
 
     The damping sets how fast ticks on fixed targets converge, not where: a still pose
     (Δq = 0) is one where the tasks' weighted errors balance, whatever λ. With the solver's
     λ = 0.1 against a posture cost of 1e-2, the directions the keypoints hardly fix (an
     elbow's swivel) close ~0.5 % a tick: 600 ticks still moved a Unitree G1's wrist 0.35 mrad
-    a tick at their end. With 1e-6 the hop clip's first frame came to rest in 10-34 ticks on
-    the bundled humanoid, gymnasium's, a G1, an H1, a Booster T1, a Kuavo S45 and a
-    ToddlerBot; on an H1-2 and a HighTorque Hi the undamped steps overshot (an arm stretched
-    to its reach swung at its speed limit, tick after tick): those keep the damped ticks.
+    a tick at their end. With 1e-6 the hop clip's first frame came to rest in 10-40 ticks on
+    the bundled humanoid, gymnasium's, two Unitree G1 models, an H1, a Booster T1, a Kuavo
+    S45 and a ToddlerBot; on an H1-2, a HighTorque Hi and dm_control's CMU humanoid the undamped steps
+    overshot (an arm stretched to its reach swung at its speed limit, tick after tick, the
+    step guard correcting 44-50 of the 60 on the H1-2 and the CMU humanoid): those keep the
+    damped ticks.
     """
-    with _damping(solver, COLLISION_SETTLE_DAMPING):
-        fast, still = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS)
-    if still:
-        return fast
+    if solver not in _NOT_FAST:
+        with _damping(solver, COLLISION_SETTLE_DAMPING):
+            fast, still = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS)
+        if still:
+            return fast
+        _NOT_FAST.add(solver)
     return _settle(solver, q, targets, dt, COLLISION_SETTLE_TICKS)[0]
 
 
