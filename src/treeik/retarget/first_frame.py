@@ -151,10 +151,10 @@ def _collision_settle(
     elbow's swivel) close ~0.5 % a tick: 600 ticks still moved a Unitree G1's wrist 0.35 mrad
     a tick at their end. With 1e-6 the hop clip's first frame came to rest in 10-40 ticks on
     the bundled humanoid, gymnasium's, two Unitree G1 models, an H1, a Booster T1, a Kuavo
-    S45 and a ToddlerBot; on an H1-2, a HighTorque Hi and dm_control's CMU humanoid the undamped steps
-    overshot (an arm stretched to its reach swung at its speed limit, tick after tick, the
-    step guard correcting 44-50 of the 60 on the H1-2 and the CMU humanoid): those keep the
-    damped ticks.
+    S45 and a ToddlerBot; on an H1-2, a HighTorque Hi and dm_control's CMU humanoid the
+    undamped steps overshot (an arm stretched to its reach swung at its speed limit, tick
+    after tick, the step guard correcting 44-50 of the 60 on the H1-2 and the CMU humanoid):
+    those keep the damped ticks.
     """
     if solver not in _NOT_FAST:
         with _damping(solver, COLLISION_SETTLE_DAMPING):
