@@ -24,9 +24,10 @@ from treeik.solvers.collision_broadphase import BroadPhase
 #: distance gets the same distance and nearest points either way (``mj_geomDistance``'s cap
 #: only ends its search early). Not for a pair with a mesh: measured to the end, its distance
 #: beyond the cap costs more than the measurements it saves (a Unitree G1's hop clip, hulls
-#: of 800-22,000 vertices: the solve's CPU time 0.81 -> 0.74 s, medians of 3 on 2 cores at
-#: load ~7; an H1, a Booster T1, a Kuavo S45, a ToddlerBot and the bundled humanoid within
-#: 2 %; the same configurations bit for bit on each).
+#: of 500-5,600 vertices: the solve's CPU time 0.81 -> 0.74 s, medians of 3 on 2 cores at
+#: load ~7; an H1-2 0.82 -> 0.79 s, but an H1 0.72 -> 0.75 s (its hulls up to 1,020
+#: vertices); the same configurations bit for bit on each). A cap on hulls over 1,200
+#: vertices only lost the G1's gain.
 REUSE_MARGIN = 0.025
 
 
