@@ -169,7 +169,8 @@ def limb(
                 f"past its {names[1]} (no {'foot' if kind == 'leg' else 'hand'})"
             )
         if kind == "leg":
-            g = min(geoms, key=lambda g: rest.corners[g, :, 2].min())
+            on_floor = [g for g in geoms if g in rest.judged] or geoms  # as in toe()
+            g = min(on_floor, key=lambda g: rest.corners[g, :, 2].min())
             why = f"no {names[2]} joint: the centre of the foot's lowest geom"
         else:
             g = max(
@@ -224,6 +225,11 @@ def toe(
     ankle = landmarks[f"{side}_ankle"]
     fwd = rest.forward
     lat = np.cross([0.0, 0.0, 1.0], fwd)
+    # All the foot's geoms, visual ones too: the ball's height read on the collision geoms
+    # alone (a Booster T1's visual mesh reaches 12 mm below its collision box) raised the toe
+    # point ~1 cm above the real sole on the T1 and a ToddlerBot, and traded non-floating
+    # for non-penetration on the hop clip (T1 95.5 -> 93.4 % / 90.8 -> 97.7 %, ToddlerBot
+    # 99.4 -> 96.6 % / 98.1 -> 100 %), so the rule stays as tuned.
     pts = rest.corners[segment_geoms(rest, foot)].reshape(-1, 3)
     along, across = pts @ fwd, pts @ lat
     mid_lat = 0.5 * (across.min() + across.max())  # the foot's mid-line
