@@ -1,8 +1,9 @@
-"""The first frame with the collision limit: reached by few ticks of little damping, at rest.
+"""The first frame with the collision limit: reached in few ticks, the last of little damping.
 
 :func:`~treeik.retarget.first_frame._collision_settle` ticks toward the first frame's targets
-with the damping lowered (the damping sets how fast ticks converge, not where), and falls back
-to the solver's own damping where those ticks do not come to rest. Counted in ticks, not time.
+with the solver's damping until near, then with the damping lowered (the damping sets how fast
+ticks converge, not where), and falls back to the solver's own damping where those ticks do
+not come to rest. Counted in ticks, not time.
 """
 
 from __future__ import annotations
@@ -58,10 +59,15 @@ def test_the_collision_first_frame_comes_to_rest_in_few_ticks(monkeypatch, hop) 
     result = retarget(hop, "humanoid", sole_passes=0)
     assert result.metrics["first_frame"]["result"] == "frame ticks"
     (call,) = calls
-    # The solver's damping (0.1) took 139 ticks on this frame; little damping: ~10.
-    assert len(call["damping"]) <= 25, len(call["damping"])
-    assert set(call["damping"]) == {ff.COLLISION_SETTLE_DAMPING}
     solver = call["solver"]
+    # The solver's damping alone took 139 ticks on this frame; here it brings the robot near
+    # (a few ticks), little damping the rest of the way.
+    damping = call["damping"]
+    assert len(damping) <= 40, len(damping)
+    near = damping.count(solver.damping)
+    assert 0 < near < len(damping)
+    fast = len(damping) - near
+    assert damping == [solver.damping] * near + [ff.COLLISION_SETTLE_DAMPING] * fast
     # The solver's own damping is back, and a tick with it from the first frame barely moves:
     # the lowered damping changed how fast the ticks got there, not where.
     frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
@@ -79,10 +85,11 @@ def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeyp
     retarget(hop, "humanoid", sole_passes=0)
     (call,) = calls
     damping = call["damping"]
-    assert damping[:2] == [ff.COLLISION_SETTLE_DAMPING] * 2
     solver = call["solver"]
-    assert len(damping) > 2 and set(damping[2:]) == {solver.damping}
-    assert len(damping) - 2 < ff.COLLISION_SETTLE_TICKS  # it came to rest
+    # Two ticks of the solver's damping (not yet near), two of little damping, then the rest.
+    assert damping[:4] == [solver.damping] * 2 + [ff.COLLISION_SETTLE_DAMPING] * 2
+    assert len(damping) > 4 and set(damping[4:]) == {solver.damping}
+    assert len(damping) - 4 < ff.COLLISION_SETTLE_TICKS  # it came to rest
     # That solver's next first frame (a sole pass's) takes the solver's damping at once.
     frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
     seen: list[float] = []

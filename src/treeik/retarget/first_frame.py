@@ -38,6 +38,9 @@ COLLISION_SETTLE_TICKS = 600
 #: (:func:`_collision_settle`).
 COLLISION_FAST_TICKS = 60
 COLLISION_SETTLE_DAMPING = 1e-6
+#: [rad] or [m]: ... after ticks with the solver's damping until none moves a coordinate more
+#: than this (at most COLLISION_FAST_TICKS of them).
+COLLISION_NEAR_TOL = 3e-3
 #: Solvers whose ticks with little damping did not come to rest: their next first frames
 #: (a sole pass's, its targets a few millimetres off) go to the solver's damping at once.
 _NOT_FAST: weakref.WeakSet[QPSolver] = weakref.WeakSet()
@@ -140,8 +143,9 @@ def _collision_settle(
     solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float
 ) -> np.ndarray:
     """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
-    limit: at most :data:`COLLISION_FAST_TICKS` ticks with the damping lowered to
-    :data:`COLLISION_SETTLE_DAMPING`, or where they do not come to rest, up to
+    limit: ticks with the solver's damping until they move no coordinate more than
+    :data:`COLLISION_NEAR_TOL`, then at most :data:`COLLISION_FAST_TICKS` with the damping
+    lowered to :data:`COLLISION_SETTLE_DAMPING`; where those do not come to rest, up to
     :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again (and at once for
     this solver's later first frames).
 
@@ -149,16 +153,19 @@ def _collision_settle(
     (Δq = 0) is one where the tasks' weighted errors balance, whatever λ. With the solver's
     λ = 0.1 against a posture cost of 1e-2, the directions the keypoints hardly fix (an
     elbow's swivel) close ~0.5 % a tick: 600 ticks still moved a Unitree G1's wrist 0.35 mrad
-    a tick at their end. With 1e-6 the hop clip's first frame came to rest in 10-40 ticks on
-    the bundled humanoid, gymnasium's, two Unitree G1 models, an H1, a Booster T1, a Kuavo
-    S45 and a ToddlerBot; on an H1-2, a HighTorque Hi and dm_control's CMU humanoid the
-    undamped steps overshot (an arm stretched to its reach swung at its speed limit, tick
-    after tick, the step guard correcting 44-50 of the 60 on the H1-2 and the CMU humanoid):
-    those keep the damped ticks.
+    a tick at their end. The damped ticks first: from home, ticks of little damping took a
+    Booster T1's hips 0.73 rad away into another still pose, which the clip's tracking left
+    only 400 frames later (its limb angle mean 8.43 -> 8.84°). Measured on the hop clip: the
+    first frame in 24-103 ticks on the bundled humanoid, gymnasium's, two Unitree G1 models,
+    an H1, the T1, a HighTorque Hi and a Kuavo S45 (sole passes included), each clip's figures
+    the same to 4 digits or better; on an H1-2 and a ToddlerBot the undamped steps overshoot
+    (an arm stretched to its reach swung at its speed limit, the step guard correcting most
+    ticks): those keep the damped ticks, at most 120 more once per clip.
     """
     if solver not in _NOT_FAST:
+        near, _ = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS, COLLISION_NEAR_TOL)
         with _damping(solver, COLLISION_SETTLE_DAMPING):
-            fast, still = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS)
+            fast, still = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS)
         if still:
             return fast
         _NOT_FAST.add(solver)
@@ -186,9 +193,10 @@ def _settle(
     targets: list[Target],
     dt: float,
     max_ticks: int = 0,
+    tol: float = SETTLE_TOL,
 ) -> tuple[np.ndarray, bool]:
     """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot (no
-    coordinate more than :data:`SETTLE_TOL`); the last q, and whether it came to rest.
+    coordinate more than ``tol`` [rad] or [m]); the last q, and whether it came to rest.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
@@ -197,7 +205,7 @@ def _settle(
         q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
-        if moved < SETTLE_TOL:
+        if moved < tol:
             return q, True
     return q, False
 
