@@ -3,11 +3,15 @@
 The first frame is solved statically to convergence from the rest pose, carried to the first
 frame's root (:func:`start_q`), then settled by frame ticks (:func:`_settle`); with the
 collision limit, it is reached by frame ticks from the home pose's joint angles, where its
-pairs were chosen clear (:func:`_collision_free_start`).
+pairs were chosen clear (:func:`_collision_free_start`), with little damping where that
+comes to rest (:func:`_collision_settle`).
 """
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -16,6 +20,7 @@ from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import Alignment
 from treeik.solvers.base import IKResult, Target
 from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.frames import FramesTerm
 
 __all__ = ["first_frame", "first_frame_info", "first_frame_message", "start_q"]
 
@@ -27,8 +32,18 @@ FIRST_FRAME_TOL = 1e-6
 SETTLE_MAX_TICKS = 60
 SETTLE_DT_FRAMES = 10
 SETTLE_TOL = 1e-5
-#: With the collision limit, the first frame is reached by at most this many frame ticks.
+#: With the collision limit, the first frame is reached by at most this many frame ticks ...
 COLLISION_SETTLE_TICKS = 600
+#: ... or first by at most this many with this damping [cost]², if they come to rest
+#: (:func:`_collision_settle`).
+COLLISION_FAST_TICKS = 60
+COLLISION_SETTLE_DAMPING = 1e-6
+#: [rad] or [m]: ... after ticks with the solver's damping until none moves a coordinate more
+#: than this (at most COLLISION_FAST_TICKS of them).
+COLLISION_NEAR_TOL = 3e-3
+#: Solvers whose ticks with little damping did not come to rest: their next first frames
+#: (a sole pass's, its targets a few millimetres off) go to the solver's damping at once.
+_NOT_FAST: weakref.WeakSet[QPSolver] = weakref.WeakSet()
 
 
 def start_q(
@@ -82,12 +97,12 @@ def first_frame(
         first = solver.solve(
             first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL
         )
-        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)
+        q = _settle(solver, first.q, first_targets, SETTLE_DT_FRAMES / fps)[0]
     else:
         # The collision limit is a linearisation: it holds for small steps only, so the
         # first frame is reached by frame-length ticks instead of 1 s static steps.
         first = None
-        q = _settle(solver, q_start, first_targets, 1.0 / fps, COLLISION_SETTLE_TICKS)
+        q = _collision_settle(solver, q_start, first_targets, 1.0 / fps)
     return q, first
 
 
@@ -124,14 +139,64 @@ def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def _collision_settle(
+    solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float
+) -> np.ndarray:
+    """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
+    limit: ticks with the solver's damping until they move no coordinate more than
+    :data:`COLLISION_NEAR_TOL`, then at most :data:`COLLISION_FAST_TICKS` with the damping
+    lowered to :data:`COLLISION_SETTLE_DAMPING`; where those do not come to rest, up to
+    :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again (and at once for
+    this solver's later first frames).
+
+    The damping sets how fast ticks on fixed targets converge, not where: a still pose
+    (Δq = 0) is one where the tasks' weighted errors balance, whatever λ. With the solver's
+    λ = 0.1 against a posture cost of 1e-2, the directions the keypoints hardly fix (an
+    elbow's swivel) close ~0.5 % a tick: 600 ticks still moved a Unitree G1's wrist 0.35 mrad
+    a tick at their end. The damped ticks first: from home, ticks of little damping took a
+    Booster T1's hips 0.73 rad away into another still pose, which the clip's tracking left
+    only 400 frames later (its limb angle mean 8.43 -> 8.84°). Measured on the hop clip: the
+    first frame in 24-103 ticks on the bundled humanoid, gymnasium's, two Unitree G1 models,
+    an H1, the T1, a HighTorque Hi and a Kuavo S45 (sole passes included), each clip's figures
+    the same to 4 digits or better; on an H1-2 and a ToddlerBot the undamped steps overshoot
+    (an arm stretched to its reach swung at its speed limit, the step guard correcting most
+    ticks): those keep the damped ticks, at most 120 more once per clip.
+    """
+    if solver not in _NOT_FAST:
+        near, _ = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS, COLLISION_NEAR_TOL)
+        with _damping(solver, COLLISION_SETTLE_DAMPING):
+            fast, still = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS)
+        if still:
+            return fast
+        _NOT_FAST.add(solver)
+    return _settle(solver, q, targets, dt, COLLISION_SETTLE_TICKS)[0]
+
+
+@contextmanager
+def _damping(solver: QPSolver, damping: float) -> Iterator[None]:
+    """The solver's ticks with ``damping`` [cost]² on the QP's diagonal: its frames terms'
+    Levenberg–Marquardt damping, the solver's own restored at the end."""
+    terms = [t for t in getattr(solver, "terms", ()) if isinstance(t, FramesTerm)]
+    kept = [t.damping for t in terms]
+    for t in terms:
+        t.damping = damping
+    try:
+        yield
+    finally:
+        for t, d in zip(terms, kept, strict=True):
+            t.damping = d
+
+
 def _settle(
     solver: QPSolver,
     q: np.ndarray,
     targets: list[Target],
     dt: float,
     max_ticks: int = 0,
-) -> np.ndarray:
-    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot.
+    tol: float = SETTLE_TOL,
+) -> tuple[np.ndarray, bool]:
+    """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot (no
+    coordinate more than ``tol`` [rad] or [m]); the last q, and whether it came to rest.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
@@ -140,9 +205,9 @@ def _settle(
         q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
-        if moved < SETTLE_TOL:
-            break
-    return q
+        if moved < tol:
+            return q, True
+    return q, False
 
 
 def first_frame_info(first: IKResult | None, t_first: float) -> dict[str, Any]:

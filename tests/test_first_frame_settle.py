@@ -1,0 +1,104 @@
+"""The first frame with the collision limit: reached in few ticks, the last of little damping.
+
+:func:`~treeik.retarget.first_frame._collision_settle` ticks toward the first frame's targets
+with the solver's damping until near, then with the damping lowered (the damping sets how fast
+ticks converge, not where), and falls back to the solver's own damping where those ticks do
+not come to rest. Counted in ticks, not time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import treeik.retarget.first_frame as ff
+import treeik.retarget.pipeline as pipeline
+from treeik.retarget import load_motion, retarget
+from treeik.retarget.samples import sample_clip
+from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.frames import FramesTerm
+
+HOP = sample_clip("cmu_131_03_hop.bvh")
+
+
+@pytest.fixture(scope="module")
+def hop() -> Any:
+    return load_motion(HOP).slice(0.0, 0.1)
+
+
+def _first_frame_ticks(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
+    """Each first-frame call of a retarget: its ticks, the damping of each, its q and solver."""
+    calls: list[dict[str, Any]] = []
+    step = QPSolver.step
+    inner = pipeline.first_frame
+
+    def first_frame(solver: QPSolver, *args: Any) -> Any:
+        call: dict[str, Any] = {"solver": solver, "damping": [], "targets": args[2]}
+        frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+
+        def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
+            call["damping"].append(frames[0].damping)
+            return step(self, *a, **k)
+
+        monkeypatch.setattr(QPSolver, "step", counted)
+        try:
+            call["q"], _ = inner(solver, *args)
+        finally:
+            monkeypatch.setattr(QPSolver, "step", step)
+        calls.append(call)
+        return call["q"], _
+
+    monkeypatch.setattr(pipeline, "first_frame", first_frame)
+    return calls
+
+
+def test_the_collision_first_frame_comes_to_rest_in_few_ticks(monkeypatch, hop) -> None:
+    calls = _first_frame_ticks(monkeypatch)
+    result = retarget(hop, "humanoid", sole_passes=0)
+    assert result.metrics["first_frame"]["result"] == "frame ticks"
+    (call,) = calls
+    solver = call["solver"]
+    # The solver's damping alone took 139 ticks on this frame; here it brings the robot near
+    # (a few ticks), little damping the rest of the way.
+    damping = call["damping"]
+    assert len(damping) <= 40, len(damping)
+    near = damping.count(solver.damping)
+    assert 0 < near < len(damping)
+    fast = len(damping) - near
+    assert damping == [solver.damping] * near + [ff.COLLISION_SETTLE_DAMPING] * fast
+    # The solver's own damping is back, and a tick with it from the first frame barely moves:
+    # the lowered damping changed how fast the ticks got there, not where.
+    frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+    assert [t.damping for t in frames] == [solver.damping]
+    q = call["q"]
+    q_next = solver.step(q, call["targets"], 1.0 / hop.fps)
+    assert float(np.abs(q_next - q).max()) < ff.SETTLE_TOL
+
+
+def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeypatch, hop) -> None:
+    # Two ticks of little damping cannot reach the frame from home: the solver's damping
+    # then reaches it from the start again, as it did alone.
+    monkeypatch.setattr(ff, "COLLISION_FAST_TICKS", 2)
+    calls = _first_frame_ticks(monkeypatch)
+    retarget(hop, "humanoid", sole_passes=0)
+    (call,) = calls
+    damping = call["damping"]
+    solver = call["solver"]
+    # Two ticks of the solver's damping (not yet near), two of little damping, then the rest.
+    assert damping[:4] == [solver.damping] * 2 + [ff.COLLISION_SETTLE_DAMPING] * 2
+    assert len(damping) > 4 and set(damping[4:]) == {solver.damping}
+    assert len(damping) - 4 < ff.COLLISION_SETTLE_TICKS  # it came to rest
+    # That solver's next first frame (a sole pass's) takes the solver's damping at once.
+    frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
+    seen: list[float] = []
+    step = QPSolver.step
+
+    def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
+        seen.append(frames[0].damping)
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(QPSolver, "step", counted)
+    ff._collision_settle(solver, call["q"], call["targets"], 1.0 / hop.fps)
+    assert seen and set(seen) == {solver.damping}
