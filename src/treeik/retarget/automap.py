@@ -93,6 +93,14 @@ _SOURCES: dict[str, dict[str, str]] = {
 #: this share of the whole range (a human knee: about 150° one way, 0-10° the other).
 KNEE_SKEW_FRACTION = 0.2
 
+#: [cost]/[m] of a shoulder: the upper arm's root. As a scaling point only, placed by the
+#: chest's pose (a compromise of the pelvis, chest and head targets), it missed its target by
+#: 2-3 cm on a Booster T1 and the upper arms hung 8.4-8.7° off the source's (hop clip; limb
+#: angle T1 8.4 -> 8.1°, Kuavo 7.9 -> 7.1°, H1_2 6.7 -> 6.1°). A hip stays a scaling point,
+#: and the shoulders weigh no more than the chest: a hip target (1) or shoulders at 2 traded
+#: the T1's knee chatter (19 -> 30 frames) for the limbs.
+SHOULDER_COST = 1.0
+
 #: [rad]: a pelvis origin whose line to the chest point leans more than this (5°) fore or aft
 #: is moved under the chest point (G1, H1, T1, Kuavo: at most 2.4°, kept; ToddlerBot: 12.5°).
 PELVIS_TILT = np.radians(5.0)
@@ -317,14 +325,7 @@ def map_text(model: RobotModel, dialect: str = "cmu") -> str:
             (f"{side}_knee", f"{S}Leg", 1.0, 0.0, False, ""),
             (f"{side}_ankle", f"{S}Foot", 2.0, 0.3 if foot_oriented else 0.0, True, ""),
             (f"{side}_toe", f"{S}{src['toe']}", 1.0, 0.0, True, ""),
-            (
-                f"{side}_shoulder",
-                f"{S}Arm",
-                0.0,
-                0.0,
-                False,
-                "scaling only: the chest pose places it",
-            ),
+            (f"{side}_shoulder", f"{S}Arm", SHOULDER_COST, 0.0, False, ""),
             (f"{side}_elbow", f"{S}ForeArm", 1.0, 0.0, False, ""),
             (f"{side}_wrist", f"{S}Hand", 1.0, 0.0, False, ""),
         ]
