@@ -95,11 +95,12 @@ KNEE_SKEW_FRACTION = 0.2
 
 #: [cost]/[m] of a shoulder: the upper arm's root. As a scaling point only, placed by the
 #: chest's pose (a compromise of the pelvis, chest and head targets), it missed its target by
-#: 2-3 cm on a Booster T1 and the upper arms hung 8.4-8.7° off the source's (hop clip; limb
-#: angle T1 8.4 -> 8.1°, Kuavo 7.9 -> 7.1°, H1_2 6.7 -> 6.1°). A hip stays a scaling point,
-#: and the shoulders weigh no more than the chest: a hip target (1) or shoulders at 2 traded
-#: the T1's knee chatter (19 -> 30 frames) for the limbs.
-SHOULDER_COST = 1.0
+#: 2-3 cm on a Booster T1 and the upper arms hung 8.4-8.7° off the source's. Half the chest's
+#: cost: at 1 the limbs gained twice as much (hop clip, limb angle: T1 8.5 -> 8.1°, Kuavo
+#: 7.9 -> 7.1°) but the trunk's pose moved the feet (non-skating ToddlerBot 95.0 -> 92.2 %,
+#: T1 87.5 -> 86.3 %); at 2, or with hip targets as well, the T1's knees chattered more.
+#: A hip stays a scaling point.
+SHOULDER_COST = 0.5
 
 #: [rad]: a pelvis origin whose line to the chest point leans more than this (5°) fore or aft
 #: is moved under the chest point (G1, H1, T1, Kuavo: at most 2.4°, kept; ToddlerBot: 12.5°).
