@@ -101,8 +101,10 @@ def test_bundled_robots_match_their_hand_written_maps(robot: str) -> None:
 
 @pytest.mark.parametrize("robot", ["humanoid", "gymnasium_humanoid"])
 def test_the_automatic_map_retargets_as_well_as_the_hand_written_one(robot: str) -> None:
-    """The CMU walk with each map: the same keypoint RMS within 5 % (measured: 19.8 and
-    31.7 mm with either map)."""
+    """The CMU walk with each map: the same keypoint RMS within 5 % over the points both
+    maps aim at (the automatic map also aims its shoulders, 31-46 mm off their targets,
+    which the hand-written maps leave to the chest; measured: 20.6 and 32.7 mm with the
+    hand-written maps, 19.3 and 30.8 mm with the automatic ones)."""
     from treeik.retarget.motion import load_motion
     from treeik.retarget.pipeline import retarget
 
@@ -110,7 +112,14 @@ def test_the_automatic_map_retargets_as_well_as_the_hand_written_one(robot: str)
     hand = retarget(motion, model).metrics
     auto = retarget(motion, model, automatic_map(model, "cmu")).metrics
     assert auto["map"].startswith("automatic map") and not hand["map"].startswith("automatic")
-    assert auto["keypoint_rms_m"] <= 1.05 * hand["keypoint_rms_m"]
+    h, a = hand["keypoint_rms_each_m"], auto["keypoint_rms_each_m"]
+    both = [k for k in h if k in a]
+    assert len(both) >= 10
+
+    def rms(each: dict[str, float]) -> float:
+        return float(np.sqrt(np.mean([each[k] ** 2 for k in both])))
+
+    assert rms(a) <= 1.05 * rms(h)
     assert auto["limit_violations"] == 0
 
 
