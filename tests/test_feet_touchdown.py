@@ -56,8 +56,9 @@ def test_a_sole_landing_faster_than_it_may_lift_off_is_held_before_touchdown_onl
 #: root, automatic map) keeps, and its non-penetration and non-floating floors. Measured
 #: 2026-12-24 before the touchdown hold and the bridged breaks, then after: 5 has mesh feet
 #: (95.9 %, 96.6 %; floors 99.3 and 99.2 % both times), 6 box and sphere feet and a toe joint
-#: (91.4 %, 92.9 %; 96.8-96.9 % and 99.7-99.9 %).
-LEVELS = {5: (0.962, 0.99, 0.99), 6: (0.924, 0.965, 0.99)}
+#: (91.4 %, 92.9 %; 96.8-96.9 % and 99.7-99.9 %). Then the swing lift counting a foot's depth
+#: once (feet.sole_lift: chatter on real robots down, e.g. H1_2 6 -> 0 frames): 5 at 95.4 %.
+LEVELS = {5: (0.95, 0.99, 0.99), 6: (0.924, 0.965, 0.99)}
 
 
 @pytest.mark.parametrize("seed", sorted(LEVELS))

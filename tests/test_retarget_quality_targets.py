@@ -54,8 +54,9 @@ SHORT: dict[tuple[str, str], float] = {
     ("gymnasium_humanoid-auto", "nonskating_share"): 0.925,
     ("cmu_humanoid", "nonskating_share"): 0.93,
     # generated-1 95.0 %: at the target by 0.03 points, held a point below so other changes'
-    # noise does not fail it.
-    ("generated-1", "nonskating_share"): 0.94,
+    # noise does not fail it; 93.9 % since the swing lift counts a foot's depth once (the
+    # double count overshot and fell back within short swings: chatter on real robots).
+    ("generated-1", "nonskating_share"): 0.93,
     # generated-2: both feet on the floor since align's limb roots (before, its right foot
     # never came within 2 cm of it): 94.6 % of its near-floor foot-frames.
     ("generated-2", "nonskating_share"): 0.935,

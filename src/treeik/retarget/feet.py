@@ -185,9 +185,12 @@ def sole_lift(
             continue  # a foot without judged geoms: nothing to read
         speed = fh.foot_speed[:, f]
         down = contacts[:, kp].any(axis=1)
-        need = np.where(h < -DEPTH_TOL_M, -h, 0.0)
         swing = ~down & (h < SWING_CLEARANCE_M) & (speed > SWING_SPEED)
-        clear = np.where(swing, SWING_CLEARANCE_M - h, 0.0)
+        need = np.where(h < -DEPTH_TOL_M, -h, 0.0)
+        # The clearance from the floor up: ``need`` already lifts a foot that is below it. With
+        # the depth counted in both, a swing foot's target overshot by its depth and dropped back
+        # within short swings, reversing the knee (most of the chatter on real robots).
+        clear = np.where(swing, SWING_CLEARANCE_M - np.maximum(h, 0.0), 0.0)
         # Down and above the floor (a toe joint flexed, a foot not quite level): lowered, from
         # the contact's edges inward, so a held foot does not step down at its touchdown.
         high = np.where(down & (h > FLOAT_TOL_M), h, 0.0)
