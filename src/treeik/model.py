@@ -188,7 +188,9 @@ class RobotModel:
         Returns a float copy. (MuJoCo would silently read a zero quaternion as the identity.)
         """
         try:
-            arr = np.array(q, dtype=float).reshape(-1)
+            arr = np.array(q, dtype=float)
+            if arr.ndim != 1:
+                arr = arr.reshape(-1)
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"{what} must be a list of numbers: {exc}") from None
         if arr.shape[0] != self.nq:
@@ -196,13 +198,15 @@ class RobotModel:
                 f"{what} has {arr.shape[0]} values but model {self.name!r} has nq = {self.nq} "
                 f"(joints: {', '.join(self.joint_names())})"
             )
-        # A finite sum proves every value finite (NaN and ±inf propagate); one reduction is
-        # cheaper than isfinite + all on every control tick.
-        if not math.isfinite(float(arr.sum())) and not np.all(np.isfinite(arr)):
-            bad = [i for i, x in enumerate(arr) if not math.isfinite(x)]
+        # A finite sum proves every value finite (NaN and ±inf propagate; an overflow of
+        # finite values is looked at again). On a control tick's few dozen values a sum of
+        # Python floats is cheaper than any NumPy reduction, and the quaternions read them too.
+        values = arr.tolist()
+        if not math.isfinite(sum(values)) and not np.all(np.isfinite(arr)):
+            bad = [i for i, x in enumerate(values) if not math.isfinite(x)]
             raise ConfigurationError(f"{what} has non-finite values at indices {bad}")
         for name, adr in self._quats:
-            w, x, y, z = arr[adr : adr + 4].tolist()
+            w, x, y, z = values[adr : adr + 4]
             if w * w + x * x + y * y + z * z < 1e-18:
                 raise ConfigurationError(
                     f"{what}: the quaternion of joint {name!r} (indices {adr}..{adr + 3}) has "

@@ -110,6 +110,7 @@ from treeik.solvers.qp_settings import (
 from treeik.solvers.qp_static import PRECISION_FLOOR, Budget, QPStatic
 from treeik.solvers.qp_tick import CLIP_ROUNDING, QPTick
 from treeik.solvers.terms import QP, Term
+from treeik.tomlio import MAX_MAGNITUDE
 
 if TYPE_CHECKING:
     import mink
@@ -326,7 +327,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         #: :data:`CLIP_ROUNDING` (the QP's own bounds should make it 0).
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
-        self._over = np.zeros(model.nq)
+        self._over, self._spare = np.zeros(model.nq), np.zeros(model.nq)  # the final check's
 
     # ------------------------------------------------------------------ public API
     def step(
@@ -345,7 +346,10 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         (clipped) input is returned unchanged, :attr:`last_status` says why,
         :attr:`failed_ticks` counts it and a warning is logged when the status turns bad.
         """
-        dt = self.dt if dt is None else check_positive("dt", dt)
+        if dt is None:
+            dt = self.dt
+        elif type(dt) is not float or not 0.0 < dt <= MAX_MAGNITUDE:  # (a float: checked)
+            dt = check_positive("dt", dt)
         q = self._clip(self.model.check_q(q))
         _, fs = self._prepare(targets, lead=dt)
         return self._tick(q, fs, dt, self.gain)

@@ -72,10 +72,11 @@ class Kinematics:
     def __init__(self, model: RobotModel, q: np.ndarray):
         self.model = model.mj
         self.data = mujoco.MjData(model.mj)
+        self._qpos = self.data.qpos  # one view, kept (each ``data.qpos`` makes a new one)
         self.update(q)
 
     def update(self, q: np.ndarray) -> None:
-        self.data.qpos[:] = q
+        np.copyto(self._qpos, q)
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
 

@@ -44,6 +44,7 @@ NUMERICS: tuple[type[Exception], ...] = (np.linalg.LinAlgError, ArithmeticError,
 #: What building the QP may fail with: the numerics, or a term's own error.
 BUILD_ERRORS: tuple[type[Exception], ...] = (*NUMERICS, TreeikError)
 _NO_ERRSTATE = contextlib.nullcontext()  # numpy's own error state (reusable)
+_MAX = np.maximum.reduce  # ndarray.max without its Python wrapper (NaN propagates the same)
 
 
 def solve_errors() -> tuple[type[Exception], ...]:
@@ -69,6 +70,8 @@ class QPTick:
     resolved_ticks: int = 0
     #: Ticks (or sub-steps) the step guard had to scale down: its last resort.
     scaled_ticks: int = 0
+    #: The last target set that :meth:`_prepare` checked: (ids, checked targets, frame set).
+    _checked_targets: tuple[tuple[int, ...], list[Target], FrameSet] | None = None
 
     def _build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> Any:
         """The QP at ``q``: the assembly's :class:`QP` (fast path), or mink's qpsolvers
@@ -127,19 +130,16 @@ class QPTick:
         try:
             with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
                 # (an overflow shows as a non-finite step)
-                self._qp = self._build(q, fs, dt, post_gain)
+                self._qp = qp = self._build(q, fs, dt, post_gain)
                 stage = "solve"
-                dq = self._solve(self._qp, dt)
-            status = "ok" if math.isfinite(float(dq.sum())) else "non-finite step"
+                dq = self._backend.solve(qp) if self.fast else self._solve(qp, dt)
         except Exception as exc:  # a backend's failure must not corrupt the configuration
             if not isinstance(exc, BUILD_ERRORS if stage == "build" else solve_errors()):
                 raise  # a bug, not a failed tick
-            status = self._failure(stage, exc)
-        if status != "ok":
-            if status == "non-finite step":
-                status = f"backend {self.backend} returned a non-finite step"
-            return self._failed(q, status)
+            return self._failed(q, self._failure(stage, exc))
         if self._guard is not None:
+            if not math.isfinite(float(dq.sum())):  # the guard measures along a finite Δq
+                return self._failed(q, self._non_finite)
             try:
                 q_next, dq = self._guarded(q, dq, fs, dt, post_gain)
             except BUILD_ERRORS as exc:
@@ -147,16 +147,28 @@ class QPTick:
         else:
             q_next = q.copy()
             mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
-        self.last_status = "ok"
-        self.last_dq = dq
-        # Last guard against a backend's feasibility tolerance (~1e-9); counted, since the
-        # QP's bounds alone should keep q ⊕ Δq in range.
-        over = np.maximum(q_next - self._upper, self._lower - q_next, out=self._over)
-        if over.max() > 0.0:
-            if over.max() > CLIP_ROUNDING:
+        # One pass for both checks: the most any coordinate is over its range, NaN when one is
+        # not finite (a NaN or ±inf in Δq makes q ⊕ Δq non-finite: inf - inf, NaN propagate).
+        over, spare = self._over, self._spare
+        np.subtract(q_next, self._upper, out=over)
+        np.subtract(self._lower, q_next, out=spare)
+        worst = float(_MAX(np.maximum(over, spare, out=over)))
+        if not worst <= 0.0:
+            if not math.isfinite(worst):
+                return self._failed(q, self._non_finite)
+            # Last guard against a backend's feasibility tolerance (~1e-9); counted, since the
+            # QP's bounds alone should keep q ⊕ Δq in range.
+            if worst > CLIP_ROUNDING:
                 self.clipped_ticks += 1
             self._clip(q_next)
+        self.last_status = "ok"
+        self.last_dq = dq
         return q_next
+
+    @property
+    def _non_finite(self) -> str:
+        """The status of a tick whose Δq (or q ⊕ Δq) is not finite."""
+        return f"backend {self.backend} returned a non-finite step"
 
     def _failure(self, stage: str, exc: Exception) -> str:
         """The status of a tick that failed in ``stage`` (build or solve) with ``exc``."""
@@ -323,9 +335,21 @@ class QPTick:
     def _prepare(
         self, targets: Sequence[Target] | Mapping[str, Target], lead: float
     ) -> tuple[list[Target], FrameSet]:
-        # With the user's tasks, an empty target set is allowed: they alone drive the tick.
-        checked = check_targets(self.model, targets, com=True, allow_empty=bool(self.user_tasks))
-        fs = self._assembly.frame_set(checked)
+        # The same validated targets as on the last call (the same objects, read-only, so the
+        # same numbers) pass the same checks: a control loop that keeps its targets between
+        # ticks checks them once. The cached list holds them, so their ids stay theirs.
+        key = tuple(map(id, targets)) if type(targets) is list or type(targets) is tuple else ()
+        cached = self._checked_targets
+        if key and cached is not None and key == cached[0]:
+            checked, fs = cached[1], cached[2]
+        else:
+            # With the user's tasks, an empty target set is allowed: they alone drive the tick.
+            checked = check_targets(
+                self.model, targets, com=True, allow_empty=bool(self.user_tasks)
+            )
+            fs = self._assembly.frame_set(checked)
+            kept = key and all(c is t for c, t in zip(checked, targets, strict=True))
+            self._checked_targets = (key, checked, fs) if kept else None
         self._assembly.aim(fs, checked, lead=lead, stock=not self.fast)
         return checked, fs
 
