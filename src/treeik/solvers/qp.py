@@ -328,6 +328,11 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         self.clipped_ticks = 0
         self._quiet = False  # static solves report failures in their result, not the log
         self._over, self._spare = np.zeros(model.nq), np.zeros(model.nq)  # the final check's
+        # Its range: an unlimited coordinate's bound is the largest float, not inf, so that a
+        # non-finite q ⊕ Δq shows without inf - inf (NumPy's "invalid value" warning).
+        big = np.finfo(float).max
+        self._check_lower = np.maximum(self._lower, -big)
+        self._check_upper = np.minimum(self._upper, big)
 
     # ------------------------------------------------------------------ public API
     def step(

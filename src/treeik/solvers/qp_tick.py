@@ -147,11 +147,11 @@ class QPTick:
         else:
             q_next = q.copy()
             mujoco.mj_integratePos(self.model.mj, q_next, dq, 1.0)
-        # One pass for both checks: the most any coordinate is over its range, NaN when one is
-        # not finite (a NaN or ±inf in Δq makes q ⊕ Δq non-finite: inf - inf, NaN propagate).
+        # One pass for both checks: the most any coordinate is over its range, inf or NaN when
+        # one is not finite (a NaN or ±inf in Δq makes q ⊕ Δq non-finite; NaN propagates).
         over, spare = self._over, self._spare
-        np.subtract(q_next, self._upper, out=over)
-        np.subtract(self._lower, q_next, out=spare)
+        np.subtract(q_next, self._check_upper, out=over)
+        np.subtract(self._check_lower, q_next, out=spare)
         worst = float(_MAX(np.maximum(over, spare, out=over)))
         if not worst <= 0.0:
             if not math.isfinite(worst):
