@@ -130,9 +130,14 @@ class QPTick:
         try:
             with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
                 # (an overflow shows as a non-finite step)
-                self._qp = qp = self._build(q, fs, dt, post_gain)
-                stage = "solve"
-                dq = self._backend.solve(qp) if self.fast else self._solve(qp, dt)
+                if self.fast:  # (_build and _solve's fast branches, a call each less)
+                    self._qp = qp = self._assembly.build(q, fs, dt, post_gain)
+                    stage = "solve"
+                    dq = self._backend.solve(qp)
+                else:
+                    self._qp = qp = self._build(q, fs, dt, post_gain)
+                    stage = "solve"
+                    dq = self._solve(qp, dt)
         except Exception as exc:  # a backend's failure must not corrupt the configuration
             if not isinstance(exc, BUILD_ERRORS if stage == "build" else solve_errors()):
                 raise  # a bug, not a failed tick
