@@ -243,9 +243,10 @@ def _stderr_of(argv: list[str], *, terminal: bool) -> str:
 
 def test_run_draws_its_progress_bar_on_a_terminal_only(tmp_path: Path) -> None:
     """One policy for every bar (treeik.progress): drawn on a terminal, nothing in a pipe or a
-    log. 20,000 samples of the 2R circle keep the loop past the bar's 2 s delay (6 s here)."""
+    log. 60,000 samples of the 2R circle keep the loop past the bar's 2 s delay (~4.5 s on a
+    quiet 2-core host; 20,000 had taken 6 s once, 1.5 s since: the bar never showed)."""
     argv = [str(Path(sys.executable).parent / "treeik"), "run", "2r_circle", "--rate", "500"]
-    argv += ["--duration", "40", "--no-plots", "--out"]
+    argv += ["--duration", "120", "--no-plots", "--out"]
     piped = _stderr_of([*argv, str(tmp_path / "piped")], terminal=False)
     assert piped == "", piped  # was: the bar's redraws, \r-separated, into the pipe
     drawn = _stderr_of([*argv, str(tmp_path / "tty")], terminal=True)
