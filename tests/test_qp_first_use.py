@@ -23,13 +23,20 @@ from treeik.solvers import make_target, qp_jit
 from treeik.solvers.qp import QPSolver
 
 seconds = float(sys.argv[1])
+# "started": tick on until the background compile has started (past the Python budget, however
+# fast this host's Python ticks are), and at least 2,000 ticks
+until_started = sys.argv[2:] == ["started"]
 model = load_model("seed_tree")
 solver = QPSolver(model)  # auto mode, as the CLI and the viewer run it
 q = model.home_q()
 start = time.perf_counter()
 worst, ticks, python_ticks, during = 0.0, 0, 0, 0
 starter_returned_first = None  # the tick that started the compile returned before its end
-while time.perf_counter() - start < seconds and qp_jit.KERNEL.compiled is None or ticks < 2000:
+while (
+    time.perf_counter() - start < seconds and qp_jit.KERNEL.compiled is None
+    or ticks < 2000
+    or until_started and qp_jit.KERNEL.job is None and ticks < 1_000_000
+):
     job = qp_jit.KERNEL.job
     t0 = time.perf_counter()
     q = solver.step(q, [make_target("E1", [0.3, 0.2, 0.9 + 0.001 * (ticks % 100)])])
@@ -48,11 +55,11 @@ print(json.dumps({"worst_s": worst, "ticks": ticks, "python_ticks": python_ticks
 """
 
 
-def _run(cache, seconds: float) -> tuple[dict, list[str]]:
+def _run(cache, seconds: float, *flags: str) -> tuple[dict, list[str]]:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     env.pop("TREEIK_NO_JIT", None)
     out = subprocess.run(
-        [sys.executable, "-c", TICKS, str(seconds)],
+        [sys.executable, "-c", TICKS, str(seconds), *flags],
         capture_output=True,
         text=True,
         timeout=600,
@@ -85,7 +92,9 @@ def test_first_qp_use_compiles_in_the_background_and_says_so_once(tmp_path):
 def test_a_process_that_ends_first_waits_for_the_compile_and_caches_it(tmp_path):
     cache = tmp_path / "numba-cache"
     cache.mkdir()
-    first, err = _run(cache, 0.0)  # 2,000 ticks: past the Python budget, then it ends
+    # Ticks until the compile has started (past the Python budget: 2,000 seed-tree ticks were,
+    # until the Python tick got faster and a quiet host ran them inside it), then it ends.
+    first, err = _run(cache, 0.0, "started")
     assert err == [MESSAGE] and first["background"] and not first["compiled"], first
     second, err = _run(cache, 2.0)
     assert err == [] and second["compiled"] and not second["background"], second
