@@ -1,6 +1,6 @@
 """The POE loop's active set at joint limits: one rule (``block_pushed``) that both the
-least-squares step and LM's step call, checked against the rule as it was written in each of
-them, and both steps against dense NumPy solves with the same active set."""
+least-squares step and LM's step call, checked against the rule written as array masks, and
+both steps against dense NumPy solves with the same active set."""
 
 from __future__ import annotations
 
@@ -11,16 +11,13 @@ from treeik.solvers import _newton_kernels_lm as lm
 from treeik.solvers import _newton_kernels_lstsq as ls
 
 
-def _old_push_round(theta, d, lower, upper, blocked) -> bool:
-    """The push loop as it stood in both ``active_step`` and ``lm_active_step`` (before it
-    became one helper), verbatim."""
-    new = False
-    for i in range(theta.shape[0]):
-        push = (theta[i] <= lower[i] and d[i] < 0.0) or (theta[i] >= upper[i] and d[i] > 0)
-        if push and not blocked[i]:
-            blocked[i] = True
-            new = True
-    return new
+def _rule(theta, d, lower, upper, blocked) -> bool:
+    """The active set's rule as array masks (not the kernel's loop): block every joint that
+    sits on a limit the step pushes further past; True if any was not blocked yet."""
+    push = ((theta <= lower) & (d < 0)) | ((theta >= upper) & (d > 0))
+    fresh = push & ~blocked
+    blocked |= push
+    return bool(fresh.any())
 
 
 def _case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
@@ -39,15 +36,13 @@ def _case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
     return theta, d, lower, upper, blocked
 
 
-def test_block_pushed_is_the_old_rule_on_random_inputs() -> None:
+def test_block_pushed_is_the_rule_on_random_inputs() -> None:
     rng = np.random.default_rng(7)
     changed = 0
     for k in range(2000):
         theta, d, lower, upper, blocked = _case(rng, int(rng.integers(1, 40)))
         old, new = blocked.copy(), blocked.copy()
-        assert ls.block_pushed(theta, d, lower, upper, new) == _old_push_round(
-            theta, d, lower, upper, old
-        ), k
+        assert ls.block_pushed(theta, d, lower, upper, new) == _rule(theta, d, lower, upper, old), k
         np.testing.assert_array_equal(new, old)
         changed += int((new != blocked).any())
     assert changed > 1000  # the cases exercise the rule: most block a new joint
