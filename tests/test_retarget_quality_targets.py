@@ -23,7 +23,13 @@ from treeik.errors import MapError
 from treeik.model import RobotModel, load_model
 from treeik.retarget.automap import automatic_map, map_text
 from treeik.retarget.contacts import planted_heights
-from treeik.retarget.feet import SLIDE_MAX_M, SWING_CLEARANCE_M, sole_lift, sole_slide
+from treeik.retarget.feet import (
+    LOWER_SHARE,
+    SLIDE_MAX_M,
+    SWING_CLEARANCE_M,
+    sole_lift,
+    sole_slide,
+)
 from treeik.retarget.mapping import parse_map, robot_with_points
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
@@ -192,7 +198,7 @@ def test_planted_heights_read_the_feet_collision_geoms_and_their_descendants(
 def test_sole_lift_lifts_a_sole_in_the_floor_and_a_skimming_swing_foot(tmp_path: Path) -> None:
     """sole_lift reads the solved clip's geometry: a foot 15 mm in the floor is lifted by the
     depth, a foot 5 mm above the floor sliding at 1 m/s outside a contact is lifted to the
-    swing clearance, and one in contact 8 mm above the floor is lowered by its height."""
+    swing clearance, and one in contact 8 mm above the floor is lowered by LOWER_SHARE of it."""
     model = _foot_model(tmp_path, visual_below=0.0)
     T, fps = 60, 120.0
     q = np.tile(model.qpos0, (T, 1))
@@ -209,7 +215,7 @@ def test_sole_lift_lifts_a_sole_in_the_floor_and_a_skimming_swing_foot(tmp_path:
     q[:, 2] = 0.1 + 0.008 + 0.002  # standing, 8 mm above the floor, the source's foot down
     contacts[:] = True
     lift = sole_lift(model, q, fps, frames, is_contact, contacts)
-    assert lift[T // 2, 0] == pytest.approx(-0.008, abs=1e-9)
+    assert lift[T // 2, 0] == pytest.approx(-LOWER_SHARE * 0.008, abs=1e-9)
 
 
 def test_a_y_up_humanoid_without_a_free_joint_stands_up_and_moves() -> None:

@@ -11,7 +11,8 @@ clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
 * **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
   edge instead of digging in;
 * **above the floor while down** (a foot the source has down, lowest point above
-  :data:`FLOAT_TOL_M`: a toe joint flexed, a foot not quite level): lowered by the height;
+  :data:`FLOAT_TOL_M`: a toe joint flexed, a foot not quite level): lowered by
+  :data:`LOWER_SHARE` of the height (a pitched foot the drop levels falls further);
 * **moving near the floor** outside its contacts (lowest point below
   :data:`SWING_CLEARANCE_M` and faster than :data:`SWING_SPEED`): lifted to that clearance, a
   swing foot clears the floor instead of skating over it.
@@ -75,6 +76,14 @@ DEPTH_TOL_M = 0.002
 #: [m]: height of a foot's lowest point above the floor at which a foot down is lowered (the
 #: figures allow 1 cm).
 FLOAT_TOL_M = 0.004
+#: Share of that height a foot down is lowered by. Lowered by all of it, feet dug in: where the
+#: drop unpins a pitched foot its lowest point falls by up to 1.5 times the drop (a Booster T1's
+#: heel, 10 cm behind its ankle, its ankle at its pitch stop: 34 mm lower targets took it 51 mm
+#: down, 17 mm into the floor); where it falls 1:1, a quarter of the height is left (under 1 cm
+#: up to 4 cm). Hop clip, 10 robots: non-penetration T1 97.7 -> 99.7 %, ToddlerBot 99.0 ->
+#: 99.7 %, Kuavo S45 99.1 and H1 99.5 -> 100 %; non-floating Kuavo 97.9 -> 97.1 %, the others
+#: within 0.4 points (the generated humanoids of the tests 0.1-0.6 points lower).
+LOWER_SHARE = 0.75
 #: A contact's slide shift fades out over this many times :data:`LIFT_SMOOTH_S` after it
 #: (one: chatter 1.0 % on dm_control's CMU humanoid, two: 0.27 %).
 SLIDE_FADE = 2
@@ -191,9 +200,10 @@ def sole_lift(
         # the depth counted in both, a swing foot's target overshot by its depth and dropped back
         # within short swings, reversing the knee (most of the chatter on real robots).
         clear = np.where(swing, SWING_CLEARANCE_M - np.maximum(h, 0.0), 0.0)
-        # Down and above the floor (a toe joint flexed, a foot not quite level): lowered, from
-        # the contact's edges inward, so a held foot does not step down at its touchdown.
-        high = np.where(down & (h > FLOAT_TOL_M), h, 0.0)
+        # Down and above the floor (a toe joint flexed, a foot not quite level): lowered by
+        # LOWER_SHARE of the height, from the contact's edges inward, so a held foot does not
+        # step down at its touchdown.
+        high = np.where(down & (h > FLOAT_TOL_M), LOWER_SHARE * h, 0.0)
         lower = _spread(high, n) * _fade_from(~down, n)
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]

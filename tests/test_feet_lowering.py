@@ -1,0 +1,54 @@
+"""A foot the source has down but that stands above the floor is lowered by LOWER_SHARE of its
+height, not all of it: where the drop unpins a pitched foot, its lowest point falls further
+than its targets (a Booster T1's heel, 10 cm behind its ankle, fell 51 mm for a 34 mm drop,
+17 mm into the floor), and a full drop dug it in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treeik.model import load_model
+from treeik.retarget.feet import FLOAT_TOL_M, LOWER_SHARE, sole_lift
+from treeik.retarget.quality import FloorHeights
+
+FPS = 120.0
+T = 80
+
+
+def _lift(h: np.ndarray) -> np.ndarray:
+    """The lift of one foot keypoint at lowest-point heights ``h`` (T,), standing (speed 0)
+    and down in the source from frame 10 to 69."""
+    robot = load_model("humanoid")
+    lowest = np.zeros((T, 1, 3))
+    lowest[:, 0, 2] = h
+    fh = FloorHeights(
+        lowest=h.copy(),
+        feet=["foot"],
+        foot_keypoints=[[0]],
+        foot_lowest=lowest,
+        foot_speed=np.zeros((T, 1)),
+        geoms=np.zeros(0, dtype=int),
+        geom_set="collision",
+    )
+    contacts = np.zeros((T, 1), dtype=bool)
+    contacts[10:70] = True
+    return sole_lift(
+        robot, np.zeros((T, robot.nq)), FPS, ["left_foot"], np.array([True]), contacts, fh
+    )[:, 0]
+
+
+@pytest.mark.parametrize("height", [0.008, 0.02, 0.034])
+def test_a_foot_standing_above_the_floor_is_lowered_by_a_share_of_its_height(
+    height: float,
+) -> None:
+    assert 0.5 <= LOWER_SHARE < 1.0
+    lift = _lift(np.full(T, height))
+    assert lift[40] == pytest.approx(-LOWER_SHARE * height, abs=1e-12)
+    # a foot falling 4/3 of its drop (a pitched foot levelling) ends on the floor, not in it
+    assert height + lift.min() * 4 / 3 >= -1e-12
+    assert lift[:10].max() <= 0.0 and abs(lift[0]) < 1e-12  # faded out before the contact
+
+
+def test_a_foot_within_the_tolerance_is_not_lowered() -> None:
+    assert np.abs(_lift(np.full(T, FLOAT_TOL_M - 1e-4))).max() == 0.0
