@@ -36,10 +36,13 @@ collision limit on, the limit would push a planted foot along the floor instead.
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
 foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
+In a swing too short to rise and fall by the clearance (:data:`SWING_ACCEL`), the swing's lift
+is scaled down: the passes see the whole swing ahead.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import mujoco
@@ -71,6 +74,14 @@ SWING_CLEARANCE_M = SKATING_HEIGHT_M + 0.005
 #: [m]/[s]: horizontal speed of the lowest point above which a foot near the floor is lifted
 #: (half the skating threshold, :data:`~treeik.retarget.quality.SKATING_SPEED`).
 SWING_SPEED = 0.5 * SKATING_SPEED
+#: [m]/[s]²: a swing's clearance lift rises and falls within the swing (from the last frame
+#: down to the next, D seconds); it is scaled down to at most SWING_ACCEL·D²/(2π²), the height
+#: of a raised cosine of that peak acceleration (7 mm in a 6-frame swing at 120 Hz, the whole
+#: 25 mm from a 13-frame one). A 5-frame skim of GMR's G1 lifted 18 mm and dropped again
+#: reversed its knee at 6 rad/s. Hop clip, 10 robots: chatter 39 -> 36 frames (that G1 3 -> 0,
+#: HighTorque Hi 7 -> 4, Booster T1 12 -> 15), non-skating 0.24 points lower on average, on
+#: each but ToddlerBot 0.1-0.4 (before LOWER_SHARE, at 20: 0.5 points; at 80 no change).
+SWING_ACCEL = 40.0
 #: [m]: depth of the lowest point below the floor that is lifted (the figures allow 1 cm).
 DEPTH_TOL_M = 0.002
 #: [m]: height of a foot's lowest point above the floor at which a foot down is lowered (the
@@ -205,8 +216,25 @@ def sole_lift(
         # step down at its touchdown.
         high = np.where(down & (h > FLOAT_TOL_M), LOWER_SHARE * h, 0.0)
         lower = _spread(high, n) * _fade_from(~down, n)
-        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
+        swing_lift = _swing_capped(_spread(clear, n) * _fade_from(down, n), down, fps)
+        lift = _spread(need, n) + swing_lift - lower
         out[:, kp] = lift[:, None]
+    return out
+
+
+def _swing_capped(lift: np.ndarray, down: np.ndarray, fps: float) -> np.ndarray:
+    """``lift`` ``(T,)`` with its part in each swing between two contacts (a run of frames not
+    ``down`` with a frame down either side) scaled down to at most :data:`SWING_ACCEL` D²/(2π²)
+    [m], D the swing's time from the last frame down to the next [s]."""
+    out, T = lift.copy(), lift.shape[0]
+    d = np.diff(np.concatenate([[1], down.astype(np.int8), [1]]))
+    for a, b in zip(np.flatnonzero(d == -1), np.flatnonzero(d == 1), strict=True):
+        if a == 0 or b == T:
+            continue  # open at an end of the clip: no contact bounds it there
+        D = (b - a + 1) / fps
+        top, cap = float(out[a:b].max()), SWING_ACCEL * D * D / (2.0 * math.pi**2)
+        if top > cap:
+            out[a:b] *= cap / top
     return out
 
 
