@@ -37,8 +37,8 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   chest point is the middle of the shoulder line. A hand without a wrist joint follows the
   forearm's farthest geom: a round hand's centre, a forearm shell's far end.
 * **Head**: the highest geom outside legs and arms; its point is the neck joints' common point,
-  or without neck joints the bottom of that geom (a third of the way from the shoulders to its
-  top when it is the trunk's own shell).
+  or without neck joints the bottom of that geom above the shoulder line's centre (a third of
+  the way from the shoulders to its top when it is the trunk's own shell).
 
 A model without two legs, two arms above them (a quadruped's "arms" reach the floor), a knee or
 an elbow is refused with :class:`NotHumanoidError` naming what is missing.
@@ -271,8 +271,17 @@ def _head(rest: RestPose, bodies: list[int], chest: int, shoulders: np.ndarray) 
     c = rest.corners[g]
     top, bottom = c[:, 2].max(), c[:, 2].min()
     if bottom > shoulders[2]:
-        p = np.array([c[:, 0].mean(), c[:, 1].mean(), bottom])
-        return Landmark(b, p, "the head (highest geom), no neck joint: the bottom of that geom")
+        # Above the shoulder line's centre, not the geom's: the chest's rest frame takes its
+        # pitch from the chest -> head line alone (the shoulder bones are lateral), and a
+        # ToddlerBot's head centre 8 mm ahead of its shoulders, 31 mm above them, pitched it
+        # 12.7 degrees: the chest and head targets leaned its rigid trunk back 9 degrees.
+        p = np.array([shoulders[0], shoulders[1], bottom])
+        return Landmark(
+            b,
+            p,
+            "the head (highest geom), no neck joint: the bottom of that geom, above the "
+            "shoulder line's centre",
+        )
     # A trunk shell that includes the head: the skull base a third of the way up from the
     # shoulder line to its top (a human's proportion).
     p = np.array([shoulders[0], shoulders[1], shoulders[2] + (top - shoulders[2]) / 3])
