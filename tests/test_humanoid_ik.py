@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from com_margins import support_margins  # scripts/com_margins.py prints the same margins
+from mink_oracle import mink_dq
 from treeik.cli import main
 from treeik.errors import ModelError, ScenarioError, SolverError, TargetError
 from treeik.model import RobotModel, com_body, com_position, load_model, rotation_to_wxyz
@@ -205,8 +206,6 @@ def test_com_needs_the_root_body_first_in_worldbody(humanoid) -> None:
 
 
 def test_fast_path_equals_mink_with_com_and_zero_position_cost(humanoid) -> None:
-    import mink
-
     fast, stock = QPSolver(humanoid), QPSolver(humanoid, fast=False)
     rng = np.random.default_rng(5)
     lo, hi = humanoid.lower_upper()
@@ -219,37 +218,9 @@ def test_fast_path_equals_mink_with_com_and_zero_position_cost(humanoid) -> None
         targets = _standing_targets(humanoid, humanoid.home_q())
         targets.append(make_target("com", [0.05, 0.02, 0.85], position_cost=3.0))
         targets.append(make_target("left_hand", [0.4, 0.2, 1.1]))
-        # Independent reference: mink's own tasks.
-        cfg = mink.Configuration(humanoid.mj, q)
-        tasks: list = []
-        for t in targets:
-            if t.frame == "com":
-                task = mink.ComTask(cost=t.position_cost)
-                task.set_target(t.position)
-            else:
-                fr = humanoid.frame(t.frame)
-                task = mink.FrameTask(fr.name, fr.kind, t.position_cost, t.orientation_cost)
-                T = t.T_world_target.copy()
-                if t.position_only:
-                    T[:3, :3] = humanoid.fk(q, [t.frame])[t.frame][:3, :3]
-                    task.set_orientation_cost(0.0)
-                task.set_target(mink.SE3.from_matrix(T))
-            tasks.append(task)
-        posture = mink.PostureTask(humanoid.mj, cost=1e-3)
-        posture.set_target(humanoid.home_q())
-        tasks.append(posture)
-        limits = [
-            mink.ConfigurationLimit(humanoid.mj, min_distance_from_limits=1e-6),
-            mink.VelocityLimit(
-                humanoid.mj, {j.name: math.pi for j in humanoid.joints if j.type != "free"}
-            ),
-            mink.FreeJointVelocityLimit(humanoid.mj, 1.0, math.pi),
-        ]
+        # Independent reference: mink's own tasks (tests/mink_oracle.py).
         for dt in (0.01, 1.0):
-            ref = mink.solve_ik(
-                cfg, tasks, dt, "daqp", damping=1e-12, limits=limits, primal_tol=1e-12
-            )
-            ref *= dt  # daqp at 1e-12: the exact minimiser (its default 1e-6 is not)
+            ref = mink_dq(humanoid, q, targets, dt)
             for s in (fast, stock):
                 worst = max(worst, float(np.abs(s.delta_q(q, targets, dt) - ref).max()))
     assert worst <= 1e-9, worst

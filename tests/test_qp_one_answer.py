@@ -15,13 +15,12 @@ humanoids, 30 ticks per start):
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
-import mink
 import numpy as np
 import pytest
 
+from mink_oracle import mink_dq
 from treeik import load_model
 from treeik.bench.problems import step_problem
 from treeik.model import RobotModel
@@ -55,36 +54,6 @@ def problem(model: RobotModel, frames, seed: int, position_only: bool):
     return q, targets
 
 
-def exact_dq(model: RobotModel, q, targets, dt: float, solver: QPSolver) -> np.ndarray:
-    """mink.solve_ik's Δq with tasks and limits built here, daqp at primal tolerance 1e-12."""
-    mj = model.mj
-    cfg = mink.Configuration(mj, q)
-    tasks: list = []
-    for t in targets:
-        fr = model.frame(t.frame)
-        task = mink.FrameTask(
-            fr.name, fr.kind, position_cost=1.0, orientation_cost=0.0 if t.position_only else 1.0
-        )
-        T = np.array(t.T_world_target)
-        if t.position_only:  # aimed at the frame's current orientation
-            T[:3, :3] = model.fk(q, [t.frame])[t.frame][:3, :3]
-        task.set_target(mink.SE3.from_matrix(T))
-        tasks.append(task)
-    posture = mink.PostureTask(mj, cost=solver.posture_cost)
-    posture.set_target(model.home_q())
-    tasks.append(posture)
-    vel = {j.name: math.pi for j in model.joints if j.type != "free"}
-    limits: list = [
-        mink.ConfigurationLimit(mj, min_distance_from_limits=1e-6),
-        mink.VelocityLimit(mj, vel),
-        mink.FreeJointVelocityLimit(mj, 1.0, math.pi),
-    ]
-    v = mink.solve_ik(
-        cfg, tasks, dt, "daqp", damping=solver.damping, limits=limits, primal_tol=1e-12
-    )
-    return v * dt
-
-
 def resolution(solver: QPSolver, q, targets, dt: float, dq: np.ndarray) -> float:
     """How closely floating point determines the minimiser: 1e-9, or 10 ε κ(H) ‖Δq‖∞ where
     that is more (a static tick of Δq ~ π rad with the posture's eigenvalue 1e-6 next to the
@@ -107,7 +76,8 @@ def test_every_path_gives_the_exact_minimiser_each_tick(robot, position_only):
             "stock": QPSolver(model, fast=False),
         }
         for _ in range(20):
-            ref = exact_dq(model, q, targets, dt, solvers["jit"])
+            jit = solvers["jit"]
+            ref = mink_dq(model, q, targets, dt, posture_cost=jit.posture_cost, damping=jit.damping)
             tol = resolution(solvers["python"], q, targets, dt, ref)
             for name, s in solvers.items():
                 err = float(np.abs(s.delta_q(q, targets, dt) - ref).max())

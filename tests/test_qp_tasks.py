@@ -1,14 +1,14 @@
 """The open QP core: every mink task and limit class enters the QP, checked against stock mink.
 
-The oracle is built here by hand from the targets' numbers (``mink.FrameTask``, ``ComTask``,
-``PostureTask``, the limits and ``mink.solve_ik``), not with the solver's code.
+The oracle (tests/mink_oracle.py) is built by hand from the targets' numbers
+(``mink.FrameTask``, ``ComTask``, ``PostureTask``, the limits and ``mink.solve_ik``), not with
+the solver's code.
 """
 
 from __future__ import annotations
 
 import itertools
 import logging
-import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -17,9 +17,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from mink_oracle import mink_dq
 from treeik import load_model
 from treeik.errors import SolverError
-from treeik.model import RobotModel, equalities, equality_residual, is_com
+from treeik.model import RobotModel, equalities, equality_residual
 from treeik.solvers import Target, make_solver, make_target
 from treeik.solvers.qp import QPSolver
 
@@ -30,64 +31,6 @@ DT = 0.01
 @pytest.fixture(scope="module")
 def humanoid() -> RobotModel:
     return load_model("humanoid")
-
-
-def oracle_dq(
-    model: RobotModel,
-    q: np.ndarray,
-    targets: list[Target],
-    dt: float,
-    tasks: list | None = None,
-    limits: list | None = None,
-    constraints: list | None = None,
-    equality: bool = True,
-) -> np.ndarray:
-    """Stock mink.solve_ik on the QP that QPSolver's defaults describe, built from numbers."""
-    mj = model.mj
-    cfg = mink.Configuration(mj, q)
-    mt: list = []
-    for t in targets:
-        if is_com(t.frame):
-            task = mink.ComTask(cost=t.position_cost)
-            task.set_target(np.array(t.T_world_target[:3, 3]))
-            mt.append(task)
-            continue
-        fr = model.frame(t.frame)
-        T = np.array(t.T_world_target)
-        ori = 0.0 if t.position_only else t.orientation_cost
-        if t.position_only:  # aim at the frame's own orientation: a pure translation error
-            T[:3, :3] = cfg.get_transform_frame_to_world(fr.name, fr.kind).rotation().as_matrix()
-        task = mink.FrameTask(fr.name, fr.kind, position_cost=t.position_cost, orientation_cost=ori)
-        task.set_target(mink.SE3.from_matrix(T))
-        mt.append(task)
-    posture = mink.PostureTask(mj, cost=1e-3)
-    posture.set_target(model.home_q())
-    lims: list = [mink.ConfigurationLimit(mj, gain=0.95, min_distance_from_limits=1e-6)]
-    vel = {}
-    for j in model.joints:
-        if j.type in ("hinge", "slide"):
-            vel[j.id] = [math.pi if j.type == "hinge" else 1.0]
-        elif j.type == "ball":
-            vel[j.id] = [math.pi] * 3
-    if vel:
-        lims.append(mink.VelocityLimit(mj, vel))
-    if any(j.type == "free" for j in model.joints):
-        lims.append(mink.FreeJointVelocityLimit(mj, 1.0, math.pi))
-    cons = list(constraints or [])
-    active = [e.id for e in equalities(model) if e.active]
-    if equality and active:
-        cons.append(mink.EqualityConstraintTask(mj, cost=1.0, equalities=active))
-    v = mink.solve_ik(
-        cfg,
-        [*mt, posture, *(tasks or [])],
-        dt,
-        "daqp",
-        damping=1e-12,
-        limits=lims + list(limits or []),
-        constraints=cons or None,
-        primal_tol=1e-12,  # the exact minimiser (daqp's default 1e-6 leaves bounds violated)
-    )
-    return v * dt
 
 
 def in_limits_q(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
@@ -136,7 +79,7 @@ def test_every_task_kind_alone_and_combined(humanoid, combo, fast) -> None:
     targets = [_kind_target(humanoid, k, FRAMES[k], q0) for k in combo]
     solver = QPSolver(humanoid, fast=fast)
     np.testing.assert_allclose(
-        solver.delta_q(q0, targets, DT), oracle_dq(humanoid, q0, targets, DT), atol=1e-9
+        solver.delta_q(q0, targets, DT), mink_dq(humanoid, q0, targets, DT), atol=1e-9
     )
     res = solver.solve(targets, q0)
     assert res.converged, res.message
@@ -292,7 +235,15 @@ def test_mink_classes_match_stock(request, name, model_name, frames, build) -> N
             for f in frames
         ]
         tasks, limits, constraints = build(model)
-        ref = oracle_dq(model, q, targets, DT, tasks, limits, constraints)
+        ref = mink_dq(
+            model,
+            q,
+            targets,
+            DT,
+            tasks=tasks or (),
+            limits=limits or (),
+            constraints=constraints or (),
+        )
         for fast in (True, False):
             solver = make_solver(
                 "qp", model, fast=fast, tasks=tasks, limits=limits, constraints=constraints

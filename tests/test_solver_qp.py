@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mink_oracle import mink_dq
 from treeik.errors import ConfigurationError, SolverError
 from treeik.model import RobotModel, load_model
 from treeik.poe.core import log3
@@ -322,34 +323,6 @@ def test_every_backend_step_agrees_with_daqp(tree, backend):
 
 
 # ---------------------------------------------------------------------- fast path vs mink
-def mink_reference_dq(model: RobotModel, q, targets, dt, solver: QPSolver) -> np.ndarray:
-    """Δq from mink.solve_ik with tasks and limits built here, independently of QPSolver."""
-    mj = model.mj
-    cfg = mink.Configuration(mj, q)
-    tasks: list = []
-    for t in targets:
-        fr = model.frame(t.frame)
-        task = mink.FrameTask(
-            fr.name, fr.kind, position_cost=t.position_cost, orientation_cost=t.orientation_cost
-        )
-        task.set_target(mink.SE3.from_matrix(t.T_world_target))
-        tasks.append(task)
-    posture = mink.PostureTask(mj, cost=solver.posture_cost)
-    posture.set_target(model.home_q())
-    tasks.append(posture)
-    limits: list = [mink.ConfigurationLimit(mj, min_distance_from_limits=1e-6)]
-    vel = {
-        j.name: (1.0 if j.type == "slide" else math.pi) for j in model.joints if j.type != "free"
-    }
-    limits.append(mink.VelocityLimit(mj, vel))
-    if any(j.type == "free" for j in model.joints):
-        limits.append(mink.FreeJointVelocityLimit(mj, 1.0, math.pi))
-    # daqp at primal tolerance 1e-12: the exact minimiser (its default, 1e-6, leaves bounds
-    # violated by up to 1e-6; tests/test_qp_one_answer.py)
-    v = mink.solve_ik(cfg, tasks, dt, "daqp", damping=1e-12, limits=limits, primal_tol=1e-12)
-    return v * dt
-
-
 @pytest.mark.parametrize("model_name", ["tree", "floating"])
 def test_fast_step_equals_mink_solve_ik(model_name, request):
     model = request.getfixturevalue(model_name)
@@ -369,7 +342,7 @@ def test_fast_step_equals_mink_solve_ik(model_name, request):
             targets[0] = Target(targets[0].frame, targets[0].T_world_target.copy())
             targets[0].T_world_target[:3, 3] += 20.0
         for dt in (0.01, 1.0):
-            ref = mink_reference_dq(model, q, targets, dt, fast)
+            ref = mink_dq(model, q, targets, dt, posture_cost=fast.posture_cost)
             worst = max(worst, float(np.abs(fast.delta_q(q, targets, dt) - ref).max()))
             worst = max(worst, float(np.abs(stock.delta_q(q, targets, dt) - ref).max()))
     assert worst <= 1e-9, worst
@@ -474,10 +447,8 @@ def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
             for i, p in enumerate(poses)
         ]
         for _ in range(4):
-            cfg = mink.Configuration(tree.mj, q)
-            tasks: list = []
+            aimed = []
             for t in targets:
-                fr = tree.frame(t.frame)
                 # The aim dt ahead, written out here (not Target.extrapolated, the code under
                 # test): p + v dt, and the world-frame rotation exp([ω dt]) applied on the left.
                 T = np.array(t.T_world_target)
@@ -486,28 +457,18 @@ def test_fast_step_equals_mink_while_targets_change_between_ticks(tree):
                 if t.angular_velocity is not None:
                     turn = Rotation.from_rotvec(dt * np.asarray(t.angular_velocity)).as_matrix()
                     T[:3, :3] = turn @ T[:3, :3]
-                task = mink.FrameTask(
-                    fr.name,
-                    fr.kind,
-                    position_cost=t.position_cost,
-                    orientation_cost=0.0 if t.position_only else t.orientation_cost,
-                    gain=gain,
-                    lm_damping=lm,
+                aimed.append(
+                    Target(
+                        t.frame,
+                        T,
+                        position_only=t.position_only,
+                        position_cost=t.position_cost,
+                        orientation_cost=t.orientation_cost,
+                    )
                 )
-                if t.position_only:
-                    T[:3, :3] = tree.fk(q, [t.frame])[t.frame][:3, :3]
-                task.set_target(mink.SE3.from_matrix(T))
-                tasks.append(task)
-            posture = mink.PostureTask(tree.mj, cost=fast.posture_cost, gain=gain)
-            posture.set_target(tree.home_q())
-            tasks.append(posture)
-            vel = {j.name: (1.0 if j.type == "slide" else math.pi) for j in tree.joints}
-            limits = [
-                mink.ConfigurationLimit(tree.mj, min_distance_from_limits=1e-6),
-                mink.VelocityLimit(tree.mj, vel),
-            ]
-            v = mink.solve_ik(cfg, tasks, dt, "daqp", 1e-12, limits=limits, primal_tol=1e-12)
-            ref = v * dt
+            ref = mink_dq(
+                tree, q, aimed, dt, posture_cost=fast.posture_cost, gain=gain, lm_damping=lm
+            )
             dq = fast.delta_q(q, targets, dt)
             worst = max(worst, float(np.abs(dq - ref).max()))
             q = fast.step(q, targets, dt)
