@@ -4,8 +4,6 @@ that state machine written out here as the reference."""
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from treeik.retarget.contacts import ContactSettings, detect
@@ -13,7 +11,8 @@ from treeik.retarget.contacts import ContactSettings, detect
 
 def _frame_by_frame(positions: np.ndarray, heights: np.ndarray, fps: float,
                     s: ContactSettings) -> np.ndarray:  # fmt: skip
-    """The module docstring's rules, one frame at a time (the code before it was vectorised)."""
+    """The module docstring's rules, one frame at a time (the code before it was vectorised);
+    the bridging and minimum length by :func:`_bridged_then_kept`'s formulation."""
     T, C, _ = positions.shape
     speed = (
         np.linalg.norm(np.gradient(positions, 1.0 / fps, axis=0), axis=-1)
@@ -34,25 +33,27 @@ def _frame_by_frame(positions: np.ndarray, heights: np.ndarray, fps: float,
             elif above < s.height_on and speed[t, c] < s.speed_on:
                 state, down = True, xy
             on[t, c] = state
-        runs = _runs(on[:, c])
-        for (_, end), (start, _) in itertools.pairwise(runs):
-            if start - end <= s.bridge_frames:
-                on[end:start, c] = True
-        for a, b in _runs(on[:, c]):
-            if b - a < s.min_frames:
-                on[a:b, c] = False
+        on[:, c] = _bridged_then_kept(on[:, c], s.bridge_frames, s.min_frames)
     return on
 
 
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    out, start = [], None
-    for t, f in enumerate([*flags.tolist(), False]):
-        if f and start is None:
-            start = t
-        elif not f and start is not None:
-            out.append((start, t))
-            start = None
-    return out
+def _bridged_then_kept(on: np.ndarray, bridge: int, min_frames: int) -> np.ndarray:
+    """Bridging and the minimum length, per frame from the nearest flags either side (not run
+    by run as contacts.py does): a frame out of contact is bridged when contacts lie on both
+    sides and the frames between them number at most ``bridge``; a frame in contact is kept
+    when the frames between the nearest ones out of contact number at least ``min_frames``."""
+    T = on.shape[0]
+    idx = np.arange(T)
+
+    def nearest(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        before = np.maximum.accumulate(np.where(flags, idx, -1))  # at or before each frame
+        after = np.minimum.accumulate(np.where(flags, idx, T)[::-1])[::-1]  # at or after
+        return before, after
+
+    before, after = nearest(on)
+    bridged = on | ((before >= 0) & (after < T) & (after - before - 1 <= bridge))
+    before, after = nearest(~bridged)
+    return bridged & (after - before - 1 >= min_frames)
 
 
 def test_hand_made_feet_have_their_known_contacts() -> None:
