@@ -29,8 +29,9 @@ lifting one leaves. A break of at most :data:`BRIDGE_S` between two contacts of 
 heel's, then its toe's), the sole within the band throughout, is one hold: begun again from
 0, the targets jumped back by what the sole had slid (the bundled humanoid's sole at 0.7 m/s
 in such a one-frame break). Two feet whose geoms come closer than :data:`FEET_GAP_M` are
-moved apart (:func:`feet_apart`), each held at its shift through its contacts: with the
-collision limit on, the limit would push a planted foot along the floor instead.
+moved apart (:func:`feet_apart`), by what their geoms lack of it plus how much closer
+together their targets are than the feet, each held at its shift through its contacts: with
+the collision limit on, the limit would push a planted foot along the floor instead.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -44,7 +45,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel
+from treeik.model import RobotModel, frame_pose
 from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
 from treeik.trajectories import smoothstep
 
@@ -267,25 +268,37 @@ def sole_corrections(
     frames: Sequence[str],
     is_contact: np.ndarray,
     contacts: np.ndarray,
+    targets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
-    floor heights read once (arguments as theirs)."""
+    floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
+    targets ``qpos`` was solved for, for :func:`feet_apart`)."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1))
+    aims = None if targets is None else (frames, targets)
+    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
     return sole_lift(*args, fh=fh), shift
 
 
 def feet_apart(
-    robot: RobotModel, qpos: np.ndarray, fps: float, fh: FloorHeights, down: np.ndarray
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    fh: FloorHeights,
+    down: np.ndarray,
+    aims: tuple[Sequence[str], np.ndarray] | None = None,
 ) -> np.ndarray:
     """``(T, F, 2)`` how far to move each of two feet horizontally [m]: apart, each by half of
     what their geoms lack of :data:`FEET_GAP_M` (read from ``qpos`` ``(T, nq)``), along the line
-    between the feet's top bodies, spread over :data:`LIFT_SMOOTH_S` like a lift. Inside each
+    between the feet's top bodies, spread over :data:`LIFT_SMOOTH_S` like a lift. With ``aims``
+    (each keypoint's robot frame and ``(T, K, 3)`` targets ``qpos`` was solved for), the lack
+    also counts how much closer together the feet's targets are than the feet (:func:`_squeeze`):
+    a collision limit holding the feet at its margin leaves a gap that says nothing of how far
+    their targets overlap, and a pass moved them apart by at most half the margin. Inside each
     contact of a foot (``down`` ``(T, F)``) its shift is held at its largest there, blended to
     and from it over :data:`SLIDE_FADE` times :data:`LIFT_SMOOTH_S` in the air: a planted foot
     is moved before its touchdown, not while it stands. Zeros for a robot without exactly two
@@ -309,7 +322,8 @@ def feet_apart(
             for a in geoms[0]
             for b in geoms[1]
         )
-        lack[t] = max(0.0, FEET_GAP_M - gap)
+        if gap < FEET_GAP_M:
+            lack[t] = FEET_GAP_M - gap + _squeeze(robot, d, fh, tops, aims, t)
     half = _spread(0.5 * lack, max(1, round(LIFT_SMOOTH_S * fps)))
     for t in np.flatnonzero(half > 0):
         d.qpos[:] = qpos[t]
@@ -321,6 +335,30 @@ def feet_apart(
     for f in range(F):
         _held_in_contacts(out[:, f], down[:, f], m)
     return out
+
+
+def _squeeze(
+    robot: RobotModel,
+    d: mujoco.MjData,
+    fh: FloorHeights,
+    tops: list[int],
+    aims: tuple[Sequence[str], np.ndarray] | None,
+    t: int,
+) -> float:
+    """How much closer together [m] the two feet's targets are than the feet at frame ``t``
+    (``d`` at its kinematics), along the line between their top bodies: the mean horizontal
+    error of each foot's contact keypoints, the second's minus the first's (0 without ``aims``
+    or when the targets are farther apart)."""
+    if aims is None:
+        return 0.0
+    frames, targets = aims
+    err = []
+    for kp in fh.foot_keypoints:
+        at = np.array([frame_pose(d, robot.frame(frames[k]))[:2, 3] for k in kp])
+        err.append((targets[t, kp, :2] - at).mean(axis=0))
+    u = d.xpos[tops[1], :2] - d.xpos[tops[0], :2]
+    u /= max(float(np.linalg.norm(u)), 1e-9)
+    return max(0.0, -float((err[1] - err[0]) @ u))
 
 
 def _held_in_contacts(v: np.ndarray, down: np.ndarray, m: int) -> None:
