@@ -13,12 +13,13 @@ from treeik.model import RobotModel, load_model
 from treeik.retarget.feet import (
     BAND_HOLD_S,
     FEET_GAP_M,
+    SLIDE_GIVE_BACK,
     SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
     feet_apart,
     sole_slide,
 )
-from treeik.retarget.quality import floor_heights
+from treeik.retarget.quality import SKATING_SPEED, floor_heights
 from treeik.trajectories import smoothstep
 
 
@@ -43,8 +44,10 @@ def test_a_sole_skimming_the_floor_at_touchdown_and_lift_off_is_held(tmp_path: P
     edge = round(BAND_HOLD_S * fps)  # 2
     first, last = max(int(band[0]), 10 - edge), min(int(band[-1]), 39 + edge)
     assert (first, last) == (8, 41)
-    slid = 0.2 * np.arange(1, last - first + 2) / fps
-    assert out[first : last + 1, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
+    # held back by each frame's step, SLIDE_GIVE_BACK given back a frame, at most SLIDE_MAX_M
+    give = SLIDE_GIVE_BACK / fps
+    held = np.minimum((0.2 / fps - give) * np.arange(1, last - first + 2), SLIDE_MAX_M - give)
+    assert out[first : last + 1, 0, 0] == pytest.approx(-held, abs=1e-9)
     assert np.abs(out[:first]).max() == 0.0  # above the band before: not moved
     assert abs(out[last + 1, 0, 0]) < abs(out[last, 0, 0])  # fading out above the band
     assert np.all(np.diff(out[last:, 0, 0]) >= -1e-12) and out[-1, 0, 0] == 0.0
@@ -94,3 +97,57 @@ def test_feet_in_each_other_are_moved_apart_and_held_while_down(tmp_path: Path) 
     q[:, ly], q[:, ry] = 0.01, -0.01  # 4 cm apart: nothing to do
     fh = floor_heights(model, q, fps, frames, is_contact)
     assert np.abs(feet_apart(model, q, fps, fh, down)).max() == 0.0
+
+
+def test_feet_held_at_the_limits_margin_are_moved_apart_by_their_targets_overlap(
+    tmp_path: Path,
+) -> None:
+    """Two feet 1 cm apart (a collision limit's margin holding them there) whose targets are
+    3 cm closer together each: the lack counts the targets' overlap, 1 + 6 cm, half each
+    (before: the 1 cm the gap lacks only, 5 mm a foot a pass, and the two feet of a Booster T1
+    stood 45 frames at the margin, wobbling at 10-26 rad/s); targets farther apart than the
+    feet add nothing."""
+    model = _two_feet(tmp_path)
+    T, fps = 40, 120.0
+    q = np.tile(model.qpos0, (T, 1))
+    ly, ry = model.joint("left_y").qpos_adr, model.joint("right_y").qpos_adr
+    q[:, ly], q[:, ry] = -0.015, 0.015  # centres 9 cm apart, boxes 8 cm wide: 1 cm gap
+    frames, is_contact = ["left_ankle", "right_ankle"], np.array([True, True])
+    fh = floor_heights(model, q, fps, frames, is_contact)
+    down = np.ones((T, 2), dtype=bool)
+    at = np.tile([[0.0, 0.045, 0.03], [0.0, -0.045, 0.03]], (T, 1, 1))  # the ankle sites
+    targets = at + np.array([[0.0, -0.03, 0.0], [0.0, 0.03, 0.0]])
+    out = feet_apart(model, q, fps, fh, down, (frames, targets))
+    half = (FEET_GAP_M - 0.01 + 0.06) / 2
+    assert out[:, 0] == pytest.approx(np.tile([0.0, half], (T, 1)), abs=1e-6)
+    assert out[:, 1] == pytest.approx(np.tile([0.0, -half], (T, 1)), abs=1e-6)
+    without = feet_apart(model, q, fps, fh, down)
+    assert without[:, 0] == pytest.approx(np.tile([0.0, (FEET_GAP_M - 0.01) / 2], (T, 1)), abs=1e-6)
+    apart = feet_apart(model, q, fps, fh, down, (frames, at - targets + at))  # 3 cm farther each
+    assert apart == pytest.approx(without, abs=1e-12)
+
+
+def test_a_hold_at_its_cap_is_given_back_and_holds_a_later_slide(tmp_path: Path) -> None:
+    """A foot down from frame 10 to 149 whose sole slides 10 cm at 0.6 m/s after touchdown (the
+    shift reaches SLIDE_MAX_M), stands still for 80 frames, then slides at 0.3 m/s: standing,
+    the shift is given back at SLIDE_GIVE_BACK (a creep under the skating threshold), and the
+    later slide is held back again (before: the shift stayed at the cap from the first slide on,
+    and the sole's later slides were not held: a Unitree G1's toe turning 0.8 m/s on the hop
+    clip)."""
+    model = _foot_model(tmp_path, visual_below=0.0)
+    T, fps = 170, 120.0
+    v = np.zeros(T)  # [m/s] from the frame before to this one
+    v[11:31], v[111:131] = 0.6, 0.3
+    q = np.tile(model.qpos0, (T, 1))
+    q[:, 0] = np.cumsum(v) / fps
+    q[:, 2] = 0.1 + 0.002  # the toe ball's bottom on the floor
+    contacts = np.zeros((T, 1), dtype=bool)
+    contacts[10:150] = True
+    x = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)[:, 0, 0]
+    give = SLIDE_GIVE_BACK / fps
+    assert x[30] == pytest.approx(-(SLIDE_MAX_M - give), abs=1e-9)  # at the cap
+    assert np.diff(x[30:111]) == pytest.approx(np.full(80, give), abs=1e-9)  # given back
+    assert SLIDE_GIVE_BACK < 0.5 * SKATING_SPEED
+    held = x[110] - (0.3 / fps - give) * np.arange(1, 5)  # held again, toward the cap
+    assert x[111:115] == pytest.approx(held, abs=1e-9)
+    assert np.abs(x).max() <= SLIDE_MAX_M

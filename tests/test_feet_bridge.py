@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from test_retarget_quality_targets import _foot_model
-from treeik.retarget.feet import BRIDGE_S, SLIDE_MAX_M, sole_slide
+from treeik.retarget.feet import BRIDGE_S, SLIDE_GIVE_BACK, SLIDE_MAX_M, sole_slide
+from treeik.trajectories import smoothstep
 
 
 @pytest.mark.parametrize("gap", [1, 2, 3])
@@ -34,14 +35,15 @@ def test_a_break_of_a_few_frames_between_heel_and_toe_contacts_keeps_the_hold(
     out = sole_slide(model, q, fps, ["ankle", "toe"], np.array([True, True]), contacts)
     assert np.array_equal(out[:, 0], out[:, 1])  # one rigid foot: one shift
     x = out[:, 0, 0]
-    slid = np.minimum(v * np.arange(1, 62 - 8 + 1) / fps, SLIDE_MAX_M)
-    assert x[8:62] == pytest.approx(-slid, abs=1e-9)  # held through the break
+    give = SLIDE_GIVE_BACK / fps  # given back a frame
+    held = np.minimum((v / fps - give) * np.arange(1, 62 - 8 + 1), SLIDE_MAX_M - give)
+    assert x[8:62] == pytest.approx(-held, abs=1e-9)  # held through the break
     assert np.abs(np.diff(x[8:62])).max() <= v / fps + 1e-9  # no frame jumps in it
 
 
 def test_a_break_with_the_sole_above_the_band_is_not_bridged(tmp_path: Path) -> None:
     """The same contacts, the sole 3 cm up in the break's frame (a step): two holds, the
-    second one starting afresh."""
+    second one carrying on from the first's fade-out."""
     model = _foot_model(tmp_path, visual_below=0.0)
     T, fps, v = 80, 120.0, 0.1
     t = np.arange(T)
@@ -53,5 +55,9 @@ def test_a_break_with_the_sole_above_the_band_is_not_bridged(tmp_path: Path) -> 
     contacts[10:30, 0] = True
     contacts[31:60, 1] = True
     x = sole_slide(model, q, fps, ["ankle", "toe"], np.array([True, True]), contacts)[:, 0, 0]
-    assert x[29] == pytest.approx(-v * 22 / fps, abs=1e-9)  # the first hold, from frame 8
-    assert x[31] == pytest.approx(-v / fps, abs=1e-9)  # the second: its first frame's step
+    give = SLIDE_GIVE_BACK / fps  # given back a frame
+    assert x[29] == pytest.approx(-(v / fps - give) * 22, abs=1e-9)  # the first hold, from 8
+    fade = 1.0 - smoothstep(1 / (2 * round(0.05 * fps) + 1))  # feet.SLIDE_FADE, LIFT_SMOOTH_S
+    assert x[30] == pytest.approx(x[29] * fade, abs=1e-12)  # not held: fading out
+    # the second carries on from there (before: from 0, its targets jumping back in a frame)
+    assert x[31] == pytest.approx(x[30] - (v / fps - give), abs=1e-9)

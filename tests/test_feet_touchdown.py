@@ -17,6 +17,8 @@ from treeik.retarget.automap import automatic_map
 from treeik.retarget.feet import (
     BAND_HOLD_S,
     HOLD_SPEED_MAX,
+    SLIDE_GIVE_BACK,
+    SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
     sole_slide,
 )
@@ -47,8 +49,9 @@ def test_a_sole_landing_faster_than_it_may_lift_off_is_held_before_touchdown_onl
     x = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)[:, 0, 0]
     first = 10 - round(BAND_HOLD_S * fps)
     assert first == 8 and np.abs(x[:first]).max() == 0.0
-    slid = v * np.arange(1, 40 - first + 1) / fps
-    assert x[first:40] == pytest.approx(-np.minimum(slid, 0.08), abs=1e-9)
+    give = SLIDE_GIVE_BACK / fps  # given back a frame
+    held = np.minimum((v / fps - give) * np.arange(1, 40 - first + 1), SLIDE_MAX_M - give)
+    assert x[first:40] == pytest.approx(-held, abs=1e-9)
     assert x[40] == pytest.approx(x[39] * (1 - smoothstep(1 / 13)), abs=1e-12)
 
 

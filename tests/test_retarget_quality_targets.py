@@ -23,7 +23,13 @@ from treeik.errors import MapError
 from treeik.model import RobotModel, load_model
 from treeik.retarget.automap import automatic_map, map_text
 from treeik.retarget.contacts import planted_heights
-from treeik.retarget.feet import SLIDE_MAX_M, SWING_CLEARANCE_M, sole_lift, sole_slide
+from treeik.retarget.feet import (
+    SLIDE_GIVE_BACK,
+    SLIDE_MAX_M,
+    SWING_CLEARANCE_M,
+    sole_lift,
+    sole_slide,
+)
 from treeik.retarget.mapping import parse_map, robot_with_points
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
@@ -285,8 +291,9 @@ def test_sole_slide_holds_the_soles_point_not_the_keypoint(tmp_path: Path) -> No
     out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
     # Held from 2 frames before the contact to 2 after (feet.BAND_HOLD_S: the sole in the band)
     assert np.abs(out[:8]).max() == 0.0  # before the contact
-    slid = 0.2 * np.arange(1, 35) / fps  # from frame 8 on, one frame's step each
-    assert out[8:42, 0, 0] == pytest.approx(-np.minimum(slid, SLIDE_MAX_M), abs=1e-9)
+    give = SLIDE_GIVE_BACK / fps  # from frame 8 on, one frame's step each, less what is given
+    held = np.minimum((0.2 / fps - give) * np.arange(1, 35), SLIDE_MAX_M - give)
+    assert out[8:42, 0, 0] == pytest.approx(-held, abs=1e-9)
     assert np.abs(out[8:42, 0, 1]).max() < 1e-12
     tail = out[42:, 0, 0]
     assert tail[0] > out[41, 0, 0] and tail[-1] == 0.0  # fading back to 0

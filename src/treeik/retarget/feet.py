@@ -19,7 +19,9 @@ clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
 And inside each contact of a foot, its targets move back horizontally by the distance its
 lowest point has slid since the contact began (:func:`sole_slide`): the sole's own point is
 held, not the keypoint above it, so a foot rolling onto its toe or turning on it pivots about
-the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
+the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %). The
+hold is given back at :data:`SLIDE_GIVE_BACK` (a creep well under the skating threshold), so
+a shift at its cap after a turning touchdown still holds the contact's later slides.
 The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
 lift-off while the sole is within the skating band and slower than
 :data:`TOUCHDOWN_SPEED_MAX` before (:data:`HOLD_SPEED_MAX` after a shuffle,
@@ -86,6 +88,16 @@ SLIDE_FADE = 2
 #: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
 #: the gain in non-skating).
 SLIDE_MAX_M = 0.08
+#: [m]/[s]: a contact's shift is given back at this speed, every frame of the contact (a
+#: sole held still creeps back at it, well under the skating threshold): a shift that grew to
+#: :data:`SLIDE_MAX_M` at a turning touchdown was spent for the rest of the contact, and the
+#: sole's later slides were not held (a Unitree G1's toe turning at 6 rad/s slid 0.8 m/s on
+#: the hop clip, its shift at the cap since touchdown). Hop clip, with the feet moved apart by
+#: their targets' overlap and a contact's shift carried on from the one before: non-skating
+#: 92.8 -> 95.3 % (bundled humanoid), 94.1 -> 95.1 % (gymnasium's), 94.8 -> 95.2 % (G1),
+#: 92.7 -> 95.6 % (H1-2), 86.8 -> 89.2 % (T1). Without the carry, 3 cm/s gave more on the
+#: bundled humanoid (96.0 %) and less on gymnasium's (93.9 %), ToddlerBot (94.9 %) and T1.
+SLIDE_GIVE_BACK = 0.015
 #: [m]/[s]: a sole in the band after lift-off faster than this is not held (a foot pulled
 #: back from that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid
 #: 4 frames of knee chatter, 0.6 m/s three generated humanoids 3-6; 0.5 m/s the bundled
@@ -213,8 +225,9 @@ def sole_slide(
     """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
     each contact of its foot, back by the distance the foot's lowest point has slid since the
     contact began (carried by its geom, while within the skating band of the floor; at most
-    :data:`SLIDE_MAX_M`), so the sole's own point stays where it is while the foot rolls or
-    turns about it; after the contact the shift fades out over :data:`SLIDE_FADE` times
+    :data:`SLIDE_MAX_M`, :data:`SLIDE_GIVE_BACK` given back every frame), so the sole's own
+    point stays where it is while the foot rolls or turns about it; after the contact the
+    shift fades out over :data:`SLIDE_FADE` times
     :data:`LIFT_SMOOTH_S` (a smoothstep); ``fh`` as for :func:`sole_lift`."""
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K, 2))
@@ -243,13 +256,30 @@ def sole_slide(
             come = landing if not i or a - ends[i - 1] >= TOUCHDOWN_GAP * n else held
             a = _band_edge(come, a, -1, max(a - edge, ends[i - 1] if i else 0))
             b = _band_edge(held, b - 1, 1, min(b - 1 + edge, nxt)) + 1
-            shift[a:b] = -np.cumsum(step[a:b], axis=0)
-            size = np.linalg.norm(shift[a:b], axis=-1, keepdims=True)
-            shift[a:b] *= np.minimum(1.0, SLIDE_MAX_M / np.maximum(size, 1e-12))
+            # From where the last contact's fade-out has got to (0 after a long break): a
+            # contact within the fade of the one before began afresh, its targets jumping back
+            # by up to SLIDE_MAX_M in one frame (a Unitree G1's knee reversing in a 5-frame hop).
+            carried = shift[a - 1].copy() if a else np.zeros(2)
+            shift[a:b] = _held_back(step[a:b], SLIDE_GIVE_BACK / fps, carried)
             hi = min(T, b + SLIDE_FADE * n)
             fade = 1.0 - smoothstep(np.arange(1, hi - b + 1) / (SLIDE_FADE * n + 1))
             shift[b:hi] = shift[b - 1] * fade[:, None]
         out[:, kp] = shift[:, None]
+    return out
+
+
+def _held_back(step: np.ndarray, give: float, start: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` the shift holding a sole against its slide, ``step`` ``(n, 2)`` [m] a frame,
+    from ``start`` ``(2,)``: each frame back by that frame's step, at most :data:`SLIDE_MAX_M`,
+    then ``give`` [m] given back toward 0."""
+    out = np.zeros_like(step)
+    v = start
+    for t in range(step.shape[0]):
+        v = v - step[t]
+        size = float(np.linalg.norm(v))
+        keep = max(0.0, min(size, SLIDE_MAX_M) - give)
+        v = v * (keep / size) if size > 0 else v
+        out[t] = v
     return out
 
 
