@@ -42,6 +42,7 @@ foot's contacts, where it stands on the floor: nothing jumps, and planted feet s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import mujoco
@@ -272,15 +273,15 @@ def _held_back(step: np.ndarray, give: float, start: np.ndarray) -> np.ndarray:
     """``(n, 2)`` the shift holding a sole against its slide, ``step`` ``(n, 2)`` [m] a frame,
     from ``start`` ``(2,)``: each frame back by that frame's step, at most :data:`SLIDE_MAX_M`,
     then ``give`` [m] given back toward 0."""
-    out = np.zeros_like(step)
-    v = start
-    for t in range(step.shape[0]):
-        v = v - step[t]
-        size = float(np.linalg.norm(v))
-        keep = max(0.0, min(size, SLIDE_MAX_M) - give)
-        v = v * (keep / size) if size > 0 else v
-        out[t] = v
-    return out
+    out = []
+    x, y = float(start[0]), float(start[1])
+    for dx, dy in step.tolist():  # plain floats: a frame's arithmetic in Python's own
+        x, y = x - dx, y - dy
+        size = math.hypot(x, y)
+        keep = max(0.0, min(size, SLIDE_MAX_M) - give) / size if size > 0 else 0.0
+        x, y = x * keep, y * keep
+        out.append((x, y))
+    return np.array(out).reshape(-1, 2)
 
 
 def _band_edge(band: np.ndarray, t: int, direction: int, stop: int) -> int:
