@@ -20,7 +20,9 @@ clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
 And inside each contact of a foot, its targets move back horizontally by the distance its
 lowest point has slid since the contact began (:func:`sole_slide`): the sole's own point is
 held, not the keypoint above it, so a foot rolling onto its toe or turning on it pivots about
-the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %).
+the floor instead of sweeping it (hop clip, bundled humanoid: non-skating 79.7 -> 94.7 %). The
+hold is given back at :data:`SLIDE_GIVE_BACK` (a creep well under the skating threshold), so
+a shift at its cap after a turning touchdown still holds the contact's later slides.
 The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
 lift-off while the sole is within the skating band and slower than
 :data:`TOUCHDOWN_SPEED_MAX` before (:data:`HOLD_SPEED_MAX` after a shuffle,
@@ -30,8 +32,9 @@ lifting one leaves. A break of at most :data:`BRIDGE_S` between two contacts of 
 heel's, then its toe's), the sole within the band throughout, is one hold: begun again from
 0, the targets jumped back by what the sole had slid (the bundled humanoid's sole at 0.7 m/s
 in such a one-frame break). Two feet whose geoms come closer than :data:`FEET_GAP_M` are
-moved apart (:func:`feet_apart`), each held at its shift through its contacts: with the
-collision limit on, the limit would push a planted foot along the floor instead.
+moved apart (:func:`feet_apart`), by what their geoms lack of it plus how much closer
+together their targets are than the feet, each held at its shift through its contacts: with
+the collision limit on, the limit would push a planted foot along the floor instead.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -48,7 +51,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel
+from treeik.model import RobotModel, frame_pose
 from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
 from treeik.trajectories import smoothstep
 
@@ -105,6 +108,16 @@ SLIDE_FADE = 2
 #: uncapped on a generated humanoid; 0.08 m kept it on the floor, 0.03 m gave up a third of
 #: the gain in non-skating).
 SLIDE_MAX_M = 0.08
+#: [m]/[s]: a contact's shift is given back at this speed, every frame of the contact (a
+#: sole held still creeps back at it, well under the skating threshold): a shift that grew to
+#: :data:`SLIDE_MAX_M` at a turning touchdown was spent for the rest of the contact, and the
+#: sole's later slides were not held (a Unitree G1's toe turning at 6 rad/s slid 0.8 m/s on
+#: the hop clip, its shift at the cap since touchdown). Hop clip, with the feet moved apart by
+#: their targets' overlap and a contact's shift carried on from the one before: non-skating
+#: 92.8 -> 95.3 % (bundled humanoid), 94.1 -> 95.1 % (gymnasium's), 94.8 -> 95.2 % (G1),
+#: 92.7 -> 95.6 % (H1-2), 86.8 -> 89.2 % (T1). Without the carry, 3 cm/s gave more on the
+#: bundled humanoid (96.0 %) and less on gymnasium's (93.9 %), ToddlerBot (94.9 %) and T1.
+SLIDE_GIVE_BACK = 0.015
 #: [m]/[s]: a sole in the band after lift-off faster than this is not held (a foot pulled
 #: back from that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid
 #: 4 frames of knee chatter, 0.6 m/s three generated humanoids 3-6; 0.5 m/s the bundled
@@ -250,8 +263,9 @@ def sole_slide(
     """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
     each contact of its foot, back by the distance the foot's lowest point has slid since the
     contact began (carried by its geom, while within the skating band of the floor; at most
-    :data:`SLIDE_MAX_M`), so the sole's own point stays where it is while the foot rolls or
-    turns about it; after the contact the shift fades out over :data:`SLIDE_FADE` times
+    :data:`SLIDE_MAX_M`, :data:`SLIDE_GIVE_BACK` given back every frame), so the sole's own
+    point stays where it is while the foot rolls or turns about it; after the contact the
+    shift fades out over :data:`SLIDE_FADE` times
     :data:`LIFT_SMOOTH_S` (a smoothstep); ``fh`` as for :func:`sole_lift`."""
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K, 2))
@@ -280,14 +294,31 @@ def sole_slide(
             come = landing if not i or a - ends[i - 1] >= TOUCHDOWN_GAP * n else held
             a = _band_edge(come, a, -1, max(a - edge, ends[i - 1] if i else 0))
             b = _band_edge(held, b - 1, 1, min(b - 1 + edge, nxt)) + 1
-            shift[a:b] = -np.cumsum(step[a:b], axis=0)
-            size = np.linalg.norm(shift[a:b], axis=-1, keepdims=True)
-            shift[a:b] *= np.minimum(1.0, SLIDE_MAX_M / np.maximum(size, 1e-12))
+            # From where the last contact's fade-out has got to (0 after a long break): a
+            # contact within the fade of the one before began afresh, its targets jumping back
+            # by up to SLIDE_MAX_M in one frame (a Unitree G1's knee reversing in a 5-frame hop).
+            carried = shift[a - 1].copy() if a else np.zeros(2)
+            shift[a:b] = _held_back(step[a:b], SLIDE_GIVE_BACK / fps, carried)
             hi = min(T, b + SLIDE_FADE * n)
             fade = 1.0 - smoothstep(np.arange(1, hi - b + 1) / (SLIDE_FADE * n + 1))
             shift[b:hi] = shift[b - 1] * fade[:, None]
         out[:, kp] = shift[:, None]
     return out
+
+
+def _held_back(step: np.ndarray, give: float, start: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` the shift holding a sole against its slide, ``step`` ``(n, 2)`` [m] a frame,
+    from ``start`` ``(2,)``: each frame back by that frame's step, at most :data:`SLIDE_MAX_M`,
+    then ``give`` [m] given back toward 0."""
+    out = []
+    x, y = float(start[0]), float(start[1])
+    for dx, dy in step.tolist():  # plain floats: a frame's arithmetic in Python's own
+        x, y = x - dx, y - dy
+        size = math.hypot(x, y)
+        keep = max(0.0, min(size, SLIDE_MAX_M) - give) / size if size > 0 else 0.0
+        x, y = x * keep, y * keep
+        out.append((x, y))
+    return np.array(out).reshape(-1, 2)
 
 
 def _band_edge(band: np.ndarray, t: int, direction: int, stop: int) -> int:
@@ -305,25 +336,37 @@ def sole_corrections(
     frames: Sequence[str],
     is_contact: np.ndarray,
     contacts: np.ndarray,
+    targets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
-    floor heights read once (arguments as theirs)."""
+    floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
+    targets ``qpos`` was solved for, for :func:`feet_apart`)."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1))
+    aims = None if targets is None else (frames, targets)
+    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
     return sole_lift(*args, fh=fh), shift
 
 
 def feet_apart(
-    robot: RobotModel, qpos: np.ndarray, fps: float, fh: FloorHeights, down: np.ndarray
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    fh: FloorHeights,
+    down: np.ndarray,
+    aims: tuple[Sequence[str], np.ndarray] | None = None,
 ) -> np.ndarray:
     """``(T, F, 2)`` how far to move each of two feet horizontally [m]: apart, each by half of
     what their geoms lack of :data:`FEET_GAP_M` (read from ``qpos`` ``(T, nq)``), along the line
-    between the feet's top bodies, spread over :data:`LIFT_SMOOTH_S` like a lift. Inside each
+    between the feet's top bodies, spread over :data:`LIFT_SMOOTH_S` like a lift. With ``aims``
+    (each keypoint's robot frame and ``(T, K, 3)`` targets ``qpos`` was solved for), the lack
+    also counts how much closer together the feet's targets are than the feet (:func:`_squeeze`):
+    a collision limit holding the feet at its margin leaves a gap that says nothing of how far
+    their targets overlap, and a pass moved them apart by at most half the margin. Inside each
     contact of a foot (``down`` ``(T, F)``) its shift is held at its largest there, blended to
     and from it over :data:`SLIDE_FADE` times :data:`LIFT_SMOOTH_S` in the air: a planted foot
     is moved before its touchdown, not while it stands. Zeros for a robot without exactly two
@@ -347,7 +390,8 @@ def feet_apart(
             for a in geoms[0]
             for b in geoms[1]
         )
-        lack[t] = max(0.0, FEET_GAP_M - gap)
+        if gap < FEET_GAP_M:
+            lack[t] = FEET_GAP_M - gap + _squeeze(robot, d, fh, tops, aims, t)
     half = _spread(0.5 * lack, max(1, round(LIFT_SMOOTH_S * fps)))
     for t in np.flatnonzero(half > 0):
         d.qpos[:] = qpos[t]
@@ -359,6 +403,30 @@ def feet_apart(
     for f in range(F):
         _held_in_contacts(out[:, f], down[:, f], m)
     return out
+
+
+def _squeeze(
+    robot: RobotModel,
+    d: mujoco.MjData,
+    fh: FloorHeights,
+    tops: list[int],
+    aims: tuple[Sequence[str], np.ndarray] | None,
+    t: int,
+) -> float:
+    """How much closer together [m] the two feet's targets are than the feet at frame ``t``
+    (``d`` at its kinematics), along the line between their top bodies: the mean horizontal
+    error of each foot's contact keypoints, the second's minus the first's (0 without ``aims``
+    or when the targets are farther apart)."""
+    if aims is None:
+        return 0.0
+    frames, targets = aims
+    err = []
+    for kp in fh.foot_keypoints:
+        at = np.array([frame_pose(d, robot.frame(frames[k]))[:2, 3] for k in kp])
+        err.append((targets[t, kp, :2] - at).mean(axis=0))
+    u = d.xpos[tops[1], :2] - d.xpos[tops[0], :2]
+    u /= max(float(np.linalg.norm(u)), 1e-9)
+    return max(0.0, -float((err[1] - err[0]) @ u))
 
 
 def _held_in_contacts(v: np.ndarray, down: np.ndarray, m: int) -> None:
