@@ -39,8 +39,6 @@ the collision limit on, the limit would push a planted foot along the floor inst
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
 foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
-In a swing too short to rise and fall by the clearance (:data:`SWING_ACCEL`), the swing's lift
-is scaled down: the passes see the whole swing ahead.
 """
 
 from __future__ import annotations
@@ -77,14 +75,6 @@ SWING_CLEARANCE_M = SKATING_HEIGHT_M + 0.005
 #: [m]/[s]: horizontal speed of the lowest point above which a foot near the floor is lifted
 #: (half the skating threshold, :data:`~treeik.retarget.quality.SKATING_SPEED`).
 SWING_SPEED = 0.5 * SKATING_SPEED
-#: [m]/[s]²: a swing's clearance lift rises and falls within the swing (from the last frame
-#: down to the next, D seconds); it is scaled down to at most SWING_ACCEL·D²/(2π²), the height
-#: of a raised cosine of that peak acceleration (7 mm in a 6-frame swing at 120 Hz, the whole
-#: 25 mm from a 13-frame one). A 5-frame skim of GMR's G1 lifted 18 mm and dropped again
-#: reversed its knee at 6 rad/s. Hop clip, 10 robots: chatter 39 -> 36 frames (that G1 3 -> 0,
-#: HighTorque Hi 7 -> 4, Booster T1 12 -> 15), non-skating 0.24 points lower on average, on
-#: each but ToddlerBot 0.1-0.4 (before LOWER_SHARE, at 20: 0.5 points; at 80 no change).
-SWING_ACCEL = 40.0
 #: [m]: depth of the lowest point below the floor that is lifted (the figures allow 1 cm).
 DEPTH_TOL_M = 0.002
 #: [m]: height of a foot's lowest point above the floor at which a foot down is lowered (the
@@ -94,9 +84,10 @@ FLOAT_TOL_M = 0.004
 #: drop unpins a pitched foot its lowest point falls by up to 1.5 times the drop (a Booster T1's
 #: heel, 10 cm behind its ankle, its ankle at its pitch stop: 34 mm lower targets took it 51 mm
 #: down, 17 mm into the floor); where it falls 1:1, a quarter of the height is left (under 1 cm
-#: up to 4 cm). Hop clip, 10 robots: non-penetration T1 97.7 -> 99.7 %, ToddlerBot 99.0 ->
-#: 99.7 %, Kuavo S45 99.1 and H1 99.5 -> 100 %; non-floating Kuavo 97.9 -> 97.1 %, the others
-#: within 0.4 points (the generated humanoids of the tests 0.1-0.6 points lower).
+#: up to 4 cm). Hop clip, 10 robots (main at 5a192ce): non-penetration T1 97.6 -> 99.7 %,
+#: ToddlerBot 99.1 -> 99.8 %, Kuavo S45 99.1 and H1 99.5 -> 100 %; the trade: non-floating
+#: Kuavo 98.6 -> 97.3 %, T1 94.3 -> 93.6 %, the others within 0.3 points (the tests' generated
+#: humanoids 0.1-0.6 lower); 0.65 gave up more of it, 0.85 kept less non-penetration.
 LOWER_SHARE = 0.75
 #: A contact's slide shift fades out over this many times :data:`LIFT_SMOOTH_S` after it
 #: (one: chatter 1.0 % on dm_control's CMU humanoid, two: 0.27 %).
@@ -229,25 +220,8 @@ def sole_lift(
         # step down at its touchdown.
         high = np.where(down & (h > FLOAT_TOL_M), LOWER_SHARE * h, 0.0)
         lower = _spread(high, n) * _fade_from(~down, n)
-        swing_lift = _swing_capped(_spread(clear, n) * _fade_from(down, n), down, fps)
-        lift = _spread(need, n) + swing_lift - lower
+        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
-    return out
-
-
-def _swing_capped(lift: np.ndarray, down: np.ndarray, fps: float) -> np.ndarray:
-    """``lift`` ``(T,)`` with its part in each swing between two contacts (a run of frames not
-    ``down`` with a frame down either side) scaled down to at most :data:`SWING_ACCEL` D²/(2π²)
-    [m], D the swing's time from the last frame down to the next [s]."""
-    out, T = lift.copy(), lift.shape[0]
-    d = np.diff(np.concatenate([[1], down.astype(np.int8), [1]]))
-    for a, b in zip(np.flatnonzero(d == -1), np.flatnonzero(d == 1), strict=True):
-        if a == 0 or b == T:
-            continue  # open at an end of the clip: no contact bounds it there
-        D = (b - a + 1) / fps
-        top, cap = float(out[a:b].max()), SWING_ACCEL * D * D / (2.0 * math.pi**2)
-        if top > cap:
-            out[a:b] *= cap / top
     return out
 
 
