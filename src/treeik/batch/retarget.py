@@ -59,6 +59,8 @@ HEADLINE = (
     "speed_violations",
     "solve_s",
 )
+#: [s] of the procedural walk a worker retargets in its set-up (:meth:`RetargetJob._warm_up`).
+WARM_UP_S = 0.1
 
 
 def is_many(spec: str) -> bool:
@@ -237,7 +239,29 @@ class RetargetJob(Job):
             importlib.import_module(f"treeik.retarget.{name}")
         if self.plots:
             output.pyplot()
-        return _WorkerState(load_robot(self.robot))  # one model per worker, for every clip
+        state = _WorkerState(load_robot(self.robot))  # one model per worker, for every clip
+        self._warm_up(state)
+        return state
+
+    def _warm_up(self, state: _WorkerState) -> None:
+        """Retarget a short procedural clip, so that what a robot costs once per process is
+        paid in the worker's start-up and not by its first clip: the collision pairs' reach
+        bounds (their sampling: ~90 ms on the bundled humanoid, ~0.6 s on a Unitree G1), the
+        robot with the map's keypoint sites, the bundled map, the geometry figures' per-model
+        tables. Every cache it fills is keyed by the model's content and gives the values a
+        cold worker computes, so the clips' outputs are the same. A map that fits neither
+        dialect's procedural skeleton skips it (the first clip pays, as before)."""
+        from treeik.retarget import retarget
+        from treeik.retarget.synth import make_clip
+
+        for dialect in ("cmu", "lafan1"):
+            motion = make_clip("walk", dialect, fps=120, duration=WARM_UP_S).motion
+            try:
+                mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
+                retarget(motion, state.robot, mapping, self._settings())
+            except TreeikError:
+                continue
+            return
 
     def run(self, state: _WorkerState, task: Task) -> dict[str, Any]:
         source, data = task.payload
