@@ -10,6 +10,7 @@ walk of the bundled humanoid or gymnasium's, every frame).
 from __future__ import annotations
 
 import copy
+import weakref
 from collections.abc import Collection
 
 import mujoco
@@ -19,6 +20,12 @@ from treeik.retarget.pair_bounds import PairBounds
 from treeik.solvers.collision_pairs import pair_exclusion, rest_data
 
 __all__ = ["colliding_copy", "pair_name", "self_pairs", "self_penetrations"]
+
+#: Per model: (judged geoms, rest pose) → :func:`self_pairs`'s mask and exclusions. A batch
+#: worker's clips share one robot: its ~100 pair distances at rest were measured per clip.
+_PAIRS: weakref.WeakKeyDictionary[
+    mujoco.MjModel, dict[tuple[bytes, bytes], tuple[np.ndarray, list[tuple[str, str, str]]]]
+] = weakref.WeakKeyDictionary()
 
 
 def pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
@@ -31,7 +38,18 @@ def self_pairs(
 ) -> tuple[np.ndarray, list[tuple[str, str, str]]]:
     """``(ngeom, ngeom)`` mask of the pairs self-penetration counts, and the judged pairs left
     out with their reason: the collision limit's rule
-    (:func:`~treeik.solvers.collision_pairs.pair_exclusion`)."""
+    (:func:`~treeik.solvers.collision_pairs.pair_exclusion`); kept per model."""
+    key = (np.asarray(geoms, dtype=np.int64).tobytes(), np.asarray(q_rest, dtype=float).tobytes())
+    memo = _PAIRS.setdefault(mj, {})
+    if key not in memo:
+        memo[key] = _self_pairs(mj, geoms, q_rest)
+    allowed, excluded = memo[key]
+    return allowed.copy(), list(excluded)
+
+
+def _self_pairs(
+    mj: mujoco.MjModel, geoms: np.ndarray, q_rest: np.ndarray
+) -> tuple[np.ndarray, list[tuple[str, str, str]]]:
     allowed = np.zeros((mj.ngeom, mj.ngeom), dtype=bool)
     excluded: list[tuple[str, str, str]] = []
     rest = rest_data(mj, q_rest)
