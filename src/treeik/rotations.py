@@ -93,14 +93,46 @@ def matrix_to_quat(R: np.ndarray, *, canonical: bool = True) -> np.ndarray:
 
 def matrix_to_quat_each(R9: np.ndarray) -> np.ndarray:
     """``(N, 9)`` row-major rotation matrices → ``(N, 4)`` quaternions by MuJoCo's conversion,
-    one matrix at a time, with its own sign and no checks: the same bits as
-    ``matrix_to_quat(R, canonical=False)`` of each matrix, at half its cost (a retargeted
-    clip's orientation targets: thousands a clip)."""
+    with its own sign and no checks: the same bits as ``matrix_to_quat(R, canonical=False)`` of
+    each matrix (a retargeted clip's orientation targets: thousands a clip), all at once.
+
+    ``mju_mat2Quat``'s steps over the whole stack: the case of the largest component (the
+    trace, else the largest diagonal entry), its four components, then ``mju_normalize4``
+    (left as is within ``mjMINVAL`` of unit length, else times the reciprocal of the norm,
+    whose squares MuJoCo sums pairwise; the identity below ``mjMINVAL``). The loop over
+    ``mju_mat2Quat`` cost ~0.6 µs a matrix, ~6 ms a 10 s clip (tests/test_rotations.py
+    compares the bits)."""
     R9 = np.ascontiguousarray(R9, dtype=float).reshape(-1, 9)
-    out = np.zeros((R9.shape[0], 4))
-    for i in range(R9.shape[0]):
-        mujoco.mju_mat2Quat(out[i], R9[i])
-    return out
+    m = R9.T  # m[k]: entry k of every matrix
+    tr = m[0] + m[4] + m[8]
+    case = np.where(tr > 0, 0, np.where((m[0] > m[4]) & (m[0] > m[8]), 1,
+                                        np.where(m[4] > m[8], 2, 3)))  # fmt: skip
+    q = np.empty((R9.shape[0], 4))
+    # (the component that is largest, 1 ± m0 ± m4 ± m8 under its root, the other three's
+    # numerators in w, x, y, z order), as mju_mat2Quat writes each case
+    cases = (
+        (0, (1, 1, 1), ((7, -5), (2, -6), (3, -1))),
+        (1, (1, -1, -1), ((7, -5), (1, 3), (2, 6))),
+        (2, (-1, 1, -1), ((2, -6), (1, 3), (5, 7))),
+        (3, (-1, -1, 1), ((3, -1), (2, 6), (5, 7))),
+    )
+    with np.errstate(all="ignore"):  # the other cases' roots and quotients are not kept
+        for c, (s0, s4, s8), terms in cases:
+            sel = case == c
+            if not sel.any():
+                continue
+            a = m[:, sel]
+            big = 0.5 * np.sqrt(1 + s0 * a[0] + s4 * a[4] + s8 * a[8])
+            others = [0.25 * (a[i] + (a[j] if j > 0 else -a[-j])) / big for i, j in terms]
+            others.insert(c, big)
+            q[sel] = np.stack(others, axis=-1)
+    sq = q * q
+    norm = np.sqrt((sq[:, 0] + sq[:, 1]) + (sq[:, 2] + sq[:, 3]))
+    far = np.abs(norm - 1.0) > mujoco.mjMINVAL
+    with np.errstate(all="ignore"):
+        q = np.where(far[:, None], q * (1.0 / norm)[:, None], q)
+    q[norm < mujoco.mjMINVAL] = (1.0, 0.0, 0.0, 0.0)
+    return q
 
 
 def _shepperd(R: np.ndarray) -> np.ndarray:
