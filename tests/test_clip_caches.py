@@ -4,11 +4,16 @@
 from __future__ import annotations
 
 import mujoco
+import numpy as np
 import pytest
 
-from treeik.retarget import self_penetration
+from treeik.model import RobotModel
+from treeik.retarget import load_motion, load_robot, retarget, self_penetration
 from treeik.retarget.quality import judged_geoms
+from treeik.retarget.samples import sample_clip
 from treeik.retarget.self_penetration import self_pairs
+from treeik.solvers import collision_pairs
+from treeik.solvers.collision import CollisionSettings
 
 #: A post and two hinged arms (random names), one arm touching the post at qpos0.
 XML = """
@@ -65,3 +70,42 @@ def test_a_model_s_self_penetration_pairs_are_measured_once(exclusions: list[int
     moved, out = self_pairs(mj, geoms, turned)
     assert exclusions[0] == first + 3
     assert moved.sum() == again.sum() + 2 and len(out) == len(excluded) - 1
+
+
+def test_a_worker_s_clips_choose_their_collision_pairs_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Two clips onto one robot: the collision pairs (the exclusion rule's rest-pose distance
+    of every candidate pair) chosen for the first clip's solver only; the second clip solved
+    to the same bits as the first (same clip), with the same pairs."""
+    calls = [0]
+    inner = collision_pairs.pair_exclusion
+
+    def counted(*args: object, **kw: object) -> str | None:
+        calls[0] += 1
+        return inner(*args, **kw)
+
+    monkeypatch.setattr(collision_pairs, "pair_exclusion", counted)
+    robot = load_robot("humanoid")  # a new model: no cache has met it
+    motion = load_motion(sample_clip()).slice(0.0, 0.2)
+    first = retarget(motion, robot)
+    chosen = calls[0]
+    assert chosen > 50  # the humanoid's candidate pairs
+    second = retarget(motion, robot)
+    assert calls[0] == chosen
+    assert np.array_equal(first.qpos, second.qpos)
+    assert first.collision_pairs == second.collision_pairs and len(first.collision_pairs) > 10
+
+
+def test_the_kept_pair_choice_is_the_caller_s_own_copy() -> None:
+    model = RobotModel(mujoco.MjModel.from_xml_string(XML), name="kv")
+    settings = CollisionSettings(detection_distance=0.5)
+    a = collision_pairs.select_pairs(model, settings, model.mj.qpos0)
+    a.pairs.clear()
+    a.dropped.append(("x", "y", "z"))
+    b = collision_pairs.select_pairs(model, settings, model.mj.qpos0)
+    assert b.pairs and ("x", "y", "z") not in b.dropped
+    turned = model.mj.qpos0.copy()
+    turned[3] = 3.0  # the box arm flipped away from the post: that pair watched too
+    other = collision_pairs.select_pairs(model, settings, turned)
+    assert ("kv_p", "kv_gb") in other.names and ("kv_p", "kv_gb") not in b.names

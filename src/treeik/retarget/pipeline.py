@@ -163,6 +163,12 @@ _POINTED: weakref.WeakKeyDictionary[RobotModel, dict[tuple[Any, ...], RobotModel
 )
 
 
+#: Per robot: margin share → the robot with its ranges narrowed (:func:`_with_limit_margin`).
+_NARROWED: weakref.WeakKeyDictionary[RobotModel, dict[float, RobotModel]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 def _with_points(robot: RobotModel, m: RetargetMap, floating: bool = False) -> RobotModel:
     """:func:`~treeik.retarget.mapping.robot_with_points`, once per robot and set of keypoint
     points: a batch worker's clips share one map, and each clip recompiled the MJCF (the
@@ -538,6 +544,15 @@ def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
     """
     if share <= 0:
         return robot
+    # Kept per robot: a batch worker's clips share one robot (and so one narrowed copy, whose
+    # collision pairs are then chosen once: treeik.solvers.collision_pairs.select_pairs).
+    memo = _NARROWED.setdefault(robot, {})
+    if share not in memo:
+        memo[share] = _narrowed(robot, share)
+    return memo[share]
+
+
+def _narrowed(robot: RobotModel, share: float) -> RobotModel:
     mj = copy.deepcopy(robot.mj)
     linear = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     for j in range(mj.njnt):

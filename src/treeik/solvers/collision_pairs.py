@@ -8,6 +8,7 @@ self-penetration figure of :mod:`treeik.retarget.quality`.
 from __future__ import annotations
 
 import itertools
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -78,6 +79,13 @@ class CollisionPairs:
     #: Per pair, the distance it keeps [m]: ``minimum_distance``, or for a pair resting inside
     #: it (but not touching), its distance at the start less :data:`TOUCH_M`.
     minimum: list[float] = field(default_factory=list)
+
+
+#: Per model: (setting, start configuration) → :func:`select_pairs`'s choice (a retarget batch
+#: worker builds a solver per clip on one model: ~2 ms of pair distances each time).
+_CHOSEN: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[str, bytes], CollisionPairs]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def _number(name: str, value: object, low: float, strict: bool) -> float:
@@ -193,12 +201,22 @@ def _structural(mj: mujoco.MjModel, a: int, b: int) -> str | None:
 
 
 def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) -> CollisionPairs:
-    """The geom pairs to watch at start configuration ``q`` (see the module docstring).
+    """The geom pairs to watch at start configuration ``q`` (see the module docstring); kept
+    per model, setting and ``q`` (the caller gets its own copy).
 
     Raises:
         SolverError: unknown names, distances out of order, an empty pair set, or a named
             pair already penetrating at ``q`` (named in the message).
     """
+    key = (repr(settings), np.asarray(q, dtype=float).tobytes())
+    memo = _CHOSEN.setdefault(model.mj, {})
+    if key not in memo:
+        memo[key] = _select_pairs(model, settings, q)
+    c = memo[key]  # its lists copied; their tuples and floats are immutable
+    return CollisionPairs(list(c.pairs), list(c.names), list(c.dropped), list(c.minimum))
+
+
+def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) -> CollisionPairs:
     mj = model.mj
     min_d = _number("minimum_distance", settings.minimum_distance, 0.0, strict=False)
     det = _number("detection_distance", settings.detection_distance, 0.0, strict=True)
