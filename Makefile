@@ -23,12 +23,14 @@ endef
 
 # Before every run, quick when nothing changed: treeik's bytecode (an editable install writes
 # none, and where PYTHONDONTWRITEBYTECODE is set every process would compile each module again:
-# 0.04-0.08 s of every solve), and the POE loop compiled by Numba and built ahead of time for the
-# current sources (1-3 minutes after a change of them; a one-off `treeik solve` then runs it
-# compiled without importing Numba: src/treeik/solvers/aot.py).
+# 0.04-0.08 s of every solve), and the POE loop, the QP assembly and the collision kernels
+# compiled by Numba and built ahead of time for the current sources (a few minutes after a
+# change of them; a one-off `treeik solve` or `treeik retarget` then runs them compiled without
+# importing Numba: src/treeik/solvers/aot.py). Without a C compiler each says so; the JIT runs.
 define prepare
 	$(PY) -m compileall -q src
-	@$(PY) -c "from treeik.solvers import newton_jit; print(newton_jit.build_ahead())"
+	@$(PY) -c "from treeik.solvers import collision_jit as c, newton_jit as n, qp_jit as q; \
+		print(n.build_ahead()); print(q.build_ahead()); print(c.build_ahead())"
 endef
 
 # The package and its runtime dependencies only (no pytest, playwright, ruff, hypothesis, ...).

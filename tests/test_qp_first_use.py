@@ -56,7 +56,9 @@ print(json.dumps({"worst_s": worst, "ticks": ticks, "python_ticks": python_ticks
 
 
 def _run(cache, seconds: float, *flags: str) -> tuple[dict, list[str]]:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    # A first use without the build ahead of time (a wheel without a compiler, or before
+    # `make`): with one the assembly runs built from the first tick and never compiles.
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "TREEIK_NO_AOT": "1"}
     env.pop("TREEIK_NO_JIT", None)
     out = subprocess.run(
         [sys.executable, "-c", TICKS, str(seconds), *flags],

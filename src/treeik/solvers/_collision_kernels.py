@@ -23,14 +23,21 @@ Without Numba (or before it is loaded) the same functions run as plain Python
 
 from __future__ import annotations
 
+import ctypes
 import math
-from typing import Any
 
 import numpy as np
 
 #: Pair kinds of :func:`lower_bounds`: two bounded geoms; a plane and a bounded geom (the
 #: plane first or second); a pair always measured (a height field: no bound).
 BOUNDED, PLANE_FIRST, PLANE_SECOND, ALWAYS = 0, 1, 2, 3
+
+#: ``mj_geomDistance``'s C signature with every pointer as an integer (the same registers on
+#: every 64-bit ABI Numba targets): mjModel*, mjData*, geom1, geom2, distmax, mjtNum fromto[6].
+_SIZE = ctypes.c_size_t
+_GEOM_DISTANCE = ctypes.CFUNCTYPE(
+    ctypes.c_double, _SIZE, _SIZE, ctypes.c_int, ctypes.c_int, ctypes.c_double, _SIZE
+)
 
 
 def _support(xmat: np.ndarray, g: int, half: np.ndarray, u0: float, u1: float, u2: float) -> float:
@@ -241,8 +248,18 @@ def rows(
     return -1
 
 
+def geom_distance(
+    address: int, model: int, data: int, g1: int, g2: int, distmax: float, fromto: int
+) -> float:
+    """``mj_geomDistance(model, data, g1, g2, distmax, fromto)`` of the C function at
+    ``address`` (every pointer an integer). In Python, through ctypes; compiled, a direct call
+    (:func:`treeik.solvers.collision_jit.register_geom_distance`): an address, unlike a ctypes
+    function, is an argument a kernel built ahead of time can take."""
+    return float(_GEOM_DISTANCE(address)(model, data, g1, g2, distmax, fromto))
+
+
 def distances(
-    geom_distance: Any,
+    geom_distance_at: int,
     model: int,
     data: int,
     g1: np.ndarray,
@@ -253,11 +270,12 @@ def distances(
     fromto: np.ndarray,
 ) -> None:
     """``mj_geomDistance`` of the pairs ``idx`` (up to ``distmax`` [m]) into ``dist`` and
-    ``fromto`` (K×6), called from the loop: ``geom_distance`` is MuJoCo's C function (through
-    ctypes, pointers as integers), ``model`` and ``data`` the addresses of the structs."""
+    ``fromto`` (K×6), called from the loop: ``geom_distance_at`` is the address of MuJoCo's C
+    function, ``model`` and ``data`` those of the structs."""
     for i in range(idx.size):
         k = idx[i]
-        dist[i] = geom_distance(model, data, g1[k], g2[k], distmax, fromto[i:].ctypes.data)
+        ptr = fromto[i:].ctypes.data
+        dist[i] = geom_distance(geom_distance_at, model, data, g1[k], g2[k], distmax, ptr)
 
 
 #: The functions the entry points call (registered with Numba before compiling).

@@ -38,6 +38,10 @@ _SCALARS: dict[str, tuple[type, ...]] = {
     "float64": (float, np.floating),
     "bool": (bool, np.bool_),
 }
+#: The Python type of each scalar kind, tested first (the common case, one `is`).
+_PYTHON_TYPE = {"int64": "int", "float64": "float", "bool": "bool"}
+#: Element types of the arrays a build may take (int32: daqp's sense flags, a C int).
+_ARRAY_DTYPES = ("int64", "int32", "float64", "bool")
 
 
 def disabled() -> bool:
@@ -101,42 +105,39 @@ def matches(spec: Spec, args: tuple[Any, ...]) -> bool:
 
 
 def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
-    """:func:`matches` for one ``spec``, prepared once: per call it compares dtype objects
-    and flags only (``dtype.name`` is computed in Python by NumPy: 4 µs an argument, 0.2 ms
-    a call of the POE loop)."""
-    arrays: list[tuple[np.dtype[Any], int, bool, bool] | None] = []
-    scalars: list[tuple[tuple[type, ...], bool] | None] = []
-    for s in spec:
+    """:func:`matches` for one ``spec``, prepared once: a function written for the spec, one
+    test per argument unrolled (a loop over the spec cost 9 µs a call of the QP's 34-argument
+    frames term, ~30 calls a frame of a retarget; the unrolled tests cost about 40 %
+    less). It compares dtype objects and flags only (``dtype.name`` is computed in Python
+    by NumPy: 4 µs an argument)."""
+    scope: dict[str, Any] = {"ndarray": np.ndarray, "bools": (bool, np.bool_)}
+    tests = []
+    for i, s in enumerate(spec):
+        a = f"a{i}"
         if s[0] == "array":
-            arrays.append((np.dtype(s[1]), int(s[2]), s[3] == "C", bool(s[4])))
-            scalars.append(None)
+            scope[f"d{i}"] = np.dtype(s[1])  # built-in dtypes are singletons: `is` first
+            test = f"type({a}) is ndarray and {a}.ndim == {int(s[2])}"
+            test += f" and ({a}.dtype is d{i} or {a}.dtype == d{i})"
+            flags = [f for f, on in (("c_contiguous", s[3] == "C"), ("writeable", s[4])) if on]
+            if flags:
+                test += f" and (f := {a}.flags)." + " and f.".join(flags)
         else:
-            arrays.append(None)
-            scalars.append((_SCALARS[s[1]], s[1] == "bool"))
-    size = len(spec)
-
-    def check(args: tuple[Any, ...]) -> bool:
-        if len(args) != size:
-            return False
-        for a, arr, sc in zip(args, arrays, scalars, strict=True):
-            if arr is not None:
-                dtype, ndim, contiguous, writable = arr
-                if type(a) is not np.ndarray or a.dtype != dtype or a.ndim != ndim:
-                    return False
-                if contiguous or writable:
-                    flags = a.flags
-                    if (contiguous and not flags.c_contiguous) or (
-                        writable and not flags.writeable
-                    ):
-                        return False
-            else:
-                assert sc is not None
-                kinds, is_bool = sc
-                if not isinstance(a, kinds) or (not is_bool and isinstance(a, bool | np.bool_)):
-                    return False
-        return True
-
-    return check
+            scope[f"k{i}"] = _SCALARS[s[1]]
+            kind = f"isinstance({a}, k{i})"
+            if s[1] != "bool":  # a bool is an int to Python, not to Numba
+                kind = f"({kind} and not isinstance({a}, bools))"
+            test = f"type({a}) is {_PYTHON_TYPE[s[1]]} or {kind}"
+        tests.append(f"({test})")
+    names = "".join(f"a{i}, " for i in range(len(spec)))
+    source = (
+        "def check(args):\n"
+        f"    if len(args) != {len(spec)}:\n"
+        "        return False\n"
+        f"    ({names}) = args\n"
+        f"    return {' and '.join(tests) or 'True'}\n"
+    )
+    exec(compile(source, f"<ahead-of-time check of {len(spec)} arguments>", "exec"), scope)
+    return scope["check"]  # type: ignore[no-any-return]
 
 
 def _spec_of(arg_types: Sequence[Any]) -> Spec:
@@ -145,7 +146,7 @@ def _spec_of(arg_types: Sequence[Any]) -> Spec:
 
     out: Spec = []
     for t in arg_types:
-        if isinstance(t, types.Array) and t.dtype.name in _SCALARS and t.layout in ("C", "A"):
+        if isinstance(t, types.Array) and t.dtype.name in _ARRAY_DTYPES and t.layout in ("C", "A"):
             out.append(["array", t.dtype.name, t.ndim, t.layout, bool(t.mutable)])
         elif t in (types.int64, types.float64, types.boolean):
             out.append(["scalar", "bool" if t == types.boolean else t.name])

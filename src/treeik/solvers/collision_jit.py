@@ -39,13 +39,14 @@ import mujoco
 import numpy as np
 
 from treeik.solvers import _collision_kernels as ck
-from treeik.solvers.jit import LazyKernel, available
+from treeik.solvers.jit import LazyKernel, available, unavailable_reason
 
 
 @functools.cache
-def geom_distance_c() -> Any:
-    """MuJoCo's ``mj_geomDistance`` as a ctypes function of the library the ``mujoco`` package
-    loaded (None if it cannot be found: the narrow phase then calls it from Python)."""
+def geom_distance_c() -> int | None:
+    """The address of MuJoCo's ``mj_geomDistance`` in the library the ``mujoco`` package
+    loaded, for :func:`~treeik.solvers._collision_kernels.distances` (None if it cannot be
+    found: the narrow phase then calls it from Python)."""
     folder = Path(mujoco.__file__).parent
     pattern = {"darwin": "libmujoco*.dylib", "win32": "mujoco*.dll"}
     found = sorted(folder.glob(pattern.get(sys.platform, "libmujoco.so*")))
@@ -54,13 +55,52 @@ def geom_distance_c() -> Any:
     if not hasattr(_probe_model()[0], "_address"):  # the bindings' struct address (not public)
         return None
     try:
-        fn = ctypes.CDLL(str(found[0])).mj_geomDistance
+        fn = ctypes.CDLL(str(found[0])).mj_geomDistance  # the library stays loaded: mujoco's
     except (OSError, AttributeError):
         return None
-    fn.restype = ctypes.c_double
-    size = ctypes.c_size_t  # mjModel*, mjData*, mjtNum* as integers
-    fn.argtypes = [size, size, ctypes.c_int, ctypes.c_int, ctypes.c_double, size]
-    return fn
+    return ctypes.cast(fn, ctypes.c_void_p).value
+
+
+@functools.cache
+def register_geom_distance() -> None:
+    """Compile :func:`~treeik.solvers._collision_kernels.geom_distance` as a direct call of
+    the C function at its address (an LLVM ``inttoptr`` and call, no Python): registered with
+    Numba before the kernels compile, by the JIT or ahead of time, which then build the same
+    code."""
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic, overload
+
+    @intrinsic
+    def call(typingctx: Any, address: Any, model: Any, data: Any, g1: Any, g2: Any,
+             distmax: Any, fromto: Any) -> Any:  # fmt: skip
+        sig = types.float64(address, model, data, g1, g2, distmax, fromto)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            ptr, i32, f64 = ir.IntType(8).as_pointer(), ir.IntType(32), ir.DoubleType()
+            fnty = ir.FunctionType(f64, [ptr, ptr, i32, i32, f64, f64.as_pointer()])
+            wanted = (types.intp, types.intp, types.intp, types.int32, types.int32,
+                      types.float64, types.intp)  # fmt: skip
+            a, m, d, x, y, dm, ft = (
+                context.cast(builder, v, t, w)
+                for v, t, w in zip(args, signature.args, wanted, strict=True)
+            )
+            fn = builder.inttoptr(a, fnty.as_pointer())
+            at = [builder.inttoptr(m, ptr), builder.inttoptr(d, ptr), x, y, dm,
+                  builder.inttoptr(ft, f64.as_pointer())]  # fmt: skip
+            return builder.call(fn, at)
+
+        return sig, codegen
+
+    @overload(ck.geom_distance)
+    def _compiled(address: Any, model: Any, data: Any, g1: Any, g2: Any, distmax: Any,
+                  fromto: Any) -> Any:  # fmt: skip
+        def run(
+            address: Any, model: Any, data: Any, g1: Any, g2: Any, distmax: Any, fromto: Any
+        ) -> Any:  # Numba: the parameters as the overload's
+            return call(address, model, data, g1, g2, distmax, fromto)
+
+        return run
 
 
 @functools.cache
@@ -127,9 +167,11 @@ KERNEL = LazyKernel(
     ck.JITABLE,
     [ck],
     python_estimate=_estimate,
+    ahead="collision",
     label="the collision kernels",
     compile_time="~10-20 s",
     background=_compile_all,
+    prepare=register_geom_distance,
 )
 
 
@@ -137,25 +179,26 @@ def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
     """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances``), or
     None: they run as plain Python (:func:`loops`). ``jit=False`` or no Numba: None.
     ``jit=True``: compiled now if need be. Auto (``jit=None``): None until the QP's assembly
-    is loaded compiled in this process; then the disk cache is loaded, or a background
-    compile started (None until it is done)."""
-    if jit is False or not available():
-        return None
-    if KERNEL.compiled is not None:
-        return KERNEL.compiled
+    is loaded compiled in this process (by the JIT or ahead of time); then the build ahead of
+    time if there is one, else the disk cache is loaded, or a background compile started
+    (None until it is done)."""
+    running = KERNEL.running(jit)
+    if running is not None or jit is False or not available():
+        return running
     if jit is True:
         compiled = KERNEL.compile()
         _compile_all((), compiled)
         return compiled
     from treeik.solvers import qp_jit
 
-    if qp_jit.KERNEL.compiled is None or KERNEL.job is not None:
+    if not qp_jit.KERNEL.loaded() or KERNEL.job is not None:
         return None  # the assembly runs as Python, or the compile is under way behind
-    # The kernel's own rule on one probe call: it loads a warm cache now, or starts the
-    # background compile (its estimate is over any budget) and runs the probe as Python.
+    # The kernel's own rule on one probe call: it loads the build ahead of time or a warm
+    # cache now, or starts the background compile (its estimate is over any budget) and runs
+    # the probe as Python.
     first = _probe_args()[0]
     KERNEL.select(None)(*first)
-    return KERNEL.compiled
+    return KERNEL.running(None)
 
 
 def loops(jit: bool | None) -> tuple[Callable[..., Any], ...]:
@@ -173,3 +216,16 @@ def is_compiled(fns: tuple[Callable[..., Any], ...]) -> bool:
 def warm_up() -> bool:
     """Compile (or load from the disk cache) the kernels now; False if they are unavailable."""
     return kernels(True) is not None
+
+
+def build_ahead() -> str:
+    """Compile the kernels with Numba (:func:`warm_up`), then build them ahead of time from
+    those signatures (:mod:`treeik.solvers.aot`), which auto mode then loads with the QP's
+    assembly built ahead of time. One line saying what was done, or why not."""
+    if not available():
+        return f"no ahead-of-time collision kernels: {unavailable_reason()}"
+    from treeik.solvers import aot
+
+    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
+        warm_up()
+    return KERNEL.build_ahead()

@@ -87,6 +87,8 @@ class LazyKernel:
         background: compiles every entry point given the kernel's dispatchers and the
             arguments of a call of ``entries[0]``; with it, auto mode runs such a compile in a
             background thread while Python serves the calls (None: in the calling thread).
+        prepare: registers with Numba what the entry points call beyond ``jitable`` (an
+            overload with its own compiled form), before they compile (None: nothing).
     """
 
     def __init__(
@@ -99,6 +101,7 @@ class LazyKernel:
         label: str | None = None,
         compile_time: str = "",
         background: Callable[[tuple[Any, ...], tuple[Any, ...]], None] | None = None,
+        prepare: Callable[[], None] | None = None,
     ):
         self.entries = tuple(entries)
         self.jitable = tuple(jitable)
@@ -108,6 +111,7 @@ class LazyKernel:
         self.label = label
         self.compile_time = compile_time
         self.background = background
+        self.prepare = prepare
         #: The background compile under way or done (None: none started).
         self.job: threading.Thread | None = None
         self._lock = threading.Lock()  # one set of dispatchers, whichever thread asks first
@@ -134,6 +138,16 @@ class LazyKernel:
             if self.python_seconds < PYTHON_BUDGET_S or self.background is not None:
                 return self._auto  # within the budget, or it decides how to compile
         return self.compile()[0]
+
+    def running(self, jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
+        """The compiled entry points that a call with ``jit`` runs now, loading nothing: the
+        JIT's once loaded; else, in auto mode, the ahead-of-time ones once loaded; else None
+        (Python). For the entry points after the first, which follow the first's choice."""
+        if jit is False or not available():
+            return None
+        if self.compiled is not None:
+            return self.compiled
+        return self.built if jit is None else None
 
     def loaded(self) -> bool:
         """True once this process has loaded compiled entry points (JIT or ahead of time)."""
@@ -272,6 +286,8 @@ class LazyKernel:
 
         for fn in self.jitable:
             register_jitable(fn)
+        if self.prepare is not None:
+            self.prepare()
         stamp = source_stamp(self.sources)
         out = []
         for fn in self.entries:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from treeik.solvers import _qp_kernels
-from treeik.solvers.jit import LazyKernel, available
+from treeik.solvers.jit import LazyKernel, available, unavailable_reason
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
@@ -61,6 +61,7 @@ KERNEL = LazyKernel(
     ],
     _qp_kernels.JITABLE,
     [_qp_kernels],
+    ahead="qp_assembly",
     label="the QP assembly",
     compile_time="~15-30 s",
     background=_compile_all,
@@ -76,10 +77,10 @@ def assembler(jit: bool | None) -> Callable[..., Any]:
 
 def boxer(jit: bool | None) -> Callable[..., Any]:
     """:func:`~treeik.solvers._qp_kernels.joint_boxes`, compiled once the frames term is
-    loaded compiled, plain Python before (and with ``jit=False``)."""
-    if jit is False or KERNEL.compiled is None:
-        return _qp_kernels.joint_boxes
-    return KERNEL.compiled[3]
+    loaded compiled (by the JIT, or in auto mode ahead of time), plain Python before (and
+    with ``jit=False``)."""
+    compiled = KERNEL.running(jit)
+    return _qp_kernels.joint_boxes if compiled is None else compiled[3]
 
 
 def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]]:
@@ -91,9 +92,10 @@ def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any
     solve compiled, a QP whose Hessian is near-singular (``posture_cost=0``: five eigenvalues
     of 1e-12 on the bundled humanoid) gave ``jit=True`` and ``jit=False`` Δq 2.3e-2 rad apart
     from the same bits of H, c, G and bounds; in Python they cost ~0.1 ms a tick."""
-    if jit is False or KERNEL.compiled is None:
+    compiled = KERNEL.running(jit)
+    if compiled is None:
         return _qp_kernels.hold_bounds, _qp_kernels.held_bounds_optimal
-    return KERNEL.compiled[1], KERNEL.compiled[2]
+    return compiled[1], compiled[2]
 
 
 def is_compiled(fn: Callable[..., Any]) -> bool:
@@ -121,3 +123,16 @@ def warm_up() -> bool:
     _call_holders(*box_holders(True))  # compiled even if no bound was active in those ticks
     _call_boxes(boxer(True))
     return True
+
+
+def build_ahead() -> str:
+    """Compile the assembly with Numba (:func:`warm_up`), then build it ahead of time from
+    those signatures (:mod:`treeik.solvers.aot`: in auto mode a new process then runs it from
+    its first tick without importing Numba). One line saying what was done, or why not."""
+    if not available():
+        return f"no ahead-of-time QP assembly: {unavailable_reason()}"
+    from treeik.solvers import aot
+
+    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
+        warm_up()
+    return KERNEL.build_ahead()
