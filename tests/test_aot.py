@@ -51,6 +51,10 @@ def test_the_argument_check_is_numbas_typing():
         (a.tolist(), 3, 0.5, True),
     ]:
         assert not aot.matches(spec, bad)
+    flags = [["array", "int32", 1, "C", True]]  # daqp's sense flags (a C int)
+    assert aot.matches(flags, (np.zeros(3, dtype=np.intc),))
+    assert not aot.matches(flags, (np.zeros(3, dtype=np.int64),))
+    assert aot.matches([], ()) and not aot.matches([], (a,))
 
 
 def _no_compiler() -> str:

@@ -8,7 +8,10 @@ the broad phase, the distance reuse and the rows, run two ways. The limit runs i
 solver, so in auto mode it follows the QP's assembly (:mod:`treeik.solvers.qp_jit`): plain
 Python while the assembly runs as Python (a one-off solve never loads Numba for it), then
 compiled; the first compile after an install (~10-20 s on 2 cores) runs in a background thread
-while plain Python serves the calls. ``make`` (:func:`warm_up`) does it ahead.
+while plain Python serves the calls. ``make`` (:func:`warm_up`) does it ahead, and builds the
+kernels ahead of time as well (:func:`build_ahead`, :mod:`treeik.solvers.aot`): with the
+assembly's build, auto mode then runs both from a new process's first tick without importing
+Numba (0.3-0.5 s of CPU of a Unitree G1's retarget).
 
 Plain Python costs more per tick than the NumPy broad phase and rows it replaced: the limit's
 ``compute_qp_inequalities`` (broad phase, reuse, narrow phase, rows; 0.05 m, 120 Hz-sized steps
@@ -19,11 +22,13 @@ boxes of the ~60 they leave; compiled, 24 and 122 µs, unchanged). It runs only 
 ``jit=False``, without Numba or with ``TREEIK_NO_JIT``, and in auto mode in a short process or
 until the background compile ends.
 
-The narrow phase calls MuJoCo's own ``mj_geomDistance`` from the compiled loop, through
-ctypes on the library the ``mujoco`` package loaded (:func:`geom_distance_c`; pointers passed
-as ``size_t``, the same registers on every 64-bit ABI Numba targets): the same function as
-``mujoco.mj_geomDistance``, without a Python call per pair (~1 µs each). Uncompiled, or where
-that library cannot be found, the pairs are measured by ``mujoco.mj_geomDistance`` from Python.
+The narrow phase calls MuJoCo's own ``mj_geomDistance`` from the compiled loop, at its
+address in the library the ``mujoco`` package loaded (:func:`geom_distance_c`, called by
+:func:`register_geom_distance`'s intrinsic; pointers passed as integers, the same registers on
+every 64-bit ABI Numba targets): the same function as ``mujoco.mj_geomDistance``, without a
+Python call per pair (~1 µs each). An address, not a ctypes function: a build ahead of time
+cannot take one (its unboxing imports Numba). Uncompiled, or where that library cannot be
+found, the pairs are measured by ``mujoco.mj_geomDistance`` from Python.
 """
 
 from __future__ import annotations
@@ -165,7 +170,7 @@ def _estimate(*args: Any) -> float:
 KERNEL = LazyKernel(
     [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances],
     ck.JITABLE,
-    [ck],
+    [ck, sys.modules[__name__]],  # this module too: it compiles the call of mj_geomDistance
     python_estimate=_estimate,
     ahead="collision",
     label="the collision kernels",

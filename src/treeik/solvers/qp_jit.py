@@ -9,7 +9,9 @@ policy (Numba imported on first need, a Python budget in auto mode, the cache st
 ``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's. The first
 compile after an install (15-30 s on 2 cores) runs, in auto mode, in a background thread while
 the assembly keeps running in Python, after one line on stderr; ``make`` (or :func:`warm_up`,
-once) does it ahead.
+once) does it ahead. ``make`` also builds the four entry points ahead of time
+(:func:`build_ahead`, :mod:`treeik.solvers.aot`): in auto mode a new process then runs them
+from its first tick without importing Numba (and the collision kernels' build with them).
 """
 
 from __future__ import annotations
