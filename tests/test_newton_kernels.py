@@ -103,3 +103,27 @@ def test_both_steps_keep_their_active_set(seed: int) -> None:
     A, b = np.empty((rows + n, n)), np.empty(rows + n)
     got = lm.lm_active_step(theta, Jp, rp, mu, lower, upper, True, A, b, 1e-10, G0, pattern, tall)
     np.testing.assert_allclose(got, _dense_active(damped, theta, lower, upper), atol=1e-9)
+
+
+def test_the_kernel_modules_import_no_private_name_of_each_other() -> None:
+    """The helpers the three POE kernel modules share (all_finite, block_held, damped_solve)
+    are public where they live: no module imports another's underscored name."""
+    import ast
+    from pathlib import Path
+
+    from treeik.solvers import _newton_kernels
+
+    folder = Path(_newton_kernels.__file__).parent
+    private = []
+    for path in sorted(folder.glob("_newton_kernels*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "treeik.solvers._newton_kernels"
+            ):
+                private += [
+                    f"{path.name}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                ]
+    assert len(list(folder.glob("_newton_kernels*.py"))) == 3
+    assert private == []

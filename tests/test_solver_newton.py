@@ -566,7 +566,7 @@ def test_lm_damped_step_equals_the_dense_solve(name):
             G0, G = np.empty((size, size)), np.empty((size, size))
             kernels.gram(J, pattern, tall, np.zeros(n, dtype=bool), G0)
             d = np.full(n, np.nan)
-            assert kernels._damped_solve(J, r, mu, blocked, G0, pattern, tall, G, np.empty(size), d)
+            assert kernels.damped_solve(J, r, mu, blocked, G0, pattern, tall, G, np.empty(size), d)
             worst = max(worst, float(np.abs(d - ref).max() / max(1.0, np.abs(ref).max())))
     assert worst <= 1e-9, worst
     assert kernels.gram_is_tall(30, 20, kernels.sparsity(np.ones((5, 20)), np.zeros(5, bool)))

@@ -25,8 +25,8 @@ import numpy as np
 
 from treeik.poe.kernels import exp_prefix, frame_poses, log6_error, point_rows, space_columns
 from treeik.solvers import _newton_kernels_lm, _newton_kernels_lstsq
-from treeik.solvers._newton_kernels_lm import (  # noqa: F401 - sparsity, gram*: the solver's
-    _damped_solve,
+from treeik.solvers._newton_kernels_lm import (  # noqa: F401 - the solver's and tests' names
+    damped_solve,
     gram,
     gram_is_tall,
     lm_active_step,
@@ -34,8 +34,8 @@ from treeik.solvers._newton_kernels_lm import (  # noqa: F401 - sparsity, gram*:
 )
 from treeik.solvers._newton_kernels_lstsq import (  # noqa: F401 - lstsq: tests call it here
     ACTIVE_SET_ROUNDS,
-    _all_finite,
     active_step,
+    all_finite,
     lstsq,
 )
 from treeik.solvers.policy import stall_update
@@ -233,7 +233,7 @@ def loop(
             break
         if it >= max_iter:
             break
-        if not math.isfinite(cost) and not _all_finite(r):
+        if not math.isfinite(cost) and not all_finite(r):
             status = NOT_FINITE
             break
         it += 1

@@ -12,15 +12,15 @@ import numpy as np
 
 from treeik.solvers._newton_kernels_lstsq import (
     ACTIVE_SET_ROUNDS,
-    _all_finite,
-    _hold,
     active_step,
+    all_finite,
+    block_held,
     block_pushed,
 )
 
 
 def sparsity(mask: np.ndarray, pos_only: np.ndarray) -> tuple:
-    """Where the stacked Jacobian can be non-zero, for :func:`gram` and :func:`_damped_solve`
+    """Where the stacked Jacobian can be non-zero, for :func:`gram` and :func:`damped_solve`
     (NumPy, once per problem: the loop takes the result).
 
     Six compressed index lists (entries ``ptr[i]:ptr[i + 1]`` of ``idx``, ascending): the rows
@@ -118,7 +118,7 @@ def _jt_dot(J, v, cptr, crow, blocked, out):
         out[c] = acc
 
 
-def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
+def damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
     """d = (JᵀJ + μI)⁻¹ Jᵀ r on the unblocked columns of J (d_i = 0 on blocked ones), by
     Cholesky of a Gram matrix (see :func:`gram_is_tall`): JᵀJ + μI = U Uᵀ, eliminated leaves
     first on the ancestor pattern of :func:`sparsity`, or d = Jᵀ (J Jᵀ + μI)⁻¹ r (the same
@@ -165,7 +165,7 @@ def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
             for p in range(aptr[j], aptr[j + 1]):
                 acc -= G[aidx[p], j] * y[aidx[p]]
             y[j] = acc / G[j, j]
-        if not _all_finite(y):
+        if not all_finite(y):
             return False
         for a in range(n):
             d[a] = 0.0 if blocked[a] else y[a]
@@ -206,10 +206,10 @@ def _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
         for i in range(a + 1, m):
             acc -= G[a, i] * y[i]
         y[a] = acc / G[a, a]
-    if not _all_finite(y):
+    if not all_finite(y):
         return False
     _jt_dot(J, y, cptr, crow, blocked, d)
-    return _all_finite(d)
+    return all_finite(d)
 
 
 def lm_active_step(
@@ -218,19 +218,19 @@ def lm_active_step(
     G0: np.ndarray, pattern: tuple, tall: bool,
 ) -> np.ndarray:  # fmt: skip
     """LM's step (JᵀJ + μI)⁻¹ Jᵀ r with :func:`active_step`'s small active set at the limits,
-    by :func:`_damped_solve` (``G0``: :func:`gram` of J on ``pattern``, :func:`sparsity`);
+    by :func:`damped_solve` (``G0``: :func:`gram` of J on ``pattern``, :func:`sparsity`);
     the QR of [J; √μ I] (into ``A``, ``b``) where that fails."""
     n = theta.shape[0]
     k = G0.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
     if clamp:
-        _hold(lower, upper, blocked)
+        block_held(lower, upper, blocked)
     d = np.empty(n)
     G, y = np.empty((k, k)), np.empty(k)
-    if not (_all_finite(r) and _all_finite(J.ravel())):
+    if not (all_finite(r) and all_finite(J.ravel())):
         ok = False  # the pattern would skip the NaNs of inf × 0: leave overflow to the QR
     else:
-        ok = _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d)
+        ok = damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d)
     if not ok:
         _lm_system(J, r, mu, A, b)
         return active_step(theta, A, b, lower, upper, clamp, rcond)
@@ -239,7 +239,7 @@ def lm_active_step(
     for _ in range(ACTIVE_SET_ROUNDS):
         if not block_pushed(theta, d, lower, upper, blocked):
             break
-        if not _damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
+        if not damped_solve(J, r, mu, blocked, G0, pattern, tall, G, y, d):
             _lm_system(J, r, mu, A, b)
             return active_step(theta, A, b, lower, upper, clamp, rcond)
     return d
@@ -260,4 +260,4 @@ def _lm_system(J: np.ndarray, r: np.ndarray, mu: float, A: np.ndarray, b: np.nda
 
 
 #: The functions of this module the loop calls, for Numba to compile with it.
-JITABLE = (gram, _jt_dot, _damped_solve, lm_active_step, _lm_system)
+JITABLE = (gram, _jt_dot, damped_solve, lm_active_step, _lm_system)

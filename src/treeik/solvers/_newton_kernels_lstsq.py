@@ -5,6 +5,8 @@ active set at joint limits.
 Plain functions that Numba can compile (this module imports no Numba; see
 :mod:`treeik.solvers.newton_jit`). Written as loops over matrix entries: at these sizes
 (tens of rows and columns) NumPy/LAPACK spend their time in call overhead and workspace queries.
+:func:`all_finite` and :func:`block_held` are the helpers the loop's other kernel modules share
+(public: they import them from here).
 """
 
 import math
@@ -23,7 +25,9 @@ _JACOBI_TOL = 1e-15
 _JACOBI_SWEEPS = 60
 
 
-def _all_finite(x):
+def all_finite(x):
+    """True if every entry of the 1-D ``x`` is finite (the loop's, LM's and this module's
+    test; a loop, not ``np.isfinite(x).all()``, which allocates)."""
     for v in x:
         if not math.isfinite(v):
             return False
@@ -85,7 +89,7 @@ def lstsq(J, r, rcond):
     in LAPACK.
     """
     m, n = J.shape
-    if not (_all_finite(r) and _all_finite(J.ravel())):
+    if not (all_finite(r) and all_finite(J.ravel())):
         return np.zeros(n)  # no step from overflowed numbers (LAPACK would reject them)
     cols = np.empty(n, dtype=np.int64)
     k = 0
@@ -213,12 +217,12 @@ def _jacobi_lstsq(J, r, rcond):
 
 def _finite_or_zero(d):
     """``d``, or no step if it overflowed (errors near float range): θ must stay finite."""
-    if _all_finite(d):
+    if all_finite(d):
         return d
     return np.zeros_like(d)
 
 
-def _hold(lower: np.ndarray, upper: np.ndarray, blocked: np.ndarray) -> bool:
+def block_held(lower: np.ndarray, upper: np.ndarray, blocked: np.ndarray) -> bool:
     """Block the joints held in place (a box of zero width: lower = upper); True if any."""
     held = False
     for i in range(lower.shape[0]):
@@ -267,7 +271,7 @@ def active_step(
     """
     n = theta.shape[0]
     blocked = np.zeros(n, dtype=np.bool_)
-    if clamp and _hold(lower, upper, blocked):
+    if clamp and block_held(lower, upper, blocked):
         d = _blocked_lstsq(A, b, blocked, rcond)
     else:
         d = _finite_or_zero(lstsq(A, b, rcond))
@@ -289,6 +293,6 @@ def active_step(
 
 #: The functions of this module the loop calls, for Numba to compile with it.
 JITABLE = (
-    _all_finite, _householder, _reflect, lstsq, _jacobi_lstsq, _finite_or_zero, _hold,
+    all_finite, _householder, _reflect, lstsq, _jacobi_lstsq, _finite_or_zero, block_held,
     _blocked_lstsq, block_pushed, active_step,
 )  # fmt: skip
