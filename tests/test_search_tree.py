@@ -16,9 +16,9 @@ from treeik.solvers.newton_problem import (
     PoeDescent,
     Problem,
     tree_branches,
-    trunk_of,
 )
 from treeik.solvers.registry import make_solver
+from treeik.solvers.search import trunk_of
 
 FRAMES = [f"tip{b}" for b in range(8)]
 
@@ -53,7 +53,7 @@ def test_the_tree_places_its_redundant_branches_only() -> None:
     restarts, the two 6-joint ones (no joint to spare for a 6-D pose) only in trunk_outer's
     rounds, which place every branch."""
     problem, _, levels = _levels()
-    trunk = trunk_of(problem)
+    trunk = trunk_of(problem.chained)
     assert trunk is not None and trunk.tolist() == list(range(6))
     assert levels is not None
     assert sorted(int(b.own.sum()) for b in levels.placed) == [7] * 6
@@ -76,7 +76,7 @@ def test_a_branch_alone_and_the_trunk_alone_keep_what_they_hold() -> None:
             assert not np.allclose(drawn[b.own], x[b.idx][b.own])
     out = levels.trunk(x).descend(x)
     branch = np.ones(problem.n, dtype=bool)
-    branch[trunk_of(problem)] = False
+    branch[trunk_of(problem.chained)] = False
     np.testing.assert_array_equal(out.x[branch], x[branch])
     assert out.iterations > 0 and not np.allclose(out.x[~branch], x[~branch])
 

@@ -132,7 +132,8 @@ from treeik.solvers.newton_settings import (
     is_real,
 )
 from treeik.solvers.policy import PolicyOwner
-from treeik.solvers.search import Part, TreeSearch, held_then_free
+from treeik.solvers.reach import ReachBound
+from treeik.solvers.search import Attempt, Part, TreeSearch, held_then_free
 
 __all__ = [
     "CONVERGENCE",
@@ -177,8 +178,9 @@ class PoeSolver(PolicyOwner, Solver):
             (every 10th restart, or when no such joints are left, every joint; a floating base
             keeps its pose); default
             :data:`~treeik.solvers.policy.DEFAULT_RESTARTS`; 0 gives the textbook method.
-            Reaching ``max_iter`` does not restart. :meth:`step` never restarts (a trajectory
-            must stay continuous).
+            Reaching ``max_iter`` does not restart. A target beyond its chain's reach
+            (:mod:`treeik.solvers.reach`) gets the plain restarts only, not the two-level
+            ones. :meth:`step` never restarts (a trajectory must stay continuous).
         stall_window: a solve has stalled when its weighted cost ‖e‖² fell by less than 1% over
             this many iterations [-]; default
             :data:`~treeik.solvers.policy.DEFAULT_STALL_WINDOW`; 0 turns the test off.
@@ -230,6 +232,7 @@ class PoeSolver(PolicyOwner, Solver):
         self.convergence = s.convergence
         self.name = "poe" if method == "newton" else f"poe-{method}"  # type: ignore[misc]
         self._data = mujoco.MjData(model.mj)
+        self._reach = ReachBound(model)  # targets no restart can reach
         self._tree_cache: tuple[bytes, PoeTree, np.ndarray] | None = None
         self._problem_cache: tuple[Any, Problem] | None = None
         self._locked_idx = np.array(
@@ -336,6 +339,9 @@ class PoeSolver(PolicyOwner, Solver):
             stall_drop=self.policy.stall_drop,
             record_history=record_history,
         )
+        # A target beyond its chain's reach: no search converges, so the restarts only refine
+        # the best effort, and the plain ones do that at a tenth of the two levels' cost.
+        beyond = self._reach.beyond(targets, tol_pos) if restarts else None
         history: list[np.ndarray] | None = [] if record_history else None
         held = place_bases(tree, targets, theta0) if restarts else None
         if held is not None and base_turned_far(tree, held[0]):
@@ -373,21 +379,25 @@ class PoeSolver(PolicyOwner, Solver):
         def levels() -> TreeSearch | None:
             return tree_branches(problem, targets, tree, wrap, self._box, descent)
 
+        def judged(th: np.ndarray) -> Attempt:
+            return as_attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, check))
+
         found = held_then_free(
             PoeDescent(problem, self._box, self._loop_mode, method, settings),
             theta0,
             parts,
-            lambda th: as_attempt(problem.run(newton_jit.loop(self._loop_mode), method, th, check)),
+            judged,
             restarts,
             self.policy,
             history,
-            levels if held is None else None,
+            levels if held is None and beyond is None else None,
         )
         best: Outcome = found.best.detail
         return (
             tree,
             best._replace(iterations=found.iterations, history=found.history),
-            self._say(best, max_iter, found.restarts),
+            self._say(best, max_iter, found.restarts)
+            + (f"; {beyond}" if beyond is not None and not best.converged else ""),
             found.restarts,
         )
 

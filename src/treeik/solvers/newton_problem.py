@@ -28,7 +28,7 @@ from treeik.poe.tree import PoeTree
 from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import Target
 from treeik.solvers.policy import RestartPolicy
-from treeik.solvers.search import Attempt, Branch, TreeSearch
+from treeik.solvers.search import Attempt, Branch, TreeSearch, groups, tree_search, trunk_of
 
 #: The loop's method code of each POE method.
 METHOD_CODE = {
@@ -369,22 +369,8 @@ def held_parts(
     cached = problem.parts.get(key)
     if cached is not None:
         return cached
-    free = problem.chained.copy()
-    free[:, held] = False
-    groups: list[list[int]] = []
-    joints: list[np.ndarray] = []
-    for g in range(len(targets)):
-        mine = free[g]
-        if not mine.any():
-            continue
-        touching = [k for k, js in enumerate(joints) if (js & mine).any()]
-        merged = [g] + [x for k in touching for x in groups[k]]
-        for k in touching:
-            mine = mine | joints[k]
-        groups = [gr for k, gr in enumerate(groups) if k not in touching] + [sorted(merged)]
-        joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
     parts = []
-    for goals in groups:
+    for goals in groups(problem.chained, held):
         mine = [targets[g] for g in goals]
         # A frame depends on its chain only, and a chain holds every ancestor's coordinate:
         # the group's problem needs no other joint (FK and Jacobian over fewer joints).
@@ -393,18 +379,6 @@ def held_parts(
         parts.append(HeldPart(goals, idx, part, box.subset(idx)))
     problem.parts[key] = parts
     return parts
-
-
-def trunk_of(problem: Problem) -> np.ndarray | None:
-    """The coordinates several goals depend on (a tree's trunk), if every goal also depends on
-    coordinates of its own; None otherwise (one goal, no shared coordinate, or a goal on the
-    trunk alone). Held, they leave each goal a group of its own."""
-    shared = problem.chained.sum(axis=0) >= 2
-    if len(problem.chained) < 2 or not shared.any():
-        return None
-    if not (problem.chained & ~shared).any(axis=1).all():
-        return None
-    return np.flatnonzero(shared).astype(np.int64)
 
 
 def tree_branches(
@@ -419,18 +393,12 @@ def tree_branches(
     tree with a trunk (:func:`trunk_of`) whose branches have at least as many joints of their
     own as their goals have rows; None otherwise, or when no branch has a joint to spare.
     ``descent(problem, box, bounds)`` makes a branch's descent and the trunk's."""
-    trunk = trunk_of(problem)
+    trunk = trunk_of(problem.chained)
     if trunk is None:
         return None
-    placed, every = [], []
+    branches = []
     for part in held_parts(problem, targets, trunk, tree, wrap, box):
         at = np.isin(part.idx, trunk)
-        spare = int((~at).sum()) - part.problem.wrow.size
-        if spare < 0:
-            # Fewer own joints than its goals' rows: the trunk must place this branch, and
-            # branches placed alone at a held trunk then hold the search back (a 36-joint,
-            # 6-frame tree, 5-joint branches: 99 -> 90 of 100 with the 6-joint one placed).
-            return None
         part.problem.set_targets([targets[g] for g in part.goals])
 
         def held(x: np.ndarray, part: HeldPart = part, at: np.ndarray = at) -> PoeDescent:
@@ -438,14 +406,7 @@ def tree_branches(
             lower[at] = upper[at] = x[at]
             return descent(part.problem, part.box, (lower, upper))
 
-        every.append(Branch(part.idx, ~at, held))
-        if spare > 0:
-            # With none to spare a branch alone has a few isolated solutions, which three
-            # restarts rarely find at a partial restart (24 joints, 3 frames of 6 joints:
-            # 1,000 -> 999 of 1,000 placed); trunk_outer's rounds place it all the same.
-            placed.append(every[-1])
-    if not placed:
-        return None
+        branches.append((Branch(part.idx, ~at, held), int((~at).sum()) - part.problem.wrow.size))
     branch = ~np.isin(np.arange(problem.n), trunk)
 
     def trunk_alone(x: np.ndarray) -> PoeDescent:
@@ -453,7 +414,7 @@ def tree_branches(
         lower[branch] = upper[branch] = x[branch]
         return descent(problem, box, (lower, upper))
 
-    return TreeSearch(placed, every, trunk_alone)
+    return tree_search(branches, trunk_alone)
 
 
 def refuse_equality_constraints(model: RobotModel) -> None:

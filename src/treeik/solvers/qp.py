@@ -46,7 +46,9 @@ stalled descent (a local minimum or a joint limit in the way) restarts, up to ``
 times within ``max_iter`` steps, and the best iterate is kept: the static search the POE
 solvers use too (:mod:`treeik.solvers.search`: partial restarts that redraw only the joints of
 the frames a stall missed, from the best stall and the last in turn; a floating base that a
-full-pose target places is held there first, on the fast path). Measured against the QP's
+full-pose target places is held there first, on the fast path; not the POE solvers' two
+levels on a tree, which cost the QP more ticks than they save, see
+:meth:`~treeik.solvers.qp_static.QPStatic._search`). Measured against the QP's
 former full random restarts (bench problems from home, 100 each): Unitree G1 96 -> 100 solved,
 median 70.8 -> 11.7 ms; 60-joint 8-frame tree 36 -> 59; 36-joint 6-frame tree (30) 16 -> 24.
 A restart moves only along the held constraints (``constraints=`` and the MJCF equalities): a
@@ -109,6 +111,7 @@ from treeik.solvers.qp_settings import (
 )
 from treeik.solvers.qp_static import PRECISION_FLOOR, Budget, QPStatic
 from treeik.solvers.qp_tick import CLIP_ROUNDING, QPTick
+from treeik.solvers.reach import ReachBound
 from treeik.solvers.terms import QP, Term
 from treeik.tomlio import MAX_MAGNITUDE
 
@@ -318,6 +321,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         self._limits: list[Any] | None = None
         self._lower, self._upper = model.lower_upper()
         self._err_data = mujoco.MjData(mj)  # convergence checks
+        self._reach = ReachBound(model)  # targets no restart can reach
         self._assembly = self._new_assembly(free)
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None

@@ -27,11 +27,15 @@ from treeik.solvers.base import (
     within_tolerance,
 )
 from treeik.solvers.qp_problem import FrameSet
+from treeik.solvers.reach import body_of
 from treeik.solvers.search import Attempt, Found, Part, held_then_free
 
 if TYPE_CHECKING:
     from treeik.solvers.qp import QPSolver
 
+
+#: DoFs of a joint of each type (1 for hinges and slides).
+_DOF_WIDTH = {"free": 6, "ball": 3}
 
 #: [m], [rad]: a static solve that stalls with every error below this stops instead of
 #: restarting. mink's matrix-to-quaternion conversion does not resolve rotations much below
@@ -62,15 +66,33 @@ class QPStatic:
     ) -> Found:
         """The shared static search (:func:`~treeik.solvers.search.held_then_free`) around
         this solver's descent, with a floating base that a full-pose target places held first
-        (fast path only: the stock one has no held DoFs)."""
+        (fast path only: the stock one has no held DoFs).
+
+        Without the POE solvers' two levels on a tree (:class:`~treeik.solvers.search.
+        TreeSearch`): a QP tick builds the QP of every DoF, so a branch's descent alone at a
+        held trunk costs half a tick of the whole (420 against 850 µs on the 60 x 8 tree,
+        loaded machine), not the POE's fraction, and the levels' searches spend the ticks
+        the restarts need. Measured with them (each branch and the trunk as a descent with
+        the rest held; the bench's first 60 problems of the 60 x 8 tree from home): 24 solved
+        in the default 10,000 ticks, 47 in 40,000 (mean 7.5 s), 48 with the branches placed
+        at partial restarts alone (mean 2.3 s), 49 without (mean 1.3 s)."""
+        budget.beyond = self._reach.beyond(targets, tols[0])  # said in a failure's message
         whole = _QPDescent(self, targets, fs, tols, budget)
         held = _place_bases(self, targets, q) if restarts and self.fast else None
         parts = None
         if held is not None:
-            q, dofs = held
+            q, base = held
+            at = np.zeros(self.model.nq, dtype=bool)
+            at[base] = True
+            # One part, every group at once: a QP tick costs nearly as much for one group
+            # as for all (the QP keeps every DoF), so the POE's one group at a time
+            # (held_parts) took more ticks and no less time (bench problems from home, 100
+            # each, interleaved: Unitree G1 median 75.5 -> 106.5 ticks, 24.1 -> 22.5 ms;
+            # bundled humanoid 15.5 -> 26 ticks, 8.3 -> 10.1 ms).
             parts = [
-                Part(np.arange(self.model.nq), _QPDescent(self, targets, fs, tols, budget, dofs))
+                Part(np.arange(self.model.nq), _QPDescent(self, targets, fs, tols, budget, at))
             ]
+
         history: list[np.ndarray] | None = [] if budget.record_history else None
         return held_then_free(whole, q, parts, whole.evaluate, restarts, self.policy, history)
 
@@ -93,6 +115,8 @@ class QPStatic:
             )
             if residual is not None:
                 message += f", constraint residual {residual:.3g}"
+            if budget.beyond is not None:
+                message += f"; {budget.beyond}"
         history = found.history
         return IKResult(
             solver=self.name,
@@ -153,13 +177,15 @@ class Budget:
         self.max_iter, self.spent = max_iter, 0
         self.reason = ""
         self.record_history = record_history
+        self.beyond: str | None = None  # why a target is out of reach (treeik.solvers.reach)
 
 
 class _QPDescent:
     """One static descent of the QP for the shared search (:mod:`treeik.solvers.search`): ticks
     of ``static_dt`` from a start until every target holds, the descent stalls (or a tick
-    fails), or the solve's tick budget is spent; ``held`` DoFs (a placed floating base) do not
-    move. Coordinates are qpos."""
+    fails), or the solve's tick budget is spent; the ``fixed`` qpos coordinates (a placed
+    floating base; their DoFs bounded to Δq = 0) do not move, nor do restarts draw them.
+    Coordinates are qpos."""
 
     def __init__(
         self,
@@ -168,12 +194,15 @@ class _QPDescent:
         fs: FrameSet,
         tols: tuple[float, float],
         budget: Budget,
-        held: np.ndarray | None = None,
+        fixed: np.ndarray | None = None,
     ):
         self.solver, self.targets, self.fs = solver, targets, fs
         self.tol_pos, self.tol_rot = tols
-        self.budget, self.held = budget, held
+        self.budget, self.fixed = budget, fixed
+        self.held = None if fixed is None else _dofs_of(solver.model, fixed)
         self.chained = _chained(solver.model, targets)
+        if fixed is not None:
+            self.chained &= ~fixed  # restarts draw only what the descent moves
         self.moves = self.chained.any(axis=0)
 
     def _errors(self, q: np.ndarray) -> dict[str, FrameError]:
@@ -261,7 +290,10 @@ class _QPDescent:
         return Attempt(q, cost, _errs(errors, self.targets), ticks, False, ended, history)
 
     def draw(self, rng: np.random.Generator, around: np.ndarray) -> np.ndarray:
-        return self.solver._random_q(rng, around)
+        x = self.solver._random_q(rng, around)
+        if self.fixed is not None:  # held coordinates stay where they are
+            x[self.fixed] = around[self.fixed]
+        return x
 
     def settle(self, stalled: np.ndarray, x: np.ndarray) -> np.ndarray:
         # A restart moves only along the held constraints: from the stall toward the draw.
@@ -273,27 +305,17 @@ def _errs(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> np.nda
     return np.array([[errors[t.frame].position, errors[t.frame].rotation] for t in targets])
 
 
-def _body_of(model: RobotModel, spec: str) -> int:
-    """The body that carries frame ``spec``."""
-    frame, mj = model.frame(spec), model.mj
-    if frame.kind == "site":
-        return int(mj.site_bodyid[frame.id])
-    if frame.kind == "geom":
-        return int(mj.geom_bodyid[frame.id])
-    return frame.id
-
-
 def _chained(model: RobotModel, targets: Sequence[Target]) -> np.ndarray:
     """(targets, nq) bool: target g's frame moves with qpos coordinate i (every joint on its
     body's path to the world; every joint for the centre of mass)."""
     mj = model.mj
-    widths = {"free": 7, "ball": 4}
+    widths = {"free": 7, "ball": 4}  # qpos coordinates
     out = np.zeros((len(targets), model.nq), dtype=bool)
     for g, t in enumerate(targets):
         if is_com(t.frame):
             out[g] = True
             continue
-        b = _body_of(model, t.frame)
+        b = body_of(model, t.frame)
         while b > 0:
             for j in range(mj.body_jntadr[b], mj.body_jntadr[b] + mj.body_jntnum[b]):
                 info = model.joints[j]
@@ -306,10 +328,10 @@ def _place_bases(
     solver: QPSolver, targets: Sequence[Target], q: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """``q`` with every floating base that carries a full-pose target (no joint between) put
-    where the target puts it, and those bases' DoF indices; None when no target fixes one."""
+    where the target puts it, and those bases' qpos indices; None when no target fixes one."""
     model, mj, data = solver.model, solver.model.mj, solver._err_data
     q = q.copy()
-    dofs: list[int] = []
+    coords: list[int] = []
     for j in solver._free:
         base = int(mj.jnt_bodyid[j.id])
         for t in targets:
@@ -317,7 +339,7 @@ def _place_bases(
                 continue
             if is_com(t.frame):
                 continue
-            b = _body_of(model, t.frame)
+            b = body_of(model, t.frame)
             while b != base and b > 0 and mj.body_jntnum[b] == 0:
                 b = int(mj.body_parentid[b])
             if b != base:
@@ -331,9 +353,20 @@ def _place_bases(
             placed = t.T_world_target @ T_frame_base
             q[j.qpos_adr : j.qpos_adr + 3] = placed[:3, 3]
             q[j.qpos_adr + 3 : j.qpos_adr + 7] = matrix_to_quat(placed[:3, :3])
-            dofs += range(j.dof_adr, j.dof_adr + 6)
+            coords += range(j.qpos_adr, j.qpos_adr + 7)
             break
-    return (q, np.array(dofs, dtype=np.int64)) if dofs else None
+    return (q, np.array(coords, dtype=np.int64)) if coords else None
+
+
+def _dofs_of(model: RobotModel, fixed: np.ndarray) -> np.ndarray:
+    """The DoF indices of the joints with a ``fixed`` qpos coordinate."""
+    dofs = [
+        d
+        for j in model.joints
+        if fixed[j.qpos_adr]
+        for d in range(j.dof_adr, j.dof_adr + _DOF_WIDTH.get(j.type, 1))
+    ]
+    return np.array(dofs, dtype=np.int64)
 
 
 def _weighted(errors: Mapping[str, FrameError], targets: Sequence[Target]) -> float:

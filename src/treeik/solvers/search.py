@@ -20,6 +20,12 @@ POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of 
   puts it and held there while the groups of targets that share no other joint descend and
   restart, then freed for a last search only if a group failed.
 
+The tree's shape is read here, once for every solver (:func:`trunk_of`, :func:`groups`,
+:func:`tree_search`); the POE solvers search its two levels, the QP does not (its tick costs
+nearly as much for one branch as for the whole: :class:`~treeik.solvers.qp_static.QPStatic`
+has the figures). For a target beyond its chain's reach (:mod:`treeik.solvers.reach`) the
+POE solvers pass no two levels: plain restarts only.
+
 The stall test itself (:func:`~treeik.solvers.policy.stall_update`) runs inside each descent,
 compiled for the POE loop, in Python for the QP's ticks; a descent that stalls returns with
 ``ended=False`` and is restarted here.
@@ -74,7 +80,15 @@ machine, load 5-9): 971 solved before; with a trunk_outer full draw every 10th r
 every 5th 985, every 3rd 992 (:data:`TRUNK_EVERY`; median 82-104 ms against 72-86 ms every
 10th and 23-107 ms before, times under that load), every 2nd 987 (median 246-282 ms). The
 price: a solve that cannot succeed there (a tip 10 m out, 200 restarts) takes 7.5 s, not
-0.78 s (median of 5; a round early-out at half the cost: 6.2 s, 987 solved). A
+0.78 s (median of 5; a round early-out at half the cost: 6.2 s, 987 solved). Such a tip is
+now seen out of reach (:mod:`treeik.solvers.reach`: it lies 10.3 m from its chain's first
+joint, which reaches 3.7 m), and its search makes the plain restarts alone (they still refine
+the best effort; none at all left poe's undamped Newton farther from 100 m targets than it
+started). Measured and left out: stopping once the best cost has not fallen by 1 % over N
+attempts. The 10 m tip's best stops falling after
+18 attempts, but solvable problems plateau longer: of poe-lm's successes on the bench's first
+300 problems, problem 62 converged after 133 attempts without such a fall, 227 after 113, 41
+after 50; an N that saves the unreachable solve's time loses them. A
 branch's restarts alone now keep the held trunk (they drew it too, and a restart's answer
 could carry a random trunk); that alone: 954, trunk_outer without it: 972. As a search of its
 own (rounds from random draws, then the whole) it solved 8 of the 11 problems of the first
@@ -188,6 +202,62 @@ class TreeSearch(NamedTuple):
     placed: Sequence[Branch]
     every: Sequence[Branch]
     trunk: Callable[[np.ndarray], Descent]
+
+
+def trunk_of(chained: np.ndarray) -> np.ndarray | None:
+    """The coordinates several goals depend on (a tree's trunk) in ``chained`` ((goals,
+    coordinates) bool), if every goal also depends on coordinates of its own; None otherwise
+    (one goal, no shared coordinate, or a goal on the trunk alone). Held, they leave each goal
+    a group of its own (:func:`groups`)."""
+    shared = chained.sum(axis=0) >= 2
+    if len(chained) < 2 or not shared.any():
+        return None
+    if not (chained & ~shared).any(axis=1).all():
+        return None
+    return np.flatnonzero(shared).astype(np.int64)
+
+
+def groups(chained: np.ndarray, held: np.ndarray) -> list[list[int]]:
+    """The goals of ``chained`` ((goals, coordinates) bool) in groups that share no
+    coordinate outside ``held`` (indices), each sorted; goals that depend on held
+    coordinates alone are left out (nothing moves them)."""
+    free = chained.copy()
+    free[:, held] = False
+    out: list[list[int]] = []
+    joints: list[np.ndarray] = []
+    for g in range(len(chained)):
+        mine = free[g]
+        if not mine.any():
+            continue
+        touching = [k for k, js in enumerate(joints) if (js & mine).any()]
+        merged = [g] + [x for k in touching for x in out[k]]
+        for k in touching:
+            mine = mine | joints[k]
+        out = [gr for k, gr in enumerate(out) if k not in touching] + [sorted(merged)]
+        joints = [js for k, js in enumerate(joints) if k not in touching] + [mine]
+    return out
+
+
+def tree_search(
+    branches: Sequence[tuple[Branch, int]], trunk: Callable[[np.ndarray], Descent]
+) -> TreeSearch | None:
+    """The :class:`TreeSearch` of these branches (each with its joints to spare: its own
+    DoFs less its goals' rows) and trunk descent; None when a branch has fewer own joints
+    than rows, or none has a joint to spare.
+
+    Fewer own joints than rows: the trunk must place that branch, and branches placed alone
+    at a held trunk then hold the search back (a 36-joint, 6-frame tree, 5-joint branches:
+    99 -> 90 of 100 with the 6-joint one placed). With none to spare a branch alone has a
+    few isolated solutions, which three restarts rarely find at a partial restart (24
+    joints, 3 frames of 6 joints: 1,000 -> 999 of 1,000 placed); :func:`trunk_outer`'s
+    rounds place it all the same (``every``).
+    """
+    if not branches or any(spare < 0 for _, spare in branches):
+        return None
+    placed = [b for b, spare in branches if spare > 0]
+    if not placed:
+        return None
+    return TreeSearch(placed, [b for b, _ in branches], trunk)
 
 
 def partial_restart(
