@@ -641,3 +641,26 @@ def test_a_batch_of_clips_uses_the_automatic_map_too(tmp_path: Path) -> None:
     for name in ("a", "b"):
         metrics = json.loads((tmp_path / "out" / name / "metrics.json").read_text())
         assert metrics["map"] == "automatic map of zj_batch"
+
+
+def test_a_batch_of_lafan1_clips_says_the_automatic_map_once(tmp_path: Path) -> None:
+    """The worker's warm-up retargets a short CMU walk first, whatever the clips' dialect: its
+    automatic map is not announced, so a LAFAN1 batch says "no bundled map" once, not twice."""
+    from treeik.retarget.bvh_write import write_bvh
+    from treeik.retarget.synth import make_clip
+
+    _write(tmp_path, generate(4, free=True, yaw=0.0), "zj_lafan")
+    (tmp_path / "clips").mkdir()
+    for name in ("a", "b"):
+        clip = make_clip("walk", "lafan1", fps=30, duration=1.0).motion
+        write_bvh(clip, tmp_path / "clips" / f"{name}.bvh")
+    done = _cli(
+        "retarget", "clips/*.bvh", "--robot", "zj_lafan.xml", "--out", "out", "--workers", "1",
+        "--no-plots", cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("2 done, 0 failed")
+    assert done.stderr.count("no bundled map for zj_lafan.xml: using the automatic map") == 1
+    for name in ("a", "b"):
+        metrics = json.loads((tmp_path / "out" / name / "metrics.json").read_text())
+        assert metrics["map"] == "automatic map of zj_lafan"

@@ -257,7 +257,11 @@ class RetargetJob(Job):
         for dialect in ("cmu", "lafan1"):
             motion = make_clip("walk", dialect, fps=120, duration=WARM_UP_S).motion
             try:
-                mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
+                mapping = (
+                    self.mapping
+                    if self.mapping is not None
+                    else state.bundled_map(motion, announce=False)
+                )
                 retarget(motion, state.robot, mapping, self._settings())
             except TreeikError:
                 continue
@@ -352,16 +356,25 @@ class _WorkerState:
     def __init__(self, robot: Any):
         self.robot = robot
         self._maps: dict[str | None, Any] = {}
+        self._announced: set[str | None] = set()
 
-    def bundled_map(self, motion: Any) -> Any:
-        from treeik.retarget.automap import default_map  # bundled, else the automatic map
+    def bundled_map(self, motion: Any, *, announce: bool = True) -> Any:
+        """The bundled map for ``motion``'s dialect, else the automatic one, made once per
+        dialect; the automatic map's stderr line is said once, on the first call that
+        ``announce``s (not by the worker's warm-up, whose dialect may not be the clips')."""
+        from treeik.retarget.automap import announce_automatic, default_map
         from treeik.retarget.mapping import detect_dialect
 
         dialect = detect_dialect(motion.joint_names)
-        if dialect not in self._maps:
-            m = default_map(self.robot, motion.joint_names, motion.source)  # raises: no map
-            self._maps[dialect] = m
-        return self._maps[dialect]
+        if dialect not in self._maps:  # raises: no map
+            self._maps[dialect] = default_map(
+                self.robot, motion.joint_names, motion.source, announce=False
+            )
+        m = self._maps[dialect]
+        if announce and m.source.startswith("automatic map") and dialect not in self._announced:
+            self._announced.add(dialect)
+            announce_automatic(self.robot)
+        return m
 
 
 def clip_seconds(path: Path) -> float:

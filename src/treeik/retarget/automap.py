@@ -403,9 +403,11 @@ def automatic_map(model: RobotModel, dialect: str = "cmu") -> RetargetMap:
     return parse_map(tomllib.loads(text), f"automatic map of {model.name}")
 
 
-def default_map(model: RobotModel, joint_names: Sequence[str], source: str = "") -> RetargetMap:
+def default_map(
+    model: RobotModel, joint_names: Sequence[str], source: str = "", *, announce: bool = True
+) -> RetargetMap:
     """The bundled map for this robot and dialect, else the automatic one (saying so on
-    stderr in one line).
+    stderr in one line, :func:`announce_automatic`, unless ``announce`` is false).
 
     Raises:
         MapError: no dialect recognised; NotHumanoidError when no bundled map fits and the
@@ -418,6 +420,14 @@ def default_map(model: RobotModel, joint_names: Sequence[str], source: str = "")
         if dialect is None:
             raise
     m = automatic_map(model, dialect)
+    if announce:
+        announce_automatic(model)
+    return m
+
+
+def announce_automatic(model: RobotModel) -> None:
+    """The one stderr line saying that ``model`` has no bundled map and the automatic one is
+    used, with the command that shows it."""
     name = model.name
     if model.path is not None:
         try:
@@ -429,4 +439,3 @@ def default_map(model: RobotModel, joint_names: Sequence[str], source: str = "")
         file=sys.stderr,
         flush=True,
     )
-    return m
