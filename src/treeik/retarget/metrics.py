@@ -155,9 +155,11 @@ def compute_metrics(
     aims: MetricTargets,
     speed_limits: np.ndarray,
     collision_pairs: CollisionPairs | None = None,
+    limit_margin: float = 0.0,
 ) -> dict[str, Any]:
     """The metrics of the module docstring for ``qpos`` ``(T, nq)`` at ``fps`` [Hz] against
-    ``aims``; ``speed_limits`` ``(nv,)`` per DoF; ``_points`` holds the robot points
+    ``aims``; ``speed_limits`` ``(nv,)`` per DoF; ``limit_margin`` the share of each joint
+    range the solver kept clear at both ends; ``_points`` holds the robot points
     ``(T, K, 3)``."""
     frames, names, targeted = aims.frames, aims.names, aims.targeted
     targets, scaled, contacts = aims.targets, aims.scaled, aims.contacts
@@ -241,7 +243,7 @@ def compute_metrics(
         compute_quality(
             robot, qpos, fps, frames=frames, names=names, is_contact=is_contact,
             contacts=contacts, points=points, source=scaled if source is None else source,
-            poses=poses,
+            poses=poses, limit_margin=limit_margin,
         )
     )  # fmt: skip
     out["_points"] = points

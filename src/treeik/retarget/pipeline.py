@@ -84,7 +84,8 @@ CALIBRATION_WINDOW_S = 1.0
 GYMNASIUM_HUMANOID = "gymnasium_humanoid"
 
 #: Share of each joint range the QP keeps clear at both ends (just outside the figures' band,
-#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`). Every bit of
+#: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`); a joint on it
+#: counts as pinned (``pinned_share``, :data:`~treeik.retarget.quality.PIN_BAND`). Every bit of
 #: it costs a straight knee: 2 % kept the bundled humanoid's knees 2.7 degrees bent and its
 #: keypoint RMS on the 2 s walk rose 17.7 -> 20.6 mm; 1.2 %: 19.4 mm.
 LIMIT_MARGIN_SHARE = 0.012
@@ -456,7 +457,8 @@ def _result(
         heights=clip.heights,
         source=motion.positions[:, [motion.index(k.source) for k in m.keypoints]],
     )
-    metrics = compute_metrics(robot, run.qpos, fps, aims, speed_limits, solver.collision_pairs)
+    metrics = compute_metrics(robot, run.qpos, fps, aims, speed_limits, solver.collision_pairs,
+                              limit_margin=LIMIT_MARGIN_SHARE)  # fmt: skip
     points = metrics.pop("_points")
     solve_s, t_first = run.solve_s, run.t_first
     metrics.update(

@@ -32,6 +32,10 @@ The figures (thresholds in the constants below):
 * ``feasibility_share``: frames where every limited hinge is within 98 % of its range (not in
   the outer 1 % at either end); ``limit_near_share_each`` per hinge, the share of frames in
   those outer bands.
+* ``pinned_share``: frames where some limited hinge is within 0.3 % of its range of the
+  solver's bound (the range narrowed by ``limit_margin``, a share of it at each end: the
+  retarget's margin). Feasibility holds there by the margin only: the targets ask for the
+  stop. ``pinned_share_each`` per hinge, ``pinned_frames`` the count.
 * self-penetration: ``self_penetration_frames`` / ``_share``: frames where some pair of
   non-adjacent judged geoms is deeper than 5 mm in each other (MuJoCo's collision,
   ``mj_collision``, without margins). Non-adjacent: the pairs the collision limit keeps apart,
@@ -88,6 +92,8 @@ SKATING_HEIGHT_M = 0.02
 SKATING_SPEED = 0.10
 #: Share of a hinge's range at each end counted as at its limit (PHUMA: within 98 %).
 LIMIT_BAND = 0.01
+#: Share of a hinge's range within which a joint is on the solver's (narrowed) bound: pinned.
+PIN_BAND = 0.003
 #: [m]: a pair of geoms deeper than this in each other is a self-penetration.
 SELF_DEPTH_M = 0.005
 #: [rad]/[s] and frames: a reversal faster than CHATTER_SPEED both ways within CHATTER_FRAMES.
@@ -459,6 +465,7 @@ def compute_quality(
     source: np.ndarray,
     q_rest: np.ndarray | None = None,
     poses: ClipPoses | None = None,
+    limit_margin: float = 0.0,
 ) -> dict[str, Any]:
     """The figures of the module docstring.
 
@@ -475,6 +482,8 @@ def compute_quality(
         q_rest: the rest pose where touching pairs are found (default: the robot's home pose,
             where the collision limit chooses its pairs).
         poses: the clip's :func:`clip_poses` with that ``q_rest``, if already made.
+        limit_margin: share of each hinge's range the solver kept clear at both ends (the
+            pinned figures' bounds).
     """
     t0 = time.perf_counter()
     mj = robot.mj
@@ -511,7 +520,7 @@ def compute_quality(
     near = height <= SKATING_HEIGHT_M
     out["foot_near_floor_frames"] = int(near.sum())
     out["nonskating_share"] = _share(fh.foot_speed[near] < SKATING_SPEED)
-    out.update(_feasibility(robot, qpos))
+    out.update(_feasibility(robot, qpos, limit_margin))
     out.update(
         self_penetration_frames=int(self_frames.sum()),
         self_penetration_share=_share(self_frames),
@@ -540,20 +549,23 @@ def _hinges(robot: RobotModel) -> list[tuple[str, int, int]]:
     ]
 
 
-def _feasibility(robot: RobotModel, qpos: np.ndarray) -> dict[str, Any]:
+def _feasibility(robot: RobotModel, qpos: np.ndarray, margin: float) -> dict[str, Any]:
+    """Feasibility and the pinned figures (``margin``: the share of each range the solver
+    kept clear at both ends)."""
     mj = robot.mj
-    T = qpos.shape[0]
-    bad = np.zeros(T, dtype=bool)
+    bad, pinned = np.zeros((2, qpos.shape[0]), dtype=bool)
     each: dict[str, float] = {}
+    pinned_each: dict[str, float] = {}
     for name, adr, j in _hinges(robot):
-        if not mj.jnt_limited[j]:
-            continue
-        lo, hi = mj.jnt_range[j]
-        band = LIMIT_BAND * (hi - lo)
-        near = (qpos[:, adr] < lo + band) | (qpos[:, adr] > hi - band)
-        bad |= near
-        each[name] = _share(near)
-    return {"feasibility_share": _share(~bad), "limit_near_share_each": each}
+        if mj.jnt_limited[j]:
+            lo, hi = mj.jnt_range[j]
+            q, band, pin = qpos[:, adr], LIMIT_BAND * (hi - lo), (margin + PIN_BAND) * (hi - lo)
+            near, on = (q < lo + band) | (q > hi - band), (q <= lo + pin) | (q >= hi - pin)
+            bad, pinned = bad | near, pinned | on
+            each[name], pinned_each[name] = _share(near), _share(on)
+    return {"feasibility_share": _share(~bad), "limit_near_share_each": each,
+            "pinned_share": _share(pinned), "pinned_frames": int(pinned.sum()),
+            "pinned_share_each": pinned_each}  # fmt: skip
 
 
 def _chatter(robot: RobotModel, qpos: np.ndarray, fps: float) -> dict[str, Any]:
