@@ -343,6 +343,7 @@ def test_the_summary_shows_the_geometry_figures(capsys, tmp_path: Path) -> None:
         ("non-floating", "nonfloating_share"),
         ("non-skating", "nonskating_share"),
         ("feasibility", "feasibility_share"),
+        ("pinned", "pinned_share"),
         ("chatter", "chatter_share"),
     ):
         assert float(shown[name]) == pytest.approx(100 * m[key], abs=0.05), name

@@ -249,8 +249,9 @@ def geometry_line(m: dict) -> str:
     return (
         f"geometry: non-penetration {pct('nonpenetration_share')}, non-floating "
         f"{pct('nonfloating_share')}, non-skating {pct('nonskating_share')}, feasibility "
-        f"{pct('feasibility_share')}, self-penetration {m.get('self_penetration_frames', '-')} "
-        f"frames, chatter {pct('chatter_share')}; limb angle mean {limbs}"
+        f"{pct('feasibility_share')} (pinned {pct('pinned_share')}), self-penetration "
+        f"{m.get('self_penetration_frames', '-')} frames, chatter {pct('chatter_share')}; "
+        f"limb angle mean {limbs}"
     )
 
 
