@@ -149,21 +149,36 @@ def test_a_planted_foot_pivots_only_as_far_as_the_hips_force_it(down: str) -> No
     forced = 0.1 - hips > inner  # frames whose source heading (0.1 - hips turn) leaves it
     assert forced[40:160].sum() > 40
     assert rel[40:160][forced[40:160]] == pytest.approx(inner)
-    # Not turned before it is forced, nor far from the phase; the foot keeps its length.
+    # Not turned before it is forced; eased back over 3 blends after the phase, monotonically.
     first = 40 + int(np.argmax(forced[40:160]))
     assert np.array_equal(out[:first], P[:first])
-    assert np.array_equal(out[175:], P[175:])
+    back = (0.1 - hips) - rel  # how far the foot is still turned back
+    assert np.all(np.diff(back[159:191]) <= 1e-12) and back[160] > 0.5 and back[189] > 0
+    assert np.array_equal(out[190:], P[190:])
+    # The ankle (the leg's end) never moves; the foot keeps its length; the hips are not the
+    # feet's to move.
+    assert np.array_equal(out[:, 0], P[:, 0])
     assert np.linalg.norm(out[:, 1] - out[:, 0], axis=-1) == pytest.approx(0.15)
-    # The point that is down stays where it was planted (the toe if it is, else the ankle).
-    held = 1 if down in ("both", "toe") else 0
-    assert np.abs(out[40:160, held] - P[40:160, held]).max() < 1e-12
-    assert np.array_equal(out[:, 2:], P[:, 2:])  # the hips are not the feet's to move
+    assert np.array_equal(out[:, 2:], P[:, 2:])
+
+
+def test_a_short_swing_between_two_turned_contacts_keeps_the_turn() -> None:
+    """Two planted phases 10 frames apart (shorter than two fades), both forced to the range's
+    edge: the foot stays turned across the swing instead of unwinding and turning again."""
+    P, _ = _stance()
+    flags = np.zeros((P.shape[0], 4), dtype=bool)
+    flags[40:150, :2] = flags[160:200, :2] = True
+    leg = LegYaw((0, 1), 2, 3, -YAW, YAW, -math.pi / 2)
+    out = P.copy()
+    reachable_headings((leg,), out, flags, blend=10)
+    inner = YAW - YAW_CLEAR_SHARE * 2 * YAW
+    assert _relative(out)[140:200] == pytest.approx(np.full(60, inner))
 
 
 def test_a_turned_out_foot_under_turning_hips_leaves_the_hip_yaws_stops(tmp_path: Path) -> None:
     """The hop clip (1,102 frames at 120 Hz, collision off): the generated humanoid's hip yaws
     pinned (within 0.3 % of range of the QP's bounds) in at most 35 % of the frames each
-    (measured 28.7 and 23.2 %; before the planted feet were turned, 55.7 and 37.5 %)."""
+    (measured 29.3 and 23.9 %; before the planted feet were turned, 55.7 and 37.5 %)."""
     path = tmp_path / "robot.xml"
     path.write_text(_humanoid(7), encoding="utf-8")
     motion = load_motion(sample_clip("cmu_131_03_hop.bvh"))

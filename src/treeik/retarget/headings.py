@@ -6,12 +6,13 @@ A human's hip turns the leg about 40° each way, an H1's hip yaw 24.6°: the CMU
 lands with a foot turned out about 28° from the hips' line and turns 80° on one planted foot,
 which the plant holds still (its targets do not turn with the source's). On the H1-2 that
 kept the planted leg's hip yaw on its stop for 212 stance frames of the 1,102. The robot's
-stops are not positions to track: the planted foot's targets pivot instead, about the point
-that is down, only when and as far as the hips' line leaves the leg's reach.
+stops are not positions to track: the planted foot's targets pivot about the ankle instead,
+only when and as far as the hips' line leaves the leg's reach.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -20,8 +21,8 @@ import numpy as np
 
 from treeik.model import RobotModel
 from treeik.retarget.align import Alignment, point_frames
-from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
+from treeik.trajectories import smoothstep
 
 __all__ = ["LegYaw", "leg_yaws", "reachable_headings"]
 
@@ -32,6 +33,9 @@ YAW_CLEAR_SHARE = 0.05
 VERTICAL_DEG = 45.0
 #: [deg]: a foot's heading is read where its ankle → toe line is within this of level.
 FLAT_DEG = 30.0
+#: A turned foot eases back over this many contact blends after its contact (0.3 s at the
+#: default 0.1 s): unwound over one, a 20° turn jolted the knee target above it.
+FADE_BLENDS = 3
 
 
 @dataclass(frozen=True)
@@ -117,18 +121,21 @@ def leg_yaws(
 def reachable_headings(
     legs: tuple[LegYaw, ...], positions: np.ndarray, flags: np.ndarray, blend: int
 ) -> None:
-    """Pivot each planted foot's targets so that its heading against the hips' line stays
-    within its leg's yaw (:class:`LegYaw`), as little and as late as the hips force it.
+    """Pivot each planted foot's targets about its ankle target so that its heading against
+    the hips' line stays within its leg's yaw (:class:`LegYaw`), as little and as late as the
+    hips force it.
 
     ``positions`` ``(T, K, 3)`` the targets (planted), changed in place: the foot's contact
-    keypoints (:attr:`LegYaw.foot`). The heading is the line ankle → toe against the line
-    from the other hip to this one; the range is the leg's less :data:`YAW_CLEAR_SHARE` at
-    each end. Through each phase where some of the foot's points are planted (``flags``
-    ``(T, K)``) the foot turns only when a frame's heading leaves the range, and then about
-    the point that is down (the toe, else the ankle), so a planted point stays where it was
-    planted: the hop clip's actor turns 80° on one foot, which the plant held still. Faded out
-    over ``blend`` frames after each phase; a swinging foot keeps the source's heading (its
-    leg's yaw is the knee targets').
+    keypoints after the ankle (:attr:`LegYaw.foot`). The heading is the line ankle → toe
+    against the line from the other hip to this one; the range is the leg's less
+    :data:`YAW_CLEAR_SHARE` at each end. Through each phase where some of the foot's points
+    are planted (``flags`` ``(T, K)``) the foot turns only when a frame's heading leaves the
+    range, and only as far as it does (the hop clip's actor turns 80° on one planted foot,
+    which the plant held still). The ankle, the leg's end, never moves: a pivot about the toe
+    moved it 4 cm, and the knee target placed from it jolted at push-off. After each phase
+    the turn eases out over :data:`FADE_BLENDS` × ``blend`` frames, or into the next phase's
+    across a shorter swing; a swinging foot otherwise keeps the source's heading (its leg's
+    yaw is the knee targets').
     """
     T = positions.shape[0]
     for leg in legs:
@@ -145,32 +152,44 @@ def reachable_headings(
         lo[steep], hi[steep] = -np.inf, np.inf
         F = np.asarray(leg.foot)
         down = flags[:, F].any(axis=1)
-        pivot = np.where(flags[:, t], t, a)
-        theta = np.zeros(T)  # the turn [rad], and the shift [m] keeping the pivot in place
-        shift = np.zeros((T, 2))
+        theta = np.zeros(T)  # the turn [rad] about the ankle target
         edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(np.int8), [0]])))
         for s, e in edges.reshape(-1, 2):
-            x, b = 0.0, np.zeros(2)
+            x = 0.0  # lazily: changed only when a frame's range leaves it
             for k in range(s, e):
-                y = min(max(x, lo[k]), hi[k])
-                if y != x:  # turn about the planted point: it maps where it mapped before
-                    q = positions[k, pivot[k], :2]
-                    b = _rot(x, q) + b - _rot(y, q)
-                    x = y
-                theta[k], shift[k] = x, b
+                x = theta[k] = min(max(x, lo[k]), hi[k])
         if not theta.any():
             continue
-        weight, source = ramp(down, blend)
-        after = (source >= 0) & ~down  # the fade after (and before) each phase
-        theta[after], shift[after] = theta[source[after]], shift[source[after]]
-        w = np.where(source >= 0, weight, 0.0)  # a rigid turn all the way: the foot's length kept
-        for i in F:
-            positions[:, i, :2] = _rot_each(w * theta, positions[:, i, :2]) + w[:, None] * shift
+        w = np.zeros(T)  # how much of it applies: 1 in the phases, eased out and in between
+        w[down] = 1.0
+        _fade(theta, w, edges.reshape(-1, 2), FADE_BLENDS * blend)
+        ankle = positions[:, a, :2]
+        for i in F[1:]:  # a rigid turn about the ankle: the foot keeps its length
+            positions[:, i, :2] = ankle + _rot_each(w * theta, positions[:, i, :2] - ankle)
 
 
-def _rot(angle: float, v: np.ndarray) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+def _fade(theta: np.ndarray, w: np.ndarray, runs: np.ndarray, n: int) -> None:
+    """Ease the turns ``theta`` ``(T,)`` of the planted ``runs`` into the frames between them,
+    in place, with their weights ``w``: out of a run and into the next over ``n`` frames each
+    (a smoothstep), or, where two runs are closer than twice that, from the one's last turn to
+    the other's first across the gap (fully applied: a swing shorter than both fades does not
+    unwind and rewind the foot)."""
+    T = theta.size
+    ends = [(0, 0), *[(int(a), int(b)) for a, b in runs], (T, T)]
+    ease = smoothstep(np.arange(1, n + 1) / (n + 1))  # 0 → 1
+    for (_, b), (a, _) in itertools.pairwise(ends):
+        gap = a - b
+        if gap <= 0:
+            continue
+        if b > 0 and a < T and gap < 2 * n:  # between two runs: from one to the other
+            x = smoothstep(np.arange(1, gap + 1) / (gap + 1))
+            theta[b:a], w[b:a] = (1 - x) * theta[b - 1] + x * theta[a], 1.0
+            continue
+        k = min(n, gap)
+        if b > 0:  # out of the run before
+            theta[b : b + k], w[b : b + k] = theta[b - 1], ease[::-1][:k]
+        if a < T:  # into the run after
+            theta[a - k : a], w[a - k : a] = theta[a], ease[n - k :]
 
 
 def _rot_each(angle: np.ndarray, v: np.ndarray) -> np.ndarray:
