@@ -38,7 +38,6 @@ from treeik.retarget.automap import default_map
 from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
 from treeik.retarget.feet import sole_corrections
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
-from treeik.retarget.headings import leg_yaws, reachable_headings
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
@@ -321,9 +320,6 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
     scaled = positions.copy()
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
-        # the feet turned within their hips' yaws, before the knees are placed from them
-        reachable_headings(leg_yaws(robot, m, al, q_rest), positions, flags,
-                           max(1, round(contact.blend_s * fps)))  # fmt: skip
         for c in lead:  # the knee above a moved ankle, back onto the robot's leg
             bend_knee(positions, scaled, al.parents, c)
 

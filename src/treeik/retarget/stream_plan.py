@@ -9,7 +9,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,6 @@ from treeik.model import RobotModel
 from treeik.retarget.align import align
 from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
-from treeik.retarget.headings import leg_yaws, reachable_headings
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.pipeline import calibration_from_jumps, frame_jumps
 from treeik.retarget.targets import leg_lengths, level_planted
@@ -149,16 +148,6 @@ def plan_clip(
         for c, (h, k) in legs.items():
             sub = pos[:, [col[h], col[k], col[c]]]
             lengths[c] = leg_lengths(sub, np.array([-1, 0, 1]), 2)
-        # the feet turned within their hips' yaws, as the unchunked retarget (on pos's columns)
-        yaws = [
-            replace(
-                y, foot=tuple(col[i] for i in y.foot), hip=col[y.hip], other_hip=col[y.other_hip]
-            )
-            for y in leg_yaws(robot, m, al0, q_rest)
-        ]
-        pos[:, c_cols] = planted
-        reachable_headings(tuple(yaws), pos, flags[:, need], blend)
-        planted = pos[:, c_cols]
     else:
         shift = -float(lowest[skip:].min())
     del kept, pos
