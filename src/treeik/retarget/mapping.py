@@ -15,6 +15,7 @@ of a skeleton::
     position_cost = 1.0          # [cost]/[m]
     orientation_cost = 0.3       # [cost]/[rad]; 0: position only
     contact = true               # a foot point: held in place on the ground during stance
+    heading = false              # true: the orientation target turns about the vertical only
 
 A keypoint with both costs 0 is not a target: it only shapes the scaling chain (a hip or a
 shoulder joint that the pelvis or chest pose already places, but whose bone lengths matter).
@@ -62,7 +63,7 @@ DIALECTS: dict[str, tuple[str, ...]] = {
     "lafan1": ("LeftToe", "Spine2"),
 }
 
-_KEYS = {"frame", "source", "offset", "position_cost", "orientation_cost", "contact"}
+_KEYS = {"frame", "source", "offset", "position_cost", "orientation_cost", "contact", "heading"}
 _TOP = {"robot", "dialect", "rest", "up", "keypoints", "description"}
 
 
@@ -77,6 +78,9 @@ class Keypoint:
         position_cost: [cost]/[m].
         orientation_cost: [cost]/[rad] (0: position only, or when the source has no rotations).
         contact: a foot point (contact detection, held on the ground during stance).
+        heading: the orientation target is the rest orientation turned about the vertical as
+            the source joint turns (pitch and roll held at rest's):
+            :func:`treeik.retarget.targets.heading_only`.
     """
 
     frame: str
@@ -85,6 +89,7 @@ class Keypoint:
     position_cost: float = 1.0
     orientation_cost: float = 0.0
     contact: bool = False
+    heading: bool = False
 
     @property
     def name(self) -> str:
@@ -165,6 +170,9 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
         contact = row.get("contact", False)
         if not isinstance(contact, bool):
             raise MapError(f"{key}.contact must be true or false, got {contact!r}")
+        heading = row.get("heading", False)
+        if not isinstance(heading, bool):
+            raise MapError(f"{key}.heading must be true or false, got {heading!r}")
         k = Keypoint(
             frame=row["frame"],
             source=row["source"],
@@ -172,6 +180,7 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
             position_cost=_cost(row.get("position_cost", 1.0), f"{key}.position_cost"),
             orientation_cost=_cost(row.get("orientation_cost", 0.0), f"{key}.orientation_cost"),
             contact=contact,
+            heading=heading,
         )
         if (k.frame, k.source) in seen:
             raise MapError(f"{key}: frame {k.frame!r} and source {k.source!r} are paired twice")

@@ -22,6 +22,7 @@ __all__ = [
     "TargetStream",
     "bend_knee",
     "dof_speed_limits",
+    "heading_only",
     "leg_lengths",
     "level_planted",
     "reachable_feet",
@@ -124,7 +125,13 @@ def level_planted(
     orientation turned about z by the heading of the line through its points (targets against
     rest): from positions only, so no source rotation convention enters. The orientation cost
     fades in and out over ``blend`` frames around each planted phase.
+
+    A ``heading`` keypoint's target first keeps only its turn about the vertical
+    (:func:`heading_only`).
     """
+    for i, k in enumerate(m.keypoints):
+        if k.heading and wants[i]:
+            rotations[:, i] = heading_only(rotations[:, i], rest_rotations[i])
     by_frame: dict[str, list[int]] = {}
     for i, k in enumerate(m.keypoints):
         if k.contact:
@@ -151,6 +158,18 @@ def level_planted(
                 oriented[ts[up], i] = weight[ts[up]]
     swinging_feet(ankles, positions, rest_rotations, rotations, oriented, wants)
     reachable_feet(ankles, positions, rotations, oriented)
+
+
+def heading_only(rotations: np.ndarray, rest_rotation: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)``: ``rest_rotation`` turned about z by the twist about z of each target's
+    turn from rest (``rotations @ rest_rotation.T``), so the target's pitch and roll are the
+    rest pose's: a trunk without a pitch joint is not pulled between the source's hips and
+    upper spine, while its heading still follows the source's hips."""
+    D = rotations @ rest_rotation.T
+    # The twist about z of a rotation with quaternion (w, x, y, z) is 2·atan2(z, w):
+    # atan2(R10 - R01, R00 + R11) = atan2(4wz, 2(w² - z²)).
+    yaw = np.arctan2(D[:, 1, 0] - D[:, 0, 1], D[:, 0, 0] + D[:, 1, 1])
+    return _rodrigues(np.broadcast_to([0.0, 0.0, 1.0], (yaw.size, 3)), yaw) @ rest_rotation
 
 
 def reachable_feet(
