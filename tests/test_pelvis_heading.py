@@ -52,6 +52,15 @@ def test_a_heading_that_is_not_a_boolean_is_one_clear_error() -> None:
     )  # fmt: skip
 
 
+def test_a_heading_without_orientation_cost_is_one_clear_error() -> None:
+    """``heading = true`` on a position-only keypoint would do nothing: refused."""
+    row = {"frame": "torso", "source": "Hips", "heading": True}
+    assert_one_line_error(
+        MapError, lambda: parse_map({"keypoints": [row]}, "m.toml"), "keypoints[0].heading",
+        "orientation_cost > 0",
+    )  # fmt: skip
+
+
 def _hip_line_error_deg(r) -> np.ndarray:
     """Per frame, the robot's hip line's heading off the scaled source's [deg]."""
     names = list(r.source_names)

@@ -182,6 +182,8 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
             contact=contact,
             heading=heading,
         )
+        if k.heading and k.orientation_cost == 0:
+            raise MapError(f"{key}.heading = true needs an orientation_cost > 0 [cost]/[rad]")
         if (k.frame, k.source) in seen:
             raise MapError(f"{key}: frame {k.frame!r} and source {k.source!r} are paired twice")
         seen.add((k.frame, k.source))
