@@ -79,8 +79,17 @@ def test_the_collision_first_frame_comes_to_rest_in_few_ticks(monkeypatch, hop) 
 
 def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeypatch, hop) -> None:
     # Two ticks of little damping cannot reach the frame from home: the solver's damping
-    # then reaches it from the start again, as it did alone.
+    # then goes on from where its own first ticks stopped.
+    monkeypatch.setattr(ff, "COLLISION_NEAR_TICKS", 2)
     monkeypatch.setattr(ff, "COLLISION_FAST_TICKS", 2)
+    starts: list[np.ndarray] = []
+    settle = ff._collision_settle
+
+    def collision_settle(solver: QPSolver, q: np.ndarray, *args: Any) -> np.ndarray:
+        starts.append(q.copy())
+        return settle(solver, q, *args)
+
+    monkeypatch.setattr(ff, "_collision_settle", collision_settle)
     calls = _first_frame_ticks(monkeypatch)
     retarget(hop, "humanoid", sole_passes=0)
     (call,) = calls
@@ -90,7 +99,8 @@ def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeyp
     assert damping[:4] == [solver.damping] * 2 + [ff.COLLISION_SETTLE_DAMPING] * 2
     assert len(damping) > 4 and set(damping[4:]) == {solver.damping}
     assert len(damping) - 4 < ff.COLLISION_SETTLE_TICKS  # it came to rest
-    # That solver's next first frame (a sole pass's) takes the solver's damping at once.
+    # That solver's next first frame (a sole pass's) takes the solver's damping at once, from
+    # its start: the same ticks as the fall-back's, which began with the first two of them.
     frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
     seen: list[float] = []
     step = QPSolver.step
@@ -100,5 +110,7 @@ def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeyp
         return step(self, *a, **k)
 
     monkeypatch.setattr(QPSolver, "step", counted)
-    ff._collision_settle(solver, call["q"], call["targets"], 1.0 / hop.fps)
+    q = settle(solver, starts[0], call["targets"], 1.0 / hop.fps)
     assert seen and set(seen) == {solver.damping}
+    assert len(seen) == len(damping) - 2, (len(seen), len(damping))
+    np.testing.assert_allclose(q, call["q"], atol=1e-9)

@@ -35,12 +35,13 @@ SETTLE_TOL = 1e-5
 #: With the collision limit, the first frame is reached by at most this many frame ticks ...
 COLLISION_SETTLE_TICKS = 600
 #: ... or first by at most this many with this damping [cost]², if they come to rest
-#: (:func:`_collision_settle`).
-COLLISION_FAST_TICKS = 60
+#: (:func:`_collision_settle`) ...
+COLLISION_FAST_TICKS = 150
 COLLISION_SETTLE_DAMPING = 1e-6
 #: [rad] or [m]: ... after ticks with the solver's damping until none moves a coordinate more
-#: than this (at most COLLISION_FAST_TICKS of them).
+#: than this (at most COLLISION_NEAR_TICKS of them).
 COLLISION_NEAR_TOL = 3e-3
+COLLISION_NEAR_TICKS = 60
 #: Solvers whose ticks with little damping did not come to rest: their next first frames
 #: (a sole pass's, its targets a few millimetres off) go to the solver's damping at once.
 _NOT_FAST: weakref.WeakSet[QPSolver] = weakref.WeakSet()
@@ -144,10 +145,11 @@ def _collision_settle(
 ) -> np.ndarray:
     """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
     limit: ticks with the solver's damping until they move no coordinate more than
-    :data:`COLLISION_NEAR_TOL`, then at most :data:`COLLISION_FAST_TICKS` with the damping
-    lowered to :data:`COLLISION_SETTLE_DAMPING`; where those do not come to rest, up to
-    :data:`COLLISION_SETTLE_TICKS` with the solver's own, from ``q`` again (and at once for
-    this solver's later first frames).
+    :data:`COLLISION_NEAR_TOL` (at most :data:`COLLISION_NEAR_TICKS`), then at most
+    :data:`COLLISION_FAST_TICKS` with the damping lowered to :data:`COLLISION_SETTLE_DAMPING`;
+    where those do not come to rest, the solver's own ticks go on from where its first ones
+    stopped, up to :data:`COLLISION_SETTLE_TICKS` in all (and from ``q`` at once for this
+    solver's later first frames).
 
     The damping sets how fast ticks on fixed targets converge, not where: a still pose
     (Δq = 0) is one where the tasks' weighted errors balance, whatever λ. With the solver's
@@ -161,14 +163,24 @@ def _collision_settle(
     the same to 4 digits or better; on an H1-2 and a ToddlerBot the undamped steps overshoot
     (an arm stretched to its reach swung at its speed limit, the step guard correcting most
     ticks): those keep the damped ticks, at most 120 more once per clip.
+
+    A hand held on the hips by its target (a Unitree G1's, an H1-2's on the hop clip's first
+    frame) comes to rest too, but after 70-115 ticks of little damping, not 60: the nearly free
+    wrist roll is kicked 0.01-0.02 rad each time the pressed mesh pair's nearest point jumps to
+    another hull vertex and relaxes back over a few ticks (G1), or swings ±1.3 mrad a tick as
+    the step guard re-solves each tick against the hip (H1-2), until a tick lands still. With
+    60 the G1 fell back to 600 damped ticks from home, which did not come to rest either
+    (2.3e-4 rad a tick at their end, the wrist still creeping).
     """
     if solver not in _NOT_FAST:
-        near, _ = _settle(solver, q, targets, dt, COLLISION_FAST_TICKS, COLLISION_NEAR_TOL)
+        near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, COLLISION_NEAR_TOL)
         with _damping(solver, COLLISION_SETTLE_DAMPING):
-            fast, still = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS)
+            fast, still, _ = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS)
         if still:
             return fast
         _NOT_FAST.add(solver)
+        # The solver's own ticks from q again would repeat the first ones tick for tick.
+        return _settle(solver, near, targets, dt, COLLISION_SETTLE_TICKS - used)[0]
     return _settle(solver, q, targets, dt, COLLISION_SETTLE_TICKS)[0]
 
 
@@ -194,20 +206,21 @@ def _settle(
     dt: float,
     max_ticks: int = 0,
     tol: float = SETTLE_TOL,
-) -> tuple[np.ndarray, bool]:
+) -> tuple[np.ndarray, bool, int]:
     """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot (no
-    coordinate more than ``tol`` [rad] or [m]); the last q, and whether it came to rest.
+    coordinate more than ``tol`` [rad] or [m]); the last q, whether it came to rest, the ticks.
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
     """
-    for _ in range(max_ticks or SETTLE_MAX_TICKS):
+    ticks = max_ticks or SETTLE_MAX_TICKS
+    for tick in range(1, ticks + 1):
         q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
         if moved < tol:
-            return q, True
-    return q, False
+            return q, True, tick
+    return q, False, ticks
 
 
 def first_frame_info(first: IKResult | None, t_first: float) -> dict[str, Any]:
