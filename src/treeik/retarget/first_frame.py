@@ -160,9 +160,9 @@ def _collision_settle(
     only 400 frames later (its limb angle mean 8.43 -> 8.84°). Measured on the hop clip: the
     first frame in 24-103 ticks on the bundled humanoid, gymnasium's, two Unitree G1 models,
     an H1, the T1, a HighTorque Hi and a Kuavo S45 (sole passes included), each clip's figures
-    the same to 4 digits or better; on an H1-2 and a ToddlerBot the undamped steps overshoot
-    (an arm stretched to its reach swung at its speed limit, the step guard correcting most
-    ticks): those keep the damped ticks, at most 120 more once per clip.
+    the same to 4 digits or better; where the undamped steps overshoot (a ToddlerBot's sole
+    pass: an arm stretched to its reach swung at its speed limit, the step guard correcting
+    most ticks) the damped ticks stay, at most 150 more once per clip.
 
     A hand held on the hips by its target (a Unitree G1's, an H1-2's on the hop clip's first
     frame) comes to rest too, but after 70-115 ticks of little damping, not 60: the nearly free
