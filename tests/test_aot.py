@@ -57,6 +57,22 @@ def test_the_argument_check_is_numbas_typing():
     assert aot.matches([], ()) and not aot.matches([], (a,))
 
 
+def test_the_check_passes_the_previous_calls_own_objects_and_tests_any_other():
+    """A prepared check passes an argument that is the previous matching call's very object
+    (a hot kernel's caller passes its own buffers again) and tests every other in full: a new
+    object of the wrong type fails right after a match, and a failed call is not remembered."""
+    spec = [["array", "float64", 1, "C", True], ["scalar", "float64"]]
+    check = aot.checker(spec)
+    a, x = np.zeros(3), 0.5
+    assert check((a, x)) and check((a, x))
+    assert not check((a.astype(np.float32), x))  # another object: tested, and fails
+    assert not check((a, 1))  # the same array, another scalar: the scalar is tested
+    ro = np.zeros(3)
+    ro.flags.writeable = False
+    assert not check((ro, x)) and not check((ro, x))  # a failed call is not remembered
+    assert check((np.zeros(3), 2.0))  # new objects of the right types
+
+
 def _no_compiler() -> str:
     if not jit.available():
         return jit.unavailable_reason()

@@ -109,7 +109,13 @@ def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
     test per argument unrolled (a loop over the spec cost 9 µs a call of the QP's 34-argument
     frames term, ~30 calls a frame of a retarget; the unrolled tests cost about 40 %
     less). It compares dtype objects and flags only (``dtype.name`` is computed in Python
-    by NumPy: 4 µs an argument)."""
+    by NumPy: 4 µs an argument).
+
+    An argument that is the very object of the previous matching call passes at once: most
+    arguments of a hot kernel are its caller's own buffers, passed again tick after tick, and
+    an array object keeps its dtype, dimensions and memory (the full tests cost 5.7 µs of a
+    humanoid's 31 µs QP tick, the identity tests 1 µs). The previous call's arguments are
+    held, so an identity is never a new object at a freed one's address."""
     scope: dict[str, Any] = {"ndarray": np.ndarray, "bools": (bool, np.bool_)}
     tests = []
     for i, s in enumerate(spec):
@@ -127,16 +133,23 @@ def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
             if s[1] != "bool":  # a bool is an int to Python, not to Numba
                 kind = f"({kind} and not isinstance({a}, bools))"
             test = f"type({a}) is {_PYTHON_TYPE[s[1]]} or {kind}"
-        tests.append(f"({test})")
-    names = "".join(f"a{i}, " for i in range(len(spec)))
+        tests.append(f"({a} is p{i} or {test})")
+    n = len(spec)
+    names = "".join(f"a{i}, " for i in range(n))
+    held = "".join(f"p{i}, " for i in range(n))
+    scope["last"] = [tuple(object() for _ in range(n))]  # matches nothing at first
     source = (
         "def check(args):\n"
-        f"    if len(args) != {len(spec)}:\n"
+        f"    if len(args) != {n}:\n"
         "        return False\n"
         f"    ({names}) = args\n"
-        f"    return {' and '.join(tests) or 'True'}\n"
+        f"    ({held}) = last[0]\n"
+        f"    if {' and '.join(tests) or 'True'}:\n"
+        "        last[0] = args\n"
+        "        return True\n"
+        "    return False\n"
     )
-    exec(compile(source, f"<ahead-of-time check of {len(spec)} arguments>", "exec"), scope)
+    exec(compile(source, f"<ahead-of-time check of {n} arguments>", "exec"), scope)
     return scope["check"]  # type: ignore[no-any-return]
 
 
