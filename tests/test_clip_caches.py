@@ -38,17 +38,23 @@ XML = """
 """
 
 
-@pytest.fixture
-def exclusions(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+def _count_exclusions(monkeypatch: pytest.MonkeyPatch, module: object) -> list[int]:
+    """``[n]``: how many times ``module``'s ``pair_exclusion`` (one rest-pose pair distance)
+    runs from now on."""
     calls = [0]
-    inner = self_penetration.pair_exclusion
+    inner = module.pair_exclusion  # type: ignore[attr-defined]
 
     def counted(*args: object, **kw: object) -> str | None:
         calls[0] += 1
         return inner(*args, **kw)
 
-    monkeypatch.setattr(self_penetration, "pair_exclusion", counted)
+    monkeypatch.setattr(module, "pair_exclusion", counted)
     return calls
+
+
+@pytest.fixture
+def exclusions(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    return _count_exclusions(monkeypatch, self_penetration)
 
 
 def test_a_model_s_self_penetration_pairs_are_measured_once(exclusions: list[int]) -> None:
@@ -78,14 +84,7 @@ def test_a_worker_s_clips_choose_their_collision_pairs_once(
     """Two clips onto one robot: the collision pairs (the exclusion rule's rest-pose distance
     of every candidate pair) chosen for the first clip's solver only; the second clip solved
     to the same bits as the first (same clip), with the same pairs."""
-    calls = [0]
-    inner = collision_pairs.pair_exclusion
-
-    def counted(*args: object, **kw: object) -> str | None:
-        calls[0] += 1
-        return inner(*args, **kw)
-
-    monkeypatch.setattr(collision_pairs, "pair_exclusion", counted)
+    calls = _count_exclusions(monkeypatch, collision_pairs)
     robot = load_robot("humanoid")  # a new model: no cache has met it
     motion = load_motion(sample_clip()).slice(0.0, 0.2)
     first = retarget(motion, robot)
