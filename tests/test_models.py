@@ -146,3 +146,21 @@ def test_bundled_models_load():
         model = load_model(name)
         assert model.nq >= model.nv >= 1
         assert model.mj.nkey >= 1
+
+
+def test_frame_body_names_the_body_that_carries_a_site_geom_or_body():
+    """``RobotModel.frame_body``: a site's and a geom's own body, a body itself, with or
+    without its kind prefix; an unknown frame fails the same way ``frame`` does."""
+    from treeik.errors import FrameNotFoundError
+
+    m = load_model("humanoid")
+    mj = m.mj
+    site = mj.site(0).name
+    geom = next(
+        mj.geom(g).name for g in range(mj.ngeom) if mj.geom_bodyid[g] > 1 and mj.geom(g).name
+    )
+    assert m.frame_body(site) == int(mj.site_bodyid[0])
+    assert m.frame_body(f"geom:{geom}") == int(mj.geom_bodyid[mj.geom(geom).id])
+    assert m.frame_body("body:" + mj.body(3).name) == 3
+    with pytest.raises(FrameNotFoundError):
+        m.frame_body("no_such_frame")

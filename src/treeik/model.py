@@ -128,6 +128,19 @@ class RobotModel:
         return self.site_names()
 
     # ------------------------------------------------------------------ lookups
+    def frame_body(self, spec: str) -> int:
+        """The body that carries frame ``spec`` (a site's or a geom's body, or the body itself).
+
+        Raises:
+            FrameNotFoundError: no such frame.
+        """
+        frame = self.frame(spec)
+        if frame.kind == "site":
+            return int(self.mj.site_bodyid[frame.id])
+        if frame.kind == "geom":
+            return int(self.mj.geom_bodyid[frame.id])
+        return frame.id
+
     def frame(self, spec: str) -> Frame:
         """Resolve a frame spec (``NAME`` or ``kind:NAME``) to a :class:`Frame`.
 

@@ -299,7 +299,7 @@ def ankle_chains(
         k = int(parents[a])
         if k < 0 or contact[k]:
             continue
-        top, body = _body_of(robot, frames[k]), _body_of(robot, frames[a])
+        top, body = robot.frame_body(frames[k]), robot.frame_body(frames[a])
         hinges = []
         while body not in (top, 0):
             for j in range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body]):
@@ -320,13 +320,6 @@ def ankle_chains(
         out.append(AnkleChain(int(a), k, foot, data.xaxis[hinges].copy(), low, high, shin,
                               rots[a].copy(), toe))  # fmt: skip
     return tuple(out)
-
-
-def _body_of(robot: RobotModel, spec: str) -> int:
-    fr, mj = robot.frame(spec), robot.mj
-    if fr.kind == "body":
-        return int(fr.id)
-    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
 
 
 def _limb_root(i: int, p: int, determined: np.ndarray, has_child: np.ndarray) -> bool:

@@ -48,7 +48,6 @@ __all__ = [
     "EditResult",
     "EditSolver",
     "cosine_weights",
-    "frame_body",
     "load_clip",
     "save_edited",
 ]
@@ -208,16 +207,6 @@ def cosine_weights(n_frames: int, index: int, half: float) -> np.ndarray:
     return w
 
 
-def frame_body(model: RobotModel, frame: str) -> int:
-    """The body a frame (site, body or geom) is fixed to."""
-    fr, mj = model.frame(frame), model.mj
-    if fr.kind == "site":
-        return int(mj.site_bodyid[fr.id])
-    if fr.kind == "geom":
-        return int(mj.geom_bodyid[fr.id])
-    return int(fr.id)
-
-
 def _rotation_power(R: np.ndarray, w: float) -> np.ndarray:
     """``R`` to the power ``w`` (the same axis, ``w`` times the angle)."""
     q = rotation_to_wxyz(R)
@@ -278,7 +267,7 @@ class EditSolver:
         self._data = mujoco.MjData(model.mj)
 
     def body_of(self, frame: str) -> int:
-        return frame_body(self.model, frame)
+        return self.model.frame_body(frame)
 
     def held(self, pulled: str) -> list[str]:
         """The frames that hold while ``pulled`` moves: all but it, those on its body, and its

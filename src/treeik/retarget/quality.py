@@ -272,13 +272,6 @@ def _geom_poses(
     return xpos, xmat
 
 
-def _frame_body(robot: RobotModel, spec: str) -> int:
-    fr, mj = robot.frame(spec), robot.mj
-    if fr.kind == "body":
-        return int(fr.id)
-    return int((mj.site_bodyid if fr.kind == "site" else mj.geom_bodyid)[fr.id])
-
-
 def _ancestors(mj: mujoco.MjModel, body: int) -> list[int]:
     out = [body]
     while body > 0:
@@ -317,7 +310,7 @@ def _feet(
     """(top body, contact keypoints) of each foot: contact keypoints on one body or on a body
     and its descendants."""
     mj = robot.mj
-    bodies = {int(i): _frame_body(robot, frames[i]) for i in np.flatnonzero(is_contact)}
+    bodies = {int(i): robot.frame_body(frames[i]) for i in np.flatnonzero(is_contact)}
     on = set(bodies.values())
     tops: dict[int, list[int]] = {}
     for i, b in bodies.items():

@@ -27,7 +27,6 @@ from treeik.solvers.base import (
     within_tolerance,
 )
 from treeik.solvers.qp_problem import FrameSet
-from treeik.solvers.reach import body_of
 from treeik.solvers.search import Attempt, Found, Part, held_then_free
 
 if TYPE_CHECKING:
@@ -315,7 +314,7 @@ def _chained(model: RobotModel, targets: Sequence[Target]) -> np.ndarray:
         if is_com(t.frame):
             out[g] = True
             continue
-        b = body_of(model, t.frame)
+        b = model.frame_body(t.frame)
         while b > 0:
             for j in range(mj.body_jntadr[b], mj.body_jntadr[b] + mj.body_jntnum[b]):
                 info = model.joints[j]
@@ -339,7 +338,7 @@ def _place_bases(
                 continue
             if is_com(t.frame):
                 continue
-            b = body_of(model, t.frame)
+            b = model.frame_body(t.frame)
             while b != base and b > 0 and mj.body_jntnum[b] == 0:
                 b = int(mj.body_parentid[b])
             if b != base:

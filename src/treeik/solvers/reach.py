@@ -28,16 +28,6 @@ from treeik.model import RobotModel, frame_pose, is_com
 from treeik.solvers.base import Target
 
 
-def body_of(model: RobotModel, spec: str) -> int:
-    """The body that carries frame ``spec`` (a site's, a geom's or the body itself)."""
-    frame, mj = model.frame(spec), model.mj
-    if frame.kind == "site":
-        return int(mj.site_bodyid[frame.id])
-    if frame.kind == "geom":
-        return int(mj.geom_bodyid[frame.id])
-    return frame.id
-
-
 class ReachBound:
     """The reach bound of each target frame of one model (computed once per frame)."""
 
@@ -56,7 +46,7 @@ class ReachBound:
             return self._bounds[spec]
         mj, data = self.model.mj, self._data
         joints: list[int] = []  # the chain's joints, frame side first
-        b = 0 if is_com(spec) else body_of(self.model, spec)  # the centre of mass: no chain
+        b = 0 if is_com(spec) else self.model.frame_body(spec)  # the centre of mass: no chain
         while b > 0:
             adr, num = int(mj.body_jntadr[b]), int(mj.body_jntnum[b])
             joints += reversed(range(adr, adr + num))

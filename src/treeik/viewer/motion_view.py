@@ -33,7 +33,6 @@ from treeik.retarget.edits import (
     Clip,
     Edit,
     EditSolver,
-    frame_body,
     save_edited,
 )
 from treeik.solvers.base import Target
@@ -53,7 +52,7 @@ def skeleton_parents(model: RobotModel, frames: list[str]) -> np.ndarray:
     tree: the first keypoint on the nearest mapped ancestor body; a second keypoint on one
     body (heel and toe) hangs from the first."""
     mj = model.mj
-    bodies = [frame_body(model, f) for f in frames]
+    bodies = [model.frame_body(f) for f in frames]
     first: dict[int, int] = {}
     for k, b in enumerate(bodies):
         first.setdefault(b, k)
