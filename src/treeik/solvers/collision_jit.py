@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 
 from treeik.solvers import _collision_kernels as ck
-from treeik.solvers.jit import LazyKernel, available, unavailable_reason
+from treeik.solvers.jit import LazyKernel, available
 
 
 @functools.cache
@@ -227,10 +227,4 @@ def build_ahead() -> str:
     """Compile the kernels with Numba (:func:`warm_up`), then build them ahead of time from
     those signatures (:mod:`treeik.solvers.aot`), which auto mode then loads with the QP's
     assembly built ahead of time. One line saying what was done, or why not."""
-    if not available():
-        return f"no ahead-of-time collision kernels: {unavailable_reason()}"
-    from treeik.solvers import aot
-
-    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
-        warm_up()
-    return KERNEL.build_ahead()
+    return KERNEL.build_ahead(warm_up)

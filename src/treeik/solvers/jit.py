@@ -192,15 +192,20 @@ class LazyKernel:
         entry.__name__ = entry.__qualname__ = self.entries[i].__name__
         return entry
 
-    def build_ahead(self) -> str:
-        """Build the ahead-of-time kernel from the JIT-compiled entry points (each called once
-        already, so each has its signature); one line saying what was done, or why not."""
+    def build_ahead(self, warm_up: Callable[[], Any] | None = None) -> str:
+        """Build the ahead-of-time kernel from the JIT-compiled entry points, each called once
+        already so that each has its signature (by ``warm_up``, run first when there is no
+        build for the current sources yet); one line saying what was done, or why not."""
         from treeik.solvers import aot
 
         if self.ahead is None:
             return "this kernel has no ahead-of-time build"
+        if not available():
+            return f"no ahead-of-time {self.ahead} kernel: {unavailable_reason()}"
         if aot.module_path(self.ahead, self.sources).is_file():
             return f"ahead-of-time {self.ahead} kernel: up to date"
+        if warm_up is not None:
+            warm_up()  # the JIT's signatures are the build's (and a cached JIT the fallback)
         try:
             path = aot.build(self.ahead, self.entries, self.compile(), self.sources)
         except Exception as exc:  # any failure (no C compiler...) leaves the JIT: said so

@@ -128,10 +128,4 @@ def build_ahead() -> str:
     """Compile the loop with Numba (:func:`warm_up`), then build it ahead of time from that
     signature (1-2 minutes on 2 cores, once per change of the kernel sources; a C compiler is
     needed). One line saying what was done, or why not (the JIT then serves every mode)."""
-    if not available():
-        return f"no ahead-of-time POE loop: {unavailable_reason()}"
-    from treeik.solvers import aot
-
-    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
-        warm_up()  # the JIT's signature is the build's (and a cached JIT loop the fallback)
-    return KERNEL.build_ahead()
+    return KERNEL.build_ahead(warm_up)

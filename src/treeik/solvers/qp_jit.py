@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from treeik.solvers import _qp_kernels
-from treeik.solvers.jit import LazyKernel, available, unavailable_reason
+from treeik.solvers.jit import LazyKernel, available
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
@@ -131,10 +131,4 @@ def build_ahead() -> str:
     """Compile the assembly with Numba (:func:`warm_up`), then build it ahead of time from
     those signatures (:mod:`treeik.solvers.aot`: in auto mode a new process then runs it from
     its first tick without importing Numba). One line saying what was done, or why not."""
-    if not available():
-        return f"no ahead-of-time QP assembly: {unavailable_reason()}"
-    from treeik.solvers import aot
-
-    if not aot.module_path(KERNEL.ahead or "", KERNEL.sources).is_file():
-        warm_up()
-    return KERNEL.build_ahead()
+    return KERNEL.build_ahead(warm_up)
