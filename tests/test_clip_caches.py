@@ -108,3 +108,20 @@ def test_the_kept_pair_choice_is_the_caller_s_own_copy() -> None:
     turned[3] = 3.0  # the box arm flipped away from the post: that pair watched too
     other = collision_pairs.select_pairs(model, settings, turned)
     assert ("kv_p", "kv_gb") in other.names and ("kv_p", "kv_gb") not in b.names
+
+
+def test_a_model_changed_in_place_is_not_served_its_old_choice() -> None:
+    """The caches are keyed by the model object and its placement stamp: a geom grown in place
+    after the first choice (domain randomisation) is measured again, not served the pairs and
+    penetration mask of the model as it was."""
+    robot = load_robot("humanoid")
+    settings = CollisionSettings()
+    q = robot.home_q()
+    before = collision_pairs.select_pairs(robot, settings, q)
+    mask_before = self_pairs(robot.mj, judged_geoms(robot.mj)[0], robot.mj.qpos0)[0]
+    # Every geom 60 % larger: pairs that were apart at rest now touch, so the rule drops them.
+    robot.mj.geom_size[:] *= 1.6
+    after = collision_pairs.select_pairs(robot, settings, q)
+    mask_after = self_pairs(robot.mj, judged_geoms(robot.mj)[0], robot.mj.qpos0)[0]
+    assert len(after.pairs) < len(before.pairs)
+    assert mask_after.sum() < mask_before.sum()

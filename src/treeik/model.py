@@ -262,6 +262,22 @@ class RobotModel:
 COM_FRAME = "com"
 
 
+#: What a model's users change in place (joint ranges, body and geom placement and size,
+#: contact bits, the reference pose): :func:`placement_stamp` reads these.
+_PLACEMENT_FIELDS = (
+    "qpos0", "jnt_range", "jnt_limited", "body_pos", "body_quat", "geom_pos", "geom_quat",
+    "geom_size", "geom_contype", "geom_conaffinity", "geom_margin",
+)  # fmt: skip
+
+
+def placement_stamp(mj: mujoco.MjModel) -> bytes:
+    """The bytes of the fields users change in place on a loaded model (domain randomisation,
+    a narrowed range): with the model object as the key of a per-model cache, a model changed
+    since is not served a stale answer. A few kB (the meshes are not read: ~3 MB on a
+    Unitree G1, milliseconds to hash, where the caches save about that)."""
+    return b"".join(np.ascontiguousarray(getattr(mj, f)).tobytes() for f in _PLACEMENT_FIELDS)
+
+
 def is_com(frame: str) -> bool:
     """True for the reserved centre-of-mass frame name ``com``."""
     return frame == COM_FRAME

@@ -30,7 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel, load_model
+from treeik.model import RobotModel, load_model, placement_stamp
 from treeik.progress import progress_bar
 from treeik.retarget import sole_windows
 from treeik.retarget.align import Alignment, align, point_frames
@@ -164,8 +164,9 @@ _POINTED: weakref.WeakKeyDictionary[RobotModel, dict[tuple[Any, ...], RobotModel
 )
 
 
-#: Per robot: margin share → the robot with its ranges narrowed (:func:`_with_limit_margin`).
-_NARROWED: weakref.WeakKeyDictionary[RobotModel, dict[float, RobotModel]] = (
+#: Per robot: (margin share, its :func:`~treeik.model.placement_stamp`) → the robot with its
+#: ranges narrowed (:func:`_with_limit_margin`).
+_NARROWED: weakref.WeakKeyDictionary[RobotModel, dict[tuple[float, bytes], RobotModel]] = (
     weakref.WeakKeyDictionary()
 )
 
@@ -549,9 +550,10 @@ def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
     # Kept per robot: a batch worker's clips share one robot (and so one narrowed copy, whose
     # collision pairs are then chosen once: treeik.solvers.collision_pairs.select_pairs).
     memo = _NARROWED.setdefault(robot, {})
-    if share not in memo:
-        memo[share] = _narrowed(robot, share)
-    return memo[share]
+    key = (share, placement_stamp(robot.mj))  # a range changed in place: narrowed afresh
+    if key not in memo:
+        memo[key] = _narrowed(robot, share)
+    return memo[key]
 
 
 def _narrowed(robot: RobotModel, share: float) -> RobotModel:

@@ -16,15 +16,17 @@ from collections.abc import Collection
 import mujoco
 import numpy as np
 
+from treeik.model import placement_stamp
 from treeik.retarget.pair_bounds import PairBounds
 from treeik.solvers.collision_pairs import pair_exclusion, rest_data
 
 __all__ = ["colliding_copy", "pair_name", "self_pairs", "self_penetrations"]
 
-#: Per model: (judged geoms, rest pose) → :func:`self_pairs`'s mask and exclusions. A batch
+#: Per model: (judged geoms, rest pose, :func:`~treeik.model.placement_stamp`) →
+#: :func:`self_pairs`'s mask and exclusions. A batch
 #: worker's clips share one robot: its ~100 pair distances at rest were measured per clip.
 _PAIRS: weakref.WeakKeyDictionary[
-    mujoco.MjModel, dict[tuple[bytes, bytes], tuple[np.ndarray, list[tuple[str, str, str]]]]
+    mujoco.MjModel, dict[tuple[bytes, bytes, bytes], tuple[np.ndarray, list[tuple[str, str, str]]]]
 ] = weakref.WeakKeyDictionary()
 
 
@@ -39,7 +41,11 @@ def self_pairs(
     """``(ngeom, ngeom)`` mask of the pairs self-penetration counts, and the judged pairs left
     out with their reason: the collision limit's rule
     (:func:`~treeik.solvers.collision_pairs.pair_exclusion`); kept per model."""
-    key = (np.asarray(geoms, dtype=np.int64).tobytes(), np.asarray(q_rest, dtype=float).tobytes())
+    key = (
+        np.asarray(geoms, dtype=np.int64).tobytes(),
+        np.asarray(q_rest, dtype=float).tobytes(),
+        placement_stamp(mj),
+    )
     memo = _PAIRS.setdefault(mj, {})
     if key not in memo:
         memo[key] = _self_pairs(mj, geoms, q_rest)

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from treeik.errors import SolverError, closest_first
-from treeik.model import RobotModel
+from treeik.model import RobotModel, placement_stamp
 from treeik.solvers import collision_jit
 from treeik.solvers.collision_reach import DISTMAX, Reach, in_subtree
 from treeik.tomlio import MAX_MAGNITUDE, check_number
@@ -81,11 +81,12 @@ class CollisionPairs:
     minimum: list[float] = field(default_factory=list)
 
 
-#: Per model: (setting, start configuration) → :func:`select_pairs`'s choice (a retarget batch
-#: worker builds a solver per clip on one model: ~2 ms of pair distances each time).
-_CHOSEN: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[str, bytes], CollisionPairs]] = (
-    weakref.WeakKeyDictionary()
-)
+#: Per model: (setting, start configuration, its :func:`~treeik.model.placement_stamp`) →
+#: :func:`select_pairs`'s choice (a retarget batch worker builds a solver per clip on one
+#: model: ~2 ms of pair distances each time).
+_CHOSEN: weakref.WeakKeyDictionary[
+    mujoco.MjModel, dict[tuple[str, bytes, bytes], CollisionPairs]
+] = weakref.WeakKeyDictionary()
 
 
 def _number(name: str, value: object, low: float, strict: bool) -> float:
@@ -208,7 +209,7 @@ def select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray) 
         SolverError: unknown names, distances out of order, an empty pair set, or a named
             pair already penetrating at ``q`` (named in the message).
     """
-    key = (repr(settings), np.asarray(q, dtype=float).tobytes())
+    key = (repr(settings), np.asarray(q, dtype=float).tobytes(), placement_stamp(model.mj))
     memo = _CHOSEN.setdefault(model.mj, {})
     if key not in memo:
         memo[key] = _select_pairs(model, settings, q)
