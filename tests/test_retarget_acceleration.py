@@ -1,0 +1,56 @@
+"""The retargeting tick's acceleration term (``RetargetSettings.acceleration``, issue 23 item 3):
+in the solver only when asked for, started for the tracking ticks alone, and on a real CMU
+clip it calms the joints' tick-to-tick change of speed at a small cost in keypoint error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from treeik.retarget import load_motion, load_robot, retarget
+from treeik.retarget.pipeline import acceleration_term, new_solver, resolve_map
+from treeik.retarget.samples import sample_clip
+from treeik.retarget.settings import RetargetSettings
+from treeik.retarget.targets import rest_q
+from treeik.solvers.terms.acceleration import AccelerationTerm
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return load_motion(sample_clip())  # CMU 12_01, 1 s at 120 Hz
+
+
+def _hinge_change(result) -> float:
+    """RMS over frames of the hinges' second difference [rad]: their change of speed."""
+    hinges = [j.qpos_adr for j in result.model.joints if j.type == "hinge"]
+    d2 = np.diff(result.qpos[:, hinges], n=2, axis=0)
+    return float(np.sqrt((d2**2).sum(axis=1).mean()))
+
+
+def test_the_term_is_in_the_solver_only_with_a_weight_and_off_until_the_ticks(walk):
+    robot = load_robot("humanoid")
+    m = resolve_map(None, robot, list(walk.joint_names), walk.source)
+    q_rest = rest_q(robot, m)
+    for weight, tpf in ((0.0, 1), (0.25, 2)):
+        s = RetargetSettings(acceleration=weight, ticks_per_frame=tpf, collision=None)
+        solver = new_solver(robot, m, walk.fps, q_rest, s)
+        term = acceleration_term(solver)
+        if weight == 0.0:
+            assert term is None
+            continue
+        assert isinstance(term, AccelerationTerm) and term.weight == weight
+        assert term.dt == pytest.approx(1.0 / (walk.fps * tpf), rel=1e-15)
+        assert not term.active  # a first frame's static solve and settling ticks go without
+
+
+def test_a_weight_calms_the_joints_speed_changes_on_a_real_clip(walk):
+    """CMU walk on the bundled humanoid: with w = 0.3 the hinges' RMS change of speed drops by
+    more than a tenth, the keypoint RMS rises by less than 2 mm, and every figure the clip's
+    metrics judge stays finite and inside the joint ranges."""
+    plain = retarget(walk, "humanoid")
+    calmed = retarget(walk, "humanoid", acceleration=0.3)
+    before, after = _hinge_change(plain), _hinge_change(calmed)
+    assert after < 0.9 * before, (after, before)
+    rms0, rms1 = plain.metrics["keypoint_rms_m"], calmed.metrics["keypoint_rms_m"]
+    assert rms1 < rms0 + 2e-3, (rms1, rms0)
+    assert np.isfinite(calmed.qpos).all() and calmed.metrics["limit_violations"] == 0
