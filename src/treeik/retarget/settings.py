@@ -69,8 +69,10 @@ class RetargetSettings:
             (0.1: the hop clip's chatter 7.4 -> 0.27 % on the bundled humanoid; 1e-3 before).
         acceleration: weight w of the ticks' acceleration term [cost]² per [rad]² (per [m]²
             on slide joints) of change in the joint step, w ‖Δq − Δq_prev‖² with Δq_prev the
-            previous tick's (:class:`~treeik.solvers.terms.acceleration.AccelerationTerm`;
-            0 turns it off).
+            previous tick's (:class:`~treeik.solvers.terms.acceleration.AccelerationTerm`,
+            in the whole clip's tracking ticks; a streamed clip's solve goes without). 0 (the
+            default) turns it off: on the hop clip no weight from 0.01 to 1 lowered the
+            chatter summed over ten robots (docs/retargeting.md, "What is left").
         sole_passes: solves after the first whose foot targets are corrected from the feet's
             geoms (:mod:`treeik.retarget.feet`), 0 to 5; a streamed clip solves once (0).
         collision: ``"self"`` (the default: the robot's geoms kept apart,
