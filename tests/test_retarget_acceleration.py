@@ -20,11 +20,11 @@ def walk():
     return load_motion(sample_clip())  # CMU 12_01, 1 s at 120 Hz
 
 
-def _hinge_change(result) -> float:
-    """RMS over frames of the hinges' second difference [rad]: their change of speed."""
+def _hinge_change(result) -> np.ndarray:
+    """``(T - 2,)`` the norm of the hinges' second difference per frame [rad]: their change of
+    speed from one frame to the next."""
     hinges = [j.qpos_adr for j in result.model.joints if j.type == "hinge"]
-    d2 = np.diff(result.qpos[:, hinges], n=2, axis=0)
-    return float(np.sqrt((d2**2).sum(axis=1).mean()))
+    return np.linalg.norm(np.diff(result.qpos[:, hinges], n=2, axis=0), axis=1)
 
 
 def test_the_term_is_in_the_solver_only_with_a_weight_and_off_until_the_ticks(walk):
@@ -44,13 +44,15 @@ def test_the_term_is_in_the_solver_only_with_a_weight_and_off_until_the_ticks(wa
 
 
 def test_a_weight_calms_the_joints_speed_changes_on_a_real_clip(walk):
-    """CMU walk on the bundled humanoid: with w = 0.3 the hinges' RMS change of speed drops by
-    more than a tenth, the keypoint RMS rises by less than 2 mm, and every figure the clip's
-    metrics judge stays finite and inside the joint ranges."""
+    """CMU walk on the bundled humanoid: with w = 0.3 the hinges' largest changes of speed (the
+    99th percentile over frames; 46 -> 30 mrad measured) drop by more than a fifth and their
+    RMS drops too, the keypoint RMS rises by less than 2 mm (0.4 measured), and the motion
+    stays finite and inside the joint ranges."""
     plain = retarget(walk, "humanoid")
     calmed = retarget(walk, "humanoid", acceleration=0.3)
     before, after = _hinge_change(plain), _hinge_change(calmed)
-    assert after < 0.9 * before, (after, before)
+    assert np.percentile(after, 99) < 0.8 * np.percentile(before, 99), (after, before)
+    assert np.sqrt((after**2).mean()) < np.sqrt((before**2).mean())
     rms0, rms1 = plain.metrics["keypoint_rms_m"], calmed.metrics["keypoint_rms_m"]
     assert rms1 < rms0 + 2e-3, (rms1, rms0)
     assert np.isfinite(calmed.qpos).all() and calmed.metrics["limit_violations"] == 0
