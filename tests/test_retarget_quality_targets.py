@@ -79,10 +79,9 @@ SHORT: dict[tuple[str, str], float] = {
     ("humanoid-auto", "nonskating_share"): 0.93,
     ("generated-1", "chatter_share"): 20 / 1102,
     ("generated-2", "chatter_share"): 7 / 1102,
-    # Limb directions: the CMU humanoid's arms held off its trunk by the collision limit,
-    # against their shoulders' stops (13.3 degrees; 8.0 with collision off; 14.8 before
-    # align's limb roots), generated-1's legs at its hips' stops (9.3; 11.0 before).
-    ("cmu_humanoid", "limb_angle_mean_deg"): 13.8,
+    # Limb directions: generated-1's legs at its hips' stops (9.3; 11.0 before). The CMU
+    # humanoid's (13.3 degrees, its left arm on its elbow's stop from the first frame's ticks
+    # from its T-pose home) meets the target since self_collision.clear_start (7.6).
     ("generated-1", "limb_angle_mean_deg"): 9.8,
 }
 

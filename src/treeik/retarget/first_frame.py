@@ -18,6 +18,7 @@ import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import Alignment
+from treeik.retarget.self_collision import clear_start
 from treeik.solvers.base import IKResult, Target
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.frames import FramesTerm
@@ -92,8 +93,9 @@ def first_frame(
     ``(K, 3, 3)`` and ``oriented`` ``(K,)`` its keypoint targets (:func:`start_q`).
     """
     q_start = start_q(robot, al, position, rotation, oriented)
-    if collision is not None:
-        q_start = _collision_free_start(robot, q_start)
+    if collision is not None:  # on the way from home to the pose without the limit
+        home = _collision_free_start(robot, q_start)
+        q_start = clear_start(solver, home, q_start, first_targets, FIRST_FRAME_TOL)
     if collision is None:
         first = solver.solve(
             first_targets, q_start, tol_pos=FIRST_FRAME_TOL, tol_rot=FIRST_FRAME_TOL

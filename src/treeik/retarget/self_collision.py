@@ -5,23 +5,35 @@ RetargetSettings` ``collision="self"``): every pair of the robot's collision geo
 exclusion rule keeps (:func:`~treeik.solvers.collision_pairs.pair_exclusion`, which the
 self-penetration figure shares), with a detection distance and a gain read per tick
 (:func:`collision_settings`). A robot without collision geoms retargets without, saying so in
-one line (:func:`resolve_collision`).
+one line (:func:`resolve_collision`). The first frame's ticks start on the way to the pose the
+first frame takes without the limit, as far along it as every pair stays clear
+(:func:`clear_start`).
 """
 
 from __future__ import annotations
 
 import sys
+import weakref
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
+import mujoco
+import numpy as np
+
 from treeik.model import RobotModel
 from treeik.retarget.mapping import RetargetMap
+from treeik.solvers.base import Target
 from treeik.solvers.collision import CollisionSettings
-from treeik.solvers.collision_pairs import robot_geoms
+from treeik.solvers.collision_pairs import pair_distances, robot_geoms
+from treeik.solvers.qp import QPSolver
 
 __all__ = [
+    "CLEAR_START_ITERATIONS",
+    "CLEAR_START_STEPS",
     "COLLISION_DETECTION_M",
     "COLLISION_GAP_PER_TICK",
+    "clear_start",
     "collision_settings",
     "resolve_collision",
 ]
@@ -31,8 +43,17 @@ COLLISION_DETECTION_M = 0.05
 #: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
 #: (mink's default gain, read per tick; see :func:`collision_settings`).
 COLLISION_GAP_PER_TICK = 0.85
+#: Points tried on the way from home to the first frame's pose without the limit
+#: (:func:`clear_start`): that pose, then 1 - 1/n, 1 - 2/n ... of the way.
+CLEAR_START_STEPS = 5
+#: Iterations of the static solve of that pose: its basin, not its last millimetre (the
+#: ticks on the limit settle it; dm_control's CMU humanoid starts the same from 10 as from
+#: the 103 it takes to stall).
+CLEAR_START_ITERATIONS = 30
 #: Robots this process has said have no collision geoms.
 _SAID: set[str] = set()
+#: Per solver with the collision limit: the same solver without it (:func:`clear_start`).
+_FREE: weakref.WeakKeyDictionary[QPSolver, QPSolver] = weakref.WeakKeyDictionary()
 
 
 def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: float) -> Any:
@@ -79,3 +100,52 @@ def resolve_collision(s: Any, robot: RobotModel) -> Any:
         flush=True,
     )
     return replace(s, collision=None)
+
+
+def clear_start(
+    solver: QPSolver,
+    q_home: np.ndarray,
+    q_start: np.ndarray,
+    targets: Sequence[Target],
+    tol: float,
+) -> np.ndarray:
+    """Where the first frame's ticks with the collision limit start: its pose solved without
+    the limit (a static solve of ``targets`` from ``q_start`` to ``tol`` [m], [rad], at most
+    CLEAR_START_ITERATIONS, on the same solver's settings without ``collision``), or, where
+    that pose brings a watched pair closer than the distance it keeps, the farthest point on
+    the way to it from ``q_home`` (the home pose, where the pairs were chosen clear; in steps
+    of 1 / CLEAR_START_STEPS, integrated on the configuration space, so a floating base's
+    quaternion stays one) at which every pair keeps its distance; ``q_home`` if none does.
+
+    From home alone, ticks on the limit follow the nearest descent, which need not lead to the
+    first frame's pose: dm_control's CMU humanoid stands in a T-pose at home; its left elbow
+    swung onto its stop on the first ticks (the arm hanging straight, the upper arm twisted
+    1.46 rad) and stayed there for the whole hop clip, that arm 26-28 degrees off the source's
+    (5-7 without the limit). Ticks started from the pose without the limit left 139 frames of
+    self-penetration (a tick may not bring a pair already too close closer, nor need it part
+    it); 0.8 of the way there is clear, and the ticks from it settle in the static solve's
+    basin (limb angle mean 13.0 -> 7.6 degrees, 0 frames of self-penetration).
+    """
+    free = _FREE.get(solver)
+    if free is None:
+        free = QPSolver(solver.model, solver.settings.replace(collision=None))
+        _FREE[solver] = free
+    target = free.solve(
+        targets, q_start, tol_pos=tol, tol_rot=tol, max_iter=CLEAR_START_ITERATIONS
+    ).q
+    pairs = solver.collision_pairs
+    if pairs is None or not pairs.pairs:
+        return target
+    mj = solver.model.mj
+    keep = np.asarray(pairs.minimum, dtype=float)
+    way = np.zeros(mj.nv)
+    mujoco.mj_differentiatePos(mj, way, 1.0, q_home, target)
+    data = mujoco.MjData(mj)
+    for k in range(CLEAR_START_STEPS, 0, -1):
+        q = q_home.copy()
+        mujoco.mj_integratePos(mj, q, way, k / CLEAR_START_STEPS)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        if (pair_distances(solver.model, data, pairs.pairs) >= keep).all():
+            return q
+    return q_home.copy()
