@@ -10,8 +10,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from treeik.model import RobotModel
-from treeik.retarget.quality import LIMIT_BAND, PIN_BAND, compute_quality
+from test_automap import generate
+from treeik.model import RobotModel, load_model
+from treeik.retarget.pinned import PIN_BAND
+from treeik.retarget.quality import LIMIT_BAND, compute_quality
 
 FPS = 100.0
 MARGIN = 0.012  # the retarget's margin, as pipeline.LIMIT_MARGIN_SHARE
@@ -102,3 +104,111 @@ def test_the_retarget_reports_the_joints_its_margin_holds(tmp_path) -> None:
     each = m["pinned_share_each"]
     assert [each[mj.joint(j).name] for j in limited] == pytest.approx(list(on.mean(axis=0)))
     assert m["feasibility_share"] == 1.0
+
+
+def _leg(seed: int) -> tuple[RobotModel, list[str]]:
+    """A floating leg with random names: hip pitch, a knee whose range ends at 0 (its rest:
+    straight), an ankle pitch, a toe whose range ends at its rest (as the generated humanoids'
+    fingers); a site at the hip, knee and ankle."""
+    rng = random.Random(seed)
+    n = ["".join(rng.choices(string.ascii_lowercase, k=7)) for _ in range(7)]
+    thigh, shin = rng.uniform(0.3, 0.45), rng.uniform(0.3, 0.45)
+    xml = f"""<mujoco><compiler angle="radian"/>
+      <worldbody><body name="{n[0]}" pos="0 0 1.2"><freejoint/>
+      <geom type="box" size="0.1 0.15 0.05"/><site name="hip"/>
+      <body name="{n[1]}"><joint name="{n[2]}" axis="0 1 0" range="-1.5 1.5"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -{thigh}" size="0.04"/>
+        <body name="{n[3]}" pos="0 0 -{thigh}"><joint name="{n[4]}" axis="0 1 0" range="0 2.3"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -{shin}" size="0.03"/><site name="knee"/>
+          <body name="foot" pos="0 0 -{shin}"><joint name="{n[5]}" axis="0 1 0" range="-0.5 0.5"/>
+            <geom type="box" pos="0.05 0 -0.03" size="0.1 0.04 0.02"/><site name="ankle"/>
+            <body pos="0.15 0 -0.03"><joint name="{n[6]}" axis="0 1 0" range="0 1"/>
+              <geom type="box" pos="0.02 0 0" size="0.02 0.04 0.02"/></body>
+          </body></body></body></body></worldbody></mujoco>"""
+    robot = RobotModel(mujoco.MjModel.from_xml_string(xml), name=f"leg{seed}")
+    return robot, [n[2], n[4], n[5], n[6]]
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_a_knee_on_its_stop_is_forced_only_where_the_source_bends_it(seed: int) -> None:
+    """The knee on its narrowed lower bound (straight) every frame: pinned throughout, forced
+    only where the source's knee is bent 30° (turning it 10° off the stop brings the shin
+    nearer the source's); at rest at its stop where the source's is straight (2°) or bent
+    past the stop (-30°). The ankle and the toe move no limb: the ankle (rest mid-range) forced
+    wherever pinned, the toe at rest on the stop its rest pose is on, forced on the other."""
+    robot, (hip, knee, ankle, toe) = _leg(seed)
+    mj = robot.mj
+    T = 100
+    q = np.tile(robot.qpos0, (T, 1))
+    lo, hi = mj.jnt_range[mj.joint(knee).id]
+    q[:, mj.joint(knee).qposadr[0]] = lo + MARGIN * (hi - lo)
+    alo, ahi = mj.jnt_range[mj.joint(ankle).id]
+    q[:20, mj.joint(ankle).qposadr[0]] = ahi - MARGIN * (ahi - alo)
+    q[:, mj.joint(toe).qposadr[0]] = MARGIN  # on its narrowed lower bound (range 0..1)
+    q[90:, mj.joint(toe).qposadr[0]] = 1.0 - MARGIN  # on its upper one
+    data = mujoco.MjData(mj)
+    points = np.empty((T, 3, 3))
+    for t in range(T):
+        data.qpos[:] = q[t]
+        mujoco.mj_kinematics(mj, data)
+        points[t] = data.site_xpos
+    # The source: the robot's hip and knee, its ankle where the source's knee puts it (a
+    # positive bend takes the shin back, -x, as the robot's knee hinge about +y does).
+    bend = np.radians(np.r_[np.full(40, 2.0), np.full(30, 30.0), np.full(30, -30.0)])
+    shin = np.linalg.norm(points[0, 2] - points[0, 1])
+    source = points.copy()
+    source[:, 2] = points[:, 1] + shin * np.stack(
+        [-np.sin(bend), np.zeros(T), -np.cos(bend)], axis=-1
+    )
+    m = compute_quality(robot, q, FPS, frames=["hip", "knee", "ankle"],
+                        names=["LeftUpLeg", "LeftLeg", "LeftFoot"], is_contact=np.zeros(3, bool),
+                        contacts=np.zeros((T, 3), bool), points=points, source=source,
+                        limit_margin=MARGIN)  # fmt: skip
+    assert m["pinned_share_each"] == {hip: 0.0, knee: 1.0, ankle: pytest.approx(0.2), toe: 1.0}
+    forced = {
+        hip: 0.0,
+        knee: pytest.approx(0.3),
+        ankle: pytest.approx(0.2),
+        toe: pytest.approx(0.1),
+    }
+    assert m["forced_share_each"] == forced
+    assert m["pinned_frames"] == T and m["feasibility_share"] == 1.0
+    # Frames 0..19 (the ankle), 40..69 (the knee), 90..99 (the toe off its rest's stop).
+    assert m["forced_frames"] == 20 + 30 + 10
+    assert m["forced_share"] == pytest.approx(0.6)
+
+
+#: Measured on the hop clip (2026-12-24): forced 52.7 %, 23.7 %, 19.0 % (pinned 100 % each: the
+#: fingers); what is left forced is mostly an ankle (no limb to ask) and a hip or waist yaw.
+FORCED_AT_MOST = {6: 0.6, 8: 0.3, 13: 0.25}
+
+
+@pytest.mark.parametrize("seed", sorted(FORCED_AT_MOST))
+def test_fingers_resting_on_their_stops_are_pinned_not_forced(seed: int, tmp_path) -> None:
+    """Generated humanoids with jointed fingers (range 0..1.5 rad, rest 0: on a stop), the hop
+    clip, the automatic map: the fingers are on the QP's stop every frame (pinned 100 %), where
+    the posture holds them at their rest; forced counts none of their frames, and every
+    hinge's forced frames are some of its pinned ones."""
+    from treeik.retarget.automap import automatic_map
+    from treeik.retarget.motion import load_motion
+    from treeik.retarget.pipeline import retarget
+    from treeik.retarget.samples import sample_clip
+
+    gen = generate(seed, free=True)
+    assert "fingers" in gen.features
+    path = tmp_path / f"gen{seed}.xml"
+    path.write_text(gen.xml)
+    model = load_model(path)
+    m = retarget(load_motion(sample_clip("cmu_131_03_hop.bvh")), model,
+                 automatic_map(model, "cmu")).metrics  # fmt: skip
+    mj = model.mj
+    fingers = [mj.joint(j).name for j in range(mj.njnt)
+               if np.allclose(mj.jnt_range[j], (0.0, 1.5))]  # fmt: skip
+    assert len(fingers) >= 4
+    pinned, forced = m["pinned_share_each"], m["forced_share_each"]
+    assert all(pinned[f] == 1.0 and forced[f] == 0.0 for f in fingers)
+    assert m["pinned_share"] == 1.0
+    assert 0.05 < m["forced_share"] <= FORCED_AT_MOST[seed]
+    assert m["forced_frames"] == round(m["forced_share"] * m["frames"])
+    assert all(forced[j] <= pinned[j] for j in pinned)
+    assert m["limit_violations"] == 0

@@ -344,6 +344,7 @@ def test_the_summary_shows_the_geometry_figures(capsys, tmp_path: Path) -> None:
         ("non-skating", "nonskating_share"),
         ("feasibility", "feasibility_share"),
         ("pinned", "pinned_share"),
+        ("forced", "forced_share"),
         ("chatter", "chatter_share"),
     ):
         assert float(shown[name]) == pytest.approx(100 * m[key], abs=0.05), name

@@ -249,7 +249,8 @@ def geometry_line(m: dict) -> str:
     return (
         f"geometry: non-penetration {pct('nonpenetration_share')}, non-floating "
         f"{pct('nonfloating_share')}, non-skating {pct('nonskating_share')}, feasibility "
-        f"{pct('feasibility_share')} (pinned {pct('pinned_share')}), self-penetration "
+        f"{pct('feasibility_share')} (pinned {pct('pinned_share')}, forced "
+        f"{pct('forced_share')}), self-penetration "
         f"{m.get('self_penetration_frames', '-')} frames, chatter {pct('chatter_share')}; "
         f"limb angle mean {limbs}"
     )

@@ -85,7 +85,7 @@ GYMNASIUM_HUMANOID = "gymnasium_humanoid"
 
 #: Share of each joint range the QP keeps clear at both ends (just outside the figures' band,
 #: :data:`~treeik.retarget.quality.LIMIT_BAND`; see :func:`_with_limit_margin`); a joint on it
-#: counts as pinned (``pinned_share``, :data:`~treeik.retarget.quality.PIN_BAND`). Every bit of
+#: counts as pinned (``pinned_share``, :data:`~treeik.retarget.pinned.PIN_BAND`). Every bit of
 #: it costs a straight knee: 2 % kept the bundled humanoid's knees 2.7 degrees bent and its
 #: keypoint RMS on the 2 s walk rose 17.7 -> 20.6 mm; 1.2 %: 19.4 mm.
 LIMIT_MARGIN_SHARE = 0.012

@@ -32,10 +32,9 @@ The figures (thresholds in the constants below):
 * ``feasibility_share``: frames where every limited hinge is within 98 % of its range (not in
   the outer 1 % at either end); ``limit_near_share_each`` per hinge, the share of frames in
   those outer bands.
-* ``pinned_share``: frames where some limited hinge is within 0.3 % of its range of the
-  solver's bound (the range narrowed by ``limit_margin``, a share of it at each end: the
-  retarget's margin). Feasibility holds there by the margin only: the targets ask for the
-  stop. ``pinned_share_each`` per hinge, ``pinned_frames`` the count.
+* ``pinned_share`` / ``forced_share`` and their ``_frames`` and ``_each``: frames where some
+  limited hinge is on the solver's bound (the range narrowed by ``limit_margin``), and those
+  where the source's limbs did not ask for that stop (:mod:`treeik.retarget.pinned`).
 * self-penetration: ``self_penetration_frames`` / ``_share``: frames where some pair of
   non-adjacent judged geoms is deeper than 5 mm in each other (MuJoCo's collision,
   ``mj_collision``, without margins). Non-adjacent: the pairs the collision limit keeps apart,
@@ -67,6 +66,8 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.retarget.pinned import hinges as _hinges
+from treeik.retarget.pinned import pinned_figures
 from treeik.retarget.self_penetration import self_pairs, self_penetrations
 from treeik.solvers.collision_pairs import robot_geoms
 
@@ -92,8 +93,6 @@ SKATING_HEIGHT_M = 0.02
 SKATING_SPEED = 0.10
 #: Share of a hinge's range at each end counted as at its limit (PHUMA: within 98 %).
 LIMIT_BAND = 0.01
-#: Share of a hinge's range within which a joint is on the solver's (narrowed) bound: pinned.
-PIN_BAND = 0.003
 #: [m]: a pair of geoms deeper than this in each other is a self-penetration.
 SELF_DEPTH_M = 0.005
 #: [rad]/[s] and frames: a reversal faster than CHATTER_SPEED both ways within CHATTER_FRAMES.
@@ -513,7 +512,9 @@ def compute_quality(
     near = height <= SKATING_HEIGHT_M
     out["foot_near_floor_frames"] = int(near.sum())
     out["nonskating_share"] = _share(fh.foot_speed[near] < SKATING_SPEED)
-    out.update(_feasibility(robot, qpos, limit_margin))
+    out.update(_feasibility(robot, qpos))
+    limbs = list(_limb_keypoints(names).values())
+    out.update(pinned_figures(robot, qpos, limit_margin, frames, limbs, points, source, q_rest))
     out.update(
         self_penetration_frames=int(self_frames.sum()),
         self_penetration_share=_share(self_frames),
@@ -532,33 +533,18 @@ def _share(flags: np.ndarray) -> float:
     return float(np.mean(flags)) if flags.size else math.nan
 
 
-def _hinges(robot: RobotModel) -> list[tuple[str, int, int]]:
-    """(name, qpos address, joint id) of each hinge."""
+def _feasibility(robot: RobotModel, qpos: np.ndarray) -> dict[str, Any]:
     mj = robot.mj
-    return [
-        (mj.joint(j).name or f"joint{j}", int(mj.jnt_qposadr[j]), j)
-        for j in range(mj.njnt)
-        if mj.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
-    ]
-
-
-def _feasibility(robot: RobotModel, qpos: np.ndarray, margin: float) -> dict[str, Any]:
-    """Feasibility and the pinned figures (``margin``: the share of each range the solver
-    kept clear at both ends)."""
-    mj = robot.mj
-    bad, pinned = np.zeros((2, qpos.shape[0]), dtype=bool)
+    bad = np.zeros(qpos.shape[0], dtype=bool)
     each: dict[str, float] = {}
-    pinned_each: dict[str, float] = {}
     for name, adr, j in _hinges(robot):
         if mj.jnt_limited[j]:
             lo, hi = mj.jnt_range[j]
-            q, band, pin = qpos[:, adr], LIMIT_BAND * (hi - lo), (margin + PIN_BAND) * (hi - lo)
-            near, on = (q < lo + band) | (q > hi - band), (q <= lo + pin) | (q >= hi - pin)
-            bad, pinned = bad | near, pinned | on
-            each[name], pinned_each[name] = _share(near), _share(on)
-    return {"feasibility_share": _share(~bad), "limit_near_share_each": each,
-            "pinned_share": _share(pinned), "pinned_frames": int(pinned.sum()),
-            "pinned_share_each": pinned_each}  # fmt: skip
+            q, band = qpos[:, adr], LIMIT_BAND * (hi - lo)
+            near = (q < lo + band) | (q > hi - band)
+            bad |= near
+            each[name] = _share(near)
+    return {"feasibility_share": _share(~bad), "limit_near_share_each": each}
 
 
 def _chatter(robot: RobotModel, qpos: np.ndarray, fps: float) -> dict[str, Any]:
@@ -589,17 +575,21 @@ def chatter_flags(angles: np.ndarray, fps: float) -> np.ndarray:
     return per_joint
 
 
-def _limb_angles(names: Sequence[str], points: np.ndarray, source: np.ndarray) -> dict[str, Any]:
-    where = {}
+def _limb_keypoints(names: Sequence[str]) -> dict[str, tuple[int, int]]:
+    """Limb → the indices of its start and end keypoints, the limbs the keypoints have."""
+    where: dict[str, int] = {}
     for i, n in enumerate(names):
         where.setdefault(n, i)
+    return {
+        limb: (where[a], where[b]) for limb, (a, b) in LIMBS.items() if a in where and b in where
+    }
+
+
+def _limb_angles(names: Sequence[str], points: np.ndarray, source: np.ndarray) -> dict[str, Any]:
     mean_each: dict[str, float] = {}
     p95_each: dict[str, float] = {}
     every = []
-    for limb, (a, b) in LIMBS.items():
-        if a not in where or b not in where:
-            continue
-        i, j = where[a], where[b]
+    for limb, (i, j) in _limb_keypoints(names).items():
         u = points[:, j] - points[:, i]
         s = source[:, j] - source[:, i]
         nu, ns = np.linalg.norm(u, axis=-1), np.linalg.norm(s, axis=-1)

@@ -1,0 +1,180 @@
+"""Joints the solver's narrowed bounds hold (pinned), and which of them the source did not ask
+for (forced).
+
+The retarget keeps each hinge a share of its range (``margin``) clear of its stops, so
+feasibility holds by that margin; a hinge within :data:`PIN_BAND` of its range of that
+narrowed bound is **pinned** (``pinned_share``, ``pinned_frames``, ``pinned_share_each``).
+
+Pinned says the stop holds the joint, not that the source asked for something else: a knee
+whose rest pose is straight, at the end of its range, sits on its stop wherever the actor's
+leg is straight too, and a finger resting on its stop is held there by the posture. A pinned
+hinge is **forced** (``forced_share``, ``forced_frames``, ``forced_share_each``) unless it is
+**at rest at its stop**, which the source's own limbs decide where they can:
+
+* turned :data:`FORCE_TURN` off its bound into its range (about its world axis through its
+  anchor, the keypoints' robot points beyond it carried along), the hinge moves some limb
+  (thigh, shin, upper arm, forearm: the robot segment between two keypoints' points) by
+  :data:`LIMB_MOVE` or more: at rest unless the turn brings the limbs it moves nearer the
+  source's directions (the same joints' world positions; the sum of their angles falls).
+  The source's limbs are then within about FORCE_TURN / 2 of the stop or past it (a straight
+  knee under the actor's straight knee);
+* it moves no limb (an ankle, a wrist, a finger, a hip yaw under a straight leg): at rest
+  only where the rest pose has it on that stop too (a finger, a toe), forced otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from treeik.model import RobotModel
+
+__all__ = ["FORCE_TURN", "LIMB_MOVE", "PIN_BAND", "hinges", "pinned_figures"]
+
+#: Share of a hinge's range within which a joint is on the solver's (narrowed) bound: pinned.
+PIN_BAND = 0.003
+#: [rad]: how far off its stop a pinned hinge is turned to ask the source (10°).
+FORCE_TURN = math.radians(10.0)
+#: [rad]: a limb whose direction that turn changes by less does not count as moved.
+LIMB_MOVE = math.radians(0.5)
+
+
+def hinges(robot: RobotModel) -> list[tuple[str, int, int]]:
+    """(name, qpos address, joint id) of each hinge."""
+    mj = robot.mj
+    return [
+        (mj.joint(j).name or f"joint{j}", int(mj.jnt_qposadr[j]), j)
+        for j in range(mj.njnt)
+        if mj.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+    ]
+
+
+def pinned_figures(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    margin: float,
+    frames: Sequence[str] = (),
+    limbs: Sequence[tuple[int, int]] = (),
+    points: np.ndarray | None = None,
+    source: np.ndarray | None = None,
+    q_rest: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The pinned and forced figures (module docstring) of ``qpos`` ``(T, nq)``.
+
+    Args:
+        robot: the robot.
+        qpos: ``(T, nq)`` the retargeted configurations.
+        margin: share of each hinge's range the solver kept clear at both ends.
+        frames: ``(K,)`` robot frame of each keypoint.
+        limbs: keypoint index pairs (start, end) of the limbs the source is asked with.
+        points: ``(T, K, 3)`` the robot points of the keypoints [m].
+        source: ``(T, K, 3)`` the source joints' world positions [m] (directions only).
+        q_rest: the rest pose (default: the robot's home pose).
+    """
+    mj = robot.mj
+    T = qpos.shape[0]
+    lo_hi = robot.lower_upper()
+    rest = np.clip(robot.home_q() if q_rest is None else q_rest, *lo_hi)
+    pinned, forced = np.zeros((2, T), dtype=bool)
+    pinned_each: dict[str, float] = {}
+    forced_each: dict[str, float] = {}
+    on_side = _sides(robot, frames)
+    data = mujoco.MjData(mj)
+    anchors: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame → (xanchor, xaxis)
+    for name, adr, j in hinges(robot):
+        if not mj.jnt_limited[j]:
+            continue
+        lo, hi = mj.jnt_range[j]
+        q, pin = qpos[:, adr], (margin + PIN_BAND) * (hi - lo)
+        low, high = q <= lo + pin, q >= hi - pin
+        on = low | high
+        # No limb to ask the source with: at rest where the rest pose is on that stop too.
+        push = np.where(low, rest[adr] > lo + pin, high & (rest[adr] < hi - pin))
+        moved = on_side[mj.jnt_bodyid[j]]  # (K,) the keypoints this hinge carries
+        if on.any() and moved.any() and points is not None and source is not None:
+            ts = np.flatnonzero(on)
+            for t in ts.tolist():
+                if t not in anchors:
+                    data.qpos[:] = qpos[t]
+                    mujoco.mj_kinematics(mj, data)
+                    anchors[t] = (data.xanchor.copy(), data.xaxis.copy())
+            a = np.stack([anchors[t][0][j] for t in ts.tolist()])
+            axis = np.stack([anchors[t][1][j] for t in ts.tolist()])
+            turn = np.where(low[ts], FORCE_TURN, -FORCE_TURN)
+            limb, nearer = _turned_limbs(points[ts], source[ts], limbs, moved, a, axis, turn)
+            push[ts] = np.where(limb, nearer, push[ts])
+        pinned, forced = pinned | on, forced | push
+        pinned_each[name], forced_each[name] = _share(on), _share(push)
+    return {
+        "pinned_share": _share(pinned), "pinned_frames": int(pinned.sum()),
+        "pinned_share_each": pinned_each,
+        "forced_share": _share(forced), "forced_frames": int(forced.sum()),
+        "forced_share_each": forced_each,
+    }  # fmt: skip
+
+
+def _share(flags: np.ndarray) -> float:
+    return float(np.mean(flags)) if flags.size else math.nan
+
+
+def _sides(robot: RobotModel, frames: Sequence[str]) -> np.ndarray:
+    """``(nbody, K)``: whether body b is an ancestor of (or is) keypoint k's body."""
+    mj = robot.mj
+    out = np.zeros((mj.nbody, len(frames)), dtype=bool)
+    for k, name in enumerate(frames):
+        f = robot.frame(name)
+        b = {"body": f.id, "site": None, "geom": None}[f.kind]
+        if b is None:
+            b = int((mj.site_bodyid if f.kind == "site" else mj.geom_bodyid)[f.id])
+        while b > 0:
+            out[b, k] = True
+            b = int(mj.body_parentid[b])
+    return out
+
+
+def _turned_limbs(
+    points: np.ndarray,
+    source: np.ndarray,
+    limbs: Sequence[tuple[int, int]],
+    moved: np.ndarray,
+    anchor: np.ndarray,
+    axis: np.ndarray,
+    turn: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(n,)`` twice: whether turning a hinge by ``turn`` ``(n,)`` [rad] about ``axis``
+    ``(n, 3)`` through ``anchor`` ``(n, 3)`` (the keypoints ``moved`` ``(K,)`` carried along)
+    moves some limb by :data:`LIMB_MOVE`, and whether it brings the limbs it moves nearer
+    ``source``'s."""
+    k = axis / np.maximum(np.linalg.norm(axis, axis=-1), 1e-12)[:, None]
+    cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
+
+    def turned(p: np.ndarray) -> np.ndarray:  # Rodrigues about each frame's axis
+        v = p - anchor
+        w = v * cos + np.cross(k, v) * sin + k * np.einsum("ni,ni->n", k, v)[:, None] * (1 - cos)
+        return anchor + w
+
+    before, after = np.zeros((2, turn.size))
+    any_moved = np.zeros(turn.size, dtype=bool)
+    for i, j in limbs:
+        if not (moved[i] or moved[j]):
+            continue
+        a = turned(points[:, i]) if moved[i] else points[:, i]
+        b = turned(points[:, j]) if moved[j] else points[:, j]
+        u0, u1, s = points[:, j] - points[:, i], b - a, source[:, j] - source[:, i]
+        change = _angle(u0, u1)
+        counts = change >= LIMB_MOVE
+        any_moved |= counts
+        before += np.where(counts, _angle(u0, s), 0.0)
+        after += np.where(counts, _angle(u1, s), 0.0)
+    return any_moved, after < before
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``(n,)`` angles between rows of ``u`` and ``v`` [rad] (0 where either has no length)."""
+    nu, nv = np.linalg.norm(u, axis=-1), np.linalg.norm(v, axis=-1)
+    cos = np.einsum("ni,ni->n", u, v) / np.maximum(nu * nv, 1e-18)
+    return np.where((nu > 1e-9) & (nv > 1e-9), np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
