@@ -84,7 +84,10 @@ def pinned_figures(
     forced_each: dict[str, float] = {}
     on_side = _sides(robot, frames)
     data = mujoco.MjData(mj)
-    anchors: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame → (xanchor, xaxis)
+    # Each hinge's world anchor and axis, at the frames some hinge that moves a keypoint is
+    # pinned (one kinematics pass each).
+    anchor, axis = np.zeros((2, T, mj.njnt, 3))
+    done = np.zeros(T, dtype=bool)
     for name, adr, j in hinges(robot):
         if not mj.jnt_limited[j]:
             continue
@@ -97,15 +100,15 @@ def pinned_figures(
         moved = on_side[mj.jnt_bodyid[j]]  # (K,) the keypoints this hinge carries
         if on.any() and moved.any() and points is not None and source is not None:
             ts = np.flatnonzero(on)
-            for t in ts.tolist():
-                if t not in anchors:
-                    data.qpos[:] = qpos[t]
-                    mujoco.mj_kinematics(mj, data)
-                    anchors[t] = (data.xanchor.copy(), data.xaxis.copy())
-            a = np.stack([anchors[t][0][j] for t in ts.tolist()])
-            axis = np.stack([anchors[t][1][j] for t in ts.tolist()])
+            for t in ts[~done[ts]].tolist():
+                data.qpos[:] = qpos[t]
+                mujoco.mj_kinematics(mj, data)
+                anchor[t], axis[t] = data.xanchor, data.xaxis
+            done[ts] = True
             turn = np.where(low[ts], FORCE_TURN, -FORCE_TURN)
-            limb, nearer = _turned_limbs(points[ts], source[ts], limbs, moved, a, axis, turn)
+            limb, nearer = _turned_limbs(
+                points[ts], source[ts], limbs, moved, anchor[ts, j], axis[ts, j], turn
+            )
             push[ts] = np.where(limb, nearer, push[ts])
         pinned, forced = pinned | on, forced | push
         pinned_each[name], forced_each[name] = _share(on), _share(push)
