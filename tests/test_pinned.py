@@ -72,6 +72,9 @@ def test_a_hinge_on_the_narrowed_bound_is_pinned_while_feasible(seed: int) -> No
                                       names[1]: pytest.approx(12 / T)}  # fmt: skip
     assert m["pinned_frames"] == 25 + 12  # frames 10..34 and 40..51
     assert m["pinned_share"] == pytest.approx(37 / T)
+    # No limb keypoints to ask the source with and a rest pose mid-range: forced where pinned.
+    assert m["forced_share_each"] == m["pinned_share_each"]
+    assert m["forced_frames"] == m["pinned_frames"]
     # Against the model's own range (no margin) none of these frames is pinned.
     m0 = _quality(robot, q, 0.0)
     assert m0["pinned_frames"] == 0 and m0["feasibility_share"] == 1.0
