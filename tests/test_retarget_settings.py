@@ -36,8 +36,6 @@ BAD = [
     ("posture_cost", 1e308, "<= 1e+06"),
     ("stance_cost", "10", "got '10'"),
     ("damping", math.nan, "got nan"),
-    ("acceleration", -0.1, ">= 0"),
-    ("acceleration", math.inf, "got inf"),
     ("collision", "others", "'self' or a table"),
     ("collision", {"gain": 1.0, "colour": 1}, "unknown key 'colour'"),
     ("contacts", {"blend_s": 0.1}, "ContactSettings"),

@@ -59,7 +59,6 @@ from treeik.retarget.targets import (
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack
 from treeik.solvers.qp import QPSolver
-from treeik.solvers.terms.acceleration import AccelerationTerm
 
 __all__ = [
     "DEFAULT_JOINT_SPEED",
@@ -401,24 +400,10 @@ def _track(
         )  # fmt: skip
         return q
 
-    accel = acceleration_term(solver)
-    tail: dict[int, np.ndarray] = {}  # the last follow's last two frames, by frame index
-
     def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
-        if accel is not None:  # the step into q (frame a - 1) is the first tick's previous
-            ends_last = a - 1 in tail and np.array_equal(tail[a - 1], q)
-            before = tail.get(a - 2) if ends_last else (qpos[a - 2] if a >= 2 else None)
-            accel.start(_tick_step(robot, before, q, s.ticks_per_frame))
-        try:
-            # The frames from the track's arrays: no target objects, checked once.
-            out = solver.follow(clip.targets.track[a:b], q, dt_tick,
-                                ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
-        finally:
-            if accel is not None:
-                accel.stop()
-        tail.clear()
-        tail.update({b - 1: out[-1], b - 2: out[-2] if b - a >= 2 else q})
-        return out
+        # The frames from the track's arrays: no target objects, checked once.
+        return solver.follow(clip.targets.track[a:b], q, dt_tick,
+                             ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
 
     feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
     feet_in, speed = (clip.frames, clip.is_contact, clip.flags), dof_speed_limits(solver, robot)
@@ -534,15 +519,9 @@ def new_solver(
 ) -> QPSolver:
     """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
     whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
-    ends (:func:`_with_limit_margin`); with ``s.acceleration`` > 0, its
-    :class:`~treeik.solvers.terms.acceleration.AccelerationTerm` (off until started: the
-    tracking loop starts it, see :func:`acceleration_term`)."""
-    narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
-    dt_tick = 1.0 / (fps * s.ticks_per_frame)
-    terms = [AccelerationTerm(narrowed, s.acceleration, dt_tick)] if s.acceleration > 0 else []
+    ends (:func:`_with_limit_margin`)."""
     return QPSolver(
-        narrowed,
-        terms=terms,
+        _with_limit_margin(robot, LIMIT_MARGIN_SHARE),
         backend=s.backend,
         dt=1.0 / fps,
         posture_cost=s.posture_cost,
@@ -555,23 +534,6 @@ def new_solver(
         max_iter=FIRST_FRAME_MAX_ITER,
         collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
     )
-
-
-def acceleration_term(solver: QPSolver) -> AccelerationTerm | None:
-    """The solver's acceleration term (:func:`new_solver`), None without one."""
-    return next((t for t in solver.terms if isinstance(t, AccelerationTerm)), None)
-
-
-def _tick_step(
-    robot: RobotModel, before: np.ndarray | None, q: np.ndarray, ticks: int
-) -> np.ndarray | None:
-    """The per-tick step of the frame from ``before`` to ``q`` (``ticks`` ticks a frame), None
-    without ``before``."""
-    if before is None:
-        return None
-    step = np.zeros(robot.nv)
-    mujoco.mj_differentiatePos(robot.mj, step, float(ticks), before, q)
-    return step
 
 
 def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:

@@ -67,12 +67,6 @@ class RetargetSettings:
         damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
             keypoints barely determine (a hip's yaw about a straight leg) and the jerk
             (0.1: the hop clip's chatter 7.4 -> 0.27 % on the bundled humanoid; 1e-3 before).
-        acceleration: weight w of the ticks' acceleration term [cost]² per [rad]² (per [m]²
-            on slide joints) of change in the joint step, w ‖Δq − Δq_prev‖² with Δq_prev the
-            previous tick's (:class:`~treeik.solvers.terms.acceleration.AccelerationTerm`,
-            in the whole clip's tracking ticks; a streamed clip's solve goes without). 0 (the
-            default) turns it off: on the hop clip no weight from 0.01 to 1 lowered the
-            chatter summed over ten robots (docs/retargeting.md, "What is left").
         sole_passes: solves after the first whose foot targets are corrected from the feet's
             geoms (:mod:`treeik.retarget.feet`), 0 to 5; a streamed clip solves once (0).
         collision: ``"self"`` (the default: the robot's geoms kept apart,
@@ -92,7 +86,6 @@ class RetargetSettings:
     posture_cost: float = 1e-2
     stance_cost: float = 10.0
     damping: float = 0.1
-    acceleration: float = 0.0
     sole_passes: int = 2
     collision: Any = "self"
     contacts: ContactSettings | None = None
@@ -130,7 +123,7 @@ class RetargetSettings:
             )
         for name in ("base_speed", "base_angular_speed", "stance_cost"):
             set_(self, name, positive_setting(name, getattr(self, name)))
-        for name in ("posture_cost", "damping", "acceleration"):  # 0 turns them off
+        for name in ("posture_cost", "damping"):  # 0 turns them off
             set_(self, name, positive_setting(name, getattr(self, name), allow_zero=True))
         set_(self, "collision", _collision(self.collision))
         if self.contacts is None:
