@@ -333,5 +333,6 @@ def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
     print(f"keypoint RMS {m['keypoint_rms_m'] * 1000:.1f} mm (max "
           f"{m['keypoint_max_m'] * 1000:.1f}); joint-limit violations {m['limit_violations']}; "
           f"speed at most {m['speed_ratio_max']:.2f} of its limit")  # fmt: skip
+    print(geometry_line(m))
     print(f"wrote {out}/: motion.npz, motion.csv, metrics.json (streamed: no plots)", flush=True)
     return 0

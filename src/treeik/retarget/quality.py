@@ -81,6 +81,8 @@ __all__ = [
     "compute_quality",
     "floor_heights",
     "judged_geoms",
+    "limb_angle_figures",
+    "limb_angles",
     "lowest_points",
 ]
 
@@ -586,16 +588,31 @@ def _limb_keypoints(names: Sequence[str]) -> dict[str, tuple[int, int]]:
 
 
 def _limb_angles(names: Sequence[str], points: np.ndarray, source: np.ndarray) -> dict[str, Any]:
-    mean_each: dict[str, float] = {}
-    p95_each: dict[str, float] = {}
-    every = []
+    return limb_angle_figures(limb_angles(names, points, source))
+
+
+def limb_angles(
+    names: Sequence[str], points: np.ndarray, source: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Limb → its angles [deg] against the source's, at the frames where both have a length
+    (apart from :func:`limb_angle_figures` so a streamed clip's chunks combine exactly)."""
+    out: dict[str, np.ndarray] = {}
     for limb, (i, j) in _limb_keypoints(names).items():
         u = points[:, j] - points[:, i]
         s = source[:, j] - source[:, i]
         nu, ns = np.linalg.norm(u, axis=-1), np.linalg.norm(s, axis=-1)
         ok = (nu > 1e-9) & (ns > 1e-9)
         cos = np.einsum("ti,ti->t", u[ok], s[ok]) / (nu[ok] * ns[ok])
-        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        out[limb] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def limb_angle_figures(angles: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The limb figures (module docstring) of :func:`limb_angles`' angles."""
+    mean_each: dict[str, float] = {}
+    p95_each: dict[str, float] = {}
+    every = []
+    for limb, ang in angles.items():
         if ang.size:
             mean_each[limb] = float(ang.mean())
             p95_each[limb] = float(np.percentile(ang, 95))

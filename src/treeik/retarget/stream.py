@@ -71,7 +71,7 @@ from treeik.retarget.settings import (
     settings_from,
 )
 from treeik.retarget.sources import open_stream
-from treeik.retarget.stream_chunk import Chunks, solve_chunk
+from treeik.retarget.stream_chunk import TAIL, Chunks, solve_chunk
 from treeik.retarget.stream_output import LEFT_OUT, STREAM_METRICS, assemble
 from treeik.retarget.stream_plan import (
     MIN_CHUNK_FRAMES,
@@ -171,7 +171,7 @@ def retarget_stream(
     tail = None
     if done_n:
         with np.load(work / f"chunk_{done_n - 1:05d}.npz") as last:
-            tail = last["qpos"][-3:].copy()
+            tail = last["qpos"][-TAIL:].copy()
             solver.failed_ticks = int(last["failed_ticks"])
             solver.clipped_ticks = int(last["clipped_ticks"])
     bar = progress_bar(T, desc=f"retarget {path.name}", unit="frame", enabled=progress,

@@ -14,14 +14,27 @@ import numpy as np
 
 from treeik.model import RobotModel
 from treeik.npzio import save_npz
-from treeik.retarget.align import align, robot_points
+from treeik.retarget.align import align
 from treeik.retarget.contacts import ramp
 from treeik.retarget.first_frame import first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap
-from treeik.retarget.metrics import LIMIT_TOL, SPEED_TOL, MetricTargets, joint_speeds
+from treeik.retarget.metrics import (
+    LIMIT_TOL,
+    SPEED_TOL,
+    MetricTargets,
+    compute_metrics,
+    joint_speeds,
+)
+from treeik.retarget.pinned import hinges
+from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
+from treeik.retarget.quality import CHATTER_FRAMES, chatter_flags, limb_angles
 from treeik.retarget.settings import RetargetSettings
+from treeik.retarget.stream_output import QUALITY_RULES
 from treeik.retarget.stream_plan import Plan, WorkClip, orientations
 from treeik.retarget.targets import TargetStream, bend_knee
+
+#: q carried from a chunk into the next: the chatter's flags read 3 frames either side.
+TAIL = 2 * CHATTER_FRAMES
 
 
 @dataclass
@@ -62,7 +75,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
     dt_tick = 1.0 / (fps * ticks)
     T, skip = plan.T, plan.skip
     lo, hi = max(0, a - blend), min(T, b + blend)
-    al = align(ch.clip.motion(skip + lo, skip + hi), m, robot, ch.q_rest)
+    mo = ch.clip.motion(skip + lo, skip + hi)
+    al = align(mo, m, robot, ch.q_rest)
     ci = np.flatnonzero(is_contact)
     positions = al.positions.copy()
     positions[..., 2] += plan.shift
@@ -102,33 +116,65 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
         targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
         targets=positions[i0:i1], scaled=scaled[i0:i1], contacts=plan.flags[a:b],
         is_contact=is_contact, heights=ch.heights,
+        source=mo.positions[i0:i1][:, [mo.index(k.source) for k in m.keypoints]],
     )  # fmt: skip
-    stats = chunk_figures(robot, qpos, tail, fps, aims, ch.speed_limits, j == 0)
+    # The whole clip's metrics of this chunk's frames: those that combine by their frames
+    # (QUALITY_RULES) are kept, the chatter counted across the seams, the limb angles kept.
+    whole = compute_metrics(robot, qpos, fps, aims, ch.speed_limits, solver.collision_pairs,
+                            limit_margin=LIMIT_MARGIN_SHARE)  # fmt: skip
+    points = whole.pop("_points")
+    prev3 = None if tail is None else tail[-3:]
+    stats = chunk_figures(robot, qpos, prev3, fps, aims, ch.speed_limits, j == 0, points)
+    stats["quality"] = {k: whole[k] for k in QUALITY_RULES if k in whole}
+    stats["chatter"] = seam_chatter(robot, qpos, tail, fps, last=b == T)
+    angles = limb_angles(aims.names, points, aims.source)
     info = {
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
         "keypoints": targets.count, "first": None if j else first_frame_info(first, t_first),
     }  # fmt: skip
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
-        qpos=qpos, keypoints=positions[i0:i1], robot_points=stats.pop("_points"),
+        qpos=qpos, keypoints=positions[i0:i1], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
-        clipped_ticks=solver.clipped_ticks, info=json.dumps(info), stats=json.dumps(stats),
+        clipped_ticks=solver.clipped_ticks, info=json.dumps(info),
+        stats=json.dumps(stats, default=_plain),
+        **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
     prev = tail if tail is not None else np.zeros((0, robot.nq))
-    return np.concatenate([prev, qpos])[-3:]
+    return np.concatenate([prev, qpos])[-TAIL:]
+
+
+def _plain(x: Any) -> Any:
+    """NumPy values as JSON's (NaN kept: a share of nothing, read back by the assembly)."""
+    return x.tolist() if isinstance(x, np.ndarray | np.generic) else x
+
+
+def seam_chatter(
+    robot: RobotModel, qpos: np.ndarray, tail: np.ndarray | None, fps: float, last: bool
+) -> dict[str, Any]:
+    """Chatter frame counts of a chunk, exact across its seams: a frame's flag
+    (:func:`~treeik.retarget.quality.chatter_flags`) reads the 3 frames either side, so the
+    chunk counts its frames from 3 before its start (with the last chunk's tail) to 3 before
+    its end (the next chunk counts those), the last chunk to its end."""
+    hs = hinges(robot)
+    ext = qpos if tail is None else np.concatenate([tail, qpos])
+    start = 0 if tail is None else tail.shape[0] - CHATTER_FRAMES
+    stop = ext.shape[0] if last else ext.shape[0] - CHATTER_FRAMES
+    if ext.shape[0] < 3 or not hs:
+        return {"frames": 0, "each": {}}
+    flags = chatter_flags(ext[:, [h[1] for h in hs]], fps)[start:stop]
+    counts = flags.sum(axis=0)
+    return {"frames": int(flags.any(axis=1).sum()),
+            "each": {h[0]: int(c) for h, c in zip(hs, counts, strict=True)}}  # fmt: skip
 
 
 def chunk_figures(
     robot: RobotModel, qpos: np.ndarray, tail: np.ndarray | None, fps: float,
-    aims: MetricTargets, speed_limits: np.ndarray, first: bool,
+    aims: MetricTargets, speed_limits: np.ndarray, first: bool, points: np.ndarray,
 ) -> dict[str, Any]:  # fmt: skip
-    """Sums, counts and maxima of one chunk (see :func:`combine`), ``_points`` its robot points;
-    ``tail``: the last q before the chunk (speeds and jerk across its start)."""
-    frames, targeted, targets, scaled = aims.frames, aims.targeted, aims.targets, aims.scaled
+    """Sums, counts and maxima of one chunk (see :func:`combine`) from its robot ``points``;
+    ``tail``: the last 3 q before the chunk (speeds and jerk across its start)."""
+    targeted, targets, scaled = aims.targeted, aims.targets, aims.scaled
     flags, is_contact, heights = aims.contacts, aims.is_contact, aims.heights
-    import mujoco
-
-    data = mujoco.MjData(robot.mj)
-    points = np.array([robot_points(robot, frames, q, data)[0] for q in qpos])
     err = np.linalg.norm(points - targets, axis=-1)[:, targeted]
     err_s = np.linalg.norm(points - scaled, axis=-1)[:, targeted]
     ci = np.flatnonzero(is_contact)

@@ -20,6 +20,7 @@ from treeik.model import RobotModel
 from treeik.npzio import BlockArray
 from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.quality import limb_angle_figures
 from treeik.retarget.stream_plan import Plan
 
 #: The metrics a streamed clip reports, combined exactly from its chunks.
@@ -29,11 +30,72 @@ STREAM_METRICS = (
     "limit_violations", "limit_excess_max", "speed_ratio_max", "speed_violations",
     "joint_speed_max", "first_frames_speed_max", "jerk_rms", "jerk_max",
 )  # fmt: skip
-#: The metrics of an unchunked retarget a streamed one leaves out (they do not combine).
-LEFT_OUT = (
-    "stance_slide_p95_m", "stance_slide_max_m", "stance_drift_max_m", "quality figures",
-    "collision_min_distance_m",
-)  # fmt: skip
+#: The metrics of an unchunked retarget a streamed one leaves out: the stance slides and drift
+#: (a percentile of the whole clip; contacts run across chunks).
+LEFT_OUT = ("stance_slide_p95_m", "stance_slide_max_m", "stance_drift_max_m")
+#: How each of the whole clip's figures (:func:`~treeik.retarget.metrics.compute_metrics`) of
+#: a chunk's frames combines over the chunks: a share weighted by the chunk's frames (or by
+#: the count it is a share of), a count summed, the least or largest, per-hinge shares
+#: weighted by frames, pair counts summed, or the same in every chunk. The chatter (counted
+#: across the seams, :func:`~treeik.retarget.stream_chunk.seam_chatter`) and the limb angles
+#: (each frame's kept) are combined apart.
+QUALITY_RULES: dict[str, tuple[str, str | None]] = {
+    "nonpenetration_share": ("share", None), "nonpenetration_all_geoms_share": ("share", None),
+    "feasibility_share": ("share", None), "pinned_share": ("share", None),
+    "forced_share": ("share", None), "self_penetration_share": ("share", None),
+    "nonfloating_share": ("share", "foot_down_frames"),
+    "nonskating_share": ("share", "foot_near_floor_frames"),
+    "foot_down_frames": ("sum", None), "foot_near_floor_frames": ("sum", None),
+    "pinned_frames": ("sum", None), "forced_frames": ("sum", None),
+    "self_penetration_frames": ("sum", None), "quality_s": ("sum", None),
+    "lowest_geom_min_m": ("min", None), "lowest_all_geoms_min_m": ("min", None),
+    "collision_min_distance_m": ("min", None), "self_penetration_max_m": ("max", None),
+    "limit_near_share_each": ("each", None), "pinned_share_each": ("each", None),
+    "forced_share_each": ("each", None), "self_penetration_pairs": ("pairs", None),
+    "geometry_geoms": ("same", None), "geometry_geom_set": ("same", None),
+    "self_penetration_excluded": ("same", None), "collision_pairs": ("same", None),
+}  # fmt: skip
+
+
+def combine_quality(
+    parts: list[dict[str, Any]], n: list[int], chatter: list[dict[str, Any]],
+    angles: dict[str, np.ndarray],
+) -> dict[str, Any]:  # fmt: skip
+    """The clip's geometry figures from its chunks' (``parts``, by :data:`QUALITY_RULES`),
+    ``n`` frames each; ``chatter`` their seam counts; ``angles`` every frame's limb angles."""
+    out: dict[str, Any] = {}
+    for key, (rule, by) in QUALITY_RULES.items():
+        got = [(p[key], w if by is None else p[by]) for p, w in zip(parts, n, strict=True)
+               if key in p]  # fmt: skip
+        if not got:
+            continue
+        vals = [v for v, _ in got]
+        if rule == "share":
+            den = sum(w for v, w in got if w > 0 and not math.isnan(v))
+            num = sum(v * w for v, w in got if w > 0 and not math.isnan(v))
+            out[key] = num / den if den else math.nan
+        elif rule == "sum":
+            out[key] = sum(vals)
+        elif rule in ("min", "max"):
+            finite = [v for v in vals if not math.isnan(v)]
+            out[key] = (min if rule == "min" else max)(finite) if finite else math.nan
+        elif rule == "each":
+            out[key] = {h: sum(v[h] * w for v, w in got) / sum(n) for h in vals[0]}
+        elif rule == "pairs":
+            pairs: dict[str, int] = {}
+            for v in vals:
+                for name, c in v.items():
+                    pairs[name] = pairs.get(name, 0) + c
+            out[key] = dict(sorted(pairs.items(), key=lambda kv: -kv[1]))
+        else:
+            out[key] = vals[0]
+    T = sum(n)
+    frames = sum(c["frames"] for c in chatter)
+    each = {h: sum(c["each"].get(h, 0) for c in chatter) for h in chatter[0]["each"]}
+    out.update(chatter_share=frames / T if T else math.nan, chatter_frames=frames,
+               chatter_each={h: c for h, c in each.items() if c})  # fmt: skip
+    out.update(limb_angle_figures(angles))
+    return out
 
 
 def runs_count(flags: np.ndarray) -> int:
@@ -83,13 +145,21 @@ def assemble(
     try:
         write_motion(tmp, chunks, robot, m, fps, T)
         stats, infos = [], []
+        angles: dict[str, list[np.ndarray]] = {}
         for c in chunks:
             with np.load(c) as z:
                 stats.append(json.loads(str(z["stats"])))
                 infos.append(json.loads(str(z["info"])))
                 failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
+                for k in z.files:  # every frame's limb angles: 8 floats a frame
+                    if k.startswith("limb_"):
+                        angles.setdefault(k[5:], []).append(z[k])
         metrics = combine(stats, infos, m, plan, fps, ticks, al0, path, T, len(bounds),
                           bounds[0][1] - bounds[0][0])  # fmt: skip
+        lengths = [b - a for a, b in bounds]
+        parts, chatter = [s["quality"] for s in stats], [s["chatter"] for s in stats]
+        whole = {k: np.concatenate(v) for k, v in angles.items()}
+        metrics.update(combine_quality(parts, lengths, chatter, whole))
         metrics.update(failed_ticks=failed, clipped_ticks=clipped)
         metrics["streamed"]["resumed_at_chunk"] = resumed  # chunks done by an earlier run
         text = (dumps(metrics, indent=2) + "\n").encode("utf-8")
