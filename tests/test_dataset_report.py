@@ -19,9 +19,9 @@ from treeik.retarget.synth import make_clip
 
 GOOD = ("walk", "reach", "squat")
 #: The good synthetic clips pass these on the bundled humanoid (its limits put every clip's
-#: knees and ankles near a limit: feasibility 5-90 %; a synthetic walk skates 22 % of its
-#: near-floor foot-frames); the sunk clip falls short of the others.
-TOML = "nonskating = 0.5\nfeasibility = false\n"
+#: knees and ankles near a limit: feasibility 5-90 %, forced 58-100 %; a synthetic walk skates
+#: 22 % of its near-floor foot-frames); the sunk clip falls short of the others.
+TOML = "nonskating = 0.5\nfeasibility = false\nforced = false\n"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -99,7 +99,7 @@ def test_report_names_the_sunk_clip_and_why(batch: Path, tmp_path: Path) -> None
     # The reasons, each with the clip's own figure and the threshold it misses: the sunk clip
     # floats its feet (the source's are 0.3 m under the floor); which other figures it misses
     # depends on the retargeting, so they are derived here from its metrics.json, in the
-    # report's order, against this file's thresholds (non-skating 0.5, feasibility off).
+    # report's order, against this file's thresholds (non-skating 0.5; feasibility, forced off).
     assert m["nonfloating_share"] < 0.99
     pct = lambda v: f"{v * 100:.4g} %"  # noqa: E731
     expected = [
@@ -144,7 +144,7 @@ def test_threshold_flags_override(batch: Path) -> None:
     proc = _cli("report", str(batch), "--threshold", "feasibility=off", "--threshold",
                 "nonskating=0.5", "--threshold", "nonfloating=0.5", "--threshold",
                 "self_penetration=20", "--threshold", "chatter=0.1", "--threshold",
-                "nonpenetration=0.9", "--no-plots")  # fmt: skip
+                "nonpenetration=0.9", "--threshold", "forced=off", "--no-plots")  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[0] == "5 clips, 1 fall short of the thresholds"
     md = (batch / "report.md").read_text(encoding="utf-8")
@@ -189,3 +189,30 @@ def test_a_clip_may_not_write_the_report(tmp_path: Path) -> None:
     save_motion(make_clip("walk", "cmu", fps=30, duration=0.5).motion, clips / "report" / "a.bvh")
     proc = _cli("retarget", str(clips), "--robot", "humanoid", "--out", str(tmp_path / "out"))
     _one_line_exit_2(proc, "dataset report")
+
+
+def test_pinned_and_forced_columns_and_the_forced_threshold(batch: Path) -> None:
+    """Pinned and forced are columns (pinned shown, never judged by default); a clip whose
+    forced share is over the forced threshold falls short with that reason, one under it not."""
+    assert _cli("report", str(batch), "--no-plots").returncode == 0  # the default thresholds
+    with open(batch / "report.csv", encoding="utf-8", newline="") as f:
+        table = {r["clip"]: r for r in csv.DictReader(f)}
+    forced = {c: _metrics(batch, c)["forced_share"] for c in (*GOOD, "sunk")}
+    for c, v in forced.items():
+        assert float(table[c]["forced_share"]) == v
+        assert float(table[c]["pinned_share"]) == _metrics(batch, c)["pinned_share"]
+    md = (batch / "report.md").read_text(encoding="utf-8")
+    assert "| forced (`forced_share`) | ≤ 25 % |" in md
+    assert "| pinned (`pinned_share`) | not judged |" in md
+    # A threshold between two clips' forced shares: the one above falls short of it alone.
+    lo, hi = sorted(set(forced.values()))[-2:]
+    assert hi > lo
+    limit = (lo + hi) / 2
+    off = [f"--threshold={n}=off" for n in ("nonpenetration", "nonfloating", "nonskating",
+           "feasibility", "self_penetration", "chatter", "limb_angle")]  # fmt: skip
+    proc = _cli("report", str(batch), *off, f"--threshold=forced={limit}", "--no-plots", "--json")
+    assert proc.returncode == 0, proc.stderr
+    verdicts = json.loads(proc.stdout)["verdicts"]
+    for c, v in forced.items():
+        pct = f"{v * 100:.4g} %"
+        assert verdicts[c] == ([f"forced {pct} > {limit * 100:.4g} %"] if v > limit else []), c

@@ -85,11 +85,20 @@ class Check:
 #: The judged figures, in the table's order. Defaults: PHUMA's per-frame shares
 #: (non-penetration 99.5 %, non-floating 99 %, non-skating 95 %, feasibility 99 %), no
 #: self-penetrating frame, chatter 0.2 % of frames, limb directions within 8 deg on average.
+#: Pinned (some hinge on the QP's narrowed stop) is shown, not judged: a straight knee under
+#: the actor's straight knee is pinned and right. Forced (pinned where the source's limbs ask
+#: past the stop, :mod:`treeik.retarget.pinned`) is judged at 25 % of frames: the QP's margin
+#: keeps feasibility at 100 % on every robot, so forced is where the robot's range changes the
+#: motion; on the hop clip ten robots measure 0-41 % (docs/retargeting.md), so 25 % flags the
+#: clips a robot's range bends most, where PHUMA's 1 % budget would flag nearly every clip on
+#: eight of them and bury the other reasons (``--threshold forced=0.01`` asks for it).
 CHECKS: tuple[Check, ...] = (
     Check("nonpenetration", "nonpenetration_share", "non-penetration", True, 0.995, "share"),
     Check("nonfloating", "nonfloating_share", "non-floating", True, 0.99, "share"),
     Check("nonskating", "nonskating_share", "non-skating", True, 0.95, "share"),
     Check("feasibility", "feasibility_share", "feasibility", True, 0.99, "share"),
+    Check("pinned", "pinned_share", "pinned", False, None, "share"),
+    Check("forced", "forced_share", "forced", False, 0.25, "share"),
     Check("self_penetration", "self_penetration_frames", "self-penetration", False, 0, "frames"),
     Check("chatter", "chatter_share", "chatter", False, 0.002, "share"),
     Check("limb_angle", "limb_angle_mean_deg", "limb angle mean", False, 8.0, "deg"),

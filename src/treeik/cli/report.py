@@ -12,8 +12,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Read a `treeik retarget` batch's folder (its manifest.jsonl and each clip's "
             "metrics.json) and write OUT/report.md: one table of every clip with its quality "
-            "figures (non-penetration, non-floating, non-skating, feasibility, "
-            "self-penetration, chatter, limb angles, keypoint RMS, joint speed, solve rate), "
+            "figures (non-penetration, non-floating, non-skating, feasibility, pinned and "
+            "forced joints, self-penetration, chatter, limb angles, keypoint RMS, joint speed, "
+            "solve rate), "
             "the clips that fall short of the thresholds listed first with why, and "
             "distribution plots (OUT/report/*.png); OUT/report.csv holds the same table at full "
             "precision. A batch writes it at its end too. Exit 0 when written (whether or not "
@@ -26,7 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="FILE.toml",
         help="thresholds as NAME = VALUE lines (shares as fractions: nonpenetration = 0.995; "
         "NAME = false: not judged); names: nonpenetration, nonfloating, nonskating, "
-        "feasibility, self_penetration, chatter, limb_angle, keypoint_rms, speed_ratio",
+        "feasibility, pinned, forced, self_penetration, chatter, limb_angle, keypoint_rms, "
+        "speed_ratio",
     )
     p.add_argument(
         "--threshold",
@@ -35,8 +37,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="one threshold, over --thresholds (repeatable; VALUE 'off': not judged). "
         "Defaults: nonpenetration=0.995 nonfloating=0.99 nonskating=0.95 feasibility=0.99 "
-        "self_penetration=0 chatter=0.002 limb_angle=8 (degrees); keypoint_rms [m] and "
-        "speed_ratio off",
+        "forced=0.25 self_penetration=0 chatter=0.002 limb_angle=8 (degrees); pinned, "
+        "keypoint_rms [m] and speed_ratio off",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG distribution plots")
     p.add_argument("--json", action="store_true", help="print the clips' verdicts as JSON")
