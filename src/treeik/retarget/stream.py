@@ -33,12 +33,18 @@ chunk files at the end, a chunk in memory at a time, through the unchunked clip'
 uncompressed), into a temporary folder renamed into place, and the work folder
 (``.OUT.stream`` beside ``OUT``) is removed.
 
-Metrics of a streamed clip are those that combine exactly from per-chunk figures (see
-:data:`STREAM_METRICS`): shares and counts by counts, maxima by max, RMS by sums of squares;
-speeds and jerk take the previous chunk's last frames in. Left out (:data:`LEFT_OUT`): the
-stance slide's 95th percentile (a percentile of the whole clip), the stance slide and drift
-maxima (contacts run across chunks), the geometry figures of :mod:`treeik.retarget.quality`
-and the collision pairs' minimum distance. A streamed clip is solved once: no sole passes
+Metrics of a streamed clip: those of :data:`STREAM_METRICS` combine exactly from per-chunk
+figures (shares and counts by counts, maxima by max, RMS by sums of squares; speeds and jerk
+take the previous chunk's last frames in). The geometry figures (:mod:`treeik.retarget.quality`,
+pinned and forced among them) and the collision pairs' minimum distance are the whole clip's
+:func:`~treeik.retarget.metrics.compute_metrics` run on each chunk's frames and combined by
+:data:`~treeik.retarget.stream_output.QUALITY_RULES` (shares weighted by the frames they
+count), the chatter counted across the seams (the last :data:`~treeik.retarget.stream_chunk.TAIL`
+q carried in), every frame's limb angles kept for their mean and 95th percentile (8 floats a
+frame). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
+judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
+and seam. Left out (:data:`LEFT_OUT`): the stance slide's 95th percentile and the stance slide
+and drift maxima (contacts run across chunks). A streamed clip is solved once: no sole passes
 (:mod:`treeik.retarget.feet`), which read the whole solved clip.
 
 The parts: :mod:`~treeik.retarget.stream_plan` (steps 1-3: the frames, the job, the plan, the
