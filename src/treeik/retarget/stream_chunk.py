@@ -194,7 +194,6 @@ def chunk_figures(
     vh = np.abs(new_v[:, hinge]) if hinge.size else np.zeros((0, 1))
     first_v = np.abs(v[:5, hinge]) if first and hinge.size else np.zeros((0, 1))
     return {
-        "_points": points,
         "n_err": int(err.size), "sq_err": float((err**2).sum()),
         "max_err": float(err.max(initial=0.0)), "sq_err_scaled": float((err_s**2).sum()),
         "sq_each": (err**2).sum(axis=0).tolist(), "n_each": int(err.shape[0]),
