@@ -11,12 +11,18 @@ humanoids, 30 ticks per start):
   directions no frame task sees: the minimiser is numerically not unique, and only the compiled
   path held the active bounds (a different route through daqp) — Δq 2.3e-2 rad apart per tick
   from the same bits of H, c, G and bounds. Both paths now take the same route.
+
+One build and one solve serve every tick: ``step``, ``delta_q`` and the collision guard's
+re-solves with added rows, on every path. Before, the fast path's ``_tick`` called the assembly
+and the backend directly beside ``_build`` and ``_solve`` (which ``delta_q`` and the guard use):
+two spellings of one sequence, so a change to one would not have reached the other.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import mink
 import numpy as np
 import pytest
 
@@ -111,3 +117,74 @@ def test_jit_and_python_agree_on_a_degenerate_qp(robot):
             q = q_next
     assert seen_singular == 1.0  # the QP is degenerate: damping 1e-12 alone in some directions
     assert worst <= 1e-12, worst
+
+
+PATHS = {"jit": {"jit": True}, "python": {"jit": False}, "stock": {"fast": False}}
+
+
+def _counting(solver: QPSolver) -> list[int]:
+    """Count the QPs ``solver`` builds through its one build (``_build``)."""
+    built = [0]
+    build = solver._build
+
+    def counted(*args):  # type: ignore[no-untyped-def]
+        built[0] += 1
+        return build(*args)
+
+    solver._build = counted  # type: ignore[method-assign]
+    return built
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
+def test_step_and_delta_q_build_through_one_build_and_equal_mink(robot, path) -> None:
+    model, frames = robot
+    worst = 0.0
+    for seed, dt in ((1, 0.01), (2, 0.2), (3, 0.01)):
+        q, targets = step_problem(model, np.random.default_rng(seed), frames)
+        solver = QPSolver(model, **PATHS[path])
+        built = _counting(solver)
+        for tick in range(6):
+            ref = mink_dq(model, q, targets, dt, posture_cost=solver.posture_cost)
+            dq = solver.delta_q(q, targets, dt)
+            q_next = solver.step(q, targets, dt)
+            assert solver.last_status == "ok"
+            assert built[0] == 2 * (tick + 1), "step and delta_q each build one QP through _build"
+            assert solver.last_dq is not None
+            worst = max(worst, float(np.abs(dq - ref).max()))
+            worst = max(worst, float(np.abs(solver.last_dq - ref).max()))
+            q = q_next
+    assert worst <= 1e-9, worst
+
+
+class _Rows(mink.Limit):
+    """Fixed rows ``G Δq ≤ h``, as mink's limits give them (the oracle of added rows)."""
+
+    def __init__(self, G: np.ndarray, h: np.ndarray):
+        self.G, self.h = G, h
+
+    def compute_qp_inequalities(self, configuration, dt):  # type: ignore[no-untyped-def]
+        return mink.limits.Constraint(G=self.G, h=self.h)
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
+def test_a_resolve_with_added_rows_equals_mink_with_those_rows(robot, path) -> None:
+    """The guard's re-solve (``_solve`` with rows): the QP just built, two rows added that cut
+    the step (half of it along each of two directions), is mink's QP with a limit of them."""
+    model, frames = robot
+    rng = np.random.default_rng(11)
+    worst, cut = 0.0, 0.0
+    for seed in (4, 5):
+        q, targets = step_problem(model, np.random.default_rng(seed), frames)
+        solver = QPSolver(model, **PATHS[path])
+        dt = 0.05
+        dq = solver.delta_q(q, targets, dt)  # builds solver._qp
+        G = rng.normal(size=(2, model.nv))
+        G *= np.sign(G @ dq)[:, None]  # each row along the step: G Δq > 0
+        h = 0.5 * (G @ dq)
+        with_rows = solver._solve(solver._qp, (G, h))
+        ref = mink_dq(model, q, targets, dt, posture_cost=solver.posture_cost, limits=[_Rows(G, h)])
+        assert np.all(G @ with_rows <= h + 1e-9)
+        cut = max(cut, float(np.abs(with_rows - dq).max()))
+        worst = max(worst, float(np.abs(with_rows - ref).max()))
+    assert cut > 1e-3  # the rows moved the answer
+    assert worst <= 1e-9, worst

@@ -58,8 +58,8 @@ def humanoid() -> RobotModel:
 
 
 def _with_step(solver: QPSolver, dq: np.ndarray) -> None:
-    """The solver's backend answers every QP with ``dq`` (a backend's wrong answer)."""
-    solver._backend.solve = lambda qp: dq.copy()
+    """The solver's one solve answers every QP with ``dq`` (a backend's wrong answer)."""
+    solver._solve_qp = lambda qp: dq.copy()  # type: ignore[method-assign]
 
 
 def test_a_step_that_overflows_fails_its_tick_and_returns_its_input(rail: RobotModel) -> None:

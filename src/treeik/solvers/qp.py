@@ -323,6 +323,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         self._err_data = mujoco.MjData(mj)  # convergence checks
         self._reach = ReachBound(model)  # targets no restart can reach
         self._assembly = self._new_assembly(free)
+        self._build, self._solve_qp = self._paths()  # the one build and solve of every tick
         self.last_status = "not run"
         self.last_dq: np.ndarray | None = None
         #: Ticks whose QP failed (their input was returned unchanged).
@@ -434,7 +435,7 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         dt = self.dt if dt is None else check_positive("dt", dt)
         q = self.model.check_q(q)
         _, fs = self._prepare(targets, lead=dt)
-        return self._assembly.build(q, fs, dt, self.gain)
+        return self._build(q, fs, dt, self.gain)
 
     def solve(
         self,

@@ -20,7 +20,8 @@ import contextlib
 import math
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +29,11 @@ import mujoco
 import numpy as np
 
 from treeik.errors import TreeikError
-from treeik.solvers._qp_kernels import INF
 from treeik.solvers.base import (
     Target,
     check_targets,
 )
-from treeik.solvers.qp_problem import QP, FrameSet
+from treeik.solvers.qp_problem import FrameSet
 
 #: [rad] or [m]: a final clip that moves a coordinate by more than this counts in
 #: :attr:`QPSolver.clipped_ticks` (below it is rounding: the QP keeps q + Δq in range).
@@ -62,6 +62,25 @@ def solve_errors() -> tuple[type[Exception], ...]:
     return tuple(errors)
 
 
+@dataclass(frozen=True)
+class StockQP:
+    """The stock path's QP: mink's qpsolvers ``Problem`` and the tick's ``dt`` [s] (mink's
+    ``solve_ik`` returns Δq / dt, which the stock solve multiplies back)."""
+
+    problem: Any
+    dt: float
+
+    def with_rows(self, G: np.ndarray, h: np.ndarray) -> StockQP:
+        """This QP with the rows ``G Δq ≤ h`` added."""
+        import qpsolvers
+
+        p = self.problem
+        G_all = G if p.G is None else np.vstack((p.G, G))
+        h_all = h if p.h is None else np.concatenate((p.h, h))
+        problem = qpsolvers.Problem(p.P, p.q, G_all, h_all, p.A, p.b, p.lb, p.ub)
+        return StockQP(problem, self.dt)
+
+
 class QPTick:
     """One tick: ``q`` → ``q ⊕ Δq`` (a part of :class:`~treeik.solvers.qp.QPSolver`, reading
     the attributes its ``__init__`` sets)."""
@@ -72,12 +91,15 @@ class QPTick:
     scaled_ticks: int = 0
     #: The last target set that :meth:`_prepare` checked: (ids, checked targets, frame set).
     _checked_targets: tuple[tuple[int, ...], list[Target], FrameSet] | None = None
+    #: The QP at ``q`` for ``(q, fs, dt, post_gain)``, and the Δq of a built QP: the one build
+    #: and solve of every tick, of :meth:`_dq` and of the guard's re-solves (:meth:`_paths`,
+    #: set by ``QPSolver.__init__``).
+    _build: Callable[[np.ndarray, FrameSet, float, float], Any]
+    _solve_qp: Callable[[Any], np.ndarray]
 
-    def _build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> Any:
-        """The QP at ``q``: the assembly's :class:`QP` (fast path), or mink's qpsolvers
-        ``Problem`` (``mink.build_ik``, stock path)."""
-        if self.fast:
-            return self._assembly.build(q, fs, dt, post_gain)
+    def _stock_build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> StockQP:
+        """The stock path's QP at ``q``: mink's qpsolvers ``Problem`` (``mink.build_ik``, as
+        ``mink.solve_ik`` builds it)."""
         import mink
 
         cfg = self.configuration
@@ -85,44 +107,42 @@ class QPTick:
         self.posture_task.gain = post_gain
         tasks = self._assembly.stock_tasks(fs, self.posture_task, self.user_tasks)
         cfg.check_limits(safety_break=False)  # as mink.solve_ik does
-        return mink.build_ik(cfg, tasks, dt, self.damping, self.limits, self.constraints or None)
+        problem = mink.build_ik(cfg, tasks, dt, self.damping, self.limits, self.constraints or None)
+        return StockQP(problem, dt)
 
-    def _solve(
-        self, qp: Any, dt: float, rows: tuple[np.ndarray, np.ndarray] | None = None
-    ) -> np.ndarray:
-        """Δq of a built QP, with ``rows`` ``(G, h)``: ``G Δq ≤ h`` added. Raises mink's
+    def _stock_solve(self, qp: StockQP) -> np.ndarray:
+        """Δq of the stock path's QP by qpsolvers, as ``mink.solve_ik`` solves it. Raises mink's
         NoSolutionFound (or a backend's error)."""
-        if self.fast:
-            return self._backend.solve(qp if rows is None else _with_rows(qp, *rows))
         import qpsolvers
         from qpsolvers.warnings import SparseConversionWarning
 
-        if rows is not None:
-            G, h = rows
-            qp = qpsolvers.Problem(
-                qp.P,
-                qp.q,
-                G if qp.G is None else np.vstack((qp.G, G)),
-                h if qp.h is None else np.concatenate((qp.h, h)),
-                qp.A,
-                qp.b,
-                qp.lb,
-                qp.ub,
-            )
         with warnings.catch_warnings():
             # mink builds dense matrices; qpsolvers warns each time it converts them.
             warnings.simplefilter("ignore", SparseConversionWarning)
-            result = qpsolvers.solve_problem(qp, solver=self.backend, **self.backend_options)
+            options = self.backend_options
+            result = qpsolvers.solve_problem(qp.problem, solver=self.backend, **options)
         if not result.found or result.x is None:
             import mink
 
             raise mink.NoSolutionFound(self.backend)
-        return (result.x / dt) * dt  # mink.solve_ik's velocity, times dt (the same bits)
+        return (result.x / qp.dt) * qp.dt  # mink.solve_ik's velocity, times dt (the same bits)
+
+    def _paths(self) -> tuple[Callable[..., Any], Callable[[Any], np.ndarray]]:
+        """``(build, solve)`` of this solver's path, for :attr:`_build` and :attr:`_solve_qp`:
+        the assembly's and the backend's (fast path) or mink's (stock path)."""
+        if self.fast:
+            return self._assembly.build, self._backend.solve
+        return self._stock_build, self._stock_solve
+
+    def _solve(self, qp: Any, rows: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Δq of a built QP, with ``rows`` ``(G, h)``: ``G Δq ≤ h`` added. Raises mink's
+        NoSolutionFound (or a backend's error)."""
+        return self._solve_qp(qp if rows is None else qp.with_rows(*rows))
 
     def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
         self._qp = self._build(q, fs, dt, post_gain)
-        return self._solve(self._qp, dt)
+        return self._solve_qp(self._qp)
 
     def _tick(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """``q ⊕ Δq`` (inside the joint range); ``q`` itself if the QP fails."""
@@ -130,14 +150,9 @@ class QPTick:
         try:
             with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
                 # (an overflow shows as a non-finite step)
-                if self.fast:  # (_build and _solve's fast branches, a call each less)
-                    self._qp = qp = self._assembly.build(q, fs, dt, post_gain)
-                    stage = "solve"
-                    dq = self._backend.solve(qp)
-                else:
-                    self._qp = qp = self._build(q, fs, dt, post_gain)
-                    stage = "solve"
-                    dq = self._solve(qp, dt)
+                self._qp = qp = self._build(q, fs, dt, post_gain)  # (_dq inline: a call less)
+                stage = "solve"
+                dq = self._solve_qp(qp)
         except Exception as exc:  # a backend's failure must not corrupt the configuration
             if not isinstance(exc, BUILD_ERRORS if stage == "build" else solve_errors()):
                 raise  # a bug, not a failed tick
@@ -290,7 +305,7 @@ class QPTick:
             G, h = np.vstack((G, G_new)), np.concatenate((h, h_new))
             try:
                 with np.errstate(all="ignore"):
-                    dq_new = self._solve(self._qp, dt, (G, h))
+                    dq_new = self._solve(self._qp, (G, h))
             except solve_errors():
                 return None, dq
             if not math.isfinite(float(dq_new.sum())):
@@ -369,18 +384,3 @@ def _described(exc: BaseException) -> str:
 
     frame = traceback.extract_tb(exc.__traceback__)[-1]
     return f"{text}(raised at {Path(frame.filename).name}:{frame.lineno} in {frame.name})"
-
-
-def _with_rows(qp: QP, G: np.ndarray, h: np.ndarray) -> QP:
-    """``qp`` with the rows ``G Δq ≤ h`` after its inequality rows (before its equalities)."""
-    n = int(np.count_nonzero(~qp.equality))  # the equality rows come last
-    return QP(
-        qp.H,
-        qp.c,
-        qp.lb,
-        qp.ub,
-        np.vstack((qp.G[:n], G, qp.G[n:])),
-        np.concatenate((qp.lo[:n], np.full(h.shape, -INF), qp.lo[n:])),
-        np.concatenate((qp.hi[:n], h, qp.hi[n:])),
-        np.concatenate((qp.equality[:n], np.zeros(h.shape, dtype=bool), qp.equality[n:])),
-    )

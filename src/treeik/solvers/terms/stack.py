@@ -46,6 +46,21 @@ class QP:
     hi: np.ndarray
     equality: np.ndarray
 
+    def with_rows(self, G: np.ndarray, h: np.ndarray) -> QP:
+        """This QP with the rows ``G Δq ≤ h`` after its inequality rows (before its
+        equalities)."""
+        n = int(np.count_nonzero(~self.equality))  # the equality rows come last
+        return QP(
+            self.H,
+            self.c,
+            self.lb,
+            self.ub,
+            np.vstack((self.G[:n], G, self.G[n:])),
+            np.concatenate((self.lo[:n], np.full(h.shape, -INF), self.lo[n:])),
+            np.concatenate((self.hi[:n], h, self.hi[n:])),
+            np.concatenate((self.equality[:n], np.zeros(h.shape, dtype=bool), self.equality[n:])),
+        )
+
 
 class Stack:
     """A tick's terms in order, and the buffers of the QP they fill.
