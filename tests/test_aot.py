@@ -73,6 +73,22 @@ def test_the_check_passes_the_previous_calls_own_objects_and_tests_any_other():
     assert check((np.zeros(3), 2.0))  # new objects of the right types
 
 
+def test_an_entry_point_runs_the_build_for_its_types_and_the_fallback_for_any_other():
+    """The function a loaded build's entry point is: the build for arguments of its spec (the
+    held objects too), the fallback (auto mode's Python or JIT) for any other."""
+    spec = [["array", "float64", 1, "C", True], ["scalar", "float64"]]
+    entry = aot.entry_point(spec, lambda a, x: ("build", x), lambda *args: ("other", args[1]))
+    a = np.zeros(3)
+    assert entry(a, 0.5) == ("build", 0.5) and entry(a, 0.5) == ("build", 0.5)
+    assert entry(a, 1) == ("other", 1)  # an int is not a float64
+    assert entry(a.astype(np.float32), 0.5) == ("other", 0.5)
+    assert entry(np.zeros(3), 2.0) == ("build", 2.0)  # new objects of the right types
+    with pytest.raises(TypeError):
+        entry(a)  # another arity: Python's own error, as the kernels' own functions raise
+    none = aot.entry_point([], lambda: "build", lambda: "other")
+    assert none() == "build"
+
+
 def _no_compiler() -> str:
     if not jit.available():
         return jit.unavailable_reason()

@@ -7,7 +7,8 @@ Python entry points, with the one signature each was JIT-compiled for, into a pl
 extension that imports in about a millisecond and needs NumPy only. ``make`` builds it once
 (:func:`build`, 1-2 minutes on 2 cores, a C compiler needed); a process loads the one built
 from the current sources (:func:`load`), or none. A call whose arguments are not of the built
-signature is not the extension's: :func:`matches` says so and the caller runs the JIT.
+signature is not the extension's: :func:`matches` says so, and a loaded kernel's entry point
+(:func:`entry_point`) then runs what auto mode runs without a build (Python or the JIT).
 With ``TREEIK_NO_AOT=1`` nothing is loaded (the JIT policy alone, as without a build).
 """
 
@@ -100,22 +101,36 @@ def matches(spec: Spec, args: tuple[Any, ...]) -> bool:
     """True if ``args`` have the types of ``spec`` exactly as Numba's dispatch would type them
     (dtype, dimensions, contiguity and writability of arrays; the kind of scalars), so the
     extension runs the same specialisation the JIT would. A kernel called often takes
-    :func:`checker`'s function instead, which prepares the spec once."""
+    :func:`entry_point`'s function instead, which prepares the spec once."""
     return checker(spec)(args)
 
 
 def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
-    """:func:`matches` for one ``spec``, prepared once: a function written for the spec, one
-    test per argument unrolled (a loop over the spec cost 9 µs a call of the QP's 34-argument
-    frames term, ~30 calls a frame of a retarget; the unrolled tests cost about 40 %
-    less). It compares dtype objects and flags only (``dtype.name`` is computed in Python
-    by NumPy: 4 µs an argument).
+    """:func:`matches` for one ``spec``, prepared once: :func:`entry_point`'s test of the
+    arguments, answering True or False (an arity not the spec's: False)."""
+    n = len(spec)
+    test = entry_point(spec, lambda *args: True, lambda *args: False)
+    return lambda args: len(args) == n and test(*args)
 
-    An argument that is the very object of the previous matching call passes at once: most
+
+def entry_point(
+    spec: Spec, fn: Callable[..., Any], fallback: Callable[..., Any]
+) -> Callable[..., Any]:
+    """``fn(*args)`` when ``args`` match ``spec`` (see :func:`matches`), else
+    ``fallback(*args)``: a function written for the spec, taking its arguments by name, one
+    test per argument unrolled (a loop over the spec cost 9 µs a call of the QP's 34-argument
+    frames term, ~30 calls a frame of a retarget). It compares dtype objects and flags only
+    (``dtype.name`` is computed in Python by NumPy: 4 µs an argument).
+
+    An argument that is the very object that last passed its test passes at once: most
     arguments of a hot kernel are its caller's own buffers, passed again tick after tick, and
     an array object keeps its dtype, dimensions and memory (the full tests cost 5.7 µs of a
-    humanoid's 31 µs QP tick, the identity tests 1 µs). The previous call's arguments are
-    held, so an identity is never a new object at a freed one's address."""
+    humanoid's 31 µs QP tick, the identity tests 1 µs). Those objects are held, so an identity
+    is never a new object at a freed one's address. Named parameters, not ``*args`` and a
+    check function: no tuple unpacked, no second call (the cost over the bare extension's call,
+    min of 60 runs: the daqp backend's helpers and the joint boxes 0.10-0.12 -> 0.06-0.08 µs,
+    the 34-argument frames term about 0.43 µs either way: its identity tests)."""
+    n = len(spec)
     scope: dict[str, Any] = {"ndarray": np.ndarray, "bools": (bool, np.bool_)}
     tests = []
     for i, s in enumerate(spec):
@@ -133,24 +148,28 @@ def checker(spec: Spec) -> Callable[[tuple[Any, ...]], bool]:
             if s[1] != "bool":  # a bool is an int to Python, not to Numba
                 kind = f"({kind} and not isinstance({a}, bools))"
             test = f"type({a}) is {_PYTHON_TYPE[s[1]]} or {kind}"
-        tests.append(f"({a} is p{i} or {test})")
-    n = len(spec)
-    names = "".join(f"a{i}, " for i in range(n))
-    held = "".join(f"p{i}, " for i in range(n))
-    scope["last"] = [tuple(object() for _ in range(n))]  # matches nothing at first
-    source = (
-        "def check(args):\n"
-        f"    if len(args) != {n}:\n"
-        "        return False\n"
-        f"    ({names}) = args\n"
-        f"    ({held}) = last[0]\n"
-        f"    if {' and '.join(tests) or 'True'}:\n"
-        "        last[0] = args\n"
-        "        return True\n"
-        "    return False\n"
+        # (p := a) is a: held once it passed (always true; an array has no truth value)
+        tests.append(f"({a} is p{i} or (({test}) and (p{i} := {a}) is {a}))")
+    names = ", ".join(f"a{i}" for i in range(n))
+    held = ", ".join(f"p{i}" for i in range(n))
+    source = _entry_source(names, held, " and ".join(tests) or "True")
+    exec(compile(source, f"<ahead-of-time entry of {n} arguments>", "exec"), scope)
+    return scope["make"](fn, fallback, *(object() for _ in range(n)))  # type: ignore[no-any-return]
+
+
+def _entry_source(names: str, held: str, test: str) -> str:
+    """The source of :func:`entry_point`'s function: the held objects are cells of the
+    closure, so the common call (every argument the held one) loads and compares them only."""
+    local = f"    nonlocal {held}\n" if held else ""
+    return (
+        f"def make(fn, fallback, {held}):\n"
+        f"  def entry({names}):\n"
+        f"{local}"
+        f"    if {test}:\n"
+        f"        return fn({names})\n"
+        f"    return fallback({names})\n"
+        "  return entry\n"
     )
-    exec(compile(source, f"<ahead-of-time check of {n} arguments>", "exec"), scope)
-    return scope["check"]  # type: ignore[no-any-return]
 
 
 def _spec_of(arg_types: Sequence[Any]) -> Spec:

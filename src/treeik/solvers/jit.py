@@ -55,7 +55,8 @@ def prefer_compiled() -> None:
 
 def available() -> bool:
     """True when compiled kernels can run (Numba installed, not disabled); imports no Numba."""
-    return unavailable_reason() == ""
+    reason = _reason  # known after the first call: no second call (a kernel asks every tick)
+    return (reason if reason is not None else unavailable_reason()) == ""
 
 
 def unavailable_reason() -> str:
@@ -132,7 +133,7 @@ class LazyKernel:
         if self.compiled is not None:
             return self.compiled[0]
         if jit is None and not _prefer_compiled:
-            built = self.load_ahead()
+            built = self.built if self._looked_ahead else self.load_ahead()  # (a call less)
             if built is not None:
                 return built[0]
             if self.python_seconds < PYTHON_BUDGET_S or self.background is not None:
@@ -177,17 +178,16 @@ class LazyKernel:
         return self.built
 
     def _dispatch(self, i: int, fn: Callable[..., Any], spec: Any) -> Callable[..., Any]:
-        from treeik.solvers.aot import checker
+        """Entry point ``i``: the build ``fn`` for arguments of its ``spec``, else what auto
+        mode runs without a build (:func:`treeik.solvers.aot.entry_point`)."""
+        from treeik.solvers.aot import entry_point
 
-        matches = checker(spec)
-
-        def entry(*args: Any) -> Any:
-            if matches(args):
-                return fn(*args)
+        def other(*args: Any) -> Any:  # arguments of another type than the build's
             if i == 0 and self.compiled is None and self.python_seconds < PYTHON_BUDGET_S:
                 return self._auto(*args)  # auto mode's rule, as without a build
             return self.compile()[i](*args)
 
+        entry = entry_point(spec, fn, other)
         entry.py_func = self.entries[i]  # type: ignore[attr-defined] - as a dispatcher has
         entry.__name__ = entry.__qualname__ = self.entries[i].__name__
         return entry
