@@ -54,6 +54,9 @@ class QPBackend:
         self._warm: dict[tuple[int, int, bytes], np.ndarray] = {}
         # Per shape: the held-bounds problem's buffer and the free DoFs' indices.
         self._held: dict[tuple[int, int, bytes], tuple[np.ndarray, np.ndarray]] = {}
+        # Per shape and free DoF count: daqp's arguments of the held-bounds problem, views of
+        # that buffer made once (the six cost 1.2 µs a tick, a humanoid's at its bounds).
+        self._sub: dict[tuple[tuple[int, int, bytes], int], tuple[np.ndarray, ...]] = {}
 
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
@@ -128,19 +131,10 @@ class QPBackend:
         n = hold(qp.H, qp.c, qp.G, qp.lb, qp.ub, qp.lo, qp.hi, box, out, x, free_all)
         if n == nv:  # nothing held
             return None
-        o_g = n * n + n
-        o_bu = o_g + m * n
-        sub_sense = np.zeros(n + m, dtype=np.intc)
-        sub_sense[n:] = sense[nv:]
-        x_free, _, exitflag, info = daqp.solve(
-            out[: n * n].reshape(n, n),
-            out[n * n : o_g],
-            out[o_g:o_bu].reshape(m, n),
-            out[o_bu : o_bu + n + m],
-            out[o_bu + n + m : o_bu + 2 * (n + m)],
-            sub_sense,
-            **self.options,
-        )
+        sub = self._sub.get((key, n))
+        if sub is None:
+            sub = self._sub[(key, n)] = _reduced_views(out, n, m, sense[nv:])
+        x_free, _, exitflag, info = daqp.solve(*sub, **self.options)
         if exitflag <= 0:
             return None
         flags = np.empty_like(sense)
@@ -173,6 +167,28 @@ class QPBackend:
         if not result.found or result.x is None:
             raise _no_solution(self.name)
         return np.asarray(result.x)
+
+
+def _reduced_views(
+    out: np.ndarray, n: int, m: int, row_sense: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """daqp's ``(H, f, A, bupper, blower, sense)`` of the held-bounds problem over ``n`` free
+    DoFs and ``m`` rows: views of ``out`` as :func:`~treeik.solvers._qp_kernels.hold_bounds`
+    lays it out, and the rows' sense flags after the free DoFs' (reused: daqp leaves its
+    ``sense`` as it was, as the cold start's cached flags rely on; measured on 200 random QPs,
+    failed solves among them)."""
+    o_g = n * n + n
+    o_bu = o_g + m * n
+    sense = np.zeros(n + m, dtype=np.intc)
+    sense[n:] = row_sense
+    return (
+        out[: n * n].reshape(n, n),
+        out[n * n : o_g],
+        out[o_g:o_bu].reshape(m, n),
+        out[o_bu : o_bu + n + m],
+        out[o_bu + n + m : o_bu + 2 * (n + m)],
+        sense,
+    )
 
 
 def _active_flags(sense: np.ndarray, lam: np.ndarray) -> np.ndarray:
