@@ -13,6 +13,7 @@ from treeik.model import RobotModel, load_model
 from treeik.retarget.feet import (
     BAND_HOLD_S,
     FEET_GAP_M,
+    FLOAT_TOL_M,
     SLIDE_GIVE_BACK,
     SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
@@ -151,3 +152,33 @@ def test_a_hold_at_its_cap_is_given_back_and_holds_a_later_slide(tmp_path: Path)
     held = x[110] - (0.3 / fps - give) * np.arange(1, 5)  # held again, toward the cap
     assert x[111:115] == pytest.approx(held, abs=1e-9)
     assert np.abs(x).max() <= SLIDE_MAX_M
+
+
+@pytest.mark.parametrize("off", [0.03, -0.03])
+def test_feet_touching_with_a_foot_down_off_the_floor_are_moved_apart_by_that_too(
+    tmp_path: Path, off: float
+) -> None:
+    """Two feet 1 cm apart, both down and standing 3 cm over the floor (or in it): one foot
+    tilted by the other (a Booster T1's right foot on its left foot's raised toe, 2-3 cm up for
+    44 frames of the hop clip) lacks that much apart as well, 1 + 3 cm, half each (before: the
+    1 cm the gap lacks only). Feet in the air there, or within FLOAT_TOL_M, add nothing."""
+    model = _two_feet(tmp_path)
+    T, fps = 40, 120.0
+    q = np.tile(model.qpos0, (T, 1))
+    ly, ry = model.joint("left_y").qpos_adr, model.joint("right_y").qpos_adr
+    q[:, ly], q[:, ry] = -0.015, 0.015  # a 1 cm gap
+    q[:, 2] += off
+    frames, is_contact = ["left_ankle", "right_ankle"], np.array([True, True])
+    fh = floor_heights(model, q, fps, frames, is_contact)
+    assert fh.foot_lowest[:, :, 2] == pytest.approx(np.full((T, 2), off), abs=1e-9)
+    down = np.ones((T, 2), dtype=bool)
+    out = feet_apart(model, q, fps, fh, down)
+    half = (FEET_GAP_M - 0.01 + abs(off)) / 2
+    assert out[:, 0] == pytest.approx(np.tile([0.0, half], (T, 1)), abs=1e-6)
+    assert out[:, 1] == pytest.approx(np.tile([0.0, -half], (T, 1)), abs=1e-6)
+    air = feet_apart(model, q, fps, fh, np.zeros((T, 2), dtype=bool))
+    assert air[:, 0] == pytest.approx(np.tile([0.0, (FEET_GAP_M - 0.01) / 2], (T, 1)), abs=1e-6)
+    q[:, 2] = model.qpos0[2] + FLOAT_TOL_M - 5e-4  # within the tolerance
+    fh = floor_heights(model, q, fps, frames, is_contact)
+    near = feet_apart(model, q, fps, fh, down)
+    assert near[:, 0] == pytest.approx(np.tile([0.0, (FEET_GAP_M - 0.01) / 2], (T, 1)), abs=1e-6)

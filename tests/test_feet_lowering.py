@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from treeik.model import load_model
-from treeik.retarget.feet import FLOAT_TOL_M, LOWER_SHARE, sole_lift
+from treeik.retarget.feet import FLOAT_TOL_M, LOWER_PITCHED_SHARE, LOWER_SHARE, sole_lift
 from treeik.retarget.quality import FloorHeights
 
 FPS = 120.0
@@ -52,3 +52,32 @@ def test_a_foot_standing_above_the_floor_is_lowered_by_a_share_of_its_height(
 
 def test_a_foot_within_the_tolerance_is_not_lowered() -> None:
     assert np.abs(_lift(np.full(T, FLOAT_TOL_M - 1e-4))).max() == 0.0
+
+
+def test_a_foot_on_its_heel_only_is_lowered_by_the_pitched_share() -> None:
+    """A foot with heel and toe keypoints, 2 cm over the floor from frame 10 to 69 with its
+    heel down throughout and its toe down from frame 40 on: on its heel only (pitched, the
+    drop unpinning it falls further) it is lowered by LOWER_PITCHED_SHARE of the height, flat
+    by LOWER_SHARE (before: LOWER_SHARE throughout, and the hop clip's Booster T1 and Kuavo S45
+    heels ended 1.0-1.3 cm in the floor)."""
+    assert 0.5 <= LOWER_PITCHED_SHARE < LOWER_SHARE
+    robot = load_model("humanoid")
+    h = np.full(T, 0.02)
+    lowest = np.zeros((T, 1, 3))
+    lowest[:, 0, 2] = h
+    fh = FloorHeights(
+        lowest=h.copy(),
+        feet=["foot"],
+        foot_keypoints=[[0, 1]],
+        foot_lowest=lowest,
+        foot_speed=np.zeros((T, 1)),
+        geoms=np.zeros(0, dtype=int),
+        geom_set="collision",
+    )
+    contacts = np.zeros((T, 2), dtype=bool)
+    contacts[10:70, 0] = True
+    contacts[40:70, 1] = True
+    frames, is_contact = ["left_foot", "left_foot"], np.array([True, True])
+    lift = sole_lift(robot, np.zeros((T, robot.nq)), FPS, frames, is_contact, contacts, fh)
+    assert lift[25] == pytest.approx([-LOWER_PITCHED_SHARE * 0.02] * 2, abs=1e-12)
+    assert lift[60] == pytest.approx([-LOWER_SHARE * 0.02] * 2, abs=1e-12)

@@ -12,7 +12,8 @@ clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
   edge instead of digging in;
 * **above the floor while down** (a foot the source has down, lowest point above
   :data:`FLOAT_TOL_M`: a toe joint flexed, a foot not quite level): lowered by
-  :data:`LOWER_SHARE` of the height (a pitched foot the drop levels falls further);
+  :data:`LOWER_SHARE` of the height, :data:`LOWER_PITCHED_SHARE` on its heel or toe only (a
+  pitched foot the drop levels falls further);
 * **moving near the floor** outside its contacts (lowest point below
   :data:`SWING_CLEARANCE_M` and faster than :data:`SWING_SPEED`): lifted to that clearance, a
   swing foot clears the floor instead of skating over it.
@@ -33,8 +34,9 @@ heel's, then its toe's), the sole within the band throughout, is one hold: begun
 0, the targets jumped back by what the sole had slid (the bundled humanoid's sole at 0.7 m/s
 in such a one-frame break). Two feet whose geoms come closer than :data:`FEET_GAP_M` are
 moved apart (:func:`feet_apart`), by what their geoms lack of it plus how much closer
-together their targets are than the feet, each held at its shift through its contacts: with
-the collision limit on, the limit would push a planted foot along the floor instead.
+together their targets are than the feet and how far a foot down is off the floor, each held
+at its shift through its contacts: with the collision limit on, the limit would push a planted
+foot along the floor instead, or stand it on the other.
 
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
@@ -59,6 +61,7 @@ __all__ = [
     "FEET_GAP_M",
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
+    "LOWER_PITCHED_SHARE",
     "SWING_CLEARANCE_M",
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
@@ -89,6 +92,12 @@ FLOAT_TOL_M = 0.004
 #: Kuavo 98.6 -> 97.3 %, T1 94.3 -> 93.6 %, the others within 0.3 points (the tests' generated
 #: humanoids 0.1-0.6 lower); 0.65 gave up more of it, 0.85 kept less non-penetration.
 LOWER_SHARE = 0.75
+#: The same for a foot on its heel or toe only (some of its contact keypoints down, not all:
+#: pitched, the drop unpinning it falls further). Hop clip, 10 robots, with the feet moved
+#: apart by how far a foot down is off the floor (:func:`feet_apart`): 0.75 left T1's and
+#: Kuavo S45's heels 1.0-1.3 cm in the floor (non-penetration 99.3 %, 97.6 %), 0.6 none;
+#: 0.5 gave up 2 points of T1's non-floating, 0.7 kept Kuavo's heel in the floor.
+LOWER_PITCHED_SHARE = 0.6
 #: A contact's slide shift fades out over this many times :data:`LIFT_SMOOTH_S` after it
 #: (one: chatter 1.0 % on dm_control's CMU humanoid, two: 0.27 %).
 SLIDE_FADE = 2
@@ -218,7 +227,8 @@ def sole_lift(
         # Down and above the floor (a toe joint flexed, a foot not quite level): lowered by
         # LOWER_SHARE of the height, from the contact's edges inward, so a held foot does not
         # step down at its touchdown.
-        high = np.where(down & (h > FLOAT_TOL_M), LOWER_SHARE * h, 0.0)
+        share = np.where(contacts[:, kp].all(axis=1), LOWER_SHARE, LOWER_PITCHED_SHARE)
+        high = np.where(down & (h > FLOAT_TOL_M), share * h, 0.0)
         lower = _spread(high, n) * _fade_from(~down, n)
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
@@ -340,7 +350,10 @@ def feet_apart(
     (each keypoint's robot frame and ``(T, K, 3)`` targets ``qpos`` was solved for), the lack
     also counts how much closer together the feet's targets are than the feet (:func:`_squeeze`):
     a collision limit holding the feet at its margin leaves a gap that says nothing of how far
-    their targets overlap, and a pass moved them apart by at most half the margin. Inside each
+    their targets overlap, and a pass moved them apart by at most half the margin. It also counts
+    how far a foot down (``down``) stands off the floor, either way, beyond :data:`FLOAT_TOL_M`:
+    one foot tilted by the other (a Booster T1's right foot on its left foot's toe, raised while
+    that stood on its heel, 2-3 cm over the floor for 44 frames). Inside each
     contact of a foot (``down`` ``(T, F)``) its shift is held at its largest there, blended to
     and from it over :data:`SLIDE_FADE` times :data:`LIFT_SMOOTH_S` in the air: a planted foot
     is moved before its touchdown, not while it stands. Zeros for a robot without exactly two
@@ -355,6 +368,8 @@ def feet_apart(
         return out  # geoms that cannot collide: no limit pushes them apart
     d = mujoco.MjData(mj)
     lack = np.zeros(T)
+    off = np.abs(fh.foot_lowest[..., 2])
+    tilted = np.where(down & (off > FLOAT_TOL_M), off, 0.0).max(axis=1)
     apart = np.linalg.norm(fh.foot_lowest[:, 0, :2] - fh.foot_lowest[:, 1, :2], axis=-1)
     for t in np.flatnonzero(apart < FEET_NEAR_M):
         d.qpos[:] = qpos[t]
@@ -365,7 +380,7 @@ def feet_apart(
             for b in geoms[1]
         )
         if gap < FEET_GAP_M:
-            lack[t] = FEET_GAP_M - gap + _squeeze(robot, d, fh, tops, aims, t)
+            lack[t] = FEET_GAP_M - gap + _squeeze(robot, d, fh, tops, aims, t) + tilted[t]
     half = _spread(0.5 * lack, max(1, round(LIFT_SMOOTH_S * fps)))
     for t in np.flatnonzero(half > 0):
         d.qpos[:] = qpos[t]
