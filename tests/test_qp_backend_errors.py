@@ -58,7 +58,9 @@ def test_a_warm_start_that_raises_fails_one_tick_only(humanoid: RobotModel, jit)
 
 
 def test_a_static_solve_survives_a_warm_start_that_raises(humanoid: RobotModel) -> None:
-    """The flaky failure's shape: a start that raises once must not stall every restart."""
+    """The flaky failure's shape: a start that raises must not stall every restart. A static
+    solve starts cold (its answer must not depend on the solves before it), so a start left by
+    the ticks before does not reach it at all."""
     q0 = humanoid.home_q()
     targets = _targets(humanoid, q0)
     solver = QPSolver(humanoid, jit=False)
@@ -67,7 +69,7 @@ def test_a_static_solve_survives_a_warm_start_that_raises(humanoid: RobotModel) 
     (key,) = backend._warm
     backend._warm[key] = backend._warm[key].astype(np.int64)  # the static solve's QP shape too
     res = solver.solve(targets, q0)
-    assert solver.failed_ticks == 1  # its first tick, then cold starts
+    assert solver.failed_ticks == 0  # cold from its first tick
     assert res.converged, res.message
     assert max(e.position for e in res.errors.values()) <= 1e-6
 

@@ -4,6 +4,8 @@ and its effect on both solvers."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -338,3 +340,21 @@ def test_the_restarts_not_the_tick_limit_bound_a_default_qp_solve() -> None:
     assert lm.converged and lm.restarts > 50, lm.message
     res = make_solver("qp", tree, jit=True).solve(targets, q0.copy())
     assert res.converged, res.message
+
+
+def test_a_qp_static_solve_does_not_depend_on_the_solve_before() -> None:
+    """A static solve gives the same bits whatever the solver solved before: daqp's warm start
+    (the last solve's active set) is dropped at a solve's start. Kept, it moved the bundled
+    humanoid's answer by 2.4e-10 after another problem (daqp's answer depends on its start
+    within its tolerance), and on the 60-joint, 8-frame tree such a difference was seen to
+    decide whether a problem was solved."""
+    model = load_model("humanoid")
+    frames = ["pelvis", "left_foot", "right_foot", "left_hand", "right_hand"]
+    problems = static_problems(model, 3, np.random.default_rng(5), frames)
+    used = make_solver("qp", model, jit=True)
+    for (before, _), (targets, _) in itertools.pairwise(problems):
+        used.solve(before)
+        after = used.solve(targets)
+        fresh = make_solver("qp", model, jit=True).solve(targets)
+        assert fresh.converged and after.iterations == fresh.iterations
+        np.testing.assert_array_equal(after.q, fresh.q)

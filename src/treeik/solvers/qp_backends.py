@@ -55,6 +55,12 @@ class QPBackend:
         # Per shape: the held-bounds problem's buffer and the free DoFs' indices.
         self._held: dict[tuple[int, int, bytes], tuple[np.ndarray, np.ndarray]] = {}
 
+    def forget(self) -> None:
+        """Drop the warm starts: the next solve of every shape starts cold. daqp's answer
+        depends on its start by up to its tolerance (1.5e-10), which a static solve's
+        restarts can amplify into another answer: a solve then depends on what ran before."""
+        self._warm.clear()
+
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
             return self._daqp(qp)

@@ -76,6 +76,8 @@ class QPStatic:
         in the default 10,000 ticks, 47 in 40,000 (mean 7.5 s), 48 with the branches placed
         at partial restarts alone (mean 2.3 s), 49 without (mean 1.3 s)."""
         budget.beyond = self._reach.beyond(targets, tols[0])  # said in a failure's message
+        # Cold, as a new solver would start: the last solve's warm start must not steer this one.
+        self._backend.forget()
         whole = _QPDescent(self, targets, fs, tols, budget)
         held = _place_bases(self, targets, q) if restarts and self.fast else None
         parts = None
