@@ -100,6 +100,29 @@ N(0, 0.8 rad) around them converge). Tried and left out: goals added one at a ti
 spare joints first, each stage a search of the sub-tree (973 of 1,000; median 9-69 ms against
 23-107 ms); restarts drawn from the middle half of each range on this tree alone (190 of the
 first 200, 189 before).
+
+What the misses of the 60 x 8 tree have in common (poe-lm, the bench's 1,000 problems from
+home, e20db9c: 992 solved, misses 65, 151, 205, 228, 383, 438, 700, 769): all 200 restarts
+spent, the best attempt 0.45-60 mm off, 1.2-1.3 rad RMS from the generating angles. Nearly
+every stall of a whole-tree descent misses all 8 frames at once (at 2e-6; 191 of problem 65's
+201), and each is a local minimum: continued without the stall test, none of 80 (65, 205)
+converges (LM saturates), and from 12 of those ends a step along the projected gradient of the
+loop's cost lowers it by 0.001-0.2 % at best. At the best stall's trunk the missed branches
+cannot reach alone either (the first four misses, 30 restarts of their own each: none does).
+What sets them apart is the generating angles: the restarts a solve needs grow with how many of
+them lie in the outer tenth of their range (Spearman 0.22 over the 1,000, p = 4e-12; 7.75 such
+joints in the misses, 5.70 in the solves of <= 10 restarts), not with a branch's conditioning.
+With policy seed 1 instead of 0, 6 of those 89 problems (the misses and the solves after >= 40
+restarts) are missed, 65 and 205 again; the rest are the tail of the restart budget. Tried and
+left out: every partial restart (or every other) placed by :func:`trunk_outer` instead of
+:func:`place_branches` (those 89: 79 / 81 solved against 81, seed 1: 83 against 83; the 1,000
+every other: 990); after a stall, the missed goals' sub-tree (trunk free) searched alone, the
+other branches placed at its trunk, then the whole (2 of 80 from four misses' stalls); descents
+in a box widened by 20 % of each range, then clamped (100 draws of five hard problems: 1
+solved, as many as plain descents); restart draws from Beta(0.5, 0.5) in each range (toward the
+limits, where the hard problems' angles lie) or Beta(2, 2) (away from them): 81 of those 89
+each with seed 1, 83 uniform; 10 rounds of :func:`trunk_outer` or 6 restarts a branch: 83 / 85
+(noise: a second seed moves these counts by 2).
 """
 
 from __future__ import annotations
