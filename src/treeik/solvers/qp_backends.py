@@ -58,6 +58,12 @@ class QPBackend:
         # that buffer made once (the six cost 1.2 µs a tick, a humanoid's at its bounds).
         self._sub: dict[tuple[tuple[int, int, bytes], int], tuple[np.ndarray, ...]] = {}
 
+    def forget(self) -> None:
+        """Drop the warm starts: the next solve of every shape starts cold. daqp's answer
+        depends on its start by up to its tolerance (1.5e-10), which a static solve's
+        restarts can amplify into another answer: a solve then depends on what ran before."""
+        self._warm.clear()
+
     def solve(self, qp: QP) -> np.ndarray:
         if self.name == "daqp":
             return self._daqp(qp)
