@@ -304,31 +304,62 @@ def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
     """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
     by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned): with the foot
     turned by F = exp(a1 θ1) exp(a2 θ2) …, the shin is Fᵀ u = … exp(−a2 θ2) exp(−a1 θ1) u,
-    a vector turned hinge by hinge (no matrices: this runs 30 times a clip)."""
-    v = np.broadcast_to(c.shin, (theta.shape[0], 3))
-    for j in range(theta.shape[1]):  # Rodrigues, about a fixed axis by −θ
+    a vector turned hinge by hinge (:func:`_turned_shin`)."""
+    return _turned_shin(c, theta.T, jacobian=False)[0].T
+
+
+def _turned_shin(c: AnkleChain, theta: np.ndarray, jacobian: bool) -> np.ndarray:
+    """``(1 + n, 3, T)`` (``jacobian``; else ``(1, 3, T)``): the shin of :func:`_shin_in_foot`
+    for angles ``theta`` ``(n, T)`` in row 0, its derivative by θ_j in row 1 + j.
+
+    Hinge j turns the shin by v_j = exp(−k_j θ_j) v_{j−1} (Rodrigues: v cos θ − k × v sin θ
+    + k (k·v)(1 − cos θ)), so ∂v_j/∂θ_j = −k_j × v_j, and the derivatives by earlier hinges
+    turn with v through the later ones. Coordinates first, frames last: the fixed products
+    (k×, k kᵀ) are one matrix product over every frame, the angles' factors broadcast."""
+    n, T = theta.shape
+    V = np.zeros((1 + n if jacobian else 1, 3, T))
+    V[0] = c.shin[:, None]
+    for j in range(n):
         k = c.axes[j] / np.linalg.norm(c.axes[j])
-        cos, sin = np.cos(theta[:, j])[:, None], np.sin(theta[:, j])[:, None]
-        v = v * cos - np.cross(k, v) * sin + np.outer(v @ k, k) * (1.0 - cos)
-    return v @ c.rest_rotation
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])  # k ×
+        cos, sin = np.cos(theta[j]), np.sin(theta[j])
+        m = j + 1 if jacobian else 1  # the rows so far
+        v = V[:m]
+        V[:m] = v * cos - (K @ v) * sin + (np.outer(k, k) @ v) * (1.0 - cos)
+        if jacobian:
+            V[m] = -(K @ V[0])
+    return c.rest_rotation.T @ V
 
 
 def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
     """``(T, n)``: the ankle angles whose shin direction (:func:`_shin_in_foot`) is nearest
-    ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose)."""
+    ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose, on the analytic Jacobian of
+    :func:`_turned_shin`; frames last, as there)."""
     n = c.axes.shape[0]
-    theta = np.zeros((want.shape[0], n))
-    h = 1e-6
+    theta = np.zeros((n, want.shape[0]))
     for _ in range(iterations):
-        r = _shin_in_foot(c, theta) - want
-        J = np.stack(
-            [(_shin_in_foot(c, theta + h * np.eye(n)[j]) - want - r) / h for j in range(n)],
-            axis=-1,
-        )
-        A = np.einsum("tki,tkj->tij", J, J) + 1e-6 * np.eye(n)
-        theta -= np.linalg.solve(A, np.einsum("tki,tk->ti", J, r)[..., None])[..., 0]
+        V = _turned_shin(c, theta, jacobian=True)
+        r, J = V[0] - want.T, V[1:]  # J[j]: ∂shin/∂θ_j, (n, 3, T)
+        A = (J[:, None] * J[None]).sum(axis=2) + 1e-6 * np.eye(n)[..., None]
+        theta -= _solve_spd(A, (J * r).sum(axis=1))
         theta = np.clip(theta, -np.pi, np.pi)
-    return theta
+    return theta.T
+
+
+def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(n, T)``: x with A x = b for symmetric positive definite ``A`` ``(n, n, T)`` and
+    ``b`` ``(n, T)``, every frame at once (Gaussian elimination without pivoting; n is a few:
+    numpy's batched solve costs ~10 times more on these)."""
+    A, b = A.copy(), b.copy()
+    n = b.shape[0]
+    for i in range(n - 1):
+        f = A[i + 1 :, i] / A[i, i]
+        A[i + 1 :] -= f[:, None] * A[i]
+        b[i + 1 :] -= f * b[i]
+    x = np.empty_like(b)
+    for i in reversed(range(n)):
+        x[i] = (b[i] - (A[i, i + 1 :] * x[i + 1 :]).sum(axis=0)) / A[i, i]
+    return x
 
 
 class TargetStream:
