@@ -29,19 +29,20 @@ def forward_kinematics(joints: list[Joint], data: np.ndarray) -> tuple[np.ndarra
     """World positions (T, J, 3) [file units] and orientations ``(4, T, J)`` (w, x, y, z
     components first), file frame: ``p_child = p_joint + R_world_joint @ t_child``."""
     T = data.shape[0]
-    quaternions = world_quaternions(joints, data)
-    R = quat_to_matrix(np.moveaxis(quaternions, 0, -1))  # (T, J, 3, 3)
-    t_local = np.tile(np.array([j.offset for j in joints], dtype=float), (T, 1, 1))
+    Q = _joint_quaternions(joints, data)  # (4, J, T)
+    R = quat_to_matrix(Q.transpose(1, 2, 0))  # (J, T, 3, 3)
+    t_local = np.empty((len(joints), T, 3))
+    t_local[:] = np.array([j.offset for j in joints], dtype=float)[:, None]
     col = 0
     for j, joint in enumerate(joints):  # position channels replace their offset components
         for c in joint.channels:
             if c in POSITION_CHANNELS:
-                t_local[:, j, POSITION_CHANNELS[c]] = data[:, col]
+                t_local[j, :, POSITION_CHANNELS[c]] = data[:, col]
             col += 1
     pos = t_local.copy()  # the roots' positions; the others' filled depth by depth
     for idx, par in _depths(joints)[1:]:
-        pos[:, idx] = pos[:, par] + np.einsum("tnab,tnb->tna", R[:, par], t_local[:, idx])
-    return pos, quaternions
+        pos[idx] = pos[par] + np.einsum("ntab,ntb->nta", R[par], t_local[idx])
+    return pos.transpose(1, 0, 2), Q.transpose(0, 2, 1)
 
 
 def _depths(joints: list[Joint]) -> list[tuple[list[int], list[int]]]:
@@ -57,8 +58,15 @@ def world_quaternions(joints: list[Joint], data: np.ndarray) -> np.ndarray:
     """World orientations ``(4, T, J)`` (w, x, y, z components first), file frame: each
     joint's rotation channels composed in the listed order (``Zrotation Yrotation Xrotation``
     is ``Rz(a) Ry(b) Rx(c)``), then the parent's orientation before it."""
+    return _joint_quaternions(joints, data).transpose(0, 2, 1)
+
+
+def _joint_quaternions(joints: list[Joint], data: np.ndarray) -> np.ndarray:
+    """:func:`world_quaternions` as ``(4, J, T)``: joints before frames, so that a depth's
+    joints and their parents are whole rows to gather and store, not columns (the same
+    numbers, bit for bit; the sines and cosines are most of what is left)."""
     T, J = data.shape[0], len(joints)
-    local = np.zeros((4, T, J))
+    local = np.zeros((4, J, T))
     local[0] = 1.0
     orders: dict[tuple[int, ...], tuple[list[int], list[list[int]]]] = {}
     col = 0
@@ -73,17 +81,18 @@ def world_quaternions(joints: list[Joint], data: np.ndarray) -> np.ndarray:
             members = orders.setdefault(tuple(axes), ([], []))
             members[0].append(j)
             members[1].append(cols)
+    channels = np.ascontiguousarray(data.T)  # (C, T)
     for axes, (idx, cols) in orders.items():
-        half = np.radians(data[:, np.array(cols)]) * 0.5  # (T, n, channels)
+        half = np.radians(channels[np.array(cols)]) * 0.5  # (n, channels, T)
         c, s = np.cos(half), np.sin(half)
-        q = [c[..., 0], *np.zeros((3, T, len(idx)))]
-        q[1 + axes[0]] = s[..., 0]
+        q = [c[:, 0], *np.zeros((3, len(idx), T))]
+        q[1 + axes[0]] = s[:, 0]
         for i in range(1, len(axes)):
-            q = _times_axis(q, axes[i], c[..., i], s[..., i])
-        local[:, :, idx] = q
+            q = _times_axis(q, axes[i], c[:, i], s[:, i])
+        local[:, idx] = q
     world = local.copy()
     for idx, par in _depths(joints)[1:]:
-        world[:, :, idx] = _times(world[:, :, par], local[:, :, idx])
+        world[:, idx] = _times(world[:, par], local[:, idx])
     return world
 
 
