@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from treeik.solvers import _collision_kernels as ck
 from treeik.solvers.collision_limit import REUSE_MARGIN, WatchedLimit
 
 DET = 0.05
@@ -44,7 +45,7 @@ def _limit() -> tuple[mujoco.MjModel, mujoco.MjData, WatchedLimit]:
         minimum_distance_from_collisions=0.01,
         collision_detection_distance=DET,
     )
-    limit.jit = False  # the loops in Python: every distance through mujoco.mj_geomDistance
+    limit.jit = False  # the loops in Python: every distance through ck.geom_distance
     return mj, data, limit
 
 
@@ -54,13 +55,20 @@ def test_a_mesh_pair_is_measured_to_the_detection_distance_only(monkeypatch) -> 
     true = mujoco.mj_geomDistance(mj, data, tet, ball, 10.0, np.zeros(6))
     assert DET < true < DET + REUSE_MARGIN  # the case the margin is for
     calls: dict[int, list[float]] = {}
-    inner = mujoco.mj_geomDistance
+    inner, inner_c = mujoco.mj_geomDistance, ck.geom_distance
 
     def spy(m, d, a, b, distmax, fromto):  # type: ignore[no-untyped-def]
         calls.setdefault(min(a, b), []).append(distmax)
         return inner(m, d, a, b, distmax, fromto)
 
+    def spy_c(address, m, d, a, b, distmax, fromto):  # type: ignore[no-untyped-def]
+        calls.setdefault(min(a, b), []).append(distmax)
+        return inner_c(address, m, d, a, b, distmax, fromto)
+
+    # Uncompiled, the limit calls MuJoCo's C function through ck.geom_distance (mujoco's
+    # binding where that function cannot be found).
     monkeypatch.setattr(mujoco, "mj_geomDistance", spy)
+    monkeypatch.setattr(ck, "geom_distance", spy_c)
     measured = limit.measure(data)
     assert calls[min(tet, ball)] == [DET]  # the mesh pair survived the broad phase: capped
     assert calls[s1] == [DET + REUSE_MARGIN]  # two spheres: measured beyond, for reuse

@@ -9,10 +9,12 @@ Plain loops over all watched pairs at once, on the arrays of a ``mujoco.MjData``
   boxes, a plane's half space);
 * :func:`to_measure`: which pairs need ``mj_geomDistance`` now: those whose bound is within
   the detection distance, less those a distance kept from an earlier measurement still proves
-  beyond it (:func:`moved`, a bound on how far each geom moved since);
+  beyond it (:func:`moved` and :func:`relative_moved`, bounds on how far the geoms moved
+  since, in the world and in each other's frame);
 * :func:`distances`: ``mj_geomDistance`` of those pairs, MuJoCo's C function called from the
-  compiled loop (no Python call per pair; uncompiled, the limit calls ``mujoco``'s instead);
+  compiled loop (no Python call per pair; uncompiled, through one ctypes function);
 * :func:`keep`: the measured distances and poses that :func:`to_measure` reads next time;
+* :func:`measure`: these four in one call (a tick's measurement, no Python between them);
 * :func:`rows`: the limit's rows ``∓ n·(J_p2 − J_p1)`` of the pairs within the detection
   distance, from ``cdof`` (``mj_jac``'s formula), for
   :meth:`~treeik.solvers.collision_limit.WatchedLimit.compute_qp_inequalities`.
@@ -24,7 +26,9 @@ Without Numba (or before it is loaded) the same functions run as plain Python
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
+from typing import Any
 
 import numpy as np
 
@@ -124,6 +128,48 @@ def moved(
     return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) + rbound * math.sqrt(max(3.0 - trace, 0.0))
 
 
+def _in_frame(R: np.ndarray, x: np.ndarray, y: np.ndarray, s: int) -> float:
+    """Component ``s`` of ``Rᵀ (y − x)`` (R row-major 3×3): y in the frame (x, R)."""
+    return R[s] * (y[0] - x[0]) + R[3 + s] * (y[1] - x[1]) + R[6 + s] * (y[2] - x[2])
+
+
+def relative_moved(
+    xa: np.ndarray,
+    Ra: np.ndarray,
+    xb: np.ndarray,
+    Rb: np.ndarray,
+    ra: float,
+    rb: float,
+    xa0: np.ndarray,
+    Ra0: np.ndarray,
+    xb0: np.ndarray,
+    Rb0: np.ndarray,
+) -> float:
+    """How much two rigid geoms' distance may have changed between the poses (``xa0``,
+    ``Ra0``, ``xb0``, ``Rb0``) and (``xa``, ``Ra``, ``xb``, ``Rb``) [m]: the smaller of
+    :func:`moved`'s sum over both and the motion of one geom in the other's frame (the
+    distance is the same in any frame; a body turning or walking with both geoms moves them
+    far, one in the other's frame little). In a's frame b is at ``P = Raᵀ (xb − xa)`` turned by
+    ``Q = Raᵀ Rb``, so its points (within ``rb`` of its origin) moved by at most
+    ``|P − P0| + rb · |Q − Q0|₂``, and ``Q0ᵀ Q`` turns by the same angle as ``Rb0ᵀ Rb`` relative
+    to ``Ra0ᵀ Ra``; the same in b's frame with ``ra``."""
+    # tr(Q0ᵀ Q) = Σ_ij (Ra0ᵀ Rb0)_ij (Raᵀ Rb)_ij, both products column by column.
+    trace = 0.0
+    for i in range(3):
+        for j in range(3):
+            q = Ra[i] * Rb[j] + Ra[3 + i] * Rb[3 + j] + Ra[6 + i] * Rb[6 + j]
+            q0 = Ra0[i] * Rb0[j] + Ra0[3 + i] * Rb0[3 + j] + Ra0[6 + i] * Rb0[6 + j]
+            trace += q * q0
+    turn = math.sqrt(max(3.0 - trace, 0.0))
+    in_a = in_b = 0.0
+    for s in range(3):
+        d = _in_frame(Ra, xa, xb, s) - _in_frame(Ra0, xa0, xb0, s)
+        in_a += d * d
+        d = _in_frame(Rb, xb, xa, s) - _in_frame(Rb0, xb0, xa0, s)
+        in_b += d * d
+    return min(math.sqrt(in_a) + rb * turn, math.sqrt(in_b) + ra * turn)
+
+
 def to_measure(
     lower: np.ndarray,
     within: float,
@@ -141,9 +187,10 @@ def to_measure(
     """The pairs to measure now, written to ``idx[:n]``; returns n. A pair is measured when its
     bound ``lower`` is within ``within`` [m], unless the distance ``kept[k]`` measured at the
     geoms' poses ``kept_x[k]``/``kept_R[k]`` (two 3-vectors, two row-major 3×3 each), less
-    how far each geom has moved since (:func:`moved`), is still beyond ``within``: then so is
-    the pair (the distance between two rigid shapes changes by at most the sum of their
-    points' displacements). Only two bounded geoms (``kind`` BOUNDED) reuse a distance: a
+    how much it may have changed since, is still beyond ``within``: then so is the pair (the
+    distance between two rigid shapes changes by at most the sum of their points'
+    displacements, :func:`moved`, or by one's displacement in the other's frame,
+    :func:`relative_moved`). Only two bounded geoms (``kind`` BOUNDED) reuse a distance: a
     plane's points have no radius."""
     n = 0
     for k in range(g1.size):
@@ -157,6 +204,13 @@ def to_measure(
                 m += moved(xpos, xmat, b, rbound[b], kept_x[k, 1], kept_R[k, 1])
                 if m < slack:
                     continue
+            x0, R0 = kept_x[k], kept_R[k]
+            m = relative_moved(
+                xpos[a], xmat[a], xpos[b], xmat[b], rbound[a], rbound[b],
+                x0[0], R0[0], x0[1], R0[1],
+            )  # fmt: skip
+            if m < slack:
+                continue
         idx[n] = k
         n += 1
     return n
@@ -248,6 +302,13 @@ def rows(
     return -1
 
 
+@functools.cache
+def _c_function(address: int) -> Any:
+    """The ctypes function at ``address`` (made once: a ctypes function costs ~3 µs to make,
+    as much as a distance)."""
+    return _GEOM_DISTANCE(address)
+
+
 def geom_distance(
     address: int, model: int, data: int, g1: int, g2: int, distmax: float, fromto: int
 ) -> float:
@@ -255,7 +316,7 @@ def geom_distance(
     ``address`` (every pointer an integer). In Python, through ctypes; compiled, a direct call
     (:func:`treeik.solvers.collision_jit.register_geom_distance`): an address, unlike a ctypes
     function, is an argument a kernel built ahead of time can take."""
-    return float(_GEOM_DISTANCE(address)(model, data, g1, g2, distmax, fromto))
+    return float(_c_function(address)(model, data, g1, g2, distmax, fromto))
 
 
 def distances(
@@ -265,18 +326,75 @@ def distances(
     g1: np.ndarray,
     g2: np.ndarray,
     idx: np.ndarray,
-    distmax: float,
+    distmax: np.ndarray,
     dist: np.ndarray,
     fromto: np.ndarray,
 ) -> None:
-    """``mj_geomDistance`` of the pairs ``idx`` (up to ``distmax`` [m]) into ``dist`` and
-    ``fromto`` (K×6), called from the loop: ``geom_distance_at`` is the address of MuJoCo's C
-    function, ``model`` and ``data`` those of the structs."""
+    """``mj_geomDistance`` of the pairs ``idx`` (pair k up to ``distmax[k]`` [m]) into ``dist``
+    and ``fromto`` (K×6), called from the loop: ``geom_distance_at`` is the address of MuJoCo's
+    C function, ``model`` and ``data`` those of the structs."""
     for i in range(idx.size):
         k = idx[i]
         ptr = fromto[i:].ctypes.data
-        dist[i] = geom_distance(geom_distance_at, model, data, g1[k], g2[k], distmax, ptr)
+        dist[i] = geom_distance(geom_distance_at, model, data, g1[k], g2[k], distmax[k], ptr)
 
 
-#: The functions the entry points call (registered with Numba before compiling).
-JITABLE = (_support, _centre, moved)
+def near_first(idx: np.ndarray, dist: np.ndarray, fromto: np.ndarray, within: float) -> int:
+    """Move the measurements within ``within`` [m] (``dist ≤ within − 1e-12``: a distance at
+    the cap is beyond) to the front of ``idx``, ``dist`` and ``fromto``, in order; returns
+    their number."""
+    n = 0
+    for i in range(idx.size):
+        if dist[i] <= within - 1e-12:
+            idx[n], dist[n] = idx[i], dist[i]
+            for j in range(6):
+                fromto[n, j] = fromto[i, j]
+            n += 1
+    return n
+
+
+def measure(
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    kind: np.ndarray,
+    rsum: np.ndarray,
+    offset: np.ndarray,
+    half: np.ndarray,
+    broad: bool,
+    within: float,
+    rbound: np.ndarray,
+    distmax: np.ndarray,
+    kept: np.ndarray,
+    kept_x: np.ndarray,
+    kept_R: np.ndarray,
+    geom_distance_at: int,
+    model: int,
+    data: int,
+    lower: np.ndarray,
+    idx: np.ndarray,
+    dist: np.ndarray,
+    fromto: np.ndarray,
+) -> int:
+    """One measurement in one call: the broad phase (:func:`lower_bounds` into ``lower``;
+    without ``broad``, every pair), :func:`to_measure`'s pairs, their :func:`distances` (pair
+    k up to ``distmax[k]``), :func:`keep` and :func:`near_first`. Returns n: the pairs within
+    ``within`` [m] in ``idx[:n]``, their distances and nearest points in ``dist[:n]`` and
+    ``fromto[:n]`` (each as long as the pairs)."""
+    if broad:
+        lower_bounds(xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower)
+    else:
+        lower[:] = -math.inf
+    m = to_measure(lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx)
+    todo, d, ft = idx[:m], dist[:m], fromto[:m]
+    distances(geom_distance_at, model, data, g1, g2, todo, distmax, d, ft)
+    keep(todo, d, xpos, xmat, g1, g2, kept, kept_x, kept_R)
+    return near_first(todo, d, ft, within)
+
+
+#: The functions the entry points call (registered with Numba before compiling; geom_distance
+#: is compiled as the call at its address, :func:`~treeik.solvers.collision_jit.
+#: register_geom_distance`).
+JITABLE = (_support, _centre, moved, _in_frame, relative_moved, lower_bounds, to_measure, keep,
+           distances, near_first)  # fmt: skip

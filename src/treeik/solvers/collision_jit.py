@@ -27,8 +27,10 @@ address in the library the ``mujoco`` package loaded (:func:`geom_distance_c`, c
 :func:`register_geom_distance`'s intrinsic; pointers passed as integers, the same registers on
 every 64-bit ABI Numba targets): the same function as ``mujoco.mj_geomDistance``, without a
 Python call per pair (~1 µs each). An address, not a ctypes function: a build ahead of time
-cannot take one (its unboxing imports Numba). Uncompiled, or where that library cannot be
-found, the pairs are measured by ``mujoco.mj_geomDistance`` from Python.
+cannot take one (its unboxing imports Numba). Uncompiled, the same loop calls it through
+ctypes (one function per address); where that library cannot be found, the limit and
+:func:`~treeik.solvers.collision_pairs.pair_distances` call ``mujoco.mj_geomDistance`` from
+Python.
 """
 
 from __future__ import annotations
@@ -148,16 +150,29 @@ def _probe_distances() -> tuple[Any, ...] | None:
     mj, data = _probe_model()
     g = np.zeros(1, dtype=np.int64)
     idx, dist, fromto = g.copy(), np.zeros(1), np.zeros((1, 6))
-    return (fn, mj._address, data._address, g, g + 1, idx, 1.0, dist, fromto)
+    return (fn, mj._address, data._address, g, g + 1, idx, np.ones(1), dist, fromto)
+
+
+def _probe_measure() -> tuple[Any, ...] | None:
+    """A call of the whole measurement (:func:`~treeik.solvers._collision_kernels.measure`)
+    on the probe model's two spheres."""
+    at = _probe_distances()
+    if at is None:
+        return None
+    broad, reuse = _probe_args()[:2]  # lower_bounds' and to_measure's
+    xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower = broad
+    kept = reuse[8:11]
+    pairs = (xpos, xmat, g1, g2, kind, rsum, offset, half, True, within, reuse[7], np.ones(1))
+    return (*pairs, *kept, *at[:3], lower, at[5], *at[7:9])
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     """Compile every entry point by one call on the probe's small arrays."""
     for fn, probe in zip(dispatchers, _probe_args(), strict=False):
         fn(*probe)
-    probe = _probe_distances()
-    if probe is not None:
-        dispatchers[4](*probe)
+    for i, probe in ((4, _probe_distances()), (5, _probe_measure())):
+        if probe is not None:
+            dispatchers[i](*probe)
 
 
 def _estimate(*args: Any) -> float:
@@ -168,7 +183,7 @@ def _estimate(*args: Any) -> float:
 
 #: The broad phase, the choice of pairs to measure, the kept distances and the rows.
 KERNEL = LazyKernel(
-    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances],
+    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances, ck.measure],
     ck.JITABLE,
     [ck, sys.modules[__name__]],  # this module too: it compiles the call of mj_geomDistance
     python_estimate=_estimate,
@@ -181,7 +196,8 @@ KERNEL = LazyKernel(
 
 
 def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
-    """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances``), or
+    """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances,
+    measure``), or
     None: they run as plain Python (:func:`loops`). ``jit=False`` or no Numba: None.
     ``jit=True``: compiled now if need be. Auto (``jit=None``): None until the QP's assembly
     is loaded compiled in this process (by the JIT or ahead of time); then the build ahead of

@@ -15,6 +15,7 @@ import mink
 import mujoco
 import numpy as np
 
+from treeik.solvers import _collision_kernels as ck
 from treeik.solvers import collision_jit
 from treeik.solvers.collision_broadphase import BroadPhase
 
@@ -27,7 +28,8 @@ from treeik.solvers.collision_broadphase import BroadPhase
 #: of 500-5,600 vertices: the solve's CPU time 0.81 -> 0.74 s, medians of 3 on 2 cores at
 #: load ~7; an H1-2 0.82 -> 0.79 s, but an H1 0.72 -> 0.75 s (its hulls up to 1,020
 #: vertices); the same configurations bit for bit on each). A cap on hulls over 1,200
-#: vertices only lost the G1's gain.
+#: vertices only lost the G1's gain. Still so with the relative bound of ``to_measure`` (the G1's
+#: clip: 56 -> 30 pairs measured a tick, their CPU time 0.40 -> 0.42 s; 2026-12-24, load ~9).
 REUSE_MARGIN = 0.025
 
 
@@ -111,6 +113,10 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self.distance_reuse = True
         n = len(pairs)
         self._lower, self._todo = np.empty(n), np.empty(n, dtype=np.int64)
+        # A measurement's scratch (names apart from mink's own ``_fromto``).
+        self._scratch_dist, self._scratch_fromto = np.empty(n), np.empty((n, 6))
+        #: ((detection distance, margin), each pair's distmax) [m] (:meth:`_caps`).
+        self._distmax: tuple[tuple[float, float], np.ndarray] = ((np.nan, 0.0), np.empty(n))
         self._kept = np.full(n, -np.inf)  # a lower bound on each pair's distance [m] ...
         self._kept_x, self._kept_R = np.zeros((n, 2, 3)), np.zeros((n, 2, 9))  # ... at these
         self._rbound = model.geom_rbound.copy()
@@ -153,59 +159,45 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         return self._todo[:n].copy()
 
     def measure(self, data: mujoco.MjData) -> PairMeasure:
-        """The pairs within the detection distance at ``data``'s kinematics."""
+        """The pairs within the detection distance at ``data``'s kinematics: the broad phase,
+        the reuse of kept distances, ``mj_geomDistance`` and the keeping in one call of
+        :func:`~treeik.solvers._collision_kernels.measure` (step by step from Python only
+        where MuJoCo's C function cannot be found)."""
         det = self.collision_detection_distance
-        idx = self.survivors(data)
         fns = collision_jit.loops(self.jit)
-        keeping = self.broadphase and self.distance_reuse
-        fromto = np.empty((idx.size, 6))
-        dist = np.empty(idx.size)
-        capped = self._capped[idx] if keeping else np.ones(idx.size, dtype=bool)
-        if capped.all() or not capped.any():
-            self._distances(
-                fns, data, idx, det if capped.all() else det + REUSE_MARGIN, dist, fromto
-            )
-        else:  # in two calls, each pair's result in its place
-            for part, distmax in ((capped, det), (~capped, det + REUSE_MARGIN)):
-                d, ft = np.empty(int(part.sum())), np.empty((int(part.sum()), 6))
-                self._distances(fns, data, idx[part], distmax, d, ft)
-                dist[part], fromto[part] = d, ft
-        if keeping:
-            bp = self._broad
-            fns[2](idx, dist, data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2, *self._kept3)
-            near = dist <= det - 1e-12  # mink's test below, for a cap above det
-        else:
-            near = np.abs(dist - det) >= 1e-12  # mink's test for "beyond distmax"
-        if near.all():
-            return PairMeasure(idx, dist, fromto)
-        return PairMeasure(idx[near], dist[near], fromto[near])
-
-    def _distances(
-        self,
-        fns: tuple[Callable[..., Any], ...],
-        data: mujoco.MjData,
-        idx: np.ndarray,
-        distmax: float,
-        dist: np.ndarray,
-        fromto: np.ndarray,
-    ) -> None:
-        """``mj_geomDistance`` of the pairs ``idx`` up to ``distmax`` [m] into ``dist`` and
-        ``fromto``: from the compiled loop, else through ``mujoco``."""
-        mj = self.model
-        c_distance = collision_jit.geom_distance_c() if collision_jit.is_compiled(fns) else None
+        if not (self.broadphase and self.distance_reuse):
+            self._kept.fill(-np.inf)  # nothing kept: every pair the broad phase keeps
+        bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
+        poses = (data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2)
+        caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
+        c_distance = collision_jit.geom_distance_c()
         if c_distance is not None:
-            bp = self._broad
-            g1, g2 = bp.pair_g1, bp.pair_g2
-            fns[4](c_distance, mj._address, data._address, g1, g2, idx, distmax, dist, fromto)
-        else:  # uncompiled, or no C library: the same function through ``mujoco``
-            pairs = self._pair_list
-            for i, k in enumerate(idx.tolist()):
-                a, b = pairs[k]
-                dist[i] = mujoco.mj_geomDistance(mj, data, a, b, distmax, fromto[i])
+            n = fns[5](
+                *poses, bp.kind, bp.rsum, bp.box_offset, bp.box_half, self.broadphase, det,
+                self._rbound, caps, *kept, c_distance, self.model._address, data._address,
+                self._lower, idx, dist, fromto,
+            )  # fmt: skip
+        else:  # no C library found: the same steps, each distance through ``mujoco``
+            lower = self._lower
+            if self.broadphase:
+                bp.lower_bounds(data, det, fns[0], lower)
+            else:
+                lower.fill(-np.inf)
+            m = fns[1](lower, det, *poses, bp.kind, self._rbound, *kept, idx)
+            for i, k in enumerate(idx[:m].tolist()):
+                a, b = self._pair_list[k]
+                dist[i] = mujoco.mj_geomDistance(self.model, data, a, b, caps[k], fromto[i])
+            fns[2](idx[:m], dist[:m], *poses, *kept)
+            n = ck.near_first(idx[:m], dist[:m], fromto[:m], det)
+        return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy())
 
-    @property
-    def _kept3(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self._kept, self._kept_x, self._kept_R
+    def _caps(self, det: float) -> np.ndarray:
+        """Each pair's ``distmax`` [m]: ``det``, plus :data:`REUSE_MARGIN` for a pair without a
+        mesh when distances are kept (that distance then proves it beyond for the next ticks)."""
+        margin = REUSE_MARGIN if self.broadphase and self.distance_reuse else 0.0
+        if self._distmax[0] != (det, margin):
+            self._distmax = ((det, margin), np.where(self._capped, det, det + margin))
+        return self._distmax[1]
 
     def remember(self, q: np.ndarray, measured: PairMeasure) -> None:
         """Keep ``measured`` (taken at ``q``) for a QP that starts at ``q``; the last two

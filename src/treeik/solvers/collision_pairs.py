@@ -327,7 +327,8 @@ def pair_distances(
         dist, fromto = np.empty(n), np.empty((n, 6))
         g1, g2 = np.ascontiguousarray(ids[:, 0]), np.ascontiguousarray(ids[:, 1])
         mj = model.mj
-        fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), DISTMAX, dist, fromto)
+        caps = np.full(n, DISTMAX)
+        fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), caps, dist, fromto)
         return dist
     fromto = np.zeros(6)
     return np.array(
