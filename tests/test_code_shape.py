@@ -26,6 +26,7 @@ COMPILED_KERNELS = (
     "solvers/_newton_kernels_lm.py",  # its Levenberg-Marquardt step
     "solvers/_newton_kernels_lstsq.py",  # its least-squares step
     "poe/kernels.py",  # tree FK, Jacobian columns, log3/log6 inside those loops
+    "solvers/_collision_kernels.py",  # the collision limit's measurement in one call
 )
 
 #: Modules over the limit today, each capped at its size when the cap was set: they may only
