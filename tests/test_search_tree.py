@@ -10,6 +10,7 @@ import pytest
 from treeik.bench.problems import scaling_tree, static_problems, step_problem
 from treeik.solvers import newton_jit
 from treeik.solvers.base import pose_errors
+from treeik.solvers.newton_consensus import trunk_end
 from treeik.solvers.newton_problem import (
     Box,
     LoopSettings,
@@ -17,8 +18,9 @@ from treeik.solvers.newton_problem import (
     Problem,
     tree_branches,
 )
+from treeik.solvers.policy import RestartPolicy
 from treeik.solvers.registry import make_solver
-from treeik.solvers.search import trunk_of
+from treeik.solvers.search import CONSENSUS_FROM, _place, trunk_of
 
 FRAMES = [f"tip{b}" for b in range(8)]
 
@@ -95,3 +97,61 @@ def test_the_deep_tree_is_solved_more_often() -> None:
         errors = pose_errors(model, res.q, targets)
         solved += all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values())
     assert solved >= 392, solved
+
+
+def _reaching(levels, x: np.ndarray, rng: np.random.Generator) -> int:
+    """How many of the tree's branches reach their goals alone at the trunk of ``x``."""
+    policy = RestartPolicy()
+    return sum(_place(b, x.copy(), policy, rng)[0].best.converged for b in levels.every)
+
+
+def test_consensus_trunks_let_more_branches_reach() -> None:
+    """At the trunks of the first six consensus starts of bench problems 65 and 205 (missed
+    by 200 restarts before them), more branches reach their targets alone than at random
+    trunks. Measured: 16 and 22 of 48 branch searches against 1 and 3."""
+    rng = np.random.default_rng(1)
+    for k in (65, 205):
+        problem, _, levels = _levels(k)
+        assert levels is not None and levels.consensus is not None
+        starts = levels.consensus()
+        assert len(starts) == 24
+        for x in starts:
+            assert np.all(x >= problem.lower) and np.all(x <= problem.upper)
+        at_consensus = sum(_reaching(levels, x, rng) for x in starts[:6])
+        draws = [rng.uniform(problem.lower, problem.upper) for _ in range(6)]
+        at_random = sum(_reaching(levels, x, rng) for x in draws)
+        assert at_consensus >= 10 and at_consensus >= 3 * at_random, (k, at_consensus, at_random)
+
+
+def test_the_missed_problems_are_solved() -> None:
+    """poe-lm solves bench problems 65 and 205 of the 60 x 8 tree from home (judged by MuJoCo
+    FK at 1e-6 m, 1e-6 rad), which every one of 200 restarts missed before the consensus
+    starts (and with policy seed 1 too). Measured: after 12-15 restarts."""
+    for k in (65, 205):
+        model, problems = _bench_problems(k, k + 1)
+        targets = problems[0][0]
+        res = make_solver("poe-lm", model).solve(targets, tol_pos=1e-6, tol_rot=1e-6)
+        errors = pose_errors(model, res.q, targets)
+        assert all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values()), k
+        assert res.restarts < 100, (k, res.restarts)
+
+
+def test_an_easy_solve_samples_no_clouds() -> None:
+    """A solve within CONSENSUS_FROM restarts never samples the consensus clouds (bench
+    problem 1: 4 restarts): the easy problems pay nothing for them."""
+    model, problems = _bench_problems(1, 2)
+    targets = problems[0][0]
+    solver = make_solver("poe-lm", model)
+    res = solver.solve(targets, tol_pos=1e-6, tol_rot=1e-6)
+    assert res.restarts < CONSENSUS_FROM
+    assert solver._problem(model.home_q(), list(targets))[1].clouds is None
+
+
+def test_a_trunk_end_is_one_joint_all_branches_leave() -> None:
+    """trunk_end: the trunk joint every branch starts from, or None when branches leave the
+    trunk at different joints (no single pose to search)."""
+    # joints 0-1 trunk (a chain), 2 and 3 two branches from joint 1
+    chained = np.array([[1, 1, 1, 0], [1, 1, 0, 1]], dtype=bool)
+    assert trunk_end(chained, np.array([-1, 0, 1, 1]), np.array([0, 1])) == 1
+    # branch 3 leaves at joint 0 (while 0-1 are still both goals' joints)
+    assert trunk_end(chained, np.array([-1, 0, 1, 0]), np.array([0, 1])) is None

@@ -27,6 +27,7 @@ from treeik.poe.kernels import screw_scales
 from treeik.poe.tree import PoeTree
 from treeik.solvers import _newton_kernels, newton_jit
 from treeik.solvers.base import Target
+from treeik.solvers.newton_consensus import Clouds, clouds, starts, trunk_end
 from treeik.solvers.policy import RestartPolicy
 from treeik.solvers.search import Attempt, Branch, TreeSearch, groups, tree_search, trunk_of
 
@@ -85,6 +86,7 @@ class Problem:
         self.chained = self.mask > 0.0  # goal g depends on joint i
         self.moves = self.chained.any(axis=0)  # the joints some target depends on
         self.parts: dict[bytes, list[HeldPart]] = {}  # held_parts, by the held coordinates
+        self.clouds: Clouds | bool | None = None  # newton_consensus.clouds (False: none)
         self.pos_only = np.array([t.position_only for t in targets], dtype=np.bool_)
         # position_cost = 0 on a full-pose target: its position error is neither weighted nor
         # judged (reported as 0), as in the QP solver.
@@ -414,7 +416,24 @@ def tree_branches(
         lower[branch] = upper[branch] = x[branch]
         return descent(problem, box, (lower, upper))
 
-    return tree_search(branches, trunk_alone)
+    end = trunk_end(problem.chained, problem.prev, trunk)
+
+    def consensus() -> list[np.ndarray]:
+        if problem.clouds is None:
+            zero = np.zeros(problem.n)
+            made = None
+            if end is not None:
+                made = clouds(
+                    tree, targets, problem.chained, trunk, end,
+                    lambda rng: _random_theta(rng, box, zero),
+                )  # fmt: skip
+            problem.clouds = made if made is not None else False
+        if problem.clouds is False:
+            return []
+        assert isinstance(problem.clouds, Clouds)
+        return starts(problem.clouds, problem.Rd, problem.pd)
+
+    return tree_search(branches, trunk_alone, consensus if end is not None else None)
 
 
 def refuse_equality_constraints(model: RobotModel) -> None:

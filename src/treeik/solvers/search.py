@@ -147,6 +147,8 @@ BRANCH_RESTARTS = 3
 TRUNK_EVERY = 3
 #: Rounds of :func:`trunk_outer` (every branch placed, then the trunk moved) after a full draw.
 TRUNK_ROUNDS = 5
+#: From this restart on, a tree's full draws start from its consensus starts while they last.
+CONSENSUS_FROM = 9
 
 
 class Attempt(NamedTuple):
@@ -225,6 +227,7 @@ class TreeSearch(NamedTuple):
     placed: Sequence[Branch]
     every: Sequence[Branch]
     trunk: Callable[[np.ndarray], Descent]
+    consensus: Callable[[], list[np.ndarray]] | None = None
 
 
 def trunk_of(chained: np.ndarray) -> np.ndarray | None:
@@ -262,7 +265,9 @@ def groups(chained: np.ndarray, held: np.ndarray) -> list[list[int]]:
 
 
 def tree_search(
-    branches: Sequence[tuple[Branch, int]], trunk: Callable[[np.ndarray], Descent]
+    branches: Sequence[tuple[Branch, int]],
+    trunk: Callable[[np.ndarray], Descent],
+    consensus: Callable[[], list[np.ndarray]] | None = None,
 ) -> TreeSearch | None:
     """The :class:`TreeSearch` of these branches (each with its joints to spare: its own
     DoFs less its goals' rows) and trunk descent; None when a branch has fewer own joints
@@ -280,7 +285,7 @@ def tree_search(
     placed = [b for b, spare in branches if spare > 0]
     if not placed:
         return None
-    return TreeSearch(placed, [b for b, _ in branches], trunk)
+    return TreeSearch(placed, [b for b, _ in branches], trunk, consensus)
 
 
 def partial_restart(
@@ -402,6 +407,7 @@ def search(
     best: Attempt | None = None
     total = attempt = partial = 0
     levels: TreeSearch | None = None
+    queue: list[np.ndarray] | None = None
     for attempt in range(restarts + 1):
         out = descent.descend(x0)
         total += out.iterations
@@ -417,6 +423,11 @@ def search(
         every = FULL_RESTART_EVERY if levels is None else TRUNK_EVERY
         if attempt % every == every - 1:
             x0 = descent.draw(rng, x0)
+            if levels is not None and levels.consensus is not None and attempt >= CONSENSUS_FROM:
+                if queue is None:
+                    queue = levels.consensus()
+                if queue:
+                    x0 = queue.pop(0)
             if levels is not None:
                 x0, spent = trunk_outer(levels, x0, policy, rng)
                 total += spent
