@@ -49,13 +49,14 @@ other frame with it. Only if a group fails is the base freed for a last descent 
 Restarts redraw only joints some target depends on; on a tree whose frames share a trunk,
 a partial restart's redrawn branches with joints to spare are first searched alone at the
 held trunk (:func:`~treeik.solvers.search.place_branches`), and every third restart is a
-full draw placed trunk outer, branches inner (:func:`~treeik.solvers.search.trunk_outer`).
-The restarts and the held base are the static search every solver shares
-(:mod:`treeik.solvers.search`); this module supplies its descent (``PoeDescent``). Measured
-on Menagerie's Unitree G1 (29 hinges and a free base; pelvis, feet and wrist targets at FK of
-random in-limit angles, 300 problems from home, ``lm`` with μ0 = 1e-3): 300 of 300 either
-way, median 2.6 -> 1.1 ms, mean 5.5 -> 1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms,
-mean 1.4 -> 0.84 ms.
+full draw placed trunk outer, branches inner (:func:`~treeik.solvers.search.trunk_outer`);
+from the 9th restart on such a draw starts from a sampled trunk that every branch can reach
+from instead (:mod:`treeik.solvers.newton_consensus`). The restarts and the held base are
+the static search every solver shares (:mod:`treeik.solvers.search`); this module supplies
+its descent (``PoeDescent``). Measured on Menagerie's Unitree G1 (29 hinges and a free
+base; pelvis, feet and wrist targets at FK of random in-limit angles, 300 problems from
+home, ``lm`` with μ0 = 1e-3): 300 of 300 either way, median 2.6 -> 1.1 ms, mean 5.5 ->
+1.4 ms; on the bundled humanoid median 0.73 -> 0.56 ms, mean 1.4 -> 0.84 ms.
 
 Every method runs in one loop, :func:`treeik.solvers._newton_kernels.loop`, on the tree FK,
 Jacobian and log6 of :mod:`treeik.poe.kernels` (the code :class:`~treeik.poe.tree.PoeTree`

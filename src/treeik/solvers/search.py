@@ -14,7 +14,10 @@ POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of 
   (:func:`place_branches`), and every :data:`TRUNK_EVERY`-th restart is a full draw placed by
   :func:`trunk_outer` (trunk outer, branches inner: every branch searched alone at the held
   trunk, then the trunk alone with the branches held, for a few rounds); then the whole tree
-  descends from there;
+  descends from there; from restart :data:`CONSENSUS_FROM` on, those full draws start from the
+  tree's **consensus starts** while they last (``TreeSearch.consensus``; the POE solvers'
+  :mod:`~treeik.solvers.newton_consensus`: sampled trunks from whose end every branch can
+  reach its target, each branch at the joints of its nearest sample);
 * coordinates no target depends on stay where the descent left them;
 * a **held floating base** (:func:`held_then_free`): the base put where a full-pose target on it
   puts it and held there while the groups of targets that share no other joint descend and
@@ -147,7 +150,8 @@ BRANCH_RESTARTS = 3
 TRUNK_EVERY = 3
 #: Rounds of :func:`trunk_outer` (every branch placed, then the trunk moved) after a full draw.
 TRUNK_ROUNDS = 5
-#: From this restart on, a tree's full draws start from its consensus starts while they last.
+#: From this restart on, a tree's full draws start from its consensus starts while they last
+#: (``TreeSearch.consensus``; a solve that needs fewer restarts never samples them).
 CONSENSUS_FROM = 9
 
 
@@ -220,9 +224,10 @@ class Branch(NamedTuple):
 
 class TreeSearch(NamedTuple):
     """The two levels of a tree whose goals share only a trunk: the branches that partial
-    restarts place (``placed``: those with joints to spare), every branch (``every``), and
+    restarts place (``placed``: those with joints to spare), every branch (``every``),
     ``trunk(x)``: the whole problem's descent with every coordinate but the trunk's held where
-    ``x`` puts it."""
+    ``x`` puts it, and ``consensus()`` (or None): starts whose trunk most branches can reach
+    from, best first, for the full draws from restart :data:`CONSENSUS_FROM` on."""
 
     placed: Sequence[Branch]
     every: Sequence[Branch]
@@ -402,7 +407,8 @@ def search(
     goals share only a trunk; called at the first restart, so a solve that needs none builds
     none; None where it has no two levels), a partial restart's redrawn branches are placed by
     :func:`place_branches` before the whole descends (the trunk moves with the whole, each
-    branch searched alone at it), and a full draw is first placed by :func:`trunk_outer`.
+    branch searched alone at it), and a full draw is first placed by :func:`trunk_outer`
+    (from restart :data:`CONSENSUS_FROM` on, a consensus start instead of the draw).
     """
     best: Attempt | None = None
     total = attempt = partial = 0
