@@ -126,6 +126,19 @@ solved, as many as plain descents); restart draws from Beta(0.5, 0.5) in each ra
 limits, where the hard problems' angles lie) or Beta(2, 2) (away from them): 81 of those 89
 each with seed 1, 83 uniform; 10 rounds of :func:`trunk_outer` or 6 restarts a branch: 83 / 85
 (noise: a second seed moves these counts by 2).
+
+Consensus starts (``TreeSearch.consensus``, :mod:`~treeik.solvers.newton_consensus`; the same
+1,000 problems, both runs interleaved problem by problem on the loaded 2-core machine, load
+9-11): from restart 9 on, a full draw starts from the next of 24 sampled trunks ranked by how
+near every target, seen from the trunk end, lies to a sampled pose of its branch. 992 -> 1,000
+solved (the 8 misses after 12-35 restarts), restarts a solve 15.7 -> 7.4, mean 523 -> 321 ms,
+p95 2.03 -> 1.30 s, median 139 -> 149 ms: the 576 solves within 8 restarts never sample the
+clouds (34 / 33 ms median), the 289 after 9-29 restarts pay the ranking (411 -> 479 ms). The 89
+hard problems above: 81 -> 89 solved, median 2.5 -> 1.2 s; from restart 30 on instead: 89,
+1.9 s. At the first six consensus trunks of problems 65 and 205, 16 and 22 of 48 branch
+searches alone reach their targets; at six random trunks 1 and 3. Tried and left out: ranking
+1,000 of the 4,000 sampled trunks, 200 of them by pose (a cheaper ranking): of the first 25
+hard problems 24 solved, 24.6 restarts a solve against 25 and 16.3 with every trunk ranked.
 """
 
 from __future__ import annotations
