@@ -14,7 +14,10 @@ POE θ or qpos) to an :class:`Attempt` — and this module supplies the rest of 
   (:func:`place_branches`), and every :data:`TRUNK_EVERY`-th restart is a full draw placed by
   :func:`trunk_outer` (trunk outer, branches inner: every branch searched alone at the held
   trunk, then the trunk alone with the branches held, for a few rounds); then the whole tree
-  descends from there;
+  descends from there; from restart :data:`CONSENSUS_FROM` on, those full draws start from the
+  tree's **consensus starts** while they last (``TreeSearch.consensus``; the POE solvers'
+  :mod:`~treeik.solvers.newton_consensus`: sampled trunks from whose end every branch can
+  reach its target, each branch at the joints of its nearest sample);
 * coordinates no target depends on stay where the descent left them;
 * a **held floating base** (:func:`held_then_free`): the base put where a full-pose target on it
   puts it and held there while the groups of targets that share no other joint descend and
@@ -123,6 +126,19 @@ solved, as many as plain descents); restart draws from Beta(0.5, 0.5) in each ra
 limits, where the hard problems' angles lie) or Beta(2, 2) (away from them): 81 of those 89
 each with seed 1, 83 uniform; 10 rounds of :func:`trunk_outer` or 6 restarts a branch: 83 / 85
 (noise: a second seed moves these counts by 2).
+
+Consensus starts (``TreeSearch.consensus``, :mod:`~treeik.solvers.newton_consensus`; the same
+1,000 problems, both runs interleaved problem by problem on the loaded 2-core machine, load
+9-11): from restart 9 on, a full draw starts from the next of 24 sampled trunks ranked by how
+near every target, seen from the trunk end, lies to a sampled pose of its branch. 992 -> 1,000
+solved (the 8 misses after 12-35 restarts), restarts a solve 15.7 -> 7.4, mean 523 -> 321 ms,
+p95 2.03 -> 1.30 s, median 139 -> 149 ms: the 576 solves within 8 restarts never sample the
+clouds (34 / 33 ms median), the 289 after 9-29 restarts pay the ranking (411 -> 479 ms). The 89
+hard problems above: 81 -> 89 solved, median 2.5 -> 1.2 s; from restart 30 on instead: 89,
+1.9 s. At the first six consensus trunks of problems 65 and 205, 16 and 22 of 48 branch
+searches alone reach their targets; at six random trunks 1 and 3. Tried and left out: ranking
+1,000 of the 4,000 sampled trunks, 200 of them by pose (a cheaper ranking): of the first 25
+hard problems 24 solved, 24.6 restarts a solve against 25 and 16.3 with every trunk ranked.
 """
 
 from __future__ import annotations
@@ -147,6 +163,9 @@ BRANCH_RESTARTS = 3
 TRUNK_EVERY = 3
 #: Rounds of :func:`trunk_outer` (every branch placed, then the trunk moved) after a full draw.
 TRUNK_ROUNDS = 5
+#: From this restart on, a tree's full draws start from its consensus starts while they last
+#: (``TreeSearch.consensus``; a solve that needs fewer restarts never samples them).
+CONSENSUS_FROM = 9
 
 
 class Attempt(NamedTuple):
@@ -218,13 +237,15 @@ class Branch(NamedTuple):
 
 class TreeSearch(NamedTuple):
     """The two levels of a tree whose goals share only a trunk: the branches that partial
-    restarts place (``placed``: those with joints to spare), every branch (``every``), and
+    restarts place (``placed``: those with joints to spare), every branch (``every``),
     ``trunk(x)``: the whole problem's descent with every coordinate but the trunk's held where
-    ``x`` puts it."""
+    ``x`` puts it, and ``consensus()`` (or None): starts whose trunk most branches can reach
+    from, best first, for the full draws from restart :data:`CONSENSUS_FROM` on."""
 
     placed: Sequence[Branch]
     every: Sequence[Branch]
     trunk: Callable[[np.ndarray], Descent]
+    consensus: Callable[[], list[np.ndarray]] | None = None
 
 
 def trunk_of(chained: np.ndarray) -> np.ndarray | None:
@@ -262,7 +283,9 @@ def groups(chained: np.ndarray, held: np.ndarray) -> list[list[int]]:
 
 
 def tree_search(
-    branches: Sequence[tuple[Branch, int]], trunk: Callable[[np.ndarray], Descent]
+    branches: Sequence[tuple[Branch, int]],
+    trunk: Callable[[np.ndarray], Descent],
+    consensus: Callable[[], list[np.ndarray]] | None = None,
 ) -> TreeSearch | None:
     """The :class:`TreeSearch` of these branches (each with its joints to spare: its own
     DoFs less its goals' rows) and trunk descent; None when a branch has fewer own joints
@@ -280,7 +303,7 @@ def tree_search(
     placed = [b for b, spare in branches if spare > 0]
     if not placed:
         return None
-    return TreeSearch(placed, [b for b, _ in branches], trunk)
+    return TreeSearch(placed, [b for b, _ in branches], trunk, consensus)
 
 
 def partial_restart(
@@ -397,11 +420,13 @@ def search(
     goals share only a trunk; called at the first restart, so a solve that needs none builds
     none; None where it has no two levels), a partial restart's redrawn branches are placed by
     :func:`place_branches` before the whole descends (the trunk moves with the whole, each
-    branch searched alone at it), and a full draw is first placed by :func:`trunk_outer`.
+    branch searched alone at it), and a full draw is first placed by :func:`trunk_outer`
+    (from restart :data:`CONSENSUS_FROM` on, a consensus start instead of the draw).
     """
     best: Attempt | None = None
     total = attempt = partial = 0
     levels: TreeSearch | None = None
+    queue: list[np.ndarray] | None = None
     for attempt in range(restarts + 1):
         out = descent.descend(x0)
         total += out.iterations
@@ -417,6 +442,11 @@ def search(
         every = FULL_RESTART_EVERY if levels is None else TRUNK_EVERY
         if attempt % every == every - 1:
             x0 = descent.draw(rng, x0)
+            if levels is not None and levels.consensus is not None and attempt >= CONSENSUS_FROM:
+                if queue is None:
+                    queue = levels.consensus()
+                if queue:
+                    x0 = queue.pop(0)
             if levels is not None:
                 x0, spent = trunk_outer(levels, x0, policy, rng)
                 total += spent
