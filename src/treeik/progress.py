@@ -12,7 +12,17 @@ from typing import Any
 
 from tqdm import tqdm
 
-__all__ = ["progress_bar", "tqdm"]
+__all__ = ["progress_bar", "thread_lock_only", "tqdm"]
+
+
+def thread_lock_only() -> None:
+    """Give tqdm a thread lock for its default multiprocessing one (a named semaphore), in a
+    process whose bars no other process shares (a batch worker, which draws none): a worker
+    killed while busy (Ctrl-C) never frees the semaphore, and at exit the resource tracker
+    warns of it on stderr ("There appear to be 2 leaked semaphore objects")."""
+    import threading
+
+    tqdm.set_lock(threading.RLock())
 
 
 def progress_bar(

@@ -89,6 +89,9 @@ def die_with_parent() -> None:
 def _worker_main(conn: Connection, job: Job, name: str) -> None:
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from treeik.progress import thread_lock_only
+
+    thread_lock_only()  # a worker killed at Ctrl-C would leave a semaphore, and a warning
     worker = Worker(job, name)
     try:
         message = ("ready", worker.ready())
