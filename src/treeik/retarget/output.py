@@ -50,6 +50,7 @@ __all__ = [
     "output_files",
     "output_spec",
     "qpos_names",
+    "remove_stale",
     "write_into",
     "write_outputs",
 ]
@@ -176,7 +177,8 @@ def write_outputs(
     plots: bool = True,
     spec: OutputSpec | None = None,
 ) -> Path:
-    """Write the outputs into ``out_dir`` (created; existing files of the same names replaced).
+    """Write the outputs into ``out_dir`` (created; existing files of the same names replaced,
+    and a previous run's files of formats or plots this run does not write removed).
 
     Raises:
         TreeikError: ``out_dir`` exists and is not a folder; MotionError: the motion cannot be
@@ -194,7 +196,16 @@ def write_outputs(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    remove_stale(out, output_files(spec, plots))
     return out
+
+
+def remove_stale(out: Path, written: tuple[str, ...]) -> None:
+    """Remove from ``out`` the output files (:func:`output_files` of every format, plots)
+    that are not ``written``: a previous run's, which would pass for this run's motion beside
+    its metrics.json. Other files are the user's and stay."""
+    for name in set(output_files(OutputSpec(tuple(formats.names())))) - set(written):
+        (out / name).unlink(missing_ok=True)
 
 
 def _write_file(path: Path, write: Any, sync: bool = True) -> None:
