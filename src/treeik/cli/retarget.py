@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -155,15 +156,22 @@ def _listed(package: str, prefix: str = "") -> str:
 #: The command's flag of each retarget setting it sets (a bad value's error names the flag).
 FLAGS = {"ticks_per_frame": "--ticks", "joint_speed": "--joint-speed",
          "collision": "--collision", "keep_calibration": "--keep-calibration",
-         "sole_passes": "--sole-passes"}  # fmt: skip
+         "sole_passes": "--sole-passes", "chunk_s": "--chunk-s"}  # fmt: skip
 
 
 def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
     """The :class:`~treeik.retarget.settings.RetargetSettings` of the command line, checked
     before any file is read; a bad value is one error naming its flag."""
-    from treeik.retarget.settings import DEFAULT_JOINT_SPEED, RetargetError, RetargetSettings
+    from treeik.retarget.settings import (
+        DEFAULT_JOINT_SPEED,
+        RetargetError,
+        RetargetSettings,
+        positive_setting,
+    )
 
     try:
+        if args.chunk_s is not None:
+            positive_setting("chunk_s", args.chunk_s)
         return RetargetSettings(
             ticks_per_frame=args.ticks,
             joint_speed=args.joint_speed if args.joint_speed is not None else DEFAULT_JOINT_SPEED,
@@ -179,8 +187,30 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
         raise RetargetError(str(exc).replace(f"retarget setting {exc.field}", named, 1)) from None
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """The options that only say where and how to show the result, checked before the solve: an
+    empty ``--out``, viewer options without ``--viz`` (ignored, silently, before), a ``--viz``
+    port or origin that the viewer would refuse only after the clip is solved and written."""
+    from treeik.retarget.pipeline import RetargetError
+
+    if args.out is not None and not args.out.strip():
+        raise RetargetError("--out is empty; give an output folder")
+    viewer = [f for f, on in (("--host", args.host != "127.0.0.1"), ("--port", args.port != 8080),
+              ("--allow-origin", bool(args.allow_origin)), ("--any-origin", args.any_origin))
+              if on]  # fmt: skip
+    if viewer and not args.viz:
+        raise RetargetError(f"{viewer[0]} sets up the viewer; it needs --viz")
+    if args.viz:
+        from treeik.viewer.guard import OriginPolicy
+        from treeik.viewer.server import check_port
+
+        check_port(args.port)
+        OriginPolicy(args.host, tuple(args.allow_origin), bool(args.any_origin))
+
+
 def run_retarget(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
+    check_outputs(args)
     if args.chunk_s is not None:
         return _run_streamed(args, settings)
     if wants_batch(args):
@@ -241,11 +271,11 @@ def geometry_line(m: dict) -> str:
     """The geometry figures (:mod:`treeik.retarget.quality`) as shares of frames, the field's
     form: on the robot's own geoms, not on the solver's target points."""
 
-    def pct(key: str) -> str:
-        return "-" if m.get(key) is None else f"{100 * m[key]:.1f}%"
+    def pct(key: str) -> str:  # NaN (a one-frame clip's floating share): null in metrics.json
+        return f"{100 * m[key]:.1f}%" if _finite(m.get(key)) else "-"
 
     limb = m.get("limb_angle_mean_deg")
-    limbs = "-" if limb is None else f"{limb:.1f} deg (p95 {m['limb_angle_p95_deg']:.1f})"
+    limbs = f"{limb:.1f} deg (p95 {m['limb_angle_p95_deg']:.1f})" if _finite(limb) else "-"
     return (
         f"geometry: non-penetration {pct('nonpenetration_share')}, non-floating "
         f"{pct('nonfloating_share')}, non-skating {pct('nonskating_share')}, feasibility "
@@ -254,6 +284,13 @@ def geometry_line(m: dict) -> str:
         f"{m.get('self_penetration_frames', '-')} frames, chatter {pct('chatter_share')}; "
         f"limb angle mean {limbs}"
     )
+
+
+def _finite(x: object) -> bool:
+    try:
+        return x is not None and math.isfinite(x)  # type: ignore[arg-type]
+    except TypeError:
+        return False
 
 
 def _never_moved(result: object) -> bool:
@@ -328,8 +365,9 @@ def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)
         return 0
-    print(f"{m['frames']} frames at {m['fps']:g} Hz in {m['streamed']['chunks']} chunks "
-          + _rate_line(m))  # fmt: skip
+    n, chunks = m["frames"], m["streamed"]["chunks"]
+    print(f"{n} frame{'s' if n != 1 else ''} at {m['fps']:g} Hz in {chunks} "
+          f"chunk{'s' if chunks != 1 else ''} " + _rate_line(m))  # fmt: skip
     print(f"keypoint RMS {m['keypoint_rms_m'] * 1000:.1f} mm (max "
           f"{m['keypoint_max_m'] * 1000:.1f}); joint-limit violations {m['limit_violations']}; "
           f"speed at most {m['speed_ratio_max']:.2f} of its limit")  # fmt: skip

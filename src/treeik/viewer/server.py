@@ -17,6 +17,12 @@ from treeik.viewer.server_log import quiet_connection_errors
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
+def check_port(port: int) -> None:
+    """ViewerError unless ``port`` is a TCP port (0: any free one)."""
+    if not 0 <= port <= 65535:
+        raise ViewerError(f"port must be in 0..65535, got {port}")
+
+
 def open_server(
     host: str = "127.0.0.1",
     port: int = 8080,
@@ -36,8 +42,7 @@ def open_server(
         ViewerError: the address cannot be bound, the port is in use, or an origin is malformed.
     """
     policy = OriginPolicy(host, tuple(allow_origins), any_origin)
-    if not 0 <= port <= 65535:
-        raise ViewerError(f"port must be in 0..65535, got {port}")
+    check_port(port)
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:
