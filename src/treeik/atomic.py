@@ -165,6 +165,14 @@ def merge_dir(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None
 _LEFTOVER = re.compile(r"\.(.+)\.(?:[a-z0-9_]{8}\.tmp|old-[0-9]+)")
 
 
+def intended_path(path: str | os.PathLike[str]) -> Path:
+    """The path a temporary name of the writers above stands for (``DIR/.NAME.XXXXXXXX.tmp``
+    -> ``DIR/NAME``), for an error message; any other path as it is."""
+    path = Path(path)
+    m = _LEFTOVER.fullmatch(path.name)
+    return path.with_name(m.group(1)) if m else path
+
+
 def remove_leftovers(paths: Iterable[str | os.PathLike[str]]) -> int:
     """Remove what killed writers of ``paths`` left beside them (``.NAME.XXXXXXXX.tmp``,
     ``.NAME.old-PID``); nothing else in their folders is touched. Returns how many entries.

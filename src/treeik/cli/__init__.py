@@ -108,8 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TreeikError as exc:
         _common.fail(args.command, str(exc))
     except OSError as exc:  # e.g. an output path that is a directory: one line, not a traceback
-        where = f": {exc.filename}" if exc.filename is not None else ""
-        _common.fail(args.command, f"{exc.strerror or exc}{where}")
+        _common.fail(args.command, _common.os_error_line(exc))
     except KeyboardInterrupt:
         print("treeik: interrupted", file=sys.stderr)
         return 130

@@ -68,6 +68,25 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def os_error_line(exc: OSError) -> str:
+    """An OS error as one line naming the user's path: not the temporary file written beside
+    it, and "is a file" for a folder to create where a file is (``--out FILE/sub``).
+
+    >>> os_error_line(FileNotFoundError(2, "No such file or directory", "/proc/.x.ab12cd34.tmp"))
+    'No such file or directory: /proc/x'
+    """
+    if exc.filename is None:
+        return str(exc.strerror or exc)
+    from pathlib import Path
+
+    from treeik.atomic import intended_path
+
+    path = intended_path(exc.filename)
+    if isinstance(exc, FileExistsError) and Path(path).exists() and not Path(path).is_dir():
+        return f"{path} is a file, not a folder"
+    return f"{exc.strerror or exc}: {path}"
+
+
 def parse_floats(text: str, what: str) -> np.ndarray:
     """Parse ``"v1,v2,..."`` into finite floats, naming ``what`` in errors."""
     parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip()]

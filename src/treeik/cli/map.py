@@ -26,17 +26,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="cmu",
         help="source joint names of the skeletons it maps (default cmu)",
     )
-    p.add_argument("--out", metavar="FILE.toml", help="write here (default: print it)")
+    p.add_argument(
+        "--out", metavar="FILE.toml", help="write here, folders created (default: print it)"
+    )
     p.set_defaults(func=run_map)
 
 
 def run_map(args: argparse.Namespace) -> int:
+    from treeik.atomic import write_atomic
     from treeik.retarget.automap import map_text
-    from treeik.retarget.pipeline import load_robot
+    from treeik.retarget.pipeline import RetargetError, load_robot
 
+    if args.out is not None and not args.out.strip():
+        raise RetargetError("--out is empty; give a map file to write (or leave --out out)")
     text = map_text(load_robot(args.model), args.dialect)  # all found before anything is written
     if args.out:
-        Path(args.out).write_text(text, encoding="utf-8")
+        if Path(args.out).is_dir():
+            raise RetargetError(f"--out {args.out} is a folder; give the map file's path")
+        write_atomic(args.out, text)  # whole or not at all; its folders created
     else:
         print(text, end="")
     return 0
