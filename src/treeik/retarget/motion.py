@@ -198,9 +198,11 @@ class Motion:
         if end_s is not None:
             keep &= t <= end_s + eps
         if not keep.any():
+            span = f"{'the start' if start_s is None else f'{start_s:g} s'} and " + (
+                "the end" if end_s is None else f"{end_s:g} s"
+            )
             raise MotionError(
-                f"{self.source}: no frame between {start_s} s and {end_s} s "
-                f"(the clip lasts {self.duration:g} s)"
+                f"{self.source}: no frame between {span} (the clip lasts {self.duration:g} s)"
             )
         idx = np.flatnonzero(keep)
         return Motion(
