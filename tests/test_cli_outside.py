@@ -1,0 +1,168 @@
+"""The CLI attacked from outside, as a new user would: each case is a finding that gave a
+traceback-free but wrong answer before (a silent ignore, a stale file passing for this run's,
+a warning on stderr, an error found only after the solve, a message naming a temporary file).
+
+The commands run in-process (``treeik.cli.main``) on the bundled models and clips, except the
+Ctrl-C case, which needs a real process group: a batch of the bundled hop clip on 2 workers.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import _default_sigint
+from treeik.cli import main
+from treeik.cli._common import os_error_line
+from treeik.cli.retarget import geometry_line
+from treeik.retarget.samples import sample_clip
+
+CLIP = sample_clip()  # 121 frames of a CMU walk, bundled
+HOP = Path(CLIP).parent / "cmu_131_03_hop.bvh"  # 1,102 frames, bundled
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 2
+    cap = capsys.readouterr()
+    return int(code), cap.out, cap.err
+
+
+def one_line(code: int, err: str, command: str, *words: str) -> None:
+    assert code == 2, err
+    assert err.count("\n") == 1 and err.startswith(f"treeik {command}: error: "), err
+    for w in words:
+        assert w in err, f"{w!r} not in {err!r}"
+
+
+def retarget(tmp: Path, *extra: str) -> list[str]:
+    return ["retarget", str(CLIP), "--robot", "humanoid", "--no-collision", "--sole-passes",
+            "0", "--out", str(tmp), *extra]  # fmt: skip
+
+
+def test_a_rerun_into_the_same_folder_leaves_no_file_of_the_previous_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: a run with --format gmr into a folder of a default run left motion.npz and
+    motion.csv (the previous run's, maybe another robot's) beside the new metrics.json."""
+    out = tmp_path / "o"
+    code, _, err = run_cli(capsys, retarget(out, "--no-plots"))
+    assert code == 0, err
+    (out / "notes.txt").write_text("mine")  # a file of the user's: stays
+    code, _, err = run_cli(capsys, retarget(out, "--no-plots", "--format", "gmr"))
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "motion_gmr.pkl", "notes.txt"]
+
+
+def test_nan_figures_print_as_not_measured() -> None:
+    """A one-frame clip's non-floating share is NaN (null in metrics.json): before, the
+    summary line printed 'non-floating nan%'."""
+    m = {"nonpenetration_share": 1.0, "nonfloating_share": math.nan, "nonskating_share": None,
+         "feasibility_share": 1.0, "pinned_share": 0.5, "forced_share": 0.0,
+         "self_penetration_frames": 0, "chatter_share": 0.0, "limb_angle_mean_deg": math.nan,
+         "limb_angle_p95_deg": math.nan}  # fmt: skip
+    line = geometry_line(m)
+    assert "nan" not in line.lower(), line
+    assert "non-floating -," in line and "non-penetration 100.0%" in line
+    assert "limb angle mean -" in line
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        # before: an empty --out was the default folder (runs/retarget_<clip>), silently
+        (["--out", ""], ["--out is empty"]),
+        # before: viewer options without --viz were ignored
+        (["--host", "0.0.0.0"], ["--host", "needs --viz"]),
+        (["--any-origin"], ["--any-origin", "needs --viz"]),
+        # before: a bad --viz port was found after the clip was solved and written
+        (["--viz", "--port", "99999"], ["port must be in 0..65535, got 99999"]),
+        (["--viz", "--allow-origin", "not an origin"], ["origin 'not an origin'"]),
+        # before: the error named "retarget setting chunk_s", not the flag
+        (["--chunk-s", "0"], ["--chunk-s (retarget setting chunk_s)", "> 0"]),
+    ],
+)
+def test_output_options_are_checked_before_the_solve(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    extra: list[str],
+    words: list[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)  # where the default folder runs/retarget_<clip> would go
+    code, out, err = run_cli(capsys, retarget(Path("o"), *extra))  # the last --out wins
+    one_line(code, err, "retarget", *words)
+    assert out == "" and list(tmp_path.iterdir()) == []  # nothing solved, nothing written
+
+
+def test_map_out_checks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: --out '' printed the map (a silent ignore), --out NEW/x.toml failed on the
+    missing folder, --out FOLDER named a temporary file, --out FILE/x.toml said 'File exists'."""
+    code, out, err = run_cli(capsys, ["map", "humanoid", "--out", ""])
+    one_line(code, err, "map", "--out is empty")
+    assert out == ""
+    new = tmp_path / "new" / "humanoid.toml"
+    code, _, err = run_cli(capsys, ["map", "humanoid", "--out", str(new)])
+    assert code == 0 and err == "", err
+    assert new.read_text().startswith("# Automatic CMU-dialect map")
+    code, _, err = run_cli(capsys, ["map", "humanoid", "--out", str(tmp_path)])
+    one_line(code, err, "map", f"--out {tmp_path} is a folder")
+    code, _, err = run_cli(capsys, ["map", "humanoid", "--out", f"{new}/x.toml"])
+    one_line(code, err, "map", f"{new} is a file, not a folder")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["humanoid.toml", "new"]
+
+
+def test_os_errors_name_the_users_path(tmp_path: Path) -> None:
+    assert os_error_line(FileNotFoundError(2, "No such file", "/x/.clip.ab12cd34.tmp")) == (
+        "No such file: /x/clip"
+    )
+    (tmp_path / "f").write_text("")
+    assert os_error_line(FileExistsError(17, "File exists", str(tmp_path / "f"))) == (
+        f"{tmp_path / 'f'} is a file, not a folder"
+    )
+    assert os_error_line(PermissionError(13, "Permission denied")) == "Permission denied"
+
+
+def test_slice_past_the_clip_names_no_none(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run_cli(capsys, retarget(Path("unused"), "--start", "5"))
+    one_line(code, err, "retarget", "no frame between 5 s and the end")
+    assert "None" not in err
+
+
+def test_ctrl_c_in_a_batch_prints_one_line_and_no_warning(tmp_path: Path) -> None:
+    """Before: Ctrl-C while workers were busy ended with the resource tracker's 'There appear
+    to be 2 leaked semaphore objects' UserWarning on stderr after 'treeik: interrupted'."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for i in range(6):
+        shutil.copy(HOP, clips / f"hop{i}.bvh")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "treeik", "retarget", str(clips), "--robot", "humanoid",
+         "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 240
+        # Both workers hold a clip once two temporary clip folders exist.
+        while len(list(out.glob(".hop*.tmp"))) < 2 and proc.poll() is None:
+            assert time.monotonic() < deadline, "the batch never started two clips"
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert err == "treeik: interrupted\n", err
