@@ -80,7 +80,7 @@ def test_nan_figures_print_as_not_measured() -> None:
     ("extra", "words"),
     [
         # before: an empty --out was the default folder (runs/retarget_<clip>), silently
-        (["--out", ""], ["--out is empty"]),
+        (["--out", ""], ["argument --out: empty path"]),
         # before: viewer options without --viz were ignored
         (["--host", "0.0.0.0"], ["--host", "needs --viz"]),
         (["--any-origin"], ["--any-origin", "needs --viz"]),
@@ -104,11 +104,32 @@ def test_output_options_are_checked_before_the_solve(
     assert out == "" and list(tmp_path.iterdir()) == []  # nothing solved, nothing written
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "2r_line", "--duration", "1", "--out", ""],  # before: runs/2r_line, silently
+        ["compare", "2r_line", "--duration", "1", "--out", ""],  # before: nothing written
+        ["solve-batch", "targets.npz", "--robot", "seed_tree", "--out", ""],  # before: '.'
+        ["bench", "--only", "nosuch", "--json", ""],
+    ],
+)
+def test_an_empty_path_is_a_usage_error(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    argv: list[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(capsys, argv)
+    one_line(code, err, argv[0], "empty path")
+    assert out == "" and list(tmp_path.iterdir()) == []
+
+
 def test_map_out_checks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Before: --out '' printed the map (a silent ignore), --out NEW/x.toml failed on the
     missing folder, --out FOLDER named a temporary file, --out FILE/x.toml said 'File exists'."""
     code, out, err = run_cli(capsys, ["map", "humanoid", "--out", ""])
-    one_line(code, err, "map", "--out is empty")
+    one_line(code, err, "map", "argument --out: empty path")
     assert out == ""
     new = tmp_path / "new" / "humanoid.toml"
     code, _, err = run_cli(capsys, ["map", "humanoid", "--out", str(new)])

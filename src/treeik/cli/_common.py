@@ -68,6 +68,14 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def path_arg(text: str) -> str:
+    """An argparse ``type`` for a path option: an empty one (``--out ""``, an unset shell
+    variable) is a usage error, not the option left out (the default folder, or no file)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    return text
+
+
 def os_error_line(exc: OSError) -> str:
     """An OS error as one line naming the user's path: not the temporary file written beside
     it, and "is a file" for a folder to create where a file is (``--out FILE/sub``).

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from treeik.bench.config import SECTIONS, check_sections
+from treeik.cli._common import path_arg
 from treeik.errors import ConfigurationError
 
 
@@ -35,11 +36,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--out",
+        type=path_arg,
         metavar="FILE",
         help="write the Markdown report here and its plot under img/ beside it (folders are "
         "created)",
     )
-    p.add_argument("--json", metavar="FILE", dest="json_path", help="write the raw figures here")
+    p.add_argument(
+        "--json", type=path_arg, metavar="FILE", dest="json_path", help="write the raw figures here"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed of problems and trees")
     p.add_argument(
         "--no-progress",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from treeik.cli._common import path_arg
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -27,7 +29,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="source joint names of the skeletons it maps (default cmu)",
     )
     p.add_argument(
-        "--out", metavar="FILE.toml", help="write here, folders created (default: print it)"
+        "--out",
+        type=path_arg,
+        metavar="FILE.toml",
+        help="write here, folders created (default: print it)",
     )
     p.set_defaults(func=run_map)
 
@@ -37,8 +42,6 @@ def run_map(args: argparse.Namespace) -> int:
     from treeik.retarget.automap import map_text
     from treeik.retarget.pipeline import RetargetError, load_robot
 
-    if args.out is not None and not args.out.strip():
-        raise RetargetError("--out is empty; give a map file to write (or leave --out out)")
     text = map_text(load_robot(args.model), args.dialect)  # all found before anything is written
     if args.out:
         if Path(args.out).is_dir():

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from treeik.atomic import remove_leftovers
 from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
-from treeik.cli._common import add_origin_arguments, origin_settings
+from treeik.cli._common import add_origin_arguments, origin_settings, path_arg
 from treeik.jsonio import dumps
 
 if TYPE_CHECKING:  # imported when the command runs (the parser is built before NumPy loads)
@@ -50,7 +50,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--map", metavar="MAP.toml", help="retargeting map (default: bundled, by dialect)"
     )
     p.add_argument(
-        "--out", metavar="DIR", help="output folder (default: runs/retarget_<motion name>)"
+        "--out",
+        type=path_arg,
+        metavar="DIR",
+        help="output folder (default: runs/retarget_<motion name>)",
     )
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     p.add_argument("--start", type=float, metavar="S", help="first time to keep [s]")
@@ -188,13 +191,11 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
 
 
 def check_outputs(args: argparse.Namespace) -> None:
-    """The options that only say where and how to show the result, checked before the solve: an
-    empty ``--out``, viewer options without ``--viz`` (ignored, silently, before), a ``--viz``
-    port or origin that the viewer would refuse only after the clip is solved and written."""
+    """The viewer's options, checked before the solve: without ``--viz`` (ignored, silently,
+    before), a ``--viz`` port or origin that the viewer would refuse only after the clip is
+    solved and written."""
     from treeik.retarget.pipeline import RetargetError
 
-    if args.out is not None and not args.out.strip():
-        raise RetargetError("--out is empty; give an output folder")
     viewer = [f for f, on in (("--host", args.host != "127.0.0.1"), ("--port", args.port != 8080),
               ("--allow-origin", bool(args.allow_origin)), ("--any-origin", args.any_origin))
               if on]  # fmt: skip

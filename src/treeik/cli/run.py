@@ -14,6 +14,7 @@ from treeik.cli._common import (
     cell,
     check_interrupt,
     origin_settings,
+    path_arg,
     table,
 )
 from treeik.errors import TreeikError
@@ -47,7 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", help="QP backend for qp (daqp, osqp, quadprog, clarabel)")
     p.add_argument("--duration", type=float, metavar="S", help="override the duration [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="override the rate [Hz]")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario name>)")
+    p.add_argument(
+        "--out", type=path_arg, metavar="DIR", help="output folder (default: runs/<scenario name>)"
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
         "--collision",
@@ -96,7 +99,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--duration", type=float, metavar="S", help="override the duration [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="override the rate [Hz]")
-    p.add_argument("--out", metavar="DIR", help="write the runs and the table here")
+    p.add_argument("--out", type=path_arg, metavar="DIR", help="write the runs and the table here")
     p.add_argument("--json", action="store_true", help="print one JSON object; quiet")
     p.set_defaults(func=run_compare)
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from treeik.batch.solve import DEFAULT_CHUNK
 from treeik.cli._batch import add_executor_options, executor_from_args
-from treeik.cli._common import print_json
+from treeik.cli._common import path_arg, print_json
 from treeik.cli.solve import MODEL_HELP, check_stopping
 from treeik.errors import SolverError
 from treeik.solvers.policy import DEFAULT_TOL_POS, DEFAULT_TOL_ROT
@@ -32,7 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("targets", metavar="TARGETS.npz", help="the targets file")
     p.add_argument("--robot", required=True, metavar="MODEL", help=MODEL_HELP)
-    p.add_argument("--out", required=True, metavar="RESULT.npz", help="the result file")
+    p.add_argument(
+        "--out", required=True, type=path_arg, metavar="RESULT.npz", help="the result file"
+    )
     p.add_argument("--solver", default="qp", help=f"one of {', '.join(solver_names())}")
     p.add_argument("--backend", help="QP backend for --solver qp (daqp, osqp, quadprog, clarabel)")
     add_executor_options(p)
