@@ -187,3 +187,9 @@ def test_ctrl_c_in_a_batch_prints_one_line_and_no_warning(tmp_path: Path) -> Non
             proc.communicate()
     assert proc.returncode == 130, err
     assert err == "treeik: interrupted\n", err
+
+
+def test_unknown_body_lists_valid_bodies(capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: 'valid bodys: ...'."""
+    code, _, err = run_cli(capsys, ["fk", "seed_tree", "--frames", "body:nosuch"])
+    one_line(code, err, "fk", "valid bodies: ")

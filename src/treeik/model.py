@@ -163,7 +163,8 @@ class RobotModel:
                 frame = self._frames[spec] = Frame(k, int(idx), name)
                 return frame
         valid = [n for k in kinds for n in self.names(k)]
-        where = f"{kinds[0]}s" if len(kinds) == 1 else "sites, bodies or geoms"
+        plural = {"site": "sites", "body": "bodies", "geom": "geoms"}
+        where = plural.get(kinds[0], kinds[0]) if len(kinds) == 1 else "sites, bodies or geoms"
         raise FrameNotFoundError(
             f"unknown frame {spec!r} in model {self.name!r}; valid {where}: "
             f"{closest_first(name, valid)}"
