@@ -193,3 +193,18 @@ def test_unknown_body_lists_valid_bodies(capsys: pytest.CaptureFixture[str]) -> 
     """Before: 'valid bodys: ...'."""
     code, _, err = run_cli(capsys, ["fk", "seed_tree", "--frames", "body:nosuch"])
     one_line(code, err, "fk", "valid bodies: ")
+
+
+VIEWER_FLAGS = [["--host", "0.0.0.0"], ["--port", "0"], ["--speed", "2"], ["--keep-open"],
+                ["--no-wait"], ["--any-origin"]]  # fmt: skip
+
+
+@pytest.mark.parametrize("flags", VIEWER_FLAGS)
+def test_run_viewer_options_need_viz(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str]
+) -> None:
+    """Before: ``treeik run`` ignored them without --viz and ran (exit 0)."""
+    argv = ["run", "2r_line", "--duration", "1", "--out", str(tmp_path / "o"), *flags]
+    code, out, err = run_cli(capsys, argv)
+    one_line(code, err, "run", f"{flags[0]} sets up the viewer; it needs --viz")
+    assert out == "" and not (tmp_path / "o").exists()

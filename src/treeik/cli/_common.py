@@ -264,6 +264,24 @@ def add_origin_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def check_viewer_options(args: argparse.Namespace, *more: tuple[str, bool]) -> None:
+    """ConfigurationError naming the first viewer option given without ``--viz``, which it
+    would otherwise ignore in silence: ``--host``, ``--port``, the origins and ``more``
+    (flag, given) pairs."""
+    if getattr(args, "viz", False):
+        return
+    given = [
+        ("--host", getattr(args, "host", "127.0.0.1") != "127.0.0.1"),
+        ("--port", getattr(args, "port", 8080) != 8080),
+        ("--allow-origin", bool(getattr(args, "allow_origin", None))),
+        ("--any-origin", bool(getattr(args, "any_origin", False))),
+        *more,
+    ]
+    flag = next((f for f, on in given if on), None)
+    if flag is not None:
+        raise ConfigurationError(f"{flag} sets up the viewer; it needs --viz")
+
+
 def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The viewer keywords of :func:`add_origin_arguments`' flags."""
     return {"allow_origins": tuple(args.allow_origin), "any_origin": bool(args.any_origin)}

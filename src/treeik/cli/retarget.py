@@ -10,7 +10,12 @@ from typing import TYPE_CHECKING
 
 from treeik.atomic import remove_leftovers
 from treeik.cli._batch import add_executor_options, run_retarget_many, wants_batch
-from treeik.cli._common import add_origin_arguments, origin_settings, path_arg
+from treeik.cli._common import (
+    add_origin_arguments,
+    check_viewer_options,
+    origin_settings,
+    path_arg,
+)
 from treeik.jsonio import dumps
 
 if TYPE_CHECKING:  # imported when the command runs (the parser is built before NumPy loads)
@@ -194,13 +199,7 @@ def check_outputs(args: argparse.Namespace) -> None:
     """The viewer's options, checked before the solve: without ``--viz`` (ignored, silently,
     before), a ``--viz`` port or origin that the viewer would refuse only after the clip is
     solved and written."""
-    from treeik.retarget.pipeline import RetargetError
-
-    viewer = [f for f, on in (("--host", args.host != "127.0.0.1"), ("--port", args.port != 8080),
-              ("--allow-origin", bool(args.allow_origin)), ("--any-origin", args.any_origin))
-              if on]  # fmt: skip
-    if viewer and not args.viz:
-        raise RetargetError(f"{viewer[0]} sets up the viewer; it needs --viz")
+    check_viewer_options(args)
     if args.viz:
         from treeik.viewer.guard import OriginPolicy
         from treeik.viewer.server import check_port

@@ -13,6 +13,7 @@ from treeik.cli._common import (
     add_origin_arguments,
     cell,
     check_interrupt,
+    check_viewer_options,
     origin_settings,
     path_arg,
     table,
@@ -110,6 +111,9 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     from treeik.scenario import load_scenario
     from treeik.solvers.base import is_com
 
+    check_viewer_options(args, ("--speed", getattr(args, "speed", 1.0) != 1.0),
+                         ("--keep-open", getattr(args, "keep_open", False)),
+                         ("--no-wait", getattr(args, "no_wait", False)))  # fmt: skip
     scenario = load_scenario(scenario_path(args.scenario))
     if args.backend is not None:
         check_backend(args.backend)
