@@ -194,7 +194,10 @@ def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path):
             assert w in res.stderr, res.stderr
         assert not out.exists() and not work_dir(out).exists()
     res = _cli("retarget", str(walk_bvh), "--robot", "humanoid", "--chunk-s", "0")
-    assert res.returncode == 2 and "chunk_s must be a number > 0" in res.stderr, res.stderr
+    assert (
+        res.returncode == 2
+        and "--chunk-s (retarget setting chunk_s) must be a number > 0" in res.stderr
+    ), res.stderr
 
 
 #: Runs the CLI's main and prints its peak resident memory (VmHWM [kB]) last on stderr. Not
