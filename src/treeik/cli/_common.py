@@ -68,6 +68,33 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def path_arg(text: str) -> str:
+    """An argparse ``type`` for a path option: an empty one (``--out ""``, an unset shell
+    variable) is a usage error, not the option left out (the default folder, or no file)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    return text
+
+
+def os_error_line(exc: OSError) -> str:
+    """An OS error as one line naming the user's path: not the temporary file written beside
+    it, and "is a file" for a folder to create where a file is (``--out FILE/sub``).
+
+    >>> os_error_line(FileNotFoundError(2, "No such file or directory", "/proc/.x.ab12cd34.tmp"))
+    'No such file or directory: /proc/x'
+    """
+    if exc.filename is None:
+        return str(exc.strerror or exc)
+    from pathlib import Path
+
+    from treeik.atomic import intended_path
+
+    path = intended_path(exc.filename)
+    if isinstance(exc, FileExistsError) and Path(path).exists() and not Path(path).is_dir():
+        return f"{path} is a file, not a folder"
+    return f"{exc.strerror or exc}: {path}"
+
+
 def parse_floats(text: str, what: str) -> np.ndarray:
     """Parse ``"v1,v2,..."`` into finite floats, naming ``what`` in errors."""
     parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip()]
@@ -235,6 +262,24 @@ def add_origin_arguments(p: argparse.ArgumentParser) -> None:
         help="accept websocket connections from any web page (off: a page of another site "
         "open in your browser could drive the robot)",
     )
+
+
+def check_viewer_options(args: argparse.Namespace, *more: tuple[str, bool]) -> None:
+    """ConfigurationError naming the first viewer option given without ``--viz``, which it
+    would otherwise ignore in silence: ``--host``, ``--port``, the origins and ``more``
+    (flag, given) pairs."""
+    if getattr(args, "viz", False):
+        return
+    given = [
+        ("--host", getattr(args, "host", "127.0.0.1") != "127.0.0.1"),
+        ("--port", getattr(args, "port", 8080) != 8080),
+        ("--allow-origin", bool(getattr(args, "allow_origin", None))),
+        ("--any-origin", bool(getattr(args, "any_origin", False))),
+        *more,
+    ]
+    flag = next((f for f, on in given if on), None)
+    if flag is not None:
+        raise ConfigurationError(f"{flag} sets up the viewer; it needs --viz")
 
 
 def origin_settings(args: argparse.Namespace) -> dict[str, Any]:
