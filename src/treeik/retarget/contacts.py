@@ -9,9 +9,10 @@
 * **Detection** on the shifted keypoints, per keypoint, with hysteresis: a keypoint enters
   contact when it is less than ``height_on`` above its planted height and slower than
   ``speed_on``; it leaves when it rises above ``height_off``, moves faster than ``speed_off``
-  or strays ``drift_off`` from where it touched down. A break of at most ``bridge_frames``
-  between two contacts is bridged (one contact, its first touchdown kept), then contacts
-  shorter than ``min_frames`` are dropped.
+  or strays ``drift_off`` from where it touched down. The speeds are at the actor's scale:
+  multiplied by :func:`speed_factor` of the clip's scale (``ContactSettings.scale_speeds``).
+  A break of at most ``bridge_frames`` between two contacts is bridged (one contact, its
+  first touchdown kept), then contacts shorter than ``min_frames`` are dropped.
 * **Planting.** During a contact the keypoint's target stays where it touched down
   (horizontally) at its planted height; around it, the target blends from and back to the clip
   over ``blend_s`` (a smoothstep), so nothing jumps. A frame whose contact keypoints are all
@@ -34,7 +35,15 @@ from treeik.retarget.quality import floor_heights
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 from treeik.trajectories import smoothstep
 
-__all__ = ["ContactSettings", "detect", "ground_shift", "plant", "planted_heights", "ramp"]
+__all__ = [
+    "ContactSettings",
+    "detect",
+    "ground_shift",
+    "plant",
+    "planted_heights",
+    "ramp",
+    "speed_factor",
+]
 
 
 @dataclass(frozen=True)
@@ -56,6 +65,12 @@ class ContactSettings:
             fitted the foot, and the toe drifted 18 mm on CMU 12_01 (3 mm bridged).
         blend_s: blend from and back to the clip around a contact [s].
         percentile: the stance level of a keypoint is this percentile of its height [%].
+        scale_speeds: ``speed_on`` and ``speed_off`` are at the actor's scale: :func:`detect`
+            multiplies them by :func:`speed_factor` of the clip's scale (robot/actor leg
+            length). The clip keeps the actor's timing, so a step scaled 0.33x is 0.33x as
+            fast: unscaled, a small robot's feet stayed down longer than the actor's did.
+            False: they are at the robot's scale, as set. Heights and ``drift_off`` are at the
+            robot's scale always.
     """
 
     height_on: float = 0.03
@@ -67,6 +82,7 @@ class ContactSettings:
     bridge_frames: int = 2
     blend_s: float = 0.1
     percentile: float = 5.0
+    scale_speeds: bool = True
 
     def __post_init__(self) -> None:
         # blend_s sizes the blend window (blend_s * fps frames): at most 10 s.
@@ -85,6 +101,8 @@ class ContactSettings:
             raise TreeikError("contact setting min_frames must be an integer >= 1")
         if not isinstance(self.bridge_frames, int) or self.bridge_frames < 0:
             raise TreeikError("contact setting bridge_frames must be an integer >= 0")
+        if not isinstance(self.scale_speeds, bool):
+            raise TreeikError("contact setting scale_speeds must be true or false")
 
 
 def planted_heights(
@@ -115,9 +133,19 @@ def ground_shift(z: np.ndarray, heights: np.ndarray, percentile: float) -> float
 
 
 def detect(
-    positions: np.ndarray, heights: np.ndarray, fps: float, s: ContactSettings
+    positions: np.ndarray,
+    heights: np.ndarray,
+    fps: float,
+    s: ContactSettings,
+    scale: float = 1.0,
 ) -> np.ndarray:
-    """``(T, C)`` contact flags of keypoint trajectories ``(T, C, 3)`` (module docstring)."""
+    """``(T, C)`` contact flags of keypoint trajectories ``(T, C, 3)`` (module docstring), at
+    the robot's scale; ``scale``: the clip's (robot/actor), applied to the speeds when
+    ``s.scale_speeds``."""
+    scale = check_number(scale, "contact scale", TreeikError, low=0.0, high=MAX_MAGNITUDE,
+                         strict=True)  # fmt: skip
+    k = speed_factor(scale) if s.scale_speeds else 1.0
+    speed_on, speed_off = k * s.speed_on, k * s.speed_off
     T, C, _ = positions.shape
     if T > 1:
         vel = np.gradient(positions, 1.0 / fps, axis=0)
@@ -130,8 +158,8 @@ def detect(
     # tests, or the drift from the touchdown point). The same flags as a frame-by-frame
     # state machine, in a few array calls per contact instead of a dozen per frame (19 ms
     # for 4 keypoints over 1,201 frames).
-    enter = (above < s.height_on) & (speed < s.speed_on)
-    leave = (above > s.height_off) | (speed > s.speed_off)
+    enter = (above < s.height_on) & (speed < speed_on)
+    leave = (above > s.height_off) | (speed > speed_off)
     on = np.zeros((T, C), dtype=bool)
     for c in range(C):
         _hysteresis(on[:, c], positions[:, c, :2], enter[:, c], leave[:, c], s.drift_off)
@@ -144,6 +172,16 @@ def detect(
             if b - a < s.min_frames:
                 on[a:b, c] = False
     return on
+
+
+def speed_factor(scale: float) -> float:
+    """What :func:`detect` multiplies the speed thresholds by at the clip's ``scale``:
+    ``min(1, sqrt(scale))``. Froude similarity (v ~ sqrt(g L)): the same gait on legs ``scale``
+    as long is ``sqrt(scale)`` as fast. On the hop clip over 10 robots, ``scale`` itself kept
+    ToddlerBot's (0.33x) feet up too long (non-floating 96.3 %, non-skating 91.1 %); on robots
+    larger than the actor (H1 1.16x, H1-2 1.12x) a factor above 1 planted faster feet
+    (non-skating 95.3 -> 94.6 % on H1-2). Measured 24 Dec 2026, docs/retargeting.md."""
+    return min(1.0, math.sqrt(scale))
 
 
 def _hysteresis(

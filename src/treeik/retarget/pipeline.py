@@ -314,7 +314,7 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
         # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
         lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
         positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], contact.percentile)
-        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, contact)
+        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, contact, al.root_scale)
     else:
         # No feet mapped: put the lowest keypoint's lowest frame on the floor.
         positions[..., 2] -= float(positions[..., 2].min())

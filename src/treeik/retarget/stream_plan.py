@@ -142,7 +142,7 @@ def plan_clip(
         l_cols = [col[i] for i in lead]
         shift = ground_shift(pos[:, l_cols, 2], heights[lead], s.percentile)
         pos[..., 2] += shift
-        flags[:, ci] = detect(pos[:, c_cols], heights[ci], fps, s)
+        flags[:, ci] = detect(pos[:, c_cols], heights[ci], fps, s, al0.root_scale)
         # pos stays the scaled keypoints (plant returns new targets): the legs' lengths on it.
         planted = plant(pos[:, c_cols], flags[:, ci], heights[ci], fps, s.blend_s)
         for c, (h, k) in legs.items():
