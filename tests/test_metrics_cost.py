@@ -155,3 +155,32 @@ def test_the_pairs_minimum_measures_each_frame_in_one_call(
         monkeypatch.undo()
         assert got == every
         assert len(calls) <= len(set(calls)) + 1, (seed, len(calls), len(set(calls)))
+
+
+def test_the_collision_pass_copies_a_model_once_and_again_after_a_change(
+    arms: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The self-penetration pass's colliding copy of the model (a G1's, meshes and all, cost
+    each clip's metrics ~100 ms) is made once per model, not per clip, and made anew once the
+    model's geoms change in place: the figures then follow the changed model."""
+    from treeik.retarget import self_penetration
+
+    robot = RobotModel(mujoco.MjModel.from_xml_string(ARMS), name="arms_copy")
+    made: list[int] = []
+    real = self_penetration.colliding_copy
+    monkeypatch.setattr(
+        self_penetration, "colliding_copy", lambda mj, g: made.append(1) or real(mj, g)
+    )
+    qpos = _clip(robot, 1)
+    first = clip_poses(robot, qpos)
+    again = clip_poses(robot, qpos)
+    assert len(made) == 1
+    assert np.array_equal(first.self_frames, again.self_frames) and first.deepest == again.deepest
+    assert np.array_equal(first.self_frames, _every_frame(robot, qpos)[0])
+    g = robot.mj.geom("qz_gb").id
+    robot.mj.geom_size[g] *= 1.6  # a thicker box: deeper in the post at more frames
+    thick = clip_poses(robot, qpos)
+    assert len(made) == 2
+    frames, deepest = _every_frame(robot, qpos)
+    assert np.array_equal(thick.self_frames, frames) and thick.deepest == pytest.approx(deepest)
+    assert thick.deepest > first.deepest

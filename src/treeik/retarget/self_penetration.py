@@ -28,6 +28,11 @@ __all__ = ["colliding_copy", "pair_name", "self_pairs", "self_penetrations"]
 _PAIRS: weakref.WeakKeyDictionary[
     mujoco.MjModel, dict[tuple[bytes, bytes, bytes], tuple[np.ndarray, list[tuple[str, str, str]]]]
 ] = weakref.WeakKeyDictionary()
+#: Per model: (judged geoms, placement stamp) → its :func:`colliding_copy` (a G1's copy, meshes
+#: and all, cost its clips' metrics ~100 ms each under load).
+_COPIES: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[bytes, bytes], mujoco.MjModel]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
@@ -90,6 +95,16 @@ def colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
     return out
 
 
+def _colliding(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
+    """:func:`colliding_copy`, kept per model while its placement is unchanged."""
+    key = (np.asarray(geoms, dtype=np.int64).tobytes(), placement_stamp(mj))
+    memo = _COPIES.setdefault(mj, {})
+    if key not in memo:
+        memo.clear()  # one copy a model: a changed placement's old copy is stale
+        memo[key] = colliding_copy(mj, geoms)
+    return memo[key]
+
+
 def self_penetrations(
     mj: mujoco.MjModel,
     qpos: np.ndarray,
@@ -116,7 +131,7 @@ def self_penetrations(
     todo = np.unique(bounds.refined(*poses, bounds.lower(*poses, 0.0), 0.0)[0])
     if not todo.size:
         return frames, pair_frames, deepest
-    colliding = colliding_copy(mj, geoms)
+    colliding = _colliding(mj, geoms)
     data = mujoco.MjData(colliding)
     kinematics, collision = mujoco.mj_kinematics, mujoco.mj_collision
     for t in todo.tolist():
