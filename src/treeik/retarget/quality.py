@@ -110,8 +110,8 @@ LIMBS: dict[str, tuple[str, str]] = {
     )
 }
 
-#: Per model: mesh id → its hull's vertices (:func:`_hull_vertices`).
-_HULLS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, np.ndarray]] = (
+#: Per model: mesh id → its hull's vertices (:func:`_hull_vertices`) and :func:`_mesh_samples`.
+_HULLS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, tuple[np.ndarray, np.ndarray]]] = (
     weakref.WeakKeyDictionary()
 )
 # Geom types as plain ints: a NumPy integer compares equal to MuJoCo's enum, but ``in`` a
@@ -136,6 +136,11 @@ def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
     """A mesh's vertices in its geom's frame, those of its convex hull only (the lowest vertex
     is always on it): MuJoCo's hull when it built one (collision meshes), else Qhull's (a
     visual mesh of 18,000 vertices has a few hundred on its hull); kept per model."""
+    return _hull(mj, mesh)[0]
+
+
+def _hull(mj: mujoco.MjModel, mesh: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_hull_vertices` and their :func:`_mesh_samples`, made once per model and mesh."""
     memo = _HULLS.setdefault(mj, {})
     if mesh in memo:
         return memo[mesh]
@@ -153,27 +158,37 @@ def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
             out = verts[ConvexHull(verts).vertices]
         except QhullError:  # flat or degenerate: every vertex
             out = verts
-    memo[mesh] = out
-    return out
+    memo[mesh] = out, _mesh_samples(out)
+    return memo[mesh]
 
 
-def _aabb_low(mj: mujoco.MjModel, g: int, x: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``(T, 3)``: the lowest corner of geom ``g``'s bounding box in its own frame (a box's
-    exact lowest point; a lower bound on any other shape's)."""
-    w = R[:, 2, :]
-    if int(mj.geom_type[g]) == _BOX:
-        centre, half = np.zeros(3), mj.geom_size[g]
-    else:
-        centre, half = mj.geom_aabb[g, :3], mj.geom_aabb[g, 3:]
+def _aabb_low(mj: mujoco.MjModel, g: np.ndarray, x: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``(T, G, 3)``: the lowest corner of geoms ``g``'s ``(G,)`` bounding boxes in their own
+    frames (a box's exact lowest point; a lower bound on any other shape's), at poses
+    ``(T, G, 3)``, ``(T, G, 3, 3)``."""
+    w = R[..., 2, :]
+    box = (mj.geom_type[g] == _BOX)[:, None]
+    centre = np.where(box, 0.0, mj.geom_aabb[g, :3])
+    half = np.where(box, mj.geom_size[g], mj.geom_aabb[g, 3:])
     corner = centre[None] - np.where(w > 0, 1.0, -1.0) * half[None]
-    return x + np.einsum("tij,tj->ti", R, corner)
+    return x + np.einsum("tgij,tgj->tgi", R, corner)
 
 
 def _mesh_samples(V: np.ndarray) -> np.ndarray:
-    """The vertices of ``V`` farthest along the 26 directions of a cube's faces, edges and
-    corners: the lowest of them bounds the mesh's lowest point from above."""
+    """``(26, 3)``: the vertices of ``V`` farthest along the 26 directions of a cube's faces,
+    edges and corners: the lowest of them bounds the mesh's lowest point from above."""
     d = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
-    return V[np.unique(np.argmax(V @ d[np.any(d != 0, axis=1)].T, axis=0))]
+    return V[np.argmax(V @ d[np.any(d != 0, axis=1)].T, axis=0)]
+
+
+def _heights(w: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``(n, N)`` ``w · v`` of directions ``w`` ``(n, 3)`` and points ``V`` ``(N, 3)``, term by
+    term: BLAS runs the product ``w @ V.T`` of these shapes threaded, at 8 times the CPU on a
+    loaded machine (a G1 foot's 930 frames x 1,235 hull vertices: 24 ms against 3 ms)."""
+    h = w[:, 0:1] * V[:, 0]
+    h += w[:, 1:2] * V[:, 1]
+    h += w[:, 2:3] * V[:, 2]
+    return h
 
 
 def lowest_points(
@@ -201,7 +216,7 @@ def lowest_points(
     T = xpos.shape[0]
     out = np.empty_like(xpos)
     ez = np.array([0.0, 0.0, 1.0])
-    meshes: list[tuple[int, int, np.ndarray]] = []  # (column, geom, hull vertices)
+    meshes: list[tuple[int, int, int]] = []  # (column, geom, mesh)
     for i, g in enumerate(geoms.tolist()):
         x, R = xpos[:, i], xmat[:, i]  # (T, 3), (T, 3, 3)
         w = R[:, 2, :]  # world z in the geom's axes: the height of a local point is x_z + w·p
@@ -225,33 +240,34 @@ def lowest_points(
             norm = np.sqrt(np.maximum(np.einsum("ti,ti->t", w, d2w), 1e-300))
             out[:, i] = x - np.einsum("tij,tj->ti", R, d2w) / norm[:, None]
         elif kind == _MESH and mj.geom_dataid[g] >= 0:
-            meshes.append((i, g, _hull_vertices(mj, int(mj.geom_dataid[g]))))
+            meshes.append((i, g, int(mj.geom_dataid[g])))
         else:  # a box, or any other shape by its bounding box in the geom's frame
-            out[:, i] = _aabb_low(mj, g, x, R)
+            out[:, i] = _aabb_low(mj, np.array([g]), x[:, None], R[:, None])[:, 0]
     if not meshes:
         return out
     search = np.ones((T, len(meshes)), dtype=bool)
     if groups is not None:
         # Upper bounds of each column's lowest point: exact for shapes, sample vertices for
         # meshes; then the highest group minimum each mesh must reach below to matter.
+        m_col = np.array([i for i, _, _ in meshes])
+        m_geom = np.array([g for _, g, _ in meshes])
         upper = out[..., 2].copy()
-        for i, _, V in meshes:
-            S = _mesh_samples(V)
-            upper[:, i] = xpos[:, i, 2] + (xmat[:, i, 2, :] @ S.T).min(axis=1)
+        for i, _, mesh in meshes:  # (T, 3) @ (3, 26): too small for BLAS to run threaded
+            upper[:, i] = xpos[:, i, 2] + (xmat[:, i, 2, :] @ _hull(mj, mesh)[1].T).min(axis=1)
         need = np.full((T, geoms.size), -np.inf)
         for cols in groups:
             cols = np.asarray(cols, dtype=int)
             if cols.size:
                 need[:, cols] = np.maximum(need[:, cols], upper[:, cols].min(axis=1)[:, None])
-        for m, (i, g, _) in enumerate(meshes):
-            box = _aabb_low(mj, g, xpos[:, i], xmat[:, i])
-            out[:, i] = box
-            search[:, m] = (box[:, 2] <= need[:, i]) | ~np.isfinite(need[:, i])
-    for m, (i, _, V) in enumerate(meshes):
+        box = _aabb_low(mj, m_geom, xpos[:, m_col], xmat[:, m_col])  # (T, M, 3)
+        out[:, m_col] = box
+        search = (box[..., 2] <= need[:, m_col]) | ~np.isfinite(need[:, m_col])
+    for m, (i, _, mesh) in enumerate(meshes):
+        V = _hull_vertices(mj, mesh)
         rows = np.flatnonzero(search[:, m])
         if rows.size:
             R = xmat[rows, i]
-            low = V[np.argmin(R[:, 2, :] @ V.T, axis=1)]  # (n, 3) local
+            low = V[np.argmin(_heights(R[:, 2, :], V), axis=1)]  # (n, 3) local
             out[rows, i] = xpos[rows, i] + np.einsum("tij,tj->ti", R, low)
     return out
 
