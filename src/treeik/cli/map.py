@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from treeik.cli._common import path_arg
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -26,17 +28,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="cmu",
         help="source joint names of the skeletons it maps (default cmu)",
     )
-    p.add_argument("--out", metavar="FILE.toml", help="write here (default: print it)")
+    p.add_argument(
+        "--out",
+        type=path_arg,
+        metavar="FILE.toml",
+        help="write here, folders created (default: print it)",
+    )
     p.set_defaults(func=run_map)
 
 
 def run_map(args: argparse.Namespace) -> int:
+    from treeik.atomic import write_atomic
     from treeik.retarget.automap import map_text
-    from treeik.retarget.pipeline import load_robot
+    from treeik.retarget.pipeline import RetargetError, load_robot
 
     text = map_text(load_robot(args.model), args.dialect)  # all found before anything is written
     if args.out:
-        Path(args.out).write_text(text, encoding="utf-8")
+        if Path(args.out).is_dir():
+            raise RetargetError(f"--out {args.out} is a folder; give the map file's path")
+        write_atomic(args.out, text)  # whole or not at all; its folders created
     else:
         print(text, end="")
     return 0

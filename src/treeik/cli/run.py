@@ -13,7 +13,9 @@ from treeik.cli._common import (
     add_origin_arguments,
     cell,
     check_interrupt,
+    check_viewer_options,
     origin_settings,
+    path_arg,
     table,
 )
 from treeik.errors import TreeikError
@@ -47,7 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", help="QP backend for qp (daqp, osqp, quadprog, clarabel)")
     p.add_argument("--duration", type=float, metavar="S", help="override the duration [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="override the rate [Hz]")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario name>)")
+    p.add_argument(
+        "--out", type=path_arg, metavar="DIR", help="output folder (default: runs/<scenario name>)"
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
         "--collision",
@@ -96,7 +100,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--duration", type=float, metavar="S", help="override the duration [s]")
     p.add_argument("--rate", type=float, metavar="HZ", help="override the rate [Hz]")
-    p.add_argument("--out", metavar="DIR", help="write the runs and the table here")
+    p.add_argument("--out", type=path_arg, metavar="DIR", help="write the runs and the table here")
     p.add_argument("--json", action="store_true", help="print one JSON object; quiet")
     p.set_defaults(func=run_compare)
 
@@ -107,6 +111,9 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     from treeik.scenario import load_scenario
     from treeik.solvers.base import is_com
 
+    check_viewer_options(args, ("--speed", getattr(args, "speed", 1.0) != 1.0),
+                         ("--keep-open", getattr(args, "keep_open", False)),
+                         ("--no-wait", getattr(args, "no_wait", False)))  # fmt: skip
     scenario = load_scenario(scenario_path(args.scenario))
     if args.backend is not None:
         check_backend(args.backend)
