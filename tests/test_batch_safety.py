@@ -162,6 +162,40 @@ def test_absurd_worker_counts_are_refused(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "o").exists()
 
 
+class HangingJob(DoubleJob):
+    """Task "b" opens its output's temporary folder (as a clip's worker does) and hangs."""
+
+    kind = "hanging"
+
+    def output_path(self, task: Task) -> Path:
+        return Path(self.out) / task.key
+
+    def run(self, state: object, task: Task) -> int:
+        if task.key == "b":
+            make_temp_dir(self.output_path(task))
+            time.sleep(120)
+        return 2 * task.payload
+
+
+def test_ctrl_c_leaves_no_temporary_folder_of_the_tasks_in_flight(tmp_path: Path) -> None:
+    """Before: the busy worker was killed with its ``.b.XXXXXXXX.tmp`` folder left on disk
+    (the next run removed it; nothing half-written should stay until then)."""
+    tasks = [Task(k, k, 1, i) for i, k in enumerate("ab")]
+
+    def interrupt_once_b_writes(event: str, task: Task, detail: str) -> None:
+        if event == "done" and task.key == "a":
+            deadline = time.monotonic() + 60
+            while not list(tmp_path.glob(".b.*.tmp")):
+                assert time.monotonic() < deadline, "task b never opened its folder"
+                time.sleep(0.02)
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(HangingJob(str(tmp_path)), tasks, Manifest(tmp_path / "m.jsonl"),
+                  make_executor(2), progress=False, on_event=interrupt_once_b_writes)  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "m.jsonl"]
+
+
 def test_workers_are_capped_at_the_tasks_and_the_cores(tmp_path: Path) -> None:
     assert PoolExecutor(1000).workers == 4 * (os.cpu_count() or 1)  # 4 per core at most
     tasks = [Task(k, k, 1, i) for i, k in enumerate("ab")]

@@ -214,7 +214,12 @@ def run_batch(
                     emit("failed", task, reply.reason)
         finally:
             if started:
-                executor.close()
+                executor.close()  # kills busy workers (Ctrl-C, an error) mid-write
+                # ... so what they were writing goes now, not at the next run: nothing
+                # half-written stays on disk.
+                remove_leftovers(
+                    p for t in running.values() if (p := job.output_path(t)) is not None
+                )
     summary.wall_s = (t_last - t_first) if t_first is not None else 0.0
     return summary
 

@@ -102,7 +102,8 @@ class Job(abc.ABC):
 
     def output_path(self, task: Task) -> Path | None:
         """Where the task's output lands (a file or folder; None: the job does not say). What a
-        worker killed while writing it left beside it is removed before the retry."""
+        worker killed while writing it left beside it is removed before the retry, and when
+        the run stops (Ctrl-C, an error) with the task in flight."""
         return None
 
     def discard(self, task: Task) -> None:  # noqa: B027 - an optional hook
