@@ -63,6 +63,22 @@ def test_a_rerun_into_the_same_folder_leaves_no_file_of_the_previous_run(
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "motion_gmr.pkl", "notes.txt"]
 
 
+def test_a_streamed_rerun_into_the_same_folder_leaves_no_file_of_the_previous_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before: a --chunk-s run into a folder of a whole-clip run with --format gmr left that
+    run's motion_gmr.pkl and plots beside the streamed motion.npz and metrics.json."""
+    out = tmp_path / "o"
+    code, _, err = run_cli(capsys, retarget(out, "--format", "gmr"))
+    assert code == 0, err
+    assert (out / "motion_gmr.pkl").is_file() and (out / "keypoint_errors.png").is_file()
+    (out / "notes.txt").write_text("mine")  # a file of the user's: stays
+    code, _, err = run_cli(capsys, retarget(out, "--chunk-s", "0.5"))
+    assert code == 0, err
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["metrics.json", "motion.csv", "motion.npz", "notes.txt"], names
+
+
 def test_nan_figures_print_as_not_measured() -> None:
     """A one-frame clip's non-floating share is NaN (null in metrics.json): before, the
     summary line printed 'non-floating nan%'."""

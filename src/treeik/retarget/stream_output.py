@@ -20,9 +20,12 @@ from treeik.model import RobotModel
 from treeik.npzio import BlockArray
 from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.output import remove_stale
 from treeik.retarget.quality import limb_angle_figures
 from treeik.retarget.stream_plan import Plan
 
+#: The files a streamed clip's folder gets (no plots: they would need the whole clip).
+STREAM_FILES = ("motion.npz", "motion.csv", "metrics.json")
 #: The metrics a streamed clip reports, combined exactly from its chunks.
 STREAM_METRICS = (
     "keypoint_rms_m", "keypoint_max_m", "keypoint_rms_scaled_m", "keypoint_rms_each_m",
@@ -138,7 +141,8 @@ def assemble(
     work: Path, out: Path, bounds: list[tuple[int, int]], m: RetargetMap, robot: RobotModel,
     plan: Plan, fps: float, ticks: int, al0: Any, path: Path, resumed: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """The outputs from the chunk files, into a temporary folder renamed to ``out``."""
+    """The outputs from the chunk files, into a temporary folder merged into ``out``; a
+    previous run's output files that this one does not write are removed."""
     chunks = [work / f"chunk_{j:05d}.npz" for j in range(len(bounds))]
     T = plan.T
     tmp = make_temp_dir(out)
@@ -168,6 +172,7 @@ def assemble(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    remove_stale(out, STREAM_FILES)  # a whole-clip run's other formats and plots
     return metrics
 
 
