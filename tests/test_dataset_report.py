@@ -216,3 +216,53 @@ def test_pinned_and_forced_columns_and_the_forced_threshold(batch: Path) -> None
     for c, v in forced.items():
         pct = f"{v * 100:.4g} %"
         assert verdicts[c] == ([f"forced {pct} > {limit * 100:.4g} %"] if v > limit else []), c
+
+
+def test_a_damaged_journal_line_is_named_and_its_clip_still_counted(
+    batch: Path, tmp_path: Path
+) -> None:
+    """Before: the done record of one of five clips damaged mid-journal (not UTF-8) made
+    ``treeik report`` say "4 clips" without a word. Now the line is named on stderr and in
+    report.md, and the clip is listed from its whole metrics.json as short of the journal (its
+    settings cannot be checked; a rerun of the batch redoes it), its figures in the table."""
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(batch, copy)
+    lines = (copy / "manifest.jsonl").read_bytes().splitlines(keepends=True)
+    n = next(i for i, ln in enumerate(lines, 1) if b'"key": "reach"' in ln)
+    assert 1 < n < len(lines)  # in the middle of the journal
+    lines[n - 1] = lines[n - 1].replace(b'"reach"', b'"r\xffach"')
+    (copy / "manifest.jsonl").write_bytes(b"".join(lines))
+    proc = _cli("report", str(copy), "--thresholds", str(_toml(tmp_path)), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == (
+        f"treeik report: warning: {copy / 'manifest.jsonl'}: line {n} is damaged "
+        "(not a JSON record); skipped\n"
+    ), proc.stderr
+    assert proc.stdout.startswith("5 clips, 3 fall short"), proc.stdout
+    assert "  reach: not in the journal" in proc.stdout, proc.stdout
+    md = (copy / "report.md").read_text(encoding="utf-8")
+    assert f"manifest.jsonl line {n} is damaged" in md
+    short = {r[0]: r[1] for r in _section(md, "Clips that fall short")}
+    assert short["reach"].startswith("not in the journal (a damaged manifest.jsonl line)"), short
+    every = {r[0]: r for r in _section(md, "Every clip")}
+    m = _metrics(copy, "reach")
+    assert every["reach"][1] == "short"
+    assert every["reach"][2] == f"{m['nonpenetration_share'] * 100:.4g}"
+    # The broken clip's failed record damaged too: it has no folder to count it from, so it is
+    # gone from the table, but both lines are named.
+    k = next(i for i, ln in enumerate(lines, 1) if b'"key": "broken"' in ln)
+    lines[k - 1] = lines[k - 1][:20] + b"\n"  # torn
+    (copy / "manifest.jsonl").write_bytes(b"".join(lines))
+    proc = _cli("report", str(copy), "--thresholds", str(_toml(tmp_path)), "--no-plots")
+    assert proc.returncode == 0, proc.stderr
+    first, second = sorted((n, k))
+    assert proc.stderr.count("\n") == 1 and f": lines {first}, {second} are damaged" in proc.stderr
+    assert proc.stdout.startswith("4 clips, 2 fall short"), proc.stdout
+
+
+def _toml(tmp_path: Path) -> Path:
+    toml = tmp_path / "t.toml"
+    toml.write_text(TOML, encoding="utf-8")
+    return toml

@@ -17,8 +17,12 @@ A clip falls short when a judged figure is on the wrong side of its threshold (:
 the field's yardsticks by default, PHUMA's and OmniRetarget's; overridable with
 :func:`load_thresholds` and ``--threshold NAME=VALUE``). A figure with nothing to count
 (``null``: no foot ever down) is not judged. A clip whose retargeting failed is listed with its
-reason. Bad input (no folder, no journal, a journal of another kind of batch, a damaged
-``metrics.json``) raises :class:`~treeik.errors.BatchError` before anything is written.
+reason. A journal line that is no JSON record (torn, damaged) is named (:attr:`Dataset.damaged`,
+``report.md``); a clip folder with a ``metrics.json`` no record names is then listed from it,
+short of :data:`UNRECORDED` (the figures are whole, their settings unverified: a dataset keeps
+every clip it has, and is told which to redo). Bad input (no folder, no journal, a journal
+of another kind of batch, a damaged ``metrics.json``) raises
+:class:`~treeik.errors.BatchError` before anything is written.
 """
 
 from __future__ import annotations
@@ -180,6 +184,7 @@ class Dataset:
     folder: Path
     rows: list[ClipRow]
     settings: dict[str, Any]
+    damaged: list[int] = field(default_factory=list)  # journal lines that are no JSON record
 
 
 def load_dataset(folder: str | os.PathLike[str]) -> Dataset:
@@ -196,7 +201,7 @@ def load_dataset(folder: str | os.PathLike[str]) -> Dataset:
     journal = out / _MANIFEST
     if not journal.is_file():
         raise BatchError(f"{out}: not a batch folder (no {_MANIFEST})")
-    jobs, records = _read_journal(journal)
+    jobs, records, damaged = _read_journal(journal)
     kinds = {j.get("job") for j in jobs}
     if kinds - {"retarget"}:
         raise BatchError(
@@ -212,28 +217,63 @@ def load_dataset(folder: str | os.PathLike[str]) -> Dataset:
         if status == "done":
             row.metrics = _read_metrics(out / key / "metrics.json")
         rows.append(row)
+    if damaged:  # the clips those lines recorded: counted from their folders
+        rows += [_unrecorded(out, key) for key in _clip_folders(out) if key not in records]
     settings = jobs[-1].get("settings") if jobs else None
-    return Dataset(out, rows, settings if isinstance(settings, dict) else {})
+    return Dataset(out, rows, settings if isinstance(settings, dict) else {}, damaged)
 
 
-def _read_journal(path: Path) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
-    """The job lines and the last record of each clip (torn or damaged lines skipped, as
-    :func:`treeik.batch.manifest.read_records` does: such a clip counts as not done)."""
+def _read_journal(
+    path: Path,
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]], list[int]]:
+    """The job lines, the last record of each clip and the numbers of the lines that are no
+    JSON record (torn by a kill, damaged): skipped, as
+    :func:`treeik.batch.manifest.read_records` does (the batch redoes such a clip), but named."""
     jobs: list[dict[str, Any]] = []
     records: dict[str, dict[str, Any]] = {}
+    damaged: list[int] = []
     with open(path, "rb") as f:
-        for line in f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue  # holds no record to lose
             try:
                 rec = json.loads(line.decode("utf-8"))
             except (UnicodeDecodeError, json.JSONDecodeError):
-                continue
-            if not isinstance(rec, dict):
-                continue
-            if "job" in rec:
+                rec = None
+            if isinstance(rec, dict) and "job" in rec:
                 jobs.append(rec)
-            elif "key" in rec:
+            elif isinstance(rec, dict) and "key" in rec:
                 records[str(rec["key"])] = rec
-    return jobs, records
+            else:
+                damaged.append(n)
+    return jobs, records, damaged
+
+
+#: Why a clip whose folder holds a metrics.json no journal record names falls short: its
+#: figures are shown, but not its inputs' and settings' hashes (another run's output?); the
+#: batch redoes it (the record is lost), so a rerun settles it.
+UNRECORDED = f"not in the journal (a damaged {_MANIFEST} line): rerun the batch to redo it"
+
+
+def _clip_folders(out: Path) -> list[str]:
+    """The keys (``a/b``) of the folders under ``out`` holding a ``metrics.json``; hidden
+    folders (temporaries, streamed work) and the report's own skipped."""
+    keys = []
+    for top, dirs, files in os.walk(out):
+        here = Path(top).relative_to(out)
+        dirs[:] = [d for d in dirs if not d.startswith(".") and (here.parts or d != PLOTS_DIR)]
+        if here.parts and "metrics.json" in files:
+            keys.append(here.as_posix())
+    return sorted(keys)
+
+
+def _unrecorded(out: Path, key: str) -> ClipRow:
+    row = ClipRow(key, "unrecorded", {})
+    try:
+        row.metrics = _read_metrics(out / key / "metrics.json")
+    except BatchError as exc:
+        row.record["error"] = str(exc)
+    return row
 
 
 def _read_metrics(path: Path) -> dict[str, Any]:
@@ -274,8 +314,10 @@ def judge(row: ClipRow, thresholds: Mapping[str, float | None]) -> list[str]:
     """Why ``row`` falls short of ``thresholds`` (empty: it does not); a failed clip's reason."""
     if row.metrics is None:
         why = row.record.get("error") or "no result"
-        return [f"retarget {row.status}: {why}"]
-    reasons = []
+        return (
+            [UNRECORDED, why] if row.status == "unrecorded" else [f"retarget {row.status}: {why}"]
+        )
+    reasons = [UNRECORDED] if row.status == "unrecorded" else []
     for c in CHECKS:
         limit = thresholds.get(c.name)
         v = row.value(c.key)
@@ -324,6 +366,14 @@ def _markdown(ds: Dataset, rows: list[ClipRow], thresholds: Thresholds) -> str:
         f"**{len(short)} fall short** of the thresholds"
         + (f" (robot {ds.settings['robot']})." if ds.settings.get("robot") else "."),
         "",
+    ]
+    if ds.damaged:
+        lines += [
+            f"**{_MANIFEST} {damaged_lines(ds.damaged)}** (skipped): a clip it recorded is "
+            "listed from its folder, short of the journal, or (no folder) missing from the table.",
+            "",
+        ]
+    lines += [
         "| figure | threshold |",
         "| --- | --- |",
     ]
@@ -352,6 +402,14 @@ def _markdown(ds: Dataset, rows: list[ClipRow], thresholds: Thresholds) -> str:
         lines += ["", "## Distributions", ""]
         lines += [f"![{Path(p).stem}]({PLOTS_DIR}/{p})" for p in PLOT_FILES]
     return "\n".join(lines) + "\n"
+
+
+def damaged_lines(numbers: list[int]) -> str:
+    """``line 5 is damaged``, ``lines 5, 9 are damaged`` (the first 10 numbered)."""
+    shown = ", ".join(map(str, numbers[:10]))
+    if len(numbers) > 10:
+        shown += f" ... ({len(numbers)} in all)"
+    return f"line {shown} is damaged" if len(numbers) == 1 else f"lines {shown} are damaged"
 
 
 def _md(text: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run_report(args: argparse.Namespace) -> int:
     from treeik.batch.report import (
         REPORT_MD,
+        damaged_lines,
         default_thresholds,
         load_thresholds,
         parse_threshold,
@@ -59,6 +61,13 @@ def run_report(args: argparse.Namespace) -> int:
     for text in args.threshold:
         limits = parse_threshold(text, limits)
     ds = write_report(args.folder, limits, plots=not args.no_plots)
+    if ds.damaged:  # never silent: the clips they recorded are counted from their folders
+        what = "not a JSON record" if len(ds.damaged) == 1 else "not JSON records"
+        print(
+            f"treeik report: warning: {ds.folder / 'manifest.jsonl'}: "
+            f"{damaged_lines(ds.damaged)} ({what}); skipped",
+            file=sys.stderr,
+        )
     short = [r for r in ds.rows if r.shortfalls]
     if args.json:
         print_json(
