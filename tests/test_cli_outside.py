@@ -9,6 +9,7 @@ Ctrl-C case, which needs a real process group: a batch of the bundled hop clip o
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import signal
 import subprocess
@@ -77,6 +78,59 @@ def test_a_streamed_rerun_into_the_same_folder_leaves_no_file_of_the_previous_ru
     assert code == 0, err
     names = sorted(p.name for p in out.iterdir())
     assert names == ["metrics.json", "motion.csv", "motion.npz", "notes.txt"], names
+
+
+def test_an_output_name_too_long_is_refused_before_the_solve(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Before: a clip named with 250 characters (its default folder runs/retarget_<clip>), or
+    such an --out, failed with 'File name too long' once the clip was solved; in a batch, the
+    clip failed in its worker. The temporary folder's name adds 14 bytes to the last part."""
+    import treeik.retarget.pipeline as pipeline
+
+    def solved(*args: object, **kwargs: object) -> None:
+        raise AssertionError("solved")
+
+    monkeypatch.setattr(pipeline, "retarget", solved)
+    monkeypatch.chdir(tmp_path)
+    most = os.pathconf(tmp_path, "PC_NAME_MAX") - 14
+    over = most + 14 + 1 - len("retarget_")  # runs/retarget_<clip>: 1 byte over NAME_MAX
+    clip = tmp_path / "clips" / ("a" * over + ".bvh")
+    clip.parent.mkdir()
+    shutil.copy(CLIP, clip)
+    code, _, err = run_cli(capsys, ["retarget", str(clip), "--robot", "humanoid"])
+    one_line(code, err, "retarget", "the default output folder (give --out)",
+             f"has {most + 15} bytes, more than the {most}")  # fmt: skip
+    for extra in ([], ["--chunk-s", "0.5"]):
+        code, _, err = run_cli(capsys, retarget(Path("o" * (most + 1)), *extra))
+        one_line(code, err, "retarget", "--out", f"more than the {most}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clips"]  # nothing written
+    clip.rename(clip.parent / ("b" * (most + 1) + ".bvh"))  # a batch writes OUT/<stem>/
+    code, _, err = run_cli(capsys, ["retarget", str(clip.parent), "--robot", "humanoid",
+                                    "--out", "batch", "--workers", "1"])  # fmt: skip
+    one_line(code, err, "retarget", "bbbbbbbbbbbbbbbbbbbb...", f"more than the {most}",
+             "rename the clip")  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clips"]
+
+
+def test_a_motion_file_named_with_a_dash_is_told_how_to_pass_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Before: ``treeik retarget -dash.bvh`` said only "required: MOTION" (argparse reads it
+    as an unknown option). Both ways the message gives work."""
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(CLIP, tmp_path / "-dash.bvh")
+    code, _, err = run_cli(capsys, ["retarget", "-dash.bvh", "--robot", "humanoid"])
+    one_line(code, err, "retarget", "required: MOTION", "-dash.bvh was read as an option",
+             "write ./-dash.bvh", "end the command with -- -dash.bvh")  # fmt: skip
+    code, _, err = run_cli(capsys, ["retarget", "--robot", "humanoid"])  # no file: no hint
+    one_line(code, err, "retarget", "required: MOTION")
+    assert "read as an option" not in err
+    opts = ["--robot", "humanoid", "--no-collision", "--sole-passes", "0", "--no-plots"]
+    for argv in (["./-dash.bvh", *opts, "--out", "a"], [*opts, "--out", "b", "--", "-dash.bvh"]):
+        code, _, err = run_cli(capsys, ["retarget", *argv])
+        assert code == 0, err
+    assert (tmp_path / "a" / "motion.npz").is_file() and (tmp_path / "b" / "motion.npz").is_file()
 
 
 def test_nan_figures_print_as_not_measured() -> None:
@@ -203,6 +257,7 @@ def test_ctrl_c_in_a_batch_prints_one_line_and_no_warning(tmp_path: Path) -> Non
             proc.communicate()
     assert proc.returncode == 130, err
     assert err == "treeik: interrupted\n", err
+    assert not list(out.glob(".*.tmp")), list(out.iterdir())  # the clips in flight: no leftover
 
 
 def test_unknown_body_lists_valid_bodies(capsys: pytest.CaptureFixture[str]) -> None:

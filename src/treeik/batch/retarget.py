@@ -120,7 +120,7 @@ def expand_inputs(spec: str, out: Path | None = None) -> tuple[Path, list[Path]]
         files = [f for f in files if f not in inside]
     if not files:
         raise BatchError(f"{spec!r} matches no motion files ({', '.join(suffixes())})")
-    check_output_names(root, files)
+    check_output_names(root, files, out)
     return root, files
 
 
@@ -134,7 +134,7 @@ def _glob_root(pattern: str) -> str:
     return os.path.join(*parts) if parts else "."
 
 
-def check_output_names(root: Path, files: list[Path]) -> None:
+def check_output_names(root: Path, files: list[Path], out: Path | None = None) -> None:
     """Refuse (one line naming the clip) output names that would not be a clip's own folder.
 
     Clip ``DIR/a/walk.bvh`` writes ``OUTDIR/a/walk/``, so each part of the name must be an
@@ -144,11 +144,20 @@ def check_output_names(root: Path, files: list[Path]) -> None:
     (``manifest.jsonl.bvh``) nor the dataset report (``report.bvh``, ``report/a.bvh``), two
     clips the same folder (``walk.bvh`` and ``walk.npz``; names compared without case, for
     case-insensitive file systems), nor one clip a folder that holds another's (``a.bvh``
-    beside ``a/b.bvh``: replacing ``a/`` would delete ``a/b/``).
+    beside ``a/b.bvh``: replacing ``a/`` would delete ``a/b/``). Nor may a part be too long
+    for the file system of ``out`` (the working folder if None) once the writer's temporary
+    name is made of it (:func:`treeik.retarget.output.long_name`): found before any solve.
     """
+    from treeik.retarget.output import long_name
+
     seen: dict[str, tuple[str, Path]] = {}
     for f in files:
         key = output_name(f, root)
+        if (long := long_name(key, out if out is not None else ".")) is not None:
+            raise BatchError(
+                f"{f}: its output folder name {long[0][:20]}... has {len(os.fsencode(long[0]))} "
+                f"bytes, more than the {long[1]} the file system of --out takes; rename the clip"
+            )
         bad = next((p for p in key.split("/") if p in ("", ".", "..") or p.startswith(".")), None)
         if bad is not None:
             raise BatchError(

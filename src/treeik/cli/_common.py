@@ -28,13 +28,38 @@ def fail(command: str | None, message: str) -> NoReturn:
 class Parser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line on stderr, exit code 2."""
 
+    _args: Sequence[str] = ()
+
     def error(self, message: str) -> NoReturn:
-        fail(self.prog.removeprefix("treeik").strip() or None, f"{message} (see --help)")
+        hint = ""
+        if message.startswith("the following arguments are required"):
+            args = list(self._args)
+            options = args[: args.index("--")] if "--" in args else args
+            dashed = [a for a in options if _looks_like_a_file(a, self)]
+            if dashed:  # argparse took the file for an unknown option
+                d = dashed[0]
+                hint = f"; {d} was read as an option: write ./{d}, or end the command with -- {d}"
+        fail(self.prog.removeprefix("treeik").strip() or None, f"{message}{hint} (see --help)")
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        self._args = list(sys.argv[1:] if args is None else args)  # for error()'s hint
+        return super().parse_known_args(args, namespace)
 
     def parse_args(self, args: Sequence[str] | None = None, namespace=None):  # type: ignore[override]
         return super().parse_args(
             join_negative_values(sys.argv[1:] if args is None else args), namespace
         )
+
+
+def _looks_like_a_file(arg: str, parser: argparse.ArgumentParser) -> bool:
+    """``-dash.bvh``: one dash, no option of ``parser``'s, a file's suffix or an existing path."""
+    import os
+
+    if not arg.startswith("-") or arg.startswith("--") or _NEGATIVE_VALUE.match(arg):
+        return False
+    if arg.split("=", 1)[0] in parser._option_string_actions:
+        return False
+    return os.path.splitext(arg)[1] != "" or os.path.exists(arg)
 
 
 _NEGATIVE_VALUE = re.compile(r"^-(\.?\d|inf|nan)", re.IGNORECASE)

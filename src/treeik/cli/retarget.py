@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -195,10 +196,32 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
         raise RetargetError(str(exc).replace(f"retarget setting {exc.field}", named, 1)) from None
 
 
+def out_folder(args: argparse.Namespace) -> Path:
+    """One clip's output folder: ``--out``, or ``runs/retarget_<clip>``."""
+    return Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+
+
+def _cut(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n] + "..."
+
+
 def check_outputs(args: argparse.Namespace) -> None:
-    """The viewer's options, checked before the solve: without ``--viz`` (ignored, silently,
-    before), a ``--viz`` port or origin that the viewer would refuse only after the clip is
-    solved and written."""
+    """The output folder's name and the viewer's options, checked before the solve: a name
+    too long for the file system (found when writing, before), without ``--viz`` (ignored,
+    silently, before), a ``--viz`` port or origin that the viewer would refuse only after the
+    clip is solved and written. A batch checks its clips' names itself."""
+    if not wants_batch(args):
+        from treeik.retarget.output import long_name
+        from treeik.retarget.pipeline import RetargetError
+
+        out = out_folder(args)
+        if (long := long_name(out)) is not None:
+            part, most = long
+            given = "--out" if args.out else "the default output folder (give --out)"
+            raise RetargetError(
+                f"{given} {_cut(str(out), 60)}: the name {_cut(part, 20)} has "
+                f"{len(os.fsencode(part))} bytes, more than the {most} this file system takes"
+            )
     check_viewer_options(args)
     if args.viz:
         from treeik.viewer.guard import OriginPolicy
@@ -232,7 +255,7 @@ def run_retarget(args: argparse.Namespace) -> int:
     if args.start is not None or args.end is not None:
         motion = motion.slice(args.start, args.end)
     result = retarget(motion, robot, args.map, settings, progress=not args.json)
-    out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+    out = out_folder(args)
     remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
     write_outputs(result, out, plots=not args.no_plots, spec=spec)
     m = result.metrics
@@ -356,7 +379,7 @@ def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
     if sources.for_path(args.motion).stream is None:
         can = " and ".join(n.upper() for n in sources.names() if sources.get(n).stream)
         raise RetargetError(f"--chunk-s streams {can} files, not {Path(args.motion).name}")
-    out = Path(args.out) if args.out else Path("runs") / f"retarget_{Path(args.motion).stem}"
+    out = out_folder(args)
     remove_leftovers([out])
     m = retarget_stream(
         args.motion, args.robot, out, args.map, settings, chunk_s=args.chunk_s, unit=args.unit,

@@ -47,6 +47,7 @@ from treeik.retarget.robot_clip import (
 __all__ = [
     "OUTPUT_FILES",
     "OutputSpec",
+    "long_name",
     "output_files",
     "output_spec",
     "qpos_names",
@@ -206,6 +207,36 @@ def remove_stale(out: Path, written: tuple[str, ...]) -> None:
     its metrics.json. Other files are the user's and stay."""
     for name in set(output_files(OutputSpec(tuple(formats.names())))) - set(written):
         (out / name).unlink(missing_ok=True)
+
+
+#: The bytes a writer's temporary folder adds to the name of the folder it replaces
+#: (``.NAME.XXXXXXXX.tmp``, :func:`treeik.atomic.make_temp_dir`).
+TEMP_NAME_EXTRA = 14
+
+
+def long_name(
+    path: str | os.PathLike[str], where: str | os.PathLike[str] | None = None
+) -> tuple[str, int] | None:
+    """The first part of the output folder ``path`` too long for the file system it is on
+    (``where``'s, by default its own), with the most bytes it may have; None: all fit.
+
+    Each part may have the file system's NAME_MAX bytes, the last :data:`TEMP_NAME_EXTRA`
+    fewer: it is written as a temporary folder named after it. Checked before a solve, so
+    that a long name fails now, not when the outputs are written.
+    """
+    probe = Path(where if where is not None else path).absolute()
+    while not os.path.exists(probe) and probe != probe.parent:  # False for a name too long
+        probe = probe.parent
+    try:
+        name_max = os.pathconf(probe, "PC_NAME_MAX")
+    except (AttributeError, OSError, ValueError):  # no pathconf (Windows), or no answer
+        name_max = 255
+    parts = Path(path).parts
+    for i, part in enumerate(parts):
+        most = name_max - (TEMP_NAME_EXTRA if i == len(parts) - 1 else 0)
+        if len(os.fsencode(part)) > most:
+            return part, most
+    return None
 
 
 def _write_file(path: Path, write: Any, sync: bool = True) -> None:

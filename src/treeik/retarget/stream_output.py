@@ -20,12 +20,10 @@ from treeik.model import RobotModel
 from treeik.npzio import BlockArray
 from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
-from treeik.retarget.output import remove_stale
+from treeik.retarget.output import OUTPUT_FILES, remove_stale
 from treeik.retarget.quality import limb_angle_figures
 from treeik.retarget.stream_plan import Plan
 
-#: The files a streamed clip's folder gets (no plots: they would need the whole clip).
-STREAM_FILES = ("motion.npz", "motion.csv", "metrics.json")
 #: The metrics a streamed clip reports, combined exactly from its chunks.
 STREAM_METRICS = (
     "keypoint_rms_m", "keypoint_max_m", "keypoint_rms_scaled_m", "keypoint_rms_each_m",
@@ -172,7 +170,7 @@ def assemble(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    remove_stale(out, STREAM_FILES)  # a whole-clip run's other formats and plots
+    remove_stale(out, OUTPUT_FILES)  # a whole-clip run's other formats and plots
     return metrics
 
 
