@@ -12,8 +12,8 @@ import pytest
 
 from test_automap import generate
 from treeik.model import RobotModel, load_model
-from treeik.retarget.pinned import PIN_BAND
-from treeik.retarget.quality import LIMIT_BAND, compute_quality
+from treeik.retarget.pinned import PIN_BAND, pinned_figures
+from treeik.retarget.quality import LIMIT_BAND, clip_kinematics, compute_quality
 
 FPS = 100.0
 MARGIN = 0.012  # the retarget's margin, as pipeline.LIMIT_MARGIN_SHARE
@@ -215,3 +215,39 @@ def test_fingers_resting_on_their_stops_are_pinned_not_forced(seed: int, tmp_pat
     assert m["forced_frames"] == round(m["forced_share"] * m["frames"])
     assert all(forced[j] <= pinned[j] for j in pinned)
     assert m["limit_violations"] == 0
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_the_metrics_kinematics_pass_serves_the_pinned_figures(seed: int, monkeypatch) -> None:
+    """The metrics' one kinematics pass (clip_kinematics) carries each joint's world anchor and
+    axis; the pinned figures read them (no kinematics of their own) and come out equal to
+    those computed from scratch: the knee on its stop, the source's knee bent or straight."""
+    robot, (_, knee, _, _) = _leg(seed)
+    mj = robot.mj
+    rng = np.random.default_rng(seed)
+    T = 60
+    q = np.tile(robot.qpos0, (T, 1))
+    lo, hi = mj.jnt_range[mj.joint(knee).id]
+    q[:, mj.joint(knee).qposadr[0]] = lo + MARGIN * (hi - lo)
+    q[:, 3:7] = [np.cos(0.2), 0.0, np.sin(0.2), 0.0]  # the pelvis leaned: axes off the world's
+    q[:, mj.joint(knee).qposadr[0] - 1] = rng.uniform(-1.0, 1.0, T)  # the hip swings
+    kin = clip_kinematics(robot, q)
+    points = kin.site_xpos.copy()
+    bend = np.radians(np.where(np.arange(T) % 2, 30.0, 2.0))
+    source = points.copy()
+    shin = points[:, 2] - points[:, 1]
+    source[:, 2] = (
+        points[:, 1]
+        + shin * np.cos(bend)[:, None]
+        + np.cross(kin.joint_xaxis[:, mj.joint(knee).id], shin) * np.sin(bend)[:, None]
+    )
+    args = (robot, q, MARGIN, ["hip", "knee", "ankle"], [(0, 1), (1, 2)], points, source)
+    fresh = pinned_figures(*args)
+    assert 0 < fresh["forced_frames"] < T  # the figures depend on the anchors and axes
+    assert kin.joint_xanchor.shape == kin.joint_xaxis.shape == (T, mj.njnt, 3)
+
+    def no_kinematics(*_: object) -> None:
+        raise AssertionError("the pinned figures ran kinematics of their own")
+
+    monkeypatch.setattr(mujoco, "mj_kinematics", no_kinematics)
+    assert pinned_figures(*args, joints=(kin.joint_xanchor, kin.joint_xaxis)) == fresh

@@ -62,6 +62,7 @@ def pinned_figures(
     points: np.ndarray | None = None,
     source: np.ndarray | None = None,
     q_rest: np.ndarray | None = None,
+    joints: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """The pinned and forced figures (module docstring) of ``qpos`` ``(T, nq)``.
 
@@ -74,6 +75,9 @@ def pinned_figures(
         points: ``(T, K, 3)`` the robot points of the keypoints [m].
         source: ``(T, K, 3)`` the source joints' world positions [m] (directions only).
         q_rest: the rest pose (default: the robot's home pose).
+        joints: ``(T, njnt, 3)`` twice, each joint's world anchor [m] and axis at every frame
+            (``mj_kinematics``' ``xanchor``, ``xaxis`` of ``qpos``; None: computed here, at
+            the frames some hinge that moves a keypoint is pinned).
     """
     mj = robot.mj
     T = qpos.shape[0]
@@ -84,10 +88,10 @@ def pinned_figures(
     forced_each: dict[str, float] = {}
     on_side = _sides(robot, frames)
     data = mujoco.MjData(mj)
-    # Each hinge's world anchor and axis, at the frames some hinge that moves a keypoint is
-    # pinned (one kinematics pass each).
-    anchor, axis = np.zeros((2, T, mj.njnt, 3))
-    done = np.zeros(T, dtype=bool)
+    # Each hinge's world anchor and axis: given (the metrics' one kinematics pass), else at the
+    # frames some hinge that moves a keypoint is pinned (one kinematics pass each).
+    anchor, axis = np.zeros((2, T, mj.njnt, 3)) if joints is None else joints
+    done = np.zeros(T, dtype=bool) if joints is None else np.ones(T, dtype=bool)
     for name, adr, j in hinges(robot):
         if not mj.jnt_limited[j]:
             continue

@@ -416,6 +416,8 @@ class ClipPoses:
     pair_frames: dict[str, int]
     deepest: float
     excluded: list[tuple[str, str, str]]
+    joint_xanchor: np.ndarray | None = None  # (T, njnt, 3) [m]: for the pinned figures
+    joint_xaxis: np.ndarray | None = None  # (T, njnt, 3)
 
 
 def clip_kinematics(robot: RobotModel, qpos: np.ndarray) -> ClipPoses:
@@ -429,14 +431,17 @@ def clip_kinematics(robot: RobotModel, qpos: np.ndarray) -> ClipPoses:
     # figures' cost (27 ms of CPU for 1,201 frames, 15 ms of it Python per frame).
     all_xpos, site_xpos = np.empty((T, mj.ngeom, 3)), np.empty((T, mj.nsite, 3))
     all_xmat, body_xpos = np.empty((T, mj.ngeom, 9)), np.empty((T, mj.nbody, 3))
+    anchor, axis = np.empty((2, T, mj.njnt, 3))
     q_data, x_data, m_data = data.qpos, data.geom_xpos, data.geom_xmat  # views, fetched once
-    s_data, b_data = data.site_xpos, data.xpos
+    s_data, b_data, a_data, k_data = data.site_xpos, data.xpos, data.xanchor, data.xaxis
     kinematics = mujoco.mj_kinematics
     for t in range(T):
         q_data[:] = qpos[t]
         kinematics(mj, data)
         all_xpos[t], all_xmat[t], site_xpos[t], body_xpos[t] = x_data, m_data, s_data, b_data
-    return ClipPoses(all_xpos, all_xmat, site_xpos, body_xpos, geoms, geom_set, None, {}, 0.0, [])
+        anchor[t], axis[t] = a_data, k_data
+    return ClipPoses(all_xpos, all_xmat, site_xpos, body_xpos, geoms, geom_set, None, {}, 0.0, [],
+                     anchor, axis)  # fmt: skip
 
 
 def clip_poses(
@@ -532,7 +537,9 @@ def compute_quality(
     out["nonskating_share"] = _share(fh.foot_speed[near] < SKATING_SPEED)
     out.update(_feasibility(robot, qpos))
     limbs = list(_limb_keypoints(names).values())
-    out.update(pinned_figures(robot, qpos, limit_margin, frames, limbs, points, source, q_rest))
+    joints = None if p.joint_xanchor is None else (p.joint_xanchor, p.joint_xaxis)
+    out.update(pinned_figures(robot, qpos, limit_margin, frames, limbs, points, source, q_rest,
+                              joints))  # fmt: skip
     out.update(
         self_penetration_frames=int(self_frames.sum()),
         self_penetration_share=_share(self_frames),
