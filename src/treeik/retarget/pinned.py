@@ -83,39 +83,40 @@ def pinned_figures(
     T = qpos.shape[0]
     lo_hi = robot.lower_upper()
     rest = np.clip(robot.home_q() if q_rest is None else q_rest, *lo_hi)
-    pinned, forced = np.zeros((2, T), dtype=bool)
-    pinned_each: dict[str, float] = {}
-    forced_each: dict[str, float] = {}
     on_side = _sides(robot, frames)
-    data = mujoco.MjData(mj)
+    # Every limited hinge's flags at once (T, H); the limbs asked hinge by hinge below.
+    limited = [(name, adr, j) for name, adr, j in hinges(robot) if mj.jnt_limited[j]]
+    adrs = np.array([a for _, a, _ in limited], dtype=int)
+    lo, hi = mj.jnt_range[np.array([j for _, _, j in limited], dtype=int)].reshape(-1, 2).T
+    q, pin = qpos[:, adrs], (margin + PIN_BAND) * (hi - lo)
+    low, high = q <= lo + pin, q >= hi - pin
+    on = low | high
+    # No limb to ask the source with: at rest where the rest pose is on that stop too.
+    push = np.where(low, rest[adrs] > lo + pin, high & (rest[adrs] < hi - pin))
     # Each hinge's world anchor and axis: given (the metrics' one kinematics pass), else at the
     # frames some hinge that moves a keypoint is pinned (one kinematics pass each).
     anchor, axis = np.zeros((2, T, mj.njnt, 3)) if joints is None else joints
     done = np.zeros(T, dtype=bool) if joints is None else np.ones(T, dtype=bool)
-    for name, adr, j in hinges(robot):
-        if not mj.jnt_limited[j]:
-            continue
-        lo, hi = mj.jnt_range[j]
-        q, pin = qpos[:, adr], (margin + PIN_BAND) * (hi - lo)
-        low, high = q <= lo + pin, q >= hi - pin
-        on = low | high
-        # No limb to ask the source with: at rest where the rest pose is on that stop too.
-        push = np.where(low, rest[adr] > lo + pin, high & (rest[adr] < hi - pin))
+    data = mujoco.MjData(mj) if joints is None else None
+    asks = points is not None and source is not None
+    for h, (_, _, j) in enumerate(limited):
         moved = on_side[mj.jnt_bodyid[j]]  # (K,) the keypoints this hinge carries
-        if on.any() and moved.any() and points is not None and source is not None:
-            ts = np.flatnonzero(on)
-            for t in ts[~done[ts]].tolist():
-                data.qpos[:] = qpos[t]
-                mujoco.mj_kinematics(mj, data)
-                anchor[t], axis[t] = data.xanchor, data.xaxis
-            done[ts] = True
-            turn = np.where(low[ts], FORCE_TURN, -FORCE_TURN)
-            limb, nearer = _turned_limbs(
-                points[ts], source[ts], limbs, moved, anchor[ts, j], axis[ts, j], turn
-            )
-            push[ts] = np.where(limb, nearer, push[ts])
-        pinned, forced = pinned | on, forced | push
-        pinned_each[name], forced_each[name] = _share(on), _share(push)
+        if not (asks and moved.any() and on[:, h].any()):
+            continue
+        ts = np.flatnonzero(on[:, h])
+        for t in ts[~done[ts]].tolist():
+            data.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(mj, data)
+            anchor[t], axis[t] = data.xanchor, data.xaxis
+        done[ts] = True
+        turn = np.where(low[ts, h], FORCE_TURN, -FORCE_TURN)
+        limb, nearer = _turned_limbs(
+            points[ts], source[ts], limbs, moved, anchor[ts, j], axis[ts, j], turn
+        )
+        push[ts, h] = np.where(limb, nearer, push[ts, h])
+    pinned, forced = on.any(axis=1), push.any(axis=1)
+    pinned_each = {name: _share(on[:, h]) for h, (name, _, _) in enumerate(limited)}
+    forced_each = {name: _share(push[:, h]) for h, (name, _, _) in enumerate(limited)}
     return {
         "pinned_share": _share(pinned), "pinned_frames": int(pinned.sum()),
         "pinned_share_each": pinned_each,
