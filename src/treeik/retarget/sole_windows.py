@@ -38,6 +38,9 @@ __all__ = [
 #: [m]: a frame is re-solved when one of its targets moved more than this since it was solved
 #: (2 mm gave up 1 of the 300 near-floor foot-frames of a synthetic walk on gymnasium's humanoid).
 CHANGE_TOL_M = 0.001
+# A coarser tolerance saves little: on the hop clip the first pass moves the targets of 914 of
+# 1,102 frames by over 1 cm on a Unitree G1 (its passes re-solve 1,023 and 991 frames; a Booster
+# T1 1,027 and 1,017); 3 mm would still flag 996 and 722 of the G1's frames (2026-12-24).
 #: Frames re-solved before a window's first changed frame (from the old configuration there).
 LEAD_FRAMES = 2
 #: [rad] or [m] per DoF: the largest offset from the old trajectory that is blended out.

@@ -32,6 +32,16 @@ from treeik.solvers.collision_broadphase import BroadPhase
 #: clip: 56 -> 30 pairs measured a tick, their CPU time 0.40 -> 0.42 s; 2026-12-24, load ~9).
 REUSE_MARGIN = 0.025
 
+# Not done: leaving out a pair (its distance and row) whose row provably cannot bind within the
+# QP's speed boxes |Δq_d| ≤ v_d·dt. Only the DoFs between the geoms change their distance, each
+# by at most v_d·dt·(how far the geom reaches from its axis), but at 15 rad/s and 120 Hz
+# (0.125 rad a tick) that bound exceeds 0.85·(d − minimum) on nearly every pair within the
+# detection distance: it proved 1.1 of the G1's 23.6 rows a tick redundant with the exact
+# distance, 0 of the H1's 13.3 and the T1's 7.1 (hop clip). The rows' own G (the nearest points,
+# i.e. the distance itself) shows 48 % redundant on the G1, but dropping them after measuring
+# left the loop as fast (1,160/1,170 -> 1,060/1,151 frames per CPU s, two runs each, load ~2.7;
+# qpos within 2e-12): the narrow phase, not daqp, is the cost (2026-12-24).
+
 
 @dataclass
 class PairMeasure:
