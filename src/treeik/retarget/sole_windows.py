@@ -40,7 +40,9 @@ __all__ = [
 CHANGE_TOL_M = 0.001
 # A coarser tolerance saves little: on the hop clip the first pass moves the targets of 914 of
 # 1,102 frames by over 1 cm on a Unitree G1 (its passes re-solve 1,023 and 991 frames; a Booster
-# T1 1,027 and 1,017); 3 mm would still flag 996 and 722 of the G1's frames (2026-12-24).
+# T1 1,027 and 1,017); 3 mm would still flag 996 and 722 of the G1's frames, and it lost
+# non-skating on 4 of the probe's 10 robots (gymnasium's humanoid 94.68 -> 94.60 %, H1
+# 95.14 -> 95.03, H1-2 95.29 -> 95.21, Hi 95.96 -> 95.88; one run each, 2026-12-24).
 #: Frames re-solved before a window's first changed frame (from the old configuration there).
 LEAD_FRAMES = 2
 #: [rad] or [m] per DoF: the largest offset from the old trajectory that is blended out.
