@@ -195,3 +195,20 @@ def test_a_command_of_ones_own_is_its_module_and_one_line(tmp_path, monkeypatch,
     del sys.modules["treeik_test_hello"]
     build_parser(["solve", "x"], every=False)
     assert "treeik_test_hello" not in sys.modules
+
+
+@pytest.mark.parametrize("solver", ["poe", "poe-lm"])
+def test_a_poe_solve_imports_neither_scipy_nor_numba_nor_mink(solver: str):
+    """The POE solvers run their ahead-of-time build; SciPy (the tree search's k-d trees,
+    :mod:`treeik.solvers.newton_consensus`) loads only when a hard solve reaches them: at the
+    top of that module it cost every new process 0.5 s (a cold `treeik solve` 0.17 -> 0.56 s)."""
+    code = (
+        "import sys\n"
+        "from treeik.cli import main\n"
+        f"rc = main(['solve', 'seed_tree', *{TARGET!r}, '--solver', {solver!r}, '--json'])\n"
+        "heavy = ('mink', 'qpsolvers', 'scipy', 'numba')\n"
+        "print(rc, sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    lines = _run(code).splitlines()
+    assert json.loads(lines[0])["converged"]
+    assert lines[1] == "0 []"

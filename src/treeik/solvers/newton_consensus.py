@@ -15,16 +15,17 @@ while, in place of a full random draw before :func:`~treeik.solvers.search.trunk
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import mujoco
 import numpy as np
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from treeik.model import frame_pose
 from treeik.poe.tree import PoeTree
 from treeik.solvers.base import Target
+
+if TYPE_CHECKING:  # SciPy loads at the first hard solve only: it costs a new process 0.5 s
+    from scipy.spatial import cKDTree
 
 #: Joint-box samples a problem's clouds are drawn from [-].
 SAMPLES = 4000
@@ -58,6 +59,8 @@ def _embed(R: np.ndarray, p: np.ndarray, pos_only: bool, both: bool = False) -> 
     slow down with the dimension (4,000 points: 0.08 s against 0.38 s)."""
     if pos_only:
         return p
+    from scipy.spatial.transform import Rotation
+
     q = 2.0 * ROT_SCALE * Rotation.from_matrix(R).as_quat()
     if both:
         return np.concatenate([np.hstack([p, q]), np.hstack([p, -q])])
@@ -86,6 +89,8 @@ def clouds(
     """The :class:`Clouds` of ``targets``' frames on ``tree`` (``end``: the trunk end's
     coordinate, :func:`trunk_end`), drawn by ``draw`` from a fixed seed (a solve repeats);
     None when the trunk end is a floating base's coordinate."""
+    from scipy.spatial import cKDTree
+
     mj = tree.model.mj
     joint = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, tree.joint_names[end])
     if joint < 0:
