@@ -22,6 +22,7 @@ import numpy as np
 
 from treeik.model import frame_pose
 from treeik.poe.tree import PoeTree
+from treeik.rotations import matrix_to_quat
 from treeik.solvers.base import Target
 
 if TYPE_CHECKING:  # SciPy loads at the first hard solve only: it costs a new process 0.5 s
@@ -59,9 +60,7 @@ def _embed(R: np.ndarray, p: np.ndarray, pos_only: bool, both: bool = False) -> 
     slow down with the dimension (4,000 points: 0.08 s against 0.38 s)."""
     if pos_only:
         return p
-    from scipy.spatial.transform import Rotation
-
-    q = 2.0 * ROT_SCALE * Rotation.from_matrix(R).as_quat()
+    q = 2.0 * ROT_SCALE * matrix_to_quat(R)
     if both:
         return np.concatenate([np.hstack([p, q]), np.hstack([p, -q])])
     return np.hstack([p, q])
