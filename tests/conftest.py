@@ -16,6 +16,7 @@ from typing import Any
 import pytest
 
 from poe_vs_mujoco import random_q  # noqa: F401  (scripts/; the tests' random configurations)
+from treeik.cli import main
 from treeik.model import RobotModel, load_model
 
 TESTS = Path(__file__).resolve().parent
@@ -120,3 +121,13 @@ def wait_line(lines: queue.Queue[str], pattern: str, timeout: float = 60.0) -> r
         m = re.search(pattern, line)
         if m:
             return m
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
+    """``treeik argv`` in this process: exit code (2 for argparse's exits), stdout, stderr."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 2
+    cap = capsys.readouterr()
+    return int(code), cap.out, cap.err

@@ -19,23 +19,13 @@ from pathlib import Path
 
 import pytest
 
-from conftest import _default_sigint
-from treeik.cli import main
+from conftest import _default_sigint, run_cli
 from treeik.cli._common import os_error_line
 from treeik.cli.retarget import geometry_line
 from treeik.retarget.samples import sample_clip
 
 CLIP = sample_clip()  # 121 frames of a CMU walk, bundled
 HOP = Path(CLIP).parent / "cmu_131_03_hop.bvh"  # 1,102 frames, bundled
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 2
-    cap = capsys.readouterr()
-    return int(code), cap.out, cap.err
 
 
 def one_line(code: int, err: str, command: str, *words: str) -> None:

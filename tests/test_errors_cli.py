@@ -26,8 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error
-from treeik.cli import main
+from conftest import assert_one_line_error, run_cli
 from treeik.errors import (
     ConfigurationError,
     FrameNotFoundError,
@@ -185,15 +184,6 @@ def _bad_inputs(root: Path, f: dict[str, Path], scenario) -> None:
     at = raw.index(b"Hips.npy") + 40
     raw[at : at + 40] = b"\xff" * 40
     write("zlib.npz", bytes(raw))
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 2
-    cap = capsys.readouterr()
-    return int(code), cap.out, cap.err
 
 
 def assert_one_line(code: int, err: str, command: str | None, *words: str) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from treeik.cli import main
+from conftest import run_cli
 from treeik.model import rotation_to_wxyz
 from treeik.retarget import Motion, load_motion, load_robot, retarget, retarget_file, save_motion
 from treeik.retarget.feet import SLIDE_MAX_M
@@ -212,15 +212,6 @@ def test_a_floating_bases_speed_is_measured_in_its_own_frame_as_its_limit_is(rob
 
 
 # ---------------------------------------------------------------------- the command
-def run_cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str, str]:
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 2
-    cap = capsys.readouterr()
-    return int(code), cap.out, cap.err
-
-
 @pytest.fixture(scope="module")
 def walk_bvh(tmp_path_factory, walks) -> Path:
     path = tmp_path_factory.mktemp("clips") / "walk.bvh"
