@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import run_cli
 from treeik.retarget import load_robot, retarget
 from treeik.retarget.bvh import open_bvh_stream, read_bvh
 from treeik.retarget.samples import sample_clip
@@ -124,10 +125,11 @@ def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL")
 def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_path):
-    clip = tmp_path / "walk60.bvh"
+    # 20 s in 0.5 s chunks: 40 chunks, killed after 10 or more (resumed mid-clip either way).
+    clip = tmp_path / "walk20.bvh"
     from treeik.retarget.bvh import write_bvh
 
-    write_bvh(make_clip("walk", "cmu", fps=120, duration=60.0).motion, clip, unit="cmu")
+    write_bvh(make_clip("walk", "cmu", fps=120, duration=20.0).motion, clip, unit="cmu")
     out, ref = tmp_path / "out", tmp_path / "ref"
     argv = ["retarget", str(clip), "--robot", "humanoid", "--chunk-s", "0.5", "--json"]
     journal = work_dir(out) / "journal.txt"
@@ -151,7 +153,7 @@ def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_
             proc.kill()
             proc.wait()
     done = len(journal.read_text().split())
-    assert 10 <= done < 120 and not out.exists()  # killed mid-clip (120 chunks)
+    assert 10 <= done < 40 and not out.exists()  # killed mid-clip (40 chunks)
     again = _cli(*argv, "--out", str(out))
     assert again.returncode == 0, again.stderr
     m = json.loads(again.stdout)
@@ -161,7 +163,7 @@ def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_
     r = json.loads(plain.stdout)
     assert r["streamed"]["resumed_at_chunk"] == 0
     a, b = np.load(out / "motion.npz"), np.load(ref / "motion.npz")
-    assert a["qpos"].shape == (7201, b["qpos"].shape[1])
+    assert a["qpos"].shape == (2401, b["qpos"].shape[1])
     assert np.abs(a["qpos"] - b["qpos"]).max() <= 1e-9
     for key in ("keypoints", "contacts"):
         assert np.array_equal(a[key], b[key]), key
@@ -174,7 +176,9 @@ def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_
     assert not work_dir(out).exists()
 
 
-def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path):
+def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path, capsys):
+    """The command's own refusals, run in this process (``treeik``'s main, as a new process runs
+    it: no new process needed to read one stderr line and an exit code)."""
     lines = walk_bvh.read_text().splitlines()
     cut = tmp_path / "cut.bvh"
     cut.write_text("\n".join(lines[:-10]) + "\n")  # 10 frames fewer than declared
@@ -186,18 +190,18 @@ def test_bad_input_to_a_streamed_retarget_is_one_line(tmp_path, walk_bvh: Path):
         ([str(walk_bvh), "--format", "csv"], ["--chunk-s", "--format other than treeik"]),
         ([str(tmp_path / "x.npz")], ["--chunk-s streams BVH files"]),
     ):
-        res = _cli("retarget", *argv, "--robot", "humanoid", "--out", str(out), "--chunk-s", "1")
-        assert res.returncode == 2, res.stderr
-        assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr, res.stderr
-        assert res.stderr.startswith("treeik retarget: error: ")
+        argv = ["retarget", *argv, "--robot", "humanoid", "--out", str(out), "--chunk-s", "1"]
+        code, _, err = run_cli(capsys, argv)
+        assert code == 2, err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+        assert err.startswith("treeik retarget: error: ")
         for w in words:
-            assert w in res.stderr, res.stderr
+            assert w in err, err
         assert not out.exists() and not work_dir(out).exists()
-    res = _cli("retarget", str(walk_bvh), "--robot", "humanoid", "--chunk-s", "0")
-    assert (
-        res.returncode == 2
-        and "--chunk-s (retarget setting chunk_s) must be a number > 0" in res.stderr
-    ), res.stderr
+    code, _, err = run_cli(
+        capsys, ["retarget", str(walk_bvh), "--robot", "humanoid", "--chunk-s", "0"]
+    )
+    assert code == 2 and "--chunk-s (retarget setting chunk_s) must be a number > 0" in err, err
 
 
 #: Runs the CLI's main and prints its peak resident memory (VmHWM [kB]) last on stderr. Not
