@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error
+from conftest import assert_one_line_error, run_cli
 from treeik.atomic import make_temp_dir, stage_file, write_atomic
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch
 from treeik.batch.files import write_bytes_atomic
@@ -483,18 +483,19 @@ def test_written_files_have_ordinary_permissions(tmp_path: Path) -> None:
 # ---------------------------------------------------------------- item 14: resume, leftovers
 
 
-def test_a_clip_missing_an_output_is_redone(tmp_path: Path) -> None:
+def test_a_clip_missing_an_output_is_redone(tmp_path: Path, capsys) -> None:
+    """Both runs in this process (the batch's worker is a process of its own either way)."""
     clips, out = tmp_path / "in", tmp_path / "out"
     _keypoints(clips / "a.npz", 30.0)
     argv = ["retarget", str(clips), "--robot", "humanoid", "--out", str(out), "--workers", "1",
             "--no-plots", "--json"]  # fmt: skip
-    first = _cli(*argv)
-    assert first.returncode == 0, first.stderr
+    code, _, err = run_cli(capsys, argv)
+    assert code == 0, err
     before = (out / "a" / "motion.npz").read_bytes()
     (out / "a" / "motion.npz").unlink()  # metrics.json stays
-    again = _cli(*argv)
-    assert again.returncode == 0, again.stderr
-    summary = json.loads(again.stdout)
+    code, stdout, err = run_cli(capsys, argv)
+    assert code == 0, err
+    summary = json.loads(stdout)
     assert (summary["done"], summary["skipped"]) == (1, 0), summary
     assert (out / "a" / "motion.npz").read_bytes() == before  # bit-identical
 
