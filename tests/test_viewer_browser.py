@@ -46,7 +46,10 @@ def test_mouse_drag_on_a_gizmo_moves_the_robot(app: DragApp, tmp_path: Path) -> 
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            # SwiftShader draws every pixel on the CPU and each of the drag's 25 mouse moves
+            # waits for the page: 640 x 400, a quarter of 1280 x 800's pixels, took the test
+            # from 166 s to 104 s (same run, load 13-16); the arrow still spans 20+ px.
+            page = browser.new_page(viewport={"width": 640, "height": 400})
             page.goto(app.url)
             assert wait_until(lambda: len(app.server.get_clients()) == 1, 60), (
                 "browser never connected"
