@@ -45,6 +45,49 @@ def chain() -> RobotModel:
     return load_model(TEST_MODELS / "closed_chain.xml")
 
 
+class DeepTreeSolves:
+    """poe-lm from home on the bench's static problems of its 60-joint, 8-frame tree (the bench's
+    draws, in its order; bench/scaling.py), each judged by MuJoCo FK at 1e-6 m and 1e-6 rad.
+
+    Solved once a session, in order, by one solver: the first ``n`` are what a fresh solver
+    finds on the first ``n`` (problems and solves are drawn one after another), so
+    tests/test_search_tree.py's 400 and tests/test_solver_newton.py's first 100 share them.
+    """
+
+    FRAMES = tuple(f"tip{b}" for b in range(8))
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        from treeik.bench.problems import scaling_tree, step_problem
+        from treeik.solvers.registry import make_solver
+
+        self.model = scaling_tree(60, 8)
+        self._rng = np.random.default_rng([0, 4, 60, 8])  # the bench's stream
+        step_problem(self.model, self._rng, list(self.FRAMES))
+        self._solver = make_solver("poe-lm", self.model)
+        self._solved: list[bool] = []
+
+    def first(self, n: int) -> list[bool]:
+        """Whether each of the first ``n`` problems was solved (solving those not solved yet)."""
+        from treeik.bench.problems import static_problems
+        from treeik.solvers.base import pose_errors
+
+        more = static_problems(self.model, max(0, n - len(self._solved)), self._rng, self.FRAMES)
+        for targets, _ in more:
+            res = self._solver.solve(targets, self.model.home_q())
+            errors = pose_errors(self.model, res.q, targets)
+            self._solved.append(
+                all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values())
+            )
+        return self._solved[:n]
+
+
+@pytest.fixture(scope="session")
+def deep_tree_solves() -> DeepTreeSolves:
+    return DeepTreeSolves()
+
+
 def assert_one_line_error(cls: type[Exception], fn: Any, *words: str) -> None:
     """``fn()`` raises ``cls`` with a one-line message containing every word."""
     with pytest.raises(cls) as info:

@@ -84,19 +84,13 @@ def test_a_branch_alone_and_the_trunk_alone_keep_what_they_hold() -> None:
 
 
 @pytest.mark.slow
-def test_the_deep_tree_is_solved_more_often() -> None:
+def test_the_deep_tree_is_solved_more_often(deep_tree_solves) -> None:
     """The bench's first 400 problems (from home, success judged by MuJoCo FK at 1e-6 m and
     1e-6 rad): at least 398 solved. Measured: 400 with the consensus starts, 395 before them
     with trunk_outer's full draws every third restart; 383 (189 + 194 in the two halves) with
     every tenth a plain full draw; 377 before the branches were placed alone at partial
-    restarts."""
-    model, problems = _bench_problems(0, 400)
-    solver = make_solver("poe-lm", model)
-    solved = 0
-    for targets, _ in problems:
-        res = solver.solve(targets)
-        errors = pose_errors(model, res.q, targets)
-        solved += all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values())
+    restarts. The solves are conftest's, shared with tests/test_solver_newton.py."""
+    solved = sum(deep_tree_solves.first(400))
     assert solved >= 398, solved
 
 

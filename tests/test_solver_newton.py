@@ -642,24 +642,13 @@ def test_one_restart_policy_with_one_set_of_defaults(seed_tree):
         PoeSolver(seed_tree, policy=(3, 8))  # type: ignore[arg-type]
 
 
-def test_restarts_from_the_best_stall_solve_the_branchy_tree():
+def test_restarts_from_the_best_stall_solve_the_branchy_tree(deep_tree_solves):
     """The bench's 60-joint, 8-frame tree (6-7 joints per branch for its 6-D pose): from home,
     poe-lm with the default restarts solves >= 95 of the first 100 of the bench's problems,
     judged by MuJoCo FK. Measured 97; restarting from the last stall alone (the rule before
-    every other restart came from the best one) solved 90."""
-    from treeik.bench.problems import scaling_tree, static_problems, step_problem
-
-    model = scaling_tree(60, 8)
-    frames = [f"tip{b}" for b in range(8)]
-    rng = np.random.default_rng([0, 4, 60, 8])  # the bench's stream (bench/scaling.py)
-    step_problem(model, rng, frames)
-    problems = static_problems(model, 100, rng, frames)
-    solver = make_solver("poe-lm", model)
-    solved = 0
-    for targets, _ in problems:
-        res = solver.solve(targets, model.home_q())
-        errors = pose_errors(model, res.q, targets)  # MuJoCo FK of the returned q
-        solved += all(e.position <= 1e-6 and e.rotation <= 1e-6 for e in errors.values())
+    every other restart came from the best one) solved 90. The solves are conftest's, shared
+    with tests/test_search_tree.py (which reads 400 of them)."""
+    solved = sum(deep_tree_solves.first(100))
     assert solved >= 95, solved
 
 
