@@ -317,11 +317,15 @@ def test_rows_and_dq_equal_stock_minks_collision_limit() -> None:
     assert active >= 20  # pairs within the detection distance: the rows were compared
 
 
-def test_reused_measurements_change_nothing() -> None:
+def test_reused_measurements_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
     """The guard's measurement at a tick's end is the next tick's: the same run with the
-    reuse switched off gives the same configurations bit for bit."""
+    reuse switched off gives the same configurations bit for bit (every pair within the
+    detection distance measured: which pairs a measurement leaves out depends on what it
+    reuses, tests/test_collision_leave_out.py)."""
     from treeik.model import load_model
+    from treeik.solvers import collision_limit
 
+    monkeypatch.setattr(collision_limit, "LEAVE_OUT_MARGIN", np.inf)
     model = load_model("humanoid")
     setting = {"minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}
     runs = []

@@ -15,6 +15,8 @@ Plain loops over all watched pairs at once, on the arrays of a ``mujoco.MjData``
   compiled loop (no Python call per pair; uncompiled, through one ctypes function);
 * :func:`keep`: the measured distances and poses that :func:`to_measure` reads next time;
 * :func:`measure`: these four in one call (a tick's measurement, no Python between them);
+* :func:`unsure`: which pairs :func:`to_measure` left out (proved farther than their floor,
+  not beyond the detection distance) a step might take past their rows;
 * :func:`rows`: the limit's rows ``∓ n·(J_p2 − J_p1)`` of the pairs within the detection
   distance, from ``cdof`` (``mj_jac``'s formula), for
   :meth:`~treeik.solvers.collision_limit.WatchedLimit.compute_qp_inequalities`.
@@ -183,6 +185,9 @@ def to_measure(
     kept_x: np.ndarray,
     kept_R: np.ndarray,
     idx: np.ndarray,
+    floor: np.ndarray,
+    left: np.ndarray,
+    left_lower: np.ndarray,
 ) -> int:
     """The pairs to measure now, written to ``idx[:n]``; returns n. A pair is measured when its
     bound ``lower`` is within ``within`` [m], unless the distance ``kept[k]`` measured at the
@@ -191,28 +196,43 @@ def to_measure(
     distance between two rigid shapes changes by at most the sum of their points'
     displacements, :func:`moved`, or by one's displacement in the other's frame,
     :func:`relative_moved`). Only two bounded geoms (``kind`` BOUNDED) reuse a distance: a
-    plane's points have no radius."""
+    plane's points have no radius.
+
+    A pair proved beyond ``floor[k]`` [m] (≤ ``within``) but not beyond ``within`` is *left
+    out* instead of measured: appended to ``left`` with that bound in ``left_lower`` (their
+    number is ``left[-1]``, the last slot); :func:`unsure` then checks that a step keeps its
+    row. ``floor[k] >= within``: never left out."""
     n = 0
+    n_left = 0
     for k in range(g1.size):
-        if lower[k] > within:
+        bound = lower[k]
+        if bound > within:
             continue
-        if kept[k] > within and kind[k] == BOUNDED:
+        thr = min(within, floor[k])
+        if kept[k] > thr and kind[k] == BOUNDED:
             a, b = g1[k], g2[k]
-            slack = kept[k] - within
+            slack = kept[k] - thr
             m = moved(xpos, xmat, a, rbound[a], kept_x[k, 0], kept_R[k, 0])
             if m < slack:
                 m += moved(xpos, xmat, b, rbound[b], kept_x[k, 1], kept_R[k, 1])
-                if m < slack:
-                    continue
-            x0, R0 = kept_x[k], kept_R[k]
-            m = relative_moved(
-                xpos[a], xmat[a], xpos[b], xmat[b], rbound[a], rbound[b],
-                x0[0], R0[0], x0[1], R0[1],
-            )  # fmt: skip
+            if m >= slack:
+                x0, R0 = kept_x[k], kept_R[k]
+                m = relative_moved(
+                    xpos[a], xmat[a], xpos[b], xmat[b], rbound[a], rbound[b],
+                    x0[0], R0[0], x0[1], R0[1],
+                )  # fmt: skip
             if m < slack:
-                continue
+                bound = max(bound, kept[k] - m)
+        if bound > within:
+            continue
+        if bound > thr:
+            left[n_left] = k
+            left_lower[n_left] = bound
+            n_left += 1
+            continue
         idx[n] = k
         n += 1
+    left[left.size - 1] = n_left
     return n
 
 
@@ -302,6 +322,82 @@ def rows(
     return -1
 
 
+def unsure(
+    dq: np.ndarray,
+    cdof: np.ndarray,
+    subtree_com: np.ndarray,
+    xpos: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    ends: np.ndarray,
+    chain: np.ndarray,
+    rbound: np.ndarray,
+    left: np.ndarray,
+    left_lower: np.ndarray,
+    minimum: np.ndarray,
+    coefficients: np.ndarray,
+    within: float,
+    out: np.ndarray,
+) -> int:
+    """Which left-out pairs (``left[:n]``, each at least ``left_lower[i]`` [m] apart) the step
+    ``dq`` might take past their rows of :func:`rows`; their positions in ``left`` go to
+    ``out[:m]``, returns m. Row ``-n·(v_2(p_2) − v_1(p_1)) ≤ h`` (v: each body's point
+    velocity times Δq from ``cdof`` at the step's start, p_1, p_2 the nearest points, ``h`` at
+    least ``(left_lower − minimum)·rate + relaxation``) holds when
+    ``|v_2(c) − v_1(c)| + |ω_2 − ω_1|·r_2 ≤`` that ``h``, with c geom 2's centre and r_2 its
+    bounding radius: ``v_2(p_2) − v_1(p_1) = (v_2 − v_1)(p_2) + ω_1 × (p_2 − p_1)``, p_2 lies
+    within r_2 of c, and n is along p_2 − p_1 for a pair apart (``left_lower`` > 0; else
+    ``|ω_1|·within`` more: a pair beyond ``within`` has no row). The same with the sides
+    swapped; the smaller of the two. ``n`` is ``left[-1]``, as :func:`to_measure` leaves it."""
+    rate, relaxation = coefficients[0], coefficients[1]
+    tw = np.empty((2, 6))  # each side's (ω, v at its root's subtree CoM) times Δq
+    m = 0
+    for i in range(left[left.size - 1]):
+        k = left[i]
+        for s in range(2):
+            body = ends[k, s, 1]
+            for c in range(6):
+                tw[s, c] = 0.0
+            for j in range(chain[body], chain[body + 1]):
+                d = chain[j]
+                for c in range(6):
+                    tw[s, c] += dq[d] * cdof[d, c]
+        best = math.inf
+        for s in range(2):  # the centre of side s's geom; o: the other side
+            o = 1 - s
+            g = g1[k] if s == 0 else g2[k]
+            gap = 0.0
+            turn = 0.0
+            for c in range(3):
+                # v_s(x) − v_o(x) at x = the geom's centre: u + ω × (x − com) on each side
+                rs0 = xpos[g, 0] - subtree_com[ends[k, s, 0], 0]
+                rs1 = xpos[g, 1] - subtree_com[ends[k, s, 0], 1]
+                rs2 = xpos[g, 2] - subtree_com[ends[k, s, 0], 2]
+                ro0 = xpos[g, 0] - subtree_com[ends[k, o, 0], 0]
+                ro1 = xpos[g, 1] - subtree_com[ends[k, o, 0], 1]
+                ro2 = xpos[g, 2] - subtree_com[ends[k, o, 0], 2]
+                if c == 0:
+                    vs = tw[s, 3] + tw[s, 1] * rs2 - tw[s, 2] * rs1
+                    vo = tw[o, 3] + tw[o, 1] * ro2 - tw[o, 2] * ro1
+                elif c == 1:
+                    vs = tw[s, 4] + tw[s, 2] * rs0 - tw[s, 0] * rs2
+                    vo = tw[o, 4] + tw[o, 2] * ro0 - tw[o, 0] * ro2
+                else:
+                    vs = tw[s, 5] + tw[s, 0] * rs1 - tw[s, 1] * rs0
+                    vo = tw[o, 5] + tw[o, 0] * ro1 - tw[o, 1] * ro0
+                gap += (vs - vo) * (vs - vo)
+                turn += (tw[s, c] - tw[o, c]) * (tw[s, c] - tw[o, c])
+            bound = math.sqrt(gap) + math.sqrt(turn) * rbound[g]
+            if left_lower[i] <= 0.0:  # p_2 − p_1 may not lie along n: ω_o × (p_2 − p_1) too
+                bound += math.sqrt(tw[o, 0] ** 2 + tw[o, 1] ** 2 + tw[o, 2] ** 2) * within
+            best = min(best, bound)
+        allowed = max(left_lower[i] - minimum[k], 0.0) * rate + relaxation
+        if not best * (1.0 + 1e-9) + 1e-15 < allowed:  # (NaN: unsure)
+            out[m] = i
+            m += 1
+    return m
+
+
 @functools.cache
 def _c_function(address: int) -> Any:
     """The ctypes function at ``address`` (made once: a ctypes function costs ~3 µs to make,
@@ -376,17 +472,24 @@ def measure(
     idx: np.ndarray,
     dist: np.ndarray,
     fromto: np.ndarray,
+    floor: np.ndarray,
+    left: np.ndarray,
+    left_lower: np.ndarray,
 ) -> int:
     """One measurement in one call: the broad phase (:func:`lower_bounds` into ``lower``;
     without ``broad``, every pair), :func:`to_measure`'s pairs, their :func:`distances` (pair
     k up to ``distmax[k]``), :func:`keep` and :func:`near_first`. Returns n: the pairs within
     ``within`` [m] in ``idx[:n]``, their distances and nearest points in ``dist[:n]`` and
-    ``fromto[:n]`` (each as long as the pairs)."""
+    ``fromto[:n]`` (each as long as the pairs); the pairs left out (``floor``) in ``left`` and
+    ``left_lower``, as :func:`to_measure` writes them."""
     if broad:
         lower_bounds(xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower)
     else:
         lower[:] = -math.inf
-    m = to_measure(lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx)
+    m = to_measure(
+        lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx, floor, left,
+        left_lower,
+    )  # fmt: skip
     todo, d, ft = idx[:m], dist[:m], fromto[:m]
     distances(geom_distance_at, model, data, g1, g2, todo, distmax, d, ft)
     keep(todo, d, xpos, xmat, g1, g2, kept, kept_x, kept_R)
@@ -397,4 +500,4 @@ def measure(
 #: is compiled as the call at its address, :func:`~treeik.solvers.collision_jit.
 #: register_geom_distance`).
 JITABLE = (_support, _centre, moved, _in_frame, relative_moved, lower_bounds, to_measure, keep,
-           distances, near_first)  # fmt: skip
+           distances, near_first, unsure)  # fmt: skip

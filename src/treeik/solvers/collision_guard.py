@@ -60,7 +60,11 @@ class StepGuard:
     ``mj_geomDistance`` for the pairs within the detection distance), taken at the end of the
     step and handed to the limit, which reuses it when the next tick starts there: in a control
     loop each configuration is measured once. A pair's distance at the start is the limit's
-    measurement there (a pair it did not keep was beyond the detection distance).
+    measurement there (a pair it did not keep was beyond the detection distance). That
+    measurement leaves out the pairs proved farther than their minimum plus
+    :data:`~treeik.solvers.collision_limit.LEAVE_OUT_MARGIN` (none can end the tick too
+    close); the tick that starts there checks that its step keeps their rows
+    (:meth:`unsure_rows`), else solves again with them.
     """
 
     def __init__(self, model: RobotModel, limit: WatchedLimit):
@@ -86,7 +90,7 @@ class StepGuard:
         end = self.data
         end.qpos[:] = q_next
         mujoco.mj_kinematics(self.mj, end)
-        m1 = self.limit.measure(end)
+        m1 = self.limit.measure(end, leave_out=True)  # the next tick checks what it leaves out
         self.limit.remember(q_next, m1)
         limit = self.limit.pair_minimum[m1.idx] - GUARD_TOLERANCE  # per pair
         close = m1.dist < limit
@@ -108,6 +112,18 @@ class StepGuard:
         bad = over > 0.0
         self._violating = (k[bad], d1[bad], floor[bad])
         return q_next, max(float(np.max(over)), 0.0)
+
+    def arm(self, q: np.ndarray) -> None:
+        """The tick's QP at ``q`` may leave pairs out of its rows (:meth:`WatchedLimit.arm`):
+        the tick then checks its steps with :meth:`unsure_rows`."""
+        self.limit.arm(q)
+
+    def unsure_rows(
+        self, step: np.ndarray, start: mujoco.MjData
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Rows ``G Δq ≤ h`` the QP at ``start`` left out that ``step`` might break, or None
+        (:meth:`WatchedLimit.unsure_rows`): the tick adds them to its QP and solves again."""
+        return self.limit.unsure_rows(step, start)
 
     def rows(self, step: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``G Δq ≤ h`` that keep each pair the last :meth:`overshoot` (of ``step``) found

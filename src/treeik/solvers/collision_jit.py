@@ -135,9 +135,24 @@ def _probe_args() -> tuple[tuple[Any, ...], ...]:
     cdof, com = np.ones((1, 6)), np.zeros((2, 3))
     ends, chain = np.zeros((1, 2, 2), dtype=np.int64), np.array([2, 3, 0], dtype=np.int64)
     rest = (np.zeros(1), np.ones(2), np.zeros((1, 1)), np.zeros(1))  # minimum, coef., G, h
+    left = (np.full(1, np.inf), np.zeros(2, dtype=np.int64), np.zeros(1))  # floor, left, bounds
     return (
         (xpos, xmat, g1, g2, kind, np.ones(1), boxes, boxes, 0.05, lower),
-        (lower, 0.05, xpos, xmat, g1, g2, kind, np.ones(2), kept, kept_x, kept_R, one.copy()),
+        (
+            lower,
+            0.05,
+            xpos,
+            xmat,
+            g1,
+            g2,
+            kind,
+            np.ones(2),
+            kept,
+            kept_x,
+            kept_R,
+            one.copy(),
+            *left,
+        ),
         (one, dist, xpos, xmat, g1, g2, kept, kept_x, kept_R),
         (one, dist, fromto, normal, cdof, com, ends, chain, *rest),
     )
@@ -163,14 +178,24 @@ def _probe_measure() -> tuple[Any, ...] | None:
     xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower = broad
     kept = reuse[8:11]
     pairs = (xpos, xmat, g1, g2, kind, rsum, offset, half, True, within, reuse[7], np.ones(1))
-    return (*pairs, *kept, *at[:3], lower, at[5], *at[7:9])
+    return (*pairs, *kept, *at[:3], lower, at[5], *at[7:9], *reuse[12:15])
+
+
+def _probe_unsure() -> tuple[Any, ...]:
+    """A call of :func:`~treeik.solvers._collision_kernels.unsure` (one pair left out)."""
+    broad, reuse, _, rows = _probe_args()
+    xpos, g1, g2 = broad[0], broad[2], broad[3]
+    cdof, com, ends, chain, minimum, coefficients = rows[4:10]
+    left = np.array([0, 1], dtype=np.int64)
+    return (np.ones(1), cdof, com, xpos, g1, g2, ends, chain, reuse[7], left, np.ones(1),
+            minimum, coefficients, 0.05, np.zeros(1, dtype=np.int64))  # fmt: skip
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     """Compile every entry point by one call on the probe's small arrays."""
     for fn, probe in zip(dispatchers, _probe_args(), strict=False):
         fn(*probe)
-    for i, probe in ((4, _probe_distances()), (5, _probe_measure())):
+    for i, probe in ((4, _probe_distances()), (5, _probe_measure()), (6, _probe_unsure())):
         if probe is not None:
             dispatchers[i](*probe)
 
@@ -181,9 +206,10 @@ def _estimate(*args: Any) -> float:
     return float("inf")
 
 
-#: The broad phase, the choice of pairs to measure, the kept distances and the rows.
+#: The broad phase, the choice of pairs to measure, the kept distances, the rows and the check
+#: of the pairs left out.
 KERNEL = LazyKernel(
-    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances, ck.measure],
+    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances, ck.measure, ck.unsure],
     ck.JITABLE,
     [ck, sys.modules[__name__]],  # this module too: it compiles the call of mj_geomDistance
     python_estimate=_estimate,
@@ -197,7 +223,7 @@ KERNEL = LazyKernel(
 
 def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
     """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances,
-    measure``), or
+    measure, unsure``), or
     None: they run as plain Python (:func:`loops`). ``jit=False`` or no Numba: None.
     ``jit=True``: compiled now if need be. Auto (``jit=None``): None until the QP's assembly
     is loaded compiled in this process (by the JIT or ahead of time); then the build ahead of

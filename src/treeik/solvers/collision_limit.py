@@ -8,7 +8,7 @@ measurement, which :class:`~treeik.solvers.collision_guard.StepGuard` shares.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import mink
@@ -32,6 +32,14 @@ from treeik.solvers.collision_broadphase import BroadPhase
 #: clip: 56 -> 30 pairs measured a tick, their CPU time 0.40 -> 0.42 s; 2026-12-24, load ~9).
 REUSE_MARGIN = 0.025
 
+#: [m]: the step guard's measurement of a tick's end (:meth:`WatchedLimit.measure` with
+#: ``leave_out``) leaves out a pair proved farther than its minimum plus this but not beyond
+#: the detection distance; the tick then checks that its step keeps that pair's row (the row
+#: at any distance the bound allows: :func:`~treeik.solvers._collision_kernels.unsure`), and
+#: adds the row and solves again where it cannot tell (:meth:`WatchedLimit.unsure_rows`), so
+#: each tick's Δq is that of the QP with every row. ``inf``: nothing left out.
+LEAVE_OUT_MARGIN = 0.015
+
 # Not done: leaving out a pair (its distance and row) whose row provably cannot bind within the
 # QP's speed boxes |Δq_d| ≤ v_d·dt. Only the DoFs between the geoms change their distance, each
 # by at most v_d·dt·(how far the geom reaches from its axis), but at 15 rad/s and 120 Hz
@@ -51,6 +59,10 @@ class PairMeasure:
     idx: np.ndarray
     dist: np.ndarray
     fromto: np.ndarray
+    #: Pairs not measured (``leave_out``) that may be within it, and a lower bound on each
+    #: one's distance [m].
+    left: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    left_lower: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 #: mink's private members :class:`WatchedLimit` reads: none (its pairs, broad phase and rows
@@ -125,6 +137,17 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._lower, self._todo = np.empty(n), np.empty(n, dtype=np.int64)
         # A measurement's scratch (names apart from mink's own ``_fromto``).
         self._scratch_dist, self._scratch_fromto = np.empty(n), np.empty((n, 6))
+        # The pairs a measurement leaves out (their count in the last slot), their bounds [m],
+        # each pair's floor [m] (:func:`~treeik.solvers._collision_kernels.to_measure`) and
+        # the positions :func:`~treeik.solvers._collision_kernels.unsure` returns.
+        self._left, self._left_lower = np.zeros(n + 1, dtype=np.int64), np.empty(n)
+        self._floor, self._no_floor = np.empty(n), np.full(n, np.inf)
+        self._unsure = np.empty(n, dtype=np.int64)
+        #: The configuration (qpos bytes) whose next QP may take a measurement with pairs left
+        #: out (:meth:`arm`); b"": none.
+        self._armed = b""
+        self._checked: tuple[bytes, PairMeasure | None] = (b"", None)
+        self._dt = 1.0
         #: ((detection distance, margin), each pair's distmax) [m] (:meth:`_caps`).
         self._distmax: tuple[tuple[float, float], np.ndarray] = ((np.nan, 0.0), np.empty(n))
         self._kept = np.full(n, -np.inf)  # a lower bound on each pair's distance [m] ...
@@ -165,14 +188,19 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             self._kept_x,
             self._kept_R,
             self._todo,
+            self._no_floor,
+            self._left,
+            self._left_lower,
         )
         return self._todo[:n].copy()
 
-    def measure(self, data: mujoco.MjData) -> PairMeasure:
+    def measure(self, data: mujoco.MjData, leave_out: bool = False) -> PairMeasure:
         """The pairs within the detection distance at ``data``'s kinematics: the broad phase,
         the reuse of kept distances, ``mj_geomDistance`` and the keeping in one call of
         :func:`~treeik.solvers._collision_kernels.measure` (step by step from Python only
-        where MuJoCo's C function cannot be found)."""
+        where MuJoCo's C function cannot be found). ``leave_out``: pairs proved farther than
+        their minimum plus :data:`LEAVE_OUT_MARGIN` are not measured (``PairMeasure.left``):
+        for a QP whose step is then checked (:meth:`unsure_rows`)."""
         det = self.collision_detection_distance
         fns = collision_jit.loops(self.jit)
         if not (self.broadphase and self.distance_reuse):
@@ -180,12 +208,16 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
         poses = (data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2)
         caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
+        floor = self._no_floor
+        if leave_out and self.broadphase and self.distance_reuse:
+            floor = np.add(self.pair_minimum, LEAVE_OUT_MARGIN, out=self._floor)
+        left = (floor, self._left, self._left_lower)
         c_distance = collision_jit.geom_distance_c()
         if c_distance is not None:
             n = fns[5](
                 *poses, bp.kind, bp.rsum, bp.box_offset, bp.box_half, self.broadphase, det,
                 self._rbound, caps, *kept, c_distance, self.model._address, data._address,
-                self._lower, idx, dist, fromto,
+                self._lower, idx, dist, fromto, *left,
             )  # fmt: skip
         else:  # no C library found: the same steps, each distance through ``mujoco``
             lower = self._lower
@@ -193,13 +225,17 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 bp.lower_bounds(data, det, fns[0], lower)
             else:
                 lower.fill(-np.inf)
-            m = fns[1](lower, det, *poses, bp.kind, self._rbound, *kept, idx)
+            m = fns[1](lower, det, *poses, bp.kind, self._rbound, *kept, idx, *left)
             for i, k in enumerate(idx[:m].tolist()):
                 a, b = self._pair_list[k]
                 dist[i] = mujoco.mj_geomDistance(self.model, data, a, b, caps[k], fromto[i])
             fns[2](idx[:m], dist[:m], *poses, *kept)
             n = ck.near_first(idx[:m], dist[:m], fromto[:m], det)
-        return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy())
+        out = PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy())
+        n_left = int(self._left[-1])
+        if n_left:
+            out.left, out.left_lower = self._left[:n_left].copy(), self._left_lower[:n_left].copy()
+        return out
 
     def _caps(self, det: float) -> np.ndarray:
         """Each pair's ``distmax`` [m]: ``det``, plus :data:`REUSE_MARGIN` for a pair without a
@@ -252,14 +288,78 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
         data = configuration.data
         key = data.qpos.tobytes()  # bytes compare faster than np.array_equal
+        armed, self._armed = key == self._armed, b""
         m = self._recall(key)
         if m is None:
-            m = self.measure(data)
+            m = self.measure(data, leave_out=armed)
             self.remember(data.qpos, m)
-        self.last, self._last_key = m, key
+        elif m.left.size and not armed:  # no check of the step follows: measure them now
+            self._add(m, data, np.arange(m.left.size))
+        self.last, self._last_key, self._dt = m, key, dt
+        if armed:  # the measurement unsure_rows completes (self.last moves on with the guard's)
+            self._checked = (key, m)
         if not m.idx.size:
             return mink.Constraint()
         return self._rows(collision_jit.loops(self.jit)[3], m, data, dt)
+
+    def arm(self, q: np.ndarray) -> None:
+        """The next QP at ``q`` may leave pairs out (:meth:`measure`'s ``leave_out``): its step
+        will be checked with :meth:`unsure_rows` (the QP solver's tick does)."""
+        self._armed = q.tobytes()
+
+    def unsure_rows(
+        self, dq: np.ndarray, data: mujoco.MjData
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows ``(G, h)`` of the pairs the QP at ``data`` left out (with ``cdof`` and
+        ``subtree_com`` there) that the step ``dq`` might break
+        (:func:`~treeik.solvers._collision_kernels.unsure`), measured now; None when it keeps
+        every row. Those pairs join that configuration's measurement: solved again with their
+        rows, each tick's Δq is that of the QP with every row."""
+        key, m = self._checked
+        if m is None or not m.left.size or key != data.qpos.tobytes():
+            return None
+        fns = collision_jit.loops(self.jit)
+        left = np.append(m.left, m.left.size)  # the count in the last slot, as the kernel's
+        self._coef[0], self._coef[1] = self.gain / self._dt, self.bound_relaxation
+        n = fns[6](
+            dq, data.cdof, data.subtree_com, data.geom_xpos, self.g1, self.g2, self._ends,
+            self._chain, self._rbound, left, m.left_lower, self.pair_minimum, self._coef,
+            self.collision_detection_distance, self._unsure,
+        )  # fmt: skip
+        if n == 0:
+            return None
+        new = self._add(m, data, self._unsure[:n].copy())
+        if not new.idx.size:
+            return None
+        c = self._rows(fns[3], new, data, self._dt)
+        return c.G, c.h
+
+    def _add(self, m: PairMeasure, data: mujoco.MjData, at: np.ndarray) -> PairMeasure:
+        """Measure the pairs ``m.left[at]`` at ``data`` and move them from ``m.left`` into
+        ``m`` (those within the detection distance); returns the new ones' measurement."""
+        k = m.left[at]
+        keep = np.ones(m.left.size, dtype=bool)
+        keep[at] = False
+        m.left, m.left_lower = m.left[keep], m.left_lower[keep]
+        det = self.collision_detection_distance
+        caps, dist, fromto = self._caps(det), np.empty(k.size), np.empty((k.size, 6))
+        fns = collision_jit.loops(self.jit)
+        poses = (data.geom_xpos, data.geom_xmat, self._broad.pair_g1, self._broad.pair_g2)
+        c_distance = collision_jit.geom_distance_c()
+        if c_distance is not None:
+            fns[4](c_distance, self.model._address, data._address, *poses[2:], k, caps, dist,
+                   fromto)  # fmt: skip
+        else:
+            for i, p in enumerate(k.tolist()):
+                a, b = self._pair_list[p]
+                dist[i] = mujoco.mj_geomDistance(self.model, data, a, b, caps[p], fromto[i])
+        fns[2](k, dist, *poses, self._kept, self._kept_x, self._kept_R)
+        n = ck.near_first(k, dist, fromto, det)
+        new = PairMeasure(k[:n].copy(), dist[:n].copy(), fromto[:n].copy())
+        m.idx = np.concatenate((m.idx, new.idx))
+        m.dist = np.concatenate((m.dist, new.dist))
+        m.fromto = np.concatenate((m.fromto, new.fromto))
+        return new
 
     def _rows(
         self, fn: Callable[..., Any], m: PairMeasure, data: mujoco.MjData, dt: float

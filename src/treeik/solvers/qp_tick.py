@@ -146,6 +146,8 @@ class QPTick:
 
     def _tick(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """``q ⊕ Δq`` (inside the joint range); ``q`` itself if the QP fails."""
+        if self._guard is not None:
+            self._guard.arm(q)  # its QP may leave pairs out: _guarded checks the step
         stage = "build"
         try:
             with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
@@ -229,6 +231,7 @@ class QPTick:
         guard = self._guard
         assert guard is not None
         start = self.configuration.data  # the kinematics at q, from the QP's assembly
+        dq = self._with_unsure(dq, start)
         q_next, worst = guard.overshoot(q, dq, start)
         if worst == 0.0:
             return q_next, dq
@@ -310,11 +313,34 @@ class QPTick:
                 return None, dq
             if not math.isfinite(float(dq_new.sum())):
                 return None, dq
-            dq = dq_new
+            dq = self._with_unsure(dq_new, start, (G, h))
             q_next, worst = guard.overshoot(q, dq, start)
             if worst == 0.0:
                 return q_next, dq
         return None, dq
+
+    def _with_unsure(
+        self,
+        dq: np.ndarray,
+        start: mujoco.MjData,
+        rows: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """``dq`` solved again, ``rows`` added, with the rows of pairs the collision limit left
+        out of ``self._qp`` that ``dq`` might break (:meth:`StepGuard.unsure_rows`), added to
+        ``self._qp``, until it breaks none: the Δq of the QP with every row (the last Δq
+        found if a solve fails)."""
+        assert self._guard is not None
+        while (extra := self._guard.unsure_rows(dq, start)) is not None:
+            self._qp = self._qp.with_rows(*extra)
+            try:
+                with np.errstate(all="ignore"):
+                    dq_new = self._solve(self._qp, rows)
+            except solve_errors():
+                return dq
+            if not math.isfinite(float(dq_new.sum())):
+                return dq
+            dq = dq_new
+        return dq
 
     def _within_speed(
         self, q: np.ndarray, q_end: np.ndarray, total: np.ndarray, dt: float
