@@ -169,7 +169,7 @@ def test_a_step_the_check_passes_keeps_every_row_it_checked() -> None:
             continue
         c = limit._rows(ck.rows, m, data, DT)
         apart = m.dist > 0.0
-        left = np.append(m.idx[apart], apart.sum())
+        left = m.idx[apart]
         for scale in (0.005, 0.05):
             dq = rng.uniform(-scale, scale, model.nv)
             out = np.empty(m.idx.size, dtype=np.int64)

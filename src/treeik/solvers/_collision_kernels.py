@@ -339,7 +339,7 @@ def unsure(
     within: float,
     out: np.ndarray,
 ) -> int:
-    """Which left-out pairs (``left[:n]``, each at least ``left_lower[i]`` [m] apart) the step
+    """Which left-out pairs (``left``, each at least ``left_lower[i]`` [m] apart) the step
     ``dq`` might take past their rows of :func:`rows`; their positions in ``left`` go to
     ``out[:m]``, returns m. Row ``-n·(v_2(p_2) − v_1(p_1)) ≤ h`` (v: each body's point
     velocity times Δq from ``cdof`` at the step's start, p_1, p_2 the nearest points, ``h`` at
@@ -348,11 +348,11 @@ def unsure(
     bounding radius: ``v_2(p_2) − v_1(p_1) = (v_2 − v_1)(p_2) + ω_1 × (p_2 − p_1)``, p_2 lies
     within r_2 of c, and n is along p_2 − p_1 for a pair apart (``left_lower`` > 0; else
     ``|ω_1|·within`` more: a pair beyond ``within`` has no row). The same with the sides
-    swapped; the smaller of the two. ``n`` is ``left[-1]``, as :func:`to_measure` leaves it."""
+    swapped; the smaller of the two."""
     rate, relaxation = coefficients[0], coefficients[1]
     tw = np.empty((2, 6))  # each side's (ω, v at its root's subtree CoM) times Δq
     m = 0
-    for i in range(left[left.size - 1]):
+    for i in range(left.size):
         k = left[i]
         for s in range(2):
             body = ends[k, s, 1]

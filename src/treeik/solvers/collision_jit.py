@@ -186,7 +186,7 @@ def _probe_unsure() -> tuple[Any, ...]:
     broad, reuse, _, rows = _probe_args()
     xpos, g1, g2 = broad[0], broad[2], broad[3]
     cdof, com, ends, chain, minimum, coefficients = rows[4:10]
-    left = np.array([0, 1], dtype=np.int64)
+    left = np.zeros(1, dtype=np.int64)
     return (np.ones(1), cdof, com, xpos, g1, g2, ends, chain, reuse[7], left, np.ones(1),
             minimum, coefficients, 0.05, np.zeros(1, dtype=np.int64))  # fmt: skip
 

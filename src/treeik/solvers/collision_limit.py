@@ -148,6 +148,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._armed = b""
         self._checked: tuple[bytes, PairMeasure | None] = (b"", None)
         self._dt = 1.0
+        self._fns: tuple[bool | None, tuple[Callable[..., Any], ...]] | None = None
+        self._fallback_normal = np.full((n, 3), np.nan)  # the rows' fallback normals (NaN: none)
         #: ((detection distance, margin), each pair's distmax) [m] (:meth:`_caps`).
         self._distmax: tuple[tuple[float, float], np.ndarray] = ((np.nan, 0.0), np.empty(n))
         self._kept = np.full(n, -np.inf)  # a lower bound on each pair's distance [m] ...
@@ -163,6 +165,16 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self.last: PairMeasure | None = None
         self._last_key = b""
 
+    def _loops(self) -> tuple[Callable[..., Any], ...]:
+        """:func:`~treeik.solvers.collision_jit.loops` for :attr:`jit`, kept once compiled (a
+        call of it costs ~1 µs, and a tick makes four)."""
+        if self._fns is not None and self._fns[0] == self.jit:
+            return self._fns[1]
+        fns = collision_jit.loops(self.jit)
+        if collision_jit.is_compiled(fns):
+            self._fns = (self.jit, fns)
+        return fns
+
     def survivors(self, data: mujoco.MjData) -> np.ndarray:
         """Indices of the pairs to measure: those the broad phase keeps (that may be within the
         detection distance; every pair with ``broadphase=False``), less those a distance kept
@@ -170,7 +182,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         if not self.broadphase:
             return np.arange(self.max_num_contacts)
         det = self.collision_detection_distance
-        fns = collision_jit.loops(self.jit)
+        fns = self._loops()
         lower = self._broad.lower_bounds(data, det, fns[0], self._lower)
         if not self.distance_reuse:
             return np.flatnonzero(lower <= det)
@@ -202,7 +214,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         their minimum plus :data:`LEAVE_OUT_MARGIN` are not measured (``PairMeasure.left``):
         for a QP whose step is then checked (:meth:`unsure_rows`)."""
         det = self.collision_detection_distance
-        fns = collision_jit.loops(self.jit)
+        fns = self._loops()
         if not (self.broadphase and self.distance_reuse):
             self._kept.fill(-np.inf)  # nothing kept: every pair the broad phase keeps
         bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
@@ -300,7 +312,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             self._checked = (key, m)
         if not m.idx.size:
             return mink.Constraint()
-        return self._rows(collision_jit.loops(self.jit)[3], m, data, dt)
+        return self._rows(self._loops()[3], m, data, dt)
 
     def arm(self, q: np.ndarray) -> None:
         """The next QP at ``q`` may leave pairs out (:meth:`measure`'s ``leave_out``): its step
@@ -318,12 +330,11 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         key, m = self._checked
         if m is None or not m.left.size or key != data.qpos.tobytes():
             return None
-        fns = collision_jit.loops(self.jit)
-        left = np.append(m.left, m.left.size)  # the count in the last slot, as the kernel's
+        fns = self._loops()
         self._coef[0], self._coef[1] = self.gain / self._dt, self.bound_relaxation
         n = fns[6](
             dq, data.cdof, data.subtree_com, data.geom_xpos, self.g1, self.g2, self._ends,
-            self._chain, self._rbound, left, m.left_lower, self.pair_minimum, self._coef,
+            self._chain, self._rbound, m.left, m.left_lower, self.pair_minimum, self._coef,
             self.collision_detection_distance, self._unsure,
         )  # fmt: skip
         if n == 0:
@@ -343,7 +354,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         m.left, m.left_lower = m.left[keep], m.left_lower[keep]
         det = self.collision_detection_distance
         caps, dist, fromto = self._caps(det), np.empty(k.size), np.empty((k.size, 6))
-        fns = collision_jit.loops(self.jit)
+        fns = self._loops()
         poses = (data.geom_xpos, data.geom_xmat, self._broad.pair_g1, self._broad.pair_g2)
         c_distance = collision_jit.geom_distance_c()
         if c_distance is not None:
@@ -367,18 +378,21 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         """The rows of :meth:`compute_qp_inequalities` by the loop ``fn``
         (:func:`~treeik.solvers._collision_kernels.rows`, compiled or plain Python)."""
         k = m.idx
-        normal = np.full((k.size, 3), np.nan)
+        normal = self._fallback_normal[: k.size]  # NaN but where a touching pair's row set it
         G, h = np.empty((k.size, self.model.nv)), np.empty(k.size)
         self._coef[0], self._coef[1] = self.gain / dt, self.bound_relaxation
         args = (data.cdof, data.subtree_com, self._ends, self._chain, self.pair_minimum)
         args += (self._coef, G, h)
+        touched = False
         while (i := fn(k, m.dist, m.fromto, normal, *args)) >= 0:
             # Touching: the nearest points coincide, no normal. mink would take the x axis
             # (mju_normalize3's fallback), a row that blocks motion along x for no reason and
             # lets the pair close in: the QP then heads into the other geom, the guard refuses
             # it, and the next tick does the same (frozen). The distance's gradient gives the
             # true normal.
-            normal[i] = self._gradient(data, int(k[i]))
+            normal[i], touched = self._gradient(data, int(k[i])), True
+        if touched:
+            normal.fill(np.nan)
         return mink.Constraint(G=G, h=h)
 
 
