@@ -75,8 +75,7 @@ def _same_metrics(streamed: dict, unchunked: dict) -> None:
             assert a == pytest.approx(b, rel=1e-9, abs=1e-9), k
     for k in ("frames", "calibration_frames", "keypoints", "failed_ticks", "orientation_targets"):
         assert streamed[k] == unchunked[k], k
-    assert not set(streamed) & {"stance_slide_p95_m", "stance_drift_max_m"}
-    assert streamed["streamed"]["left_out"] == list(LEFT_OUT)
+    assert streamed["streamed"]["left_out"] == list(LEFT_OUT) == []
 
 
 def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, tmp_path):

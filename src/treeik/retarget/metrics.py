@@ -40,7 +40,8 @@ from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, comp
 from treeik.rotations import quat_to_matrix
 from treeik.solvers.collision import CollisionPairs, pair_distances
 
-__all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
+__all__ = ["MetricTargets", "OpenStance", "compute_metrics", "joint_speeds", "slide_figures",
+           "stance_slides"]  # fmt: skip
 
 LIMIT_TOL = 1e-9  # [rad] or [m]
 SPEED_TOL = 1e-3  # relative
@@ -113,6 +114,58 @@ class _NearPairs(PairBounds):
             near = p[sl][bound[sl] < best]
             best = min(best, float(exact(int(t[starts[f]]), near).min()))
         return best
+
+
+@dataclass
+class OpenStance:
+    """The contacts in stance at the last frame of a clip's piece, carried into the next piece
+    (a streamed clip's chunks, :mod:`treeik.retarget.stream`): two points a keypoint, O(feet).
+
+    Attributes:
+        start: ``(K, 2)`` where each open stance touched down (xy) [m]; NaN: none open.
+        last: ``(K, 2)`` its point at the piece's last frame (xy) [m]; NaN: none open.
+    """
+
+    start: np.ndarray
+    last: np.ndarray
+
+
+def stance_slides(
+    points: np.ndarray, contacts: np.ndarray, is_contact: np.ndarray,
+    carried: OpenStance | None = None,
+) -> tuple[np.ndarray, float, OpenStance]:  # fmt: skip
+    """The horizontal slides of the contact points ``points`` ``(T, K, 3)`` in each detected
+    stance (``contacts`` ``(T, K)``, contact keypoints ``is_contact``): each stance frame's
+    distance from the frame before in the same contact [m], the farthest a point strays from
+    where it touched down [m], and the stances open at the last frame.
+
+    ``carried``: the stances open at the frame before ``points`` (the previous piece's return);
+    a stance running on into the first frame slides from that frame and drifts from that
+    touchdown, so pieces give the whole clip's slides and drift (the same subtractions)."""
+    K, T = points.shape[1], points.shape[0]
+    start, last = np.full((K, 2), np.nan), np.full((K, 2), np.nan)
+    slides: list[np.ndarray] = []
+    drift = 0.0
+    for c in np.flatnonzero(is_contact):
+        for a, b in _runs(contacts[:, c]):
+            xy, down = points[a:b, c, :2], points[a, c, :2]
+            if a == 0 and carried is not None and not np.isnan(carried.start[c, 0]):
+                xy, down = np.concatenate([carried.last[c][None], xy]), carried.start[c]
+            slides.append(np.linalg.norm(np.diff(xy, axis=0), axis=-1))
+            drift = max(drift, float(np.linalg.norm(xy - down, axis=-1).max()))
+            if b == T:
+                start[c], last[c] = down, xy[-1]
+    return (np.concatenate(slides) if slides else np.zeros(0)), drift, OpenStance(start, last)
+
+
+def slide_figures(slides: np.ndarray, drift: float) -> dict[str, float]:
+    """``stance_slide_p95_m``, ``stance_slide_max_m`` and ``stance_drift_max_m`` of a clip's
+    slides and drift (:func:`stance_slides`; a streamed clip's chunks' together) [m]."""
+    return {
+        "stance_slide_p95_m": float(np.percentile(slides, 95)) if slides.size else 0.0,
+        "stance_slide_max_m": float(slides.max()) if slides.size else 0.0,
+        "stance_drift_max_m": float(drift),
+    }
 
 
 def _f(x: float) -> float:
@@ -189,16 +242,12 @@ def compute_metrics(
         },
     }
 
-    slides: list[float] = []
-    drift = height_dev = 0.0
+    slides, drift, _ = stance_slides(points, contacts, is_contact)
+    height_dev = 0.0
     stance_frames = 0
     for c in np.flatnonzero(is_contact):
         for a, b in _runs(contacts[:, c]):
-            xy = points[a:b, c, :2]
             stance_frames += b - a
-            if b - a > 1:
-                slides.extend(np.linalg.norm(np.diff(xy, axis=0), axis=-1).tolist())
-            drift = max(drift, float(np.linalg.norm(xy - xy[0], axis=-1).max()))
             height_dev = max(height_dev, float(np.abs(points[a:b, c, 2] - heights[c]).max()))
     pen = 0.0
     if is_contact.any():
@@ -207,9 +256,7 @@ def compute_metrics(
     out.update(
         stance_frames=int(stance_frames),
         contact_phases=int(sum(len(_runs(contacts[:, c])) for c in np.flatnonzero(is_contact))),
-        stance_slide_p95_m=float(np.percentile(slides, 95)) if slides else 0.0,
-        stance_slide_max_m=float(max(slides)) if slides else 0.0,
-        stance_drift_max_m=drift,
+        **slide_figures(slides, drift),
         stance_height_max_m=height_dev,
         penetration_max_m=pen,
     )

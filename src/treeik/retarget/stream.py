@@ -35,7 +35,10 @@ uncompressed), into a temporary folder renamed into place, and the work folder
 
 Metrics of a streamed clip: those of :data:`STREAM_METRICS` combine exactly from per-chunk
 figures (shares and counts by counts, maxima by max, RMS by sums of squares; speeds and jerk
-take the previous chunk's last frames in). The geometry figures (:mod:`treeik.retarget.quality`,
+take the previous chunk's last frames in; a stance open at a chunk's last frame carries its
+touchdown and last point into the next, :func:`~treeik.retarget.metrics.stance_slides`, so the
+stance slides, their 95th percentile over every stance foot-frame's slide kept, 8 bytes each,
+and the drift are the whole clip's). The geometry figures (:mod:`treeik.retarget.quality`,
 pinned and forced among them) and the collision pairs' minimum distance are the whole clip's
 :func:`~treeik.retarget.metrics.compute_metrics` run on each chunk's frames and combined by
 :data:`~treeik.retarget.stream_output.QUALITY_RULES` (shares weighted by the frames they
@@ -43,8 +46,7 @@ count), the chatter counted across the seams (the last :data:`~treeik.retarget.s
 q carried in), every frame's limb angles kept for their mean and 95th percentile (8 floats a
 frame). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
 judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
-and seam. Left out (:data:`LEFT_OUT`): the stance slide's 95th percentile and the stance slide
-and drift maxima (contacts run across chunks). A streamed clip is solved once: no sole passes
+and seam. Left out (:data:`LEFT_OUT`): none. A streamed clip is solved once: no sole passes
 (:mod:`treeik.retarget.feet`), which read the whole solved clip.
 
 The parts: :mod:`~treeik.retarget.stream_plan` (steps 1-3: the frames, the job, the plan, the
@@ -68,6 +70,7 @@ from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import planted_heights
 from treeik.retarget.mapping import RetargetMap, robot_with_points
+from treeik.retarget.metrics import OpenStance
 from treeik.retarget.pipeline import load_robot, new_solver, resolve_map
 from treeik.retarget.self_collision import resolve_collision
 from treeik.retarget.settings import (
@@ -174,10 +177,11 @@ def retarget_stream(
     done_n = len(journal.read_text(encoding="utf-8").split()) if journal.is_file() else 0
     solver = new_solver(robot, m, fps, q_rest, s)
     speed_limits = dof_speed_limits(solver, robot)
-    tail = None
+    tail, stance = None, None
     if done_n:
         with np.load(work / f"chunk_{done_n - 1:05d}.npz") as last:
             tail = last["qpos"][-TAIL:].copy()
+            stance = OpenStance(last["stance_start"], last["stance_last"])
             solver.failed_ticks = int(last["failed_ticks"])
             solver.clipped_ticks = int(last["clipped_ticks"])
     bar = progress_bar(T, desc=f"retarget {path.name}", unit="frame", enabled=progress,
@@ -189,7 +193,7 @@ def retarget_stream(
         for j in range(done_n, len(bounds)):
             if stop_after is not None and j - done_n >= stop_after:
                 return None  # type: ignore[return-value]
-            tail = solve_chunk(chunks, j, *bounds[j], tail)
+            tail, stance = solve_chunk(chunks, j, *bounds[j], tail, stance)
             with open(journal, "a", encoding="utf-8") as fh:
                 fh.write(f"{j}\n")
                 fh.flush()

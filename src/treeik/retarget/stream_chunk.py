@@ -22,8 +22,10 @@ from treeik.retarget.metrics import (
     LIMIT_TOL,
     SPEED_TOL,
     MetricTargets,
+    OpenStance,
     compute_metrics,
     joint_speeds,
+    stance_slides,
 )
 from treeik.retarget.pinned import hinges
 from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
@@ -60,8 +62,12 @@ class Chunks:
     bar: Any
 
 
-def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> np.ndarray:
-    """Targets, solve and figures of frames ``[a, b)``; writes ``chunk_j.npz``; its last 3 q."""
+def solve_chunk(
+    ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None, stance: OpenStance | None
+) -> tuple[np.ndarray, OpenStance]:
+    """Targets, solve and figures of frames ``[a, b)``; writes ``chunk_j.npz``; its last
+    :data:`TAIL` q and the stances open at its last frame (``tail``, ``stance``: the last
+    chunk's; None for the first)."""
     plan, m, robot, blend, fps, solver, bar = (
         ch.plan,
         ch.m,
@@ -126,6 +132,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
     prev3 = None if tail is None else tail[-3:]
     stats = chunk_figures(robot, qpos, prev3, fps, aims, ch.speed_limits, j == 0, points)
     stats["quality"] = {k: whole[k] for k in QUALITY_RULES if k in whole}
+    # The stances running on from the last chunk: their slides and drift as the whole clip's.
+    slides, stats["drift"], stance = stance_slides(points, plan.flags[a:b], is_contact, stance)
     stats["chatter"] = seam_chatter(robot, qpos, tail, fps, last=b == T)
     angles = limb_angles(aims.names, points, aims.source)
     info = {
@@ -137,10 +145,11 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None) -> 
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
         clipped_ticks=solver.clipped_ticks, info=json.dumps(info),
         stats=json.dumps(stats, default=_plain),
+        slides=slides, stance_start=stance.start, stance_last=stance.last,
         **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
     prev = tail if tail is not None else np.zeros((0, robot.nq))
-    return np.concatenate([prev, qpos])[-TAIL:]
+    return np.concatenate([prev, qpos])[-TAIL:], stance
 
 
 def _plain(x: Any) -> Any:

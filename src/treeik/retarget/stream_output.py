@@ -20,6 +20,7 @@ from treeik.model import RobotModel
 from treeik.npzio import BlockArray
 from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.metrics import slide_figures
 from treeik.retarget.output import OUTPUT_FILES, remove_stale
 from treeik.retarget.quality import limb_angle_figures
 from treeik.retarget.stream_plan import Plan
@@ -27,13 +28,15 @@ from treeik.retarget.stream_plan import Plan
 #: The metrics a streamed clip reports, combined exactly from its chunks.
 STREAM_METRICS = (
     "keypoint_rms_m", "keypoint_max_m", "keypoint_rms_scaled_m", "keypoint_rms_each_m",
-    "stance_frames", "contact_phases", "stance_height_max_m", "penetration_max_m",
+    "stance_frames", "contact_phases", "stance_slide_p95_m", "stance_slide_max_m",
+    "stance_drift_max_m", "stance_height_max_m", "penetration_max_m",
     "limit_violations", "limit_excess_max", "speed_ratio_max", "speed_violations",
     "joint_speed_max", "first_frames_speed_max", "jerk_rms", "jerk_max",
 )  # fmt: skip
-#: The metrics of an unchunked retarget a streamed one leaves out: the stance slides and drift
-#: (a percentile of the whole clip; contacts run across chunks).
-LEFT_OUT = ("stance_slide_p95_m", "stance_slide_max_m", "stance_drift_max_m")
+#: The metrics of an unchunked retarget a streamed one leaves out: none (the stance slides and
+#: drift carry the stances open at a seam into the next chunk,
+#: :func:`~treeik.retarget.metrics.stance_slides`).
+LEFT_OUT: tuple[str, ...] = ()
 #: How each of the whole clip's figures (:func:`~treeik.retarget.metrics.compute_metrics`) of
 #: a chunk's frames combines over the chunks: a share weighted by the chunk's frames (or by
 #: the count it is a share of), a count summed, the least or largest, per-hinge shares
@@ -148,16 +151,18 @@ def assemble(
         write_motion(tmp, chunks, robot, m, fps, T)
         stats, infos = [], []
         angles: dict[str, list[np.ndarray]] = {}
+        slides: list[np.ndarray] = []  # every stance foot-frame's slide: 8 bytes each
         for c in chunks:
             with np.load(c) as z:
                 stats.append(json.loads(str(z["stats"])))
                 infos.append(json.loads(str(z["info"])))
                 failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
+                slides.append(z["slides"])
                 for k in z.files:  # every frame's limb angles: 8 floats a frame
                     if k.startswith("limb_"):
                         angles.setdefault(k[5:], []).append(z[k])
         metrics = combine(stats, infos, m, plan, fps, ticks, al0, path, T, len(bounds),
-                          bounds[0][1] - bounds[0][0])  # fmt: skip
+                          bounds[0][1] - bounds[0][0], np.concatenate(slides))  # fmt: skip
         lengths = [b - a for a, b in bounds]
         parts, chatter = [s["quality"] for s in stats], [s["chatter"] for s in stats]
         whole = {k: np.concatenate(v) for k, v in angles.items()}
@@ -177,8 +182,10 @@ def assemble(
 def combine(
     stats: list[dict[str, Any]], infos: list[dict[str, Any]], m: RetargetMap, plan: Plan,
     fps: float, ticks: int, al0: Any, path: Path, T: int, n_chunks: int, chunk_frames: int,
+    slides: np.ndarray,
 ) -> dict[str, Any]:  # fmt: skip
-    """The clip's metrics from its chunks' sums (:mod:`treeik.retarget.stream`)."""
+    """The clip's metrics from its chunks' sums (:mod:`treeik.retarget.stream`); ``slides``
+    the chunks' stance slides (:func:`~treeik.retarget.metrics.stance_slides`)."""
 
     def total(k: str) -> float:
         return sum(s[k] for s in stats)
@@ -205,6 +212,7 @@ def combine(
         },
         "stance_frames": int(plan.flags[:, ci].sum()),
         "contact_phases": sum(runs_count(plan.flags[:, c]) for c in ci),
+        **slide_figures(slides, peak("drift")),
         "stance_height_max_m": peak("height_max"),
         "penetration_max_m": max(0.0, peak("pen")),
         "limit_violations": int(total("limit_violations")),
