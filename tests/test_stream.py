@@ -17,11 +17,13 @@ import pytest
 
 from treeik.retarget import load_robot, retarget
 from treeik.retarget.bvh import open_bvh_stream, read_bvh
+from treeik.retarget.metrics import slide_figures, stance_slides
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.stream import LEFT_OUT, STREAM_METRICS, retarget_stream, work_dir
 from treeik.retarget.synth import make_clip
 
 REAL_CMU = sample_clip()  # 120 frames of CMU 12_01, with a leading calibration frame
+SLIDES = ("stance_slide_p95_m", "stance_slide_max_m", "stance_drift_max_m")
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +78,17 @@ def _same_metrics(streamed: dict, unchunked: dict) -> None:
     for k in ("frames", "calibration_frames", "keypoints", "failed_ticks", "orientation_targets"):
         assert streamed[k] == unchunked[k], k
     assert streamed["streamed"]["left_out"] == list(LEFT_OUT) == []
+    for k in SLIDES:  # slides of ~0.1 mm: to the points' rounding (~1e-12 m), not to 1e-9 m
+        assert streamed[k] == pytest.approx(unchunked[k], rel=1e-9, abs=1e-11), k
+
+
+def _slides_are_their_points(streamed: dict, out: Path) -> None:
+    """The streamed slides and drift are the whole clip's function of the very points written:
+    exactly (a seam's stance, even one resumed from a chunk file, carried over)."""
+    z = np.load(out / "motion.npz")
+    contacts = z["contacts"]  # all False for the keypoints that are no contact points
+    slides, drift, _ = stance_slides(z["robot_points"], contacts, np.ones(contacts.shape[1], bool))
+    assert {k: streamed[k] for k in SLIDES} == slide_figures(slides, drift)
 
 
 def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, tmp_path):
@@ -86,6 +99,7 @@ def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, 
     assert m["streamed"]["chunks"] == 6 and m["streamed"]["chunk_frames"] == 500
     _same_outputs(whole, tmp_path / "out")
     _same_metrics(m, whole.metrics)
+    _slides_are_their_points(m, tmp_path / "out")
     assert m["contact_phases"] >= 40  # the chunk boundaries cut through contacts
     assert not work_dir(tmp_path / "out").exists()
     csv = np.loadtxt(tmp_path / "out" / "motion.csv", delimiter=",", skiprows=1)
@@ -113,8 +127,11 @@ def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
     m = retarget_stream(walk_bvh, robot, out, chunk_s=2.0)
     assert m["streamed"]["resumed_at_chunk"] == 5
     whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once
+    # Stances open at the resumed seam (frame 1200): their touchdown read from chunk 4's file.
+    assert (whole.contacts[1199] & whole.contacts[1200]).any()
     _same_outputs(whole, out)
     _same_metrics(m, whole.metrics)
+    _slides_are_their_points(m, out)
     # Another chunk length is another job: it starts afresh.
     m = retarget_stream(walk_bvh, robot, out, chunk_s=3.0, stop_after=1)
     m = retarget_stream(walk_bvh, robot, out, chunk_s=2.5)

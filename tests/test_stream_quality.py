@@ -59,7 +59,7 @@ def test_stance_slides_and_drift_across_chunk_seams_are_the_whole_clips(both, un
     assert across >= 3, across  # contacts in stance on both sides of a seam
     assert whole["stance_slide_max_m"] > 1e-4 and whole["stance_drift_max_m"] > 1e-3
     for key in SLIDES:
-        assert streamed[key] == pytest.approx(whole[key], rel=1e-9, abs=1e-12), key
+        assert streamed[key] == pytest.approx(whole[key], rel=1e-9, abs=1e-11), key
 
 
 def _stances(T: int, K: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
