@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,28 @@ def test_a_map_that_is_not_utf8_or_not_a_file_is_one_line(tmp_path: Path) -> Non
     assert_one_line_error(MapError, lambda: load_map(path), str(path), "not UTF-8 text")
     assert_one_line_error(MapError, lambda: load_map(tmp_path), "cannot read map")
     assert_one_line_error(MapError, lambda: load_map("/dev/zero"), "not a regular file")
+
+
+def test_a_map_file_is_parsed_again_only_when_its_bytes_change(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """retarget() with the bundled map parsed its TOML for every clip. An edit is read again,
+    even one of the same size whose modification time is put back (a rewrite within the
+    clock's tick keeps it)."""
+    import treeik.retarget.mapping as mapping
+
+    parsed: list[str] = []
+    real = mapping.parse_map
+    monkeypatch.setattr(mapping, "parse_map", lambda d, s="map": parsed.append(s) or real(d, s))
+    path = _write(tmp_path, GOOD + "position_cost = 1.0\n")
+    first = load_map(path)
+    assert load_map(path) is first and load_map(str(path)).source == str(path)
+    assert parsed == [str(path)]
+    st = path.stat()
+    path.write_text(GOOD + "position_cost = 2.0\n")
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert load_map(path).keypoints[0].position_cost == 2.0
+    assert first.keypoints[0].position_cost == 1.0 and len(parsed) == 2
 
 
 @pytest.mark.parametrize(

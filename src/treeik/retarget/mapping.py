@@ -30,6 +30,9 @@ of the clip and the frames of the model.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import stat
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -42,7 +45,7 @@ import numpy as np
 from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
 from treeik.rotations import quat_to_matrix
-from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, check_number, read_toml
+from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, MAX_TOML_BYTES, check_number, read_toml
 
 __all__ = [
     "DIALECTS",
@@ -208,9 +211,31 @@ def parse_map(data: Mapping[str, Any], source: str = "map") -> RetargetMap:
     )
 
 
+#: Parsed map files by (path as given, digest of the bytes): ``retarget`` with the bundled
+#: map parsed its TOML for every clip (~2 ms; reading and hashing it: ~20 µs). The bytes, not
+#: the file's times, tell an edit: a rewrite within the clock's tick keeps its mtime.
+_MAPS: dict[tuple[str, bytes], RetargetMap] = {}
+_MAPS_KEPT = 64  # files
+
+
 def load_map(path: str | Path) -> RetargetMap:
-    """Read a TOML map file; MapError (one line: file, key, reason) on any problem."""
-    return parse_map(read_toml(path, MapError, "map"), str(path))
+    """Read a TOML map file; MapError (one line: file, key, reason) on any problem. A file
+    whose bytes were parsed before gives the same (immutable) map again."""
+    key = None
+    try:
+        st = os.stat(path)
+        if stat.S_ISREG(st.st_mode) and st.st_size <= MAX_TOML_BYTES:
+            key = (str(path), hashlib.blake2b(Path(path).read_bytes()).digest())
+    except (OSError, ValueError):  # read_toml says why, in one line
+        pass
+    if key in _MAPS:
+        return _MAPS[key]
+    m = parse_map(read_toml(path, MapError, "map"), str(path))
+    if key is not None:
+        if len(_MAPS) >= _MAPS_KEPT:
+            _MAPS.clear()
+        _MAPS[key] = m
+    return m
 
 
 #: Name of the free joint :func:`robot_with_points` gives a humanoid fixed to the world.
