@@ -126,3 +126,52 @@ def test_the_segment_gap_is_the_closest_sampled_points() -> None:
         got = float(_segments_gap(c1, h1, c2, h2))
         step = 2.0 * (np.linalg.norm(h1) + np.linalg.norm(h2)) / 399
         assert sampled - step <= got <= sampled + 1e-12, k
+
+
+@pytest.mark.parametrize("robot", _robots(), ids=lambda r: r.name)
+def test_a_capped_distance_is_exact_below_the_cap_and_the_cap_above(robot: RobotModel) -> None:
+    """``pair_distances(..., distmax)``: MuJoCo stops early on a pair farther than the cap (5x
+    cheaper on a G1's meshes) and reads the cap; a nearer pair reads its exact distance bit for
+    bit. The metrics' minimum caps each frame at the minimum so far."""
+    mj = robot.mj
+    pairs = _all_pairs(mj)
+    data = mujoco.MjData(mj)
+    rng = np.random.default_rng(8)
+    below = above = 0
+    for _ in range(20):
+        data.qpos[:] = random_q(robot, rng)
+        mujoco.mj_kinematics(mj, data)
+        exact = pair_distances(robot, data, pairs)
+        cap = float(np.median(exact))
+        capped = pair_distances(robot, data, pairs, cap)
+        near = exact < cap
+        assert np.array_equal(capped[near], exact[near])
+        assert (capped[~near] == cap).all()
+        below, above = below + int(near.sum()), above + int((~near).sum())
+    assert below > 0 and above > 0
+
+
+def test_the_minimum_caps_its_frames_at_the_minimum_so_far(monkeypatch: pytest.MonkeyPatch) -> None:
+    """After its first measurement, every frame the minimum measures is capped at the minimum
+    so far (the figure stays the one of every pair at every frame)."""
+    from treeik.retarget import metrics
+
+    robot = load_robot("humanoid")
+    pairs = _all_pairs(robot.mj)
+    rng = np.random.default_rng(4)
+    ends = [random_q(robot, rng) for _ in range(3)]
+    qpos = np.concatenate([np.linspace(a, b, 30) for a, b in itertools.pairwise(ends)])
+    caps: list[float] = []
+    real = metrics.pair_distances
+
+    def spy(
+        model: RobotModel, data: mujoco.MjData, p: list[tuple[int, int]], distmax: float = 10.0
+    ) -> np.ndarray:
+        caps.append(distmax)
+        return real(model, data, p, distmax)
+
+    monkeypatch.setattr(metrics, "pair_distances", spy)
+    got = _NearPairs(robot.mj, pairs).minimum(robot, qpos, clip_poses(robot, qpos))
+    monkeypatch.undo()
+    assert got == _every(robot, qpos, pairs)
+    assert len(caps) > 1 and all(c < 1.0 for c in caps[1:]), caps

@@ -39,6 +39,7 @@ from treeik.retarget.pair_bounds import PairBounds
 from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
 from treeik.solvers.collision import CollisionPairs, pair_distances
+from treeik.solvers.collision_reach import DISTMAX
 
 __all__ = ["MetricTargets", "compute_metrics", "joint_speeds"]
 
@@ -94,10 +95,10 @@ class _NearPairs(PairBounds):
         spheres = self.lower(x, R, -math.inf)  # the spheres only
         data = mujoco.MjData(mj)
 
-        def exact(t: int, p: np.ndarray) -> np.ndarray:
+        def exact(t: int, p: np.ndarray, within: float = DISTMAX) -> np.ndarray:
             data.qpos[:] = qpos[t]
             mujoco.mj_kinematics(mj, data)
-            return pair_distances(robot, data, [self.pairs[k] for k in p.tolist()])
+            return pair_distances(robot, data, [self.pairs[k] for k in p.tolist()], within)
 
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
         best = float(exact(int(t0), np.array([p0]))[0])
@@ -111,7 +112,8 @@ class _NearPairs(PairBounds):
                 break
             sl = slice(starts[f], ends[f])
             near = p[sl][bound[sl] < best]
-            best = min(best, float(exact(int(t[starts[f]]), near).min()))
+            # Capped at the minimum so far: a farther pair reads it, the minimum is unchanged.
+            best = min(best, float(exact(int(t[starts[f]]), near, best).min()))
         return best
 
 

@@ -314,9 +314,13 @@ def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[i
 
 
 def pair_distances(
-    model: RobotModel, data: mujoco.MjData, pairs: Sequence[tuple[int, int]]
+    model: RobotModel,
+    data: mujoco.MjData,
+    pairs: Sequence[tuple[int, int]],
+    distmax: float = DISTMAX,
 ) -> np.ndarray:
-    """Signed distance of each pair [m] at ``data``'s kinematics (up to 10 m): MuJoCo's
+    """Signed distance of each pair [m] at ``data``'s kinematics, up to ``distmax`` [m] (a pair
+    farther reads ``distmax``: MuJoCo stops early, 5x cheaper on a G1's mesh pairs): MuJoCo's
     ``mj_geomDistance``, called from the compiled loop once it is loaded (the same function,
     without a Python call per pair: a retarget's metrics measure every pair every frame)."""
     fns = collision_jit.kernels(None)
@@ -327,10 +331,10 @@ def pair_distances(
         dist, fromto = np.empty(n), np.empty((n, 6))
         g1, g2 = np.ascontiguousarray(ids[:, 0]), np.ascontiguousarray(ids[:, 1])
         mj = model.mj
-        caps = np.full(n, DISTMAX)
+        caps = np.full(n, distmax)
         fns[4](c_distance, mj._address, data._address, g1, g2, np.arange(n), caps, dist, fromto)
         return dist
     fromto = np.zeros(6)
     return np.array(
-        [mujoco.mj_geomDistance(model.mj, data, a, b, DISTMAX, fromto) for a, b in pairs]
+        [mujoco.mj_geomDistance(model.mj, data, a, b, distmax, fromto) for a, b in pairs]
     )
