@@ -175,3 +175,61 @@ def test_the_minimum_caps_its_frames_at_the_minimum_so_far(monkeypatch: pytest.M
     monkeypatch.undo()
     assert got == _every(robot, qpos, pairs)
     assert len(caps) > 1 and all(c < 1.0 for c in caps[1:]), caps
+
+
+def _rods(rng: np.random.Generator) -> RobotModel:
+    """Two long thin meshes of random vertices on hinged links (random names), a box beside."""
+    n = [f"r{rng.integers(1e6)}" for _ in range(4)]
+    verts = [" ".join(f"{v:.4f}" for v in rng.uniform(-1, 1, (40, 3)).ravel()) for _ in range(2)]
+    xml = f"""
+<mujoco>
+  <asset>
+    <mesh name="{n[0]}m" vertex="{verts[0]}" scale="0.2 0.02 0.03"/>
+    <mesh name="{n[1]}m" vertex="{verts[1]}" scale="0.03 0.025 0.25"/>
+  </asset>
+  <worldbody>
+    <body name="{n[0]}"><joint name="{n[0]}j" axis="0 0 1" range="-3 3"/>
+      <geom type="mesh" mesh="{n[0]}m" pos="0.2 0 0" euler="0.2 0.4 0.1"/>
+      <body name="{n[1]}" pos="0.4 0 0"><joint name="{n[1]}j" axis="0 1 0" range="-3 3"/>
+        <geom type="mesh" mesh="{n[1]}m" pos="-0.1 0.05 0.2"/>
+      </body>
+    </body>
+    <body name="{n[2]}" pos="0.3 0.1 0"><joint name="{n[2]}j" axis="1 0 0" range="-3 3"/>
+      <geom type="box" size="0.05 0.1 0.02" pos="0 0 0.05"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+    return RobotModel(mujoco.MjModel.from_xml_string(xml), name="rods")
+
+
+def test_a_mesh_capsule_holds_every_vertex_and_bounds_its_pairs() -> None:
+    """A long mesh's capsule (the self-penetration pass's bound) holds each of its vertices,
+    is far thinner than its bounding sphere, and never bounds a pair above its exact signed
+    distance, penetrating ones included."""
+    from treeik.retarget.pair_bounds import PairBounds, mesh_capsule
+
+    rng = np.random.default_rng(21)
+    robot = _rods(rng)
+    mj = robot.mj
+    for g in np.flatnonzero(mj.geom_type == mujoco.mjtGeom.mjGEOM_MESH).tolist():
+        axis, half, radius = mesh_capsule(mj, g)
+        m = mj.geom_dataid[g]
+        V = mj.mesh_vert[mj.mesh_vertadr[m] : mj.mesh_vertadr[m] + mj.mesh_vertnum[m]]
+        along = np.clip(V[:, axis], -half, half)
+        off = V.astype(float).copy()
+        off[:, axis] -= along
+        assert np.linalg.norm(off, axis=1).max() <= radius + 1e-12
+        assert radius < 0.3 * mj.geom_rbound[g], (radius, mj.geom_rbound[g])
+    pairs = _all_pairs(mj)
+    bounds = PairBounds(mj, pairs)
+    data = mujoco.MjData(mj)
+    closest = np.inf
+    for _ in range(300):
+        data.qpos[:] = random_q(robot, rng)
+        mujoco.mj_kinematics(mj, data)
+        exact = pair_distances(robot, data, pairs)
+        closest = min(closest, float(exact.min()))
+        every = np.arange(len(pairs))
+        x, R = data.geom_xpos[None], data.geom_xmat[None]
+        assert (bounds.bound(x, R, np.zeros_like(every), every, spheres=False) <= exact).all()
+    assert closest < 0

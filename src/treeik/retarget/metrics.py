@@ -81,6 +81,11 @@ class _NearPairs(PairBounds):
     minimum, bit for bit, from a few pair-frames instead of all (99 pairs x 1,201 frames cost
     a 10 s clip's metrics 66 ms)."""
 
+    # Meshes by their spheres: on a G1's hop clip their capsules left every frame to measure
+    # (a pair held 9.5 mm apart bounds below the 6.7 mm minimum either way) and cost more
+    # than the capped measurements they spared (the minimum 59 -> 74 ms).
+    mesh_capsules = False
+
     def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
         """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
         (``poses``: its :func:`~treeik.retarget.quality.clip_poses`): the pair-frame of the

@@ -6,13 +6,15 @@ self-penetration pass measure exactly only the pair-frames these cannot rule out
 
 from __future__ import annotations
 
+import weakref
+
 import mujoco
 import numpy as np
 
 from treeik.solvers import collision_jit
 from treeik.solvers.collision_broadphase import BroadPhase
 
-__all__ = ["ROUNDING_M", "ClipBroadPhase", "PairBounds", "segments_gap"]
+__all__ = ["ROUNDING_M", "ClipBroadPhase", "PairBounds", "mesh_capsule", "segments_gap"]
 
 ROUNDING_M = 1e-9  # [m] a distance bound's allowance for rounding (:class:`PairBounds`)
 
@@ -58,12 +60,15 @@ class PairBounds:
     """Which pairs may be closer than a distance at a frame, from a bound that never exceeds a
     pair's signed distance: each geom lies inside a capsule (a segment and a radius about it:
     a sphere's, capsule's or cylinder's own; a box's or ellipsoid's along its longest axis; a
-    mesh's bounding sphere, ``geom_rbound``), so a pair is at least as far apart as its two
+    mesh's :func:`mesh_capsule`), so a pair is at least as far apart as its two
     capsules (negative once they overlap, as a penetration's signed distance is); and at least
     as far as the broad phase's bound (:meth:`lower`). Bounds are lowered by
     :data:`ROUNDING_M` (two spheres' exact distance came out 1e-17 m below theirs). A plane
     (no bound) is always measured.
     """
+
+    #: Meshes in their :func:`mesh_capsule` (True) or their bounding sphere only.
+    mesh_capsules = True
 
     def __init__(self, mj: mujoco.MjModel, pairs: list[tuple[int, int]]):
         self.pairs = pairs
@@ -84,6 +89,8 @@ class PairBounds:
                 rest = np.delete(sz, i)
                 self.axis[g], self.half[g] = i, sz[i]
                 self.radius[g] = float(np.hypot(*rest) if k == _BOX else rest.max())
+            elif k == _MESH and mj.geom_dataid[g] >= 0 and self.mesh_capsules:
+                self.axis[g], self.half[g], self.radius[g] = mesh_capsule(mj, g)
         self.rbound = mj.geom_rbound[self.a] + mj.geom_rbound[self.b]  # (P,) [m]
         plane = (kind[self.a] == _PLANE) | (kind[self.b] == _PLANE)
         self.always = np.where(plane, -np.inf, 0.0)
@@ -139,6 +146,37 @@ class PairBounds:
 _G = mujoco.mjtGeom
 _PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
 _CYLINDER, _BOX, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_ELLIPSOID)
+_MESH = int(_G.mjGEOM_MESH)
+#: Per model: mesh geom → its :func:`mesh_capsule`.
+_MESH_CAPSULES: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, tuple[int, float, float]]] = (
+    weakref.WeakKeyDictionary()
+)
+#: Half-lengths :func:`mesh_capsule` tries, as shares of the vertices' reach along the axis.
+_HALF_SHARES = np.linspace(0.0, 1.0, 21)
+
+
+def mesh_capsule(mj: mujoco.MjModel, g: int) -> tuple[int, float, float]:
+    """(local axis, half-length [m], radius [m]) of a capsule about mesh geom ``g``'s vertices
+    in its frame (where MuJoCo centres a mesh), its segment through the origin along the axis
+    they reach farthest on: of the half-lengths tried (:data:`_HALF_SHARES` of that reach),
+    the one of least volume; the radius the farthest vertex from the segment, so every vertex
+    and their hull (what ``mj_geomDistance`` measures) lie inside. On a G1's links the pairs'
+    bounds come 3x closer to their distances than the bounding sphere's (``geom_rbound``)."""
+    memo = _MESH_CAPSULES.setdefault(mj, {})
+    if g not in memo:
+        mesh = int(mj.geom_dataid[g])
+        adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+        V = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+        axis = int(np.argmax(np.abs(V).max(axis=0)))
+        along, across = V[:, axis], np.delete(V, axis, axis=1)
+        halves = _HALF_SHARES * float(np.abs(along).max())
+        # (H, N): each vertex's distance from each segment
+        out = np.abs(along)[None] - halves[:, None]
+        dist = np.sqrt(np.maximum(out, 0.0) ** 2 + (across**2).sum(axis=1)[None])
+        radii = dist.max(axis=1)
+        i = int(np.argmin(radii**2 * (2.0 * halves + 4.0 / 3.0 * radii)))
+        memo[g] = axis, float(halves[i]), float(radii[i])
+    return memo[g]
 
 
 def segments_gap(c1: np.ndarray, h1: np.ndarray, c2: np.ndarray, h2: np.ndarray) -> np.ndarray:
