@@ -100,10 +100,12 @@ class _NearPairs(PairBounds):
         spheres = self.lower(x, R, -math.inf)  # the spheres only
         data = mujoco.MjData(mj)
 
+        ab = np.stack([self.a, self.b], axis=1).astype(np.int64)  # (P, 2): no tuples a frame
+
         def exact(t: int, p: np.ndarray, within: float = DISTMAX) -> np.ndarray:
             data.qpos[:] = qpos[t]
             mujoco.mj_kinematics(mj, data)
-            return pair_distances(robot, data, [self.pairs[k] for k in p.tolist()], within)
+            return pair_distances(robot, data, ab[p], within)
 
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
         best = float(exact(int(t0), np.array([p0]))[0])
