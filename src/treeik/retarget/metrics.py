@@ -39,6 +39,7 @@ from treeik.retarget.pair_bounds import PairBounds
 from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
 from treeik.solvers.collision import CollisionPairs, pair_distances
+from treeik.solvers.collision_reach import DISTMAX
 
 __all__ = ["MetricTargets", "OpenStance", "compute_metrics", "joint_speeds", "slide_figures",
            "stance_slides"]  # fmt: skip
@@ -81,6 +82,11 @@ class _NearPairs(PairBounds):
     minimum, bit for bit, from a few pair-frames instead of all (99 pairs x 1,201 frames cost
     a 10 s clip's metrics 66 ms)."""
 
+    # Meshes by their spheres: on a G1's hop clip their capsules left every frame to measure
+    # (a pair held 9.5 mm apart bounds below the 6.7 mm minimum either way) and cost more
+    # than the capped measurements they spared (the minimum 59 -> 74 ms).
+    mesh_capsules = False
+
     def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
         """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
         (``poses``: its :func:`~treeik.retarget.quality.clip_poses`): the pair-frame of the
@@ -95,10 +101,12 @@ class _NearPairs(PairBounds):
         spheres = self.lower(x, R, -math.inf)  # the spheres only
         data = mujoco.MjData(mj)
 
-        def exact(t: int, p: np.ndarray) -> np.ndarray:
+        ab = np.stack([self.a, self.b], axis=1).astype(np.int64)  # (P, 2): no tuples a frame
+
+        def exact(t: int, p: np.ndarray, within: float = DISTMAX) -> np.ndarray:
             data.qpos[:] = qpos[t]
             mujoco.mj_kinematics(mj, data)
-            return pair_distances(robot, data, [self.pairs[k] for k in p.tolist()])
+            return pair_distances(robot, data, ab[p], within)
 
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
         best = float(exact(int(t0), np.array([p0]))[0])
@@ -112,7 +120,8 @@ class _NearPairs(PairBounds):
                 break
             sl = slice(starts[f], ends[f])
             near = p[sl][bound[sl] < best]
-            best = min(best, float(exact(int(t[starts[f]]), near).min()))
+            # Capped at the minimum so far: a farther pair reads it, the minimum is unchanged.
+            best = min(best, float(exact(int(t[starts[f]]), near, best).min()))
         return best
 
 
