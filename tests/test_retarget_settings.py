@@ -42,6 +42,7 @@ BAD = [
     ("backend", "no_such_qp", "no_such_qp"),
     ("backend", 3, "a name"),
     ("keep_calibration", "yes", "true or false"),
+    ("chatter_repair", 1, "true or false"),
 ]
 
 

@@ -35,6 +35,7 @@ from treeik.progress import progress_bar
 from treeik.retarget import sole_windows
 from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
+from treeik.retarget.chatter_repair import repair_chatter
 from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
 from treeik.retarget.feet import sole_corrections
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
@@ -433,6 +434,8 @@ def _track(
             qpos, solved, _ = sole_windows.resolve(robot, qpos, windows, follow, first_q, speed,
                                                 fps, feet)  # fmt: skip
             solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
+        if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
+            qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:

@@ -77,6 +77,8 @@ class RetargetSettings:
         backend: QP backend.
         keep_calibration: retarget a leading calibration pose too (by default its frames,
             :func:`~treeik.retarget.pipeline.calibration_frames`, are left out).
+        chatter_repair: after the sole passes (none without them), flatten each reversal
+            left where no floor figure gets worse (:mod:`treeik.retarget.chatter_repair`).
     """
 
     ticks_per_frame: int = 1
@@ -91,6 +93,7 @@ class RetargetSettings:
     contacts: ContactSettings | None = None
     backend: str = "daqp"
     keep_calibration: bool = False
+    chatter_repair: bool = True
 
     def __post_init__(self) -> None:
         """The one validator: each bad field raises one :class:`RetargetError` naming it."""
@@ -140,6 +143,12 @@ class RetargetSettings:
                 "keep_calibration",
                 f"retarget setting keep_calibration must be true or false, got "
                 f"{self.keep_calibration!r}",
+            )
+        if not isinstance(self.chatter_repair, bool):
+            raise _fail(
+                "chatter_repair",
+                f"retarget setting chatter_repair must be true or false, got "
+                f"{self.chatter_repair!r}",
             )
 
     def with_overrides(self, **overrides: Any) -> RetargetSettings:

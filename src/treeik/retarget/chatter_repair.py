@@ -1,0 +1,208 @@
+"""Chatter repaired where it happens: each reversal of the solved clip flattened locally.
+
+Chatter is a hinge reversing faster than 5 rad/s both ways within 3 frames
+(:func:`treeik.retarget.quality.chatter_flags`, the figure's own definition). After the sole
+passes what is left is a foot's quick step up and down (a ToddlerBot's knee, its swing foot
+lifted 3 cm and set down again within 8 frames), a hinge turned fast about a straight leg (the
+bundled humanoid's hip yaw) or the source's own snap (a Kuavo S45's hip); every lever that
+lowered the sole passes' lift everywhere cost non-skating. So each run of chatter frames of
+the final trajectory, widened by :data:`PAD_FRAMES` each side, has the hinges that reverse
+there edited, nothing else (the other joints and the floating base keep their motion, so a
+foot the other leg stands on stays put):
+
+* **clipped**: the hinge's extreme values inside the window cut at a level, a share
+  :data:`CLIP_STEPS` of the way from its extreme to the nearer of the values just outside
+  (the turn becomes a short hold: no fast step within 3 frames of one the other way), the
+  smallest share that works;
+* else **smoothed**: a ``[1/4, 1/2, 1/4]`` pass over the window, the frames just outside held,
+  repeated up to :data:`MAX_SMOOTHING` times.
+
+An edit is kept only if the window then has no chatter (or, failing that, less), the floor
+figures of its frames are no worse (frames below the floor, feet floating or skating, hinges
+in the outer bands of their ranges, self-penetrating frames) and every step stays within the
+DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to
+:data:`MAX_PAD_FRAMES`. Every edited value lies between values the hinge takes in the window,
+so the joint limits hold.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import mujoco
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.retarget.quality import (
+    CHATTER_FRAMES,
+    FLOATING_M,
+    LIMIT_BAND,
+    PENETRATION_M,
+    SKATING_HEIGHT_M,
+    SKATING_SPEED,
+    chatter_flags,
+    clip_poses,
+    floor_heights,
+)
+from treeik.retarget.sole_windows import velocities
+
+__all__ = [
+    "CLIP_STEPS",
+    "MAX_PAD_FRAMES",
+    "MAX_SMOOTHING",
+    "PAD_FRAMES",
+    "chatter_windows",
+    "repair_chatter",
+]
+
+#: Frames a chatter run is widened by, each side, for its first try.
+PAD_FRAMES = 2
+#: The widest padding tried (doubled from :data:`PAD_FRAMES` after each failed try).
+MAX_PAD_FRAMES = 8
+#: Shares of the way from a hinge's extreme to the values outside the window that the clip
+#: tries, smallest first.
+CLIP_STEPS = np.linspace(0.05, 1.0, 20)
+#: Smoothing passes tried per window, at most.
+MAX_SMOOTHING = 12
+
+
+def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
+    """``[(a, b), ...]``: each run of True frames of ``flags`` ``(T,)`` widened by ``pad``
+    frames each side within ``1 .. T - 1`` (frame 0 and the last frame held), runs that then
+    overlap or touch merged."""
+    T = flags.shape[0]
+    out: list[tuple[int, int]] = []
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        a, b = max(1, int(a) - pad), min(T - 1, int(b) + pad)
+        if a >= b:
+            continue
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def repair_chatter(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+    speed: np.ndarray,
+) -> tuple[np.ndarray, int]:
+    """``qpos`` ``(T, nq)`` with its chatter smoothed out where that costs no figure (module
+    docstring), and how many windows were changed.
+
+    Args:
+        robot: the robot the clip was solved on.
+        qpos: ``(T, nq)`` the solved clip.
+        fps: frames per second.
+        frames: ``(K,)`` robot frame of each keypoint.
+        is_contact: ``(K,)`` contact (foot) keypoints.
+        contacts: ``(T, K)`` the detected contacts the floor figures read.
+        speed: ``(nv,)`` each DoF's speed limit [rad]/[s] or [m]/[s].
+    """
+    mj = robot.mj
+    hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    if qpos.shape[0] < 3 or not hinge.size:
+        return qpos, 0
+    cols = mj.jnt_qposadr[hinge]
+    judge = _Judge(robot, fps, frames, is_contact, contacts, speed)
+    out, done, pad = qpos.copy(), 0, PAD_FRAMES
+    while pad <= MAX_PAD_FRAMES:
+        flags = chatter_flags(out[:, cols], fps).any(axis=1)
+        if not flags.any():
+            break
+        for a, b in chatter_windows(flags, pad):
+            trial = _repaired(out, a, b, cols, judge)
+            if trial is not None:
+                out[a:b] = trial
+                done += 1
+        pad *= 2
+    return out, done
+
+
+def _edits(trial: np.ndarray, i: int, j: int, cols: np.ndarray) -> Iterator[None]:
+    """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
+    step (module docstring: clipped at each share, then smoothed more each time)."""
+    x0 = trial[i:j, cols].copy()
+    for share in CLIP_STEPS:
+        for sign in (1.0, -1.0):  # a maximum cut down, a minimum raised
+            x = sign * x0
+            edge = np.maximum(sign * trial[i - 1, cols], sign * trial[j, cols])
+            peak = x.max(axis=0)
+            level = np.where(peak > edge, peak - share * (peak - edge), peak)
+            trial[i:j, cols] = sign * np.minimum(x, level)
+            yield
+    trial[i:j, cols] = x0
+    for _ in range(MAX_SMOOTHING):
+        x = trial[i - 1 : j + 1, cols]
+        trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
+        yield
+
+
+def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) -> np.ndarray | None:
+    """Frames ``a .. b - 1`` of ``q`` with their reversing hinges (of the columns ``cols``)
+    edited (module docstring), or None if no edit has fewer chatter frames with no figure
+    worse."""
+    T, fps = q.shape[0], judge.fps
+    lo, hi = max(0, a - CHATTER_FRAMES - 1), min(T, b + CHATTER_FRAMES + 1)  # the reversals seen
+    flags = chatter_flags(q[lo:hi, cols], fps)
+    before = int(flags.any(axis=1).sum())
+    faults = judge(q[a - 1 : b + 1], a - 1)
+    trial = q[lo:hi].copy()
+    i, j = a - lo, b - lo  # the window in trial
+    best: tuple[int, np.ndarray] | None = None
+    for _ in _edits(trial, i, j, cols[flags.any(axis=0)]):
+        n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
+        if n >= (before if best is None else best[0]):
+            continue
+        if np.all(judge(trial[i - 1 : j + 1], a - 1) <= faults):
+            best = (n, trial[i:j].copy())
+            if n == 0:
+                break
+    return None if best is None else best[1]
+
+
+class _Judge:
+    """The faults of a run of frames that the figures count (the first frame only the start
+    of the second's speeds): ``(6,)`` frames below the floor, foot-frames floating, skating,
+    frames with a hinge in its outer band, self-penetrating frames, steps over a speed limit."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        fps: float,
+        frames: Sequence[str],
+        is_contact: np.ndarray,
+        contacts: np.ndarray,
+        speed: np.ndarray,
+    ):
+        self.robot, self.fps, self.frames, self.is_contact = robot, fps, frames, is_contact
+        self.contacts, self.speed = contacts, speed
+        mj = robot.mj
+        limited = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & mj.jnt_limited)
+        self.limited = mj.jnt_qposadr[limited]
+        lo, hi = mj.jnt_range[limited].T
+        self.band = (lo + LIMIT_BAND * (hi - lo), hi - LIMIT_BAND * (hi - lo))
+
+    def __call__(self, q: np.ndarray, t: int) -> np.ndarray:
+        """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip."""
+        fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact)
+        h = fh.foot_lowest[1:, :, 2]
+        down = np.stack([self.contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
+        x = q[1:, self.limited]
+        step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
+        return np.array(
+            [
+                int((fh.lowest[1:] < PENETRATION_M).sum()),
+                int((down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()),
+                int(((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()),
+                int(((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()),
+                int(clip_poses(self.robot, q).self_frames[1:].sum()),
+                int((np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()),
+            ]
+        )

@@ -1,0 +1,150 @@
+"""The chatter repair (:mod:`treeik.retarget.chatter_repair`): reversals flattened where no
+floor figure gets worse, left alone where every edit would cost one."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from treeik.model import RobotModel, load_model
+from treeik.retarget import chatter_repair
+from treeik.retarget.chatter_repair import chatter_windows, repair_chatter
+from treeik.retarget.motion import load_motion
+from treeik.retarget.pipeline import load_robot, retarget
+from treeik.retarget.quality import chatter_flags, floor_heights
+from treeik.retarget.samples import sample_clip
+
+FPS = 120.0
+THIGH = SHIN = 0.2  # [m]
+SOLE = 0.03  # [m]: ankle joint to the bottom of the foot's box
+LEGS = ("l", "r")
+
+
+def _legs(tmp_path: Path) -> RobotModel:
+    """A free pelvis on two planar legs (hip, knee and ankle pitch), box feet, capsule limbs."""
+    legs = ""
+    for side, y in zip(LEGS, (0.08, -0.08), strict=True):
+        legs += f"""
+      <body name="{side}thigh" pos="0 {y} 0">
+        <joint name="{side}hip" axis="0 1 0" range="-2 2"/>
+        <geom type="capsule" size="0.02" fromto="0 0 0 0 0 -{THIGH}"/>
+        <body name="{side}shin" pos="0 0 -{THIGH}">
+          <joint name="{side}knee" axis="0 1 0" range="0 2.5"/>
+          <geom type="capsule" size="0.02" fromto="0 0 0 0 0 -{SHIN}"/>
+          <body name="{side}foot" pos="0 0 -{SHIN}">
+            <joint name="{side}ankle" axis="0 1 0" range="-1.5 1.5"/>
+            <geom type="box" size="0.06 0.03 0.01" pos="0.02 0 -{SOLE - 0.01}"/>
+          </body>
+        </body>
+      </body>"""
+    xml = f"""<mujoco><compiler angle="radian"/><worldbody>
+    <body name="pelvis" pos="0 0 0.4"><freejoint/>
+      <geom type="box" size="0.05 0.1 0.03" pos="0 0 0.05"/>{legs}
+    </body></worldbody></mujoco>"""
+    path = tmp_path / "legs.xml"
+    path.write_text(xml)
+    return load_model(path)
+
+
+def _stand(model: RobotModel, pelvis_z: np.ndarray) -> np.ndarray:
+    """``(T, nq)``: the pelvis at ``pelvis_z`` over the origin, both feet flat on the floor below
+    their hips (the knees bent to fit), the left foot lifted 8 cm by its own angles."""
+    T = pelvis_z.size
+    q = np.tile(model.qpos0, (T, 1))
+    q[:, 2] = pelvis_z
+    knee = 2.0 * np.arccos((pelvis_z - SOLE) / (THIGH + SHIN))  # the leg's length
+    for side in LEGS:
+        adr = {
+            j: model.mj.jnt_qposadr[model.mj.joint(side + j).id] for j in ("hip", "knee", "ankle")
+        }
+        q[:, adr["hip"]], q[:, adr["knee"]], q[:, adr["ankle"]] = -knee / 2, knee, -knee / 2
+    lift = 2.0 * np.arccos((pelvis_z - SOLE - 0.08) / (THIGH + SHIN))
+    for j, v in (("hip", -lift / 2), ("knee", lift), ("ankle", -lift / 2)):
+        q[:, model.mj.jnt_qposadr[model.mj.joint("l" + j).id]] = v
+    return q
+
+
+def _repair(model: RobotModel, q: np.ndarray) -> tuple[np.ndarray, int]:
+    frames = ["lfoot", "rfoot"]
+    contacts = np.zeros((q.shape[0], 2), dtype=bool)
+    contacts[:, 1] = True  # the right foot down throughout, the left in the air
+    speed = np.full(model.nv, 50.0)
+    return repair_chatter(model, q, FPS, frames, np.array([True, True]), contacts, speed)
+
+
+def _hinges(model: RobotModel) -> np.ndarray:
+    mj = model.mj
+    return mj.jnt_qposadr[np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)]
+
+
+def test_chatter_windows_widen_and_merge_runs() -> None:
+    flags = np.zeros(30, dtype=bool)
+    flags[[3, 4, 10, 12, 25]] = True
+    assert chatter_windows(flags, 2) == [(1, 7), (8, 15), (23, 28)]
+    assert chatter_windows(flags, 3) == [(1, 16), (22, 29)]
+
+
+def test_a_swing_knee_reversing_is_flattened_and_nothing_else_moves(tmp_path: Path) -> None:
+    """The lifted left foot's knee snaps up and back (+6, +6, -6, -6 rad/s): the repair removes
+    the reversal, edits that knee in a few frames only, keeps its values within the range they
+    had there and leaves the floor figures as they were."""
+    model = _legs(tmp_path)
+    q = _stand(model, np.full(40, 0.37))
+    knee = model.mj.jnt_qposadr[model.mj.joint("lknee").id]
+    q[20:24, knee] += np.array([0.05, 0.1, 0.05, 0.0])
+    cols = _hinges(model)
+    assert chatter_flags(q[:, cols], FPS).any(axis=1).sum() == 3  # frames 21-23
+    out, windows = _repair(model, q)
+    assert windows == 1
+    assert not chatter_flags(out[:, cols], FPS).any()
+    changed = np.flatnonzero(np.abs(out - q).max(axis=1) > 0)
+    assert changed.size and changed.min() >= 15 and changed.max() <= 26
+    assert np.flatnonzero(np.abs(out - q).max(axis=0) > 0).tolist() == [knee]
+    assert out[15:27, knee].min() >= q[15:27, knee].min() - 1e-12
+    assert out[15:27, knee].max() <= q[15:27, knee].max() + 1e-12
+    fh0 = floor_heights(model, q, FPS, ["lfoot", "rfoot"], np.array([True, True]))
+    fh1 = floor_heights(model, out, FPS, ["lfoot", "rfoot"], np.array([True, True]))
+    assert fh1.foot_lowest[:, 1, 2] == pytest.approx(fh0.foot_lowest[:, 1, 2], abs=1e-12)
+    assert fh1.foot_lowest[:, 0, 2].min() > 0.03  # the left foot stays well up
+
+
+def test_a_stance_knee_reversing_under_a_dipping_pelvis_is_left_alone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The pelvis dips 4 cm and back in 4 frames and the standing right leg bends to keep its
+    foot flat on the floor (its knee reversing at ~17 rad/s): the edit that removes the
+    reversal puts the planted foot into the floor, so the clip is returned unchanged."""
+    model = _legs(tmp_path)
+    z = np.full(40, 0.37)
+    z[20:25] -= np.array([0.02, 0.04, 0.02, 0.0, 0.0])
+    q = _stand(model, z)
+    cols = _hinges(model)
+    assert chatter_flags(q[:, cols], FPS).any(axis=1).sum() >= 3
+    out, windows = _repair(model, q)
+    assert windows == 0
+    np.testing.assert_array_equal(out, q)
+    # With the figures not consulted the reversal is removed: they are what refuses it.
+    monkeypatch.setattr(chatter_repair._Judge, "__call__", lambda self, q, t: np.zeros(6))
+    out, windows = _repair(model, q)
+    assert windows == 1 and not chatter_flags(out[:, cols], FPS).any()
+
+
+@pytest.mark.parametrize("name", ["humanoid"])
+def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(name: str) -> None:
+    """Hop clip, bundled humanoid: 3 chatter frames with the repair off (its left hip yaw at
+    762), at most 2 with it on (0 measured), every floor figure and the limits as good."""
+    motion, robot = load_motion(sample_clip("cmu_131_03_hop.bvh")), load_robot(name)
+    on = retarget(motion, robot).metrics
+    off = retarget(motion, robot, chatter_repair=False).metrics
+    assert off["chatter_frames"] >= 3
+    assert on["chatter_frames"] <= 2
+    for figure in ("nonpenetration_share", "nonfloating_share", "nonskating_share",
+                   "feasibility_share"):  # fmt: skip
+        assert on[figure] >= off[figure], figure
+    assert on["self_penetration_frames"] <= off["self_penetration_frames"]
+    assert on["limit_violations"] == 0
+    assert math.isclose(on["keypoint_rms_m"], off["keypoint_rms_m"], rel_tol=0.01)
