@@ -21,7 +21,9 @@ first of these that holds (a reversal of the same hinge within 3 frames counts a
 
 With ``--rates``, each event of the default run is followed by the foot targets' corrections
 around it, per sole pass (lift and horizontal shift, [mm] a frame): a correction whose rate
-jumps there is a step in what the joints are asked to follow.
+jumps there is a step in what the joints are asked to follow. The default run ends with the
+chatter repair (:mod:`treeik.retarget.chatter_repair`), so its frames are the ones left;
+``--no-repair`` runs every retarget without it (``chatter_repair=False``), to see them all.
 
     .venv/bin/python scripts/chatter_causes.py                    # the bundled humanoid
     .venv/bin/python scripts/chatter_causes.py gymnasium_humanoid path/to/robot.xml --rates
@@ -94,13 +96,16 @@ def _ablated(motion: Motion, model: Any, patches: dict[str, Any], **overrides: A
         return reversals(retarget(motion, model, **overrides))
 
 
-def causes(robot: str, clip: Path) -> tuple[Flags, dict[str, Flags]]:
-    """The default run's chatter frames, and those put down to each of :data:`CAUSES`."""
+def causes(robot: str, clip: Path, **settings: Any) -> tuple[Flags, dict[str, Flags]]:
+    """The default run's chatter frames, and those put down to each of :data:`CAUSES`
+    (``settings``: retarget overrides for every run)."""
     motion = load_motion(clip)
     model = load_robot(robot)
-    base = reversals(retarget(motion, model))
-    both = reversals(retarget(motion, model, collision=None, sole_passes=0))
-    without = {c: _ablated(motion, model, p, **o) for c, (p, o) in ABLATIONS.items()}
+    base = reversals(retarget(motion, model, **settings))
+    both = reversals(retarget(motion, model, **{**settings, "collision": None, "sole_passes": 0}))
+    without = {
+        c: _ablated(motion, model, p, **{**settings, **o}) for c, (p, o) in ABLATIONS.items()
+    }
     out: dict[str, Flags] = {c: set() for c in CAUSES}
     for key in base:
         cause = "source tracking" if _near(both, key) else "interaction"
@@ -110,7 +115,7 @@ def causes(robot: str, clip: Path) -> tuple[Flags, dict[str, Flags]]:
     return base, out
 
 
-def rates(robot: str, clip: Path, out: Callable[[str], None] = print) -> None:
+def rates(robot: str, clip: Path, out: Callable[[str], None] = print, **settings: Any) -> None:
     """Each chatter event of the default run, with its hinge's speed and the foot targets'
     corrections per sole pass around it (module docstring)."""
     passes: list[tuple[np.ndarray, np.ndarray]] = []
@@ -122,7 +127,7 @@ def rates(robot: str, clip: Path, out: Callable[[str], None] = print) -> None:
         return lift, shift
 
     with mock.patch.object(pipeline, "sole_corrections", keep):
-        res = retarget(load_motion(clip), load_robot(robot))
+        res = retarget(load_motion(clip), load_robot(robot), **settings)
     mj, feet_kp = res.model.mj, np.flatnonzero(res.contact_keypoints)
     events = sorted(reversals(res), key=lambda k: (k[0], k[1]))
     for i, (name, t) in enumerate(events):
@@ -149,9 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("robots", nargs="*", default=["humanoid"], help="robot names or MJCFs")
     parser.add_argument("--clip", type=Path, default=sample_clip("cmu_131_03_hop.bvh"))
     parser.add_argument("--rates", action="store_true", help="the targets' corrections per event")
+    parser.add_argument("--no-repair", action="store_true", help="without the chatter repair")
     args = parser.parse_args(argv)
+    settings = {"chatter_repair": False} if args.no_repair else {}
     for robot in args.robots:
-        base, split = causes(robot, args.clip)
+        base, split = causes(robot, args.clip, **settings)
         print(f"{Path(robot).stem}: {_frames(base)} chatter frames")
         for cause, flags in split.items():
             if flags:
@@ -161,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                 where = ", ".join(f"{n}@{t}" for n, t in first.items())
                 print(f"  {cause}: {_frames(flags)} frames ({where})")
         if args.rates:
-            rates(robot, args.clip)
+            rates(robot, args.clip, **settings)
     return 0
 
 

@@ -67,18 +67,13 @@ SHORT: dict[tuple[str, str], float] = {
     # generated-2: both feet on the floor since align's limb roots (before, its right foot
     # never came within 2 cm of it): 94.6 % of its near-floor foot-frames.
     ("generated-2", "nonskating_share"): 0.935,
-    # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); the bundled
-    # humanoid 6-7 frames (scripts/chatter_causes.py): its right hip's yaw following the
-    # source's thigh turning at 8 rad/s near frame 505 (3, there with the sole passes and
-    # collision off too, and then gone with the right toe's position cost at 0; the hips' yaw
-    # 18-19 frames before align.leg_reach and the collision guard's re-solve) and its left knee
-    # after the sole passes (3); on generated-1 a knee lagging at its speed
-    # limit in a hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
-    ("humanoid", "chatter_share"): 8 / 1102,
-    ("humanoid-auto", "chatter_share"): 7 / 1102,
+    # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102). Since the chatter
+    # repair (retarget/chatter_repair.py) the bundled humanoid (3 before, its left hip yaw at
+    # 762; bundled and automatic map) and generated-2 (3, a knee) have none; generated-1 has 6
+    # (19 before: a knee lagging at its speed limit in a hop's landing, then reversing), where
+    # each edit left would cost a floor figure.
     ("humanoid-auto", "nonskating_share"): 0.93,
-    ("generated-1", "chatter_share"): 20 / 1102,
-    ("generated-2", "chatter_share"): 7 / 1102,
+    ("generated-1", "chatter_share"): 7 / 1102,
     # Limb directions: generated-1's legs at its hips' stops (9.3; 11.0 before). The CMU
     # humanoid's (13.3 degrees, its left arm on its elbow's stop from the first frame's ticks
     # from its T-pose home) meets the target since self_collision.clear_start (7.6).
