@@ -128,7 +128,7 @@ def test_a_stance_knee_reversing_under_a_dipping_pelvis_is_left_alone(
     assert windows == 0
     np.testing.assert_array_equal(out, q)
     # With the figures not consulted the reversal is removed: they are what refuses it.
-    monkeypatch.setattr(chatter_repair._Judge, "__call__", lambda self, q, t: np.zeros(6))
+    monkeypatch.setattr(chatter_repair._Judge, "__call__", lambda *_: np.zeros(6))
     out, windows = _repair(model, q)
     assert windows == 1 and not chatter_flags(out[:, cols], FPS).any()
 
@@ -148,3 +148,18 @@ def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(name: str) -> None:
     assert on["self_penetration_frames"] <= off["self_penetration_frames"]
     assert on["limit_violations"] == 0
     assert math.isclose(on["keypoint_rms_m"], off["keypoint_rms_m"], rel_tol=0.01)
+
+
+def test_a_retimed_turn_holds_its_steps_under_the_chatter_speed_and_catches_up() -> None:
+    """The turn's second half delayed: the steps within 3 frames of the last fast step the
+    other way held just under 5 rad/s, the rest carried on within the speed limit (15 rad/s),
+    ending where the original ends; a carry the window cannot use up is refused (NaN)."""
+    v = np.array([0.0, 6.3, 6.4, -3.0, -10.0, -10.9, -7.7, -3.2, -1.6, -1.4])  # [rad]/[s]
+    x = np.concatenate([[0.0], np.cumsum(v)]) / FPS
+    cap, top = 0.999 * 5.0 / FPS, 15.0 / FPS
+    assert chatter_flags(x[:, None], FPS).any()
+    y = chatter_repair._retimed(x, cap, top)
+    assert not chatter_flags(y[:, None], FPS).any()
+    assert y[-1] == pytest.approx(x[-1], abs=1e-12) and np.all(np.abs(np.diff(y)) <= top + 1e-12)
+    np.testing.assert_array_equal(y[:4], x[:4])  # before the turn: as it was
+    assert np.isnan(chatter_repair._retimed(x[:6], cap, top)).all()  # no room to catch up

@@ -14,6 +14,12 @@ foot the other leg stands on stays put):
   :data:`CLIP_STEPS` of the way from its extreme to the nearer of the values just outside
   (the turn becomes a short hold: no fast step within 3 frames of one the other way), the
   smallest share that works;
+* else **retimed**: each step within 3 frames after a fast step the other way held just under
+  the chatter speed, the rest carried on to the next steps (at most the hinge's speed limit a
+  step; the turn's second half delayed), or the same backward in time (its first half
+  advanced): a lowered speed limit where the reversal is, the motion caught up within the
+  window (a ToddlerBot's ankle roll lifting its foot off the floor, where a clip or a
+  smoothing skated the foot);
 * else **smoothed**: a ``[1/4, 1/2, 1/4]`` pass over the window, the frames just outside held,
   repeated up to :data:`MAX_SMOOTHING` times.
 
@@ -21,8 +27,9 @@ An edit is kept only if the window then has no chatter (or, failing that, less),
 figures of its frames are no worse (frames below the floor, feet floating or skating, hinges
 in the outer bands of their ranges, self-penetrating frames) and every step stays within the
 DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to
-:data:`MAX_PAD_FRAMES`. Every edited value lies between values the hinge takes in the window,
-so the joint limits hold.
+:data:`MAX_PAD_FRAMES` (on the clip as the narrower windows left it: a clip that took a
+reversal to one side can be retimed next). Every edited value lies between values the hinge
+takes in the window, so the joint limits hold.
 """
 
 from __future__ import annotations
@@ -35,12 +42,14 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.retarget.quality import (
     CHATTER_FRAMES,
+    CHATTER_SPEED,
     FLOATING_M,
     LIMIT_BAND,
     PENETRATION_M,
     SKATING_HEIGHT_M,
     SKATING_SPEED,
     chatter_flags,
+    clip_kinematics,
     clip_poses,
     floor_heights,
 )
@@ -125,9 +134,12 @@ def repair_chatter(
     return out, done
 
 
-def _edits(trial: np.ndarray, i: int, j: int, cols: np.ndarray) -> Iterator[None]:
+def _edits(
+    trial: np.ndarray, i: int, j: int, cols: np.ndarray, cap: float, top: np.ndarray
+) -> Iterator[None]:
     """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
-    step (module docstring: clipped at each share, then smoothed more each time)."""
+    step (module docstring: clipped at each share, retimed, then smoothed more each time);
+    ``cap`` [rad] a step below chatter, ``top`` ``(len(cols),)`` each column's largest step."""
     x0 = trial[i:j, cols].copy()
     for share in CLIP_STEPS:
         for sign in (1.0, -1.0):  # a maximum cut down, a minimum raised
@@ -137,11 +149,36 @@ def _edits(trial: np.ndarray, i: int, j: int, cols: np.ndarray) -> Iterator[None
             level = np.where(peak > edge, peak - share * (peak - edge), peak)
             trial[i:j, cols] = sign * np.minimum(x, level)
             yield
+    span = trial[i - 1 : j + 1, cols]
+    lo, hi = span.min(axis=0), span.max(axis=0)
+    for late in (True, False):  # the turn's second half delayed, or its first half advanced
+        x = span if late else span[::-1]
+        moved = np.stack([_retimed(x[:, c], cap, top[c]) for c in range(len(cols))], axis=1)
+        moved = moved if late else moved[::-1]
+        if np.isfinite(moved).all() and (moved >= lo - 1e-12).all() and (moved <= hi + 1e-12).all():
+            trial[i:j, cols] = moved[1:-1]
+            yield
     trial[i:j, cols] = x0
     for _ in range(MAX_SMOOTHING):
         x = trial[i - 1 : j + 1, cols]
         trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
         yield
+
+
+def _retimed(x: np.ndarray, cap: float, top: float) -> np.ndarray:
+    """``x`` ``(n,)`` with each step that follows a step faster than ``cap`` the other way
+    within :data:`CHATTER_FRAMES` held to ``cap``, the rest carried on to the next steps (at
+    most ``top`` each); NaN where the carry is not used up by the last step."""
+    out, carry, last, lastsign = x.copy(), 0.0, -CHATTER_FRAMES - 1, 0.0
+    for t in range(1, x.size):
+        z = x[t] - x[t - 1] + carry
+        lim = cap if t - last <= CHATTER_FRAMES and np.sign(z) == -lastsign else top
+        step = float(np.clip(z, -lim, lim))
+        carry = z - step
+        out[t] = out[t - 1] + step
+        if abs(step) > cap:
+            last, lastsign = t, np.sign(step)
+    return out if abs(carry) <= 1e-12 else np.full_like(x, np.nan)
 
 
 def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) -> np.ndarray | None:
@@ -156,11 +193,13 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
     trial = q[lo:hi].copy()
     i, j = a - lo, b - lo  # the window in trial
     best: tuple[int, np.ndarray] | None = None
-    for _ in _edits(trial, i, j, cols[flags.any(axis=0)]):
+    edit = cols[flags.any(axis=0)]
+    cap, top = 0.999 * CHATTER_SPEED / fps, judge.top[np.searchsorted(cols, edit)] / fps
+    for _ in _edits(trial, i, j, edit, cap, top):
         n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
         if n >= (before if best is None else best[0]):
             continue
-        if np.all(judge(trial[i - 1 : j + 1], a - 1) <= faults):
+        if np.all(judge(trial[i - 1 : j + 1], a - 1, faults) <= faults):
             best = (n, trial[i:j].copy())
             if n == 0:
                 break
@@ -186,23 +225,31 @@ class _Judge:
         mj = robot.mj
         limited = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & mj.jnt_limited)
         self.limited = mj.jnt_qposadr[limited]
+        hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+        self.top = speed[mj.jnt_dofadr[hinge]]  # each hinge's speed limit, in qpos order
         lo, hi = mj.jnt_range[limited].T
         self.band = (lo + LIMIT_BAND * (hi - lo), hi - LIMIT_BAND * (hi - lo))
 
-    def __call__(self, q: np.ndarray, t: int) -> np.ndarray:
-        """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip."""
-        fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact)
+    def __call__(self, q: np.ndarray, t: int, base: np.ndarray | None = None) -> np.ndarray:
+        """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip; with
+        ``base``, as soon as one is above ``base``'s (the rest then unread: 0)."""
+        out = np.zeros(6, dtype=int)
+        step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
+        out[5] = (np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()
+        x = q[1:, self.limited]
+        out[3] = ((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()
+        if base is not None and (out > base).any():
+            return out
+        p = clip_kinematics(self.robot, q)  # one kinematics pass for the floor and the pairs
+        n = p.geoms.size
+        poses = (p.geom_xpos[:, p.geoms], p.geom_xmat[:, p.geoms].reshape(q.shape[0], n, 3, 3))
+        fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact, poses=poses)
         h = fh.foot_lowest[1:, :, 2]
         down = np.stack([self.contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-        x = q[1:, self.limited]
-        step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
-        return np.array(
-            [
-                int((fh.lowest[1:] < PENETRATION_M).sum()),
-                int((down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()),
-                int(((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()),
-                int(((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()),
-                int(clip_poses(self.robot, q).self_frames[1:].sum()),
-                int((np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()),
-            ]
-        )
+        out[0] = (fh.lowest[1:] < PENETRATION_M).sum()
+        out[1] = (down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()
+        out[2] = ((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()
+        if base is not None and (out > base).any():
+            return out
+        out[4] = clip_poses(self.robot, q, kinematics=p).self_frames[1:].sum()
+        return out
