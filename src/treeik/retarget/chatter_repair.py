@@ -136,9 +136,10 @@ def repair_chatter(
 
 def _edits(
     trial: np.ndarray, i: int, j: int, cols: np.ndarray, cap: float, top: np.ndarray
-) -> Iterator[None]:
+) -> Iterator[str]:
     """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
-    step (module docstring: clipped at each share, retimed, then smoothed more each time);
+    step, named by its kind (module docstring: clipped at each share, a maximum's then a
+    minimum's, retimed, then smoothed more each time);
     ``cap`` [rad] a step below chatter, ``top`` ``(len(cols),)`` each column's largest step."""
     x0 = trial[i:j, cols].copy()
     for share in CLIP_STEPS:
@@ -148,7 +149,7 @@ def _edits(
             peak = x.max(axis=0)
             level = np.where(peak > edge, peak - share * (peak - edge), peak)
             trial[i:j, cols] = sign * np.minimum(x, level)
-            yield
+            yield f"clip{sign:+.0f}"
     span = trial[i - 1 : j + 1, cols]
     lo, hi = span.min(axis=0), span.max(axis=0)
     for late in (True, False):  # the turn's second half delayed, or its first half advanced
@@ -157,12 +158,12 @@ def _edits(
         moved = moved if late else moved[::-1]
         if np.isfinite(moved).all() and (moved >= lo - 1e-12).all() and (moved <= hi + 1e-12).all():
             trial[i:j, cols] = moved[1:-1]
-            yield
+            yield "retime"
     trial[i:j, cols] = x0
     for _ in range(MAX_SMOOTHING):
         x = trial[i - 1 : j + 1, cols]
         trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
-        yield
+        yield "smooth"
 
 
 def _retimed(x: np.ndarray, cap: float, top: float) -> np.ndarray:
@@ -195,7 +196,10 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
     best: tuple[int, np.ndarray] | None = None
     edit = cols[flags.any(axis=0)]
     cap, top = 0.999 * CHATTER_SPEED / fps, judge.top[np.searchsorted(cols, edit)] / fps
-    for _ in _edits(trial, i, j, edit, cap, top):
+    given_up: set[str] = set()  # kinds whose edits only grow from one that costs a figure
+    for kind in _edits(trial, i, j, edit, cap, top):
+        if kind in given_up:
+            continue
         n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
         if n >= (before if best is None else best[0]):
             continue
@@ -203,6 +207,8 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
             best = (n, trial[i:j].copy())
             if n == 0:
                 break
+        elif n == 0 and kind != "retime":  # a larger cut or more smoothing changes more
+            given_up.add(kind)
     return None if best is None else best[1]
 
 
