@@ -1,0 +1,261 @@
+"""Chatter repaired where it happens: each reversal of the solved clip flattened locally.
+
+Chatter is a hinge reversing faster than 5 rad/s both ways within 3 frames
+(:func:`treeik.retarget.quality.chatter_flags`, the figure's own definition). After the sole
+passes what is left is a foot's quick step up and down (a ToddlerBot's knee, its swing foot
+lifted 3 cm and set down again within 8 frames), a hinge turned fast about a straight leg (the
+bundled humanoid's hip yaw) or the source's own snap (a Kuavo S45's hip); every lever that
+lowered the sole passes' lift everywhere cost non-skating. So each run of chatter frames of
+the final trajectory, widened by :data:`PAD_FRAMES` each side, has the hinges that reverse
+there edited, nothing else (the other joints and the floating base keep their motion, so a
+foot the other leg stands on stays put):
+
+* **clipped**: the hinge's extreme values inside the window cut at a level, a share
+  :data:`CLIP_STEPS` of the way from its extreme to the nearer of the values just outside
+  (the turn becomes a short hold: no fast step within 3 frames of one the other way), the
+  smallest share that works;
+* else **retimed**: each step within 3 frames after a fast step the other way held just under
+  the chatter speed, the rest carried on to the next steps (at most the hinge's speed limit a
+  step; the turn's second half delayed), or the same backward in time (its first half
+  advanced): a lowered speed limit where the reversal is, the motion caught up within the
+  window (a ToddlerBot's ankle roll lifting its foot off the floor, where a clip or a
+  smoothing skated the foot);
+* else **smoothed**: a ``[1/4, 1/2, 1/4]`` pass over the window, the frames just outside held,
+  repeated up to :data:`MAX_SMOOTHING` times.
+
+An edit is kept only if the window then has no chatter (or, failing that, less), the floor
+figures of its frames are no worse (frames below the floor, feet floating or skating, hinges
+in the outer bands of their ranges, self-penetrating frames) and every step stays within the
+DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to
+:data:`MAX_PAD_FRAMES` (on the clip as the narrower windows left it: a clip that took a
+reversal to one side can be retimed next). Every edited value lies between values the hinge
+takes in the window, so the joint limits hold.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import mujoco
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.retarget.quality import (
+    CHATTER_FRAMES,
+    CHATTER_SPEED,
+    FLOATING_M,
+    LIMIT_BAND,
+    PENETRATION_M,
+    SKATING_HEIGHT_M,
+    SKATING_SPEED,
+    chatter_flags,
+    clip_kinematics,
+    clip_poses,
+    floor_heights,
+)
+from treeik.retarget.sole_windows import velocities
+
+__all__ = [
+    "CLIP_STEPS",
+    "MAX_PAD_FRAMES",
+    "MAX_SMOOTHING",
+    "PAD_FRAMES",
+    "chatter_windows",
+    "repair_chatter",
+]
+
+#: Frames a chatter run is widened by, each side, for its first try.
+PAD_FRAMES = 2
+#: The widest padding tried (doubled from :data:`PAD_FRAMES` after each failed try).
+MAX_PAD_FRAMES = 8
+#: Shares of the way from a hinge's extreme to the values outside the window that the clip
+#: tries, smallest first.
+CLIP_STEPS = np.linspace(0.05, 1.0, 20)
+#: Smoothing passes tried per window, at most.
+MAX_SMOOTHING = 12
+
+
+def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
+    """``[(a, b), ...]``: each run of True frames of ``flags`` ``(T,)`` widened by ``pad``
+    frames each side within ``1 .. T - 1`` (frame 0 and the last frame held), runs that then
+    overlap or touch merged."""
+    T = flags.shape[0]
+    out: list[tuple[int, int]] = []
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+        a, b = max(1, int(a) - pad), min(T - 1, int(b) + pad)
+        if a >= b:
+            continue
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def repair_chatter(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fps: float,
+    frames: Sequence[str],
+    is_contact: np.ndarray,
+    contacts: np.ndarray,
+    speed: np.ndarray,
+) -> tuple[np.ndarray, int]:
+    """``qpos`` ``(T, nq)`` with its chatter smoothed out where that costs no figure (module
+    docstring), and how many windows were changed.
+
+    Args:
+        robot: the robot the clip was solved on.
+        qpos: ``(T, nq)`` the solved clip.
+        fps: frames per second.
+        frames: ``(K,)`` robot frame of each keypoint.
+        is_contact: ``(K,)`` contact (foot) keypoints.
+        contacts: ``(T, K)`` the detected contacts the floor figures read.
+        speed: ``(nv,)`` each DoF's speed limit [rad]/[s] or [m]/[s].
+    """
+    mj = robot.mj
+    hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    if qpos.shape[0] < 3 or not hinge.size:
+        return qpos, 0
+    cols = mj.jnt_qposadr[hinge]
+    judge = _Judge(robot, fps, frames, is_contact, contacts, speed)
+    out, done, pad = qpos.copy(), 0, PAD_FRAMES
+    while pad <= MAX_PAD_FRAMES:
+        flags = chatter_flags(out[:, cols], fps).any(axis=1)
+        if not flags.any():
+            break
+        for a, b in chatter_windows(flags, pad):
+            trial = _repaired(out, a, b, cols, judge)
+            if trial is not None:
+                out[a:b] = trial
+                done += 1
+        pad *= 2
+    return out, done
+
+
+def _edits(
+    trial: np.ndarray, i: int, j: int, cols: np.ndarray, cap: float, top: np.ndarray
+) -> Iterator[str]:
+    """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
+    step, named by its kind (module docstring: clipped at each share, a maximum's then a
+    minimum's, retimed, then smoothed more each time);
+    ``cap`` [rad] a step below chatter, ``top`` ``(len(cols),)`` each column's largest step."""
+    x0 = trial[i:j, cols].copy()
+    for share in CLIP_STEPS:
+        for sign in (1.0, -1.0):  # a maximum cut down, a minimum raised
+            x = sign * x0
+            edge = np.maximum(sign * trial[i - 1, cols], sign * trial[j, cols])
+            peak = x.max(axis=0)
+            level = np.where(peak > edge, peak - share * (peak - edge), peak)
+            trial[i:j, cols] = sign * np.minimum(x, level)
+            yield f"clip{sign:+.0f}"
+    span = trial[i - 1 : j + 1, cols]
+    lo, hi = span.min(axis=0), span.max(axis=0)
+    for late in (True, False):  # the turn's second half delayed, or its first half advanced
+        x = span if late else span[::-1]
+        moved = np.stack([_retimed(x[:, c], cap, top[c]) for c in range(len(cols))], axis=1)
+        moved = moved if late else moved[::-1]
+        if np.isfinite(moved).all() and (moved >= lo - 1e-12).all() and (moved <= hi + 1e-12).all():
+            trial[i:j, cols] = moved[1:-1]
+            yield "retime"
+    trial[i:j, cols] = x0
+    for _ in range(MAX_SMOOTHING):
+        x = trial[i - 1 : j + 1, cols]
+        trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
+        yield "smooth"
+
+
+def _retimed(x: np.ndarray, cap: float, top: float) -> np.ndarray:
+    """``x`` ``(n,)`` with each step that follows a step faster than ``cap`` the other way
+    within :data:`CHATTER_FRAMES` held to ``cap``, the rest carried on to the next steps (at
+    most ``top`` each); NaN where the carry is not used up by the last step."""
+    out, carry, last, lastsign = x.copy(), 0.0, -CHATTER_FRAMES - 1, 0.0
+    for t in range(1, x.size):
+        z = x[t] - x[t - 1] + carry
+        lim = cap if t - last <= CHATTER_FRAMES and np.sign(z) == -lastsign else top
+        step = float(np.clip(z, -lim, lim))
+        carry = z - step
+        out[t] = out[t - 1] + step
+        if abs(step) > cap:
+            last, lastsign = t, np.sign(step)
+    return out if abs(carry) <= 1e-12 else np.full_like(x, np.nan)
+
+
+def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) -> np.ndarray | None:
+    """Frames ``a .. b - 1`` of ``q`` with their reversing hinges (of the columns ``cols``)
+    edited (module docstring), or None if no edit has fewer chatter frames with no figure
+    worse."""
+    T, fps = q.shape[0], judge.fps
+    lo, hi = max(0, a - CHATTER_FRAMES - 1), min(T, b + CHATTER_FRAMES + 1)  # the reversals seen
+    flags = chatter_flags(q[lo:hi, cols], fps)
+    before = int(flags.any(axis=1).sum())
+    faults = judge(q[a - 1 : b + 1], a - 1)
+    trial = q[lo:hi].copy()
+    i, j = a - lo, b - lo  # the window in trial
+    best: tuple[int, np.ndarray] | None = None
+    edit = cols[flags.any(axis=0)]
+    cap, top = 0.999 * CHATTER_SPEED / fps, judge.top[np.searchsorted(cols, edit)] / fps
+    given_up: set[str] = set()  # kinds whose edits only grow from one that costs a figure
+    for kind in _edits(trial, i, j, edit, cap, top):
+        if kind in given_up:
+            continue
+        n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
+        if n >= (before if best is None else best[0]):
+            continue
+        if np.all(judge(trial[i - 1 : j + 1], a - 1, faults) <= faults):
+            best = (n, trial[i:j].copy())
+            if n == 0:
+                break
+        elif n == 0 and kind != "retime":  # a larger cut or more smoothing changes more
+            given_up.add(kind)
+    return None if best is None else best[1]
+
+
+class _Judge:
+    """The faults of a run of frames that the figures count (the first frame only the start
+    of the second's speeds): ``(6,)`` frames below the floor, foot-frames floating, skating,
+    frames with a hinge in its outer band, self-penetrating frames, steps over a speed limit."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        fps: float,
+        frames: Sequence[str],
+        is_contact: np.ndarray,
+        contacts: np.ndarray,
+        speed: np.ndarray,
+    ):
+        self.robot, self.fps, self.frames, self.is_contact = robot, fps, frames, is_contact
+        self.contacts, self.speed = contacts, speed
+        mj = robot.mj
+        limited = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & mj.jnt_limited)
+        self.limited = mj.jnt_qposadr[limited]
+        hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+        self.top = speed[mj.jnt_dofadr[hinge]]  # each hinge's speed limit, in qpos order
+        lo, hi = mj.jnt_range[limited].T
+        self.band = (lo + LIMIT_BAND * (hi - lo), hi - LIMIT_BAND * (hi - lo))
+
+    def __call__(self, q: np.ndarray, t: int, base: np.ndarray | None = None) -> np.ndarray:
+        """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip; with
+        ``base``, as soon as one is above ``base``'s (the rest then unread: 0)."""
+        out = np.zeros(6, dtype=int)
+        step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
+        out[5] = (np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()
+        x = q[1:, self.limited]
+        out[3] = ((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()
+        if base is not None and (out > base).any():
+            return out
+        p = clip_kinematics(self.robot, q)  # one kinematics pass for the floor and the pairs
+        n = p.geoms.size
+        poses = (p.geom_xpos[:, p.geoms], p.geom_xmat[:, p.geoms].reshape(q.shape[0], n, 3, 3))
+        fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact, poses=poses)
+        h = fh.foot_lowest[1:, :, 2]
+        down = np.stack([self.contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
+        out[0] = (fh.lowest[1:] < PENETRATION_M).sum()
+        out[1] = (down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()
+        out[2] = ((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()
+        if base is not None and (out > base).any():
+            return out
+        out[4] = clip_poses(self.robot, q, kinematics=p).self_frames[1:].sum()
+        return out
