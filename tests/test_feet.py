@@ -14,6 +14,7 @@ from treeik.retarget.feet import (
     BAND_HOLD_S,
     FEET_GAP_M,
     FLOAT_TOL_M,
+    HOLD_SPEED_MAX,
     SLIDE_GIVE_BACK,
     SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
@@ -52,7 +53,8 @@ def test_a_sole_skimming_the_floor_at_touchdown_and_lift_off_is_held(tmp_path: P
     assert np.abs(out[:first]).max() == 0.0  # above the band before: not moved
     assert abs(out[last + 1, 0, 0]) < abs(out[last, 0, 0])  # fading out above the band
     assert np.all(np.diff(out[last:, 0, 0]) >= -1e-12) and out[-1, 0, 0] == 0.0
-    q[:, 0] = 1.2 * TOUCHDOWN_SPEED_MAX * t / fps  # skimming faster: held inside the contact only
+    fast = 1.2 * max(TOUCHDOWN_SPEED_MAX, HOLD_SPEED_MAX)
+    q[:, 0] = fast * t / fps  # skimming faster: held inside the contact only
     out = sole_slide(model, q, fps, ["ankle"], np.array([True]), contacts)
     assert np.abs(out[:10]).max() == 0.0
     assert out[40, 0, 0] == pytest.approx(out[39, 0, 0] * (1 - smoothstep(1 / 13)), abs=1e-12)

@@ -50,23 +50,11 @@ TARGETS: dict[str, tuple[str, float]] = {
 #: (robot, figure) → today's level where it misses its target (measured, then a slack of about
 #: a percentage point or half a degree; chatter: one frame more than measured).
 SHORT: dict[tuple[str, str], float] = {
-    # Skating: 92-95 % (a sole slid farther than the slide's cap, feet.SLIDE_MAX_M; skims
-    # faster than feet.HOLD_SPEED_MAX at lift-off and touchdown; with the collision limit on
-    # (the default since issue 23 item 4), arms pressed on the pelvis in the hops' landings);
-    # 90-94 % before the hold reached into the frames around each contact and the feet were
-    # kept apart (feet.py), 69-89 % before feet.sole_slide; the bundled humanoid 91.7 % (auto
-    # 92.6 %) before the touchdown hold (feet.TOUCHDOWN_SPEED_MAX), 92.5 % (93.6 %) after.
-    ("humanoid", "nonskating_share"): 0.92,
-    ("gymnasium_humanoid", "nonskating_share"): 0.925,
-    ("gymnasium_humanoid-auto", "nonskating_share"): 0.925,
-    ("cmu_humanoid", "nonskating_share"): 0.93,
-    # generated-1 95.0 %: at the target by 0.03 points, held a point below so other changes'
-    # noise does not fail it; 93.9 % since the swing lift counts a foot's depth once (the
-    # double count overshot and fell back within short swings: chatter on real robots).
-    ("generated-1", "nonskating_share"): 0.93,
-    # generated-2: both feet on the floor since align's limb roots (before, its right foot
-    # never came within 2 cm of it): 94.6 % of its near-floor foot-frames.
-    ("generated-2", "nonskating_share"): 0.935,
+    # Skating: at the target on all of them since the hold's speeds are at the actor's scale
+    # and a sole is held below 0.6 m/s after lift-off (feet.HOLD_SPEED_MAX; 95.4-96.7 %, the
+    # generated humanoids 95.8-98.7 %); 92-95 % before (skims faster than 0.25 m/s at lift-off,
+    # a sole slid farther than feet.SLIDE_MAX_M, with the collision limit on arms pressed on
+    # the pelvis in the hops' landings), 69-89 % before feet.sole_slide.
     # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102); the bundled
     # humanoid 6-7 frames (scripts/chatter_causes.py): its right hip's yaw following the
     # source's thigh turning at 8 rad/s near frame 505 (3, there with the sole passes and
@@ -76,7 +64,6 @@ SHORT: dict[tuple[str, str], float] = {
     # limit in a hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
     ("humanoid", "chatter_share"): 8 / 1102,
     ("humanoid-auto", "chatter_share"): 7 / 1102,
-    ("humanoid-auto", "nonskating_share"): 0.93,
     ("generated-1", "chatter_share"): 20 / 1102,
     ("generated-2", "chatter_share"): 7 / 1102,
     # Limb directions: generated-1's legs at its hips' stops (9.3; 11.0 before). The CMU

@@ -27,9 +27,9 @@ a shift at its cap after a turning touchdown still holds the contact's later sli
 The hold starts up to :data:`BAND_HOLD_S` before touchdown and ends up to as long after
 lift-off while the sole is within the skating band and slower than
 :data:`TOUCHDOWN_SPEED_MAX` before (:data:`HOLD_SPEED_MAX` after a shuffle,
-:data:`TOUCHDOWN_GAP`) or :data:`HOLD_SPEED_MAX` after: a sole skimming the floor there
-skates as much as one sliding while down, and a landing foot comes down faster than a
-lifting one leaves. A break of at most :data:`BRIDGE_S` between two contacts of a foot (its
+:data:`TOUCHDOWN_GAP`) or :data:`HOLD_SPEED_MAX` after (both at the actor's scale, as the
+contact speeds): a sole skimming the floor there skates as much as one sliding while
+down. A break of at most :data:`BRIDGE_S` between two contacts of a foot (its
 heel's, then its toe's), the sole within the band throughout, is one hold: begun again from
 0, the targets jumped back by what the sole had slid (the bundled humanoid's sole at 0.7 m/s
 in such a one-frame break). Two feet whose geoms come closer than :data:`FEET_GAP_M` are
@@ -52,6 +52,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, frame_pose
+from treeik.retarget.contacts import speed_factor
 from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
 from treeik.trajectories import smoothstep
 
@@ -118,17 +119,26 @@ SLIDE_MAX_M = 0.08
 #: 92.7 -> 95.6 % (H1-2), 86.8 -> 89.2 % (T1). Without the carry, 3 cm/s gave more on the
 #: bundled humanoid (96.0 %) and less on gymnasium's (93.9 %), ToddlerBot (94.9 %) and T1.
 SLIDE_GIVE_BACK = 0.015
-#: [m]/[s]: a sole in the band after lift-off faster than this is not held (a foot pulled
-#: back from that speed swings its leg back and forth: 0.3 m/s gave dm_control's CMU humanoid
-#: 4 frames of knee chatter, 0.6 m/s three generated humanoids 3-6; 0.5 m/s the bundled
-#: humanoid's right knee reversing from -10 to +5 rad/s in the 3 frames after a lift-off).
-HOLD_SPEED_MAX = 0.25
-#: [m]/[s]: the same before touchdown: a sole coming down into the band slower than this is
-#: held from there (0.8 m/s: the bundled humanoid's chatter 7 -> 11 frames on the hop clip).
+#: [m]/[s], at the actor's scale (times :func:`~treeik.retarget.contacts.speed_factor` of the
+#: clip's scale, as the contact speeds): a sole in the band after lift-off faster than this is
+#: not held (a foot pulled back from that speed swings its leg back and forth: at the robot's
+#: scale 0.6 m/s gave ToddlerBot (0.33x) 3 more frames of chatter on the hop clip, 0.8 m/s at
+#: the actor's scale gymnasium's humanoid and ToddlerBot 3 more). Most skating foot-frames left
+#: with the collision limit off were the 1-2 frames after lift-off and before touchdown, the
+#: sole crossing the band at 0.3-1.5 m/s. Hop clip, 10 robots, 24 Dec 2026, 0.25 m/s -> 0.6 m/s
+#: at the actor's scale: non-skating +0.1 to +1.4 points on each (T1 89.1 -> 90.5 %, Kuavo S45
+#: 91.6 -> 92.2 %, gymnasium's 94.7 -> 95.4 %), chatter and penetration unchanged, floating
+#: unchanged or better (two generated humanoids one frame worse; docs/retargeting.md).
+HOLD_SPEED_MAX = 0.6
+#: [m]/[s], at the actor's scale like :data:`HOLD_SPEED_MAX`: the same before touchdown: a sole
+#: coming down into the band slower than this is held from there (0.8 m/s at the robot's scale:
+#: the bundled humanoid's chatter 7 -> 11 frames on the hop clip, 1.0 m/s T1's 0 -> 3; 0.6 m/s
+#: at the actor's scale gave T1 0.8 points less non-skating than 0.5).
 TOUCHDOWN_SPEED_MAX = 0.5
 #: A contact that follows the foot's last one within this many times :data:`LIFT_SMOOTH_S`
-#: (a shuffle) is held from before touchdown below :data:`HOLD_SPEED_MAX` only: holding a
-#: 7-frame shuffle's landing reversed dm_control's CMU humanoid's knee (4 frames of chatter).
+#: (a shuffle) is held from before touchdown below :data:`HOLD_SPEED_MAX` instead (0.25 m/s
+#: then: holding a 7-frame shuffle's landing below 0.5 m/s reversed dm_control's CMU humanoid's
+#: knee, 4 frames of chatter; at 0.6 m/s at the actor's scale it has none on the hop clip).
 TOUCHDOWN_GAP = 2
 #: [s]: a contact's hold reaches this far into the frames before touchdown and after lift-off
 #: where the sole is within the skating band (2 frames at 120 Hz, the skims of the hop clip;
@@ -243,6 +253,7 @@ def sole_slide(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     fh: FloorHeights | None = None,
+    scale: float = 1.0,
 ) -> np.ndarray:
     """``(T, K, 2)`` how far to move each contact keypoint's target horizontally [m]: inside
     each contact of its foot, back by the distance the foot's lowest point has slid since the
@@ -250,7 +261,10 @@ def sole_slide(
     :data:`SLIDE_MAX_M`, :data:`SLIDE_GIVE_BACK` given back every frame), so the sole's own
     point stays where it is while the foot rolls or turns about it; after the contact the
     shift fades out over :data:`SLIDE_FADE` times
-    :data:`LIFT_SMOOTH_S` (a smoothstep); ``fh`` as for :func:`sole_lift`."""
+    :data:`LIFT_SMOOTH_S` (a smoothstep); ``fh`` as for :func:`sole_lift`; ``scale`` the clip's
+    (robot/actor), which the hold's speeds (:data:`HOLD_SPEED_MAX`,
+    :data:`TOUCHDOWN_SPEED_MAX`) are multiplied by the
+    :func:`~treeik.retarget.contacts.speed_factor` of."""
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K, 2))
     fh = floor_heights(robot, qpos, fps, frames, is_contact) if fh is None else fh
@@ -258,14 +272,18 @@ def sole_slide(
         return out
     n = max(1, round(LIFT_SMOOTH_S * fps))
     edge = round(BAND_HOLD_S * fps)
+    # The hold's speeds are at the actor's scale, as the contact detection's: the clip keeps the
+    # actor's timing, so a robot a third of its size moves its feet a third as fast.
+    k = speed_factor(scale)
+    hold_speed, touchdown_speed = k * HOLD_SPEED_MAX, k * TOUCHDOWN_SPEED_MAX
     for f, kp in enumerate(fh.foot_keypoints):
         h = fh.foot_lowest[:, f, 2]
         if not np.isfinite(h).all():
             continue
         band = h <= SKATING_HEIGHT_M
         down = _foot_down(contacts, kp, band, fps)
-        held = band & (fh.foot_speed[:, f] < HOLD_SPEED_MAX)  # after lift-off
-        landing = band & (fh.foot_speed[:, f] < TOUCHDOWN_SPEED_MAX)  # before touchdown
+        held = band & (fh.foot_speed[:, f] < hold_speed)  # after lift-off
+        landing = band & (fh.foot_speed[:, f] < touchdown_speed)  # before touchdown
         step = np.where(band[:, None], fh.foot_step[:, f], 0.0)
         shift = np.zeros((T, 2))
         d = np.diff(np.concatenate([[0], down.astype(np.int8), [0]]))
@@ -321,13 +339,14 @@ def sole_corrections(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     targets: np.ndarray | None = None,
+    scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
-    targets ``qpos`` was solved for, for :func:`feet_apart`)."""
+    targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`)."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
     args = (robot, qpos, fps, frames, is_contact, contacts)
-    shift = sole_slide(*args, fh=fh)
+    shift = sole_slide(*args, fh=fh, scale=scale)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
     aims = None if targets is None else (frames, targets)
     spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)

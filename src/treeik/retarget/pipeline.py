@@ -414,7 +414,9 @@ def _track(
         qpos[1:] = follow(1, T, qpos[0])
         solved_at = clip.positions  # the targets each frame was last solved for
         for _ in range(passes):
-            more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at)
+            more, dxy = sole_corrections(
+                robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale
+            )
             slide += dxy
             if not more.any():
                 break
