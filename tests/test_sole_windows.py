@@ -76,9 +76,10 @@ def test_windowed_passes_match_the_whole_clip_resolved(monkeypatch, hop, collisi
     again (CHANGE_TOL_M below 0: one window, the whole clip) within 0.5 percentage points, the
     chatter within 3 frames, the limb angle within 0.1 degree and the keypoints within 1 mm; and
     the windowed passes solve fewer frames."""
-    windowed, calls = _watched(monkeypatch, hop, collision=collision)
+    # two passes each (a third runs only while the soles are not settled: it may in one only)
+    windowed, calls = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
     monkeypatch.setattr(sole_windows, "CHANGE_TOL_M", -1.0)
-    whole, whole_calls = _watched(monkeypatch, hop, collision=collision)
+    whole, whole_calls = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
     a, b = windowed.metrics, whole.metrics
     for figure in FIGURES:
         assert a[figure] == pytest.approx(b[figure], abs=0.005), figure

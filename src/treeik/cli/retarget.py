@@ -76,10 +76,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sole-passes",
         type=int,
-        default=2,
+        default=4,
         metavar="N",
         help="solves after the first whose foot targets are corrected from the feet's own "
-        "geoms (soles on the floor, not in it; 0: one solve, about 3x faster; default 2)",
+        "geoms (soles on the floor, not in it), at most N: after 2, only while the feet still "
+        "skate, float or dig in (0: one solve, about 3x faster than 2; default 4)",
     )
     on_off = p.add_mutually_exclusive_group()
     on_off.add_argument(

@@ -53,7 +53,14 @@ import numpy as np
 
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
-from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
+from treeik.retarget.quality import (
+    FLOATING_M,
+    PENETRATION_M,
+    SKATING_HEIGHT_M,
+    SKATING_SPEED,
+    FloorHeights,
+    floor_heights,
+)
 from treeik.trajectories import smoothstep
 
 __all__ = [
@@ -63,6 +70,9 @@ __all__ = [
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
     "LOWER_PITCHED_SHARE",
+    "MIN_SOLE_PASSES",
+    "SETTLED_FLOATING",
+    "SETTLED_SKATING",
     "SWING_CLEARANCE_M",
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
@@ -71,6 +81,7 @@ __all__ = [
     "sole_corrections",
     "sole_lift",
     "sole_slide",
+    "soles_settled",
 ]
 
 #: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
@@ -152,6 +163,16 @@ FEET_GAP_M = 0.02
 FEET_NEAR_M = 0.3
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
+#: Sole passes that always run; further ones (up to ``RetargetSettings.sole_passes``) only while
+#: the soles are not settled (:func:`soles_settled`). Hop clip, Booster T1 and Kuavo S45: each
+#: pass after the second still halves the foot-frames that skate (T1 125 -> 45 of 1,300 near
+#: the floor at the third) and that float, where a Unitree G1's are settled after two.
+MIN_SOLE_PASSES = 2
+#: Settled: at most this share of the foot-frames near the floor skate, of the frames with a
+#: foot down this share float, and no foot-frame is below the floor by more than the figures
+#: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
+SETTLED_SKATING = 0.03
+SETTLED_FLOATING = 0.008
 #: [s]: a break between two contacts of a foot at most this long, its sole within the skating
 #: band throughout, is one contact for the hold (:func:`sole_slide`).
 BRIDGE_S = 0.025
@@ -239,7 +260,10 @@ def sole_lift(
         # step down at its touchdown.
         share = np.where(contacts[:, kp].all(axis=1), LOWER_SHARE, LOWER_PITCHED_SHARE)
         high = np.where(down & (h > FLOAT_TOL_M), share * h, 0.0)
-        lower = _spread(high, n) * _fade_from(~down, n)
+        # The spread never lowers a frame by more than its own height: spread from a floating
+        # frame onto one at or in the floor, or onto a pitched foot that falls faster than its
+        # drop, it left the foot in the floor for the next pass (or none) to lift again.
+        lower = np.minimum(_spread(high, n) * _fade_from(~down, n), np.maximum(h, 0.0))
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
     return out
@@ -340,11 +364,12 @@ def sole_corrections(
     contacts: np.ndarray,
     targets: np.ndarray | None = None,
     scale: float = 1.0,
+    fh: FloorHeights | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
     targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`)."""
-    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    fh = floor_heights(robot, qpos, fps, frames, is_contact) if fh is None else fh
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh, scale=scale)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
@@ -353,6 +378,23 @@ def sole_corrections(
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
     return sole_lift(*args, fh=fh), shift
+
+
+def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:
+    """Whether a solved clip's feet (its floor heights ``fh``, ``contacts`` ``(T, K)``) need no
+    further sole pass (:data:`SETTLED_SKATING`, :data:`SETTLED_FLOATING`)."""
+    h = fh.foot_lowest[..., 2]
+    if not np.isfinite(h).all():
+        return True  # a foot without judged geoms: no pass corrects it
+    down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
+    near = h <= SKATING_HEIGHT_M
+    skating = np.mean(fh.foot_speed[near] >= SKATING_SPEED) if near.any() else 0.0
+    floating = (down & (h > FLOATING_M)).any(axis=1)[down.any(axis=1)]
+    return bool(
+        (h >= PENETRATION_M).all()
+        and skating <= SETTLED_SKATING
+        and (np.mean(floating) if floating.size else 0.0) <= SETTLED_FLOATING
+    )
 
 
 def feet_apart(

@@ -37,11 +37,12 @@ from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
 from treeik.retarget.chatter_repair import repair_chatter
 from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
-from treeik.retarget.feet import sole_corrections
+from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections, soles_settled
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
+from treeik.retarget.quality import floor_heights
 from treeik.retarget.self_collision import collision_settings, resolve_collision
 from treeik.retarget.settings import (
     DEFAULT_JOINT_SPEED,
@@ -414,9 +415,12 @@ def _track(
         t_first = time.perf_counter() - t0
         qpos[1:] = follow(1, T, qpos[0])
         solved_at = clip.positions  # the targets each frame was last solved for
-        for _ in range(passes):
+        for i in range(passes):
+            fh = floor_heights(robot, qpos, fps, clip.frames, clip.is_contact)
+            if i >= MIN_SOLE_PASSES and soles_settled(fh, clip.flags):
+                break  # later passes only for feet still off (feet.MIN_SOLE_PASSES)
             more, dxy = sole_corrections(
-                robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale
+                robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale, fh=fh
             )
             slide += dxy
             if not more.any():

@@ -88,7 +88,7 @@ class RetargetSettings:
     posture_cost: float = 1e-2
     stance_cost: float = 10.0
     damping: float = 0.1
-    sole_passes: int = 2
+    sole_passes: int = 4
     collision: Any = "self"
     contacts: ContactSettings | None = None
     backend: str = "daqp"
