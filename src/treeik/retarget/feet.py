@@ -171,7 +171,8 @@ MIN_SOLE_PASSES = 2
 #: Settled: at most this share of the foot-frames near the floor skate, of the frames with a
 #: foot down this share float, and no foot-frame is below the floor by more than the figures
 #: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
-SETTLED_SKATING = 0.03
+#: At 3 % ToddlerBot (3.7 % after two) ran a third pass: 10 chatter frames instead of 4.
+SETTLED_SKATING = 0.04
 SETTLED_FLOATING = 0.008
 #: [s]: a break between two contacts of a foot at most this long, its sole within the skating
 #: band throughout, is one contact for the hold (:func:`sole_slide`).
