@@ -49,16 +49,17 @@ def _down(a: int = 10, b: int = 70) -> np.ndarray:
 @pytest.mark.parametrize("floor", [0.0, -0.001, -0.004])
 def test_the_lowering_never_takes_a_frame_below_its_own_height(floor: float) -> None:
     """A foot down from frame 10 to 69, 3 cm up until frame 39, then at (or just in) the
-    floor: the frames at the floor are not lowered (a frame in it is lifted by its depth past
-    DEPTH_TOL_M), and no frame is lowered by more than its height."""
+    floor: in a pass after the first two the frames at the floor are not lowered (a frame in
+    it is lifted by its depth past DEPTH_TOL_M), and no frame is lowered by more than its
+    height; the first two passes' spread still lowers them."""
     robot = load_model("humanoid")
     h = np.where(np.arange(T) < 40, 0.03, floor)
-    lift = sole_lift(
-        robot, np.zeros((T, robot.nq)), FPS, ["left_foot"], np.array([True]), _down(), _fh(h)
-    )[:, 0]
+    args = (robot, np.zeros((T, robot.nq)), FPS, ["left_foot"], np.array([True]), _down(), _fh(h))
+    lift = sole_lift(*args, capped=True)[:, 0]  # a pass after MIN_SOLE_PASSES
     assert np.all(lift >= -np.maximum(h, 0.0) - 1e-12)  # 1:1, no target below the floor
     assert lift[40:70].min() >= (-floor if floor < -DEPTH_TOL_M else 0.0) - 1e-12
     assert lift[20] < -0.01  # the floating frames are still lowered
+    assert sole_lift(*args)[41, 0] < -0.005  # the first passes' spread: into the floor
 
 
 def test_settled_soles() -> None:

@@ -227,6 +227,7 @@ def sole_lift(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     fh: FloorHeights | None = None,
+    capped: bool = False,
 ) -> np.ndarray:
     """``(T, K)`` how much to lift each keypoint's target [m] (module docstring; 0 for keypoints
     that are not contact keypoints).
@@ -239,6 +240,8 @@ def sole_lift(
         is_contact: ``(K,)`` contact (foot) keypoints.
         contacts: ``(T, K)`` the detected contacts.
         fh: the clip's :func:`~treeik.retarget.quality.floor_heights`, if already read.
+        capped: no frame lowered by more than its own height (the passes after
+            :data:`MIN_SOLE_PASSES`).
     """
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K))
@@ -261,10 +264,12 @@ def sole_lift(
         # step down at its touchdown.
         share = np.where(contacts[:, kp].all(axis=1), LOWER_SHARE, LOWER_PITCHED_SHARE)
         high = np.where(down & (h > FLOAT_TOL_M), share * h, 0.0)
-        # The spread never lowers a frame by more than its own height: spread from a floating
-        # frame onto one at or in the floor, or onto a pitched foot that falls faster than its
-        # drop, it left the foot in the floor for the next pass (or none) to lift again.
-        lower = np.minimum(_spread(high, n) * _fade_from(~down, n), np.maximum(h, 0.0))
+        lower = _spread(high, n) * _fade_from(~down, n)
+        if capped:  # spread from a floating frame onto one at or in the floor, or onto a
+            # pitched foot that falls faster than its drop, a late pass's lowering left the foot
+            # in the floor for no pass to lift (hop clip: Kuavo S45's and T1's heels 1.2-1.5 cm
+            # in after a third). In the first two the cap cost ToddlerBot 4 chatter frames.
+            lower = np.minimum(lower, np.maximum(h, 0.0))
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
     return out
@@ -366,6 +371,7 @@ def sole_corrections(
     targets: np.ndarray | None = None,
     scale: float = 1.0,
     fh: FloorHeights | None = None,
+    capped: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
@@ -378,7 +384,7 @@ def sole_corrections(
     spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
-    return sole_lift(*args, fh=fh), shift
+    return sole_lift(*args, fh=fh, capped=capped), shift
 
 
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:

@@ -419,9 +419,9 @@ def _track(
             fh = floor_heights(robot, qpos, fps, clip.frames, clip.is_contact)
             if i >= MIN_SOLE_PASSES and soles_settled(fh, clip.flags):
                 break  # later passes only for feet still off (feet.MIN_SOLE_PASSES)
-            more, dxy = sole_corrections(
-                robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale, fh=fh
-            )
+            more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
+                                         scale=clip.al.root_scale, fh=fh,
+                                         capped=i >= MIN_SOLE_PASSES)  # fmt: skip
             slide += dxy
             if not more.any():
                 break
