@@ -6,7 +6,8 @@ while its points sit at their planted heights, and a source foot shuffling 2-3 c
 floor drags the robot's sole along it. So the clip is solved, each foot's lowest point (over
 its judged geoms, :func:`treeik.retarget.quality.floor_heights`, the figures' own measure) is
 read back per frame, and the foot's keypoint targets are lifted where it went wrong, then the
-clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
+clip is solved again (twice, then while the soles are not settled, :func:`soles_settled`, up
+to ``RetargetSettings.sole_passes`` times, 4 by default):
 
 * **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
   edge instead of digging in;

@@ -379,10 +379,12 @@ def _track(
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then, ``sole_passes``
-    times, the foot targets corrected from the feet's geoms (:mod:`treeik.retarget.feet`) and
-    the frames they move solved again (:mod:`treeik.retarget.sole_windows`; ``clip``'s
-    positions and targets become the last pass's)."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then, up to
+    ``sole_passes`` times (after :data:`~treeik.retarget.feet.MIN_SOLE_PASSES` only while the
+    soles are not settled, :func:`~treeik.retarget.feet.soles_settled`), the foot targets corrected
+    from the feet's geoms (:mod:`treeik.retarget.feet`) and the frames they move solved again
+    (:mod:`treeik.retarget.sole_windows`; ``clip``'s positions and targets become the last
+    pass's)."""
     T, fps = motion.n_frames, motion.fps
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
