@@ -43,6 +43,8 @@ BAD = [
     ("backend", 3, "a name"),
     ("keep_calibration", "yes", "true or false"),
     ("chatter_repair", 1, "true or false"),
+    ("size_cost_exponents", (0.5,), "two numbers 0 to 1"),
+    ("size_cost_exponents", (0.5, 1.5), "two numbers 0 to 1"),
 ]
 
 

@@ -53,9 +53,11 @@ from treeik.retarget.targets import (
     TargetStream,
     bend_knee,
     dof_speed_limits,
+    eased_factors,
     level_planted,
     reachable_feet,
     rest_q,
+    size_cost_factors,
 )
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack
@@ -351,6 +353,10 @@ def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSetti
     boost = np.ones((T, K))
     for i in np.flatnonzero(is_contact):
         boost[:, i] += (s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+    # A robot smaller than the actor lags its arms' targets (its errors in metres are small
+    # against the damping): their costs at part of the actor's scale.
+    sizes = size_cost_factors(al.parents, is_contact, al.root_scale, s.size_cost_exponents)
+    boost *= eased_factors(sizes, 0, T, blend)
 
     targets = TargetStream(robot, m, frames, positions, rotations, oriented, boost)
     lead = lead if is_contact.any() else []

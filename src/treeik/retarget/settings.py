@@ -79,6 +79,9 @@ class RetargetSettings:
             :func:`~treeik.retarget.pipeline.calibration_frames`, are left out).
         chatter_repair: after the sole passes (none without them), flatten each reversal
             left where no floor figure gets worse (:mod:`treeik.retarget.chatter_repair`).
+        size_cost_exponents: (arms, legs): on a robot smaller than the actor, the arms' and
+            the legs' position costs times ``(1 / root_scale) ** e``
+            (:func:`~treeik.retarget.targets.size_cost_factors`; 0 turns it off).
     """
 
     ticks_per_frame: int = 1
@@ -94,6 +97,7 @@ class RetargetSettings:
     backend: str = "daqp"
     keep_calibration: bool = False
     chatter_repair: bool = True
+    size_cost_exponents: tuple[float, float] = (0.5, 0.0)
 
     def __post_init__(self) -> None:
         """The one validator: each bad field raises one :class:`RetargetError` naming it."""
@@ -150,6 +154,19 @@ class RetargetSettings:
                 f"retarget setting chatter_repair must be true or false, got "
                 f"{self.chatter_repair!r}",
             )
+
+        e = self.size_cost_exponents
+        if (
+            not isinstance(e, (tuple, list))
+            or len(e) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in e)
+            or not all(0.0 <= x <= 1.0 for x in e)
+        ):
+            raise _fail(
+                "size_cost_exponents",
+                f"retarget setting size_cost_exponents must be two numbers 0 to 1, got {e!r}",
+            )
+        set_(self, "size_cost_exponents", (float(e[0]), float(e[1])))
 
     def with_overrides(self, **overrides: Any) -> RetargetSettings:
         """A copy with ``overrides`` (field name → value), checked; an unknown name is one

@@ -33,7 +33,7 @@ from treeik.retarget.quality import CHATTER_FRAMES, chatter_flags, limb_angles
 from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.stream_output import QUALITY_RULES
 from treeik.retarget.stream_plan import Plan, WorkClip, orientations
-from treeik.retarget.targets import TargetStream, bend_knee
+from treeik.retarget.targets import TargetStream, bend_knee, eased_factors, size_cost_factors
 
 #: q carried from a chunk into the next: the chatter's flags read 3 frames either side.
 TAIL = 2 * CHATTER_FRAMES
@@ -96,6 +96,9 @@ def solve_chunk(
     boost = np.ones(positions.shape[:2])
     for i in ci:
         boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+    # the arms of a robot smaller than the actor (retarget._prepare)
+    sizes = size_cost_factors(al.parents, is_contact, ch.al0.root_scale, ch.s.size_cost_exponents)
+    boost *= eased_factors(sizes, lo, hi - lo, blend)
     i0, i1 = a - lo, b - lo
     targets = TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
                            oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip

@@ -22,11 +22,13 @@ __all__ = [
     "TargetStream",
     "bend_knee",
     "dof_speed_limits",
+    "eased_factors",
     "heading_only",
     "leg_lengths",
     "level_planted",
     "reachable_feet",
     "rest_q",
+    "size_cost_factors",
     "swinging_feet",
 ]
 
@@ -67,6 +69,52 @@ def leg_lengths(scaled: np.ndarray, parents: np.ndarray, c: int) -> tuple[float,
     L1 = float(np.median(np.linalg.norm(scaled[:, k] - scaled[:, h], axis=-1)))
     L2 = float(np.median(np.linalg.norm(scaled[:, c] - scaled[:, k], axis=-1)))
     return L1, L2
+
+
+def size_cost_factors(
+    parents: np.ndarray, is_contact: np.ndarray, root_scale: float, exponents: tuple[float, float]
+) -> np.ndarray:
+    """``(K,)`` factors on the keypoints' position costs of a robot smaller than the actor:
+    ``(1 / root_scale) ** e``, ``e = exponents[0]`` on the arms' points, ``exponents[1]`` on the
+    legs' (1 elsewhere, and everywhere on a robot at least the actor's size).
+
+    The QP weighs its damping (joint space) against position errors in metres: a small robot's
+    errors are small for the same joint error, so it lags its targets; the factors give back part
+    of the actor's scale. Legs are a contact keypoint and its mapped ancestors (the root apart);
+    arms are the other chains of two or more points below the trunk (a branching keypoint: a
+    chest; a lone leaf on it, a head, is neither).
+    """
+    K = parents.size
+    leg = np.asarray(is_contact, bool).copy()
+    for i in reversed(range(K)):  # keypoints come parents first
+        if leg[i] and parents[i] >= 0:
+            leg[parents[i]] = True
+    leg &= parents >= 0
+    kids = np.bincount(parents[parents >= 0], minlength=K)
+    trunk = (parents < 0) | (kids >= 2)
+    for i in reversed(range(K)):  # a branching point makes its ancestors trunk too
+        if trunk[i] and parents[i] >= 0 and not leg[parents[i]]:
+            trunk[parents[i]] = True
+    free = ~leg & ~trunk
+    child_free = np.zeros(K, dtype=bool)
+    has = parents >= 0
+    np.logical_or.at(child_free, parents[has], free[has])
+    parent_free = np.where(has, free[np.maximum(parents, 0)], False)
+    arm = free & (child_free | parent_free)
+    out = np.ones(K)
+    if root_scale < 1.0:
+        out[arm] = root_scale ** -exponents[0]
+        out[leg] = root_scale ** -exponents[1]
+    return out
+
+
+def eased_factors(factors: np.ndarray, start: int, n: int, blend: int) -> np.ndarray:
+    """``(n, K)``: ``factors`` ``(K,)`` at frames ``start .. start + n - 1`` of a clip, 1 at its
+    first frame and reached over ``blend`` frames: the first frame is settled with the costs it
+    came to rest with before (a Unitree G1's hand pressed on its hip by the collision limit did
+    not with its arms' costs 1.08 times as large: 750 first-frame ticks, not 130)."""
+    t = np.arange(start, start + n, dtype=float)[:, None]
+    return 1.0 + (factors - 1.0) * np.minimum(1.0, t / max(1, blend))
 
 
 def bend_knee(
