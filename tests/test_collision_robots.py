@@ -210,6 +210,8 @@ def test_hop_clip_has_no_self_penetration_and_one_exclusion_list(
     solver_excluded = {
         (a, b, why)
         for a, b, why in chosen.dropped
-        if a in judged and b in judged and not why.startswith("out of reach")
+        # out of reach, or a joint stop (the joints' ranges keep it apart): the solver's
+        # alone, the figure still measures those pairs
+        if a in judged and b in judged and not why.startswith(("out of reach", "joint stop"))
     }
     assert solver_excluded == {tuple(e) for e in m["self_penetration_excluded"]}

@@ -7,7 +7,8 @@ within the detection distance); :class:`WatchedLimit` assembles its rows batched
 * ``pairs = "self"``: every pair of the robot's geoms that can collide by contype/conaffinity,
   minus geoms of one body or weld, parent–child bodies, sibling bodies (children of one body,
   such as the two thighs at the pelvis), pairs out of reach (:class:`Reach`: never within the
-  detection distance in any configuration) and pairs that already touch in the home
+  detection distance in any configuration), joint stops (pairs of robot geoms the joints'
+  ranges alone keep from touching) and pairs that already touch in the home
   configuration (by design overlapping shapes), each reported in
   :attr:`CollisionPairs.dropped`;
 * ``pairs = [(A, B), ...]``: each side a geom name, a body name (the geoms of its subtree, e.g.

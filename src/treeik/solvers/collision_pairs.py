@@ -272,6 +272,8 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
             bound = reach.cached_bound(a, b, det)
             if bound > det:
                 reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
+            elif not named and a in mine and b in mine:
+                reason = _joint_stop(reach, a, b)
         if reason is None and named:
             _check_start(mj, rest, a, b, min_d, (na, nb))
         if reason is None:
@@ -285,6 +287,20 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
         why = "; ".join(sorted({r for _, _, r in out.dropped})) or "no geoms"
         raise SolverError(f"collision: no geom pair left to watch ({why})")
     return out
+
+
+def _joint_stop(reach: Reach, a: int, b: int) -> str | None:
+    """Why a ``"self"`` pair of robot geoms is a joint stop, or None: the joints' ranges alone
+    keep it from touching (:meth:`~treeik.solvers.collision_reach.Reach.lower_bound` above 0,
+    in practice a pair of one limb with at most 3 hinges between them). The limit would only
+    hold it at its margin inside those ranges: a Kuavo S45's shin capsule sunk into its ankle,
+    6 mm above its foot's plate at rest and never under 0.6 mm at any ankle angle, stopped the
+    ankle's pitch at 5 mm (the rest distance less 1 mm), its planted foot held 1-2 cm over the
+    floor for 21 frames of the hop clip. Pairs with the environment keep their margin."""
+    bound = reach.cached_bound(a, b, 0.0)
+    if bound > 0:
+        return f"joint stop: the joints' ranges keep it {bound * 1000:.1f} mm apart"
+    return None
 
 
 def _check_start(
