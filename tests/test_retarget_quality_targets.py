@@ -56,9 +56,12 @@ SHORT: dict[tuple[str, str], float] = {
     # 90-94 % before the hold reached into the frames around each contact and the feet were
     # kept apart (feet.py), 69-89 % before feet.sole_slide; the bundled humanoid 91.7 % (auto
     # 92.6 %) before the touchdown hold (feet.TOUCHDOWN_SPEED_MAX), 92.5 % (93.6 %) after.
-    ("humanoid", "nonskating_share"): 0.92,
-    ("gymnasium_humanoid", "nonskating_share"): 0.925,
-    ("gymnasium_humanoid-auto", "nonskating_share"): 0.925,
+    # The two legs kept 3 mm apart, not 1 cm (self_collision.LEGS_MINIMUM_M): the bundled
+    # humanoid 95.3 -> 95.6 % (auto the same), gymnasium's 94.7 -> 95.0 % (auto 94.9 %), each
+    # held a point below.
+    ("humanoid", "nonskating_share"): 0.945,
+    ("gymnasium_humanoid", "nonskating_share"): 0.94,
+    ("gymnasium_humanoid-auto", "nonskating_share"): 0.94,
     ("cmu_humanoid", "nonskating_share"): 0.93,
     # generated-1 95.0 %: at the target by 0.03 points, held a point below so other changes'
     # noise does not fail it; 93.9 % since the swing lift counts a foot's depth once (the
@@ -74,9 +77,8 @@ SHORT: dict[tuple[str, str], float] = {
     # 18-19 frames before align.leg_reach and the collision guard's re-solve) and its left knee
     # after the sole passes (3); on generated-1 a knee lagging at its speed
     # limit in a hop's landing, then reversing (19 frames), on generated-2 a knee (6 frames).
-    ("humanoid", "chatter_share"): 8 / 1102,
-    ("humanoid-auto", "chatter_share"): 7 / 1102,
-    ("humanoid-auto", "nonskating_share"): 0.93,
+    # The bundled humanoid 0 frames (auto 0; 3 each before) since the legs keep 3 mm apart.
+    ("humanoid-auto", "nonskating_share"): 0.945,
     ("generated-1", "chatter_share"): 20 / 1102,
     ("generated-2", "chatter_share"): 7 / 1102,
     # Limb directions: generated-1's legs at its hips' stops (9.3; 11.0 before). The CMU

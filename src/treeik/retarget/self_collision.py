@@ -21,6 +21,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from treeik.errors import TreeikError
 from treeik.model import RobotModel
 from treeik.retarget.mapping import RetargetMap
 from treeik.solvers.base import Target
@@ -33,6 +34,7 @@ __all__ = [
     "CLEAR_START_STEPS",
     "COLLISION_DETECTION_M",
     "COLLISION_GAP_PER_TICK",
+    "LEGS_MINIMUM_M",
     "clear_start",
     "collision_settings",
     "resolve_collision",
@@ -40,6 +42,16 @@ __all__ = [
 
 #: [m]: detection distance of ``collision="self"`` (see :func:`collision_settings`).
 COLLISION_DETECTION_M = 0.05
+#: [m]: distance ``collision="self"`` keeps between a geom of one leg and one of the other
+#: (the subtrees of the feet's bodies below their lowest common ancestor), instead of the
+#: setting's 1 cm: kept 1 cm apart, a Kuavo S45's two hip-pitch cylinders (9.5 mm apart at
+#: rest) held its right foot 1-2 cm over the floor while the actor stood on it (hop clip,
+#: non-floating 97.3 %). Hop clip, 10 robots, 0 frames of self-penetration throughout: 3 mm,
+#: Kuavo 99.1 %, gymnasium's humanoid non-skating 94.7 -> 95.0 %, ToddlerBot's chatter 8 -> 10
+#: frames; 5 mm everywhere (mink's default): Kuavo 99.0 %, but gymnasium's hand pressed 5 mm
+#: into its pelvis's margin chattered 3 frames; 2 mm between the legs: Kuavo 99.6 %,
+#: ToddlerBot 13 frames.
+LEGS_MINIMUM_M = 0.003
 #: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
 #: (mink's default gain, read per tick; see :func:`collision_settings`).
 COLLISION_GAP_PER_TICK = 0.85
@@ -56,10 +68,11 @@ _SAID: set[str] = set()
 _FREE: weakref.WeakKeyDictionary[QPSolver, QPSolver] = weakref.WeakKeyDictionary()
 
 
-def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: float) -> Any:
+def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap | None, dt: float) -> Any:
     """``"self"``: every ``"self"`` pair of ``robot``, a detection distance of
-    :data:`COLLISION_DETECTION_M` and a gain read per tick of ``dt`` [s]; any other setting as
-    given (``m``, the map, chooses nothing: a pair the rule keeps is kept apart).
+    :data:`COLLISION_DETECTION_M`, a gain read per tick of ``dt`` [s], and the two legs (read
+    from ``m``'s contact keypoints: :func:`legs`) kept :data:`LEGS_MINIMUM_M` apart; any other
+    setting as given (``m`` chooses no pair: a pair the rule keeps is kept apart).
 
     Each watched pair costs a distance and a row on every tick it is within the detection
     distance, so that distance is short: 0.05 m (on a Unitree G1's hop clip: ~22 of 559 pairs
@@ -76,9 +89,41 @@ def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap, dt: fl
     """
     if collision != "self":
         return collision
+    two = legs(robot, m)
     return CollisionSettings(
-        detection_distance=COLLISION_DETECTION_M, gain=COLLISION_GAP_PER_TICK * min(dt, 1.0)
+        detection_distance=COLLISION_DETECTION_M,
+        gain=COLLISION_GAP_PER_TICK * min(dt, 1.0),
+        closer=[(*two, LEGS_MINIMUM_M)] if two else [],
     )
+
+
+def legs(robot: RobotModel, m: RetargetMap | None) -> tuple[str, str] | None:
+    """The bodies atop the two legs: below the lowest common ancestor of the bodies of ``m``'s
+    contact keypoints (the feet), the two on their paths; None unless exactly two (named)."""
+    mj = robot.mj
+    feet = set()
+    for k in m.keypoints if m is not None else ():
+        if k.contact:
+            try:
+                feet.add(robot.frame_body(k.frame))
+            except TreeikError:
+                return None
+    paths = []
+    for b in sorted(feet):
+        path = [b]
+        while path[-1] > 0:
+            path.append(int(mj.body_parentid[path[-1]]))
+        paths.append(path[::-1])
+    if len(paths) < 2:
+        return None
+    depth = 0
+    while all(len(p) > depth + 1 and p[depth] == paths[0][depth] for p in paths):
+        depth += 1
+    tops = sorted({p[depth] for p in paths})
+    names = [mj.body(b).name for b in tops]
+    if len(tops) != 2 or not all(names):
+        return None
+    return f"body:{names[0]}", f"body:{names[1]}"
 
 
 def resolve_collision(s: Any, robot: RobotModel) -> Any:

@@ -39,6 +39,8 @@ class CollisionSettings:
         minimum_distance: distance to keep between the geoms of a pair [m] (>= 0).
         detection_distance: distance below which a pair is watched [m] (> minimum_distance).
         gain: share of the remaining gap a tick may close, in (0, 1] (mink's gain).
+        closer: (side A, side B, distance [m]) triples: the pairs between A and B keep this
+            distance (in [0, detection_distance)) instead of ``minimum_distance``.
     """
 
     pairs: str | Sequence[Any] = "self"
@@ -47,6 +49,7 @@ class CollisionSettings:
     minimum_distance: float = 0.01
     detection_distance: float = 0.05
     gain: float = 0.85
+    closer: Sequence[Any] = ()
 
     @classmethod
     def from_value(cls, value: object) -> CollisionSettings:
@@ -76,8 +79,9 @@ class CollisionPairs:
     pairs: list[tuple[int, int]]
     names: list[tuple[str, str]]
     dropped: list[tuple[str, str, str]] = field(default_factory=list)  # (a, b, reason)
-    #: Per pair, the distance it keeps [m]: ``minimum_distance``, or for a pair resting inside
-    #: it (but not touching), its distance at the start less :data:`TOUCH_M`.
+    #: Per pair, the distance it keeps [m]: ``minimum_distance`` (its ``closer`` distance, for
+    #: a pair between the sides of one), or for a pair resting inside it (but not touching),
+    #: its distance at the start less :data:`TOUCH_M`.
     minimum: list[float] = field(default_factory=list)
 
 
@@ -164,7 +168,8 @@ def _model_excluded(mj: mujoco.MjModel, a: int, b: int) -> bool:
 
 
 def _side(model: RobotModel, side: object, where: str) -> list[int]:
-    """Geom ids of one side of a pair: a geom name, a body name (its subtree) or a list."""
+    """Geom ids of one side of a pair: a geom name, a body name (its subtree; ``body:NAME``
+    where a geom shares the name) or a list."""
     mj = model.mj
     names = [side] if isinstance(side, str) else side
     if not isinstance(names, Sequence) or isinstance(names, str) or not names:
@@ -173,11 +178,12 @@ def _side(model: RobotModel, side: object, where: str) -> list[int]:
     for name in names:
         if not isinstance(name, str):
             raise SolverError(f"{where}: expected a name, got {name!r}")
-        g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, name)
+        body = name.removeprefix("body:")  # "body:NAME": the body, where a geom shares its name
+        g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, name) if body == name else -1
         if g >= 0:
             out.append(g)
             continue
-        b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, name)
+        b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, body)
         if b < 0:
             geoms = [mj.geom(i).name for i in range(mj.ngeom) if mj.geom(i).name]
             bodies = [mj.body(i).name for i in range(mj.nbody) if mj.body(i).name]
@@ -250,6 +256,7 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
     excluded = (
         set(_expand(model, settings.exclude, "collision.exclude")) if settings.exclude else set()
     )
+    closer = _closer(model, settings.closer, det)
     rest = rest_data(mj, q)
     mine = set(robot)
     out = CollisionPairs([], [])
@@ -280,7 +287,8 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
             out.pairs.append((a, b))
             out.names.append((na, nb))
             dist = mujoco.mj_geomDistance(mj, rest, a, b, min_d, np.zeros(6))
-            out.minimum.append(min_d if dist >= min_d else max(dist - TOUCH_M, 0.0))
+            keep = closer.get((a, b), min_d)
+            out.minimum.append(keep if dist >= keep else max(dist - TOUCH_M, 0.0))
         else:
             out.dropped.append((na, nb, reason))
     if not out.pairs:
@@ -314,6 +322,25 @@ def _check_start(
             f"inside minimum_distance {min_d * 1000:.1f} mm: the limit can only stop "
             "it getting worse; move the start or exclude the pair"
         )
+
+
+def _closer(model: RobotModel, closer: Sequence[Any], det: float) -> dict[tuple[int, int], float]:
+    """(geom a, geom b), a < b → the distance its ``closer`` triple keeps."""
+    where = "collision.closer"
+    if isinstance(closer, str) or not isinstance(closer, Sequence):
+        raise SolverError(f"{where} must be a list of (A, B, distance), got {closer!r}")
+    out: dict[tuple[int, int], float] = {}
+    for i, item in enumerate(closer):
+        if not isinstance(item, Sequence) or isinstance(item, str) or len(item) != 3:
+            raise SolverError(f"{where}[{i}] must be (A, B, distance), got {item!r}")
+        keep = _number(f"closer[{i}] distance", item[2], 0.0, strict=False)
+        if keep >= det:
+            raise SolverError(
+                f"{where}[{i}]: distance {keep} m must be under detection_distance ({det} m)"
+            )
+        for a, b in _expand(model, [item[:2]], where):
+            out[(min(a, b), max(a, b))] = keep
+    return out
 
 
 def _expand(model: RobotModel, pairs: Sequence[Any], where: str) -> list[tuple[int, int]]:

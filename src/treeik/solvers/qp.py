@@ -191,7 +191,8 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         collision: keep geoms apart with mink's ``CollisionAvoidanceLimit`` on the pairs
             :mod:`treeik.solvers.collision` chooses: ``"self"``, or a
             :class:`~treeik.solvers.collision.CollisionSettings` or a mapping of its fields
-            (pairs, exclude, environment, minimum_distance [m], detection_distance [m], gain).
+            (pairs, exclude, environment, minimum_distance [m], detection_distance [m], gain,
+            closer).
         jit: True runs the Numba-compiled assembly (:mod:`treeik.solvers.qp_jit`); False the
             same functions as plain Python (the same Δq, 10–100 times slower); None (default)
             compiled once the process has spent a quarter second in the Python assembly, so a
