@@ -167,8 +167,9 @@ def test_self_collision_limit_on_gymnasiums_humanoid(walks, robots):
     res = retarget(walks["cmu"].slice(0, 0.5), robots["gymnasium_humanoid"], collision="self")
     m = res.metrics
     # The pipeline's pairs: every "self" pair the one exclusion rule keeps (107; 28 when only
-    # forearms and hands against trunk and thighs were watched).
-    assert m["collision_pairs"] == 107 and m["first_frame"]["static_solve"] is False
+    # forearms and hands against trunk and thighs were watched), less one joint stop (uwaist
+    # and butt: the abdomen's ranges keep them 4.9 mm apart).
+    assert m["collision_pairs"] == 106 and m["first_frame"]["static_solve"] is False
     assert ("torso1", "right_thigh1") in res.collision_pairs  # a pair not arm and trunk
     assert m["limit_violations"] == 0 and m["speed_violations"] == 0
     # With mink's gain read per tick (0.85 · dt, see self_collision.collision_settings) no pair
