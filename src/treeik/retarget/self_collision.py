@@ -46,11 +46,12 @@ COLLISION_DETECTION_M = 0.05
 #: (the subtrees of the feet's bodies below their lowest common ancestor), instead of the
 #: setting's 1 cm: kept 1 cm apart, a Kuavo S45's two hip-pitch cylinders (9.5 mm apart at
 #: rest) held its right foot 1-2 cm over the floor while the actor stood on it (hop clip,
-#: non-floating 97.3 %). Hop clip, 10 robots, 0 frames of self-penetration throughout: 3 mm,
-#: Kuavo 99.1 %, gymnasium's humanoid non-skating 94.7 -> 95.0 %, ToddlerBot's chatter 8 -> 10
-#: frames; 5 mm everywhere (mink's default): Kuavo 99.0 %, but gymnasium's hand pressed 5 mm
-#: into its pelvis's margin chattered 3 frames; 2 mm between the legs: Kuavo 99.6 %,
-#: ToddlerBot 13 frames.
+#: non-floating 97.4 %). Hop clip, 10 robots, 0 frames of self-penetration throughout (on
+#: main at 317f506): 3 mm, Kuavo 99.1 %, ToddlerBot's chatter 0 -> 4 frames (its left ankle
+#: roll at frame 1008; 4 at 5 and 7 mm too, 0 at 9.9 mm), the rest up or level; 5 mm:
+#: Kuavo 99.0 %; 7 mm: 98.2 %. Before main's chatter repair: 5 mm everywhere (mink's
+#: default), Kuavo 99.0 %, but gymnasium's hand pressed 5 mm into its pelvis's margin
+#: chattered 3 frames; 2 mm between the legs, Kuavo 99.6 %, ToddlerBot 13 frames (8 at 1 cm).
 LEGS_MINIMUM_M = 0.003
 #: Share of a watched pair's remaining gap one tick may close with ``collision="self"``
 #: (mink's default gain, read per tick; see :func:`collision_settings`).
