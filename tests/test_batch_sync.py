@@ -55,3 +55,40 @@ def test_a_one_clip_run_fsyncs_each_file_before_its_rename(tmp_path: Path, monke
     counts = _count_fsyncs(monkeypatch)
     write_outputs(result, tmp_path / "one", plots=False)
     assert dict(counts) == dict.fromkeys(output_files(None, plots=False), 1)
+
+
+def test_a_batch_clip_s_files_are_written_in_place_not_staged(tmp_path: Path, monkeypatch) -> None:
+    """Inside a worker's temporary folder (renamed whole, removed on an error) each file is
+    written at its own name: no staging file and no rename per file (3 of each a clip, ~1 ms
+    of CPU and ~2.5 ms of wall time here), the same bytes and permissions as a staged write."""
+    import stat
+    import tempfile
+
+    from treeik.retarget.output import write_into
+
+    result = retarget(load_motion(sample_clip()), load_robot("humanoid"))
+    staged, direct = tmp_path / "staged", tmp_path / "direct"
+    staged.mkdir()
+    direct.mkdir()
+    write_into(result, staged, plots=False, sync=True)
+    opened: list[str] = []
+    real_replace, real_mkstemp = os.replace, tempfile.mkstemp
+
+    def replace(src, dst, **kw):
+        opened.append(f"replace {Path(dst).name}")
+        return real_replace(src, dst, **kw)
+
+    def mkstemp(*args, **kw):
+        opened.append(f"mkstemp {kw.get('prefix')}")
+        return real_mkstemp(*args, **kw)
+
+    monkeypatch.setattr(os, "replace", replace)
+    monkeypatch.setattr("tempfile.mkstemp", mkstemp)
+    write_into(result, direct, plots=False, sync=False)
+    names = output_files(None, plots=False)
+    assert opened == []
+    assert sorted(p.name for p in direct.iterdir()) == sorted(names)
+    for n in names:
+        assert (direct / n).read_bytes() == (staged / n).read_bytes(), n
+        mode = stat.S_IMODE((direct / n).stat().st_mode)
+        assert mode == stat.S_IMODE((staged / n).stat().st_mode), n

@@ -240,7 +240,14 @@ def long_name(
 
 
 def _write_file(path: Path, write: Any, sync: bool = True) -> None:
-    os.replace(stage_file(path, write, sync=sync), path)
+    """``write(fh)`` into ``path``: staged and renamed (fsynced with ``sync``); without
+    ``sync``, written in place: the caller renames (and fsyncs) the whole folder, which it
+    removes on an error, so a staging name and a rename per file buy nothing there."""
+    if sync:
+        os.replace(stage_file(path, write, sync=True), path)
+        return
+    with open(path, "wb") as fh:  # the mode stage_file gives: 0o666 less the umask
+        write(fh)
 
 
 def write_into(
@@ -253,8 +260,9 @@ def write_into(
 ) -> None:
     """Write the output files into the existing ``folder``, each file whole (staged and
     renamed), but not the set atomically: for a caller that renames the folder into place
-    itself (a batch worker, :func:`write_outputs`). ``sync=False``: the files are not fsynced,
-    for a caller that fsyncs them when it renames the folder (:func:`treeik.atomic.replace_dir`)."""
+    itself (a batch worker, :func:`write_outputs`). ``sync=False``: the files are written in
+    place, not fsynced, for a caller that fsyncs them when it renames the folder
+    (:func:`treeik.atomic.replace_dir`) and removes the folder on an error."""
     spec = spec or OutputSpec()
     spec.check(result.model)  # before any file: a format that cannot be written fails first
     order = spec.order(result.model)
