@@ -94,7 +94,7 @@ def _slides_are_their_points(streamed: dict, out: Path) -> None:
 def test_a_walk_chunked_at_500_frames_is_the_unchunked_retarget(walk_bvh: Path, tmp_path):
     robot = load_robot("humanoid")
     whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once
-    m = retarget_stream(walk_bvh, robot, tmp_path / "out", chunk_s=500 / 120)
+    m = retarget_stream(walk_bvh, robot, tmp_path / "out", chunk_s=500 / 120, sole_passes=0)
     # 3001 frames: 5 chunks of 500, the last of 501 (a 1-frame tail joins it)
     assert m["streamed"]["chunks"] == 6 and m["streamed"]["chunk_frames"] == 500
     _same_outputs(whole, tmp_path / "out")
@@ -112,7 +112,7 @@ def test_a_real_take_with_a_calibration_frame_chunked_at_30_frames(tmp_path):
     robot = load_robot("humanoid")
     whole = retarget(read_bvh(REAL_CMU), robot, sole_passes=0)  # a stream solves once
     assert whole.metrics["calibration_frames"] == 1
-    m = retarget_stream(REAL_CMU, robot, tmp_path / "out", chunk_s=0.25)
+    m = retarget_stream(REAL_CMU, robot, tmp_path / "out", chunk_s=0.25, sole_passes=0)
     assert m["streamed"]["chunks"] == 4
     _same_outputs(whole, tmp_path / "out")
     _same_metrics(m, whole.metrics)
@@ -121,10 +121,10 @@ def test_a_real_take_with_a_calibration_frame_chunked_at_30_frames(tmp_path):
 def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
     robot = load_robot("humanoid")
     out = tmp_path / "out"
-    assert retarget_stream(walk_bvh, robot, out, chunk_s=2.0, stop_after=5) is None
+    assert retarget_stream(walk_bvh, robot, out, chunk_s=2.0, stop_after=5, sole_passes=0) is None
     assert not out.exists()
     assert (work_dir(out) / "journal.txt").read_text().split() == ["0", "1", "2", "3", "4"]
-    m = retarget_stream(walk_bvh, robot, out, chunk_s=2.0)
+    m = retarget_stream(walk_bvh, robot, out, chunk_s=2.0, sole_passes=0)
     assert m["streamed"]["resumed_at_chunk"] == 5
     whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once
     # Stances open at the resumed seam (frame 1200): their touchdown read from chunk 4's file.
@@ -133,8 +133,8 @@ def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
     _same_metrics(m, whole.metrics)
     _slides_are_their_points(m, out)
     # Another chunk length is another job: it starts afresh.
-    m = retarget_stream(walk_bvh, robot, out, chunk_s=3.0, stop_after=1)
-    m = retarget_stream(walk_bvh, robot, out, chunk_s=2.5)
+    m = retarget_stream(walk_bvh, robot, out, chunk_s=3.0, stop_after=1, sole_passes=0)
+    m = retarget_stream(walk_bvh, robot, out, chunk_s=2.5, sole_passes=0)
     assert m["streamed"]["resumed_at_chunk"] == 0
 
 
@@ -145,7 +145,10 @@ def test_a_killed_retarget_command_resumes_and_ends_as_an_uninterrupted_run(tmp_
 
     write_bvh(make_clip("walk", "cmu", fps=120, duration=60.0).motion, clip, unit="cmu")
     out, ref = tmp_path / "out", tmp_path / "ref"
-    argv = ["retarget", str(clip), "--robot", "humanoid", "--chunk-s", "0.5", "--json"]
+    # Solved once: 0.5 s chunks with the passes' 2 s margins would re-solve each frame 9 times
+    # (a resume with the passes: test_stream_passes.py).
+    argv = ["retarget", str(clip), "--robot", "humanoid", "--chunk-s", "0.5", "--json",
+            "--sole-passes", "0"]  # fmt: skip
     journal = work_dir(out) / "journal.txt"
     proc = subprocess.Popen(
         [sys.executable, "-m", "treeik", *argv, "--out", str(out)],

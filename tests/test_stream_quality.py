@@ -38,7 +38,7 @@ def unchunked() -> object:
 def both(tmp_path_factory: pytest.TempPathFactory, unchunked) -> tuple[dict, dict]:
     out = tmp_path_factory.mktemp("streamq") / "out"
     # 4 chunks of ~30 frames
-    streamed = retarget_stream(REAL_CMU, load_robot("humanoid"), out, chunk_s=0.25)
+    streamed = retarget_stream(REAL_CMU, load_robot("humanoid"), out, chunk_s=0.25, sole_passes=0)
     return unchunked.metrics, streamed
 
 

@@ -33,7 +33,7 @@ def test_a_streamed_clip_is_written_as_the_unchunked_one(tmp_path: Path) -> None
     robot = load_robot("humanoid")
     whole = retarget(read_bvh(REAL_CMU), robot, sole_passes=0)  # a stream solves once
     write_outputs(whole, tmp_path / "whole", plots=False)
-    retarget_stream(REAL_CMU, robot, tmp_path / "streamed", chunk_s=0.25)  # 4 chunks
+    retarget_stream(REAL_CMU, robot, tmp_path / "streamed", chunk_s=0.25, sole_passes=0)
     a, b = (
         _members(tmp_path / "whole" / "motion.npz"),
         _members(tmp_path / "streamed" / "motion.npz"),

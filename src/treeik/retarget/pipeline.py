@@ -23,6 +23,7 @@ import copy
 import math
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -292,6 +293,13 @@ class _Prepared:
     targets: TargetStream
     boost: np.ndarray  # (T, K) position cost factors
     lead: list[int]  # the first contact keypoint of each leg (an ankle)
+    # A streamed chunk's: the whole clip's leg lengths by lead keypoint, keypoints it orients.
+    lengths: dict[int, tuple[float, float]] = field(default_factory=dict)
+    ever: np.ndarray | None = None
+
+
+#: The prepared targets of a clip, or of a streamed chunk's window (:func:`refine` on it).
+Prepared = _Prepared
 
 
 def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettings) -> _Prepared:
@@ -388,9 +396,6 @@ def _track(
     bar = progress_bar(T * (1 + passes), desc=f"retarget {Path(motion.source).name}",
                        unit="frame", enabled=progress, delay=PROGRESS_AFTER_S)  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
-    planted = clip.positions
-    lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
-    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
     first: IKResult | None = None
 
     def first_q() -> np.ndarray:
@@ -406,41 +411,66 @@ def _track(
         return solver.follow(clip.targets.track[a:b], q, dt_tick,
                              ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
 
-    feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
-    feet_in, speed = (clip.frames, clip.is_contact, clip.flags), dof_speed_limits(solver, robot)
     try:
         qpos = np.empty((T, robot.nq))
         qpos[0] = first_q()
         t_first = time.perf_counter() - t0
         qpos[1:] = follow(1, T, qpos[0])
-        solved_at = clip.positions  # the targets each frame was last solved for
-        for _ in range(passes):
-            more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at)
-            slide += dxy
-            if not more.any():
-                break
-            lift += more
-            clip.positions = planted.copy()
-            clip.positions[..., 2] += lift
-            clip.positions[..., :2] += slide
-            for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
-                bend_knee(clip.positions, clip.scaled, clip.al.parents, c)
-            # the feet within their ankles' reach of the moved knees and ankles
-            reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
-            clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
-                                         clip.oriented, clip.boost)  # fmt: skip
-            moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
-            windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
-            qpos, solved, _ = sole_windows.resolve(robot, qpos, windows, follow, first_q, speed,
-                                                fps, feet)  # fmt: skip
-            solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
-        if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
-            qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
+        qpos = refine(robot, m, clip, qpos, follow, first_q, fps, s,
+                      dof_speed_limits(solver, robot))  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
         bar.close()
     return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
+
+
+def refine(
+    robot: RobotModel,
+    m: RetargetMap,
+    clip: _Prepared,
+    qpos: np.ndarray,
+    follow: sole_windows.Follow,
+    first_q: Callable[[], np.ndarray],
+    fps: float,
+    s: RetargetSettings,
+    speed: np.ndarray,
+) -> np.ndarray:
+    """The solved ``qpos`` after ``s.sole_passes`` sole passes (the foot targets corrected from
+    the feet's geoms, :mod:`treeik.retarget.feet`, the frames they move solved again by
+    ``follow``, :mod:`treeik.retarget.sole_windows`) and the chatter repair; ``clip``'s
+    positions and targets become the last pass's. Also a streamed chunk's, on its window."""
+    passes = s.sole_passes if clip.is_contact.any() else 0
+    planted = clip.positions
+    lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
+    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
+    feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
+    feet_in = (clip.frames, clip.is_contact, clip.flags)
+    solved_at = clip.positions  # the targets each frame was last solved for
+    for _ in range(passes):
+        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at)
+        slide += dxy
+        if not more.any():
+            break
+        lift += more
+        clip.positions = planted.copy()
+        clip.positions[..., 2] += lift
+        clip.positions[..., :2] += slide
+        for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
+            bend_knee(clip.positions, clip.scaled, clip.al.parents, c, clip.lengths.get(c))
+        # the feet within their ankles' reach of the moved knees and ankles
+        reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
+        clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
+                                     clip.oriented, clip.boost,
+                                     ever_oriented=clip.ever)  # fmt: skip
+        moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
+        windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
+        qpos, solved, _ = sole_windows.resolve(robot, qpos, windows, follow, first_q, speed,
+                                            fps, feet)  # fmt: skip
+        solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
+    if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
+        qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
+    return qpos
 
 
 def _result(

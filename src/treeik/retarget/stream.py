@@ -1,11 +1,13 @@
-"""Retarget a long BVH clip in chunks: bounded memory, resumable, the result of one piece.
+"""Retarget a long BVH clip in chunks: bounded memory, resumable, judged as the whole clip.
 
 :func:`retarget_stream` gives the keypoints and contacts of
-:func:`~treeik.retarget.pipeline.retarget` on the same clip to the bit, and its ``qpos`` and
-robot points to the rounding of the QP's reductions, without holding the
+:func:`~treeik.retarget.pipeline.retarget` on the same clip to the bit, and, solved once
+(``sole_passes=0``), its ``qpos`` and robot points to the rounding of the QP's reductions
+(~1e-12, the unchunked retarget's own run-to-run rounding; module tests), without holding the
 clip: an hour at 120 Hz (432,000 frames) whole takes ~8 GB (the BVH text and its tokens, then
 ``(T, K, 3, 3)`` target rotations and the pose track), in 60 s chunks 0.5 GB (docs/scale.md).
-``qpos`` agrees to ~1e-12, the unchunked retarget's own run-to-run rounding (module tests).
+With the sole passes and the chatter repair (the default, step 5) each chunk's are run on a
+window around it: its figures are the whole clip's within the tolerance step 5 states.
 
 How the clip-wide steps stay exact:
 
@@ -22,11 +24,31 @@ How the clip-wide steps stay exact:
    its targets are those frames' rows of the whole clip's targets.
 4. The QP solver carries on from the last chunk's last ``q``: its ticks depend on ``q`` and
    the frame's targets only, so ``follow`` over two chunks is ``follow`` over their union.
+5. The sole passes and the chatter repair are the whole clip's
+   (:func:`~treeik.retarget.pipeline.refine`), run on a window reaching
+   :data:`~treeik.retarget.stream_chunk.MARGIN_S` (2 s) beyond both ends of the chunk, whose
+   first solve is step 4's (each frame solved first once: the last chunk's solve of the
+   overlap is carried in); the chunk keeps its own frames, its first
+   :data:`~treeik.retarget.stream_chunk.SEAM_FRAMES` faded from the last chunk's result of them
+   onto its own (no step jumps at a seam). The margin covers the passes' local reach (a lift's
+   spread and fade, 12 frames at 120 Hz; a re-solve window's 2-frame lead and 24-frame blend;
+   a chatter window's 8-frame pad and 3-frame reach) but not all of it: a foot's slide is held
+   from its touchdown and the feet's spread at its largest through a contact, and a re-solve
+   window merged over many moved frames follows on from where it began until it joins the last
+   pass's trajectory, the tracker forgetting its start slowly. So a chunk's result is not
+   independent of the seam; the difference is bounded by measurement, not by construction:
+   hop clip in 2 s chunks (5 chunks), every figure equal to the whole clip's to 1e-9 but the
+   limb angle mean (1e-10 degrees), ``qpos`` within 4.2e-3 rad (bundled humanoid; gymnasium's
+   1.8e-7); a synthetic 15 s walk in 5 s chunks within 4.7e-3 rad (1.2e-3 with a 4 s margin);
+   every frame within the passes' own join tolerance
+   (:data:`~treeik.retarget.sole_windows.JOIN_TOL`, 0.02) in the tests.
 
 Resumable: each chunk's arrays go to ``chunk_NNNNN.npz`` (written whole, then renamed) and a
 line in ``journal.txt``; a rerun of the same job (same file, size and modification time, robot,
 map and settings: ``job.json``) continues after the last chunk in the journal, with a new
-solver from that chunk's last ``q`` and the counts of failed and clipped ticks so far. The
+solver, what that chunk carried into the next (its last ``q``, its first solve of the overlap,
+its result of the next chunk's first frames, the open stances) and the counts of failed and
+clipped ticks so far: the same bits as an uninterrupted run. The
 outputs (``motion.npz``, ``motion.csv``, ``metrics.json``; no plots) are assembled from the
 chunk files at the end, a chunk in memory at a time, through the unchunked clip's writers
 (:mod:`treeik.retarget.formats.treeik`: the same bytes for the same motion, ``motion.npz``
@@ -46,13 +68,12 @@ count), the chatter counted across the seams (the last :data:`~treeik.retarget.s
 q carried in), every frame's limb angles kept for their mean and 95th percentile (8 floats a
 frame). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
 judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
-and seam. Left out (:data:`LEFT_OUT`): none. A streamed clip is solved once: no sole passes
-(:mod:`treeik.retarget.feet`), which read the whole solved clip.
+and seam. Left out (:data:`LEFT_OUT`): none.
 
 The parts: :mod:`~treeik.retarget.stream_plan` (steps 1-3: the frames, the job, the plan, the
-chunks' bounds), :mod:`~treeik.retarget.stream_chunk` (step 4: a chunk's targets, solve and
-figures), :mod:`~treeik.retarget.stream_output` (the outputs and the combined metrics); this
-module wires them.
+chunks' bounds), :mod:`~treeik.retarget.stream_chunk` (steps 4-5: a chunk's targets, solve,
+passes and figures), :mod:`~treeik.retarget.stream_output` (the outputs and the combined
+metrics); this module wires them.
 """
 
 from __future__ import annotations
@@ -70,7 +91,6 @@ from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import planted_heights
 from treeik.retarget.mapping import RetargetMap, robot_with_points
-from treeik.retarget.metrics import OpenStance
 from treeik.retarget.pipeline import load_robot, new_solver, resolve_map
 from treeik.retarget.self_collision import resolve_collision
 from treeik.retarget.settings import (
@@ -80,7 +100,7 @@ from treeik.retarget.settings import (
     settings_from,
 )
 from treeik.retarget.sources import open_stream
-from treeik.retarget.stream_chunk import TAIL, Chunks, solve_chunk
+from treeik.retarget.stream_chunk import MARGIN_S, Chunks, load_carry, solve_chunk
 from treeik.retarget.stream_output import LEFT_OUT, STREAM_METRICS, assemble
 from treeik.retarget.stream_plan import (
     MIN_CHUNK_FRAMES,
@@ -133,8 +153,6 @@ def retarget_stream(
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
     s = settings_from(settings, overrides)
-    # Solved once: the sole passes read the whole solved clip (metrics: streamed.sole_passes).
-    s = s.with_overrides(sole_passes=0)
     contact = s.contacts
     assert contact is not None  # the settings' default
     src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
@@ -177,23 +195,25 @@ def retarget_stream(
     done_n = len(journal.read_text(encoding="utf-8").split()) if journal.is_file() else 0
     solver = new_solver(robot, m, fps, q_rest, s)
     speed_limits = dof_speed_limits(solver, robot)
-    tail, stance = None, None
+    carry = None
     if done_n:
-        with np.load(work / f"chunk_{done_n - 1:05d}.npz") as last:
-            tail = last["qpos"][-TAIL:].copy()
-            stance = OpenStance(last["stance_start"], last["stance_last"])
-            solver.failed_ticks = int(last["failed_ticks"])
-            solver.clipped_ticks = int(last["clipped_ticks"])
+        last = work / f"chunk_{done_n - 1:05d}.npz"
+        carry = load_carry(last)
+        with np.load(last) as z:
+            solver.failed_ticks = int(z["failed_ticks"])
+            solver.clipped_ticks = int(z["clipped_ticks"])
     bar = progress_bar(T, desc=f"retarget {path.name}", unit="frame", enabled=progress,
                        delay=PROGRESS_AFTER_S)  # fmt: skip
     bar.update(bounds[done_n][0] if done_n < len(bounds) else T)
+    # The passes' windows reach MARGIN_S beyond the chunk (none: solved once, no margin).
+    margin = round(MARGIN_S * fps) if s.sole_passes and is_contact.any() else 0
     chunks = Chunks(clip, plan, m, robot, al0, q_rest, frames, wants, s, blend, fps, solver,
-                    heights, is_contact, speed_limits, work, bar)  # fmt: skip
+                    heights, is_contact, speed_limits, work, bar, margin)  # fmt: skip
     try:
         for j in range(done_n, len(bounds)):
             if stop_after is not None and j - done_n >= stop_after:
                 return None  # type: ignore[return-value]
-            tail, stance = solve_chunk(chunks, j, *bounds[j], tail, stance)
+            carry = solve_chunk(chunks, j, *bounds[j], carry)
             with open(journal, "a", encoding="utf-8") as fh:
                 fh.write(f"{j}\n")
                 fh.flush()

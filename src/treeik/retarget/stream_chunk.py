@@ -1,6 +1,6 @@
 """A streamed retarget's chunk: its targets on a window around it, the solve carried on from
-the last chunk's ``q``, its figures, all into ``chunk_NNNNN.npz`` (step 4 of
-:mod:`treeik.retarget.stream`)."""
+the last chunk's ``q``, the sole passes and chatter repair on the window, its figures, all into
+``chunk_NNNNN.npz`` (steps 4-5 of :mod:`treeik.retarget.stream`)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
@@ -28,15 +29,22 @@ from treeik.retarget.metrics import (
     stance_slides,
 )
 from treeik.retarget.pinned import hinges
-from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
+from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE, Prepared, refine
 from treeik.retarget.quality import CHATTER_FRAMES, chatter_flags, limb_angles
 from treeik.retarget.settings import RetargetSettings
+from treeik.retarget.sole_windows import BLEND_FRAMES, velocities
 from treeik.retarget.stream_output import QUALITY_RULES
 from treeik.retarget.stream_plan import Plan, WorkClip, orientations
 from treeik.retarget.targets import TargetStream, bend_knee
+from treeik.trajectories import smoothstep
 
 #: q carried from a chunk into the next: the chatter's flags read 3 frames either side.
 TAIL = 2 * CHATTER_FRAMES
+#: [s]: frames either side of a chunk that its sole passes and chatter repair see (module
+#: docstring of :mod:`treeik.retarget.stream`: what reaches a seam from beyond).
+MARGIN_S = 2.0
+#: Frames over which a chunk's first frames fade from the last chunk's final q onto its own.
+SEAM_FRAMES = BLEND_FRAMES
 
 
 @dataclass
@@ -60,14 +68,26 @@ class Chunks:
     speed_limits: np.ndarray
     work: Path
     bar: Any
+    margin: int  # frames: MARGIN_S, 0 without sole passes (the chunk is solved once)
 
 
-def solve_chunk(
-    ch: Chunks, j: int, a: int, b: int, tail: np.ndarray | None, stance: OpenStance | None
-) -> tuple[np.ndarray, OpenStance]:
-    """Targets, solve and figures of frames ``[a, b)``; writes ``chunk_j.npz``; its last
-    :data:`TAIL` q and the stances open at its last frame (``tail``, ``stance``: the last
-    chunk's; None for the first)."""
+@dataclass
+class Carry:
+    """What a chunk hands the next: its last :data:`TAIL` q (the figures across the seam), the
+    stances open at its last frame, the first solve's q of frames ``base_from ..`` (the next
+    window's, and the q it carries on from) and its own final q of the next chunk's first
+    frames (:data:`SEAM_FRAMES`, faded from)."""
+
+    tail: np.ndarray
+    stance: OpenStance
+    base: np.ndarray
+    base_from: int
+    seam: np.ndarray
+
+
+def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carry:
+    """Targets, solve, passes and figures of frames ``[a, b)``; writes ``chunk_j.npz``
+    (``carry``: the last chunk's, None for the first)."""
     plan, m, robot, blend, fps, solver, bar = (
         ch.plan,
         ch.m,
@@ -79,8 +99,9 @@ def solve_chunk(
     )
     ticks, is_contact = ch.s.ticks_per_frame, ch.is_contact
     dt_tick = 1.0 / (fps * ticks)
-    T, skip = plan.T, plan.skip
-    lo, hi = max(0, a - blend), min(T, b + blend)
+    T, skip, M = plan.T, plan.skip, ch.margin
+    w0, w1 = max(0, a - M), min(T, b + M)  # the window the passes see
+    lo, hi = max(0, w0 - blend), min(T, w1 + blend)
     mo = ch.clip.motion(skip + lo, skip + hi)
     al = align(mo, m, robot, ch.q_rest)
     ci = np.flatnonzero(is_contact)
@@ -96,60 +117,110 @@ def solve_chunk(
     boost = np.ones(positions.shape[:2])
     for i in ci:
         boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
-    i0, i1 = a - lo, b - lo
+    i0, i1 = w0 - lo, w1 - lo
     targets = TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
                            oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
-    qpos = np.empty((b - a, robot.nq))
+    win = Prepared(ch.q_rest, al, ch.frames, positions[i0:i1], scaled[i0:i1], rotations[i0:i1],
+                   oriented[i0:i1], plan.flags[w0:w1], ch.heights, is_contact, targets,
+                   boost[i0:i1], list(plan.lengths), plan.lengths, plan.ever)  # fmt: skip
+    base = np.empty((w1 - w0, robot.nq))  # the first solve of the window
     t0, c0 = time.perf_counter(), time.process_time()
     first = None
     t_first = 0.0
-    if j == 0:
-        q, first = first_frame(solver, robot, al, targets.first(), positions[i0], rotations[i0],
-                                oriented[i0], ch.s.collision, fps)  # fmt: skip
-        qpos[0] = q
+
+    def first_q() -> np.ndarray:  # frame w0's: the clip's first frame solved, else kept
+        nonlocal first
+        if w0:
+            return base[0]
+        q, first = first_frame(solver, robot, al, win.targets.first(), win.positions[0],
+                                win.rotations[0], win.oriented[0], ch.s.collision,
+                                fps)  # fmt: skip
+        return q
+
+    def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # window frames a..b-1 from q
+        return solver.follow(win.targets.track[a:b], q, dt_tick, ticks_per_pose=ticks)
+
+    if carry is None:
+        base[0] = first_q()
         t_first = time.perf_counter() - t0
-        solver.follow(targets.track[1:], q, dt_tick, ticks_per_pose=ticks, out=qpos[1:],
+        e, q = 1, base[0]
+    else:  # the frames the last chunk solved first, then on from its last
+        known = carry.base[w0 - carry.base_from :]
+        base[: known.shape[0]] = known
+        e, q = known.shape[0], carry.base[-1]
+    rows = w1 - w0 - e
+    if rows:
+        solver.follow(targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
                       progress=bar.update)  # fmt: skip
-    else:
-        assert tail is not None
-        solver.follow(targets.track, tail[-1], dt_tick, ticks_per_pose=ticks, out=qpos,
-                      progress=bar.update)  # fmt: skip
+        bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
+    final = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits)
+    qpos = final[a - w0 : b - w0].copy()
+    if carry is not None:
+        fade_in(robot, qpos, carry.seam)
     solve_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    rows = (b - a) - (1 if j == 0 else 0)
-    bar.update((b - a) - rows // 64 * 64)  # follow reported every 64 rows
+    k0, k1 = a - lo, b - lo
     aims = MetricTargets(
         frames=ch.frames, names=[k.source for k in m.keypoints],
         targeted=np.array([k.position_cost > 0 for k in m.keypoints]),
-        targets=positions[i0:i1], scaled=scaled[i0:i1], contacts=plan.flags[a:b],
+        targets=win.positions[a - w0 : b - w0], scaled=scaled[k0:k1], contacts=plan.flags[a:b],
         is_contact=is_contact, heights=ch.heights,
-        source=mo.positions[i0:i1][:, [mo.index(k.source) for k in m.keypoints]],
+        source=mo.positions[k0:k1][:, [mo.index(k.source) for k in m.keypoints]],
     )  # fmt: skip
     # The whole clip's metrics of this chunk's frames: those that combine by their frames
     # (QUALITY_RULES) are kept, the chatter counted across the seams, the limb angles kept.
     whole = compute_metrics(robot, qpos, fps, aims, ch.speed_limits, solver.collision_pairs,
                             limit_margin=LIMIT_MARGIN_SHARE)  # fmt: skip
     points = whole.pop("_points")
+    tail = None if carry is None else carry.tail
     prev3 = None if tail is None else tail[-3:]
     stats = chunk_figures(robot, qpos, prev3, fps, aims, ch.speed_limits, j == 0, points)
     stats["quality"] = {k: whole[k] for k in QUALITY_RULES if k in whole}
     # The stances running on from the last chunk: their slides and drift as the whole clip's.
+    stance = None if carry is None else carry.stance
     slides, stats["drift"], stance = stance_slides(points, plan.flags[a:b], is_contact, stance)
     stats["chatter"] = seam_chatter(robot, qpos, tail, fps, last=b == T)
     angles = limb_angles(aims.names, points, aims.source)
     info = {
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
-        "keypoints": targets.count, "first": None if j else first_frame_info(first, t_first),
+        "keypoints": win.targets.count, "first": None if j else first_frame_info(first, t_first),
+        "margin_frames": M, "sole_passes": ch.s.sole_passes if ci.size else 0,
     }  # fmt: skip
+    prev = tail if tail is not None else np.zeros((0, robot.nq))
+    base_from = max(w0, b - M - 1)  # the next window's first solve, and the frame before it
+    nxt = Carry(np.concatenate([prev, qpos])[-TAIL:], stance, base[base_from - w0 :],
+                base_from, final[b - w0 : b - w0 + SEAM_FRAMES])  # fmt: skip
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
-        qpos=qpos, keypoints=positions[i0:i1], robot_points=points,
+        qpos=qpos, keypoints=win.positions[a - w0 : b - w0], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
         clipped_ticks=solver.clipped_ticks, info=json.dumps(info),
         stats=json.dumps(stats, default=_plain),
         slides=slides, stance_start=stance.start, stance_last=stance.last,
+        carry_tail=nxt.tail, carry_base=nxt.base, carry_base_from=base_from, carry_seam=nxt.seam,
         **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
-    prev = tail if tail is not None else np.zeros((0, robot.nq))
-    return np.concatenate([prev, qpos])[-TAIL:], stance
+    return nxt
+
+
+def load_carry(path: Path) -> Carry:
+    """The :class:`Carry` a chunk file hands on (a resumed run's)."""
+    with np.load(path) as z:
+        return Carry(z["carry_tail"].copy(), OpenStance(z["stance_start"], z["stance_last"]),
+                     z["carry_base"].copy(), int(z["carry_base_from"]),
+                     z["carry_seam"].copy())  # fmt: skip
+
+
+def fade_in(robot: RobotModel, qpos: np.ndarray, seam: np.ndarray) -> None:
+    """``qpos``'s first frames faded from the last chunk's own final q of them (``seam``,
+    :data:`SEAM_FRAMES` at most) onto this chunk's by a smoothstep (in place): the two windows'
+    passes differ by what each saw beyond the margin, and no step jumps at the seam. Each
+    frame lies between the two configurations, so the joint limits hold."""
+    n = min(seam.shape[0], qpos.shape[0])
+    w = smoothstep(np.arange(1, n + 1) / (SEAM_FRAMES + 1))
+    d = velocities(robot, seam[:n], qpos[:n], 1.0)
+    for i in range(n):
+        q = seam[i].copy()
+        mujoco.mj_integratePos(robot.mj, q, d[i], w[i])
+        qpos[i] = q
 
 
 def _plain(x: Any) -> Any:

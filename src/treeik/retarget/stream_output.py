@@ -233,5 +233,6 @@ def combine(
         "root_scale": al0.root_scale, "map": m.source, "source": str(path),
         "orientation_targets": [m.keypoints[i].source for i in np.flatnonzero(plan.ever)],
         "streamed": {"chunks": n_chunks, "chunk_frames": chunk_frames, "left_out": list(LEFT_OUT),
-                     "sole_passes": 0},
+                     "sole_passes": infos[0]["sole_passes"],
+                     "margin_frames": infos[0]["margin_frames"]},
     }  # fmt: skip
