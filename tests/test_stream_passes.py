@@ -16,8 +16,10 @@ from treeik.retarget.stream import STREAM_METRICS, retarget_stream
 HOP = sample_clip("cmu_131_03_hop.bvh")  # 1,102 frames at 120 Hz: hops, landings, stops
 
 #: figure → the most a streamed clip's may differ from the whole clip's (module docstring of
-#: treeik.retarget.stream: a chunk's passes see MARGIN_S either side, not the whole clip;
-#: measured on the hop clip in 2 s chunks: equal to 1e-9 but the limb angles, 1e-10 degrees).
+#: treeik.retarget.stream, step 5: a chunk's passes see MARGIN_S either side, not the whole
+#: clip; measured on the hop clip in 2 s chunks, 2026-12-24: the bundled humanoid's and
+#: gymnasium's qpos within 1.1e-13, every figure equal to 1e-9; a Unitree G1's qpos within
+#: 7.1e-4 rad, non-skating 96.75 -> 96.67 %: a chunk's first frame judged against the next).
 TOLERANCE = {
     "nonpenetration_share": 0.002,
     "nonfloating_share": 0.002,
@@ -52,10 +54,9 @@ def test_a_streamed_clip_with_sole_passes_is_judged_as_the_whole_clip(hop_both) 
                                                                   whole.metrics[key])  # fmt: skip
     # Solved once, the streamed clip dipped into the floor (98.6 %) where the passes lift it.
     assert streamed["nonpenetration_share"] >= 0.995
-    # Every frame within the passes' own join tolerance of the whole clip's.
-    robot = whole.model
-    d = velocities(robot, qpos, whole.qpos, 1.0)
-    assert np.abs(d).max() <= JOIN_TOL, np.abs(d).max()
+    # Every frame within a tenth of the passes' own join tolerance of the whole clip's.
+    d = velocities(whole.model, qpos, whole.qpos, 1.0)
+    assert np.abs(d).max() <= 0.1 * JOIN_TOL, np.abs(d).max()
 
 
 def test_a_stopped_stream_with_sole_passes_resumes_to_the_same_bits(hop_both, tmp_path) -> None:

@@ -23,7 +23,7 @@ import copy
 import math
 import time
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -435,11 +435,17 @@ def refine(
     fps: float,
     s: RetargetSettings,
     speed: np.ndarray,
+    given: Sequence[np.ndarray] = (),
+    out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
 ) -> np.ndarray:
     """The solved ``qpos`` after ``s.sole_passes`` sole passes (the foot targets corrected from
     the feet's geoms, :mod:`treeik.retarget.feet`, the frames they move solved again by
     ``follow``, :mod:`treeik.retarget.sole_windows`) and the chatter repair; ``clip``'s
-    positions and targets become the last pass's. Also a streamed chunk's, on its window."""
+    positions and targets become the last pass's. Also a streamed chunk's, on its window:
+    ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
+    chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
+    result, which frames it changed and the windows it re-solved
+    (:func:`~treeik.retarget.sole_windows.resolve`)."""
     passes = s.sole_passes if clip.is_contact.any() else 0
     planted = clip.positions
     lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
@@ -447,7 +453,7 @@ def refine(
     feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
     feet_in = (clip.frames, clip.is_contact, clip.flags)
     solved_at = clip.positions  # the targets each frame was last solved for
-    for _ in range(passes):
+    for k in range(passes):
         more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at)
         slide += dxy
         if not more.any():
@@ -465,8 +471,17 @@ def refine(
                                      ever_oriented=clip.ever)  # fmt: skip
         moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
         windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
-        qpos, solved, _ = sole_windows.resolve(robot, qpos, windows, follow, first_q, speed,
-                                            fps, feet)  # fmt: skip
+        if k < len(given):  # the frames before P as given; the windows from P on
+            P = given[k].shape[0]
+            windows = [(max(a, P), b) for a, b in windows if b > P]
+            qpos = qpos.copy()
+            qpos[:P] = given[k]
+        qpos, solved, changed = sole_windows.resolve(robot, qpos, windows, follow, first_q,
+                                                  speed, fps, feet)  # fmt: skip
+        if k < len(given):
+            solved[:P] = True
+        if out is not None:
+            out.append((qpos, changed, windows))
         solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
     if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
         qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)

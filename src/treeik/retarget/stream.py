@@ -28,20 +28,23 @@ How the clip-wide steps stay exact:
    (:func:`~treeik.retarget.pipeline.refine`), run on a window reaching
    :data:`~treeik.retarget.stream_chunk.MARGIN_S` (2 s) beyond both ends of the chunk, whose
    first solve is step 4's (each frame solved first once: the last chunk's solve of the
-   overlap is carried in); the chunk keeps its own frames, its first
+   overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames
+   before the chunk, and on to where a re-solve from there is the whole clip's
+   (:func:`~treeik.retarget.stream_chunk.kept_to`: a frame the pass left alone, or two inside
+   one re-solve window); it re-solves from there on. The chunk keeps its own frames, its first
    :data:`~treeik.retarget.stream_chunk.SEAM_FRAMES` faded from the last chunk's result of them
    onto its own (no step jumps at a seam). The margin covers the passes' local reach (a lift's
    spread and fade, 12 frames at 120 Hz; a re-solve window's 2-frame lead and 24-frame blend;
-   a chatter window's 8-frame pad and 3-frame reach) but not all of it: a foot's slide is held
-   from its touchdown and the feet's spread at its largest through a contact, and a re-solve
-   window merged over many moved frames follows on from where it began until it joins the last
-   pass's trajectory, the tracker forgetting its start slowly. So a chunk's result is not
-   independent of the seam; the difference is bounded by measurement, not by construction:
-   hop clip in 2 s chunks (5 chunks), every figure equal to the whole clip's to 1e-9 but the
-   limb angle mean (1e-10 degrees), ``qpos`` within 4.2e-3 rad (bundled humanoid; gymnasium's
-   1.8e-7); a synthetic 15 s walk in 5 s chunks within 4.7e-3 rad (1.2e-3 with a 4 s margin);
-   every frame within the passes' own join tolerance
-   (:data:`~treeik.retarget.sole_windows.JOIN_TOL`, 0.02) in the tests.
+   a chatter window's 8-frame pad and 3-frame reach), not all of it: a foot's slide is held
+   from its touchdown and the feet's spread at its largest through a contact (a contact longer
+   than the margin), and where a pass re-solves every frame past a seam (a re-solve carried on
+   until it joins the last pass's trajectory, the tracker forgetting its start slowly) the
+   chunk's pass starts from the last chunk's frame, not the whole clip's state. So the result
+   is the whole clip's to rounding where neither happens, and otherwise bounded by measurement,
+   not by construction (hop clip in 2 s chunks, walk in 10 s chunks: docs/scale.md; the tests
+   hold every frame within the passes' own join tolerance,
+   :data:`~treeik.retarget.sole_windows.JOIN_TOL`, 0.02, and the figures within
+   ``tests/test_stream_passes.py``'s stated tolerance).
 
 Resumable: each chunk's arrays go to ``chunk_NNNNN.npz`` (written whole, then renamed) and a
 line in ``journal.txt``; a rerun of the same job (same file, size and modification time, robot,

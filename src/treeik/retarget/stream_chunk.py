@@ -76,13 +76,15 @@ class Carry:
     """What a chunk hands the next: its last :data:`TAIL` q (the figures across the seam), the
     stances open at its last frame, the first solve's q of frames ``base_from ..`` (the next
     window's, and the q it carries on from) and its own final q of the next chunk's first
-    frames (:data:`SEAM_FRAMES`, faded from)."""
+    frames (:data:`SEAM_FRAMES`, faded from) and each sole pass's result of the next window's
+    frames before the next chunk (kept by its passes)."""
 
     tail: np.ndarray
     stance: OpenStance
     base: np.ndarray
     base_from: int
     seam: np.ndarray
+    passes: list[np.ndarray]  # each pass's result of the next window's frames before the chunk
 
 
 def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carry:
@@ -153,7 +155,10 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         solver.follow(targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
                       progress=bar.update)  # fmt: skip
         bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
-    final = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits)
+    given = [] if carry is None else carry.passes
+    each: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] = []
+    final = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits, given,
+                   each)  # fmt: skip
     qpos = final[a - w0 : b - w0].copy()
     if carry is not None:
         fade_in(robot, qpos, carry.seam)
@@ -187,8 +192,10 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     }  # fmt: skip
     prev = tail if tail is not None else np.zeros((0, robot.nq))
     base_from = max(w0, b - M - 1)  # the next window's first solve, and the frame before it
+    v0 = max(0, b - M) - w0  # the next window's first frame, in this one
     nxt = Carry(np.concatenate([prev, qpos])[-TAIL:], stance, base[base_from - w0 :],
-                base_from, final[b - w0 : b - w0 + SEAM_FRAMES])  # fmt: skip
+                base_from, final[b - w0 : b - w0 + SEAM_FRAMES],
+                [q[v0 : kept_to(c, wins, b - w0, M)] for q, c, wins in each])  # fmt: skip
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
         qpos=qpos, keypoints=win.positions[a - w0 : b - w0], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
@@ -196,9 +203,27 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         stats=json.dumps(stats, default=_plain),
         slides=slides, stance_start=stance.start, stance_last=stance.last,
         carry_tail=nxt.tail, carry_base=nxt.base, carry_base_from=base_from, carry_seam=nxt.seam,
+        carry_passes=len(nxt.passes), **{f"carry_pass_{k}": q for k, q in enumerate(nxt.passes)},
         **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
     return nxt
+
+
+def kept_to(changed: np.ndarray, windows: list[tuple[int, int]], t: int, M: int) -> int:
+    """Where the next chunk's pass takes over from this one's (window frames): the first frame
+    ``P >= t`` whose re-solve the next chunk's pass does as the whole clip's would (module
+    docstring of :mod:`treeik.retarget.stream`): frame ``P - 1`` left as it was (``changed``
+    ``(W,)`` False: no re-solve or blend runs across it), or ``P - 1`` and ``P`` in one of the
+    pass's ``windows`` (the re-solve carries on from ``P - 1``); at most ``3 M / 4`` frames on
+    (this window's own end is ``M`` away, and its passes read ~12 frames around each: the
+    last ~3 dozen frames are its own), else ``t``."""
+    inside = np.zeros(changed.shape[0] + 1, dtype=bool)
+    for a, b in windows:
+        inside[a:b] = True
+    for P in range(t, min(t + 3 * M // 4, changed.shape[0])):
+        if not changed[P - 1] or (inside[P - 1] and inside[P]):
+            return P
+    return t
 
 
 def load_carry(path: Path) -> Carry:
@@ -206,7 +231,9 @@ def load_carry(path: Path) -> Carry:
     with np.load(path) as z:
         return Carry(z["carry_tail"].copy(), OpenStance(z["stance_start"], z["stance_last"]),
                      z["carry_base"].copy(), int(z["carry_base_from"]),
-                     z["carry_seam"].copy())  # fmt: skip
+                     z["carry_seam"].copy(),
+                     [z[f"carry_pass_{k}"].copy()
+                      for k in range(int(z["carry_passes"]))])  # fmt: skip
 
 
 def fade_in(robot: RobotModel, qpos: np.ndarray, seam: np.ndarray) -> None:
