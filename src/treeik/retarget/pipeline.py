@@ -454,7 +454,9 @@ def refine(
     feet_in = (clip.frames, clip.is_contact, clip.flags)
     solved_at = clip.positions  # the targets each frame was last solved for
     for k in range(passes):
-        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at)
+        more, dxy = sole_corrections(
+            robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale
+        )
         slide += dxy
         if not more.any():
             break
