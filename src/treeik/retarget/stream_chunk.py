@@ -146,6 +146,7 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         base[0] = first_q()
         t_first = time.perf_counter() - t0
         e, q = 1, base[0]
+        bar.update(1)
     else:  # the frames the last chunk solved first, then on from its last
         known = carry.base[w0 - carry.base_from :]
         base[: known.shape[0]] = known
