@@ -35,7 +35,7 @@ from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.sole_windows import BLEND_FRAMES, velocities
 from treeik.retarget.stream_output import QUALITY_RULES
 from treeik.retarget.stream_plan import Plan, WorkClip, orientations
-from treeik.retarget.targets import TargetStream, bend_knee
+from treeik.retarget.targets import TargetStream, bend_knee, eased_factors, size_cost_factors
 from treeik.trajectories import smoothstep
 
 #: q carried from a chunk into the next: the chatter's flags read 3 frames either side.
@@ -119,6 +119,9 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     boost = np.ones(positions.shape[:2])
     for i in ci:
         boost[:, i] += (ch.s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
+    # the arms of a robot smaller than the actor (retarget._prepare)
+    sizes = size_cost_factors(al.parents, is_contact, ch.al0.root_scale, ch.s.size_cost_exponents)
+    boost *= eased_factors(sizes, lo, hi - lo, blend)
     i0, i1 = w0 - lo, w1 - lo
     targets = TargetStream(robot, m, ch.frames, positions[i0:i1], rotations[i0:i1],
                            oriented[i0:i1], boost[i0:i1], ever_oriented=plan.ever)  # fmt: skip
