@@ -192,7 +192,10 @@ def open_work(work: Path, job: dict[str, Any], src: BVHStream, block: int) -> Wo
     started afresh; its ``frames.npy`` copied from ``src`` once (nothing left on a bad file)."""
     if (work / "job.json").is_file():
         try:
-            same = json.loads((work / "job.json").read_text(encoding="utf-8")) == job
+            # as JSON reads it back (a setting's tuple is a list there)
+            same = json.loads((work / "job.json").read_text(encoding="utf-8")) == json.loads(
+                json.dumps(job)
+            )
         except (OSError, ValueError):
             same = False
         if not same:  # another job's (or a damaged) folder: start afresh
