@@ -371,13 +371,16 @@ def sole_corrections(
     contacts: np.ndarray,
     targets: np.ndarray | None = None,
     scale: float = 1.0,
-    fh: FloorHeights | None = None,
-    capped: bool = False,
+    late: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
-    targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`)."""
-    fh = floor_heights(robot, qpos, fps, frames, is_contact) if fh is None else fh
+    targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`).
+    ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
+    the lowering capped (:func:`sole_lift`)."""
+    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    if late and soles_settled(fh, contacts):
+        return np.zeros((qpos.shape[0], len(frames))), np.zeros((qpos.shape[0], len(frames), 2))
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh, scale=scale)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
@@ -385,7 +388,7 @@ def sole_corrections(
     spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
-    return sole_lift(*args, fh=fh, capped=capped), shift
+    return sole_lift(*args, fh=fh, capped=late), shift
 
 
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:
