@@ -69,8 +69,7 @@ class RetargetSettings:
             (0.1: the hop clip's chatter 7.4 -> 0.27 % on the bundled humanoid; 1e-3 before).
         sole_passes: the most solves after the first whose foot targets are corrected from
             the feet's geoms (:mod:`treeik.retarget.feet`), 0 to 5: after two, only while the
-            soles are not settled (:func:`~treeik.retarget.feet.soles_settled`); a streamed
-            clip solves once (0).
+            soles are not settled (:func:`~treeik.retarget.feet.soles_settled`).
         collision: ``"self"`` (the default: the robot's geoms kept apart,
             :mod:`treeik.retarget.self_collision`), None (off) or a collision table for the QP
             solver (:class:`~treeik.solvers.collision.CollisionSettings`, or a mapping of its
