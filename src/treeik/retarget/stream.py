@@ -93,6 +93,7 @@ from treeik.model import RobotModel
 from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import planted_heights
+from treeik.retarget.feet import MIN_SOLE_PASSES
 from treeik.retarget.mapping import RetargetMap, robot_with_points
 from treeik.retarget.pipeline import load_robot, new_solver, resolve_map
 from treeik.retarget.self_collision import resolve_collision
@@ -156,6 +157,9 @@ def retarget_stream(
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
     s = settings_from(settings, overrides)
+    # A chunk cannot tell whether the whole clip's soles are settled (feet.soles_settled): the
+    # passes that always run, so that each chunk runs as many as the next.
+    s = s.with_overrides(sole_passes=min(s.sole_passes, MIN_SOLE_PASSES))
     contact = s.contacts
     assert contact is not None  # the settings' default
     src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
