@@ -63,20 +63,23 @@ def test_the_manifest_says_where_each_clip_s_time_went(plotless: Path) -> None:
     for r in records:
         metrics = json.loads((plotless / r["key"] / "metrics.json").read_text(encoding="utf-8"))
         assert r["solve_s"] == metrics["solve_s"]
-        parts = r["read_s"] + r["retarget_s"] + r["write_s"]
+        parts = r["read_s"] + r["retarget_s"]
         assert 0 < r["solve_s"] < r["retarget_s"] and min(r["read_s"], r["write_s"]) > 0
-        assert parts <= r["seconds"] <= parts + 0.05  # the task is these three parts
+        # The task is the read and the retargeting, and any wait for the worker's writer to
+        # finish the clip before (its writes overlap the next clip's solve).
+        wait = max(q["write_s"] for q in records)
+        assert parts <= r["seconds"] <= parts + wait + 0.05
 
 
 class _Probe(RetargetJob):
     """A retarget job whose reply says whether the worker had matplotlib loaded."""
 
-    def run(self, state: Any, task: Task) -> dict[str, Any]:
+    def run_overlapped(self, state: Any, task: Task) -> tuple[dict[str, Any], Any]:
         from treeik.solvers import qp_jit
 
         warm = qp_jit.KERNEL.compiled is not None  # loaded by the worker's set-up, not the clip
-        result = super().run(state, task)
-        return {**result, "matplotlib": "matplotlib" in sys.modules, "warm": warm}
+        result, finish = super().run_overlapped(state, task)
+        return {**result, "matplotlib": "matplotlib" in sys.modules, "warm": warm}, finish
 
     def record(self, result: Any) -> dict[str, Any]:
         return {**super().record(result), "matplotlib": result["matplotlib"],

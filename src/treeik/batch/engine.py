@@ -3,15 +3,18 @@
 The loop keeps every worker busy with one task, reading the task stream only as fast as workers
 free up (bounded memory). Workers that replied get their next task before the parent commits
 the replies (writes outputs, appends the manifest): a worker never waits for the parent's
-writes. A task recorded done with the same inputs and settings, whose outputs
-are on disk, is skipped. A task whose worker dies, or that fails with an unexpected error, is
-retried once; failing again, it is recorded failed with its reason and the batch goes on. A
-bad input (a :class:`~treeik.errors.TreeikError` raised by the task) fails at once: it would
-fail the same way again.
+writes. A worker that puts its outputs in place in the background replies twice (``writing``,
+then ``written``: :class:`~treeik.batch.jobs.Writer`); the task is settled by the second, so
+its ``done`` record follows its outputs. A task recorded done with the same inputs and
+settings, whose outputs are on disk, is skipped. A task whose worker dies, or that fails with
+an unexpected error, is retried once; failing again, it is recorded failed with its reason
+and the batch goes on. A bad input (a :class:`~treeik.errors.TreeikError` raised by the task)
+fails at once: it would fail the same way again.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections import deque
@@ -137,7 +140,8 @@ def run_batch(
     )
     retries: deque[Task] = deque()
     pending: deque[Reply] = deque()  # replies not yet settled
-    running: dict[str, Task] = {}
+    running: dict[str, Task] = {}  # dispatched, not settled (written ones too)
+    writing: dict[str, Reply] = {}  # computed; their outputs still being put in place
     attempts: dict[str, int] = {}
     stream = iter(tasks)
     exhausted = False
@@ -177,7 +181,9 @@ def run_batch(
                     pending.extend(executor.wait())
                     t_last = time.perf_counter()
                     continue  # the freed workers get their next task before the parent writes
-                reply = pending.popleft()
+                reply = _settled(pending.popleft(), writing)
+                if reply is None:
+                    continue
                 task = running.pop(reply.key)
                 n = attempts[task.key]
                 if reply.died and (where := job.output_path(task)) is not None:
@@ -222,6 +228,21 @@ def run_batch(
                 )
     summary.wall_s = (t_last - t_first) if t_first is not None else 0.0
     return summary
+
+
+def _settled(reply: Reply, writing: dict[str, Reply]) -> Reply | None:
+    """The reply that settles its task, or None while the task's outputs are being written
+    (kept in ``writing``). A ``written`` reply gets the first one's time: the task's seconds
+    are the worker's on it (the writes overlap its next task), its CPU time both threads'."""
+    if reply.writing:
+        writing[reply.key] = reply
+        return None
+    first = writing.pop(reply.key, None)
+    if first is None or reply.died:
+        return reply
+    return dataclasses.replace(
+        reply, written=False, seconds=first.seconds, cpu_s=first.cpu_s + reply.cpu_s
+    )
 
 
 def make_executor(workers: int | None = None, ray: str | None = None, use_ray: bool = False):

@@ -6,7 +6,9 @@ A job is sent to every worker once; the worker builds its state (model, solver) 
 (the chunk's arrays, the clip's bytes), so a worker needs no shared file system. The parent
 writes what a reply carries (:meth:`Job.commit`), atomically; a job may instead let workers on
 the parent's machine (``executor.local``) rename their outputs into place themselves, before
-they reply (clips: :mod:`treeik.batch.retarget`).
+they reply (clips: :mod:`treeik.batch.retarget`). A pool worker does that in a background
+writer (:class:`Writer`) while it runs its next task: its reply frees it (``writing``), a
+second one (``written``) says the outputs are in place, or why not.
 """
 
 from __future__ import annotations
@@ -16,7 +18,10 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import pickle
+import queue
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -55,6 +60,8 @@ class Reply:
     seconds: float = 0.0  # the worker's wall time on the task [s]
     cpu_s: float = 0.0  # the worker's CPU time on the task [s] (less than seconds on a busy host)
     worker: str = ""
+    writing: bool = False  # computed, no result yet: the worker's writer puts its outputs in place
+    written: bool = False  # the writer's word on a ``writing`` task: its result, or what failed
 
     @property
     def ok(self) -> bool:
@@ -87,6 +94,12 @@ class Job(abc.ABC):
     @abc.abstractmethod
     def run(self, state: Any, task: Task) -> Any:
         """Compute one task in a worker; returns a picklable result."""
+
+    def run_overlapped(self, state: Any, task: Task) -> tuple[Any, Callable[[], None] | None]:
+        """:meth:`run` in two steps: the result, and ``finish()`` that puts the task's outputs in
+        place (completing the result; what it raises fails the task), which a pool worker's
+        writer runs while the worker computes its next task. None: nothing left to write."""
+        return self.run(state, task), None
 
     @abc.abstractmethod
     def commit(self, task: Task, result: Any) -> None:
@@ -138,13 +151,65 @@ def portable(exc: BaseException) -> BaseException:
     return BatchError(f"{type(exc).__name__}: {exc}")
 
 
-class Worker:
-    """A worker's side of the protocol, the same in a pool process and in a Ray actor."""
+class Writer:
+    """One background thread that runs a task's ``finish()`` (its outputs' formatting, writes,
+    fsyncs, rename) while the worker computes the next task, and sends its ``written``
+    reply. It holds one task at a time: handing it the next waits until the last one's reply
+    was sent, so at most one finished task waits in memory and the replies keep their order."""
 
-    def __init__(self, job: Job, name: str = ""):
+    def __init__(self, send: Callable[[Reply], None]):
+        self._send = send
+        self._free = threading.Semaphore(1)
+        self._tasks: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._loop, name="treeik-writer", daemon=True)
+        self._thread.start()
+
+    def put(self, key: str, result: Any, finish: Callable[[], None], worker: str) -> None:
+        self._free.acquire()  # the previous task's outputs are in place and said so
+        self._tasks.put((key, result, finish, worker))
+
+    def _loop(self) -> None:
+        while (item := self._tasks.get()) is not None:
+            key, result, finish, worker = item
+            del item
+            t0, c0 = time.perf_counter(), time.thread_time()
+            error: BaseException | None = None
+            try:
+                finish()
+            except Exception as exc:  # the task's failure, as if run() had raised it
+                error = exc
+            reply = Reply(
+                key,
+                result=result if error is None else None,
+                error=None if error is None else portable(error),
+                bad_input=isinstance(error, TreeikError),
+                seconds=time.perf_counter() - t0,
+                cpu_s=time.thread_time() - c0,
+                worker=worker,
+                written=True,
+            )
+            del result, finish, error  # the task's memory goes before the next is handed over
+            self._send(reply)
+            self._free.release()
+
+    def close(self) -> None:
+        """Wait for the task in hand, then end the thread."""
+        self._free.acquire()
+        self._tasks.put(None)
+        self._thread.join()
+
+
+class Worker:
+    """A worker's side of the protocol, the same in a pool process and in a Ray actor.
+
+    ``send``: how the worker replies (a pool process's pipe); given, a :class:`Writer` puts
+    each task's outputs in place while the next runs (:meth:`Job.run_overlapped`)."""
+
+    def __init__(self, job: Job, name: str = "", send: Callable[[Reply], None] | None = None):
         self.job = job
         self.name = name
         self._state: Any = None
+        self._writer = Writer(send) if send is not None else None
 
     def ready(self) -> int:
         """Build the state (model, solver) now; returns the worker's process id.
@@ -160,19 +225,37 @@ class Worker:
         return os.getpid()
 
     def run(self, task: Task) -> Reply:
-        t0, c0 = time.perf_counter(), time.process_time()
-        bad_input = False
+        """Run ``task``; with a writer, a task with outputs left to write replies ``writing``
+        (its seconds: the computation and any wait for the writer to be free; its CPU time: this
+        thread's, the writer adds its own) and the writer's ``written`` reply follows."""
+        overlapped = self._writer is not None
+        clock = time.thread_time if overlapped else time.process_time
+        t0, c0 = time.perf_counter(), clock()
+        bad_input, finish = False, None
         try:
-            result, error = self.job.run(self._state, task), None
+            if overlapped:
+                result, finish = self.job.run_overlapped(self._state, task)
+            else:
+                result = self.job.run(self._state, task)
+            error = None
         except Exception as exc:  # every failure is recorded; the batch goes on
             result, error = None, portable(exc)
             bad_input = isinstance(exc, TreeikError)  # before portable() makes it a BatchError
+        if finish is not None and self._writer is not None:
+            self._writer.put(task.key, result, finish, self.name)
+            result = None
         return Reply(
             task.key,
             result=result,
             error=error,
             bad_input=bad_input,
             seconds=time.perf_counter() - t0,
-            cpu_s=time.process_time() - c0,
+            cpu_s=clock() - c0,
             worker=self.name,
+            writing=finish is not None,
         )
+
+    def close(self) -> None:
+        """Wait for the writer's last task (its reply sent)."""
+        if self._writer is not None:
+            self._writer.close()

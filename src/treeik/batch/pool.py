@@ -8,6 +8,11 @@ Workers are forked from a ``forkserver`` (``spawn`` where there is none): never 
 which may hold threads and MuJoCo state; the server imports MuJoCo, mink and treeik once, so
 starting (and replacing) a worker costs a fork, not an import. Workers ignore Ctrl-C: the
 parent stops them.
+
+A worker puts a clip's outputs in place in a background writer while it computes the next
+(:class:`~treeik.batch.jobs.Writer`): its ``writing`` reply frees it for a task, the writer's
+``written`` reply follows on the same pipe. A worker that dies charges both the task it was
+computing and the one its writer held.
 """
 
 from __future__ import annotations
@@ -92,21 +97,31 @@ def _worker_main(conn: Connection, job: Job, name: str) -> None:
     from treeik.progress import thread_lock_only
 
     thread_lock_only()  # a worker killed at Ctrl-C would leave a semaphore, and a warning
-    worker = Worker(job, name)
+    lock = threading.Lock()  # the worker and its writer thread reply on one pipe
+
+    def send(message: object) -> None:
+        try:
+            with lock:
+                conn.send(message)
+        except (BrokenPipeError, ConnectionError, OSError):  # the parent is gone: nobody to tell
+            os._exit(1)
+
+    worker = Worker(job, name, send)
     try:
         message = ("ready", worker.ready())
     except Exception as exc:
         message = ("error", portable(exc))
     try:
-        conn.send(message)
+        send(message)
         while message[0] == "ready":
             try:
                 task = conn.recv()
             except (EOFError, OSError):
                 return
             if task is None:
+                worker.close()  # nothing in hand: the parent stops idle workers only
                 return
-            conn.send(worker.run(task))
+            send(worker.run(task))
     except (BrokenPipeError, ConnectionError):  # the parent is gone: nobody to tell
         os._exit(1)
 
@@ -123,7 +138,20 @@ class _Slot:
         )
         self.process.start()
         child.close()
-        self.task: Task | None = None
+        self.task: Task | None = None  # the task the worker computes
+        self.writing: Task | None = None  # the task its writer puts in place
+
+    def held(self) -> list[Task]:
+        return [t for t in (self.writing, self.task) if t is not None]
+
+    def settle(self, reply: Reply) -> None:
+        """Free what ``reply`` answers for."""
+        if reply.written:
+            self.writing = None
+        else:
+            if reply.writing:
+                self.writing = self.task
+            self.task = None
 
     def ready(self) -> None:
         """Wait for the worker's state to be built; raise what stopped it."""
@@ -180,15 +208,16 @@ class PoolExecutor:
         return sum(s.task is None for s in self._slots)
 
     def busy(self) -> int:
-        return len(self._slots) - self.free()
+        """Workers computing a task or writing one's outputs (both are waited for)."""
+        return sum(bool(s.held()) for s in self._slots)
 
     def submit(self, task: Task) -> str:
         """Hand ``task`` to an idle worker; returns the worker's name (``pool-I:PID``)."""
         slot = next(s for s in self._slots if s.task is None)
-        if not slot.process.is_alive():  # died idle (after its last reply): nothing to charge
+        if not slot.process.is_alive() and not slot.held():  # died idle: nothing to charge
             slot = self._respawn(slot)
-        slot.task = task
-        with contextlib.suppress(BrokenPipeError, OSError):  # dead: wait() sees its sentinel
+        slot.task = task  # dead while writing: wait() sees its sentinel and charges both
+        with contextlib.suppress(BrokenPipeError, OSError):
             slot.conn.send(task)
         return f"{slot.name}:{slot.process.pid}"
 
@@ -196,8 +225,9 @@ class PoolExecutor:
         return {s.name: s.process.pid for s in self._slots if s.process.pid is not None}
 
     def wait(self) -> list[Reply]:
-        """Block until at least one busy worker replies or dies; their replies."""
-        busy = [s for s in self._slots if s.task is not None]
+        """Block until at least one busy worker replies or dies; their replies (one message
+        per worker: a ``written`` and a ``writing`` reply may come one after the other)."""
+        busy = [s for s in self._slots if s.held()]
         ready = set(wait([s.conn for s in busy] + [s.process.sentinel for s in busy]))
         replies: list[Reply] = []
         for s in busy:
@@ -210,29 +240,36 @@ class PoolExecutor:
             elif s.process.sentinel not in ready:
                 continue
             if reply is None:
-                replies.append(self._replace(s))
-            else:
-                s.task = None
-                replies.append(reply)
-                if s.process.sentinel in ready:
+                replies.extend(self._replace(s))
+                continue
+            s.settle(reply)
+            replies.append(reply)
+            if s.process.sentinel in ready and not s.conn.poll():  # exited after its last word
+                if s.held():
+                    replies.extend(self._replace(s))
+                else:
                     self._respawn(s)
         return replies
 
-    def _replace(self, slot: _Slot) -> Reply:
-        assert slot.task is not None and self._job is not None
+    def _replace(self, slot: _Slot) -> list[Reply]:
+        """The died replies of what ``slot``'s worker held; the worker replaced."""
+        assert slot.held() and self._job is not None
         slot.process.join(timeout=5)
         code = slot.process.exitcode
         how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-        reply = Reply(
-            slot.task.key,
-            error=WorkerDiedError(
-                f"worker {slot.name} (pid {slot.process.pid}) died ({how}) while running it"
-            ),
-            died=True,
-            worker=slot.name,
-        )
+        replies = [
+            Reply(
+                t.key,
+                error=WorkerDiedError(
+                    f"worker {slot.name} (pid {slot.process.pid}) died ({how}) while running it"
+                ),
+                died=True,
+                worker=slot.name,
+            )
+            for t in slot.held()
+        ]
         self._respawn(slot)
-        return reply
+        return replies
 
     def _respawn(self, slot: _Slot) -> _Slot:
         assert self._job is not None
@@ -247,9 +284,10 @@ class PoolExecutor:
 
     def close(self) -> None:
         """Stop the workers: idle ones when they read the stop message; busy ones (after
-        Ctrl-C or an error) at once. Their task was not committed and is redone next run."""
+        Ctrl-C or an error) at once, writing ones too. Their tasks were not committed and are
+        redone next run."""
         for s in self._slots:
-            if s.task is None:
+            if not s.held():
                 with contextlib.suppress(BrokenPipeError, OSError):
                     s.conn.send(None)
             else:

@@ -10,10 +10,12 @@ its time went) and lets a rerun skip what is done. At the end the dataset report
 (:mod:`treeik.batch.report`) is written.
 
 Workers on this machine (the process pool, a local Ray cluster) read their clip and rename its
-output folder into place themselves, and reply with its metrics only. For workers on other
-machines of a Ray cluster a task carries the clip's bytes and the reply the output files',
-which the parent writes: they need no shared file system. Clips run longest first (their
-lengths come from the files' headers), so that the workers finish close together.
+output folder into place themselves, and reply with its metrics only; a pool worker writes a
+clip's folder (formats, fsyncs, renames) in a background thread while it solves the next
+clip. For workers on other machines of a Ray cluster a task carries the clip's bytes and the
+reply the output files', which the parent writes: they need no shared file system. Clips run
+longest first (their lengths come from the files' headers), so that the workers finish close
+together.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -277,40 +279,72 @@ class RetargetJob(Job):
             return
 
     def run(self, state: _WorkerState, task: Task) -> dict[str, Any]:
+        result, finish = self.run_overlapped(state, task)
+        if finish is not None:
+            finish()
+        return result
+
+    def run_overlapped(
+        self, state: _WorkerState, task: Task
+    ) -> tuple[dict[str, Any], Callable[[], None] | None]:
+        """Read and retarget the clip; ``finish()`` writes, fsyncs and renames its folder into
+        place (a pool worker's writer does it while the next clip is solved)."""
         source, data = task.payload
-        if data is None:  # a worker on the parent's machine: reads the clip, writes in place
-            target = self.clip_dir(task)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = make_temp_dir(target)
-            try:
-                metrics, timing = self._retarget(state, Path(source), source, tmp)
-                t0 = time.perf_counter()
+        if data is not None:
+            return self._run_remote(state, task), None
+        # a worker on the parent's machine: reads the clip, writes its folder in place
+        target = self.clip_dir(task)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = make_temp_dir(target)
+        try:
+            retargeted, timing = self._retarget(state, Path(source), source)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        result = {"metrics": retargeted.metrics, "timing": timing}
+
+        def finish() -> None:
+            from treeik.retarget.output import write_into
+
+            t0 = time.perf_counter()
+            try:  # fsynced once, by replace_dir
+                write_into(retargeted, tmp, self.plots, self.output, sync=False)
                 replace_dir(tmp, target, guard=_batch_alive)
-                timing["write_s"] += time.perf_counter() - t0
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-            return {"metrics": metrics, "timing": timing}
+            timing["write_s"] = time.perf_counter() - t0
+
+        return result, finish
+
+    def _run_remote(self, state: _WorkerState, task: Task) -> dict[str, Any]:
+        """A worker on another machine: the clip's bytes in, its output files' bytes out."""
+        from treeik.retarget.output import write_into
+
+        source, data = task.payload
         work = Path(tempfile.mkdtemp(prefix="treeik-clip-"))
         try:
             clip = work / Path(source).name  # same name and suffix: load_motion reads by suffix
             clip.write_bytes(data)
             out = work / "out"
             out.mkdir()
-            metrics, timing = self._retarget(state, clip, source, out)
+            retargeted, timing = self._retarget(state, clip, source)
+            t0 = time.perf_counter()
+            # fsynced once, by the parent's write_dir_atomic
+            write_into(retargeted, out, self.plots, self.output, sync=False)
+            timing["write_s"] = time.perf_counter() - t0
             files = {
                 p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()
             }
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        return {"files": files, "metrics": metrics, "timing": timing}
+        return {"files": files, "metrics": retargeted.metrics, "timing": timing}
 
     def _retarget(
-        self, state: _WorkerState, clip: Path, source: str, folder: Path
+        self, state: _WorkerState, clip: Path, source: str
     ) -> tuple[Any, dict[str, float]]:
-        """Retarget ``clip`` (the user's ``source``) and write its outputs into ``folder``;
-        its metrics and where the task's time went (``read_s``, ``retarget_s``, ``write_s``)."""
+        """Retarget ``clip`` (the user's ``source``): the result and where the task's time
+        went (``read_s``, ``retarget_s``; ``write_s`` is filled in by whoever writes it)."""
         from treeik.retarget import load_motion, retarget
-        from treeik.retarget.output import write_into
 
         t0 = time.perf_counter()
         try:
@@ -321,10 +355,7 @@ class RetargetJob(Job):
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
         t2 = time.perf_counter()
-        # fsynced once, by replace_dir (local) or the parent's write_dir_atomic (remote)
-        write_into(result, folder, self.plots, self.output, sync=False)
-        timing = {"read_s": t1 - t0, "retarget_s": t2 - t1, "write_s": time.perf_counter() - t2}
-        return result.metrics, timing
+        return result, {"read_s": t1 - t0, "retarget_s": t2 - t1, "write_s": 0.0}
 
     def clip_dir(self, task: Task) -> Path:
         return Path(self.out_dir) / task.key

@@ -1,0 +1,198 @@
+"""A pool worker puts a task's outputs in place in a background writer while it computes the
+next task (issue 24 item 2): the writes overlap the next solve, the writer holds one task at a
+time, a task's ``done`` record follows its outputs, a writer's error is that task's failure, and
+a worker killed (or a run interrupted) while it writes leaves no half-written output."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from treeik.batch import Job, Manifest, Task, make_executor, run_batch
+from treeik.batch.files import atomic_path
+from treeik.batch.manifest import read_records
+from treeik.batch.retarget import RetargetJob
+from treeik.errors import BatchError
+from treeik.retarget.output import output_files
+from treeik.retarget.samples import sample_clip
+
+
+def _log(folder: Path, word: str) -> None:
+    with open(folder / "log", "a", encoding="utf-8") as f:
+        f.write(word + "\n")
+
+
+def _logged(folder: Path) -> list[str]:
+    path = folder / "log"
+    return path.read_text(encoding="utf-8").split() if path.exists() else []
+
+
+def _wait_for(folder: Path, word: str, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while word not in _logged(folder):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+class OverlapJob(Job):
+    """Each task's output file is written by its ``finish()``, which waits (up to ``wait_s``)
+    until the worker has started the next task: so it can only be whole when the two overlap.
+
+    ``fail``: keys whose writes raise (OSError, or a BatchError for keys in ``bad``);
+    ``kill``: a key whose first write SIGKILLs the worker mid-write (once the next task
+    runs); ``hold``: keys whose write never ends on its own."""
+
+    kind = "overlap"
+    unit = "task"
+
+    def __init__(self, out: str, keys: str, wait_s: float = 10.0, **how: str):
+        self.out, self.keys, self.wait_s = out, keys, wait_s
+        self.fail, self.bad = how.get("fail", ""), how.get("bad", "")
+        self.kill, self.hold = how.get("kill", ""), how.get("hold", "")
+
+    def settings(self) -> dict:
+        return {}
+
+    def setup(self) -> None:
+        return None
+
+    def output_path(self, task: Task) -> Path:
+        return Path(self.out) / f"{task.key}.json"
+
+    def run(self, state: None, task: Task) -> int:
+        result, finish = self.run_overlapped(state, task)
+        finish()
+        return result
+
+    def run_overlapped(self, state: None, task: Task):
+        folder = Path(self.out)
+        _log(folder, f"run-{task.key}")
+        later = self.keys[self.keys.index(task.key) + 1 :]
+
+        def finish() -> None:
+            _log(folder, f"write-{task.key}")
+            with atomic_path(self.output_path(task)) as tmp:
+                tmp.write_text(json.dumps(2 * task.payload))
+                if later:  # the worker's next task starts while this one is written
+                    _wait_for(folder, f"run-{later[0]}", self.wait_s)
+                marker = folder / f"killed-{task.key}"
+                if task.key in self.kill and not marker.exists():
+                    marker.touch()
+                    os.kill(os.getpid(), signal.SIGKILL)
+                if task.key in self.hold:
+                    _wait_for(folder, "never", self.wait_s)
+                if task.key in self.bad:
+                    raise BatchError(f"bad output for {task.key}")
+                if task.key in self.fail:
+                    raise OSError(f"disk full writing {task.key}")
+            _log(folder, f"written-{task.key}")
+
+        return 2 * task.payload, finish
+
+    def commit(self, task: Task, result: int) -> None:
+        pass  # the worker renamed its output into place
+
+    def output_exists(self, task: Task) -> bool:
+        return self.output_path(task).is_file()
+
+
+def _tasks(keys: str) -> list[Task]:
+    return [Task(k, k, 1, i) for i, k in enumerate(keys)]
+
+
+def test_a_task_s_writes_overlap_the_next_task_one_at_a_time(tmp_path: Path) -> None:
+    """Before: the worker wrote each output before its reply, so the next task never started
+    during a write (each write waited its 10 s out, the log in strict sequence)."""
+    missing: list[str] = []  # outputs not in place when their task was recorded done
+
+    def look(event: str, task: Task, detail: str) -> None:
+        if event == "done" and not (tmp_path / f"{task.key}.json").is_file():
+            missing.append(task.key)
+
+    s = run_batch(OverlapJob(str(tmp_path), "abc"), _tasks("abc"), Manifest(tmp_path / "m.jsonl"),
+                  make_executor(1), progress=False, on_event=look)  # fmt: skip
+    assert (s.done, s.failed, s.retried) == (3, 0, 0) and missing == []
+    log = _logged(tmp_path)
+    assert log.index("run-b") < log.index("written-a")  # a's write overlapped b's solve
+    assert log.index("run-c") < log.index("written-b")
+    # One task in the writer: b was handed over (and c sent) only once a was in place.
+    assert log.index("written-a") < log.index("write-b")
+    assert log.index("written-a") < log.index("run-c")
+    assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 2, 4]
+    records = read_records(tmp_path / "m.jsonl")
+    assert [records[k]["status"] for k in "abc"] == ["done"] * 3
+
+
+def test_a_writer_s_error_is_its_task_s_failure(tmp_path: Path) -> None:
+    """A write's error is recorded as its task's, in the same one line as a run's: retried once
+    (an OSError), or failed at once (a TreeikError: the input's fault); no output left."""
+    job = OverlapJob(str(tmp_path), "abcd", wait_s=0.5, fail="b", bad="c")
+    s = run_batch(job, _tasks("abcd"), Manifest(tmp_path / "m.jsonl"), make_executor(1),
+                  progress=False)  # fmt: skip
+    assert (s.done, s.failed, s.retried) == (2, 2, 1)
+    assert s.failures == {"b": "OSError: disk full writing b", "c": "BatchError: bad output for c"}
+    records = read_records(tmp_path / "m.jsonl")
+    assert [(records[k]["status"], records[k]["attempts"]) for k in "abcd"] == [
+        ("done", 1), ("failed", 2), ("failed", 1), ("done", 1)
+    ]  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "d.json", "log", "m.jsonl"]
+
+
+def test_a_worker_killed_while_writing_charges_both_its_tasks(tmp_path: Path) -> None:
+    """Killed while its writer held a and it computed b: both are retried, a's half-written
+    file is removed. Before: the worker held one task at a time (a's write waited 10 s for b,
+    which never came) and one retry was charged."""
+    s = run_batch(OverlapJob(str(tmp_path), "abc", kill="a"), _tasks("abc"),
+                  Manifest(tmp_path / "m.jsonl"), make_executor(1), progress=False)  # fmt: skip
+    assert (s.done, s.failed, s.retried) == (3, 0, 2)
+    records = read_records(tmp_path / "m.jsonl")
+    assert [records[k]["attempts"] for k in "abc"] == [2, 2, 1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.json", "b.json", "c.json", "killed-a", "log", "m.jsonl"
+    ]  # fmt: skip
+    assert [json.loads((tmp_path / f"{k}.json").read_text()) for k in "abc"] == [0, 2, 4]
+
+
+def test_ctrl_c_while_a_task_is_written_leaves_nothing_half_written(tmp_path: Path) -> None:
+    """Interrupted while a's writer holds its temporary file (and b runs): the worker is killed,
+    a's temporary file removed, a not recorded done. Before: b was dispatched only after a's
+    write ended (no write was in flight to interrupt)."""
+
+    def interrupt_while_a_writes(event: str, task: Task, detail: str) -> None:
+        if event == "dispatch" and task.key == "b":
+            assert _wait_for(tmp_path, "write-a", 10), "a's write never started"
+            deadline = time.monotonic() + 10
+            while not list(tmp_path.glob(".a.json.*.tmp")):
+                assert time.monotonic() < deadline, "a never opened its file"
+                time.sleep(0.01)
+            raise KeyboardInterrupt
+
+    job = OverlapJob(str(tmp_path), "ab", wait_s=30, hold="a")
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(job, _tasks("ab"), Manifest(tmp_path / "m.jsonl"), make_executor(1),
+                  progress=False, on_event=interrupt_while_a_writes)  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log", "m.jsonl"]
+    assert read_records(tmp_path / "m.jsonl") == {}
+
+
+def test_a_clip_s_folder_goes_in_place_when_it_is_finished(tmp_path: Path) -> None:
+    """The retarget job's two steps: the solve leaves the clip's temporary folder empty and its
+    output folder absent; ``finish()`` writes the files, renames the folder, times the write."""
+    out = tmp_path / "out"
+    job = RetargetJob(robot="humanoid", out_dir=str(out))
+    result, finish = job.run_overlapped(job.setup(), Task("walk", "x", 1, (sample_clip(), None)))
+    assert finish is not None and not (out / "walk").exists()
+    (tmp,) = out.glob(".walk.*.tmp")
+    assert list(tmp.iterdir()) == [] and result["timing"]["write_s"] == 0.0
+    finish()
+    assert sorted(p.name for p in out.iterdir()) == ["walk"]
+    assert sorted(p.name for p in (out / "walk").iterdir()) == sorted(output_files(None, False))
+    assert result["timing"]["write_s"] > 0.0
+    assert json.loads((out / "walk" / "metrics.json").read_text())["frames"] > 0
