@@ -164,6 +164,13 @@ class Writer:
         self._thread = threading.Thread(target=self._loop, name="treeik-writer", daemon=True)
         self._thread.start()
 
+    def cpu_s(self) -> float:
+        """The writer thread's CPU time so far [s] (0 where the platform cannot tell)."""
+        try:
+            return time.clock_gettime(time.pthread_getcpuclockid(self._thread.ident))
+        except (AttributeError, OSError, TypeError):
+            return 0.0
+
     def put(self, key: str, result: Any, finish: Callable[[], None], worker: str) -> None:
         self._free.acquire()  # the previous task's outputs are in place and said so
         self._tasks.put((key, result, finish, worker))
@@ -226,14 +233,14 @@ class Worker:
 
     def run(self, task: Task) -> Reply:
         """Run ``task``; with a writer, a task with outputs left to write replies ``writing``
-        (its seconds: the computation and any wait for the writer to be free; its CPU time: this
-        thread's, the writer adds its own) and the writer's ``written`` reply follows."""
-        overlapped = self._writer is not None
-        clock = time.thread_time if overlapped else time.process_time
-        t0, c0 = time.perf_counter(), clock()
+        (its seconds: the computation and any wait for the writer to be free; its CPU time: the
+        process's less the writer's, which the writer's ``written`` reply that follows adds)."""
+        writer = self._writer
+        t0, c0 = time.perf_counter(), time.process_time()
+        w0 = writer.cpu_s() if writer is not None else 0.0
         bad_input, finish = False, None
         try:
-            if overlapped:
+            if writer is not None:
                 result, finish = self.job.run_overlapped(self._state, task)
             else:
                 result = self.job.run(self._state, task)
@@ -241,16 +248,17 @@ class Worker:
         except Exception as exc:  # every failure is recorded; the batch goes on
             result, error = None, portable(exc)
             bad_input = isinstance(exc, TreeikError)  # before portable() makes it a BatchError
-        if finish is not None and self._writer is not None:
-            self._writer.put(task.key, result, finish, self.name)
+        if finish is not None and writer is not None:
+            writer.put(task.key, result, finish, self.name)
             result = None
+        cpu_s = time.process_time() - c0 - (writer.cpu_s() - w0 if writer is not None else 0.0)
         return Reply(
             task.key,
             result=result,
             error=error,
             bad_input=bad_input,
             seconds=time.perf_counter() - t0,
-            cpu_s=clock() - c0,
+            cpu_s=cpu_s,
             worker=self.name,
             writing=finish is not None,
         )

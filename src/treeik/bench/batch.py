@@ -31,7 +31,10 @@ of 1 s), where the 2-worker speed-up target is set, and *clips10*, ``OVERHEAD_CL
 ``OVERHEAD_CLIP_S`` s (8 of 10 s; ``--quick``: 2 of 1 s), where the beyond-the-solve target is
 set (a clip's fixed costs weigh less on a longer clip). From the batch's manifest (each clip's
 ``read_s``, ``retarget_s``, ``solve_s``, ``write_s``): ``beyond_solve`` = (the workers' task
-time - the clips' solve time) / the solve time (target <= 0.10), and ``e2e_over_solve`` = the
+time - the clips' solve time) / the solve time (target <= 0.10; a pool worker's task time is
+its read, its retargeting and any wait for its writer thread, which writes, fsyncs and renames
+the clip before while it solves: writes that overlap the solve are not in it, the wall-time
+ratio below counts whatever they still cost), and ``e2e_over_solve`` = the
 clips per hour per core end to end (tasks / (wall x workers), start-up apart) over what the solve
 rate alone allows (tasks / summed ``solve_s``; target >= 0.85).
 
@@ -343,9 +346,13 @@ def render_clip_throughput(section: dict[str, Any]) -> list[str]:
         "Per clip, from the manifest: the BVH read, the retargeting's own work around "
         "the solve (scaling, contacts, targets, metrics with the geometry figures), the solve "
         "(the QP loop and the first frame's static solve) and the writes (motion.npz, "
-        "motion.csv, metrics.json; no plots). Beyond the solve: (task time - solve) / solve, "
-        f"target <= {beyond:.0%}; end to end: clips per hour per core (wall from the first "
-        "dispatch to the last reply, start-up apart) over the solve rate alone, target "
+        "motion.csv, metrics.json; no plots; on the pool a worker's writer thread does them "
+        "while the next clip is solved). Beyond the solve: (task time - solve) / solve, "
+        "task time being a worker's time on the clip (on the pool: the read, the retargeting "
+        "and any wait for the writer to finish the clip before; the writes themselves only "
+        f"where they hold the worker up), target <= {beyond:.0%}; end to end: clips per hour "
+        "per core (wall from the first dispatch to the last reply, start-up apart) over the "
+        "solve rate alone, target "
         f">= {e2e:.0%}.",
         "",
     ]
