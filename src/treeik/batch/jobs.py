@@ -183,7 +183,7 @@ class Writer:
             error: BaseException | None = None
             try:
                 finish()
-            except Exception as exc:  # the task's failure, as if run() had raised it
+            except BaseException as exc:  # the task's failure; a dead writer would hang the worker
                 error = exc
             reply = Reply(
                 key,
