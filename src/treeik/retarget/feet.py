@@ -6,7 +6,8 @@ while its points sit at their planted heights, and a source foot shuffling 2-3 c
 floor drags the robot's sole along it. So the clip is solved, each foot's lowest point (over
 its judged geoms, :func:`treeik.retarget.quality.floor_heights`, the figures' own measure) is
 read back per frame, and the foot's keypoint targets are lifted where it went wrong, then the
-clip is solved again (``RetargetSettings.sole_passes`` times, 2 by default):
+clip is solved again (twice, then while the soles are not settled, :func:`soles_settled`, up
+to ``RetargetSettings.sole_passes`` times, 4 by default):
 
 * **below the floor** (any frame): lifted by the depth, so the foot rolls about its sole's
   edge instead of digging in;
@@ -53,7 +54,14 @@ import numpy as np
 
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
-from treeik.retarget.quality import SKATING_HEIGHT_M, SKATING_SPEED, FloorHeights, floor_heights
+from treeik.retarget.quality import (
+    FLOATING_M,
+    PENETRATION_M,
+    SKATING_HEIGHT_M,
+    SKATING_SPEED,
+    FloorHeights,
+    floor_heights,
+)
 from treeik.trajectories import smoothstep
 
 __all__ = [
@@ -63,6 +71,9 @@ __all__ = [
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
     "LOWER_PITCHED_SHARE",
+    "MIN_SOLE_PASSES",
+    "SETTLED_FLOATING",
+    "SETTLED_SKATING",
     "SWING_CLEARANCE_M",
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
@@ -71,6 +82,7 @@ __all__ = [
     "sole_corrections",
     "sole_lift",
     "sole_slide",
+    "soles_settled",
 ]
 
 #: [m]: a swing foot moving near the floor is lifted to this height of its lowest point
@@ -152,6 +164,17 @@ FEET_GAP_M = 0.02
 FEET_NEAR_M = 0.3
 #: [s]: half-width of the spread of a lift over neighbouring frames.
 LIFT_SMOOTH_S = 0.05
+#: Sole passes that always run; further ones (up to ``RetargetSettings.sole_passes``) only while
+#: the soles are not settled (:func:`soles_settled`). Hop clip, Booster T1 and Kuavo S45: each
+#: pass after the second still halves the foot-frames that skate (T1 125 -> 45 of 1,300 near
+#: the floor at the third) and that float, where a Unitree G1's are settled after two.
+MIN_SOLE_PASSES = 2
+#: Settled: at most this share of the foot-frames near the floor skate, of the frames with a
+#: foot down this share float, and no foot-frame is below the floor by more than the figures
+#: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
+#: At 3 % ToddlerBot (3.7 % after two) ran a third pass: 10 chatter frames instead of 4.
+SETTLED_SKATING = 0.04
+SETTLED_FLOATING = 0.008
 #: [s]: a break between two contacts of a foot at most this long, its sole within the skating
 #: band throughout, is one contact for the hold (:func:`sole_slide`).
 BRIDGE_S = 0.025
@@ -205,6 +228,7 @@ def sole_lift(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     fh: FloorHeights | None = None,
+    capped: bool = False,
 ) -> np.ndarray:
     """``(T, K)`` how much to lift each keypoint's target [m] (module docstring; 0 for keypoints
     that are not contact keypoints).
@@ -217,6 +241,8 @@ def sole_lift(
         is_contact: ``(K,)`` contact (foot) keypoints.
         contacts: ``(T, K)`` the detected contacts.
         fh: the clip's :func:`~treeik.retarget.quality.floor_heights`, if already read.
+        capped: no frame lowered by more than its own height (the passes after
+            :data:`MIN_SOLE_PASSES`).
     """
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K))
@@ -240,6 +266,11 @@ def sole_lift(
         share = np.where(contacts[:, kp].all(axis=1), LOWER_SHARE, LOWER_PITCHED_SHARE)
         high = np.where(down & (h > FLOAT_TOL_M), share * h, 0.0)
         lower = _spread(high, n) * _fade_from(~down, n)
+        if capped:  # spread from a floating frame onto one at or in the floor, or onto a
+            # pitched foot that falls faster than its drop, a late pass's lowering left the foot
+            # in the floor for no pass to lift (hop clip: Kuavo S45's and T1's heels 1.2-1.5 cm
+            # in after a third). In the first two the cap cost ToddlerBot 4 chatter frames.
+            lower = np.minimum(lower, np.maximum(h, 0.0))
         lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
         out[:, kp] = lift[:, None]
     return out
@@ -340,11 +371,16 @@ def sole_corrections(
     contacts: np.ndarray,
     targets: np.ndarray | None = None,
     scale: float = 1.0,
+    late: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
-    targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`)."""
+    targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`).
+    ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
+    the lowering capped (:func:`sole_lift`)."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    if late and soles_settled(fh, contacts):
+        return np.zeros((qpos.shape[0], len(frames))), np.zeros((qpos.shape[0], len(frames), 2))
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh, scale=scale)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
@@ -352,7 +388,24 @@ def sole_corrections(
     spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
-    return sole_lift(*args, fh=fh), shift
+    return sole_lift(*args, fh=fh, capped=late), shift
+
+
+def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:
+    """Whether a solved clip's feet (its floor heights ``fh``, ``contacts`` ``(T, K)``) need no
+    further sole pass (:data:`SETTLED_SKATING`, :data:`SETTLED_FLOATING`)."""
+    h = fh.foot_lowest[..., 2]
+    if not np.isfinite(h).all():
+        return True  # a foot without judged geoms: no pass corrects it
+    down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
+    near = h <= SKATING_HEIGHT_M
+    skating = np.mean(fh.foot_speed[near] >= SKATING_SPEED) if near.any() else 0.0
+    floating = (down & (h > FLOATING_M)).any(axis=1)[down.any(axis=1)]
+    return bool(
+        (h >= PENETRATION_M).all()
+        and skating <= SETTLED_SKATING
+        and (np.mean(floating) if floating.size else 0.0) <= SETTLED_FLOATING
+    )
 
 
 def feet_apart(

@@ -38,7 +38,7 @@ from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
 from treeik.retarget.chatter_repair import repair_chatter
 from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
-from treeik.retarget.feet import sole_corrections
+from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -392,10 +392,9 @@ def _track(
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then, ``sole_passes``
-    times, the foot targets corrected from the feet's geoms (:mod:`treeik.retarget.feet`) and
-    the frames they move solved again (:mod:`treeik.retarget.sole_windows`; ``clip``'s
-    positions and targets become the last pass's)."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then :func:`refine`:
+    up to ``sole_passes`` times, the foot targets corrected from the feet's geoms and the frames
+    they move solved again (``clip``'s positions and targets become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
@@ -444,10 +443,11 @@ def refine(
     given: Sequence[np.ndarray] = (),
     out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
 ) -> np.ndarray:
-    """The solved ``qpos`` after ``s.sole_passes`` sole passes (the foot targets corrected from
-    the feet's geoms, :mod:`treeik.retarget.feet`, the frames they move solved again by
-    ``follow``, :mod:`treeik.retarget.sole_windows`) and the chatter repair; ``clip``'s
-    positions and targets become the last pass's. Also a streamed chunk's, on its window:
+    """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
+    from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
+    settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
+    chatter repair; ``clip``'s positions and targets become the last pass's. Also a streamed
+    chunk's, on its window:
     ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
     chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
     result, which frames it changed and the windows it re-solved
@@ -460,9 +460,9 @@ def refine(
     feet_in = (clip.frames, clip.is_contact, clip.flags)
     solved_at = clip.positions  # the targets each frame was last solved for
     for k in range(passes):
-        more, dxy = sole_corrections(
-            robot, qpos, fps, *feet_in, targets=solved_at, scale=clip.al.root_scale
-        )
+        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
+                                     scale=clip.al.root_scale,
+                                     late=k >= MIN_SOLE_PASSES)  # fmt: skip
         slide += dxy
         if not more.any():
             break
