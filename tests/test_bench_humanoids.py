@@ -176,13 +176,15 @@ def hop():
 
 def test_gmr_style_loop_aims_at_treeiks_targets(hop):
     """Frame by frame, the peer's FrameTasks aim at the keypoints treeik aimed at (the
-    result's ``keypoints``), with the map's costs (a planted foot's times the stance factor
-    10); stage 1 weighs only the feet's positions; stage 2 every target."""
+    result's ``keypoints``), with treeik's costs: the map's (a planted foot's times the stance
+    factor 10; an arm's times at most the size factor on a robot smaller than the actor);
+    stage 1 weighs only the feet's positions; stage 2 every target."""
     res = hop
     cols = res.track_keypoints
     contact = res.contact_keypoints[cols]
     peer = GmrStyleLoop(res.model, res.track, contact)
     costs = np.array([res.map.keypoints[k].position_cost for k in cols])
+    size_bound = max(1.0, 1.0 / res.metrics["root_scale"]) ** 0.5
     checked = 0
     for t in range(len(res.track)):
         (s1, _), (s2, _) = peer.aim(t)
@@ -195,9 +197,13 @@ def test_gmr_style_loop_aims_at_treeiks_targets(hop):
             target = task2.transform_target_to_world.translation()
             np.testing.assert_allclose(target, res.keypoints[t, k], atol=1e-12)
             near = res.contacts[max(0, t - 13) : t + 14, k]
+            # treeik's own cost of the frame, exactly (the arms' carry the size factor)
+            assert task2.cost[:3] == pytest.approx([res.track.position_cost[t, j]] * 3), (t, k)
             if res.contacts[t, k] or not near.any():  # planted, or far from any contact
                 want = costs[j] * (10.0 if res.contacts[t, k] else 1.0)
-                assert task2.cost[:3] == pytest.approx([want] * 3), (t, k)
+                # the arms' size factor (RetargetSettings.size_cost_exponents: 0.5 on the arms)
+                factor = task2.cost[0] / want
+                assert 1.0 - 1e-9 <= factor <= size_bound + 1e-9, (t, k, factor)
                 checked += 1
             if not contact[j]:  # stage 1: no position cost off the feet
                 assert task1 not in s1 or task1.cost[:3].max() == 0

@@ -10,11 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
+from test_automap import generate
 from treeik.model import RobotModel, load_model
 from treeik.retarget import chatter_repair
+from treeik.retarget.automap import automatic_map
 from treeik.retarget.chatter_repair import chatter_windows, repair_chatter
 from treeik.retarget.motion import load_motion
-from treeik.retarget.pipeline import load_robot, retarget
+from treeik.retarget.pipeline import retarget
 from treeik.retarget.quality import chatter_flags, floor_heights
 from treeik.retarget.samples import sample_clip
 
@@ -133,13 +135,17 @@ def test_a_stance_knee_reversing_under_a_dipping_pelvis_is_left_alone(
     assert windows == 1 and not chatter_flags(out[:, cols], FPS).any()
 
 
-@pytest.mark.parametrize("name", ["humanoid"])
-def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(name: str) -> None:
-    """Hop clip, bundled humanoid: 3 chatter frames with the repair off (its left hip yaw at
-    762), at most 2 with it on (0 measured), every floor figure and the limits as good."""
-    motion, robot = load_motion(sample_clip("cmu_131_03_hop.bvh")), load_robot(name)
-    on = retarget(motion, robot).metrics
-    off = retarget(motion, robot, chatter_repair=False).metrics
+def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(tmp_path: Path) -> None:
+    """Hop clip, generated humanoid 2 (automatic map): 4 chatter frames with the repair off (a
+    knee), at most 2 with it on (0 measured), every floor figure and the limits as good. (The
+    bundled humanoid's 3 frames, its left hip yaw at 762, went with the sole passes' and the
+    feet's changes since: 0 with the repair off too, 24 Dec.)"""
+    path = tmp_path / "gen2.xml"
+    path.write_text(generate(2, free=True).xml)
+    robot = load_model(path)
+    motion, m = load_motion(sample_clip("cmu_131_03_hop.bvh")), automatic_map(robot, "cmu")
+    on = retarget(motion, robot, m).metrics
+    off = retarget(motion, robot, m, chatter_repair=False).metrics
     assert off["chatter_frames"] >= 3
     assert on["chatter_frames"] <= 2
     for figure in ("nonpenetration_share", "nonfloating_share", "nonskating_share",
