@@ -9,7 +9,8 @@ import numpy as np
 
 from treeik.retarget.align import KNEE_MIN_FLEX, leg_reach, steady_bend
 from treeik.retarget.motion import load_motion
-from treeik.retarget.pipeline import _prepare, _with_points, load_robot, resolve_map
+from treeik.retarget.pipeline import _with_points, load_robot, resolve_map
+from treeik.retarget.prepare import prepare as _prepare
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.settings import settings_from
 

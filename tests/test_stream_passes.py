@@ -1,5 +1,5 @@
 """Issue 24 item 4: a streamed clip runs the whole clip's sole passes and chatter repair
-(:func:`treeik.retarget.pipeline.refine`) on each chunk's window, and is judged as well as
+(:func:`treeik.retarget.passes.refine`) on each chunk's window, and is judged as well as
 the same clip retargeted whole; a stopped run resumes to the uninterrupted one's bits."""
 
 from __future__ import annotations

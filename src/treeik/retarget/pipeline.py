@@ -23,7 +23,6 @@ import copy
 import math
 import time
 import weakref
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,16 +32,13 @@ import numpy as np
 
 from treeik.model import RobotModel, load_model, placement_stamp
 from treeik.progress import progress_bar
-from treeik.retarget import sole_windows
-from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.automap import default_map
-from treeik.retarget.chatter_repair import repair_chatter
-from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
-from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
+from treeik.retarget.passes import refine
+from treeik.retarget.prepare import Prepared, prepare
 from treeik.retarget.self_collision import collision_settings, resolve_collision
 from treeik.retarget.settings import (
     DEFAULT_JOINT_SPEED,
@@ -50,16 +46,7 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.retarget.targets import (
-    TargetStream,
-    bend_knee,
-    dof_speed_limits,
-    eased_factors,
-    level_planted,
-    reachable_feet,
-    rest_q,
-    size_cost_factors,
-)
+from treeik.retarget.targets import dof_speed_limits
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack
 from treeik.solvers.qp import QPSolver
@@ -257,7 +244,7 @@ def retarget(
     # it floats for the clip (robot_with_points).
     robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     s = resolve_collision(s, robot)
-    clip = _prepare(motion, m, robot, s)
+    clip = prepare(motion, m, robot, s)
     solver = new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, m, clip, s, motion, progress)
     return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
@@ -279,100 +266,6 @@ def resolve_map(
 
 
 @dataclass
-class _Prepared:
-    """A clip's targets, scaled, grounded and planted (steps 2-3 of the module docstring)."""
-
-    q_rest: np.ndarray
-    al: Alignment
-    frames: list[str]
-    positions: np.ndarray  # (T, K, 3) the targets, planted feet held
-    scaled: np.ndarray  # (T, K, 3) before planting
-    rotations: np.ndarray  # (T, K, 3, 3)
-    oriented: np.ndarray  # (T, K) orientation weights
-    flags: np.ndarray  # (T, K) contacts
-    heights: np.ndarray  # (K,) planted heights
-    is_contact: np.ndarray  # (K,)
-    targets: TargetStream
-    boost: np.ndarray  # (T, K) position cost factors
-    lead: list[int]  # the first contact keypoint of each leg (an ankle)
-    # A streamed chunk's: the whole clip's leg lengths by lead keypoint, keypoints it orients.
-    lengths: dict[int, tuple[float, float]] = field(default_factory=dict)
-    ever: np.ndarray | None = None
-
-
-#: The prepared targets of a clip, or of a streamed chunk's window (:func:`refine` on it).
-Prepared = _Prepared
-
-
-def _prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettings) -> _Prepared:
-    """Scale and align, ground, detect and plant contacts, and the orientation targets."""
-    contact = s.contacts
-    assert contact is not None  # the settings' default
-    q_rest = rest_q(robot, m)
-    al = align(motion, m, robot, q_rest)
-    frames = point_frames(m)
-    K = len(frames)
-    T = motion.n_frames
-    fps = motion.fps
-    is_contact = np.array([k.contact for k in m.keypoints])
-    heights = np.zeros(K)
-    positions = al.positions.copy()
-    flags = np.zeros((T, K), dtype=bool)
-    if is_contact.any():
-        ci = np.flatnonzero(is_contact)
-        heights[ci] = planted_heights(robot, [frames[i] for i in ci], al.rest_points[ci, 2], q_rest)
-        # The ground from the first contact point of each leg (the ankle, not the toe after it:
-        # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
-        lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
-        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], contact.percentile)
-        flags[:, ci] = detect(positions[:, ci], heights[ci], fps, contact, al.root_scale)
-    else:
-        # No feet mapped: put the lowest keypoint's lowest frame on the floor.
-        positions[..., 2] -= float(positions[..., 2].min())
-    scaled = positions.copy()
-    if is_contact.any():
-        positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
-        for c in lead:  # the knee above a moved ankle, back onto the robot's leg
-            bend_knee(positions, scaled, al.parents, c)
-
-    # Orientation targets: where the source's rotations are meaningful (determined by the
-    # rest alignment) and on planted feet (level, turned to the heading of their points).
-    rotations = np.tile(al.rest_rotations, (T, 1, 1, 1))
-    oriented = np.zeros((T, K))  # weight of each keypoint's orientation cost, 0 to 1
-    wants = np.array([k.orientation_cost > 0 for k in m.keypoints])
-    if al.rotations is not None:
-        use = wants & al.determined
-        rotations[:, use] = al.rotations[:, use]
-        oriented[:, use] = 1.0
-    blend = max(1, round(contact.blend_s * fps))
-    level_planted(
-        m,
-        positions,
-        al.rest_points,
-        al.rest_rotations,
-        rotations,
-        oriented,
-        flags,
-        wants,
-        blend,
-        al.ankles,
-    )
-    # The stance cost fades in and out with the contact, so the QP's balance does not jump.
-    boost = np.ones((T, K))
-    for i in np.flatnonzero(is_contact):
-        boost[:, i] += (s.stance_cost - 1.0) * ramp(flags[:, i], blend)[0]
-    # A robot smaller than the actor lags its arms' targets (its errors in metres are small
-    # against the damping): their costs at part of the actor's scale.
-    sizes = size_cost_factors(al.parents, is_contact, al.root_scale, s.size_cost_exponents)
-    boost *= eased_factors(sizes, 0, T, blend)
-
-    targets = TargetStream(robot, m, frames, positions, rotations, oriented, boost)
-    lead = lead if is_contact.any() else []
-    return _Prepared(q_rest, al, frames, positions, scaled, rotations, oriented, flags, heights,
-                     is_contact, targets, boost, lead)  # fmt: skip
-
-
-@dataclass
 class _Run:
     """The solve loop's output and timings."""
 
@@ -387,14 +280,14 @@ def _track(
     solver: QPSolver,
     robot: RobotModel,
     m: RetargetMap,
-    clip: _Prepared,
+    clip: Prepared,
     s: RetargetSettings,
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then :func:`refine`:
-    up to ``sole_passes`` times, the foot targets corrected from the feet's geoms and the frames
-    they move solved again (``clip``'s positions and targets become the last pass's)."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then the sole passes and
+    the chatter repair (:func:`treeik.retarget.passes.refine`; ``clip``'s positions and targets
+    become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
@@ -430,77 +323,11 @@ def _track(
     return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
 
 
-def refine(
-    robot: RobotModel,
-    m: RetargetMap,
-    clip: _Prepared,
-    qpos: np.ndarray,
-    follow: sole_windows.Follow,
-    first_q: Callable[[], np.ndarray],
-    fps: float,
-    s: RetargetSettings,
-    speed: np.ndarray,
-    given: Sequence[np.ndarray] = (),
-    out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
-) -> np.ndarray:
-    """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
-    from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
-    settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
-    chatter repair; ``clip``'s positions and targets become the last pass's. Also a streamed
-    chunk's, on its window:
-    ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
-    chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
-    result, which frames it changed and the windows it re-solved
-    (:func:`~treeik.retarget.sole_windows.resolve`)."""
-    passes = s.sole_passes if clip.is_contact.any() else 0
-    planted = clip.positions
-    lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
-    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
-    feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
-    feet_in = (clip.frames, clip.is_contact, clip.flags)
-    solved_at = clip.positions  # the targets each frame was last solved for
-    for k in range(passes):
-        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
-                                     scale=clip.al.root_scale,
-                                     late=k >= MIN_SOLE_PASSES)  # fmt: skip
-        slide += dxy
-        if not more.any():
-            break
-        lift += more
-        clip.positions = planted.copy()
-        clip.positions[..., 2] += lift
-        clip.positions[..., :2] += slide
-        for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
-            bend_knee(clip.positions, clip.scaled, clip.al.parents, c, clip.lengths.get(c))
-        # the feet within their ankles' reach of the moved knees and ankles
-        reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
-        clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
-                                     clip.oriented, clip.boost,
-                                     ever_oriented=clip.ever)  # fmt: skip
-        moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
-        windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
-        if k < len(given):  # the frames before P as given; the windows from P on
-            P = given[k].shape[0]
-            windows = [(max(a, P), b) for a, b in windows if b > P]
-            qpos = qpos.copy()
-            qpos[:P] = given[k]
-        qpos, solved, changed = sole_windows.resolve(robot, qpos, windows, follow, first_q,
-                                                  speed, fps, feet)  # fmt: skip
-        if k < len(given):
-            solved[:P] = True
-        if out is not None:
-            out.append((qpos, changed, windows))
-        solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
-    if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
-        qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
-    return qpos
-
-
 def _result(
     motion: Motion,
     robot: RobotModel,
     m: RetargetMap,
-    clip: _Prepared,
+    clip: Prepared,
     solver: QPSolver,
     run: _Run,
     skipped: int,

@@ -25,7 +25,7 @@ How the clip-wide steps stay exact:
 4. The QP solver carries on from the last chunk's last ``q``: its ticks depend on ``q`` and
    the frame's targets only, so ``follow`` over two chunks is ``follow`` over their union.
 5. The sole passes and the chatter repair are the whole clip's
-   (:func:`~treeik.retarget.pipeline.refine`), run on a window reaching
+   (:func:`~treeik.retarget.passes.refine`), run on a window reaching
    :data:`~treeik.retarget.stream_chunk.MARGIN_S` (2 s) beyond both ends of the chunk, whose
    first solve is step 4's (each frame solved first once: the last chunk's solve of the
    overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames

@@ -28,8 +28,10 @@ from treeik.retarget.metrics import (
     joint_speeds,
     stance_slides,
 )
+from treeik.retarget.passes import refine
 from treeik.retarget.pinned import hinges
-from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE, Prepared, refine
+from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
+from treeik.retarget.prepare import Prepared
 from treeik.retarget.quality import CHATTER_FRAMES, chatter_flags, limb_angles
 from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.sole_windows import BLEND_FRAMES, velocities

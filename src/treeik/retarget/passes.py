@@ -1,0 +1,94 @@
+"""The sole passes and the chatter repair after a clip's first solve: :func:`refine`.
+
+Each pass corrects the foot targets from the feet's geoms as solved
+(:func:`treeik.retarget.feet.sole_corrections`), puts the knees back onto the legs and the feet
+within their ankles' reach, and solves again only the windows of frames the corrections move
+(:func:`treeik.retarget.sole_windows.resolve`); passes after
+:data:`~treeik.retarget.feet.MIN_SOLE_PASSES` run only while the soles are not settled. Then
+the chatter left is repaired where no figure worsens
+(:func:`treeik.retarget.chatter_repair.repair_chatter`). A streamed chunk runs the same function
+on its window (:mod:`treeik.retarget.stream_chunk`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.retarget import sole_windows
+from treeik.retarget.chatter_repair import repair_chatter
+from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections
+from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.prepare import Prepared
+from treeik.retarget.settings import RetargetSettings
+from treeik.retarget.targets import TargetStream, bend_knee, reachable_feet
+
+__all__ = ["refine"]
+
+
+def refine(
+    robot: RobotModel,
+    m: RetargetMap,
+    clip: Prepared,
+    qpos: np.ndarray,
+    follow: sole_windows.Follow,
+    first_q: Callable[[], np.ndarray],
+    fps: float,
+    s: RetargetSettings,
+    speed: np.ndarray,
+    given: Sequence[np.ndarray] = (),
+    out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
+) -> np.ndarray:
+    """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
+    from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
+    settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
+    chatter repair; ``clip``'s positions and targets become the last pass's. Also a streamed
+    chunk's, on its window:
+    ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
+    chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
+    result, which frames it changed and the windows it re-solved
+    (:func:`~treeik.retarget.sole_windows.resolve`)."""
+    passes = s.sole_passes if clip.is_contact.any() else 0
+    planted = clip.positions
+    lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
+    slide = np.zeros((*planted.shape[:2], 2))  # their horizontal shifts under a held sole [m]
+    feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
+    feet_in = (clip.frames, clip.is_contact, clip.flags)
+    solved_at = clip.positions  # the targets each frame was last solved for
+    for k in range(passes):
+        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
+                                     scale=clip.al.root_scale,
+                                     late=k >= MIN_SOLE_PASSES)  # fmt: skip
+        slide += dxy
+        if not more.any():
+            break
+        lift += more
+        clip.positions = planted.copy()
+        clip.positions[..., 2] += lift
+        clip.positions[..., :2] += slide
+        for c in clip.lead:  # the knees above the lifted ankles, back onto the legs
+            bend_knee(clip.positions, clip.scaled, clip.al.parents, c, clip.lengths.get(c))
+        # the feet within their ankles' reach of the moved knees and ankles
+        reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
+        clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
+                                     clip.oriented, clip.boost,
+                                     ever_oriented=clip.ever)  # fmt: skip
+        moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
+        windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
+        if k < len(given):  # the frames before P as given; the windows from P on
+            P = given[k].shape[0]
+            windows = [(max(a, P), b) for a, b in windows if b > P]
+            qpos = qpos.copy()
+            qpos[:P] = given[k]
+        qpos, solved, changed = sole_windows.resolve(robot, qpos, windows, follow, first_q,
+                                                  speed, fps, feet)  # fmt: skip
+        if k < len(given):
+            solved[:P] = True
+        if out is not None:
+            out.append((qpos, changed, windows))
+        solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
+    if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
+        qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
+    return qpos
