@@ -28,14 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import RetargetResult, load_robot, retarget
-from treeik.retarget.quality import (
-    FLOATING_M,
-    SKATING_HEIGHT_M,
-    SKATING_SPEED,
-    floor_heights,
-)
+from treeik.retarget.quality import FLOATING_M, SKATING_HEIGHT_M, SKATING_SPEED
 from treeik.retarget.samples import sample_clip
 
 #: The causes, in the order a foot-frame is put down to them (see the module docstring).

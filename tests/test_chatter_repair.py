@@ -15,9 +15,10 @@ from treeik.model import RobotModel, load_model
 from treeik.retarget import chatter_repair
 from treeik.retarget.automap import automatic_map
 from treeik.retarget.chatter_repair import chatter_windows, repair_chatter
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import retarget
-from treeik.retarget.quality import chatter_flags, floor_heights
+from treeik.retarget.quality import chatter_flags
 from treeik.retarget.samples import sample_clip
 
 FPS = 120.0

@@ -9,7 +9,7 @@ import pytest
 
 from treeik.model import RobotModel
 from treeik.retarget import load_motion, load_robot, retarget, self_penetration
-from treeik.retarget.quality import judged_geoms
+from treeik.retarget.floor import judged_geoms
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.self_penetration import self_pairs
 from treeik.solvers import collision_pairs

@@ -26,9 +26,10 @@ from treeik.retarget import (
     load_robot,
     retarget,
 )
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.formats import _text
 from treeik.retarget.output import write_outputs
-from treeik.retarget.quality import compute_quality, floor_heights
+from treeik.retarget.quality import compute_quality
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import make_clip
 from treeik.rotations import quat_to_matrix
@@ -148,7 +149,7 @@ def test_the_geometry_figures_are_mujocos_frame_by_frame(hop_result):
         float(np.mean(fh.foot_speed[near] < 0.1)), abs=1e-9
     )
     # self-penetration: every judged pair but the excluded ones, deeper than 5 mm
-    from treeik.retarget.quality import judged_geoms
+    from treeik.retarget.floor import judged_geoms
     from treeik.retarget.self_penetration import colliding_copy as _colliding_copy
 
     mj = r.model.mj

@@ -191,9 +191,9 @@ def test_hop_clip_has_no_self_penetration_and_one_exclusion_list(
     pair of non-adjacent collision geoms deeper than 5 mm (without the limit: 606 of 1,102
     frames on the bundled humanoid), and metrics.json's excluded pairs are the limit's own,
     reason for reason."""
+    from treeik.retarget.floor import judged_geoms
     from treeik.retarget.motion import load_motion
     from treeik.retarget.pipeline import retarget
-    from treeik.retarget.quality import judged_geoms
     from treeik.retarget.samples import sample_clip
     from treeik.retarget.self_collision import collision_settings
 

@@ -21,7 +21,8 @@ from treeik.retarget.feet import (
     feet_apart,
     sole_slide,
 )
-from treeik.retarget.quality import SKATING_SPEED, floor_heights
+from treeik.retarget.floor import floor_heights
+from treeik.retarget.quality import SKATING_SPEED
 from treeik.trajectories import smoothstep
 
 

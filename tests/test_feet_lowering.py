@@ -10,7 +10,7 @@ import pytest
 
 from treeik.model import load_model
 from treeik.retarget.feet import FLOAT_TOL_M, LOWER_PITCHED_SHARE, LOWER_SHARE, sole_lift
-from treeik.retarget.quality import FloorHeights
+from treeik.retarget.floor import FloorHeights
 
 FPS = 120.0
 T = 80

@@ -9,7 +9,7 @@ import numpy as np
 
 from treeik.model import load_model
 from treeik.retarget.feet import SWING_CLEARANCE_M, sole_lift
-from treeik.retarget.quality import FloorHeights
+from treeik.retarget.floor import FloorHeights
 
 FPS = 120.0
 T = 80

@@ -1,4 +1,4 @@
-"""The geoms' lowest points (:func:`treeik.retarget.quality.lowest_points`) at a clip's cost:
+"""The geoms' lowest points (:func:`treeik.retarget.floor.lowest_points`) at a clip's cost:
 a mesh's hull and its sample vertices made once per model, and the same points as the plain
 search over every vertex of the mesh, or MuJoCo's distance from the floor for other shapes."""
 
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from treeik.bench.problems import random_q
-from treeik.retarget import quality
+from treeik.retarget import floor
+from treeik.retarget.floor import lowest_points
 from treeik.retarget.pipeline import load_robot
-from treeik.retarget.quality import lowest_points, robot_geoms
+from treeik.solvers.collision_pairs import robot_geoms
 
 
 def _blob_mesh(rng: np.random.Generator, name: str, n: int) -> str:
@@ -118,8 +119,8 @@ def test_a_mesh_s_hull_samples_are_made_once_per_model(monkeypatch: pytest.Monke
     that decide where its hull is searched) are made once, not once a call (a G1's 61 meshes
     cost each call 16 ms under load), with the same points both times."""
     made: list[int] = []
-    real = quality._mesh_samples
-    monkeypatch.setattr(quality, "_mesh_samples", lambda V: made.append(len(V)) or real(V))
+    real = floor._mesh_samples
+    monkeypatch.setattr(floor, "_mesh_samples", lambda V: made.append(len(V)) or real(V))
     mj = _mesh_robot(7)
     geoms = robot_geoms(mj)
     xpos, xmat = _poses(mj, _random_turns(mj, 50, 7), geoms)

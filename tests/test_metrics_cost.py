@@ -14,8 +14,9 @@ import pytest
 from treeik.bench.problems import random_q
 from treeik.model import RobotModel, load_model
 from treeik.retarget import metrics, pair_bounds
+from treeik.retarget.floor import judged_geoms
 from treeik.retarget.metrics import _NearPairs
-from treeik.retarget.quality import SELF_DEPTH_M, clip_kinematics, clip_poses, judged_geoms
+from treeik.retarget.quality import SELF_DEPTH_M, clip_kinematics, clip_poses
 from treeik.retarget.self_penetration import colliding_copy, self_pairs
 from treeik.solvers import collision_jit
 from treeik.solvers.collision import pair_distances

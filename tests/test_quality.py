@@ -11,15 +11,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from treeik.model import RobotModel, load_model
+from treeik.retarget.floor import floor_heights, judged_geoms, lowest_points
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import retarget
-from treeik.retarget.quality import (
-    LIMBS,
-    compute_quality,
-    floor_heights,
-    judged_geoms,
-    lowest_points,
-)
+from treeik.retarget.quality import LIMBS, compute_quality
 from treeik.retarget.samples import sample_clip
 
 FPS = 100.0

@@ -19,7 +19,7 @@ from treeik.retarget.feet import (
     sole_lift,
     soles_settled,
 )
-from treeik.retarget.quality import FloorHeights
+from treeik.retarget.floor import FloorHeights
 
 FPS = 120.0
 T = 80

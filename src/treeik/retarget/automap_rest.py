@@ -12,7 +12,7 @@ import numpy as np
 
 from treeik.errors import MapError
 from treeik.model import RobotModel
-from treeik.retarget.quality import judged_geoms
+from treeik.retarget.floor import judged_geoms
 
 __all__ = [
     "BALL",

@@ -40,6 +40,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.quality import (
     CHATTER_FRAMES,
     CHATTER_SPEED,
@@ -51,7 +52,6 @@ from treeik.retarget.quality import (
     chatter_flags,
     clip_kinematics,
     clip_poses,
-    floor_heights,
 )
 from treeik.retarget.sole_windows import velocities
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
-from treeik.retarget.quality import floor_heights
+from treeik.retarget.floor import floor_heights
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 from treeik.trajectories import smoothstep
 

@@ -4,7 +4,7 @@ Foot keypoints are points (an ankle, a ball of the foot); the floor is met by th
 geoms. A foot pitched at toe-off or heel-strike digs the tip or the heel's edge into the floor
 while its points sit at their planted heights, and a source foot shuffling 2-3 cm above the
 floor drags the robot's sole along it. So the clip is solved, each foot's lowest point (over
-its judged geoms, :func:`treeik.retarget.quality.floor_heights`, the figures' own measure) is
+its judged geoms, :func:`treeik.retarget.floor.floor_heights`, the figures' own measure) is
 read back per frame, and the foot's keypoint targets are lifted where it went wrong, then the
 clip is solved again (twice, then while the soles are not settled, :func:`soles_settled`, up
 to ``RetargetSettings.sole_passes`` times, 4 by default):
@@ -54,14 +54,8 @@ import numpy as np
 
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
-from treeik.retarget.quality import (
-    FLOATING_M,
-    PENETRATION_M,
-    SKATING_HEIGHT_M,
-    SKATING_SPEED,
-    FloorHeights,
-    floor_heights,
-)
+from treeik.retarget.floor import FloorHeights, floor_heights
+from treeik.retarget.quality import FLOATING_M, PENETRATION_M, SKATING_HEIGHT_M, SKATING_SPEED
 from treeik.trajectories import smoothstep
 
 __all__ = [
@@ -240,7 +234,7 @@ def sole_lift(
         frames: ``(K,)`` robot frame of each keypoint.
         is_contact: ``(K,)`` contact (foot) keypoints.
         contacts: ``(T, K)`` the detected contacts.
-        fh: the clip's :func:`~treeik.retarget.quality.floor_heights`, if already read.
+        fh: the clip's :func:`~treeik.retarget.floor.floor_heights`, if already read.
         capped: no frame lowered by more than its own height (the passes after
             :data:`MIN_SOLE_PASSES`).
     """

@@ -32,10 +32,11 @@ from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.retarget import formats
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import check_fps
 from treeik.retarget.pipeline import RetargetResult
-from treeik.retarget.quality import FLOATING_M, PENETRATION_M, floor_heights
+from treeik.retarget.quality import FLOATING_M, PENETRATION_M
 from treeik.retarget.robot_clip import (
     ACTUATORS,
     RobotClip,
