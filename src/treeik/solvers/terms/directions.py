@@ -1,0 +1,192 @@
+"""Segment directions as a QP objective: the unit vector between two frames' points, aimed at a
+target direction (:class:`DirectionsTerm`), and its Jacobian (:func:`segment_directions`).
+
+A segment ``(a, b)`` is the vector d = p_b − p_a between two frames' origins (sites, bodies or
+geoms); its direction is u = d / ‖d‖, with Jacobian J_u = (I − u uᵀ) (J_b − J_a) / ‖d‖ (J_a,
+J_b the points' translational Jacobians, world frame). The term's error is e = u − û against
+the target direction û (‖e‖ ≈ the angle between them [rad] while it is small), and it adds
+
+    ‖w (J_u Δq + α e)‖²
+
+to the objective: a limb's pointing, in [cost]/[rad], whatever the limb's length (a position
+cost [cost]/[m] on a limb's end weighs a 10 cm limb's angle a tenth of a 1 m limb's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from treeik.model import RobotModel
+from treeik.solvers.terms.base import ObjectiveTerm, Tick
+
+__all__ = ["DirectionsTerm", "FramePoints", "incidence", "segment_directions"]
+
+
+class FramePoints:
+    """The frames' points and their translational Jacobians at one configuration.
+
+    A point p on body b moves with DoF i (of b's chain) at cdof_lin,i + cdof_ang,i × (p − c),
+    c the subtree centre of mass of b's root (MuJoCo's ``mj_jac``, from ``cdof``): every point
+    and DoF in a few array operations (twelve ``mj_jac`` calls cost ~3 times as much).
+    """
+
+    def __init__(self, model: RobotModel, frames: Sequence[str]):
+        mj = self.mj = model.mj
+        found = [model.frame(f) for f in frames]
+        body_of = {"site": mj.site_bodyid, "geom": mj.geom_bodyid}
+        bodies = [fr.id if fr.kind == "body" else int(body_of[fr.kind][fr.id]) for fr in found]
+        self.roots = np.array([mj.body_rootid[b] for b in bodies], dtype=np.int64)
+        # each kind's points: (their rows, their ids) for one gather each
+        self.kinds = {
+            kind: (np.array([k for k, fr in enumerate(found) if fr.kind == kind], dtype=np.int64),
+                   np.array([fr.id for fr in found if fr.kind == kind], dtype=np.int64))
+            for kind in ("site", "body", "geom")
+        }  # fmt: skip
+        self.chain = np.zeros((len(found), model.nv), dtype=bool)  # DoFs that move each point
+        for k, b in enumerate(bodies):
+            while b > 0:
+                a, n = mj.body_dofadr[b], mj.body_dofnum[b]
+                self.chain[k, a : a + n] = True
+                b = mj.body_parentid[b]
+        self._p = np.zeros((len(found), 3))
+        self._skew = np.zeros((len(found), 3, 3))
+        self._jac = np.zeros((len(found), 3, model.nv))
+
+    def positions(self, data: mujoco.MjData) -> np.ndarray:
+        """``(n, 3)`` the frames' world positions [m]."""
+        where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
+        for kind, (rows, ids) in self.kinds.items():
+            if rows.size:
+                self._p[rows] = where[kind][ids]
+        return self._p
+
+    def jacobians(self, data: mujoco.MjData, p: np.ndarray) -> np.ndarray:
+        """``(n, 3, nv)`` the points' translational Jacobians (world frame; needs
+        ``mj_comPos``)."""
+        cdof = data.cdof  # (nv, 6): rotation, translation
+        o = p - data.subtree_com[self.roots]
+        S = self._skew  # ω × o = −[o]× ω: one product for every point
+        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = o[:, 2], -o[:, 1], o[:, 0]
+        S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = -o[:, 2], o[:, 1], -o[:, 0]
+        J = np.matmul(S, cdof[:, :3].T, out=self._jac)
+        J += cdof[:, 3:].T
+        J *= self.chain[:, None, :]
+        return J
+
+
+def segment_directions(
+    p: np.ndarray, J: np.ndarray, D: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The segments' unit directions ``(L, 3)``, their Jacobians ``(L, 3, nv)`` and lengths
+    ``(L,)`` [m], from points ``p`` ``(n, 3)``, their Jacobians ``J`` ``(n, 3, nv)`` and the
+    segments as rows of ``D`` ``(L, n)`` (−1 at a segment's start, +1 at its end; module
+    docstring)."""
+    d = D @ p
+    length = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
+    u = d / length[:, None]
+    Jd = (D @ J.reshape(J.shape[0], -1)).reshape(D.shape[0], 3, -1)
+    Ju = Jd - u[:, :, None] * np.matmul(u[:, None, :], Jd)  # (I − u uᵀ) Jd
+    Ju /= length[:, None, None]
+    return u, Ju, length
+
+
+def incidence(pairs: np.ndarray, n: int) -> np.ndarray:
+    """``(L, n)``: the segments ``pairs`` ``(L, 2)`` (start, end point) as rows of
+    :func:`segment_directions`' ``D``."""
+    D = np.zeros((len(pairs), n))
+    D[np.arange(len(pairs)), pairs[:, 0]] -= 1.0
+    D[np.arange(len(pairs)), pairs[:, 1]] += 1.0
+    return D
+
+
+class DirectionsTerm(ObjectiveTerm):
+    """Segments between frames pointed along target directions (module docstring).
+
+    The target of segment ``(a, b)`` is, each tick, the direction between the tick's position
+    targets of frames ``a`` and ``b`` (a segment without both is left out that tick), or the
+    directions given to :meth:`set_directions` (then no position target is needed).
+
+    Args:
+        model: the robot.
+        segments: ``(a, b)`` frame names (``NAME`` or ``kind:NAME``) per segment.
+        cost: weight w of every segment [cost]/[rad] (0: the term adds nothing).
+        gain: task gain α in (0, 1] (the solver's, so the term moves as its frame tasks do).
+    """
+
+    def __init__(
+        self,
+        model: RobotModel,
+        segments: Sequence[tuple[str, str]],
+        cost: float,
+        gain: float = 1.0,
+    ):
+        names = list(dict.fromkeys(f for seg in segments for f in seg))
+        self.segments = [tuple(seg) for seg in segments]
+        self.pairs = np.array([[names.index(a), names.index(b)] for a, b in self.segments])
+        self.pairs = self.pairs.reshape(-1, 2).astype(np.int64)
+        self.names, self.cost, self.gain = names, float(cost), float(gain)
+        self.points = FramePoints(model, names)
+        self._directions: np.ndarray | None = None
+        self._columns: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._incidence: dict[bytes, np.ndarray] = {}  # by the segments aimed
+
+    def set_directions(self, directions: np.ndarray | None) -> None:
+        """Aim every segment at ``directions`` ``(L, 3)`` (any length; None: back to the
+        position targets' directions)."""
+        if directions is None:
+            self._directions = None
+            return
+        d = np.asarray(directions, dtype=float).reshape(len(self.segments), 3)
+        self._directions = d / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+
+    def angles(self, data: mujoco.MjData, q: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """``(L,)`` each segment's angle [rad] at ``q`` against ``directions`` ``(L, 3)``
+        (unit vectors; ``data`` is set to ``q`` and its kinematics run)."""
+        data.qpos[:] = q
+        mujoco.mj_kinematics(self.points.mj, data)
+        p = self.points.positions(data)
+        d = p[self.pairs[:, 1]] - p[self.pairs[:, 0]]
+        d /= np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+        return np.arccos(np.clip(np.einsum("li,li->l", d, directions), -1.0, 1.0))
+
+    def _aimed(self, tick: Tick) -> tuple[np.ndarray, np.ndarray]:
+        """(the segments aimed this tick, their target directions)."""
+        if self._directions is not None:
+            return np.arange(len(self.segments)), self._directions
+        fs = tick.frames
+        found = self._columns.get(fs.specs)
+        if found is None:
+            column = {fs.specs[i]: c for c, i in enumerate(fs.frame_index)}
+            use = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
+            cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
+                             for k in use], dtype=np.int64).reshape(-1, 2)  # fmt: skip
+            found = self._columns[fs.specs] = (np.array(use, dtype=np.int64), cols)
+        use, cols = found
+        t = fs.target_wxyz_xyz[:, 4:]
+        d = t[cols[:, 1]] - t[cols[:, 0]]
+        return use, d / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+
+    def add_objective(self, tick: Tick, H: np.ndarray, c: np.ndarray) -> float:
+        if self.cost <= 0.0:
+            return 0.0
+        use, target = self._aimed(tick)
+        if not use.size:
+            return 0.0
+        data = tick.configuration.data
+        D = self._incidence.get(use.tobytes())
+        if D is None:
+            D = self._incidence[use.tobytes()] = incidence(self.pairs[use], len(self.names))
+        p = self.points.positions(data)
+        u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), D)
+        w2 = self.cost * self.cost
+        A = Ju.reshape(-1, Ju.shape[-1])  # (3L, nv)
+        e = (u - target).reshape(-1)
+        H += w2 * (A.T @ A)
+        c += (w2 * self.gain) * (e @ A)
+        return 0.0
+
+    def __repr__(self) -> str:
+        return f"DirectionsTerm(segments={len(self.segments)}, cost={self.cost})"
