@@ -17,22 +17,47 @@ collision limit), and prints per limb:
   [mm], and the limb's length [mm]: a root 2 cm off on a 13 cm thigh turns it by ~9°;
 * **worst**: the 50-frame window with the largest mean robot angle, and that mean.
 
+With ``--floor``, also **floor**: per frame, the best limb angles the robot can reach at all
+within its joint ranges (:func:`floor_angles`): every limb's segment between its robot points
+pointed at the source's direction at once (:class:`~treeik.solvers.terms.directions.DirectionsTerm`
+alone in treeik's QP: no position targets, no feet, no collision limit; the floating base
+free), from the retarget's pose, the last frame's floor pose and ``--restarts`` random poses
+within the ranges, the best kept. The figure cannot go below it on that robot. **held**: the
+same with the floating base held at the retarget's pose (what the joints alone can reach);
+with ``--floor-collision`` also **coll**: the floor with the retarget's collision limit (from the
+retarget's pose and the last frame's only: a random start may begin inside a pair).
+
     .venv/bin/python scripts/limb_causes.py                        # the bundled humanoid
     .venv/bin/python scripts/limb_causes.py gymnasium_humanoid path/to/robot.xml --collision-off
+    .venv/bin/python scripts/limb_causes.py generated-1 path/to/robot.xml --floor
+
+``generated-N``: the tests' generated humanoid N (``tests/test_automap.py``'s ``generate``,
+free root, with its automatic map).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
+from treeik.model import RobotModel, load_model
+from treeik.retarget.align import point_frames
+from treeik.retarget.automap import automatic_map
+from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.motion import load_motion
-from treeik.retarget.pipeline import RetargetResult, retarget
+from treeik.retarget.pipeline import RetargetResult, load_robot, retarget
 from treeik.retarget.quality import LIMBS, limb_angles
 from treeik.retarget.samples import sample_clip
+from treeik.retarget.self_collision import collision_settings
+from treeik.solvers.base import Target
+from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.directions import DirectionsTerm
 
 #: Frames of the window :func:`worst_window` looks for (0.4 s at 120 Hz).
 WINDOW = 50
@@ -91,25 +116,155 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
     return rows
 
 
-def report(robot: str, clip: Path, collision_off: bool) -> str:
+#: The floor's QP: [rad]/[s] on every hinge and its tick [s] (a step of up to 1 rad, a trust
+#: region), its damping [cost]², the most ticks per start and the angle change [rad] (summed
+#: over the limbs) under which a start has settled.
+FLOOR_SPEED, FLOOR_DT, FLOOR_DAMPING, FLOOR_TICKS, FLOOR_SETTLED = 20.0, 0.05, 1e-4, 60, 1e-5
+
+
+def robot_and_map(name: str, tmp: Path) -> tuple[RobotModel, RetargetMap | None]:
+    """The robot of a name or path and its map (None: the bundled or automatic one); the
+    tests' ``generated-N`` humanoids are written to ``tmp``."""
+    if not name.startswith("generated-"):
+        return load_robot(name), None
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_automap import generate
+
+    path = tmp / f"{name}.xml"
+    path.write_text(generate(int(name.split("-")[1]), free=True).xml)
+    model = load_model(path)
+    model.name = name
+    return model, automatic_map(model, "cmu")
+
+
+def floor_angles(
+    result: RetargetResult,
+    source: np.ndarray,
+    restarts: int = 2,
+    seed: int = 0,
+    hold_base: bool = False,
+    collision: bool = False,
+) -> dict[str, np.ndarray]:
+    """Limb → ``(T,)`` the smallest angles [deg] against ``source``'s the robot can reach at
+    each frame with every limb at once, within its joint ranges (module docstring); with
+    ``hold_base``, the floating base held at the retarget's pose (the joints alone); with
+    ``collision``, the retarget's collision limit too (its ``"self"`` pairs)."""
+    robot = result.model
+    frames = point_frames(result.map)
+    names = result.source_names
+    limbs = [(limb, names.index(a), names.index(b)) for limb, (a, b) in LIMBS.items()
+             if a in names and b in names]  # fmt: skip
+    term = DirectionsTerm(robot, [(frames[i], frames[j]) for _, i, j in limbs], cost=1.0)
+    base_speed = 1e-12 if hold_base else FLOOR_SPEED  # [rad]/[s], [m]/[s]
+    solver = QPSolver(
+        robot, posture_cost=0.0, damping=FLOOR_DAMPING, velocity_limits=FLOOR_SPEED,
+        free_angular_velocity=base_speed, free_linear_velocity=base_speed, restarts=0,
+        terms=[term],
+        collision=collision_settings("self", robot, result.map, FLOOR_DT) if collision else None,
+    )  # fmt: skip
+    lo, hi = robot.lower_upper()
+    hinge = np.isfinite(lo) & np.isfinite(hi)
+    for j in robot.joints:  # the floating base keeps its pose: only its turn matters
+        if j.type == "free":
+            hinge[j.qpos_adr : j.qpos_adr + 7] = False
+    rng = np.random.default_rng(seed)
+    pairs = np.array([[i, j] for _, i, j in limbs])
+    want = source[:, pairs[:, 1]] - source[:, pairs[:, 0]]
+    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    anchor = result.model.frame(frames[pairs[0, 0]])  # any frame: a target with no cost
+    data = mujoco.MjData(robot.mj)
+    out = np.zeros((len(result.qpos), len(limbs)))
+    previous = result.qpos[0]
+    for t, q_solved in enumerate(result.qpos):
+        term.set_directions(want[t])
+        held = previous.copy()
+        for j in robot.joints:  # the last frame's joints on this frame's base
+            if j.type == "free":
+                held[j.qpos_adr : j.qpos_adr + 7] = q_solved[j.qpos_adr : j.qpos_adr + 7]
+        starts = [q_solved, held if hold_base else previous]
+        for _ in range(restarts):
+            q = q_solved.copy()
+            q[hinge] = rng.uniform(lo[hinge], hi[hinge])
+            starts.append(q)
+        settled = [_settle(solver, term, q, want[t], anchor.name, data) for q in starts]
+        best_q, out[t] = min(settled, key=lambda qa: float(qa[1].sum()))
+        previous = best_q
+    return {limb: np.degrees(out[:, k]) for k, (limb, _, _) in enumerate(limbs)}
+
+
+def _settle(
+    solver: QPSolver,
+    term: DirectionsTerm,
+    q: np.ndarray,
+    want: np.ndarray,
+    anchor: str,
+    data: mujoco.MjData,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ticks of the direction term alone from ``q`` until the angles settle: (q, angles [rad])."""
+    idle = [Target(anchor, np.eye(4), position_only=True, position_cost=0.0)]
+    last = np.inf
+    angles = term.angles(data, q, want)
+    for _ in range(FLOOR_TICKS):
+        q = solver.step(q, idle, dt=FLOOR_DT)
+        angles = term.angles(data, q, want)
+        if abs(last - angles.sum()) < FLOOR_SETTLED:
+            break
+        last = float(angles.sum())
+    return q, angles
+
+
+def report(
+    robot: str,
+    clip: Path,
+    collision_off: bool,
+    floor: bool = False,
+    restarts: int = 2,
+    floor_collision: bool = False,
+) -> str:
     """The table of one robot (module docstring)."""
     motion = load_motion(clip)
-    runs = {"default": retarget(motion, robot), "passes-0": retarget(motion, robot, sole_passes=0)}
-    if collision_off:
-        runs["collision-off"] = retarget(motion, robot, collision=None)
-    rows = limb_rows(runs, source_points(runs["default"], clip))
+    with tempfile.TemporaryDirectory() as tmp:
+        model, m = robot_and_map(robot, Path(tmp))
+        runs = {
+            "default": retarget(motion, model, m),
+            "passes-0": retarget(motion, model, m, sole_passes=0),
+        }
+        if collision_off:
+            runs["collision-off"] = retarget(motion, model, m, collision=None)
+    source = source_points(runs["default"], clip)
+    rows = limb_rows(runs, source)
     head = ", ".join(f"{k} {r.metrics['limb_angle_mean_deg']:.2f}" for k, r in runs.items())
+    lowest = floor_angles(runs["default"], source, restarts) if floor else {}
+    held = floor_angles(runs["default"], source, restarts, hold_base=True) if floor else {}
+    kept = {}
+    if floor and floor_collision:
+        kept = floor_angles(runs["default"], source, 0, collision=True)  # starts kept clear
+    if lowest:
+        head += f", floor {np.concatenate(list(lowest.values())).mean():.2f}"
+        head += f", floor with the base held {np.concatenate(list(held.values())).mean():.2f}"
+    if kept:
+        head += f", floor with the collision limit {np.concatenate(list(kept.values())).mean():.2f}"
     lines = [f"{Path(robot).stem}: limb angle mean [deg] {head}"]
     cols = "limb             robot targets targets-0 robot-0"
     cols += " coll-off" if collision_off else ""
+    cols += "  floor p95  held p95" if floor else ""
+    cols += "  coll p95" if kept else ""
     lines.append(cols + "  root/length [mm]  worst 50 frames")
     for r in rows:
         a, b, w = r["worst"]
         line = f"{r['limb']:16s} {r['robot']:5.1f} {r['targets']:7.1f} {r['targets-0']:9.1f}"
         line += f" {r['robot-0']:7.1f}"
         line += f" {r['collision-off']:8.1f}" if collision_off else ""
+        if floor:
+            for f in (lowest[r["limb"]], held[r["limb"]], *([kept[r["limb"]]] if kept else [])):
+                line += f" {f.mean():5.1f} {np.percentile(f, 95):4.1f}"
         line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}      {a}-{b} ({w:.1f})"
         lines.append(line)
+    named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))
+    for name, fl in named:
+        if fl:
+            at, worst = worst_window(np.stack(list(fl.values()), axis=1).mean(axis=1))
+            lines.append(f"{name}: worst 50 frames {at}-{at + WINDOW} ({worst:.1f})")
     return "\n".join(lines)
 
 
@@ -118,9 +273,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("robots", nargs="*", default=["humanoid"], help="robots (default: humanoid)")
     p.add_argument("--clip", type=Path, default=sample_clip("cmu_131_03_hop.bvh"))
     p.add_argument("--collision-off", action="store_true", help="also without collision limit")
+    p.add_argument("--floor", action="store_true", help="also the reachable floor (slow)")
+    p.add_argument("--restarts", type=int, default=2, help="the floor's random starts a frame")
+    p.add_argument("--floor-collision", action="store_true", help="the floor with collision too")
     a = p.parse_args(argv)
     for robot in a.robots:
-        print(report(robot, a.clip, a.collision_off), flush=True)
+        print(report(robot, a.clip, a.collision_off, a.floor, a.restarts, a.floor_collision),
+              flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
