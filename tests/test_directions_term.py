@@ -80,7 +80,8 @@ def test_the_jacobian_matches_finite_differences(humanoid: RobotModel, seed: int
 
 
 def test_the_objective_is_the_weighted_least_squares_of_the_error(humanoid: RobotModel) -> None:
-    """H = w² J_uᵀ J_u and c = w² α J_uᵀ (u − û): the minimiser of ‖w (J_u Δq + α e)‖²."""
+    """H = w² J_uᵀ J_u and c = w² α J_uᵀ (u − û): the minimiser of ‖w (J_u Δq + α e)‖², one
+    w for every segment or one each."""
     q = _random_q(humanoid, 5)
     want = _directions(humanoid, _random_q(humanoid, 6))
     w, gain = 0.7, 0.5
@@ -96,6 +97,15 @@ def test_the_objective_is_the_weighted_least_squares_of_the_error(humanoid: Robo
     e = (u - want).reshape(-1)
     assert np.allclose(H, w * w * A.T @ A, atol=1e-12)
     assert np.allclose(c, w * w * gain * A.T @ e, atol=1e-12)
+    # a cost per segment: each segment's rows weighed by its own (the second left out)
+    each = np.array([0.7, 0.0, 0.3, 1.0])
+    term = DirectionsTerm(humanoid, SEGMENTS, cost=each, gain=gain)
+    term.set_directions(want)
+    H1, c1 = np.zeros_like(H), np.zeros_like(c)
+    term.add_objective(tick, H1, c1)
+    W = np.repeat(each, 3)[:, None] * A
+    assert np.allclose(H1, W.T @ W, atol=1e-12)
+    assert np.allclose(c1, gain * W.T @ (np.repeat(each, 3) * e), atol=1e-12)
     H0, c0 = np.zeros_like(H), np.zeros_like(c)
     DirectionsTerm(humanoid, SEGMENTS, cost=0.0).add_objective(tick, H0, c0)
     assert not H0.any() and not c0.any()  # a cost of 0 adds nothing

@@ -45,6 +45,8 @@ BAD = [
     ("chatter_repair", 1, "true or false"),
     ("size_cost_exponents", (0.5,), "two numbers 0 to 1"),
     ("size_cost_exponents", (0.5, 1.5), "two numbers 0 to 1"),
+    ("limb_direction_costs", (0.1, -0.1), ">= 0"),
+    ("limb_direction_costs", 0.1, "two numbers"),
 ]
 
 

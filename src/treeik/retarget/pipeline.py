@@ -46,7 +46,7 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.retarget.targets import dof_speed_limits
+from treeik.retarget.targets import dof_speed_limits, limb_direction_term
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack
 from treeik.solvers.qp import QPSolver
@@ -402,9 +402,12 @@ def new_solver(
 ) -> QPSolver:
     """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
     whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
-    ends (:func:`_with_limit_margin`)."""
+    ends (:func:`_with_limit_margin`); with ``s.limb_direction_costs``, the limbs' directions
+    between their targets as a term (:func:`~treeik.retarget.targets.limb_direction_term`)."""
+    narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
+    term = limb_direction_term(narrowed, m, s.limb_direction_costs)
     return QPSolver(
-        _with_limit_margin(robot, LIMIT_MARGIN_SHARE),
+        narrowed,
         backend=s.backend,
         dt=1.0 / fps,
         posture_cost=s.posture_cost,
@@ -416,6 +419,7 @@ def new_solver(
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
         collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
+        terms=[term] if term is not None else None,
     )
 
 

@@ -83,6 +83,10 @@ class RetargetSettings:
         size_cost_exponents: (arms, legs): on a robot smaller than the actor, the arms' and
             the legs' position costs times ``(1 / root_scale) ** e``
             (:func:`~treeik.retarget.targets.size_cost_factors`; 0 turns it off).
+        limb_direction_costs: (arms, legs): weight of each upper arm's and forearm's, and
+            each thigh's and shin's, direction (the segment between its robot points against
+            its targets') [cost]/[rad] (:func:`~treeik.retarget.targets.limb_direction_term`;
+            0 turns it off; off by default: see docs/retargeting.md, "Limb angle").
     """
 
     ticks_per_frame: int = 1
@@ -99,6 +103,7 @@ class RetargetSettings:
     keep_calibration: bool = False
     chatter_repair: bool = True
     size_cost_exponents: tuple[float, float] = (0.5, 0.0)
+    limb_direction_costs: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         """The one validator: each bad field raises one :class:`RetargetError` naming it."""
@@ -168,6 +173,15 @@ class RetargetSettings:
                 f"retarget setting size_cost_exponents must be two numbers 0 to 1, got {e!r}",
             )
         set_(self, "size_cost_exponents", (float(e[0]), float(e[1])))
+        d = self.limb_direction_costs
+        if not isinstance(d, (tuple, list)) or len(d) != 2:
+            raise _fail(
+                "limb_direction_costs",
+                f"retarget setting limb_direction_costs must be two numbers >= 0, got {d!r}",
+            )
+        set_(self, "limb_direction_costs", tuple(
+            positive_setting("limb_direction_costs", x, allow_zero=True) for x in d
+        ))  # fmt: skip
 
     def with_overrides(self, **overrides: Any) -> RetargetSettings:
         """A copy with ``overrides`` (field name → value), checked; an unknown name is one

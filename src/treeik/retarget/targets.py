@@ -11,12 +11,14 @@ import math
 import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
-from treeik.retarget.align import AnkleChain, leg_reach, steady_bend
+from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_bend
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.quality import LIMBS
 from treeik.rotations import matrix_to_quat_each, quat_to_matrix, slerp
 from treeik.solvers.base import Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
+from treeik.solvers.terms.directions import DirectionsTerm
 
 __all__ = [
     "TargetStream",
@@ -26,6 +28,7 @@ __all__ = [
     "heading_only",
     "leg_lengths",
     "level_planted",
+    "limb_direction_term",
     "reachable_feet",
     "rest_q",
     "size_cost_factors",
@@ -470,6 +473,31 @@ class TargetStream:
                 )
             )
         return out
+
+
+def limb_direction_term(
+    robot: RobotModel, m: RetargetMap, costs: tuple[float, float]
+) -> DirectionsTerm | None:
+    """The limbs' (:data:`~treeik.retarget.quality.LIMBS`) segments between their keypoints'
+    robot points, each aimed at its targets' direction: the upper arms and forearms at
+    ``costs[0]``, the thighs and shins at ``costs[1]`` [cost]/[rad] (None: both 0, or no limb
+    mapped).
+
+    The position costs [cost]/[m] weigh a small robot's short limbs' angles little against the
+    damping, a direction cost does not. The arms' targets keep the source's directions
+    exactly; the legs' do not (the planted feet and the sole passes move them).
+    """
+    if max(costs) <= 0:
+        return None
+    where = {k.source: i for i, k in reversed(list(enumerate(m.keypoints)))}
+    frames = point_frames(m)
+    segments, weights = [], []
+    for limb, (a, b) in LIMBS.items():
+        w = costs[0] if limb.endswith("arm") else costs[1]
+        if w > 0 and a in where and b in where:
+            segments.append((frames[where[a]], frames[where[b]]))
+            weights.append(w)
+    return DirectionsTerm(robot, segments, weights) if segments else None
 
 
 def dof_speed_limits(solver: QPSolver, robot: RobotModel) -> np.ndarray:

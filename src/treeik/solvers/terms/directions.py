@@ -112,7 +112,8 @@ class DirectionsTerm(ObjectiveTerm):
     Args:
         model: the robot.
         segments: ``(a, b)`` frame names (``NAME`` or ``kind:NAME``) per segment.
-        cost: weight w of every segment [cost]/[rad] (0: the term adds nothing).
+        cost: weight w [cost]/[rad]: one for every segment, or one per segment (0: the
+            segment adds nothing).
         gain: task gain α in (0, 1] (the solver's, so the term moves as its frame tasks do).
     """
 
@@ -120,14 +121,16 @@ class DirectionsTerm(ObjectiveTerm):
         self,
         model: RobotModel,
         segments: Sequence[tuple[str, str]],
-        cost: float,
+        cost: float | Sequence[float],
         gain: float = 1.0,
     ):
         names = list(dict.fromkeys(f for seg in segments for f in seg))
         self.segments = [tuple(seg) for seg in segments]
         self.pairs = np.array([[names.index(a), names.index(b)] for a, b in self.segments])
         self.pairs = self.pairs.reshape(-1, 2).astype(np.int64)
-        self.names, self.cost, self.gain = names, float(cost), float(gain)
+        self.names, self.gain = names, float(gain)
+        self.costs = np.broadcast_to(np.asarray(cost, dtype=float), (len(self.segments),)).copy()
+        self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
         self.points = FramePoints(model, names)
         self._directions: np.ndarray | None = None
         self._columns: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
@@ -181,12 +184,12 @@ class DirectionsTerm(ObjectiveTerm):
             D = self._incidence[use.tobytes()] = incidence(self.pairs[use], len(self.names))
         p = self.points.positions(data)
         u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), D)
-        w2 = self.cost * self.cost
-        A = Ju.reshape(-1, Ju.shape[-1])  # (3L, nv)
-        e = (u - target).reshape(-1)
-        H += w2 * (A.T @ A)
-        c += (w2 * self.gain) * (e @ A)
+        w = self.costs[use]
+        WA = (w[:, None, None] * Ju).reshape(-1, Ju.shape[-1])  # (3L, nv) weighted J_u
+        we = (w[:, None] * (u - target)).reshape(-1)
+        H += WA.T @ WA
+        c += self.gain * (we @ WA)
         return 0.0
 
     def __repr__(self) -> str:
-        return f"DirectionsTerm(segments={len(self.segments)}, cost={self.cost})"
+        return f"DirectionsTerm(segments={len(self.segments)}, cost={self.costs.tolist()})"
