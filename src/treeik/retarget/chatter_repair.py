@@ -44,14 +44,11 @@ from treeik.retarget.floor import floor_heights
 from treeik.retarget.quality import (
     CHATTER_FRAMES,
     CHATTER_SPEED,
-    FLOATING_M,
-    LIMIT_BAND,
-    PENETRATION_M,
-    SKATING_HEIGHT_M,
-    SKATING_SPEED,
     chatter_flags,
     clip_kinematics,
     clip_poses,
+    frame_faults,
+    limit_band_flags,
 )
 from treeik.retarget.sole_windows import velocities
 
@@ -215,7 +212,9 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
 class _Judge:
     """The faults of a run of frames that the figures count (the first frame only the start
     of the second's speeds): ``(6,)`` frames below the floor, foot-frames floating, skating,
-    frames with a hinge in its outer band, self-penetrating frames, steps over a speed limit."""
+    frames with a hinge in its outer band (:func:`~treeik.retarget.quality.frame_faults`),
+    self-penetrating frames (:func:`~treeik.retarget.quality.clip_poses`), steps over a speed
+    limit."""
 
     def __init__(
         self,
@@ -229,12 +228,8 @@ class _Judge:
         self.robot, self.fps, self.frames, self.is_contact = robot, fps, frames, is_contact
         self.contacts, self.speed = contacts, speed
         mj = robot.mj
-        limited = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & mj.jnt_limited)
-        self.limited = mj.jnt_qposadr[limited]
         hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
         self.top = speed[mj.jnt_dofadr[hinge]]  # each hinge's speed limit, in qpos order
-        lo, hi = mj.jnt_range[limited].T
-        self.band = (lo + LIMIT_BAND * (hi - lo), hi - LIMIT_BAND * (hi - lo))
 
     def __call__(self, q: np.ndarray, t: int, base: np.ndarray | None = None) -> np.ndarray:
         """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip; with
@@ -242,19 +237,18 @@ class _Judge:
         out = np.zeros(6, dtype=int)
         step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
         out[5] = (np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()
-        x = q[1:, self.limited]
-        out[3] = ((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()
+        band = limit_band_flags(self.robot, q)  # before the kinematics: no pose needed
+        out[3] = band[1:].any(axis=1).sum()
         if base is not None and (out > base).any():
             return out
         p = clip_kinematics(self.robot, q)  # one kinematics pass for the floor and the pairs
         n = p.geoms.size
         poses = (p.geom_xpos[:, p.geoms], p.geom_xmat[:, p.geoms].reshape(q.shape[0], n, 3, 3))
         fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact, poses=poses)
-        h = fh.foot_lowest[1:, :, 2]
-        down = np.stack([self.contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-        out[0] = (fh.lowest[1:] < PENETRATION_M).sum()
-        out[1] = (down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()
-        out[2] = ((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()
+        f = frame_faults(self.robot, q, fh, self.contacts[t : t + q.shape[0]], band)
+        out[0] = f.penetrating[1:].sum()
+        out[1] = f.floating[1:].sum()
+        out[2] = f.skating[1:].sum()
         if base is not None and (out > base).any():
             return out
         out[4] = clip_poses(self.robot, q, kinematics=p).self_frames[1:].sum()

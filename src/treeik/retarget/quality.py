@@ -13,7 +13,9 @@ floor is z = 0 (retargeting puts the clip on it).
 analytically, a box's lowest corner, a mesh's lowest vertex (of its convex hull, which holds
 the lowest vertex) transformed to the world; other shapes (height fields) their bounding box.
 
-The figures (thresholds in the constants below):
+The figures (thresholds in the constants below), each a share or count of per-frame flags
+(:func:`frame_faults`, :attr:`ClipPoses.self_frames`, :func:`chatter_flags`), the ones the
+chatter repair counts on its windows too:
 
 * ``nonpenetration_share``: frames whose lowest point over the judged geoms is ≥ −1 cm;
   ``lowest_geom_min_m`` the lowest such point over the clip. The same over every geom of the
@@ -66,6 +68,7 @@ import numpy as np
 
 from treeik.model import RobotModel
 from treeik.retarget.floor import (
+    FloorHeights,
     floor_heights,
     foot_columns,
     foot_groups,
@@ -80,12 +83,15 @@ from treeik.solvers.collision_pairs import robot_geoms
 __all__ = [
     "LIMBS",
     "ClipPoses",
+    "FrameFaults",
     "chatter_flags",
     "clip_kinematics",
     "clip_poses",
     "compute_quality",
+    "frame_faults",
     "limb_angle_figures",
     "limb_angles",
+    "limit_band_flags",
 ]
 
 #: [m]: non-penetration holds while the lowest point is at least this high.
@@ -233,26 +239,21 @@ def compute_quality(
     lowest_all = low[..., 2].min(axis=1)
     fh = floor_heights(robot, qpos, fps, frames, is_contact, poses=(xpos[:, col], xmat[:, col]),
                        low=low[:, col])  # fmt: skip
+    faults = frame_faults(robot, qpos, fh, contacts)
     out: dict[str, Any] = {
         "geometry_geoms": int(geoms.size),
         "geometry_geom_set": p.geom_set,
-        "nonpenetration_share": _share(fh.lowest >= PENETRATION_M),
+        "nonpenetration_share": _share(~faults.penetrating),
         "lowest_geom_min_m": float(fh.lowest.min()) if T else math.nan,
         "nonpenetration_all_geoms_share": _share(lowest_all >= PENETRATION_M),
         "lowest_all_geoms_min_m": float(lowest_all.min()) if T else math.nan,
     }
-    down = np.zeros((T, len(fh.feet)), dtype=bool)
-    for f, kp in enumerate(fh.foot_keypoints):
-        down[:, f] = contacts[:, kp].any(axis=1)
-    height = fh.foot_lowest[..., 2]
-    any_down = down.any(axis=1)
-    floating = (down & (height > FLOATING_M)).any(axis=1)  # a foot without geoms: NaN, never
+    any_down = faults.down.any(axis=1)
     out["foot_down_frames"] = int(any_down.sum())
-    out["nonfloating_share"] = _share(~floating[any_down])
-    near = height <= SKATING_HEIGHT_M
-    out["foot_near_floor_frames"] = int(near.sum())
-    out["nonskating_share"] = _share(fh.foot_speed[near] < SKATING_SPEED)
-    out.update(_feasibility(robot, qpos))
+    out["nonfloating_share"] = _share(~faults.floating.any(axis=1)[any_down])
+    out["foot_near_floor_frames"] = int(faults.near.sum())
+    out["nonskating_share"] = _share(~faults.skating[faults.near])
+    out.update(_feasibility(robot, faults.limit_band))
     limbs = list(_limb_keypoints(names).values())
     joints = None if p.joint_xanchor is None else (p.joint_xanchor, p.joint_xaxis)
     out.update(pinned_figures(robot, qpos, limit_margin, frames, limbs, points, source, q_rest,
@@ -275,18 +276,76 @@ def _share(flags: np.ndarray) -> float:
     return float(np.mean(flags)) if flags.size else math.nan
 
 
-def _feasibility(robot: RobotModel, qpos: np.ndarray) -> dict[str, Any]:
+@dataclass(frozen=True)
+class FrameFaults:
+    """Per frame, the faults the floor and limit figures count (module docstring): ``T``
+    frames, ``F`` feet (in :class:`~treeik.retarget.floor.FloorHeights`' order), ``L`` limited
+    hinges (:func:`limit_band_flags`). The figures are shares of these flags and the chatter
+    repair counts them on its windows (:mod:`treeik.retarget.chatter_repair`): one definition.
+    The other per-frame flags are :class:`ClipPoses`' ``self_frames`` (self-penetration) and
+    :func:`chatter_flags`.
+
+    Attributes:
+        penetrating: ``(T,)`` the judged geoms' lowest point below :data:`PENETRATION_M`.
+        down: ``(T, F)`` the source has the foot down (a contact keypoint of the foot).
+        floating: ``(T, F)`` down, and its lowest point above :data:`FLOATING_M` (a foot
+            without geoms: never).
+        near: ``(T, F)`` its lowest point at most :data:`SKATING_HEIGHT_M` above the floor.
+        skating: ``(T, F)`` near, and that point moving :data:`SKATING_SPEED` or faster.
+        limit_band: ``(T, L)`` the hinge in the outer :data:`LIMIT_BAND` of its range.
+    """
+
+    penetrating: np.ndarray
+    down: np.ndarray
+    floating: np.ndarray
+    near: np.ndarray
+    skating: np.ndarray
+    limit_band: np.ndarray
+
+
+def frame_faults(
+    robot: RobotModel,
+    qpos: np.ndarray,
+    fh: FloorHeights,
+    contacts: np.ndarray,
+    limit_band: np.ndarray | None = None,
+) -> FrameFaults:
+    """The :class:`FrameFaults` of ``qpos`` ``(T, nq)`` from its
+    :func:`~treeik.retarget.floor.floor_heights` ``fh`` and the clip's detected contacts
+    ``(T, K)`` of those frames; ``limit_band``: its :func:`limit_band_flags`, if already made."""
+    T = qpos.shape[0]
+    down = np.zeros((T, len(fh.feet)), dtype=bool)
+    for f, kp in enumerate(fh.foot_keypoints):
+        down[:, f] = contacts[:, kp].any(axis=1)
+    height = fh.foot_lowest[..., 2]  # a foot without geoms: NaN, never floating nor near
+    near = height <= SKATING_HEIGHT_M
+    return FrameFaults(
+        penetrating=fh.lowest < PENETRATION_M,
+        down=down,
+        floating=down & (height > FLOATING_M),
+        near=near,
+        skating=near & (fh.foot_speed >= SKATING_SPEED),
+        limit_band=limit_band_flags(robot, qpos) if limit_band is None else limit_band,
+    )
+
+
+def limit_band_flags(robot: RobotModel, qpos: np.ndarray) -> np.ndarray:
+    """``(T, L)``: each limited hinge (in joint order) of ``qpos`` ``(T, nq)`` in the outer
+    :data:`LIMIT_BAND` of its range at either end."""
     mj = robot.mj
-    bad = np.zeros(qpos.shape[0], dtype=bool)
-    each: dict[str, float] = {}
-    for name, adr, j in _hinges(robot):
-        if mj.jnt_limited[j]:
-            lo, hi = mj.jnt_range[j]
-            q, band = qpos[:, adr], LIMIT_BAND * (hi - lo)
-            near = (q < lo + band) | (q > hi - band)
-            bad |= near
-            each[name] = _share(near)
-    return {"feasibility_share": _share(~bad), "limit_near_share_each": each}
+    j = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & (mj.jnt_limited != 0))
+    lo, hi = mj.jnt_range[j].T
+    band = LIMIT_BAND * (hi - lo)
+    q = qpos[:, mj.jnt_qposadr[j]]
+    return (q < lo + band) | (q > hi - band)
+
+
+def _feasibility(robot: RobotModel, band: np.ndarray) -> dict[str, Any]:
+    """The feasibility figures of :func:`limit_band_flags`' ``band``."""
+    mj = robot.mj
+    names = [name for name, _, j in _hinges(robot) if mj.jnt_limited[j]]
+    each = {name: _share(band[:, i]) for i, name in enumerate(names)}
+    return {"feasibility_share": _share(~band.any(axis=1)), "limit_near_share_each": each}
 
 
 def _chatter(robot: RobotModel, qpos: np.ndarray, fps: float) -> dict[str, Any]:
