@@ -14,12 +14,13 @@ from test_automap import generate
 from treeik.model import RobotModel, load_model
 from treeik.retarget import chatter_repair
 from treeik.retarget.automap import automatic_map
-from treeik.retarget.chatter_repair import chatter_windows, repair_chatter
+from treeik.retarget.chatter_repair import REPAIR_METRICS, chatter_windows, repair_chatter
 from treeik.retarget.floor import floor_heights
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import retarget
 from treeik.retarget.quality import chatter_flags
 from treeik.retarget.samples import sample_clip
+from treeik.retarget.stream import retarget_stream
 
 FPS = 120.0
 THIGH = SHIN = 0.2  # [m]
@@ -72,11 +73,13 @@ def _stand(model: RobotModel, pelvis_z: np.ndarray) -> np.ndarray:
 
 
 def _repair(model: RobotModel, q: np.ndarray) -> tuple[np.ndarray, int]:
+    """The repaired clip, and how many windows were edited."""
     frames = ["lfoot", "rfoot"]
     contacts = np.zeros((q.shape[0], 2), dtype=bool)
     contacts[:, 1] = True  # the right foot down throughout, the left in the air
     speed = np.full(model.nv, 50.0)
-    return repair_chatter(model, q, FPS, frames, np.array([True, True]), contacts, speed)
+    out, repair = repair_chatter(model, q, FPS, frames, np.array([True, True]), contacts, speed)
+    return out, len(repair.windows)
 
 
 def _hinges(model: RobotModel) -> np.ndarray:
@@ -136,17 +139,33 @@ def test_a_stance_knee_reversing_under_a_dipping_pelvis_is_left_alone(
     assert windows == 1 and not chatter_flags(out[:, cols], FPS).any()
 
 
-def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(tmp_path: Path) -> None:
+HOP = sample_clip("cmu_131_03_hop.bvh")
+
+
+@pytest.fixture(scope="module")
+def gen2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Generated humanoid 2's MJCF: 4 chatter frames (a knee) on the hop clip unrepaired."""
+    path = tmp_path_factory.mktemp("gen2") / "gen2.xml"
+    path.write_text(generate(2, free=True).xml)
+    return path
+
+
+@pytest.fixture(scope="module")
+def hop_on_off(gen2: Path) -> tuple[dict, dict]:
+    """The hop clip's metrics on generated humanoid 2 (automatic map), repair on and off."""
+    robot = load_model(gen2)
+    motion, m = load_motion(HOP), automatic_map(robot, "cmu")
+    on = retarget(motion, robot, m).metrics
+    off = retarget(motion, robot, m, chatter_repair=False).metrics
+    return on, off
+
+
+def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(hop_on_off) -> None:
     """Hop clip, generated humanoid 2 (automatic map): 4 chatter frames with the repair off (a
     knee), at most 2 with it on (0 measured), every floor figure and the limits as good. (The
     bundled humanoid's 3 frames, its left hip yaw at 762, went with the sole passes' and the
     feet's changes since: 0 with the repair off too, 24 Dec.)"""
-    path = tmp_path / "gen2.xml"
-    path.write_text(generate(2, free=True).xml)
-    robot = load_model(path)
-    motion, m = load_motion(sample_clip("cmu_131_03_hop.bvh")), automatic_map(robot, "cmu")
-    on = retarget(motion, robot, m).metrics
-    off = retarget(motion, robot, m, chatter_repair=False).metrics
+    on, off = hop_on_off
     assert off["chatter_frames"] >= 3
     assert on["chatter_frames"] <= 2
     for figure in ("nonpenetration_share", "nonfloating_share", "nonskating_share",
@@ -155,6 +174,32 @@ def test_the_hop_clip_loses_its_chatter_and_no_floor_figure(tmp_path: Path) -> N
     assert on["self_penetration_frames"] <= off["self_penetration_frames"]
     assert on["limit_violations"] == 0
     assert math.isclose(on["keypoint_rms_m"], off["keypoint_rms_m"], rel_tol=0.01)
+
+
+def test_the_metrics_say_what_the_repair_did(hop_on_off) -> None:
+    """The windows it edited and the chatter before it: the clip's chatter with the repair
+    off (the repair is the last step: the same clip before it); off, no windows (null)."""
+    on, off = hop_on_off
+    assert on["chatter_frames_unrepaired"] == off["chatter_frames"] >= 3
+    assert 1 <= on["chatter_repaired_windows"] <= on["chatter_frames_unrepaired"]
+    assert off["chatter_repaired_windows"] is None
+    assert off["chatter_frames_unrepaired"] == off["chatter_frames"]
+
+
+def test_a_streamed_clip_says_what_the_repair_did_as_the_whole_clip(
+    gen2: Path, hop_on_off, tmp_path: Path
+) -> None:
+    """2 s chunks (5): each chunk counts the windows starting in its own frames, though its
+    passes' window (2 s either side) repairs the same reversal as its neighbour's."""
+    on, _ = hop_on_off
+    robot = load_model(gen2)
+    streamed = retarget_stream(HOP, robot, tmp_path / "on", chunk_s=2.0)
+    assert streamed["streamed"]["chunks"] == 5
+    for key in REPAIR_METRICS:
+        assert streamed[key] == on[key], key
+    streamed = retarget_stream(HOP, robot, tmp_path / "off", chunk_s=2.0, chatter_repair=False)
+    assert streamed["chatter_repaired_windows"] is None
+    assert streamed["chatter_frames_unrepaired"] == streamed["chatter_frames"] >= 3
 
 
 def test_a_retimed_turn_holds_its_steps_under_the_chatter_speed_and_catches_up() -> None:

@@ -35,6 +35,8 @@ takes in the window, so the joint limits hold.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -57,8 +59,11 @@ __all__ = [
     "MAX_PAD_FRAMES",
     "MAX_SMOOTHING",
     "PAD_FRAMES",
+    "REPAIR_METRICS",
+    "ChatterRepair",
     "chatter_windows",
     "repair_chatter",
+    "repair_metrics",
 ]
 
 #: Frames a chatter run is widened by, each side, for its first try.
@@ -70,6 +75,8 @@ MAX_PAD_FRAMES = 8
 CLIP_STEPS = np.linspace(0.05, 1.0, 20)
 #: Smoothing passes tried per window, at most.
 MAX_SMOOTHING = 12
+#: The metrics.json keys that say what the repair did (:func:`repair_metrics`).
+REPAIR_METRICS = ("chatter_repaired_windows", "chatter_frames_unrepaired")
 
 
 def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
@@ -90,6 +97,36 @@ def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
     return out
 
 
+@dataclass(frozen=True)
+class ChatterRepair:
+    """What :func:`repair_chatter` did to a clip: the windows it edited, ``[(a, b), ...]``
+    (frames ``a .. b - 1``, in the order edited: a window tried again wider counts again), and
+    the chatter frames ``(T,)`` of the clip it was given (:func:`chatter_flags`, any hinge)."""
+
+    windows: list[tuple[int, int]]
+    unrepaired: np.ndarray
+
+    def counts(self, a: int = 0, b: int | None = None) -> dict[str, int]:
+        """The metrics of frames ``a .. b - 1`` (a streamed chunk's; default all):
+        ``chatter_repaired_windows``, the edited windows starting there, and
+        ``chatter_frames_unrepaired``, the chatter frames there before the repair."""
+        b = self.unrepaired.shape[0] if b is None else b
+        return {
+            "chatter_repaired_windows": sum(a <= w[0] < b for w in self.windows),
+            "chatter_frames_unrepaired": int(self.unrepaired[a:b].sum()),
+        }
+
+
+def repair_metrics(counts: Sequence[dict[str, int] | None], chatter_frames: int) -> dict[str, Any]:
+    """metrics.json's ``chatter_repaired_windows`` and ``chatter_frames_unrepaired`` of a clip
+    from its parts' :meth:`ChatterRepair.counts` (one for a whole clip, a streamed clip's
+    chunks), None where the repair did not run (off, or no sole passes): then the windows are
+    ``None`` (null) and the chatter before the repair is the clip's ``chatter_frames``."""
+    if not counts or any(c is None for c in counts):
+        return {"chatter_repaired_windows": None, "chatter_frames_unrepaired": chatter_frames}
+    return {k: sum(c[k] for c in counts if c is not None) for k in REPAIR_METRICS}
+
+
 def repair_chatter(
     robot: RobotModel,
     qpos: np.ndarray,
@@ -98,9 +135,9 @@ def repair_chatter(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     speed: np.ndarray,
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, ChatterRepair]:
     """``qpos`` ``(T, nq)`` with its chatter smoothed out where that costs no figure (module
-    docstring), and how many windows were changed.
+    docstring), and what was changed (:class:`ChatterRepair`).
 
     Args:
         robot: the robot the clip was solved on.
@@ -114,21 +151,20 @@ def repair_chatter(
     mj = robot.mj
     hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
     if qpos.shape[0] < 3 or not hinge.size:
-        return qpos, 0
+        return qpos, ChatterRepair([], np.zeros(qpos.shape[0], dtype=bool))
     cols = mj.jnt_qposadr[hinge]
     judge = _Judge(robot, fps, frames, is_contact, contacts, speed)
-    out, done, pad = qpos.copy(), 0, PAD_FRAMES
-    while pad <= MAX_PAD_FRAMES:
-        flags = chatter_flags(out[:, cols], fps).any(axis=1)
-        if not flags.any():
-            break
+    out, done, pad = qpos.copy(), [], PAD_FRAMES
+    flags = unrepaired = chatter_flags(qpos[:, cols], fps).any(axis=1)
+    while pad <= MAX_PAD_FRAMES and flags.any():
         for a, b in chatter_windows(flags, pad):
             trial = _repaired(out, a, b, cols, judge)
             if trial is not None:
                 out[a:b] = trial
-                done += 1
+                done.append((a, b))
         pad *= 2
-    return out, done
+        flags = chatter_flags(out[:, cols], fps).any(axis=1)
+    return out, ChatterRepair(done, unrepaired)
 
 
 def _edits(

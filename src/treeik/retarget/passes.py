@@ -18,7 +18,7 @@ import numpy as np
 
 from treeik.model import RobotModel
 from treeik.retarget import sole_windows
-from treeik.retarget.chatter_repair import repair_chatter
+from treeik.retarget.chatter_repair import ChatterRepair, repair_chatter
 from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.prepare import Prepared
@@ -40,11 +40,12 @@ def refine(
     speed: np.ndarray,
     given: Sequence[np.ndarray] = (),
     out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
-) -> np.ndarray:
+) -> tuple[np.ndarray, ChatterRepair | None]:
     """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
     settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
-    chatter repair; ``clip``'s positions and targets become the last pass's. Also a streamed
+    chatter repair, and what the repair did (None: it did not run); ``clip``'s positions and
+    targets become the last pass's. Also a streamed
     chunk's, on its window:
     ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
     chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
@@ -89,6 +90,7 @@ def refine(
         if out is not None:
             out.append((qpos, changed, windows))
         solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
+    repair = None
     if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
-        qpos, _ = repair_chatter(robot, qpos, fps, *feet_in, speed)
-    return qpos
+        qpos, repair = repair_chatter(robot, qpos, fps, *feet_in, speed)
+    return qpos, repair

@@ -33,6 +33,7 @@ import numpy as np
 from treeik.model import RobotModel, load_model, placement_stamp
 from treeik.progress import progress_bar
 from treeik.retarget.automap import default_map
+from treeik.retarget.chatter_repair import ChatterRepair, repair_metrics
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -274,6 +275,7 @@ class _Run:
     t_first: float  # [s] the first frame
     solve_s: float  # [s] wall clock of the loop
     solve_cpu_s: float  # [s] CPU time of this process
+    repair: ChatterRepair | None = None  # what the chatter repair did (None: it did not run)
 
 
 def _track(
@@ -314,13 +316,13 @@ def _track(
         qpos[0] = first_q()
         t_first = time.perf_counter() - t0
         qpos[1:] = follow(1, T, qpos[0])
-        qpos = refine(robot, m, clip, qpos, follow, first_q, fps, s,
-                      dof_speed_limits(solver, robot))  # fmt: skip
+        qpos, repair = refine(robot, m, clip, qpos, follow, first_q, fps, s,
+                              dof_speed_limits(solver, robot))  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
     finally:
         bar.close()
-    return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
+    return _Run(qpos, first, t_first, solve_s, solve_cpu_s, repair)
 
 
 def _result(
@@ -350,6 +352,8 @@ def _result(
     metrics = compute_metrics(robot, run.qpos, fps, aims, speed_limits, solver.collision_pairs,
                               limit_margin=LIMIT_MARGIN_SHARE)  # fmt: skip
     points = metrics.pop("_points")
+    counts = [None if run.repair is None else run.repair.counts()]
+    metrics.update(repair_metrics(counts, metrics["chatter_frames"]))
     solve_s, t_first = run.solve_s, run.t_first
     metrics.update(
         frames=T,

@@ -163,8 +163,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
     given = [] if carry is None else carry.passes
     each: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] = []
-    final = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits, given,
-                   each)  # fmt: skip
+    final, repair = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits,
+                           given, each)  # fmt: skip
     qpos = final[a - w0 : b - w0].copy()
     if carry is not None:
         fade_in(robot, qpos, carry.seam)
@@ -190,6 +190,7 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     stance = None if carry is None else carry.stance
     slides, stats["drift"], stance = stance_slides(points, plan.flags[a:b], is_contact, stance)
     stats["chatter"] = seam_chatter(robot, qpos, tail, fps, last=b == T)
+    stats["repair"] = None if repair is None else repair.counts(a - w0, b - w0)  # its frames'
     angles = limb_angles(aims.names, points, aims.source)
     info = {
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,

@@ -18,6 +18,7 @@ from treeik.atomic import make_temp_dir, merge_dir, stage_file
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.npzio import BlockArray
+from treeik.retarget.chatter_repair import repair_metrics
 from treeik.retarget.formats.treeik import write_motion_csv, write_motion_npz
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.metrics import slide_figures
@@ -167,6 +168,8 @@ def assemble(
         parts, chatter = [s["quality"] for s in stats], [s["chatter"] for s in stats]
         whole = {k: np.concatenate(v) for k, v in angles.items()}
         metrics.update(combine_quality(parts, lengths, chatter, whole))
+        repairs = [s.get("repair") for s in stats]  # each chunk's frames' (None: not run)
+        metrics.update(repair_metrics(repairs, metrics["chatter_frames"]))
         metrics.update(failed_ticks=failed, clipped_ticks=clipped)
         metrics["streamed"]["resumed_at_chunk"] = resumed  # chunks done by an earlier run
         text = (dumps(metrics, indent=2) + "\n").encode("utf-8")
