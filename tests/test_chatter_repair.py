@@ -3,7 +3,10 @@ floor figure gets worse, left alone where every edit would cost one."""
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import mujoco
@@ -11,6 +14,8 @@ import numpy as np
 import pytest
 
 from test_automap import generate
+from treeik.cli import build_parser
+from treeik.cli.retarget import settings_from_args
 from treeik.model import RobotModel, load_model
 from treeik.retarget import chatter_repair
 from treeik.retarget.automap import automatic_map
@@ -200,6 +205,44 @@ def test_a_streamed_clip_says_what_the_repair_did_as_the_whole_clip(
     streamed = retarget_stream(HOP, robot, tmp_path / "off", chunk_s=2.0, chatter_repair=False)
     assert streamed["chatter_repaired_windows"] is None
     assert streamed["chatter_frames_unrepaired"] == streamed["chatter_frames"] >= 3
+
+
+def test_the_no_chatter_repair_flag_is_the_setting_in_one_clip_and_a_batch(
+    gen2: Path, hop_on_off, tmp_path: Path
+) -> None:
+    """``--no-chatter-repair`` gives ``retarget(..., chatter_repair=False)``'s figures, for
+    one clip and for a batch (the command's settings)."""
+    on, off = hop_on_off
+    flags = ["--robot", str(gen2), "--no-plots", "--no-chatter-repair"]
+    proc = _cli("retarget", str(HOP), "--out", str(tmp_path / "one"), *flags)
+    assert proc.returncode == 0, proc.stderr
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    (clips / "hop.bvh").write_bytes(HOP.read_bytes())
+    proc = _cli("retarget", str(clips), "--out", str(tmp_path / "many"), "--workers", "1", *flags)
+    assert proc.returncode == 0, proc.stderr
+    for folder in (tmp_path / "one", tmp_path / "many" / "hop"):
+        got = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+        for key in ("chatter_frames", *REPAIR_METRICS):
+            assert got[key] == off[key], (folder, key)
+    assert off["chatter_frames"] != on["chatter_frames"]
+
+
+def test_the_no_chatter_repair_flag_is_in_the_help(capsys: pytest.CaptureFixture[str]) -> None:
+    parser = build_parser(["retarget"], every=False)
+    args = parser.parse_args(["retarget", "x.bvh", "--robot", "humanoid", "--no-chatter-repair"])
+    assert settings_from_args(args).chatter_repair is False
+    args = parser.parse_args(["retarget", "x.bvh", "--robot", "humanoid"])
+    assert settings_from_args(args).chatter_repair is True
+    with pytest.raises(SystemExit):
+        parser.parse_args(["retarget", "--help"])
+    assert "--no-chatter-repair" in capsys.readouterr().out
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "treeik", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 def test_a_retimed_turn_holds_its_steps_under_the_chatter_speed_and_catches_up() -> None:

@@ -100,6 +100,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="keep a leading calibration pose (by default a T-pose frame that the take jumps "
         "away from is detected and left out; metrics say how many frames)",
     )
+    p.add_argument(
+        "--no-chatter-repair",
+        action="store_true",
+        help="leave the chatter (a hinge reversing faster than 5 rad/s within 3 frames) as "
+        "solved: by default, after the sole passes, each reversal is flattened where no floor "
+        "figure gets worse (metrics: chatter_repaired_windows, chatter_frames_unrepaired)",
+    )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--plots", action="store_true", help="a batch: each clip's PNG plots too (off)")
@@ -166,7 +173,8 @@ def _listed(package: str, prefix: str = "") -> str:
 #: The command's flag of each retarget setting it sets (a bad value's error names the flag).
 FLAGS = {"ticks_per_frame": "--ticks", "joint_speed": "--joint-speed",
          "collision": "--collision", "keep_calibration": "--keep-calibration",
-         "sole_passes": "--sole-passes", "chunk_s": "--chunk-s"}  # fmt: skip
+         "sole_passes": "--sole-passes", "chunk_s": "--chunk-s",
+         "chatter_repair": "--no-chatter-repair"}  # fmt: skip
 
 
 def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
@@ -188,6 +196,7 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
             collision=None if args.no_collision else "self",
             keep_calibration=args.keep_calibration,
             sole_passes=args.sole_passes,
+            chatter_repair=not args.no_chatter_repair,
         )
     except RetargetError as exc:
         flag = FLAGS.get(exc.field or "")
