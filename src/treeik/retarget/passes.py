@@ -45,8 +45,7 @@ def refine(
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
     settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
     chatter repair, and what the repair did (None: it did not run); ``clip``'s positions and
-    targets become the last pass's. Also a streamed
-    chunk's, on its window:
+    targets become the last pass's. Also a streamed chunk's, on its window:
     ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
     chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
     result, which frames it changed and the windows it re-solved
