@@ -20,3 +20,43 @@ def test_the_worst_window_is_the_run_of_frames_with_the_largest_mean_angle() -> 
 
 def test_a_clip_shorter_than_the_window_is_one_window() -> None:
     assert worst_window(np.array([1.0, 3.0])) == (0, pytest.approx(2.0))
+
+
+def test_the_floor_is_what_the_joint_ranges_allow() -> None:
+    """The bundled humanoid reaches the source's limb directions (floor ~0, below the
+    retarget's angles); with its elbows held straight by their ranges, an arm's two segments
+    point along one line, so their floors add up to about the source's elbow bend (the
+    triangle inequality on the sphere: its lower bound)."""
+    import copy
+
+    from limb_causes import floor_angles
+    from treeik.model import RobotModel
+    from treeik.retarget.motion import load_motion
+    from treeik.retarget.pipeline import retarget
+    from treeik.retarget.quality import limb_angles
+    from treeik.retarget.samples import sample_clip
+
+    motion = load_motion(sample_clip("cmu_131_03_hop.bvh")).slice(2.0, 2.2)
+    r = retarget(motion, "humanoid", sole_passes=0, keep_calibration=True)
+    source = motion.positions[:, [motion.index(n) for n in r.source_names]]
+    robot = limb_angles(r.source_names, r.robot_points, source)
+    floor = floor_angles(r, source, restarts=0)
+    for limb, f in floor.items():
+        assert f.max() < 0.1 and f.mean() < robot[limb].mean(), limb
+    mj = copy.deepcopy(r.model.mj)
+    for side in ("left", "right"):
+        j = r.model.joint(f"{side}_elbow")
+        lo, hi = mj.jnt_range[j.id]
+        rest = float(np.clip(0.0, lo, hi))
+        mj.jnt_range[j.id] = (rest - 1e-3, rest + 1e-3)
+    stiff = copy.copy(r)
+    stiff.model = RobotModel(mj, name=r.model.name, path=r.model.path)
+    held = floor_angles(stiff, source, restarts=0)
+    for side, Side in (("left", "Left"), ("right", "Right")):
+        a, b, c = (source[:, r.source_names.index(Side + n)] for n in ("Arm", "ForeArm", "Hand"))
+        u, v = b - a, c - b
+        cos = np.einsum("ti,ti->t", u, v) / np.linalg.norm(u, axis=1) / np.linalg.norm(v, axis=1)
+        bend = np.degrees(np.arccos(cos))  # the source's elbow bend per frame
+        both = held[f"{side}_upper_arm"] + held[f"{side}_forearm"]
+        assert bend.mean() > 20.0  # an elbow bent enough to tell
+        assert 0.9 * bend.mean() < both.mean() < 1.1 * bend.mean() + 1.0, (side, bend.mean())
