@@ -43,7 +43,8 @@ from unittest import mock
 
 import numpy as np
 
-from treeik.retarget import feet, pipeline
+from treeik.retarget import feet
+from treeik.retarget import passes as pass_loop  # (a local list is named passes)
 from treeik.retarget.motion import Motion, load_motion
 from treeik.retarget.pipeline import RetargetResult, load_robot, retarget
 from treeik.retarget.quality import CHATTER_FRAMES, chatter_flags
@@ -126,7 +127,7 @@ def rates(robot: str, clip: Path, out: Callable[[str], None] = print, **settings
         passes.append((lift, shift))
         return lift, shift
 
-    with mock.patch.object(pipeline, "sole_corrections", keep):
+    with mock.patch.object(pass_loop, "sole_corrections", keep):
         res = retarget(load_motion(clip), load_robot(robot), **settings)
     mj, feet_kp = res.model.mj, np.flatnonzero(res.contact_keypoints)
     events = sorted(reversals(res), key=lambda k: (k[0], k[1]))
