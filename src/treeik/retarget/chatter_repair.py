@@ -35,6 +35,8 @@ takes in the window, so the joint limits hold.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -44,14 +46,11 @@ from treeik.retarget.floor import floor_heights
 from treeik.retarget.quality import (
     CHATTER_FRAMES,
     CHATTER_SPEED,
-    FLOATING_M,
-    LIMIT_BAND,
-    PENETRATION_M,
-    SKATING_HEIGHT_M,
-    SKATING_SPEED,
     chatter_flags,
     clip_kinematics,
     clip_poses,
+    frame_faults,
+    limit_band_flags,
 )
 from treeik.retarget.sole_windows import velocities
 
@@ -60,8 +59,11 @@ __all__ = [
     "MAX_PAD_FRAMES",
     "MAX_SMOOTHING",
     "PAD_FRAMES",
+    "REPAIR_METRICS",
+    "ChatterRepair",
     "chatter_windows",
     "repair_chatter",
+    "repair_metrics",
 ]
 
 #: Frames a chatter run is widened by, each side, for its first try.
@@ -73,6 +75,8 @@ MAX_PAD_FRAMES = 8
 CLIP_STEPS = np.linspace(0.05, 1.0, 20)
 #: Smoothing passes tried per window, at most.
 MAX_SMOOTHING = 12
+#: The metrics.json keys that say what the repair did (:func:`repair_metrics`).
+REPAIR_METRICS = ("chatter_repaired_windows", "chatter_frames_unrepaired")
 
 
 def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
@@ -93,6 +97,36 @@ def chatter_windows(flags: np.ndarray, pad: int) -> list[tuple[int, int]]:
     return out
 
 
+@dataclass(frozen=True)
+class ChatterRepair:
+    """What :func:`repair_chatter` did to a clip: the windows it edited, ``[(a, b), ...]``
+    (frames ``a .. b - 1``, in the order edited: a window tried again wider counts again), and
+    the chatter frames ``(T,)`` of the clip it was given (:func:`chatter_flags`, any hinge)."""
+
+    windows: list[tuple[int, int]]
+    unrepaired: np.ndarray
+
+    def counts(self, a: int = 0, b: int | None = None) -> dict[str, int]:
+        """The metrics of frames ``a .. b - 1`` (a streamed chunk's; default all):
+        ``chatter_repaired_windows``, the edited windows starting there, and
+        ``chatter_frames_unrepaired``, the chatter frames there before the repair."""
+        b = self.unrepaired.shape[0] if b is None else b
+        return {
+            "chatter_repaired_windows": sum(a <= w[0] < b for w in self.windows),
+            "chatter_frames_unrepaired": int(self.unrepaired[a:b].sum()),
+        }
+
+
+def repair_metrics(counts: Sequence[dict[str, int] | None], chatter_frames: int) -> dict[str, Any]:
+    """metrics.json's ``chatter_repaired_windows`` and ``chatter_frames_unrepaired`` of a clip
+    from its parts' :meth:`ChatterRepair.counts` (one for a whole clip, a streamed clip's
+    chunks), None where the repair did not run (off, or no sole passes): then the windows are
+    ``None`` (null) and the chatter before the repair is the clip's ``chatter_frames``."""
+    if not counts or any(c is None for c in counts):
+        return {"chatter_repaired_windows": None, "chatter_frames_unrepaired": chatter_frames}
+    return {k: sum(c[k] for c in counts if c is not None) for k in REPAIR_METRICS}
+
+
 def repair_chatter(
     robot: RobotModel,
     qpos: np.ndarray,
@@ -101,9 +135,9 @@ def repair_chatter(
     is_contact: np.ndarray,
     contacts: np.ndarray,
     speed: np.ndarray,
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, ChatterRepair]:
     """``qpos`` ``(T, nq)`` with its chatter smoothed out where that costs no figure (module
-    docstring), and how many windows were changed.
+    docstring), and what was changed (:class:`ChatterRepair`).
 
     Args:
         robot: the robot the clip was solved on.
@@ -117,21 +151,20 @@ def repair_chatter(
     mj = robot.mj
     hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
     if qpos.shape[0] < 3 or not hinge.size:
-        return qpos, 0
+        return qpos, ChatterRepair([], np.zeros(qpos.shape[0], dtype=bool))
     cols = mj.jnt_qposadr[hinge]
     judge = _Judge(robot, fps, frames, is_contact, contacts, speed)
-    out, done, pad = qpos.copy(), 0, PAD_FRAMES
-    while pad <= MAX_PAD_FRAMES:
-        flags = chatter_flags(out[:, cols], fps).any(axis=1)
-        if not flags.any():
-            break
+    out, done, pad = qpos.copy(), [], PAD_FRAMES
+    flags = unrepaired = chatter_flags(qpos[:, cols], fps).any(axis=1)
+    while pad <= MAX_PAD_FRAMES and flags.any():
         for a, b in chatter_windows(flags, pad):
             trial = _repaired(out, a, b, cols, judge)
             if trial is not None:
                 out[a:b] = trial
-                done += 1
+                done.append((a, b))
         pad *= 2
-    return out, done
+        flags = chatter_flags(out[:, cols], fps).any(axis=1)
+    return out, ChatterRepair(done, unrepaired)
 
 
 def _edits(
@@ -215,7 +248,9 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
 class _Judge:
     """The faults of a run of frames that the figures count (the first frame only the start
     of the second's speeds): ``(6,)`` frames below the floor, foot-frames floating, skating,
-    frames with a hinge in its outer band, self-penetrating frames, steps over a speed limit."""
+    frames with a hinge in its outer band (:func:`~treeik.retarget.quality.frame_faults`),
+    self-penetrating frames (:func:`~treeik.retarget.quality.clip_poses`), steps over a speed
+    limit."""
 
     def __init__(
         self,
@@ -229,12 +264,8 @@ class _Judge:
         self.robot, self.fps, self.frames, self.is_contact = robot, fps, frames, is_contact
         self.contacts, self.speed = contacts, speed
         mj = robot.mj
-        limited = np.flatnonzero((mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) & mj.jnt_limited)
-        self.limited = mj.jnt_qposadr[limited]
         hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
         self.top = speed[mj.jnt_dofadr[hinge]]  # each hinge's speed limit, in qpos order
-        lo, hi = mj.jnt_range[limited].T
-        self.band = (lo + LIMIT_BAND * (hi - lo), hi - LIMIT_BAND * (hi - lo))
 
     def __call__(self, q: np.ndarray, t: int, base: np.ndarray | None = None) -> np.ndarray:
         """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip; with
@@ -242,19 +273,18 @@ class _Judge:
         out = np.zeros(6, dtype=int)
         step = velocities(self.robot, q[:-1], q[1:], 1.0 / self.fps)
         out[5] = (np.abs(step) > self.speed * (1.0 + 1e-9)).any(axis=1).sum()
-        x = q[1:, self.limited]
-        out[3] = ((x < self.band[0]) | (x > self.band[1])).any(axis=1).sum()
+        band = limit_band_flags(self.robot, q)  # before the kinematics: no pose needed
+        out[3] = band[1:].any(axis=1).sum()
         if base is not None and (out > base).any():
             return out
         p = clip_kinematics(self.robot, q)  # one kinematics pass for the floor and the pairs
         n = p.geoms.size
         poses = (p.geom_xpos[:, p.geoms], p.geom_xmat[:, p.geoms].reshape(q.shape[0], n, 3, 3))
         fh = floor_heights(self.robot, q, self.fps, self.frames, self.is_contact, poses=poses)
-        h = fh.foot_lowest[1:, :, 2]
-        down = np.stack([self.contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-        out[0] = (fh.lowest[1:] < PENETRATION_M).sum()
-        out[1] = (down[t + 1 : t + q.shape[0]] & (h > FLOATING_M)).sum()
-        out[2] = ((h <= SKATING_HEIGHT_M) & (fh.foot_speed[1:] >= SKATING_SPEED)).sum()
+        f = frame_faults(self.robot, q, fh, self.contacts[t : t + q.shape[0]], band)
+        out[0] = f.penetrating[1:].sum()
+        out[1] = f.floating[1:].sum()
+        out[2] = f.skating[1:].sum()
         if base is not None and (out > base).any():
             return out
         out[4] = clip_poses(self.robot, q, kinematics=p).self_frames[1:].sum()
