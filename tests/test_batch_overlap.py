@@ -10,16 +10,20 @@ import os
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from treeik.batch import Job, Manifest, Task, make_executor, run_batch
 from treeik.batch.files import atomic_path
+from treeik.batch.jobs import overlaps
 from treeik.batch.manifest import read_records
-from treeik.batch.retarget import RetargetJob
+from treeik.batch.retarget import RetargetJob, clip_tasks
 from treeik.errors import BatchError
+from treeik.retarget import save_motion
 from treeik.retarget.output import output_files
 from treeik.retarget.samples import sample_clip
+from treeik.retarget.synth import make_clip
 
 
 def _log(folder: Path, word: str) -> None:
@@ -196,3 +200,51 @@ def test_a_clip_s_folder_goes_in_place_when_it_is_finished(tmp_path: Path) -> No
     assert sorted(p.name for p in (out / "walk").iterdir()) == sorted(output_files(None, False))
     assert result["timing"]["write_s"] > 0.0
     assert json.loads((out / "walk" / "metrics.json").read_text())["frames"] > 0
+
+
+class _OwnRun(RetargetJob):
+    """A user's retarget job that overrides only ``run``: it notes each clip in its folder and
+    its record (the worker's process id)."""
+
+    def run(self, state: Any, task: Task) -> dict[str, Any]:
+        result = super().run(state, task)  # the folder is in place when it returns
+        (self.clip_dir(task) / "note.txt").write_text(str(os.getpid()), encoding="utf-8")
+        return {**result, "own_run": os.getpid()}
+
+    def record(self, result: Any) -> dict[str, Any]:
+        return {**super().record(result), "own_run": result.get("own_run", 0)}
+
+
+def test_a_subclass_s_own_run_is_called_by_pool_workers(tmp_path: Path) -> None:
+    """A pool of 2 workers calls a RetargetJob subclass's own ``run`` for every clip (its note
+    in each folder and record). Before: the workers called RetargetJob's ``run_overlapped``,
+    which bypassed it (no note, no ``own_run``)."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for i in range(3):
+        save_motion(make_clip("walk", "cmu", fps=120, duration=0.4 + 0.1 * i).motion,
+                    clips / f"walk_{i}.bvh")  # fmt: skip
+    out = tmp_path / "out"
+    tasks = clip_tasks(clips, sorted(clips.glob("*.bvh")), carry=False)
+    s = run_batch(_OwnRun(robot="humanoid", out_dir=str(out)), tasks, Manifest(out / "m.jsonl"),
+                  make_executor(2), progress=False)  # fmt: skip
+    assert (s.workers, s.done, s.failed) == (2, 3, 0)
+    records = read_records(out / "m.jsonl")
+    assert sorted(records) == ["walk_0", "walk_1", "walk_2"]
+    for key, r in records.items():
+        assert r["own_run"] > 0 and r["own_run"] != os.getpid()  # a worker's, not the parent's
+        assert (out / key / "note.txt").read_text(encoding="utf-8") == str(r["own_run"])
+        assert (out / key / "motion.npz").is_file()
+
+
+def test_which_jobs_overlap() -> None:
+    """Overlapped: a job whose ``run_overlapped`` is defined with or below its ``run``; not: one
+    whose ``run`` is overridden below it (its ``run`` would be bypassed)."""
+
+    class Probe(OverlapJob):
+        def run_overlapped(self, state: None, task: Task):
+            return super().run_overlapped(state, task)
+
+    assert overlaps(RetargetJob(robot="humanoid", out_dir="x"))
+    assert overlaps(OverlapJob("x", "ab")) and overlaps(Probe("x", "ab"))
+    assert not overlaps(_OwnRun(robot="humanoid", out_dir="x"))

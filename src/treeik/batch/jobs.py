@@ -98,7 +98,11 @@ class Job(abc.ABC):
     def run_overlapped(self, state: Any, task: Task) -> tuple[Any, Callable[[], None] | None]:
         """:meth:`run` in two steps: the result, and ``finish()`` that puts the task's outputs in
         place (completing the result; what it raises fails the task), which a pool worker's
-        writer runs while the worker computes its next task. None: nothing left to write."""
+        writer runs while the worker computes its next task. None: nothing left to write.
+
+        A subclass that overrides :meth:`run` below the class that defines this method (a
+        user's :class:`~treeik.batch.retarget.RetargetJob` with its own ``run``) gets its
+        ``run`` called instead (:func:`overlaps`)."""
         return self.run(state, task), None
 
     @abc.abstractmethod
@@ -121,6 +125,19 @@ class Job(abc.ABC):
 
     def discard(self, task: Task) -> None:  # noqa: B027 - an optional hook
         """Remove outputs an earlier run left for a task that failed now (none by default)."""
+
+
+def _defined_in(cls: type, name: str) -> int:
+    """Where in ``cls``'s MRO the method ``name`` is defined (0: ``cls`` itself)."""
+    return next(i for i, c in enumerate(cls.__mro__) if name in vars(c))
+
+
+def overlaps(job: Job) -> bool:
+    """Whether a worker runs ``job``'s tasks with :meth:`Job.run_overlapped`: not when its class
+    overrides :meth:`Job.run` below the class that defines ``run_overlapped``, whose
+    ``run_overlapped`` would then bypass that ``run`` (a subclass's ``run`` is always called)."""
+    cls = type(job)
+    return _defined_in(cls, "run_overlapped") <= _defined_in(cls, "run")
 
 
 def parent_gone() -> bool:
@@ -216,7 +233,8 @@ class Worker:
         self.job = job
         self.name = name
         self._state: Any = None
-        self._writer = Writer(send) if send is not None else None
+        # a job whose own run would be bypassed runs it, its outputs written before its reply
+        self._writer = Writer(send) if send is not None and overlaps(job) else None
 
     def ready(self) -> int:
         """Build the state (model, solver) now; returns the worker's process id.
