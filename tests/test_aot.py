@@ -236,3 +236,34 @@ def test_the_poe_loop_built_ahead_takes_the_python_loops_steps():
     assert out.returncode == 0 and out.stderr == "", out.stderr
     same, worst, built, no_jit, numba = json.loads(out.stdout)
     assert same and worst < 1e-9 and built and no_jit and not numba, out.stdout
+
+
+WARM_UP = """
+import json, sys
+from treeik.solvers import newton_jit
+
+newton_jit.warm_up()
+k = newton_jit.KERNEL
+ran = newton_jit.loop(None)  # what the process's auto-mode solves run next
+print(json.dumps([k.built is not None, k.compiled is not None, "numba" in sys.modules,
+                  k.built is not None and ran is k.built[0]]))
+"""
+
+
+@pytest.mark.skipif(
+    bool(_poe_build_missing()) and os.environ.get("CI") != "true", reason=_poe_build_missing()
+)
+def test_warm_up_loads_the_loop_a_one_off_solve_runs():
+    """``warm_up`` (the bench's static sections call it) loads the build, as ``treeik solve``
+    runs it, and no Numba; the process's auto-mode solves then run the build. Before: it
+    compiled the JIT's loop (Numba imported), which every later solve then ran. With
+    ``TREEIK_NO_AOT`` it loads the JIT's, as before."""
+    assert not _poe_build_missing(), _poe_build_missing()
+    runs = {}
+    for no_aot in ("0", "1"):
+        env = {**os.environ, "TREEIK_NO_AOT": no_aot}
+        out = subprocess.run([sys.executable, "-c", WARM_UP], capture_output=True, text=True,
+                             timeout=300, env=env)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        runs[no_aot] = json.loads(out.stdout)
+    assert runs == {"0": [True, False, False, True], "1": [False, True, True, False]}

@@ -108,10 +108,15 @@ def loaded() -> bool:
 
 
 def warm_up() -> bool:
-    """Compile (or load from the disk cache) the loop now; False if it is unavailable.
+    """Load the loop now, the one auto mode's solves then run (``treeik solve``'s): its
+    ahead-of-time build when there is one for the current sources (Numba not imported), else
+    the JIT's, compiled or loaded from the disk cache; False if it is unavailable.
 
     ``make`` runs this once after installing, so that the first POE solve does not wait for
-    the compiler. Every method runs in the one loop, so one solve compiles all of them.
+    the compiler (and :func:`build_ahead` for the JIT's signatures). Every method runs in the
+    one loop, so one solve compiles all of them. Loading the JIT here when a build exists
+    would make every later auto-mode solve of the process (a bench section's) run the JIT's
+    loop instead of the build a one-off command runs.
     """
     if not available():
         return False
@@ -119,8 +124,9 @@ def warm_up() -> bool:
     from treeik.solvers.base import make_target
     from treeik.solvers.newton import PoeSolver
 
+    built = KERNEL.compiled is None and KERNEL.load_ahead() is not None
     model = load_model("planar_2r")
-    PoeSolver(model, jit=True).solve([make_target("tool", [1.0, 1.0, 0.0])])
+    PoeSolver(model, jit=None if built else True).solve([make_target("tool", [1.0, 1.0, 0.0])])
     return True
 
 
