@@ -12,7 +12,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-__all__ = ["progress_bar", "thread_lock_only", "tqdm"]
+__all__ = ["end_at_full", "progress_bar", "thread_lock_only", "tqdm"]
 
 
 def thread_lock_only() -> None:
@@ -60,3 +60,11 @@ def progress_bar(
         dynamic_ncols=True,
         **options,
     )
+
+
+def end_at_full(bar: tqdm) -> None:
+    """End at 100 % a bar whose total was an upper bound of the work (a clip's sole passes,
+    which may stop early or re-solve windows only): its total becomes the units counted."""
+    if not bar.disable and bar.total != bar.n:
+        bar.total = bar.n
+        bar.refresh()

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, load_model, placement_stamp
-from treeik.progress import progress_bar
+from treeik.progress import end_at_full, progress_bar
 from treeik.retarget.automap import default_map
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
@@ -302,12 +302,16 @@ def _track(
             solver, robot, clip.al, clip.targets.first(), clip.positions[0],
             clip.rotations[0], clip.oriented[0], s.collision, fps,
         )  # fmt: skip
+        bar.update(1)
         return q
 
     def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
         # The frames from the track's arrays: no target objects, checked once.
-        return solver.follow(clip.targets.track[a:b], q, dt_tick,
-                             ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        n = bar.n
+        out = solver.follow(clip.targets.track[a:b], q, dt_tick,
+                            ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        bar.update(b - a - (bar.n - n))  # the frames after its last 64 (it counts 64 at a time)
+        return out
 
     try:
         qpos = np.empty((T, robot.nq))
@@ -318,6 +322,7 @@ def _track(
                       dof_speed_limits(solver, robot))  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
+        end_at_full(bar)  # the passes settled early or re-solved windows: fewer frames
     finally:
         bar.close()
     return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
