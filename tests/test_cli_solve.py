@@ -150,3 +150,15 @@ def test_equality_constraint_residual_is_reported(capsys) -> None:
     assert code == 0 and "equality constraints held to" in out
     code, out, _ = run(capsys, ["solve", chain, "--target", "tip=1.6,0.6,0", "--json"])
     assert json.loads(out)["constraint_residual"] <= 1e-6
+
+
+def test_json_stays_one_object_on_stdout_with_osqp() -> None:
+    """osqp 1.x prints "Polishing not needed ..." on stdout (C code, verbose off) at each solve
+    without an active set; ``--json`` promises one JSON object there. Before: 4 such lines
+    ahead of the object, which no JSON reader takes."""
+    argv = [sys.executable, "-m", "treeik", "solve", "planar_2r", "--target", "tool=3,1,0",
+            "--backend", "osqp", "--json"]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["solver"] == "qp" and result["converged"]

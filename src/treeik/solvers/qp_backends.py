@@ -12,6 +12,10 @@ bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+from collections.abc import Iterator
 from typing import Any
 
 import daqp
@@ -169,10 +173,29 @@ class QPBackend:
             G = scipy.sparse.csc_matrix(G)
             A = scipy.sparse.csc_matrix(A) if A is not None else None
         problem = qpsolvers.Problem(H, qp.c, G if h.size else None, h if h.size else None, A, b)
-        result = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
+        with _stdout_to_stderr() if self.name == "osqp" else _NO_REDIRECT:
+            result = qpsolvers.solve_problem(problem, solver=self.name, **self.options)
         if not result.found or result.x is None:
             raise _no_solution(self.name)
         return np.asarray(result.x)
+
+
+_NO_REDIRECT = contextlib.nullcontext()
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """File descriptor 1 sent to 2 while a backend's C code runs: osqp 1.x prints "Polishing
+    not needed - no active set detected at optimal point" on stdout at every such solve,
+    verbose off or not (osqp/osqp#785), which broke ``--json``'s one object on stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _reduced_views(
