@@ -25,8 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "solver (cold start); retargeting frames/s and quality, and a real CMU hop clip on "
             "several humanoids (and --robot) judged on their geometry next to a GMR-style loop "
             "on stock mink; batch throughput on 1 and 2 "
-            "workers (process pool and a local Ray cluster). A full run takes 15-30 minutes "
-            "on 2 cores; --only runs some sections. Contestants run interleaved; ratios are "
+            "workers (process pool and a local Ray cluster). A full run takes about 9 "
+            "minutes on 2 quiet cores (with a --model and three --robot humanoids), longer "
+            "under load; --only runs some sections. Contestants run interleaved; ratios are "
             "taken pair by pair in the same run. Progress goes to stderr; the Markdown report "
             "goes to --out (with a plot under img/ beside it) or, without --out, to stdout."
         ),

@@ -35,7 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", required=True, type=path_arg, metavar="RESULT.npz", help="the result file"
     )
-    p.add_argument("--solver", default="qp", help=f"one of {', '.join(solver_names())}")
+    p.add_argument(
+        "--solver", default="qp", help=f"one of {', '.join(solver_names())} (default qp)"
+    )
     p.add_argument("--backend", help="QP backend for --solver qp (daqp, osqp, quadprog, clarabel)")
     add_executor_options(p)
     p.add_argument(
