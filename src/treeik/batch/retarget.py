@@ -448,6 +448,27 @@ def clip_tasks(root: Path, files: list[Path], carry: bool = True) -> Iterator[Ta
         yield Task(output_name(f, root), sha256_bytes(data), 1, (str(f), data if carry else None))
 
 
+def check_robot_fits(model: Any, mapping: Any) -> None:
+    """What no clip can change, refused once before any clip runs or anything is written (one
+    line; each clip failed alike after a manifest and a report were written): a map naming a
+    frame or rest keyframe the robot lacks; without a map, a robot that no bundled map fits and
+    that is not a humanoid (:class:`~treeik.retarget.automap_rest.NotHumanoidError`, as one clip
+    says)."""
+    from treeik.retarget.automap import find_landmarks
+    from treeik.retarget.mapping import DIALECTS, bundled_map
+
+    if mapping is not None:
+        mapping.check(model, [k.source for k in mapping.keypoints])  # the clips' joints: later
+        return
+    for markers in DIALECTS.values():
+        try:
+            bundled_map(model, markers)
+            return
+        except TreeikError:
+            continue
+    find_landmarks(model)
+
+
 def retarget_batch(
     inputs: str,
     robot: str,
@@ -488,6 +509,7 @@ def retarget_batch(
     model = load_robot(robot)
     spec = output_spec(formats, fps, joint_order, model=model)
     mapping = None if map is None else load_map(map)  # a bad map: one error now, not per clip
+    check_robot_fits(model, mapping)
     job = RetargetJob(
         robot=str(robot),
         out_dir=str(out),

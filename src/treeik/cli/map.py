@@ -47,6 +47,8 @@ def run_map(args: argparse.Namespace) -> int:
         if Path(args.out).is_dir():
             raise RetargetError(f"--out {args.out} is a folder; give the map file's path")
         write_atomic(args.out, text)  # whole or not at all; its folders created
+        use = f"treeik retarget CLIP --robot {args.model} --map FILE"
+        print(f"wrote {args.out} (edit it; then: {use})")
     else:
         print(text, end="")
     return 0

@@ -33,8 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "then solve the first frame statically and every later frame with warm-started QP "
             "ticks at the clip's rate (joint position and speed limits held). Without --map, "
             "the bundled map for the clip's naming dialect (CMU or LAFAN1, from its joint names) "
-            "and the robot is used (how to write one: python -m pydoc treeik.retarget.mapping). "
-            "Writes "
+            "and the robot is used, else the robot's automatic map, found from its kinematic "
+            "tree and rest pose (one stderr line says so; treeik map MODEL writes it to edit; "
+            "how to write one: python -m pydoc treeik.retarget.mapping). Writes "
             "the motion in each --format (default treeik: motion.npz, motion.csv), metrics.json "
             "and plots into --out, all at once (the formats' fields: python -m pydoc "
             "treeik.retarget.formats). Exit 0 when done, 2 on bad input."
@@ -53,7 +54,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's",
     )
     p.add_argument(
-        "--map", metavar="MAP.toml", help="retargeting map (default: bundled, by dialect)"
+        "--map",
+        metavar="MAP.toml",
+        help="retargeting map (default: the bundled one for the clip's dialect, else the "
+        "robot's automatic map: treeik map MODEL)",
     )
     p.add_argument(
         "--out",
@@ -232,9 +236,26 @@ def check_outputs(args: argparse.Namespace) -> None:
         OriginPolicy(args.host, tuple(args.allow_origin), bool(args.any_origin))
 
 
+def check_motion_path(motion: str) -> None:
+    """MOTION that does not exist and has no motion file's suffix (a mistyped folder, a folder
+    not made yet): one line saying so, where the suffix check said "unknown motion file type
+    ''"; a missing ``clip.bvh`` is its reader's "cannot read"."""
+    from treeik.errors import MotionError
+    from treeik.retarget.sources import suffixes
+
+    path = Path(motion)
+    if not path.exists() and path.suffix.lower() not in suffixes():
+        raise MotionError(
+            f"{motion}: no such file or folder (MOTION: a motion file, {' or '.join(suffixes())}; "
+            "several: a folder, a glob or a .txt list)"
+        )
+
+
 def run_retarget(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     check_outputs(args)
+    if not wants_batch(args):
+        check_motion_path(args.motion)
     if args.chunk_s is not None:
         return _run_streamed(args, settings)
     if wants_batch(args):
