@@ -22,7 +22,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "List the models and scenario files shipped with treeik. Every command taking a "
             "MODEL or a scenario accepts these names as well as file paths: a path that exists "
             "is used first, else the bundled file of that name (treeik drag planar_2r "
-            "--scenario 2r_circle; load_scenario('2r_circle') in Python)."
+            "--scenario 2r_circle; load_scenario('2r_circle') in Python). treeik retarget "
+            "--robot and treeik map also take gymnasium_humanoid: gymnasium's MuJoCo humanoid, "
+            "read from the installed gymnasium package (pip install gymnasium)."
         ),
     )
     p.add_argument(

@@ -51,7 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--robot",
         required=True,
         metavar="MODEL",
-        help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's",
+        help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's (pip "
+        "install gymnasium)",
     )
     p.add_argument(
         "--map",
