@@ -1,14 +1,20 @@
 """What a new user met following README.md and docs/ from a fresh clone (24 Dec): input that
 no clip of a batch can change, refused once before anything is written; a MOTION that does not
-exist named as such; ``treeik map --out`` saying what it wrote."""
+exist named as such; ``treeik map --out`` saying what it wrote; the training formats of a
+humanoid fixed to the world by a jointless root (dm_control's CMU humanoid), which
+retargeting gives a free joint."""
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
+import mujoco
+import numpy as np
 import pytest
 
 from conftest import run_cli
+from test_automap import generate
 from treeik.model import load_model
 from treeik.retarget.automap import map_text
 from treeik.retarget.samples import sample_clip
@@ -92,3 +98,41 @@ def test_map_out_says_what_it_wrote(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert code == 0 and err == "", err
     assert stdout.count("\n") == 1 and f"wrote {out}" in stdout
     assert "--robot humanoid --map" in stdout and out.read_text().startswith("# Automatic")
+
+
+def test_a_humanoid_with_a_jointless_root_is_written_in_every_format(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A generated humanoid fixed to the world by a root body without joints, as dm_control's
+    CMU humanoid comes (its walker code adds the free joint): retargeting gives it a free joint
+    and solves, but ``--format csv|mjlab|gmr`` was refused before the solve ('needs a robot
+    with one floating base ... has 0 free joints'). Read back as the consumers do, against
+    MuJoCo's kinematics of the model with that free joint."""
+    robot = tmp_path / "fixed.xml"
+    robot.write_text(generate(5, free=False).xml)
+    spec = mujoco.MjSpec.from_file(str(robot))
+    raw = spec.compile()
+    (root,) = [b for b in range(1, raw.nbody) if raw.body_parentid[b] == 0]
+    assert raw.body_jntnum[root] == 0 and not any(t == 0 for t in raw.jnt_type)  # no free joint
+    spec.body(raw.body(root).name).add_freejoint()
+    floated = spec.compile()
+    out = tmp_path / "out"
+    argv = ["retarget", str(WALK), "--robot", str(robot), "--out", str(out), "--no-plots"]
+    fmts = ["--format", "csv", "--format", "mjlab", "--format", "gmr", "--fps", "50"]
+    code, _, err = run_cli(capsys, [*argv, *fmts, "--no-collision", "--sole-passes", "0"])
+    assert code == 0, err
+    rows = np.loadtxt(out / "motion_unitree.csv", delimiter=",")  # BeyondMimic's csv_to_npz
+    mjlab = np.load(out / "motion_mjlab.npz")
+    with open(out / "motion_gmr.pkl", "rb") as f:
+        gmr = pickle.load(f)
+    assert rows.shape == (50, floated.nq) and float(mjlab["fps"][0]) == 50.0 == gmr["fps"]
+    assert mjlab["body_pos_w"].shape == (50, floated.nbody - 1, 3)
+    d = mujoco.MjData(floated)
+    for k in range(0, 50, 7):
+        q = np.concatenate([rows[k, :3], rows[k, 3:7][[3, 0, 1, 2]], rows[k, 7:]])
+        d.qpos[:] = q
+        mujoco.mj_kinematics(floated, d)
+        assert np.abs(d.xpos[1:] - mjlab["body_pos_w"][k]).max() < 1e-5  # float32
+        wxyz = gmr["root_rot"][k][[3, 0, 1, 2]]
+        assert np.allclose(np.concatenate([gmr["root_pos"][k], wxyz, gmr["dof_pos"][k]]), q)
+    assert rows[:, 2].min() > 0.3  # the base moved with the clip: the pelvis stands above ground

@@ -33,6 +33,7 @@ from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.retarget import formats
 from treeik.retarget.floor import floor_heights
+from treeik.retarget.mapping import RetargetMap, robot_with_points
 from treeik.retarget.metrics import joint_speeds
 from treeik.retarget.motion import check_fps
 from treeik.retarget.pipeline import RetargetResult
@@ -154,8 +155,16 @@ def output_spec(
             order = tuple(name for _, name in read_joint_names(joint_order_spec))
     spec = OutputSpec(tuple(f.name for f in chosen), None if fps is None else float(fps), order)
     if model is not None:
-        spec.check(model)
+        spec.check(as_retargeted(model))
     return spec
+
+
+def as_retargeted(model: RobotModel) -> RobotModel:
+    """``model`` with the free joint retargeting gives a robot fixed to the world by a root
+    body without joints (dm_control's CMU humanoid: :func:`robot_with_points`), so that the
+    formats needing a floating base are checked against the robot the clip moves (the
+    written motion has that base; refused before, from the file as it is); else ``model``."""
+    return robot_with_points(model, RetargetMap(keypoints=()), floating=True)
 
 
 def output_files(spec: OutputSpec | None = None, plots: bool = True) -> tuple[str, ...]:
