@@ -7,6 +7,7 @@ retargeting gives a free joint."""
 from __future__ import annotations
 
 import pickle
+import sys
 from pathlib import Path
 
 import mujoco
@@ -136,3 +137,17 @@ def test_a_humanoid_with_a_jointless_root_is_written_in_every_format(
         wxyz = gmr["root_rot"][k][[3, 0, 1, 2]]
         assert np.allclose(np.concatenate([gmr["root_pos"][k], wxyz, gmr["dof_pos"][k]]), q)
     assert rows[:, 2].min() > 0.3  # the base moved with the clip: the pelvis stands above ground
+
+
+def test_ray_not_installed_is_one_line_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``make demo``'s venv has no Ray (an extra): before, ``--ray`` said so only after the
+    batch had made --out and written its journal's first line."""
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray: ImportError
+    clips, out = _clips(tmp_path / "clips", 1), tmp_path / "out"
+    code, stdout, err = run_cli(
+        capsys, ["retarget", str(clips), "--robot", "humanoid", "--out", str(out), "--ray"]
+    )
+    _one_line_exit_2(code, err, "--ray needs the optional dependency ray", "treeik[ray]")
+    assert stdout == "" and not out.exists()

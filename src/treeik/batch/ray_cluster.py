@@ -132,6 +132,7 @@ class RayExecutor:
     def __init__(self, workers: int | None = None, address: str | None = None):
         from treeik.batch.engine import local_worker_cap
 
+        import_ray()  # not installed: its one line now, before a batch writes its journal
         self.address = address or None
         if self.address is not None:
             check_reachable(self.address)  # before anything is written: Ray would hang
