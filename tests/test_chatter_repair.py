@@ -258,3 +258,23 @@ def test_a_retimed_turn_holds_its_steps_under_the_chatter_speed_and_catches_up()
     assert y[-1] == pytest.approx(x[-1], abs=1e-12) and np.all(np.abs(np.diff(y)) <= top + 1e-12)
     np.testing.assert_array_equal(y[:4], x[:4])  # before the turn: as it was
     assert np.isnan(chatter_repair._retimed(x[:6], cap, top)).all()  # no room to catch up
+
+
+def test_a_turn_is_retimed_from_the_window_as_given_not_from_the_clips_last_cut() -> None:
+    """A toe-off knee (T1's right knee on the hop clip with a limb-direction cost: extending at
+    -5.1 rad/s while its foot still stands, flexing at +6.4 rad/s two frames after lift-off):
+    the retime candidates are that window retimed (the stance steps kept, the swing's held
+    under 5 rad/s), not the last clip candidate's flat hold retimed (which froze the stance
+    knee and skated the foot it stood on)."""
+    v = np.array([-3.1, -3.6, -4.0, -4.4, -4.3, -5.1, 1.7, 4.7, 6.4, 7.7, 8.3, 8.7, 5.4, 4.8])
+    x = np.concatenate([[0.0], np.cumsum(v)]) / FPS  # [rad]
+    cap, top = 0.999 * 5.0 / FPS, np.array([23.0 / FPS])
+    i, j = 4, 12  # the window (rows i .. j - 1), as _repaired passes it
+    trial = x[:, None].copy()
+    retimed = [trial[:, 0].copy() for kind in chatter_repair._edits(trial, i, j,
+               np.array([0]), cap, top) if kind == "retime"]  # fmt: skip
+    assert len(retimed) == 2
+    late = retimed[0]
+    np.testing.assert_array_equal(late[:9], x[:9])  # up to the +6.4 step: as it was
+    assert not chatter_flags(late[:, None], FPS).any()
+    assert late[j:] == pytest.approx(x[j:], abs=1e-12)  # caught up within the window

@@ -183,6 +183,7 @@ def _edits(
             level = np.where(peak > edge, peak - share * (peak - edge), peak)
             trial[i:j, cols] = sign * np.minimum(x, level)
             yield f"clip{sign:+.0f}"
+    trial[i:j, cols] = x0  # retimed from the window as given, not from the clip's last cut
     span = trial[i - 1 : j + 1, cols]
     lo, hi = span.min(axis=0), span.max(axis=0)
     for late in (True, False):  # the turn's second half delayed, or its first half advanced
