@@ -57,14 +57,17 @@ SHORT: dict[tuple[str, str], float] = {
     # the pelvis in the hops' landings), 69-89 % before feet.sole_slide.
     # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102). Since the chatter
     # repair (retarget/chatter_repair.py) the bundled humanoid (3 before, its left hip yaw at
-    # 762; bundled and automatic map) and generated-2 (3, a knee) have none; generated-1 has 6
-    # (19 before: a knee lagging at its speed limit in a hop's landing, then reversing), where
-    # each edit left would cost a floor figure.
-    ("generated-1", "chatter_share"): 7 / 1102,
-    # Limb directions: generated-1's legs at its hips' stops (9.3; 11.0 before). The CMU
+    # 762; bundled and automatic map) and generated-2 (3, a knee) have none; generated-1 has 3
+    # (6 before the repair retimed a turn from the window as given, 19 before the repair: a
+    # knee lagging at its speed limit in a hop's landing, then reversing), where each edit left
+    # would cost a floor figure.
+    ("generated-1", "chatter_share"): 4 / 1102,
+    # Limb directions: generated-1's legs at its hips' stops (8.2 with the limb-direction costs
+    # of RetargetSettings.limb_direction_costs; 9.1 without, 11.0 before). The CMU
     # humanoid's (13.3 degrees, its left arm on its elbow's stop from the first frame's ticks
-    # from its T-pose home) meets the target since self_collision.clear_start (7.6).
-    ("generated-1", "limb_angle_mean_deg"): 9.8,
+    # from its T-pose home) meets the target since self_collision.clear_start (7.6; 6.7 with
+    # the limb-direction costs).
+    ("generated-1", "limb_angle_mean_deg"): 8.7,
 }
 
 

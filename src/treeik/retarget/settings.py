@@ -86,7 +86,7 @@ class RetargetSettings:
         limb_direction_costs: (arms, legs): weight of each upper arm's and forearm's, and
             each thigh's and shin's, direction (the segment between its robot points against
             its targets') [cost]/[rad] (:func:`~treeik.retarget.targets.limb_direction_term`;
-            0 turns it off; off by default: see docs/retargeting.md, "Limb angle").
+            0 turns it off; docs/retargeting.md, "Limb angle").
     """
 
     ticks_per_frame: int = 1
@@ -103,7 +103,7 @@ class RetargetSettings:
     keep_calibration: bool = False
     chatter_repair: bool = True
     size_cost_exponents: tuple[float, float] = (0.5, 0.0)
-    limb_direction_costs: tuple[float, float] = (0.0, 0.0)
+    limb_direction_costs: tuple[float, float] = (0.15, 0.15)
 
     def __post_init__(self) -> None:
         """The one validator: each bad field raises one :class:`RetargetError` naming it."""
