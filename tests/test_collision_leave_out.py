@@ -185,3 +185,105 @@ def test_a_step_the_check_passes_keeps_every_row_it_checked() -> None:
                     sure += 1
                     assert c.G[row] @ dq <= c.h[row] + 1e-12
     assert sure > 50 and unsure > 50, (sure, unsure)
+
+
+#: A fixed trunk, an arm the target swings, and a flap two hinges from the trunk resting 11 mm
+#: above it (1 mm beyond the minimum): the flap's hinges are in no target's chain, so it hardly
+#: moves while the arm sweeps.
+FLAP = """<mujoco><worldbody><body name="trunk" pos="0 0 1">
+  <geom name="trunk" type="box" size="0.1 0.1 0.2"/>
+  <body name="arm" pos="0 0.15 0.1"><joint name="shoulder" axis="1 0 0" range="-2 2"/>
+    <joint name="shoulder2" axis="0 1 0" range="-2 2"/>
+    <geom name="arm" type="capsule" fromto="0 0 0 0 0 -0.3" size="0.02"/>
+    <site name="hand" pos="0 0 -0.3"/></body>
+  <body name="flap1" pos="-0.05 0 0.25"><joint name="f1" axis="0 1 0" range="-1 1"/>
+    <geom type="sphere" size="0.005" contype="0" conaffinity="0"/>
+    <body name="flap2" pos="0.1 0 0"><joint name="f2" axis="0 1 0" range="-1 1"/>
+      <geom name="flap" type="box" size="0.03 0.03 0.01" pos="0 0 -0.029"/></body></body>
+</body></worldbody></mujoco>"""
+
+
+def _flap_run(monkeypatch: pytest.MonkeyPatch, margin: float, ticks: int):
+    """The configurations of ``ticks`` ticks of the arm's sweep and how often the flap's pair
+    was measured (``margin``: LEAVE_OUT_MARGIN; inf measures every pair each tick)."""
+    from treeik.model import RobotModel
+
+    monkeypatch.setattr(collision_limit, "LEAVE_OUT_MARGIN", margin)
+    model = RobotModel(mujoco.MjModel.from_xml_string(FLAP), name="flap")
+    setting = {**SETTING, "pairs": [("trunk", "flap"), ("arm", "flap")]}
+    solver = make_solver("qp", model, collision=setting, jit=False, posture_cost=POSTURE)
+    flap, trunk = model.mj.geom("flap").id, model.mj.geom("trunk").id
+    counts = {"flap": 0}
+    distance = ck.geom_distance
+
+    def counted(*args):  # type: ignore[no-untyped-def]
+        counts["flap"] += {args[3], args[4]} == {flap, trunk}
+        return distance(*args)
+
+    monkeypatch.setattr(ck, "geom_distance", counted)
+    q, out = model.home_q(), []
+    for k in range(ticks):
+        t = k * DT
+        hand = [0.1 * np.sin(3 * t), 0.15 + 0.1 * np.cos(2 * t), 0.75 + 0.05 * np.sin(4 * t)]
+        q = solver.step(q, [make_target("hand", hand)], DT)
+        out.append(q)
+    assert solver.failed_ticks == 0 and solver.scaled_ticks == 0
+    monkeypatch.undo()
+    return np.array(out), counts["flap"]
+
+
+def test_a_pair_resting_near_its_minimum_that_hardly_moves_is_left_out(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The flap 1 mm beyond its minimum, its hinges still: measured every tick when every pair
+    is (measured: 240 of 240), in under 10 % of the ticks when left out (its kept distance less
+    how little it moved proves it beyond the lower floor, and each step's check keeps its row;
+    measured: 1), with the configurations of measuring every pair within 1e-9."""
+    every, n_every = _flap_run(monkeypatch, np.inf, 240)
+    fewer, n_fewer = _flap_run(monkeypatch, 0.015, 240)
+    assert n_every >= 240, n_every
+    assert n_fewer < 24, n_fewer
+    np.testing.assert_allclose(fewer, every, rtol=0.0, atol=1e-9)
+
+
+def test_rows_the_step_already_keeps_are_added_without_solving_again(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The right hand sweeping 12 times as fast: where the check measures left-out pairs whose
+    rows the step already keeps, the step is the minimiser with them too (a constraint its
+    minimiser meets changes no convex QP's minimiser), so the tick adds them without solving
+    again (measured: 31 of the 31 checks that added rows; before, each was solved again; the
+    step guard's own re-solves follow its rows, told apart here). That the ticks' Δq stays the
+    minimiser with every row is test_a_fast_step_gets_the_rows_it_might_break's."""
+    model = load_model("humanoid")
+    solver = make_solver("qp", model, collision=SETTING, jit=False, posture_cost=POSTURE)
+    limit_type = type(solver._guard.limit)
+    unsure, solve = limit_type.unsure_rows, type(solver)._solve
+    log: list[tuple[str, bool]] = []
+
+    def spy(self, dq: np.ndarray, data: mujoco.MjData):  # type: ignore[no-untyped-def]
+        rows = unsure(self, dq, data)
+        if rows is not None:
+            log.append(("rows", bool(np.all(rows[0] @ dq <= rows[1]))))
+        return rows
+
+    def solved(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        log.append(("solve", False))
+        return solve(self, *args, **kwargs)
+
+    guard_rows = type(solver._guard).rows
+
+    def resolving(self, *args):  # type: ignore[no-untyped-def]
+        log.append(("guard", False))  # the guard's re-solve follows: not the check's
+        return guard_rows(self, *args)
+
+    monkeypatch.setattr(limit_type, "unsure_rows", spy)
+    monkeypatch.setattr(type(solver), "_solve", solved)
+    monkeypatch.setattr(type(solver._guard), "rows", resolving)
+    q = model.home_q()
+    for k in range(150):
+        q = solver.step(q, _hands(k, 12.0), DT)
+    after = [(kept, log[i + 1][0] if i + 1 < len(log) else "") for i, (what, kept) in
+             enumerate(log) if what == "rows"]  # fmt: skip
+    assert sum(kept for kept, _ in after) >= 3, after
+    assert all(nxt != "solve" for kept, nxt in after if kept), after

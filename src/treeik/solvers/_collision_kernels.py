@@ -186,6 +186,8 @@ def to_measure(
     kept_R: np.ndarray,
     idx: np.ndarray,
     floor: np.ndarray,
+    low: np.ndarray,
+    per_motion: float,
     left: np.ndarray,
     left_lower: np.ndarray,
 ) -> int:
@@ -198,10 +200,14 @@ def to_measure(
     :func:`relative_moved`). Only two bounded geoms (``kind`` BOUNDED) reuse a distance: a
     plane's points have no radius.
 
-    A pair proved beyond ``floor[k]`` [m] (≤ ``within``) but not beyond ``within`` is *left
-    out* instead of measured: appended to ``left`` with that bound in ``left_lower`` (their
-    number is ``left[-1]``, the last slot); :func:`unsure` then checks that a step keeps its
-    row. ``floor[k] >= within``: never left out."""
+    A pair proved beyond its floor (≤ ``within``) but not beyond ``within`` is *left out*
+    instead of measured: appended to ``left`` with that bound in ``left_lower`` (their number
+    is ``left[-1]``, the last slot); :func:`unsure` then checks that a step keeps its row.
+    Pair k's floor is ``floor[k]``, or less for a pair that moved little since its kept
+    distance: ``low[k] + per_motion · m`` (m: that bound on the change) when that is lower, so a
+    pair resting near its minimum (two links a joint apart that hardly turns) is left out
+    while a step's motion, which :func:`unsure` bounds alike, is small beside its slack.
+    ``floor[k] >= within`` and ``low[k] >= within``: never left out."""
     n = 0
     n_left = 0
     for k in range(g1.size):
@@ -209,7 +215,8 @@ def to_measure(
         if bound > within:
             continue
         thr = min(within, floor[k])
-        if kept[k] > thr and kind[k] == BOUNDED:
+        lo = min(thr, low[k])
+        if kept[k] > lo and kind[k] == BOUNDED:
             a, b = g1[k], g2[k]
             slack = kept[k] - thr
             m = moved(xpos, xmat, a, rbound[a], kept_x[k, 0], kept_R[k, 0])
@@ -221,8 +228,11 @@ def to_measure(
                     xpos[a], xmat[a], xpos[b], xmat[b], rbound[a], rbound[b],
                     x0[0], R0[0], x0[1], R0[1],
                 )  # fmt: skip
-            if m < slack:
+            # Proved beyond thr, or beyond lo + per_motion · m (the lower floor), if m < need.
+            need = max(slack, (kept[k] - lo) / (1.0 + per_motion))
+            if m < need:
                 bound = max(bound, kept[k] - m)
+                thr = min(thr, lo + per_motion * m)
         if bound > within:
             continue
         if bound > thr:
@@ -473,6 +483,8 @@ def measure(
     dist: np.ndarray,
     fromto: np.ndarray,
     floor: np.ndarray,
+    low: np.ndarray,
+    per_motion: float,
     left: np.ndarray,
     left_lower: np.ndarray,
 ) -> int:
@@ -480,15 +492,15 @@ def measure(
     without ``broad``, every pair), :func:`to_measure`'s pairs, their :func:`distances` (pair
     k up to ``distmax[k]``), :func:`keep` and :func:`near_first`. Returns n: the pairs within
     ``within`` [m] in ``idx[:n]``, their distances and nearest points in ``dist[:n]`` and
-    ``fromto[:n]`` (each as long as the pairs); the pairs left out (``floor``) in ``left`` and
-    ``left_lower``, as :func:`to_measure` writes them."""
+    ``fromto[:n]`` (each as long as the pairs); the pairs left out (``floor``, ``low``,
+    ``per_motion``) in ``left`` and ``left_lower``, as :func:`to_measure` writes them."""
     if broad:
         lower_bounds(xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower)
     else:
         lower[:] = -math.inf
     m = to_measure(
-        lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx, floor, left,
-        left_lower,
+        lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx, floor, low,
+        per_motion, left, left_lower,
     )  # fmt: skip
     todo, d, ft = idx[:m], dist[:m], fromto[:m]
     distances(geom_distance_at, model, data, g1, g2, todo, distmax, d, ft)

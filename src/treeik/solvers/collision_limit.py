@@ -7,6 +7,7 @@ measurement, which :class:`~treeik.solvers.collision_guard.StepGuard` shares.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,6 +40,12 @@ REUSE_MARGIN = 0.025
 #: adds the row and solves again where it cannot tell (:meth:`WatchedLimit.unsure_rows`), so
 #: each tick's Δq is that of the QP with every row. ``inf``: nothing left out.
 LEAVE_OUT_MARGIN = 0.015
+#: [m] and [1]: a pair that moved little since its kept distance is left out closer than
+#: :data:`LEAVE_OUT_MARGIN`: once proved farther than its minimum plus ``LEAVE_OUT_LOW`` plus
+#: ``LEAVE_OUT_PER_MOTION`` times the bound on that change (a step's motion, which the check
+#: bounds alike, is then small beside the row's slack).
+LEAVE_OUT_LOW = 0.0005
+LEAVE_OUT_PER_MOTION = 1.0
 
 # Not done: leaving out a pair (its distance and row) whose row provably cannot bind within the
 # QP's speed boxes |Δq_d| ≤ v_d·dt. Only the DoFs between the geoms change their distance, each
@@ -141,7 +148,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         # each pair's floor [m] (:func:`~treeik.solvers._collision_kernels.to_measure`) and
         # the positions :func:`~treeik.solvers._collision_kernels.unsure` returns.
         self._left, self._left_lower = np.zeros(n + 1, dtype=np.int64), np.empty(n)
-        self._floor, self._no_floor = np.empty(n), np.full(n, np.inf)
+        self._floor, self._low, self._no_floor = np.empty(n), np.empty(n), np.full(n, np.inf)
         self._unsure = np.empty(n, dtype=np.int64)
         #: The configuration (qpos bytes) whose next QP may take a measurement with pairs left
         #: out (:meth:`arm`); b"": none.
@@ -201,6 +208,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             self._kept_R,
             self._todo,
             self._no_floor,
+            self._no_floor,
+            0.0,
             self._left,
             self._left_lower,
         )
@@ -211,8 +220,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         the reuse of kept distances, ``mj_geomDistance`` and the keeping in one call of
         :func:`~treeik.solvers._collision_kernels.measure` (step by step from Python only
         where MuJoCo's C function cannot be found). ``leave_out``: pairs proved farther than
-        their minimum plus :data:`LEAVE_OUT_MARGIN` are not measured (``PairMeasure.left``):
-        for a QP whose step is then checked (:meth:`unsure_rows`)."""
+        their minimum plus :data:`LEAVE_OUT_MARGIN` (or :data:`LEAVE_OUT_LOW` for a pair that
+        moved little) are not measured (``PairMeasure.left``): for a QP whose step is then
+        checked (:meth:`unsure_rows`)."""
         det = self.collision_detection_distance
         fns = self._loops()
         if not (self.broadphase and self.distance_reuse):
@@ -220,10 +230,12 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
         poses = (data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2)
         caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
-        floor = self._no_floor
-        if leave_out and self.broadphase and self.distance_reuse:
+        floor = low = self._no_floor
+        finite = math.isfinite(LEAVE_OUT_MARGIN)  # inf: nothing left out (tests compare)
+        if leave_out and self.broadphase and self.distance_reuse and finite:
             floor = np.add(self.pair_minimum, LEAVE_OUT_MARGIN, out=self._floor)
-        left = (floor, self._left, self._left_lower)
+            low = np.add(self.pair_minimum, LEAVE_OUT_LOW, out=self._low)
+        left = (floor, low, LEAVE_OUT_PER_MOTION, self._left, self._left_lower)
         c_distance = collision_jit.geom_distance_c()
         if c_distance is not None:
             n = fns[5](

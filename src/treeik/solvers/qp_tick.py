@@ -328,10 +328,13 @@ class QPTick:
         """``dq`` solved again, ``rows`` added, with the rows of pairs the collision limit left
         out of ``self._qp`` that ``dq`` might break (:meth:`StepGuard.unsure_rows`), added to
         ``self._qp``, until it breaks none: the Δq of the QP with every row (the last Δq
-        found if a solve fails)."""
+        found if a solve fails). Rows ``dq`` already keeps join the QP without a solve: a
+        constraint its minimiser meets changes no convex QP's minimiser."""
         assert self._guard is not None
         while (extra := self._guard.unsure_rows(dq, start)) is not None:
             self._qp = self._qp.with_rows(*extra)
+            if bool(np.all(extra[0] @ dq <= extra[1])):
+                break  # dq keeps them: still the minimiser with them (the others were checked)
             try:
                 with np.errstate(all="ignore"):
                     dq_new = self._solve(self._qp, rows)
