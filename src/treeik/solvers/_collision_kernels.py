@@ -185,8 +185,9 @@ def to_measure(
     kept_x: np.ndarray,
     kept_R: np.ndarray,
     idx: np.ndarray,
-    floor: np.ndarray,
-    low: np.ndarray,
+    minimum: np.ndarray,
+    margin: float,
+    low: float,
     per_motion: float,
     left: np.ndarray,
     left_lower: np.ndarray,
@@ -203,19 +204,19 @@ def to_measure(
     A pair proved beyond its floor (≤ ``within``) but not beyond ``within`` is *left out*
     instead of measured: appended to ``left`` with that bound in ``left_lower`` (their number
     is ``left[-1]``, the last slot); :func:`unsure` then checks that a step keeps its row.
-    Pair k's floor is ``floor[k]``, or less for a pair that moved little since its kept
-    distance: ``low[k] + per_motion · m`` (m: that bound on the change) when that is lower, so a
-    pair resting near its minimum (two links a joint apart that hardly turns) is left out
-    while a step's motion, which :func:`unsure` bounds alike, is small beside its slack.
-    ``floor[k] >= within`` and ``low[k] >= within``: never left out."""
+    Pair k's floor is ``minimum[k] + margin`` [m], or less for a pair that moved little since
+    its kept distance: ``minimum[k] + low + per_motion · m`` (m: that bound on the change) when
+    that is lower, so a pair resting near its minimum (two links a joint apart that hardly
+    turns) is left out while a step's motion, which :func:`unsure` bounds alike, is small
+    beside its slack. ``margin`` and ``low`` inf: nothing left out."""
     n = 0
     n_left = 0
     for k in range(g1.size):
         bound = lower[k]
         if bound > within:
             continue
-        thr = min(within, floor[k])
-        lo = min(thr, low[k])
+        thr = min(within, minimum[k] + margin)
+        lo = min(thr, minimum[k] + low)
         if kept[k] > lo and kind[k] == BOUNDED:
             a, b = g1[k], g2[k]
             slack = kept[k] - thr
@@ -482,8 +483,9 @@ def measure(
     idx: np.ndarray,
     dist: np.ndarray,
     fromto: np.ndarray,
-    floor: np.ndarray,
-    low: np.ndarray,
+    minimum: np.ndarray,
+    margin: float,
+    low: float,
     per_motion: float,
     left: np.ndarray,
     left_lower: np.ndarray,
@@ -492,15 +494,15 @@ def measure(
     without ``broad``, every pair), :func:`to_measure`'s pairs, their :func:`distances` (pair
     k up to ``distmax[k]``), :func:`keep` and :func:`near_first`. Returns n: the pairs within
     ``within`` [m] in ``idx[:n]``, their distances and nearest points in ``dist[:n]`` and
-    ``fromto[:n]`` (each as long as the pairs); the pairs left out (``floor``, ``low``,
-    ``per_motion``) in ``left`` and ``left_lower``, as :func:`to_measure` writes them."""
+    ``fromto[:n]`` (each as long as the pairs); the pairs left out (``minimum``, ``margin``,
+    ``low``, ``per_motion``) in ``left`` and ``left_lower``, as :func:`to_measure` writes them."""
     if broad:
         lower_bounds(xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower)
     else:
         lower[:] = -math.inf
     m = to_measure(
-        lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx, floor, low,
-        per_motion, left, left_lower,
+        lower, within, xpos, xmat, g1, g2, kind, rbound, kept, kept_x, kept_R, idx, minimum,
+        margin, low, per_motion, left, left_lower,
     )  # fmt: skip
     todo, d, ft = idx[:m], dist[:m], fromto[:m]
     distances(geom_distance_at, model, data, g1, g2, todo, distmax, d, ft)

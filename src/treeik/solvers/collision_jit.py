@@ -135,8 +135,8 @@ def _probe_args() -> tuple[tuple[Any, ...], ...]:
     cdof, com = np.ones((1, 6)), np.zeros((2, 3))
     ends, chain = np.zeros((1, 2, 2), dtype=np.int64), np.array([2, 3, 0], dtype=np.int64)
     rest = (np.zeros(1), np.ones(2), np.zeros((1, 1)), np.zeros(1))  # minimum, coef., G, h
-    # floor, low, per motion, left, bounds
-    left = (np.full(1, np.inf), np.full(1, np.inf), 1.0, np.zeros(2, dtype=np.int64), np.zeros(1))
+    # each pair's minimum, margin, low, per motion, left, bounds
+    left = (np.zeros(1), np.inf, np.inf, 1.0, np.zeros(2, dtype=np.int64), np.zeros(1))
     return (
         (xpos, xmat, g1, g2, kind, np.ones(1), boxes, boxes, 0.05, lower),
         (
@@ -179,7 +179,7 @@ def _probe_measure() -> tuple[Any, ...] | None:
     xpos, xmat, g1, g2, kind, rsum, offset, half, within, lower = broad
     kept = reuse[8:11]
     pairs = (xpos, xmat, g1, g2, kind, rsum, offset, half, True, within, reuse[7], np.ones(1))
-    return (*pairs, *kept, *at[:3], lower, at[5], *at[7:9], *reuse[12:17])
+    return (*pairs, *kept, *at[:3], lower, at[5], *at[7:9], *reuse[12:18])
 
 
 def _probe_unsure() -> tuple[Any, ...]:

@@ -144,11 +144,10 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._lower, self._todo = np.empty(n), np.empty(n, dtype=np.int64)
         # A measurement's scratch (names apart from mink's own ``_fromto``).
         self._scratch_dist, self._scratch_fromto = np.empty(n), np.empty((n, 6))
-        # The pairs a measurement leaves out (their count in the last slot), their bounds [m],
-        # each pair's floor [m] (:func:`~treeik.solvers._collision_kernels.to_measure`) and
-        # the positions :func:`~treeik.solvers._collision_kernels.unsure` returns.
+        # The pairs a measurement leaves out (their count in the last slot), their bounds [m]
+        # (:func:`~treeik.solvers._collision_kernels.to_measure`) and the positions
+        # :func:`~treeik.solvers._collision_kernels.unsure` returns.
         self._left, self._left_lower = np.zeros(n + 1, dtype=np.int64), np.empty(n)
-        self._floor, self._low, self._no_floor = np.empty(n), np.empty(n), np.full(n, np.inf)
         self._unsure = np.empty(n, dtype=np.int64)
         #: The configuration (qpos bytes) whose next QP may take a measurement with pairs left
         #: out (:meth:`arm`); b"": none.
@@ -207,8 +206,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             self._kept_x,
             self._kept_R,
             self._todo,
-            self._no_floor,
-            self._no_floor,
+            self.pair_minimum,
+            math.inf,
+            math.inf,
             0.0,
             self._left,
             self._left_lower,
@@ -230,12 +230,11 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
         poses = (data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2)
         caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
-        floor = low = self._no_floor
+        margin = low = math.inf
         finite = math.isfinite(LEAVE_OUT_MARGIN)  # inf: nothing left out (tests compare)
         if leave_out and self.broadphase and self.distance_reuse and finite:
-            floor = np.add(self.pair_minimum, LEAVE_OUT_MARGIN, out=self._floor)
-            low = np.add(self.pair_minimum, LEAVE_OUT_LOW, out=self._low)
-        left = (floor, low, LEAVE_OUT_PER_MOTION, self._left, self._left_lower)
+            margin, low = LEAVE_OUT_MARGIN, LEAVE_OUT_LOW
+        left = (self.pair_minimum, margin, low, LEAVE_OUT_PER_MOTION, self._left, self._left_lower)
         c_distance = collision_jit.geom_distance_c()
         if c_distance is not None:
             n = fns[5](
