@@ -31,8 +31,9 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel, load_model, placement_stamp
-from treeik.progress import progress_bar
+from treeik.progress import end_at_full, progress_bar
 from treeik.retarget.automap import default_map
+from treeik.retarget.chatter_repair import ChatterRepair, repair_metrics
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
@@ -46,7 +47,7 @@ from treeik.retarget.settings import (
     RetargetSettings,
     settings_from,
 )
-from treeik.retarget.targets import dof_speed_limits
+from treeik.retarget.targets import dof_speed_limits, limb_direction_term
 from treeik.runner import PROGRESS_AFTER_S
 from treeik.solvers.base import IKResult, PoseTrack
 from treeik.solvers.qp import QPSolver
@@ -274,6 +275,7 @@ class _Run:
     t_first: float  # [s] the first frame
     solve_s: float  # [s] wall clock of the loop
     solve_cpu_s: float  # [s] CPU time of this process
+    repair: ChatterRepair | None = None  # what the chatter repair did (None: it did not run)
 
 
 def _track(
@@ -302,25 +304,30 @@ def _track(
             solver, robot, clip.al, clip.targets.first(), clip.positions[0],
             clip.rotations[0], clip.oriented[0], s.collision, fps,
         )  # fmt: skip
+        bar.update(1)
         return q
 
     def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
         # The frames from the track's arrays: no target objects, checked once.
-        return solver.follow(clip.targets.track[a:b], q, dt_tick,
-                             ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        n = bar.n
+        out = solver.follow(clip.targets.track[a:b], q, dt_tick,
+                            ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        bar.update(b - a - (bar.n - n))  # the frames after its last 64 (it counts 64 at a time)
+        return out
 
     try:
         qpos = np.empty((T, robot.nq))
         qpos[0] = first_q()
         t_first = time.perf_counter() - t0
         qpos[1:] = follow(1, T, qpos[0])
-        qpos = refine(robot, m, clip, qpos, follow, first_q, fps, s,
-                      dof_speed_limits(solver, robot))  # fmt: skip
+        qpos, repair = refine(robot, m, clip, qpos, follow, first_q, fps, s,
+                              dof_speed_limits(solver, robot))  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
+        end_at_full(bar)  # the passes settled early or re-solved windows: fewer frames
     finally:
         bar.close()
-    return _Run(qpos, first, t_first, solve_s, solve_cpu_s)
+    return _Run(qpos, first, t_first, solve_s, solve_cpu_s, repair)
 
 
 def _result(
@@ -350,6 +357,8 @@ def _result(
     metrics = compute_metrics(robot, run.qpos, fps, aims, speed_limits, solver.collision_pairs,
                               limit_margin=LIMIT_MARGIN_SHARE)  # fmt: skip
     points = metrics.pop("_points")
+    counts = [None if run.repair is None else run.repair.counts()]
+    metrics.update(repair_metrics(counts, metrics["chatter_frames"]))
     solve_s, t_first = run.solve_s, run.t_first
     metrics.update(
         frames=T,
@@ -402,9 +411,12 @@ def new_solver(
 ) -> QPSolver:
     """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
     whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
-    ends (:func:`_with_limit_margin`)."""
+    ends (:func:`_with_limit_margin`); with ``s.limb_direction_costs``, the limbs' directions
+    between their targets as a term (:func:`~treeik.retarget.targets.limb_direction_term`)."""
+    narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
+    term = limb_direction_term(narrowed, m, s.limb_direction_costs)
     return QPSolver(
-        _with_limit_margin(robot, LIMIT_MARGIN_SHARE),
+        narrowed,
         backend=s.backend,
         dt=1.0 / fps,
         posture_cost=s.posture_cost,
@@ -416,6 +428,7 @@ def new_solver(
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
         collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
+        terms=[term] if term is not None else None,
     )
 
 
