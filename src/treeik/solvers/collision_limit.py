@@ -46,6 +46,12 @@ LEAVE_OUT_MARGIN = 0.015
 #: bounds alike, is then small beside the row's slack).
 LEAVE_OUT_LOW = 0.0005
 LEAVE_OUT_PER_MOTION = 1.0
+# Not done: the pairs the check measures again (``_add``) measured past the detection distance,
+# meshes too. On an H1's hop clip most are far beyond it (median 110 mm) under a loose bound (31
+# mm: the boxes of its torso's and hip links' meshes, bounding radii 0.34-0.44 m), so a distance
+# kept at det's cap leaves them out again; up to det + 25 mm / + 150 mm: 1,246 -> 1,211 / 953
+# re-measurements, the solve's CPU time -1.7 % / +1 % (G1 -1 % / -2 %; 2026-12-24 15:56 UTC,
+# one process, A B B A, load 3-8): within the noise. A tighter bound on big meshes is the lead.
 
 # Not done: leaving out a pair (its distance and row) whose row provably cannot bind within the
 # QP's speed boxes |Δq_d| ≤ v_d·dt. Only the DoFs between the geoms change their distance, each
