@@ -38,13 +38,15 @@ whatever the source turns.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from treeik.errors import MotionError
-from treeik.model import RobotModel, frame_pose
+from treeik.model import RobotModel, frame_pose, placement_stamp
 from treeik.retarget.mapping import RetargetMap, point_site
 from treeik.retarget.motion import Motion, quat_to_matrices
 
@@ -192,7 +194,7 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
     # Source bone lengths: summed along the joint path (the same whatever the rest pose).
     src_len = np.array([_path_length(motion, joints[p], joints[i]) if p >= 0 else 0.0
                         for i, p in enumerate(parents)])  # fmt: skip
-    rest_pts, rest_rot = robot_points(robot, point_frames(m), q_rest)
+    rest_pts, rest_rot, rigid, ankles = _rest_work(robot, m, parents, q_rest)
 
     scale = np.ones(K)
     for i in range(K):
@@ -226,8 +228,6 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         offset = np.einsum("kji,kjl->kil", Q, rest_rot)  # Q_kᵀ R_frame,rest
         rotations = R_src @ offset[None]
 
-    frames = point_frames(m)
-    rigid = _rigid_pairs(robot, frames, parents, q_rest)
     src = motion.positions[:, joints]  # (T, K, 3)
     out = np.empty_like(src)
     has_child = np.isin(np.arange(K), parents)
@@ -251,10 +251,48 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
         else:
             out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
 
-    ankles = ankle_chains(robot, m, parents, q_rest)
     return Alignment(
         out, rotations, parents, scale, root_scale, rest_pts, rest_rot, q_rest, determined, ankles
     )
+
+
+#: Per robot: (the map's points, keypoint tree and rest pose, the robot's
+#: :func:`~treeik.model.placement_stamp` and :data:`_POINT_FIELDS`) → :func:`_rest_work`'s answer.
+_REST: weakref.WeakKeyDictionary[RobotModel, dict[tuple[Any, ...], tuple[Any, ...]]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+#: What else places the points and the hinges' axes (a site moved in place: made afresh).
+_POINT_FIELDS = ("site_pos", "site_quat", "jnt_pos", "jnt_axis", "jnt_type", "body_parentid")
+
+
+def _rest_work(
+    robot: RobotModel, m: RetargetMap, parents: np.ndarray, q_rest: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[AnkleChain, ...]]:
+    """The robot points' rest positions and orientations, :func:`_rigid_pairs` and
+    :func:`ankle_chains`: the robot's and the map's alone, made once per robot and map (a batch
+    worker's clips share them: 1.7 ms a clip on the bundled humanoid); read-only, the points
+    copied."""
+    frames = point_frames(m)
+    mj = robot.mj
+    key = (tuple(frames), tuple((k.frame, k.contact) for k in m.keypoints), parents.tobytes(),
+           np.asarray(q_rest, float).tobytes(), placement_stamp(mj),
+           *(getattr(mj, f).tobytes() for f in _POINT_FIELDS))  # fmt: skip
+    memo = _REST.setdefault(robot, {})
+    if key not in memo:
+        pts, rots = robot_points(robot, frames, q_rest)
+        rigid = _rigid_pairs(robot, frames, parents, q_rest)
+        ankles = ankle_chains(robot, m, parents, q_rest)
+        for a in (pts, rots, rigid, *(x for c in ankles for x in _arrays(c))):
+            a.setflags(write=False)
+        memo[key] = pts, rots, rigid, ankles
+    pts, rots, rigid, ankles = memo[key]
+    return pts.copy(), rots.copy(), rigid, ankles
+
+
+def _arrays(chain: AnkleChain) -> tuple[np.ndarray, ...]:
+    return chain.axes, chain.low, chain.high, chain.shin, chain.rest_rotation, chain.toe
 
 
 @dataclass(frozen=True)

@@ -24,13 +24,15 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from treeik.errors import TreeikError
-from treeik.model import RobotModel
+from treeik.model import RobotModel, placement_stamp
 from treeik.retarget.floor import floor_heights
 from treeik.tomlio import MAX_MAGNITUDE, check_number
 from treeik.trajectories import smoothstep
@@ -117,13 +119,24 @@ def planted_heights(
     its feet floating in every stance frame. A foot without judged geoms counts the lowest of
     the given points as the sole.
     """
-    fh = floor_heights(model, q_rest[None], 1.0, frames, np.ones(len(frames), dtype=bool))
+    key = (tuple(frames), np.asarray(q_rest, float).tobytes(), placement_stamp(model.mj))
+    memo = _SOLES.setdefault(model, {})
+    if key not in memo:  # the robot's alone: once per robot and map (a batch's clips share it)
+        fh = floor_heights(model, q_rest[None], 1.0, frames, np.ones(len(frames), dtype=bool))
+        memo[key] = [(idx, float(fh.foot_lowest[0, f, 2])) for f, idx in
+                     enumerate(fh.foot_keypoints)]  # fmt: skip
     out = points_z - float(points_z.min())
-    for f, idx in enumerate(fh.foot_keypoints):
-        sole = float(fh.foot_lowest[0, f, 2])
+    for idx, sole in memo[key]:
         if math.isfinite(sole):
             out[idx] = points_z[idx] - sole
     return out
+
+
+#: Per robot: (frames, rest pose, :func:`~treeik.model.placement_stamp`) → each foot's contact
+#: keypoints and its sole's height in the rest pose [m] (:func:`planted_heights`).
+_SOLES: weakref.WeakKeyDictionary[
+    RobotModel, dict[tuple[Any, ...], list[tuple[list[int], float]]]
+] = weakref.WeakKeyDictionary()
 
 
 def ground_shift(z: np.ndarray, heights: np.ndarray, percentile: float) -> float:
@@ -252,15 +265,11 @@ def plant(
             weight[a:b] = 1.0
             # Into the contact: blend toward the touchdown offset; out of it, away from the
             # lift-off offset. Overlapping blends keep the stronger weight.
+            # (each blend's frames at once: the same assignments as frame by frame)
             lo = max(0, a - n)
-            ramp_in = w[n - (a - lo) :]
-            for t, wt in zip(range(lo, a), ramp_in, strict=False):
-                if wt > weight[t]:
-                    offset[t], weight[t] = held - positions[a, c], wt
+            _stronger(offset[lo:a], weight[lo:a], w[n - (a - lo) :], held - positions[a, c])
             hi = min(T, b + n)
-            for t, wt in zip(range(b, hi), w[::-1][: hi - b], strict=False):
-                if wt > weight[t]:
-                    offset[t], weight[t] = held - positions[b - 1, c], wt
+            _stronger(offset[b:hi], weight[b:hi], w[::-1][: hi - b], held - positions[b - 1, c])
         # Two contacts closer than both blends: the offset goes from the first's lift-off one
         # to the second's touchdown one across the gap, fully applied. Switching to the
         # stronger blend's offset moved the target 56 mm in one frame (a generated humanoid's
@@ -286,13 +295,21 @@ def ramp(flags: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     weight = np.zeros(T)
     source = np.full(T, -1, dtype=int)
     w = _smoothstep(max(1, n))
+    down = w[::-1]
     for a, b in _runs(flags):
         weight[a:b] = 1.0
         source[a:b] = np.arange(a, b)
-        for k, t in enumerate(range(a - 1, max(-1, a - 1 - len(w)), -1)):
-            if w[::-1][k] > weight[t]:
-                weight[t], source[t] = w[::-1][k], a
-        for k, t in enumerate(range(b, min(T, b + len(w)))):
-            if w[::-1][k] > weight[t]:
-                weight[t], source[t] = w[::-1][k], b - 1
+        # Into the run (frames a - 1, a - 2, ...) and out of it: each side's frames at once.
+        lo = max(0, a - len(w))
+        _stronger(source[lo:a], weight[lo:a], down[: a - lo][::-1], a)
+        hi = min(T, b + len(w))
+        _stronger(source[b:hi], weight[b:hi], down[: hi - b], b - 1)
     return weight, source
+
+
+def _stronger(value: np.ndarray, weight: np.ndarray, w: np.ndarray, v: np.ndarray | int) -> None:
+    """Where ``w`` exceeds ``weight`` (views of a blend's frames), ``weight`` becomes ``w`` and
+    ``value`` becomes ``v``: overlapping blends keep the stronger."""
+    up = w > weight
+    weight[up] = w[up]
+    value[up] = v

@@ -1,0 +1,183 @@
+"""A batch clip's work beyond the solve made cheaper (issue 24 item 2) without changing a result:
+what depends on the robot and the map alone is made once per robot (a batch worker's clips
+share one), a model changed in place is served afresh, and the blends are built a blend at a
+time with the frame-by-frame loops' numbers. Speed is the bench's business
+(``treeik.bench.batch``, the *clips10* row); these check what is computed and its values."""
+
+from __future__ import annotations
+
+import itertools
+
+import mujoco
+import numpy as np
+import pytest
+
+from treeik.retarget import contacts, load_robot
+from treeik.retarget.align import align, point_frames
+from treeik.retarget.contacts import plant, planted_heights, ramp
+from treeik.retarget.pipeline import _with_points, resolve_map
+from treeik.retarget.synth import make_clip
+from treeik.retarget.targets import rest_q
+from treeik.trajectories import smoothstep
+
+
+@pytest.fixture(scope="module")
+def walk():  # type: ignore[no-untyped-def]
+    """A 1 s procedural CMU walk, the bundled humanoid with its map's points, its rest pose."""
+    motion = make_clip("walk", "cmu", fps=120, duration=1.0).motion
+    model = load_robot("humanoid")
+    m = resolve_map(None, model, motion.joint_names, motion.source)
+    robot = _with_points(model, m, floating=True)
+    return motion, m, robot, rest_q(robot, m)
+
+
+def _counting(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Count MuJoCo's kinematics passes from here on."""
+    calls = [0]
+    inner = mujoco.mj_kinematics
+
+    def counted(*args: object) -> None:
+        calls[0] += 1
+        inner(*args)
+
+    monkeypatch.setattr(mujoco, "mj_kinematics", counted)
+    return calls
+
+
+def test_a_second_clip_aligns_without_the_robots_kinematics(walk, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The rest points, the rigid pairs and the ankle chains come from the first clip's work
+    (main: 6 kinematics passes a clip, 1.7 ms on the bundled humanoid); the second clip's
+    alignment is the same, array for array."""
+    motion, m, robot, q_rest = walk
+    first = align(motion, m, robot, q_rest)
+    calls = _counting(monkeypatch)
+    again = align(motion, m, robot, q_rest)
+    assert calls[0] == 0
+    for name in ("positions", "rotations", "rest_points", "rest_rotations", "bone_scale"):
+        assert np.array_equal(getattr(first, name), getattr(again, name)), name
+    assert [a.ankle for a in first.ankles] == [a.ankle for a in again.ankles]
+    assert first.ankles and all(
+        np.array_equal(a.axes, b.axes) and np.array_equal(a.toe, b.toe)
+        for a, b in zip(first.ankles, again.ankles, strict=True)
+    )
+    again.rest_points[0] += 1.0  # the caller's own copy: the next clip's are untouched
+    assert np.array_equal(align(motion, m, robot, q_rest).rest_points, first.rest_points)
+
+
+def test_a_site_moved_in_place_is_aligned_afresh(walk) -> None:  # type: ignore[no-untyped-def]
+    """A keypoint site moved on the loaded model (no new model object) moves its rest point."""
+    motion, m, robot, q_rest = walk
+    before = align(motion, m, robot, q_rest).rest_points
+    site = next(f for f in point_frames(m) if f.startswith("retarget_"))
+    sid = mujoco.mj_name2id(robot.mj, mujoco.mjtObj.mjOBJ_SITE, site)
+    saved = robot.mj.site_pos[sid].copy()
+    try:
+        robot.mj.site_pos[sid] += [0.0, 0.0, 0.05]
+        after = align(motion, m, robot, q_rest).rest_points
+    finally:
+        robot.mj.site_pos[sid] = saved
+    i = point_frames(m).index(site)
+    assert np.linalg.norm(after[i] - before[i]) == pytest.approx(0.05, abs=1e-12)
+    assert np.array_equal(align(motion, m, robot, q_rest).rest_points, before)
+
+
+def test_planted_heights_read_the_soles_once_per_robot(walk, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The soles' rest heights are the robot's: a second clip reads no floor heights (main:
+    one pass over the judged geoms a clip), and gets the same heights; a foot geom moved in
+    place is read afresh."""
+    motion, m, robot, q_rest = walk
+    ci = [i for i, k in enumerate(m.keypoints) if k.contact]
+    frames = [point_frames(m)[i] for i in ci]
+    z = align(motion, m, robot, q_rest).rest_points[ci, 2]
+    first = planted_heights(robot, frames, z, q_rest)
+    reads = [0]
+    inner = contacts.floor_heights
+
+    def counted(*args: object, **kw: object) -> object:
+        reads[0] += 1
+        return inner(*args, **kw)
+
+    monkeypatch.setattr(contacts, "floor_heights", counted)
+    assert np.array_equal(planted_heights(robot, frames, z, q_rest), first)
+    assert reads[0] == 0
+    saved = robot.mj.geom_size.copy()
+    try:
+        robot.mj.geom_size[:] *= 1.5  # fatter geoms: lower soles
+        moved = planted_heights(robot, frames, z, q_rest)
+    finally:
+        robot.mj.geom_size[:] = saved
+    assert reads[0] == 1
+    assert np.all(moved > first)
+
+
+def _ramp_frame_by_frame(flags: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~treeik.retarget.contacts.ramp` as it was written before: frame by frame."""
+    T = flags.shape[0]
+    weight, source = np.zeros(T), np.full(T, -1, dtype=int)
+    w = smoothstep(np.arange(1, max(1, n) + 1) / (max(1, n) + 1))
+    for a, b in contacts._runs(flags):
+        weight[a:b] = 1.0
+        source[a:b] = np.arange(a, b)
+        for k, t in enumerate(range(a - 1, max(-1, a - 1 - len(w)), -1)):
+            if w[::-1][k] > weight[t]:
+                weight[t], source[t] = w[::-1][k], a
+        for k, t in enumerate(range(b, min(T, b + len(w)))):
+            if w[::-1][k] > weight[t]:
+                weight[t], source[t] = w[::-1][k], b - 1
+    return weight, source
+
+
+def _plant_frame_by_frame(
+    positions: np.ndarray, flags: np.ndarray, heights: np.ndarray, n: int
+) -> np.ndarray:
+    """:func:`~treeik.retarget.contacts.plant` as it was written before: blends frame by frame."""
+    T = positions.shape[0]
+    out = positions.copy()
+    w = smoothstep(np.arange(1, n + 1) / (n + 1))
+    for c in range(positions.shape[1]):
+        offset, weight = np.zeros((T, 3)), np.zeros(T)
+        runs = contacts._runs(flags[:, c])
+        for a, b in runs:
+            held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
+            offset[a:b] = held - positions[a:b, c]
+            weight[a:b] = 1.0
+            lo = max(0, a - n)
+            for t, wt in zip(range(lo, a), w[n - (a - lo) :], strict=False):
+                if wt > weight[t]:
+                    offset[t], weight[t] = held - positions[a, c], wt
+            hi = min(T, b + n)
+            for t, wt in zip(range(b, hi), w[::-1][: hi - b], strict=False):
+                if wt > weight[t]:
+                    offset[t], weight[t] = held - positions[b - 1, c], wt
+        for (_, b), (a, _) in itertools.pairwise(runs):
+            if a - b >= 2 * n:
+                continue
+            x = smoothstep(np.arange(1, a - b + 1) / (a - b + 1))[:, None]
+            offset[b:a] = (1.0 - x) * offset[b - 1] + x * offset[a]
+            weight[b:a] = 1.0
+        out[:, c] += weight[:, None] * offset * (weight[:, None] > 0)
+        out[:, c, 2] = np.maximum(out[:, c, 2], heights[c])
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_blends_are_the_frame_by_frame_ones_to_the_bit(seed: int) -> None:
+    """Random contact flags (runs and gaps of 1-40 frames, touching both ends, blends that
+    overlap) and blend lengths of 1-15 frames: weights, sources and planted targets equal."""
+    rng = np.random.default_rng(seed)
+    T, C = 400, 3
+    flags = np.zeros((T, C), dtype=bool)
+    for c in range(C):
+        t, on = 0, bool(rng.integers(2))
+        while t < T:
+            step = int(rng.integers(1, 41))
+            flags[t : t + step, c] = on
+            t, on = t + step, not on
+    positions = rng.normal(size=(T, C, 3)).cumsum(axis=0) * 0.01
+    heights = rng.uniform(0.0, 0.1, C)
+    for n in (1, 4, 15):
+        for c in range(C):
+            got, want = ramp(flags[:, c], n), _ramp_frame_by_frame(flags[:, c], n)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        got = plant(positions, flags, heights, float(n), 1.0)  # blend_s x fps = n frames
+        assert np.array_equal(got, _plant_frame_by_frame(positions, flags, heights, n))
