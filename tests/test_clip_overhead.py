@@ -15,6 +15,7 @@ import pytest
 from treeik.retarget import contacts, load_robot
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import plant, planted_heights, ramp
+from treeik.retarget.pair_bounds import ROUNDING_M, PairBounds, segments_gap
 from treeik.retarget.pipeline import _with_points, resolve_map
 from treeik.retarget.synth import make_clip
 from treeik.retarget.targets import rest_q
@@ -181,3 +182,76 @@ def test_the_blends_are_the_frame_by_frame_ones_to_the_bit(seed: int) -> None:
             assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
         got = plant(positions, flags, heights, float(n), 1.0)  # blend_s x fps = n frames
         assert np.array_equal(got, _plant_frame_by_frame(positions, flags, heights, n))
+
+
+def _hysteresis_window_by_window(
+    xy: np.ndarray, enter: np.ndarray, leave: np.ndarray, drift_off: float
+) -> np.ndarray:
+    """The contact hysteresis as it was written before: each search in doubling windows."""
+    T, t, on = enter.shape[0], 0, np.zeros(enter.shape[0], dtype=bool)
+    while t < T:
+        a = contacts._first(lambda lo, hi: enter[lo:hi], t, T)
+        if a == T:
+            break
+        b = contacts._first(
+            lambda lo, hi, a=a: (
+                leave[lo:hi] | (np.linalg.norm(xy[lo:hi] - xy[a], axis=-1) > drift_off)
+            ),
+            a + 1,
+            T,
+        )
+        on[a:b] = True
+        t = b + 1
+    return on
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_hysteresis_is_the_window_by_window_one(seed: int) -> None:
+    """Random enter and leave flags (sparse to dense) and a slow random walk of the point, whose
+    drift ends some contacts before a leave frame: the same contact frames."""
+    rng = np.random.default_rng(seed)
+    T = 700
+    for p_enter, p_leave in ((0.05, 0.01), (0.5, 0.05), (0.9, 0.5), (0.2, 0.0)):
+        enter, leave = rng.random(T) < p_enter, rng.random(T) < p_leave
+        xy = rng.normal(scale=0.004, size=(T, 2)).cumsum(axis=0)
+        on = np.zeros(T, dtype=bool)
+        contacts._hysteresis(on, xy, enter, leave, 0.02)
+        assert np.array_equal(on, _hysteresis_window_by_window(xy, enter, leave, 0.02))
+        assert 0 < on.sum() < T or p_enter < 0.1
+
+
+def _bound_by_three_indices(
+    pb: PairBounds, xpos: np.ndarray, xmat: np.ndarray, t: np.ndarray, p: np.ndarray, spheres: bool
+) -> np.ndarray:
+    """:meth:`PairBounds.bound` as it was written before: (frame, geom, entry) fancy indexing."""
+    ends = []
+    rows = 3 * np.arange(3)
+    for g in (pb.a[p], pb.b[p]):
+        column = xmat[t[:, None], g[:, None], rows[None] + pb.axis[g][:, None]]
+        ends += [xpos[t, g], column * pb.half[g][:, None]]
+    out = segments_gap(*ends) - pb.radius[pb.a[p]] - pb.radius[pb.b[p]]
+    if spheres:
+        gap = np.linalg.norm(xpos[t, pb.a[p]] - xpos[t, pb.b[p]], axis=-1)
+        out = np.maximum(out, gap - pb.rbound[p])
+    return out - ROUNDING_M + pb.always[p]
+
+
+def test_the_pair_bounds_gather_the_same_entries(walk) -> None:  # type: ignore[no-untyped-def]
+    """Every geom pair of the bundled humanoid at 60 random in-range poses: the bounds by flat
+    gathers are the three-index ones, to the bit, with and without the spheres."""
+    _, _, robot, _ = walk
+    mj, rng = robot.mj, np.random.default_rng(3)
+    lo, hi = robot.lower_upper()
+    data = mujoco.MjData(mj)
+    xpos, xmat = np.empty((60, mj.ngeom, 3)), np.empty((60, mj.ngeom, 9))
+    for t in range(60):
+        data.qpos[:] = np.clip(robot.home_q() + rng.normal(scale=0.5, size=mj.nq), lo, hi)
+        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+        mujoco.mj_kinematics(mj, data)
+        xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat
+    pairs = list(itertools.combinations(range(1, mj.ngeom), 2))
+    pb = PairBounds(mj, pairs)
+    t, p = np.divmod(rng.permutation(60 * len(pairs))[:20_000], len(pairs))
+    for spheres in (False, True):
+        got = pb.bound(xpos, xmat, t, p, spheres=spheres)
+        assert np.array_equal(got, _bound_by_three_indices(pb, xpos, xmat, t, p, spheres))

@@ -204,19 +204,29 @@ def _hysteresis(
     to the first after it that must ``leave`` or strays ``drift_off`` [m] from the touchdown
     point ``xy`` ``(T, 2)``; that frame is out of contact and cannot enter."""
     T, t = on.shape[0], 0
+    # The first frame at or after each frame that may enter, and that must leave (T: none).
+    next_enter, next_leave = _next_true(enter).tolist(), _next_true(leave).tolist()
     while t < T:
-        a = _first(lambda lo, hi: enter[lo:hi], t, T)  # touchdown: held from here
+        a = next_enter[t]  # touchdown: held from here
         if a == T:
             return
+        # The first frame out of contact: the next that must leave, or an earlier one that
+        # strays (its drift looked for before that frame only).
         b = _first(
-            lambda lo, hi, a=a: (
-                leave[lo:hi] | (np.linalg.norm(xy[lo:hi] - xy[a], axis=-1) > drift_off)
-            ),
+            lambda lo, hi, a=a: np.linalg.norm(xy[lo:hi] - xy[a], axis=-1) > drift_off,
             a + 1,
-            T,
-        )  # the first frame out of contact
+            next_leave[a + 1],
+        )
         on[a:b] = True
         t = b + 1
+
+
+def _next_true(flags: np.ndarray) -> np.ndarray:
+    """``(T + 1,)``: the first index at or after each of ``flags`` ``(T,)`` that is True (T where
+    none is, and at T)."""
+    T = flags.shape[0]
+    at = np.where(flags, np.arange(T), T)
+    return np.append(np.minimum.accumulate(at[::-1])[::-1], T)
 
 
 def _first(test: Callable[[int, int], np.ndarray], start: int, stop: int) -> int:

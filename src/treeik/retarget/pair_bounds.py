@@ -112,16 +112,20 @@ class PairBounds:
         ``(T, ngeom, 3)`` [m] and ``(T, ngeom, 9)``: the capsules', or the spheres' if higher
         (``spheres``; without, the capsules' alone)."""
         ends = []
+        a, b = self.a[p], self.b[p]
+        # Flat gathers of the same entries (a third of the cost of 3-index fancy indexing).
+        x, R = xpos.reshape(-1, 3), xmat.reshape(-1)
         rows = 3 * np.arange(3)  # a row-major rotation's column k: entries k, 3 + k, 6 + k
-        for g in (self.a[p], self.b[p]):
+        at = (t * xpos.shape[1] + a, t * xpos.shape[1] + b)  # rows of (frame, geom)
+        for g, row in zip((a, b), at, strict=True):
             # Each geom's segment half-vector: column ``axis`` of its rotation.
-            column = xmat[t[:, None], g[:, None], rows[None] + self.axis[g][:, None]]
-            ends += [xpos[t, g], column * self.half[g][:, None]]
-        out = segments_gap(*ends) - self.radius[self.a[p]] - self.radius[self.b[p]]
+            column = R.take((9 * row + self.axis.take(g))[:, None] + rows)
+            ends += [x.take(row, axis=0), column * self.half.take(g)[:, None]]
+        out = segments_gap(*ends) - self.radius.take(a) - self.radius.take(b)
         if spheres:
-            gap = np.linalg.norm(xpos[t, self.a[p]] - xpos[t, self.b[p]], axis=-1)
-            out = np.maximum(out, gap - self.rbound[p])
-        return out - ROUNDING_M + self.always[p]
+            gap = np.linalg.norm(ends[0] - ends[2], axis=-1)
+            out = np.maximum(out, gap - self.rbound.take(p))
+        return out - ROUNDING_M + self.always.take(p)
 
     def lower(self, xpos: np.ndarray, xmat: np.ndarray, within: float) -> np.ndarray:
         """``(T, P)`` the broad phase's bound (:class:`ClipBroadPhase`; boxes where the spheres
