@@ -15,6 +15,7 @@ import pytest
 from treeik.retarget import contacts, load_robot
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import plant, planted_heights, ramp
+from treeik.retarget.metrics import OpenStance, stance_slides
 from treeik.retarget.pair_bounds import ROUNDING_M, PairBounds, segments_gap
 from treeik.retarget.pipeline import _with_points, resolve_map
 from treeik.retarget.synth import make_clip
@@ -255,3 +256,44 @@ def test_the_pair_bounds_gather_the_same_entries(walk) -> None:  # type: ignore[
     for spheres in (False, True):
         got = pb.bound(xpos, xmat, t, p, spheres=spheres)
         assert np.array_equal(got, _bound_by_three_indices(pb, xpos, xmat, t, p, spheres))
+
+
+def _slides_run_by_run(
+    points: np.ndarray, contacts_: np.ndarray, is_contact: np.ndarray, carried: OpenStance | None
+) -> tuple[np.ndarray, float, OpenStance]:
+    """:func:`~treeik.retarget.metrics.stance_slides` as it was written before: stance by stance."""
+    K, T = points.shape[1], points.shape[0]
+    start, last = np.full((K, 2), np.nan), np.full((K, 2), np.nan)
+    slides, drift = [], 0.0
+    for c in np.flatnonzero(is_contact):
+        for a, b in contacts._runs(contacts_[:, c]):
+            xy, down = points[a:b, c, :2], points[a, c, :2]
+            if a == 0 and carried is not None and not np.isnan(carried.start[c, 0]):
+                xy, down = np.concatenate([carried.last[c][None], xy]), carried.start[c]
+            slides.append(np.linalg.norm(np.diff(xy, axis=0), axis=-1))
+            drift = max(drift, float(np.linalg.norm(xy - down, axis=-1).max()))
+            if b == T:
+                start[c], last[c] = down, xy[-1]
+    return (np.concatenate(slides) if slides else np.zeros(0)), drift, OpenStance(start, last)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_stance_slides_are_the_stance_by_stance_ones(seed: int) -> None:
+    """Random stances (one covering the whole piece, none, short ones, some open at either end)
+    with and without stances carried in from a previous piece: the same slides in the same
+    order, the same drift and the same open stances, to the bit."""
+    rng = np.random.default_rng(seed)
+    T, K = int(rng.integers(1, 300)), 5
+    flags = rng.random((T, K)) < rng.uniform(0.2, 0.95)
+    flags[:, 0] = True  # a stance over every frame
+    flags[:, 1] = False  # none
+    is_contact = np.array([True, True, True, True, False])
+    points = rng.normal(scale=0.01, size=(T, K, 3)).cumsum(axis=0)
+    starts = rng.normal(size=(K, 2))
+    starts[2] = np.nan  # keypoint 2: nothing carried
+    for carried in (None, OpenStance(starts, rng.normal(size=(K, 2)))):
+        got = stance_slides(points, flags, is_contact, carried)
+        want = _slides_run_by_run(points, flags, is_contact, carried)
+        assert np.array_equal(got[0], want[0]) and got[1] == want[1]
+        assert np.array_equal(got[2].start, want[2].start, equal_nan=True)
+        assert np.array_equal(got[2].last, want[2].last, equal_nan=True)

@@ -156,14 +156,28 @@ def stance_slides(
     slides: list[np.ndarray] = []
     drift = 0.0
     for c in np.flatnonzero(is_contact):
-        for a, b in _runs(contacts[:, c]):
-            xy, down = points[a:b, c, :2], points[a, c, :2]
-            if a == 0 and carried is not None and not np.isnan(carried.start[c, 0]):
-                xy, down = np.concatenate([carried.last[c][None], xy]), carried.start[c]
-            slides.append(np.linalg.norm(np.diff(xy, axis=0), axis=-1))
-            drift = max(drift, float(np.linalg.norm(xy - down, axis=-1).max()))
-            if b == T:
-                start[c], last[c] = down, xy[-1]
+        # Every stance of the keypoint at once: the steps between two stance frames, and each
+        # stance frame's distance from its stance's first (the same subtractions per frame).
+        on = np.asarray(contacts[:, c], dtype=bool)
+        runs = _runs(on)
+        if not runs:
+            continue
+        xy = points[:, c, :2]
+        step = np.linalg.norm(np.diff(xy, axis=0), axis=-1)[on[1:] & on[:-1]]
+        first = np.maximum.accumulate(np.where(np.diff(on, prepend=False), np.arange(T), 0))
+        away = np.linalg.norm(xy[on] - xy[first[on]], axis=-1)
+        a0, down = runs[0][0], xy[runs[-1][0]]
+        if a0 == 0 and carried is not None and not np.isnan(carried.start[c, 0]):
+            held = np.concatenate([carried.last[c][None], xy[: runs[0][1]]])  # the first stance
+            step = np.concatenate([np.linalg.norm(held[1] - held[0], axis=-1)[None], step])
+            tie = np.linalg.norm(held - carried.start[c], axis=-1)
+            away = np.concatenate([tie, away[runs[0][1] :]])
+            if len(runs) == 1:
+                down = carried.start[c]
+        slides.append(step)
+        drift = max(drift, float(away.max()))
+        if runs[-1][1] == T:
+            start[c], last[c] = down, xy[-1]
     return (np.concatenate(slides) if slides else np.zeros(0)), drift, OpenStance(start, last)
 
 
@@ -253,18 +267,20 @@ def compute_metrics(
 
     slides, drift, _ = stance_slides(points, contacts, is_contact)
     height_dev = 0.0
-    stance_frames = 0
-    for c in np.flatnonzero(is_contact):
-        for a, b in _runs(contacts[:, c]):
-            stance_frames += b - a
-            height_dev = max(height_dev, float(np.abs(points[a:b, c, 2] - heights[c]).max()))
+    stance_frames = phases = 0
+    for c in np.flatnonzero(is_contact):  # every stance frame of the keypoint at once
+        on = np.asarray(contacts[:, c], dtype=bool)
+        if on.any():
+            stance_frames += int(on.sum())
+            phases += len(_runs(on))
+            height_dev = max(height_dev, float(np.abs(points[on, c, 2] - heights[c]).max()))
     pen = 0.0
     if is_contact.any():
         ci = np.flatnonzero(is_contact)
         pen = max(0.0, float((heights[ci][None] - points[:, ci, 2]).max()))
     out.update(
         stance_frames=int(stance_frames),
-        contact_phases=int(sum(len(_runs(contacts[:, c])) for c in np.flatnonzero(is_contact))),
+        contact_phases=int(phases),
         **slide_figures(slides, drift),
         stance_height_max_m=height_dev,
         penetration_max_m=pen,
