@@ -33,8 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "then solve the first frame statically and every later frame with warm-started QP "
             "ticks at the clip's rate (joint position and speed limits held). Without --map, "
             "the bundled map for the clip's naming dialect (CMU or LAFAN1, from its joint names) "
-            "and the robot is used (how to write one: python -m pydoc treeik.retarget.mapping). "
-            "Writes "
+            "and the robot is used, else the robot's automatic map, found from its kinematic "
+            "tree and rest pose (one stderr line says so; treeik map MODEL writes it to edit; "
+            "how to write one: python -m pydoc treeik.retarget.mapping). Writes "
             "the motion in each --format (default treeik: motion.npz, motion.csv), metrics.json "
             "and plots into --out, all at once (the formats' fields: python -m pydoc "
             "treeik.retarget.formats). Exit 0 when done, 2 on bad input."
@@ -50,10 +51,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--robot",
         required=True,
         metavar="MODEL",
-        help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's",
+        help="MJCF path or bundled model name (humanoid); gymnasium_humanoid: gymnasium's (pip "
+        "install gymnasium)",
     )
     p.add_argument(
-        "--map", metavar="MAP.toml", help="retargeting map (default: bundled, by dialect)"
+        "--map",
+        metavar="MAP.toml",
+        help="retargeting map (default: the bundled one for the clip's dialect, else the "
+        "robot's automatic map: treeik map MODEL)",
     )
     p.add_argument(
         "--out",
@@ -99,6 +104,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="keep a leading calibration pose (by default a T-pose frame that the take jumps "
         "away from is detected and left out; metrics say how many frames)",
+    )
+    p.add_argument(
+        "--no-chatter-repair",
+        action="store_true",
+        help="leave the chatter (a hinge reversing faster than 5 rad/s within 3 frames) as "
+        "solved: by default, after the sole passes, each reversal is flattened where no floor "
+        "figure gets worse (metrics: chatter_repaired_windows, chatter_frames_unrepaired)",
     )
     p.add_argument("--unit", help="BVH unit: m, cm, mm, inch or cmu (default: detected)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -166,7 +178,8 @@ def _listed(package: str, prefix: str = "") -> str:
 #: The command's flag of each retarget setting it sets (a bad value's error names the flag).
 FLAGS = {"ticks_per_frame": "--ticks", "joint_speed": "--joint-speed",
          "collision": "--collision", "keep_calibration": "--keep-calibration",
-         "sole_passes": "--sole-passes", "chunk_s": "--chunk-s"}  # fmt: skip
+         "sole_passes": "--sole-passes", "chunk_s": "--chunk-s",
+         "chatter_repair": "--no-chatter-repair"}  # fmt: skip
 
 
 def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
@@ -188,6 +201,7 @@ def settings_from_args(args: argparse.Namespace) -> RetargetSettings:
             collision=None if args.no_collision else "self",
             keep_calibration=args.keep_calibration,
             sole_passes=args.sole_passes,
+            chatter_repair=not args.no_chatter_repair,
         )
     except RetargetError as exc:
         flag = FLAGS.get(exc.field or "")
@@ -232,9 +246,26 @@ def check_outputs(args: argparse.Namespace) -> None:
         OriginPolicy(args.host, tuple(args.allow_origin), bool(args.any_origin))
 
 
+def check_motion_path(motion: str) -> None:
+    """MOTION that does not exist and has no motion file's suffix (a mistyped folder, a folder
+    not made yet): one line saying so, where the suffix check said "unknown motion file type
+    ''"; a missing ``clip.bvh`` is its reader's "cannot read"."""
+    from treeik.errors import MotionError
+    from treeik.retarget.sources import suffixes
+
+    path = Path(motion)
+    if not path.exists() and path.suffix.lower() not in suffixes():
+        raise MotionError(
+            f"{motion}: no such file or folder (MOTION: a motion file, {' or '.join(suffixes())}; "
+            "several: a folder, a glob or a .txt list)"
+        )
+
+
 def run_retarget(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     check_outputs(args)
+    if not wants_batch(args):
+        check_motion_path(args.motion)
     if args.chunk_s is not None:
         return _run_streamed(args, settings)
     if wants_batch(args):
