@@ -20,7 +20,13 @@ from treeik.retarget import load_robot, retarget
 from treeik.retarget.bvh import open_bvh_stream, read_bvh
 from treeik.retarget.metrics import slide_figures, stance_slides
 from treeik.retarget.samples import sample_clip
-from treeik.retarget.stream import LEFT_OUT, STREAM_METRICS, retarget_stream, work_dir
+from treeik.retarget.stream import (
+    LEFT_OUT,
+    STREAM_METRICS,
+    read_journal,
+    retarget_stream,
+    work_dir,
+)
 from treeik.retarget.synth import make_clip
 
 REAL_CMU = sample_clip()  # 120 frames of CMU 12_01, with a leading calibration frame
@@ -124,7 +130,8 @@ def test_a_stopped_stream_resumes_from_its_last_chunk(walk_bvh: Path, tmp_path):
     out = tmp_path / "out"
     assert retarget_stream(walk_bvh, robot, out, chunk_s=2.0, stop_after=5, sole_passes=0) is None
     assert not out.exists()
-    assert (work_dir(out) / "journal.txt").read_text().split() == ["0", "1", "2", "3", "4"]
+    journal = read_journal(work_dir(out) / "journal.txt")
+    assert [(r["chunk"], r["passes"]) for r in journal] == [(j, 0) for j in range(5)]
     m = retarget_stream(walk_bvh, robot, out, chunk_s=2.0, sole_passes=0)
     assert m["streamed"]["resumed_at_chunk"] == 5
     whole = retarget(read_bvh(walk_bvh), robot, sole_passes=0)  # a stream solves once

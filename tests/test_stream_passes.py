@@ -4,10 +4,19 @@ the same clip retargeted whole; a stopped run resumes to the uninterrupted one's
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+
 import numpy as np
 import pytest
 
-from treeik.retarget import load_robot, retarget
+from test_automap import generate
+from treeik.model import load_model
+from treeik.retarget import load_robot, retarget, sole_windows
+from treeik.retarget.align import point_frames
+from treeik.retarget.automap import automatic_map
+from treeik.retarget.feet import settle_counts, settled_by, soles_settled
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.motion import load_motion
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.sole_windows import JOIN_TOL, velocities
@@ -45,7 +54,9 @@ def hop_both(tmp_path_factory: pytest.TempPathFactory) -> tuple:
 
 def test_a_streamed_clip_with_sole_passes_is_judged_as_the_whole_clip(hop_both) -> None:
     whole, streamed, qpos = hop_both
+    # settled after two passes, as the whole clip is: one sweep of the chunks
     assert streamed["streamed"]["sole_passes"] == 2 and streamed["streamed"]["chunks"] == 5
+    assert streamed["streamed"]["sweeps"] == 1
     N, c = streamed["streamed"]["chunk_frames"], whole.contacts
     across = sum(int((c[s - 1] & c[s]).sum()) for s in range(N, c.shape[0], N))
     assert across >= 3, across  # feet down on both sides of a seam
@@ -70,3 +81,76 @@ def test_a_stopped_stream_with_sole_passes_resumes_to_the_same_bits(hop_both, tm
     assert np.abs(again - qpos).max() <= 1e-9
     for k in STREAM_METRICS:
         assert m[k] == pytest.approx(streamed[k], rel=1e-9, abs=1e-9), k
+
+
+@pytest.fixture(scope="module")
+def unsettled(tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    """Generated humanoid 0 (automatic map) on the hop clip: its soles are not settled after
+    two passes, so the whole clip runs a third (counted: each pass re-solves once)."""
+    folder = tmp_path_factory.mktemp("unsettled")
+    path = folder / "gen0.xml"
+    path.write_text(generate(0, free=True).xml)
+    robot = load_model(path)
+    m = automatic_map(robot, "cmu")
+    passes: list[int] = []
+    resolve = sole_windows.resolve
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sole_windows, "resolve", lambda *a, **k: passes.append(1) or resolve(*a, **k))
+        whole = retarget(load_motion(HOP), robot, m)
+    out = folder / "out"
+    streamed = retarget_stream(HOP, robot, out, m, chunk_s=2.0)
+    return robot, m, whole, len(passes), streamed, np.load(out / "motion.npz")["qpos"]
+
+
+def test_a_stream_runs_the_passes_the_whole_clip_runs_where_its_soles_are_not_settled(
+    unsettled,
+) -> None:
+    """The verdict on a third pass is the whole clip's (every chunk's counts summed), not each
+    chunk's: the stream runs 3 passes, as the whole clip does, and its every frame and figure
+    is the whole clip's (measured 2.1e-13 rad, 24 Dec; capped at two passes, as before: off by
+    0.19 rad, non-skating 94.97 against 98.62 %)."""
+    _, _, whole, n_whole, streamed, qpos = unsettled
+    assert n_whole == 3  # the trait: not settled after two
+    assert streamed["streamed"]["sole_passes"] == 3 and streamed["streamed"]["sweeps"] == 2
+    d = velocities(whole.model, qpos, whole.qpos, 1.0)
+    assert np.abs(d).max() <= 1e-9, np.abs(d).max()
+    for key, tol in TOLERANCE.items():
+        assert abs(streamed[key] - whole.metrics[key]) <= min(tol, 1e-9), key
+
+
+def test_a_stream_stopped_in_its_second_sweep_resumes_to_the_same_bits(unsettled, tmp_path):
+    robot, m, _, _, streamed, qpos = unsettled
+    out = tmp_path / "out"
+    chunks = streamed["streamed"]["chunks"]
+    assert retarget_stream(HOP, robot, out, m, chunk_s=2.0, stop_after=chunks + 2) is None
+    got = retarget_stream(HOP, robot, out, m, chunk_s=2.0)
+    assert got["streamed"]["resumed_at_chunk"] == chunks + 2 and got["streamed"]["sweeps"] == 2
+    assert np.abs(np.load(out / "motion.npz")["qpos"] - qpos).max() <= 1e-9
+    for k in STREAM_METRICS:
+        assert got[k] == pytest.approx(streamed[k], rel=1e-9, abs=1e-9), k
+
+
+def test_the_settled_verdict_adds_up_over_pieces_of_a_clip(unsettled) -> None:
+    """:func:`feet.settle_counts` of pieces (each with the frame before it, for the feet's
+    speeds) add up to the whole clip's, and :func:`feet.settled_by` of the sums is
+    :func:`feet.soles_settled`: the verdict a stream reads from its chunks is the whole clip's."""
+    _, m, whole, _, _, _ = unsettled
+    frames, is_contact = point_frames(m), np.array([k.contact for k in m.keypoints])
+    fh = floor_heights(whole.model, whole.qpos, whole.fps, frames, is_contact)
+    full = settle_counts(fh, whole.contacts)
+    assert full[2] > 100 and full[4] > 100  # foot-frames near the floor, frames with a foot down
+    for cuts in ([0, 300, 301, 700, 1102], [0, 1102]):
+        parts = []
+        for a, b in itertools.pairwise(cuts):
+            f0 = max(a - 1, 0)
+            p = floor_heights(whole.model, whole.qpos[f0:b], whole.fps, frames, is_contact)
+            n = a - f0
+            p = dataclasses.replace(p, foot_lowest=p.foot_lowest[n:], foot_speed=p.foot_speed[n:])
+            parts.append(settle_counts(p, whole.contacts[a:b]))
+        summed = np.sum(parts, axis=0)
+        summed[1] = min(c[1] for c in parts)
+        assert summed.tolist() == list(full), cuts
+        assert settled_by(summed.tolist()) == soles_settled(fh, whole.contacts)
+    # and the verdict turns on the counts: past the skating share it allows, not settled
+    blind, low, near, _, down, floating = full
+    assert not settled_by([blind, low, near, near, down, floating])

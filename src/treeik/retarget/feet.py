@@ -73,6 +73,8 @@ __all__ = [
     "TOUCHDOWN_GAP",
     "TOUCHDOWN_SPEED_MAX",
     "feet_apart",
+    "settle_counts",
+    "settled_by",
     "sole_corrections",
     "sole_lift",
     "sole_slide",
@@ -366,14 +368,16 @@ def sole_corrections(
     targets: np.ndarray | None = None,
     scale: float = 1.0,
     late: bool = False,
+    settled: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
     targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`).
     ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
-    the lowering capped (:func:`sole_lift`)."""
+    the lowering capped (:func:`sole_lift`). ``settled``: the whole clip's verdict, given (a
+    streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
-    if late and soles_settled(fh, contacts):
+    if late and (soles_settled(fh, contacts) if settled is None else settled):
         return np.zeros((qpos.shape[0], len(frames))), np.zeros((qpos.shape[0], len(frames), 2))
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh, scale=scale)
@@ -388,17 +392,33 @@ def sole_corrections(
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:
     """Whether a solved clip's feet (its floor heights ``fh``, ``contacts`` ``(T, K)``) need no
     further sole pass (:data:`SETTLED_SKATING`, :data:`SETTLED_FLOATING`)."""
+    return settled_by(settle_counts(fh, contacts))
+
+
+def settle_counts(fh: FloorHeights, contacts: np.ndarray) -> tuple[float, ...]:
+    """What :func:`soles_settled` reads of ``fh``, as sums that add over frames (a streamed
+    clip's chunks add theirs, :mod:`treeik.retarget.stream`): the foot-frames without judged
+    geoms, the lowest foot height [m] (a minimum), the foot-frames near the floor and those of
+    them skating, the frames with a foot down and those of them floating."""
     h = fh.foot_lowest[..., 2]
-    if not np.isfinite(h).all():
-        return True  # a foot without judged geoms: no pass corrects it
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
     near = h <= SKATING_HEIGHT_M
-    skating = np.mean(fh.foot_speed[near] >= SKATING_SPEED) if near.any() else 0.0
     floating = (down & (h > FLOATING_M)).any(axis=1)[down.any(axis=1)]
+    seen = np.isfinite(h)
+    return (int((~seen).sum()), float(np.min(h[seen], initial=np.inf)), int(near.sum()),
+            int((fh.foot_speed[near] >= SKATING_SPEED).sum()), int(floating.size),
+            int(floating.sum()))  # fmt: skip
+
+
+def settled_by(counts: Sequence[float]) -> bool:
+    """:func:`soles_settled` from :func:`settle_counts` (summed, the lowest heights' minimum)."""
+    blind, lowest, near, skating, down, floating = counts
+    if blind:
+        return True  # a foot without judged geoms: no pass corrects it
     return bool(
-        (h >= PENETRATION_M).all()
-        and skating <= SETTLED_SKATING
-        and (np.mean(floating) if floating.size else 0.0) <= SETTLED_FLOATING
+        lowest >= PENETRATION_M
+        and (skating / near if near else 0.0) <= SETTLED_SKATING
+        and (floating / down if down else 0.0) <= SETTLED_FLOATING
     )
 
 

@@ -40,6 +40,7 @@ def refine(
     speed: np.ndarray,
     given: Sequence[np.ndarray] = (),
     out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
+    settled: bool | None = None,
 ) -> np.ndarray:
     """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
@@ -49,7 +50,8 @@ def refine(
     ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
     chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
     result, which frames it changed and the windows it re-solved
-    (:func:`~treeik.retarget.sole_windows.resolve`)."""
+    (:func:`~treeik.retarget.sole_windows.resolve`), and ``settled`` is the whole clip's verdict
+    on the passes after two (:func:`~treeik.retarget.feet.sole_corrections`), not the window's."""
     passes = s.sole_passes if clip.is_contact.any() else 0
     planted = clip.positions
     lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
@@ -60,7 +62,7 @@ def refine(
     for k in range(passes):
         more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
                                      scale=clip.al.root_scale,
-                                     late=k >= MIN_SOLE_PASSES)  # fmt: skip
+                                     late=k >= MIN_SOLE_PASSES, settled=settled)  # fmt: skip
         slide += dxy
         if not more.any():
             break

@@ -26,7 +26,15 @@ How the clip-wide steps stay exact:
    the frame's targets only, so ``follow`` over two chunks is ``follow`` over their union.
 5. The sole passes and the chatter repair are the whole clip's
    (:func:`~treeik.retarget.passes.refine`), run on a window reaching
-   :data:`~treeik.retarget.stream_chunk.MARGIN_S` (2 s) beyond both ends of the chunk, whose
+   :data:`~treeik.retarget.stream_chunk.MARGIN_S` (2 s) beyond both ends of the chunk, as many
+   as the whole clip runs: the chunks are swept with the two that always run
+   (:data:`~treeik.retarget.feet.MIN_SOLE_PASSES`), each counting what the verdict on another
+   reads of its frames (:func:`~treeik.retarget.feet.settle_counts`: O(1) a chunk, in its
+   journal line); summed, they are the whole clip's verdict
+   (:func:`~treeik.retarget.feet.settled_by`), and while it is "not settled" the chunks are
+   swept again with one pass more (up to ``sole_passes``), each chunk solved afresh, its late
+   passes told the clip's verdict instead of judging its window (a clip of a Booster T1 that
+   needs four passes is solved three times: memory as one sweep's, time up to 3x). A window's
    first solve is step 4's (each frame solved first once: the last chunk's solve of the
    overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames
    before the chunk, and on to where a re-solve from there is the whole clip's
@@ -47,8 +55,9 @@ How the clip-wide steps stay exact:
    ``tests/test_stream_passes.py``'s stated tolerance).
 
 Resumable: each chunk's arrays go to ``chunk_NNNNN.npz`` (written whole, then renamed) and a
-line in ``journal.txt``; a rerun of the same job (same file, size and modification time, robot,
-map and settings: ``job.json``) continues after the last chunk in the journal, with a new
+line in ``journal.txt`` (:func:`read_journal`: its sweep, its counts for the verdict); a rerun of
+the same job (same file, size and modification time, robot, map and settings: ``job.json``)
+continues after the last chunk in the journal, in its sweep (``streamed.sweeps``), with a new
 solver, what that chunk carried into the next (its last ``q``, its first solve of the overlap,
 its result of the next chunk's first frames, the open stances) and the counts of failed and
 clipped ticks so far: the same bits as an uninterrupted run. The
@@ -81,6 +90,7 @@ metrics); this module wires them.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -93,7 +103,7 @@ from treeik.model import RobotModel
 from treeik.progress import progress_bar
 from treeik.retarget.align import align, point_frames
 from treeik.retarget.contacts import planted_heights
-from treeik.retarget.feet import MIN_SOLE_PASSES
+from treeik.retarget.feet import MIN_SOLE_PASSES, settled_by
 from treeik.retarget.mapping import RetargetMap, robot_with_points
 from treeik.retarget.pipeline import load_robot, new_solver, resolve_map
 from treeik.retarget.self_collision import resolve_collision
@@ -121,6 +131,28 @@ __all__ = ["CHUNK_S", "LEFT_OUT", "MIN_CHUNK_FRAMES", "STREAM_METRICS", "retarge
 
 #: [s]: default chunk length.
 CHUNK_S = 60.0
+
+
+def read_journal(journal: Path) -> list[dict[str, Any]]:
+    """The chunks a streamed job has solved, one JSON line each: its sweep's pass count
+    (``passes``), ``chunk``, ``settle`` (:func:`~treeik.retarget.feet.settle_counts` after its
+    passes), its ``solve_s`` and ``solve_cpu_s`` [s], and how many passes its window ``ran``."""
+    if not journal.is_file():
+        return []
+    return [json.loads(line) for line in journal.read_text(encoding="utf-8").splitlines() if line]
+
+
+def another_pass(P: int, rows: list[dict[str, Any]], most: int) -> bool:
+    """Whether the whole clip, after ``P`` sole passes (its chunks' journal ``rows``), runs one
+    more (at most ``most``): as :func:`~treeik.retarget.passes.refine`, past
+    :data:`~treeik.retarget.feet.MIN_SOLE_PASSES` while the soles are not settled (the chunks'
+    counts summed, their lowest heights' minimum), unless no window had anything to correct."""
+    if not MIN_SOLE_PASSES <= P < most or max(r["ran"] for r in rows) < P:
+        return False
+    c = np.array([r["settle"] for r in rows], dtype=float)
+    counts = c.sum(axis=0)
+    counts[1] = c[:, 1].min()
+    return not settled_by(counts.tolist())
 
 
 def work_dir(out_dir: str | Path) -> Path:
@@ -157,9 +189,6 @@ def retarget_stream(
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
     s = settings_from(settings, overrides)
-    # A chunk cannot tell whether the whole clip's soles are settled (feet.soles_settled): the
-    # passes that always run, so that each chunk runs as many as the next.
-    s = s.with_overrides(sole_passes=min(s.sole_passes, MIN_SOLE_PASSES))
     contact = s.contacts
     assert contact is not None  # the settings' default
     src = open_stream(path, unit=unit)  # the format's block reader (retarget/sources)
@@ -199,35 +228,59 @@ def retarget_stream(
     bounds = chunk_bounds(T, N)
 
     journal = work / "journal.txt"
-    done_n = len(journal.read_text(encoding="utf-8").split()) if journal.is_file() else 0
+    done = read_journal(journal)
+    resumed = len(done)
     solver = new_solver(robot, m, fps, q_rest, s)
     speed_limits = dof_speed_limits(solver, robot)
-    carry = None
-    if done_n:
-        last = work / f"chunk_{done_n - 1:05d}.npz"
-        carry = load_carry(last)
-        with np.load(last) as z:
-            solver.failed_ticks = int(z["failed_ticks"])
-            solver.clipped_ticks = int(z["clipped_ticks"])
-    bar = progress_bar(T, desc=f"retarget {path.name}", unit="frame", enabled=progress,
-                       delay=PROGRESS_AFTER_S)  # fmt: skip
-    bar.update(bounds[done_n][0] if done_n < len(bounds) else T)
-    # The passes' windows reach MARGIN_S beyond the chunk (none: solved once, no margin).
-    margin = round(MARGIN_S * fps) if s.sole_passes and is_contact.any() else 0
-    chunks = Chunks(clip, plan, m, robot, al0, q_rest, frames, wants, s, blend, fps, solver,
-                    heights, is_contact, speed_limits, work, bar, margin)  # fmt: skip
-    try:
-        for j in range(done_n, len(bounds)):
-            if stop_after is not None and j - done_n >= stop_after:
-                return None  # type: ignore[return-value]
-            carry = solve_chunk(chunks, j, *bounds[j], carry)
-            with open(journal, "a", encoding="utf-8") as fh:
-                fh.write(f"{j}\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-    finally:
-        bar.close()
+    # Step 5's sweeps: the passes that always run, then one more while the whole clip's soles
+    # are not settled (feet.soles_settled on every chunk's counts, summed).
+    P = min(s.sole_passes, MIN_SOLE_PASSES) if is_contact.any() else 0
+    solved = 0
+    while True:
+        rows = [r for r in done if r["passes"] == P]
+        if len(rows) == len(bounds):
+            if not another_pass(P, rows, s.sole_passes):
+                break
+            P += 1
+            continue
+        carry = None
+        solver.failed_ticks = solver.clipped_ticks = 0
+        if rows:
+            last = work / f"chunk_{len(rows) - 1:05d}.npz"
+            carry = load_carry(last)
+            with np.load(last) as z:
+                solver.failed_ticks = int(z["failed_ticks"])
+                solver.clipped_ticks = int(z["clipped_ticks"])
+        desc = f"retarget {path.name}" + (f" ({P} sole passes)" if P > MIN_SOLE_PASSES else "")
+        bar = progress_bar(T, desc=desc, unit="frame", enabled=progress,
+                           delay=PROGRESS_AFTER_S)  # fmt: skip
+        bar.update(bounds[len(rows)][0])
+        # The passes' windows reach MARGIN_S beyond the chunk (none: solved once, no margin).
+        margin = round(MARGIN_S * fps) if P else 0
+        judge = MIN_SOLE_PASSES <= P < s.sole_passes  # the verdict on one more pass is read
+        chunks = Chunks(clip, plan, m, robot, al0, q_rest, frames, wants,
+                        s.with_overrides(sole_passes=P), blend, fps, solver, heights,
+                        is_contact, speed_limits, work, bar, margin, judge)  # fmt: skip
+        try:
+            for j in range(len(rows), len(bounds)):
+                if stop_after is not None and solved >= stop_after:
+                    return None  # type: ignore[return-value]
+                carry = solve_chunk(chunks, j, *bounds[j], carry)
+                row = {"passes": P, "chunk": j, "settle": list(carry.settle),
+                       "solve_s": carry.spent[0], "solve_cpu_s": carry.spent[1],
+                       "ran": carry.spent[2]}  # fmt: skip
+                with open(journal, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row, separators=(",", ":")) + "\n")  # a token a line
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                done.append(row)
+                solved += 1
+        finally:
+            bar.close()
+    earlier = [r for r in done if r["passes"] != P]  # the sweeps before the last one's
+    spent = (sum(r["solve_s"] for r in earlier), sum(r["solve_cpu_s"] for r in earlier))
+    run = {"resumed_at_chunk": resumed, "sweeps": len({r["passes"] for r in done}) or 1}
     metrics = assemble(work, out, bounds, m, robot, plan, fps, s.ticks_per_frame, al0, path,
-                       done_n)  # fmt: skip
+                       run, spent)  # fmt: skip
     shutil.rmtree(work, ignore_errors=True)
     return metrics

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,9 @@ from treeik.model import RobotModel
 from treeik.npzio import save_npz
 from treeik.retarget.align import align
 from treeik.retarget.contacts import ramp
+from treeik.retarget.feet import settle_counts
 from treeik.retarget.first_frame import first_frame, first_frame_info
+from treeik.retarget.floor import floor_heights
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.metrics import (
     LIMIT_TOL,
@@ -71,6 +73,7 @@ class Chunks:
     work: Path
     bar: Any
     margin: int  # frames: MARGIN_S, 0 without sole passes (the chunk is solved once)
+    settle: bool = False  # count what the whole clip's verdict on another pass reads
 
 
 @dataclass
@@ -87,6 +90,8 @@ class Carry:
     base_from: int
     seam: np.ndarray
     passes: list[np.ndarray]  # each pass's result of the next window's frames before the chunk
+    settle: tuple[float, ...] = ()  # this chunk's feet.settle_counts after its passes
+    spent: tuple[float, float, int] = (0.0, 0.0, 0)  # solve [s], CPU [s], passes run
 
 
 def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carry:
@@ -163,8 +168,10 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
     given = [] if carry is None else carry.passes
     each: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] = []
+    # The passes after two run in every chunk or none: the whole clip's verdict (stream.py).
     final = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits, given,
-                   each)  # fmt: skip
+                   each, settled=False)  # fmt: skip
+    settle = settle_counts_of(ch, each[-1][0] if each else base, a - w0, b - w0, plan.flags[a:b])
     qpos = final[a - w0 : b - w0].copy()
     if carry is not None:
         fade_in(robot, qpos, carry.seam)
@@ -201,7 +208,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     v0 = max(0, b - M) - w0  # the next window's first frame, in this one
     nxt = Carry(np.concatenate([prev, qpos])[-TAIL:], stance, base[base_from - w0 :],
                 base_from, final[b - w0 : b - w0 + SEAM_FRAMES],
-                [q[v0 : kept_to(c, wins, b - w0, M)] for q, c, wins in each])  # fmt: skip
+                [q[v0 : kept_to(c, wins, b - w0, M)] for q, c, wins in each], settle,
+                (solve_s, cpu_s, len(each)))  # fmt: skip
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
         qpos=qpos, keypoints=win.positions[a - w0 : b - w0], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
@@ -213,6 +221,22 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
     return nxt
+
+
+def settle_counts_of(
+    ch: Chunks, qpos: np.ndarray, a: int, b: int, contacts: np.ndarray
+) -> tuple[float, ...]:
+    """:func:`~treeik.retarget.feet.settle_counts` of window frames ``[a, b)`` of ``qpos`` (a
+    pass's result, before the chatter repair), each foot's speed at ``a`` read from ``a - 1``
+    as in the whole clip; () when this sweep is not judged (``ch.settle``)."""
+    if not ch.settle:
+        return ()
+    f0 = max(a - 1, 0)
+    fh = floor_heights(ch.robot, qpos[f0:b], ch.fps, ch.frames, ch.is_contact)
+    n = a - f0  # the frame read only for the speed at a
+    fh = replace(fh, lowest=fh.lowest[n:], foot_lowest=fh.foot_lowest[n:],
+                 foot_speed=fh.foot_speed[n:], foot_step=None)  # fmt: skip
+    return settle_counts(fh, contacts)
 
 
 def kept_to(changed: np.ndarray, windows: list[tuple[int, int]], t: int, M: int) -> int:

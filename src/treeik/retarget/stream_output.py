@@ -140,10 +140,13 @@ def write_motion(
 
 def assemble(
     work: Path, out: Path, bounds: list[tuple[int, int]], m: RetargetMap, robot: RobotModel,
-    plan: Plan, fps: float, ticks: int, al0: Any, path: Path, resumed: int,
+    plan: Plan, fps: float, ticks: int, al0: Any, path: Path, run: dict[str, Any],
+    spent: tuple[float, float] = (0.0, 0.0),
 ) -> dict[str, Any]:  # fmt: skip
     """The outputs from the chunk files, into a temporary folder merged into ``out``; a
-    previous run's output files that this one does not write are removed."""
+    previous run's output files that this one does not write are removed. ``run`` goes into
+    ``streamed`` (the chunks an earlier run solved, the sweeps); ``spent``: the solve's wall and
+    CPU time [s] in the sweeps before the last (the chunk files hold the last one's)."""
     chunks = [work / f"chunk_{j:05d}.npz" for j in range(len(bounds))]
     T = plan.T
     tmp = make_temp_dir(out)
@@ -161,6 +164,8 @@ def assemble(
                 for k in z.files:  # every frame's limb angles: 8 floats a frame
                     if k.startswith("limb_"):
                         angles.setdefault(k[5:], []).append(z[k])
+        infos[0]["solve_s"] += spent[0]  # every sweep's solve in the rates
+        infos[0]["solve_cpu_s"] += spent[1]
         metrics = combine(stats, infos, m, plan, fps, ticks, al0, path, T, len(bounds),
                           bounds[0][1] - bounds[0][0], np.concatenate(slides))  # fmt: skip
         lengths = [b - a for a, b in bounds]
@@ -168,7 +173,7 @@ def assemble(
         whole = {k: np.concatenate(v) for k, v in angles.items()}
         metrics.update(combine_quality(parts, lengths, chatter, whole))
         metrics.update(failed_ticks=failed, clipped_ticks=clipped)
-        metrics["streamed"]["resumed_at_chunk"] = resumed  # chunks done by an earlier run
+        metrics["streamed"].update(run)  # chunks solved by an earlier run, the sweeps
         text = (dumps(metrics, indent=2) + "\n").encode("utf-8")
         _stage(tmp / "metrics.json", lambda fh: fh.write(text))
         merge_dir(tmp, out)
