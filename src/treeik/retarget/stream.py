@@ -34,7 +34,8 @@ How the clip-wide steps stay exact:
    (:func:`~treeik.retarget.feet.settled_by`), and while it is "not settled" the chunks are
    swept again with one pass more (up to ``sole_passes``), each chunk solved afresh, its late
    passes told the clip's verdict instead of judging its window (a clip of a Booster T1 that
-   needs four passes is solved three times: memory as one sweep's, time up to 3x). A window's
+   needs four passes is solved three times: memory as one sweep's, 3.6-4.3x the CPU time of
+   two passes, docs/scale.md). A window's
    first solve is step 4's (each frame solved first once: the last chunk's solve of the
    overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames
    before the chunk, and on to where a re-solve from there is the whole clip's
