@@ -83,10 +83,16 @@ def test_a_stopped_stream_with_sole_passes_resumes_to_the_same_bits(hop_both, tm
         assert m[k] == pytest.approx(streamed[k], rel=1e-9, abs=1e-9), k
 
 
+#: The settings `unsettled`'s trait holds with: the limb-direction costs off (on by default
+#: since limbs6: with them generated humanoid 0 settles after two passes).
+NO_DIRECTIONS = {"limb_direction_costs": (0.0, 0.0)}
+
+
 @pytest.fixture(scope="module")
 def unsettled(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     """Generated humanoid 0 (automatic map) on the hop clip: its soles are not settled after
-    two passes, so the whole clip runs a third (counted: each pass re-solves once)."""
+    two passes, so the whole clip runs a third (counted: each pass re-solves once; without the
+    limb-direction costs: with them it settles after two)."""
     folder = tmp_path_factory.mktemp("unsettled")
     path = folder / "gen0.xml"
     path.write_text(generate(0, free=True).xml)
@@ -96,9 +102,9 @@ def unsettled(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     resolve = sole_windows.resolve
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(sole_windows, "resolve", lambda *a, **k: passes.append(1) or resolve(*a, **k))
-        whole = retarget(load_motion(HOP), robot, m)
+        whole = retarget(load_motion(HOP), robot, m, **NO_DIRECTIONS)
     out = folder / "out"
-    streamed = retarget_stream(HOP, robot, out, m, chunk_s=2.0)
+    streamed = retarget_stream(HOP, robot, out, m, chunk_s=2.0, **NO_DIRECTIONS)
     return robot, m, whole, len(passes), streamed, np.load(out / "motion.npz")["qpos"]
 
 
@@ -122,8 +128,11 @@ def test_a_stream_stopped_in_its_second_sweep_resumes_to_the_same_bits(unsettled
     robot, m, _, _, streamed, qpos = unsettled
     out = tmp_path / "out"
     chunks = streamed["streamed"]["chunks"]
-    assert retarget_stream(HOP, robot, out, m, chunk_s=2.0, stop_after=chunks + 2) is None
-    got = retarget_stream(HOP, robot, out, m, chunk_s=2.0)
+    assert (
+        retarget_stream(HOP, robot, out, m, chunk_s=2.0, stop_after=chunks + 2, **NO_DIRECTIONS)
+        is None
+    )
+    got = retarget_stream(HOP, robot, out, m, chunk_s=2.0, **NO_DIRECTIONS)
     assert got["streamed"]["resumed_at_chunk"] == chunks + 2 and got["streamed"]["sweeps"] == 2
     assert np.abs(np.load(out / "motion.npz")["qpos"] - qpos).max() <= 1e-9
     for k in STREAM_METRICS:
