@@ -12,7 +12,7 @@ from treeik.model import RobotModel
 from treeik.solvers import make_target
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.base import Tick
-from treeik.solvers.terms.directions import DirectionsTerm, incidence, segment_directions
+from treeik.solvers.terms.directions import DirectionsTerm, segment_directions
 
 #: (start, end) bodies of the bundled humanoid's limbs.
 SEGMENTS = [
@@ -65,7 +65,7 @@ def test_the_jacobian_matches_finite_differences(humanoid: RobotModel, seed: int
     tick = _tick(humanoid, q)
     p = term.points.positions(tick.configuration.data)
     J = term.points.jacobians(tick.configuration.data, p)
-    u, Ju, _ = segment_directions(p, J, incidence(term.pairs, len(term.names)))
+    u, Ju, _ = segment_directions(p, J, term.pairs)
     assert np.allclose(u, _directions(humanoid, q), atol=1e-12)
     eps = 1e-6
     for k in range(humanoid.nv):  # tangent-space columns, the free joint's turn included
@@ -92,7 +92,7 @@ def test_the_objective_is_the_weighted_least_squares_of_the_error(humanoid: Robo
     assert term.add_objective(tick, H, c) == 0.0
     p = term.points.positions(tick.configuration.data)
     J = term.points.jacobians(tick.configuration.data, p)
-    u, Ju, _ = segment_directions(p, J, incidence(term.pairs, len(term.names)))
+    u, Ju, _ = segment_directions(p, J, term.pairs)
     A = Ju.reshape(-1, humanoid.nv)
     e = (u - want).reshape(-1)
     assert np.allclose(H, w * w * A.T @ A, atol=1e-12)

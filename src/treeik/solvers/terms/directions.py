@@ -15,6 +15,7 @@ cost [cost]/[m] on a limb's end weighs a 10 cm limb's angle a tenth of a 1 m lim
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -22,7 +23,14 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.solvers.terms.base import ObjectiveTerm, Tick
 
-__all__ = ["DirectionsTerm", "FramePoints", "incidence", "segment_directions"]
+__all__ = ["DirectionsTerm", "FramePoints", "segment_directions"]
+
+
+#: ``o @ _SKEW`` is ``−[o]×`` row by row (``(n, 9)``): ω × o = −[o]× ω, the skew matrix of
+#: every point in one product (entries ±o_k exactly: a ±1 and zeros per column).
+_SKEW = np.zeros((3, 9))
+for _row, _col, _sign in ((2, 1, 1), (1, 2, -1), (0, 5, 1), (2, 3, -1), (1, 6, 1), (0, 7, -1)):
+    _SKEW[_row, _col] = _sign
 
 
 class FramePoints:
@@ -39,11 +47,11 @@ class FramePoints:
         body_of = {"site": mj.site_bodyid, "geom": mj.geom_bodyid}
         bodies = [fr.id if fr.kind == "body" else int(body_of[fr.kind][fr.id]) for fr in found]
         self.roots = np.array([mj.body_rootid[b] for b in bodies], dtype=np.int64)
-        # each kind's points: (their rows, their ids) for one gather each
+        # each kind's points: (their rows, their ids) for one gather each (kinds with points)
         self.kinds = {
             kind: (np.array([k for k, fr in enumerate(found) if fr.kind == kind], dtype=np.int64),
                    np.array([fr.id for fr in found if fr.kind == kind], dtype=np.int64))
-            for kind in ("site", "body", "geom")
+            for kind in ("site", "body", "geom") if any(fr.kind == kind for fr in found)
         }  # fmt: skip
         self.chain = np.zeros((len(found), model.nv), dtype=bool)  # DoFs that move each point
         for k, b in enumerate(bodies):
@@ -51,55 +59,71 @@ class FramePoints:
                 a, n = mj.body_dofadr[b], mj.body_dofnum[b]
                 self.chain[k, a : a + n] = True
                 b = mj.body_parentid[b]
+        self._chain = self.chain[:, None, :]
         self._p = np.zeros((len(found), 3))
-        self._skew = np.zeros((len(found), 3, 3))
+        self._skew = np.zeros((len(found), 9))
         self._jac = np.zeros((len(found), 3, model.nv))
+        self._data: object = None  # the MjData whose views _views holds
+        self._views: tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray, np.ndarray]
+
+    def _arrays(
+        self, data: mujoco.MjData
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+        """(each kind's (positions, rows, ids), ``cdof``, ``subtree_com``): views made once per
+        MjData (each attribute read makes a new one)."""
+        if data is not self._data:
+            where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
+            gathers = [(where[kind], rows, ids) for kind, (rows, ids) in self.kinds.items()]
+            self._views = (gathers, data.cdof, data.subtree_com)
+            self._data = data
+        return self._views
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
         """``(n, 3)`` the frames' world positions [m]."""
-        where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
-        for kind, (rows, ids) in self.kinds.items():
-            if rows.size:
-                self._p[rows] = where[kind][ids]
+        gathers = self._arrays(data)[0]
+        if len(gathers) == 1:  # one kind (the retarget's points: sites): one gather in place
+            return np.take(gathers[0][0], gathers[0][2], axis=0, out=self._p)
+        for xpos, rows, ids in gathers:
+            self._p[rows] = xpos[ids]
         return self._p
 
     def jacobians(self, data: mujoco.MjData, p: np.ndarray) -> np.ndarray:
         """``(n, 3, nv)`` the points' translational Jacobians (world frame; needs
         ``mj_comPos``)."""
-        cdof = data.cdof  # (nv, 6): rotation, translation
-        o = p - data.subtree_com[self.roots]
-        S = self._skew  # ω × o = −[o]× ω: one product for every point
-        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = o[:, 2], -o[:, 1], o[:, 0]
-        S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = -o[:, 2], o[:, 1], -o[:, 0]
+        _, cdof, subtree_com = self._arrays(data)  # cdof (nv, 6): rotation, translation
+        o = p - subtree_com[self.roots]
+        S = np.matmul(o, _SKEW, out=self._skew).reshape(-1, 3, 3)  # ω × o = −[o]× ω
         J = np.matmul(S, cdof[:, :3].T, out=self._jac)
         J += cdof[:, 3:].T
-        J *= self.chain[:, None, :]
+        J *= self._chain
         return J
 
 
 def segment_directions(
-    p: np.ndarray, J: np.ndarray, D: np.ndarray
+    p: np.ndarray, J: np.ndarray, pairs: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The segments' unit directions ``(L, 3)``, their Jacobians ``(L, 3, nv)`` and lengths
     ``(L,)`` [m], from points ``p`` ``(n, 3)``, their Jacobians ``J`` ``(n, 3, nv)`` and the
-    segments as rows of ``D`` ``(L, n)`` (−1 at a segment's start, +1 at its end; module
-    docstring)."""
-    d = D @ p
+    segments ``pairs`` ``(L, 2)`` (start, end point; module docstring)."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    d = p[b] - p[a]
     length = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
     u = d / length[:, None]
-    Jd = (D @ J.reshape(J.shape[0], -1)).reshape(D.shape[0], 3, -1)
+    Jd = J[b] - J[a]
     Ju = Jd - u[:, :, None] * np.matmul(u[:, None, :], Jd)  # (I − u uᵀ) Jd
     Ju /= length[:, None, None]
     return u, Ju, length
 
 
-def incidence(pairs: np.ndarray, n: int) -> np.ndarray:
-    """``(L, n)``: the segments ``pairs`` ``(L, 2)`` (start, end point) as rows of
-    :func:`segment_directions`' ``D``."""
-    D = np.zeros((len(pairs), n))
-    D[np.arange(len(pairs)), pairs[:, 0]] -= 1.0
-    D[np.arange(len(pairs)), pairs[:, 1]] += 1.0
-    return D
+class _Aim(NamedTuple):
+    """The segments a term aims with one set of targets (:meth:`DirectionsTerm._aim`)."""
+
+    use: np.ndarray  # (L,) the segments aimed
+    start: np.ndarray  # (L,) the columns of their start's and end's targets
+    end: np.ndarray
+    pairs: np.ndarray  # (L, 2) their points
+    w3: np.ndarray  # (L, 1, 1) their weights, for J_u
+    w2: np.ndarray  # (L, 1) and for e
 
 
 class DirectionsTerm(ObjectiveTerm):
@@ -133,8 +157,9 @@ class DirectionsTerm(ObjectiveTerm):
         self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
         self.points = FramePoints(model, names)
         self._directions: np.ndarray | None = None
-        self._columns: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._incidence: dict[bytes, np.ndarray] = {}  # by the segments aimed
+        #: Per set of targets (None: set_directions'): the segments aimed, their targets'
+        #: columns, their pairs of points and their weights shaped for J_u and e.
+        self._aims: dict[tuple[str, ...] | None, _Aim] = {}
 
     def set_directions(self, directions: np.ndarray | None) -> None:
         """Aim every segment at ``directions`` ``(L, 3)`` (any length; None: back to the
@@ -155,38 +180,47 @@ class DirectionsTerm(ObjectiveTerm):
         d /= np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
         return np.arccos(np.clip(np.einsum("li,li->l", d, directions), -1.0, 1.0))
 
-    def _aimed(self, tick: Tick) -> tuple[np.ndarray, np.ndarray]:
+    def _aim(self, specs: tuple[str, ...] | None, columns: list[int] | None) -> _Aim:
+        """The segments aimed with the targets ``specs`` in ``columns`` (None: every segment,
+        at :meth:`set_directions`'), made once per set of targets."""
+        if columns is None or specs is None:
+            use = np.arange(len(self.segments), dtype=np.int64)
+            cols = np.zeros((0, 2), dtype=np.int64)
+        else:
+            column = {specs[i]: c for c, i in enumerate(columns)}
+            take = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
+            use = np.array(take, dtype=np.int64)
+            cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
+                             for k in take], dtype=np.int64).reshape(-1, 2)  # fmt: skip
+        w = self.costs[use]
+        return _Aim(use, cols[:, 0], cols[:, 1], self.pairs[use], w[:, None, None], w[:, None])
+
+    def _aimed(self, tick: Tick) -> tuple[_Aim, np.ndarray]:
         """(the segments aimed this tick, their target directions)."""
         if self._directions is not None:
-            return np.arange(len(self.segments)), self._directions
+            aim = self._aims.get(None)
+            if aim is None:
+                aim = self._aims[None] = self._aim(None, None)
+            return aim, self._directions
         fs = tick.frames
-        found = self._columns.get(fs.specs)
-        if found is None:
-            column = {fs.specs[i]: c for c, i in enumerate(fs.frame_index)}
-            use = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
-            cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
-                             for k in use], dtype=np.int64).reshape(-1, 2)  # fmt: skip
-            found = self._columns[fs.specs] = (np.array(use, dtype=np.int64), cols)
-        use, cols = found
+        aim = self._aims.get(fs.specs)
+        if aim is None:
+            aim = self._aims[fs.specs] = self._aim(fs.specs, fs.frame_index)
         t = fs.target_wxyz_xyz[:, 4:]
-        d = t[cols[:, 1]] - t[cols[:, 0]]
-        return use, d / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+        d = t[aim.end] - t[aim.start]
+        return aim, d / np.maximum(np.sqrt((d * d).sum(axis=-1)), 1e-12)[:, None]
 
     def add_objective(self, tick: Tick, H: np.ndarray, c: np.ndarray) -> float:
         if self.cost <= 0.0:
             return 0.0
-        use, target = self._aimed(tick)
-        if not use.size:
+        aim, target = self._aimed(tick)
+        if not aim.use.size:
             return 0.0
         data = tick.configuration.data
-        D = self._incidence.get(use.tobytes())
-        if D is None:
-            D = self._incidence[use.tobytes()] = incidence(self.pairs[use], len(self.names))
         p = self.points.positions(data)
-        u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), D)
-        w = self.costs[use]
-        WA = (w[:, None, None] * Ju).reshape(-1, Ju.shape[-1])  # (3L, nv) weighted J_u
-        we = (w[:, None] * (u - target)).reshape(-1)
+        u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), aim.pairs)
+        WA = (aim.w3 * Ju).reshape(-1, Ju.shape[-1])  # (3L, nv) weighted J_u
+        we = (aim.w2 * (u - target)).reshape(-1)
         H += WA.T @ WA
         c += self.gain * (we @ WA)
         return 0.0
