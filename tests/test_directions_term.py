@@ -10,9 +10,10 @@ import pytest
 from treeik import load_model
 from treeik.model import RobotModel
 from treeik.solvers import make_target
+from treeik.solvers.jit import available as jit_available
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.base import Tick
-from treeik.solvers.terms.directions import DirectionsTerm, segment_directions
+from treeik.solvers.terms.directions import DirectionsTerm
 
 #: (start, end) bodies of the bundled humanoid's limbs.
 SEGMENTS = [
@@ -58,56 +59,89 @@ def _tick(model: RobotModel, q: np.ndarray) -> Tick:
     return Tick(Holder, q, 0.01, None, 0.0)
 
 
+def _objective(term: DirectionsTerm, tick: Tick, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    H, c = np.zeros((nv, nv)), np.zeros(nv)
+    assert term.add_objective(tick, H, c) == 0.0
+    return H, c
+
+
+def _closed_form(model: RobotModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u (L, 3), J_u (3L, nv)) from MuJoCo's own Jacobians (mj_jacBody) of the ends."""
+    data = mujoco.MjData(model.mj)
+    data.qpos[:] = q
+    mujoco.mj_forward(model.mj, data)
+    u, rows = [], []
+    for a, b in SEGMENTS:
+        jac = []
+        for f in (a, b):
+            jp = np.zeros((3, model.nv))
+            mujoco.mj_jacBody(model.mj, data, jp, None, model.frame(f).id)
+            jac.append(jp)
+        d = data.xpos[model.frame(b).id] - data.xpos[model.frame(a).id]
+        n = np.linalg.norm(d)
+        u.append(d / n)
+        rows.append((np.eye(3) - np.outer(d, d) / n**2) @ (jac[1] - jac[0]) / n)
+    return np.array(u), np.vstack(rows)
+
+
+JITS = [False, True] if jit_available() else [False]
+
+
+@pytest.mark.parametrize("jit", JITS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_jacobian_matches_finite_differences(humanoid: RobotModel, seed: int) -> None:
+def test_the_objective_matches_finite_differences(
+    humanoid: RobotModel, seed: int, jit: bool
+) -> None:
+    """H = w² J_uᵀ J_u and c = w² α J_uᵀ e with J_u from central differences of the segments'
+    directions over every tangent column (the free joint's turn included)."""
     q = _random_q(humanoid, seed)
-    term = DirectionsTerm(humanoid, SEGMENTS, cost=1.0)
-    tick = _tick(humanoid, q)
-    p = term.points.positions(tick.configuration.data)
-    J = term.points.jacobians(tick.configuration.data, p)
-    u, Ju, _ = segment_directions(p, J, term.pairs)
-    assert np.allclose(u, _directions(humanoid, q), atol=1e-12)
+    want = _directions(humanoid, _random_q(humanoid, seed + 10))
+    w, gain = 0.7, 0.5
+    term = DirectionsTerm(humanoid, SEGMENTS, cost=w, gain=gain, jit=jit)
+    term.set_directions(want)
+    H, c = _objective(term, _tick(humanoid, q), humanoid.nv)
     eps = 1e-6
-    for k in range(humanoid.nv):  # tangent-space columns, the free joint's turn included
+    fd = np.zeros((3 * len(SEGMENTS), humanoid.nv))
+    for k in range(humanoid.nv):
         dq = np.zeros(humanoid.nv)
         dq[k] = eps
         qp, qm = q.copy(), q.copy()
         mujoco.mj_integratePos(humanoid.mj, qp, dq, 1.0)
         mujoco.mj_integratePos(humanoid.mj, qm, -dq, 1.0)
-        fd = (_directions(humanoid, qp) - _directions(humanoid, qm)) / (2 * eps)
-        assert np.allclose(Ju[:, :, k], fd, atol=1e-6), k
-    assert np.allclose(np.einsum("li,lik->lk", u, Ju), 0.0, atol=1e-12)  # unit length kept
+        fd[:, k] = ((_directions(humanoid, qp) - _directions(humanoid, qm)) / (2 * eps)).ravel()
+    e = (_directions(humanoid, q) - want).ravel()
+    assert np.abs(H).max() > 0.1
+    assert np.allclose(H, w * w * fd.T @ fd, atol=1e-6)
+    assert np.allclose(c, w * w * gain * fd.T @ e, atol=1e-6)
 
 
-def test_the_objective_is_the_weighted_least_squares_of_the_error(humanoid: RobotModel) -> None:
-    """H = w² J_uᵀ J_u and c = w² α J_uᵀ (u − û): the minimiser of ‖w (J_u Δq + α e)‖², one
-    w for every segment or one each."""
+@pytest.mark.parametrize("jit", JITS)
+def test_the_objective_is_the_weighted_least_squares_of_the_error(
+    humanoid: RobotModel, jit: bool
+) -> None:
+    """H = w² J_uᵀ J_u and c = w² α J_uᵀ (u − û) to 1e-12, J_u from mj_jacBody: the minimiser
+    of ‖w (J_u Δq + α e)‖², one w for every segment or one each."""
     q = _random_q(humanoid, 5)
     want = _directions(humanoid, _random_q(humanoid, 6))
     w, gain = 0.7, 0.5
-    term = DirectionsTerm(humanoid, SEGMENTS, cost=w, gain=gain)
+    term = DirectionsTerm(humanoid, SEGMENTS, cost=w, gain=gain, jit=jit)
     term.set_directions(3.0 * want)  # any length: normalised
     tick = _tick(humanoid, q)
-    H, c = np.zeros((humanoid.nv,) * 2), np.zeros(humanoid.nv)
-    assert term.add_objective(tick, H, c) == 0.0
-    p = term.points.positions(tick.configuration.data)
-    J = term.points.jacobians(tick.configuration.data, p)
-    u, Ju, _ = segment_directions(p, J, term.pairs)
-    A = Ju.reshape(-1, humanoid.nv)
+    H, c = _objective(term, tick, humanoid.nv)
+    u, A = _closed_form(humanoid, q)
     e = (u - want).reshape(-1)
+    assert np.allclose(u, _directions(humanoid, q), atol=1e-12)
     assert np.allclose(H, w * w * A.T @ A, atol=1e-12)
     assert np.allclose(c, w * w * gain * A.T @ e, atol=1e-12)
     # a cost per segment: each segment's rows weighed by its own (the second left out)
     each = np.array([0.7, 0.0, 0.3, 1.0])
-    term = DirectionsTerm(humanoid, SEGMENTS, cost=each, gain=gain)
+    term = DirectionsTerm(humanoid, SEGMENTS, cost=each, gain=gain, jit=jit)
     term.set_directions(want)
-    H1, c1 = np.zeros_like(H), np.zeros_like(c)
-    term.add_objective(tick, H1, c1)
+    H1, c1 = _objective(term, tick, humanoid.nv)
     W = np.repeat(each, 3)[:, None] * A
     assert np.allclose(H1, W.T @ W, atol=1e-12)
     assert np.allclose(c1, gain * W.T @ (np.repeat(each, 3) * e), atol=1e-12)
-    H0, c0 = np.zeros_like(H), np.zeros_like(c)
-    DirectionsTerm(humanoid, SEGMENTS, cost=0.0).add_objective(tick, H0, c0)
+    H0, c0 = _objective(DirectionsTerm(humanoid, SEGMENTS, cost=0.0, jit=jit), tick, humanoid.nv)
     assert not H0.any() and not c0.any()  # a cost of 0 adds nothing
 
 

@@ -2,14 +2,15 @@
 
 :mod:`treeik.solvers._qp_kernels` is the only source of the QP's hot terms; this module names
 its frames term (:func:`~treeik.solvers._qp_kernels.frame_objective`), the functions it calls
-(:data:`treeik.solvers._qp_kernels.JITABLE`), the daqp backend's two held-bounds helpers and
-the joint boxes (:func:`~treeik.solvers._qp_kernels.joint_boxes`) as one
+(:data:`treeik.solvers._qp_kernels.JITABLE`), the daqp backend's two held-bounds helpers, the
+joint boxes (:func:`~treeik.solvers._qp_kernels.joint_boxes`) and the segment directions
+(:func:`~treeik.solvers._qp_kernels.direction_objective`) as one
 :class:`~treeik.solvers.jit.LazyKernel`. The
 policy (Numba imported on first need, a Python budget in auto mode, the cache stamp,
 ``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's. The first
 compile after an install (15-30 s on 2 cores) runs, in auto mode, in a background thread while
 the assembly keeps running in Python, after one line on stderr; ``make`` (or :func:`warm_up`,
-once) does it ahead. ``make`` also builds the four entry points ahead of time
+once) does it ahead. ``make`` also builds the five entry points ahead of time
 (:func:`build_ahead`, :mod:`treeik.solvers.aot`): in auto mode a new process then runs them
 from its first tick without importing Numba (and the collision kernels' build with them).
 """
@@ -33,6 +34,7 @@ def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     dispatchers[0].compile(tuple(numba.typeof(a) for a in args))
     _call_holders(dispatchers[1], dispatchers[2])
     _call_boxes(dispatchers[3])
+    _call_directions(dispatchers[4], (args[8], args[10], args[12], *args[14:21]), args[-2].size)
 
 
 def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None:
@@ -52,14 +54,23 @@ def _call_boxes(boxes: Callable[..., Any]) -> None:
     boxes(one, np.ones(1), -np.ones(1), np.ones(1), adr, 0.95, -np.ones(1), np.ones(1))
 
 
-#: The frames term, the two held-bounds helpers of the daqp backend and the joint boxes,
-#: compiled together (in auto mode, the first time, in a background thread).
+def _call_directions(directions: Callable[..., Any], arrays: tuple[Any, ...], nv: int) -> None:
+    """One call of the segment-direction term on one point of body 0 and a weightless segment
+    (of the term's types), given a frame term call's MjData and topology arrays."""
+    one, pair = np.zeros(1, dtype=np.int64), np.zeros((1, 2), dtype=np.int64)
+    directions(one, one, one, pair, np.zeros((1, 3)), np.zeros(1), 1.0, *arrays,
+               np.zeros((nv, nv)), np.zeros(nv))  # fmt: skip
+
+
+#: The frames term, the two held-bounds helpers of the daqp backend, the joint boxes and the
+#: segment-direction term, compiled together (in auto mode, the first time, in a background thread).
 KERNEL = LazyKernel(
     [
         _qp_kernels.frame_objective,
         _qp_kernels.hold_bounds,
         _qp_kernels.held_bounds_optimal,
         _qp_kernels.joint_boxes,
+        _qp_kernels.direction_objective,
     ],
     _qp_kernels.JITABLE,
     [_qp_kernels],
@@ -83,6 +94,14 @@ def boxer(jit: bool | None) -> Callable[..., Any]:
     with ``jit=False``)."""
     compiled = KERNEL.running(jit)
     return _qp_kernels.joint_boxes if compiled is None else compiled[3]
+
+
+def directions(jit: bool | None) -> Callable[..., Any]:
+    """:func:`~treeik.solvers._qp_kernels.direction_objective`: compiled with ``jit=True``
+    (loaded now if need be), in auto mode once the frames term is loaded compiled; plain
+    Python before (and with ``jit=False``)."""
+    compiled = KERNEL.compile() if jit is True and available() else KERNEL.running(jit)
+    return _qp_kernels.direction_objective if compiled is None else compiled[4]
 
 
 def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]]:
@@ -124,6 +143,11 @@ def warm_up() -> bool:
         q = solver.step(q, [make_target("tool", [1.5, 1.0, 0.0])])
     _call_holders(*box_holders(True))  # compiled even if no bound was active in those ticks
     _call_boxes(boxer(True))
+    data = solver.configuration.data
+    views = (data.site_xpos, data.xpos, data.geom_xpos, data.cdof, data.subtree_com)
+    mj = model.mj
+    topology = (mj.body_rootid, mj.body_dofnum, mj.body_dofadr, mj.body_parentid, mj.dof_parentid)
+    _call_directions(directions(True), (*views, *topology), model.nv)
     return True
 
 

@@ -1,5 +1,5 @@
 """Segment directions as a QP objective: the unit vector between two frames' points, aimed at a
-target direction (:class:`DirectionsTerm`), and its Jacobian (:func:`segment_directions`).
+target direction (:class:`DirectionsTerm`, one compiled pass: :mod:`treeik.solvers._qp_kernels`).
 
 A segment ``(a, b)`` is the vector d = p_b − p_a between two frames' origins (sites, bodies or
 geoms); its direction is u = d / ‖d‖, with Jacobian J_u = (I − u uᵀ) (J_b − J_a) / ‖d‖ (J_a,
@@ -21,98 +21,32 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.solvers import _qp_kernels, qp_jit
 from treeik.solvers.terms.base import ObjectiveTerm, Tick
 
-__all__ = ["DirectionsTerm", "FramePoints", "segment_directions"]
+__all__ = ["DirectionsTerm", "FramePoints"]
 
 
-#: ``o @ _SKEW`` is ``−[o]×`` row by row (``(n, 9)``): ω × o = −[o]× ω, the skew matrix of
-#: every point in one product (entries ±o_k exactly: a ±1 and zeros per column).
-_SKEW = np.zeros((3, 9))
-for _row, _col, _sign in ((2, 1, 1), (1, 2, -1), (0, 5, 1), (2, 3, -1), (1, 6, 1), (0, 7, -1)):
-    _SKEW[_row, _col] = _sign
+_KIND = {"site": _qp_kernels.SITE, "body": _qp_kernels.BODY, "geom": _qp_kernels.GEOM}
 
 
 class FramePoints:
-    """The frames' points and their translational Jacobians at one configuration.
-
-    A point p on body b moves with DoF i (of b's chain) at cdof_lin,i + cdof_ang,i × (p − c),
-    c the subtree centre of mass of b's root (MuJoCo's ``mj_jac``, from ``cdof``): every point
-    and DoF in a few array operations (twelve ``mj_jac`` calls cost ~3 times as much).
-    """
+    """The frames' points: MuJoCo kind, id and body of each, and their world positions."""
 
     def __init__(self, model: RobotModel, frames: Sequence[str]):
         mj = self.mj = model.mj
         found = [model.frame(f) for f in frames]
         body_of = {"site": mj.site_bodyid, "geom": mj.geom_bodyid}
         bodies = [fr.id if fr.kind == "body" else int(body_of[fr.kind][fr.id]) for fr in found]
-        self.roots = np.array([mj.body_rootid[b] for b in bodies], dtype=np.int64)
-        # each kind's points: (their rows, their ids) for one gather each (kinds with points)
-        self.kinds = {
-            kind: (np.array([k for k, fr in enumerate(found) if fr.kind == kind], dtype=np.int64),
-                   np.array([fr.id for fr in found if fr.kind == kind], dtype=np.int64))
-            for kind in ("site", "body", "geom") if any(fr.kind == kind for fr in found)
-        }  # fmt: skip
-        self.chain = np.zeros((len(found), model.nv), dtype=bool)  # DoFs that move each point
-        for k, b in enumerate(bodies):
-            while b > 0:
-                a, n = mj.body_dofadr[b], mj.body_dofnum[b]
-                self.chain[k, a : a + n] = True
-                b = mj.body_parentid[b]
-        self._chain = self.chain[:, None, :]
-        self._p = np.zeros((len(found), 3))
-        self._skew = np.zeros((len(found), 9))
-        self._jac = np.zeros((len(found), 3, model.nv))
-        self._data: object = None  # the MjData whose views _views holds
-        self._views: tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray, np.ndarray]
-
-    def _arrays(
-        self, data: mujoco.MjData
-    ) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
-        """(each kind's (positions, rows, ids), ``cdof``, ``subtree_com``): views made once per
-        MjData (each attribute read makes a new one)."""
-        if data is not self._data:
-            where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
-            gathers = [(where[kind], rows, ids) for kind, (rows, ids) in self.kinds.items()]
-            self._views = (gathers, data.cdof, data.subtree_com)
-            self._data = data
-        return self._views
+        self.kind = np.array([_KIND[fr.kind] for fr in found], dtype=np.int64)
+        self.ids = np.array([fr.id for fr in found], dtype=np.int64)
+        self.bodies = np.array(bodies, dtype=np.int64)
+        self.found = found
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
         """``(n, 3)`` the frames' world positions [m]."""
-        gathers = self._arrays(data)[0]
-        if len(gathers) == 1:  # one kind (the retarget's points: sites): one gather in place
-            return np.take(gathers[0][0], gathers[0][2], axis=0, out=self._p)
-        for xpos, rows, ids in gathers:
-            self._p[rows] = xpos[ids]
-        return self._p
-
-    def jacobians(self, data: mujoco.MjData, p: np.ndarray) -> np.ndarray:
-        """``(n, 3, nv)`` the points' translational Jacobians (world frame; needs
-        ``mj_comPos``)."""
-        _, cdof, subtree_com = self._arrays(data)  # cdof (nv, 6): rotation, translation
-        o = p - subtree_com[self.roots]
-        S = np.matmul(o, _SKEW, out=self._skew).reshape(-1, 3, 3)  # ω × o = −[o]× ω
-        J = np.matmul(S, cdof[:, :3].T, out=self._jac)
-        J += cdof[:, 3:].T
-        J *= self._chain
-        return J
-
-
-def segment_directions(
-    p: np.ndarray, J: np.ndarray, pairs: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The segments' unit directions ``(L, 3)``, their Jacobians ``(L, 3, nv)`` and lengths
-    ``(L,)`` [m], from points ``p`` ``(n, 3)``, their Jacobians ``J`` ``(n, 3, nv)`` and the
-    segments ``pairs`` ``(L, 2)`` (start, end point; module docstring)."""
-    a, b = pairs[:, 0], pairs[:, 1]
-    d = p[b] - p[a]
-    length = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
-    u = d / length[:, None]
-    Jd = J[b] - J[a]
-    Ju = Jd - u[:, :, None] * np.matmul(u[:, None, :], Jd)  # (I − u uᵀ) Jd
-    Ju /= length[:, None, None]
-    return u, Ju, length
+        where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
+        return np.array([where[fr.kind][fr.id] for fr in self.found]).reshape(-1, 3)
 
 
 class _Aim(NamedTuple):
@@ -122,8 +56,7 @@ class _Aim(NamedTuple):
     start: np.ndarray  # (L,) the columns of their start's and end's targets
     end: np.ndarray
     pairs: np.ndarray  # (L, 2) their points
-    w3: np.ndarray  # (L, 1, 1) their weights, for J_u
-    w2: np.ndarray  # (L, 1) and for e
+    costs: np.ndarray  # (L,) their weights
 
 
 class DirectionsTerm(ObjectiveTerm):
@@ -139,6 +72,8 @@ class DirectionsTerm(ObjectiveTerm):
         cost: weight w [cost]/[rad]: one for every segment, or one per segment (0: the
             segment adds nothing).
         gain: task gain α in (0, 1] (the solver's, so the term moves as its frame tasks do).
+        jit: run the compiled kernel once the QP's assembly is loaded compiled (None, True)
+            or always Python (False; :func:`treeik.solvers.qp_jit.directions`).
     """
 
     def __init__(
@@ -147,12 +82,13 @@ class DirectionsTerm(ObjectiveTerm):
         segments: Sequence[tuple[str, str]],
         cost: float | Sequence[float],
         gain: float = 1.0,
+        jit: bool | None = None,
     ):
         names = list(dict.fromkeys(f for seg in segments for f in seg))
         self.segments = [tuple(seg) for seg in segments]
         self.pairs = np.array([[names.index(a), names.index(b)] for a, b in self.segments])
         self.pairs = self.pairs.reshape(-1, 2).astype(np.int64)
-        self.names, self.gain = names, float(gain)
+        self.names, self.gain, self.jit = names, float(gain), jit
         self.costs = np.broadcast_to(np.asarray(cost, dtype=float), (len(self.segments),)).copy()
         self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
         self.points = FramePoints(model, names)
@@ -160,6 +96,8 @@ class DirectionsTerm(ObjectiveTerm):
         #: Per set of targets (None: set_directions'): the segments aimed, their targets'
         #: columns, their pairs of points and their weights shaped for J_u and e.
         self._aims: dict[tuple[str, ...] | None, _Aim] = {}
+        self._data: object = None  # the MjData whose views _views holds
+        self._views: tuple[np.ndarray, ...] = ()
 
     def set_directions(self, directions: np.ndarray | None) -> None:
         """Aim every segment at ``directions`` ``(L, 3)`` (any length; None: back to the
@@ -192,8 +130,7 @@ class DirectionsTerm(ObjectiveTerm):
             use = np.array(take, dtype=np.int64)
             cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
                              for k in take], dtype=np.int64).reshape(-1, 2)  # fmt: skip
-        w = self.costs[use]
-        return _Aim(use, cols[:, 0], cols[:, 1], self.pairs[use], w[:, None, None], w[:, None])
+        return _Aim(use, cols[:, 0].copy(), cols[:, 1].copy(), self.pairs[use], self.costs[use])
 
     def _aimed(self, tick: Tick) -> tuple[_Aim, np.ndarray]:
         """(the segments aimed this tick, their target directions)."""
@@ -216,14 +153,24 @@ class DirectionsTerm(ObjectiveTerm):
         aim, target = self._aimed(tick)
         if not aim.use.size:
             return 0.0
-        data = tick.configuration.data
-        p = self.points.positions(data)
-        u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), aim.pairs)
-        WA = (aim.w3 * Ju).reshape(-1, Ju.shape[-1])  # (3L, nv) weighted J_u
-        we = (aim.w2 * (u - target)).reshape(-1)
-        H += WA.T @ WA
-        c += self.gain * (we @ WA)
+        pts = self.points
+        qp_jit.directions(self.jit)(
+            pts.kind, pts.ids, pts.bodies, aim.pairs, target, aim.costs, self.gain,
+            *self._arrays(tick.configuration.data), H, c,
+        )  # fmt: skip
         return 0.0
+
+    def _arrays(self, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """The kernel's MjData arrays and model topology: views made once per MjData (each
+        attribute read makes a new one)."""
+        if data is not self._data:
+            mj = self.points.mj
+            self._views = (
+                data.site_xpos, data.xpos, data.geom_xpos, data.cdof, data.subtree_com,
+                mj.body_rootid, mj.body_dofnum, mj.body_dofadr, mj.body_parentid, mj.dof_parentid,
+            )  # fmt: skip
+            self._data = data
+        return self._views
 
     def __repr__(self) -> str:
         return f"DirectionsTerm(segments={len(self.segments)}, cost={self.costs.tolist()})"
