@@ -158,30 +158,54 @@ def test_the_pairs_minimum_measures_each_frame_in_one_call(
         assert len(calls) <= len(set(calls)) + 1, (seed, len(calls), len(set(calls)))
 
 
-def test_the_collision_pass_copies_a_model_once_and_again_after_a_change(
-    arms: RobotModel, monkeypatch: pytest.MonkeyPatch
+def _collision_fields(mj: mujoco.MjModel) -> list[bytes]:
+    names = ("geom_contype", "geom_conaffinity", "body_contype", "body_conaffinity",
+             "geom_margin", "geom_gap", "pair_margin")  # fmt: skip
+    return [getattr(mj, f).tobytes() for f in names] + [bytes([int(mj.opt.disableflags)])]
+
+
+def test_the_collision_pass_copies_no_model_and_leaves_it_as_it_was(
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The self-penetration pass's colliding copy of the model (a G1's, meshes and all, cost
-    each clip's metrics ~100 ms) is made once per model, not per clip, and made anew once the
-    model's geoms change in place: the figures then follow the changed model."""
+    """The self-penetration pass makes no copy of the model (a G1's, meshes and all, 74 MB and
+    ~45 ms; a ToddlerBot's 128 MB and ~80 ms): it runs on the model with every judged pair
+    switched on, then put back field for field, also when the pass fails; the figures are
+    MuJoCo's collision on the colliding copy at every frame, and follow a model changed in
+    place."""
     from treeik.retarget import self_penetration
 
     robot = RobotModel(mujoco.MjModel.from_xml_string(ARMS), name="arms_copy")
-    made: list[int] = []
-    real = self_penetration.colliding_copy
-    monkeypatch.setattr(
-        self_penetration, "colliding_copy", lambda mj, g: made.append(1) or real(mj, g)
-    )
+    mj = robot.mj
+    mj.geom_margin[:] = 0.01  # margins and a contact-less option the pass must not keep
+    mj.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    fields = _collision_fields(mj)
+    copies: list[int] = []
+    real = self_penetration.copy.deepcopy
+
+    def counted(x: Any, *args: Any) -> Any:
+        copies.append(isinstance(x, mujoco.MjModel))
+        return real(x, *args)
+
+    monkeypatch.setattr(self_penetration.copy, "deepcopy", counted)
     qpos = _clip(robot, 1)
     first = clip_poses(robot, qpos)
-    again = clip_poses(robot, qpos)
-    assert len(made) == 1
-    assert np.array_equal(first.self_frames, again.self_frames) and first.deepest == again.deepest
-    assert np.array_equal(first.self_frames, _every_frame(robot, qpos)[0])
-    g = robot.mj.geom("qz_gb").id
-    robot.mj.geom_size[g] *= 1.6  # a thicker box: deeper in the post at more frames
+    assert not any(copies)
+    assert _collision_fields(mj) == fields
+    frames, deepest = _every_frame(robot, qpos)  # (on the colliding copy)
+    assert first.self_frames.any()
+    assert np.array_equal(first.self_frames, frames) and first.deepest == deepest
+    g = mj.geom("qz_gb").id
+    mj.geom_size[g] *= 1.6  # a thicker box: deeper in the post at more frames
+    copies.clear()
     thick = clip_poses(robot, qpos)
-    assert len(made) == 2
+    assert not any(copies)
     frames, deepest = _every_frame(robot, qpos)
-    assert np.array_equal(thick.self_frames, frames) and thick.deepest == pytest.approx(deepest)
+    assert np.array_equal(thick.self_frames, frames) and thick.deepest == deepest
     assert thick.deepest > first.deepest
+    p = clip_kinematics(robot, qpos)
+    allowed, _ = self_pairs(mj, p.geoms, robot.home_q())
+    with pytest.raises(ValueError):  # poses one coordinate short: fails inside the pass
+        self_penetration.self_penetrations(
+            mj, qpos[:, :-1], p.geoms, allowed, (p.geom_xpos, p.geom_xmat), SELF_DEPTH_M
+        )
+    assert _collision_fields(mj) == fields

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import copy
 import weakref
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 
 import mujoco
 import numpy as np
@@ -28,11 +29,6 @@ __all__ = ["colliding_copy", "pair_name", "self_pairs", "self_penetrations"]
 _PAIRS: weakref.WeakKeyDictionary[
     mujoco.MjModel, dict[tuple[bytes, bytes, bytes], tuple[np.ndarray, list[tuple[str, str, str]]]]
 ] = weakref.WeakKeyDictionary()
-#: Per model: (judged geoms, placement stamp) → its :func:`colliding_copy` (a G1's copy, meshes
-#: and all, cost its clips' metrics ~100 ms each under load).
-_COPIES: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[bytes, bytes], mujoco.MjModel]] = (
-    weakref.WeakKeyDictionary()
-)
 
 
 def pair_name(mj: mujoco.MjModel, a: int, b: int) -> str:
@@ -79,6 +75,17 @@ def colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
     """A copy of ``mj`` where every judged geom may touch every other (and nothing else), with
     no margins: ``mj_collision`` then reports exactly the touching and penetrating pairs."""
     out = copy.deepcopy(mj)
+    _make_colliding(out, geoms)
+    return out
+
+
+#: The model's fields :func:`_make_colliding` sets (restored after :func:`_colliding`).
+_SWITCHED = ("geom_contype", "geom_conaffinity", "body_contype", "body_conaffinity",
+             "geom_margin", "geom_gap", "pair_margin")  # fmt: skip
+
+
+def _make_colliding(out: mujoco.MjModel, geoms: np.ndarray) -> None:
+    bodies = out.geom_bodyid[geoms]
     out.geom_contype[:] = 0
     out.geom_conaffinity[:] = 0
     out.geom_contype[geoms] = 1
@@ -86,23 +93,29 @@ def colliding_copy(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
     # MuJoCo's broad phase filters bodies first, by the union of their geoms' bits.
     out.body_contype[:] = 0
     out.body_conaffinity[:] = 0
-    out.body_contype[mj.geom_bodyid[geoms]] = 1
-    out.body_conaffinity[mj.geom_bodyid[geoms]] = 1
+    out.body_contype[bodies] = 1
+    out.body_conaffinity[bodies] = 1
     out.geom_margin[:] = 0.0
     out.geom_gap[:] = 0.0
     out.pair_margin[:] = 0.0
     out.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-    return out
 
 
-def _colliding(mj: mujoco.MjModel, geoms: np.ndarray) -> mujoco.MjModel:
-    """:func:`colliding_copy`, kept per model while its placement is unchanged."""
-    key = (np.asarray(geoms, dtype=np.int64).tobytes(), placement_stamp(mj))
-    memo = _COPIES.setdefault(mj, {})
-    if key not in memo:
-        memo.clear()  # one copy a model: a changed placement's old copy is stale
-        memo[key] = colliding_copy(mj, geoms)
-    return memo[key]
+@contextmanager
+def _colliding(mj: mujoco.MjModel, geoms: np.ndarray) -> Iterator[mujoco.MjModel]:
+    """``mj`` itself as :func:`colliding_copy` makes it, put back as it was on leaving: the
+    same contacts without the copy (a G1's, meshes and all, 74 MB and 43-49 ms of CPU, a
+    ToddlerBot's 128 MB and 76-82 ms: once a process or worker, kept for its life). Nothing
+    else reads the model's collision fields meanwhile (the pass runs in the clip's thread)."""
+    saved = [getattr(mj, f).copy() for f in _SWITCHED]
+    flags = int(mj.opt.disableflags)
+    try:
+        _make_colliding(mj, geoms)
+        yield mj
+    finally:
+        for f, v in zip(_SWITCHED, saved, strict=True):
+            getattr(mj, f)[:] = v
+        mj.opt.disableflags = flags
 
 
 def self_penetrations(
@@ -131,22 +144,22 @@ def self_penetrations(
     todo = np.unique(bounds.refined(*poses, bounds.lower(*poses, 0.0), 0.0)[0])
     if not todo.size:
         return frames, pair_frames, deepest
-    colliding = _colliding(mj, geoms)
-    data = mujoco.MjData(colliding)
+    data = mujoco.MjData(mj)
     kinematics, collision = mujoco.mj_kinematics, mujoco.mj_collision
-    for t in todo.tolist():
-        data.qpos[:] = qpos[t]
-        kinematics(colliding, data)
-        collision(colliding, data)
-        n = data.ncon
-        if n == 0:
-            continue
-        g = data.contact.geom[:n]
-        deep = (data.contact.dist[:n] < -depth) & allowed[g[:, 0], g[:, 1]]
-        if deep.any():
-            frames[t] = True
-            deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
-            for p, q in {(min(p), max(p)) for p in g[deep].tolist()}:
-                key = pair_name(mj, p, q)
-                pair_frames[key] = pair_frames.get(key, 0) + 1
+    with _colliding(mj, geoms) as colliding:
+        for t in todo.tolist():
+            data.qpos[:] = qpos[t]
+            kinematics(colliding, data)
+            collision(colliding, data)
+            n = data.ncon
+            if n == 0:
+                continue
+            g = data.contact.geom[:n]
+            deep = (data.contact.dist[:n] < -depth) & allowed[g[:, 0], g[:, 1]]
+            if deep.any():
+                frames[t] = True
+                deepest = max(deepest, float(-data.contact.dist[:n][deep].min()))
+                for p, q in {(min(p), max(p)) for p in g[deep].tolist()}:
+                    key = pair_name(mj, p, q)
+                    pair_frames[key] = pair_frames.get(key, 0) + 1
     return frames, pair_frames, deepest
