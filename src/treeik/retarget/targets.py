@@ -303,7 +303,8 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
     directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
     want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
-    theta = _fit_angles(c, want)
+    hinges = _hinge_factors(c)
+    theta = _fit_angles(c, want, hinges=hinges)
     lo, hi = c.low, c.high
     span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
     clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
@@ -317,7 +318,7 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
     held = np.where(span > 0, held, theta)
     held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
-    now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
+    now, then = _shin_in_foot(c, theta, hinges), _shin_in_foot(c, held, hinges)
     axis = np.cross(then, now)  # the foot turns by then → now in its own frame
     angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", then, now))
     return _rodrigues(np.einsum("tij,tj->ti", R, axis), angle)
@@ -351,15 +352,31 @@ def _turns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _rodrigues(axis, angle)
 
 
-def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
+def _shin_in_foot(c: AnkleChain, theta: np.ndarray, hinges: _Hinges | None = None) -> np.ndarray:
     """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
     by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned): with the foot
     turned by F = exp(a1 θ1) exp(a2 θ2) …, the shin is Fᵀ u = … exp(−a2 θ2) exp(−a1 θ1) u,
     a vector turned hinge by hinge (:func:`_turned_shin`)."""
-    return _turned_shin(c, theta.T, jacobian=False)[0].T
+    return _turned_shin(c, theta.T, jacobian=False, hinges=hinges)[0].T
 
 
-def _turned_shin(c: AnkleChain, theta: np.ndarray, jacobian: bool) -> np.ndarray:
+#: Per hinge of a chain, for its unit axis k: the matrix of k ×, and k kᵀ (:func:`_hinge_factors`).
+_Hinges = list[tuple[np.ndarray, np.ndarray]]
+
+
+def _hinge_factors(c: AnkleChain) -> _Hinges:
+    """The fixed factors of :func:`_turned_shin`'s turns, made once for a fit's iterations."""
+    out = []
+    for axis in c.axes:
+        k = axis / np.linalg.norm(axis)
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])  # k ×
+        out.append((K, np.outer(k, k)))
+    return out
+
+
+def _turned_shin(
+    c: AnkleChain, theta: np.ndarray, jacobian: bool, hinges: _Hinges | None = None
+) -> np.ndarray:
     """``(1 + n, 3, T)`` (``jacobian``; else ``(1, 3, T)``): the shin of :func:`_shin_in_foot`
     for angles ``theta`` ``(n, T)`` in row 0, its derivative by θ_j in row 1 + j.
 
@@ -370,26 +387,27 @@ def _turned_shin(c: AnkleChain, theta: np.ndarray, jacobian: bool) -> np.ndarray
     n, T = theta.shape
     V = np.zeros((1 + n if jacobian else 1, 3, T))
     V[0] = c.shin[:, None]
-    for j in range(n):
-        k = c.axes[j] / np.linalg.norm(c.axes[j])
-        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])  # k ×
+    for j, (K, kk) in enumerate(_hinge_factors(c) if hinges is None else hinges):
         cos, sin = np.cos(theta[j]), np.sin(theta[j])
         m = j + 1 if jacobian else 1  # the rows so far
         v = V[:m]
-        V[:m] = v * cos - (K @ v) * sin + (np.outer(k, k) @ v) * (1.0 - cos)
+        V[:m] = v * cos - (K @ v) * sin + (kk @ v) * (1.0 - cos)
         if jacobian:
             V[m] = -(K @ V[0])
     return c.rest_rotation.T @ V
 
 
-def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
+def _fit_angles(
+    c: AnkleChain, want: np.ndarray, iterations: int = 8, hinges: _Hinges | None = None
+) -> np.ndarray:
     """``(T, n)``: the ankle angles whose shin direction (:func:`_shin_in_foot`) is nearest
     ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose, on the analytic Jacobian of
     :func:`_turned_shin`; frames last, as there)."""
     n = c.axes.shape[0]
     theta = np.zeros((n, want.shape[0]))
+    hinges = _hinge_factors(c) if hinges is None else hinges
     for _ in range(iterations):
-        V = _turned_shin(c, theta, jacobian=True)
+        V = _turned_shin(c, theta, jacobian=True, hinges=hinges)
         r, J = V[0] - want.T, V[1:]  # J[j]: ∂shin/∂θ_j, (n, 3, T)
         A = (J[:, None] * J[None]).sum(axis=2) + 1e-6 * np.eye(n)[..., None]
         theta -= _solve_spd(A, (J * r).sum(axis=1))
