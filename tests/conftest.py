@@ -98,13 +98,28 @@ def assert_one_line_error(cls: type[Exception], fn: Any, *words: str) -> None:
         assert w in msg, f"{w!r} not in {msg!r}"
 
 
+class Lines(queue.Queue):  # type: ignore[type-arg]
+    """A command's output lines as they come; ``ended`` once its stream is closed."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ended = threading.Event()
+
+    def rest(self, timeout: float = 10.0) -> str:
+        """The lines not taken yet, up to the stream's end (or ``timeout`` [s]): what a
+        failure message shows of the process's output."""
+        self.ended.wait(timeout)
+        out = []
+        while not self.empty():
+            out.append(self.get_nowait())
+        return "".join(out)
+
+
 def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def start_cli(
-    *args: str, stderr_only: bool = False
-) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
+def start_cli(*args: str, stderr_only: bool = False) -> tuple[subprocess.Popen[str], Lines]:
     """Start ``treeik ARGS...`` as a user would; its output lines arrive in the queue.
 
     ``stderr_only``: the queue gets stderr and stdout stays a pipe of its own (for ``--json``).
@@ -120,13 +135,16 @@ def start_cli(
         # KeyboardInterrupt handler; the Ctrl-C tests would see a process that cannot be stopped.
         preexec_fn=_default_sigint,
     )
-    lines: queue.Queue[str] = queue.Queue()
+    lines = Lines()
     stream = proc.stderr if stderr_only else proc.stdout
 
     def pump() -> None:
         assert stream is not None
-        for line in stream:
-            lines.put(line)
+        try:
+            for line in stream:
+                lines.put(line)
+        finally:
+            lines.ended.set()
 
     threading.Thread(target=pump, daemon=True).start()
     return proc, lines
@@ -135,7 +153,7 @@ def start_cli(
 @contextlib.contextmanager
 def running_cli(
     *args: str, stderr_only: bool = False
-) -> Iterator[tuple[subprocess.Popen[str], queue.Queue[str]]]:
+) -> Iterator[tuple[subprocess.Popen[str], Lines]]:
     """``start_cli`` whose process is killed on the way out if the test left it running."""
     proc, lines = start_cli(*args, stderr_only=stderr_only)
     try:
@@ -146,10 +164,14 @@ def running_cli(
             proc.wait()
 
 
-def interrupt(proc: subprocess.Popen[str], code: int = 0, timeout: float = 20.0) -> None:
-    """Ctrl-C as a user would; the process exits with ``code`` within ``timeout`` [s]."""
+def interrupt(
+    proc: subprocess.Popen[str], code: int = 0, timeout: float = 20.0, lines: Lines | None = None
+) -> None:
+    """Ctrl-C as a user would; the process exits with ``code`` within ``timeout`` [s] (else
+    the failure shows the rest of ``lines``, its output)."""
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=timeout) == code
+    got = proc.wait(timeout=timeout)
+    assert got == code, (got, lines.rest() if lines is not None else "")
 
 
 def wait_line(lines: queue.Queue[str], pattern: str, timeout: float = 60.0) -> re.Match[str]:

@@ -299,4 +299,5 @@ def test_every_viewer_command_has_the_origin_rule_and_its_flags(
             assert status == (101 if accepted else 403), (args, flags)
             assert handshake(url, url)[0] == 101
             proc.send_signal(signal.SIGINT)  # run: 130 while it waits or plays, 0 kept open
-            assert proc.wait(timeout=20) in (0, 130)
+            code = proc.wait(timeout=20)
+            assert code in (0, 130), (args, flags, code, lines.rest())

@@ -345,3 +345,39 @@ def check_interrupt() -> None:
     """KeyboardInterrupt if Ctrl-C came since the command started, even if it was swallowed."""
     if _INTERRUPTED.is_set():
         raise KeyboardInterrupt
+
+
+def _on_sigint_deferred(signum: int, frame: object) -> None:
+    if _INTERRUPTED.is_set():  # a second Ctrl-C: the user insists, stop at once
+        signal.default_int_handler(signum, frame)  # type: ignore[arg-type]
+    _INTERRUPTED.set()
+
+
+@contextlib.contextmanager
+def interrupts_deferred(*, raise_after: bool = True) -> Iterator[None]:
+    """Ctrl-C (and SIGTERM) inside the block only set the flag that :func:`check_interrupt`
+    and :func:`interrupted` read; a second Ctrl-C raises at once. A KeyboardInterrupt raised
+    at any bytecode leaves whatever it lands in half done: a lock of ``threading.Event``
+    held (the viewer's stop then hung), a viser server half built, a folder half merged.
+    ``raise_after``: KeyboardInterrupt once the block is done if Ctrl-C came in it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # A SIGINT ignored (a background job) or someone else's is left alone.
+    ours = signal.getsignal(signal.SIGINT) is _on_sigint
+    term = signal.signal(signal.SIGTERM, _on_sigint_deferred)
+    if ours:
+        signal.signal(signal.SIGINT, _on_sigint_deferred)
+    try:
+        yield
+    finally:
+        if ours:
+            signal.signal(signal.SIGINT, _on_sigint)
+        signal.signal(signal.SIGTERM, term)
+    if raise_after:
+        check_interrupt()
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C came since the command started (see :func:`interrupts_deferred`)."""
+    return _INTERRUPTED.is_set()

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from collections.abc import Callable
-from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -14,8 +12,9 @@ import numpy as np
 from treeik.cli._common import (
     add_collision_arguments,
     add_origin_arguments,
-    check_interrupt,
     collision_setting,
+    interrupted,
+    interrupts_deferred,
     origin_settings,
     parse_floats,
     parse_frames,
@@ -104,26 +103,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def serve(app: Any, command: str, lines: Callable[[], list[str]]) -> None:
-    """Start ``app``, print ``lines()`` once it is up, serve until Ctrl-C or SIGTERM."""
+    """Start ``app``, print ``lines()`` once it is up, serve until Ctrl-C or SIGTERM.
 
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    try:
-        app.start()
-        for line in lines():
-            print(line, flush=True)
-        if app.warning:
-            print(f"{command}: {app.warning}", file=sys.stderr, flush=True)
-        # Short waits keep the main thread responsive to Ctrl-C.
-        while not app.wait(0.25):
-            check_interrupt()
-    except KeyboardInterrupt:
-        print(f"{command}: stopping", file=sys.stderr, flush=True)
-    finally:
-        app.stop()
-        signal.signal(signal.SIGTERM, previous)
+    From the server's start to its stop a Ctrl-C is only flagged (the loop below reads it): a
+    KeyboardInterrupt raised inside the scene's build, viser's or threading's code left them
+    half done (a stop that hung); one during the start stops the viewer once it is up."""
+    stopping = False
+    with interrupts_deferred(raise_after=False):
+        try:
+            app.start()
+            if not interrupted():
+                for line in lines():
+                    print(line, flush=True)
+                if app.warning:
+                    print(f"{command}: {app.warning}", file=sys.stderr, flush=True)
+            while not interrupted() and not app.wait(0.25):
+                pass
+        except KeyboardInterrupt:  # a second Ctrl-C
+            stopping = True
+        finally:
+            if stopping or interrupted():
+                print(f"{command}: stopping", file=sys.stderr, flush=True)
+            app.stop()
 
 
 def serve_motion(app: Any, command: str) -> None:

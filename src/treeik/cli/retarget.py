@@ -14,6 +14,7 @@ from treeik.cli._batch import add_executor_options, run_retarget_many, wants_bat
 from treeik.cli._common import (
     add_origin_arguments,
     check_viewer_options,
+    interrupts_deferred,
     origin_settings,
     path_arg,
 )
@@ -289,7 +290,8 @@ def run_retarget(args: argparse.Namespace) -> int:
     result = retarget(motion, robot, args.map, settings, progress=not args.json)
     out = out_folder(args)
     remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
-    write_outputs(result, out, plots=not args.no_plots, spec=spec)
+    with interrupts_deferred():  # a Ctrl-C while writing: --out whole, then exit 130
+        write_outputs(result, out, plots=not args.no_plots, spec=spec)
     m = result.metrics
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Callable
@@ -14,6 +15,7 @@ from treeik.cli._common import (
     cell,
     check_interrupt,
     check_viewer_options,
+    interrupts_deferred,
     origin_settings,
     path_arg,
     table,
@@ -122,43 +124,55 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
         solver=args.solver, duration=args.duration, rate=args.rate, collision=args.collision
     )
     viewer = None
-    try:  # from the server's start: a Ctrl-C while the scene is drawn must stop it too
-        if getattr(args, "viz", False):
-            from treeik.viewer.scene import Pacer, Viewer, print_start
+    viz = bool(getattr(args, "viz", False))
+    # With a viewer, from the server's start: a Ctrl-C is flagged and raised at the checks
+    # below (the waits, between samples), never inside viser's or threading's code, which it
+    # left half done; a Ctrl-C while the scene is drawn stops it once drawn.
+    with interrupts_deferred(raise_after=False) if viz else contextlib.nullcontext():
+        try:
+            if viz:
+                from treeik.viewer.scene import Pacer, Viewer, print_start
 
-            pacer = Pacer(args.speed)  # checks the speed before a server starts
-            frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
-            viewer = Viewer(
-                scenario.model, frames, host=args.host, port=args.port, **origin_settings(args)
-            )
-            viewer.draw_scenario(scenario)
-            wait = not args.no_wait
-            stream = sys.stderr if args.json else None
-            print_start(viewer.url, args.host, stream=stream, wait=wait)
-            on_tick = viewer.tick_callback(duration=args.duration or scenario.duration, pacer=pacer)
-        if viewer is not None and wait:
-            # a run nobody sees would end before a browser connects
-            while not viewer.wait_for_client(timeout=0.1):
+                pacer = Pacer(args.speed)  # checks the speed before a server starts
+                frames = [f.frame for f in scenario.frames if not is_com(f.frame)]
+                viewer = Viewer(
+                    scenario.model, frames, host=args.host, port=args.port, **origin_settings(args)
+                )
+                viewer.draw_scenario(scenario)
                 check_interrupt()
-        result = run(
-            scenario,
-            solver=args.solver,
-            backend=args.backend,
-            duration=args.duration,
-            rate=args.rate,
-            collision=args.collision,
-            on_tick=on_tick,
-            progress=not args.json and viewer is None,
-            warn=_warn("run"),
-        )
-        if viewer is not None and args.keep_open:
-            print("treeik run: run finished; viewer still open (Ctrl-C to stop)", file=sys.stderr)
-            _wait_for_interrupt()
-    finally:
-        if viewer is not None:
-            viewer.close()
+                wait = not args.no_wait
+                stream = sys.stderr if args.json else None
+                print_start(viewer.url, args.host, stream=stream, wait=wait)
+                duration = args.duration or scenario.duration
+                on_tick = _checked(viewer.tick_callback(duration=duration, pacer=pacer))
+            if viewer is not None and wait:
+                # a run nobody sees would end before a browser connects
+                while not viewer.wait_for_client(timeout=0.1):
+                    check_interrupt()
+            result = run(
+                scenario,
+                solver=args.solver,
+                backend=args.backend,
+                duration=args.duration,
+                rate=args.rate,
+                collision=args.collision,
+                on_tick=on_tick,
+                progress=not args.json and viewer is None,
+                warn=_warn("run"),
+            )
+            if viewer is not None and args.keep_open:
+                print(
+                    "treeik run: run finished; viewer still open (Ctrl-C to stop)", file=sys.stderr
+                )
+                _wait_for_interrupt()
+            elif viz:
+                check_interrupt()
+        finally:
+            if viewer is not None:
+                viewer.close()
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    result.save(out, plots=not args.no_plots)
+    with interrupts_deferred():  # a Ctrl-C while writing: the files whole, then exit 130
+        result.save(out, plots=not args.no_plots)
     metrics = result.metrics()
     if args.json:
         print(dumps({**metrics, "out": str(out)}))
@@ -171,6 +185,16 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
 def _warn(command: str) -> Callable[[str], None]:
     """One ``treeik CMD: warning: ...`` line on stderr."""
     return lambda message: print(f"treeik {command}: warning: {message}", file=sys.stderr)
+
+
+def _checked(on_tick: TickCallback) -> TickCallback:
+    """``on_tick`` that first raises a Ctrl-C flagged since the last sample."""
+
+    def tick(t: float, q: Any, targets: Any) -> None:
+        check_interrupt()
+        on_tick(t, q, targets)
+
+    return tick
 
 
 def _wait_for_interrupt() -> None:

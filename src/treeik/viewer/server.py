@@ -4,6 +4,7 @@ its URL, the warning for a network-facing host, the start banner."""
 from __future__ import annotations
 
 import contextlib
+import io
 import socket
 import sys
 from collections.abc import Sequence
@@ -70,8 +71,9 @@ def open_server(
 
 
 def stop_server(server: viser.ViserServer) -> None:
-    """Stop a viser server; its "Server stopped" line goes to stderr, not stdout."""
-    with contextlib.redirect_stdout(sys.stderr):
+    """Stop a viser server without its "Server stopped" line: after Ctrl-C the command's own
+    line is the one line printed."""
+    with contextlib.redirect_stdout(io.StringIO()):
         server.stop()
 
 
