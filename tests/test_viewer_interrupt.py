@@ -8,6 +8,7 @@ traceback, ``--out`` whole (its three files, no temporary beside it).
 
 from __future__ import annotations
 
+import contextlib
 import re
 import signal
 import subprocess
@@ -16,6 +17,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import websockets.exceptions
 
 from conftest import REPO, Lines, running_cli, wait_line
 from test_viewer_origin import handshake
@@ -69,7 +71,10 @@ def test_ctrl_c_on_retarget_viz_is_one_line_and_the_out_folder_whole(
         if moment == "handshake":
             timer = threading.Timer(0.2, proc.send_signal, (signal.SIGINT,))
             timer.start()
-            handshake(url, url)  # a page of the viewer's own origin, getting the scene
+            # A page of the viewer's own origin, getting the scene; a loaded machine may still
+            # be opening it when the viewer stops: the process's exit is what is judged.
+            with contextlib.suppress(OSError, websockets.exceptions.WebSocketException):
+                handshake(url, url)
             timer.join()
         else:
             proc.send_signal(signal.SIGINT)
