@@ -1,5 +1,5 @@
 """Segment directions as a QP objective: the unit vector between two frames' points, aimed at a
-target direction (:class:`DirectionsTerm`), and its Jacobian (:func:`segment_directions`).
+target direction (:class:`DirectionsTerm`, one compiled pass: :mod:`treeik.solvers._qp_kernels`).
 
 A segment ``(a, b)`` is the vector d = p_b − p_a between two frames' origins (sites, bodies or
 geoms); its direction is u = d / ‖d‖, with Jacobian J_u = (I − u uᵀ) (J_b − J_a) / ‖d‖ (J_a,
@@ -15,91 +15,48 @@ cost [cost]/[m] on a limb's end weighs a 10 cm limb's angle a tenth of a 1 m lim
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.solvers import _qp_kernels, qp_jit
 from treeik.solvers.terms.base import ObjectiveTerm, Tick
 
-__all__ = ["DirectionsTerm", "FramePoints", "incidence", "segment_directions"]
+__all__ = ["DirectionsTerm", "FramePoints"]
+
+
+_KIND = {"site": _qp_kernels.SITE, "body": _qp_kernels.BODY, "geom": _qp_kernels.GEOM}
 
 
 class FramePoints:
-    """The frames' points and their translational Jacobians at one configuration.
-
-    A point p on body b moves with DoF i (of b's chain) at cdof_lin,i + cdof_ang,i × (p − c),
-    c the subtree centre of mass of b's root (MuJoCo's ``mj_jac``, from ``cdof``): every point
-    and DoF in a few array operations (twelve ``mj_jac`` calls cost ~3 times as much).
-    """
+    """The frames' points: MuJoCo kind, id and body of each, and their world positions."""
 
     def __init__(self, model: RobotModel, frames: Sequence[str]):
         mj = self.mj = model.mj
         found = [model.frame(f) for f in frames]
         body_of = {"site": mj.site_bodyid, "geom": mj.geom_bodyid}
         bodies = [fr.id if fr.kind == "body" else int(body_of[fr.kind][fr.id]) for fr in found]
-        self.roots = np.array([mj.body_rootid[b] for b in bodies], dtype=np.int64)
-        # each kind's points: (their rows, their ids) for one gather each
-        self.kinds = {
-            kind: (np.array([k for k, fr in enumerate(found) if fr.kind == kind], dtype=np.int64),
-                   np.array([fr.id for fr in found if fr.kind == kind], dtype=np.int64))
-            for kind in ("site", "body", "geom")
-        }  # fmt: skip
-        self.chain = np.zeros((len(found), model.nv), dtype=bool)  # DoFs that move each point
-        for k, b in enumerate(bodies):
-            while b > 0:
-                a, n = mj.body_dofadr[b], mj.body_dofnum[b]
-                self.chain[k, a : a + n] = True
-                b = mj.body_parentid[b]
-        self._p = np.zeros((len(found), 3))
-        self._skew = np.zeros((len(found), 3, 3))
-        self._jac = np.zeros((len(found), 3, model.nv))
+        self.kind = np.array([_KIND[fr.kind] for fr in found], dtype=np.int64)
+        self.ids = np.array([fr.id for fr in found], dtype=np.int64)
+        self.bodies = np.array(bodies, dtype=np.int64)
+        self.found = found
 
     def positions(self, data: mujoco.MjData) -> np.ndarray:
         """``(n, 3)`` the frames' world positions [m]."""
         where = {"site": data.site_xpos, "body": data.xpos, "geom": data.geom_xpos}
-        for kind, (rows, ids) in self.kinds.items():
-            if rows.size:
-                self._p[rows] = where[kind][ids]
-        return self._p
-
-    def jacobians(self, data: mujoco.MjData, p: np.ndarray) -> np.ndarray:
-        """``(n, 3, nv)`` the points' translational Jacobians (world frame; needs
-        ``mj_comPos``)."""
-        cdof = data.cdof  # (nv, 6): rotation, translation
-        o = p - data.subtree_com[self.roots]
-        S = self._skew  # ω × o = −[o]× ω: one product for every point
-        S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = o[:, 2], -o[:, 1], o[:, 0]
-        S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = -o[:, 2], o[:, 1], -o[:, 0]
-        J = np.matmul(S, cdof[:, :3].T, out=self._jac)
-        J += cdof[:, 3:].T
-        J *= self.chain[:, None, :]
-        return J
+        return np.array([where[fr.kind][fr.id] for fr in self.found]).reshape(-1, 3)
 
 
-def segment_directions(
-    p: np.ndarray, J: np.ndarray, D: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The segments' unit directions ``(L, 3)``, their Jacobians ``(L, 3, nv)`` and lengths
-    ``(L,)`` [m], from points ``p`` ``(n, 3)``, their Jacobians ``J`` ``(n, 3, nv)`` and the
-    segments as rows of ``D`` ``(L, n)`` (−1 at a segment's start, +1 at its end; module
-    docstring)."""
-    d = D @ p
-    length = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
-    u = d / length[:, None]
-    Jd = (D @ J.reshape(J.shape[0], -1)).reshape(D.shape[0], 3, -1)
-    Ju = Jd - u[:, :, None] * np.matmul(u[:, None, :], Jd)  # (I − u uᵀ) Jd
-    Ju /= length[:, None, None]
-    return u, Ju, length
+class _Aim(NamedTuple):
+    """The segments a term aims with one set of targets (:meth:`DirectionsTerm._aim`)."""
 
-
-def incidence(pairs: np.ndarray, n: int) -> np.ndarray:
-    """``(L, n)``: the segments ``pairs`` ``(L, 2)`` (start, end point) as rows of
-    :func:`segment_directions`' ``D``."""
-    D = np.zeros((len(pairs), n))
-    D[np.arange(len(pairs)), pairs[:, 0]] -= 1.0
-    D[np.arange(len(pairs)), pairs[:, 1]] += 1.0
-    return D
+    use: np.ndarray  # (L,) the segments aimed
+    start: np.ndarray  # (L,) the columns of their start's and end's targets
+    end: np.ndarray
+    pairs: np.ndarray  # (L, 2) their points
+    costs: np.ndarray  # (L,) their weights
 
 
 class DirectionsTerm(ObjectiveTerm):
@@ -115,6 +72,8 @@ class DirectionsTerm(ObjectiveTerm):
         cost: weight w [cost]/[rad]: one for every segment, or one per segment (0: the
             segment adds nothing).
         gain: task gain α in (0, 1] (the solver's, so the term moves as its frame tasks do).
+        jit: run the compiled kernel once the QP's assembly is loaded compiled (None, True)
+            or always Python (False; :func:`treeik.solvers.qp_jit.directions`).
     """
 
     def __init__(
@@ -123,18 +82,22 @@ class DirectionsTerm(ObjectiveTerm):
         segments: Sequence[tuple[str, str]],
         cost: float | Sequence[float],
         gain: float = 1.0,
+        jit: bool | None = None,
     ):
         names = list(dict.fromkeys(f for seg in segments for f in seg))
         self.segments = [tuple(seg) for seg in segments]
         self.pairs = np.array([[names.index(a), names.index(b)] for a, b in self.segments])
         self.pairs = self.pairs.reshape(-1, 2).astype(np.int64)
-        self.names, self.gain = names, float(gain)
+        self.names, self.gain, self.jit = names, float(gain), jit
         self.costs = np.broadcast_to(np.asarray(cost, dtype=float), (len(self.segments),)).copy()
         self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
         self.points = FramePoints(model, names)
         self._directions: np.ndarray | None = None
-        self._columns: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._incidence: dict[bytes, np.ndarray] = {}  # by the segments aimed
+        #: Per set of targets (None: set_directions'): the segments aimed, their targets'
+        #: columns, their pairs of points and their weights shaped for J_u and e.
+        self._aims: dict[tuple[str, ...] | None, _Aim] = {}
+        self._data: object = None  # the MjData whose views _views holds
+        self._views: tuple[np.ndarray, ...] = ()
 
     def set_directions(self, directions: np.ndarray | None) -> None:
         """Aim every segment at ``directions`` ``(L, 3)`` (any length; None: back to the
@@ -155,41 +118,59 @@ class DirectionsTerm(ObjectiveTerm):
         d /= np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
         return np.arccos(np.clip(np.einsum("li,li->l", d, directions), -1.0, 1.0))
 
-    def _aimed(self, tick: Tick) -> tuple[np.ndarray, np.ndarray]:
+    def _aim(self, specs: tuple[str, ...] | None, columns: list[int] | None) -> _Aim:
+        """The segments aimed with the targets ``specs`` in ``columns`` (None: every segment,
+        at :meth:`set_directions`'), made once per set of targets."""
+        if columns is None or specs is None:
+            use = np.arange(len(self.segments), dtype=np.int64)
+            cols = np.zeros((0, 2), dtype=np.int64)
+        else:
+            column = {specs[i]: c for c, i in enumerate(columns)}
+            take = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
+            use = np.array(take, dtype=np.int64)
+            cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
+                             for k in take], dtype=np.int64).reshape(-1, 2)  # fmt: skip
+        return _Aim(use, cols[:, 0].copy(), cols[:, 1].copy(), self.pairs[use], self.costs[use])
+
+    def _aimed(self, tick: Tick) -> tuple[_Aim, np.ndarray]:
         """(the segments aimed this tick, their target directions)."""
         if self._directions is not None:
-            return np.arange(len(self.segments)), self._directions
+            aim = self._aims.get(None)
+            if aim is None:
+                aim = self._aims[None] = self._aim(None, None)
+            return aim, self._directions
         fs = tick.frames
-        found = self._columns.get(fs.specs)
-        if found is None:
-            column = {fs.specs[i]: c for c, i in enumerate(fs.frame_index)}
-            use = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
-            cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
-                             for k in use], dtype=np.int64).reshape(-1, 2)  # fmt: skip
-            found = self._columns[fs.specs] = (np.array(use, dtype=np.int64), cols)
-        use, cols = found
+        aim = self._aims.get(fs.specs)
+        if aim is None:
+            aim = self._aims[fs.specs] = self._aim(fs.specs, fs.frame_index)
         t = fs.target_wxyz_xyz[:, 4:]
-        d = t[cols[:, 1]] - t[cols[:, 0]]
-        return use, d / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+        d = t[aim.end] - t[aim.start]
+        return aim, d / np.maximum(np.sqrt((d * d).sum(axis=-1)), 1e-12)[:, None]
 
     def add_objective(self, tick: Tick, H: np.ndarray, c: np.ndarray) -> float:
         if self.cost <= 0.0:
             return 0.0
-        use, target = self._aimed(tick)
-        if not use.size:
+        aim, target = self._aimed(tick)
+        if not aim.use.size:
             return 0.0
-        data = tick.configuration.data
-        D = self._incidence.get(use.tobytes())
-        if D is None:
-            D = self._incidence[use.tobytes()] = incidence(self.pairs[use], len(self.names))
-        p = self.points.positions(data)
-        u, Ju, _ = segment_directions(p, self.points.jacobians(data, p), D)
-        w = self.costs[use]
-        WA = (w[:, None, None] * Ju).reshape(-1, Ju.shape[-1])  # (3L, nv) weighted J_u
-        we = (w[:, None] * (u - target)).reshape(-1)
-        H += WA.T @ WA
-        c += self.gain * (we @ WA)
+        pts = self.points
+        qp_jit.directions(self.jit)(
+            pts.kind, pts.ids, pts.bodies, aim.pairs, target, aim.costs, self.gain,
+            *self._arrays(tick.configuration.data), H, c,
+        )  # fmt: skip
         return 0.0
+
+    def _arrays(self, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """The kernel's MjData arrays and model topology: views made once per MjData (each
+        attribute read makes a new one)."""
+        if data is not self._data:
+            mj = self.points.mj
+            self._views = (
+                data.site_xpos, data.xpos, data.geom_xpos, data.cdof, data.subtree_com,
+                mj.body_rootid, mj.body_dofnum, mj.body_dofadr, mj.body_parentid, mj.dof_parentid,
+            )  # fmt: skip
+            self._data = data
+        return self._views
 
     def __repr__(self) -> str:
         return f"DirectionsTerm(segments={len(self.segments)}, cost={self.costs.tolist()})"
