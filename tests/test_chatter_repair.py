@@ -278,3 +278,39 @@ def test_a_turn_is_retimed_from_the_window_as_given_not_from_the_clips_last_cut(
     np.testing.assert_array_equal(late[:9], x[:9])  # up to the +6.4 step: as it was
     assert not chatter_flags(late[:, None], FPS).any()
     assert late[j:] == pytest.approx(x[j:], abs=1e-12)  # caught up within the window
+
+
+def test_a_slowed_turn_dwells_there_on_the_clips_own_poses(tmp_path: Path) -> None:
+    """generated-1's push-off knee on the hop clip (straightening at 6.1 rad/s, bending at 7-10
+    rad/s as the toe leaves the floor; a clip or retime of the knee alone slid the toe): the
+    whole robot slowed at the turn and sped up around it. Each resampled frame lies between
+    two consecutive frames of the clip, joint by joint (a leg standing still stays still), the
+    pelvis quaternion unit, the window's ends held, and the knee no longer chatters."""
+    model = _legs(tmp_path)
+    v = np.array([-2.5, -2.7, -3.0, -3.4, -3.8, -4.3, -4.8, -6.1, 2.2, 7.2, 10.1, 9.8, 8.4, 6.8])
+    knee = 1.0 + np.concatenate([[0.0], np.cumsum(v)]) / FPS  # [rad]
+    n = knee.size
+    q = _stand(model, np.full(n, 0.36))
+    jnt = model.mj.joint("lknee").qposadr[0]
+    q[:, jnt] = knee
+    yaw = np.linspace(0.0, 0.3, n)  # the pelvis turning about z
+    q[:, 3:7] = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=1)
+    assert chatter_flags(knee[:, None], FPS).any()
+    flags = chatter_flags(knee[:, None], FPS)[:, 0]
+    turn = float(np.flatnonzero(flags).mean())
+    slow = chatter_repair._Slow(model, turn)
+    fixed = 0
+    for dwell in chatter_repair.SLOW_DWELLS:
+        for width in chatter_repair.SLOW_WIDTHS:
+            out = np.vstack([q[:1], slow(q, dwell, width), q[-1:]])
+            assert out.shape == q.shape and np.all(np.isfinite(out))
+            np.testing.assert_allclose(np.linalg.norm(out[:, 3:7], axis=1), 1.0, atol=1e-12)
+            lo, hi = np.minimum(q[:-1], q[1:]) - 1e-9, np.maximum(q[:-1], q[1:]) + 1e-9
+            between = (out[:, None] >= lo[None]) & (out[:, None] <= hi[None])  # (n, n - 1, nq)
+            assert between.all(axis=2).any(axis=1).all()  # each frame: between two of the clip's
+            still = [c for c in range(7, q.shape[1]) if np.ptp(q[:, c]) == 0.0]
+            assert still
+            np.testing.assert_allclose(out[:, still], q[:, still], rtol=0, atol=1e-12)
+            assert np.all(np.diff(out[:, 3]) <= 1e-12)  # the yaw still turns one way
+            fixed += not chatter_flags(out[:, [jnt]], FPS).any()
+    assert fixed >= 1

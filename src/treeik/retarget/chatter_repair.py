@@ -8,7 +8,7 @@ bundled humanoid's hip yaw) or the source's own snap (a Kuavo S45's hip); every 
 lowered the sole passes' lift everywhere cost non-skating. So each run of chatter frames of
 the final trajectory, widened by :data:`PAD_FRAMES` each side, has the hinges that reverse
 there edited, nothing else (the other joints and the floating base keep their motion, so a
-foot the other leg stands on stays put):
+foot the other leg stands on stays put), or, as the last resort, the whole robot slowed:
 
 * **clipped**: the hinge's extreme values inside the window cut at a level, a share
   :data:`CLIP_STEPS` of the way from its extreme to the nearer of the values just outside
@@ -21,7 +21,13 @@ foot the other leg stands on stays put):
   window (a ToddlerBot's ankle roll lifting its foot off the floor, where a clip or a
   smoothing skated the foot);
 * else **smoothed**: a ``[1/4, 1/2, 1/4]`` pass over the window, the frames just outside held,
-  repeated up to :data:`MAX_SMOOTHING` times.
+  repeated up to :data:`MAX_SMOOTHING` times;
+* else **slowed**: the whole robot (every joint and the floating base) resampled along a
+  time warp that dwells at the turn, its steps ``1 - dwell * exp(-((t - turn) / width)²)``
+  frames (:data:`SLOW_DWELLS`, :data:`SLOW_WIDTHS`) scaled to end on the window's last frame:
+  the poses the clip passes through, slower at the turn and faster around it (generated-1's
+  knee in a push-off straightened and bent again as the toe leaves the floor, the source's
+  own motion: a retime or a clip of the knee alone slid the toe along the floor).
 
 An edit is kept only if the window then has no chatter (or, failing that, less), the floor
 figures of its frames are no worse (frames below the floor, feet floating or skating, hinges
@@ -29,7 +35,7 @@ in the outer bands of their ranges, self-penetrating frames) and every step stay
 DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to
 :data:`MAX_PAD_FRAMES` (on the clip as the narrower windows left it: a clip that took a
 reversal to one side can be retimed next). Every edited value lies between values the hinge
-takes in the window, so the joint limits hold.
+takes in the window (a slowed frame between two consecutive frames), so the joint limits hold.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from treeik.retarget.quality import (
     limit_band_flags,
 )
 from treeik.retarget.sole_windows import velocities
+from treeik.rotations import slerp
 
 __all__ = [
     "CLIP_STEPS",
@@ -60,6 +67,8 @@ __all__ = [
     "MAX_SMOOTHING",
     "PAD_FRAMES",
     "REPAIR_METRICS",
+    "SLOW_DWELLS",
+    "SLOW_WIDTHS",
     "ChatterRepair",
     "chatter_windows",
     "repair_chatter",
@@ -75,6 +84,10 @@ MAX_PAD_FRAMES = 8
 CLIP_STEPS = np.linspace(0.05, 1.0, 20)
 #: Smoothing passes tried per window, at most.
 MAX_SMOOTHING = 12
+#: How much of a frame's step the slowed clip's step at the turn leaves out, tried in order.
+SLOW_DWELLS = (0.5, 0.7, 0.85)
+#: The widths [frames] of the slowed clip's dwell, tried in order for each dwell.
+SLOW_WIDTHS = (1.0, 2.0, 3.0)
 #: The metrics.json keys that say what the repair did (:func:`repair_metrics`).
 REPAIR_METRICS = ("chatter_repaired_windows", "chatter_frames_unrepaired")
 
@@ -168,13 +181,20 @@ def repair_chatter(
 
 
 def _edits(
-    trial: np.ndarray, i: int, j: int, cols: np.ndarray, cap: float, top: np.ndarray
+    trial: np.ndarray,
+    i: int,
+    j: int,
+    cols: np.ndarray,
+    cap: float,
+    top: np.ndarray,
+    slow: _Slow | None = None,
 ) -> Iterator[str]:
     """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
     step, named by its kind (module docstring: clipped at each share, a maximum's then a
-    minimum's, retimed, then smoothed more each time);
+    minimum's, retimed, smoothed more each time, then slowed: every column, by ``slow``,
+    if given);
     ``cap`` [rad] a step below chatter, ``top`` ``(len(cols),)`` each column's largest step."""
-    x0 = trial[i:j, cols].copy()
+    x0, rows = trial[i:j, cols].copy(), trial[i - 1 : j + 1].copy()
     for share in CLIP_STEPS:
         for sign in (1.0, -1.0):  # a maximum cut down, a minimum raised
             x = sign * x0
@@ -198,6 +218,38 @@ def _edits(
         x = trial[i - 1 : j + 1, cols]
         trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
         yield "smooth"
+    for dwell in SLOW_DWELLS if slow is not None else ():
+        for width in SLOW_WIDTHS:
+            trial[i:j] = slow(rows, dwell, width)
+            yield "slow"
+
+
+class _Slow:
+    """A run of frames resampled along a time warp (module docstring, **slowed**): hinges,
+    slides and positions interpolated between consecutive frames, quaternions (free and ball
+    joints) slerped."""
+
+    def __init__(self, robot: RobotModel, turn: float):
+        mj = robot.mj
+        free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
+        kinds = [int(k) for k in mj.jnt_type]  # (a NumPy int is not `in` a tuple of enums)
+        self.quats = [int(mj.jnt_qposadr[k]) + (3 if kind == free else 0)
+                      for k, kind in enumerate(kinds) if kind in (free, ball)]  # fmt: skip
+        self.turn = turn  # the turn's frame, counted from the run's first
+
+    def __call__(self, rows: np.ndarray, dwell: float, width: float) -> np.ndarray:
+        """``rows`` ``(n, nq)`` (the first and last held) with frames ``1 .. n - 2``
+        resampled: ``(n - 2, nq)``."""
+        n = rows.shape[0]
+        mid = np.arange(n - 1) + 0.5  # each step's middle
+        step = 1.0 - dwell * np.exp(-(((mid - self.turn) / width) ** 2))
+        s = np.cumsum(step * (n - 1) / step.sum())[:-1]  # the resampled frames' times
+        f = np.minimum(np.floor(s).astype(int), n - 2)
+        u = s - f
+        out = (1.0 - u)[:, None] * rows[f] + u[:, None] * rows[f + 1]
+        for c in self.quats:
+            out[:, c : c + 4] = slerp(rows[f, c : c + 4], rows[f + 1, c : c + 4], u)
+        return out
 
 
 def _retimed(x: np.ndarray, cap: float, top: float) -> np.ndarray:
@@ -230,8 +282,9 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
     best: tuple[int, np.ndarray] | None = None
     edit = cols[flags.any(axis=0)]
     cap, top = 0.999 * CHATTER_SPEED / fps, judge.top[np.searchsorted(cols, edit)] / fps
+    turn = float(np.flatnonzero(flags.any(axis=1)).mean()) - (i - 1)  # in rows i - 1 .. j
     given_up: set[str] = set()  # kinds whose edits only grow from one that costs a figure
-    for kind in _edits(trial, i, j, edit, cap, top):
+    for kind in _edits(trial, i, j, edit, cap, top, _Slow(judge.robot, turn)):
         if kind in given_up:
             continue
         n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
@@ -241,7 +294,7 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
             best = (n, trial[i:j].copy())
             if n == 0:
                 break
-        elif n == 0 and kind != "retime":  # a larger cut or more smoothing changes more
+        elif n == 0 and kind in ("clip+1", "clip-1", "smooth"):  # a larger edit changes more
             given_up.add(kind)
     return None if best is None else best[1]
 
