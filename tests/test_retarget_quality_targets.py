@@ -55,13 +55,13 @@ SHORT: dict[tuple[str, str], float] = {
     # generated humanoids 95.8-98.7 %); 92-95 % before (skims faster than 0.25 m/s at lift-off,
     # a sole slid farther than feet.SLIDE_MAX_M, with the collision limit on arms pressed on
     # the pelvis in the hops' landings), 69-89 % before feet.sole_slide.
-    # Chatter: one hinge reversing within 3 frames once (3 frames of 1,102). Since the chatter
-    # repair (retarget/chatter_repair.py) the bundled humanoid (3 before, its left hip yaw at
-    # 762; bundled and automatic map) and generated-2 (3, a knee) have none; generated-1 has 3
-    # (6 before the repair retimed a turn from the window as given, 19 before the repair: a
-    # knee lagging at its speed limit in a hop's landing, then reversing), where each edit left
-    # would cost a floor figure.
-    ("generated-1", "chatter_share"): 4 / 1102,
+    # Chatter: at the target on all of them since the chatter repair
+    # (retarget/chatter_repair.py): the bundled humanoid (3 before, its left hip yaw at 762;
+    # bundled and automatic map) and generated-2 (3, a knee) have none; generated-1 none since
+    # the repair slows the whole robot at a turn (3 before: a knee at frames 541-543, the
+    # source's push-off, straightening then bending as the toe leaves the floor, where a clip,
+    # retime or smoothing of the knee alone slid the toe; 6 before the repair retimed a turn
+    # from the window as given, 19 before the repair).
     # Limb directions: generated-1's legs at its hips' stops (8.2 with the limb-direction costs
     # of RetargetSettings.limb_direction_costs; 9.1 without, 11.0 before). The CMU
     # humanoid's (13.3 degrees, its left arm on its elbow's stop from the first frame's ticks
