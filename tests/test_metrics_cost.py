@@ -209,3 +209,31 @@ def test_the_collision_pass_copies_no_model_and_leaves_it_as_it_was(
             mj, qpos[:, :-1], p.geoms, allowed, (p.geom_xpos, p.geom_xmat), SELF_DEPTH_M
         )
     assert _collision_fields(mj) == fields
+
+
+def test_the_judged_geoms_wait_for_a_collision_pass_on_the_same_model() -> None:
+    """A batch worker's writer thread plots the last clip (``--plots``: ``judged_geoms``) on the
+    model the next clip's self-penetration pass switches: on a robot without collision geoms
+    (judged on all of them, "all") a read inside the pass would see its switched fields and
+    say "collision". The read waits for the pass and sees the model's own fields."""
+    import threading
+
+    from treeik.retarget import self_penetration
+    from treeik.retarget.floor import judged_geoms
+
+    xml = """<mujoco><worldbody><body name="a"><freejoint/>
+      <geom type="box" size=".1 .1 .1" contype="0" conaffinity="0"/>
+      <body name="b" pos="0 0 .3"><joint type="hinge"/>
+        <geom type="sphere" size=".05" contype="0" conaffinity="0"/></body>
+    </body></worldbody></mujoco>"""
+    mj = mujoco.MjModel.from_xml_string(xml)
+    geoms, kind = judged_geoms(mj)
+    assert kind == "all" and geoms.size == 2
+    seen: list[str] = []
+    reader = threading.Thread(target=lambda: seen.append(judged_geoms(mj)[1]))
+    with self_penetration._colliding(mj, geoms):
+        assert judged_geoms(mj)[1] == "collision"  # the pass's own thread sees its fields
+        reader.start()
+        reader.join(timeout=0.5)  # without the lock the read ends here, inside the pass
+    reader.join(timeout=10)
+    assert seen == ["all"]

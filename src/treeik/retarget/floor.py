@@ -13,6 +13,7 @@ The floor is z = 0.
 from __future__ import annotations
 
 import math
+import threading
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from treeik.model import RobotModel
 from treeik.solvers.collision_pairs import robot_geoms
 
 __all__ = [
+    "COLLISION_FIELDS_LOCK",
     "FloorHeights",
     "floor_heights",
     "foot_columns",
@@ -44,11 +46,19 @@ _CYLINDER, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_ELLIPSOID)
 _BOX, _MESH = int(_G.mjGEOM_BOX), int(_G.mjGEOM_MESH)
 
 
+#: Held while a model's collision fields are switched for the self-penetration pass
+#: (:mod:`treeik.retarget.self_penetration`) and while :func:`judged_geoms` reads them: a batch
+#: worker's writer thread plots the last clip (``--plots``) on the model the next clip's pass
+#: switches, and would otherwise read the pass's fields.
+COLLISION_FIELDS_LOCK = threading.RLock()
+
+
 def judged_geoms(mj: mujoco.MjModel) -> tuple[np.ndarray, str]:
     """The geoms the figures judge (module docstring) and which set: ``"collision"`` or
     ``"all"``."""
     robot = robot_geoms(mj)
-    collide = robot[(mj.geom_contype[robot] != 0) | (mj.geom_conaffinity[robot] != 0)]
+    with COLLISION_FIELDS_LOCK:
+        collide = robot[(mj.geom_contype[robot] != 0) | (mj.geom_conaffinity[robot] != 0)]
     if collide.size:
         return collide, "collision"
     return robot, "all"

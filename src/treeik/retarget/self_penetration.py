@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import placement_stamp
+from treeik.retarget.floor import COLLISION_FIELDS_LOCK
 from treeik.retarget.pair_bounds import PairBounds
 from treeik.solvers.collision_pairs import pair_exclusion, rest_data
 
@@ -105,17 +106,19 @@ def _make_colliding(out: mujoco.MjModel, geoms: np.ndarray) -> None:
 def _colliding(mj: mujoco.MjModel, geoms: np.ndarray) -> Iterator[mujoco.MjModel]:
     """``mj`` itself as :func:`colliding_copy` makes it, put back as it was on leaving: the
     same contacts without the copy (a G1's, meshes and all, 74 MB and 43-49 ms of CPU, a
-    ToddlerBot's 128 MB and 76-82 ms: once a process or worker, kept for its life). Nothing
-    else reads the model's collision fields meanwhile (the pass runs in the clip's thread)."""
-    saved = [getattr(mj, f).copy() for f in _SWITCHED]
-    flags = int(mj.opt.disableflags)
-    try:
-        _make_colliding(mj, geoms)
-        yield mj
-    finally:
-        for f, v in zip(_SWITCHED, saved, strict=True):
-            getattr(mj, f)[:] = v
-        mj.opt.disableflags = flags
+    ToddlerBot's 128 MB and 76-82 ms: once a process or worker, kept for its life). The
+    switched fields are read elsewhere only by :func:`~treeik.retarget.floor.judged_geoms`,
+    which waits for :data:`~treeik.retarget.floor.COLLISION_FIELDS_LOCK` (held here)."""
+    with COLLISION_FIELDS_LOCK:
+        saved = [getattr(mj, f).copy() for f in _SWITCHED]
+        flags = int(mj.opt.disableflags)
+        try:
+            _make_colliding(mj, geoms)
+            yield mj
+        finally:
+            for f, v in zip(_SWITCHED, saved, strict=True):
+                getattr(mj, f)[:] = v
+            mj.opt.disableflags = flags
 
 
 def self_penetrations(
