@@ -55,7 +55,12 @@ import numpy as np
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
 from treeik.retarget.floor import FloorHeights, floor_heights
-from treeik.retarget.quality import FLOATING_M, PENETRATION_M, SKATING_HEIGHT_M, SKATING_SPEED
+from treeik.retarget.quality import (
+    PENETRATION_M,
+    SKATING_HEIGHT_M,
+    SKATING_SPEED,
+    foot_faults,
+)
 from treeik.trajectories import smoothstep
 
 __all__ = [
@@ -400,14 +405,12 @@ def settle_counts(fh: FloorHeights, contacts: np.ndarray) -> tuple[float, ...]:
     clip's chunks add theirs, :mod:`treeik.retarget.stream`): the foot-frames without judged
     geoms, the lowest foot height [m] (a minimum), the foot-frames near the floor and those of
     them skating, the frames with a foot down and those of them floating."""
+    down, floating, near, skating = foot_faults(fh, contacts)  # the figures' own flags
+    floating = floating.any(axis=1)[down.any(axis=1)]  # per frame with a foot down
     h = fh.foot_lowest[..., 2]
-    down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
-    near = h <= SKATING_HEIGHT_M
-    floating = (down & (h > FLOATING_M)).any(axis=1)[down.any(axis=1)]
     seen = np.isfinite(h)
     return (int((~seen).sum()), float(np.min(h[seen], initial=np.inf)), int(near.sum()),
-            int((fh.foot_speed[near] >= SKATING_SPEED).sum()), int(floating.size),
-            int(floating.sum()))  # fmt: skip
+            int(skating.sum()), int(floating.size), int(floating.sum()))  # fmt: skip
 
 
 def settled_by(counts: Sequence[float]) -> bool:

@@ -88,6 +88,7 @@ __all__ = [
     "clip_kinematics",
     "clip_poses",
     "compute_quality",
+    "foot_faults",
     "frame_faults",
     "limb_angle_figures",
     "limb_angles",
@@ -313,20 +314,29 @@ def frame_faults(
     """The :class:`FrameFaults` of ``qpos`` ``(T, nq)`` from its
     :func:`~treeik.retarget.floor.floor_heights` ``fh`` and the clip's detected contacts
     ``(T, K)`` of those frames; ``limit_band``: its :func:`limit_band_flags`, if already made."""
-    T = qpos.shape[0]
-    down = np.zeros((T, len(fh.feet)), dtype=bool)
+    down, floating, near, skating = foot_faults(fh, contacts)
+    return FrameFaults(
+        penetrating=fh.lowest < PENETRATION_M,
+        down=down,
+        floating=floating,
+        near=near,
+        skating=skating,
+        limit_band=limit_band_flags(robot, qpos) if limit_band is None else limit_band,
+    )
+
+
+def foot_faults(
+    fh: FloorHeights, contacts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:class:`FrameFaults`' foot flags ``down``, ``floating``, ``near``, ``skating``, each
+    ``(T, F)``, from the floor heights alone (the sole passes' settle check reads them too,
+    :func:`treeik.retarget.feet.settle_counts`)."""
+    down = np.zeros((fh.foot_lowest.shape[0], len(fh.feet)), dtype=bool)
     for f, kp in enumerate(fh.foot_keypoints):
         down[:, f] = contacts[:, kp].any(axis=1)
     height = fh.foot_lowest[..., 2]  # a foot without geoms: NaN, never floating nor near
     near = height <= SKATING_HEIGHT_M
-    return FrameFaults(
-        penetrating=fh.lowest < PENETRATION_M,
-        down=down,
-        floating=down & (height > FLOATING_M),
-        near=near,
-        skating=near & (fh.foot_speed >= SKATING_SPEED),
-        limit_band=limit_band_flags(robot, qpos) if limit_band is None else limit_band,
-    )
+    return down, down & (height > FLOATING_M), near, near & (fh.foot_speed >= SKATING_SPEED)
 
 
 def limit_band_flags(robot: RobotModel, qpos: np.ndarray) -> np.ndarray:
