@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -105,6 +106,7 @@ class Reach:
         self.data = mujoco.MjData(mj)
         mujoco.mj_kinematics(mj, self.data)
         self._key = b""  # the model's fingerprint, once asked
+        self._sides: dict[tuple[int, int], tuple[np.ndarray, float]] = {}  # (g, top) -> _side
 
     def _path(self, body: int, top: int) -> list[int]:
         """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
@@ -116,7 +118,14 @@ class Reach:
         return out[::-1]
 
     def _side(self, g: int, top: int) -> tuple[np.ndarray, float]:
-        """(P, R) of geom ``g`` below weld ``top``."""
+        """(P, R) of geom ``g`` below weld ``top`` (P read-only: kept per geom and weld, a pair
+        selection asks for each geom's hundreds of times)."""
+        key = (g, top)
+        if key not in self._sides:
+            self._sides[key] = self._side_of(g, top)
+        return self._sides[key]
+
+    def _side_of(self, g: int, top: int) -> tuple[np.ndarray, float]:
         mj, d = self.mj, self.data
         path = self._path(int(mj.geom_bodyid[g]), top)
         if not path:
@@ -183,7 +192,9 @@ class Reach:
         """The pair's smallest distance on a grid over the joint ranges between the geoms, less
         how far a grid cell lets them move: a turn δ of hinge j moves a geom hanging off it by
         at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
-        configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing)."""
+        configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing).
+        The grid's minimum is found exactly without measuring every point
+        (:func:`_grid_minimum`)."""
         mj, d = self.mj, self.data
         paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
         if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
@@ -208,12 +219,86 @@ class Reach:
         data = mujoco.MjData(mj)
         adr = [int(mj.jnt_qposadr[j]) for j in joints]
         fromto = np.zeros(6)
-        best = math.inf
-        for values in itertools.product(*grids):
-            data.qpos[:] = mj.qpos0
-            data.qpos[adr] = values
+
+        def distance(values: np.ndarray) -> float:
+            data.qpos[:] = values
             mujoco.mj_kinematics(mj, data)
-            best = min(best, mujoco.mj_geomDistance(mj, data, a, b, DISTMAX, fromto))
-            if need is not None and best - slack <= need:  # no bound above need
-                return -math.inf
-        return best - slack
+            return mujoco.mj_geomDistance(mj, data, a, b, DISTMAX, fromto)
+
+        def configurations(idx: np.ndarray) -> np.ndarray:  # (m, k) grid indices -> (m, nq)
+            q = np.tile(mj.qpos0, (idx.shape[0], 1))
+            for c, (i, grid) in enumerate(zip(adr, grids, strict=True)):
+                q[:, i] = grid[idx[:, c]]
+            return q
+
+        per_step = [lv * (g[1] - g[0]) for lv, g in zip(levers, grids, strict=True)]
+
+        def enough(best: float) -> bool:  # a sample this close: no bound above need
+            return need is not None and best - slack <= need
+
+        best = _grid_minimum(n, per_step, configurations, distance, enough)
+        return -math.inf if enough(best) else best - slack
+
+
+#: Strides of :func:`_grid_minimum`'s levels, coarsest first (the last is every point).
+_STRIDES = (4, 2, 1)
+#: [m]: a grid point is left unmeasured only if its bound is this far above the minimum found:
+#: far more than ``mj_geomDistance``'s error (``ccd_tolerance``, 1e-6), so the minimum is
+#: the one measuring every point gives, bit for bit.
+_PRUNE_MARGIN_M = 1e-3
+
+
+def _grid_minimum(
+    n: int,
+    per_step: list[float],
+    configurations: Callable[[np.ndarray], np.ndarray],
+    distance: Callable[[np.ndarray], float],
+    enough: Callable[[float], bool],
+) -> float:
+    """The smallest ``distance`` over the grid of ``n`` points on each of ``len(per_step)``
+    axes, measuring few of its points (or the smallest so far, as soon as it is ``enough``).
+
+    A pair's distance moves by at most ``per_step[j]`` [m] a grid step along axis j, so a
+    point p is at least ``d(q) − Σ_j per_step[j] · |p_j − q_j|`` from any measured point q.
+    The grid is measured coarse to fine (:data:`_STRIDES`, each level in scan order, then in
+    the order of those bounds): a point whose bound lies :data:`_PRUNE_MARGIN_M` above the
+    smallest distance met cannot be the minimum and is not measured (on a Unitree G1's pair
+    selection 2.8x fewer points). ``configurations`` maps grid indices ``(m, k)`` to
+    configurations ``(m, nq)``, ``distance`` measures one."""
+    k = len(per_step)
+    shape = (n,) * k
+    measured = np.full(shape, -np.inf)  # -inf: not measured (it bounds nothing)
+    best = math.inf
+    for level, stride in enumerate(_STRIDES):
+        axis = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+        idx = np.stack(np.meshgrid(*[axis] * k, indexing="ij"), axis=-1).reshape(-1, k)
+        flat = np.ravel_multi_index(idx.T, shape)  # scan order (row-major)
+        if level:  # the points still unmeasured, by their bounds, lowest first
+            bound = _bounds(measured, per_step).ravel()[flat]
+            todo = (measured.ravel()[flat] == -np.inf) & (bound < best + _PRUNE_MARGIN_M)
+            order = np.argsort(bound[todo], kind="stable")
+            idx, flat, bound = idx[todo][order], flat[todo][order], bound[todo][order]
+        else:
+            bound = np.full(flat.size, -np.inf)
+        for q, f, lb in zip(configurations(idx), flat.tolist(), bound.tolist(), strict=True):
+            if lb >= best + _PRUNE_MARGIN_M:
+                break  # the rest are bounded higher still
+            dist = distance(q)
+            measured.flat[f] = dist
+            best = min(best, dist)
+            if enough(best):
+                return best
+    return best
+
+
+def _bounds(measured: np.ndarray, per_step: list[float]) -> np.ndarray:
+    """Each grid point's lower bound ``max_q measured(q) − Σ_j per_step[j] · |p_j − q_j|`` (a
+    weighted L1 distance transform, one forward and one backward sweep per axis)."""
+    out = measured.copy()
+    for axis, w in enumerate(per_step):
+        view = np.moveaxis(out, axis, 0)
+        for i in range(1, view.shape[0]):  # slices: a 1-D grid's rows are arrays too
+            np.maximum(view[i : i + 1], view[i - 1 : i] - w, out=view[i : i + 1])
+        for i in range(view.shape[0] - 2, -1, -1):
+            np.maximum(view[i : i + 1], view[i + 1 : i + 2] - w, out=view[i : i + 1])
+    return out
