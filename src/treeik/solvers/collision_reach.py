@@ -280,14 +280,17 @@ def _grid_minimum(
             idx, flat, bound = idx[todo][order], flat[todo][order], bound[todo][order]
         else:
             bound = np.full(flat.size, -np.inf)
-        for q, f, lb in zip(configurations(idx), flat.tolist(), bound.tolist(), strict=True):
+        got: list[float] = []
+        for q, lb in zip(configurations(idx), bound.tolist(), strict=True):
             if lb >= best + _PRUNE_MARGIN_M:
                 break  # the rest are bounded higher still
             dist = distance(q)
-            measured.flat[f] = dist
-            best = min(best, dist)
-            if enough(best):
-                return best
+            got.append(dist)
+            if dist < best:
+                best = dist
+                if enough(best):
+                    return best
+        measured.flat[flat[: len(got)]] = got
     return best
 
 
