@@ -14,7 +14,10 @@ the frames they cover, the frames followed and the CPU time [ms] of the correcti
 re-solve; then the loop's parts: the first solve (the static first frame and one track of the
 clip), the passes, the repair with its first judge call apart (that call makes the
 self-penetration pass's copy of the model, kept per model: the metrics reuse it) and the targets
-rebuilt after each pass (knees, feet within reach, the target stream).
+rebuilt after each pass (knees, feet within reach, the target stream); last, the whole
+``retarget()`` call and its parts outside the loop: the collision limit's choice of pairs (once
+per model in a process: its out-of-reach bounds, :mod:`treeik.solvers.collision_reach`) and the
+metrics.
 
     .venv/bin/python scripts/pass_costs.py path/to/robot.xml [more robots] [--clip FILE]
 """
@@ -34,6 +37,7 @@ from treeik.retarget import chatter_repair, passes, pipeline, sole_windows
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
 from treeik.retarget.samples import sample_clip
+from treeik.solvers import collision_pairs
 
 
 @dataclass
@@ -58,6 +62,9 @@ class Costs:
     first_judge_ms: float = 0.0
     targets_ms: float = 0.0
     passes: list[Pass] = field(default_factory=list)
+    whole_ms: float = 0.0  # the whole retarget() call
+    pairs_ms: float = 0.0  # the collision limit's choice of pairs (0: kept from an earlier call)
+    metrics_ms: float = 0.0
 
 
 def _cpu_ms() -> float:
@@ -67,7 +74,7 @@ def _cpu_ms() -> float:
 def costs(robot: str, clip: Path, **settings: Any) -> Costs:
     """The :class:`Costs` of retargeting ``clip`` onto ``robot`` (``settings``: overrides)."""
     rows: list[Pass] = []
-    spent = {"refine": 0.0, "repair": 0.0, "targets": 0.0}
+    spent = {"refine": 0.0, "repair": 0.0, "targets": 0.0, "pairs": 0.0, "metrics": 0.0}
     judged: list[float] = []
     real_corrections, real_resolve = passes.sole_corrections, sole_windows.resolve
 
@@ -105,6 +112,8 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
         (sole_windows, "resolve", resolve),
         (pipeline, "refine", timed(pipeline.refine, "refine")),
         (passes, "repair_chatter", timed(passes.repair_chatter, "repair")),
+        (collision_pairs, "_select_pairs", timed(collision_pairs._select_pairs, "pairs")),
+        (pipeline, "compute_metrics", timed(pipeline.compute_metrics, "metrics")),
     ]
     for name in ("TargetStream", "bend_knee", "reachable_feet"):
         patches.append((passes, name, timed(getattr(passes, name), "targets")))
@@ -122,9 +131,13 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
     with ExitStack() as stack:
         for owner, name, value in patches:
             stack.enter_context(mock.patch.object(owner, name, value))
-        res = retarget(load_motion(clip), load_robot(robot), **settings)
+        motion, model = load_motion(clip), load_robot(robot)
+        c = _cpu_ms()
+        res = retarget(motion, model, **settings)
+        whole = _cpu_ms() - c
     out = Costs(res.qpos.shape[0], 1e3 * res.metrics["solve_cpu_s"], spent["refine"],
-                spent["repair"], judged[0] if judged else 0.0, spent["targets"], rows)  # fmt: skip
+                spent["repair"], judged[0] if judged else 0.0, spent["targets"], rows, whole,
+                spent["pairs"], spent["metrics"])  # fmt: skip
     return out
 
 
@@ -143,6 +156,9 @@ def report(name: str, c: Costs, out: Callable[[str], None] = print) -> None:
     out(f"  first solve {c.solve_ms - c.refine_ms:.0f} ms; passes and repair {c.refine_ms:.0f} ms:"
         f" re-solves {resolve:.0f}, corrections {corr:.0f}, targets rebuilt {c.targets_ms:.0f},"
         f" chatter repair {c.repair_ms:.0f} (first judge call {c.first_judge_ms:.0f})")  # fmt: skip
+    rest = c.whole_ms - c.solve_ms - c.pairs_ms - c.metrics_ms
+    out(f"  the whole call {c.whole_ms:.0f} ms: beyond the loop, the pair choice {c.pairs_ms:.0f},"
+        f" metrics {c.metrics_ms:.0f}, the rest {rest:.0f}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

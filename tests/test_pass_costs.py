@@ -24,11 +24,15 @@ def test_each_pass_is_counted_and_the_parts_add_up() -> None:
     assert parts <= c.refine_ms + 0.5  # disjoint parts of the passes' time [ms]
     assert 0.0 < c.refine_ms < c.solve_ms
     assert c.first_judge_ms <= c.repair_ms
+    # The whole call holds the loop, the pair choice (collision is on by default) and metrics.
+    assert c.pairs_ms > 0.0 and c.metrics_ms > 0.0
+    assert c.solve_ms + c.pairs_ms + c.metrics_ms <= c.whole_ms + 0.5
     # The patches are gone afterwards.
     assert sole_windows.resolve is resolve and passes.sole_corrections is corrections
     lines: list[str] = []
     report("humanoid", c, lines.append)
-    assert len(lines) == 3 + len(c.passes) and lines[-1].startswith("  first solve")
+    assert len(lines) == 4 + len(c.passes) and lines[-2].startswith("  first solve")
+    assert lines[-1].startswith("  the whole call")
 
 
 def test_chatter_causes_rates_patches_the_passes_corrections() -> None:
