@@ -3,6 +3,7 @@ pinned though feasibility, measured against the model's own range, still holds."
 
 from __future__ import annotations
 
+import math
 import random
 import string
 
@@ -251,3 +252,76 @@ def test_the_metrics_kinematics_pass_serves_the_pinned_figures(seed: int, monkey
 
     monkeypatch.setattr(mujoco, "mj_kinematics", no_kinematics)
     assert pinned_figures(*args, joints=(kin.joint_xanchor, kin.joint_xaxis)) == fresh
+
+
+def _ankle(seed: int) -> tuple[RobotModel, list[str]]:
+    """A floating leg with random names and lengths: hip pitch, knee, an ankle pitch (its
+    lower bound toe-up: dorsiflexed) and below it an ankle roll; sites at the hip, knee, ankle
+    (on the ankle pitch's body) and the ball of the foot (on the roll's)."""
+    rng = random.Random(seed)
+    n = ["".join(rng.choices(string.ascii_lowercase, k=7)) for _ in range(8)]
+    thigh, shin = rng.uniform(0.3, 0.45), rng.uniform(0.3, 0.45)
+    toe, drop = rng.uniform(0.1, 0.16), rng.uniform(0.02, 0.06)
+    xml = f"""<mujoco><compiler angle="radian"/>
+      <worldbody><body name="{n[0]}" pos="0 0 1.2"><freejoint/>
+      <geom type="box" size="0.1 0.15 0.05"/><site name="hip"/>
+      <body name="{n[1]}"><joint name="{n[2]}" axis="0 1 0" range="-1.5 1.5"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -{thigh}" size="0.04"/>
+        <body name="{n[3]}" pos="0 0 -{thigh}"><joint name="{n[4]}" axis="0 1 0" range="0 2.3"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -{shin}" size="0.03"/><site name="knee"/>
+          <body name="{n[5]}" pos="0 0 -{shin}"><joint name="{n[6]}" axis="0 1 0" range="-0.6 0.8"/>
+            <geom type="sphere" size="0.03"/><site name="ankle"/>
+            <body><joint name="{n[7]}" axis="1 0 0" range="-0.3 0.3"/>
+              <geom type="box" pos="0.04 0 -{drop}" size="0.1 0.04 0.01"/>
+              <site name="toe" pos="{toe} 0 -{drop}"/></body>
+          </body></body></body></body></worldbody></mujoco>"""
+    robot = RobotModel(mujoco.MjModel.from_xml_string(xml), name=f"ankle{seed}")
+    return robot, [n[2], n[4], n[6], n[7]]
+
+
+@pytest.mark.parametrize("seed", [9, 10, 11])
+def test_an_ankle_held_at_its_stop_under_the_sources_ankle_bent_past_it_is_not_forced(
+    seed: int,
+) -> None:
+    """The ankle pitch on its narrowed dorsiflexion bound every frame, the knee bent 0.5 rad:
+    the source's foot (its toe point) turned about the robot's ankle 15° further up than the
+    robot's (the actor's ankle bent past the stop), 2° and 3° either side of it (at the
+    stop), or 15° down (within the range): forced only there, where turning the ankle off its
+    stop brings the shin-to-toe angle nearer the source's. The roll below it bends no joint a
+    keypoint shows: forced wherever it is on its stop (its rest mid-range). Before, an ankle
+    moved no limb and was forced wherever pinned (the pitch 100 %)."""
+    robot, (hip, knee, pitch, roll) = _ankle(seed)
+    mj = robot.mj
+    T = 100
+    q = np.tile(robot.qpos0, (T, 1))
+    q[:, mj.joint(knee).qposadr[0]] = 0.5
+    lo, hi = mj.jnt_range[mj.joint(pitch).id]
+    q[:, mj.joint(pitch).qposadr[0]] = lo + MARGIN * (hi - lo)
+    rlo, rhi = mj.jnt_range[mj.joint(roll).id]
+    q[90:, mj.joint(roll).qposadr[0]] = rhi - MARGIN * (rhi - rlo)
+    data = mujoco.MjData(mj)
+    points = np.empty((T, 4, 3))
+    axis = np.empty((T, 3))
+    for t in range(T):
+        data.qpos[:] = q[t]
+        mujoco.mj_kinematics(mj, data)
+        points[t] = data.site_xpos
+        axis[t] = data.xaxis[mj.joint(pitch).id]
+    # +y turns the toe down (plantarflexion): -15° is further up than the stop lets the robot.
+    delta = np.radians(np.r_[np.full(30, -15.0), np.full(30, 15.0), np.full(20, -2.0),
+                             np.full(20, 3.0)])  # fmt: skip
+    source = points.copy()
+    for t in range(T):
+        v, k = points[t, 3] - points[t, 2], axis[t]
+        c, s = math.cos(delta[t]), math.sin(delta[t])
+        source[t, 3] = points[t, 2] + v * c + np.cross(k, v) * s + k * (k @ v) * (1 - c)
+    m = compute_quality(robot, q, FPS, frames=["hip", "knee", "ankle", "toe"],
+                        names=["LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase"],
+                        is_contact=np.zeros(4, bool), contacts=np.zeros((T, 4), bool),
+                        points=points, source=source, limit_margin=MARGIN)  # fmt: skip
+    assert m["pinned_share_each"] == {hip: 0.0, knee: 0.0, pitch: 1.0, roll: pytest.approx(0.1)}
+    assert m["forced_share_each"] == {hip: 0.0, knee: 0.0, pitch: pytest.approx(0.3),
+                                      roll: pytest.approx(0.1)}  # fmt: skip
+    # Frames 30..59 (the source's ankle within the range) and 90..99 (the roll).
+    assert m["forced_frames"] == 30 + 10
+    assert m["feasibility_share"] == 1.0

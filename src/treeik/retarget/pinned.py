@@ -18,14 +18,23 @@ hinge is **forced** (``forced_share``, ``forced_frames``, ``forced_share_each``)
   source's directions (the same joints' world positions; the sum of their angles falls).
   The source's limbs are then within about FORCE_TURN / 2 of the stop or past it (a straight
   knee under the actor's straight knee);
-* it moves no limb (an ankle, a wrist, a finger, a hip yaw under a straight leg): at rest
-  only where the rest pose has it on that stop too (a finger, a toe), forced otherwise.
+* it moves no limb but bends a joint between a limb and a keypoint beyond the limb's end (an
+  ankle's pitch: the angle at the ankle point between the shin and the segment to the toe
+  point) by FORCE_TURN / 2 or more: at rest unless the turn brings that angle nearer the
+  source's (the same joints' positions). An ankle held at the robot's dorsiflexion stop under
+  an actor's ankle bent past it (a generated walk's level feet under shins leaned 52.8° on
+  the bundled humanoid's 28.7° stop) is the robot's range, not the retarget's doing. The
+  angles are compared as they are, not against a rest pose: the map puts each robot point
+  where the source joint sits (the ankle joint, the ball of the foot);
+* it moves no limb and bends no such joint (an ankle's roll, a wrist, a finger, a hip yaw
+  under a straight leg): at rest only where the rest pose has it on that stop too (a finger,
+  a toe), forced otherwise.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import mujoco
@@ -83,7 +92,9 @@ def pinned_figures(
     T = qpos.shape[0]
     lo_hi = robot.lower_upper()
     rest = np.clip(robot.home_q() if q_rest is None else q_rest, *lo_hi)
-    on_side = _sides(robot, frames)
+    bodies = _bodies(robot, frames)
+    on_side = _sides(mj, bodies)
+    bends = _bends(limbs, bodies, on_side)
     # Every limited hinge's flags at once (T, H); the limbs asked hinge by hinge below.
     limited = [(name, adr, j) for name, adr, j in hinges(robot) if mj.jnt_limited[j]]
     adrs = np.array([a for _, a, _ in limited], dtype=int)
@@ -110,10 +121,10 @@ def pinned_figures(
             anchor[t], axis[t] = data.xanchor, data.xaxis
         done[ts] = True
         turn = np.where(low[ts, h], FORCE_TURN, -FORCE_TURN)
-        limb, nearer = _turned_limbs(
-            points[ts], source[ts], limbs, moved, anchor[ts, j], axis[ts, j], turn
-        )
-        push[ts, h] = np.where(limb, nearer, push[ts, h])
+        at = (points[ts], source[ts])
+        limb, nearer = _turned_limbs(*at, limbs, moved, anchor[ts, j], axis[ts, j], turn)
+        bent, closer = _turned_bends(*at, bends, moved, anchor[ts, j], axis[ts, j], turn)
+        push[ts, h] = np.where(limb, nearer, np.where(bent, closer, push[ts, h]))
     pinned, forced = on.any(axis=1), push.any(axis=1)
     pinned_each = {name: _share(on[:, h]) for h, (name, _, _) in enumerate(limited)}
     forced_each = {name: _share(push[:, h]) for h, (name, _, _) in enumerate(limited)}
@@ -129,19 +140,56 @@ def _share(flags: np.ndarray) -> float:
     return float(np.mean(flags)) if flags.size else math.nan
 
 
-def _sides(robot: RobotModel, frames: Sequence[str]) -> np.ndarray:
-    """``(nbody, K)``: whether body b is an ancestor of (or is) keypoint k's body."""
-    mj = robot.mj
-    out = np.zeros((mj.nbody, len(frames)), dtype=bool)
+def _bodies(robot: RobotModel, frames: Sequence[str]) -> np.ndarray:
+    """``(K,)`` the body of each keypoint's robot frame."""
+    out = np.zeros(len(frames), dtype=int)
     for k, name in enumerate(frames):
         f = robot.frame(name)
-        b = {"body": f.id, "site": None, "geom": None}[f.kind]
-        if b is None:
-            b = int((mj.site_bodyid if f.kind == "site" else mj.geom_bodyid)[f.id])
+        if f.kind == "body":
+            out[k] = f.id
+        else:
+            out[k] = int((robot.mj.site_bodyid if f.kind == "site" else robot.mj.geom_bodyid)[f.id])
+    return out
+
+
+def _sides(mj: mujoco.MjModel, bodies: np.ndarray) -> np.ndarray:
+    """``(nbody, K)``: whether body b is an ancestor of (or is) keypoint k's body."""
+    out = np.zeros((mj.nbody, bodies.size), dtype=bool)
+    for k, b in enumerate(bodies.tolist()):
         while b > 0:
             out[b, k] = True
             b = int(mj.body_parentid[b])
     return out
+
+
+def _bends(
+    limbs: Sequence[tuple[int, int]], bodies: np.ndarray, on_side: np.ndarray
+) -> list[tuple[int, int, int]]:
+    """(i, j, k): a limb (i, j) and a keypoint k beyond its end (on j's body or below it)
+    with no limb from j in between, the joint at j between them (a shin and the toe point
+    beyond its ankle point; not a thigh and the toe, past the shin)."""
+    out = []
+    for i, j in limbs:
+        nxt = [m for a, m in limbs if a == j]  # limbs that go on from j (a thigh's shin)
+        for k in range(bodies.size):
+            past = any(k == m or on_side[bodies[m], k] for m in nxt)
+            if k not in (i, j) and on_side[bodies[j], k] and not past:
+                out.append((i, j, k))
+    return out
+
+
+def _turn(anchor: np.ndarray, axis: np.ndarray, turn: np.ndarray) -> Callable[..., np.ndarray]:
+    """Points ``(n, 3)`` turned by ``turn`` ``(n,)`` [rad] about each frame's ``axis`` through
+    its ``anchor`` (Rodrigues)."""
+    k = axis / np.maximum(np.linalg.norm(axis, axis=-1), 1e-12)[:, None]
+    cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
+
+    def turned(p: np.ndarray) -> np.ndarray:
+        v = p - anchor
+        w = v * cos + np.cross(k, v) * sin + k * np.einsum("ni,ni->n", k, v)[:, None] * (1 - cos)
+        return anchor + w
+
+    return turned
 
 
 def _turned_limbs(
@@ -157,14 +205,7 @@ def _turned_limbs(
     ``(n, 3)`` through ``anchor`` ``(n, 3)`` (the keypoints ``moved`` ``(K,)`` carried along)
     moves some limb by :data:`LIMB_MOVE`, and whether it brings the limbs it moves nearer
     ``source``'s."""
-    k = axis / np.maximum(np.linalg.norm(axis, axis=-1), 1e-12)[:, None]
-    cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
-
-    def turned(p: np.ndarray) -> np.ndarray:  # Rodrigues about each frame's axis
-        v = p - anchor
-        w = v * cos + np.cross(k, v) * sin + k * np.einsum("ni,ni->n", k, v)[:, None] * (1 - cos)
-        return anchor + w
-
+    turned = _turn(anchor, axis, turn)
     before, after = np.zeros((2, turn.size))
     any_moved = np.zeros(turn.size, dtype=bool)
     for i, j in limbs:
@@ -179,6 +220,35 @@ def _turned_limbs(
         before += np.where(counts, _angle(u0, s), 0.0)
         after += np.where(counts, _angle(u1, s), 0.0)
     return any_moved, after < before
+
+
+def _turned_bends(
+    points: np.ndarray,
+    source: np.ndarray,
+    bends: Sequence[tuple[int, int, int]],
+    moved: np.ndarray,
+    anchor: np.ndarray,
+    axis: np.ndarray,
+    turn: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(n,)`` twice, as :func:`_turned_limbs` for the joints ``bends`` (:func:`_bends`):
+    whether the turn changes some joint's angle by FORCE_TURN / 2 or more, and whether it
+    brings those angles nearer the source's (their summed differences fall)."""
+    turned = _turn(anchor, axis, turn)
+    before, after = np.zeros((2, turn.size))
+    bent = np.zeros(turn.size, dtype=bool)
+    for i, j, k in bends:
+        if not moved[k]:
+            continue
+        p = [turned(points[:, n]) if moved[n] else points[:, n] for n in (i, j, k)]
+        a0 = _angle(points[:, i] - points[:, j], points[:, k] - points[:, j])
+        a1 = _angle(p[0] - p[1], p[2] - p[1])
+        s = _angle(source[:, i] - source[:, j], source[:, k] - source[:, j])
+        counts = np.abs(a1 - a0) >= 0.5 * FORCE_TURN
+        bent |= counts
+        before += np.where(counts, np.abs(a0 - s), 0.0)
+        after += np.where(counts, np.abs(a1 - s), 0.0)
+    return bent, after < before
 
 
 def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
