@@ -182,12 +182,14 @@ def test_a_knee_on_its_stop_is_forced_only_where_the_source_bends_it(seed: int) 
     assert m["forced_share"] == pytest.approx(0.6)
 
 
-#: Measured on the hop clip (2026-12-24): forced 52.7 %, 23.7 %, 19.0 % (pinned 100 % each: the
-#: fingers); what is left forced is mostly an ankle (no limb to ask) and a hip or waist yaw.
-FORCED_AT_MOST = {6: 0.6, 8: 0.3, 13: 0.25}
+#: Forced share (at least, at most) per seed. Measured on the hop clip (2026-12-24, branch
+#: forced): 52.4 %, 7.8 %, 2.4 % (pinned 100 % each: the fingers); 52.4, 24.1, 18.3 % before
+#: ankles were judged by the angle they bend (their pitch on the stop the actor's ankle is
+#: past). What is left is mostly an ankle roll (seed 6's ankle has only a roll: 49.4 %).
+FORCED = {6: (0.45, 0.6), 8: (0.04, 0.12), 13: (0.01, 0.05)}
 
 
-@pytest.mark.parametrize("seed", sorted(FORCED_AT_MOST))
+@pytest.mark.parametrize("seed", sorted(FORCED))
 def test_fingers_resting_on_their_stops_are_pinned_not_forced(seed: int, tmp_path) -> None:
     """Generated humanoids with jointed fingers (range 0..1.5 rad, rest 0: on a stop), the hop
     clip, the automatic map: the fingers are on the QP's stop every frame (pinned 100 %), where
@@ -212,7 +214,8 @@ def test_fingers_resting_on_their_stops_are_pinned_not_forced(seed: int, tmp_pat
     pinned, forced = m["pinned_share_each"], m["forced_share_each"]
     assert all(pinned[f] == 1.0 and forced[f] == 0.0 for f in fingers)
     assert m["pinned_share"] == 1.0
-    assert 0.05 < m["forced_share"] <= FORCED_AT_MOST[seed]
+    low, high = FORCED[seed]
+    assert low < m["forced_share"] <= high
     assert m["forced_frames"] == round(m["forced_share"] * m["frames"])
     assert all(forced[j] <= pinned[j] for j in pinned)
     assert m["limit_violations"] == 0
