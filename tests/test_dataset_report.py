@@ -19,7 +19,7 @@ from treeik.retarget.synth import make_clip
 
 GOOD = ("walk", "reach", "squat")
 #: The good synthetic clips pass these on the bundled humanoid (its limits put every clip's
-#: knees and ankles near a limit: feasibility 5-90 %, forced 58-100 %; a synthetic walk skates
+#: knees and ankles near a limit: feasibility 5-90 %, forced 0-13 %; a synthetic walk skates
 #: 22 % of its near-floor foot-frames); the sunk clip falls short of the others.
 TOML = "nonskating = 0.5\nfeasibility = false\nforced = false\n"
 

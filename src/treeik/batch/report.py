@@ -90,10 +90,10 @@ class Check:
 #: (non-penetration 99.5 %, non-floating 99 %, non-skating 95 %, feasibility 99 %), no
 #: self-penetrating frame, chatter 0.2 % of frames, limb directions within 8 deg on average.
 #: Pinned (some hinge on the QP's narrowed stop) is shown, not judged: a straight knee under
-#: the actor's straight knee is pinned and right. Forced (pinned where the source's limbs ask
-#: past the stop, :mod:`treeik.retarget.pinned`) is judged at 25 % of frames: the QP's margin
+#: the actor's straight knee is pinned and right. Forced (pinned where the source does not ask
+#: for the stop, :mod:`treeik.retarget.pinned`) is judged at 25 % of frames: the QP's margin
 #: keeps feasibility at 100 % on every robot, so forced is where the robot's range changes the
-#: motion; on the hop clip ten robots measure 0-41 % (docs/retargeting.md), so 25 % flags the
+#: motion; on the hop clip ten robots measure 0-42 % (docs/retargeting.md), so 25 % flags the
 #: clips a robot's range bends most, where PHUMA's 1 % budget would flag nearly every clip on
 #: eight of them and bury the other reasons (``--threshold forced=0.01`` asks for it).
 CHECKS: tuple[Check, ...] = (
