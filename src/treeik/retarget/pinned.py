@@ -24,8 +24,11 @@ hinge is **forced** (``forced_share``, ``forced_frames``, ``forced_share_each``)
   source's (the same joints' positions). An ankle held at the robot's dorsiflexion stop under
   an actor's ankle bent past it (a generated walk's level feet under shins leaned 52.8° on
   the bundled humanoid's 28.7° stop) is the robot's range, not the retarget's doing. The
-  angles are compared as they are, not against a rest pose: the map puts each robot point
-  where the source joint sits (the ankle joint, the ball of the foot);
+  angles are compared as they are, as the targets ask them (a swinging foot aims along the
+  actor's foot), not from each one's rest: a source's rest need not be standing (LAFAN1's is
+  not). Feet of other proportions differ by their rest angles there (shin to toe point: a
+  G1's 112°, the CMU actors' 101-104°; from the rests, the G1's and T1's pitch frames on the
+  hop clip read forced again);
 * it moves no limb and bends no such joint (an ankle's roll, a wrist, a finger, a hip yaw
   under a straight leg): at rest only where the rest pose has it on that stop too (a finger,
   a toe), forced otherwise.
