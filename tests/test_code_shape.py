@@ -22,6 +22,7 @@ MAX_MODULE_LINES = 650
 #: flat arrays and its branches one loop body; splitting them costs calls in the hot loop.
 COMPILED_KERNELS = (
     "solvers/_qp_kernels.py",  # the QP's frame objective and boxes (qp_jit compiles them)
+    "solvers/_qp_kernels_directions.py",  # the QP's segment directions (compiled with them)
     "solvers/_newton_kernels.py",  # the POE Newton loop (newton_jit, aot)
     "solvers/_newton_kernels_lm.py",  # its Levenberg-Marquardt step
     "solvers/_newton_kernels_lstsq.py",  # its least-squares step

@@ -126,3 +126,59 @@ def test_cli_start_imports_no_solver_library() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert out.stdout.split("\n")[:2] == ["[]", "True ['mujoco']"]
+
+
+@pytest.mark.parametrize("jit", [False, pytest.param(True, id="compiled")])
+def test_direction_kernel_aims_between_two_target_positions(jit: bool) -> None:
+    """The segment-direction kernel normalises the direction between each segment's start and
+    end target positions itself: H = w² J_uᵀ J_u and c = w² α J_uᵀ (u − û) to 1e-12 with
+    û = (t_end − t_start) / ‖t_end − t_start‖ and J_u from mj_jacBody, the same for targets
+    moved and spread 7 times as far (only their direction counts)."""
+    if jit and not jit_available():
+        pytest.skip("Numba unavailable")
+    from treeik.solvers import _qp_kernels_directions, qp_jit
+
+    model = load_model("humanoid")
+    mj = model.mj
+    data = mujoco.MjData(mj)
+    rng = np.random.default_rng(8)
+    data.qpos[:] = random_q(model, rng)
+    mujoco.mj_kinematics(mj, data)
+    mujoco.mj_comPos(mj, data)
+    names = ["left_thigh", "left_shin", "right_upper_arm", "right_forearm"]
+    bodies = np.array([model.frame(f"body:{n}").id for n in names], dtype=np.int64)
+    pairs = np.array([[0, 1], [2, 3]], dtype=np.int64)
+    poses = rng.normal(size=(5, 7))  # five targets; the segments aim from row 3 to 0, 1 to 4
+    ends = np.array([[3, 0], [1, 4]], dtype=np.int64)
+    costs, gain = np.array([0.7, 1.3]), 0.5
+    kernel = qp_jit.directions(True) if jit else _qp_kernels_directions.direction_objective
+    views = (data.site_xpos, data.xpos, data.geom_xpos, data.cdof, data.subtree_com)
+    topology = (mj.body_rootid, mj.body_dofnum, mj.body_dofadr, mj.body_parentid, mj.dof_parentid)
+    shared = (*views, *topology)
+    kind = np.full(4, _qp_kernels.BODY, dtype=np.int64)
+
+    def objective(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        H, c = np.zeros((mj.nv, mj.nv)), np.zeros(mj.nv)
+        kernel(kind, bodies, bodies, pairs, p, ends, costs, gain, *shared, H, c)
+        return H, c
+
+    H_want, c_want = np.zeros((mj.nv, mj.nv)), np.zeros(mj.nv)
+    for (a, b), (s, e), w in zip(pairs, ends, costs, strict=True):
+        jac = []
+        for k in (a, b):
+            jp = np.zeros((3, mj.nv))
+            mujoco.mj_jacBody(mj, data, jp, None, int(bodies[k]))
+            jac.append(jp)
+        d = data.xpos[bodies[b]] - data.xpos[bodies[a]]
+        n = np.linalg.norm(d)
+        J_u = (np.eye(3) - np.outer(d, d) / n**2) @ (jac[1] - jac[0]) / n
+        aim = poses[e, 4:] - poses[s, 4:]
+        H_want += w * w * J_u.T @ J_u
+        c_want += w * w * gain * J_u.T @ (d / n - aim / np.linalg.norm(aim))
+    H, c = objective(poses)
+    assert np.abs(H_want).max() > 0.1 and np.abs(c_want).max() > 0.01
+    assert np.abs(H - H_want).max() < 1e-12 and np.abs(c - c_want).max() < 1e-12
+    spread = poses.copy()
+    spread[:, 4:] = 7.0 * poses[:, 4:] + np.array([1.0, -2.0, 0.5])
+    H7, c7 = objective(spread)
+    assert np.abs(H7 - H).max() < 1e-12 and np.abs(c7 - c).max() < 1e-12

@@ -1,12 +1,13 @@
 """The QP's hot terms as plain loops: one source, run by Python or compiled by Numba.
 
 :func:`frame_objective` (the frames term, :mod:`treeik.solvers.terms.frames`) adds mink's
-objective (H, c) of one tick, :func:`direction_objective` the segment directions' (``.directions``)
-and :func:`joint_boxes` (``.boxes``) its box bounds, from MjData after ``mj_kinematics`` +
-``mj_comPos``: for every frame task mink's ``FrameTask`` error e = log(T_frame⁻¹ T_target)
-([v; ω], body frame) and Jacobian −J_log(T_target⁻¹ T_frame) · Ad(R_frameᵀ) · J_world, the
-frame's world-aligned Jacobian built from ``cdof`` as ``mj_jac`` builds it; the posture and
-CoM terms; and the intersection of the configuration and velocity limits. The SE(3)
+objective (H, c) of one tick and :func:`joint_boxes` (``.boxes``) its box bounds (the segment
+directions': :mod:`treeik.solvers._qp_kernels_directions`), from MjData after
+``mj_kinematics`` + ``mj_comPos``: for every frame task mink's ``FrameTask`` error
+e = log(T_frame⁻¹ T_target) ([v; ω], body frame) and Jacobian
+−J_log(T_target⁻¹ T_frame) · Ad(R_frameᵀ) · J_world, the frame's world-aligned Jacobian built
+from ``cdof`` as ``mj_jac`` builds it; the posture and CoM terms; and the intersection of the
+configuration and velocity limits. The SE(3)
 functions follow Solà, Deray and Atchuthan, "A micro Lie theory for state estimation in
 robotics" (2018): the log (eq. 173), the SO(3) left Jacobian inverse (eq. 146) and the Q
 block of the SE(3) Jacobian (eq. 180), with mink's small-angle branches (threshold 1e-10),
@@ -441,87 +442,6 @@ def joint_boxes(
         qd = q[dof_qadr[d]] if dof_qadr[d] >= 0 else 0.0
         ub[d] = min(ub[d], vstep[d], limit_gain * (cfg_hi[d] - qd))
         lb[d] = max(lb[d], -vstep[d], limit_gain * (cfg_lo[d] - qd))
-
-
-def direction_objective(
-    # points: kind (SITE/BODY/GEOM), id, body; segments aimed: (start, end) points (L, 2),
-    # their unit target directions (L, 3), weights (L,) and the task gain
-    kinds: np.ndarray, ids: np.ndarray, bodies: np.ndarray,
-    pairs: np.ndarray, targets: np.ndarray, costs: np.ndarray, gain: float,
-    # MjData arrays after mj_kinematics + mj_comPos, model topology, outputs
-    site_xpos: np.ndarray, xpos: np.ndarray, geom_xpos: np.ndarray,
-    cdof: np.ndarray, subtree_com: np.ndarray,
-    body_rootid: np.ndarray, body_dofnum: np.ndarray, body_dofadr: np.ndarray,
-    body_parentid: np.ndarray, dof_parentid: np.ndarray,
-    H: np.ndarray, c: np.ndarray,
-) -> None:  # fmt: skip
-    """Add the segment-direction term (:mod:`treeik.solvers.terms.directions`) to H and c:
-    per segment, u = d / ‖d‖ of d = p_b − p_a, J_u = (I − u uᵀ)(J_b − J_a) / ‖d‖ and
-    H += w² J_uᵀ J_u, c += w² α J_uᵀ (u − û), over the columns of the two points' chains."""
-    nv, n = c.shape[0], kinds.shape[0]
-    jac = np.empty((n, 6, nv))
-    chains = np.empty((n, nv), dtype=np.int64)
-    counts = np.empty(n, dtype=np.int64)
-    p = np.empty((n, 3))
-    for k in range(n):
-        i = ids[k]
-        if kinds[k] == SITE:
-            pos = site_xpos[i]
-        elif kinds[k] == BODY:
-            pos = xpos[i]
-        else:
-            pos = geom_xpos[i]
-        p[k, :] = pos
-        counts[k] = frame_jacobian(
-            pos, bodies[k], nv, cdof, subtree_com, body_rootid, body_dofnum, body_dofadr,
-            body_parentid, dof_parentid, jac[k], chains[k],
-        )  # fmt: skip
-    jd = np.zeros((3, nv))  # J_b − J_a on the columns of the two chains
-    wa = np.zeros((3, nv))  # w J_u
-    cols = np.empty(nv, dtype=np.int64)
-    seen = np.zeros(nv, dtype=np.bool_)
-    u, we = np.empty(3), np.empty(3)
-    for s in range(pairs.shape[0]):
-        w = costs[s]
-        if w == 0.0:
-            continue
-        a, b = pairs[s, 0], pairs[s, 1]
-        m = 0
-        for k in (b, a):
-            for t in range(counts[k]):
-                col = chains[k, t]
-                if not seen[col]:
-                    seen[col] = True
-                    cols[m] = col
-                    m += 1
-                    jd[0, col] = jd[1, col] = jd[2, col] = 0.0
-        for k, sign in ((b, 1.0), (a, -1.0)):
-            for t in range(counts[k]):
-                col = chains[k, t]
-                for r in range(3):
-                    jd[r, col] += sign * jac[k, r, col]
-        d0, d1, d2 = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
-        length = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-        u[0], u[1], u[2] = d0 / length, d1 / length, d2 / length
-        for r in range(3):
-            we[r] = w * (u[r] - targets[s, r])
-        for t in range(m):
-            col = cols[t]
-            along = u[0] * jd[0, col] + u[1] * jd[1, col] + u[2] * jd[2, col]
-            acc = 0.0
-            for r in range(3):
-                wa[r, col] = w * ((jd[r, col] - u[r] * along) / length)
-                acc += we[r] * wa[r, col]
-            c[col] += gain * acc
-        for t in range(m):
-            ca = cols[t]
-            seen[ca] = False
-            for v in range(t, m):
-                cb = cols[v]
-                acc = wa[0, ca] * wa[0, cb] + wa[1, ca] * wa[1, cb] + wa[2, ca] * wa[2, cb]
-                H[ca, cb] += acc
-                if ca != cb:
-                    H[cb, ca] += acc
 
 
 #: Every function :func:`frame_objective` calls, registered with Numba before it compiles.

@@ -1,10 +1,11 @@
 """The QP's per-tick assembly compiled with Numba, loaded on first use.
 
-:mod:`treeik.solvers._qp_kernels` is the only source of the QP's hot terms; this module names
-its frames term (:func:`~treeik.solvers._qp_kernels.frame_objective`), the functions it calls
+:mod:`treeik.solvers._qp_kernels` and :mod:`treeik.solvers._qp_kernels_directions` are the only
+source of the QP's hot terms; this module names its frames term
+(:func:`~treeik.solvers._qp_kernels.frame_objective`), the functions it calls
 (:data:`treeik.solvers._qp_kernels.JITABLE`), the daqp backend's two held-bounds helpers, the
 joint boxes (:func:`~treeik.solvers._qp_kernels.joint_boxes`) and the segment directions
-(:func:`~treeik.solvers._qp_kernels.direction_objective`) as one
+(:func:`~treeik.solvers._qp_kernels_directions.direction_objective`) as one
 :class:`~treeik.solvers.jit.LazyKernel`. The
 policy (Numba imported on first need, a Python budget in auto mode, the cache stamp,
 ``TREEIK_NO_JIT``) is :mod:`treeik.solvers.jit`'s, the same as the POE loop's. The first
@@ -17,13 +18,25 @@ from its first tick without importing Numba (and the collision kernels' build wi
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from treeik.solvers import _qp_kernels
+from treeik.solvers import _qp_kernels, _qp_kernels_directions
 from treeik.solvers.jit import LazyKernel, available
+
+#: The frames term's parameters by name: their positions in a call of it.
+_FRAME_ARG = {
+    name: i for i, name in enumerate(inspect.signature(_qp_kernels.frame_objective).parameters)
+}
+#: The MjData arrays and model topology the segment-direction term shares with the frames term,
+#: in the direction term's order.
+_SHARED = (
+    "site_xpos", "xpos", "geom_xpos", "cdof", "subtree_com",
+    "body_rootid", "body_dofnum", "body_dofadr", "body_parentid", "dof_parentid",
+)  # fmt: skip
 
 
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
@@ -34,7 +47,8 @@ def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     dispatchers[0].compile(tuple(numba.typeof(a) for a in args))
     _call_holders(dispatchers[1], dispatchers[2])
     _call_boxes(dispatchers[3])
-    _call_directions(dispatchers[4], (args[8], args[10], args[12], *args[14:21]), args[-2].size)
+    shared = tuple(args[_FRAME_ARG[name]] for name in _SHARED)
+    _call_directions(dispatchers[4], shared, args[_FRAME_ARG["c"]].size)
 
 
 def _call_holders(hold: Callable[..., Any], optimal: Callable[..., Any]) -> None:
@@ -58,7 +72,7 @@ def _call_directions(directions: Callable[..., Any], arrays: tuple[Any, ...], nv
     """One call of the segment-direction term on one point of body 0 and a weightless segment
     (of the term's types), given a frame term call's MjData and topology arrays."""
     one, pair = np.zeros(1, dtype=np.int64), np.zeros((1, 2), dtype=np.int64)
-    directions(one, one, one, pair, np.zeros((1, 3)), np.zeros(1), 1.0, *arrays,
+    directions(one, one, one, pair, np.zeros((1, 7)), pair, np.zeros(1), 1.0, *arrays,
                np.zeros((nv, nv)), np.zeros(nv))  # fmt: skip
 
 
@@ -70,10 +84,10 @@ KERNEL = LazyKernel(
         _qp_kernels.hold_bounds,
         _qp_kernels.held_bounds_optimal,
         _qp_kernels.joint_boxes,
-        _qp_kernels.direction_objective,
+        _qp_kernels_directions.direction_objective,
     ],
     _qp_kernels.JITABLE,
-    [_qp_kernels],
+    [_qp_kernels, _qp_kernels_directions],
     ahead="qp_assembly",
     label="the QP assembly",
     compile_time="~15-30 s",
@@ -97,11 +111,11 @@ def boxer(jit: bool | None) -> Callable[..., Any]:
 
 
 def directions(jit: bool | None) -> Callable[..., Any]:
-    """:func:`~treeik.solvers._qp_kernels.direction_objective`: compiled with ``jit=True``
-    (loaded now if need be), in auto mode once the frames term is loaded compiled; plain
-    Python before (and with ``jit=False``)."""
+    """:func:`~treeik.solvers._qp_kernels_directions.direction_objective`: compiled with
+    ``jit=True`` (loaded now if need be), in auto mode once the frames term is loaded compiled;
+    plain Python before (and with ``jit=False``)."""
     compiled = KERNEL.compile() if jit is True and available() else KERNEL.running(jit)
-    return _qp_kernels.direction_objective if compiled is None else compiled[4]
+    return _qp_kernels_directions.direction_objective if compiled is None else compiled[4]
 
 
 def box_holders(jit: bool | None) -> tuple[Callable[..., Any], Callable[..., Any]]:

@@ -1,5 +1,6 @@
 """Segment directions as a QP objective: the unit vector between two frames' points, aimed at a
-target direction (:class:`DirectionsTerm`, one compiled pass: :mod:`treeik.solvers._qp_kernels`).
+target direction (:class:`DirectionsTerm`, one compiled pass:
+:mod:`treeik.solvers._qp_kernels_directions`).
 
 A segment ``(a, b)`` is the vector d = p_b − p_a between two frames' origins (sites, bodies or
 geoms); its direction is u = d / ‖d‖, with Jacobian J_u = (I − u uᵀ) (J_b − J_a) / ‖d‖ (J_a,
@@ -53,8 +54,7 @@ class _Aim(NamedTuple):
     """The segments a term aims with one set of targets (:meth:`DirectionsTerm._aim`)."""
 
     use: np.ndarray  # (L,) the segments aimed
-    start: np.ndarray  # (L,) the columns of their start's and end's targets
-    end: np.ndarray
+    ends: np.ndarray  # (L, 2) the rows of their start's and end's target poses
     pairs: np.ndarray  # (L, 2) their points
     costs: np.ndarray  # (L,) their weights
 
@@ -93,6 +93,7 @@ class DirectionsTerm(ObjectiveTerm):
         self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
         self.points = FramePoints(model, names)
         self._directions: np.ndarray | None = None
+        self._direction_poses = np.zeros((0, 7))  # row 0 at 0, row 1 + k: direction k
         #: Per set of targets (None: set_directions'): the segments aimed, their targets'
         #: columns, their pairs of points and their weights shaped for J_u and e.
         self._aims: dict[tuple[str, ...] | None, _Aim] = {}
@@ -107,6 +108,9 @@ class DirectionsTerm(ObjectiveTerm):
             return
         d = np.asarray(directions, dtype=float).reshape(len(self.segments), 3)
         self._directions = d / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)[:, None]
+        # as target poses whose positions run from row 0 (the origin) to each direction
+        self._direction_poses = np.zeros((len(self.segments) + 1, 7))
+        self._direction_poses[1:, 4:] = d  # (the kernel normalises)
 
     def angles(self, data: mujoco.MjData, q: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """``(L,)`` each segment's angle [rad] at ``q`` against ``directions`` ``(L, 3)``
@@ -123,39 +127,38 @@ class DirectionsTerm(ObjectiveTerm):
         at :meth:`set_directions`'), made once per set of targets."""
         if columns is None or specs is None:
             use = np.arange(len(self.segments), dtype=np.int64)
-            cols = np.zeros((0, 2), dtype=np.int64)
+            cols = np.stack((np.zeros_like(use), use + 1), axis=1)  # (_direction_poses' rows)
         else:
             column = {specs[i]: c for c, i in enumerate(columns)}
             take = [k for k, (a, b) in enumerate(self.segments) if a in column and b in column]
             use = np.array(take, dtype=np.int64)
             cols = np.array([[column[self.segments[k][0]], column[self.segments[k][1]]]
                              for k in take], dtype=np.int64).reshape(-1, 2)  # fmt: skip
-        return _Aim(use, cols[:, 0].copy(), cols[:, 1].copy(), self.pairs[use], self.costs[use])
+        return _Aim(use, cols, self.pairs[use], self.costs[use])
 
     def _aimed(self, tick: Tick) -> tuple[_Aim, np.ndarray]:
-        """(the segments aimed this tick, their target directions)."""
+        """(the segments aimed this tick, the target poses their ends index: the kernel
+        normalises the direction between each segment's two)."""
         if self._directions is not None:
             aim = self._aims.get(None)
             if aim is None:
                 aim = self._aims[None] = self._aim(None, None)
-            return aim, self._directions
+            return aim, self._direction_poses
         fs = tick.frames
         aim = self._aims.get(fs.specs)
         if aim is None:
             aim = self._aims[fs.specs] = self._aim(fs.specs, fs.frame_index)
-        t = fs.target_wxyz_xyz[:, 4:]
-        d = t[aim.end] - t[aim.start]
-        return aim, d / np.maximum(np.sqrt((d * d).sum(axis=-1)), 1e-12)[:, None]
+        return aim, fs.target_wxyz_xyz
 
     def add_objective(self, tick: Tick, H: np.ndarray, c: np.ndarray) -> float:
         if self.cost <= 0.0:
             return 0.0
-        aim, target = self._aimed(tick)
+        aim, poses = self._aimed(tick)
         if not aim.use.size:
             return 0.0
         pts = self.points
         qp_jit.directions(self.jit)(
-            pts.kind, pts.ids, pts.bodies, aim.pairs, target, aim.costs, self.gain,
+            pts.kind, pts.ids, pts.bodies, aim.pairs, poses, aim.ends, aim.costs, self.gain,
             *self._arrays(tick.configuration.data), H, c,
         )  # fmt: skip
         return 0.0
