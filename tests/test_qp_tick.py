@@ -132,3 +132,41 @@ def test_a_stock_task_raising_value_error_propagates(humanoid: RobotModel) -> No
         with pytest.raises(ValueError, match="a bug in the task"):
             solver.step(q0, _target(humanoid, q0), DT)
         assert solver.failed_ticks == 0
+
+
+def test_follow_ignores_numpys_errors_once_not_per_tick(
+    humanoid: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A QP with an extra term ignores NumPy's floating-point errors in each tick (an overflow
+    shows as a non-finite step): ``follow`` enters that error state once for its 40 ticks, with
+    the same configurations as 40 ``step`` calls (which enter it each), and leaves it after."""
+    from treeik.solvers.base import pose_track
+    from treeik.solvers.terms.acceleration import AccelerationTerm
+
+    entered = []
+    errstate = np.errstate
+
+    def counted(**kwargs):  # type: ignore[no-untyped-def]
+        if kwargs == {"all": "ignore"}:  # the ticks' (another caller ignores only some once)
+            entered.append(kwargs)
+        return errstate(**kwargs)
+
+    def solver():  # type: ignore[no-untyped-def]
+        return make_solver("qp", humanoid, terms=[AccelerationTerm(humanoid, 0.1, DT)])
+
+    q = humanoid.home_q()
+    frames = ["left_hand", "right_foot"]
+    rng = np.random.default_rng(4)
+    poses = np.tile([1.0, 0.0, 0.0, 0.0, 0.3, 0.3, 1.0], (40, 2, 1))
+    poses[..., 4:] += rng.normal(scale=0.05, size=(40, 2, 3))
+    monkeypatch.setattr(np, "errstate", counted)
+    followed = solver().follow(pose_track(humanoid, frames, poses), q, DT)
+    assert len(entered) == 1 and np.geterr()["over"] == "warn"
+    entered.clear()
+    stepper, qs, q_t = solver(), [], q
+    for t in range(40):
+        targets = [make_target(f, poses[t, i, 4:], poses[t, i, :4]) for i, f in enumerate(frames)]
+        q_t = stepper.step(q_t, targets, DT)
+        qs.append(q_t)
+    assert len(entered) == 40
+    np.testing.assert_array_equal(followed, np.array(qs))

@@ -398,13 +398,14 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         set_poses, tick, gain = self._assembly.set_poses, self._tick, self.gain
         poses, pc, oc = track.wxyz_xyz, track.position_cost, track.orientation_cost
         position_only = oc == 0.0
-        for t in range(T):
-            set_poses(fs, poses[t], pc[t], oc[t], position_only[t])
-            for _ in range(ticks):
-                q = tick(q, fs, dt, gain)
-            qpos[t] = q
-            if progress is not None and t % 64 == 63:
-                progress(64)
+        with self._quiet_ticks():
+            for t in range(T):
+                set_poses(fs, poses[t], pc[t], oc[t], position_only[t])
+                for _ in range(ticks):
+                    q = tick(q, fs, dt, gain)
+                qpos[t] = q
+                if progress is not None and t % 64 == 63:
+                    progress(64)
         return qpos
 
     def delta_q(

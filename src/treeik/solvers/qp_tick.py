@@ -20,7 +20,7 @@ import contextlib
 import math
 import sys
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,6 +96,23 @@ class QPTick:
     #: set by ``QPSolver.__init__``).
     _build: Callable[[np.ndarray, FrameSet, float, float], Any]
     _solve_qp: Callable[[Any], np.ndarray]
+    #: True while :meth:`_quiet_ticks` holds NumPy's floating-point errors ignored.
+    _errors_ignored: bool = False
+
+    @contextlib.contextmanager
+    def _quiet_ticks(self) -> Iterator[None]:
+        """The ticks inside with NumPy's floating-point errors ignored once for all where each
+        tick would ignore them (a QP with extra terms: an overflow shows as a non-finite step),
+        instead of an error state entered per tick (2.4 µs of a 150-280 µs humanoid tick)."""
+        if not self._extras or self._errors_ignored:
+            yield
+            return
+        with np.errstate(all="ignore"):
+            self._errors_ignored = True
+            try:
+                yield
+            finally:
+                self._errors_ignored = False
 
     def _stock_build(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> StockQP:
         """The stock path's QP at ``q``: mink's qpsolvers ``Problem`` (``mink.build_ik``, as
@@ -150,7 +167,8 @@ class QPTick:
             self._guard.arm(q)  # its QP may leave pairs out: _guarded checks the step
         stage = "build"
         try:
-            with np.errstate(all="ignore") if fs.far or self._extras else _NO_ERRSTATE:
+            quiet = (fs.far or self._extras) and not self._errors_ignored
+            with np.errstate(all="ignore") if quiet else _NO_ERRSTATE:
                 # (an overflow shows as a non-finite step)
                 self._qp = qp = self._build(q, fs, dt, post_gain)  # (_dq inline: a call less)
                 stage = "solve"
