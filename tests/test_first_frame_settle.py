@@ -114,3 +114,24 @@ def test_ticks_that_do_not_come_to_rest_fall_back_to_the_solvers_damping(monkeyp
     assert seen and set(seen) == {solver.damping}
     assert len(seen) == len(damping) - 2, (len(seen), len(damping))
     np.testing.assert_allclose(q, call["q"], atol=1e-9)
+
+
+def test_ticks_creeping_to_rest_go_on_past_the_fast_ticks(monkeypatch, hop) -> None:
+    # A creep (every tick below COLLISION_NEAR_TOL) that outlasts COLLISION_FAST_TICKS goes on
+    # to rest with little damping instead of starting over with the solver's damping: a
+    # ToddlerBot's hands wedged between its hips and waist by the hop clip's first frame came
+    # to rest after 193 such ticks, where 150 fell back to 568 damped ones (not at rest either).
+    # Here the bundled humanoid's 6 fast ticks (the third moving 0.7 mrad) outlast a limit of 3.
+    monkeypatch.setattr(ff, "COLLISION_FAST_TICKS", 3)
+    calls = _first_frame_ticks(monkeypatch)
+    retarget(hop, "humanoid", sole_passes=0)
+    (call,) = calls
+    solver, damping = call["solver"], call["damping"]
+    near = damping.count(solver.damping)
+    fast = len(damping) - near
+    assert fast > 3, damping
+    assert damping == [solver.damping] * near + [ff.COLLISION_SETTLE_DAMPING] * fast
+    assert solver not in ff._NOT_FAST
+    q = call["q"]
+    q_next = solver.step(q, call["targets"], 1.0 / hop.fps)
+    assert float(np.abs(q_next - q).max()) < ff.SETTLE_TOL

@@ -36,7 +36,7 @@ SETTLE_TOL = 1e-5
 #: With the collision limit, the first frame is reached by at most this many frame ticks ...
 COLLISION_SETTLE_TICKS = 600
 #: ... or first by at most this many with this damping [cost]², if they come to rest
-#: (:func:`_collision_settle`) ...
+#: (:func:`_collision_settle`; more while they creep, each under COLLISION_NEAR_TOL) ...
 COLLISION_FAST_TICKS = 150
 COLLISION_SETTLE_DAMPING = 1e-6
 #: [rad] or [m]: ... after ticks with the solver's damping until none moves a coordinate more
@@ -148,7 +148,8 @@ def _collision_settle(
     """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
     limit: ticks with the solver's damping until they move no coordinate more than
     :data:`COLLISION_NEAR_TOL` (at most :data:`COLLISION_NEAR_TICKS`), then at most
-    :data:`COLLISION_FAST_TICKS` with the damping lowered to :data:`COLLISION_SETTLE_DAMPING`;
+    :data:`COLLISION_FAST_TICKS` with the damping lowered to :data:`COLLISION_SETTLE_DAMPING`,
+    and more while each moves no coordinate :data:`COLLISION_NEAR_TOL` or more (a creep);
     where those do not come to rest, the solver's own ticks go on from where its first ones
     stopped, up to :data:`COLLISION_SETTLE_TICKS` in all (and from ``q`` at once for this
     solver's later first frames).
@@ -173,11 +174,21 @@ def _collision_settle(
     the step guard re-solves each tick against the hip (H1-2), until a tick lands still. With
     60 the G1 fell back to 600 damped ticks from home, which did not come to rest either
     (2.3e-4 rad a tick at their end, the wrist still creeping).
+
+    A creep goes on past :data:`COLLISION_FAST_TICKS`; a swing (a tick past them moving
+    :data:`COLLISION_NEAR_TOL` or more) falls back at once. With the limbs' direction cost a
+    ToddlerBot's hands, aimed into its waist on the hop clip's first frame, wedge between its
+    waist and hip links (both pairs inside their 1 cm): its hip and waist yaws creep ~1e-4 rad
+    a tick, and the ticks come to rest after 193, where 150 fell back to 568 damped ticks (not
+    at rest either): 750 ticks -> 225, the first frame 2-3x faster (in one process, interleaved),
+    its targets' weighted error the same to 4 digits (1.01533e-2 against 1.01525e-2).
     """
     if solver not in _NOT_FAST:
         near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, COLLISION_NEAR_TOL)
+        more = COLLISION_SETTLE_TICKS - used - COLLISION_FAST_TICKS  # while they creep
         with _damping(solver, COLLISION_SETTLE_DAMPING):
-            fast, still, _ = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS)
+            fast, still, _ = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS,
+                                     creep=COLLISION_NEAR_TOL, creep_ticks=more)  # fmt: skip
         if still:
             return fast
         _NOT_FAST.add(solver)
@@ -208,21 +219,29 @@ def _settle(
     dt: float,
     max_ticks: int = 0,
     tol: float = SETTLE_TOL,
+    creep: float = 0.0,
+    creep_ticks: int = 0,
 ) -> tuple[np.ndarray, bool, int]:
     """Ticks of ``dt`` [s] on the first frame's targets until they stop moving the robot (no
     coordinate more than ``tol`` [rad] or [m]); the last q, whether it came to rest, the ticks.
+    Past ``max_ticks``, up to ``creep_ticks`` more while no tick moves a coordinate ``creep`` or
+    more (the robot creeping to rest, not swinging).
 
     The static solve ends at its best iterate without the posture task's pull; the frame
     ticks keep it, so without this the first ticks would still be converging (a jump).
     """
     ticks = max_ticks or SETTLE_MAX_TICKS
-    for tick in range(1, ticks + 1):
+    tick = 0
+    while tick < ticks + creep_ticks:
+        tick += 1
         q_next = solver.step(q, targets, dt)
         moved = float(np.abs(q_next - q).max())
         q = q_next
         if moved < tol:
             return q, True, tick
-    return q, False, ticks
+        if tick >= ticks and moved >= creep:  # past max_ticks: a creep only
+            break
+    return q, False, tick
 
 
 def first_frame_info(first: IKResult | None, t_first: float) -> dict[str, Any]:
