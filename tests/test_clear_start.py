@@ -68,3 +68,19 @@ def test_the_start_keeps_every_pair_clear(cmu: Any, monkeypatch: pytest.MonkeyPa
     gaps = pair_distances(solver.model, data, pairs.pairs) - np.asarray(pairs.minimum)
     assert gaps.min() >= 0.0
     assert np.abs(q[7:] - home[7:]).max() > 0.5  # the joints moved toward the first frame
+
+
+def test_a_clip_cut_mid_motion_starts_its_arms_the_sources_way(cmu: Any) -> None:
+    """The pose without the limit is solved with the solver's own terms (the limbs'
+    directions): the hop clip cut at 2.5 s, its right arm raised and bent, started that elbow
+    on the other side without them and kept it there for 1.5 s (upper arm 26.8 and forearm
+    38.5 degrees off the source's, limb angle mean 11.0; over the same frames of the whole
+    clip 11.1, 9.0 and 5.7); with them 11.1, 8.9 and 5.1."""
+    model, m = cmu
+    clip = load_motion(HOP).slice(2.5, 4.5)
+    x = retarget(clip, model, m, sole_passes=0).metrics
+    each = x["limb_angle_mean_each_deg"]
+    assert each["right_upper_arm"] < 15.0 and each["right_forearm"] < 15.0, each
+    assert x["limb_angle_mean_deg"] < 7.0, x["limb_angle_mean_deg"]
+    assert x["self_penetration_frames"] == 0
+    assert x["limit_violations"] == 0

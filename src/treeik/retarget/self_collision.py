@@ -157,8 +157,8 @@ def clear_start(
 ) -> np.ndarray:
     """Where the first frame's ticks with the collision limit start: its pose solved without
     the limit (a static solve of ``targets`` from ``q_start`` to ``tol`` [m], [rad], at most
-    CLEAR_START_ITERATIONS, on the same solver's settings without ``collision``), or, where
-    that pose brings a watched pair closer than the distance it keeps, the farthest point on
+    CLEAR_START_ITERATIONS, with the same solver's settings and terms but no ``collision``), or,
+    where that pose brings a watched pair closer than the distance it keeps, the farthest point on
     the way to it from ``q_home`` (the home pose, where the pairs were chosen clear; in steps
     of 1 / CLEAR_START_STEPS, integrated on the configuration space, so a floating base's
     quaternion stays one) at which every pair keeps its distance; ``q_home`` if none does.
@@ -174,7 +174,12 @@ def clear_start(
     """
     free = _FREE.get(solver)
     if free is None:
-        free = QPSolver(solver.model, solver.settings.replace(collision=None))
+        # With the solver's terms (the limbs' directions): without them the hop clip cut at
+        # 2.5 s started dm_control's CMU humanoid's raised right elbow on the other side, the
+        # arm 27-39 degrees off the source's for 1.5 s (limb angle mean 11.0 -> 5.1).
+        free = QPSolver(
+            solver.model, solver.settings.replace(collision=None), terms=solver.user_terms
+        )
         _FREE[solver] = free
     target = free.solve(
         targets, q_start, tol_pos=tol, tol_rot=tol, max_iter=CLEAR_START_ITERATIONS
