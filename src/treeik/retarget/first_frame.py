@@ -180,8 +180,9 @@ def _collision_settle(
     ToddlerBot's hands, aimed into its waist on the hop clip's first frame, wedge between its
     waist and hip links (both pairs inside their 1 cm): its hip and waist yaws creep ~1e-4 rad
     a tick, and the ticks come to rest after 193, where 150 fell back to 568 damped ticks (not
-    at rest either): 750 ticks -> 225, the first frame 2-3x faster (in one process, interleaved),
-    its targets' weighted error the same to 4 digits (1.01533e-2 against 1.01525e-2).
+    at rest either): 750 ticks -> 225, the first frame 2-3x faster (in one process, interleaved;
+    2026-12-24 18:28 UTC, load 4-7), its targets' weighted error the same to 4 digits (1.01533e-2
+    against 1.01525e-2), the clip's limb angle mean 9.9798 -> 9.9809°, its other figures equal.
     """
     if solver not in _NOT_FAST:
         near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, COLLISION_NEAR_TOL)
