@@ -12,7 +12,7 @@ import pytest
 
 from test_automap import generate
 from treeik.model import load_model
-from treeik.retarget import load_robot, retarget, sole_windows
+from treeik.retarget import load_robot, pipeline, retarget, sole_windows, stream
 from treeik.retarget.align import point_frames
 from treeik.retarget.automap import automatic_map
 from treeik.retarget.feet import settle_counts, settled_by, soles_settled
@@ -104,8 +104,45 @@ def unsettled(tmp_path_factory: pytest.TempPathFactory) -> tuple:
         mp.setattr(sole_windows, "resolve", lambda *a, **k: passes.append(1) or resolve(*a, **k))
         whole = retarget(load_motion(HOP), robot, m, **NO_DIRECTIONS)
     out = folder / "out"
-    streamed = retarget_stream(HOP, robot, out, m, chunk_s=2.0, **NO_DIRECTIONS)
-    return robot, m, whole, len(passes), streamed, np.load(out / "motion.npz")["qpos"]
+    work = Counted()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(stream, "new_solver", work.solver)
+        mp.setattr(sole_windows, "resolve", work.resolve)
+        streamed = retarget_stream(HOP, robot, out, m, chunk_s=2.0, **NO_DIRECTIONS)
+    work.streamed = streamed
+    return robot, m, whole, len(passes), streamed, np.load(out / "motion.npz")["qpos"], work
+
+
+class Counted:
+    """A stream's work: the frames its solver tracked, those of them inside the sole passes'
+    re-solves, and the re-solves (each chunk's pass is one)."""
+
+    def __init__(self) -> None:
+        self.followed = self.in_passes = self.resolves = 0
+        self.streamed: dict = {}
+
+    def solver(self, *args, **kwargs):
+        solver = pipeline.new_solver(*args, **kwargs)
+        follow = solver.follow
+
+        def counted(track, *a, **k):
+            q = follow(track, *a, **k)
+            self.followed += q.shape[0]
+            return q
+
+        solver.follow = counted
+        return solver
+
+    def resolve(self, robot, old, windows, follow, *args):
+        def counted(a: int, b: int, q: np.ndarray) -> np.ndarray:
+            self.in_passes += b - a
+            return follow(a, b, q)
+
+        self.resolves += 1
+        return RESOLVE(robot, old, windows, counted, *args)
+
+
+RESOLVE = sole_windows.resolve
 
 
 def test_a_stream_runs_the_passes_the_whole_clip_runs_where_its_soles_are_not_settled(
@@ -115,7 +152,7 @@ def test_a_stream_runs_the_passes_the_whole_clip_runs_where_its_soles_are_not_se
     chunk's: the stream runs 3 passes, as the whole clip does, and its every frame and figure
     is the whole clip's (measured 2.1e-13 rad, 24 Dec; capped at two passes, as before: off by
     0.19 rad, non-skating 94.97 against 98.62 %)."""
-    _, _, whole, n_whole, streamed, qpos = unsettled
+    _, _, whole, n_whole, streamed, qpos, _ = unsettled
     assert n_whole == 3  # the trait: not settled after two
     assert streamed["streamed"]["sole_passes"] == 3 and streamed["streamed"]["sweeps"] == 2
     d = velocities(whole.model, qpos, whole.qpos, 1.0)
@@ -124,14 +161,33 @@ def test_a_stream_runs_the_passes_the_whole_clip_runs_where_its_soles_are_not_se
         assert abs(streamed[key] - whole.metrics[key]) <= min(tol, 1e-9), key
 
 
+def test_a_later_sweep_runs_only_its_new_pass_on_each_chunk(unsettled) -> None:
+    """The second sweep starts each chunk from its window's two passes in the first (saved in
+    the work folder): it re-solves only the third pass's windows, and each frame is solved
+    first once, not once a sweep (before: every chunk solved afresh, 2 x 1,102 first solves
+    and 2 + 3 passes a chunk)."""
+    *_, streamed, _, work = unsettled
+    chunks, T = streamed["streamed"]["chunks"], streamed["frames"]
+    assert streamed["streamed"]["sweeps"] == 2
+    # the first solve of each frame once (the first by its static solve)
+    assert work.followed - work.in_passes == T - 1, (work.followed, work.in_passes)
+    assert 0 < work.resolves <= chunks * 3, work.resolves  # two passes a chunk, then one
+
+
 def test_a_stream_stopped_in_its_second_sweep_resumes_to_the_same_bits(unsettled, tmp_path):
-    robot, m, _, _, streamed, qpos = unsettled
+    robot, m, _, _, streamed, qpos, _ = unsettled
     out = tmp_path / "out"
     chunks = streamed["streamed"]["chunks"]
     assert (
         retarget_stream(HOP, robot, out, m, chunk_s=2.0, stop_after=chunks + 2, **NO_DIRECTIONS)
         is None
     )
+    # One chunk file of passes each on disk: the first sweep's of the chunks the second has
+    # not reached, the second's of those it has (the first sweep's read, then removed).
+    kept = sorted(p.name for p in stream.work_dir(out).glob("passes*.npz"))
+    assert kept == [f"passes2_{j:05d}.npz" for j in range(2, chunks)] + [
+        f"passes3_{j:05d}.npz" for j in range(2)
+    ], kept
     got = retarget_stream(HOP, robot, out, m, chunk_s=2.0, **NO_DIRECTIONS)
     assert got["streamed"]["resumed_at_chunk"] == chunks + 2 and got["streamed"]["sweeps"] == 2
     assert np.abs(np.load(out / "motion.npz")["qpos"] - qpos).max() <= 1e-9
@@ -143,7 +199,7 @@ def test_the_settled_verdict_adds_up_over_pieces_of_a_clip(unsettled) -> None:
     """:func:`feet.settle_counts` of pieces (each with the frame before it, for the feet's
     speeds) add up to the whole clip's, and :func:`feet.settled_by` of the sums is
     :func:`feet.soles_settled`: the verdict a stream reads from its chunks is the whole clip's."""
-    _, m, whole, _, _, _ = unsettled
+    _, m, whole, _, _, _, _ = unsettled
     frames, is_contact = point_frames(m), np.array([k.contact for k in m.keypoints])
     fh = floor_heights(whole.model, whole.qpos, whole.fps, frames, is_contact)
     full = settle_counts(fh, whole.contacts)

@@ -13,6 +13,7 @@ on its window (:mod:`treeik.retarget.stream_chunk`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,7 +26,40 @@ from treeik.retarget.prepare import Prepared
 from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.targets import TargetStream, bend_knee, reachable_feet
 
-__all__ = ["refine"]
+__all__ = ["SoleState", "Window", "refine"]
+
+
+@dataclass
+class SoleState:
+    """Where a window's sole passes stand after ``passes`` of them: their result ``qpos``
+    (before the chatter repair), the feet's lifts and slides so far, the targets each frame was
+    last solved for, the corrected targets, and ``done``: a pass found nothing to correct (no
+    later one runs). A streamed chunk's, saved for the next sweep to run only its new pass."""
+
+    passes: int
+    qpos: np.ndarray  # (T, nq)
+    lift: np.ndarray  # (T, K) [m]
+    slide: np.ndarray  # (T, K, 2) [m]
+    solved_at: np.ndarray  # (T, K, 3) [m]
+    positions: np.ndarray  # (T, K, 3) [m]
+    rotations: np.ndarray  # (T, K, 3, 3)
+    done: bool
+
+
+@dataclass
+class Window:
+    """A streamed chunk's window in :func:`refine` (:mod:`treeik.retarget.stream_chunk`):
+    ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
+    chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
+    result, which frames it changed and the windows it re-solved
+    (:func:`~treeik.retarget.sole_windows.resolve`), ``settled`` is the whole clip's verdict on
+    the passes after two (:func:`~treeik.retarget.feet.sole_corrections`), not the window's, and
+    ``state`` the passes run before (a later sweep's: it runs the rest), after: all of them."""
+
+    given: Sequence[np.ndarray] = ()
+    out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] = field(default_factory=list)
+    settled: bool | None = None
+    state: SoleState | None = None
 
 
 def refine(
@@ -38,20 +72,14 @@ def refine(
     fps: float,
     s: RetargetSettings,
     speed: np.ndarray,
-    given: Sequence[np.ndarray] = (),
-    out: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] | None = None,
-    settled: bool | None = None,
+    window: Window | None = None,
 ) -> tuple[np.ndarray, ChatterRepair | None]:
     """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
     settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
     chatter repair, and what the repair did (None: it did not run); ``clip``'s positions and
-    targets become the last pass's. Also a streamed chunk's, on its window:
-    ``given[k]`` ``(P, nq)`` is pass ``k + 1``'s result of the first ``P`` frames (the last
-    chunk's of their overlap: kept, no re-solve before frame ``P``), ``out`` gets each pass's
-    result, which frames it changed and the windows it re-solved
-    (:func:`~treeik.retarget.sole_windows.resolve`), and ``settled`` is the whole clip's verdict
-    on the passes after two (:func:`~treeik.retarget.feet.sole_corrections`), not the window's."""
+    targets become the last pass's. Also a streamed chunk's, on its :class:`Window`."""
+    given, out, settled = (window.given, window.out, window.settled) if window else ((), None, None)
     passes = s.sole_passes if clip.is_contact.any() else 0
     planted = clip.positions
     lift = np.zeros(planted.shape[:2])  # the feet's lifts from their soles [m]
@@ -59,12 +87,20 @@ def refine(
     feet = [f for f, c in zip(clip.frames, clip.is_contact, strict=True) if c]
     feet_in = (clip.frames, clip.is_contact, clip.flags)
     solved_at = clip.positions  # the targets each frame was last solved for
-    for k in range(passes):
+    k0, done = 0, False
+    if window is not None and window.state is not None:  # on from the passes run before
+        st = window.state
+        k0, done, qpos, solved_at = st.passes, st.done, st.qpos, st.solved_at
+        lift, slide = st.lift.copy(), st.slide.copy()
+        clip.positions, clip.rotations = st.positions, st.rotations
+    ran = k0
+    for k in range(k0, k0 if done else passes):
         more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
                                      scale=clip.al.root_scale,
                                      late=k >= MIN_SOLE_PASSES, settled=settled)  # fmt: skip
         slide += dxy
         if not more.any():
+            done = True
             break
         lift += more
         clip.positions = planted.copy()
@@ -91,6 +127,10 @@ def refine(
         if out is not None:
             out.append((qpos, changed, windows))
         solved_at = np.where(solved[:, None, None], clip.positions, solved_at)
+        ran += 1
+    if window is not None:
+        window.state = SoleState(ran, qpos, lift, slide, solved_at, clip.positions,
+                                 clip.rotations, done)  # fmt: skip
     repair = None
     if passes and s.chatter_repair:  # the reversals left, flattened where no figure worsens
         qpos, repair = repair_chatter(robot, qpos, fps, *feet_in, speed)

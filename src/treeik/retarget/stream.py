@@ -115,7 +115,7 @@ from treeik.retarget.settings import (
     settings_from,
 )
 from treeik.retarget.sources import open_stream
-from treeik.retarget.stream_chunk import MARGIN_S, Chunks, load_carry, solve_chunk
+from treeik.retarget.stream_chunk import MARGIN_S, Chunks, load_carry, prior_file, solve_chunk
 from treeik.retarget.stream_output import LEFT_OUT, STREAM_METRICS, assemble
 from treeik.retarget.stream_plan import (
     MIN_CHUNK_FRAMES,
@@ -261,7 +261,8 @@ def retarget_stream(
         judge = MIN_SOLE_PASSES <= P < s.sole_passes  # the verdict on one more pass is read
         chunks = Chunks(clip, plan, m, robot, al0, q_rest, frames, wants,
                         s.with_overrides(sole_passes=P), blend, fps, solver, heights,
-                        is_contact, speed_limits, work, bar, margin, judge)  # fmt: skip
+                        is_contact, speed_limits, work, bar, margin, judge,
+                        later=P > MIN_SOLE_PASSES)  # fmt: skip
         try:
             for j in range(len(rows), len(bounds)):
                 if stop_after is not None and solved >= stop_after:
@@ -276,6 +277,7 @@ def retarget_stream(
                     os.fsync(fh.fileno())
                 done.append(row)
                 solved += 1
+                prior_file(work, P - 1, j).unlink(missing_ok=True)  # the last sweep's, read
         finally:
             bar.close()
     earlier = [r for r in done if r["passes"] != P]  # the sweeps before the last one's

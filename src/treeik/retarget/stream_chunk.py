@@ -13,6 +13,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from treeik.errors import TreeikError
 from treeik.model import RobotModel
 from treeik.npzio import save_npz
 from treeik.retarget.align import align
@@ -30,7 +31,7 @@ from treeik.retarget.metrics import (
     joint_speeds,
     stance_slides,
 )
-from treeik.retarget.passes import refine
+from treeik.retarget.passes import SoleState, Window, refine
 from treeik.retarget.pinned import hinges
 from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
 from treeik.retarget.prepare import Prepared
@@ -74,6 +75,7 @@ class Chunks:
     bar: Any
     margin: int  # frames: MARGIN_S, 0 without sole passes (the chunk is solved once)
     settle: bool = False  # count what the whole clip's verdict on another pass reads
+    later: bool = False  # a sweep after the first: each chunk on from its last sweep's passes
 
 
 @dataclass
@@ -135,8 +137,11 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     win = Prepared(ch.q_rest, al, ch.frames, positions[i0:i1], scaled[i0:i1], rotations[i0:i1],
                    oriented[i0:i1], plan.flags[w0:w1], ch.heights, is_contact, targets,
                    boost[i0:i1], list(plan.lengths), plan.lengths, plan.ever)  # fmt: skip
-    base = np.empty((w1 - w0, robot.nq))  # the first solve of the window
+    # A later sweep starts from this window's passes in the last one (its file), not afresh.
+    prior = load_prior(ch, j, rotations[i0:i1]) if ch.later else None
+    base = np.empty((w1 - w0, robot.nq)) if prior is None else prior.base0[None]
     t0, c0 = time.perf_counter(), time.process_time()
+    ticks0 = solver.failed_ticks, solver.clipped_ticks
     first = None
     t_first = 0.0
 
@@ -152,7 +157,12 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # window frames a..b-1 from q
         return solver.follow(win.targets.track[a:b], q, dt_tick, ticks_per_pose=ticks)
 
-    if carry is None:
+    if prior is not None:  # its solves' ticks counted as the last sweep counted them
+        solver.failed_ticks += prior.ticks[0]
+        solver.clipped_ticks += prior.ticks[1]
+        t_first = prior.startup_s
+        bar.update(w1 - (min(T, a + M) if j else 0))  # the frames the first solve had new
+    elif carry is None:
         base[0] = first_q()
         t_first = time.perf_counter() - t0
         e, q = 1, base[0]
@@ -161,17 +171,19 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         known = carry.base[w0 - carry.base_from :]
         base[: known.shape[0]] = known
         e, q = known.shape[0], carry.base[-1]
-    rows = w1 - w0 - e
+    rows = 0 if prior is not None else w1 - w0 - e
     if rows:
         solver.follow(targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
                       progress=bar.update)  # fmt: skip
         bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
-    given = [] if carry is None else carry.passes
-    each: list[tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]] = []
     # The passes after two run in every chunk or none: the whole clip's verdict (stream.py).
-    final, repair = refine(robot, m, win, base, follow, first_q, fps, ch.s, ch.speed_limits,
-                           given, each, settled=False)  # fmt: skip
-    settle = settle_counts_of(ch, each[-1][0] if each else base, a - w0, b - w0, plan.flags[a:b])
+    sweep = Window([] if carry is None else carry.passes, [], False,
+                   None if prior is None else prior.state)  # fmt: skip
+    final, repair = refine(robot, m, win, base if prior is None else prior.state.qpos, follow,
+                           first_q, fps, ch.s, ch.speed_limits, sweep)  # fmt: skip
+    each, state = sweep.out, sweep.state
+    assert state is not None  # refine's, with a window
+    settle = settle_counts_of(ch, state.qpos, a - w0, b - w0, plan.flags[a:b])
     qpos = final[a - w0 : b - w0].copy()
     if carry is not None:
         fade_in(robot, qpos, carry.seam)
@@ -199,18 +211,26 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     stats["chatter"] = seam_chatter(robot, qpos, tail, fps, last=b == T)
     stats["repair"] = None if repair is None else repair.counts(a - w0, b - w0)  # its frames'
     angles = limb_angles(aims.names, points, aims.source)
+    first_info = None if j else first_frame_info(first, t_first)
+    if prior is not None:  # the first frame's solve was the first sweep's
+        first_info = prior.first
     info = {
         "solve_s": solve_s, "solve_cpu_s": cpu_s, "startup_s": t_first,
-        "keypoints": win.targets.count, "first": None if j else first_frame_info(first, t_first),
+        "keypoints": win.targets.count, "first": first_info,
         "margin_frames": M, "sole_passes": ch.s.sole_passes if ci.size else 0,
     }  # fmt: skip
     prev = tail if tail is not None else np.zeros((0, robot.nq))
     base_from = max(w0, b - M - 1)  # the next window's first solve, and the frame before it
     v0 = max(0, b - M) - w0  # the next window's first frame, in this one
-    nxt = Carry(np.concatenate([prev, qpos])[-TAIL:], stance, base[base_from - w0 :],
-                base_from, final[b - w0 : b - w0 + SEAM_FRAMES],
-                [q[v0 : kept_to(c, wins, b - w0, M)] for q, c, wins in each], settle,
-                (solve_s, cpu_s, len(each)))  # fmt: skip
+    passes = [] if prior is None else prior.passes  # the passes run before, then this sweep's
+    passes = passes + [q[v0 : kept_to(c, wins, b - w0, M)] for q, c, wins in each]
+    nxt = Carry(np.concatenate([prev, qpos])[-TAIL:], stance,
+                base[base_from - w0 :] if prior is None else base[:0], base_from,
+                final[b - w0 : b - w0 + SEAM_FRAMES], passes, settle,
+                (solve_s, cpu_s, state.passes))  # fmt: skip
+    if ch.settle:  # another sweep may follow: it starts from these passes
+        own = (solver.failed_ticks - ticks0[0], solver.clipped_ticks - ticks0[1])
+        save_prior(ch, j, Prior(state, base[0], own, first_info, t_first, passes))
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
         qpos=qpos, keypoints=win.positions[a - w0 : b - w0], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
@@ -222,6 +242,61 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         **{f"limb_{k}": v for k, v in angles.items()},
     ))  # fmt: skip
     return nxt
+
+
+@dataclass
+class Prior:
+    """A chunk's window after a sweep's passes, what the next sweep starts from
+    (:func:`save_prior`): the passes' :class:`~treeik.retarget.passes.SoleState`, the first
+    solve of the window's first frame, the ticks its solves failed and clipped, chunk 0's
+    first-frame info and time [s], and its :class:`Carry`'s passes."""
+
+    state: SoleState
+    base0: np.ndarray
+    ticks: tuple[int, int]
+    first: dict[str, Any] | None
+    startup_s: float
+    passes: list[np.ndarray]
+
+
+def prior_file(work: Path, passes: int, j: int) -> Path:
+    """Chunk ``j``'s :class:`Prior` after the sweep of ``passes`` sole passes."""
+    return work / f"passes{passes}_{j:05d}.npz"
+
+
+def _feet(ch: Chunks) -> list[int]:
+    """The keypoints whose orientation targets the passes turn (the ankles' feet)."""
+    return sorted({i for c in ch.al0.ankles for i in c.foot})
+
+
+def save_prior(ch: Chunks, j: int, p: Prior) -> None:
+    """``p`` to :func:`prior_file` (written whole, then renamed): on disk, not in memory; the
+    orientation targets of the feet only (the passes turn no other)."""
+    st = p.state
+    save_npz(prior_file(ch.work, ch.s.sole_passes, j), dict(
+        passes=st.passes, done=st.done, qpos=st.qpos, lift=st.lift, slide=st.slide,
+        solved_at=st.solved_at, positions=st.positions, rotations=st.rotations[:, _feet(ch)],
+        base0=p.base0, ticks=np.array(p.ticks),
+        info=json.dumps({"first": p.first, "startup_s": p.startup_s}),
+        carry_passes=len(p.passes), **{f"carry_pass_{k}": q for k, q in enumerate(p.passes)},
+    ))  # fmt: skip
+
+
+def load_prior(ch: Chunks, j: int, rotations: np.ndarray) -> Prior:
+    """Chunk ``j``'s :class:`Prior` of the sweep before this one (``rotations``: the window's
+    orientation targets before the passes)."""
+    path = prior_file(ch.work, ch.s.sole_passes - 1, j)
+    if not path.is_file():  # written before its journal line, removed after the next one's
+        raise TreeikError(f"{path}: missing from the work folder; remove {ch.work} to restart")
+    with np.load(path) as z:
+        turned = rotations.copy()
+        turned[:, _feet(ch)] = z["rotations"]
+        st = SoleState(int(z["passes"]), z["qpos"], z["lift"], z["slide"], z["solved_at"],
+                       z["positions"], turned, bool(z["done"]))  # fmt: skip
+        info = json.loads(str(z["info"]))
+        passes = [z[f"carry_pass_{k}"] for k in range(int(z["carry_passes"]))]
+        return Prior(st, z["base0"], (int(z["ticks"][0]), int(z["ticks"][1])), info["first"],
+                     info["startup_s"], passes)  # fmt: skip
 
 
 def settle_counts_of(

@@ -25,7 +25,7 @@ from treeik.retarget.targets import leg_lengths, level_planted
 
 #: Fewest frames a chunk may have (the jerk of a chunk's first frames needs 3 before them).
 MIN_CHUNK_FRAMES = 8
-VERSION = 4  # of the work folder's layout (4: a JSON journal line a chunk and sweep)
+VERSION = 5  # of the work folder's layout (5: a chunk's passes kept for the next sweep)
 
 
 @dataclass
