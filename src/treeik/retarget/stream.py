@@ -32,12 +32,18 @@ How the clip-wide steps stay exact:
    reads of its frames (:func:`~treeik.retarget.feet.settle_counts`: O(1) a chunk, in its
    journal line); summed, they are the whole clip's verdict
    (:func:`~treeik.retarget.feet.settled_by`), and while it is "not settled" the chunks are
-   swept again with one pass more (up to ``sole_passes``), each chunk solved afresh, its late
-   passes told the clip's verdict instead of judging its window (a clip of a Booster T1 that
-   needs four passes is solved three times: memory as one sweep's, 3.6-4.3x the CPU time of
-   two passes, docs/scale.md). A window's
-   first solve is step 4's (each frame solved first once: the last chunk's solve of the
-   overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames
+   swept again with one pass more (up to ``sole_passes``), its late passes told the clip's
+   verdict instead of judging its window. A later sweep starts each chunk from its window's
+   passes in the sweep before (:class:`~treeik.retarget.passes.SoleState`, kept on disk in
+   ``passesP_NNNNN.npz``, :func:`~treeik.retarget.stream_chunk.save_prior`: written after its
+   passes, removed once the next sweep's journal line for that chunk is in) and runs only the
+   new pass: memory as one sweep's; a Booster T1 hop clip that needs four passes, 2 s chunks,
+   2.0x the CPU time of the whole clip (4.8x when every sweep solved every chunk afresh;
+   docs/scale.md). The passes so kept are those an afresh sweep would run, but for daqp's warm
+   starts (:mod:`treeik.solvers.qp_backends`: its answer within its tolerance of where it
+   starts, amplified by the passes' thresholds: 1e-5 rad on T1; cold starts, the same bits).
+   A window's first solve is step 4's (each frame solved first once: the last chunk's solve
+   of the overlap is carried in). Each pass keeps the last chunk's result of the overlap's frames
    before the chunk, and on to where a re-solve from there is the whole clip's
    (:func:`~treeik.retarget.stream_chunk.kept_to`: a frame the pass left alone, or two inside
    one re-solve window); it re-solves from there on. The chunk keeps its own frames, its first
@@ -55,7 +61,8 @@ How the clip-wide steps stay exact:
    :data:`~treeik.retarget.sole_windows.JOIN_TOL`, 0.02, and the figures within
    ``tests/test_stream_passes.py``'s stated tolerance).
 
-Resumable: each chunk's arrays go to ``chunk_NNNNN.npz`` (written whole, then renamed) and a
+Resumable: each chunk's arrays go to ``chunk_NNNNN.npz`` (written whole, then renamed; in a
+sweep that may be followed by another, its passes to ``passesP_NNNNN.npz`` too) and a
 line in ``journal.txt`` (:func:`read_journal`: its sweep, its counts for the verdict); a rerun of
 the same job (same file, size and modification time, robot, map and settings: ``job.json``)
 continues after the last chunk in the journal, in its sweep (``streamed.sweeps``), with a new

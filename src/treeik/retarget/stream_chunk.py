@@ -138,7 +138,7 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
                    oriented[i0:i1], plan.flags[w0:w1], ch.heights, is_contact, targets,
                    boost[i0:i1], list(plan.lengths), plan.lengths, plan.ever)  # fmt: skip
     # A later sweep starts from this window's passes in the last one (its file), not afresh.
-    prior = load_prior(ch, j, rotations[i0:i1]) if ch.later else None
+    prior = load_prior(ch, j, positions[i0:i1], rotations[i0:i1]) if ch.later else None
     base = np.empty((w1 - w0, robot.nq)) if prior is None else prior.base0[None]
     t0, c0 = time.perf_counter(), time.process_time()
     ticks0 = solver.failed_ticks, solver.clipped_ticks
@@ -230,7 +230,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
                 (solve_s, cpu_s, state.passes))  # fmt: skip
     if ch.settle:  # another sweep may follow: it starts from these passes
         own = (solver.failed_ticks - ticks0[0], solver.clipped_ticks - ticks0[1])
-        save_prior(ch, j, Prior(state, base[0], own, first_info, t_first, passes))
+        save_prior(ch, j, Prior(state, base[0], own, first_info, t_first, passes),
+                   positions[i0:i1])  # fmt: skip
     save_npz(ch.work / f"chunk_{j:05d}.npz", dict(
         qpos=qpos, keypoints=win.positions[a - w0 : b - w0], robot_points=points,
         contacts=plan.flags[a:b], failed_ticks=solver.failed_ticks,
@@ -269,30 +270,47 @@ def _feet(ch: Chunks) -> list[int]:
     return sorted({i for c in ch.al0.ankles for i in c.foot})
 
 
-def save_prior(ch: Chunks, j: int, p: Prior) -> None:
-    """``p`` to :func:`prior_file` (written whole, then renamed): on disk, not in memory; the
-    orientation targets of the feet only (the passes turn no other)."""
+def save_prior(ch: Chunks, j: int, p: Prior, positions: np.ndarray) -> None:
+    """``p`` to :func:`prior_file` (written whole, then renamed): on disk, not in memory. Of
+    the targets, the keypoints the passes moved from the window's ``positions`` (the feet, the
+    knees above them) and the feet's orientations (the passes turn no other)."""
     st = p.state
+    zero = np.zeros(())
+    parts = {"lift": (st.lift, zero), "slide": (st.slide, zero),
+             "solved_at": (st.solved_at, positions),
+             "positions": (st.positions, positions)}  # fmt: skip
+    kept: dict[str, np.ndarray] = {}
+    for key, (a, ref) in parts.items():  # the columns whose bits differ from ref's
+        differ = a.view(np.uint64) != np.ascontiguousarray(ref).view(np.uint64)
+        cols = np.flatnonzero(differ.reshape(a.shape[0], a.shape[1], -1).any(axis=(0, 2)))
+        kept.update({key: a[:, cols], f"{key}_cols": cols})
     save_npz(prior_file(ch.work, ch.s.sole_passes, j), dict(
-        passes=st.passes, done=st.done, qpos=st.qpos, lift=st.lift, slide=st.slide,
-        solved_at=st.solved_at, positions=st.positions, rotations=st.rotations[:, _feet(ch)],
-        base0=p.base0, ticks=np.array(p.ticks),
+        passes=st.passes, done=st.done, qpos=st.qpos, rotations=st.rotations[:, _feet(ch)],
+        **kept, base0=p.base0, ticks=np.array(p.ticks),
         info=json.dumps({"first": p.first, "startup_s": p.startup_s}),
         carry_passes=len(p.passes), **{f"carry_pass_{k}": q for k, q in enumerate(p.passes)},
     ))  # fmt: skip
 
 
-def load_prior(ch: Chunks, j: int, rotations: np.ndarray) -> Prior:
-    """Chunk ``j``'s :class:`Prior` of the sweep before this one (``rotations``: the window's
-    orientation targets before the passes)."""
+def load_prior(ch: Chunks, j: int, positions: np.ndarray, rotations: np.ndarray) -> Prior:
+    """Chunk ``j``'s :class:`Prior` of the sweep before this one (``positions``,
+    ``rotations``: the window's targets before the passes)."""
     path = prior_file(ch.work, ch.s.sole_passes - 1, j)
     if not path.is_file():  # written before its journal line, removed after the next one's
         raise TreeikError(f"{path}: missing from the work folder; remove {ch.work} to restart")
+    T, K = positions.shape[:2]
     with np.load(path) as z:
+
+        def full(key: str, ref: np.ndarray) -> np.ndarray:
+            a = ref.copy()
+            a[:, z[f"{key}_cols"]] = z[key]
+            return a
+
         turned = rotations.copy()
         turned[:, _feet(ch)] = z["rotations"]
-        st = SoleState(int(z["passes"]), z["qpos"], z["lift"], z["slide"], z["solved_at"],
-                       z["positions"], turned, bool(z["done"]))  # fmt: skip
+        st = SoleState(int(z["passes"]), z["qpos"], full("lift", np.zeros((T, K))),
+                       full("slide", np.zeros((T, K, 2))), full("solved_at", positions),
+                       full("positions", positions), turned, bool(z["done"]))  # fmt: skip
         info = json.loads(str(z["info"]))
         passes = [z[f"carry_pass_{k}"] for k in range(int(z["carry_passes"]))]
         return Prior(st, z["base0"], (int(z["ticks"][0]), int(z["ticks"][1])), info["first"],
