@@ -624,18 +624,24 @@ def test_retarget_without_a_map_onto_a_random_named_humanoid(tmp_path: Path) -> 
 
 
 def test_a_batch_of_clips_uses_the_automatic_map_too(tmp_path: Path) -> None:
-    """`treeik retarget 'clips/*.bvh' --workers 1` onto a robot no bundled map fits: each
-    worker takes the automatic map (said once per worker), every clip done."""
+    """`treeik retarget 'clips/*.bvh' --workers 2` onto a robot no bundled map fits: each
+    worker takes the automatic map, every clip done; the batch says so once, in the parent
+    (before: once per worker, twice here; the pool waits for both workers before it hands
+    out the two clips, so each worker retargets one)."""
     _write(tmp_path, generate(4, free=True, yaw=0.0), "zj_batch")
     (tmp_path / "clips").mkdir()
     for name in ("a", "b"):
         (tmp_path / "clips" / f"{name}.bvh").write_bytes(CLIP.read_bytes())
     done = _cli(
-        "retarget", "clips/*.bvh", "--robot", "zj_batch.xml", "--out", "out", "--workers", "1",
-        "--no-plots", cwd=tmp_path,
+        "retarget", "clips/*.bvh", "--robot", "zj_batch.xml", "--out", "out", "--workers", "2",
+        "--no-plots", "--json", cwd=tmp_path,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith("2 done, 0 failed")
+    assert json.loads(done.stdout)["done"] == 2
+    journal = (tmp_path / "out" / "manifest.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in journal]
+    workers = {r["worker"].split(":")[0] for r in records if r.get("status") == "done"}
+    assert workers == {"pool-0", "pool-1"}  # a clip each: each said it before
     assert done.stderr.count("no bundled map for zj_batch.xml: using the automatic map") == 1
     assert done.stderr.count("zj_batch: no collision geoms") == 1  # the same, for collision
     for name in ("a", "b"):

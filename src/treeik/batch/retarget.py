@@ -268,11 +268,7 @@ class RetargetJob(Job):
         for dialect in ("cmu", "lafan1"):
             motion = make_clip("walk", dialect, fps=120, duration=WARM_UP_S).motion
             try:
-                mapping = (
-                    self.mapping
-                    if self.mapping is not None
-                    else state.bundled_map(motion, announce=False)
-                )
+                mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
                 retarget(motion, state.robot, mapping, self._settings())
             except TreeikError:
                 continue
@@ -396,13 +392,12 @@ class _WorkerState:
     def __init__(self, robot: Any):
         self.robot = robot
         self._maps: dict[str | None, Any] = {}
-        self._announced: set[str | None] = set()
 
-    def bundled_map(self, motion: Any, *, announce: bool = True) -> Any:
+    def bundled_map(self, motion: Any) -> Any:
         """The bundled map for ``motion``'s dialect, else the automatic one, made once per
-        dialect; the automatic map's stderr line is said once, on the first call that
-        ``announce``s (not by the worker's warm-up, whose dialect may not be the clips')."""
-        from treeik.retarget.automap import announce_automatic, default_map
+        dialect; said nowhere: the batch's parent says the automatic map once
+        (:func:`retarget_batch`), not each worker."""
+        from treeik.retarget.automap import default_map
         from treeik.retarget.mapping import detect_dialect
 
         dialect = detect_dialect(motion.joint_names)
@@ -410,11 +405,7 @@ class _WorkerState:
             self._maps[dialect] = default_map(
                 self.robot, motion.joint_names, motion.source, announce=False
             )
-        m = self._maps[dialect]
-        if announce and m.source.startswith("automatic map") and dialect not in self._announced:
-            self._announced.add(dialect)
-            announce_automatic(self.robot)
-        return m
+        return self._maps[dialect]
 
 
 def clip_seconds(path: Path) -> float:
@@ -448,25 +439,27 @@ def clip_tasks(root: Path, files: list[Path], carry: bool = True) -> Iterator[Ta
         yield Task(output_name(f, root), sha256_bytes(data), 1, (str(f), data if carry else None))
 
 
-def check_robot_fits(model: Any, mapping: Any) -> None:
+def check_robot_fits(model: Any, mapping: Any) -> bool:
     """What no clip can change, refused once before any clip runs or anything is written (one
     line; each clip failed alike after a manifest and a report were written): a map naming a
     frame or rest keyframe the robot lacks; without a map, a robot that no bundled map fits and
     that is not a humanoid (:class:`~treeik.retarget.automap_rest.NotHumanoidError`, as one clip
-    says)."""
+    says). Returns whether the clips take the automatic map: no map given and no bundled one
+    fits (a bundled robot's maps name the same frames in every dialect: one fits, all do)."""
     from treeik.retarget.automap import find_landmarks
     from treeik.retarget.mapping import DIALECTS, bundled_map
 
     if mapping is not None:
         mapping.check(model, [k.source for k in mapping.keypoints])  # the clips' joints: later
-        return
+        return False
     for markers in DIALECTS.values():
         try:
             bundled_map(model, markers)
-            return
+            return False
         except TreeikError:
             continue
     find_landmarks(model)
+    return True
 
 
 def retarget_batch(
@@ -498,6 +491,7 @@ def retarget_batch(
     """
     from treeik.retarget import load_map, load_robot
     from treeik.retarget.output import output_spec
+    from treeik.retarget.self_collision import resolve_collision
     from treeik.retarget.settings import settings_from
 
     settings = settings_from(options.pop("settings", None), options)
@@ -509,7 +503,12 @@ def retarget_batch(
     model = load_robot(robot)
     spec = output_spec(formats, fps, joint_order, model=model)
     mapping = None if map is None else load_map(map)  # a bad map: one error now, not per clip
-    check_robot_fits(model, mapping)
+    if check_robot_fits(model, mapping):  # said once here, by no worker (one per worker before)
+        from treeik.retarget.automap import announce_automatic
+
+        announce_automatic(model)
+    # No collision geoms: said once here too, and the workers get the setting it leaves.
+    settings = resolve_collision(settings, model)
     job = RetargetJob(
         robot=str(robot),
         out_dir=str(out),
