@@ -129,6 +129,48 @@ def test_outputs_written(tmp_path: Path) -> None:
         assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def _files(folder: Path) -> dict[str, bytes]:
+    """Every entry of ``folder`` (hidden ones too: a writer's temporary folder) by name."""
+    return {p.name: p.read_bytes() if p.is_file() else b"<dir>" for p in folder.iterdir()}
+
+
+def test_a_save_that_fails_midway_leaves_the_folder_as_it_was(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A plot that raises after metrics.json and log.npz are written (the disk full, a
+    matplotlib error): the run folder is the previous run's, byte for byte, with nothing of
+    the failed save in or beside it; a folder that did not exist is not made. Before:
+    metrics.json and log.npz were already this run's beside the last run's plots, and a new
+    folder was left with two of its files."""
+    import errno
+
+    from treeik import plots
+
+    sc = load_scenario(SCENARIOS / "2r_line.toml")
+    first, second = run(sc, duration=1.0), run(sc, duration=2.0)
+    out = tmp_path / "runs" / "line"
+    first.save(out)
+    (out / "notes.txt").write_text("the user's\n")
+    before = _files(out)
+    assert {"metrics.json", "log.npz", "path.png", "joints.png", "errors.png"} < set(before)
+
+    def full_disk(*args: object) -> Path:
+        raise OSError(errno.ENOSPC, "No space left on device", "joints.png")
+
+    monkeypatch.setattr(plots, "plot_joints", full_disk)
+    for folder in (out, tmp_path / "runs" / "fresh"):
+        with pytest.raises(OSError, match="No space left"):
+            second.save(folder)
+    assert _files(out) == before
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["line"]
+    monkeypatch.undo()
+    written = second.save(out, plots=False)  # whole: this run's files, the old plots gone
+    assert sorted(p.name for p in written) == ["log.npz", "metrics.json"]
+    assert sorted(_files(out)) == ["log.npz", "metrics.json", "notes.txt"]
+    assert json.loads((out / "metrics.json").read_text())["samples"] == len(second.t)
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["line"]
+
+
 # ---------------------------------------------------------------------- what a frame tracks
 # E1 orientation-only (position free), E3 position-only along a line; seed tree, 1 s at 20 Hz.
 PARTS = {

@@ -34,7 +34,10 @@ pair, samples in penetration) and ``collision.png``.
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -45,6 +48,7 @@ import mujoco
 import numpy as np
 
 from treeik import trajectories as tr
+from treeik.atomic import make_temp_dir, merge_dir
 from treeik.errors import ScenarioError
 from treeik.jsonio import dumps
 from treeik.model import COM_FRAME, com_position, frame_pose, is_com, rotation_to_wxyz
@@ -67,6 +71,9 @@ PROGRESS_AFTER_S = 2.0
 #: over a minute and a half; the hard limit is :data:`treeik.scenario.MAX_SAMPLES`).
 LONG_RUN_SAMPLES = 100_000
 
+#: What :meth:`RunResult.save` writes into a run's folder (the PNGs with plots; collision.png
+#: when pairs were measured).
+RUN_FILES = ("metrics.json", "log.npz", "path.png", "joints.png", "errors.png", "collision.png")
 #: Called after every sample with (t [s], q, targets at t); the viewer hooks in here.
 TickCallback = Callable[[float, np.ndarray, Sequence[Target]], None]
 
@@ -290,14 +297,38 @@ class RunResult:
         }
 
     def save(self, out_dir: str | Path, plots: bool = True) -> list[Path]:
-        """Write ``metrics.json``, ``log.npz`` and (optionally) PNG plots; returns the paths."""
+        """Write ``metrics.json``, ``log.npz`` and (optionally) PNG plots; returns the paths.
+
+        As a retarget's outputs: written into a temporary folder beside ``out_dir`` and moved
+        in whole (:func:`treeik.atomic.merge_dir`), so a save that fails or is killed midway
+        leaves the folder as it was (its temporary folder removed, or found by
+        :func:`treeik.atomic.remove_leftovers`); then the plots of an earlier run that this
+        save does not write are removed. The folder's other files stay.
+        """
         out = Path(out_dir)
+        taken = next((out / n for n in RUN_FILES if (out / n).is_dir()), None)
+        if taken is not None:  # refused before anything is written
+            raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(taken))
         try:
-            out.mkdir(parents=True, exist_ok=True)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if out.exists() and not out.is_dir():
+                raise NotADirectoryError(errno.ENOTDIR, "it exists and is not a folder")
+            tmp = make_temp_dir(out)
         except OSError as exc:
             raise ScenarioError(f"cannot create output folder {out}: {exc}") from None
-        written = [out / "metrics.json", out / "log.npz"]
-        written[0].write_text(dumps(self.metrics(), indent=2) + "\n")
+        try:
+            names = self._write_into(tmp, plots)
+            merge_dir(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        for stale in set(RUN_FILES) - set(names):
+            (out / stale).unlink(missing_ok=True)
+        return [out / n for n in names]
+
+    def _write_into(self, folder: Path, plots: bool) -> list[str]:
+        """The run's files written into ``folder``; their names."""
+        (folder / "metrics.json").write_text(dumps(self.metrics(), indent=2) + "\n")
         arrays: dict[str, Any] = {
             "t": self.t,
             "q": self.q,
@@ -316,12 +347,13 @@ class RunResult:
         if self.collision_pairs is not None and self.collision_distance is not None:
             arrays["collision/pairs"] = np.array(self.collision_pairs.names)
             arrays["collision/distance"] = self.collision_distance
-        save_npz(written[1], arrays)  # np.savez's file, whole or absent
+        save_npz(folder / "log.npz", arrays)
+        names = ["metrics.json", "log.npz"]
         if plots:
             from treeik import plots as plotting
 
-            written += plotting.save_all(self, out)
-        return written
+            names += [p.name for p in plotting.save_all(self, folder)]
+        return names
 
 
 def _rms(x: np.ndarray) -> float:
