@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -133,3 +134,37 @@ def test_run_viz_streams_to_a_loopback_viewer(tmp_path: Path) -> None:
     assert len(moves) >= 5  # poses streamed while the run went (1 s of playback at speed 4)
     metrics = json.loads(out)
     assert metrics["frames"]["tool"]["max_position_error_m"] < 1e-6
+
+
+def test_exit_codes_of_the_real_process_are_the_documented_ones(tmp_path: Path) -> None:
+    """`treeik run` as a user runs it: 0 for a run that met its tolerance, 1 for one that ran
+    and missed it (its outputs written all the same), 2 for bad input (one stderr line,
+    nothing run); `--help` and docs/scenarios.md name each code, 130 too."""
+    import subprocess
+    import sys
+
+    def treeik(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "treeik", *args],
+            capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        )  # fmt: skip
+
+    strict = tmp_path / "strict.toml"
+    text = (SCENARIOS / "2r_circle.toml").read_text()
+    strict.write_text(text.replace("max_position = 1e-3", "max_position = 1e-9"))
+    common = ("--duration", "1", "--no-plots")
+    passed = treeik("run", str(SCENARIOS / "2r_circle.toml"), *common, "--out", "pass")
+    missed = treeik("run", str(strict), "--solver", "qp", *common, "--out", "miss")
+    bad = treeik("run", str(SCENARIOS / "2r_circle.toml"), "--rate", "-5", "--out", "bad")
+    assert (passed.returncode, missed.returncode, bad.returncode) == (0, 1, 2), bad.stderr
+    assert "PASS" in passed.stdout and "FAIL: tool: max_position" in missed.stdout
+    assert json.loads((tmp_path / "miss" / "metrics.json").read_text())["passed"] is False
+    assert bad.stdout == "" and bad.stderr.count("\n") == 1 and "--rate" in bad.stderr
+    assert not (tmp_path / "bad").exists()
+    helped = " ".join(treeik("run", "--help").stdout.split())
+    says = ("0 the run met the scenario's tolerance", "1 it ran and missed it", "2 bad input",
+            "the outputs are written either way", "130 interrupted")  # fmt: skip
+    assert [s for s in says if s not in helped] == []
+    docs = (SCENARIOS.parent / "docs" / "scenarios.md").read_text()
+    codes = re.findall(r"^\| (\d+) \| (\w+)", docs, flags=re.MULTILINE)
+    assert codes == [("0", "the"), ("1", "the"), ("2", "bad"), ("130", "interrupted")]

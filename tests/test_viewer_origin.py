@@ -10,6 +10,7 @@ rate-limited line, the app's state and the element untouched.
 
 from __future__ import annotations
 
+import shutil
 import signal
 import time
 from collections.abc import Iterator
@@ -276,7 +277,18 @@ def test_own_origin_rule_off_loopback(host: str, local: tuple, origin: str, acce
 @pytest.mark.parametrize(
     "command",
     [
-        ("run", "2r_circle", "--viz", "--port", "0", "--duration", "0.5", "--keep-open"),
+        # --no-wait: the run plays at once and stays open (the test's handshakes start no run).
+        (
+            "run",
+            "2r_circle",
+            "--viz",
+            "--port",
+            "0",
+            "--duration",
+            "0.5",
+            "--keep-open",
+            "--no-wait",
+        ),
         ("retarget", "CLIP", "--robot", "humanoid", "--no-plots", "--viz", "--port", "0"),
     ],
     ids=["run", "retarget"],
@@ -290,14 +302,18 @@ def test_every_viewer_command_has_the_origin_rule_and_its_flags(
 
     clip = str(sample_clip())
     args = [clip if a == "CLIP" else a for a in command]
-    if args[0] == "retarget":
-        args += ["--out", str(tmp_path / "out")]
+    args += ["--out", str(tmp_path / "out")]  # not the subprocess's cwd: the checkout
     for flags, accepted in (([], False), (["--allow-origin", "http://evil.example"], True)):
         with running_cli(*args, *flags) as (proc, lines):
             url = wait_line(lines, r"(http://127\.0\.0\.1:\d+)").group(1)
             status, _ = handshake(url, "http://evil.example")
             assert status == (101 if accepted else 403), (args, flags)
             assert handshake(url, url)[0] == 101
-            proc.send_signal(signal.SIGINT)  # run: 130 while it waits or plays, 0 kept open
+            if args[0] == "run":
+                wait_line(lines, "viewer still open")
+            proc.send_signal(signal.SIGINT)  # run: 0 kept open, its folder written then
             code = proc.wait(timeout=20)
             assert code in (0, 130), (args, flags, code, lines.rest())
+            if args[0] == "run":  # into tmp_path (runs/2r_circle in the checkout before)
+                assert code == 0 and (tmp_path / "out" / "metrics.json").is_file()
+                shutil.rmtree(tmp_path / "out")

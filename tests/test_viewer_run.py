@@ -91,3 +91,31 @@ def test_ctrl_c_while_waiting_closes_the_server_and_writes_nothing(tmp_path: Pat
     port = int(url.rsplit(":", 1)[1])
     with socket.socket() as s, pytest.raises(ConnectionRefusedError):
         s.connect(("127.0.0.1", port))
+
+
+@pytest.mark.parametrize(("tolerance", "code"), [(None, 0), ("1e-20", 1)], ids=["pass", "miss"])
+def test_ctrl_c_that_closes_a_kept_open_viewer_exits_with_the_runs_verdict(
+    tmp_path: Path, tolerance: str | None, code: int
+) -> None:
+    """With ``--keep-open`` the run is over when Ctrl-C closes the viewer: its files are
+    written and the exit code is its verdict, 0 or 1 (``treeik run --help``). Before: 130,
+    "treeik: interrupted", as if the run had been stopped (the Ctrl-C's flag raised again
+    after the save)."""
+    scenario = SCENARIO
+    if tolerance is not None:
+        text = Path(SCENARIO).read_text()
+        assert "max_position = 1e-6" in text
+        scenario = str(tmp_path / "strict.toml")
+        Path(scenario).write_text(
+            text.replace("max_position = 1e-6", f"max_position = {tolerance}")
+        )
+    argv = ("run", scenario, "--viz", "--port", "0", "--duration", "0.5", "--speed", "4",
+            "--no-wait", "--keep-open", "--no-plots", "--out", str(tmp_path / "out"))  # fmt: skip
+    with running_cli(*argv, stderr_only=True) as (proc, lines):
+        deadline = time.perf_counter() + TIMEOUT
+        while "viewer still open" not in lines.get(timeout=TIMEOUT):
+            assert time.perf_counter() < deadline
+        interrupt(proc, code, timeout=TIMEOUT, lines=lines)
+        out = proc.stdout.read() if proc.stdout is not None else ""
+    assert ("PASS" if code == 0 else "FAIL") in out, out
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["passed"] is (code == 0)

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from treeik.atomic import write_atomic
 from treeik.cli._common import (
     add_origin_arguments,
     cell,
@@ -42,8 +43,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Run a scenario file: its frames follow their trajectories while the solver tracks "
             "them, per sample (newton mode, POE solvers) or per control tick with velocity "
             "feed-forward (differential mode, qp). Writes metrics.json, log.npz, path.png, "
-            "joints.png and errors.png into --out. Exit 0 when the scenario's tolerance is met, "
-            "1 when not, 2 on bad input."
+            "joints.png and errors.png into --out. Exit codes: 0 the run met the scenario's "
+            "tolerance; 1 it ran and missed it (a result, as a failed test is: the outputs are "
+            "written either way, the FAIL line and metrics.json's failures name the bounds); 2 "
+            "bad input (one line on stderr: the scenario, an option, --out); 130 interrupted "
+            "before the run ended (Ctrl-C; with --viz --keep-open, the Ctrl-C that closes the "
+            "viewer after the run gives 0 or 1)."
         ),
     )
     p.add_argument("scenario", metavar="SCENARIO", help=SCENARIO_HELP)
@@ -125,6 +130,7 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
     )
     viewer = None
     viz = bool(getattr(args, "viz", False))
+    closed = False  # the kept-open viewer closed by Ctrl-C: the run's verdict is the exit code
     # With a viewer, from the server's start: a Ctrl-C is flagged and raised at the checks
     # below (the waits, between samples), never inside viser's or threading's code, which it
     # left half done; a Ctrl-C while the scene is drawn stops it once drawn.
@@ -165,13 +171,16 @@ def run_run(args: argparse.Namespace, on_tick: TickCallback | None = None) -> in
                     "treeik run: run finished; viewer still open (Ctrl-C to stop)", file=sys.stderr
                 )
                 _wait_for_interrupt()
+                closed = True
             elif viz:
                 check_interrupt()
         finally:
             if viewer is not None:
                 viewer.close()
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    with interrupts_deferred():  # a Ctrl-C while writing: the files whole, then exit 130
+    # A Ctrl-C while writing: the files whole, then exit 130 (after the Ctrl-C that closed a
+    # kept-open viewer, a second one stops the save at once: the folder stays as it was).
+    with interrupts_deferred(raise_after=not closed):
         result.save(out, plots=not args.no_plots)
     metrics = result.metrics()
     if args.json:
@@ -309,8 +318,8 @@ def run_compare(args: argparse.Namespace) -> int:
         out = Path(args.out)
         for r in results:
             r.save(out / r.solver)
-        (out / "compare.txt").write_text(table + "\n")
-        (out / "compare.json").write_text(dumps(payload, indent=2) + "\n")
+        write_atomic(out / "compare.txt", table + "\n")  # whole or absent, as each run's files
+        write_atomic(out / "compare.json", dumps(payload, indent=2) + "\n")
     if args.json:
         print(dumps(payload))
     else:
