@@ -13,8 +13,8 @@ bounded DoFs as ±I rows, two-sided rows both ways, equality rows as ``A Δq = b
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -181,21 +181,55 @@ class QPBackend:
 
 
 _NO_REDIRECT = contextlib.nullcontext()
+#: What osqp 1.x prints at every polished solve without an active set, verbose off or not
+#: (osqp/osqp#785: ``c_print`` in ``polish()``, not gated by any setting).
+OSQP_POLISH_NOTICE = "Polishing not needed - no active set detected at optimal point\n"
+_ROUTE_LOCK = threading.Lock()
+#: Threads in an osqp solve, with their depth; while any is, ``sys.stdout`` is a _Router.
+_solving: dict[int, int] = {}
+
+
+class _Router:
+    """``sys.stdout`` while osqp solves: the solving threads' text goes to stderr (osqp's
+    polish notice dropped), every other thread's to the stdout it stands for."""
+
+    def __init__(self, stdout: Any):
+        self.stdout = stdout
+
+    def write(self, text: str) -> int:
+        if threading.get_ident() not in _solving:
+            return self.stdout.write(text)
+        if text != OSQP_POLISH_NOTICE:
+            sys.stderr.write(text)
+        return len(text)
+
+    def __getattr__(self, name: str) -> Any:  # flush, fileno, encoding...: the real stdout's
+        return getattr(self.stdout, name)
 
 
 @contextlib.contextmanager
 def _stdout_to_stderr() -> Iterator[None]:
-    """File descriptor 1 sent to 2 while a backend's C code runs: osqp 1.x prints "Polishing
-    not needed - no active set detected at optimal point" on stdout at every such solve,
-    verbose off or not (osqp/osqp#785), which broke ``--json``'s one object on stdout."""
-    sys.stdout.flush()
-    saved = os.dup(1)
+    """osqp's own output kept off stdout while this thread solves, without touching file
+    descriptors. osqp's extension prints through Python's ``sys.stdout``
+    (``PySys_WriteStdout``, checked in osqp 1.1.3), so ``--json``'s one object on stdout
+    broke; sending descriptor 1 to 2 (``os.dup2``, as before) also sent every other
+    thread's stdout (a viewer's log, a progress bar) to stderr meanwhile, and still printed
+    the notice there. None of osqp's settings silences it (``verbose`` is off already)."""
+    me = threading.get_ident()
+    with _ROUTE_LOCK:
+        if not _solving:
+            sys.stdout = _Router(sys.stdout)
+        _solving[me] = _solving.get(me, 0) + 1
     try:
-        os.dup2(2, 1)
         yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        with _ROUTE_LOCK:
+            _solving[me] -= 1
+            if not _solving[me]:
+                del _solving[me]
+            router = sys.stdout
+            if not _solving and isinstance(router, _Router):
+                sys.stdout = router.stdout
 
 
 def _reduced_views(
