@@ -86,8 +86,8 @@ class DirectionsTerm(ObjectiveTerm):
     ):
         names = list(dict.fromkeys(f for seg in segments for f in seg))
         self.segments = [tuple(seg) for seg in segments]
-        self.pairs = np.array([[names.index(a), names.index(b)] for a, b in self.segments])
-        self.pairs = self.pairs.reshape(-1, 2).astype(np.int64)
+        pairs = [[names.index(a), names.index(b)] for a, b in self.segments]
+        self.pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         self.names, self.gain, self.jit = names, float(gain), jit
         self.costs = np.broadcast_to(np.asarray(cost, dtype=float), (len(self.segments),)).copy()
         self.cost = float(self.costs.max(initial=0.0))  # the largest: 0 when none is weighed
