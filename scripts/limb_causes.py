@@ -15,6 +15,8 @@ collision limit), and prints per limb:
 * **targets-0** / **robot-0**: both without the sole passes (the plant alone);
 * **root**: how far the robot's limb root (hip, knee, shoulder, elbow point) is from its target
   [mm], and the limb's length [mm]: a root 2 cm off on a 13 cm thigh turns it by ~9°;
+* **moved**: how far the sole passes moved the limb's end target (knee, ankle; hand and wrist
+  are not moved), mean [mm]: the targets' share of a leg's angle comes from there;
 * **worst**: the 50-frame window with the largest mean robot angle, and that mean.
 
 With ``--floor``, also **floor**: per frame, the best limb angles the robot can reach at all
@@ -98,6 +100,7 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
     for limb, angle in robot.items():
         i, j = (names.index(n) for n in LIMBS[limb])
         off = np.linalg.norm(base.robot_points[:, i] - base.keypoints[:, i], axis=-1)
+        moved = np.linalg.norm(base.keypoints[:, j] - runs["passes-0"].keypoints[:, j], axis=-1)
         length = np.linalg.norm(base.keypoints[:, j] - base.keypoints[:, i], axis=-1)
         at, worst = worst_window(angle)
         rows.append(
@@ -109,6 +112,7 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
                 "robot-0": float(robot0[limb].mean()),
                 "collision-off": float(loose[limb].mean()) if limb in loose else None,
                 "root_mm": 1000 * float(off.mean()),
+                "moved_mm": 1000 * float(moved.mean()),
                 "length_mm": 1000 * float(np.median(length)),
                 "worst": (at, at + min(WINDOW, angle.size), worst),
             }
@@ -249,7 +253,7 @@ def report(
     cols += " coll-off" if collision_off else ""
     cols += "  floor p95  held p95" if floor else ""
     cols += "  coll p95" if kept else ""
-    lines.append(cols + "  root/length [mm]  worst 50 frames")
+    lines.append(cols + "  root/length [mm]  moved [mm]  worst 50 frames")
     for r in rows:
         a, b, w = r["worst"]
         line = f"{r['limb']:16s} {r['robot']:5.1f} {r['targets']:7.1f} {r['targets-0']:9.1f}"
@@ -258,7 +262,8 @@ def report(
         if floor:
             for f in (lowest[r["limb"]], held[r["limb"]], *([kept[r["limb"]]] if kept else [])):
                 line += f" {f.mean():5.1f} {np.percentile(f, 95):4.1f}"
-        line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}      {a}-{b} ({w:.1f})"
+        line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}  {r['moved_mm']:10.1f}"
+        line += f"  {a}-{b} ({w:.1f})"
         lines.append(line)
     named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))
     for name, fl in named:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from limb_causes import WINDOW, worst_window  # scripts/, on the tests' path
+from limb_causes import WINDOW, limb_rows, worst_window  # scripts/, on the tests' path
+from treeik.retarget.quality import LIMBS
 
 
 def test_the_worst_window_is_the_run_of_frames_with_the_largest_mean_angle() -> None:
@@ -60,3 +63,18 @@ def test_the_floor_is_what_the_joint_ranges_allow() -> None:
         both = held[f"{side}_upper_arm"] + held[f"{side}_forearm"]
         assert bend.mean() > 20.0  # an elbow bent enough to tell
         assert 0.9 * bend.mean() < both.mean() < 1.1 * bend.mean() + 1.0, (side, bend.mean())
+
+
+def test_moved_is_how_far_the_sole_passes_moved_each_limbs_end_target() -> None:
+    """A left ankle target 30 mm off its plant-only place in half the frames (the sole passes'
+    move) reads 15 mm on the left shin, 0 on every limb whose end stayed."""
+    names = sorted({n for pair in LIMBS.values() for n in pair})
+    rng = np.random.default_rng(3)
+    source = rng.normal(size=(10, len(names), 3))
+    aimed = source.copy()
+    aimed[:5, names.index("LeftFoot")] += [0.03, 0.0, 0.0]
+    run = SimpleNamespace(source_names=names, robot_points=aimed, keypoints=aimed)
+    plant = SimpleNamespace(source_names=names, robot_points=source, keypoints=source)
+    rows = {r["limb"]: r for r in limb_rows({"default": run, "passes-0": plant}, source)}
+    assert abs(rows["left_shin"]["moved_mm"] - 15.0) < 1e-9
+    assert all(r["moved_mm"] == 0.0 for limb, r in rows.items() if limb != "left_shin")
