@@ -24,7 +24,7 @@ def test_the_term_points_the_arms_and_the_legs_of_a_cmu_map_at_their_costs() -> 
     only_arms = limb_direction_term(r.model, r.map, (0.5, 0.0))
     assert only_arms is not None and len(only_arms.segments) == 4
     assert limb_direction_term(r.model, r.map, (0.0, 0.0)) is None  # 0 turns it off
-    assert RetargetSettings().limb_direction_costs == (0.15, 0.15)  # on by default
+    assert RetargetSettings().limb_direction_costs == (0.3, 0.15)  # on by default
 
 
 @pytest.fixture(scope="module")

@@ -62,12 +62,14 @@ SHORT: dict[tuple[str, str], float] = {
     # source's push-off, straightening then bending as the toe leaves the floor, where a clip,
     # retime or smoothing of the knee alone slid the toe; 6 before the repair retimed a turn
     # from the window as given, 19 before the repair).
-    # Limb directions: generated-1's legs at its hips' stops (8.2 with the limb-direction costs
-    # of RetargetSettings.limb_direction_costs; 9.1 without, 11.0 before). The CMU
-    # humanoid's (13.3 degrees, its left arm on its elbow's stop from the first frame's ticks
-    # from its T-pose home) meets the target since self_collision.clear_start (7.6; 6.7 with
-    # the limb-direction costs).
-    ("generated-1", "limb_angle_mean_deg"): 8.7,
+    # Limb directions: at the target on all of them since the arms' direction cost is 0.3
+    # (RetargetSettings.limb_direction_costs; generated-1 8.19 -> 6.61 degrees, its right
+    # forearm 11.0 -> 5.1: from frame 218 its shoulder hinge sat on its stop and the elbow
+    # bent onto its own, 105 degrees off the source's at frame 248; 9.1 without the costs,
+    # 11.0 before them). The CMU humanoid's (13.3 degrees, its left arm on its elbow's stop
+    # from the first frame's ticks from its T-pose home) meets the target since
+    # self_collision.clear_start (7.6; 6.7 with the limb-direction costs, 5.5 with 0.3 on
+    # the arms).
 }
 
 

@@ -103,7 +103,7 @@ class RetargetSettings:
     keep_calibration: bool = False
     chatter_repair: bool = True
     size_cost_exponents: tuple[float, float] = (0.5, 0.0)
-    limb_direction_costs: tuple[float, float] = (0.15, 0.15)
+    limb_direction_costs: tuple[float, float] = (0.3, 0.15)
 
     def __post_init__(self) -> None:
         """The one validator: each bad field raises one :class:`RetargetError` naming it."""
