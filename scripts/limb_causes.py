@@ -17,6 +17,9 @@ collision limit), and prints per limb:
   [mm], and the limb's length [mm]: a root 2 cm off on a 13 cm thigh turns it by ~9°;
 * **moved**: how far the sole passes moved the limb's end target (knee, ankle; hand and wrist
   are not moved), mean [mm]: the targets' share of a leg's angle comes from there;
+* **knee turn**: for a leg's limbs, how far about the vertical the robot's knee bends away
+  from the source's, mean [deg] (:func:`knee_turns`): a knee plane held by a planted foot's
+  heading while the actor pivots on that foot (an ankle without yaw);
 * **worst**: the 50-frame window with the largest mean robot angle, and that mean.
 
 With ``--floor``, also **floor**: per frame, the best limb angles the robot can reach at all
@@ -85,6 +88,34 @@ def source_points(result: RetargetResult, clip: Path) -> np.ndarray:
     return motion.positions[:, [motion.index(n) for n in result.source_names]]
 
 
+#: A knee offset from its hip-ankle line by less than this share of the thigh (~6 degrees of
+#: bend) has no heading to compare.
+BENT = 0.1
+
+
+def knee_turns(names: list[str], points: np.ndarray, source: np.ndarray) -> dict[str, np.ndarray]:
+    """Per leg (``left``, ``right``), ``(T,)`` [deg]: how far about the vertical the knee of
+    ``points`` bends away from the source's (the heading of each knee's offset from its
+    hip-ankle line). A robot whose ankle has no yaw bends its knee toward its foot's heading:
+    where a planted foot's heading is held while the actor pivots on it, the knee turns off.
+    NaN where either knee is all but straight (its offset under :data:`BENT` of the thigh)."""
+
+    def heading(P: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+        A, B, C = (P[:, names.index(side + n)] for n in ("UpLeg", "Leg", "Foot"))
+        u = (C - A) / np.maximum(np.linalg.norm(C - A, axis=-1), 1e-12)[:, None]
+        w = (B - A) - np.einsum("ti,ti->t", B - A, u)[:, None] * u
+        bent = np.linalg.norm(w, axis=-1) > BENT * np.linalg.norm(B - A, axis=-1)
+        return np.arctan2(w[:, 1], w[:, 0]), bent
+
+    out = {}
+    for side, Side in (("left", "Left"), ("right", "Right")):
+        if all(Side + n in names for n in ("UpLeg", "Leg", "Foot")):
+            (h, b), (h0, b0) = heading(points, Side), heading(source, Side)
+            turn = np.degrees(np.abs(np.angle(np.exp(1j * (h - h0)))))
+            out[side] = np.where(b & b0, turn, np.nan)
+    return out
+
+
 def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[str, Any]]:
     """Per limb, the figures of the module docstring from the ``default`` and ``passes-0``
     runs (and ``collision-off`` when given)."""
@@ -96,6 +127,7 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
     aimed0 = limb_angles(names, runs["passes-0"].keypoints, source)
     free = runs.get("collision-off")
     loose = limb_angles(names, free.robot_points, source) if free is not None else {}
+    turns = knee_turns(names, base.robot_points, source)
     rows = []
     for limb, angle in robot.items():
         i, j = (names.index(n) for n in LIMBS[limb])
@@ -113,6 +145,9 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
                 "collision-off": float(loose[limb].mean()) if limb in loose else None,
                 "root_mm": 1000 * float(off.mean()),
                 "moved_mm": 1000 * float(moved.mean()),
+                "knee_turn": float(np.nanmean(turns[side]))
+                if (side := limb.split("_")[0]) in turns and limb.endswith(("thigh", "shin"))
+                else None,
                 "length_mm": 1000 * float(np.median(length)),
                 "worst": (at, at + min(WINDOW, angle.size), worst),
             }
@@ -253,7 +288,7 @@ def report(
     cols += " coll-off" if collision_off else ""
     cols += "  floor p95  held p95" if floor else ""
     cols += "  coll p95" if kept else ""
-    lines.append(cols + "  root/length [mm]  moved [mm]  worst 50 frames")
+    lines.append(cols + "  root/length [mm]  moved [mm]  knee turn  worst 50 frames")
     for r in rows:
         a, b, w = r["worst"]
         line = f"{r['limb']:16s} {r['robot']:5.1f} {r['targets']:7.1f} {r['targets-0']:9.1f}"
@@ -263,6 +298,8 @@ def report(
             for f in (lowest[r["limb"]], held[r["limb"]], *([kept[r["limb"]]] if kept else [])):
                 line += f" {f.mean():5.1f} {np.percentile(f, 95):4.1f}"
         line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}  {r['moved_mm']:10.1f}"
+        turn = r["knee_turn"]
+        line += f"  {turn:9.1f}" if turn is not None else "          -"
         line += f"  {a}-{b} ({w:.1f})"
         lines.append(line)
     named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))

@@ -78,3 +78,23 @@ def test_moved_is_how_far_the_sole_passes_moved_each_limbs_end_target() -> None:
     rows = {r["limb"]: r for r in limb_rows({"default": run, "passes-0": plant}, source)}
     assert abs(rows["left_shin"]["moved_mm"] - 15.0) < 1e-9
     assert all(r["moved_mm"] == 0.0 for limb, r in rows.items() if limb != "left_shin")
+
+
+def test_knee_turn_is_the_knees_bend_heading_off_the_sources() -> None:
+    """A left leg whose knee bends 30 degrees about the vertical off the source's reads 30; the
+    right leg, the same as the source's, 0; a straight leg has no heading (NaN)."""
+    from limb_causes import knee_turns
+
+    names = ["LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
+
+    def leg(hip: np.ndarray, bend: float, heading: float) -> np.ndarray:
+        knee = hip + np.array([bend * np.cos(heading), bend * np.sin(heading), -0.2])
+        return np.stack([hip, knee, hip + np.array([0.0, 0.0, -0.4])])
+
+    left, right = np.array([0.0, 0.1, 1.0]), np.array([0.0, -0.1, 1.0])
+    source = np.concatenate([leg(left, 0.05, 0.2), leg(right, 0.05, -0.4)])[None]
+    robot = np.concatenate([leg(left, 0.08, 0.2 + np.radians(30)), leg(right, 0.03, -0.4)])[None]
+    straight = np.concatenate([leg(left, 0.0, 0.0), leg(right, 0.05, -0.4)])[None]
+    turns = knee_turns(names, np.concatenate([robot, straight]), np.concatenate([source] * 2))
+    assert turns["left"][0] == pytest.approx(30.0) and np.isnan(turns["left"][1])
+    assert turns["right"] == pytest.approx([0.0, 0.0], abs=1e-9)
