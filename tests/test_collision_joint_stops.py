@@ -50,7 +50,7 @@ def test_a_pair_the_joint_ranges_keep_apart_is_a_joint_stop(seed: int) -> None:
     assert chosen.names == [(BALL, plate)]
     ((*_, why),) = [d for d in chosen.dropped if {d[0], d[1]} == {shin, plate}]
     assert why.startswith("joint stop"), why
-    bound = float(why.split("keep it ")[1].split(" mm")[0]) / 1000
+    bound = float(why.split("keep it at least ")[1].split(" mm")[0]) / 1000
     assert 0 < bound < 0.0042  # 6 mm · cos(0.8) at best, less the grid's slack
     mj, data = model.mj, mujoco.MjData(model.mj)
     ids = [(mj.geom(shin).id, mj.geom(plate).id)]

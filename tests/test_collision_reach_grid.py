@@ -1,6 +1,7 @@
-"""The sampled out-of-reach bound measures few of its grid's points and gives the full scan's
-bound bit for bit (collision_reach._grid_minimum): on a Unitree G1 the full scans were most of
-a retarget's pair selection (~1 s of CPU on a loaded machine)."""
+"""The sampled out-of-reach bound measures few of its grid's points (collision_reach._grid_minimum):
+without a need, the full scan's bound bit for bit; against a need, the same verdict (above it or
+not) from fewer points still, a far pair's bound then only shown above the need. On a Unitree G1
+the full scans were most of a retarget's pair selection (~1 s of CPU on a loaded machine)."""
 
 from __future__ import annotations
 
@@ -36,9 +37,10 @@ def _scan(
     per_step: list[float],
     configurations: Callable[[np.ndarray], np.ndarray],
     distance: Callable[[np.ndarray], float],
-    enough: Callable[[float], bool],
+    stops: tuple[Callable[[float], bool], Callable[[np.ndarray], np.ndarray]],
 ) -> float:
     """Every grid point in scan order (the bound before the pruning), stopping when enough."""
+    enough = stops[0]
     best = math.inf
     idx = np.array(list(itertools.product(range(n), repeat=len(per_step))))
     for q in configurations(idx):
@@ -71,27 +73,85 @@ def test_the_tip_off_the_ball_is_bounded_from_few_grid_points(
     mj = mujoco.MjModel.from_xml_string(ARM)
     pair = [(mj.geom("ball").id, mj.geom("tip").id)]
     calls = _counted(monkeypatch)
-    pruned = _bounds(mj, pair, 0.05)[0]
+    pruned = _bounds(mj, pair, None)[0]
     assert calls[0] < 21**3 / 4, calls[0]  # 220 of the 3-hinge grid's 9,261 points
     monkeypatch.setattr(collision_reach, "_grid_minimum", _scan)
     calls[0] = 0
-    full = _bounds(mj, pair, 0.05)[0]
+    full = _bounds(mj, pair, None)[0]
     assert calls[0] == 21**3  # the full scan: every point
     assert pruned == full and full > 0.05  # out of reach, by the same bound to the bit
 
 
 def test_every_pair_bound_equals_the_full_scan_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every pair of the bundled humanoid, at the detection distance and at 0 (joint stops)."""
+    """Every pair of the bundled humanoid: without a need the full scan's bound to the bit; at
+    the detection distance and at 0 (joint stops) the same verdict, and a bound above the need
+    is never above the full scan's (a lower bound still)."""
     mj = load_model("humanoid").mj
     geoms = robot_geoms(mj).tolist()
     pairs = list(itertools.combinations(geoms, 2))
+    needs = (None, 0.0, 0.05)
     calls = _counted(monkeypatch)
-    pruned = {need: _bounds(mj, pairs, need) for need in (0.0, 0.05)}
+    pruned = {need: _bounds(mj, pairs, need) for need in needs}
     measured = calls[0]
     monkeypatch.setattr(collision_reach, "_grid_minimum", _scan)
     calls[0] = 0
-    full = {need: _bounds(mj, pairs, need) for need in (0.0, 0.05)}
-    assert pruned == full
+    full = {need: _bounds(mj, pairs, need) for need in needs}
+    assert pruned[None] == full[None]
+    for need in (0.0, 0.05):
+        assert [b > need for b in pruned[need]] == [b > need for b in full[need]]
+        assert all(p <= f for p, f in zip(pruned[need], full[need], strict=True))
+        assert [p for p in pruned[need] if p <= need] == [f for f in full[need] if f <= need]
     finite = sum(math.isfinite(b) for b in full[0.0])
     assert finite > 10  # many pairs were bounded by the sampling or the tree
-    assert measured < calls[0] / 4  # 35,295 of 345,587 points
+    assert measured < calls[0] / 4  # 201,120 of 907,653 points
+
+
+# Three hinges on one vertical axis turn a sphere around a ball on that axis: the distance never
+# changes (130 mm; the exact bound, less the grid's slack, 113.5 mm), yet each hinge's lever
+# lets it move 22 mm a step, so no point near the minimum can be ruled out as the minimum.
+FLAT = """<mujoco><compiler angle="radian"/><worldbody>
+<geom name="ball" type="sphere" size="0.1" pos="0 0 0.15"/>
+<body name="l1"><inertial pos="0 0 0" mass="0.1" diaginertia="1e-3 1e-3 1e-3"/>
+  <joint name="a1" axis="0 0 1" range="-0.5 0.5"/>
+  <body name="l2"><inertial pos="0 0 0" mass="0.1" diaginertia="1e-3 1e-3 1e-3"/>
+    <joint name="a2" axis="0 0 1" range="-0.5 0.5"/>
+    <body name="l3"><joint name="a3" axis="0 0 1" range="-0.5 0.5"/>
+      <geom name="tip" type="sphere" pos="0.2 0 0" size="0.02"/>
+</body></body></body></worldbody></mujoco>"""
+
+
+def test_a_far_flat_pair_is_proven_out_of_reach_from_few_points(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Against the detection distance the flat pair is shown out of reach from the coarse grid
+    and a few more points (341 of 9,261), its bound then below the exact one but above the need;
+    random configurations are never closer than either."""
+    mj = mujoco.MjModel.from_xml_string(FLAT)
+    pair = [(mj.geom("ball").id, mj.geom("tip").id)]
+    calls = _counted(monkeypatch)
+    exact = _bounds(mj, pair, None)[0]
+    assert calls[0] == 21**3  # the exact minimum: every point
+    calls[0] = 0
+    proven = _bounds(mj, pair, 0.05)[0]
+    assert calls[0] < 21**3 / 10, calls[0]
+    assert 0.05 < proven < exact
+    data = mujoco.MjData(mj)
+    rng = np.random.default_rng(0)
+    closest = math.inf
+    for q in rng.uniform(-0.5, 0.5, (200, 3)):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        closest = min(closest, mujoco.mj_geomDistance(mj, data, *pair[0], 1.0, np.zeros(6)))
+    assert exact <= closest and closest == pytest.approx(0.13, abs=1e-9)
+
+
+def test_a_bound_proven_against_a_smaller_need_does_not_answer_a_larger_one() -> None:
+    """Cached per model: the flat pair's bound against 0 (a joint stop's need, 47.5 mm: shown
+    above 0 only) must not answer the detection distance (50 mm), which the pair is out of."""
+    mj = mujoco.MjModel.from_xml_string(FLAT)
+    a, b = mj.geom("ball").id, mj.geom("tip").id
+    reach = Reach(mj)
+    low = reach.cached_bound(a, b, 0.0)
+    assert 0.0 < low < 0.05
+    assert reach.cached_bound(a, b, 0.05) == Reach(mj).lower_bound(a, b, 0.05) > 0.05
+    assert reach.cached_bound(a, b, 0.0) == low  # its own need: the kept bound

@@ -277,7 +277,7 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
             reason = pair_exclusion(mj, a, b, rest, touch=min_d)
         if reason is None:
             bound = reach.cached_bound(a, b, det)
-            if bound > det:
+            if bound > det:  # (as far as shown: above det, not as high as it could be)
                 reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
             elif not named and a in mine and b in mine:
                 reason = _joint_stop(reach, a, b)
@@ -305,9 +305,12 @@ def _joint_stop(reach: Reach, a: int, b: int) -> str | None:
     6 mm above its foot's plate at rest and never under 0.6 mm at any ankle angle, stopped the
     ankle's pitch at 5 mm (the rest distance less 1 mm), its planted foot held 1-2 cm over the
     floor for 21 frames of the hop clip. Pairs with the environment keep their margin."""
-    bound = reach.cached_bound(a, b, 0.0)
+    # Shown above 0, the bound as found up to TOUCH_M (a pair held 0.6 mm apart reads so),
+    # beyond only as far as shown: the grid's far points left unmeasured (30 % of a G1's pair
+    # choice's points).
+    bound = reach.cached_bound(a, b, 0.0, exact_to=TOUCH_M)
     if bound > 0:
-        return f"joint stop: the joints' ranges keep it {bound * 1000:.1f} mm apart"
+        return f"joint stop: the joints' ranges keep it at least {bound * 1000:.1f} mm apart"
     return None
 
 

@@ -19,10 +19,11 @@ import numpy as np
 _SAMPLED_DOFS = 3
 #: Grid points per joint of :meth:`Reach._sampled`, by the number of joints.
 _SAMPLES = {1: 91, 2: 41, 3: 21}
-#: Per model (its :func:`_fingerprint`): (geom a, geom b) → (lower bound [m], the ``need`` it
-#: was computed to). Keyed by content, not by the object: a retarget works on its own copy of
-#: the model, and on a Unitree G1 the bounds cost 1-3 s of every call.
-_BOUNDS: dict[bytes, dict[tuple[int, int], tuple[float, float]]] = {}
+#: Per model (its :func:`_fingerprint`): (geom a, geom b) → (lower bound [m], the ``need`` and
+#: ``exact_to`` it was computed to: :meth:`Reach.lower_bound`). Keyed by content, not by the
+#: object: a retarget works on its own copy of the model, and on a Unitree G1 the bounds cost
+#: 1-3 s of every call.
+_BOUNDS: dict[bytes, dict[tuple[int, int], tuple[float, float, float]]] = {}
 #: Models whose bounds :data:`_BOUNDS` keeps (the oldest dropped first).
 _MODELS_KEPT = 16
 #: What the bounds read of a model: the tree, joints, geoms, meshes and the qpos0 they are
@@ -150,8 +151,9 @@ class Reach:
             radius += float(np.linalg.norm(nxt - anchors[-1]))
         return d.xanchor[mj.body_jntadr[path[0]]].copy(), radius
 
-    def cached_bound(self, a: int, b: int, need: float) -> float:
+    def cached_bound(self, a: int, b: int, need: float, exact_to: float | None = None) -> float:
         """:meth:`lower_bound`, kept per model (a solver per test or per run asks again)."""
+        upto = need if exact_to is None else max(exact_to, need)
         key = self._key = self._key or _fingerprint(self.mj)
         memo = _BOUNDS.get(key)
         if memo is None:
@@ -159,15 +161,22 @@ class Reach:
                 del _BOUNDS[next(iter(_BOUNDS))]
             memo = _BOUNDS[key] = {}
         seen = memo.get((a, b))
-        if seen is not None and (seen[0] > seen[1] or need >= seen[1]):
-            return seen[0]  # a bound above its need is exact; below, it is below any larger need
-        bound = self.lower_bound(a, b, need)
-        memo[(a, b)] = (bound, need)
+        if seen is not None and (seen[1:] == (need, upto) or seen[0] <= seen[1] <= need):
+            # A bound above exact_to was only shown above it (the grid's points bounded higher
+            # unmeasured): it answers the same question; one at or below its need is what any
+            # larger need gives (the tree's bound, the sampling given up).
+            return seen[0]
+        bound = self.lower_bound(a, b, need, upto)
+        memo[(a, b)] = (bound, need, upto)
         return bound
 
-    def lower_bound(self, a: int, b: int, need: float | None = None) -> float:
+    def lower_bound(
+        self, a: int, b: int, need: float | None = None, exact_to: float | None = None
+    ) -> float:
         """Never closer than this [m] (−inf: no bound; the sampling gives up, −inf, once it
-        cannot exceed ``need``): the larger of the reach bound and,
+        cannot exceed ``need``; a sampled bound above ``exact_to``, by default ``need``, is only
+        shown to be above it, not as high as it could be: :func:`_grid_minimum`; without a need,
+        as high as the grid shows): the larger of the reach bound and,
         for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
         one (:meth:`_sampled`)."""
         mj = self.mj
@@ -186,9 +195,12 @@ class Reach:
         reach = float(np.linalg.norm(pa - pb)) - ra - rb
         if need is not None and reach > need:
             return reach
-        return max(reach, self._sampled(a, b, int(top), need))
+        upto = need if exact_to is None or need is None else max(exact_to, need)
+        return max(reach, self._sampled(a, b, int(top), need, upto))
 
-    def _sampled(self, a: int, b: int, top: int, need: float | None) -> float:
+    def _sampled(
+        self, a: int, b: int, top: int, need: float | None, exact_to: float | None
+    ) -> float:
         """The pair's smallest distance on a grid over the joint ranges between the geoms, less
         how far a grid cell lets them move: a turn δ of hinge j moves a geom hanging off it by
         at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
@@ -236,7 +248,12 @@ class Reach:
         def enough(best: float) -> bool:  # a sample this close: no bound above need
             return need is not None and best - slack <= need
 
-        best = _grid_minimum(n, per_step, configurations, distance, enough)
+        def proven(low: np.ndarray) -> np.ndarray:  # points bounded this high: above exact_to
+            if exact_to is None:
+                return np.zeros_like(low, bool)
+            return np.asarray(low - slack > exact_to)
+
+        best = _grid_minimum(n, per_step, configurations, distance, (enough, proven))
         return -math.inf if enough(best) else best - slack
 
 
@@ -253,22 +270,29 @@ def _grid_minimum(
     per_step: list[float],
     configurations: Callable[[np.ndarray], np.ndarray],
     distance: Callable[[np.ndarray], float],
-    enough: Callable[[float], bool],
+    stops: tuple[Callable[[float], bool], Callable[[np.ndarray], np.ndarray]],
 ) -> float:
-    """The smallest ``distance`` over the grid of ``n`` points on each of ``len(per_step)``
-    axes, measuring few of its points (or the smallest so far, as soon as it is ``enough``).
+    """A lower bound on the smallest ``distance`` over the grid of ``n`` points on each of
+    ``len(per_step)`` axes, measuring few of its points: the smallest so far as soon as it is
+    ``enough`` (``stops[0]``); else the grid's minimum, or the lowest bound of the points left
+    unmeasured because their bounds are ``proven`` (``stops[1]``: above what is needed), if
+    that is lower.
 
     A pair's distance moves by at most ``per_step[j]`` [m] a grid step along axis j, so a
     point p is at least ``d(q) − Σ_j per_step[j] · |p_j − q_j|`` from any measured point q.
     The grid is measured coarse to fine (:data:`_STRIDES`, each level in scan order, then in
-    the order of those bounds): a point whose bound lies :data:`_PRUNE_MARGIN_M` above the
-    smallest distance met cannot be the minimum and is not measured (on a Unitree G1's pair
-    selection 2.8x fewer points). ``configurations`` maps grid indices ``(m, k)`` to
+    the order of those bounds): a point is not measured if its bound lies
+    :data:`_PRUNE_MARGIN_M` above the smallest distance met (it cannot be the minimum) or is
+    proven (a Unitree G1's far pairs, their distance nearly flat over the grid, are shown
+    out of reach without finding their minimum). So the result is below ``enough`` exactly
+    when the grid's minimum is, and is that minimum bit for bit when no point is proven
+    (``proven`` all False: no need). ``configurations`` maps grid indices ``(m, k)`` to
     configurations ``(m, nq)``, ``distance`` measures one."""
+    enough, proven = stops
     k = len(per_step)
     shape = (n,) * k
     measured = np.full(shape, -np.inf)  # -inf: not measured (it bounds nothing)
-    best = math.inf
+    best, skipped = math.inf, False  # skipped: some point left unmeasured as proven
     for level, stride in enumerate(_STRIDES):
         axis = np.unique(np.r_[np.arange(0, n, stride), n - 1])
         idx = np.stack(np.meshgrid(*[axis] * k, indexing="ij"), axis=-1).reshape(-1, k)
@@ -276,6 +300,9 @@ def _grid_minimum(
         if level:  # the points still unmeasured, by their bounds, lowest first
             bound = _bounds(measured, per_step).ravel()[flat]
             todo = (measured.ravel()[flat] == -np.inf) & (bound < best + _PRUNE_MARGIN_M)
+            far = todo & proven(bound)
+            skipped |= bool(far.any())
+            todo &= ~far
             order = np.argsort(bound[todo], kind="stable")
             idx, flat, bound = idx[todo][order], flat[todo][order], bound[todo][order]
         else:
@@ -291,6 +318,9 @@ def _grid_minimum(
                 if enough(best):
                     return best
         measured.flat[flat[: len(got)]] = got
+    if skipped:  # the proven points' bounds, from every measured point
+        low = _bounds(measured, per_step)[measured == -np.inf]
+        best = min(best, float(low.min()))
     return best
 
 
