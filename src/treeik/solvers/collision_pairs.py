@@ -306,8 +306,8 @@ def _joint_stop(reach: Reach, a: int, b: int) -> str | None:
     ankle's pitch at 5 mm (the rest distance less 1 mm), its planted foot held 1-2 cm over the
     floor for 21 frames of the hop clip. Pairs with the environment keep their margin."""
     # Shown above 0, the bound as found up to TOUCH_M (a pair held 0.6 mm apart reads so),
-    # beyond only as far as shown: the grid's far points left unmeasured (30 % of a G1's pair
-    # choice's points).
+    # beyond only as far as shown, the grid's far points left unmeasured: a G1's pair choice
+    # measures 29,255 grid points so, 38,599 with every joint stop's figure found in full.
     bound = reach.cached_bound(a, b, 0.0, exact_to=TOUCH_M)
     if bound > 0:
         return f"joint stop: the joints' ranges keep it at least {bound * 1000:.1f} mm apart"
