@@ -509,3 +509,20 @@ def test_every_report_table_is_drawn_by_one_helper(quick_run):
         if re.search(r"""(^|[\s(\[])f?["']\|[ -]""", line)
     ]
     assert not by_hand, by_hand
+
+
+def test_the_retargeting_targets_show_their_goals_units():
+    """The targets table gives each figure in its goal's unit (it printed the stance drift's
+    metres as a bare 0.05997 beside "<= 5 mm")."""
+    from treeik.bench.report_batch import render_retarget
+    from treeik.bench.retarget import judge_retarget
+
+    row = {"robot": "humanoid", "collision": False, "loop_fps": 2552.4,
+           "stance_drift_max_m": 0.05997, "keypoint_rms_m": 0.01847,
+           "limit_violations": 0, "speed_violations": 0}  # fmt: skip
+    section = {"clip_s": 10.0, "runs": 1, "rows": [], "targets": judge_retarget([row])}
+    lines = render_retarget(section)
+    assert "| stance drift <= 5 mm | 59.97 mm | **miss** |" in lines
+    assert "| keypoint RMS <= 3 cm | 18.5 mm | **hit** |" in lines
+    assert "| >= 2,000 frames/s | 2,552 frames/s | **hit** |" in lines
+    assert "| 0 joint-limit violations | 0 | **hit** |" in lines

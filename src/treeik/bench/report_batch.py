@@ -57,8 +57,8 @@ def render_retarget(section: dict[str, Any] | None) -> list[str]:
         for r in section["rows"]
     ]
     targets = [
-        [t["goal"], "—" if t["value"] is None else f"{t['value']:.4g}", fmt_hit(t["hit"])]
-        for t in section["targets"].values()
+        [t["goal"], _shown(key, t["value"]), fmt_hit(t["hit"])]
+        for key, t in section["targets"].items()
     ]
     return [
         *lines,
@@ -194,3 +194,19 @@ def _task_cpu_growth(rows: list[dict[str, Any]]) -> dict[str, float]:
         if w == 2 and cpu and one:
             out[f"{kind} {ex}"] = 100.0 * (cpu / one - 1.0)
     return out
+
+
+#: The retargeting targets' figures in their goals' units (``judge_retarget`` keeps SI).
+_UNITS = {
+    "fps": ("frames/s", 1.0, ",.0f"),
+    "fps_collision": ("frames/s", 1.0, ",.0f"),
+    "stance_drift": ("mm", 1000.0, ".2f"),
+    "keypoint_rms": ("mm", 1000.0, ".1f"),
+}
+
+
+def _shown(key: str, value: float | None) -> str:
+    if value is None:
+        return "—"
+    unit, scale, spec = _UNITS.get(key, ("", 1.0, ".4g"))
+    return f"{format(value * scale, spec)} {unit}".rstrip()
