@@ -215,12 +215,12 @@ def plot_collision(result: RunResult, path: Path) -> Path:
 
 
 def save_all(result: RunResult, out_dir: Path) -> list[Path]:
-    """Write ``path.png``, ``joints.png``, ``errors.png`` (and ``collision.png``)."""
-    out = [
-        plot_paths(result, out_dir / "path.png"),
-        plot_joints(result, out_dir / "joints.png"),
-        plot_errors(result, out_dir / "errors.png"),
-    ]
+    """Write :data:`treeik.runner.PLOT_FILES`: ``path.png``, ``joints.png``, ``errors.png``
+    (and ``collision.png`` when pairs were measured)."""
+    from treeik.runner import PLOT_FILES
+
+    path, joints, errors, collision = (out_dir / name for name in PLOT_FILES)
+    out = [plot_paths(result, path), plot_joints(result, joints), plot_errors(result, errors)]
     if result.collision_distance is not None and result.collision_distance.size:
-        out.append(plot_collision(result, out_dir / "collision.png"))
+        out.append(plot_collision(result, collision))
     return out

@@ -71,9 +71,10 @@ PROGRESS_AFTER_S = 2.0
 #: over a minute and a half; the hard limit is :data:`treeik.scenario.MAX_SAMPLES`).
 LONG_RUN_SAMPLES = 100_000
 
-#: What :meth:`RunResult.save` writes into a run's folder (the PNGs with plots; collision.png
-#: when pairs were measured).
-RUN_FILES = ("metrics.json", "log.npz", "path.png", "joints.png", "errors.png", "collision.png")
+#: The plots :func:`treeik.plots.save_all` writes (collision.png when pairs were measured).
+PLOT_FILES = ("path.png", "joints.png", "errors.png", "collision.png")
+#: What :meth:`RunResult.save` writes into a run's folder (the PNGs with plots).
+RUN_FILES = ("metrics.json", "log.npz", *PLOT_FILES)
 #: Called after every sample with (t [s], q, targets at t); the viewer hooks in here.
 TickCallback = Callable[[float, np.ndarray, Sequence[Target]], None]
 
