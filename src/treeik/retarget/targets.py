@@ -319,8 +319,7 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     held = np.where(span > 0, held, theta)
     held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
     now, then = _shin_in_foot(c, theta, hinges), _shin_in_foot(c, held, hinges)
-    axis = np.cross(then, now)  # the foot turns by then → now in its own frame
-    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", then, now))
+    axis, angle = _axis_angle(then, now)  # the foot turns by then → now in its own frame
     return _rodrigues(np.einsum("tij,tj->ti", R, axis), angle)
 
 
@@ -345,11 +344,16 @@ def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + c * (K @ K)
 
 
+def _axis_angle(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest turns taking rows of ``a`` ``(T, 3)`` onto rows of ``b``: their axes
+    ``(T, 3)`` (any length) and angles ``(T,)`` [rad]."""
+    axis = np.cross(a, b)
+    return axis, np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", a, b))
+
+
 def _turns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(T, 3, 3)``: the smallest rotations taking rows of ``a`` onto rows of ``b``."""
-    axis = np.cross(a, b)
-    angle = np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", a, b))
-    return _rodrigues(axis, angle)
+    return _rodrigues(*_axis_angle(a, b))
 
 
 def _shin_in_foot(c: AnkleChain, theta: np.ndarray, hinges: _Hinges | None = None) -> np.ndarray:
