@@ -5,6 +5,10 @@ scalar last (xyzw). Every conversion treeik makes goes through this module, so t
 handled here only (tests/test_rotations.py checks that no other module calls ``mju_quat2Mat``,
 ``mju_mat2Quat`` or ``scipy.spatial.transform.Rotation``).
 
+Turns are written here once too: :func:`axis_angle_to_matrix` (Rodrigues' formula),
+:func:`rotate_vectors` (its vector form) and the smallest turn taking one direction onto another
+(:func:`shortest_axis_angle`, :func:`shortest_rotation`), with one rule for opposite directions.
+
 One quaternion or one matrix goes through MuJoCo's own conversion (``mju_quat2Mat``,
 ``mju_mat2Quat``: about a microsecond, and the very numbers MuJoCo computes for qpos); stacks of
 them (``(..., 4)``, ``(..., 3, 3)``) through vectorised NumPy. The two agree to 1e-15 (tested).
@@ -20,13 +24,21 @@ import mujoco
 import numpy as np
 
 __all__ = [
+    "axis_angle_to_matrix",
+    "cross_matrix",
     "euler_to_matrix",
     "matrix_to_euler",
     "matrix_to_quat",
     "normalize",
     "quat_to_matrix",
+    "rotate_vectors",
+    "shortest_axis_angle",
+    "shortest_rotation",
     "slerp",
 ]
+
+#: Axes, directions and cross products shorter than this have no direction.
+_TINY = 1e-12
 
 
 def normalize(wxyz: np.ndarray) -> np.ndarray:
@@ -198,3 +210,136 @@ def matrix_to_euler(R: np.ndarray, order: str, *, degrees: bool = False) -> np.n
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(R).as_euler(order, degrees=degrees)
+
+
+def axis_angle_to_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotations by ``angle`` ``(...)`` [rad] about ``axis`` ``(..., 3)`` (any
+    length; the identity where it has none), by Rodrigues' formula
+    R = I + sin θ K + (1 − cos θ) K², K the cross-product matrix of the unit axis.
+
+    >>> R = axis_angle_to_matrix(np.array([0.0, 0.0, 2.0]), np.array(0.5 * np.pi))
+    >>> (R @ [1.0, 0.0, 0.0]).round(12)
+    array([0., 1., 0.])
+    """
+    axis, angle = np.asarray(axis, dtype=float), np.asarray(angle, dtype=float)
+    n = np.linalg.norm(axis, axis=-1)
+    k = axis / np.maximum(n, _TINY)[..., None]
+    angle = np.where(n > _TINY, angle, 0.0)
+    return _rodrigues(k, np.sin(angle), 1.0 - np.cos(angle))
+
+
+def rotate_vectors(v: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``(..., 3)``: vectors ``v`` turned by ``angle`` ``(...)`` [rad] about ``axis``
+    ``(..., 3)`` (any length; unturned where it has none), broadcast together: Rodrigues'
+    formula on vectors, v cos θ + (k × v) sin θ + k (k · v)(1 − cos θ) for the unit axis k,
+    which skips building matrices for a few turns of many vectors.
+
+    One axis ``(3,)`` for a stack of vectors ``(..., N, 3)`` (a hinge's, over a clip's frames)
+    takes k × v and k (k · v) as two fixed matrix products over the stack, with the vectors'
+    coordinates before N: a view of vectors stored frames last (``V.transpose(0, 2, 1)`` of
+    ``(m, 3, T)``) is turned at the speed of contiguous arrays, and the result is such a view.
+    """
+    v, axis = np.asarray(v, dtype=float), np.asarray(axis, dtype=float)
+    n = np.linalg.norm(axis, axis=-1)
+    k = axis / np.maximum(n, _TINY)[..., None]
+    angle = np.where(n > _TINY, angle, 0.0)
+    cos, sin = np.cos(angle), np.sin(angle)
+    if k.ndim == 1 and v.ndim >= 2:
+        vt = np.swapaxes(v, -1, -2)  # (..., 3, N)
+        cos, sin = (np.expand_dims(x, -2) if x.ndim else x for x in (cos, sin))
+        out = vt * cos + (cross_matrix(k) @ vt) * sin + (np.outer(k, k) @ vt) * (1.0 - cos)
+        return np.swapaxes(out, -1, -2)
+    along = np.einsum("...i,...i->...", k, v)[..., None]
+    cos, sin = cos[..., None], sin[..., None]
+    return v * cos + np.cross(k, v) * sin + k * along * (1 - cos)
+
+
+def shortest_axis_angle(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest turns taking the directions of ``a`` onto those of ``b`` (``(..., 3)``
+    each, any lengths, broadcast together): unit axes ``(..., 3)`` and angles ``(...)``
+    [rad, 0 to π].
+
+    The axis is a × b normalised. Where the directions are opposite (|â × b̂| < 1e-12, â · b̂ <
+    0) every axis normal to ``a`` gives a half turn; the one taken is â × x̂ normalised, or
+    â × ŷ where ``a`` lies within 1e-6 of ±x: a bone along ±z turns about ±y, one along ±y
+    about ∓z, one along ±x about ±z. Where either has no direction (or they are parallel) the
+    axis is zero and the angle 0.
+
+    >>> axis, angle = shortest_axis_angle(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -2.0]))
+    >>> axis, round(float(angle), 12)
+    (array([0., 1., 0.]), 3.14159265359)
+    """
+    k, s, _, c = _smallest_turn(a, b)
+    return k, np.arctan2(s, c)
+
+
+def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)``: the rotations of :func:`shortest_axis_angle` (the same rule for
+    opposite directions; the identity where either has no direction), as matrices.
+
+    Rodrigues' formula with sin θ = |â × b̂| and 1 − cos θ from â · b̂ directly, without
+    trigonometry: directions along the coordinate axes give exact matrices.
+
+    >>> shortest_rotation(np.array([1.0, 0.0, 0.0]), np.array([0.0, 3.0, 0.0]))
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
+    k, s, versine, _ = _smallest_turn(a, b)
+    return _rodrigues(k, s, versine)
+
+
+def _smallest_turn(
+    a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Unit axes, sines, versines (1 − cos) and cosines of the turns of
+    :func:`shortest_axis_angle`."""
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    shape = a.shape[:-1]
+    a, b = a.reshape(-1, 3), b.reshape(-1, 3)  # rows, so that single turns index as stacks do
+    na = np.linalg.norm(a, axis=-1, keepdims=True)
+    nb = np.linalg.norm(b, axis=-1, keepdims=True)
+    ua, ub = a / np.maximum(na, _TINY), b / np.maximum(nb, _TINY)
+    c = np.clip(np.einsum("...i,...i->...", ua, ub), -1.0, 1.0)
+    # â × b̂ = â × (b̂ ∓ â): the difference is short near no turn and near a half turn, where
+    # b̂ × â itself would lose its digits to cancellation (sin θ small)
+    v = np.cross(ua, ub - np.where(c[..., None] >= 0.0, ua, -ua))
+    s = np.linalg.norm(v, axis=-1)
+    k = v / np.maximum(s, 1e-300)[..., None]
+    # 1 − cos θ = sin² θ / (1 + cos θ) keeps the digits of a small turn
+    versine = np.where(c >= 0.0, s * s / (1.0 + np.abs(c)), 1.0 - c)
+    some = (na[..., 0] > _TINY) & (nb[..., 0] > _TINY)
+    half = some & (c < 0.0) & (s < _TINY)
+    if np.any(half):
+        k[half], s[half], versine[half] = _half_turn_axis(ua[half]), 0.0, 2.0
+    if not np.all(some):
+        k[~some], s[~some], versine[~some], c[~some] = 0.0, 0.0, 0.0, 1.0
+    return k.reshape(*shape, 3), s.reshape(shape), versine.reshape(shape), c.reshape(shape)
+
+
+def _half_turn_axis(u: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` unit axes normal to unit ``u`` ``(N, 3)``: u × x̂, or u × ŷ near ±x."""
+    n = np.cross(u, [1.0, 0.0, 0.0])
+    near_x = np.linalg.norm(n, axis=-1) < 1e-6
+    n[near_x] = np.cross(u[near_x], [0.0, 1.0, 0.0])
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def _rodrigues(k: np.ndarray, sin: np.ndarray, versine: np.ndarray) -> np.ndarray:
+    """I + sin θ K + (1 − cos θ) K² for unit (or zero) axes ``k`` ``(..., 3)``."""
+    shape = np.broadcast_shapes(k.shape[:-1], np.shape(sin), np.shape(versine))
+    K = cross_matrix(np.broadcast_to(k, (*shape, 3)))
+    s, c = np.asarray(sin)[..., None, None], np.asarray(versine)[..., None, None]
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+def cross_matrix(k: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)``: the matrices K of k × (K v = k × v) for ``k`` ``(..., 3)``.
+
+    >>> cross_matrix(np.array([1.0, 2.0, 3.0])) @ [0.0, 0.0, 1.0]
+    array([ 2., -1.,  0.])
+    """
+    K = np.zeros((*k.shape, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    return K
