@@ -4,6 +4,8 @@ built on it, on generated hinge chains (random axes, shins and foot frames)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -50,7 +52,7 @@ def test_two_hinges_fit_the_angles_a_direction_came_from() -> None:
         # a pitch and a roll square to each other and to the shin (a G1's), any lengths
         e1 = np.cross(c.shin, rng.normal(size=3))
         e1 /= np.linalg.norm(e1)
-        c.axes[:] = np.stack([e1, np.cross(c.shin, e1)]) * rng.uniform(0.5, 2.0, (2, 1))
+        c = replace(c, axes=np.stack([e1, np.cross(c.shin, e1)]) * rng.uniform(0.5, 2.0, (2, 1)))
         theta = rng.uniform(-0.6, 0.6, (300, 2))
         fit = _fit_angles(c, _shin_in_foot(c, theta))
         assert np.abs(_shin_in_foot(c, fit) - _shin_in_foot(c, theta)).max() < 1e-12

@@ -20,13 +20,14 @@ from treeik.retarget.mapping import MapError, parse_map
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import retarget
 from treeik.retarget.samples import sample_clip
-from treeik.retarget.targets import _rodrigues, heading_only
+from treeik.retarget.targets import heading_only
+from treeik.rotations import axis_angle_to_matrix
 
 HOP = sample_clip("cmu_131_03_hop.bvh")  # 9.2 s at 120 Hz, turns and hops
 
 
 def _about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    return _rodrigues(np.broadcast_to(axis, (angle.size, 3)), angle)
+    return axis_angle_to_matrix(np.broadcast_to(axis, (angle.size, 3)), angle)
 
 
 def test_heading_only_keeps_the_turn_about_the_vertical_and_the_rest_tilt() -> None:
@@ -37,7 +38,7 @@ def test_heading_only_keeps_the_turn_about_the_vertical_and_the_rest_tilt() -> N
     rest = _about(rng.normal(size=3), rng.uniform(-np.pi, np.pi, 1))[0]
     psi = rng.uniform(-np.pi + 1e-3, np.pi - 1e-3, T)
     horizontal = np.c_[rng.normal(size=(T, 2)), np.zeros(T)]
-    tilt = _rodrigues(horizontal, rng.uniform(-1.2, 1.2, T))
+    tilt = axis_angle_to_matrix(horizontal, rng.uniform(-1.2, 1.2, T))
     turned = _about(np.array([0.0, 0.0, 1.0]), psi)
     out = heading_only(tilt @ turned @ rest, rest)
     np.testing.assert_allclose(out, turned @ rest, atol=1e-12)

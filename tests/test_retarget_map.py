@@ -12,7 +12,7 @@ import pytest
 from conftest import assert_one_line_error
 from treeik import load_model
 from treeik.errors import TreeikError
-from treeik.retarget.align import _best_rotation, _bone_rotation, _swing
+from treeik.retarget.align import _best_rotation, _bone_rotation
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import (
     MapError,
@@ -182,10 +182,9 @@ def test_rotation_helpers() -> None:
     a = rng.normal(size=3)
     b = rng.normal(size=3)
     a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    R = _swing(a, b)
+    R = _bone_rotation(a, b)  # a · b > -0.5: the smallest turn (tests/test_rotations.py)
     assert np.abs(R @ a - b).max() < 1e-12 and abs(np.linalg.det(R) - 1) < 1e-12
-    assert np.abs(_swing(a, -a) @ a + a).max() < 1e-12  # the half turn
-    Q = _swing(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    Q = _bone_rotation(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
     pts = rng.normal(size=(4, 3))
     assert np.abs(_best_rotation(pts, pts @ Q.T) - Q).max() < 1e-12
     # A leg laid along the spine (LAFAN1's rest pose) turned down: a flexion about the

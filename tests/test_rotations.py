@@ -12,6 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from treeik.poe.core import exp3
+from treeik.retarget.automap_rest import turn_to_z
+from treeik.retarget.bvh import shortest_rotation as bvh_shortest_rotation
 from treeik.rotations import (
     axis_angle_to_matrix,
     euler_to_matrix,
@@ -195,12 +197,19 @@ def test_shortest_rotation_is_scipys_on_random_and_small_turns() -> None:
 def test_nearly_opposite_directions_are_turned_onto_each_other() -> None:
     """π − 1e-4 to π − 1e-11 rad apart, the turn's axis is ill-conditioned (scipy's is ~1e-16
     / sin θ off), but the rotation still takes â onto b̂ within 1e-14 with its angle within
-    1e-12: a × b is taken as a × (b + a), which keeps its digits."""
+    1e-12: a × b is taken as a × (b + a), which keeps its digits. The writer's
+    :func:`~treeik.retarget.bvh.shortest_rotation` is this one too (it turned anything within
+    ~4e-5 rad of opposite half a turn about an arbitrary axis, missing b̂ by up to 4e-5), and
+    :func:`~treeik.retarget.automap_rest.turn_to_z` (identity within 2.6° of +z)."""
     u = _units(np.random.default_rng(9).normal(size=(300, 3)))
     for k in range(4, 12):
         _, v = _turned_from(u, math.pi - 10.0**-k, seed=100 + k)
-        _check_turns(shortest_rotation(u, v), u, v, 1e-14)
+        for turn in (shortest_rotation, bvh_shortest_rotation):
+            _check_turns(turn(u, v), u, v, 1e-14)
         assert np.abs(shortest_axis_angle(u, v)[1] - (math.pi - 10.0**-k)).max() < 1e-12
+    z = np.array([0.0, 0.0, 1.0])
+    for up in (_units(np.array([0.01, 0.02, 1.0])), _units(np.array([0.01, -0.02, -1.0]))):
+        assert np.abs(turn_to_z(up) @ up - z).max() < 1e-15
 
 
 def test_opposite_directions_turn_half_a_turn_by_the_documented_rule() -> None:
@@ -228,6 +237,7 @@ def test_opposite_directions_turn_half_a_turn_by_the_documented_rule() -> None:
     ez = np.eye(3)
     assert np.array_equal(shortest_rotation(ez[2], -ez[2]), np.diag([-1.0, 1.0, -1.0]))
     assert np.array_equal(shortest_rotation(-ez[0], ez[0]), np.diag([-1.0, -1.0, 1.0]))
+    assert np.array_equal(turn_to_z(-ez[2]), np.diag([-1.0, 1.0, -1.0]))
 
 
 def test_parallel_and_directionless_give_the_identity() -> None:
@@ -282,3 +292,21 @@ def test_axis_angle_to_matrix_is_the_textbook_rodrigues() -> None:
     assert np.abs(rotate_vectors(stack, axis[0], angle) - per_row).max() < 1e-14
     assert np.abs(rotate_vectors(v[0], axis[0], angle[0]) - want[0, 0]).max() < 1e-13
     assert np.array_equal(rotate_vectors(v, np.zeros(3), angle), v)
+
+
+#: The cross-product matrix [k]× (``-k[2], k[1]``): a turn's matrix is built in treeik.rotations
+#: only; poe keeps the textbook's own (on purpose), the compiled kernels theirs (no NumPy calls).
+_CROSS_MATRIX = re.compile(r"-\s*\w+\[(\.\.\., |:, )?2\]\s*,\s*\w+\[(\.\.\., |:, )?1\]")
+_OWN_CROSS_MATRIX = ("rotations.py", "solvers/_qp_kernels.py")
+
+
+def test_turns_are_built_in_treeik_rotations_only() -> None:
+    offenders = []
+    for path in sorted(SRC.rglob("*.py")):
+        rel = path.relative_to(SRC).as_posix()
+        if rel in _OWN_CROSS_MATRIX or rel.startswith("poe/"):
+            continue
+        for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if _CROSS_MATRIX.search(line.split("#")[0]):
+                offenders.append(f"{rel}:{n}: {line.strip()}")
+    assert not offenders, "turn through treeik.rotations:\n" + "\n".join(offenders)

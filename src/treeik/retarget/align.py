@@ -39,7 +39,7 @@ whatever the source turns.
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
@@ -49,6 +49,7 @@ from treeik.errors import MotionError
 from treeik.model import RobotModel, frame_pose, placement_stamp
 from treeik.retarget.mapping import RetargetMap, point_site
 from treeik.retarget.motion import Motion, quat_to_matrices
+from treeik.rotations import cross_matrix, shortest_rotation
 
 __all__ = [
     "Alignment",
@@ -133,23 +134,6 @@ def keypoint_tree(motion: Motion, joints: list[int]) -> np.ndarray:
     return parents
 
 
-def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(np.dot(a, b))
-    s = float(np.linalg.norm(v))
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        axis = np.cross(a, [1.0, 0.0, 0.0])  # a half turn about any axis normal to a
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + K + K @ K * ((1 - c) / (s * s))
-
-
 def _bone_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """A rotation taking unit ``a`` onto unit ``b``: the smallest one, unless they are nearly
     opposite (a rest pose with the legs along the spine, as LAFAN1's), where the smallest is
@@ -157,7 +141,7 @@ def _bone_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a leg or an arm turns at the hip or shoulder), or the forward axis (x) for a bone along y.
     """
     if float(np.dot(a, b)) > -0.5:
-        return _swing(a, b)
+        return shortest_rotation(a, b)
     ref = np.array([0.0, 1.0, 0.0])
     if max(abs(float(a @ ref)), abs(float(b @ ref))) > 0.7:
         ref = np.array([1.0, 0.0, 0.0])
@@ -246,7 +230,7 @@ def align(motion: Motion, m: RetargetMap, robot: RobotModel, q_rest: np.ndarray)
                 rest_dir = _path_vector(motion, joints[p], joints[i])
                 now = np.einsum("tji,tj->ti", R_src[:, p], src[:, i] - src[:, p])
                 out[:, i] = out[:, p] + np.einsum(
-                    "tij,tjk,k->ti", R_src[:, p], _swings(rest_dir, now), v
+                    "tij,tjk,k->ti", R_src[:, p], shortest_rotation(rest_dir, now), v
                 )
         else:
             out[:, i] = out[:, p] + scale[i] * (src[:, i] - src[:, p])
@@ -292,7 +276,8 @@ def _rest_work(
 
 
 def _arrays(chain: AnkleChain) -> tuple[np.ndarray, ...]:
-    return chain.axes, chain.low, chain.high, chain.shin, chain.rest_rotation, chain.toe
+    return (chain.axes, chain.low, chain.high, chain.shin, chain.rest_rotation, chain.toe,
+            chain.unit_axes, chain.cross)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -308,6 +293,9 @@ class AnkleChain:
         shin: the rest direction ankle → knee (unit), ``rest_rotation`` the foot frame's.
         toe: the rest vector ankle → the foot's last contact keypoint, in the foot's frame [m]
             (zero without one).
+        unit_axes, cross: ``(n, 3)`` the axes normalised and ``(n, 3, 3)`` the matrices of
+            their cross products, made once with the chain (the ankle fit turns the shin about
+            them and takes its derivatives with them every iteration).
     """
 
     ankle: int
@@ -319,6 +307,13 @@ class AnkleChain:
     shin: np.ndarray
     rest_rotation: np.ndarray
     toe: np.ndarray
+    unit_axes: np.ndarray = field(init=False, repr=False, compare=False)
+    cross: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        units = self.axes / np.linalg.norm(self.axes, axis=-1, keepdims=True)
+        object.__setattr__(self, "unit_axes", units)  # frozen: set once, here
+        object.__setattr__(self, "cross", cross_matrix(units))
 
 
 def ankle_chains(
@@ -372,32 +367,6 @@ def _limb_root(i: int, p: int, determined: np.ndarray, has_child: np.ndarray) ->
     12-16 degrees off the source's, its ankles rolled onto their stops.
     """
     return bool(determined[p] and not determined[i] and has_child[i])
-
-
-def _swings(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)``: the smallest rotation taking ``a`` ``(3,)`` onto each row of ``b``
-    ``(T, 3)`` (:func:`_swing` for every row at once; the identity where a row has no
-    direction)."""
-    out = np.tile(np.eye(3), (b.shape[0], 1, 1))
-    u = _unit(a)
-    n = np.linalg.norm(b, axis=-1)
-    ok = n > _EPS
-    if u is None or not ok.any():
-        return out
-    w = b[ok] / n[ok, None]
-    v = np.cross(u, w)
-    c = w @ u
-    s2 = np.einsum("ti,ti->t", v, v)
-    K = np.zeros((v.shape[0], 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    turn = np.eye(3) + K + K @ K * ((1 - c) / np.maximum(s2, 1e-300))[:, None, None]
-    turn[(s2 < 1e-24) & (c > 0)] = np.eye(3)  # parallel (a bone without a joint: the hips')
-    opposite = (s2 < 1e-24) & (c <= 0)
-    for t in np.flatnonzero(opposite):
-        turn[t] = _swing(u, w[t])
-    out[ok] = turn
-    return out
 
 
 def _path_vector(motion: Motion, j: int, c: int) -> np.ndarray:

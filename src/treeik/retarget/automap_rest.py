@@ -13,6 +13,7 @@ import numpy as np
 from treeik.errors import MapError
 from treeik.model import RobotModel
 from treeik.retarget.floor import judged_geoms
+from treeik.rotations import shortest_rotation
 
 __all__ = [
     "BALL",
@@ -150,17 +151,9 @@ class RestPose:
 
 
 def turn_to_z(up: np.ndarray) -> np.ndarray:
-    """A rotation taking the unit vector ``up`` (an axis direction) to +z."""
-    z = np.array([0.0, 0.0, 1.0])
-    if up @ z > 0.999:
-        return np.eye(3)
-    if up @ z < -0.999:
-        return np.diag([1.0, -1.0, -1.0])
-    k = np.cross(up, z)
-    k /= np.linalg.norm(k)
-    c = float(up @ z)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sqrt(1 - c * c) * K + (1 - c) * K @ K
+    """A rotation taking the unit vector ``up`` (an axis direction) to +z: the smallest
+    (:func:`~treeik.rotations.shortest_rotation`; −z turns half a turn about y)."""
+    return shortest_rotation(up, np.array([0.0, 0.0, 1.0]))
 
 
 def robot_root(rest: RestPose) -> int:

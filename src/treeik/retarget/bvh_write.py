@@ -11,7 +11,7 @@ import numpy as np
 from treeik.errors import MotionError
 from treeik.retarget.bvh_units import file_scale, up_frame
 from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, write_atomic
-from treeik.rotations import matrix_to_euler
+from treeik.rotations import matrix_to_euler, shortest_rotation
 
 #: The rotation orders write_bvh writes.
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
@@ -41,27 +41,6 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
             D[:, 2, 2] = d
             R[:, j] = np.einsum("tba,tbc,tdc->tad", Vt, D, U)
     return matrices_to_quat(R)
-
-
-def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations taking the direction of ``a`` (3,) to each direction of ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
-    v = np.cross(a, b)
-    c = b @ a
-    K = np.zeros((len(b), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    # Rodrigues with 1/(1+c); opposite directions (c = -1) turn half a turn about a normal.
-    out = np.eye(3) + K + K @ K / np.maximum(1.0 + c, 1e-12)[:, None, None]
-    flip = c < -1.0 + 1e-9
-    if flip.any():
-        n = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(n) < 1e-6:
-            n = np.cross(a, [0.0, 1.0, 0.0])
-        n /= np.linalg.norm(n)
-        out[flip] = 2.0 * np.outer(n, n) - np.eye(3)
-    return out
 
 
 def write_bvh(

@@ -44,6 +44,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.rotations import rotate_vectors
 
 __all__ = ["FORCE_TURN", "LIMB_MOVE", "PIN_BAND", "hinges", "pinned_figures"]
 
@@ -183,16 +184,8 @@ def _bends(
 
 def _turn(anchor: np.ndarray, axis: np.ndarray, turn: np.ndarray) -> Callable[..., np.ndarray]:
     """Points ``(n, 3)`` turned by ``turn`` ``(n,)`` [rad] about each frame's ``axis`` through
-    its ``anchor`` (Rodrigues)."""
-    k = axis / np.maximum(np.linalg.norm(axis, axis=-1), 1e-12)[:, None]
-    cos, sin = np.cos(turn)[:, None], np.sin(turn)[:, None]
-
-    def turned(p: np.ndarray) -> np.ndarray:
-        v = p - anchor
-        w = v * cos + np.cross(k, v) * sin + k * np.einsum("ni,ni->n", k, v)[:, None] * (1 - cos)
-        return anchor + w
-
-    return turned
+    its ``anchor``."""
+    return lambda p: anchor + rotate_vectors(p - anchor, axis, turn)
 
 
 def _turned_limbs(

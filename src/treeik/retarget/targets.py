@@ -15,7 +15,14 @@ from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_be
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.quality import LIMBS
-from treeik.rotations import matrix_to_quat_each, quat_to_matrix, slerp
+from treeik.rotations import (
+    axis_angle_to_matrix,
+    matrix_to_quat_each,
+    quat_to_matrix,
+    rotate_vectors,
+    shortest_axis_angle,
+    slerp,
+)
 from treeik.solvers.base import Target, pose_track, validate_target
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.directions import DirectionsTerm
@@ -220,7 +227,7 @@ def heading_only(rotations: np.ndarray, rest_rotation: np.ndarray) -> np.ndarray
     # The twist about z of a rotation with quaternion (w, x, y, z) is 2·atan2(z, w):
     # atan2(R10 - R01, R00 + R11) = atan2(4wz, 2(w² - z²)).
     yaw = np.arctan2(D[:, 1, 0] - D[:, 0, 1], D[:, 0, 0] + D[:, 1, 1])
-    return _rodrigues(np.broadcast_to([0.0, 0.0, 1.0], (yaw.size, 3)), yaw) @ rest_rotation
+    return axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), yaw) @ rest_rotation
 
 
 def reachable_feet(
@@ -303,8 +310,7 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
     directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
     want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
-    hinges = _hinge_factors(c)
-    theta = _fit_angles(c, want, hinges=hinges)
+    theta = _fit_angles(c, want)
     lo, hi = c.low, c.high
     span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
     clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
@@ -318,9 +324,9 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
     held = np.where(span > 0, held, theta)
     held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
-    now, then = _shin_in_foot(c, theta, hinges), _shin_in_foot(c, held, hinges)
-    axis, angle = _axis_angle(then, now)  # the foot turns by then → now in its own frame
-    return _rodrigues(np.einsum("tij,tj->ti", R, axis), angle)
+    now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
+    axis, angle = shortest_axis_angle(then, now)  # the foot turns by then → now in its frame
+    return axis_angle_to_matrix(np.einsum("tij,tj->ti", R, axis), angle)
 
 
 def _rolls(c: AnkleChain) -> np.ndarray:
@@ -331,87 +337,42 @@ def _rolls(c: AnkleChain) -> np.ndarray:
     return np.abs(axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
 
 
-def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)`` rotations by ``angle`` ``(T,)`` [rad] about ``axis`` ``(T, 3)`` (any
-    length; the identity where it has none)."""
-    n = np.linalg.norm(axis, axis=-1)
-    k = axis / np.maximum(n, 1e-12)[:, None]
-    angle = np.where(n > 1e-12, angle, 0.0)
-    K = np.zeros((*angle.shape, 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
-    return np.eye(3) + s * K + c * (K @ K)
-
-
-def _axis_angle(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The smallest turns taking rows of ``a`` ``(T, 3)`` onto rows of ``b``: their axes
-    ``(T, 3)`` (any length) and angles ``(T,)`` [rad]."""
-    axis = np.cross(a, b)
-    return axis, np.arctan2(np.linalg.norm(axis, axis=-1), np.einsum("ti,ti->t", a, b))
-
-
-def _turns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)``: the smallest rotations taking rows of ``a`` onto rows of ``b``."""
-    return _rodrigues(*_axis_angle(a, b))
-
-
-def _shin_in_foot(c: AnkleChain, theta: np.ndarray, hinges: _Hinges | None = None) -> np.ndarray:
+def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
     """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
     by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned): with the foot
     turned by F = exp(a1 θ1) exp(a2 θ2) …, the shin is Fᵀ u = … exp(−a2 θ2) exp(−a1 θ1) u,
     a vector turned hinge by hinge (:func:`_turned_shin`)."""
-    return _turned_shin(c, theta.T, jacobian=False, hinges=hinges)[0].T
+    return _turned_shin(c, theta.T, jacobian=False)[0].T
 
 
-#: Per hinge of a chain, for its unit axis k: the matrix of k ×, and k kᵀ (:func:`_hinge_factors`).
-_Hinges = list[tuple[np.ndarray, np.ndarray]]
-
-
-def _hinge_factors(c: AnkleChain) -> _Hinges:
-    """The fixed factors of :func:`_turned_shin`'s turns, made once for a fit's iterations."""
-    out = []
-    for axis in c.axes:
-        k = axis / np.linalg.norm(axis)
-        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])  # k ×
-        out.append((K, np.outer(k, k)))
-    return out
-
-
-def _turned_shin(
-    c: AnkleChain, theta: np.ndarray, jacobian: bool, hinges: _Hinges | None = None
-) -> np.ndarray:
+def _turned_shin(c: AnkleChain, theta: np.ndarray, jacobian: bool) -> np.ndarray:
     """``(1 + n, 3, T)`` (``jacobian``; else ``(1, 3, T)``): the shin of :func:`_shin_in_foot`
     for angles ``theta`` ``(n, T)`` in row 0, its derivative by θ_j in row 1 + j.
 
-    Hinge j turns the shin by v_j = exp(−k_j θ_j) v_{j−1} (Rodrigues: v cos θ − k × v sin θ
-    + k (k·v)(1 − cos θ)), so ∂v_j/∂θ_j = −k_j × v_j, and the derivatives by earlier hinges
-    turn with v through the later ones. Coordinates first, frames last: the fixed products
-    (k×, k kᵀ) are one matrix product over every frame, the angles' factors broadcast."""
+    Hinge j turns the shin by v_j = exp(−k_j θ_j) v_{j−1}
+    (:func:`~treeik.rotations.rotate_vectors`), so ∂v_j/∂θ_j = −k_j × v_j, and the
+    derivatives by earlier hinges turn with v through the later ones. Coordinates first,
+    frames last: each hinge's fixed products (k ×, k kᵀ) are one matrix product over every
+    frame, the angles' factors broadcast."""
     n, T = theta.shape
     V = np.zeros((1 + n if jacobian else 1, 3, T))
     V[0] = c.shin[:, None]
-    for j, (K, kk) in enumerate(_hinge_factors(c) if hinges is None else hinges):
-        cos, sin = np.cos(theta[j]), np.sin(theta[j])
+    for j, k in enumerate(c.unit_axes):
         m = j + 1 if jacobian else 1  # the rows so far
-        v = V[:m]
-        V[:m] = v * cos - (K @ v) * sin + (kk @ v) * (1.0 - cos)
+        V[:m] = rotate_vectors(V[:m].transpose(0, 2, 1), k, -theta[j]).transpose(0, 2, 1)
         if jacobian:
-            V[m] = -(K @ V[0])
+            V[m] = -(c.cross[j] @ V[0])
     return c.rest_rotation.T @ V
 
 
-def _fit_angles(
-    c: AnkleChain, want: np.ndarray, iterations: int = 8, hinges: _Hinges | None = None
-) -> np.ndarray:
+def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
     """``(T, n)``: the ankle angles whose shin direction (:func:`_shin_in_foot`) is nearest
     ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose, on the analytic Jacobian of
     :func:`_turned_shin`; frames last, as there)."""
     n = c.axes.shape[0]
     theta = np.zeros((n, want.shape[0]))
-    hinges = _hinge_factors(c) if hinges is None else hinges
     for _ in range(iterations):
-        V = _turned_shin(c, theta, jacobian=True, hinges=hinges)
+        V = _turned_shin(c, theta, jacobian=True)
         r, J = V[0] - want.T, V[1:]  # J[j]: ∂shin/∂θ_j, (n, 3, T)
         A = (J[:, None] * J[None]).sum(axis=2) + 1e-6 * np.eye(n)[..., None]
         theta -= _solve_spd(A, (J * r).sum(axis=1))
