@@ -20,6 +20,9 @@ collision limit), and prints per limb:
 * **knee turn**: for a leg's limbs, how far about the vertical the robot's knee bends away
   from the source's, mean [deg] (:func:`knee_turns`): a knee plane held by a planted foot's
   heading while the actor pivots on that foot (an ankle without yaw);
+* **heading**: for a leg's limbs, how far about the vertical the targets' foot (ankle -> toe)
+  is turned off the source's while its ankle is down, mean [deg] (:func:`foot_headings`): the
+  planted foot's held heading itself;
 * **worst**: the 50-frame window with the largest mean robot angle, and that mean.
 
 With ``--floor``, also **floor**: per frame, the best limb angles the robot can reach at all
@@ -116,6 +119,30 @@ def knee_turns(names: list[str], points: np.ndarray, source: np.ndarray) -> dict
     return out
 
 
+#: [m]: a foot whose ankle -> toe line is shorter than this horizontally (pointing down or up)
+#: has no heading to compare.
+FLAT = 1e-3
+
+
+def foot_headings(
+    names: list[str], points: np.ndarray, source: np.ndarray, down: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Per leg (``left``, ``right``), ``(T,)`` [deg]: how far about the vertical the foot of
+    ``points`` (the horizontal line ankle -> toe) is turned off the source's, where the foot's
+    ankle is down (``down`` ``(T, K)``, the result's contacts); NaN elsewhere. A planted foot
+    keeps the heading it touched down with: where the actor pivots on it, this grows."""
+    out = {}
+    for side, Side in (("left", "Left"), ("right", "Right")):
+        if not all(Side + n in names for n in ("Foot", "ToeBase")):
+            continue
+        a, b = names.index(Side + "Foot"), names.index(Side + "ToeBase")
+        u, v = points[:, b, :2] - points[:, a, :2], source[:, b, :2] - source[:, a, :2]
+        flat = (np.linalg.norm(u, axis=-1) > FLAT) & (np.linalg.norm(v, axis=-1) > FLAT)
+        turn = np.angle((u[:, 0] + 1j * u[:, 1]) * np.conj(v[:, 0] + 1j * v[:, 1]))
+        out[side] = np.where(flat & down[:, a], np.degrees(np.abs(turn)), np.nan)
+    return out
+
+
 def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[str, Any]]:
     """Per limb, the figures of the module docstring from the ``default`` and ``passes-0``
     runs (and ``collision-off`` when given)."""
@@ -128,6 +155,7 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
     free = runs.get("collision-off")
     loose = limb_angles(names, free.robot_points, source) if free is not None else {}
     turns = knee_turns(names, base.robot_points, source)
+    headings = foot_headings(names, base.keypoints, source, base.contacts)
     rows = []
     for limb, angle in robot.items():
         i, j = (names.index(n) for n in LIMBS[limb])
@@ -148,11 +176,20 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
                 "knee_turn": float(np.nanmean(turns[side]))
                 if (side := limb.split("_")[0]) in turns and limb.endswith(("thigh", "shin"))
                 else None,
+                "heading": _mean(headings[side])
+                if side in headings and limb.endswith(("thigh", "shin"))
+                else None,
                 "length_mm": 1000 * float(np.median(length)),
                 "worst": (at, at + min(WINDOW, angle.size), worst),
             }
         )
     return rows
+
+
+def _mean(x: np.ndarray) -> float:
+    """The mean of ``x``'s finite values (NaN: none)."""
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
 
 
 #: The floor's QP: [rad]/[s] on every hinge and its tick [s] (a step of up to 1 rad, a trust
@@ -288,7 +325,7 @@ def report(
     cols += " coll-off" if collision_off else ""
     cols += "  floor p95  held p95" if floor else ""
     cols += "  coll p95" if kept else ""
-    lines.append(cols + "  root/length [mm]  moved [mm]  knee turn  worst 50 frames")
+    lines.append(cols + "  root/length [mm]  moved [mm]  knee turn  heading  worst 50 frames")
     for r in rows:
         a, b, w = r["worst"]
         line = f"{r['limb']:16s} {r['robot']:5.1f} {r['targets']:7.1f} {r['targets-0']:9.1f}"
@@ -300,6 +337,8 @@ def report(
         line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}  {r['moved_mm']:10.1f}"
         turn = r["knee_turn"]
         line += f"  {turn:9.1f}" if turn is not None else "          -"
+        held = r["heading"]
+        line += f"  {held:7.1f}" if held is not None else "        -"
         line += f"  {a}-{b} ({w:.1f})"
         lines.append(line)
     named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))

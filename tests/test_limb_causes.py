@@ -7,7 +7,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from limb_causes import WINDOW, limb_rows, worst_window  # scripts/, on the tests' path
+from limb_causes import (  # scripts/, on the tests' path
+    WINDOW,
+    foot_headings,
+    limb_rows,
+    worst_window,
+)
 from treeik.retarget.quality import LIMBS
 
 
@@ -73,7 +78,8 @@ def test_moved_is_how_far_the_sole_passes_moved_each_limbs_end_target() -> None:
     source = rng.normal(size=(10, len(names), 3))
     aimed = source.copy()
     aimed[:5, names.index("LeftFoot")] += [0.03, 0.0, 0.0]
-    run = SimpleNamespace(source_names=names, robot_points=aimed, keypoints=aimed)
+    down = np.zeros((10, len(names)), dtype=bool)
+    run = SimpleNamespace(source_names=names, robot_points=aimed, keypoints=aimed, contacts=down)
     plant = SimpleNamespace(source_names=names, robot_points=source, keypoints=source)
     rows = {r["limb"]: r for r in limb_rows({"default": run, "passes-0": plant}, source)}
     assert abs(rows["left_shin"]["moved_mm"] - 15.0) < 1e-9
@@ -98,3 +104,24 @@ def test_knee_turn_is_the_knees_bend_heading_off_the_sources() -> None:
     turns = knee_turns(names, np.concatenate([robot, straight]), np.concatenate([source] * 2))
     assert turns["left"][0] == pytest.approx(30.0) and np.isnan(turns["left"][1])
     assert turns["right"] == pytest.approx([0.0, 0.0], abs=1e-9)
+
+
+def test_heading_is_how_far_a_down_foot_is_turned_off_the_sources() -> None:
+    """A left foot held at heading 0 while the source's turns to 40 degrees reads 40 where its
+    ankle is down, nothing where it is up; a foot pointing straight down has no heading; the
+    right foot, turned with the source's, reads 0."""
+    names = ["LeftFoot", "LeftToeBase", "RightFoot", "RightToeBase"]
+    T = 6
+    source = np.zeros((T, 4, 3))
+    turn = np.radians(40.0)
+    source[:, 1] = [0.1 * np.cos(turn), 0.1 * np.sin(turn), 0.0]
+    source[:, 3] = [0.0, 0.1, 0.0]
+    points = source.copy()
+    points[:, 1] = [0.07, 0.0, 0.0]  # the left foot's heading held at 0 (and shorter)
+    points[:, 3] *= 0.5
+    points[4, 1] = [0.0, 0.0, -0.07]  # pointing down: no heading
+    down = np.ones((T, 4), dtype=bool)
+    down[5, 0] = False  # the left ankle up
+    h = foot_headings(names, points, source, down)
+    assert h["left"][:4] == pytest.approx(40.0) and np.isnan(h["left"][4:]).all()
+    assert h["right"] == pytest.approx(0.0, abs=1e-9)
