@@ -27,6 +27,8 @@ STRAIGHT_LEG_FRACTION = 0.35
 #: A humanoid's hands stay above this share of its height over the soles (a quadruped's
 #: front legs do not).
 HANDS_ABOVE_FRACTION = 0.2
+#: [m]: wrist axes this close to one point meet there (:func:`_meeting`).
+WRIST_MEET_M = 0.002
 #: Rigid feet longer than this many times their width get a toe (ball of the foot) point.
 TOE_ASPECT = 1.5
 #: [m]: a toe body and its foot both reach this close to the sole's height.
@@ -153,12 +155,15 @@ def limb(
     if kind == "arm" and after and all(is_twist(rest, j, mid_p) for j in after):
         after = []  # a forearm twist (an N1's wrist yaw) fixes no wrist point: as if rigid
     if after:
-        p_end, spread = nearest_point(rest, after)
-        end_body = int(rest.mj.jnt_bodyid[after[-1]])
+        meet = _meeting(rest, after, mid_p) if kind == "arm" else after
+        p_end, spread = nearest_point(rest, meet)
+        end_body = int(rest.mj.jnt_bodyid[meet[-1]])
         why = (
-            f"the {names[2]}: nearest point to the axes of its {len(after)} joint(s) "
+            f"the {names[2]}: nearest point to the axes of its {len(meet)} joint(s) "
             f"(within {spread * 1000:.0f} mm of each)"
         )
+        if len(meet) < len(after):
+            why += f"; {len(after) - len(meet)} joint(s) beyond it turn the hand only"
     else:
         # No joint after the knee/elbow: the foot or hand is rigid; follow its geometry.
         stop = {int(rest.mj.jnt_bodyid[j]) for j in toes}
@@ -217,6 +222,24 @@ def limb(
             )
     landmarks[f"{side}_{names[2]}"] = Landmark(end_body, p_end, why)
     return joints[k + 1 + len(after) :] + toes
+
+
+def _meeting(rest: RestPose, wrist: list[int], elbow: np.ndarray) -> list[int]:
+    """The first of the wrist's joints whose axes meet within :data:`WRIST_MEET_M` (at least
+    one that is not a twist; else all of them).
+
+    A wrist point off a hinge's axis is moved by it: Kuavo's pitch sits 21 mm past its roll,
+    and the point nearest all three axes, 10.5 mm from each, kept its pitch on a stop (16 % of
+    the hop clip's frames) reaching for the hand's last millimetres. The point where the first
+    axes meet, on the body of the last of them, no wrist joint moves.
+    """
+    for n in range(len(wrist), 0, -1):
+        run = wrist[:n]
+        if nearest_point(rest, run)[1] <= WRIST_MEET_M and not all(
+            is_twist(rest, j, elbow) for j in run
+        ):
+            return run
+    return wrist
 
 
 def toe(
