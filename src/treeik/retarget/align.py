@@ -308,6 +308,7 @@ class AnkleChain:
         shin: the rest direction ankle → knee (unit), ``rest_rotation`` the foot frame's.
         toe: the rest vector ankle → the foot's last contact keypoint, in the foot's frame [m]
             (zero without one).
+        hip: the knee keypoint's parent keypoint (-1: none).
     """
 
     ankle: int
@@ -319,6 +320,7 @@ class AnkleChain:
     shin: np.ndarray
     rest_rotation: np.ndarray
     toe: np.ndarray
+    hip: int = -1
 
 
 def ankle_chains(
@@ -356,7 +358,7 @@ def ankle_chains(
         foot = tuple(int(i) for i in same)
         toe = rots[a].T @ (pts[foot[-1]] - pts[a])
         out.append(AnkleChain(int(a), k, foot, data.xaxis[hinges].copy(), low, high, shin,
-                              rots[a].copy(), toe))  # fmt: skip
+                              rots[a].copy(), toe, int(parents[k])))  # fmt: skip
     return tuple(out)
 
 

@@ -207,7 +207,7 @@ def level_planted(
                 up = weight[ts] > oriented[ts, i]
                 rotations[ts[up], i] = Rz[up] @ rest_rotations[i]
                 oriented[ts[up], i] = weight[ts[up]]
-    swinging_feet(ankles, positions, rest_rotations, rotations, oriented, wants)
+    swinging_feet(ankles, positions, rest_rotations, rotations, oriented, wants, flags, blend)
     reachable_feet(ankles, positions, rotations, oriented)
 
 
@@ -244,8 +244,7 @@ def reachable_feet(
         t = np.flatnonzero(oriented[:, c.ankle] > 0)
         if not t.size:
             continue
-        planted = (oriented[t, c.ankle] - SWING_ORIENTATION_SHARE) / (1 - SWING_ORIENTATION_SHARE)
-        W = _reach_turn(c, rotations[t, c.ankle], u[t], 1.0 - np.clip(planted, 0.0, 1.0))
+        W = _reach_turn(c, rotations[t, c.ankle], u[t], _swing_share(oriented[t, c.ankle]))
         for i in c.foot:
             on = oriented[t, i] > 0
             rotations[t[on], i] = W[on] @ rotations[t[on], i]
@@ -258,11 +257,15 @@ def swinging_feet(
     rotations: np.ndarray,
     oriented: np.ndarray,
     wants: np.ndarray,
+    flags: np.ndarray | None = None,
+    blend: int = 1,
 ) -> None:
     """Feet off the floor aim along their toe targets with the ankle's roll at rest: the foot
     frame turned as the triad (ankle → toe, shin × toe) turns from the rest pose, at
     :data:`SWING_ORIENTATION_SHARE` of the orientation cost, eased (slerp) into the planted
-    target as that fades in.
+    target as that fades in. The toe targets off the floor first keep within the ankle's
+    reach (:func:`_toe_in_reach`; ``flags`` ``(T, K)`` the contacts, faded over ``blend``
+    frames; None: every frame off the floor).
 
     Two points on the foot's long axis (ankle, toe) leave its roll free, and the QP spent it
     on the other targets' last millimetres: with the planted feet's targets in reach, most of
@@ -272,6 +275,10 @@ def swinging_feet(
         toes = [i for i in c.foot if i != c.ankle]
         if not toes or np.linalg.norm(c.toe) < 1e-9:
             continue
+        up = 1.0 - oriented[:, c.ankle]  # the planted target's fade
+        if flags is not None:
+            up = up * (1.0 - ramp(flags[:, list(c.foot)].any(axis=1), blend)[0])
+        _toe_in_reach(c, positions, toes[-1], up)
         a = positions[:, c.ankle]
         now = _triads(positions[:, toes[-1]] - a, positions[:, c.knee] - a)
         rest = _triads((c.rest_rotation @ c.toe)[None], c.shin[None])[0]
@@ -288,6 +295,77 @@ def swinging_feet(
             )
             rotations[:, i] = quat_to_matrix(q)
             oriented[:, i] = SWING_ORIENTATION_SHARE + (1.0 - SWING_ORIENTATION_SHARE) * w
+
+
+def _swing_share(oriented: np.ndarray) -> np.ndarray:
+    """1 - the planted share of a foot's orientation cost ``oriented`` (:func:`swinging_feet`
+    gives a swinging foot :data:`SWING_ORIENTATION_SHARE` of it; at 1.0 no frame tells
+    swinging from planted: all are taken as planted, their pitches free)."""
+    if SWING_ORIENTATION_SHARE >= 1.0:
+        return np.zeros_like(oriented)
+    planted = (oriented - SWING_ORIENTATION_SHARE) / (1.0 - SWING_ORIENTATION_SHARE)
+    return 1.0 - np.clip(planted, 0.0, 1.0)
+
+
+#: [rad]: a knee bent less than this (hip, knee and ankle targets) fixes its leg's plane only
+#: in part (:func:`_toe_in_reach`): a straight leg turns about itself at the hip.
+KNEE_PLANE_BEND = math.radians(15.0)
+
+
+def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray) -> None:
+    """Turn the toe targets ``positions[:, toe]`` about the shin (ankle → knee target) into
+    the azimuth off the leg's plane (hip, knee, ankle targets) that the ankle's rolls reach
+    (eased, C¹), by the shares ``up`` ``(T,)`` (0: planted, left as they are).
+
+    The knee's axis fixes the plane a bent leg's foot points in; only the ankle's rolls turn
+    the toe out of it, on their lever below the roll axis. An actor's foot turns out of its
+    knee's plane by 10-30° while it swings (the tibia's and the foot's own turns): an H1-2's
+    ±15° rolls reach about 5°, and sat on their stops chasing the rest (the toe 28-30 mm off).
+    """
+    if c.hip < 0:
+        return
+    psi0, reach = _toe_azimuth(c)
+    a, k, h = positions[:, c.ankle], positions[:, c.knee], positions[:, c.hip]
+    shin, thigh = k - a, k - h
+    ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
+    u = shin / np.maximum(ls, 1e-12)[:, None]
+    n = np.cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
+    sin_bend = np.linalg.norm(n, axis=-1) / np.maximum(ls * lt, 1e-12)
+    n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
+    e = np.cross(n, u)  # forward in the leg's plane (a knee bent forward)
+    d = positions[:, toe] - a
+    psi = np.arctan2(np.einsum("ti,ti->t", d, n), np.einsum("ti,ti->t", d, e))
+    held = psi0 + (reach * np.tanh((psi - psi0) / reach) if reach > 0 else 0.0)
+    share = up * np.minimum(1.0, sin_bend / math.sin(KNEE_PLANE_BEND))
+    turn = np.where(np.einsum("ti,ti->t", d, e) > 0, (held - psi) * share, 0.0)
+    positions[:, toe] = a + np.einsum("tij,tj->ti", _rodrigues(u, turn), d)
+
+
+def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
+    """The rest toe's azimuth about the shin off the plane of the ankle's first hinge that is
+    not a roll (the knee's, as a pitch is) [rad], and how far the rolls turn it from there
+    (their range less the clearance and ease of :func:`_reach_turn`, on the toe's lever below
+    their axes) [rad]."""
+    t = c.rest_rotation @ c.toe
+    rolls = _rolls(c)
+    pitch = c.axes[~rolls]
+    psi0 = 0.0
+    if pitch.shape[0]:
+        n = pitch[0] / np.linalg.norm(pitch[0])
+        e = np.cross(n, c.shin)
+        n, e = (n, e) if e @ t >= 0 else (-n, -e)
+        psi0 = math.atan2(float(n @ t), float(e @ t))
+    along = t - c.shin * float(c.shin @ t)
+    reach = 0.0
+    for axis, lo, hi in zip(c.axes[rolls], c.low[rolls], c.high[rolls], strict=True):
+        k = axis / np.linalg.norm(axis)
+        span = hi - lo if np.isfinite(hi - lo) else 0.0
+        keep = (ANKLE_CLEAR_SHARE + ANKLE_EASE_SHARE) * span
+        turn = min(-lo, hi) - keep if span > 0 else 0.5 * math.pi
+        lever = float(np.linalg.norm(t - k * float(k @ t)))
+        side = lever * math.sin(min(max(turn, 0.0), 0.5 * math.pi))
+        reach = max(reach, math.atan2(side, float(np.linalg.norm(along))))
+    return psi0, reach
 
 
 def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
