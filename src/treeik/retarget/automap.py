@@ -22,9 +22,10 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   body carries it: a Unitree G1's hip-pitch, -roll and -yaw bodies are 16 cm apart while their
   axes pass within 2 cm of one point; the body "with the largest spread" would put the hip at
   one motor's housing. A clavicle joint is not in the shoulder's run, and a forearm twist
-  alone (a Fourier N1's wrist yaw) is no wrist. A hip more than 2 cm beside the shank's line
-  is moved sideways (along the knee axis) onto it (a Unitree H1's hip-yaw and -roll axes are
-  11 cm medial of its leg).
+  alone (a Fourier N1's wrist yaw) is no wrist; a wrist whose axes pass apart takes the point
+  where its first axes meet (a Kuavo's pitch 21 mm past its roll). A hip more than 2 cm
+  beside the shank's line is moved sideways (along the knee axis) onto it (a Unitree H1's
+  hip-yaw and -roll axes are 11 cm medial of its leg).
 * **Feet**: the sole is the lowest point of the foot's geoms (boxes, spheres, capsules, meshes:
   their bounding boxes); a toe is a jointed body on the floor below a foot on the floor. The toe
   point is the toe joint, or on a rigid foot longer than 1.5 times its width the ball of the
