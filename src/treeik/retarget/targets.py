@@ -343,15 +343,16 @@ def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray
 
 def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
     """The rest toe's azimuth about the shin off the plane of the ankle's first hinge that is
-    not a roll (the knee's, as a pitch is) [rad], and how far the rolls turn it from there
-    (their range less the clearance and ease of :func:`_reach_turn`, on the toe's lever below
-    their axes) [rad]."""
+    neither a roll nor a turn about the shin (a pitch: the knee's plane) [rad], and how far
+    the rolls turn it from there (their range less the clearance and ease of
+    :func:`_reach_turn`, on the toe's lever below their axes) [rad]."""
     t = c.rest_rotation @ c.toe
     rolls = _rolls(c)
-    pitch = c.axes[~rolls]
+    unit = c.axes / np.linalg.norm(c.axes, axis=-1, keepdims=True)
+    pitch = unit[~rolls & (np.abs(unit @ c.shin) < math.sqrt(0.5))]
     psi0 = 0.0
     if pitch.shape[0]:
-        n = pitch[0] / np.linalg.norm(pitch[0])
+        n = pitch[0]
         e = np.cross(n, c.shin)
         n, e = (n, e) if e @ t >= 0 else (-n, -e)
         psi0 = math.atan2(float(n @ t), float(e @ t))
