@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "npzio": 0,  # the one .npz writer (through atomic)
     "tomlio": 0,
     "progress": 0,  # the one progress-bar policy (tqdm)
+    "thread_stdout": 0,  # one thread's sys.stdout routed elsewhere
     "rotations": 0,  # the one quaternion ↔ matrix conversion (MuJoCo, scipy)
     "resources": 1,
     "model": 1,

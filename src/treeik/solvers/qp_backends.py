@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import sys
-import threading
-from collections.abc import Iterator
 from typing import Any
 
 import daqp
@@ -23,6 +21,7 @@ import numpy as np
 
 from treeik.solvers import qp_jit
 from treeik.solvers.qp_problem import INF, QP
+from treeik.thread_stdout import routed
 
 # osqp's defaults (eps 1e-3) put Δq up to 3e-2 rad away from daqp's; these bring it within
 # 1e-6 (tests/test_solver_qp.py measures it), and polishing snaps the active set.
@@ -184,52 +183,22 @@ _NO_REDIRECT = contextlib.nullcontext()
 #: What osqp 1.x prints at every polished solve without an active set, verbose off or not
 #: (osqp/osqp#785: ``c_print`` in ``polish()``, not gated by any setting).
 OSQP_POLISH_NOTICE = "Polishing not needed - no active set detected at optimal point\n"
-_ROUTE_LOCK = threading.Lock()
-#: Threads in an osqp solve, with their depth; while any is, ``sys.stdout`` is a _Router.
-_solving: dict[int, int] = {}
 
 
-class _Router:
-    """``sys.stdout`` while osqp solves: the solving threads' text goes to stderr (osqp's
-    polish notice dropped), every other thread's to the stdout it stands for."""
-
-    def __init__(self, stdout: Any):
-        self.stdout = stdout
-
-    def write(self, text: str) -> int:
-        if threading.get_ident() not in _solving:
-            return self.stdout.write(text)
-        if text != OSQP_POLISH_NOTICE:
-            sys.stderr.write(text)
-        return len(text)
-
-    def __getattr__(self, name: str) -> Any:  # flush, fileno, encoding...: the real stdout's
-        return getattr(self.stdout, name)
+def _osqp_text(text: str) -> None:
+    """A solving thread's stdout text: to stderr, osqp's polish notice dropped."""
+    if text != OSQP_POLISH_NOTICE:
+        sys.stderr.write(text)
 
 
-@contextlib.contextmanager
-def _stdout_to_stderr() -> Iterator[None]:
+def _stdout_to_stderr() -> contextlib.AbstractContextManager[None]:
     """osqp's own output kept off stdout while this thread solves, without touching file
     descriptors. osqp's extension prints through Python's ``sys.stdout``
     (``PySys_WriteStdout``, checked in osqp 1.1.3), so ``--json``'s one object on stdout
     broke; sending descriptor 1 to 2 (``os.dup2``, as before) also sent every other
     thread's stdout (a viewer's log, a progress bar) to stderr meanwhile, and still printed
     the notice there. None of osqp's settings silences it (``verbose`` is off already)."""
-    me = threading.get_ident()
-    with _ROUTE_LOCK:
-        if not _solving:
-            sys.stdout = _Router(sys.stdout)
-        _solving[me] = _solving.get(me, 0) + 1
-    try:
-        yield
-    finally:
-        with _ROUTE_LOCK:
-            _solving[me] -= 1
-            if not _solving[me]:
-                del _solving[me]
-            router = sys.stdout
-            if not _solving and isinstance(router, _Router):
-                sys.stdout = router.stdout
+    return routed(_osqp_text)
 
 
 def _reduced_views(

@@ -4,14 +4,15 @@ its URL, the warning for a network-facing host, the start banner."""
 from __future__ import annotations
 
 import contextlib
-import io
 import socket
 import sys
+import threading
 from collections.abc import Sequence
 
 import viser
 
 from treeik.errors import ViewerError
+from treeik.thread_stdout import drop, pop_route, push_route, routed
 from treeik.viewer.guard import OriginPolicy, open_policed_server
 from treeik.viewer.server_log import quiet_connection_errors
 
@@ -72,9 +73,46 @@ def open_server(
 
 def stop_server(server: viser.ViserServer) -> None:
     """Stop a viser server without its "Server stopped" line: after Ctrl-C the command's own
-    line is the one line printed."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        server.stop()
+    line is the one line printed.
+
+    viser prints it with ``rich.print`` from its event-loop thread as the loop ends; only that
+    thread's stdout (and this one's while viser stops) is dropped, through
+    :mod:`treeik.thread_stdout`. ``redirect_stdout`` (as before) dropped every other thread's
+    line printed meanwhile too.
+    """
+    routes = _LoopRoute()
+    # RuntimeError: the loop is closed, stopped already, nothing left to print.
+    with contextlib.suppress(RuntimeError):
+        # Runs on the loop thread before viser's own stop callback (the loop's callbacks run
+        # in order), so before the line.
+        server.get_event_loop().call_soon_threadsafe(routes.enter)
+    try:
+        with routed(drop):
+            server.stop()
+    finally:
+        routes.leave()
+
+
+class _LoopRoute:
+    """The event-loop thread's stdout dropped from :meth:`enter` (called on that thread) to
+    :meth:`leave` (called on the stopping one); an ``enter`` after ``leave`` does nothing."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._ident: int | None = None
+        self._left = False
+
+    def enter(self) -> None:
+        with self._lock:
+            if not self._left:
+                self._ident = threading.get_ident()
+                push_route(self._ident, drop)
+
+    def leave(self) -> None:
+        with self._lock:
+            self._left = True
+            if self._ident is not None:
+                pop_route(self._ident)
 
 
 def server_url(server: viser.ViserServer) -> str:
