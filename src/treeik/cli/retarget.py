@@ -285,9 +285,11 @@ def run_retarget(args: argparse.Namespace) -> int:
     if args.viz and "treeik" not in spec.formats:
         raise RetargetError("--viz shows motion.npz: add --format treeik")
     motion = load_motion(args.motion, unit=args.unit) if args.unit else load_motion(args.motion)
+    whole = None
     if args.start is not None or args.end is not None:
-        motion = motion.slice(args.start, args.end)
-    result = retarget(motion, robot, args.map, settings, progress=not args.json)
+        # The piece stands on the whole clip's floor (one floor), not its own stances' level.
+        whole, motion = motion, motion.slice(args.start, args.end)
+    result = retarget(motion, robot, args.map, settings, progress=not args.json, whole=whole)
     out = out_folder(args)
     remove_leftovers([out])  # .OUT.XXXXXXXX.tmp/ of a run killed while writing, as a batch does
     with interrupts_deferred():  # a Ctrl-C while writing: --out whole, then exit 130

@@ -215,6 +215,7 @@ def retarget(
     settings: RetargetSettings | None = None,
     *,
     progress: bool = False,
+    whole: Motion | None = None,
     **overrides: Any,
 ) -> RetargetResult:
     """Retarget ``motion`` onto ``model`` (module docstring).
@@ -226,6 +227,10 @@ def retarget(
         settings: the retarget's settings (:class:`~treeik.retarget.settings.RetargetSettings`;
             None: the defaults).
         progress: a progress bar on stderr for clips that take more than a couple of seconds.
+        whole: the clip ``motion`` was cut from (:meth:`~treeik.retarget.motion.Motion.slice`):
+            the floor's height is the whole clip's (less its calibration pose), as when it is
+            retargeted whole, not the piece's own (up to 5.5 mm off on 2 s pieces of the CMU
+            hop clip, 11.7 mm on 1 s pieces, the bundled humanoid).
         overrides: fields of ``settings`` for this call (``ticks_per_frame=2``,
             ``collision="self"``, ...), checked like the settings. With ``keep_calibration``
             off (the default) a leading calibration pose (:func:`calibration_frames`) is left
@@ -240,15 +245,31 @@ def retarget(
     skipped = 0 if s.keep_calibration else calibration_frames(motion)
     if skipped:
         motion = motion.slice(float(motion.times[skipped]), None)
+    ground = None if whole is None else _ground_clip(whole, motion, s.keep_calibration)
     m = resolve_map(mapping, robot_in, motion.joint_names, motion.source)
     # A humanoid fixed to the world (no joint on its root body) would stand nailed in place:
     # it floats for the clip (robot_with_points).
     robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     s = resolve_collision(s, robot)
-    clip = prepare(motion, m, robot, s)
+    clip = prepare(motion, m, robot, s, ground)
     solver = new_solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, m, clip, s, motion, progress)
     return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
+
+
+def _ground_clip(whole: Motion, piece: Motion, keep_calibration: bool) -> Motion:
+    """The frames of ``whole`` whose stances set the floor of ``piece``, a piece of it: all
+    but its calibration pose (unless kept), as when ``whole`` is retargeted.
+
+    Raises:
+        RetargetError: ``piece`` is not of ``whole``'s skeleton.
+    """
+    if whole.joint_names != piece.joint_names or not np.array_equal(whole.offsets, piece.offsets):
+        raise RetargetError(
+            f"whole: {whole.source} is not the clip {piece.source} was cut from (another skeleton)"
+        )
+    skipped = 0 if keep_calibration else calibration_frames(whole)
+    return whole.slice(float(whole.times[skipped]), None) if skipped else whole
 
 
 def resolve_map(
@@ -481,10 +502,10 @@ def retarget_file(
     """
     from treeik.retarget.output import write_outputs
 
-    motion = load_motion(path)
-    if start is not None or end is not None:
-        motion = motion.slice(start, end)
-    result = retarget(motion, robot, map, **options)
+    motion, whole = load_motion(path), None
+    if start is not None or end is not None:  # the piece on the whole clip's floor
+        whole, motion = motion, motion.slice(start, end)
+    result = retarget(motion, robot, map, whole=whole, **options)
     if out_dir is not None:
         write_outputs(result, out_dir, plots=plots)
     return result.metrics

@@ -54,8 +54,18 @@ class Prepared:
     ever: np.ndarray | None = None
 
 
-def prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettings) -> Prepared:
-    """Scale and align, ground, detect and plant contacts, and the orientation targets."""
+def prepare(
+    motion: Motion,
+    m: RetargetMap,
+    robot: RobotModel,
+    s: RetargetSettings,
+    ground: Motion | None = None,
+) -> Prepared:
+    """Scale and align, ground, detect and plant contacts, and the orientation targets.
+
+    ``ground``: the clip whose stances set the floor's height (None: ``motion``'s); a piece cut
+    from a clip passes the whole clip, so every piece stands on its one floor (aligned frame by
+    frame alike, a piece's frames are the whole clip's)."""
     contact = s.contacts
     assert contact is not None  # the settings' default
     q_rest = rest_q(robot, m)
@@ -68,17 +78,18 @@ def prepare(motion: Motion, m: RetargetMap, robot: RobotModel, s: RetargetSettin
     heights = np.zeros(K)
     positions = al.positions.copy()
     flags = np.zeros((T, K), dtype=bool)
+    floor_of = positions if ground is None else align(ground, m, robot, q_rest).positions
     if is_contact.any():
         ci = np.flatnonzero(is_contact)
         heights[ci] = planted_heights(robot, [frames[i] for i in ci], al.rest_points[ci, 2], q_rest)
         # The ground from the first contact point of each leg (the ankle, not the toe after it:
         # foot shapes differ, while the leg chain above the ankle has the robot's lengths).
         lead = [i for i in ci if al.parents[i] < 0 or not is_contact[al.parents[i]]]
-        positions[..., 2] += ground_shift(positions[:, lead, 2], heights[lead], contact.percentile)
+        positions[..., 2] += ground_shift(floor_of[:, lead, 2], heights[lead], contact.percentile)
         flags[:, ci] = detect(positions[:, ci], heights[ci], fps, contact, al.root_scale)
     else:
         # No feet mapped: put the lowest keypoint's lowest frame on the floor.
-        positions[..., 2] -= float(positions[..., 2].min())
+        positions[..., 2] -= float(floor_of[..., 2].min())
     scaled = positions.copy()
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
