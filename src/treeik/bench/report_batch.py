@@ -60,11 +60,13 @@ def render_retarget(section: dict[str, Any] | None) -> list[str]:
         [t["goal"], _shown(key, t["value"]), fmt_hit(t["hit"])]
         for key, t in section["targets"].items()
     ]
+    why = [f"- {t['why']}" for t in section["targets"].values() if t.get("why")]
     return [
         *lines,
         *table(header, rows),
         "",
         *table(["target", "measured", "result"], targets),
+        *(["", "Why the misses missed (figures of this run):", "", *why] if why else []),
     ]
 
 

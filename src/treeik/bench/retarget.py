@@ -11,7 +11,10 @@ RMS, foot slide, limits, speeds, jerk) are those of the last run (the solve is d
 
 Targets (issue 15 item 6) are judged here: >= 2,000 frames/s on each robot, >= 1,000 with
 self-collision, stance drift <= 5 mm, keypoint RMS <= 3 cm, no joint-limit violation, no joint
-faster than its limit.
+faster than its limit. A missed stance drift says why (:func:`stance_roll`): gymnasium's
+humanoid's feet are balls rigid on its shins, and rolling without skidding carries a ball's
+centre by radius × the shin's turn over the stance (~60 mm on this walk); held in place, the
+ball skids instead.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from __future__ import annotations
 import statistics
 import time
 from typing import Any
+
+import numpy as np
 
 from treeik.bench.config import BenchConfig
 from treeik.bench.timing import advance
@@ -49,6 +54,7 @@ _KEEP = (
     "failed_ticks",
     "collision_pairs",
     "collision_min_distance_m",
+    "stance_roll",
 )
 
 
@@ -95,7 +101,7 @@ def bench_retarget(cfg: BenchConfig, bar: tqdm | None = None) -> dict[str, Any]:
             whole[i].append(clips[dialect].n_frames / (time.perf_counter() - t0))
             loop[i].append(res.metrics["frames_per_s"])
             cpu[i].append(res.metrics["frames_per_cpu_s"])
-            last[i] = res.metrics
+            last[i] = {**res.metrics, "stance_roll": stance_roll(res)}
             advance(bar, f"retarget {robot} {dialect}", W_RETARGET)
     out_rows = []
     for i, (robot, dialect, collision) in enumerate(rows):
@@ -122,6 +128,7 @@ def judge_retarget(rows: list[dict[str, Any]]) -> dict[str, Any]:
         vals = [r[key] for r in rows if where(r) and r.get(key) is not None]
         return pick(vals) if vals else None
 
+    drifted = max(rows, key=lambda r: r.get("stance_drift_max_m") or 0.0, default=None)
     plain = worst("loop_fps", min, lambda r: not r["collision"])
     coll = worst("loop_fps", min, lambda r: r["collision"])
     drift = worst("stance_drift_max_m", max)
@@ -139,12 +146,59 @@ def judge_retarget(rows: list[dict[str, Any]]) -> dict[str, Any]:
             coll,
             lambda v: v >= TARGET_FPS_COLLISION,
         ),
-        "stance_drift": judged(
-            f"stance drift <= {TARGET_DRIFT_M * 1000:g} mm", drift, lambda v: v <= TARGET_DRIFT_M
-        ),
+        "stance_drift": {
+            **judged(
+                f"stance drift <= {TARGET_DRIFT_M * 1000:g} mm",
+                drift,
+                lambda v: v <= TARGET_DRIFT_M,
+            ),
+            "why": None if drift is None or drift <= TARGET_DRIFT_M else _why_drift(drifted),
+        },
         "keypoint_rms": judged(
             f"keypoint RMS <= {TARGET_RMS_M * 100:g} cm", rms, lambda v: v <= TARGET_RMS_M
         ),
         "limit_violations": judged("0 joint-limit violations", limits, lambda v: v == 0),
         "speed_violations": judged("no joint above its speed limit", speeds, lambda v: v == 0),
     }
+
+
+def stance_roll(res: Any) -> dict[str, Any] | None:
+    """The stance of ``res`` (a :class:`~treeik.retarget.pipeline.RetargetResult`) whose
+    contact point strays farthest from where it touched down, and how far its foot's turn
+    carries that point: ``roll_m`` = the point's height above the floor at touchdown [m] times
+    the angle its frame has turned by at the farthest frame [rad], the arc a foot rolling on
+    the floor without skidding carries it along (a ball foot's centre). None: no stance."""
+    points, contacts = res.robot_points, res.contacts
+    best: tuple[float, int, int, int] | None = None
+    for c in np.flatnonzero(res.contact_keypoints):
+        on = np.diff(np.concatenate([[0], contacts[:, c].astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(on == 1), np.flatnonzero(on == -1), strict=True):
+            away = np.linalg.norm(points[a:b, c, :2] - points[a, c, :2], axis=-1)
+            t = int(np.argmax(away))
+            if best is None or away[t] > best[0]:
+                best = (float(away[t]), int(c), int(a), int(a + t))
+    if best is None:
+        return None
+    drift, c, a, t = best
+    frame = res.frame_names[c]
+    R0, R1 = (res.model.fk(res.qpos[i], [frame])[frame][:3, :3] for i in (a, t))
+    turn = float(np.arccos(np.clip((np.trace(R0.T @ R1) - 1.0) / 2.0, -1.0, 1.0)))
+    height = float(points[a, c, 2])
+    return {"frame": frame, "drift_m": drift, "turn_rad": turn, "height_m": height,
+            "roll_m": height * turn, "frames": [a, t]}  # fmt: skip
+
+
+def _why_drift(row: dict[str, Any] | None) -> str | None:
+    """Why the stance drift missed, from the worst row's :func:`stance_roll`."""
+    roll = None if row is None else row.get("stance_roll")
+    if not roll:
+        return None
+    where = f"{row['robot']} {row['dialect']}{' with self-collision' if row['collision'] else ''}"
+    return (
+        f"{where}: the {roll['frame']} point strayed {roll['drift_m'] * 1000:.2f} mm from its "
+        f"touchdown while its foot turned {roll['turn_rad']:.2f} rad, the point "
+        f"{roll['height_m'] * 1000:.0f} mm above the floor: rolling without skidding carries "
+        f"it {roll['roll_m'] * 1000:.1f} mm ({roll['roll_m'] / roll['drift_m']:.0%} of the "
+        "drift); a foot that turns in stance (a ball rigid on the shin) cannot keep the point "
+        "still without its sole skidding"
+    )
