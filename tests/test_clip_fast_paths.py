@@ -247,6 +247,71 @@ def test_channel_rotations_compose_as_their_matrix_product(order):
     assert np.max(np.abs(pos[:, 1] - expected[0] @ np.ones(3))) <= 1e-14
 
 
+def _frame_by_frame(joints: list[bvh_hierarchy.Joint], row: np.ndarray):
+    """One frame's world positions and matrices, joint by joint with 3 x 3 products (the
+    reader's definition: rotation channels in listed order, position channels replacing their
+    offset components, ``p_child = p_joint + R_joint @ t_child``)."""
+    pos, rot, col = [], [], 0
+    for joint in joints:
+        t, R = np.array(joint.offset, dtype=float), np.eye(3)
+        for c in joint.channels:
+            if c in bvh_hierarchy.POSITION_CHANNELS:
+                t[bvh_hierarchy.POSITION_CHANNELS[c]] = row[col]
+            else:
+                r = np.radians(row[col])
+                i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[c[0]]
+                M = np.eye(3)
+                M[i, i], M[i, j], M[j, i], M[j, j] = np.cos(r), -np.sin(r), np.sin(r), np.cos(r)
+                R = R @ M
+            col += 1
+        if joint.parent < 0:
+            pos.append(t)
+            rot.append(R)
+        else:
+            pos.append(pos[joint.parent] + rot[joint.parent] @ t)
+            rot.append(rot[joint.parent] @ R)
+    return np.array(pos), np.array(rot)
+
+
+def test_every_channel_order_in_one_tree_reads_as_frame_by_frame_products():
+    """A generated tree mixing all six rotation orders, two- and one-axis joints, position
+    channels below the root and End Sites, four levels deep, angles over every quadrant: the
+    forward kinematics over all frames at once (orders grouped, a depth at a time) gives each
+    frame's joint-by-joint matrix products within 1e-12 (positions [file units], matrices)."""
+    rng = np.random.default_rng(11)
+    orders = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZX", "Y"]
+    joints = [bvh_hierarchy.Joint("root", -1, np.array([0.1, 0.9, -0.2]),
+                                  ["Xposition", "Yposition", "Zposition",
+                                   *(f"{a}rotation" for a in "ZYX")])]  # fmt: skip
+    for n in range(24):  # parents drawn among the joints before: a branched tree
+        parent = int(rng.integers(0, len(joints)))
+        channels = [f"{a}rotation" for a in orders[n % len(orders)]]
+        if n % 5 == 2:  # a joint whose position channels replace part of its offset
+            channels = ["Yposition", *channels, "Xposition"]
+        joints.append(bvh_hierarchy.Joint(f"j{n}", parent, rng.uniform(-0.4, 0.4, 3), channels))
+    for parent in (3, 9, 17):
+        joints.append(bvh_hierarchy.Joint(f"j{parent}_end", parent, rng.uniform(-0.2, 0.2, 3),
+                                          end_site=True))  # fmt: skip
+    depth = [0]
+    for joint in joints[1:]:
+        depth.append(depth[joint.parent] + 1)
+    assert max(depth) >= 4
+    n_channels = sum(len(j.channels) for j in joints)
+    data = rng.uniform(-400.0, 400.0, size=(60, n_channels))
+    col = 0
+    for joint in joints:  # positions within 2 file units, angles to +-400 degrees
+        for c in joint.channels:
+            if c in bvh_hierarchy.POSITION_CHANNELS:
+                data[:, col] = rng.uniform(-2.0, 2.0, size=60)
+            col += 1
+    pos, q = bvh_fk.forward_kinematics(joints, data)  # (T, J, 3), (4, T, J)
+    got = quat_to_matrix(np.moveaxis(q, 0, -1))
+    for t in range(data.shape[0]):
+        p_ref, R_ref = _frame_by_frame(joints, data[t])
+        assert np.max(np.abs(pos[t] - p_ref)) <= 1e-12
+        assert np.max(np.abs(got[t] - R_ref)) <= 1e-12
+
+
 def test_a_worker_s_clips_share_one_robot_with_its_keypoint_sites():
     """Clips retargeted onto one robot with one map reuse its robot with the keypoint sites
     (compiled once, not per clip) and give the fresh robot's result (qpos within 1e-12)."""

@@ -23,6 +23,9 @@ from treeik.rotations import quat_to_matrix
 
 #: Axis name → its index in a quaternion's vector part.
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
+#: Degrees → half the angle in radians in one product: ``np.radians(a) * 0.5`` bit for bit
+#: (halving is exact, so it may come before the product's rounding).
+_HALF_RADIAN = np.pi / 180.0 * 0.5
 
 
 def forward_kinematics(joints: list[Joint], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,16 +86,17 @@ def _joint_quaternions(joints: list[Joint], data: np.ndarray) -> np.ndarray:
             members[1].append(cols)
     channels = np.ascontiguousarray(data.T)  # (C, T)
     for axes, (idx, cols) in orders.items():
-        half = np.radians(channels[np.array(cols)]) * 0.5  # (n, channels, T)
+        half = channels[np.array(cols)] * _HALF_RADIAN  # (n, channels, T)
         c, s = np.cos(half), np.sin(half)
         q = [c[:, 0], *np.zeros((3, len(idx), T))]
         q[1 + axes[0]] = s[:, 0]
         for i in range(1, len(axes)):
             q = _times_axis(q, axes[i], c[:, i], s[:, i])
-        local[:, idx] = q
+        for k in range(4):  # component by component: no (4, n, T) stack of the list first
+            local[k, idx] = q[k]
     world = local.copy()
     for idx, par in _depths(joints)[1:]:
-        world[:, idx] = _times(world[:, par], local[:, idx])
+        _times_into(world, idx, world[:, par], local[:, idx])
     return world
 
 
@@ -108,18 +112,15 @@ def _times_axis(q: list[np.ndarray], k: int, c: np.ndarray, s: np.ndarray) -> li
     return out
 
 
-def _times(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """The Hamilton product ``p ⊗ q`` of ``(4, ...)`` component stacks."""
+def _times_into(out: np.ndarray, idx: list[int], p: np.ndarray, q: np.ndarray) -> None:
+    """``out[:, idx] = p ⊗ q``, the Hamilton product of ``(4, ...)`` component stacks, each
+    component stored as it is made (no stack of the four, then a copy of it)."""
     pw, px, py, pz = p
     qw, qx, qy, qz = q
-    return np.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ]
-    )
+    out[0, idx] = pw * qw - px * qx - py * qy - pz * qz
+    out[1, idx] = pw * qx + px * qw + py * qz - pz * qy
+    out[2, idx] = pw * qy - px * qz + py * qw + pz * qx
+    out[3, idx] = pw * qz + px * qy - py * qx + pz * qw
 
 
 def permutation(C: np.ndarray) -> np.ndarray:
