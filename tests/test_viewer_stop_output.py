@@ -85,3 +85,33 @@ def test_routes_nest_and_put_stdout_back() -> None:
         sys.stdout = saved
     assert (sink_a.getvalue(), sink_b.getvalue()) == ("a1\na2\n", "b\n")
     assert real.getvalue() == "other\nafter\n"
+
+
+def test_another_threads_lines_stay_on_stdout_while_the_server_opens(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """viser's start banner goes to stderr (stdout is for results); before, that was a
+    process-wide ``redirect_stdout(sys.stderr)``, so another thread's lines printed while
+    the server opened went to stderr too. They are printed inside viser's constructor here,
+    so they fall in that window for certain."""
+    import viser
+
+    window = 25
+    viser_init = viser.ViserServer.__init__
+
+    def init(self: viser.ViserServer, *args: object, **kwargs: object) -> None:
+        other = threading.Thread(target=lambda: [print(f"window {i}") for i in range(window)])
+        other.start()
+        other.join()
+        viser_init(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(viser.ViserServer, "__init__", init)
+    server = open_server("127.0.0.1", 0)
+    try:
+        captured = capsys.readouterr()
+    finally:
+        stop_server(server)
+    assert captured.out.splitlines() == [f"window {i}" for i in range(window)]
+    assert "window" not in captured.err
+    assert str(server.get_port()) in captured.err  # the banner, on stderr
+    assert not isinstance(sys.stdout, thread_stdout._Router)

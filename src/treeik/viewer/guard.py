@@ -23,7 +23,6 @@ dropdown). Every refusal is one rate-limited line on stderr.
 
 from __future__ import annotations
 
-import contextlib
 import ipaddress
 import logging
 import math
@@ -37,6 +36,7 @@ from urllib.parse import urlsplit
 
 import viser
 
+from treeik import thread_stdout
 from treeik.errors import ViewerError
 from treeik.viewer.server_log import RateLimit
 
@@ -225,8 +225,9 @@ def open_policed_server(host: str, port: int, policy: OriginPolicy) -> viser.Vis
         _pending = policy
         try:
             # viser prints its address banner on stdout even with verbose=False; stdout is for
-            # results (--json), so the banner goes to stderr.
-            with contextlib.redirect_stdout(sys.stderr):
+            # results (--json), so this thread's banner goes to stderr (other threads' stdout
+            # is left alone: a process-wide redirect would send their lines astray too).
+            with thread_stdout.routed(lambda text: sys.stderr.write(text)):
                 server = viser.ViserServer(host=host, port=port, verbose=False)
         finally:
             _pending = None
