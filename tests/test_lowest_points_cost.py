@@ -27,6 +27,28 @@ def _blob_mesh(rng: np.random.Generator, name: str, n: int) -> str:
     return f'<mesh name="{name}" vertex="{" ".join(f"{v:.6f}" for v in pts.ravel())}"/>'
 
 
+def _faced_mesh(rng: np.random.Generator, name: str, rings: int = 24, cuts: int = 32) -> str:
+    """A dented ellipsoid of ``rings`` x ``cuts`` vertices and two poles with its faces (a mesh
+    of vertices alone gets a hull from MuJoCo, visual or not; one with faces only if it
+    collides): its dents are off its hull."""
+    lat = np.linspace(0.0, np.pi, rings + 2)[1:-1, None]
+    lon = np.linspace(0.0, 2.0 * np.pi, cuts, endpoint=False)[None]
+    ring = np.stack([np.sin(lat) * np.cos(lon), np.sin(lat) * np.sin(lon),
+                     np.cos(lat) * np.ones_like(lon)], axis=-1).reshape(-1, 3)  # fmt: skip
+    pts = np.r_[[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]]
+    pts *= rng.uniform(0.85, 1.0, (len(pts), 1)) * [0.06, 0.04, 0.03]
+    faces = [(0, 1 + j, 1 + (j + 1) % cuts) for j in range(cuts)]
+    for r in range(rings - 1):
+        for j in range(cuts):
+            a, b = 1 + r * cuts + j, 1 + r * cuts + (j + 1) % cuts
+            faces += [(a, a + cuts, b), (b, a + cuts, b + cuts)]
+    last = len(pts) - 1
+    faces += [(last, 1 + (rings - 1) * cuts + (j + 1) % cuts, 1 + (rings - 1) * cuts + j)
+              for j in range(cuts)]  # fmt: skip
+    v = " ".join(f"{x:.6f}" for x in pts.ravel())
+    return f'<mesh name="{name}" vertex="{v}" face="{" ".join(map(str, np.ravel(faces)))}"/>'
+
+
 def _mesh_robot(seed: int) -> mujoco.MjModel:
     """Three mesh geoms with random names on a free body and a ball-jointed child: a collision
     mesh (MuJoCo's hull), a visual one (Qhull's) and a small one of 5 vertices."""
@@ -129,3 +151,51 @@ def test_a_mesh_s_hull_samples_are_made_once_per_model(monkeypatch: pytest.Monke
     again = lowest_points(mj, geoms, xpos, xmat, groups)
     assert len(made) == 3
     assert np.array_equal(first, again)
+
+
+_ONLY_SEARCHED = """
+import sys
+import mujoco
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_lowest_points_cost import _faced_mesh, _poses
+from treeik.retarget import floor
+from treeik.solvers.collision_pairs import robot_geoms
+
+rng = np.random.default_rng(5)
+xml = f'''<mujoco><asset>{{_faced_mesh(rng, "sole")}}{{_faced_mesh(rng, "hat")}}</asset>
+  <worldbody><body pos="0 0 0.3"><freejoint/>
+    <geom type="capsule" size="0.03" fromto="0 0 -0.2 0 0 0.2"/>
+    <geom type="mesh" mesh="sole" pos="0 0 -0.25" contype="0" conaffinity="0"/>
+    <geom type="mesh" mesh="hat" pos="0 0 0.5" contype="0" conaffinity="0"/>
+  </body></worldbody></mujoco>'''
+mj = mujoco.MjModel.from_xml_string(xml)
+geoms = robot_geoms(mj)
+q = np.tile(mj.qpos0, (30, 1))
+assert all(mj.mesh_graphadr < 0), "MuJoCo built a hull: the test needs a visual mesh without"
+q[:, 2] += np.linspace(0.0, 0.05, 30)
+tilt = np.linspace(0.05, 0.3, 30)  # about x, off any tie of the sole's flat face; the hat high
+q[:, 3:7] = np.c_[np.cos(tilt / 2), np.sin(tilt / 2), np.zeros(30), np.zeros(30)]
+xpos, xmat = _poses(mj, q, geoms)
+low = floor.lowest_points(mj, geoms, xpos, xmat, [np.arange(geoms.size)])
+V = mj.mesh_vert[: mj.mesh_vertnum[0]]  # the sole's (mesh 0)
+world = xpos[:, 1, None] + np.einsum("tij,vj->tvi", xmat[:, 1], V)
+assert np.abs(low[..., 2].min(axis=1) - world[..., 2].min(axis=1)).max() < 1e-12
+print(sorted(floor._HULLS[mj]), "scipy.spatial" in sys.modules)
+"""
+
+
+def test_a_visual_mesh_s_hull_is_made_only_where_searched_and_without_scipy() -> None:
+    """A visual mesh (no hull of MuJoCo's) on the sole and one on the head of an upright body:
+    the robot's lowest point is the sole's lowest vertex of all (1e-12 m), only the sole's
+    hull is made (a G1's first call made all 11, 83,641 vertices, and imported
+    ``scipy.spatial`` for them: 160 ms of CPU; two are searched on the hop clip), and SciPy is
+    never loaded."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = _ONLY_SEARCHED.format(tests=str(Path(__file__).parent))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["[0]", "False"]

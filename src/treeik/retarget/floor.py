@@ -34,8 +34,12 @@ __all__ = [
     "lowest_points",
 ]
 
-#: Per model: mesh id → its hull's vertices (:func:`_hull_vertices`) and :func:`_mesh_samples`.
-_HULLS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, tuple[np.ndarray, np.ndarray]]] = (
+#: Per model: mesh id → its hull's vertices (:func:`_hull_vertices`), made when first searched.
+_HULLS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, np.ndarray]] = (
+    weakref.WeakKeyDictionary()
+)
+#: Per model: mesh id → its :func:`_mesh_samples`.
+_SAMPLES: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, np.ndarray]] = (
     weakref.WeakKeyDictionary()
 )
 # Geom types as plain ints: a NumPy integer compares equal to MuJoCo's enum, but ``in`` a
@@ -66,31 +70,56 @@ def judged_geoms(mj: mujoco.MjModel) -> tuple[np.ndarray, str]:
 
 def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
     """A mesh's vertices in its geom's frame, those of its convex hull only (the lowest vertex
-    is always on it): MuJoCo's hull when it built one (collision meshes), else Qhull's (a
-    visual mesh of 18,000 vertices has a few hundred on its hull); kept per model."""
-    return _hull(mj, mesh)[0]
-
-
-def _hull(mj: mujoco.MjModel, mesh: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_hull_vertices` and their :func:`_mesh_samples`, made once per model and mesh."""
+    is always on it): MuJoCo's hull when it built one (collision meshes), else the one MuJoCo
+    builds of those vertices alone (:func:`_built_hull`); kept per model."""
     memo = _HULLS.setdefault(mj, {})
-    if mesh in memo:
-        return memo[mesh]
-    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
-    verts = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
-    out = verts
-    g = int(mj.mesh_graphadr[mesh])
-    if g >= 0 and int(mj.mesh_graph[g]) > 0:
-        nv = int(mj.mesh_graph[g])
-        out = verts[mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv]]
-    elif num > 4:
-        from scipy.spatial import ConvexHull, QhullError  # only for meshes MuJoCo built no hull of
+    if mesh not in memo:
+        verts = _mesh_vertices(mj, mesh)
+        g = int(mj.mesh_graphadr[mesh])
+        if g >= 0 and int(mj.mesh_graph[g]) > 0:
+            nv = int(mj.mesh_graph[g])
+            memo[mesh] = verts[mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv]]
+        else:
+            memo[mesh] = _built_hull(verts)
+    return memo[mesh]
 
-        try:
-            out = verts[ConvexHull(verts).vertices]
-        except QhullError:  # flat or degenerate: every vertex
-            out = verts
-    memo[mesh] = out, _mesh_samples(out)
+
+def _mesh_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
+    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+    return np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+
+
+def _built_hull(verts: np.ndarray) -> np.ndarray:
+    """The vertices of ``verts`` ``(N, 3)`` on their convex hull, in their order, by MuJoCo's
+    Qhull (a model of that mesh alone compiled; a visual mesh of 18,000 vertices has a few
+    hundred on its hull): SciPy's ``ConvexHull`` found the same vertices on ten robots' visual
+    meshes, but importing ``scipy.spatial`` cost a G1's first call 50 ms of CPU. Every vertex
+    when MuJoCo builds none (flat, degenerate or fewer than 5 points)."""
+    if verts.shape[0] <= 4:
+        return verts
+    spec = mujoco.MjSpec()
+    spec.add_mesh(name="hull", uservert=verts.ravel().tolist())
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="hull")
+    try:
+        m = spec.compile()
+    except ValueError:  # coplanar or degenerate: no hull
+        return verts
+    g = int(m.mesh_graphadr[0])
+    if int(m.mesh_vertnum[0]) != verts.shape[0] or g < 0 or int(m.mesh_graph[g]) <= 0:
+        return verts  # vertices merged or no graph: its indices would not be ours
+    nv = int(m.mesh_graph[g])
+    return verts[np.sort(m.mesh_graph[g + 2 + nv : g + 2 + 2 * nv])]
+
+
+def _samples(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
+    """:func:`_mesh_samples` of a mesh's hull where MuJoCo built one, else of all its vertices
+    (the same extreme points; its own hull is made only if the mesh is searched)."""
+    memo = _SAMPLES.setdefault(mj, {})
+    if mesh not in memo:
+        g = int(mj.mesh_graphadr[mesh])
+        built = g >= 0 and int(mj.mesh_graph[g]) > 0
+        V = _hull_vertices(mj, mesh) if built else _mesh_vertices(mj, mesh)
+        memo[mesh] = _mesh_samples(V)
     return memo[mesh]
 
 
@@ -110,7 +139,7 @@ def _mesh_samples(V: np.ndarray) -> np.ndarray:
     """``(26, 3)``: the vertices of ``V`` farthest along the 26 directions of a cube's faces,
     edges and corners: the lowest of them bounds the mesh's lowest point from above."""
     d = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
-    return V[np.argmax(V @ d[np.any(d != 0, axis=1)].T, axis=0)]
+    return V[np.argmax(_heights(d[np.any(d != 0, axis=1)].astype(float), V), axis=1)]
 
 
 def _heights(w: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -185,7 +214,7 @@ def lowest_points(
         m_geom = np.array([g for _, g, _ in meshes])
         upper = out[..., 2].copy()
         for i, _, mesh in meshes:  # (T, 3) @ (3, 26): too small for BLAS to run threaded
-            upper[:, i] = xpos[:, i, 2] + (xmat[:, i, 2, :] @ _hull(mj, mesh)[1].T).min(axis=1)
+            upper[:, i] = xpos[:, i, 2] + (xmat[:, i, 2, :] @ _samples(mj, mesh).T).min(axis=1)
         need = np.full((T, geoms.size), -np.inf)
         for cols in groups:
             cols = np.asarray(cols, dtype=int)
@@ -195,9 +224,9 @@ def lowest_points(
         out[:, m_col] = box
         search = (box[..., 2] <= need[:, m_col]) | ~np.isfinite(need[:, m_col])
     for m, (i, _, mesh) in enumerate(meshes):
-        V = _hull_vertices(mj, mesh)
         rows = np.flatnonzero(search[:, m])
-        if rows.size:
+        if rows.size:  # (a visual mesh's hull made only now: most are never searched)
+            V = _hull_vertices(mj, mesh)
             R = xmat[rows, i]
             low = V[np.argmin(_heights(R[:, 2, :], V), axis=1)]  # (n, 3) local
             out[rows, i] = xpos[rows, i] + np.einsum("tij,tj->ti", R, low)
