@@ -155,3 +155,80 @@ def test_a_bound_proven_against_a_smaller_need_does_not_answer_a_larger_one() ->
     assert 0.0 < low < 0.05
     assert reach.cached_bound(a, b, 0.05) == Reach(mj).lower_bound(a, b, 0.05) > 0.05
     assert reach.cached_bound(a, b, 0.0) == low  # its own need: the kept bound
+
+
+# A bar turning about its own long axis (a2) beside a ball, tilted a little by a1: every point of
+# the bar is within 36 mm of a2's axis but up to 310 mm from its anchor.
+_BAR = " ".join(f"{x} {y} {z}" for x in (-0.02, 0.02) for y in (-0.03, 0.03) for z in (-0.15, 0.15))
+BAR = f"""<mujoco><compiler angle="radian"/><asset><mesh name="bar" vertex="{_BAR}"/></asset>
+<worldbody><geom name="ball" type="sphere" size="0.03" pos="0.09 0 0.2"/>
+<body name="l1"><inertial pos="0 0 0" mass="0.1" diaginertia="1e-3 1e-3 1e-3"/>
+  <joint name="a1" axis="1 0 0" range="-0.2 0.2"/>
+  <body name="l2"><joint name="a2" axis="0 0 1" range="-1.5 1.5"/>
+    <geom name="bar" type="mesh" mesh="bar" pos="0 0 0.16"/>
+</body></body></worldbody></mujoco>"""
+
+
+def test_a_bar_about_its_own_axis_is_bounded_from_fewer_points(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The grid's pruning reads how far the bar's points are from each hinge's axis (at most
+    36 mm from a2's), not from its anchor (310 mm): the full scan's bound bit for bit from 595
+    of the 1,681 points (1,291 with the anchor's lever), and as a joint stop the same verdict
+    from 123 (989); the slack, and so the bound, is the anchor's."""
+    mj = mujoco.MjModel.from_xml_string(BAR)
+    pair = [(mj.geom("ball").id, mj.geom("bar").id)]
+    calls = _counted(monkeypatch)
+    exact = _bounds(mj, pair, None)[0]
+    assert calls[0] < 700, calls[0]
+    calls[0] = 0
+    stop = Reach(mj).lower_bound(*pair[0], 0.0, 0.001)
+    assert calls[0] < 300, calls[0]
+    monkeypatch.setattr(collision_reach, "_grid_minimum", _scan)
+    assert exact == _bounds(mj, pair, None)[0] == pytest.approx(0.01059, abs=1e-5)
+    assert 0.001 < stop <= Reach(mj).lower_bound(*pair[0], 0.0, 0.001)
+
+
+def test_the_axis_lever_bounds_how_far_a_turn_moves_every_point() -> None:
+    """Each hinge's lever from its axis (Reach._axis_lever: the bar's vertices, the humanoid's
+    capsules by their centres and bounding radii) bounds how far any point of the geom moves
+    when that hinge turns by δ from 300 random configurations (chord <= lever · δ), and is at
+    most the lever from the anchor."""
+    rng = np.random.default_rng(11)
+    tighter = 0  # the bar's a2 (the humanoid's capsules hang straight off their joints)
+    for mj in (mujoco.MjModel.from_xml_string(BAR), load_model("humanoid").mj):
+        reach, data = Reach(mj), mujoco.MjData(mj)
+        hinge = [j for j in range(mj.njnt) if mj.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        for g in range(mj.ngeom):
+            path = reach._path(int(mj.geom_bodyid[g]), 0)
+            for j, lever, tight in reach._levers(g, path):
+                if j not in hinge or not math.isfinite(tight):
+                    continue
+                assert tight <= lever
+                tighter += tight < lever - 1e-6
+                for _ in range(30):
+                    q = mj.qpos0.copy()
+                    for k in hinge:
+                        q[mj.jnt_qposadr[k]] = rng.uniform(-1.0, 1.0)
+                    delta = rng.uniform(-0.5, 0.5)
+                    ends = []
+                    for turn in (0.0, delta):
+                        data.qpos[:] = q
+                        data.qpos[mj.jnt_qposadr[j]] += turn
+                        mujoco.mj_kinematics(mj, data)
+                        ends.append(_points(mj, data, g))
+                    moved = np.linalg.norm(ends[1] - ends[0], axis=1).max()
+                    assert moved <= tight * abs(delta) + 1e-9
+    assert tighter >= 1
+
+
+def _points(mj: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.ndarray:
+    """A mesh's vertices in the world, or a primitive's centre and its bounding sphere's six
+    extreme points along the geom's axes."""
+    R = data.geom_xmat[g].reshape(3, 3)
+    if mj.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+        m = int(mj.geom_dataid[g])
+        V = mj.mesh_vert[mj.mesh_vertadr[m] : mj.mesh_vertadr[m] + mj.mesh_vertnum[m]]
+        return data.geom_xpos[g] + V @ R.T
+    pts = data.geom_xpos[g] + float(mj.geom_rbound[g]) * np.r_[np.eye(3), -np.eye(3)] @ R.T
+    return np.r_[data.geom_xpos[g][None], pts]

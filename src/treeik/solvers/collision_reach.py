@@ -107,7 +107,12 @@ class Reach:
         self.data = mujoco.MjData(mj)
         mujoco.mj_kinematics(mj, self.data)
         self._key = b""  # the model's fingerprint, once asked
+        # The grid's configurations: one MjData for every pair (a G1's took 0.3-0.7 ms to
+        # make, 124 times a pair choice; each point sets every qpos before its kinematics).
+        self._grid_data: mujoco.MjData | None = None
         self._sides: dict[tuple[int, int], tuple[np.ndarray, float]] = {}  # (g, top) -> _side
+        self._points: dict[int, tuple[np.ndarray, float]] = {}  # g -> _geom_points at qpos0
+        self._axis: dict[tuple[int, int], float] = {}  # (g, joint) -> _axis_lever
 
     def _path(self, body: int, top: int) -> list[int]:
         """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
@@ -151,6 +156,60 @@ class Reach:
             radius += float(np.linalg.norm(nxt - anchors[-1]))
         return d.xanchor[mj.body_jntadr[path[0]]].copy(), radius
 
+    def _levers(self, g: int, path: list[int]) -> list[tuple[int, float, float]]:
+        """(joint, lever, tight lever) of each joint on geom ``g``'s ``path``: how far [m] g's
+        points ever are from the joint's anchor (:meth:`_side`'s radius, j's body taken as the
+        first of its own path) and from its axis (:meth:`_axis_lever`, at most the first)."""
+        mj, d, out = self.mj, self.data, []
+        for i, body in enumerate(path):
+            first = int(mj.body_jntadr[body])
+            for j in range(first, first + int(mj.body_jntnum[body])):
+                _, lever = self._side(g, int(mj.body_parentid[body]))
+                lever += float(np.linalg.norm(d.xanchor[j] - d.xanchor[first]))
+                out.append((j, lever, min(lever, self._axis_lever(g, path, i, j))))
+        return out
+
+    def _top(self, a: int, b: int) -> int:
+        """The lowest common weld of geoms ``a`` and ``b``'s bodies."""
+        mj = self.mj
+        wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
+        top = wa
+        while not in_subtree(mj, int(wb), int(top)):
+            top = mj.body_weldid[mj.body_parentid[top]]
+        return int(top)
+
+    def _axis_lever(self, g: int, path: list[int], i: int, j: int) -> float:
+        """How far [m] from hinge ``j``'s axis (on ``path[i]``) geom ``g``'s points ever are: with
+        no joint left between, the farthest of the geom's own points (a mesh's hull vertices;
+        else its centre's distance plus its bounding radius); else the next anchor's distance
+        from the axis (fixed: both turn with j's body) plus how far the geom's points ever are
+        from that anchor (anchor to anchor down the path, then the farthest point from the
+        last); inf where a body on the way has several joints. At most :meth:`_sampled`'s
+        lever (from the anchor, the geom by its bounding sphere), often far less: a G1's hip
+        links about their own hip joints. The grid's pruning reads it; its slack keeps the
+        lever (the bounds below the needs, and so the pairs chosen, are the same)."""
+        key = (g, j)  # path[i:] is the same for every top above path[i]
+        if key not in self._axis:
+            self._axis[key] = self._axis_lever_of(g, path[i:], j)
+        return self._axis[key]
+
+    def _axis_lever_of(self, g: int, path: list[int], j: int) -> float:
+        mj, d, i = self.mj, self.data, 0
+        if any(mj.body_jntnum[body] != 1 for body in path):
+            return math.inf
+        if g not in self._points:  # (a pair selection asks for each geom's many times)
+            self._points[g] = _geom_points(mj, d, g)
+        points, radius = self._points[g]
+        u, anchor = d.xaxis[j], d.xanchor[j]
+        if i + 1 < len(path):  # down the path from the next anchor: the last one's points exact
+            anchors = [d.xanchor[mj.body_jntadr[body]] for body in path[i + 1 :]]
+            radius += float(np.sqrt(((points - anchors[-1]) ** 2).sum(axis=1)).max())
+            radius += sum(float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(anchors))
+            points = anchors[0][None]
+        off = points - anchor
+        off -= np.outer(off @ u, u)
+        return float(np.sqrt((off * off).sum(axis=1)).max()) + radius
+
     def cached_bound(self, a: int, b: int, need: float, exact_to: float | None = None) -> float:
         """:meth:`lower_bound`, kept per model (a solver per test or per run asks again)."""
         upto = need if exact_to is None else max(exact_to, need)
@@ -180,10 +239,7 @@ class Reach:
         for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
         one (:meth:`_sampled`)."""
         mj = self.mj
-        wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
-        top = wa
-        while not in_subtree(mj, int(wb), int(top)):  # lowest common weld
-            top = mj.body_weldid[mj.body_parentid[top]]
+        top = self._top(a, b)
         if mj.geom_type[a] == mujoco.mjtGeom.mjGEOM_PLANE or (
             mj.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
         ):
@@ -207,28 +263,23 @@ class Reach:
         configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing).
         The grid's minimum is found exactly without measuring every point
         (:func:`_grid_minimum`)."""
-        mj, d = self.mj, self.data
+        mj = self.mj
         paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
         if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
             return -math.inf
-        levers: list[float] = []
-        joints: list[int] = []
-        for g, path in paths:
-            for i, body in enumerate(path):
-                for j in range(mj.body_jntadr[body], mj.body_jntadr[body] + mj.body_jntnum[body]):
-                    if mj.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or not mj.jnt_limited[j]:
-                        return -math.inf
-                    joints.append(j)
-                    # Radius from j's anchor: j's body taken as the first of its own path.
-                    _, lever = self._side(g, int(mj.body_parentid[path[i]]))
-                    lever += float(np.linalg.norm(d.xanchor[j] - d.xanchor[mj.body_jntadr[body]]))
-                    levers.append(lever)
-        if not joints:
+        rows = [row for g, path in paths for row in self._levers(g, path)]
+        hinge = mujoco.mjtJoint.mjJNT_HINGE
+        if not rows or any(mj.jnt_type[j] != hinge or not mj.jnt_limited[j] for j, _, _ in rows):
             return -math.inf
+        joints = [j for j, _, _ in rows]
+        levers = [lever for _, lever, _ in rows]
+        pruning = [tight for _, _, tight in rows]  # the grid's Lipschitz constants
         n = _SAMPLES[len(joints)]
         grids = [np.linspace(*mj.jnt_range[j], n) for j in joints]
         slack = sum(lv * (g[1] - g[0]) / 2 for lv, g in zip(levers, grids, strict=True))
-        data = mujoco.MjData(mj)
+        if self._grid_data is None:
+            self._grid_data = mujoco.MjData(mj)
+        data = self._grid_data
         adr = [int(mj.jnt_qposadr[j]) for j in joints]
         fromto = np.zeros(6)
 
@@ -243,7 +294,7 @@ class Reach:
                 q[:, i] = grid[idx[:, c]]
             return q
 
-        per_step = [lv * (g[1] - g[0]) for lv, g in zip(levers, grids, strict=True)]
+        per_step = [lv * (g[1] - g[0]) for lv, g in zip(pruning, grids, strict=True)]
 
         def enough(best: float) -> bool:  # a sample this close: no bound above need
             return need is not None and best - slack <= need
@@ -255,6 +306,21 @@ class Reach:
 
         best = _grid_minimum(n, per_step, configurations, distance, (enough, proven))
         return -math.inf if enough(best) else best - slack
+
+
+def _geom_points(mj: mujoco.MjModel, d: mujoco.MjData, g: int) -> tuple[np.ndarray, float]:
+    """World points ``(N, 3)`` and a radius [m] about them holding geom ``g`` at ``d``: a mesh's
+    hull vertices (MuJoCo's, else all of them) and 0, or its centre and bounding radius."""
+    mesh = int(mj.geom_dataid[g])
+    if mj.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH or mesh < 0:
+        return d.geom_xpos[g][None], float(mj.geom_rbound[g])
+    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+    verts = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+    graph = int(mj.mesh_graphadr[mesh])
+    if graph >= 0 and int(mj.mesh_graph[graph]) > 0:
+        nv = int(mj.mesh_graph[graph])
+        verts = verts[mj.mesh_graph[graph + 2 + nv : graph + 2 + 2 * nv]]
+    return d.geom_xpos[g] + verts @ d.geom_xmat[g].reshape(3, 3).T, 0.0
 
 
 #: Strides of :func:`_grid_minimum`'s levels, coarsest first (the last is every point).
