@@ -78,7 +78,7 @@ class PairBounds:
         self.axis = np.zeros(mj.ngeom, dtype=int)  # the segment's local axis
         self.half = np.zeros(mj.ngeom)  # its half-length [m]
         self.radius = mj.geom_rbound.copy()  # [m]
-        for g in range(mj.ngeom):
+        for g in np.unique(ab).tolist():  # the pairs' geoms: a G1's visual meshes never read
             k, sz = int(kind[g]), size[g]
             if k == _SPHERE:
                 self.radius[g] = sz[0]
@@ -171,6 +171,14 @@ def mesh_capsule(mj: mujoco.MjModel, g: int) -> tuple[int, float, float]:
         mesh = int(mj.geom_dataid[g])
         adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
         V = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+        graph = int(mj.mesh_graphadr[mesh])
+        if graph >= 0 and int(mj.mesh_graph[graph]) > 0:
+            # Its hull's vertices only (MuJoCo's, the hull its distances are of): the farthest
+            # from the origin along an axis and from a segment are hull vertices (both
+            # distances convex), so the same capsule from a G1 torso's 1,266 vertices instead
+            # of 22,296 (bit for bit on ten robots; Qhull leaves out points within ~1e-9 m).
+            nv = int(mj.mesh_graph[graph])
+            V = V[mj.mesh_graph[graph + 2 + nv : graph + 2 + 2 * nv]]
         axis = int(np.argmax(np.abs(V).max(axis=0)))
         along, across = V[:, axis], np.delete(V, axis, axis=1)
         halves = _HALF_SHARES * float(np.abs(along).max())
