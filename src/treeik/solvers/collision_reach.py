@@ -262,7 +262,7 @@ class Reach:
         at most ``lever_j · δ`` (``lever_j``: :meth:`_side`'s radius from j's anchor), so no
         configuration is closer than ``grid minimum − Σ_j lever_j · h_j / 2`` (h_j: spacing).
         The grid's minimum is found exactly without measuring every point
-        (:func:`_grid_minimum`)."""
+        (:func:`_grid_minimum`, its steps from the tighter levers of :meth:`_axis_lever`)."""
         mj = self.mj
         paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
         if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
