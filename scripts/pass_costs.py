@@ -17,7 +17,10 @@ self-penetration pass's copy of the model, kept per model: the metrics reuse it)
 rebuilt after each pass (knees, feet within reach, the target stream); last, the whole
 ``retarget()`` call and its parts outside the loop: the collision limit's choice of pairs (once
 per model in a process: its out-of-reach bounds, :mod:`treeik.solvers.collision_reach`) and the
-metrics.
+metrics, with three of their parts: the watched pairs' minimum distance over the clip
+(:class:`treeik.retarget.pair_bounds.PairBounds`), the self-penetration pass
+(:mod:`treeik.retarget.self_penetration`) and the geoms' lowest points
+(:func:`treeik.retarget.floor.lowest_points`; on the first call a visual mesh's hull).
 
     .venv/bin/python scripts/pass_costs.py path/to/robot.xml [more robots] [--clip FILE]
 """
@@ -33,7 +36,7 @@ from pathlib import Path
 from typing import Any
 from unittest import mock
 
-from treeik.retarget import chatter_repair, passes, pipeline, sole_windows
+from treeik.retarget import chatter_repair, metrics, passes, pipeline, quality, sole_windows
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
 from treeik.retarget.samples import sample_clip
@@ -65,6 +68,9 @@ class Costs:
     whole_ms: float = 0.0  # the whole retarget() call
     pairs_ms: float = 0.0  # the collision limit's choice of pairs (0: kept from an earlier call)
     metrics_ms: float = 0.0
+    minimum_ms: float = 0.0  # in the metrics: the watched pairs' minimum
+    self_ms: float = 0.0  # the self-penetration pass
+    lowest_ms: float = 0.0  # the lowest points
 
 
 def _cpu_ms() -> float:
@@ -74,7 +80,8 @@ def _cpu_ms() -> float:
 def costs(robot: str, clip: Path, **settings: Any) -> Costs:
     """The :class:`Costs` of retargeting ``clip`` onto ``robot`` (``settings``: overrides)."""
     rows: list[Pass] = []
-    spent = {"refine": 0.0, "repair": 0.0, "targets": 0.0, "pairs": 0.0, "metrics": 0.0}
+    spent = dict.fromkeys(("refine", "repair", "targets", "pairs", "metrics", "minimum", "self",
+                           "lowest"), 0.0)  # fmt: skip
     judged: list[float] = []
     real_corrections, real_resolve = passes.sole_corrections, sole_windows.resolve
 
@@ -114,7 +121,12 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
         (passes, "repair_chatter", timed(passes.repair_chatter, "repair")),
         (collision_pairs, "_select_pairs", timed(collision_pairs._select_pairs, "pairs")),
         (pipeline, "compute_metrics", timed(pipeline.compute_metrics, "metrics")),
+        (quality, "self_penetrations", timed(quality.self_penetrations, "self")),
+        (quality, "lowest_points", timed(quality.lowest_points, "lowest")),
     ]
+    near = getattr(metrics, "_NearPairs", None)  # the metrics' pair minimum, where it has one
+    if near is not None:
+        patches.append((near, "minimum", timed(near.minimum, "minimum")))
     for name in ("TargetStream", "bend_knee", "reachable_feet"):
         patches.append((passes, name, timed(getattr(passes, name), "targets")))
     judge = getattr(chatter_repair, "_Judge", None)  # the repair's judge, where it has one
@@ -137,7 +149,8 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
         whole = _cpu_ms() - c
     out = Costs(res.qpos.shape[0], 1e3 * res.metrics["solve_cpu_s"], spent["refine"],
                 spent["repair"], judged[0] if judged else 0.0, spent["targets"], rows, whole,
-                spent["pairs"], spent["metrics"])  # fmt: skip
+                spent["pairs"], spent["metrics"], spent["minimum"], spent["self"],
+                spent["lowest"])  # fmt: skip
     return out
 
 
@@ -158,7 +171,8 @@ def report(name: str, c: Costs, out: Callable[[str], None] = print) -> None:
         f" chatter repair {c.repair_ms:.0f} (first judge call {c.first_judge_ms:.0f})")  # fmt: skip
     rest = c.whole_ms - c.solve_ms - c.pairs_ms - c.metrics_ms
     out(f"  the whole call {c.whole_ms:.0f} ms: beyond the loop, the pair choice {c.pairs_ms:.0f},"
-        f" metrics {c.metrics_ms:.0f}, the rest {rest:.0f}")  # fmt: skip
+        f" metrics {c.metrics_ms:.0f} (pair minimum {c.minimum_ms:.0f}, self-penetration"
+        f" {c.self_ms:.0f}, lowest points {c.lowest_ms:.0f}), the rest {rest:.0f}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

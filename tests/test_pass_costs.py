@@ -27,6 +27,9 @@ def test_each_pass_is_counted_and_the_parts_add_up() -> None:
     # The whole call holds the loop, the pair choice (collision is on by default) and metrics.
     assert c.pairs_ms > 0.0 and c.metrics_ms > 0.0
     assert c.solve_ms + c.pairs_ms + c.metrics_ms <= c.whole_ms + 0.5
+    # Three of the metrics' parts, disjoint: the pairs' minimum, self-penetration, lowest points.
+    assert min(c.minimum_ms, c.self_ms, c.lowest_ms) > 0.0
+    assert c.minimum_ms + c.self_ms + c.lowest_ms <= c.metrics_ms + 0.5
     # The patches are gone afterwards.
     assert sole_windows.resolve is resolve and passes.sole_corrections is corrections
     lines: list[str] = []
