@@ -51,7 +51,8 @@ def _faced_mesh(rng: np.random.Generator, name: str, rings: int = 24, cuts: int 
 
 def _mesh_robot(seed: int) -> mujoco.MjModel:
     """Three mesh geoms with random names on a free body and a ball-jointed child: a collision
-    mesh (MuJoCo's hull), a visual one (Qhull's) and a small one of 5 vertices."""
+    mesh, a visual one (both with MuJoCo's hull: a mesh of vertices alone gets one) and a small
+    one of 5 vertices."""
     rng = np.random.default_rng(seed)
     a, b, c = (f"m{rng.integers(1e6)}" for _ in range(3))
     small = f'<mesh name="{c}" vertex="0 0 0 0.05 0 0 0 0.04 0 0 0 0.03 0.01 0.01 0.01"/>'
