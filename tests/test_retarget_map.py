@@ -12,7 +12,7 @@ import pytest
 from conftest import assert_one_line_error
 from treeik import load_model
 from treeik.errors import TreeikError
-from treeik.retarget.align import _best_rotation, _bone_rotation
+from treeik.retarget.align import _bone_rotation
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import (
     MapError,
@@ -25,6 +25,7 @@ from treeik.retarget.mapping import (
 )
 from treeik.retarget.pipeline import load_robot, retarget
 from treeik.retarget.synth import make_clip
+from treeik.rotations import best_rotation
 
 CMU = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "Spine1", "Head"]
 LAFAN1 = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToe", "Spine2", "Head"]
@@ -186,7 +187,7 @@ def test_rotation_helpers() -> None:
     assert np.abs(R @ a - b).max() < 1e-12 and abs(np.linalg.det(R) - 1) < 1e-12
     Q = _bone_rotation(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
     pts = rng.normal(size=(4, 3))
-    assert np.abs(_best_rotation(pts, pts @ Q.T) - Q).max() < 1e-12
+    assert np.abs(best_rotation(pts, pts @ Q.T) - Q).max() < 1e-12
     # A leg laid along the spine (LAFAN1's rest pose) turned down: a flexion about the
     # lateral axis y, which keeps y and flips the forward axis.
     up, down = np.array([0, 0, 1.0]), np.array([0, 0, -1.0])

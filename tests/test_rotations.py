@@ -16,6 +16,7 @@ from treeik.retarget.automap_rest import turn_to_z
 from treeik.retarget.bvh import shortest_rotation as bvh_shortest_rotation
 from treeik.rotations import (
     axis_angle_to_matrix,
+    best_rotation,
     euler_to_matrix,
     matrix_to_euler,
     matrix_to_quat,
@@ -310,3 +311,23 @@ def test_turns_are_built_in_treeik_rotations_only() -> None:
             if _CROSS_MATRIX.search(line.split("#")[0]):
                 offenders.append(f"{rel}:{n}: {line.strip()}")
     assert not offenders, "turn through treeik.rotations:\n" + "\n".join(offenders)
+
+
+def test_best_rotation_is_scipys_fit_and_never_a_reflection() -> None:
+    """Kabsch against scipy's ``align_vectors`` on noisy rows, one set and a stack; rows
+    that only a reflection fits still give a proper rotation; exact rows give R back."""
+    rng = np.random.default_rng(5)
+    R = Rotation.random(50, random_state=6)
+    a = rng.normal(size=(50, 4, 3))
+    b = np.einsum("tij,tkj->tki", R.as_matrix(), a) + rng.normal(scale=0.05, size=a.shape)
+    got = best_rotation(a, b)
+    for t in range(50):
+        want, _ = Rotation.align_vectors(b[t], a[t])
+        np.testing.assert_allclose(got[t], want.as_matrix(), atol=1e-10)
+    np.testing.assert_allclose(best_rotation(a[0], b[0]), got[0], atol=1e-14)
+    exact = np.einsum("tij,tkj->tki", R.as_matrix(), a)
+    np.testing.assert_allclose(best_rotation(a, exact), R.as_matrix(), atol=1e-12)
+    mirrored = a * np.array([1.0, 1.0, -1.0])  # only a reflection maps a onto it exactly
+    np.testing.assert_allclose(np.linalg.det(best_rotation(a, mirrored)), 1.0, atol=1e-12)
+    turned = np.einsum("tij,kj->tki", R.as_matrix(), a[0])  # one rest set, 50 poses
+    np.testing.assert_allclose(best_rotation(a[0], turned), R.as_matrix(), atol=1e-12)

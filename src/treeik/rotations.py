@@ -7,7 +7,8 @@ handled here only (tests/test_rotations.py checks that no other module calls ``m
 
 Turns are written here once too: :func:`axis_angle_to_matrix` (Rodrigues' formula),
 :func:`rotate_vectors` (its vector form) and the smallest turn taking one direction onto another
-(:func:`shortest_axis_angle`, :func:`shortest_rotation`), with one rule for opposite directions.
+(:func:`shortest_axis_angle`, :func:`shortest_rotation`), with one rule for opposite directions,
+and the best-fit rotation of several directions (:func:`best_rotation`, Kabsch).
 
 One quaternion or one matrix goes through MuJoCo's own conversion (``mju_quat2Mat``,
 ``mju_mat2Quat``: about a microsecond, and the very numbers MuJoCo computes for qpos); stacks of
@@ -287,6 +288,25 @@ def shortest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     k, s, versine, _ = _smallest_turn(a, b)
     return _rodrigues(k, s, versine)
+
+
+def best_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)``: the rotation R minimising Σᵢ ‖R aᵢ − bᵢ‖² over the rows of ``a`` and
+    ``b`` (``(..., K, 3)``, broadcast against each other; Kabsch: the SVD of Σ aᵢ bᵢᵀ, its
+    last axis flipped where that would give a reflection). Two or more non-parallel rows
+    determine it; with fewer the turn about their common direction is arbitrary.
+
+    >>> a = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    >>> np.round(best_rotation(a, a @ shortest_rotation(a[0], a[1]).T), 12) + 0.0
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
+    """
+    U, _, Vt = np.linalg.svd(np.swapaxes(a, -1, -2) @ b)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    D = np.ones((*d.shape, 3))
+    D[..., 2] = np.where(d == 0.0, 1.0, d)
+    return (np.swapaxes(Vt, -1, -2) * D[..., None, :]) @ np.swapaxes(U, -1, -2)
 
 
 def _smallest_turn(

@@ -49,7 +49,7 @@ from treeik.errors import MotionError
 from treeik.model import RobotModel, frame_pose, placement_stamp
 from treeik.retarget.mapping import RetargetMap, point_site
 from treeik.retarget.motion import Motion, quat_to_matrices
-from treeik.rotations import cross_matrix, shortest_rotation
+from treeik.rotations import best_rotation, cross_matrix, shortest_rotation
 
 __all__ = [
     "Alignment",
@@ -152,13 +152,6 @@ def _bone_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.column_stack([u, v, np.cross(u, v)])
 
     return triad(b) @ triad(a).T
-
-
-def _best_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation R minimising Σ‖R aᵢ − bᵢ‖² over rows of ``a`` and ``b`` (Kabsch)."""
-    U, _, Vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
 
 
 def _unit(v: np.ndarray) -> np.ndarray | None:
@@ -478,7 +471,7 @@ def _rest_alignment(
             a = np.array([p[0] for p in pairs])
             b = np.array([p[1] for p in pairs])
             if np.linalg.matrix_rank(a, tol=1e-3) >= 2:
-                Q[i] = _best_rotation(a, b)
+                Q[i] = best_rotation(a, b)
                 determined[i] = True
                 continue
         if pairs:

@@ -11,7 +11,7 @@ import numpy as np
 from treeik.errors import MotionError
 from treeik.retarget.bvh_units import file_scale, up_frame
 from treeik.retarget.motion import Motion, matrices_to_quat, quat_to_matrices, write_atomic
-from treeik.rotations import matrix_to_euler, shortest_rotation
+from treeik.rotations import best_rotation, matrix_to_euler, shortest_rotation
 
 #: The rotation orders write_bvh writes.
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
@@ -34,12 +34,7 @@ def _rotations_from_positions(motion: Motion) -> np.ndarray:
         if len(kids) == 1:
             R[:, j] = shortest_rotation(A[0], B[:, 0])
         else:
-            H = np.einsum("ka,tkb->tab", A, B)
-            U, _, Vt = np.linalg.svd(H)
-            d = np.sign(np.linalg.det(np.einsum("tab,tbc->tac", U, Vt)))
-            D = np.tile(np.eye(3), (T, 1, 1))
-            D[:, 2, 2] = d
-            R[:, j] = np.einsum("tba,tbc,tdc->tad", Vt, D, U)
+            R[:, j] = best_rotation(A, B)
     return matrices_to_quat(R)
 
 
