@@ -12,12 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from treeik.retarget import sole_windows
+from treeik.retarget import passes, sole_windows
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
 from treeik.retarget.samples import sample_clip
 
 RESOLVE = sole_windows.resolve  # the real one, watched below
+REPAIR = passes.repair_chatter  # likewise: the chatter repair after the passes
 FIGURES = ("nonskating_share", "nonpenetration_share", "nonfloating_share", "feasibility_share")
 
 
@@ -26,8 +27,13 @@ def hop():
     return load_motion(sample_clip("cmu_131_03_hop.bvh"))
 
 
-def _watched(monkeypatch, hop, **settings: Any) -> tuple[Any, list[dict[str, Any]]]:
+def _watched(
+    monkeypatch, hop, **settings: Any
+) -> tuple[Any, list[dict[str, Any]], list[tuple[int, int]]]:
+    """The retarget, each sole pass's input and output, and the windows the chatter repair
+    edited after the passes."""
     calls: list[dict[str, Any]] = []
+    repaired: list[tuple[int, int]] = []
 
     def watch(robot, old, windows, follow, first, speed, fps, feet):
         new, solved, changed = RESOLVE(robot, old, windows, follow, first, speed, fps, feet)
@@ -35,8 +41,14 @@ def _watched(monkeypatch, hop, **settings: Any) -> tuple[Any, list[dict[str, Any
                           fps=fps))  # fmt: skip
         return new, solved, changed
 
+    def watch_repair(*args: Any) -> tuple[np.ndarray, Any]:
+        out, repair = REPAIR(*args)
+        repaired.extend(repair.windows)
+        return out, repair
+
     monkeypatch.setattr(sole_windows, "resolve", watch)
-    return retarget(hop, "humanoid", **settings), calls
+    monkeypatch.setattr(passes, "repair_chatter", watch_repair)
+    return retarget(hop, "humanoid", **settings), calls, repaired
 
 
 def test_changed_windows_start_early_and_merge() -> None:
@@ -52,7 +64,7 @@ def test_frames_outside_the_windows_keep_their_qpos_and_the_edges_do_not_step(
     """Each sole pass leaves the frames it does not change (solve or blend) bit-equal to the
     last pass's, solves fewer than all of them, and every window edge and blended frame is a
     step within the solver's speed limits (per DoF, |Δq| per frame ≤ limit × dt)."""
-    r, calls = _watched(monkeypatch, hop, collision=None)
+    r, calls, repaired = _watched(monkeypatch, hop, collision=None)
     robot = load_robot("humanoid")
     assert len(calls) == 2  # the two sole passes
     T = r.qpos.shape[0]
@@ -67,7 +79,12 @@ def test_frames_outside_the_windows_keep_their_qpos_and_the_edges_do_not_step(
         steps = steps[(steps >= 0) & (steps < T - 1)]
         v = sole_windows.velocities(robot, new[steps], new[steps + 1], 1.0 / c["fps"])
         assert np.all(np.abs(v) <= c["speed"] * (1.0 + 1e-9)), np.abs(v).max()
-    assert np.array_equal(calls[-1]["new"], r.qpos)
+    # the result is the last pass's, but for the windows the chatter repair edited after it
+    kept = np.ones(T, dtype=bool)
+    for a, b in repaired:
+        kept[a:b] = False
+    assert np.array_equal(calls[-1]["new"][kept], r.qpos[kept])
+    assert kept.sum() >= 0.95 * T
 
 
 @pytest.mark.parametrize("collision", [None, "self"])
@@ -77,9 +94,9 @@ def test_windowed_passes_match_the_whole_clip_resolved(monkeypatch, hop, collisi
     chatter within 3 frames, the limb angle within 0.1 degree and the keypoints within 1 mm; and
     the windowed passes solve fewer frames."""
     # two passes each (a third runs only while the soles are not settled: it may in one only)
-    windowed, calls = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
+    windowed, calls, _ = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
     monkeypatch.setattr(sole_windows, "CHANGE_TOL_M", -1.0)
-    whole, whole_calls = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
+    whole, whole_calls, _ = _watched(monkeypatch, hop, collision=collision, sole_passes=2)
     a, b = windowed.metrics, whole.metrics
     for figure in FIGURES:
         assert a[figure] == pytest.approx(b[figure], abs=0.005), figure
