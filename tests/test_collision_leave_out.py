@@ -167,7 +167,7 @@ def test_a_step_the_check_passes_keeps_every_row_it_checked() -> None:
         m = limit.measure(data)
         if not m.idx.size:
             continue
-        c = limit._rows(ck.rows, m, data, DT)
+        G, h = limit._rows(ck.rows, m, data, DT)
         apart = m.dist > 0.0
         left = m.idx[apart]
         for scale in (0.005, 0.05):
@@ -183,7 +183,7 @@ def test_a_step_the_check_passes_keeps_every_row_it_checked() -> None:
                     unsure += 1
                 else:
                     sure += 1
-                    assert c.G[row] @ dq <= c.h[row] + 1e-12
+                    assert G[row] @ dq <= h[row] + 1e-12
     assert sure > 50 and unsure > 50, (sure, unsure)
 
 

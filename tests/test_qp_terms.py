@@ -207,6 +207,42 @@ def test_the_stack_adds_objectives_intersects_boxes_and_orders_rows() -> None:
         Stack(nv, [object()])  # type: ignore[list-item]
 
 
+def test_two_blocks_of_rows_fill_the_stacks_buffers_each_build() -> None:
+    """Two inequality blocks and no equality (a floating base's speed rows and the collision
+    rows, every tick): the rows are the blocks' one after the other, bit for bit, written into
+    the stack's buffers, the same arrays on every build with as many rows or fewer (no new
+    arrays a tick), grown for more."""
+    nv = 4
+    tick = Tick(None, np.zeros(nv), DT, None, 1.0)  # type: ignore[arg-type]
+    rng = np.random.default_rng(0)
+    blocks: list[Rows] = []
+
+    class Block(InequalityTerm):
+        def __init__(self, i: int):
+            self.i = i
+
+        def inequalities(self, tick: Tick) -> Rows:
+            return blocks[self.i]
+
+    def new_blocks(n_a: int, n_b: int) -> list[Rows]:
+        return [Rows(rng.normal(size=(n, nv)), -rng.random(n), rng.random(n)) for n in (n_a, n_b)]
+
+    stack = Stack(nv, [Block(0), Obj(np.ones(nv), 0.0), Block(1)])
+    seen = []
+    for n_a, n_b in ((3, 5), (3, 2), (3, 0), (3, 20)):
+        blocks[:] = new_blocks(n_a, n_b)
+        qp = stack.build(tick)
+        assert np.array_equal(qp.G, np.vstack([b.G for b in blocks]))
+        assert np.array_equal(qp.lo, np.concatenate([b.lo for b in blocks]))
+        assert np.array_equal(qp.hi, np.concatenate([b.hi for b in blocks]))
+        assert qp.equality.tolist() == [False] * (n_a + n_b)
+        seen.append(qp)
+    first, fewer, none, more = seen
+    assert np.shares_memory(first.G, fewer.G) and np.shares_memory(first.G, none.G)
+    assert np.shares_memory(first.hi, fewer.hi) and np.shares_memory(first.lo, none.lo)
+    assert not np.shares_memory(first.G, more.G)  # 23 rows: more than the buffers held
+
+
 def test_the_solvers_qp_stacks_its_terms_in_order(humanoid: RobotModel) -> None:
     """On the humanoid: the floating base's rows Rᵀ first, the user's row, then the
     equality rows of a frozen DoF last; the box holds velocity and position limits."""

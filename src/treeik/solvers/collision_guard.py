@@ -33,6 +33,10 @@ GUARD_SPLITS = 3
 GUARD_HALVINGS = 10
 
 
+#: No violating pair: (indices, end distances [m], floors [m]).
+_NONE = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+
+
 class StepGuard:
     """Measures the end of a tick's step: does a watched pair end it too close?
 
@@ -73,9 +77,10 @@ class StepGuard:
         self.threshold = limit.minimum_distance_from_collisions - GUARD_TOLERANCE
         self.g1, self.g2 = limit.g1, limit.g2
         self.data = mujoco.MjData(mj)
+        self._qpos = self.data.qpos  # one view, kept (each ``data.qpos`` makes a new one)
         self._d0 = np.full(limit.max_num_contacts, np.inf)
         # The last overshoot's violating pairs: their indices, end distances and floors [m].
-        self._violating = (np.zeros(0, dtype=int), np.zeros(0), np.zeros(0))
+        self._violating = _NONE
 
     def overshoot(
         self, q: np.ndarray, step: np.ndarray, start: mujoco.MjData
@@ -88,14 +93,17 @@ class StepGuard:
         q_next = q.copy()
         mujoco.mj_integratePos(self.mj, q_next, step, 1.0)
         end = self.data
-        end.qpos[:] = q_next
+        np.copyto(self._qpos, q_next)
         mujoco.mj_kinematics(self.mj, end)
         m1 = self.limit.measure(end, leave_out=True)  # the next tick checks what it leaves out
         self.limit.remember(q_next, m1)
+        if not m1.idx.size:  # no pair within the detection distance
+            self._violating = _NONE
+            return q_next, 0.0
         limit = self.limit.pair_minimum[m1.idx] - GUARD_TOLERANCE  # per pair
         close = m1.dist < limit
-        if not close.any():
-            self._violating = (m1.idx[:0], m1.dist[:0], m1.dist[:0])
+        if not np.count_nonzero(close):
+            self._violating = _NONE
             return q_next, 0.0
         m0 = self.limit.measured(q, start)
         d0 = self._d0
@@ -138,11 +146,11 @@ class StepGuard:
         k, d1, floor = self._violating
         end = self.data  # the kinematics at the end of ``step`` (the last overshoot's)
         mujoco.mj_comPos(self.mj, end)  # the rows read cdof and subtree_com
-        c = self.limit.compute_qp_inequalities(_Holder(end), dt)
+        rows = self.limit.qp_rows(end, dt)
         measured = self.limit.last  # the end's pairs, one row each, in order
-        assert measured is not None and c.G is not None
+        assert measured is not None and rows is not None
         where = {int(p): i for i, p in enumerate(measured.idx.tolist())}
-        G = c.G[[where[int(p)] for p in k]]
+        G = rows[0][[where[int(p)] for p in k]]
         return G, d1 - floor - GUARD_RESOLVE_MARGIN + G @ step
 
     def shorten(
@@ -157,10 +165,3 @@ class StepGuard:
                 return q_next, step
             alpha *= 0.5
         return q.copy(), dq * 0.0
-
-
-class _Holder:
-    """What :meth:`WatchedLimit.compute_qp_inequalities` reads of a configuration: ``data``."""
-
-    def __init__(self, data: mujoco.MjData):
-        self.data = data

@@ -74,8 +74,14 @@ class PairMeasure:
     fromto: np.ndarray
     #: Pairs not measured (``leave_out``) that may be within it, and a lower bound on each
     #: one's distance [m].
-    left: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    left_lower: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    left: np.ndarray = field(default_factory=lambda: _NO_PAIRS)
+    left_lower: np.ndarray = field(default_factory=lambda: _NO_BOUNDS)
+
+
+# A measurement's default ``left`` and ``left_lower``: one pair of empty arrays, read-only (the
+# limit replaces a measurement's arrays, never writes into them), instead of two new ones each.
+_NO_PAIRS, _NO_BOUNDS = np.zeros(0, dtype=np.int64), np.zeros(0)
+_NO_PAIRS.flags.writeable = _NO_BOUNDS.flags.writeable = False
 
 
 #: mink's private members :class:`WatchedLimit` reads: none (its pairs, broad phase and rows
@@ -176,6 +182,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self._memo: list[tuple[bytes, PairMeasure]] = []  # keyed by qpos's bytes
         self.last: PairMeasure | None = None
         self._last_key = b""
+        self._view: dict[int, tuple[mujoco.MjData, tuple[Any, ...]]] = {}  # (:meth:`_views`)
 
     def _loops(self) -> tuple[Callable[..., Any], ...]:
         """:func:`~treeik.solvers.collision_jit.loops` for :attr:`jit`, kept once compiled (a
@@ -234,7 +241,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         if not (self.broadphase and self.distance_reuse):
             self._kept.fill(-np.inf)  # nothing kept: every pair the broad phase keeps
         bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
-        poses = (data.geom_xpos, data.geom_xmat, bp.pair_g1, bp.pair_g2)
+        xpos, xmat, address = self._views(data)[:3]
+        poses = (xpos, xmat, bp.pair_g1, bp.pair_g2)
         caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
         margin = low = math.inf
         finite = math.isfinite(LEAVE_OUT_MARGIN)  # inf: nothing left out (tests compare)
@@ -245,7 +253,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         if c_distance is not None:
             n = fns[5](
                 *poses, bp.kind, bp.rsum, bp.box_offset, bp.box_half, self.broadphase, det,
-                self._rbound, caps, *kept, c_distance, self.model._address, data._address,
+                self._rbound, caps, *kept, c_distance, self.model._address, address,
                 self._lower, idx, dist, fromto, *left,
             )  # fmt: skip
         else:  # no C library found: the same steps, each distance through ``mujoco``
@@ -265,6 +273,18 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         if n_left:
             out.left, out.left_lower = self._left[:n_left].copy(), self._left_lower[:n_left].copy()
         return out
+
+    def _views(self, data: mujoco.MjData) -> tuple[Any, ...]:
+        """``data``'s ``geom_xpos``, ``geom_xmat``, struct address, ``cdof`` and
+        ``subtree_com``, kept per MjData (each of MuJoCo's attribute reads makes a new view; a
+        tick reads the QP's MjData and the step guard's several times each)."""
+        seen = self._view.get(id(data))
+        if seen is None or seen[0] is not data:
+            views = (data.geom_xpos, data.geom_xmat, data._address, data.cdof, data.subtree_com)
+            if len(self._view) > 3:  # a few MjData at most: the QP's, the guard's, a caller's
+                self._view.clear()
+            seen = self._view[id(data)] = (data, views)
+        return seen[1]
 
     def _caps(self, det: float) -> np.ndarray:
         """Each pair's ``distmax`` [m]: ``det``, plus :data:`REUSE_MARGIN` for a pair without a
@@ -315,7 +335,13 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         return m if m is not None else self.measure(data)
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float):  # type: ignore[no-untyped-def]
-        data = configuration.data
+        rows = self.qp_rows(configuration.data, dt)
+        return mink.Constraint() if rows is None else mink.Constraint(G=rows[0], h=rows[1])
+
+    def qp_rows(self, data: mujoco.MjData, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`compute_qp_inequalities`'s rows ``(G, h)`` at ``data``'s configuration
+        (``mj_kinematics`` and ``mj_comPos`` done), None when no pair is within the detection
+        distance: every row has a finite bound (a pair beyond it gives none)."""
         key = data.qpos.tobytes()  # bytes compare faster than np.array_equal
         armed, self._armed = key == self._armed, b""
         m = self._recall(key)
@@ -328,7 +354,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         if armed:  # the measurement unsure_rows completes (self.last moves on with the guard's)
             self._checked = (key, m)
         if not m.idx.size:
-            return mink.Constraint()
+            return None
         return self._rows(self._loops()[3], m, data, dt)
 
     def arm(self, q: np.ndarray) -> None:
@@ -349,8 +375,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             return None
         fns = self._loops()
         self._coef[0], self._coef[1] = self.gain / self._dt, self.bound_relaxation
+        xpos, _, _, cdof, com = self._views(data)
         n = fns[6](
-            dq, data.cdof, data.subtree_com, data.geom_xpos, self.g1, self.g2, self._ends,
+            dq, cdof, com, xpos, self.g1, self.g2, self._ends,
             self._chain, self._rbound, m.left, m.left_lower, self.pair_minimum, self._coef,
             self.collision_detection_distance, self._unsure,
         )  # fmt: skip
@@ -359,8 +386,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         new = self._add(m, data, self._unsure[:n].copy())
         if not new.idx.size:
             return None
-        c = self._rows(fns[3], new, data, self._dt)
-        return c.G, c.h
+        return self._rows(fns[3], new, data, self._dt)
 
     def _add(self, m: PairMeasure, data: mujoco.MjData, at: np.ndarray) -> PairMeasure:
         """Measure the pairs ``m.left[at]`` at ``data`` and move them from ``m.left`` into
@@ -391,14 +417,15 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
 
     def _rows(
         self, fn: Callable[..., Any], m: PairMeasure, data: mujoco.MjData, dt: float
-    ) -> mink.Constraint:
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The rows of :meth:`compute_qp_inequalities` by the loop ``fn``
         (:func:`~treeik.solvers._collision_kernels.rows`, compiled or plain Python)."""
         k = m.idx
         normal = self._fallback_normal[: k.size]  # NaN but where a touching pair's row set it
         G, h = np.empty((k.size, self.model.nv)), np.empty(k.size)
         self._coef[0], self._coef[1] = self.gain / dt, self.bound_relaxation
-        args = (data.cdof, data.subtree_com, self._ends, self._chain, self.pair_minimum)
+        views = self._views(data)
+        args = (views[3], views[4], self._ends, self._chain, self.pair_minimum)
         args += (self._coef, G, h)
         touched = False
         while (i := fn(k, m.dist, m.fromto, normal, *args)) >= 0:
@@ -410,7 +437,7 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             normal[i], touched = self._gradient(data, int(k[i])), True
         if touched:
             normal.fill(np.nan)
-        return mink.Constraint(G=G, h=h)
+        return G, h
 
 
 def _id_pairs(model: mujoco.MjModel, geom_pairs: Any) -> list[tuple[int, int]]:

@@ -95,6 +95,9 @@ class Stack:
         self._lb, self._ub = self._box[0], self._box[1]
         self._flags: dict[tuple[int, int], np.ndarray] = {}  # equality flags per row counts
         self._none = Rows(np.zeros((0, nv)), np.zeros(0), np.zeros(0))
+        self._blocks: list[Rows] = []  # a tick's inequality blocks (one list, cleared per build)
+        # The stacked rows' buffers (:meth:`_stacked`): G, and lo and hi in one array.
+        self._rows_G, self._rows_bounds = np.empty((0, nv)), np.empty((2, 0))
 
     def build(self, tick: Tick) -> QP:
         """The QP of ``tick``: every term's share, in the terms' order."""
@@ -108,27 +111,53 @@ class Stack:
         np.copyto(self._box, self._open)
         for term in self._boxes:
             term.bound(tick, lb, ub)
-        rows = []
+        rows = self._blocks
+        rows.clear()
         for t in self._inequalities:
             r = t.inequalities(tick)
             if r is not None:
                 rows.append(r)
-        held = [t.equalities(tick) for t in self._equalities] if self._equalities else []
-        G, lo, hi, eq = self._rows(rows, held)
+        if self._equalities:
+            held = [t.equalities(tick) for t in self._equalities]
+            G, lo, hi, eq = self._with_equalities(rows, held)
+        elif len(rows) <= 1:  # one block as it is (no copy): most ticks without a free joint
+            G, lo, hi = rows[0] if rows else self._none
+            eq = self._flag(G.shape[0], 0)
+        else:
+            G, lo, hi = self._stacked(rows)
+            eq = self._flag(G.shape[0], 0)
         return QP(H, c, lb, ub, G, lo, hi, eq)
 
-    def _rows(
+    def _stacked(self, rows: list[Rows]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The blocks' rows one after another, copied into the stack's row buffers (kept
+        between ticks and grown as needed, like H and c: a QP's arrays are valid until the next
+        build). Half the time of ``np.vstack`` and two ``np.concatenate`` of new arrays (a
+        floating base's three speed rows and the collision rows, every tick)."""
+        n = 0
+        for r in rows:
+            n += len(r.hi)
+        if n > self._rows_G.shape[0]:
+            self._rows_G = np.empty((2 * n, self.nv))
+            self._rows_bounds = np.empty((2, 2 * n))
+        G, lo, hi = self._rows_G[:n], self._rows_bounds[0, :n], self._rows_bounds[1, :n]
+        i = 0
+        for r in rows:
+            j = i + len(r.hi)
+            G[i:j] = r.G
+            lo[i:j] = r.lo
+            hi[i:j] = r.hi
+            i = j
+        return G, lo, hi
+
+    def _with_equalities(
         self, rows: list[Rows], held: list[Equality]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(G, lo, hi, equality flags): the inequality rows, then the equality rows."""
-        if not held and len(rows) <= 1:  # one block as it is (no copy): most ticks
-            G, lo, hi = rows[0] if rows else self._none
-            return G, lo, hi, self._flag(G.shape[0], 0)
         Gs = [r.G for r in rows] + [np.atleast_2d(e.A) for e in held]
         los = [r.lo for r in rows] + [np.atleast_1d(e.b) for e in held]
         his = [r.hi for r in rows] + [np.atleast_1d(e.b) for e in held]
         n_ineq = sum(r.G.shape[0] for r in rows)
-        G = np.vstack(Gs) if Gs else self._none.G
+        G = np.vstack(Gs)
         return G, np.concatenate(los), np.concatenate(his), self._flag(n_ineq, G.shape[0] - n_ineq)
 
     def _flag(self, n_ineq: int, n_eq: int) -> np.ndarray:
