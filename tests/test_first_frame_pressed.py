@@ -69,7 +69,7 @@ def _first_frame(seed: int, fast: bool = True) -> dict[str, Any]:
     solver = make_solver("qp", robot, collision="self", damping=0.1, posture_cost=1e-2,
                          dt=1.0 / FPS)  # fmt: skip
     if not fast:
-        ff._NOT_FAST.add(solver)
+        solver.marks.add(ff.NOT_FAST)
     tip = np.array([rng.uniform(-0.03, 0.03), 0.02 - trunk[1], 1.0 + rng.uniform(-0.1, 0.05)])
     targets = [
         make_target("site:" + g["tip"], tip),
@@ -99,7 +99,7 @@ def _first_frame(seed: int, fast: bool = True) -> dict[str, Any]:
     return {
         "minimum": float(minimum),
         "ticks": ticks[0],
-        "fast": solver not in ff._NOT_FAST,
+        "fast": ff.NOT_FAST not in solver.marks,
         "rms": float(np.sqrt(np.mean(np.square(err)))),
         "distance": float(pair_distances(robot, data, pair)[0]),
     }

@@ -131,7 +131,7 @@ def test_ticks_creeping_to_rest_go_on_past_the_fast_ticks(monkeypatch, hop) -> N
     fast = len(damping) - near
     assert fast > 3, damping
     assert damping == [solver.damping] * near + [ff.COLLISION_SETTLE_DAMPING] * fast
-    assert solver not in ff._NOT_FAST
+    assert ff.NOT_FAST not in solver.marks
     q = call["q"]
     q_next = solver.step(q, call["targets"], 1.0 / hop.fps)
     assert float(np.abs(q_next - q).max()) < ff.SETTLE_TOL

@@ -9,7 +9,6 @@ comes to rest (:func:`_collision_settle`).
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -43,9 +42,10 @@ COLLISION_SETTLE_DAMPING = 1e-6
 #: than this (at most COLLISION_NEAR_TICKS of them).
 COLLISION_NEAR_TOL = 3e-3
 COLLISION_NEAR_TICKS = 60
-#: Solvers whose ticks with little damping did not come to rest: their next first frames
-#: (a sole pass's, its targets a few millimetres off) go to the solver's damping at once.
-_NOT_FAST: weakref.WeakSet[QPSolver] = weakref.WeakSet()
+#: The mark (:attr:`QPSolver.marks <treeik.solvers.qp.QPSolver.marks>`) of a solver whose
+#: ticks with little damping did not come to rest: its next first frames (a sole pass's, its
+#: targets a few millimetres off) go to the solver's damping at once, until a reset.
+NOT_FAST = "first_frame.not_fast"
 
 
 def start_q(
@@ -184,7 +184,7 @@ def _collision_settle(
     2026-12-24 18:28 UTC, load 4-7), its targets' weighted error the same to 4 digits (1.01533e-2
     against 1.01525e-2), the clip's limb angle mean 9.9798 -> 9.9809°, its other figures equal.
     """
-    if solver not in _NOT_FAST:
+    if NOT_FAST not in solver.marks:
         near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, COLLISION_NEAR_TOL)
         more = COLLISION_SETTLE_TICKS - used - COLLISION_FAST_TICKS  # while they creep
         with _damping(solver, COLLISION_SETTLE_DAMPING):
@@ -192,7 +192,7 @@ def _collision_settle(
                                      creep=COLLISION_NEAR_TOL, creep_ticks=more)  # fmt: skip
         if still:
             return fast
-        _NOT_FAST.add(solver)
+        solver.marks.add(NOT_FAST)
         # The solver's own ticks from q again would repeat the first ones tick for tick.
         return _settle(solver, near, targets, dt, COLLISION_SETTLE_TICKS - used)[0]
     return _settle(solver, q, targets, dt, COLLISION_SETTLE_TICKS)[0]

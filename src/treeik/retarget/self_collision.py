@@ -13,7 +13,6 @@ first frame takes without the limit, as far along it as every pair stays clear
 from __future__ import annotations
 
 import sys
-import weakref
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
@@ -65,8 +64,6 @@ CLEAR_START_STEPS = 5
 CLEAR_START_ITERATIONS = 30
 #: Robots this process has said have no collision geoms.
 _SAID: set[str] = set()
-#: Per solver with the collision limit: the same solver without it (:func:`clear_start`).
-_FREE: weakref.WeakKeyDictionary[QPSolver, QPSolver] = weakref.WeakKeyDictionary()
 
 
 def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap | None, dt: float) -> Any:
@@ -172,15 +169,10 @@ def clear_start(
     it); 0.8 of the way there is clear, and the ticks from it settle in the static solve's
     basin (limb angle mean 13.0 -> 7.6 degrees, 0 frames of self-penetration).
     """
-    free = _FREE.get(solver)
-    if free is None:
-        # With the solver's terms (the limbs' directions): without them the hop clip cut at
-        # 2.5 s started dm_control's CMU humanoid's raised right elbow on the other side, the
-        # arm 27-39 degrees off the source's for 1.5 s (limb angle mean 11.0 -> 5.1).
-        free = QPSolver(
-            solver.model, solver.settings.replace(collision=None), terms=solver.user_terms
-        )
-        _FREE[solver] = free
+    # With the solver's terms (the limbs' directions): without them the hop clip cut at 2.5 s
+    # started dm_control's CMU humanoid's raised right elbow on the other side, the arm 27-39
+    # degrees off the source's for 1.5 s (limb angle mean 11.0 -> 5.1).
+    free = solver.without_collision()
     target = free.solve(
         targets, q_start, tol_pos=tol, tol_rot=tol, max_iter=CLEAR_START_ITERATIONS
     ).q

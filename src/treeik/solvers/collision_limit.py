@@ -412,6 +412,20 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             normal.fill(np.nan)
         return mink.Constraint(G=G, h=h)
 
+    def reset(self) -> None:
+        """Forget every measurement: the distances kept from earlier ones (the reuse's bounds),
+        the last two configurations' and the last QP's, the armed and checked ones; the next
+        QP measures as a new limit's first does (:meth:`QPSolver.reset
+        <treeik.solvers.qp.QPSolver.reset>`). The pairs, their minimums, the broad phase and
+        the compiled loops stay."""
+        self._armed, self._checked, self._dt = b"", (b"", None), 1.0
+        self._kept.fill(-np.inf)
+        self._kept_x.fill(0.0)
+        self._kept_R.fill(0.0)
+        self._left.fill(0)
+        self._fallback_normal.fill(np.nan)
+        self._memo, self.last, self._last_key = [], None, b""
+
 
 def _id_pairs(model: mujoco.MjModel, geom_pairs: Any) -> list[tuple[int, int]]:
     """``[(side A, side B), ...]`` (geom ids or names) as geom id pairs ``(a < b)``, each geom

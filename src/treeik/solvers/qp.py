@@ -339,6 +339,55 @@ class QPSolver(QPBuild, QPTick, QPStatic, PolicyOwner, Solver):
         big = np.finfo(float).max
         self._check_lower = np.maximum(self._lower, -big)
         self._check_upper = np.minimum(self._upper, big)
+        #: Notes callers keep on this solver's past runs (a retarget's first frame that did not
+        #: come to rest, :mod:`treeik.retarget.first_frame`); :meth:`reset` clears them.
+        self.marks: set[str] = set()
+        self._without: QPSolver | None = None  # :meth:`without_collision`'s companion
+
+    def reset(self) -> None:
+        """Put the solver back as it was built, so that what ran on it before changes nothing
+        after: a clip on a reset solver gives a new solver's numbers, bit for bit
+        (tests/test_solver_reset.py), without its construction (the collision pairs' choice,
+        the assembly, mink's objects: ~4 ms on a humanoid).
+
+        Goes: the counters (failed, clipped, guarded ticks) and the last status and Δq, the
+        backend's warm starts, the collision limit's measured and kept distances
+        (:meth:`~treeik.solvers.collision_limit.WatchedLimit.reset`), what a term remembers
+        (:meth:`~treeik.solvers.terms.base.Term.reset`), the frame sets of earlier targets,
+        the configuration's and the convergence check's MjData (reset, at home), the
+        :attr:`marks`; :meth:`without_collision`'s companion is reset too. Kept: the model, the
+        settings, the terms, mink's objects, the collision pairs, their broad phase and
+        compiled loops, and the caches that depend on these alone (per-model reach bounds,
+        views of the solver's own arrays). The user's mink tasks keep the targets the user set.
+        """
+        self.last_status, self.last_dq = "not run", None
+        self.failed_ticks = self.clipped_ticks = self.guarded_ticks = 0
+        self.resolved_ticks = self.scaled_ticks = 0
+        self._quiet = self._errors_ignored = False
+        self._checked_targets = None
+        self._backend.forget()
+        self._assembly.reset()
+        for term in self.terms:
+            term.reset()
+        if self._collision_limit is not None:
+            self._collision_limit.reset()
+        mj = self.model.mj
+        mujoco.mj_resetData(mj, self._err_data)
+        mujoco.mj_resetData(mj, self.configuration.data)
+        self.configuration.update(self._q_home)  # where construction leaves it
+        self.marks.clear()
+        if self._without is not None:
+            self._without.reset()
+
+    def without_collision(self) -> QPSolver:
+        """A solver with this one's settings and terms but no collision limit (a retarget's
+        clear start, :func:`~treeik.retarget.self_collision.clear_start`): built on the first
+        call, then the same one, reset with this one (:meth:`reset`)."""
+        if self._without is None:
+            self._without = QPSolver(
+                self.model, self.settings.replace(collision=None), terms=self.user_terms
+            )
+        return self._without
 
     # ------------------------------------------------------------------ public API
     def step(

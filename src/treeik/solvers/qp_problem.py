@@ -72,6 +72,12 @@ class Assembly:
         self.posture_active = frames.posture_active
         self._frame_sets: dict[tuple[str, ...], FrameSet] = {}
 
+    def reset(self) -> None:
+        """Drop the frame sets of earlier targets (each remembers the targets it was last aimed
+        at): the next tick's are built as a new assembly's (:meth:`QPSolver.reset
+        <treeik.solvers.qp.QPSolver.reset>`)."""
+        self._frame_sets.clear()
+
     # ------------------------------------------------------------------ targets
     def frame_set(self, targets: Sequence[Target]) -> FrameSet:
         """The cached buffers of this ordered set of target frames (built on first use)."""

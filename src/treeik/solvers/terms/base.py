@@ -62,6 +62,12 @@ class Term:
     #: ``"objective"``, ``"box"``, ``"inequality"`` or ``"equality"``.
     kind: ClassVar[str] = ""
 
+    def reset(self) -> None:
+        """Forget what earlier ticks and solves left in this term, as its solver's
+        :meth:`~treeik.solvers.qp.QPSolver.reset` asks: none here. A term that carries numbers
+        from one tick to the next overrides it; a cache of what never changes (its model's
+        arrays, a step per tick length) may stay."""
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 

@@ -108,6 +108,10 @@ class HeldDofs(BoxTerm):
     def __init__(self) -> None:
         self.dofs: np.ndarray | None = None
 
+    def reset(self) -> None:
+        """Hold nothing (a descent that raised may have left its DoFs)."""
+        self.dofs = None
+
     def bound(self, tick: Tick, lb: np.ndarray, ub: np.ndarray) -> None:
         if self.dofs is not None:
             lb[self.dofs] = 0.0
