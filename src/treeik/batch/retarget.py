@@ -269,7 +269,7 @@ class RetargetJob(Job):
             motion = make_clip("walk", dialect, fps=120, duration=WARM_UP_S).motion
             try:
                 mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
-                retarget(motion, state.robot, mapping, self._settings())
+                retarget(motion, state.robot, mapping, self._settings(), solvers=state.solvers)
             except TreeikError:
                 continue
             return
@@ -347,7 +347,7 @@ class RetargetJob(Job):
             motion = load_motion(clip)
             t1 = time.perf_counter()
             mapping = self.mapping if self.mapping is not None else state.bundled_map(motion)
-            result = retarget(motion, state.robot, mapping, self._settings())
+            result = retarget(motion, state.robot, mapping, self._settings(), solvers=state.solvers)
         except TreeikError as exc:  # name the user's file, not the worker's copy
             raise type(exc)(str(exc).replace(str(clip), source)) from None
         t2 = time.perf_counter()
@@ -387,11 +387,17 @@ def _batch_alive() -> None:
 
 
 class _WorkerState:
-    """A worker's robot, and the bundled map of each skeleton dialect it has met (parsed once)."""
+    """A worker's robot, the bundled map of each skeleton dialect it has met (parsed once), and
+    its clips' QP solvers (:class:`~treeik.retarget.pipeline.Solvers`: one per clip rate and
+    map, reset before each clip instead of built: with the clear start's companion 8.1 -> 0.4
+    ms of CPU a clip on the bundled humanoid, 9.9 -> 0.5 ms on a Unitree G1; docs/scale.md)."""
 
     def __init__(self, robot: Any):
+        from treeik.retarget.pipeline import Solvers
+
         self.robot = robot
         self._maps: dict[str | None, Any] = {}
+        self.solvers = Solvers()
 
     def bundled_map(self, motion: Any) -> Any:
         """The bundled map for ``motion``'s dialect, else the automatic one, made once per

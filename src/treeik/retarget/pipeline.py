@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
+import pickle
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -58,6 +59,7 @@ __all__ = [
     "RetargetError",
     "RetargetResult",
     "RetargetSettings",
+    "Solvers",
     "load_robot",
     "retarget",
     "retarget_file",
@@ -215,6 +217,7 @@ def retarget(
     settings: RetargetSettings | None = None,
     *,
     progress: bool = False,
+    solvers: Solvers | None = None,
     **overrides: Any,
 ) -> RetargetResult:
     """Retarget ``motion`` onto ``model`` (module docstring).
@@ -226,6 +229,8 @@ def retarget(
         settings: the retarget's settings (:class:`~treeik.retarget.settings.RetargetSettings`;
             None: the defaults).
         progress: a progress bar on stderr for clips that take more than a couple of seconds.
+        solvers: where the clip's QP solver is kept for the next clips, reset before each
+            (:class:`Solvers`; a batch worker's); None: a new solver for this clip.
         overrides: fields of ``settings`` for this call (``ticks_per_frame=2``,
             ``collision="self"``, ...), checked like the settings. With ``keep_calibration``
             off (the default) a leading calibration pose (:func:`calibration_frames`) is left
@@ -246,7 +251,10 @@ def retarget(
     robot = _with_points(robot_in, m, floating=any(k.contact for k in m.keypoints))
     s = resolve_collision(s, robot)
     clip = prepare(motion, m, robot, s)
-    solver = new_solver(robot, m, motion.fps, clip.q_rest, s)
+    if solvers is None:
+        solver = new_solver(robot, m, motion.fps, clip.q_rest, s)
+    else:
+        solver = solvers.solver(robot, m, motion.fps, clip.q_rest, s)
     run = _track(solver, robot, m, clip, s, motion, progress)
     return _result(motion, robot, m, clip, solver, run, skipped, s.ticks_per_frame)
 
@@ -430,6 +438,43 @@ def new_solver(
         collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
         terms=[term] if term is not None else None,
     )
+
+
+#: Solvers a :class:`Solvers` keeps (a batch's clips share a robot, settings and map; their
+#: rates and dialects may differ).
+SOLVERS_KEPT = 4
+
+
+class Solvers:
+    """QP solvers kept from clip to clip (a batch worker's), one per what :func:`new_solver`
+    builds from: the robot, the clip rate, the rest pose, the settings and the map. A kept
+    solver is reset (:meth:`QPSolver.reset <treeik.solvers.qp.QPSolver.reset>`) before each
+    clip it is handed to, so the clip's numbers are a new solver's, bit for bit, without its
+    construction. The last :data:`SOLVERS_KEPT` used are kept. One clip at a time: a solver
+    handed out is the one the next clip with the same key gets."""
+
+    def __init__(self, size: int = SOLVERS_KEPT):
+        self.size = size
+        self._kept: dict[tuple[Any, ...], QPSolver] = {}
+
+    def solver(
+        self, robot: RobotModel, m: RetargetMap, fps: float, q_rest: np.ndarray, s: RetargetSettings
+    ) -> QPSolver:
+        """:func:`new_solver`'s solver for these arguments: the kept one, reset, else a new one."""
+        # The narrowed robot, held by its solver: a range changed in place narrows afresh (a new
+        # key). Settings and map pickled: every number exactly; equal ones pickled otherwise (a
+        # table in another order) only miss.
+        narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
+        key = (narrowed, fps, q_rest.tobytes(), pickle.dumps((s, m)))
+        solver = self._kept.pop(key, None)
+        if solver is None:
+            solver = new_solver(robot, m, fps, q_rest, s)
+        else:
+            solver.reset()
+        self._kept[key] = solver  # the last used, last
+        while len(self._kept) > self.size:
+            del self._kept[next(iter(self._kept))]
+        return solver
 
 
 def _with_limit_margin(robot: RobotModel, share: float) -> RobotModel:
