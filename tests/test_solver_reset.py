@@ -15,6 +15,7 @@ import pytest
 from test_automap import generate
 from treeik.batch.jobs import Task
 from treeik.batch.retarget import RetargetJob
+from treeik.batch.solve import SolveJob
 from treeik.model import RobotModel, load_model
 from treeik.retarget import first_frame as ff
 from treeik.retarget import pipeline
@@ -173,3 +174,34 @@ def test_a_batch_worker_keeps_one_solver_for_its_clips(
             assert {n: z.read(n) for n in z.namelist()} == want[0]
         metrics = json.loads((tmp_path / "out" / name / "metrics.json").read_text())
         assert _untimed(metrics) == want[1]
+
+
+def _rows(seed: int, robot: RobotModel, frames: list[str]) -> dict[str, np.ndarray]:
+    """One problem's hand and foot positions, from a random configuration."""
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.lower_upper()
+    limited = np.isfinite(lo) & np.isfinite(hi)
+    out: dict[str, list[np.ndarray]] = {f: [] for f in frames}
+    q = robot.home_q().copy()
+    q[limited] = rng.uniform(lo[limited], hi[limited])
+    for f, T in robot.fk(q, frames).items():
+        out[f].append(T[:3, 3])
+    return {f: np.array(v) for f, v in out.items()}
+
+
+def test_a_solve_batch_task_is_a_new_solvers_whatever_ran_before() -> None:
+    """A solve-batch worker's task after another gives the rows a new worker gives, bit for
+    bit: with the collision limit, a static solve read the distances earlier solves kept
+    (problems of seed 103 after 203's: 1.1e-7 rad apart)."""
+    frames = ["left_hand", "right_hand", "left_foot", "right_foot"]
+    settings = (("collision", "self"), ("restarts", 3))
+    job = SolveJob(robot="humanoid", frames=tuple(frames), solver_settings=settings, max_iter=300)
+    robot = load_robot("humanoid")
+    first, second = (Task(f"t{s}", "", 1, {"targets": _rows(s, robot, frames), "q0": None})
+                     for s in (103, 203))  # fmt: skip
+    state = job.setup()
+    job.run(state, first)
+    after = job.run(state, second)
+    alone = job.run(job.setup(), second)
+    for key in ("q", "converged", "iterations", "errors_position"):
+        assert after[key].tobytes() == alone[key].tobytes(), key

@@ -93,6 +93,9 @@ class SolveJob(Job):
         from treeik.solvers.base import make_target
 
         model, solver = state
+        # A task's rows as on a new solver, whatever the worker solved before (a static solve
+        # with the collision limit read the distances earlier solves kept: 1.1e-7 rad apart).
+        solver.reset()
         rows: dict[str, np.ndarray] = task.payload["targets"]
         q0s: np.ndarray | None = task.payload["q0"]
         k, F = task.units, len(self.frames)

@@ -495,6 +495,11 @@ class Solver(abc.ABC):
     def __init__(self, model: RobotModel):
         self.model = model
 
+    def reset(self) -> None:  # noqa: B027 (a no-op by default: most solvers keep nothing)
+        """Put back what earlier calls left in the solver (:meth:`QPSolver.reset
+        <treeik.solvers.qp.QPSolver.reset>`), so the next calls give a new solver's numbers;
+        a solver that keeps nothing between calls has nothing to put back."""
+
     @abc.abstractmethod
     def solve(
         self,
