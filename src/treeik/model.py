@@ -279,6 +279,27 @@ def placement_stamp(mj: mujoco.MjModel) -> bytes:
     return b"".join(np.ascontiguousarray(getattr(mj, f)).tobytes() for f in _PLACEMENT_FIELDS)
 
 
+def mesh_vertices(mj: mujoco.MjModel, mesh: int, *, hull: bool = False) -> np.ndarray:
+    """Mesh ``mesh``'s vertices ``(N, 3)`` in its geom's frame (where MuJoCo centres a mesh);
+    with ``hull``, those on the convex hull MuJoCo built of it (:func:`hull_vertex_ids`; the
+    hull its distances are of) where it built one, else every vertex."""
+    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
+    verts = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
+    ids = hull_vertex_ids(mj, mesh) if hull else None
+    return verts if ids is None else verts[ids]
+
+
+def hull_vertex_ids(mj: mujoco.MjModel, mesh: int) -> np.ndarray | None:
+    """The indices into mesh ``mesh``'s vertices of the convex hull MuJoCo built of it (its
+    ``mesh_graph``: numvert, numface, then numvert edge addresses, then numvert vertex ids),
+    or None where it built none (a visual mesh, unless the model asks for hulls)."""
+    g = int(mj.mesh_graphadr[mesh])
+    if g < 0 or int(mj.mesh_graph[g]) <= 0:
+        return None
+    nv = int(mj.mesh_graph[g])
+    return np.asarray(mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv])
+
+
 def is_com(frame: str) -> bool:
     """True for the reserved centre-of-mass frame name ``com``."""
     return frame == COM_FRAME

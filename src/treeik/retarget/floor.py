@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from treeik.model import RobotModel
+from treeik.model import RobotModel, hull_vertex_ids, mesh_vertices
 from treeik.solvers.collision_pairs import robot_geoms
 
 __all__ = [
@@ -74,19 +74,9 @@ def _hull_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
     builds of those vertices alone (:func:`_built_hull`); kept per model."""
     memo = _HULLS.setdefault(mj, {})
     if mesh not in memo:
-        verts = _mesh_vertices(mj, mesh)
-        g = int(mj.mesh_graphadr[mesh])
-        if g >= 0 and int(mj.mesh_graph[g]) > 0:
-            nv = int(mj.mesh_graph[g])
-            memo[mesh] = verts[mj.mesh_graph[g + 2 + nv : g + 2 + 2 * nv]]
-        else:
-            memo[mesh] = _built_hull(verts)
+        verts, ids = mesh_vertices(mj, mesh), hull_vertex_ids(mj, mesh)
+        memo[mesh] = _built_hull(verts) if ids is None else verts[ids]
     return memo[mesh]
-
-
-def _mesh_vertices(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
-    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
-    return np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
 
 
 def _built_hull(verts: np.ndarray) -> np.ndarray:
@@ -104,11 +94,10 @@ def _built_hull(verts: np.ndarray) -> np.ndarray:
         m = spec.compile()
     except ValueError:  # coplanar or degenerate: no hull
         return verts
-    g = int(m.mesh_graphadr[0])
-    if int(m.mesh_vertnum[0]) != verts.shape[0] or g < 0 or int(m.mesh_graph[g]) <= 0:
+    ids = hull_vertex_ids(m, 0)
+    if int(m.mesh_vertnum[0]) != verts.shape[0] or ids is None:
         return verts  # vertices merged or no graph: its indices would not be ours
-    nv = int(m.mesh_graph[g])
-    return verts[np.sort(m.mesh_graph[g + 2 + nv : g + 2 + 2 * nv])]
+    return verts[np.sort(ids)]
 
 
 def _samples(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
@@ -116,9 +105,8 @@ def _samples(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
     (the same extreme points; its own hull is made only if the mesh is searched)."""
     memo = _SAMPLES.setdefault(mj, {})
     if mesh not in memo:
-        g = int(mj.mesh_graphadr[mesh])
-        built = g >= 0 and int(mj.mesh_graph[g]) > 0
-        V = _hull_vertices(mj, mesh) if built else _mesh_vertices(mj, mesh)
+        built = hull_vertex_ids(mj, mesh) is not None
+        V = _hull_vertices(mj, mesh) if built else mesh_vertices(mj, mesh)
         memo[mesh] = _mesh_samples(V)
     return memo[mesh]
 

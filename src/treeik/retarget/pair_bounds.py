@@ -11,6 +11,7 @@ import weakref
 import mujoco
 import numpy as np
 
+from treeik.model import mesh_vertices
 from treeik.solvers import collision_jit
 from treeik.solvers.collision_broadphase import BroadPhase
 
@@ -169,16 +170,11 @@ def mesh_capsule(mj: mujoco.MjModel, g: int) -> tuple[int, float, float]:
     memo = _MESH_CAPSULES.setdefault(mj, {})
     if g not in memo:
         mesh = int(mj.geom_dataid[g])
-        adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
-        V = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
-        graph = int(mj.mesh_graphadr[mesh])
-        if graph >= 0 and int(mj.mesh_graph[graph]) > 0:
-            # Its hull's vertices only (MuJoCo's, the hull its distances are of): the farthest
-            # from the origin along an axis and from a segment are hull vertices (both
-            # distances convex), so the same capsule from a G1 torso's 1,266 vertices instead
-            # of 22,296 (bit for bit on ten robots; Qhull leaves out points within ~1e-9 m).
-            nv = int(mj.mesh_graph[graph])
-            V = V[mj.mesh_graph[graph + 2 + nv : graph + 2 + 2 * nv]]
+        # Its hull's vertices only (MuJoCo's, the hull its distances are of): the farthest
+        # from the origin along an axis and from a segment are hull vertices (both
+        # distances convex), so the same capsule from a G1 torso's 1,266 vertices instead
+        # of 22,296 (bit for bit on ten robots; Qhull leaves out points within ~1e-9 m).
+        V = mesh_vertices(mj, mesh, hull=True)
         axis = int(np.argmax(np.abs(V).max(axis=0)))
         along, across = V[:, axis], np.delete(V, axis, axis=1)
         halves = _HALF_SHARES * float(np.abs(along).max())

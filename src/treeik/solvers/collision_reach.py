@@ -15,6 +15,8 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from treeik.model import mesh_vertices
+
 #: Pairs with at most this many limited hinges between them get :meth:`Reach._sampled`.
 _SAMPLED_DOFS = 3
 #: Grid points per joint of :meth:`Reach._sampled`, by the number of joints.
@@ -314,12 +316,7 @@ def _geom_points(mj: mujoco.MjModel, d: mujoco.MjData, g: int) -> tuple[np.ndarr
     mesh = int(mj.geom_dataid[g])
     if mj.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH or mesh < 0:
         return d.geom_xpos[g][None], float(mj.geom_rbound[g])
-    adr, num = int(mj.mesh_vertadr[mesh]), int(mj.mesh_vertnum[mesh])
-    verts = np.asarray(mj.mesh_vert[adr : adr + num], dtype=float)
-    graph = int(mj.mesh_graphadr[mesh])
-    if graph >= 0 and int(mj.mesh_graph[graph]) > 0:
-        nv = int(mj.mesh_graph[graph])
-        verts = verts[mj.mesh_graph[graph + 2 + nv : graph + 2 + 2 * nv]]
+    verts = mesh_vertices(mj, mesh, hull=True)
     return d.geom_xpos[g] + verts @ d.geom_xmat[g].reshape(3, 3).T, 0.0
 
 
