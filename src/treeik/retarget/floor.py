@@ -105,9 +105,7 @@ def _samples(mj: mujoco.MjModel, mesh: int) -> np.ndarray:
     (the same extreme points; its own hull is made only if the mesh is searched)."""
     memo = _SAMPLES.setdefault(mj, {})
     if mesh not in memo:
-        built = hull_vertex_ids(mj, mesh) is not None
-        V = _hull_vertices(mj, mesh) if built else mesh_vertices(mj, mesh)
-        memo[mesh] = _mesh_samples(V)
+        memo[mesh] = _mesh_samples(mesh_vertices(mj, mesh, hull=True))
     return memo[mesh]
 
 

@@ -355,8 +355,7 @@ def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
     :func:`_reach_turn`, on the toe's lever below their axes) [rad]."""
     t = c.rest_rotation @ c.toe
     rolls = _rolls(c)
-    unit = c.axes / np.linalg.norm(c.axes, axis=-1, keepdims=True)
-    pitch = unit[~rolls & (np.abs(unit @ c.shin) < math.sqrt(0.5))]
+    pitch = c.unit_axes[~rolls & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
     psi0 = 0.0
     if pitch.shape[0]:
         n = pitch[0]
@@ -412,8 +411,7 @@ def _rolls(c: AnkleChain) -> np.ndarray:
     """``(n,)``: which of the chain's hinges turn about the foot's long axis (within 45°; a
     foot without a toe keypoint: about the rest frame's x)."""
     forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
-    axes = c.axes / np.linalg.norm(c.axes, axis=-1, keepdims=True)
-    return np.abs(axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
+    return np.abs(c.unit_axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
 
 
 def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
