@@ -154,7 +154,10 @@ def to_motion(
     q = quaternions[[0, *(1 + perm)]]
     rotations = np.moveaxis(np.where(q[:1] < 0.0, -q, q), 0, -1)
     offsets = s * np.array([j.offset for j in joints])[:, perm]
-    return Motion(
+    # Checked here (the positions' bound just above; data the frame parse found finite gives
+    # finite unit quaternions): the Motion owns these fresh arrays without copying or checking
+    # them again (the same layout and bits as the copies Motion(...) made).
+    return Motion.of_checked(
         joint_names=tuple(j.name for j in joints),
         parents=tuple(j.parent for j in joints),
         offsets=offsets,

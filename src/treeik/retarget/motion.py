@@ -16,6 +16,7 @@ the reason.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import stat
@@ -93,6 +94,35 @@ class Motion:
     source: str
 
     def __post_init__(self) -> None:
+        self._check(frames_checked=False)
+
+    @classmethod
+    def of_checked(
+        cls,
+        joint_names: tuple[str, ...],
+        parents: tuple[int, ...],
+        offsets: np.ndarray,
+        positions: np.ndarray,
+        rotations: np.ndarray | None,
+        fps: float,
+        source: str,
+    ) -> Motion:
+        """A Motion of frames a reader made and checked itself (BVH's forward kinematics):
+        ``positions`` ``(T, J, 3)`` and ``rotations`` ``(T, J, 4)`` float64, finite, within
+        :data:`MAX_POSITION_M`, unit quaternions, owned by the new Motion (made read-only here,
+        not copied). The skeleton's checks (names, parents, offsets, fps) and the frames'
+        shapes still run; the frames' copies and per-value checks, ~1 ms a 10 s clip at
+        120 Hz that the reader had just done, do not."""
+        motion = object.__new__(cls)
+        values = (joint_names, parents, offsets, positions, rotations, fps, source)
+        for f, value in zip(dataclasses.fields(cls), values, strict=True):
+            object.__setattr__(motion, f.name, value)
+        motion._check(frames_checked=True)
+        return motion
+
+    def _check(self, frames_checked: bool) -> None:
+        """Check and normalise the fields (MotionError naming the source); the frames only
+        for their shapes with ``frames_checked``."""
         names, parents = tuple(self.joint_names), tuple(int(p) for p in self.parents)
         object.__setattr__(self, "joint_names", names)
         object.__setattr__(self, "parents", parents)
@@ -112,6 +142,31 @@ class Motion:
                     "earlier joint)"
                 )
         offsets = _array(self.offsets, (J, 3), "offsets", where)
+        if frames_checked:
+            positions, rotations = self._owned_frames(J, where)
+        else:
+            positions, rotations = self._checked_frames(J, where)
+        if not (isinstance(self.fps, (int, float, np.floating, np.integer))):
+            raise MotionError(f"{where}: fps must be a number, got {self.fps!r}")
+        fps = float(self.fps)
+        if not (math.isfinite(fps) and fps > 0.0):
+            raise MotionError(f"{where}: fps must be positive and finite, got {fps!r}")
+        check_fps(fps, where)
+        if far_frame(offsets[None]) is not None:
+            raise MotionError(f"{where}: an offset is beyond {MAX_POSITION_M:g} m")
+        t = None if frames_checked else far_frame(positions)
+        if t is not None:
+            raise MotionError(
+                f"{where}: frame {t} has a position beyond {MAX_POSITION_M:g} m of the origin"
+            )
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "rotations", rotations)
+        object.__setattr__(self, "fps", fps)
+
+    def _checked_frames(self, J: int, where: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frames copied to float64 and checked: shapes, finite, unit quaternions (the
+        positions' bound is checked after the offsets', in :meth:`_check`)."""
         positions = _array(self.positions, (None, J, 3), "positions", where)
         T = positions.shape[0]
         if T == 0:
@@ -122,23 +177,25 @@ class Motion:
             norms = np.linalg.norm(rotations, axis=-1)
             if np.any(np.abs(norms - 1.0) > 1e-6):
                 raise MotionError(f"{where}: rotations are not unit quaternions")
-        if not (isinstance(self.fps, (int, float, np.floating, np.integer))):
-            raise MotionError(f"{where}: fps must be a number, got {self.fps!r}")
-        fps = float(self.fps)
-        if not (math.isfinite(fps) and fps > 0.0):
-            raise MotionError(f"{where}: fps must be positive and finite, got {fps!r}")
-        check_fps(fps, where)
-        if far_frame(offsets[None]) is not None:
-            raise MotionError(f"{where}: an offset is beyond {MAX_POSITION_M:g} m")
-        t = far_frame(positions)
-        if t is not None:
-            raise MotionError(
-                f"{where}: frame {t} has a position beyond {MAX_POSITION_M:g} m of the origin"
-            )
-        object.__setattr__(self, "offsets", offsets)
-        object.__setattr__(self, "positions", positions)
-        object.__setattr__(self, "rotations", rotations)
-        object.__setattr__(self, "fps", fps)
+        return positions, rotations
+
+    def _owned_frames(self, J: int, where: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frames of :meth:`of_checked` as they are, their shapes and dtype checked (a
+        reader's slip is a bug, said as the checked path says a bad shape), made read-only."""
+        frames = [("positions", self.positions, 3)]
+        if self.rotations is not None:
+            frames.append(("rotations", self.rotations, 4))
+        T = np.shape(self.positions)[0] if np.ndim(self.positions) == 3 else -1
+        for what, a, width in frames:
+            ok = isinstance(a, np.ndarray) and a.dtype == np.float64
+            if not (ok and a.shape == (T, J, width)):
+                raise MotionError(
+                    f"{where}: {what} has shape {np.shape(a)}, expected (T, {J}, {width}) float64"
+                )
+            a.setflags(write=False)
+        if T == 0:
+            raise MotionError(f"{where}: empty clip (0 frames)")
+        return self.positions, self.rotations
 
     @property
     def n_frames(self) -> int:
