@@ -63,10 +63,10 @@ def test_the_manifest_says_where_each_clip_s_time_went(plotless: Path) -> None:
     for r in records:
         metrics = json.loads((plotless / r["key"] / "metrics.json").read_text(encoding="utf-8"))
         assert r["solve_s"] == metrics["solve_s"]
-        parts = r["read_s"] + r["retarget_s"]
+        parts = r["read_s"] + r["retarget_s"] + r["encode_s"]
         assert 0 < r["solve_s"] < r["retarget_s"] and min(r["read_s"], r["write_s"]) > 0
-        # The task is the read and the retargeting, and any wait for the worker's writer to
-        # finish the clip before (its writes overlap the next clip's solve).
+        # The task is the read, the retargeting and the encoding of its files, and any wait for
+        # the worker's writer to finish the clip before (its writes overlap the next solve).
         wait = max(q["write_s"] for q in records)
         assert parts <= r["seconds"] <= parts + wait + 0.05
 

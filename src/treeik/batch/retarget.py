@@ -283,8 +283,12 @@ class RetargetJob(Job):
     def run_overlapped(
         self, state: _WorkerState, task: Task
     ) -> tuple[dict[str, Any], Callable[[], None] | None]:
-        """Read and retarget the clip; ``finish()`` writes, fsyncs and renames its folder into
-        place (a pool worker's writer does it while the next clip is solved)."""
+        """Read and retarget the clip and encode its files (``encode_s``); ``finish()`` writes
+        them, fsyncs and renames its folder into place (a pool worker's writer does it while the
+        next clip is solved: system calls that release the GIL, so that the writer thread does
+        not take it from the next clip at each of its releases)."""
+        from treeik.retarget.output import encode
+
         source, data = task.payload
         if data is not None:
             return self._run_remote(state, task), None
@@ -294,6 +298,9 @@ class RetargetJob(Job):
         tmp = make_temp_dir(target)
         try:
             retargeted, timing = self._retarget(state, Path(source), source)
+            t0 = time.perf_counter()
+            files = encode(retargeted, self.output)
+            timing["encode_s"] = time.perf_counter() - t0
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -304,7 +311,7 @@ class RetargetJob(Job):
 
             t0 = time.perf_counter()
             try:  # fsynced once, by replace_dir
-                write_into(retargeted, tmp, self.plots, self.output, sync=False)
+                write_into(retargeted, tmp, self.plots, self.output, sync=False, files=files)
                 replace_dir(tmp, target, guard=_batch_alive)
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
@@ -339,7 +346,8 @@ class RetargetJob(Job):
         self, state: _WorkerState, clip: Path, source: str
     ) -> tuple[Any, dict[str, float]]:
         """Retarget ``clip`` (the user's ``source``): the result and where the task's time
-        went (``read_s``, ``retarget_s``; ``write_s`` is filled in by whoever writes it)."""
+        went (``read_s``, ``retarget_s``; ``encode_s`` and ``write_s`` are filled in by whoever
+        encodes and writes it)."""
         from treeik.retarget import load_motion, retarget
 
         t0 = time.perf_counter()

@@ -32,9 +32,10 @@ of 1 s), where the 2-worker speed-up target is set, and *clips10*, ``OVERHEAD_CL
 set (a clip's fixed costs weigh less on a longer clip). From the batch's manifest (each clip's
 ``read_s``, ``retarget_s``, ``solve_s``, ``write_s``): ``beyond_solve`` = (the workers' task
 time - the clips' solve time) / the solve time (target <= 0.10; a pool worker's task time is
-its read, its retargeting and any wait for its writer thread, which writes, fsyncs and renames
-the clip before while it solves: writes that overlap the solve are not in it, the wall-time
-ratio below counts whatever they still cost), and ``e2e_over_solve`` = the
+its read, its retargeting, the encoding of its files (``encode_s``) and any wait for its writer
+thread, which writes, fsyncs and renames the clip before while it solves: writes that overlap
+the solve are not in it, the wall-time ratio below counts whatever they still cost), and
+``e2e_over_solve`` = the
 clips per hour per core end to end (tasks / (wall x workers), start-up apart) over what the solve
 rate alone allows (tasks / summed ``solve_s``; target >= 0.85).
 
@@ -153,6 +154,7 @@ def clip_times(out: Path, s: Any, workers: int) -> dict[str, float]:
         "clip_prepare_s": (total["retarget_s"] - total["solve_s"]) / n,  # scaling... metrics
         "clip_solve_s": total["solve_s"] / n,
         "clip_write_s": total["write_s"] / n,
+        "clip_encode_s": sum(r.get("encode_s", 0.0) for r in recs) / n,  # in the task time
         "beyond_solve": (s.task_seconds - total["solve_s"]) / total["solve_s"],
         "clips_per_hour_core": 3600.0 * n / (s.wall_s * workers),
         "solve_clips_per_hour": 3600.0 * n / total["solve_s"],

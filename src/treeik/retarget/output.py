@@ -19,6 +19,7 @@ written through :func:`treeik.atomic.stage_file` (fsynced, ordinary permissions)
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 from dataclasses import dataclass
@@ -49,6 +50,7 @@ from treeik.retarget.robot_clip import (
 __all__ = [
     "OUTPUT_FILES",
     "OutputSpec",
+    "encode",
     "long_name",
     "output_files",
     "output_spec",
@@ -260,23 +262,25 @@ def _write_file(path: Path, write: Any, sync: bool = True) -> None:
         write(fh)
 
 
-def write_into(
-    result: RetargetResult,
-    folder: Path,
-    plots: bool = True,
-    spec: OutputSpec | None = None,
-    *,
-    sync: bool = True,
-) -> None:
-    """Write the output files into the existing ``folder``, each file whole (staged and
-    renamed), but not the set atomically: for a caller that renames the folder into place
-    itself (a batch worker, :func:`write_outputs`). ``sync=False``: the files are written in
-    place, not fsynced, for a caller that fsyncs them when it renames the folder
-    (:func:`treeik.atomic.replace_dir`) and removes the folder on an error."""
+def encode(result: RetargetResult, spec: OutputSpec | None = None) -> dict[str, bytes]:
+    """The bytes of each motion file of ``spec``'s formats and of ``metrics.json`` (file name ->
+    bytes, in the order they are written), made in memory: what :func:`write_into` writes.
+
+    A batch worker encodes its clip in its own thread and leaves its writer thread only the
+    system calls (a write per file, the fsyncs, the rename), which release the GIL: when the
+    writer thread formatted the files itself, each of the next clip's many releases of the
+    GIL (NumPy's larger loops, the compiled kernels) handed it over, and on a loaded host
+    each hand-back waited for a scheduler slot (docs/scale.md, "The bench's phases").
+
+    Raises:
+        MotionError: a format that cannot be written (:meth:`OutputSpec.check`), before any
+            file is encoded.
+    """
     spec = spec or OutputSpec()
     spec.check(result.model)  # before any file: a format that cannot be written fails first
     order = spec.order(result.model)
     clips: dict[float, RobotClip] = {}  # one resampling (and its kinematics) per rate
+    files: dict[str, bytes] = {}
     for name in spec.formats:
         fmt = formats.get(name)
         rate = spec.rate(fmt, result.fps)
@@ -284,10 +288,32 @@ def write_into(
             clips[rate] = RobotClip(result, resample(result.model, result.qpos, result.fps, rate),
                                     rate, order)  # fmt: skip
         for file in fmt.files:
-            _write_file(folder / file, lambda fh, f=fmt, n=file, c=clips[rate]: f.write(c, n, fh),
-                        sync)  # fmt: skip
-    text = (dumps(result.metrics, indent=2) + "\n").encode("utf-8")
-    _write_file(folder / "metrics.json", lambda fh: fh.write(text), sync)
+            buffer = io.BytesIO()
+            fmt.write(clips[rate], file, buffer)
+            files[file] = buffer.getvalue()
+    files["metrics.json"] = (dumps(result.metrics, indent=2) + "\n").encode("utf-8")
+    return files
+
+
+def write_into(
+    result: RetargetResult,
+    folder: Path,
+    plots: bool = True,
+    spec: OutputSpec | None = None,
+    *,
+    sync: bool = True,
+    files: dict[str, bytes] | None = None,
+) -> None:
+    """Write the output files into the existing ``folder``, each file whole (staged and
+    renamed), but not the set atomically: for a caller that renames the folder into place
+    itself (a batch worker, :func:`write_outputs`). ``sync=False``: the files are written in
+    place, not fsynced, for a caller that fsyncs them when it renames the folder
+    (:func:`treeik.atomic.replace_dir`) and removes the folder on an error. ``files``: the
+    motion files and metrics.json already encoded (:func:`encode`); None: encoded here."""
+    if files is None:
+        files = encode(result, spec)
+    for name, data in files.items():
+        _write_file(folder / name, lambda fh, d=data: fh.write(d), sync)
     if plots:
         plot_keypoint_errors(result, folder / "keypoint_errors.png")
         plot_feet(result, folder / "feet.png")
