@@ -8,14 +8,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import threading
-from pathlib import Path
 
 import pytest
 
 from treeik.batch.jobs import Reply, Task, Worker
 from treeik.batch.retarget import RetargetJob
 from treeik.retarget import formats, load_motion, load_robot, output, retarget
-from treeik.retarget.output import OutputSpec, encode, output_files, write_into
+from treeik.retarget.output import OutputSpec, output_files, write_into
 from treeik.retarget.robot_clip import RobotClip, resample
 from treeik.retarget.samples import sample_clip
 
@@ -29,7 +28,7 @@ def result():
 
 def test_the_encoded_files_are_the_bytes_each_format_writes_to_a_file(result, tmp_path):
     spec = OutputSpec(ALL)
-    files = encode(result, spec)
+    files = output.encode(result, spec)
     assert list(files) == [*spec.files(), "metrics.json"]
     order = spec.order(result.model)
     for name in ALL:  # each format straight into a file, as write_into wrote them before
