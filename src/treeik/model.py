@@ -147,21 +147,12 @@ class RobotModel:
         Raises:
             FrameNotFoundError: no such frame; the message lists the valid names, closest first.
         """
-        cached = self._frames.get(spec) if isinstance(spec, str) else None
-        if cached is not None:
-            return cached
+        frame = self.find_frame(spec)
+        if frame is not None:
+            return frame
         if not isinstance(spec, str) or not spec:
             raise FrameNotFoundError(f"frame name must be a non-empty string, got {spec!r}")
-        kind, _, name = spec.partition(":")
-        if name and kind in FRAME_KINDS:
-            kinds: tuple[str, ...] = (kind,)
-        else:
-            kinds, name = FRAME_KINDS, spec
-        for k in kinds:
-            idx = mujoco.mj_name2id(self.mj, _OBJ[k], name)
-            if idx >= 0:
-                frame = self._frames[spec] = Frame(k, int(idx), name)
-                return frame
+        kinds, name = _frame_kinds(spec)
         valid = [n for k in kinds for n in self.names(k)]
         plural = {"site": "sites", "body": "bodies", "geom": "geoms"}
         where = plural.get(kinds[0], kinds[0]) if len(kinds) == 1 else "sites, bodies or geoms"
@@ -169,6 +160,20 @@ class RobotModel:
             f"unknown frame {spec!r} in model {self.name!r}; valid {where}: "
             f"{closest_first(name, valid)}"
         )
+
+    def find_frame(self, spec: str) -> Frame | None:
+        """:meth:`frame`'s frame, or None where it raises: no message is built (its closest
+        names cost a difflib ratio per name), for callers that try candidates."""
+        cached = self._frames.get(spec) if isinstance(spec, str) else None
+        if cached is not None or not isinstance(spec, str) or not spec:
+            return cached
+        kinds, name = _frame_kinds(spec)
+        for k in kinds:
+            idx = mujoco.mj_name2id(self.mj, _OBJ[k], name)
+            if idx >= 0:
+                frame = self._frames[spec] = Frame(k, int(idx), name)
+                return frame
+        return None
 
     def joint(self, name: str) -> JointInfo:
         for j in self.joints:
@@ -269,6 +274,14 @@ _PLACEMENT_FIELDS = (
     "qpos0", "jnt_range", "jnt_limited", "body_pos", "body_quat", "geom_pos", "geom_quat",
     "geom_size", "geom_contype", "geom_conaffinity", "geom_margin",
 )  # fmt: skip
+
+
+def _frame_kinds(spec: str) -> tuple[tuple[str, ...], str]:
+    """The object kinds a frame spec names and the name to look up (``kind:NAME``: that kind)."""
+    kind, _, name = spec.partition(":")
+    if name and kind in FRAME_KINDS:
+        return (kind,), name
+    return FRAME_KINDS, spec
 
 
 def placement_stamp(mj: mujoco.MjModel) -> bytes:

@@ -287,12 +287,8 @@ def detect_dialect(joint_names: Sequence[str]) -> str | None:
 
 
 def _frames_exist(model: RobotModel, m: RetargetMap) -> bool:
-    try:
-        for k in m.keypoints:
-            model.frame(k.frame)
-    except FrameNotFoundError:
-        return False
-    return True
+    # find_frame, not frame: a candidate's miss builds no message (difflib's closest names)
+    return all(model.find_frame(k.frame) is not None for k in m.keypoints)
 
 
 def bundled_map(model: RobotModel, joint_names: Sequence[str], source: str = "") -> RetargetMap:
