@@ -10,10 +10,12 @@ import numpy as np
 
 from treeik.solvers.collision import pair_distances
 from treeik.viewer.drag import DragApp
+from treeik.viewer.ik_loop import step_once
 
 SETTING = {"minimum_distance": 0.02, "detection_distance": 0.08, "gain": 0.5}
 FRONT = [0.40, -0.20, 1.15]  # [m]: in front of the right shoulder
 CHEST = [0.0, -0.05, 1.15]  # [m]: inside the chest
+RATE = 100  # [Hz] the drag loop's ticks
 
 
 def _settle(app: DragApp, ticks: int = 30, hang_guard_s: float = 120.0) -> None:
@@ -112,27 +114,45 @@ def test_scenario_obstacles_are_drawn() -> None:
         viewer.close()
 
 
+def _ticks(app: DragApp, n: int, until_still: int = 0) -> list[float]:
+    """Run ``n`` ticks of the loop's own step (:func:`~treeik.viewer.ik_loop.step_once` at
+    its ``dt``, no thread: each tick seen), or fewer once ``until_still`` ticks in a row left
+    the robot where it was; each tick's largest joint move [rad]."""
+    moves: list[float] = []
+    q = app.q
+    for _ in range(n):
+        step_once(app.state, 1.0 / RATE)
+        app.state.count_tick()
+        q_now = app.q
+        moves.append(float(np.max(np.abs(q_now - q))))
+        q = q_now
+        if until_still and len(moves) >= until_still and max(moves[-until_still:]) < 1e-5:
+            break
+    return moves
+
+
 def test_a_hand_pressed_on_the_chest_comes_to_rest() -> None:
     """Held on the chest, the arm rests: the step guard's re-solve only takes motion away
     first (before that box, the elbow and wrist swung at their speed limit, one tick each
-    way: ~110 of 120 samples moving, every tick re-solved)."""
-    with DragApp(
+    way: ~110 of 120 samples moving, every tick re-solved). Counted in the loop's ticks, not
+    in seconds (a wall-clock wait failed once at load ~11)."""
+    app = DragApp(
         "humanoid", ["right_hand", "pelvis", "head"], port=0, ghost=False, collision=SETTING,
-        rate=100,
-    ) as app:  # fmt: skip
-        app.set_costs("pelvis", 10.0, 10.0)
-        app.set_costs("head", 10.0, 10.0)
-        app.set_costs("right_hand", 1.0, 0.0)
-        app.start()
-        app.set_target("right_hand", FRONT)
-        _settle(app)
-        app.set_target("right_hand", CHEST)
-        _settle(app, hang_guard_s=2.0)  # the approach takes ~1 s
-        # Then 2 s of samples: the robot at rest moves less than 1e-5 rad between them.
-        moving, q, end = 0, app.q, time.perf_counter() + 2.0
-        while time.perf_counter() < end:
-            time.sleep(0.05)
-            q_now = app.q
-            moving += int(np.max(np.abs(q_now - q)) >= 1e-5)
-            q = q_now
-        assert moving <= 2, f"{moving} of ~40 samples 2 s after contact still moving"
+        rate=RATE,
+    )  # fmt: skip
+    app.set_costs("pelvis", 10.0, 10.0)
+    app.set_costs("head", 10.0, 10.0)
+    app.set_costs("right_hand", 1.0, 0.0)
+    app.set_target("right_hand", FRONT)
+    assert len(_ticks(app, 1000, until_still=30)) < 1000  # there in ~70 ticks
+    app.set_target("right_hand", CHEST)
+    approach = _ticks(app, 300)  # the approach takes ~55 ticks
+    assert max(approach) > 0.01  # it moved
+    guarded = app.state.solver.guarded_ticks
+    # Then 2 s of the loop's ticks: the robot at rest moves less than 1e-5 rad in each.
+    rest = _ticks(app, 2 * RATE)
+    moving = sum(m >= 1e-5 for m in rest)
+    assert moving <= 2, f"{moving} of {len(rest)} ticks after contact still moving"
+    assert app.state.solver.guarded_ticks - guarded > RATE  # the guard re-solved them
+    assert app.errors()["right_hand"].position > 0.1  # held out of the chest
+    assert app.failed_ticks == 0 and app.step_errors == 0
