@@ -165,8 +165,9 @@ def test_a_batch_worker_keeps_one_solver_for_its_clips(
     made = _made(monkeypatch)
     for name in ("walk", "squat"):
         job.run(state, Task(name, "", 1, (str(tmp_path / f"{name}.bvh"), None)))
-    # the warm-up's 120 Hz solver, or one for the files' rate (their frame time rounded)
-    assert len(made) == (0 if load_motion(tmp_path / "walk.bvh").fps == 120.0 else 1)
+    # the warm-up's 120 Hz solver, the files' frame time rounded (pipeline.solver_rate)
+    assert load_motion(tmp_path / "walk.bvh").fps != 120.0
+    assert len(made) == 0
     for name in ("walk", "squat"):
         fresh = retarget(load_motion(tmp_path / f"{name}.bvh"), "humanoid")
         want = _written(fresh, tmp_path / f"fresh-{name}")

@@ -435,19 +435,40 @@ def _result(
     )
 
 
+#: [s] Half a unit of a frame time's sixth decimal: the coarsest precision BVH files print it
+#: with (CMU's ``Frame Time: 0.008333`` is 120.0048 Hz, LAFAN1's ``0.033333`` 30.0003 Hz).
+FRAME_TIME_PRINTED_S = 5e-7
+
+
+def solver_rate(fps: float) -> float:
+    """The rate [Hz] a clip's solver is built for (:func:`new_solver`): the whole rate whose
+    frame time is within :data:`FRAME_TIME_PRINTED_S` of the clip's (120 for a CMU clip's
+    0.008333 s), else ``fps`` itself. The solver's rate sets only its default tick and the
+    collision limit's gain (a share of the gap per tick, :func:`collision_settings`): the
+    clip's ticks are of its own frame time (:func:`_track`), so a clip 40 ppm off 120 Hz runs
+    on the solver a 120 Hz one does, that of a batch worker's warm-up (:class:`Solvers`).
+    """
+    whole = round(fps)
+    if whole >= 1 and abs(1.0 / whole - 1.0 / fps) <= FRAME_TIME_PRINTED_S:
+        return float(whole)
+    return float(fps)
+
+
 def new_solver(
     robot: RobotModel, m: RetargetMap, fps: float, q_rest: np.ndarray, s: RetargetSettings
 ) -> QPSolver:
-    """The QP solver of a clip at ``fps`` [Hz] with settings ``s``, on a copy of ``robot``
-    whose hinge and slide ranges keep :data:`LIMIT_MARGIN_SHARE` of each range clear at both
-    ends (:func:`_with_limit_margin`); with ``s.limb_direction_costs``, the limbs' directions
-    between their targets as a term (:func:`~treeik.retarget.targets.limb_direction_term`)."""
+    """The QP solver of a clip at ``fps`` [Hz] (built for :func:`solver_rate`'s rate) with
+    settings ``s``, on a copy of ``robot`` whose hinge and slide ranges keep
+    :data:`LIMIT_MARGIN_SHARE` of each range clear at both ends (:func:`_with_limit_margin`);
+    with ``s.limb_direction_costs``, the limbs' directions between their targets as a term
+    (:func:`~treeik.retarget.targets.limb_direction_term`)."""
     narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
     term = limb_direction_term(narrowed, m, s.limb_direction_costs)
+    rate = solver_rate(fps)
     return QPSolver(
         narrowed,
         backend=s.backend,
-        dt=1.0 / fps,
+        dt=1.0 / rate,
         posture_cost=s.posture_cost,
         posture=q_rest,
         damping=s.damping,
@@ -456,7 +477,7 @@ def new_solver(
         free_angular_velocity=s.base_angular_speed,
         restarts=0,
         max_iter=FIRST_FRAME_MAX_ITER,
-        collision=collision_settings(s.collision, robot, m, 1.0 / (fps * s.ticks_per_frame)),
+        collision=collision_settings(s.collision, robot, m, 1.0 / (rate * s.ticks_per_frame)),
         terms=[term] if term is not None else None,
     )
 
@@ -468,7 +489,8 @@ SOLVERS_KEPT = 4
 
 class Solvers:
     """QP solvers kept from clip to clip (a batch worker's), one per what :func:`new_solver`
-    builds from: the robot, the clip rate, the rest pose, the settings and the map. A kept
+    builds from: the robot, the clip's :func:`solver_rate`, the rest pose, the settings and
+    the map (a file clip at 120.0048 Hz gets the 120 Hz warm-up's solver). A kept
     solver is reset (:meth:`QPSolver.reset <treeik.solvers.qp.QPSolver.reset>`) before each
     clip it is handed to, so the clip's numbers are a new solver's, bit for bit, without its
     construction. The last :data:`SOLVERS_KEPT` used are kept. One clip at a time: a solver
@@ -486,7 +508,7 @@ class Solvers:
         # key). Settings and map pickled: every number exactly; equal ones pickled otherwise (a
         # table in another order) only miss.
         narrowed = _with_limit_margin(robot, LIMIT_MARGIN_SHARE)
-        key = (narrowed, fps, q_rest.tobytes(), pickle.dumps((s, m)))
+        key = (narrowed, solver_rate(fps), q_rest.tobytes(), pickle.dumps((s, m)))
         solver = self._kept.pop(key, None)
         if solver is None:
             solver = new_solver(robot, m, fps, q_rest, s)
