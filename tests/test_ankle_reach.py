@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import treeik.retarget.pipeline as pipeline
+from _humanoids import Names, humanoid_xml
 from treeik.model import RobotModel
 from treeik.retarget.align import point_frames, robot_points
 from treeik.retarget.motion import load_motion
@@ -26,71 +27,29 @@ ROLL = 0.2  # [rad]: the ankle roll's range, each way (a G1's is 0.26)
 def _humanoid(seed: int, roll: float = ROLL) -> str:
     """A 1.3 m humanoid MJCF with random link names, hips 0.3 m apart (a CMU actor's scaled to
     it: ~0.2 m), box feet on ankle pitch then roll hinges of ±``roll``."""
-    rng = np.random.default_rng(seed)
-    used: set[str] = set()
+    names = Names(np.random.default_rng(seed), "L")
+    h = names.hinge
 
-    def name() -> str:
-        while True:
-            n = f"L{int(rng.integers(1_000_000)):06d}"
-            if n not in used:
-                used.add(n)
-                return n
-
-    def hinge(axis: str, lo: float, hi: float, pos: str = "0 0 0") -> str:
-        return f'<joint name="{name()}" axis="{axis}" range="{lo} {hi}" pos="{pos}"/>'
-
-    def leg(y: float) -> str:
+    def ankle() -> str:
         return f"""
-      <body name="{name()}" pos="0 {y} -0.05">
-        {hinge("0 1 0", -1.6, 1.0)}{hinge("1 0 0", -0.9, 0.9)}{hinge("0 0 1", -1.2, 1.2)}
-        <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.05"/>
-        <body name="{name()}" pos="0 0 -0.34">
-          {hinge("0 1 0", 0.0, 2.4)}
-          <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.04"/>
-          <body name="{name()}" pos="0 0 -0.34">
-            {hinge("0 1 0", -0.8, 0.6)}
+          <body name="{names()}" pos="0 0 -0.34">
+            {h("0 1 0", -0.8, 0.6)}
             <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
-            <body name="{name()}" pos="0 0 0">
-              {hinge("1 0 0", -roll, roll)}
+            <body name="{names()}" pos="0 0 0">
+              {h("1 0 0", -roll, roll)}
               <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
             </body>
-          </body>
-        </body>
-      </body>"""
+          </body>"""
 
-    def arm(y: float) -> str:
-        out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
+    def forearm() -> str:
         return f"""
-        <body name="{name()}" pos="0 {y} 0.30">
-          {hinge("0 1 0", -2.5, 2.5)}{hinge("1 0 0", -inward, out)}{hinge("0 0 1", -1.5, 1.5)}
-          <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
-          <body name="{name()}" pos="0 0 -0.27">
-            {hinge("0 1 0", -2.4, 0.0)}
             <geom type="capsule" fromto="0 0 -0.03 0 0 -0.22" size="0.03"/>
-            <body name="{name()}" pos="0 0 -0.25">
+            <body name="{names()}" pos="0 0 -0.25">
               <geom type="sphere" size="0.035"/>
-            </body>
-          </body>
-        </body>"""
+            </body>"""
 
-    return f"""<mujoco model="wide_hips_{seed}">
-  <compiler angle="radian"/>
-  <worldbody>
-    <body name="{name()}" pos="0 0 0.80">
-      <freejoint name="{name()}"/>
-      <geom type="box" size="0.08 0.19 0.06"/>
-      {leg(0.15)}{leg(-0.15)}
-      <body name="{name()}" pos="0 0 0.08">
-        {hinge("0 0 1", -0.8, 0.8)}{hinge("0 1 0", -0.5, 0.7)}
-        <geom type="box" pos="0 0 0.18" size="0.08 0.14 0.16"/>
-        {arm(0.19)}{arm(-0.19)}
-        <body name="{name()}" pos="0 0 0.42">
-          <geom type="sphere" pos="0 0 0.08" size="0.08"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
+    return humanoid_xml(f"wide_hips_{seed}", names, hip_y=0.15, pelvis_half_width=0.19,
+                        ankle=ankle, forearm=forearm)  # fmt: skip
 
 
 def _roll_at_stop_frames(robot: RobotModel, qpos: np.ndarray) -> int:

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from _humanoids import Names, humanoid_xml
 from treeik.model import RobotModel
 from treeik.retarget.automap import automatic_map
 
@@ -21,80 +22,35 @@ def _humanoid(seed: int) -> tuple[str, list[str]]:
     forearm), a roll at the forearm's end and a pitch ``gap`` (15-30 mm) past the roll; and the
     wrist hinges' names."""
     rng = np.random.default_rng(seed)
-    used: set[str] = set()
     gap = float(rng.uniform(0.015, 0.03))
-    wrists: list[str] = []
+    names, wrists = Names(rng, "W"), []
+    h = names.hinge
 
-    def name() -> str:
-        while True:
-            n = f"W{int(rng.integers(1_000_000)):06d}"
-            if n not in used:
-                used.add(n)
-                return n
-
-    def hinge(axis: str, lo: float, hi: float, wrist: bool = False) -> str:
-        n = name()
-        if wrist:
-            wrists.append(n)
-        return f'<joint name="{n}" axis="{axis}" range="{lo} {hi}"/>'
-
-    def leg(y: float) -> str:
+    def ankle() -> str:
         return f"""
-      <body name="{name()}" pos="0 {y} -0.05">
-        {hinge("0 1 0", -1.6, 1.0)}{hinge("1 0 0", -0.9, 0.9)}{hinge("0 0 1", -1.2, 1.2)}
-        <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.05"/>
-        <body name="{name()}" pos="0 0 -0.34">
-          {hinge("0 1 0", 0.0, 2.4)}
-          <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.04"/>
-          <body name="{name()}" pos="0 0 -0.34">
-            {hinge("0 1 0", -0.8, 0.6)}{hinge("1 0 0", -0.3, 0.3)}
+          <body name="{names()}" pos="0 0 -0.34">
+            {h("0 1 0", -0.8, 0.6)}{h("1 0 0", -0.3, 0.3)}
             <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
-          </body>
-        </body>
-      </body>"""
+          </body>"""
 
-    def arm(y: float) -> str:
-        out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
+    def forearm() -> str:
         return f"""
-        <body name="{name()}" pos="0 {y} 0.30">
-          {hinge("0 1 0", -2.5, 2.5)}{hinge("1 0 0", -inward, out)}{hinge("0 0 1", -1.5, 1.5)}
-          <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
-          <body name="{name()}" pos="0 0 -0.27">
-            {hinge("0 1 0", -2.4, 0.0)}
             <geom type="capsule" fromto="0 0 -0.03 0 0 -0.10" size="0.03"/>
-            <body name="{name()}" pos="0 0 -0.12">
-              {hinge("0 0 1", -1.5, 1.5, wrist=True)}
+            <body name="{names()}" pos="0 0 -0.12">
+              {h("0 0 1", -1.5, 1.5, wrists)}
               <geom type="capsule" fromto="0 0 -0.01 0 0 -0.10" size="0.028"/>
-              <body name="{name()}" pos="0 0 -0.12">
-                {hinge("1 0 0", -1.2, 0.7, wrist=True)}
+              <body name="{names()}" pos="0 0 -0.12">
+                {h("1 0 0", -1.2, 0.7, wrists)}
                 <geom type="sphere" size="0.02" contype="0" conaffinity="0"/>
-                <body name="{name()}" pos="0 0 {-gap:.4f}">
-                  {hinge("0 1 0", -0.7, 0.7, wrist=True)}
+                <body name="{names()}" pos="0 0 {-gap:.4f}">
+                  {h("0 1 0", -0.7, 0.7, wrists)}
                   <geom type="box" pos="0 0 -0.05" size="0.015 0.035 0.05"/>
                 </body>
               </body>
-            </body>
-          </body>
-        </body>"""
+            </body>"""
 
-    xml = f"""<mujoco model="spread_wrist_{seed}">
-  <compiler angle="radian"/>
-  <worldbody>
-    <body name="{name()}" pos="0 0 0.80">
-      <freejoint name="{name()}"/>
-      <geom type="box" size="0.08 0.12 0.06"/>
-      {leg(0.09)}{leg(-0.09)}
-      <body name="{name()}" pos="0 0 0.08">
-        {hinge("0 0 1", -0.8, 0.8)}{hinge("0 1 0", -0.5, 0.7)}
-        <geom type="box" pos="0 0 0.18" size="0.08 0.14 0.16"/>
-        {arm(0.19)}{arm(-0.19)}
-        <body name="{name()}" pos="0 0 0.42">
-          <geom type="sphere" pos="0 0 0.08" size="0.08"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
+    xml = humanoid_xml(f"spread_wrist_{seed}", names, hip_y=0.09, pelvis_half_width=0.12,
+                       ankle=ankle, forearm=forearm)  # fmt: skip
     return xml, wrists
 
 
