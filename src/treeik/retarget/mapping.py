@@ -45,6 +45,7 @@ import numpy as np
 from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
 from treeik.rotations import quat_to_matrix
+from treeik.solvers.collision_reach import in_subtree
 from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, MAX_TOML_BYTES, check_number, read_toml
 
 __all__ = [
@@ -256,15 +257,7 @@ def _jointless_root(mj: mujoco.MjModel) -> int | None:
 
 
 def _has_joints_below(mj: mujoco.MjModel, body: int) -> bool:
-    return any(mj.body_jntnum[b] > 0 and _is_under(mj, b, body) for b in range(1, mj.nbody))
-
-
-def _is_under(mj: mujoco.MjModel, b: int, top: int) -> bool:
-    while b > 0:
-        if b == top:
-            return True
-        b = int(mj.body_parentid[b])
-    return False
+    return any(mj.body_jntnum[b] > 0 and in_subtree(mj, b, body) for b in range(1, mj.nbody))
 
 
 # ---------------------------------------------------------------------- bundled maps
