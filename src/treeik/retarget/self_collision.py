@@ -22,6 +22,7 @@ import numpy as np
 
 from treeik.errors import TreeikError
 from treeik.model import RobotModel
+from treeik.retarget.align import point_frames, robot_points
 from treeik.retarget.mapping import RetargetMap
 from treeik.solvers.base import Target
 from treeik.solvers.collision import CollisionSettings
@@ -33,14 +34,24 @@ __all__ = [
     "CLEAR_START_STEPS",
     "COLLISION_DETECTION_M",
     "COLLISION_GAP_PER_TICK",
+    "COLLISION_MINIMUM_M",
+    "HUMAN_LEG_M",
     "LEGS_MINIMUM_M",
     "clear_start",
     "collision_settings",
+    "leg_length",
+    "minimum_distance",
     "resolve_collision",
 ]
 
 #: [m]: detection distance of ``collision="self"`` (see :func:`collision_settings`).
 COLLISION_DETECTION_M = 0.05
+#: [m]: distance ``collision="self"`` keeps between two geoms of a robot of human size
+#: (:func:`minimum_distance`: less on a smaller robot).
+COLLISION_MINIMUM_M = 0.01
+#: [m]: hip-to-ankle length of a robot of human size, the size :data:`COLLISION_MINIMUM_M`
+#: is kept at (a Unitree H1's 0.80 m, a 1.8 m robot; the bundled humanoid's 0.79 m).
+HUMAN_LEG_M = 0.8
 #: [m]: distance ``collision="self"`` keeps between a geom of one leg and one of the other
 #: (the subtrees of the feet's bodies below their lowest common ancestor), instead of the
 #: setting's 1 cm: kept 1 cm apart, a Kuavo S45's two hip-pitch cylinders (9.5 mm apart at
@@ -67,10 +78,11 @@ _SAID: set[str] = set()
 
 
 def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap | None, dt: float) -> Any:
-    """``"self"``: every ``"self"`` pair of ``robot``, a detection distance of
-    :data:`COLLISION_DETECTION_M`, a gain read per tick of ``dt`` [s], and the two legs (read
-    from ``m``'s contact keypoints: :func:`legs`) kept :data:`LEGS_MINIMUM_M` apart; any other
-    setting as given (``m`` chooses no pair: a pair the rule keeps is kept apart).
+    """``"self"``: every ``"self"`` pair of ``robot`` kept :func:`minimum_distance` apart, a
+    detection distance of :data:`COLLISION_DETECTION_M`, a gain read per tick of ``dt`` [s],
+    and the two legs (read from ``m``'s contact keypoints: :func:`legs`) kept
+    :data:`LEGS_MINIMUM_M` apart; any other setting as given (``m`` chooses no pair: a pair the
+    rule keeps is kept apart).
 
     Each watched pair costs a distance and a row on every tick it is within the detection
     distance, so that distance is short: 0.05 m (on a Unitree G1's hop clip: ~22 of 559 pairs
@@ -89,10 +101,59 @@ def collision_settings(collision: Any, robot: RobotModel, m: RetargetMap | None,
         return collision
     two = legs(robot, m)
     return CollisionSettings(
+        minimum_distance=minimum_distance(robot, m),
         detection_distance=COLLISION_DETECTION_M,
         gain=COLLISION_GAP_PER_TICK * min(dt, 1.0),
         closer=[(*two, LEGS_MINIMUM_M)] if two else [],
     )
+
+
+def minimum_distance(robot: RobotModel, m: RetargetMap | None) -> float:
+    """[m]: the distance ``collision="self"`` keeps between two geoms: :data:`COLLISION_MINIMUM_M`
+    times the robot's :func:`leg_length` over :data:`HUMAN_LEG_M`, at most 1 (the whole margin
+    without a leg in ``m``).
+
+    A margin is a share of what it keeps apart: a ToddlerBot (legs 0.23 m) kept 1 cm between
+    its 31 mm servo spheres, 50-74 mm hand boxes and its 12 cm torso held its arms off the
+    source's where the actor's hands pass by the hips (hop clip: upper arms 5.3 / 10.1 degrees
+    off the source's, 1.3 / 2.0 with the limit off, the hands then inside its waist in 671
+    frames); at its 2.9 mm 3.2 / 6.4 degrees, the limb angle mean 9.13 -> 7.98 degrees with 0
+    frames of self-penetration and chatter (docs/retargeting.md).
+    """
+    leg = leg_length(robot, m)
+    share = min(1.0, leg / HUMAN_LEG_M) if leg > 0 else 1.0
+    return COLLISION_MINIMUM_M * share
+
+
+def leg_length(robot: RobotModel, m: RetargetMap | None) -> float:
+    """[m]: the mean over ``m``'s feet of hip → knee → ankle: each foot's first contact keypoint
+    and the two mapped points above it on its body's path to the root (the bones between
+    them; joints between them turn, not stretch them: measured at ``qpos0``); 0 without a foot
+    with two mapped points above it."""
+    if m is None:
+        return 0.0
+    mj = robot.mj
+    frames = point_frames(m)
+    try:
+        bodies = [robot.frame_body(f) for f in frames]
+        points, _ = robot_points(robot, frames, robot.qpos0)
+    except TreeikError:
+        return 0.0
+    lengths = []
+    for i, k in enumerate(m.keypoints):
+        if not k.contact or any(m.keypoints[j].contact and bodies[j] == bodies[i]
+                                for j in range(i)):  # fmt: skip
+            continue  # a foot's first contact keypoint only (its ankle)
+        path = [int(bodies[i])]
+        while path[-1] > 0:
+            path.append(int(mj.body_parentid[path[-1]]))
+        above = sorted((j for j in range(len(frames)) if bodies[j] in path[1:]),
+                       key=lambda j: path.index(bodies[j]))  # fmt: skip
+        if len(above) >= 2:
+            knee, hip = above[0], above[1]
+            lengths.append(float(np.linalg.norm(points[i] - points[knee])
+                                 + np.linalg.norm(points[knee] - points[hip])))  # fmt: skip
+    return float(np.mean(lengths)) if lengths else 0.0
 
 
 def legs(robot: RobotModel, m: RetargetMap | None) -> tuple[str, str] | None:
