@@ -23,6 +23,10 @@ collision limit), and prints per limb:
 * **heading**: for a leg's limbs, how far about the vertical the targets' foot (ankle -> toe)
   is turned off the source's while its ankle is down, mean [deg] (:func:`foot_headings`): the
   planted foot's held heading itself;
+* **held**: the share of frames in which a collision pair with a geom of the limb's subtree
+  (the limb root's body and below: a hand on the hip holds the upper arm too) is within 1 mm
+  of the distance the limit keeps (:func:`held_by`; the legs' 3 mm pairs read so too), and
+  the pair most often nearest then;
 * **worst**: the 50-frame window with the largest mean robot angle, and that mean.
 
 With ``--floor``, also **floor**: per frame, the best limb angles the robot can reach at all
@@ -48,6 +52,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +67,7 @@ from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import RetargetResult, load_robot, retarget
 from treeik.retarget.quality import LIMBS, limb_angles
 from treeik.retarget.samples import sample_clip
-from treeik.retarget.self_collision import collision_settings
+from treeik.retarget.self_collision import collision_settings, minimum_distance
 from treeik.solvers.base import Target
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.directions import DirectionsTerm
@@ -143,6 +148,45 @@ def foot_headings(
     return out
 
 
+#: [m]: a pair this much farther apart than the limit keeps it is holding (:func:`held_by`).
+HELD_M = 1e-3
+
+
+def held_by(result: RetargetResult, root: int) -> tuple[np.ndarray, list[str]]:
+    """Per frame, whether a watched collision pair with a geom in the subtree of keypoint
+    ``root``'s body is within :data:`HELD_M` of the limit's :func:`minimum_distance` (``(T,)``
+    bool), and the nearest such pair's names (``"-"`` where none is watched)."""
+    T = len(result.robot_points)
+    if not getattr(result, "collision_pairs", None):  # collision off
+        return np.zeros(T, dtype=bool), ["-"] * T
+    mj = result.model.mj
+    body = result.model.frame_body(point_frames(result.map)[root])
+    ids = {(mj.geom(a).name or a): mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, a)
+           for pair in result.collision_pairs for a in pair}  # fmt: skip
+    below = {g for g in range(mj.ngeom) if _in_subtree(mj, int(mj.geom_bodyid[g]), body)}
+    pairs = [(a, b) for a, b in result.collision_pairs if ids[a] in below or ids[b] in below]
+    held, nearest = np.zeros(T, dtype=bool), ["-"] * T
+    if not pairs:
+        return held, nearest
+    keep = minimum_distance(result.model, result.map)
+    data = mujoco.MjData(mj)
+    for t, q in enumerate(result.qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj, data)
+        d = [mujoco.mj_geomDistance(mj, data, ids[a], ids[b], keep + 2 * HELD_M, None)
+             for a, b in pairs]  # fmt: skip
+        k = int(np.argmin(d))
+        held[t] = d[k] <= keep + HELD_M
+        nearest[t] = f"{pairs[k][0]}|{pairs[k][1]}"
+    return held, nearest
+
+
+def _in_subtree(mj: mujoco.MjModel, b: int, top: int) -> bool:
+    while b > 0 and b != top:
+        b = int(mj.body_parentid[b])
+    return b == top
+
+
 def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[str, Any]]:
     """Per limb, the figures of the module docstring from the ``default`` and ``passes-0``
     runs (and ``collision-off`` when given)."""
@@ -163,6 +207,8 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
         moved = np.linalg.norm(base.keypoints[:, j] - runs["passes-0"].keypoints[:, j], axis=-1)
         length = np.linalg.norm(base.keypoints[:, j] - base.keypoints[:, i], axis=-1)
         at, worst = worst_window(angle)
+        held, nearest = held_by(base, i)
+        by = Counter(n for n, h in zip(nearest, held, strict=True) if h).most_common(1)
         rows.append(
             {
                 "limb": limb,
@@ -181,6 +227,8 @@ def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[
                 else None,
                 "length_mm": 1000 * float(np.median(length)),
                 "worst": (at, at + min(WINDOW, angle.size), worst),
+                "held": float(held.mean()),
+                "held_by": by[0][0] if by else "-",
             }
         )
     return rows
@@ -325,7 +373,8 @@ def report(
     cols += " coll-off" if collision_off else ""
     cols += "  floor p95  held p95" if floor else ""
     cols += "  coll p95" if kept else ""
-    lines.append(cols + "  root/length [mm]  moved [mm]  knee turn  heading  worst 50 frames")
+    lines.append(cols + "  root/length [mm]  moved [mm]  knee turn  heading  worst 50 frames"
+                 "  held  by")  # fmt: skip
     for r in rows:
         a, b, w = r["worst"]
         line = f"{r['limb']:16s} {r['robot']:5.1f} {r['targets']:7.1f} {r['targets-0']:9.1f}"
@@ -339,7 +388,7 @@ def report(
         line += f"  {turn:9.1f}" if turn is not None else "          -"
         held = r["heading"]
         line += f"  {held:7.1f}" if held is not None else "        -"
-        line += f"  {a}-{b} ({w:.1f})"
+        line += f"  {a}-{b} ({w:.1f})  {100 * r['held']:3.0f} %  {r['held_by']}"
         lines.append(line)
     named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))
     for name, fl in named:

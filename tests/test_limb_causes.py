@@ -125,3 +125,41 @@ def test_heading_is_how_far_a_down_foot_is_turned_off_the_sources() -> None:
     h = foot_headings(names, points, source, down)
     assert h["left"][:4] == pytest.approx(40.0) and np.isnan(h["left"][4:]).all()
     assert h["right"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_held_names_the_pair_at_the_limits_distance() -> None:
+    """``held_by``: a small robot's arm (tests/test_collision_margin_size.py's) hanging 13 mm
+    from its torso is not held; pressed to the limit's 2.9 mm (its hand ball on the torso) it
+    is, by that pair; a leg keypoint's subtree holds nothing of the arm's."""
+    import mujoco
+
+    from limb_causes import held_by
+    from test_collision_margin_size import HAND, SHOULDER_Y, TORSO_Y, _robot
+    from treeik.retarget.self_collision import minimum_distance
+
+    size = 0.29
+    model, m, n = _robot(7, size)
+    mj, data = model.mj, mujoco.MjData(model.mj)
+    roll = int(mj.jnt_qposadr[mj.body(n["roll"]).jntadr[0]])
+    keep = minimum_distance(model, m)
+    hand, torso = mj.geom(n["hand"]).id, mj.geom(n["torso"]).id
+    rest = model.home_q()
+    pressed = rest.copy()
+    for angle in np.linspace(-0.6, 0.6, 2401):  # the roll with the ball at the limit's distance
+        pressed[roll] = angle
+        data.qpos[:] = pressed
+        mujoco.mj_kinematics(mj, data)
+        if abs(mujoco.mj_geomDistance(mj, data, hand, torso, 0.05, None) - keep) < 2e-4:
+            break
+    else:
+        pytest.fail("no roll brings the ball to the limit's distance")
+    assert (SHOULDER_Y - TORSO_Y - HAND) * size > 0.013
+    tip = next(i for i, k in enumerate(m.keypoints) if k.source == "hand")
+    run = SimpleNamespace(model=model, map=m, qpos=np.array([rest, pressed]),
+                          robot_points=np.zeros((2, len(m.keypoints), 3)),
+                          collision_pairs=[(n["torso"], n["hand"])])  # fmt: skip
+    held, nearest = held_by(run, tip)
+    assert held.tolist() == [False, True]
+    assert nearest[1] == f"{n['torso']}|{n['hand']}"
+    knee = next(i for i, k in enumerate(m.keypoints) if k.source == "knee0")
+    assert held_by(run, knee)[0].tolist() == [False, False]
