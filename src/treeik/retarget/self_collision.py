@@ -114,7 +114,7 @@ def minimum_distance(robot: RobotModel, m: RetargetMap | None) -> float:
     without a leg in ``m``).
 
     A margin is a share of what it keeps apart: a ToddlerBot (legs 0.23 m) kept 1 cm between
-    its 31 mm servo spheres, 50-74 mm hand boxes and its 12 cm torso held its arms off the
+    its 31 mm servo spheres, 50-74 mm hand boxes and its 14 cm torso held its arms off the
     source's where the actor's hands pass by the hips (hop clip: upper arms 5.3 / 10.1 degrees
     off the source's, 1.3 / 2.0 with the limit off, the hands then inside its waist in 671
     frames); at its 2.9 mm 3.2 / 6.4 degrees, the limb angle mean 9.13 -> 7.98 degrees with 0
