@@ -314,3 +314,82 @@ def test_a_slowed_turn_dwells_there_on_the_clips_own_poses(tmp_path: Path) -> No
             assert np.all(np.diff(out[:, 3]) <= 1e-12)  # the yaw still turns one way
             fixed += not chatter_flags(out[:, [jnt]], FPS).any()
     assert fixed >= 1
+
+
+def test_a_quick_step_straight_up_is_blended_over_the_leg_not_slid(tmp_path: Path) -> None:
+    """Booster T1's right foot on the hop clip with collision off (frames 536-544): lifted
+    36 mm and set down again within 8 frames, straight up (hip, knee and ankle together keep
+    the foot under the hip), the knee flexing and extending at 5-15 rad/s. A clip, retime or
+    smoothing of the knee alone moves the foot sideways where it is near the floor (a skating
+    frame), the whole robot slowed lifts it where the source has it down (floating): on main
+    3 of its 5 chatter frames stayed. The leg's hinges blended towards the line between the
+    window's edges keep the foot under the hip and remove them, no floor figure worse, only
+    that leg's hinges edited, their values between what they took there."""
+    model = _legs(tmp_path)
+    T, mj = 40, model.mj
+    lift = np.zeros(T)
+    lift[16:25] = [0.004, 0.010, 0.025, 0.036, 0.030, 0.016, 0.0097, 0.002, 0.0]  # [m]
+    q = _stand(model, np.full(T, 0.37))
+    knee = 2.0 * np.arccos((0.37 - SOLE - lift) / (THIGH + SHIN))
+    leg = [mj.jnt_qposadr[mj.joint("l" + j).id] for j in ("hip", "knee", "ankle")]
+    q[:, leg] = np.stack([-knee / 2, knee, -knee / 2], axis=1)
+    contacts = np.ones((T, 2), dtype=bool)
+    contacts[18:21, 0] = False  # the source's left foot up at the top of the step only
+    feet, is_contact, speed = ["lfoot", "rfoot"], np.array([True, True]), np.full(model.nv, 50.0)
+    cols = _hinges(model)
+    assert chatter_flags(q[:, cols], FPS).any(axis=1).sum() == 5  # frames 17-21
+    out, repair = repair_chatter(model, q, FPS, feet, is_contact, contacts, speed)
+    assert not chatter_flags(out[:, cols], FPS).any()
+    judge = chatter_repair._Judge(model, FPS, feet, is_contact, contacts, speed)
+    assert np.all(judge(out, 0) <= judge(q, 0))
+    assert sorted(np.flatnonzero(np.abs(out - q).max(axis=0) > 0).tolist()) == sorted(leg)
+    assert all(b - a <= 12 for a, b in repair.windows)
+    for c in leg:
+        assert out[:, c].min() >= q[:, c].min() - 1e-12 and out[:, c].max() <= q[:, c].max() + 1e-12
+    fh0 = floor_heights(model, q, FPS, feet, is_contact)
+    fh1 = floor_heights(model, out, FPS, feet, is_contact)
+    assert fh1.foot_lowest[:, 1] == pytest.approx(fh0.foot_lowest[:, 1], abs=1e-12)  # right
+    data = mujoco.MjData(mj)
+    ankle = []
+    for (
+        qt
+    ) in out:  # the left foot stays under its hip: < 1 mm off in x (7.1 mm on main: the knee alone)
+        data.qpos[:] = qt
+        mujoco.mj_kinematics(mj, data)
+        ankle.append(data.xpos[mj.body("lfoot").id].copy())
+    assert np.abs(np.array(ankle)[:, 0] - q[0, 0]).max() < 1e-3
+
+
+def test_a_hinges_limb_is_its_chain_from_where_it_leaves_the_trunk(tmp_path: Path) -> None:
+    """The blend's columns: a knee's limb is its own leg from the hip down (not the other leg,
+    the arms or the waist), an elbow's its arm from the shoulder, the bundled humanoid's
+    waist its whole upper body (the torso carries the neck and both arms)."""
+    model = _legs(tmp_path)
+    names = [model.mj.joint(j).name for j in np.flatnonzero(model.mj.jnt_type == 3)]
+    masks = chatter_repair._limb_masks(model)
+    for i, n in enumerate(names):
+        assert [names[k] for k in np.flatnonzero(masks[i])] == [
+            n[0] + j for j in ("hip", "knee", "ankle")
+        ]
+    model = load_model("humanoid")
+    names = [model.mj.joint(j).name for j in np.flatnonzero(model.mj.jnt_type == 3)]
+    masks = chatter_repair._limb_masks(model)
+
+    def limb(name: str) -> set[str]:
+        return {names[k] for k in np.flatnonzero(masks[names.index(name)])}
+
+    assert limb("left_knee") == {
+        n for n in names if n.startswith(("left_hip", "left_knee", "left_ankle"))
+    }
+    arm = ("right_shoulder", "right_elbow", "right_wrist")
+    assert (
+        limb("right_elbow")
+        == limb("right_shoulder_roll")
+        == {n for n in names if n.startswith(arm)}
+    )
+    upper = {
+        n
+        for n in names
+        if n.startswith(("waist", "neck")) or "shoulder" in n or "elbow" in n or "wrist" in n
+    }
+    assert limb("waist_yaw") == upper

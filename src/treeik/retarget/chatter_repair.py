@@ -6,9 +6,10 @@ passes what is left is a foot's quick step up and down (a ToddlerBot's knee, its
 lifted 3 cm and set down again within 8 frames), a hinge turned fast about a straight leg (the
 bundled humanoid's hip yaw) or the source's own snap (a Kuavo S45's hip); every lever that
 lowered the sole passes' lift everywhere cost non-skating. So each run of chatter frames of
-the final trajectory, widened by :data:`PAD_FRAMES` each side, has the hinges that reverse
+the final trajectory, widened by :data:`PADS` frames each side, has the hinges that reverse
 there edited, nothing else (the other joints and the floating base keep their motion, so a
-foot the other leg stands on stays put), or, as the last resort, the whole robot slowed:
+foot the other leg stands on stays put), else their limbs, or, as the last resort, the whole
+robot slowed:
 
 * **clipped**: the hinge's extreme values inside the window cut at a level, a share
   :data:`CLIP_STEPS` of the way from its extreme to the nearer of the values just outside
@@ -22,6 +23,13 @@ foot the other leg stands on stays put), or, as the last resort, the whole robot
   smoothing skated the foot);
 * else **smoothed**: a ``[1/4, 1/2, 1/4]`` pass over the window, the frames just outside held,
   repeated up to :data:`MAX_SMOOTHING` times;
+* else **blended**: every hinge of the reversing hinges' limbs (a knee's leg from the hip
+  down, :func:`_limb_masks`) moved a share :data:`CLIP_STEPS` of the way to the straight line
+  between its values just outside the window, the smallest share that works: a foot's quick
+  step up and down made lower with the hip, knee and ankle together, so the foot keeps its
+  place under the hip (a Booster T1's knee with collision off, its foot lifted 36 mm and set
+  down within 8 frames: a clip, retime or smoothing of the knee alone slid the foot sideways
+  where it was near the floor, a skating frame);
 * else **slowed**: the whole robot (every joint and the floating base) resampled along a
   time warp that dwells at the turn, its steps ``1 - dwell * exp(-((t - turn) / width)²)``
   frames (:data:`SLOW_DWELLS`, :data:`SLOW_WIDTHS`) scaled to end on the window's last frame:
@@ -32,10 +40,12 @@ foot the other leg stands on stays put), or, as the last resort, the whole robot
 An edit is kept only if the window then has no chatter (or, failing that, less), the floor
 figures of its frames are no worse (frames below the floor, feet floating or skating, hinges
 in the outer bands of their ranges, self-penetrating frames) and every step stays within the
-DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to
-:data:`MAX_PAD_FRAMES` (on the clip as the narrower windows left it: a clip that took a
-reversal to one side can be retimed next). Every edited value lies between values the hinge
-takes in the window (a slowed frame between two consecutive frames), so the joint limits hold.
+DoFs' speed limits; a window no edit repairs is tried again twice as wide, up to 8 frames
+each side (on the clip as the narrower windows left it: a clip that took a reversal to one
+side can be retimed next), then as the run's own frames alone (T1's step: the frames where
+the foot is up, its frames near the floor, 1 cm above it where the source has it down, kept
+as they were). Every edited value lies between values the hinge takes in the window or just
+outside it (a slowed frame between two consecutive frames), so the joint limits hold.
 """
 
 from __future__ import annotations
@@ -63,9 +73,8 @@ from treeik.rotations import slerp
 
 __all__ = [
     "CLIP_STEPS",
-    "MAX_PAD_FRAMES",
     "MAX_SMOOTHING",
-    "PAD_FRAMES",
+    "PADS",
     "REPAIR_METRICS",
     "SLOW_DWELLS",
     "SLOW_WIDTHS",
@@ -75,10 +84,10 @@ __all__ = [
     "repair_metrics",
 ]
 
-#: Frames a chatter run is widened by, each side, for its first try.
-PAD_FRAMES = 2
-#: The widest padding tried (doubled from :data:`PAD_FRAMES` after each failed try).
-MAX_PAD_FRAMES = 8
+#: Frames a chatter run is widened by, each side, in turn: a window no edit repairs is tried
+#: again twice as wide, then as the run's own frames (0: a foot's quick step edited only in
+#: the air, its frames near the floor kept).
+PADS = (2, 4, 8, 0)
 #: Shares of the way from a hinge's extreme to the values outside the window that the clip
 #: tries, smallest first.
 CLIP_STEPS = np.linspace(0.05, 1.0, 20)
@@ -167,17 +176,47 @@ def repair_chatter(
         return qpos, ChatterRepair([], np.zeros(qpos.shape[0], dtype=bool))
     cols = mj.jnt_qposadr[hinge]
     judge = _Judge(robot, fps, frames, is_contact, contacts, speed)
-    out, done, pad = qpos.copy(), [], PAD_FRAMES
+    out, done = qpos.copy(), []
     flags = unrepaired = chatter_flags(qpos[:, cols], fps).any(axis=1)
-    while pad <= MAX_PAD_FRAMES and flags.any():
+    for pad in PADS:
+        if not flags.any():
+            break
         for a, b in chatter_windows(flags, pad):
             trial = _repaired(out, a, b, cols, judge)
             if trial is not None:
                 out[a:b] = trial
                 done.append((a, b))
-        pad *= 2
         flags = chatter_flags(out[:, cols], fps).any(axis=1)
     return out, ChatterRepair(done, unrepaired)
+
+
+def _limb_masks(robot: RobotModel) -> np.ndarray:
+    """``(H, H)``: row ``h`` marks the hinges (in joint order) of hinge ``h``'s limb: every hinge
+    below the body where its chain leaves the robot's trunk (the highest body on its way up
+    whose parent is the world, carries a free joint or has more than one child with hinges
+    below it), so a knee's limb is its leg from the hip down, an elbow's its arm."""
+    mj = robot.mj
+    hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+    parent = mj.body_parentid
+    below = np.zeros(mj.nbody, dtype=int)  # hinges in each body's subtree
+    np.add.at(below, mj.jnt_bodyid[hinge], 1)
+    for b in range(mj.nbody - 1, 0, -1):  # a parent's index is below its children's
+        below[parent[b]] += below[b]
+    free = np.zeros(mj.nbody, dtype=bool)
+    free[mj.jnt_bodyid[mj.jnt_type == mujoco.mjtJoint.mjJNT_FREE]] = True
+    branches = np.zeros(mj.nbody, dtype=int)  # children with hinges below them
+    np.add.at(branches, parent[1:], below[1:] > 0)
+    top = np.arange(mj.nbody)
+    for b in range(1, mj.nbody):  # parents first: a child's top is its parent's, or itself
+        p = parent[b]
+        top[b] = top[p] if p and not free[p] and branches[p] == 1 else b
+    root = top[mj.jnt_bodyid[hinge]]  # each hinge's limb root
+    inside = np.zeros((hinge.size, hinge.size), dtype=bool)
+    for h, body in enumerate(mj.jnt_bodyid[hinge]):
+        while body:  # hinge h is in the limb of each hinge whose root is above or at its body
+            inside[:, h] |= root == body
+            body = parent[body]
+    return inside
 
 
 def _edits(
@@ -188,11 +227,12 @@ def _edits(
     cap: float,
     top: np.ndarray,
     slow: _Slow | None = None,
+    limb: np.ndarray | None = None,
 ) -> Iterator[str]:
     """Edit rows ``i .. j - 1`` of ``trial`` in place, columns ``cols``, one candidate per
     step, named by its kind (module docstring: clipped at each share, a maximum's then a
-    minimum's, retimed, smoothed more each time, then slowed: every column, by ``slow``,
-    if given);
+    minimum's, retimed, smoothed more each time, then blended: the columns ``limb``, if
+    given, then slowed: every column, by ``slow``, if given);
     ``cap`` [rad] a step below chatter, ``top`` ``(len(cols),)`` each column's largest step."""
     x0, rows = trial[i:j, cols].copy(), trial[i - 1 : j + 1].copy()
     for share in CLIP_STEPS:
@@ -218,6 +258,15 @@ def _edits(
         x = trial[i - 1 : j + 1, cols]
         trial[i:j, cols] = 0.25 * x[:-2] + 0.5 * x[1:-1] + 0.25 * x[2:]
         yield "smooth"
+    trial[i:j, cols] = x0
+    if limb is not None and limb.size:
+        x1 = trial[i:j, limb].copy()
+        ramp = (np.arange(1, j - i + 1) / (j - i + 1))[:, None]  # the line between the edges
+        line = (1.0 - ramp) * trial[i - 1, limb] + ramp * trial[j, limb]
+        for share in CLIP_STEPS:
+            trial[i:j, limb] = x1 + share * (line - x1)
+            yield "blend"
+        trial[i:j, limb] = x1
     for dwell in SLOW_DWELLS if slow is not None else ():
         for width in SLOW_WIDTHS:
             trial[i:j] = slow(rows, dwell, width)
@@ -284,7 +333,8 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
     cap, top = 0.999 * CHATTER_SPEED / fps, judge.top[np.searchsorted(cols, edit)] / fps
     turn = float(np.flatnonzero(flags.any(axis=1)).mean()) - (i - 1)  # in rows i - 1 .. j
     given_up: set[str] = set()  # kinds whose edits only grow from one that costs a figure
-    for kind in _edits(trial, i, j, edit, cap, top, _Slow(judge.robot, turn)):
+    limb = cols[judge.limbs[flags.any(axis=0)].any(axis=0)]
+    for kind in _edits(trial, i, j, edit, cap, top, _Slow(judge.robot, turn), limb):
         if kind in given_up:
             continue
         n = int(chatter_flags(trial[:, cols], fps).any(axis=1).sum())
@@ -320,6 +370,7 @@ class _Judge:
         mj = robot.mj
         hinge = np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
         self.top = speed[mj.jnt_dofadr[hinge]]  # each hinge's speed limit, in qpos order
+        self.limbs = _limb_masks(robot)
 
     def __call__(self, q: np.ndarray, t: int, base: np.ndarray | None = None) -> np.ndarray:
         """The faults of ``q`` ``(n, nq)``, frames ``t .. t + n - 1`` of the clip; with
