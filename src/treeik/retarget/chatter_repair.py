@@ -344,7 +344,7 @@ def _repaired(q: np.ndarray, a: int, b: int, cols: np.ndarray, judge: _Judge) ->
             best = (n, trial[i:j].copy())
             if n == 0:
                 break
-        elif n == 0 and kind in ("clip+1", "clip-1", "smooth"):  # a larger edit changes more
+        elif n == 0 and kind in ("clip+1", "clip-1", "smooth", "blend"):  # larger: changes more
             given_up.add(kind)
     return None if best is None else best[1]
 
