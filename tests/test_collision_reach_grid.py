@@ -35,19 +35,20 @@ ARM = """<mujoco><compiler angle="radian"/><worldbody>
 def _scan(
     n: int,
     per_step: list[float],
-    configurations: Callable[[np.ndarray], np.ndarray],
-    distance: Callable[[np.ndarray], float],
+    measure: collision_reach.Measure,
     stops: tuple[Callable[[float], bool], Callable[[np.ndarray], np.ndarray]],
 ) -> float:
     """Every grid point in scan order (the bound before the pruning), stopping when enough."""
-    enough = stops[0]
-    best = math.inf
     idx = np.array(list(itertools.product(range(n), repeat=len(per_step))))
-    for q in configurations(idx):
-        best = min(best, distance(q))
-        if enough(best):
-            break
-    return best
+    return measure(idx, np.full(idx.shape[0], -np.inf), math.inf)[1]
+
+
+@pytest.fixture(autouse=True)
+def stepped(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each grid point through ``mj_kinematics`` and ``mujoco.mj_geomDistance`` from Python,
+    where the counts below see them (the compiled grid gives the same bounds to 1e-12 m:
+    tests/test_posed_distances.py)."""
+    monkeypatch.setattr(collision_reach.collision_jit, "compiled_now", lambda: None)
 
 
 def _counted(monkeypatch: pytest.MonkeyPatch) -> list[int]:

@@ -15,6 +15,9 @@ Plain loops over all watched pairs at once, on the arrays of a ``mujoco.MjData``
   compiled loop (no Python call per pair; uncompiled, through one ctypes function);
 * :func:`keep`: the measured distances and poses that :func:`to_measure` reads next time;
 * :func:`measure`: these four in one call (a tick's measurement, no Python between them);
+* :func:`grid_distances` and :func:`clip_minimum`: a pair's distances over a grid of joint
+  angles (:mod:`treeik.solvers.collision_reach`) and pairs' smallest distance over a clip (the
+  retarget metrics'), the geoms' poses written into an ``MjData`` (no kinematics);
 * :func:`unsure`: which pairs :func:`to_measure` left out (proved farther than their floor,
   not beyond the detection distance) a step might take past their rows;
 * :func:`rows`: the limit's rows ``∓ n·(J_p2 − J_p1)`` of the pairs within the detection
@@ -510,8 +513,136 @@ def measure(
     return near_first(todo, d, ft, within)
 
 
+def _pose_into(dx: np.ndarray, dR: np.ndarray, g: int, x: np.ndarray, R: np.ndarray) -> None:
+    """Geom ``g``'s world pose (``x`` (3,), row-major ``R`` (9,)) into an ``MjData``'s
+    ``geom_xpos``/``geom_xmat`` (``dx``/``dR``): all ``mj_geomDistance`` reads of a pair."""
+    for j in range(3):
+        dx[g, j] = x[j]
+    for j in range(9):
+        dR[g, j] = R[j]
+
+
+def grid_distances(
+    geom_distance_at: int,
+    model: int,
+    data: int,
+    dx: np.ndarray,
+    dR: np.ndarray,
+    pair: np.ndarray,
+    idx: np.ndarray,
+    side: np.ndarray,
+    rot: np.ndarray,
+    anchor: np.ndarray,
+    start: np.ndarray,
+    bound: np.ndarray,
+    stops: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """``mj_geomDistance`` (up to ``stops[4]`` [m]) of geoms ``pair`` at grid points ``idx``
+    ``(m, K)``, in order, into ``out``; returns how many were measured. Column c of ``idx``
+    indexes hinge c's turns ``rot[c]`` (row-major 3x3, about its world axis through
+    ``anchor[c]`` at qpos0), which move geom ``side[c]`` (0: the first, 1: the second); a
+    side's columns top first. A geom's pose at a point is its pose at qpos0 (``start[s]``:
+    position, then rotation) turned by its side's hinges, lowest first (the product of
+    exponentials: the pose ``mj_kinematics`` gives, up to rounding). It stops before a point
+    whose ``bound[i] >= best + stops[1]`` (best: the smallest so far, from ``stops[0]``) and
+    after a distance that sets best with ``best - stops[2] <= stops[3]``."""
+    best, margin, slack, need, cap = stops[0], stops[1], stops[2], stops[3], stops[4]
+    x, R, y, S = np.empty(3), np.empty(9), np.empty(3), np.empty(9)
+    fromto = np.empty(6)
+    for i in range(idx.shape[0]):
+        if bound[i] >= best + margin:
+            return i
+        for s in range(2):
+            for j in range(3):
+                x[j] = start[s, j]
+            for j in range(9):
+                R[j] = start[s, 3 + j]
+            for c in range(side.size - 1, -1, -1):
+                if side[c] != s:
+                    continue
+                Q, p = rot[c, idx[i, c]], anchor[c]
+                for r in range(3):
+                    y[r] = p[r]
+                    for k in range(3):
+                        y[r] += Q[3 * r + k] * (x[k] - p[k])
+                        S[3 * r + k] = (
+                            Q[3 * r] * R[k] + Q[3 * r + 1] * R[3 + k] + Q[3 * r + 2] * R[6 + k]
+                        )
+                x[:] = y
+                R[:] = S
+            _pose_into(dx, dR, pair[s], x, R)
+        d = geom_distance(geom_distance_at, model, data, pair[0], pair[1], cap, fromto.ctypes.data)
+        out[i] = d
+        if d < best:
+            best = d
+            if best - slack <= need:
+                return i + 1
+    return idx.shape[0]
+
+
+def clip_minimum(
+    geom_distance_at: int,
+    model: int,
+    data: int,
+    dx: np.ndarray,
+    dR: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    ngeom: int,
+    frames: np.ndarray,
+    pairs: np.ndarray,
+    bound: np.ndarray,
+    g1: np.ndarray,
+    g2: np.ndarray,
+    coherent: np.ndarray,
+    rbound: np.ndarray,
+    caps: np.ndarray,
+    kept: np.ndarray,
+    kept_x: np.ndarray,
+    kept_R: np.ndarray,
+) -> float:
+    """The smallest signed distance [m] over the pair-frames ``(frames[i], pairs[i])`` (frames
+    ascending) and ``caps[0]``, the smallest known; ``xpos``/``xmat``: every frame's geom poses
+    stacked (frame t's geom g at row ``t · ngeom + g``). A pair-frame is left out when its
+    ``bound`` is no lower than the smallest so far, or (a ``coherent`` pair: two bounded geoms)
+    when the distance kept from its last measurement, less how far the geoms may have moved
+    since (:func:`moved`, :func:`relative_moved`), is above it by more than 1e-9 m (rounding);
+    else it is measured up to that smallest plus ``caps[1]`` [m] (MuJoCo stops early beyond:
+    the cap, a lower bound, is kept) and kept (``kept``, ``kept_x``, ``kept_R`` per pair:
+    ``kept`` −inf: none yet). The same minimum as every pair-frame measured, bit for bit."""
+    best, extra = caps[0], caps[1]
+    fromto = np.empty(6)
+    for i in range(frames.size):
+        if bound[i] >= best:
+            continue
+        k, t = pairs[i], frames[i]
+        a, b = g1[k], g2[k]
+        ra, rb = t * ngeom + a, t * ngeom + b
+        if coherent[k] and kept[k] > best:
+            slack = kept[k] - best - 1e-9
+            m = moved(xpos, xmat, ra, rbound[a], kept_x[k, 0], kept_R[k, 0])
+            if m < slack:
+                m += moved(xpos, xmat, rb, rbound[b], kept_x[k, 1], kept_R[k, 1])
+            if m >= slack:
+                m = relative_moved(
+                    xpos[ra], xmat[ra], xpos[rb], xmat[rb], rbound[a], rbound[b],
+                    kept_x[k, 0], kept_R[k, 0], kept_x[k, 1], kept_R[k, 1],
+                )  # fmt: skip
+            if m < slack:
+                continue
+        _pose_into(dx, dR, a, xpos[ra], xmat[ra])
+        _pose_into(dx, dR, b, xpos[rb], xmat[rb])
+        d = geom_distance(geom_distance_at, model, data, a, b, best + extra, fromto.ctypes.data)
+        kept[k] = d
+        kept_x[k, 0], kept_x[k, 1] = xpos[ra], xpos[rb]
+        kept_R[k, 0], kept_R[k, 1] = xmat[ra], xmat[rb]
+        best = min(best, d)
+    return best
+
+
 #: The functions the entry points call (registered with Numba before compiling; geom_distance
 #: is compiled as the call at its address, :func:`~treeik.solvers.collision_jit.
 #: register_geom_distance`).
 JITABLE = (_support, _centre, moved, _in_frame, relative_moved, lower_bounds, to_measure, keep,
-           distances, near_first, unsure)  # fmt: skip
+           distances, near_first, unsure, _pose_into)  # fmt: skip

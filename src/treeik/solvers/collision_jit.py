@@ -192,6 +192,28 @@ def _probe_unsure() -> tuple[Any, ...]:
             minimum, coefficients, 0.05, np.zeros(1, dtype=np.int64))  # fmt: skip
 
 
+def _probe_posed() -> tuple[tuple[Any, ...], tuple[Any, ...]] | None:
+    """A call of :func:`~treeik.solvers._collision_kernels.grid_distances` (one hinge, one
+    point) and one of :func:`~treeik.solvers._collision_kernels.clip_minimum` (one frame) on
+    the probe model's two spheres, with the argument types of their callers."""
+    at = _probe_distances()
+    if at is None:
+        return None
+    mj, data = _probe_model()
+    heads = (at[0], at[1], at[2], data.geom_xpos, data.geom_xmat)
+    pair, one = np.array([0, 1], dtype=np.int64), np.zeros(1, dtype=np.int64)
+    start = np.hstack([data.geom_xpos, data.geom_xmat])
+    rot, anchor = np.eye(3).reshape(1, 1, 9), np.zeros((1, 3))
+    stops = np.array([np.inf, 1e-3, 0.0, -np.inf, 10.0])
+    grid = (*heads, pair, np.zeros((1, 1), dtype=np.int64), one, rot, anchor, start,
+            np.full(1, -np.inf), stops, np.zeros(1))  # fmt: skip
+    kept = (np.full(1, -np.inf), np.zeros((1, 2, 3)), np.zeros((1, 2, 9)))
+    clip = (*heads, data.geom_xpos.copy(), data.geom_xmat.copy(), mj.ngeom, one, one.copy(),
+            np.full(1, -np.inf), pair[:1].copy(), pair[1:].copy(), np.ones(1, dtype=bool),
+            mj.geom_rbound.copy(), np.array([np.inf, 0.02]), *kept)  # fmt: skip
+    return grid, clip
+
+
 def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     """Compile every entry point by one call on the probe's small arrays."""
     for fn, probe in zip(dispatchers, _probe_args(), strict=False):
@@ -199,6 +221,10 @@ def _compile_all(args: tuple[Any, ...], dispatchers: tuple[Any, ...]) -> None:
     for i, probe in ((4, _probe_distances()), (5, _probe_measure()), (6, _probe_unsure())):
         if probe is not None:
             dispatchers[i](*probe)
+    posed = _probe_posed()
+    if posed is not None:
+        dispatchers[7](*posed[0])
+        dispatchers[8](*posed[1])
 
 
 def _estimate(*args: Any) -> float:
@@ -207,10 +233,20 @@ def _estimate(*args: Any) -> float:
     return float("inf")
 
 
-#: The broad phase, the choice of pairs to measure, the kept distances, the rows and the check
-#: of the pairs left out.
+#: The broad phase, the choice of pairs to measure, the kept distances, the rows, the check
+#: of the pairs left out, and the posed distances of a grid and of a clip.
 KERNEL = LazyKernel(
-    [ck.lower_bounds, ck.to_measure, ck.keep, ck.rows, ck.distances, ck.measure, ck.unsure],
+    [
+        ck.lower_bounds,
+        ck.to_measure,
+        ck.keep,
+        ck.rows,
+        ck.distances,
+        ck.measure,
+        ck.unsure,
+        ck.grid_distances,
+        ck.clip_minimum,
+    ],
     ck.JITABLE,
     [ck, sys.modules[__name__]],  # this module too: it compiles the call of mj_geomDistance
     python_estimate=_estimate,
@@ -224,7 +260,7 @@ KERNEL = LazyKernel(
 
 def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
     """The compiled entry points (``lower_bounds, to_measure, keep, rows, distances,
-    measure, unsure``), or
+    measure, unsure, grid_distances, clip_minimum``), or
     None: they run as plain Python (:func:`loops`). ``jit=False`` or no Numba: None.
     ``jit=True``: compiled now if need be. Auto (``jit=None``): None until the QP's assembly
     is loaded compiled in this process (by the JIT or ahead of time); then the build ahead of
@@ -247,6 +283,14 @@ def kernels(jit: bool | None) -> tuple[Callable[..., Any], ...] | None:
     first = _probe_args()[0]
     KERNEL.select(None)(*first)
     return KERNEL.running(None)
+
+
+def compiled_now() -> tuple[Callable[..., Any], ...] | None:
+    """:func:`kernels` in auto mode, else the build ahead of time if there is one for the
+    current sources (loaded now: a millisecond, no Numba), else None: for one-off loops
+    outside the limit's ticks that may run before the QP's first (a pair choice's grid)."""
+    fns = kernels(None)
+    return KERNEL.load_ahead() if fns is None and available() else fns
 
 
 def loops(jit: bool | None) -> tuple[Callable[..., Any], ...]:

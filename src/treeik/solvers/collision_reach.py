@@ -16,6 +16,8 @@ import mujoco
 import numpy as np
 
 from treeik.model import mesh_vertices
+from treeik.rotations import axis_angle_to_matrix
+from treeik.solvers import collision_jit
 
 #: Pairs with at most this many limited hinges between them get :meth:`Reach._sampled`.
 _SAMPLED_DOFS = 3
@@ -269,7 +271,8 @@ class Reach:
         paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
         if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
             return -math.inf
-        rows = [row for g, path in paths for row in self._levers(g, path)]
+        sides = [self._levers(g, path) for g, path in paths]
+        rows = sides[0] + sides[1]
         hinge = mujoco.mjtJoint.mjJNT_HINGE
         if not rows or any(mj.jnt_type[j] != hinge or not mj.jnt_limited[j] for j, _, _ in rows):
             return -math.inf
@@ -281,21 +284,6 @@ class Reach:
         slack = sum(lv * (g[1] - g[0]) / 2 for lv, g in zip(levers, grids, strict=True))
         if self._grid_data is None:
             self._grid_data = mujoco.MjData(mj)
-        data = self._grid_data
-        adr = [int(mj.jnt_qposadr[j]) for j in joints]
-        fromto = np.zeros(6)
-
-        def distance(values: np.ndarray) -> float:
-            data.qpos[:] = values
-            mujoco.mj_kinematics(mj, data)
-            return mujoco.mj_geomDistance(mj, data, a, b, DISTMAX, fromto)
-
-        def configurations(idx: np.ndarray) -> np.ndarray:  # (m, k) grid indices -> (m, nq)
-            q = np.tile(mj.qpos0, (idx.shape[0], 1))
-            for c, (i, grid) in enumerate(zip(adr, grids, strict=True)):
-                q[:, i] = grid[idx[:, c]]
-            return q
-
         per_step = [lv * (g[1] - g[0]) for lv, g in zip(pruning, grids, strict=True)]
 
         def enough(best: float) -> bool:  # a sample this close: no bound above need
@@ -306,8 +294,92 @@ class Reach:
                 return np.zeros_like(low, bool)
             return np.asarray(low - slack > exact_to)
 
-        best = _grid_minimum(n, per_step, configurations, distance, (enough, proven))
+        grid = _Grid((a, b), joints, [0] * len(sides[0]) + [1] * len(sides[1]), grids, enough)
+        stops = (slack, -math.inf if need is None else need)  # enough's, for the compiled loop
+        measure = grid.posed(self.data, self._grid_data, stops) or grid.stepped(self._grid_data)
+        best = _grid_minimum(n, per_step, measure, (enough, proven))
         return -math.inf if enough(best) else best - slack
+
+
+#: ``_Grid``'s measurement: (grid indices ``(m, k)``, their bounds ``(m,)``, the smallest so
+#: far) → (the distances measured, in order, and the smallest).
+Measure = Callable[[np.ndarray, np.ndarray, float], tuple[list[float], float]]
+
+
+class _Grid:
+    """A pair's distances at points of a grid over the hinges between its geoms (``joints``,
+    moving geom ``side[c]`` of ``pair``; a side's top first), each hinge at its ``grids``
+    values: measured in order until a point's bound is :data:`_PRUNE_MARGIN_M` above the
+    smallest so far, or that smallest is ``enough`` (:meth:`Reach._sampled`'s rule)."""
+
+    def __init__(self, pair: tuple[int, int], joints: list[int], side: list[int],
+                 grids: list[np.ndarray], enough: Callable[[float], bool]):  # fmt: skip
+        self.pair, self.joints, self.side, self.grids = pair, joints, side, grids
+        self.enough = enough
+
+    def stepped(self, data: mujoco.MjData) -> Measure:
+        """From Python: each point's configuration through ``mj_kinematics`` (``data``), then
+        ``mj_geomDistance``."""
+        a, b = self.pair
+        mj = data.model
+        adr = [int(mj.jnt_qposadr[j]) for j in self.joints]
+        fromto = np.zeros(6)
+
+        def measure(idx: np.ndarray, bound: np.ndarray, best: float) -> tuple[list[float], float]:
+            q = np.tile(mj.qpos0, (idx.shape[0], 1))
+            for c, (i, grid) in enumerate(zip(adr, self.grids, strict=True)):
+                q[:, i] = grid[idx[:, c]]
+            got: list[float] = []
+            for values, lb in zip(q, bound.tolist(), strict=True):
+                if lb >= best + _PRUNE_MARGIN_M:
+                    break  # the rest are bounded higher still
+                data.qpos[:] = values
+                mujoco.mj_kinematics(mj, data)
+                got.append(mujoco.mj_geomDistance(mj, data, a, b, DISTMAX, fromto))
+                best = min(best, got[-1])
+                if self.enough(best):
+                    break
+            return got, best
+
+        return measure
+
+    def posed(
+        self, rest: mujoco.MjData, data: mujoco.MjData, stops: tuple[float, float]
+    ) -> Measure | None:
+        """The compiled loop (:func:`~treeik.solvers._collision_kernels.grid_distances`): each
+        point's two geom poses from their poses at qpos0 (``rest``) and the hinges' turns,
+        written into ``data`` (no kinematics: a G1's pair choice measures ~19,000 points); its
+        ``stops`` (slack, need) are ``enough``'s. None without the compiled kernels."""
+        fns, at = collision_jit.compiled_now(), collision_jit.geom_distance_c()
+        if fns is None or at is None:
+            return None
+        mj = data.model
+        turns = [
+            g - mj.qpos0[mj.jnt_qposadr[j]] for j, g in zip(self.joints, self.grids, strict=True)
+        ]
+        rot = np.stack(
+            [
+                axis_angle_to_matrix(np.broadcast_to(rest.xaxis[j], (t.size, 3)), t).reshape(
+                    t.size, 9
+                )
+                for j, t in zip(self.joints, turns, strict=True)
+            ]
+        )
+        anchor = np.array([rest.xanchor[j] for j in self.joints])
+        start = np.array([np.r_[rest.geom_xpos[g], rest.geom_xmat[g]] for g in self.pair])
+        side, pair = np.array(self.side, dtype=np.int64), np.array(self.pair, dtype=np.int64)
+        args = (at, mj._address, data._address, data.geom_xpos, data.geom_xmat, pair)
+        limits = np.array([0.0, _PRUNE_MARGIN_M, *stops, DISTMAX])
+
+        def measure(idx: np.ndarray, bound: np.ndarray, best: float) -> tuple[list[float], float]:
+            out = np.empty(idx.shape[0])
+            limits[0] = best
+            k = fns[7](*args, np.ascontiguousarray(idx, dtype=np.int64), side, rot, anchor, start,
+                       np.ascontiguousarray(bound, dtype=float), limits, out)  # fmt: skip
+            got = out[:k].tolist()
+            return got, min([best, *got])
+
+        return measure
 
 
 def _geom_points(mj: mujoco.MjModel, d: mujoco.MjData, g: int) -> tuple[np.ndarray, float]:
@@ -331,8 +403,7 @@ _PRUNE_MARGIN_M = 1e-3
 def _grid_minimum(
     n: int,
     per_step: list[float],
-    configurations: Callable[[np.ndarray], np.ndarray],
-    distance: Callable[[np.ndarray], float],
+    measure: Measure,
     stops: tuple[Callable[[float], bool], Callable[[np.ndarray], np.ndarray]],
 ) -> float:
     """A lower bound on the smallest ``distance`` over the grid of ``n`` points on each of
@@ -349,8 +420,8 @@ def _grid_minimum(
     proven (a Unitree G1's far pairs, their distance nearly flat over the grid, are shown
     out of reach without finding their minimum). So the result is below ``enough`` exactly
     when the grid's minimum is, and is that minimum bit for bit when no point is proven
-    (``proven`` all False: no need). ``configurations`` maps grid indices ``(m, k)`` to
-    configurations ``(m, nq)``, ``distance`` measures one."""
+    (``proven`` all False: no need). ``measure`` measures points (grid indices ``(m, k)``)
+    in order, as :class:`_Grid` does."""
     enough, proven = stops
     k = len(per_step)
     shape = (n,) * k
@@ -370,17 +441,10 @@ def _grid_minimum(
             idx, flat, bound = idx[todo][order], flat[todo][order], bound[todo][order]
         else:
             bound = np.full(flat.size, -np.inf)
-        got: list[float] = []
-        for q, lb in zip(configurations(idx), bound.tolist(), strict=True):
-            if lb >= best + _PRUNE_MARGIN_M:
-                break  # the rest are bounded higher still
-            dist = distance(q)
-            got.append(dist)
-            if dist < best:
-                best = dist
-                if enough(best):
-                    return best
+        got, best = measure(idx, bound, best)
         measured.flat[flat[: len(got)]] = got
+        if enough(best):
+            return best
     if skipped:  # the proven points' bounds, from every measured point
         low = _bounds(measured, per_step)[measured == -np.inf]
         best = min(best, float(low.min()))
@@ -389,12 +453,13 @@ def _grid_minimum(
 
 def _bounds(measured: np.ndarray, per_step: list[float]) -> np.ndarray:
     """Each grid point's lower bound ``max_q measured(q) − Σ_j per_step[j] · |p_j − q_j|`` (a
-    weighted L1 distance transform, one forward and one backward sweep per axis)."""
-    out = measured.copy()
+    weighted L1 distance transform, axis by axis: ``max_{l ≤ i} (m_l + l w) − i w`` and its
+    mirror, running maxima; the sweeps' bounds to rounding)."""
+    out = measured
     for axis, w in enumerate(per_step):
         view = np.moveaxis(out, axis, 0)
-        for i in range(1, view.shape[0]):  # slices: a 1-D grid's rows are arrays too
-            np.maximum(view[i : i + 1], view[i - 1 : i] - w, out=view[i : i + 1])
-        for i in range(view.shape[0] - 2, -1, -1):
-            np.maximum(view[i : i + 1], view[i + 1 : i + 2] - w, out=view[i : i + 1])
+        ramp = (w * np.arange(view.shape[0])).reshape(-1, *(1,) * (view.ndim - 1))
+        ahead = np.maximum.accumulate(view + ramp, axis=0) - ramp
+        behind = np.maximum.accumulate((view - ramp)[::-1], axis=0)[::-1] + ramp
+        out = np.moveaxis(np.maximum(ahead, behind), 0, axis)
     return out
