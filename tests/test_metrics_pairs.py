@@ -152,9 +152,12 @@ def test_a_capped_distance_is_exact_below_the_cap_and_the_cap_above(robot: Robot
 
 
 def test_the_minimum_caps_its_frames_at_the_minimum_so_far(monkeypatch: pytest.MonkeyPatch) -> None:
-    """After its first measurement, every frame the minimum measures is capped at the minimum
-    so far (the figure stays the one of every pair at every frame)."""
+    """From Python (the compiled kernels unloaded), after its first measurement, every frame
+    the minimum measures is capped at the minimum so far (the figure stays the one of every
+    pair at every frame)."""
     from treeik.retarget import metrics
+
+    monkeypatch.setattr(metrics.collision_jit, "kernels", lambda jit: None)
 
     robot = load_robot("humanoid")
     pairs = _all_pairs(robot.mj)

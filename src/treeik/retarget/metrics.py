@@ -28,6 +28,7 @@ not from the solver's bookkeeping:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,8 @@ from treeik.model import RobotModel
 from treeik.retarget.pair_bounds import PairBounds
 from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
+from treeik.solvers import collision_jit
+from treeik.solvers._collision_kernels import BOUNDED
 from treeik.solvers.collision import CollisionPairs, pair_distances
 from treeik.solvers.collision_reach import DISTMAX
 
@@ -46,6 +49,9 @@ __all__ = ["MetricTargets", "OpenStance", "compute_metrics", "joint_speeds", "sl
 
 LIMIT_TOL = 1e-9  # [rad] or [m]
 SPEED_TOL = 1e-3  # relative
+#: [m]: the compiled pair minimum measures a pair up to the minimum so far plus this (MuJoCo
+#: stops early beyond), so a pair held apart a little above it is known to be so for frames.
+NEAR_CAP_M = 0.02
 
 
 def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
@@ -90,10 +96,15 @@ class _NearPairs(PairBounds):
     def minimum(self, robot: RobotModel, qpos: np.ndarray, poses: ClipPoses) -> float:
         """The smallest signed distance [m] of any pair at any frame of ``qpos`` ``(T, nq)``
         (``poses``: its :func:`~treeik.retarget.quality.clip_poses`): the pair-frame of the
-        smallest sphere bound measured first, its distance an upper bound of the minimum; the
-        pair-frames bounded closer than that (the broad phase's boxes, or the capsules, or
-        both) then frame by frame in the order of their frames' lowest bound, each frame's in
-        one call, until the next frame's lowest bound is no lower than the minimum so far."""
+        smallest sphere bound measured first, its distance an upper bound of the minimum; then
+        the pair-frames bounded closer than that (the broad phase's boxes, or the capsules, or
+        both): compiled, frame after frame, each pair's distance kept from frame to frame
+        (:func:`~treeik.solvers._collision_kernels.clip_minimum`: a pair held apart a few
+        millimetres above the minimum, measured once, is not measured again while it moves
+        less; a G1's hop clip: 22,054 pair-frames bounded below its 6.8 mm, each measured
+        before); else from Python, frame by frame in the order of their frames' lowest bound,
+        each frame's in one call, until the next frame's lowest bound is no lower than the
+        minimum so far."""
         x, R = poses.geom_xpos, poses.geom_xmat
         if not self.a.size or not x.shape[0]:
             return math.inf
@@ -111,6 +122,9 @@ class _NearPairs(PairBounds):
         t0, p0 = np.unravel_index(int(np.argmin(spheres)), spheres.shape)
         best = float(exact(int(t0), np.array([p0]))[0])
         t, p, bound = self.refined(x, R, self.lower(x, R, best), best)
+        fns, at = collision_jit.kernels(None), collision_jit.geom_distance_c()
+        if fns is not None and at is not None:
+            return self._posed(fns[8], at, data, (x, R), (t, p, bound), best)
         # Frames in the order of their lowest bound (np.nonzero gives t sorted).
         starts = np.flatnonzero(np.r_[True, t[1:] != t[:-1]])
         lowest = np.minimum.reduceat(bound, starts) if t.size else bound
@@ -123,6 +137,29 @@ class _NearPairs(PairBounds):
             # Capped at the minimum so far: a farther pair reads it, the minimum is unchanged.
             best = min(best, float(exact(int(t[starts[f]]), near, best).min()))
         return best
+
+    def _posed(
+        self,
+        kernel: Callable[..., float],
+        at: int,
+        data: mujoco.MjData,
+        poses: tuple[np.ndarray, np.ndarray],
+        todo: tuple[np.ndarray, np.ndarray, np.ndarray],
+        best: float,
+    ) -> float:
+        """:meth:`minimum`'s compiled pass over the pair-frames ``todo`` (frames ascending,
+        pairs, bounds) from the minimum so far ``best`` [m]."""
+        x, R = poses
+        T, ngeom, P = x.shape[0], x.shape[1], self.a.size
+        kept = (np.full(P, -np.inf), np.zeros((P, 2, 3)), np.zeros((P, 2, 9)))
+        coherent = np.ascontiguousarray(self.broad.one.kind == BOUNDED)
+        caps = np.array([best, NEAR_CAP_M])
+        t, p, bound = (np.ascontiguousarray(v) for v in todo)
+        return float(kernel(at, data.model._address, data._address, data.geom_xpos,
+                            data.geom_xmat, x.reshape(T * ngeom, 3), R.reshape(T * ngeom, 9),
+                            ngeom, t.astype(np.int64), p.astype(np.int64), bound.astype(float),
+                            self.a.astype(np.int64), self.b.astype(np.int64), coherent,
+                            data.model.geom_rbound.copy(), caps, *kept))  # fmt: skip
 
 
 @dataclass
