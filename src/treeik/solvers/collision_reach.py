@@ -117,6 +117,17 @@ class Reach:
         self._sides: dict[tuple[int, int], tuple[np.ndarray, float]] = {}  # (g, top) -> _side
         self._points: dict[int, tuple[np.ndarray, float]] = {}  # g -> _geom_points at qpos0
         self._axis: dict[tuple[int, int], float] = {}  # (g, joint) -> _axis_lever
+        self._turned: dict[tuple[int, int], np.ndarray] = {}  # (joint, n) -> _turns
+
+    def _turns(self, j: int, values: np.ndarray) -> np.ndarray:
+        """``(n, 9)`` hinge ``j``'s rotations (row-major, in the world at qpos0) to its ``values``
+        [rad], the grid's ``n`` over its range (kept: a joint's grid serves every pair it moves)."""
+        key = (j, values.size)
+        if key not in self._turned:
+            axis = np.broadcast_to(self.data.xaxis[j], (values.size, 3))
+            turn = values - self.mj.qpos0[self.mj.jnt_qposadr[j]]
+            self._turned[key] = axis_angle_to_matrix(axis, turn).reshape(values.size, 9)
+        return self._turned[key]
 
     def _path(self, body: int, top: int) -> list[int]:
         """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
@@ -296,7 +307,8 @@ class Reach:
 
         grid = _Grid((a, b), joints, [0] * len(sides[0]) + [1] * len(sides[1]), grids, enough)
         stops = (slack, -math.inf if need is None else need)  # enough's, for the compiled loop
-        measure = grid.posed(self.data, self._grid_data, stops) or grid.stepped(self._grid_data)
+        posed = grid.posed(self.data, self._grid_data, stops, self._turns)
+        measure = posed or grid.stepped(self._grid_data)
         best = _grid_minimum(n, per_step, measure, (enough, proven))
         return -math.inf if enough(best) else best - slack
 
@@ -344,27 +356,22 @@ class _Grid:
         return measure
 
     def posed(
-        self, rest: mujoco.MjData, data: mujoco.MjData, stops: tuple[float, float]
+        self,
+        rest: mujoco.MjData,
+        data: mujoco.MjData,
+        stops: tuple[float, float],
+        turns: Callable[[int, np.ndarray], np.ndarray],
     ) -> Measure | None:
         """The compiled loop (:func:`~treeik.solvers._collision_kernels.grid_distances`): each
-        point's two geom poses from their poses at qpos0 (``rest``) and the hinges' turns,
-        written into ``data`` (no kinematics: a G1's pair choice measures ~19,000 points); its
+        point's two geom poses from their poses at qpos0 (``rest``) and the hinges' turns
+        (``turns(j, values)``: hinge j's rotations to its grid ``values``, row-major), written
+        into ``data`` (no kinematics: a G1's pair choice measures ~19,000 points); its
         ``stops`` (slack, need) are ``enough``'s. None without the compiled kernels."""
         fns, at = collision_jit.compiled_now(), collision_jit.geom_distance_c()
         if fns is None or at is None:
             return None
         mj = data.model
-        turns = [
-            g - mj.qpos0[mj.jnt_qposadr[j]] for j, g in zip(self.joints, self.grids, strict=True)
-        ]
-        rot = np.stack(
-            [
-                axis_angle_to_matrix(np.broadcast_to(rest.xaxis[j], (t.size, 3)), t).reshape(
-                    t.size, 9
-                )
-                for j, t in zip(self.joints, turns, strict=True)
-            ]
-        )
+        rot = np.stack([turns(j, g) for j, g in zip(self.joints, self.grids, strict=True)])
         anchor = np.array([rest.xanchor[j] for j in self.joints])
         start = np.array([np.r_[rest.geom_xpos[g], rest.geom_xmat[g]] for g in self.pair])
         side, pair = np.array(self.side, dtype=np.int64), np.array(self.pair, dtype=np.int64)
