@@ -11,7 +11,9 @@ compiled; the first compile after an install (~10-20 s on 2 cores) runs in a bac
 while plain Python serves the calls. ``make`` (:func:`warm_up`) does it ahead, and builds the
 kernels ahead of time as well (:func:`build_ahead`, :mod:`treeik.solvers.aot`): with the
 assembly's build, auto mode then runs both from a new process's first tick without importing
-Numba (0.3-0.5 s of CPU of a Unitree G1's retarget).
+Numba (0.3-0.5 s of CPU of a Unitree G1's retarget). The pair choice's grid and the retarget
+metrics' pair minimum run the same way (:func:`compiled_now`): the grid, before the QP's first
+tick, loads the build ahead of time if there is one (the limit's ticks then run it too).
 
 Plain Python costs more per tick than the NumPy broad phase and rows it replaced: the limit's
 ``compute_qp_inequalities`` (broad phase, reuse, narrow phase, rows; 0.05 m, 120 Hz-sized steps
