@@ -261,8 +261,9 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
     mine = set(robot)
     out = CollisionPairs([], [])
     reach = Reach(mj)
+    names = [_geom_name(mj, g) for g in range(mj.ngeom)]  # once a geom (a G1: 2,628 pairs)
     for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
-        na, nb = _geom_name(mj, a), _geom_name(mj, b)
+        na, nb = names[a], names[b]
         if (a, b) in excluded:
             reason: str | None = "excluded"
         elif named:
