@@ -11,6 +11,7 @@ import pytest
 from treeik.model import load_model
 from treeik.retarget.feet import FLOAT_TOL_M, LOWER_PITCHED_SHARE, LOWER_SHARE, sole_lift
 from treeik.retarget.floor import FloorHeights
+from treeik.retarget.quality import FLOATING_M
 
 FPS = 120.0
 T = 80
@@ -81,3 +82,22 @@ def test_a_foot_on_its_heel_only_is_lowered_by_the_pitched_share() -> None:
     lift = sole_lift(robot, np.zeros((T, robot.nq)), FPS, frames, is_contact, contacts, fh)
     assert lift[25] == pytest.approx([-LOWER_PITCHED_SHARE * 0.02] * 2, abs=1e-12)
     assert lift[60] == pytest.approx([-LOWER_SHARE * 0.02] * 2, abs=1e-12)
+
+
+def test_a_contact_edge_floating_by_the_figures_is_lowered_by_its_whole_share() -> None:
+    """A foot down from frame 10 to 69, 2 cm over the floor in its first and last two frames
+    (coming down, lifting off) and 5 mm inside: the edge frames, floating by the figures'
+    FLOATING_M, are lowered by their whole share in one pass (before: faded toward the
+    contact's edges to 1/6-1/3 of it, and a Booster T1 ran a fourth pass on the hop clip for
+    such frames); a foot under FLOATING_M there keeps the fade, and the air keeps its target."""
+    h = np.full(T, 0.005)
+    h[[10, 11, 68, 69]] = 0.02
+    h[:10], h[70:] = 0.05, 0.05
+    lift = _lift(h)
+    for t in (10, 11, 68, 69):
+        assert lift[t] == pytest.approx(-LOWER_SHARE * 0.02, abs=1e-12), t
+    assert lift[:10].max() == lift[70:].max() == 0.0  # the air before and after: not lowered
+    # the spread onto the frames inside, under FLOATING_M: still faded (3 of 6 frames in)
+    assert -0.5 * LOWER_SHARE * 0.02 <= lift[12] < -LOWER_SHARE * 0.005
+    under = _lift(np.where((np.arange(T) >= 10) & (np.arange(T) < 70), FLOATING_M - 1e-3, 0.05))
+    assert under[10] == pytest.approx(-LOWER_SHARE * (FLOATING_M - 1e-3) / 6, abs=1e-12)

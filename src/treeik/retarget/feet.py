@@ -42,6 +42,9 @@ foot along the floor instead, or stand it on the other.
 A lift is spread over :data:`LIFT_SMOOTH_S` either side (a running maximum, then a running mean
 of the same width, so every frame keeps at least its own lift) and faded to 0 toward the
 foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
+A lowering fades the same way from a contact's edges inward, except on a frame still floating
+by the figures' measure (above :data:`~treeik.retarget.quality.FLOATING_M`), lowered by its
+whole share in each pass.
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
 from treeik.retarget.floor import FloorHeights, floor_heights
 from treeik.retarget.quality import (
+    FLOATING_M,
     PENETRATION_M,
     SKATING_HEIGHT_M,
     SKATING_SPEED,
@@ -266,7 +270,13 @@ def sole_lift(
         # step down at its touchdown.
         share = np.where(contacts[:, kp].all(axis=1), LOWER_SHARE, LOWER_PITCHED_SHARE)
         high = np.where(down & (h > FLOAT_TOL_M), share * h, 0.0)
-        lower = _spread(high, n) * _fade_from(~down, n)
+        # The fade keeps a held foot from stepping down at its touchdown, but a foot still
+        # floating by the figures' measure there (the first or last frames of a contact, coming
+        # down or lifting off) was lowered by 1/6-1/3 of its share a pass: 1-3 mm of 1-2.6 cm,
+        # and a Booster T1 ran a fourth pass for them (hop clip). Such a frame is lowered by at
+        # least its own share; the spread onto its neighbours stays faded.
+        edge = np.where(h > FLOATING_M, high, 0.0)
+        lower = np.maximum(edge, _spread(high, n) * _fade_from(~down, n))
         if capped:  # spread from a floating frame onto one at or in the floor, or onto a
             # pitched foot that falls faster than its drop, a late pass's lowering left the foot
             # in the floor for no pass to lift (hop clip: Kuavo S45's and T1's heels 1.2-1.5 cm
