@@ -95,8 +95,10 @@ def test_the_holds_speeds_are_at_the_actors_scale(tmp_path: Path) -> None:
 #: (91.4 %, 92.9 %; 96.8-96.9 % and 99.7-99.9 %). Then the swing lift counting a foot's depth
 #: once (feet.sole_lift: chatter on real robots down, e.g. H1_2 6 -> 0 frames): 5 at 95.4 %.
 #: Then the hold below 0.6 m/s after lift-off at the actor's scale (feet.HOLD_SPEED_MAX):
-#: 5 at 96.5 %, 6 at 95.1 %.
-LEVELS = {5: (0.955, 0.99, 0.99), 6: (0.94, 0.965, 0.99)}
+#: 5 at 96.5 %, 6 at 95.1 %. Then a contact's edge frame floating by the figures lowered by
+#: its whole share (feet.sole_lift, 2026-12-25): 5's non-floating 99.27 -> 100 % (its
+#: touchdowns' first frames had stood 1-2 cm up), non-skating 96.32 % both; 6's 99.90 -> 100 %.
+LEVELS = {5: (0.955, 0.99, 0.998), 6: (0.94, 0.965, 0.99)}
 
 
 @pytest.mark.parametrize("seed", sorted(LEVELS))
