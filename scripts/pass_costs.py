@@ -156,7 +156,9 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
 
 def report(name: str, c: Costs, out: Callable[[str], None] = print) -> None:
     """``c`` as a table of its passes and a line of the loop's parts."""
-    out(f"{name}: {c.frames} frames, solve loop {c.solve_ms:.0f} ms CPU")
+    again = sum(p.followed for p in c.passes)
+    out(f"{name}: {c.frames} frames, {c.frames + again} solved in all (the first solve, then"
+        f" {again} again in the passes), solve loop {c.solve_ms:.0f} ms CPU")  # fmt: skip
     out("  pass  windows  frames  followed  corrections ms  re-solve ms")
     for i, p in enumerate(c.passes, start=1):
         if p.windows:
