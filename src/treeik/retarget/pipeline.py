@@ -36,6 +36,7 @@ from treeik.progress import end_at_full, progress_bar
 from treeik.retarget.automap import default_map
 from treeik.retarget.chatter_repair import ChatterRepair, repair_metrics
 from treeik.retarget.first_frame import FIRST_FRAME_MAX_ITER, first_frame, first_frame_info
+from treeik.retarget.idle_joints import untargeted_joints
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
@@ -450,6 +451,9 @@ def new_solver(
         dt=1.0 / fps,
         posture_cost=s.posture_cost,
         posture=q_rest,
+        posture_joint_costs=dict.fromkeys(untargeted_joints(robot, m, q_rest), s.idle_posture_cost)
+        if s.idle_posture_cost > 0
+        else None,
         damping=s.damping,
         velocity_limits=s.joint_speed,
         free_linear_velocity=s.base_speed,

@@ -63,6 +63,11 @@ class RetargetSettings:
         base_speed: floating-base linear speed limit [m]/[s].
         base_angular_speed: floating-base angular speed limit [rad]/[s].
         posture_cost: pull toward the rest pose [cost]/[rad] (keeps redundant joints calm).
+        idle_posture_cost: that pull on the joints no target moves
+            (:func:`~treeik.retarget.idle_joints.untargeted_joints`: a wrist whose point sits where
+            its axes meet) [cost]/[rad]: one the collision limit pushes onto a stop returns
+            within a few frames (against the damping 0.1: ~47 % of the way a tick at 0.3; ~0.1 %
+            at the posture cost 1e-2, ~700 frames); 0: the posture cost's.
         stance_cost: factor on a contact keypoint's position cost while it is in contact.
         damping: Levenberg–Marquardt damping of every tick [cost]²: calms joints that the
             keypoints barely determine (a hip's yaw about a straight leg) and the jerk
@@ -94,6 +99,7 @@ class RetargetSettings:
     base_speed: float = 5.0
     base_angular_speed: float = 15.0
     posture_cost: float = 1e-2
+    idle_posture_cost: float = 0.3
     stance_cost: float = 10.0
     damping: float = 0.1
     sole_passes: int = 4
@@ -136,7 +142,7 @@ class RetargetSettings:
             )
         for name in ("base_speed", "base_angular_speed", "stance_cost"):
             set_(self, name, positive_setting(name, getattr(self, name)))
-        for name in ("posture_cost", "damping"):  # 0 turns them off
+        for name in ("posture_cost", "idle_posture_cost", "damping"):  # 0 turns them off
             set_(self, name, positive_setting(name, getattr(self, name), allow_zero=True))
         set_(self, "collision", _collision(self.collision))
         if self.contacts is None:
