@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from treeik.retarget.align import AnkleChain
-from treeik.retarget.targets import _fit_angles, _shin_in_foot, _solve_spd, _turned_shin
+from treeik.retarget.ankle_fit import fit_angles, shin_in_foot, solve_spd, turned_shin
 
 
 def _chain(rng: np.random.Generator, n: int) -> AnkleChain:
@@ -26,20 +26,20 @@ def _chain(rng: np.random.Generator, n: int) -> AnkleChain:
 
 @pytest.mark.parametrize("n", [1, 2, 3])
 def test_the_shins_jacobian_is_its_derivative(n: int) -> None:
-    """Row 1 + j of :func:`_turned_shin` is ∂shin/∂θ_j: central differences of
-    :func:`_shin_in_foot` (h = 1e-6, error ~h²) agree within 1e-8 at 400 random angle sets,
+    """Row 1 + j of :func:`turned_shin` is ∂shin/∂θ_j: central differences of
+    :func:`shin_in_foot` (h = 1e-6, error ~h²) agree within 1e-8 at 400 random angle sets,
     and row 0 is the shin itself."""
     rng = np.random.default_rng(n)
     for _ in range(5):
         c = _chain(rng, n)
         theta = rng.uniform(-np.pi, np.pi, (400, n))
-        V = _turned_shin(c, theta.T, jacobian=True)
+        V = turned_shin(c, theta.T, jacobian=True)
         assert V.shape == (1 + n, 3, 400)
-        assert np.abs(V[0].T - _shin_in_foot(c, theta)).max() < 1e-15
+        assert np.abs(V[0].T - shin_in_foot(c, theta)).max() < 1e-15
         h = 1e-6
         for j in range(n):
             step = h * np.eye(n)[j]
-            fd = (_shin_in_foot(c, theta + step) - _shin_in_foot(c, theta - step)) / (2 * h)
+            fd = (shin_in_foot(c, theta + step) - shin_in_foot(c, theta - step)) / (2 * h)
             assert np.abs(V[1 + j].T - fd).max() < 1e-8, (n, j)
 
 
@@ -54,8 +54,8 @@ def test_two_hinges_fit_the_angles_a_direction_came_from() -> None:
         e1 /= np.linalg.norm(e1)
         c = replace(c, axes=np.stack([e1, np.cross(c.shin, e1)]) * rng.uniform(0.5, 2.0, (2, 1)))
         theta = rng.uniform(-0.6, 0.6, (300, 2))
-        fit = _fit_angles(c, _shin_in_foot(c, theta))
-        assert np.abs(_shin_in_foot(c, fit) - _shin_in_foot(c, theta)).max() < 1e-12
+        fit = fit_angles(c, shin_in_foot(c, theta))
+        assert np.abs(shin_in_foot(c, fit) - shin_in_foot(c, theta)).max() < 1e-12
         assert np.abs(fit - theta).max() < 1e-9
 
 
@@ -65,20 +65,20 @@ def test_one_hinge_fits_the_nearest_direction_it_can_reach() -> None:
     and no other angle of a fine sweep comes nearer."""
     rng = np.random.default_rng(3)
     c = _chain(rng, 1)
-    want = rng.normal(size=(200, 3)) * 0.05 + _shin_in_foot(c, rng.uniform(-1, 1, (200, 1)))
+    want = rng.normal(size=(200, 3)) * 0.05 + shin_in_foot(c, rng.uniform(-1, 1, (200, 1)))
     want /= np.linalg.norm(want, axis=-1, keepdims=True)
-    fit = _fit_angles(c, want)
-    V = _turned_shin(c, fit.T, jacobian=True)
+    fit = fit_angles(c, want)
+    V = turned_shin(c, fit.T, jacobian=True)
     slope = np.einsum("it,it->t", V[1], V[0] - want.T)
     assert np.abs(slope).max() < 1e-10
     sweep = np.linspace(-np.pi, np.pi, 20001)
-    dist = np.linalg.norm(_shin_in_foot(c, sweep[:, None])[None] - want[:, None], axis=-1)
-    best = np.linalg.norm(_shin_in_foot(c, fit) - want, axis=-1)
+    dist = np.linalg.norm(shin_in_foot(c, sweep[:, None])[None] - want[:, None], axis=-1)
+    best = np.linalg.norm(shin_in_foot(c, fit) - want, axis=-1)
     assert np.all(best <= dist.min(axis=1) + 1e-12)
 
 
 def test_the_small_solve_is_numpys() -> None:
-    """:func:`_solve_spd` on 1,000 random symmetric positive definite systems of 1 to 4
+    """:func:`solve_spd` on 1,000 random symmetric positive definite systems of 1 to 4
     unknowns gives numpy's solution within 1e-12 (relative)."""
     rng = np.random.default_rng(11)
     for n in range(1, 5):
@@ -86,5 +86,5 @@ def test_the_small_solve_is_numpys() -> None:
         A = M @ M.transpose(0, 2, 1) + 0.1 * np.eye(n)
         b = rng.normal(size=(1000, n))
         ref = np.linalg.solve(A, b[..., None])[..., 0]
-        x = _solve_spd(A.transpose(1, 2, 0), b.T).T
+        x = solve_spd(A.transpose(1, 2, 0), b.T).T
         assert np.abs(x - ref).max() <= 1e-12 * np.abs(ref).max()

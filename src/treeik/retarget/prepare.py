@@ -25,6 +25,7 @@ from treeik.retarget.targets import (
     bend_knee,
     eased_factors,
     level_planted,
+    planted_in_reach,
     rest_q,
     size_cost_factors,
 )
@@ -93,6 +94,7 @@ def prepare(
     scaled = positions.copy()
     if is_contact.any():
         positions[:, ci] = plant(positions[:, ci], flags[:, ci], heights[ci], fps, contact.blend_s)
+        planted_in_reach(al.ankles, positions, flags, max(1, round(contact.blend_s * fps)))
         for c in lead:  # the knee above a moved ankle, back onto the robot's leg
             bend_knee(positions, scaled, al.parents, c)
 

@@ -21,7 +21,7 @@ from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.pipeline import calibration_from_jumps, frame_jumps
-from treeik.retarget.targets import leg_lengths, level_planted
+from treeik.retarget.targets import leg_lengths, level_planted, planted_in_reach
 
 #: Fewest frames a chunk may have (the jerk of a chunk's first frames needs 3 before them).
 MIN_CHUNK_FRAMES = 8
@@ -145,6 +145,11 @@ def plan_clip(
         flags[:, ci] = detect(pos[:, c_cols], heights[ci], fps, s, al0.root_scale)
         # pos stays the scaled keypoints (plant returns new targets): the legs' lengths on it.
         planted = plant(pos[:, c_cols], flags[:, ci], heights[ci], fps, s.blend_s)
+        both = pos.copy()  # the feet turned into their legs' reach, as prepare turns them
+        both[:, c_cols] = planted
+        planted_in_reach(al0.ankles, both, flags[:, need], blend, columns=need)
+        planted = both[:, c_cols]
+        del both
         for c, (h, k) in legs.items():
             sub = pos[:, [col[h], col[k], col[c]]]
             lengths[c] = leg_lengths(sub, np.array([-1, 0, 1]), 2)

@@ -7,11 +7,14 @@ targets on a part of the clip."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_bend
+from treeik.retarget.ankle_fit import fit_angles, shin_in_foot
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.quality import LIMBS
@@ -19,7 +22,6 @@ from treeik.rotations import (
     axis_angle_to_matrix,
     matrix_to_quat_each,
     quat_to_matrix,
-    rotate_vectors,
     shortest_axis_angle,
     slerp,
 )
@@ -36,6 +38,7 @@ __all__ = [
     "leg_lengths",
     "level_planted",
     "limb_direction_term",
+    "planted_in_reach",
     "reachable_feet",
     "rest_q",
     "size_cost_factors",
@@ -332,6 +335,21 @@ def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray
     if c.hip < 0:
         return
     psi0, reach = _toe_azimuth(c)
+    psi, share, u, ahead = _knee_azimuth(c, positions, toe)
+    held = psi0 + (reach * np.tanh((psi - psi0) / reach) if reach > 0 else 0.0)
+    turn = np.where(ahead, (held - psi) * share * up, 0.0)
+    a = positions[:, c.ankle]
+    d = positions[:, toe] - a
+    positions[:, toe] = a + np.einsum("tij,tj->ti", axis_angle_to_matrix(u, turn), d)
+
+
+def _knee_azimuth(
+    c: AnkleChain, positions: np.ndarray, toe: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(T,)`` the toe target's azimuth about the shin (ankle → knee target) off the leg's
+    plane (hip, knee, ankle targets) [rad], how far the knee's bend fixes that plane (0 to 1:
+    its sine over :data:`KNEE_PLANE_BEND`'s), ``(T, 3)`` the shin's unit direction, and
+    ``(T,)`` whether the toe is ahead of the shin (the azimuth means something)."""
     a, k, h = positions[:, c.ankle], positions[:, c.knee], positions[:, c.hip]
     shin, thigh = k - a, k - h
     ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
@@ -341,11 +359,106 @@ def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray
     n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
     e = np.cross(n, u)  # forward in the leg's plane (a knee bent forward)
     d = positions[:, toe] - a
-    psi = np.arctan2(np.einsum("ti,ti->t", d, n), np.einsum("ti,ti->t", d, e))
-    held = psi0 + (reach * np.tanh((psi - psi0) / reach) if reach > 0 else 0.0)
-    share = up * np.minimum(1.0, sin_bend / math.sin(KNEE_PLANE_BEND))
-    turn = np.where(np.einsum("ti,ti->t", d, e) > 0, (held - psi) * share, 0.0)
-    positions[:, toe] = a + np.einsum("tij,tj->ti", axis_angle_to_matrix(u, turn), d)
+    forward = np.einsum("ti,ti->t", d, e)
+    psi = np.arctan2(np.einsum("ti,ti->t", d, n), forward)
+    return psi, np.minimum(1.0, sin_bend / math.sin(KNEE_PLANE_BEND)), u, forward > 0
+
+
+def planted_in_reach(
+    ankles: Sequence[AnkleChain],
+    positions: np.ndarray,
+    flags: np.ndarray,
+    blend: int,
+    columns: Sequence[int] | None = None,
+) -> None:
+    """Turn each planted foot's points but the ankle about the vertical through the ankle
+    target, once per contact (the frames any of its points is down, faded in and out over
+    ``blend`` frames), so the toe target's median azimuth off the knee's plane over the
+    contact (:func:`_knee_azimuth`, weighed by the knee's bend), if out of what the ankle's
+    rolls reach (:func:`_toe_azimuth`), comes onto the knee's plane (:func:`_contact_turn`).
+
+    ``positions`` ``(T, K, 3)``: the contact keypoints planted, the others scaled (before
+    :func:`bend_knee`, which then bends the knees toward the turned toes): the whole clip's,
+    so a streamed chunk's contacts are turned as the whole clip's are. ``columns``: the
+    keypoints ``positions`` and ``flags`` ``(T, K)`` hold, in their order (None: all).
+
+    The robot's foot lies in its knee's plane but for its rolls' small turn of the toe; the
+    actor's planted foot turns out of it by 10-15° (median; an H1-2's ±15° rolls reach ~4°),
+    and the planted toe held the rolls on their stops through most of each stance. One turn
+    for the whole contact: the planted points stay still while down (non-skating).
+    """
+    if columns is not None:
+        at = {k: i for i, k in enumerate(columns)}
+        ankles = [
+            replace(c, ankle=at[c.ankle], knee=at[c.knee], hip=at[c.hip],
+                    foot=tuple(at[i] for i in c.foot))
+            for c in ankles if {c.ankle, c.knee, c.hip, *c.foot} <= at.keys()
+        ]  # fmt: skip
+    for c in ankles:
+        toes = [i for i in c.foot if i != c.ankle]
+        # A foot without a roll has its heading from the hip's yaw alone: the toe onto the
+        # source's knee plane asked more of it (an H1's right hip yaw on its stop 23 -> 26 %).
+        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not _rolls(c).any():
+            continue
+        psi0, reach = _toe_azimuth(c)
+        down = flags[:, list(c.foot)].any(axis=1)
+        weight, source = ramp(down, blend)
+        if not down.any():
+            continue
+        _, share, _, ahead = _knee_azimuth(c, positions, toes[-1])
+        all_down = flags[:, list(c.foot)].all(axis=1) & ahead & (share > 0)
+        turn = np.zeros(positions.shape[0])
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            ts = np.arange(a, b)[all_down[a:b]]
+            if ts.size:
+                turn[a:b] = _contact_turn(c, positions[ts], toes[-1], share[ts], psi0, reach)
+        t = np.flatnonzero(weight > 0)
+        turned = positions[t]
+        _turn_about_z(turned, c, weight[t] * turn[source[t]])
+        positions[t] = turned
+
+
+#: Iterations of :func:`_contact_turn`: a turn about the vertical turns the toe about the
+#: leaned shin by not quite as much (the 30°-bent leg of the tests: 1.1° off after one).
+CONTACT_TURN_STEPS = 3
+
+
+def _contact_turn(
+    c: AnkleChain, positions: np.ndarray, toe: int, share: np.ndarray, psi0: float, reach: float
+) -> float:
+    """The one turn about the vertical [rad] of a contact's frames ``positions`` ``(n, K, 3)``:
+    0 while its toe target's median azimuth off the knee's plane (weighed by ``share``) is
+    within the rolls' ``reach`` of ``psi0``, else the turn that brings that median onto
+    ``psi0``, where the rolls have their whole reach either side for the knee's plane's sway
+    over the stance (the edge of the reach left the H1-2's rolls on their stops in 0.5 points
+    more of the hop clip's frames, and its non-skating 2.1 points lower)."""
+    turn = 0.0
+    for step in range(CONTACT_TURN_STEPS):
+        p = positions.copy()
+        _turn_about_z(p, c, np.full(p.shape[0], turn))
+        off = _weighted_median(_knee_azimuth(c, p, toe)[0] - psi0, share)
+        if step == 0 and abs(off) <= reach:
+            return 0.0
+        turn -= off
+    return turn
+
+
+def _turn_about_z(positions: np.ndarray, c: AnkleChain, angle: np.ndarray) -> None:
+    """Turn the foot's points but the ankle in ``positions`` ``(n, K, 3)`` about the vertical
+    through the ankle's by ``angle`` ``(n,)`` [rad]."""
+    R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), angle)
+    anchor = positions[:, c.ankle]
+    for i in c.foot:
+        if i != c.ankle:
+            positions[:, i] = anchor + np.einsum("tij,tj->ti", R, positions[:, i] - anchor)
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    """The median of ``x`` ``(n,)`` with weights ``w`` ``(n,)`` (> 0)."""
+    order = np.argsort(x)
+    cum = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
 def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
@@ -388,7 +501,7 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
     directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
     want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
-    theta = _fit_angles(c, want)
+    theta = fit_angles(c, want)
     lo, hi = c.low, c.high
     span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
     clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
@@ -402,7 +515,7 @@ def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) 
     # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
     held = np.where(span > 0, held, theta)
     held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
-    now, then = _shin_in_foot(c, theta), _shin_in_foot(c, held)
+    now, then = shin_in_foot(c, theta), shin_in_foot(c, held)
     axis, angle = shortest_axis_angle(then, now)  # the foot turns by then → now in its frame
     return axis_angle_to_matrix(np.einsum("tij,tj->ti", R, axis), angle)
 
@@ -412,65 +525,6 @@ def _rolls(c: AnkleChain) -> np.ndarray:
     foot without a toe keypoint: about the rest frame's x)."""
     forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
     return np.abs(c.unit_axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
-
-
-def _shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
-    """``(T, 3)``: the rest shin direction in the foot's frame with the ankle's hinges turned
-    by ``theta`` ``(T, n)`` from the rest pose (the shin held, the foot turned): with the foot
-    turned by F = exp(a1 θ1) exp(a2 θ2) …, the shin is Fᵀ u = … exp(−a2 θ2) exp(−a1 θ1) u,
-    a vector turned hinge by hinge (:func:`_turned_shin`)."""
-    return _turned_shin(c, theta.T, jacobian=False)[0].T
-
-
-def _turned_shin(c: AnkleChain, theta: np.ndarray, jacobian: bool) -> np.ndarray:
-    """``(1 + n, 3, T)`` (``jacobian``; else ``(1, 3, T)``): the shin of :func:`_shin_in_foot`
-    for angles ``theta`` ``(n, T)`` in row 0, its derivative by θ_j in row 1 + j.
-
-    Hinge j turns the shin by v_j = exp(−k_j θ_j) v_{j−1}
-    (:func:`~treeik.rotations.rotate_vectors`), so ∂v_j/∂θ_j = −k_j × v_j, and the
-    derivatives by earlier hinges turn with v through the later ones. Coordinates first,
-    frames last: each hinge's fixed products (k ×, k kᵀ) are one matrix product over every
-    frame, the angles' factors broadcast."""
-    n, T = theta.shape
-    V = np.zeros((1 + n if jacobian else 1, 3, T))
-    V[0] = c.shin[:, None]
-    for j, k in enumerate(c.unit_axes):
-        m = j + 1 if jacobian else 1  # the rows so far
-        V[:m] = rotate_vectors(V[:m].transpose(0, 2, 1), k, -theta[j]).transpose(0, 2, 1)
-        if jacobian:
-            V[m] = -(c.cross[j] @ V[0])
-    return c.rest_rotation.T @ V
-
-
-def _fit_angles(c: AnkleChain, want: np.ndarray, iterations: int = 8) -> np.ndarray:
-    """``(T, n)``: the ankle angles whose shin direction (:func:`_shin_in_foot`) is nearest
-    ``want`` ``(T, 3)`` (damped Gauss-Newton from the rest pose, on the analytic Jacobian of
-    :func:`_turned_shin`; frames last, as there)."""
-    n = c.axes.shape[0]
-    theta = np.zeros((n, want.shape[0]))
-    for _ in range(iterations):
-        V = _turned_shin(c, theta, jacobian=True)
-        r, J = V[0] - want.T, V[1:]  # J[j]: ∂shin/∂θ_j, (n, 3, T)
-        A = (J[:, None] * J[None]).sum(axis=2) + 1e-6 * np.eye(n)[..., None]
-        theta -= _solve_spd(A, (J * r).sum(axis=1))
-        theta = np.clip(theta, -np.pi, np.pi)
-    return theta.T
-
-
-def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(n, T)``: x with A x = b for symmetric positive definite ``A`` ``(n, n, T)`` and
-    ``b`` ``(n, T)``, every frame at once (Gaussian elimination without pivoting; n is a few:
-    numpy's batched solve costs ~10 times more on these)."""
-    A, b = A.copy(), b.copy()
-    n = b.shape[0]
-    for i in range(n - 1):
-        f = A[i + 1 :, i] / A[i, i]
-        A[i + 1 :] -= f[:, None] * A[i]
-        b[i + 1 :] -= f * b[i]
-    x = np.empty_like(b)
-    for i in reversed(range(n)):
-        x[i] = (b[i] - (A[i, i + 1 :] * x[i + 1 :]).sum(axis=0)) / A[i, i]
-    return x
 
 
 class TargetStream:

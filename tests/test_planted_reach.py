@@ -1,0 +1,211 @@
+"""Planted feet within their legs' reach and idle wrists off their stops (issue 23 item 3:
+joints off their limits; the forced share). On a generated humanoid with random link names,
+ankle rolls of ±15° (an H1-2's), whose planted toe targets (the actor's feet turned out of
+their knees' planes) sat out of the rolls' reach, and wrists whose point is where their axes
+meet (no target moves them)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+import treeik.retarget.pipeline as pipeline
+import treeik.retarget.targets as targets
+from treeik.retarget.align import AnkleChain
+from treeik.retarget.motion import load_motion
+from treeik.retarget.pinned import PIN_BAND
+from treeik.retarget.prepare import prepare
+from treeik.retarget.samples import sample_clip
+from treeik.retarget.settings import RetargetSettings
+
+ROLL = math.radians(15.0)  # [rad]: the ankle roll's range each way
+
+
+def _humanoid(seed: int) -> tuple[str, dict[str, list[str]]]:
+    """A 1.3 m humanoid MJCF with random link names, hips 0.3 m apart, box feet on an ankle
+    pitch then a ±15° roll, and wrists (a roll and a pitch meeting at the forearm's end, a hand
+    beyond); and the names of its ankle rolls, wrist hinges and shoulder yaws."""
+    rng = np.random.default_rng(seed)
+    used: set[str] = set()
+    kinds: dict[str, list[str]] = {"roll": [], "wrist": [], "shoulder_yaw": []}
+
+    def name() -> str:
+        while True:
+            n = f"P{int(rng.integers(1_000_000)):06d}"
+            if n not in used:
+                used.add(n)
+                return n
+
+    def hinge(axis: str, lo: float, hi: float, kind: str = "") -> str:
+        n = name()
+        if kind:
+            kinds[kind].append(n)
+        return f'<joint name="{n}" axis="{axis}" range="{lo} {hi}"/>'
+
+    def leg(y: float) -> str:
+        return f"""
+      <body name="{name()}" pos="0 {y} -0.05">
+        {hinge("0 1 0", -1.6, 1.0)}{hinge("1 0 0", -0.9, 0.9)}{hinge("0 0 1", -1.2, 1.2)}
+        <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.05"/>
+        <body name="{name()}" pos="0 0 -0.34">
+          {hinge("0 1 0", 0.0, 2.4)}
+          <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.04"/>
+          <body name="{name()}" pos="0 0 -0.34">
+            {hinge("0 1 0", -0.8, 0.6)}
+            <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
+            <body name="{name()}" pos="0 0 0">
+              {hinge("1 0 0", -ROLL, ROLL, "roll")}
+              <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
+            </body>
+          </body>
+        </body>
+      </body>"""
+
+    def arm(y: float) -> str:
+        out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
+        return f"""
+        <body name="{name()}" pos="0 {y} 0.30">
+          {hinge("0 1 0", -2.5, 2.5)}{hinge("1 0 0", -inward, out)}
+          {hinge("0 0 1", -1.5, 1.5, "shoulder_yaw")}
+          <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
+          <body name="{name()}" pos="0 0 -0.27">
+            {hinge("0 1 0", -2.4, 0.0)}
+            <geom type="capsule" fromto="0 0 -0.03 0 0 -0.22" size="0.03"/>
+            <body name="{name()}" pos="0 0 -0.25">
+              {hinge("1 0 0", -0.5, 0.5, "wrist")}
+              <geom type="sphere" size="0.02" contype="0" conaffinity="0"/>
+              <body name="{name()}" pos="0 0 0">
+                {hinge("0 1 0", -0.5, 0.5, "wrist")}
+                <geom type="box" pos="0 0 -0.05" size="0.02 0.035 0.05"/>
+              </body>
+            </body>
+          </body>
+        </body>"""
+
+    xml = f"""<mujoco model="planted_{seed}">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="{name()}" pos="0 0 0.80">
+      <freejoint name="{name()}"/>
+      <geom type="box" size="0.08 0.19 0.06"/>
+      {leg(0.15)}{leg(-0.15)}
+      <body name="{name()}" pos="0 0 0.08">
+        {hinge("0 0 1", -0.8, 0.8)}{hinge("0 1 0", -0.5, 0.7)}
+        <geom type="box" pos="0 0 0.18" size="0.08 0.14 0.16"/>
+        {arm(0.19)}{arm(-0.19)}
+        <body name="{name()}" pos="0 0 0.42">
+          <geom type="sphere" pos="0 0 0.08" size="0.08"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+    return xml, kinds
+
+
+def _on_stop(mj: mujoco.MjModel, qpos: np.ndarray, joint: str) -> np.ndarray:
+    """``(T,)``: the joint within :data:`PIN_BAND` of its range of the retarget's narrowed
+    bound (pinned)."""
+    j = mj.joint(joint).id
+    lo, hi = mj.jnt_range[j]
+    x, pin = qpos[:, mj.jnt_qposadr[j]], (pipeline.LIMIT_MARGIN_SHARE + PIN_BAND) * (hi - lo)
+    return (x <= lo + pin) | (x >= hi - pin)
+
+
+def test_a_planted_toe_is_turned_once_per_contact_into_its_rolls_reach() -> None:
+    """A leg bent 30° whose planted toe target is 20° off the knee's plane about the shin
+    (the rolls reach ~4°) for frames 20-59, the pelvis turning the knee's plane by ±3° over the
+    contact: the toe target is turned about the vertical through the ankle by one angle for
+    the whole contact (it stays still while down), which brings its median azimuth onto the
+    plane (within 0.5°); the ankle's target and the frames out of the contact's blend are left
+    as they were."""
+    T, blend = 80, 12
+    c = AnkleChain(
+        ankle=2, knee=1, foot=(2, 3), axes=np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+        low=np.array([-0.8, -ROLL]), high=np.array([0.6, ROLL]), shin=np.array([0.0, 0.0, 1.0]),
+        rest_rotation=np.eye(3), toe=np.array([0.15, 0.0, -0.05]), hip=0,
+    )  # fmt: skip
+    sway = np.radians(3.0) * np.sin(np.linspace(0.0, 2.0 * np.pi, T))
+    bend = math.radians(30.0)
+    positions = np.zeros((T, 4, 3))
+    positions[:, 2] = [0.0, 0.0, 0.05]  # the ankle, held
+    knee = np.array([0.34 * math.sin(0.5 * bend), 0.0, 0.05 + 0.34 * math.cos(0.5 * bend)])
+    hip = knee + np.array([-0.34 * math.sin(0.5 * bend), 0.0, 0.34 * math.cos(0.5 * bend)])
+    for t, s in enumerate(sway):  # the knee's plane turned about the vertical by the sway
+        Rz = targets.axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), np.array([s]))[0]
+        positions[t, 1] = positions[t, 2] + Rz @ (knee - positions[t, 2])
+        positions[t, 0] = positions[t, 2] + Rz @ (hip - positions[t, 2])
+    off = math.radians(20.0)
+    positions[:, 3] = [0.15 * math.cos(off), 0.15 * math.sin(off), 0.0]  # the toe, held
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:60, 2:] = True
+    before = positions.copy()
+    targets.planted_in_reach((c,), positions, flags, blend)
+    assert np.array_equal(positions[:, :3], before[:, :3])
+    assert np.array_equal(positions[: 20 - blend, 3], before[: 20 - blend, 3])
+    assert np.array_equal(positions[60 + blend :, 3], before[60 + blend :, 3])
+    held = positions[20:60, 3]
+    assert np.abs(held - held[0]).max() < 1e-12  # one turn for the contact
+    assert abs(held[0, 2]) < 1e-12  # about the vertical: the foot stays flat
+    psi, _, _, _ = targets._knee_azimuth(c, positions[20:60], 3)
+    assert abs(np.median(psi)) < math.radians(0.5), math.degrees(np.median(psi))
+    assert np.all(np.isfinite(positions))
+
+
+def test_planted_feet_leave_their_ankle_rolls_stops(tmp_path: Path) -> None:
+    """The hop clip (1,102 frames at 120 Hz) onto the generated humanoid, collision off: the
+    frames a foot is planted (all its points down) with its ankle roll on the retarget's
+    bound are at most 25 of the two feet's 622 (measured 10; before: 54, the actor's toes
+    10-15° off the knees' planes, the rolls reach ~4°), and non-skating stays over the issue's
+    95 % (measured 97.2 %; before: 97.6 %)."""
+    xml, kinds = _humanoid(5)
+    path = tmp_path / "planted.xml"
+    path.write_text(xml, encoding="utf-8")
+    motion = load_motion(sample_clip("cmu_131_03_hop.bvh"))
+    res = pipeline.retarget(motion, str(path), collision=None)
+    src = list(res.source_names)
+    mj = res.model.mj
+    pinned, planted = 0, 0
+    for side, roll in zip(("Left", "Right"), kinds["roll"], strict=True):
+        down = res.contacts[:, [src.index(f"{side}Foot"), src.index(f"{side}ToeBase")]]
+        down = down.all(axis=1)
+        planted += int(down.sum())
+        pinned += int((_on_stop(mj, res.qpos, roll) & down).sum())
+    assert planted > 500, planted
+    assert pinned <= 25, (pinned, planted)
+    assert res.metrics["nonskating_share"] >= 0.96, res.metrics["nonskating_share"]
+
+
+def test_an_idle_wrist_pushed_onto_its_stop_returns_within_a_few_frames(tmp_path: Path) -> None:
+    """The generated humanoid's wrists (their point where their axes meet: no target moves
+    them) started on their stops, as the collision limit leaves them, then 240 frames of the
+    hop clip tracked: each wrist is back within 5 % of its range of its rest pose within 10
+    frames (measured 4; before: none within the 240, still 38 % of its range off at the end:
+    the posture cost of 1e-2 against the damping 0.1 took ~0.1 % of the way a tick), and the
+    shoulders' yaws, which no target
+    moves over a straight arm at rest but do once the elbow bends, keep the posture cost."""
+    xml, kinds = _humanoid(5)
+    path = tmp_path / "wrists.xml"
+    path.write_text(xml, encoding="utf-8")
+    motion = load_motion(sample_clip("cmu_131_03_hop.bvh")).slice(0.0, 2.0)
+    s = RetargetSettings(collision=None)
+    robot_in = pipeline.load_robot(str(path))
+    m = pipeline.resolve_map(None, robot_in, motion.joint_names, motion.source)
+    robot = pipeline._with_points(robot_in, m, floating=True)
+    clip = prepare(motion, m, robot, s)
+    solver = pipeline.new_solver(robot, m, motion.fps, clip.q_rest, s)
+    costs = solver.posture_joint_costs
+    assert not set(kinds["shoulder_yaw"]) & set(costs), costs
+    mj = robot.mj
+    q0 = clip.q_rest.copy()
+    adrs = [mj.jnt_qposadr[mj.joint(n).id] for n in kinds["wrist"]]
+    lo, hi = mj.jnt_range[[mj.joint(n).id for n in kinds["wrist"]]].T
+    margin = pipeline.LIMIT_MARGIN_SHARE * (hi - lo)
+    q0[adrs] = lo + margin  # on the narrowed bound
+    qpos = solver.follow(clip.targets.track[1:241], q0, 1.0 / motion.fps)
+    near = np.abs(qpos[:, adrs] - clip.q_rest[adrs]) <= 0.05 * (hi - lo)
+    back = [int(np.argmax(near[:, i])) if near[:, i].any() else None for i in range(len(adrs))]
+    assert all(b is not None and b <= 10 for b in back), back
