@@ -431,8 +431,8 @@ def _contact_turn(
     0 while its toe target's median azimuth off the knee's plane (weighed by ``share``) is
     within the rolls' ``reach`` of ``psi0``, else the turn that brings that median onto
     ``psi0``, where the rolls have their whole reach either side for the knee's plane's sway
-    over the stance (the edge of the reach left the H1-2's rolls on their stops in 0.5 points
-    more of the hop clip's frames, and its non-skating 2.1 points lower)."""
+    over the stance (the edge of the reach instead left the H1-2's forced share 0.5 points
+    higher and its non-skating 2.1 points lower on the hop clip)."""
     turn = 0.0
     for step in range(CONTACT_TURN_STEPS):
         p = positions.copy()
