@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from treeik.model import load_model
-from treeik.retarget.feet import FLOAT_TOL_M, LOWER_PITCHED_SHARE, LOWER_SHARE, sole_lift
+from treeik.retarget.feet import BRIDGE_S, FLOAT_TOL_M, LOWER_PITCHED_SHARE, LOWER_SHARE, sole_lift
 from treeik.retarget.floor import FloorHeights
 from treeik.retarget.quality import FLOATING_M
 
@@ -17,9 +17,9 @@ FPS = 120.0
 T = 80
 
 
-def _lift(h: np.ndarray) -> np.ndarray:
+def _lift(h: np.ndarray, contacts: np.ndarray | None = None) -> np.ndarray:
     """The lift of one foot keypoint at lowest-point heights ``h`` (T,), standing (speed 0)
-    and down in the source from frame 10 to 69."""
+    and down in the source from frame 10 to 69 (or where ``contacts`` ``(T, 1)`` has it)."""
     robot = load_model("humanoid")
     lowest = np.zeros((T, 1, 3))
     lowest[:, 0, 2] = h
@@ -32,8 +32,9 @@ def _lift(h: np.ndarray) -> np.ndarray:
         geoms=np.zeros(0, dtype=int),
         geom_set="collision",
     )
-    contacts = np.zeros((T, 1), dtype=bool)
-    contacts[10:70] = True
+    if contacts is None:
+        contacts = np.zeros((T, 1), dtype=bool)
+        contacts[10:70] = True
     return sole_lift(
         robot, np.zeros((T, robot.nq)), FPS, ["left_foot"], np.array([True]), contacts, fh
     )[:, 0]
@@ -101,3 +102,27 @@ def test_a_contact_edge_floating_by_the_figures_is_lowered_by_its_whole_share() 
     assert -0.5 * LOWER_SHARE * 0.02 <= lift[12] < -LOWER_SHARE * 0.005
     under = _lift(np.where((np.arange(T) >= 10) & (np.arange(T) < 70), FLOATING_M - 1e-3, 0.05))
     assert under[10] == pytest.approx(-LOWER_SHARE * (FLOATING_M - 1e-3) / 6, abs=1e-12)
+
+
+@pytest.mark.parametrize("gap", [1, 3, 10])
+def test_a_break_of_a_contact_within_the_bridge_is_lowered_not_left_up(gap: int) -> None:
+    """A foot down from frame 10 to 69 but for a break of ``gap`` frames at frame 40, 5 mm
+    over the floor while down and 3 cm up in the break: a break of at most BRIDGE_S (3 frames
+    at 120 Hz) is lowered by at least the pitched share of its height in each pass, as the
+    contact is (before: left up, the target 2-3 cm up and down again within 3 frames, and a
+    Booster T1's and a Unitree H1-2's knees reversed there, 3 chatter frames each on the hop
+    clip); a longer break is a step and keeps its height."""
+    assert round(BRIDGE_S * FPS) == 3
+    h = np.full(T, 0.005)
+    h[:10], h[70:], h[40 : 40 + gap] = 0.05, 0.05, 0.03
+    contacts = np.zeros((T, 1), dtype=bool)
+    contacts[10:70] = True
+    contacts[40 : 40 + gap] = False
+    lift = _lift(h, contacts)
+    if gap <= 3:
+        assert lift[40 : 40 + gap].max() <= -LOWER_PITCHED_SHARE * 0.03 + 1e-12
+        # lowered at least as much as the contact frames either side: no step up in the lift
+        assert lift[40 : 40 + gap].max() <= min(lift[39], lift[40 + gap]) + 1e-12
+    else:
+        assert lift[40 : 40 + gap].max() == 0.0
+    assert lift[:10].max() == lift[70:].max() == 0.0  # the air before and after: not lowered

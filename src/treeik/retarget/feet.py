@@ -44,7 +44,9 @@ of the same width, so every frame keeps at least its own lift) and faded to 0 to
 foot's contacts, where it stands on the floor: nothing jumps, and planted feet stay planted.
 A lowering fades the same way from a contact's edges inward, except on a frame still floating
 by the figures' measure (above :data:`~treeik.retarget.quality.FLOATING_M`), lowered by its
-whole share in each pass.
+whole share in each pass. A break of at most :data:`BRIDGE_S` in a foot's contact is down for
+the lift, lowered with it and not lifted, wherever the sole is (left up, the targets stepped
+2-3 cm up and down within 3 frames: a T1's and an H1-2's knees reversed there, hop clip).
 """
 
 from __future__ import annotations
@@ -258,7 +260,9 @@ def sole_lift(
         if not np.isfinite(h).all():
             continue  # a foot without judged geoms: nothing to read
         speed = fh.foot_speed[:, f]
-        down = contacts[:, kp].any(axis=1)
+        # A break of at most BRIDGE_S is down for the lift: its frames lowered, not lifted, so
+        # the foot does not step up and down within 3 frames (a Booster T1's knee, hop clip).
+        down = _foot_down(contacts, kp, np.ones(T, dtype=bool), fps)
         swing = ~down & (h < SWING_CLEARANCE_M) & (speed > SWING_SPEED)
         need = np.where(h < -DEPTH_TOL_M, -h, 0.0)
         # The clearance from the floor up: ``need`` already lifts a foot that is below it. With
