@@ -326,6 +326,7 @@ def frame_objective(
     target = np.empty(7)
     e = np.empty(6)
     jlog = np.empty((6, 6))
+    on = np.empty(6, dtype=np.int64)  # a frame's rows of a non-zero weight
     mu = 0.0
     for f in range(n):
         k, i = kinds[f], ids[f]
@@ -368,6 +369,14 @@ def frame_objective(
             neg_we[r0 + a] = gain * cost[f, a] * e[a]
             mu += neg_we[r0 + a] * neg_we[r0 + a]
         W[r0 : r0 + 6, :] = 0.0
+        # The rows of a weight of 0 (a position-only target's orientation: most of a
+        # humanoid's frames) stay 0 and are left out of H and c: their terms are ±0, which
+        # change no sum, so H and c keep their bits with half the work on such a frame.
+        rows_on = 0
+        for a in range(6):
+            if cost[f, a] != 0.0:
+                on[rows_on] = a
+                rows_on += 1
         # W rows: −C · jlog · Ad(Rᵀ) · jac, with Ad(Rᵀ) = blockdiag(Rᵀ, Rᵀ); only the
         # chain's columns are non-zero, so only they enter H and c.
         for t in range(m):
@@ -376,7 +385,8 @@ def frame_objective(
                 local[a] = R[0, a] * jac[0, col] + R[1, a] * jac[1, col] + R[2, a] * jac[2, col]
                 local[3 + a] = R[0, a] * jac[3, col] + R[1, a] * jac[4, col] + R[2, a] * jac[5, col]
             acc_c = 0.0
-            for a in range(6):
+            for s in range(rows_on):
+                a = on[s]
                 acc = 0.0
                 for b in range(6):
                     acc += jlog[a, b] * local[b]
@@ -388,7 +398,8 @@ def frame_objective(
             for u in range(t, m):
                 cb = chain[u]
                 acc = 0.0
-                for a in range(6):
+                for s in range(rows_on):
+                    a = on[s]
                     acc += W[r0 + a, ca] * W[r0 + a, cb]
                 H[ca, cb] += acc
                 if ca != cb:

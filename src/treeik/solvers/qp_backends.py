@@ -60,6 +60,10 @@ class QPBackend:
         # Per shape and free DoF count: daqp's arguments of the held-bounds problem, views of
         # that buffer made once (the six cost 1.2 µs a tick, a humanoid's at its bounds).
         self._sub: dict[tuple[tuple[int, int, bytes], int], tuple[np.ndarray, ...]] = {}
+        # Per shape: the full problem's upper and lower bounds (:meth:`_bounds`).
+        self._full: dict[tuple[int, int, bytes], tuple[np.ndarray, np.ndarray]] = {}
+        # Per DoF count: every DoF's index and no bound held (:meth:`_active_flags`).
+        self._every: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def forget(self) -> None:
         """Drop the warm starts: the next solve of every shape starts cold. daqp's answer
@@ -94,13 +98,15 @@ class QPBackend:
         self, qp: QP, key: tuple[int, int, bytes], sense: np.ndarray, warm: np.ndarray | None
     ) -> np.ndarray:
         """Δq by daqp, warm-started from ``warm`` (None: cold)."""
-        m = qp.G.shape[0]
+        nv, m = qp.lb.size, qp.G.shape[0]
         if warm is not None:
             x = self._reduced(qp, warm, sense, key)
             if x is not None:
                 return x
         if m:
-            bu, bl = np.concatenate((qp.ub, qp.hi)), np.concatenate((qp.lb, qp.lo))
+            bu, bl = self._bounds(key, nv + m)
+            np.concatenate((qp.ub, qp.hi), out=bu)
+            np.concatenate((qp.lb, qp.lo), out=bl)
         else:
             bu, bl = qp.ub, qp.lb
         if warm is not None:
@@ -112,8 +118,33 @@ class QPBackend:
         if exitflag <= 0:
             self._warm.pop(key, None)
             raise _no_solution(f"daqp (exit flag {exitflag})")
-        self._warm[key] = _active_flags(sense, info["lam"])
-        return np.asarray(x)
+        x = np.asarray(x)
+        self._warm[key] = self._active_flags(qp, x, info["lam"], sense)
+        return x
+
+    def _bounds(self, key: tuple[int, int, bytes], size: int) -> tuple[np.ndarray, np.ndarray]:
+        """daqp's upper and lower bounds of a QP of this shape (its box, then its rows):
+        buffers kept per shape, filled by each solve (two new arrays a solve before)."""
+        buffers = self._full.get(key)
+        if buffers is None:
+            buffers = self._full[key] = (np.empty(size), np.empty(size))
+        return buffers
+
+    def _active_flags(
+        self, qp: QP, x: np.ndarray, lam: np.ndarray, sense: np.ndarray
+    ) -> np.ndarray:
+        """daqp's sense flags with the constraints active at ``lam`` marked (equalities kept):
+        :func:`~treeik.solvers._qp_kernels.held_bounds_optimal` with no bound held and every
+        DoF free, which writes them in one pass (eight NumPy operations before, ~4 µs)."""
+        nv = qp.lb.size
+        free = self._every.get(nv)
+        if free is None:
+            free = self._every[nv] = (np.arange(nv, dtype=np.int64), np.zeros(nv, dtype=np.intc))
+        flags = np.empty_like(sense)
+        _, optimal = qp_jit.box_holders(self.jit)
+        # (x its own free part: the helper's copy of x_free into x changes nothing)
+        optimal(qp.H, qp.c, qp.G, x, lam, free[0], sense, free[1], flags, x)
+        return flags
 
     def _reduced(
         self, qp: QP, warm: np.ndarray, sense: np.ndarray, key: tuple[int, int, bytes]
@@ -221,15 +252,6 @@ def _reduced_views(
         out[o_bu + n + m : o_bu + 2 * (n + m)],
         sense,
     )
-
-
-def _active_flags(sense: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """daqp's sense flags with the constraints active at ``lam`` marked (equalities kept)."""
-    flags = sense.copy()
-    open_ = flags == 0
-    flags[open_ & (lam > 0)] = _DAQP_ACTIVE_UPPER
-    flags[open_ & (lam < 0)] = _DAQP_ACTIVE_LOWER
-    return flags
 
 
 def _no_solution(message: str) -> Exception:
