@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -182,3 +183,49 @@ def test_direction_kernel_aims_between_two_target_positions(jit: bool) -> None:
     spread[:, 4:] = 7.0 * poses[:, 4:] + np.array([1.0, -2.0, 0.5])
     H7, c7 = objective(spread)
     assert np.abs(H7 - H).max() < 1e-12 and np.abs(c7 - c).max() < 1e-12
+
+
+def _random_named_arm(tmp_path: Path, rng: np.random.Generator) -> Path:
+    """A free base and five hinge links with random names and axes, a site at the tip."""
+    names = [f"n{rng.integers(10**6)}_{k}" for k in range(6)]
+    body = '<site name="tip" pos="0 0 0.25"/>'
+    for k in range(5, 0, -1):
+        axis = " ".join(f"{a:.3f}" for a in rng.normal(size=3))
+        body = (
+            f'<body name="{names[k]}" pos="0 0 0.25"><joint name="j_{names[k]}" axis="{axis}" '
+            f'range="-2 2"/><geom type="capsule" fromto="0 0 0 0 0 0.25" size="0.03"/>{body}'
+            "</body>"
+        )
+    path = tmp_path / "arm.xml"
+    path.write_text(
+        f'<mujoco><worldbody><body name="{names[0]}" pos="0 0 1"><freejoint/>'
+        f'<geom type="box" size="0.1 0.1 0.1"/>{body}</body></worldbody></mujoco>'
+    )
+    return path
+
+
+def test_weightless_rows_keep_the_compiled_and_python_objectives_identical(
+    tmp_path: Path,
+) -> None:
+    """The frames kernel leaves a frame's rows of weight 0 out of H and c (a position-only
+    target's orientation, an orientation-only one's position): on a generated arm with random
+    link names, the compiled and the Python kernel fill the same bits, and Δq is stock mink's
+    to 1e-9, tick after tick."""
+    if not jit_available():
+        pytest.skip("Numba unavailable")
+    rng = np.random.default_rng(11)
+    model = load_model(_random_named_arm(tmp_path, rng))
+    mid = model.mj.body(3).name
+    targets = [
+        make_target("tip", [0.4, -0.3, 1.9]),  # position only
+        make_target(mid, [0.1, 0.1, 1.6], [0.9, 0.1, -0.3, 0.2], orientation_cost=0.4),
+        make_target(model.mj.body(1).name, [0, 0, 1], [1, 0.2, 0, 0], position_cost=0.0),
+    ]
+    compiled, python = QPSolver(model, jit=True), QPSolver(model, jit=False)
+    stock = QPSolver(model, fast=False)
+    q = model.home_q()
+    for _ in range(4):
+        a, b = compiled.build_qp(q, targets), python.build_qp(q, targets)
+        assert np.array_equal(a.H, b.H) and np.array_equal(a.c, b.c)
+        assert np.abs(compiled.delta_q(q, targets) - stock.delta_q(q, targets)).max() < 1e-9
+        q = compiled.step(q, targets)
