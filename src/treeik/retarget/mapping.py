@@ -45,6 +45,7 @@ import numpy as np
 from treeik.errors import FrameNotFoundError, MapError, TreeikError, closest_first
 from treeik.model import RobotModel
 from treeik.rotations import quat_to_matrix
+from treeik.solvers.collision_reach import in_subtree
 from treeik.tomlio import MAX_COST, MAX_MAGNITUDE, MAX_TOML_BYTES, check_number, read_toml
 
 __all__ = [
@@ -256,15 +257,7 @@ def _jointless_root(mj: mujoco.MjModel) -> int | None:
 
 
 def _has_joints_below(mj: mujoco.MjModel, body: int) -> bool:
-    return any(mj.body_jntnum[b] > 0 and _is_under(mj, b, body) for b in range(1, mj.nbody))
-
-
-def _is_under(mj: mujoco.MjModel, b: int, top: int) -> bool:
-    while b > 0:
-        if b == top:
-            return True
-        b = int(mj.body_parentid[b])
-    return False
+    return any(mj.body_jntnum[b] > 0 and in_subtree(mj, b, body) for b in range(1, mj.nbody))
 
 
 # ---------------------------------------------------------------------- bundled maps
@@ -287,12 +280,8 @@ def detect_dialect(joint_names: Sequence[str]) -> str | None:
 
 
 def _frames_exist(model: RobotModel, m: RetargetMap) -> bool:
-    try:
-        for k in m.keypoints:
-            model.frame(k.frame)
-    except FrameNotFoundError:
-        return False
-    return True
+    # find_frame, not frame: a candidate's miss builds no message (difflib's closest names)
+    return all(model.find_frame(k.frame) is not None for k in m.keypoints)
 
 
 def bundled_map(model: RobotModel, joint_names: Sequence[str], source: str = "") -> RetargetMap:
