@@ -41,11 +41,13 @@ def humanoid_xml(
     pelvis_half_width: float,
     ankle: Callable[[], str],
     forearm: Callable[[], str],
+    shoulder_yaws: list[str] | None = None,
 ) -> str:
     """The MJCF of model ``model``: hips ``±hip_y`` [m] apart from the pelvis's centre line, a
     pelvis box ``pelvis_half_width`` [m] to either side; ``ankle()`` is the shin's child body
     (at the shin's end, 0.34 m below the knee), ``forearm()`` what the elbow's body holds after
-    its hinge (its geoms and the wrist's bodies). The names are drawn in the file's order."""
+    its hinge (its geoms and the wrist's bodies); the shoulders' yaw hinges are named into
+    ``shoulder_yaws`` when given. The names are drawn in the file's order."""
     h = names.hinge
 
     def leg(y: float) -> str:
@@ -63,7 +65,7 @@ def humanoid_xml(
         out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
         return f"""
         <body name="{names()}" pos="0 {y} 0.30">
-          {h("0 1 0", -2.5, 2.5)}{h("1 0 0", -inward, out)}{h("0 0 1", -1.5, 1.5)}
+          {h("0 1 0", -2.5, 2.5)}{h("1 0 0", -inward, out)}{h("0 0 1", -1.5, 1.5, shoulder_yaws)}
           <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
           <body name="{names()}" pos="0 0 -0.27">
             {h("0 1 0", -2.4, 0.0)}{forearm()}

@@ -14,6 +14,7 @@ import numpy as np
 
 import treeik.retarget.pipeline as pipeline
 import treeik.retarget.targets as targets
+from _humanoids import Names, humanoid_xml
 from treeik.retarget.align import AnkleChain
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pinned import PIN_BAND
@@ -25,84 +26,41 @@ ROLL = math.radians(15.0)  # [rad]: the ankle roll's range each way
 
 
 def _humanoid(seed: int) -> tuple[str, dict[str, list[str]]]:
-    """A 1.3 m humanoid MJCF with random link names, hips 0.3 m apart, box feet on an ankle
-    pitch then a ±15° roll, and wrists (a roll and a pitch meeting at the forearm's end, a hand
-    beyond); and the names of its ankle rolls, wrist hinges and shoulder yaws."""
-    rng = np.random.default_rng(seed)
-    used: set[str] = set()
+    """A 1.3 m humanoid MJCF with random link names (tests/_humanoids.py), hips 0.3 m apart,
+    box feet on an ankle pitch then a ±15° roll, and wrists (a roll and a pitch meeting at the
+    forearm's end, a hand beyond); and the names of its ankle rolls, wrist hinges and shoulder
+    yaws."""
+    names = Names(np.random.default_rng(seed), "P")
     kinds: dict[str, list[str]] = {"roll": [], "wrist": [], "shoulder_yaw": []}
+    h = names.hinge
 
-    def name() -> str:
-        while True:
-            n = f"P{int(rng.integers(1_000_000)):06d}"
-            if n not in used:
-                used.add(n)
-                return n
-
-    def hinge(axis: str, lo: float, hi: float, kind: str = "") -> str:
-        n = name()
-        if kind:
-            kinds[kind].append(n)
-        return f'<joint name="{n}" axis="{axis}" range="{lo} {hi}"/>'
-
-    def leg(y: float) -> str:
+    def ankle() -> str:
         return f"""
-      <body name="{name()}" pos="0 {y} -0.05">
-        {hinge("0 1 0", -1.6, 1.0)}{hinge("1 0 0", -0.9, 0.9)}{hinge("0 0 1", -1.2, 1.2)}
-        <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.05"/>
-        <body name="{name()}" pos="0 0 -0.34">
-          {hinge("0 1 0", 0.0, 2.4)}
-          <geom type="capsule" fromto="0 0 -0.04 0 0 -0.30" size="0.04"/>
-          <body name="{name()}" pos="0 0 -0.34">
-            {hinge("0 1 0", -0.8, 0.6)}
+          <body name="{names()}" pos="0 0 -0.34">
+            {h("0 1 0", -0.8, 0.6)}
             <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
-            <body name="{name()}" pos="0 0 0">
-              {hinge("1 0 0", -ROLL, ROLL, "roll")}
+            <body name="{names()}" pos="0 0 0">
+              {h("1 0 0", -ROLL, ROLL, kinds["roll"])}
               <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
             </body>
-          </body>
-        </body>
-      </body>"""
+          </body>"""
 
-    def arm(y: float) -> str:
-        out, inward = (1.5, 0.3) if y > 0 else (0.3, 1.5)  # abduction away from the body
+    def forearm() -> str:
         return f"""
-        <body name="{name()}" pos="0 {y} 0.30">
-          {hinge("0 1 0", -2.5, 2.5)}{hinge("1 0 0", -inward, out)}
-          {hinge("0 0 1", -1.5, 1.5, "shoulder_yaw")}
-          <geom type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.035"/>
-          <body name="{name()}" pos="0 0 -0.27">
-            {hinge("0 1 0", -2.4, 0.0)}
             <geom type="capsule" fromto="0 0 -0.03 0 0 -0.22" size="0.03"/>
-            <body name="{name()}" pos="0 0 -0.25">
-              {hinge("1 0 0", -0.5, 0.5, "wrist")}
+            <body name="{names()}" pos="0 0 -0.25">
+              {h("1 0 0", -0.5, 0.5, kinds["wrist"])}
               <geom type="sphere" size="0.02" contype="0" conaffinity="0"/>
-              <body name="{name()}" pos="0 0 0">
-                {hinge("0 1 0", -0.5, 0.5, "wrist")}
+              <body name="{names()}" pos="0 0 0">
+                {h("0 1 0", -0.5, 0.5, kinds["wrist"])}
                 <geom type="box" pos="0 0 -0.05" size="0.02 0.035 0.05"/>
               </body>
-            </body>
-          </body>
-        </body>"""
+            </body>"""
 
-    xml = f"""<mujoco model="planted_{seed}">
-  <compiler angle="radian"/>
-  <worldbody>
-    <body name="{name()}" pos="0 0 0.80">
-      <freejoint name="{name()}"/>
-      <geom type="box" size="0.08 0.19 0.06"/>
-      {leg(0.15)}{leg(-0.15)}
-      <body name="{name()}" pos="0 0 0.08">
-        {hinge("0 0 1", -0.8, 0.8)}{hinge("0 1 0", -0.5, 0.7)}
-        <geom type="box" pos="0 0 0.18" size="0.08 0.14 0.16"/>
-        {arm(0.19)}{arm(-0.19)}
-        <body name="{name()}" pos="0 0 0.42">
-          <geom type="sphere" pos="0 0 0.08" size="0.08"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
+    xml = humanoid_xml(
+        f"planted_{seed}", names, hip_y=0.15, pelvis_half_width=0.19,
+        ankle=ankle, forearm=forearm, shoulder_yaws=kinds["shoulder_yaw"],
+    )  # fmt: skip
     return xml, kinds
 
 
