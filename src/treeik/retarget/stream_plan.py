@@ -145,14 +145,14 @@ def plan_clip(
         flags[:, ci] = detect(pos[:, c_cols], heights[ci], fps, s, al0.root_scale)
         # pos stays the scaled keypoints (plant returns new targets): the legs' lengths on it.
         planted = plant(pos[:, c_cols], flags[:, ci], heights[ci], fps, s.blend_s)
-        both = pos.copy()  # the feet turned into their legs' reach, as prepare turns them
-        both[:, c_cols] = planted
-        planted_in_reach(al0.ankles, both, flags[:, need], blend, columns=need)
-        planted = both[:, c_cols]
-        del both
         for c, (h, k) in legs.items():
             sub = pos[:, [col[h], col[k], col[c]]]
             lengths[c] = leg_lengths(sub, np.array([-1, 0, 1]), 2)
+        # The feet turned into their legs' reach, as prepare turns them: in pos itself, its
+        # scaled columns read no more (no second copy of the clip's columns).
+        pos[:, c_cols] = planted
+        planted_in_reach(al0.ankles, pos, flags[:, need], blend, columns=need)
+        planted = pos[:, c_cols]
     else:
         shift = -float(lowest[skip:].min())
     del kept, pos
