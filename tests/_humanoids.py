@@ -90,3 +90,24 @@ def humanoid_xml(
     </body>
   </worldbody>
 </mujoco>"""
+
+
+def rolled_box_ankle(
+    names: Names, roll: float, rolls: list[str] | None = None
+) -> Callable[[], str]:
+    """An ``ankle`` for :func:`humanoid_xml`: a pitch hinge, then a roll of ±``roll`` [rad]
+    (its name appended to ``rolls`` when given) holding a box foot."""
+    h = names.hinge
+
+    def ankle() -> str:
+        return f"""
+          <body name="{names()}" pos="0 0 -0.34">
+            {h("0 1 0", -0.8, 0.6)}
+            <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
+            <body name="{names()}" pos="0 0 0">
+              {h("1 0 0", -roll, roll, rolls)}
+              <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
+            </body>
+          </body>"""
+
+    return ankle

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import treeik.retarget.pipeline as pipeline
-from _humanoids import Names, humanoid_xml
+from _humanoids import Names, humanoid_xml, rolled_box_ankle
 from treeik.model import RobotModel
 from treeik.retarget.align import point_frames, robot_points
 from treeik.retarget.motion import load_motion
@@ -28,18 +28,7 @@ def _humanoid(seed: int, roll: float = ROLL) -> str:
     """A 1.3 m humanoid MJCF with random link names, hips 0.3 m apart (a CMU actor's scaled to
     it: ~0.2 m), box feet on ankle pitch then roll hinges of ±``roll``."""
     names = Names(np.random.default_rng(seed), "L")
-    h = names.hinge
-
-    def ankle() -> str:
-        return f"""
-          <body name="{names()}" pos="0 0 -0.34">
-            {h("0 1 0", -0.8, 0.6)}
-            <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
-            <body name="{names()}" pos="0 0 0">
-              {h("1 0 0", -roll, roll)}
-              <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
-            </body>
-          </body>"""
+    ankle = rolled_box_ankle(names, roll)
 
     def forearm() -> str:
         return f"""

@@ -14,7 +14,7 @@ import numpy as np
 
 import treeik.retarget.pipeline as pipeline
 import treeik.retarget.targets as targets
-from _humanoids import Names, humanoid_xml
+from _humanoids import Names, humanoid_xml, rolled_box_ankle
 from treeik.retarget.align import AnkleChain
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pinned import PIN_BAND
@@ -33,17 +33,7 @@ def _humanoid(seed: int) -> tuple[str, dict[str, list[str]]]:
     names = Names(np.random.default_rng(seed), "P")
     kinds: dict[str, list[str]] = {"roll": [], "wrist": [], "shoulder_yaw": []}
     h = names.hinge
-
-    def ankle() -> str:
-        return f"""
-          <body name="{names()}" pos="0 0 -0.34">
-            {h("0 1 0", -0.8, 0.6)}
-            <geom type="sphere" size="0.025" contype="0" conaffinity="0"/>
-            <body name="{names()}" pos="0 0 0">
-              {h("1 0 0", -ROLL, ROLL, kinds["roll"])}
-              <geom type="box" pos="0.04 0 -0.04" size="0.11 0.045 0.02"/>
-            </body>
-          </body>"""
+    ankle = rolled_box_ankle(names, ROLL, kinds["roll"])
 
     def forearm() -> str:
         return f"""
