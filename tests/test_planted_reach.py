@@ -103,6 +103,100 @@ def test_a_planted_toe_is_turned_once_per_contact_into_its_rolls_reach() -> None
     assert np.all(np.isfinite(positions))
 
 
+def _leg(T: int, bend: float, toe_off: np.ndarray) -> tuple[AnkleChain, np.ndarray]:
+    """The chain of the test above and ``(T, 4, 3)`` its hip, knee, ankle and toe targets: the
+    ankle at (0, 0, 0.05), the knee bent by ``bend`` [rad] in the x-z plane, the toe 0.15 m
+    ahead on the floor at azimuths ``toe_off`` ``(T,)`` [rad] off that plane."""
+    c = AnkleChain(
+        ankle=2, knee=1, foot=(2, 3), axes=np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+        low=np.array([-0.8, -ROLL]), high=np.array([0.6, ROLL]), shin=np.array([0.0, 0.0, 1.0]),
+        rest_rotation=np.eye(3), toe=np.array([0.15, 0.0, -0.05]), hip=0,
+    )  # fmt: skip
+    positions = np.zeros((T, 4, 3))
+    positions[:, 2] = [0.0, 0.0, 0.05]
+    positions[:, 1] = [0.34 * math.sin(0.5 * bend), 0.0, 0.05 + 0.34 * math.cos(0.5 * bend)]
+    positions[:, 0] = positions[:, 1] + [
+        -0.34 * math.sin(0.5 * bend),
+        0.0,
+        0.34 * math.cos(0.5 * bend),
+    ]
+    positions[:, 3, 0], positions[:, 3, 1] = 0.15 * np.cos(toe_off), 0.15 * np.sin(toe_off)
+    return c, positions
+
+
+def test_a_toe_landing_again_turned_in_its_contact_is_turned_for_that_stretch() -> None:
+    """The heel down on frames 20-89, the toe on 20-49 at 3° off the knee's plane (within
+    the rolls' ~4°) and again on 60-89 at 40° off (it lifted and landed where the actor's foot
+    had turned on its heel; T1's left foot, 34°): the first stretch is left as it was, the
+    second comes onto the plane (within 0.5°), the turn eased in while the toe is up (before:
+    one turn for the contact, from its median, 3°: none, the landed toe left 38° off)."""
+    T = 110
+    off = np.where(np.arange(T) < 55, math.radians(3.0), math.radians(40.0))
+    c, positions = _leg(T, math.radians(30.0), off)
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:90, 2] = True
+    flags[20:50, 3] = flags[60:90, 3] = True
+    before = positions.copy()
+    targets.planted_in_reach((c,), positions, flags, 12)
+    assert np.array_equal(positions[:50], before[:50])  # eased to the next while up
+    landed = positions[60:90, 3]
+    assert np.abs(landed - landed[0]).max() < 1e-12
+    psi = targets._knee_azimuth(c, positions[60:90], 3)[0]
+    assert np.abs(psi).max() < math.radians(0.5), np.degrees(psi).max()
+    assert np.all(np.isfinite(positions))
+
+
+def test_a_stretch_of_a_few_frames_takes_its_neighbours_turn() -> None:
+    """As above, but the toe lands again for frames 80-85 only (fewer than the blend's 12 all
+    down): no heading of its own, the first stretch's turn (none) held through the contact, the
+    landed toe left 38° off (turned on its own, a T1's 6 frames chattered its hip yaw)."""
+    T = 110
+    off = np.where(np.arange(T) < 55, math.radians(3.0), math.radians(40.0))
+    c, positions = _leg(T, math.radians(30.0), off)
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:86, 2] = True
+    flags[20:50, 3] = flags[80:86, 3] = True
+    before = positions.copy()
+    targets.planted_in_reach((c,), positions, flags, 12)
+    assert np.array_equal(positions, before)
+
+
+def test_a_toe_down_while_its_heel_lifts_stays_still() -> None:
+    """The toe down on frames 20-69 at 20° off the knee's plane, the heel on 20-44 only, then
+    lifting 10 cm and 6 cm back as the foot rolls onto its toe: the turned toe target does not
+    move while down (before: turned about the lifting ankle's vertical, it moved 2.1 cm, a
+    turned toe skating), and it is turned onto the plane (within 0.5° on the stretch's
+    frames all down)."""
+    T = 90
+    c, positions = _leg(T, math.radians(30.0), np.full(T, math.radians(20.0)))
+    lift = np.clip((np.arange(T) - 44) / 25.0, 0.0, 1.0)[:, None] * [-0.06, 0.0, 0.1]
+    positions[:, :3] += lift[:, None, :]  # the ankle, knee and hip lift with the heel
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:45, 2] = True
+    flags[20:70, 3] = True
+    targets.planted_in_reach((c,), positions, flags, 12)
+    toe = positions[20:70, 3]
+    moved = np.linalg.norm(toe - toe[0], axis=1).max()
+    assert moved < 1e-12, moved
+    psi = targets._knee_azimuth(c, positions[20:45], 3)[0]
+    assert abs(np.median(psi)) < math.radians(0.5), math.degrees(np.median(psi))
+
+
+def test_a_straight_knee_turns_its_planted_toe_only_in_part() -> None:
+    """A knee bent 6° (its plane fixed by sin 6° / sin 15° = 40 %: a straight leg turns its
+    foot with the hip's yaw) and its planted toe 20° off that plane for frames 20-59: the toe
+    is turned by 40 % of the 20° (8°, within 0.5°; before: the whole 20°, T1's left foot 44.8°
+    where the source's foot is 16.5° off its own knee's plane)."""
+    T = 80
+    c, positions = _leg(T, math.radians(6.0), np.full(T, math.radians(20.0)))
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:60, 2:] = True
+    targets.planted_in_reach((c,), positions, flags, 12)
+    psi = targets._knee_azimuth(c, positions[20:60], 3)[0]
+    share = math.sin(math.radians(6.0)) / math.sin(targets.KNEE_PLANE_BEND)
+    assert abs(math.degrees(np.median(psi)) - 20.0 * (1.0 - share)) < 0.5, np.degrees(psi[0])
+
+
 def test_planted_feet_leave_their_ankle_rolls_stops(tmp_path: Path) -> None:
     """The hop clip (1,102 frames at 120 Hz) onto the generated humanoid, collision off: the
     frames a foot is planted (all its points down) with its ankle roll on the retarget's

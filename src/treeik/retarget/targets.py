@@ -371,11 +371,11 @@ def planted_in_reach(
     blend: int,
     columns: Sequence[int] | None = None,
 ) -> None:
-    """Turn each planted foot's points but the ankle about the vertical through the ankle
-    target, once per contact (the frames any of its points is down, faded in and out over
-    ``blend`` frames), so the toe target's median azimuth off the knee's plane over the
-    contact (:func:`_knee_azimuth`, weighed by the knee's bend), if out of what the ankle's
-    rolls reach (:func:`_toe_azimuth`), comes onto the knee's plane (:func:`_contact_turn`).
+    """Turn each planted foot's points but the ankle about the vertical through the ankle's
+    target where all are first down in the contact (the frames any is down, faded in and out
+    over ``blend`` frames), by one angle per stretch its toes are down (:func:`_toe_turns`),
+    so the toe target's median azimuth off the knee's plane (:func:`_knee_azimuth`), if out of
+    what the ankle's rolls reach (:func:`_toe_azimuth`), comes onto it (:func:`_contact_turn`).
 
     ``positions`` ``(T, K, 3)``: the contact keypoints planted, the others scaled (before
     :func:`bend_knee`, which then bends the knees toward the turned toes): the whole clip's,
@@ -384,8 +384,8 @@ def planted_in_reach(
 
     The robot's foot lies in its knee's plane but for its rolls' small turn of the toe; the
     actor's planted foot turns out of it by 10-15° (median; an H1-2's ±15° rolls reach ~4°),
-    and the planted toe held the rolls on their stops through most of each stance. One turn
-    for the whole contact: the planted points stay still while down (non-skating).
+    and the planted toe held the rolls on their stops through most of each stance. A planted
+    point stays still while down (non-skating): a toe down while its heel lifts too.
     """
     if columns is not None:
         at = {k: i for i, k in enumerate(columns)}
@@ -400,23 +400,44 @@ def planted_in_reach(
         # source's knee plane asked more of it (an H1's right hip yaw on its stop 23 -> 26 %).
         if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not _rolls(c).any():
             continue
-        psi0, reach = _toe_azimuth(c)
         down = flags[:, list(c.foot)].any(axis=1)
         weight, source = ramp(down, blend)
-        if not down.any():
-            continue
         _, share, _, ahead = _knee_azimuth(c, positions, toes[-1])
         all_down = flags[:, list(c.foot)].all(axis=1) & ahead & (share > 0)
-        turn = np.zeros(positions.shape[0])
+        turn, anchor = np.zeros(positions.shape[0]), positions[:, c.ankle].copy()
         edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))
         for a, b in zip(edges[::2], edges[1::2], strict=True):
             ts = np.arange(a, b)[all_down[a:b]]
-            if ts.size:
-                turn[a:b] = _contact_turn(c, positions[ts], toes[-1], share[ts], psi0, reach)
+            anchor[a:b] = positions[ts[0] if ts.size else a, c.ankle]
+            on = np.stack([all_down[a:b], flags[a:b, toes].any(axis=1)])
+            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend)
         t = np.flatnonzero(weight > 0)
         turned = positions[t]
-        _turn_about_z(turned, c, weight[t] * turn[source[t]])
+        _turn_about_z(turned, c, weight[t] * turn[source[t]], anchor[source[t]])
         positions[t] = turned
+
+
+def _toe_turns(
+    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int
+) -> np.ndarray:
+    """``(n,)`` a contact's turns [rad] (:func:`_contact_turn`, by the knee's mean ``share``
+    of fixing the plane: a straight leg turns its foot with the hip's yaw): one per stretch
+    its toes are down (``on[1]``) with ``least`` frames all down (``on[0]``), eased between
+    while they are up (else one from all its frames all down). A toe landing again with its
+    heel held lands where the actor's foot turned to (T1's left: 34° round); a few frames do
+    not fix a heading (a T1's toe pivot, 6: its right hip yaw chattered 3 frames, hop clip)."""
+    psi0, reach = _toe_azimuth(c)
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], on[1].astype(int), [0]])))
+    ok = [(a, b) for a, b in zip(runs[::2], runs[1::2], strict=True) if on[0, a:b].sum() >= least]
+    at: list[int] = []
+    value: list[float] = []
+    for a, b in ok or [(0, p.shape[0])]:
+        ts = np.arange(a, b)[on[0, a:b]]
+        x = 0.0
+        if ts.size:
+            x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
+        at, value = [*at, a, b - 1], [*value, x, x]
+    return np.interp(np.arange(p.shape[0]), at, value)
 
 
 #: Iterations of :func:`_contact_turn`: a turn about the vertical turns the toe about the
@@ -427,16 +448,16 @@ CONTACT_TURN_STEPS = 3
 def _contact_turn(
     c: AnkleChain, positions: np.ndarray, toe: int, share: np.ndarray, psi0: float, reach: float
 ) -> float:
-    """The one turn about the vertical [rad] of a contact's frames ``positions`` ``(n, K, 3)``:
-    0 while its toe target's median azimuth off the knee's plane (weighed by ``share``) is
-    within the rolls' ``reach`` of ``psi0``, else the turn that brings that median onto
-    ``psi0``, where the rolls have their whole reach either side for the knee's plane's sway
-    over the stance (the edge of the reach instead left the H1-2's forced share 0.5 points
-    higher and its non-skating 2.1 points lower on the hop clip)."""
+    """The one turn about the vertical [rad] of frames ``positions`` ``(n, K, 3)``: 0 while
+    the toe target's median azimuth off the knee's plane (weighed by ``share``) is within the
+    rolls' ``reach`` of ``psi0``, else the turn that brings that median onto ``psi0``, where
+    the rolls have their whole reach either side for the plane's sway over the stance (the
+    edge of the reach instead left the H1-2's forced share 0.5 points higher and its
+    non-skating 2.1 points lower on the hop clip)."""
     turn = 0.0
     for step in range(CONTACT_TURN_STEPS):
         p = positions.copy()
-        _turn_about_z(p, c, np.full(p.shape[0], turn))
+        _turn_about_z(p, c, np.full(p.shape[0], turn), p[:, c.ankle])
         off = _weighted_median(_knee_azimuth(c, p, toe)[0] - psi0, share)
         if step == 0 and abs(off) <= reach:
             return 0.0
@@ -444,11 +465,12 @@ def _contact_turn(
     return turn
 
 
-def _turn_about_z(positions: np.ndarray, c: AnkleChain, angle: np.ndarray) -> None:
+def _turn_about_z(
+    positions: np.ndarray, c: AnkleChain, angle: np.ndarray, anchor: np.ndarray
+) -> None:
     """Turn the foot's points but the ankle in ``positions`` ``(n, K, 3)`` about the vertical
-    through the ankle's by ``angle`` ``(n,)`` [rad]."""
+    through ``anchor`` ``(n, 3)`` by ``angle`` ``(n,)`` [rad]."""
     R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), angle)
-    anchor = positions[:, c.ankle]
     for i in c.foot:
         if i != c.ankle:
             positions[:, i] = anchor + np.einsum("tij,tj->ti", R, positions[:, i] - anchor)
