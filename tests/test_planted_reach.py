@@ -202,7 +202,7 @@ def test_planted_feet_leave_their_ankle_rolls_stops(tmp_path: Path) -> None:
     frames a foot is planted (all its points down) with its ankle roll on the retarget's
     bound are at most 25 of the two feet's 622 (measured 10; before: 54, the actor's toes
     10-15° off the knees' planes, the rolls reach ~4°), and non-skating stays over the issue's
-    95 % (measured 97.2 %; before: 97.6 %)."""
+    95 % (measured 97.3 % since branch plantcap, 97.1 % before; before the turn: 97.6 %)."""
     xml, kinds = _humanoid(5)
     path = tmp_path / "planted.xml"
     path.write_text(xml, encoding="utf-8")
