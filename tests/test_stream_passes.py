@@ -54,9 +54,11 @@ def hop_both(tmp_path_factory: pytest.TempPathFactory) -> tuple:
 
 def test_a_streamed_clip_with_sole_passes_is_judged_as_the_whole_clip(hop_both) -> None:
     whole, streamed, qpos = hop_both
-    # settled after two passes, as the whole clip is: one sweep of the chunks
-    assert streamed["streamed"]["sole_passes"] == 2 and streamed["streamed"]["chunks"] == 5
-    assert streamed["streamed"]["sweeps"] == 1
+    # settled after three passes, as the whole clip is (scripts/pass_costs.py humanoid, since
+    # the planted turn per stretch of a contact; two before it): the two passes that always run
+    # in one sweep of the chunks, the third in a second
+    assert streamed["streamed"]["sole_passes"] == 3 and streamed["streamed"]["chunks"] == 5
+    assert streamed["streamed"]["sweeps"] == 2
     N, c = streamed["streamed"]["chunk_frames"], whole.contacts
     across = sum(int((c[s - 1] & c[s]).sum()) for s in range(N, c.shape[0], N))
     assert across >= 3, across  # feet down on both sides of a seam
@@ -76,7 +78,7 @@ def test_a_stopped_stream_with_sole_passes_resumes_to_the_same_bits(hop_both, tm
     robot = load_robot("humanoid")
     assert retarget_stream(HOP, robot, out, chunk_s=2.0, stop_after=2) is None
     m = retarget_stream(HOP, robot, out, chunk_s=2.0)
-    assert m["streamed"]["resumed_at_chunk"] == 2 and m["streamed"]["sole_passes"] == 2
+    assert m["streamed"]["resumed_at_chunk"] == 2 and m["streamed"]["sole_passes"] == 3
     again = np.load(out / "motion.npz")["qpos"]
     assert np.abs(again - qpos).max() <= 1e-9
     for k in STREAM_METRICS:
