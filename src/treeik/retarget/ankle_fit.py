@@ -1,15 +1,31 @@
 """The ankle's hinges fitted to a shin direction seen from the foot (the foot targets'
 reach, :func:`~treeik.retarget.targets.reachable_feet`): the shin turned hinge by hinge, its
-analytic Jacobian, and a damped Gauss-Newton fit over every frame at once."""
+analytic Jacobian, a damped Gauss-Newton fit over every frame at once, and the foot's turn
+that brings the fitted angles within reach (:func:`reach_turn`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from treeik.retarget.align import AnkleChain
-from treeik.rotations import rotate_vectors
+from treeik.rotations import axis_angle_to_matrix, rotate_vectors, shortest_axis_angle
 
-__all__ = ["fit_angles", "shin_in_foot", "solve_spd", "turned_shin"]
+__all__ = [
+    "ANKLE_CLEAR_SHARE",
+    "ANKLE_EASE_SHARE",
+    "fit_angles",
+    "reach_turn",
+    "rolls",
+    "shin_in_foot",
+    "solve_spd",
+    "turned_shin",
+]
+
+#: Shares of an ankle hinge's range: the foot's targets keep ANKLE_CLEAR_SHARE of it clear at
+#: each end (:func:`~treeik.retarget.targets.reachable_feet`) and ease into that over
+#: ANKLE_EASE_SHARE of it.
+ANKLE_CLEAR_SHARE = 0.05
+ANKLE_EASE_SHARE = 0.08
 
 
 def shin_in_foot(c: AnkleChain, theta: np.ndarray) -> np.ndarray:
@@ -69,3 +85,34 @@ def solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     for i in reversed(range(n)):
         x[i] = (b[i] - (A[i, i + 1 :] * x[i + 1 :]).sum(axis=0)) / A[i, i]
     return x
+
+
+def reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
+    directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
+    want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
+    theta = fit_angles(c, want)
+    lo, hi = c.low, c.high
+    span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+    clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
+    near_hi, near_lo = hi - clear - ease, lo + clear + ease
+    e = np.maximum(ease, 1e-12)
+    held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
+    held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
+    # Unlimited hinges reach anything. A pitch held back would tilt a planted foot off its
+    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): the
+    # hinges about the foot's long axis (rolls) are held always, the others as the foot swings
+    # (``swing``: 1 - the planted share of the orientation cost,
+    # :func:`~treeik.retarget.targets.swinging_feet`).
+    held = np.where(span > 0, held, theta)
+    held = np.where(rolls(c), held, theta + swing[:, None] * (held - theta))
+    now, then = shin_in_foot(c, theta), shin_in_foot(c, held)
+    axis, angle = shortest_axis_angle(then, now)  # the foot turns by then → now in its frame
+    return axis_angle_to_matrix(np.einsum("tij,tj->ti", R, axis), angle)
+
+
+def rolls(c: AnkleChain) -> np.ndarray:
+    """``(n,)``: which of the chain's hinges turn about the foot's long axis (within 45°; a
+    foot without a toe keypoint: about the rest frame's x)."""
+    forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
+    return np.abs(c.unit_axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)

@@ -14,7 +14,7 @@ import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_bend
-from treeik.retarget.ankle_fit import fit_angles, shin_in_foot
+from treeik.retarget.ankle_fit import ANKLE_CLEAR_SHARE, ANKLE_EASE_SHARE, reach_turn, rolls
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.quality import LIMBS
@@ -22,7 +22,6 @@ from treeik.rotations import (
     axis_angle_to_matrix,
     matrix_to_quat_each,
     quat_to_matrix,
-    shortest_axis_angle,
     slerp,
 )
 from treeik.solvers.base import Target, pose_track, validate_target
@@ -46,10 +45,6 @@ __all__ = [
 ]
 
 
-#: Shares of an ankle hinge's range: the foot's targets keep ANKLE_CLEAR_SHARE of it clear at
-#: each end (:func:`reachable_feet`) and ease into that over ANKLE_EASE_SHARE of it.
-ANKLE_CLEAR_SHARE = 0.05
-ANKLE_EASE_SHARE = 0.08
 #: Share of a foot's orientation cost while it swings (:func:`swinging_feet`).
 SWING_ORIENTATION_SHARE = 0.4
 
@@ -254,7 +249,7 @@ def reachable_feet(
         t = np.flatnonzero(oriented[:, c.ankle] > 0)
         if not t.size:
             continue
-        W = _reach_turn(c, rotations[t, c.ankle], u[t], _swing_share(oriented[t, c.ankle]))
+        W = reach_turn(c, rotations[t, c.ankle], u[t], _swing_share(oriented[t, c.ankle]))
         for i in c.foot:
             on = oriented[t, i] > 0
             rotations[t[on], i] = W[on] @ rotations[t[on], i]
@@ -398,7 +393,7 @@ def planted_in_reach(
         toes = [i for i in c.foot if i != c.ankle]
         # A foot without a roll has its heading from the hip's yaw alone: the toe onto the
         # source's knee plane asked more of it (an H1's right hip yaw on its stop 23 -> 26 %).
-        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not _rolls(c).any():
+        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not rolls(c).any():
             continue
         down = flags[:, list(c.foot)].any(axis=1)
         weight, source = ramp(down, blend)
@@ -487,10 +482,10 @@ def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
     """The rest toe's azimuth about the shin off the plane of the ankle's first hinge that is
     neither a roll nor a turn about the shin (a pitch: the knee's plane) [rad], and how far
     the rolls turn it from there (their range less the clearance and ease of
-    :func:`_reach_turn`, on the toe's lever below their axes) [rad]."""
+    :func:`~treeik.retarget.ankle_fit.reach_turn`, on the toe's lever below their axes) [rad]."""
     t = c.rest_rotation @ c.toe
-    rolls = _rolls(c)
-    pitch = c.unit_axes[~rolls & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
+    roll = rolls(c)
+    pitch = c.unit_axes[~roll & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
     psi0 = 0.0
     if pitch.shape[0]:
         n = pitch[0]
@@ -499,7 +494,7 @@ def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
         psi0 = math.atan2(float(n @ t), float(e @ t))
     along = t - c.shin * float(c.shin @ t)
     reach = 0.0
-    for axis, lo, hi in zip(c.axes[rolls], c.low[rolls], c.high[rolls], strict=True):
+    for axis, lo, hi in zip(c.axes[roll], c.low[roll], c.high[roll], strict=True):
         k = axis / np.linalg.norm(axis)
         span = hi - lo if np.isfinite(hi - lo) else 0.0
         keep = (ANKLE_CLEAR_SHARE + ANKLE_EASE_SHARE) * span
@@ -517,36 +512,6 @@ def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
     e2 = np.cross(u, e1)
     e2 /= np.maximum(np.linalg.norm(e2, axis=-1), 1e-12)[:, None]
     return np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
-
-
-def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
-    directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
-    want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
-    theta = fit_angles(c, want)
-    lo, hi = c.low, c.high
-    span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
-    clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
-    near_hi, near_lo = hi - clear - ease, lo + clear + ease
-    e = np.maximum(ease, 1e-12)
-    held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
-    held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
-    # Unlimited hinges reach anything. A pitch held back would tilt a planted foot off its
-    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): the
-    # hinges about the foot's long axis (rolls) are held always, the others as the foot swings
-    # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
-    held = np.where(span > 0, held, theta)
-    held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
-    now, then = shin_in_foot(c, theta), shin_in_foot(c, held)
-    axis, angle = shortest_axis_angle(then, now)  # the foot turns by then → now in its frame
-    return axis_angle_to_matrix(np.einsum("tij,tj->ti", R, axis), angle)
-
-
-def _rolls(c: AnkleChain) -> np.ndarray:
-    """``(n,)``: which of the chain's hinges turn about the foot's long axis (within 45°; a
-    foot without a toe keypoint: about the rest frame's x)."""
-    forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
-    return np.abs(c.unit_axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
 
 
 class TargetStream:
