@@ -182,6 +182,35 @@ def test_a_toe_down_while_its_heel_lifts_stays_still() -> None:
     assert abs(np.median(psi)) < math.radians(0.5), math.degrees(np.median(psi))
 
 
+def test_a_toe_held_while_its_heel_pivots_round_keeps_the_foot_length() -> None:
+    """The toe down on frames 20-89 at 20° off the knee's plane, the heel on 20-44, then the
+    leg turned 60° about the toe's vertical over frames 45-59 (the heel 15 cm round: a pivot
+    on the toe, a G1's left foot on the hop clip) and down again on 60-89: the toe target
+    stays still while down and its distance from the ankle's changes by at most
+    ``PLANTED_STRETCH_M`` on any of those frames (before: the whole 20° about where the heel
+    first stood, 44 mm), turned toward the plane by less (measured 2.3°)."""
+    T = 110
+    c, positions = _leg(T, math.radians(30.0), np.full(T, math.radians(20.0)))
+    toe = positions[0, 3].copy()
+    phi = np.radians(60.0) * np.clip((np.arange(T) - 44) / 15.0, 0.0, 1.0)
+    R = targets.axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), phi)
+    positions[:, :3] = toe + np.einsum("tij,tkj->tki", R, positions[:, :3] - toe)
+    flags = np.zeros((T, 4), dtype=bool)
+    flags[20:45, 2] = flags[60:90, 2] = True
+    flags[20:90, 3] = True
+    before = positions.copy()
+    targets.planted_in_reach((c,), positions, flags, 12)
+    held = positions[20:90, 3]
+    assert np.abs(held - held[0]).max() < 1e-12
+    length = np.linalg.norm(before[20:90, 3] - before[20:90, 2], axis=1)
+    stretch = np.abs(np.linalg.norm(held - positions[20:90, 2], axis=1) - length).max()
+    assert stretch <= targets.PLANTED_STRETCH_M + 1e-6, stretch
+    turned = math.atan2(held[0, 1], held[0, 0]) - math.atan2(toe[1], toe[0])
+    assert 0.1 < -math.degrees(turned) < 19.0, math.degrees(turned)
+    assert np.array_equal(positions[:, :3], before[:, :3])
+    assert np.all(np.isfinite(positions))
+
+
 def test_a_straight_knee_turns_its_planted_toe_only_in_part() -> None:
     """A knee bent 6° (its plane fixed by sin 6° / sin 15° = 40 %: a straight leg turns its
     foot with the hip's yaw) and its planted toe 20° off that plane for frames 20-59: the toe

@@ -405,7 +405,7 @@ def planted_in_reach(
             ts = np.arange(a, b)[all_down[a:b]]
             anchor[a:b] = positions[ts[0] if ts.size else a, c.ankle]
             on = np.stack([all_down[a:b], flags[a:b, toes].any(axis=1)])
-            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend)
+            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend, anchor[a:b])
         t = np.flatnonzero(weight > 0)
         turned = positions[t]
         _turn_about_z(turned, c, weight[t] * turn[source[t]], anchor[source[t]])
@@ -413,14 +413,16 @@ def planted_in_reach(
 
 
 def _toe_turns(
-    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int
-) -> np.ndarray:
-    """``(n,)`` a contact's turns [rad] (:func:`_contact_turn`, by the knee's mean ``share``
-    of fixing the plane: a straight leg turns its foot with the hip's yaw): one per stretch
-    its toes are down (``on[1]``) with ``least`` frames all down (``on[0]``), eased between
-    while they are up (else one from all its frames all down). A toe landing again with its
-    heel held lands where the actor's foot turned to (T1's left: 34° round); a few frames do
-    not fix a heading (a T1's toe pivot, 6: its right hip yaw chattered 3 frames, hop clip)."""
+    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int,
+    anchor: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """``(n,)`` a contact's turns [rad] about ``anchor`` ``(n, 3)`` (:func:`_contact_turn`, by
+    the knee's mean ``share`` of fixing the plane: a straight leg turns its foot with the
+    hip's yaw; :func:`_foot_length_kept`): one per stretch its toes are down (``on[1]``) with
+    ``least`` frames all down (``on[0]``), eased between while they are up (else one from all
+    its frames all down). A toe landing again with its heel held lands where the actor's foot
+    turned to (T1's left: 34° round); a few frames do not fix a heading (a T1's toe pivot, 6:
+    its right hip yaw chattered 3 frames, hop clip)."""
     psi0, reach = _toe_azimuth(c)
     runs = np.flatnonzero(np.diff(np.concatenate([[0], on[1].astype(int), [0]])))
     ok = [(a, b) for a, b in zip(runs[::2], runs[1::2], strict=True) if on[0, a:b].sum() >= least]
@@ -431,6 +433,7 @@ def _toe_turns(
         x = 0.0
         if ts.size:
             x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
+            x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
         at, value = [*at, a, b - 1], [*value, x, x]
     return np.interp(np.arange(p.shape[0]), at, value)
 
@@ -457,6 +460,34 @@ def _contact_turn(
         if step == 0 and abs(off) <= reach:
             return 0.0
         turn -= off
+    return turn
+
+
+#: [m]: a planted toe's turn changes its target's distance from the ankle's by at most this
+#: on the frames its foot is all down (:func:`_foot_length_kept`).
+PLANTED_STRETCH_M = 0.005
+
+
+def _foot_length_kept(
+    c: AnkleChain, p: np.ndarray, toe: int, anchor: np.ndarray, turn: float
+) -> float:
+    """``turn`` [rad] of the toe's target about the vertical through ``anchor`` ``(n, 3)``, or
+    less, so its distance from the ankle's changes by at most :data:`PLANTED_STRETCH_M` on
+    the frames ``p`` ``(n, K, 3)`` (a stretch's all down; scaled down, at most
+    :data:`CONTACT_TURN_STEPS` times).
+    The robot's foot does not stretch: where the heel moves while the toe is held (a pivot on
+    the toe) a turn about one point changes that distance, and the QP split the difference by
+    pressing the toe into the floor and sliding it (a Unitree G1's left foot, hop clip frames
+    184-254: the heel 18 cm round, turned -10.9°, the toe 19 mm farther; 17.5 mm into the
+    floor and 4.2 % skating after two sole passes, four passes; now -2.9°, two)."""
+    length = np.linalg.norm(p[:, toe] - p[:, c.ankle], axis=1)
+    for _ in range(CONTACT_TURN_STEPS):
+        q = p.copy()
+        _turn_about_z(q, c, np.full(p.shape[0], turn), anchor)
+        most = np.abs(np.linalg.norm(q[:, toe] - q[:, c.ankle], axis=1) - length).max(initial=0)
+        if most <= PLANTED_STRETCH_M:
+            break
+        turn *= PLANTED_STRETCH_M / most
     return turn
 
 
