@@ -14,7 +14,7 @@ import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_bend
-from treeik.retarget.ankle_fit import fit_angles, shin_in_foot
+from treeik.retarget.ankle_fit import ANKLE_CLEAR_SHARE, ANKLE_EASE_SHARE, reach_turn, rolls
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.quality import LIMBS
@@ -22,7 +22,6 @@ from treeik.rotations import (
     axis_angle_to_matrix,
     matrix_to_quat_each,
     quat_to_matrix,
-    shortest_axis_angle,
     slerp,
 )
 from treeik.solvers.base import Target, pose_track, validate_target
@@ -46,10 +45,6 @@ __all__ = [
 ]
 
 
-#: Shares of an ankle hinge's range: the foot's targets keep ANKLE_CLEAR_SHARE of it clear at
-#: each end (:func:`reachable_feet`) and ease into that over ANKLE_EASE_SHARE of it.
-ANKLE_CLEAR_SHARE = 0.05
-ANKLE_EASE_SHARE = 0.08
 #: Share of a foot's orientation cost while it swings (:func:`swinging_feet`).
 SWING_ORIENTATION_SHARE = 0.4
 
@@ -254,7 +249,7 @@ def reachable_feet(
         t = np.flatnonzero(oriented[:, c.ankle] > 0)
         if not t.size:
             continue
-        W = _reach_turn(c, rotations[t, c.ankle], u[t], _swing_share(oriented[t, c.ankle]))
+        W = reach_turn(c, rotations[t, c.ankle], u[t], _swing_share(oriented[t, c.ankle]))
         for i in c.foot:
             on = oriented[t, i] > 0
             rotations[t[on], i] = W[on] @ rotations[t[on], i]
@@ -398,7 +393,7 @@ def planted_in_reach(
         toes = [i for i in c.foot if i != c.ankle]
         # A foot without a roll has its heading from the hip's yaw alone: the toe onto the
         # source's knee plane asked more of it (an H1's right hip yaw on its stop 23 -> 26 %).
-        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not _rolls(c).any():
+        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not rolls(c).any():
             continue
         down = flags[:, list(c.foot)].any(axis=1)
         weight, source = ramp(down, blend)
@@ -410,7 +405,7 @@ def planted_in_reach(
             ts = np.arange(a, b)[all_down[a:b]]
             anchor[a:b] = positions[ts[0] if ts.size else a, c.ankle]
             on = np.stack([all_down[a:b], flags[a:b, toes].any(axis=1)])
-            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend)
+            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend, anchor[a:b])
         t = np.flatnonzero(weight > 0)
         turned = positions[t]
         _turn_about_z(turned, c, weight[t] * turn[source[t]], anchor[source[t]])
@@ -418,14 +413,16 @@ def planted_in_reach(
 
 
 def _toe_turns(
-    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int
-) -> np.ndarray:
-    """``(n,)`` a contact's turns [rad] (:func:`_contact_turn`, by the knee's mean ``share``
-    of fixing the plane: a straight leg turns its foot with the hip's yaw): one per stretch
-    its toes are down (``on[1]``) with ``least`` frames all down (``on[0]``), eased between
-    while they are up (else one from all its frames all down). A toe landing again with its
-    heel held lands where the actor's foot turned to (T1's left: 34° round); a few frames do
-    not fix a heading (a T1's toe pivot, 6: its right hip yaw chattered 3 frames, hop clip)."""
+    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int,
+    anchor: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """``(n,)`` a contact's turns [rad] about ``anchor`` ``(n, 3)`` (:func:`_contact_turn`, by
+    the knee's mean ``share`` of fixing the plane: a straight leg turns its foot with the
+    hip's yaw; :func:`_foot_length_kept`): one per stretch its toes are down (``on[1]``) with
+    ``least`` frames all down (``on[0]``), eased between while they are up (else one from all
+    its frames all down). A toe landing again with its heel held lands where the actor's foot
+    turned to (T1's left: 34° round); a few frames do not fix a heading (a T1's toe pivot, 6:
+    its right hip yaw chattered 3 frames, hop clip)."""
     psi0, reach = _toe_azimuth(c)
     runs = np.flatnonzero(np.diff(np.concatenate([[0], on[1].astype(int), [0]])))
     ok = [(a, b) for a, b in zip(runs[::2], runs[1::2], strict=True) if on[0, a:b].sum() >= least]
@@ -436,6 +433,7 @@ def _toe_turns(
         x = 0.0
         if ts.size:
             x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
+            x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
         at, value = [*at, a, b - 1], [*value, x, x]
     return np.interp(np.arange(p.shape[0]), at, value)
 
@@ -465,6 +463,34 @@ def _contact_turn(
     return turn
 
 
+#: [m]: a planted toe's turn changes its target's distance from the ankle's by at most this
+#: on the frames its foot is all down (:func:`_foot_length_kept`).
+PLANTED_STRETCH_M = 0.005
+
+
+def _foot_length_kept(
+    c: AnkleChain, p: np.ndarray, toe: int, anchor: np.ndarray, turn: float
+) -> float:
+    """``turn`` [rad] of the toe's target about the vertical through ``anchor`` ``(n, 3)``, or
+    less, so its distance from the ankle's changes by at most :data:`PLANTED_STRETCH_M` on
+    the frames ``p`` ``(n, K, 3)`` (a stretch's all down; scaled down, at most
+    :data:`CONTACT_TURN_STEPS` times).
+    The robot's foot does not stretch: where the heel moves while the toe is held (a pivot on
+    the toe) a turn about one point changes that distance, and the QP split the difference by
+    pressing the toe into the floor and sliding it (a Unitree G1's left foot, hop clip frames
+    184-254: the heel 18 cm round, turned -10.9°, the toe 19 mm farther; 17.5 mm into the
+    floor and 4.2 % skating after two sole passes, four passes; now -2.9°, two)."""
+    length = np.linalg.norm(p[:, toe] - p[:, c.ankle], axis=1)
+    for _ in range(CONTACT_TURN_STEPS):
+        q = p.copy()
+        _turn_about_z(q, c, np.full(p.shape[0], turn), anchor)
+        most = np.abs(np.linalg.norm(q[:, toe] - q[:, c.ankle], axis=1) - length).max(initial=0)
+        if most <= PLANTED_STRETCH_M:
+            break
+        turn *= PLANTED_STRETCH_M / most
+    return turn
+
+
 def _turn_about_z(
     positions: np.ndarray, c: AnkleChain, angle: np.ndarray, anchor: np.ndarray
 ) -> None:
@@ -487,10 +513,10 @@ def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
     """The rest toe's azimuth about the shin off the plane of the ankle's first hinge that is
     neither a roll nor a turn about the shin (a pitch: the knee's plane) [rad], and how far
     the rolls turn it from there (their range less the clearance and ease of
-    :func:`_reach_turn`, on the toe's lever below their axes) [rad]."""
+    :func:`~treeik.retarget.ankle_fit.reach_turn`, on the toe's lever below their axes) [rad]."""
     t = c.rest_rotation @ c.toe
-    rolls = _rolls(c)
-    pitch = c.unit_axes[~rolls & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
+    roll = rolls(c)
+    pitch = c.unit_axes[~roll & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
     psi0 = 0.0
     if pitch.shape[0]:
         n = pitch[0]
@@ -499,7 +525,7 @@ def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
         psi0 = math.atan2(float(n @ t), float(e @ t))
     along = t - c.shin * float(c.shin @ t)
     reach = 0.0
-    for axis, lo, hi in zip(c.axes[rolls], c.low[rolls], c.high[rolls], strict=True):
+    for axis, lo, hi in zip(c.axes[roll], c.low[roll], c.high[roll], strict=True):
         k = axis / np.linalg.norm(axis)
         span = hi - lo if np.isfinite(hi - lo) else 0.0
         keep = (ANKLE_CLEAR_SHARE + ANKLE_EASE_SHARE) * span
@@ -517,36 +543,6 @@ def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
     e2 = np.cross(u, e1)
     e2 /= np.maximum(np.linalg.norm(e2, axis=-1), 1e-12)[:, None]
     return np.stack([e1, e2, np.cross(e1, e2)], axis=-1)
-
-
-def _reach_turn(c: AnkleChain, R: np.ndarray, u: np.ndarray, swing: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)`` world turns of foot frames ``R`` that bring the ankle angles their shin
-    directions ``u`` need within reach (pitches by the shares ``swing`` ``(T,)``)."""
-    want = np.einsum("tji,tj->ti", R, u)  # the shin in the foot's frame
-    theta = fit_angles(c, want)
-    lo, hi = c.low, c.high
-    span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
-    clear, ease = ANKLE_CLEAR_SHARE * span, ANKLE_EASE_SHARE * span
-    near_hi, near_lo = hi - clear - ease, lo + clear + ease
-    e = np.maximum(ease, 1e-12)
-    held = np.where(theta > near_hi, near_hi + ease * np.tanh((theta - near_hi) / e), theta)
-    held = np.where(theta < near_lo, near_lo + ease * np.tanh((theta - near_lo) / e), held)
-    # Unlimited hinges reach anything. A pitch held back would tilt a planted foot off its
-    # heel or toe targets (the bundled humanoid's stance feet 2 mm higher on a walk): the
-    # hinges about the foot's long axis (rolls) are held always, the others as the foot swings
-    # (``swing``: 1 - the planted share of the orientation cost, :func:`swinging_feet`).
-    held = np.where(span > 0, held, theta)
-    held = np.where(_rolls(c), held, theta + swing[:, None] * (held - theta))
-    now, then = shin_in_foot(c, theta), shin_in_foot(c, held)
-    axis, angle = shortest_axis_angle(then, now)  # the foot turns by then → now in its frame
-    return axis_angle_to_matrix(np.einsum("tij,tj->ti", R, axis), angle)
-
-
-def _rolls(c: AnkleChain) -> np.ndarray:
-    """``(n,)``: which of the chain's hinges turn about the foot's long axis (within 45°; a
-    foot without a toe keypoint: about the rest frame's x)."""
-    forward = c.rest_rotation @ (c.toe if np.linalg.norm(c.toe) > 1e-9 else np.eye(3)[0])
-    return np.abs(c.unit_axes @ forward) > np.linalg.norm(forward) * np.sqrt(0.5)
 
 
 class TargetStream:
