@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
-from treeik.solvers.collision_limit import WatchedLimit
+from treeik.solvers.collision_limit import PairMeasure, WatchedLimit
 
 #: [m]: a tick may end a watched pair at most this far under ``minimum_distance`` (and never
 #: closer than it started, once under) before :class:`StepGuard` corrects it.
@@ -33,8 +33,8 @@ GUARD_SPLITS = 3
 GUARD_HALVINGS = 10
 
 
-#: No violating pair: (indices, end distances [m], floors [m]).
-_NONE = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+#: No violating pair: (indices, end distances [m], floors [m], nearest points at the end).
+_NONE = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 6)))
 
 
 class StepGuard:
@@ -79,6 +79,9 @@ class StepGuard:
         self.data = mujoco.MjData(mj)
         self._qpos = self.data.qpos  # one view, kept (each ``data.qpos`` makes a new one)
         self._d0 = np.full(limit.max_num_contacts, np.inf)
+        # Each pair's limit, its minimum less GUARD_TOLERANCE [m], for the pair minimums it
+        # was computed from (:meth:`_limits`; the limit's ``pair_minimum`` may be replaced).
+        self._limit_of: tuple[np.ndarray | None, np.ndarray] = (None, _NONE[1])
         # The last overshoot's violating pairs: their indices, end distances and floors [m].
         self._violating = _NONE
 
@@ -91,25 +94,27 @@ class StepGuard:
         (the QP's configuration data, right after the QP).
         """
         q_next = q.copy()
-        mujoco.mj_integratePos(self.mj, q_next, step, 1.0)
-        end = self.data
+        mj, end, watched = self.mj, self.data, self.limit
+        mujoco.mj_integratePos(mj, q_next, step, 1.0)
         np.copyto(self._qpos, q_next)
-        mujoco.mj_kinematics(self.mj, end)
-        m1 = self.limit.measure(end, leave_out=True)  # the next tick checks what it leaves out
-        self.limit.remember(q_next, m1)
+        mujoco.mj_kinematics(mj, end)
+        m1 = watched.measure(end, leave_out=True)  # the next tick checks what it leaves out
+        watched.remember(q_next, m1)
+        # Most ends keep every pair: one gather and one test then (``any``, not
+        # ``count_nonzero``: 0.5 µs against 2.3 µs on a few pairs).
         if not m1.idx.size:  # no pair within the detection distance
             self._violating = _NONE
             return q_next, 0.0
-        limit = self.limit.pair_minimum[m1.idx] - GUARD_TOLERANCE  # per pair
+        limit = self._limits()[m1.idx]  # per pair
         close = m1.dist < limit
-        if not np.count_nonzero(close):
+        if not close.any():
             self._violating = _NONE
             return q_next, 0.0
-        m0 = self.limit.measured(q, start)
+        m0 = watched.measured(q, start)
         d0 = self._d0
         d0.fill(np.inf)
         d0[m0.idx] = m0.dist
-        k, d1 = m1.idx[close], m1.dist[close]
+        k, d1, ft = m1.idx[close], m1.dist[close], m1.fromto[close]
         lim, start = limit[close], d0[k]
         # GUARD_CREEP a tick under the limit (or the start), down to GUARD_BAND under the
         # limit; below that no closer than the start.
@@ -118,8 +123,16 @@ class StepGuard:
         )
         over = floor - d1
         bad = over > 0.0
-        self._violating = (k[bad], d1[bad], floor[bad])
+        self._violating = (k[bad], d1[bad], floor[bad], ft[bad])
         return q_next, max(float(np.max(over)), 0.0)
+
+    def _limits(self) -> np.ndarray:
+        """Each pair's limit [m]: its minimum (``WatchedLimit.pair_minimum``) less
+        ``GUARD_TOLERANCE``, computed once per array of minimums."""
+        minimum = self.limit.pair_minimum
+        if self._limit_of[0] is not minimum:
+            self._limit_of = (minimum, minimum - GUARD_TOLERANCE)
+        return self._limit_of[1]
 
     def arm(self, q: np.ndarray) -> None:
         """The tick's QP at ``q`` may leave pairs out of its rows (:meth:`WatchedLimit.arm`):
@@ -143,14 +156,13 @@ class StepGuard:
         tick's start, G at its end: the same for hinges and slides, a floating base's frame
         turned by one step (the next overshoot measures what that leaves).
         """
-        k, d1, floor = self._violating
+        k, d1, floor, fromto = self._violating
         end = self.data  # the kinematics at the end of ``step`` (the last overshoot's)
         mujoco.mj_comPos(self.mj, end)  # the rows read cdof and subtree_com
-        rows = self.limit.qp_rows(end, dt)
-        measured = self.limit.last  # the end's pairs, one row each, in order
-        assert measured is not None and rows is not None
-        where = {int(p): i for i, p in enumerate(measured.idx.tolist())}
-        G = rows[0][[where[int(p)] for p in k]]
+        # The violating pairs' rows alone (each row reads its own pair only): the rows of every
+        # pair at the end, measuring the pairs the end's measurement left out, cost a T1's hop
+        # clip a fifth of its re-solves' CPU time.
+        G = self.limit.pair_rows(PairMeasure(k, d1, fromto), end, dt)[0]
         return G, d1 - floor - GUARD_RESOLVE_MARGIN + G @ step
 
     def shorten(

@@ -82,6 +82,7 @@ class PairMeasure:
 # limit replaces a measurement's arrays, never writes into them), instead of two new ones each.
 _NO_PAIRS, _NO_BOUNDS = np.zeros(0, dtype=np.int64), np.zeros(0)
 _NO_PAIRS.flags.writeable = _NO_BOUNDS.flags.writeable = False
+_NONE_LEFT = (_NO_PAIRS, _NO_BOUNDS)
 
 
 #: mink's private members :class:`WatchedLimit` reads: none (its pairs, broad phase and rows
@@ -268,11 +269,11 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
                 dist[i] = mujoco.mj_geomDistance(self.model, data, a, b, caps[k], fromto[i])
             fns[2](idx[:m], dist[:m], *poses, *kept)
             n = ck.near_first(idx[:m], dist[:m], fromto[:m], det)
-        out = PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy())
         n_left = int(self._left[-1])
-        if n_left:
-            out.left, out.left_lower = self._left[:n_left].copy(), self._left_lower[:n_left].copy()
-        return out
+        if not n_left:  # (the defaults passed: a dataclass's default factories cost a call each)
+            return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy(), *_NONE_LEFT)
+        left_out = (self._left[:n_left].copy(), self._left_lower[:n_left].copy())
+        return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy(), *left_out)
 
     def _views(self, data: mujoco.MjData) -> tuple[Any, ...]:
         """``data``'s ``geom_xpos``, ``geom_xmat``, struct address, ``cdof`` and
@@ -299,9 +300,9 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         configurations are kept (a control loop starts at the last end, a repeated call at
         the last start)."""
         if self._reuse:
-            key = q.tobytes()
-            older = [e for e in self._memo if e[0] != key]
-            self._memo = [(key, measured), *older[:1]]
+            key, memo = q.tobytes(), self._memo  # (its entries' keys differ)
+            older = memo[:1] if memo and memo[0][0] != key else memo[1:2]
+            self._memo = [(key, measured), *older]
 
     def _recall(self, key: bytes) -> PairMeasure | None:
         for seen, m in self._memo:
@@ -355,6 +356,14 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
             self._checked = (key, m)
         if not m.idx.size:
             return None
+        return self._rows(self._loops()[3], m, data, dt)
+
+    def pair_rows(
+        self, m: PairMeasure, data: mujoco.MjData, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The rows ``(G, h)`` of :meth:`qp_rows` of the pairs measured in ``m`` alone, at
+        ``data``'s configuration (with ``cdof`` and ``subtree_com`` there), row i pair
+        ``m.idx[i]``'s: each row reads its own pair only (the step guard's re-solve)."""
         return self._rows(self._loops()[3], m, data, dt)
 
     def arm(self, q: np.ndarray) -> None:

@@ -80,6 +80,12 @@ class StockQP:
         problem = qpsolvers.Problem(p.P, p.q, G_all, h_all, p.A, p.b, p.lb, p.ub)
         return StockQP(problem, self.dt)
 
+    def with_box(self, lo: np.ndarray, hi: np.ndarray) -> StockQP:
+        """This QP with ``lo ≤ Δq ≤ hi`` added, as 2 nv rows (mink's QP holds its limits as
+        rows too)."""
+        eye = np.eye(lo.size)
+        return self.with_rows(np.vstack((eye, -eye)), np.concatenate((hi, -lo)))
+
 
 class QPTick:
     """One tick: ``q`` → ``q ⊕ Δq`` (a part of :class:`~treeik.solvers.qp.QPSolver`, reading
@@ -151,10 +157,22 @@ class QPTick:
             return self._assembly.build, self._backend.solve
         return self._stock_build, self._stock_solve
 
-    def _solve(self, qp: Any, rows: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """Δq of a built QP, with ``rows`` ``(G, h)``: ``G Δq ≤ h`` added. Raises mink's
-        NoSolutionFound (or a backend's error)."""
-        return self._solve_qp(qp if rows is None else qp.with_rows(*rows))
+    def _solve(
+        self,
+        qp: Any,
+        rows: tuple[np.ndarray, np.ndarray] | None = None,
+        box: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """Δq of a built QP, with ``rows`` ``(G, h)``: ``G Δq ≤ h`` added, and ``box`` ``(lo,
+        hi)``: ``lo ≤ Δq ≤ hi``. Raises mink's NoSolutionFound (or a backend's error)."""
+        qp = qp if rows is None else qp.with_rows(*rows)
+        if box is not None:
+            qp = qp.with_box(*box)
+            if qp is None:
+                import mink
+
+                raise mink.NoSolutionFound("the re-solve's box leaves no Δq")
+        return self._solve_qp(qp)
 
     def _dq(self, q: np.ndarray, fs: FrameSet, dt: float, post_gain: float) -> np.ndarray:
         """The QP's Δq at ``q``. Raises mink.NoSolutionFound (or a backend's error)."""
@@ -298,14 +316,14 @@ class QPTick:
         a Booster T1's hop clip: 53 chatter frames, 18 with the box). Where the box leaves no
         step that keeps the pairs (a trunk that must turn the other way to free a pressed
         hand), the re-solve may add motion."""
-        eye = np.eye(self.model.nv)
-        box = (np.vstack((eye, -eye)), np.concatenate((np.maximum(dq, 0.0), -np.minimum(dq, 0.0))))
-        found, dq_new = self._resolved_within(q, dq, dt, start, (box[0], box[1] + 1e-12))
-        if found is not None:
-            return found, dq_new
-        assert self._guard is not None
-        self._guard.overshoot(q, dq, start)  # the first step's violating pairs, again
-        return self._resolved_within(q, dq, dt, start, (eye[:0], np.zeros(0)))
+        box = (np.minimum(dq, 0.0) - 1e-12, np.maximum(dq, 0.0) + 1e-12)
+        if self._qp.with_box(*box) is not None:  # (else no Δq in both boxes)
+            found, dq_new = self._resolved_within(q, dq, dt, start, box)
+            if found is not None:
+                return found, dq_new
+            assert self._guard is not None
+            self._guard.overshoot(q, dq, start)  # the first step's violating pairs, again
+        return self._resolved_within(q, dq, dt, start)
 
     def _resolved_within(
         self,
@@ -313,25 +331,26 @@ class QPTick:
         dq: np.ndarray,
         dt: float,
         start: mujoco.MjData,
-        rows: tuple[np.ndarray, np.ndarray],
+        box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray | None, np.ndarray]:
-        """:meth:`_resolved`'s re-solves, with ``rows`` ``(G, h)`` added to each."""
+        """:meth:`_resolved`'s re-solves, each with the rows of the earlier ones and, if given,
+        the ``box`` ``(lo, hi)``: ``lo ≤ Δq ≤ hi``."""
         from treeik.solvers.collision_guard import GUARD_RESOLVES
 
         guard = self._guard
         assert guard is not None
-        G, h = rows
+        G, h = np.zeros((0, self.model.nv)), np.zeros(0)
         for _ in range(GUARD_RESOLVES):
             G_new, h_new = guard.rows(dq, dt)
             G, h = np.vstack((G, G_new)), np.concatenate((h, h_new))
             try:
                 with np.errstate(all="ignore"):
-                    dq_new = self._solve(self._qp, (G, h))
+                    dq_new = self._solve(self._qp, (G, h), box)
             except solve_errors():
                 return None, dq
             if not math.isfinite(float(dq_new.sum())):
                 return None, dq
-            dq = self._with_unsure(dq_new, start, (G, h))
+            dq = self._with_unsure(dq_new, start, (G, h), box)
             q_next, worst = guard.overshoot(q, dq, start)
             if worst == 0.0:
                 return q_next, dq
@@ -342,12 +361,14 @@ class QPTick:
         dq: np.ndarray,
         start: mujoco.MjData,
         rows: tuple[np.ndarray, np.ndarray] | None = None,
+        box: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
-        """``dq`` solved again, ``rows`` added, with the rows of pairs the collision limit left
-        out of ``self._qp`` that ``dq`` might break (:meth:`StepGuard.unsure_rows`), added to
-        ``self._qp``, until it breaks none: the Δq of the QP with every row (the last Δq
-        found if a solve fails). Rows ``dq`` already keeps join the QP without a solve: a
-        constraint its minimiser meets changes no convex QP's minimiser."""
+        """``dq`` solved again, ``rows`` and ``box`` added (:meth:`_solve`), with the rows of
+        pairs the collision limit left out of ``self._qp`` that ``dq`` might break
+        (:meth:`StepGuard.unsure_rows`), added to ``self._qp``, until it breaks none: the Δq
+        of the QP with every row (the last Δq found if a solve fails). Rows ``dq`` already
+        keeps join the QP without a solve: a constraint its minimiser meets changes no convex
+        QP's minimiser."""
         assert self._guard is not None
         while (extra := self._guard.unsure_rows(dq, start)) is not None:
             self._qp = self._qp.with_rows(*extra)
@@ -355,7 +376,7 @@ class QPTick:
                 break  # dq keeps them: still the minimiser with them (the others were checked)
             try:
                 with np.errstate(all="ignore"):
-                    dq_new = self._solve(self._qp, rows)
+                    dq_new = self._solve(self._qp, rows, box)
             except solve_errors():
                 return dq
             if not math.isfinite(float(dq_new.sum())):

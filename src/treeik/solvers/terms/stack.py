@@ -61,6 +61,16 @@ class QP:
             np.concatenate((self.equality[:n], np.zeros(h.shape, dtype=bool), self.equality[n:])),
         )
 
+    def with_box(self, lo: np.ndarray, hi: np.ndarray) -> QP | None:
+        """This QP with its box narrowed to ``lo ≤ Δq ≤ hi`` as well, or None when the two
+        boxes do not meet (no Δq in both). The bounds are daqp's own: the same as the rows
+        ``±Δq ≤ ...`` (:meth:`StockQP.with_box <treeik.solvers.qp_tick.StockQP.with_box>`)
+        at the price of a box, not of 2 nv rows more."""
+        lb, ub = np.maximum(self.lb, lo), np.minimum(self.ub, hi)
+        if not bool(np.all(lb <= ub)):
+            return None
+        return QP(self.H, self.c, lb, ub, self.G, self.lo, self.hi, self.equality)
+
 
 class Stack:
     """A tick's terms in order, and the buffers of the QP they fill.
