@@ -108,14 +108,10 @@ def robot_geoms(mj: mujoco.MjModel) -> np.ndarray:
     """Every geom of the robot, in id order: not on the world body, not a plane. A body welded
     to the world (a fixed-base robot's torso) is the robot's; the world body's own geoms (the
     floor, obstacles) are the environment."""
-    return np.array(
-        [
-            g
-            for g in range(mj.ngeom)
-            if mj.geom_bodyid[g] != 0 and mj.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
-        ],
-        dtype=int,
-    )
+    # One mask over the model's arrays: a loop reading them geom by geom cost ~0.3 ms a call,
+    # and a retargeted clip asks 7-8 times (its figures, passes and chatter repair).
+    keep = (mj.geom_bodyid != 0) & (mj.geom_type != mujoco.mjtGeom.mjGEOM_PLANE)
+    return np.flatnonzero(keep).astype(int)
 
 
 def rest_data(mj: mujoco.MjModel, q_rest: np.ndarray) -> mujoco.MjData:
