@@ -7,18 +7,22 @@ then solves again the windows of frames the corrections move
 (:func:`treeik.retarget.sole_windows.resolve`: each window is followed on until it joins the
 old trajectory, and windows closer than a blend are one). After two passes one more runs only
 while the soles are not settled: that check is the next call of the corrections (none then), a
-row without windows below. The chatter repair follows
+row without windows below; such a late pass re-solves only the windows with a frame where a foot
+floats, skates or is in the floor (the others are left as they were). The chatter repair follows
 (:func:`treeik.retarget.chatter_repair.repair_chatter`). This retargets a clip (the shipped hop
-clip by default) onto each robot with the default settings and prints, per pass, the windows,
-the frames they cover, the frames followed and the CPU time [ms] of the corrections and of the
-re-solve; then the loop's parts: the first solve (the static first frame and one track of the
-clip), the passes, the repair with its first judge call apart (that call makes the
-self-penetration pass's copy of the model, kept per model: the metrics reuse it) and the targets
-rebuilt after each pass (knees, feet within reach, the target stream); last, the whole
-``retarget()`` call and its parts outside the loop: the collision limit's choice of pairs (once
-per model in a process: its out-of-reach bounds, :mod:`treeik.solvers.collision_reach`) and the
-metrics, with three of their parts: the watched pairs' minimum distance over the clip
-(:class:`treeik.retarget.pair_bounds.PairBounds`), the self-penetration pass
+clip by default) onto each robot with the default settings and prints, per pass, the frames
+whose targets the corrections moved by more than
+:data:`~treeik.retarget.sole_windows.CHANGE_TOL_M`, the frames of the windows left (no fault in
+them), the windows re-solved, the frames they cover, the frames followed and the CPU time [ms]
+of the corrections and of the re-solve; then the loop's parts: the first solve (the static first
+frame and one track of the clip), the passes, the repair with its first judge call apart (that
+call makes the self-penetration pass's copy of the model, kept per model: the metrics reuse it)
+and the targets rebuilt after each pass (knees, feet within reach, the target stream); last,
+the whole ``retarget()`` call and its parts outside the loop: the collision limit's choice of
+pairs (once per model in a process: its out-of-reach bounds,
+:mod:`treeik.solvers.collision_reach`) and the metrics, with three of their parts: the watched
+pairs' minimum distance over the clip (:class:`treeik.retarget.pair_bounds.PairBounds`), the
+self-penetration pass
 (:mod:`treeik.retarget.self_penetration`) and the geoms' lowest points
 (:func:`treeik.retarget.floor.lowest_points`; on the first call a visual mesh's hull).
 
@@ -48,6 +52,8 @@ class Pass:
     """One call of the corrections and the re-solve after it (none: the settled check)."""
 
     corrections_ms: float
+    moved: int = 0  # the frames whose targets moved by more than CHANGE_TOL_M
+    left: int = 0  # the frames of the windows left as they were (a late pass's: no fault in them)
     windows: int = 0
     window_frames: int = 0  # the frames the windows cover
     followed: int = 0  # the frames solved again (the windows followed on until they join)
@@ -84,6 +90,7 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
                            "lowest"), 0.0)  # fmt: skip
     judged: list[float] = []
     real_corrections, real_resolve = passes.sole_corrections, sole_windows.resolve
+    real_changed, real_faults = sole_windows.changed_windows, sole_windows.with_faults
 
     def timed(fn: Callable[..., Any], key: str) -> Callable[..., Any]:
         def run(*args: Any, **kwargs: Any) -> Any:
@@ -101,6 +108,15 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
         rows.append(Pass(_cpu_ms() - c))
         return out
 
+    def changed(moved: Any, *args: Any) -> list[tuple[int, int]]:
+        rows[-1].moved = int(moved.sum())
+        return real_changed(moved, *args)
+
+    def faulty(windows: list[tuple[int, int]], faults: Any) -> Any:
+        kept, left = real_faults(windows, faults)
+        rows[-1].left = sum(b - a for a, b in left)
+        return kept, left
+
     def resolve(robot_: Any, old: Any, windows: list[tuple[int, int]], follow: Any, *rest: Any):
         row = rows[-1]
         row.windows, row.window_frames = len(windows), sum(b - a for a, b in windows)
@@ -117,6 +133,8 @@ def costs(robot: str, clip: Path, **settings: Any) -> Costs:
     patches: list[tuple[Any, str, Any]] = [
         (passes, "sole_corrections", corrections),
         (sole_windows, "resolve", resolve),
+        (sole_windows, "changed_windows", changed),
+        (sole_windows, "with_faults", faulty),
         (pipeline, "refine", timed(pipeline.refine, "refine")),
         (passes, "repair_chatter", timed(passes.repair_chatter, "repair")),
         (collision_pairs, "_select_pairs", timed(collision_pairs._select_pairs, "pairs")),
@@ -159,13 +177,13 @@ def report(name: str, c: Costs, out: Callable[[str], None] = print) -> None:
     again = sum(p.followed for p in c.passes)
     out(f"{name}: {c.frames} frames, {c.frames + again} solved in all (the first solve, then"
         f" {again} again in the passes), solve loop {c.solve_ms:.0f} ms CPU")  # fmt: skip
-    out("  pass  windows  frames  followed  corrections ms  re-solve ms")
+    out("  pass  moved  left  windows  frames  followed  corrections ms  re-solve ms")
     for i, p in enumerate(c.passes, start=1):
         if p.windows:
-            out(f"  {i:4d}  {p.windows:7d}  {p.window_frames:6d}  {p.followed:8d}"
-                f"  {p.corrections_ms:14.1f}  {p.resolve_ms:11.1f}")  # fmt: skip
+            out(f"  {i:4d}  {p.moved:5d}  {p.left:4d}  {p.windows:7d}  {p.window_frames:6d}"
+                f"  {p.followed:8d}  {p.corrections_ms:14.1f}  {p.resolve_ms:11.1f}")  # fmt: skip
         else:
-            out(f"  check  (settled: no pass)               {p.corrections_ms:14.1f}")
+            out(f"  check  (settled: no pass)                           {p.corrections_ms:14.1f}")
     resolve = sum(p.resolve_ms for p in c.passes)
     corr = sum(p.corrections_ms for p in c.passes)
     out(f"  first solve {c.solve_ms - c.refine_ms:.0f} ms; passes and repair {c.refine_ms:.0f} ms:"

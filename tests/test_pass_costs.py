@@ -19,6 +19,8 @@ def test_each_pass_is_counted_and_the_parts_add_up() -> None:
     for p in ran:
         # A window is solved whole (its first frame excepted at frame 0), then followed on.
         assert p.window_frames - 1 <= p.followed <= c.frames - 1
+        # The windows hold every frame the corrections moved but those of windows left alone.
+        assert 0 < p.moved <= p.window_frames + p.left
         assert p.resolve_ms > 0.0 and p.corrections_ms > 0.0
     parts = sum(p.corrections_ms + p.resolve_ms for p in c.passes) + c.repair_ms + c.targets_ms
     assert parts <= c.refine_ms + 0.5  # disjoint parts of the passes' time [ms]

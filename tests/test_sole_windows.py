@@ -19,6 +19,7 @@ from treeik.retarget.samples import sample_clip
 
 RESOLVE = sole_windows.resolve  # the real one, watched below
 REPAIR = passes.repair_chatter  # likewise: the chatter repair after the passes
+CORRECTIONS = passes.sole_corrections  # and the corrections of each pass
 FIGURES = ("nonskating_share", "nonpenetration_share", "nonfloating_share", "feasibility_share")
 
 
@@ -107,3 +108,52 @@ def test_windowed_passes_match_the_whole_clip_resolved(monkeypatch, hop, collisi
     assert all(c["solved"].all() for c in whole_calls)
     solved = sum(int(c["solved"].sum()) for c in calls)
     assert solved < 0.95 * sum(int(c["solved"].sum()) for c in whole_calls)
+
+
+def test_with_faults_keeps_the_windows_a_fault_is_in() -> None:
+    faults = np.zeros(40, dtype=bool)
+    faults[[5, 31]] = True
+    windows = [(0, 3), (4, 6), (8, 16), (28, 32)]
+    assert sole_windows.with_faults(windows, faults) == ([(4, 6), (28, 32)], [(0, 3), (8, 16)])
+    assert sole_windows.with_faults(windows, np.zeros(40, dtype=bool)) == ([], windows)
+
+
+def _late_watched(monkeypatch, hop) -> tuple[Any, list[np.ndarray], list[list[tuple[int, int]]]]:
+    """The retarget (bundled humanoid, collision on: three sole passes), each pass's fault
+    frames (:func:`~treeik.retarget.feet.fault_frames` of what it corrects) and its windows."""
+    faults: list[np.ndarray] = []
+    windows: list[list[tuple[int, int]]] = []
+
+    def watch_corrections(*args: Any, **kwargs: Any) -> Any:
+        out = CORRECTIONS(*args, **kwargs)
+        faults.append(kwargs["faults"].copy())
+        return out
+
+    def watch(robot, old, wins, *rest):
+        windows.append(list(wins))
+        return RESOLVE(robot, old, wins, *rest)
+
+    monkeypatch.setattr(passes, "sole_corrections", watch_corrections)
+    monkeypatch.setattr(sole_windows, "resolve", watch)
+    return retarget(hop, "humanoid"), faults, windows
+
+
+def test_late_passes_resolve_only_the_windows_with_a_fault(monkeypatch, hop) -> None:
+    """A pass after the two that always run re-solves only the windows with a frame where a
+    foot floats, skates or is in the floor: the figures are no more than 0.1 percentage points
+    below those of late passes that re-solve every window their targets moved in (the chatter
+    at most 1 frame more, the limb angle within 0.02 degree), with fewer frames solved."""
+    late, faults, windows = _late_watched(monkeypatch, hop)
+    assert len(windows) == 3  # the two passes that always run and one late pass
+    assert windows[2] and all(faults[2][a:b].any() for a, b in windows[2])
+    monkeypatch.setattr(sole_windows, "with_faults", lambda w, f: (w, []))  # every window
+    every, every_faults, every_windows = _late_watched(monkeypatch, hop)
+    assert len(every_windows) == 3 and windows[:2] == every_windows[:2]
+    assert any(not every_faults[2][a:b].any() for a, b in every_windows[2])  # some left now
+    a, b = late.metrics, every.metrics
+    for figure in FIGURES:
+        assert a[figure] >= b[figure] - 0.001, figure
+    assert a["chatter_frames"] <= b["chatter_frames"] + 1
+    assert a["limb_angle_mean_deg"] == pytest.approx(b["limb_angle_mean_deg"], abs=0.02)
+    frames = [sum(y - x for x, y in w[2]) for w in (windows, every_windows)]
+    assert frames[0] < frames[1]

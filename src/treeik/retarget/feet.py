@@ -83,6 +83,7 @@ __all__ = [
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
     "TOUCHDOWN_SPEED_MAX",
+    "fault_frames",
     "feet_apart",
     "settle_counts",
     "settled_by",
@@ -388,14 +389,18 @@ def sole_corrections(
     scale: float = 1.0,
     late: bool = False,
     settled: bool | None = None,
+    faults: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
     targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`).
     ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
     the lowering capped (:func:`sole_lift`). ``settled``: the whole clip's verdict, given (a
-    streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``."""
+    streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``. ``faults``
+    ``(T,)``, if given, is set to :func:`fault_frames` of ``qpos``."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    if faults is not None:
+        faults[:] = fault_frames(fh, contacts)
     if late and (soles_settled(fh, contacts) if settled is None else settled):
         return np.zeros((qpos.shape[0], len(frames))), np.zeros((qpos.shape[0], len(frames), 2))
     args = (robot, qpos, fps, frames, is_contact, contacts)
@@ -406,6 +411,13 @@ def sole_corrections(
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
     return sole_lift(*args, fh=fh, capped=late), shift
+
+
+def fault_frames(fh: FloorHeights, contacts: np.ndarray) -> np.ndarray:
+    """``(T,)`` the frames where a foot floats or skates, or the robot is in the floor, by the
+    figures' own measures (:func:`~treeik.retarget.quality.frame_faults`' flags)."""
+    _, floating, _, skating = foot_faults(fh, contacts)
+    return (floating | skating).any(axis=1) | (fh.lowest < PENETRATION_M)
 
 
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:

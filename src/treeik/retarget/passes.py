@@ -4,7 +4,11 @@ Each pass corrects the foot targets from the feet's geoms as solved
 (:func:`treeik.retarget.feet.sole_corrections`), puts the knees back onto the legs and the feet
 within their ankles' reach, and solves again only the windows of frames the corrections move
 (:func:`treeik.retarget.sole_windows.resolve`); passes after
-:data:`~treeik.retarget.feet.MIN_SOLE_PASSES` run only while the soles are not settled. Then
+:data:`~treeik.retarget.feet.MIN_SOLE_PASSES` run only while the soles are not settled, and
+re-solve only the windows with a frame where a foot floats, skates or is in the floor by the
+figures' measures (:func:`treeik.retarget.feet.fault_frames`): the others keep their targets
+and configurations as they were (hop clip, the probe's ten robots: 0-552 fewer frames solved
+again, 16 % on a Unitree G1, every figure the same or better; docs/retargeting.md). Then
 the chatter left is repaired where no figure worsens
 (:func:`treeik.retarget.chatter_repair.repair_chatter`). A streamed chunk runs the same function
 on its window (:mod:`treeik.retarget.stream_chunk`).
@@ -76,7 +80,8 @@ def refine(
 ) -> tuple[np.ndarray, ChatterRepair | None]:
     """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
-    settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`) and the
+    settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`, after two
+    only in the windows a fault is in: module docstring) and the
     chatter repair, and what the repair did (None: it did not run); ``clip``'s positions and
     targets become the last pass's. Also a streamed chunk's, on its :class:`Window`."""
     given, out, settled = (window.given, window.out, window.settled) if window else ((), None, None)
@@ -94,15 +99,19 @@ def refine(
         lift, slide = st.lift.copy(), st.slide.copy()
         clip.positions, clip.rotations = st.positions, st.rotations
     ran = k0
+    faults = np.zeros(planted.shape[0], dtype=bool)  # where a foot floats, skates or digs in
     for k in range(k0, k0 if done else passes):
+        late = k >= MIN_SOLE_PASSES
         more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
-                                     scale=clip.al.root_scale,
-                                     late=k >= MIN_SOLE_PASSES, settled=settled)  # fmt: skip
-        slide += dxy
+                                     scale=clip.al.root_scale, late=late, settled=settled,
+                                     faults=faults)  # fmt: skip
         if not more.any():
+            slide += dxy
             done = True
             break
+        was = (lift.copy(), slide.copy(), clip.positions, clip.rotations.copy()) if late else ()
         lift += more
+        slide += dxy
         clip.positions = planted.copy()
         clip.positions[..., 2] += lift
         clip.positions[..., :2] += slide
@@ -110,11 +119,17 @@ def refine(
             bend_knee(clip.positions, clip.scaled, clip.al.parents, c, clip.lengths.get(c))
         # the feet within their ankles' reach of the moved knees and ankles
         reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
+        moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
+        windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
+        if late:  # only the windows where a foot is still wrong (the others: as they were)
+            windows, left = sole_windows.with_faults(windows, faults)
+            for a, b in left:
+                for now, then in zip((lift, slide, clip.positions, clip.rotations), was,
+                                     strict=True):  # fmt: skip
+                    now[a:b] = then[a:b]
         clip.targets = TargetStream(robot, m, clip.frames, clip.positions, clip.rotations,
                                      clip.oriented, clip.boost,
                                      ever_oriented=clip.ever)  # fmt: skip
-        moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
-        windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
         if k < len(given):  # the frames before P as given; the windows from P on
             P = given[k].shape[0]
             windows = [(max(a, P), b) for a, b in windows if b > P]

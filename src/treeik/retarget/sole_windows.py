@@ -10,7 +10,8 @@ elsewhere comes back slowly, and the frames outside the windows keep target move
 :data:`CHANGE_TOL_M`). From there the offset fades out onto the old trajectory over
 :data:`BLEND_FRAMES` (a smoothstep), each step checked against the DoFs' speed limits: no step
 where the two join. Every frame outside the windows and their blends keeps its configuration
-exactly.
+exactly. A late pass (:mod:`treeik.retarget.passes`) keeps only the windows with a fault in
+them (:func:`with_faults`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ __all__ = [
     "changed_windows",
     "resolve",
     "velocities",
+    "with_faults",
 ]
 
 #: [m]: a frame is re-solved when one of its targets moved more than this since it was solved
@@ -72,6 +74,17 @@ def changed_windows(moved: np.ndarray, lead: int = LEAD_FRAMES) -> list[tuple[in
         else:
             out.append((a, int(b)))
     return out
+
+
+def with_faults(
+    windows: list[tuple[int, int]], faults: np.ndarray
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """``windows`` split into those with a frame of ``faults`` ``(T,)`` in them and the others."""
+    kept: list[tuple[int, int]] = []
+    left: list[tuple[int, int]] = []
+    for a, b in windows:
+        (kept if faults[a:b].any() else left).append((a, b))
+    return kept, left
 
 
 def velocities(robot: RobotModel, q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
