@@ -7,8 +7,9 @@ within their ankles' reach, and solves again only the windows of frames the corr
 :data:`~treeik.retarget.feet.MIN_SOLE_PASSES` run only while the soles are not settled, and
 re-solve only the windows with a frame where a foot floats, skates or is in the floor by the
 figures' measures (:func:`treeik.retarget.feet.fault_frames`): the others keep their targets
-and configurations as they were (hop clip, the probe's ten robots: 0-575 fewer frames solved
-again, 16 % on a Unitree G1, every figure the same or better; docs/retargeting.md). Then
+and configurations as they were (hop clip, the probe's ten robots: up to 10 % fewer frames
+solved again, 16 % on a G1 that ran four passes, none fewer where two passes settle the soles,
+every figure the same or better; docs/retargeting.md). Then
 the chatter left is repaired where no figure worsens
 (:func:`treeik.retarget.chatter_repair.repair_chatter`). A streamed chunk runs the same function
 on its window (:mod:`treeik.retarget.stream_chunk`).
