@@ -69,6 +69,7 @@ from treeik.retarget.quality import LIMBS, limb_angles
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.self_collision import collision_settings, minimum_distance
 from treeik.solvers.base import Target
+from treeik.solvers.collision_reach import in_subtree
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.directions import DirectionsTerm
 
@@ -163,7 +164,7 @@ def held_by(result: RetargetResult, root: int) -> tuple[np.ndarray, list[str]]:
     body = result.model.frame_body(point_frames(result.map)[root])
     ids = {(mj.geom(a).name or a): mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, a)
            for pair in result.collision_pairs for a in pair}  # fmt: skip
-    below = {g for g in range(mj.ngeom) if _in_subtree(mj, int(mj.geom_bodyid[g]), body)}
+    below = {g for g in range(mj.ngeom) if in_subtree(mj, int(mj.geom_bodyid[g]), body)}
     pairs = [(a, b) for a, b in result.collision_pairs if ids[a] in below or ids[b] in below]
     held, nearest = np.zeros(T, dtype=bool), ["-"] * T
     if not pairs:
@@ -179,12 +180,6 @@ def held_by(result: RetargetResult, root: int) -> tuple[np.ndarray, list[str]]:
         held[t] = d[k] <= keep + HELD_M
         nearest[t] = f"{pairs[k][0]}|{pairs[k][1]}"
     return held, nearest
-
-
-def _in_subtree(mj: mujoco.MjModel, b: int, top: int) -> bool:
-    while b > 0 and b != top:
-        b = int(mj.body_parentid[b])
-    return b == top
 
 
 def limb_rows(runs: dict[str, RetargetResult], source: np.ndarray) -> list[dict[str, Any]]:

@@ -67,6 +67,7 @@ from treeik.retarget.quality import (
     SKATING_SPEED,
     foot_faults,
 )
+from treeik.solvers.collision_reach import in_subtree
 from treeik.trajectories import smoothstep
 
 __all__ = [
@@ -466,7 +467,7 @@ def feet_apart(
     out = np.zeros((T, F, 2))
     mj = robot.mj
     tops = [mj.body(name).id for name in fh.feet]
-    geoms = [[int(g) for g in fh.geoms if _in_subtree(mj, int(mj.geom_bodyid[g]), t)] for t in tops]
+    geoms = [[int(g) for g in fh.geoms if in_subtree(mj, int(mj.geom_bodyid[g]), t)] for t in tops]
     if F != 2 or not all(geoms) or fh.geom_set != "collision":
         return out  # geoms that cannot collide: no limit pushes them apart
     d = mujoco.MjData(mj)
@@ -536,11 +537,3 @@ def _held_in_contacts(v: np.ndarray, down: np.ndarray, m: int) -> None:
         lo, hi = max(0, a - m), min(T, b + m)
         v[lo:a] += (c - v[lo:a]) * w[m - (a - lo) :, None]
         v[b:hi] += (c - v[b:hi]) * w[::-1][: hi - b, None]
-
-
-def _in_subtree(mj: mujoco.MjModel, body: int, top: int) -> bool:
-    while body > 0:
-        if body == top:
-            return True
-        body = int(mj.body_parentid[body])
-    return False
