@@ -1,7 +1,8 @@
 """A BVH clip's frames are checked once (issue 24 item 2): the forward kinematics' reader
 bounds the positions itself and hands its fresh arrays to :meth:`Motion.of_checked`, which
 keeps them as they are instead of copying and checking them again; the Motion is the one the
-checking constructor gives, bit for bit, and a reader's wrong array is still refused."""
+checking constructor gives, bit for bit, and a reader's wrong array is still refused. Every
+Motion holds C-contiguous float64 arrays: read, strided, transposed, sliced or resampled."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ import numpy as np
 import pytest
 
 from treeik.errors import MotionError
+from treeik.model import load_model
 from treeik.retarget import bvh, load_motion, motion
+from treeik.retarget.bvh_stream import open_bvh_stream
 from treeik.retarget.motion import Motion
+from treeik.retarget.robot_clip import resample
+from treeik.retarget.robot_motion import robot_motion
 from treeik.retarget.synth import make_clip
 
 HOP = Path(bvh.__file__).parent / "clips" / "cmu_131_03_hop.bvh"
@@ -71,6 +76,7 @@ def _fields(T: int = 3, J: int = 2) -> dict:
         ("parents", (-1, 1), "parent index 1"),
         ("fps", 0.0, "fps must be positive"),
         ("offsets", np.full((2, 3), 1e5), "an offset is beyond"),
+        ("positions", np.zeros((2, 3, 3)).transpose(1, 0, 2), "float64, C-contiguous"),
     ],
 )
 def test_of_checked_refuses_what_the_constructor_refuses(field, value, message):
@@ -87,3 +93,30 @@ def test_of_checked_keeps_its_arrays_read_only_and_empty_clips_out():
     fields = {**_fields(T=0), "rotations": None}
     with pytest.raises(MotionError, match="empty clip"):
         Motion.of_checked(**fields)
+
+
+def _c_float64(m: Motion) -> bool:
+    arrays = (m.offsets, m.positions, m.rotations)
+    return all(a.flags.c_contiguous and a.dtype == np.float64 for a in arrays)
+
+
+def test_a_motion_holds_c_contiguous_float64_arrays_however_it_was_made():
+    hop = load_motion(HOP)
+    assert _c_float64(hop)  # the reader's (J, T)-major forward kinematics, stored (T, J)
+    stream = open_bvh_stream(HOP)
+    block = stream.motion(next(stream.blocks(100)), 0)
+    assert _c_float64(block) and block.positions.tobytes() == hop.positions[:100].tobytes()
+    p, r = hop.positions, hop.rotations
+    kept = (hop.joint_names, hop.parents, hop.offsets)
+    every_other = Motion(*kept, p[::2], r[::2], hop.fps / 2, "hop at 60 Hz")  # strided views
+    turned = Motion(*kept, np.asfortranarray(p), np.asfortranarray(r), hop.fps, "hop")
+    cut = hop.slice(50 / hop.fps, 110 / hop.fps)  # frames 50 to 110
+    assert not np.asfortranarray(p).flags.c_contiguous and not p[::2].flags.c_contiguous
+    for m, want in ((every_other, p[::2]), (turned, p), (cut, p[50:111])):
+        assert _c_float64(m) and not m.positions.flags.writeable
+        np.testing.assert_array_equal(m.positions, want)
+    model = load_model("humanoid")
+    q = np.tile(model.home_q(), (20, 1))
+    q[:, 0] += np.linspace(0.0, 0.5, 20)  # the free base walks off along x
+    robot = robot_motion(model, resample(model, q, 40.0, 30.0), fps=30.0)
+    assert robot.n_frames == 15 and _c_float64(robot) and _c_float64(robot.slice(0.1, 0.3))

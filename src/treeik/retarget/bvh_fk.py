@@ -143,20 +143,26 @@ def to_motion(
     with np.errstate(over="ignore", invalid="ignore"):  # absurd values: refused just below
         pos, quaternions = forward_kinematics(joints, data)
         perm = permutation(C)  # C @ v == v[perm]: a permutation of the axes, by indexing
-        positions = s * pos[..., perm]
+        # Stored (T, J, 3) C-contiguous, an axis at a time (FK's (J, T) layout read once).
+        positions = np.empty(pos.shape)
+        for k in range(3):
+            np.multiply(pos[..., perm[k]], s, out=positions[..., k])
     t = far_frame(positions)
     if t is not None:
         raise MotionError(
             f"{path}:{row_lines[t]}: a joint is beyond {MAX_POSITION_M:g} m of the origin "
             f"(at {s:g} m per unit)"
         )
-    # C R C^T, seen Z up: the vector part's axes permuted (C is a proper rotation); w >= 0
-    q = quaternions[[0, *(1 + perm)]]
-    rotations = np.moveaxis(np.where(q[:1] < 0.0, -q, q), 0, -1)
+    # C R C^T, seen Z up: the vector part's axes permuted (C is a proper rotation); w >= 0;
+    # (T, J, 4) C-contiguous, a component at a time
+    rotations = np.empty((*positions.shape[:2], 4))
+    for k, axis in enumerate((0, *(1 + perm))):
+        rotations[..., k] = quaternions[axis]
+    np.negative(rotations, out=rotations, where=rotations[..., :1] < 0.0)
     offsets = s * np.array([j.offset for j in joints])[:, perm]
     # Checked here (the positions' bound just above; data the frame parse found finite gives
-    # finite unit quaternions): the Motion owns these fresh arrays without copying or checking
-    # them again (the same layout and bits as the copies Motion(...) made).
+    # finite unit quaternions): the Motion owns these fresh C-contiguous arrays without copying
+    # or checking them again (the same layout and bits as the copies Motion(...) makes).
     return Motion.of_checked(
         joint_names=tuple(j.name for j in joints),
         parents=tuple(j.parent for j in joints),

@@ -83,6 +83,8 @@ class Motion:
             rest pose), or None for keypoint files without orientations.
         fps: Frames per second [1/s].
         source: Path or description, for error messages and metadata.
+
+    The arrays are held float64, C-contiguous and read-only, however they were given.
     """
 
     joint_names: tuple[str, ...]
@@ -108,11 +110,12 @@ class Motion:
         source: str,
     ) -> Motion:
         """A Motion of frames a reader made and checked itself (BVH's forward kinematics):
-        ``positions`` ``(T, J, 3)`` and ``rotations`` ``(T, J, 4)`` float64, finite, within
-        :data:`MAX_POSITION_M`, unit quaternions, owned by the new Motion (made read-only here,
-        not copied). The skeleton's checks (names, parents, offsets, fps) and the frames'
-        shapes still run; the frames' copies and per-value checks, ~1 ms a 10 s clip at
-        120 Hz that the reader had just done, do not."""
+        ``positions`` ``(T, J, 3)`` and ``rotations`` ``(T, J, 4)`` float64 and C-contiguous
+        (as every Motion's arrays are), finite, within :data:`MAX_POSITION_M`, unit
+        quaternions, owned by the new Motion (made read-only here, not copied). The
+        skeleton's checks (names, parents, offsets, fps) and the frames' shapes and layout
+        still run; the frames' copies and per-value checks, ~1 ms a 10 s clip at 120 Hz that
+        the reader had just done, do not."""
         motion = object.__new__(cls)
         values = (joint_names, parents, offsets, positions, rotations, fps, source)
         for f, value in zip(dataclasses.fields(cls), values, strict=True):
@@ -187,10 +190,11 @@ class Motion:
             frames.append(("rotations", self.rotations, 4))
         T = np.shape(self.positions)[0] if np.ndim(self.positions) == 3 else -1
         for what, a, width in frames:
-            ok = isinstance(a, np.ndarray) and a.dtype == np.float64
+            ok = isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
             if not (ok and a.shape == (T, J, width)):
                 raise MotionError(
-                    f"{where}: {what} has shape {np.shape(a)}, expected (T, {J}, {width}) float64"
+                    f"{where}: {what} has shape {np.shape(a)}, expected (T, {J}, {width}) "
+                    "float64, C-contiguous"
                 )
             a.setflags(write=False)
         if T == 0:
@@ -282,7 +286,7 @@ class Motion:
 
 def _array(value: object, shape: tuple[int | None, ...], what: str, where: str) -> np.ndarray:
     try:
-        a = np.array(value, dtype=float)
+        a = np.array(value, dtype=float, order="C")  # a copy anyway: C order costs nothing
     except (TypeError, ValueError):
         raise MotionError(f"{where}: {what} is not a numeric array") from None
     if a.ndim != len(shape) or any(
