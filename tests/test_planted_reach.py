@@ -11,8 +11,11 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import pytest
 
 import treeik.retarget.pipeline as pipeline
+import treeik.retarget.planted_turn as turn
+import treeik.retarget.prepare as prepare_module
 import treeik.retarget.targets as targets
 from _humanoids import Names, humanoid_xml, rolled_box_ankle
 from treeik.retarget.align import AnkleChain
@@ -91,14 +94,14 @@ def test_a_planted_toe_is_turned_once_per_contact_into_its_rolls_reach() -> None
     flags = np.zeros((T, 4), dtype=bool)
     flags[20:60, 2:] = True
     before = positions.copy()
-    targets.planted_in_reach((c,), positions, flags, blend)
+    turn.planted_in_reach((c,), positions, flags, blend)
     assert np.array_equal(positions[:, :3], before[:, :3])
     assert np.array_equal(positions[: 20 - blend, 3], before[: 20 - blend, 3])
     assert np.array_equal(positions[60 + blend :, 3], before[60 + blend :, 3])
     held = positions[20:60, 3]
     assert np.abs(held - held[0]).max() < 1e-12  # one turn for the contact
     assert abs(held[0, 2]) < 1e-12  # about the vertical: the foot stays flat
-    psi, _, _, _ = targets._knee_azimuth(c, positions[20:60], 3)
+    psi, _, _, _ = turn.knee_azimuth(c, positions[20:60], 3)
     assert abs(np.median(psi)) < math.radians(0.5), math.degrees(np.median(psi))
     assert np.all(np.isfinite(positions))
 
@@ -137,11 +140,11 @@ def test_a_toe_landing_again_turned_in_its_contact_is_turned_for_that_stretch() 
     flags[20:90, 2] = True
     flags[20:50, 3] = flags[60:90, 3] = True
     before = positions.copy()
-    targets.planted_in_reach((c,), positions, flags, 12)
+    turn.planted_in_reach((c,), positions, flags, 12)
     assert np.array_equal(positions[:50], before[:50])  # eased to the next while up
     landed = positions[60:90, 3]
     assert np.abs(landed - landed[0]).max() < 1e-12
-    psi = targets._knee_azimuth(c, positions[60:90], 3)[0]
+    psi = turn.knee_azimuth(c, positions[60:90], 3)[0]
     assert np.abs(psi).max() < math.radians(0.5), np.degrees(psi).max()
     assert np.all(np.isfinite(positions))
 
@@ -157,7 +160,7 @@ def test_a_stretch_of_a_few_frames_takes_its_neighbours_turn() -> None:
     flags[20:86, 2] = True
     flags[20:50, 3] = flags[80:86, 3] = True
     before = positions.copy()
-    targets.planted_in_reach((c,), positions, flags, 12)
+    turn.planted_in_reach((c,), positions, flags, 12)
     assert np.array_equal(positions, before)
 
 
@@ -174,11 +177,11 @@ def test_a_toe_down_while_its_heel_lifts_stays_still() -> None:
     flags = np.zeros((T, 4), dtype=bool)
     flags[20:45, 2] = True
     flags[20:70, 3] = True
-    targets.planted_in_reach((c,), positions, flags, 12)
+    turn.planted_in_reach((c,), positions, flags, 12)
     toe = positions[20:70, 3]
     moved = np.linalg.norm(toe - toe[0], axis=1).max()
     assert moved < 1e-12, moved
-    psi = targets._knee_azimuth(c, positions[20:45], 3)[0]
+    psi = turn.knee_azimuth(c, positions[20:45], 3)[0]
     assert abs(np.median(psi)) < math.radians(0.5), math.degrees(np.median(psi))
 
 
@@ -199,12 +202,12 @@ def test_a_toe_held_while_its_heel_pivots_round_keeps_the_foot_length() -> None:
     flags[20:45, 2] = flags[60:90, 2] = True
     flags[20:90, 3] = True
     before = positions.copy()
-    targets.planted_in_reach((c,), positions, flags, 12)
+    turn.planted_in_reach((c,), positions, flags, 12)
     held = positions[20:90, 3]
     assert np.abs(held - held[0]).max() < 1e-12
     length = np.linalg.norm(before[20:90, 3] - before[20:90, 2], axis=1)
     stretch = np.abs(np.linalg.norm(held - positions[20:90, 2], axis=1) - length).max()
-    assert stretch <= targets.PLANTED_STRETCH_M + 1e-6, stretch
+    assert stretch <= turn.PLANTED_STRETCH_M + 1e-6, stretch
     turned = math.atan2(held[0, 1], held[0, 0]) - math.atan2(toe[1], toe[0])
     assert 0.1 < -math.degrees(turned) < 19.0, math.degrees(turned)
     assert np.array_equal(positions[:, :3], before[:, :3])
@@ -220,9 +223,9 @@ def test_a_straight_knee_turns_its_planted_toe_only_in_part() -> None:
     c, positions = _leg(T, math.radians(6.0), np.full(T, math.radians(20.0)))
     flags = np.zeros((T, 4), dtype=bool)
     flags[20:60, 2:] = True
-    targets.planted_in_reach((c,), positions, flags, 12)
-    psi = targets._knee_azimuth(c, positions[20:60], 3)[0]
-    share = math.sin(math.radians(6.0)) / math.sin(targets.KNEE_PLANE_BEND)
+    turn.planted_in_reach((c,), positions, flags, 12)
+    psi = turn.knee_azimuth(c, positions[20:60], 3)[0]
+    share = math.sin(math.radians(6.0)) / math.sin(turn.KNEE_PLANE_BEND)
     assert abs(math.degrees(np.median(psi)) - 20.0 * (1.0 - share)) < 0.5, np.degrees(psi[0])
 
 
@@ -280,3 +283,83 @@ def test_an_idle_wrist_pushed_onto_its_stop_returns_within_a_few_frames(tmp_path
     near = np.abs(qpos[:, adrs] - clip.q_rest[adrs]) <= 0.05 * (hi - lo)
     back = [int(np.argmax(near[:, i])) if near[:, i].any() else None for i in range(len(adrs))]
     assert all(b is not None and b <= 10 for b in back), back
+
+
+def _turned(c: AnkleChain, positions: np.ndarray, flags: np.ndarray, blend: int) -> np.ndarray:
+    """``positions`` after :func:`planted_in_reach` (a copy)."""
+    p = positions.copy()
+    turn.planted_in_reach((c,), p, flags, blend)
+    return p
+
+
+def _contacts_clip() -> tuple[AnkleChain, np.ndarray, np.ndarray, int]:
+    """The leg of :func:`_leg` over 900 frames of 24 contacts (lasting 8-40 frames, the toe
+    8-40° off the knee's plane, lifting inside some; gaps of 1-30 frames), the knee's plane
+    swaying ±3°: the chain, positions, flags ``(T, 4)`` and n."""
+    T = 900
+    rng = np.random.default_rng(3)
+    flags = np.zeros((T, 4), dtype=bool)
+    toe_off = np.zeros(T)
+    t, n = 2, 0
+    while t < T - 10:
+        b = min(T, t + int(rng.integers(8, 40)))
+        flags[t:b, 2:] = True
+        if rng.random() < 0.4:  # the toe up inside the contact, the heel held
+            flags[t + (b - t) // 2 : t + (b - t) // 2 + 3, 3] = False
+        toe_off[t:b] = np.radians(rng.uniform(8.0, 40.0)) * rng.choice([-1.0, 1.0])
+        t, n = b + int(rng.integers(1, 30)), n + 1
+    c, positions = _leg(T, math.radians(30.0), toe_off)
+    sway = np.radians(3.0) * np.sin(np.linspace(0.0, 12.0 * np.pi, T))
+    Rz = targets.axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), sway)
+    for i in (0, 1):  # the knee's plane turned about the vertical through the ankle
+        positions[:, i] = positions[:, 2] + np.einsum(
+            "tij,tj->ti", Rz, positions[:, i] - positions[:, 2]
+        )
+    return c, positions, flags, n
+
+
+def test_the_planted_turn_in_blocks_of_contacts_is_the_whole_clips(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The 24 contacts of :func:`_contacts_clip` (gaps of 1-30 frames against a 12-frame
+    blend: neighbouring blends overlap) turned in blocks of whole contacts of 1, 37 or 100
+    frames: every point bit-equal to the turn in one block. Blocks of 37 or 100 frames cut
+    at fixed frames, each turned alone, are 11 and 3.7 cm off; blocks of whole contacts whose
+    ramp is read without its 12 frames more each side, ~2 cm (measured, 2026-12-25)."""
+    c, positions, flags, n = _contacts_clip()
+    blend = 12
+    monkeypatch.setattr(turn, "REACH_BLOCK_FRAMES", 10**9)
+    whole = _turned(c, positions, flags, blend)
+    assert n >= 20 and np.abs(whole - positions).max() > 0.02  # contacts turned, by cm
+    for block in (1, 37, 100):
+        monkeypatch.setattr(turn, "REACH_BLOCK_FRAMES", block)
+        assert np.array_equal(_turned(c, positions, flags, blend), whole), block
+
+
+def test_the_hop_clips_planted_turn_in_blocks_is_the_whole_clips(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The hop clip prepared for the bundled humanoid: its planted turn in blocks of whole
+    contacts (each contact a block, or 200 frames) is bit-equal to the one-block turn."""
+    calls: list[tuple[tuple[AnkleChain, ...], np.ndarray, np.ndarray, int]] = []
+    real = turn.planted_in_reach
+
+    def spy(
+        ankles: tuple[AnkleChain, ...], positions: np.ndarray, flags: np.ndarray, blend: int
+    ) -> None:
+        calls.append((ankles, positions.copy(), flags.copy(), blend))
+        real(ankles, positions, flags, blend)
+
+    monkeypatch.setattr(prepare_module, "planted_in_reach", spy)
+    motion = load_motion(sample_clip("cmu_131_03_hop.bvh"))
+    robot_in = pipeline.load_robot("humanoid")
+    m = pipeline.resolve_map(None, robot_in, motion.joint_names, motion.source)
+    prepare(motion, m, pipeline._with_points(robot_in, m, floating=True), RetargetSettings())
+    ((ankles, positions, flags, blend),) = calls
+    out = {}
+    for block in (10**9, 1, 200):
+        monkeypatch.setattr(turn, "REACH_BLOCK_FRAMES", block)
+        out[block] = positions.copy()
+        real(ankles, out[block], flags, blend)
+    assert np.abs(out[10**9] - positions).max() > 0.01  # the clip's feet turned
+    assert np.array_equal(out[1], out[10**9]) and np.array_equal(out[200], out[10**9])

@@ -19,13 +19,13 @@ from treeik.retarget.align import Alignment, align, point_frames
 from treeik.retarget.contacts import detect, ground_shift, plant, planted_heights, ramp
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.motion import Motion
+from treeik.retarget.planted_turn import planted_in_reach
 from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.targets import (
     TargetStream,
     bend_knee,
     eased_factors,
     level_planted,
-    planted_in_reach,
     rest_q,
     size_cost_factors,
 )

@@ -21,7 +21,8 @@ from treeik.retarget.bvh import BVHStream
 from treeik.retarget.contacts import ContactSettings, detect, ground_shift, plant
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.pipeline import calibration_from_jumps, frame_jumps
-from treeik.retarget.targets import leg_lengths, level_planted, planted_in_reach
+from treeik.retarget.planted_turn import planted_in_reach
+from treeik.retarget.targets import leg_lengths, level_planted
 
 #: Fewest frames a chunk may have (the jerk of a chunk's first frames needs 3 before them).
 MIN_CHUNK_FRAMES = 8

@@ -7,16 +7,15 @@ targets on a part of the clip."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
 from treeik.model import RobotModel, rotation_to_wxyz, wxyz_to_rotation
 from treeik.retarget.align import AnkleChain, leg_reach, point_frames, steady_bend
-from treeik.retarget.ankle_fit import ANKLE_CLEAR_SHARE, ANKLE_EASE_SHARE, reach_turn, rolls
+from treeik.retarget.ankle_fit import reach_turn
 from treeik.retarget.contacts import ramp
 from treeik.retarget.mapping import RetargetMap
+from treeik.retarget.planted_turn import knee_azimuth, toe_azimuth
 from treeik.retarget.quality import LIMBS
 from treeik.rotations import (
     axis_angle_to_matrix,
@@ -37,7 +36,6 @@ __all__ = [
     "leg_lengths",
     "level_planted",
     "limb_direction_term",
-    "planted_in_reach",
     "reachable_feet",
     "rest_q",
     "size_cost_factors",
@@ -312,11 +310,6 @@ def _swing_share(oriented: np.ndarray) -> np.ndarray:
     return 1.0 - np.clip(planted, 0.0, 1.0)
 
 
-#: [rad]: a knee bent less than this (hip, knee and ankle targets) fixes its leg's plane only
-#: in part (:func:`_toe_in_reach`): a straight leg turns about itself at the hip.
-KNEE_PLANE_BEND = math.radians(15.0)
-
-
 def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray) -> None:
     """Turn the toe targets ``positions[:, toe]`` about the shin (ankle → knee target) into
     the azimuth off the leg's plane (hip, knee, ankle targets) that the ankle's rolls reach
@@ -329,211 +322,13 @@ def _toe_in_reach(c: AnkleChain, positions: np.ndarray, toe: int, up: np.ndarray
     """
     if c.hip < 0:
         return
-    psi0, reach = _toe_azimuth(c)
-    psi, share, u, ahead = _knee_azimuth(c, positions, toe)
+    psi0, reach = toe_azimuth(c)
+    psi, share, u, ahead = knee_azimuth(c, positions, toe)
     held = psi0 + (reach * np.tanh((psi - psi0) / reach) if reach > 0 else 0.0)
     turn = np.where(ahead, (held - psi) * share * up, 0.0)
     a = positions[:, c.ankle]
     d = positions[:, toe] - a
     positions[:, toe] = a + np.einsum("tij,tj->ti", axis_angle_to_matrix(u, turn), d)
-
-
-def _knee_azimuth(
-    c: AnkleChain, positions: np.ndarray, toe: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(T,)`` the toe target's azimuth about the shin (ankle → knee target) off the leg's
-    plane (hip, knee, ankle targets) [rad], how far the knee's bend fixes that plane (0 to 1:
-    its sine over :data:`KNEE_PLANE_BEND`'s), ``(T, 3)`` the shin's unit direction, and
-    ``(T,)`` whether the toe is ahead of the shin (the azimuth means something)."""
-    a, k, h = positions[:, c.ankle], positions[:, c.knee], positions[:, c.hip]
-    shin, thigh = k - a, k - h
-    ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
-    u = shin / np.maximum(ls, 1e-12)[:, None]
-    n = np.cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
-    sin_bend = np.linalg.norm(n, axis=-1) / np.maximum(ls * lt, 1e-12)
-    n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
-    e = np.cross(n, u)  # forward in the leg's plane (a knee bent forward)
-    d = positions[:, toe] - a
-    forward = np.einsum("ti,ti->t", d, e)
-    psi = np.arctan2(np.einsum("ti,ti->t", d, n), forward)
-    return psi, np.minimum(1.0, sin_bend / math.sin(KNEE_PLANE_BEND)), u, forward > 0
-
-
-def planted_in_reach(
-    ankles: Sequence[AnkleChain],
-    positions: np.ndarray,
-    flags: np.ndarray,
-    blend: int,
-    columns: Sequence[int] | None = None,
-) -> None:
-    """Turn each planted foot's points but the ankle about the vertical through the ankle's
-    target where all are first down in the contact (the frames any is down, faded in and out
-    over ``blend`` frames), by one angle per stretch its toes are down (:func:`_toe_turns`),
-    so the toe target's median azimuth off the knee's plane (:func:`_knee_azimuth`), if out of
-    what the ankle's rolls reach (:func:`_toe_azimuth`), comes onto it (:func:`_contact_turn`).
-
-    ``positions`` ``(T, K, 3)``: the contact keypoints planted, the others scaled (before
-    :func:`bend_knee`, which then bends the knees toward the turned toes): the whole clip's,
-    so a streamed chunk's contacts are turned as the whole clip's are. ``columns``: the
-    keypoints ``positions`` and ``flags`` ``(T, K)`` hold, in their order (None: all).
-
-    The robot's foot lies in its knee's plane but for its rolls' small turn of the toe; the
-    actor's planted foot turns out of it by 10-15° (median; an H1-2's ±15° rolls reach ~4°),
-    and the planted toe held the rolls on their stops through most of each stance. A planted
-    point stays still while down (non-skating): a toe down while its heel lifts too.
-    """
-    if columns is not None:
-        at = {k: i for i, k in enumerate(columns)}
-        ankles = [
-            replace(c, ankle=at[c.ankle], knee=at[c.knee], hip=at[c.hip],
-                    foot=tuple(at[i] for i in c.foot))
-            for c in ankles if {c.ankle, c.knee, c.hip, *c.foot} <= at.keys()
-        ]  # fmt: skip
-    for c in ankles:
-        toes = [i for i in c.foot if i != c.ankle]
-        # A foot without a roll has its heading from the hip's yaw alone: the toe onto the
-        # source's knee plane asked more of it (an H1's right hip yaw on its stop 23 -> 26 %).
-        if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not rolls(c).any():
-            continue
-        down = flags[:, list(c.foot)].any(axis=1)
-        weight, source = ramp(down, blend)
-        _, share, _, ahead = _knee_azimuth(c, positions, toes[-1])
-        all_down = flags[:, list(c.foot)].all(axis=1) & ahead & (share > 0)
-        turn, anchor = np.zeros(positions.shape[0]), positions[:, c.ankle].copy()
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], down.astype(int), [0]])))
-        for a, b in zip(edges[::2], edges[1::2], strict=True):
-            ts = np.arange(a, b)[all_down[a:b]]
-            anchor[a:b] = positions[ts[0] if ts.size else a, c.ankle]
-            on = np.stack([all_down[a:b], flags[a:b, toes].any(axis=1)])
-            turn[a:b] = _toe_turns(c, positions[a:b], toes[-1], share[a:b], on, blend, anchor[a:b])
-        t = np.flatnonzero(weight > 0)
-        turned = positions[t]
-        _turn_about_z(turned, c, weight[t] * turn[source[t]], anchor[source[t]])
-        positions[t] = turned
-
-
-def _toe_turns(
-    c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int,
-    anchor: np.ndarray,
-) -> np.ndarray:  # fmt: skip
-    """``(n,)`` a contact's turns [rad] about ``anchor`` ``(n, 3)`` (:func:`_contact_turn`, by
-    the knee's mean ``share`` of fixing the plane: a straight leg turns its foot with the
-    hip's yaw; :func:`_foot_length_kept`): one per stretch its toes are down (``on[1]``) with
-    ``least`` frames all down (``on[0]``), eased between while they are up (else one from all
-    its frames all down). A toe landing again with its heel held lands where the actor's foot
-    turned to (T1's left: 34° round); a few frames do not fix a heading (a T1's toe pivot, 6:
-    its right hip yaw chattered 3 frames, hop clip)."""
-    psi0, reach = _toe_azimuth(c)
-    runs = np.flatnonzero(np.diff(np.concatenate([[0], on[1].astype(int), [0]])))
-    ok = [(a, b) for a, b in zip(runs[::2], runs[1::2], strict=True) if on[0, a:b].sum() >= least]
-    at: list[int] = []
-    value: list[float] = []
-    for a, b in ok or [(0, p.shape[0])]:
-        ts = np.arange(a, b)[on[0, a:b]]
-        x = 0.0
-        if ts.size:
-            x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
-            x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
-        at, value = [*at, a, b - 1], [*value, x, x]
-    return np.interp(np.arange(p.shape[0]), at, value)
-
-
-#: Iterations of :func:`_contact_turn`: a turn about the vertical turns the toe about the
-#: leaned shin by not quite as much (the 30°-bent leg of the tests: 1.1° off after one).
-CONTACT_TURN_STEPS = 3
-
-
-def _contact_turn(
-    c: AnkleChain, positions: np.ndarray, toe: int, share: np.ndarray, psi0: float, reach: float
-) -> float:
-    """The one turn about the vertical [rad] of frames ``positions`` ``(n, K, 3)``: 0 while
-    the toe target's median azimuth off the knee's plane (weighed by ``share``) is within the
-    rolls' ``reach`` of ``psi0``, else the turn that brings that median onto ``psi0``, where
-    the rolls have their whole reach either side for the plane's sway over the stance (the
-    edge of the reach instead left the H1-2's forced share 0.5 points higher and its
-    non-skating 2.1 points lower on the hop clip)."""
-    turn = 0.0
-    for step in range(CONTACT_TURN_STEPS):
-        p = positions.copy()
-        _turn_about_z(p, c, np.full(p.shape[0], turn), p[:, c.ankle])
-        off = _weighted_median(_knee_azimuth(c, p, toe)[0] - psi0, share)
-        if step == 0 and abs(off) <= reach:
-            return 0.0
-        turn -= off
-    return turn
-
-
-#: [m]: a planted toe's turn changes its target's distance from the ankle's by at most this
-#: on the frames its foot is all down (:func:`_foot_length_kept`).
-PLANTED_STRETCH_M = 0.005
-
-
-def _foot_length_kept(
-    c: AnkleChain, p: np.ndarray, toe: int, anchor: np.ndarray, turn: float
-) -> float:
-    """``turn`` [rad] of the toe's target about the vertical through ``anchor`` ``(n, 3)``, or
-    less, so its distance from the ankle's changes by at most :data:`PLANTED_STRETCH_M` on
-    the frames ``p`` ``(n, K, 3)`` (a stretch's all down; scaled down, at most
-    :data:`CONTACT_TURN_STEPS` times).
-    The robot's foot does not stretch: where the heel moves while the toe is held (a pivot on
-    the toe) a turn about one point changes that distance, and the QP split the difference by
-    pressing the toe into the floor and sliding it (a Unitree G1's left foot, hop clip frames
-    184-254: the heel 18 cm round, turned -10.9°, the toe 19 mm farther; 17.5 mm into the
-    floor and 4.2 % skating after two sole passes, four passes; now -2.9°, two)."""
-    length = np.linalg.norm(p[:, toe] - p[:, c.ankle], axis=1)
-    for _ in range(CONTACT_TURN_STEPS):
-        q = p.copy()
-        _turn_about_z(q, c, np.full(p.shape[0], turn), anchor)
-        most = np.abs(np.linalg.norm(q[:, toe] - q[:, c.ankle], axis=1) - length).max(initial=0)
-        if most <= PLANTED_STRETCH_M:
-            break
-        turn *= PLANTED_STRETCH_M / most
-    return turn
-
-
-def _turn_about_z(
-    positions: np.ndarray, c: AnkleChain, angle: np.ndarray, anchor: np.ndarray
-) -> None:
-    """Turn the foot's points but the ankle in ``positions`` ``(n, K, 3)`` about the vertical
-    through ``anchor`` ``(n, 3)`` by ``angle`` ``(n,)`` [rad]."""
-    R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), angle)
-    for i in c.foot:
-        if i != c.ankle:
-            positions[:, i] = anchor + np.einsum("tij,tj->ti", R, positions[:, i] - anchor)
-
-
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    """The median of ``x`` ``(n,)`` with weights ``w`` ``(n,)`` (> 0)."""
-    order = np.argsort(x)
-    cum = np.cumsum(w[order])
-    return float(x[order][np.searchsorted(cum, 0.5 * cum[-1])])
-
-
-def _toe_azimuth(c: AnkleChain) -> tuple[float, float]:
-    """The rest toe's azimuth about the shin off the plane of the ankle's first hinge that is
-    neither a roll nor a turn about the shin (a pitch: the knee's plane) [rad], and how far
-    the rolls turn it from there (their range less the clearance and ease of
-    :func:`~treeik.retarget.ankle_fit.reach_turn`, on the toe's lever below their axes) [rad]."""
-    t = c.rest_rotation @ c.toe
-    roll = rolls(c)
-    pitch = c.unit_axes[~roll & (np.abs(c.unit_axes @ c.shin) < math.sqrt(0.5))]
-    psi0 = 0.0
-    if pitch.shape[0]:
-        n = pitch[0]
-        e = np.cross(n, c.shin)
-        n, e = (n, e) if e @ t >= 0 else (-n, -e)
-        psi0 = math.atan2(float(n @ t), float(e @ t))
-    along = t - c.shin * float(c.shin @ t)
-    reach = 0.0
-    for axis, lo, hi in zip(c.axes[roll], c.low[roll], c.high[roll], strict=True):
-        k = axis / np.linalg.norm(axis)
-        span = hi - lo if np.isfinite(hi - lo) else 0.0
-        keep = (ANKLE_CLEAR_SHARE + ANKLE_EASE_SHARE) * span
-        turn = min(-lo, hi) - keep if span > 0 else 0.5 * math.pi
-        lever = float(np.linalg.norm(t - k * float(k @ t)))
-        side = lever * math.sin(min(max(turn, 0.0), 0.5 * math.pi))
-        reach = max(reach, math.atan2(side, float(np.linalg.norm(along))))
-    return psi0, reach
 
 
 def _triads(v: np.ndarray, u: np.ndarray) -> np.ndarray:
