@@ -12,7 +12,8 @@ import pytest
 
 import treeik.retarget.targets as targets
 from treeik.retarget.align import AnkleChain
-from treeik.retarget.targets import ANKLE_CLEAR_SHARE, reachable_feet, swinging_feet
+from treeik.retarget.ankle_fit import ANKLE_CLEAR_SHARE
+from treeik.retarget.targets import reachable_feet, swinging_feet
 
 
 def _chain() -> AnkleChain:
