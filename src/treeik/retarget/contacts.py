@@ -44,6 +44,7 @@ __all__ = [
     "plant",
     "planted_heights",
     "ramp",
+    "runs_of",
     "speed_factor",
 ]
 
@@ -177,11 +178,11 @@ def detect(
     for c in range(C):
         _hysteresis(on[:, c], positions[:, c, :2], enter[:, c], leave[:, c], s.drift_off)
     for c in range(C):  # bridge short breaks, then drop contacts shorter than min_frames
-        runs = _runs(on[:, c])
+        runs = runs_of(on[:, c])
         for (_, end), (start, _) in itertools.pairwise(runs):
             if start - end <= s.bridge_frames:
                 on[end:start, c] = True
-        for a, b in _runs(on[:, c]):
+        for a, b in runs_of(on[:, c]):
             if b - a < s.min_frames:
                 on[a:b, c] = False
     return on
@@ -243,7 +244,7 @@ def _first(test: Callable[[int, int], np.ndarray], start: int, stop: int) -> int
     return stop
 
 
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+def runs_of(flags: np.ndarray) -> list[tuple[int, int]]:
     """``[start, end)`` of each run of True."""
     d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
@@ -268,7 +269,7 @@ def plant(
     for c in range(positions.shape[1]):
         offset = np.zeros((T, 3))
         weight = np.zeros(T)
-        runs = _runs(contacts[:, c])
+        runs = runs_of(contacts[:, c])
         for a, b in runs:
             held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
             offset[a:b] = held - positions[a:b, c]
@@ -306,7 +307,7 @@ def ramp(flags: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     source = np.full(T, -1, dtype=int)
     w = _smoothstep(max(1, n))
     down = w[::-1]
-    for a, b in _runs(flags):
+    for a, b in runs_of(flags):
         weight[a:b] = 1.0
         source[a:b] = np.arange(a, b)
         # Into the run (frames a - 1, a - 2, ...) and out of it: each side's frames at once.

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from treeik.model import RobotModel
+from treeik.retarget.contacts import runs_of
 from treeik.retarget.pair_bounds import PairBounds
 from treeik.retarget.quality import ClipPoses, clip_kinematics, clip_poses, compute_quality
 from treeik.rotations import quat_to_matrix
@@ -74,11 +75,6 @@ def joint_speeds(model: RobotModel, qpos: np.ndarray, fps: float) -> np.ndarray:
 
 def _hinge_dofs(model: RobotModel) -> np.ndarray:
     return np.array([j.dof_adr for j in model.joints if j.type in ("hinge", "slide")], dtype=int)
-
-
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
 
 
 class _NearPairs(PairBounds):
@@ -196,7 +192,7 @@ def stance_slides(
         # Every stance of the keypoint at once: the steps between two stance frames, and each
         # stance frame's distance from its stance's first (the same subtractions per frame).
         on = np.asarray(contacts[:, c], dtype=bool)
-        runs = _runs(on)
+        runs = runs_of(on)
         if not runs:
             continue
         xy = points[:, c, :2]
@@ -309,7 +305,7 @@ def compute_metrics(
         on = np.asarray(contacts[:, c], dtype=bool)
         if on.any():
             stance_frames += int(on.sum())
-            phases += len(_runs(on))
+            phases += len(runs_of(on))
             height_dev = max(height_dev, float(np.abs(points[on, c, 2] - heights[c]).max()))
     pen = 0.0
     if is_contact.any():

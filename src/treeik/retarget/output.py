@@ -33,6 +33,7 @@ from treeik.errors import MotionError, TreeikError
 from treeik.jsonio import dumps
 from treeik.model import RobotModel
 from treeik.retarget import formats
+from treeik.retarget.contacts import runs_of
 from treeik.retarget.floor import floor_heights
 from treeik.retarget.mapping import RetargetMap, robot_with_points
 from treeik.retarget.metrics import joint_speeds
@@ -332,11 +333,6 @@ def pyplot() -> Any:
     return plt
 
 
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=False))
-
-
 def dof_names(result: RetargetResult) -> list[str]:
     """One name per velocity DoF (the columns of :func:`joint_speeds`): ``root_vx .. root_wz``
     for a free joint, ``name_wx ..`` for a ball, ``name`` for a hinge or slide."""
@@ -392,7 +388,7 @@ def plot_feet(result: RetargetResult, path: Path) -> Path:
     for ax, i in zip(axes[:, 0], idx, strict=False):
         ax.plot(t, result.robot_points[:, i, 2] * 1000, color="tab:blue", lw=1.2, label="robot")
         ax.plot(t, result.keypoints[:, i, 2] * 1000, "--", color="tab:orange", lw=1, label="target")
-        for a, b in _runs(result.contacts[:, i]):
+        for a, b in runs_of(result.contacts[:, i]):
             ax.axvspan(t[a], t[b - 1], color="tab:green", alpha=0.15, lw=0)
         ax.set_ylabel(f"{result.source_names[i]}\nz [mm]", fontsize=8)
         ax.grid(True, alpha=0.3)
@@ -462,7 +458,7 @@ def plot_geometry(result: RetargetResult, path: Path) -> Path:
     for f, (name, kp) in enumerate(zip(fh.feet, fh.foot_keypoints, strict=True)):
         c = colours[f % len(colours)]
         ax.plot(t, fh.foot_lowest[:, f, 2] * 1000, color=c, lw=1, label=name)
-        for a, b in _runs(result.contacts[:, kp].any(axis=1)):
+        for a, b in runs_of(result.contacts[:, kp].any(axis=1)):
             ax.axvspan(t[a], t[b - 1], color=c, alpha=0.08, lw=0)
     ax.axhline(PENETRATION_M * 1000, color="tab:red", ls="--", lw=1, label="−1 cm")
     ax.axhline(FLOATING_M * 1000, color="tab:green", ls="--", lw=1, label="+1 cm")

@@ -15,7 +15,7 @@ import numpy as np
 
 from treeik.retarget.align import AnkleChain
 from treeik.retarget.ankle_fit import ANKLE_CLEAR_SHARE, ANKLE_EASE_SHARE, rolls
-from treeik.retarget.contacts import ramp
+from treeik.retarget.contacts import ramp, runs_of
 from treeik.rotations import axis_angle_to_matrix
 
 __all__ = ["KNEE_PLANE_BEND", "knee_azimuth", "planted_in_reach", "toe_azimuth"]
@@ -86,12 +86,11 @@ def planted_in_reach(
         if c.hip < 0 or not toes or np.linalg.norm(c.toe) < 1e-9 or not rolls(c).any():
             continue
         down = flags[:, list(c.foot)].any(axis=1)
-        edges = np.flatnonzero(np.diff(down, prepend=False, append=False)).tolist()
-        runs = list(zip(edges[::2], edges[1::2], strict=True))
+        contacts = runs_of(down)
         first = 0
-        for i, (_, b) in enumerate(runs):
-            if i + 1 == len(runs) or b - runs[first][0] >= REACH_BLOCK_FRAMES:
-                _turn_block(c, positions, flags, down, runs[first : i + 1], blend)
+        for i, (_, b) in enumerate(contacts):
+            if i + 1 == len(contacts) or b - contacts[first][0] >= REACH_BLOCK_FRAMES:
+                _turn_block(c, positions, flags, down, contacts[first : i + 1], blend)
                 first = i + 1
 
 
