@@ -117,7 +117,7 @@ def _ramp_frame_by_frame(flags: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     T = flags.shape[0]
     weight, source = np.zeros(T), np.full(T, -1, dtype=int)
     w = smoothstep(np.arange(1, max(1, n) + 1) / (max(1, n) + 1))
-    for a, b in contacts._runs(flags):
+    for a, b in contacts.runs_of(flags):
         weight[a:b] = 1.0
         source[a:b] = np.arange(a, b)
         for k, t in enumerate(range(a - 1, max(-1, a - 1 - len(w)), -1)):
@@ -138,7 +138,7 @@ def _plant_frame_by_frame(
     w = smoothstep(np.arange(1, n + 1) / (n + 1))
     for c in range(positions.shape[1]):
         offset, weight = np.zeros((T, 3)), np.zeros(T)
-        runs = contacts._runs(flags[:, c])
+        runs = contacts.runs_of(flags[:, c])
         for a, b in runs:
             held = np.array([positions[a, c, 0], positions[a, c, 1], heights[c]])
             offset[a:b] = held - positions[a:b, c]
@@ -266,7 +266,7 @@ def _slides_run_by_run(
     start, last = np.full((K, 2), np.nan), np.full((K, 2), np.nan)
     slides, drift = [], 0.0
     for c in np.flatnonzero(is_contact):
-        for a, b in contacts._runs(contacts_[:, c]):
+        for a, b in contacts.runs_of(contacts_[:, c]):
             xy, down = points[a:b, c, :2], points[a, c, :2]
             if a == 0 and carried is not None and not np.isnan(carried.start[c, 0]):
                 xy, down = np.concatenate([carried.last[c][None], xy]), carried.start[c]
