@@ -94,12 +94,16 @@ def parallel_apart(rest: RestPose, run: Sequence[int], j: int) -> bool:
     return False
 
 
-def swing_joint(rest: RestPose, joints: Sequence[int], end: np.ndarray) -> int:
+def swing_joint(
+    rest: RestPose, joints: Sequence[int], end: np.ndarray, *, below: bool = False
+) -> int:
     """The hinge across the limb farthest from both of its ends (knee, elbow), or -1.
 
     The limb's near end, seen from a candidate, is the point nearest all joint axes before
     it (the hip or shoulder even when those joints' bodies are spread out, as on a G1); the
-    far end is ``end``."""
+    far end is ``end``, or with ``below`` (a leg, ``end`` its sole) the point at ``end``'s
+    height straight under the candidate: the outer toe corner of a ToddlerBot 2xc's left foot
+    (9.8 cm from its ankle pitch, the knee 9.2 cm from the hip) made the ankle pitch its knee."""
     best, best_d = -1, 0.0
     cos_max = np.cos(SWING_MIN_ANGLE)
     for i, j in enumerate(joints):
@@ -107,7 +111,8 @@ def swing_joint(rest: RestPose, joints: Sequence[int], end: np.ndarray) -> int:
             continue
         start, _ = nearest_point(rest, joints[:i])
         p, u = rest.anchor(j), rest.axis(j)
-        d_in, d_out = p - start, end - p
+        far = np.array([p[0], p[1], end[2]]) if below else end
+        d_in, d_out = p - start, far - p
         n_in, n_out = np.linalg.norm(d_in), np.linalg.norm(d_out)
         if n_in < 1e-6 or n_out < 1e-6:
             continue

@@ -40,7 +40,11 @@ BALL_HEIGHT_FRACTION = 1.0 / 3.0
 
 def find_feet(rest: RestPose, bodies: list[int]) -> tuple[int, int, int]:
     """(pelvis, foot end 1, foot end 2)."""
-    low = [b for b in sorted(bodies, key=lambda b: rest.low[b]) if np.isfinite(rest.low[b])]
+    low = [
+        b
+        for b in sorted(bodies, key=lambda b: rest.low[b])
+        if np.isfinite(rest.low[b]) and b not in rest.drives
+    ]
     if not low:
         raise NotHumanoidError(f"model {rest.name!r} is not a humanoid: it has no geoms")
     top = max(rest.high[b] for b in bodies if np.isfinite(rest.high[b]))
@@ -63,9 +67,14 @@ def find_feet(rest: RestPose, bodies: list[int]) -> tuple[int, int, int]:
 
 
 def cut_at_hand(rest: RestPose, a: int, b: int) -> int:
-    """The last body on the path ``a`` → ``b`` before the chain branches into fingers."""
+    """The last body on the path ``a`` → ``b`` before the chain branches into fingers (a drive
+    body beside a hinge is no finger: :func:`~treeik.retarget.automap_rest.drive_bodies`)."""
     for x in rest.path(a, b):
-        jointed = [c for c in rest.children[x] if any(rest.joints(y) for y in rest.subtree(c))]
+        jointed = [
+            c
+            for c in rest.children[x]
+            if any(rest.joints(y) for y in rest.subtree(c) if y not in rest.drives)
+        ]
         if len(jointed) >= 2:
             return x
     return b
@@ -79,10 +88,10 @@ def find_arms(
     side = {b: float(left @ (rest.xpos[b] - origin)) for b in bodies}
     best, best_len = None, 0.0
     for x in bodies:
-        if side[x] < 0.03:
+        if side[x] < 0.03 or x in rest.drives:
             continue
         for y in bodies:
-            if side[y] > -0.03 or y == x:
+            if side[y] > -0.03 or y == x or y in rest.drives:
                 continue
             a = rest.lca(x, y)
             if a in (x, y):
@@ -128,7 +137,7 @@ def limb(
         geoms = segment_geoms(rest, end)
         pts = np.vstack([rest.xpos[end][None], rest.corners[geoms].reshape(-1, 3)])
         far = pts[np.argmax(np.linalg.norm(pts - start, axis=1))]
-    mid = swing_joint(rest, joints, far)
+    mid = swing_joint(rest, joints, far, below=kind == "leg")
     if mid < 0:
         raise NotHumanoidError(
             f"model {rest.name!r} is not a humanoid: the {side} {kind} ending at body "

@@ -22,6 +22,7 @@ __all__ = [
     "Landmark",
     "NotHumanoidError",
     "RestPose",
+    "drive_bodies",
     "robot_root",
     "segment_geoms",
     "turn_to_z",
@@ -31,6 +32,7 @@ HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
 BALL = int(mujoco.mjtJoint.mjJNT_BALL)
 FREE = int(mujoco.mjtJoint.mjJNT_FREE)
 _PLANE = int(mujoco.mjtGeom.mjGEOM_PLANE)
+_EQ_JOINT = int(mujoco.mjtEq.mjEQ_JOINT)
 
 
 class NotHumanoidError(MapError):
@@ -78,6 +80,8 @@ class RestPose:
         self.children: list[list[int]] = [[] for _ in range(mj.nbody)]
         for b in range(1, mj.nbody):
             self.children[self.parent[b]].append(b)
+        #: Drive bodies (:func:`drive_bodies`): no limb ends in one, no hand branches at one.
+        self.drives = drive_bodies(mj, self.children)
         # Lowest/highest point of each body's own geoms (world bounding-box corners).
         self.low = np.full(mj.nbody, np.inf)
         self.high = np.full(mj.nbody, -np.inf)
@@ -148,6 +152,27 @@ class RestPose:
     def local(self, b: int, p: np.ndarray) -> np.ndarray:
         """World point ``p`` in body ``b``'s axes."""
         return self.xmat[b].T @ (p - self.xpos[b])
+
+
+def drive_bodies(mj: mujoco.MjModel, children: list[list[int]]) -> set[int]:
+    """Leaf bodies whose every joint a joint equality couples to a joint of another body: a
+    ToddlerBot's gear beside each driven hinge (shoulder, elbow and wrist), whose drive turns
+    with it. Read as limbs, they cut its arms at the shoulder (two jointed branches: fingers)."""
+    partners: dict[int, set[int]] = {}  # joint -> bodies of the joints coupled to it
+    for e in range(mj.neq):
+        j1, j2 = int(mj.eq_obj1id[e]), int(mj.eq_obj2id[e])
+        if int(mj.eq_type[e]) != _EQ_JOINT or j2 < 0:  # j2 < 0: a joint held at a value
+            continue
+        partners.setdefault(j1, set()).add(int(mj.jnt_bodyid[j2]))
+        partners.setdefault(j2, set()).add(int(mj.jnt_bodyid[j1]))
+    out = set()
+    for b in range(1, mj.nbody):
+        adr, num = int(mj.body_jntadr[b]), int(mj.body_jntnum[b])
+        if children[b] or num == 0:
+            continue
+        if all(partners.get(j, set()) - {b} for j in range(adr, adr + num)):
+            out.add(b)
+    return out
 
 
 def turn_to_z(up: np.ndarray) -> np.ndarray:
