@@ -153,6 +153,13 @@ def foot_headings(
 HELD_M = 1e-3
 
 
+def _geom_id(mj: mujoco.MjModel, name: str) -> int:
+    """The id of a pair's geom: by name, or ``geom{id}`` for an unnamed one (as the collision
+    pairs name it: a ROBOTIS OP3's geoms have no names)."""
+    g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, name)
+    return int(name[4:]) if g < 0 and name.startswith("geom") and name[4:].isdigit() else g
+
+
 def held_by(result: RetargetResult, root: int) -> tuple[np.ndarray, list[str]]:
     """Per frame, whether a watched collision pair with a geom in the subtree of keypoint
     ``root``'s body is within :data:`HELD_M` of the limit's :func:`minimum_distance` (``(T,)``
@@ -162,8 +169,7 @@ def held_by(result: RetargetResult, root: int) -> tuple[np.ndarray, list[str]]:
         return np.zeros(T, dtype=bool), ["-"] * T
     mj = result.model.mj
     body = result.model.frame_body(point_frames(result.map)[root])
-    ids = {(mj.geom(a).name or a): mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, a)
-           for pair in result.collision_pairs for a in pair}  # fmt: skip
+    ids = {a: _geom_id(mj, a) for pair in result.collision_pairs for a in pair}
     below = {g for g in range(mj.ngeom) if in_subtree(mj, int(mj.geom_bodyid[g]), body)}
     pairs = [(a, b) for a, b in result.collision_pairs if ids[a] in below or ids[b] in below]
     held, nearest = np.zeros(T, dtype=bool), ["-"] * T
