@@ -509,15 +509,16 @@ def test_generated_humanoids_cover_the_hard_cases() -> None:
     assert wanted <= drawn, wanted - drawn
 
 
-def _quadruped() -> str:
-    """Four jointed legs reaching the floor from one trunk, and a head."""
+def _quadruped(knee_out: float = 0.0) -> str:
+    """Four jointed legs reaching the floor from one trunk, and a head; each knee ``knee_out``
+    [m] outward of its hip (an ANYmal's thighs hang beside their hips)."""
     trunk = Node("trunk", np.array([0.0, 0.0, 0.5]))
     trunk.geoms.append(_at("box", trunk.pos, 'size="0.3 0.12 0.06"'))
     for i, (x, y) in enumerate(((0.25, 0.1), (0.25, -0.1), (-0.25, 0.1), (-0.25, -0.1))):
         hip = trunk.add(Node(f"h{i}", np.array([x, y, 0.45])))
         hip.joints += [_hinge((1, 0, 0), hip.pos), _hinge((0, 1, 0), hip.pos)]
         hip.geoms.append('<geom type="capsule" size="0.03" fromto="0 0 0 0 0 -0.2"/>')
-        shin = hip.add(Node(f"s{i}", np.array([x, y, 0.25])))
+        shin = hip.add(Node(f"s{i}", np.array([x, y + np.sign(y) * knee_out, 0.25])))
         shin.joints.append(_hinge((0, 1, 0), shin.pos, 0, 2))
         shin.geoms.append('<geom type="capsule" size="0.025" fromto="0 0 0 0 0 -0.225"/>')
     head = trunk.add(Node("hd", np.array([0.35, 0.0, 0.6])))
@@ -545,6 +546,20 @@ def test_models_that_are_not_humanoids_are_refused_naming_what_is_missing(
 
     assert_one_line_error(
         NotHumanoidError, lambda: retarget(load_motion(CLIP), str(dog)), "not a humanoid"
+    )
+
+
+def test_a_quadruped_whose_knees_hang_beside_its_hips_is_refused_as_one(tmp_path: Path) -> None:
+    """Knees 12 cm outward of their hips read as no knee at all (the hinge's line to the hip
+    runs along its axis): the first two legs found were refused "the leg leg ending at body
+    ... has no knee" (an ANYmal C's); the four limbs on the floor say what it is first."""
+    dog = tmp_path / "dog.xml"
+    dog.write_text(_quadruped(knee_out=0.12))
+    assert_one_line_error(
+        NotHumanoidError,
+        lambda: find_landmarks(load_model(dog)),
+        "dog",
+        "4 limbs reach the floor from one body (a quadruped?)",
     )
 
 

@@ -59,11 +59,29 @@ def find_feet(rest: RestPose, bodies: list[int]) -> tuple[int, int, int]:
             if a in (b1, b2):
                 continue
             if len(rest.path_joints(a, b1)) >= 2 and len(rest.path_joints(a, b2)) >= 2:
+                _two_on_the_floor(rest, a, rest.low[low[0]] + FEET_LEVEL_FRACTION * height)
                 return a, b1, b2
     raise NotHumanoidError(
         f"model {rest.name!r} is not a humanoid: no two legs (two chains of 2+ joints that "
         "branch from one body and end lowest, at one height)"
     )
+
+
+def _two_on_the_floor(rest: RestPose, pelvis: int, band: float) -> None:
+    """Refuses a model with more than two limbs of 2+ joints from ``pelvis`` reaching below
+    height ``band`` [m] (a quadruped: an ANYmal C's four legs, whose first two found were
+    read as legs and refused for want of a knee, "the leg leg ending at body 'LH_SHANK'")."""
+    limbs = [
+        c
+        for c in rest.children[pelvis]
+        if sum(len(rest.joints(y)) for y in rest.subtree(c)) >= 2
+        and min(rest.low[y] for y in rest.subtree(c)) <= band
+    ]
+    if len(limbs) > 2:
+        raise NotHumanoidError(
+            f"model {rest.name!r} is not a humanoid: {len(limbs)} limbs reach the floor from "
+            "one body (a quadruped?)"
+        )
 
 
 def cut_at_hand(rest: RestPose, a: int, b: int) -> int:
@@ -138,9 +156,10 @@ def limb(
         pts = np.vstack([rest.xpos[end][None], rest.corners[geoms].reshape(-1, 3)])
         far = pts[np.argmax(np.linalg.norm(pts - start, axis=1))]
     mid = swing_joint(rest, joints, far, below=kind == "leg")
+    limb_name = kind if side == kind else f"{side} {kind}"  # a leg before its side is known
     if mid < 0:
         raise NotHumanoidError(
-            f"model {rest.name!r} is not a humanoid: the {side} {kind} ending at body "
+            f"model {rest.name!r} is not a humanoid: the {limb_name} ending at body "
             f"{rest.mj.body(end).name!r} has no {names[1]} (a hinge across the limb between "
             f"{names[0]} and {names[2]})"
         )
@@ -149,7 +168,7 @@ def limb(
     before = cluster(rest, joints[:k][::-1], mid_p)
     if not before:
         raise NotHumanoidError(
-            f"model {rest.name!r} is not a humanoid: the {side} {kind} has no joint above its "
+            f"model {rest.name!r} is not a humanoid: the {limb_name} has no joint above its "
             f"{names[1]} (no {names[0]})"
         )
     p_top, top_spread = nearest_point(rest, before)
@@ -179,7 +198,7 @@ def limb(
         geoms = segment_geoms(rest, int(rest.mj.jnt_bodyid[mid]), stop=stop)
         if not geoms:
             raise NotHumanoidError(
-                f"model {rest.name!r} is not a humanoid: the {side} {kind} has no geometry "
+                f"model {rest.name!r} is not a humanoid: the {limb_name} has no geometry "
                 f"past its {names[1]} (no {'foot' if kind == 'leg' else 'hand'})"
             )
         if kind == "leg":
