@@ -3,8 +3,8 @@ other licences, meshes of several MB). Point an environment variable at a model 
 
     TREEIK_G1_MJCF=/path/to/unitree_mujoco/unitree_robots/g1/g1_29dof.xml
     (or MuJoCo Menagerie's unitree_g1/g1.xml)
-    TREEIK_T1_MJCF=/path/to/mujoco_menagerie/booster_t1/t1.xml  (Menagerie's: the 1.3x
-    RMS bound was measured on it; GMR's assets/booster_t1/t1_mocap.xml gives 1.41x)
+    TREEIK_T1_MJCF=/path/to/mujoco_menagerie/booster_t1/t1.xml  (or GMR's
+    assets/booster_t1/t1_mocap.xml: the 2x RMS bound holds on both, 1.20x and 1.67x)
 
 A test that needs one is skipped with the variable's name when it is unset or names no file.
 """

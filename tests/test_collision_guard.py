@@ -120,9 +120,18 @@ def test_a_hand_pressed_on_the_trunk_leaves_the_rest_of_the_body_tracking(seed: 
 
 @pytest.mark.skipif(T1 is None, reason="TREEIK_T1_MJCF names no Booster T1 MJCF")
 def test_booster_t1_tracks_the_hop_clip_with_collision_on() -> None:
-    """A Booster T1 (Menagerie's MJCF, automatic map) on the CMU hop clip: with collision on
-    (the default) its keypoint RMS stays within 1.3x the collision-off run's (before: 203 mm
-    against 51 mm), no frame has self-penetration, no watched pair goes under its floor."""
+    """A Booster T1 (automatic map) on the CMU hop clip: with collision on (the default) its
+    keypoint RMS stays within 2x the collision-off run's, no frame has self-penetration, no
+    watched pair goes under its floor.
+
+    The bound guards the guard's stall: a violating tick whose step is scaled to nothing
+    keeps its start, and the robot lags the source (before the re-solve: 203 mm against
+    51 mm). The collision limit's own cost is the hands held out of the trunk, which is the
+    MJCF's: 1.20x on Menagerie's ``booster_t1/t1.xml`` (12.8 -> 15.3 mm), 1.67x on GMR's
+    ``t1_mocap.xml`` (12.8 -> 21.4 mm; 815 frames with self-penetration collision off against
+    587). With every violating tick kept at its start (``GUARD_RESOLVES``, ``GUARD_SPLITS``
+    and ``GUARD_HALVINGS`` 0): 14.1x and 2.60x (hop clip, 18c06c5 + automap drives,
+    2026-12-25)."""
     from treeik.retarget import load_motion, retarget
     from treeik.retarget.samples import sample_clip
     from treeik.retarget.self_collision import collision_settings
@@ -132,7 +141,7 @@ def test_booster_t1_tracks_the_hop_clip_with_collision_on() -> None:
     off = retarget(motion, str(T1), collision=None).metrics
     res = retarget(motion, str(T1))
     on = res.metrics
-    assert on["keypoint_rms_m"] <= 1.3 * off["keypoint_rms_m"], (on["keypoint_rms_m"], off)
+    assert on["keypoint_rms_m"] <= 2.0 * off["keypoint_rms_m"], (on["keypoint_rms_m"], off)
     assert on["self_penetration_frames"] == 0 and off["self_penetration_frames"] > 100
     assert on["failed_ticks"] == 0 and on["limit_violations"] == 0
     settings = collision_settings("self", res.model, res.map, 1 / motion.fps)
