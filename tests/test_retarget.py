@@ -317,6 +317,12 @@ def test_a_robot_that_never_moved_exits_1(capsys, tmp_path: Path) -> None:
     assert err.strip().splitlines()[-1].startswith("treeik retarget: error: ")
     assert "never moved" in err and (out / "metrics.json").is_file()
     assert json.loads((out / "metrics.json").read_text())["failed_ticks"] > 100
+    # With --json too (exit 0 before, which a script reading the figures took for a motion;
+    # Menagerie's ToddlerBot 2xc): the figures on stdout, the one line on stderr.
+    code, printed, err = run_cli(capsys, [*argv, "--json"])
+    assert code == 1 and json.loads(printed)["failed_ticks"] > 100
+    assert err.strip().splitlines()[-1].startswith("treeik retarget: error: ")
+    assert "never moved" in err
 
 
 def test_the_summary_shows_the_geometry_figures(capsys, tmp_path: Path) -> None:

@@ -297,7 +297,7 @@ def run_retarget(args: argparse.Namespace) -> int:
     m = result.metrics
     if args.json:
         print(dumps({**m, "out": str(out)}), flush=True)
-        return _viz(args, result, out)
+        return _stayed(m, out) if _never_moved(result) else _viz(args, result, out)
     frames = f"{m['frames']} frame{'s' if m['frames'] != 1 else ''}"
     print(f"{frames} at {m['fps']:g} Hz, {m['keypoints']} keypoints " + _rate_line(m))
     print(
@@ -316,14 +316,18 @@ def run_retarget(args: argparse.Namespace) -> int:
         + ("" if args.no_plots else ", plots")
     )
     sys.stdout.flush()
-    if _never_moved(result):
-        print(
-            f"treeik retarget: error: {m['failed_ticks']} QP ticks failed and the robot never "
-            f"moved from its first frame: {out}/ holds no retargeted motion (see metrics.json)",
-            file=sys.stderr,
-        )
-        return 1
-    return _viz(args, result, out)
+    return _stayed(m, out) if _never_moved(result) else _viz(args, result, out)
+
+
+def _stayed(m: dict, out: Path) -> int:
+    """Exit 1 with one line: the robot never moved (:func:`_never_moved`), with or without
+    ``--json`` (a script reading the JSON took exit 0 for a motion before)."""
+    print(
+        f"treeik retarget: error: {m['failed_ticks']} QP ticks failed and the robot never "
+        f"moved from its first frame: {out}/ holds no retargeted motion (see metrics.json)",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def geometry_line(m: dict) -> str:
