@@ -4,7 +4,9 @@ leaf body holds the drive's own hinge, which a joint equality couples to the dri
 as limbs, those leaves cut each arm at the shoulder (two jointed branches: fingers) and the
 model was refused ("the left arm ... has no elbow"). Its legs are short beside its feet: the
 left foot's outer toe corner, 9.8 cm from the ankle pitch, farther than the knee from the hip
-(9.2 cm), made that pitch the knee; a leg's far end is now the sole's height under each hinge."""
+(9.2 cm), made that pitch the knee; a leg's far end is now the sole's height under each hinge.
+Its 9 cm hand on a 9 cm forearm put the wrist pitch 1.7 % farther from both arm ends than the
+elbow, which took it for the elbow; a later hinge must now be 10 % farther."""
 
 from __future__ import annotations
 
@@ -19,10 +21,11 @@ from treeik.retarget.automap import automatic_map, find_landmarks
 
 def _toddler(seed: int, coupled: bool = True) -> tuple[str, dict[str, str]]:
     """A 0.4 m humanoid MJCF with random names at a random scale (0.85-1.15) with a ToddlerBot
-    2xc's leg and arm offsets, a gear-drive leaf beside each hip yaw, shoulder yaw and forearm
-    twist (a joint equality coupling it to that hinge unless ``coupled`` is False), a rigid
-    hand and a box foot turned half a turn about the vertical (its first bounding-box corner at
-    the toe, as a mesh's frame may put it). Returns the MJCF and role -> body name."""
+    2xc's leg and arm offsets, a gear-drive leaf beside each hip yaw, shoulder yaw, forearm
+    twist and wrist pitch (a joint equality coupling it to that hinge unless ``coupled`` is
+    False), a 9 cm hand past the wrist pitch and a box foot turned half a turn about the
+    vertical (its first bounding-box corner at the toe, as a mesh's frame may put it). Returns
+    the MJCF and role -> body name."""
     rng = np.random.default_rng(seed)
     s = float(rng.uniform(0.85, 1.15))
     n, couples = Names(rng, "D"), []
@@ -78,6 +81,7 @@ def _toddler(seed: int, coupled: bool = True) -> tuple[str, dict[str, str]]:
     def arm(side: str, y: float) -> str:
         yaw, gear = geared("0 0 1", -3.14, 3.14, (0.019, y * 0.024, -0.019))
         twist, twist_gear = geared("0 0 1", -3.14, 3.14, (0.019, y * 0.024, -0.019))
+        pitch, pitch_gear = geared("0 1 0", -2.09, 2.09, (0, -y * 0.003, 0.024))
         return f"""
         <body name="{body()}" pos="{v(-0.02, y * 0.067, 0.102)}">{hinge("0 1 0", -3.0, 3.0)[1]}
           <geom type="sphere" size="{v(0.012)}"/>
@@ -90,8 +94,11 @@ def _toddler(seed: int, coupled: bool = True) -> tuple[str, dict[str, str]]:
                 <geom type="box" size="{v(0.012, 0.012, 0.012)}"/>{twist_gear}
                 <body name="{body()}" pos="{v(0, 0, -0.025)}">{twist}
                   <geom type="capsule" fromto="{v(0, 0, -0.01, 0, 0, -0.05)}" size="{v(0.011)}"/>
-                  <body name="{body()}" pos="{v(0, 0, -0.061)}">
-                    <geom type="box" pos="{v(0, 0, -0.015)}" size="{v(0.012, 0.015, 0.015)}"/>
+                  <body name="{body()}" pos="{v(0, 0, -0.061)}">{pitch}
+                    <geom type="sphere" size="{v(0.01)}"/>{pitch_gear}
+                    <body name="{body()}" pos="{v(0, 0, -0.022)}">{hinge("1 0 0", -1.57, 1.57)[1]}
+                      <geom type="box" pos="{v(0, 0, -0.035)}" size="{v(0.012, 0.015, 0.035)}"/>
+                    </body>
                   </body>
                 </body>
               </body>
@@ -146,7 +153,7 @@ def test_gear_drives_beside_hinges_are_no_fingers_and_a_long_foot_no_knee(seed: 
     leaves = {b for b in range(1, mj.nbody) if b not in set(mj.body_parentid[1:])}
     drives = {b for b in leaves if mj.body_jntnum[b] and mj.body_geomnum[b]}
     drives = {b for b in drives if mj.geom_contype[mj.body_geomadr[b]] == 0}
-    assert len(drives) == 6  # 2 hips, 2 shoulders, 2 forearms
+    assert len(drives) == 8  # hips, shoulders, forearms, wrists
     assert not {p.body for p in lm.values()} & drives
     keypoints = automatic_map(robot, "cmu").keypoints
     assert len(keypoints) == len(lm)  # every landmark mapped (the two hips as scaling points)

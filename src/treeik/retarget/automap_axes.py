@@ -14,6 +14,7 @@ __all__ = [
     "CLUSTER_TOL_FRACTION",
     "CLUSTER_TOL_M",
     "SWING_MIN_ANGLE",
+    "SWING_TIE_FRACTION",
     "cluster",
     "is_twist",
     "line_distance",
@@ -24,6 +25,10 @@ __all__ = [
 
 #: [rad]: a knee or elbow axis is at least this far (60°) from the limb's segments.
 SWING_MIN_ANGLE = np.pi / 3
+#: A later hinge is the knee or elbow only when this share farther from both ends than an
+#: earlier one: a ToddlerBot 2xc's 9 cm hand on its 9 cm forearm put the wrist pitch 89.6 mm
+#: from both ends against its elbow's 88.1 mm, and the wrist was taken for the elbow.
+SWING_TIE_FRACTION = 0.1
 #: A joint joins a cluster (hip, ankle, ...) while every axis of the run stays within
 #: max(CLUSTER_TOL_M, CLUSTER_TOL_FRACTION x the cluster's distance to the knee/elbow) of
 #: the run's common point [m].
@@ -97,7 +102,8 @@ def parallel_apart(rest: RestPose, run: Sequence[int], j: int) -> bool:
 def swing_joint(
     rest: RestPose, joints: Sequence[int], end: np.ndarray, *, below: bool = False
 ) -> int:
-    """The hinge across the limb farthest from both of its ends (knee, elbow), or -1.
+    """The hinge across the limb farthest from both of its ends (knee, elbow), or -1; of two
+    within :data:`SWING_TIE_FRACTION` of each other, the nearer the limb's root.
 
     The limb's near end, seen from a candidate, is the point nearest all joint axes before
     it (the hip or shoulder even when those joints' bodies are spread out, as on a G1); the
@@ -119,7 +125,7 @@ def swing_joint(
         if abs(u @ d_in) / n_in > cos_max or abs(u @ d_out) / n_out > cos_max:
             continue  # a twist joint (yaw along the limb), not a knee
         d = min(n_in, n_out)
-        if d > best_d:
+        if d > best_d * (1.0 + SWING_TIE_FRACTION):
             best, best_d = j, d
     return best
 
