@@ -15,7 +15,9 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   the pelvis body's x axis; left = up x forward.
 * **Knee / elbow**: the hinge across the limb (its axis at least 60° from the limb's segments
   on both sides) farthest from both ends: from the point nearest the joint axes before it and
-  from the far end of the chain.
+  from the far end of the chain (a leg's: the sole's height under the hinge); a later hinge
+  only when 10 % farther than an earlier one (a ToddlerBot 2xc's hand is as long as its
+  forearm).
 * **Hip / shoulder / ankle / wrist / neck**: the point nearest, in least squares, to the axes of
   the run of joints next to the knee (elbow, skull) that share one point within tolerance; two
   parallel axes apart (an ankle pitch and a toe) never share one. Axes locate a joint whatever
@@ -34,15 +36,17 @@ that is a humanoid only with y or x up, as dm_control's CMU humanoid, is read th
   That lowest geom is one the floor figures judge (a collision geom, when the foot has some),
   not a visual shell below it.
 * **Arms** are the two other jointed chains branching from one body, the **chest**, ending
-  left and right of the pelvis, each cut at its hand (the first body where fingers branch). The
+  left and right of the pelvis, each cut at its hand (the first body where fingers branch; a
+  gear drive's leaf beside a hinge, coupled to it by a joint equality, is no finger). The
   chest point is the middle of the shoulder line. A hand without a wrist joint follows the
   forearm's farthest geom: a round hand's centre, a forearm shell's far end.
 * **Head**: the highest geom outside legs and arms; its point is the neck joints' common point,
   or without neck joints the bottom of that geom above the shoulder line's centre (a third of
   the way from the shoulders to its top when it is the trunk's own shell).
 
-A model without two legs, two arms above them (a quadruped's "arms" reach the floor), a knee or
-an elbow is refused with :class:`NotHumanoidError` naming what is missing.
+A model without two legs, two arms above them (a quadruped's "arms" reach the floor; more than
+two limbs from the legs' body reaching the floor are refused first), a knee or an elbow is
+refused with :class:`NotHumanoidError` naming what is missing.
 :func:`map_text` writes the map as an ordinary TOML map file, commented with these reasons.
 """
 
