@@ -317,12 +317,12 @@ class QPTick:
         step that keeps the pairs (a trunk that must turn the other way to free a pressed
         hand), the re-solve may add motion."""
         box = (np.minimum(dq, 0.0) - 1e-12, np.maximum(dq, 0.0) + 1e-12)
-        if self._qp.with_box(*box) is not None:  # (else no Δq in both boxes)
-            found, dq_new = self._resolved_within(q, dq, dt, start, box)
-            if found is not None:
-                return found, dq_new
-            assert self._guard is not None
-            self._guard.overshoot(q, dq, start)  # the first step's violating pairs, again
+        # (Boxes that do not meet fail the first re-solve's build: :meth:`_solve` raises.)
+        found, dq_new = self._resolved_within(q, dq, dt, start, box)
+        if found is not None:
+            return found, dq_new
+        assert self._guard is not None
+        self._guard.overshoot(q, dq, start)  # the first step's violating pairs, again
         return self._resolved_within(q, dq, dt, start)
 
     def _resolved_within(
