@@ -99,7 +99,10 @@ class QPBackend:
     ) -> np.ndarray:
         """Δq by daqp, warm-started from ``warm`` (None: cold)."""
         nv, m = qp.lb.size, qp.G.shape[0]
-        if warm is not None:
+        # A start that holds no bound leaves no smaller problem (:meth:`_reduced` would say so
+        # after a kernel call): most collision-on ticks, whose active set is rows (a Booster
+        # T1's hop clip: 3,363 of 4,566 solves).
+        if warm is not None and warm[:nv].any():
             x = self._reduced(qp, warm, sense, key)
             if x is not None:
                 return x
