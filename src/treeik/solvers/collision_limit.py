@@ -184,6 +184,8 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         self.last: PairMeasure | None = None
         self._last_key = b""
         self._view: dict[int, tuple[mujoco.MjData, tuple[Any, ...]]] = {}  # (:meth:`_views`)
+        #: (MjData id, leave_out) -> (MjData, settings, arguments) (:meth:`_measure_args`).
+        self._measured_at: dict[tuple[int, bool], tuple[Any, ...]] = {}
 
     def _loops(self) -> tuple[Callable[..., Any], ...]:
         """:func:`~treeik.solvers.collision_jit.loops` for :attr:`jit`, kept once compiled (a
@@ -237,43 +239,65 @@ class WatchedLimit(mink.CollisionAvoidanceLimit):
         their minimum plus :data:`LEAVE_OUT_MARGIN` (or :data:`LEAVE_OUT_LOW` for a pair that
         moved little) are not measured (``PairMeasure.left``): for a QP whose step is then
         checked (:meth:`unsure_rows`)."""
-        det = self.collision_detection_distance
         fns = self._loops()
         if not (self.broadphase and self.distance_reuse):
             self._kept.fill(-np.inf)  # nothing kept: every pair the broad phase keeps
-        bp, idx, dist, fromto = self._broad, self._todo, self._scratch_dist, self._scratch_fromto
-        xpos, xmat, address = self._views(data)[:3]
-        poses = (xpos, xmat, bp.pair_g1, bp.pair_g2)
-        caps, kept = self._caps(det), (self._kept, self._kept_x, self._kept_R)
-        margin = low = math.inf
-        finite = math.isfinite(LEAVE_OUT_MARGIN)  # inf: nothing left out (tests compare)
-        if leave_out and self.broadphase and self.distance_reuse and finite:
-            margin, low = LEAVE_OUT_MARGIN, LEAVE_OUT_LOW
-        left = (self.pair_minimum, margin, low, LEAVE_OUT_PER_MOTION, self._left, self._left_lower)
-        c_distance = collision_jit.geom_distance_c()
-        if c_distance is not None:
-            n = fns[5](
-                *poses, bp.kind, bp.rsum, bp.box_offset, bp.box_half, self.broadphase, det,
-                self._rbound, caps, *kept, c_distance, self.model._address, address,
-                self._lower, idx, dist, fromto, *left,
-            )  # fmt: skip
+        args = self._measure_args(data, leave_out)
+        if args[15] is not None:  # MuJoCo's C function found
+            n = fns[5](*args)
         else:  # no C library found: the same steps, each distance through ``mujoco``
-            lower = self._lower
+            poses, kept, det, caps = args[:4], args[12:15], args[9], args[11]
+            lower, idx, dist, fromto = args[18:22]
             if self.broadphase:
-                bp.lower_bounds(data, det, fns[0], lower)
+                self._broad.lower_bounds(data, det, fns[0], lower)
             else:
                 lower.fill(-np.inf)
-            m = fns[1](lower, det, *poses, bp.kind, self._rbound, *kept, idx, *left)
+            m = fns[1](lower, det, *poses, args[4], self._rbound, *kept, idx, *args[22:])
             for i, k in enumerate(idx[:m].tolist()):
                 a, b = self._pair_list[k]
                 dist[i] = mujoco.mj_geomDistance(self.model, data, a, b, caps[k], fromto[i])
             fns[2](idx[:m], dist[:m], *poses, *kept)
             n = ck.near_first(idx[:m], dist[:m], fromto[:m], det)
+        idx, dist, fromto = self._todo, self._scratch_dist, self._scratch_fromto
         n_left = int(self._left[-1])
-        if not n_left:  # (the defaults passed: a dataclass's default factories cost a call each)
-            return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy(), *_NONE_LEFT)
-        left_out = (self._left[:n_left].copy(), self._left_lower[:n_left].copy())
+        # (the defaults passed when none is left out: a dataclass's default factories cost a
+        # call each)
+        left_out = (
+            (self._left[:n_left].copy(), self._left_lower[:n_left].copy()) if n_left else _NONE_LEFT
+        )
         return PairMeasure(idx[:n].copy(), dist[:n].copy(), fromto[:n].copy(), *left_out)
+
+    def _measure_args(self, data: mujoco.MjData, leave_out: bool) -> tuple[Any, ...]:
+        """:func:`~treeik.solvers._collision_kernels.measure`'s 28 arguments at ``data``: the
+        limit's and ``data``'s own buffers and settings, the same objects tick after tick, so
+        kept per MjData and ``leave_out`` and built again only when a setting changes (building
+        them cost ~3 µs of each measurement's ~8 µs outside the kernel; a Booster T1's tick
+        measures once). ``[15]`` is MuJoCo's ``mj_geomDistance`` (None: not found)."""
+        det = self.collision_detection_distance
+        caps = self._caps(det)
+        margin = low = math.inf
+        finite = math.isfinite(LEAVE_OUT_MARGIN)  # inf: nothing left out (tests compare)
+        if leave_out and self.broadphase and self.distance_reuse and finite:
+            margin, low = LEAVE_OUT_MARGIN, LEAVE_OUT_LOW
+        # The arrays by identity (the arguments hold them: no id is reused meanwhile).
+        stamp = (det, id(caps), id(self.pair_minimum), margin, low, LEAVE_OUT_PER_MOTION,
+                 self.broadphase)  # fmt: skip
+        seen = self._measured_at.get((id(data), leave_out))
+        if seen is not None and seen[0] is data and seen[1] == stamp:
+            return seen[2]
+        bp = self._broad
+        xpos, xmat, address = self._views(data)[:3]
+        args = (
+            xpos, xmat, bp.pair_g1, bp.pair_g2, bp.kind, bp.rsum, bp.box_offset, bp.box_half,
+            self.broadphase, det, self._rbound, caps, self._kept, self._kept_x, self._kept_R,
+            collision_jit.geom_distance_c(), self.model._address, address, self._lower,
+            self._todo, self._scratch_dist, self._scratch_fromto, self.pair_minimum, margin,
+            low, LEAVE_OUT_PER_MOTION, self._left, self._left_lower,
+        )  # fmt: skip
+        if len(self._measured_at) > 7:  # a few MjData at most (:meth:`_views`), both ways
+            self._measured_at.clear()
+        self._measured_at[(id(data), leave_out)] = (data, stamp, args)
+        return args
 
     def _views(self, data: mujoco.MjData) -> tuple[Any, ...]:
         """``data``'s ``geom_xpos``, ``geom_xmat``, struct address, ``cdof`` and
