@@ -8,6 +8,7 @@ self-penetration figure of :mod:`treeik.retarget.quality`.
 from __future__ import annotations
 
 import itertools
+import math
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -257,6 +258,10 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
     mine = set(robot)
     out = CollisionPairs([], [])
     reach = Reach(mj)
+    # A pair within det at q, a configuration inside every range, is within reach: its bound
+    # (over the ranges) is at most that distance. On a G1, 72 of the pair choice's 124 grids
+    # of joint angles, ~1/5 of its CPU, each for a pair whose answer the start pose shows.
+    seen = _in_ranges(mj, q)
     names = [_geom_name(mj, g) for g in range(mj.ngeom)]  # once a geom (a G1: 2,628 pairs)
     for a, b in dict.fromkeys((min(p), max(p)) for p in candidates if p[0] != p[1]):
         na, nb = names[a], names[b]
@@ -273,7 +278,8 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
         else:  # a robot geom and the environment: resting on it (the feet on the floor) too
             reason = pair_exclusion(mj, a, b, rest, touch=min_d)
         if reason is None:
-            bound = reach.cached_bound(a, b, det)
+            near = seen and _within(mj, rest, a, b, det)
+            bound = -math.inf if near else reach.cached_bound(a, b, det)
             if bound > det:  # (as far as shown: above det, not as high as it could be)
                 reason = f"out of reach: never closer than {bound * 1000:.0f} mm"
             elif not named and a in mine and b in mine:
@@ -292,6 +298,21 @@ def _select_pairs(model: RobotModel, settings: CollisionSettings, q: np.ndarray)
         why = "; ".join(sorted({r for _, _, r in out.dropped})) or "no geoms"
         raise SolverError(f"collision: no geom pair left to watch ({why})")
     return out
+
+
+def _in_ranges(mj: mujoco.MjModel, q: np.ndarray) -> bool:
+    """Whether configuration ``q`` has every limited hinge and slide inside its range."""
+    linear = (mj.jnt_type == mujoco.mjtJoint.mjJNT_HINGE) | (
+        mj.jnt_type == mujoco.mjtJoint.mjJNT_SLIDE
+    )
+    j = np.flatnonzero(linear & (mj.jnt_limited != 0))
+    v = np.asarray(q, dtype=float)[mj.jnt_qposadr[j]]
+    return bool(np.all((v >= mj.jnt_range[j, 0]) & (v <= mj.jnt_range[j, 1])))
+
+
+def _within(mj: mujoco.MjModel, start: mujoco.MjData, a: int, b: int, det: float) -> bool:
+    """Whether geoms ``a`` and ``b`` are closer than ``det`` [m] at ``start``'s kinematics."""
+    return mujoco.mj_geomDistance(mj, start, a, b, det, np.zeros(6)) < det
 
 
 def _joint_stop(reach: Reach, a: int, b: int) -> str | None:

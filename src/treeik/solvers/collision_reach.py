@@ -118,6 +118,12 @@ class Reach:
         self._points: dict[int, tuple[np.ndarray, float]] = {}  # g -> _geom_points at qpos0
         self._axis: dict[tuple[int, int], float] = {}  # (g, joint) -> _axis_lever
         self._turned: dict[tuple[int, int], np.ndarray] = {}  # (joint, n) -> _turns
+        # A G1's pair choice asks ~1,200 bounds of its 73 geoms: each pair's walks up the tree
+        # (its welds' common one, each side's path below it) cost more than its bound.
+        self._tops: dict[tuple[int, int], int] = {}  # (weld, weld) -> _top
+        self._paths: dict[tuple[int, int], list[int]] = {}  # (body, top) -> _path
+        self._jntnum = mj.body_jntnum.tolist()
+        self._plane = (mj.geom_type == mujoco.mjtGeom.mjGEOM_PLANE).tolist()
 
     def _turns(self, j: int, values: np.ndarray) -> np.ndarray:
         """``(n, 9)`` hinge ``j``'s rotations (row-major, in the world at qpos0) to its ``values``
@@ -130,7 +136,14 @@ class Reach:
         return self._turned[key]
 
     def _path(self, body: int, top: int) -> list[int]:
-        """Jointed bodies from just below weld ``top`` down to ``body`` (top first)."""
+        """Jointed bodies from just below weld ``top`` down to ``body`` (top first; kept, not
+        to be changed)."""
+        key = (body, top)
+        if key not in self._paths:
+            self._paths[key] = self._path_of(body, top)
+        return self._paths[key]
+
+    def _path_of(self, body: int, top: int) -> list[int]:
         mj, out = self.mj, []
         while body != top and body > 0:
             if mj.body_jntnum[body] > 0:
@@ -187,11 +200,14 @@ class Reach:
     def _top(self, a: int, b: int) -> int:
         """The lowest common weld of geoms ``a`` and ``b``'s bodies."""
         mj = self.mj
-        wa, wb = mj.body_weldid[mj.geom_bodyid[a]], mj.body_weldid[mj.geom_bodyid[b]]
-        top = wa
-        while not in_subtree(mj, int(wb), int(top)):
-            top = mj.body_weldid[mj.body_parentid[top]]
-        return int(top)
+        wa, wb = int(mj.body_weldid[mj.geom_bodyid[a]]), int(mj.body_weldid[mj.geom_bodyid[b]])
+        key = (wa, wb)
+        if key not in self._tops:
+            top = wa
+            while not in_subtree(mj, wb, top):
+                top = int(mj.body_weldid[mj.body_parentid[top]])
+            self._tops[key] = top
+        return self._tops[key]
 
     def _axis_lever(self, g: int, path: list[int], i: int, j: int) -> float:
         """How far [m] from hinge ``j``'s axis (on ``path[i]``) geom ``g``'s points ever are: with
@@ -253,21 +269,18 @@ class Reach:
         as high as the grid shows): the larger of the reach bound and,
         for pairs with at most :data:`_SAMPLED_DOFS` limited hinges between them, the sampled
         one (:meth:`_sampled`)."""
-        mj = self.mj
         top = self._top(a, b)
-        if mj.geom_type[a] == mujoco.mjtGeom.mjGEOM_PLANE or (
-            mj.geom_type[b] == mujoco.mjtGeom.mjGEOM_PLANE
-        ):
+        if self._plane[a] or self._plane[b]:
             return -math.inf  # a plane has no bounding sphere
-        pa, ra = self._side(a, int(top))
-        pb, rb = self._side(b, int(top))
+        pa, ra = self._side(a, top)
+        pb, rb = self._side(b, top)
         if math.isinf(ra) or math.isinf(rb):
             return -math.inf
         reach = float(np.linalg.norm(pa - pb)) - ra - rb
         if need is not None and reach > need:
             return reach
         upto = need if exact_to is None or need is None else max(exact_to, need)
-        return max(reach, self._sampled(a, b, int(top), need, upto))
+        return max(reach, self._sampled(a, b, top, need, upto))
 
     def _sampled(
         self, a: int, b: int, top: int, need: float | None, exact_to: float | None
@@ -280,7 +293,7 @@ class Reach:
         (:func:`_grid_minimum`, its steps from the tighter levers of :meth:`_axis_lever`)."""
         mj = self.mj
         paths = [(g, self._path(int(mj.geom_bodyid[g]), top)) for g in (a, b)]
-        if sum(int(mj.body_jntnum[body]) for _, path in paths for body in path) > _SAMPLED_DOFS:
+        if sum(self._jntnum[body] for _, path in paths for body in path) > _SAMPLED_DOFS:
             return -math.inf
         sides = [self._levers(g, path) for g, path in paths]
         rows = sides[0] + sides[1]
@@ -435,9 +448,7 @@ def _grid_minimum(
     measured = np.full(shape, -np.inf)  # -inf: not measured (it bounds nothing)
     best, skipped = math.inf, False  # skipped: some point left unmeasured as proven
     for level, stride in enumerate(_STRIDES):
-        axis = np.unique(np.r_[np.arange(0, n, stride), n - 1])
-        idx = np.stack(np.meshgrid(*[axis] * k, indexing="ij"), axis=-1).reshape(-1, k)
-        flat = np.ravel_multi_index(idx.T, shape)  # scan order (row-major)
+        idx, flat = _level_points(n, k, stride)
         if level:  # the points still unmeasured, by their bounds, lowest first
             bound = _bounds(measured, per_step).ravel()[flat]
             todo = (measured.ravel()[flat] == -np.inf) & (bound < best + _PRUNE_MARGIN_M)
@@ -456,6 +467,23 @@ def _grid_minimum(
         low = _bounds(measured, per_step)[measured == -np.inf]
         best = min(best, float(low.min()))
     return best
+
+
+#: (n, k, stride) → :func:`_level_points` (a G1's pair choice walks 124 grids of 3 shapes).
+_LEVELS: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _level_points(n: int, k: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """One level of :func:`_grid_minimum`: the grid indices ``(m, k)`` of every ``stride``-th
+    point on each of ``k`` axes of ``n`` (and the last), in scan order, and their flat indices
+    (kept: not to be written; writeable, as the compiled grid's built signature takes them)."""
+    key = (n, k, stride)
+    if key not in _LEVELS:
+        axis = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+        idx = np.stack(np.meshgrid(*[axis] * k, indexing="ij"), axis=-1).reshape(-1, k)
+        flat = np.ravel_multi_index(idx.T, (n,) * k)  # scan order (row-major)
+        _LEVELS[key] = idx, flat
+    return _LEVELS[key]
 
 
 def _bounds(measured: np.ndarray, per_step: list[float]) -> np.ndarray:
