@@ -10,7 +10,9 @@ CMU humanoid (when ``dm-control`` is installed; the automatic map) and every ``-
 ``humanoids_collision``, on. Each row's figures are those of :mod:`treeik.retarget.quality`
 beside the keypoint RMS; its rates are the solve loop's (``frames_per_s``, first frame
 included), the loop after the first frame (``track_frames_per_s``) and the whole
-:func:`~treeik.retarget.retarget` call (end to end: scaling, contacts, targets, metrics).
+:func:`~treeik.retarget.retarget` call (end to end: scaling, contacts, targets, metrics),
+each after a 0.25 s slice of the clip retargeted on the same row (the compiled kernels' first
+load and the robot's one-time set-up: ``first_call_s``, that slice's wall clock).
 
 The GMR-style peer (:class:`~treeik.bench.peers.GmrStyleLoop`) runs on each robot's
 collision-off targets, from treeik's first frame, over the same later frames; the ratio is
@@ -221,10 +223,17 @@ def bench_humanoids(
     models = {r.spec: load_robot(r.spec) for r in rows}
     maps = {i: _mapping(r, models[r.spec]) for i, r in enumerate(rows)}
     runs = [(i, c) for i in range(len(rows)) for c in (False, True)[: 1 + cfg.humanoids_collision]]
-    # Unmeasured: the compiled kernels' first load and first calls land in no row.
+    # Unmeasured: the compiled kernels' first load and each robot's one-time set-up (its model
+    # compiled with the keypoint sites, its collision pairs chosen: once a robot a process)
+    # land in no row's rates; a clip's slice retargeted on every row first, its wall kept.
     warm = motion.slice(0.0, min(0.25, motion.n_frames / motion.fps))
-    for collision in (None, "self")[: 1 + cfg.humanoids_collision]:
-        retarget(warm, models[rows[0].spec], maps[0], collision=collision)
+    first_call: dict[Any, float] = {}
+    for key in runs:
+        t0 = time.perf_counter()
+        retarget(
+            warm, models[rows[key[0]].spec], maps[key[0]], collision="self" if key[1] else None
+        )
+        first_call[key] = time.perf_counter() - t0
     loop: dict[Any, list[float]] = {k: [] for k in runs}
     track: dict[Any, list[float]] = {k: [] for k in runs}
     whole: dict[Any, list[float]] = {k: [] for k in runs}
@@ -279,6 +288,7 @@ def bench_humanoids(
             "loop_fps": statistics.median(loop[key]),
             "track_fps": t,
             "end_to_end_fps": statistics.median(whole[key]),
+            "first_call_s": first_call[key],
             "gmr_fps": g,
             "ratio_over_gmr": t / g if g > 0 else None,
             # Over the process's CPU time (a shared host's load apart): treeik's whole loop,

@@ -39,7 +39,10 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
         f"frame, single process, rates the median of {section['runs']} interleaved run(s); "
         "figures of `treeik.retarget.quality` on the robot's own geoms, judged against issue "
         "23's targets (a miss in bold). Loop: the solve loop (first frame included); after "
-        "frame 1: the loop after its first frame; end to end: the whole `retarget()` call. "
+        "frame 1: the loop after its first frame; end to end: the whole `retarget()` call, "
+        "after the robot's one-time set-up (its model compiled with the keypoint sites, its "
+        "collision pairs chosen: once a robot a process, paid by a 0.25 s slice retargeted "
+        "first on each row, untimed). "
         "GMR-style: GMR's per-frame loop (two stages of up to 1 + 10 stock `mink.solve_ik` "
         "solves, its stop rule, damping and task damping) on the same frame targets as treeik's "
         "collision-off run, from treeik's first frame, over the same later frames; the ratio is "
@@ -100,9 +103,26 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
         ]
         for t in section["targets"].values()
     ]
+    firsts = [
+        f"{r['robot']} {'on' if r['collision'] else 'off'} {r['first_call_s']:.2f} s"
+        for r in section["rows"]
+        if r.get("first_call_s") is not None
+    ]
+    first = (
+        [
+            "",
+            "The untimed first call of each row (0.25 s of the clip: the robot's one-time "
+            "set-up; the first row's also the compiled kernels' first load): "
+            + ", ".join(firsts)
+            + ".",
+        ]
+        if firsts
+        else []
+    )
     return [
         *lines,
         *table(header, rows),
+        *first,
         "",
         *table(["target", "worst row", "result", "rows that miss"], targets),
     ]
