@@ -38,6 +38,7 @@ FIGURES = (
     "loop_fps",
     "track_fps",
     "end_to_end_fps",
+    "first_call_s",
     "gmr_fps",
     "ratio_over_gmr",
     "loop_cpu_fps",
@@ -95,6 +96,8 @@ def test_the_section_runs_alone_and_every_row_carries_every_figure(quick):
     assert sec["targets"]["gmr_speed"]["hit"] is None  # quick: no collision rows
     assert "## Humanoids (CMU hop clip, 1.0 s at 120 Hz, no map file)" in md
     assert md.count("| humanoid | bundled | off |") == 1
+    assert all(r["first_call_s"] > 0 for r in rows)  # each row warmed before its timed call
+    assert "The untimed first call of each row" in md and "humanoid.xml off " in md
 
 
 def test_a_missed_target_is_shown_as_a_miss_with_the_rows_and_the_load():
