@@ -122,10 +122,10 @@ def rates(robot: str, clip: Path, out: Callable[[str], None] = print, **settings
     passes: list[tuple[np.ndarray, np.ndarray]] = []
     real = feet.sole_corrections
 
-    def keep(*args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
-        lift, shift = real(*args, **kwargs)
+    def keep(*args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lift, shift, faults = real(*args, **kwargs)
         passes.append((lift, shift))
-        return lift, shift
+        return lift, shift, faults
 
     with mock.patch.object(pass_loop, "sole_corrections", keep):
         res = retarget(load_motion(clip), load_robot(robot), **settings)

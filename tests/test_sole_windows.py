@@ -126,7 +126,7 @@ def _late_watched(monkeypatch, hop) -> tuple[Any, list[np.ndarray], list[list[tu
 
     def watch_corrections(*args: Any, **kwargs: Any) -> Any:
         out = CORRECTIONS(*args, **kwargs)
-        faults.append(kwargs["faults"].copy())
+        faults.append(out[2])  # the fault frames it returns
         return out
 
     def watch(robot, old, wins, *rest):

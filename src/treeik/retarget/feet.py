@@ -390,28 +390,27 @@ def sole_corrections(
     scale: float = 1.0,
     late: bool = False,
     settled: bool | None = None,
-    faults: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
     targets ``qpos`` was solved for, for :func:`feet_apart`; ``scale`` for :func:`sole_slide`).
     ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
     the lowering capped (:func:`sole_lift`). ``settled``: the whole clip's verdict, given (a
-    streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``. ``faults``
-    ``(T,)``, if given, is set to :func:`fault_frames` of ``qpos``."""
+    streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``. Also returns
+    ``(T,)`` :func:`fault_frames` of ``qpos``."""
     fh = floor_heights(robot, qpos, fps, frames, is_contact)
-    if faults is not None:
-        faults[:] = fault_frames(fh, contacts)
+    faults = fault_frames(fh, contacts)
+    T, K = qpos.shape[0], len(frames)
     if late and (soles_settled(fh, contacts) if settled is None else settled):
-        return np.zeros((qpos.shape[0], len(frames))), np.zeros((qpos.shape[0], len(frames), 2))
+        return np.zeros((T, K)), np.zeros((T, K, 2)), faults
     args = (robot, qpos, fps, frames, is_contact, contacts)
     shift = sole_slide(*args, fh=fh, scale=scale)
     down = np.stack([contacts[:, kp].any(axis=1) for kp in fh.foot_keypoints], axis=1)
     aims = None if targets is None else (frames, targets)
-    spread = feet_apart(robot, qpos, fps, fh, down.reshape(qpos.shape[0], -1), aims)
+    spread = feet_apart(robot, qpos, fps, fh, down.reshape(T, -1), aims)
     for f, kp in enumerate(fh.foot_keypoints):
         shift[:, kp] += spread[:, f, None]
-    return sole_lift(*args, fh=fh, capped=late), shift
+    return sole_lift(*args, fh=fh, capped=late), shift, faults
 
 
 def fault_frames(fh: FloorHeights, contacts: np.ndarray) -> np.ndarray:

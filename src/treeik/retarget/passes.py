@@ -100,12 +100,12 @@ def refine(
         lift, slide = st.lift.copy(), st.slide.copy()
         clip.positions, clip.rotations = st.positions, st.rotations
     ran = k0
-    faults = np.zeros(planted.shape[0], dtype=bool)  # where a foot floats, skates or digs in
     for k in range(k0, k0 if done else passes):
         late = k >= MIN_SOLE_PASSES
-        more, dxy = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
-                                     scale=clip.al.root_scale, late=late, settled=settled,
-                                     faults=faults)  # fmt: skip
+        # faults: where a foot floats, skates or is in the floor in qpos
+        more, dxy, faults = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
+                                             scale=clip.al.root_scale, late=late,
+                                             settled=settled)  # fmt: skip
         if not more.any():
             slide += dxy
             done = True
