@@ -14,7 +14,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from treeik import load_model
 from treeik.model import RobotModel, equalities, equality_residual
 from treeik.solvers import make_solver, make_target
 
@@ -54,10 +53,8 @@ LINKAGE = f"""
 
 
 @pytest.fixture(scope="module")
-def linkage(tmp_path_factory: pytest.TempPathFactory) -> RobotModel:
-    path = tmp_path_factory.mktemp("linkage") / "parallelogram.xml"
-    path.write_text(LINKAGE)
-    return load_model(path)
+def linkage() -> RobotModel:
+    return RobotModel(mujoco.MjModel.from_xml_string(LINKAGE), name="parallelogram")
 
 
 def test_independent_rows_keep_the_least_squares_solutions() -> None:
