@@ -233,13 +233,14 @@ class RetargetJob(Job):
         return self.retarget_settings or RetargetSettings()
 
     def setup(self) -> _WorkerState:
-        from treeik.retarget import load_robot
+        from treeik.retarget import bvh_parse, load_robot
         from treeik.solvers import qp_jit
 
         # One-off costs in the worker's start-up, not in its first clip (1.5-2 s there, against
         # 0.3-0.4 s for the next): the compiled QP assembly, and the output writer with
         # matplotlib (0.8 s) when the clips get plots.
         qp_jit.warm_up()
+        bvh_parse.warm_up()  # the frame rows' compiled parse, Numba loaded just above
         output = importlib.import_module("treeik.retarget.output")
         # The readers and writers a clip imports on first use, so the first clip costs what the
         # next do (tests/test_batch_retarget_fast.py).

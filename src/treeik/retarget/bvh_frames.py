@@ -1,6 +1,7 @@
 """A BVH file's MOTION section: the ``Frames:`` and ``Frame Time:`` header, then the frame rows,
-through NumPy's C reader when it takes them (:func:`fast_rows`) and token by token otherwise
-(:func:`checked_rows`, which names the first bad line)."""
+through the compiled parse (:mod:`~treeik.retarget.bvh_parse`) or NumPy's C reader when they
+take them (:func:`fast_rows`) and token by token otherwise (:func:`checked_rows`, which names the
+first bad line)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from treeik.retarget.bvh_hierarchy import Lines, number
+from treeik.retarget.bvh_parse import compiled_rows
 from treeik.retarget.motion import MAX_FPS, MIN_FPS
 
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S+)$", re.IGNORECASE)
@@ -71,9 +73,10 @@ def parse_frames(lines: Lines, n_channels: int) -> tuple[np.ndarray, float, list
 
 
 def fast_rows(rows: Sequence[str], n_channels: int) -> np.ndarray | None:
-    """The frame rows parsed by NumPy's C reader (``np.loadtxt``: 22 ms of CPU for a 10 s clip
-    at 120 Hz against 28 ms for the split tokens' ``np.array``, the same doubles), or None when
-    it refuses them or finds another shape.
+    """The frame rows parsed by the compiled kernel where Numba is loaded and it takes them
+    (:func:`~treeik.retarget.bvh_parse.compiled_rows`, the same doubles), else by NumPy's C
+    reader (``np.loadtxt``: 22 ms of CPU for a 10 s clip at 120 Hz against 28 ms for the split
+    tokens' ``np.array``, the same doubles), or None when it refuses them or finds another shape.
 
     loadtxt converts each field as ``float()`` does but stricter (no underscores, no non-ASCII
     digits, whitespace only between fields), so a file it reads gives :func:`checked_rows`'s
@@ -81,6 +84,9 @@ def fast_rows(rows: Sequence[str], n_channels: int) -> np.ndarray | None:
     """
     if not rows:
         return None
+    data = compiled_rows(rows, n_channels)
+    if data is not None:
+        return data
     try:
         data = np.loadtxt(rows, dtype=float, comments=None, ndmin=2, encoding=None)
     except ValueError:
