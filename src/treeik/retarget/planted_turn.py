@@ -38,14 +38,24 @@ def knee_azimuth(
     shin, thigh = k - a, k - h
     ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
     u = shin / np.maximum(ls, 1e-12)[:, None]
-    n = np.cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
+    n = _cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
     sin_bend = np.linalg.norm(n, axis=-1) / np.maximum(ls * lt, 1e-12)
     n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
-    e = np.cross(n, u)  # forward in the leg's plane (a knee bent forward)
+    e = _cross(n, u)  # forward in the leg's plane (a knee bent forward)
     d = positions[:, toe] - a
     forward = np.einsum("ti,ti->t", d, e)
     psi = np.arctan2(np.einsum("ti,ti->t", d, n), forward)
     return psi, np.minimum(1.0, sin_bend / math.sin(KNEE_PLANE_BEND)), u, forward > 0
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of ``(n, 3)`` rows: its products and differences in its order (the same
+    bits), without its axis moves and copies (~3x its time on a contact's ~60 frames)."""
+    out = np.empty(a.shape)
+    for k, i, j in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(a[:, i], b[:, j], out=out[:, k])
+        out[:, k] -= a[:, j] * b[:, i]
+    return out
 
 
 def planted_in_reach(
@@ -87,10 +97,11 @@ def planted_in_reach(
             continue
         down = flags[:, list(c.foot)].any(axis=1)
         contacts = runs_of(down)
+        aim = toe_azimuth(c)  # the chain's own: once, not per contact
         first = 0
         for i, (_, b) in enumerate(contacts):
             if i + 1 == len(contacts) or b - contacts[first][0] >= REACH_BLOCK_FRAMES:
-                _turn_block(c, positions, flags, down, contacts[first : i + 1], blend)
+                _turn_block(c, positions, flags, down, contacts[first : i + 1], blend, aim)
                 first = i + 1
 
 
@@ -107,9 +118,11 @@ def _turn_block(
     down: np.ndarray,
     runs: list[tuple[int, int]],
     blend: int,
+    aim: tuple[float, float],
 ) -> None:
     """Turn the contacts ``runs`` (``[start, end)`` of the runs of ``down`` ``(T,)``: a foot
-    point down) and the frames their blends reach, in place (:func:`planted_in_reach`).
+    point down) and the frames their blends reach, in place (:func:`planted_in_reach`;
+    ``aim``: :func:`toe_azimuth` of ``c``).
 
     A contact's turn reads its own frames only, and a frame is moved by the one contact its
     blend weight comes from, so blocks of whole contacts give the whole clip's result: a frame
@@ -129,7 +142,7 @@ def _turn_block(
         ts = np.arange(a, b)[all_down[a:b]]
         anchor[a:b] = p[ts[0] if ts.size else a, c.ankle]
         on = np.stack([all_down[a:b], flags[a0 + a : a0 + b, toes].any(axis=1)])
-        turn[a:b] = _toe_turns(c, p[a:b], toes[-1], share[a:b], on, blend, anchor[a:b])
+        turn[a:b] = _toe_turns(c, p[a:b], toes[-1], share[a:b], on, blend, anchor[a:b], aim)
     t = np.flatnonzero((weight > 0) & (source >= a0) & (source < b0))  # this block's frames
     s = source[t] - a0
     turned = positions[lo + t]
@@ -139,16 +152,17 @@ def _turn_block(
 
 def _toe_turns(
     c: AnkleChain, p: np.ndarray, toe: int, share: np.ndarray, on: np.ndarray, least: int,
-    anchor: np.ndarray,
+    anchor: np.ndarray, aim: tuple[float, float],
 ) -> np.ndarray:  # fmt: skip
-    """``(n,)`` a contact's turns [rad] about ``anchor`` ``(n, 3)`` (:func:`_contact_turn`, by
+    """``(n,)`` a contact's turns [rad] about ``anchor`` ``(n, 3)`` (:func:`_contact_turn` to
+    ``aim``, :func:`toe_azimuth`'s (psi0, reach), by
     the knee's mean ``share`` of fixing the plane: a straight leg turns its foot with the
     hip's yaw; :func:`_foot_length_kept`): one per stretch its toes are down (``on[1]``) with
     ``least`` frames all down (``on[0]``), eased between while they are up (else one from all
     its frames all down). A toe landing again with its heel held lands where the actor's foot
     turned to (T1's left: 34° round); a few frames do not fix a heading (a T1's toe pivot, 6:
     its right hip yaw chattered 3 frames, hop clip)."""
-    psi0, reach = toe_azimuth(c)
+    psi0, reach = aim
     runs = np.flatnonzero(np.diff(np.concatenate([[0], on[1].astype(int), [0]])))
     ok = [(a, b) for a, b in zip(runs[::2], runs[1::2], strict=True) if on[0, a:b].sum() >= least]
     at: list[int] = []
