@@ -55,29 +55,3 @@ def test_a_map_no_procedural_skeleton_fits_skips_the_warm_up(tmp_path: Path) -> 
     bad = replace(m, keypoints=(replace(m.keypoints[0], source="NoSuchJoint"), *m.keypoints[1:]))
     job = RetargetJob(robot="humanoid", out_dir=str(tmp_path / "out"), mapping=bad)
     assert job.setup().robot.name == "humanoid"
-
-
-def test_a_ready_worker_keeps_its_set_up_out_of_the_collector_s_passes(tmp_path: Path) -> None:
-    """After ``Worker.ready`` the set-up's objects (model, solvers, kernels, modules) are
-    frozen (``gc.freeze``): a full collection walks only what the tasks made since, a small
-    share of what it walked before; a task's garbage cycles are still collected."""
-    import gc
-
-    from treeik.batch.jobs import Worker
-
-    clip = tmp_path / "walk.bvh"
-    shutil.copy(sample_clip(), clip)
-    worker = Worker(RetargetJob(robot="humanoid", out_dir=str(tmp_path / "out")))
-    try:
-        worker.ready()
-        frozen = gc.get_freeze_count()
-        assert frozen > 50_000  # the process's objects, the set-up's among them
-        reply = worker.run(Task("walk", "x", 1, (str(clip), None)))
-        assert reply.error is None
-        assert len(gc.get_objects()) < 0.2 * frozen
-        cycle: list[object] = []
-        cycle.append(cycle)
-        del cycle
-        assert gc.collect() >= 1
-    finally:
-        gc.unfreeze()

@@ -14,7 +14,6 @@ second one (``written``) says the outputs are in place, or why not.
 from __future__ import annotations
 
 import abc
-import gc
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -248,12 +247,6 @@ class Worker:
 
         jit.prefer_compiled()
         self._state = self.job.setup()
-        # What the set-up made (the model, the solvers, the compiled kernels, the modules:
-        # ~150,000 objects on the bundled humanoid) lives as long as the worker: kept out of
-        # the collector's full passes, which walked it all many times a task (CPU 55-77 ms a
-        # 10 s walk of ~1.1-1.2 s solve). The tasks' own objects are collected as before.
-        gc.collect()
-        gc.freeze()
         return os.getpid()
 
     def run(self, task: Task) -> Reply:
