@@ -1,15 +1,16 @@
 """A BVH file's frame rows parsed by a compiled kernel (Numba): the same doubles as NumPy's
-``loadtxt`` and ``float()``, ~25x faster (a 10 s clip at 120 Hz, 115,000 numbers: ~1 ms of
-CPU against ~22 ms).
+``loadtxt`` and ``float()``, 4-6x faster (a 10 s clip at 120 Hz, 115,000 numbers: 3-6 ms of
+CPU against ~21 ms).
 
 Each token is read as ``[+-]digits[.digits][(e|E)[+-]digits]``. Up to 15 significant digits
 and a decimal exponent within ±22, ``m * 10**e`` (or ``m / 10**-e``) is one correctly rounded
 operation on two exact doubles (Clinger's fast path), so it is the nearest double, as
-``float()`` gives; a token of that grammar outside it (``7.29e-15``, 16 or more digits) is
-left to ``float()``, which the kernel hands its bytes. Anything else (``nan``, ``1_0``, a
-character not ASCII, a row of another length) makes :func:`compiled_rows` return None and
-NumPy's reader decide (:func:`treeik.retarget.bvh_frames.fast_rows`), so a file the kernel
-takes gives what ``loadtxt`` gives, bit for bit (``tests/test_bvh_parse.py``).
+``float()`` gives; the tokens of that grammar outside it (``7.29e-15``, 16 or more digits)
+are copied out to one line that ``loadtxt`` converts (as ``float()`` does). Anything else
+(``nan``, ``1_0``, a character not ASCII, a row of another length) makes
+:func:`compiled_rows` return None and NumPy's reader decide
+(:func:`treeik.retarget.bvh_frames.fast_rows`), so a file the kernel takes gives what
+``loadtxt`` gives, bit for bit (``tests/test_bvh_parse.py``).
 
 The kernel runs where Numba is loaded already (a batch worker, whose set-up compiles it:
 :func:`warm_up`); a one-off read does not load Numba for it (0.2-0.3 s against ~20 ms).
@@ -101,13 +102,17 @@ def _blanks(buf: np.ndarray, i: int, n: int) -> int:
     return i
 
 
-def parse_rows(buf: np.ndarray, out: np.ndarray, slow: np.ndarray) -> int:
+def parse_rows(
+    buf: np.ndarray, out: np.ndarray, slow: np.ndarray, spill: np.ndarray
+) -> tuple[int, int]:
     """Fill ``out`` ``(rows, columns)`` from ``buf`` (ASCII bytes, rows separated by ``\\n``):
-    the number of tokens left to ``float()``, each as (flat index, start, end) in ``slow``;
-    -1 when ``buf`` is not rows of exactly that many numbers of the grammar."""
+    (the tokens outside the fast path, their length in ``spill``), those tokens' flat indices
+    in ``slow`` and their bytes in ``spill``, one space after each; (-1, 0) when ``buf`` is
+    not rows of exactly that many numbers of the grammar."""
     n = buf.shape[0]
     i = 0
     n_slow = 0
+    n_spill = 0
     rows, cols = out.shape
     for r in range(rows):
         for c in range(cols):
@@ -115,18 +120,21 @@ def parse_rows(buf: np.ndarray, out: np.ndarray, slow: np.ndarray) -> int:
             start = i
             i, v, kind = _token(buf, i, n)
             if kind == _BAD:
-                return -1
+                return -1, 0
             if kind == _SLOW:
-                slow[n_slow, 0] = r * cols + c
-                slow[n_slow, 1] = start
-                slow[n_slow, 2] = i
+                slow[n_slow] = r * cols + c
                 n_slow += 1
+                for j in range(start, i):
+                    spill[n_spill] = buf[j]
+                    n_spill += 1
+                spill[n_spill] = 32
+                n_spill += 1
             out[r, c] = v
         i = _blanks(buf, i, n)
         if i < n and buf[i] != 10:  # more numbers on the row
-            return -1
+            return -1, 0
         i += 1
-    return n_slow if i >= n else -1
+    return (n_slow, n_spill) if i >= n else (-1, 0)
 
 
 KERNEL = LazyKernel(
@@ -150,14 +158,17 @@ def compiled_rows(
     if not text.isascii():
         return None
     raw = text.encode("ascii")
+    buf = np.frombuffer(raw, dtype=np.uint8)
     out = np.empty((len(rows), n_channels))
-    slow = np.empty((out.size, 3), dtype=np.int64)
-    n_slow = KERNEL.compile()[0](np.frombuffer(raw, dtype=np.uint8), out, slow)
+    slow = np.empty(out.size, dtype=np.int64)
+    spill = np.empty(buf.size + 1, dtype=np.uint8)
+    n_slow, n_spill = KERNEL.compile()[0](buf, out, slow, spill)
     if n_slow < 0:
         return None
-    flat = out.reshape(-1)
-    for k, start, end in slow[:n_slow].tolist():
-        flat[k] = float(raw[start:end])  # the grammar's: no underscore, nothing but ASCII
+    if n_slow:  # the grammar's tokens: loadtxt reads each as float() does (~5x faster here)
+        line = spill[:n_spill].tobytes().decode("ascii")
+        values = np.loadtxt([line], dtype=float, comments=None, ndmin=2, encoding=None)
+        out.reshape(-1)[slow[:n_slow]] = values[0]
     return out
 
 
