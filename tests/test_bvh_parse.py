@@ -1,6 +1,7 @@
 """The frame rows' compiled parse (:mod:`treeik.retarget.bvh_parse`) gives NumPy's ``loadtxt``
 doubles bit for bit where it takes a file, and leaves every other file to NumPy's reader and the
-checked one (the same frames or the same one-line error)."""
+checked one (the same frames or the same one-line error through ``read_bvh``:
+``tests/test_clip_fast_paths.py``'s hostile tokens, with the compiled parse and without)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from treeik.errors import MotionError
-from treeik.retarget import bvh, bvh_frames, bvh_parse
+from treeik.retarget import bvh, bvh_parse
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import make_clip
 from treeik.solvers import jit
@@ -105,34 +105,3 @@ def test_rows_of_another_length_are_refused(rows):
 
 def test_without_numba_loaded_or_asked_off_it_does_not_run():
     assert bvh_parse.compiled_rows(["1 2"], 2, jit=False) is None
-
-
-@pytest.mark.parametrize("token", TAKEN + REFUSED, ids=repr)
-def test_read_bvh_reads_a_damaged_row_as_numpy_s_reader_does(token, tmp_path, monkeypatch):
-    """A frame's value replaced by ``token``: read_bvh gives the same frames, or the same one
-    line, with the compiled parse as with NumPy's reader alone."""
-    lines = Path(sample_clip()).read_text().splitlines()
-    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
-    row = lines[start + 7].split()
-    row[1] = token
-    lines[start + 7] = " ".join(row)
-    path = tmp_path / "damaged.bvh"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-
-    def outcome():
-        try:
-            m = bvh.read_bvh(path)
-            return m.positions, m.rotations
-        except MotionError as exc:
-            return str(exc)
-
-    bvh_parse.warm_up()  # Numba loaded: read_bvh takes the compiled parse
-    compiled = outcome()
-    monkeypatch.setattr(bvh_frames, "compiled_rows", lambda rows, n: None)
-    numpy_only = outcome()
-    if isinstance(numpy_only, str):
-        assert compiled == numpy_only and "\n" not in numpy_only
-    else:
-        assert not isinstance(compiled, str), compiled
-        for a, b in zip(compiled, numpy_only, strict=True):
-            assert np.array_equal(_bits(a), _bits(b))

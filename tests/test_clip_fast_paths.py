@@ -21,6 +21,7 @@ from treeik.retarget import (
     bvh_fk,
     bvh_frames,
     bvh_hierarchy,
+    bvh_parse,
     bvh_units,
     load_motion,
     load_robot,
@@ -33,6 +34,7 @@ from treeik.retarget.quality import compute_quality
 from treeik.retarget.samples import sample_clip
 from treeik.retarget.synth import make_clip
 from treeik.rotations import quat_to_matrix
+from treeik.solvers import jit
 
 HOP = Path(bvh.__file__).parent / "clips" / "cmu_131_03_hop.bvh"
 
@@ -85,13 +87,26 @@ HOSTILE = [
     "1_0", "0x10", "١٢", "nan", "-inf", "Infinity", "1e400", "1,5", "--1", "1e", ".", "+.5",
     "1.5j", "1d5", "0b1", "1.0.0", "+", "1\u00a02", "1\x0b2", "1\x1c2", "1\x852", "٣.5",
     "1e-400", "00012.500", "-0", "NaN", "1 2", "",
+    # numbers the compiled parse hands to loadtxt, or refuses (tests/test_bvh_parse.py)
+    "1e23", "9007199254740993", "4.9e-324", "0.000000000000000000000001", "1e-00005", "1\r2",
+    "e5", "1e+",
 ]  # fmt: skip
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
-def test_a_hostile_token_reads_as_the_checked_reader_reads_it(token, tmp_path, monkeypatch):
-    """With the fast reader and with the token-by-token reader alone (the fast one switched
-    off), a damaged frame gives the same one-line error, or the same frames."""
+def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
+    token, compiled, tmp_path, monkeypatch
+):
+    """With the fast reader (the compiled parse, or NumPy's alone) and with the token-by-token
+    reader alone (the fast one switched off), a damaged frame gives the same one-line error,
+    or the same frames."""
+    if compiled:
+        if not jit.available():
+            pytest.skip(jit.unavailable_reason())
+        bvh_parse.warm_up()  # Numba loaded: fast_rows takes the compiled parse
+    else:
+        monkeypatch.setattr(bvh_frames, "compiled_rows", lambda rows, n_channels: None)
     lines = Path(sample_clip()).read_text().splitlines()
     start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
     row = lines[start + 7].split()
