@@ -8,8 +8,11 @@ not come to rest. Counted in ticks, not time.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 from typing import Any
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -17,10 +20,12 @@ import treeik.retarget.first_frame as ff
 import treeik.retarget.pipeline as pipeline
 from treeik.retarget import load_motion, retarget
 from treeik.retarget.samples import sample_clip
+from treeik.solvers.collision_pairs import pair_distances
 from treeik.solvers.qp import QPSolver
 from treeik.solvers.terms.frames import FramesTerm
 
 HOP = sample_clip("cmu_131_03_hop.bvh")
+from real_robots import T1  # noqa: E402  (a Booster T1 when TREEIK_T1_MJCF names one)
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +39,8 @@ def _first_frame_ticks(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
     step = QPSolver.step
     inner = pipeline.first_frame
 
-    def first_frame(solver: QPSolver, *args: Any) -> Any:
-        call: dict[str, Any] = {"solver": solver, "damping": [], "targets": args[2]}
+    def first_frame(solver: QPSolver, *args: Any, **kwargs: Any) -> Any:
+        call: dict[str, Any] = {"solver": solver, "damping": [], "targets": args[2], "args": args}
         frames = [t for t in solver.terms if isinstance(t, FramesTerm)]
 
         def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
@@ -44,7 +49,7 @@ def _first_frame_ticks(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
 
         monkeypatch.setattr(QPSolver, "step", counted)
         try:
-            call["q"], _ = inner(solver, *args)
+            call["q"], _ = inner(solver, *args, **kwargs)
         finally:
             monkeypatch.setattr(QPSolver, "step", step)
         calls.append(call)
@@ -135,3 +140,72 @@ def test_ticks_creeping_to_rest_go_on_past_the_fast_ticks(monkeypatch, hop) -> N
     q = call["q"]
     q_next = solver.step(q, call["targets"], 1.0 / hop.fps)
     assert float(np.abs(q_next - q).max()) < ff.SETTLE_TOL
+
+
+def test_a_seeded_first_frame_lands_where_the_cold_one_does_in_fewer_ticks(monkeypatch, hop):
+    # A sole pass's frame 0: its targets a few millimetres off the last pass's, solved from the
+    # last pass's frame 0 instead of from home (no static solve without the limit, no way out of
+    # home): the same still pose, to well under a degree, in fewer ticks.
+    calls = _first_frame_ticks(monkeypatch)
+    retarget(hop, "humanoid", sole_passes=0)
+    (call,) = calls
+    solver, args, q0 = call["solver"], call["args"], call["q"]
+    targets = list(call["targets"])
+    low = np.argsort([t.position[2] for t in targets])[:2]  # the feet's: lifted 5 mm
+    for i in low:
+        T = targets[i].T_world_target.copy()
+        T[2, 3] += 0.005
+        targets[i] = dataclasses.replace(targets[i], T_world_target=T)
+    moved = (*args[:2], targets, *args[3:])
+    ticks: list[int] = []
+    step = QPSolver.step
+
+    def counted(self: QPSolver, *a: Any, **k: Any) -> np.ndarray:
+        ticks[-1] += 1
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(QPSolver, "step", counted)
+    out = {}
+    for name, seed in (("cold", None), ("seeded", q0)):
+        ticks.append(0)
+        out[name], first = ff.first_frame(solver, *moved, seed=seed)
+        assert first is None  # with the collision limit: frame ticks, no static solve
+    monkeypatch.setattr(QPSolver, "step", step)
+    cold, seeded = out["cold"], out["seeded"]
+    assert float(np.abs(seeded - q0).max()) > 1e-3  # the lifted feet moved it
+    assert float(np.abs(seeded - cold).max()) < 2e-3, np.abs(seeded - cold).max()
+    assert ticks[1] < ticks[0], ticks
+    model = solver.model
+    lo, hi = model.lower_upper()
+    assert np.all(seeded >= lo - 1e-9) and np.all(seeded <= hi + 1e-9)
+    pairs = solver.collision_pairs
+    assert pairs is not None and pairs.pairs
+    data = mujoco.MjData(model.mj)
+    data.qpos[:] = seeded
+    mujoco.mj_kinematics(model.mj, data)
+    kept = pair_distances(model, data, pairs.pairs) - np.asarray(pairs.minimum)
+    assert kept.min() > -1e-3, kept.min()  # every pair outside its margin (a linearised limit)
+    q_next = solver.step(seeded, targets, 1.0 / hop.fps)
+    assert float(np.abs(q_next - seeded).max()) < ff.SETTLE_TOL  # at rest
+
+
+def test_a_sole_pass_seeds_frame_0_with_the_last_pass_frame_0(monkeypatch) -> None:
+    # Frame 0 changes only in first_q: each later call is seeded with the value the last returned.
+    if T1 is None:
+        pytest.skip("TREEIK_T1_MJCF names no Booster T1 MJCF")
+    calls: list[tuple[np.ndarray | None, np.ndarray]] = []
+    inner = pipeline.first_frame
+
+    def first_frame(*args: Any, seed: np.ndarray | None = None, **kwargs: Any) -> Any:
+        q, first = inner(*args, seed=seed, **kwargs)
+        calls.append((None if seed is None else seed.copy(), q.copy()))
+        return q, first
+
+    monkeypatch.setattr(pipeline, "first_frame", first_frame)
+    result = retarget(load_motion(HOP), T1)  # its second pass re-solves frame 0 (hop clip)
+    assert len(calls) >= 2, len(calls)
+    assert calls[0][0] is None
+    for (_, before), (seed, _) in itertools.pairwise(calls):
+        assert seed is not None
+        np.testing.assert_array_equal(seed, before)
+    np.testing.assert_array_equal(result.qpos[0], calls[-1][1])

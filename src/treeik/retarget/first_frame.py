@@ -4,7 +4,10 @@ The first frame is solved statically to convergence from the rest pose, carried 
 frame's root (:func:`start_q`), then settled by frame ticks (:func:`_settle`); with the
 collision limit, it is reached by frame ticks from the home pose's joint angles, where its
 pairs were chosen clear (:func:`_collision_free_start`), with little damping where that
-comes to rest (:func:`_collision_settle`).
+comes to rest (:func:`_collision_settle`). A sole pass's first frame, its targets a few
+millimetres off the last pass's, starts from the last pass's frame 0 instead (``seed``): no
+static solve without the limit and no way out of home, damped ticks to :data:`SEEDED_NEAR_TOL`
+before the ticks of little damping.
 """
 
 from __future__ import annotations
@@ -42,6 +45,11 @@ COLLISION_SETTLE_DAMPING = 1e-6
 #: than this (at most COLLISION_NEAR_TICKS of them).
 COLLISION_NEAR_TOL = 3e-3
 COLLISION_NEAR_TICKS = 60
+#: [rad] or [m]: from a seed (:func:`first_frame`), the ticks with the solver's damping go on
+#: until none moves a coordinate more than this before the ticks of little damping (at 3e-3 a
+#: ToddlerBot's sole-pass frame 0 took 6 damped ticks, then 65 of little damping swinging its
+#: arm, 66 ms CPU; at 3e-4 40 and 4, 23 ms; H1 the same 104 ticks either way; hop clip).
+SEEDED_NEAR_TOL = 3e-4
 #: The mark (:attr:`QPSolver.marks <treeik.solvers.qp.QPSolver.marks>`) of a solver whose
 #: ticks with little damping did not come to rest: its next first frames (a sole pass's, its
 #: targets a few millimetres off) go to the solver's damping at once, until a reset.
@@ -86,14 +94,18 @@ def first_frame(
     oriented: np.ndarray,
     collision: Any,
     fps: float,
+    seed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, IKResult | None]:
     """The first frame's q and its static solve (None with the collision limit).
 
     ``first_targets``: the first frame's targets; ``position`` ``(K, 3)``, ``rotation``
-    ``(K, 3, 3)`` and ``oriented`` ``(K,)`` its keypoint targets (:func:`start_q`).
+    ``(K, 3, 3)`` and ``oriented`` ``(K,)`` its keypoint targets (:func:`start_q`). ``seed``:
+    a first frame solved before on targets a few millimetres off (a sole pass's: the last
+    pass's frame 0), where the solve and the ticks start instead.
     """
-    q_start = start_q(robot, al, position, rotation, oriented)
-    if collision is not None:  # on the way from home to the pose without the limit
+    cold = seed is None
+    q_start = start_q(robot, al, position, rotation, oriented) if seed is None else seed.copy()
+    if collision is not None and cold:  # on the way from home to the pose without the limit
         home = _collision_free_start(robot, q_start)
         q_start = clear_start(solver, home, q_start, first_targets, FIRST_FRAME_TOL)
     if collision is None:
@@ -105,7 +117,7 @@ def first_frame(
         # The collision limit is a linearisation: it holds for small steps only, so the
         # first frame is reached by frame-length ticks instead of 1 s static steps.
         first = None
-        q = _collision_settle(solver, q_start, first_targets, 1.0 / fps)
+        q = _collision_settle(solver, q_start, first_targets, 1.0 / fps, not cold)
     return q, first
 
 
@@ -143,7 +155,11 @@ def _collision_free_start(robot: RobotModel, q: np.ndarray) -> np.ndarray:
 
 
 def _collision_settle(
-    solver: QPSolver, q: np.ndarray, targets: list[Target], dt: float
+    solver: QPSolver,
+    q: np.ndarray,
+    targets: list[Target],
+    dt: float,
+    seeded: bool = False,
 ) -> np.ndarray:
     """The first frame reached from ``q`` by frame ticks of ``dt`` [s] with the collision
     limit: ticks with the solver's damping until they move no coordinate more than
@@ -183,14 +199,24 @@ def _collision_settle(
     at rest either): 750 ticks -> 225, the first frame 2-3x faster (in one process, interleaved;
     2026-12-24 18:28 UTC, load 4-7), its targets' weighted error the same to 4 digits (1.01533e-2
     against 1.01525e-2), the clip's limb angle mean 9.9798 -> 9.9809°, its other figures equal.
+
+    ``seeded``: ``q`` is the last sole pass's frame 0 (:func:`first_frame`), already at rest on
+    targets a few millimetres off: damped ticks to :data:`SEEDED_NEAR_TOL`, then at most
+    :data:`COLLISION_FAST_TICKS` of little damping, no creep past them and no fall-back (nor its
+    mark). Ticks from a seed that do not come to rest there cycle: on branch ``passes3`` (hop
+    clip) an H1's second-pass frame 0 swung its left shoulder yaw 1.9 mrad a tick with period
+    ~3 ticks through 586 ticks of little damping, then 0.2-0.4 mrad through 586 damped ones,
+    neither at rest: 0.36 s CPU, 42 ms with this rule.
     """
     if NOT_FAST not in solver.marks:
-        near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, COLLISION_NEAR_TOL)
-        more = COLLISION_SETTLE_TICKS - used - COLLISION_FAST_TICKS  # while they creep
+        tol = SEEDED_NEAR_TOL if seeded else COLLISION_NEAR_TOL
+        near, _, used = _settle(solver, q, targets, dt, COLLISION_NEAR_TICKS, tol)
+        # While they creep; from a seed, not past COLLISION_FAST_TICKS (a cycle, docstring).
+        more = 0 if seeded else COLLISION_SETTLE_TICKS - used - COLLISION_FAST_TICKS
         with _damping(solver, COLLISION_SETTLE_DAMPING):
             fast, still, _ = _settle(solver, near, targets, dt, COLLISION_FAST_TICKS,
                                      creep=COLLISION_NEAR_TOL, creep_ticks=more)  # fmt: skip
-        if still:
+        if still or seeded:
             return fast
         solver.marks.add(NOT_FAST)
         # The solver's own ticks from q again would repeat the first ones tick for tick.

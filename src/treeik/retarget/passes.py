@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -73,7 +74,7 @@ def refine(
     clip: Prepared,
     qpos: np.ndarray,
     follow: sole_windows.Follow,
-    first_q: Callable[[], np.ndarray],
+    first_q: Callable[[np.ndarray | None], np.ndarray],
     fps: float,
     s: RetargetSettings,
     speed: np.ndarray,
@@ -136,8 +137,10 @@ def refine(
             windows = [(max(a, P), b) for a, b in windows if b > P]
             qpos = qpos.copy()
             qpos[:P] = given[k]
-        qpos, solved, changed = sole_windows.resolve(robot, qpos, windows, follow, first_q,
-                                                  speed, fps, feet)  # fmt: skip
+        # frame 0 from the last pass's (treeik.retarget.first_frame.first_frame's seed)
+        first = partial(first_q, qpos[0].copy())
+        qpos, solved, changed = sole_windows.resolve(robot, qpos, windows, follow, first, speed,
+                                                  fps, feet)  # fmt: skip
         if k < len(given):
             solved[:P] = True
         if out is not None:

@@ -328,11 +328,11 @@ def _track(
     t0, c0 = time.perf_counter(), time.process_time()
     first: IKResult | None = None
 
-    def first_q() -> np.ndarray:
+    def first_q(seed: np.ndarray | None = None) -> np.ndarray:  # a sole pass's: seeded
         nonlocal first
         q, first = first_frame(
             solver, robot, clip.al, clip.targets.first(), clip.positions[0],
-            clip.rotations[0], clip.oriented[0], s.collision, fps,
+            clip.rotations[0], clip.oriented[0], s.collision, fps, seed=seed,
         )  # fmt: skip
         bar.update(1)
         return q

@@ -145,13 +145,13 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
     first = None
     t_first = 0.0
 
-    def first_q() -> np.ndarray:  # frame w0's: the clip's first frame solved, else kept
-        nonlocal first
+    def first_q(seed: np.ndarray | None = None) -> np.ndarray:  # frame w0's: the clip's first
+        nonlocal first  # frame solved (a sole pass's from ``seed``, the last's), else kept
         if w0:
             return base[0]
         q, first = first_frame(solver, robot, al, win.targets.first(), win.positions[0],
-                                win.rotations[0], win.oriented[0], ch.s.collision,
-                                fps)  # fmt: skip
+                                win.rotations[0], win.oriented[0], ch.s.collision, fps,
+                                seed=seed)  # fmt: skip
         return q
 
     def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # window frames a..b-1 from q
