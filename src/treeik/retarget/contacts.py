@@ -25,7 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,10 +39,13 @@ from treeik.trajectories import smoothstep
 
 __all__ = [
     "ContactSettings",
+    "clean_runs",
     "detect",
     "ground_shift",
+    "hysteresis_blocks",
     "plant",
     "planted_heights",
+    "quiet_windows",
     "ramp",
     "runs_of",
     "speed_factor",
@@ -156,6 +159,46 @@ def detect(
     """``(T, C)`` contact flags of keypoint trajectories ``(T, C, 3)`` (module docstring), at
     the robot's scale; ``scale``: the clip's (robot/actor), applied to the speeds when
     ``s.scale_speeds``."""
+    T, C, _ = positions.shape
+    enter, leave = _tests(positions, heights, fps, s, scale)
+    on = np.zeros((T, C), dtype=bool)
+    for c in range(C):
+        _hysteresis(on[:, c], positions[:, c, :2], enter[:, c], leave[:, c], s.drift_off)
+    for c in range(C):
+        clean_runs(on[:, c], s)
+    return on
+
+
+def hysteresis_blocks(
+    read: Callable[[int, int], np.ndarray],
+    T: int,
+    height: float,
+    fps: float,
+    s: ContactSettings,
+    scale: float,
+    block: int,
+) -> Iterator[tuple[int, np.ndarray]]:
+    """:func:`detect`'s flags of one keypoint before :func:`clean_runs`, ``block`` frames at a
+    time (bounded memory over a long clip): ``read(lo, hi)`` its ``(hi - lo, 3)`` trajectory;
+    yields each block's first frame and flags. The same flags as the whole trajectory's: a
+    block reads a frame more each side (the speeds' central differences) and a contact open
+    at its last frame carries on from its touchdown point into the next."""
+    held = None
+    for lo in range(0, T, block):
+        hi = min(T, lo + block)
+        a = max(0, lo - 1)
+        p = read(a, min(T, hi + 1))[:, None]
+        enter, leave = _tests(p, np.array([height]), fps, s, scale)
+        i = slice(lo - a, hi - a)
+        on = np.zeros(hi - lo, dtype=bool)
+        held = _hysteresis(on, p[i, 0, :2], enter[i, 0], leave[i, 0], s.drift_off, held)
+        yield lo, on
+
+
+def _tests(
+    positions: np.ndarray, heights: np.ndarray, fps: float, s: ContactSettings, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, C)`` the frames that may enter contact and those that must leave it."""
     scale = check_number(scale, "contact scale", TreeikError, low=0.0, high=MAX_MAGNITUDE,
                          strict=True)  # fmt: skip
     k = speed_factor(scale) if s.scale_speeds else 1.0
@@ -174,18 +217,45 @@ def detect(
     # for 4 keypoints over 1,201 frames).
     enter = (above < s.height_on) & (speed < speed_on)
     leave = (above > s.height_off) | (speed > speed_off)
-    on = np.zeros((T, C), dtype=bool)
-    for c in range(C):
-        _hysteresis(on[:, c], positions[:, c, :2], enter[:, c], leave[:, c], s.drift_off)
-    for c in range(C):  # bridge short breaks, then drop contacts shorter than min_frames
-        runs = runs_of(on[:, c])
-        for (_, end), (start, _) in itertools.pairwise(runs):
-            if start - end <= s.bridge_frames:
-                on[end:start, c] = True
-        for a, b in runs_of(on[:, c]):
-            if b - a < s.min_frames:
-                on[a:b, c] = False
-    return on
+    return enter, leave
+
+
+def clean_runs(on: np.ndarray, s: ContactSettings) -> None:
+    """Bridge the breaks of at most ``s.bridge_frames`` between the contacts ``on`` ``(T,)``
+    (one keypoint's, in place), then drop those shorter than ``s.min_frames``. A stretch cut
+    where ``on`` is False ``s.bridge_frames + 1`` frames each side (:func:`quiet_windows`) is
+    cleaned as the whole."""
+    runs = runs_of(on)
+    for (_, end), (start, _) in itertools.pairwise(runs):
+        if start - end <= s.bridge_frames:
+            on[end:start] = True
+    for a, b in runs_of(on):
+        if b - a < s.min_frames:
+            on[a:b] = False
+
+
+def quiet_windows(
+    read: Callable[[int, int], np.ndarray], T: int, size: int, reach: int
+) -> Iterator[tuple[int, int]]:
+    """``[lo, hi)`` windows tiling ``[0, T)``, each ``size`` frames or more (a long contact
+    makes one longer; the last is what is left), cut only at a frame ``t`` with no True flag
+    in ``[t - reach, t + reach)``: ``read(lo, hi)`` the ``(hi - lo,)`` flags. What reaches
+    ``reach`` frames from a contact (its blends) stays inside its window, so a per-window
+    :func:`plant` or :func:`clean_runs` is the whole clip's."""
+    lo = 0
+    while lo < T:
+        hi, t = T, lo + size
+        while t < T:  # the first quiet frame from t on, size frames searched at a time
+            a, b = max(0, t - reach), min(T, t + size + reach)
+            n = np.concatenate([[0], np.cumsum(read(a, b))])
+            ts = np.arange(t, min(T, t + size))
+            quiet = n[np.minimum(ts + reach, T) - a] == n[np.maximum(ts - reach, 0) - a]
+            if quiet.any():
+                hi = int(ts[np.argmax(quiet)])
+                break
+            t += size
+        yield lo, hi
+        lo = hi
 
 
 def speed_factor(scale: float) -> float:
@@ -199,18 +269,32 @@ def speed_factor(scale: float) -> float:
 
 
 def _hysteresis(
-    on: np.ndarray, xy: np.ndarray, enter: np.ndarray, leave: np.ndarray, drift_off: float
-) -> None:
+    on: np.ndarray,
+    xy: np.ndarray,
+    enter: np.ndarray,
+    leave: np.ndarray,
+    drift_off: float,
+    held: np.ndarray | None = None,
+) -> np.ndarray | None:
     """Set ``on`` ``(T,)`` over each contact of one keypoint: from a frame that may ``enter``
     to the first after it that must ``leave`` or strays ``drift_off`` [m] from the touchdown
-    point ``xy`` ``(T, 2)``; that frame is out of contact and cannot enter."""
+    point ``xy`` ``(T, 2)``; that frame is out of contact and cannot enter. ``held``: the
+    touchdown point of a contact open before the first frame (a block of a longer clip);
+    returns that of one still open at the last frame (else None)."""
     T, t = on.shape[0], 0
     # The first frame at or after each frame that may enter, and that must leave (T: none).
     next_enter, next_leave = _next_true(enter).tolist(), _next_true(leave).tolist()
+    if held is not None:  # the open contact carries on to its first frame out
+        t = _first(lambda lo, hi: np.linalg.norm(xy[lo:hi] - held, axis=-1) > drift_off, 0,
+                   next_leave[0])  # fmt: skip
+        on[:t] = True
+        if t == T:
+            return held
+        t += 1
     while t < T:
         a = next_enter[t]  # touchdown: held from here
         if a == T:
-            return
+            return None
         # The first frame out of contact: the next that must leave, or an earlier one that
         # strays (its drift looked for before that frame only).
         b = _first(
@@ -219,7 +303,10 @@ def _hysteresis(
             next_leave[a + 1],
         )
         on[a:b] = True
+        if b == T:
+            return xy[a].copy()
         t = b + 1
+    return None
 
 
 def _next_true(flags: np.ndarray) -> np.ndarray:

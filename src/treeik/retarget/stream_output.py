@@ -103,11 +103,6 @@ def combine_quality(
     return out
 
 
-def runs_count(flags: np.ndarray) -> int:
-    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return int((d == 1).sum())
-
-
 def _stage(path: Path, write: Any) -> None:
     os.replace(stage_file(path, write), path)  # each file whole, as the unchunked outputs
 
@@ -206,7 +201,6 @@ def combine(
     aimed = [k.source for k in m.keypoints if k.position_cost > 0]
     sq_each = np.sum([s["sq_each"] for s in stats], axis=0)
     n_jerk = total("n_jerk")
-    ci = np.flatnonzero([k.contact for k in m.keypoints])
     solve_s = sum(i["solve_s"] for i in infos)
     cpu_s = sum(i["solve_cpu_s"] for i in infos)
     t_first = infos[0]["startup_s"]
@@ -218,8 +212,8 @@ def combine(
         "keypoint_rms_each_m": {
             n: math.sqrt(float(v) / n_each) for n, v in zip(aimed, sq_each, strict=True)
         },
-        "stance_frames": int(plan.flags[:, ci].sum()),
-        "contact_phases": sum(runs_count(plan.flags[:, c]) for c in ci),
+        "stance_frames": plan.stance_frames,
+        "contact_phases": plan.contact_phases,
         **slide_figures(slides, peak("drift")),
         "stance_height_max_m": peak("height_max"),
         "penetration_max_m": max(0.0, peak("pen")),
