@@ -16,8 +16,13 @@ How the clip-wide steps stay exact:
 2. A plan pass keeps, per frame, only what the clip-wide steps need: the joints' largest jump
    (the calibration pose), the scaled positions of the contact keypoints and of the hips and
    knees above them (the ground shift's percentile, contact detection with its hysteresis,
-   planting, the legs' median lengths), each keypoint's lowest height: a few hundred bytes a
-   frame while it runs, ~125 B kept (45 MB an hour, measured; docs/scale.md).
+   planting, the legs' median lengths), each keypoint's lowest height, in ``plan_*.npy`` files
+   of the work folder (:class:`~treeik.retarget.stream_plan.Columns`); the clip-wide steps then
+   read them a block of frames at a time (:data:`~treeik.retarget.stream_plan.PLAN_BLOCK_FRAMES`:
+   the hysteresis carried from block to block, the rest on windows cut where no contact's
+   reach crosses) and write the contacts and planted targets there, which the chunks read back
+   by frame ranges: the plan's memory does not grow with the clip but for the percentiles'
+   series, 8 bytes a frame read whole while each is taken (docs/scale.md).
 3. Each chunk of N frames is aligned on a window reaching ``blend`` frames (the contact blend)
    beyond both its ends, so the fades into and out of planted phases
    (:func:`~treeik.retarget.contacts.ramp`) see every run they would see in the whole clip;

@@ -230,13 +230,8 @@ class _Scaled:
     ground (``pos`` of the whole clip's steps), read from ``kept`` a window at a time."""
 
     def __init__(self, kept: Columns, need: list[int], skip: int, shift: float):
-        self.kept, self.col, self.skip, self.shift = (
-            kept,
-            {k: i for i, k in enumerate(need)},
-            skip,
-            shift,
-        )
-        self.need = need
+        self.kept, self.need, self.skip, self.shift = kept, need, skip, shift
+        self.col = {k: i for i, k in enumerate(need)}
 
     def read(self, k: int, lo: int, hi: int) -> np.ndarray:
         """Keypoint ``k``'s ``(hi - lo, 3)`` frames ``[lo, hi)``."""
