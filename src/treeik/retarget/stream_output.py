@@ -103,6 +103,28 @@ def combine_quality(
     return out
 
 
+def _joined(chunks: list[Path], keep: Any) -> dict[str, np.ndarray]:
+    """The chunk files' arrays whose names ``keep`` accepts, each joined across the chunks in
+    their order (``np.concatenate``'s result): sized in a first read, then filled, so the
+    chunks' pieces and the joined array are never held at once."""
+    sizes: dict[str, tuple[int, np.dtype[Any]]] = {}
+    for c in chunks:
+        with np.load(c) as z:
+            for k in filter(keep, z.files):
+                v = z[k]
+                n, dtype = sizes.get(k, (0, v.dtype))
+                sizes[k] = (n + v.shape[0], dtype)
+    out = {k: np.empty(n, dtype=dtype) for k, (n, dtype) in sizes.items()}
+    at = dict.fromkeys(sizes, 0)
+    for c in chunks:
+        with np.load(c) as z:
+            for k in filter(keep, z.files):
+                v = z[k]
+                out[k][at[k] : at[k] + v.shape[0]] = v
+                at[k] += v.shape[0]
+    return out
+
+
 def _stage(path: Path, write: Any) -> None:
     os.replace(stage_file(path, write), path)  # each file whole, as the unchunked outputs
 
@@ -149,24 +171,22 @@ def assemble(
     try:
         write_motion(tmp, chunks, robot, m, fps, T)
         stats, infos = [], []
-        angles: dict[str, list[np.ndarray]] = {}
-        slides: list[np.ndarray] = []  # every stance foot-frame's slide: 8 bytes each
         for c in chunks:
             with np.load(c) as z:
                 stats.append(json.loads(str(z["stats"])))
                 infos.append(json.loads(str(z["info"])))
                 failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
-                slides.append(z["slides"])
-                for k in z.files:  # every frame's limb angles: 8 floats a frame
-                    if k.startswith("limb_"):
-                        angles.setdefault(k[5:], []).append(z[k])
+        # every stance foot-frame's slide (8 bytes each), every frame's limb angles (8 floats)
+        whole = _joined(chunks, lambda k: k == "slides" or k.startswith("limb_"))
+        slides = whole.pop("slides")
         infos[0]["solve_s"] += spent[0]  # every sweep's solve in the rates
         infos[0]["solve_cpu_s"] += spent[1]
         metrics = combine(stats, infos, m, plan, fps, ticks, al0, path, T, len(bounds),
-                          bounds[0][1] - bounds[0][0], np.concatenate(slides))  # fmt: skip
+                          bounds[0][1] - bounds[0][0], slides)  # fmt: skip
+        del slides
         lengths = [b - a for a, b in bounds]
         parts, chatter = [s["quality"] for s in stats], [s["chatter"] for s in stats]
-        whole = {k: np.concatenate(v) for k, v in angles.items()}
+        whole = {k[5:]: v for k, v in whole.items()}
         metrics.update(combine_quality(parts, lengths, chatter, whole))
         repairs = [s.get("repair") for s in stats]  # each chunk's frames' (None: not run)
         metrics.update(repair_metrics(repairs, metrics["chatter_frames"]))
