@@ -130,3 +130,30 @@ def test_quiet_windows_tile_the_clip_cut_where_no_flag_reaches() -> None:
         lo = next(a for a, b in windows if b == t)
         assert all(flags[max(0, u - reach) : u + reach].any() for u in range(lo + size, t))
     assert max(reads) <= size + 2 * reach
+
+
+def test_the_plans_memory_does_not_grow_with_the_clip(tmp_path, monkeypatch) -> None:
+    """The plan's traced peak (``tracemalloc``: NumPy's buffers) on a 20 s and a 120 s walk,
+    in 2 s chunks and plan blocks of 1,024 frames: the same within 0.5 MB. Measured
+    2026-12-25: 3.03 and 3.02 MB; main at 18c06c5, whose plan held the contact and leg
+    columns of every frame (~0.55 kB), 3.53 and 9.78 MB."""
+    import tracemalloc
+
+    peaks = []
+
+    def traced(*args: Any, **kwargs: Any) -> Any:
+        tracemalloc.start()
+        try:
+            return stream_plan.plan_clip(*args, **kwargs)
+        finally:
+            peaks.append(tracemalloc.get_traced_memory()[1] / 1e6)
+            tracemalloc.stop()
+
+    monkeypatch.setattr(stream_plan, "PLAN_BLOCK_FRAMES", 1024)
+    monkeypatch.setattr(stream, "plan_clip", traced)
+    for seconds in (20, 120):
+        clip = tmp_path / f"walk{seconds}.bvh"
+        write_bvh(make_clip("walk", "cmu", fps=120, duration=seconds).motion, clip, unit="cmu")
+        stream.retarget_stream(clip, "humanoid", tmp_path / f"o{seconds}", chunk_s=2.0,
+                               stop_after=0)  # fmt: skip
+    assert abs(peaks[1] - peaks[0]) < 0.5 and peaks[0] > 1.0, peaks
