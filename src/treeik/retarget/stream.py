@@ -22,7 +22,8 @@ How the clip-wide steps stay exact:
    the hysteresis carried from block to block, the rest on windows cut where no contact's
    reach crosses) and write the contacts and planted targets there, which the chunks read back
    by frame ranges: the plan's memory does not grow with the clip but for the percentiles'
-   series, 8 bytes a frame read whole while each is taken (docs/scale.md).
+   series, read whole while each is taken: 8 bytes a frame a series, the ground shift's
+   legs together (docs/scale.md).
 3. Each chunk of N frames is aligned on a window reaching ``blend`` frames (the contact blend)
    beyond both its ends, so the fades into and out of planted phases
    (:func:`~treeik.retarget.contacts.ramp`) see every run they would see in the whole clip;
