@@ -241,8 +241,10 @@ def quiet_windows(
     makes one longer; the last is what is left), cut only at a frame ``t`` with no True flag
     in ``[t - reach, t + reach)``: ``read(lo, hi)`` the ``(hi - lo,)`` flags. What reaches
     ``reach`` frames from a contact (its blends) stays inside its window, so a per-window
-    :func:`plant` or :func:`clean_runs` is the whole clip's."""
-    lo = 0
+    :func:`plant` or :func:`clean_runs` is the whole clip's. A cut is looked for ``size``
+    frames on, and no nearer than ``reach`` (what is read for it is after the last window: it
+    may be cleaned in place before the next cut is looked for)."""
+    lo, size = 0, max(size, reach)
     while lo < T:
         hi, t = T, lo + size
         while t < T:  # the first quiet frame from t on, size frames searched at a time
