@@ -35,9 +35,9 @@ def test_the_bar_counts_the_frames_solved_and_ends_full(monkeypatch, clip: str) 
         solved["rows"] += len(track)
         return follow(self, track, *args, **kw)
 
-    def counted_first(*args: Any) -> Any:
+    def counted_first(*args: Any, **kwargs: Any) -> Any:
         solved["first"] += 1
-        return first(*args)
+        return first(*args, **kwargs)
 
     monkeypatch.setattr(pipeline, "progress_bar", bar)
     monkeypatch.setattr(QPSolver, "follow", counted_follow)
