@@ -87,7 +87,10 @@ def test_the_section_runs_alone_and_every_row_carries_every_figure(quick):
         for key in FIGURES:
             assert isinstance(r[key], (int, float)) and math.isfinite(r[key]), (r["robot"], key)
         assert 0 <= r["nonpenetration_share"] <= 1 and r["loop_fps"] > 0 and r["gmr_fps"] > 0
-        assert r["ratio_over_gmr"] == pytest.approx(r["track_fps"] / r["gmr_fps"])
+        pairs = [a / b for a, b in zip(r["track_fps_runs"], r["gmr_fps_runs"], strict=True)]
+        assert len(pairs) == sec["runs"] and r["ratio_over_gmr"] == pytest.approx(
+            float(np.median(pairs))
+        )
         assert 1 <= r["solves_per_frame"] <= 2 * (1 + GMR_MAX_ITER)
         if r["robot"].startswith("humanoid"):  # both track the clip
             assert r["keypoint_rms_m"] < 0.05 and r["target_rms_m"] < 0.05

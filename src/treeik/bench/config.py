@@ -99,7 +99,7 @@ class BenchConfig:
     retarget_runs: int = 3  # runs of each of its rows (interleaved)
     humanoids: bool = True  # the humanoids section (issue 23) on or off
     humanoids_clip_s: float | None = None  # its hop clip's first seconds; None: all 9.2 s
-    humanoids_runs: int = 1  # runs of each of its rows (interleaved; 9.2 s clips: 1 is steady)
+    humanoids_runs: int = 3  # runs of each of its rows (interleaved; one run a row moved +-25 %)
     humanoids_collision: bool = True  # also each robot with the self-collision limit on
     batch: bool = True  # the batch section (issue 16) on or off
     batch_problems: int = 384  # solve-batch problems per run (seed tree, random starts)

@@ -19,7 +19,8 @@ collision-off targets, from treeik's first frame, over the same later frames; th
 treeik's ``track_frames_per_s`` over its frames/s (wall clock), and ``ratio_over_gmr_cpu``
 the same over each one's CPU time (treeik's whole loop, first frame included: a shared host's
 load apart). Runs are interleaved, ``humanoids_runs``
-of each; rates are medians over runs, quality figures those of the last run (deterministic).
+of each; rates are medians over runs, ratios the medians of each run's pair (the row over the
+peer of the same run), quality figures those of the last run (deterministic).
 
 Targets (issue 23 item 3) are judged on every row: non-penetration >= 99.5 %, non-floating
 >= 99 %, non-skating >= 95 %, feasibility >= 99 %, self-penetration 0 frames (on the
@@ -278,6 +279,9 @@ def bench_humanoids(
         g = statistics.median(gmr[i])
         t = statistics.median(track[key])
         g_cpu, t_cpu = statistics.median(gmr_cpu[i]), statistics.median(cpu[key])
+        # Ratios pair by pair: run r's treeik row over run r's peer (the same stretch of load).
+        paired = [a / b for a, b in zip(track[key], gmr[i], strict=True) if b > 0]
+        paired_cpu = [a / b for a, b in zip(cpu[key], gmr_cpu[i], strict=True) if b > 0]
         out = {
             "robot": row.label,
             "model": row.spec,
@@ -290,12 +294,14 @@ def bench_humanoids(
             "end_to_end_fps": statistics.median(whole[key]),
             "first_call_s": first_call[key],
             "gmr_fps": g,
-            "ratio_over_gmr": t / g if g > 0 else None,
+            "track_fps_runs": track[key],
+            "gmr_fps_runs": gmr[i],
+            "ratio_over_gmr": statistics.median(paired) if paired else None,
             # Over the process's CPU time (a shared host's load apart): treeik's whole loop,
             # first frame included, against the peer's.
             "loop_cpu_fps": t_cpu,
             "gmr_cpu_fps": g_cpu,
-            "ratio_over_gmr_cpu": t_cpu / g_cpu if g_cpu > 0 else None,
+            "ratio_over_gmr_cpu": statistics.median(paired_cpu) if paired_cpu else None,
             **gmr_last[i],
             **{k: m.get(k) for k in _KEEP},
         }

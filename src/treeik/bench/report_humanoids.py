@@ -36,7 +36,8 @@ def render_humanoids(section: dict[str, Any] | None) -> list[str]:
         "no map file)",
         "",
         f"`{section['clip']}` (CMU 131_03: start, hop, stop) onto each robot, one QP tick per "
-        f"frame, single process, rates the median of {section['runs']} interleaved run(s); "
+        f"frame, single process, rates the median of {section['runs']} interleaved run(s), "
+        "ratios the median of the runs' pairs (each run's row over the same run's peer); "
         "figures of `treeik.retarget.quality` on the robot's own geoms, judged against issue "
         "23's targets (a miss in bold). Loop: the solve loop (first frame included); after "
         "frame 1: the loop after its first frame; end to end: the whole `retarget()` call, "
