@@ -61,6 +61,20 @@ CHUNK_FRAMES = 24
 #: ``follow(a, b, q)``: frames ``a`` to ``b - 1`` solved from ``q`` (frame ``a - 1``'s).
 Follow = Callable[[int, int, np.ndarray], np.ndarray]
 
+# Not done: re-solving a pass with the upper limbs held on the last pass's trajectory (a pass
+# changes only the feet's and knees' targets), the pairs only they move apart then not measured
+# (branch legs, 4db6bac, reverted; hop clip, 2026-12-25 11:00-11:22 UTC, load 4-8). Few pairs
+# go: per measurement 2.4 of the 5.4 pairs within the detection distance on a Unitree G1, 1.4 of
+# 5.6 on an H1, 1.1 of 3.2 on a Booster T1 (the kept distances alone skip none of them: a held
+# limb still moves from frame to frame, and a pair within the detection distance is measured
+# every tick), and equal bounds made daqp's held-bounds start run on 1,976 of 2,120 solves
+# without sparing the full solves (+0.23 s of the G1's passes, profiled). A held hand is beside
+# a hip for most of the clip and the legs had to give way: held every tick, ToddlerBot's chatter
+# 0 -> 11 frames, limb angle 7.98 -> 9.01 deg, non-skating 96.00 -> 94.07 %. Released in ticks
+# with a hand-vs-leg pair within 1 cm of its minimum (2,601 of the T1's 3,094 ticks, ~2/3 of
+# the G1's), every probe target held, but the loop's CPU rose (medians of 3 interleaved runs:
+# G1 1.36 -> 1.74 s, H1 1.66 -> 2.40, T1 1.87 -> 2.45).
+
 
 def changed_windows(moved: np.ndarray, lead: int = LEAD_FRAMES) -> list[tuple[int, int]]:
     """``[(a, b), ...]`` the frames to re-solve: each run of True frames of ``moved`` ``(T,)``,
