@@ -69,6 +69,10 @@ KNEE_MIN_FLEX = np.radians(8.0)
 KNEE_EASE_FLEX = np.radians(25.0)
 #: Share of the thigh below which a knee's bend direction is held (:func:`steady_bend`).
 BEND_HOLD_SHARE = 0.1
+#: Second singular value of the robot's unit bones from one keypoint below which they lie on
+#: one line (two bones within ~8° of it): the bone to its parent joins their fit
+#: (:func:`_with_parent_bone`).
+LINE_TOL = 0.1
 
 
 @dataclass(frozen=True)
@@ -471,6 +475,8 @@ def _rest_alignment(
             a = np.array([p[0] for p in pairs])
             b = np.array([p[1] for p in pairs])
             if np.linalg.matrix_rank(a, tol=1e-3) >= 2:
+                if np.linalg.svd(b, compute_uv=False)[1] < LINE_TOL and parents[i] >= 0:
+                    a, b = _with_parent_bone(a, b, leaving[i], rest_pts[parents[i]] - rest_pts[i])
                 Q[i] = best_rotation(a, b)
                 determined[i] = True
                 continue
@@ -480,6 +486,25 @@ def _rest_alignment(
         else:
             Q[i] = base
     return Q, determined
+
+
+def _with_parent_bone(
+    a: np.ndarray, b: np.ndarray, leaving: np.ndarray, to_parent: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bones ``a`` (source) and ``b`` (robot) of a keypoint whose robot bones lie on one
+    line, with the bone back to its parent added (the source's ``-leaving``: its joint frames
+    are the identity at rest, so the parent's frame and its own agree there).
+
+    The fit of bones along one line turns its frame about that line as the robot's bones'
+    few-micrometre offsets from it happen to lie: a chest with no head mapped has only its
+    shoulders, its point on their line (:mod:`~treeik.retarget.automap`), and the fit turned
+    an Adam Lite's chest frame 175 degrees (its orientation target pitched its waist onto its
+    stop in every frame: hips and chest 121 and 112 mm off their targets, limb angle 9.9°).
+    """
+    up_a, up_b = _unit(-leaving), _unit(to_parent)
+    if up_a is None or up_b is None:
+        return a, b
+    return np.vstack([a, up_a]), np.vstack([b, up_b])
 
 
 def _reach_at(flex: float, L1: float, L2: float) -> float:
