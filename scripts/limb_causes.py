@@ -387,8 +387,8 @@ def report(
         line += f"  {r['root_mm']:5.1f} / {r['length_mm']:5.0f}  {r['moved_mm']:10.1f}"
         turn = r["knee_turn"]
         line += f"  {turn:9.1f}" if turn is not None else "          -"
-        held = r["heading"]
-        line += f"  {held:7.1f}" if held is not None else "        -"
+        heading = r["heading"]  # (not `held`: the floor's figures with the base held)
+        line += f"  {heading:7.1f}" if heading is not None else "        -"
         line += f"  {a}-{b} ({w:.1f})  {100 * r['held']:3.0f} %  {r['held_by']}"
         lines.append(line)
     named = (("floor", lowest), ("floor, base held", held), ("floor, collision limit", kept))
