@@ -250,8 +250,8 @@ def sole_lift(
         is_contact: ``(K,)`` contact (foot) keypoints.
         contacts: ``(T, K)`` the detected contacts.
         fh: the clip's :func:`~treeik.retarget.floor.floor_heights`, if already read.
-        capped: no frame lowered by more than its own height (the passes after
-            :data:`MIN_SOLE_PASSES`).
+        capped: no frame lowered by more than its own height, nor lifted past the swing
+            clearance (the passes after :data:`MIN_SOLE_PASSES`).
     """
     T, K = qpos.shape[0], len(frames)
     out = np.zeros((T, K))
@@ -288,7 +288,15 @@ def sole_lift(
             # in the floor for no pass to lift (hop clip: Kuavo S45's and T1's heels 1.2-1.5 cm
             # in after a third). In the first two the cap cost ToddlerBot 4 chatter frames.
             lower = np.minimum(lower, np.maximum(h, 0.0))
-        lift = _spread(need, n) + _spread(clear, n) * _fade_from(down, n) - lower
+        lifted = _spread(clear, n) * _fade_from(down, n)
+        if capped:  # a late pass lifts a frame to the clearance at most: spread from a short
+            # swing's frames near the floor onto its middle, already clear, with the fade
+            # toward its contacts keeping those frames near the floor, each pass lifted the
+            # middle again (Menagerie's Booster T1, hop clip: a 9-frame swing 10 mm a pass, 55
+            # mm up, its knee reversing at 15 rad/s, 3 chatter frames -> 0). Capped in every
+            # pass, the first two's lifts changed a landing's: t1_mocap's chatter 0 -> 6.
+            lifted = np.minimum(lifted, np.maximum(SWING_CLEARANCE_M - np.maximum(h, 0.0), 0.0))
+        lift = _spread(need, n) + lifted - lower
         out[:, kp] = lift[:, None]
     return out
 
