@@ -22,6 +22,7 @@ from treeik.retarget import (
     bvh_frames,
     bvh_hierarchy,
     bvh_parse,
+    bvh_stream,
     bvh_units,
     load_motion,
     load_robot,
@@ -132,6 +133,45 @@ def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
         assert np.array_equal(fast, checked)
 
 
+@pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
+def test_a_hostile_token_streams_as_the_stream_s_token_reader_reads_it(
+    token, tmp_path, monkeypatch
+):
+    """The block reader's compiled parse (Numba loaded) gives what its token-by-token reader
+    gives: the same frames bit for bit, or the same one-line error."""
+    if not jit.available():
+        pytest.skip(jit.unavailable_reason())
+    bvh_parse.warm_up()
+    lines = Path(sample_clip()).read_text().splitlines()
+    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
+    row = lines[start + 7].split()
+    row[1] = token
+    lines[start + 7] = " ".join(row)
+    path = tmp_path / "hostile.bvh"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    def outcome():
+        try:
+            return np.concatenate(list(bvh.open_bvh_stream(path).blocks(5)))
+        except MotionError as exc:
+            return str(exc)
+
+    parsed = []
+    kernel = bvh_stream.compiled_rows
+    monkeypatch.setattr(bvh_stream, "compiled_rows",
+                        lambda rows, n: parsed.append(kernel(rows, n)) or parsed[-1])  # fmt: skip
+    fast = outcome()
+    assert any(p is not None for p in parsed)  # the blocks before the token's: compiled
+    monkeypatch.setattr(bvh_stream, "compiled_rows", lambda rows, n_channels: None)
+    checked = outcome()
+    if isinstance(checked, str):
+        assert fast == checked
+        assert "\n" not in checked and f"{path}:" in checked
+    else:
+        assert not isinstance(fast, str), fast
+        assert np.array_equal(fast, checked)
+
+
 def test_the_streamed_reader_gives_the_whole_file_s_frames():
     """The block reader (its own parse) still agrees with the whole-file reader on a real clip."""
     whole = bvh.read_bvh(HOP)
@@ -225,6 +265,33 @@ def test_the_csv_rows_are_savetxt_s_bytes(shape):
             np.savetxt(a, table, delimiter=",", fmt="%.9g", header=header, comments="")
         _text.write_rows(b, table, header)
         assert a.getvalue() == b.getvalue()
+
+
+def test_the_compiled_csv_rows_are_savetxt_s_bytes():
+    """The compiled printing (Numba loaded) writes savetxt's ``%.9g`` bytes: for values over
+    every decimal exponent, rounding ties (exact decimals ending in 5 past the ninth digit),
+    values that round up to the next power of ten, signed zeros, and the values it leaves to
+    ``%`` (NaN, infinities, the tiniest and largest)."""
+    if not jit.available():
+        pytest.skip(jit.unavailable_reason())
+    rng = np.random.default_rng(5)
+    table = rng.normal(size=(400, 9)) * 10.0 ** rng.integers(-20, 14, size=(400, 9))
+    m = rng.integers(10**9, 10**10, size=(100, 9)) // 10 * 10 + 5  # ten digits, the last 5
+    table[:100] = m * 10.0 ** rng.integers(-24, 0, size=(100, 9)).astype(float)
+    table[100:150] = rng.integers(-(10**9), 10**9, size=(50, 9)) / 10.0 ** rng.integers(
+        0, 12, size=(50, 9)
+    )
+    table[150:200] = np.nextafter(table[100:150], np.inf)
+    table[200] = [0.5, 2.5, 999999999.5, 99999999.95, 9.9999999995e-5, 1e-14, 1e9, 1e8, 0.0001]
+    table[201] = [-0.0, 0.0, np.nan, np.inf, -np.inf, 5e-324, 1.7976931348623157e308, 1e-15, 1]
+    table[202] = np.nextafter(table[200], 0.0)
+    expected = io.BytesIO()
+    np.savetxt(expected, table, delimiter=",", fmt="%.9g")
+    assert _text.compiled_rows(table) == expected.getvalue()
+    _text.warm_up()  # Numba loaded: write_rows takes the compiled printing
+    got = io.BytesIO()
+    _text.write_rows(got, table)
+    assert got.getvalue() == expected.getvalue()
 
 
 @pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZX", "Y"])

@@ -14,6 +14,7 @@ from treeik.errors import MotionError
 from treeik.retarget.bvh_fk import to_motion
 from treeik.retarget.bvh_frames import motion_header
 from treeik.retarget.bvh_hierarchy import Joint, Lines, number, parse_hierarchy
+from treeik.retarget.bvh_parse import compiled_rows
 from treeik.retarget.bvh_units import checked_scale, up_frame
 from treeik.retarget.motion import Motion, check_regular
 
@@ -42,7 +43,7 @@ class BVHStream:
         time, checked as :func:`~treeik.retarget.bvh.read_bvh` checks them (one line naming
         the bad row)."""
         where = str(self.path)
-        rows: list[list[str]] = []
+        rows: list[str] = []
         nums: list[int] = []
         seen = 0
         with open(self.path, "rb") as fh:
@@ -54,46 +55,60 @@ class BVHStream:
                 if not r:
                     continue
                 if seen >= self.n_frames:
+                    self._block(rows, nums)  # a bad row before this line is named first
                     raise MotionError(
                         f"{where}:{n}: lines after the {self.n_frames} declared frames"
                     )
-                tok = r.split()
-                if len(tok) != self.n_channels:
-                    raise MotionError(
-                        f"{where}:{n}: {len(tok)} values, expected {self.n_channels} channels"
-                    )
-                if "_" in r:  # NumPy, like float(), would read 1_0 as 10
-                    raise MotionError(f"{where}:{n}: not a number: {r[:40]!r}")
-                rows.append(tok)
+                rows.append(r)
                 nums.append(n)
                 seen += 1
                 if len(rows) == block_frames:
                     yield self._block(rows, nums)
                     rows, nums = [], []
             if seen < self.n_frames:
+                self._block(rows, nums)
                 raise MotionError(
                     f"{where}:{n}: {seen} frames, fewer than the {self.n_frames} declared"
                 )
         if rows:
             yield self._block(rows, nums)
 
-    def _block(self, rows: list[list[str]], nums: list[int]) -> np.ndarray:
-        try:
-            data = np.array(rows, dtype=float).reshape(len(rows), self.n_channels)
-        except ValueError:
-            for n, tok in zip(nums, rows, strict=True):
-                for t in tok:
-                    try:
-                        number(t)
-                    except ValueError:
-                        raise MotionError(f"{self.path}:{n}: not a number: {t!r}") from None
-            raise  # pragma: no cover - the loop names the bad line
+    def _block(self, rows: list[str], nums: list[int]) -> np.ndarray:
+        """The rows ``rows`` (stripped lines ``nums``) parsed and checked: by the compiled
+        kernel where Numba is loaded and it takes them (the same doubles,
+        :func:`~treeik.retarget.bvh_parse.compiled_rows`), else token by token."""
+        data = compiled_rows(rows, self.n_channels) if rows else np.zeros((0, self.n_channels))
+        if data is None:
+            data = self._split_rows(rows, nums)
         bad = ~np.all(np.isfinite(data), axis=1)
         if bad.any():
             raise MotionError(
                 f"{self.path}:{nums[int(np.argmax(bad))]}: a value is not finite (NaN or inf)"
             )
         return data
+
+    def _split_rows(self, rows: list[str], nums: list[int]) -> np.ndarray:
+        where = str(self.path)
+        split = []
+        for n, r in zip(nums, rows, strict=True):
+            tok = r.split()
+            if len(tok) != self.n_channels:
+                raise MotionError(
+                    f"{where}:{n}: {len(tok)} values, expected {self.n_channels} channels"
+                )
+            if "_" in r:  # NumPy, like float(), would read 1_0 as 10
+                raise MotionError(f"{where}:{n}: not a number: {r[:40]!r}")
+            split.append(tok)
+        try:
+            return np.array(split, dtype=float).reshape(len(split), self.n_channels)
+        except ValueError:
+            for n, tok in zip(nums, split, strict=True):
+                for t in tok:
+                    try:
+                        number(t)
+                    except ValueError:
+                        raise MotionError(f"{self.path}:{n}: not a number: {t!r}") from None
+            raise  # pragma: no cover - the loop names the bad line
 
     def motion(self, data: np.ndarray, first_frame: int = 0) -> Motion:
         """The :class:`Motion` of channel rows ``data`` (frames from ``first_frame`` on):
