@@ -66,6 +66,29 @@ def test_a_second_clip_aligns_without_the_robots_kinematics(walk, monkeypatch) -
     assert np.array_equal(align(motion, m, robot, q_rest).rest_points, first.rest_points)
 
 
+def test_a_second_clip_of_one_skeleton_reuses_its_rest_alignment(walk, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The rest alignment (Q per keypoint) is computed once per skeleton, robot and map: a
+    second clip's is not computed again, the same bit for bit, and its arrays are the caller's
+    own; another skeleton's offsets are computed afresh."""
+    from treeik.retarget import align as align_module
+
+    motion, m, robot, q_rest = walk
+    first = align(motion, m, robot, q_rest)
+    computed = []
+    inner = align_module._aligned
+    monkeypatch.setattr(align_module, "_aligned", lambda *a: computed.append(1) or inner(*a))
+    again = align(motion, m, robot, q_rest)
+    assert computed == []
+    assert np.array_equal(first.rotations, again.rotations)
+    assert np.array_equal(first.determined, again.determined)
+    again.determined[:] = ~again.determined  # the caller's copy: the next clip's untouched
+    assert np.array_equal(align(motion, m, robot, q_rest).determined, first.determined)
+    other = make_clip("walk", "cmu", fps=120, duration=1.0, rest="bones-x").motion
+    assert not np.array_equal(other.offsets, motion.offsets)
+    align(other, m, robot, q_rest)
+    assert computed == [1]
+
+
 def test_a_site_moved_in_place_is_aligned_afresh(walk) -> None:  # type: ignore[no-untyped-def]
     """A keypoint site moved on the loaded model (no new model object) moves its rest point."""
     motion, m, robot, q_rest = walk

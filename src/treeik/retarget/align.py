@@ -447,6 +447,12 @@ def _leaving_bone(motion: Motion, j: int, c: int) -> np.ndarray:
     return np.zeros(3)
 
 
+#: :func:`_rest_alignment`'s answers by its arguments' bytes (a batch's clips of one skeleton
+#: onto one robot ask the same: ~3 ms a clip on the bundled humanoid), the latest few.
+_ALIGNED: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+_ALIGNED_KEPT = 16
+
+
 def _rest_alignment(
     parents: np.ndarray, leaving: np.ndarray, rest_pts: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -454,8 +460,24 @@ def _rest_alignment(
 
     ``leaving[c]`` is the source bone leaving keypoint ``c``'s parent toward ``c`` (in the
     parent's frame); the robot's is the direction between the two robot points. Returns ``Q``
-    ``(K, 3, 3)`` and which of them are determined (see :class:`Alignment`).
+    ``(K, 3, 3)`` and which of them are determined (see :class:`Alignment`); fresh copies of
+    the answer kept for the same arguments.
     """
+    arrays = [np.asarray(parents, dtype=np.int64), np.asarray(leaving, dtype=float),
+              np.asarray(rest_pts, dtype=float)]  # fmt: skip
+    key = b"|".join([repr([a.shape for a in arrays]).encode(), *(a.tobytes() for a in arrays)])
+    if key not in _ALIGNED:
+        if len(_ALIGNED) >= _ALIGNED_KEPT:
+            del _ALIGNED[next(iter(_ALIGNED))]
+        _ALIGNED[key] = _aligned(parents, leaving, rest_pts)
+    Q, determined = _ALIGNED[key]
+    return Q.copy(), determined.copy()
+
+
+def _aligned(
+    parents: np.ndarray, leaving: np.ndarray, rest_pts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_rest_alignment`, computed."""
     K = len(parents)
     Q = np.tile(np.eye(3), (K, 1, 1))
     determined = np.zeros(K, dtype=bool)

@@ -172,7 +172,8 @@ def _toe_turns(
         x = 0.0
         if ts.size:
             x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
-            x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
+            if x != 0.0:  # no turn keeps the foot's length (most of a walk's contacts)
+                x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
         at, value = [*at, a, b - 1], [*value, x, x]
     return np.interp(np.arange(p.shape[0]), at, value)
 
