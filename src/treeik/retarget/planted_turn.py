@@ -236,6 +236,13 @@ def _turn_about_z(
 ) -> None:
     """Turn the foot's points but the ankle in ``positions`` ``(n, K, 3)`` about the vertical
     through ``anchor`` ``(n, 3)`` by ``angle`` ``(n,)`` [rad]."""
+    if not angle.any():  # no turn (most contacts of a walk): the same numbers, no matrices
+        # Rodrigues' matrix at 0 is the identity exactly, and its product with d is d exactly
+        # (its other terms are zeros), so each point is anchor + (point - anchor), as below.
+        for i in c.foot:
+            if i != c.ankle:
+                positions[:, i] = anchor + (positions[:, i] - anchor)
+        return
     R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), angle)
     for i in c.foot:
         if i != c.ankle:
