@@ -142,7 +142,8 @@ def format_rows(
     pow10: np.ndarray,
 ) -> int:
     """``table`` ``(T, C)`` as ``%.9g`` comma-separated lines into ``out``; the flat indices
-    ``slow`` (ascending) are copied from ``texts[starts[j]:starts[j + 1]]`` instead. The end."""
+    ``slow`` (ascending) are copied from ``texts[starts[j]:starts[j + 1] - 1]`` instead (each
+    text followed by one separator byte). The end."""
     T, C = table.shape
     dig = np.empty(9, dtype=np.uint8)
     i = 0
@@ -153,7 +154,7 @@ def format_rows(
                 out[i] = 44
                 i += 1
             if j < slow.size and slow[j] == t * C + c:
-                for b in range(starts[j], starts[j + 1]):
+                for b in range(starts[j], starts[j + 1] - 1):
                     out[i] = texts[b]
                     i += 1
                 j += 1
@@ -194,10 +195,12 @@ def compiled_rows(table: np.ndarray) -> bytes:
     table = np.ascontiguousarray(table, dtype=float)
     a = np.abs(table)
     slow = np.flatnonzero(~((a >= _FAST_LO) & (a < _FAST_HI) | (table == 0.0)))
-    pieces = [(_FORMAT % v).encode("latin1") for v in table.flat[slow].tolist()]
-    texts = np.frombuffer(b"".join(pieces), dtype=np.uint8) if pieces else np.zeros(0, np.uint8)
+    # The values left to ``%`` (a still joint's 1e-18 rad: 5,500 of a 10 s walk's 43,000),
+    # formatted in one call, each followed by a comma.
+    text = ((_FORMAT + ",") * slow.size % tuple(table.flat[slow].tolist())).encode("latin1")
+    texts = np.frombuffer(text, dtype=np.uint8)
     starts = np.zeros(slow.size + 1, dtype=np.int64)
-    np.cumsum([len(p) for p in pieces], out=starts[1:])
+    starts[1:] = np.flatnonzero(texts == 44) + 1
     out = np.empty(table.size * (_MAX_FAST + 1) + texts.size, dtype=np.uint8)
     n = KERNEL.compile()[0](table, slow.astype(np.int64), texts, starts, out, _POW10)
     return out[:n].tobytes()
