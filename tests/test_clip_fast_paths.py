@@ -94,6 +94,28 @@ HOSTILE = [
 ]  # fmt: skip
 
 
+def _hostile_clip(tmp_path: Path, token: str) -> Path:
+    """The sample clip with ``token`` for the second value of its eighth frame."""
+    lines = Path(sample_clip()).read_text().splitlines()
+    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
+    row = lines[start + 7].split()
+    row[1] = token
+    lines[start + 7] = " ".join(row)
+    path = tmp_path / "hostile.bvh"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _same_outcome(fast: object, checked: object, path: Path) -> None:
+    """The same frames bit for bit, or the same one-line error naming the file."""
+    if isinstance(checked, str):
+        assert fast == checked
+        assert "\n" not in checked and f"{path}:" in checked
+    else:
+        assert not isinstance(fast, str), fast
+        assert np.array_equal(fast, checked)
+
+
 @pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
 def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
@@ -108,13 +130,7 @@ def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
         bvh_parse.warm_up()  # Numba loaded: fast_rows takes the compiled parse
     else:
         monkeypatch.setattr(bvh_frames, "compiled_rows", lambda rows, n_channels: None)
-    lines = Path(sample_clip()).read_text().splitlines()
-    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
-    row = lines[start + 7].split()
-    row[1] = token
-    lines[start + 7] = " ".join(row)
-    path = tmp_path / "hostile.bvh"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    path = _hostile_clip(tmp_path, token)
 
     def outcome():
         try:
@@ -125,12 +141,7 @@ def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
     fast = outcome()
     monkeypatch.setattr(bvh_frames, "fast_rows", lambda rows, n_channels: None)
     checked = outcome()
-    if isinstance(checked, str):
-        assert fast == checked
-        assert "\n" not in checked and f"{path}:" in checked
-    else:
-        assert not isinstance(fast, str), fast
-        assert np.array_equal(fast, checked)
+    _same_outcome(fast, checked, path)
 
 
 @pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
@@ -142,13 +153,7 @@ def test_a_hostile_token_streams_as_the_stream_s_token_reader_reads_it(
     if not jit.available():
         pytest.skip(jit.unavailable_reason())
     bvh_parse.warm_up()
-    lines = Path(sample_clip()).read_text().splitlines()
-    start = next(i for i, s in enumerate(lines) if s.strip() == "MOTION") + 3
-    row = lines[start + 7].split()
-    row[1] = token
-    lines[start + 7] = " ".join(row)
-    path = tmp_path / "hostile.bvh"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    path = _hostile_clip(tmp_path, token)
 
     def outcome():
         try:
@@ -164,12 +169,7 @@ def test_a_hostile_token_streams_as_the_stream_s_token_reader_reads_it(
     assert any(p is not None for p in parsed)  # the blocks before the token's: compiled
     monkeypatch.setattr(bvh_stream, "compiled_rows", lambda rows, n_channels: None)
     checked = outcome()
-    if isinstance(checked, str):
-        assert fast == checked
-        assert "\n" not in checked and f"{path}:" in checked
-    else:
-        assert not isinstance(fast, str), fast
-        assert np.array_equal(fast, checked)
+    _same_outcome(fast, checked, path)
 
 
 def test_the_streamed_reader_gives_the_whole_file_s_frames():
