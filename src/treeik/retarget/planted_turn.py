@@ -39,8 +39,9 @@ def knee_azimuth(
     ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
     u = shin / np.maximum(ls, 1e-12)[:, None]
     n = _cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
-    sin_bend = np.linalg.norm(n, axis=-1) / np.maximum(ls * lt, 1e-12)
-    n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
+    ln = np.linalg.norm(n, axis=-1)  # once for both
+    sin_bend = ln / np.maximum(ls * lt, 1e-12)
+    n /= np.maximum(ln, 1e-12)[:, None]
     e = _cross(n, u)  # forward in the leg's plane (a knee bent forward)
     d = positions[:, toe] - a
     forward = np.einsum("ti,ti->t", d, e)
