@@ -39,8 +39,9 @@ def knee_azimuth(
     ls, lt = np.linalg.norm(shin, axis=-1), np.linalg.norm(thigh, axis=-1)
     u = shin / np.maximum(ls, 1e-12)[:, None]
     n = _cross(thigh, a - k)  # the knee's axis, |n| = |thigh| |shin| sin(bend)
-    sin_bend = np.linalg.norm(n, axis=-1) / np.maximum(ls * lt, 1e-12)
-    n /= np.maximum(np.linalg.norm(n, axis=-1), 1e-12)[:, None]
+    ln = np.linalg.norm(n, axis=-1)  # once for both
+    sin_bend = ln / np.maximum(ls * lt, 1e-12)
+    n /= np.maximum(ln, 1e-12)[:, None]
     e = _cross(n, u)  # forward in the leg's plane (a knee bent forward)
     d = positions[:, toe] - a
     forward = np.einsum("ti,ti->t", d, e)
@@ -172,7 +173,8 @@ def _toe_turns(
         x = 0.0
         if ts.size:
             x = _contact_turn(c, p[ts], toe, share[ts], psi0, reach) * share[ts].mean()
-            x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
+            if x != 0.0:  # no turn keeps the foot's length (most of a walk's contacts)
+                x = _foot_length_kept(c, p[ts], toe, anchor[ts], x)
         at, value = [*at, a, b - 1], [*value, x, x]
     return np.interp(np.arange(p.shape[0]), at, value)
 
@@ -235,6 +237,13 @@ def _turn_about_z(
 ) -> None:
     """Turn the foot's points but the ankle in ``positions`` ``(n, K, 3)`` about the vertical
     through ``anchor`` ``(n, 3)`` by ``angle`` ``(n,)`` [rad]."""
+    if not angle.any():  # no turn (most contacts of a walk): the same numbers, no matrices
+        # Rodrigues' matrix at 0 is the identity exactly, and its product with d is d exactly
+        # (its other terms are zeros), so each point is anchor + (point - anchor), as below.
+        for i in c.foot:
+            if i != c.ankle:
+                positions[:, i] = anchor + (positions[:, i] - anchor)
+        return
     R = axis_angle_to_matrix(np.array([0.0, 0.0, 1.0]), angle)
     for i in c.foot:
         if i != c.ankle:
