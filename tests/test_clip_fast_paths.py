@@ -267,33 +267,6 @@ def test_the_csv_rows_are_savetxt_s_bytes(shape):
         assert a.getvalue() == b.getvalue()
 
 
-def test_the_compiled_csv_rows_are_savetxt_s_bytes():
-    """The compiled printing (Numba loaded) writes savetxt's ``%.9g`` bytes: for values over
-    every decimal exponent, rounding ties (exact decimals ending in 5 past the ninth digit),
-    values that round up to the next power of ten, signed zeros, and the values it leaves to
-    ``%`` (NaN, infinities, the tiniest and largest)."""
-    if not jit.available():
-        pytest.skip(jit.unavailable_reason())
-    rng = np.random.default_rng(5)
-    table = rng.normal(size=(400, 9)) * 10.0 ** rng.integers(-20, 14, size=(400, 9))
-    m = rng.integers(10**9, 10**10, size=(100, 9)) // 10 * 10 + 5  # ten digits, the last 5
-    table[:100] = m * 10.0 ** rng.integers(-24, 0, size=(100, 9)).astype(float)
-    table[100:150] = rng.integers(-(10**9), 10**9, size=(50, 9)) / 10.0 ** rng.integers(
-        0, 12, size=(50, 9)
-    )
-    table[150:200] = np.nextafter(table[100:150], np.inf)
-    table[200] = [0.5, 2.5, 999999999.5, 99999999.95, 9.9999999995e-5, 1e-14, 1e9, 1e8, 0.0001]
-    table[201] = [-0.0, 0.0, np.nan, np.inf, -np.inf, 5e-324, 1.7976931348623157e308, 1e-15, 1]
-    table[202] = np.nextafter(table[200], 0.0)
-    expected = io.BytesIO()
-    np.savetxt(expected, table, delimiter=",", fmt="%.9g")
-    assert _text.compiled_rows(table) == expected.getvalue()
-    _text.warm_up()  # Numba loaded: write_rows takes the compiled printing
-    got = io.BytesIO()
-    _text.write_rows(got, table)
-    assert got.getvalue() == expected.getvalue()
-
-
 @pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZX", "Y"])
 def test_channel_rotations_compose_as_their_matrix_product(order):
     """A joint's rotation channels composed as half-angle quaternions (one order's joints

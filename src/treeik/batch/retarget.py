@@ -234,7 +234,6 @@ class RetargetJob(Job):
 
     def setup(self) -> _WorkerState:
         from treeik.retarget import bvh_parse, load_robot
-        from treeik.retarget.formats import _text
         from treeik.solvers import qp_jit
 
         # One-off costs in the worker's start-up, not in its first clip (1.5-2 s there, against
@@ -242,7 +241,6 @@ class RetargetJob(Job):
         # matplotlib (0.8 s) when the clips get plots.
         qp_jit.warm_up()
         bvh_parse.warm_up()  # the frame rows' compiled parse, Numba loaded just above
-        _text.warm_up()  # motion.csv's compiled printing, likewise
         output = importlib.import_module("treeik.retarget.output")
         # The readers and writers a clip imports on first use, so the first clip costs what the
         # next do (tests/test_batch_retarget_fast.py).
