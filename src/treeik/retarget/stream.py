@@ -85,14 +85,16 @@ Metrics of a streamed clip: those of :data:`STREAM_METRICS` combine exactly from
 figures (shares and counts by counts, maxima by max, RMS by sums of squares; speeds and jerk
 take the previous chunk's last frames in; a stance open at a chunk's last frame carries its
 touchdown and last point into the next, :func:`~treeik.retarget.metrics.stance_slides`, so the
-stance slides, their 95th percentile over every stance foot-frame's slide kept, 8 bytes each,
-and the drift are the whole clip's). The geometry figures (:mod:`treeik.retarget.quality`,
+stance slides, their 95th percentile over every stance foot-frame's slide, and the drift are
+the whole clip's). The geometry figures (:mod:`treeik.retarget.quality`,
 pinned and forced among them) and the collision pairs' minimum distance are the whole clip's
 :func:`~treeik.retarget.metrics.compute_metrics` run on each chunk's frames and combined by
 :data:`~treeik.retarget.stream_output.QUALITY_RULES` (shares weighted by the frames they
 count), the chatter counted across the seams (the last :data:`~treeik.retarget.stream_chunk.TAIL`
-q carried in), every frame's limb angles kept for their mean and 95th percentile (8 floats a
-frame). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
+q carried in), every frame's limb angles kept for their mean and 95th percentile. The series
+of every frame (limb angles, slides) stay in the work folder, read a block at a time
+(:class:`~treeik.retarget.stream_output.Series`: the figures of the array in memory to the
+bit). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
 judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
 and seam. Left out (:data:`LEFT_OUT`): none.
 

@@ -24,7 +24,7 @@ from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.metrics import slide_figures
 from treeik.retarget.output import OUTPUT_FILES, remove_stale
 from treeik.retarget.quality import limb_angle_figures
-from treeik.retarget.stream_plan import Plan
+from treeik.retarget.stream_plan import Columns, Plan, Series
 
 #: The metrics a streamed clip reports, combined exactly from its chunks.
 STREAM_METRICS = (
@@ -103,26 +103,24 @@ def combine_quality(
     return out
 
 
-def _joined(chunks: list[Path], keep: Any) -> dict[str, np.ndarray]:
-    """The chunk files' arrays whose names ``keep`` accepts, each joined across the chunks in
-    their order (``np.concatenate``'s result): sized in a first read, then filled, so the
-    chunks' pieces and the joined array are never held at once."""
-    sizes: dict[str, tuple[int, np.dtype[Any]]] = {}
+def _spooled(work: Path, chunks: list[Path], keep: Any) -> dict[str, Series]:
+    """The chunk files' 1-D arrays whose names ``keep`` accepts, each joined across the chunks
+    in their order into a file of the work folder (sized in a first read, then written a
+    chunk's piece at a time): a :class:`Series` each, none held in memory."""
+    sizes: dict[str, int] = {}
     for c in chunks:
         with np.load(c) as z:
             for k in filter(keep, z.files):
-                v = z[k]
-                n, dtype = sizes.get(k, (0, v.dtype))
-                sizes[k] = (n + v.shape[0], dtype)
-    out = {k: np.empty(n, dtype=dtype) for k, (n, dtype) in sizes.items()}
+                sizes[k] = sizes.get(k, 0) + z[k].shape[0]
+    cols = {k: Columns(work / f"series_{k}.npy", (1, n), "<f8") for k, n in sizes.items()}
     at = dict.fromkeys(sizes, 0)
     for c in chunks:
         with np.load(c) as z:
             for k in filter(keep, z.files):
                 v = z[k]
-                out[k][at[k] : at[k] + v.shape[0]] = v
+                cols[k].write(0, at[k], v)
                 at[k] += v.shape[0]
-    return out
+    return {k: Series([(cols[k], 0, n)]) for k, n in sizes.items()}
 
 
 def _stage(path: Path, write: Any) -> None:
@@ -176,8 +174,8 @@ def assemble(
                 stats.append(json.loads(str(z["stats"])))
                 infos.append(json.loads(str(z["info"])))
                 failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
-        # every stance foot-frame's slide (8 bytes each), every frame's limb angles (8 floats)
-        whole = _joined(chunks, lambda k: k == "slides" or k.startswith("limb_"))
+        # every stance foot-frame's slide, every frame's limb angles: on disk, read in blocks
+        whole = _spooled(work, chunks, lambda k: k == "slides" or k.startswith("limb_"))
         slides = whole.pop("slides")
         infos[0]["solve_s"] += spent[0]  # every sweep's solve in the rates
         infos[0]["solve_cpu_s"] += spent[1]
