@@ -106,6 +106,7 @@ metrics); this module wires them.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import shutil
@@ -147,6 +148,25 @@ __all__ = ["CHUNK_S", "LEFT_OUT", "MIN_CHUNK_FRAMES", "STREAM_METRICS", "retarge
 
 #: [s]: default chunk length.
 CHUNK_S = 60.0
+#: [bytes]: glibc's mmap threshold while a clip is streamed (:func:`fixed_mmap_threshold`).
+MMAP_THRESHOLD = 256 * 1024
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+
+
+def fixed_mmap_threshold() -> bool:
+    """Fix glibc's mmap threshold at :data:`MMAP_THRESHOLD` for the rest of the process, unless
+    ``MALLOC_MMAP_THRESHOLD_`` is set; False off glibc. Its default threshold rises to the
+    largest block freed (up to 32 MB), so the chunks' large temporaries come from the heap,
+    whose freed holes stay resident and whose extent grew the peak ~1 MB a 60 s chunk; fixed,
+    they are mapped and unmapped: the peak stays flat over the chunks, at the same CPU time
+    (docs/scale.md)."""
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # not glibc (macOS, Windows, musl's lacks it)
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD))
 
 
 def read_journal(journal: Path) -> list[dict[str, Any]]:
@@ -201,6 +221,7 @@ def retarget_stream(
         RetargetError: a bad setting; MotionError: a bad file (before anything is solved).
     """
     path, out = Path(path), Path(out_dir)
+    fixed_mmap_threshold()  # the chunks' large arrays unmapped when freed: no heap creep
     if out.exists() and not out.is_dir():
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
