@@ -93,7 +93,7 @@ pinned and forced among them) and the collision pairs' minimum distance are the 
 count), the chatter counted across the seams (the last :data:`~treeik.retarget.stream_chunk.TAIL`
 q carried in), every frame's limb angles kept for their mean and 95th percentile. The series
 of every frame (limb angles, slides) stay in the work folder, read a block at a time
-(:class:`~treeik.retarget.stream_output.Series`: the figures of the array in memory to the
+(:class:`~treeik.retarget.stream_plan.Series`: the figures of the array in memory to the
 bit). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
 judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
 and seam. Left out (:data:`LEFT_OUT`): none.
