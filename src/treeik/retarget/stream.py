@@ -85,14 +85,16 @@ Metrics of a streamed clip: those of :data:`STREAM_METRICS` combine exactly from
 figures (shares and counts by counts, maxima by max, RMS by sums of squares; speeds and jerk
 take the previous chunk's last frames in; a stance open at a chunk's last frame carries its
 touchdown and last point into the next, :func:`~treeik.retarget.metrics.stance_slides`, so the
-stance slides, their 95th percentile over every stance foot-frame's slide kept, 8 bytes each,
-and the drift are the whole clip's). The geometry figures (:mod:`treeik.retarget.quality`,
+stance slides, their 95th percentile over every stance foot-frame's slide, and the drift are
+the whole clip's). The geometry figures (:mod:`treeik.retarget.quality`,
 pinned and forced among them) and the collision pairs' minimum distance are the whole clip's
 :func:`~treeik.retarget.metrics.compute_metrics` run on each chunk's frames and combined by
 :data:`~treeik.retarget.stream_output.QUALITY_RULES` (shares weighted by the frames they
 count), the chatter counted across the seams (the last :data:`~treeik.retarget.stream_chunk.TAIL`
-q carried in), every frame's limb angles kept for their mean and 95th percentile (8 floats a
-frame). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
+q carried in), every frame's limb angles kept for their mean and 95th percentile. The series
+of every frame (limb angles, slides) stay in the work folder, read a block at a time
+(:class:`~treeik.retarget.stream_plan.Series`: the figures of the array in memory to the
+bit). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
 judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
 and seam. Left out (:data:`LEFT_OUT`): none.
 
@@ -104,6 +106,7 @@ metrics); this module wires them.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import shutil
@@ -145,6 +148,25 @@ __all__ = ["CHUNK_S", "LEFT_OUT", "MIN_CHUNK_FRAMES", "STREAM_METRICS", "retarge
 
 #: [s]: default chunk length.
 CHUNK_S = 60.0
+#: [bytes]: glibc's mmap threshold while a clip is streamed (:func:`fixed_mmap_threshold`).
+MMAP_THRESHOLD = 256 * 1024
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+
+
+def fixed_mmap_threshold() -> bool:
+    """Fix glibc's mmap threshold at :data:`MMAP_THRESHOLD` for the rest of the process, unless
+    ``MALLOC_MMAP_THRESHOLD_`` is set; False off glibc. Its default threshold rises to the
+    largest block freed (up to 32 MB), so the chunks' large temporaries come from the heap,
+    whose freed holes stay resident and whose extent grew the peak ~1 MB a 60 s chunk; fixed,
+    they are mapped and unmapped: the peak stays flat over the chunks, at the same CPU time
+    (docs/scale.md)."""
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # not glibc (macOS, Windows, musl's lacks it)
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD))
 
 
 def read_journal(journal: Path) -> list[dict[str, Any]]:
@@ -199,6 +221,7 @@ def retarget_stream(
         RetargetError: a bad setting; MotionError: a bad file (before anything is solved).
     """
     path, out = Path(path), Path(out_dir)
+    fixed_mmap_threshold()  # the chunks' large arrays unmapped when freed: no heap creep
     if out.exists() and not out.is_dir():
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
