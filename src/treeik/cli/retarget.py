@@ -403,7 +403,7 @@ def _viz(args: argparse.Namespace, result: object, out: Path) -> int:
 def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
     """``--chunk-s``: :func:`treeik.retarget.stream.retarget_stream` on one BVH clip."""
     from treeik.retarget.pipeline import RetargetError
-    from treeik.retarget.stream import retarget_stream
+    from treeik.retarget.stream import fixed_mmap_threshold, retarget_stream
 
     clash = [o for o, on in (("--viz", args.viz), ("--start", args.start is not None),
              ("--end", args.end is not None), ("a batch", wants_batch(args)),
@@ -421,6 +421,7 @@ def _run_streamed(args: argparse.Namespace, settings: RetargetSettings) -> int:
         raise RetargetError(f"--chunk-s streams {can} files, not {Path(args.motion).name}")
     out = out_folder(args)
     remove_leftovers([out])
+    fixed_mmap_threshold()  # this process streams one clip: no heap creep over its chunks
     m = retarget_stream(
         args.motion, args.robot, out, args.map, settings, chunk_s=args.chunk_s, unit=args.unit,
         progress=not args.json,

@@ -158,8 +158,9 @@ def fixed_mmap_threshold() -> bool:
     ``MALLOC_MMAP_THRESHOLD_`` is set; False off glibc. Its default threshold rises to the
     largest block freed (up to 32 MB), so the chunks' large temporaries come from the heap,
     whose freed holes stay resident and whose extent grew the peak ~1 MB a 60 s chunk; fixed,
-    they are mapped and unmapped: the peak stays flat over the chunks, at the same CPU time
-    (docs/scale.md)."""
+    they are mapped and unmapped: the peak stays flat over the chunks, at ~4 % more CPU time
+    (docs/scale.md). ``treeik retarget --chunk-s`` calls it; :func:`retarget_stream` does not
+    (a library does not change its caller's allocator): call it first, or set the variable."""
     if "MALLOC_MMAP_THRESHOLD_" in os.environ:
         return False
     try:
@@ -221,7 +222,6 @@ def retarget_stream(
         RetargetError: a bad setting; MotionError: a bad file (before anything is solved).
     """
     path, out = Path(path), Path(out_dir)
-    fixed_mmap_threshold()  # the chunks' large arrays unmapped when freed: no heap creep
     if out.exists() and not out.is_dir():
         raise TreeikError(f"{out}: output path exists and is not a folder")
     chunk_s = positive_setting("chunk_s", chunk_s)
