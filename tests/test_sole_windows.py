@@ -15,7 +15,9 @@ import pytest
 from treeik.retarget import passes, sole_windows
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
+from treeik.retarget.quality import clip_poses
 from treeik.retarget.samples import sample_clip
+from treeik.solvers.qp import QPSolver
 
 RESOLVE = sole_windows.resolve  # the real one, watched below
 REPAIR = passes.repair_chatter  # likewise: the chatter repair after the passes
@@ -108,6 +110,34 @@ def test_windowed_passes_match_the_whole_clip_resolved(monkeypatch, hop, collisi
     assert all(c["solved"].all() for c in whole_calls)
     solved = sum(int(c["solved"].sum()) for c in calls)
     assert solved < 0.95 * sum(int(c["solved"].sum()) for c in whole_calls)
+
+
+def test_a_first_solve_without_the_limit_is_solved_again_whole(monkeypatch, hop) -> None:
+    """With the collision limit, the clip's first solve runs without it (one track of the
+    frames after the first on :meth:`~treeik.solvers.qp.QPSolver.without_collision`'s solver)
+    and the first sole pass solves every frame again with it: no frame out is the first
+    solve's, which self-penetrates where the result does not."""
+    rows: list[tuple[bool, int]] = []  # per follow call: with the limit?, its frames
+    real = QPSolver.follow
+
+    def follow(self, track, *args: Any, **kwargs: Any) -> np.ndarray:
+        rows.append((self.collision is not None, len(track)))
+        return real(self, track, *args, **kwargs)
+
+    monkeypatch.setattr(QPSolver, "follow", follow)
+    r, calls, _ = _watched(monkeypatch, hop)
+    T = r.qpos.shape[0]
+    assert [n for limited, n in rows if not limited] == [T - 1]  # the first solve, only
+    assert calls[0]["solved"].all() and len(calls) >= 2
+    assert not np.any(np.all(r.qpos == calls[0]["old"], axis=1))
+    first = clip_poses(r.model, calls[0]["old"]).self_frames
+    out = clip_poses(r.model, r.qpos).self_frames
+    assert first is not None and out is not None
+    assert first.sum() > 0.1 * T and out.sum() == 0 == r.metrics["self_penetration_frames"]
+    # without the limit the first solve is the passes' start, joined back onto (no whole pass)
+    rows.clear()
+    r, calls, _ = _watched(monkeypatch, hop, collision=None)
+    assert all(not limited for limited, _ in rows) and not calls[0]["solved"].all()
 
 
 def test_with_faults_keeps_the_windows_a_fault_is_in() -> None:

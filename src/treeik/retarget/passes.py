@@ -79,13 +79,19 @@ def refine(
     s: RetargetSettings,
     speed: np.ndarray,
     window: Window | None = None,
+    *,
+    rough: bool = False,
 ) -> tuple[np.ndarray, ChatterRepair | None]:
     """The solved ``qpos`` after up to ``s.sole_passes`` sole passes (the foot targets corrected
     from the feet's geoms, :mod:`treeik.retarget.feet`, after two only while they are not
     settled; the frames they move solved again, :mod:`treeik.retarget.sole_windows`, after two
     only in the windows a fault is in: module docstring) and the
     chatter repair, and what the repair did (None: it did not run); ``clip``'s positions and
-    targets become the last pass's. Also a streamed chunk's, on its :class:`Window`."""
+    targets become the last pass's. Also a streamed chunk's, on its :class:`Window`.
+
+    ``rough``: ``qpos`` was solved without the collision limit (:func:`~treeik.retarget.pipeline.
+    _track`): the first pass then solves every frame again (no window joins back onto it), even
+    with nothing to correct."""
     given, out, settled = (window.given, window.out, window.settled) if window else ((), None, None)
     passes = s.sole_passes if clip.is_contact.any() else 0
     planted = clip.positions
@@ -107,7 +113,8 @@ def refine(
         more, dxy, faults = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
                                              scale=clip.al.root_scale, late=late,
                                              settled=settled)  # fmt: skip
-        if not more.any():
+        whole = rough and k == 0  # every frame again: none of qpos is a guarded solve's
+        if not more.any() and not whole:
             slide += dxy
             done = True
             break
@@ -123,6 +130,8 @@ def refine(
         reachable_feet(clip.al.ankles, clip.positions, clip.rotations, clip.oriented)
         moved = np.linalg.norm(clip.positions - solved_at, axis=-1).max(axis=1)
         windows = sole_windows.changed_windows(moved > sole_windows.CHANGE_TOL_M)
+        if whole:
+            windows = [(0, qpos.shape[0])]
         if late:  # only the windows where a foot is still wrong (the others: as they were)
             windows, left = sole_windows.with_faults(windows, faults)
             for a, b in left:

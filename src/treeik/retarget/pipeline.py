@@ -337,21 +337,25 @@ def _track(
         bar.update(1)
         return q
 
-    def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
-        # The frames from the track's arrays: no target objects, checked once.
+    def follow(a: int, b: int, q: np.ndarray, by: QPSolver = solver) -> np.ndarray:
+        # Frames a..b-1 from q, from the track's arrays: no target objects, checked once.
         n = bar.n
-        out = solver.follow(clip.targets.track[a:b], q, dt_tick,
-                            ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        out = by.follow(clip.targets.track[a:b], q, dt_tick,
+                        ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
         bar.update(b - a - (bar.n - n))  # the frames after its last 64 (it counts 64 at a time)
         return out
 
+    # The first solve only starts the sole passes (their corrections read the feet from it):
+    # with passes to come, it runs without the collision limit and the first pass solves every
+    # frame again with it (refine's ``rough``), so every frame out is a guarded solve's.
+    rough = passes > 0 and solver.collision is not None
     try:
         qpos = np.empty((T, robot.nq))
         qpos[0] = first_q()
         t_first = time.perf_counter() - t0
-        qpos[1:] = follow(1, T, qpos[0])
+        qpos[1:] = follow(1, T, qpos[0], solver.without_collision() if rough else solver)
         qpos, repair = refine(robot, m, clip, qpos, follow, first_q, fps, s,
-                              dof_speed_limits(solver, robot))  # fmt: skip
+                              dof_speed_limits(solver, robot), rough=rough)  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
         end_at_full(bar)  # the passes settled early or re-solved windows: fewer frames

@@ -147,8 +147,8 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
 
     def first_q(seed: np.ndarray | None = None) -> np.ndarray:  # frame w0's: the clip's first
         nonlocal first  # frame solved (a sole pass's from ``seed``, the last's), else kept
-        if w0:
-            return base[0]
+        if w0:  # kept: the last pass's (a rough first solve's frame is no pass's result)
+            return base[0] if seed is None else seed
         q, first = first_frame(solver, robot, al, win.targets.first(), win.positions[0],
                                 win.rotations[0], win.oriented[0], ch.s.collision, fps,
                                 seed=seed)  # fmt: skip
@@ -172,15 +172,18 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         base[: known.shape[0]] = known
         e, q = known.shape[0], carry.base[-1]
     rows = 0 if prior is not None else w1 - w0 - e
+    # without the collision limit where the passes solve every frame again (pipeline._track)
+    rough = bool(ci.size) and ch.s.sole_passes > 0 and solver.collision is not None
     if rows:
-        solver.follow(targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
-                      progress=bar.update)  # fmt: skip
+        (solver.without_collision() if rough else solver).follow(
+            targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
+            progress=bar.update)  # fmt: skip
         bar.update(rows - rows // 64 * 64)  # follow reported every 64 rows
     # The passes after two run in every chunk or none: the whole clip's verdict (stream.py).
     sweep = Window([] if carry is None else carry.passes, [], False,
                    None if prior is None else prior.state)  # fmt: skip
     final, repair = refine(robot, m, win, base if prior is None else prior.state.qpos, follow,
-                           first_q, fps, ch.s, ch.speed_limits, sweep)  # fmt: skip
+                           first_q, fps, ch.s, ch.speed_limits, sweep, rough=rough)  # fmt: skip
     each, state = sweep.out, sweep.state
     assert state is not None  # refine's, with a window
     settle = settle_counts_of(ch, state.qpos, a - w0, b - w0, plan.flags[a:b])
