@@ -9,7 +9,10 @@ re-solve only the windows with a frame where a foot floats, skates or is in the 
 figures' measures (:func:`treeik.retarget.feet.fault_frames`): the others keep their targets
 and configurations as they were (hop clip, the probe's ten robots: up to 10 % fewer frames
 solved again, 16 % on a G1 that ran four passes, none fewer where two passes settle the soles,
-every figure the same or better; docs/retargeting.md). Then
+every figure the same or better; docs/retargeting.md). With the collision limit, the clip's
+first solve runs without it and the first pass solves every frame again with it (``rough``:
+the first solve only starts the passes; hop clip, ~15 % less loop CPU on a G1 and a Booster T1,
+~10 % on an H1, every probe figure within its target; docs/retargeting.md). Then
 the chatter left is repaired where no figure worsens
 (:func:`treeik.retarget.chatter_repair.repair_chatter`). A streamed chunk runs the same function
 on its window (:mod:`treeik.retarget.stream_chunk`).

@@ -13,7 +13,9 @@ The pipeline, one clip at a time:
    carried to the first frame's root; with the collision limit, by frame ticks from the home
    pose's joint angles, where its pairs were chosen clear), then ``ticks_per_frame``
    warm-started differential ticks per frame at the clip's rate, with joint position and
-   velocity limits (per the clip's frame time) and the collision limit (default on).
+   velocity limits (per the clip's frame time) and the collision limit (default on); with
+   sole passes to follow, this first track runs without the limit, and the first pass
+   (:mod:`treeik.retarget.passes`) solves every frame again with it.
 5. **Metrics** (:mod:`treeik.retarget.metrics`).
 """
 
@@ -317,9 +319,10 @@ def _track(
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then the sole passes and
-    the chatter repair (:func:`treeik.retarget.passes.refine`; ``clip``'s positions and targets
-    become the last pass's)."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame (without the collision
+    limit where sole passes follow: the first of them solves every frame again with it); then
+    the sole passes and the chatter repair (:func:`treeik.retarget.passes.refine`; ``clip``'s
+    positions and targets become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
