@@ -13,7 +13,9 @@ The pipeline, one clip at a time:
    carried to the first frame's root; with the collision limit, by frame ticks from the home
    pose's joint angles, where its pairs were chosen clear), then ``ticks_per_frame``
    warm-started differential ticks per frame at the clip's rate, with joint position and
-   velocity limits (per the clip's frame time) and the collision limit (default on).
+   velocity limits (per the clip's frame time) and the collision limit (default on); with
+   sole passes to follow, this first track runs without the limit, and the first pass
+   (:mod:`treeik.retarget.passes`) solves every frame again with it.
 5. **Metrics** (:mod:`treeik.retarget.metrics`).
 """
 
@@ -317,9 +319,10 @@ def _track(
     motion: Motion,
     progress: bool,
 ) -> _Run:
-    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame; then the sole passes and
-    the chatter repair (:func:`treeik.retarget.passes.refine`; ``clip``'s positions and targets
-    become the last pass's)."""
+    """Step 4: the first frame, then ``ticks_per_frame`` ticks per frame (without the collision
+    limit where sole passes follow: the first of them solves every frame again with it); then
+    the sole passes and the chatter repair (:func:`treeik.retarget.passes.refine`; ``clip``'s
+    positions and targets become the last pass's)."""
     T, fps = motion.n_frames, motion.fps
     dt_tick = 1.0 / (fps * s.ticks_per_frame)
     passes = s.sole_passes if clip.is_contact.any() else 0
@@ -337,21 +340,25 @@ def _track(
         bar.update(1)
         return q
 
-    def follow(a: int, b: int, q: np.ndarray) -> np.ndarray:  # frames a..b-1 from q
-        # The frames from the track's arrays: no target objects, checked once.
+    def follow(a: int, b: int, q: np.ndarray, by: QPSolver = solver) -> np.ndarray:
+        # Frames a..b-1 from q, from the track's arrays: no target objects, checked once.
         n = bar.n
-        out = solver.follow(clip.targets.track[a:b], q, dt_tick,
-                            ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
+        out = by.follow(clip.targets.track[a:b], q, dt_tick,
+                        ticks_per_pose=s.ticks_per_frame, progress=bar.update)  # fmt: skip
         bar.update(b - a - (bar.n - n))  # the frames after its last 64 (it counts 64 at a time)
         return out
 
+    # The first solve only starts the sole passes (their corrections read the feet from it):
+    # with passes to come, it runs without the collision limit and the first pass solves every
+    # frame again with it (refine's ``rough``), so every frame out is a guarded solve's.
+    rough = passes > 0 and solver.collision is not None
     try:
         qpos = np.empty((T, robot.nq))
         qpos[0] = first_q()
         t_first = time.perf_counter() - t0
-        qpos[1:] = follow(1, T, qpos[0])
+        qpos[1:] = follow(1, T, qpos[0], solver.without_collision() if rough else solver)
         qpos, repair = refine(robot, m, clip, qpos, follow, first_q, fps, s,
-                              dof_speed_limits(solver, robot))  # fmt: skip
+                              dof_speed_limits(solver, robot), rough=rough)  # fmt: skip
         solve_s = time.perf_counter() - t0
         solve_cpu_s = time.process_time() - c0
         end_at_full(bar)  # the passes settled early or re-solved windows: fewer frames
