@@ -1,6 +1,6 @@
 """The bench's "stance drift <= 5 mm" (bench/retarget.py) on the synthetic walk: gymnasium's
 humanoid misses it because its feet are balls rigid on its shins, and the bench says so with
-the run's figures. Over a stance the shin (and the ball) turns ~0.79 rad; rolling without
+the run's figures. Over a stance the shin (and the ball) turns 0.79–0.84 rad; rolling without
 skidding carries the ball's centre, the contact point, by radius × angle (~60 mm). Holding the
 centre instead (no sole passes) keeps it within 0.2 mm but skids the ball: non-skating falls
 from ~99 % to ~54 %. The bundled humanoid (ankle joints, box feet) keeps the target."""
@@ -29,7 +29,10 @@ def test_a_ball_foot_drifts_by_its_roll(walk) -> None:
     assert roll["drift_m"] == pytest.approx(res.metrics["stance_drift_max_m"], abs=1e-12)
     assert roll["drift_m"] > 10 * TARGET_DRIFT_M  # the miss is real: ~60 mm
     assert roll["turn_rad"] > 0.6 and roll["height_m"] == pytest.approx(0.075, abs=0.002)
-    assert roll["roll_m"] == pytest.approx(roll["drift_m"], rel=0.03)  # it is the roll
+    # It is the roll: radius x turn within 6 % of the drift (since the clip's first solve runs
+    # without the collision limit the worst stance is the first, frames 0-73: 0.84 rad, roll
+    # 63.0 mm against a 59.95 mm drift; before, frames 120-193: 0.79 rad, 59.6 against 59.9).
+    assert roll["roll_m"] == pytest.approx(roll["drift_m"], rel=0.06)
     rolled_skating = res.metrics["nonskating_share"]
     held = retarget(walk, robot, sole_passes=0).metrics  # the ball's centre held in place
     assert held["stance_drift_max_m"] < 0.001
