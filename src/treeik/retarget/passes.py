@@ -35,7 +35,14 @@ from treeik.retarget.prepare import Prepared
 from treeik.retarget.settings import RetargetSettings
 from treeik.retarget.targets import TargetStream, bend_knee, reachable_feet
 
-__all__ = ["SoleState", "Window", "refine"]
+__all__ = ["SoleState", "Window", "refine", "rough_first_solve"]
+
+
+def rough_first_solve(passes: int, collision: object | None) -> bool:
+    """Whether a clip's (or chunk's) first solve runs without the collision limit: only where
+    ``passes`` sole passes follow and a limit (``collision``, the solver's) is on, since the
+    first pass then solves every frame again with it (:func:`refine`'s ``rough``)."""
+    return passes > 0 and collision is not None
 
 
 @dataclass

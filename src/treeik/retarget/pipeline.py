@@ -42,7 +42,7 @@ from treeik.retarget.idle_joints import untargeted_joints
 from treeik.retarget.mapping import RetargetMap, load_map, robot_with_points
 from treeik.retarget.metrics import MetricTargets, compute_metrics
 from treeik.retarget.motion import Motion, load_motion
-from treeik.retarget.passes import refine
+from treeik.retarget.passes import refine, rough_first_solve
 from treeik.retarget.prepare import Prepared, prepare
 from treeik.retarget.self_collision import collision_settings, resolve_collision
 from treeik.retarget.settings import (
@@ -351,7 +351,7 @@ def _track(
     # The first solve only starts the sole passes (their corrections read the feet from it):
     # with passes to come, it runs without the collision limit and the first pass solves every
     # frame again with it (refine's ``rough``), so every frame out is a guarded solve's.
-    rough = passes > 0 and solver.collision is not None
+    rough = rough_first_solve(passes, solver.collision)
     try:
         qpos = np.empty((T, robot.nq))
         qpos[0] = first_q()

@@ -31,7 +31,7 @@ from treeik.retarget.metrics import (
     joint_speeds,
     stance_slides,
 )
-from treeik.retarget.passes import SoleState, Window, refine
+from treeik.retarget.passes import SoleState, Window, refine, rough_first_solve
 from treeik.retarget.pinned import hinges
 from treeik.retarget.pipeline import LIMIT_MARGIN_SHARE
 from treeik.retarget.prepare import Prepared
@@ -173,7 +173,7 @@ def solve_chunk(ch: Chunks, j: int, a: int, b: int, carry: Carry | None) -> Carr
         e, q = known.shape[0], carry.base[-1]
     rows = 0 if prior is not None else w1 - w0 - e
     # without the collision limit where the passes solve every frame again (pipeline._track)
-    rough = bool(ci.size) and ch.s.sole_passes > 0 and solver.collision is not None
+    rough = rough_first_solve(ch.s.sole_passes if ci.size else 0, solver.collision)
     if rows:
         (solver.without_collision() if rough else solver).follow(
             targets.track[e:], q, dt_tick, ticks_per_pose=ticks, out=base[e:],
