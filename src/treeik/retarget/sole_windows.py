@@ -55,8 +55,9 @@ FOOT_JOIN_M = 0.003
 #: Frames over which the offset from the old trajectory fades out.
 BLEND_FRAMES = 24
 #: Frames a window is followed on by, per call, while the trajectories are still apart (the
-#: frames past the join found in them are dropped).
-CHUNK_FRAMES = 24
+#: frames past the join found in them are dropped: at 24, up to 23 solved for nothing per
+#: window; hop clip: an H1's late pass followed 449 frames at 24, 402 at 8).
+CHUNK_FRAMES = 8
 
 #: ``follow(a, b, q)``: frames ``a`` to ``b - 1`` solved from ``q`` (frame ``a - 1``'s).
 Follow = Callable[[int, int, np.ndarray], np.ndarray]
