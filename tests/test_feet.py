@@ -5,11 +5,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
 from test_retarget_quality_targets import _foot_model
 from treeik.model import RobotModel, load_model
+from treeik.retarget import feet
 from treeik.retarget.feet import (
     BAND_HOLD_S,
     FEET_GAP_M,
@@ -18,10 +20,12 @@ from treeik.retarget.feet import (
     SLIDE_GIVE_BACK,
     SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
+    FloorCache,
     feet_apart,
     sole_slide,
 )
-from treeik.retarget.floor import floor_heights
+from treeik.retarget.floor import floor_heights, lowest_points
+from treeik.retarget.pipeline import load_robot
 from treeik.retarget.quality import SKATING_SPEED
 from treeik.trajectories import smoothstep
 
@@ -185,3 +189,36 @@ def test_feet_touching_with_a_foot_down_off_the_floor_are_moved_apart_by_that_to
     fh = floor_heights(model, q, fps, frames, is_contact)
     near = feet_apart(model, q, fps, fh, down)
     assert near[:, 0] == pytest.approx(np.tile([0.0, (FEET_GAP_M - 0.01) / 2], (T, 1)), abs=1e-6)
+
+
+LOWEST = lowest_points  # the real one, counted below
+
+
+def test_the_floor_cache_reads_the_same_heights_as_afresh(monkeypatch) -> None:
+    """The passes' FloorCache, after some frames' configuration changed, returns exactly the
+    heights floor_heights reads from the whole clip, reading the lowest points of those frames
+    only (bundled humanoid, 40 random frames; then frames 10-19 moved; then nothing moved)."""
+    rows: list[int] = []
+
+    def counted(mj, geoms, xpos, xmat, groups=None):
+        rows.append(xpos.shape[0])
+        return LOWEST(mj, geoms, xpos, xmat, groups)
+
+    monkeypatch.setattr(feet, "lowest_points", counted)
+    robot = load_robot("humanoid")
+    rng = np.random.default_rng(3)
+    T, fps = 40, 120.0
+    q = np.tile(robot.home_q(), (T, 1))
+    for t in range(T):
+        mujoco.mj_integratePos(robot.mj, q[t], rng.normal(0.0, 0.3, robot.nv), 1.0)
+    frames, is_contact = ["left_foot", "right_foot", "head"], np.array([True, True, False])
+    cache = FloorCache(robot, frames, is_contact)
+    moved = q.copy()
+    for t in range(10, 20):
+        mujoco.mj_integratePos(robot.mj, moved[t], rng.normal(0.0, 0.3, robot.nv), 1.0)
+    for qpos in (q, moved, moved):
+        got, want = cache(qpos, fps), floor_heights(robot, qpos, fps, frames, is_contact)
+        for name in ("lowest", "foot_lowest", "foot_speed", "foot_step"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+    assert rows == [40, 10]  # the whole clip, then the frames moved; none when nothing moved
+    assert not np.array_equal(cache(q, fps).lowest, cache(moved, fps).lowest)

@@ -59,12 +59,20 @@ import numpy as np
 
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
-from treeik.retarget.floor import FloorHeights, floor_heights
+from treeik.retarget.floor import (
+    FloorHeights,
+    floor_heights,
+    foot_columns,
+    foot_groups,
+    judged_geoms,
+    lowest_points,
+)
 from treeik.retarget.quality import (
     FLOATING_M,
     PENETRATION_M,
     SKATING_HEIGHT_M,
     SKATING_SPEED,
+    clip_kinematics,
     foot_faults,
 )
 from treeik.solvers.collision_reach import in_subtree
@@ -84,6 +92,7 @@ __all__ = [
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
     "TOUCHDOWN_SPEED_MAX",
+    "FloorCache",
     "fault_frames",
     "feet_apart",
     "settle_counts",
@@ -387,6 +396,43 @@ def _band_edge(band: np.ndarray, t: int, direction: int, stop: int) -> int:
     return t
 
 
+class FloorCache:
+    """A clip's :func:`~treeik.retarget.floor.floor_heights` over its sole passes: the judged
+    geoms' poses and lowest points read again only at the frames whose configuration changed
+    since the last call (each frame's are its own: the same heights as read afresh)."""
+
+    def __init__(self, robot: RobotModel, frames: Sequence[str], is_contact: np.ndarray):
+        self.robot, self.frames, self.is_contact = robot, frames, is_contact
+        self.geoms = judged_geoms(robot.mj)[0]
+        feet = foot_groups(robot, frames, is_contact)
+        self.groups = [np.arange(self.geoms.size), *foot_columns(robot.mj, self.geoms, feet)]
+        self.q: np.ndarray | None = None
+        self.xpos = self.xmat = self.low = np.empty(0)
+
+    def __call__(self, qpos: np.ndarray, fps: float) -> FloorHeights:
+        """The floor heights of ``qpos`` ``(T, nq)`` (``fps`` frames per second)."""
+        mj, G = self.robot.mj, self.geoms.size
+        if self.q is None or self.q.shape != qpos.shape:
+            T = qpos.shape[0]
+            self.xpos, self.xmat, self.low = (
+                np.empty((T, G, 3)),
+                np.empty((T, G, 3, 3)),
+                np.empty((T, G, 3)),
+            )
+            rows = np.arange(T)
+        else:
+            rows = np.flatnonzero((qpos != self.q).any(axis=1))
+        if rows.size:
+            poses = clip_kinematics(self.robot, qpos[rows])
+            xpos = poses.geom_xpos[:, self.geoms]
+            xmat = poses.geom_xmat[:, self.geoms].reshape(rows.size, G, 3, 3)
+            self.xpos[rows], self.xmat[rows] = xpos, xmat
+            self.low[rows] = lowest_points(mj, self.geoms, xpos, xmat, self.groups)
+        self.q = qpos.copy()
+        return floor_heights(self.robot, qpos, fps, self.frames, self.is_contact,
+                             poses=(self.xpos, self.xmat), low=self.low)  # fmt: skip
+
+
 def sole_corrections(
     robot: RobotModel,
     qpos: np.ndarray,
@@ -398,6 +444,7 @@ def sole_corrections(
     scale: float = 1.0,
     late: bool = False,
     settled: bool | None = None,
+    floor: FloorCache | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
@@ -405,8 +452,9 @@ def sole_corrections(
     ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
     the lowering capped (:func:`sole_lift`). ``settled``: the whole clip's verdict, given (a
     streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``. Also returns
-    ``(T,)`` :func:`fault_frames` of ``qpos``."""
-    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    ``(T,)`` :func:`fault_frames` of ``qpos``. ``floor``: the passes' :class:`FloorCache` (the
+    floor heights then read again only where ``qpos`` changed since its last call)."""
+    fh = floor_heights(robot, qpos, fps, frames, is_contact) if floor is None else floor(qpos, fps)
     faults = fault_frames(fh, contacts)
     T, K = qpos.shape[0], len(frames)
     if late and (soles_settled(fh, contacts) if settled is None else settled):

@@ -29,7 +29,7 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.retarget import sole_windows
 from treeik.retarget.chatter_repair import ChatterRepair, repair_chatter
-from treeik.retarget.feet import MIN_SOLE_PASSES, sole_corrections
+from treeik.retarget.feet import MIN_SOLE_PASSES, FloorCache, sole_corrections
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.prepare import Prepared
 from treeik.retarget.settings import RetargetSettings
@@ -116,13 +116,14 @@ def refine(
         k0, done, qpos, solved_at = st.passes, st.done, st.qpos, st.solved_at
         lift, slide = st.lift.copy(), st.slide.copy()
         clip.positions, clip.rotations = st.positions, st.rotations
+    heights = FloorCache(robot, clip.frames, clip.is_contact)
     ran = k0
     for k in range(k0, k0 if done else passes):
         late = k >= MIN_SOLE_PASSES
         # faults: where a foot floats, skates or is in the floor in qpos
         more, dxy, faults = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
                                              scale=clip.al.root_scale, late=late,
-                                             settled=settled)  # fmt: skip
+                                             settled=settled, floor=heights)  # fmt: skip
         whole = rough and k == 0  # every frame again: none of qpos is a guarded solve's
         if not more.any() and not whole:
             slide += dxy
