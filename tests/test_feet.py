@@ -14,14 +14,17 @@ from treeik.model import RobotModel, load_model
 from treeik.retarget import feet
 from treeik.retarget.feet import (
     BAND_HOLD_S,
+    FAULT_REACH_S,
     FEET_GAP_M,
     FLOAT_TOL_M,
     HOLD_SPEED_MAX,
+    LIFT_SMOOTH_S,
     SLIDE_GIVE_BACK,
     SLIDE_MAX_M,
     TOUCHDOWN_SPEED_MAX,
     FloorCache,
     feet_apart,
+    near_faults,
     sole_slide,
 )
 from treeik.retarget.floor import floor_heights, lowest_points
@@ -192,6 +195,21 @@ def test_feet_touching_with_a_foot_down_off_the_floor_are_moved_apart_by_that_to
 
 
 LOWEST = lowest_points  # the real one, counted below
+
+
+def test_near_faults_weighs_the_frames_within_the_reach_of_a_fault() -> None:
+    """1 within FAULT_REACH_S of a fault frame, falling linearly to 0 over LIFT_SMOOTH_S beyond
+    it (120 Hz: 6 frames, then 6), 0 without a fault."""
+    faults = np.zeros(80, dtype=bool)
+    faults[[30, 31, 70]] = True
+    w = near_faults(faults, 120.0)
+    reach, fade = round(FAULT_REACH_S * 120), round(LIFT_SMOOTH_S * 120)
+    assert (reach, fade) == (6, 6)
+    assert np.all(w[30 - reach : 31 + reach + 1] == 1.0) and np.all(w[70 - reach : 70 + reach + 1] == 1.0)
+    assert w[30 - reach - 3] == pytest.approx(0.5) and w[31 + reach + 3] == pytest.approx(0.5)
+    assert np.all(w[: 30 - reach - fade + 1] == 0.0) and w[31 + reach + fade] == 0.0
+    assert np.all(np.diff(w[: 30 - reach + 1]) >= 0.0)
+    assert not near_faults(np.zeros(80, dtype=bool), 120.0).any()
 
 
 def test_the_floor_cache_reads_the_same_heights_as_afresh(monkeypatch) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from real_robots import T1  # a Booster T1 when TREEIK_T1_MJCF names one
 from treeik.retarget import passes, sole_windows
 from treeik.retarget.motion import load_motion
 from treeik.retarget.pipeline import load_robot, retarget
@@ -148,9 +149,12 @@ def test_with_faults_keeps_the_windows_a_fault_is_in() -> None:
     assert sole_windows.with_faults(windows, np.zeros(40, dtype=bool)) == ([], windows)
 
 
-def _late_watched(monkeypatch, hop) -> tuple[Any, list[np.ndarray], list[list[tuple[int, int]]]]:
-    """The retarget (bundled humanoid, collision on: three sole passes), each pass's fault
-    frames (:func:`~treeik.retarget.feet.fault_frames` of what it corrects) and its windows."""
+def _late_watched(
+    monkeypatch, hop, robot: str = "humanoid"
+) -> tuple[Any, list[np.ndarray], list[list[tuple[int, int]]]]:
+    """The retarget (the bundled humanoid by default, collision on: three sole passes), each
+    pass's fault frames (:func:`~treeik.retarget.feet.fault_frames` of what it corrects) and
+    its windows."""
     faults: list[np.ndarray] = []
     windows: list[list[tuple[int, int]]] = []
 
@@ -165,7 +169,7 @@ def _late_watched(monkeypatch, hop) -> tuple[Any, list[np.ndarray], list[list[tu
 
     monkeypatch.setattr(passes, "sole_corrections", watch_corrections)
     monkeypatch.setattr(sole_windows, "resolve", watch)
-    return retarget(hop, "humanoid"), faults, windows
+    return retarget(hop, robot), faults, windows
 
 
 def test_late_passes_resolve_only_the_windows_with_a_fault(monkeypatch, hop) -> None:
@@ -187,3 +191,26 @@ def test_late_passes_resolve_only_the_windows_with_a_fault(monkeypatch, hop) -> 
     assert a["limb_angle_mean_deg"] == pytest.approx(b["limb_angle_mean_deg"], abs=0.02)
     frames = [sum(y - x for x, y in w[2]) for w in (windows, every_windows)]
     assert frames[0] < frames[1]
+
+
+@pytest.mark.skipif(T1 is None, reason="TREEIK_T1_MJCF names no Booster T1 MJCF")
+def test_late_passes_correct_only_near_their_faults(monkeypatch, hop) -> None:
+    """A late pass corrects the targets only near its fault frames
+    (:func:`~treeik.retarget.feet.near_faults`; a shift through the whole run that reaches
+    them): on a Booster T1 (three passes) fewer frames solved again in the late pass than with
+    its corrections everywhere (GMR's t1_mocap: 552 against 738 frames in its windows), every
+    figure no more than 0.1 percentage points below (chatter at most 1 frame more, limb angle
+    within 0.02 degree)."""
+    runs = []
+    for weights in (passes.near_faults, lambda f, fps: np.ones(f.shape[0])):
+        monkeypatch.setattr(passes, "near_faults", weights)
+        runs.append(_late_watched(monkeypatch, hop, str(T1)))
+    (near, _, windows), (every, _, every_windows) = runs
+    assert len(windows) == len(every_windows) == 3 and windows[:2] == every_windows[:2]
+    frames = [sum(b - a for a, b in w[2]) for w in (windows, every_windows)]
+    assert frames[0] < 0.9 * frames[1], frames
+    a, b = near.metrics, every.metrics
+    for figure in FIGURES:
+        assert a[figure] >= b[figure] - 0.001, figure
+    assert a["chatter_frames"] <= b["chatter_frames"] + 1
+    assert a["limb_angle_mean_deg"] == pytest.approx(b["limb_angle_mean_deg"], abs=0.02)

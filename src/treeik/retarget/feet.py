@@ -81,6 +81,7 @@ from treeik.trajectories import smoothstep
 __all__ = [
     "BAND_HOLD_S",
     "BRIDGE_S",
+    "FAULT_REACH_S",
     "FEET_GAP_M",
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
@@ -95,6 +96,7 @@ __all__ = [
     "FloorCache",
     "fault_frames",
     "feet_apart",
+    "near_faults",
     "settle_counts",
     "settled_by",
     "sole_corrections",
@@ -187,6 +189,11 @@ LIFT_SMOOTH_S = 0.05
 #: pass after the second still halves the foot-frames that skate (T1 125 -> 45 of 1,300 near
 #: the floor at the third) and that float, where a Unitree G1's are settled after two.
 MIN_SOLE_PASSES = 2
+#: [s]: a late pass corrects the frames this near a fault frame in full (:func:`near_faults`):
+#: a lift's running maximum. Hop clip, a generated humanoid of the tests (four passes): the
+#: fault frames alone, faded over LIFT_SMOOTH_S, left a foot in the floor (non-penetration
+#: 100 -> 99.37 %); 2 * LIFT_SMOOTH_S solved more frames for the same figures (T1, H1).
+FAULT_REACH_S = LIFT_SMOOTH_S
 #: Settled: at most this share of the foot-frames near the floor skate, of the frames with a
 #: foot down this share float, and no foot-frame is below the floor by more than the figures
 #: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
@@ -474,6 +481,17 @@ def fault_frames(fh: FloorHeights, contacts: np.ndarray) -> np.ndarray:
     figures' own measures (:func:`~treeik.retarget.quality.frame_faults`' flags)."""
     _, floating, _, skating = foot_faults(fh, contacts)
     return (floating | skating).any(axis=1) | (fh.lowest < PENETRATION_M)
+
+
+def near_faults(faults: np.ndarray, fps: float) -> np.ndarray:
+    """``(T,)`` the weights of a late pass's corrections (:mod:`treeik.retarget.passes`): 1
+    within :data:`FAULT_REACH_S` of a frame of ``faults`` ``(T,)``, then falling linearly to 0
+    over :data:`LIFT_SMOOTH_S`; all 0 without a fault."""
+    T = faults.shape[0]
+    if not faults.any():
+        return np.zeros(T)
+    far = _fade_from(faults, T) * T  # frames to the nearest fault
+    return np.clip(1.0 - (far - FAULT_REACH_S * fps) / max(LIFT_SMOOTH_S * fps, 1.0), 0.0, 1.0)
 
 
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:

@@ -9,7 +9,11 @@ re-solve only the windows with a frame where a foot floats, skates or is in the 
 figures' measures (:func:`treeik.retarget.feet.fault_frames`): the others keep their targets
 and configurations as they were (hop clip, the probe's ten robots: up to 10 % fewer frames
 solved again, 16 % on a G1 that ran four passes, none fewer where two passes settle the soles,
-every figure the same or better; docs/retargeting.md). With the collision limit, the clip's
+every figure the same or better; docs/retargeting.md). Such a pass also corrects the targets
+only near those frames (:func:`treeik.retarget.feet.near_faults`; a foot's shift through the
+whole run of frames it spans that reaches one: cut off, the targets slid back): a Booster
+T1's third pass then has 552 frames in its windows instead of 738, an H1's 294 instead of 303
+(hop clip, every probe target met; docs/retargeting.md). With the collision limit, the clip's
 first solve runs without it and the first pass solves every frame again with it (``rough``:
 the first solve only starts the passes; hop clip, ~15 % less loop CPU on a G1 and a Booster T1,
 ~10 % on an H1, every probe figure within its target; docs/retargeting.md). Then
@@ -29,7 +33,7 @@ import numpy as np
 from treeik.model import RobotModel
 from treeik.retarget import sole_windows
 from treeik.retarget.chatter_repair import ChatterRepair, repair_chatter
-from treeik.retarget.feet import MIN_SOLE_PASSES, FloorCache, sole_corrections
+from treeik.retarget.feet import MIN_SOLE_PASSES, FloorCache, near_faults, sole_corrections
 from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.prepare import Prepared
 from treeik.retarget.settings import RetargetSettings
@@ -78,6 +82,19 @@ class Window:
     state: SoleState | None = None
 
 
+def _runs_near(dxy: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """``(T, K)`` 1 on each run of frames where a keypoint's shift ``dxy`` ``(T, K, 2)`` is not
+    zero that has a frame of ``near`` ``(T,)`` in it, else 0."""
+    out = np.zeros(dxy.shape[:2])
+    for k in range(dxy.shape[1]):
+        nz = np.any(dxy[:, k] != 0.0, axis=1)
+        d = np.diff(np.concatenate([[0], nz.astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+            if near[a:b].any():
+                out[a:b, k] = 1.0
+    return out
+
+
 def refine(
     robot: RobotModel,
     m: RetargetMap,
@@ -124,6 +141,10 @@ def refine(
         more, dxy, faults = sole_corrections(robot, qpos, fps, *feet_in, targets=solved_at,
                                              scale=clip.al.root_scale, late=late,
                                              settled=settled, floor=heights)  # fmt: skip
+        if late:  # corrected only near the frames a foot is still wrong in (module docstring)
+            w = near_faults(faults, fps)
+            more = more * w[:, None]
+            dxy = dxy * _runs_near(dxy, w > 0)[..., None]
         whole = rough and k == 0  # every frame again: none of qpos is a guarded solve's
         if not more.any() and not whole:
             slide += dxy
