@@ -205,7 +205,8 @@ def test_near_faults_weighs_the_frames_within_the_reach_of_a_fault() -> None:
     w = near_faults(faults, 120.0)
     reach, fade = round(FAULT_REACH_S * 120), round(LIFT_SMOOTH_S * 120)
     assert (reach, fade) == (6, 6)
-    assert np.all(w[30 - reach : 31 + reach + 1] == 1.0) and np.all(w[70 - reach : 70 + reach + 1] == 1.0)
+    assert np.all(w[30 - reach : 31 + reach + 1] == 1.0)
+    assert np.all(w[70 - reach : 70 + reach + 1] == 1.0)
     assert w[30 - reach - 3] == pytest.approx(0.5) and w[31 + reach + 3] == pytest.approx(0.5)
     assert np.all(w[: 30 - reach - fade + 1] == 0.0) and w[31 + reach + fade] == 0.0
     assert np.all(np.diff(w[: 30 - reach + 1]) >= 0.0)
