@@ -198,6 +198,9 @@ FAULT_REACH_S = LIFT_SMOOTH_S
 #: foot down this share float, and no foot-frame is below the floor by more than the figures
 #: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
 #: At 3 % ToddlerBot (3.7 % after two) ran a third pass: 10 chatter frames instead of 4.
+#: Not done: 4.5 %, which settles an H1 after two passes (4.07 % there, hop clip; the bundled
+#: humanoid 4.03 %, H1-2 4.26 %) and saves its third pass (~15 % of its loop, what it lacks of
+#: 8x the GMR-style loop), at 95.93 % non-skating instead of 98.51 % (branch latepass, 25 Dec).
 SETTLED_SKATING = 0.04
 SETTLED_FLOATING = 0.008
 #: [s]: a break between two contacts of a foot at most this long, its sole within the skating
