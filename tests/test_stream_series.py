@@ -1,7 +1,7 @@
 """A streamed clip's whole-clip series (every frame's limb angles, every stance foot-frame's
-slide, the legs' lengths of the plan) stay on disk (issue 24 item 4): :class:`Series` gives
-the mean, median, maximum and percentiles of the array in memory to the bit, reading a block
-at a time, and the figures' one implementation runs on it unchanged."""
+slide) stay on disk while the chunks run (issue 24 item 4): the end of the run joins them from
+the chunk files into ``.npy`` files of the work folder and reads them back memory-mapped, so the
+figures are NumPy's own on the joined arrays."""
 
 from __future__ import annotations
 
@@ -9,90 +9,69 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from treeik.retarget.metrics import slide_figures
 from treeik.retarget.quality import limb_angle_figures
-from treeik.retarget.stream_plan import Columns, Series
+from treeik.retarget.stream_output import _spooled
 
 
-def _series(tmp_path: Path, x: np.ndarray, cuts: list[int], block: int, name: str) -> Series:
-    """``x`` cut into files at ``cuts``, each piece a row of a two-row file (the other row
-    junk), joined into one series."""
-    parts = []
-    for i, (a, b) in enumerate(zip([0, *cuts], [*cuts, x.size], strict=True)):
-        cols = Columns(tmp_path / f"{name}_{i}.npy", (2, b - a + 3), "<f8")
-        cols.write(0, 0, np.full(b - a + 3, 7.0))
-        cols.write(1, 0, x[a:b])
-        parts.append((cols, 1, b - a))
-    return Series(parts, block)
+def _chunks(tmp_path: Path, pieces: list[dict[str, np.ndarray]]) -> list[Path]:
+    out = []
+    for j, arrays in enumerate(pieces):
+        path = tmp_path / f"chunk_{j:05d}.npz"
+        np.savez(path, **arrays, other=np.full(5, 7.0))
+        out.append(path)
+    return out
 
 
-def _data(rng: np.random.Generator, n: int, kind: int) -> np.ndarray:
-    if kind == 0:  # spread over decades
-        return rng.random(n) * 10.0 ** rng.uniform(-4, 2, n)
-    if kind == 1:  # ties: most values exactly 0 (held feet), a few repeated
-        x = np.zeros(n)
-        x[rng.random(n) < 0.3] = 1e-3
-        some = rng.random(n) < 0.1
-        x[some] = rng.random(int(some.sum()))
-        return x
-    return rng.normal(size=n) * 30.0  # signs both ways
+def _keep(k: str) -> bool:
+    return k == "slides" or k.startswith("limb_")
 
 
-@pytest.mark.parametrize("kind", [0, 1, 2])
-def test_series_figures_equal_numpys_to_the_bit(tmp_path: Path, kind: int) -> None:
-    rng = np.random.default_rng(kind)
-    for trial in range(12):
-        n = int(rng.integers(1, 40_000)) if trial else 1
-        x = _data(rng, n, kind)
-        cuts = sorted(set(rng.integers(0, n, size=int(rng.integers(0, 6))).tolist()))
-        block = int(rng.choice([128, 200, 1024, 8192]))
-        s = _series(tmp_path, x, cuts, block, f"t{trial}")
-        assert s.size == n
-        assert np.array_equal(s.read(0, n), x)
-        assert s.mean() == np.mean(x), (n, block)
-        assert s.max() == np.max(x)
-        assert s.median() == np.median(x), (n, block)
-        for q in (0.0, 5.0, 50.0, 95.0, 99.5, 100.0, float(rng.uniform(0, 100))):
-            assert np.percentile(s, q) == np.percentile(x, q), (n, block, q)
-
-
-def test_nan_reads_as_numpys(tmp_path: Path) -> None:
-    x = np.arange(1000.0)
-    x[417] = np.nan
-    s = _series(tmp_path, x, [300], 128, "nan")
-    assert np.isnan(np.percentile(s, 95)) and np.isnan(s.median())
-    assert np.isnan(s.max()) and np.isnan(s.mean())
-
-
-def test_limb_and_slide_figures_of_series_are_the_arrays(tmp_path: Path) -> None:
-    """The unchunked clip's own figure functions, on series on disk and on the arrays."""
+def test_spool_joins_the_chunks_in_order_and_gives_the_arrays_figures(tmp_path: Path) -> None:
+    """Pieces of uneven lengths (one empty, a series absent from one chunk): each spooled
+    series is the chunks' pieces joined in their order, and the unchunked clip's figure
+    functions give the same bits on it as on the arrays in memory."""
     rng = np.random.default_rng(5)
-    limbs = {f"limb{i}": rng.random(5_000 + 37 * i) * 40.0 for i in range(4)}
-    limbs["empty"] = np.zeros(0)
-    on_disk = {k: _series(tmp_path, v, [v.size // 3], 256, k) for k, v in limbs.items()}
-    assert limb_angle_figures(on_disk) == limb_angle_figures(limbs)
-    slides = np.abs(rng.normal(size=9_000)) * 1e-3
-    slides[rng.random(slides.size) < 0.4] = 0.0
-    got = slide_figures(_series(tmp_path, slides, [4_000], 256, "slides"), 0.25)
-    assert got == slide_figures(slides, 0.25)
+    sizes = [3_001, 0, 12_345, 7]
+    pieces = []
+    for n in sizes:
+        d = {f"limb_l{i}": rng.random(n) * 40.0 for i in range(3)}
+        slides = np.abs(rng.normal(size=2 * n)) * 1e-3
+        slides[rng.random(slides.size) < 0.4] = 0.0  # held feet: ties
+        d["slides"] = slides
+        pieces.append(d)
+    pieces[2]["limb_late"] = rng.random(500) * 10.0  # in one chunk only
+    pieces[3]["limb_none"] = np.zeros(0)  # never a value
+    work = tmp_path / "work"
+    work.mkdir()
+    got = _spooled(work, _chunks(tmp_path, pieces), _keep)
+    assert sorted(got) == ["limb_l0", "limb_l1", "limb_l2", "limb_late", "limb_none", "slides"]
+    whole = {k: np.concatenate([p[k] for p in pieces if k in p]) for k in got}
+    for k, v in got.items():
+        assert isinstance(v, np.memmap) and Path(v.filename).parent == work
+        assert v.dtype == np.float64 and np.array_equal(v, whole[k]), k
+    limbs = {k[5:]: v for k, v in got.items() if k != "slides"}
+    in_memory = {k[5:]: v for k, v in whole.items() if k != "slides"}
+    figures = limb_angle_figures(limbs)
+    assert figures == limb_angle_figures(in_memory)
+    assert figures["limb_angle_mean_each_deg"].keys() == {"l0", "l1", "l2", "late"}
+    assert slide_figures(got["slides"], 0.25) == slide_figures(whole["slides"], 0.25)
 
 
-def test_series_reads_a_block_at_a_time(tmp_path: Path) -> None:
-    """2M values (16 MB) on disk: the figures' traced peak stays under 3 MB (the radix
-    passes' counts, 65,536 of 8 bytes, a few times over; blocks of 4,096 values, 32 kB)."""
+def test_spool_holds_a_chunks_piece_at_a_time(tmp_path: Path) -> None:
+    """8 chunks of 250,000 values (16 MB in all): joining them traces under 6 MB at its peak
+    (a chunk's 2 MB piece, as the zip member's bytes and the array read from them)."""
     rng = np.random.default_rng(3)
-    n = 2_000_000
-    x = rng.random(n) * 10.0
-    s = _series(tmp_path, x, [n // 2], 4096, "big")
-    expected = (np.mean(x), np.percentile(x, 95), np.max(x))
-    del x
+    pieces = [{"limb_x": rng.random(250_000)} for _ in range(8)]
+    chunks = _chunks(tmp_path, pieces)
+    expected = np.concatenate([p["limb_x"] for p in pieces])
+    del pieces
     tracemalloc.start()
     try:
-        got = (s.mean(), np.percentile(s, 95), s.max())
+        got = _spooled(tmp_path, chunks, _keep)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert got == expected
-    assert peak < 3 << 20, peak
+    assert np.array_equal(got["limb_x"], expected)
+    assert peak < 6 << 20, peak

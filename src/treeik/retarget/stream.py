@@ -22,8 +22,8 @@ How the clip-wide steps stay exact:
    the hysteresis carried from block to block, the rest on windows cut where no contact's
    reach crosses) and write the contacts and planted targets there, which the chunks read back
    by frame ranges: the plan's memory does not grow with the clip but for the percentiles'
-   series, read whole while each is taken: 8 bytes a frame a series, the ground shift's
-   legs together (docs/scale.md).
+   and the legs' medians' series, read whole while each is taken: 8 bytes a frame a series,
+   the ground shift's legs together (docs/scale.md).
 3. Each chunk of N frames is aligned on a window reaching ``blend`` frames (the contact blend)
    beyond both its ends, so the fades into and out of planted phases
    (:func:`~treeik.retarget.contacts.ramp`) see every run they would see in the whole clip;
@@ -92,11 +92,12 @@ pinned and forced among them) and the collision pairs' minimum distance are the 
 :data:`~treeik.retarget.stream_output.QUALITY_RULES` (shares weighted by the frames they
 count), the chatter counted across the seams (the last :data:`~treeik.retarget.stream_chunk.TAIL`
 q carried in), every frame's limb angles kept for their mean and 95th percentile. The series
-of every frame (limb angles, slides) stay in the work folder, read a block at a time
-(:class:`~treeik.retarget.stream_plan.Series`: the figures of the array in memory to the
-bit). Equal to the unchunked clip's to rounding but for non-skating: a chunk's first frame is
-judged against the frame after it (as a clip's first frame is), at most one foot-frame per foot
-and seam. Left out (:data:`LEFT_OUT`): none.
+of every frame (limb angles, slides) stay in the work folder while the chunks run, joined
+there at the end and read back memory-mapped for NumPy's own figures
+(:func:`~treeik.retarget.stream_output._spooled`: 8 bytes a value, ~28 MB for an hour's limb
+angles, when the chunks' memory is freed). Equal to the unchunked clip's to rounding but for
+non-skating: a chunk's first frame is judged against the frame after it (as a clip's first
+frame is), at most one foot-frame per foot and seam. Left out (:data:`LEFT_OUT`): none.
 
 The parts: :mod:`~treeik.retarget.stream_plan` (steps 1-3: the frames, the job, the plan, the
 chunks' bounds), :mod:`~treeik.retarget.stream_chunk` (steps 4-5: a chunk's targets, solve,

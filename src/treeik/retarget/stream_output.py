@@ -9,6 +9,7 @@ import math
 import os
 import shutil
 from collections.abc import Iterator
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from treeik.retarget.mapping import RetargetMap
 from treeik.retarget.metrics import slide_figures
 from treeik.retarget.output import OUTPUT_FILES, remove_stale
 from treeik.retarget.quality import limb_angle_figures
-from treeik.retarget.stream_plan import Columns, Plan, Series
+from treeik.retarget.stream_plan import Plan
 
 #: The metrics a streamed clip reports, combined exactly from its chunks.
 STREAM_METRICS = (
@@ -103,24 +104,27 @@ def combine_quality(
     return out
 
 
-def _spooled(work: Path, chunks: list[Path], keep: Any) -> dict[str, Series]:
+def _spooled(work: Path, chunks: list[Path], keep: Any) -> dict[str, np.ndarray]:
     """The chunk files' 1-D arrays whose names ``keep`` accepts, each joined across the chunks
-    in their order into a file of the work folder (sized in a first read, then written a
-    chunk's piece at a time): a :class:`Series` each, none held in memory."""
+    in their order into a ``.npy`` file of the work folder (sized in a first read, then written
+    a chunk's piece at a time), so no series is held in memory while the chunks run; each read
+    back memory-mapped (``np.load(mmap_mode="r")``) for NumPy's own reductions at the end."""
     sizes: dict[str, int] = {}
     for c in chunks:
         with np.load(c) as z:
             for k in filter(keep, z.files):
                 sizes[k] = sizes.get(k, 0) + z[k].shape[0]
-    cols = {k: Columns(work / f"series_{k}.npy", (1, n), "<f8") for k, n in sizes.items()}
-    at = dict.fromkeys(sizes, 0)
-    for c in chunks:
-        with np.load(c) as z:
-            for k in filter(keep, z.files):
-                v = z[k]
-                cols[k].write(0, at[k], v)
-                at[k] += v.shape[0]
-    return {k: Series([(cols[k], 0, n)]) for k, n in sizes.items()}
+    paths = {k: work / f"series_{k}.npy" for k in sizes}
+    with ExitStack() as stack:
+        files = {k: stack.enter_context(open(paths[k], "wb")) for k in sizes}
+        for k, n in sizes.items():
+            header = {"descr": "<f8", "fortran_order": False, "shape": (n,)}
+            np.lib.format.write_array_header_1_0(files[k], header)
+        for c in chunks:
+            with np.load(c) as z:
+                for k in filter(keep, z.files):
+                    files[k].write(np.ascontiguousarray(z[k], dtype="<f8").tobytes())
+    return {k: np.load(path, mmap_mode="r") for k, path in paths.items()}
 
 
 def _stage(path: Path, write: Any) -> None:
@@ -174,7 +178,8 @@ def assemble(
                 stats.append(json.loads(str(z["stats"])))
                 infos.append(json.loads(str(z["info"])))
                 failed, clipped = int(z["failed_ticks"]), int(z["clipped_ticks"])
-        # every stance foot-frame's slide, every frame's limb angles: on disk, read in blocks
+        # every stance foot-frame's slide, every frame's limb angles: on disk until here, then
+        # mapped whole (8 bytes a value; NumPy's percentile a transient copy of each)
         whole = _spooled(work, chunks, lambda k: k == "slides" or k.startswith("limb_"))
         slides = whole.pop("slides")
         infos[0]["solve_s"] += spent[0]  # every sweep's solve in the rates
@@ -186,6 +191,7 @@ def assemble(
         parts, chatter = [s["quality"] for s in stats], [s["chatter"] for s in stats]
         whole = {k[5:]: v for k, v in whole.items()}
         metrics.update(combine_quality(parts, lengths, chatter, whole))
+        del whole  # the mappings
         repairs = [s.get("repair") for s in stats]  # each chunk's frames' (None: not run)
         metrics.update(repair_metrics(repairs, metrics["chatter_frames"]))
         metrics.update(failed_ticks=failed, clipped_ticks=clipped)

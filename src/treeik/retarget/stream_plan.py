@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import shutil
 from collections.abc import Iterator
@@ -95,120 +94,6 @@ class Columns:
         for c in range(self.shape[0]):
             out[:, c] = self.read(c, lo, hi)
         return out
-
-
-#: Values a :class:`Series` reads at a time: its working set, 8 bytes each, a few times over.
-SERIES_BLOCK = 1 << 16
-_SIGN = np.uint64(1 << 63)
-
-
-def _order_keys(x: np.ndarray) -> np.ndarray:
-    """float64 values as uint64 keys in the same order (the sign bit flipped, negatives'
-    other bits too)."""
-    b = np.ascontiguousarray(x, dtype="<f8").view(np.uint64)
-    return np.where(b >= _SIGN, ~b, b | _SIGN)
-
-
-class Series:
-    """A float64 series of the whole clip in the work folder (rows of
-    :class:`Columns` files, one after another), read ``block``
-    values at a time: its mean, maximum and percentiles are those of the series in memory to
-    the bit without holding it. NumPy's ``percentile`` and ``concatenate`` dispatch to it (NEP
-    18), so :func:`~treeik.retarget.quality.limb_angle_figures` and
-    :func:`~treeik.retarget.metrics.slide_figures` run on it as on an array: one
-    implementation of the figures."""
-
-    def __init__(self, parts: list[tuple[Columns, int, int]], block: int = SERIES_BLOCK):
-        assert block >= 128  # NumPy's pairwise-summation block (:meth:`_sum`)
-        self.parts, self.block = parts, block  # (file, row, values) each
-        self.size = sum(n for _, _, n in parts)
-
-    def read(self, lo: int, hi: int) -> np.ndarray:
-        """Values ``[lo, hi)``."""
-        out, at = [], 0
-        for cols, row, n in self.parts:
-            a, b = max(lo - at, 0), min(hi - at, n)
-            if a < b:
-                out.append(cols.read(row, a, b))
-            at += n
-        return np.concatenate(out) if out else np.zeros(0)
-
-    def blocks(self) -> Iterator[np.ndarray]:
-        for lo in range(0, self.size, self.block):
-            yield self.read(lo, min(self.size, lo + self.block))
-
-    def _sum(self, lo: int, n: int) -> np.float64:
-        """``np.add.reduce`` of values ``[lo, lo + n)``: NumPy's pairwise summation splits a
-        range of more than 128 values at half its length less that half's remainder by 8, so
-        a range of at most a block summed whole is this split's sum, to the bit."""
-        if n <= self.block:
-            return np.add.reduce(self.read(lo, lo + n))
-        h = n // 2 - n // 2 % 8
-        return self._sum(lo, h) + self._sum(lo + h, n - h)
-
-    def mean(self) -> float:
-        """``np.mean`` (nan when empty)."""
-        return float(self._sum(0, self.size) / self.size) if self.size else math.nan
-
-    def max(self) -> float:
-        """``np.max`` (nan if any value is)."""
-        return float(np.max([b.max() for b in self.blocks()]))
-
-    def _select(self, k: int) -> np.float64:
-        """The value at position ``k`` of the sorted series: the keys' 16-bit digits from the
-        top, each pass counting the values under the digits chosen so far, until the bucket
-        of ``k`` fits a block (then sorted) or holds one value."""
-        prefix, rank = 0, k
-        for shift in (48, 32, 16, 0):
-            counts = np.zeros(1 << 16, dtype=np.int64)
-            for b in self.blocks():
-                key = _order_keys(b)
-                if shift < 48:
-                    key = key[key >> np.uint64(shift + 16) == prefix]
-                digit = ((key >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp)
-                counts += np.bincount(digit, minlength=1 << 16)
-            cum = np.cumsum(counts)
-            d = int(np.searchsorted(cum, rank, side="right"))
-            rank -= int(cum[d - 1]) if d else 0
-            prefix = prefix << 16 | d
-            if counts[d] <= self.block:
-                break
-        if shift == 0 and counts[d] > self.block:  # one value, many times
-            key = np.uint64(prefix)
-            bits = key & ~_SIGN if key >= _SIGN else ~key
-            return np.array([bits], dtype=np.uint64).view("<f8")[0]
-        top = np.uint64(shift)
-        got = [b[_order_keys(b) >> top == prefix] for b in self.blocks()]
-        return np.sort(np.concatenate(got))[rank]
-
-    def percentile(self, q: float) -> np.float64:
-        """``np.percentile(series, q)`` (linear): the two values around its virtual index
-        (:meth:`_select`), then NumPy's own interpolation between them."""
-        n = self.size
-        if any(np.isnan(b).any() for b in self.blocks()):
-            return np.float64(math.nan)
-        v = (n - 1) * np.true_divide(q, 100)  # NumPy's virtual index
-        k = min(int(np.floor(v)), n - 1)
-        lo = self._select(k)
-        hi = self._select(k + 1) if k + 1 < n else lo
-        return np.quantile(np.array([lo, hi]), min(v - k, 1.0))
-
-    def median(self) -> np.float64:
-        """``np.median(series)``: its middle value or two (:meth:`_select`), then NumPy's own
-        mean of them."""
-        n = self.size
-        if any(np.isnan(b).any() for b in self.blocks()):
-            return np.float64(math.nan)
-        mid = [self._select(n // 2)] if n % 2 else [self._select(n // 2 - 1), self._select(n // 2)]
-        return np.median(np.array(mid))
-
-    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
-        if func is np.percentile and not kwargs and len(args) == 2 and np.ndim(args[1]) == 0:
-            return self.percentile(float(args[1]))
-        series = func is np.concatenate and not kwargs and len(args) == 1
-        if series and all(isinstance(s, Series) for s in args[0]):
-            return Series([p for s in args[0] for p in s.parts], self.block)
-        return NotImplemented
 
 
 class WorkClip:
@@ -391,15 +276,15 @@ def _leg_lengths(
 ) -> tuple[float, float]:
     """:func:`~treeik.retarget.targets.leg_lengths` of the hip, knee and contact keypoints
     ``leg`` on the scaled frames: the medians of each frame's thigh and shin, each frame's
-    lengths kept in ``series`` (its two rows reused) a block at a time, the medians read from
-    it a block at a time too (:class:`Series`)."""
+    lengths kept in ``series`` (its two rows reused) a block at a time, each row then read
+    whole for its median (8 bytes a frame, as the calibration's percentile)."""
     h, k, c = leg
     for lo in range(0, T, PLAN_BLOCK_FRAMES):
         hi = min(T, lo + PLAN_BLOCK_FRAMES)
         sub = np.stack([cols.read(i, lo, hi) for i in (h, k, c)], axis=1)
         series.write(0, lo, np.linalg.norm(sub[:, 1] - sub[:, 0], axis=-1))
         series.write(1, lo, np.linalg.norm(sub[:, 2] - sub[:, 1], axis=-1))
-    return float(Series([(series, 0, T)]).median()), float(Series([(series, 1, T)]).median())
+    return float(np.median(series.read(0, 0, T))), float(np.median(series.read(1, 0, T)))
 
 
 def _turn(plan: Plan, cols: _Scaled, ankles: Any, is_contact: np.ndarray, blend: int) -> None:
