@@ -22,7 +22,6 @@ from treeik.retarget import (
     bvh_frames,
     bvh_hierarchy,
     bvh_parse,
-    bvh_stream,
     bvh_units,
     load_motion,
     load_robot,
@@ -144,32 +143,55 @@ def test_a_hostile_token_reads_as_the_checked_reader_reads_it(
     _same_outcome(fast, checked, path)
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("token", HOSTILE, ids=[repr(t) for t in HOSTILE])
-def test_a_hostile_token_streams_as_the_stream_s_token_reader_reads_it(
-    token, tmp_path, monkeypatch
+def test_a_hostile_token_streams_as_the_whole_file_reader_reads_it(
+    token, compiled, tmp_path, monkeypatch
 ):
-    """The block reader's compiled parse (Numba loaded) gives what its token-by-token reader
-    gives: the same frames bit for bit, or the same one-line error."""
-    if not jit.available():
-        pytest.skip(jit.unavailable_reason())
-    bvh_parse.warm_up()
+    """The block reader (blocks of 5 frames: the damaged one in the second block) gives what
+    its checked reader alone gives and, but for a token that Python's ``splitlines`` breaks (the
+    whole-file reader's lines; the block reader's end at ``\\n`` only), what the whole-file
+    reader gives: the same frames bit for bit, or the same one-line error, with the compiled
+    parse (Numba loaded) and with NumPy's alone."""
+    parsed = []
+    if compiled:
+        if not jit.available():
+            pytest.skip(jit.unavailable_reason())
+        bvh_parse.warm_up()
+        kernel = bvh_frames.compiled_rows
+
+        def recorded(rows: list[str], n: int) -> np.ndarray | None:
+            parsed.append(kernel(rows, n))
+            return parsed[-1]
+
+        monkeypatch.setattr(bvh_frames, "compiled_rows", recorded)
+    else:
+        monkeypatch.setattr(bvh_frames, "compiled_rows", lambda rows, n_channels: None)
     path = _hostile_clip(tmp_path, token)
 
-    def outcome():
+    def outcome(read):
         try:
-            return np.concatenate(list(bvh.open_bvh_stream(path).blocks(5)))
+            return read()
         except MotionError as exc:
             return str(exc)
 
-    parsed = []
-    kernel = bvh_stream.compiled_rows
-    monkeypatch.setattr(bvh_stream, "compiled_rows",
-                        lambda rows, n: parsed.append(kernel(rows, n)) or parsed[-1])  # fmt: skip
-    fast = outcome()
-    assert any(p is not None for p in parsed)  # the blocks before the token's: compiled
-    monkeypatch.setattr(bvh_stream, "compiled_rows", lambda rows, n_channels: None)
-    checked = outcome()
-    _same_outcome(fast, checked, path)
+    def stream() -> np.ndarray:
+        return np.concatenate(list(bvh.open_bvh_stream(path).blocks(5)))
+
+    whole = outcome(lambda: bvh_frames.parse_frames(*_lines_and_channels(path))[0])
+    streamed = outcome(stream)
+    assert any(p is not None for p in parsed) == compiled  # the first block's: compiled
+    if len(f"1{token}1".splitlines()) == 1:
+        _same_outcome(streamed, whole, path)
+    monkeypatch.setattr(bvh_frames, "fast_rows", lambda rows, n_channels: None)
+    _same_outcome(streamed, outcome(stream), path)
+
+
+def _lines_and_channels(path: Path) -> tuple[bvh_hierarchy.Lines, int]:
+    """``path``'s lines after its hierarchy, and its channel count (``read_bvh``'s first steps)."""
+    lines = bvh_hierarchy.Lines(path, path.read_text(encoding="utf-8-sig", errors="replace"))
+    joints = bvh_hierarchy.parse_hierarchy(lines)
+    return lines, sum(len(j.channels) for j in joints)
 
 
 def test_the_streamed_reader_gives_the_whole_file_s_frames():

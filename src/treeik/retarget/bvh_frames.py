@@ -63,13 +63,21 @@ def parse_frames(lines: Lines, n_channels: int) -> tuple[np.ndarray, float, list
         raise lines.error(
             f"{len(rows) - n_frames} lines after the {n_frames} declared frames", rows[n_frames][0]
         )
+    return frame_rows(lines, rows, n_channels), dt, [n for n, _ in rows]
+
+
+def frame_rows(lines: Lines, rows: Sequence[tuple[int, str]], n_channels: int) -> np.ndarray:
+    """The frame rows ``(line number, stripped text)`` parsed (:func:`fast_rows`, else
+    :func:`checked_rows`) and checked finite: ``(len(rows), n_channels)``; one error naming the
+    first bad line (the whole-file reader's and the block reader's,
+    :meth:`~treeik.retarget.bvh_stream.BVHStream.blocks`)."""
     data = fast_rows([r for _, r in rows], n_channels)
     if data is None:  # a fault, or a number only float() reads: the checks below name it
         data = checked_rows(lines, rows, n_channels)
     bad = ~np.all(np.isfinite(data), axis=1)
     if bad.any():
         raise lines.error("a value is not finite (NaN or inf)", rows[int(np.argmax(bad))][0])
-    return data, dt, [n for n, _ in rows]
+    return data
 
 
 def fast_rows(rows: Sequence[str], n_channels: int) -> np.ndarray | None:

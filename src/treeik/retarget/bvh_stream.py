@@ -12,9 +12,8 @@ import numpy as np
 
 from treeik.errors import MotionError
 from treeik.retarget.bvh_fk import to_motion
-from treeik.retarget.bvh_frames import motion_header
-from treeik.retarget.bvh_hierarchy import Joint, Lines, number, parse_hierarchy
-from treeik.retarget.bvh_parse import compiled_rows
+from treeik.retarget.bvh_frames import frame_rows, motion_header
+from treeik.retarget.bvh_hierarchy import Joint, Lines, parse_hierarchy
 from treeik.retarget.bvh_units import checked_scale, up_frame
 from treeik.retarget.motion import Motion, check_regular
 
@@ -74,41 +73,12 @@ class BVHStream:
             yield self._block(rows, nums)
 
     def _block(self, rows: list[str], nums: list[int]) -> np.ndarray:
-        """The rows ``rows`` (stripped lines ``nums``) parsed and checked: by the compiled
-        kernel where Numba is loaded and it takes them (the same doubles,
-        :func:`~treeik.retarget.bvh_parse.compiled_rows`), else token by token."""
-        data = compiled_rows(rows, self.n_channels) if rows else np.zeros((0, self.n_channels))
-        if data is None:
-            data = self._split_rows(rows, nums)
-        bad = ~np.all(np.isfinite(data), axis=1)
-        if bad.any():
-            raise MotionError(
-                f"{self.path}:{nums[int(np.argmax(bad))]}: a value is not finite (NaN or inf)"
-            )
-        return data
-
-    def _split_rows(self, rows: list[str], nums: list[int]) -> np.ndarray:
-        where = str(self.path)
-        split = []
-        for n, r in zip(nums, rows, strict=True):
-            tok = r.split()
-            if len(tok) != self.n_channels:
-                raise MotionError(
-                    f"{where}:{n}: {len(tok)} values, expected {self.n_channels} channels"
-                )
-            if "_" in r:  # NumPy, like float(), would read 1_0 as 10
-                raise MotionError(f"{where}:{n}: not a number: {r[:40]!r}")
-            split.append(tok)
-        try:
-            return np.array(split, dtype=float).reshape(len(split), self.n_channels)
-        except ValueError:
-            for n, tok in zip(nums, split, strict=True):
-                for t in tok:
-                    try:
-                        number(t)
-                    except ValueError:
-                        raise MotionError(f"{self.path}:{n}: not a number: {t!r}") from None
-            raise  # pragma: no cover - the loop names the bad line
+        """The rows ``rows`` (stripped lines ``nums``) parsed and checked as
+        :func:`~treeik.retarget.bvh.read_bvh` parses and checks its rows
+        (:func:`~treeik.retarget.bvh_frames.frame_rows`: the same doubles, the same error)."""
+        if not rows:
+            return np.zeros((0, self.n_channels))
+        return frame_rows(Lines(self.path, ""), list(zip(nums, rows, strict=True)), self.n_channels)
 
     def motion(self, data: np.ndarray, first_frame: int = 0) -> Motion:
         """The :class:`Motion` of channel rows ``data`` (frames from ``first_frame`` on):
