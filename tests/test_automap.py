@@ -9,8 +9,9 @@ import json
 import re
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
 
 import mujoco
 import numpy as np
@@ -491,6 +492,27 @@ def test_generated_humanoids_match_the_generators_landmarks(seed: int, tmp_path:
     gen = generate(seed)
     model = load_model(_write(tmp_path, gen))
     _compare(model, _expected_world(model, gen))
+
+
+def test_links_named_with_newlines_quotes_and_del_round_trip_through_the_map_file(
+    tmp_path: Path,
+) -> None:
+    """MJCF allows any character in a name (``&#10;``, ``&#127;``, quotes, backslashes): the map
+    file's strings must carry them, so the automatic map still finds every landmark."""
+    gen = generate(SEEDS[0])
+    hostile = {b: b + '\n\t"\\é\x7f' for b, _ in gen.expected.values()}
+    xml = gen.xml
+    for b, h in hostile.items():
+        xml = xml.replace(f'name="{b}"', f"name={quoteattr(h)}")
+    gen = replace(gen, xml=xml, expected={k: (hostile[b], p) for k, (b, p) in gen.expected.items()})
+    model = load_model(_write(tmp_path, gen))
+    assert model.frame(f"body:{next(iter(hostile.values()))}").id > 0
+    text = map_text(model, "cmu")
+    assert "\x7f" not in text and "\\u007f" in text
+    _compare(model, _expected_world(model, gen))
+    frames = {k.frame.removeprefix("body:") for k in automatic_map(model).keypoints}
+    assert frames <= {model.mj.body(i).name for i in range(model.mj.nbody)}
+    assert frames & set(hostile.values()), "no keypoint on a renamed body"
 
 
 def test_generated_humanoids_cover_the_hard_cases() -> None:

@@ -52,6 +52,7 @@ refused with :class:`NotHumanoidError` naming what is missing.
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -398,7 +399,10 @@ def _trunk_pitches(rest: RestPose, lm: dict[str, Landmark]) -> bool:
 
 
 def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """``s`` as a TOML basic string. JSON's escapes are TOML's (``\\n``, ``\\t``, ``\\uXXXX``);
+    DEL, which JSON leaves raw and TOML refuses, is escaped too: a link named with a newline or
+    a DEL (MJCF allows both) must round-trip, not break the map file."""
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def automatic_map(model: RobotModel, dialect: str = "cmu") -> RetargetMap:
