@@ -200,3 +200,21 @@ def test_a_visual_mesh_s_hull_is_made_only_where_searched_and_without_scipy() ->
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["[0]", "False"]
+
+
+@pytest.mark.parametrize("block", [1, 700, 5_000, 1 << 16])
+def test_a_mesh_s_rows_searched_a_block_at_a_time_give_the_whole_table_s(
+    monkeypatch: pytest.MonkeyPatch, block: int
+) -> None:
+    """The mesh search a block of frames at a time (one frame a block up to all at once):
+    the same lowest points, bit for bit, as the height table made whole."""
+    mj = _mesh_robot(2)
+    geoms = robot_geoms(mj)
+    qpos = _random_turns(mj, 257, 2)
+    xpos, xmat = _poses(mj, qpos, geoms)
+    whole = lowest_points(mj, geoms, xpos, xmat)
+    monkeypatch.setattr(floor, "LOWEST_BLOCK", block)
+    blocked = lowest_points(mj, geoms, xpos, xmat)
+    assert np.array_equal(blocked, whole)
+    w, V = xmat[:, 0, 2, :], floor._hull_vertices(mj, int(mj.geom_dataid[geoms[0]]))
+    assert np.array_equal(floor._lowest(w, V), np.argmin(floor._heights(w, V), axis=1))
