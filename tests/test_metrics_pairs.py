@@ -15,8 +15,10 @@ from treeik.bench.problems import random_q
 from treeik.model import RobotModel
 from treeik.retarget import load_motion, load_robot, retarget
 from treeik.retarget.metrics import _NearPairs
+from treeik.retarget.pair_bounds import PairBounds
 from treeik.retarget.quality import clip_poses
 from treeik.retarget.samples import sample_clip
+from treeik.solvers import collision_jit
 from treeik.solvers.collision import CollisionSettings, pair_distances, select_pairs
 
 #: Every shape the bound must hold for, a mesh among them, on three hinges.
@@ -268,3 +270,40 @@ def test_a_pair_s_capsules_are_made_for_its_own_meshes_only(
         i = int(np.argmin(radii**2 * (2.0 * halves + 4.0 / 3.0 * radii)))
         got = real(mj, g)  # MuJoCo's hull leaves out points within ~1e-9 m of it
         assert got[0] == axis and np.allclose(got[1:], (halves[i], radii[i]), rtol=0, atol=1e-8)
+
+
+def test_bounds_are_made_once_per_model_pairs_and_geometry() -> None:
+    """:meth:`PairBounds.of` gives one object per model and pair list (a batch worker's
+    clips share it), another for another list or class, and a fresh one once a geom field it
+    reads changes (the cached one would bound the old shapes)."""
+    mj = mujoco.MjModel.from_xml_string(SHAPES)
+    pairs = _all_pairs(mj)
+    a = _NearPairs.of(mj, pairs)
+    assert _NearPairs.of(mj, list(pairs)) is a
+    assert _NearPairs.of(mj, pairs[:-1]) is not a
+    assert PairBounds.of(mj, pairs) is not a and type(PairBounds.of(mj, pairs)) is PairBounds
+    mj.geom_size[0, 0] *= 1.5
+    b = _NearPairs.of(mj, pairs)
+    assert b is not a and b.half[0] == 1.5 * a.half[0]
+
+
+@pytest.mark.parametrize("robot", _robots(), ids=lambda r: r.name)
+def test_a_shorter_clip_after_a_longer_is_bounded_as_on_fresh_bounds(robot: RobotModel) -> None:
+    """Kept bounds tile their pairs for the longest clip so far; a shorter clip's bounds (broad
+    phase and capsules) and its minimum then equal those of bounds made for it alone."""
+    if not collision_jit.available():
+        pytest.skip("no Numba: no compiled broad phase, nothing tiled")
+    assert collision_jit.kernels(True) is not None  # the compiled broad phase (it tiles)
+    rng = np.random.default_rng(5)
+    pairs = _all_pairs(robot.mj)
+    kept = _NearPairs(robot.mj, pairs)
+    for T in (90, 37, 90, 1):
+        ends = [random_q(robot, rng) for _ in range(3)]
+        qpos = np.concatenate([np.linspace(a, b, T) for a, b in itertools.pairwise(ends)])[:T]
+        poses = clip_poses(robot, qpos)
+        x, R = poses.geom_xpos, poses.geom_xmat
+        fresh = _NearPairs(robot.mj, pairs)
+        for within in (-np.inf, 0.05, np.inf):
+            assert np.array_equal(kept.lower(x, R, within), fresh.lower(x, R, within))
+        assert kept.minimum(robot, qpos, poses) == fresh.minimum(robot, qpos, poses)
+    assert kept.broad._tiled is not None and kept.broad._tiled[0] == 90

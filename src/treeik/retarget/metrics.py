@@ -282,7 +282,7 @@ def compute_metrics(
     min_dist = math.inf
     apart: list[tuple[int, int]] = []
     if collision_pairs is not None:
-        min_dist = _NearPairs(robot.mj, collision_pairs.pairs).minimum(robot, qpos, poses)
+        min_dist = _NearPairs.of(robot.mj, collision_pairs.pairs).minimum(robot, qpos, poses)
         if min_dist >= 0.0:  # measured: none of these pairs touches at any frame
             apart = [(min(a, b), max(a, b)) for a, b in collision_pairs.pairs]
     poses = clip_poses(robot, qpos, kinematics=poses, apart=apart)

@@ -7,6 +7,7 @@ self-penetration pass measure exactly only the pair-frames these cannot rule out
 from __future__ import annotations
 
 import weakref
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -18,6 +19,10 @@ from treeik.solvers.collision_broadphase import BroadPhase
 __all__ = ["ROUNDING_M", "ClipBroadPhase", "PairBounds", "mesh_capsule", "segments_gap"]
 
 ROUNDING_M = 1e-9  # [m] a distance bound's allowance for rounding (:class:`PairBounds`)
+#: Pair-frames whose tiled arrays a :class:`ClipBroadPhase` keeps for the next clips (32 bytes
+#: each, 48 a geom-frame: a 10 s clip's 99 pairs on the bundled humanoid 5.9 MB, a G1 hop
+#: clip's 574 24 MB); a longer clip's are dropped when the next asks (:meth:`PairBounds.of`).
+TILED_PAIR_FRAMES = 1 << 20
 
 
 class ClipBroadPhase:
@@ -32,15 +37,27 @@ class ClipBroadPhase:
         self._tiled: tuple[int, tuple[np.ndarray, ...]] | None = None
 
     def _stacked(self, T: int) -> tuple[np.ndarray, ...]:
-        if self._tiled is None or self._tiled[0] != T:  # kept: a clip asks twice
-            bp = self.one
-            shift = (np.arange(T, dtype=np.int64) * self.ngeom)[:, None]
-            self._tiled = T, (
-                (shift + bp.pair_g1).ravel(), (shift + bp.pair_g2).ravel(),
-                np.tile(bp.kind, T), np.tile(bp.rsum, T),
-                np.tile(bp.box_offset, (T, 1)), np.tile(bp.box_half, (T, 1)),
-            )  # fmt: skip
-        return self._tiled[1]
+        """The pairs' arrays tiled over ``T`` frames, kept for the longest clip so far (a clip
+        asks twice, a worker's next clips again; :meth:`trim`), a shorter clip's the first
+        ``T`` frames' rows of them (the same entries)."""
+        bp = self.one
+        if self._tiled is not None and self._tiled[0] >= T:
+            P, tiled = bp.pair_g1.size, self._tiled[1]
+            return (*(a[: T * P] for a in tiled[:4]), *(a[: T * self.ngeom] for a in tiled[4:]))
+        shift = (np.arange(T, dtype=np.int64) * self.ngeom)[:, None]
+        tiled = (
+            (shift + bp.pair_g1).ravel(), (shift + bp.pair_g2).ravel(),
+            np.tile(bp.kind, T), np.tile(bp.rsum, T),
+            np.tile(bp.box_offset, (T, 1)), np.tile(bp.box_half, (T, 1)),
+        )  # fmt: skip
+        self._tiled = T, tiled
+        return tiled
+
+    def trim(self) -> None:
+        """Drop tiled arrays of more than :data:`TILED_PAIR_FRAMES` pair-frames (a long clip's,
+        not to be held for the next clips)."""
+        if self._tiled is not None and self._tiled[0] * self.one.pair_g1.size > TILED_PAIR_FRAMES:
+            self._tiled = None
 
     def bounds(self, xpos: np.ndarray, xmat: np.ndarray, within: float) -> np.ndarray | None:
         """``(T, P)`` lower bounds [m] on the pairs' signed distances at geom poses
@@ -70,6 +87,21 @@ class PairBounds:
 
     #: Meshes in their :func:`mesh_capsule` (True) or their bounding sphere only.
     mesh_capsules = True
+
+    @classmethod
+    def of(cls, mj: mujoco.MjModel, pairs: list[tuple[int, int]]) -> PairBounds:
+        """The bounds of ``pairs`` on ``mj``, made once per model, pair list and the geom
+        fields they read (:data:`_BOUND_FIELDS`): a batch worker's clips share them, the
+        clip's tiled arrays with them (:class:`ClipBroadPhase`); read-only but for those."""
+        memo = _BOUNDS.setdefault(mj, {})
+        key = (cls, tuple((int(a), int(b)) for a, b in pairs),
+               *(getattr(mj, f).tobytes() for f in _BOUND_FIELDS))  # fmt: skip
+        if key not in memo:
+            if len(memo) >= _BOUNDS_KEPT:  # a clip's own pair list (pairs shown apart left out)
+                del memo[next(iter(memo))]
+            memo[key] = cls(mj, pairs)
+        memo[key].broad.trim()
+        return memo[key]
 
     def __init__(self, mj: mujoco.MjModel, pairs: list[tuple[int, int]]):
         self.pairs = pairs
@@ -152,6 +184,13 @@ _G = mujoco.mjtGeom
 _PLANE, _SPHERE, _CAPSULE = int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE)
 _CYLINDER, _BOX, _ELLIPSOID = int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX), int(_G.mjGEOM_ELLIPSOID)
 _MESH = int(_G.mjGEOM_MESH)
+#: Per model: :meth:`PairBounds.of`'s bounds, at most :data:`_BOUNDS_KEPT` pair lists.
+_BOUNDS: weakref.WeakKeyDictionary[mujoco.MjModel, dict[tuple[Any, ...], PairBounds]] = (
+    weakref.WeakKeyDictionary()
+)
+_BOUNDS_KEPT = 4
+#: What a :class:`PairBounds` reads of its model (besides its meshes' vertices).
+_BOUND_FIELDS = ("geom_type", "geom_size", "geom_rbound", "geom_aabb", "geom_dataid")
 #: Per model: mesh geom → its :func:`mesh_capsule`.
 _MESH_CAPSULES: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, tuple[int, float, float]]] = (
     weakref.WeakKeyDictionary()

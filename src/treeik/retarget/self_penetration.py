@@ -142,7 +142,7 @@ def self_penetrations(
     pairs = [p for p in zip(a.tolist(), b.tolist(), strict=True) if p not in known]
     if not pairs or not T:
         return frames, pair_frames, deepest
-    bounds = PairBounds(mj, pairs)
+    bounds = PairBounds.of(mj, pairs)
     # A pair bounded at >= 0 m apart is not in contact (mj_collision would report no depth).
     todo = np.unique(bounds.refined(*poses, bounds.lower(*poses, 0.0), 0.0)[0])
     if not todo.size:
