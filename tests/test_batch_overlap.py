@@ -248,3 +248,50 @@ def test_which_jobs_overlap() -> None:
     assert overlaps(RetargetJob(robot="humanoid", out_dir="x"))
     assert overlaps(OverlapJob("x", "ab")) and overlaps(Probe("x", "ab"))
     assert not overlaps(_OwnRun(robot="humanoid", out_dir="x"))
+
+
+class GcJob(Job):
+    """Each task reports its worker's collector: the objects frozen at start-up, whether it is
+    on, and whether a reference cycle the task drops is still collected."""
+
+    kind = "gc"
+    unit = "task"
+
+    def settings(self) -> dict:
+        return {}
+
+    def setup(self) -> list[int]:
+        return list(range(1000))  # start-up state, as a worker's model and solver
+
+    def run(self, state: list[int], task: Task) -> dict[str, Any]:
+        import gc
+        import weakref
+
+        class Node:
+            pass
+
+        a, b = Node(), Node()
+        a.other, b.other = b, a  # a cycle: only the collector frees it
+        alive = weakref.ref(a)
+        del a, b
+        gc.collect()
+        return {"frozen": gc.get_freeze_count(), "on": gc.isenabled(), "freed": alive() is None}
+
+    def commit(self, task: Task, result: Any) -> None:
+        self.results.append(result)
+
+    def output_exists(self, task: Task) -> bool:
+        return False
+
+
+def test_a_pool_worker_freezes_its_start_up_objects_and_still_collects(tmp_path: Path) -> None:
+    """A pool worker's objects from before its first task are left out of later collections
+    (gc.freeze: a clip's young-generation passes scanned them), and the collector still runs
+    and frees a task's cycles."""
+    job = GcJob()
+    job.results = []
+    s = run_batch(job, [Task(f"t{i}", str(i), 1, i) for i in range(3)],
+                  Manifest(tmp_path / "m.jsonl"), make_executor(1), progress=False)  # fmt: skip
+    assert s.done == 3 and len(job.results) == 3
+    for r in job.results:
+        assert r["frozen"] > 1000 and r["on"] and r["freed"]

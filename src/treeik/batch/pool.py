@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import multiprocessing as mp
 import os
 import signal
@@ -111,6 +112,11 @@ def _worker_main(conn: Connection, job: Job, name: str) -> None:
         message = ("ready", worker.ready())
     except Exception as exc:
         message = ("error", portable(exc))
+    # The worker's start-up objects (its model, solver, compiled kernels: ~150,000 on the
+    # bundled humanoid) left out of every later collection: a clip's young-generation passes
+    # scanned them (0-17 ms a 10 s clip, 0.1 frozen). Its own process: no caller's collector.
+    gc.collect()
+    gc.freeze()
     try:
         send(message)
         while message[0] == "ready":
