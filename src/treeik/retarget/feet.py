@@ -59,12 +59,20 @@ import numpy as np
 
 from treeik.model import RobotModel, frame_pose
 from treeik.retarget.contacts import speed_factor
-from treeik.retarget.floor import FloorHeights, floor_heights
+from treeik.retarget.floor import (
+    FloorHeights,
+    floor_heights,
+    foot_columns,
+    foot_groups,
+    judged_geoms,
+    lowest_points,
+)
 from treeik.retarget.quality import (
     FLOATING_M,
     PENETRATION_M,
     SKATING_HEIGHT_M,
     SKATING_SPEED,
+    clip_kinematics,
     foot_faults,
 )
 from treeik.solvers.collision_reach import in_subtree
@@ -73,6 +81,7 @@ from treeik.trajectories import smoothstep
 __all__ = [
     "BAND_HOLD_S",
     "BRIDGE_S",
+    "FAULT_REACH_S",
     "FEET_GAP_M",
     "HOLD_SPEED_MAX",
     "LIFT_SMOOTH_S",
@@ -84,8 +93,10 @@ __all__ = [
     "SWING_SPEED",
     "TOUCHDOWN_GAP",
     "TOUCHDOWN_SPEED_MAX",
+    "FloorCache",
     "fault_frames",
     "feet_apart",
+    "near_faults",
     "settle_counts",
     "settled_by",
     "sole_corrections",
@@ -178,10 +189,18 @@ LIFT_SMOOTH_S = 0.05
 #: pass after the second still halves the foot-frames that skate (T1 125 -> 45 of 1,300 near
 #: the floor at the third) and that float, where a Unitree G1's are settled after two.
 MIN_SOLE_PASSES = 2
+#: [s]: a late pass corrects the frames this near a fault frame in full (:func:`near_faults`):
+#: a lift's running maximum. Hop clip, a generated humanoid of the tests (four passes): the
+#: fault frames alone, faded over LIFT_SMOOTH_S, left a foot in the floor (non-penetration
+#: 100 -> 99.37 %); 2 * LIFT_SMOOTH_S solved more frames for the same figures (T1, H1).
+FAULT_REACH_S = LIFT_SMOOTH_S
 #: Settled: at most this share of the foot-frames near the floor skate, of the frames with a
 #: foot down this share float, and no foot-frame is below the floor by more than the figures
 #: allow (their own measures, :mod:`treeik.retarget.quality`; their targets 5 %, 1 %, 0.5 %).
 #: At 3 % ToddlerBot (3.7 % after two) ran a third pass: 10 chatter frames instead of 4.
+#: Not done: 4.5 %, which settles an H1 after two passes (4.07 % there, hop clip; the bundled
+#: humanoid 4.03 %, H1-2 4.26 %) and saves its third pass (~15 % of its loop, what it lacks of
+#: 8x the GMR-style loop), at 95.93 % non-skating instead of 98.51 % (branch latepass, 25 Dec).
 SETTLED_SKATING = 0.04
 SETTLED_FLOATING = 0.008
 #: [s]: a break between two contacts of a foot at most this long, its sole within the skating
@@ -387,6 +406,43 @@ def _band_edge(band: np.ndarray, t: int, direction: int, stop: int) -> int:
     return t
 
 
+class FloorCache:
+    """A clip's :func:`~treeik.retarget.floor.floor_heights` over its sole passes: the judged
+    geoms' poses and lowest points read again only at the frames whose configuration changed
+    since the last call (each frame's are its own: the same heights as read afresh)."""
+
+    def __init__(self, robot: RobotModel, frames: Sequence[str], is_contact: np.ndarray):
+        self.robot, self.frames, self.is_contact = robot, frames, is_contact
+        self.geoms = judged_geoms(robot.mj)[0]
+        feet = foot_groups(robot, frames, is_contact)
+        self.groups = [np.arange(self.geoms.size), *foot_columns(robot.mj, self.geoms, feet)]
+        self.q: np.ndarray | None = None
+        self.xpos = self.xmat = self.low = np.empty(0)
+
+    def __call__(self, qpos: np.ndarray, fps: float) -> FloorHeights:
+        """The floor heights of ``qpos`` ``(T, nq)`` (``fps`` frames per second)."""
+        mj, G = self.robot.mj, self.geoms.size
+        if self.q is None or self.q.shape != qpos.shape:
+            T = qpos.shape[0]
+            self.xpos, self.xmat, self.low = (
+                np.empty((T, G, 3)),
+                np.empty((T, G, 3, 3)),
+                np.empty((T, G, 3)),
+            )
+            rows = np.arange(T)
+        else:
+            rows = np.flatnonzero((qpos != self.q).any(axis=1))
+        if rows.size:
+            poses = clip_kinematics(self.robot, qpos[rows])
+            xpos = poses.geom_xpos[:, self.geoms]
+            xmat = poses.geom_xmat[:, self.geoms].reshape(rows.size, G, 3, 3)
+            self.xpos[rows], self.xmat[rows] = xpos, xmat
+            self.low[rows] = lowest_points(mj, self.geoms, xpos, xmat, self.groups)
+        self.q = qpos.copy()
+        return floor_heights(self.robot, qpos, fps, self.frames, self.is_contact,
+                             poses=(self.xpos, self.xmat), low=self.low)  # fmt: skip
+
+
 def sole_corrections(
     robot: RobotModel,
     qpos: np.ndarray,
@@ -398,6 +454,7 @@ def sole_corrections(
     scale: float = 1.0,
     late: bool = False,
     settled: bool | None = None,
+    floor: FloorCache | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`sole_lift`, and :func:`sole_slide` plus :func:`feet_apart`, of a solved clip, its
     floor heights read once (arguments as theirs; ``targets`` ``(T, K, 3)`` the keypoint
@@ -405,8 +462,9 @@ def sole_corrections(
     ``late``: a pass after :data:`MIN_SOLE_PASSES`: none (zeros) where :func:`soles_settled`,
     the lowering capped (:func:`sole_lift`). ``settled``: the whole clip's verdict, given (a
     streamed chunk's pass, :mod:`treeik.retarget.stream`), not judged on ``qpos``. Also returns
-    ``(T,)`` :func:`fault_frames` of ``qpos``."""
-    fh = floor_heights(robot, qpos, fps, frames, is_contact)
+    ``(T,)`` :func:`fault_frames` of ``qpos``. ``floor``: the passes' :class:`FloorCache` (the
+    floor heights then read again only where ``qpos`` changed since its last call)."""
+    fh = floor_heights(robot, qpos, fps, frames, is_contact) if floor is None else floor(qpos, fps)
     faults = fault_frames(fh, contacts)
     T, K = qpos.shape[0], len(frames)
     if late and (soles_settled(fh, contacts) if settled is None else settled):
@@ -426,6 +484,17 @@ def fault_frames(fh: FloorHeights, contacts: np.ndarray) -> np.ndarray:
     figures' own measures (:func:`~treeik.retarget.quality.frame_faults`' flags)."""
     _, floating, _, skating = foot_faults(fh, contacts)
     return (floating | skating).any(axis=1) | (fh.lowest < PENETRATION_M)
+
+
+def near_faults(faults: np.ndarray, fps: float) -> np.ndarray:
+    """``(T,)`` the weights of a late pass's corrections (:mod:`treeik.retarget.passes`): 1
+    within :data:`FAULT_REACH_S` of a frame of ``faults`` ``(T,)``, then falling linearly to 0
+    over :data:`LIFT_SMOOTH_S`; all 0 without a fault."""
+    T = faults.shape[0]
+    if not faults.any():
+        return np.zeros(T)
+    far = _fade_from(faults, T) * T  # frames to the nearest fault
+    return np.clip(1.0 - (far - FAULT_REACH_S * fps) / max(LIFT_SMOOTH_S * fps, 1.0), 0.0, 1.0)
 
 
 def soles_settled(fh: FloorHeights, contacts: np.ndarray) -> bool:
