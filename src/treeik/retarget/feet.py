@@ -220,19 +220,22 @@ def _spread(x: np.ndarray, n: int) -> np.ndarray:
     return np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).mean(axis=1)[:T]
 
 
-def _fade_from(flags: np.ndarray, n: int) -> np.ndarray:
-    """``(T,)`` 0 on the True frames of ``flags``, rising linearly to 1 ``n`` frames away."""
-    T = flags.shape[0]
-    if not flags.any():
-        return np.ones(T)
+def _frames_to(flags: np.ndarray) -> np.ndarray:
+    """``(T,)`` each frame's distance [frames] to the nearest True frame of ``flags`` (at
+    least one)."""
     idx = np.flatnonzero(flags)
-    t = np.arange(T)
-    # distance to the nearest flagged frame
+    t = np.arange(flags.shape[0])
     pos = np.searchsorted(idx, t)
     before = np.abs(t - idx[np.clip(pos - 1, 0, idx.size - 1)])
     after = np.abs(idx[np.clip(pos, 0, idx.size - 1)] - t)
-    dist = np.minimum(before, after)
-    return np.clip(dist / max(n, 1), 0.0, 1.0)
+    return np.minimum(before, after)
+
+
+def _fade_from(flags: np.ndarray, n: int) -> np.ndarray:
+    """``(T,)`` 0 on the True frames of ``flags``, rising linearly to 1 ``n`` frames away."""
+    if not flags.any():
+        return np.ones(flags.shape[0])
+    return np.clip(_frames_to(flags) / max(n, 1), 0.0, 1.0)
 
 
 def _foot_down(contacts: np.ndarray, kp: list[int], band: np.ndarray, fps: float) -> np.ndarray:
@@ -490,10 +493,9 @@ def near_faults(faults: np.ndarray, fps: float) -> np.ndarray:
     """``(T,)`` the weights of a late pass's corrections (:mod:`treeik.retarget.passes`): 1
     within :data:`FAULT_REACH_S` of a frame of ``faults`` ``(T,)``, then falling linearly to 0
     over :data:`LIFT_SMOOTH_S`; all 0 without a fault."""
-    T = faults.shape[0]
     if not faults.any():
-        return np.zeros(T)
-    far = _fade_from(faults, T) * T  # frames to the nearest fault
+        return np.zeros(faults.shape[0])
+    far = _frames_to(faults)
     return np.clip(1.0 - (far - FAULT_REACH_S * fps) / max(LIFT_SMOOTH_S * fps, 1.0), 0.0, 1.0)
 
 
